@@ -1,0 +1,55 @@
+"""Connected-agent specifications shared by scenarios and backends."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from refpts_env.config import ConfigError, check_range
+
+
+@dataclass(frozen=True)
+class SpawnSpec:
+    """Where a connected agent starts.
+
+    Attributes:
+        route: backend route name (SUMO: a route id of the scenario's network; highway-env
+            intersection: an approach name such as ``"south"``; ignored on straight highways).
+        lane: lane index at departure, 0 = rightmost.
+        position_m: distance along the route (SUMO) or along the road (highway-env), metres.
+        speed: initial speed, m/s.
+    """
+
+    route: str = ""
+    lane: int = 0
+    position_m: float = 0.0
+    speed: float = 20.0
+
+    def __post_init__(self) -> None:
+        check_range("spawn.lane", self.lane, 0, 16)
+        check_range("spawn.position_m", self.position_m, 0.0, 1e5)
+        check_range("spawn.speed", self.speed, 0.0, 70.0)
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One connected vehicle.
+
+    Attributes:
+        name: PettingZoo agent name.
+        role: ``"ego"`` agents are evaluated (tracking, planning metrics); ``"sender"``
+            agents drive and share but are not evaluated.
+        detector: name of the detector profile (see ``refpts_env.perception``).
+        vtype: vehicle type: ``"car"`` or ``"truck"``.
+        spawn: start state.
+    """
+
+    name: str
+    role: Literal["ego", "sender"] = "sender"
+    detector: str = "perfect"
+    vtype: Literal["car", "truck"] = "car"
+    spawn: SpawnSpec = SpawnSpec()
+
+    def __post_init__(self) -> None:
+        if not self.name or not self.name.replace("_", "").isalnum():
+            raise ConfigError(f"agents.name must be a non-empty identifier, got {self.name!r}")

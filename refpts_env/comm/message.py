@@ -1,0 +1,48 @@
+"""The reference-point message: what a sender shares in one frame, before encoding."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from refpts_env.types import ObjectSet, Pose
+
+
+class Fields(enum.IntFlag):
+    """Optional per-object fields present in a message (positions, class and confidence always are)."""
+
+    NONE = 0
+    VEL = 1
+    SIZE = 2  # length, width, height and yaw
+    QUERY = 4
+
+
+#: The paper's sharing levels, by name.
+LEVELS: dict[str, Fields] = {
+    "pos": Fields.NONE,
+    "pos_vel": Fields.VEL,
+    "pos_size": Fields.SIZE,
+    "pos_vel_size": Fields.VEL | Fields.SIZE,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class RefPtsMessage:
+    """One sender's reference points for one frame.
+
+    Attributes:
+        sender_id: small integer id of the sending agent (its index in ``possible_agents``).
+        seq: per-sender sequence number (wraps at 2**32).
+        timestamp: simulation time at which the points were measured, seconds.
+        sender_pose: the sender's pose *as the sender believes it* (noisy localization).
+        fields: which optional fields are carried.
+        objects: the reference points in the sender's local frame (x forward, y left).
+            Fields not in ``fields`` are ignored by the encoder and zero after decoding.
+    """
+
+    sender_id: int
+    seq: int
+    timestamp: float
+    sender_pose: Pose
+    fields: Fields
+    objects: ObjectSet
