@@ -1,0 +1,409 @@
+"""SUMO backend against real SUMO (libsumo and traci): conversions, control, collisions, determinism."""
+
+from __future__ import annotations
+
+import gc
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomllib
+
+from refpts_env.agent_spec import AgentSpec, SpawnSpec
+from refpts_env.backends.base import AgentControl, Backend, BackendError
+from refpts_env.backends.sumo import FlowSpec, ScriptedVehicle, SumoBackend, SumoConfig, networks_dir
+from refpts_env.config import ConfigError, build
+from refpts_env.types import ObjectClass, WorldState
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIO_NAMES = ("highway", "merge", "intersection", "occluded_stop")
+
+
+def _agent(name: str, route: str, lane: int, pos: float, speed: float, vtype: str = "car") -> AgentSpec:
+    return AgentSpec(name, vtype=vtype, spawn=SpawnSpec(route, lane, pos, speed))  # type: ignore[arg-type]
+
+
+def _empty(network: str, **kw: object) -> SumoConfig:
+    """A network without background traffic."""
+    return SumoConfig(network=network, flows=(), warmup_s=0.0, **kw)  # type: ignore[arg-type]
+
+
+def _load(name: str) -> tuple[dict, SumoConfig, tuple[AgentSpec, ...]]:
+    with open(SCENARIOS / f"{name}.toml", "rb") as f:
+        d = tomllib.load(f)
+    return d, build(SumoConfig, d["backend"]["sumo"]), tuple(build(AgentSpec, a) for a in d["agents"])
+
+
+def _idle(b: SumoBackend) -> AgentControl:
+    return AgentControl.idle(len(b.agent_names))
+
+
+def _speed(w: WorldState, a: int) -> float:
+    return float(np.hypot(*w.vel[w.agent_rows[a]]))
+
+
+@pytest.fixture
+def make():
+    """Backends created through this fixture are closed after the test (even on failure)."""
+    made: list[SumoBackend] = []
+
+    def _make(cfg: SumoConfig, agents: tuple[AgentSpec, ...], sim_dt: float = 0.1) -> SumoBackend:
+        b = SumoBackend(cfg, agents, sim_dt)
+        made.append(b)
+        return b
+
+    yield _make
+    for b in made:
+        b.close()
+
+
+# --------------------------------------------------------------------------- conversions
+
+
+def test_front_bumper_and_compass_converted_to_centre_and_ccw_yaw(make) -> None:
+    # North- and west-bound cars on the crossing's straight approach lanes (x = 4.8 / y = 4.8).
+    b = make(_empty("intersection"), (_agent("n", "s2n", 0, 100.0, 5.0), _agent("w", "e2w", 0, 100.0, 0.0)))
+    assert isinstance(b, Backend)
+    w = b.reset(0)
+    rn, rw = w.agent_rows
+    # front at (4.8, -250 + 100): the centre is 2.3 m (half a 4.6 m car) behind it.
+    np.testing.assert_allclose(w.pos[rn], [4.8, -152.3, 0.8], atol=1e-9)
+    np.testing.assert_allclose(w.yaw[rn], math.pi / 2, atol=1e-12)
+    np.testing.assert_allclose(w.vel[rn], [0.0, 5.0], atol=1e-9)
+    np.testing.assert_allclose(w.pos[rw], [150.0 + 2.3, 4.8, 0.8], atol=1e-9)
+    assert abs(abs(float(w.yaw[rw])) - math.pi) < 1e-12
+    np.testing.assert_allclose(w.size[rn], [4.6, 1.9, 1.6])
+    assert w.cls[rn] == ObjectClass.CAR and w.is_agent.all()
+
+
+def test_conversion_on_an_oblique_ramp_matches_lane_geometry(make) -> None:
+    import sumolib
+
+    b = make(_empty("merge"), (_agent("r", "ramp", 0, 100.0, 0.0, vtype="truck"),))
+    w = b.reset(0)
+    lane = sumolib.net.readNet(str(networks_dir() / "merge" / "merge.net.xml")).getLane("ramp_0")
+    p0, p1 = np.array(lane.getShape()[0]), np.array(lane.getShape()[1])
+    u = (p1 - p0) / np.linalg.norm(p1 - p0)
+    front = p0 + 100.0 * lane.getLength() / sumolib.geomhelper.polyLength(lane.getShape()) * u
+    r = w.agent_rows[0]
+    # SUMO keeps geometry at 0.01 m, so its own heading of the oblique lane differs by ~1e-4 rad.
+    np.testing.assert_allclose(w.pos[r, :2], front - 6.0 * u, atol=2e-3)  # 12 m truck
+    np.testing.assert_allclose(w.pos[r, 2], 1.9, atol=1e-9)  # 3.8 m high
+    np.testing.assert_allclose(w.yaw[r], math.atan2(u[1], u[0]), atol=3e-4)
+    # and exactly: centre + half length along yaw is SUMO's front bumper
+    raw = np.array(b._sim.vehicle.getPosition("cav.r"))
+    np.testing.assert_allclose(w.pos[r, :2] + 6.0 * np.array([math.cos(w.yaw[r]), math.sin(w.yaw[r])]), raw, atol=1e-9)
+    assert w.yaw[r] == pytest.approx(math.radians(90.0 - b._sim.vehicle.getAngle("cav.r")), abs=1e-12)
+    assert w.cls[r] == ObjectClass.TRUCK
+    assert abs(w.agents.heading_error[0]) < 3e-4 and abs(w.agents.lateral_offset[0]) < 1e-9
+    assert w.agents.dist_to_junction[0] == pytest.approx(lane.getLength() - 100.0, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- control
+
+
+def test_accel_command_is_followed_and_clipped_to_vtype_limits(make) -> None:
+    b = make(_empty("occluded_stop"), (_agent("a", "main", 1, 100.0, 10.0),))
+    w = b.reset(0)
+    w = b.step(AgentControl(np.array([1.5]), np.zeros(1, np.int8)), n_steps=10)
+    w = b.step(AgentControl(np.array([1.5]), np.zeros(1, np.int8)), n_steps=10)
+    assert _speed(w, 0) == pytest.approx(13.0, abs=1e-9)
+    # Euler: position advances by the new speed each 0.1 s step.
+    assert w.agents.odometer[0] == pytest.approx(sum((10 + 0.15 * k) * 0.1 for k in range(1, 21)), abs=1e-6)
+    assert w.time == pytest.approx(2.0)
+    w = b.step(AgentControl(np.array([-50.0]), np.zeros(1, np.int8)))  # emergencyDecel 9
+    assert _speed(w, 0) == pytest.approx(13.0 - 0.9, abs=1e-9)
+    w = b.step(AgentControl(np.array([50.0]), np.zeros(1, np.int8)))  # accel 2.6
+    assert _speed(w, 0) == pytest.approx(12.1 + 0.26, abs=1e-9)
+    w = b.step(AgentControl(np.array([-9.0]), np.zeros(1, np.int8)), n_steps=30)
+    assert _speed(w, 0) == 0.0  # never negative
+
+
+def test_control_is_validated(make) -> None:
+    b = make(_empty("occluded_stop"), (_agent("a", "main", 1, 100.0, 10.0),))
+    with pytest.raises(BackendError, match="before a successful reset"):
+        b.step(_idle(b))
+    b.reset(0)
+    with pytest.raises(BackendError, match="1 rows"):
+        b.step(AgentControl.idle(2))
+    with pytest.raises(BackendError, match="finite"):
+        b.step(AgentControl(np.array([np.nan]), np.zeros(1, np.int8)))
+    with pytest.raises(BackendError, match="-1, 0 or"):
+        b.step(AgentControl(np.zeros(1), np.array([2], np.int8)))
+    with pytest.raises(BackendError, match="n_steps"):
+        b.step(_idle(b), n_steps=0)
+
+
+@pytest.mark.parametrize("duration", [0.0, 2.0])
+def test_lane_change_command_moves_lane_index(make, duration: float) -> None:
+    b = make(
+        _empty("occluded_stop", lanechange_duration_s=duration),
+        (_agent("a", "main", 1, 100.0, 15.0), _agent("b", "main", 0, 200.0, 15.0)),
+    )
+    b.reset(0)
+    w = b.step(AgentControl(np.zeros(2), np.array([1, -1], np.int8)))  # b has no lane to its right
+    if duration == 0.0:
+        assert list(w.agents.lane_index) == [2, 0]
+    else:
+        assert w.agents.lane_index[0] == 1 and w.agents.lateral_offset[0] > 0.1  # drifting left
+        assert w.agents.heading_error[0] > 0.0
+        w = b.step(AgentControl(np.zeros(2), np.array([1, 0], np.int8)), n_steps=25)  # busy: ignored
+        assert list(w.agents.lane_index) == [2, 0]
+        w = b.step(_idle(b), n_steps=10)
+    assert list(w.agents.lane_index) == [2, 0]
+    assert abs(w.agents.lateral_offset[0]) < 1e-6
+    assert w.pos[w.agent_rows[0], 1] == pytest.approx(-1.75, abs=0.05)  # lane 2 centre
+    w = b.step(AgentControl(np.zeros(2), np.array([1, 0], np.int8)), n_steps=30)  # no lane left of 2
+    assert list(w.agents.lane_index) == [2, 0]
+
+
+def test_forced_collision_with_a_stopped_car_is_reported(make) -> None:
+    stopped = ScriptedVehicle(id="stopped", route="main", lane=1, position_m=160.0, stop=True)
+    b = make(_empty("occluded_stop", scripted=(stopped,)), (_agent("a", "main", 1, 100.0, 15.0),))
+    w = b.reset(0)
+    sid = int(w.ids[~w.is_agent][0])
+    aid = int(w.ids[w.agent_rows[0]])
+    first = None
+    for k in range(1, 60):
+        w = b.step(_idle(b))
+        if w.agents.collided[0]:
+            first = k
+            break
+        assert len(w.collisions) == 0
+    # front 100 + 15 t reaches the stopped car's rear (160 - 4.6) between 3.6 s and 3.7 s.
+    assert first == 37
+    assert w.collisions.tolist() == [[aid, sid]]
+    assert np.hypot(*w.vel[~w.is_agent][0]) == 0.0
+
+
+def test_remove_agent_and_route_end(make) -> None:
+    b = make(_empty("occluded_stop"), (_agent("a", "main", 1, 100.0, 10.0), _agent("b", "main", 0, 1480.0, 20.0)))
+    w = b.reset(0)
+    aid = int(w.ids[w.agent_rows[0]])
+    b.remove_agent(0)
+    w = b.step(_idle(b), n_steps=15)  # b: 1480 + 20 * 1.5 m > 1500 m
+    assert w.agent_rows[0] == -1 and not w.agents.present[0] and aid not in w.ids
+    assert not w.agents.route_done[0]
+    assert w.agents.route_done[1] and not w.agents.present[1] and w.agent_rows[1] == -1  # drove off the end
+    assert len(w) == 0
+    w = b.step(_idle(b))  # stepping with absent agents is fine
+    with pytest.raises(BackendError, match="agent index"):
+        b.remove_agent(5)
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+def _trace(b: SumoBackend, seed: int, frames: int = 25) -> list[WorldState]:
+    out = [b.reset(seed)]
+    ctl = AgentControl(np.linspace(-1.0, 1.0, len(b.agent_names)), np.zeros(len(b.agent_names), np.int8))
+    out += [b.step(ctl, n_steps=2) for _ in range(frames)]
+    return out
+
+
+def _same(a: list[WorldState], b: list[WorldState]) -> bool:
+    if len(a) != len(b):
+        return False
+    keys = ("ids", "cls", "pos", "yaw", "vel", "size", "agent_rows")
+    return all(
+        len(x) == len(y) and all(np.array_equal(getattr(x, k), getattr(y, k)) for k in keys)
+        for x, y in zip(a, b, strict=True)
+    )
+
+
+def test_same_seed_is_bit_identical_and_other_seed_differs(make) -> None:
+    _, cfg, agents = _load("highway")
+    b = make(cfg, agents)
+    t1 = _trace(b, 7)
+    t2 = _trace(b, 7)
+    assert _same(t1, t2)
+    assert all(np.array_equal(x.agents.odometer, y.agents.odometer) for x, y in zip(t1, t2, strict=True))
+    assert not _same(t1, _trace(b, 8))
+    # ids: unique per frame, first-seen order, stable for the agents
+    for w in t1:
+        assert len(np.unique(w.ids)) == len(w) and np.all(np.diff(w.ids) > 0)
+    assert all(np.array_equal(w.ids[w.agent_rows], t1[0].ids[t1[0].agent_rows]) for w in t1)
+
+
+def test_second_live_libsumo_backend_is_refused(make) -> None:
+    cfg = _empty("occluded_stop")
+    agents = (_agent("a", "main", 1, 100.0, 10.0),)
+    first = make(cfg, agents)
+    first.reset(0)
+    with pytest.raises(BackendError, match=r'close the other env.*connection="traci"'):
+        SumoBackend(cfg, agents)
+    first.close()
+    first.close()  # idempotent
+    second = make(cfg, agents)
+    assert len(second.reset(0)) == 1
+    with pytest.raises(BackendError, match="close the other env"):
+        first.reset(0)  # the closed one cannot take the slot back while the second lives
+    second.close()
+    assert len(first.reset(0)) == 1  # reset after close works
+    first.close()
+    ghost = SumoBackend(cfg, agents)  # not kept by the fixture
+    ghost.reset(0)
+    del ghost
+    gc.collect()  # an owner that is garbage collected frees the slot
+    third = make(cfg, agents)
+    assert len(third.reset(0)) == 1
+
+
+def test_two_traci_backends_run_side_by_side(make) -> None:
+    cfg = SumoConfig(network="occluded_stop", connection="traci", flows=(FlowSpec("main", 1500.0, 10.0),), warmup_s=5.0)
+    agents = (_agent("a", "main", 1, 300.0, 15.0),)
+    b1, b2, b3 = make(cfg, agents), make(cfg, agents), make(cfg, agents)
+    w1, w2, w3 = b1.reset(3), b2.reset(3), b3.reset(4)
+    ctl = AgentControl(np.array([0.5]), np.zeros(1, np.int8))
+    for _ in range(10):
+        w1, w2, w3 = b1.step(ctl, 2), b2.step(ctl, 2), b3.step(ctl, 2)
+        assert np.array_equal(w1.pos, w2.pos) and np.array_equal(w1.ids, w2.ids)
+    assert not (len(w1) == len(w3) and np.array_equal(w1.pos, w3.pos))
+    assert _speed(w1, 0) == pytest.approx(15.0 + 0.5 * 2.0, abs=1e-9)
+    b1.close()
+    b1.close()
+    assert len(b2.step(ctl)) == len(w2)  # the other connection lives on
+
+
+@pytest.mark.parametrize("connection", ["libsumo", "traci"])
+def test_reset_after_an_error_works(make, connection: str) -> None:
+    b = make(_empty("occluded_stop", connection=connection), (_agent("a", "main", 1, 100.0, 10.0),))
+    b.reset(0)
+    b._sim.close()  # the simulation dies behind the backend's back
+    with pytest.raises(BackendError, match="SUMO failed"):
+        b.step(_idle(b))
+    with pytest.raises(BackendError):
+        b.step(_idle(b))
+    w = b.reset(1)
+    assert len(b.step(_idle(b))) == len(w) == 1
+
+
+def test_static_info_geometry_and_junction_distance(make) -> None:
+    _, cfg, agents = _load("intersection")
+    b = make(cfg, agents)
+    geo = b.lane_geometry()
+    assert len(geo.centerlines) == len(geo.widths) and np.all(geo.widths == 3.2)
+    w0 = b.reset(0)
+    assert len(w0.occluders) == 4 and all(p.shape == (4, 2) for p in w0.occluders)
+    # ego (s2n) is 239.6 - 150 m from the stop line; at 10 m/s it closes in 2 m per frame.
+    assert w0.agents.dist_to_junction[0] == pytest.approx(89.6, abs=1e-6)
+    w1 = b.step(_idle(b), 2)
+    assert w1.agents.dist_to_junction[0] == pytest.approx(87.6, abs=1e-6)
+    assert w1.agents.speed_limit[0] == pytest.approx(13.89)
+    assert list(w1.agents.num_lanes) == [2, 2, 2] and list(w1.agents.lane_index) == [1, 0, 1]
+
+
+# --------------------------------------------------------------------------- scenarios
+
+
+@pytest.mark.parametrize("name", SCENARIO_NAMES)
+def test_scenario_builds_resets_and_steps(make, name: str) -> None:
+    d, cfg, agents = _load(name)
+    assert set(d) >= {"name", "description", "duration_s", "backend", "agents"} and d["backend"]["kind"] == "sumo"
+    b = make(cfg, agents)
+    w = b.reset(0)
+    assert w.agents.present.all() and np.all(w.agent_rows >= 0)
+    assert len(w.occluders) == len(cfg.occluders)
+    for _ in range(10):
+        w = b.step(_idle(b), 2)
+    assert w.time == pytest.approx(2.0)
+    assert w.agents.present.all() and w.agents.on_road.all() and not w.agents.collided.any()
+    if name == "highway":
+        assert 80 <= len(w) <= 130
+        assert len(set(w.agents.lane_index.tolist())) == 4
+        ax = w.pos[w.agent_rows, 0]
+        assert ax.max() - ax.min() < 130
+        assert np.all(np.isinf(w.agents.dist_to_junction))
+
+
+def test_truck_share_matches_config(make) -> None:
+    cfg = SumoConfig(
+        network="highway", flows=(FlowSpec("main", 3000.0, 60.0),), truck_fraction=0.3, bus_fraction=0.1, warmup_s=0.0
+    )
+    b = make(cfg, ())
+    seen: dict[int, int] = {}
+    w = b.reset(5)
+    for _ in range(30):
+        seen.update(zip(w.ids.tolist(), w.cls.tolist(), strict=True))
+        w = b.step(AgentControl.idle(0), 5)
+    cls = np.array(list(seen.values()))
+    n = len(cls)
+    assert n > 150
+    for c, p in ((ObjectClass.TRUCK, 0.3), (ObjectClass.BUS, 0.1)):
+        assert abs(np.mean(cls == c) - p) < 4 * math.sqrt(p * (1 - p) / n)
+
+
+def test_occluded_stop_truck_swerves_late(make) -> None:
+    _, cfg, agents = _load("occluded_stop")
+    b = make(cfg, agents)
+    w = b.reset(0)
+    truck = int(w.ids[(w.cls == ObjectClass.TRUCK) & (np.abs(w.pos[:, 1] + 5.25) < 0.01) & (w.pos[:, 0] > 320)][0])
+    stopped_rear = 600.0 - 4.6
+    prev_gap = None
+    for _ in range(150):
+        w = b.step(AgentControl(np.array([-0.3, 0.0]), np.zeros(2, np.int8)))  # ego drops back a little
+        r = int(np.flatnonzero(w.ids == truck)[0])
+        gap = stopped_rear - (w.pos[r, 0] + 6.0 * math.cos(w.yaw[r]))
+        if w.pos[r, 1] < -5.25 - 0.01:  # started moving right
+            assert prev_gap is not None and gap <= 35.0 + 1e-6 < prev_gap + 2.0
+            break
+        prev_gap = gap
+    else:
+        pytest.fail("truck never changed lane")
+
+
+# --------------------------------------------------------------------------- config
+
+
+def test_config_errors_name_the_field() -> None:
+    with pytest.raises(ConfigError, match="network"):
+        SumoConfig(network="nowhere")
+    with pytest.raises(ConfigError, match="truck_fraction"):
+        SumoConfig(truck_fraction=1.5)
+    with pytest.raises(ConfigError, match="truck_fraction \\+ bus_fraction"):
+        SumoConfig(truck_fraction=0.6, bus_fraction=0.6)
+    with pytest.raises(ConfigError, match="occluders\\[0\\]"):
+        SumoConfig(occluders=(((0.0, 0.0), (1.0, 1.0)),))
+    with pytest.raises(ConfigError, match="unknown key"):
+        build(SumoConfig, {"network": "highway", "density": 3})
+    with pytest.raises(ConfigError, match="target_lane"):
+        ScriptedVehicle(id="x", route="main", lane_change_at_s=3.0)
+    with pytest.raises(ConfigError, match="depart_lane"):
+        FlowSpec("main", depart_lane="middle")
+    with pytest.raises(ConfigError, match=r"spawn.lane must be in \[0, 3\]"):
+        SumoBackend(_empty("highway"), (_agent("a", "main", 5, 10.0, 10.0),))
+    with pytest.raises(ConfigError, match=r"spawn speed must be in \[0, 25\] for vtype 'truck'"):
+        SumoBackend(_empty("highway"), (_agent("a", "main", 0, 10.0, 30.0, vtype="truck"),))
+    with pytest.raises(ConfigError, match="not a route"):
+        SumoBackend(_empty("highway"), (_agent("a", "ramp", 0, 10.0, 10.0),))
+    with pytest.raises(ConfigError, match="names no agent"):
+        bad = ScriptedVehicle(id="t", route="main", lane_change_near="ghost", lane_change_gap_m=5.0, target_lane=0)
+        SumoBackend(_empty("highway", scripted=(bad,)), ())
+
+
+def _inside(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon for (N, 2) points."""
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    x0, y0 = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = ((y0 > y) != (y1 > y)) & (x < (x1 - x0) * (y - y0) / (y1 - y0) + x0)
+    return (cross.sum(axis=1) % 2) == 1
+
+
+@pytest.mark.parametrize("name", ["merge", "intersection"])
+def test_occluders_stand_off_the_road(make, name: str) -> None:
+    _, cfg, agents = _load(name)
+    geo = make(cfg, agents).lane_geometry()
+    assert cfg.occluders
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert _inside(np.array([[0.5, 0.5], [2.0, 0.5]]), square).tolist() == [True, False]
+    for line, width in zip(geo.centerlines, geo.widths, strict=True):
+        seg = np.diff(line, axis=0)
+        n = np.stack([-seg[:, 1], seg[:, 0]], axis=1) / np.linalg.norm(seg, axis=1, keepdims=True)
+        for t in np.linspace(0.0, 1.0, 50):
+            for side in (-0.5, 0.5):  # both lane borders
+                pts = line[:-1] + t * seg + side * width * n
+                for poly in cfg.occluders:
+                    assert not _inside(pts, np.asarray(poly)).any()
