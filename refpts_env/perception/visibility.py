@@ -1,0 +1,202 @@
+"""BEV visibility: the fraction of an object's angular extent not hidden by nearer things.
+
+Everything here is in the sensor's frame with the sensor at the origin. For each
+target box, ``n_rays`` rays are cast at evenly spaced interior angles of its angular
+extent; a ray is blocked when it enters another box, or crosses a static occluder
+segment, before it enters the target. The visible fraction is the share of unblocked
+rays. Only (target, box) pairs whose angular extents overlap are ray-tested; callers
+should still cull by distance first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from refpts_env.geometry import world_to_local_xy
+from refpts_env.types import Pose
+
+_TINY = 1e-12
+_TWO_PI = 2.0 * np.pi
+# Corner signs (front-left, rear-left, rear-right, front-right) along length and width.
+_SX = np.array([1.0, -1.0, -1.0, 1.0])
+_SY = np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Wrap to [-pi, pi] (rint-based: several times faster than a modulo on small arrays)."""
+    return a - _TWO_PI * np.rint(a * (1.0 / _TWO_PI))
+
+
+def _extent(
+    x: np.ndarray, y: np.ndarray, yaw: np.ndarray, hl: np.ndarray, hw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Angular interval (lo, hi) of boxes seen from the origin, and their centre distances."""
+    theta = np.arctan2(y, x)
+    d = np.hypot(x, y)
+    # Corners in line-of-sight coordinates (along, across), so angles need no wrapping.
+    alpha = yaw - theta
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    along = d[:, None] + (hl * ca)[:, None] * _SX - (hw * sa)[:, None] * _SY
+    across = (hl * sa)[:, None] * _SX + (hw * ca)[:, None] * _SY
+    rel = np.arctan2(across, along)
+    return theta + rel.min(axis=1), theta + rel.max(axis=1), d
+
+
+def angular_extent(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """(N, 2) angular interval [lo, hi] of each box as seen from the origin (hi - lo < 2 pi).
+
+    ``lo`` may be below -pi (or ``hi`` above pi) when a box straddles the -x axis;
+    ``hi - lo`` is the box's angular width. Boxes containing the origin are not meaningful.
+    """
+    lo, hi, _ = _extent(xy[:, 0], xy[:, 1], yaw, 0.5 * length, 0.5 * width)
+    return np.stack([lo, hi], axis=1)
+
+
+def ray_box_entry(
+    ray_c: np.ndarray,
+    ray_s: np.ndarray,
+    bx: np.ndarray,
+    by: np.ndarray,
+    yaw_c: np.ndarray,
+    yaw_s: np.ndarray,
+    half_len: np.ndarray,
+    half_wid: np.ndarray,
+) -> np.ndarray:
+    """Distance along unit rays from the origin at which they enter boxes (inf = miss), broadcast.
+
+    All arguments broadcast together (e.g. rays ``(R, 1)`` against boxes ``(1, B)`` for
+    every pair, or equal shapes for given pairs). A ray starting inside a box enters it at 0.
+
+    Args:
+        ray_c, ray_s: cosine and sine of the ray directions.
+        bx, by: box centres.
+        yaw_c, yaw_s: cosine and sine of box headings.
+        half_len, half_wid: half extents.
+    """
+    # Ray origin and direction in each box's own frame (slab test against an axis-aligned box).
+    ox = -(yaw_c * bx + yaw_s * by)
+    oy = yaw_s * bx - yaw_c * by
+    dx = ray_c * yaw_c + ray_s * yaw_s
+    dy = ray_s * yaw_c - ray_c * yaw_s
+    # A ray parallel to a slab gives +-inf (or nan when exactly on its edge, a measure-zero case):
+    # fmin/fmax skip nan, so such a slab simply does not constrain the ray.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ix = 1.0 / dx
+        iy = 1.0 / dy
+        tx1 = (-half_len - ox) * ix
+        tx2 = (half_len - ox) * ix
+        ty1 = (-half_wid - oy) * iy
+        ty2 = (half_wid - oy) * iy
+    tnear = np.fmax(np.fmin(tx1, tx2), np.fmin(ty1, ty2))
+    tfar = np.fmin(np.fmax(tx1, tx2), np.fmax(ty1, ty2))
+    np.maximum(tnear, 0.0, out=tnear)
+    tnear[tfar < tnear] = np.inf
+    return tnear
+
+
+def ray_segment_hit(ray_c: np.ndarray, ray_s: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """(R, E) distance along each unit ray from the origin to each segment (inf = miss).
+
+    Args:
+        ray_c, ray_s: (R,) ray direction cosines / sines.
+        seg: (E, 4) segments ``x0, y0, x1, y1`` in the sensor frame.
+    """
+    px, py = seg[:, 0], seg[:, 1]
+    ex, ey = seg[:, 2] - px, seg[:, 3] - py
+    # Solve t * d = p + u * e for t (along the ray) and u in [0, 1] (along the segment).
+    denom = np.outer(ray_c, ey) - np.outer(ray_s, ex)
+    parallel = np.abs(denom) < _TINY
+    denom[parallel] = _TINY
+    t = (px * ey - py * ex) / denom
+    u = (np.outer(ray_s, px) - np.outer(ray_c, py)) / denom
+    miss = parallel | (t < 0.0) | (u < 0.0) | (u > 1.0)
+    t[miss] = np.inf
+    return t
+
+
+def polygon_segments(polygons: tuple[np.ndarray, ...]) -> np.ndarray:
+    """(E, 4) closed-polygon edges ``x0, y0, x1, y1`` (world frame) of occluder polygons.
+
+    Raises:
+        ValueError: a polygon is not an (M, 2) array with M >= 2.
+    """
+    segs = []
+    for i, poly in enumerate(polygons):
+        p = np.asarray(poly, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
+            raise ValueError(f"occluder {i} must be an (M>=2, 2) polygon, got shape {p.shape}")
+        segs.append(np.concatenate([p, np.roll(p, -1, axis=0)], axis=1))
+    return np.concatenate(segs) if segs else np.zeros((0, 4))
+
+
+def segments_in_frame(seg_world: np.ndarray, pose: Pose, range_m: float) -> np.ndarray:
+    """World segments into the frame of ``pose``, keeping those that come within ``range_m``."""
+    if seg_world.shape[0] == 0:
+        return seg_world
+    a = world_to_local_xy(seg_world[:, 0:2], pose)
+    b = world_to_local_xy(seg_world[:, 2:4], pose)
+    e = b - a
+    # Distance from the origin to each segment.
+    u = np.clip(-(a * e).sum(axis=1) / np.maximum((e * e).sum(axis=1), _TINY), 0.0, 1.0)
+    closest = a + u[:, None] * e
+    keep = (closest * closest).sum(axis=1) <= range_m * range_m
+    return np.concatenate([a[keep], b[keep]], axis=1)
+
+
+def visible_fraction(
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    targets: np.ndarray,
+    n_rays: int = 7,
+    segments: np.ndarray | None = None,
+) -> np.ndarray:
+    """Visible fraction in [0, 1] of each target box, seen from the origin.
+
+    Only (target, box) pairs whose angular extents overlap and where the box can be
+    nearer are ray-tested, so the cost grows with the number of real occlusions.
+
+    Args:
+        xy, yaw, length, width: (B,) boxes (sensor frame) that can occlude; targets are among them.
+        targets: (T,) indices into the boxes of the objects to evaluate. A box never occludes itself.
+        n_rays: rays per target, spread evenly over its angular extent.
+        segments: optional (E, 4) static occluder segments in the sensor frame.
+
+    Returns:
+        (T,) fraction of each target's rays that reach it unblocked (multiples of 1/n_rays).
+    """
+    targets = np.asarray(targets, dtype=np.intp)
+    n_t = targets.shape[0]
+    if n_t == 0:
+        return np.zeros(0)
+    x, y = xy[:, 0], xy[:, 1]
+    hl, hw = 0.5 * length, 0.5 * width
+    lo, hi, dist = _extent(x, y, yaw, hl, hw)  # every box: occluders need it too
+    cen = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    rad = np.hypot(hl, hw)
+    # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
+    ct, ht = cen[targets], half[targets]
+    overlap = np.abs(_wrap(ct[:, None] - cen)) < ht[:, None] + half
+    overlap &= dist - rad < (dist + rad)[targets, None]
+    overlap[np.arange(n_t), targets] = False
+    pt, pb = np.nonzero(overlap)
+    lt = lo[targets]
+    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
+    rc, rs = np.cos(ang), np.sin(ang)
+    # One slab test for each target's rays against itself (first T rows) and against its candidate occluders.
+    ray_t = np.concatenate([np.arange(n_t), pt])
+    box = np.concatenate([targets, pb])
+    bp = np.column_stack([x, y, np.cos(yaw), np.sin(yaw), hl, hw])[box]
+    ent = ray_box_entry(rc[ray_t], rs[ray_t], bp[:, 0:1], bp[:, 1:2], bp[:, 2:3], bp[:, 3:4], bp[:, 4:5], bp[:, 5:6])
+    own = ent[:n_t]  # (T, K)
+    blocked = np.zeros(n_t * n_rays, bool)
+    if pt.shape[0]:
+        blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
+    blocked = blocked.reshape(n_t, n_rays)
+    if segments is not None and segments.shape[0]:
+        blocked |= (ray_segment_hit(rc.reshape(-1), rs.reshape(-1), segments).min(axis=1) < own.reshape(-1)).reshape(
+            n_t, n_rays
+        )
+    return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
