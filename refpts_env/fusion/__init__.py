@@ -1,0 +1,44 @@
+"""Cross-agent fusion of reference points (RefPtsFusion) and the late-fusion baseline."""
+
+from refpts_env.fusion.align import (
+    CLASS_DEFAULT_SIZE,
+    VisibleRegion,
+    align_to_ego,
+    default_size,
+    objects_to_local,
+    objects_to_world,
+)
+from refpts_env.fusion.association import assign, radius_pairs
+from refpts_env.fusion.config import METHODS, FusionConfig, PlausibilityConfig
+from refpts_env.fusion.nms import nms_bev, rotated_iou
+from refpts_env.fusion.plausibility import SenderReport, motion_violation, range_violation, sender_report
+from refpts_env.fusion.query import fuse_queries, present_queries, split_query
+from refpts_env.fusion.refpts import ClearView, FusionResult, FusionStats, ReceivedRefPts, RefPtsFusion
+
+__all__ = [
+    "CLASS_DEFAULT_SIZE",
+    "METHODS",
+    "ClearView",
+    "FusionConfig",
+    "FusionResult",
+    "FusionStats",
+    "PlausibilityConfig",
+    "ReceivedRefPts",
+    "RefPtsFusion",
+    "SenderReport",
+    "VisibleRegion",
+    "align_to_ego",
+    "assign",
+    "default_size",
+    "fuse_queries",
+    "motion_violation",
+    "nms_bev",
+    "objects_to_local",
+    "objects_to_world",
+    "present_queries",
+    "radius_pairs",
+    "range_violation",
+    "rotated_iou",
+    "sender_report",
+    "split_query",
+]

@@ -1,0 +1,126 @@
+"""Configuration of cross-agent fusion (RefPtsFusion and the late-fusion baseline)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from refpts_env.config import check_choice, check_range
+
+FusionMethod = Literal["none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs"]
+Assignment = Literal["hungarian", "greedy"]
+ScoreMerge = Literal["ego", "max", "noisy_or"]
+
+METHODS: tuple[str, ...] = ("none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs")
+
+
+@dataclass(frozen=True)
+class PlausibilityConfig:
+    """Checks against misbehaving (faulty or malicious) senders; each one switchable.
+
+    Attributes:
+        check_range: (a) reject points farther than ``max_sensing_range_m`` from the sender's believed pose.
+        max_sensing_range_m: the farthest a sender can plausibly perceive anything.
+        check_motion: (b) reject physically impossible motion: a claimed speed above ``v_max``, or a point
+            matched to the same sender's previous report whose displacement disagrees with the claimed
+            velocities beyond ``pos_tol_m + 0.5 * a_max * dt**2``, or whose velocity changed faster than
+            ``a_max``.
+        v_max: m/s, the fastest plausible road user.
+        a_max: m/s^2, the largest plausible acceleration magnitude.
+        pos_tol_m: position noise allowance for the motion check (detection plus localization noise).
+        history_max_age_s: a sender's previous report older than this is not compared against.
+        check_line_of_sight: (c) reject a sender-only point where the ego has a clear, unoccluded view and
+            sees nothing. Off by default: it also removes true objects the ego's detector merely missed.
+        certain_range_m: default clear-view range (inside the visible region and closer than this).
+        los_override_support: a point corroborated by at least this many distinct senders is kept anyway.
+    """
+
+    check_range: bool = True
+    max_sensing_range_m: float = 200.0
+    check_motion: bool = True
+    v_max: float = 60.0
+    a_max: float = 12.0
+    pos_tol_m: float = 1.5
+    history_max_age_s: float = 1.0
+    check_line_of_sight: bool = False
+    certain_range_m: float = 30.0
+    los_override_support: int = 2
+
+    def __post_init__(self) -> None:
+        check_range("plausibility.max_sensing_range_m", self.max_sensing_range_m, 0.0, 2000.0, lo_open=True)
+        check_range("plausibility.v_max", self.v_max, 0.0, 200.0, lo_open=True)
+        check_range("plausibility.a_max", self.a_max, 0.0, 200.0, lo_open=True)
+        check_range("plausibility.pos_tol_m", self.pos_tol_m, 0.0, 50.0)
+        check_range("plausibility.history_max_age_s", self.history_max_age_s, 0.0, 60.0, lo_open=True)
+        check_range("plausibility.certain_range_m", self.certain_range_m, 0.0, 1000.0)
+        check_range("plausibility.los_override_support", self.los_override_support, 1, 64)
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """How one ego fuses its own detections with received reference points.
+
+    Attributes:
+        method: ``none`` (ego only), ``late`` (box-level late fusion with BEV NMS), ``refpts`` (positions),
+            ``refpts_v`` (+ velocity), ``refpts_s`` (+ size), ``refpts_vs`` (+ both).
+        tau_d: m, association distance threshold of Eq. 2 (strict ``<``).
+        assignment: one-to-one association, optimal (``hungarian``) or ``greedy`` by distance.
+        size_weight: cost per unit of mean ``|log(size ratio)|`` over length and width (size variants only).
+        max_size_ratio: pairs whose length or width ratio exceeds this are not associated (size variants only).
+        score_merge: combined confidence of a matched/merged point: keep the ego's (``ego``; senders merged
+            among themselves then use ``max``), ``max``, or ``noisy_or`` = 1 - prod(1 - s).
+        fill_missing_velocity: a matched ego point without velocity takes the senders' (velocity variants).
+        compensate_delay: propagate late sender points by velocity x age when velocity is used.
+        max_age_s: received points older than this are dropped (counted as stale).
+        query_lambda: lambda of Eq. 7, in (0, 1].
+        use_queries: apply selective top-K query fusion when ego and sender both carry queries.
+        query_score_gain: beta; a matched ego score becomes s + beta * max(0, cos) * (1 - s), cos being
+            the cosine agreement of the semantic halves (0 disables).
+        late_nms: late fusion suppression criterion, rotated BEV ``iou`` or centre distance (``center``).
+        late_iou_threshold: IoU above which the lower-scoring box is suppressed.
+        late_center_threshold_m: centre distance below which the lower-scoring box is suppressed.
+        plausibility: checks against misbehaving senders.
+    """
+
+    method: FusionMethod = "refpts_vs"
+    tau_d: float = 2.0
+    assignment: Assignment = "hungarian"
+    size_weight: float = 1.0
+    max_size_ratio: float = 2.5
+    score_merge: ScoreMerge = "noisy_or"
+    fill_missing_velocity: bool = True
+    compensate_delay: bool = True
+    max_age_s: float = 1.0
+    query_lambda: float = 0.5
+    use_queries: bool = True
+    query_score_gain: float = 0.2
+    late_nms: Literal["iou", "center"] = "iou"
+    late_iou_threshold: float = 0.15
+    late_center_threshold_m: float = 2.0
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
+
+    def __post_init__(self) -> None:
+        check_choice("fusion.method", self.method, METHODS)
+        check_choice("fusion.assignment", self.assignment, ("hungarian", "greedy"))
+        check_choice("fusion.score_merge", self.score_merge, ("ego", "max", "noisy_or"))
+        check_choice("fusion.late_nms", self.late_nms, ("iou", "center"))
+        check_range("fusion.tau_d", self.tau_d, 0.0, 50.0, lo_open=True)
+        check_range("fusion.size_weight", self.size_weight, 0.0, 100.0)
+        check_range("fusion.max_size_ratio", self.max_size_ratio, 1.0, 100.0, lo_open=True)
+        check_range("fusion.max_age_s", self.max_age_s, 0.0, 60.0)
+        check_range("fusion.query_lambda", self.query_lambda, 0.0, 1.0, lo_open=True)
+        check_range("fusion.query_score_gain", self.query_score_gain, 0.0, 1.0)
+        check_range("fusion.late_iou_threshold", self.late_iou_threshold, 0.0, 1.0, lo_open=True, hi_open=True)
+        check_range("fusion.late_center_threshold_m", self.late_center_threshold_m, 0.0, 50.0, lo_open=True)
+        if not isinstance(self.plausibility, PlausibilityConfig):
+            raise TypeError("fusion.plausibility must be a PlausibilityConfig")
+
+    @property
+    def uses_velocity(self) -> bool:
+        """Whether the method uses sender velocities (``late`` uses whatever boxes carry)."""
+        return self.method in ("refpts_v", "refpts_vs", "late")
+
+    @property
+    def uses_size(self) -> bool:
+        """Whether the method uses sender sizes (and yaw)."""
+        return self.method in ("refpts_s", "refpts_vs", "late")

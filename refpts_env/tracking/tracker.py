@@ -1,0 +1,328 @@
+"""Multi-object tracker on fused reference points, in the world frame as the ego believes it.
+
+Tracks are kept as structure-of-arrays (one row per track); prediction, gating and the Kalman
+update are batched over tracks. Life cycle: every unmatched detection starts a tentative track;
+``n_confirm`` hits confirm it; a track missing more than ``max_misses`` (tentative:
+``max_misses_tentative``) consecutive frames is deleted, coasting on its prediction until then.
+
+A supplied velocity (``has_vel``) initializes a new track's velocity with a small covariance, so a
+newly introduced object is predicted where it will be (the paper's Fig. 4); without it a track
+starts at rest with a large velocity covariance and lags until it has been seen twice. A supplied
+size (``has_size``) penalizes size-inconsistent pairs in the association cost.
+
+The tracker never reads ``gt_id`` for decisions; it only carries the last associated detection's
+``gt_id`` through for attribution in metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from refpts_env.fusion.association import assign, radius_pairs
+from refpts_env.geometry import wrap_angle
+from refpts_env.tracking.config import TrackerConfig
+from refpts_env.tracking.kalman import cv_model, predict, update
+from refpts_env.types import ObjectClass, ObjectSet
+
+_NC = len(ObjectClass)
+
+
+@dataclass(frozen=True, eq=False)
+class Tracks:
+    """Tracks reported for one frame.
+
+    Attributes:
+        ids: (N,) int64 stable track ids (never reused within an episode).
+        objects: world-frame states: pos, vel (filter velocity), size (smoothed), yaw, score (tracking
+            score), cls (majority class), gt_id (of the last associated detection, attribution only),
+            source (of the last associated detection), age (seconds since last associated).
+        confirmed: (N,) bool.
+        age_s: (N,) seconds since birth.
+        hits: (N,) associated detections so far.
+        misses: (N,) consecutive frames without a detection (0 = updated this frame).
+    """
+
+    ids: np.ndarray
+    objects: ObjectSet
+    confirmed: np.ndarray
+    age_s: np.ndarray
+    hits: np.ndarray
+    misses: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+
+@dataclass(eq=False)
+class _State:
+    """All live tracks, one row each."""
+
+    ids: np.ndarray
+    x: np.ndarray  # (N, 4)
+    p: np.ndarray  # (N, 4, 4)
+    z: np.ndarray
+    size: np.ndarray  # (N, 3)
+    has_size: np.ndarray
+    yaw: np.ndarray
+    votes: np.ndarray  # (N, classes) association counts per class
+    score_sum: np.ndarray
+    hits: np.ndarray
+    misses: np.ndarray
+    born: np.ndarray
+    last_t: np.ndarray
+    gt_id: np.ndarray
+    source: np.ndarray
+    confirmed: np.ndarray
+
+    @classmethod
+    def empty(cls) -> _State:
+        return cls(
+            ids=np.zeros(0, np.int64),
+            x=np.zeros((0, 4)),
+            p=np.zeros((0, 4, 4)),
+            z=np.zeros(0),
+            size=np.zeros((0, 3)),
+            has_size=np.zeros(0, bool),
+            yaw=np.zeros(0),
+            votes=np.zeros((0, _NC), np.int64),
+            score_sum=np.zeros(0),
+            hits=np.zeros(0, np.int64),
+            misses=np.zeros(0, np.int64),
+            born=np.zeros(0),
+            last_t=np.zeros(0),
+            gt_id=np.zeros(0, np.int64),
+            source=np.zeros(0, np.int16),
+            confirmed=np.zeros(0, bool),
+        )
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+    def select(self, idx: np.ndarray) -> _State:
+        return _State(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+
+    def extend(self, other: _State) -> _State:
+        return _State(**{f.name: np.concatenate([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)})
+
+    @property
+    def cls(self) -> np.ndarray:
+        return np.argmax(self.votes, axis=1).astype(np.int16)  # ties -> lowest class code
+
+
+class Tracker:
+    """Constant-velocity Kalman multi-object tracker (one per ego).
+
+    Args:
+        cfg: tracker configuration.
+    """
+
+    def __init__(self, cfg: TrackerConfig | None = None) -> None:
+        cfg = TrackerConfig() if cfg is None else cfg
+        if not isinstance(cfg, TrackerConfig):
+            raise TypeError(f"cfg must be a TrackerConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self._r2 = np.eye(2) * cfg.meas_pos_std**2
+        self._r4 = np.diag([cfg.meas_pos_std**2] * 2 + [cfg.meas_vel_std**2] * 2)
+        self.reset()
+
+    def reset(self) -> None:
+        """Drop all tracks and restart ids at 0."""
+        self._s = _State.empty()
+        self._next_id = 0
+        self._t: float | None = None
+
+    @property
+    def num_tracks(self) -> int:
+        """Live tracks (tentative and confirmed)."""
+        return len(self._s)
+
+    def update(
+        self,
+        objects_world: ObjectSet,
+        has_vel: np.ndarray | bool,
+        t: float,
+        has_size: np.ndarray | bool = True,
+    ) -> Tracks:
+        """Advance to time ``t`` and associate this frame's detections.
+
+        Args:
+            objects_world: detections / fused points in the world frame (as the ego believes it).
+            has_vel: (N,) or scalar, which rows carry a real velocity.
+            t: frame time, seconds; must not decrease.
+            has_size: (N,) or scalar, which rows carry a real size (else class defaults: no size cost).
+
+        Returns:
+            The reported tracks after the update.
+
+        Raises:
+            ValueError: on time going backwards, mismatched flag shapes or non-finite detections.
+        """
+        cfg = self.cfg
+        det = objects_world
+        if not isinstance(det, ObjectSet):
+            raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"t must be finite, got {t}")
+        if self._t is not None and t < self._t:
+            raise ValueError(f"time went backwards: t={t} < previous {self._t}")
+        n = len(det)
+        hv = _flag(has_vel, n, "has_vel")
+        hs = _flag(has_size, n, "has_size")
+        finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
+        finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
+        if not finite.all():
+            raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
+        if n and (det.cls.min() < 0 or det.cls.max() >= _NC):
+            raise ValueError(f"objects_world.cls must be in [0, {_NC - 1}]")
+
+        dt = 0.0 if self._t is None else t - self._t
+        self._t = t
+        s = self._s
+        if len(s) and dt > 0:
+            f, q = cv_model(dt, cfg.accel_std)
+            s.x, s.p = predict(s.x, s.p, f, q)
+
+        ti, di = self._associate(s, det, hs)
+        # --- update matched tracks
+        if ti.size:
+            use_v = hv[di] & cfg.use_det_velocity
+            for mask, r in ((~use_v, self._r2), (use_v, self._r4)):
+                if mask.any():
+                    tt, dd = ti[mask], di[mask]
+                    k = r.shape[0]
+                    z = det.pos[dd, :2] if k == 2 else np.column_stack([det.pos[dd, :2], det.vel[dd]])
+                    s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], z, r)
+            s.z[ti] = det.pos[di, 2]
+            real = hs[di]
+            a = np.where(s.has_size[ti], cfg.size_alpha, 1.0)[:, None]
+            s.size[ti] = np.where(real[:, None], a * det.size[di] + (1 - a) * s.size[ti], s.size[ti])
+            # A track without a real size follows the (default) size until a real one arrives.
+            s.size[ti] = np.where((~real & ~s.has_size[ti])[:, None], det.size[di], s.size[ti])
+            s.has_size[ti] |= real
+            s.yaw[ti] = det.yaw[di]
+            s.votes[ti, det.cls[di]] += 1
+            s.score_sum[ti] += det.score[di]
+            s.hits[ti] += 1
+            s.last_t[ti] = t
+            s.gt_id[ti] = det.gt_id[di]
+            s.source[ti] = det.source[di]
+        hit = np.zeros(len(s), bool)
+        hit[ti] = True
+        s.misses = np.where(hit, 0, s.misses + 1)
+        limit = np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
+        s = s.select(s.misses <= limit)
+
+        # --- births
+        new = np.ones(n, bool)
+        new[di] = False
+        new &= det.score >= cfg.birth_min_score
+        if new.any():
+            s = s.extend(self._birth(det.select(new), hv[new], hs[new], t))
+        s.confirmed |= s.hits >= cfg.n_confirm
+        self._s = s
+        return self._report(t)
+
+    # ------------------------------------------------------------------ internals
+    def _associate(self, s: _State, det: ObjectSet, hs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.cfg
+        nt, nd = len(s), len(det)
+        if nt == 0 or nd == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        # Candidate pairs from a KD-tree radius query: costs are only computed where the gate may pass.
+        r, c, dist = radius_pairs(s.x[:, :2], det.pos[:, :2], cfg.gate_m)
+        if cfg.class_gating and r.size:
+            same = s.cls[r] == det.cls[c]
+            r, c, dist = r[same], c[same], dist[same]
+        cost = dist
+        if cfg.gate == "mahalanobis" and r.size:
+            diff = det.pos[c, :2] - s.x[r, :2]
+            sinv = np.linalg.inv(s.p[r, :2, :2] + self._r2)
+            m2 = np.einsum("pi,pij,pj->p", diff, sinv, diff)
+            ok = m2 < cfg.gate_chi2
+            r, c, cost = r[ok], c[ok], np.sqrt(m2[ok])
+        both = s.has_size[r] & hs[c]
+        if both.any():
+            dl = np.abs(np.log(np.maximum(s.size[r, :2], 1e-3)) - np.log(np.maximum(det.size[c, :2], 1e-3)))
+            cost = np.where(both, cost + cfg.size_weight * dl.mean(axis=1), cost)
+            ok = ~both | np.all(dl <= np.log(cfg.max_size_ratio), axis=1)
+            r, c, cost = r[ok], c[ok], cost[ok]
+        return assign(r, c, cost, nt, nd, cfg.assignment)
+
+    def _birth(self, det: ObjectSet, hv: np.ndarray, hs: np.ndarray, t: float) -> _State:
+        cfg = self.cfg
+        n = len(det)
+        vel = np.where(hv[:, None], det.vel, 0.0)
+        x = np.column_stack([det.pos[:, :2], vel])
+        vstd = np.where(hv, cfg.init_vel_std_known, cfg.init_vel_std)
+        p = np.zeros((n, 4, 4))
+        p[:, 0, 0] = p[:, 1, 1] = cfg.meas_pos_std**2
+        p[:, 2, 2] = p[:, 3, 3] = vstd**2
+        votes = np.zeros((n, _NC), np.int64)
+        votes[np.arange(n), det.cls] = 1
+        ids = self._next_id + np.arange(n, dtype=np.int64)
+        self._next_id += n
+        return _State(
+            ids=ids,
+            x=x,
+            p=p,
+            z=det.pos[:, 2].copy(),
+            size=det.size.copy(),
+            has_size=hs.copy(),
+            yaw=det.yaw.copy(),
+            votes=votes,
+            score_sum=det.score.copy(),
+            hits=np.ones(n, np.int64),
+            misses=np.zeros(n, np.int64),
+            born=np.full(n, t),
+            last_t=np.full(n, t),
+            gt_id=det.gt_id.copy(),
+            source=det.source.copy(),
+            confirmed=np.zeros(n, bool),
+        )
+
+    def _report(self, t: float) -> Tracks:
+        cfg = self.cfg
+        s = self._s
+        show = np.ones(len(s), bool)
+        if cfg.report == "confirmed":
+            show &= s.confirmed
+        if not cfg.report_coasting:
+            show &= s.misses == 0
+        s = s.select(show)
+        vel = s.x[:, 2:4].copy()
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
+        score = s.score_sum / np.maximum(s.hits, 1)
+        score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
+        score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
+        objects = ObjectSet(
+            pos=np.column_stack([s.x[:, :2], s.z]),
+            vel=vel,
+            size=s.size.copy(),
+            yaw=wrap_angle(yaw),
+            score=np.clip(score, 0.0, 1.0),
+            cls=s.cls,
+            gt_id=s.gt_id.copy(),
+            source=s.source.copy(),
+            age=t - s.last_t,
+        )
+        return Tracks(
+            ids=s.ids.copy(),
+            objects=objects,
+            confirmed=s.confirmed.copy(),
+            age_s=t - s.born,
+            hits=s.hits.copy(),
+            misses=s.misses.copy(),
+        )
+
+
+def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=bool)
+    if a.ndim == 0:
+        return np.full(n, bool(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or shape ({n},), got {a.shape}")
+    return a

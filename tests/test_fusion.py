@@ -1,0 +1,353 @@
+"""RefPtsFusion on hand-built scenes: alignment, association, clustering, late fusion, plausibility, queries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+from refpts_env.comm.message import Fields
+from refpts_env.config import ConfigError, build
+from refpts_env.fusion import (
+    FusionConfig,
+    PlausibilityConfig,
+    ReceivedRefPts,
+    RefPtsFusion,
+    VisibleRegion,
+    assign,
+    fuse_queries,
+    nms_bev,
+    rotated_iou,
+)
+from refpts_env.geometry import box_corners
+from refpts_env.types import ObjectSet, Pose
+
+CAR = (4.5, 1.9, 1.6)
+ALL = Fields.VEL | Fields.SIZE
+ORIGIN = Pose(0.0, 0.0, 0.0)
+WIDE = VisibleRegion(range_m=100.0)
+
+
+def objs(xy, score=0.8, size=CAR, vel=None, gt=None, yaw=None, query=None, cls=0) -> ObjectSet:
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    n = len(xy)
+    return ObjectSet(
+        pos=np.column_stack([xy, np.zeros(n)]),
+        vel=np.zeros((n, 2)) if vel is None else np.asarray(vel, float).reshape(n, 2),
+        size=np.tile(np.asarray(size, float), (n, 1)) if np.ndim(size) == 1 else np.asarray(size, float),
+        yaw=np.zeros(n) if yaw is None else yaw,
+        score=np.broadcast_to(np.asarray(score, float), (n,)),
+        cls=np.broadcast_to(np.asarray(cls), (n,)),
+        gt_id=gt,
+        query=query,
+    )
+
+
+def rx(sender, xy, pose=ORIGIN, t=0.0, fields=ALL, **kw) -> ReceivedRefPts:
+    return ReceivedRefPts(sender, pose, t, fields, objs(xy, **kw))
+
+
+def fuser(**kw) -> RefPtsFusion:
+    return RefPtsFusion(build(FusionConfig, kw), ego_index=0)
+
+
+def test_config_from_toml_and_errors():
+    cfg = build(FusionConfig, {"method": "refpts_v", "tau_d": 1.5, "plausibility": {"v_max": 40.0}})
+    assert cfg.method == "refpts_v" and cfg.tau_d == 1.5 and cfg.plausibility.v_max == 40.0
+    with pytest.raises(ConfigError, match=r"unknown key FusionConfig\.tau"):
+        build(FusionConfig, {"tau": 1.0})
+    with pytest.raises(ConfigError, match=r"fusion\.tau_d"):
+        FusionConfig(tau_d=0.0)
+    with pytest.raises(ConfigError, match="method must be one of"):
+        build(FusionConfig, {"method": "early"})
+    with pytest.raises(ConfigError, match=r"plausibility\.v_max"):
+        PlausibilityConfig(v_max=-1.0)
+
+
+def test_merge_within_tau_keeps_ego_canonical():
+    own = objs([[10.0, 0.0]], score=0.6, gt=[1])
+    res = fuser().fuse(own, ORIGIN, [rx(1, [[11.0, 0.5]], score=0.5, gt=[1])], 0.0, WIDE)
+    assert len(res.objects) == 1
+    np.testing.assert_array_equal(res.objects.pos[0], [10.0, 0.0, 0.0])
+    assert res.objects.source[0] == 0 and not res.from_v2v[0]
+    assert res.objects.score[0] == pytest.approx(1 - 0.4 * 0.5)  # noisy-or
+    assert res.support[0] == 2 and res.stats.n_matched == 1 and res.stats.n_added == 0
+    d = dict(res.stats)
+    assert d["n_own"] == 1 and d["n_received"] == 1 and d["n_rejected_plausibility"] == 0
+
+
+def test_unmatched_added_only_inside_visible_region():
+    own = objs([[10.0, 0.0]], gt=[1])
+    region = VisibleRegion(range_m=50.0, fov_deg=180.0)
+    sent = [[13.0, 0.0], [80.0, 0.0], [-20.0, 0.0], [0.0, 40.0]]  # beyond tau, too far, behind, at the fov edge
+    res = fuser().fuse(own, ORIGIN, [rx(3, sent, gt=[2, 3, 4, 5])], 0.0, region)
+    np.testing.assert_array_equal(res.objects.gt_id, [1, 2, 5])
+    np.testing.assert_allclose(res.objects.pos[1:, :2], [[13.0, 0.0], [0.0, 40.0]])
+    np.testing.assert_array_equal(res.objects.source, [0, 3, 3])
+    np.testing.assert_array_equal(res.from_v2v, [False, True, True])
+    assert res.stats.n_rejected_outside == 2 and res.stats.n_added == 2
+
+
+def test_visible_region_contains():
+    reg = VisibleRegion(range_m=10.0, fov_deg=90.0, mount_yaw_deg=90.0)  # looking left
+    pts = np.array([[0.0, 5.0], [5.0, 0.0], [0.0, 10.0], [0.0, 10.1], [-3.0, 3.0], [-3.1, 3.0]])
+    np.testing.assert_array_equal(reg.contains(pts), [True, False, True, False, True, False])
+
+
+def test_transform_exact_with_rotated_sender():
+    ego = Pose(1.0, 2.0, np.pi)
+    sender = Pose(10.0, 5.0, np.pi / 2)  # facing north: its forward is +y, its left is -x
+    r = ReceivedRefPts(1, sender, 0.0, ALL, objs([[2.0, 1.0]], vel=[[3.0, 0.0]], size=(4.0, 2.0, 1.5)))
+    res = fuser(method="refpts_vs").fuse(ObjectSet.empty(), ego, [r], 0.0, WIDE)
+    # World (10 - 1, 5 + 2) = (9, 7); in the ego frame (heading west, at (1, 2)): (-8, -5).
+    np.testing.assert_allclose(res.objects.pos[0, :2], [-8.0, -5.0], atol=1e-12)
+    np.testing.assert_allclose(res.objects.vel[0], [0.0, -3.0], atol=1e-12)  # world (0, 3) seen heading west
+    assert res.objects.yaw[0] == pytest.approx(-np.pi / 2)
+    np.testing.assert_array_equal(res.objects.size[0], [4.0, 2.0, 1.5])
+    assert res.has_vel[0] and res.has_size[0]
+    # Position-only fusion carries no sender velocity or size: zero velocity, class-default size.
+    res = fuser(method="refpts").fuse(ObjectSet.empty(), ego, [r], 0.0, WIDE)
+    np.testing.assert_allclose(res.objects.pos[0, :2], [-8.0, -5.0], atol=1e-12)
+    np.testing.assert_array_equal(res.objects.vel[0], [0.0, 0.0])
+    np.testing.assert_allclose(res.objects.size[0], [4.6, 1.9, 1.7])
+    assert not res.has_vel[0] and not res.has_size[0]
+
+
+def test_policy_and_method_intersection():
+    """refpts_v cannot use a velocity the sender did not send."""
+    r = rx(1, [[20.0, 0.0]], vel=[[5.0, 0.0]], fields=Fields.SIZE)  # velocity bytes present but not flagged
+    res = fuser(method="refpts_v").fuse(ObjectSet.empty(), ORIGIN, [r], 0.0, WIDE)
+    assert not res.has_vel[0] and np.all(res.objects.vel == 0.0) and not res.has_size[0]
+
+
+def test_three_senders_one_object_give_one_point():
+    obj_world = np.array([30.0, 10.0])
+    poses = [Pose(0.0, 20.0, -0.5), Pose(50.0, 0.0, 2.0), Pose(20.0, -10.0, 1.0)]
+    offsets = [np.array([0.3, 0.0]), np.array([-0.3, 0.2]), np.array([0.0, -0.2])]
+    received = []
+    for k, (p, off) in enumerate(zip(poses, offsets, strict=True)):
+        c, s = np.cos(p.yaw), np.sin(p.yaw)
+        d = obj_world + off - np.array([p.x, p.y])
+        local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+        received.append(ReceivedRefPts(k + 1, p, 0.0, ALL, objs([local], score=0.5, gt=[9], yaw=[-p.yaw])))
+    res = fuser().fuse(ObjectSet.empty(), ORIGIN, received, 0.0, WIDE)
+    assert len(res.objects) == 1
+    np.testing.assert_allclose(res.objects.pos[0, :2], obj_world + np.mean(offsets, axis=0), atol=1e-9)
+    assert res.objects.score[0] == pytest.approx(1 - 0.5**3)
+    assert res.support[0] == 3 and res.stats.n_merged == 2 and res.stats.n_added == 1
+    assert res.objects.gt_id[0] == 9 and res.objects.yaw[0] == pytest.approx(0.0, abs=1e-12)
+    # With the ego seeing it too: still one point, the ego's, backed by four agents.
+    res = fuser().fuse(objs([obj_world], gt=[9]), ORIGIN, received, 0.0, WIDE)
+    assert len(res.objects) == 1 and res.support[0] == 4 and res.stats.n_matched == 3
+    np.testing.assert_array_equal(res.objects.pos[0, :2], obj_world)
+
+
+def test_hungarian_and_greedy_differ():
+    own = objs([[0.0, 0.0], [1.5, 0.0]])
+    r = rx(1, [[0.9, 0.0], [2.9, 0.0]])
+    h = fuser(assignment="hungarian").fuse(own, ORIGIN, [r], 0.0, WIDE)
+    g = fuser(assignment="greedy").fuse(own, ORIGIN, [r], 0.0, WIDE)
+    assert len(h.objects) == 2 and h.stats.n_matched == 2
+    # Greedy grabs the cheapest pair (e1, s0) = 0.6 first, leaving s1 2.9 m from e0: added.
+    assert len(g.objects) == 3 and g.stats.n_matched == 1
+    np.testing.assert_allclose(g.objects.pos[2, :2], [2.9, 0.0])
+
+
+def test_greedy_equals_sequential_loop_and_hungarian_is_optimal():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        nr, nc = 12, 10
+        mask = rng.random((nr, nc)) < 0.3
+        cost = np.round(rng.random((nr, nc)) * 4, 1)  # rounding creates ties
+        r, c = np.nonzero(mask)
+        gr, gc = assign(r, c, cost[r, c], nr, nc, "greedy")
+        used_r, used_c, ref = set(), set(), []
+        for k in np.lexsort((c, r, cost[r, c])):
+            if r[k] not in used_r and c[k] not in used_c:
+                used_r.add(r[k])
+                used_c.add(c[k])
+                ref.append((r[k], c[k]))
+        assert sorted(zip(gr.tolist(), gc.tolist(), strict=True)) == sorted((int(a), int(b)) for a, b in ref)
+        hr, hc = assign(r, c, cost[r, c], nr, nc, "hungarian")
+        assert mask[hr, hc].all() and len(set(hr)) == len(hr) and len(set(hc)) == len(hc)
+        assert len(hr) >= len(gr)  # maximum cardinality first
+        if len(hr) == len(gr):
+            assert cost[hr, hc].sum() <= cost[gr, gc].sum() + 1e-12
+        # Same cardinality and total cost as a dense solver with prohibitive gated entries.
+        big = 1e6
+        dense = np.where(mask, cost, big)
+        lr, lc = linear_sum_assignment(dense)
+        real = dense[lr, lc] < big
+        assert len(hr) == int(real.sum())
+        assert cost[hr, hc].sum() == pytest.approx(dense[lr[real], lc[real]].sum())
+
+
+def test_rotated_iou_exact():
+    c = box_corners(np.zeros((1, 2)), np.zeros(1), np.array([4.0]), np.array([2.0]))
+    shifted = box_corners(np.array([[2.0, 0.0]]), np.zeros(1), np.array([4.0]), np.array([2.0]))
+    turned = box_corners(np.zeros((1, 2)), np.array([np.pi / 2]), np.array([4.0]), np.array([2.0]))
+    far = box_corners(np.array([[10.0, 0.0]]), np.zeros(1), np.array([4.0]), np.array([2.0]))
+    iou = rotated_iou(np.concatenate([c, c, c, c]), np.concatenate([c, shifted, turned, far]))
+    np.testing.assert_allclose(iou, [1.0, 1.0 / 3.0, 1.0 / 3.0, 0.0], atol=1e-12)
+    diamond = box_corners(np.zeros((1, 2)), np.array([np.pi / 4]), np.array([2.0]), np.array([2.0]))
+    square = box_corners(np.zeros((1, 2)), np.zeros(1), np.array([2.0]), np.array([2.0]))
+    inter = 4.0 - 4 * (np.sqrt(2) - 1) ** 2  # octagon: the square minus four triangles of base 2h, height h
+    assert rotated_iou(diamond, square)[0] == pytest.approx(inter / (8.0 - inter))
+
+
+def test_nms_bev_matches_sequential():
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [10.0, 0.0]])
+    score = np.array([0.9, 0.95, 0.5, 0.8, 0.1])
+    keep, sup = nms_bev(xy, np.zeros(5), np.tile(CAR, (5, 1)), score, criterion="center", center_threshold_m=1.5)
+    # Sequential: 1 (0.95) kills 0 and 2; then 3 (0.8) survives (2 m from 1); 4 survives.
+    np.testing.assert_array_equal(keep, [1, 3, 4])
+    np.testing.assert_array_equal(sup, [1, 1, 1, 3, 4])
+
+
+def test_late_fusion_nms():
+    own = objs([[10.0, 0.0], [30.0, 0.0]], score=0.6, gt=[1, 2])
+    r1 = rx(1, [[10.3, 0.0], [150.0, 0.0]], score=0.9, gt=[1, 5])
+    r2 = rx(2, [[60.0, 0.2]], score=0.7, gt=[6])
+    r3 = rx(3, [[60.4, 0.0]], score=0.8, gt=[6])
+    res = fuser(method="late").fuse(own, ORIGIN, [r1, r2, r3], 0.0, VisibleRegion(range_m=50.0))
+    order = np.argsort(res.objects.pos[:, 0])
+    np.testing.assert_allclose(res.objects.pos[order, 0], [10.3, 30.0, 60.4, 150.0])
+    np.testing.assert_allclose(res.objects.score[order], [0.9, 0.6, 0.8, 0.9])
+    np.testing.assert_array_equal(res.objects.source[order], [0, 0, 3, 1])  # 10.3 suppressed the ego's box
+    np.testing.assert_array_equal(res.from_v2v[order], [False, False, True, True])
+    assert res.stats.n_suppressed == 2
+    # Position-based fusion restricts additions to the visible range: the 150 m box is dropped there.
+    res = fuser(method="refpts").fuse(own, ORIGIN, [r1, r2, r3], 0.0, VisibleRegion(range_m=100.0))
+    assert len(res.objects) == 3 and res.stats.n_rejected_outside == 1
+
+
+def test_method_none_ignores_received():
+    own = objs([[5.0, 0.0]], gt=[1])
+    res = fuser(method="none").fuse(own, ORIGIN, [rx(1, [[40.0, 0.0]])], 0.0, WIDE)
+    assert len(res.objects) == 1 and res.objects.source[0] == 0 and res.stats.n_received == 1
+
+
+def test_size_penalty_and_gate():
+    own = objs([[0.0, 0.0], [1.6, 0.0]], size=np.array([CAR, (11.0, 2.9, 3.4)]), gt=[1, 2])
+    bus = rx(1, [[0.7, 0.0]], size=(11.0, 2.9, 3.4))
+    with_size = fuser(method="refpts_s", score_merge="max").fuse(own, ORIGIN, [bus], 0.0, WIDE)
+    no_size = fuser(method="refpts", score_merge="max").fuse(own, ORIGIN, [bus], 0.0, WIDE)
+    np.testing.assert_array_equal(with_size.support, [1, 2])  # 0.9 m away but the same size
+    np.testing.assert_array_equal(no_size.support, [2, 1])  # nearest
+    # Ratio 12 / 4.5 > 2.5: never the same object under size fusion.
+    own = objs([[10.0, 0.0]])
+    truck = rx(1, [[10.5, 0.0]], size=(12.0, 2.9, 3.9))
+    assert len(fuser(method="refpts_vs").fuse(own, ORIGIN, [truck], 0.0, WIDE).objects) == 2
+    assert len(fuser(method="refpts").fuse(own, ORIGIN, [truck], 0.0, WIDE).objects) == 1
+
+
+def test_velocity_propagation_by_age():
+    r = rx(1, [[20.0, 0.0]], vel=[[10.0, 0.0]], t=0.0)
+    e = ObjectSet.empty()
+    assert fuser(method="refpts_v").fuse(e, ORIGIN, [r], 0.3, WIDE).objects.pos[0, 0] == pytest.approx(23.0)
+    assert fuser(method="refpts").fuse(e, ORIGIN, [r], 0.3, WIDE).objects.pos[0, 0] == 20.0
+    f = fuser(method="refpts_v", compensate_delay=False)
+    res = f.fuse(e, ORIGIN, [r], 0.3, WIDE)
+    assert res.objects.pos[0, 0] == 20.0 and res.objects.age[0] == pytest.approx(0.3)
+    stale = fuser(method="refpts_v", max_age_s=1.0).fuse(e, ORIGIN, [r], 1.5, WIDE)
+    assert len(stale.objects) == 0 and stale.stats.n_rejected_stale == 1
+
+
+def test_plausibility_range():
+    region = VisibleRegion(range_m=400.0)
+    r = rx(1, [[50.0, 0.0], [250.0, 0.0]])
+    res = fuser().fuse(ObjectSet.empty(), ORIGIN, [r], 0.0, region)
+    assert len(res.objects) == 1 and res.stats.n_rejected_range == 1 and res.stats.n_rejected_plausibility == 1
+    off = fuser(plausibility={"check_range": False}).fuse(ObjectSet.empty(), ORIGIN, [r], 0.0, region)
+    assert len(off.objects) == 2 and off.stats.n_rejected_range == 0
+
+
+def test_plausibility_motion():
+    def run(second_xy, vel2=(10.0, 0.0), **kw):
+        f = fuser(method="refpts_v", **kw)
+        f.fuse(ObjectSet.empty(), ORIGIN, [rx(1, [[20.0, 0.0]], vel=[[10.0, 0.0]], t=0.0)], 0.0, WIDE)
+        return f.fuse(ObjectSet.empty(), ORIGIN, [rx(1, [second_xy], vel=[vel2], t=0.2)], 0.2, WIDE)
+
+    honest = run([22.0, 0.0])
+    assert len(honest.objects) == 1 and honest.stats.n_rejected_motion == 0
+    jump = run([22.0, 5.0])  # 5 m sideways in 0.2 s while claiming straight 10 m/s
+    assert len(jump.objects) == 0 and jump.stats.n_rejected_motion == 1
+    brake = run([22.0, 0.0], vel2=(-10.0, 0.0))  # 20 m/s velocity change in 0.2 s = 100 m/s^2
+    assert brake.stats.n_rejected_motion == 1
+    assert len(run([22.0, 5.0], plausibility={"check_motion": False}).objects) == 1
+    f = fuser(method="refpts_v")
+    res = f.fuse(ObjectSet.empty(), ORIGIN, [rx(1, [[20.0, 0.0]], vel=[[100.0, 0.0]])], 0.0, WIDE)
+    assert res.stats.n_rejected_motion == 1  # faster than v_max
+    # History is per sender and cleared by reset().
+    f = fuser(method="refpts_v")
+    f.fuse(ObjectSet.empty(), ORIGIN, [rx(1, [[20.0, 0.0]], vel=[[10.0, 0.0]])], 0.0, WIDE)
+    f.reset()
+    res = f.fuse(ObjectSet.empty(), ORIGIN, [rx(1, [[22.0, 5.0]], vel=[[10.0, 0.0]], t=0.2)], 0.2, WIDE)
+    assert res.stats.n_rejected_motion == 0
+
+
+def test_plausibility_line_of_sight():
+    on = {"check_line_of_sight": True, "certain_range_m": 30.0}
+    e = ObjectSet.empty()
+    near = rx(1, [[10.0, 0.0]])
+    res = fuser(plausibility=on).fuse(e, ORIGIN, [near], 0.0, WIDE)
+    assert len(res.objects) == 0 and res.stats.n_rejected_los == 1
+    assert len(fuser(plausibility=on).fuse(e, ORIGIN, [rx(1, [[50.0, 0.0]])], 0.0, WIDE).objects) == 1
+    occluded = fuser(plausibility=on).fuse(e, ORIGIN, [near], 0.0, WIDE, clear_view=lambda xy: np.zeros(len(xy), bool))
+    assert len(occluded.objects) == 1
+    two = fuser(plausibility=on).fuse(e, ORIGIN, [near, rx(2, [[10.2, 0.0]])], 0.0, WIDE)
+    assert len(two.objects) == 1 and two.support[0] == 2  # corroborated by two senders
+    assert len(fuser().fuse(e, ORIGIN, [near], 0.0, WIDE).objects) == 1  # off by default
+    # A matched point never contradicts the ego.
+    assert fuser(plausibility=on).fuse(objs([[10.5, 0.0]]), ORIGIN, [near], 0.0, WIDE).stats.n_rejected_los == 0
+
+
+def test_topk_query_fusion_exact():
+    own = objs([[10.0, 0.0], [20.0, 0.0]], score=0.5, query=np.array([[1, 2, 3, 4], [1, 1, 1, 1]], np.float32))
+    sq = np.array([[9, 9, 1, 0], [0, 0, 0, 0]], np.float32)  # second row: not in the sender's top-K
+    r = ReceivedRefPts(1, ORIGIN, 0.0, ALL | Fields.QUERY, objs([[10.2, 0.0], [20.2, 0.0]], query=sq))
+    res = fuser(score_merge="ego", query_lambda=0.5, query_score_gain=0.2).fuse(own, ORIGIN, [r], 0.0, WIDE)
+    np.testing.assert_array_equal(res.objects.query, [[1, 2, 3.5, 4], [1, 1, 1, 1]])  # Eqs. 7-8
+    # cos((3, 4), (1, 0)) = 0.6: s = 0.5 + 0.2 * 0.6 * (1 - 0.5)
+    np.testing.assert_allclose(res.objects.score, [0.56, 0.5])
+    assert res.stats.n_queries_fused == 1
+    fused, cos = fuse_queries(own.query, np.array([0, 0]), np.array([[0, 0, 1, 0], [0, 0, 0, 2]], np.float32), 1.0)
+    np.testing.assert_array_equal(fused[0], [1, 2, 4, 6])  # two senders add up
+    np.testing.assert_allclose(cos, [0.6, 0.8])
+    # Without the QUERY flag the queries are ignored.
+    r2 = ReceivedRefPts(1, ORIGIN, 0.0, ALL, r.objects)
+    res2 = fuser(score_merge="ego").fuse(own, ORIGIN, [r2], 0.0, WIDE)
+    np.testing.assert_array_equal(res2.objects.query, own.query)
+
+
+def test_bad_input_counted_or_raised():
+    bad = rx(1, [[np.nan, 0.0], [12.0, 0.0]])
+    res = fuser().fuse(ObjectSet.empty(), ORIGIN, [bad], 0.0, WIDE)
+    assert len(res.objects) == 1 and res.stats.n_rejected_invalid == 1
+    future = fuser().fuse(ObjectSet.empty(), ORIGIN, [rx(1, [[12.0, 0.0]], t=1.0)], 0.0, WIDE)
+    assert len(future.objects) == 0 and future.stats.n_rejected_invalid == 1
+    with pytest.raises(ValueError, match="own detections"):
+        fuser().fuse(objs([[np.inf, 0.0]]), ORIGIN, [], 0.0, WIDE)
+    with pytest.raises(ValueError, match="ego itself"):
+        fuser().fuse(ObjectSet.empty(), ORIGIN, [rx(0, [[1.0, 0.0]])], 0.0, WIDE)
+
+
+def test_packets_joined_and_older_message_stale():
+    f = fuser()
+    p1, p2 = rx(1, [[10.0, 0.0]], t=0.2), rx(1, [[20.0, 0.0]], t=0.2)
+    old = rx(1, [[10.1, 0.0]], t=0.0)
+    res = f.fuse(ObjectSet.empty(), ORIGIN, [old, p1, p2], 0.2, WIDE)
+    assert len(res.objects) == 2 and res.stats.n_rejected_stale == 1
+
+
+def test_deterministic():
+    rng = np.random.default_rng(5)
+    own = objs(rng.uniform(-50, 50, (60, 2)), score=rng.random(60))
+    rec = [
+        rx(k, rng.uniform(-50, 50, (60, 2)), pose=Pose(*rng.normal(size=3)), score=rng.random(60)) for k in (1, 2, 3)
+    ]
+    a = fuser().fuse(own, Pose(1, 2, 0.3), rec, 0.0, WIDE)
+    b = fuser().fuse(own, Pose(1, 2, 0.3), rec, 0.0, WIDE)
+    for name in ("pos", "vel", "size", "score", "source", "gt_id"):
+        np.testing.assert_array_equal(getattr(a.objects, name), getattr(b.objects, name))
+    assert a.stats == b.stats

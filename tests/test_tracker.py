@@ -1,0 +1,190 @@
+"""Constant-velocity Kalman tracker: identity, velocity priors, size-aware association, life cycle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from refpts_env.config import ConfigError, build
+from refpts_env.tracking import Tracker, TrackerConfig, cv_model, predict, update
+from refpts_env.types import ObjectSet
+
+CAR = (4.5, 1.9, 1.6)
+DT = 0.2
+
+
+def dets(xy, vel=None, size=CAR, score=0.9, cls=0, gt=None) -> ObjectSet:
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    n = len(xy)
+    return ObjectSet(
+        pos=np.column_stack([xy, np.zeros(n)]),
+        vel=np.zeros((n, 2)) if vel is None else np.asarray(vel, float).reshape(n, 2),
+        size=np.tile(np.asarray(size, float), (n, 1)) if np.ndim(size) == 1 else np.asarray(size, float),
+        yaw=np.zeros(n),
+        score=np.broadcast_to(np.asarray(score, float), (n,)),
+        cls=np.broadcast_to(np.asarray(cls), (n,)),
+        gt_id=gt,
+    )
+
+
+def test_config_build_and_errors():
+    cfg = build(TrackerConfig, {"gate": "mahalanobis", "n_confirm": 3})
+    assert cfg.gate == "mahalanobis" and cfg.n_confirm == 3
+    with pytest.raises(ConfigError, match=r"tracker\.gate_m"):
+        TrackerConfig(gate_m=-1.0)
+    with pytest.raises(ConfigError, match=r"tracker\.n_confirm must be an integer"):
+        TrackerConfig(n_confirm=1.5)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="unknown key"):
+        build(TrackerConfig, {"gates": 1})
+
+
+def test_kalman_update_exact_scalar_case():
+    x = np.array([[0.0, 0.0, 0.0, 0.0]])
+    p = np.diag([4.0, 4.0, 1.0, 1.0])[None]
+    x2, p2 = update(x, p, np.array([[2.0, -2.0]]), np.eye(2))
+    np.testing.assert_allclose(x2[0], [1.6, -1.6, 0.0, 0.0])  # gain 4 / (4 + 1)
+    np.testing.assert_allclose(np.diag(p2[0]), [0.8, 0.8, 1.0, 1.0])
+    f, q = cv_model(0.5, 2.0)
+    x3, p3 = predict(np.array([[1.0, 2.0, 4.0, -2.0]]), np.zeros((1, 4, 4)), f, q)
+    np.testing.assert_allclose(x3[0], [3.0, 1.0, 4.0, -2.0])
+    assert p3[0, 0, 0] == pytest.approx(0.5**4 / 4 * 4.0) and p3[0, 2, 2] == pytest.approx(0.25 * 4.0)
+
+
+def test_constant_velocity_stable_id_and_velocity_converges():
+    rng = np.random.default_rng(1)
+    tr = Tracker()
+    v = np.array([8.0, 4.0])
+    ids, vel = [], None
+    for k in range(30):
+        xy = np.array([5.0, -3.0]) + v * k * DT + rng.normal(0, 0.2, 2)
+        out = tr.update(dets([xy], gt=[42]), False, k * DT)
+        assert len(out) == 1
+        ids.append(int(out.ids[0]))
+        vel = out.objects.vel[0]
+        if k == 0:
+            assert not out.confirmed[0] and out.objects.score[0] == pytest.approx(0.45)  # tentative, scaled
+        if k == 1:
+            assert out.confirmed[0]
+    assert set(ids) == {0}
+    assert np.linalg.norm(vel - v) < 0.6
+    assert out.objects.yaw[0] == pytest.approx(np.arctan2(vel[1], vel[0]))
+    assert out.objects.gt_id[0] == 42 and out.hits[0] == 30 and out.age_s[0] == pytest.approx(29 * DT)
+
+
+def test_supplied_velocity_survives_missed_frame():
+    """The paper's Fig. 4: a V2V-introduced object with velocity is predicted correctly and survives."""
+    v = np.array([15.0, 0.0])
+
+    def run(has_vel: bool):
+        tr = Tracker()
+        t0 = tr.update(dets([[0.0, 0.0]], vel=[v]), np.array([has_vel]), 0.0)
+        t1 = tr.update(ObjectSet.empty(), np.zeros(0, bool), DT)  # missed detection: coast
+        t2 = tr.update(dets([v * 2 * DT]), np.array([False]), 2 * DT)  # seen again by the ego
+        return t0, t1, t2
+
+    w0, w1, w2 = run(True)
+    assert w1.objects.pos[0, 0] == pytest.approx(3.0)  # predicted where the object is
+    np.testing.assert_allclose(w1.objects.vel[0], v)
+    assert list(w2.ids) == list(w0.ids) and w2.confirmed[0] and w2.hits[0] == 2
+    _, n1, n2 = run(False)
+    assert n1.objects.pos[0, 0] == pytest.approx(0.0)  # lags 3.0 m behind: outside nuScenes' 2 m match
+    assert list(n2.ids) == [1] and not n2.confirmed[0]  # the first track died; a new one starts over
+    assert w1.misses[0] == 1 and n1.misses[0] == 1
+
+
+def test_size_inconsistent_association_avoided():
+    def run(has_size: bool):
+        tr = Tracker()
+        for k in range(3):
+            tr.update(dets([[0.0, 0.0]]), False, k * DT)
+        big_and_car = dets([[0.5, 0.0], [2.0, 0.0]], size=np.array([(12.0, 2.9, 3.9), CAR]), gt=[7, 8])
+        return tr.update(big_and_car, False, 3 * DT, has_size=np.array([has_size, has_size]))
+
+    out = run(True)
+    old = out.ids == 0
+    assert out.objects.gt_id[old][0] == 8  # the car-sized detection continues the car track
+    out = run(False)
+    assert out.objects.gt_id[out.ids == 0][0] == 7  # nearest wins when size is unknown
+
+
+def test_class_gating():
+    tr = Tracker()
+    tr.update(dets([[0.0, 0.0]], cls=0), False, 0.0)
+    out = tr.update(dets([[0.3, 0.0]], cls=6, size=(0.7, 0.7, 1.8)), False, DT)
+    assert sorted(out.ids.tolist()) == [0, 1]
+
+
+def test_coasting_and_death():
+    cfg = TrackerConfig(max_misses=3, coast_score_decay=0.5)
+    tr = Tracker(cfg)
+    for k in range(3):
+        tr.update(dets([[k * 2.0, 0.0]], score=0.8), False, k * DT)
+    scores = []
+    for k in range(3, 7):
+        out = tr.update(ObjectSet.empty(), False, k * DT)
+        scores.append(out.objects.score.tolist())
+    assert scores[:3] == [[pytest.approx(0.4)], [pytest.approx(0.2)], [pytest.approx(0.1)]]
+    assert scores[3] == []  # fourth miss > max_misses
+    assert tr.num_tracks == 0
+    tr2 = Tracker(TrackerConfig(report_coasting=False))
+    tr2.update(dets([[0.0, 0.0]]), False, 0.0)
+    tr2.update(dets([[0.0, 0.0]]), False, DT)
+    assert len(tr2.update(ObjectSet.empty(), False, 2 * DT)) == 0 and tr2.num_tracks == 1
+
+
+def test_report_confirmed_only():
+    tr = Tracker(TrackerConfig(report="confirmed"))
+    assert len(tr.update(dets([[0.0, 0.0]]), False, 0.0)) == 0
+    assert len(tr.update(dets([[0.1, 0.0]]), False, DT)) == 1
+
+
+def test_mahalanobis_gate():
+    def run(gate: str, miss_m: float):
+        tr = Tracker(TrackerConfig(gate=gate, gate_m=10.0))  # type: ignore[arg-type]
+        for k in range(5):
+            out = tr.update(dets([[10.0 * k * DT, 0.0]]), False, k * DT)
+        assert out.ids.tolist() == [0]
+        return sorted(tr.update(dets([[10.0 - miss_m, 0.0]]), False, 5 * DT).ids.tolist())
+
+    assert run("mahalanobis", 1.0) == [0]
+    assert run("mahalanobis", 4.0) == [0, 1]  # 4 m off a converged track: outside the chi2 gate
+    assert run("euclidean", 4.0) == [0]  # the plain 10 m gate takes it
+
+
+def test_deterministic_and_ignores_gt_id():
+    def run(gt_seed: int):
+        rng = np.random.default_rng(3)
+        gt_rng = np.random.default_rng(gt_seed)
+        tr = Tracker()
+        outs = []
+        for k in range(15):
+            xy = np.array([[0.0, 0.0], [0.0, 6.0], [20.0, 3.0]]) + np.array([[10, 0], [8, 0], [-5, 1]]) * k * DT
+            keep = rng.random(3) < 0.8
+            d = dets(xy[keep] + rng.normal(0, 0.3, (int(keep.sum()), 2)), gt=gt_rng.integers(0, 99, int(keep.sum())))
+            outs.append(tr.update(d, False, k * DT))
+        return outs
+
+    a, b, c = run(0), run(0), run(1)
+    for x, y, z in zip(a, b, c, strict=True):
+        np.testing.assert_array_equal(x.ids, y.ids)
+        np.testing.assert_array_equal(x.objects.pos, y.objects.pos)
+        np.testing.assert_array_equal(x.objects.gt_id, y.objects.gt_id)
+        np.testing.assert_array_equal(x.ids, z.ids)  # different gt ids, same tracking
+        np.testing.assert_array_equal(x.objects.pos, z.objects.pos)
+    assert len(a[-1]) == 3
+
+
+def test_empty_inputs_and_errors():
+    tr = Tracker()
+    out = tr.update(ObjectSet.empty(), np.zeros(0, bool), 0.0)
+    assert len(out) == 0 and out.objects.pos.shape == (0, 3)
+    out = tr.update(dets([[1.0, 2.0]]), np.array([False]), DT)
+    assert out.ids.tolist() == [0]
+    with pytest.raises(ValueError, match="backwards"):
+        tr.update(ObjectSet.empty(), False, 0.0)
+    with pytest.raises(ValueError, match="has_vel"):
+        tr.update(dets([[1.0, 2.0]]), np.array([True, False]), DT)
+    with pytest.raises(ValueError, match="non-finite"):
+        tr.update(dets([[np.nan, 2.0]]), False, DT)
+    tr.reset()
+    assert tr.update(dets([[1.0, 2.0]]), False, 0.0).ids.tolist() == [0]
