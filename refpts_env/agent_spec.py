@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from refpts_env.config import ConfigError, check_range
@@ -42,6 +42,8 @@ class AgentSpec:
         detector: name of the detector profile (see ``refpts_env.perception``).
         vtype: vehicle type: ``"car"`` or ``"truck"``.
         spawn: start state.
+        spawn_by_backend: start states that replace ``spawn`` on one backend, keyed by
+            backend kind (route names and road coordinates differ between simulators).
     """
 
     name: str
@@ -49,7 +51,17 @@ class AgentSpec:
     detector: str = "perfect"
     vtype: Literal["car", "truck"] = "car"
     spawn: SpawnSpec = SpawnSpec()
+    spawn_by_backend: dict[str, SpawnSpec] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.name or not self.name.replace("_", "").isalnum():
             raise ConfigError(f"agents.name must be a non-empty identifier, got {self.name!r}")
+        bad = set(self.spawn_by_backend) - {"sumo", "highway_env"}
+        if bad:
+            raise ConfigError(f"agents.spawn_by_backend: unknown backend {sorted(bad)[0]!r}; use sumo or highway_env")
+
+    def for_backend(self, kind: str) -> AgentSpec:
+        """This agent with the spawn of backend ``kind`` in ``spawn``."""
+        if kind not in self.spawn_by_backend:
+            return self
+        return replace(self, spawn=self.spawn_by_backend[kind], spawn_by_backend={})

@@ -282,6 +282,11 @@ class TrackingRecorder:
         self._frames: list[tuple[str, float, FrameBoxes, FrameBoxes]] = []
         self._last_t: dict[str, float] = {}
 
+    @property
+    def n_frames(self) -> int:
+        """Frames recorded so far (all scenes)."""
+        return len(self._frames)
+
     def add_frame(self, scene: str, timestamp: float, gt: FrameBoxes, pred: FrameBoxes) -> None:
         """Record one frame.
 

@@ -1,0 +1,188 @@
+"""Bird's-eye rendering, kept apart from observation code.
+
+``render_frame(env, agent)`` draws, around one ego: roads and buildings, ground truth,
+the ego's own detections, reference points received (coloured by sender, faded by
+age), fused tracks with ids and velocity arrows, the planned trajectory, the
+communication range, and a panel with bytes per frame and packets lost. It reads
+only what the env already computed; it never changes state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy
+
+if TYPE_CHECKING:
+    from refpts_env.env import RefPtsParallelEnv
+
+# Sender colours (RGB); the ego is always green.
+_PALETTE = ((230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240),
+            (240, 50, 230), (210, 245, 60), (250, 190, 190), (0, 128, 128))
+_BG = (236, 236, 232)
+_ROAD = (120, 120, 124)
+_MARK = (200, 200, 200)
+_BUILDING = (165, 120, 90)
+
+
+@dataclass(frozen=True)
+class View:
+    """World-to-pixel mapping centred on a point (north up).
+
+    Attributes:
+        cx: world x of the image centre.
+        cy: world y of the image centre.
+        scale: pixels per metre.
+        width: image width in pixels.
+        height: image height in pixels.
+    """
+
+    cx: float
+    cy: float
+    scale: float = 5.0
+    width: int = 960
+    height: int = 640
+
+    def px(self, xy: np.ndarray) -> np.ndarray:
+        """(N, 2) world points -> (N, 2) pixel coordinates."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        u = (xy[:, 0] - self.cx) * self.scale + self.width / 2
+        v = self.height / 2 - (xy[:, 1] - self.cy) * self.scale
+        return np.stack([u, v], axis=1)
+
+
+def _poly(draw: ImageDraw.ImageDraw, view: View, corners: np.ndarray, **kw: object) -> None:
+    pts = [tuple(p) for p in view.px(corners)]
+    draw.polygon(pts, **kw)
+
+
+def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1
+        return ImageFont.load_default()
+
+
+def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> np.ndarray:
+    """Draw the current frame around possible agent ``agent``.
+
+    Args:
+        env: a reset env.
+        agent: index into ``env.possible_agents``.
+        view_m: width of the view in metres.
+
+    Returns:
+        (H, W, 3) uint8 RGB image.
+    """
+    world = env.world
+    fr = env.frame_result
+    row = int(world.agent_rows[agent])
+    if row >= 0:
+        centre = world.pos[row, :2]
+    else:
+        centre = world.pos[:, :2].mean(axis=0) if len(world) else np.zeros(2)
+    w, h = 960, 640
+    view = View(float(centre[0]), float(centre[1]), scale=w / view_m, width=w, height=h)
+    img = Image.new("RGB", (w, h), _BG)
+    draw = ImageDraw.Draw(img, "RGBA")
+
+    lanes = env.backend.lane_geometry()
+    for line, width in zip(lanes.centerlines, lanes.widths, strict=True):
+        pts = [tuple(p) for p in view.px(line)]
+        if len(pts) >= 2:
+            draw.line(pts, fill=_ROAD, width=max(1, round(float(width) * view.scale)), joint="curve")
+    for line in lanes.centerlines:
+        pts = [tuple(p) for p in view.px(line)]
+        if len(pts) >= 2:
+            draw.line(pts, fill=_MARK, width=1)
+    for poly in world.occluders:
+        _poly(draw, view, poly, fill=_BUILDING, outline=(110, 80, 60))
+
+    # Communication range.
+    if row >= 0 and fr.comm_range_m is not None:
+        c = view.px(centre[None])[0]
+        r = fr.comm_range_m * view.scale
+        draw.ellipse([c[0] - r, c[1] - r, c[0] + r, c[1] + r], outline=(90, 140, 220, 160), width=2)
+
+    # Ground truth: grey boxes; connected agents blue, this ego green.
+    if len(world):
+        corners = box_corners(world.pos[:, :2], world.yaw, world.size[:, 0], world.size[:, 1])
+        for k in range(len(world)):
+            if k == row:
+                fill = (40, 170, 70, 255)
+            elif world.is_agent[k]:
+                fill = (60, 110, 220, 230)
+            else:
+                fill = (90, 90, 90, 110)
+            _poly(draw, view, corners[k], fill=fill, outline=(30, 30, 30))
+
+    small = _font(11)
+    if row >= 0 and fr.tracks is not None:
+        true_pose = world.agent_pose(agent)
+        # Own detections (sensor frame = true pose): orange crosses.
+        dets = fr.detections[agent]
+        if dets is not None and len(dets):
+            p = view.px(local_to_world_xy(dets.pos[:, :2], true_pose))
+            for u, v in p:
+                draw.line([(u - 4, v - 4), (u + 4, v + 4)], fill=(255, 140, 0), width=2)
+                draw.line([(u - 4, v + 4), (u + 4, v - 4)], fill=(255, 140, 0), width=2)
+        # Received reference points, coloured by sender, faded by age.
+        for rec in fr.received[agent]:
+            if len(rec.objects) == 0:
+                continue
+            col = _PALETTE[rec.sender % len(_PALETTE)]
+            age = max(0.0, float(world.time - rec.measured_at))
+            alpha = int(255 * max(0.25, 1.0 - age / 0.6))
+            p = view.px(local_to_world_xy(rec.objects.pos[:, :2], rec.sender_pose))
+            for u, v in p:
+                draw.ellipse([u - 3.5, v - 3.5, u + 3.5, v + 3.5], outline=(*col, alpha), width=2)
+        # Fused tracks (believed world frame): cyan outlines, ids, velocity arrows.
+        tr = fr.tracks[agent]
+        if len(tr.objects):
+            o = tr.objects
+            corners = box_corners(o.pos[:, :2], o.yaw, np.maximum(o.size[:, 0], 1.0), np.maximum(o.size[:, 1], 0.8))
+            tips = o.pos[:, :2] + o.vel
+            for k in range(len(o)):
+                _poly(draw, view, corners[k], outline=(0, 200, 220, 255), width=2)
+                a, b = view.px(np.stack([o.pos[k, :2], tips[k]]))
+                draw.line([tuple(a), tuple(b)], fill=(0, 150, 170), width=2)
+                draw.text((a[0] + 5, a[1] - 14), str(int(tr.ids[k])), fill=(0, 90, 110), font=small)
+        # Planned trajectory (agent frame at plan time; drawn from the true pose).
+        plan = fr.plans.get(agent)
+        if plan is not None and len(plan):
+            pts = local_to_world_xy(np.vstack([[0.0, 0.0], plan]), true_pose)
+            draw.line([tuple(p) for p in view.px(pts)], fill=(220, 0, 160), width=3)
+        # Heading arrow of the ego.
+        d = rotate_xy(np.array([[6.0, 0.0]]), true_pose.yaw)[0]
+        a, b = view.px(np.stack([centre, centre + d]))
+        draw.line([tuple(a), tuple(b)], fill=(20, 90, 40), width=3)
+
+    # Panel.
+    font = _font(13)
+    lines = [f"{env.cfg.name}  t={world.time:5.1f}s  frame {env._frame}"]
+    lines += fr.panel_lines(agent)
+    box_h = 18 * len(lines) + 10
+    draw.rectangle([8, 8, 420, 8 + box_h], fill=(255, 255, 255, 215), outline=(60, 60, 60))
+    for k, text in enumerate(lines):
+        draw.text((16, 13 + 18 * k), text, fill=(20, 20, 20), font=font)
+    legend = "green ego  blue connected  grey truth  x own det  o received (by sender)  cyan tracks  magenta plan"
+    draw.rectangle([0, h - 20, w, h], fill=(255, 255, 255, 200))
+    draw.text((8, h - 17), legend, fill=(40, 40, 40), font=small)
+    return np.asarray(img, dtype=np.uint8)
+
+
+def save_animation(frames: list[np.ndarray], path: str, fps: float = 5.0) -> None:
+    """Write frames to a GIF (Pillow) or MP4 (imageio-ffmpeg, if installed), chosen by extension."""
+    if path.endswith(".mp4"):
+        try:
+            import imageio.v2 as imageio
+        except ImportError as e:  # pragma: no cover - optional
+            raise RuntimeError("writing MP4 needs `pip install imageio imageio-ffmpeg`; use a .gif path") from e
+        imageio.mimsave(path, frames, fps=fps)
+        return
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)

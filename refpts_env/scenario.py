@@ -1,0 +1,292 @@
+"""Scenario configuration: one frozen dataclass tree, loaded from TOML, overridable by keyword.
+
+A scenario names its connected agents, the traffic backend and its traffic, the
+duration, and the config of every pipeline stage. ``load_scenario("highway",
+fusion={"method": "refpts_v"}, channel__capacity_bps=1e6)`` returns a validated
+:class:`ScenarioConfig`; unknown keys raise :class:`~refpts_env.config.ConfigError`
+naming the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from refpts_env.agent_spec import AgentSpec
+from refpts_env.agents.rule_planner import PlannerConfig
+from refpts_env.backends.highway import HighwayEnvConfig
+from refpts_env.backends.sumo import SumoConfig
+from refpts_env.comm.channel import ChannelConfig
+from refpts_env.comm.codec import CodecConfig
+from refpts_env.comm.policy import PolicyConfig
+from refpts_env.config import ConfigError, build, check_range, override
+from refpts_env.fusion import FusionConfig
+from refpts_env.metrics.tracking import TrackingEvalConfig
+from refpts_env.observation import ObservationConfig
+from refpts_env.perception import DetectorConfig, LocalizationConfig
+from refpts_env.tracking import TrackerConfig
+
+#: Scenarios shipped with the package (``scenarios/*.toml``).
+BUILTIN_SCENARIOS: tuple[str, ...] = ("highway", "merge", "intersection", "occluded_stop")
+
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """Which traffic simulator runs the scenario, and its settings.
+
+    Attributes:
+        kind: ``"sumo"`` (libsumo/traci) or ``"highway_env"``.
+        sumo: SUMO settings (required when the scenario can run on SUMO).
+        highway_env: highway-env settings (only for scenarios highway-env can express).
+    """
+
+    kind: Literal["sumo", "highway_env"] = "sumo"
+    sumo: SumoConfig | None = None
+    highway_env: HighwayEnvConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind == "sumo" and self.sumo is None:
+            raise ConfigError("backend.kind is 'sumo' but this scenario has no [backend.sumo] table")
+        if self.kind == "highway_env" and self.highway_env is None:
+            raise ConfigError("backend.kind is 'highway_env' but this scenario has no [backend.highway_env] table")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Action interface.
+
+    Attributes:
+        action: ``"discrete"`` meta-actions (keep, left, right, faster, slower) or
+            ``"continuous"`` [acceleration m/s^2, lane command in [-1, 1]].
+        faster_accel: acceleration of the discrete ``faster`` action, m/s^2.
+        slower_accel: deceleration (negative) of the discrete ``slower`` action, m/s^2.
+        accel_min: most negative continuous acceleration, m/s^2.
+        accel_max: largest continuous acceleration, m/s^2.
+    """
+
+    action: Literal["discrete", "continuous"] = "discrete"
+    faster_accel: float = 1.5
+    slower_accel: float = -3.0
+    accel_min: float = -8.0
+    accel_max: float = 3.0
+
+    def __post_init__(self) -> None:
+        check_range("control.faster_accel", self.faster_accel, 0.0, 5.0)
+        check_range("control.slower_accel", self.slower_accel, -10.0, 0.0)
+        check_range("control.accel_min", self.accel_min, -12.0, 0.0)
+        check_range("control.accel_max", self.accel_max, 0.0, 6.0)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-agent reward: progress minus penalties.
+
+    reward = progress * (metres advanced / (speed limit * frame dt)) + collision (if it
+    collided) + offroad (if it left the road) - comfort * (accel / 3)^2 - jerk * (jerk / 10)^2.
+    """
+
+    progress: float = 1.0
+    collision: float = -20.0
+    offroad: float = -10.0
+    comfort: float = 0.05
+    jerk: float = 0.02
+
+    def __post_init__(self) -> None:
+        check_range("reward.progress", self.progress, 0.0, 100.0)
+        check_range("reward.collision", self.collision, -1e4, 0.0)
+        check_range("reward.offroad", self.offroad, -1e4, 0.0)
+        check_range("reward.comfort", self.comfort, 0.0, 100.0)
+        check_range("reward.jerk", self.jerk, 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Perception stage.
+
+    Attributes:
+        pipeline: ``"ground_truth"`` = perfect perception (objects within the observation
+            range straight from ground truth; no detectors, V2V, fusion or tracking),
+            ``"full"`` = detectors -> V2V -> fusion -> tracker -> observation.
+        profiles: extra or replacing detector profiles by name (agents refer to them).
+        localization: each agent's own pose error.
+    """
+
+    pipeline: Literal["ground_truth", "full"] = "full"
+    profiles: dict[str, DetectorConfig] = field(default_factory=dict)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    """V2V communication stage.
+
+    Attributes:
+        enabled: if false, nothing is sent (every fusion variant degrades to ``none``).
+        codec: wire format.
+        channel: radio link.
+        policy: what each sender shares.
+    """
+
+    enabled: bool = True
+    codec: CodecConfig = field(default_factory=CodecConfig)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    """What the env records for evaluation.
+
+    Attributes:
+        eval_range_m: ground truth within this distance of an evaluated ego is scored.
+        tracking: nuScenes tracking evaluation settings.
+    """
+
+    eval_range_m: float = 50.0
+    tracking: TrackingEvalConfig = field(default_factory=TrackingEvalConfig)
+
+    def __post_init__(self) -> None:
+        check_range("metrics.eval_range_m", self.eval_range_m, 1.0, 500.0)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A complete scenario: traffic, agents, and every pipeline stage.
+
+    Attributes:
+        name: scenario name.
+        description: one line for humans.
+        duration_s: episode length; agents are truncated after it.
+        sim_dt: simulation step, seconds.
+        frame_hz: perception/communication/decision rate; one ``env.step`` is one frame.
+        backend: traffic simulator and its traffic.
+        agents: connected vehicles (``possible_agents`` in this order).
+        control: action interface.
+        observation: observation table size.
+        reward: reward weights.
+        perception: detectors and localization.
+        comm: codec, channel and sharing policy.
+        fusion: fusion method and its settings.
+        tracker: multi-object tracker.
+        planner: settings of the built-in rule planner / oracle.
+        metrics: evaluation settings.
+    """
+
+    name: str
+    backend: BackendSpec
+    agents: tuple[AgentSpec, ...]
+    description: str = ""
+    duration_s: float = 30.0
+    sim_dt: float = 0.1
+    frame_hz: float = 5.0
+    control: ControlConfig = field(default_factory=ControlConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+    def __post_init__(self) -> None:
+        check_range("duration_s", self.duration_s, 0.1, 3600.0)
+        check_range("sim_dt", self.sim_dt, 0.01, 1.0)
+        check_range("frame_hz", self.frame_hz, 0.1, 50.0)
+        ratio = 1.0 / (self.frame_hz * self.sim_dt)
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ConfigError(
+                f"frame_hz ({self.frame_hz}) must divide the simulation rate 1/sim_dt ({1 / self.sim_dt:g} Hz)"
+            )
+        if not self.agents:
+            raise ConfigError("agents: a scenario needs at least one connected agent")
+        names = [a.name for a in self.agents]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"agents: names must be unique, got {names}")
+        if len(self.agents) > 64:
+            raise ConfigError(f"agents: at most 64 connected agents, got {len(self.agents)}")
+
+    @property
+    def steps_per_frame(self) -> int:
+        """Simulation steps per env frame."""
+        return round(1.0 / (self.frame_hz * self.sim_dt))
+
+    @property
+    def frame_dt(self) -> float:
+        """Seconds per env frame."""
+        return self.steps_per_frame * self.sim_dt
+
+    @property
+    def max_frames(self) -> int:
+        """Frames until truncation."""
+        return round(self.duration_s / self.frame_dt)
+
+
+# Short names accepted as overrides, for the fields researchers change most.
+_ALIASES: dict[str, str] = {
+    "channel": "comm.channel",
+    "codec": "comm.codec",
+    "policy": "comm.policy",
+    "loss": "comm.channel.loss",
+    "pipeline": "perception.pipeline",
+    "localization": "perception.localization",
+}
+
+
+def _expand_aliases(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in overrides.items():
+        head, sep, rest = key.replace("__", ".").partition(".")
+        if head in _ALIASES:
+            key = _ALIASES[head] + (sep + rest if sep else "")
+        if key == "fusion" and isinstance(value, str):
+            key, value = "fusion.method", value
+        if key == "backend" and isinstance(value, str):
+            key, value = "backend.kind", value
+        out[key] = value
+    return out
+
+
+def scenario_path(name: str) -> Path:
+    """Path of a built-in scenario file, or ``name`` itself if it is a ``.toml`` path."""
+    p = Path(name)
+    if p.suffix == ".toml":
+        if not p.is_file():
+            raise ConfigError(f"scenario file {name!r} does not exist")
+        return p
+    res = resources.files("refpts_env.scenarios").joinpath(f"{name}.toml")
+    if not res.is_file():
+        raise ConfigError(f"unknown scenario {name!r}; built-in scenarios: {', '.join(BUILTIN_SCENARIOS)}")
+    return Path(str(res))
+
+
+def load_scenario(scenario: str | ScenarioConfig | Mapping[str, Any], **overrides: Any) -> ScenarioConfig:
+    """Load a scenario by name, TOML path, mapping or config, then apply overrides.
+
+    Args:
+        scenario: a built-in name (``"highway"``), a ``.toml`` path, a mapping of the TOML
+            content, or a :class:`ScenarioConfig`.
+        **overrides: field replacements: ``duration_s=10``, ``fusion="refpts_v"``,
+            ``channel={"capacity_bps": 1e6}``, ``comm__channel__loss__model="bernoulli"``.
+            Short aliases: ``channel``, ``codec``, ``policy``, ``loss``, ``pipeline``,
+            ``localization``; ``backend="highway_env"`` selects the backend.
+
+    Raises:
+        ConfigError: unknown scenario, unknown key (named), or invalid value (named).
+    """
+    if isinstance(scenario, ScenarioConfig):
+        cfg = scenario
+    elif isinstance(scenario, Mapping):
+        cfg = build(ScenarioConfig, scenario, "scenario")
+    else:
+        with scenario_path(scenario).open("rb") as f:
+            try:
+                data = tomllib.load(f)
+            except tomllib.TOMLDecodeError as e:
+                raise ConfigError(f"scenario {scenario!r} is not valid TOML: {e}") from e
+        cfg = build(ScenarioConfig, data, "scenario")
+    return override(cfg, _expand_aliases(overrides), "scenario")

@@ -1,0 +1,61 @@
+"""Core types and frame transforms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from refpts_env.geometry import (
+    box_corners,
+    local_to_world_xy,
+    relative_transform,
+    rotate_xy,
+    world_to_local_xy,
+    wrap_angle,
+)
+from refpts_env.types import ObjectSet, Pose
+
+
+def _objs(n: int) -> ObjectSet:
+    r = np.random.default_rng(0)
+    return ObjectSet(pos=r.normal(size=(n, 3)), vel=r.normal(size=(n, 2)), size=np.ones((n, 3)),
+                     yaw=np.zeros(n), score=np.full(n, 0.5), cls=np.zeros(n), gt_id=np.arange(n))
+
+
+def test_objectset_shapes_select_concat() -> None:
+    o = _objs(5)
+    assert len(o) == 5 and o.source.tolist() == [-1] * 5 and o.age.tolist() == [0.0] * 5
+    s = o.select(np.array([True, False, True, False, False]))
+    assert s.gt_id.tolist() == [0, 2]
+    c = ObjectSet.concat([o, s])
+    assert len(c) == 7 and c.query is None
+    with pytest.raises(ValueError, match="score has 4 rows"):
+        ObjectSet(pos=np.zeros((5, 3)), vel=np.zeros((5, 2)), size=np.zeros((5, 3)), yaw=np.zeros(5),
+                  score=np.zeros(4), cls=np.zeros(5))
+    with pytest.raises(ValueError, match=r"expected shape \(N, 3\)"):
+        ObjectSet(pos=np.zeros((5, 2)), vel=np.zeros((5, 2)), size=np.zeros((5, 3)), yaw=np.zeros(5),
+                  score=np.zeros(5), cls=np.zeros(5))
+
+
+def test_local_world_roundtrip_and_known_values() -> None:
+    pose = Pose(10.0, 5.0, np.pi / 2)  # facing north
+    # A point 3 m ahead and 1 m left of a north-facing car is 1 m west and 3 m north of it.
+    w = local_to_world_xy(np.array([[3.0, 1.0]]), pose)
+    np.testing.assert_allclose(w, [[9.0, 8.0]], atol=1e-12)
+    np.testing.assert_allclose(world_to_local_xy(w, pose), [[3.0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(rotate_xy(np.array([[1.0, 0.0]]), np.pi / 2), [[0.0, 1.0]], atol=1e-12)
+
+
+def test_relative_transform_matches_composition() -> None:
+    sender, ego = Pose(50.0, -3.0, 0.7), Pose(10.0, 2.0, -0.4)
+    r, t, dyaw = relative_transform(sender, ego)
+    p_s = np.array([[4.0, -2.0], [0.0, 0.0], [-7.5, 3.3]])
+    via_world = world_to_local_xy(local_to_world_xy(p_s, sender), ego)
+    np.testing.assert_allclose(p_s @ r.T + t, via_world, atol=1e-12)
+    assert dyaw == pytest.approx(1.1)
+
+
+def test_wrap_and_corners() -> None:
+    np.testing.assert_allclose(wrap_angle(np.array([3 * np.pi, -np.pi, 0.5])), [np.pi, np.pi, 0.5])
+    c = box_corners(np.array([[0.0, 0.0]]), np.array([0.0]), np.array([4.0]), np.array([2.0]))
+    np.testing.assert_allclose(c[0], [[2, 1], [-2, 1], [-2, -1], [2, -1]])
