@@ -21,6 +21,7 @@ from refpts_env.config import ConfigError
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
 from refpts_env.geometry import local_to_world_xy, rotate_xy, world_to_local_xy
 from refpts_env.metrics.detection import DetectionCounter
+from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
 from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
 from refpts_env.perception import Detector, DetectorConfig, Localizer, get_profile
 from refpts_env.rng import SeedStreams
@@ -135,6 +136,8 @@ class FramePipeline:
         self.pending: list[list[ReceivedRefPts]] = [[] for _ in range(self.n)]
         self.recorders = {i: TrackingRecorder() for i in self.ego_indices}
         self.det_counters = {i: DetectionCounter() for i in self.ego_indices}
+        self.safety = {i: SafetyRecorder() for i in self.ego_indices}
+        self._last_speed = {i: _speed(world, i) for i in self.ego_indices}
         self.comm_totals = {
             i: dict.fromkeys(("bytes_sent", "bytes_received", "packets_sent", "packets_received", "packets_lost",
                               "packets_delivered", "frames"), 0)
@@ -156,6 +159,7 @@ class FramePipeline:
         n = self.n
         t = float(world.time)
         if self.gt_only:
+            self._record_safety(world, alive, None, None)
             return FrameResult(t, [None] * n, [None] * n, [[] for _ in range(n)], [None] * n, None, [{}] * n,
                                self._plans)
         true_poses: list[Pose | None] = [world.agent_pose(i) if alive[i] else None for i in range(n)]
@@ -176,6 +180,7 @@ class FramePipeline:
         result = FrameResult(t, believed, dets, received, fused, tracks, comm, self._plans,
                              self.cfg.comm.channel.comm_range_m if self.cfg.comm.enabled else None)
         self._record(world, result, true_poses)
+        self._record_safety(world, alive, dets, fused)
         return result
 
     def _exchange(self, world: WorldState, alive: np.ndarray, believed: list[Pose | None],
@@ -253,17 +258,45 @@ class FramePipeline:
             self.recorders[i].add_frame(f"ep{self.episode}:{self.cfg.agents[i].name}", fr.time, gt, pred)
             # Per-frame detection quality of the fused set, before tracking (ego frame of the true pose).
             fused = fr.fused[i].objects
-            fxy = local_to_world_xy(fused.pos[:, :2], bp) if len(fused) else np.zeros((0, 2))
-            self.det_counters[i].add(fxy, fused.score, world.pos[keep, :2])
+            near = np.hypot(fused.pos[:, 0], fused.pos[:, 1]) <= rng
+            fxy = local_to_world_xy(fused.pos[near, :2], bp) if near.any() else np.zeros((0, 2))
+            self.det_counters[i].add(fxy, fused.score[near], world.pos[keep, :2])
+
+    def _record_safety(self, world: WorldState, alive: np.ndarray, dets: list[ObjectSet | None] | None,
+                       fused: list[Any] | None) -> None:
+        """Closed-loop safety of each evaluated ego: collisions (with who could see the other), TTC, braking."""
+        dt = self.cfg.frame_dt
+        for i in self.ego_indices:
+            row = int(world.agent_rows[i])
+            if not alive[i] or row < 0:
+                continue
+            ego_id = int(world.ids[row])
+            speed = _speed(world, i)
+            accel = (speed - self._last_speed[i]) / dt if world.time > 0 else 0.0
+            self._last_speed[i] = speed
+            partners = collision_partners(world.collisions, ego_id)
+            if dets is None:  # ground-truth pipeline: the ego sees everything in range
+                own = world.ids[np.hypot(*(world.pos[:, :2] - world.pos[row, :2]).T) <= self.cfg.observation.range_m]
+                v2v = np.zeros(0, np.int64)
+            else:
+                own = dets[i].gt_id[dets[i].gt_id >= 0]
+                f = fused[i]
+                v2v = f.objects.gt_id[f.from_v2v & (f.objects.gt_id >= 0)] if f is not None else np.zeros(0, np.int64)
+            self.safety[i].add_frame(
+                float(world.time), float(world.agents.odometer[i]), float(accel),
+                collided_with=partners, seen_own=own, seen_v2v=v2v,
+                ttc=lead_ttc_from_world(world, i), route_done=bool(world.agents.route_done[i]),
+            )
 
     def episode_metrics(self) -> dict[str, dict[str, float]]:
         """Tracking, fused-detection and communication metrics per evaluated ego."""
         out: dict[str, dict[str, float]] = {}
-        if self.gt_only:
-            return out
         for i in self.ego_indices:
             name = self.cfg.agents[i].name
-            m: dict[str, float] = {}
+            m: dict[str, float] = dict(self.safety[i].summary())
+            if self.gt_only:
+                out[name] = m
+                continue
             if self.recorders[i].n_frames:
                 res = evaluate_tracking(self.recorders[i], self.eval_cfg)
                 m.update({f"track_{k}": v for k, v in res.summary().items()})
@@ -278,6 +311,11 @@ class FramePipeline:
             m["comm_delivery_ratio"] = tot["packets_delivered"] / tried if tried else float("nan")
             out[name] = m
         return out
+
+
+def _speed(world: WorldState, i: int) -> float:
+    row = int(world.agent_rows[i])
+    return float(np.hypot(*world.vel[row])) if row >= 0 else 0.0
 
 
 def _to_world(objs: ObjectSet, pose: Pose) -> ObjectSet:
