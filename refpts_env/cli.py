@@ -12,8 +12,17 @@ from typing import Any
 from refpts_env.scenario import BUILTIN_SCENARIOS
 
 _DEMO_COLUMNS = (
-    "agent", "frames", "return", "track_amota", "track_recall", "track_ids", "det_recall",
-    "comm_bytes_per_frame_rx", "collisions", "progress_m", "plan_l2_oracle_avg_3s",
+    "agent",
+    "frames",
+    "return",
+    "track_amota",
+    "track_recall",
+    "track_ids",
+    "det_recall",
+    "comm_bytes_per_frame_rx",
+    "collisions",
+    "progress_m",
+    "plan_l2_oracle_avg_3s",
 )
 
 
@@ -76,8 +85,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     args.policy = "planner"
     rows = _run(args, per_agent=True)
     r0 = rows[0]
-    print(f"scenario {r0['scenario']} on {r0['backend']}, fusion {r0['fusion']}, seed {args.seed}: "
-          f"{r0['frames']} frames at {r0['frames_per_s']:.0f} frames/s")
+    print(
+        f"scenario {r0['scenario']} on {r0['backend']}, fusion {r0['fusion']}, seed {args.seed}: "
+        f"{r0['frames']} frames at {r0['frames_per_s']:.0f} frames/s"
+    )
     print(format_table(rows, _DEMO_COLUMNS))
     return 0
 
@@ -158,9 +169,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         overrides=_overrides(args),
     )
     rows = run_sweep(spec, workers=args.workers, use_ray=args.ray)
-    print(format_table(summarize(rows), ("fusion", "capacity_bps", "p_loss", "episodes", "track_amota",
-                                         "track_recall", "collisions", "comm_bytes_per_frame_rx",
-                                         "comm_delivery_ratio")))
+    print(
+        format_table(
+            summarize(rows),
+            (
+                "fusion",
+                "capacity_bps",
+                "p_loss",
+                "episodes",
+                "track_amota",
+                "track_recall",
+                "collisions",
+                "comm_bytes_per_frame_rx",
+                "comm_delivery_ratio",
+            ),
+        )
+    )
     if args.out:
         _write_csv(rows, args.out)
     return 0
@@ -177,8 +201,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         sp.add_argument("--fusion", choices=("none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs"))
         sp.add_argument("--seconds", type=float, help="episode duration (overrides the scenario)")
         sp.add_argument("--seed", type=int, default=0)
-        sp.add_argument("--set", action="append", metavar="KEY=VALUE",
-                        help="any scenario field, e.g. --set comm.channel.capacity_bps=1e6")
+        sp.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="any scenario field, e.g. --set comm.channel.capacity_bps=1e6",
+        )
 
     sp = sub.add_parser("demo", help="one short episode, per-agent summary")
     common(sp)

@@ -17,9 +17,8 @@ range straight from ground truth (perfect perception).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -47,10 +46,19 @@ class RefPtsParallelEnv(ParallelEnv):
         **overrides: scenario field overrides (see :func:`refpts_env.scenario.load_scenario`).
     """
 
-    metadata = {"name": "refpts_env_v0", "render_modes": ["rgb_array"], "render_fps": 5, "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "refpts_env_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 5,
+        "is_parallelizable": True,
+    }
 
-    def __init__(self, scenario: str | ScenarioConfig | Mapping[str, Any] = "highway", render_mode: str | None = None,
-                 **overrides: Any) -> None:
+    def __init__(
+        self,
+        scenario: str | ScenarioConfig | Mapping[str, Any] = "highway",
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
         self.cfg: ScenarioConfig = load_scenario(scenario, **overrides)
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -81,12 +89,10 @@ class RefPtsParallelEnv(ParallelEnv):
             return spaces.Discrete(len(DISCRETE_ACTIONS))
         return spaces.Box(np.array([c.accel_min, -1.0], np.float32), np.array([c.accel_max, 1.0], np.float32))
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one cached space per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Space:
         """The observation space of ``agent`` (the same object every call)."""
         return self._obs_spaces[agent]
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
         """The action space of ``agent`` (the same object every call)."""
         return self._act_spaces[agent]
@@ -363,8 +369,9 @@ class RefPtsParallelEnv(ParallelEnv):
         self.agents = []
 
 
-def parallel_env(scenario: str | ScenarioConfig | Mapping[str, Any] = "highway", render_mode: str | None = None,
-                 **overrides: Any) -> RefPtsParallelEnv:
+def parallel_env(
+    scenario: str | ScenarioConfig | Mapping[str, Any] = "highway", render_mode: str | None = None, **overrides: Any
+) -> RefPtsParallelEnv:
     """Make the PettingZoo parallel env for a scenario.
 
     Example:

@@ -71,9 +71,7 @@ class FrameResult:
         lines = []
         c = self.comm[i] if self.comm else {}
         if c:
-            lines.append(
-                f"rx {c.get('bytes_received', 0):6d} B/frame  tx {c.get('bytes_sent', 0):6d} B/frame (on air)"
-            )
+            lines.append(f"rx {c.get('bytes_received', 0):6d} B/frame  tx {c.get('bytes_sent', 0):6d} B/frame (on air)")
             lines.append(
                 f"packets lost {c.get('packets_lost', 0):3d}  rejected {c.get('rejected', 0):3d}"
                 f"  age {c.get('aoi_mean_s', 0.0):.2f}s"
@@ -139,8 +137,18 @@ class FramePipeline:
         self.safety = {i: SafetyRecorder() for i in self.ego_indices}
         self._last_speed = {i: _speed(world, i) for i in self.ego_indices}
         self.comm_totals = {
-            i: dict.fromkeys(("bytes_sent", "bytes_received", "packets_sent", "packets_received", "packets_lost",
-                              "packets_delivered", "frames"), 0)
+            i: dict.fromkeys(
+                (
+                    "bytes_sent",
+                    "bytes_received",
+                    "packets_sent",
+                    "packets_received",
+                    "packets_lost",
+                    "packets_delivered",
+                    "frames",
+                ),
+                0,
+            )
             for i in range(self.n)
         }
         self.episode = streams.seed
@@ -160,13 +168,12 @@ class FramePipeline:
         t = float(world.time)
         if self.gt_only:
             self._record_safety(world, alive, None, None)
-            return FrameResult(t, [None] * n, [None] * n, [[] for _ in range(n)], [None] * n, None, [{}] * n,
-                               self._plans)
+            return FrameResult(
+                t, [None] * n, [None] * n, [[] for _ in range(n)], [None] * n, None, [{}] * n, self._plans
+            )
         true_poses: list[Pose | None] = [world.agent_pose(i) if alive[i] else None for i in range(n)]
         believed = [self.localizers[i].estimate(p) if p is not None else None for i, p in enumerate(true_poses)]
-        dets = [
-            self.detectors[i].detect(world, i, self.det_rng[i]) if alive[i] else None for i in range(n)
-        ]
+        dets = [self.detectors[i].detect(world, i, self.det_rng[i]) if alive[i] else None for i in range(n)]
         received, comm = self._exchange(world, alive, believed, dets, t)
         fused: list[Any] = [None] * n
         tracks: list[Any] = [None] * n
@@ -177,14 +184,24 @@ class FramePipeline:
             fused[i] = fr
             objs_world = _to_world(fr.objects, believed[i])
             tracks[i] = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size)
-        result = FrameResult(t, believed, dets, received, fused, tracks, comm, self._plans,
-                             self.cfg.comm.channel.comm_range_m if self.cfg.comm.enabled else None)
+        result = FrameResult(
+            t,
+            believed,
+            dets,
+            received,
+            fused,
+            tracks,
+            comm,
+            self._plans,
+            self.cfg.comm.channel.comm_range_m if self.cfg.comm.enabled else None,
+        )
         self._record(world, result, true_poses)
         self._record_safety(world, alive, dets, fused)
         return result
 
-    def _exchange(self, world: WorldState, alive: np.ndarray, believed: list[Pose | None],
-                  dets: list[ObjectSet | None], t: float) -> tuple[list[list[ReceivedRefPts]], list[dict[str, Any]]]:
+    def _exchange(
+        self, world: WorldState, alive: np.ndarray, believed: list[Pose | None], dets: list[ObjectSet | None], t: float
+    ) -> tuple[list[list[ReceivedRefPts]], list[dict[str, Any]]]:
         n = self.n
         received: list[list[ReceivedRefPts]] = [[] for _ in range(n)]
         if not self.cfg.comm.enabled:
@@ -195,11 +212,18 @@ class FramePipeline:
         for i in range(n):
             if not alive[i]:
                 continue
-            budget = self.policies[i].estimate_budget(self.cfg.comm.channel, max(senders, 1), frame_dt,
-                                                      ch.recent_delivery_ratio(i))
+            budget = self.policies[i].estimate_budget(
+                self.cfg.comm.channel, max(senders, 1), frame_dt, ch.recent_delivery_ratio(i)
+            )
             for fields, objs in self.policies[i].select(dets[i], budget):
-                msg = RefPtsMessage(i, int(self.seq[i]) & 0xFFFFFFFF, max(0.0, t - float(objs.age.max(initial=0.0))),
-                                    believed[i], fields, objs)
+                msg = RefPtsMessage(
+                    i,
+                    int(self.seq[i]) & 0xFFFFFFFF,
+                    max(0.0, t - float(objs.age.max(initial=0.0))),
+                    believed[i],
+                    fields,
+                    objs,
+                )
                 self.seq[i] += 1
                 ch.send(t, i, self.codec.encode(msg), measured_at=msg.timestamp)
         positions = np.zeros((n, 2))
@@ -226,8 +250,14 @@ class FramePipeline:
             comm.append(c)
         for i in range(n):
             tot = self.comm_totals[i]
-            for k in ("bytes_sent", "bytes_received", "packets_sent", "packets_received", "packets_lost",
-                      "packets_delivered"):
+            for k in (
+                "bytes_sent",
+                "bytes_received",
+                "packets_sent",
+                "packets_received",
+                "packets_lost",
+                "packets_delivered",
+            ):
                 tot[k] += int(comm[i].get(k, 0))
             tot["frames"] += 1
         return received, comm
@@ -245,15 +275,28 @@ class FramePipeline:
             dist = np.hypot(off[:, 0], off[:, 1])
             keep &= dist <= rng
             gt = FrameBoxes(
-                ids=world.ids[keep], cls=world.cls[keep], xyz=world.pos[keep], size=world.size[keep],
-                yaw=world.yaw[keep], vel=world.vel[keep], score=np.ones(int(keep.sum())), ego_offset=off[keep],
+                ids=world.ids[keep],
+                cls=world.cls[keep],
+                xyz=world.pos[keep],
+                size=world.size[keep],
+                yaw=world.yaw[keep],
+                vel=world.vel[keep],
+                score=np.ones(int(keep.sum())),
+                ego_offset=off[keep],
             )
             tr = fr.tracks[i]
             o = tr.objects
             bp = fr.believed_poses[i]
             poff = o.pos[:, :2] - np.array([bp.x, bp.y])
             pred = FrameBoxes(
-                ids=tr.ids, cls=o.cls, xyz=o.pos, size=o.size, yaw=o.yaw, vel=o.vel, score=o.score, ego_offset=poff,
+                ids=tr.ids,
+                cls=o.cls,
+                xyz=o.pos,
+                size=o.size,
+                yaw=o.yaw,
+                vel=o.vel,
+                score=o.score,
+                ego_offset=poff,
             )
             self.recorders[i].add_frame(f"ep{self.episode}:{self.cfg.agents[i].name}", fr.time, gt, pred)
             # Per-frame detection quality of the fused set, before tracking (ego frame of the true pose).
@@ -262,8 +305,9 @@ class FramePipeline:
             fxy = local_to_world_xy(fused.pos[near, :2], bp) if near.any() else np.zeros((0, 2))
             self.det_counters[i].add(fxy, fused.score[near], world.pos[keep, :2])
 
-    def _record_safety(self, world: WorldState, alive: np.ndarray, dets: list[ObjectSet | None] | None,
-                       fused: list[Any] | None) -> None:
+    def _record_safety(
+        self, world: WorldState, alive: np.ndarray, dets: list[ObjectSet | None] | None, fused: list[Any] | None
+    ) -> None:
         """Closed-loop safety of each evaluated ego: collisions (with who could see the other), TTC, braking."""
         dt = self.cfg.frame_dt
         for i in self.ego_indices:
@@ -283,9 +327,14 @@ class FramePipeline:
                 f = fused[i]
                 v2v = f.objects.gt_id[f.from_v2v & (f.objects.gt_id >= 0)] if f is not None else np.zeros(0, np.int64)
             self.safety[i].add_frame(
-                float(world.time), float(world.agents.odometer[i]), float(accel),
-                collided_with=partners, seen_own=own, seen_v2v=v2v,
-                ttc=lead_ttc_from_world(world, i), route_done=bool(world.agents.route_done[i]),
+                float(world.time),
+                float(world.agents.odometer[i]),
+                float(accel),
+                collided_with=partners,
+                seen_own=own,
+                seen_v2v=v2v,
+                ttc=lead_ttc_from_world(world, i),
+                route_done=bool(world.agents.route_done[i]),
             )
 
     def episode_metrics(self) -> dict[str, dict[str, float]]:

@@ -75,9 +75,7 @@ def rollout(
         for pol, _ in built.values():
             pol.reset()
         oracles = {a: OraclePlanner(env.cfg.planner) for a in egos} if evaluate_planning else {}
-        precs = {
-            a: PlanningRecorder(PlanningMetricsConfig()) for a in egos
-        } if evaluate_planning else {}
+        precs = {a: PlanningRecorder(PlanningMetricsConfig()) for a in egos} if evaluate_planning else {}
         t0 = time.perf_counter()
         obs, infos = env.reset(seed=seed + ep)
         if on_frame:
@@ -102,9 +100,14 @@ def rollout(
                     i = env.possible_agents.index(a)
                     oracle_plan = oracles[a](env.oracle_observation(a)).plan
                     ego_id = int(world.ids[world.agent_rows[i]])
-                    precs[a].add_frame(world.time, out.plan, oracle_plan, world.agent_pose(i),
-                                       Boxes.from_world(world, exclude_ids=(ego_id,)))
-            obs, rew, term, trunc, infos = env.step(actions)
+                    precs[a].add_frame(
+                        world.time,
+                        out.plan,
+                        oracle_plan,
+                        world.agent_pose(i),
+                        Boxes.from_world(world, exclude_ids=(ego_id,)),
+                    )
+            obs, rew, _term, _trunc, infos = env.step(actions)
             steps += 1
             for a, r in rew.items():
                 returns[a] += r

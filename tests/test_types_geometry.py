@@ -18,8 +18,15 @@ from refpts_env.types import ObjectSet, Pose
 
 def _objs(n: int) -> ObjectSet:
     r = np.random.default_rng(0)
-    return ObjectSet(pos=r.normal(size=(n, 3)), vel=r.normal(size=(n, 2)), size=np.ones((n, 3)),
-                     yaw=np.zeros(n), score=np.full(n, 0.5), cls=np.zeros(n), gt_id=np.arange(n))
+    return ObjectSet(
+        pos=r.normal(size=(n, 3)),
+        vel=r.normal(size=(n, 2)),
+        size=np.ones((n, 3)),
+        yaw=np.zeros(n),
+        score=np.full(n, 0.5),
+        cls=np.zeros(n),
+        gt_id=np.arange(n),
+    )
 
 
 def test_objectset_shapes_select_concat() -> None:
@@ -30,11 +37,23 @@ def test_objectset_shapes_select_concat() -> None:
     c = ObjectSet.concat([o, s])
     assert len(c) == 7 and c.query is None
     with pytest.raises(ValueError, match="score has 4 rows"):
-        ObjectSet(pos=np.zeros((5, 3)), vel=np.zeros((5, 2)), size=np.zeros((5, 3)), yaw=np.zeros(5),
-                  score=np.zeros(4), cls=np.zeros(5))
+        ObjectSet(
+            pos=np.zeros((5, 3)),
+            vel=np.zeros((5, 2)),
+            size=np.zeros((5, 3)),
+            yaw=np.zeros(5),
+            score=np.zeros(4),
+            cls=np.zeros(5),
+        )
     with pytest.raises(ValueError, match=r"expected shape \(N, 3\)"):
-        ObjectSet(pos=np.zeros((5, 2)), vel=np.zeros((5, 2)), size=np.zeros((5, 3)), yaw=np.zeros(5),
-                  score=np.zeros(5), cls=np.zeros(5))
+        ObjectSet(
+            pos=np.zeros((5, 2)),
+            vel=np.zeros((5, 2)),
+            size=np.zeros((5, 3)),
+            yaw=np.zeros(5),
+            score=np.zeros(5),
+            cls=np.zeros(5),
+        )
 
 
 def test_local_world_roundtrip_and_known_values() -> None:
