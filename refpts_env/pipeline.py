@@ -15,8 +15,8 @@ import numpy as np
 
 from refpts_env.comm.channel import Channel
 from refpts_env.comm.codec import Codec, Receiver
-from refpts_env.comm.message import RefPtsMessage
-from refpts_env.comm.policy import SharingPolicy
+from refpts_env.comm.message import LEVELS, RefPtsMessage
+from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.config import ConfigError
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
 from refpts_env.geometry import local_to_world_xy, rotate_xy, world_to_local_xy
@@ -105,7 +105,8 @@ class FramePipeline:
         self.det_cfgs: list[DetectorConfig] = [self._profile(a.detector) for a in cfg.agents]
         self.detectors = [Detector(c) for c in self.det_cfgs]
         self.codec = Codec(cfg.comm.codec, keys=None)
-        self.policies = [SharingPolicy(cfg.comm.policy, self.codec) for _ in range(n)]
+        policy_cfg, self.comm_on = _policy_for_fusion(cfg)
+        self.policies = [SharingPolicy(policy_cfg, self.codec) for _ in range(n)]
         self.regions = [VisibleRegion(c.range_m, c.fov_deg, c.mount_yaw_deg) for c in self.det_cfgs]
         self._plans: dict[int, np.ndarray] = {}
         # TID/LGD count frames times a period; ours is the frame period, not nuScenes' 0.5 s.
@@ -193,7 +194,7 @@ class FramePipeline:
             tracks,
             comm,
             self._plans,
-            self.cfg.comm.channel.comm_range_m if self.cfg.comm.enabled else None,
+            self.cfg.comm.channel.comm_range_m if self.comm_on else None,
         )
         self._record(world, result, true_poses)
         self._record_safety(world, alive, dets, fused)
@@ -204,7 +205,7 @@ class FramePipeline:
     ) -> tuple[list[list[ReceivedRefPts]], list[dict[str, Any]]]:
         n = self.n
         received: list[list[ReceivedRefPts]] = [[] for _ in range(n)]
-        if not self.cfg.comm.enabled:
+        if not self.comm_on:
             return received, [{} for _ in range(n)]
         ch = self.channel
         frame_dt = self.cfg.frame_dt
@@ -360,6 +361,30 @@ class FramePipeline:
             m["comm_delivery_ratio"] = tot["packets_delivered"] / tried if tried else float("nan")
             out[name] = m
         return out
+
+
+# What each fusion method uses of a sender's message (CommConfig.match_fusion).
+_FUSION_LEVEL = {
+    "refpts": "pos",
+    "refpts_v": "pos_vel",
+    "refpts_s": "pos_size",
+    "refpts_vs": "pos_vel_size",
+    "late": "pos_vel_size",
+}
+
+
+def _policy_for_fusion(cfg: ScenarioConfig) -> tuple[PolicyConfig, bool]:
+    """The sharing policy actually used, and whether V2V is on at all."""
+    comm, method = cfg.comm, cfg.fusion.method
+    if not comm.enabled:
+        return comm.policy, False
+    if not comm.match_fusion:
+        return comm.policy, True
+    if method == "none":
+        return comm.policy, False
+    allowed = LEVELS[_FUSION_LEVEL[method]]
+    levels = tuple(lv for lv in comm.policy.adaptive_levels if LEVELS[lv] & ~allowed == 0) or ("pos",)
+    return replace(comm.policy, level=_FUSION_LEVEL[method], adaptive_levels=levels), True
 
 
 def _speed(world: WorldState, i: int) -> float:

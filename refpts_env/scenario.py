@@ -127,12 +127,18 @@ class CommConfig:
 
     Attributes:
         enabled: if false, nothing is sent (every fusion variant degrades to ``none``).
+        match_fusion: senders share what the fusion method uses: nothing for ``none``,
+            positions for ``refpts``, + velocity for ``refpts_v``, + size for ``refpts_s``,
+            both for ``refpts_vs`` and ``late`` (the policy's ``level`` / ``adaptive_levels``
+            are capped accordingly), so bytes per frame are those of the method. Set false to
+            send ``policy.level`` whatever the receivers use.
         codec: wire format.
         channel: radio link.
         policy: what each sender shares.
     """
 
     enabled: bool = True
+    match_fusion: bool = True
     codec: CodecConfig = field(default_factory=CodecConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
