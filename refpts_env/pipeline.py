@@ -343,7 +343,7 @@ class FramePipeline:
         out: dict[str, dict[str, float]] = {}
         for i in self.ego_indices:
             name = self.cfg.agents[i].name
-            m: dict[str, float] = dict(self.safety[i].summary())
+            m: dict[str, float] = {k: v for k, v in self.safety[i].summary().items() if k != "frames"}
             if self.gt_only:
                 out[name] = m
                 continue
