@@ -73,7 +73,7 @@ class FrameResult:
         if c:
             lines.append(f"rx {c.get('bytes_received', 0):6d} B/frame  tx {c.get('bytes_sent', 0):6d} B/frame (on air)")
             lines.append(
-                f"packets lost {c.get('packets_lost', 0):3d}  rejected {c.get('rejected', 0):3d}"
+                f"packets lost {c.get('packets_lost', 0):3d}  rejected {c.get("rejected_total", 0):3d}"
                 f"  age {c.get('aoi_mean_s', 0.0):.2f}s"
             )
         f = self.fused[i] if self.fused else None
@@ -137,21 +137,7 @@ class FramePipeline:
         self.det_counters = {i: DetectionCounter() for i in self.ego_indices}
         self.safety = {i: SafetyRecorder() for i in self.ego_indices}
         self._last_speed = {i: _speed(world, i) for i in self.ego_indices}
-        self.comm_totals = {
-            i: dict.fromkeys(
-                (
-                    "bytes_sent",
-                    "bytes_received",
-                    "packets_sent",
-                    "packets_received",
-                    "packets_lost",
-                    "packets_delivered",
-                    "frames",
-                ),
-                0,
-            )
-            for i in range(self.n)
-        }
+        self.comm_totals = {i: dict.fromkeys((*_COMM_TOTALS, "frames"), 0) for i in range(self.n)}
         self.episode = streams.seed
         self._plans = {}
 
@@ -247,18 +233,11 @@ class FramePipeline:
         comm = []
         for i in range(n):
             c = dict(report.agent_summary(i))
-            c["rejected"] = int(self.receivers[i].rejected)
+            c["rejected_total"] = int(self.receivers[i].rejected)
             comm.append(c)
         for i in range(n):
             tot = self.comm_totals[i]
-            for k in (
-                "bytes_sent",
-                "bytes_received",
-                "packets_sent",
-                "packets_received",
-                "packets_lost",
-                "packets_delivered",
-            ):
+            for k in _COMM_TOTALS:
                 tot[k] += int(comm[i].get(k, 0))
             tot["frames"] += 1
         return received, comm
@@ -362,6 +341,9 @@ class FramePipeline:
             out[name] = m
         return out
 
+
+# Per-frame communication counters summed over an episode.
+_COMM_TOTALS = ("bytes_sent", "bytes_received", "packets_sent", "packets_received", "packets_lost", "packets_delivered")
 
 # What each fusion method uses of a sender's message (CommConfig.match_fusion).
 _FUSION_LEVEL = {
