@@ -78,7 +78,9 @@ class PlannerConfig:
         ego_length: own length, m (the observation does not carry it).
         ego_width: own width, m.
         corridor_margin: m added to the lane-overlap half width ((lane_width + w) / 2).
-        min_score: tracks with a lower confidence are ignored.
+        min_score: tracks with a lower confidence are ignored. The default 0.25 drops one-frame
+            clutter tracks (a tentative track reports half its detection score), which otherwise
+            cause phantom emergency stops; ground truth has score 1.
         politeness: MOBIL politeness factor p.
         lc_threshold: MOBIL switching threshold, m/s^2.
         b_safe: MOBIL safe deceleration, m/s^2 (new follower and ego in the target lane).
@@ -112,7 +114,7 @@ class PlannerConfig:
     ego_length: float = 4.5
     ego_width: float = 1.8
     corridor_margin: float = 0.0
-    min_score: float = 0.0
+    min_score: float = 0.25
     politeness: float = 0.5
     lc_threshold: float = 0.2
     b_safe: float = 4.0

@@ -73,7 +73,7 @@ class FrameResult:
         if c:
             lines.append(f"rx {c.get('bytes_received', 0):6d} B/frame  tx {c.get('bytes_sent', 0):6d} B/frame (on air)")
             lines.append(
-                f"packets lost {c.get('packets_lost', 0):3d}  rejected {c.get("rejected_total", 0):3d}"
+                f"packets lost {c.get('packets_lost', 0):3d}  rejected {c.get('rejected_total', 0):3d}"
                 f"  age {c.get('aoi_mean_s', 0.0):.2f}s"
             )
         f = self.fused[i] if self.fused else None

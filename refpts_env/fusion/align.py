@@ -88,7 +88,8 @@ def align_to_ego(
         ego_pose: the ego's pose as the ego believes it.
         use_vel: velocity was sent and the method uses it.
         use_size: size (and yaw) was sent and the method uses it.
-        age: (N,) or scalar seconds since measurement, stored in the output's ``age``.
+        age: (N,) or scalar seconds since measurement, stored in the output's ``age`` (the lag left:
+            0 once compensated by velocity).
         compensate_delay: propagate by velocity x age (only with ``use_vel``).
 
     Returns:
@@ -102,6 +103,7 @@ def align_to_ego(
         vel = objects.vel @ r.T
         if compensate_delay:
             xy = xy + vel * age_arr[:, None]
+            age_arr = np.zeros(n)  # now describes the present: no lag left
     else:
         vel = np.zeros((n, 2))
     z = objects.pos[:, 2] + (sender_pose.z - ego_pose.z)

@@ -70,7 +70,12 @@ class FusionConfig:
         score_merge: combined confidence of a matched/merged point: keep the ego's (``ego``; senders merged
             among themselves then use ``max``), ``max``, or ``noisy_or`` = 1 - prod(1 - s).
         fill_missing_velocity: a matched ego point without velocity takes the senders' (velocity variants).
-        compensate_delay: propagate late sender points by velocity x age when velocity is used.
+        compensate_delay: propagate late sender points by velocity x age when velocity is used; likewise
+            the ego's own detections by their own velocity x latency when ``ego_velocity``. Points without
+            a velocity keep their lag in ``age`` (the tracker compensates it with its track velocity), and
+            association compares them with the ego's points moved back by the ego's velocity estimate.
+        ego_velocity: the ego's own detections carry velocity estimates (every built-in sensor profile
+            estimates velocity, as CenterPoint-like detectors do); ``fuse(own_has_vel=...)`` overrides it.
         max_age_s: received points older than this are dropped (counted as stale).
         query_lambda: lambda of Eq. 7, in (0, 1].
         use_queries: apply selective top-K query fusion when ego and sender both carry queries.
@@ -90,6 +95,7 @@ class FusionConfig:
     score_merge: ScoreMerge = "noisy_or"
     fill_missing_velocity: bool = True
     compensate_delay: bool = True
+    ego_velocity: bool = True
     max_age_s: float = 1.0
     query_lambda: float = 0.5
     use_queries: bool = True

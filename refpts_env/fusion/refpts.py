@@ -189,7 +189,7 @@ class RefPtsFusion:
         now: float,
         visible: VisibleRegion,
         *,
-        own_has_vel: bool | np.ndarray = False,
+        own_has_vel: bool | np.ndarray | None = None,
         clear_view: ClearView | None = None,
     ) -> FusionResult:
         """Fuse the ego's detections with received reference points.
@@ -201,7 +201,8 @@ class RefPtsFusion:
                 with the same ``measured_at`` are its packets and are joined; older ones are stale).
             now: current time, seconds.
             visible: the ego detector's visible region (where sender-only points may be added).
-            own_has_vel: whether the ego's detector estimates velocity (scalar or (N,) bool).
+            own_has_vel: whether the ego's detector estimates velocity (scalar or (N,) bool); None takes
+                ``cfg.ego_velocity``.
             clear_view: ``xy_local (M, 2) -> (M,) bool`` where the ego has a clear unoccluded view
                 (check c); defaults to :meth:`default_clear_view`.
 
@@ -218,7 +219,14 @@ class RefPtsFusion:
         bad_own = ~_finite_rows(own)
         if bad_own.any():
             raise ValueError(f"own detections have {int(bad_own.sum())} invalid rows (non-finite, score or class)")
+        if own_has_vel is None:
+            own_has_vel = self.cfg.ego_velocity
         own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
+        if self.cfg.compensate_delay and own_vel.any() and np.any(own.age[own_vel] > 0.0):
+            # Own detections lag by the sensor latency: bring those with a velocity to the present.
+            lag = np.where(own_vel, np.maximum(own.age, 0.0), 0.0)
+            xy = own.pos[:, :2] + own.vel * lag[:, None]
+            own = own.with_(pos=np.column_stack([xy, own.pos[:, 2]]), age=own.age - lag)
         stats = FusionStats(n_own=n_own)
         groups = self._prepare(received, ego_pose, float(now), stats)
         own = own.with_(source=np.full(n_own, self.ego_index, np.int16))
@@ -366,7 +374,17 @@ class RefPtsFusion:
         ego_xy = own.pos[:, :2]
         matched_ego = np.full(m, -1, np.int64)
         if n_own:
-            i, j, d = radius_pairs(snd.pos[:, :2], ego_xy, cfg.tau_d)
+            # A sender point still lagging (no velocity) is compared with the ego's points moved back by
+            # the ego's own velocity estimate over the lag difference.
+            shift = np.where(own_vel[:, None], own.vel, 0.0)
+            s_lag = np.maximum(snd.age, 0.0)
+            reach = float(np.max(np.hypot(shift[:, 0], shift[:, 1])) * s_lag.max()) if m else 0.0
+            i, j, _ = radius_pairs(snd.pos[:, :2], ego_xy, cfg.tau_d + reach)
+            dl = s_lag[i] - np.maximum(own.age[j], 0.0)
+            diff = snd.pos[i, :2] - (ego_xy[j] - shift[j] * dl[:, None])
+            d = np.hypot(diff[:, 0], diff[:, 1])
+            ok = d < cfg.tau_d
+            i, j, d = i[ok], j[ok], d[ok]
             cost = d.copy()
             if i.size and s_size.any():
                 pen, ok = _size_cost(snd.size[i], own.size[j], cfg.size_weight, cfg.max_size_ratio)

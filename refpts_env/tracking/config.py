@@ -27,6 +27,15 @@ class TrackerConfig:
         max_misses: consecutive misses a confirmed track survives (coasting); one more deletes it.
         max_misses_tentative: consecutive misses a tentative track survives.
         birth_min_score: detections below this score start no track.
+        unknown_vel_gate_mps: m/s; a track born without a velocity and seen once (hit in the previous
+            frame) accepts its second detection within ``gate_m + unknown_vel_gate_mps * dt``
+            (two-point initialization): at rest it cannot predict where a moving object went, and with
+            only ``gate_m`` any object faster than ``gate_m / dt`` (12.5 m/s at 5 Hz) would start a new
+            track every frame. 0 disables.
+        compensate_age: bring each detection to the frame time before association: ``pos + vel * age``
+            with its own velocity when it has one (``has_vel``), else with the velocity of the track it
+            is compared with (a detection's ``age`` is the time its position lags behind the frame,
+            e.g. sensor latency or channel delay not compensated upstream).
         meas_pos_std: m, position measurement noise.
         meas_vel_std: m/s, velocity measurement noise (detections with ``has_vel``).
         accel_std: m/s^2, white-noise acceleration of the motion model.
@@ -53,6 +62,8 @@ class TrackerConfig:
     max_misses: int = 3
     max_misses_tentative: int = 1
     birth_min_score: float = 0.0
+    unknown_vel_gate_mps: float = 40.0
+    compensate_age: bool = True
     meas_pos_std: float = 0.5
     meas_vel_std: float = 1.0
     accel_std: float = 3.0
@@ -82,6 +93,7 @@ class TrackerConfig:
         check_range("tracker.max_misses", self.max_misses, 0, 1000)
         check_range("tracker.max_misses_tentative", self.max_misses_tentative, 0, 1000)
         check_range("tracker.birth_min_score", self.birth_min_score, 0.0, 1.0)
+        check_range("tracker.unknown_vel_gate_mps", self.unknown_vel_gate_mps, 0.0, 200.0)
         check_range("tracker.meas_pos_std", self.meas_pos_std, 0.0, 100.0, lo_open=True)
         check_range("tracker.meas_vel_std", self.meas_vel_std, 0.0, 100.0, lo_open=True)
         check_range("tracker.accel_std", self.accel_std, 0.0, 100.0, lo_open=True)

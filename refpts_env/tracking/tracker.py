@@ -5,6 +5,11 @@ update are batched over tracks. Life cycle: every unmatched detection starts a t
 ``n_confirm`` hits confirm it; a track missing more than ``max_misses`` (tentative:
 ``max_misses_tentative``) consecutive frames is deleted, coasting on its prediction until then.
 
+A detection's ``age`` (the time its position lags behind the frame: sensor latency, an undelayed
+channel delay) is compensated before association, by its own velocity if it has one, else by the
+velocity of the track it is compared with. A track born without a velocity opens a wider gate for
+its second detection in the next frame (two-point initialization, ``unknown_vel_gate_mps``).
+
 A supplied velocity (``has_vel``) initializes a new track's velocity with a small covariance, so a
 newly introduced object is predicted where it will be (the paper's Fig. 4); without it a track
 starts at rest with a large velocity covariance and lags until it has been seen twice. A supplied
@@ -71,6 +76,7 @@ class _State:
     hits: np.ndarray
     misses: np.ndarray
     born: np.ndarray
+    born_vel: np.ndarray  # born with a supplied velocity
     last_t: np.ndarray
     gt_id: np.ndarray
     source: np.ndarray
@@ -91,6 +97,7 @@ class _State:
             hits=np.zeros(0, np.int64),
             misses=np.zeros(0, np.int64),
             born=np.zeros(0),
+            born_vel=np.zeros(0, bool),
             last_t=np.zeros(0),
             gt_id=np.zeros(0, np.int64),
             source=np.zeros(0, np.int16),
@@ -185,15 +192,19 @@ class Tracker:
             f, q = cv_model(dt, cfg.accel_std)
             s.x, s.p = predict(s.x, s.p, f, q)
 
-        ti, di = self._associate(s, det, hs)
+        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(n)
+        # Detections with their own velocity are brought to time t here; the others per pair below.
+        fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
+        ti, di = self._associate(s, det, hs, hv, age, fwd, dt)
         # --- update matched tracks
         if ti.size:
+            zxy = fwd[di] + np.where(hv[di, None], 0.0, s.x[ti, 2:4] * age[di, None])
             use_v = hv[di] & cfg.use_det_velocity
             for mask, r in ((~use_v, self._r2), (use_v, self._r4)):
                 if mask.any():
                     tt, dd = ti[mask], di[mask]
                     k = r.shape[0]
-                    z = det.pos[dd, :2] if k == 2 else np.column_stack([det.pos[dd, :2], det.vel[dd]])
+                    z = zxy[mask] if k == 2 else np.column_stack([zxy[mask], det.vel[dd]])
                     s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], z, r)
             s.z[ti] = det.pos[di, 2]
             real = hs[di]
@@ -220,36 +231,74 @@ class Tracker:
         new[di] = False
         new &= det.score >= cfg.birth_min_score
         if new.any():
-            s = s.extend(self._birth(det.select(new), hv[new], hs[new], t))
+            born = det.select(new)
+            born = born.with_(pos=np.column_stack([fwd[new], born.pos[:, 2]]))
+            s = s.extend(self._birth(born, hv[new], hs[new], t))
         s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
 
     # ------------------------------------------------------------------ internals
-    def _associate(self, s: _State, det: ObjectSet, hs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _associate(
+        self,
+        s: _State,
+        det: ObjectSet,
+        hs: np.ndarray,
+        hv: np.ndarray,
+        age: np.ndarray,
+        fwd: np.ndarray,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
         nt, nd = len(s), len(det)
         if nt == 0 or nd == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        # Per-track gate: wider for the second detection of a track born without a velocity.
+        gate = np.full(nt, cfg.gate_m)
+        if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
+            young = ~s.born_vel & (s.hits == 1) & (s.misses == 0)
+            gate[young] += cfg.unknown_vel_gate_mps * dt
+        # Detections without velocity are compensated by the track's velocity: widen the query by the
+        # largest such shift, then compute exact per-pair distances.
+        lag = 0.0
+        if (~hv).any():
+            lag = float(np.max(np.hypot(s.x[:, 2], s.x[:, 3])) * age[~hv].max())
         # Candidate pairs from a KD-tree radius query: costs are only computed where the gate may pass.
-        r, c, dist = radius_pairs(s.x[:, :2], det.pos[:, :2], cfg.gate_m)
-        if cfg.class_gating and r.size:
-            same = s.cls[r] == det.cls[c]
-            r, c, dist = r[same], c[same], dist[same]
+        r, c, _ = radius_pairs(s.x[:, :2], fwd, float(gate.max()) + lag)
+        diff = fwd[c] + np.where(hv[c, None], 0.0, s.x[r, 2:4] * age[c, None]) - s.x[r, :2]
+        dist = np.hypot(diff[:, 0], diff[:, 1])
+        ok = dist < gate[r]
+        if cfg.class_gating:
+            ok &= s.cls[r] == det.cls[c]
+        r, c, dist, diff = r[ok], c[ok], dist[ok], diff[ok]
+        wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
         cost = dist
         if cfg.gate == "mahalanobis" and r.size:
-            diff = det.pos[c, :2] - s.x[r, :2]
             sinv = np.linalg.inv(s.p[r, :2, :2] + self._r2)
             m2 = np.einsum("pi,pij,pj->p", diff, sinv, diff)
             ok = m2 < cfg.gate_chi2
-            r, c, cost = r[ok], c[ok], np.sqrt(m2[ok])
+            r, c, cost, wide = r[ok], c[ok], np.sqrt(m2[ok]), wide[ok]
         both = s.has_size[r] & hs[c]
         if both.any():
             dl = np.abs(np.log(np.maximum(s.size[r, :2], 1e-3)) - np.log(np.maximum(det.size[c, :2], 1e-3)))
             cost = np.where(both, cost + cfg.size_weight * dl.mean(axis=1), cost)
             ok = ~both | np.all(dl <= np.log(cfg.max_size_ratio), axis=1)
-            r, c, cost = r[ok], c[ok], cost[ok]
-        return assign(r, c, cost, nt, nd, cfg.assignment)
+            r, c, cost, wide = r[ok], c[ok], cost[ok], wide[ok]
+        # Two stages: every track within the normal gate first, then young tracks' wide gates take
+        # only what is left (a wide gate must never steal a detection that a nearby track explains).
+        ti, di = assign(r[~wide], c[~wide], cost[~wide], nt, nd, cfg.assignment)
+        if wide.any():
+            free_t = np.ones(nt, bool)
+            free_t[ti] = False
+            free_d = np.ones(nd, bool)
+            free_d[di] = False
+            w = wide & free_t[r] & free_d[c]
+            t2, d2 = assign(r[w], c[w], cost[w], nt, nd, cfg.assignment)
+            if t2.size:
+                ti, di = np.concatenate([ti, t2]), np.concatenate([di, d2])
+                o = np.argsort(ti, kind="stable")
+                ti, di = ti[o], di[o]
+        return ti, di
 
     def _birth(self, det: ObjectSet, hv: np.ndarray, hs: np.ndarray, t: float) -> _State:
         cfg = self.cfg
@@ -277,6 +326,7 @@ class Tracker:
             hits=np.ones(n, np.int64),
             misses=np.zeros(n, np.int64),
             born=np.full(n, t),
+            born_vel=hv.copy(),
             last_t=np.full(n, t),
             gt_id=det.gt_id.copy(),
             source=det.source.copy(),
