@@ -1,0 +1,320 @@
+"""Env speed against the bare backend doing the same simulation steps (prints figures; nothing is asserted).
+
+Figures (issue 2 and 4):
+
+1. ``highway`` on SUMO and on highway-env with ``pipeline="ground_truth"`` (perfect perception):
+   env frames/s and the ratio of env time per frame to the bare backend's time for the same
+   simulation steps with ground-truth readout (:func:`~refpts_env.backends.sumo.bare_sumo_loop`,
+   :func:`~refpts_env.backends.highway.bare_highway_loop`), both measured in this run.
+   Targets: SUMO (~100 vehicles, 4 agents) >= 400 frames/s and <= 2x bare; highway-env <= 1.15x bare.
+2. Scaling with 2, 4, 8, 16 agents (``agents`` overridden with agents spaced along the lanes).
+3. The whole pipeline on (``pipeline="full"``, default fusion) against the same bare backend.
+4. Per-stage time of the full pipeline (backend, localization, detect, policy+encode, channel,
+   decode, fusion, tracker, metrics, observation), measured by wrapping the stage objects'
+   methods with exclusive timers (a timed call inside another timed call is not counted twice).
+
+Every env figure is the best of ``--repeats`` runs (the least disturbed on a shared machine); the
+env and its baseline are measured alternately in the same process. The SUMO baseline runs the same
+traffic seed the env derives from its reset seed, with the same agents at the same spawn points.
+
+Run: ``python benchmarks/env_step.py [--frames 150] [--repeats 3] [--actions idle|random] [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from refpts_env.agent_spec import AgentSpec, SpawnSpec
+from refpts_env.backends.highway import bare_highway_loop
+from refpts_env.backends.sumo import bare_sumo_loop
+from refpts_env.env import RefPtsParallelEnv, parallel_env
+from refpts_env.rng import SeedStreams
+from refpts_env.scenario import ScenarioConfig, load_scenario
+
+DETECTORS = ("lidar_long", "lidar_short", "camera_mono", "radar")
+STAGES = (
+    "backend", "localize", "detect", "policy+encode", "channel", "decode", "fusion", "tracker", "metrics",
+    "observation",
+)  # fmt: skip
+
+
+def spaced_agents(n: int, lanes: int = 4, start_m: float = 360.0, gap_m: float = 45.0) -> tuple[AgentSpec, ...]:
+    """``n`` connected agents spaced along the lanes of a straight highway (the first is the ego).
+
+    Agent ``k`` drives in lane ``k % lanes`` at ``start_m + gap_m * (k // lanes) + 11 * (k % lanes)``
+    metres along the road, with the detector profiles of the ``highway`` scenario in turn.
+    """
+    out = []
+    for k in range(n):
+        lane, row = k % lanes, k // lanes
+        spawn = SpawnSpec(route="main", lane=lane, position_m=start_m + gap_m * row + 11.0 * lane, speed=25.0)
+        out.append(
+            AgentSpec(
+                name="ego" if k == 0 else f"cav{k}",
+                role="ego" if k == 0 else "sender",
+                detector=DETECTORS[k % len(DETECTORS)],
+                vtype="car",
+                spawn=spawn,
+            )
+        )
+    return tuple(out)
+
+
+def scenario(backend: str, pipeline: str, n_agents: int | None = None, **extra: Any) -> ScenarioConfig:
+    """The ``highway`` scenario on ``backend`` with ``pipeline``; ``n_agents`` replaces its agents."""
+    over: dict[str, Any] = {"backend": backend, "pipeline": pipeline, "duration_s": 3600.0, **extra}
+    if n_agents is not None:
+        over["agents"] = spaced_agents(n_agents)
+    return load_scenario("highway", **over)
+
+
+@dataclass
+class EnvRun:
+    """One timed env run: frames, seconds spent in ``step`` and the mean world size."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    vehicles: list[int] = field(default_factory=list)
+    live_agents: list[int] = field(default_factory=list)
+    resets: int = 0
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("nan")
+
+
+def _actions(env: RefPtsParallelEnv, kind: str, rng: np.random.Generator) -> dict[str, Any]:
+    if kind == "idle":
+        return dict.fromkeys(env.agents, 0)  # discrete "keep"
+    # random: mostly keep, sometimes faster/slower/lane change (uniform would crash every agent in seconds)
+    return {a: int(rng.choice(5, p=[0.6, 0.05, 0.05, 0.15, 0.15])) for a in env.agents}
+
+
+def time_env(env: RefPtsParallelEnv, frames: int, seed: int, actions: str = "idle") -> EnvRun:
+    """Step ``env`` for ``frames`` frames (reset outside the timing when every agent is done)."""
+    rng = np.random.default_rng(seed)
+    run = EnvRun()
+    env.reset(seed=seed)
+    while run.frames < frames:
+        if not env.agents:
+            env.reset()
+            run.resets += 1
+        act = _actions(env, actions, rng)
+        t0 = time.perf_counter()
+        env.step(act)
+        run.seconds += time.perf_counter() - t0
+        run.frames += 1
+        run.vehicles.append(len(env.world))
+        run.live_agents.append(len(env.agents))
+    return run
+
+
+def env_fps(cfg: ScenarioConfig, frames: int, seed: int, actions: str = "idle") -> EnvRun:
+    """A fresh env of ``cfg`` timed for ``frames`` frames, then closed."""
+    env = parallel_env(cfg)
+    try:
+        return time_env(env, frames, seed, actions)
+    finally:
+        env.close()
+
+
+def bare_fps(cfg: ScenarioConfig, frames: int, seed: int) -> float:
+    """Frames/s of the bare backend on the same scene: simulation steps/s over steps per frame."""
+    spf = cfg.steps_per_frame
+    traffic_seed = SeedStreams(seed).int_seed("traffic")  # what the env's reset(seed) hands its backend
+    if cfg.backend.kind == "sumo":
+        agents = tuple(a.for_backend("sumo") for a in cfg.agents)
+        return bare_sumo_loop(cfg.backend.sumo, agents, frames * spf, traffic_seed, cfg.sim_dt) / spf
+    return bare_highway_loop(cfg.backend.highway_env, len(cfg.agents), frames, spf, traffic_seed)
+
+
+def compare(cfg: ScenarioConfig, frames: int, seed: int, repeats: int, actions: str) -> tuple[EnvRun, float, float]:
+    """Best env run, best bare frames/s, and the median ratio of ``repeats`` back-to-back (env, bare) pairs.
+
+    The ratio is taken per pair (env and bare measured one right after the other) so that a load
+    change on the shared machine between repeats does not leak into it.
+    """
+    best: EnvRun | None = None
+    bare = 0.0
+    ratios = []
+    for _ in range(repeats):
+        r = env_fps(cfg, frames, seed, actions)
+        b = bare_fps(cfg, frames, seed)
+        ratios.append(b / r.fps)
+        if best is None or r.fps > best.fps:
+            best = r
+        bare = max(bare, b)
+    assert best is not None
+    return best, bare, float(np.median(ratios))
+
+
+def _row(label: str, run: EnvRun, bare: float, ratio: float, target: str = "") -> str:
+    return (
+        f"{label:<34} {np.mean(run.vehicles):6.0f} {np.mean(run.live_agents):5.1f} {run.fps:8.1f} {bare:8.1f} "
+        f"{1e3 / run.fps:7.2f} {1e3 / bare:7.2f} {ratio:6.2f}x  {target}"
+    )
+
+
+HEADER = (
+    f"{'case':<34} {'veh':>6} {'live':>5} {'env f/s':>8} {'bare f/s':>8} {'env ms':>7} {'bare ms':>7} "
+    f"{'ratio':>7}  target"
+)
+
+
+# ---------------------------------------------------------------------- per-stage breakdown
+class StageTimer:
+    """Exclusive wall time per stage: a timed call nested in another is subtracted from its parent."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        self._stack: list[float] = []  # child time accumulated per open call
+
+    def wrap(self, obj: Any, method: str, stage: str) -> None:
+        """Replace ``obj.method`` (an instance attribute shadowing the class method) by a timed one."""
+        fn: Callable[..., Any] = getattr(obj, method)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            self._stack.append(0.0)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = time.perf_counter() - t0
+                child = self._stack.pop()
+                self.seconds[stage] += dt - child
+                if self._stack:
+                    self._stack[-1] += dt
+
+        setattr(obj, method, timed)
+
+    def instrument(self, env: RefPtsParallelEnv) -> None:
+        """Wrap the stage objects of a reset env (the pipeline builds per-episode stages on reset)."""
+        p = env._pipeline
+        self.wrap(env._backend, "step", "backend")
+        for loc in p.localizers:
+            self.wrap(loc, "estimate", "localize")
+        for det in p.detectors:
+            self.wrap(det, "detect", "detect")
+        for pol in p.policies:
+            self.wrap(pol, "estimate_budget", "policy+encode")
+            self.wrap(pol, "select", "policy+encode")
+        self.wrap(p.codec, "encode", "policy+encode")
+        for m in ("send", "deliver", "frame_report", "recent_delivery_ratio"):
+            self.wrap(p.channel, m, "channel")
+        for rx in p.receivers:
+            self.wrap(rx, "accept_many", "decode")
+        for fu in p.fusions:
+            self.wrap(fu, "fuse", "fusion")
+        for tr in p.trackers:
+            self.wrap(tr, "update", "tracker")
+        self.wrap(p, "_record", "metrics")
+        self.wrap(p, "_record_safety", "metrics")
+        self.wrap(env, "_observe", "observation")
+        self.wrap(env, "_info", "observation")
+
+
+@contextmanager
+def _closing(env: RefPtsParallelEnv) -> Iterator[RefPtsParallelEnv]:
+    try:
+        yield env
+    finally:
+        env.close()
+
+
+def stage_breakdown(cfg: ScenarioConfig, frames: int, seed: int) -> tuple[dict[str, float], float, int]:
+    """Per-stage milliseconds per frame, total ms per frame and frames of one timed run."""
+    with _closing(parallel_env(cfg)) as env:
+        env.reset(seed=seed)
+        timer = StageTimer()
+        timer.instrument(env)
+        total, n = 0.0, 0
+        while n < frames and env.agents:
+            act = dict.fromkeys(env.agents, 0)
+            t0 = time.perf_counter()
+            env.step(act)
+            total += time.perf_counter() - t0
+            n += 1
+    per = {k: 1e3 * v / n for k, v in timer.seconds.items()}
+    return per, 1e3 * total / n, n
+
+
+def print_breakdown(title: str, per: dict[str, float], total_ms: float, n: int) -> None:
+    """One table: ms per frame and share of the env step, per stage, plus the unattributed rest."""
+    print(f"\n{title} ({n} frames, exclusive ms per frame)")
+    print(f"{'stage':<14} {'ms/frame':>9} {'share':>6}")
+    for k in STAGES:
+        print(f"{k:<14} {per[k]:9.3f} {100 * per[k] / total_ms:5.1f}%")
+    rest = total_ms - sum(per.values())
+    print(f"{'env glue':<14} {rest:9.3f} {100 * rest / total_ms:5.1f}%")
+    print(f"{'total':<14} {total_ms:9.3f} {'':>6}  ({1e3 / total_ms:.1f} frames/s incl. timer overhead)")
+
+
+def main() -> None:
+    """Print the env-vs-bare tables, the agent scaling and the full-pipeline stage breakdown."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=150, help="timed frames per SUMO run (5 Hz: 150 = 30 s)")
+    ap.add_argument("--hw-frames", type=int, default=30, help="timed frames per highway-env run")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--actions", choices=("idle", "random"), default="idle")
+    ap.add_argument("--quick", action="store_true", help="fewer frames and repeats, no 16-agent highway-env")
+    ap.add_argument("--skip-highway-env", action="store_true")
+    args = ap.parse_args()
+    if args.quick:
+        args.frames, args.hw_frames, args.repeats = 60, 10, 1
+    f, hf, rep, seed, act = args.frames, args.hw_frames, args.repeats, args.seed, args.actions
+    print(f"env_step benchmark: best of {rep}; {f} SUMO frames / {hf} highway-env frames per run; actions={act}")
+    print(
+        "ratio = env time per frame / bare backend time for the same simulation steps (lower is better);\n"
+        "f/s columns: best of the repeats; ratio: median over back-to-back (env, bare) pairs\n"
+    )
+    print(HEADER)
+
+    # 1. ground-truth pipeline, 4 agents (the scenario's own agents), both backends
+    cfg = scenario("sumo", "ground_truth")
+    run, bare, ratio = compare(cfg, f, seed, rep, act)
+    print(_row("sumo highway GT, 4 agents", run, bare, ratio, ">= 400 f/s and <= 2.00x"))
+    if not args.skip_highway_env:
+        cfg = scenario("highway_env", "ground_truth")
+        run, bare, ratio = compare(cfg, hf, seed, rep, act)
+        print(_row("highway-env highway GT, 4 agents", run, bare, ratio, "<= 1.15x"))
+
+    # 2. scaling with the number of agents
+    print("\nscaling with agents (ground-truth pipeline)")
+    print(HEADER)
+    for n in (2, 4, 8, 16):
+        cfg = scenario("sumo", "ground_truth", n)
+        run, bare, ratio = compare(cfg, f, seed, rep, act)
+        print(_row(f"sumo GT, {n} agents", run, bare, ratio))
+    if not args.skip_highway_env:
+        for n in (2, 4, 8) if args.quick else (2, 4, 8, 16):
+            cfg = scenario("highway_env", "ground_truth", n)
+            run, bare, ratio = compare(cfg, hf, seed, rep, act)
+            print(_row(f"highway-env GT, {n} agents", run, bare, ratio))
+
+    # 3. the whole pipeline on (default fusion), against the same bare backend
+    print("\nfull pipeline (detectors, V2V, default fusion, tracker) against the bare backend")
+    print(HEADER)
+    for n in (4, 8):
+        cfg = scenario("sumo", "full", n if n != 4 else None)
+        run, bare, ratio = compare(cfg, f, seed, rep, act)
+        print(_row(f"sumo full ({cfg.fusion.method}), {n} agents", run, bare, ratio))
+    if not args.skip_highway_env:
+        cfg = scenario("highway_env", "full")
+        run, bare, ratio = compare(cfg, hf, seed, rep, act)
+        print(_row(f"highway-env full ({cfg.fusion.method}), 4 ag.", run, bare, ratio))
+
+    # 4. where the full pipeline's time goes
+    per, total, n = stage_breakdown(scenario("sumo", "full"), f, seed)
+    print_breakdown("per-stage time, sumo highway, full pipeline, 4 agents", per, total, n)
+
+
+if __name__ == "__main__":
+    main()
