@@ -95,6 +95,18 @@ class ObjectSet:
     def __len__(self) -> int:
         return int(self.pos.shape[0])
 
+    @staticmethod
+    def _trusted(kw: dict[str, np.ndarray | None]) -> ObjectSet:
+        """Build from arrays already validated by another ObjectSet (no copies, no checks).
+
+        ``select``/``with_``/``concat`` run on every stage's hot path; re-validating arrays that
+        came out of a valid set costs more than the operation itself.
+        """
+        obj = object.__new__(ObjectSet)
+        for name in _FIELD_NAMES:
+            object.__setattr__(obj, name, kw[name])
+        return obj
+
     @classmethod
     def empty(cls, query_dim: int | None = None) -> ObjectSet:
         """An empty set (optionally with a (0, D) query array)."""
@@ -110,8 +122,11 @@ class ObjectSet:
 
     def select(self, idx: np.ndarray) -> ObjectSet:
         """Rows ``idx`` (an index or boolean array) as a new set."""
-        kw = {f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[idx]) for f in fields(self)}
-        return ObjectSet(**kw)
+        idx = np.asarray(idx)
+        if idx.ndim != 1 or (idx.dtype == bool and idx.shape[0] != len(self)):
+            raise ValueError(f"select needs a 1-D index or a boolean mask of {len(self)} rows, got {idx.shape}")
+        kw = {n: (None if getattr(self, n) is None else getattr(self, n)[idx]) for n in _FIELD_NAMES}
+        return ObjectSet._trusted(kw)
 
     def with_(self, **changes: object) -> ObjectSet:
         """A copy with some attributes replaced."""
@@ -119,17 +134,20 @@ class ObjectSet:
 
     @staticmethod
     def concat(sets: list[ObjectSet]) -> ObjectSet:
-        """Concatenate sets; queries are kept only if every set has them."""
+        """Concatenate sets; queries are kept only if every set has them (and agree on D)."""
         if not sets:
             return ObjectSet.empty()
-        has_q = all(s.query is not None for s in sets)
-        kw: dict[str, object] = {}
-        for f in fields(ObjectSet):
-            if f.name == "query":
+        has_q = all(s.query is not None for s in sets) and len({s.query.shape[1] for s in sets}) == 1  # type: ignore[union-attr]
+        kw: dict[str, np.ndarray | None] = {}
+        for name in _FIELD_NAMES:
+            if name == "query":
                 kw["query"] = np.concatenate([s.query for s in sets]) if has_q else None  # type: ignore[misc]
             else:
-                kw[f.name] = np.concatenate([getattr(s, f.name) for s in sets])
-        return ObjectSet(**kw)  # type: ignore[arg-type]
+                kw[name] = np.concatenate([getattr(s, name) for s in sets])
+        return ObjectSet._trusted(kw)
+
+
+_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet))
 
 
 @dataclass(frozen=True, eq=False)

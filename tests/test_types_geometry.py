@@ -36,6 +36,9 @@ def test_objectset_shapes_select_concat() -> None:
     assert s.gt_id.tolist() == [0, 2]
     c = ObjectSet.concat([o, s])
     assert len(c) == 7 and c.query is None
+    np.testing.assert_array_equal(c.pos[5:], o.pos[[0, 2]])
+    with pytest.raises(ValueError, match="boolean mask of 5 rows"):
+        o.select(np.array([True, False]))
     with pytest.raises(ValueError, match="score has 4 rows"):
         ObjectSet(
             pos=np.zeros((5, 3)),
