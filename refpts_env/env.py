@@ -179,7 +179,10 @@ class RefPtsParallelEnv(ParallelEnv):
                 accel[i] = {"faster": c.faster_accel, "slower": c.slower_accel}.get(kind, 0.0)
                 lane[i] = {"left": 1, "right": -1}.get(kind, 0)
             else:
-                a = np.asarray(act, dtype=np.float64).reshape(-1)
+                try:
+                    a = np.asarray(act, dtype=np.float64).reshape(-1)
+                except (TypeError, ValueError):  # strings, ragged lists, None ...
+                    a = np.full(0, np.nan)
                 if a.shape != (2,) or not np.all(np.isfinite(a)):
                     raise ValueError(f"action for {name!r} must be 2 finite floats [accel, lane_cmd], got {act!r}")
                 accel[i] = float(np.clip(a[0], c.accel_min, c.accel_max))
@@ -207,9 +210,10 @@ class RefPtsParallelEnv(ParallelEnv):
         for name in live:
             i = self._index[name]
             present = bool(ag.present[i])
-            collided = bool(ag.collided[i]) or not present
+            # SUMO removes a vehicle at the end of its route: gone *and* arrived is not a crash.
+            done_route = bool(ag.route_done[i])
+            collided = bool(ag.collided[i]) or not (present or done_route)
             offroad = present and not bool(ag.on_road[i])
-            done_route = present and bool(ag.route_done[i])
             progress = float(ag.odometer[i] - self._prev_odo[i]) if present else 0.0
             vref = max(float(ag.speed_limit[i]) if present else 1.0, 1.0) * self.cfg.frame_dt
             jerk = (self._accel[i] - self._prev_accel[i]) / self.cfg.frame_dt
@@ -264,8 +268,18 @@ class RefPtsParallelEnv(ParallelEnv):
         ego[EGO["on_road"]] = float(bool(ag.on_road[i]))
         return ego
 
-    def _table(self, objects: ObjectSet, pose: Pose, track_age: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Objects (world frame) as the padded table in the frame of ``pose``, nearest first."""
+    def _table(
+        self,
+        objects: ObjectSet | WorldState,
+        pose: Pose,
+        track_age: np.ndarray | None,
+        exclude_row: int = -1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Objects (world frame) as the padded table in the frame of ``pose``, nearest first.
+
+        ``objects`` is a track set or the ground truth itself (both have ``pos``, ``vel``,
+        ``size``, ``yaw``, ``cls``); ``exclude_row`` drops one row (the agent itself).
+        """
         m = self.cfg.observation.max_objects
         table = np.zeros((m, len(OBJECT_FEATURES)), np.float32)
         mask = np.zeros(m, np.int8)
@@ -273,6 +287,8 @@ class RefPtsParallelEnv(ParallelEnv):
             return table, mask
         xy = world_to_local_xy(objects.pos[:, :2], pose)
         d = np.hypot(xy[:, 0], xy[:, 1])
+        if exclude_row >= 0:
+            d[exclude_row] = np.inf
         keep = np.flatnonzero(d <= self.cfg.observation.range_m)
         keep = keep[np.argsort(d[keep], kind="stable")][:m]
         k = keep.size
@@ -284,7 +300,7 @@ class RefPtsParallelEnv(ParallelEnv):
         table[:k, OBJ["length"]] = objects.size[keep, 0]
         table[:k, OBJ["width"]] = objects.size[keep, 1]
         table[:k, OBJ["yaw"]] = wrap_angle(objects.yaw[keep] - pose.yaw)
-        table[:k, OBJ["score"]] = objects.score[keep]
+        table[:k, OBJ["score"]] = objects.score[keep] if isinstance(objects, ObjectSet) else 1.0
         table[:k, OBJ["cls"]] = objects.cls[keep]
         if track_age is not None:
             table[:k, OBJ["track_age"]] = track_age[keep]
@@ -292,30 +308,24 @@ class RefPtsParallelEnv(ParallelEnv):
         return table, mask
 
     def _observe(self, i: int) -> dict[str, np.ndarray]:
-        world = self.world
         fr = self.frame_result
         if fr.tracks is None:  # ground-truth pipeline: perfect perception in the true frame
-            objs, pose, age = self._others(world, i), world.agent_pose(i), None
-        else:
-            tr = fr.tracks[i]
-            objs, pose, age = tr.objects, fr.believed_poses[i], tr.age_s
-        table, mask = self._table(objs, pose, age)
-        return {"ego": self._ego_vector(i, world), "objects": table, "mask": mask}
+            return self._ground_truth_observation(i)
+        tr = fr.tracks[i]
+        table, mask = self._table(tr.objects, fr.believed_poses[i], tr.age_s)
+        return {"ego": self._ego_vector(i, self.world), "objects": table, "mask": mask}
 
-    @staticmethod
-    def _others(world: WorldState, i: int) -> ObjectSet:
-        keep = np.ones(len(world), bool)
-        keep[int(world.agent_rows[i])] = False
-        return world.as_objects().select(keep)
+    def _ground_truth_observation(self, i: int) -> dict[str, np.ndarray]:
+        world = self.world
+        row = int(world.agent_rows[i])
+        if row < 0:
+            return self._empty_obs()
+        table, mask = self._table(world, world.agent_pose(i), None, exclude_row=row)
+        return {"ego": self._ego_vector(i, world), "objects": table, "mask": mask}
 
     def oracle_observation(self, agent: str) -> dict[str, np.ndarray]:
         """The observation ``agent`` would have with perfect perception (for the oracle planner)."""
-        i = self._index[agent]
-        world = self.world
-        if world.agent_rows[i] < 0:
-            return self._empty_obs()
-        table, mask = self._table(self._others(world, i), world.agent_pose(i), None)
-        return {"ego": self._ego_vector(i, world), "objects": table, "mask": mask}
+        return self._ground_truth_observation(self._index[agent])
 
     def _info(self, i: int) -> dict[str, Any]:
         world = self.world

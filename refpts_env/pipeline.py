@@ -78,7 +78,7 @@ class FrameResult:
             )
         f = self.fused[i] if self.fused else None
         if f is not None:
-            s = f.stats
+            s = dict(f.stats)
             lines.append(
                 f"own {s.get('n_own', 0)}  recv {s.get('n_received', 0)}  matched {s.get('n_matched', 0)}"
                 f"  added {s.get('n_added', 0)}"

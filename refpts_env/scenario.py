@@ -73,7 +73,7 @@ class ControlConfig:
     faster_accel: float = 1.5
     slower_accel: float = -3.0
     accel_min: float = -8.0
-    accel_max: float = 3.0
+    accel_max: float = 2.6  # a passenger car's accel in SUMO's vType; both backends apply it
 
     def __post_init__(self) -> None:
         check_range("control.faster_accel", self.faster_accel, 0.0, 5.0)

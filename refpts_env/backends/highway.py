@@ -104,7 +104,7 @@ class HighwayEnvConfig:
     spawn_probability: float = 0.6
     spawn_period_s: float = 1.0
     spawn_clearance_m: float = 10.0
-    agent_max_accel: float = 5.0
+    agent_max_accel: float = 2.6
     agent_max_decel: float = 9.0
     background_collisions: bool = True
     occluders: tuple[Polygon, ...] | None = None
