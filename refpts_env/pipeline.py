@@ -231,9 +231,23 @@ class FramePipeline:
                 )
         report = ch.frame_report()
         comm = []
+        names = [a.name for a in self.cfg.agents]
         for i in range(n):
             c = dict(report.agent_summary(i))
             c["rejected_total"] = int(self.receivers[i].rejected)
+            # Per link with this agent as the sender: what reached each receiver this frame.
+            c["links"] = {
+                names[j]: {
+                    "packets_delivered": int(report.packets_delivered[i, j]),
+                    "bytes_delivered": int(report.bytes_delivered[i, j]),
+                    "lost": int(report.dropped_loss[i, j]),
+                    "expired": int(report.dropped_expired[i, j]),
+                    "out_of_range": int(report.dropped_out_of_range[i, j]),
+                    "aoi_s": float(report.aoi[i, j]),
+                }
+                for j in range(n)
+                if j != i
+            }
             comm.append(c)
         for i in range(n):
             tot = self.comm_totals[i]

@@ -599,3 +599,18 @@ def test_the_env_runs_from_a_non_editable_install(tmp_path) -> None:
     )
     assert res.returncode == 0, res.stderr[-3000:]
     assert "installed ok" in res.stdout
+
+
+def test_infos_report_each_link_and_they_add_up(make_env) -> None:
+    env = make_env("intersection", loss={"model": "bernoulli", "p_loss": 0.3})
+    env.reset(seed=2)
+    lost = 0
+    for _ in range(10):
+        _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 0))
+        for a, info in infos.items():
+            c = info["comm"]
+            assert set(c["links"]) == set(env.possible_agents) - {a}
+            assert sum(link["bytes_delivered"] for link in c["links"].values()) == c["bytes_delivered"]
+            assert sum(link["lost"] for link in c["links"].values()) == c["packets_lost"]
+            lost += c["packets_lost"]
+    assert lost > 0, "30 % loss over 10 frames must lose packets"
