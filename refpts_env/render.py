@@ -19,10 +19,21 @@ from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy
 
 if TYPE_CHECKING:
     from refpts_env.env import RefPtsParallelEnv
+    from refpts_env.types import WorldState
 
 # Sender colours (RGB); the ego is always green.
-_PALETTE = ((230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240),
-            (240, 50, 230), (210, 245, 60), (250, 190, 190), (0, 128, 128))
+_PALETTE = (
+    (230, 25, 75),
+    (60, 180, 75),
+    (0, 130, 200),
+    (245, 130, 48),
+    (145, 30, 180),
+    (70, 240, 240),
+    (240, 50, 230),
+    (210, 245, 60),
+    (250, 190, 190),
+    (0, 128, 128),
+)
 _BG = (236, 236, 232)
 _ROAD = (120, 120, 124)
 _MARK = (200, 200, 200)
@@ -67,6 +78,17 @@ def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
         return ImageFont.load_default()
 
 
+def ego_view(world: WorldState, agent: int, view_m: float = 190.0, width: int = 960, height: int = 640) -> View:
+    """The view :func:`render_frame` uses: north up, looking ahead of the ego (it sits 30 % off centre)."""
+    row = int(world.agent_rows[agent])
+    if row >= 0:
+        look = 0.3 * view_m * np.array([np.cos(world.yaw[row]), np.sin(world.yaw[row])])
+        c = world.pos[row, :2] + look
+    else:
+        c = world.pos[:, :2].mean(axis=0) if len(world) else np.zeros(2)
+    return View(float(c[0]), float(c[1]), scale=width / view_m, width=width, height=height)
+
+
 def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> np.ndarray:
     """Draw the current frame around possible agent ``agent``.
 
@@ -81,12 +103,9 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
     world = env.world
     fr = env.frame_result
     row = int(world.agent_rows[agent])
-    if row >= 0:
-        centre = world.pos[row, :2]
-    else:
-        centre = world.pos[:, :2].mean(axis=0) if len(world) else np.zeros(2)
     w, h = 960, 640
-    view = View(float(centre[0]), float(centre[1]), scale=w / view_m, width=w, height=h)
+    view = ego_view(world, agent, view_m, w, h)
+    centre = world.pos[row, :2] if row >= 0 else np.array([view.cx, view.cy])
     img = Image.new("RGB", (w, h), _BG)
     draw = ImageDraw.Draw(img, "RGBA")
 
@@ -108,7 +127,7 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
         r = fr.comm_range_m * view.scale
         draw.ellipse([c[0] - r, c[1] - r, c[0] + r, c[1] + r], outline=(90, 140, 220, 160), width=2)
 
-    # Ground truth: grey boxes; connected agents blue, this ego green.
+    # Ground truth: light boxes with dark outlines (visible on the road grey); connected agents blue, ego green.
     if len(world):
         corners = box_corners(world.pos[:, :2], world.yaw, world.size[:, 0], world.size[:, 1])
         for k in range(len(world)):
@@ -117,7 +136,7 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
             elif world.is_agent[k]:
                 fill = (60, 110, 220, 230)
             else:
-                fill = (90, 90, 90, 110)
+                fill = (245, 245, 240, 255)
             _poly(draw, view, corners[k], fill=fill, outline=(30, 30, 30))
 
     small = _font(11)
@@ -139,7 +158,7 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
             alpha = int(255 * max(0.25, 1.0 - age / 0.6))
             p = view.px(local_to_world_xy(rec.objects.pos[:, :2], rec.sender_pose))
             for u, v in p:
-                draw.ellipse([u - 3.5, v - 3.5, u + 3.5, v + 3.5], outline=(*col, alpha), width=2)
+                draw.ellipse([u - 5.0, v - 5.0, u + 5.0, v + 5.0], outline=(*col, alpha), width=3)
         # Fused tracks (believed world frame): cyan outlines, ids, velocity arrows.
         tr = fr.tracks[agent]
         if len(tr.objects):
@@ -169,7 +188,10 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
     draw.rectangle([8, 8, 420, 8 + box_h], fill=(255, 255, 255, 215), outline=(60, 60, 60))
     for k, text in enumerate(lines):
         draw.text((16, 13 + 18 * k), text, fill=(20, 20, 20), font=font)
-    legend = "green ego  blue connected  grey truth  x own det  o received (by sender)  cyan tracks  magenta plan"
+    legend = (
+        "green ego  blue connected  white truth  brown buildings  x own detection  "
+        "o received via V2V (colour = sender)  cyan fused tracks  magenta plan"
+    )
     draw.rectangle([0, h - 20, w, h], fill=(255, 255, 255, 200))
     draw.text((8, h - 17), legend, fill=(40, 40, 40), font=small)
     return np.asarray(img, dtype=np.uint8)

@@ -11,7 +11,7 @@ from PIL import Image
 from refpts_env import cli
 from refpts_env.env import RefPtsParallelEnv
 from refpts_env.geometry import local_to_world_xy
-from refpts_env.render import _PALETTE, View
+from refpts_env.render import _PALETTE, View, ego_view
 
 EGO_GREEN = (40, 170, 70)
 TRACK_CYAN = (0, 200, 220)
@@ -23,11 +23,9 @@ def _count(img: np.ndarray, rgb: tuple[int, int, int]) -> int:
 
 
 def _view(env: RefPtsParallelEnv, img: np.ndarray) -> View:
-    """The renderer's mapping for the first ego (centred on it, 190 m wide)."""
-    w = env.world
-    row = int(w.agent_rows[env._pipeline.first_ego])
+    """The renderer's mapping for the first ego (190 m wide, looking ahead of it)."""
     h, wd = img.shape[:2]
-    return View(float(w.pos[row, 0]), float(w.pos[row, 1]), scale=wd / 190.0, width=wd, height=h)
+    return ego_view(env.world, env._pipeline.first_ego, 190.0, wd, h)
 
 
 def _step(env: RefPtsParallelEnv, frames: int) -> None:
@@ -45,10 +43,13 @@ def test_render_shows_ego_tracks_detections_and_received_points(make_env, scenar
     h, w = img.shape[:2]
     assert h >= 200 and w >= 200
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 20  # not a blank canvas
-    # The ego (green) is drawn at the centre of the view.
+    # The ego (green) is drawn where the view puts it: 30 % of the width behind the centre.
     ys, xs = np.nonzero(np.all(img == np.array(EGO_GREEN, np.uint8), axis=2))
     assert xs.size > 20
-    assert abs(np.median(xs) - w / 2) < 15 and abs(np.median(ys) - h / 2) < 15
+    ego_row = int(env.world.agent_rows[env._pipeline.first_ego])
+    eu, ev = _view(env, img).px(env.world.pos[ego_row, :2][None])[0]
+    assert abs(np.median(xs) - eu) < 15 and abs(np.median(ys) - ev) < 15
+    assert abs(eu - 0.2 * w) < 30, "heading east, the ego sits left of centre to show what is ahead"
     # Fused tracks (cyan outlines) and own detections (orange crosses) are drawn, near where they are.
     fr, ego = env.frame_result, env._pipeline.first_ego
     assert len(fr.tracks[ego].objects) > 0 and len(fr.detections[ego]) > 0
@@ -99,7 +100,7 @@ def test_received_points_are_drawn_in_the_sender_colour_where_they_are(make_env)
     # Every changed pixel is on a ring around some received point.
     all_uv = np.vstack([view.px(local_to_world_xy(r.objects.pos[:, :2], r.sender_pose)) for r in received])
     dist = np.min(np.hypot(dx[:, None] - all_uv[None, :, 0], dy[:, None] - all_uv[None, :, 1]), axis=1)
-    assert np.all(dist <= 6.0)
+    assert np.all(dist <= 7.0)  # rings of radius 5 px, 3 px wide
 
 
 def test_ground_truth_pipeline_renders_no_tracks_and_render_mode_none_renders_nothing(make_env) -> None:
