@@ -154,7 +154,7 @@ class FramePipeline:
         n = self.n
         t = float(world.time)
         if self.gt_only:
-            self._record_safety(world, alive, None, None)
+            self._record_safety(world, alive, None, None, None)
             return FrameResult(
                 t, [None] * n, [None] * n, [[] for _ in range(n)], [None] * n, None, [{}] * n, self._plans
             )
@@ -183,7 +183,7 @@ class FramePipeline:
             self.cfg.comm.channel.comm_range_m if self.comm_on else None,
         )
         self._record(world, result, true_poses)
-        self._record_safety(world, alive, dets, fused)
+        self._record_safety(world, alive, dets, fused, believed)
         return result
 
     def _exchange(
@@ -300,7 +300,12 @@ class FramePipeline:
             self.det_counters[i].add(fxy, fused.score[near], world.pos[keep, :2])
 
     def _record_safety(
-        self, world: WorldState, alive: np.ndarray, dets: list[ObjectSet | None] | None, fused: list[Any] | None
+        self,
+        world: WorldState,
+        alive: np.ndarray,
+        dets: list[ObjectSet | None] | None,
+        fused: list[Any] | None,
+        believed: list[Pose | None] | None,
     ) -> None:
         """Closed-loop safety of each evaluated ego: collisions (with who could see the other), TTC, braking."""
         dt = self.cfg.frame_dt
@@ -318,8 +323,7 @@ class FramePipeline:
                 v2v = np.zeros(0, np.int64)
             else:
                 own = dets[i].gt_id[dets[i].gt_id >= 0]
-                f = fused[i]
-                v2v = f.objects.gt_id[f.from_v2v & (f.objects.gt_id >= 0)] if f is not None else np.zeros(0, np.int64)
+                v2v = _v2v_ground_truth(world, fused[i], believed[i])
             self.safety[i].add_frame(
                 float(world.time),
                 float(world.agents.odometer[i]),
@@ -381,6 +385,19 @@ def _policy_for_fusion(cfg: ScenarioConfig) -> tuple[PolicyConfig, bool]:
     allowed = LEVELS[_FUSION_LEVEL[method]]
     levels = tuple(lv for lv in comm.policy.adaptive_levels if LEVELS[lv] & ~allowed == 0) or ("pos",)
     return replace(comm.policy, level=_FUSION_LEVEL[method], adaptive_levels=levels), True
+
+
+def _v2v_ground_truth(world: WorldState, fused: Any, pose: Pose, radius_m: float = 2.5) -> np.ndarray:
+    """Ids of ground-truth objects that the ego's fused picture holds only through V2V (metrics only).
+
+    Received points carry no ground-truth id (it is never transmitted), so a V2V-only point is
+    attributed to the ground-truth object whose centre lies within ``radius_m`` of it.
+    """
+    if fused is None or not fused.from_v2v.any() or len(world) == 0:
+        return np.zeros(0, np.int64)
+    xy = local_to_world_xy(fused.objects.pos[fused.from_v2v, :2], pose)
+    d = np.hypot(xy[:, None, 0] - world.pos[None, :, 0], xy[:, None, 1] - world.pos[None, :, 1])
+    return world.ids[(d < radius_m).any(axis=0)]
 
 
 def _speed(world: WorldState, i: int) -> float:

@@ -614,3 +614,31 @@ def test_infos_report_each_link_and_they_add_up(make_env) -> None:
             assert sum(link["lost"] for link in c["links"].values()) == c["packets_lost"]
             lost += c["packets_lost"]
     assert lost > 0, "30 % loss over 10 frames must lose packets"
+
+
+def test_v2v_only_points_are_attributed_to_ground_truth_by_position(make_env) -> None:
+    from types import SimpleNamespace
+
+    from refpts_env.geometry import world_to_local_xy
+    from refpts_env.pipeline import _v2v_ground_truth
+    from refpts_env.types import ObjectSet
+
+    env = make_env("occluded_stop", duration_s=2.0)
+    env.reset(seed=0)
+    world = env.world
+    pose = world.agent_pose(0)
+    target = 3 if world.agent_rows[0] != 3 else 4
+    local = world_to_local_xy(world.pos[[target, target], :2] + [[1.0, 0.5], [40.0, 40.0]], pose)
+    pts = ObjectSet(
+        pos=np.column_stack([local, [0.0, 0.0]]),
+        vel=np.zeros((2, 2)),
+        size=np.ones((2, 3)),
+        yaw=np.zeros(2),
+        score=np.ones(2),
+        cls=np.zeros(2),
+    )
+    fused = SimpleNamespace(objects=pts, from_v2v=np.array([True, True]))
+    ids = _v2v_ground_truth(world, fused, pose)
+    assert ids.tolist() == [int(world.ids[target])], "the near point names its object; the far one names none"
+    fused.from_v2v = np.array([False, True])
+    assert _v2v_ground_truth(world, fused, pose).size == 0
