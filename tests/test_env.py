@@ -71,8 +71,8 @@ def test_spaces_are_cached_objects_and_have_the_documented_layout(make_env) -> N
     cont = make_env("highway", backend="highway_env", control__action="continuous", duration_s=2.0)
     box = cont.action_space("ego")
     assert isinstance(box, spaces.Box) and box.shape == (2,) and box.dtype == np.float32
-    np.testing.assert_array_equal(box.low, [cont.cfg.control.accel_min, -1.0])
-    np.testing.assert_array_equal(box.high, [cont.cfg.control.accel_max, 1.0])
+    np.testing.assert_array_equal(box.low, np.array([cont.cfg.control.accel_min, -1.0], np.float32))
+    np.testing.assert_array_equal(box.high, np.array([cont.cfg.control.accel_max, 1.0], np.float32))
 
 
 @pytest.mark.parametrize(("scenario", "backend"), [("highway", "sumo"), ("intersection", "highway_env")])

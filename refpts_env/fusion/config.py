@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from refpts_env.config import check_choice, check_range
+from refpts_env.config import ConfigError, check_choice, check_range
 
 FusionMethod = Literal["none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs"]
 Assignment = Literal["hungarian", "greedy"]
@@ -28,6 +28,11 @@ class PlausibilityConfig:
         v_max: m/s, the fastest plausible road user.
         a_max: m/s^2, the largest plausible acceleration magnitude.
         pos_tol_m: position noise allowance for the motion check (detection plus localization noise).
+        range_tol_frac: extra allowance along the sender's line of sight, as a fraction of the point's
+            distance from the sender: depth errors grow with range (a monocular camera's are several
+            % of the range), so honest far points jump back and forth along the line of sight.
+        cross_tol_frac: extra allowance across the line of sight, as a fraction of the range (bearing
+            noise: 0.02 is about 1.1 degrees, a radar cluster centroid's azimuth error).
         history_max_age_s: a sender's previous report older than this is not compared against.
         check_line_of_sight: (c) reject a sender-only point where the ego has a clear, unoccluded view and
             sees nothing. Off by default: it also removes true objects the ego's detector merely missed.
@@ -41,6 +46,8 @@ class PlausibilityConfig:
     v_max: float = 60.0
     a_max: float = 12.0
     pos_tol_m: float = 1.5
+    range_tol_frac: float = 0.1
+    cross_tol_frac: float = 0.02
     history_max_age_s: float = 1.0
     check_line_of_sight: bool = False
     certain_range_m: float = 30.0
@@ -51,6 +58,8 @@ class PlausibilityConfig:
         check_range("plausibility.v_max", self.v_max, 0.0, 200.0, lo_open=True)
         check_range("plausibility.a_max", self.a_max, 0.0, 200.0, lo_open=True)
         check_range("plausibility.pos_tol_m", self.pos_tol_m, 0.0, 50.0)
+        check_range("plausibility.range_tol_frac", self.range_tol_frac, 0.0, 1.0)
+        check_range("plausibility.cross_tol_frac", self.cross_tol_frac, 0.0, 1.0)
         check_range("plausibility.history_max_age_s", self.history_max_age_s, 0.0, 60.0, lo_open=True)
         check_range("plausibility.certain_range_m", self.certain_range_m, 0.0, 1000.0)
         check_range("plausibility.los_override_support", self.los_override_support, 1, 64)
@@ -77,6 +86,10 @@ class FusionConfig:
         ego_velocity: the ego's own detections carry velocity estimates (every built-in sensor profile
             estimates velocity, as CenterPoint-like detectors do); ``fuse(own_has_vel=...)`` overrides it.
         max_age_s: received points older than this are dropped (counted as stale).
+        self_filter: drop received points that describe the ego itself (senders see the ego; its own
+            detector never reports it, so such a point would become a phantom car on the ego's spot).
+        self_box_m: half length and half width of the zone around the ego's centre (ego frame, where
+            the ego was when the point was measured) inside which a received point is the ego itself.
         query_lambda: lambda of Eq. 7, in (0, 1].
         use_queries: apply selective top-K query fusion when ego and sender both carry queries.
         query_score_gain: beta; a matched ego score becomes s + beta * max(0, cos) * (1 - s), cos being
@@ -97,6 +110,8 @@ class FusionConfig:
     compensate_delay: bool = True
     ego_velocity: bool = True
     max_age_s: float = 1.0
+    self_filter: bool = False
+    self_box_m: tuple[float, float] = (5.0, 2.5)
     query_lambda: float = 0.5
     use_queries: bool = True
     query_score_gain: float = 0.2
@@ -114,6 +129,10 @@ class FusionConfig:
         check_range("fusion.size_weight", self.size_weight, 0.0, 100.0)
         check_range("fusion.max_size_ratio", self.max_size_ratio, 1.0, 100.0, lo_open=True)
         check_range("fusion.max_age_s", self.max_age_s, 0.0, 60.0)
+        if len(self.self_box_m) != 2:
+            raise ConfigError(f"fusion.self_box_m must have 2 entries, got {self.self_box_m!r}")
+        for i, v in enumerate(self.self_box_m):
+            check_range(f"fusion.self_box_m[{i}]", v, 0.0, 50.0)
         check_range("fusion.query_lambda", self.query_lambda, 0.0, 1.0, lo_open=True)
         check_range("fusion.query_score_gain", self.query_score_gain, 0.0, 1.0)
         check_range("fusion.late_iou_threshold", self.late_iou_threshold, 0.0, 1.0, lo_open=True, hi_open=True)

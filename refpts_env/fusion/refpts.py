@@ -77,6 +77,7 @@ class FusionStats:
     n_added: int = 0
     n_suppressed: int = 0
     n_rejected_outside: int = 0
+    n_rejected_self: int = 0
     n_rejected_invalid: int = 0
     n_rejected_stale: int = 0
     n_rejected_range: int = 0
@@ -166,10 +167,26 @@ class RefPtsFusion:
         self.cfg = cfg
         self.ego_index = int(ego_index)
         self._history: dict[int, SenderReport] = {}
+        self._last_pose: tuple[float, Pose] | None = None
+        self._ego_vel = np.zeros(2)
 
     def reset(self) -> None:
-        """Forget all per-sender history (call at episode reset)."""
+        """Forget all per-sender history and the ego's previous pose (call at episode reset)."""
         self._history.clear()
+        self._last_pose = None
+        self._ego_vel = np.zeros(2)
+
+    def _track_ego(self, pose: Pose, now: float) -> None:
+        """Ego velocity (world frame) from consecutive believed poses, for the self filter."""
+        if self._last_pose is not None:
+            t0, p0 = self._last_pose
+            dt = now - t0
+            if 0.0 < dt <= 1.0:
+                self._ego_vel = np.array([pose.x - p0.x, pose.y - p0.y]) / dt
+            elif dt > 1.0:
+                self._ego_vel = np.zeros(2)
+        if self._last_pose is None or now > self._last_pose[0]:
+            self._last_pose = (now, pose)
 
     def default_clear_view(self, region: VisibleRegion) -> ClearView:
         """The default clear-view test: inside ``region`` and closer than ``certain_range_m``."""
@@ -228,6 +245,7 @@ class RefPtsFusion:
             xy = own.pos[:, :2] + own.vel * lag[:, None]
             own = own.with_(pos=np.column_stack([xy, own.pos[:, 2]]), age=own.age - lag)
         stats = FusionStats(n_own=n_own)
+        self._track_ego(ego_pose, float(now))
         groups = self._prepare(received, ego_pose, float(now), stats)
         own = own.with_(source=np.full(n_own, self.ego_index, np.int16))
         if self.cfg.method == "none" or not groups:
@@ -309,8 +327,23 @@ class RefPtsFusion:
                 query=aligned.query if fields_ & Fields.QUERY else None,
                 source=np.full(len(aligned), sender, np.int16),
             )
+            if cfg.self_filter:
+                me = self._is_self(aligned, ego_pose)
+                st.n_rejected_self += int(me.sum())
+                aligned = _keep(aligned, ~me)
+                if len(aligned) == 0:
+                    continue
             groups.append(_Group(sender, aligned, use_vel, use_size))
         return groups
+
+    def _is_self(self, pts: ObjectSet, ego_pose: Pose) -> np.ndarray:
+        """(N,) bool: ego-frame points inside the ego's own box where the ego was ``age`` ago."""
+        c, s = np.cos(ego_pose.yaw), np.sin(ego_pose.yaw)
+        v_local = np.array([c * self._ego_vel[0] + s * self._ego_vel[1], -s * self._ego_vel[0] + c * self._ego_vel[1]])
+        back = -np.maximum(pts.age, 0.0)[:, None] * v_local
+        d = pts.pos[:, :2] - back
+        hl, hw = self.cfg.self_box_m
+        return (np.abs(d[:, 0]) < hl) & (np.abs(d[:, 1]) < hw)
 
     def _late(self, own: ObjectSet, own_vel: np.ndarray, groups: list[_Group], st: FusionStats) -> FusionResult:
         cfg = self.cfg

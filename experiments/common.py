@@ -1,0 +1,214 @@
+"""Shared helpers of the study scripts: run episodes in worker processes, aggregate, print, plot.
+
+A study builds a list of :class:`Job` (scenario config + label + seed), runs them with
+:func:`run_jobs` (one env per process, libsumo allows one simulation per process), and prints
+:func:`table` of mean +- standard error over episodes. :func:`bar_plot` writes a PNG when
+matplotlib is installed and silently skips otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from refpts_env.env import RefPtsParallelEnv
+from refpts_env.rollout import rollout
+from refpts_env.scenario import ScenarioConfig, load_scenario
+
+#: Tracking metrics as (row key, column title, format).
+TRACK_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("track_amota", "AMOTA", ".3f"),
+    ("track_amotp", "AMOTP", ".3f"),
+    ("track_recall", "Recall", ".3f"),
+    ("track_ids", "IDS", ".1f"),
+)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to run.
+
+    Attributes:
+        group: labels of the table row this episode belongs to (e.g. scenario, variant).
+        cfg: the complete scenario configuration.
+        seed: episode seed (``rollout(env, "planner", 1, seed)``).
+        evaluate_planning: also compute the planning metrics (costs one oracle call per frame).
+    """
+
+    group: tuple[str, ...]
+    cfg: ScenarioConfig
+    seed: int
+    evaluate_planning: bool = False
+
+
+@dataclass
+class _FusionCounter:
+    """Sums the evaluated egos' per-frame fusion statistics over an episode."""
+
+    egos: Sequence[int]
+    totals: dict[int, Counter] = field(default_factory=dict)
+    frames: Counter = field(default_factory=Counter)
+
+    def __call__(self, env: RefPtsParallelEnv) -> None:
+        fr = env.frame_result
+        for i in self.egos:
+            f = fr.fused[i] if fr.fused else None
+            if f is None:
+                continue
+            self.totals.setdefault(i, Counter()).update(dict(f.stats))
+            self.frames[i] += 1
+
+
+def scenario_with_senders(name: str | ScenarioConfig, detector: str | None = None, **overrides: Any) -> ScenarioConfig:
+    """A scenario config with overrides, optionally every sender's detector replaced by ``detector``."""
+    cfg = load_scenario(name, **overrides)
+    if detector is None:
+        return cfg
+    agents = tuple(replace(a, detector=detector) if a.role == "sender" else a for a in cfg.agents)
+    return replace(cfg, agents=agents)
+
+
+def run_episode(job: Job) -> list[dict[str, Any]]:
+    """Run one episode with the rule planner driving every agent; rows with fusion statistics added.
+
+    Adds ``fusion_<stat>`` (sum over the episode) and ``fusion_<stat>_per_frame`` for every
+    :class:`~refpts_env.fusion.FusionStats` count of the ego.
+    """
+    env = RefPtsParallelEnv(job.cfg)
+    egos = [i for i, a in enumerate(job.cfg.agents) if a.role == "ego"]
+    counter = _FusionCounter(egos)
+    try:
+        rows = rollout(env, "planner", 1, job.seed, evaluate_planning=job.evaluate_planning, on_frame=counter)
+    finally:
+        env.close()
+    names = [a.name for a in job.cfg.agents]
+    for row in rows:
+        i = names.index(row["agent"])
+        tot = counter.totals.get(i, Counter())
+        n = max(counter.frames[i], 1)
+        for k, v in tot.items():
+            row[f"fusion_{k}"] = float(v)
+            row[f"fusion_{k}_per_frame"] = v / n
+        row["group"] = job.group
+    return rows
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    workers: int = 2,
+    fn: Callable[[Job], list[dict[str, Any]]] = run_episode,
+    verbose: bool = True,
+) -> list[dict[str, Any]]:
+    """Run ``jobs`` in at most ``workers`` processes (each process one env at a time); rows in job order."""
+    t0 = time.perf_counter()
+    workers = max(1, min(int(workers), 2, len(jobs)))
+    out: list[dict[str, Any]] = []
+    if workers == 1:
+        results: Iterable[list[dict[str, Any]]] = map(fn, jobs)
+    else:
+        ctx = mp.get_context("spawn")  # fresh interpreters: no simulator state inherited
+        pool = ctx.Pool(workers, maxtasksperchild=20)
+        results = pool.imap(fn, jobs, chunksize=1)
+    try:
+        for k, rows in enumerate(results, 1):
+            out.extend(rows)
+            if verbose and (k % max(1, len(jobs) // 10) == 0 or k == len(jobs)):
+                print(f"  {k}/{len(jobs)} episodes, {time.perf_counter() - t0:.0f} s", flush=True)
+    finally:
+        if workers > 1:
+            pool.close()
+            pool.join()
+    return out
+
+
+def mean_se(values: Iterable[float]) -> tuple[float, float, int]:
+    """Mean, standard error of the mean (ddof 1; NaN for one value), and count, ignoring NaN."""
+    a = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    a = a[np.isfinite(a)]
+    n = int(a.size)
+    if n == 0:
+        return math.nan, math.nan, 0
+    se = float(a.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    return float(a.mean()), se, n
+
+
+def aggregate(
+    rows: Sequence[Mapping[str, Any]], keys: Sequence[str]
+) -> dict[tuple[str, ...], dict[str, tuple[float, float, int]]]:
+    """Per group (in first-seen order), ``key -> (mean, se, n)``."""
+    groups: dict[tuple[str, ...], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r["group"]), []).append(r)
+    return {g: {k: mean_se(r.get(k, math.nan) for r in rs) for k in keys} for g, rs in groups.items()}
+
+
+def table(
+    rows: Sequence[Mapping[str, Any]],
+    group_titles: Sequence[str],
+    columns: Sequence[tuple[str, str, str]],
+) -> str:
+    """A Markdown table: one line per group, ``mean ± se`` per column."""
+    agg = aggregate(rows, [c[0] for c in columns])
+    head = [*group_titles, *(c[1] for c in columns)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for g, vals in agg.items():
+        cells = list(g)
+        for key, _, fmt in columns:
+            m, se, _ = vals[key]
+            cells.append("n/a" if math.isnan(m) else f"{m:{fmt}}" + ("" if math.isnan(se) else f" ± {se:{fmt}}"))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def bar_plot(
+    rows: Sequence[Mapping[str, Any]],
+    metrics: Sequence[tuple[str, str]],
+    path: str | Path,
+    title: str = "",
+) -> Path | None:
+    """Grouped bars (mean ± se) of ``metrics`` (key, title) for each group; PNG at ``path``.
+
+    Groups with two labels are drawn as one subplot row per metric with the first label on the x
+    axis and the second as bar series. Returns the path, or None when matplotlib is missing.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # plotting is optional
+        return None
+    agg = aggregate(rows, [m[0] for m in metrics])
+    groups = list(agg)
+    xs = list(dict.fromkeys(g[0] for g in groups))
+    series = list(dict.fromkeys(g[1:] for g in groups))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.6), squeeze=False)
+    width = 0.8 / max(len(series), 1)
+    for ax, (key, mtitle) in zip(axes[0], metrics, strict=True):
+        for k, s in enumerate(series):
+            mean = [agg.get((x, *s), {}).get(key, (math.nan, math.nan, 0))[0] for x in xs]
+            err = [agg.get((x, *s), {}).get(key, (math.nan, math.nan, 0))[1] for x in xs]
+            err = [0.0 if math.isnan(e) else e for e in err]
+            pos = np.arange(len(xs)) + (k - (len(series) - 1) / 2) * width
+            ax.bar(pos, mean, width, yerr=err, capsize=2, label=" ".join(s) or None)
+        ax.set_xticks(np.arange(len(xs)), xs, rotation=15)
+        ax.set_title(mtitle)
+        ax.grid(axis="y", alpha=0.3)
+    if len(series) > 1:
+        axes[0][-1].legend(fontsize=7, loc="lower right")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

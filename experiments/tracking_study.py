@@ -1,0 +1,76 @@
+"""Tracking study: does cooperation help, and what does each reference-point field buy?
+
+The paper's Table 1 in closed-loop simulation. For each scenario (SUMO) and each fusion variant
+(``none``: ego only; ``late``: box-level late fusion with NMS; ``refpts``: positions;
+``refpts_v``: + velocity; ``refpts_s``: + size; ``refpts_vs``: + both) run seeded episodes with
+every vehicle driven by the rule planner on its own tracks, and report the ego's nuScenes
+tracking metrics (AMOTA, AMOTP, Recall, IDS), the fused detections' precision/recall (before
+tracking), the bytes per frame received at the ego and sent by it, and the honest senders' points
+rejected by the plausibility checks.
+
+Usage::
+
+    python experiments/tracking_study.py                       # 10 episodes x 3 scenarios x 6 variants
+    python experiments/tracking_study.py --episodes 2 --scenarios occluded_stop --variants none refpts
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from common import TRACK_COLUMNS, Job, bar_plot, run_jobs, scenario_with_senders, table
+
+from refpts_env.fusion.config import METHODS
+
+COLUMNS = (
+    *TRACK_COLUMNS,
+    ("det_precision", "Det P", ".3f"),
+    ("det_recall", "Det R", ".3f"),
+    ("comm_bytes_per_frame_rx", "rx B/frame", ".0f"),
+    ("comm_bytes_per_frame_tx", "tx B/frame", ".0f"),
+    ("fusion_n_added_per_frame", "added/frame", ".2f"),
+    ("fusion_n_rejected_motion_per_frame", "rej. motion/frame", ".2f"),
+    ("progress_m", "progress m", ".0f"),
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=10, help="seeded episodes per scenario and variant")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection", "highway"])
+    ap.add_argument("--variants", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
+    ap.add_argument("--out", type=Path, default=Path("out"), help="output directory for the plot")
+    args = ap.parse_args()
+
+    extra = {} if args.duration is None else {"duration_s": args.duration}
+    jobs = [
+        Job((sc, v), scenario_with_senders(sc, fusion=v, **extra), args.seed + ep)
+        for sc in args.scenarios
+        for v in args.variants
+        for ep in range(args.episodes)
+    ]
+    t0 = time.perf_counter()
+    print(f"tracking study: {len(jobs)} episodes on {min(args.workers, 2)} workers")
+    rows = run_jobs(jobs, args.workers)
+    print(f"done in {time.perf_counter() - t0:.0f} s\n")
+    print(
+        f"Ego tracking per scenario and fusion variant (mean ± s.e. over {args.episodes} episodes, seeds "
+        f"{args.seed}..{args.seed + args.episodes - 1}; rule planner drives every vehicle)\n"
+    )
+    print(table(rows, ("scenario", "fusion"), COLUMNS))
+    png = bar_plot(
+        rows,
+        [("track_amota", "AMOTA"), ("track_recall", "Recall"), ("comm_bytes_per_frame_rx", "rx bytes / frame")],
+        args.out / "tracking_study.png",
+        "Tracking vs fusion variant",
+    )
+    print(f"\nplot: {png}" if png else "\n(matplotlib not installed: no plot)")
+
+
+if __name__ == "__main__":
+    main()
