@@ -16,10 +16,16 @@ Continuous control (``[accel, lane_cmd]``, accel in [-8, 3] m/s^2) is used: with
 meta-actions the planner can brake at most at ``slower_accel`` = -3 m/s^2, so no emergency
 stop exists at all.
 
+Scenario design (``scenarios/*.toml``): in occluded_stop the truck does not brake for the
+stopped car and swerves ~14 m before it; the ego (ACC, 1 s time gap, 24 m/s, boxed in) sees it
+through its own lidar only then, ~30-35 m ahead, while a lidar sender in the left lane sees it
+all along. Per seed the truck's position and trigger gap are jittered.
+
 Run::
 
     python experiments/closed_loop_study.py                    # 20 episodes per config
     python experiments/closed_loop_study.py --episodes 5 --scenarios occluded_stop
+    python experiments/closed_loop_study.py --scenarios occluded_stop --accel-min -8   # dry road
 
 Prints one table per scenario and writes ``out/closed_loop_study.png`` (+ CSV of all rows).
 """
@@ -152,6 +158,12 @@ def main() -> int:
         "--scenarios", default="occluded_stop,intersection,highway", help="comma-separated; highway runs on highway-env"
     )
     ap.add_argument("--out", default="out", help="folder for the plot and the CSV")
+    ap.add_argument(
+        "--accel-min",
+        type=float,
+        default=None,
+        help="override control.accel_min (m/s^2, e.g. -8 for a dry-road instantaneous full stop)",
+    )
     args = ap.parse_args()
 
     tables: dict[str, list[dict]] = {}
@@ -159,7 +171,9 @@ def main() -> int:
     for scen in args.scenarios.split(","):
         hwy = scen == "highway"
         configs = HIGHWAY_CONFIGS if hwy else SUMO_CONFIGS
-        extra = {"backend": "highway_env"} if hwy else {}
+        extra: dict[str, Any] = {"backend": "highway_env"} if hwy else {}
+        if args.accel_min is not None:
+            extra["control__accel_min"] = args.accel_min
         table = []
         for label, fusion, policy in configs:
             t0 = time.perf_counter()

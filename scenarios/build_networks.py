@@ -165,11 +165,11 @@ def intersection() -> NetSpec:
 
 
 def occluded_stop() -> NetSpec:
-    """3-lane straight road, 1.5 km, 80 km/h."""
+    """3-lane straight road, 1.5 km, 100 km/h (trucks at their 85-90 km/h limiter, cars faster)."""
     return NetSpec(
         name="occluded_stop",
         nodes=(("o0", 0.0, 0.0, "priority"), ("o1", 1500.0, 0.0, "priority")),
-        edges=(_edge("road", "o0", "o1", 3, 22.22),),
+        edges=(_edge("road", "o0", "o1", 3, 27.78),),
         routes=(("main", "road"),),
     )
 

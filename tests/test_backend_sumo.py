@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import gc
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
 
 from refpts_env.agent_spec import AgentSpec, SpawnSpec
 from refpts_env.backends.base import AgentControl, Backend, BackendError
@@ -286,12 +286,13 @@ def test_static_info_geometry_and_junction_distance(make) -> None:
     assert len(geo.centerlines) == len(geo.widths) and np.all(geo.widths == 3.2)
     w0 = b.reset(0)
     assert len(w0.occluders) == 4 and all(p.shape == (4, 2) for p in w0.occluders)
-    # ego (s2n) is 239.6 - 150 m from the stop line; at 10 m/s it closes in 2 m per frame.
+    # ego (s2n) is 239.6 - 150 m from the stop line; at its spawn speed it closes v * 0.2 s per frame.
+    v = agents[0].spawn.speed
     assert w0.agents.dist_to_junction[0] == pytest.approx(89.6, abs=1e-6)
     w1 = b.step(_idle(b), 2)
-    assert w1.agents.dist_to_junction[0] == pytest.approx(87.6, abs=1e-6)
+    assert w1.agents.dist_to_junction[0] == pytest.approx(89.6 - 0.2 * v, abs=1e-6)
     assert w1.agents.speed_limit[0] == pytest.approx(13.89)
-    assert list(w1.agents.num_lanes) == [2, 2, 2] and list(w1.agents.lane_index) == [1, 0, 1]
+    assert list(w1.agents.num_lanes) == [2, 2, 2] and list(w1.agents.lane_index) == [a.spawn.lane for a in agents]
 
 
 # --------------------------------------------------------------------------- scenarios
@@ -335,22 +336,95 @@ def test_truck_share_matches_config(make) -> None:
 
 
 def test_occluded_stop_truck_swerves_late(make) -> None:
-    _, cfg, agents = _load("occluded_stop")
+    d, cfg, agents = _load("occluded_stop")
+    truck_cfg = next(s for s in cfg.scripted if s.id == "truck")
+    stop_cfg = next(s for s in cfg.scripted if s.id == "stopped")
     b = make(cfg, agents)
     w = b.reset(0)
-    truck = int(w.ids[(w.cls == ObjectClass.TRUCK) & (np.abs(w.pos[:, 1] + 5.25) < 0.01) & (w.pos[:, 0] > 320)][0])
-    stopped_rear = 600.0 - 4.6
+    truck = b._idmap["scr.truck"]
+    stopped_rear = stop_cfg.position_m - 4.6
     prev_gap = None
     for _ in range(150):
         w = b.step(AgentControl(np.array([-0.3, 0.0]), np.zeros(2, np.int8)))  # ego drops back a little
         r = int(np.flatnonzero(w.ids == truck)[0])
         gap = stopped_rear - (w.pos[r, 0] + 6.0 * math.cos(w.yaw[r]))
         if w.pos[r, 1] < -5.25 - 0.01:  # started moving right
-            assert prev_gap is not None and gap <= 35.0 + 1e-6 < prev_gap + 2.0
+            hi = truck_cfg.lane_change_gap_m + truck_cfg.lane_change_gap_jitter_m
+            lo = truck_cfg.lane_change_gap_m - truck_cfg.lane_change_gap_jitter_m
+            # fired within one step (2.4 m at 24 m/s) of crossing its jittered trigger gap
+            assert prev_gap is not None and lo - 2.5 < gap <= hi + 1e-6 and prev_gap > lo
+            assert _speed_of(w, truck) == pytest.approx(truck_cfg.speed, abs=0.05)  # it never braked
             break
         prev_gap = gap
     else:
         pytest.fail("truck never changed lane")
+    assert not np.any(w.collisions == b._idmap["scr.stopped"])
+    assert d["control"]["action"] == "continuous"
+
+
+def _speed_of(w: WorldState, iid: int) -> float:
+    return float(np.hypot(*w.vel[np.flatnonzero(w.ids == iid)[0]]))
+
+
+def _cut_out(ignore: bool, **kw: object) -> tuple[ScriptedVehicle, ...]:
+    return (
+        ScriptedVehicle(id="stopped", route="main", lane=1, position_m=300.0, stop=True),
+        ScriptedVehicle(
+            id="truck",
+            vtype="truck",
+            route="main",
+            lane=1,
+            position_m=150.0,
+            speed=20.0,
+            lane_change_near="stopped",
+            lane_change_gap_m=15.0,
+            target_lane=0,
+            ignore_target=ignore,
+            lane_change_speed_lat=4.0,
+            **kw,  # type: ignore[arg-type]
+        ),
+    )
+
+
+@pytest.mark.parametrize("ignore", [False, True])
+def test_ignore_target_holds_speed_until_the_swerve_then_sumo_drives(make, ignore: bool) -> None:
+    b = make(_empty("occluded_stop", scripted=_cut_out(ignore)), ())
+    b.reset(0)
+    truck, stopped = b._idmap["scr.truck"], b._idmap["scr.stopped"]
+    v_at_swerve = ys = None
+    speeds = []
+    for _ in range(120):
+        w = b.step(_idle(b))
+        r = int(np.flatnonzero(w.ids == truck)[0])
+        speeds.append(_speed_of(w, truck))
+        if v_at_swerve is None and w.pos[r, 1] < -5.25 - 0.01:
+            v_at_swerve = speeds[-1]
+        ys = w.pos[r, 1]
+        assert not np.any(w.collisions == stopped)
+    assert v_at_swerve is not None
+    if ignore:
+        assert v_at_swerve == pytest.approx(20.0, abs=0.05)  # no braking for the stopped car
+        assert ys == pytest.approx(-8.75, abs=0.05)  # in the right lane
+        assert b._script_released[1] and not b._script_raw[1]  # back under SUMO's car following
+        assert speeds[-1] == pytest.approx(20.0, abs=0.5)
+    else:
+        assert v_at_swerve < 17.0  # SUMO's car following brakes for the stopped car first
+
+
+def test_scripted_jitter_is_seeded_and_bounded(make) -> None:
+    b = make(_empty("occluded_stop", scripted=_cut_out(True, position_jitter_m=5.0, lane_change_gap_jitter_m=3.0)), ())
+
+    def draw(seed: int) -> tuple[float, float]:
+        w = b.reset(seed)
+        r = int(np.flatnonzero(w.ids == b._idmap["scr.truck"])[0])
+        return float(w.pos[r, 0] + 6.0), float(b._lc_gap[1])
+
+    a0, a0b, a1, a2 = draw(0), draw(0), draw(1), draw(2)
+    assert a0 == a0b  # same seed, same draw
+    assert len({a0, a1, a2}) == 3  # episodes are not copies
+    for front, gap in (a0, a1, a2):
+        assert 145.0 - 1e-6 <= front <= 155.0 + 1e-6 and 12.0 <= gap <= 18.0
+    assert b._lc_gap[0] == 0.0  # the stopped car has no trigger
 
 
 # --------------------------------------------------------------------------- config
@@ -377,6 +451,22 @@ def test_config_errors_name_the_field() -> None:
         SumoBackend(_empty("highway"), (_agent("a", "main", 0, 10.0, 30.0, vtype="truck"),))
     with pytest.raises(ConfigError, match="not a route"):
         SumoBackend(_empty("highway"), (_agent("a", "ramp", 0, 10.0, 10.0),))
+    with pytest.raises(ConfigError, match="position_jitter_m must be in"):
+        ScriptedVehicle(id="x", route="main", position_m=3.0, position_jitter_m=5.0)
+    with pytest.raises(ConfigError, match="lane_change_gap_jitter_m needs lane_change_near"):
+        ScriptedVehicle(id="x", route="main", lane_change_gap_jitter_m=2.0)
+    with pytest.raises(ConfigError, match="ignore_target needs lane_change_near"):
+        ScriptedVehicle(id="x", route="main", ignore_target=True)
+    with pytest.raises(ConfigError, match="lane_change_speed_lat"):
+        ScriptedVehicle(id="x", route="main", lane_change_speed_lat=-1.0)
+    with pytest.raises(ConfigError, match="beyond route"):
+        SumoBackend(
+            _empty(
+                "occluded_stop",
+                scripted=(ScriptedVehicle(id="x", route="main", position_m=1495.0, position_jitter_m=10.0),),
+            ),
+            (),
+        )
     with pytest.raises(ConfigError, match="names no agent"):
         bad = ScriptedVehicle(id="t", route="main", lane_change_near="ghost", lane_change_gap_m=5.0, target_lane=0)
         SumoBackend(_empty("highway", scripted=(bad,)), ())

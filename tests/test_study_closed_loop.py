@@ -1,10 +1,11 @@
-"""Closed-loop study: the occluded_stop design and what cooperation changes, on a few fixed seeds.
+"""Closed-loop study: the occluded_stop cut-out and what cooperation changes, on a few fixed seeds.
 
 What is pinned here is what the study measured (see ``experiments/closed_loop_study.py``):
-the stopped car is hidden from the ego's own lidar behind the truck while the sender sees it,
-so with RefPtsFusion the stopped car enters the ego's fused picture through V2V seconds
-before its own sensor sees it; the ego stays boxed in behind the truck until the cut-out; and
-the planner drives the scenario without a collision on these seeds, with and without V2V.
+the truck does not brake for the stopped car and swerves late, so the ego (1 s behind it, boxed
+in) sees the stopped car with its own lidar only ~30-35 m ahead at 24 m/s. Without V2V the ego
+then cannot stop and hits it (the collision is attributed to its own sensor: seen, too late);
+with RefPtsFusion the lidar sender's reference point puts it in the ego's fused picture seconds
+earlier, the ego slows in time, and its plans stay closer to the oracle's.
 """
 
 from __future__ import annotations
@@ -20,51 +21,45 @@ from refpts_env.agents import PlannerConfig, RulePlanner
 from refpts_env.env import parallel_env
 from refpts_env.geometry import local_to_world_xy
 from refpts_env.observation import EGO, EGO_FEATURES, OBJ, OBJECT_FEATURES
+from refpts_env.rollout import rollout
 
-SEEDS = (0, 2)  # seed 1: the ego finds a gap and leaves the truck early; V2V then adds little
-V2V_MATCH_M = 4.0  # a monocular-camera sender is metres off at 50-80 m
+SEEDS = (3, 8)  # seeds on which the ego without V2V hits the stopped car (2 of the first 10)
+V2V_MATCH_M = 4.0
 
 
-def _drive(fusion: str, seed: int) -> dict[str, float]:
+def _drive(fusion: str, seed: int) -> dict:
     """One planner-driven occluded_stop episode (senders on ground truth, as in the study).
 
-    Returns the first time the stopped car is in the ego's own detections / fused set via V2V,
-    the ego's lane history while the truck is still in its lane, and the collision count.
+    Returns the rollout row plus the first time the stopped car is in the ego's own detections /
+    in its fused set via V2V, and the ego's lanes while the truck is still in the ego's lane.
     """
-    env = parallel_env("occluded_stop", fusion=fusion, control__action="continuous")
+    env = parallel_env("occluded_stop", fusion=fusion)
+    seen = {"t_own": np.inf, "t_v2v": np.inf, "lanes": []}
+
+    def on_frame(e) -> None:
+        w, fr = e.world, e.frame_result
+        r_ego = int(w.agent_rows[0])
+        stopped, truck = e.backend._idmap["scr.stopped"], e.backend._idmap["scr.truck"]
+        if r_ego < 0 or fr is None:
+            return
+        if fr.detections[0] is not None and stopped in fr.detections[0].gt_id:
+            seen["t_own"] = min(seen["t_own"], w.time)
+        f = fr.fused[0]
+        r_stop = np.flatnonzero(w.ids == stopped)
+        if f is not None and r_stop.size and np.any(f.from_v2v):
+            # decoded points carry no ground-truth id: match the V2V-only points by position
+            xy = local_to_world_xy(f.objects.pos[f.from_v2v, :2], fr.believed_poses[0])
+            if np.min(np.hypot(*(xy - w.pos[r_stop[0], :2]).T)) < V2V_MATCH_M:
+                seen["t_v2v"] = min(seen["t_v2v"], w.time)
+        r_truck = np.flatnonzero(w.ids == truck)
+        if r_truck.size and abs(w.pos[r_truck[0], 1] - (-5.25)) < 0.2:
+            seen["lanes"].append(int(w.agents.lane_index[0]))
+
     try:
-        obs, _ = env.reset(seed=seed)
-        be = env.backend
-        stopped, truck = be._idmap["scr.stopped"], be._idmap["scr.truck"]
-        ego_pol = RulePlanner(env.cfg.planner)
-        snd_pol = RulePlanner(env.cfg.planner)
-        t_own = t_v2v = np.inf
-        lanes_behind_truck: list[int] = []
-        collisions = 0
-        while env.agents:
-            w, fr = env.world, env.frame_result
-            r_ego = int(w.agent_rows[0])
-            if fr.detections[0] is not None and stopped in fr.detections[0].gt_id:
-                t_own = min(t_own, w.time)
-            f = fr.fused[0]
-            r_stop = np.flatnonzero(w.ids == stopped)
-            if f is not None and r_stop.size and np.any(f.from_v2v):
-                # decoded points carry no ground-truth id: match the V2V-only points by position
-                xy = local_to_world_xy(f.objects.pos[f.from_v2v, :2], fr.believed_poses[0])
-                if np.min(np.hypot(*(xy - w.pos[r_stop[0], :2]).T)) < V2V_MATCH_M:
-                    t_v2v = min(t_v2v, w.time)
-            r_truck = np.flatnonzero(w.ids == truck)
-            if r_ego >= 0 and r_truck.size and abs(w.pos[r_truck[0], 1] - (-5.25)) < 0.2:
-                lanes_behind_truck.append(int(w.agents.lane_index[0]))
-            collisions += int(np.any(w.collisions == w.ids[r_ego])) if r_ego >= 0 else 0
-            acts = {}
-            for a in env.agents:
-                if a == "ego":
-                    acts[a] = ego_pol(obs[a]).action
-                else:
-                    acts[a] = snd_pol(env.oracle_observation(a)).action
-            obs, *_ = env.step(acts)
-        return {"t_own": t_own, "t_v2v": t_v2v, "lanes": lanes_behind_truck, "collisions": collisions}
+        assert env.cfg.control.action == "continuous"
+        policies = {a: ("planner" if a == "ego" else "oracle") for a in env.possible_agents}
+        (row,) = rollout(env, policies, episodes=1, seed=seed, on_frame=on_frame)
+        return {**row, **seen}
     finally:
         env.close()
 
@@ -79,7 +74,7 @@ def test_v2v_reveals_the_hidden_stopped_car_before_the_own_sensor(episodes, seed
     none, coop = episodes[("none", seed)], episodes[("refpts", seed)]
     assert np.isinf(none["t_v2v"])  # fusion none never uses V2V
     assert np.isfinite(none["t_own"]) and np.isfinite(coop["t_v2v"])
-    # the sender's camera has it seconds before the ego's own lidar sees past the truck
+    # the sender's lidar has it seconds before the ego's own lidar sees past the truck
     assert coop["t_v2v"] + 2.0 < coop["t_own"]
     assert coop["t_v2v"] + 2.0 < none["t_own"]
 
@@ -87,14 +82,25 @@ def test_v2v_reveals_the_hidden_stopped_car_before_the_own_sensor(episodes, seed
 @pytest.mark.parametrize("seed", SEEDS)
 def test_ego_is_boxed_in_behind_the_truck_until_the_cut_out(episodes, seed) -> None:
     lanes = episodes[("none", seed)]["lanes"]
-    assert len(lanes) > 40  # the truck keeps its lane for > 8 s
-    assert lanes[:40] == [1] * 40  # and the ego follows it in the same lane, not overtaking
+    assert len(lanes) >= 18  # the truck keeps the ego's lane for > 3.5 s
+    assert lanes == [1] * len(lanes)  # and the ego follows it in that lane, not overtaking
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_planner_drives_the_cut_out_without_collision(episodes, seed) -> None:
-    assert episodes[("none", seed)]["collisions"] == 0
-    assert episodes[("refpts", seed)]["collisions"] == 0
+def test_without_v2v_the_late_cut_out_is_a_collision_with_v2v_it_is_not(episodes, seed) -> None:
+    none, coop = episodes[("none", seed)], episodes[("refpts", seed)]
+    assert none["collisions"] == 1 and none["collisions_own_sensor"] == 1  # seen, but too late
+    assert none["collisions_unseen"] == 0 and none["collisions_v2v_only"] == 0
+    assert none["first_collision_time"] > none["t_own"]  # it was hit after the reveal, not at spawn
+    assert coop["collisions"] == 0 and coop["min_ttc"] > 2.0  # slowed in time: no near miss either
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_cooperation_brings_the_plan_closer_to_the_oracle(episodes, seed) -> None:
+    none, coop = episodes[("none", seed)], episodes[("refpts", seed)]
+    for h in (1, 2, 3):
+        assert coop[f"plan_l2_oracle_{h}s"] < none[f"plan_l2_oracle_{h}s"]
+    assert coop["plan_l2_oracle_3s"] < 0.5 * none["plan_l2_oracle_3s"]
 
 
 def _obs(objs: list[dict], speed: float = 20.0) -> dict[str, np.ndarray]:

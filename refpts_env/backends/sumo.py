@@ -51,6 +51,8 @@ _AGENT_VARS = (_POS3D, _ANGLE, _SPEED, _LANE_ID, _LANE_INDEX, _LANEPOS, _LANEPOS
 _SPEED_MODE_RAW = 32
 # Lane-change mode 0: no autonomous changes; TraCI requests are executed without regard
 # for other drivers. Scripted vehicles use 256: TraCI requests avoid immediate collisions.
+# SUMO's default speed mode (all checks on), restored when a scripted vehicle is handed back.
+_SPEED_MODE_SUMO = 31
 _LC_MODE_AGENT = 0
 _LC_MODE_SCRIPTED = 256
 
@@ -145,10 +147,19 @@ class ScriptedVehicle:
     """A non-connected vehicle with a scripted behaviour (e.g. a stopped car, a truck that swerves late).
 
     It is inserted with the agents after the warm-up. SUMO keeps it collision-free
-    (car following stays on) unless ``stop`` is set, but it never changes lane on its
-    own; a lane change to ``target_lane`` fires once, at ``lane_change_at_s`` after the
-    agents are placed, or as soon as its bumper gap to vehicle ``lane_change_near`` (a
-    scripted id or agent name) falls to ``lane_change_gap_m``, whichever comes first.
+    (car following stays on) unless ``stop`` or ``ignore_target`` is set, but it never
+    changes lane on its own; a lane change to ``target_lane`` fires once, at
+    ``lane_change_at_s`` after the agents are placed, or as soon as its bumper gap to
+    vehicle ``lane_change_near`` (a scripted id or agent name) falls to
+    ``lane_change_gap_m``, whichever comes first.
+
+    ``ignore_target`` makes a late cut-out possible: while vehicle ``lane_change_near`` is
+    its leader, the vehicle holds ``speed`` with SUMO's safe-speed checks off (a driver who
+    has not noticed the obstacle and swerves at the last moment instead of braking); behind
+    any other leader, and once its lane change is done, SUMO's car following applies. Per-episode
+    variation: ``position_jitter_m`` and ``lane_change_gap_jitter_m`` shift the insertion
+    position and the trigger gap by uniform draws in ``[-jitter, +jitter]`` from the
+    backend's seeded ``"scripted"`` stream (same seed, same draws).
 
     Attributes:
         id: unique name.
@@ -162,6 +173,12 @@ class ScriptedVehicle:
         lane_change_near: id of the vehicle the distance trigger watches ("" = none).
         lane_change_gap_m: bumper-gap threshold of the distance trigger, metres.
         target_lane: lane index to change to (-1: no lane change).
+        ignore_target: do not brake for ``lane_change_near`` before the lane change.
+        lane_change_speed_lat: lateral speed of its lane change, m/s (0: the global
+            ``lanechange_duration_s``); e.g. 3.5 m/s moves a 3.5 m lane in 1 s.
+        position_jitter_m: half width of the uniform per-episode shift of ``position_m``.
+        lane_change_gap_jitter_m: half width of the uniform per-episode shift of
+            ``lane_change_gap_m`` (the shifted gap is floored at 0.5 m).
     """
 
     id: str
@@ -175,6 +192,10 @@ class ScriptedVehicle:
     lane_change_near: str = ""
     lane_change_gap_m: float = 0.0
     target_lane: int = -1
+    ignore_target: bool = False
+    lane_change_speed_lat: float = 0.0
+    position_jitter_m: float = 0.0
+    lane_change_gap_jitter_m: float = 0.0
 
     def __post_init__(self) -> None:
         _check_id("scripted.id", self.id)
@@ -186,6 +207,17 @@ class ScriptedVehicle:
         check_range("scripted.lane_change_at_s", self.lane_change_at_s, -1.0, 1e5)
         check_range("scripted.lane_change_gap_m", self.lane_change_gap_m, 0.0, 1e4)
         check_range("scripted.target_lane", self.target_lane, -1, 16)
+        check_range("scripted.lane_change_speed_lat", self.lane_change_speed_lat, 0.0, 10.0)
+        check_range("scripted.position_jitter_m", self.position_jitter_m, 0.0, 1e3)
+        check_range("scripted.lane_change_gap_jitter_m", self.lane_change_gap_jitter_m, 0.0, 1e3)
+        if self.position_jitter_m > self.position_m:
+            raise ConfigError(
+                f"scripted.position_jitter_m must be in [0, position_m = {self.position_m:g}] ({self.id})"
+            )
+        if self.lane_change_gap_jitter_m > 0.0 and not self.lane_change_near:
+            raise ConfigError(f"scripted.lane_change_gap_jitter_m needs lane_change_near ({self.id})")
+        if self.ignore_target and (self.stop or not self.lane_change_near):
+            raise ConfigError(f"scripted.ignore_target needs lane_change_near and stop = false ({self.id})")
         triggered = self.lane_change_at_s >= 0.0 or bool(self.lane_change_near)
         if triggered and self.target_lane < 0:
             raise ConfigError(f"scripted.target_lane must be in [0, 16] when a lane change trigger is set ({self.id})")
@@ -430,15 +462,15 @@ class SumoBackend:
         self._lanes, self._edge_len, self._edge_lanes = _load_lanes(self._net_file)
         self._agent_sids = tuple(f"cav.{n}" for n in names)
         self._scripted_sids = tuple(f"scr.{s.id}" for s in cfg.scripted)
-        self._spawns = tuple(
+        self._agent_spawns = tuple(
             self._make_spawn(
                 sid, a.vtype, a.spawn.route, a.spawn.lane, a.spawn.position_m, a.spawn.speed, f"agent {a.name}"
             )
             for sid, a in zip(self._agent_sids, self.agents, strict=True)
-        ) + tuple(
-            self._make_spawn(sid, s.vtype, s.route, s.lane, s.position_m, s.speed, f"scripted {s.id}")
-            for sid, s in zip(self._scripted_sids, cfg.scripted, strict=True)
         )
+        self._spawns = self._agent_spawns + self._scripted_spawns(np.zeros(len(cfg.scripted)))
+        for sign in (-1.0, 1.0):  # every jittered position must be a valid spawn too
+            self._scripted_spawns(np.array([sign * s.position_jitter_m for s in cfg.scripted]))
         for f in cfg.flows:
             if f.route not in self._routes:
                 raise ConfigError(f"flows.route {f.route!r} is not a route of {cfg.network}: {sorted(self._routes)}")
@@ -467,6 +499,26 @@ class SumoBackend:
         self._finalizer = weakref.finalize(self, _cleanup, self._tmpdir_holder)
 
     # ------------------------------------------------------------------ setup
+
+    def _scripted_spawns(self, shift: np.ndarray) -> tuple[_Spawn, ...]:
+        """Spawns of the scripted vehicles, each shifted along its route by ``shift`` metres."""
+        return tuple(
+            self._make_spawn(sid, s.vtype, s.route, s.lane, s.position_m + float(d), s.speed, f"scripted {s.id}")
+            for sid, s, d in zip(self._scripted_sids, self.cfg.scripted, shift, strict=True)
+        )
+
+    def _draw_episode_script(self, seed: int) -> None:
+        """Per-episode jitter of scripted positions and trigger gaps (seeded stream ``"scripted"``)."""
+        sc = self.cfg.scripted
+        if not sc:
+            return
+        rng = SeedStreams(seed).generator("scripted")
+        u = rng.uniform(-1.0, 1.0, size=(len(sc), 2))
+        pos_j = np.array([s.position_jitter_m for s in sc]) * u[:, 0]
+        gap_j = np.array([s.lane_change_gap_jitter_m for s in sc]) * u[:, 1]
+        self._spawns = self._agent_spawns + self._scripted_spawns(pos_j)
+        self._lc_gap = np.maximum(np.array([s.lane_change_gap_m for s in sc]) + gap_j, 0.5)
+        self._lc_gap[[not s.lane_change_near for s in sc]] = 0.0
 
     def _make_spawn(self, sid: str, vtype: str, route: str, lane: int, pos: float, speed: float, who: str) -> _Spawn:
         if route not in self._routes:
@@ -516,6 +568,9 @@ class SumoBackend:
         self._gone: set[str] = set()
         self._pending_collisions: list[tuple[str, str]] = []
         self._script_done = np.zeros(len(self.cfg.scripted), bool)
+        self._script_raw = np.zeros(len(self.cfg.scripted), bool)  # ignore_target: safe-speed checks off now
+        self._script_released = np.zeros(len(self.cfg.scripted), bool)  # lane change done: SUMO drives it
+        self._lc_gap = np.array([s.lane_change_gap_m for s in self.cfg.scripted], dtype=np.float64)
         self._k = 0
         self._broken = False
 
@@ -627,6 +682,7 @@ class SumoBackend:
         sumo_seed = SeedStreams(seed).int_seed("sumo_traffic")
         restart = self._broken  # after a failure, start a fresh simulation instead of reloading
         self._reset_episode_state()
+        self._draw_episode_script(seed)
         try:
             self._start(sumo_seed, restart)
             sim = self._sim
@@ -684,6 +740,10 @@ class SumoBackend:
                 sim.vehicle.setSpeed(sid, 0.0)
             else:
                 sim.vehicle.setSpeed(sid, s.speed)
+            if s.lane_change_speed_lat > 0.0:
+                sim.vehicle.setMaxSpeedLat(sid, s.lane_change_speed_lat)
+        if any(s.ignore_target for s in self.cfg.scripted):
+            self._run_scripts()  # the first frame already holds the speed behind the target
 
     def _vtype_info(self, tid: str) -> _VType:
         """Static parameters of a vType, read once per episode."""
@@ -809,19 +869,42 @@ class SumoBackend:
         veh = self._sim.vehicle
         t = self._k * self.sim_dt
         for j, s in enumerate(self.cfg.scripted):
+            sid = self._scripted_sids[j]
+            if s.ignore_target and not self._script_released[j] and sid in self._idmap and sid not in self._gone:
+                self._hold_past_target(j, s, sid)
             if self._script_done[j] or s.target_lane < 0:
                 continue
-            sid = self._scripted_sids[j]
             fire = 0.0 <= s.lane_change_at_s <= t
             if not fire and s.lane_change_near:
                 me, other = veh.getSubscriptionResults(sid), veh.getSubscriptionResults(self._near_sid[j])
                 if me and other:
                     d = math.dist(me[_POS3D][:2], other[_POS3D][:2])
                     other_len = self._st_len[self._idmap[self._near_sid[j]]]
-                    fire = d - other_len <= s.lane_change_gap_m
+                    fire = d - other_len <= self._lc_gap[j]
             if fire:
                 veh.changeLane(sid, s.target_lane, 1e5)
                 self._script_done[j] = True
+
+    def _hold_past_target(self, j: int, s: ScriptedVehicle, sid: str) -> None:
+        """``ignore_target``: no braking for the target while it leads; SUMO drives once the lane change is done."""
+        veh = self._sim.vehicle
+        if (
+            self._script_done[j]
+            and veh.getLaneIndex(sid) == s.target_lane
+            and abs(veh.getLateralLanePosition(sid)) < 0.3
+        ):
+            raw = False
+            self._script_released[j] = True
+        elif self._script_done[j]:
+            raw = True  # mid-swerve: SUMO would brake for the target on the shadow lane
+        else:
+            leader = veh.getLeader(sid, 300.0)
+            raw = bool(leader) and leader[0] == self._near_sid[j]
+        if raw != self._script_raw[j]:
+            veh.setSpeedMode(sid, _SPEED_MODE_RAW if raw else _SPEED_MODE_SUMO)
+            self._script_raw[j] = raw
+        if raw:
+            veh.setSpeed(sid, s.speed)
 
     def remove_agent(self, index: int) -> None:
         """Remove agent ``index`` from the simulation; it stays absent for the rest of the episode."""

@@ -1,3 +1,3 @@
 <edges>
-    <edge id="road" from="o0" to="o1" numLanes="3" speed="22.22"/>
+    <edge id="road" from="o0" to="o1" numLanes="3" speed="27.78"/>
 </edges>

@@ -5,9 +5,9 @@
     <location netOffset="0.00,0.00" convBoundary="0.00,0.00,1500.00,0.00" origBoundary="0.00,0.00,1500.00,0.00" projParameter="!"/>
 
     <edge id="road" from="o0" to="o1" priority="-1">
-        <lane id="road_0" index="0" speed="22.22" length="1500.00" width="3.50" shape="0.00,-8.75 1500.00,-8.75"/>
-        <lane id="road_1" index="1" speed="22.22" length="1500.00" width="3.50" shape="0.00,-5.25 1500.00,-5.25"/>
-        <lane id="road_2" index="2" speed="22.22" length="1500.00" width="3.50" shape="0.00,-1.75 1500.00,-1.75"/>
+        <lane id="road_0" index="0" speed="27.78" length="1500.00" width="3.50" shape="0.00,-8.75 1500.00,-8.75"/>
+        <lane id="road_1" index="1" speed="27.78" length="1500.00" width="3.50" shape="0.00,-5.25 1500.00,-5.25"/>
+        <lane id="road_2" index="2" speed="27.78" length="1500.00" width="3.50" shape="0.00,-1.75 1500.00,-1.75"/>
     </edge>
 
     <junction id="o0" type="dead_end" x="0.00" y="0.00" incLanes="" intLanes="" shape="0.00,0.00 0.00,-10.50"/>
