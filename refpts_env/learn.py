@@ -110,4 +110,4 @@ def reinforce_update(
     optimizer.zero_grad()
     loss.backward()
     optimizer.step()
-    return float(loss)
+    return float(loss.detach())

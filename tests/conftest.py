@@ -71,3 +71,10 @@ def assert_identical(a: Any, b: Any, path: str = "") -> None:
         assert same, f"{where}: {a!r} vs {b!r}"
     else:
         assert a == b, f"{where}: {a!r} vs {b!r}"
+
+
+def keep_all(env: RefPtsParallelEnv) -> dict[str, object]:
+    """'Keep lane and speed' for every live agent, in the env's action format (discrete or continuous)."""
+    if env.cfg.control.action == "discrete":
+        return dict.fromkeys(env.agents, 0)
+    return {a: np.zeros(2, np.float32) for a in env.agents}

@@ -77,7 +77,7 @@ def test_spaces_are_cached_objects_and_have_the_documented_layout(make_env) -> N
 
 @pytest.mark.parametrize(("scenario", "backend"), [("highway", "sumo"), ("intersection", "highway_env")])
 def test_observations_lie_in_their_space_with_exact_dtype_and_shape(make_env, scenario: str, backend: str) -> None:
-    env = make_env(scenario, backend=backend, duration_s=2.0)
+    env = make_env(scenario, backend=backend, duration_s=2.0, control__action="discrete")
     m = env.cfg.observation.max_objects
     obs, _ = env.reset(seed=3)
     frames = [obs]
@@ -606,7 +606,7 @@ def test_infos_report_each_link_and_they_add_up(make_env) -> None:
     env.reset(seed=2)
     lost = 0
     for _ in range(10):
-        _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 0))
+        _, _, _, _, infos = env.step(_keep_all(env))
         for a, info in infos.items():
             c = info["comm"]
             assert set(c["links"]) == set(env.possible_agents) - {a}

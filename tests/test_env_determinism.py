@@ -83,7 +83,7 @@ def test_libsumo_same_seed_is_bit_identical_across_sequential_envs(make_env) -> 
 
 
 def test_reset_with_the_same_seed_replays_within_one_env(make_env) -> None:
-    env = make_env("intersection", duration_s=3.0, **LOSSY)
+    env = make_env("intersection", duration_s=3.0, control__action="discrete", **LOSSY)
     runs = []
     for _ in range(2):
         rng = np.random.default_rng(1)

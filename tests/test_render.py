@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import keep_all
 from PIL import Image
 
 from refpts_env import cli
@@ -30,7 +31,7 @@ def _view(env: RefPtsParallelEnv, img: np.ndarray) -> View:
 
 def _step(env: RefPtsParallelEnv, frames: int) -> None:
     for _ in range(frames):
-        env.step(dict.fromkeys(env.agents, 0))
+        env.step(keep_all(env))
 
 
 @pytest.mark.parametrize(("scenario", "backend"), [("occluded_stop", "sumo"), ("highway", "highway_env")])
