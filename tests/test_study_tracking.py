@@ -40,10 +40,12 @@ def results() -> dict[tuple[str, str], dict[str, float]]:
 
 DURATIONS = {"intersection": 20.0, "highway": 20.0, "occluded_stop": 26.0}
 # Measured on seeds 0-2 (scenarios as of this test's writing): intersection AMOTA 0.921 -> 0.982,
-# Recall 0.941 -> 0.993; highway AMOTA 0.744 -> 0.918, Recall 0.825 -> 0.942. Asserted: about half.
+# Recall 0.941 -> 0.993; highway AMOTA 0.744 -> 0.918, Recall 0.825 -> 0.942; occluded_stop (60 m
+# lidar ego, long-range lidar sender) AMOTA 0.935 -> 0.963, Recall 0.978 -> 0.998. Asserted: about half.
 MARGINS = {
     "intersection": (0.03, 0.025),
     "highway": (0.08, 0.06),
+    "occluded_stop": (0.012, 0.01),
 }
 
 
@@ -55,14 +57,6 @@ def test_refpts_beats_none(results, scenario):
     assert coop["track_recall"] >= none["track_recall"] + d_recall, (none, coop)
     # Cooperation adds objects the ego cannot see: the fused detections' recall rises too.
     assert coop["det_recall"] > none["det_recall"], (none, coop)
-
-
-def test_occluded_stop_sender_adds_what_the_ego_misses(results):
-    """Here the ego alone already tracks nearly everything in 50 m (AMOTA ~0.97 on these seeds), so
-    only the fused detections' recall is pinned (measured 0.926 -> 0.947)."""
-    none, coop = results["occluded_stop", "none"], results["occluded_stop", "refpts"]
-    assert coop["det_recall"] >= none["det_recall"] + 0.01, (none, coop)
-    assert coop["track_amota"] >= none["track_amota"] - 0.03, (none, coop)
 
 
 def test_metrics_are_sane(results):
