@@ -90,6 +90,8 @@ class PlannerConfig:
         lane_keep_time: s over which the plan returns to the lane centre.
         crossing_horizon: s of constant-velocity prediction for crossing tracks.
         crossing_min_lateral_speed: m/s of lateral speed toward the ego lane that makes a crossing track.
+        crossing_min_angle_deg: a crossing track's velocity makes at least this angle with the road
+            (traffic ahead on a curve drifts sideways at a few degrees; it is not crossing).
         conflict_time_gap: s of clearance required between the ego and a crossing track at the conflict zone.
         junction_horizon: m; yielding at the stop line only when the junction is closer than this.
         junction_commit_decel: m/s^2; if stopping at the line needs more, the ego goes through.
@@ -124,6 +126,7 @@ class PlannerConfig:
     lane_keep_time: float = 2.0
     crossing_horizon: float = 5.0
     crossing_min_lateral_speed: float = 0.5
+    crossing_min_angle_deg: float = 25.0
     conflict_time_gap: float = 1.5
     junction_horizon: float = 50.0
     junction_commit_decel: float = 5.0
@@ -159,6 +162,7 @@ class PlannerConfig:
         check_range(p + "lane_keep_time", self.lane_keep_time, 0.5, 10.0)
         check_range(p + "crossing_horizon", self.crossing_horizon, 0.5, 20.0)
         check_range(p + "crossing_min_lateral_speed", self.crossing_min_lateral_speed, 0.05, 10.0)
+        check_range(p + "crossing_min_angle_deg", self.crossing_min_angle_deg, 0.0, 89.0)
         check_range(p + "conflict_time_gap", self.conflict_time_gap, 0.0, 10.0)
         check_range(p + "junction_horizon", self.junction_horizon, 0.0, JUNCTION_NONE)
         check_range(p + "junction_commit_decel", self.junction_commit_decel, 0.5, -ACCEL_MIN)
@@ -396,7 +400,10 @@ class RulePlanner:
         half = 0.5 * sc.lw + sc.ey + c.corridor_margin
         dy = sc.y - centre
         toward = -np.sign(dy) * sc.vy
-        cand = ~in_path & (toward > c.crossing_min_lateral_speed)
+        # A crossing track moves *across* the road; on a curve, traffic ahead drifts sideways in the
+        # ego frame at a few degrees, which is following, not crossing.
+        across = np.abs(sc.vy) > np.sin(np.radians(c.crossing_min_angle_deg)) * np.hypot(sc.vx, sc.vy)
+        cand = ~in_path & (toward > c.crossing_min_lateral_speed) & across
         if np.any(cand):
             vyabs = np.abs(sc.vy[cand])
             t_in = (np.abs(dy[cand]) - half[cand]) / vyabs

@@ -13,6 +13,7 @@ from refpts_env.scenario import BUILTIN_SCENARIOS
 
 _DEMO_COLUMNS = (
     "agent",
+    "role",
     "frames",
     "return",
     "track_amota",
@@ -20,6 +21,7 @@ _DEMO_COLUMNS = (
     "track_ids",
     "det_recall",
     "comm_bytes_per_frame_rx",
+    "comm_bytes_per_frame_tx",
     "collisions",
     "progress_m",
     "plan_l2_oracle_avg_3s",
@@ -73,7 +75,7 @@ def _run(args: argparse.Namespace, per_agent: bool) -> list[dict[str, Any]]:
     env = parallel_env(args.scenario, **_overrides(args))
     try:
         policies: Any = args.policy
-        rows = rollout(env, policies, episodes=args.episodes, seed=args.seed)
+        rows = rollout(env, policies, episodes=args.episodes, seed=args.seed, all_agents=per_agent)
     finally:
         env.close()
     return rows
@@ -95,7 +97,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Run episodes and print (and optionally write) one row per episode and ego."""
-    rows = _run(args, per_agent=True)
+    rows = _run(args, per_agent=False)
     cols = args.columns.split(",") if args.columns else ("episode", *_DEMO_COLUMNS)
     print(format_table(rows, cols))
     if args.out:
@@ -181,6 +183,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 "track_recall",
                 "collisions",
                 "comm_bytes_per_frame_rx",
+                "comm_bytes_per_frame_tx",
                 "comm_delivery_ratio",
             ),
         )

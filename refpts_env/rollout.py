@@ -41,6 +41,7 @@ def rollout(
     *,
     evaluate_planning: bool = True,
     on_frame: Callable[[RefPtsParallelEnv], None] | None = None,
+    all_agents: bool = False,
 ) -> list[dict[str, Any]]:
     """Run episodes and return one row of metrics per (episode, evaluated ego).
 
@@ -54,6 +55,8 @@ def rollout(
         evaluate_planning: compare each ego's plan with the oracle's plan from the same state
             (L2 at 1/2/3 s, both conventions) and test it against ground-truth futures.
         on_frame: called after every reset and step (e.g. to grab ``env.render()``).
+        all_agents: also return a row per sender (identifiers, frames alive, return, distance,
+            whether it collided, bytes it sent); the ego rows carry the full metrics.
 
     Returns:
         Rows (dicts of scalars) with identifiers, return, steps, wall time, and every
@@ -82,6 +85,9 @@ def rollout(
             on_frame(env)
         returns = dict.fromkeys(names, 0.0)
         steps = 0
+        alive_frames = dict.fromkeys(names, 0)
+        collided = dict.fromkeys(names, False)
+        sent = dict.fromkeys(names, 0)
         last_info: dict[str, dict] = {a: infos.get(a, {}) for a in names}
         while env.agents:
             actions = {}
@@ -112,11 +118,14 @@ def rollout(
             for a, r in rew.items():
                 returns[a] += r
                 last_info[a] = infos[a]
+                alive_frames[a] += 1
+                collided[a] |= bool(infos[a].get("collision", False))
+                sent[a] += int(infos[a].get("comm", {}).get("bytes_sent", 0))
             if on_frame:
                 on_frame(env)
         wall = time.perf_counter() - t0
         metrics = env.episode_metrics()
-        for a in egos:
+        for a in names if all_agents else egos:
             row: dict[str, Any] = {
                 "scenario": env.cfg.name,
                 "backend": env.cfg.backend.kind,
@@ -125,11 +134,16 @@ def rollout(
                 "episode": ep,
                 "seed": seed + ep,
                 "agent": a,
-                "frames": steps,
+                "role": "ego" if a in egos else "sender",
+                "frames": alive_frames[a],
                 "return": returns[a],
                 "wall_s": wall,
                 "frames_per_s": steps / wall if wall > 0 else float("nan"),
             }
+            if a not in egos:
+                row["progress_m"] = float(last_info[a].get("odometer", float("nan")))
+                row["collisions"] = float(collided[a])
+                row["comm_bytes_per_frame_tx"] = sent[a] / max(alive_frames[a], 1)
             row.update(metrics.get(a, {}))
             if a in precs:
                 row.update({f"plan_{k}": v for k, v in precs[a].summary().items()})

@@ -16,8 +16,10 @@ def test_demo_prints_a_per_agent_summary(capsys: pytest.CaptureFixture[str]) -> 
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("scenario occluded_stop on sumo, fusion refpts, seed 0: 10 frames")
     header = out[1].split()
-    assert header[:3] == ["agent", "frames", "return"] and "track_amota" in header
-    assert out[2].split()[0] == "ego" and out[2].split()[1] == "10"
+    assert header[:4] == ["agent", "role", "frames", "return"] and "track_amota" in header
+    rows = [line.split() for line in out[2:]]
+    assert [r[:3] for r in rows] == [["ego", "ego", "10"], ["sender", "sender", "10"]]  # one row per agent
+    assert rows[1][header.index("track_amota")] == "-"  # senders are not evaluated
 
 
 def test_scenarios_lists_every_builtin(capsys: pytest.CaptureFixture[str]) -> None:

@@ -325,3 +325,19 @@ def _junction_run(p: RulePlanner | None) -> bool:
 def test_closed_loop_junction_yield_avoids_the_crossing_car() -> None:
     assert _junction_run(None)  # the scene is a collision for an ego that does not yield
     assert not _junction_run(RulePlanner())
+
+
+def test_traffic_drifting_sideways_on_a_curve_is_not_crossing_traffic() -> None:
+    # A car in the next lane, 40 m ahead, at the ego's speed, its velocity turned 6 degrees toward the
+    # ego lane (the road curves): following traffic, not a crossing conflict.
+    ang = np.radians(6.0)
+    curve = {"x": 40.0, "y": 3.5, "vx": 24.0 * np.cos(ang), "vy": -24.0 * np.sin(ang)}
+    p = RulePlanner()
+    a_curve = accel(p, make_obs(speed=24.0, limit=30.0, num_lanes=2, objs=[curve]))
+    assert p.last_reason != "crossing" and a_curve > 0.0
+    # The same car moving at 60 degrees across the road is a crossing conflict and makes the ego brake.
+    ang = np.radians(60.0)
+    cross = {"x": 40.0, "y": 3.5, "vx": 24.0 * np.cos(ang), "vy": -24.0 * np.sin(ang)}
+    p.reset()
+    a_cross = accel(p, make_obs(speed=24.0, limit=30.0, num_lanes=2, objs=[cross]))
+    assert p.last_reason == "crossing" and a_cross < 0.0
