@@ -9,13 +9,12 @@ naming the key.
 
 from __future__ import annotations
 
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
-
-import tomllib
 
 from refpts_env.agent_spec import AgentSpec
 from refpts_env.agents.rule_planner import PlannerConfig
