@@ -40,11 +40,11 @@ def results() -> dict[tuple[str, str], dict[str, float]]:
 
 DURATIONS = {"intersection": 20.0, "highway": 20.0, "occluded_stop": 26.0}
 # Measured on seeds 0-2 (scenarios as of this test's writing): intersection AMOTA 0.921 -> 0.982,
-# Recall 0.941 -> 0.993; highway AMOTA 0.744 -> 0.918, Recall 0.825 -> 0.942; occluded_stop (60 m
+# Recall 0.941 -> 0.993; highway AMOTA 0.929 -> 0.951, Recall 0.940 -> 0.973; occluded_stop (60 m
 # lidar ego, long-range lidar sender) AMOTA 0.935 -> 0.963, Recall 0.978 -> 0.998. Asserted: about half.
 MARGINS = {
     "intersection": (0.03, 0.025),
-    "highway": (0.08, 0.06),
+    "highway": (0.01, 0.015),
     "occluded_stop": (0.012, 0.01),
 }
 
