@@ -128,7 +128,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     def grab(e: Any) -> None:
         if e.world.agent_rows[agent] >= 0:
-            frames.append(render_frame(e, agent))
+            frames.append(render_frame(e, agent, view_m=args.view_m))
 
     try:
         rollout(env, "planner", episodes=1, seed=args.seed, on_frame=grab)
@@ -227,6 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sp.add_argument("--agent", help="agent to follow (default: first ego)")
     sp.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
     sp.add_argument("--frame", type=int, default=0, help="frame index for a .png output")
+    sp.add_argument("--view-m", type=float, default=190.0, help="width of the view in metres")
     sp.set_defaults(fn=cmd_render)
     sp = sub.add_parser("scenarios", help="list built-in scenarios")
     sp.set_defaults(fn=cmd_scenarios)
