@@ -39,14 +39,18 @@ class Job:
     Attributes:
         group: labels of the table row this episode belongs to (e.g. scenario, variant).
         cfg: the complete scenario configuration.
-        seed: episode seed (``rollout(env, "planner", 1, seed)``).
+        seed: episode seed.
         evaluate_planning: also compute the planning metrics (costs one oracle call per frame).
+        driver: who drives every vehicle: ``"oracle"`` (the planner on ground truth: the same
+            trajectories whatever the fusion variant, so perception is compared on identical
+            scenes) or ``"planner"`` (closed loop on each agent's own tracks).
     """
 
     group: tuple[str, ...]
     cfg: ScenarioConfig
     seed: int
     evaluate_planning: bool = False
+    driver: str = "planner"
 
 
 @dataclass
@@ -77,7 +81,7 @@ def scenario_with_senders(name: str | ScenarioConfig, detector: str | None = Non
 
 
 def run_episode(job: Job) -> list[dict[str, Any]]:
-    """Run one episode with the rule planner driving every agent; rows with fusion statistics added.
+    """Run one episode (``job.driver`` drives every agent); rows with fusion statistics added.
 
     Adds ``fusion_<stat>`` (sum over the episode) and ``fusion_<stat>_per_frame`` for every
     :class:`~refpts_env.fusion.FusionStats` count of the ego.
@@ -86,7 +90,7 @@ def run_episode(job: Job) -> list[dict[str, Any]]:
     egos = [i for i, a in enumerate(job.cfg.agents) if a.role == "ego"]
     counter = _FusionCounter(egos)
     try:
-        rows = rollout(env, "planner", 1, job.seed, evaluate_planning=job.evaluate_planning, on_frame=counter)
+        rows = rollout(env, job.driver, 1, job.seed, evaluate_planning=job.evaluate_planning, on_frame=counter)
     finally:
         env.close()
     names = [a.name for a in job.cfg.agents]

@@ -52,13 +52,25 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection"])
     ap.add_argument("--fusion", default="refpts", choices=[m for m in METHODS if m != "none"])
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
+    ap.add_argument(
+        "--driver",
+        default="oracle",
+        choices=("oracle", "planner"),
+        help="who drives: oracle = identical trajectories for every variant (a paired comparison); "
+        "planner = closed loop on each agent's own tracks",
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("out"))
     args = ap.parse_args()
 
     extra = {} if args.duration is None else {"duration_s": args.duration}
     jobs = [
-        Job((sc, label), scenario_with_senders(sc, det, fusion=fus or args.fusion, **extra), args.seed + ep)
+        Job(
+            (sc, label),
+            scenario_with_senders(sc, det, fusion=fus or args.fusion, **extra),
+            args.seed + ep,
+            driver=args.driver,
+        )
         for sc in args.scenarios
         for label, det, fus in SENDERS
         for ep in range(args.episodes)

@@ -3,7 +3,9 @@
 The paper's Table 1 in closed-loop simulation. For each scenario (SUMO) and each fusion variant
 (``none``: ego only; ``late``: box-level late fusion with NMS; ``refpts``: positions;
 ``refpts_v``: + velocity; ``refpts_s``: + size; ``refpts_vs``: + both) run seeded episodes with
-every vehicle driven by the rule planner on its own tracks, and report the ego's nuScenes
+every vehicle driven by the oracle (the rule planner on ground truth: identical trajectories for
+every variant, so perception is compared on the same scenes; ``--driver planner`` closes the loop
+on each agent's own tracks instead), and report the ego's nuScenes
 tracking metrics (AMOTA, AMOTP, Recall, IDS), the fused detections' precision/recall (before
 tracking), the bytes per frame received at the ego and sent by it, and the honest senders' points
 rejected by the plausibility checks.
@@ -43,13 +45,20 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection", "highway"])
     ap.add_argument("--variants", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
+    ap.add_argument(
+        "--driver",
+        default="oracle",
+        choices=("oracle", "planner"),
+        help="who drives: oracle = identical trajectories for every variant (a paired comparison); "
+        "planner = closed loop on each agent's own tracks",
+    )
     ap.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     ap.add_argument("--out", type=Path, default=Path("out"), help="output directory for the plot")
     args = ap.parse_args()
 
     extra = {} if args.duration is None else {"duration_s": args.duration}
     jobs = [
-        Job((sc, v), scenario_with_senders(sc, fusion=v, **extra), args.seed + ep)
+        Job((sc, v), scenario_with_senders(sc, fusion=v, **extra), args.seed + ep, driver=args.driver)
         for sc in args.scenarios
         for v in args.variants
         for ep in range(args.episodes)
@@ -60,7 +69,7 @@ def main() -> None:
     print(f"done in {time.perf_counter() - t0:.0f} s\n")
     print(
         f"Ego tracking per scenario and fusion variant (mean ± s.e. over {args.episodes} episodes, seeds "
-        f"{args.seed}..{args.seed + args.episodes - 1}; rule planner drives every vehicle)\n"
+        f"{args.seed}..{args.seed + args.episodes - 1}; {args.driver} drives every vehicle)\n"
     )
     print(table(rows, ("scenario", "fusion"), COLUMNS))
     png = bar_plot(
