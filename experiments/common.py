@@ -8,6 +8,7 @@ matplotlib is installed and silently skips otherwise.
 
 from __future__ import annotations
 
+import argparse
 import math
 import multiprocessing as mp
 import time
@@ -216,3 +217,14 @@ def bar_plot(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def add_driver_argument(ap: argparse.ArgumentParser) -> None:
+    """The ``--driver`` option shared by the perception studies (see :attr:`Job.driver`)."""
+    ap.add_argument(
+        "--driver",
+        default="oracle",
+        choices=("oracle", "planner"),
+        help="who drives: oracle = identical trajectories for every variant (a paired comparison); "
+        "planner = closed loop on each agent's own tracks",
+    )

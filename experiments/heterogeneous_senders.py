@@ -19,7 +19,7 @@ import argparse
 import time
 from pathlib import Path
 
-from common import TRACK_COLUMNS, Job, bar_plot, run_jobs, scenario_with_senders, table
+from common import TRACK_COLUMNS, Job, add_driver_argument, bar_plot, run_jobs, scenario_with_senders, table
 
 from refpts_env.fusion.config import METHODS
 
@@ -52,13 +52,7 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection"])
     ap.add_argument("--fusion", default="refpts", choices=[m for m in METHODS if m != "none"])
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
-    ap.add_argument(
-        "--driver",
-        default="oracle",
-        choices=("oracle", "planner"),
-        help="who drives: oracle = identical trajectories for every variant (a paired comparison); "
-        "planner = closed loop on each agent's own tracks",
-    )
+    add_driver_argument(ap)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("out"))
     args = ap.parse_args()

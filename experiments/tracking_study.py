@@ -22,7 +22,7 @@ import argparse
 import time
 from pathlib import Path
 
-from common import TRACK_COLUMNS, Job, bar_plot, run_jobs, scenario_with_senders, table
+from common import TRACK_COLUMNS, Job, add_driver_argument, bar_plot, run_jobs, scenario_with_senders, table
 
 from refpts_env.fusion.config import METHODS
 
@@ -45,13 +45,7 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection", "highway"])
     ap.add_argument("--variants", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
-    ap.add_argument(
-        "--driver",
-        default="oracle",
-        choices=("oracle", "planner"),
-        help="who drives: oracle = identical trajectories for every variant (a paired comparison); "
-        "planner = closed loop on each agent's own tracks",
-    )
+    add_driver_argument(ap)
     ap.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     ap.add_argument("--out", type=Path, default=Path("out"), help="output directory for the plot")
     args = ap.parse_args()
