@@ -170,7 +170,7 @@ class FramePipeline:
             fr = self.fusions[i].fuse(dets[i], believed[i], received[i], now=t, visible=self.regions[i])
             fused[i] = fr
             objs_world = _to_world(fr.objects, believed[i])
-            tracks[i] = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size)
+            tracks[i] = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
         result = FrameResult(
             t,
             believed,

@@ -1,4 +1,4 @@
-"""Closed-loop study: the occluded_stop cut-out and what cooperation changes, on a few fixed seeds.
+"""Closed-loop study: the occluded_stop cut-out, the blind intersection, and what cooperation changes.
 
 What is pinned here is what the study measured (see ``experiments/closed_loop_study.py``):
 the truck does not brake for the stopped car and swerves late, so the ego (1 s behind it, boxed
@@ -7,6 +7,12 @@ in, with a 60 m short-range lidar) sees the stopped car with its own sensor only
 sensor: seen, too late); with RefPtsFusion the long-range lidar sender's reference point enters
 the ego's fused picture as soon as it is inside the ego's visible range, ~1 s earlier, the ego
 slows in time, and its plans stay closer to the oracle's.
+
+At the ``intersection`` the corner buildings (9 m from the centre lines) hide the priority road
+from the ego on the minor road until ~20 m before the centre; a fast car on it (``scr.cross``) is
+timed to arrive with the ego. Without V2V the ego sees it too late to stop at the line (it would
+need more than its commit deceleration) and goes; the lidar sender on the priority road sees the
+car all along, so with RefPtsFusion the ego yields.
 """
 
 from __future__ import annotations
@@ -25,7 +31,25 @@ from refpts_env.observation import EGO, EGO_FEATURES, OBJ, OBJECT_FEATURES
 from refpts_env.rollout import rollout
 
 SEEDS = (7, 8)  # seeds on which the ego without V2V hits the stopped car and with refpts does not
+CROSS_SEEDS = (5, 15)  # intersection seeds on which the ego without V2V hits the crossing car
 V2V_MATCH_M = 4.0
+
+
+def _first_seen(e, hidden: str, seen: dict) -> None:
+    """Record in ``seen`` the first time ``hidden`` is in the ego's own detections / its fused V2V points."""
+    w, fr = e.world, e.frame_result
+    if int(w.agent_rows[0]) < 0 or fr is None:
+        return
+    gid = e.backend._idmap[hidden]
+    if fr.detections[0] is not None and gid in fr.detections[0].gt_id:
+        seen["t_own"] = min(seen["t_own"], w.time)
+    f = fr.fused[0]
+    row = np.flatnonzero(w.ids == gid)
+    if f is not None and row.size and np.any(f.from_v2v):
+        # decoded points carry no ground-truth id: match the V2V-only points by position
+        xy = local_to_world_xy(f.objects.pos[f.from_v2v, :2], fr.believed_poses[0])
+        if np.min(np.hypot(*(xy - w.pos[row[0], :2]).T)) < V2V_MATCH_M:
+            seen["t_v2v"] = min(seen["t_v2v"], w.time)
 
 
 def _drive(fusion: str, seed: int) -> dict:
@@ -38,21 +62,11 @@ def _drive(fusion: str, seed: int) -> dict:
     seen = {"t_own": np.inf, "t_v2v": np.inf, "lanes": []}
 
     def on_frame(e) -> None:
-        w, fr = e.world, e.frame_result
-        r_ego = int(w.agent_rows[0])
-        stopped, truck = e.backend._idmap["scr.stopped"], e.backend._idmap["scr.truck"]
-        if r_ego < 0 or fr is None:
+        w = e.world
+        if int(w.agent_rows[0]) < 0 or e.frame_result is None:
             return
-        if fr.detections[0] is not None and stopped in fr.detections[0].gt_id:
-            seen["t_own"] = min(seen["t_own"], w.time)
-        f = fr.fused[0]
-        r_stop = np.flatnonzero(w.ids == stopped)
-        if f is not None and r_stop.size and np.any(f.from_v2v):
-            # decoded points carry no ground-truth id: match the V2V-only points by position
-            xy = local_to_world_xy(f.objects.pos[f.from_v2v, :2], fr.believed_poses[0])
-            if np.min(np.hypot(*(xy - w.pos[r_stop[0], :2]).T)) < V2V_MATCH_M:
-                seen["t_v2v"] = min(seen["t_v2v"], w.time)
-        r_truck = np.flatnonzero(w.ids == truck)
+        _first_seen(e, "scr.stopped", seen)
+        r_truck = np.flatnonzero(w.ids == e.backend._idmap["scr.truck"])
         if r_truck.size and abs(w.pos[r_truck[0], 1] - (-5.25)) < 0.2:
             seen["lanes"].append(int(w.agents.lane_index[0]))
 
@@ -102,6 +116,35 @@ def test_cooperation_brings_the_plan_closer_to_the_oracle(episodes, seed) -> Non
     none, coop = episodes[("none", seed)], episodes[("refpts", seed)]
     for h in (1, 2, 3):
         assert coop[f"plan_l2_oracle_{h}s"] < none[f"plan_l2_oracle_{h}s"]
+    assert coop["plan_l2_oracle_3s"] < 0.5 * none["plan_l2_oracle_3s"]
+
+
+def _drive_intersection(fusion: str, seed: int) -> dict:
+    """One intersection episode as in the study: the ego on its tracks, the senders on ground truth."""
+    env = parallel_env("intersection", fusion=fusion)
+    seen = {"t_own": np.inf, "t_v2v": np.inf}
+    try:
+        policies = {a: ("planner" if a == "ego" else "oracle") for a in env.possible_agents}
+        (row,) = rollout(env, policies, episodes=1, seed=seed, on_frame=lambda e: _first_seen(e, "scr.cross", seen))
+        return {**row, **seen, "cross_id": int(env.backend._idmap["scr.cross"])}
+    finally:
+        env.close()
+
+
+@pytest.fixture(scope="module")
+def crossings() -> dict[tuple[str, int], dict]:
+    return {(f, s): _drive_intersection(f, s) for f in ("none", "refpts") for s in CROSS_SEEDS}
+
+
+@pytest.mark.parametrize("seed", CROSS_SEEDS)
+def test_intersection_without_v2v_the_hidden_crossing_car_is_hit_with_v2v_the_ego_yields(crossings, seed) -> None:
+    none, coop = crossings[("none", seed)], crossings[("refpts", seed)]
+    assert none["collisions"] == 1 and none["first_collision_other"] == none["cross_id"]
+    assert none["collisions_own_sensor"] == 1  # it was seen, but only once out from behind the building
+    assert none["first_collision_time"] > none["t_own"]
+    assert coop["collisions"] == 0
+    # the sender on the priority road has the car in the ego's picture well before the ego's own lidar
+    assert coop["t_v2v"] + 1.0 < coop["t_own"]
     assert coop["plan_l2_oracle_3s"] < 0.5 * none["plan_l2_oracle_3s"]
 
 

@@ -188,3 +188,41 @@ def test_empty_inputs_and_errors():
         tr.update(dets([[np.nan, 2.0]]), False, DT)
     tr.reset()
     assert tr.update(dets([[1.0, 2.0]]), False, 0.0).ids.tolist() == [0]
+
+
+def test_birth_exclusion_drops_a_second_report_of_a_tracked_object_only():
+    """A leftover detection next to a track updated this frame is a duplicate; farther ones are new objects."""
+
+    def run(excl: float, second_x: float) -> int:
+        tr = Tracker(TrackerConfig(birth_exclusion_m=excl))
+        tr.update(dets([[0.0, 0.0]]), False, 0.0)
+        # the tracked car again, plus a second (noisier) report of it or a car in the next lane
+        out = tr.update(dets([[0.1, 0.0], [0.1 + second_x, 0.0]]), False, DT)
+        return len(out)
+
+    assert TrackerConfig().birth_exclusion_m == 3.0
+    assert run(3.0, 2.8) == 1  # 2.8 m from the updated track: the same car, no new track
+    assert run(3.0, 3.3) == 2  # beyond 3 m (a car side by side in a 3.2-3.5 m lane): a new track
+    assert run(0.0, 2.8) == 2  # disabled: the duplicate starts a track
+    # only tracks updated *this* frame exclude: a coasting track's neighbourhood stays open
+    tr = Tracker(TrackerConfig(birth_exclusion_m=3.0, gate_m=1.0, unknown_vel_gate_mps=0.0))
+    tr.update(dets([[0.0, 0.0]]), False, 0.0)
+    out = tr.update(dets([[2.0, 0.0]]), False, DT)  # outside the 1 m gate: the old track coasts
+    assert len(out) == 2
+
+
+def test_v2v_only_tentative_tracks_hidden_when_configured():
+    """With report_v2v_tentative off, a track only V2V points support shows once confirmed; own-sensor ones at once."""
+    tr = Tracker(TrackerConfig(report_v2v_tentative=False))
+    two = dets([[0.0, 0.0], [0.0, 20.0]])
+    out = tr.update(two, False, 0.0, from_v2v=np.array([False, True]))
+    assert out.objects.pos[:, 1].tolist() == [0.0]  # the V2V-only tentative track is not reported
+    assert tr.num_tracks == 2  # but it is kept
+    out = tr.update(dets([[0.0, 0.0], [0.0, 20.0]]), False, DT, from_v2v=np.array([False, True]))
+    assert sorted(out.objects.pos[:, 1].round(3).tolist()) == [0.0, 20.0]  # confirmed by a second frame
+    # the default reports tentative V2V tracks (ranked low by the tentative score scale)
+    tr = Tracker()
+    out = tr.update(two, False, 0.0, from_v2v=np.array([False, True]))
+    assert len(out) == 2
+    with pytest.raises(ValueError, match="from_v2v"):
+        tr.update(two, False, DT, from_v2v=np.array([True]))

@@ -27,6 +27,11 @@ class TrackerConfig:
         max_misses: consecutive misses a confirmed track survives (coasting); one more deletes it.
         max_misses_tentative: consecutive misses a tentative track survives.
         birth_min_score: detections below this score start no track.
+        birth_exclusion_m: m; a detection left over after association starts no track if it lies this
+            close to a track that another detection updated this frame: it is a second report of an
+            object already explained (e.g. a sender's noisier point of a car the ego sees, beyond the
+            fusion's ``tau_d``), not a new object. Distinct cars' centres are >= ~3.2 m apart side by
+            side (lane width) and >= ~5 m in line. 0 disables.
         unknown_vel_gate_mps: m/s; a track born without a velocity and seen once (hit in the previous
             frame) accepts its second detection within ``gate_m + unknown_vel_gate_mps * dt``
             (two-point initialization): at rest it cannot predict where a moving object went, and with
@@ -47,6 +52,9 @@ class TrackerConfig:
         tentative_score_scale: factor on the score of tentative tracks (they are reported, ranked low,
             which helps AMOTA's recall sweep).
         report: ``all`` live tracks, or only ``confirmed`` ones.
+        report_v2v_tentative: also report tentative tracks that only V2V points support (none of their
+            hits from the ego's own sensor). Off, a single uncorroborated received point (a sender's
+            clutter) never shows: such a track appears once a second frame confirms it.
         report_coasting: also report tracks that missed this frame (at their predicted position).
         yaw_min_speed: m/s; faster tracks take their yaw from the filter velocity.
     """
@@ -62,6 +70,7 @@ class TrackerConfig:
     max_misses: int = 3
     max_misses_tentative: int = 1
     birth_min_score: float = 0.0
+    birth_exclusion_m: float = 3.0
     unknown_vel_gate_mps: float = 40.0
     compensate_age: bool = True
     meas_pos_std: float = 0.5
@@ -74,6 +83,7 @@ class TrackerConfig:
     coast_score_decay: float = 0.7
     tentative_score_scale: float = 0.5
     report: Literal["all", "confirmed"] = "all"
+    report_v2v_tentative: bool = True
     report_coasting: bool = True
     yaw_min_speed: float = 1.0
 
@@ -93,6 +103,7 @@ class TrackerConfig:
         check_range("tracker.max_misses", self.max_misses, 0, 1000)
         check_range("tracker.max_misses_tentative", self.max_misses_tentative, 0, 1000)
         check_range("tracker.birth_min_score", self.birth_min_score, 0.0, 1.0)
+        check_range("tracker.birth_exclusion_m", self.birth_exclusion_m, 0.0, 100.0)
         check_range("tracker.unknown_vel_gate_mps", self.unknown_vel_gate_mps, 0.0, 200.0)
         check_range("tracker.meas_pos_std", self.meas_pos_std, 0.0, 100.0, lo_open=True)
         check_range("tracker.meas_vel_std", self.meas_vel_std, 0.0, 100.0, lo_open=True)

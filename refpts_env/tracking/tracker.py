@@ -74,6 +74,7 @@ class _State:
     votes: np.ndarray  # (N, classes) association counts per class
     score_sum: np.ndarray
     hits: np.ndarray
+    own_hits: np.ndarray  # hits by the ego's own sensor (not only via V2V)
     misses: np.ndarray
     born: np.ndarray
     born_vel: np.ndarray  # born with a supplied velocity
@@ -95,6 +96,7 @@ class _State:
             votes=np.zeros((0, _NC), np.int64),
             score_sum=np.zeros(0),
             hits=np.zeros(0, np.int64),
+            own_hits=np.zeros(0, np.int64),
             misses=np.zeros(0, np.int64),
             born=np.zeros(0),
             born_vel=np.zeros(0, bool),
@@ -151,6 +153,7 @@ class Tracker:
         has_vel: np.ndarray | bool,
         t: float,
         has_size: np.ndarray | bool = True,
+        from_v2v: np.ndarray | bool = False,
     ) -> Tracks:
         """Advance to time ``t`` and associate this frame's detections.
 
@@ -159,6 +162,9 @@ class Tracker:
             has_vel: (N,) or scalar, which rows carry a real velocity.
             t: frame time, seconds; must not decrease.
             has_size: (N,) or scalar, which rows carry a real size (else class defaults: no size cost).
+            from_v2v: (N,) or scalar, which rows exist only thanks to received points (the fusion's
+                ``from_v2v``); a track none of whose hits came from the ego's own sensor is hidden
+                while tentative when ``report_v2v_tentative`` is off.
 
         Returns:
             The reported tracks after the update.
@@ -178,6 +184,7 @@ class Tracker:
         n = len(det)
         hv = _flag(has_vel, n, "has_vel")
         hs = _flag(has_size, n, "has_size")
+        fv = _flag(from_v2v, n, "from_v2v")
         finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
         finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
         if not finite.all():
@@ -217,6 +224,7 @@ class Tracker:
             s.votes[ti, det.cls[di]] += 1
             s.score_sum[ti] += det.score[di]
             s.hits[ti] += 1
+            s.own_hits[ti] += ~fv[di]
             s.last_t[ti] = t
             s.gt_id[ti] = det.gt_id[di]
             s.source[ti] = det.source[di]
@@ -230,10 +238,16 @@ class Tracker:
         new = np.ones(n, bool)
         new[di] = False
         new &= det.score >= cfg.birth_min_score
+        if cfg.birth_exclusion_m > 0.0 and ti.size and new.any():
+            # Leftovers next to a track updated this frame are duplicates of its object.
+            # (Tracks hit this frame are exactly those with no misses now.)
+            cand = np.flatnonzero(new)
+            _, dup, _ = radius_pairs(s.x[s.misses == 0, :2], fwd[cand], cfg.birth_exclusion_m)
+            new[cand[dup]] = False
         if new.any():
             born = det.select(new)
             born = born.with_(pos=np.column_stack([fwd[new], born.pos[:, 2]]))
-            s = s.extend(self._birth(born, hv[new], hs[new], t))
+            s = s.extend(self._birth(born, hv[new], hs[new], fv[new], t))
         s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
@@ -300,7 +314,7 @@ class Tracker:
                 ti, di = ti[o], di[o]
         return ti, di
 
-    def _birth(self, det: ObjectSet, hv: np.ndarray, hs: np.ndarray, t: float) -> _State:
+    def _birth(self, det: ObjectSet, hv: np.ndarray, hs: np.ndarray, fv: np.ndarray, t: float) -> _State:
         cfg = self.cfg
         n = len(det)
         vel = np.where(hv[:, None], det.vel, 0.0)
@@ -324,6 +338,7 @@ class Tracker:
             votes=votes,
             score_sum=det.score.copy(),
             hits=np.ones(n, np.int64),
+            own_hits=(~fv).astype(np.int64),
             misses=np.zeros(n, np.int64),
             born=np.full(n, t),
             born_vel=hv.copy(),
@@ -339,6 +354,8 @@ class Tracker:
         show = np.ones(len(s), bool)
         if cfg.report == "confirmed":
             show &= s.confirmed
+        elif not cfg.report_v2v_tentative:
+            show &= s.confirmed | (s.own_hits > 0)
         if not cfg.report_coasting:
             show &= s.misses == 0
         s = s.select(show)
