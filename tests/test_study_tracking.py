@@ -1,7 +1,8 @@
 """The tracking study's headline, pinned: cooperation (refpts) beats the ego alone (none) on AMOTA and Recall.
 
-Closed loop on SUMO (the rule planner drives every vehicle on its own tracks), a small fixed seed
-set (seeds 0-2), episodes shorter than the study's. The margins asserted are below the ones measured
+Paired, as the study's table: the oracle (the rule planner on ground truth) drives every vehicle,
+so ``none`` and ``refpts`` see identical scenes and differ only in perception; SUMO, a small fixed
+seed set (seeds 0-2), episodes shorter than the study's. The margins asserted are below the ones measured
 on these seeds (see the comments) so that noise-free code changes pass and a regression in
 fusion, tracking, the transforms or the metrics shows. One libsumo simulation per process:
 every env is closed before the next starts.
@@ -17,13 +18,11 @@ pytest.importorskip("libsumo")
 from refpts_env.env import parallel_env
 from refpts_env.rollout import rollout
 
-SEEDS = (0, 1, 2)
 
-
-def _mean_metrics(scenario: str, fusion: str, duration_s: float) -> dict[str, float]:
+def _mean_metrics(scenario: str, fusion: str, duration_s: float, episodes: int) -> dict[str, float]:
     env = parallel_env(scenario, fusion=fusion, duration_s=duration_s)
     try:
-        rows = rollout(env, "planner", len(SEEDS), SEEDS[0], evaluate_planning=False)
+        rows = rollout(env, "oracle", episodes, 0, evaluate_planning=False)
     finally:
         env.close()
     return {k: float(np.mean([r[k] for r in rows])) for k in ("track_amota", "track_recall", "det_recall")}
@@ -32,20 +31,22 @@ def _mean_metrics(scenario: str, fusion: str, duration_s: float) -> dict[str, fl
 @pytest.fixture(scope="module")
 def results() -> dict[tuple[str, str], dict[str, float]]:
     out = {}
-    for scenario, duration in DURATIONS.items():
+    for scenario, (duration, episodes) in RUNS.items():
         for fusion in ("none", "refpts"):
-            out[scenario, fusion] = _mean_metrics(scenario, fusion, duration)
+            out[scenario, fusion] = _mean_metrics(scenario, fusion, duration, episodes)
     return out
 
 
-DURATIONS = {"intersection": 20.0, "highway": 20.0, "occluded_stop": 26.0}
-# Measured on seeds 0-2 (scenarios as of this test's writing): intersection AMOTA 0.921 -> 0.982,
-# Recall 0.941 -> 0.993; highway AMOTA 0.929 -> 0.951, Recall 0.940 -> 0.973; occluded_stop (60 m
-# lidar ego, long-range lidar sender) AMOTA 0.935 -> 0.963, Recall 0.978 -> 0.998. Asserted: about half.
+# (episode length s, episodes from seed 0). occluded_stop episodes are cheap but hold few objects
+# (~27 ground-truth boxes an episode within 50 m), so it takes the study's 10 full episodes.
+RUNS = {"intersection": (20.0, 3), "highway": (20.0, 3), "occluded_stop": (30.0, 10)}
+# Measured (scenarios and tracker as of this test's writing): intersection AMOTA 0.725 -> 0.887,
+# Recall 0.756 -> 0.908; highway AMOTA 0.914 -> 0.937, Recall 0.935 -> 0.949; occluded_stop AMOTA
+# 0.951 -> 0.958, Recall 0.963 -> 0.967 (the study's figures). Asserted: about half.
 MARGINS = {
-    "intersection": (0.03, 0.025),
-    "highway": (0.01, 0.015),
-    "occluded_stop": (0.012, 0.01),
+    "intersection": (0.08, 0.07),
+    "highway": (0.01, 0.007),
+    "occluded_stop": (0.003, 0.002),
 }
 
 
