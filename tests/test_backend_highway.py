@@ -348,3 +348,120 @@ def test_reset_after_simulator_error() -> None:
     np.testing.assert_array_equal(w1.pos, w2.pos)
     assert b.step(AgentControl.idle(1)).time == pytest.approx(0.1)
     b.close()
+
+
+def _v2v_scene(make_env, seed: int = 0, frames: int = 12):
+    """highway on highway-env, perfect sender detectors, exact localization; the ego changes lanes left.
+
+    Yields ``(env, ego index, aligned received points (ego frame), ground truth in the ego's frame)``
+    per frame. With exact poses and detectors the only error left is the codec's quantization, so
+    any convention mismatch at the highway-env boundary (a y flip, yaw sign or lane offset applied
+    to the agents' poses but not to the traffic, or the reverse) shows up as metres.
+    """
+    import tomllib
+
+    from refpts_env.fusion.align import align_to_ego
+    from refpts_env.geometry import world_to_local_xy
+    from refpts_env.scenario import scenario_path
+
+    with scenario_path("highway").open("rb") as f:
+        data = tomllib.load(f)
+    for a in data["agents"]:
+        if a["role"] == "sender":
+            a["detector"] = "perfect"
+    env = make_env(
+        data,
+        backend="highway_env",
+        fusion="refpts",
+        control__action="continuous",
+        localization={"pos_std_m": 0.0, "yaw_std_deg": 0.0},
+        duration_s=frames * 0.2,
+    )
+    env.reset(seed=seed)
+    ego = env.possible_agents.index("ego")
+    for k in range(frames):
+        acts = {a: np.zeros(2, np.float32) for a in env.agents}
+        if k == 0:
+            acts["ego"] = np.array([0.0, 1.0], np.float32)  # change left: the ego's yaw turns non-zero
+        env.step(acts)
+        if not env.agents:
+            break
+        w, fr = env.world, env.frame_result
+        bp = fr.believed_poses[ego]
+        pts = [
+            align_to_ego(r.objects, r.sender_pose, bp, use_vel=False, use_size=False).pos[:, :2]
+            for r in fr.received[ego]
+        ]
+        aligned = np.concatenate(pts) if pts else np.zeros((0, 2))
+        yield env, ego, aligned, world_to_local_xy(w.pos[:, :2], w.agent_pose(ego))
+
+
+def test_v2v_points_aligned_to_ego_land_on_ground_truth(make_env) -> None:
+    """Received reference points, aligned into the ego frame, lie on real objects (no mirror, no offset)."""
+    errs, yaws, n_frames = [], [], 0
+    for env, ego, aligned, gt in _v2v_scene(make_env):
+        n_frames += 1
+        yaws.append(abs(env.world.yaw[env.world.agent_rows[ego]]))
+        if len(aligned):
+            d = aligned[:, None, :] - gt[None, :, :]
+            j = np.argmin(np.hypot(d[..., 0], d[..., 1]), axis=1)
+            errs.append(aligned - gt[j])
+    assert n_frames >= 10
+    assert max(yaws) > 0.05  # the lane change rotated the ego: yaw conventions are exercised
+    e = np.concatenate(errs)
+    assert len(e) > 100
+    dist = np.hypot(e[:, 0], e[:, 1])
+    assert dist.max() < 0.3, f"a received point lies {dist.max():.2f} m from every ground-truth object"
+    assert abs(e[:, 0].mean()) < 0.05 and abs(e[:, 1].mean()) < 0.05  # no systematic offset
+
+
+def test_senders_echo_of_the_ego_is_filtered_on_highway_env(make_env) -> None:
+    """Senders see the ego (5 m x 2 m highway-env car); fusion's self filter drops that echo, nothing else."""
+    echoes, rejected, v2v_near_ego = 0, 0, 0
+    for env, ego, aligned, _gt in _v2v_scene(make_env):
+        echoes += int(np.sum((np.abs(aligned[:, 0]) < 2.5) & (np.abs(aligned[:, 1]) < 1.0)))
+        f = env.frame_result.fused[ego]
+        rejected += int(f.stats.n_rejected_self)
+        near = f.objects.pos[f.from_v2v, :2]
+        v2v_near_ego += int(np.sum((np.abs(near[:, 0]) < 5.0) & (np.abs(near[:, 1]) < 2.5)))
+    assert echoes > 0  # the senders do report the ego
+    assert rejected == echoes
+    assert v2v_near_ego == 0
+
+
+def _phantom_hard_brakes(make_env, fusion: str, seed: int = 0, duration_s: float = 10.0) -> int:
+    """Frames where the rule planner on the ego's fused tracks would brake harder than -4 m/s^2 while the
+    same planner on ground truth (the oracle) brakes no harder than -2 m/s^2. The oracle drives every
+    vehicle, so both fusion variants see the identical highway-env scene."""
+    from refpts_env.agents import OraclePlanner, RulePlanner
+
+    env = make_env("highway", backend="highway_env", fusion=fusion, control__action="continuous", duration_s=duration_s)
+    obs, _ = env.reset(seed=seed)
+    planner = RulePlanner(env.cfg.planner)
+    oracles = {a: OraclePlanner(env.cfg.planner) for a in env.possible_agents}
+    phantom = 0
+    while env.agents:
+        a_tracks = float(planner(obs["ego"]).action[0])
+        acts = {a: oracles[a](env.oracle_observation(a)).action for a in env.agents}
+        phantom += int(a_tracks < -4.0 and float(acts["ego"][0]) > -2.0)
+        obs, *_ = env.step(acts)
+    return phantom
+
+
+def test_own_sensor_only_planner_does_not_brake_for_phantoms_on_highway_env(make_env) -> None:
+    assert _phantom_hard_brakes(make_env, "none") == 0
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason=(
+        "known bug outside the backend (SUMO's highway shows it too): with position-only V2V (refpts) a "
+        "received point the ego cannot match (mostly the radar sender's clutter, forwarded at score >= 0.5) "
+        "becomes a tentative track born at rest, reported at 0.5 x score >= the planner's min_score 0.25, "
+        "i.e. a stopped car in the lane; once confirmed, its two-point velocity (clutter pairs, noisy far "
+        "points) is junk. "
+        "29 such frames of 50 at commit 4641abb (none: 0, refpts_v: 5). Remove this marker once fixed"
+    ),
+)
+def test_v2v_points_do_not_become_phantom_leads_on_highway_env(make_env) -> None:
+    assert _phantom_hard_brakes(make_env, "refpts") <= 2
