@@ -41,7 +41,7 @@ def results() -> dict[tuple[str, str], dict[str, float]]:
 # (~27 ground-truth boxes an episode within 50 m), so it takes the study's 10 full episodes.
 RUNS = {"intersection": (20.0, 3), "highway": (20.0, 3), "occluded_stop": (30.0, 10)}
 # Measured (scenarios and tracker as of this test's writing): intersection AMOTA 0.725 -> 0.887,
-# Recall 0.756 -> 0.908; highway AMOTA 0.914 -> 0.937, Recall 0.935 -> 0.949; occluded_stop AMOTA
+# Recall 0.756 -> 0.908; highway AMOTA 0.910 -> 0.932, Recall 0.935 -> 0.949; occluded_stop AMOTA
 # 0.951 -> 0.958, Recall 0.963 -> 0.967 (the study's figures). Asserted: about half.
 MARGINS = {
     "intersection": (0.08, 0.07),

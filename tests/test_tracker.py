@@ -191,23 +191,24 @@ def test_empty_inputs_and_errors():
 
 
 def test_birth_exclusion_drops_a_second_report_of_a_tracked_object_only():
-    """A leftover detection next to a track updated this frame is a duplicate; farther ones are new objects."""
+    """A V2V leftover next to a track updated this frame is a duplicate; farther ones are new objects."""
 
-    def run(excl: float, second_x: float) -> int:
+    def run(excl: float, second_x: float, v2v: bool = True) -> int:
         tr = Tracker(TrackerConfig(birth_exclusion_m=excl))
         tr.update(dets([[0.0, 0.0]]), False, 0.0)
         # the tracked car again, plus a second (noisier) report of it or a car in the next lane
-        out = tr.update(dets([[0.1, 0.0], [0.1 + second_x, 0.0]]), False, DT)
+        out = tr.update(dets([[0.1, 0.0], [0.1 + second_x, 0.0]]), False, DT, from_v2v=np.array([False, v2v]))
         return len(out)
 
     assert TrackerConfig().birth_exclusion_m == 3.0
     assert run(3.0, 2.8) == 1  # 2.8 m from the updated track: the same car, no new track
     assert run(3.0, 3.3) == 2  # beyond 3 m (a car side by side in a 3.2-3.5 m lane): a new track
     assert run(0.0, 2.8) == 2  # disabled: the duplicate starts a track
+    assert run(3.0, 2.8, v2v=False) == 2  # the ego's own detections are never duplicates of each other
     # only tracks updated *this* frame exclude: a coasting track's neighbourhood stays open
     tr = Tracker(TrackerConfig(birth_exclusion_m=3.0, gate_m=1.0, unknown_vel_gate_mps=0.0))
     tr.update(dets([[0.0, 0.0]]), False, 0.0)
-    out = tr.update(dets([[2.0, 0.0]]), False, DT)  # outside the 1 m gate: the old track coasts
+    out = tr.update(dets([[2.0, 0.0]]), False, DT, from_v2v=True)  # outside the 1 m gate: the old track coasts
     assert len(out) == 2
 
 

@@ -27,11 +27,13 @@ class TrackerConfig:
         max_misses: consecutive misses a confirmed track survives (coasting); one more deletes it.
         max_misses_tentative: consecutive misses a tentative track survives.
         birth_min_score: detections below this score start no track.
-        birth_exclusion_m: m; a detection left over after association starts no track if it lies this
-            close to a track that another detection updated this frame: it is a second report of an
-            object already explained (e.g. a sender's noisier point of a car the ego sees, beyond the
-            fusion's ``tau_d``), not a new object. Distinct cars' centres are >= ~3.2 m apart side by
-            side (lane width) and >= ~5 m in line. 0 disables.
+        birth_exclusion_m: m; a V2V-only detection (``from_v2v``) left over after association starts
+            no track if it lies this close to a track that another detection updated this frame: it is
+            a second report of an object already explained (a sender's noisier point of a car the ego
+            sees, beyond the fusion's ``tau_d``), not a new object. The ego's own leftovers always start
+            tracks (its detector reports each object once; a car emerging beside a truck is new).
+            Distinct cars' centres are >= ~3.2 m apart side by side (lane width) and >= ~5 m in line.
+            0 disables.
         unknown_vel_gate_mps: m/s; a track born without a velocity and seen once (hit in the previous
             frame) accepts its second detection within ``gate_m + unknown_vel_gate_mps * dt``
             (two-point initialization): at rest it cannot predict where a moving object went, and with

@@ -238,10 +238,11 @@ class Tracker:
         new = np.ones(n, bool)
         new[di] = False
         new &= det.score >= cfg.birth_min_score
-        if cfg.birth_exclusion_m > 0.0 and ti.size and new.any():
-            # Leftovers next to a track updated this frame are duplicates of its object.
+        if cfg.birth_exclusion_m > 0.0 and ti.size and (new & fv).any():
+            # V2V-only leftovers next to a track updated this frame are duplicates of its object (the
+            # ego's own detector reports each object once, so its own leftovers are always new).
             # (Tracks hit this frame are exactly those with no misses now.)
-            cand = np.flatnonzero(new)
+            cand = np.flatnonzero(new & fv)
             _, dup, _ = radius_pairs(s.x[s.misses == 0, :2], fwd[cand], cfg.birth_exclusion_m)
             new[cand[dup]] = False
         if new.any():
