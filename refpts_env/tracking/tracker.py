@@ -22,16 +22,20 @@ The tracker never reads ``gt_id`` for decisions; it only carries the last associ
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Literal
 
 import numpy as np
 
-from refpts_env.fusion.association import assign, radius_pairs
+from refpts_env.fusion.association import assign
 from refpts_env.geometry import wrap_angle
 from refpts_env.tracking.config import TrackerConfig
 from refpts_env.tracking.kalman import cv_model, predict, update
 from refpts_env.types import ObjectClass, ObjectSet
 
 _NC = len(ObjectClass)
+_EMPTY = np.zeros(0, np.int64)
+_ALL_PAIRS_MAX = 400  # up to this many track-detection pairs, test them all instead of sweeping
+_SWEEP_PAD_M = 1e-6  # widens sweep windows past rounding (exact distances decide; windows must not miss)
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,14 +114,17 @@ class _State:
         return int(self.ids.shape[0])
 
     def select(self, idx: np.ndarray) -> _State:
-        return _State(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+        return _State(*[getattr(self, name)[idx] for name in _STATE_FIELDS])
 
     def extend(self, other: _State) -> _State:
-        return _State(**{f.name: np.concatenate([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)})
+        return _State(*[np.concatenate([getattr(self, name), getattr(other, name)]) for name in _STATE_FIELDS])
 
     @property
     def cls(self) -> np.ndarray:
         return np.argmax(self.votes, axis=1).astype(np.int16)  # ties -> lowest class code
+
+
+_STATE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(_State))
 
 
 class Tracker:
@@ -134,6 +141,7 @@ class Tracker:
         self.cfg = cfg
         self._r2 = np.eye(2) * cfg.meas_pos_std**2
         self._r4 = np.diag([cfg.meas_pos_std**2] * 2 + [cfg.meas_vel_std**2] * 2)
+        self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # cv_model per step length
         self.reset()
 
     def reset(self) -> None:
@@ -185,9 +193,9 @@ class Tracker:
         hv = _flag(has_vel, n, "has_vel")
         hs = _flag(has_size, n, "has_size")
         fv = _flag(from_v2v, n, "from_v2v")
-        finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
-        finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
-        if not finite.all():
+        if not all(np.isfinite(a).all() for a in (det.pos, det.vel, det.size, det.score, det.yaw)):
+            finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
+            finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
             raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
         if n and (det.cls.min() < 0 or det.cls.max() >= _NC):
             raise ValueError(f"objects_world.cls must be in [0, {_NC - 1}]")
@@ -196,8 +204,12 @@ class Tracker:
         self._t = t
         s = self._s
         if len(s) and dt > 0:
-            f, q = cv_model(dt, cfg.accel_std)
-            s.x, s.p = predict(s.x, s.p, f, q)
+            model = self._models.get(dt)
+            if model is None:
+                if len(self._models) >= 16:  # frames come at a few fixed rates; bound the cache anyway
+                    self._models.clear()
+                model = self._models[dt] = cv_model(dt, cfg.accel_std)
+            s.x, s.p = predict(s.x, s.p, *model)
 
         age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(n)
         # Detections with their own velocity are brought to time t here; the others per pair below.
@@ -206,20 +218,29 @@ class Tracker:
         # --- update matched tracks
         if ti.size:
             zxy = fwd[di] + np.where(hv[di, None], 0.0, s.x[ti, 2:4] * age[di, None])
+            # Rows with a supplied velocity update position and velocity, the others position only.
             use_v = hv[di] & cfg.use_det_velocity
-            for mask, r in ((~use_v, self._r2), (use_v, self._r4)):
-                if mask.any():
-                    tt, dd = ti[mask], di[mask]
-                    k = r.shape[0]
-                    z = zxy[mask] if k == 2 else np.column_stack([zxy[mask], det.vel[dd]])
-                    s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], z, r)
+            n_v = int(use_v.sum())
+            groups = [(~use_v, False), (use_v, True)] if 0 < n_v < ti.size else [(None, n_v > 0)]
+            for mask, with_vel in groups:
+                tt, dd, zz = (ti, di, zxy) if mask is None else (ti[mask], di[mask], zxy[mask])
+                if with_vel:
+                    s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], np.column_stack([zz, det.vel[dd]]), self._r4)
+                else:
+                    s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], zz, self._r2)
             s.z[ti] = det.pos[di, 2]
             real = hs[di]
-            a = np.where(s.has_size[ti], cfg.size_alpha, 1.0)[:, None]
-            s.size[ti] = np.where(real[:, None], a * det.size[di] + (1 - a) * s.size[ti], s.size[ti])
-            # A track without a real size follows the (default) size until a real one arrives.
-            s.size[ti] = np.where((~real & ~s.has_size[ti])[:, None], det.size[di], s.size[ti])
-            s.has_size[ti] |= real
+            had = s.has_size[ti]
+            size_t, size_d = s.size[ti], det.size[di]
+            a = np.where(had, cfg.size_alpha, 1.0)[:, None]
+            blend = a * size_d + (1 - a) * size_t
+            if real.all():
+                s.size[ti] = blend
+                s.has_size[ti] = True
+            else:
+                # A track without a real size follows the (default) size until a real one arrives.
+                s.size[ti] = np.where(real[:, None], blend, np.where(had[:, None], size_t, size_d))
+                s.has_size[ti] = had | real
             s.yaw[ti] = det.yaw[di]
             s.votes[ti, det.cls[di]] += 1
             s.score_sum[ti] += det.score[di]
@@ -228,11 +249,11 @@ class Tracker:
             s.last_t[ti] = t
             s.gt_id[ti] = det.gt_id[di]
             s.source[ti] = det.source[di]
-        hit = np.zeros(len(s), bool)
-        hit[ti] = True
-        s.misses = np.where(hit, 0, s.misses + 1)
-        limit = np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
-        s = s.select(s.misses <= limit)
+        s.misses += 1
+        s.misses[ti] = 0
+        keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
+        if not keep.all():
+            s = s.select(keep)
 
         # --- births
         new = np.ones(n, bool)
@@ -243,12 +264,10 @@ class Tracker:
             # ego's own detector reports each object once, so its own leftovers are always new).
             # (Tracks hit this frame are exactly those with no misses now.)
             cand = np.flatnonzero(new & fv)
-            _, dup, _ = radius_pairs(s.x[s.misses == 0, :2], fwd[cand], cfg.birth_exclusion_m)
-            new[cand[dup]] = False
+            new[cand[_within(s.x[s.misses == 0, :2], fwd[cand], cfg.birth_exclusion_m)]] = False
         if new.any():
-            born = det.select(new)
-            born = born.with_(pos=np.column_stack([fwd[new], born.pos[:, 2]]))
-            s = s.extend(self._birth(born, hv[new], hs[new], fv[new], t))
+            idx = np.flatnonzero(new)
+            s = s.extend(self._birth(det, idx, fwd[idx], hv[idx], hs[idx], fv[idx], t))
         s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
@@ -267,20 +286,22 @@ class Tracker:
         cfg = self.cfg
         nt, nd = len(s), len(det)
         if nt == 0 or nd == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+            return _EMPTY, _EMPTY
         # Per-track gate: wider for the second detection of a track born without a velocity.
         gate = np.full(nt, cfg.gate_m)
         if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
             young = ~s.born_vel & (s.hits == 1) & (s.misses == 0)
             gate[young] += cfg.unknown_vel_gate_mps * dt
-        # Detections without velocity are compensated by the track's velocity: widen the query by the
-        # largest such shift, then compute exact per-pair distances.
-        lag = 0.0
-        if (~hv).any():
-            lag = float(np.max(np.hypot(s.x[:, 2], s.x[:, 3])) * age[~hv].max())
-        # Candidate pairs from a KD-tree radius query: costs are only computed where the gate may pass.
-        r, c, _ = radius_pairs(s.x[:, :2], fwd, float(gate.max()) + lag)
-        diff = fwd[c] + np.where(hv[c, None], 0.0, s.x[r, 2:4] * age[c, None]) - s.x[r, :2]
+        # Detections without velocity are compensated by the track's velocity: before compensation a
+        # pair may be up to the track's speed times the largest such age farther apart.
+        lagged = bool(age[~hv].any())
+        reach = gate + np.hypot(s.x[:, 2], s.x[:, 3]) * age[~hv].max() if lagged else gate
+        # Candidate pairs from a sweep: costs are only computed where the gate may pass.
+        r, c = _near_pairs(s.x[:, :2], fwd, reach)
+        if lagged:
+            diff = fwd[c] + np.where(hv[c, None], 0.0, s.x[r, 2:4] * age[c, None]) - s.x[r, :2]
+        else:  # the compensation would add (signed) zeros only: no effect on distances or costs
+            diff = fwd[c] - s.x[r, :2]
         dist = np.hypot(diff[:, 0], diff[:, 1])
         ok = dist < gate[r]
         if cfg.class_gating:
@@ -296,86 +317,94 @@ class Tracker:
         both = s.has_size[r] & hs[c]
         if both.any():
             dl = np.abs(np.log(np.maximum(s.size[r, :2], 1e-3)) - np.log(np.maximum(det.size[c, :2], 1e-3)))
-            cost = np.where(both, cost + cfg.size_weight * dl.mean(axis=1), cost)
-            ok = ~both | np.all(dl <= np.log(cfg.max_size_ratio), axis=1)
+            cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
+            ok = ~both | (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
             r, c, cost, wide = r[ok], c[ok], cost[ok], wide[ok]
+        if not wide.any():
+            return _assign(r, c, cost, nt, nd, cfg.assignment)
         # Two stages: every track within the normal gate first, then young tracks' wide gates take
         # only what is left (a wide gate must never steal a detection that a nearby track explains).
-        ti, di = assign(r[~wide], c[~wide], cost[~wide], nt, nd, cfg.assignment)
-        if wide.any():
-            free_t = np.ones(nt, bool)
-            free_t[ti] = False
-            free_d = np.ones(nd, bool)
-            free_d[di] = False
-            w = wide & free_t[r] & free_d[c]
-            t2, d2 = assign(r[w], c[w], cost[w], nt, nd, cfg.assignment)
-            if t2.size:
-                ti, di = np.concatenate([ti, t2]), np.concatenate([di, d2])
-                o = np.argsort(ti, kind="stable")
-                ti, di = ti[o], di[o]
+        first = ~wide
+        ti, di = _assign(r[first], c[first], cost[first], nt, nd, cfg.assignment)
+        free_t = np.ones(nt, bool)
+        free_t[ti] = False
+        free_d = np.ones(nd, bool)
+        free_d[di] = False
+        w = wide & free_t[r] & free_d[c]
+        t2, d2 = _assign(r[w], c[w], cost[w], nt, nd, cfg.assignment)
+        if t2.size:
+            ti, di = np.concatenate([ti, t2]), np.concatenate([di, d2])
+            o = np.argsort(ti, kind="stable")
+            ti, di = ti[o], di[o]
         return ti, di
 
-    def _birth(self, det: ObjectSet, hv: np.ndarray, hs: np.ndarray, fv: np.ndarray, t: float) -> _State:
+    def _birth(
+        self, det: ObjectSet, idx: np.ndarray, xy: np.ndarray, hv: np.ndarray, hs: np.ndarray, fv: np.ndarray, t: float
+    ) -> _State:
+        """New tracks from rows ``idx`` of ``det`` at positions ``xy``; ``hv``, ``hs``, ``fv``: those rows' flags."""
         cfg = self.cfg
-        n = len(det)
-        vel = np.where(hv[:, None], det.vel, 0.0)
-        x = np.column_stack([det.pos[:, :2], vel])
-        vstd = np.where(hv, cfg.init_vel_std_known, cfg.init_vel_std)
+        n = idx.size
+        vel = np.where(hv[:, None], det.vel[idx], 0.0)
         p = np.zeros((n, 4, 4))
         p[:, 0, 0] = p[:, 1, 1] = cfg.meas_pos_std**2
-        p[:, 2, 2] = p[:, 3, 3] = vstd**2
+        p[:, 2, 2] = p[:, 3, 3] = np.where(hv, cfg.init_vel_std_known, cfg.init_vel_std) ** 2
         votes = np.zeros((n, _NC), np.int64)
-        votes[np.arange(n), det.cls] = 1
+        votes[np.arange(n), det.cls[idx]] = 1
         ids = self._next_id + np.arange(n, dtype=np.int64)
         self._next_id += n
         return _State(
             ids=ids,
-            x=x,
+            x=np.column_stack([xy, vel]),
             p=p,
-            z=det.pos[:, 2].copy(),
-            size=det.size.copy(),
-            has_size=hs.copy(),
-            yaw=det.yaw.copy(),
+            z=det.pos[idx, 2],
+            size=det.size[idx],
+            has_size=hs,
+            yaw=det.yaw[idx],
             votes=votes,
-            score_sum=det.score.copy(),
+            score_sum=det.score[idx],
             hits=np.ones(n, np.int64),
             own_hits=(~fv).astype(np.int64),
             misses=np.zeros(n, np.int64),
             born=np.full(n, t),
-            born_vel=hv.copy(),
+            born_vel=hv,
             last_t=np.full(n, t),
-            gt_id=det.gt_id.copy(),
-            source=det.source.copy(),
+            gt_id=det.gt_id[idx],
+            source=det.source[idx],
             confirmed=np.zeros(n, bool),
         )
 
     def _report(self, t: float) -> Tracks:
         cfg = self.cfg
         s = self._s
-        show = np.ones(len(s), bool)
+        show = None  # all
         if cfg.report == "confirmed":
-            show &= s.confirmed
+            show = s.confirmed
         elif not cfg.report_v2v_tentative:
-            show &= s.confirmed | (s.own_hits > 0)
+            show = s.confirmed | (s.own_hits > 0)
         if not cfg.report_coasting:
-            show &= s.misses == 0
-        s = s.select(show)
+            show = s.misses == 0 if show is None else show & (s.misses == 0)
+        if show is not None and not show.all():
+            s = s.select(show)
+        # Every array handed out is a fresh one: the state is updated in place next frame.
         vel = s.x[:, 2:4].copy()
         speed = np.hypot(vel[:, 0], vel[:, 1])
         yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
         score = s.score_sum / np.maximum(s.hits, 1)
         score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
         score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
-        objects = ObjectSet(
-            pos=np.column_stack([s.x[:, :2], s.z]),
-            vel=vel,
-            size=s.size.copy(),
-            yaw=wrap_angle(yaw),
-            score=np.clip(score, 0.0, 1.0),
-            cls=s.cls,
-            gt_id=s.gt_id.copy(),
-            source=s.source.copy(),
-            age=t - s.last_t,
+        objects = ObjectSet._trusted(  # all arrays built here with ObjectSet's shapes and dtypes
+            {
+                "pos": np.column_stack([s.x[:, :2], s.z]),
+                "vel": vel,
+                "size": s.size.copy(),
+                "yaw": wrap_angle(yaw),
+                "score": np.clip(score, 0.0, 1.0),
+                "cls": s.cls,
+                "query": None,
+                "gt_id": s.gt_id.copy(),
+                "source": s.source.copy(),
+                "age": t - s.last_t,
+            }
         )
         return Tracks(
             ids=s.ids.copy(),
@@ -385,6 +414,57 @@ class Tracker:
             hits=s.hits.copy(),
             misses=s.misses.copy(),
         )
+
+
+def _near_pairs(a_xy: np.ndarray, b_xy: np.ndarray, radius: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate pairs ``(i, j)``, ``i`` ascending, among them every pair with ``|a_i - b_j| < radius_i``.
+
+    Small problems take all pairs. Otherwise a sweep along the axis where ``b`` spreads most: each
+    ``a_i`` takes the ``b`` within ``radius_i`` of it along that axis (a band holding the disc), found
+    by binary search in ``b`` sorted on that coordinate. For a few hundred points this is several
+    times cheaper than building KD-trees, and it handles a radius per row.
+    """
+    na, nb = len(a_xy), len(b_xy)
+    if na * nb <= _ALL_PAIRS_MAX:
+        return np.repeat(np.arange(na), nb), np.tile(np.arange(nb), na)
+    span = b_xy.max(axis=0) - b_xy.min(axis=0)
+    k = int(span[1] > span[0])
+    key = b_xy[:, k]
+    order = np.argsort(key)
+    sk = key[order]
+    ak = a_xy[:, k]
+    pad = radius + _SWEEP_PAD_M
+    lo = np.searchsorted(sk, ak - pad, "left")
+    cnt = np.searchsorted(sk, ak + pad, "right") - lo
+    i = np.repeat(np.arange(na), cnt)
+    # Sorted position of each pair's b: its row's first position plus its rank within the row.
+    j = order[np.arange(i.size) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
+    return i, j
+
+
+def _within(a_xy: np.ndarray, b_xy: np.ndarray, radius: float) -> np.ndarray:
+    """Indices into ``b_xy`` of the points closer than ``radius`` to some point of ``a_xy``."""
+    i, j = _near_pairs(a_xy, b_xy, radius)
+    d = b_xy[j] - a_xy[i]
+    # The distance as a KD-tree computes it (root of the summed squares), so that ties at the
+    # radius fall the same way as with ``radius_pairs``.
+    return j[np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) < radius]
+
+
+def _assign(
+    r: np.ndarray, c: np.ndarray, cost: np.ndarray, nt: int, nd: int, method: Literal["hungarian", "greedy"]
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~refpts_env.fusion.association.assign` on gated pairs ``(r, c)`` with ``r`` ascending.
+
+    When no track and no detection is in two pairs (the usual frame: objects farther apart than
+    the gates), every method takes all pairs and the solver is skipped.
+    """
+    if r.size == 0:
+        return _EMPTY, _EMPTY
+    if (r[1:] > r[:-1]).all() and np.bincount(c, minlength=nd).max() <= 1:
+        return r, c
+    o = np.lexsort((c, r))  # row-major order, as the solver's tie-breaking between equal costs expects
+    return assign(r[o], c[o], cost[o], nt, nd, method)
 
 
 def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
