@@ -552,6 +552,7 @@ def test_scenarios_and_networks_are_package_resources() -> None:
 _INSTALLED_SMOKE = """
 import sys
 from pathlib import Path
+import numpy as np
 import refpts_env, refpts_env.scenarios
 from refpts_env.env import parallel_env
 from refpts_env.scenario import BUILTIN_SCENARIOS, load_scenario
@@ -564,7 +565,9 @@ for kw in ({}, {"backend": "highway_env"}):
     env = parallel_env("highway" if kw else "occluded_stop", duration_s=1.0, **kw)
     obs, _ = env.reset(seed=0)
     while env.agents:
-        env.step(dict.fromkeys(env.agents, 0))
+        # a neutral action of each agent's space (occluded_stop is continuous, highway discrete)
+        sp = {a: env.action_space(a) for a in env.agents}
+        env.step({a: np.zeros(s.shape, np.float32) if s.shape else 1 for a, s in sp.items()})
     env.close()
 print("installed ok")
 """
