@@ -429,13 +429,14 @@ def test_senders_echo_of_the_ego_is_filtered_on_highway_env(make_env) -> None:
     assert v2v_near_ego == 0
 
 
-def _phantom_hard_brakes(make_env, fusion: str, seed: int = 0, duration_s: float = 10.0) -> int:
+def _phantom_hard_brakes(make_env, fusion: str, seed: int = 0, duration_s: float = 10.0, **overrides) -> int:
     """Frames where the rule planner on the ego's fused tracks would brake harder than -4 m/s^2 while the
     same planner on ground truth (the oracle) brakes no harder than -2 m/s^2. The oracle drives every
     vehicle, so both fusion variants see the identical highway-env scene."""
     from refpts_env.agents import OraclePlanner, RulePlanner
 
-    env = make_env("highway", backend="highway_env", fusion=fusion, control__action="continuous", duration_s=duration_s)
+    kw = dict(backend="highway_env", fusion=fusion, control__action="continuous", duration_s=duration_s)
+    env = make_env("highway", **kw, **overrides)
     obs, _ = env.reset(seed=seed)
     planner = RulePlanner(env.cfg.planner)
     oracles = {a: OraclePlanner(env.cfg.planner) for a in env.possible_agents}
@@ -452,16 +453,9 @@ def test_own_sensor_only_planner_does_not_brake_for_phantoms_on_highway_env(make
     assert _phantom_hard_brakes(make_env, "none") == 0
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "known bug outside the backend (SUMO's highway shows it too): with position-only V2V (refpts) a "
-        "received point the ego cannot match (mostly the radar sender's clutter, forwarded at score >= 0.5) "
-        "becomes a tentative track born at rest, reported at 0.5 x score >= the planner's min_score 0.25, "
-        "i.e. a stopped car in the lane; once confirmed, its two-point velocity (clutter pairs, noisy far "
-        "points) is junk. "
-        "29 such frames of 50 at commit 4641abb (none: 0, refpts_v: 5). Remove this marker once fixed"
-    ),
-)
 def test_v2v_points_do_not_become_phantom_leads_on_highway_env(make_env) -> None:
+    """The radar sender forwards about one false alarm a frame; a track only received points support is
+    ranked at 0.3x until its third hit (``[tracker]`` in highway.toml), below the planner's min_score.
+    Without that, such points are stopped cars in the ego's lane (29 of 50 frames at commit 4641abb)."""
     assert _phantom_hard_brakes(make_env, "refpts") <= 2
+    assert _phantom_hard_brakes(make_env, "refpts", tracker__v2v_tentative_score_scale=1.0) > 5

@@ -227,3 +227,17 @@ def test_v2v_only_tentative_tracks_hidden_when_configured():
     assert len(out) == 2
     with pytest.raises(ValueError, match="from_v2v"):
         tr.update(two, False, DT, from_v2v=np.array([True]))
+
+
+def test_v2v_only_tracks_rank_low_until_corroborated():
+    """v2v_tentative_score_scale applies to V2V-only tracks with fewer than v2v_min_hits hits only."""
+    tr = Tracker(TrackerConfig(v2v_tentative_score_scale=0.3, v2v_min_hits=3))
+    scores = []
+    for k in range(4):
+        out = tr.update(dets([[0.0, 0.0], [0.0, 20.0]], score=0.8), False, k * DT, from_v2v=np.array([False, True]))
+        o = np.argsort(out.objects.pos[:, 1])
+        scores.append(out.objects.score[o].round(6).tolist())
+    # own track: 0.8 * 0.5 while tentative, then 0.8; V2V-only: also x 0.3 until its third hit
+    assert scores == [[0.4, 0.12], [0.8, 0.24], [0.8, 0.8], [0.8, 0.8]]
+    with pytest.raises(ConfigError, match="v2v_min_hits"):
+        TrackerConfig(v2v_min_hits=0)

@@ -53,6 +53,11 @@ class TrackerConfig:
         coast_score_decay: the reported score is multiplied by this per consecutive miss.
         tentative_score_scale: factor on the score of tentative tracks (they are reported, ranked low,
             which helps AMOTA's recall sweep).
+        v2v_tentative_score_scale: factor on the score of tracks that only V2V points support (no hit
+            from the ego's own sensor) and have fewer than ``v2v_min_hits`` hits. A received point
+            may be a sender's false alarm: ranked lower, such a track still counts for recall but
+            stays below a planner's score threshold until more frames corroborate it.
+        v2v_min_hits: hits a V2V-only track needs before its score is no longer scaled.
         report: ``all`` live tracks, or only ``confirmed`` ones.
         report_v2v_tentative: also report tentative tracks that only V2V points support (none of their
             hits from the ego's own sensor). Off, a single uncorroborated received point (a sender's
@@ -84,6 +89,8 @@ class TrackerConfig:
     size_alpha: float = 0.3
     coast_score_decay: float = 0.7
     tentative_score_scale: float = 0.5
+    v2v_tentative_score_scale: float = 1.0
+    v2v_min_hits: int = 2
     report: Literal["all", "confirmed"] = "all"
     report_v2v_tentative: bool = True
     report_coasting: bool = True
@@ -97,11 +104,12 @@ class TrackerConfig:
         check_range("tracker.gate_chi2", self.gate_chi2, 0.0, 1000.0, lo_open=True)
         check_range("tracker.size_weight", self.size_weight, 0.0, 100.0)
         check_range("tracker.max_size_ratio", self.max_size_ratio, 1.0, 100.0, lo_open=True)
-        for name in ("n_confirm", "max_misses", "max_misses_tentative"):
+        for name in ("n_confirm", "max_misses", "max_misses_tentative", "v2v_min_hits"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ConfigError(f"tracker.{name} must be an integer, got {v!r}")
         check_range("tracker.n_confirm", self.n_confirm, 1, 100)
+        check_range("tracker.v2v_min_hits", self.v2v_min_hits, 1, 100)
         check_range("tracker.max_misses", self.max_misses, 0, 1000)
         check_range("tracker.max_misses_tentative", self.max_misses_tentative, 0, 1000)
         check_range("tracker.birth_min_score", self.birth_min_score, 0.0, 1.0)
@@ -115,4 +123,5 @@ class TrackerConfig:
         check_range("tracker.size_alpha", self.size_alpha, 0.0, 1.0, lo_open=True)
         check_range("tracker.coast_score_decay", self.coast_score_decay, 0.0, 1.0)
         check_range("tracker.tentative_score_scale", self.tentative_score_scale, 0.0, 1.0)
+        check_range("tracker.v2v_tentative_score_scale", self.v2v_tentative_score_scale, 0.0, 1.0)
         check_range("tracker.yaw_min_speed", self.yaw_min_speed, 0.0, 100.0)

@@ -392,6 +392,10 @@ class Tracker:
         score = s.score_sum / np.maximum(s.hits, 1)
         score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
         score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
+        if cfg.v2v_tentative_score_scale != 1.0:
+            # Few uncorroborated received points rank below the ego's own first sightings.
+            weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
+            score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
         objects = ObjectSet._trusted(  # all arrays built here with ObjectSet's shapes and dtypes
             {
                 "pos": np.column_stack([s.x[:, :2], s.z]),
