@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from refpts_env.fusion.association import assign, radius_pairs
+from refpts_env.fusion.association import assign, radius_pairs_xy
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.geometry import local_to_world_xy, rotate_xy
 from refpts_env.types import ObjectSet, Pose
@@ -35,9 +35,25 @@ def sender_report(objects: ObjectSet, sender_pose: Pose, measured_at: float, has
     return SenderReport(float(measured_at), xy, vel, (float(sender_pose.x), float(sender_pose.y)))
 
 
+def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
+    """(N,) bool ``np.hypot(x, y) > limit``, exactly, with ``hypot`` only where it could matter.
+
+    ``hypot`` is a scalar libm call per element; the squared norm (vectorized) differs from it by a
+    few ulps, so it settles every element except those within a relative 1e-9 of the limit.
+    """
+    with np.errstate(over="ignore"):  # huge values square to inf: "exceeds", as hypot says
+        n2 = x * x + y * y
+    lim2 = limit * limit
+    out = n2 > lim2 * (1.0 + 1e-9)
+    near = ((n2 >= lim2 * (1.0 - 1e-9)) & ~out).nonzero()[0]
+    if near.size:
+        out[near] = np.hypot(x[near], y[near]) > limit
+    return out
+
+
 def range_violation(objects: ObjectSet, cfg: PlausibilityConfig) -> np.ndarray:
     """(N,) bool: points farther than the maximum sensing range from the sender (check a)."""
-    return np.hypot(objects.pos[:, 0], objects.pos[:, 1]) > cfg.max_sensing_range_m
+    return norm_exceeds(objects.pos[:, 0], objects.pos[:, 1], cfg.max_sensing_range_m)
 
 
 def motion_violation(
@@ -59,7 +75,7 @@ def motion_violation(
     n = current.xy.shape[0]
     bad = np.zeros(n, bool)
     if current.vel is not None:
-        bad |= np.hypot(current.vel[:, 0], current.vel[:, 1]) > cfg.v_max
+        bad |= norm_exceeds(current.vel[:, 0], current.vel[:, 1], cfg.v_max)
     if previous is None or previous.xy.shape[0] == 0 or n == 0:
         return bad
     dt = current.measured_at - previous.measured_at
@@ -68,24 +84,33 @@ def motion_violation(
     radius = cfg.v_max * dt + cfg.pos_tol_m
     if current.vel is None or previous.vel is None:
         return bad
-    i, j, d = radius_pairs(current.xy, previous.xy + previous.vel * dt, radius)
+    # Column by column (row gathers of (N, 2) arrays are slow in numpy); the same arithmetic per element.
+    cx, cy = current.xy[:, 0], current.xy[:, 1]
+    px, py = previous.xy[:, 0], previous.xy[:, 1]
+    pvx, pvy = previous.vel[:, 0], previous.vel[:, 1]
+    i, j, d = radius_pairs_xy(cx, cy, px + pvx * dt, py + pvy * dt, radius, sort=False)
     if i.size == 0:
         return bad
-    r, c = assign(i, j, d, n, previous.xy.shape[0], assignment)  # type: ignore[arg-type]
-    v_now, v_prev = current.vel[r], previous.vel[c]
-    pred = previous.xy[c] + 0.5 * (v_prev + v_now) * dt
-    err = current.xy[r] - pred
+    # Pairs in any order: ties by index give what the sorted pairs gave.
+    r, c = assign(i, j, d, n, previous.xy.shape[0], assignment, check=False, ties="index")  # type: ignore[arg-type]
+    vnx, vny = current.vel[:, 0][r], current.vel[:, 1][r]
+    vpx, vpy = pvx[c], pvy[c]
+    xr, yr = cx[r], cy[r]
+    ex = xr - (px[c] + 0.5 * (vpx + vnx) * dt)  # error to the trapezoidal prediction
+    ey = yr - (py[c] + 0.5 * (vpy + vny) * dt)
     tol = cfg.pos_tol_m + 0.5 * cfg.a_max * dt * dt
-    los = current.xy[r] - np.asarray(current.origin, np.float64)
-    rng = np.hypot(los[:, 0], los[:, 1])
-    u = los / np.maximum(rng, 1e-9)[:, None]
-    along = err[:, 0] * u[:, 0] + err[:, 1] * u[:, 1]
-    across = err[:, 0] * u[:, 1] - err[:, 1] * u[:, 0]
+    lx, ly = xr - float(current.origin[0]), yr - float(current.origin[1])  # line of sight
+    rng = np.hypot(lx, ly)
+    den = np.maximum(rng, 1e-9)
+    ux, uy = lx / den, ly / den
+    along = ex * ux + ey * uy
+    across = ex * uy - ey * ux
     # Elliptic tolerance: semi-axes tol + range_tol_frac * range (along) and tol + cross_tol_frac * range.
     a_tol = tol + cfg.range_tol_frac * rng
     c_tol = tol + cfg.cross_tol_frac * rng
     outside = (along / a_tol) ** 2 + (across / c_tol) ** 2 > 1.0
-    acc = np.linalg.norm(v_now - v_prev, axis=1)
+    dvx, dvy = vnx - vpx, vny - vpy
+    acc = np.sqrt(dvx * dvx + dvy * dvy)  # what np.linalg.norm(axis=1) computes
     vel_tol = cfg.a_max * dt + cfg.pos_tol_m / max(dt, 0.1)
     bad[r] |= outside | (acc > vel_tol)
     return bad
