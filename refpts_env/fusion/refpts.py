@@ -227,6 +227,26 @@ def _row_sums(idx: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def _masked_means(
+    labels: np.ndarray, values: np.ndarray, mask: np.ndarray, n: int, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-label means of the rows of ``values`` flagged by ``mask``, and which labels have any.
+
+    ``counts`` is ``bincount(labels)``, reused when every row is flagged; labels without a flagged
+    row get zeros.
+    """
+    if mask.all():
+        cnt, out = counts, _row_sums(labels, values, n)
+    else:
+        cnt, out = np.bincount(labels[mask], minlength=n), _row_sums(labels[mask], values[mask], n)
+    has = cnt > 0
+    if has.all():
+        out /= cnt[:, None]
+    else:
+        out[has] /= cnt[has, None]
+    return out, has
+
+
 _EMPTY = np.zeros(0, np.int64)
 _NO_QUERY: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet) if f.name != "query")
 
@@ -841,28 +861,9 @@ class RefPtsFusion:
         p_pos, p_vel, p_size, p_score = (getattr(snd, n).take(left, axis=0) for n in ("pos", "vel", "size", "score"))
         cnt_i = np.bincount(labels, minlength=n_c)
         pos = _row_sums(labels, p_pos, n_c) / cnt_i.astype(np.float64)[:, None]
-        lv = s_vel[left]
-        if lv.all():
-            vcnt, vel = cnt_i, _row_sums(labels, p_vel, n_c)
-        else:
-            vcnt = np.bincount(labels[lv], minlength=n_c)
-            vel = _row_sums(labels[lv], p_vel[lv], n_c)
-        c_vel = vcnt > 0
-        if c_vel.all():
-            vel /= vcnt[:, None]
-        else:
-            vel[c_vel] /= vcnt[c_vel, None]
+        vel, c_vel = _masked_means(labels, p_vel, s_vel[left], n_c, cnt_i)
         ls = s_size[left]
-        if ls.all():
-            scnt, size = cnt_i, _row_sums(labels, p_size, n_c)
-        else:
-            scnt = np.bincount(labels[ls], minlength=n_c)
-            size = _row_sums(labels[ls], p_size[ls], n_c)
-        c_size = scnt > 0
-        if c_size.all():
-            size /= scnt[:, None]
-        else:
-            size[c_size] /= scnt[c_size, None]
+        size, c_size = _masked_means(labels, p_size, ls, n_c, cnt_i)
         # Representative member: the highest score (ties: the first), gives class, ids and yaw.
         best = np.full(n_c, -np.inf)
         np.maximum.at(best, labels, p_score)
