@@ -19,6 +19,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import csv
 import time
 from pathlib import Path
 
@@ -73,6 +74,15 @@ def main() -> None:
         "Tracking vs fusion variant",
     )
     print(f"\nplot: {png}" if png else "\n(matplotlib not installed: no plot)")
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "tracking_study.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows({**r, "group": "/".join(r["group"])} for r in rows)
+    print(f"rows: {args.out / 'tracking_study.csv'}")
 
 
 if __name__ == "__main__":
