@@ -1,15 +1,34 @@
-"""Planar rigid transforms between the world frame and agent frames (vectorized)."""
+"""Planar rigid transforms between the world frame and agent frames (vectorized).
+
+The one set of frame transforms of the package: points (``world_to_local_xy``,
+``local_to_world_xy``), vectors (``rotate_xy``), whole object sets (``objects_to_world``,
+``objects_to_local``: position with height, velocity, wrapped yaw) and angle wrapping
+(``wrap_angle``). Every stage converts frames through these functions.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from refpts_env.types import Pose
+from refpts_env.types import ObjectSet, Pose
+
+_TWO_PI = 2.0 * np.pi
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
+    """Wrap angles to (-pi, pi].
+
+    Computes ``pi - mod(pi - a, 2 pi)``. For arrays whose ``b = pi - a`` lies in
+    ``[-2 pi, 4 pi)`` (a sum of two wrapped angles always does) numpy's float ``mod`` (``fmod``,
+    exact, then ``+ 2 pi`` for negative results) equals ``b + 2 pi``, ``b`` or ``b - 2 pi``
+    (exact by Sterbenz), which is computed directly, bit for bit the same and several times
+    faster than ``np.mod``'s scalar loop; other inputs take ``np.mod``.
+    """
+    arr = np.asarray(a, dtype=np.float64)
+    b = np.pi - arr
+    if arr.ndim == 0 or b.size == 0 or not (b.min() >= -_TWO_PI and b.max() < 2.0 * _TWO_PI):
+        return np.pi - np.mod(b, _TWO_PI)
+    return np.pi - np.where(b < 0.0, b + _TWO_PI, np.where(b >= _TWO_PI, b - _TWO_PI, b))
 
 
 def rot2(yaw: float) -> np.ndarray:
@@ -58,3 +77,38 @@ def box_corners(pos_xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: 
     x = pos_xy[:, 0:1] + c[:, None] * lx - s[:, None] * ly
     y = pos_xy[:, 1:2] + s[:, None] * lx + c[:, None] * ly
     return np.stack([x, y], axis=2)
+
+
+def objects_to_world(objects: ObjectSet, pose: Pose) -> ObjectSet:
+    """Objects in the frame of ``pose`` into the world frame: position (height added), velocity, wrapped yaw."""
+    if len(objects) == 0:
+        return objects
+    xy = local_to_world_xy(objects.pos[:, :2], pose)
+    return objects.updated(
+        pos=np.column_stack([xy, objects.pos[:, 2] + pose.z]),
+        vel=rotate_xy(objects.vel, pose.yaw),
+        yaw=wrap_angle(objects.yaw + pose.yaw),
+    )
+
+
+def objects_to_local(objects: ObjectSet, pose: Pose) -> ObjectSet:
+    """World-frame objects into the frame of ``pose``: position (height removed), velocity, wrapped yaw."""
+    if len(objects) == 0:
+        return objects
+    xy = world_to_local_xy(objects.pos[:, :2], pose)
+    return objects.updated(
+        pos=np.column_stack([xy, objects.pos[:, 2] - pose.z]),
+        vel=rotate_xy(objects.vel, -pose.yaw),
+        yaw=wrap_angle(objects.yaw - pose.yaw),
+    )
+
+
+def poses_to_world(xy_local: np.ndarray, pose: Pose | np.ndarray) -> tuple[np.ndarray, float]:
+    """(K, 2) waypoints in the frame of a pose (``Pose`` or ``(x, y, yaw)``) into world points; also the yaw."""
+    if isinstance(pose, Pose):
+        x, y, yaw = pose.x, pose.y, pose.yaw
+    else:
+        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    xy = np.stack([x + c * xy_local[:, 0] - s * xy_local[:, 1], y + s * xy_local[:, 0] + c * xy_local[:, 1]], axis=1)
+    return xy, yaw

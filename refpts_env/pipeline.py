@@ -19,7 +19,7 @@ from refpts_env.comm.message import LEVELS, RefPtsMessage
 from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.config import ConfigError
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
-from refpts_env.geometry import local_to_world_xy, rotate_xy, world_to_local_xy
+from refpts_env.geometry import local_to_world_xy, objects_to_world, world_to_local_xy
 from refpts_env.metrics.detection import DetectionCounter
 from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
 from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
@@ -169,7 +169,7 @@ class FramePipeline:
                 continue
             fr = self.fusions[i].fuse(dets[i], believed[i], received[i], now=t, visible=self.regions[i])
             fused[i] = fr
-            objs_world = _to_world(fr.objects, believed[i])
+            objs_world = objects_to_world(fr.objects, believed[i])
             tracks[i] = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
         result = FrameResult(
             t,
@@ -403,15 +403,6 @@ def _v2v_ground_truth(world: WorldState, fused: Any, pose: Pose, radius_m: float
 def _speed(world: WorldState, i: int) -> float:
     row = int(world.agent_rows[i])
     return float(np.hypot(*world.vel[row])) if row >= 0 else 0.0
-
-
-def _to_world(objs: ObjectSet, pose: Pose) -> ObjectSet:
-    """Ego-frame objects into the world frame of ``pose`` (positions, velocities, yaw)."""
-    if len(objs) == 0:
-        return objs
-    xy = local_to_world_xy(objs.pos[:, :2], pose)
-    pos = np.column_stack([xy, objs.pos[:, 2]])
-    return objs.with_(pos=pos, vel=rotate_xy(objs.vel, pose.yaw), yaw=objs.yaw + pose.yaw)
 
 
 __all__ = ["FramePipeline", "FrameResult", "world_to_local_xy"]

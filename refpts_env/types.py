@@ -96,16 +96,40 @@ class ObjectSet:
         return int(self.pos.shape[0])
 
     @staticmethod
-    def _trusted(kw: dict[str, np.ndarray | None]) -> ObjectSet:
-        """Build from arrays already validated by another ObjectSet (no copies, no checks).
+    def from_canonical(arrays: dict[str, np.ndarray | None]) -> ObjectSet:
+        """Build from arrays that are already canonical, without copies or checks.
 
-        ``select``/``with_``/``concat`` run on every stage's hot path; re-validating arrays that
-        came out of a valid set costs more than the operation itself.
+        For hot paths only: the caller guarantees every field of :class:`ObjectSet` is present,
+        has the canonical dtype (float64 ``pos``/``vel``/``size``/``yaw``/``score``/``age``, int16
+        ``cls``/``source``, int64 ``gt_id``, float32 ``query`` or None) and the same number of
+        rows. Re-validating arrays that came out of a valid set costs more than the operation.
         """
         obj = object.__new__(ObjectSet)
         for name in _FIELD_NAMES:
-            object.__setattr__(obj, name, kw[name])
+            object.__setattr__(obj, name, arrays[name])
         return obj
+
+    def updated(self, **changes: np.ndarray | None) -> ObjectSet:
+        """A copy with some attributes replaced by canonical arrays of the same length (no checks).
+
+        The fast sibling of :meth:`with_` for hot paths; see :meth:`from_canonical` for what the
+        caller guarantees.
+        """
+        arrays = {name: getattr(self, name) for name in _FIELD_NAMES}
+        arrays.update(changes)
+        return ObjectSet.from_canonical(arrays)
+
+    def take(self, idx: np.ndarray) -> ObjectSet:
+        """Rows ``idx`` (an integer index array) as a new set, without re-validation.
+
+        ``take`` along axis 0 copies the same rows as fancy indexing, several times faster for
+        2-D attributes.
+        """
+        arrays = {}
+        for name in _FIELD_NAMES:
+            v = getattr(self, name)
+            arrays[name] = None if v is None else v.take(idx, axis=0)
+        return ObjectSet.from_canonical(arrays)
 
     @classmethod
     def empty(cls, query_dim: int | None = None) -> ObjectSet:
@@ -126,7 +150,7 @@ class ObjectSet:
         if idx.ndim != 1 or (idx.dtype == bool and idx.shape[0] != len(self)):
             raise ValueError(f"select needs a 1-D index or a boolean mask of {len(self)} rows, got {idx.shape}")
         kw = {n: (None if getattr(self, n) is None else getattr(self, n)[idx]) for n in _FIELD_NAMES}
-        return ObjectSet._trusted(kw)
+        return ObjectSet.from_canonical(kw)
 
     def with_(self, **changes: object) -> ObjectSet:
         """A copy with some attributes replaced."""
@@ -144,7 +168,7 @@ class ObjectSet:
                 kw["query"] = np.concatenate([s.query for s in sets]) if has_q else None  # type: ignore[misc]
             else:
                 kw[name] = np.concatenate([getattr(s, name) for s in sets])
-        return ObjectSet._trusted(kw)
+        return ObjectSet.from_canonical(kw)
 
 
 _FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet))

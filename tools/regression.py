@@ -94,9 +94,14 @@ def compare(a: Path, b: Path, max_report: int = 20) -> int:
         for k, (x, y) in enumerate(zip(ra, rb, strict=False)):
             for c in sorted((cols_a & cols_b) - TIMING_COLUMNS):
                 if x[c] != y[c]:
-                    diffs.append(f"row {k} ({x.get('scenario', '')} {x.get('fusion', '')} seed {x.get('seed', '')}) {c}: {x[c]} -> {y[c]}")
+                    diffs.append(
+                        f"row {k} ({x.get('scenario', '')} {x.get('fusion', '')} seed {x.get('seed', '')}) {c}: {x[c]} -> {y[c]}"
+                    )
         total += len(diffs)
-        print(f"[{name}] {len(ra)} rows: " + ("identical (timing columns aside)" if not diffs else f"{len(diffs)} differences"))
+        print(
+            f"[{name}] {len(ra)} rows: "
+            + ("identical (timing columns aside)" if not diffs else f"{len(diffs)} differences")
+        )
         for d in diffs[:max_report]:
             print("   ", d)
         if len(diffs) > max_report:

@@ -1,13 +1,6 @@
 """Cross-agent fusion of reference points (RefPtsFusion) and the late-fusion baseline."""
 
-from refpts_env.fusion.align import (
-    CLASS_DEFAULT_SIZE,
-    VisibleRegion,
-    align_to_ego,
-    default_size,
-    objects_to_local,
-    objects_to_world,
-)
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion, align_to_ego, default_size
 from refpts_env.fusion.association import assign, radius_pairs
 from refpts_env.fusion.config import METHODS, FusionConfig, PlausibilityConfig
 from refpts_env.fusion.nms import nms_bev, rotated_iou
@@ -33,8 +26,6 @@ __all__ = [
     "fuse_queries",
     "motion_violation",
     "nms_bev",
-    "objects_to_local",
-    "objects_to_world",
     "present_queries",
     "radius_pairs",
     "range_violation",

@@ -6,12 +6,12 @@ class-default box sizes used when a method does not use sender sizes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from refpts_env.config import check_range
-from refpts_env.geometry import local_to_world_xy, relative_transform, rotate_xy, world_to_local_xy, wrap_angle
+from refpts_env.geometry import relative_transform, wrap_angle
 from refpts_env.types import ObjectClass, ObjectSet, Pose
 
 #: Typical length, width, height per :class:`ObjectClass` (nuScenes-like means), metres.
@@ -28,47 +28,6 @@ CLASS_DEFAULT_SIZE: np.ndarray = np.array(
 )
 CLASS_DEFAULT_SIZE.setflags(write=False)
 N_CLASSES = len(ObjectClass)
-_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet))
-
-
-def replace_trusted(objects: ObjectSet, **changes: np.ndarray | None) -> ObjectSet:
-    """``objects.with_(**changes)`` without re-validation, for arrays already of the right dtype and rows.
-
-    ``with_`` re-checks and re-converts every attribute; on a hot path that costs more than the
-    transform itself. The caller guarantees canonical dtypes (float64, int16 ``cls``/``source``,
-    int64 ``gt_id``, float32 ``query``) and ``len(objects)`` rows.
-    """
-    kw = {name: getattr(objects, name) for name in _FIELD_NAMES}
-    kw.update(changes)
-    return ObjectSet._trusted(kw)
-
-
-def take_trusted(objects: ObjectSet, idx: np.ndarray) -> ObjectSet:
-    """``objects.select(idx)`` for an integer index array, without re-validation.
-
-    ``take`` along axis 0 copies the same rows as fancy indexing, several times faster for 2-D
-    attributes.
-    """
-    kw = {}
-    for name in _FIELD_NAMES:
-        v = getattr(objects, name)
-        kw[name] = None if v is None else v.take(idx, axis=0)
-    return ObjectSet._trusted(kw)
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    """:func:`refpts_env.geometry.wrap_angle` of a float64 array, bit for bit, without ``np.mod``.
-
-    ``wrap_angle(a) = pi - mod(pi - a, 2 pi)``. For ``b = pi - a`` in ``[-2 pi, 4 pi)`` (a sum of two
-    wrapped angles always is) numpy's float ``mod`` (``fmod``, exact, then ``+ 2 pi`` for negative
-    results) equals ``b + 2 pi``, ``b`` or ``b - 2 pi`` (exact by Sterbenz), computed here directly;
-    ``np.mod`` is a slow scalar loop.
-    """
-    m = 2.0 * np.pi
-    b = np.pi - a
-    if b.size == 0 or not (b.min() >= -m and b.max() < 2.0 * m):
-        return wrap_angle(a)
-    return np.pi - np.where(b < 0.0, b + m, np.where(b >= m, b - m, b))
 
 
 def default_size(cls: np.ndarray) -> np.ndarray:
@@ -150,30 +109,8 @@ def align_to_ego(
     z = objects.pos[:, 2] + (sender_pose.z - ego_pose.z)
     if use_size:
         size = objects.size.copy()
-        yaw = wrap(objects.yaw + dyaw)
+        yaw = wrap_angle(objects.yaw + dyaw)
     else:
         size = default_size(objects.cls)
         yaw = np.zeros(n)
-    return replace_trusted(objects, pos=np.column_stack([xy, z]), vel=vel, size=size, yaw=yaw, age=age_arr)
-
-
-def objects_to_world(objects: ObjectSet, pose: Pose) -> ObjectSet:
-    """Objects in the frame of ``pose`` (e.g. the ego's believed pose) into the world frame."""
-    xy = local_to_world_xy(objects.pos[:, :2], pose)
-    return replace_trusted(
-        objects,
-        pos=np.column_stack([xy, objects.pos[:, 2] + pose.z]),
-        vel=rotate_xy(objects.vel, pose.yaw),
-        yaw=wrap_angle(objects.yaw + pose.yaw),
-    )
-
-
-def objects_to_local(objects: ObjectSet, pose: Pose) -> ObjectSet:
-    """World-frame objects into the frame of ``pose``."""
-    xy = world_to_local_xy(objects.pos[:, :2], pose)
-    return replace_trusted(
-        objects,
-        pos=np.column_stack([xy, objects.pos[:, 2] - pose.z]),
-        vel=rotate_xy(objects.vel, -pose.yaw),
-        yaw=wrap_angle(objects.yaw - pose.yaw),
-    )
+    return objects.updated(pos=np.column_stack([xy, z]), vel=vel, size=size, yaw=yaw, age=age_arr)

@@ -31,20 +31,13 @@ from math import isfinite
 import numpy as np
 
 from refpts_env.comm.message import Fields, RefPtsMessage
-from refpts_env.fusion.align import (
-    N_CLASSES,
-    VisibleRegion,
-    default_size,
-    replace_trusted,
-    take_trusted,
-    wrap,
-)
+from refpts_env.fusion.align import N_CLASSES, VisibleRegion, default_size
 from refpts_env.fusion.association import assign, radius_pairs_diff, radius_pairs_xy
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.nms import nms_bev
 from refpts_env.fusion.plausibility import SenderReport, motion_violation, norm_exceeds, range_violation
 from refpts_env.fusion.query import fuse_queries, present_queries
-from refpts_env.geometry import rot2
+from refpts_env.geometry import rot2, wrap_angle
 from refpts_env.types import ObjectSet, Pose
 
 ClearView = Callable[[np.ndarray], np.ndarray]
@@ -201,10 +194,10 @@ def _size_pen(
 def _concat(sets: Sequence[ObjectSet]) -> ObjectSet:
     """Concatenation of valid sets, without queries."""
     if len(sets) == 1:
-        return replace_trusted(sets[0], query=None)
+        return sets[0].updated(query=None)
     kw: dict[str, np.ndarray | None] = {n: np.concatenate([getattr(s, n) for s in sets]) for n in _NO_QUERY}
     kw["query"] = None
-    return ObjectSet._trusted(kw)
+    return ObjectSet.from_canonical(kw)
 
 
 def _xyz(xy: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -347,11 +340,11 @@ class RefPtsFusion:
             # Own detections lag by the sensor latency: bring those with a velocity to the present.
             lag = np.where(own_vel, np.maximum(own.age, 0.0), 0.0)
             xy = own.pos[:, :2] + own.vel * lag[:, None]
-            own = replace_trusted(own, pos=np.column_stack([xy, own.pos[:, 2]]), age=own.age - lag)
+            own = own.updated(pos=np.column_stack([xy, own.pos[:, 2]]), age=own.age - lag)
         stats = FusionStats(n_own=n_own)
         self._track_ego(ego_pose, float(now))
         senders = self._prepare(received, ego_pose, float(now), stats)
-        own = replace_trusted(own, source=np.full(n_own, self.ego_index, np.int16))
+        own = own.updated(source=np.full(n_own, self.ego_index, np.int16))
         if self.cfg.method == "none" or senders is None:
             return FusionResult(
                 own, own_vel, np.ones(n_own, bool), np.zeros(n_own, bool), np.ones(n_own, np.int64), stats
@@ -433,7 +426,7 @@ class RefPtsFusion:
                 ok = ~bad if ok is None else ok & ~bad
         if ok is not None and not ok.all():
             orig = ok.nonzero()[0]
-            pts, sid = take_trusted(pts, orig), sid[orig]
+            pts, sid = pts.take(orig), sid[orig]
         has_vel = np.array([bool(m[1] & Fields.VEL) for m in msgs])
         if pc.check_motion:
             bad = self._motion(pts, sid, has_vel, senders, msgs, cfg)
@@ -441,7 +434,7 @@ class RefPtsFusion:
             if n_bad:
                 st.n_rejected_motion += n_bad
                 keep = (~bad).nonzero()[0]
-                pts, sid = take_trusted(pts, keep), sid[keep]
+                pts, sid = pts.take(keep), sid[keep]
                 orig = keep if orig is None else orig[keep]
         if len(pts) == 0:
             return None
@@ -481,16 +474,15 @@ class RefPtsFusion:
         z = pts.pos[:, 2] + np.array([m[2].z - ego_pose.z for m in msgs])[sid]
         if use_size.all():
             size = pts.size if pts.size is not msgs[0][3].size else pts.size.copy()  # never the caller's array
-            yaw = wrap(pts.yaw + dyaw[sid])
+            yaw = wrap_angle(pts.yaw + dyaw[sid])
         elif not use_size.any():
             size = default_size(pts.cls)
             yaw = np.zeros(n)
         else:
             sized = use_size[sid]
             size = np.where(sized[:, None], pts.size, default_size(pts.cls))
-            yaw = np.where(sized, wrap(pts.yaw + dyaw[sid]), 0.0)
-        aligned = replace_trusted(
-            pts,
+            yaw = np.where(sized, wrap_angle(pts.yaw + dyaw[sid]), 0.0)
+        aligned = pts.updated(
             pos=_xyz(xy, z),
             vel=vel,
             size=size,
@@ -504,7 +496,7 @@ class RefPtsFusion:
             if n_me:
                 st.n_rejected_self += n_me
                 keep = (~me).nonzero()[0]
-                aligned, sid = take_trusted(aligned, keep), sid[keep]
+                aligned, sid = aligned.take(keep), sid[keep]
                 orig = keep if orig is None else orig[keep]
                 if len(aligned) == 0:
                     return None
@@ -597,7 +589,7 @@ class RefPtsFusion:
         seen_by_own[suppressor[:n_own]] = True
         seen = seen_by_own[keep]
         out = allb.select(keep)
-        out = replace_trusted(out, source=np.where(seen, self.ego_index, out.source).astype(np.int16))
+        out = out.updated(source=np.where(seen, self.ego_index, out.source).astype(np.int16))
         support = np.bincount(suppressor, minlength=len(allb))[keep]
         st.n_suppressed = len(allb) - len(keep)
         # Sender boxes whose NMS group holds an ego box count as matched; the other groups as added.
@@ -674,7 +666,7 @@ class RefPtsFusion:
                         miss = np.ones(n_own)
                         np.multiply.at(miss, matched_ego[qi], 1.0 - cfg.query_score_gain * np.maximum(cos, 0.0))
                         score = 1.0 - (1.0 - score) * miss
-        ego_part = replace_trusted(own, score=score, vel=vel, query=query)
+        ego_part = own.updated(score=score, vel=vel, query=query)
 
         # --- 4. cluster leftovers across senders.
         left = (matched_ego < 0).nonzero()[0]
@@ -697,8 +689,8 @@ class RefPtsFusion:
         kept = keep_c.nonzero()[0]
         st.n_added = int(kept.size)
         st.n_merged = int(c_support[kept].sum()) - st.n_added
-        add = take_trusted(cand, kept)
-        add = replace_trusted(add, query=None if query is None else c_query.take(kept, axis=0))
+        add = cand.take(kept)
+        add = add.updated(query=None if query is None else c_query.take(kept, axis=0))
         out = ObjectSet.concat([ego_part, add])
         return FusionResult(
             out,
@@ -878,7 +870,7 @@ class RefPtsFusion:
         score = _merge_scores(np.zeros(n_c), labels, p_score, rule)
         moving = c_vel & norm_exceeds(vel[:, 0], vel[:, 1], _MOVING)
         yaw = np.where(ls[rep], snd.yaw[at], np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), 0.0))
-        cand = ObjectSet._trusted(
+        cand = ObjectSet.from_canonical(
             {
                 "pos": pos,
                 "vel": vel,

@@ -396,7 +396,7 @@ class Tracker:
             # Few uncorroborated received points rank below the ego's own first sightings.
             weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
             score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
-        objects = ObjectSet._trusted(  # all arrays built here with ObjectSet's shapes and dtypes
+        objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
             {
                 "pos": np.column_stack([s.x[:, :2], s.z]),
                 "vel": vel,
