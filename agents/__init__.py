@@ -1,44 +1,34 @@
-"""Driving policies: the policy interface, the rule-based planner on fused tracks and the oracle."""
+"""Driving policies for refpts-env: the rule-based planner on fused tracks, and the oracle.
 
-from .base import (
-    ACCEL_MAX,
-    ACCEL_MIN,
-    DISCRETE_ACTION_NAMES,
-    FASTER,
-    KEEP,
-    LANE_CMD_THRESHOLD,
-    LEFT,
-    PLAN_TIMES,
-    RIGHT,
-    SLOWER,
-    Policy,
-    PolicyOutput,
-    as_policy,
-    continuous_action,
-    to_discrete,
-)
-from .oracle import OraclePlanner
+Import name ``refpts_agents`` (the folder ``agents/`` of the repository). It depends on the
+env's interfaces (:mod:`refpts_env.policies`, :mod:`refpts_env.control`,
+:mod:`refpts_env.observation`); the env never imports it. The runner finds the two named
+policies through the ``refpts_env.policies`` entry points:
+
+* ``"planner"`` (:func:`planner`): :class:`RulePlanner` on the agent's own observation;
+* ``"oracle"`` (:func:`oracle`): the same planner, configured identically, fed ground truth.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from .rule_planner import PlannerConfig, RulePlanner, acc_accel, idm_accel
 
-__all__ = [
-    "ACCEL_MAX",
-    "ACCEL_MIN",
-    "DISCRETE_ACTION_NAMES",
-    "FASTER",
-    "KEEP",
-    "LANE_CMD_THRESHOLD",
-    "LEFT",
-    "PLAN_TIMES",
-    "RIGHT",
-    "SLOWER",
-    "OraclePlanner",
-    "PlannerConfig",
-    "Policy",
-    "PolicyOutput",
-    "RulePlanner",
-    "acc_accel",
-    "as_policy",
-    "continuous_action",
-    "idm_accel",
-    "to_discrete",
-]
+if TYPE_CHECKING:
+    from refpts_env.scenario import ScenarioConfig
+
+
+def planner(cfg: ScenarioConfig, agent: str) -> RulePlanner:
+    """The rule planner the scenario configures, for ``agent`` (entry point ``planner``)."""
+    del agent  # one configuration for every agent
+    return RulePlanner.for_scenario(cfg)
+
+
+def oracle(cfg: ScenarioConfig, agent: str) -> RulePlanner:
+    """The oracle: the same planner, fed ground truth by the runner (entry point ``oracle``)."""
+    del agent
+    return RulePlanner.for_scenario(cfg, ground_truth=True)
+
+
+__all__ = ["PlannerConfig", "RulePlanner", "acc_accel", "idm_accel", "oracle", "planner"]

@@ -2,7 +2,7 @@
 
 The planner sees only the observation dict (:mod:`refpts_env.observation`): the ego vector
 and the padded object table in the agent frame. It never touches ground truth; the oracle is
-the same class fed the ground-truth observation (:mod:`refpts_env.agents.oracle`).
+the same class fed the ground-truth observation (:func:`refpts_agents.oracle`).
 
 Geometry (straight-road approximation, documented because it is an approximation): the
 object table is rotated by the ego's ``heading_error`` into a *road frame* whose x runs along
@@ -17,7 +17,7 @@ its ACC form (blended with the constant-acceleration heuristic so that it does n
 -8 m/s^2 where -3 suffices; ``cah_coolness = 0`` gives plain IDM), evaluated against every
 lead at once (vectorized), taking the minimum, plus a kinematic
 check: if closing on a lead needs a deceleration ``d = dv^2 / (2 (gap - stop_margin))``
-beyond ``idm_b`` the planner brakes at ``d`` (up to ``ACCEL_MIN``), so a stopped object that
+beyond ``idm_b`` the planner brakes at ``d`` (up to the scenario's ``control.accel_min``), so a stopped object that
 appears late still gets an emergency stop. Leads are
 
 * tracks ahead overlapping the ego lane (and the target lane while changing lanes);
@@ -40,23 +40,17 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from refpts_env.config import check_choice, check_range
+from refpts_env.config import ConfigError, build, check_range
+from refpts_env.control import ControlConfig
 from refpts_env.observation import EGO, EGO_FEATURES, JUNCTION_NONE, OBJ, OBJECT_FEATURES
+from refpts_env.policies import PLAN_TIMES, PolicyOutput
 
-from .base import (
-    ACCEL_MAX,
-    ACCEL_MIN,
-    DEFAULT_FASTER_ACCEL,
-    DEFAULT_SLOWER_ACCEL,
-    PLAN_TIMES,
-    PolicyOutput,
-    continuous_action,
-    to_discrete,
-)
+if TYPE_CHECKING:
+    from refpts_env.scenario import ScenarioConfig
 
 _EPS_GAP = 0.01  # m, floor of a gap in the IDM interaction term (a touching lead -> max braking)
 
@@ -98,11 +92,11 @@ class PlannerConfig:
         stop_line_margin: m before the stop line where the ego stops when yielding.
         no_lc_before_junction: m; no lane changes closer than this to a junction.
         fallback_lane_width: m used when the observation reports a non-positive lane width.
-        frame_dt: s between two calls (the env's frame period; advances the lane-change timers).
         rollout_dt: s, integration step of the planned trajectory.
-        action: ``"continuous"`` ([accel, lane_cmd]) or ``"discrete"`` (meta-action id).
-        faster_accel: accel the env applies for FASTER (for the discrete mapping).
-        slower_accel: accel the env applies for SLOWER (for the discrete mapping).
+
+    The action interface (flavour, acceleration limits, discrete accelerations) and the frame
+    period are the scenario's (:class:`~refpts_env.control.ControlConfig`, ``frame_hz``): the
+    planner is given them, it keeps no copy.
     """
 
     desired_speed: float = 30.0
@@ -133,17 +127,13 @@ class PlannerConfig:
     stop_line_margin: float = 1.0
     no_lc_before_junction: float = 30.0
     fallback_lane_width: float = 3.5
-    frame_dt: float = 0.2
     rollout_dt: float = 0.1
-    action: Literal["continuous", "discrete"] = "continuous"
-    faster_accel: float = DEFAULT_FASTER_ACCEL
-    slower_accel: float = DEFAULT_SLOWER_ACCEL
 
     def __post_init__(self) -> None:
         p = "planner."
         check_range(p + "desired_speed", self.desired_speed, 0.5, 70.0)
-        check_range(p + "idm_a", self.idm_a, 0.1, ACCEL_MAX)
-        check_range(p + "idm_b", self.idm_b, 0.1, -ACCEL_MIN)
+        check_range(p + "idm_a", self.idm_a, 0.1, 6.0)
+        check_range(p + "idm_b", self.idm_b, 0.1, 12.0)
         check_range(p + "idm_s0", self.idm_s0, 0.0, 20.0)
         check_range(p + "idm_headway", self.idm_headway, 0.0, 5.0)
         check_range(p + "idm_delta", self.idm_delta, 1.0, 10.0)
@@ -155,7 +145,7 @@ class PlannerConfig:
         check_range(p + "min_score", self.min_score, 0.0, 1.0)
         check_range(p + "politeness", self.politeness, 0.0, 2.0)
         check_range(p + "lc_threshold", self.lc_threshold, 0.0, 5.0)
-        check_range(p + "b_safe", self.b_safe, 0.5, -ACCEL_MIN)
+        check_range(p + "b_safe", self.b_safe, 0.5, 12.0)
         check_range(p + "lc_min_gap", self.lc_min_gap, 0.0, 50.0)
         check_range(p + "lc_cooldown", self.lc_cooldown, 0.0, 60.0)
         check_range(p + "lc_duration", self.lc_duration, 0.5, 10.0)
@@ -165,18 +155,29 @@ class PlannerConfig:
         check_range(p + "crossing_min_angle_deg", self.crossing_min_angle_deg, 0.0, 89.0)
         check_range(p + "conflict_time_gap", self.conflict_time_gap, 0.0, 10.0)
         check_range(p + "junction_horizon", self.junction_horizon, 0.0, JUNCTION_NONE)
-        check_range(p + "junction_commit_decel", self.junction_commit_decel, 0.5, -ACCEL_MIN)
+        check_range(p + "junction_commit_decel", self.junction_commit_decel, 0.5, 12.0)
         check_range(p + "stop_line_margin", self.stop_line_margin, 0.0, 10.0)
         check_range(p + "no_lc_before_junction", self.no_lc_before_junction, 0.0, JUNCTION_NONE)
         check_range(p + "fallback_lane_width", self.fallback_lane_width, 1.0, 10.0)
-        check_range(p + "frame_dt", self.frame_dt, 0.01, 2.0)
         check_range(p + "rollout_dt", self.rollout_dt, 0.01, 0.5)
-        check_choice(p + "action", self.action, ("continuous", "discrete"))
-        check_range(p + "faster_accel", self.faster_accel, 0.0, ACCEL_MAX)
-        check_range(p + "slower_accel", self.slower_accel, ACCEL_MIN, 0.0)
         steps = np.asarray(PLAN_TIMES) / self.rollout_dt
         if not np.allclose(steps, np.round(steps), atol=1e-6):
-            raise ValueError(f"planner.rollout_dt must divide the plan times {PLAN_TIMES}, got {self.rollout_dt}")
+            raise ConfigError(f"planner.rollout_dt must divide the plan times {PLAN_TIMES}, got {self.rollout_dt}")
+
+    def check_against(self, control: ControlConfig) -> None:
+        """Cross-check with the scenario's action limits.
+
+        Raises:
+            ConfigError: naming both fields, if the planner asks for more than the vehicle can do.
+        """
+        for name, want, limit, limit_name in (
+            ("idm_a", self.idm_a, control.accel_max, "control.accel_max"),
+            ("idm_b", self.idm_b, -control.accel_min, "-control.accel_min"),
+            ("b_safe", self.b_safe, -control.accel_min, "-control.accel_min"),
+            ("junction_commit_decel", self.junction_commit_decel, -control.accel_min, "-control.accel_min"),
+        ):
+            if want > limit:
+                raise ConfigError(f"planner.{name} ({want:g}) exceeds {limit_name} ({limit:g})")
 
 
 def idm_accel(
@@ -273,14 +274,44 @@ class RulePlanner:
             ``"crossing"``, ``"junction"``), for debugging and tests.
     """
 
-    def __init__(self, cfg: PlannerConfig | None = None) -> None:
+    def __init__(
+        self,
+        cfg: PlannerConfig | None = None,
+        control: ControlConfig | None = None,
+        frame_dt: float = 0.2,
+        observation_source: str = "own",
+    ) -> None:
         self.cfg = cfg or PlannerConfig()
+        self.control = control or ControlConfig(action="continuous")
+        self.cfg.check_against(self.control)
+        check_range("frame_dt", frame_dt, 0.01, 2.0)
+        self.frame_dt = float(frame_dt)
+        if observation_source not in ("own", "ground_truth"):
+            raise ConfigError(f"observation_source must be 'own' or 'ground_truth', got {observation_source!r}")
+        #: ``"ground_truth"`` makes the runner feed ``env.oracle_observation`` (the oracle).
+        self.observation_source = observation_source
         n = int(np.rint(PLAN_TIMES[-1] / self.cfg.rollout_dt))
         self._n_steps = n
         self._plan_idx = np.round(np.asarray(PLAN_TIMES) / self.cfg.rollout_dt).astype(int) - 1
+        # TEMPORARY (regression step): the limits the planner used before it read the scenario's.
+        self._a_lo, self._a_hi = -8.0, 3.0
         self.rejected_rows = 0
         self.last_reason = "free"
         self.reset()
+
+    @classmethod
+    def for_scenario(cls, scenario: ScenarioConfig, ground_truth: bool = False) -> RulePlanner:
+        """The planner a scenario configures: its ``[planner]`` table, its control interface and frame period.
+
+        Args:
+            scenario: the scenario.
+            ground_truth: build the oracle (the same planner, fed ground truth by the runner).
+
+        Raises:
+            ConfigError: on an unknown or invalid ``planner.*`` key (named).
+        """
+        cfg = build(PlannerConfig, scenario.planner, "planner")
+        return cls(cfg, scenario.control, scenario.frame_dt, "ground_truth" if ground_truth else "own")
 
     def reset(self) -> None:
         """Forget lane-change progress and cool-down."""
@@ -445,14 +476,14 @@ class RulePlanner:
         c = self.cfg
         a_free = float(self._idm(v, v0, np.inf, 0.0))
         if gaps.size == 0:
-            return float(np.clip(a_free, ACCEL_MIN, ACCEL_MAX)), -1
+            return float(np.clip(a_free, self._a_lo, self._a_hi)), -1
         a = self._idm(v, v0, gaps, v_lead)
         closing = np.maximum(v - v_lead, 0.0)
         d_req = closing * closing / (2.0 * np.maximum(gaps - c.stop_margin, 0.1))
         a = np.where(d_req > c.idm_b, np.minimum(a, -d_req), a)
         i = int(np.argmin(a))
         best = min(a_free, float(a[i]))
-        return float(np.clip(best, ACCEL_MIN, ACCEL_MAX)), (i if a[i] < a_free else -1)
+        return float(np.clip(best, self._a_lo, self._a_hi)), (i if a[i] < a_free else -1)
 
     # ------------------------------------------------------------------ MOBIL
     def _mobil(self, sc: _Scene) -> int:
@@ -510,9 +541,9 @@ class RulePlanner:
         """Plan one frame: returns the action and the (6, 2) plan in the agent frame."""
         c = self.cfg
         sc = self._scene(obs)
-        self._since_lc += c.frame_dt
+        self._since_lc += self.frame_dt
         if self._lc_target is not None:
-            self._lc_timer += c.frame_dt
+            self._lc_timer += self.frame_dt
             settled = sc.lane == self._lc_target and abs(sc.off) < 0.25 * sc.lw
             if settled or self._lc_timer > c.lc_duration + 1.0 or not 0 <= self._lc_target < sc.num_lanes:
                 self._lc_target = None
@@ -556,7 +587,4 @@ class RulePlanner:
         cs, sn = np.cos(sc.he), np.sin(sc.he)
         plan = np.stack([cs * road[:, 0] + sn * road[:, 1], -sn * road[:, 0] + cs * road[:, 1]], axis=1)
 
-        action: np.ndarray | int = continuous_action(accel0, lane_cmd)
-        if c.action == "discrete":
-            action = to_discrete(action, c.faster_accel, c.slower_accel)
-        return PolicyOutput(action=action, plan=plan.astype(np.float64))
+        return PolicyOutput(action=self.control.make_action(accel0, lane_cmd), plan=plan.astype(np.float64))

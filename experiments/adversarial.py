@@ -23,16 +23,13 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from common import TRACK_COLUMNS, Job, bar_plot, run_jobs, table
 
 from refpts_env.env import RefPtsParallelEnv
-from refpts_env.geometry import local_to_world_xy
 from refpts_env.rollout import rollout
 from refpts_env.scenario import load_scenario
 
@@ -54,54 +51,27 @@ COLUMNS = (
 )
 
 
-class _Counter:
-    """Per frame: V2V-only fused points far from every real object (ghosts), and checks' rejections."""
-
-    def __init__(self, ego: int, attacker: int | None) -> None:
-        self.ego, self.attacker = ego, attacker
-        self.c: Counter = Counter()
-
-    def __call__(self, env: RefPtsParallelEnv) -> None:
-        fr, w = env.frame_result, env.world
-        f = fr.fused[self.ego] if fr.fused else None
-        if f is None:
-            return
-        self.c["frames"] += 1
-        st = f.stats
-        self.c["rejected"] += st.n_rejected_plausibility
-        v2v = f.from_v2v
-        if v2v.any():
-            xy = local_to_world_xy(f.objects.pos[v2v, :2], fr.believed_poses[self.ego])
-            others = np.ones(len(w), bool)
-            others[int(w.agent_rows[self.ego])] = False
-            gt = w.pos[others, :2]
-            d = np.hypot(xy[:, None, 0] - gt[None, :, 0], xy[:, None, 1] - gt[None, :, 1]).min(axis=1)
-            self.c["ghosts"] += int((d > 2.0).sum())
-
-
 def run_adversarial(job: Job) -> list[dict[str, Any]]:
-    """One episode; rows with ghost and rejection counts per frame."""
+    """One episode; the rows carry the ``ghosts`` recorder's ghost and rejection counts per frame."""
     env = RefPtsParallelEnv(job.cfg)
-    ego = next(i for i, a in enumerate(job.cfg.agents) if a.role == "ego")
-    attack = job.group[1]
-    counter = _Counter(ego, None if attack == "honest" else 1)
     try:
-        rows = rollout(env, "planner", 1, job.seed, evaluate_planning=False, on_frame=counter)
+        rows = rollout(env, "planner", 1, job.seed, evaluate_planning=False)
     finally:
         env.close()
-    n = max(counter.c["frames"], 1)
     for r in rows:
         r["group"] = job.group
-        r["ghost_accepted_per_frame"] = counter.c["ghosts"] / n
-        r["fusion_n_rejected_plausibility_per_frame"] = counter.c["rejected"] / n
         # With no attacker every rejected point is an honest one.
-        r["honest_rejected_per_frame"] = counter.c["rejected"] / n if attack == "honest" else float("nan")
+        honest = job.group[1] == "honest"
+        r["honest_rejected_per_frame"] = r["fusion_n_rejected_plausibility_per_frame"] if honest else float("nan")
     return rows
 
 
 def make_cfg(scenario: str, attack: str, defence: str, fusion: str, extra: dict[str, Any]):
     """The scenario with its first sender turned attacker (unless ``honest``) and the defence set."""
-    cfg = load_scenario(scenario, fusion=fusion, fusion__plausibility=DEFENCES[defence], **extra)
+    recorders = (*load_scenario(scenario).metrics.recorders, "ghosts")
+    cfg = load_scenario(
+        scenario, fusion=fusion, fusion__plausibility=DEFENCES[defence], metrics__recorders=recorders, **extra
+    )
     if attack != "honest":
         first = next(k for k, a in enumerate(cfg.agents) if a.role == "sender")
         agents = list(cfg.agents)

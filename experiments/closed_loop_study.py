@@ -1,6 +1,6 @@
 """Closed-loop study: does cooperative perception keep the planner out of crashes?
 
-The same rule planner (IDM/ACC + MOBIL + yielding, :mod:`refpts_env.agents`) drives the ego
+The same rule planner (IDM/ACC + MOBIL + yielding, :mod:`refpts_agents`) drives the ego
 on its fused tracks with fusion ``none`` (own sensor only), ``refpts``, ``refpts_v`` and
 ``refpts_vs``, and, as the reference, on ground truth (the oracle: ``rollout(env, "oracle")``).
 Senders are driven by the oracle in every configuration (they are not what is evaluated, and a

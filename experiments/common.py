@@ -12,9 +12,8 @@ import argparse
 import math
 import multiprocessing as mp
 import time
-from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,24 +53,6 @@ class Job:
     driver: str = "planner"
 
 
-@dataclass
-class _FusionCounter:
-    """Sums the evaluated egos' per-frame fusion statistics over an episode."""
-
-    egos: Sequence[int]
-    totals: dict[int, Counter] = field(default_factory=dict)
-    frames: Counter = field(default_factory=Counter)
-
-    def __call__(self, env: RefPtsParallelEnv) -> None:
-        fr = env.frame_result
-        for i in self.egos:
-            f = fr.fused[i] if fr.fused else None
-            if f is None:
-                continue
-            self.totals.setdefault(i, Counter()).update(dict(f.stats))
-            self.frames[i] += 1
-
-
 def scenario_with_senders(name: str | ScenarioConfig, detector: str | None = None, **overrides: Any) -> ScenarioConfig:
     """A scenario config with overrides, optionally every sender's detector replaced by ``detector``."""
     cfg = load_scenario(name, **overrides)
@@ -82,26 +63,17 @@ def scenario_with_senders(name: str | ScenarioConfig, detector: str | None = Non
 
 
 def run_episode(job: Job) -> list[dict[str, Any]]:
-    """Run one episode (``job.driver`` drives every agent); rows with fusion statistics added.
+    """Run one episode (``job.driver`` drives every agent); the rows, tagged with the job's group.
 
-    Adds ``fusion_<stat>`` (sum over the episode) and ``fusion_<stat>_per_frame`` for every
-    :class:`~refpts_env.fusion.FusionStats` count of the ego.
+    The rows carry every recorder's metrics (tracking, detection, safety, communication, the
+    ego's fusion counters ``fusion_<stat>`` and ``fusion_<stat>_per_frame``, planning).
     """
     env = RefPtsParallelEnv(job.cfg)
-    egos = [i for i, a in enumerate(job.cfg.agents) if a.role == "ego"]
-    counter = _FusionCounter(egos)
     try:
-        rows = rollout(env, job.driver, 1, job.seed, evaluate_planning=job.evaluate_planning, on_frame=counter)
+        rows = rollout(env, job.driver, 1, job.seed, evaluate_planning=job.evaluate_planning)
     finally:
         env.close()
-    names = [a.name for a in job.cfg.agents]
     for row in rows:
-        i = names.index(row["agent"])
-        tot = counter.totals.get(i, Counter())
-        n = max(counter.frames[i], 1)
-        for k, v in tot.items():
-            row[f"fusion_{k}"] = float(v)
-            row[f"fusion_{k}_per_frame"] = v / n
         row["group"] = job.group
     return rows
 

@@ -56,9 +56,13 @@ class AgentSpec:
     def __post_init__(self) -> None:
         if not self.name or not self.name.replace("_", "").isalnum():
             raise ConfigError(f"agents.name must be a non-empty identifier, got {self.name!r}")
-        bad = set(self.spawn_by_backend) - {"sumo", "highway_env"}
+        from refpts_env.backends import BACKENDS  # the backends' registry imports this module
+
+        bad = set(self.spawn_by_backend) - set(BACKENDS)
         if bad:
-            raise ConfigError(f"agents.spawn_by_backend: unknown backend {sorted(bad)[0]!r}; use sumo or highway_env")
+            raise ConfigError(
+                f"agents.spawn_by_backend: unknown backend {sorted(bad)[0]!r}; known: {', '.join(BACKENDS)}"
+            )
 
     def for_backend(self, kind: str) -> AgentSpec:
         """This agent with the spawn of backend ``kind`` in ``spawn``."""

@@ -9,6 +9,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from refpts_env.backends import BACKENDS
+from refpts_env.fusion.config import METHODS
 from refpts_env.scenario import BUILTIN_SCENARIOS
 
 _DEMO_COLUMNS = (
@@ -123,12 +125,15 @@ def cmd_render(args: argparse.Namespace) -> int:
     from refpts_env.rollout import rollout
 
     env = parallel_env(args.scenario, render_mode="rgb_array", **_overrides(args))
-    agent = env.possible_agents.index(args.agent) if args.agent else env._pipeline.first_ego
+    name = args.agent or env.ego_agents[0]
+    if name not in env.possible_agents:
+        raise SystemExit(f"unknown agent {name!r}; agents: {', '.join(env.possible_agents)}")
+    agent = env.possible_agents.index(name)
     frames = []
 
     def grab(e: Any) -> None:
         if e.world.agent_rows[agent] >= 0:
-            frames.append(render_frame(e, agent, view_m=args.view_m))
+            frames.append(render_frame(e.record, e.static_map(), agent, view_m=args.view_m, title=e.cfg.name))
 
     try:
         rollout(env, "planner", episodes=1, seed=args.seed, on_frame=grab)
@@ -151,7 +156,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     for name in BUILTIN_SCENARIOS:
         cfg = load_scenario(name)
         agents = ", ".join(f"{a.name}({a.role},{a.detector})" for a in cfg.agents)
-        backends = [k for k in ("sumo", "highway_env") if getattr(cfg.backend, k) is not None]
+        backends = [k for k in BACKENDS if getattr(cfg.backend, k) is not None]
         print(f"{name:14s} {cfg.duration_s:5.0f}s  backends={'/'.join(backends)}  agents: {agents}")
         print(f"{'':14s} {cfg.description}")
     return 0
@@ -200,8 +205,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def common(sp: argparse.ArgumentParser, scenario: str = "occluded_stop") -> None:
         sp.add_argument("--scenario", default=scenario, help=f"built-in ({', '.join(BUILTIN_SCENARIOS)}) or .toml")
-        sp.add_argument("--backend", choices=("sumo", "highway_env"))
-        sp.add_argument("--fusion", choices=("none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs"))
+        sp.add_argument("--backend", choices=tuple(BACKENDS))
+        sp.add_argument("--fusion", choices=METHODS)
         sp.add_argument("--seconds", type=float, help="episode duration (overrides the scenario)")
         sp.add_argument("--seed", type=int, default=0)
         sp.add_argument(

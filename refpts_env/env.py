@@ -1,4 +1,4 @@
-"""The PettingZoo parallel environment: it only composes the pipeline stages.
+"""The PettingZoo parallel environment: it composes the pipeline stages and nothing else.
 
 One ``step`` is one frame (default 5 Hz = two 0.1 s simulation steps)::
 
@@ -7,12 +7,18 @@ One ``step`` is one frame (default 5 Hz = two 0.1 s simulation steps)::
     policy[i].select(dets, budget)    -> what to share
     codec.encode(message)             -> packets (bytes)
     channel.send / deliver            -> delivered packets (delay, loss, capacity)
-    receiver[j].accept(packet)        -> validated messages
+    receiver[j].accept_many(packets)  -> validated messages
     fusion[j].fuse(own, received)     -> fused reference points
-    tracker[j].update(fused, t)       -> tracks -> observation of agent j
+    tracker[j].update(fused, t)       -> tracks
+    frame record                      -> recorders, observation, reward, infos, render
 
-With ``perception.pipeline = "ground_truth"`` the observation is the objects within
-range straight from ground truth (perfect perception).
+The pipeline returns a :class:`~refpts_env.frame.FrameRecord`; the observation
+(:func:`refpts_env.observation.observe`), the reward and terminations (:mod:`refpts_env.reward`),
+the infos (:func:`refpts_env.infos.agent_info`), the metrics (:mod:`refpts_env.metrics.recorders`)
+and the picture (:func:`refpts_env.render.render_frame`) are functions of records.
+
+With ``perception.pipeline = "ground_truth"`` the observation is the objects within range
+straight from ground truth (perfect perception).
 """
 
 from __future__ import annotations
@@ -26,15 +32,15 @@ from pettingzoo import ParallelEnv
 
 from refpts_env.backends import AgentControl, Backend, make_backend
 from refpts_env.config import ConfigError
-from refpts_env.geometry import rotate_xy, world_to_local_xy, wrap_angle
-from refpts_env.observation import EGO, EGO_FEATURES, JUNCTION_NONE, OBJ, OBJECT_FEATURES, observation_space
-from refpts_env.pipeline import FramePipeline, FrameResult
+from refpts_env.frame import Decision, FrameRecord
+from refpts_env.infos import agent_info
+from refpts_env.metrics.recorders import RecorderSet
+from refpts_env.observation import ground_truth_observation, observation_space, observe
+from refpts_env.pipeline import FramePipeline
+from refpts_env.reward import outcome, reward
 from refpts_env.rng import SeedStreams
 from refpts_env.scenario import ScenarioConfig, load_scenario
-from refpts_env.types import ObjectSet, Pose, WorldState
-
-#: Discrete meta-actions, in action-index order.
-DISCRETE_ACTIONS: tuple[str, ...] = ("keep", "left", "right", "faster", "slower")
+from refpts_env.types import LaneGeometry, WorldState
 
 
 class RefPtsParallelEnv(ParallelEnv):
@@ -68,27 +74,17 @@ class RefPtsParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
         self._obs_spaces = {a: observation_space(self.cfg.observation) for a in self.possible_agents}
-        self._act_spaces = {a: self._make_action_space() for a in self.possible_agents}
-        self._pipeline = FramePipeline(self.cfg)  # validates detector profiles etc. up front
+        self._act_spaces = {a: self.cfg.control.action_space() for a in self.possible_agents}
+        self._pipeline = FramePipeline(self.cfg)
+        self._recorders = RecorderSet(self.cfg)
         self._backend: Backend | None = None
         self._seed_source: np.random.Generator | None = None
-        self._world: WorldState | None = None
-        self._frame_result: FrameResult | None = None
-        self._frame = 0
-        self._accel = np.zeros(len(self.possible_agents))
-        self._prev_accel = np.zeros(len(self.possible_agents))
-        self._prev_odo = np.zeros(len(self.possible_agents))
+        self._record: FrameRecord | None = None
+        self._plans: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
         self._alive = np.zeros(len(self.possible_agents), bool)
-        self._episode_done = False
         self._closed = False
 
     # ------------------------------------------------------------------ spaces
-    def _make_action_space(self) -> spaces.Space:
-        c = self.cfg.control
-        if c.action == "discrete":
-            return spaces.Discrete(len(DISCRETE_ACTIONS))
-        return spaces.Box(np.array([c.accel_min, -1.0], np.float32), np.array([c.accel_max, 1.0], np.float32))
-
     def observation_space(self, agent: str) -> spaces.Space:
         """The observation space of ``agent`` (the same object every call)."""
         return self._obs_spaces[agent]
@@ -97,7 +93,7 @@ class RefPtsParallelEnv(ParallelEnv):
         """The action space of ``agent`` (the same object every call)."""
         return self._act_spaces[agent]
 
-    # ------------------------------------------------------------------ episode
+    # ------------------------------------------------------------------ state
     @property
     def backend(self) -> Backend:
         """The traffic backend (created on first reset)."""
@@ -106,19 +102,27 @@ class RefPtsParallelEnv(ParallelEnv):
         return self._backend
 
     @property
-    def world(self) -> WorldState:
-        """Ground truth of the current frame (for metrics, oracles and rendering only)."""
-        if self._world is None:
+    def record(self) -> FrameRecord:
+        """The record of the current frame: ground truth and everything each stage produced."""
+        if self._record is None:
             raise RuntimeError("call reset() first")
-        return self._world
+        return self._record
 
     @property
-    def frame_result(self) -> FrameResult:
-        """Everything the pipeline produced this frame (detections, packets, fused points, tracks)."""
-        if self._frame_result is None:
-            raise RuntimeError("call reset() first")
-        return self._frame_result
+    def world(self) -> WorldState:
+        """Ground truth of the current frame (for metrics, oracles and rendering only)."""
+        return self.record.world
 
+    @property
+    def ego_agents(self) -> list[str]:
+        """The evaluated egos (``role = "ego"``), in ``possible_agents`` order."""
+        return [self.possible_agents[i] for i in self.cfg.ego_indices]
+
+    def static_map(self) -> LaneGeometry:
+        """The road: lane centre lines and widths (world frame), for drawing."""
+        return self.backend.lane_geometry()
+
+    # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Start an episode. Same seed, same episode, bit for bit.
 
@@ -144,22 +148,19 @@ class RefPtsParallelEnv(ParallelEnv):
         except Exception:
             self._discard_backend()
             raise
-        self._world = world
-        self._frame = 0
-        self._episode_done = False
-        n = len(self.possible_agents)
-        self._accel = np.zeros(n)
-        self._prev_accel = np.zeros(n)
         self._alive = world.agents.present.astype(bool).copy()
-        self._prev_odo = world.agents.odometer.astype(np.float64).copy()
-        self._pipeline.reset(streams, world)
-        self._frame_result = self._pipeline.run(world, self._alive)
+        self._plans = {}
+        self._pipeline.reset(streams)
+        self._record = self._pipeline.run(0, world, self._alive, [None] * len(self.possible_agents))
+        self._recorders.reset(root)
+        self._recorders.observe(self._record)
         self.agents = [a for a in self.possible_agents if self._alive[self._index[a]]]
         obs = {a: self._observe(self._index[a]) for a in self.agents}
-        infos = {a: self._info(self._index[a]) for a in self.agents}
+        infos = {a: agent_info(self._record, self._index[a], 0.0) for a in self.agents}
         return obs, infos
 
-    def _control(self, actions: Mapping[str, Any]) -> AgentControl:
+    def _decisions(self, actions: Mapping[str, Any]) -> tuple[AgentControl, list[Decision | None]]:
+        """Decode the actions of the live agents; the control for the backend and each agent's decision."""
         c = self.cfg.control
         n = len(self.possible_agents)
         accel = np.zeros(n)
@@ -170,188 +171,78 @@ class RefPtsParallelEnv(ParallelEnv):
             i = self._index[name]
             if not self._alive[i]:
                 continue  # PettingZoo allows actions for agents that just finished; ignore them
-            space = self._act_spaces[name]
-            if c.action == "discrete":
-                ok = np.ndim(act) == 0 and np.issubdtype(np.asarray(act).dtype, np.integer)
-                if not ok or not 0 <= int(act) < space.n:
-                    raise ValueError(f"action for {name!r} must be an int in [0, {space.n}), got {act!r}")
-                kind = DISCRETE_ACTIONS[int(act)]
-                accel[i] = {"faster": c.faster_accel, "slower": c.slower_accel}.get(kind, 0.0)
-                lane[i] = {"left": 1, "right": -1}.get(kind, 0)
-            else:
-                try:
-                    a = np.asarray(act, dtype=np.float64).reshape(-1)
-                except (TypeError, ValueError):  # strings, ragged lists, None ...
-                    a = np.full(0, np.nan)
-                if a.shape != (2,) or not np.all(np.isfinite(a)):
-                    raise ValueError(f"action for {name!r} must be 2 finite floats [accel, lane_cmd], got {act!r}")
-                accel[i] = float(np.clip(a[0], c.accel_min, c.accel_max))
-                lane[i] = 1 if a[1] > 0.5 else (-1 if a[1] < -0.5 else 0)
-        return AgentControl(accel, lane)
+            accel[i], lane[i] = c.decode(act, name)
+        t = self.record.time
+        decisions: list[Decision | None] = [None] * n
+        for i in np.flatnonzero(self._alive):
+            plan, ref = self._plans.get(int(i), (None, None))
+            decisions[i] = Decision(t, float(accel[i]), int(lane[i]), plan, ref)
+        self._plans = {}
+        return AgentControl(accel, lane), decisions
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Advance one frame. Returns PettingZoo's (obs, rewards, terminations, truncations, infos)."""
-        if self._world is None or self._closed:
+        if self._record is None or self._closed:
             raise RuntimeError("call reset() before step()")
         live = list(self.agents)
         if not live:
             raise RuntimeError("episode is over: every agent has terminated or been truncated; call reset()")
-        control = self._control(actions)
-        self._prev_accel = self._accel
-        self._accel = np.where(self._alive, control.accel, 0.0)
+        control, decisions = self._decisions(actions)
         world = self.backend.step(control, self.cfg.steps_per_frame)
-        self._world = world
-        self._frame += 1
-        ag = world.agents
-        self._frame_result = self._pipeline.run(world, self._alive & ag.present.astype(bool))
-        truncate_all = self._frame >= self.cfg.max_frames
+        prev = self._record
+        self._record = rec = self._pipeline.run(
+            prev.index + 1, world, self._alive & world.agents.present.astype(bool), decisions
+        )
+        self._recorders.observe(rec)
+        truncate_all = rec.index >= self.cfg.max_frames
         obs, rew, term, trunc, infos = {}, {}, {}, {}, {}
-        r = self.cfg.reward
         for name in live:
             i = self._index[name]
-            present = bool(ag.present[i])
-            # SUMO removes a vehicle at the end of its route: gone *and* arrived is not a crash.
-            done_route = bool(ag.route_done[i])
-            collided = bool(ag.collided[i]) or not (present or done_route)
-            offroad = present and not bool(ag.on_road[i])
-            progress = float(ag.odometer[i] - self._prev_odo[i]) if present else 0.0
-            vref = max(float(ag.speed_limit[i]) if present else 1.0, 1.0) * self.cfg.frame_dt
-            jerk = (self._accel[i] - self._prev_accel[i]) / self.cfg.frame_dt
-            rew[name] = float(
-                r.progress * progress / vref
-                + (r.collision if collided else 0.0)
-                + (r.offroad if offroad else 0.0)
-                - r.comfort * (self._accel[i] / 3.0) ** 2
-                - r.jerk * (jerk / 10.0) ** 2
-            )
-            term[name] = collided or offroad or done_route
+            out = outcome(prev, rec, i)
+            rew[name] = reward(self.cfg.reward, self.cfg.frame_dt, prev, rec, i, out)
+            term[name] = out.terminated
             trunc[name] = truncate_all and not term[name]
-            obs[name] = self._observe(i) if present else self._empty_obs()
-            infos[name] = self._info(i)
-        self._prev_odo = ag.odometer.astype(np.float64).copy()
+            obs[name] = self._observe(i)
+            infos[name] = agent_info(rec, i, float(prev.world.agents.odometer[i]))
         for name in live:
             if term[name] or trunc[name]:
                 i = self._index[name]
                 self._alive[i] = False
-                if term[name] and ag.present[i]:
+                if term[name] and world.agents.present[i]:
                     self.backend.remove_agent(i)
         self.agents = [a for a in live if not (term[a] or trunc[a])]
         if not self.agents:
-            self._episode_done = True
             metrics = self.episode_metrics()
             for name in live:
                 infos[name]["episode_metrics"] = metrics.get(name, {})
         return obs, rew, term, trunc, infos
 
-    # ------------------------------------------------------------------ observation
-    def _empty_obs(self) -> dict[str, np.ndarray]:
-        m = self.cfg.observation.max_objects
-        return {
-            "ego": np.zeros(len(EGO_FEATURES), np.float32),
-            "objects": np.zeros((m, len(OBJECT_FEATURES)), np.float32),
-            "mask": np.zeros(m, np.int8),
-        }
-
-    def _ego_vector(self, i: int, world: WorldState) -> np.ndarray:
-        ag = world.agents
-        row = int(world.agent_rows[i])
-        ego = np.zeros(len(EGO_FEATURES), np.float32)
-        ego[EGO["speed"]] = float(np.hypot(*world.vel[row]))
-        ego[EGO["accel"]] = self._accel[i]
-        ego[EGO["lane_index"]] = ag.lane_index[i]
-        ego[EGO["num_lanes"]] = ag.num_lanes[i]
-        ego[EGO["lane_width"]] = ag.lane_width[i]
-        ego[EGO["lateral_offset"]] = ag.lateral_offset[i]
-        ego[EGO["heading_error"]] = ag.heading_error[i]
-        ego[EGO["dist_to_junction"]] = min(float(ag.dist_to_junction[i]), JUNCTION_NONE)
-        ego[EGO["speed_limit"]] = ag.speed_limit[i]
-        ego[EGO["on_road"]] = float(bool(ag.on_road[i]))
-        return ego
-
-    def _table(
-        self,
-        objects: ObjectSet | WorldState,
-        pose: Pose,
-        track_age: np.ndarray | None,
-        exclude_row: int = -1,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Objects (world frame) as the padded table in the frame of ``pose``, nearest first.
-
-        ``objects`` is a track set or the ground truth itself (both have ``pos``, ``vel``,
-        ``size``, ``yaw``, ``cls``); ``exclude_row`` drops one row (the agent itself).
-        """
-        m = self.cfg.observation.max_objects
-        table = np.zeros((m, len(OBJECT_FEATURES)), np.float32)
-        mask = np.zeros(m, np.int8)
-        if len(objects) == 0:
-            return table, mask
-        xy = world_to_local_xy(objects.pos[:, :2], pose)
-        d = np.hypot(xy[:, 0], xy[:, 1])
-        if exclude_row >= 0:
-            d[exclude_row] = np.inf
-        keep = np.flatnonzero(d <= self.cfg.observation.range_m)
-        keep = keep[np.argsort(d[keep], kind="stable")][:m]
-        k = keep.size
-        table[:k, OBJ["x"]] = xy[keep, 0]
-        table[:k, OBJ["y"]] = xy[keep, 1]
-        v = rotate_xy(objects.vel[keep], -pose.yaw)
-        table[:k, OBJ["vx"]] = v[:, 0]
-        table[:k, OBJ["vy"]] = v[:, 1]
-        table[:k, OBJ["length"]] = objects.size[keep, 0]
-        table[:k, OBJ["width"]] = objects.size[keep, 1]
-        table[:k, OBJ["yaw"]] = wrap_angle(objects.yaw[keep] - pose.yaw)
-        table[:k, OBJ["score"]] = objects.score[keep] if isinstance(objects, ObjectSet) else 1.0
-        table[:k, OBJ["cls"]] = objects.cls[keep]
-        if track_age is not None:
-            table[:k, OBJ["track_age"]] = track_age[keep]
-        mask[:k] = 1
-        return table, mask
-
     def _observe(self, i: int) -> dict[str, np.ndarray]:
-        fr = self.frame_result
-        if fr.tracks is None:  # ground-truth pipeline: perfect perception in the true frame
-            return self._ground_truth_observation(i)
-        tr = fr.tracks[i]
-        table, mask = self._table(tr.objects, fr.believed_poses[i], tr.age_s)
-        return {"ego": self._ego_vector(i, self.world), "objects": table, "mask": mask}
-
-    def _ground_truth_observation(self, i: int) -> dict[str, np.ndarray]:
-        world = self.world
-        row = int(world.agent_rows[i])
-        if row < 0:
-            return self._empty_obs()
-        table, mask = self._table(world, world.agent_pose(i), None, exclude_row=row)
-        return {"ego": self._ego_vector(i, world), "objects": table, "mask": mask}
+        return observe(self.cfg.observation, self.record, i)
 
     def oracle_observation(self, agent: str) -> dict[str, np.ndarray]:
         """The observation ``agent`` would have with perfect perception (for the oracle planner)."""
-        return self._ground_truth_observation(self._index[agent])
-
-    def _info(self, i: int) -> dict[str, Any]:
-        world = self.world
-        ag = world.agents
-        present = bool(ag.present[i])
-        row = int(world.agent_rows[i])
-        info: dict[str, Any] = {
-            "time": float(world.time),
-            "frame": self._frame,
-            "speed": float(np.hypot(*world.vel[row])) if present else 0.0,
-            "lane": int(ag.lane_index[i]) if present else -1,
-            "collision": bool(ag.collided[i]),
-            "on_road": bool(ag.on_road[i]) if present else False,
-            "odometer": float(ag.odometer[i]) if present else float(self._prev_odo[i]),
-        }
-        info.update(self.frame_result.agent_info(i))
-        return info
+        return ground_truth_observation(self.cfg.observation, self.record, self._index[agent])
 
     # ------------------------------------------------------------------ metrics & rendering
-    def record_plan(self, agent: str, plan: np.ndarray | None) -> None:
-        """Tell the env the trajectory ``agent``'s policy planned this frame (agent frame; drawn by render)."""
-        self._pipeline.set_plan(self._index[agent], plan)
+    def record_plan(self, agent: str, plan: np.ndarray | None, reference: np.ndarray | None = None) -> None:
+        """Tell the env what ``agent``'s policy planned on the current frame (before the next ``step``).
+
+        Args:
+            agent: the agent.
+            plan: ``(K, 2)`` waypoints in the agent frame (None: no plan).
+            reference: the reference (oracle) plan from the same state, for the planning metrics.
+
+        The next frame's record carries them in its :class:`~refpts_env.frame.Decision`; the
+        planning recorder scores them and the renderer draws the plan.
+        """
+        as_arr = None if plan is None else np.asarray(plan, dtype=np.float64)
+        ref = None if reference is None else np.asarray(reference, dtype=np.float64)
+        self._plans[self._index[agent]] = (as_arr, ref)
 
     def episode_metrics(self) -> dict[str, dict[str, float]]:
-        """Per evaluated ego: tracking, detection and communication metrics of the episode so far."""
-        return self._pipeline.episode_metrics()
+        """Per evaluated ego: every recorder's metrics of the episode so far (``metrics.recorders``)."""
+        return self._recorders.summary()
 
     def render(self, mode: str | None = None) -> np.ndarray | None:
         """Bird's-eye RGB image (H, W, 3) uint8 of the first evaluated ego's view."""
@@ -362,7 +253,8 @@ class RefPtsParallelEnv(ParallelEnv):
             raise ValueError(f"unsupported render mode {mode!r}; use 'rgb_array'")
         from refpts_env.render import render_frame
 
-        return render_frame(self, self._pipeline.first_ego)
+        agent = self.cfg.ego_indices[0] if self.cfg.ego_indices else 0
+        return render_frame(self.record, self.static_map(), agent, title=self.cfg.name)
 
     def _discard_backend(self) -> None:
         if self._backend is not None:
@@ -375,7 +267,7 @@ class RefPtsParallelEnv(ParallelEnv):
         """Release the simulator. Idempotent; the env can be reset again afterwards."""
         self._discard_backend()
         self._closed = True
-        self._world = None
+        self._record = None
         self.agents = []
 
 

@@ -101,14 +101,3 @@ def objects_to_local(objects: ObjectSet, pose: Pose) -> ObjectSet:
         vel=rotate_xy(objects.vel, -pose.yaw),
         yaw=wrap_angle(objects.yaw - pose.yaw),
     )
-
-
-def poses_to_world(xy_local: np.ndarray, pose: Pose | np.ndarray) -> tuple[np.ndarray, float]:
-    """(K, 2) waypoints in the frame of a pose (``Pose`` or ``(x, y, yaw)``) into world points; also the yaw."""
-    if isinstance(pose, Pose):
-        x, y, yaw = pose.x, pose.y, pose.yaw
-    else:
-        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
-    c, s = np.cos(yaw), np.sin(yaw)
-    xy = np.stack([x + c * xy_local[:, 0] - s * xy_local[:, 1], y + s * xy_local[:, 0] + c * xy_local[:, 1]], axis=1)
-    return xy, yaw

@@ -1,25 +1,22 @@
-"""Bird's-eye rendering, kept apart from observation code.
+"""Bird's-eye rendering: a pure function of a frame record and the static map.
 
-``render_frame(env, agent)`` draws, around one ego: roads and buildings, ground truth,
-the ego's own detections, reference points received (coloured by sender, faded by
-age), fused tracks with ids and velocity arrows, the planned trajectory, the
-communication range, and a panel with bytes per frame and packets lost. It reads
-only what the env already computed; it never changes state.
+``render_frame(record, lanes, agent)`` draws, around one agent: roads and buildings, ground
+truth, the agent's own detections, reference points received (coloured by sender, faded by
+age), fused tracks with ids and velocity arrows, the trajectory its policy planned, the
+communication range, and a panel with bytes per frame and packets lost. It reads only the
+record (:class:`~refpts_env.frame.FrameRecord`) and the lane geometry; it changes nothing.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from refpts_env.frame import FrameRecord
 from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy
-
-if TYPE_CHECKING:
-    from refpts_env.env import RefPtsParallelEnv
-    from refpts_env.types import WorldState
+from refpts_env.types import LaneGeometry, WorldState
 
 # Sender colours (RGB); the ego is always green.
 _PALETTE = (
@@ -89,27 +86,30 @@ def ego_view(world: WorldState, agent: int, view_m: float = 190.0, width: int = 
     return View(float(c[0]), float(c[1]), scale=width / view_m, width=width, height=height)
 
 
-def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> np.ndarray:
-    """Draw the current frame around possible agent ``agent``.
+def panel_lines(record: FrameRecord, agent: int) -> list[str]:
+    """The panel's text for ``agent``: bytes, packets, fusion counts and tracks of this frame."""
+    a = record.agents[agent]
+    lines = []
+    c = a.comm
+    if c:
+        lines.append(f"rx {c.get('bytes_received', 0):6d} B/frame  tx {c.get('bytes_sent', 0):6d} B/frame (on air)")
+        lines.append(
+            f"packets lost {c.get('packets_lost', 0):3d}  rejected {c.get('rejected_total', 0):3d}"
+            f"  age {c.get('aoi_mean_s', 0.0):.2f}s"
+        )
+    if a.fused is not None:
+        s = dict(a.fused.stats)
+        lines.append(
+            f"own {s.get('n_own', 0)}  recv {s.get('n_received', 0)}  matched {s.get('n_matched', 0)}"
+            f"  added {s.get('n_added', 0)}"
+        )
+    if a.tracks is not None:
+        lines.append(f"tracks {len(a.tracks.objects)}")
+    return lines
 
-    Args:
-        env: a reset env.
-        agent: index into ``env.possible_agents``.
-        view_m: width of the view in metres.
 
-    Returns:
-        (H, W, 3) uint8 RGB image.
-    """
-    world = env.world
-    fr = env.frame_result
-    row = int(world.agent_rows[agent])
-    w, h = 960, 640
-    view = ego_view(world, agent, view_m, w, h)
-    centre = world.pos[row, :2] if row >= 0 else np.array([view.cx, view.cy])
-    img = Image.new("RGB", (w, h), _BG)
-    draw = ImageDraw.Draw(img, "RGBA")
-
-    lanes = env.backend.lane_geometry()
+def _draw_map(draw: ImageDraw.ImageDraw, view: View, lanes: LaneGeometry, world: WorldState) -> None:
+    """Roads (lane centre lines at their widths), lane marks and buildings."""
     for line, width in zip(lanes.centerlines, lanes.widths, strict=True):
         pts = [tuple(p) for p in view.px(line)]
         if len(pts) >= 2:
@@ -121,69 +121,103 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
     for poly in world.occluders:
         _poly(draw, view, poly, fill=_BUILDING, outline=(110, 80, 60))
 
-    # Communication range.
-    if row >= 0 and fr.comm_range_m is not None:
-        c = view.px(centre[None])[0]
-        r = fr.comm_range_m * view.scale
-        draw.ellipse([c[0] - r, c[1] - r, c[0] + r, c[1] + r], outline=(90, 140, 220, 160), width=2)
 
-    # Ground truth: light boxes with dark outlines (visible on the road grey); connected agents blue, ego green.
-    if len(world):
-        corners = box_corners(world.pos[:, :2], world.yaw, world.size[:, 0], world.size[:, 1])
-        for k in range(len(world)):
-            if k == row:
-                fill = (40, 170, 70, 255)
-            elif world.is_agent[k]:
-                fill = (60, 110, 220, 230)
-            else:
-                fill = (245, 245, 240, 255)
-            _poly(draw, view, corners[k], fill=fill, outline=(30, 30, 30))
+def _draw_truth(draw: ImageDraw.ImageDraw, view: View, world: WorldState, row: int) -> None:
+    """Ground truth: light boxes, dark outlines (visible on the road grey); connected blue, the followed agent green."""
+    if not len(world):
+        return
+    corners = box_corners(world.pos[:, :2], world.yaw, world.size[:, 0], world.size[:, 1])
+    for k in range(len(world)):
+        if k == row:
+            fill = (40, 170, 70, 255)
+        elif world.is_agent[k]:
+            fill = (60, 110, 220, 230)
+        else:
+            fill = (245, 245, 240, 255)
+        _poly(draw, view, corners[k], fill=fill, outline=(30, 30, 30))
 
+
+def _draw_perception(draw: ImageDraw.ImageDraw, view: View, record: FrameRecord, agent: int) -> None:
+    """The agent's own detections, the reference points it received, its tracks and its plan."""
+    world = record.world
+    a = record.agents[agent]
+    true_pose = world.agent_pose(agent)
     small = _font(11)
-    if row >= 0 and fr.tracks is not None:
-        true_pose = world.agent_pose(agent)
-        # Own detections (sensor frame = true pose): orange crosses.
-        dets = fr.detections[agent]
-        if dets is not None and len(dets):
-            p = view.px(local_to_world_xy(dets.pos[:, :2], true_pose))
-            for u, v in p:
-                draw.line([(u - 4, v - 4), (u + 4, v + 4)], fill=(255, 140, 0), width=2)
-                draw.line([(u - 4, v + 4), (u + 4, v - 4)], fill=(255, 140, 0), width=2)
-        # Received reference points, coloured by sender, faded by age.
-        for rec in fr.received[agent]:
-            if len(rec.objects) == 0:
-                continue
-            col = _PALETTE[rec.sender % len(_PALETTE)]
-            age = max(0.0, float(world.time - rec.measured_at))
-            alpha = int(255 * max(0.25, 1.0 - age / 0.6))
-            p = view.px(local_to_world_xy(rec.objects.pos[:, :2], rec.sender_pose))
-            for u, v in p:
-                draw.ellipse([u - 5.0, v - 5.0, u + 5.0, v + 5.0], outline=(*col, alpha), width=3)
-        # Fused tracks (believed world frame): cyan outlines, ids, velocity arrows.
-        tr = fr.tracks[agent]
-        if len(tr.objects):
-            o = tr.objects
-            corners = box_corners(o.pos[:, :2], o.yaw, np.maximum(o.size[:, 0], 1.0), np.maximum(o.size[:, 1], 0.8))
-            tips = o.pos[:, :2] + o.vel
-            for k in range(len(o)):
-                _poly(draw, view, corners[k], outline=(0, 200, 220, 255), width=2)
-                a, b = view.px(np.stack([o.pos[k, :2], tips[k]]))
-                draw.line([tuple(a), tuple(b)], fill=(0, 150, 170), width=2)
-                draw.text((a[0] + 5, a[1] - 14), str(int(tr.ids[k])), fill=(0, 90, 110), font=small)
-        # Planned trajectory (agent frame at plan time; drawn from the true pose).
-        plan = fr.plans.get(agent)
-        if plan is not None and len(plan):
-            pts = local_to_world_xy(np.vstack([[0.0, 0.0], plan]), true_pose)
-            draw.line([tuple(p) for p in view.px(pts)], fill=(220, 0, 160), width=3)
-        # Heading arrow of the ego.
-        d = rotate_xy(np.array([[6.0, 0.0]]), true_pose.yaw)[0]
-        a, b = view.px(np.stack([centre, centre + d]))
-        draw.line([tuple(a), tuple(b)], fill=(20, 90, 40), width=3)
+    # Own detections (sensor frame = true pose): orange crosses.
+    dets = a.detections
+    if dets is not None and len(dets):
+        for u, v in view.px(local_to_world_xy(dets.pos[:, :2], true_pose)):
+            draw.line([(u - 4, v - 4), (u + 4, v + 4)], fill=(255, 140, 0), width=2)
+            draw.line([(u - 4, v + 4), (u + 4, v - 4)], fill=(255, 140, 0), width=2)
+    # Received reference points, coloured by sender, faded by age.
+    for rec in a.received:
+        if len(rec.objects) == 0:
+            continue
+        col = _PALETTE[rec.sender % len(_PALETTE)]
+        age = max(0.0, float(world.time - rec.measured_at))
+        alpha = int(255 * max(0.25, 1.0 - age / 0.6))
+        for u, v in view.px(local_to_world_xy(rec.objects.pos[:, :2], rec.sender_pose)):
+            draw.ellipse([u - 5.0, v - 5.0, u + 5.0, v + 5.0], outline=(*col, alpha), width=3)
+    # Fused tracks (believed world frame): cyan outlines, ids, velocity arrows.
+    tr = a.tracks
+    if tr is not None and len(tr.objects):
+        o = tr.objects
+        corners = box_corners(o.pos[:, :2], o.yaw, np.maximum(o.size[:, 0], 1.0), np.maximum(o.size[:, 1], 0.8))
+        tips = o.pos[:, :2] + o.vel
+        for k in range(len(o)):
+            _poly(draw, view, corners[k], outline=(0, 200, 220, 255), width=2)
+            p0, p1 = view.px(np.stack([o.pos[k, :2], tips[k]]))
+            draw.line([tuple(p0), tuple(p1)], fill=(0, 150, 170), width=2)
+            draw.text((p0[0] + 5, p0[1] - 14), str(int(tr.ids[k])), fill=(0, 90, 110), font=small)
+    # The plan that drove this step (agent frame when it was made; drawn from the current true pose).
+    plan = None if a.decision is None else a.decision.plan
+    if plan is not None and len(plan):
+        pts = local_to_world_xy(np.vstack([[0.0, 0.0], plan]), true_pose)
+        draw.line([tuple(p) for p in view.px(pts)], fill=(220, 0, 160), width=3)
 
-    # Panel.
+
+def render_frame(
+    record: FrameRecord, lanes: LaneGeometry, agent: int, view_m: float = 190.0, title: str = ""
+) -> np.ndarray:
+    """Draw one frame around possible agent ``agent``.
+
+    Args:
+        record: the frame (``env.record``).
+        lanes: the static road (``env.static_map()``).
+        agent: index into ``possible_agents``.
+        view_m: width of the view in metres.
+        title: first words of the panel (e.g. the scenario name).
+
+    Returns:
+        (H, W, 3) uint8 RGB image.
+    """
+    world = record.world
+    row = int(world.agent_rows[agent])
+    w, h = 960, 640
+    view = ego_view(world, agent, view_m, w, h)
+    centre = world.pos[row, :2] if row >= 0 else np.array([view.cx, view.cy])
+    img = Image.new("RGB", (w, h), _BG)
+    draw = ImageDraw.Draw(img, "RGBA")
+    _draw_map(draw, view, lanes, world)
+    if row >= 0 and record.comm_range_m is not None:  # communication range
+        c = view.px(centre[None])[0]
+        r = record.comm_range_m * view.scale
+        draw.ellipse([c[0] - r, c[1] - r, c[0] + r, c[1] + r], outline=(90, 140, 220, 160), width=2)
+    _draw_truth(draw, view, world, row)
+    if row >= 0 and record.pipeline == "full":
+        _draw_perception(draw, view, record, agent)
+    if row >= 0:  # heading arrow
+        d = rotate_xy(np.array([[6.0, 0.0]]), world.agent_pose(agent).yaw)[0]
+        p0, p1 = view.px(np.stack([centre, centre + d]))
+        draw.line([tuple(p0), tuple(p1)], fill=(20, 90, 40), width=3)
+    _draw_panel(
+        draw, [f"{title}  t={world.time:5.1f}s  frame {record.index}".strip(), *panel_lines(record, agent)], w, h
+    )
+    return np.asarray(img, dtype=np.uint8)
+
+
+def _draw_panel(draw: ImageDraw.ImageDraw, lines: list[str], w: int, h: int) -> None:
     font = _font(13)
-    lines = [f"{env.cfg.name}  t={world.time:5.1f}s  frame {env._frame}"]
-    lines += fr.panel_lines(agent)
     box_h = 18 * len(lines) + 10
     draw.rectangle([8, 8, 420, 8 + box_h], fill=(255, 255, 255, 215), outline=(60, 60, 60))
     for k, text in enumerate(lines):
@@ -193,8 +227,7 @@ def render_frame(env: RefPtsParallelEnv, agent: int, view_m: float = 190.0) -> n
         "o received via V2V (colour = sender)  cyan fused tracks  magenta plan"
     )
     draw.rectangle([0, h - 20, w, h], fill=(255, 255, 255, 200))
-    draw.text((8, h - 17), legend, fill=(40, 40, 40), font=small)
-    return np.asarray(img, dtype=np.uint8)
+    draw.text((8, h - 17), legend, fill=(40, 40, 40), font=_font(11))
 
 
 def save_animation(frames: list[np.ndarray], path: str, fps: float = 5.0) -> None:

@@ -1,36 +1,136 @@
 """The runner: drive every agent with its policy, collect every metric, return tidy rows.
 
 ``rollout(env, policies, episodes, seed)`` works with any policy that fits the common
-interface (:func:`refpts_env.agents.as_policy`): the rule planner on fused tracks, the
-oracle on ground truth, an RL model with ``predict``, or a plain function.
+interface (:func:`refpts_env.policies.as_policy`): a named policy (``"planner"``: the rule
+planner on fused tracks; ``"oracle"``: the same planner on ground truth), an RL model with
+``predict``, or a plain function. The metrics come from the env's recorders
+(:mod:`refpts_env.metrics.recorders`); the runner adds identifiers, returns and, for the
+planning metrics, the reference (oracle) plan of every ego on every frame.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from refpts_env.agents import OraclePlanner, Policy, PolicyOutput, RulePlanner, as_policy, to_discrete
 from refpts_env.env import RefPtsParallelEnv
-from refpts_env.metrics.planning import Boxes, PlanningMetricsConfig, PlanningRecorder
+from refpts_env.policies import Policy, PolicyOutput, as_policy, make_policy, observes_ground_truth
 
 PolicySpec = str | Policy | Callable[..., Any] | Any
 
 
-def _make_policy(spec: PolicySpec, env: RefPtsParallelEnv) -> tuple[Policy, bool]:
-    """A policy and whether it is fed ground truth (the oracle)."""
+@dataclass
+class _Driver:
+    """One agent's policy, what it is called in the rows, and where its observation comes from."""
+
+    policy: Policy
+    label: str
+    ground_truth: bool
+
+
+@dataclass
+class _Tally:
+    """Per-agent counts of one episode that the rows report beside the recorders' metrics."""
+
+    returns: dict[str, float]
+    frames: dict[str, int]
+    collided: dict[str, bool]
+    sent: dict[str, int]
+    last_info: dict[str, dict] = field(default_factory=dict)
+    steps: int = 0
+
+    @classmethod
+    def start(cls, names: list[str], infos: Mapping[str, dict]) -> _Tally:
+        last = {a: infos.get(a, {}) for a in names}
+        return cls(
+            dict.fromkeys(names, 0.0),
+            dict.fromkeys(names, 0),
+            dict.fromkeys(names, False),
+            dict.fromkeys(names, 0),
+            last,
+        )
+
+    def add(self, rewards: Mapping[str, float], infos: Mapping[str, dict]) -> None:
+        self.steps += 1
+        for a, r in rewards.items():
+            self.returns[a] += r
+            self.last_info[a] = infos[a]
+            self.frames[a] += 1
+            self.collided[a] |= bool(infos[a].get("collision", False))
+            self.sent[a] += int(infos[a].get("comm", {}).get("bytes_sent", 0))
+
+
+def _driver(spec: PolicySpec, env: RefPtsParallelEnv, agent: str) -> _Driver:
     if isinstance(spec, str):
-        if spec == "planner":
-            return RulePlanner(env.cfg.planner), False
-        if spec == "oracle":
-            return OraclePlanner(env.cfg.planner), True
-        raise ValueError(f"unknown policy name {spec!r}; use 'planner', 'oracle', or pass a policy object")
-    if isinstance(spec, OraclePlanner):
-        return spec, True
-    return as_policy(spec), False
+        pol = make_policy(spec, env.cfg, agent)
+        return _Driver(pol, spec, observes_ground_truth(pol))
+    pol = as_policy(spec)
+    return _Driver(pol, type(spec).__name__, observes_ground_truth(spec))
+
+
+def _act(
+    env: RefPtsParallelEnv,
+    obs: Mapping[str, Any],
+    drivers: Mapping[str, _Driver],
+    references: Mapping[str, Policy],
+) -> dict[str, Any]:
+    """Every live agent's action on the current frame; plans (and reference plans) reported to the env."""
+    control = env.cfg.control
+    discrete = control.action == "discrete"
+    actions = {}
+    for a in env.agents:
+        d = drivers[a]
+        out: PolicyOutput = d.policy(env.oracle_observation(a) if d.ground_truth else obs[a])
+        act = out.action
+        if discrete and not isinstance(act, (int, np.integer)):
+            act = control.to_discrete(act)
+        elif not discrete and isinstance(act, (int, np.integer)):
+            raise TypeError(f"policy of {a!r} returned a discrete action for a continuous env")
+        actions[a] = act
+        if references:
+            ref = references[a](env.oracle_observation(a)).plan if a in references else None
+            env.record_plan(a, out.plan, ref)
+    return actions
+
+
+def _rows(
+    env: RefPtsParallelEnv,
+    drivers: Mapping[str, _Driver],
+    tally: _Tally,
+    episode: int,
+    seed: int,
+    wall: float,
+    all_agents: bool,
+) -> list[dict[str, Any]]:
+    metrics = env.episode_metrics()
+    egos = env.ego_agents
+    rows = []
+    for a in env.possible_agents if all_agents else egos:
+        row: dict[str, Any] = {
+            "scenario": env.cfg.name,
+            "backend": env.cfg.backend.kind,
+            "fusion": env.cfg.fusion.method,
+            "policy": drivers[a].label,
+            "episode": episode,
+            "seed": seed,
+            "agent": a,
+            "role": "ego" if a in egos else "sender",
+            "frames": tally.frames[a],
+            "return": tally.returns[a],
+            "wall_s": wall,
+            "frames_per_s": tally.steps / wall if wall > 0 else float("nan"),
+        }
+        if a not in egos:
+            row["progress_m"] = float(tally.last_info[a].get("odometer", float("nan")))
+            row["collisions"] = float(tally.collided[a])
+            row["comm_bytes_per_frame_tx"] = tally.sent[a] / max(tally.frames[a], 1)
+        row.update(metrics.get(a, {}))
+        rows.append(row)
+    return rows
 
 
 def rollout(
@@ -47,20 +147,23 @@ def rollout(
 
     Args:
         env: the environment (reset here with ``seed + episode``).
-        policies: one policy for every agent, or a mapping agent name -> policy. A policy
-            is ``"planner"`` (rule planner on the agent's own observation), ``"oracle"`` (the
-            same planner on ground truth), or any object :func:`as_policy` accepts.
+        policies: one policy for every agent, or a mapping agent name -> policy (agents not
+            named get ``"planner"``). A policy is a registered name (``"planner"``: the rule
+            planner on the agent's own observation; ``"oracle"``: the same planner on ground
+            truth) or any object :func:`~refpts_env.policies.as_policy` accepts.
         episodes: number of episodes.
         seed: seed of the first episode.
-        evaluate_planning: compare each ego's plan with the oracle's plan from the same state
-            (L2 at 1/2/3 s, both conventions) and test it against ground-truth futures.
+        evaluate_planning: report every agent's plan to the env and compute each ego's reference
+            plan (the oracle's, from the same state) every frame, so the rows carry the planning
+            metrics (L2 at 1/2/3 s in both conventions, open-loop plan collisions). Costs one
+            oracle call per ego and frame.
         on_frame: called after every reset and step (e.g. to grab ``env.render()``).
         all_agents: also return a row per sender (identifiers, frames alive, return, distance,
             whether it collided, bytes it sent); the ego rows carry the full metrics.
 
     Returns:
-        Rows (dicts of scalars) with identifiers, return, steps, wall time, and every
-        tracking / detection / communication / safety / planning metric of the ego.
+        Rows (dicts of scalars) with identifiers, return, steps, wall time, and every metric the
+        scenario's recorders produce for the ego.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -69,83 +172,22 @@ def rollout(
     unknown = set(specs) - set(names)
     if unknown:
         raise KeyError(f"policies for unknown agents {sorted(unknown)}; agents: {names}")
-    built = {a: _make_policy(specs.get(a, "planner"), env) for a in names}
-    egos = [a.name for a in env.cfg.agents if a.role == "ego"]
-    discrete = env.cfg.control.action == "discrete"
-    c = env.cfg.control
+    drivers = {a: _driver(specs.get(a, "planner"), env, a) for a in names}
     rows: list[dict[str, Any]] = []
     for ep in range(episodes):
-        for pol, _ in built.values():
-            pol.reset()
-        oracles = {a: OraclePlanner(env.cfg.planner) for a in egos} if evaluate_planning else {}
-        precs = {a: PlanningRecorder(PlanningMetricsConfig()) for a in egos} if evaluate_planning else {}
+        for d in drivers.values():
+            d.policy.reset()
+        references = {a: make_policy("oracle", env.cfg, a) for a in env.ego_agents} if evaluate_planning else {}
         t0 = time.perf_counter()
         obs, infos = env.reset(seed=seed + ep)
         if on_frame:
             on_frame(env)
-        returns = dict.fromkeys(names, 0.0)
-        steps = 0
-        alive_frames = dict.fromkeys(names, 0)
-        collided = dict.fromkeys(names, False)
-        sent = dict.fromkeys(names, 0)
-        last_info: dict[str, dict] = {a: infos.get(a, {}) for a in names}
+        tally = _Tally.start(names, infos)
         while env.agents:
-            actions = {}
-            for a in env.agents:
-                pol, uses_gt = built[a]
-                out: PolicyOutput = pol(env.oracle_observation(a) if uses_gt else obs[a])
-                act = out.action
-                if discrete and not isinstance(act, (int, np.integer)):
-                    act = to_discrete(act, c.faster_accel, c.slower_accel)
-                elif not discrete and isinstance(act, (int, np.integer)):
-                    raise TypeError(f"policy of {a!r} returned a discrete action for a continuous env")
-                actions[a] = act
-                env.record_plan(a, out.plan)
-                if a in precs:
-                    world = env.world
-                    i = env.possible_agents.index(a)
-                    oracle_plan = oracles[a](env.oracle_observation(a)).plan
-                    ego_id = int(world.ids[world.agent_rows[i]])
-                    precs[a].add_frame(
-                        world.time,
-                        out.plan,
-                        oracle_plan,
-                        world.agent_pose(i),
-                        Boxes.from_world(world, exclude_ids=(ego_id,)),
-                    )
+            actions = _act(env, obs, drivers, references)
             obs, rew, _term, _trunc, infos = env.step(actions)
-            steps += 1
-            for a, r in rew.items():
-                returns[a] += r
-                last_info[a] = infos[a]
-                alive_frames[a] += 1
-                collided[a] |= bool(infos[a].get("collision", False))
-                sent[a] += int(infos[a].get("comm", {}).get("bytes_sent", 0))
+            tally.add(rew, infos)
             if on_frame:
                 on_frame(env)
-        wall = time.perf_counter() - t0
-        metrics = env.episode_metrics()
-        for a in names if all_agents else egos:
-            row: dict[str, Any] = {
-                "scenario": env.cfg.name,
-                "backend": env.cfg.backend.kind,
-                "fusion": env.cfg.fusion.method,
-                "policy": type(built[a][0]).__name__,
-                "episode": ep,
-                "seed": seed + ep,
-                "agent": a,
-                "role": "ego" if a in egos else "sender",
-                "frames": alive_frames[a],
-                "return": returns[a],
-                "wall_s": wall,
-                "frames_per_s": steps / wall if wall > 0 else float("nan"),
-            }
-            if a not in egos:
-                row["progress_m"] = float(last_info[a].get("odometer", float("nan")))
-                row["collisions"] = float(collided[a])
-                row["comm_bytes_per_frame_tx"] = sent[a] / max(alive_frames[a], 1)
-            row.update(metrics.get(a, {}))
-            if a in precs:
-                row.update({f"plan_{k}": v for k, v in precs[a].summary().items()})
-            rows.append(row)
+        rows += _rows(env, drivers, tally, ep, seed + ep, time.perf_counter() - t0, all_agents)
     return rows

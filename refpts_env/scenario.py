@@ -17,17 +17,22 @@ from pathlib import Path
 from typing import Any, Literal
 
 from refpts_env.agent_spec import AgentSpec
-from refpts_env.agents.rule_planner import PlannerConfig
+from refpts_env.backends import BACKENDS
 from refpts_env.backends.highway import HighwayEnvConfig
 from refpts_env.backends.sumo import SumoConfig
 from refpts_env.comm.channel import ChannelConfig
 from refpts_env.comm.codec import CodecConfig
 from refpts_env.comm.policy import PolicyConfig
-from refpts_env.config import ConfigError, build, check_range, override
+from refpts_env.config import ConfigError, build, check_choice, check_range, override
+from refpts_env.control import ControlConfig
 from refpts_env.fusion import FusionConfig
+from refpts_env.metrics.detection import DetectionMatchConfig
+from refpts_env.metrics.planning import PlanningMetricsConfig
+from refpts_env.metrics.safety import SafetyConfig
 from refpts_env.metrics.tracking import TrackingEvalConfig
 from refpts_env.observation import ObservationConfig
-from refpts_env.perception import DetectorConfig, LocalizationConfig
+from refpts_env.perception import DetectorConfig, LocalizationConfig, get_profile
+from refpts_env.reward import RewardConfig
 from refpts_env.tracking import TrackerConfig
 
 #: Scenarios shipped with the package (``scenarios/*.toml``).
@@ -44,63 +49,19 @@ class BackendSpec:
         highway_env: highway-env settings (only for scenarios highway-env can express).
     """
 
-    kind: Literal["sumo", "highway_env"] = "sumo"
+    kind: str = "sumo"
     sumo: SumoConfig | None = None
     highway_env: HighwayEnvConfig | None = None
 
     def __post_init__(self) -> None:
-        if self.kind == "sumo" and self.sumo is None:
-            raise ConfigError("backend.kind is 'sumo' but this scenario has no [backend.sumo] table")
-        if self.kind == "highway_env" and self.highway_env is None:
-            raise ConfigError("backend.kind is 'highway_env' but this scenario has no [backend.highway_env] table")
+        check_choice("backend.kind", self.kind, BACKENDS)
+        if getattr(self, self.kind) is None:
+            raise ConfigError(f"backend.kind is {self.kind!r} but this scenario has no [backend.{self.kind}] table")
 
-
-@dataclass(frozen=True)
-class ControlConfig:
-    """Action interface.
-
-    Attributes:
-        action: ``"discrete"`` meta-actions (keep, left, right, faster, slower) or
-            ``"continuous"`` [acceleration m/s^2, lane command in [-1, 1]].
-        faster_accel: acceleration of the discrete ``faster`` action, m/s^2.
-        slower_accel: deceleration (negative) of the discrete ``slower`` action, m/s^2.
-        accel_min: most negative continuous acceleration, m/s^2.
-        accel_max: largest continuous acceleration, m/s^2.
-    """
-
-    action: Literal["discrete", "continuous"] = "discrete"
-    faster_accel: float = 1.5
-    slower_accel: float = -3.0
-    accel_min: float = -8.0
-    accel_max: float = 2.6  # a passenger car's accel in SUMO's vType; both backends apply it
-
-    def __post_init__(self) -> None:
-        check_range("control.faster_accel", self.faster_accel, 0.0, 5.0)
-        check_range("control.slower_accel", self.slower_accel, -10.0, 0.0)
-        check_range("control.accel_min", self.accel_min, -12.0, 0.0)
-        check_range("control.accel_max", self.accel_max, 0.0, 6.0)
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """Per-agent reward: progress minus penalties.
-
-    reward = progress * (metres advanced / (speed limit * frame dt)) + collision (if it
-    collided) + offroad (if it left the road) - comfort * (accel / 3)^2 - jerk * (jerk / 10)^2.
-    """
-
-    progress: float = 1.0
-    collision: float = -20.0
-    offroad: float = -10.0
-    comfort: float = 0.05
-    jerk: float = 0.02
-
-    def __post_init__(self) -> None:
-        check_range("reward.progress", self.progress, 0.0, 100.0)
-        check_range("reward.collision", self.collision, -1e4, 0.0)
-        check_range("reward.offroad", self.offroad, -1e4, 0.0)
-        check_range("reward.comfort", self.comfort, 0.0, 100.0)
-        check_range("reward.jerk", self.jerk, 0.0, 100.0)
+    @property
+    def settings(self) -> SumoConfig | HighwayEnvConfig:
+        """The settings of the selected backend (the table named by :attr:`kind`)."""
+        return getattr(self, self.kind)
 
 
 @dataclass(frozen=True)
@@ -134,6 +95,10 @@ class CommConfig:
         codec: wire format.
         channel: radio link.
         policy: what each sender shares.
+        fusion_deadline_s: how long after a frame's messages are sent the receivers wait for
+            them before fusing (they fuse what arrived by then; later packets count as expired
+            unless they are still young enough for the next frame), in the same frame. Below the
+            frame period.
     """
 
     enabled: bool = True
@@ -141,22 +106,46 @@ class CommConfig:
     codec: CodecConfig = field(default_factory=CodecConfig)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
+    fusion_deadline_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        check_range("comm.fusion_deadline_s", self.fusion_deadline_s, 0.0, 10.0)
+        if self.codec.max_payload_bytes > self.channel.max_payload_bytes:
+            raise ConfigError(
+                f"comm.codec.max_payload_bytes ({self.codec.max_payload_bytes}) exceeds the channel's "
+                f"comm.channel.max_payload_bytes ({self.channel.max_payload_bytes}): every packet would be refused"
+            )
 
 
 @dataclass(frozen=True)
 class MetricsConfig:
-    """What the env records for evaluation.
+    """What the env records for evaluation (the recorders and their settings).
 
     Attributes:
+        recorders: which recorders of :data:`refpts_env.metrics.recorders.RECORDERS` run, in
+            this order (their metrics appear in ``episode_metrics`` and in the runner's rows).
         eval_range_m: ground truth within this distance of an evaluated ego is scored.
         tracking: nuScenes tracking evaluation settings.
+        detection: matching of the fused detections (before tracking) to ground truth.
+        safety: closed-loop safety settings.
+        planning: planning-metric settings.
     """
 
+    recorders: tuple[str, ...] = ("safety", "tracking", "detection", "comm", "fusion", "planning")
     eval_range_m: float = 50.0
     tracking: TrackingEvalConfig = field(default_factory=TrackingEvalConfig)
+    detection: DetectionMatchConfig = field(default_factory=DetectionMatchConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    planning: PlanningMetricsConfig = field(default_factory=PlanningMetricsConfig)
 
     def __post_init__(self) -> None:
+        from refpts_env.metrics.recorders import RECORDERS  # the registry imports this module's users
+
         check_range("metrics.eval_range_m", self.eval_range_m, 1.0, 500.0)
+        for k, name in enumerate(self.recorders):
+            check_choice(f"metrics.recorders[{k}]", name, RECORDERS)
+        if len(set(self.recorders)) != len(self.recorders):
+            raise ConfigError(f"metrics.recorders: names must be unique, got {list(self.recorders)}")
 
 
 @dataclass(frozen=True)
@@ -178,7 +167,9 @@ class ScenarioConfig:
         comm: codec, channel and sharing policy.
         fusion: fusion method and its settings.
         tracker: multi-object tracker.
-        planner: settings of the built-in rule planner / oracle.
+        planner: settings of the built-in rule planner and oracle (``refpts_agents.PlannerConfig``
+            fields), validated when a planner is built for this scenario: the env itself runs no
+            planner.
         metrics: evaluation settings.
     """
 
@@ -196,7 +187,7 @@ class ScenarioConfig:
     comm: CommConfig = field(default_factory=CommConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    planner: dict[str, Any] = field(default_factory=dict)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
     def __post_init__(self) -> None:
@@ -215,6 +206,32 @@ class ScenarioConfig:
             raise ConfigError(f"agents: names must be unique, got {names}")
         if len(self.agents) > 64:
             raise ConfigError(f"agents: at most 64 connected agents, got {len(self.agents)}")
+        for a in self.agents:
+            self.detector_config(a.detector)  # every agent's profile exists
+        if self.comm.fusion_deadline_s >= self.frame_dt:
+            raise ConfigError(
+                f"comm.fusion_deadline_s ({self.comm.fusion_deadline_s}) must be below the frame period "
+                f"({self.frame_dt:g} s): receivers fuse within the frame their messages were sent in"
+            )
+
+    def detector_config(self, name: str) -> DetectorConfig:
+        """The detector profile ``name``: the scenario's own ``[perception.profiles]`` first, then the built-ins.
+
+        Raises:
+            ConfigError: naming the profile, if neither has it.
+        """
+        custom = self.perception.profiles
+        if name in custom:
+            return custom[name]
+        try:
+            return get_profile(name)
+        except ConfigError as e:
+            raise ConfigError(f"agents.detector: {e}") from e
+
+    @property
+    def ego_indices(self) -> tuple[int, ...]:
+        """Indices (into :attr:`agents`) of the evaluated egos."""
+        return tuple(i for i, a in enumerate(self.agents) if a.role == "ego")
 
     @property
     def steps_per_frame(self) -> int:
@@ -264,7 +281,7 @@ def scenario_path(name: str) -> Path:
         if not p.is_file():
             raise ConfigError(f"scenario file {name!r} does not exist")
         return p
-    res = resources.files("refpts_env.scenarios").joinpath(f"{name}.toml")
+    res = resources.files("refpts_scenarios").joinpath(f"{name}.toml")
     if not res.is_file():
         raise ConfigError(f"unknown scenario {name!r}; built-in scenarios: {', '.join(BUILTIN_SCENARIOS)}")
     return Path(str(res))

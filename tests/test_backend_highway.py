@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from refpts_env.agent_spec import AgentSpec, SpawnSpec
 from refpts_env.backends.base import AgentControl, Backend, BackendError
-from refpts_env.backends.highway import INTERSECTION_BUILDINGS, HighwayEnvBackend, HighwayEnvConfig
+from refpts_env.backends.highway import INTERSECTION_BUILDINGS, HighwayEnvBackend, HighwayEnvConfig, bare_highway_loop
 from refpts_env.config import ConfigError, build
 from refpts_env.types import ObjectClass
 
@@ -332,6 +334,22 @@ def test_intersection_with_traffic_runs_with_per_agent_states() -> None:
     b.close()
 
 
+def test_importing_and_building_the_highway_backend_loads_no_highway_env() -> None:
+    code = (
+        "import sys\n"
+        "from refpts_env.agent_spec import AgentSpec\n"
+        "from refpts_env.backends.highway import HighwayEnvBackend, HighwayEnvConfig\n"
+        "HighwayEnvBackend(HighwayEnvConfig(vehicles_count=0), (AgentSpec('a'),))\n"
+        "print('highway_env' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"  # highway-env is imported on the first reset, not before
+
+
+def test_bare_highway_loop_runs_plain_highway_env() -> None:
+    assert bare_highway_loop(HighwayEnvConfig(vehicles_count=5), 2, 3, 2, 0) > 0.0
+
+
 def test_reset_after_simulator_error() -> None:
     b = HighwayEnvBackend(HighwayEnvConfig(vehicles_count=5), (_agent("a"),))
     w1 = b.reset(9)
@@ -360,8 +378,7 @@ def _v2v_scene(make_env, seed: int = 0, frames: int = 12):
     """
     import tomllib
 
-    from refpts_env.fusion.align import align_to_ego
-    from refpts_env.geometry import world_to_local_xy
+    from refpts_env.geometry import local_to_world_xy, world_to_local_xy
     from refpts_env.scenario import scenario_path
 
     with scenario_path("highway").open("rb") as f:
@@ -386,12 +403,10 @@ def _v2v_scene(make_env, seed: int = 0, frames: int = 12):
         env.step(acts)
         if not env.agents:
             break
-        w, fr = env.world, env.frame_result
-        bp = fr.believed_poses[ego]
-        pts = [
-            align_to_ego(r.objects, r.sender_pose, bp, use_vel=False, use_size=False).pos[:, :2]
-            for r in fr.received[ego]
-        ]
+        w, rec = env.world, env.record.agents[ego]
+        bp = rec.believed_pose
+        # Sender frame -> world -> ego frame, both through the believed poses (fusion's Eq. 1).
+        pts = [world_to_local_xy(local_to_world_xy(r.objects.pos[:, :2], r.sender_pose), bp) for r in rec.received]
         aligned = np.concatenate(pts) if pts else np.zeros((0, 2))
         yield env, ego, aligned, world_to_local_xy(w.pos[:, :2], w.agent_pose(ego))
 
@@ -420,7 +435,7 @@ def test_senders_echo_of_the_ego_is_filtered_on_highway_env(make_env) -> None:
     echoes, rejected, v2v_near_ego = 0, 0, 0
     for env, ego, aligned, _gt in _v2v_scene(make_env):
         echoes += int(np.sum((np.abs(aligned[:, 0]) < 2.5) & (np.abs(aligned[:, 1]) < 1.0)))
-        f = env.frame_result.fused[ego]
+        f = env.record.agents[ego].fused
         rejected += int(f.stats.n_rejected_self)
         near = f.objects.pos[f.from_v2v, :2]
         v2v_near_ego += int(np.sum((np.abs(near[:, 0]) < 5.0) & (np.abs(near[:, 1]) < 2.5)))
@@ -433,13 +448,13 @@ def _phantom_hard_brakes(make_env, fusion: str, seed: int = 0, duration_s: float
     """Frames where the rule planner on the ego's fused tracks would brake harder than -4 m/s^2 while the
     same planner on ground truth (the oracle) brakes no harder than -2 m/s^2. The oracle drives every
     vehicle, so both fusion variants see the identical highway-env scene."""
-    from refpts_env.agents import OraclePlanner, RulePlanner
+    from refpts_agents import RulePlanner
 
     kw = dict(backend="highway_env", fusion=fusion, control__action="continuous", duration_s=duration_s)
     env = make_env("highway", **kw, **overrides)
     obs, _ = env.reset(seed=seed)
-    planner = RulePlanner(env.cfg.planner)
-    oracles = {a: OraclePlanner(env.cfg.planner) for a in env.possible_agents}
+    planner = RulePlanner.for_scenario(env.cfg)
+    oracles = {a: RulePlanner.for_scenario(env.cfg, ground_truth=True) for a in env.possible_agents}
     phantom = 0
     while env.agents:
         a_tracks = float(planner(obs["ego"]).action[0])

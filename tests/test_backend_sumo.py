@@ -4,15 +4,27 @@ from __future__ import annotations
 
 import gc
 import math
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from refpts_env.agent_spec import AgentSpec, SpawnSpec
+from refpts_env.backends import BACKEND_NAMES, BACKENDS, make_backend
 from refpts_env.backends.base import AgentControl, Backend, BackendError
-from refpts_env.backends.sumo import FlowSpec, ScriptedVehicle, SumoBackend, SumoConfig, networks_dir
+from refpts_env.backends.highway import HighwayEnvConfig
+from refpts_env.backends.sumo import (
+    FlowSpec,
+    ScriptedVehicle,
+    SumoBackend,
+    SumoConfig,
+    bare_sumo_loop,
+    networks_dir,
+)
 from refpts_env.config import ConfigError, build
 from refpts_env.types import ObjectClass, WorldState
 
@@ -92,9 +104,9 @@ def test_conversion_on_an_oblique_ramp_matches_lane_geometry(make) -> None:
     np.testing.assert_allclose(w.pos[r, 2], 1.9, atol=1e-9)  # 3.8 m high
     np.testing.assert_allclose(w.yaw[r], math.atan2(u[1], u[0]), atol=3e-4)
     # and exactly: centre + half length along yaw is SUMO's front bumper
-    raw = np.array(b._sim.vehicle.getPosition("cav.r"))
+    raw = np.array(b.simulation.vehicle.getPosition("cav.r"))
     np.testing.assert_allclose(w.pos[r, :2] + 6.0 * np.array([math.cos(w.yaw[r]), math.sin(w.yaw[r])]), raw, atol=1e-9)
-    assert w.yaw[r] == pytest.approx(math.radians(90.0 - b._sim.vehicle.getAngle("cav.r")), abs=1e-12)
+    assert w.yaw[r] == pytest.approx(math.radians(90.0 - b.simulation.vehicle.getAngle("cav.r")), abs=1e-12)
     assert w.cls[r] == ObjectClass.TRUCK
     assert abs(w.agents.heading_error[0]) < 3e-4 and abs(w.agents.lateral_offset[0]) < 1e-9
     assert w.agents.dist_to_junction[0] == pytest.approx(lane.getLength() - 100.0, abs=1e-6)
@@ -270,7 +282,7 @@ def test_two_traci_backends_run_side_by_side(make) -> None:
 def test_reset_after_an_error_works(make, connection: str) -> None:
     b = make(_empty("occluded_stop", connection=connection), (_agent("a", "main", 1, 100.0, 10.0),))
     b.reset(0)
-    b._sim.close()  # the simulation dies behind the backend's back
+    b.simulation.close()  # the simulation dies behind the backend's back
     with pytest.raises(BackendError, match="SUMO failed"):
         b.step(_idle(b))
     with pytest.raises(BackendError):
@@ -341,7 +353,7 @@ def test_occluded_stop_truck_swerves_late(make) -> None:
     stop_cfg = next(s for s in cfg.scripted if s.id == "stopped")
     b = make(cfg, agents)
     w = b.reset(0)
-    truck = b._idmap["scr.truck"]
+    truck = b.object_id("scr.truck")
     stopped_rear = stop_cfg.position_m - 4.6
     prev_gap = None
     for _ in range(150):
@@ -358,7 +370,7 @@ def test_occluded_stop_truck_swerves_late(make) -> None:
         prev_gap = gap
     else:
         pytest.fail("truck never changed lane")
-    assert not np.any(w.collisions == b._idmap["scr.stopped"])
+    assert not np.any(w.collisions == b.object_id("scr.stopped"))
     assert d["control"]["action"] == "continuous"
 
 
@@ -390,7 +402,7 @@ def _cut_out(ignore: bool, **kw: object) -> tuple[ScriptedVehicle, ...]:
 def test_ignore_target_holds_speed_until_the_swerve_then_sumo_drives(make, ignore: bool) -> None:
     b = make(_empty("occluded_stop", scripted=_cut_out(ignore)), ())
     b.reset(0)
-    truck, stopped = b._idmap["scr.truck"], b._idmap["scr.stopped"]
+    truck, stopped = b.object_id("scr.truck"), b.object_id("scr.stopped")
     v_at_swerve = ys = None
     speeds = []
     for _ in range(120):
@@ -405,7 +417,7 @@ def test_ignore_target_holds_speed_until_the_swerve_then_sumo_drives(make, ignor
     if ignore:
         assert v_at_swerve == pytest.approx(20.0, abs=0.05)  # no braking for the stopped car
         assert ys == pytest.approx(-8.75, abs=0.05)  # in the right lane
-        assert b._script_released[1] and not b._script_raw[1]  # back under SUMO's car following
+        assert b._scripts.released[1] and not b._scripts.raw[1]  # back under SUMO's car following
         assert speeds[-1] == pytest.approx(20.0, abs=0.5)
     else:
         assert v_at_swerve < 17.0  # SUMO's car following brakes for the stopped car first
@@ -416,23 +428,32 @@ def test_scripted_jitter_is_seeded_and_bounded(make) -> None:
 
     def draw(seed: int) -> tuple[float, float]:
         w = b.reset(seed)
-        r = int(np.flatnonzero(w.ids == b._idmap["scr.truck"])[0])
-        return float(w.pos[r, 0] + 6.0), float(b._lc_gap[1])
+        r = int(np.flatnonzero(w.ids == b.object_id("scr.truck"))[0])
+        return float(w.pos[r, 0] + 6.0), float(b._scripts.lc_gap[1])
 
     a0, a0b, a1, a2 = draw(0), draw(0), draw(1), draw(2)
     assert a0 == a0b  # same seed, same draw
     assert len({a0, a1, a2}) == 3  # episodes are not copies
     for front, gap in (a0, a1, a2):
         assert 145.0 - 1e-6 <= front <= 155.0 + 1e-6 and 12.0 <= gap <= 18.0
-    assert b._lc_gap[0] == 0.0  # the stopped car has no trigger
+    assert b._scripts.lc_gap[0] == 0.0  # the stopped car has no trigger
 
 
 # --------------------------------------------------------------------------- config
 
 
+def test_network_is_checked_where_the_backend_is_built_not_in_the_config() -> None:
+    cfg = SumoConfig(network="nowhere")  # the config does not look at the file system
+    assert cfg.network == "nowhere"
+    with pytest.raises(ConfigError, match=r"backend\.sumo\.network must be one of .*'highway'.*; got 'nowhere'"):
+        SumoBackend(cfg, ())
+    with pytest.raises(ConfigError, match=r"backend\.sumo\.network must be a non-empty identifier"):
+        SumoConfig(network="../highway")
+    with pytest.raises(ConfigError, match=r"backend\.sumo\.network"):
+        SumoConfig(network="")
+
+
 def test_config_errors_name_the_field() -> None:
-    with pytest.raises(ConfigError, match="network"):
-        SumoConfig(network="nowhere")
     with pytest.raises(ConfigError, match="truck_fraction"):
         SumoConfig(truck_fraction=1.5)
     with pytest.raises(ConfigError, match="truck_fraction \\+ bus_fraction"):
@@ -497,3 +518,55 @@ def test_occluders_stand_off_the_road(make, name: str) -> None:
                 pts = line[:-1] + t * seg + side * width * n
                 for poly in cfg.occluders:
                     assert not _inside(pts, np.asarray(poly)).any()
+
+
+# --------------------------------------------------------------------------- registry and imports
+
+
+def test_importing_backends_and_sumo_config_loads_no_simulator() -> None:
+    code = (
+        "import sys\n"
+        "import refpts_env.backends, refpts_env.backends.sumo, refpts_env.backends.highway\n"
+        "from refpts_env.backends.sumo import SumoBackend, SumoConfig\n"
+        "from refpts_env.backends.sumo.config import SumoConfig as C\n"
+        "C(network='highway')\n"
+        "print(sorted(m for m in ('libsumo', 'traci', 'sumolib', 'highway_env') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_one_registry_names_the_backends_and_their_configs() -> None:
+    assert BACKEND_NAMES == ("sumo", "highway_env") == tuple(BACKENDS)
+    assert BACKENDS["sumo"].config_type is SumoConfig
+    assert BACKENDS["highway_env"].config_type is HighwayEnvConfig
+    assert all(BACKENDS[n].name == n for n in BACKEND_NAMES)
+    with pytest.raises(TypeError):
+        BACKENDS["carla"] = BACKENDS["sumo"]  # type: ignore[index]
+    spec = SimpleNamespace(kind="carla", sumo=None, highway_env=None)
+    with pytest.raises(BackendError, match="unknown backend 'carla'; known: sumo, highway_env"):
+        make_backend(spec, (), 0.1)  # type: ignore[arg-type]
+    spec = SimpleNamespace(kind="sumo", sumo=None, highway_env=HighwayEnvConfig())
+    with pytest.raises(BackendError, match=r"needs a SumoConfig in backend\.sumo, got NoneType"):
+        make_backend(spec, (), 0.1)  # type: ignore[arg-type]
+
+
+def test_make_backend_builds_sumo_with_agents_for_this_backend() -> None:
+    spec = SimpleNamespace(kind="sumo", sumo=_empty("highway"), highway_env=None)
+    b = make_backend(spec, (_agent("a", "main", 1, 100.0, 10.0),), 0.1)  # type: ignore[arg-type]
+    try:
+        assert isinstance(b, SumoBackend) and b.agent_names == ("a",)
+        assert b.reset(0).agents.present.tolist() == [True]
+    finally:
+        b.close()
+
+
+def test_simulation_handle_and_bare_loop() -> None:
+    cfg, agents = _empty("highway"), (_agent("a", "main", 1, 100.0, 10.0),)
+    b = SumoBackend(cfg, agents)
+    with pytest.raises(BackendError, match="call reset"):
+        _ = b.simulation
+    b.reset(0)
+    assert b.simulation.vehicle.getIDList() == ("cav.a",)
+    b.close()
+    assert bare_sumo_loop(cfg, agents, 5, 0) > 0.0

@@ -18,7 +18,8 @@ from pettingzoo.test import parallel_api_test
 
 from refpts_env.backends import BackendError
 from refpts_env.config import ConfigError
-from refpts_env.env import DISCRETE_ACTIONS, RefPtsParallelEnv
+from refpts_env.control import DISCRETE_ACTIONS
+from refpts_env.env import RefPtsParallelEnv
 from refpts_env.observation import EGO, EGO_FEATURES, OBJ, OBJECT_FEATURES
 from refpts_env.scenario import BUILTIN_SCENARIOS, load_scenario, scenario_path
 
@@ -530,8 +531,8 @@ def test_full_throttle_is_the_same_on_both_backends(make_env) -> None:
 
 
 def test_scenarios_and_networks_are_package_resources() -> None:
-    root = importlib.resources.files("refpts_env.scenarios")
-    import refpts_env.scenarios as pkg
+    root = importlib.resources.files("refpts_scenarios")
+    import refpts_scenarios as pkg
 
     assert Path(str(root)) == Path(pkg.__file__).parent  # resolved through the package, not the cwd
     for name in BUILTIN_SCENARIOS:
@@ -553,14 +554,16 @@ _INSTALLED_SMOKE = """
 import sys
 from pathlib import Path
 import numpy as np
-import refpts_env, refpts_env.scenarios
+import refpts_agents, refpts_env, refpts_scenarios
 from refpts_env.env import parallel_env
+from refpts_env.policies import make_policy
 from refpts_env.scenario import BUILTIN_SCENARIOS, load_scenario
 target = Path(sys.argv[1]).resolve()
-assert Path(refpts_env.__file__).resolve().is_relative_to(target), refpts_env.__file__
-assert Path(refpts_env.scenarios.__file__).resolve().is_relative_to(target), refpts_env.scenarios.__file__
+for mod in (refpts_env, refpts_agents, refpts_scenarios):
+    assert Path(mod.__file__).resolve().is_relative_to(target), mod.__file__
 for name in BUILTIN_SCENARIOS:
-    load_scenario(name)
+    cfg = load_scenario(name)
+    assert type(make_policy("planner", cfg, cfg.agents[0].name)).__name__ == "RulePlanner"
 for kw in ({}, {"backend": "highway_env"}):
     env = parallel_env("highway" if kw else "occluded_stop", duration_s=1.0, **kw)
     obs, _ = env.reset(seed=0)
@@ -591,7 +594,7 @@ def test_the_env_runs_from_a_non_editable_install(tmp_path) -> None:
     )
     pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--target"]
     subprocess.run([*pip, str(target), str(src)], check=True, cwd=tmp_path, timeout=300)
-    assert (target / "refpts_env" / "scenarios" / "networks" / "merge" / "merge.net.xml").is_file()
+    assert (target / "refpts_scenarios" / "networks" / "merge" / "merge.net.xml").is_file()
     res = subprocess.run(
         [sys.executable, "-c", _INSTALLED_SMOKE, str(target)],
         cwd=tmp_path,
@@ -620,10 +623,11 @@ def test_infos_report_each_link_and_they_add_up(make_env) -> None:
 
 
 def test_v2v_only_points_are_attributed_to_ground_truth_by_position(make_env) -> None:
+    from dataclasses import replace
     from types import SimpleNamespace
 
     from refpts_env.geometry import world_to_local_xy
-    from refpts_env.pipeline import _v2v_ground_truth
+    from refpts_env.metrics.recorders import v2v_ground_truth
     from refpts_env.types import ObjectSet
 
     env = make_env("occluded_stop", duration_s=2.0)
@@ -640,8 +644,56 @@ def test_v2v_only_points_are_attributed_to_ground_truth_by_position(make_env) ->
         score=np.ones(2),
         cls=np.zeros(2),
     )
-    fused = SimpleNamespace(objects=pts, from_v2v=np.array([True, True]))
-    ids = _v2v_ground_truth(world, fused, pose)
+
+    def with_fused(from_v2v: np.ndarray):
+        fused = SimpleNamespace(objects=pts, from_v2v=from_v2v)
+        ego = replace(env.record.agents[0], fused=fused, believed_pose=pose)
+        return replace(env.record, agents=(ego, *env.record.agents[1:]))
+
+    ids = v2v_ground_truth(with_fused(np.array([True, True])), 0)
     assert ids.tolist() == [int(world.ids[target])], "the near point names its object; the far one names none"
-    fused.from_v2v = np.array([False, True])
-    assert _v2v_ground_truth(world, fused, pose).size == 0
+    assert v2v_ground_truth(with_fused(np.array([False, True])), 0).size == 0
+
+
+_FROM_ROOT = """
+import sys
+from pathlib import Path
+import refpts_agents, refpts_env, refpts_scenarios
+from refpts_env import parallel_env, rollout
+root = Path.cwd().resolve()
+env = parallel_env("occluded_stop", duration_s=0.6)
+(row,) = rollout(env, "planner", episodes=1, seed=0)
+env.close()
+print(row["frames"], refpts_agents.__name__, (Path(refpts_scenarios.__file__).parent / "occluded_stop.toml").is_file())
+"""
+
+
+def test_the_package_and_the_planner_import_from_the_repository_root() -> None:
+    """The source folders in the working directory do not shadow the installed packages (one name each)."""
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    res = subprocess.run(
+        [sys.executable, "-c", _FROM_ROOT], cwd=repo, capture_output=True, text=True, timeout=300, check=False
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.split() == ["3", "refpts_agents", "True"]
+
+
+def test_the_library_never_imports_the_planner_package() -> None:
+    """Agents depend on the env, not the reverse: no module of refpts_env imports refpts_agents."""
+    import ast
+    import subprocess
+    import sys
+
+    lib = Path(__file__).resolve().parents[1] / "refpts_env"
+    for f in lib.rglob("*.py"):
+        tree = ast.parse(f.read_text())
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+        assert not any(m.split(".")[0] == "refpts_agents" for m in names), f
+    code = "import sys, refpts_env, refpts_env.env, refpts_env.rollout, refpts_env.cli, refpts_env.sweep; "
+    code += "print('refpts_agents' in sys.modules)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert res.stdout.strip() == "False"

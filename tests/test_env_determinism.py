@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from conftest import assert_identical
 
-from refpts_env.env import DISCRETE_ACTIONS, RefPtsParallelEnv
+from refpts_env.control import DISCRETE_ACTIONS
+from refpts_env.env import RefPtsParallelEnv
 
 LOSSY: dict[str, Any] = {"loss": {"model": "gilbert_elliott"}}
 TRACI: dict[str, Any] = {"backend.sumo.connection": "traci"}

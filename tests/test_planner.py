@@ -4,24 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from refpts_env.agents import (
-    ACCEL_MAX,
-    ACCEL_MIN,
-    FASTER,
-    KEEP,
-    LEFT,
-    RIGHT,
-    SLOWER,
-    OraclePlanner,
-    PlannerConfig,
-    PolicyOutput,
-    RulePlanner,
-    as_policy,
-    to_discrete,
-)
+from refpts_agents import PlannerConfig, RulePlanner
 
 from refpts_env.config import ConfigError, build
+from refpts_env.control import FASTER, KEEP, LEFT, RIGHT, SLOWER, ControlConfig
 from refpts_env.observation import EGO, EGO_FEATURES, OBJ, OBJECT_FEATURES
+from refpts_env.policies import PolicyOutput, as_policy, observes_ground_truth
+
+CONTROL = ControlConfig(action="continuous")  # the planner's default interface
+ACCEL_MIN, ACCEL_MAX = CONTROL.accel_min, CONTROL.accel_max
+to_discrete = CONTROL.to_discrete
 
 LW = 3.5
 
@@ -199,7 +191,8 @@ def test_plan_consistent_with_action() -> None:
 
 def test_oracle_equals_planner_on_identical_input() -> None:
     cfg = PlannerConfig(desired_speed=25.0)
-    a, b = RulePlanner(cfg), OraclePlanner(cfg)
+    a, b = RulePlanner(cfg), RulePlanner(cfg, observation_source="ground_truth")
+    assert not observes_ground_truth(a) and observes_ground_truth(b)  # what makes it the oracle: its input
     seq = [
         make_obs(22.0, num_lanes=3, lane=1, objs=[{"x": 40.0 - 2 * k, "vx": 15.0}, {"x": -30, "y": -LW, "vx": 24}])
         for k in range(5)
@@ -217,7 +210,7 @@ def test_discrete_mode_and_mapping() -> None:
     assert to_discrete([0.0, 0.9]) == LEFT and to_discrete([-5.0, -0.51]) == RIGHT
     with pytest.raises(ValueError, match="2 finite floats"):
         to_discrete([np.nan, 0.0])
-    p = RulePlanner(PlannerConfig(action="discrete"))
+    p = RulePlanner(control=ControlConfig(action="discrete"))
     out = p(make_obs(10.0))
     assert isinstance(out.action, int) and out.action == FASTER  # a = 0.99 is nearer 1.5 than 0
     p.reset()
@@ -253,14 +246,19 @@ def test_bad_observations() -> None:
 
 
 def test_config_from_toml_and_validation() -> None:
-    cfg = build(PlannerConfig, {"desired_speed": 20, "politeness": 0.2, "action": "discrete"})
-    assert cfg.desired_speed == 20.0 and cfg.action == "discrete"
+    cfg = build(PlannerConfig, {"desired_speed": 20, "politeness": 0.2})
+    assert cfg.desired_speed == 20.0 and cfg.politeness == 0.2
     with pytest.raises(ConfigError, match="unknown key"):
         build(PlannerConfig, {"desired_sped": 20})
+    with pytest.raises(ConfigError, match=r"unknown key planner\.action"):  # the action interface is the scenario's
+        build(PlannerConfig, {"action": "discrete"}, "planner")
     with pytest.raises(ConfigError, match=r"planner\.idm_a must be in"):
         PlannerConfig(idm_a=0.0)
-    with pytest.raises(ConfigError, match=r"planner\.action"):
-        PlannerConfig(action="fast")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"control\.action"):
+        ControlConfig(action="fast")  # type: ignore[arg-type]
+    # Cross-checked against the vehicle's limits when the planner is built.
+    with pytest.raises(ConfigError, match=r"planner\.b_safe \(4\) exceeds -control\.accel_min \(3\)"):
+        RulePlanner(PlannerConfig(), ControlConfig(action="continuous", accel_min=-3.0, slower_accel=-3.0))
 
 
 def test_as_policy_wraps_callables_and_models() -> None:

@@ -12,7 +12,7 @@ from PIL import Image
 from refpts_env import cli
 from refpts_env.env import RefPtsParallelEnv
 from refpts_env.geometry import local_to_world_xy
-from refpts_env.render import _PALETTE, View, ego_view
+from refpts_env.render import _PALETTE, View, ego_view, render_frame
 
 EGO_GREEN = (40, 170, 70)
 TRACK_CYAN = (0, 200, 220)
@@ -26,7 +26,11 @@ def _count(img: np.ndarray, rgb: tuple[int, int, int]) -> int:
 def _view(env: RefPtsParallelEnv, img: np.ndarray) -> View:
     """The renderer's mapping for the first ego (190 m wide, looking ahead of it)."""
     h, wd = img.shape[:2]
-    return ego_view(env.world, env._pipeline.first_ego, 190.0, wd, h)
+    return ego_view(env.world, _ego(env), 190.0, wd, h)
+
+
+def _ego(env: RefPtsParallelEnv) -> int:
+    return env.possible_agents.index(env.ego_agents[0])
 
 
 def _step(env: RefPtsParallelEnv, frames: int) -> None:
@@ -47,37 +51,36 @@ def test_render_shows_ego_tracks_detections_and_received_points(make_env, scenar
     # The ego (green) is drawn where the view puts it: 30 % of the width behind the centre.
     ys, xs = np.nonzero(np.all(img == np.array(EGO_GREEN, np.uint8), axis=2))
     assert xs.size > 20
-    ego_row = int(env.world.agent_rows[env._pipeline.first_ego])
+    ego_row = int(env.world.agent_rows[_ego(env)])
     eu, ev = _view(env, img).px(env.world.pos[ego_row, :2][None])[0]
     assert abs(np.median(xs) - eu) < 15 and abs(np.median(ys) - ev) < 15
     assert abs(eu - 0.2 * w) < 30, "heading east, the ego sits left of centre to show what is ahead"
     # Fused tracks (cyan outlines) and own detections (orange crosses) are drawn, near where they are.
-    fr, ego = env.frame_result, env._pipeline.first_ego
-    assert len(fr.tracks[ego].objects) > 0 and len(fr.detections[ego]) > 0
+    ego = _ego(env)
+    a = env.record.agents[ego]
+    assert len(a.tracks.objects) > 0 and len(a.detections) > 0
     assert _count(img, TRACK_CYAN) > 50 and _count(img, DET_ORANGE) > 10
     view = _view(env, img)
-    uv = view.px(local_to_world_xy(fr.detections[ego].pos[:, :2], env.world.agent_pose(ego)))
+    uv = view.px(local_to_world_xy(a.detections.pos[:, :2], env.world.agent_pose(ego)))
     oy, ox = np.nonzero(np.all(img == np.array(DET_ORANGE, np.uint8), axis=2))
     dist = np.min(np.hypot(ox[:, None] - uv[None, :, 0], oy[:, None] - uv[None, :, 1]), axis=1)
     assert np.all(dist <= 8.0)  # every orange pixel belongs to a cross (4 px arms, 2 px wide) at a detection
-    # Rendering changes nothing: the same frame renders identically.
+    # Rendering changes nothing: the same frame renders identically, and env.render() is the pure function.
     np.testing.assert_array_equal(env.render(), img)
+    np.testing.assert_array_equal(render_frame(env.record, env.static_map(), ego, title=env.cfg.name), img)
 
 
 def test_received_points_are_drawn_in_the_sender_colour_where_they_are(make_env) -> None:
     env = make_env("highway", render_mode="rgb_array", backend="highway_env", duration_s=4.0)
     env.reset(seed=0)
     _step(env, 8)
-    fr, ego = env.frame_result, env._pipeline.first_ego
-    received = [r for r in fr.received[ego] if len(r.objects)]
+    rec0, ego = env.record, _ego(env)
+    received = [r for r in rec0.agents[ego].received if len(r.objects)]
     assert received
     full = env.render()
     # The same frame without the received reference points: the difference is exactly their rings.
-    env._frame_result = dataclasses.replace(fr, received=[[] for _ in fr.received])
-    try:
-        bare = env.render()
-    finally:
-        env._frame_result = fr
+    agents = tuple(dataclasses.replace(a, received=()) for a in rec0.agents)
+    bare = render_frame(dataclasses.replace(rec0, agents=agents), env.static_map(), ego, title=env.cfg.name)
     diff = np.any(full != bare, axis=2)
     assert diff.sum() > 30
     view = _view(env, full)

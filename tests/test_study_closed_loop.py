@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from refpts_env.agents import PlannerConfig, RulePlanner
+from refpts_agents import PlannerConfig, RulePlanner
 
 from refpts_env.env import parallel_env
 from refpts_env.geometry import local_to_world_xy
@@ -37,17 +37,17 @@ V2V_MATCH_M = 4.0
 
 def _first_seen(e, hidden: str, seen: dict) -> None:
     """Record in ``seen`` the first time ``hidden`` is in the ego's own detections / its fused V2V points."""
-    w, fr = e.world, e.frame_result
-    if int(w.agent_rows[0]) < 0 or fr is None:
+    w, a = e.world, e.record.agents[0]
+    if int(w.agent_rows[0]) < 0:
         return
-    gid = e.backend._idmap[hidden]
-    if fr.detections[0] is not None and gid in fr.detections[0].gt_id:
+    gid = e.backend.object_id(hidden)
+    if a.detections is not None and gid in a.detections.gt_id:
         seen["t_own"] = min(seen["t_own"], w.time)
-    f = fr.fused[0]
+    f = a.fused
     row = np.flatnonzero(w.ids == gid)
     if f is not None and row.size and np.any(f.from_v2v):
         # decoded points carry no ground-truth id: match the V2V-only points by position
-        xy = local_to_world_xy(f.objects.pos[f.from_v2v, :2], fr.believed_poses[0])
+        xy = local_to_world_xy(f.objects.pos[f.from_v2v, :2], a.believed_pose)
         if np.min(np.hypot(*(xy - w.pos[row[0], :2]).T)) < V2V_MATCH_M:
             seen["t_v2v"] = min(seen["t_v2v"], w.time)
 
@@ -63,10 +63,10 @@ def _drive(fusion: str, seed: int) -> dict:
 
     def on_frame(e) -> None:
         w = e.world
-        if int(w.agent_rows[0]) < 0 or e.frame_result is None:
+        if int(w.agent_rows[0]) < 0:
             return
         _first_seen(e, "scr.stopped", seen)
-        r_truck = np.flatnonzero(w.ids == e.backend._idmap["scr.truck"])
+        r_truck = np.flatnonzero(w.ids == e.backend.object_id("scr.truck"))
         if r_truck.size and abs(w.pos[r_truck[0], 1] - (-5.25)) < 0.2:
             seen["lanes"].append(int(w.agents.lane_index[0]))
 
@@ -126,7 +126,7 @@ def _drive_intersection(fusion: str, seed: int) -> dict:
     try:
         policies = {a: ("planner" if a == "ego" else "oracle") for a in env.possible_agents}
         (row,) = rollout(env, policies, episodes=1, seed=seed, on_frame=lambda e: _first_seen(e, "scr.cross", seen))
-        return {**row, **seen, "cross_id": int(env.backend._idmap["scr.cross"])}
+        return {**row, **seen, "cross_id": int(env.backend.object_id("scr.cross"))}
     finally:
         env.close()
 

@@ -2,16 +2,57 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Literal
 
 from refpts_env.config import ConfigError, check_choice, check_range
 
-FusionMethod = Literal["none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs"]
 Assignment = Literal["hungarian", "greedy"]
 ScoreMerge = Literal["ego", "max", "noisy_or"]
 
-METHODS: tuple[str, ...] = ("none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs")
+
+@dataclass(frozen=True)
+class FusionMethod:
+    """One entry of the fusion-method table: what the receivers run and what the senders send.
+
+    Attributes:
+        name: the value of ``fusion.method``.
+        algorithm: what the receiver runs: ``none`` (own detections only), ``late`` (box-level
+            NMS over own and received boxes) or ``refpts`` (RefPtsFusion: association under
+            ``tau_d``, visible-range test, multi-sender agreement).
+        shares: the message level the senders send (a key of
+            :data:`refpts_env.comm.message.LEVELS`), or None when nothing is sent.
+        uses_velocity: the receiver uses sender velocities.
+        uses_size: the receiver uses sender sizes (and yaw).
+        summary: one line for humans.
+    """
+
+    name: str
+    algorithm: Literal["none", "late", "refpts"]
+    shares: str | None
+    uses_velocity: bool
+    uses_size: bool
+    summary: str
+
+
+#: The fusion methods, by name: the only list of them in the package.
+FUSION_METHODS: Mapping[str, FusionMethod] = MappingProxyType(
+    {
+        m.name: m
+        for m in (
+            FusionMethod("none", "none", None, False, False, "ego only: no V2V"),
+            FusionMethod("late", "late", "pos_vel_size", True, True, "box-level late fusion with BEV NMS"),
+            FusionMethod("refpts", "refpts", "pos", False, False, "reference points: positions"),
+            FusionMethod("refpts_v", "refpts", "pos_vel", True, False, "reference points + velocity"),
+            FusionMethod("refpts_s", "refpts", "pos_size", False, True, "reference points + size"),
+            FusionMethod("refpts_vs", "refpts", "pos_vel_size", True, True, "reference points + velocity + size"),
+        )
+    }
+)
+#: Names of the fusion methods, in table order.
+METHODS: tuple[str, ...] = tuple(FUSION_METHODS)
 
 
 @dataclass(frozen=True)
@@ -100,7 +141,7 @@ class FusionConfig:
         plausibility: checks against misbehaving senders.
     """
 
-    method: FusionMethod = "refpts_vs"
+    method: str = "refpts_vs"
     tau_d: float = 2.0
     assignment: Assignment = "hungarian"
     size_weight: float = 1.0
@@ -141,11 +182,16 @@ class FusionConfig:
             raise TypeError("fusion.plausibility must be a PlausibilityConfig")
 
     @property
+    def spec(self) -> FusionMethod:
+        """The table entry of :attr:`method`."""
+        return FUSION_METHODS[self.method]
+
+    @property
     def uses_velocity(self) -> bool:
         """Whether the method uses sender velocities (``late`` uses whatever boxes carry)."""
-        return self.method in ("refpts_v", "refpts_vs", "late")
+        return FUSION_METHODS[self.method].uses_velocity
 
     @property
     def uses_size(self) -> bool:
         """Whether the method uses sender sizes (and yaw)."""
-        return self.method in ("refpts_s", "refpts_vs", "late")
+        return FUSION_METHODS[self.method].uses_size

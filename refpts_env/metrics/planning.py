@@ -25,10 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from refpts_env.config import check_range
-from refpts_env.geometry import wrap_angle
+from refpts_env.geometry import local_to_world_xy, world_to_local_xy, wrap_angle
+from refpts_env.policies import PLAN_TIMES
 from refpts_env.types import Pose, WorldState
 
-DEFAULT_TIMES: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+DEFAULT_TIMES: tuple[float, ...] = PLAN_TIMES
 DEFAULT_HORIZONS: tuple[float, ...] = (1.0, 2.0, 3.0)
 _TOL = 1e-6
 
@@ -185,9 +186,7 @@ def future_in_agent_frame(
     x0, y0, yaw0 = np.interp(t0, t, p[:, 0]), np.interp(t0, t, p[:, 1]), np.interp(t0, t, yaw_u)
     tq = t0 + np.asarray(offsets, dtype=np.float64)
     fx, fy = np.interp(tq, t, p[:, 0]), np.interp(tq, t, p[:, 1])
-    c, s = np.cos(yaw0), np.sin(yaw0)
-    dx, dy = fx - x0, fy - y0
-    out = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
+    out = world_to_local_xy(np.stack([fx, fy], axis=1), Pose(float(x0), float(y0), float(yaw0)))
     out[tq > t[-1] + _TOL] = np.nan
     return out
 
@@ -408,8 +407,7 @@ class PlanningRecorder:
         return res
 
     def _to_world(self, plan: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c, s = np.cos(pose[2]), np.sin(pose[2])
-        xy = np.stack([pose[0] + c * plan[:, 0] - s * plan[:, 1], pose[1] + s * plan[:, 0] + c * plan[:, 1]], axis=1)
+        xy = local_to_world_xy(plan, Pose(float(pose[0]), float(pose[1]), float(pose[2])))
         return xy, plan_headings(plan) + pose[2]
 
     def summary(self) -> dict[str, float]:

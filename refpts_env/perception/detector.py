@@ -11,6 +11,7 @@ present.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,6 +99,17 @@ def _exact(
     )
 
 
+class _Frame(NamedTuple):
+    """One ``detect`` call's agent frame: its world row, every object's local (x, y), and its heading."""
+
+    r: int
+    lx: np.ndarray
+    ly: np.ndarray
+    c: float  # cos / sin of the agent's yaw (as _local computed them)
+    s: float
+    yaw: float
+
+
 class Detector:
     """One agent's detector. Stateless between frames apart from a cache of static occluders.
 
@@ -153,11 +165,34 @@ class Detector:
         """
         cfg = self.cfg
         r = _agent_row(world, agent)
-        lat = cfg.latency_s
-        lx, ly, c, s = _local(world, r, lat)
+        f = _Frame(r, *_local(world, r, cfg.latency_s), float(world.yaw[r]))
+        near_idx, nd, tgt = self._candidates(world, f)
+        if cfg.kind == "perfect":
+            out = _exact(world, near_idx[tgt], f.lx, f.ly, f.c, f.s, agent, 0.0)
+            if cfg.query_dim:
+                out = out.with_(query=object_embedding(out.gt_id, self._model, cfg.query_dim))
+            return out
+        tgt, vis = self._visible(world, f, near_idx, tgt)
+        # Random draws, in this order: hits, measurement noise, class confusion, scores, shifts,
+        # false alarms, ghosts, queries.
+        parts = [self._true_positives(world, f, near_idx[tgt], nd[tgt], vis, rng)]
+        parts += self._false_positives(world, f, agent, near_idx, nd, tgt.shape[0], rng)
+        return self._assemble(parts, agent, rng)
+
+    # ----------------------------------------------------------------- detect steps
+
+    def _candidates(self, world: WorldState, f: _Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Objects that matter to this frame and, among them, the targets in range and FOV.
+
+        Returns:
+            ``near_idx``: world rows within the gather radius (possible occluders included, the
+            agent excluded); ``nd``: their distances; ``tgt``: positions within ``near_idx`` in view.
+        """
+        cfg = self.cfg
+        lx, ly = f.lx, f.ly
         d2 = lx * lx + ly * ly
         near = d2 <= self._gather2
-        near[r] = False
+        near[f.r] = False
         near_idx = np.flatnonzero(near)
         nd = np.sqrt(d2[near_idx])
         if not self._full_fov:
@@ -170,57 +205,83 @@ class Detector:
         in_view = (nd <= cfg.range_m) & (nd >= cfg.min_range_m)
         if not self._full_fov:
             in_view &= off <= self._half_fov
-        tgt = np.flatnonzero(in_view)  # positions within near_idx
+        return near_idx, nd, np.flatnonzero(in_view)
 
-        if cfg.kind == "perfect":
-            out = _exact(world, near_idx[tgt], lx, ly, c, s, agent, 0.0)
-            if cfg.query_dim:
-                out = out.with_(query=object_embedding(out.gt_id, self._model, cfg.query_dim))
-            return out
+    def _visible(
+        self, world: WorldState, f: _Frame, near_idx: np.ndarray, tgt: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The targets visible enough to be detectable, and their visible fractions (all 1 without occlusion)."""
+        cfg = self.cfg
+        if not (cfg.occlusion and tgt.shape[0]):
+            return tgt, np.ones(tgt.shape[0])
+        size = world.size[near_idx]
+        vis = visible_fraction(
+            np.column_stack([f.lx[near_idx], f.ly[near_idx]]),
+            world.yaw[near_idx] - f.yaw,
+            size[:, 0],
+            size[:, 1],
+            tgt,
+            cfg.visibility_rays,
+            self._segments(world, f.r),
+        )
+        ok = (vis > 0.0) & (vis >= cfg.occluded_visibility_threshold)
+        return tgt[ok], vis[ok]
 
-        ego_yaw = float(world.yaw[r])
-        if cfg.occlusion and tgt.shape[0]:
-            nyaw = world.yaw[near_idx] - ego_yaw
-            size = world.size[near_idx]
-            vis = visible_fraction(
-                np.column_stack([lx[near_idx], ly[near_idx]]),
-                nyaw,
-                size[:, 0],
-                size[:, 1],
-                tgt,
-                cfg.visibility_rays,
-                self._segments(world, r),
-            )
-            ok = (vis > 0.0) & (vis >= cfg.occluded_visibility_threshold)
-            tgt, vis = tgt[ok], vis[ok]
-        else:
-            vis = np.ones(tgt.shape[0])
-        n_view = tgt.shape[0]
+    def _true_positives(
+        self,
+        world: WorldState,
+        f: _Frame,
+        cand: np.ndarray,
+        dist: np.ndarray,
+        vis: np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, ...]:
+        """Detection draw over the detectable world rows ``cand`` (at ``dist``), then their noisy boxes.
 
-        # Detection draw.
-        dist = nd[tgt]
+        Returns:
+            (pos, vel, size, yaw rel., score, cls, gt_id) arrays of the detected objects.
+        """
+        cfg = self.cfg
         p = (1.0 - cfg.fn_rate) * cfg.p_max
         if math.isfinite(cfg.p_range50_m):
             p = p / (1.0 + np.exp((dist - cfg.p_range50_m) / cfg.p_range_scale_m))
         if cfg.visibility_exponent > 0.0:
             p = p * vis**cfg.visibility_exponent
-        hit = rng.random(n_view) < p
-        rows = near_idx[tgt[hit]]
-        dist = dist[hit]
+        hit = rng.random(cand.shape[0]) < p
+        rows = cand[hit]
         k = rows.shape[0]
+        pos, vel, size, yaw = self._measure(world, f, rows, dist[hit], rng)
+        cls = self._confuse(world.cls[rows].astype(np.int16), rng)
+        score = rng.beta(cfg.score_tp[0], cfg.score_tp[1], k) if cfg.kind == "sensor" else np.ones(k)
+        if cfg.shift_fraction > 0.0 and k:
+            sh = rng.random(k) < cfg.shift_fraction
+            pos[:, 0] = np.where(sh, pos[:, 0] + cfg.shift_offset_m[0], pos[:, 0])
+            pos[:, 1] = np.where(sh, pos[:, 1] + cfg.shift_offset_m[1], pos[:, 1])
+        return pos, vel, size, yaw, score, cls, world.ids[rows].astype(np.int64)
 
-        x, y = lx[rows], ly[rows]
+    def _measure(
+        self, world: WorldState, f: _Frame, rows: np.ndarray, dist: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Boxes of the detected world ``rows`` in the agent's frame, with range bias and measurement noise.
+
+        Returns:
+            (pos (k, 3), vel (k, 2), size (k, 3), yaw relative to the agent (k,)).
+        """
+        cfg = self.cfg
+        k = rows.shape[0]
+        c, s = f.c, f.s
+        x, y = f.lx[rows], f.ly[rows]
         z = world.pos[rows, 2].copy()
         wv = world.vel[rows]
         vx, vy = c * wv[:, 0] + s * wv[:, 1], -s * wv[:, 0] + c * wv[:, 1]
         size = world.size[rows].copy()
-        yaw = world.yaw[rows] - ego_yaw
+        yaw = world.yaw[rows] - f.yaw
         if cfg.range_bias_frac != 0.0:
             x, y = x * (1.0 + cfg.range_bias_frac), y * (1.0 + cfg.range_bias_frac)
         if self._noisy and k:
             nz = rng.standard_normal((k, 9))
             inv = 1.0 / np.maximum(dist, 1e-9)
-            ux, uy = lx[rows] * inv, ly[rows] * inv  # line of sight
+            ux, uy = f.lx[rows] * inv, f.ly[rows] * inv  # line of sight
             sr = cfg.range_std_m + (cfg.range_std_per_m + cfg.range_std_per_m2 * dist) * dist
             sc = cfg.cross_std_m + cfg.cross_std_per_m * dist
             er, ec = sr * nz[:, 0], sc * nz[:, 1]
@@ -233,48 +294,57 @@ class Detector:
             size *= 1.0 + cfg.size_std_frac * nz[:, 5:8]
             np.maximum(size, 0.05, out=size)
             yaw = yaw + self._yaw_std * nz[:, 8]
-        cls = world.cls[rows].astype(np.int16)
-        if cfg.class_confusion > 0.0 and k:
-            u = rng.random((k, 2))
-            swap = u[:, 0] < cfg.class_confusion
-            nv = _VEHICLE_CLASSES.shape[0]
-            off = 1 + (u[:, 1] * (nv - 1)).astype(np.intp)  # uniform over the other vehicle classes
-            at = np.argmax(_VEHICLE_CLASSES[None, :] == cls[:, None], axis=1)  # 0 (car) if not a vehicle
-            cls = np.where(swap, _VEHICLE_CLASSES[(at + off) % _VEHICLE_CLASSES.shape[0]], cls)
-        score = rng.beta(cfg.score_tp[0], cfg.score_tp[1], k) if cfg.kind == "sensor" else np.ones(k)
-        if cfg.shift_fraction > 0.0 and k:
-            sh = rng.random(k) < cfg.shift_fraction
-            x = np.where(sh, x + cfg.shift_offset_m[0], x)
-            y = np.where(sh, y + cfg.shift_offset_m[1], y)
-        pos3 = np.empty((k, 3))
-        pos3[:, 0], pos3[:, 1], pos3[:, 2] = x, y, z
-        vel2 = np.empty((k, 2))
-        vel2[:, 0], vel2[:, 1] = vx, vy
-        parts = [
-            (
-                pos3,
-                vel2,
-                size,
-                yaw,
-                score,
-                cls,
-                world.ids[rows].astype(np.int64),
-            )
-        ]
+        pos = np.empty((k, 3))
+        pos[:, 0], pos[:, 1], pos[:, 2] = x, y, z
+        vel = np.empty((k, 2))
+        vel[:, 0], vel[:, 1] = vx, vy
+        return pos, vel, size, yaw
 
-        # False alarms: Poisson clutter + fp_rate per detectable object in view, stochastically rounded.
+    def _confuse(self, cls: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Swap a vehicle class for another vehicle class with probability ``class_confusion``."""
+        k = cls.shape[0]
+        if not (self.cfg.class_confusion > 0.0 and k):
+            return cls
+        u = rng.random((k, 2))
+        swap = u[:, 0] < self.cfg.class_confusion
+        nv = _VEHICLE_CLASSES.shape[0]
+        off = 1 + (u[:, 1] * (nv - 1)).astype(np.intp)  # uniform over the other vehicle classes
+        at = np.argmax(_VEHICLE_CLASSES[None, :] == cls[:, None], axis=1)  # 0 (car) if not a vehicle
+        return np.where(swap, _VEHICLE_CLASSES[(at + off) % _VEHICLE_CLASSES.shape[0]], cls)
+
+    def _false_positives(
+        self,
+        world: WorldState,
+        f: _Frame,
+        agent: int,
+        near_idx: np.ndarray,
+        nd: np.ndarray,
+        n_view: int,
+        rng: np.random.Generator,
+    ) -> list[tuple[np.ndarray, ...]]:
+        """False alarms and ghosts, each part as (pos, vel, size, yaw rel., score, cls, gt_id = -1).
+
+        False alarms: Poisson clutter + ``fp_rate`` per detectable object in view (``n_view``),
+        stochastically rounded.
+        """
+        cfg = self.cfg
+        parts = []
         n_fp = int(rng.poisson(cfg.clutter_rate)) if cfg.clutter_rate > 0.0 else 0
         if cfg.fp_rate > 0.0:
             m = cfg.fp_rate * n_view
             n_fp += math.floor(m) + int(rng.random() < m - math.floor(m))
         if n_fp:
-            fp = self._plausible(world, r, near_idx, nd, lx, ly, c, s, n_fp, rng)
+            fp = self._plausible(world, f.r, near_idx, nd, f.lx, f.ly, f.c, f.s, n_fp, rng)
             fs = rng.beta(cfg.score_fp[0], cfg.score_fp[1], n_fp) if cfg.kind == "sensor" else np.ones(n_fp)
             parts.append((*fp[:4], fs, fp[4], np.full(n_fp, -1, np.int64)))
         if cfg.n_ghosts:
-            gh = self._ghosts(world, r, agent, near_idx, nd, lx, ly, c, s, rng)
+            gh = self._ghosts(world, f.r, agent, near_idx, nd, f.lx, f.ly, f.c, f.s, rng)
             parts.append((*gh[:4], np.full(cfg.n_ghosts, cfg.ghost_score), gh[4], np.full(cfg.n_ghosts, -1, np.int64)))
+        return parts
 
+    def _assemble(self, parts: list[tuple[np.ndarray, ...]], agent: int, rng: np.random.Generator) -> ObjectSet:
+        """Concatenate the parts into one :class:`ObjectSet`, with queries when ``query_dim > 0``."""
+        cfg = self.cfg
         if len(parts) == 1:
             pos, vel, size, yaw, score, cls, gid = parts[0]
         else:
@@ -298,7 +368,7 @@ class Detector:
             query=query,
             gt_id=gid,
             source=np.full(n, agent, np.int16),
-            age=np.full(n, lat),
+            age=np.full(n, cfg.latency_s),
         )
 
     # ----------------------------------------------------------------- helpers

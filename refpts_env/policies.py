@@ -1,83 +1,42 @@
-"""The common policy interface: action constants, :class:`PolicyOutput`, :class:`Policy` and :func:`as_policy`.
+"""The policy interface every driver implements, and the registry of named policies.
 
-Every driving policy (rule-based planner, oracle, RL model) is used by the env's runner
-through one shape: ``policy(obs) -> PolicyOutput`` plus ``policy.reset()``. The observation
-is the dict documented in :mod:`refpts_env.observation`. Actions come in the env's two
-flavours:
+Every driving policy (rule-based planner, oracle, RL model, a user's planner) is used by the
+runner through one shape: ``policy(obs) -> PolicyOutput`` plus ``policy.reset()``. The
+observation is the dict documented in :mod:`refpts_env.observation`; the action is of the
+scenario's flavour (:mod:`refpts_env.control`). The planned trajectory, when a policy has one,
+is ``(len(PLAN_TIMES), 2)`` waypoints in the agent frame (x forward, y left) at
+:data:`PLAN_TIMES` s after the plan is made.
 
-* continuous: ``np.float32 [accel, lane_cmd]``, ``accel`` in ``[ACCEL_MIN, ACCEL_MAX]`` m/s^2,
-  ``lane_cmd`` in ``[-1, 1]`` (``> LANE_CMD_THRESHOLD`` = change left, ``< -LANE_CMD_THRESHOLD``
-  = change right);
-* discrete meta-actions: ``KEEP, LEFT, RIGHT, FASTER, SLOWER`` = ``0..4`` (the env's order).
+A policy that wants ground truth instead of its own observation (an oracle) says so with an
+attribute ``observation_source = "ground_truth"``; the runner then feeds it
+``env.oracle_observation(agent)``.
 
-The planned trajectory, when a policy has one, is ``(6, 2)`` waypoints in the agent frame
-(x forward, y left) at :data:`PLAN_TIMES` = 0.5, 1.0, ..., 3.0 s.
+Named policies (``"planner"``, ``"oracle"``, and any a package adds) are plugins: entry points
+in the group ``refpts_env.policies``, each a factory ``factory(cfg: ScenarioConfig, agent: str)
+-> Policy``. The built-in rule planner registers itself there from the ``refpts_agents``
+package; this module never imports it.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from importlib import metadata
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-ACCEL_MIN: float = -8.0
-ACCEL_MAX: float = 3.0
-LANE_CMD_THRESHOLD: float = 0.5
-
-KEEP: int = 0
-LEFT: int = 1
-RIGHT: int = 2
-FASTER: int = 3
-SLOWER: int = 4
-DISCRETE_ACTION_NAMES: tuple[str, ...] = ("keep", "left", "right", "faster", "slower")
+if TYPE_CHECKING:
+    from refpts_env.scenario import ScenarioConfig
 
 #: Times (s after the plan is made) of the planned waypoints.
 PLAN_TIMES: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
-#: Accelerations the env applies for the discrete FASTER / SLOWER actions (its ControlConfig defaults).
-DEFAULT_FASTER_ACCEL: float = 1.5
-DEFAULT_SLOWER_ACCEL: float = -3.0
+#: Entry-point group of named policies.
+ENTRY_POINT_GROUP = "refpts_env.policies"
 
-
-def continuous_action(accel: float, lane_change: int = 0) -> np.ndarray:
-    """A continuous action ``[accel, lane_cmd]`` (float32), accel clipped to the action limits.
-
-    Args:
-        accel: m/s^2.
-        lane_change: +1 change left, -1 change right, 0 keep.
-    """
-    if lane_change not in (-1, 0, 1):
-        raise ValueError(f"lane_change must be -1, 0 or 1, got {lane_change!r}")
-    if not np.isfinite(accel):
-        raise ValueError(f"accel must be finite, got {accel!r}")
-    return np.array([np.clip(accel, ACCEL_MIN, ACCEL_MAX), float(lane_change)], dtype=np.float32)
-
-
-def to_discrete(
-    action: np.ndarray | tuple[float, float],
-    faster_accel: float = DEFAULT_FASTER_ACCEL,
-    slower_accel: float = DEFAULT_SLOWER_ACCEL,
-) -> int:
-    """Map a continuous ``[accel, lane_cmd]`` to the nearest discrete meta-action.
-
-    A lane command beyond :data:`LANE_CMD_THRESHOLD` wins (LEFT / RIGHT, as the env would read
-    it); otherwise the acceleration goes to the nearest of ``0`` (KEEP), ``faster_accel``
-    (FASTER) and ``slower_accel`` (SLOWER), ties going to KEEP.
-
-    Raises:
-        ValueError: if the action is not two finite numbers.
-    """
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
-    if a.shape != (2,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"continuous action must be 2 finite floats [accel, lane_cmd], got {action!r}")
-    if a[1] > LANE_CMD_THRESHOLD:
-        return LEFT
-    if a[1] < -LANE_CMD_THRESHOLD:
-        return RIGHT
-    d = np.abs(a[0] - np.array([0.0, faster_accel, slower_accel]))
-    return (KEEP, FASTER, SLOWER)[int(np.argmin(d))]
+PolicyFactory = Callable[["ScenarioConfig", str], "Policy"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +65,11 @@ class Policy(Protocol):
         ...
 
 
+def observes_ground_truth(policy: Any) -> bool:
+    """Whether ``policy`` asks for ground truth (``observation_source = "ground_truth"``)."""
+    return getattr(policy, "observation_source", "own") == "ground_truth"
+
+
 def _normalize(out: Any) -> PolicyOutput:
     if isinstance(out, PolicyOutput):
         return out
@@ -124,9 +88,12 @@ def _normalize(out: Any) -> PolicyOutput:
 class _Wrapped:
     """Adapter giving a plain callable or an SB3-style model the :class:`Policy` shape."""
 
-    def __init__(self, fn: Callable[[Mapping[str, np.ndarray]], Any], reset: Callable[[], None] | None) -> None:
+    def __init__(
+        self, fn: Callable[[Mapping[str, np.ndarray]], Any], reset: Callable[[], None] | None, source: str = "own"
+    ) -> None:
         self._fn = fn
         self._reset = reset
+        self.observation_source = source
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> PolicyOutput:
         return _normalize(self._fn(obs))
@@ -150,6 +117,7 @@ def as_policy(obj: Any) -> Policy:
         TypeError: if ``obj`` is neither callable nor has ``predict``; at call time, if the
             returned action has the wrong type or shape.
     """
+    source = getattr(obj, "observation_source", "own")
     if hasattr(obj, "predict") and callable(obj.predict) and not isinstance(obj, _Wrapped):
         model = obj
 
@@ -167,10 +135,42 @@ def as_policy(obj: Any) -> Policy:
             return out
 
         reset = getattr(model, "reset", None)
-        return _Wrapped(_predict, reset if callable(reset) else None)
+        return _Wrapped(_predict, reset if callable(reset) else None, source)
     if isinstance(obj, _Wrapped):
         return obj
     if callable(obj):  # PolicyOutput-returning policies pass through _normalize unchanged
         reset = getattr(obj, "reset", None)
-        return _Wrapped(obj, reset if callable(reset) else None)
+        return _Wrapped(obj, reset if callable(reset) else None, source)
     raise TypeError(f"cannot use {type(obj).__name__} as a policy: it is not callable and has no predict()")
+
+
+@functools.cache
+def registered_policies() -> Mapping[str, metadata.EntryPoint]:
+    """The named policies installed (entry points of :data:`ENTRY_POINT_GROUP`), by name."""
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def make_policy(name: str, cfg: ScenarioConfig, agent: str) -> Policy:
+    """Build the named policy ``name`` for ``agent`` of scenario ``cfg``.
+
+    Raises:
+        ValueError: naming the installed policies, if ``name`` is not one of them.
+    """
+    eps = registered_policies()
+    if name not in eps:
+        known = ", ".join(sorted(eps)) or "none (is refpts-env installed? `pip install .`)"
+        raise ValueError(f"unknown policy name {name!r}; installed policies: {known}; or pass a policy object")
+    factory: PolicyFactory = eps[name].load()
+    return factory(cfg, agent)
+
+
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "PLAN_TIMES",
+    "Policy",
+    "PolicyOutput",
+    "as_policy",
+    "make_policy",
+    "observes_ground_truth",
+    "registered_policies",
+]

@@ -1,7 +1,8 @@
-"""highway-env internals for :mod:`refpts_env.backends.highway` (imported lazily: it pulls in highway-env).
+"""highway-env subclasses: our commanded vehicles and the scene builders (imported lazily: it pulls in highway-env).
 
 Everything here speaks highway-env's own frame (y down the screen, lane ids growing to the
-right of travel); conversion to the project frame happens in ``highway.py`` only.
+right of travel); conversion to the project frame happens in :mod:`.readout` only. Vehicles
+are labelled here with the attributes :mod:`.readout` reads (class, agent index).
 """
 
 from __future__ import annotations
@@ -19,17 +20,12 @@ from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from refpts_env.backends.base import BackendError
+from refpts_env.backends.highway.readout import AGENT_ATTR, CLS_ATTR
 from refpts_env.types import ObjectClass
 
 if TYPE_CHECKING:
     from refpts_env.agent_spec import AgentSpec
-    from refpts_env.backends.highway import HighwayEnvConfig
-
-#: Attribute names this backend sets on highway-env vehicle instances.
-ID_ATTR = "_refpts_id"
-CLS_ATTR = "_refpts_cls"
-AGENT_ATTR = "_refpts_agent"
-CRASH_ATTR = "_refpts_crashed"
+    from refpts_env.backends.highway.config import HighwayEnvConfig
 
 BACKGROUND_TYPES: dict[str, type[IDMVehicle]] = {
     "idm": IDMVehicle,
@@ -37,11 +33,6 @@ BACKGROUND_TYPES: dict[str, type[IDMVehicle]] = {
     "aggressive": AggressiveVehicle,
     "defensive": DefensiveVehicle,
 }
-
-#: Intersection approaches: name -> highway-env corner index (its node ``o<k>``).
-APPROACHES: dict[str, int] = {"south": 0, "west": 1, "north": 2, "east": 3}
-#: Turn -> corner offset of the exit, as highway-env's intersection network builds it.
-TURNS: dict[str, int] = {"straight": 2, "left": 1, "right": -1}
 
 
 class CommandedVehicle(ControlledVehicle):
@@ -250,6 +241,11 @@ class RefptsIntersectionEnv(IntersectionEnv):
         ]
         road.vehicles = [*agents, *road.vehicles]
         self.controlled_vehicles = agents
+
+    def spawn_tick(self, spawn_probability: float) -> None:
+        """What highway-env does once per policy step: drop vehicles that left, then maybe spawn one."""
+        self._clear_vehicles()
+        self._spawn_vehicle(spawn_probability=spawn_probability)
 
     def _spawn_vehicle(
         self,

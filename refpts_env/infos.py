@@ -1,0 +1,47 @@
+"""The per-agent ``infos`` dict, as a pure function of frame records."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from refpts_env.frame import FrameRecord
+
+
+def agent_info(record: FrameRecord, i: int, last_odometer: float) -> dict[str, Any]:
+    """``infos[agent]`` of agent ``i`` in ``record``.
+
+    Args:
+        record: the frame.
+        i: agent index.
+        last_odometer: the agent's odometer when it was last present (reported once it is gone).
+
+    Returns:
+        ``time``, ``frame``, ``speed``, ``lane`` (-1 when absent), ``collision``, ``on_road``,
+        ``odometer``, ``comm`` (communication counters; empty without V2V); ``fusion`` (fusion
+        counters) and ``n_tracks`` when the full pipeline ran for the agent.
+    """
+    world = record.world
+    ag = world.agents
+    present = bool(ag.present[i])
+    row = int(world.agent_rows[i])
+    info: dict[str, Any] = {
+        "time": float(world.time),
+        "frame": record.index,
+        "speed": float(np.hypot(*world.vel[row])) if present else 0.0,
+        "lane": int(ag.lane_index[i]) if present else -1,
+        "collision": bool(ag.collided[i]),
+        "on_road": bool(ag.on_road[i]) if present else False,
+        "odometer": float(ag.odometer[i]) if present else float(last_odometer),
+    }
+    a = record.agents[i]
+    info["comm"] = dict(a.comm)
+    if a.fused is not None:
+        info["fusion"] = dict(a.fused.stats)
+    if a.tracks is not None:
+        info["n_tracks"] = len(a.tracks.objects)
+    return info
+
+
+__all__ = ["agent_info"]

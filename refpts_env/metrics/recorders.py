@@ -1,0 +1,440 @@
+"""Metric recorders: each one observes frame records and summarizes an episode per evaluated ego.
+
+The env, the runner (:func:`refpts_env.rollout`) and every study feed the same recorders the
+same :class:`~refpts_env.frame.FrameRecord` stream, so a metric has one definition. A recorder
+is built from the scenario (its settings are the scenario's ``[metrics]`` tables), reset at
+every episode, fed every record, and asked for a summary: ``{ego name: {metric: value}}``.
+Which recorders run is ``metrics.recorders`` (names of :data:`RECORDERS`), the pattern of
+Waymax's metric registry.
+
+Built-in recorders and their row keys:
+
+* ``safety``: closed-loop collisions (with who could see the other party), TTC, hard braking,
+  progress (:class:`~refpts_env.metrics.safety.SafetyRecorder`; unprefixed keys);
+* ``tracking``: nuScenes tracking metrics of the ego's tracks (``track_*``);
+* ``detection``: precision/recall/AP of the fused detections before tracking (``det_*``);
+* ``comm``: bytes, packets and delivery ratio received and sent (``comm_*``);
+* ``fusion``: the ego's fusion counters summed and per frame (``fusion_*``);
+* ``planning``: L2 of the ego's plans vs the reference plan and the realized future, open-loop
+  plan collisions (``plan_*``; only for egos whose policy reported plans);
+* ``ghosts`` (not in the default set): V2V-only fused points far from every real object, and
+  plausibility rejections, per frame (attack studies).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from refpts_env.frame import FrameRecord
+from refpts_env.geometry import local_to_world_xy
+from refpts_env.metrics.detection import DetectionCounter
+from refpts_env.metrics.planning import Boxes, PlanningRecorder
+from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
+from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
+
+if TYPE_CHECKING:
+    from refpts_env.scenario import ScenarioConfig
+
+Summary = dict[str, dict[str, float]]
+
+
+class Recorder(Protocol):
+    """Observes frame records; summarizes the episode per evaluated ego."""
+
+    def reset(self, seed: int) -> None:
+        """Forget the last episode (``seed`` names the new one)."""
+        ...
+
+    def observe(self, record: FrameRecord) -> None:
+        """Take one frame (called for the reset frame and after every step, in order)."""
+        ...
+
+    def summary(self) -> Summary:
+        """``{ego name: {metric: value}}`` over the frames observed since :meth:`reset`."""
+        ...
+
+
+class _EgoRecorder:
+    """Shared plumbing: the scenario, its evaluated egos and their names."""
+
+    def __init__(self, cfg: ScenarioConfig) -> None:
+        self.cfg = cfg
+        self.egos = cfg.ego_indices
+        self.names = tuple(a.name for a in cfg.agents)
+        self.seed = 0
+
+    def reset(self, seed: int) -> None:
+        self.seed = seed
+
+
+def _speed(record: FrameRecord, i: int) -> float:
+    row = int(record.world.agent_rows[i])
+    return float(np.hypot(*record.world.vel[row])) if row >= 0 else 0.0
+
+
+def v2v_ground_truth(record: FrameRecord, i: int, radius_m: float = 2.5) -> np.ndarray:
+    """Ids of ground-truth objects that ego ``i``'s fused picture holds only through V2V (metrics only).
+
+    Received points carry no ground-truth id (it is never transmitted), so a V2V-only point is
+    attributed to the ground-truth object whose centre lies within ``radius_m`` of it.
+    """
+    a = record.agents[i]
+    world = record.world
+    fused = a.fused
+    if fused is None or not fused.from_v2v.any() or len(world) == 0:
+        return np.zeros(0, np.int64)
+    xy = local_to_world_xy(fused.objects.pos[fused.from_v2v, :2], a.believed_pose)
+    d = np.hypot(xy[:, None, 0] - world.pos[None, :, 0], xy[:, None, 1] - world.pos[None, :, 1])
+    return world.ids[(d < radius_m).any(axis=0)]
+
+
+class SafetyMetrics(_EgoRecorder):
+    """Closed-loop safety of each evaluated ego (``metrics.safety`` settings)."""
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._rec = {i: SafetyRecorder(self.cfg.metrics.safety) for i in self.egos}
+        self._last_speed: dict[int, float] = {}
+
+    def observe(self, record: FrameRecord) -> None:
+        world = record.world
+        dt = self.cfg.frame_dt
+        for i in self.egos:
+            if record.index == 0:
+                self._last_speed[i] = _speed(record, i)
+            row = int(world.agent_rows[i])
+            if not record.agents[i].alive or row < 0:
+                continue
+            speed = _speed(record, i)
+            accel = (speed - self._last_speed[i]) / dt if world.time > 0 else 0.0
+            self._last_speed[i] = speed
+            if record.pipeline == "ground_truth":  # perfect perception: the ego sees everything in range
+                near = np.hypot(*(world.pos[:, :2] - world.pos[row, :2]).T) <= self.cfg.observation.range_m
+                own, v2v = world.ids[near], np.zeros(0, np.int64)
+            else:
+                dets = record.agents[i].detections
+                own, v2v = dets.gt_id[dets.gt_id >= 0], v2v_ground_truth(record, i)
+            self._rec[i].add_frame(
+                float(world.time),
+                float(world.agents.odometer[i]),
+                float(accel),
+                collided_with=collision_partners(world.collisions, int(world.ids[row])),
+                seen_own=own,
+                seen_v2v=v2v,
+                ttc=lead_ttc_from_world(world, i),
+                route_done=bool(world.agents.route_done[i]),
+            )
+
+    def summary(self) -> Summary:
+        return {self.names[i]: {k: v for k, v in r.summary().items() if k != "frames"} for i, r in self._rec.items()}
+
+
+def _eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tuple[FrameBoxes, np.ndarray]:
+    """Ground truth within ``eval_range_m`` of ego ``i`` (itself excluded) and the row mask."""
+    world = record.world
+    pose = record.true_pose(i)
+    keep = np.ones(len(world), bool)
+    keep[int(world.agent_rows[i])] = False
+    off = world.pos[:, :2] - np.array([pose.x, pose.y])
+    keep &= np.hypot(off[:, 0], off[:, 1]) <= eval_range_m
+    gt = FrameBoxes(
+        ids=world.ids[keep],
+        cls=world.cls[keep],
+        xyz=world.pos[keep],
+        size=world.size[keep],
+        yaw=world.yaw[keep],
+        vel=world.vel[keep],
+        score=np.ones(int(keep.sum())),
+        ego_offset=off[keep],
+    )
+    return gt, keep
+
+
+def _evaluated(record: FrameRecord, i: int) -> bool:
+    """Ego ``i`` ran the full pipeline this frame (it is in the simulation and has tracks)."""
+    return record.pipeline == "full" and record.world.agent_rows[i] >= 0 and record.agents[i].tracks is not None
+
+
+class TrackingMetrics(_EgoRecorder):
+    """nuScenes tracking metrics of each ego's tracks within ``metrics.eval_range_m`` (``metrics.tracking``)."""
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._rec = {i: TrackingRecorder() for i in self.egos}
+        # TID/LGD count frames times a period; ours is the frame period, not nuScenes' 0.5 s.
+        self._eval = replace(self.cfg.metrics.tracking, period=self.cfg.frame_dt)
+
+    def observe(self, record: FrameRecord) -> None:
+        for i in self.egos:
+            if not _evaluated(record, i):
+                continue
+            gt, _ = _eval_boxes(record, i, self.cfg.metrics.eval_range_m)
+            a = record.agents[i]
+            o, bp = a.tracks.objects, a.believed_pose
+            pred = FrameBoxes(
+                ids=a.tracks.ids,
+                cls=o.cls,
+                xyz=o.pos,
+                size=o.size,
+                yaw=o.yaw,
+                vel=o.vel,
+                score=o.score,
+                ego_offset=o.pos[:, :2] - np.array([bp.x, bp.y]),
+            )
+            self._rec[i].add_frame(f"ep{self.seed}:{self.names[i]}", record.time, gt, pred)
+
+    def summary(self) -> Summary:
+        out: Summary = {}
+        for i, r in self._rec.items():
+            if r.n_frames:
+                res = evaluate_tracking(r, self._eval)
+                out[self.names[i]] = {f"track_{k}": v for k, v in res.summary().items()}
+        return out
+
+
+class DetectionMetrics(_EgoRecorder):
+    """Per-frame detection quality of each ego's fused points before tracking (``metrics.detection``)."""
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._rec = {i: DetectionCounter(self.cfg.metrics.detection) for i in self.egos}
+        self._full = False
+
+    def observe(self, record: FrameRecord) -> None:
+        rng = self.cfg.metrics.eval_range_m
+        self._full |= record.pipeline == "full"
+        for i in self.egos:
+            if not _evaluated(record, i):
+                continue
+            _, keep = _eval_boxes(record, i, rng)
+            a = record.agents[i]
+            fused = a.fused.objects
+            near = np.hypot(fused.pos[:, 0], fused.pos[:, 1]) <= rng
+            fxy = local_to_world_xy(fused.pos[near, :2], a.believed_pose) if near.any() else np.zeros((0, 2))
+            self._rec[i].add(fxy, fused.score[near], record.world.pos[keep, :2])
+
+    def summary(self) -> Summary:
+        if not self._full:
+            return {}
+        return {self.names[i]: {f"det_{k}": v for k, v in r.summary().items()} for i, r in self._rec.items()}
+
+
+#: Per-frame communication counters summed over an episode.
+COMM_TOTALS: tuple[str, ...] = (
+    "bytes_sent",
+    "bytes_received",
+    "packets_sent",
+    "packets_received",
+    "packets_lost",
+    "packets_delivered",
+)
+
+
+class CommMetrics(_EgoRecorder):
+    """Bytes, packets and delivery of each ego over the episode."""
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._tot = {i: dict.fromkeys((*COMM_TOTALS, "frames"), 0) for i in self.egos}
+        self._full = False
+
+    def observe(self, record: FrameRecord) -> None:
+        self._full |= record.pipeline == "full"
+        for i, tot in self._tot.items():
+            c = record.agents[i].comm
+            for k in COMM_TOTALS:
+                tot[k] += int(c.get(k, 0))
+            tot["frames"] += 1
+
+    def summary(self) -> Summary:
+        if not self._full:
+            return {}
+        out: Summary = {}
+        for i, tot in self._tot.items():
+            frames = max(tot["frames"], 1)
+            tried = tot["packets_delivered"] + tot["packets_lost"]
+            out[self.names[i]] = {
+                "comm_bytes_per_frame_rx": tot["bytes_received"] / frames,
+                "comm_bytes_per_frame_tx": tot["bytes_sent"] / frames,
+                "comm_packets_per_frame_rx": tot["packets_received"] / frames,
+                "comm_packets_lost_tx": float(tot["packets_lost"]),
+                "comm_delivery_ratio": tot["packets_delivered"] / tried if tried else math.nan,
+            }
+        return out
+
+
+class FusionMetrics(_EgoRecorder):
+    """Each ego's fusion counters (:class:`~refpts_env.fusion.FusionStats`): sum and mean per frame."""
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._tot = {i: Counter() for i in self.egos}
+        self._frames = Counter()
+
+    def observe(self, record: FrameRecord) -> None:
+        for i in self.egos:
+            f = record.agents[i].fused
+            if f is not None:
+                self._tot[i].update(dict(f.stats))
+                self._frames[i] += 1
+
+    def summary(self) -> Summary:
+        out: Summary = {}
+        for i in self.egos:
+            if not self._frames[i]:
+                continue
+            n = self._frames[i]
+            m: dict[str, float] = {}
+            for k, v in self._tot[i].items():
+                m[f"fusion_{k}"] = float(v)
+                m[f"fusion_{k}_per_frame"] = v / n
+            out[self.names[i]] = m
+        return out
+
+
+class PlanningMetrics(_EgoRecorder):
+    """Planning L2 and open-loop plan collisions of each ego's reported plans (``metrics.planning``).
+
+    A record carries the decision its step carried out, made on the previous frame: the plan is
+    scored against that frame's state (the reference plan from the same state, the realized
+    future after it, the ground-truth boxes then).
+    """
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._rec = {i: PlanningRecorder(self.cfg.metrics.planning) for i in self.egos}
+        self._planned: set[int] = set()
+        self._prev: FrameRecord | None = None
+
+    def observe(self, record: FrameRecord) -> None:
+        prev, self._prev = self._prev, record
+        if prev is None:
+            return
+        world = prev.world
+        for i in self.egos:
+            d = record.agents[i].decision
+            row = int(world.agent_rows[i])
+            if d is None or row < 0:
+                continue
+            if d.plan is not None or d.reference_plan is not None:
+                self._planned.add(i)
+            boxes = Boxes.from_world(world, exclude_ids=(int(world.ids[row]),))
+            self._rec[i].add_frame(world.time, d.plan, d.reference_plan, world.agent_pose(i), boxes)
+
+    def summary(self) -> Summary:
+        return {
+            self.names[i]: {f"plan_{k}": v for k, v in self._rec[i].summary().items()} for i in sorted(self._planned)
+        }
+
+
+class GhostMetrics(_EgoRecorder):
+    """V2V-only fused points far from every real object (ghosts the ego accepted) and plausibility rejections.
+
+    Per frame with a fusion result: ``ghost_accepted_per_frame`` counts the ego's V2V-only fused
+    points farther than ``radius_m`` from every ground-truth object but the ego itself;
+    ``fusion_n_rejected_plausibility_per_frame`` the received points the plausibility checks
+    rejected. For attack studies (``experiments/adversarial.py``); not in the default set.
+    """
+
+    radius_m = 2.0
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self._c = {i: Counter() for i in self.egos}
+
+    def observe(self, record: FrameRecord) -> None:
+        w = record.world
+        for i in self.egos:
+            a = record.agents[i]
+            if a.fused is None:
+                continue
+            c = self._c[i]
+            c["frames"] += 1
+            c["rejected"] += a.fused.stats.n_rejected_plausibility
+            v2v = a.fused.from_v2v
+            if v2v.any():
+                xy = local_to_world_xy(a.fused.objects.pos[v2v, :2], a.believed_pose)
+                others = np.ones(len(w), bool)
+                others[int(w.agent_rows[i])] = False
+                gt = w.pos[others, :2]
+                d = np.hypot(xy[:, None, 0] - gt[None, :, 0], xy[:, None, 1] - gt[None, :, 1]).min(axis=1)
+                c["ghosts"] += int((d > self.radius_m).sum())
+
+    def summary(self) -> Summary:
+        out: Summary = {}
+        for i, c in self._c.items():
+            n = max(c["frames"], 1)
+            out[self.names[i]] = {
+                "ghost_accepted_per_frame": c["ghosts"] / n,
+                "fusion_n_rejected_plausibility_per_frame": c["rejected"] / n,
+            }
+        return out
+
+
+#: Recorder factories by name (``metrics.recorders`` picks from these).
+RECORDERS: Mapping[str, Callable[[ScenarioConfig], Recorder]] = MappingProxyType(
+    {
+        "safety": SafetyMetrics,
+        "tracking": TrackingMetrics,
+        "detection": DetectionMetrics,
+        "comm": CommMetrics,
+        "fusion": FusionMetrics,
+        "planning": PlanningMetrics,
+        "ghosts": GhostMetrics,
+    }
+)
+
+
+class RecorderSet:
+    """The recorders a scenario asks for (``metrics.recorders``), fed and summarized together.
+
+    Args:
+        cfg: the scenario.
+        extra: further recorders (any objects with the :class:`Recorder` methods), run after the
+            scenario's own.
+    """
+
+    def __init__(self, cfg: ScenarioConfig, extra: tuple[Recorder, ...] = ()) -> None:
+        self.recorders: tuple[Recorder, ...] = (*(RECORDERS[n](cfg) for n in cfg.metrics.recorders), *extra)
+        self._egos = tuple(cfg.agents[i].name for i in cfg.ego_indices)
+
+    def reset(self, seed: int) -> None:
+        """New episode."""
+        for r in self.recorders:
+            r.reset(seed)
+
+    def observe(self, record: FrameRecord) -> None:
+        """Feed one record to every recorder."""
+        for r in self.recorders:
+            r.observe(record)
+
+    def summary(self) -> Summary:
+        """Every recorder's metrics merged per ego (later recorders win on a clash of keys)."""
+        out: Summary = {name: {} for name in self._egos}
+        for r in self.recorders:
+            for name, m in r.summary().items():
+                out.setdefault(name, {}).update(m)
+        return out
+
+
+__all__ = [
+    "COMM_TOTALS",
+    "RECORDERS",
+    "CommMetrics",
+    "DetectionMetrics",
+    "FusionMetrics",
+    "GhostMetrics",
+    "PlanningMetrics",
+    "Recorder",
+    "RecorderSet",
+    "SafetyMetrics",
+    "TrackingMetrics",
+    "v2v_ground_truth",
+]
