@@ -23,6 +23,9 @@ from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.rng import SeedStreams
 from refpts_env.types import ObjectSet, Pose
 
+#: How long after sending a frame the receivers fuse (the pipeline's default ``comm.fusion_deadline_s``).
+FUSION_DEADLINE_S = 0.05
+
 
 def _objects(rng: np.random.Generator, n: int) -> ObjectSet:
     return ObjectSet(
@@ -65,7 +68,7 @@ def run(
             t_pol += t1 - t0
             t_chan += time.perf_counter() - t2
         t0 = time.perf_counter()
-        ch.deliver(t + channel.fusion_deadline_s, pos, present)
+        ch.deliver(t + FUSION_DEADLINE_S, pos, present)
         rep = ch.frame_report()
         t_chan += time.perf_counter() - t0
         d = rep.as_dict()

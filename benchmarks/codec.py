@@ -1,7 +1,8 @@
 """Codec speed and size benchmark: encode/decode of a 900-object message per layout and sharing level.
 
-Run: ``python benchmarks/codec.py [--n 900] [--repeat 200]``. Prints bytes (total, per object, packets) and the
-median time per whole-message encode and decode (all packets), and per-packet decode.
+Run: ``python benchmarks/codec.py [--quick] [--n 900] [--repeat 200]``. Prints bytes (total, per object, packets)
+and the median time per whole-message encode and decode (all packets, ``check_packet`` each then one
+``decode_checked``), and per-packet decode (``check_packet`` + ``decode_checked`` per packet). ``--quick``: 20 repeats.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import time
 
 import numpy as np
 
-from refpts_env.comm.codec import Codec, CodecConfig
+from refpts_env.comm.codec import Codec, CodecConfig, PacketHeader
 from refpts_env.comm.message import LEVELS, Fields, RefPtsMessage
 from refpts_env.comm.receiver import Receiver
 from refpts_env.types import ObjectSet, Pose
@@ -40,13 +41,27 @@ def median_time(fn: object, repeat: int) -> float:
     return float(np.median(ts))
 
 
+def decode_message(codec: Codec, packets: list[bytes]) -> RefPtsMessage:
+    """All packets of one message, decoded in one pass (the Receiver's path without its replay window)."""
+    headers: list[PacketHeader] = [codec.check_packet(p) for p in packets]
+    return codec.decode_checked(headers)
+
+
+def decode_each(codec: Codec, packets: list[bytes]) -> list[RefPtsMessage]:
+    """Each packet decoded on its own."""
+    return [codec.decode_checked([codec.check_packet(p)]) for p in packets]
+
+
 def main() -> None:
     """Print the size and speed table."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--n", type=int, default=900)
     ap.add_argument("--repeat", type=int, default=200)
     ap.add_argument("--qdim", type=int, default=256)
+    ap.add_argument("--quick", action="store_true", help="20 repeats (overrides --repeat)")
     args = ap.parse_args()
+    if args.quick:
+        args.repeat = 20
     rng = np.random.default_rng(0)
     objs = make_objects(rng, args.n, args.qdim)
     levels = {**LEVELS, "pos_vel_size_query": Fields.VEL | Fields.SIZE | Fields.QUERY}
@@ -66,8 +81,8 @@ def main() -> None:
                 assert total == codec.message_bytes(args.n, fields, args.qdim)
                 reps = max(5, args.repeat // (10 if fields & Fields.QUERY else 1))
                 t_enc = median_time(lambda c=codec, m=msg: c.encode(m), reps)
-                t_msg = median_time(lambda c=codec, p=packets: c.decode_message(p), reps)
-                t_dec = median_time(lambda c=codec, p=packets: [c.decode(x) for x in p], reps)
+                t_msg = median_time(lambda c=codec, p=packets: decode_message(c, p), reps)
+                t_dec = median_time(lambda c=codec, p=packets: decode_each(c, p), reps)
                 label = name + ("+auth" if auth else "")
                 print(
                     f"{layout:8} {label:22} {codec.bytes_per_object(fields, args.qdim):5d} {len(packets):4d} "

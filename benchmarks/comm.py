@@ -3,7 +3,7 @@
 Prints (nothing is asserted; every ratio's baseline is measured in the same run):
 
 1. Encode and decode of a 900-object message per layout and sharing level (target < 100 us each
-   way), whole message (all its packets) and through :class:`~refpts_env.comm.codec.Receiver`.
+   way), whole message (all its packets) and through :class:`~refpts_env.comm.receiver.Receiver`.
 2. Channel cost per link and frame (send + deliver + report over ``A * (A - 1)`` links).
 3. Detector time per agent-frame on WorldStates read from the SUMO backend on ``highway``
    (~100 vehicles; target < 0.2 ms), beside the synthetic world of ``benchmarks/perception.py``.
@@ -20,17 +20,18 @@ import time
 
 import channel as channel_bench  # benchmarks/channel.py
 import numpy as np
-from codec import make_objects, median_time  # benchmarks/codec.py (same folder)
+from codec import decode_message, make_objects, median_time  # benchmarks/codec.py (same folder)
 from env_step import HEADER, _row, compare, scenario  # benchmarks/env_step.py
 from perception import synthetic_highway  # benchmarks/perception.py
 
 from refpts_env.backends.base import AgentControl
 from refpts_env.backends.sumo import SumoBackend
 from refpts_env.comm.channel import ChannelConfig
-from refpts_env.comm.codec import Codec, CodecConfig, Receiver
+from refpts_env.comm.codec import Codec, CodecConfig
 from refpts_env.comm.loss import LossConfig
 from refpts_env.comm.message import LEVELS, RefPtsMessage
 from refpts_env.comm.policy import PolicyConfig
+from refpts_env.comm.receiver import Receiver
 from refpts_env.perception import PROFILES, Detector
 from refpts_env.rng import SeedStreams
 from refpts_env.types import Pose, WorldState
@@ -48,7 +49,7 @@ def codec_table(n: int, repeat: int) -> None:
             msg = RefPtsMessage(1, 0, 10.0, Pose(100.0, -50.0, 0.3), LEVELS[level], objs)
             packets = codec.encode(msg)
             t_enc = median_time(lambda c=codec, m=msg: c.encode(m), repeat)
-            t_dec = median_time(lambda c=codec, p=packets: c.decode_message(p), repeat)
+            t_dec = median_time(lambda c=codec, p=packets: decode_message(c, p), repeat)
             t_rx = median_time(lambda c=codec, p=packets: Receiver(c).accept_many(p), repeat)
             print(
                 f"{layout:8} {level:14} {sum(map(len, packets)):7d} {len(packets):4d} {1e6 * t_enc:8.1f} "

@@ -353,6 +353,8 @@ def test_bad_config_names_field() -> None:
         build(ChannelConfig, {"loss": {"model": "rayleigh"}})
     with pytest.raises(ConfigError, match="capacity"):
         build(ChannelConfig, {"capacity": 6e6})
+    with pytest.raises(ConfigError, match="unknown key"):  # the fusion deadline is comm.fusion_deadline_s now
+        build(ChannelConfig, {"fusion_deadline_s": 0.05})
     cfg = build(ChannelConfig, {"capacity_bps": 27e6, "medium": "per_sender", "loss": {"model": "bernoulli"}})
     assert cfg.loss.model == "bernoulli" and cfg.medium == "per_sender"
 

@@ -10,16 +10,10 @@ import numpy as np
 import pytest
 
 from refpts_env.comm.auth import ReplayWindow, compute_tag, derive_keys
-from refpts_env.comm.codec import (
-    HEADER_BYTES,
-    REASONS,
-    Codec,
-    CodecConfig,
-    MessageError,
-    Receiver,
-    merge_fragments,
-)
+from refpts_env.comm.codec import HEADER_BYTES, REASONS, Codec, CodecConfig, MessageError
+from refpts_env.comm.layouts import LAYOUT_BY_CODE, LAYOUTS
 from refpts_env.comm.message import LEVELS, Fields, RefPtsMessage
+from refpts_env.comm.receiver import Receiver, merge_fragments
 from refpts_env.config import ConfigError, build
 from refpts_env.types import ObjectSet, Pose
 
@@ -42,6 +36,13 @@ def objects(rng: np.random.Generator, n: int, qdim: int = 0, lim: float = 300.0)
 
 def message(objs: ObjectSet, fields: Fields, sender: int = 3, seq: int = 41) -> RefPtsMessage:
     return RefPtsMessage(sender, seq, 12.3, Pose(1234.567, -89.012, 2.5), fields, objs)
+
+
+def decode(codec: Codec, packets: object) -> RefPtsMessage:
+    """Decode one packet, or a list of packets of one message, through the codec's two-step path."""
+    if isinstance(packets, list):
+        return codec.decode_checked([codec.check_packet(p) for p in packets])
+    return codec.decode_checked([codec.check_packet(packets)])  # type: ignore[arg-type]
 
 
 def fix_crc(pkt: bytes | bytearray, tag: int = 0, key: bytes | None = None) -> bytes:
@@ -150,7 +151,7 @@ def test_compact_round_trip_within_quantization(qdtype: str) -> None:
     edge = objs.with_(pos=np.vstack([[[327.67, -327.67, 327.674]], objs.pos[1:]]))  # the range ends encode
     for fields in (LEVELS["pos_vel_size"] | Fields.QUERY, LEVELS["pos_vel_size"], Fields.NONE):
         msg = message(edge, fields)
-        out = merge_fragments([codec.decode(p) for p in codec.encode(msg)])
+        out = merge_fragments([decode(codec, p) for p in codec.encode(msg)])
         o = out.objects
         assert len(o) == 500
         eps = 1e-9
@@ -188,7 +189,7 @@ def test_paper_round_trip_is_float32_exact() -> None:
     objs = objects(np.random.default_rng(3), 300, qdim=8)
     codec = Codec(CodecConfig(layout="paper"))
     fields = LEVELS["pos_vel_size"] | Fields.QUERY
-    o = codec.decode_message(codec.encode(message(objs, fields))).objects
+    o = decode(codec, codec.encode(message(objs, fields))).objects
     np.testing.assert_array_equal(o.pos, objs.pos.astype(np.float32))
     np.testing.assert_array_equal(o.vel, objs.vel.astype(np.float32))
     np.testing.assert_array_equal(o.size, objs.size.astype(np.float32))
@@ -204,9 +205,11 @@ def test_packets_decode_independently() -> None:
     packets = codec.encode(message(objs, fields))
     k = codec.objects_per_packet(fields)
     assert len(packets) == 12 and k == (1398 - 36) // 17
-    full = merge_fragments([codec.decode(p) for p in packets]).objects
+    full = merge_fragments([decode(codec, p) for p in packets]).objects
     for drop in (0, 5, len(packets) - 1):
-        kept = [codec.decode_packet(p) for i, p in enumerate(packets) if i != drop]
+        rx = Receiver(codec)
+        kept = [rx.accept_packet(p) for i, p in enumerate(packets) if i != drop]
+        assert all(d is not None for d in kept) and rx.counts["accepted"] == len(packets) - 1
         assert [d.frag_index for d in kept] == [i for i in range(len(packets)) if i != drop]
         assert all(d.frag_count == len(packets) for d in kept)
         got = merge_fragments([d.message for d in kept]).objects
@@ -220,25 +223,61 @@ def test_heartbeat_and_determinism() -> None:
     msg = message(ObjectSet.empty(), LEVELS["pos_vel"], seq=7)
     (pkt,) = codec.encode(msg)
     assert len(pkt) == codec.header_bytes() == codec.message_bytes(0, Fields.VEL)
-    out = codec.decode(pkt)
+    out = decode(codec, pkt)
     assert len(out.objects) == 0 and out.seq == 7 and abs(out.sender_pose.x - 1234.567) < 0.006
     objs = objects(np.random.default_rng(5), 100)
     assert codec.encode(message(objs, Fields.SIZE)) == codec.encode(message(objs, Fields.SIZE))
 
 
-def test_decode_message_checks_consistency() -> None:
+def test_decode_checked_merges_one_message_and_checks_consistency() -> None:
     codec = Codec(CodecConfig())
     objs = objects(np.random.default_rng(6), 400)
     a = codec.encode(message(objs, Fields.NONE, seq=1))
     b = codec.encode(message(objs, Fields.NONE, seq=2))
-    ref = merge_fragments([codec.decode(p) for p in a]).objects
-    np.testing.assert_array_equal(codec.decode_message(a).objects.pos, ref.pos)
+    ref = merge_fragments([decode(codec, p) for p in a]).objects
+    np.testing.assert_array_equal(decode(codec, a).objects.pos, ref.pos)
+    assert len(ref) == 400
+    for bad in ([a[0], b[1]], [a[0], a[0]]):
+        with pytest.raises(MessageError) as e:
+            decode(codec, bad)
+        assert e.value.reason == "inconsistent"
     with pytest.raises(MessageError) as e:
-        codec.decode_message([a[0], b[1]])
+        codec.decode_checked([])
     assert e.value.reason == "inconsistent"
-    with pytest.raises(MessageError) as e:
-        codec.decode_message([a[0], a[0]])
-    assert e.value.reason == "inconsistent"
+
+
+def test_layouts_come_from_one_registry_and_any_codec_decodes_any_layout() -> None:
+    rng = np.random.default_rng(13)
+    assert set(LAYOUTS) == {"paper", "compact"}
+    for name, lay in LAYOUTS.items():
+        codec = Codec(CodecConfig(layout=name))
+        assert codec.layout is lay and lay.name == name and LAYOUT_BY_CODE[lay.code] is lay
+        (pkt,) = codec.encode(message(objects(rng, 3, lim=100), LEVELS["pos_vel_size"]))
+        assert pkt[2] == (1 << 4) | lay.code  # version 1, this layout's code
+        other = Codec(CodecConfig(layout="compact" if name == "paper" else "paper"))
+        np.testing.assert_array_equal(decode(other, pkt).objects.size, decode(codec, pkt).objects.size)
+    with pytest.raises(ConfigError, match="must be one of 'paper', 'compact'"):
+        CodecConfig(layout="json")
+    with pytest.raises(ConfigError, match="query_dtype"):
+        CodecConfig(query_dtype="bfloat16")
+
+
+def test_paper_packet_with_float16_queries_is_refused() -> None:
+    codec = Codec(CodecConfig(layout="paper"))
+    (pkt,) = codec.encode(message(objects(np.random.default_rng(14), 2, qdim=3, lim=100), Fields.QUERY))
+    assert pkt[3] & 0x08  # float32-query flag
+    with pytest.raises(MessageError, match="paper layout queries must be float32") as e:
+        decode(codec, _patched(pkt, 3, "<B", pkt[3] & ~0x08))
+    assert e.value.reason == "bad_fields"
+
+
+@pytest.mark.parametrize("yaw", [math.pi, -math.pi, 1.5 * math.pi, -1e-4, 7.0, -20.0])
+def test_sender_pose_yaw_is_wrapped_on_decode(yaw: float) -> None:
+    codec = Codec(CodecConfig())
+    (pkt,) = codec.encode(RefPtsMessage(0, 0, 0.0, Pose(0.0, 0.0, yaw), Fields.NONE, ObjectSet.empty()))
+    got = decode(codec, pkt).sender_pose.yaw
+    assert isinstance(got, float) and -math.pi < got <= math.pi
+    assert abs(math.remainder(got - yaw, 2 * math.pi)) <= math.pi / 65536 + 1e-12
 
 
 # ------------------------------------------------------------ encode errors
@@ -298,7 +337,7 @@ def test_encode_refuses_bad_header_values() -> None:
             codec.encode(msg)
         assert e.value.reason == reason and words in str(e.value), str(e.value)
     # seq wraps at 2**32
-    assert codec.decode(codec.encode(RefPtsMessage(1, 2**32 + 5, 0.0, Pose(0, 0, 0), Fields.NONE, objs))[0]).seq == 5
+    assert decode(codec, codec.encode(RefPtsMessage(1, 2**32 + 5, 0.0, Pose(0, 0, 0), Fields.NONE, objs))[0]).seq == 5
 
 
 # ------------------------------------------------------------ decode errors
@@ -340,11 +379,11 @@ def test_decode_rejects_malformed_packets() -> None:
     for reason, pkts in cases.items():
         for i, p in enumerate(pkts):
             with pytest.raises(MessageError) as e:
-                codec.decode(p)  # type: ignore[arg-type]
+                decode(codec, p)
             assert e.value.reason == reason, (reason, i, str(e.value))
     assert set(cases) <= set(REASONS)
     # bytearray / memoryview inputs are accepted
-    assert len(codec.decode(memoryview(bytearray(pkt))).objects) == len(codec.decode(pkt).objects) == 60
+    assert len(decode(codec, memoryview(bytearray(pkt))).objects) == len(decode(codec, pkt).objects) == 60
 
 
 def test_decode_rejects_non_finite_values() -> None:
@@ -353,16 +392,16 @@ def test_decode_rejects_non_finite_values() -> None:
     pkt = paper.encode(message(objs, Fields.VEL))[0]
     for off, val, reason in ((0, math.nan, "non_finite"), (4, math.inf, "non_finite"), (16, 2e3, "out_of_range")):
         with pytest.raises(MessageError) as e:
-            paper.decode(_patched(pkt, HEADER_BYTES + 20 + off, "<f", val))
+            decode(paper, _patched(pkt, HEADER_BYTES + 20 + off, "<f", val))
         assert e.value.reason == reason
     compact = Codec(CodecConfig())
     pkt = compact.encode(message(objs, Fields.QUERY))[0]
     with pytest.raises(MessageError) as e:
-        compact.decode(_patched(pkt, HEADER_BYTES + 8 + 2, "<e", math.nan))
+        decode(compact, _patched(pkt, HEADER_BYTES + 8 + 2, "<e", math.nan))
     assert e.value.reason == "non_finite"
     # a query dim that cannot fit one record in a packet is refused before any arithmetic on it
     with pytest.raises(MessageError) as e:
-        compact.decode(_patched(pkt, 16, "<H", 60000))
+        decode(compact, _patched(pkt, 16, "<H", 60000))
     assert e.value.reason == "out_of_range"
 
 
@@ -433,7 +472,7 @@ def test_receiver_without_auth_dedups_and_accept_many_merges() -> None:
     rx = Receiver(codec)
     msgs = rx.accept_many(batch)
     assert [m.sender_id for m in msgs] == [1, 2]
-    ref_a = merge_fragments([codec.decode(p) for i, p in enumerate(a) if i != 1]).objects
+    ref_a = merge_fragments([decode(codec, p) for i, p in enumerate(a) if i != 1]).objects
     np.testing.assert_array_equal(msgs[0].objects.pos, ref_a.pos)
     assert len(msgs[1].objects) == 200
     assert rx.counts["accepted"] == len(a) - 1 + len(b)

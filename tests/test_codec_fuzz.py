@@ -19,15 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from refpts_env.comm.auth import compute_tag, derive_keys
-from refpts_env.comm.codec import (
-    HEADER_BYTES,
-    PAPER_POS_LIMIT,
-    PAPER_SIZE_LIMIT,
-    PAPER_VEL_LIMIT,
-    Codec,
-    CodecConfig,
-    MessageError,
-)
+from refpts_env.comm.codec import HEADER_BYTES, Codec, CodecConfig, MessageError
+from refpts_env.comm.layouts import PAPER_POS_LIMIT, PAPER_SIZE_LIMIT, PAPER_VEL_LIMIT
 from refpts_env.comm.message import LEVELS, Fields, RefPtsMessage
 from refpts_env.types import ObjectSet, Pose
 
@@ -109,7 +102,8 @@ def _semantic_patch(rng: np.random.Generator, pkt: bytes, tag: int) -> bytes:
 
 def _check_values(codec: Codec, pkt: bytes) -> None:
     """A packet that decoded must hold only finite values in the documented ranges."""
-    msg = codec.decode(pkt)
+    hdr = codec.check_packet(pkt)
+    msg = codec.decode_checked([hdr])
     o = msg.objects
     n = len(o)
     for a in (o.pos, o.vel, o.size, o.yaw, o.score):
@@ -126,9 +120,9 @@ def _check_values(codec: Codec, pkt: bytes) -> None:
         assert ((o.size >= 0) & (o.size <= 25.5 + 1e-9)).all()
         assert ((o.score >= 0) & (o.score <= 1)).all() and ((o.cls >= 0) & (o.cls <= 6)).all()
         assert ((o.yaw > -math.pi) & (o.yaw <= math.pi)).all()
-    hdr = codec.check_packet(pkt)
     trailer = 4 + (codec.cfg.tag_bytes if codec.cfg.auth else 0)
-    assert hdr.n_objects == n and len(pkt) == HEADER_BYTES + n * hdr.layout.bpo + trailer
+    assert hdr.n_objects == n and len(pkt) == HEADER_BYTES + n * hdr.record.bpo + trailer
+    assert hdr.layout.code == pkt[2] & 0x0F
     assert 0 <= hdr.frag_index < hdr.frag_count
 
 

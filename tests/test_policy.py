@@ -1,4 +1,4 @@
-"""Tests of the sharing policies and delay compensation (refpts_env.comm.policy)."""
+"""Tests of the sharing policies (refpts_env.comm.policy)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.codec import Codec, CodecConfig
 from refpts_env.comm.message import LEVELS, Fields, RefPtsMessage
-from refpts_env.comm.policy import PolicyConfig, SharingPolicy, propagate_by_velocity
+from refpts_env.comm.policy import PolicyConfig, SharingPolicy
+from refpts_env.comm.receiver import Receiver
 from refpts_env.config import ConfigError, build
 from refpts_env.types import ObjectSet, Pose
 
@@ -39,7 +40,10 @@ def roundtrip(fields: Fields, objs: ObjectSet) -> RefPtsMessage:
     msg = RefPtsMessage(0, 1, 0.0, Pose(0.0, 0.0, 0.0), fields, objs)
     pk = CODEC.encode(msg)
     assert sum(map(len, pk)) == CODEC.message_bytes(len(objs), fields, 0 if objs.query is None else objs.query.shape[1])
-    return CODEC.decode_message(pk)
+    rx = Receiver(CODEC)
+    (back,) = rx.accept_many(pk)
+    assert rx.counts["accepted"] == len(pk) and rx.rejected == 0
+    return back
 
 
 @pytest.mark.parametrize("level", list(LEVELS))
@@ -192,30 +196,6 @@ def test_adaptive_keeps_the_channel_uncongested() -> None:
             drops[kind] = drops.get(kind, 0) + int(rep.dropped_queue.sum() + rep.dropped_expired_tx.sum())
     assert drops["adaptive"] == 0
     assert drops["fixed"] > 50
-
-
-def test_propagate_by_velocity_exact() -> None:
-    o = ObjectSet(
-        pos=[[1.0, 2.0, 0.5], [-3.0, 0.0, 0.0]],
-        vel=[[2.0, -4.0], [0.5, 1.0]],
-        size=[[4, 2, 1.5]] * 2,
-        yaw=[0.1, 0.2],
-        score=[0.9, 0.8],
-        cls=[0, 0],
-        age=[0.1, 0.0],
-    )
-    p = propagate_by_velocity(o, 0.25)
-    assert p.pos.tolist() == [[1.5, 1.0, 0.5], [-2.875, 0.25, 0.0]]
-    assert p.age.tolist() == [0.35, 0.25]
-    assert p.yaw.tolist() == [0.1, 0.2] and o.pos[0, 0] == 1.0  # input untouched
-    p = propagate_by_velocity(o, np.array([0.5, 2.0]))
-    assert p.pos[:, :2].tolist() == [[2.0, 0.0], [-2.0, 2.0]]
-    p = propagate_by_velocity(o, 0.25, fields=Fields.SIZE)  # no velocity shared: positions stay
-    assert np.array_equal(p.pos, o.pos) and p.age.tolist() == [0.35, 0.25]
-    with pytest.raises(ValueError, match="shape"):
-        propagate_by_velocity(o, np.zeros(3))
-    with pytest.raises(ValueError, match="finite"):
-        propagate_by_velocity(o, math.nan)
 
 
 def test_bad_config_and_input() -> None:

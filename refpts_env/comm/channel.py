@@ -36,13 +36,14 @@ Time semantics for the env (5 Hz frames, 2-20 ms latencies). Two clean patterns:
   first (everything that arrived since the previous frame), then perceive, then
   ``send(t, src, packets, measured_at=t)``. A message is used one frame (0.2 s)
   after it was measured, whatever the latency; fusion should propagate it by its
-  age (:func:`refpts_env.comm.policy.propagate_by_velocity`). Positions in
+  age (``compensate_delay`` in :func:`refpts_env.fusion.align.align_to_ego`). Positions in
   ``deliver`` are then up to one frame late (a few metres at highway speed), small
   against a PDR curve tens of metres wide.
 * *Same frame* (what ``refpts_env.pipeline`` does): ``send(t, ...)`` then
-  ``deliver(t + cfg.fusion_deadline_s, ...)`` with the deadline below the frame
-  period: what made it by the deadline is fused in the same frame, the rest still
-  arrives (late, with its true ``arrived_at``) at the next call.
+  ``deliver(t + deadline, ...)`` with a fusion deadline below the frame period (the
+  scenario's ``comm.fusion_deadline_s``; the channel itself has no deadline): what made
+  it by the deadline is fused in the same frame, the rest still arrives (late, with its
+  true ``arrived_at``) at the next call.
 
 Range and loss use the latest known position of each agent (a sender that has
 left keeps its last position until its queued packets are resolved).
@@ -100,10 +101,6 @@ class ChannelConfig:
         queue_limit_bytes: most on-air bytes allowed to wait in one station's queue, > 0 (``inf`` = none).
         max_age_s: a packet older than this (``arrived_at - measured_at``) is useless and dropped.
             Default 0.2 s: one 5 Hz frame, after which a newer message supersedes it.
-        fusion_deadline_s: for the env's *same frame* pattern: how long after sending a frame's
-            messages the receivers wait before fusing (``deliver(t + fusion_deadline_s)``), in
-            [0, 10] s. Not used by the channel itself. Default 50 ms: generous for 2-20 ms latency,
-            well inside a 200 ms frame.
         feedback_decay: weight of the past in :meth:`Channel.recent_delivery_ratio`, in [0, 1)
             (each ``frame_report`` multiplies the accumulated counts by it; 0 = last window only).
         loss: the loss model (:class:`~refpts_env.comm.loss.LossConfig`).
@@ -120,7 +117,6 @@ class ChannelConfig:
     queue_limit_s: float = 0.1
     queue_limit_bytes: float = math.inf
     max_age_s: float = 0.2
-    fusion_deadline_s: float = 0.05
     feedback_decay: float = 0.5
     loss: LossConfig = field(default_factory=LossConfig)
 
@@ -136,7 +132,6 @@ class ChannelConfig:
         check_range("ChannelConfig.queue_limit_s", self.queue_limit_s, 0.0, lo_open=True)
         check_range("ChannelConfig.queue_limit_bytes", self.queue_limit_bytes, 0.0, lo_open=True)
         check_range("ChannelConfig.max_age_s", self.max_age_s, 0.0, lo_open=True)
-        check_range("ChannelConfig.fusion_deadline_s", self.fusion_deadline_s, 0.0, 10.0)
         check_range("ChannelConfig.feedback_decay", self.feedback_decay, 0.0, 1.0, hi_open=True)
         if not isinstance(self.loss, LossConfig):
             raise ConfigError(f"ChannelConfig.loss must be a LossConfig, got {type(self.loss).__name__}")

@@ -1,4 +1,4 @@
-"""Sharing policies: what a sender puts in its messages each frame, and receiver-side delay compensation.
+"""Sharing policies: what a sender puts in its messages each frame.
 
 A :class:`SharingPolicy` turns a sender's detections into at most two messages:
 
@@ -22,7 +22,7 @@ Kinds:
   with as many objects (most confident first) as fit; if no level covers enough,
   the level carrying the most objects (the richest on ties). Then as many of the top-K queries as still fit.
   The default order pos_vel_size > pos_vel > pos_size > pos ranks velocity above size:
-  velocity lets receivers compensate delay (:func:`propagate_by_velocity`) and
+  velocity lets receivers compensate delay (fusion's ``compensate_delay``) and
   tracking predict, and it is the cheaper addition in both codec layouts.
 """
 
@@ -274,34 +274,3 @@ class SharingPolicy:
             if self._cost(rows.size - k, k, f, qdim) <= budget:
                 return level, rows, k
         return level, rows, 0
-
-
-def propagate_by_velocity(objects: ObjectSet, dt: float | np.ndarray, fields: Fields = Fields.VEL) -> ObjectSet:
-    """Move late objects forward by ``vel * dt`` and age them by ``dt`` (receiver-side delay compensation).
-
-    Exact for constant velocity in a frame fixed over ``dt``: apply it in the world frame
-    (or the receiver's frame at one instant) after transforming the sender's points with
-    its pose at measurement time, with over-ground velocities. z, yaw and size are kept.
-
-    Args:
-        objects: the late objects.
-        dt: seconds to move forward, a scalar or (N,) per row (e.g. each row's age).
-        fields: the message's fields; without ``Fields.VEL`` the velocities are not real
-            (zeros after decoding), so positions stay and only the age grows.
-
-    Raises:
-        ValueError: if ``dt`` is not finite or has the wrong shape.
-    """
-    n = len(objects)
-    d = np.asarray(dt, dtype=np.float64)
-    if d.ndim == 0:
-        d = np.full(n, float(d))
-    elif d.shape != (n,):
-        raise ValueError(f"dt must be a scalar or shape ({n},), got {d.shape}")
-    if not np.isfinite(d).all():
-        raise ValueError("dt must be finite")
-    pos = objects.pos
-    if fields & Fields.VEL:
-        pos = pos.copy()
-        pos[:, :2] += objects.vel * d[:, None]
-    return objects.with_(pos=pos, age=objects.age + d)

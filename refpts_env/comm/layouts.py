@@ -1,0 +1,443 @@
+"""Object-record layouts of the wire format: one strategy object per layout, one registry of them.
+
+A :class:`RecordLayout` says everything in which layouts differ: the byte offsets of each field in one
+object record (:meth:`~RecordLayout.record_format`), how records are packed (with the range check) and
+unpacked (with validation), which rows it can encode, and which wire types its queries may use. The
+codec picks one from :data:`LAYOUTS` by ``CodecConfig.layout`` when encoding, and by the packet's layout
+code (:data:`LAYOUT_BY_CODE`) when decoding. Queries (``D`` values per record, last in the record) are
+handled alike by every layout.
+
+Layout ``"paper"`` (code 0; reproduces the paper's Table 4 exactly): per object position 3 x float32
+(12 B), + velocity 2 x float32 (8 B), + size l/w/h 3 x float32 (12 B), + queries D x float32. 900 objects
+cost 10,800 / 18,000 / 21,600 / 28,800 B plus headers. Score, class and yaw are NOT carried: they decode
+as score 1.0, class CAR, yaw 0. Decoded ranges: finite, ``|pos| <= 1e4`` m, ``|vel| <= 1e3`` m/s, size in
+[0, 100] m.
+
+Layout ``"compact"`` (code 1; ETSI CPM resolutions, smaller than CPM's UPER encoding): x, y, z as int16
+at 0.01 m (+-327.67 m, relative to the sender), a 16-bit word with confidence (7 bits, 0-100 %) and class
+(4 bits, :class:`ObjectClass`), + velocity vx, vy int16 at 0.01 m/s (+-327.67 m/s), + size l, w, h uint8
+at 0.1 m (0-25.5 m) and yaw uint16 at 0.1 deg (0-359.9), + queries float16 (or float32,
+``CodecConfig.query_dtype``). Bytes per object: 8 / 12 / 13 / 17 (CPM UPER: about 13 / 18.8 / 17.9 /
+23.6). Round trips are exact to half a quantization step; float16 queries to a relative 2**-11 (values
+beyond +-65504 are refused).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import ClassVar
+
+import numpy as np
+
+from refpts_env.comm.framing import MessageError
+from refpts_env.comm.message import Fields
+from refpts_env.types import ObjectClass, ObjectSet
+
+# Compact layout resolutions.
+POS_STEP = 0.01  # m
+VEL_STEP = 0.01  # m/s
+SIZE_STEP = 0.1  # m
+YAW_STEP_DEG = 0.1  # degrees
+SCORE_STEP = 0.01
+_I16_MAX = 32767  # -32768 is reserved (invalid) so ranges are symmetric
+_YAW_CODES = 3600
+_N_CLASSES = len(ObjectClass)
+
+# Paper layout sanity limits (float32 values).
+PAPER_POS_LIMIT = 1.0e4
+PAPER_VEL_LIMIT = 1.0e3
+PAPER_SIZE_LIMIT = 100.0
+
+#: Wire query dtypes by ``CodecConfig.query_dtype`` name, and back.
+QUERY_DTYPES: Mapping[str, str] = MappingProxyType({"float16": "<f2", "float32": "<f4"})
+_QUERY_DTYPE_NAMES = {v: k for k, v in QUERY_DTYPES.items()}
+
+
+def _yaw_table() -> np.ndarray:
+    # Exact integer wrap of the code, then one multiplication: not the same floats as wrap_angle(code * step).
+    codes = np.arange(_YAW_CODES)
+    table = np.where(codes > _YAW_CODES // 2, codes - _YAW_CODES, codes) * (math.pi / 1800.0)  # (-pi, pi]
+    table.flags.writeable = False
+    return table
+
+
+#: Decoded yaw (radians, (-pi, pi]) of each compact yaw code (a read-only constant).
+_YAW_OF_CODE = _yaw_table()
+
+
+@dataclass(frozen=True)
+class RecordFormat:
+    """Byte offsets of each field inside one object record (-1 when absent; views are strided over records).
+
+    Attributes:
+        bpo: bytes per object record.
+        vel_off, meta_off, size_off, yaw_off, q_off: field offsets (``meta``/``yaw``: compact only).
+        q_dtype: wire dtype of the queries (``"<f2"`` / ``"<f4"``; ``""`` without queries).
+        qdim: query dimension D (0 without queries).
+    """
+
+    bpo: int
+    vel_off: int
+    meta_off: int
+    size_off: int
+    yaw_off: int
+    q_off: int
+    q_dtype: str
+    qdim: int
+
+
+def _view(buf: object, off: int, n: int, width: int, dtype: str, stride: int) -> np.ndarray:
+    """A strided (n, width) view of one field across ``n`` records of ``stride`` bytes."""
+    return np.ndarray((n, width), dtype=dtype, buffer=buf, offset=off, strides=(stride, np.dtype(dtype).itemsize))  # type: ignore[call-overload]
+
+
+class RecordLayout(ABC):
+    """How one layout lays out, packs, checks and unpacks object records (stateless; shared by all codecs).
+
+    Attributes:
+        name: the layout's ``CodecConfig.layout`` name.
+        code: its layout code in the packet header (low nibble of byte 2).
+        query_dtypes: wire query dtypes a packet of this layout may carry.
+    """
+
+    name: ClassVar[str]
+    code: ClassVar[int]
+    query_dtypes: ClassVar[tuple[str, ...]]
+    _ranges: ClassVar[Mapping[str, str]]  # each field's range in words, for error messages
+
+    # ------------------------------------------------------------------ format
+
+    @abstractmethod
+    def wire_query_dtype(self, query_dtype: str) -> str:
+        """The wire dtype of queries an encoder configured with ``CodecConfig.query_dtype`` uses."""
+
+    @abstractmethod
+    def _value_format(self, vel: bool, size: bool) -> tuple[int, int, int, int, int]:
+        """(bytes before the queries, vel_off, meta_off, size_off, yaw_off) of a record."""
+
+    def record_format(self, fields: int, qdim: int, q_dtype: str) -> RecordFormat:
+        """The record format for ``fields`` with ``qdim`` queries of wire dtype ``q_dtype`` (only with QUERY)."""
+        off, vel_off, meta_off, size_off, yaw_off = self._value_format(
+            bool(fields & Fields.VEL), bool(fields & Fields.SIZE)
+        )
+        query = bool(fields & Fields.QUERY)
+        q_off = off if query else -1
+        off += qdim * np.dtype(q_dtype).itemsize if query else 0
+        return RecordFormat(off, vel_off, meta_off, size_off, yaw_off, q_off, q_dtype if query else "", qdim)
+
+    def query_dtype_text(self) -> str:
+        """The query types allowed, in words (for error messages)."""
+        return " or ".join(_QUERY_DTYPE_NAMES[d] for d in self.query_dtypes)
+
+    # ------------------------------------------------------------------ encode
+
+    def encode_records(self, objs: ObjectSet, fields: Fields, fmt: RecordFormat) -> bytes:
+        """Quantize and pack all records of ``objs``: a cheap combined range check, diagnosis only on failure.
+
+        Raises:
+            MessageError: ``non_finite`` / ``out_of_range`` naming the first offending field and row.
+        """
+        n = len(objs)
+        if n == 0:
+            return b""
+        # NaN fails every comparison, so one max/min per group covers finiteness and range.
+        with np.errstate(invalid="ignore", over="ignore"):
+            out, ok = self._pack(objs, fmt, n)
+            if fmt.q_off >= 0:
+                q = objs.query.astype(fmt.q_dtype)  # type: ignore[union-attr]
+                if not np.isfinite(q).all():
+                    ok = False
+                _view(out, fmt.q_off, n, fmt.qdim, fmt.q_dtype, fmt.bpo)[:] = q
+        if not ok:
+            self.diagnose(objs, fields, fmt.q_dtype)
+            raise MessageError("out_of_range", "objects outside the layout's range")  # unreachable in practice
+        return out.tobytes()
+
+    @abstractmethod
+    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray, bool]:
+        """Pack the values of ``n >= 1`` objects; return (records, all in range).
+
+        ``records.tobytes()`` is the packed records; when the format has queries, ``records`` must be the
+        uint8 buffer of ``n * bpo`` bytes (the queries are written into it afterwards).
+        """
+
+    # ------------------------------------------------------------------ decode
+
+    def decode_records(self, buf: bytes, base: int, fmt: RecordFormat, n: int, sender: int) -> ObjectSet:
+        """Values of ``n`` contiguous records starting at byte ``base`` of ``buf``, range-checked.
+
+        Decoded objects carry ``source = sender``, ``gt_id = -1``, ``age = 0``; fields not carried are zero.
+
+        Raises:
+            MessageError: ``non_finite`` / ``out_of_range`` on a bad value.
+        """
+        if n == 0:  # heartbeat; strided views at offsets past the buffer would be refused by numpy
+            return ObjectSet.empty(query_dim=fmt.qdim if fmt.q_off >= 0 else None)
+        with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
+            pos, vel, size, yaw, score, cls = self._unpack(buf, base, fmt, n)
+            query = None
+            if fmt.q_off >= 0:
+                query = _view(buf, base + fmt.q_off, n, fmt.qdim, fmt.q_dtype, fmt.bpo).astype(np.float32)
+                if not np.isfinite(query).all():
+                    raise MessageError("non_finite", "NaN/inf in a query")
+            return ObjectSet(
+                pos=pos,
+                vel=np.zeros((n, 2)) if vel is None else vel,
+                size=np.zeros((n, 3)) if size is None else size,
+                yaw=yaw,
+                score=score,
+                cls=cls,
+                query=query,
+                source=np.full(n, sender, np.int16),
+            )
+
+    @abstractmethod
+    def _unpack(
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        """(pos, vel or None, size or None, yaw, score, cls) of ``n >= 1`` records, checked."""
+
+    # -------------------------------------------------------------- validation
+
+    def encodable(self, objects: ObjectSet, fields: Fields, q_dtype: str) -> np.ndarray:
+        """Boolean mask of rows this layout can encode (finite and within its ranges) for ``fields``."""
+        ok = np.ones(len(objects), dtype=bool)
+        for name, arr in self._field_arrays(objects, fields):
+            ok &= self._row_ok(name, arr, q_dtype)
+        return ok
+
+    def diagnose(self, objects: ObjectSet, fields: Fields, q_dtype: str) -> None:
+        """Raise a MessageError naming the first field and row this layout cannot encode (if any)."""
+        for name, arr in self._field_arrays(objects, fields):
+            with np.errstate(invalid="ignore"):
+                bad_fin = ~np.isfinite(arr).all(axis=1)
+            if bad_fin.any():
+                row = int(np.flatnonzero(bad_fin)[0])
+                raise MessageError("non_finite", f"objects.{name} has a NaN/inf value at row {row}")
+            bad = ~self._row_ok(name, arr, q_dtype)
+            if bad.any():
+                row = int(np.flatnonzero(bad)[0])
+                raise MessageError(
+                    "out_of_range",
+                    f"objects.{name} at row {row} = {arr[row].tolist()} is outside the {self.name} range "
+                    f"({self._range_text(name, q_dtype)})",
+                )
+
+    def _field_arrays(self, objects: ObjectSet, fields: Fields) -> list[tuple[str, np.ndarray]]:
+        """(name, (N, k) array) of every value the layout carries for ``fields``, in checking order."""
+        out = [("pos", objects.pos)]
+        if fields & Fields.VEL:
+            out.append(("vel", objects.vel))
+        if fields & Fields.SIZE:
+            out.append(("size", objects.size))
+        out += self._extra_arrays(objects, fields)
+        if fields & Fields.QUERY and objects.query is not None:
+            out.append(("query", objects.query))
+        return out
+
+    def _extra_arrays(self, objects: ObjectSet, fields: Fields) -> list[tuple[str, np.ndarray]]:
+        """Layout-specific values carried besides position, velocity, size and queries."""
+        return []
+
+    def _row_ok(self, name: str, a: np.ndarray, q_dtype: str) -> np.ndarray:
+        with np.errstate(invalid="ignore", over="ignore"):
+            fin = np.isfinite(a).all(axis=1)
+            if name == "query":
+                return fin & np.isfinite(a.astype(q_dtype)).all(axis=1)
+            return fin & self._values_ok(name, a)
+
+    @abstractmethod
+    def _values_ok(self, name: str, a: np.ndarray) -> np.ndarray:
+        """Rows of field ``name`` (not queries) within the layout's range (finiteness is checked apart)."""
+
+    def _range_text(self, name: str, q_dtype: str) -> str:
+        if name == "query":
+            return "|q| <= 65504 (float16)" if q_dtype == "<f2" else "finite float32"
+        return self._ranges.get(name, "finite")
+
+
+class PaperLayout(RecordLayout):
+    """float32 records: position [+ velocity] [+ size] [+ queries]; the paper's Table 4 sizes."""
+
+    name = "paper"
+    code = 0
+    query_dtypes = ("<f4",)
+    _ranges = MappingProxyType(
+        {
+            "pos": f"|x|,|y|,|z| <= {PAPER_POS_LIMIT:g} m",
+            "vel": f"|v| <= {PAPER_VEL_LIMIT:g} m/s",
+            "size": f"0 <= l,w,h <= {PAPER_SIZE_LIMIT:g} m",
+        }
+    )
+
+    def wire_query_dtype(self, query_dtype: str) -> str:
+        return "<f4"
+
+    def _value_format(self, vel: bool, size: bool) -> tuple[int, int, int, int, int]:
+        off = 12
+        vel_off = off if vel else -1
+        off += 8 if vel else 0
+        size_off = off if size else -1
+        off += 12 if size else 0
+        return off, vel_off, -1, size_off, -1
+
+    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray, bool]:
+        cols = [objs.pos] + ([objs.vel] if fmt.vel_off >= 0 else []) + ([objs.size] if fmt.size_off >= 0 else [])
+        a32 = np.concatenate(cols, axis=1, dtype="<f4") if len(cols) > 1 else objs.pos.astype("<f4")
+        ok = bool(np.abs(a32[:, :3]).max() <= PAPER_POS_LIMIT)
+        if fmt.vel_off >= 0:
+            ok &= bool(np.abs(a32[:, 3:5]).max() <= PAPER_VEL_LIMIT)
+        if fmt.size_off >= 0:
+            sz = a32[:, fmt.size_off // 4 : fmt.size_off // 4 + 3]
+            ok &= bool(sz.min() >= 0.0) & bool(sz.max() <= PAPER_SIZE_LIMIT)
+        if fmt.q_off < 0:
+            return a32, ok  # the records are exactly the float32 values
+        buf = np.zeros(n * fmt.bpo, dtype=np.uint8)
+        _view(buf, 0, n, a32.shape[1], "<f4", fmt.bpo)[:] = a32
+        return buf, ok
+
+    def _unpack(
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        n_f = (fmt.q_off if fmt.q_off >= 0 else fmt.bpo) // 4
+        vals = _view(buf, base, n, n_f, "<f4", fmt.bpo).astype(np.float64)
+        mag = np.abs(vals)  # NaN fails every comparison: one max per group covers finiteness and range
+
+        def bad(what: str) -> MessageError:
+            return MessageError("non_finite" if not np.isfinite(vals).all() else "out_of_range", f"bad {what}")
+
+        if not mag[:, :3].max() <= PAPER_POS_LIMIT:
+            raise bad("position")
+        vel = size = None
+        if fmt.vel_off >= 0:
+            if not mag[:, 3:5].max() <= PAPER_VEL_LIMIT:
+                raise bad("velocity")
+            vel = vals[:, 3:5]
+        if fmt.size_off >= 0:
+            size = vals[:, fmt.size_off // 4 : fmt.size_off // 4 + 3]
+            if not (size.min() >= 0.0 and size.max() <= PAPER_SIZE_LIMIT):
+                raise bad("size")
+        return vals[:, :3], vel, size, np.zeros(n), np.ones(n), np.zeros(n, np.int16)
+
+    def _values_ok(self, name: str, a: np.ndarray) -> np.ndarray:
+        f = a.astype(np.float32)
+        ok = np.isfinite(f).all(axis=1)
+        if name == "pos":
+            ok &= (np.abs(f) <= PAPER_POS_LIMIT).all(axis=1)
+        elif name == "vel":
+            ok &= (np.abs(f) <= PAPER_VEL_LIMIT).all(axis=1)
+        elif name == "size":
+            ok &= ((f >= 0) & (f <= PAPER_SIZE_LIMIT)).all(axis=1)
+        return ok
+
+
+class CompactLayout(RecordLayout):
+    """Quantized records at ETSI CPM resolutions: int16 position [+ velocity], confidence/class word,
+    [+ uint8 size and uint16 yaw] [+ float16/float32 queries]."""
+
+    name = "compact"
+    code = 1
+    query_dtypes = ("<f2", "<f4")
+    _ranges = MappingProxyType(
+        {
+            "pos": "|x|,|y|,|z| <= 327.67 m relative to the sender",
+            "vel": "|vx|,|vy| <= 327.67 m/s",
+            "size": "0 <= l,w,h <= 25.5 m",
+            "score": "0 <= score <= 1",
+            "cls": f"0 <= cls < {_N_CLASSES} (ObjectClass)",
+        }
+    )
+
+    def wire_query_dtype(self, query_dtype: str) -> str:
+        return QUERY_DTYPES[query_dtype]
+
+    def _value_format(self, vel: bool, size: bool) -> tuple[int, int, int, int, int]:
+        off = 6
+        vel_off = off if vel else -1
+        off += 4 if vel else 0
+        meta_off = off
+        off += 2
+        size_off = off if size else -1
+        yaw_off = off + 3 if size else -1
+        off += 5 if size else 0
+        return off, vel_off, meta_off, size_off, yaw_off
+
+    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray, bool]:
+        buf = np.zeros(n * fmt.bpo, dtype=np.uint8)
+        bpo = fmt.bpo
+        m = 5 if fmt.vel_off >= 0 else 3
+        ints = np.empty((n, m))
+        ints[:, :3] = objs.pos
+        if m == 5:
+            ints[:, 3:] = objs.vel
+        np.rint(np.multiply(ints, 1.0 / POS_STEP, out=ints), out=ints)  # VEL_STEP == POS_STEP
+        conf = np.rint(objs.score * (1.0 / SCORE_STEP))
+        ok = bool(np.abs(ints).max() <= _I16_MAX)
+        ok &= bool(conf.min() >= 0) & bool(conf.max() <= 100)
+        ok &= bool(objs.cls.min() >= 0) & bool(objs.cls.max() < _N_CLASSES)
+        if fmt.size_off >= 0:
+            sz = np.rint(objs.size * (1.0 / SIZE_STEP))
+            ydeg = objs.yaw * (1800.0 / math.pi)
+            ok &= bool(sz.min() >= 0) & bool(sz.max() <= 255) & bool(np.abs(ydeg).max() < 1e15)
+        if ok:
+            _view(buf, 0, n, m, "<i2", bpo)[:] = ints
+            meta = conf.astype(np.uint16) | (objs.cls.astype(np.uint16) << 7)
+            _view(buf, fmt.meta_off, n, 1, "<u2", bpo)[:, 0] = meta
+            if fmt.size_off >= 0:
+                _view(buf, fmt.size_off, n, 3, "u1", bpo)[:] = sz
+                _view(buf, fmt.yaw_off, n, 1, "<u2", bpo)[:, 0] = np.rint(ydeg).astype(np.int64) % _YAW_CODES
+        return buf, ok
+
+    def _unpack(
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        bpo = fmt.bpo
+        m = 5 if fmt.vel_off >= 0 else 3
+        ints = _view(buf, base, n, m, "<i2", bpo)
+        if ints.min() == -32768:
+            raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
+        scaled = ints * POS_STEP  # VEL_STEP == POS_STEP
+        meta = _view(buf, base + fmt.meta_off, n, 1, "<u2", bpo)[:, 0]
+        conf = meta & 0x7F
+        # class codes >= 7 or reserved bits (11-15) set <=> meta >= 7 << 7
+        if conf.max() > 100 or meta.max() >= _N_CLASSES << 7:
+            raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
+        size = None
+        yaw = np.zeros(n)
+        if fmt.size_off >= 0:
+            size = _view(buf, base + fmt.size_off, n, 3, "u1", bpo) * SIZE_STEP
+            ycode = _view(buf, base + fmt.yaw_off, n, 1, "<u2", bpo)[:, 0]
+            if ycode.max() >= _YAW_CODES:
+                raise MessageError("out_of_range", "yaw code >= 3600")
+            yaw = _YAW_OF_CODE.take(ycode)
+        vel = scaled[:, 3:] if m == 5 else None
+        return scaled[:, :3], vel, size, yaw, conf * SCORE_STEP, (meta >> 7).astype(np.int16)
+
+    def _extra_arrays(self, objects: ObjectSet, fields: Fields) -> list[tuple[str, np.ndarray]]:
+        out = [("yaw", objects.yaw[:, None])] if fields & Fields.SIZE else []
+        return [*out, ("score", objects.score[:, None]), ("cls", objects.cls[:, None].astype(np.float64))]
+
+    def _values_ok(self, name: str, a: np.ndarray) -> np.ndarray:
+        if name == "pos" or name == "vel":
+            return (np.abs(np.rint(a / POS_STEP)) <= _I16_MAX).all(axis=1)
+        if name == "size":
+            c = np.rint(a / SIZE_STEP)
+            return ((c >= 0) & (c <= 255)).all(axis=1)
+        if name == "score":
+            c = np.rint(a / SCORE_STEP)
+            return ((c >= 0) & (c <= 100)).all(axis=1)
+        if name == "cls":
+            return ((a >= 0) & (a < _N_CLASSES)).all(axis=1)
+        return np.ones(a.shape[0], dtype=bool)
+
+
+#: The record layouts, by ``CodecConfig.layout`` name: the one table of layout names.
+LAYOUTS: Mapping[str, RecordLayout] = MappingProxyType({lay.name: lay for lay in (PaperLayout(), CompactLayout())})
+#: The same layouts by header layout code.
+LAYOUT_BY_CODE: Mapping[int, RecordLayout] = MappingProxyType({lay.code: lay for lay in LAYOUTS.values()})
+if len(LAYOUT_BY_CODE) != len(LAYOUTS) or not all(0 <= c <= 0x0F for c in LAYOUT_BY_CODE):
+    raise RuntimeError("layout codes must be distinct and fit the header's 4-bit layout field")
