@@ -69,8 +69,6 @@ class PlannerConfig:
         cah_coolness: ACC-model coolness c in [0, 1): blend toward the constant-acceleration
             heuristic where plain IDM overreacts (0 = plain IDM; 0.99 = Treiber & Kesting).
         stop_margin: m kept free in front when the kinematic check computes the needed decel.
-        ego_length: own length, m (the observation does not carry it).
-        ego_width: own width, m.
         corridor_margin: m added to the lane-overlap half width ((lane_width + w) / 2).
         min_score: tracks with a lower confidence are ignored. The default 0.25 drops one-frame
             clutter tracks (a tentative track reports half its detection score), which otherwise
@@ -107,8 +105,6 @@ class PlannerConfig:
     idm_delta: float = 4.0
     cah_coolness: float = 0.99
     stop_margin: float = 1.0
-    ego_length: float = 4.5
-    ego_width: float = 1.8
     corridor_margin: float = 0.0
     min_score: float = 0.25
     politeness: float = 0.5
@@ -139,8 +135,6 @@ class PlannerConfig:
         check_range(p + "idm_delta", self.idm_delta, 1.0, 10.0)
         check_range(p + "cah_coolness", self.cah_coolness, 0.0, 1.0, hi_open=True)
         check_range(p + "stop_margin", self.stop_margin, 0.0, 10.0)
-        check_range(p + "ego_length", self.ego_length, 1.0, 25.0)
-        check_range(p + "ego_width", self.ego_width, 0.5, 4.0)
         check_range(p + "corridor_margin", self.corridor_margin, -1.0, 2.0)
         check_range(p + "min_score", self.min_score, 0.0, 1.0)
         check_range(p + "politeness", self.politeness, 0.0, 2.0)
@@ -252,6 +246,7 @@ class _Scene:
     off: float
     he: float
     djx: float
+    length: float  # own length (the vehicle's, from the observation)
     x: np.ndarray
     y: np.ndarray
     vx: np.ndarray
@@ -293,8 +288,7 @@ class RulePlanner:
         n = int(np.rint(PLAN_TIMES[-1] / self.cfg.rollout_dt))
         self._n_steps = n
         self._plan_idx = np.round(np.asarray(PLAN_TIMES) / self.cfg.rollout_dt).astype(int) - 1
-        # TEMPORARY (regression step): the limits the planner used before it read the scenario's.
-        self._a_lo, self._a_hi = -8.0, 3.0
+        self._a_lo, self._a_hi = self.control.accel_min, self.control.accel_max
         self.rejected_rows = 0
         self.last_reason = "free"
         self.reset()
@@ -335,6 +329,8 @@ class RulePlanner:
         bad = [EGO_FEATURES[i] for i in np.flatnonzero(~np.isfinite(ego))]
         if bad:
             raise ValueError(f"obs['ego'] has non-finite values in {bad}")
+        if not ego[EGO["length"]] > 0.0:
+            raise ValueError(f"obs['ego'] length must be the vehicle's (positive) length, got {ego[EGO['length']]}")
         rows = objs[mask.astype(bool)]
         finite = np.all(np.isfinite(rows), axis=1)
         self.rejected_rows += int(np.count_nonzero(~finite))
@@ -366,6 +362,7 @@ class RulePlanner:
             off=float(ego[EGO["lateral_offset"]]),
             he=he,
             djx=float(ego[EGO["dist_to_junction"]]),
+            length=float(ego[EGO["length"]]),
             x=x,
             y=y,
             vx=vx,
@@ -394,7 +391,7 @@ class RulePlanner:
         return lead, foll
 
     def _front_gap(self, sc: _Scene, idx: np.ndarray | int) -> np.ndarray:
-        return sc.x[idx] - sc.ex[idx] - 0.5 * self.cfg.ego_length
+        return sc.x[idx] - sc.ex[idx] - 0.5 * sc.length
 
     def _travel_time(self, sc: _Scene, d: np.ndarray) -> np.ndarray:
         """Time for the ego to cover ``d`` m accelerating at idm_a from its speed (cruising at v0)."""
@@ -443,7 +440,7 @@ class RulePlanner:
             x_out = sc.x[cand] + sc.vx[cand] * t_out
             x_lo = np.minimum(x_in, x_out) - sc.ex[cand]
             x_hi = np.maximum(x_in, x_out) + sc.ex[cand]
-            front = 0.5 * c.ego_length
+            front = 0.5 * sc.length
             reach = sc.v * c.crossing_horizon + 50.0
             te_in = self._travel_time(sc, x_lo - front)
             te_out = self._travel_time(sc, x_hi + front)
@@ -500,7 +497,7 @@ class RulePlanner:
         if foll0 >= 0:
             v_o = max(float(sc.vx[foll0]), 0.0)
             v0_o = max(sc.v0, v_o)
-            rear0 = -sc.x[foll0] - sc.ex[foll0] - 0.5 * c.ego_length
+            rear0 = -sc.x[foll0] - sc.ex[foll0] - 0.5 * sc.length
             a_o = float(self._idm(v_o, v0_o, rear0, sc.v))
             gap_o_l0 = (sc.x[lead0] - sc.ex[lead0]) - (sc.x[foll0] + sc.ex[foll0]) if lead0 >= 0 else np.inf
             a_o_new = float(self._idm(v_o, v0_o, gap_o_l0, v_l0))
@@ -519,7 +516,7 @@ class RulePlanner:
             if a_c_new < -c.b_safe:
                 continue
             if foll >= 0:
-                rear = float(-sc.x[foll] - sc.ex[foll] - 0.5 * c.ego_length)
+                rear = float(-sc.x[foll] - sc.ex[foll] - 0.5 * sc.length)
                 if rear < c.lc_min_gap:
                     continue
                 v_n = max(float(sc.vx[foll]), 0.0)
@@ -556,7 +553,7 @@ class RulePlanner:
         lead_pos, lead_vel, lead_kind = self._leads(sc, tuple(dict.fromkeys(lanes)))
 
         # longitudinal rollout against constant-velocity leads; step 0 is the action
-        front = 0.5 * c.ego_length
+        front = 0.5 * sc.length
         dt = c.rollout_dt
         v, x = sc.v, 0.0
         xs = np.empty(self._n_steps)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import types
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+import refpts_env.env as env_module
 from refpts_env.agent_spec import AgentSpec, SpawnSpec
 from refpts_env.backends.highway import bare_highway_loop
 from refpts_env.backends.sumo import bare_sumo_loop
@@ -175,10 +177,13 @@ class StageTimer:
     def __init__(self) -> None:
         self.seconds: dict[str, float] = dict.fromkeys(STAGES, 0.0)
         self._stack: list[float] = []  # child time accumulated per open call
+        self._patched: list[tuple[Any, str, Any]] = []  # module attributes to put back
 
     def wrap(self, obj: Any, method: str, stage: str) -> None:
-        """Replace ``obj.method`` (an instance attribute shadowing the class method) by a timed one."""
+        """Replace ``obj.method`` (an instance attribute over the class method, or a module function) by a timed one."""
         fn: Callable[..., Any] = getattr(obj, method)
+        if isinstance(obj, types.ModuleType):
+            self._patched.append((obj, method, fn))
 
         def timed(*args: Any, **kwargs: Any) -> Any:
             self._stack.append(0.0)
@@ -194,10 +199,16 @@ class StageTimer:
 
         setattr(obj, method, timed)
 
+    def restore(self) -> None:
+        """Put back the module functions :meth:`wrap` replaced (instance attributes die with the env)."""
+        for obj, method, fn in reversed(self._patched):
+            setattr(obj, method, fn)
+        self._patched.clear()
+
     def instrument(self, env: RefPtsParallelEnv) -> None:
         """Wrap the stage objects of a reset env (the pipeline builds per-episode stages on reset)."""
-        p = env._pipeline
-        self.wrap(env._backend, "step", "backend")
+        p = env.pipeline
+        self.wrap(env.backend, "step", "backend")
         for loc in p.localizers:
             self.wrap(loc, "estimate", "localize")
         for det in p.detectors:
@@ -214,10 +225,10 @@ class StageTimer:
             self.wrap(fu, "fuse", "fusion")
         for tr in p.trackers:
             self.wrap(tr, "update", "tracker")
-        self.wrap(p, "_record", "metrics")
-        self.wrap(p, "_record_safety", "metrics")
-        self.wrap(env, "_observe", "observation")
-        self.wrap(env, "_info", "observation")
+        self.wrap(env.recorders, "observe", "metrics")
+        # The env derives observations and infos from the record with these module functions.
+        self.wrap(env_module, "observe", "observation")
+        self.wrap(env_module, "agent_info", "observation")
 
 
 @contextmanager
@@ -235,12 +246,15 @@ def stage_breakdown(cfg: ScenarioConfig, frames: int, seed: int) -> tuple[dict[s
         timer = StageTimer()
         timer.instrument(env)
         total, n = 0.0, 0
-        while n < frames and env.agents:
-            act = dict.fromkeys(env.agents, 0)
-            t0 = time.perf_counter()
-            env.step(act)
-            total += time.perf_counter() - t0
-            n += 1
+        try:
+            while n < frames and env.agents:
+                act = dict.fromkeys(env.agents, 0)
+                t0 = time.perf_counter()
+                env.step(act)
+                total += time.perf_counter() - t0
+                n += 1
+        finally:
+            timer.restore()
     per = {k: 1e3 * v / n for k, v in timer.seconds.items()}
     return per, 1e3 * total / n, n
 

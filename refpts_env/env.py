@@ -114,6 +114,19 @@ class RefPtsParallelEnv(ParallelEnv):
         return self.record.world
 
     @property
+    def pipeline(self) -> FramePipeline:
+        """The stage objects (detectors, codec, channel, receivers, fusions, trackers), for tools and benchmarks.
+
+        Reading them is fine; changing them mid-episode changes the run.
+        """
+        return self._pipeline
+
+    @property
+    def recorders(self) -> RecorderSet:
+        """The metric recorders this env feeds (``metrics.recorders``), for tools and benchmarks."""
+        return self._recorders
+
+    @property
     def ego_agents(self) -> list[str]:
         """The evaluated egos (``role = "ego"``), in ``possible_agents`` order."""
         return [self.possible_agents[i] for i in self.cfg.ego_indices]

@@ -38,6 +38,8 @@ EGO_FEATURES: tuple[str, ...] = (
     "dist_to_junction",  # m, clipped to 1000 (1000 = none ahead)
     "speed_limit",  # m/s
     "on_road",  # 0/1
+    "length",  # m, the vehicle's own length
+    "width",  # m, the vehicle's own width
 )
 OBJECT_FEATURES: tuple[str, ...] = (
     "x",  # m, forward
@@ -110,6 +112,8 @@ def ego_vector(record: FrameRecord, i: int) -> np.ndarray:
     ego[EGO["dist_to_junction"]] = min(float(ag.dist_to_junction[i]), JUNCTION_NONE)
     ego[EGO["speed_limit"]] = ag.speed_limit[i]
     ego[EGO["on_road"]] = float(bool(ag.on_road[i]))
+    ego[EGO["length"]] = world.size[row, 0]
+    ego[EGO["width"]] = world.size[row, 1]
     return ego
 
 

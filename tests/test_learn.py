@@ -48,7 +48,7 @@ def test_torch_policy_runs_in_rollout_and_learns_one_step() -> None:
     module = GaussianMLPPolicy(env.cfg.observation.max_objects, hidden=(16,))
     try:
         rows = rollout(env, TorchPolicy(module), episodes=1, seed=0)
-        assert rows[0]["frames"] == 5 and rows[0]["policy"] == "_Wrapped"
+        assert rows[0]["frames"] == 5 and rows[0]["policy"] == "TorchPolicy"  # the policy is named in the rows
         obs, _ = env.reset(seed=0)
         a = TorchPolicy(module).predict(obs[env.agents[0]])[0]
         assert a.shape == (2,) and a.dtype == np.float32 and -8.0 <= a[0] <= 3.0

@@ -93,13 +93,16 @@ def test_plan_headings_follow_tangent() -> None:
     np.testing.assert_allclose(plan_headings(np.zeros((6, 2)), start_yaw=0.3), np.full(6, 0.3))
 
 
+EGO = (4.0, 2.0)  # the ego's footprint (length, width) in these tests
+
+
 def _record(plan: np.ndarray, oracle: np.ndarray | None, obstacle_x: float = 20.0) -> dict[str, float]:
     """Ego at the origin heading east, a stopped 4x2 box at (obstacle_x, 0), frames every 0.5 s for 4 s."""
-    rec = PlanningRecorder(PlanningMetricsConfig(ego_length=4.0, ego_width=2.0))
+    rec = PlanningRecorder()
     obstacle = Boxes(np.array([7]), np.array([[obstacle_x, 0.0]]), np.zeros(1), np.array([[4.0, 2.0]]))
     for i, t in enumerate(np.arange(0.0, 4.01, 0.5)):
         pose = Pose(0.0, 0.0, 0.0) if i == 0 else Pose(-1000.0 + t, 0.0, 0.0)  # plan only at frame 0
-        rec.add_frame(float(t), plan if i == 0 else None, oracle if i == 0 else None, pose, obstacle)
+        rec.add_frame(float(t), plan if i == 0 else None, oracle if i == 0 else None, pose, obstacle, ego_size=EGO)
     return rec.summary()
 
 
@@ -133,7 +136,7 @@ def test_recorder_l2_against_realized_future() -> None:
     # the ego really drives at 10 m/s east; the plan says 8 m/s: error 2 t
     rec = PlanningRecorder()
     for t in np.arange(0.0, 3.01, 0.2):
-        rec.add_frame(float(t), straight(8.0), None, (10.0 * t, 0.0, 0.0))
+        rec.add_frame(float(t), straight(8.0), None, (10.0 * t, 0.0, 0.0), ego_size=EGO)
     s = rec.summary()
     assert s["frames"] == 16
     assert s["l2_future_1s"] == pytest.approx(2.0)
@@ -146,12 +149,12 @@ def test_recorder_l2_against_realized_future() -> None:
 def test_recorder_interpolates_moving_boxes(ego_x: float, hit: bool) -> None:
     # frames every 0.4 s; a 4 m box moving at -10 m/s is at 22 (t=0.8) and 18 (t=1.2), so at 20 at t=1.0.
     # A 4 m ego overlaps it iff |ego_x - 20| < 4: the nearest-frame box would give the opposite answers.
-    rec = PlanningRecorder(PlanningMetricsConfig(ego_length=4.0, ego_width=2.0))
+    rec = PlanningRecorder()
     plan = np.stack([np.full(6, ego_x), np.full(6, 50.0)], axis=1)
     plan[1, 1] = 0.0  # only the 1 s waypoint is on the road
     for t in np.arange(0.0, 3.21, 0.4):
         box = Boxes([3], [[30.0 - 10.0 * t, 0.0]], [np.pi], [[4.0, 2.0]])
-        rec.add_frame(float(t), plan if t == 0 else None, None, (0.0, 0.0, 0.0), box)
+        rec.add_frame(float(t), plan if t == 0 else None, None, (0.0, 0.0, 0.0), box, ego_size=EGO)
     s = rec.summary()
     assert s["col_1s"] == float(hit)
     assert s["col_3s"] == 0.0
@@ -159,12 +162,14 @@ def test_recorder_interpolates_moving_boxes(ego_x: float, hit: bool) -> None:
 
 def test_recorder_rejects_bad_input() -> None:
     rec = PlanningRecorder()
-    rec.add_frame(0.0, straight(1.0), None, Pose(0, 0, 0))
+    rec.add_frame(0.0, straight(1.0), None, Pose(0, 0, 0), ego_size=EGO)
     with pytest.raises(ValueError, match="increasing"):
-        rec.add_frame(0.0, straight(1.0), None, Pose(0, 0, 0))
+        rec.add_frame(0.0, straight(1.0), None, Pose(0, 0, 0), ego_size=EGO)
     with pytest.raises(ValueError, match=r"plan must have shape \(6, 2\)"):
-        rec.add_frame(0.2, np.zeros((5, 2)), None, Pose(0, 0, 0))
+        rec.add_frame(0.2, np.zeros((5, 2)), None, Pose(0, 0, 0), ego_size=EGO)
     with pytest.raises(ValueError, match="pose"):
-        rec.add_frame(0.4, straight(1.0), None, (0.0, np.nan, 0.0))
-    with pytest.raises(ValueError, match=r"planning\.ego_width"):
-        PlanningMetricsConfig(ego_width=0.0)
+        rec.add_frame(0.4, straight(1.0), None, (0.0, np.nan, 0.0), ego_size=EGO)
+    with pytest.raises(ValueError, match="ego_size"):
+        rec.add_frame(0.6, straight(1.0), None, Pose(0, 0, 0), ego_size=(4.0, 0.0))
+    with pytest.raises(ValueError, match=r"planning\.times"):
+        PlanningMetricsConfig(times=(0.5, 0.4))

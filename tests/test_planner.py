@@ -30,6 +30,8 @@ def make_obs(speed=20.0, lane=0, num_lanes=1, djx=1000.0, limit=33.0, he=0.0, ob
         speed_limit=limit,
         heading_error=he,
         on_road=1.0,
+        length=4.5,
+        width=1.8,
     )
     for k, v in vals.items():
         e[EGO[k]] = v

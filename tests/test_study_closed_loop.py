@@ -151,7 +151,7 @@ def test_intersection_without_v2v_the_hidden_crossing_car_is_hit_with_v2v_the_eg
 def _obs(objs: list[dict], speed: float = 20.0) -> dict[str, np.ndarray]:
     e = np.zeros(len(EGO_FEATURES), np.float32)
     for k, v in dict(
-        speed=speed, num_lanes=1, lane_width=3.5, dist_to_junction=1000.0, speed_limit=30.0, on_road=1.0
+        speed=speed, num_lanes=1, lane_width=3.5, dist_to_junction=1000.0, speed_limit=30.0, on_road=1.0, length=4.6
     ).items():
         e[EGO[k]] = v
     table = np.zeros((4, len(OBJECT_FEATURES)), np.float32)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from refpts_env.config import check_range
+from refpts_env.config import ConfigError
 from refpts_env.geometry import local_to_world_xy, world_to_local_xy, wrap_angle
 from refpts_env.policies import PLAN_TIMES
 from refpts_env.types import Pose, WorldState
@@ -324,24 +324,24 @@ class PlanningMetricsConfig:
     """Planning-metric settings.
 
     Attributes:
-        ego_length: footprint length for the open-loop collision test, m.
-        ego_width: footprint width, m.
         times: waypoint times of the plans, s.
         horizons: report horizons (each one of ``times``), s.
+
+    The ego's footprint in the open-loop collision test is its own box (``ego_size`` of each
+    frame: the simulator's vehicle), not a setting.
     """
 
-    ego_length: float = 4.5
-    ego_width: float = 1.8
     times: tuple[float, ...] = DEFAULT_TIMES
     horizons: tuple[float, ...] = DEFAULT_HORIZONS
 
     def __post_init__(self) -> None:
-        check_range("planning.ego_length", self.ego_length, 0.5, 25.0)
-        check_range("planning.ego_width", self.ego_width, 0.3, 5.0)
         t = np.asarray(self.times, dtype=np.float64)
         if t.size == 0 or np.any(t <= 0) or np.any(np.diff(t) <= 0):
-            raise ValueError(f"planning.times must be positive and increasing, got {self.times}")
-        _horizon_index(t, self.horizons)
+            raise ConfigError(f"planning.times must be positive and increasing, got {self.times}")
+        try:
+            _horizon_index(t, self.horizons)
+        except ValueError as e:
+            raise ConfigError(f"planning.horizons: {e}") from e
 
 
 class PlanningRecorder:
@@ -355,7 +355,8 @@ class PlanningRecorder:
     * ``true_pose``: the agent's TRUE world pose at ``t`` (:class:`Pose` or ``(x, y, yaw)``):
       plans are placed in the world with it and the realized future is read from it;
     * ``others``: ground-truth :class:`Boxes` of every other object at ``t`` (the ego excluded),
-      or None when not recorded (then that frame's future steps cannot be tested).
+      or None when not recorded (then that frame's future steps cannot be tested);
+    * ``ego_size``: the ego's (length, width) at ``t``, m: its footprint along the plan.
 
     Collision steps whose future time lies beyond the recording, or whose oracle plan
     collides, are not counted; frames without an oracle plan are not masked.
@@ -368,6 +369,7 @@ class PlanningRecorder:
         self._plan: list[np.ndarray | None] = []
         self._oracle: list[np.ndarray | None] = []
         self._others: list[Boxes | None] = []
+        self._size: list[tuple[float, float]] = []
 
     def add_frame(
         self,
@@ -376,8 +378,13 @@ class PlanningRecorder:
         oracle_plan: np.ndarray | None,
         true_pose: Pose | np.ndarray | tuple[float, float, float],
         others: Boxes | None = None,
+        *,
+        ego_size: tuple[float, float],
     ) -> None:
         """Record one frame (see the class docstring for the inputs)."""
+        length, width = (float(v) for v in ego_size)
+        if not (0.3 <= width <= length <= 30.0):
+            raise ValueError(f"ego_size must be (length, width) with 0.3 <= width <= length <= 30 m, got {ego_size}")
         k = len(self.cfg.times)
         if not np.isfinite(t) or (self._t and t <= self._t[-1]):
             raise ValueError(f"frame time must be finite and increasing, got {t} after {self._t[-1:] or 'none'}")
@@ -388,6 +395,7 @@ class PlanningRecorder:
         if others is not None and not isinstance(others, Boxes):
             raise TypeError(f"others must be Boxes or None, got {type(others).__name__}")
         self._others.append(others)
+        self._size.append((length, width))
 
     def _boxes_at(self, t_arr: np.ndarray, tq: float, cache: dict[float, Boxes | None]) -> Boxes | None:
         key = round(tq, 6)
@@ -432,8 +440,8 @@ class PlanningRecorder:
             t_arr = np.asarray(self._t)
             poses = np.stack(self._pose)
             cache: dict[float, Boxes | None] = {}
-            lw = (cfg.ego_length, cfg.ego_width)
             for i, plan in enumerate(self._plan):
+                lw = self._size[i]
                 if plan is None:
                     continue
                 frames += 1

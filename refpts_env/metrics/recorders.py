@@ -23,55 +23,26 @@ Built-in recorders and their row keys:
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from refpts_env.frame import FrameRecord
 from refpts_env.geometry import local_to_world_xy
+from refpts_env.metrics.adversarial import GhostMetrics
+from refpts_env.metrics.comm import COMM_TOTALS, CommMetrics
 from refpts_env.metrics.detection import DetectionCounter
 from refpts_env.metrics.planning import Boxes, PlanningRecorder
+from refpts_env.metrics.recorder_base import EgoRecorder, Recorder, Summary
 from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
 from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
 
 if TYPE_CHECKING:
     from refpts_env.scenario import ScenarioConfig
-
-Summary = dict[str, dict[str, float]]
-
-
-class Recorder(Protocol):
-    """Observes frame records; summarizes the episode per evaluated ego."""
-
-    def reset(self, seed: int) -> None:
-        """Forget the last episode (``seed`` names the new one)."""
-        ...
-
-    def observe(self, record: FrameRecord) -> None:
-        """Take one frame (called for the reset frame and after every step, in order)."""
-        ...
-
-    def summary(self) -> Summary:
-        """``{ego name: {metric: value}}`` over the frames observed since :meth:`reset`."""
-        ...
-
-
-class _EgoRecorder:
-    """Shared plumbing: the scenario, its evaluated egos and their names."""
-
-    def __init__(self, cfg: ScenarioConfig) -> None:
-        self.cfg = cfg
-        self.egos = cfg.ego_indices
-        self.names = tuple(a.name for a in cfg.agents)
-        self.seed = 0
-
-    def reset(self, seed: int) -> None:
-        self.seed = seed
 
 
 def _speed(record: FrameRecord, i: int) -> float:
@@ -95,7 +66,7 @@ def v2v_ground_truth(record: FrameRecord, i: int, radius_m: float = 2.5) -> np.n
     return world.ids[(d < radius_m).any(axis=0)]
 
 
-class SafetyMetrics(_EgoRecorder):
+class SafetyMetrics(EgoRecorder):
     """Closed-loop safety of each evaluated ego (``metrics.safety`` settings)."""
 
     def reset(self, seed: int) -> None:
@@ -162,7 +133,7 @@ def _evaluated(record: FrameRecord, i: int) -> bool:
     return record.pipeline == "full" and record.world.agent_rows[i] >= 0 and record.agents[i].tracks is not None
 
 
-class TrackingMetrics(_EgoRecorder):
+class TrackingMetrics(EgoRecorder):
     """nuScenes tracking metrics of each ego's tracks within ``metrics.eval_range_m`` (``metrics.tracking``)."""
 
     def reset(self, seed: int) -> None:
@@ -199,7 +170,7 @@ class TrackingMetrics(_EgoRecorder):
         return out
 
 
-class DetectionMetrics(_EgoRecorder):
+class DetectionMetrics(EgoRecorder):
     """Per-frame detection quality of each ego's fused points before tracking (``metrics.detection``)."""
 
     def reset(self, seed: int) -> None:
@@ -226,51 +197,7 @@ class DetectionMetrics(_EgoRecorder):
         return {self.names[i]: {f"det_{k}": v for k, v in r.summary().items()} for i, r in self._rec.items()}
 
 
-#: Per-frame communication counters summed over an episode.
-COMM_TOTALS: tuple[str, ...] = (
-    "bytes_sent",
-    "bytes_received",
-    "packets_sent",
-    "packets_received",
-    "packets_lost",
-    "packets_delivered",
-)
-
-
-class CommMetrics(_EgoRecorder):
-    """Bytes, packets and delivery of each ego over the episode."""
-
-    def reset(self, seed: int) -> None:
-        super().reset(seed)
-        self._tot = {i: dict.fromkeys((*COMM_TOTALS, "frames"), 0) for i in self.egos}
-        self._full = False
-
-    def observe(self, record: FrameRecord) -> None:
-        self._full |= record.pipeline == "full"
-        for i, tot in self._tot.items():
-            c = record.agents[i].comm
-            for k in COMM_TOTALS:
-                tot[k] += int(c.get(k, 0))
-            tot["frames"] += 1
-
-    def summary(self) -> Summary:
-        if not self._full:
-            return {}
-        out: Summary = {}
-        for i, tot in self._tot.items():
-            frames = max(tot["frames"], 1)
-            tried = tot["packets_delivered"] + tot["packets_lost"]
-            out[self.names[i]] = {
-                "comm_bytes_per_frame_rx": tot["bytes_received"] / frames,
-                "comm_bytes_per_frame_tx": tot["bytes_sent"] / frames,
-                "comm_packets_per_frame_rx": tot["packets_received"] / frames,
-                "comm_packets_lost_tx": float(tot["packets_lost"]),
-                "comm_delivery_ratio": tot["packets_delivered"] / tried if tried else math.nan,
-            }
-        return out
-
-
-class FusionMetrics(_EgoRecorder):
+class FusionMetrics(EgoRecorder):
     """Each ego's fusion counters (:class:`~refpts_env.fusion.FusionStats`): sum and mean per frame."""
 
     def reset(self, seed: int) -> None:
@@ -299,7 +226,7 @@ class FusionMetrics(_EgoRecorder):
         return out
 
 
-class PlanningMetrics(_EgoRecorder):
+class PlanningMetrics(EgoRecorder):
     """Planning L2 and open-loop plan collisions of each ego's reported plans (``metrics.planning``).
 
     A record carries the decision its step carried out, made on the previous frame: the plan is
@@ -326,56 +253,13 @@ class PlanningMetrics(_EgoRecorder):
             if d.plan is not None or d.reference_plan is not None:
                 self._planned.add(i)
             boxes = Boxes.from_world(world, exclude_ids=(int(world.ids[row]),))
-            self._rec[i].add_frame(world.time, d.plan, d.reference_plan, world.agent_pose(i), boxes)
+            size = (float(world.size[row, 0]), float(world.size[row, 1]))
+            self._rec[i].add_frame(world.time, d.plan, d.reference_plan, world.agent_pose(i), boxes, ego_size=size)
 
     def summary(self) -> Summary:
         return {
             self.names[i]: {f"plan_{k}": v for k, v in self._rec[i].summary().items()} for i in sorted(self._planned)
         }
-
-
-class GhostMetrics(_EgoRecorder):
-    """V2V-only fused points far from every real object (ghosts the ego accepted) and plausibility rejections.
-
-    Per frame with a fusion result: ``ghost_accepted_per_frame`` counts the ego's V2V-only fused
-    points farther than ``radius_m`` from every ground-truth object but the ego itself;
-    ``fusion_n_rejected_plausibility_per_frame`` the received points the plausibility checks
-    rejected. For attack studies (``experiments/adversarial.py``); not in the default set.
-    """
-
-    radius_m = 2.0
-
-    def reset(self, seed: int) -> None:
-        super().reset(seed)
-        self._c = {i: Counter() for i in self.egos}
-
-    def observe(self, record: FrameRecord) -> None:
-        w = record.world
-        for i in self.egos:
-            a = record.agents[i]
-            if a.fused is None:
-                continue
-            c = self._c[i]
-            c["frames"] += 1
-            c["rejected"] += a.fused.stats.n_rejected_plausibility
-            v2v = a.fused.from_v2v
-            if v2v.any():
-                xy = local_to_world_xy(a.fused.objects.pos[v2v, :2], a.believed_pose)
-                others = np.ones(len(w), bool)
-                others[int(w.agent_rows[i])] = False
-                gt = w.pos[others, :2]
-                d = np.hypot(xy[:, None, 0] - gt[None, :, 0], xy[:, None, 1] - gt[None, :, 1]).min(axis=1)
-                c["ghosts"] += int((d > self.radius_m).sum())
-
-    def summary(self) -> Summary:
-        out: Summary = {}
-        for i, c in self._c.items():
-            n = max(c["frames"], 1)
-            out[self.names[i]] = {
-                "ghost_accepted_per_frame": c["ghosts"] / n,
-                "fusion_n_rejected_plausibility_per_frame": c["rejected"] / n,
-            }
-        return out
 
 
 #: Recorder factories by name (``metrics.recorders`` picks from these).
@@ -429,6 +313,7 @@ __all__ = [
     "RECORDERS",
     "CommMetrics",
     "DetectionMetrics",
+    "EgoRecorder",
     "FusionMetrics",
     "GhostMetrics",
     "PlanningMetrics",
