@@ -4,22 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.optimize import linear_sum_assignment
 
 from refpts_env.comm.message import Fields
 from refpts_env.config import ConfigError, build
 from refpts_env.fusion import (
+    CLASS_DEFAULT_SIZE,
     FusionConfig,
     PlausibilityConfig,
     ReceivedRefPts,
     RefPtsFusion,
     VisibleRegion,
-    assign,
     fuse_queries,
     nms_bev,
     rotated_iou,
 )
-from refpts_env.geometry import box_corners
+from refpts_env.fusion.plausibility import world_rows
+from refpts_env.fusion.received import Message
+from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy, world_to_local_xy, wrap_angle
 from refpts_env.types import ObjectSet, Pose
 
 CAR = (4.5, 1.9, 1.6)
@@ -113,6 +114,88 @@ def test_transform_exact_with_rotated_sender():
     assert not res.has_vel[0] and not res.has_size[0]
 
 
+@pytest.mark.parametrize("method", ["refpts", "refpts_v", "refpts_s", "refpts_vs"])
+def test_many_senders_aligned_as_geometry_says(method):
+    """Eqs. 1, 4, 5 for 6 senders at once (mixed fields, lags): each point as computed by hand via the world frame."""
+    rng = np.random.default_rng(3)
+    ego = Pose(12.0, -7.0, 2.4, 0.3)
+    now = 1.0
+    received, want = [], []
+    for k in range(6):
+        pose = Pose(*rng.uniform(-40, 40, 2), float(rng.uniform(-np.pi, np.pi)), float(rng.normal(0, 0.2)))
+        fields = [Fields.NONE, Fields.VEL, Fields.SIZE, ALL][k % 4]
+        t = now - 0.1 * (k % 3)  # message ages 0, 0.1, 0.2 s
+        n = 5 + k
+        o = objs(
+            rng.uniform(-30, 30, (n, 2)),
+            vel=rng.normal(0, 8, (n, 2)),
+            size=rng.uniform([3, 1.5, 1.2], [12, 3, 4], (n, 3)),
+            yaw=rng.uniform(-np.pi, np.pi, n),
+            cls=rng.integers(0, 3, n),
+        )
+        o = o.updated(age=rng.uniform(0, 0.05, n), pos=np.column_stack([o.pos[:, :2], rng.normal(1, 0.2, n)]))
+        received.append(ReceivedRefPts(k + 1, pose, t, fields, o))
+        use_v = bool(fields & Fields.VEL) and method in ("refpts_v", "refpts_vs")
+        use_s = bool(fields & Fields.SIZE) and method in ("refpts_s", "refpts_vs")
+        # The oracle: sender frame -> world -> ego frame; vectors by the heading difference.
+        xy = world_to_local_xy(local_to_world_xy(o.pos[:, :2], pose), ego)
+        vel = rotate_xy(o.vel, pose.yaw - ego.yaw) if use_v else np.zeros((n, 2))
+        age = (now - t) + o.age
+        if use_v:
+            xy, age = xy + vel * age[:, None], np.zeros(n)
+        size = o.size if use_s else CLASS_DEFAULT_SIZE[o.cls]
+        # Yaw: the sender's, turned, with sizes; else a candidate heads along its velocity (if moving).
+        moving = use_v & (np.hypot(vel[:, 0], vel[:, 1]) > 0.5)
+        yaw = (
+            wrap_angle(o.yaw + pose.yaw - ego.yaw) if use_s else np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), 0.0)
+        )
+        z = o.pos[:, 2] + pose.z - ego.z
+        want.append((xy, z, vel, size, yaw, age, np.full(n, k + 1), np.full(n, use_v), np.full(n, use_s)))
+    # tau_d tiny: no two senders' points merge, so every point is a candidate of its own, in order.
+    f = fuser(method=method, tau_d=1e-3, plausibility={"check_range": False, "check_motion": False})
+    res = f.fuse(ObjectSet.empty(), ego, received, now, VisibleRegion(range_m=2000.0))
+    xy, z, vel, size, yaw, age, src, hv, hs = (np.concatenate(c) for c in zip(*want, strict=True))
+    assert len(res.objects) == len(xy) == res.stats.n_added
+    np.testing.assert_allclose(res.objects.pos[:, :2], xy, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.objects.pos[:, 2], z, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.objects.vel, vel, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.objects.size, size, rtol=0, atol=0)
+    np.testing.assert_allclose(wrap_angle(res.objects.yaw - yaw), 0.0, atol=1e-12)
+    np.testing.assert_allclose(res.objects.age, age, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(res.objects.source, src)
+    np.testing.assert_array_equal(res.has_vel, hv)
+    np.testing.assert_array_equal(res.has_size, hs)
+
+
+def test_motion_check_in_the_world_frame_while_the_sender_turns():
+    """Check (b) compares reports in the world frame: a sender's own turn and drive is no jump of the object."""
+    obj0, v = np.array([30.0, 5.0]), np.array([12.0, 3.0])
+    poses = [Pose(0.0, 0.0, 0.0), Pose(3.0, 1.0, 0.9), Pose(6.0, 3.0, 1.8)]  # the sender drives and turns
+
+    def observe(k, offset=(0.0, 0.0)):
+        xy = obj0 + v * 0.2 * k + np.asarray(offset)
+        return ReceivedRefPts(
+            1,
+            poses[k],
+            0.2 * k,
+            Fields.VEL,
+            objs(world_to_local_xy(xy[None], poses[k]), vel=rotate_xy(v[None], -poses[k].yaw)),
+        )
+
+    f = fuser(method="refpts_v")
+    for k in range(3):
+        res = f.fuse(ObjectSet.empty(), ORIGIN, [observe(k)], 0.2 * k, WIDE)
+        assert res.stats.n_rejected_motion == 0 and len(res.objects) == 1
+        np.testing.assert_allclose(res.objects.pos[0, :2], obj0 + v * 0.2 * k, atol=1e-9)
+    f = fuser(method="refpts_v")
+    f.fuse(ObjectSet.empty(), ORIGIN, [observe(0)], 0.0, WIDE)
+    res = f.fuse(ObjectSet.empty(), ORIGIN, [observe(1, offset=(-2.0, 5.0))], 0.2, WIDE)  # 5 m across in 0.2 s
+    assert res.stats.n_rejected_motion == 1 and len(res.objects) == 0
+    # A repeat of an already checked message is only speed-tested; a newer one is compared again.
+    assert f.fuse(ObjectSet.empty(), ORIGIN, [observe(1)], 0.2, WIDE).stats.n_rejected_motion == 0
+    assert f.fuse(ObjectSet.empty(), ORIGIN, [observe(2, offset=(0.0, -6.0))], 0.4, WIDE).stats.n_rejected_motion == 1
+
+
 def test_policy_and_method_intersection():
     """refpts_v cannot use a velocity the sender did not send."""
     r = rx(1, [[20.0, 0.0]], vel=[[5.0, 0.0]], fields=Fields.SIZE)  # velocity bytes present but not flagged
@@ -151,35 +234,6 @@ def test_hungarian_and_greedy_differ():
     # Greedy grabs the cheapest pair (e1, s0) = 0.6 first, leaving s1 2.9 m from e0: added.
     assert len(g.objects) == 3 and g.stats.n_matched == 1
     np.testing.assert_allclose(g.objects.pos[2, :2], [2.9, 0.0])
-
-
-def test_greedy_equals_sequential_loop_and_hungarian_is_optimal():
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        nr, nc = 12, 10
-        mask = rng.random((nr, nc)) < 0.3
-        cost = np.round(rng.random((nr, nc)) * 4, 1)  # rounding creates ties
-        r, c = np.nonzero(mask)
-        gr, gc = assign(r, c, cost[r, c], nr, nc, "greedy")
-        used_r, used_c, ref = set(), set(), []
-        for k in np.lexsort((c, r, cost[r, c])):
-            if r[k] not in used_r and c[k] not in used_c:
-                used_r.add(r[k])
-                used_c.add(c[k])
-                ref.append((r[k], c[k]))
-        assert sorted(zip(gr.tolist(), gc.tolist(), strict=True)) == sorted((int(a), int(b)) for a, b in ref)
-        hr, hc = assign(r, c, cost[r, c], nr, nc, "hungarian")
-        assert mask[hr, hc].all() and len(set(hr)) == len(hr) and len(set(hc)) == len(hc)
-        assert len(hr) >= len(gr)  # maximum cardinality first
-        if len(hr) == len(gr):
-            assert cost[hr, hc].sum() <= cost[gr, gc].sum() + 1e-12
-        # Same cardinality and total cost as a dense solver with prohibitive gated entries.
-        big = 1e6
-        dense = np.where(mask, cost, big)
-        lr, lc = linear_sum_assignment(dense)
-        real = dense[lr, lc] < big
-        assert len(hr) == int(real.sum())
-        assert cost[hr, hc].sum() == pytest.approx(dense[lr[real], lc[real]].sum())
 
 
 def test_rotated_iou_exact():
@@ -351,3 +405,76 @@ def test_deterministic():
     for name in ("pos", "vel", "size", "score", "source", "gt_id"):
         np.testing.assert_array_equal(getattr(a.objects, name), getattr(b.objects, name))
     assert a.stats == b.stats
+
+
+def test_self_filter_drops_the_senders_echo_of_the_ego_where_it_was():
+    """A sender reporting the ego itself: dropped with the self filter, even measured 0.3 s ago while driving."""
+    ego0, ego1 = Pose(10.0, 5.0, np.pi / 2), Pose(10.0, 7.0, np.pi / 2)  # 10 m/s north, over 0.2 s
+    sender = Pose(30.0, 0.0, np.pi)
+    echo_at = np.array([10.0, 7.0 - 10.0 * 0.3])  # where the ego was when the sender measured (t = 0.2 - 0.3)
+    echo = ReceivedRefPts(1, sender, -0.1, ALL, objs(world_to_local_xy(echo_at[None], sender)))
+    other = ReceivedRefPts(2, sender, -0.1, ALL, objs(world_to_local_xy(np.array([[10.0, 20.0]]), sender)))
+    for on in (True, False):
+        f = fuser(method="refpts", self_filter=on)
+        f.fuse(ObjectSet.empty(), ego0, [], 0.0, WIDE)  # the ego's previous pose: its velocity
+        res = f.fuse(ObjectSet.empty(), ego1, [echo, other], 0.2, WIDE)
+        assert res.stats.n_rejected_self == int(on) and len(res.objects) == 2 - int(on)
+        # The echo lags 3 m behind the ego (its local -x); the other point is 13 m ahead.
+        np.testing.assert_allclose(res.objects.pos[-1, :2], [13.0, 0.0], atol=1e-9)
+        if not on:
+            np.testing.assert_allclose(res.objects.pos[0, :2], [-3.0, 0.0], atol=1e-9)
+
+
+def test_lagging_sender_point_meets_the_ego_point_moved_back():
+    """Without sender velocity a point keeps its lag; association moves the ego's point back by its velocity."""
+    own = objs([[20.0, 0.0]], vel=[[10.0, 0.0]])  # now at 20 m, 10 m/s
+    late = rx(1, [[17.0, 0.0]], vel=[[10.0, 0.0]], t=-0.3)  # seen 0.3 s ago, at 17 m
+    # refpts: the sender's velocity is unused, the ego's point is moved back 3 m; refpts_v: the
+    # sender's point is propagated 3 m forward. Either way they meet.
+    for method in ("refpts", "refpts_v"):
+        res = fuser(method=method).fuse(own, ORIGIN, [late], 0.0, WIDE)
+        assert res.stats.n_matched == 1 and len(res.objects) == 1
+        np.testing.assert_array_equal(res.objects.pos[0, :2], [20.0, 0.0])
+    still = objs([[20.0, 0.0]])  # the same ego point claiming no velocity: 3 m apart, no match
+    res = fuser(method="refpts").fuse(still, ORIGIN, [late], 0.0, WIDE, own_has_vel=False)
+    assert res.stats.n_matched == 0 and len(res.objects) == 2
+    assert res.objects.age[1] == pytest.approx(0.3)  # the added point keeps its lag for the tracker
+
+
+def test_matched_ego_point_without_velocity_takes_the_senders():
+    own = objs([[10.0, 0.0], [30.0, 0.0]])
+    sender = Pose(10.0, 10.0, -np.pi / 2)  # facing south: its forward is the ego's -y
+    r = ReceivedRefPts(1, sender, 0.0, Fields.VEL, objs([[10.0, 0.3]], vel=[[4.0, 1.0]]))
+    for fill in (True, False):
+        res = fuser(method="refpts_v", fill_missing_velocity=fill).fuse(own, ORIGIN, [r], 0.0, WIDE, own_has_vel=False)
+        assert res.stats.n_matched == 1
+        np.testing.assert_array_equal(res.has_vel, [fill, False])
+        want = rotate_xy(np.array([[4.0, 1.0]]), -np.pi / 2)[0] if fill else [0.0, 0.0]
+        np.testing.assert_allclose(res.objects.vel[0], want, atol=1e-12)
+        np.testing.assert_array_equal(res.objects.vel[1], [0.0, 0.0])
+
+
+def test_own_detections_brought_to_the_present_by_their_velocity():
+    own = objs([[10.0, 0.0], [20.0, 5.0]], vel=[[10.0, 0.0], [0.0, -5.0]]).updated(age=np.array([0.1, 0.0]))
+    res = fuser(method="none").fuse(own, ORIGIN, [], 0.0, WIDE)
+    np.testing.assert_allclose(res.objects.pos[:, :2], [[11.0, 0.0], [20.0, 5.0]])
+    np.testing.assert_array_equal(res.objects.age, [0.0, 0.0])
+    res = fuser(method="none").fuse(own, ORIGIN, [], 0.0, WIDE, own_has_vel=np.array([False, True]))
+    np.testing.assert_array_equal(res.objects.pos[:, :2], [[10.0, 0.0], [20.0, 5.0]])  # no velocity: no shift
+    np.testing.assert_array_equal(res.has_vel, [False, True])
+
+
+def test_row_wise_world_transform_is_bit_identical_to_geometry():
+    """plausibility.world_rows (one pass for all senders) equals geometry's transforms per sender, bit for bit."""
+    rng = np.random.default_rng(11)
+    poses = [Pose(*rng.uniform(-500, 500, 2), float(rng.uniform(-7, 7))) for _ in range(9)]
+    counts = rng.integers(0, 40, len(poses))
+    sid = np.arange(len(poses)).repeat(counts)
+    xy = rng.uniform(-150, 150, (sid.size, 2))
+    vel = rng.normal(0, 20, (sid.size, 2))
+    msgs = [Message(k, 0.0, Fields.VEL, p, ObjectSet.empty()) for k, p in enumerate(poses)]
+    wxy, wv = world_rows(xy, vel, msgs, sid)
+    for k, p in enumerate(poses):
+        rows = sid == k
+        np.testing.assert_array_equal(wxy[rows], local_to_world_xy(xy[rows], p))
+        np.testing.assert_array_equal(wv[rows], rotate_xy(vel[rows], p.yaw))

@@ -7,6 +7,7 @@ import pytest
 
 from refpts_env.config import ConfigError, build
 from refpts_env.tracking import Tracker, TrackerConfig, cv_model, predict, update
+from refpts_env.tracking.gating import near_pairs, within
 from refpts_env.types import ObjectSet
 
 CAR = (4.5, 1.9, 1.6)
@@ -241,3 +242,52 @@ def test_v2v_only_tracks_rank_low_until_corroborated():
     assert scores == [[0.4, 0.12], [0.8, 0.24], [0.8, 0.8], [0.8, 0.8]]
     with pytest.raises(ConfigError, match="v2v_min_hits"):
         TrackerConfig(v2v_min_hits=0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_candidate_pair_search_never_misses_a_pair_within_the_radius(seed):
+    """The tracker's sweep (a radius per track) keeps every pair closer than that track's radius."""
+    rng = np.random.default_rng(seed)
+    for na, nb, side in ((5, 7, 30.0), (150, 120, 200.0), (300, 300, 60.0), (40, 400, 2000.0)):
+        a, b = rng.uniform(0, side, (na, 2)), rng.uniform(0, side, (nb, 2))
+        if seed % 2:
+            b[:, 0] = b[:, 1] * 0.01  # spread along y: the sweep runs along y instead of x
+        radius = rng.uniform(1.0, 6.0, na)
+        i, j = near_pairs(a, b, radius)
+        assert np.all(np.diff(i) >= 0)  # rows ascending
+        d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+        want = set(zip(*np.nonzero(d < radius[:, None]), strict=True))
+        got = set(zip(i.tolist(), j.tolist(), strict=True))
+        assert want <= got and len(got) == i.size
+        # within(): the points of b closer than a common radius to some point of a (root of summed squares).
+        near = within(a, b, 3.0)
+        d2 = np.sqrt((a[:, None, 0] - b[None, :, 0]) ** 2 + (a[:, None, 1] - b[None, :, 1]) ** 2)
+        assert set(near.tolist()) == set(np.nonzero((d2 < 3.0).any(axis=0))[0].tolist())
+
+
+def test_lagging_detection_without_velocity_is_compensated_by_the_track_velocity():
+    """A detection 0.3 s old and without a velocity lies 3 m behind a 10 m/s track: brought forward, it matches."""
+    for compensate, n_tracks in ((True, 1), (False, 2)):
+        tr = Tracker(TrackerConfig(compensate_age=compensate))
+        tr.update(dets([[0.0, 0.0]], vel=[[10.0, 0.0]]), True, 0.0)
+        late = dets([[-1.0, 0.0]]).updated(age=np.array([0.3]))  # where the object was at t = -0.1
+        out = tr.update(late, False, DT)
+        assert len(out) == n_tracks
+        if compensate:
+            assert out.ids.tolist() == [0] and out.hits.tolist() == [2]
+            assert out.objects.pos[0, 0] == pytest.approx(2.0, abs=0.3)  # updated near the true position
+
+
+def test_wide_gate_takes_only_what_nearby_tracks_leave():
+    """A track born without a velocity reaches far for its second detection, after the normal gates."""
+    for wide, n_tracks in ((40.0, 2), (0.0, 3)):
+        tr = Tracker(TrackerConfig(unknown_vel_gate_mps=wide))
+        tr.update(dets([[0.0, 0.0], [8.0, 0.0]], vel=[[0.0, 0.0], [0.0, 0.0]]), np.array([False, True]), 0.0)
+        # (6, 0) is 2 m from the known-velocity track and 6 m from the young one: the near track keeps it;
+        # (-7, 0) is only in the young track's wide gate (2.5 + 40 * 0.2 m).
+        out = tr.update(dets([[6.0, 0.0], [-7.0, 0.0]]), False, DT)
+        assert len(out) == n_tracks
+        if wide:
+            assert out.ids.tolist() == [0, 1] and out.hits.tolist() == [2, 2]
+            assert out.objects.pos[1, 0] == pytest.approx(6.0, abs=1.0)
+            assert out.objects.pos[0, 0] < -3.0

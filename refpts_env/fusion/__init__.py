@@ -1,12 +1,15 @@
 """Cross-agent fusion of reference points (RefPtsFusion) and the late-fusion baseline."""
 
-from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion, align_to_ego, default_size
-from refpts_env.fusion.association import assign, radius_pairs
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion, default_size
+from refpts_env.fusion.association import assign
 from refpts_env.fusion.config import METHODS, FusionConfig, PlausibilityConfig
+from refpts_env.fusion.neighbors import radius_pairs
 from refpts_env.fusion.nms import nms_bev, rotated_iou
-from refpts_env.fusion.plausibility import SenderReport, motion_violation, range_violation, sender_report
+from refpts_env.fusion.plausibility import SenderReport, motion_violation, range_violation
 from refpts_env.fusion.query import fuse_queries, present_queries, split_query
-from refpts_env.fusion.refpts import ClearView, FusionResult, FusionStats, ReceivedRefPts, RefPtsFusion
+from refpts_env.fusion.received import ReceivedRefPts
+from refpts_env.fusion.refpts import ClearView, RefPtsFusion
+from refpts_env.fusion.result import FusionResult, FusionStats
 
 __all__ = [
     "CLASS_DEFAULT_SIZE",
@@ -20,7 +23,6 @@ __all__ = [
     "RefPtsFusion",
     "SenderReport",
     "VisibleRegion",
-    "align_to_ego",
     "assign",
     "default_size",
     "fuse_queries",
@@ -30,6 +32,5 @@ __all__ = [
     "radius_pairs",
     "range_violation",
     "rotated_iou",
-    "sender_report",
     "split_query",
 ]

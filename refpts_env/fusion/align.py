@@ -1,4 +1,4 @@
-"""Geometric alignment of reference points between frames (the paper's Eqs. 1, 4 and 5).
+"""Geometric alignment of received reference points into the ego frame (the paper's Eqs. 1, 4 and 5).
 
 Also the ego's visible region (where unmatched sender points may be added) and the
 class-default box sizes used when a method does not use sender sizes.
@@ -7,12 +7,16 @@ class-default box sizes used when a method does not use sender sizes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from refpts_env.config import check_range
 from refpts_env.geometry import relative_transform, wrap_angle
 from refpts_env.types import ObjectClass, ObjectSet, Pose
+
+if TYPE_CHECKING:
+    from refpts_env.fusion.received import Message
 
 #: Typical length, width, height per :class:`ObjectClass` (nuScenes-like means), metres.
 CLASS_DEFAULT_SIZE: np.ndarray = np.array(
@@ -64,53 +68,75 @@ class VisibleRegion:
         return inside
 
 
-def align_to_ego(
-    objects: ObjectSet,
-    sender_pose: Pose,
+def align_points(
+    pts: ObjectSet,
+    sid: np.ndarray,
+    counts: np.ndarray,
+    msgs: list[Message],
     ego_pose: Pose,
-    *,
-    use_vel: bool,
-    use_size: bool,
-    age: np.ndarray | float = 0.0,
-    compensate_delay: bool = True,
+    now: float,
+    use_vel: np.ndarray,
+    use_size: np.ndarray,
+    compensate_delay: bool,
 ) -> ObjectSet:
-    """Transform sender-frame points into the ego frame using both believed poses.
+    """Points of several senders' messages, from each sender's frame into the ego frame (Eqs. 1, 4, 5).
 
-    Positions follow Eq. 1 (``p_E = R p_S + t``; z shifted by the pose heights), velocities Eq. 4
-    (``v_E = R v_S``), sizes are attached unchanged (Eq. 5) and yaw gets the heading offset. With
-    ``use_vel`` and ``compensate_delay`` the points are propagated by ``v_E * age`` to the present;
-    without velocity they stay where they were measured. Unused velocities are zeroed; unused sizes
-    are replaced by class defaults and unused yaw by 0.
+    Uses the relative transform of the two *believed* poses. Positions follow Eq. 1
+    (``p_E = R p_S + t``; z shifted by the pose heights), velocities Eq. 4 (``v_E = R v_S``), sizes are
+    attached unchanged (Eq. 5) and yaw gets the heading offset (wrapped). A point's ``age`` becomes its
+    lag: the message's age plus its own. With a velocity used and ``compensate_delay`` it is propagated
+    by ``v_E * age`` to the present (no lag left); without, it stays where it was measured. Unused
+    velocities are zero; unused sizes are class defaults, with yaw 0. Only the rotations are per
+    sender; everything else is computed for all rows at once.
 
     Args:
-        objects: points in the sender's local frame (x forward, y left).
-        sender_pose: the sender's pose as the sender believed it (message header).
-        ego_pose: the ego's pose as the ego believes it.
-        use_vel: velocity was sent and the method uses it.
-        use_size: size (and yaw) was sent and the method uses it.
-        age: (N,) or scalar seconds since measurement, stored in the output's ``age`` (the lag left:
-            0 once compensated by velocity).
-        compensate_delay: propagate by velocity x age (only with ``use_vel``).
+        pts: the points, message by message, each in its sender's frame.
+        sid: (N,) the message of each row (non-decreasing); counts: ``bincount(sid)`` over the messages.
+        msgs: the messages (their poses, times and senders are used).
+        ego_pose: the ego's pose as it believes it.
+        now: current time, seconds.
+        use_vel, use_size: (len(msgs),) bool: the message's velocities / sizes are used.
+        compensate_delay: propagate points with a used velocity to the present.
 
     Returns:
-        The points in the ego frame; ``gt_id``, ``source``, ``cls``, ``score`` and ``query`` pass through.
+        The points in the ego frame, ``source`` set to their sender; ``score``, ``cls``, ``gt_id`` pass through.
     """
-    n = len(objects)
-    r, t, dyaw = relative_transform(sender_pose, ego_pose)
-    age_arr = np.broadcast_to(np.asarray(age, dtype=np.float64), (n,)).copy()
-    xy = objects.pos[:, :2] @ r.T + t
-    if use_vel:
-        vel = objects.vel @ r.T
-        if compensate_delay:
-            xy = xy + vel * age_arr[:, None]
-            age_arr = np.zeros(n)  # now describes the present: no lag left
-    else:
-        vel = np.zeros((n, 2))
-    z = objects.pos[:, 2] + (sender_pose.z - ego_pose.z)
-    if use_size:
-        size = objects.size.copy()
-        yaw = wrap_angle(objects.yaw + dyaw)
-    else:
-        size = default_size(objects.cls)
+    ends = counts.cumsum()
+    n = len(pts)
+    xy = np.empty((n, 2))
+    vel = np.zeros((n, 2))
+    dyaw = np.zeros(len(msgs))
+    for k in counts.nonzero()[0].tolist():
+        a, b = int(ends[k] - counts[k]), int(ends[k])
+        rot, t, dyaw[k] = relative_transform(msgs[k].pose, ego_pose)
+        np.matmul(pts.pos[a:b, :2], rot.T, out=xy[a:b])  # p_E = R p_S + t (Eq. 1)
+        xy[a:b] += t
+        if use_vel[k]:
+            np.matmul(pts.vel[a:b], rot.T, out=vel[a:b])  # v_E = R v_S (Eq. 4)
+    lag = np.array([now - m.measured_at for m in msgs])[sid]
+    age = lag + np.maximum(pts.age, 0.0)
+    if compensate_delay and use_vel.any():
+        # Propagated to the present by velocity x age: no lag left.
+        if use_vel.all():
+            xy += vel * age[:, None]
+            age = np.zeros(n)
+        else:
+            moved = use_vel[sid]
+            xy = np.where(moved[:, None], xy + vel * age[:, None], xy)
+            age = np.where(moved, 0.0, age)
+    z = pts.pos[:, 2] + np.array([m.pose.z - ego_pose.z for m in msgs])[sid]
+    if use_size.all():
+        size = pts.size if pts.size is not msgs[0].objects.size else pts.size.copy()  # never the caller's array
+        yaw = wrap_angle(pts.yaw + dyaw[sid])
+    elif not use_size.any():
+        size = default_size(pts.cls)
         yaw = np.zeros(n)
-    return objects.updated(pos=np.column_stack([xy, z]), vel=vel, size=size, yaw=yaw, age=age_arr)
+    else:
+        sized = use_size[sid]
+        size = np.where(sized[:, None], pts.size, default_size(pts.cls))
+        yaw = np.where(sized, wrap_angle(pts.yaw + dyaw[sid]), 0.0)
+    pos = np.empty((n, 3))  # np.column_stack([xy, z]) without its Python overhead
+    pos[:, :2] = xy
+    pos[:, 2] = z
+    source = np.array([m.sender for m in msgs], np.int16)[sid]
+    return pts.updated(pos=pos, vel=vel, size=size, yaw=yaw, age=age, source=source)

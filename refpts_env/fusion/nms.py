@@ -101,33 +101,7 @@ def nms_bev(
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     rank = np.empty(n, np.int64)
     rank[np.lexsort((np.arange(n), -score))] = np.arange(n)  # 0 = best
-    tree = cKDTree(xy)
-    if criterion == "center":
-        pairs = tree.query_pairs(center_threshold_m, output_type="ndarray")
-        if len(pairs):
-            d = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
-            pairs = pairs[d < center_threshold_m]
-    elif criterion == "iou":
-        half_diag = 0.5 * np.hypot(size[:, 0], size[:, 1])
-        pairs = tree.query_pairs(2.0 * float(half_diag.max()), output_type="ndarray")
-        if len(pairs):
-            # Circumscribed circles must intersect for the boxes to.
-            d = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
-            pairs = pairs[d < half_diag[pairs[:, 0]] + half_diag[pairs[:, 1]]]
-        if len(pairs):
-            corners = box_corners(xy, yaw, size[:, 0], size[:, 1])
-            # Upper bound from the axis-aligned hulls: skip the exact clip where it cannot pass.
-            lo, hi = corners.min(axis=1), corners.max(axis=1)
-            a, b = pairs[:, 0], pairs[:, 1]
-            ext = np.clip(np.minimum(hi[a], hi[b]) - np.maximum(lo[a], lo[b]), 0.0, None)
-            area = size[:, 0] * size[:, 1]
-            ub = np.minimum(ext[:, 0] * ext[:, 1], np.minimum(area[a], area[b]))
-            pairs = pairs[ub > iou_threshold * (area[a] + area[b] - ub)]
-            iou = rotated_iou(corners[pairs[:, 0]], corners[pairs[:, 1]])
-            pairs = pairs[iou > iou_threshold]
-    else:
-        raise ValueError(f"criterion must be 'iou' or 'center', got {criterion!r}")
-    pairs = pairs.reshape(-1, 2).astype(np.int64)
+    pairs = _overlapping(xy, yaw, size, criterion, iou_threshold, center_threshold_m)
     # Orient each edge from the better box (hi) to the worse one (lo).
     swap = rank[pairs[:, 0]] > rank[pairs[:, 1]]
     hi = np.where(swap, pairs[:, 1], pairs[:, 0])
@@ -154,3 +128,36 @@ def nms_bev(
             state[lo_s] = 2
     keep = np.flatnonzero(state == 1)
     return keep[np.argsort(rank[keep])], suppressor
+
+
+def _overlapping(
+    xy: np.ndarray, yaw: np.ndarray, size: np.ndarray, criterion: str, iou_threshold: float, center_threshold_m: float
+) -> np.ndarray:
+    """(P, 2) pairs of boxes that suppress one another: IoU above the threshold, or centres closer than it."""
+    tree = cKDTree(xy)
+    if criterion == "center":
+        pairs = tree.query_pairs(center_threshold_m, output_type="ndarray")
+        if len(pairs):
+            d = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
+            pairs = pairs[d < center_threshold_m]
+    elif criterion == "iou":
+        half_diag = 0.5 * np.hypot(size[:, 0], size[:, 1])
+        pairs = tree.query_pairs(2.0 * float(half_diag.max()), output_type="ndarray")
+        if len(pairs):
+            # Circumscribed circles must intersect for the boxes to.
+            d = np.linalg.norm(xy[pairs[:, 0]] - xy[pairs[:, 1]], axis=1)
+            pairs = pairs[d < half_diag[pairs[:, 0]] + half_diag[pairs[:, 1]]]
+        if len(pairs):
+            corners = box_corners(xy, yaw, size[:, 0], size[:, 1])
+            # Upper bound from the axis-aligned hulls: skip the exact clip where it cannot pass.
+            lo, hi = corners.min(axis=1), corners.max(axis=1)
+            a, b = pairs[:, 0], pairs[:, 1]
+            ext = np.clip(np.minimum(hi[a], hi[b]) - np.maximum(lo[a], lo[b]), 0.0, None)
+            area = size[:, 0] * size[:, 1]
+            ub = np.minimum(ext[:, 0] * ext[:, 1], np.minimum(area[a], area[b]))
+            pairs = pairs[ub > iou_threshold * (area[a] + area[b] - ub)]
+            iou = rotated_iou(corners[pairs[:, 0]], corners[pairs[:, 1]])
+            pairs = pairs[iou > iou_threshold]
+    else:
+        raise ValueError(f"criterion must be 'iou' or 'center', got {criterion!r}")
+    return pairs.reshape(-1, 2).astype(np.int64)

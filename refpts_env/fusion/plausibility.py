@@ -2,20 +2,24 @@
 
 (a) range: a point farther from the sender than anything it can sense; (b) motion: physically
 impossible speed, or a displacement from the same sender's previous report that contradicts the
-velocities it claimed; (c) line of sight: handled in :mod:`refpts_env.fusion.refpts`, because it
-needs the association with the ego's own detections.
+velocities it claimed (:class:`SenderHistory` keeps those reports); (c) line of sight: handled in
+:mod:`refpts_env.fusion.refpts`, because it needs the association with the ego's own detections.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from refpts_env.fusion.association import assign, radius_pairs_xy
+from refpts_env.fusion.association import assign
 from refpts_env.fusion.config import PlausibilityConfig
-from refpts_env.geometry import local_to_world_xy, rotate_xy
-from refpts_env.types import ObjectSet, Pose
+from refpts_env.fusion.neighbors import radius_pairs_xy
+from refpts_env.types import ObjectSet
+
+if TYPE_CHECKING:
+    from refpts_env.fusion.received import Message
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,13 +30,6 @@ class SenderReport:
     xy: np.ndarray  # (N, 2)
     vel: np.ndarray | None  # (N, 2) or None if velocity was not sent
     origin: tuple[float, float] = (0.0, 0.0)  # the sender's believed position (line-of-sight origin)
-
-
-def sender_report(objects: ObjectSet, sender_pose: Pose, measured_at: float, has_vel: bool) -> SenderReport:
-    """A report to remember for the motion check."""
-    xy = local_to_world_xy(objects.pos[:, :2], sender_pose)
-    vel = rotate_xy(objects.vel, sender_pose.yaw) if has_vel else None
-    return SenderReport(float(measured_at), xy, vel, (float(sender_pose.x), float(sender_pose.y)))
 
 
 def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
@@ -114,3 +111,78 @@ def motion_violation(
     vel_tol = cfg.a_max * dt + cfg.pos_tol_m / max(dt, 0.1)
     bad[r] |= outside | (acc > vel_tol)
     return bad
+
+
+class SenderHistory:
+    """Each sender's previous report (world frame, as the sender believed it), for check (b)."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, SenderReport] = {}
+
+    def clear(self) -> None:
+        """Forget every sender's report (episode reset)."""
+        self._last.clear()
+
+    def check(
+        self,
+        pts: ObjectSet,
+        sid: np.ndarray,
+        msgs: list[Message],
+        has_vel: np.ndarray,
+        cfg: PlausibilityConfig,
+        assignment: str,
+    ) -> np.ndarray:
+        """(N,) bool: check (b) on the points of every message, then remember each newer report.
+
+        Args:
+            pts: the messages' points still in play, in the senders' frames, message by message.
+            sid: (N,) the message of each row (non-decreasing).
+            msgs: this frame's messages (one per sender); a message left without points still
+                replaces its sender's report.
+            has_vel: (len(msgs),) the message carries velocities.
+            cfg: the plausibility settings.
+            assignment: how points are associated with the previous report.
+
+        The world-frame reports and the speed test are computed for all messages at once; only a
+        message newer than its sender's usable last report needs :func:`motion_violation`.
+        """
+        wxy, wv = world_rows(pts.pos[:, :2], pts.vel, msgs, sid)
+        bad = has_vel[sid] & norm_exceeds(wv[:, 0], wv[:, 1], cfg.v_max)
+        counts = np.bincount(sid, minlength=len(msgs))
+        ends = counts.cumsum()
+        for k, m in enumerate(msgs):
+            a, b = int(ends[k] - counts[k]), int(ends[k])
+            pose = m.pose
+            report = SenderReport(
+                float(m.measured_at), wxy[a:b], wv[a:b] if has_vel[k] else None, (float(pose.x), float(pose.y))
+            )
+            prev = self._last.get(m.sender)
+            if prev is None or m.measured_at > prev.measured_at:
+                if prev is not None:
+                    bad[a:b] = motion_violation(report, prev, cfg, assignment)
+                self._last[m.sender] = report
+            # else: a repeat of what was already checked; the speed test above is all that applies.
+        return bad
+
+
+def world_rows(xy: np.ndarray, vel: np.ndarray, msgs: list[Message], sid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame positions and velocities of rows that each lie in the frame of their message's pose.
+
+    :func:`refpts_env.geometry.local_to_world_xy` and :func:`~refpts_env.geometry.rotate_xy` written
+    out row-wise, with each row's own pose: the same arithmetic element by element, so bit-identical
+    to calling them per message (``tests/test_fusion.py`` compares them), but one pass for all
+    senders instead of two calls per sender, which cost several times the whole check at 8 senders
+    x 50 points.
+    """
+    yaw = np.array([m.pose.yaw for m in msgs])
+    c, s = np.cos(yaw)[sid], np.sin(yaw)[sid]
+    x, y = xy[:, 0], xy[:, 1]
+    n = xy.shape[0]
+    wxy = np.empty((n, 2))
+    wxy[:, 0] = np.array([m.pose.x for m in msgs])[sid] + c * x - s * y
+    wxy[:, 1] = np.array([m.pose.y for m in msgs])[sid] + s * x + c * y
+    vx, vy = vel[:, 0], vel[:, 1]
+    wv = np.empty((n, 2))
+    wv[:, 0] = c * vx - s * vy
+    wv[:, 1] = s * vx + c * vy
+    return wxy, wv

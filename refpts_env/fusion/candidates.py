@@ -1,0 +1,246 @@
+"""Sender points no ego point explains: clustered across senders into candidates (step 4 of RefPtsFusion).
+
+Each sender in turn joins existing clusters one-to-one (the same gated assignment as step 3,
+against the clusters' running mean positions and sizes) or opens new ones, so several senders
+seeing one object yield ONE candidate: mean position, mean of the real velocities and sizes, the
+highest-scoring member's class, ids and yaw, and a merged score. Also the small numeric helpers
+shared with the association step (size penalty, per-label sums, score merging).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from refpts_env.fusion.align import default_size
+from refpts_env.fusion.association import assign
+from refpts_env.fusion.config import FusionConfig
+from refpts_env.fusion.neighbors import radius_pairs_xy
+from refpts_env.fusion.plausibility import norm_exceeds
+from refpts_env.types import ObjectSet
+
+_MOVING = 0.5  # m/s; below this a velocity says nothing about heading
+
+
+def log_size(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Log length and log width (floored at 1 mm): the terms of the size penalty."""
+    return np.log(np.maximum(size[:, 0], 1e-3)), np.log(np.maximum(size[:, 1], 1e-3))
+
+
+def size_penalty(
+    la0: np.ndarray, la1: np.ndarray, lb0: np.ndarray, lb1: np.ndarray, weight: float, log_ratio: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Penalty ``weight * mean |log ratio|`` of length and width, and which pairs are plausible.
+
+    Takes :func:`log_size` terms of the paired rows and ``np.log(max_size_ratio)``. ``(d0 + d1) / 2``
+    is exactly what ``mean(axis=1)`` computes over two columns.
+    """
+    d0 = np.abs(la0 - lb0)
+    d1 = np.abs(la1 - lb1)
+    return weight * ((d0 + d1) / 2.0), (d0 <= log_ratio) & (d1 <= log_ratio)
+
+
+def row_sums(idx: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n, K) sums of the rows of ``values`` (P, K) per ``idx`` (P,): ``np.add.at`` on zeros, faster.
+
+    ``bincount`` adds in the same (index) order starting from zero, so the sums are bit-identical.
+    """
+    out = np.zeros((n, values.shape[1]))
+    if idx.size:  # (bincount of nothing would be int64)
+        for k in range(values.shape[1]):
+            out[:, k] = np.bincount(idx, weights=values[:, k], minlength=n)
+    return out
+
+
+def masked_means(
+    labels: np.ndarray, values: np.ndarray, mask: np.ndarray, n: int, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-label means of the rows of ``values`` flagged by ``mask``, and which labels have any.
+
+    ``counts`` is ``bincount(labels)``, reused when every row is flagged; labels without a flagged
+    row get zeros.
+    """
+    if mask.all():
+        cnt, out = counts, row_sums(labels, values, n)
+    else:
+        cnt, out = np.bincount(labels[mask], minlength=n), row_sums(labels[mask], values[mask], n)
+    has = cnt > 0
+    if has.all():
+        out /= cnt[:, None]
+    else:
+        out[has] /= cnt[has, None]
+    return out, has
+
+
+def merge_scores(base: np.ndarray, rows: np.ndarray, s: np.ndarray, rule: str) -> np.ndarray:
+    """Combine ``base`` scores with extra scores ``s`` landing on ``rows`` (``ego`` keeps ``base``)."""
+    out = base.copy()
+    if rule == "max":
+        np.maximum.at(out, rows, s)
+    elif rule == "noisy_or":
+        miss = 1.0 - out
+        np.multiply.at(miss, rows, 1.0 - s)
+        out = 1.0 - miss
+    return out
+
+
+def cluster_leftovers(
+    snd: ObjectSet,
+    left: np.ndarray,
+    gidx: np.ndarray,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, int]:
+    """Cluster label per leftover point: each sender in turn joins clusters one-to-one or opens new ones.
+
+    Args:
+        snd: all senders' aligned points; left: the rows of ``snd`` to cluster (ascending).
+        gidx: (M,) each row's sender (non-decreasing); s_size: (M,) the row's size is real.
+        s_logsize: :func:`log_size` of ``snd.size`` (None when no row has a real size).
+        cfg: gate ``tau_d``, size penalty and assignment method.
+
+    Returns:
+        ``(labels, n_clusters)``; clusters are numbered in order of creation.
+    """
+    n_left = left.size
+    labels = np.empty(n_left, np.int64)
+    # Running sums per cluster (x, y, count; length, width, count of real sizes), preallocated for
+    # the worst case of one cluster per point. A sender adds at most one point to a cluster, so
+    # plain fancy-index updates add exactly as ``np.add.at`` would.
+    c_x, c_y, c_n = np.zeros(n_left), np.zeros(n_left), np.zeros(n_left)
+    c_l, c_w, c_ns = np.zeros(n_left), np.zeros(n_left), np.zeros(n_left)
+    px_all, py_all = snd.pos[:, 0], snd.pos[:, 1]
+    all_sized = bool(s_size[left].all())  # then every cluster has a real mean size too
+    n_c = 0
+    g_left = gidx[left]  # non-decreasing: senders are concatenated in order
+    cuts = (g_left[1:] != g_left[:-1]).nonzero()[0] + 1
+    for lo, hi in itertools.pairwise([0, *cuts.tolist(), n_left]):
+        rows = left[lo:hi]
+        px, py = px_all[rows], py_all[rows]
+        lab = np.full(rows.size, -1, np.int64)
+        if n_c:
+            sums = (c_x[:n_c], c_y[:n_c], c_n[:n_c], c_l[:n_c], c_w[:n_c], c_ns[:n_c])
+            r, c = _join_clusters(rows, px, py, sums, s_size, s_logsize, all_sized, cfg)
+            lab[r] = c
+        new = lab < 0
+        n_new = int(np.count_nonzero(new))
+        lab[new] = n_c + np.arange(n_new)
+        n_c += n_new
+        labels[lo:hi] = lab
+        if hi == n_left:
+            break  # the last sender: no one queries the running sums any more
+        c_x[lab] += px
+        c_y[lab] += py
+        c_n[lab] += 1.0
+        sz = None if all_sized else s_size[rows]
+        if sz is None or sz.any():
+            ls, rs = (lab, rows) if sz is None else (lab[sz], rows[sz])
+            c_l[ls] += snd.size[:, 0][rs]
+            c_w[ls] += snd.size[:, 1][rs]
+            c_ns[ls] += 1.0
+    return labels, n_c
+
+
+def _join_clusters(
+    rows: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
+    sums: tuple[np.ndarray, ...],
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    all_sized: bool,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One sender's points (``rows`` at ``px, py``) assigned one-to-one to the clusters so far.
+
+    ``sums``: the clusters' running x, y, count, length, width, count of real sizes.
+    """
+    c_x, c_y, cnt, c_l, c_w, c_ns = sums
+    i, j, cost = radius_pairs_xy(px, py, c_x / cnt, c_y / cnt, cfg.tau_d, sort=False)
+    if i.size == 0:
+        return i, j
+    # Size penalty where both the point and the cluster have real sizes (with every sender sending
+    # sizes, all pairs).
+    both = None if all_sized else s_size[rows[i]] & (c_ns[j] > 0)
+    if both is None or both.any():
+        den = np.maximum(c_ns[j], 1)
+        ri = rows[i]
+        pen, ok = size_penalty(
+            s_logsize[0][ri],  # type: ignore[index]
+            s_logsize[1][ri],  # type: ignore[index]
+            np.log(np.maximum(c_l[j] / den, 1e-3)),  # as log_size of the mean sizes
+            np.log(np.maximum(c_w[j] / den, 1e-3)),
+            cfg.size_weight,
+            float(np.log(cfg.max_size_ratio)),
+        )
+        if both is None:
+            cost, keep = cost + pen, ok
+        else:
+            cost = np.where(both, cost + pen, cost)
+            keep = ~both | ok
+        if not keep.all():
+            i, j, cost = i[keep], j[keep], cost[keep]
+    return assign(i, j, cost, rows.size, c_x.size, cfg.assignment, check=False, ties="index")
+
+
+def aggregate_clusters(
+    snd: ObjectSet,
+    left: np.ndarray,
+    labels: np.ndarray,
+    n_c: int,
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    s_query: np.ndarray,
+    s_hasq: np.ndarray,
+    score_merge: str,
+) -> tuple[ObjectSet, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One candidate per cluster: mean position, mean of real velocities/sizes, merged score.
+
+    Args:
+        snd: all senders' aligned points; left: the clustered rows; labels: their clusters (``n_c``).
+        s_vel, s_size: (M,) the row's velocity / size is real.
+        s_query: (M, D) the rows' queries; s_hasq: (M,) the row carries one.
+        score_merge: the fusion's ``score_merge`` (``ego`` merges senders by ``max``).
+
+    Returns:
+        ``(candidates, has_vel, has_size, members, queries)``, one row per cluster.
+    """
+    # The leftovers' rows that are summed or scored; representatives' other attributes come from snd.
+    p_pos, p_vel, p_size, p_score = (getattr(snd, n).take(left, axis=0) for n in ("pos", "vel", "size", "score"))
+    cnt_i = np.bincount(labels, minlength=n_c)
+    pos = row_sums(labels, p_pos, n_c) / cnt_i.astype(np.float64)[:, None]
+    vel, c_vel = masked_means(labels, p_vel, s_vel[left], n_c, cnt_i)
+    ls = s_size[left]
+    size, c_size = masked_means(labels, p_size, ls, n_c, cnt_i)
+    # Representative member: the highest score (ties: the first), gives class, ids and yaw.
+    best = np.full(n_c, -np.inf)
+    np.maximum.at(best, labels, p_score)
+    top = (p_score == best[labels]).nonzero()[0]
+    rep = np.full(n_c, left.size)
+    np.minimum.at(rep, labels[top], top)  # one per label, in label order
+    at = left[rep]
+    cls = snd.cls[at]
+    if not c_size.all():
+        size[~c_size] = default_size(cls[~c_size])
+    score = merge_scores(np.zeros(n_c), labels, p_score, "max" if score_merge == "ego" else score_merge)
+    moving = c_vel & norm_exceeds(vel[:, 0], vel[:, 1], _MOVING)
+    yaw = np.where(ls[rep], snd.yaw[at], np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), 0.0))
+    cand = ObjectSet.from_canonical(
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": size,
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": None,
+            "gt_id": snd.gt_id[at],
+            "source": snd.source[at],
+            "age": snd.age[at],
+        }
+    )
+    q = s_query.take(at, axis=0)
+    q[~s_hasq[at]] = 0.0
+    return cand, c_vel, c_size, cnt_i, q

@@ -1,0 +1,148 @@
+"""Gating and one-to-one association of detections with predicted tracks (and the pair search behind it).
+
+Candidate pairs come from a sweep along one axis with a radius per track (the gate, widened by how
+far a lagging detection may still move), are gated on the exact distance (and optionally class,
+Mahalanobis distance and size ratio), cost the distance (+ a size penalty) and are assigned with
+:func:`refpts_env.fusion.association.assign`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from refpts_env.fusion.association import assign
+from refpts_env.tracking.config import TrackerConfig
+from refpts_env.tracking.state import TrackState
+from refpts_env.types import ObjectSet
+
+_EMPTY = np.zeros(0, np.int64)
+_ALL_PAIRS_MAX = 400  # up to this many track-detection pairs, test them all instead of sweeping
+_SWEEP_PAD_M = 1e-6  # widens sweep windows past rounding (exact distances decide; windows must not miss)
+
+
+def associate(
+    s: TrackState,
+    det: ObjectSet,
+    hs: np.ndarray,
+    hv: np.ndarray,
+    age: np.ndarray,
+    fwd: np.ndarray,
+    dt: float,
+    cfg: TrackerConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Detections to predicted tracks, one-to-one: ``(track rows, detection rows)``, track rows ascending.
+
+    Args:
+        s: the tracks, predicted to the frame time; det: the detections.
+        hs, hv: (N,) the detection's size / velocity is real.
+        age: (N,) the detection's lag; fwd: (N, 2) its position brought to the frame time by its own
+            velocity (rows with ``hv``; the others are compensated per pair by the track's velocity).
+        dt: time since the previous frame.
+        cfg: gates, costs and assignment method.
+    """
+    nt, nd = len(s), len(det)
+    if nt == 0 or nd == 0:
+        return _EMPTY, _EMPTY
+    # Per-track gate: wider for the second detection of a track born without a velocity.
+    gate = np.full(nt, cfg.gate_m)
+    if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
+        young = ~s.born_vel & (s.hits == 1) & (s.misses == 0)
+        gate[young] += cfg.unknown_vel_gate_mps * dt
+    # Detections without velocity are compensated by the track's velocity: before compensation a
+    # pair may be up to the track's speed times the largest such age farther apart.
+    lagged = bool(age[~hv].any())
+    reach = gate + np.hypot(s.x[:, 2], s.x[:, 3]) * age[~hv].max() if lagged else gate
+    # Candidate pairs from a sweep: costs are only computed where the gate may pass.
+    r, c = near_pairs(s.x[:, :2], fwd, reach)
+    if lagged:
+        diff = fwd[c] + np.where(hv[c, None], 0.0, s.x[r, 2:4] * age[c, None]) - s.x[r, :2]
+    else:  # the compensation would add (signed) zeros only: no effect on distances or costs
+        diff = fwd[c] - s.x[r, :2]
+    dist = np.hypot(diff[:, 0], diff[:, 1])
+    ok = dist < gate[r]
+    if cfg.class_gating:
+        ok &= s.cls[r] == det.cls[c]
+    r, c, dist, diff = r[ok], c[ok], dist[ok], diff[ok]
+    wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
+    cost = dist
+    if cfg.gate == "mahalanobis" and r.size:
+        sinv = np.linalg.inv(s.p[r, :2, :2] + np.eye(2) * cfg.meas_pos_std**2)
+        m2 = np.einsum("pi,pij,pj->p", diff, sinv, diff)
+        ok = m2 < cfg.gate_chi2
+        r, c, cost, wide = r[ok], c[ok], np.sqrt(m2[ok]), wide[ok]
+    both = s.has_size[r] & hs[c]
+    if both.any():
+        dl = np.abs(np.log(np.maximum(s.size[r, :2], 1e-3)) - np.log(np.maximum(det.size[c, :2], 1e-3)))
+        cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
+        ok = ~both | (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
+        r, c, cost, wide = r[ok], c[ok], cost[ok], wide[ok]
+    if not wide.any():
+        return assign_pairs(r, c, cost, nt, nd, cfg.assignment)
+    # Two stages: every track within the normal gate first, then young tracks' wide gates take
+    # only what is left (a wide gate must never steal a detection that a nearby track explains).
+    first = ~wide
+    ti, di = assign_pairs(r[first], c[first], cost[first], nt, nd, cfg.assignment)
+    free_t = np.ones(nt, bool)
+    free_t[ti] = False
+    free_d = np.ones(nd, bool)
+    free_d[di] = False
+    w = wide & free_t[r] & free_d[c]
+    t2, d2 = assign_pairs(r[w], c[w], cost[w], nt, nd, cfg.assignment)
+    if t2.size:
+        ti, di = np.concatenate([ti, t2]), np.concatenate([di, d2])
+        o = np.argsort(ti, kind="stable")
+        ti, di = ti[o], di[o]
+    return ti, di
+
+
+def near_pairs(a_xy: np.ndarray, b_xy: np.ndarray, radius: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate pairs ``(i, j)``, ``i`` ascending, among them every pair with ``|a_i - b_j| < radius_i``.
+
+    Small problems take all pairs. Otherwise a sweep along the axis where ``b`` spreads most: each
+    ``a_i`` takes the ``b`` within ``radius_i`` of it along that axis (a band holding the disc), found
+    by binary search in ``b`` sorted on that coordinate. For a few hundred points this is several
+    times cheaper than building KD-trees, and it handles a radius per row.
+    """
+    na, nb = len(a_xy), len(b_xy)
+    if na * nb <= _ALL_PAIRS_MAX:
+        return np.repeat(np.arange(na), nb), np.tile(np.arange(nb), na)
+    span = b_xy.max(axis=0) - b_xy.min(axis=0)
+    k = int(span[1] > span[0])
+    key = b_xy[:, k]
+    order = np.argsort(key)
+    sk = key[order]
+    ak = a_xy[:, k]
+    pad = radius + _SWEEP_PAD_M
+    lo = np.searchsorted(sk, ak - pad, "left")
+    cnt = np.searchsorted(sk, ak + pad, "right") - lo
+    i = np.repeat(np.arange(na), cnt)
+    # Sorted position of each pair's b: its row's first position plus its rank within the row.
+    j = order[np.arange(i.size) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
+    return i, j
+
+
+def within(a_xy: np.ndarray, b_xy: np.ndarray, radius: float) -> np.ndarray:
+    """Indices into ``b_xy`` of the points closer than ``radius`` to some point of ``a_xy``."""
+    i, j = near_pairs(a_xy, b_xy, radius)
+    d = b_xy[j] - a_xy[i]
+    # The distance as a KD-tree computes it (root of the summed squares), so that ties at the
+    # radius fall the same way as with ``radius_pairs``.
+    return j[np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) < radius]
+
+
+def assign_pairs(
+    r: np.ndarray, c: np.ndarray, cost: np.ndarray, nt: int, nd: int, method: Literal["hungarian", "greedy"]
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~refpts_env.fusion.association.assign` on gated pairs ``(r, c)`` with ``r`` ascending.
+
+    When no track and no detection is in two pairs (the usual frame: objects farther apart than
+    the gates), every method takes all pairs and the solver is skipped.
+    """
+    if r.size == 0:
+        return _EMPTY, _EMPTY
+    if (r[1:] > r[:-1]).all() and np.bincount(c, minlength=nd).max() <= 1:
+        return r, c
+    o = np.lexsort((c, r))  # row-major order, as the solver's tie-breaking between equal costs expects
+    return assign(r[o], c[o], cost[o], nt, nd, method)
