@@ -43,7 +43,8 @@ class AgentSpec:
         vtype: vehicle type: ``"car"`` or ``"truck"``.
         spawn: start state.
         spawn_by_backend: start states that replace ``spawn`` on one backend, keyed by
-            backend kind (route names and road coordinates differ between simulators).
+            backend kind (route names and road coordinates differ between simulators; the
+            scenario checks the names against the backend registry).
     """
 
     name: str
@@ -56,13 +57,7 @@ class AgentSpec:
     def __post_init__(self) -> None:
         if not self.name or not self.name.replace("_", "").isalnum():
             raise ConfigError(f"agents.name must be a non-empty identifier, got {self.name!r}")
-        from refpts_env.backends import BACKENDS  # the backends' registry imports this module
-
-        bad = set(self.spawn_by_backend) - set(BACKENDS)
-        if bad:
-            raise ConfigError(
-                f"agents.spawn_by_backend: unknown backend {sorted(bad)[0]!r}; known: {', '.join(BACKENDS)}"
-            )
+        # backend names are checked against the registry by ScenarioConfig (cross-config)
 
     def for_backend(self, kind: str) -> AgentSpec:
         """This agent with the spawn of backend ``kind`` in ``spawn``."""

@@ -27,11 +27,10 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from refpts_env.types import PLAN_TIMES
+
 if TYPE_CHECKING:
     from refpts_env.scenario import ScenarioConfig
-
-#: Times (s after the plan is made) of the planned waypoints.
-PLAN_TIMES: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
 #: Entry-point group of named policies.
 ENTRY_POINT_GROUP = "refpts_env.policies"

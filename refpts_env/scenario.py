@@ -208,6 +208,11 @@ class ScenarioConfig:
             raise ConfigError(f"agents: at most 64 connected agents, got {len(self.agents)}")
         for a in self.agents:
             self.detector_config(a.detector)  # every agent's profile exists
+            bad = sorted(set(a.spawn_by_backend) - set(BACKENDS))
+            if bad:
+                raise ConfigError(
+                    f"agents.spawn_by_backend of {a.name!r}: unknown backend {bad[0]!r}; known: {', '.join(BACKENDS)}"
+                )
         if self.comm.fusion_deadline_s >= self.frame_dt:
             raise ConfigError(
                 f"comm.fusion_deadline_s ({self.comm.fusion_deadline_s}) must be below the frame period "

@@ -27,6 +27,9 @@ class ObjectClass(enum.IntEnum):
     PEDESTRIAN = 6
 
 
+#: Times (s after the plan is made) of the waypoints of a planned trajectory (the policy interface's plan format).
+PLAN_TIMES: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+
 #: nuScenes class names indexed by :class:`ObjectClass` value.
 CLASS_NAMES: tuple[str, ...] = tuple(c.name.lower() for c in ObjectClass)
 

@@ -10,18 +10,22 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
+from refpts_env.agent_spec import AgentSpec
 from refpts_env.backends.base import AgentControl, Backend, BackendError
 from refpts_env.backends.highway.config import HighwayEnvConfig
 from refpts_env.backends.sumo.config import SumoConfig
 
-if TYPE_CHECKING:
-    from refpts_env.agent_spec import AgentSpec
-    from refpts_env.scenario import BackendSpec
+
+class BackendChoice(Protocol):
+    """What :func:`make_backend` needs of a ``[backend]`` table: ``kind`` and one attribute per backend name."""
+
+    kind: str
+
 
 #: ``factory(config, agents, sim_dt)`` of a backend.
-BackendFactory = Callable[[Any, "tuple[AgentSpec, ...]", float], Backend]
+BackendFactory = Callable[[Any, tuple[AgentSpec, ...], float], Backend]
 
 
 @dataclass(frozen=True)
@@ -63,11 +67,12 @@ BACKENDS: MappingProxyType[str, BackendEntry] = MappingProxyType(
 BACKEND_NAMES: tuple[str, ...] = tuple(BACKENDS)
 
 
-def make_backend(spec: BackendSpec, agents: tuple[AgentSpec, ...], sim_dt: float) -> Backend:
+def make_backend(spec: BackendChoice, agents: tuple[AgentSpec, ...], sim_dt: float) -> Backend:
     """Instantiate the backend ``spec.kind`` for these agents.
 
     Args:
-        spec: the scenario's backend table (``kind`` and one config per backend name).
+        spec: the scenario's backend table (``refpts_env.scenario.BackendSpec``: ``kind`` and one
+            config attribute per backend name).
         agents: the connected agents; each is specialised with ``for_backend(spec.kind)``.
         sim_dt: simulation step, seconds.
 
@@ -91,6 +96,7 @@ __all__ = [
     "BACKEND_NAMES",
     "AgentControl",
     "Backend",
+    "BackendChoice",
     "BackendEntry",
     "BackendError",
     "BackendFactory",

@@ -44,16 +44,14 @@ from refpts_env.comm.framing import (
     HEADER_BYTES,
     MAGIC,
     MAX_SENDER_ID,
-    REASONS,
     U16_MAX,
     VERSION,
-    MessageError,
     PacketHeader,
     header_values,
     is_int,
 )
 from refpts_env.comm.layouts import LAYOUT_BY_CODE, LAYOUTS, QUERY_DTYPES, RecordFormat, RecordLayout
-from refpts_env.comm.message import Fields, RefPtsMessage
+from refpts_env.comm.message import REASONS, Fields, MessageError, RefPtsMessage
 from refpts_env.config import ConfigError, check_choice, check_range
 from refpts_env.types import ObjectSet
 

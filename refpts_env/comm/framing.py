@@ -37,32 +37,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from refpts_env.comm.message import RefPtsMessage
+from refpts_env.comm.message import MessageError, RefPtsMessage
 from refpts_env.geometry import wrap_angle
 from refpts_env.types import Pose
 
 if TYPE_CHECKING:
     from refpts_env.comm.layouts import RecordFormat, RecordLayout
-
-#: Reasons a packet can be rejected (``MessageError.reason``).
-REASONS: tuple[str, ...] = (
-    "bad_type",  # not bytes-like
-    "truncated",  # shorter than a header + CRC, or than its object count implies
-    "oversized",  # longer than max_payload_bytes, or a message that cannot be packetized
-    "bad_magic",
-    "bad_version",
-    "bad_layout",
-    "bad_fields",  # unknown/reserved flag bits, query dim inconsistent with flags, auth flag without auth
-    "bad_length",  # longer than its object count implies
-    "checksum",
-    "non_finite",  # NaN/inf in a decoded or to-be-encoded value
-    "out_of_range",  # value outside the layout's documented range, bad fragment index/count, bad class...
-    "auth_missing",  # auth on, packet untagged
-    "auth_failed",  # tag does not verify
-    "unknown_sender",  # auth on, no key for the sender
-    "inconsistent",  # packets decoded as one message do not belong together (Codec.decode_checked)
-    "replay",  # (seq, fragment) already accepted or older than the replay window (Receiver only)
-)
 
 MAGIC = b"RP"
 VERSION = 1
@@ -84,18 +64,6 @@ I32_MAX = 0x7FFFFFFF
 MAX_SENDER_ID = 0x7FFF
 #: Radians per unit of the header's pose yaw code.
 POSE_YAW_UNIT = 2.0 * math.pi / 65536.0
-
-
-class MessageError(ValueError):
-    """A message cannot be encoded, or a packet was rejected.
-
-    Attributes:
-        reason: one of :data:`REASONS`.
-    """
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
 
 
 class PacketHeader(NamedTuple):

@@ -33,8 +33,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from refpts_env.comm.framing import MessageError
-from refpts_env.comm.message import Fields
+from refpts_env.comm.message import Fields, MessageError
 from refpts_env.types import ObjectClass, ObjectSet
 
 # Compact layout resolutions.

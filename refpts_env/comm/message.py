@@ -46,3 +46,36 @@ class RefPtsMessage:
     sender_pose: Pose
     fields: Fields
     objects: ObjectSet
+
+
+#: Reasons a packet can be rejected (``MessageError.reason``).
+REASONS: tuple[str, ...] = (
+    "bad_type",  # not bytes-like
+    "truncated",  # shorter than a header + CRC, or than its object count implies
+    "oversized",  # longer than max_payload_bytes, or a message that cannot be packetized
+    "bad_magic",
+    "bad_version",
+    "bad_layout",
+    "bad_fields",  # unknown/reserved flag bits, query dim inconsistent with flags, auth flag without auth
+    "bad_length",  # longer than its object count implies
+    "checksum",
+    "non_finite",  # NaN/inf in a decoded or to-be-encoded value
+    "out_of_range",  # value outside the layout's documented range, bad fragment index/count, bad class...
+    "auth_missing",  # auth on, packet untagged
+    "auth_failed",  # tag does not verify
+    "unknown_sender",  # auth on, no key for the sender
+    "inconsistent",  # packets decoded as one message do not belong together (Codec.decode_checked)
+    "replay",  # (seq, fragment) already accepted or older than the replay window (Receiver only)
+)
+
+
+class MessageError(ValueError):
+    """A message cannot be encoded, or a packet was rejected.
+
+    Attributes:
+        reason: one of :data:`REASONS`.
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from refpts_env.comm.auth import ReplayWindow
-from refpts_env.comm.framing import REASONS, MessageError, PacketHeader
-from refpts_env.comm.message import RefPtsMessage
+from refpts_env.comm.framing import PacketHeader
+from refpts_env.comm.message import REASONS, MessageError, RefPtsMessage
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:

@@ -26,8 +26,7 @@ import numpy as np
 
 from refpts_env.config import ConfigError
 from refpts_env.geometry import local_to_world_xy, world_to_local_xy, wrap_angle
-from refpts_env.policies import PLAN_TIMES
-from refpts_env.types import Pose, WorldState
+from refpts_env.types import PLAN_TIMES, Pose, WorldState
 
 DEFAULT_TIMES: tuple[float, ...] = PLAN_TIMES
 DEFAULT_HORIZONS: tuple[float, ...] = (1.0, 2.0, 3.0)

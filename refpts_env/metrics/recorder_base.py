@@ -2,12 +2,43 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol
+from typing import Any, Protocol
 
 from refpts_env.frame import FrameRecord
 
-if TYPE_CHECKING:
-    from refpts_env.scenario import ScenarioConfig
+
+class EpisodeSpec(Protocol):
+    """What recorders read of the scenario (``refpts_env.scenario.ScenarioConfig`` has all of it).
+
+    Recorders take this instead of importing the scenario module, which itself lists the
+    recorders' names to validate ``metrics.recorders``.
+    """
+
+    @property
+    def agents(self) -> tuple[Any, ...]:
+        """The connected agents (each with a ``name``)."""
+        ...
+
+    @property
+    def ego_indices(self) -> tuple[int, ...]:
+        """Indices of the evaluated egos."""
+        ...
+
+    @property
+    def frame_dt(self) -> float:
+        """Seconds per frame."""
+        ...
+
+    @property
+    def metrics(self) -> Any:
+        """The ``[metrics]`` settings (``MetricsConfig``)."""
+        ...
+
+    @property
+    def observation(self) -> Any:
+        """The ``[observation]`` settings (its ``range_m`` is the perfect-perception range)."""
+        ...
+
 
 Summary = dict[str, dict[str, float]]
 
@@ -31,7 +62,7 @@ class Recorder(Protocol):
 class EgoRecorder:
     """Shared plumbing: the scenario, its evaluated egos and their names."""
 
-    def __init__(self, cfg: ScenarioConfig) -> None:
+    def __init__(self, cfg: EpisodeSpec) -> None:
         self.cfg = cfg
         self.egos = cfg.ego_indices
         self.names = tuple(a.name for a in cfg.agents)
@@ -41,4 +72,4 @@ class EgoRecorder:
         self.seed = seed
 
 
-__all__ = ["EgoRecorder", "Recorder", "Summary"]
+__all__ = ["EgoRecorder", "EpisodeSpec", "Recorder", "Summary"]

@@ -27,7 +27,6 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from types import MappingProxyType
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,12 +36,9 @@ from refpts_env.metrics.adversarial import GhostMetrics
 from refpts_env.metrics.comm import COMM_TOTALS, CommMetrics
 from refpts_env.metrics.detection import DetectionCounter
 from refpts_env.metrics.planning import Boxes, PlanningRecorder
-from refpts_env.metrics.recorder_base import EgoRecorder, Recorder, Summary
+from refpts_env.metrics.recorder_base import EgoRecorder, EpisodeSpec, Recorder, Summary
 from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
 from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
-
-if TYPE_CHECKING:
-    from refpts_env.scenario import ScenarioConfig
 
 
 def _speed(record: FrameRecord, i: int) -> float:
@@ -263,7 +259,7 @@ class PlanningMetrics(EgoRecorder):
 
 
 #: Recorder factories by name (``metrics.recorders`` picks from these).
-RECORDERS: Mapping[str, Callable[[ScenarioConfig], Recorder]] = MappingProxyType(
+RECORDERS: Mapping[str, Callable[[EpisodeSpec], Recorder]] = MappingProxyType(
     {
         "safety": SafetyMetrics,
         "tracking": TrackingMetrics,
@@ -285,7 +281,7 @@ class RecorderSet:
             scenario's own.
     """
 
-    def __init__(self, cfg: ScenarioConfig, extra: tuple[Recorder, ...] = ()) -> None:
+    def __init__(self, cfg: EpisodeSpec, extra: tuple[Recorder, ...] = ()) -> None:
         self.recorders: tuple[Recorder, ...] = (*(RECORDERS[n](cfg) for n in cfg.metrics.recorders), *extra)
         self._egos = tuple(cfg.agents[i].name for i in cfg.ego_indices)
 

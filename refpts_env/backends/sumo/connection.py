@@ -10,13 +10,10 @@ from __future__ import annotations
 import contextlib
 import weakref
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from refpts_env.backends.base import BackendError
 from refpts_env.backends.sumo.config import SumoConfig
-
-if TYPE_CHECKING:
-    from refpts_env.backends.sumo.backend import SumoBackend
 
 # traci variable ids (identical in libsumo and traci.constants).
 POS3D = 0x39
@@ -133,12 +130,12 @@ class _LibsumoSlot:
     __slots__ = ("_ref",)
 
     def __init__(self) -> None:
-        self._ref: weakref.ref[SumoBackend] | None = None
+        self._ref: weakref.ref[Any] | None = None
 
-    def owner(self) -> SumoBackend | None:
+    def owner(self) -> Any:
         return None if self._ref is None else self._ref()
 
-    def claim(self, backend: SumoBackend) -> None:
+    def claim(self, backend: Any) -> None:
         cur = self.owner()
         if cur is not None and cur is not backend:
             raise BackendError(
@@ -148,7 +145,7 @@ class _LibsumoSlot:
             )
         self._ref = weakref.ref(backend)
 
-    def release(self, backend: SumoBackend) -> None:
+    def release(self, backend: Any) -> None:
         if self.owner() is backend:
             self._ref = None
 
