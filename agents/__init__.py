@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from .rule_planner import PlannerConfig, RulePlanner, acc_accel, idm_accel
+from .car_following import acc_accel, idm_accel
+from .rule_planner import PlannerConfig, RulePlanner
 
 if TYPE_CHECKING:
     from refpts_env.scenario import ScenarioConfig

@@ -49,10 +49,10 @@ from refpts_env.control import ControlConfig
 from refpts_env.observation import EGO, EGO_FEATURES, JUNCTION_NONE, OBJ, OBJECT_FEATURES
 from refpts_env.policies import PLAN_TIMES, PolicyOutput
 
+from .car_following import acc_accel
+
 if TYPE_CHECKING:
     from refpts_env.scenario import ScenarioConfig
-
-_EPS_GAP = 0.01  # m, floor of a gap in the IDM interaction term (a touching lead -> max braking)
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,9 @@ class PlannerConfig:
         b_safe: MOBIL safe deceleration, m/s^2 (new follower and ego in the target lane).
         lc_min_gap: minimum front and rear bumper gaps in the target lane, m.
         lc_cooldown: s between the starts of two lane changes.
+        lc_start_delay_s: s after reset before the first lane change: the tracker needs a few frames to
+            confirm the cars alongside (at the first frame every track is tentative, and a car a detector
+            missed once is not there at all), so an empty-looking neighbour lane is not trusted at once.
         lc_duration: s of the lateral move of a lane change (plan shape; progress tracking).
         lane_keep_time: s over which the plan returns to the lane centre.
         crossing_horizon: s of constant-velocity prediction for crossing tracks.
@@ -112,6 +115,7 @@ class PlannerConfig:
     b_safe: float = 4.0
     lc_min_gap: float = 2.0
     lc_cooldown: float = 4.0
+    lc_start_delay_s: float = 1.0
     lc_duration: float = 3.5
     lane_keep_time: float = 2.0
     crossing_horizon: float = 5.0
@@ -142,6 +146,7 @@ class PlannerConfig:
         check_range(p + "b_safe", self.b_safe, 0.5, 12.0)
         check_range(p + "lc_min_gap", self.lc_min_gap, 0.0, 50.0)
         check_range(p + "lc_cooldown", self.lc_cooldown, 0.0, 60.0)
+        check_range(p + "lc_start_delay_s", self.lc_start_delay_s, 0.0, 60.0)
         check_range(p + "lc_duration", self.lc_duration, 0.5, 10.0)
         check_range(p + "lane_keep_time", self.lane_keep_time, 0.5, 10.0)
         check_range(p + "crossing_horizon", self.crossing_horizon, 0.5, 20.0)
@@ -174,58 +179,21 @@ class PlannerConfig:
                 raise ConfigError(f"planner.{name} ({want:g}) exceeds {limit_name} ({limit:g})")
 
 
-def idm_accel(
-    v: np.ndarray | float,
-    v0: float,
-    gap: np.ndarray | float,
-    v_lead: np.ndarray | float,
-    a: float,
-    b: float,
-    s0: float,
-    T: float,
-    delta: float,
-) -> np.ndarray:
-    """Intelligent Driver Model acceleration (vectorized over any broadcastable inputs).
+def _road_frame(rows: np.ndarray, he: float) -> tuple[np.ndarray, ...]:
+    """Object-table rows in the road frame: x, y, vx, vy and the half extents along / across the road.
 
-    ``a [1 - (v/v0)^delta - (s*/s)^2]``, ``s* = s0 + max(0, v T + v (v - v_lead) / (2 sqrt(a b)))``;
-    an infinite ``gap`` gives the free-road term only; gaps are floored at 1 cm.
+    Agent frame -> road frame is a rotation by +heading_error (agent yaw = lane direction + he).
     """
-    v = np.asarray(v, dtype=np.float64)
-    gap = np.asarray(gap, dtype=np.float64)
-    free = 1.0 - (np.maximum(v, 0.0) / max(v0, 1e-3)) ** delta
-    s_star = s0 + np.maximum(0.0, v * T + v * (v - v_lead) / (2.0 * np.sqrt(a * b)))
-    finite = np.isfinite(gap)
-    inter = np.where(finite, (s_star / np.maximum(np.where(finite, gap, 1.0), _EPS_GAP)) ** 2, 0.0)
-    return a * (free - inter)
-
-
-def acc_accel(
-    v: np.ndarray | float,
-    v0: float,
-    gap: np.ndarray | float,
-    v_lead: np.ndarray | float,
-    a: float,
-    b: float,
-    s0: float,
-    T: float,
-    delta: float,
-    coolness: float = 0.99,
-) -> np.ndarray:
-    """IDM blended with the constant-acceleration heuristic (Treiber & Kesting's ACC model).
-
-    Plain IDM overreacts (far beyond ``b``) when the gap is well below its desired gap while
-    the kinematics only need mild braking; the ACC model blends toward the CAH acceleration
-    ``a_cah = -max(v - v_lead, 0)^2 / (2 gap)`` (lead acceleration taken as 0) in that case:
-    ``a = (1-c) a_idm + c (a_cah + b tanh((a_idm - a_cah) / b))`` where ``a_idm < a_cah``.
-    ``coolness = 0`` is plain IDM. Vectorized like :func:`idm_accel`.
-    """
-    a_idm = idm_accel(v, v0, gap, v_lead, a, b, s0, T, delta)
-    gap = np.asarray(gap, dtype=np.float64)
-    finite = np.isfinite(gap)
-    closing = np.maximum(np.asarray(v, dtype=np.float64) - v_lead, 0.0)
-    a_cah = np.where(finite, -closing * closing / (2.0 * np.maximum(np.where(finite, gap, 1.0), _EPS_GAP)), 0.0)
-    blend = (1.0 - coolness) * a_idm + coolness * (a_cah + b * np.tanh((a_idm - a_cah) / b))
-    return np.where(a_idm >= a_cah, a_idm, blend)
+    c, s = np.cos(he), np.sin(he)
+    x = c * rows[:, OBJ["x"]] - s * rows[:, OBJ["y"]]
+    y = s * rows[:, OBJ["x"]] + c * rows[:, OBJ["y"]]
+    vx = c * rows[:, OBJ["vx"]] - s * rows[:, OBJ["vy"]]
+    vy = s * rows[:, OBJ["vx"]] + c * rows[:, OBJ["vy"]]
+    yaw = rows[:, OBJ["yaw"]] + he
+    hl, hw = 0.5 * np.abs(rows[:, OBJ["length"]]), 0.5 * np.abs(rows[:, OBJ["width"]])
+    ex = hl * np.abs(np.cos(yaw)) + hw * np.abs(np.sin(yaw))
+    ey = hl * np.abs(np.sin(yaw)) + hw * np.abs(np.cos(yaw))
+    return x, y, vx, vy, ex, ey
 
 
 def _smoothstep(u: np.ndarray) -> np.ndarray:
@@ -253,6 +221,7 @@ class _Scene:
     vy: np.ndarray
     ex: np.ndarray  # half extent along the road
     ey: np.ndarray  # half extent across the road
+    unsure: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # x, y, ex, ey of tracks below min_score
 
 
 class RulePlanner:
@@ -311,7 +280,7 @@ class RulePlanner:
         """Forget lane-change progress and cool-down."""
         self._lc_target: int | None = None  # absolute target lane index while changing
         self._lc_timer = 0.0
-        self._since_lc = np.inf
+        self._since_lc = self.cfg.lc_cooldown - self.cfg.lc_start_delay_s  # first change after the delay
 
     # ------------------------------------------------------------------ parsing
     def _scene(self, obs: Mapping[str, np.ndarray]) -> _Scene:
@@ -334,7 +303,11 @@ class RulePlanner:
         rows = objs[mask.astype(bool)]
         finite = np.all(np.isfinite(rows), axis=1)
         self.rejected_rows += int(np.count_nonzero(~finite))
-        rows = rows[finite & (rows[:, OBJ["score"]] >= self.cfg.min_score)]
+        confident = rows[:, OBJ["score"]] >= self.cfg.min_score
+        # Tracks below min_score (new or unconfirmed ones) are no leads, but a lane change must clear them too:
+        # a phantom there only costs a lane change, a real car missed there is a side collision.
+        unsure = rows[finite & ~confident & (rows[:, OBJ["score"]] > 0.0)]
+        rows = rows[finite & confident]
 
         lw = float(ego[EGO["lane_width"]])
         num_lanes = int(np.rint(ego[EGO["num_lanes"]]))
@@ -343,16 +316,8 @@ class RulePlanner:
         lim = float(ego[EGO["speed_limit"]])
         v0 = self.cfg.desired_speed if lim <= 0.0 else min(self.cfg.desired_speed, lim)
         he = float(ego[EGO["heading_error"]])
-        c, s = np.cos(he), np.sin(he)
-        # agent frame -> road frame: rotate by +heading_error (agent yaw = lane direction + he)
-        x = c * rows[:, OBJ["x"]] - s * rows[:, OBJ["y"]]
-        y = s * rows[:, OBJ["x"]] + c * rows[:, OBJ["y"]]
-        vx = c * rows[:, OBJ["vx"]] - s * rows[:, OBJ["vy"]]
-        vy = s * rows[:, OBJ["vx"]] + c * rows[:, OBJ["vy"]]
-        yaw = rows[:, OBJ["yaw"]] + he
-        hl, hw = 0.5 * np.abs(rows[:, OBJ["length"]]), 0.5 * np.abs(rows[:, OBJ["width"]])
-        ex = hl * np.abs(np.cos(yaw)) + hw * np.abs(np.sin(yaw))
-        ey = hl * np.abs(np.sin(yaw)) + hw * np.abs(np.cos(yaw))
+        x, y, vx, vy, ex, ey = _road_frame(rows, he)
+        ux, uy, _, _, uex, uey = _road_frame(unsure, he)
         return _Scene(
             v=max(float(ego[EGO["speed"]]), 0.0),
             v0=max(v0, 0.5),
@@ -369,6 +334,7 @@ class RulePlanner:
             vy=vy,
             ex=ex,
             ey=ey,
+            unsure=(ux, uy, uex, uey),
         )
 
     # ------------------------------------------------------------------ helpers
@@ -389,6 +355,16 @@ class RulePlanner:
         lead = int(ahead[np.argmin(sc.x[ahead])]) if ahead.size else -1
         foll = int(behind[np.argmax(sc.x[behind])]) if behind.size else -1
         return lead, foll
+
+    def _unsure_beside(self, sc: _Scene, k: int) -> bool:
+        """A track below min_score lies in relative lane ``k`` within ``lc_min_gap`` of the ego's flanks."""
+        x, y, ex, ey = sc.unsure
+        if x.size == 0:
+            return False
+        centre = k * sc.lw - sc.off
+        in_k = np.abs(y - centre) < 0.5 * sc.lw + ey + self.cfg.corridor_margin
+        near = np.abs(x) < 0.5 * sc.length + ex + self.cfg.lc_min_gap
+        return bool(np.any(in_k & near))
 
     def _front_gap(self, sc: _Scene, idx: np.ndarray | int) -> np.ndarray:
         return sc.x[idx] - sc.ex[idx] - 0.5 * sc.length
@@ -506,6 +482,8 @@ class RulePlanner:
         best, best_gain = 0, c.lc_threshold
         for k in (1, -1):
             if not 0 <= sc.lane + k < sc.num_lanes:
+                continue
+            if self._unsure_beside(sc, k):
                 continue
             lead, foll = self._ahead_behind(sc, k)
             gap_l = float(self._front_gap(sc, lead)) if lead >= 0 else np.inf

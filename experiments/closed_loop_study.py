@@ -8,7 +8,7 @@ front-camera sender driving on its own tracks changes lanes blind into the ego).
 
 Per configuration, over seeded episodes: collision COUNT, rate per episode and per 100 km,
 visibility of the other party at first contact (own_sensor / v2v_only / unseen), time of first
-collision, min TTC, hard brakes, progress, route completion, planning L2 to the oracle's plan
+collision, min TTC, hard brakes, progress, route done, planning L2 to the oracle's plan
 at 1/2/3 s (``l2_{h}s`` = value at h, UniAD; ``l2_avg_{h}s`` = mean up to h, ST-P3) and to the
 realized future, and the planned trajectory's collision rate with ground-truth futures.
 
@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from common import add_list_argument, parse_study_args
 
 from refpts_env.env import parallel_env
 from refpts_env.rollout import rollout
@@ -81,7 +82,7 @@ def summarize(label: str, rows: list[dict]) -> dict[str, float | str]:
     n = len(rows)
     coll = np.array([r["collisions"] for r in rows])
     km = sum(r["progress_m"] for r in rows) / 1000.0
-    ttc = np.array([r["min_ttc"] for r in rows])
+    ttc = np.array([r["min_ttc_s"] for r in rows])
     out: dict[str, float | str] = {
         "config": label,
         "episodes": n,
@@ -91,18 +92,18 @@ def summarize(label: str, rows: list[dict]) -> dict[str, float | str]:
         "own_sensor": int(sum(r["collisions_own_sensor"] for r in rows)),
         "v2v_only": int(sum(r["collisions_v2v_only"] for r in rows)),
         "unseen": int(sum(r["collisions_unseen"] for r in rows)),
-        "first_coll_s": _mean(rows, "first_collision_time"),
+        "first_coll_s": _mean(rows, "first_collision_time_s"),
         "min_ttc_med": float(np.median(ttc)),
         "hard_brakes_ep": _mean(rows, "hard_brakes"),
         "progress_m": _mean(rows, "progress_m"),
-        "route_compl": _mean(rows, "route_completion"),
+        "route_done": _mean(rows, "route_done"),
     }
     for h in HORIZONS:
-        out[f"L2o_{h}s"] = _mean(rows, f"plan_l2_oracle_{h}s")
+        out[f"L2o_{h}s"] = _mean(rows, f"plan_l2_oracle_{h}s_m")
     for h in HORIZONS:
-        out[f"L2o_avg_{h}s"] = _mean(rows, f"plan_l2_oracle_avg_{h}s")
+        out[f"L2o_avg_{h}s"] = _mean(rows, f"plan_l2_oracle_avg_{h}s_m")
     for h in HORIZONS:
-        out[f"L2f_{h}s"] = _mean(rows, f"plan_l2_future_{h}s")
+        out[f"L2f_{h}s"] = _mean(rows, f"plan_l2_future_{h}s_m")
     out["plan_col_3s"] = _mean(rows, "plan_col_3s")
     return out
 
@@ -154,8 +155,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=20, help="seeded episodes per configuration")
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    ap.add_argument(
-        "--scenarios", default="occluded_stop,intersection,highway", help="comma-separated; highway runs on highway-env"
+    add_list_argument(
+        ap, "--scenarios", ["occluded_stop", "intersection", "highway"], help="highway runs on highway-env"
     )
     ap.add_argument("--out", default="out", help="folder for the plot and the CSV")
     ap.add_argument(
@@ -164,11 +165,11 @@ def main() -> int:
         default=None,
         help="override control.accel_min (m/s^2, e.g. -8 for a dry-road instantaneous full stop)",
     )
-    args = ap.parse_args()
+    args = parse_study_args(ap)
 
     tables: dict[str, list[dict]] = {}
     all_rows: list[dict] = []
-    for scen in args.scenarios.split(","):
+    for scen in args.scenarios:
         hwy = scen == "highway"
         configs = HIGHWAY_CONFIGS if hwy else SUMO_CONFIGS
         extra: dict[str, Any] = {"backend": "highway_env"} if hwy else {}

@@ -26,7 +26,7 @@ from refpts_env.scenario import ScenarioConfig, load_scenario
 #: Tracking metrics as (row key, column title, format).
 TRACK_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("track_amota", "AMOTA", ".3f"),
-    ("track_amotp", "AMOTP", ".3f"),
+    ("track_amotp_m", "AMOTP (m)", ".3f"),
     ("track_recall", "Recall", ".3f"),
     ("track_ids", "IDS", ".1f"),
 )
@@ -189,6 +189,32 @@ def bar_plot(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def add_list_argument(
+    ap: argparse.ArgumentParser, flag: str, default: Sequence[str], choices: Sequence[str] | None = None, help: str = ""
+) -> None:
+    """A list option every study spells the same way: ``--x a b``, ``--x a,b`` or ``--x a,b c`` all work."""
+
+    def _split(values: Sequence[str]) -> list[str]:
+        out = [v for text in values for v in text.split(",") if v]
+        bad = [v for v in out if choices is not None and v not in choices]
+        if bad:
+            ap.error(f"{flag}: unknown value {bad[0]!r}; choose from {', '.join(choices or ())}")
+        return out
+
+    ap.add_argument(flag, nargs="+", default=list(default), help=f"{help} (space- or comma-separated)".strip())
+    ap.set_defaults(**{f"_split_{flag.lstrip('-').replace('-', '_')}": _split})
+
+
+def parse_study_args(ap: argparse.ArgumentParser) -> argparse.Namespace:
+    """``ap.parse_args()`` with the :func:`add_list_argument` lists split on commas and checked."""
+    args = ap.parse_args()
+    for key in [k for k in vars(args) if k.startswith("_split_")]:
+        name = key[len("_split_") :]
+        setattr(args, name, getattr(args, key)(getattr(args, name)))
+        delattr(args, key)
+    return args
 
 
 def add_driver_argument(ap: argparse.ArgumentParser) -> None:

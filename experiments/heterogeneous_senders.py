@@ -19,7 +19,17 @@ import argparse
 import time
 from pathlib import Path
 
-from common import TRACK_COLUMNS, Job, add_driver_argument, bar_plot, run_jobs, scenario_with_senders, table
+from common import (
+    TRACK_COLUMNS,
+    Job,
+    add_driver_argument,
+    add_list_argument,
+    bar_plot,
+    parse_study_args,
+    run_jobs,
+    scenario_with_senders,
+    table,
+)
 
 from refpts_env.fusion.config import METHODS
 
@@ -49,13 +59,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection"])
+    add_list_argument(ap, "--scenarios", ["occluded_stop", "intersection"], help="scenarios")
     ap.add_argument("--fusion", default="refpts", choices=[m for m in METHODS if m != "none"])
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
     add_driver_argument(ap)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("out"))
-    args = ap.parse_args()
+    args = parse_study_args(ap)
 
     extra = {} if args.duration is None else {"duration_s": args.duration}
     jobs = [

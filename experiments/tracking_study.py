@@ -23,7 +23,17 @@ import csv
 import time
 from pathlib import Path
 
-from common import TRACK_COLUMNS, Job, add_driver_argument, bar_plot, run_jobs, scenario_with_senders, table
+from common import (
+    TRACK_COLUMNS,
+    Job,
+    add_driver_argument,
+    add_list_argument,
+    bar_plot,
+    parse_study_args,
+    run_jobs,
+    scenario_with_senders,
+    table,
+)
 
 from refpts_env.fusion.config import METHODS
 
@@ -43,13 +53,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10, help="seeded episodes per scenario and variant")
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    ap.add_argument("--scenarios", nargs="+", default=["occluded_stop", "intersection", "highway"])
-    ap.add_argument("--variants", nargs="+", default=list(METHODS), choices=METHODS)
+    add_list_argument(ap, "--scenarios", ["occluded_stop", "intersection", "highway"], help="scenarios")
+    add_list_argument(ap, "--variants", list(METHODS), choices=METHODS, help="fusion methods")
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
     add_driver_argument(ap)
     ap.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     ap.add_argument("--out", type=Path, default=Path("out"), help="output directory for the plot")
-    args = ap.parse_args()
+    args = parse_study_args(ap)
 
     extra = {} if args.duration is None else {"duration_s": args.duration}
     jobs = [

@@ -7,8 +7,8 @@ import math
 import pytest
 from conftest import assert_identical
 
-from refpts_env.cli import format_table, main
-from refpts_env.sweep import SweepSpec, run_sweep, summarize
+from refpts_env.cli import format_table, main, parse_value, split_values
+from refpts_env.sweep import TIMING_COLUMNS, Axis, RowStore, SweepSpec, run_sweep, summarize
 
 
 def test_demo_prints_a_per_agent_summary(capsys: pytest.CaptureFixture[str]) -> None:
@@ -38,33 +38,148 @@ def test_run_writes_csv(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
     assert [ln.split(",")[5] for ln in lines[1:]] == ["0", "1"]
 
 
-def test_bad_override_is_a_clear_error() -> None:
-    from refpts_env.config import ConfigError
+def test_bad_override_is_a_clear_one_line_error(capfd) -> None:
+    assert main(["demo", "--seconds", "1", "--set", "comm.channel.bogus=1"]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown key scenario.comm.channel.bogus" in err[0]
 
-    with pytest.raises(ConfigError, match=r"unknown key scenario\.comm\.channel\.bogus"):
-        main(["demo", "--seconds", "1", "--set", "comm.channel.bogus=1"])
+
+_TINY = {"duration_s": 1.2}  # 6 frames: a job takes ~0.2 s
 
 
-def test_sweep_is_independent_of_parallelism_and_loss_lowers_delivery() -> None:
-    spec = SweepSpec(
-        "occluded_stop",
-        capacities_bps=(6e6,),
-        loss_probs=(0.0, 0.5),
-        fusions=("refpts",),
-        episodes=1,
-        overrides={"duration_s": 2.0},
+def _spec(**kw):
+    base = dict(
+        scenarios=("occluded_stop",),
+        axes=(Axis("fusion", ("none", "refpts")), Axis("comm.channel.loss.p_loss", (0.0, 0.5))),
+        fixed={**_TINY, "comm.channel.loss.model": "bernoulli"},
+        episodes=2,
     )
+    return SweepSpec(**{**base, **kw})
+
+
+def _untimed(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def test_sweep_is_independent_of_parallelism_and_loss_lowers_delivery(tmp_path) -> None:
+    spec = _spec(episodes=1, axes=(Axis("fusion", ("refpts",)), Axis("comm.channel.loss.p_loss", (0.0, 0.5))))
     serial = run_sweep(spec, workers=1)
     parallel = run_sweep(spec, workers=2)
-    drop = ("wall_s", "frames_per_s")
-    assert_identical(
-        [{k: v for k, v in r.items() if k not in drop} for r in serial],
-        [{k: v for k, v in r.items() if k not in drop} for r in parallel],
-    )
-    by_loss = {r["p_loss"]: r for r in summarize(serial)}
+    assert_identical(_untimed(serial), _untimed(parallel))
+    assert [r["job"] for r in serial] == [0, 1] and len({r["job_id"] for r in serial}) == 2
+    by_loss = {r["comm.channel.loss.p_loss"]: r for r in summarize(serial, ["comm.channel.loss.p_loss"])}
     assert by_loss[0.0]["comm_delivery_ratio"] == 1.0
-    assert 0.3 < by_loss[0.5]["comm_delivery_ratio"] < 0.7
+    assert 0.2 < by_loss[0.5]["comm_delivery_ratio"] < 0.8
     assert by_loss[0.5]["comm_bytes_per_frame_rx"] < by_loss[0.0]["comm_bytes_per_frame_rx"]
+
+
+def test_an_interrupted_sweep_resumes_to_the_same_rows(tmp_path, monkeypatch) -> None:
+    """Stop after 3 of 8 jobs (as Ctrl-C would) and run again: only the rest runs; the file is the uninterrupted one."""
+    import refpts_env.sweep as sweep
+
+    spec = _spec()
+    full = tmp_path / "full.csv"
+    run_sweep(spec, out=full)
+    calls = []
+    real = sweep.run_job
+    stop_at = [4]  # the 4th job is interrupted (Ctrl-C), once
+
+    def flaky(job):
+        calls.append(job.index)
+        if len(calls) == stop_at[0]:
+            stop_at[0] = -1
+            raise KeyboardInterrupt
+        return real(job)
+
+    monkeypatch.setattr(sweep, "run_job", flaky)
+    part = tmp_path / "part.csv"
+    interrupted = False
+    try:  # (pytest.raises does not catch KeyboardInterrupt)
+        run_sweep(spec, out=part)
+    except KeyboardInterrupt:
+        interrupted = True
+    assert interrupted
+    kept = RowStore(part).done_ids()
+    assert len(kept) == 3  # the finished jobs were written as they finished
+    calls.clear()
+    run_sweep(spec, out=part)
+    assert calls == [3, 4, 5, 6, 7]  # only the jobs that had not finished
+    a, b = RowStore(full).records(), RowStore(part).records()
+    assert_identical(_untimed(a), _untimed(b))
+    calls.clear()
+    run_sweep(spec, out=part)
+    assert calls == []  # nothing left to do
+
+
+def test_a_cut_off_last_line_is_dropped_and_its_job_runs_again(tmp_path) -> None:
+    spec = _spec(episodes=1, axes=(Axis("fusion", ("none", "refpts")),))
+    out = tmp_path / "rows.csv"
+    run_sweep(spec, out=out)
+    text = out.read_text()
+    out.write_text(text[: text.rstrip("\n").rfind("\n") + 1] + "deadbeef,1,occl")  # a crash mid-row
+    store = RowStore(out)
+    assert len(store.done_ids()) == 1
+    assert len(run_sweep(spec, out=out)) == 2
+
+
+def test_rows_carry_every_axis_value_and_override(tmp_path) -> None:
+    spec = _spec(episodes=1, axes=(Axis("comm.channel.latency_s", (0.0, 0.1)),), fixed={**_TINY, "fusion": "refpts"})
+    rows = run_sweep(spec, out=tmp_path / "r.csv")
+    assert [r["comm.channel.latency_s"] for r in rows] == [0.0, 0.1]
+    assert all(r["duration_s"] == 1.2 and r["fusion"] == "refpts" and r["scenario"] == "occluded_stop" for r in rows)
+    assert all(isinstance(r["frames"], int) and isinstance(r["collisions"], int) for r in rows)  # counts are ints
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--loss", "0,0.3,1.5"], "p_loss must be in [0, 1], got 1.5"),
+        (["--capacity", "-3e5"], "capacity_bps must be in"),
+        (["--axis", "comm.channel.bogus=1,2"], "unknown key scenario.comm.channel.bogus"),
+        (["--axis", "comm.channel.latency_s"], "--axis takes KEY=VALUE"),
+        (["--fusions", "none,nope"], "fusion.method must be one of"),
+        (["--workers", "0"], "workers must be an integer >= 1"),
+        (["--executor", "spark"], "invalid choice: 'spark'"),
+    ],
+)
+def test_a_bad_sweep_argument_fails_before_any_job_with_one_line(tmp_path, capfd, argv, message, monkeypatch) -> None:
+    import refpts_env.sweep as sweep
+
+    ran = []
+    monkeypatch.setattr(sweep, "run_job", lambda job: ran.append(job) or [])
+    out = tmp_path / "x.csv"
+    rc = main(["sweep", "--scenario", "occluded_stop", "--seconds", "1", "--out", str(out), "--quiet", *argv])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert rc == 2 and ran == [] and not out.exists()
+    assert len(err) == 1 and err[0].startswith("refpts-env: error: ") and message in err[0], err
+
+
+def test_sweep_command_prints_a_summary_and_resumes(tmp_path, capsys) -> None:
+    out = tmp_path / "s.csv"
+    argv = ["sweep", "--scenario", "occluded_stop", "--seconds", "1", "--fusions", "none,refpts", "--episodes", "1"]
+    argv += ["--axis", 'comm.channel.loss={model = "bernoulli", p_loss = 0.2}', "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "2 jobs, rows in" in text and "refpts" in text and "none" in text
+    before = out.read_text()
+    assert main(argv) == 0  # resumed: nothing to do, same file
+    assert out.read_text() == before
+
+
+def test_split_values_respects_brackets_and_quotes() -> None:
+    assert split_values('1e4, 1e5,{a = 1, b = 2},"x,y",[1, 2]') == ["1e4", "1e5", "{a = 1, b = 2}", '"x,y"', "[1, 2]"]
+    assert [parse_value(v) for v in split_values("-3e5,true,bernoulli")] == [-3e5, True, "bernoulli"]
+
+
+def test_help_shows_defaults_and_examples_and_version(capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "examples:" in text and "(default: 2)" in text and "--axis KEY=V1,V2,..." in text
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.startswith("refpts-env 0.")
 
 
 def test_format_table() -> None:

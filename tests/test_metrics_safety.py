@@ -135,19 +135,19 @@ def test_collision_attribution_and_summary() -> None:
     assert s["progress_m"] == 20.0
     assert s["collisions_per_100km"] == pytest.approx(4 / 20.0 * 100_000)
     assert s["min_ttc"] == pytest.approx(4.0)
-    assert np.isnan(s["route_completion"])
+    assert s["route_done"] == 0.0
 
 
 def test_no_collision_summary() -> None:
     rec = SafetyRecorder()
-    rec.add_frame(0.0, 100.0, 0.0, route_progress=0.4)
-    rec.add_frame(0.2, 1000.0, 0.0, route_progress=0.5)
+    rec.add_frame(0.0, 100.0, 0.0)
+    rec.add_frame(0.2, 1000.0, 0.0)
     s = rec.summary()
     assert s["collisions"] == 0 and s["collisions_per_100km"] == 0.0
     assert np.isnan(s["first_collision_time"]) and s["first_collision_other"] == -1
-    assert s["min_ttc"] == np.inf and s["route_completion"] == 0.5
+    assert s["min_ttc"] == np.inf and s["route_done"] == 0.0
     rec.add_frame(0.4, 1010.0, 0.0, route_done=True)
-    assert rec.summary()["route_completion"] == 1.0
+    assert rec.summary()["route_done"] == 1.0
 
 
 def test_hard_braking_events() -> None:

@@ -16,6 +16,7 @@ ACCEL_MIN, ACCEL_MAX = CONTROL.accel_min, CONTROL.accel_max
 to_discrete = CONTROL.to_discrete
 
 LW = 3.5
+NO_DELAY = PlannerConfig(lc_start_delay_s=0.0)  # lane changes from the first call (hand-built single frames)
 
 
 def make_obs(speed=20.0, lane=0, num_lanes=1, djx=1000.0, limit=33.0, he=0.0, objs=(), m=8):
@@ -51,7 +52,7 @@ def accel(p: RulePlanner, obs) -> float:
 
 
 def test_free_road_accelerates_toward_desired_speed() -> None:
-    p = RulePlanner(PlannerConfig(desired_speed=30.0))
+    p = RulePlanner(PlannerConfig(desired_speed=30.0, lc_start_delay_s=0.0))
     a10, a25, a30 = accel(p, make_obs(10.0)), accel(p, make_obs(25.0)), accel(p, make_obs(30.0))
     assert a30 + 1e-6 > 0.0 and a30 == pytest.approx(0.0, abs=1e-6)
     assert a10 == pytest.approx(1.0 * (1 - (10 / 30) ** 4), rel=1e-5)  # IDM free term, a = 1
@@ -63,7 +64,7 @@ def test_free_road_accelerates_toward_desired_speed() -> None:
 
 
 def test_stopped_object_ahead_decelerates_harder_when_closer() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     far, mid, near = (accel(p, make_obs(15.0, objs=[{"x": d}])) for d in (80.0, 40.0, 12.0))
     assert p.last_reason == "lead"
     assert 0.0 > far > mid > near
@@ -89,18 +90,18 @@ def _closed_loop(p: RulePlanner, x_obj: float, v0: float, appear_at: float = np.
 
 
 def test_closed_loop_stops_before_stopped_object() -> None:
-    gap, v = _closed_loop(RulePlanner(), 80.0, 15.0)
+    gap, v = _closed_loop(RulePlanner(NO_DELAY), 80.0, 15.0)
     assert v < 0.2 and 0.5 < gap < 4.0
     # seen only 25 m ahead at 15 m/s (needs 4.5 m/s^2): still no contact
-    gap, v = _closed_loop(RulePlanner(), 80.0, 15.0, appear_at=25.0)
+    gap, v = _closed_loop(RulePlanner(NO_DELAY), 80.0, 15.0, appear_at=25.0)
     assert v < 0.2 and gap > 0.0
     # plain IDM (coolness 0) also stops
-    gap, _ = _closed_loop(RulePlanner(PlannerConfig(cah_coolness=0.0)), 80.0, 15.0)
+    gap, _ = _closed_loop(RulePlanner(PlannerConfig(cah_coolness=0.0, lc_start_delay_s=0.0)), 80.0, 15.0)
     assert gap > 0.5
 
 
 def test_slow_lead_and_free_left_lane_changes_left() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     out = p(make_obs(25.0, num_lanes=2, objs=[{"x": 40.0, "vx": 15.0}]))
     assert out.action[1] == 1.0
     assert to_discrete(out.action) == LEFT
@@ -114,14 +115,17 @@ def test_slow_lead_and_free_left_lane_changes_left() -> None:
 
 
 def test_unsafe_or_missing_left_lane_is_not_taken() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     lead = {"x": 40.0, "vx": 15.0}
     fast_behind = {"x": -12.0, "y": LW, "vx": 33.0}
     p.reset()
     assert p(make_obs(25.0, num_lanes=2, objs=[lead, fast_behind])).action[1] == 0.0
     # even a selfish driver (politeness 0) refuses: the new follower would need > b_safe
     assert (
-        RulePlanner(PlannerConfig(politeness=0.0))(make_obs(25.0, num_lanes=2, objs=[lead, fast_behind])).action[1] == 0
+        RulePlanner(PlannerConfig(politeness=0.0, lc_start_delay_s=0.0))(
+            make_obs(25.0, num_lanes=2, objs=[lead, fast_behind])
+        ).action[1]
+        == 0
     )
     alongside = {"x": 1.0, "y": LW, "vx": 25.0}
     p.reset()
@@ -136,7 +140,7 @@ def test_unsafe_or_missing_left_lane_is_not_taken() -> None:
 
 
 def test_yields_to_crossing_object_near_junction() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     crossing = {"x": 28.0, "y": -30.0, "vy": 10.0, "yaw": np.pi / 2}  # from the right, reaches my lane in ~2.7 s
     p.reset()
     out = p(make_obs(10.0, djx=20.0, objs=[crossing]))
@@ -156,7 +160,7 @@ def test_yields_to_crossing_object_near_junction() -> None:
 
 
 def test_crossing_object_away_from_junction_is_a_lead_at_the_conflict_point() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     ped = {"x": 30.0, "y": -4.5, "vy": 1.5, "length": 0.5, "width": 0.5, "cls": 6}
     a = accel(p, make_obs(12.0, objs=[ped]))
     assert p.last_reason == "crossing" and a < 0.0
@@ -166,13 +170,13 @@ def test_heading_error_rotates_tracks_into_the_road_frame() -> None:
     # the ego is yawed 0.1 rad left of its lane; a stopped car 30 m down the lane centre appears at y = -3.0
     he = 0.1
     obj = {"x": 30.0 * np.cos(he), "y": -30.0 * np.sin(he), "yaw": -he}
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     assert accel(p, make_obs(15.0, he=he, objs=[obj])) < -1.0
     assert accel(p, make_obs(15.0, he=0.0, objs=[obj])) > 0.0  # read without rotation it is in the next lane
 
 
 def test_plan_consistent_with_action() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     cruise = p(make_obs(20.0))
     p.reset()
     brake = p(make_obs(20.0, objs=[{"x": 35.0}]))
@@ -222,13 +226,13 @@ def test_discrete_mode_and_mapping() -> None:
 
 
 def test_continuous_action_limits_and_dtype() -> None:
-    out = RulePlanner()(make_obs(15.0, objs=[{"x": 8.0}]))
+    out = RulePlanner(NO_DELAY)(make_obs(15.0, objs=[{"x": 8.0}]))
     assert out.action.dtype == np.float32 and out.action.shape == (2,)
     assert ACCEL_MIN <= out.action[0] <= ACCEL_MAX
 
 
 def test_bad_observations() -> None:
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     obs = make_obs(10.0)
     with pytest.raises(ValueError, match="obs\\['ego'\\] must have shape"):
         p({**obs, "ego": obs["ego"][:5]})
@@ -289,7 +293,7 @@ def test_as_policy_wraps_callables_and_models() -> None:
 
     np.testing.assert_array_equal(as_policy(PlainPredict())(obs).action, [-1.0, 0.0])
 
-    planner = RulePlanner()
+    planner = RulePlanner(NO_DELAY)
     planner(make_obs(25.0, num_lanes=2, objs=[{"x": 40.0, "vx": 15.0}]))  # starts a lane change
     wrapped = as_policy(planner)
     wrapped.reset()  # forwarded: the change is forgotten, so a new one can start at once
@@ -324,7 +328,7 @@ def _junction_run(p: RulePlanner | None) -> bool:
 
 def test_closed_loop_junction_yield_avoids_the_crossing_car() -> None:
     assert _junction_run(None)  # the scene is a collision for an ego that does not yield
-    assert not _junction_run(RulePlanner())
+    assert not _junction_run(RulePlanner(NO_DELAY))
 
 
 def test_traffic_drifting_sideways_on_a_curve_is_not_crossing_traffic() -> None:
@@ -332,7 +336,7 @@ def test_traffic_drifting_sideways_on_a_curve_is_not_crossing_traffic() -> None:
     # ego lane (the road curves): following traffic, not a crossing conflict.
     ang = np.radians(6.0)
     curve = {"x": 40.0, "y": 3.5, "vx": 24.0 * np.cos(ang), "vy": -24.0 * np.sin(ang)}
-    p = RulePlanner()
+    p = RulePlanner(NO_DELAY)
     a_curve = accel(p, make_obs(speed=24.0, limit=30.0, num_lanes=2, objs=[curve]))
     assert p.last_reason != "crossing" and a_curve > 0.0
     # The same car moving at 60 degrees across the road is a crossing conflict and makes the ego brake.
@@ -341,3 +345,31 @@ def test_traffic_drifting_sideways_on_a_curve_is_not_crossing_traffic() -> None:
     p.reset()
     a_cross = accel(p, make_obs(speed=24.0, limit=30.0, num_lanes=2, objs=[cross]))
     assert p.last_reason == "crossing" and a_cross < 0.0
+
+
+def test_lane_change_clears_low_confidence_tracks_beside_the_ego() -> None:
+    """A track below min_score is no lead, but a lane change must clear it (the spawn-frame side collision).
+
+    At the first frame every track is tentative (half its detection score); a car alongside in the right
+    lane reported at 0.24 was ignored and the ego changed lanes into it.
+    """
+    p = RulePlanner(NO_DELAY)
+    slow_lead = {"x": 25.0, "vx": 10.0}  # a reason to leave the lane
+    free = make_obs(25.0, lane=1, num_lanes=2, objs=[slow_lead])
+    beside = make_obs(25.0, lane=1, num_lanes=2, objs=[slow_lead, {"x": -1.0, "y": -LW, "vx": 25.0, "score": 0.2}])
+    far = make_obs(25.0, lane=1, num_lanes=2, objs=[slow_lead, {"x": -40.0, "y": -LW, "vx": 25.0, "score": 0.2}])
+    assert p(free).action[1] < -0.5  # it wants the right lane
+    for obs, wants in ((beside, False), (far, True)):
+        p.reset()
+        assert (p(obs).action[1] < -0.5) == wants
+    p.reset()
+    low_lead = make_obs(25.0, objs=[{"x": 12.0, "vx": 0.0, "score": 0.2}])
+    assert p(low_lead).action[0] > 0.0  # still no lead: a low-confidence track does not make it brake
+
+
+def test_no_lane_change_before_the_start_delay() -> None:
+    """The cold-start rule: the first lane change waits lc_start_delay_s (1 s) after reset."""
+    p = RulePlanner()  # default delay 1.0 s at the 0.2 s frame period
+    obs = make_obs(25.0, lane=1, num_lanes=2, objs=[{"x": 25.0, "vx": 10.0}])
+    cmds = [float(p(obs).action[1]) for _ in range(6)]
+    assert cmds[:4] == [0.0] * 4 and cmds[4] < -0.5  # frames at 0.2 ... 0.8 s keep the lane; 1.0 s changes

@@ -1,6 +1,9 @@
-"""Closed-loop study: the occluded_stop cut-out, the blind intersection, and what cooperation changes.
+"""Closed-loop study: regression checks on fixed seeds (the occluded_stop cut-out, the blind intersection).
 
-What is pinned here is what the study measured (see ``experiments/closed_loop_study.py``):
+These are labelled regression checks, not evidence: the seeds are examples picked because the
+ego-only stack collides on them, and the checks say the mechanism still works there. The claims
+themselves (collisions at least halved, plans closer to the oracle) are asserted over 20
+consecutive seeds in ``tests/test_claims.py``. The mechanism (see ``experiments/closed_loop_study.py``):
 the truck does not brake for the stopped car and swerves late, so the ego (1 s behind it, boxed
 in, with a 60 m short-range lidar) sees the stopped car with its own sensor only ~30-35 m ahead at
 24 m/s. Without V2V the ego then cannot stop and hits it (the collision is attributed to its own
@@ -30,8 +33,10 @@ from refpts_env.geometry import local_to_world_xy
 from refpts_env.observation import EGO, EGO_FEATURES, OBJ, OBJECT_FEATURES
 from refpts_env.rollout import rollout
 
-SEEDS = (7, 8)  # seeds on which the ego without V2V hits the stopped car and with refpts does not
-CROSS_SEEDS = (5, 15)  # intersection seeds on which the ego without V2V hits the crossing car
+# Regression-check seeds (chosen by outcome, so never evidence): the ego without V2V hits the stopped car / the
+# crossing car on them, and with refpts it does not.
+SEEDS = (7, 8)
+CROSS_SEEDS = (6, 15)
 V2V_MATCH_M = 4.0
 
 
@@ -107,16 +112,16 @@ def test_without_v2v_the_late_cut_out_is_a_collision_with_v2v_it_is_not(episodes
     none, coop = episodes[("none", seed)], episodes[("refpts", seed)]
     assert none["collisions"] == 1 and none["collisions_own_sensor"] == 1  # seen, but too late
     assert none["collisions_unseen"] == 0 and none["collisions_v2v_only"] == 0
-    assert none["first_collision_time"] > none["t_own"]  # it was hit after the reveal, not at spawn
-    assert coop["collisions"] == 0 and coop["min_ttc"] > 1.5  # slowed in time, with a margin
+    assert none["first_collision_time_s"] > none["t_own"]  # it was hit after the reveal, not at spawn
+    assert coop["collisions"] == 0 and coop["min_ttc_s"] > 1.5  # slowed in time, with a margin
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_cooperation_brings_the_plan_closer_to_the_oracle(episodes, seed) -> None:
     none, coop = episodes[("none", seed)], episodes[("refpts", seed)]
     for h in (1, 2, 3):
-        assert coop[f"plan_l2_oracle_{h}s"] < none[f"plan_l2_oracle_{h}s"]
-    assert coop["plan_l2_oracle_3s"] < 0.5 * none["plan_l2_oracle_3s"]
+        assert coop[f"plan_l2_oracle_{h}s_m"] < none[f"plan_l2_oracle_{h}s_m"]
+    assert coop["plan_l2_oracle_3s_m"] < 0.5 * none["plan_l2_oracle_3s_m"]
 
 
 def _drive_intersection(fusion: str, seed: int) -> dict:
@@ -141,11 +146,11 @@ def test_intersection_without_v2v_the_hidden_crossing_car_is_hit_with_v2v_the_eg
     none, coop = crossings[("none", seed)], crossings[("refpts", seed)]
     assert none["collisions"] == 1 and none["first_collision_other"] == none["cross_id"]
     assert none["collisions_own_sensor"] == 1  # it was seen, but only once out from behind the building
-    assert none["first_collision_time"] > none["t_own"]
+    assert none["first_collision_time_s"] > none["t_own"]
     assert coop["collisions"] == 0
     # the sender on the priority road has the car in the ego's picture well before the ego's own lidar
     assert coop["t_v2v"] + 1.0 < coop["t_own"]
-    assert coop["plan_l2_oracle_3s"] < 0.5 * none["plan_l2_oracle_3s"]
+    assert coop["plan_l2_oracle_3s_m"] < 0.5 * none["plan_l2_oracle_3s_m"]
 
 
 def _obs(objs: list[dict], speed: float = 20.0) -> dict[str, np.ndarray]:
@@ -178,6 +183,8 @@ def test_planner_ignores_one_frame_clutter_but_brakes_for_a_confident_track() ->
 
 def _load_study():
     path = Path(__file__).resolve().parents[1] / "experiments" / "closed_loop_study.py"
+    if str(path.parent) not in sys.path:
+        sys.path.insert(0, str(path.parent))  # the study imports its sibling ``common`` as a script does
     spec = importlib.util.spec_from_file_location("closed_loop_study", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules["closed_loop_study"] = mod
@@ -191,22 +198,22 @@ def test_summarize_counts_and_rates() -> None:
         "collisions_own_sensor": 0.0,
         "collisions_v2v_only": 0.0,
         "collisions_unseen": 0.0,
-        "first_collision_time": float("nan"),
-        "min_ttc": 5.0,
+        "first_collision_time_s": float("nan"),
+        "min_ttc_s": 5.0,
         "hard_brakes": 1.0,
-        "route_completion": float("nan"),
+        "route_done": 0,
     }
     rows = [
         {
             **base,
             "collisions": 1.0,
             "collisions_unseen": 1.0,
-            "first_collision_time": 4.0,
+            "first_collision_time_s": 4.0,
             "progress_m": 500.0,
-            "min_ttc": 0.0,
-            "plan_l2_oracle_3s": 2.0,
+            "min_ttc_s": 0.0,
+            "plan_l2_oracle_3s_m": 2.0,
         },
-        {**base, "collisions": 0.0, "progress_m": 1500.0, "plan_l2_oracle_3s": 4.0},
+        {**base, "collisions": 0.0, "progress_m": 1500.0, "plan_l2_oracle_3s_m": 4.0},
     ]
     s = study.summarize("x", rows)
     assert s["collisions"] == 1 and s["coll_per_ep"] == 0.5 and s["unseen"] == 1 and s["own_sensor"] == 0

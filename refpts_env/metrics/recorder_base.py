@@ -43,6 +43,21 @@ class EpisodeSpec(Protocol):
 Summary = dict[str, dict[str, float]]
 
 
+def row_metrics(
+    prefix: str, values: dict[str, float], units: dict[str, str], counts: frozenset[str] | tuple[str, ...] = ()
+) -> dict[str, float | int]:
+    """A metric dict as row columns: ``prefix + name`` with the unit appended (``_m``, ``_s``), counts as ints.
+
+    Row columns carry their units (``track_amotp_m``, ``min_ttc_s``); counts are integers; a
+    missing value is NaN (see ``docs/columns.md``).
+    """
+    out: dict[str, float | int] = {}
+    for k, v in values.items():
+        name = prefix + k + (f"_{units[k]}" if k in units else "")
+        out[name] = int(v) if k in counts and v == v else v
+    return out
+
+
 class Recorder(Protocol):
     """Observes frame records; summarizes the episode per evaluated ego."""
 
@@ -72,4 +87,4 @@ class EgoRecorder:
         self.seed = seed
 
 
-__all__ = ["EgoRecorder", "EpisodeSpec", "Recorder", "Summary"]
+__all__ = ["EgoRecorder", "EpisodeSpec", "Recorder", "Summary", "row_metrics"]

@@ -36,7 +36,7 @@ from refpts_env.metrics.adversarial import GhostMetrics
 from refpts_env.metrics.comm import COMM_TOTALS, CommMetrics
 from refpts_env.metrics.detection import DetectionCounter
 from refpts_env.metrics.planning import Boxes, PlanningRecorder
-from refpts_env.metrics.recorder_base import EgoRecorder, EpisodeSpec, Recorder, Summary
+from refpts_env.metrics.recorder_base import EgoRecorder, EpisodeSpec, Recorder, Summary, row_metrics
 from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
 from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
 
@@ -60,6 +60,20 @@ def v2v_ground_truth(record: FrameRecord, i: int, radius_m: float = 2.5) -> np.n
     xy = local_to_world_xy(fused.objects.pos[fused.from_v2v, :2], a.believed_pose)
     d = np.hypot(xy[:, None, 0] - world.pos[None, :, 0], xy[:, None, 1] - world.pos[None, :, 1])
     return world.ids[(d < radius_m).any(axis=0)]
+
+
+_SAFETY_UNITS = {"min_ttc": "s", "first_collision_time": "s"}
+_SAFETY_COUNTS = (
+    "collisions",
+    "collisions_own_sensor",
+    "collisions_v2v_only",
+    "collisions_unseen",
+    "first_collision_other",
+    "hard_brakes",
+    "route_done",
+)
+_TRACK_UNITS = {"amotp": "m", "motp": "m", "tid": "s", "lgd": "s"}
+_TRACK_COUNTS = ("gt", "mt", "ml", "tp", "fp", "fn", "ids", "frag")
 
 
 class SafetyMetrics(EgoRecorder):
@@ -100,7 +114,17 @@ class SafetyMetrics(EgoRecorder):
             )
 
     def summary(self) -> Summary:
-        return {self.names[i]: {k: v for k, v in r.summary().items() if k != "frames"} for i, r in self._rec.items()}
+        out: Summary = {}
+        for i, r in self._rec.items():
+            m = r.summary()
+            first = r.events[0] if r.events else None
+            vis = first.visibility if first else "none"
+            m.pop("frames")
+            m.pop("first_collision_visibility")
+            row = row_metrics("", m, _SAFETY_UNITS, _SAFETY_COUNTS)
+            row["first_collision_visibility"] = vis  # own_sensor | v2v_only | unseen | none
+            out[self.names[i]] = row
+        return out
 
 
 def _eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tuple[FrameBoxes, np.ndarray]:
@@ -162,7 +186,7 @@ class TrackingMetrics(EgoRecorder):
         for i, r in self._rec.items():
             if r.n_frames:
                 res = evaluate_tracking(r, self._eval)
-                out[self.names[i]] = {f"track_{k}": v for k, v in res.summary().items()}
+                out[self.names[i]] = row_metrics("track_", res.summary(), _TRACK_UNITS, _TRACK_COUNTS)
         return out
 
 
@@ -190,7 +214,9 @@ class DetectionMetrics(EgoRecorder):
     def summary(self) -> Summary:
         if not self._full:
             return {}
-        return {self.names[i]: {f"det_{k}": v for k, v in r.summary().items()} for i, r in self._rec.items()}
+        units = {"mean_pos_error": "m"}
+        counts = ("tp", "fp", "fn", "frames")
+        return {self.names[i]: row_metrics("det_", r.summary(), units, counts) for i, r in self._rec.items()}
 
 
 class FusionMetrics(EgoRecorder):
@@ -216,7 +242,7 @@ class FusionMetrics(EgoRecorder):
             n = self._frames[i]
             m: dict[str, float] = {}
             for k, v in self._tot[i].items():
-                m[f"fusion_{k}"] = float(v)
+                m[f"fusion_{k}"] = int(v)
                 m[f"fusion_{k}_per_frame"] = v / n
             out[self.names[i]] = m
         return out
@@ -253,9 +279,12 @@ class PlanningMetrics(EgoRecorder):
             self._rec[i].add_frame(world.time, d.plan, d.reference_plan, world.agent_pose(i), boxes, ego_size=size)
 
     def summary(self) -> Summary:
-        return {
-            self.names[i]: {f"plan_{k}": v for k, v in self._rec[i].summary().items()} for i in sorted(self._planned)
-        }
+        out: Summary = {}
+        for i in sorted(self._planned):
+            m = self._rec[i].summary()
+            units = {k: "m" for k in m if k.startswith("l2_")}
+            out[self.names[i]] = row_metrics("plan_", m, units, ("frames", "col_masked_steps"))
+        return out
 
 
 #: Recorder factories by name (``metrics.recorders`` picks from these).

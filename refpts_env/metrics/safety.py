@@ -10,7 +10,6 @@
 * ``seen_own``: ground-truth ids the ego's OWN detector saw this frame;
 * ``seen_v2v``: ground-truth ids present in the ego's picture only through V2V;
 * ``ttc``: time to collision with the lead in the ego's path (:func:`lead_ttc_from_world`), s;
-* ``route_progress``: fraction of the route done in [0, 1] (None if unknown);
 * ``route_done``: the route's end was reached.
 
 A collision *event* is the first frame of contact with a given other party; contact with
@@ -173,7 +172,6 @@ class SafetyRecorder:
         self._hard = 0
         self._braking = False
         self._frames = 0
-        self._route_progress = float("nan")
         self._route_done = False
 
     def add_frame(
@@ -185,14 +183,12 @@ class SafetyRecorder:
         seen_own: np.ndarray | list[int] | set[int] | tuple[int, ...] = (),
         seen_v2v: np.ndarray | list[int] | set[int] | tuple[int, ...] = (),
         ttc: float = float("inf"),
-        route_progress: float | None = None,
         route_done: bool = False,
     ) -> None:
         """Record one frame.
 
         Raises:
-            ValueError: on a non-increasing time, a non-finite odometer or accel, a negative TTC,
-                or a route progress outside [0, 1].
+            ValueError: on a non-increasing time, a non-finite odometer or accel, or a negative TTC.
         """
         if not np.isfinite(t) or t <= self._t_last:
             raise ValueError(f"frame time must be finite and increasing, got {t} after {self._t_last}")
@@ -200,8 +196,6 @@ class SafetyRecorder:
             raise ValueError(f"odometer and accel must be finite, got {odometer}, {accel}")
         if np.isnan(ttc) or ttc < 0:
             raise ValueError(f"ttc must be >= 0 (inf when none), got {ttc}")
-        if route_progress is not None and not 0.0 <= route_progress <= 1.0:
-            raise ValueError(f"route_progress must be in [0, 1], got {route_progress}")
         self._t_last = float(t)
         self._frames += 1
         self._odo = max(self._odo, float(odometer))
@@ -218,8 +212,6 @@ class SafetyRecorder:
                 vis = "own_sensor" if other in own else ("v2v_only" if other in v2v else "unseen")
                 self.events.append(CollisionEvent(float(t), other, vis))
         self._prev_contacts = contacts
-        if route_progress is not None:
-            self._route_progress = float(route_progress)
         self._route_done |= bool(route_done)
 
     def summary(self) -> dict[str, float]:
@@ -230,9 +222,8 @@ class SafetyRecorder:
             ``collisions_v2v_only`` / ``collisions_unseen``, ``first_collision_time`` (s, NaN if
             none), ``first_collision_other`` (id, -1 if none), ``first_collision_visibility``
             (index into :data:`VISIBILITY`, NaN if none), ``min_ttc`` (s, inf if never a closing
-            lead), ``hard_brakes``, ``hard_brakes_per_km``, ``progress_m``, ``route_completion``
-            (1 if the route was done, else the last reported progress, NaN if never reported),
-            ``frames``.
+            lead), ``hard_brakes``, ``hard_brakes_per_km``, ``progress_m``, ``route_done`` (1 if the
+            end of the route was reached, else 0), ``frames``.
         """
         dist = self._odo - self.cfg.odometer_start
         n = len(self.events)
@@ -248,7 +239,7 @@ class SafetyRecorder:
             "hard_brakes": float(self._hard),
             "hard_brakes_per_km": self._hard / (dist / 1000.0) if dist > 0 else float("nan"),
             "progress_m": float(dist),
-            "route_completion": 1.0 if self._route_done else self._route_progress,
+            "route_done": float(self._route_done),
             "frames": float(self._frames),
         }
         return out
