@@ -61,9 +61,7 @@ def test_reference_points_bring_the_plan_closer_to_the_oracle(closed_loop, scena
 @pytest.fixture(scope="module")
 def tracking() -> list[dict]:
     """The tracking study's setting: the oracle drives every vehicle, so the variants see the same scenes."""
-    spec = SweepSpec(
-        ("intersection",), (Axis("fusion", ("none", "refpts")),), {}, episodes=SEEDS, policy="oracle"
-    )
+    spec = SweepSpec(("intersection",), (Axis("fusion", ("none", "refpts")),), {}, episodes=SEEDS, policy="oracle")
     return run_sweep(spec, workers=2)
 
 
