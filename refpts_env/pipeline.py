@@ -4,7 +4,14 @@ The env owns one :class:`FramePipeline`; it holds each agent's stage objects (de
 localizer, sharing policy, receiver, fusion, tracker) and the shared codec and channel, runs
 them once per frame and returns what they produced as a :class:`~refpts_env.frame.FrameRecord`.
 It records no metric and formats nothing: recorders, observation, reward and rendering read
-the record. Ground truth enters only through the detectors.
+the record. Ground truth enters only through the detectors (the joint detection of the
+feature- and raw-level schemes is a detector too).
+
+Scheme dispatch (``fusion.method``, :data:`~refpts_env.fusion.config.FUSION_METHODS`): reference
+points, boxes and queries are encoded by the codec and travel as real bytes; feature maps and point
+clouds travel as sized payloads (:mod:`refpts_env.comm.schemes`) through the same channel, and the
+receiver turns the delivered tiles into a joint detection (:mod:`refpts_env.perception.joint`) that
+replaces its own detections at the fusion input.
 """
 
 from __future__ import annotations
@@ -15,38 +22,53 @@ from typing import Any
 
 import numpy as np
 
-from refpts_env.comm.channel import Channel, ChannelReport
+from refpts_env.comm.bursts import PayloadDelivery
+from refpts_env.comm.channel import Channel, ChannelReport, Delivery
 from refpts_env.comm.codec import Codec
+from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.message import LEVELS, RefPtsMessage
 from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.comm.receiver import Receiver
+from refpts_env.comm.schemes import SizedScheme
 from refpts_env.frame import AgentFrame, Decision, FrameRecord
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
 from refpts_env.fusion.config import FUSION_METHODS
 from refpts_env.geometry import objects_to_world
 from refpts_env.perception import Detector, Localizer
+from refpts_env.perception.detector import View
+from refpts_env.perception.joint import JointStats, SharedView, joint_detect
 from refpts_env.rng import SeedStreams
 from refpts_env.scenario import ScenarioConfig
 from refpts_env.tracking import Tracker
 from refpts_env.types import ObjectSet, Pose, WorldState
+
+#: ``top_k_queries`` of the ``queries`` scheme: every shared object carries its query.
+_ALL_QUERIES = 65535
 
 
 def sharing_policy(cfg: ScenarioConfig) -> tuple[PolicyConfig, bool]:
     """The sharing policy the senders actually use, and whether V2V is on at all.
 
     With ``comm.match_fusion`` the senders share what the fusion method uses (its table entry's
-    ``shares`` level; the adaptive levels are capped to it), and nothing for ``none``.
+    ``shares`` level; the adaptive levels are capped to it), and nothing for ``none``. The ``queries``
+    scheme attaches every shared object's query; the sized schemes (feature maps, point clouds)
+    always send their payload and use no policy.
     """
     comm, method = cfg.comm, FUSION_METHODS[cfg.fusion.method]
     if not comm.enabled:
         return comm.policy, False
+    if method.sized:
+        return comm.policy, True
     if not comm.match_fusion:
         return comm.policy, True
     if method.shares is None:
         return comm.policy, False
     allowed = LEVELS[method.shares]
     levels = tuple(lv for lv in comm.policy.adaptive_levels if LEVELS[lv] & ~allowed == 0) or ("pos",)
-    return replace(comm.policy, level=method.shares, adaptive_levels=levels), True
+    pol = replace(comm.policy, level=method.shares, adaptive_levels=levels)
+    if method.sends == "queries":
+        pol = replace(pol, top_k_queries=_ALL_QUERIES)
+    return pol, True
 
 
 class FramePipeline:
@@ -60,12 +82,26 @@ class FramePipeline:
         self.cfg = cfg
         self.n = len(cfg.agents)
         self.gt_only = cfg.perception.pipeline == "ground_truth"
+        self.method = FUSION_METHODS[cfg.fusion.method]
         det_cfgs = [cfg.detector_config(a.detector) for a in cfg.agents]
+        if self.method.sends == "queries":  # query fusion needs queries from every detector
+            q = cfg.fusion.queries.query_dim
+            det_cfgs = [c if c.query_dim else replace(c, query_dim=q) for c in det_cfgs]
         self.detectors = [Detector(c) for c in det_cfgs]
         self.regions = [VisibleRegion(c.range_m, c.fov_deg, c.mount_yaw_deg) for c in det_cfgs]
         self.codec = Codec(cfg.comm.codec, keys=None)
         policy_cfg, self.comm_on = sharing_policy(cfg)
         self.policies = [SharingPolicy(policy_cfg, self.codec) for _ in range(self.n)]
+        ch = cfg.comm.channel
+        self.scheme = (
+            SizedScheme(cfg.fusion, [a.detector for a in cfg.agents], det_cfgs, ch.max_payload_bytes)
+            if self.method.sized and self.comm_on
+            else None
+        )
+        # The contention tables cost ~0.1 s: built once, shared by every episode's channel.
+        self.contention = (
+            ContentionModel(ch.propagation, ch.capacity_bps, ch.contention) if ch.contention.model != "none" else None
+        )
         self.seed = 0
 
     def reset(self, streams: SeedStreams) -> None:
@@ -73,13 +109,19 @@ class FramePipeline:
         cfg = self.cfg
         names = [a.name for a in cfg.agents]
         self.det_rng = [streams.generator(f"detector/{n}") for n in names]
+        self.joint_rng = [streams.generator(f"joint/{n}") for n in names] if self.scheme is not None else []
         self.localizers = [Localizer(cfg.perception.localization, streams.generator(f"pose/{n}")) for n in names]
-        self.channel = Channel(cfg.comm.channel, self.n, streams.generator("channel"))
+        self.channel = Channel(cfg.comm.channel, self.n, streams.generator("channel"), contention=self.contention)
         self.receivers = [Receiver(self.codec) for _ in range(self.n)]
         self.fusions = [RefPtsFusion(cfg.fusion, i) for i in range(self.n)]
         self.trackers = [Tracker(cfg.tracker) for _ in range(self.n)]
         self.seq = np.zeros(self.n, np.int64)
         self.seed = streams.seed
+        # This frame's offers, for the receivers' delivered fractions.
+        self._offered = np.zeros(self.n, np.int64)
+        self._frame_ts: list[set[float]] = [set() for _ in range(self.n)]
+        self._pid = np.full(self.n, -1)
+        self._views: list[View | None] = [None] * self.n
 
     # ------------------------------------------------------------------ frame
     def run(
@@ -100,14 +142,24 @@ class FramePipeline:
         t = float(world.time)
         true_poses: list[Pose | None] = [world.agent_pose(i) if alive[i] else None for i in range(n)]
         believed = [self.localizers[i].estimate(p) if p is not None else None for i, p in enumerate(true_poses)]
-        dets = [self.detectors[i].detect(world, i, self.det_rng[i]) if alive[i] else None for i in range(n)]
-        sent, received, comm, report = self._exchange(world, alive, believed, dets, t)
+        views: list[View | None] = [None] * n
+        if self.scheme is not None:
+            dets: list[ObjectSet | None] = [None] * n
+            for i in np.flatnonzero(alive):
+                dets[i], views[i] = self.detectors[i].detect_view(world, int(i), self.det_rng[i])
+        else:
+            dets = [self.detectors[i].detect(world, i, self.det_rng[i]) if alive[i] else None for i in range(n)]
+        self._views = views
+        sent, received, comm, report, shared = self._exchange(world, alive, believed, dets, t)
         frames = []
         for i in range(n):
             if not alive[i]:
                 frames.append(AgentFrame(False, sent=sent[i], comm=comm[i], decision=decisions[i]))
                 continue
-            fr = self.fusions[i].fuse(dets[i], believed[i], received[i], now=t, visible=self.regions[i])
+            own = dets[i]
+            if self.scheme is not None:
+                own = self._joint(i, world, dets, views, believed, shared[i], comm[i])
+            fr = self.fusions[i].fuse(own, believed[i], received[i], now=t, visible=self.regions[i])
             objs_world = objects_to_world(fr.objects, believed[i])
             tracks = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
             frames.append(
@@ -116,6 +168,25 @@ class FramePipeline:
         comm_range = self.cfg.comm.channel.comm_range_m if self.comm_on else None
         return FrameRecord(index, t, world, tuple(frames), "full", report, comm_range, self.seed)
 
+    def _joint(
+        self,
+        i: int,
+        world: WorldState,
+        dets: list[ObjectSet | None],
+        views: list[View | None],
+        believed: list[Pose | None],
+        shared: list[SharedView],
+        comm: dict[str, Any],
+    ) -> ObjectSet:
+        """Agent ``i``'s joint detection over its view and the delivered senders' views."""
+        assert self.scheme is not None
+        own, view, pose = dets[i], views[i], believed[i]
+        assert own is not None and view is not None and pose is not None
+        res = joint_detect(self.detectors[i], own, view, world, pose, shared, self.joint_rng[i], self.scheme.extent(i))
+        st: JointStats = res.stats
+        comm.update(joint_added=st.n_added, joint_remeasured=st.n_remeasured, joint_shared_objects=st.n_shared_objects)
+        return res.objects
+
     def _broadcast(
         self, alive: np.ndarray, believed: list[Pose | None], dets: list[ObjectSet | None], t: float
     ) -> list[tuple[RefPtsMessage, ...]]:
@@ -123,6 +194,8 @@ class FramePipeline:
         ch = self.channel
         senders = int(alive.sum())
         sent: list[tuple[RefPtsMessage, ...]] = []
+        self._offered = np.zeros(self.n, np.int64)
+        self._frame_ts: list[set[float]] = [set() for _ in range(self.n)]
         for i in range(self.n):
             if not alive[i]:
                 sent.append(())
@@ -141,27 +214,70 @@ class FramePipeline:
                     objs,
                 )
                 self.seq[i] += 1
-                ch.send(t, i, self.codec.encode(msg), measured_at=msg.timestamp)
+                packets = self.codec.encode(msg)
+                ch.send(t, i, packets, measured_at=msg.timestamp)
+                self._offered[i] += sum(len(p) for p in packets)
+                self._frame_ts[i].add(msg.timestamp)
                 msgs.append(msg)
             sent.append(tuple(msgs))
         return sent
 
+    def _send_payloads(self, alive: np.ndarray, dets: list[ObjectSet | None], t: float) -> None:
+        """Every alive agent sends its sized payload (feature map, point cloud) of this frame."""
+        assert self.scheme is not None
+        self._offered = np.zeros(self.n, np.int64)
+        self._pid = np.full(self.n, -1)
+        for i in np.flatnonzero(alive):
+            det = dets[i]
+            assert det is not None
+            payload = self.scheme.payload(int(i), det)
+            measured = max(0.0, t - self.detectors[i].cfg.latency_s)
+            self._pid[i] = self.channel.send_payload(t, int(i), payload, measured_at=measured)
+            self._offered[i] = payload.total_bytes
+
     def _exchange(
         self, world: WorldState, alive: np.ndarray, believed: list[Pose | None], dets: list[ObjectSet | None], t: float
-    ) -> tuple[list[tuple[RefPtsMessage, ...]], list[list[ReceivedRefPts]], list[dict[str, Any]], ChannelReport | None]:
+    ) -> tuple[
+        list[tuple[RefPtsMessage, ...]],
+        list[list[ReceivedRefPts]],
+        list[dict[str, Any]],
+        ChannelReport | None,
+        list[list[SharedView]],
+    ]:
         """Broadcast, deliver until the fusion deadline, accept: what each agent sent and received."""
         n = self.n
         received: list[list[ReceivedRefPts]] = [[] for _ in range(n)]
+        shared: list[list[SharedView]] = [[] for _ in range(n)]
         if not self.comm_on:
-            return [() for _ in range(n)], received, [{} for _ in range(n)], None
-        sent = self._broadcast(alive, believed, dets, t)
+            return [() for _ in range(n)], received, [{} for _ in range(n)], None, shared
+        if self.cfg.comm.channel.radio_on:
+            self.channel.set_scene(world)
+        if self.scheme is not None:
+            self._send_payloads(alive, dets, t)
+            sent: list[tuple[RefPtsMessage, ...]] = [() for _ in range(n)]
+        else:
+            sent = self._broadcast(alive, believed, dets, t)
         positions = np.zeros((n, 2))
         rows = world.agent_rows
         present = alive & (rows >= 0)
         positions[present] = world.pos[rows[present], :2]
+        deliveries = self.channel.deliver(t + self.cfg.comm.fusion_deadline_s, positions, present)
+        in_time = self._accept(deliveries, received)
+        if self.scheme is not None:
+            in_time = self._shared_views(world, believed, self.channel.payload_deliveries(), shared)
+        report = self.channel.frame_report()
+        comm = [self._comm_counters(report, i, alive, in_time) for i in range(n)]
+        return sent, received, comm, report, shared
+
+    def _accept(self, deliveries: list[Delivery], received: list[list[ReceivedRefPts]]) -> np.ndarray:
+        """Receivers accept their packets; (A,) bytes of this frame's messages each got in time."""
+        n = self.n
         inbox: list[list[bytes]] = [[] for _ in range(n)]
-        for d in self.channel.deliver(t + self.cfg.comm.fusion_deadline_s, positions, present):
+        in_time = np.zeros(n, np.int64)
+        for d in deliveries:
             inbox[d.dst].append(d.packet)
+            if d.measured_at in self._frame_ts[d.src]:
+                in_time[d.dst] += len(d.packet)
         for j in range(n):
             if not inbox[j]:
                 continue
@@ -170,11 +286,38 @@ class FramePipeline:
                 received[j].append(
                     ReceivedRefPts(msg.sender_id, msg.sender_pose, msg.timestamp, msg.fields, msg.objects)
                 )
-        report = self.channel.frame_report()
-        return sent, received, [self._comm_counters(report, i) for i in range(n)], report
+        return in_time
 
-    def _comm_counters(self, report: ChannelReport, i: int) -> dict[str, Any]:
-        """Agent ``i``'s ``infos["comm"]``: its channel summary, rejections, and per link as the sender."""
+    def _shared_views(
+        self,
+        world: WorldState,
+        believed: list[Pose | None],
+        deliveries: list[PayloadDelivery],
+        shared: list[list[SharedView]],
+    ) -> np.ndarray:
+        """This frame's delivered payloads as each receiver's shared views; (A,) bytes each got in time."""
+        assert self.scheme is not None
+        in_time = np.zeros(self.n, np.int64)
+        views = self._views
+        for d in sorted(deliveries, key=lambda d: (d.dst, d.src)):
+            s, j = d.src, d.dst
+            if d.pid != self._pid[s] or views[s] is None or believed[s] is None:
+                continue  # a late tile of an earlier frame: worth nothing now
+            in_time[j] += int(d.payload.sizes[d.arrived].sum())
+            covered = self.scheme.covered(s, views[s], world, d.delivered_tiles())
+            w = self.scheme.weight(s, j)
+            shared[j].append(SharedView(s, self.detectors[s], views[s], covered, w, believed[s]))
+        return in_time
+
+    def _comm_counters(self, report: ChannelReport, i: int, alive: np.ndarray, in_time: np.ndarray) -> dict[str, Any]:
+        """Agent ``i``'s ``infos["comm"]``: its channel summary, rejections, and per link as the sender.
+
+        Besides the channel summary: ``channel_busy_ratio`` (share of the frame it sensed the medium
+        busy), ``airtime_s`` (its own transmissions), ``pdr_by_distance`` (its packets' delivery ratio
+        per distance bin; bins without attempts omitted), and as a receiver ``payload_bytes_due`` (what
+        the other live agents offered this frame), ``payload_bytes_in_time`` (what of it reached it by
+        the fusion deadline) and ``payload_delivered_frac`` (their ratio; omitted when nothing was due).
+        """
         names = [a.name for a in self.cfg.agents]
         c = dict(report.agent_summary(i))
         c["rejected_total"] = int(self.receivers[i].rejected)
@@ -190,6 +333,15 @@ class FramePipeline:
             for j in range(self.n)
             if j != i
         }
+        c["channel_busy_ratio"] = float(report.channel_busy_ratio[i])
+        c["airtime_s"] = float(report.airtime_s[i])
+        c["pdr_by_distance"] = report.pdr_by_distance(i)
+        offered = self._offered
+        due = int(offered[alive].sum() - (offered[i] if alive[i] else 0))
+        c["payload_bytes_due"] = due
+        c["payload_bytes_in_time"] = int(in_time[i])
+        if due > 0:
+            c["payload_delivered_frac"] = int(in_time[i]) / due
         return c
 
 

@@ -403,3 +403,30 @@ def test_recent_delivery_ratio_and_agent_summary() -> None:
     ch3.deliver(1.0, line(2), np.ones(2, bool))
     ch3.frame_report()
     assert ch3.recent_delivery_ratio(0) == pytest.approx(4 / 10)  # 1 on air at once + 3 waiting
+
+
+def test_absent_receiver_gets_nothing_decided_earlier() -> None:
+    """Issue 15.5: a packet's fate is decided when its airtime ends; if its receiver is absent when it would
+    arrive, it must not be returned (nor counted as delivered)."""
+    cfg = ideal(latency_s=0.01)
+    ch = Channel(cfg, 3, np.random.default_rng(0))
+    pos, everyone = line(3), np.ones(3, bool)
+    ch.send(0.0, 0, [b"hello"], measured_at=0.0)
+    assert ch.deliver(0.005, pos, everyone) == []  # airtime over, decided for 1 and 2, still in flight
+    gone = np.array([True, False, True])
+    got = ch.deliver(0.02, pos, gone)
+    assert [d.dst for d in got] == [2]
+    rep = ch.frame_report()
+    assert rep.packets_delivered[0].tolist() == [0, 0, 1]
+    assert ch.pending == 0
+    # The same for a sized payload's fragments.
+    from refpts_env.comm.payloads import GridTiling, dense_payload
+
+    ch = Channel(cfg, 3, np.random.default_rng(0))
+    ch.send_payload(0.0, 0, dense_payload(GridTiling(4, 4, 1.0), 10, 0), measured_at=0.0)
+    ch.deliver(0.005, pos, everyone)
+    assert ch.payload_deliveries() == []
+    ch.deliver(0.02, pos, gone)
+    assert [(d.dst, int(d.arrived.sum())) for d in ch.payload_deliveries()] == [(2, 16)]
+    assert ch.frame_report().packets_delivered[0].tolist() == [0, 0, 16]
+    assert ch.pending == 0

@@ -62,225 +62,30 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from refpts_env.comm.loss import LossConfig, make_loss_model
-from refpts_env.config import ConfigError, check_choice, check_range
+from refpts_env.comm.bursts import Burst, PayloadDelivery, collect_bursts, resolve_bursts
+from refpts_env.comm.channel_config import _TRUNC_SIGMAS, DROP_CAUSES, ChannelConfig, ChannelError, Delivery
+from refpts_env.comm.contention import ContentionModel
+from refpts_env.comm.loss import make_loss_model
+from refpts_env.comm.medium import Radio
+from refpts_env.comm.payloads import SizedPayload
+from refpts_env.comm.report import ChannelReport
+from refpts_env.comm.scheduler import advance_loop, advance_vector, enforce_limit
+from refpts_env.types import WorldState
 
-#: Drop causes reported by :class:`ChannelReport`.
-DROP_CAUSES: tuple[str, ...] = ("loss", "queue", "expired", "out_of_range")
-
-_TRUNC_SIGMAS = 4.0  # "truncnormal" jitter is |N(0, jitter_s)| truncated at 4 sigma
-
-
-class ChannelError(ValueError):
-    """A call to the channel had bad arguments (names what was wrong)."""
-
-
-@dataclass(frozen=True)
-class ChannelConfig:
-    """V2V channel parameters.
-
-    Attributes:
-        capacity_bps: PHY data rate in bit/s, > 0 (``inf`` = no airtime). Default 6 Mb/s,
-            802.11p's usual default (its 10 MHz channel offers 3-27 Mb/s; OpenCOOD assumes 27).
-        medium: "shared" (one medium, airtime shared by all senders) or "per_sender".
-        overhead_bytes: bytes added below the payload per packet, counted on air. Default 44:
-            GeoNetworking basic 4 + common 8 + single-hop-broadcast extended 28 + BTP-B 4.
-        max_payload_bytes: largest payload accepted per packet (GeoNetworking: 1,398 B).
-        comm_range_m: hard communication range, metres, > 0.
-        latency_s: base latency per delivery (stack, MAC access, propagation), seconds >= 0.
-        jitter: "none", "uniform" (``U[0, jitter_s]``) or "truncnormal" (``|N(0, jitter_s)|``
-            truncated at 4 ``jitter_s``), added to ``latency_s`` per delivery.
-        jitter_s: jitter scale, seconds >= 0.
-        queue_limit_s: most airtime (seconds) allowed to wait in one station's transmit queue, > 0.
-        queue_limit_bytes: most on-air bytes allowed to wait in one station's queue, > 0 (``inf`` = none).
-        max_age_s: a packet older than this (``arrived_at - measured_at``) is useless and dropped.
-            Default 0.2 s: one 5 Hz frame, after which a newer message supersedes it.
-        feedback_decay: weight of the past in :meth:`Channel.recent_delivery_ratio`, in [0, 1)
-            (each ``frame_report`` multiplies the accumulated counts by it; 0 = last window only).
-        loss: the loss model (:class:`~refpts_env.comm.loss.LossConfig`).
-    """
-
-    capacity_bps: float = 6e6
-    medium: Literal["shared", "per_sender"] = "shared"
-    overhead_bytes: int = 44
-    max_payload_bytes: int = 1398
-    comm_range_m: float = 300.0
-    latency_s: float = 0.002
-    jitter: Literal["none", "uniform", "truncnormal"] = "uniform"
-    jitter_s: float = 0.003
-    queue_limit_s: float = 0.1
-    queue_limit_bytes: float = math.inf
-    max_age_s: float = 0.2
-    feedback_decay: float = 0.5
-    loss: LossConfig = field(default_factory=LossConfig)
-
-    def __post_init__(self) -> None:
-        check_range("ChannelConfig.capacity_bps", self.capacity_bps, 0.0, lo_open=True)
-        check_choice("ChannelConfig.medium", self.medium, ("shared", "per_sender"))
-        check_range("ChannelConfig.overhead_bytes", self.overhead_bytes, 0, 65535)
-        check_range("ChannelConfig.max_payload_bytes", self.max_payload_bytes, 1, 65535)
-        check_range("ChannelConfig.comm_range_m", self.comm_range_m, 0.0, lo_open=True)
-        check_range("ChannelConfig.latency_s", self.latency_s, 0.0, 10.0)
-        check_choice("ChannelConfig.jitter", self.jitter, ("none", "uniform", "truncnormal"))
-        check_range("ChannelConfig.jitter_s", self.jitter_s, 0.0, 10.0)
-        check_range("ChannelConfig.queue_limit_s", self.queue_limit_s, 0.0, lo_open=True)
-        check_range("ChannelConfig.queue_limit_bytes", self.queue_limit_bytes, 0.0, lo_open=True)
-        check_range("ChannelConfig.max_age_s", self.max_age_s, 0.0, lo_open=True)
-        check_range("ChannelConfig.feedback_decay", self.feedback_decay, 0.0, 1.0, hi_open=True)
-        if not isinstance(self.loss, LossConfig):
-            raise ConfigError(f"ChannelConfig.loss must be a LossConfig, got {type(self.loss).__name__}")
-
-    def airtime(self, payload_bytes: int | np.ndarray) -> float | np.ndarray:
-        """Seconds on air for a packet of ``payload_bytes`` (overhead added)."""
-        return (np.asarray(payload_bytes) + self.overhead_bytes) * 8.0 / self.capacity_bps
-
-    def jitter_mean(self) -> float:
-        """Mean of the jitter distribution, seconds (analytical)."""
-        if self.jitter == "none" or self.jitter_s == 0.0:
-            return 0.0
-        if self.jitter == "uniform":
-            return self.jitter_s / 2.0
-        a = _TRUNC_SIGMAS
-        # Half-normal truncated at a sigma: E = sigma * sqrt(2/pi) * (1 - exp(-a^2/2)) / (2 Phi(a) - 1).
-        return self.jitter_s * math.sqrt(2.0 / math.pi) * (1.0 - math.exp(-a * a / 2)) / (2.0 * float(ndtr(a)) - 1.0)
-
-    def jitter_max(self) -> float:
-        """Largest possible jitter, seconds."""
-        return {"none": 0.0, "uniform": self.jitter_s, "truncnormal": _TRUNC_SIGMAS * self.jitter_s}[self.jitter]
-
-
-@dataclass(frozen=True, eq=False)
-class Delivery:
-    """One packet arriving at one receiver.
-
-    Attributes:
-        src: sender index.
-        dst: receiver index.
-        packet: the exact bytes offered (payload only).
-        sent_at: time its transmission started on air (after queueing), seconds.
-        arrived_at: ``airtime end + latency``, seconds.
-        measured_at: the measurement time the sender attached, seconds.
-    """
-
-    src: int
-    dst: int
-    packet: bytes
-    sent_at: float
-    arrived_at: float
-    measured_at: float
-
-    @property
-    def age(self) -> float:
-        """Age of the information at arrival, ``arrived_at - measured_at``."""
-        return self.arrived_at - self.measured_at
-
-
-@dataclass(frozen=True, eq=False)
-class ChannelReport:
-    """Channel statistics over one reporting window (since the previous ``frame_report``).
-
-    Sender-side quantities are (A,) vectors (a broadcast has no single receiver before it is
-    on air); receiver-side ones are (A, A) matrices indexed ``[src, dst]``. Drops are counted
-    when decided (queue/expired-at-sender at queue time, the others when airtime ends).
-
-    Attributes:
-        t_start: start of the window (time of the previous report, 0 at first).
-        t_end: end of the window: the latest time the channel has seen.
-        packets_offered: (A,) packets given to ``send``.
-        bytes_offered: (A,) payload bytes given to ``send``.
-        packets_sent: (A,) packets put on air.
-        bytes_sent: (A,) on-air bytes (payload + overhead) put on air.
-        dropped_queue: (A,) packets dropped from a full transmit queue (stalest first).
-        dropped_expired_tx: (A,) packets discarded at the head of the queue as already too old.
-        packets_delivered: (A, A) packets returned by ``deliver``.
-        bytes_delivered: (A, A) payload bytes returned by ``deliver``.
-        dropped_loss: (A, A) packets lost by the loss model.
-        dropped_expired: (A, A) packets that arrived older than ``max_age_s``.
-        dropped_out_of_range: (A, A) packets whose receiver was present but out of range.
-        aoi: (A, A) age of information at ``t_end``: ``t_end`` minus the newest ``measured_at``
-            delivered on the link so far (this episode); ``inf`` if nothing was ever delivered.
-    """
-
-    t_start: float
-    t_end: float
-    packets_offered: np.ndarray
-    bytes_offered: np.ndarray
-    packets_sent: np.ndarray
-    bytes_sent: np.ndarray
-    dropped_queue: np.ndarray
-    dropped_expired_tx: np.ndarray
-    packets_delivered: np.ndarray
-    bytes_delivered: np.ndarray
-    dropped_loss: np.ndarray
-    dropped_expired: np.ndarray
-    dropped_out_of_range: np.ndarray
-    aoi: np.ndarray
-
-    def delivery_ratio(self) -> np.ndarray:
-        """(A, A) delivered / (delivered + lost + expired) among in-range receivers; NaN where none tried."""
-        tried = self.packets_delivered + self.dropped_loss + self.dropped_expired
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(tried > 0, self.packets_delivered / np.maximum(tried, 1), np.nan)
-
-    def total_delivery_ratio(self) -> float:
-        """Delivery ratio over all in-range links in the window (NaN if nothing was tried)."""
-        d = int(self.packets_delivered.sum())
-        tried = d + int(self.dropped_loss.sum()) + int(self.dropped_expired.sum())
-        return d / tried if tried else math.nan
-
-    def agent_summary(self, i: int) -> dict[str, float | int]:
-        """Agent ``i``'s view of the window, for its ``infos`` entry.
-
-        As a sender: ``packets_offered``/``bytes_offered`` (payload), ``packets_sent``/``bytes_sent``
-        (on air, incl. overhead), ``packets_delivered``/``bytes_delivered`` (payload, summed over
-        receivers, so a broadcast reaching 3 agents counts 3), ``packets_lost`` (loss model) and the
-        other drops, ``delivery_ratio`` of its packets over in-range links. As a receiver:
-        ``packets_received``/``bytes_received`` and ``aoi_mean_s`` over senders it has heard from.
-        """
-        aoi = self.aoi[:, i]
-        aoi = aoi[np.isfinite(aoi)]
-        d = int(self.packets_delivered[i].sum())
-        tried = d + int(self.dropped_loss[i].sum()) + int(self.dropped_expired[i].sum())
-        return {
-            "packets_offered": int(self.packets_offered[i]),
-            "bytes_offered": int(self.bytes_offered[i]),
-            "packets_sent": int(self.packets_sent[i]),
-            "bytes_sent": int(self.bytes_sent[i]),
-            "packets_delivered": d,
-            "bytes_delivered": int(self.bytes_delivered[i].sum()),
-            "packets_lost": int(self.dropped_loss[i].sum()),
-            "dropped_queue": int(self.dropped_queue[i]),
-            "dropped_expired": int(self.dropped_expired[i].sum() + self.dropped_expired_tx[i]),
-            "dropped_out_of_range": int(self.dropped_out_of_range[i].sum()),
-            "delivery_ratio": d / tried if tried else math.nan,
-            "packets_received": int(self.packets_delivered[:, i].sum()),
-            "bytes_received": int(self.bytes_delivered[:, i].sum()),
-            "aoi_mean_s": float(aoi.mean()) if aoi.size else math.inf,
-        }
-
-    def as_dict(self) -> dict[str, float | int]:
-        """Scalar totals for the env's ``infos`` (bytes, packets, drops by cause, delivery ratio, AoI)."""
-        finite = self.aoi[np.isfinite(self.aoi)]
-        return {
-            "bytes_offered": int(self.bytes_offered.sum()),
-            "bytes_sent": int(self.bytes_sent.sum()),
-            "bytes_delivered": int(self.bytes_delivered.sum()),
-            "packets_offered": int(self.packets_offered.sum()),
-            "packets_sent": int(self.packets_sent.sum()),
-            "packets_delivered": int(self.packets_delivered.sum()),
-            "dropped_loss": int(self.dropped_loss.sum()),
-            "dropped_queue": int(self.dropped_queue.sum()),
-            "dropped_expired": int(self.dropped_expired.sum() + self.dropped_expired_tx.sum()),
-            "dropped_out_of_range": int(self.dropped_out_of_range.sum()),
-            "delivery_ratio": self.total_delivery_ratio(),
-            "aoi_mean_s": float(finite.mean()) if finite.size else math.inf,
-        }
+__all__ = [
+    "DROP_CAUSES",
+    "Channel",
+    "ChannelConfig",
+    "ChannelError",
+    "ChannelReport",
+    "Delivery",
+    "PayloadDelivery",
+]
 
 
 @dataclass(slots=True)
@@ -308,12 +113,23 @@ class Channel:
     Args:
         cfg: the channel configuration.
         n_agents: number of possible agents A (fixed for the episode).
-        rng: the channel's own generator (e.g. ``SeedStreams(seed).generator("channel")``).
+        rng: the channel's own generator (e.g. ``SeedStreams(seed).generator("channel")``). The radio
+            (propagation, background stations) draws from a child spawned from it, so turning the
+            radio on does not shift the channel's own draws.
+        contention: a prebuilt :class:`~refpts_env.comm.contention.ContentionModel` to share its tables
+            between episodes (built on first use when None).
 
     See the module docstring for the time semantics.
     """
 
-    def __init__(self, cfg: ChannelConfig, n_agents: int, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        cfg: ChannelConfig,
+        n_agents: int,
+        rng: np.random.Generator,
+        *,
+        contention: ContentionModel | None = None,
+    ) -> None:
         if isinstance(n_agents, bool) or not isinstance(n_agents, (int, np.integer)) or n_agents < 1:
             raise ChannelError(f"n_agents must be a positive integer, got {n_agents!r}")
         if not isinstance(rng, np.random.Generator):
@@ -335,6 +151,12 @@ class Channel:
         self._last_pos = np.full((A, 2), np.nan)
         self._newest_measured = np.full((A, A), -math.inf)
         self._fb = np.zeros((4, A))  # decayed [offered, sent, delivered, tried] per sender
+        self._bins = np.asarray(cfg.pdr_bin_edges_m, dtype=np.float64)
+        self._bursts: list[Burst] = []
+        self._pid = 0
+        self._payload_out: list[PayloadDelivery] = []
+        self._last_end = np.full(A, -math.inf)
+        self._radio = Radio(cfg, A, rng.spawn(1)[0], contention) if cfg.radio_on else None
         self._reset_counters()
 
     # ------------------------------------------------------------------ public API
@@ -373,6 +195,66 @@ class Channel:
         self._advance(now)
         self._enforce_limit(src)
 
+    def send_payload(self, now: float, src: int, payload: SizedPayload, measured_at: float) -> int:
+        """Offer a sized payload (a feature map, a point cloud) from ``src`` at time ``now``.
+
+        Its fragments queue behind the station's earlier packets and go through the same airtime,
+        queueing, loss and latency as packets, as arrays (see :mod:`refpts_env.comm.bursts`). What
+        arrives is reported by :meth:`payload_deliveries` after each :meth:`deliver`.
+
+        Args:
+            now: offer time, seconds (never earlier than any time given before).
+            src: sender index.
+            payload: fragment sizes and tiles; each fragment 1..``max_payload_bytes``.
+            measured_at: when the carried information was measured (``<= now``).
+
+        Returns:
+            The payload's id (``PayloadDelivery.pid``).
+
+        Raises:
+            ChannelError: on a bad index, time or fragment size.
+        """
+        now = self._check_time(now)
+        src = self._check_agent(src, "src")
+        if not math.isfinite(measured_at) or measured_at > now:
+            raise ChannelError(f"measured_at must be finite and <= now={now}, got {measured_at!r}")
+        if not isinstance(payload, SizedPayload):
+            raise ChannelError(f"payload must be a SizedPayload, got {type(payload).__name__}")
+        n = payload.n_fragments
+        if n and (payload.sizes.min() < 1 or payload.sizes.max() > self.cfg.max_payload_bytes):
+            raise ChannelError(f"payload fragments must have 1..{self.cfg.max_payload_bytes} B")
+        pid = self._pid
+        self._pid += 1
+        if n:
+            # Fragments beyond what the queue can ever hold (its limit, plus the one that may go on air
+            # at once) are dropped on arrival: they are never tracked.
+            cfg = self.cfg
+            limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
+            keep = min(n, payload.fragments_within(limit_b, cfg.overhead_bytes) + 1)
+            b = Burst(src, pid, payload, float(measured_at), now, self._seq, self.n_agents, keep)
+            self._seq += n
+            self._queues[src].append(b)  # type: ignore[arg-type]
+            self._bursts.append(b)
+            self._c_offered_p[src] += n
+            self._c_offered_b[src] += payload.total_bytes
+            self._c_queue[src] += n - keep
+        self._advance(now)
+        enforce_limit(self, src)
+        return pid
+
+    def set_scene(self, world: WorldState) -> None:
+        """This frame's world for the radio: buildings, blocking vehicles, background stations.
+
+        Without a radio model (``ChannelConfig.radio_on`` false) this does nothing. Call it once per
+        frame, before the frame's ``send``.
+        """
+        if self._radio is not None:
+            self._radio.set_scene(world)
+
+    def payload_deliveries(self) -> list[PayloadDelivery]:
+        """The sized payloads that reached a receiver in the last :meth:`deliver` call, cumulatively."""
+        return list(self._payload_out)
+
     def deliver(self, now: float, positions: np.ndarray, present: np.ndarray) -> list[Delivery]:
         """Everything that arrived at or before ``now`` and was not returned before.
 
@@ -401,8 +283,16 @@ class Channel:
             raise ChannelError("positions of present agents must be finite")
         self._last_pos[pres] = pos[pres, :2]
         self._advance(now)
+        if self._radio is not None:
+            self._radio.prepare(self._last_pos, pres)
         self._resolve(now, pres)
-        due = [a for a in self._arrivals if a.arrived_at <= now]
+        if self._bursts:
+            resolve_bursts(self, now, pres)
+            self._payload_out = collect_bursts(self, now, pres)
+        else:
+            self._payload_out = []
+        # A receiver that is absent now gets nothing, even if the packet's fate was decided earlier.
+        due = [a for a in self._arrivals if a.arrived_at <= now and pres[a.dst]]
         self._arrivals = [a for a in self._arrivals if a.arrived_at > now]
         due.sort(key=lambda a: (a.arrived_at, a.pkt.seq, a.dst))
         out = []
@@ -432,7 +322,14 @@ class Channel:
             dropped_expired=self._c_expired,
             dropped_out_of_range=self._c_oor,
             aoi=self._now - self._newest_measured,
+            airtime_s=self._c_airtime,
+            channel_busy_ratio=self._busy_ratio(self._now - self._t_report),
+            pdr_bin_edges_m=self.cfg.pdr_bin_edges_m,
+            link_tried=self._c_tried,
+            link_ok=self._c_ok,
         )
+        if self._radio is not None and self._radio.dcc is not None:
+            self._radio.dcc.update(rep.channel_busy_ratio)
         self._t_report = self._now
         tried = rep.packets_delivered.sum(1) + rep.dropped_loss.sum(1) + rep.dropped_expired.sum(1)
         new = np.stack([rep.packets_offered, rep.packets_sent, rep.packets_delivered.sum(1), tried])
@@ -457,12 +354,20 @@ class Channel:
     def backlog_s(self, src: int) -> float:
         """Airtime (seconds) waiting (not yet on air) in the transmit queue of ``src``, at the last time seen."""
         q = self._queues[self._check_agent(src, "src")]
-        return sum(p.air_bytes for p in q) * 8.0 / self.cfg.capacity_bps
+        o = self.cfg.overhead_bytes
+        return sum(p.waiting_air(o) if isinstance(p, Burst) else p.air_bytes for p in q) * 8.0 / self.cfg.capacity_bps
 
     @property
     def pending(self) -> int:
-        """Packets not yet resolved or returned (queued, on air, or in flight to a receiver)."""
-        return sum(len(q) for q in self._queues) + len(self._on_air) + len(self._arrivals)
+        """Packets not yet resolved or returned (queued, on air, or in flight to a receiver); fragments count."""
+        n = sum(1 for q in self._queues for p in q if not isinstance(p, Burst))
+        for b in self._bursts:
+            n += int(b.waiting().size) + max(0, b.cursor - b.resolved) + int((b.state == 1).any(axis=1).sum())
+        return n + len(self._on_air) + len(self._arrivals)
+
+    def channel_busy_ratio(self) -> np.ndarray:
+        """(A,) each agent's busy ratio of the current window so far (what DCC and sharing policies can read)."""
+        return self._busy_ratio(self._now - self._t_report)
 
     # ------------------------------------------------------------------ internals
 
@@ -479,6 +384,9 @@ class Channel:
         self._c_loss = np.zeros((A, A), np.int64)
         self._c_expired = np.zeros((A, A), np.int64)
         self._c_oor = np.zeros((A, A), np.int64)
+        self._c_airtime = np.zeros(A)
+        self._c_tried = np.zeros((A, self._bins.size - 1), np.int64)
+        self._c_ok = np.zeros((A, self._bins.size - 1), np.int64)
 
     def _check_time(self, now: float) -> float:
         if (
@@ -502,8 +410,20 @@ class Channel:
 
         On a shared medium, stations with a packet ready when the medium frees up take
         turns packet by packet (round robin, as 802.11 DCF is fair per packet in the long
-        run); without contention packets go in offer order.
+        run); without contention packets go in offer order. With sized payloads queued or a
+        loaded medium the same rule runs vectorized (:func:`~refpts_env.comm.bursts.advance_vector`),
+        with DCC gaps per row (:func:`~refpts_env.comm.bursts.advance_loop`).
         """
+        radio = self._radio
+        if radio is not None and radio.dcc is not None:
+            advance_loop(self, t)
+            return
+        if any(b.cursor < b.end for b in self._bursts):
+            advance_vector(self, t)
+            return
+        # Background stations stretch each station's airtime (CSMA deferral); without them the
+        # expression below is the channel's original one, bit for bit.
+        stretch = radio.stretch if radio is not None and self.cfg.background.enabled else None
         cfg = self.cfg
         A = self.n_agents
         for k, stations in enumerate(self._servers):
@@ -518,7 +438,10 @@ class Channel:
                 last = int(self._last_served[k])
                 s = min((s for r, s in ready_at if r == start), key=lambda s: (s - last - 1) % A)
                 p = self._queues[s].popleft()
-                end = start + p.air_bytes * 8.0 / cfg.capacity_bps
+                if stretch is None:
+                    end = start + p.air_bytes * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s
+                else:
+                    end = start + p.air_bytes * 8.0 / cfg.capacity_bps * float(stretch[s]) + cfg.phy_preamble_s
                 if end + cfg.latency_s - p.measured_at > cfg.max_age_s:
                     self._c_expired_tx[p.src] += 1  # cannot arrive in time: do not waste airtime
                     continue
@@ -528,10 +451,15 @@ class Channel:
                 self._on_air.append(p)
                 self._c_sent_p[p.src] += 1
                 self._c_sent_b[p.src] += p.air_bytes
+                self._c_airtime[p.src] += end - start
+                self._last_end[p.src] = end
 
     def _enforce_limit(self, q: int) -> None:
         """Drop the stalest waiting packets until the backlog of station ``q``'s queue fits both limits."""
         queue = self._queues[q]
+        if any(isinstance(p, Burst) for p in queue):
+            enforce_limit(self, q)
+            return
         cfg = self.cfg
         limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
         backlog = sum(p.air_bytes for p in queue)
@@ -561,6 +489,7 @@ class Channel:
         self._on_air = [p for p in self._on_air if p.tx_end > now]
         done.sort(key=lambda p: (p.tx_end, p.seq))
         cfg = self.cfg
+        radio = self._radio
         idx = np.arange(self.n_agents)
         for p in done:
             rx = present & (idx != p.src)
@@ -576,11 +505,46 @@ class Channel:
             if dst.size == 0:
                 continue
             lost = self._loss.lost(p.src, dst, dist[in_range], self._rng)
+            if radio is not None and radio.lossy:
+                sen, pl = radio.loss_probability(p.src, dst, np.array([p.tx_end - p.tx_start]))
+                lost = lost | sen | (self._rng.random(dst.size) < pl[:, 0])
             self._c_loss[p.src, dst[lost]] += 1
             kept = dst[~lost]
             arrive = p.tx_end + self._sample_latency(kept.size)
             late = arrive - p.measured_at > cfg.max_age_s
             self._c_expired[p.src, kept[late]] += 1
+            ok = ~lost
+            ok[ok] = ~late
+            self._count_bins(p.src, dist[in_range], 1, ok.astype(np.int64))
             self._arrivals.extend(
                 _Arrival(float(t), p, int(d)) for t, d in zip(arrive[~late], kept[~late], strict=True)
             )
+
+    def _count_bins(self, src: int, dist: np.ndarray, n: int, ok: np.ndarray) -> None:
+        """Receptions by distance bin: ``n`` attempted per receiver at ``dist``, ``ok`` (R,) succeeded."""
+        nb = self._bins.size - 1
+        b = np.searchsorted(self._bins, dist, side="right") - 1
+        use = (b >= 0) & (b < nb)
+        self._c_tried[src] += np.bincount(b[use], minlength=nb) * n
+        self._c_ok[src] += np.bincount(b[use], weights=ok[use], minlength=nb).astype(np.int64)
+
+    def _stretch(self) -> np.ndarray:
+        """(A,) factor on each agent's airtime for CSMA deferral to background traffic."""
+        return self._radio.stretch if self._radio is not None else np.ones(self.n_agents)
+
+    def _gap(self, s: int) -> float:
+        """DCC gap (seconds) station ``s`` leaves after a transmission (0 without DCC)."""
+        r = self._radio
+        return r.dcc.t_off(s) if r is not None and r.dcc is not None else 0.0
+
+    def _busy_ratio(self, window_s: float) -> np.ndarray:
+        """(A,) busy ratio of the window: sensed agents' airtime (and background load with the radio)."""
+        pos = self._last_pos
+        d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
+        in_range = np.nan_to_num(d, nan=np.inf) <= self.cfg.comm_range_m
+        if self._radio is not None:
+            return self._radio.busy_ratio(self._c_airtime, window_s, in_range)
+        if window_s <= 0.0:
+            return np.zeros(self.n_agents)
+        np.fill_diagonal(in_range, False)
+        return np.minimum((in_range * (self._c_airtime / window_s)[:, None]).sum(axis=0), 1.0)

@@ -104,7 +104,7 @@ def expected_loss(cfg: LossConfig, distance_m: float = 0.0) -> float:
 
 
 class LossModel(Protocol):
-    """Decides which receivers of one broadcast packet lose it."""
+    """Decides which receivers of one broadcast packet (or of a burst of fragments) lose it."""
 
     def lost(self, src: int, dst: np.ndarray, dist: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Boolean mask over ``dst`` (receiver indices, ascending) of receivers that lose the packet.
@@ -114,6 +114,14 @@ class LossModel(Protocol):
             dst: (R,) receiver indices, in range and present.
             dist: (R,) sender-receiver distances, metres.
             rng: the channel's generator.
+        """
+        ...
+
+    def lost_burst(self, src: int, dst: np.ndarray, dist: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, R) mask: which of ``n`` consecutive fragments from ``src`` each receiver loses.
+
+        The same law as ``n`` calls of :meth:`lost` in a row (per-link state stepped per fragment),
+        drawn in one pass.
         """
         ...
 
@@ -127,6 +135,9 @@ class NoLoss:
     def lost(self, src: int, dst: np.ndarray, dist: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return np.zeros(dst.shape[0], dtype=bool)
 
+    def lost_burst(self, src: int, dst: np.ndarray, dist: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        return np.zeros((n, dst.shape[0]), dtype=bool)
+
 
 class BernoulliLoss:
     """I.i.d. loss with probability ``p_loss`` per packet per receiver."""
@@ -137,6 +148,9 @@ class BernoulliLoss:
 
     def lost(self, src: int, dst: np.ndarray, dist: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return rng.random(dst.shape[0]) < self.p
+
+    def lost_burst(self, src: int, dst: np.ndarray, dist: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        return rng.random((n, dst.shape[0])) < self.p
 
 
 class GilbertElliottLoss:
@@ -166,6 +180,39 @@ class GilbertElliottLoss:
         self.started[src, dst] = True
         return u_loss < np.where(bad, self.cfg.loss_bad, self.cfg.loss_good)
 
+    def lost_burst(self, src: int, dst: np.ndarray, dist: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` Markov steps per link at once.
+
+        A step's uniform ``u`` either sets the state (bad if ``p_bg <= u < p_gb``, good if ``p_gb <= u < p_bg``),
+        keeps it (``u >= max(p_gb, p_bg)``) or flips it (``u < min(p_gb, p_bg)``); so the state after step
+        ``t`` is the value of the last setting step before it, flipped once per flipping step since.
+        """
+        r = dst.shape[0]
+        if n == 0 or r == 0:
+            return np.zeros((n, r), bool)
+        u_state, u_loss = rng.random((2, n, r))
+        cfg = self.cfg
+        bad0 = self.bad[src, dst]
+        new = ~self.started[src, dst]
+        set_bad = (u_state >= cfg.p_bg) & (u_state < cfg.p_gb)
+        set_good = (u_state >= cfg.p_gb) & (u_state < cfg.p_bg)
+        flip = (u_state < cfg.p_gb) & (u_state < cfg.p_bg)
+        # A fresh link's first step is the stationary draw: it sets the state.
+        first_bad = u_state[0] < self.pi_bad
+        set_bad[0] = np.where(new, first_bad, set_bad[0])
+        set_good[0] = np.where(new, ~first_bad, set_good[0])
+        flip[0] &= ~new
+        setting = set_bad | set_good
+        steps = np.arange(n)[:, None]
+        last = np.maximum.accumulate(np.where(setting, steps, -1), axis=0)  # (n, r) last setting step, -1 none
+        flips = np.cumsum(flip, axis=0)
+        base = np.where(last >= 0, set_bad[np.maximum(last, 0), np.arange(r)[None, :]], bad0[None, :])
+        flips_before = np.where(last >= 0, flips[np.maximum(last, 0), np.arange(r)[None, :]], 0)
+        bad = base ^ ((flips - flips_before) % 2 == 1)
+        self.bad[src, dst] = bad[-1]
+        self.started[src, dst] = True
+        return u_loss < np.where(bad, cfg.loss_bad, cfg.loss_good)
+
 
 class DistanceLoss:
     """Loss with probability ``1 - PDR(d)`` (logistic curve), optionally combined with Gilbert-Elliott bursts."""
@@ -178,6 +225,12 @@ class DistanceLoss:
         lost = rng.random(dst.shape[0]) >= logistic_pdr(dist, self.cfg.d50_m, self.cfg.width_m)
         if self.ge is not None:
             lost |= self.ge.lost(src, dst, dist, rng)
+        return lost
+
+    def lost_burst(self, src: int, dst: np.ndarray, dist: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        lost = rng.random((n, dst.shape[0])) >= logistic_pdr(dist, self.cfg.d50_m, self.cfg.width_m)[None, :]
+        if self.ge is not None:
+            lost |= self.ge.lost_burst(src, dst, dist, n, rng)
         return lost
 
 

@@ -1,8 +1,10 @@
-"""Communication metrics of an episode: bytes, packets and delivery of each evaluated ego."""
+"""Communication metrics of an episode: bytes, packets, delivery, busy ratio and PDR by distance of each ego."""
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from refpts_env.frame import FrameRecord
 from refpts_env.metrics.recorder_base import EgoRecorder, Summary
@@ -15,24 +17,47 @@ COMM_TOTALS: tuple[str, ...] = (
     "packets_received",
     "packets_lost",
     "packets_delivered",
+    "bytes_offered",
+    "bytes_delivered",
+    "payload_bytes_due",
+    "payload_bytes_in_time",
+    "joint_added",
 )
 
 
 class CommMetrics(EgoRecorder):
-    """Bytes, packets and delivery of each ego over the episode."""
+    """Bytes, packets and delivery of each ego over the episode.
+
+    Besides the per-frame means of bytes and packets: ``comm_bytes_per_frame_offered`` (payload it
+    offered) and ``comm_bytes_per_frame_delivered`` (payload of its that reached receivers, summed over
+    them), ``comm_channel_busy_ratio`` (mean over frames), ``comm_payload_delivered_frac`` (of what the
+    other agents offered, the share that reached it by the fusion deadline; omitted when nothing was
+    offered), ``comm_pdr_<lo>_<hi>`` (its packets' delivery ratio per distance bin, metres; bins it never
+    attempted omitted) and ``comm_joint_added_per_frame`` (feature/raw schemes: objects its joint
+    detection added).
+    """
 
     def reset(self, seed: int) -> None:
         super().reset(seed)
         self._tot = {i: dict.fromkeys((*COMM_TOTALS, "frames"), 0) for i in self.egos}
+        self._cbr = dict.fromkeys(self.egos, 0.0)
+        self._pdr: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._edges: tuple[float, ...] = ()
         self._full = False
 
     def observe(self, record: FrameRecord) -> None:
         self._full |= record.pipeline == "full"
+        rep = record.channel
         for i, tot in self._tot.items():
             c = record.agents[i].comm
             for k in COMM_TOTALS:
                 tot[k] += int(c.get(k, 0))
             tot["frames"] += 1
+            self._cbr[i] += float(c.get("channel_busy_ratio", 0.0))
+            if rep is not None and rep.link_tried.size:
+                tried, ok = self._pdr.get(i, (0, 0))
+                self._pdr[i] = (rep.link_tried[i] + tried, rep.link_ok[i] + ok)
+                self._edges = rep.pdr_bin_edges_m
 
     def summary(self) -> Summary:
         if not self._full:
@@ -41,13 +66,25 @@ class CommMetrics(EgoRecorder):
         for i, tot in self._tot.items():
             frames = max(tot["frames"], 1)
             tried = tot["packets_delivered"] + tot["packets_lost"]
-            out[self.names[i]] = {
+            row = {
                 "comm_bytes_per_frame_rx": tot["bytes_received"] / frames,
                 "comm_bytes_per_frame_tx": tot["bytes_sent"] / frames,
                 "comm_packets_per_frame_rx": tot["packets_received"] / frames,
                 "comm_packets_lost_tx": float(tot["packets_lost"]),
                 "comm_delivery_ratio": tot["packets_delivered"] / tried if tried else math.nan,
+                "comm_bytes_per_frame_offered": tot["bytes_offered"] / frames,
+                "comm_bytes_per_frame_delivered": tot["bytes_delivered"] / frames,
+                "comm_channel_busy_ratio": self._cbr[i] / frames,
+                "comm_joint_added_per_frame": tot["joint_added"] / frames,
             }
+            if tot["payload_bytes_due"] > 0:
+                row["comm_payload_delivered_frac"] = tot["payload_bytes_in_time"] / tot["payload_bytes_due"]
+            if i in self._pdr:
+                t, ok = self._pdr[i]
+                e = self._edges
+                for b in np.flatnonzero(t):
+                    row[f"comm_pdr_{e[b]:g}_{e[b + 1]:g}"] = float(ok[b] / t[b])
+            out[self.names[i]] = row
         return out
 
 

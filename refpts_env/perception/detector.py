@@ -11,6 +11,7 @@ present.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -99,6 +100,27 @@ def _exact(
     )
 
 
+@dataclass(frozen=True, eq=False)
+class View:
+    """What one sensor could detect in one frame, before any random draw (for joint detection).
+
+    Attributes:
+        agent: the sensor's agent index.
+        rows: (K,) world rows of the objects in its range and field of view (itself excluded).
+        dist: (K,) their distances, metres.
+        vis: (K,) visible fraction (1 without occlusion), not thresholded.
+        range_factor: (K,) the logistic range factor of the detection probability (1 without fall-off).
+        p: (K,) single-view detection probability (0 where too occluded to be detectable).
+    """
+
+    agent: int
+    rows: np.ndarray
+    dist: np.ndarray
+    vis: np.ndarray
+    range_factor: np.ndarray
+    p: np.ndarray
+
+
 class _Frame(NamedTuple):
     """One ``detect`` call's agent frame: its world row, every object's local (x, y), and its heading."""
 
@@ -163,6 +185,50 @@ class Detector:
         Raises:
             ValueError / KeyError / TypeError: bad ``agent`` (out of range, absent, non-finite pose).
         """
+        return self._detect(world, agent, rng, False)[0]
+
+    def detect_view(self, world: WorldState, agent: int, rng: np.random.Generator) -> tuple[ObjectSet, View]:
+        """:meth:`detect` (the same draws, the same result) and the sensor's :class:`View` of the frame."""
+        out, view = self._detect(world, agent, rng, True)
+        assert view is not None
+        return out, view
+
+    def measure(
+        self, world: WorldState, agent: int, rows: np.ndarray, latency_s: float, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Noisy boxes of world ``rows`` seen by this sensor from agent ``agent``'s true pose.
+
+        Positions describe the world ``latency_s`` ago (back-propagated by velocity), in the agent's true
+        frame; the noise is this sensor's at each object's distance.
+
+        Returns:
+            (pos (k, 3), vel (k, 2), size (k, 3), yaw relative to the agent (k,)).
+        """
+        r = _agent_row(world, agent)
+        f = _Frame(r, *_local(world, r, latency_s), float(world.yaw[r]))
+        rows = np.asarray(rows, dtype=np.intp)
+        return self._measure(world, f, rows, np.hypot(f.lx[rows], f.ly[rows]), rng)
+
+    def true_scores(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Confidences of ``n`` true detections of this detector's head (Beta ``score_tp``, 1 unless ``sensor``)."""
+        cfg = self.cfg
+        return rng.beta(cfg.score_tp[0], cfg.score_tp[1], n) if cfg.kind == "sensor" else np.ones(n)
+
+    def classify(self, cls: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """This detector's class for true classes ``cls`` (vehicle classes confused with ``class_confusion``)."""
+        return self._confuse(np.asarray(cls).astype(np.int16), rng)
+
+    def queries_for(self, gt_ids: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+        """This detector's (noisy) queries of the objects ``gt_ids``; None when it emits none."""
+        cfg = self.cfg
+        if not cfg.query_dim:
+            return None
+        emb = object_embedding(np.asarray(gt_ids), self._model, cfg.query_dim)
+        return emb if cfg.kind == "perfect" else noisy_queries(emb, cfg.query_noise_std, rng)
+
+    def _detect(
+        self, world: WorldState, agent: int, rng: np.random.Generator, want_view: bool
+    ) -> tuple[ObjectSet, View | None]:
         cfg = self.cfg
         r = _agent_row(world, agent)
         f = _Frame(r, *_local(world, r, cfg.latency_s), float(world.yaw[r]))
@@ -171,13 +237,22 @@ class Detector:
             out = _exact(world, near_idx[tgt], f.lx, f.ly, f.c, f.s, agent, 0.0)
             if cfg.query_dim:
                 out = out.with_(query=object_embedding(out.gt_id, self._model, cfg.query_dim))
-            return out
-        tgt, vis = self._visible(world, f, near_idx, tgt)
+            ones = np.ones(tgt.shape[0])
+            return out, (View(agent, near_idx[tgt], nd[tgt], ones, ones, ones) if want_view else None)
+        vis_all = self._visibility(world, f, near_idx, tgt)
+        view = None
+        if want_view:
+            rf = self._range_factor(nd[tgt])
+            p = np.broadcast_to(self._detect_prob(nd[tgt], vis_all), vis_all.shape).astype(np.float64)
+            if cfg.occlusion:
+                p = np.where((vis_all > 0.0) & (vis_all >= cfg.occluded_visibility_threshold), p, 0.0)
+            view = View(agent, near_idx[tgt], nd[tgt], vis_all, rf, p)
+        tgt, vis = self._visible(tgt, vis_all)
         # Random draws, in this order: hits, measurement noise, class confusion, scores, shifts,
         # false alarms, ghosts, queries.
         parts = [self._true_positives(world, f, near_idx[tgt], nd[tgt], vis, rng)]
         parts += self._false_positives(world, f, agent, near_idx, nd, tgt.shape[0], rng)
-        return self._assemble(parts, agent, rng)
+        return self._assemble(parts, agent, rng), view
 
     # ----------------------------------------------------------------- detect steps
 
@@ -207,15 +282,13 @@ class Detector:
             in_view &= off <= self._half_fov
         return near_idx, nd, np.flatnonzero(in_view)
 
-    def _visible(
-        self, world: WorldState, f: _Frame, near_idx: np.ndarray, tgt: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The targets visible enough to be detectable, and their visible fractions (all 1 without occlusion)."""
+    def _visibility(self, world: WorldState, f: _Frame, near_idx: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+        """Visible fraction of every target (all 1 without occlusion)."""
         cfg = self.cfg
         if not (cfg.occlusion and tgt.shape[0]):
-            return tgt, np.ones(tgt.shape[0])
+            return np.ones(tgt.shape[0])
         size = world.size[near_idx]
-        vis = visible_fraction(
+        return visible_fraction(
             np.column_stack([f.lx[near_idx], f.ly[near_idx]]),
             world.yaw[near_idx] - f.yaw,
             size[:, 0],
@@ -224,8 +297,30 @@ class Detector:
             cfg.visibility_rays,
             self._segments(world, f.r),
         )
+
+    def _visible(self, tgt: np.ndarray, vis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The targets visible enough to be detectable, and their visible fractions."""
+        cfg = self.cfg
+        if not (cfg.occlusion and tgt.shape[0]):
+            return tgt, vis
         ok = (vis > 0.0) & (vis >= cfg.occluded_visibility_threshold)
         return tgt[ok], vis[ok]
+
+    def _range_factor(self, dist: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        if not math.isfinite(cfg.p_range50_m):
+            return np.ones(dist.shape[0])
+        return 1.0 / (1.0 + np.exp((dist - cfg.p_range50_m) / cfg.p_range_scale_m))
+
+    def _detect_prob(self, dist: np.ndarray, vis: np.ndarray) -> np.ndarray | float:
+        """Detection probability at ``dist`` with visible fraction ``vis`` (the model of :class:`DetectorConfig`)."""
+        cfg = self.cfg
+        p = (1.0 - cfg.fn_rate) * cfg.p_max
+        if math.isfinite(cfg.p_range50_m):
+            p = p / (1.0 + np.exp((dist - cfg.p_range50_m) / cfg.p_range_scale_m))
+        if cfg.visibility_exponent > 0.0:
+            p = p * vis**cfg.visibility_exponent
+        return p
 
     def _true_positives(
         self,
@@ -242,11 +337,7 @@ class Detector:
             (pos, vel, size, yaw rel., score, cls, gt_id) arrays of the detected objects.
         """
         cfg = self.cfg
-        p = (1.0 - cfg.fn_rate) * cfg.p_max
-        if math.isfinite(cfg.p_range50_m):
-            p = p / (1.0 + np.exp((dist - cfg.p_range50_m) / cfg.p_range_scale_m))
-        if cfg.visibility_exponent > 0.0:
-            p = p * vis**cfg.visibility_exponent
+        p = self._detect_prob(dist, vis)
         hit = rng.random(cand.shape[0]) < p
         rows = cand[hit]
         k = rows.shape[0]

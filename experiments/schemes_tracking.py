@@ -1,0 +1,117 @@
+"""Tracking with every sharing scheme, on an unconstrained channel and on a loaded one.
+
+The paper's Table 1 compares feature-level (M3CAD 0.812 AMOTA), query-level (UniV2X 0.697) and
+reference-point fusion (0.671) with unlimited communication. This study runs every scheme on
+``intersection`` (SUMO; the oracle drives every vehicle, so every scheme sees the same scenes) twice:
+
+* **unconstrained**: infinite capacity, no loss, no background traffic: what each scheme's perception
+  model can do when everything arrives;
+* **unconstrained, shared model**: the same with ``fusion.joint.domain_gap = 0``: the feature-level
+  schemes as if every agent ran the same network (M3CAD's setting); the other schemes do not change;
+* **loaded**: 6 Mbit/s shared with background V2X stations (penetration 0.3, CAMs by EN 302 637-2),
+  3GPP TR 37.885 urban propagation (NLOS through the corner buildings, blocking vehicles, shadowing)
+  and Sepulcre et al.'s contention: what arrives before the 50 ms fusion deadline.
+
+It reports the ego's nuScenes AMOTA / Recall, the bytes it received per frame, the share of the other
+agents' payload that reached it in time and the channel busy ratio.
+
+Usage::
+
+    python experiments/schemes_tracking.py --out experiments/results/schemes_tracking
+    python experiments/schemes_tracking.py --episodes 2 --variants none late bev_features
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from pathlib import Path
+
+from common import TRACK_COLUMNS, Job, run_jobs, scenario_with_senders, table
+
+from refpts_env.fusion.config import METHODS
+from refpts_env.scenario import ScenarioConfig
+
+_LOADED = {
+    "capacity_bps": 6e6,
+    "penetration": 0.3,
+    "background": {"model": "cam"},
+    "propagation": {"model": "3gpp"},
+    "contention": {"model": "sepulcre"},
+}
+#: Settings: (channel overrides, joint domain gap or None for the default).
+SETTINGS: dict[str, tuple[dict[str, object], float | None]] = {
+    "unconstrained": ({"capacity_bps": math.inf}, None),
+    "unconstrained, shared model": ({"capacity_bps": math.inf}, 0.0),
+    "loaded": (_LOADED, None),
+}
+COLUMNS = (
+    *TRACK_COLUMNS,
+    ("det_recall", "Det R", ".3f"),
+    ("det_precision", "Det P", ".3f"),
+    ("comm_bytes_per_frame_rx", "rx B/frame", ",.0f"),
+    ("comm_payload_delivered_frac", "in time", ".3f"),
+    ("comm_channel_busy_ratio", "CBR", ".3f"),
+)
+
+
+def scenario(name: str, fusion: str, setting: str) -> ScenarioConfig:
+    """The scenario with ``fusion`` under ``setting``'s channel (and, for joint schemes, its domain gap)."""
+    channel, gap = SETTINGS[setting]
+    extra = {} if gap is None else {"fusion.joint.domain_gap": gap}
+    return scenario_with_senders(name, fusion=fusion, channel=channel, **extra)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", default="intersection")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--variants", nargs="+", default=[m for m in METHODS if m not in ("refpts_v", "refpts_s")], choices=METHODS
+    )
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("out/schemes_tracking"))
+    args = ap.parse_args()
+    jobs = [
+        Job((st, v), scenario(args.scenario, v, st), args.seed + e, driver="oracle")
+        for st in args.settings
+        for v in args.variants
+        for e in range(args.episodes)
+    ]
+    t0 = time.perf_counter()
+    print(f"schemes tracking: {len(jobs)} episodes on {min(args.workers, 2)} workers")
+    rows = run_jobs(jobs, args.workers)
+    wall = time.perf_counter() - t0
+    md = table(rows, ("setting", "fusion"), COLUMNS)
+    print(md)
+    args.out.mkdir(parents=True, exist_ok=True)
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(args.out / "rows.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows({**r, "group": "/".join(r["group"])} for r in rows)
+    (args.out / "table.md").write_text(
+        f"# Tracking per sharing scheme on `{args.scenario}`\n\n"
+        f"Mean ± s.e. over {args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}); the oracle "
+        "drives every vehicle. `unconstrained`: infinite capacity, no loss, no background stations; `shared model`: "
+        "the same with `fusion.joint.domain_gap = 0` (default 0.5 between unlike detector models). `loaded`: 6 "
+        "Mbit/s, penetration 0.3 (CAMs), 3GPP TR 37.885 propagation with the scenario's buildings, Sepulcre et al. "
+        "contention. `in time`: share of the other agents' payload that reached the ego by the fusion deadline.\n\n"
+        + md
+        + "\n"
+    )
+    (args.out / "command.txt").write_text(
+        " ".join(["python", "experiments/schemes_tracking.py", *sys.argv[1:]]) + f"\n# wall time {wall:.0f} s\n"
+    )
+    print(f"\nwrote {args.out}/table.md, rows.csv ({wall:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

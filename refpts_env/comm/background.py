@@ -1,0 +1,233 @@
+"""Background V2X stations: the traffic around the agents that loads the same radio channel.
+
+Every vehicle that is not a connected agent is a V2X station with probability ``penetration``
+(drawn once per vehicle id and episode, from the channel's own random stream). An equipped
+station sends Cooperative Awareness Messages (CAM, ETSI EN 302 637-2) and, with
+``model = "cam_cpm"``, Collective Perception Messages (CPM, ETSI TS 103 324). Stations are
+handled in aggregate: each is a flow of packets with a rate (packets/s) and a mean airtime,
+recomputed every frame from the vehicle's dynamics; the channel turns the flows into channel
+busy ratio, CSMA deferral of the agents' own transmissions and collision losses
+(:mod:`refpts_env.comm.contention`).
+
+CAM generation (``generation = "etsi"``, EN 302 637-2 V1.4.1 6.1.3): checked every
+``T_CheckCamGen`` = 100 ms; a CAM is due when the heading changed by more than 4 degrees, the
+position by more than 4 m or the speed by more than 0.5 m/s since the last CAM, and at the latest
+``T_GenCamMax`` = 1 s after it; never more often than ``T_GenCamMin`` = 100 ms. From each vehicle's
+speed ``v``, acceleration ``a`` and yaw rate ``w`` (finite differences between frames) the interval is
+``T = clip(ceil_100ms(min(4 / v, 0.5 / |a|, 4 deg / |w|)), 0.1, 1.0)``. The low-frequency container
+is added at most every 500 ms, so a fraction ``min(1, T / 0.5)`` of CAMs carries it. Sizes: 41 B
+with the high-frequency container only, 190 B with the low-frequency container (DESIGN.md: ~190-300 B
+typical), plus the IEEE 1609.2 / ETSI TS 103 097 security envelope: 94 B with a digest signer, 129 B
+more when the full certificate is attached (about once a second). ``generation = "fixed"``: every
+station sends at ``cam_rate_hz`` with the low-frequency share of that rate.
+
+CPM (TS 103 324 V2.1.1): generated every ``T_GenCpm`` = 100 ms when an object is due; an object is
+included when it moved more than 4 m, changed speed by more than 0.5 m/s or heading by more than
+4 degrees, or 1 s after it was last included. Perceived objects are the vehicles within
+``cpm_range_m`` (no occlusion: an aggregate's assumption). Sizes measured with asn1tools on the
+ETSI ASN.1 (DESIGN.md): 30 B of header, management and originating-vehicle containers, 23 B per
+object with yaw and size; messages above ``mtu_cpm_bytes`` (1,394 B, Artery's cap) are split.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from refpts_env.config import check_choice, check_range
+from refpts_env.types import WorldState
+
+_CHECK_S = 0.1  # T_CheckCamGen = T_GenCpm = T_GenCamMin
+_MAX_S = 1.0  # T_GenCamMax, and the CPM object re-inclusion period
+_HEADING_RAD = math.radians(4.0)
+_POS_M, _SPEED_MPS = 4.0, 0.5
+
+
+@dataclass(frozen=True)
+class BackgroundConfig:
+    """Background V2X stations (see the module docstring for the rules and sources).
+
+    Attributes:
+        model: ``"none"``, ``"cam"`` or ``"cam_cpm"``.
+        generation: ``"etsi"`` (EN 302 637-2 dynamics rules) or ``"fixed"`` (``cam_rate_hz``).
+        cam_rate_hz: CAM rate of every station with ``generation = "fixed"``, 1-10 Hz.
+        cam_hf_bytes: CAM with the basic and high-frequency containers, bytes.
+        cam_lf_bytes: CAM that also carries the low-frequency container, bytes.
+        lf_interval_s: the low-frequency container is included at most this often.
+        security_bytes: signature envelope per message with a digest signer, bytes.
+        certificate_bytes: extra bytes when the full certificate is attached.
+        certificate_interval_s: how often the certificate is attached.
+        cpm_range_m: range of a background station's sensors for its CPM, metres.
+        cpm_header_bytes: CPM header, management and originating-vehicle containers, bytes.
+        cpm_object_bytes: bytes per perceived object (position, velocity, yaw, size).
+        mtu_cpm_bytes: largest CPM packet; bigger CPMs are split.
+    """
+
+    model: Literal["none", "cam", "cam_cpm"] = "none"
+    generation: Literal["etsi", "fixed"] = "etsi"
+    cam_rate_hz: float = 10.0
+    cam_hf_bytes: int = 41
+    cam_lf_bytes: int = 190
+    lf_interval_s: float = 0.5
+    security_bytes: int = 94
+    certificate_bytes: int = 129
+    certificate_interval_s: float = 1.0
+    cpm_range_m: float = 100.0
+    cpm_header_bytes: int = 30
+    cpm_object_bytes: int = 23
+    mtu_cpm_bytes: int = 1394
+
+    def __post_init__(self) -> None:
+        p = "comm.channel.background."
+        check_choice(p + "model", self.model, ("none", "cam", "cam_cpm"))
+        check_choice(p + "generation", self.generation, ("etsi", "fixed"))
+        check_range(p + "cam_rate_hz", self.cam_rate_hz, 1.0, 10.0)
+        for name in ("cam_hf_bytes", "cam_lf_bytes", "cpm_header_bytes", "cpm_object_bytes", "mtu_cpm_bytes"):
+            check_range(p + name, getattr(self, name), 1, 65535)
+        for name in ("security_bytes", "certificate_bytes"):
+            check_range(p + name, getattr(self, name), 0, 65535)
+        check_range(p + "lf_interval_s", self.lf_interval_s, 0.1, 10.0)
+        check_range(p + "certificate_interval_s", self.certificate_interval_s, 0.1, 60.0)
+        check_range(p + "cpm_range_m", self.cpm_range_m, 0.0, 1000.0, lo_open=True)
+
+    @property
+    def enabled(self) -> bool:
+        """Whether background stations exist (``model != "none"``)."""
+        return self.model != "none"
+
+
+@dataclass(frozen=True, eq=False)
+class Flows:
+    """Packet flows of the equipped background stations in one frame (K flows, a station may have two).
+
+    Attributes:
+        xy: (K, 2) station positions, world frame.
+        height: (K,) antenna heights, m.
+        rate: (K,) packets per second.
+        payload: (K,) mean payload bytes per packet (before the channel's per-packet overhead).
+        n_stations: equipped stations.
+    """
+
+    xy: np.ndarray
+    height: np.ndarray
+    rate: np.ndarray
+    payload: np.ndarray
+    n_stations: int
+
+    @staticmethod
+    def empty() -> Flows:
+        """No background traffic."""
+        z = np.zeros(0)
+        return Flows(np.zeros((0, 2)), z, z, z, 0)
+
+
+def equipped_mask(ids: np.ndarray, key: int, penetration: float) -> np.ndarray:
+    """Which vehicle ids carry a V2X station: a hash of (id, episode key) below ``penetration``."""
+    with np.errstate(over="ignore"):
+        z = np.asarray(ids, dtype=np.int64).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15) ^ np.uint64(key)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z ^= z >> np.uint64(31)
+    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 2.0**53) < penetration
+
+
+def _interval(v: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """EN 302 637-2 generation interval from speed, |acceleration| and |yaw rate| (see the module docstring)."""
+    with np.errstate(divide="ignore"):
+        t = np.minimum(np.minimum(_POS_M / v, _SPEED_MPS / a), _HEADING_RAD / w)
+    t = np.ceil(np.minimum(t, _MAX_S) / _CHECK_S - 1e-9) * _CHECK_S
+    return np.clip(t, _CHECK_S, _MAX_S)
+
+
+class BackgroundStations:
+    """The equipped background vehicles of one episode and their per-frame flows.
+
+    Args:
+        cfg: what the stations send.
+        penetration: share of background vehicles that are stations, in [0, 1].
+        key: 64-bit episode key (from the channel's random stream) for the equipped draw.
+    """
+
+    def __init__(self, cfg: BackgroundConfig, penetration: float, key: int) -> None:
+        self.cfg = cfg
+        self.penetration = float(penetration)
+        self.key = int(key)
+        self._prev: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # time, ids, speed, yaw
+
+    def flows(self, world: WorldState) -> Flows:
+        """The flows of this frame (call once per frame, in time order: dynamics use the previous call)."""
+        cfg = self.cfg
+        bg = np.flatnonzero(~world.is_agent.astype(bool))
+        ids = world.ids[bg]
+        speed = np.hypot(world.vel[bg, 0], world.vel[bg, 1])
+        yaw = world.yaw[bg]
+        acc, yrate = self._rates(float(world.time), ids, speed, yaw)
+        self._prev = (float(world.time), ids.copy(), speed, yaw.copy())
+        eq = equipped_mask(ids, self.key, self.penetration)
+        if not eq.any() or not cfg.enabled:
+            return Flows.empty()
+        rows = bg[eq]
+        xy = world.pos[rows, :2]
+        height = world.size[rows, 2]
+        if cfg.generation == "fixed":
+            t_gen = np.full(rows.size, 1.0 / cfg.cam_rate_hz)
+        else:
+            t_gen = _interval(speed[eq], acc[eq], yrate[eq])
+        lf = np.minimum(1.0, t_gen / cfg.lf_interval_s)
+        cert = np.minimum(1.0, t_gen / cfg.certificate_interval_s)
+        cam = cfg.cam_hf_bytes + (cfg.cam_lf_bytes - cfg.cam_hf_bytes) * lf + cfg.security_bytes
+        cam = cam + cfg.certificate_bytes * cert
+        parts = [(xy, height, 1.0 / t_gen, cam)]
+        if cfg.model == "cam_cpm":
+            parts.append(self._cpm(world, rows, xy, height))
+        return Flows(
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]),
+            np.concatenate([p[3] for p in parts]),
+            int(rows.size),
+        )
+
+    def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
+        acc, yrate = np.zeros(ids.size), np.zeros(ids.size)
+        if self._prev is None:
+            return acc, yrate
+        t0, pid, psp, pyaw = self._prev
+        dt = t - t0
+        if dt <= 0.0 or pid.size == 0:
+            return acc, yrate
+        order = np.argsort(pid, kind="stable")
+        at = np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)
+        j = order[at]
+        seen = pid[j] == ids
+        acc[seen] = np.abs(speed[seen] - psp[j[seen]]) / dt
+        dyaw = np.angle(np.exp(1j * (yaw[seen] - pyaw[j[seen]])))
+        yrate[seen] = np.abs(dyaw) / dt
+        return acc, yrate
+
+    def _cpm(
+        self, world: WorldState, rows: np.ndarray, xy: np.ndarray, height: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """CPM flows of the stations ``rows``: rate and mean size from the objects they perceive."""
+        cfg = self.cfg
+        all_xy = world.pos[:, :2]
+        v = np.hypot(world.vel[:, 0], world.vel[:, 1])
+        obj_rate = 1.0 / _interval(v, np.zeros_like(v), np.zeros_like(v))  # inclusions per second per object
+        d2 = ((xy[:, None, :] - all_xy[None, :, :]) ** 2).sum(axis=2)
+        seen = d2 <= cfg.cpm_range_m**2
+        seen[np.arange(rows.size), rows] = False
+        per_check = (seen * obj_rate[None, :]).sum(axis=1) * _CHECK_S  # objects per CPM opportunity
+        p_any = 1.0 - np.prod(np.where(seen, 1.0 - obj_rate[None, :] * _CHECK_S, 1.0), axis=1)
+        cpm_rate = p_any / _CHECK_S
+        with np.errstate(divide="ignore", invalid="ignore"):
+            objs = np.where(p_any > 0, per_check / p_any, 0.0)
+        size = cfg.cpm_header_bytes + cfg.security_bytes + cfg.cpm_object_bytes * objs
+        packets = np.maximum(1.0, np.ceil(size / cfg.mtu_cpm_bytes))
+        return xy, height, cpm_rate * packets, size / packets
+
+
+__all__ = ["BackgroundConfig", "BackgroundStations", "Flows", "equipped_mask"]

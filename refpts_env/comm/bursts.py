@@ -1,0 +1,261 @@
+"""Sized payloads in the channel (bursts of fragments) and their reception, as arrays.
+
+A :class:`Burst` is one :class:`~refpts_env.comm.payloads.SizedPayload` in a station's transmit queue: its
+fragments are scheduled (:mod:`refpts_env.comm.scheduler`), dropped, lost and delivered as arrays, never one
+Python object per fragment. :func:`resolve_bursts` decides, when their airtime has ended, which receivers
+get which fragments and when (with the channel's loss model and radio); :func:`collect_bursts` hands over
+what arrived by a delivery time to receivers present then, as :class:`PayloadDelivery` records.
+Fragments certain to arrive in time before the delivery time skip the latency draw (the outcome is the
+same whatever it would have been).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from refpts_env.comm.payloads import SizedPayload
+
+if TYPE_CHECKING:
+    from refpts_env.comm.channel import Channel
+
+
+#: Per (fragment, receiver) states of a burst.
+UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
+
+
+@dataclass(eq=False)
+class Burst:
+    """A sized payload in the channel: per-fragment schedule and per-receiver outcome.
+
+    Fragments ``[0, cursor)`` are on air or discarded (``discarded``: too old to arrive, no airtime),
+    ``[cursor, end)`` wait (less the discarded), ``[end, F)`` were dropped from the full queue.
+    ``state[f, r]`` is one of UNDECIDED, PENDING (arrives after the last delivery; its time is in the
+    pending arrays), ARRIVED (arrived, not yet handed over), RETURNED or DROPPED (lost, late, out of range,
+    or its receiver absent when it arrived).
+    """
+
+    src: int
+    pid: int
+    payload: SizedPayload
+    measured_at: float
+    offered_at: float
+    seq: int
+    n_agents: int
+    n_keep: int  # fragments that can ever stay in the queue (the rest are dropped on arrival)
+    cursor: int = 0
+    end: int = 0
+    resolved: int = 0
+    n_open: int = 0  # (fragment, receiver) pairs PENDING or ARRIVED
+    min_size: int = 0  # smallest fragment kept (bounds its rows' airtime from below)
+    cum: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))
+    tx_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tx_end: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    discarded: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    state: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int8))
+    pend: tuple[np.ndarray, np.ndarray, np.ndarray] = field(
+        default_factory=lambda: (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    )
+
+    def __post_init__(self) -> None:
+        n = self.n_keep
+        self.end = n
+        self.min_size = int(self.payload.sizes[:n].min()) if n else 0
+        self.cum = np.concatenate([[0], np.cumsum(self.payload.sizes[:n])])
+        self.tx_start = np.full(n, np.nan)
+        self.tx_end = np.full(n, np.inf)
+        self.discarded = np.zeros(n, bool)
+        self.state = np.zeros((n, self.n_agents), np.int8, order="F")
+
+    @property
+    def has_waiting(self) -> bool:
+        """Whether any fragment still waits (cheap: no array is built unless some were discarded)."""
+        c, e = self.cursor, self.end
+        return c < e and not self.discarded[c:e].all()
+
+    def waiting(self, limit: int | None = None) -> np.ndarray:
+        """Indices of the (first ``limit``) fragments still waiting in the queue."""
+        hi = self.end if limit is None else min(self.end, self.cursor + limit)
+        while True:
+            idx = np.arange(self.cursor, hi)
+            d = self.discarded[self.cursor : hi]
+            if d.any():
+                idx = idx[~d]
+            if limit is None or idx.size >= limit or hi >= self.end:
+                return idx if limit is None else idx[:limit]
+            hi = min(self.end, hi + 2 * (limit - idx.size))
+
+    def waiting_air(self, overhead: int) -> int:
+        """On-air bytes still waiting."""
+        c, e = self.cursor, self.end
+        if e <= c:
+            return 0
+        n = e - c
+        b = int(self.cum[e] - self.cum[c])
+        d = self.discarded[c:e]
+        if d.any():
+            n -= int(d.sum())
+            b -= int(self.payload.sizes[c:e][d].sum())
+        return b + overhead * n
+
+    @property
+    def done(self) -> bool:
+        """Nothing left to send, decide or hand over."""
+        return self.cursor >= self.end and self.resolved >= self.cursor and self.n_open == 0
+
+
+@dataclass(frozen=True, eq=False)
+class PayloadDelivery:
+    """What of one sized payload has reached one receiver so far.
+
+    Attributes:
+        src: sender.
+        dst: receiver.
+        pid: the payload's id (``Channel.send_payload``'s return value).
+        payload: the payload.
+        measured_at: the measurement time the sender attached.
+        arrived: (F,) fragments handed to the receiver up to now (cumulative).
+        new_bytes: payload bytes handed over in this ``deliver`` call.
+    """
+
+    src: int
+    dst: int
+    pid: int
+    payload: SizedPayload
+    measured_at: float
+    arrived: np.ndarray
+    new_bytes: int
+
+    def delivered_tiles(self) -> np.ndarray:
+        """(n_tiles,) tiles that arrived."""
+        return self.payload.delivered_tiles(self.arrived)
+
+
+# ---------------------------------------------------------------------------------------- reception
+
+
+def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
+    """Decide range, loss and arrival of every fragment whose airtime ended by ``now``."""
+    cfg = ch.cfg
+    idx = np.arange(ch.n_agents)
+    lossy_model = cfg.loss.model != "none"
+    radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
+    for b in ch._bursts:
+        lo, hi = b.resolved, b.cursor
+        if hi <= lo:
+            continue
+        done = b.tx_end[lo:hi] <= now
+        k = hi if done[-1] else lo + int(np.argmin(done))
+        if k == lo:
+            continue
+        b.resolved = k
+        keep = ~b.discarded[lo:k]
+        frag = lo + np.flatnonzero(keep) if not keep.all() else np.arange(lo, k)
+        n = frag.size
+        if n == 0:
+            continue
+        rx = present & (idx != b.src)
+        src_pos = ch._last_pos[b.src]
+        dist = np.hypot(*(ch._last_pos - src_pos).T) if np.isfinite(src_pos).all() else np.full(ch.n_agents, np.inf)
+        in_range = rx & (dist <= cfg.comm_range_m)
+        ch._c_oor[b.src, rx & ~in_range] += n  # their state stays UNDECIDED: never handed over
+        dst = idx[in_range]
+        if dst.size == 0:
+            continue
+        lost = ch._loss.lost_burst(b.src, dst, dist[dst], n, ch._rng) if lossy_model else None
+        if radio is not None:
+            air = np.array([cfg.airtime(float(b.payload.sizes[frag].mean()))])
+            sen, p = radio.loss_probability(b.src, dst, air)
+            extra = sen[None, :] | (ch._rng.random((n, dst.size)) < p[:, 0][None, :])
+            lost = extra if lost is None else lost | extra
+        _arrive(ch, b, frag, dst, dist[dst], lost, now)
+
+
+def _arrive(
+    ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, dist: np.ndarray, lost: np.ndarray | None, now: float
+) -> None:
+    """Arrival, lateness and the state of fragments ``frag`` at receivers ``dst``; counters."""
+    cfg = ch.cfg
+    n, R = frag.size, dst.size
+    te = b.tx_end[frag]
+    jmax = 0.0 if cfg.jitter == "none" else cfg.jitter_max()
+    last = float(te[-1]) + cfg.latency_s + jmax
+    if last <= now and last - b.measured_at <= cfg.max_age_s:
+        # Every fragment is surely in, in time: no latency draw needed.
+        if lost is None and frag[-1] - frag[0] + 1 == n:
+            b.state[frag[0] : frag[-1] + 1, dst] = ARRIVED
+            b.n_open += n * R
+            ch._count_bins(b.src, dist, n, np.full(R, n))
+            return
+        state = np.full((n, R), ARRIVED, np.int8)
+        arrive = None
+    else:
+        if cfg.jitter == "none":
+            arrive = np.repeat((te + cfg.latency_s)[:, None], R, axis=1)
+        else:
+            arrive = te[:, None] + ch._sample_latency(n * R).reshape(n, R)
+        late = arrive - b.measured_at > cfg.max_age_s
+        state = np.where(late, DROPPED, np.where(arrive <= now, ARRIVED, PENDING)).astype(np.int8)
+        if lost is not None:
+            late &= ~lost
+        ch._c_expired[b.src, dst] += late.sum(axis=0)
+    if lost is not None:
+        state[lost] = DROPPED
+        ch._c_loss[b.src, dst] += lost.sum(axis=0)
+    ok = state != DROPPED
+    ch._count_bins(b.src, dist, n, ok.sum(axis=0))
+    contiguous = frag[-1] - frag[0] + 1 == n
+    if contiguous:
+        b.state[frag[0] : frag[-1] + 1, dst] = state
+    else:
+        b.state[frag[:, None], dst[None, :]] = state
+    b.n_open += int(np.count_nonzero(ok))
+    if arrive is not None:
+        pf, pd = np.nonzero(state == PENDING)
+        if pf.size:
+            b.pend = (
+                np.concatenate([b.pend[0], frag[pf]]),
+                np.concatenate([b.pend[1], dst[pd]]),
+                np.concatenate([b.pend[2], arrive[pf, pd]]),
+            )
+
+
+def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[PayloadDelivery]:
+    """Hand over every fragment that arrived by ``now`` at a receiver present now; forget finished bursts."""
+    out: list[PayloadDelivery] = []
+    for b in ch._bursts:
+        pf, pd, pt = b.pend
+        if pf.size:
+            due = pt <= now
+            b.state[pf[due], pd[due]] = ARRIVED
+            b.pend = (pf[~due], pd[~due], pt[~due])
+        hi = b.resolved
+        if hi == 0 or b.n_open == 0:
+            continue
+        sizes = b.payload.sizes[:hi]
+        arrived = b.state[:hi] == ARRIVED
+        for dst in np.flatnonzero(arrived.any(axis=0)).tolist():
+            col = b.state[:hi, dst]  # contiguous (column-major state)
+            got = arrived[:, dst]
+            k = int(np.count_nonzero(got))
+            if not present[dst]:  # its receiver left before the packets reached it
+                col[got] = DROPPED
+                b.n_open -= k
+                continue
+            col += got.view(np.int8)  # ARRIVED -> RETURNED
+            b.n_open -= k
+            nb = int(sizes.sum()) if k == hi else int(sizes[got].sum())
+            ch._c_deliv_p[b.src, dst] += k
+            ch._c_deliv_b[b.src, dst] += nb
+            if b.measured_at > ch._newest_measured[b.src, dst]:
+                ch._newest_measured[b.src, dst] = b.measured_at
+            mask = np.zeros(b.payload.n_fragments, bool)
+            mask[:hi] = col == RETURNED  # fragments beyond n_keep never made it
+            out.append(PayloadDelivery(b.src, dst, b.pid, b.payload, b.measured_at, mask, nb))
+    ch._bursts = [b for b in ch._bursts if not b.done]
+    return out
+
+
+__all__ = ["Burst", "PayloadDelivery", "collect_bursts", "resolve_bursts"]

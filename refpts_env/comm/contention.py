@@ -1,0 +1,270 @@
+"""Contention on an 802.11p channel: channel busy ratio and collision losses, after Sepulcre et al.
+
+The analytical model of M. Sepulcre, M. Gonzalez-Martín, J. Gozalvez, R. Molina-Masegosa and
+B. Coll-Perales, "Analytical Models of the Performance of IEEE 802.11p Vehicle to Vehicle
+Communications", IEEE T-VT 71(1), 2022 (public code: msepulcre/IEEE802.11p-model, ``model80211p.m``),
+evaluated with the *actual* positions, rates and packet durations of the interfering stations instead
+of a uniform highway of equal stations:
+
+* channel busy ratio seen by a station (Eq. 34-35): ``u = sum_k lambda_k T_k PSR_k`` over the stations
+  ``k`` it can sense (PSR: probability that k's signal is above the sensing threshold, Eq. 13), then
+  ``CBR = -0.2481 u^2 + 0.913 u + 0.003844`` (the paper's fit for overlapping transmissions; 0 when
+  ``u = 0``, held at its maximum 0.844 beyond ``u = 1.84``);
+* per interferer ``k`` of a link ``s -> r`` at distance ``d``: the probability that it starts in the same
+  backoff slot although sensed (``p_sim_CT = slot lambda_k DET_ks / (1 - CBR R_PSR(d_ks))``, Eq. 22) or
+  while hidden from the sender (``lambda_k T (1 - DET_ks) / (1 - CBR R_PSR(d_ks))``, Eq. 16/18), the
+  probability that the receiver is already busy with it (RXB, Eq. 14/16/21) and the probability that it
+  corrupts the packet (COL, Eq. 26/28/30-32): its SINR distribution against the desired signal, through
+  the FER table, relative to the error without it;
+* losses combine over interferers as ``1 - prod(1 - p_k)`` (Eq. 14, 26).
+
+Generalisation (stated): where the paper has one packet duration ``Ttr`` for every station, a hidden
+interferer that *starts during* the desired packet uses the desired packet's duration, one that is
+*already on air* uses its own. With equal packets this is the paper's model.
+
+The mean powers come from :mod:`refpts_env.comm.propagation` (the channel's path-loss model). The SINR
+expectation ``E[FER(SINR)]`` over the two log-normal powers is tabulated once per model on a 1 dB grid
+(desired power, interferer minus desired power) with Gauss-Hermite / truncated-normal quadrature.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from refpts_env.comm.propagation import (
+    LOS,
+    PropagationConfig,
+    ebno_offset_db,
+    fer,
+    mean_rx_dbm,
+    sensing_probability,
+)
+from refpts_env.config import check_choice, check_range
+
+_CBR_A, _CBR_B, _CBR_C = -0.2481, 0.913, 0.003844  # Sepulcre Eq. 35
+_U_MAX = _CBR_B / (-2.0 * _CBR_A)  # where the fit peaks (u = 1.84, CBR = 0.844)
+_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(16)  # E[f(Z)], Z ~ N(0, 1): sum w f(x) / sqrt(2 pi)
+_GH_W = _GH_W / _GH_W.sum()
+_N_TRUNC = 40  # quadrature nodes over the truncated desired power
+
+
+@dataclass(frozen=True)
+class ContentionConfig:
+    """Contention losses and channel busy ratio (see the module docstring).
+
+    Attributes:
+        model: ``"none"`` or ``"sepulcre"`` (needs a propagation model).
+        slot_s: 802.11 aSlotTime, seconds (13 us for 10 MHz channels).
+        max_interferer_m: interferers farther than this from the receiver are ignored (the paper: 1 km).
+    """
+
+    model: Literal["none", "sepulcre"] = "none"
+    slot_s: float = 13e-6
+    max_interferer_m: float = 1000.0
+
+    def __post_init__(self) -> None:
+        check_choice("comm.channel.contention.model", self.model, ("none", "sepulcre"))
+        check_range("comm.channel.contention.slot_s", self.slot_s, 0.0, 1e-3, lo_open=True)
+        check_range("comm.channel.contention.max_interferer_m", self.max_interferer_m, 0.0, 1e5, lo_open=True)
+
+
+def cbr_from_load(u: np.ndarray | float) -> np.ndarray:
+    """Channel busy ratio from the unsaturated load ``u = sum lambda T PSR`` (Sepulcre Eq. 35)."""
+    u = np.minimum(np.asarray(u, dtype=np.float64), _U_MAX)
+    return np.where(u > 0.0, _CBR_A * u * u + _CBR_B * u + _CBR_C, 0.0)
+
+
+class ContentionModel:
+    """Tabulated parts of the contention model for one propagation model and data rate.
+
+    Args:
+        prop: the propagation model (mean powers, sensing threshold, noise, FER).
+        capacity_bps: the channel's data rate (Eb/N0 offset).
+        cfg: contention settings.
+    """
+
+    def __init__(self, prop: PropagationConfig, capacity_bps: float, cfg: ContentionConfig) -> None:
+        self.prop = prop
+        self.cfg = cfg
+        self._off = ebno_offset_db(prop, capacity_bps) - prop.noise_dbm  # Eb/N0 = P + off (no interference)
+        self._noise_mw = 10.0 ** (prop.noise_dbm / 10.0)
+        self._mu = np.arange(prop.sensing_dbm - 20.0, prop.sensing_dbm + 80.5, 1.0)
+        self._delta = np.arange(-60.0, 40.5, 1.0)
+        self._tables: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+        self._r_psr = self._psr_autocorrelation()
+
+    # ---------------------------------------------------------------- tables
+    def _psr_autocorrelation(self) -> np.ndarray:
+        """Normalised autocorrelation ``R_PSR(delta)`` (1 m steps) of the LOS sensing probability along a line."""
+        x = np.arange(-1500.0, 1501.0)
+        psr = sensing_probability(self.prop, mean_rx_dbm(self.prop, np.abs(x), LOS), self.prop.sigma(LOS))
+        f = np.fft.rfft(psr, 2 * x.size)
+        r = np.fft.irfft(f * np.conj(f))[: x.size]
+        return np.clip(r / r[0], 0.0, 1.0)
+
+    def r_psr(self, d: np.ndarray) -> np.ndarray:
+        """``R_PSR`` at distance(s) ``d`` (m)."""
+        i = np.minimum(np.rint(np.asarray(d)).astype(np.int64), self._r_psr.size - 1)
+        return self._r_psr[i]
+
+    def _desired_nodes(self, mu: float, sig: float) -> tuple[np.ndarray, np.ndarray]:
+        """Nodes and weights of the desired power, normal truncated below the sensing threshold."""
+        psen = self.prop.sensing_dbm
+        if sig == 0.0:
+            return np.array([mu]), np.array([1.0 if mu >= psen else 0.0])
+        lo, hi = max(psen, mu - 6.0 * sig), mu + 6.0 * sig
+        if hi <= lo:
+            return np.array([psen]), np.array([0.0])
+        x = lo + (np.arange(_N_TRUNC) + 0.5) * (hi - lo) / _N_TRUNC
+        w = np.exp(-0.5 * ((x - mu) / sig) ** 2)
+        return x, w / w.sum()
+
+    def _table(self, sig_d: float, sig_i: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(dpro[mu], psinr[mu, delta])`` for desired/interferer shadowing stds ``sig_d``/``sig_i``."""
+        key = (float(sig_d), float(sig_i))
+        hit = self._tables.get(key)
+        if hit is not None:
+            return hit
+        zi = _GH_X if sig_i > 0 else np.zeros(1)
+        wi = _GH_W if sig_i > 0 else np.ones(1)
+        dpro = np.ones(self._mu.size)
+        psinr = np.ones((self._mu.size, self._delta.size))
+        for a, mu in enumerate(self._mu):
+            x, w = self._desired_nodes(float(mu), sig_d)
+            if w.sum() == 0.0:
+                continue  # never sensed: the packet is lost to SEN anyway
+            dpro[a] = float(fer(x + self._off) @ w)
+            pi = (mu + self._delta)[:, None] + sig_i * zi[None, :]  # (D, I) interferer power, dBm
+            inr = 10.0 * np.log10(10.0 ** (pi / 10.0) + self._noise_mw)  # interference + noise, dBm
+            ebno = x[None, None, :] - inr[:, :, None] + self._off + self.prop.noise_dbm
+            psinr[a] = np.einsum("dij,i,j->d", fer(ebno), wi, w)
+        self._tables[key] = (dpro, psinr)
+        return dpro, psinr
+
+    def error_without_interference(self, mu_d: np.ndarray, sig_d: float) -> np.ndarray:
+        """``deltaPRO_pre``: FER averaged over the sensed desired power (Eq. 24)."""
+        dpro, _ = self._table(sig_d, sig_d)
+        return np.interp(mu_d, self._mu, dpro, left=1.0, right=dpro[-1])
+
+    def sinr_error(self, mu_d: np.ndarray, mu_i: np.ndarray, sig_d: float, sig_i: float) -> np.ndarray:
+        """``E[FER(SINR)]`` with one interferer (Eq. 30), bilinear in the tabulated grid."""
+        _, tab = self._table(sig_d, sig_i)
+        fa = np.clip(np.asarray(mu_d) - self._mu[0], 0.0, self._mu.size - 1.0)  # the grids step 1 dB
+        fb = np.clip(np.asarray(mu_i) - np.asarray(mu_d) - self._delta[0], 0.0, self._delta.size - 1.0)
+        a0 = np.minimum(fa.astype(np.int64), self._mu.size - 2)
+        b0 = np.minimum(fb.astype(np.int64), self._delta.size - 2)
+        ta, tb = fa - a0, fb - b0
+        v00, v01 = tab[a0, b0], tab[a0, b0 + 1]
+        v10, v11 = tab[a0 + 1, b0], tab[a0 + 1, b0 + 1]
+        return (1 - ta) * ((1 - tb) * v00 + tb * v01) + ta * ((1 - tb) * v10 + tb * v11)
+
+    # ---------------------------------------------------------------- links
+    def link_losses(self, link: LinkGeometry, itf: Interferers) -> LinkContention:
+        """Per-link RXB and COL coefficients against the interferers (see the module docstring).
+
+        Args:
+            link: the desired links (L of them).
+            itf: the interferers, with their powers at each link's receiver and sender.
+        """
+        dpro = self.error_without_interference(link.mu, link.sigma)
+        # (L, K) arrays over links x interferers.
+        det_r = sensing_probability(self.prop, itf.mu_r, itf.sig_r)
+        det_s = sensing_probability(self.prop, itf.mu_s, itf.sig_s)
+        denom = np.maximum(1.0 - link.cbr[:, None] * self.r_psr(itf.d_s), 0.05)
+        lam = itf.rate[None, :]
+        closer = itf.d_r < link.d[:, None]
+        p_sim_ct = self.cfg.slot_s * lam * det_s / denom
+        p_rxb = np.where(closer, p_sim_ct * det_r, 0.0) + itf.airtime[None, :] * lam * det_r * (1.0 - det_s) / denom
+        psinr = self.sinr_error(link.mu[:, None], itf.mu_r, link.sigma, itf.sigma)
+        d1 = dpro[:, None]
+        p_int = np.where(d1 < 1.0, (psinr - d1) / np.maximum(1.0 - d1, 1e-12), 0.0)
+        p_int = np.clip(p_int, 0.0, 1.0) * itf.near
+        hidden = p_int * lam * (1.0 - det_s) / denom
+        fixed = np.where(closer, 0.0, p_int * p_sim_ct) + hidden * itf.airtime[None, :] * (1.0 - det_r)
+        p_rxb = np.clip(p_rxb * itf.near, 0.0, 0.999999)
+        return LinkContention(rxb=1.0 - np.exp(np.log1p(-p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
+
+
+@dataclass(frozen=True, eq=False)
+class LinkGeometry:
+    """Desired links for :meth:`ContentionModel.link_losses` (L of them).
+
+    Attributes:
+        d: (L,) sender-receiver distance, m.
+        mu: (L,) mean received power of the desired signal, dBm.
+        sigma: shadowing std of the desired links (one value), dB.
+        cbr: (L,) channel busy ratio around each link's sender.
+    """
+
+    d: np.ndarray
+    mu: np.ndarray
+    sigma: float
+    cbr: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Interferers:
+    """Interfering stations against L links (K of them).
+
+    Attributes:
+        rate: (K,) packets per second.
+        airtime: (K,) seconds per packet.
+        d_r, d_s: (L, K) distance to each link's receiver / sender, m.
+        mu_r, mu_s: (L, K) mean power at each link's receiver / sender, dBm.
+        sig_r, sig_s: (L, K) shadowing std of those paths, dB.
+        sigma: shadowing std of the interferer-receiver paths used for the SINR table (one value), dB.
+        near: (L, K) 1.0 where the interferer counts (within ``max_interferer_m`` of the receiver), else 0.0.
+    """
+
+    rate: np.ndarray
+    airtime: np.ndarray
+    d_r: np.ndarray
+    d_s: np.ndarray
+    mu_r: np.ndarray
+    mu_s: np.ndarray
+    sig_r: np.ndarray
+    sig_s: np.ndarray
+    sigma: float
+    near: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class LinkContention:
+    """Contention losses of L links.
+
+    Attributes:
+        rxb: (L,) probability that the receiver is busy with an interferer (``deltaRXB_pre``).
+        fixed: (L, K) per-interferer collision probability not depending on the desired packet's duration.
+        per_second: (L, K) collision probability per second of desired airtime (hidden interferers).
+    """
+
+    rxb: np.ndarray
+    fixed: np.ndarray
+    per_second: np.ndarray
+
+    def collision(self, airtime: np.ndarray, links: np.ndarray | None = None) -> np.ndarray:
+        """(L, U) ``deltaCOL_pre`` of the links (all, or those indexed by ``links``) for desired packets of the
+        (U,) durations ``airtime`` (seconds)."""
+        fixed = self.fixed if links is None else self.fixed[links]
+        per_s = self.per_second if links is None else self.per_second[links]
+        p = fixed[:, :, None] + per_s[:, :, None] * np.asarray(airtime)[None, None, :]
+        return 1.0 - np.exp(np.log1p(-np.clip(p, 0.0, 0.999999)).sum(axis=1))
+
+
+def unsaturated_load(rate: np.ndarray, airtime: np.ndarray, psr: np.ndarray) -> np.ndarray:
+    """``u`` of Eq. 34 at each of R receivers: ``sum_k rate_k airtime_k psr[r, k]``."""
+    return psr @ (np.asarray(rate) * np.asarray(airtime))
+
+
+__all__ = [
+    "ContentionConfig",
+    "ContentionModel",
+    "Interferers",
+    "LinkContention",
+    "LinkGeometry",
+    "cbr_from_load",
+    "unsaturated_load",
+]

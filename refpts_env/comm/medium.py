@@ -1,0 +1,277 @@
+"""The radio medium around the agents: link budgets, background load, busy ratio, contention, DCC.
+
+:class:`Radio` is the channel's physical layer. Once per frame :meth:`Radio.set_scene` takes the
+world (buildings, vehicles, background traffic); at each delivery :meth:`Radio.prepare` takes the
+agents' positions and decides, for every agent-to-agent link, its condition (LOS / NLOSv / NLOS),
+its shadowing (one Gauss-Markov process per pair, :mod:`refpts_env.comm.propagation`), its received
+power and from it the per-packet losses: below the sensing threshold (SEN), frame errors at that SNR
+(PRO), the receiver busy with a background packet (RXB) and collisions with background packets (COL,
+:mod:`refpts_env.comm.contention`). Background stations (:mod:`refpts_env.comm.background`) also
+occupy the medium: an agent's transmissions wait ``1 / (1 - CBR_bg)`` times their airtime (CSMA
+defers while the medium is busy), and its reported channel busy ratio adds the agents' own airtime
+it senses. DCC (:mod:`refpts_env.comm.dcc`) turns that busy ratio into a minimum gap per agent.
+
+Without a propagation model links are in range or not (``comm_range_m``), nothing is lost here and
+background stations are sensed within ``comm_range_m``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from refpts_env.comm.background import BackgroundStations, Flows
+from refpts_env.comm.contention import (
+    ContentionModel,
+    Interferers,
+    LinkContention,
+    LinkGeometry,
+    cbr_from_load,
+    unsaturated_load,
+)
+from refpts_env.comm.dcc import DccState
+from refpts_env.comm.propagation import (
+    LOS,
+    NLOS,
+    NLOSV,
+    blockage_params,
+    ebno_offset_db,
+    fer,
+    lognormal_db,
+    mean_rx_dbm,
+    segments_cross,
+    segments_hit_boxes,
+    sensing_probability,
+)
+from refpts_env.perception.visibility import polygon_segments
+from refpts_env.types import WorldState
+
+if TYPE_CHECKING:
+    from refpts_env.comm.channel import ChannelConfig
+
+_MAX_DEFER_CBR = 0.95  # CSMA stretch is capped: the medium is never entirely taken
+
+
+class Radio:
+    """Physical layer of one channel (one episode).
+
+    Args:
+        cfg: the channel configuration.
+        n_agents: number of agents A.
+        rng: the radio's own generator (shadowing, blockage, packet errors).
+        contention: a prebuilt contention model (its tables are costly); built on first use if None.
+    """
+
+    def __init__(
+        self, cfg: ChannelConfig, n_agents: int, rng: np.random.Generator, contention: ContentionModel | None = None
+    ) -> None:
+        self.cfg = cfg
+        self.prop = cfg.propagation
+        self.n = n_agents
+        self._rng = rng
+        self._iu = np.triu_indices(n_agents, 1)
+        self._z = np.zeros(self._iu[0].size)  # standardized shadowing per pair
+        self._rel = np.full((self._iu[0].size, 2), np.nan)
+        self._cond_prev = np.full(self._iu[0].size, -1)
+        self._bg = (
+            BackgroundStations(cfg.background, cfg.penetration, int(rng.integers(0, 2**63)))
+            if cfg.background.enabled
+            else None
+        )
+        self._contention = contention
+        self.dcc = DccState(cfg.dcc, n_agents) if cfg.dcc.enabled else None
+        self._world: WorldState | None = None
+        self._seg_src: tuple[np.ndarray, ...] | None = None
+        self._seg = np.zeros((0, 4))
+        self.flows = Flows.empty()
+        self.cbr_bg = np.zeros(n_agents)
+        self._u_bg = np.zeros(n_agents)
+        self.stretch = np.ones(n_agents)
+        self._off = ebno_offset_db(self.prop, cfg.capacity_bps) - self.prop.noise_dbm if self.prop.enabled else 0.0
+        # Per-delivery link state (A, A).
+        self.power = np.full((n_agents, n_agents), np.inf)
+        self.sensed = np.ones((n_agents, n_agents), bool)
+        self._p_pro = np.zeros((n_agents, n_agents))
+        self._cont: LinkContention | None = None
+        self._link_index = np.full((n_agents, n_agents), -1)
+
+    @property
+    def lossy(self) -> bool:
+        """Whether the radio itself loses packets (a propagation model is set)."""
+        return self.prop.enabled
+
+    # ---------------------------------------------------------------- per frame
+    def set_scene(self, world: WorldState) -> None:
+        """The frame's world: buildings, blocking vehicles, background stations and their load."""
+        self._world = world
+        if world.occluders is not self._seg_src:
+            self._seg = polygon_segments(world.occluders) if world.occluders else np.zeros((0, 4))
+            self._seg_src = world.occluders
+        self.flows = self._bg.flows(world) if self._bg is not None else Flows.empty()
+        rows = world.agent_rows
+        xy = np.zeros((self.n, 2))
+        ok = rows >= 0
+        xy[ok] = world.pos[rows[ok], :2]
+        self._u_bg = np.where(ok, unsaturated_load(self.flows.rate, self._flow_airtime(), self._flow_psr(xy)), 0.0)
+        self.cbr_bg = cbr_from_load(self._u_bg)
+        self.stretch = 1.0 / (1.0 - np.minimum(self.cbr_bg, _MAX_DEFER_CBR))
+
+    def _flow_airtime(self) -> np.ndarray:
+        return self.cfg.airtime(self.flows.payload)
+
+    def _flow_psr(self, xy: np.ndarray) -> np.ndarray:
+        """(A, K) probability that each agent senses each background flow's packets."""
+        f = self.flows
+        if f.rate.size == 0:
+            return np.zeros((xy.shape[0], 0))
+        d = np.hypot(xy[:, None, 0] - f.xy[None, :, 0], xy[:, None, 1] - f.xy[None, :, 1])
+        if not self.prop.enabled:
+            return (d <= self.cfg.comm_range_m).astype(np.float64)
+        cond = self._building_cond(np.repeat(xy, f.xy.shape[0], axis=0), np.tile(f.xy, (xy.shape[0], 1)))
+        cond = cond.reshape(d.shape)
+        return sensing_probability(self.prop, mean_rx_dbm(self.prop, d, cond), self.prop.sigma(cond))
+
+    def _building_cond(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        if not (self.prop.buildings and self._seg.shape[0]) or self.prop.model == "winner_b1":
+            return np.full(a.shape[0], LOS)
+        return np.where(segments_cross(a, b, self._seg), NLOS, LOS)
+
+    # ---------------------------------------------------------------- per delivery
+    def prepare(self, pos: np.ndarray, present: np.ndarray) -> None:
+        """Link conditions, shadowing and loss probabilities of every agent pair at these positions.
+
+        Draws a fixed number of normals per call (two per pair), so the stream does not depend on
+        which links exist.
+        """
+        if not self.prop.enabled:
+            return
+        i, j = self._iu
+        npair = i.size
+        z_new, z_blk = self._rng.standard_normal((2, npair))
+        if npair == 0:
+            return
+        rel = pos[j] - pos[i]
+        d = np.hypot(rel[:, 0], rel[:, 1])
+        cond, mu_a, sig_a, active = self._pair_conditions(pos, i, j, d)
+        moved = np.hypot(*(rel - self._rel).T)
+        rho = np.where(np.isfinite(moved), np.exp(-np.nan_to_num(moved, nan=0.0) / self.prop.decorrelation(cond)), 0.0)
+        rho = np.where(cond == self._cond_prev, rho, 0.0)
+        self._z = rho * self._z + np.sqrt(1.0 - rho * rho) * z_new
+        self._rel, self._cond_prev = rel, cond
+        loss = mean_rx_dbm(self.prop, d, cond) - self.prop.sigma(cond) * self._z
+        blk = np.where((cond == NLOSV) & active, lognormal_db(mu_a, sig_a, z_blk), 0.0)
+        p = np.full((self.n, self.n), -np.inf)
+        p[i, j] = p[j, i] = loss - blk
+        self.power = p
+        self.sensed = p >= self.prop.sensing_dbm
+        self._p_pro = np.where(self.sensed, fer(p + self._off), 1.0)
+        self._cont = self._contention_links(pos, present, d, i, j) if self._use_contention() else None
+
+    def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Condition of each pair, and the NLOSv extra-loss parameters."""
+        cond = self._building_cond(pos[i], pos[j])
+        h = np.full(self.n, self.prop.min_antenna_height_m)
+        mu_a = sig_a = np.zeros(i.size)
+        active = np.zeros(i.size, bool)
+        w = self._world
+        if w is None or self.prop.model == "winner_b1":
+            return cond, mu_a, sig_a, active
+        rows = w.agent_rows
+        ok = rows >= 0
+        h[ok] = np.maximum(w.size[rows[ok], 2], self.prop.min_antenna_height_m)
+        if self.prop.vehicle_blockage and len(w):
+            skip = np.zeros((i.size, len(w)), bool)
+            for rr in (rows[i], rows[j]):  # a link's own end vehicles do not block it
+                has = rr >= 0
+                skip[np.flatnonzero(has), rr[has]] = True
+            hit = segments_hit_boxes(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], skip)
+            blocked = hit.any(axis=1) & (cond == LOS)
+            h_blk = np.where(hit, w.size[None, :, 2], 0.0).max(axis=1)
+            mu_a, sig_a, active = blockage_params(d, h[i], h[j], h_blk)
+            cond = np.where(blocked, NLOSV, cond)
+        return cond, mu_a, sig_a, active
+
+    def _use_contention(self) -> bool:
+        return self.cfg.contention.model != "none" and self.flows.rate.size > 0
+
+    def _contention_links(
+        self, pos: np.ndarray, present: np.ndarray, d_pair: np.ndarray, i: np.ndarray, j: np.ndarray
+    ) -> LinkContention:
+        """Contention coefficients of every directed agent link against the background flows."""
+        if self._contention is None:
+            self._contention = ContentionModel(self.prop, self.cfg.capacity_bps, self.cfg.contention)
+        src = np.concatenate([i, j])
+        dst = np.concatenate([j, i])
+        d = np.concatenate([d_pair, d_pair])
+        self._link_index = np.full((self.n, self.n), -1)
+        self._link_index[src, dst] = np.arange(src.size)
+        f = self.flows
+        sig = float(self.prop.sigma(np.array(LOS)))
+        # Every agent's paths to every flow once; links index them by sender and receiver.
+        dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
+        a = np.repeat(pos, f.xy.shape[0], axis=0)
+        cond = self._building_cond(a, np.tile(f.xy, (self.n, 1))).reshape(dd.shape)
+        mu, sg = mean_rx_dbm(self.prop, dd, cond), self.prop.sigma(cond)
+        d_r, mu_r, sig_r = dd[dst], mu[dst], sg[dst]
+        d_s, mu_s, sig_s = dd[src], mu[src], sg[src]
+        itf = Interferers(
+            rate=f.rate,
+            airtime=self._flow_airtime(),
+            d_r=d_r,
+            d_s=d_s,
+            mu_r=mu_r,
+            mu_s=mu_s,
+            sig_r=sig_r,
+            sig_s=sig_s,
+            sigma=sig,
+            near=(d_r <= self.cfg.contention.max_interferer_m).astype(np.float64),
+        )
+        mu = np.where(np.isfinite(self.power[src, dst]), self.power[src, dst], -300.0)
+        link = LinkGeometry(d=d, mu=mu, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
+        return self._contention.link_losses(link, itf)
+
+    # ---------------------------------------------------------------- losses
+    def loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Losses of packets from ``src`` to the receivers ``dst``.
+
+        Args:
+            src: sender.
+            dst: (R,) receivers.
+            airtime: (U,) on-air durations of the packets (seconds).
+
+        Returns:
+            ``(sen, p)``: (R,) receivers that cannot sense the sender (every packet lost) and (R, U)
+            probability that a sensed packet of each duration is lost (PRO, RXB, COL together).
+        """
+        sen = ~self.sensed[src, dst]
+        keep = 1.0 - self._p_pro[src, dst]
+        if self._cont is not None:
+            li = self._link_index[src, dst]
+            keep = keep * (1.0 - self._cont.rxb[li])
+            col = self._cont.collision(np.asarray(airtime, dtype=np.float64), li)  # (R, U)
+            return sen, 1.0 - keep[:, None] * (1.0 - col)
+        return sen, np.broadcast_to(1.0 - keep[:, None], (dst.size, np.size(airtime))).copy()
+
+    def busy_ratio(self, airtime: np.ndarray, window_s: float, in_range: np.ndarray) -> np.ndarray:
+        """(A,) channel busy ratio each agent measured over a window (background plus sensed agents).
+
+        Args:
+            airtime: (A,) seconds each agent transmitted in the window.
+            window_s: the window length, seconds.
+            in_range: (A, A) pairs within ``comm_range_m`` (used when there is no propagation model).
+        """
+        if window_s <= 0.0 or not math.isfinite(window_s):
+            return self.cbr_bg.copy()
+        sensed = (self.sensed & in_range) if self.prop.enabled else in_range
+        np.fill_diagonal(sensed, False)
+        u_agents = (sensed * (np.asarray(airtime) / window_s)[:, None]).sum(axis=0)
+        return np.minimum(cbr_from_load(self._u_bg + u_agents), 1.0)
+
+    def sensing_probability_at(self, d: np.ndarray) -> np.ndarray:
+        """LOS sensing probability at distance(s) ``d`` (for tests and docs)."""
+        return sensing_probability(self.prop, mean_rx_dbm(self.prop, d, LOS), self.prop.sigma(LOS))
+
+
+__all__ = ["Radio"]

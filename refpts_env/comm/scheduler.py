@@ -1,0 +1,447 @@
+"""Scheduling of the channel's transmit queues when sized payloads or a loaded medium are involved.
+
+Helpers of :class:`refpts_env.comm.channel.Channel` (they read and write its state), used instead of its
+per-packet loop when bursts (:class:`~refpts_env.comm.bursts.Burst`) are queued or background stations load
+the medium. :func:`advance_vector` is the channel's round robin, computed in segments: from the moment
+the medium frees up, every station with ready rows takes one row per round in rotation order after the
+last station served, so the order of the ready rows is a sort by (round, rotation) and their start times
+a cumulative sum of their service times (airtime, stretched by the background's CSMA deferral). A
+segment ends where a row offered later becomes ready. Rows that cannot arrive within ``max_age_s`` are
+discarded at the head without airtime, as the per-packet loop does; rows that surely cannot (a whole
+message that is already too old, or the rest of a message once one of its rows is) are discarded
+together. :func:`advance_loop` is the per-row loop, used with DCC gaps. :func:`enforce_limit` is the
+stalest-first backlog limit with bursts losing their tail.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from refpts_env.comm.bursts import Burst
+
+if TYPE_CHECKING:
+    from refpts_env.comm.channel import Channel, _Pkt
+
+
+@dataclass(eq=False)
+class _Rows:
+    """Waiting rows of one server's stations, station after station, in queue order per station."""
+
+    items: list[object]
+    st: np.ndarray
+    air: np.ndarray
+    off: np.ndarray
+    meas: np.ndarray
+    item: np.ndarray
+    frag: np.ndarray
+
+
+def _heads(ch: Channel, stations: tuple[int, ...]) -> tuple[list[float], float]:
+    """Offer times of the stations' first waiting items, and the smallest on-air size among those items."""
+    o = ch.cfg.overhead_bytes
+    heads, min_air = [], math.inf
+    for s in stations:
+        for it in ch._queues[s]:
+            if isinstance(it, Burst):
+                if not it.has_waiting:
+                    continue
+                min_air = min(min_air, float(it.min_size + o))
+            else:
+                min_air = min(min_air, float(it.air_bytes))
+            heads.append(it.offered_at)  # type: ignore[attr-defined]
+            break
+    return heads, min_air
+
+
+def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> bool:
+    """Discard every waiting item that cannot arrive in time even if it went on air at ``start0``.
+
+    Such rows would be discarded at the head whenever the scheduler reached them; doing it at once
+    counts them in this report window (the per-packet loop may count a few of them one call later).
+    """
+    cfg = ch.cfg
+    o = cfg.overhead_bytes
+    stretch = ch._stretch()
+    # Latest measurement time an item may carry and still arrive in time, for the shortest row.
+    base = start0 + cfg.latency_s + cfg.phy_preamble_s - cfg.max_age_s
+    per_byte = 8.0 / cfg.capacity_bps
+    dropped = False
+    for s in stations:
+        k = per_byte * float(stretch[s])
+        for it in list(ch._queues[s]):
+            burst = isinstance(it, Burst)
+            air = float(it.min_size + o) if burst else float(it.air_bytes)  # type: ignore[union-attr]
+            if it.measured_at >= base + air * k:  # type: ignore[attr-defined]
+                continue
+            if burst:
+                c, e = it.cursor, it.end  # type: ignore[union-attr]
+                if e <= c:
+                    continue
+                n = (e - c) - int(np.count_nonzero(it.discarded[c:e]))  # type: ignore[union-attr]
+                it.discarded[c:e] = True  # type: ignore[union-attr]
+                it.tx_end[c:e] = -np.inf  # type: ignore[union-attr]
+                ch._c_expired_tx[s] += n
+            else:
+                ch._queues[s].remove(it)
+                ch._c_expired_tx[s] += 1
+            dropped = True
+    if dropped:
+        _trim(ch)
+    return dropped
+
+
+def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tuple[_Rows | None, float]:
+    """The rows that could start by ``t`` (at most as many per station as fit), and the start of the medium."""
+    cfg = ch.cfg
+    o = cfg.overhead_bytes
+    while True:
+        heads, min_air = _heads(ch, stations)
+        if not heads:
+            return None, math.inf
+        start0 = max(busy, min(heads))
+        if start0 > t:
+            return None, start0
+        if not _drop_hopeless(ch, stations, start0):
+            break
+    svc_min = min_air * 8.0 / cfg.capacity_bps * float(ch._stretch().min()) + cfg.phy_preamble_s
+    cap = None if svc_min <= 0.0 else int((t - start0) / svc_min) + 2
+    items: list[object] = []
+    scal: list[tuple[int, float, float]] = []
+    frags: list[np.ndarray] = []
+    airs: list[np.ndarray] = []
+    for s in stations:
+        got = 0
+        for it in ch._queues[s]:
+            left = None if cap is None else cap - got
+            if left is not None and left <= 0:
+                break
+            if isinstance(it, Burst):
+                frag = it.waiting(left)
+                air = it.payload.sizes[frag] + o
+            else:
+                frag = np.zeros(1, np.int64)
+                air = np.array([it.air_bytes])
+            if frag.size == 0:
+                continue
+            items.append(it)
+            scal.append((s, it.offered_at, it.measured_at))  # type: ignore[attr-defined]
+            frags.append(frag)
+            airs.append(air)
+            got += frag.size
+    counts = np.array([f.size for f in frags])
+    st, off, meas = (np.repeat(np.array(col), counts) for col in zip(*scal, strict=True))
+    one = len(frags) == 1
+    return (
+        _Rows(
+            items,
+            st,
+            (airs[0] if one else np.concatenate(airs)).astype(np.float64),
+            off,
+            meas,
+            np.repeat(np.arange(len(items)), counts),
+            frags[0] if one else np.concatenate(frags),
+        ),
+        start0,
+    )
+
+
+def _advance_instant(ch: Channel, t: float) -> None:
+    """Unlimited capacity, no preamble: every row offered by ``t`` goes on air when offered (or when the
+    medium's last transmission ended), taking no time; rows already too old to arrive are discarded."""
+    cfg = ch.cfg
+    for k, stations in enumerate(ch._servers):
+        busy = float(ch._busy_until[k])
+        for s in stations:
+            for it in list(ch._queues[s]):
+                if it.offered_at > t:  # type: ignore[attr-defined]
+                    break
+                start = max(busy, it.offered_at)  # type: ignore[attr-defined]
+                hopeless = start + cfg.latency_s - it.measured_at > cfg.max_age_s  # type: ignore[attr-defined]
+                if isinstance(it, Burst):
+                    w = it.waiting()
+                    if hopeless:
+                        it.discarded[w] = True
+                        it.tx_end[w] = -np.inf
+                        ch._c_expired_tx[s] += int(w.size)
+                        continue
+                    it.tx_start[w] = start
+                    it.tx_end[w] = start
+                    it.cursor = it.end
+                    ch._c_sent_p[s] += int(w.size)
+                    ch._c_sent_b[s] += int(it.payload.sizes[w].sum()) + cfg.overhead_bytes * int(w.size)
+                elif hopeless:
+                    ch._queues[s].remove(it)
+                    ch._c_expired_tx[s] += 1
+                else:
+                    it.tx_start = it.tx_end = start
+                    ch._queues[s].remove(it)
+                    ch._on_air.append(it)
+                    ch._c_sent_p[s] += 1
+                    ch._c_sent_b[s] += it.air_bytes
+                ch._last_end[s] = max(ch._last_end[s], start)
+                ch._last_served[k] = s
+    _trim(ch)
+
+
+def advance_vector(ch: Channel, t: float) -> None:
+    """Put on air every waiting row whose transmission can begin by ``t`` (no DCC gaps)."""
+    cfg = ch.cfg
+    if math.isinf(cfg.capacity_bps) and cfg.phy_preamble_s == 0.0:
+        _advance_instant(ch, t)
+        return
+    for k, stations in enumerate(ch._servers):
+        while ch._busy_until[k] <= t:  # else the medium is taken past t: nothing can start by then
+            r, _ = _rows(ch, stations, float(ch._busy_until[k]), t)
+            if r is None or not _serve(ch, k, r, t):
+                break
+
+
+def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
+    """Schedule the gathered rows of server ``k`` up to ``t``; True if they ran out before ``t`` (gather more)."""
+    cfg = ch.cfg
+    A = ch.n_agents
+    stretch = ch._stretch()
+    alive = np.ones(r.st.size, bool)
+    svc_all = r.air * (8.0 / cfg.capacity_bps) * stretch[r.st] + cfg.phy_preamble_s
+    while alive.any():
+        start0 = max(float(ch._busy_until[k]), float(r.off[alive].min()))
+        if start0 > t:
+            return False
+        ready = alive & (r.off <= start0)
+        later = alive & ~ready
+        nxt = float(r.off[later].min()) if later.any() else math.inf
+        idx = np.flatnonzero(ready)
+        st = r.st[idx]
+        if st[0] == st[-1]:
+            order = idx  # one station: its queue order
+        else:  # round robin: round = rank within the station, then rotation after the last served
+            first = np.flatnonzero(np.concatenate(([True], st[1:] != st[:-1])))
+            rank = np.arange(idx.size) - np.repeat(first, np.diff(np.append(first, idx.size)))
+            order = idx[np.lexsort(((st - int(ch._last_served[k]) - 1) % A, rank))]
+        svc = svc_all[order]
+        end = start0 + np.cumsum(svc)
+        start = end - svc
+        cut = (start <= t) & (start < nxt)
+        late = cut & (end + cfg.latency_s - r.meas[order] > cfg.max_age_s)
+        if late.any():
+            s = int(r.st[order[int(np.argmax(late))]])
+            _discard(ch, r, order, int(np.argmax(late)))
+            mine = np.flatnonzero(alive & (r.st == s))
+            alive[mine] = _still_waiting(ch, r, mine)
+            continue
+        m = int(np.count_nonzero(cut))  # cut is a prefix of the order
+        if m == 0:
+            return False
+        _commit(ch, r, order[:m], start[:m], end[:m])
+        alive[order[:m]] = False
+        ch._busy_until[k] = float(end[m - 1])
+        ch._last_served[k] = int(r.st[order[m - 1]])
+        if m < order.size and start[m] > t:
+            return False
+    return True
+
+
+def _still_waiting(ch: Channel, r: _Rows, rows: np.ndarray) -> np.ndarray:
+    """Which of the gathered ``rows`` are still in their queues (not discarded meanwhile)."""
+    out = np.ones(rows.size, bool)
+    queued = {id(x) for q in ch._queues for x in q}
+    items = r.item[rows]
+    for ii in np.unique(items):
+        it = r.items[int(ii)]
+        sel = items == ii
+        if isinstance(it, Burst):
+            out[sel] = ~it.discarded[r.frag[rows[sel]]]
+        else:
+            out[sel] = id(it) in queued
+    return out
+
+
+def _discard(ch: Channel, r: _Rows, order: np.ndarray, first: int) -> None:
+    """Discard the first row that cannot arrive in time, and every row of its station that surely cannot either.
+
+    A later row of the same station and measurement that is at least as long starts no earlier than
+    the discarded one would have (rows only move up when it goes) and ends later: it expires as well.
+    """
+    o = ch.cfg.overhead_bytes
+    row = order[first]
+    s, meas, air = int(r.st[row]), float(r.meas[row]), float(r.air[row])
+    it0, f0 = r.items[int(r.item[row])], int(r.frag[row])
+    after = False
+    n = 0
+    for it in list(ch._queues[s]):
+        after = after or it is it0
+        if not after or it.measured_at != meas:  # type: ignore[attr-defined]
+            continue
+        if isinstance(it, Burst):
+            w = it.waiting()
+            sel = w[(it.payload.sizes[w] + o >= air) & ((w >= f0) if it is it0 else True)]
+            it.discarded[sel] = True
+            it.tx_end[sel] = -np.inf
+            n += int(sel.size)
+        elif it.air_bytes >= air:
+            ch._queues[s].remove(it)
+            n += 1
+    ch._c_expired_tx[s] += n
+    _trim(ch)
+
+
+def _commit(ch: Channel, r: _Rows, rows: np.ndarray, start: np.ndarray, end: np.ndarray) -> None:
+    """Put ``rows`` (in schedule order) on air."""
+    item_of = r.item[rows]
+    single = item_of.min() == item_of.max()
+    for ii in item_of[:1] if single else np.unique(item_of):
+        it = r.items[int(ii)]
+        sel = slice(None) if single else item_of == ii
+        fr = r.frag[rows[sel]]
+        s = int(r.st[rows[sel]][0])
+        if isinstance(it, Burst):
+            it.tx_start[fr] = start[sel]
+            it.tx_end[fr] = end[sel]
+            it.cursor = int(fr[-1]) + 1
+        else:
+            p: _Pkt = it  # type: ignore[assignment]
+            p.tx_start, p.tx_end = float(start[sel][0]), float(end[sel][0])
+            ch._queues[s].remove(p)
+            ch._on_air.append(p)
+        ch._c_sent_p[s] += int(fr.size)
+        ch._c_sent_b[s] += int(r.air[rows[sel]].sum())
+        ch._c_airtime[s] += float((end[sel] - start[sel]).sum())
+        ch._last_end[s] = max(ch._last_end[s], float(end[sel][-1]))
+    _trim(ch)
+
+
+def _trim(ch: Channel) -> None:
+    """Drop bursts with nothing left to send from the heads of the queues."""
+    for q in ch._queues:
+        while q and isinstance(q[0], Burst) and not q[0].has_waiting:
+            q.popleft()
+
+
+def advance_loop(ch: Channel, t: float) -> None:
+    """Per-row round robin with each station's DCC gap (``T_off`` after its last transmission)."""
+    cfg = ch.cfg
+    A = ch.n_agents
+    stretch = ch._stretch()
+    for k, stations in enumerate(ch._servers):
+        while True:
+            busy = float(ch._busy_until[k])
+            ready_at = []
+            for s in stations:
+                head = _head(ch, s)
+                if head is not None:
+                    gate = ch._last_end[s] + ch._gap(s)
+                    ready_at.append((max(head[0].offered_at, busy, gate), s))  # type: ignore[attr-defined]
+            if not ready_at:
+                break
+            start = min(x[0] for x in ready_at)
+            if start > t:
+                break
+            last = int(ch._last_served[k])
+            s = min((s for x, s in ready_at if x == start), key=lambda s: (s - last - 1) % A)
+            it, fi, air = _head(ch, s)  # type: ignore[misc]
+            end = start + air * 8.0 / cfg.capacity_bps * stretch[s] + cfg.phy_preamble_s
+            if end + cfg.latency_s - it.measured_at > cfg.max_age_s:  # type: ignore[attr-defined]
+                _pop_head(ch, s, it, fi, None)
+                ch._c_expired_tx[s] += 1
+                continue
+            _pop_head(ch, s, it, fi, (start, end))
+            ch._busy_until[k] = end
+            ch._last_served[k] = s
+            ch._c_sent_p[s] += 1
+            ch._c_sent_b[s] += int(air)
+            ch._c_airtime[s] += end - start
+            ch._last_end[s] = end
+
+
+def _head(ch: Channel, s: int) -> tuple[object, int, int] | None:
+    """The next row of station ``s``: (item, fragment index, on-air bytes)."""
+    _trim(ch)
+    q = ch._queues[s]
+    if not q:
+        return None
+    it = q[0]
+    if isinstance(it, Burst):
+        fi = int(it.waiting(1)[0])
+        return it, fi, int(it.payload.sizes[fi]) + ch.cfg.overhead_bytes
+    return it, 0, it.air_bytes
+
+
+def _pop_head(ch: Channel, s: int, it: object, fi: int, times: tuple[float, float] | None) -> None:
+    if isinstance(it, Burst):
+        if times is None:
+            it.discarded[fi] = True
+            it.tx_end[fi] = -np.inf
+        else:
+            it.tx_start[fi], it.tx_end[fi] = times
+        it.cursor = fi + 1
+        _trim(ch)
+        return
+    ch._queues[s].popleft()
+    if times is not None:
+        it.tx_start, it.tx_end = times  # type: ignore[attr-defined]
+        ch._on_air.append(it)  # type: ignore[arg-type]
+
+
+def _last_seq(it: object) -> int:
+    return it.seq + it.payload.n_fragments - 1 if isinstance(it, Burst) else it.seq  # type: ignore[attr-defined]
+
+
+def enforce_limit(ch: Channel, q: int) -> None:
+    """Drop the stalest waiting rows of station ``q`` until its backlog fits (bursts lose their tail)."""
+    cfg = ch.cfg
+    queue = ch._queues[q]
+    limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
+    o = cfg.overhead_bytes
+    backlog = sum(it.waiting_air(o) if isinstance(it, Burst) else it.air_bytes for it in queue)
+    while queue and backlog > limit_b:
+        # Stalest measurement first; among equals the latest offered (tail drop within a message).
+        it = min(queue, key=lambda x: (x.measured_at, -_last_seq(x)))
+        if isinstance(it, Burst):
+            before = it.waiting_air(o)
+            k = _tail_to_drop(it, backlog - limit_b, o)
+            ch._c_queue[q] += k
+            backlog -= before - it.waiting_air(o)
+            if not it.has_waiting:
+                queue.remove(it)
+        else:
+            queue.remove(it)
+            backlog -= it.air_bytes
+            ch._c_queue[q] += 1
+
+
+def _tail_to_drop(b: Burst, excess: float, o: int) -> int:
+    """Drop the fewest waiting fragments from the tail of ``b`` that free ``excess`` on-air bytes; how many."""
+    c, e = b.cursor, b.end
+    if b.discarded[c:e].any():  # rare: exact count over the waiting ones
+        w = b.waiting()
+        tail = np.cumsum((b.payload.sizes[w] + o)[::-1])
+        k = min(int(np.searchsorted(tail, excess)) + 1, w.size)
+        b.end = int(w[w.size - k]) if k < w.size else c
+        return k
+    # On-air bytes of fragments [x, e) are g(e) - g(x), g(x) = cum[x] + o x increasing: the largest x
+    # with g(x) <= g(e) - excess keeps the most.
+    g_e = float(b.cum[e] + o * e)
+    x = _largest_at_most(b.cum, o, g_e - excess, c, e)
+    b.end = x
+    return e - x
+
+
+def _largest_at_most(cum: np.ndarray, o: int, value: float, lo: int, hi: int) -> int:
+    """The largest ``x`` in ``[lo, hi - 1]`` with ``cum[x] + o x <= value`` (``lo`` if none), by bisection."""
+    a, b = lo, hi - 1
+    if cum[a] + o * a > value:
+        return lo
+    while a < b:
+        m = (a + b + 1) // 2
+        if cum[m] + o * m <= value:
+            a = m
+        else:
+            b = m - 1
+    return a
+
+
+__all__ = ["advance_loop", "advance_vector", "enforce_limit"]

@@ -1,0 +1,323 @@
+"""Load on the medium: background stations, channel busy ratio, Sepulcre et al.'s collision model, DCC."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import correlate
+from scipy.special import erf
+
+from refpts_env.comm.background import BackgroundConfig, BackgroundStations, equipped_mask
+from refpts_env.comm.channel import Channel, ChannelConfig
+from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
+from refpts_env.comm.dcc import DccConfig, DccState
+from refpts_env.comm.medium import Radio
+from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm
+from refpts_env.config import ConfigError
+from refpts_env.types import AgentStates, WorldState
+
+# ------------------------------------------------------------------ a literal port of model80211p.m (the oracle)
+
+FC = 5.89e9
+
+
+def pl_sh(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``get_PL_SH.m``: WINNER+ B1 as in Sepulcre et al.'s repository."""
+    d = np.maximum(np.abs(np.asarray(d, dtype=float)), 3.0)
+    dbp = 4 * 1.0 * 1.0 * FC / 3e8
+    pl = np.where(
+        d < dbp, 22.7 * np.log10(d) + 27 + 20 * np.log10(FC / 1e9), 40 * np.log10(d) + 7.56 + 2.7 * np.log10(FC / 1e9)
+    )
+    free = 20 * np.log10(d) + 46.4 + 20 * np.log10(FC * 1e-9 / 5)
+    return np.maximum(pl, free), np.full(d.shape, 3.0)
+
+
+STEP = 0.1
+X = np.arange(-200.0, 200.0 + STEP / 2, STEP)
+
+
+def sinr_distribution(pr: float, pi: float, s_pr: float, s_pi: float, noise: float, psen: float) -> np.ndarray:
+    """``get_SINRdistribution.m`` (the PDF over SINR = -400 .. 400 dB in 0.1 dB steps)."""
+    d_pr = np.exp(-0.5 * ((X - pr) / s_pr) ** 2)
+    d_pr[psen > X] = 0
+    d_pr = d_pr / d_pr.sum() / STEP
+    if pi == -np.inf:
+        d_in = np.zeros(X.size)
+        d_in[round((noise - X[0]) / STEP)] = 1 / STEP
+    else:
+        aux = int(np.count_nonzero(noise >= X))
+        n_lin = 10 ** (noise / 10)
+        xs = X[aux:]
+        lin = 10 ** (xs / 10)
+        d_in = (
+            lin
+            / ((lin - n_lin) * s_pi * math.sqrt(2 * math.pi))
+            * np.exp(-((10 * np.log10(lin - n_lin) - pi) ** 2) / (2 * s_pi**2))
+        )
+        d_in = np.concatenate([np.zeros(aux), d_in])
+        d_in = d_in / d_in.sum() / STEP
+    pdf = correlate(d_pr, d_in, mode="full", method="fft")
+    pdf = np.maximum(pdf, 0.0)
+    return pdf / pdf.sum() / STEP
+
+
+SINR_AXIS = np.arange(2 * X[0], 2 * X[-1] + STEP / 2, STEP)
+
+
+def fer_avg(ebno: np.ndarray, pdf: np.ndarray) -> float:
+    """``get_FER.m``."""
+    a, b = min(-1.0, ebno[0]), max(36.0, ebno[-1])
+    xs = [a, 0, 5, 10, 15, 20, 25, 30, 35, b]
+    fs = [1, 1, 1, 0.4, 1.5e-2, 4e-3, 3e-3, 2e-3, 1e-3, 1e-3]
+    return float(pdf @ np.interp(ebno, xs, fs) * STEP)
+
+
+def reference(beta: float, lam: float, pt: float, b: int, rd: float, dists: list[float]) -> dict[str, np.ndarray]:
+    """``model80211p.m``: deltaRXB_pre, deltaCOL_pre and the CBR for a uniform highway."""
+    psen, noise, bw, sigma = -85.0, -95.0, 10e6, 13e-6
+    ttr = 40e-6 + (b + 30) * 8 / rd
+    d_aux = np.arange(-1500, 1501)
+    pl, sd = pl_sh(d_aux)
+    psr = 0.5 * (1 + erf((pt - pl - psen) / (sd * math.sqrt(2))))
+    cbr_u = beta * lam * ttr * psr.sum()
+    cbr = -0.2481 * cbr_u**2 + 0.913 * cbr_u + 0.003844
+    off = 10 * math.log10(bw / rd)
+    lint = round(1000 * beta) / beta
+    d_int_rx = np.arange(-lint, lint + 1e-9, 1 / beta)
+    d_int_rx = np.delete(d_int_rx, (d_int_rx.size - 1) // 2)
+    r_psr = np.correlate(psr, psr, mode="full")[2 * 1500 :]
+    r_psr = r_psr / r_psr.max()
+    rxb, col = [], []
+    for d in dists:
+        pl_tr, sd_tr = pl_sh(np.array([d]))
+        dpro = fer_avg(SINR_AXIS + off, sinr_distribution(pt - pl_tr[0], -np.inf, sd_tr[0], sd_tr[0], noise, psen))
+        p_rxb, p_col = [], []
+        for di in d_int_rx:
+            pl_ir, sd_ir = pl_sh(np.array([di]))
+            pl_it, sd_it = pl_sh(np.array([di + d]))
+            pdf = sinr_distribution(pt - pl_tr[0], pt - pl_ir[0], sd_tr[0], sd_ir[0], noise, psen)
+            p_int = (fer_avg(SINR_AXIS + off, pdf) - dpro) / (1 - dpro)
+            det_r = 0.5 * (1 + erf((pt - pl_ir[0] - psen) / (math.sqrt(2) * sd_ir[0])))
+            det_t = 0.5 * (1 + erf((pt - pl_it[0] - psen) / (math.sqrt(2) * sd_it[0])))
+            den = 1 - cbr * r_psr[round(abs(di + d))]
+            sim_ct = sigma * lam * det_t / den
+            rxb_ct = sim_ct * det_r if abs(di) < abs(d) else 0.0
+            rxb_ht = ttr * lam * det_r * (1 - det_t) / den
+            col_ct = p_int * sim_ct if abs(di) >= abs(d) else 0.0
+            sim_ht = ttr * lam * (1 - det_t) / den
+            col_ht = p_int * sim_ht * (2 - det_r)
+            p_rxb.append(rxb_ct + rxb_ht)
+            p_col.append(col_ct + col_ht)
+        rxb.append(1 - np.prod(1 - np.array(p_rxb)))
+        col.append(1 - np.prod(1 - np.array(p_col)))
+    return {"rxb": np.array(rxb), "col": np.array(col), "cbr": np.array(cbr), "ttr": np.array(ttr)}
+
+
+def ours(
+    beta: float, lam: float, pt: float, b: int, rd: float, dists: list[float], cbr: float
+) -> tuple[np.ndarray, ...]:
+    prop = PropagationConfig(model="winner_b1", carrier_ghz=FC / 1e9, tx_power_dbm=pt)
+    model = ContentionModel(prop, rd, ContentionConfig(model="sepulcre"))
+    ttr = 40e-6 + (b + 30) * 8 / rd
+    lint = round(1000 * beta) / beta
+    xi = np.arange(-lint, lint + 1e-9, 1 / beta)
+    xi = np.delete(xi, (xi.size - 1) // 2)
+    d = np.asarray(dists)
+    d_r = np.abs(xi)[None, :].repeat(d.size, 0)
+    d_s = np.abs(xi[None, :] + d[:, None])
+    itf = Interferers(
+        rate=np.full(xi.size, lam),
+        airtime=np.full(xi.size, ttr),
+        d_r=d_r,
+        d_s=d_s,
+        mu_r=mean_rx_dbm(prop, d_r),
+        mu_s=mean_rx_dbm(prop, d_s),
+        sig_r=np.full(d_r.shape, 3.0),
+        sig_s=np.full(d_r.shape, 3.0),
+        sigma=3.0,
+        near=np.ones(d_r.shape),
+    )
+    link = LinkGeometry(d=d, mu=mean_rx_dbm(prop, d), sigma=3.0, cbr=np.full(d.size, cbr))
+    res = model.link_losses(link, itf)
+    return res.rxb, res.collision(np.array([ttr]))[:, 0]
+
+
+@pytest.mark.parametrize(("beta", "lam", "size"), [(0.06, 10.0, 190), (0.12, 10.0, 500)])
+def test_collision_model_matches_sepulcre_reference(beta: float, lam: float, size: int) -> None:
+    dists = [50.0, 150.0, 300.0]
+    ref = reference(beta, lam, 23.0, size, 6e6, dists)
+    rxb, col = ours(beta, lam, 23.0, size, 6e6, dists, float(ref["cbr"]))
+    assert ref["col"].max() > 0.1 and ref["rxb"].max() > 0.05  # the regime where contention matters
+    np.testing.assert_allclose(col, ref["col"], rtol=0.01, atol=5e-4)
+    np.testing.assert_allclose(rxb, ref["rxb"], rtol=0.01, atol=5e-4)
+
+
+def test_cbr_formula() -> None:
+    # Eq. 35 of the paper at u = 0.5, held at its peak beyond u = 1.84, 0 without load.
+    assert float(cbr_from_load(0.5)) == pytest.approx(-0.2481 * 0.25 + 0.913 * 0.5 + 0.003844)
+    assert float(cbr_from_load(5.0)) == pytest.approx(float(cbr_from_load(0.913 / (2 * 0.2481))))
+    assert float(cbr_from_load(0.0)) == 0.0
+
+
+# ------------------------------------------------------------------ the channel under background load
+
+
+def highway_world(n_bg: int, spacing: float = 10.0, speed: float = 25.0, t: float = 0.0) -> WorldState:
+    """Agents 0-3 in the middle of a straight road of ``n_bg`` background cars ``spacing`` apart."""
+    n = 4 + n_bg
+    x = np.concatenate([[0.0, 20.0, 40.0, 60.0], (np.arange(n_bg) - n_bg / 2) * spacing + 5.0]) + speed * t
+    y = np.concatenate([np.zeros(4), np.where(np.arange(n_bg) % 2, 3.5, -3.5)])
+    return WorldState(
+        time=t,
+        ids=np.arange(n),
+        cls=np.zeros(n, np.int16),
+        pos=np.column_stack([x, y, np.full(n, 0.8)]),
+        yaw=np.zeros(n),
+        vel=np.column_stack([np.full(n, speed), np.zeros(n)]),
+        size=np.tile([4.6, 1.9, 1.6], (n, 1)),
+        is_agent=np.arange(n) < 4,
+        agent_rows=np.arange(4),
+        agents=AgentStates(*[np.zeros(4)] * 12),
+    )
+
+
+def loaded(pen: float, **kw: object) -> ChannelConfig:
+    base: dict[str, object] = {
+        "penetration": pen,
+        "background": BackgroundConfig(model="cam"),
+        "propagation": PropagationConfig(model="3gpp"),
+        "contention": ContentionConfig(model="sepulcre"),
+        "comm_range_m": 2000.0,
+        "max_age_s": 0.5,
+        "queue_limit_s": 1.0,
+    }
+    base.update(kw)
+    return ChannelConfig(**base)  # type: ignore[arg-type]
+
+
+def test_channel_busy_ratio_rises_with_penetration() -> None:
+    world = highway_world(200)
+    cbr = []
+    for pen in (0.0, 0.1, 0.3, 0.6, 1.0):
+        r = Radio(loaded(pen), 4, np.random.default_rng(0))
+        r.set_scene(world)
+        cbr.append(float(r.cbr_bg[0]))
+    assert cbr[0] == 0.0
+    assert all(b > a for a, b in itertools.pairwise(cbr)), cbr
+    # The unsaturated load is the sum of rate x airtime x sensing probability (Eq. 34), then Eq. 35.
+    r = Radio(loaded(1.0), 4, np.random.default_rng(0))
+    r.set_scene(world)
+    f = r.flows
+    cfg = loaded(1.0)
+    d = np.hypot(f.xy[:, 0] - world.pos[0, 0], f.xy[:, 1] - world.pos[0, 1])
+    from refpts_env.comm.propagation import sensing_probability
+
+    psr = sensing_probability(cfg.propagation, mean_rx_dbm(cfg.propagation, d), 3.0)
+    u = float((f.rate * cfg.airtime(f.payload) * psr).sum())
+    assert cbr[-1] == pytest.approx(float(cbr_from_load(u)))
+    assert 0.15 < cbr[-1] < 0.85
+
+
+def test_cam_rate_follows_dynamics_and_penetration_is_stable() -> None:
+    bs = BackgroundStations(BackgroundConfig(model="cam"), 1.0, key=7)
+    fast = bs.flows(highway_world(10, speed=30.0))  # 4 m in 0.133 s -> checked every 100 ms: a CAM every 200 ms
+    assert np.allclose(fast.rate, 5.0)
+    slow = BackgroundStations(BackgroundConfig(model="cam"), 1.0, key=7).flows(highway_world(10, speed=0.0))
+    assert np.allclose(slow.rate, 1.0)  # standing: T_GenCamMax = 1 s
+    # Size: HF-only CAMs, the LF container every 500 ms (2 of 5 at 5 Hz... 1 of 2.5), security, certificate share.
+    cfg = BackgroundConfig()
+    want = (
+        cfg.cam_hf_bytes
+        + (cfg.cam_lf_bytes - cfg.cam_hf_bytes) * 0.4
+        + cfg.security_bytes
+        + cfg.certificate_bytes * 0.2
+    )
+    assert np.allclose(fast.payload, want)
+    ids = np.arange(100_000)
+    eq = equipped_mask(ids, key=3, penetration=0.3)
+    assert abs(eq.mean() - 0.3) < 0.005
+    assert np.array_equal(eq, equipped_mask(ids, key=3, penetration=0.3))
+    assert np.all(equipped_mask(ids, 3, 0.3) <= equipped_mask(ids, 3, 0.6))  # more stations, same old ones
+
+
+def link_pdr(pen: float, frames: int = 25, seed: int = 0) -> float:
+    """Delivery ratio of agent 0's packets to agent 3 (60 m) with background CAMs around."""
+    world = highway_world(300, spacing=6.0)
+    ch = Channel(loaded(pen, capacity_bps=6e6), 4, np.random.default_rng(seed))
+    pos = world.pos[:4, :2]
+    for f in range(frames):
+        t = 0.2 * f
+        ch.set_scene(world)
+        ch.send(t, 0, [bytes([k]) * 1000 for k in range(20)], measured_at=t)
+        ch.deliver(t + 0.15, pos, np.ones(4, bool))
+    rep = ch.frame_report()
+    tried = rep.packets_delivered[0, 3] + rep.dropped_loss[0, 3] + rep.dropped_expired[0, 3]
+    return float(rep.packets_delivered[0, 3] / tried)
+
+
+def test_contention_loss_grows_with_load() -> None:
+    prop = PropagationConfig(model="3gpp")
+    model = ContentionModel(prop, 6e6, ContentionConfig(model="sepulcre"))
+    col = []
+    for beta in (0.02, 0.06, 0.12):
+        xi = np.arange(-1000.0, 1000.1, 1 / beta)
+        xi = xi[np.abs(xi) > 1]
+        d = np.array([100.0])
+        d_r, d_s = np.abs(xi)[None, :], np.abs(xi + 100.0)[None, :]
+        itf = Interferers(
+            rate=np.full(xi.size, 10.0),
+            airtime=np.full(xi.size, 4e-4),
+            d_r=d_r,
+            d_s=d_s,
+            mu_r=mean_rx_dbm(prop, d_r),
+            mu_s=mean_rx_dbm(prop, d_s),
+            sig_r=np.full(d_r.shape, 3.0),
+            sig_s=np.full(d_r.shape, 3.0),
+            sigma=3.0,
+            near=np.ones(d_r.shape),
+        )
+        res = model.link_losses(LinkGeometry(d=d, mu=mean_rx_dbm(prop, d), sigma=0.0, cbr=np.array([0.2])), itf)
+        col.append(float(res.collision(np.array([1e-3]))[0, 0] + res.rxb[0]))
+    assert col[0] < col[1] < col[2], col
+    # End to end: the agents' own packets get through less often as more background cars are stations.
+    pdr = [link_pdr(p) for p in (0.0, 0.5, 1.0)]
+    assert pdr[0] > pdr[1] > pdr[2], pdr
+    assert pdr[0] > 0.98
+
+
+def test_background_stretches_the_agents_airtime() -> None:
+    """CSMA defers to background traffic: a burst takes 1 / (1 - CBR_bg) times its airtime."""
+    world = highway_world(300, spacing=6.0)
+    ch = Channel(
+        loaded(1.0, contention=ContentionConfig(), propagation=PropagationConfig()), 4, np.random.default_rng(0)
+    )
+    ch.set_scene(world)
+    cbr = float(ch._radio.cbr_bg[0])  # type: ignore[union-attr]
+    assert 0.2 < cbr < 0.9
+    ch.send(0.0, 0, [b"x" * 1000] * 10, measured_at=0.0)
+    ch.deliver(1.0, world.pos[:4, :2], np.ones(4, bool))
+    rep = ch.frame_report()
+    assert rep.airtime_s[0] == pytest.approx(10 * (1044 * 8 / 6e6) / (1 - cbr))
+
+
+def test_dcc_state_table_and_gaps() -> None:
+    st = DccState(DccConfig(enabled=True), 1)
+    states = []
+    for cbr in (0.1, 0.8, 0.8, 0.8, 0.8, 0.8, 0.8, 0.1, 0.1):
+        st.update(np.array([cbr]))
+        states.append(int(st.state[0]))
+    assert states == [0, 1, 2, 3, 4, 4, 4, 3, 2]  # one state per update towards the smoothed CBR's
+    assert st.t_off(0) == 0.4
+    with pytest.raises(ConfigError, match="t_off_s"):
+        DccConfig(t_off_s=(0.1, 0.2))
+    # In the channel: Relaxed (T_off 100 ms) from the start; packets of one station 100 ms apart.
+    cfg = ChannelConfig(dcc=DccConfig(enabled=True), jitter="none", max_age_s=5.0, queue_limit_s=5.0)
+    ch = Channel(cfg, 2, np.random.default_rng(0))
+    ch.send(0.0, 0, [b"a" * 100] * 5, measured_at=0.0)
+    got = ch.deliver(1.0, np.array([[0.0, 0.0], [10.0, 0.0]]), np.ones(2, bool))
+    starts = np.array([d.sent_at for d in got])
+    air = (100 + 44) * 8 / 6e6
+    assert np.allclose(np.diff(starts), air + 0.1)
