@@ -213,11 +213,21 @@ class StageTimer:
             self.wrap(loc, "estimate", "localize")
         for det in p.detectors:
             self.wrap(det, "detect", "detect")
+            if hasattr(det, "detect_view"):
+                self.wrap(det, "detect_view", "detect")
         for pol in p.policies:
             self.wrap(pol, "estimate_budget", "policy+encode")
             self.wrap(pol, "select", "policy+encode")
         self.wrap(p.codec, "encode", "policy+encode")
-        for m in ("send", "deliver", "frame_report", "recent_delivery_ratio"):
+        for m in (
+            "send",
+            "send_payload",
+            "set_scene",
+            "deliver",
+            "payload_deliveries",
+            "frame_report",
+            "recent_delivery_ratio",
+        ):
             self.wrap(p.channel, m, "channel")
         for rx in p.receivers:
             self.wrap(rx, "accept_many", "decode")

@@ -37,6 +37,9 @@ from common import (
 
 from refpts_env.fusion.config import METHODS
 
+#: The reference-point study's variants (the other schemes: experiments/schemes_tracking.py).
+VARIANTS = ("none", "late", "refpts", "refpts_v", "refpts_s", "refpts_vs")
+
 COLUMNS = (
     *TRACK_COLUMNS,
     ("det_precision", "Det P", ".3f"),
@@ -54,7 +57,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10, help="seeded episodes per scenario and variant")
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     add_list_argument(ap, "--scenarios", ["occluded_stop", "intersection", "highway"], help="scenarios")
-    add_list_argument(ap, "--variants", list(METHODS), choices=METHODS, help="fusion methods")
+    add_list_argument(ap, "--variants", list(VARIANTS), choices=METHODS, help="fusion methods")
     ap.add_argument("--duration", type=float, default=None, help="episode length override, seconds")
     add_driver_argument(ap)
     ap.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")

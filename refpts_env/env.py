@@ -33,7 +33,7 @@ from pettingzoo import ParallelEnv
 from refpts_env.backends import AgentControl, Backend, make_backend
 from refpts_env.config import ConfigError
 from refpts_env.frame import Decision, FrameRecord
-from refpts_env.infos import agent_info
+from refpts_env.infos import agent_info, without_nan
 from refpts_env.metrics.recorders import RecorderSet
 from refpts_env.observation import ground_truth_observation, observation_space, observe
 from refpts_env.pipeline import FramePipeline
@@ -227,7 +227,7 @@ class RefPtsParallelEnv(ParallelEnv):
         if not self.agents:
             metrics = self.episode_metrics()
             for name in live:
-                infos[name]["episode_metrics"] = metrics.get(name, {})
+                infos[name]["episode_metrics"] = without_nan(metrics.get(name, {}))
         return obs, rew, term, trunc, infos
 
     def _observe(self, i: int) -> dict[str, np.ndarray]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -44,4 +45,13 @@ def agent_info(record: FrameRecord, i: int, last_odometer: float) -> dict[str, A
     return info
 
 
-__all__ = ["agent_info"]
+def without_nan(metrics: dict[str, Any]) -> dict[str, Any]:
+    """``metrics`` without its undefined (NaN) values: what ``infos["episode_metrics"]`` holds.
+
+    Rows keep NaN for an undefined metric (``docs/columns.md``); ``infos`` leave it out, so two runs'
+    infos compare equal exactly when they are the same.
+    """
+    return {k: v for k, v in metrics.items() if not (isinstance(v, float) and math.isnan(v))}
+
+
+__all__ = ["agent_info", "without_nan"]

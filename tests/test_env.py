@@ -697,3 +697,35 @@ def test_the_library_never_imports_the_planner_package() -> None:
     code += "print('refpts_agents' in sys.modules)"
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert res.stdout.strip() == "False"
+
+
+def _nan_paths(x, path: str = "") -> list[str]:
+    if isinstance(x, dict):
+        return [p for k, v in x.items() for p in _nan_paths(v, f"{path}.{k}")]
+    if isinstance(x, (list, tuple)):
+        return [p for k, v in enumerate(x) for p in _nan_paths(v, f"{path}[{k}]")]
+    if isinstance(x, float) and math.isnan(x):
+        return [path]
+    if isinstance(x, np.ndarray) and x.dtype.kind == "f" and np.isnan(x).any():
+        return [path]
+    return []
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"fusion": "refpts", "loss": {"model": "bernoulli", "p_loss": 0.5}},
+        {"fusion": "none"},
+        {"fusion": "bev_sparse", "channel": {"capacity_bps": 1e5}},
+        {"pipeline": "ground_truth"},
+    ],
+)
+def test_infos_hold_no_nan(make_env, overrides) -> None:
+    """Determinism checks compare infos exactly; NaN != NaN, so an undefined value is left out instead."""
+    env = make_env("intersection", duration_s=2.0, **overrides)
+    _, infos = env.reset(seed=1)
+    bad = [p for a, i in infos.items() for p in _nan_paths(i, a)]
+    while env.agents:
+        *_, infos = env.step(_keep_all(env))
+        bad += [p for a, i in infos.items() for p in _nan_paths(i, a)]
+    assert not bad, sorted(set(bad))[:10]

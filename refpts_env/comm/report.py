@@ -82,14 +82,15 @@ class ChannelReport:
         As a sender: ``packets_offered``/``bytes_offered`` (payload), ``packets_sent``/``bytes_sent``
         (on air, incl. overhead), ``packets_delivered``/``bytes_delivered`` (payload, summed over
         receivers, so a broadcast reaching 3 agents counts 3), ``packets_lost`` (loss model) and the
-        other drops, ``delivery_ratio`` of its packets over in-range links. As a receiver:
-        ``packets_received``/``bytes_received`` and ``aoi_mean_s`` over senders it has heard from.
+        other drops, ``delivery_ratio`` of its packets over in-range links (left out when none was
+        tried: ``infos`` hold no NaN). As a receiver: ``packets_received``/``bytes_received`` and
+        ``aoi_mean_s`` over senders it has heard from (inf before it has heard from any).
         """
         aoi = self.aoi[:, i]
         aoi = aoi[np.isfinite(aoi)]
         d = int(self.packets_delivered[i].sum())
         tried = d + int(self.dropped_loss[i].sum()) + int(self.dropped_expired[i].sum())
-        return {
+        out: dict[str, float | int] = {
             "packets_offered": int(self.packets_offered[i]),
             "bytes_offered": int(self.bytes_offered[i]),
             "packets_sent": int(self.packets_sent[i]),
@@ -100,11 +101,13 @@ class ChannelReport:
             "dropped_queue": int(self.dropped_queue[i]),
             "dropped_expired": int(self.dropped_expired[i].sum() + self.dropped_expired_tx[i]),
             "dropped_out_of_range": int(self.dropped_out_of_range[i].sum()),
-            "delivery_ratio": d / tried if tried else math.nan,
             "packets_received": int(self.packets_delivered[:, i].sum()),
             "bytes_received": int(self.bytes_delivered[:, i].sum()),
             "aoi_mean_s": float(aoi.mean()) if aoi.size else math.inf,
         }
+        if tried:
+            out["delivery_ratio"] = d / tried
+        return out
 
     def as_dict(self) -> dict[str, float | int]:
         """Scalar totals for the env's ``infos`` (bytes, packets, drops by cause, delivery ratio, AoI)."""
