@@ -94,6 +94,9 @@ class SweepSpec:
     Attributes:
         scenarios: scenario names or TOML paths (an axis of their own).
         axes: the swept fields; the grid is their product (first axis outermost).
+        variants: named bundles of overrides (an axis of their own, after the scenarios), for
+            settings that are more than one field, e.g. ``{"adaptive": {"fusion": "refpts_vs",
+            "comm.policy.kind": "adaptive"}}``; rows carry the name in ``variant``. Empty: none.
         fixed: overrides applied to every job (before the axis values).
         episodes: seeds per grid point: ``seed, seed + 1, ...``.
         seed: first seed (the same seeds at every grid point: paired comparisons).
@@ -106,6 +109,7 @@ class SweepSpec:
     scenarios: tuple[str, ...]
     axes: tuple[Axis, ...] = ()
     fixed: Mapping[str, Any] = field(default_factory=dict)
+    variants: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     episodes: int = 1
     seed: int = 0
     policy: str = "planner"
@@ -121,19 +125,27 @@ class SweepSpec:
         keys = [a.key for a in self.axes]
         if len(set(keys)) != len(keys):
             raise ConfigError(f"sweep axes must be distinct, got {keys}")
+        if "variant" in keys:
+            raise ConfigError("'variant' is the variants' column, not an axis key")
 
     def points(self) -> list[tuple[str, dict[str, Any]]]:
-        """Every (scenario, axis values) of the grid, in order."""
+        """Every (scenario, point) of the grid, in order; a point holds the variant name and the axis values."""
         grid = itertools.product(*(a.values for a in self.axes))
         combos = [dict(zip((a.key for a in self.axes), vals, strict=True)) for vals in grid]
-        return [(sc, c) for sc in self.scenarios for c in combos]
+        variants = [{"variant": v} for v in self.variants] or [{}]
+        return [(sc, {**v, **c}) for sc in self.scenarios for v in variants for c in combos]
+
+    def overrides(self, point: Mapping[str, Any]) -> dict[str, Any]:
+        """A point's scenario overrides: the fixed ones, its variant's, then its axis values."""
+        variant = self.variants.get(point["variant"], {}) if "variant" in point else {}
+        return {**self.fixed, **variant, **{k: v for k, v in point.items() if k != "variant"}}
 
     def jobs(self) -> list[Job]:
         """Every job: each grid point at each seed."""
         out = []
         for scenario, point in self.points():
             for k in range(self.episodes):
-                overrides = {**self.fixed, **point}
+                overrides = self.overrides(point)
                 senders = self.sender_policy or self.policy
                 out.append(Job(len(out), scenario, point, overrides, self.seed + k, self.policy, senders))
         return out
@@ -153,7 +165,7 @@ class SweepSpec:
                 raise ConfigError(f"sweep policy {name!r} is not installed; installed: {installed}")
         for scenario, point in self.points():
             try:
-                load_scenario(scenario, **{**self.fixed, **point})
+                load_scenario(scenario, **self.overrides(point))
             except ConfigError as e:
                 where = ", ".join(f"{k}={v!r}" for k, v in point.items()) or "fixed overrides"
                 raise ConfigError(f"{scenario} at {where}: {e}") from e
@@ -171,7 +183,9 @@ def run_job(job: Job) -> list[dict[str, Any]]:
         rows = rollout(env, policies, episodes=1, seed=job.seed)
     finally:
         env.close()
-    tags = {"job_id": job.job_id, "job": job.index, "scenario": env.cfg.name}
+    tags: dict[str, Any] = {"job_id": job.job_id, "job": job.index, "scenario": env.cfg.name}
+    if "variant" in job.point:
+        tags["variant"] = job.point["variant"]
     for key, value in job.overrides.items():
         tags[key] = json.dumps(value, sort_keys=True) if isinstance(value, Mapping | list | tuple) else value
     return [{**tags, **r, "scenario": env.cfg.name} for r in rows]

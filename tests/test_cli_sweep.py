@@ -8,6 +8,7 @@ import pytest
 from conftest import assert_identical
 
 from refpts_env.cli import format_table, main, parse_value, split_values
+from refpts_env.config import ConfigError
 from refpts_env.sweep import TIMING_COLUMNS, Axis, RowStore, SweepSpec, run_sweep, summarize
 
 
@@ -185,3 +186,17 @@ def test_help_shows_defaults_and_examples_and_version(capsys) -> None:
 def test_format_table() -> None:
     text = format_table([{"a": 1, "b": 0.5}, {"a": 22, "b": math.nan}], ("a", "b", "missing"))
     assert text.splitlines() == [" a      b", " 1  0.500", "22    nan"]
+
+
+def test_variants_are_named_bundles_of_overrides(tmp_path) -> None:
+    spec = SweepSpec(
+        ("occluded_stop",),
+        (Axis("comm.channel.loss.p_loss", (0.0,)),),
+        {**_TINY, "comm.channel.loss.model": "bernoulli"},
+        variants={"ego_only": {"fusion": "none"}, "adaptive": {"fusion": "refpts_vs", "comm.policy.kind": "adaptive"}},
+    )
+    rows = run_sweep(spec)
+    assert [(r["variant"], r["fusion"]) for r in rows] == [("ego_only", "none"), ("adaptive", "refpts_vs")]
+    assert rows[1]["comm.policy.kind"] == "adaptive" and rows[0]["comm_bytes_per_frame_rx"] == 0
+    with pytest.raises(ConfigError, match="variant"):
+        SweepSpec(("occluded_stop",), (Axis("variant", (1,)),))
