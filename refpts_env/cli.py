@@ -278,7 +278,15 @@ def sweep_spec(args: argparse.Namespace) -> Any:
         axes.append(Axis("comm.channel.loss", tuple(losses)))
     fixed = _overrides(args)
     scenarios = tuple(split_values(args.scenario))
-    return SweepSpec(scenarios, tuple(axes), fixed, args.episodes, args.seed, args.policy, args.sender_policy)
+    return SweepSpec(
+        scenarios,
+        tuple(axes),
+        fixed,
+        episodes=args.episodes,
+        seed=args.seed,
+        policy=args.policy,
+        sender_policy=args.sender_policy,
+    )
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
