@@ -19,6 +19,14 @@ and the picture (:func:`refpts_env.render.render_frame`) are functions of record
 
 With ``perception.pipeline = "ground_truth"`` the observation is the objects within range
 straight from ground truth (perfect perception).
+
+With ``fixed_agents=True`` every possible agent stays in ``agents`` until the episode ends (the
+shape SuperSuit, SB3, CleanRL and RLlib's wrappers expect): an agent that has finished, or was
+never in the simulation, observes zeros, earns 0 and is flagged ``infos[agent]["active"] = False``;
+its own termination or truncation is reported in ``infos[agent]["terminated"]`` /
+``["truncated"]`` on the step it happens; the flags ``step`` returns stay False until every agent
+is done, and then are all ``truncated`` (the time limit ended the episode) or all ``terminated``.
+:meth:`RefPtsParallelEnv.state` is the global state for centralized critics.
 """
 
 from __future__ import annotations
@@ -35,12 +43,13 @@ from refpts_env.config import ConfigError
 from refpts_env.frame import Decision, FrameRecord
 from refpts_env.infos import agent_info, without_nan
 from refpts_env.metrics.recorders import RecorderSet
-from refpts_env.observation import ground_truth_observation, observation_space, observe
+from refpts_env.observation import empty_observation, ground_truth_observation, observation_space, observe
 from refpts_env.pipeline import FramePipeline
 from refpts_env.reward import outcome, reward
 from refpts_env.rng import SeedStreams
 from refpts_env.scenario import ScenarioConfig, load_scenario
 from refpts_env.types import LaneGeometry, WorldState
+from refpts_env.wrappers import flat_space, flatten_obs
 
 
 class RefPtsParallelEnv(ParallelEnv):
@@ -49,6 +58,8 @@ class RefPtsParallelEnv(ParallelEnv):
     Args:
         scenario: built-in scenario name, TOML path, mapping or :class:`ScenarioConfig`.
         render_mode: ``None`` or ``"rgb_array"``.
+        fixed_agents: keep every possible agent in ``agents`` until the episode ends (finished
+            agents observe zeros and earn 0, flagged in infos; see the module docstring).
         **overrides: scenario field overrides (see :func:`refpts_env.scenario.load_scenario`).
     """
 
@@ -63,9 +74,12 @@ class RefPtsParallelEnv(ParallelEnv):
         self,
         scenario: str | ScenarioConfig | Mapping[str, Any] = "highway",
         render_mode: str | None = None,
+        *,
+        fixed_agents: bool = False,
         **overrides: Any,
     ) -> None:
         self.cfg: ScenarioConfig = load_scenario(scenario, **overrides)
+        self.fixed_agents = bool(fixed_agents)
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -73,7 +87,11 @@ class RefPtsParallelEnv(ParallelEnv):
         self.possible_agents: list[str] = [a.name for a in self.cfg.agents]
         self.agents: list[str] = []
         self._index = {name: i for i, name in enumerate(self.possible_agents)}
-        self._obs_spaces = {a: observation_space(self.cfg.observation) for a in self.possible_agents}
+        max_age = self.cfg.max_frames * self.cfg.frame_dt  # no track outlives the episode
+        self._obs_spaces = {
+            a: observation_space(self.cfg.observation, self.cfg.control, max_age) for a in self.possible_agents
+        }
+        self._state_space: spaces.Box | None = None
         self._act_spaces = {a: self.cfg.control.action_space() for a in self.possible_agents}
         self._pipeline = FramePipeline(self.cfg)
         self._recorders = RecorderSet(self.cfg)
@@ -92,6 +110,28 @@ class RefPtsParallelEnv(ParallelEnv):
     def action_space(self, agent: str) -> spaces.Space:
         """The action space of ``agent`` (the same object every call)."""
         return self._act_spaces[agent]
+
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space of :meth:`state`: every possible agent's flat ground-truth observation, concatenated."""
+        if self._state_space is None:
+            one = flat_space(self._obs_spaces[self.possible_agents[0]])
+            n = len(self.possible_agents)
+            self._state_space = spaces.Box(np.tile(one.low, n), np.tile(one.high, n), (n * one.shape[0],), np.float32)
+        return self._state_space
+
+    def state(self) -> np.ndarray:
+        """Global state of the current frame, for centralized critics (MAPPO-style), never for acting.
+
+        Per possible agent, in ``possible_agents`` order, its observation with perfect perception
+        (:meth:`oracle_observation`: own state and the ground-truth objects within range)
+        flattened by :func:`~refpts_env.wrappers.flatten_obs`; zeros for an agent that is not in
+        the simulation. float32 ``(len(possible_agents) * flat_size,)``, in :attr:`state_space`.
+        """
+        rec, ocfg = self.record, self.cfg.observation
+        return np.concatenate(
+            [flatten_obs(ground_truth_observation(ocfg, rec, i)) for i in range(len(self.possible_agents))]
+        )
 
     # ------------------------------------------------------------------ state
     @property
@@ -125,6 +165,13 @@ class RefPtsParallelEnv(ParallelEnv):
     def recorders(self) -> RecorderSet:
         """The metric recorders this env feeds (``metrics.recorders``), for tools and benchmarks."""
         return self._recorders
+
+    @property
+    def live_agents(self) -> list[str]:
+        """The agents still driving: ``agents``, less (with ``fixed_agents``) those that have finished."""
+        if not self.fixed_agents:
+            return list(self.agents)
+        return [a for a in self.agents if self._alive[self._index[a]]]
 
     @property
     def ego_agents(self) -> list[str]:
@@ -167,9 +214,12 @@ class RefPtsParallelEnv(ParallelEnv):
         self._record = self._pipeline.run(0, world, self._alive, [None] * len(self.possible_agents))
         self._recorders.reset(root)
         self._recorders.observe(self._record)
-        self.agents = [a for a in self.possible_agents if self._alive[self._index[a]]]
+        self.agents = [a for a in self.possible_agents if self.fixed_agents or self._alive[self._index[a]]]
         obs = {a: self._observe(self._index[a]) for a in self.agents}
         infos = {a: agent_info(self._record, self._index[a], 0.0) for a in self.agents}
+        if self.fixed_agents:
+            for a in self.agents:
+                infos[a].update(active=bool(self._alive[self._index[a]]), terminated=False, truncated=False)
         return obs, infos
 
     def _decisions(self, actions: Mapping[str, Any]) -> tuple[AgentControl, list[Decision | None]]:
@@ -197,9 +247,9 @@ class RefPtsParallelEnv(ParallelEnv):
         """Advance one frame. Returns PettingZoo's (obs, rewards, terminations, truncations, infos)."""
         if self._record is None or self._closed:
             raise RuntimeError("call reset() before step()")
-        live = list(self.agents)
-        if not live:
+        if not self.agents:
             raise RuntimeError("episode is over: every agent has terminated or been truncated; call reset()")
+        live = [a for a in self.agents if self._alive[self._index[a]]] if self.fixed_agents else list(self.agents)
         control, decisions = self._decisions(actions)
         world = self.backend.step(control, self.cfg.steps_per_frame)
         prev = self._record
@@ -223,10 +273,39 @@ class RefPtsParallelEnv(ParallelEnv):
                 self._alive[i] = False
                 if term[name] and world.agents.present[i]:
                     self.backend.remove_agent(i)
+        if self.fixed_agents:
+            return self._fixed_outputs(prev, live, (obs, rew, term, trunc, infos), truncate_all)
         self.agents = [a for a in live if not (term[a] or trunc[a])]
         if not self.agents:
             metrics = self.episode_metrics()
             for name in live:
+                infos[name]["episode_metrics"] = without_nan(metrics.get(name, {}))
+        return obs, rew, term, trunc, infos
+
+    def _fixed_outputs(
+        self, prev: FrameRecord, live: list[str], out: tuple[dict, dict, dict, dict, dict], truncate_all: bool
+    ) -> tuple[dict, dict, dict, dict, dict]:
+        """``step``'s results with ``fixed_agents``: every possible agent, finished ones as zeros, flags at the end."""
+        obs, rew, term, trunc, infos = out
+        rec = self.record
+        for name in self.possible_agents:
+            i = self._index[name]
+            if name in obs:
+                infos[name].update(active=True, terminated=term[name], truncated=trunc[name])
+                continue
+            obs[name] = empty_observation(self.cfg.observation)  # the agent is gone (or never came)
+            rew[name] = 0.0
+            infos[name] = agent_info(rec, i, float(prev.world.agents.odometer[i]))
+            infos[name].update(active=False, terminated=False, truncated=False)
+        done = not self._alive.any()
+        names = self.possible_agents
+        term = {a: done and not truncate_all for a in names}
+        trunc = {a: done and truncate_all for a in names}
+        obs, rew, infos = ({a: d[a] for a in names} for d in (obs, rew, infos))
+        if done:
+            self.agents = []
+            metrics = self.episode_metrics()
+            for name in names:
                 infos[name]["episode_metrics"] = without_nan(metrics.get(name, {}))
         return obs, rew, term, trunc, infos
 
@@ -285,12 +364,23 @@ class RefPtsParallelEnv(ParallelEnv):
 
 
 def parallel_env(
-    scenario: str | ScenarioConfig | Mapping[str, Any] = "highway", render_mode: str | None = None, **overrides: Any
+    scenario: str | ScenarioConfig | Mapping[str, Any] = "highway",
+    render_mode: str | None = None,
+    *,
+    fixed_agents: bool = False,
+    **overrides: Any,
 ) -> RefPtsParallelEnv:
     """Make the PettingZoo parallel env for a scenario.
+
+    Args:
+        scenario: built-in scenario name, TOML path, mapping or :class:`ScenarioConfig`.
+        render_mode: ``None`` or ``"rgb_array"``.
+        fixed_agents: keep every possible agent in the episode until it ends (for SuperSuit,
+            SB3, CleanRL and RLlib; see :class:`RefPtsParallelEnv`).
+        **overrides: scenario field overrides.
 
     Example:
         >>> env = parallel_env("highway", backend="sumo", fusion="refpts_v", duration_s=20)
         >>> obs, infos = env.reset(seed=0)
     """
-    return RefPtsParallelEnv(scenario, render_mode=render_mode, **overrides)
+    return RefPtsParallelEnv(scenario, render_mode=render_mode, fixed_agents=fixed_agents, **overrides)

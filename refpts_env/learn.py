@@ -4,8 +4,9 @@
 to a diagonal Gaussian over the continuous action ``[accel, lane_cmd]``; :class:`TorchPolicy`
 gives it the SB3-style ``predict`` interface, so it plugs into
 :func:`refpts_env.rollout` like any other policy. :func:`reinforce_update` is a minimal
-policy-gradient step (REINFORCE with a mean baseline), enough to show the loop; use
-SB3/RLlib for serious training.
+policy-gradient step (REINFORCE with a mean baseline), a building block only: it is not a
+trainer. For training, see ``experiments/ppo_occluded_stop.py`` (CleanRL-style PPO that learns a
+stated task) or SB3 / RLlib on the Gymnasium ids and the ``fixed_agents`` parallel env.
 """
 
 from __future__ import annotations

@@ -23,9 +23,10 @@ import numpy as np
 from gymnasium import spaces
 
 from refpts_env.config import check_range
+from refpts_env.control import ControlConfig
 from refpts_env.frame import FrameRecord
 from refpts_env.geometry import objects_to_local
-from refpts_env.types import ObjectSet, Pose
+from refpts_env.types import ObjectClass, ObjectSet, Pose
 
 EGO_FEATURES: tuple[str, ...] = (
     "speed",  # m/s
@@ -56,6 +57,8 @@ OBJECT_FEATURES: tuple[str, ...] = (
 EGO = MappingProxyType({n: i for i, n in enumerate(EGO_FEATURES)})
 OBJ = MappingProxyType({n: i for i, n in enumerate(OBJECT_FEATURES)})
 JUNCTION_NONE = 1000.0
+#: Most lanes a road may have in the observation space's bounds (lane index < MAX_LANES).
+MAX_LANES = 32
 
 
 @dataclass(frozen=True)
@@ -75,12 +78,85 @@ class ObservationConfig:
         check_range("observation.range_m", self.range_m, 1.0, 1000.0)
 
 
-def observation_space(cfg: ObservationConfig) -> spaces.Dict:
-    """The (cacheable) gymnasium space of one agent's observation."""
+def ego_bounds(control: ControlConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature ``(low, high)`` of the ``"ego"`` vector (float32), finite where the value is bounded by construction.
+
+    Bounded: speed >= 0 (a magnitude); the last applied acceleration within the control limits
+    (the env clips every command; unbounded without ``control``); lane index and lane count
+    (at most :data:`MAX_LANES` lanes); heading error wrapped to [-pi, pi]; junction distance in
+    [0, :data:`JUNCTION_NONE`]; on-road flag in [0, 1]; lengths and widths >= 0. Unbounded above:
+    speed, lane width, speed limit (highway-env reports no limit as inf), own length and width;
+    unbounded both ways: the lateral offset (an agent leaving the road drifts without limit).
+    An agent that is not in the simulation observes zeros, which lie in the bounds.
+    """
+    inf = np.inf
+    b = {
+        "speed": (0.0, inf),
+        "accel": (-inf, inf) if control is None else (control.accel_min, control.accel_max),
+        "lane_index": (0.0, MAX_LANES - 1.0),
+        "num_lanes": (0.0, float(MAX_LANES)),
+        "lane_width": (0.0, inf),
+        "lateral_offset": (-inf, inf),
+        "heading_error": (-np.pi, np.pi),
+        "dist_to_junction": (0.0, JUNCTION_NONE),
+        "speed_limit": (0.0, inf),
+        "on_road": (0.0, 1.0),
+        "length": (0.0, inf),
+        "width": (0.0, inf),
+    }
+    low, high = np.array([b[f] for f in EGO_FEATURES], np.float64).T
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+def object_bounds(cfg: ObservationConfig, max_age_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column ``(low, high)`` of one object row (float32), finite where the value is bounded by construction.
+
+    Bounded: position within the observation range (``range_m``: objects farther away are left
+    out); relative yaw wrapped to [-pi, pi]; score in [0, 1] (tracks' scores are clipped); class
+    code among :class:`~refpts_env.types.ObjectClass`; track age in [0, ``max_age_s``] (a track is
+    never older than the episode; unbounded without it); length and width >= 0. Unbounded: the
+    velocities, which for tracks are filter estimates, not physical speeds. Padded rows (zeros)
+    lie in the bounds.
+    """
+    inf, r = np.inf, float(cfg.range_m)
+    b = {
+        "x": (-r, r),
+        "y": (-r, r),
+        "vx": (-inf, inf),
+        "vy": (-inf, inf),
+        "length": (0.0, inf),
+        "width": (0.0, inf),
+        "yaw": (-np.pi, np.pi),
+        "score": (0.0, 1.0),
+        "cls": (0.0, float(max(ObjectClass))),
+        "track_age": (0.0, inf if max_age_s is None else float(max_age_s)),
+    }
+    low, high = np.array([b[f] for f in OBJECT_FEATURES], np.float64).T
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+def observation_space(
+    cfg: ObservationConfig, control: ControlConfig | None = None, max_age_s: float | None = None
+) -> spaces.Dict:
+    """The (cacheable) gymnasium space of one agent's observation.
+
+    Args:
+        cfg: table size and range (the object positions' bounds).
+        control: the action interface (bounds the ``accel`` feature); None leaves it unbounded.
+        max_age_s: the longest a track can live (the episode length); None leaves it unbounded.
+
+    Bounds are finite only where a value cannot leave them (see :func:`ego_bounds` and
+    :func:`object_bounds`); the observation values do not depend on them.
+    """
+    e_lo, e_hi = ego_bounds(control)
+    o_lo, o_hi = object_bounds(cfg, max_age_s)
+    shape = (cfg.max_objects, len(OBJECT_FEATURES))
     return spaces.Dict(
         {
-            "ego": spaces.Box(-np.inf, np.inf, (len(EGO_FEATURES),), np.float32),
-            "objects": spaces.Box(-np.inf, np.inf, (cfg.max_objects, len(OBJECT_FEATURES)), np.float32),
+            "ego": spaces.Box(e_lo, e_hi, (len(EGO_FEATURES),), np.float32),
+            "objects": spaces.Box(
+                np.tile(o_lo, (cfg.max_objects, 1)), np.tile(o_hi, (cfg.max_objects, 1)), shape, np.float32
+            ),
             "mask": spaces.MultiBinary(cfg.max_objects),
         }
     )

@@ -592,7 +592,7 @@ def test_the_env_runs_from_a_non_editable_install(tmp_path) -> None:
             ".git", "build", "dist", "*.egg-info", "__pycache__", ".venv", ".*_cache", "out", "experiments"
         ),
     )
-    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--target"]
+    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target"]  # builds with setuptools>=77
     subprocess.run([*pip, str(target), str(src)], check=True, cwd=tmp_path, timeout=300)
     assert (target / "refpts_scenarios" / "networks" / "merge" / "merge.net.xml").is_file()
     res = subprocess.run(
