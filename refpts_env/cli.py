@@ -1,4 +1,4 @@
-"""Command line: ``refpts-env demo | run | render | sweep | scenarios``.
+"""Command line: ``refpts-env demo | run | render | benchmark | sweep | scenarios``.
 
 A configuration error or a bad argument prints one line (``refpts-env: error: ...``) and exits
 with status 2; an interrupted command exits with 130 after saying what it kept.
@@ -65,6 +65,13 @@ _EPILOGS = {
     "render": """examples:
   refpts-env render --scenario occluded_stop --seed 7 --out episode.gif
   refpts-env render --scenario intersection --out frame.png --frame 40 --view-m 120""",
+    "benchmark": """examples:
+  refpts-env benchmark --scenario occluded_stop --fusion refpts_v --episodes 10
+  refpts-env benchmark --policies planner,oracle,my_pkg.planners:factory --out out/bench
+
+Each policy drives the evaluated egos on the same seeds (paired); the senders run --others. A policy
+is a registered name (planner, oracle) or package.module:factory with factory(cfg, agent) -> policy.
+The table shows mean ± s.e. per metric and the paired difference [95 % CI] against the first policy.""",
     "sweep": """examples:
   refpts-env sweep --scenario occluded_stop --fusions none,refpts \\
       --axis comm.channel.capacity_bps=1e4,1e5,1e6,1e7 --axis comm.channel.latency_s=0,0.1,0.3 \\
@@ -258,6 +265,34 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    """Any set of policies on identical seeded traffic; every metric side by side."""
+    from refpts_env.benchmarking import benchmark, markdown_table, resolve_policy, summarize
+
+    specs = split_values(args.policies)
+    policies = {s.rpartition(":")[2] if ":" in s else s: resolve_policy(s) for s in specs}
+    ov = _overrides(args)
+    result = benchmark(
+        args.scenario, policies, args.episodes, args.seed, others=args.others, evaluate_planning=True, **ov
+    )
+    summary = summarize(result)
+    present = list(dict.fromkeys(s["metric"] for s in summary))
+    wanted = split_values(args.metrics) if args.metrics != "all" else present
+    metrics = [m for w in wanted for m in ([w] if w in present else [p for p in present if p.startswith(w + "_")])]
+    table = markdown_table(summary, metrics)
+    print(table)
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_csv(result.rows, str(out / "rows.csv"))
+        _write_csv(summary, str(out / "summary.csv"))
+        (out / "table.md").write_text(table + "\n")
+        print(f"rows, summary and table in {out}")
+    return 0
+
+
 def sweep_spec(args: argparse.Namespace) -> Any:
     """The :class:`~refpts_env.sweep.SweepSpec` the ``sweep`` arguments describe (axes in the order given)."""
     from refpts_env.sweep import Axis, SweepSpec
@@ -385,6 +420,21 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--frame", type=int, default=0, help="frame index for a .png output (default: %(default)s)")
     sp.add_argument("--view-m", type=float, default=190.0, help="width of the view in metres (default: %(default)s)")
     add("scenarios", "list the built-in scenarios", cmd_scenarios)
+    sp = add("benchmark", "planner benchmark: several policies on identical seeded traffic", cmd_benchmark)
+    common(sp)
+    sp.add_argument(
+        "--policies",
+        default="planner,oracle,refpts_env.benchmarking:keep_speed",
+        help="comma-separated, the first is the reference (default: %(default)s)",
+    )
+    sp.add_argument("--others", default="planner", help="policy of the senders (default: %(default)s)")
+    sp.add_argument("--episodes", type=int, default=10, help="seeds per policy (default: %(default)s)")
+    sp.add_argument(
+        "--metrics",
+        default="return,collisions,min_ttc_s,hard_brakes,progress_m,plan_l2_oracle_3s_m,track_amota",
+        help="rows of the table; a prefix matches the columns it begins; 'all' (default: %(default)s)",
+    )
+    sp.add_argument("--out", help="folder for rows.csv, summary.csv and table.md")
     sp = add("sweep", "a grid of any scenario fields x seeds, resumable, local or on Ray", cmd_sweep)
     common(sp)
     sp.set_defaults(fusion=None)

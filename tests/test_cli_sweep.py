@@ -200,3 +200,22 @@ def test_variants_are_named_bundles_of_overrides(tmp_path) -> None:
     assert rows[1]["comm.policy.kind"] == "adaptive" and rows[0]["comm_bytes_per_frame_rx"] == 0
     with pytest.raises(ConfigError, match="variant"):
         SweepSpec(("occluded_stop",), (Axis("variant", (1,)),))
+
+
+def test_benchmark_command_runs_policies_on_the_same_seeds(tmp_path, capsys) -> None:
+    out = tmp_path / "bench"
+    argv = ["benchmark", "--scenario", "occluded_stop", "--seconds", "1", "--episodes", "2"]
+    argv += ["--policies", "planner,oracle", "--metrics", "return,collisions", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "planner" in text and "oracle" in text and "return" in text
+    import csv
+
+    with (out / "rows.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert sorted((r["policy"], r["seed"]) for r in rows) == [
+        ("oracle", "0"),
+        ("oracle", "1"),
+        ("planner", "0"),
+        ("planner", "1"),
+    ]
