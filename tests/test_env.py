@@ -678,7 +678,8 @@ def test_the_package_and_the_planner_import_from_the_repository_root() -> None:
         [sys.executable, "-c", _FROM_ROOT], cwd=repo, capture_output=True, text=True, timeout=300, check=False
     )
     assert res.returncode == 0, res.stderr[-3000:]
-    assert res.stdout.split() == ["3", "refpts_agents", "True"]
+    # libsumo may print a warning first (a pyarrow it was not built against): the result is the last line.
+    assert res.stdout.strip().splitlines()[-1].split() == ["3", "refpts_agents", "True"]
 
 
 def test_the_library_never_imports_the_planner_package() -> None:
