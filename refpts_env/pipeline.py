@@ -30,11 +30,14 @@ from refpts_env.comm.message import LEVELS, RefPtsMessage
 from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.comm.receiver import Receiver
 from refpts_env.comm.schemes import SizedScheme
+from refpts_env.comm.security import build_credentials
 from refpts_env.frame import AgentFrame, Decision, FrameRecord
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
-from refpts_env.fusion.config import FUSION_METHODS
+from refpts_env.fusion.config import FUSION_METHODS, FusionConfig
+from refpts_env.fusion.trust import EgoView
 from refpts_env.geometry import objects_to_world
 from refpts_env.perception import Detector, Localizer
+from refpts_env.perception.config import DetectorConfig
 from refpts_env.perception.detector import View
 from refpts_env.perception.joint import JointStats, SharedView, joint_detect
 from refpts_env.rng import SeedStreams
@@ -84,10 +87,11 @@ class FramePipeline:
         self.gt_only = cfg.perception.pipeline == "ground_truth"
         self.method = FUSION_METHODS[cfg.fusion.method]
         det_cfgs = [cfg.detector_config(a.detector) for a in cfg.agents]
-        if self.method.sends == "queries":  # query fusion needs queries from every detector
+        # Query fusion needs queries from every detector (identity queries unless query perception makes them).
+        if self.method.sends == "queries" and cfg.perception.queries is None:
             q = cfg.fusion.queries.query_dim
             det_cfgs = [c if c.query_dim else replace(c, query_dim=q) for c in det_cfgs]
-        self.detectors = [Detector(c) for c in det_cfgs]
+        self.detectors, self.scorers, self.fusion_cfg = self._detectors(cfg, det_cfgs)
         self.regions = [VisibleRegion(c.range_m, c.fov_deg, c.mount_yaw_deg) for c in det_cfgs]
         self.codec = Codec(cfg.comm.codec, keys=None)
         policy_cfg, self.comm_on = sharing_policy(cfg)
@@ -104,6 +108,24 @@ class FramePipeline:
         )
         self.seed = 0
 
+    @staticmethod
+    def _detectors(cfg: ScenarioConfig, det_cfgs: list[DetectorConfig]) -> tuple[list[Any], list[Any], FusionConfig]:
+        """Each agent's detector, its fusion's rescoring head (or None), and the fusion settings.
+
+        With ``perception.queries`` every sensor agent gets a query detector (one shared model bank:
+        agents of one model share its backbone and head) and its fusion rescores fused queries with
+        that head; pool rows below the detection threshold are no detections (``fusion.min_score``).
+        """
+        q = cfg.perception.queries
+        if q is None:
+            return [Detector(c) for c in det_cfgs], [None] * len(det_cfgs), cfg.fusion
+        from refpts_env.perception.query_detector import query_detectors  # torch: ImportError names the extra
+
+        qds = query_detectors(det_cfgs, q)
+        dets = [qd if qd is not None else Detector(c) for qd, c in zip(qds, det_cfgs, strict=True)]
+        scorers = [None if qd is None else qd.score for qd in qds]
+        return dets, scorers, replace(cfg.fusion, min_score=max(cfg.fusion.min_score, q.det_threshold))
+
     def reset(self, streams: SeedStreams) -> None:
         """New episode: fresh random streams and empty stage state."""
         cfg = self.cfg
@@ -112,8 +134,13 @@ class FramePipeline:
         self.joint_rng = [streams.generator(f"joint/{n}") for n in names] if self.scheme is not None else []
         self.localizers = [Localizer(cfg.perception.localization, streams.generator(f"pose/{n}")) for n in names]
         self.channel = Channel(cfg.comm.channel, self.n, streams.generator("channel"), contention=self.contention)
-        self.receivers = [Receiver(self.codec) for _ in range(self.n)]
-        self.fusions = [RefPtsFusion(cfg.fusion, i) for i in range(self.n)]
+        # Each agent signs with its own credentials and verifies with its own; a receiver knows its own id
+        # and which sender ids exist.
+        self.credentials = build_credentials(cfg.comm.codec, self.n, seed=streams.seed)
+        self.receivers = [
+            Receiver(self.codec, c.verifier, own_id=i, senders=range(self.n)) for i, c in enumerate(self.credentials)
+        ]
+        self.fusions = [RefPtsFusion(self.fusion_cfg, i, scorer=self.scorers[i]) for i in range(self.n)]
         self.trackers = [Tracker(cfg.tracker) for _ in range(self.n)]
         self.seq = np.zeros(self.n, np.int64)
         self.seed = streams.seed
@@ -159,11 +186,16 @@ class FramePipeline:
             own = dets[i]
             if self.scheme is not None:
                 own = self._joint(i, world, dets, views, believed, shared[i], comm[i])
-            fr = self.fusions[i].fuse(own, believed[i], received[i], now=t, visible=self.regions[i])
+            # A query detector reports its whole pool (the fusion rescores it); its detections are the rows
+            # at or above the threshold: those are what the agent saw.
+            seen = own if self.scorers[i] is None else own.take(np.flatnonzero(own.score >= self.fusion_cfg.min_score))
+            # The ego's clear view, with the map's buildings, for the misbehaviour checks (fusion/trust.py).
+            view = EgoView(self.regions[i], seen, believed[i], world.occluders, self.cfg.fusion.plausibility)
+            fr = self.fusions[i].fuse(own, believed[i], received[i], now=t, visible=self.regions[i], clear_view=view)
             objs_world = objects_to_world(fr.objects, believed[i])
             tracks = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
             frames.append(
-                AgentFrame(True, believed[i], dets[i], sent[i], tuple(received[i]), fr, tracks, comm[i], decisions[i])
+                AgentFrame(True, believed[i], seen, sent[i], tuple(received[i]), fr, tracks, comm[i], decisions[i])
             )
         comm_range = self.cfg.comm.channel.comm_range_m if self.comm_on else None
         return FrameRecord(index, t, world, tuple(frames), "full", report, comm_range, self.seed)
@@ -214,7 +246,7 @@ class FramePipeline:
                     objs,
                 )
                 self.seq[i] += 1
-                packets = self.codec.encode(msg)
+                packets = self.codec.encode(msg, self.credentials[i].signer, now=t)
                 ch.send(t, i, packets, measured_at=msg.timestamp)
                 self._offered[i] += sum(len(p) for p in packets)
                 self._frame_ts[i].add(msg.timestamp)
@@ -262,15 +294,15 @@ class FramePipeline:
         present = alive & (rows >= 0)
         positions[present] = world.pos[rows[present], :2]
         deliveries = self.channel.deliver(t + self.cfg.comm.fusion_deadline_s, positions, present)
-        in_time = self._accept(deliveries, received)
+        in_time = self._accept(deliveries, received, t + self.cfg.comm.fusion_deadline_s)
         if self.scheme is not None:
             in_time = self._shared_views(world, believed, self.channel.payload_deliveries(), shared)
         report = self.channel.frame_report()
         comm = [self._comm_counters(report, i, alive, in_time) for i in range(n)]
         return sent, received, comm, report, shared
 
-    def _accept(self, deliveries: list[Delivery], received: list[list[ReceivedRefPts]]) -> np.ndarray:
-        """Receivers accept their packets; (A,) bytes of this frame's messages each got in time."""
+    def _accept(self, deliveries: list[Delivery], received: list[list[ReceivedRefPts]], now: float) -> np.ndarray:
+        """Receivers accept their packets at time ``now``; (A,) bytes of this frame's messages each got in time."""
         n = self.n
         inbox: list[list[bytes]] = [[] for _ in range(n)]
         in_time = np.zeros(n, np.int64)
@@ -282,7 +314,7 @@ class FramePipeline:
             if not inbox[j]:
                 continue
             # The receiver knows only what the packets say: the sender id comes from the header.
-            for msg in self.receivers[j].accept_many(inbox[j]):
+            for msg in self.receivers[j].accept_many(inbox[j], now=now):
                 received[j].append(
                     ReceivedRefPts(msg.sender_id, msg.sender_pose, msg.timestamp, msg.fields, msg.objects)
                 )

@@ -32,6 +32,7 @@ from refpts_env.metrics.safety import SafetyConfig
 from refpts_env.metrics.tracking import TrackingEvalConfig
 from refpts_env.observation import ObservationConfig
 from refpts_env.perception import DetectorConfig, LocalizationConfig, get_profile
+from refpts_env.perception.queries import QueryPerceptionConfig
 from refpts_env.reward import RewardConfig
 from refpts_env.tracking import TrackerConfig
 
@@ -74,11 +75,15 @@ class PerceptionConfig:
             ``"full"`` = detectors -> V2V -> fusion -> tracker -> observation.
         profiles: extra or replacing detector profiles by name (agents refer to them).
         localization: each agent's own pose error.
+        queries: query perception (``[perception.queries]``): every sensor agent's detections come from
+            a simulated backbone and its model's trained scoring head, and the ego's head rescores fused
+            queries (needs torch, the ``learn`` extra); None = the profiles' own detectors.
     """
 
     pipeline: Literal["ground_truth", "full"] = "full"
     profiles: dict[str, DetectorConfig] = field(default_factory=dict)
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    queries: QueryPerceptionConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -217,6 +222,12 @@ class ScenarioConfig:
             raise ConfigError(
                 f"comm.fusion_deadline_s ({self.comm.fusion_deadline_s}) must be below the frame period "
                 f"({self.frame_dt:g} s): receivers fuse within the frame their messages were sent in"
+            )
+        q = self.perception.queries
+        if q is not None and self.comm.enabled and self.comm.policy.min_score < q.det_threshold:
+            raise ConfigError(
+                f"comm.policy.min_score ({self.comm.policy.min_score:g}) is below perception.queries.det_threshold "
+                f"({q.det_threshold:g}): senders would share their whole query pool as reference points"
             )
 
     def detector_config(self, name: str) -> DetectorConfig:

@@ -9,8 +9,9 @@ import zlib
 import numpy as np
 import pytest
 
-from refpts_env.comm.auth import ReplayWindow, compute_tag, derive_keys
+from refpts_env.comm.auth import ReplayWindow, compute_tag
 from refpts_env.comm.codec import HEADER_BYTES, REASONS, Codec, CodecConfig, MessageError
+from refpts_env.comm.keys import insecure_key_from_seed
 from refpts_env.comm.layouts import LAYOUT_BY_CODE, LAYOUTS
 from refpts_env.comm.message import LEVELS, Fields, RefPtsMessage
 from refpts_env.comm.receiver import Receiver, merge_fragments
@@ -18,6 +19,7 @@ from refpts_env.config import ConfigError, build
 from refpts_env.types import ObjectSet, Pose
 
 ALL_FIELDS = [Fields(v) for v in range(8)]
+K16 = b"0123456789abcdef"  # a 16-byte test key (the shortest accepted)
 CPM = {"pos": 13.0, "pos_vel": 18.8, "pos_size": 17.9, "pos_vel_size": 23.6}
 
 
@@ -86,7 +88,7 @@ def test_header_bytes() -> None:
     assert HEADER_BYTES == 32
     assert Codec(CodecConfig()).header_bytes() == 36 < 37
     for tag in (4, 8, 16, 32):
-        assert Codec(CodecConfig(auth=True, tag_bytes=tag), {0: b"k"}).header_bytes() == 36 + tag
+        assert Codec(CodecConfig(auth=True, tag_bytes=tag), {0: K16}).header_bytes() == 36 + tag
 
 
 def test_compact_smaller_than_cpm() -> None:
@@ -104,7 +106,7 @@ def test_compact_smaller_than_cpm() -> None:
 def test_message_bytes_equals_encoded_length(layout: str, auth: bool) -> None:
     rng = np.random.default_rng(1)
     cfg = CodecConfig(layout=layout, auth=auth, tag_bytes=12, max_payload_bytes=int(rng.choice([300, 1398])))
-    codec = Codec(cfg, {3: b"secret"} if auth else None)
+    codec = Codec(cfg, {3: b"sixteen byte key"} if auth else None)
     pool = objects(rng, 400, qdim=7)
     for fields in ALL_FIELDS:
         k = codec.objects_per_packet(fields, 7)
@@ -408,16 +410,21 @@ def test_decode_rejects_non_finite_values() -> None:
 # ------------------------------------------------------------------- auth
 
 
-def test_derive_keys_deterministic() -> None:
-    a, b = derive_keys(7, range(4)), derive_keys(7, range(4))
+def seed_keys(seed: int, ids: range) -> dict[int, bytes]:
+    """Per-sender test keys (the documented insecure seed mode)."""
+    return {i: insecure_key_from_seed(seed, f"test-{i}") for i in ids}
+
+
+def test_insecure_seed_keys_deterministic() -> None:
+    a, b = seed_keys(7, range(4)), seed_keys(7, range(4))
     assert a == b and len(set(a.values())) == 4 and all(len(k) == 32 for k in a.values())
-    assert derive_keys(8, range(4))[0] != a[0]
+    assert seed_keys(8, range(4))[0] != a[0]
     with pytest.raises(ValueError, match="seed"):
-        derive_keys(-1, [0])
+        insecure_key_from_seed(-1, "x")
 
 
 def test_auth_rejects_forged_altered_replayed_and_counts() -> None:
-    keys = derive_keys(1, range(3))
+    keys = seed_keys(1, range(3))
     cfg = CodecConfig(auth=True, tag_bytes=16, replay_window=8)
     codec = Codec(cfg, keys)
     plain = Codec(CodecConfig(max_payload_bytes=1398 - 16))  # same packetization, no tag
@@ -427,13 +434,13 @@ def test_auth_rejects_forged_altered_replayed_and_counts() -> None:
     untagged = plain.encode(message(objs, fields, sender=1, seq=100))
     assert [len(p) for p in good] == [len(p) + 16 for p in untagged]  # tags are bandwidth
     assert codec.message_bytes(200, fields) == sum(map(len, good))
-    forged = Codec(cfg, {1: b"wrong key"}).encode(message(objs, fields, sender=1, seq=101))
+    forged = Codec(cfg, {1: b"wrong key, 16 bytes"}).encode(message(objs, fields, sender=1, seq=101))
     tag = 16  # altered: CRC recomputed, tag stale
     altered = bytearray(good[0])
     altered[40] ^= 4
     end = len(altered) - tag - 4
     altered[end : end + 4] = zlib.crc32(bytes(altered[:end])).to_bytes(4, "little")
-    stranger = Codec(cfg, {2: keys[2], 9: b"k9"}).encode(message(objs, fields, sender=9, seq=0))
+    stranger = Codec(cfg, {2: keys[2], 9: b"k9" * 8}).encode(message(objs, fields, sender=9, seq=0))
     rx = Receiver(codec)
     assert all(rx.accept(p) is not None for p in good)
     assert rx.accept(good[0]) is None  # replay of a fresh packet
@@ -493,8 +500,11 @@ def test_config_validation_and_toml_build() -> None:
         CodecConfig(tag_bytes=2)
     with pytest.raises(ConfigError, match="max_payload_bytes"):
         CodecConfig(max_payload_bytes=10)
-    with pytest.raises(ConfigError, match="no keys"):
-        Codec(CodecConfig(auth=True))
+    with pytest.raises(ConfigError, match="at least 16 bytes"):
+        Codec(CodecConfig(auth=True), {0: b"k"})  # 1-byte keys are refused
+    with pytest.raises(MessageError) as e:  # auth on, no credentials at all
+        Codec(CodecConfig(auth=True)).encode(message(ObjectSet.empty(), Fields.NONE, sender=4))
+    assert e.value.reason == "unknown_sender"
     with pytest.raises(MessageError) as e:
-        Codec(CodecConfig(auth=True), {0: b"k"}).encode(message(ObjectSet.empty(), Fields.NONE, sender=4))
+        Codec(CodecConfig(auth=True), {0: K16}).encode(message(ObjectSet.empty(), Fields.NONE, sender=4))
     assert e.value.reason == "unknown_sender"

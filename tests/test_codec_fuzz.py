@@ -18,8 +18,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from refpts_env.comm.auth import compute_tag, derive_keys
+from refpts_env.comm.auth import compute_tag
 from refpts_env.comm.codec import HEADER_BYTES, Codec, CodecConfig, MessageError
+from refpts_env.comm.keys import insecure_key_from_seed
 from refpts_env.comm.layouts import PAPER_POS_LIMIT, PAPER_SIZE_LIMIT, PAPER_VEL_LIMIT
 from refpts_env.comm.message import LEVELS, Fields, RefPtsMessage
 from refpts_env.types import ObjectSet, Pose
@@ -28,7 +29,7 @@ N_PACKETS = 100_000
 SPECIAL_F32 = np.array([np.nan, np.inf, -np.inf, 3.4e38, -1e30, 1e5, -0.5, 0.0, 1.0], np.float32)
 SPECIAL_U16 = np.array([0, 1, 100, 101, 127, 895, 896, 3599, 3600, 32767, 32768, 65535], np.uint16)
 SPECIAL_F16 = np.array([np.nan, np.inf, -np.inf, 65504, 0.0], np.float16)
-KEYS = derive_keys(3, range(4))
+KEYS = {i: insecure_key_from_seed(3, f"fuzz-{i}") for i in range(4)}
 
 
 def _objects(rng: np.random.Generator, n: int, qdim: int) -> ObjectSet:

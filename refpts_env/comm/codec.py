@@ -5,12 +5,19 @@ packets. Each packet is a datagram that decodes on its own, so a lost packet
 loses only its own objects; a message with no objects is still one packet (a
 heartbeat carrying the sender's pose and time).
 
-Packet = header (32 B) + ``n`` object records + CRC32 (4 B) [+ HMAC tag (``tag_bytes``)]; per-packet
-fixed cost 36 B, plus ``tag_bytes`` when auth is on. The header, its flags and :class:`MessageError`
-are defined in :mod:`refpts_env.comm.framing`; the records by the layout strategies of
-:mod:`refpts_env.comm.layouts` (``"paper"``: float32, the paper's Table 4 sizes; ``"compact"``:
-quantized at ETSI CPM resolutions), picked once from ``CodecConfig.layout`` (encoding) or from each
-packet's layout code (decoding: a codec decodes every layout).
+Packet = header (32 B) + ``n`` object records + CRC32 (4 B) [+ security trailer]; per-packet fixed cost
+36 B, plus the trailer when ``auth`` is on: ``tag_bytes`` for ``auth_scheme = "hmac"``, 82 B for
+``"ecdsa"`` (190 B in the packets that carry the sender's full certificate, about once a second). The
+header, its flags and :class:`MessageError` are defined in :mod:`refpts_env.comm.framing`; the records by
+the layout strategies of :mod:`refpts_env.comm.layouts` (``"paper"``: float32, the paper's Table 4 sizes;
+``"compact"``: quantized at ETSI CPM resolutions), picked once from ``CodecConfig.layout`` (encoding) or
+from each packet's layout code (decoding: a codec decodes every layout).
+
+Credentials are not the codec's: a sender signs with its own :class:`~refpts_env.comm.auth.PacketSigner`
+(``encode(msg, signer)``) and a receiver verifies with its own
+:class:`~refpts_env.comm.auth.PacketVerifier` (``check_packet(packet, verifier)``);
+:func:`refpts_env.comm.security.build_credentials` makes them for a scenario. A codec built with
+``keys`` holds an HMAC keyring and uses it when no credentials are given (tests and tools).
 
 Encoding: :meth:`Codec.encode`. Objects outside the layout's ranges are refused
 (``MessageError("out_of_range")``); :meth:`Codec.encodable` tells a sharing policy which rows can be sent.
@@ -33,13 +40,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from refpts_env.comm.auth import compute_tag, verify_tag
+from refpts_env.comm import signing
+from refpts_env.comm.auth import HmacAuth, PacketSigner, PacketVerifier
 from refpts_env.comm.framing import (
     CRC_BYTES,
     FLAG_AUTH,
     FLAG_FIELDS,
     FLAG_QF32,
     FLAG_RESERVED,
+    FLAG_SIGNED,
     HEADER,
     HEADER_BYTES,
     MAGIC,
@@ -50,26 +59,45 @@ from refpts_env.comm.framing import (
     header_values,
     is_int,
 )
+from refpts_env.comm.keys import KEY_SOURCES, SECRET_ENV
 from refpts_env.comm.layouts import LAYOUT_BY_CODE, LAYOUTS, QUERY_DTYPES, RecordFormat, RecordLayout
 from refpts_env.comm.message import REASONS, Fields, MessageError, RefPtsMessage
 from refpts_env.config import ConfigError, check_choice, check_range
 from refpts_env.types import ObjectSet
 
-__all__ = ["HEADER_BYTES", "REASONS", "Codec", "CodecConfig", "MessageError", "PacketHeader"]
+__all__ = ["AUTH_SCHEMES", "HEADER_BYTES", "REASONS", "Codec", "CodecConfig", "MessageError", "PacketHeader"]
+
+#: ``CodecConfig.auth_scheme`` values.
+AUTH_SCHEMES: tuple[str, ...] = ("hmac", "ecdsa")
+#: Most cached header formats (a flood of distinct headers must not grow memory).
+FORMAT_CACHE_SIZE = 64
 
 
 @dataclass(frozen=True)
 class CodecConfig:
-    """Wire-format options.
+    """Wire-format and packet-security options.
 
     Attributes:
         layout: a :data:`~refpts_env.comm.layouts.LAYOUTS` name: ``"paper"`` (float32, the paper's Table 4
             sizes) or ``"compact"`` (quantized, CPM resolutions).
-        max_payload_bytes: largest packet (header + records + CRC + tag), 64 to 65,507 B; 1,398 B is the
+        max_payload_bytes: largest packet (header + records + CRC + trailer), 64 to 65,507 B; 1,398 B is the
             GeoNetworking payload limit.
-        auth: append a truncated HMAC-SHA256 tag to each packet and require it on decode.
-        tag_bytes: tag length, 4 to 32 B (counted in every packet).
+        auth: secure every packet (``auth_scheme``) and require it on decode.
+        auth_scheme: ``"hmac"``: a truncated HMAC-SHA256 tag under one group key (channel integrity; any key
+            holder can sign as anyone); ``"ecdsa"``: an ECDSA P-256 signature by the sender's own key with
+            its certificate, as IEEE 1609.2 (each agent can sign only as itself; needs ``cryptography``).
+        tag_bytes: HMAC tag length, 4 to 32 B (counted in every packet).
+        key_source: where keys come from (:mod:`refpts_env.comm.keys`): ``"random"`` (the OS's CSPRNG,
+            fresh each episode), ``"secret"`` (derived from the user secret in the environment variable
+            ``secret_env``), ``"insecure_seed"`` (derived from the episode seed: INSECURE, for tests that
+            need byte-identical packets).
+        secret_env: name of the environment variable holding the secret for ``key_source = "secret"``.
+        cert_interval_s: ECDSA: senders attach their full certificate to their first packet and then at
+            most this often (0: every packet), a digest otherwise (0 to 60 s).
         replay_window: receiver anti-replay window in sequence numbers, 0 to 65,536 (0 disables).
+        max_time_delta_s: receivers reject packets whose timestamp is older than this (F2MD's maximum
+            time delta; 0 disables), 0 to 60 s.
+        max_future_s: ... or ahead of the receiver's clock by more than this, 0 to 10 s.
         query_dtype: wire type of queries in the compact layout, a :data:`~refpts_env.comm.layouts.QUERY_DTYPES`
             name (``"float16"`` or ``"float32"``; the paper layout always uses float32).
     """
@@ -77,21 +105,64 @@ class CodecConfig:
     layout: str = "compact"
     max_payload_bytes: int = 1398
     auth: bool = False
+    auth_scheme: str = "hmac"
     tag_bytes: int = 8
+    key_source: str = "random"
+    secret_env: str = SECRET_ENV
+    cert_interval_s: float = 1.0
     replay_window: int = 64
+    max_time_delta_s: float = 1.1
+    max_future_s: float = 0.05
     query_dtype: str = "float16"
 
     def __post_init__(self) -> None:
         check_choice("CodecConfig.layout", self.layout, LAYOUTS)
         check_choice("CodecConfig.query_dtype", self.query_dtype, QUERY_DTYPES)
+        check_choice("CodecConfig.auth_scheme", self.auth_scheme, AUTH_SCHEMES)
+        check_choice("CodecConfig.key_source", self.key_source, KEY_SOURCES)
         check_range("CodecConfig.max_payload_bytes", self.max_payload_bytes, 64, 65507)
         check_range("CodecConfig.tag_bytes", self.tag_bytes, 4, 32)
         check_range("CodecConfig.replay_window", self.replay_window, 0, 65536)
+        check_range("CodecConfig.cert_interval_s", self.cert_interval_s, 0.0, 60.0)
+        check_range("CodecConfig.max_time_delta_s", self.max_time_delta_s, 0.0, 60.0)
+        check_range("CodecConfig.max_future_s", self.max_future_s, 0.0, 10.0)
         for name in ("max_payload_bytes", "tag_bytes", "replay_window"):
             if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int):
                 raise ConfigError(f"CodecConfig.{name} must be an integer, got {getattr(self, name)!r}")
         if not isinstance(self.auth, bool):
             raise ConfigError(f"CodecConfig.auth must be true or false, got {self.auth!r}")
+        if not isinstance(self.secret_env, str) or not self.secret_env:
+            raise ConfigError(f"CodecConfig.secret_env must name an environment variable, got {self.secret_env!r}")
+
+    @property
+    def auth_flag(self) -> int:
+        """The header flag of this configuration's security trailer (0 without auth)."""
+        if not self.auth:
+            return 0
+        return FLAG_AUTH if self.auth_scheme == "hmac" else FLAG_SIGNED
+
+    @property
+    def trailer_bytes(self) -> tuple[int, int]:
+        """(usual, largest) security trailer length per packet: 0, the HMAC tag, or the ECDSA trailer
+        with a certificate digest / with the full certificate."""
+        if not self.auth:
+            return 0, 0
+        if self.auth_scheme == "hmac":
+            return self.tag_bytes, self.tag_bytes
+        return signing.TRAILER_DIGEST_BYTES, signing.TRAILER_CERT_BYTES
+
+
+class _BoundedCache(dict):
+    """A dict that forgets its oldest entry beyond ``maxsize`` (insertion order)."""
+
+    def __init__(self, maxsize: int) -> None:
+        super().__init__()
+        self.maxsize = maxsize
+
+    def put(self, key: object, value: object) -> None:
+        if key not in self and len(self) >= self.maxsize:
+            del self[next(iter(self))]
+        self[key] = value
 
 
 class Codec:
@@ -99,28 +170,30 @@ class Codec:
 
     Args:
         cfg: wire-format options.
-        keys: per-sender HMAC keys (``sender_id -> key``), required when ``cfg.auth``.
+        keys: an HMAC keyring (one group key, or ``sender_id -> key``; keys of at least 16 bytes) used
+            to sign and verify when a call gives no credentials; only with ``auth_scheme = "hmac"``.
+
+    Raises:
+        ConfigError: on short keys, bad sender ids, or keys with a non-HMAC scheme.
     """
 
-    def __init__(self, cfg: CodecConfig, keys: Mapping[int, bytes] | None = None) -> None:
+    def __init__(self, cfg: CodecConfig, keys: bytes | Mapping[int, bytes] | None = None) -> None:
         if not isinstance(cfg, CodecConfig):
             raise ConfigError(f"cfg must be a CodecConfig, got {type(cfg).__name__}")
         self.cfg = cfg
-        self._keys: dict[int, bytes] = {}
-        for sid, key in (keys or {}).items():
-            if not is_int(sid) or not 0 <= int(sid) <= MAX_SENDER_ID:
-                raise ConfigError(f"keys: sender id must be an integer in [0, 32767], got {sid!r}")
-            if not isinstance(key, (bytes, bytearray)) or len(key) == 0:
-                raise ConfigError(f"keys[{sid}] must be non-empty bytes")
-            self._keys[int(sid)] = bytes(key)
-        if cfg.auth and not self._keys:
-            raise ConfigError("CodecConfig.auth is true but no keys were given")
-        self._trailer = CRC_BYTES + (cfg.tag_bytes if cfg.auth else 0)
+        self._keyring: HmacAuth | None = None
+        if keys is not None:
+            if cfg.auth_scheme != "hmac":
+                raise ConfigError("Codec keys are HMAC keys; with auth_scheme 'ecdsa' give each call its credentials")
+            self._keyring = HmacAuth(keys, cfg.tag_bytes)
+        self._flag = cfg.auth_flag
+        self._trailer, self._trailer_max = (CRC_BYTES + t for t in cfg.trailer_bytes)
         self._layout = LAYOUTS[cfg.layout]
         self._q_dtype = self._layout.wire_query_dtype(cfg.query_dtype)
-        # Record formats and valid (version/layout, flags, query dim) header combinations are few: cache them.
-        self._formats: dict[tuple[int, int, int, str], RecordFormat] = {}
-        self._combos: dict[tuple[int, int, int], tuple[RecordLayout, RecordFormat]] = {}
+        # Record formats and valid (version/layout, flags, query dim) header combinations are few: cache them,
+        # bounded, so that a flood of distinct (even CRC-valid) headers cannot grow memory.
+        self._formats = _BoundedCache(FORMAT_CACHE_SIZE)
+        self._combos = _BoundedCache(FORMAT_CACHE_SIZE)
 
     @property
     def layout(self) -> RecordLayout:
@@ -133,7 +206,8 @@ class Codec:
         key = (layout.code, fields, qdim, q_dtype)
         fmt = self._formats.get(key)
         if fmt is None:
-            fmt = self._formats[key] = layout.record_format(fields, qdim, q_dtype)
+            fmt = layout.record_format(fields, qdim, q_dtype)
+            self._formats.put(key, fmt)
         return fmt
 
     def _own_format(self, fields: Fields, query_dim: int) -> RecordFormat:
@@ -149,13 +223,18 @@ class Codec:
         return self._own_format(fields, query_dim).bpo
 
     def header_bytes(self) -> int:
-        """Fixed bytes per packet: 32 B header + 4 B CRC32 (+ ``tag_bytes`` with auth)."""
+        """Fixed bytes per packet: 32 B header + 4 B CRC32 (+ the usual security trailer with auth).
+
+        With ECDSA, a packet that carries the sender's full certificate is
+        ``TRAILER_CERT_BYTES - TRAILER_DIGEST_BYTES`` (108 B) longer.
+        """
         return HEADER_BYTES + self._trailer
 
     def objects_per_packet(self, fields: Fields, query_dim: int = 0) -> int:
-        """Most object records one packet holds (0 if a single record does not fit)."""
+        """Most object records one packet holds (0 if a single record does not fit), room left for the
+        largest trailer."""
         bpo = self.bytes_per_object(fields, query_dim)
-        return min((self.cfg.max_payload_bytes - self.header_bytes()) // bpo, U16_MAX)
+        return min((self.cfg.max_payload_bytes - HEADER_BYTES - self._trailer_max) // bpo, U16_MAX)
 
     def _check_n(self, n_objects: int) -> int:
         if not is_int(n_objects) or n_objects < 0:
@@ -173,12 +252,14 @@ class Codec:
         if k < 1:
             raise ValueError(
                 f"one object ({self.bytes_per_object(fields, query_dim)} B) does not fit in "
-                f"max_payload_bytes={self.cfg.max_payload_bytes} with {self.header_bytes()} B of header"
+                f"max_payload_bytes={self.cfg.max_payload_bytes} with {HEADER_BYTES + self._trailer_max} B of "
+                "header and trailer"
             )
         return max(1, -(-n // k))
 
     def message_bytes(self, n_objects: int, fields: Fields, query_dim: int = 0) -> int:
-        """Exact total length of all packets :meth:`encode` produces for ``n_objects``."""
+        """Exact total length of all packets :meth:`encode` produces for ``n_objects`` (with ECDSA: when
+        none carries the full certificate)."""
         n = self._check_n(n_objects)
         return n * self.bytes_per_object(fields, query_dim) + self.packet_count(n, fields, query_dim) * (
             self.header_bytes()
@@ -216,15 +297,20 @@ class Codec:
 
     # ---------------------------------------------------------------- encode
 
-    def encode(self, msg: RefPtsMessage) -> list[bytes]:
+    def encode(self, msg: RefPtsMessage, signer: PacketSigner | None = None, now: float | None = None) -> list[bytes]:
         """Encode a message into self-contained packets, each at most ``max_payload_bytes`` long.
 
         Objects are packed greedily (all packets full but the last); an empty message gives one packet.
 
+        Args:
+            msg: the message.
+            signer: the sender's credentials (with auth; None: this codec's HMAC keyring, if any).
+            now: send time, seconds (the signature's generation time; None: ``msg.timestamp``).
+
         Raises:
             MessageError: ``non_finite`` / ``out_of_range`` naming the offending field and row, ``bad_fields``
                 for inconsistent fields/queries, ``oversized`` if a record or the message cannot be packetized,
-                ``unknown_sender`` if auth is on and there is no key for the sender.
+                ``unknown_sender`` if auth is on and there are no credentials for the sender.
         """
         if not isinstance(msg, RefPtsMessage):
             raise MessageError("bad_type", f"encode needs a RefPtsMessage, got {type(msg).__name__}")
@@ -250,19 +336,31 @@ class Codec:
             raise MessageError(
                 "oversized",
                 f"one object ({fmt.bpo} B) does not fit in max_payload_bytes={self.cfg.max_payload_bytes} "
-                f"with {self.header_bytes()} B of header and trailer",
+                f"with {HEADER_BYTES + self._trailer_max} B of header and trailer",
             )
         n_packets = max(1, -(-n // k))
         if n_packets > U16_MAX:
             raise MessageError("oversized", f"{n} objects need {n_packets} packets; at most 65535")
+        signer = self._signer(signer, msg.sender_id)
         records = self._layout.encode_records(objs, fields, fmt)
-        key = b""
-        if self.cfg.auth:
-            key = self._keys.get(msg.sender_id, b"")
-            if not key:
-                raise MessageError("unknown_sender", f"no auth key for sender {msg.sender_id}")
-        flags = int(fields) | (FLAG_QF32 if fmt.q_dtype == "<f4" else 0) | (FLAG_AUTH if self.cfg.auth else 0)
-        return self._packetize(records, fmt.bpo, n, k, n_packets, flags, qdim, head, key)
+        flags = int(fields) | (FLAG_QF32 if fmt.q_dtype == "<f4" else 0) | self._flag
+        t_send = float(msg.timestamp) if now is None else float(now)
+        return self._packetize(records, fmt.bpo, n, k, n_packets, flags, qdim, head, signer, t_send)
+
+    def _signer(self, signer: PacketSigner | None, sender: int) -> PacketSigner | None:
+        """The credentials that sign packets of ``sender`` (None without auth)."""
+        if not self.cfg.auth:
+            if signer is not None:
+                raise MessageError("bad_fields", "signing credentials given but this codec has auth off")
+            return None
+        signer = self._keyring if signer is None else signer
+        if signer is None:
+            raise MessageError("unknown_sender", f"auth is on and there are no credentials for sender {sender}")
+        if signer.flag != self._flag:
+            raise MessageError(
+                "bad_fields", f"credentials of the wrong scheme for auth_scheme {self.cfg.auth_scheme!r}"
+            )
+        return signer
 
     def _packetize(
         self,
@@ -274,9 +372,10 @@ class Codec:
         flags: int,
         qdim: int,
         head: tuple[int, int, int, int, int, int],
-        key: bytes,
+        signer: PacketSigner | None,
+        now: float,
     ) -> list[bytes]:
-        """Split packed records into packets of at most ``k`` records: header + records + CRC [+ tag]."""
+        """Split packed records into packets of at most ``k`` records: header + records + CRC [+ trailer]."""
         ver_layout = (VERSION << 4) | self._layout.code
         sender, seq, t_ms, x_cm, y_cm, yaw_code = head
         packets: list[bytes] = []
@@ -287,17 +386,25 @@ class Codec:
             )
             body += records[lo * bpo : hi * bpo]
             body += zlib.crc32(body).to_bytes(4, "little")
-            if key:
-                body += compute_tag(key, body, self.cfg.tag_bytes)
+            if signer is not None:
+                body += signer.seal(body, sender, now)
             packets.append(body)
         return packets
 
     # ---------------------------------------------------------------- decode
 
-    def check_packet(self, packet: bytes) -> PacketHeader:
-        """Check everything about a packet except its object values: structure, length, tag, CRC, fragment.
+    def check_packet(
+        self, packet: bytes, verifier: PacketVerifier | None = None, now: float | None = None
+    ) -> PacketHeader:
+        """Check everything about a packet except its object values: structure, length, CRC, fragment, trailer.
 
-        The first of the two decoding steps (then :meth:`decode_checked`).
+        The first of the two decoding steps (then :meth:`decode_checked`). The security trailer is verified
+        last, so malformed packets cost no signature check.
+
+        Args:
+            packet: the bytes received.
+            verifier: the receiver's credentials (with auth; None: this codec's HMAC keyring, if any).
+            now: the receiver's clock, seconds (certificate validity, signature generation time).
 
         Raises:
             MessageError: see :data:`REASONS`.
@@ -319,33 +426,43 @@ class Codec:
         )
         if magic != MAGIC:
             raise MessageError("bad_magic", f"magic {magic!r} != {MAGIC!r}")
-        combo = self._combos.get((ver_layout, flags, qdim))
-        if combo is None:  # failures are never cached
-            combo = self._combos[(ver_layout, flags, qdim)] = self._header_format(ver_layout, flags, qdim, sender)
+        combo_key = (ver_layout, flags, qdim)
+        combo = self._combos.get(combo_key)
+        cached = combo is not None
+        if combo is None:
+            combo = self._header_format(ver_layout, flags, qdim, sender)
         layout, fmt = combo
-        trailer = self._trailer
-        expected = HEADER_BYTES + n * fmt.bpo + trailer
+        body_end = HEADER_BYTES + n * fmt.bpo
+        crc_end = body_end + CRC_BYTES
+        expected = crc_end + self._trailer_length(packet, crc_end)
         if size < expected:
             raise MessageError("truncated", f"{size} B < {expected} B implied by {n} objects of {fmt.bpo} B")
         if size > expected:
             raise MessageError("bad_length", f"{size} B > {expected} B implied by {n} objects of {fmt.bpo} B")
-        crc_end = size - (trailer - CRC_BYTES)
-        if self.cfg.auth:
-            key = self._keys.get(sender)
-            if key is None:
-                raise MessageError("unknown_sender", f"no key for sender {sender}")
-            if not verify_tag(key, packet[:crc_end], packet[crc_end:], self.cfg.tag_bytes):
-                raise MessageError("auth_failed", f"tag does not verify for sender {sender}")
-        body_end = crc_end - CRC_BYTES
         if zlib.crc32(packet[:body_end]) != int.from_bytes(packet[body_end:crc_end], "little"):
             raise MessageError("checksum", "CRC32 mismatch")
+        if not cached:  # only packets that passed length and CRC enter the (bounded) cache
+            self._combos.put(combo_key, combo)
         if sender > MAX_SENDER_ID:
             raise MessageError("out_of_range", f"sender id {sender} > {MAX_SENDER_ID}")
         if frag_n < 1 or frag_i >= frag_n:
             raise MessageError("out_of_range", f"fragment index {frag_i} not in [0, count={frag_n})")
+        if self.cfg.auth:
+            verifier = self._keyring if verifier is None else verifier
+            if verifier is None:
+                raise MessageError("unknown_sender", f"no credentials to verify sender {sender}")
+            verifier.verify(packet, crc_end, sender, now)
         return PacketHeader(
             packet, layout, fmt, flags & FLAG_FIELDS, sender, seq, frag_i, frag_n, n, t_ms, x_cm, y_cm, yaw_code
         )
+
+    def _trailer_length(self, packet: bytes, start: int) -> int:
+        """Length of the security trailer that starts at ``packet[start]`` (0 without auth)."""
+        if not self.cfg.auth:
+            return 0
+        if self.cfg.auth_scheme == "hmac":
+            return self.cfg.tag_bytes
+        return signing.trailer_length(packet, start)
 
     def _header_format(self, ver_layout: int, flags: int, qdim: int, sender: int) -> tuple[RecordLayout, RecordFormat]:
         """Validate version, layout, flags and query dim; return (record layout, record format)."""
@@ -365,12 +482,14 @@ class Codec:
         q_dtype = QUERY_DTYPES["float32" if qf32 else "float16"]
         if has_q and q_dtype not in layout.query_dtypes:
             raise MessageError("bad_fields", f"{layout.name} layout queries must be {layout.query_dtype_text()}")
-        tagged = bool(flags & FLAG_AUTH)
-        if tagged and not self.cfg.auth:
-            raise MessageError("bad_fields", "packet carries an auth tag but this codec has auth off")
-        if self.cfg.auth and not tagged:
-            raise MessageError("auth_missing", f"untagged packet from sender {sender}")
-        fmt = self._format(layout, flags & FLAG_FIELDS, qdim, q_dtype)
+        secured = flags & (FLAG_AUTH | FLAG_SIGNED)
+        if secured & ~self._flag:
+            raise MessageError(
+                "bad_fields", f"packet carries a security trailer this codec does not use (flags=0x{flags:02x})"
+            )
+        if self.cfg.auth and not secured:
+            raise MessageError("auth_missing", f"packet from sender {sender} carries no {self.cfg.auth_scheme} trailer")
+        fmt = layout.record_format(flags & FLAG_FIELDS, qdim, q_dtype)  # not cached here: see check_packet
         if HEADER_BYTES + fmt.bpo + self._trailer > self.cfg.max_payload_bytes:
             raise MessageError("out_of_range", f"query dim {qdim} makes one record ({fmt.bpo} B) exceed a packet")
         return layout, fmt
@@ -386,6 +505,8 @@ class Codec:
             MessageError: a value is non-finite or out of range, or the packets are ``"inconsistent"``
                 (different sender/seq/layout/fields/pose/time, or a repeated fragment; or none at all).
         """
+        if not isinstance(headers, (list, tuple)) or not all(isinstance(h, PacketHeader) for h in headers):
+            raise MessageError("bad_type", f"decode_checked needs a list of PacketHeader, got {type(headers).__name__}")
         if not headers:
             raise MessageError("inconsistent", "no packets to decode")
         h0 = headers[0]

@@ -1,6 +1,7 @@
 """Packet framing of the reference-point wire format: the 32-byte header, its flags, and the errors.
 
-Packet = header (32 B) + ``n`` object records + CRC32 (4 B) [+ HMAC tag (``tag_bytes``)]. All integers
+Packet = header (32 B) + ``n`` object records + CRC32 (4 B) [+ security trailer: an HMAC tag of
+``tag_bytes``, or an ECDSA P-256 signature trailer (:mod:`refpts_env.comm.signing`)]. All integers
 are little-endian. The records' layout is a :class:`~refpts_env.comm.layouts.RecordLayout`'s business;
 the codec (:mod:`refpts_env.comm.codec`) puts the pieces together.
 
@@ -12,7 +13,7 @@ offset size field
 0      2    magic ``b"RP"``
 2      1    version (high nibble, = 1) | layout code (low nibble: 0 paper, 1 compact)
 3      1    flags: bit0 VEL, bit1 SIZE, bit2 QUERY, bit3 queries are float32,
-            bit7 auth tag present; bits 4-6 reserved (0)
+            bit6 ECDSA signature trailer present, bit7 HMAC tag present; bits 4-5 reserved (0)
 4      2    sender id (uint16, at most 32,767)
 6      4    sequence number (uint32)
 10     2    fragment index (uint16, < fragment count)
@@ -26,7 +27,8 @@ offset size field
 ====== ==== ========================================================================
 
 The pose's z is not carried (decoded as 0). The CRC32 (``zlib.crc32``) covers header and records; the
-optional truncated HMAC-SHA256 tag covers everything before it.
+optional security trailer (truncated HMAC-SHA256 tag, or signer + generation time + ECDSA signature)
+covers everything before it.
 """
 
 from __future__ import annotations
@@ -54,8 +56,9 @@ CRC_BYTES = 4
 
 FLAG_FIELDS = 0x07  # the Fields bits
 FLAG_QF32 = 0x08
-FLAG_AUTH = 0x80
-FLAG_RESERVED = 0x70
+FLAG_SIGNED = 0x40  # ECDSA signature trailer (comm/signing.py)
+FLAG_AUTH = 0x80  # HMAC tag (comm/auth.py)
+FLAG_RESERVED = 0x30
 
 U16_MAX = 0xFFFF
 U32_MAX = 0xFFFFFFFF

@@ -56,16 +56,20 @@ REASONS: tuple[str, ...] = (
     "bad_magic",
     "bad_version",
     "bad_layout",
-    "bad_fields",  # unknown/reserved flag bits, query dim inconsistent with flags, auth flag without auth
+    "bad_fields",  # unknown/reserved flag bits, query dim inconsistent with flags, a trailer the codec does not use
     "bad_length",  # longer than its object count implies
     "checksum",
     "non_finite",  # NaN/inf in a decoded or to-be-encoded value
     "out_of_range",  # value outside the layout's documented range, bad fragment index/count, bad class...
-    "auth_missing",  # auth on, packet untagged
-    "auth_failed",  # tag does not verify
-    "unknown_sender",  # auth on, no key for the sender
+    "auth_missing",  # auth on, packet without the configured tag or signature
+    "auth_failed",  # tag or signature does not verify
+    "unknown_sender",  # no key for the sender, or (Receiver) the id of no agent in the scenario
     "inconsistent",  # packets decoded as one message do not belong together (Codec.decode_checked)
     "replay",  # (seq, fragment) already accepted or older than the replay window (Receiver only)
+    "own_id",  # claims the receiving agent's own sender id (Receiver only)
+    "stale",  # timestamp older than max_time_delta_s or ahead of the receiver's clock (Receiver only)
+    "unknown_cert",  # signed with a certificate digest the receiver has not learnt yet (ECDSA)
+    "bad_cert",  # certificate not issued by the trusted authority, expired, or for another sender (ECDSA)
 )
 
 

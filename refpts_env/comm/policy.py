@@ -3,7 +3,9 @@
 A :class:`SharingPolicy` turns a sender's detections into at most two messages:
 
 * the **query message** (only with ``top_k_queries > 0`` and detections that carry
-  queries): the K most confident selected objects, with ``fields | Fields.QUERY``;
+  queries): the K most confident selected objects, with ``fields | Fields.QUERY`` (with
+  ``top_k_min_score``, the K most confident rows scoring at least that, shared or not: a query
+  detector's whole pool is ranked, as the paper's senders rank all their queries);
 * the **main message**: every other selected object, most confident first, with the
   level's ``fields`` and no queries.
 
@@ -56,7 +58,10 @@ class PolicyConfig:
         max_objects: "top_n": how many (>= 1); "adaptive": an upper cap (0 = none); ignored by "fixed".
         top_k_queries: attach queries to the K most confident shared objects (0 = none; only
             when the detections carry queries, i.e. between homogeneous models).
-        min_score: objects below this confidence are never shared, in [0, 1].
+        min_score: objects below this confidence are never shared, in [0, 1] (but see ``top_k_min_score``).
+        top_k_min_score: None: the top-K queries are the K most confident *shared* objects; a number in
+            [0, 1]: the K most confident rows scoring at least this, whether ``min_score`` shares them or
+            not (they travel with their reference point in the query message). Not with "adaptive".
         adaptive_levels: levels "adaptive" may use, richest first (distinct LEVELS keys).
         min_coverage: "adaptive": a level is acceptable if it carries at least this fraction of
             the candidates, in (0, 1] (1 = a richer level only if nothing is left out).
@@ -70,6 +75,7 @@ class PolicyConfig:
     max_objects: int = 0
     top_k_queries: int = 0
     min_score: float = 0.0
+    top_k_min_score: float | None = None
     adaptive_levels: tuple[str, ...] = _LEVEL_ORDER
     min_coverage: float = 1.0
     safety_factor: float = 0.5
@@ -81,6 +87,12 @@ class PolicyConfig:
         check_range("PolicyConfig.max_objects", self.max_objects, 1 if self.kind == "top_n" else 0, 65535)
         check_range("PolicyConfig.top_k_queries", self.top_k_queries, 0, 65535)
         check_range("PolicyConfig.min_score", self.min_score, 0.0, 1.0)
+        if self.top_k_min_score is not None:
+            check_range("PolicyConfig.top_k_min_score", self.top_k_min_score, 0.0, 1.0)
+            if self.kind == "adaptive":
+                raise ConfigError(
+                    "PolicyConfig.top_k_min_score needs kind 'fixed' or 'top_n' (adaptive budgets shared rows)"
+                )
         if not self.adaptive_levels or len(set(self.adaptive_levels)) != len(self.adaptive_levels):
             raise ConfigError(
                 f"PolicyConfig.adaptive_levels must be distinct and non-empty, got {self.adaptive_levels}"
@@ -214,8 +226,8 @@ class SharingPolicy:
             raise ValueError(f"budget_bytes must be >= 0 (or None), got {budget_bytes!r}")
         cfg = self.cfg
         # Most confident first; stable so equal scores keep detector order (deterministic).
-        order = np.argsort(-dets.score, kind="stable")
-        order = order[dets.score[order] >= cfg.min_score]
+        ranked = np.argsort(-dets.score, kind="stable")
+        order = ranked[dets.score[ranked] >= cfg.min_score]
         qdim = 0 if dets.query is None else int(dets.query.shape[1])
         if cfg.kind == "adaptive":
             level, rows, k = self._adaptive(dets, order, budget, qdim)
@@ -226,7 +238,11 @@ class SharingPolicy:
                 rows = rows[: cfg.max_objects]
             k = cfg.top_k_queries if qdim else 0
         fields = LEVELS[level]
-        q_rows = self._query_rows(dets, rows, fields, k)
+        pool = rows
+        if cfg.top_k_min_score is not None and k > 0:  # ranked over every row, shared or not
+            pool = ranked[dets.score[ranked] >= cfg.top_k_min_score]
+            pool = pool[self.codec.encodable(dets, fields)[pool]]
+        q_rows = self._query_rows(dets, pool, fields, k)
         main = rows[~np.isin(rows, q_rows)]
         return Selection(
             fields=fields,

@@ -1,19 +1,22 @@
-"""Stateful packet intake of one receiving agent: strict decoding, authentication, anti-replay, rejection counts.
+"""Stateful packet intake of one receiving agent: strict decoding, authentication, freshness, anti-replay,
+rejection counts.
 
 A :class:`Receiver` decodes through its codec's two-step path (:meth:`Codec.check_packet`, then
-:meth:`Codec.decode_checked`) with a per-sender anti-replay window between the steps, so that only
-packets that passed authentication move the window.
+:meth:`Codec.decode_checked`) with, between the steps, the checks that need the receiver's own state: who
+it is and which senders exist, its clock (timestamp freshness) and a per-sender anti-replay window, so that
+only packets that passed authentication move the window.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from refpts_env.comm.auth import ReplayWindow
-from refpts_env.comm.framing import PacketHeader
+from refpts_env.comm.auth import PacketVerifier, ReplayWindow
+from refpts_env.comm.framing import MAX_SENDER_ID, PacketHeader, is_int
 from refpts_env.comm.message import REASONS, MessageError, RefPtsMessage
+from refpts_env.config import ConfigError
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:
@@ -34,34 +37,58 @@ class DecodedPacket:
 class Receiver:
     """One receiving agent's packet intake (stateful; one per receiving agent).
 
-    Every packet goes through :meth:`Codec.check_packet` (structure, length, tag,
-    CRC), then, if ``replay_window > 0``, a per-sender anti-replay window over
-    (seq, fragment) (only packets that passed authentication move it), then the
-    value checks of :meth:`Codec.decode_checked`. Outcomes are counted per packet in
-    :attr:`counts`: ``"accepted"`` plus one key per rejection reason in :data:`REASONS`
-    (all present from the start, at 0).
+    Every packet goes through :meth:`Codec.check_packet` (structure, length, CRC, then the security
+    trailer with ``verifier``), then the receiver's own checks: a sender id that is its own (``own_id``)
+    or names no agent (not in ``senders``) is rejected; with a clock (``now``), a timestamp older than
+    ``max_time_delta_s`` or ahead by more than ``max_future_s`` is ``stale``; then, if
+    ``replay_window > 0``, a per-sender anti-replay window over (seq, fragment); then the value checks of
+    :meth:`Codec.decode_checked`. Outcomes are counted per packet in :attr:`counts`: ``"accepted"`` plus
+    one key per rejection reason in :data:`REASONS` (all present from the start, at 0). Nothing a sender
+    puts on the air raises: every bad input is a counted rejection.
 
     Args:
-        codec: the codec (and its keys) to decode with.
+        codec: the codec to decode with.
+        verifier: this receiver's credentials when auth is on (None: the codec's HMAC keyring, if any).
+        own_id: this receiver's own sender id (packets claiming it are ``own_id``), or None.
+        senders: the sender ids that exist (others are ``unknown_sender``), or None for any id.
     """
 
-    def __init__(self, codec: Codec) -> None:
+    def __init__(
+        self,
+        codec: Codec,
+        verifier: PacketVerifier | None = None,
+        *,
+        own_id: int | None = None,
+        senders: Iterable[int] | None = None,
+    ) -> None:
         self.codec = codec
+        self.verifier = verifier
+        if own_id is not None and (not is_int(own_id) or not 0 <= own_id <= MAX_SENDER_ID):
+            raise ConfigError(f"own_id must be a sender id in [0, {MAX_SENDER_ID}], got {own_id!r}")
+        self.own_id = None if own_id is None else int(own_id)
+        self.senders = None if senders is None else frozenset(int(s) for s in senders)
         self.counts: dict[str, int] = {"accepted": 0, **dict.fromkeys(REASONS, 0)}
-        self._window = ReplayWindow(codec.cfg.replay_window) if codec.cfg.replay_window > 0 else None
+        cfg = codec.cfg
+        n_max = 1024 if self.senders is None else max(1, len(self.senders))
+        self._window = ReplayWindow(cfg.replay_window, n_max) if cfg.replay_window > 0 else None
+        self._max_age_ms = cfg.max_time_delta_s * 1000.0 if cfg.max_time_delta_s > 0 else None
+        self._max_ahead_ms = cfg.max_future_s * 1000.0
         self.last_error: MessageError | None = None
 
     def _reject(self, e: MessageError) -> None:
         self.counts[e.reason] = self.counts.get(e.reason, 0) + 1
         self.last_error = e
 
-    def _check(self, packet: bytes) -> PacketHeader | None:
+    def _check(self, packet: bytes, now: float | None) -> PacketHeader | None:
         try:
-            hdr = self.codec.check_packet(packet)
+            hdr = self.codec.check_packet(packet, self.verifier, now)
+            self._check_sender(hdr, now)
         except MessageError as e:
             self._reject(e)
             return None
-        if self._window is not None and not self._window.check_and_update(hdr.sender_id, hdr.seq, hdr.frag_index):
+        if self._window is not None and not self._window.check_and_update(
+            hdr.sender_id, hdr.seq, hdr.frag_index, hdr.t_ms
+        ):
             self._reject(
                 MessageError(
                     "replay", f"sender {hdr.sender_id} seq {hdr.seq} fragment {hdr.frag_index} already seen or too old"
@@ -70,9 +97,21 @@ class Receiver:
             return None
         return hdr
 
-    def accept_packet(self, packet: bytes) -> DecodedPacket | None:
+    def _check_sender(self, hdr: PacketHeader, now: float | None) -> None:
+        """Who the packet claims to be and when: own id, existing sender, timestamp freshness."""
+        sid = hdr.sender_id
+        if sid == self.own_id:
+            raise MessageError("own_id", f"packet claims this receiver's own sender id {sid}")
+        if self.senders is not None and sid not in self.senders:
+            raise MessageError("unknown_sender", f"sender id {sid} names no agent")
+        if now is not None:
+            age_ms = now * 1000.0 - hdr.t_ms
+            if (self._max_age_ms is not None and age_ms > self._max_age_ms) or -age_ms > self._max_ahead_ms:
+                raise MessageError("stale", f"timestamp {hdr.t_ms / 1000:.3f} s is {age_ms / 1000:.3f} s before now")
+
+    def accept_packet(self, packet: bytes, now: float | None = None) -> DecodedPacket | None:
         """Like :meth:`accept`, also returning the fragment index and count."""
-        hdr = self._check(packet)
+        hdr = self._check(packet, now)
         if hdr is None:
             return None
         try:
@@ -83,21 +122,32 @@ class Receiver:
         self.counts["accepted"] += 1
         return DecodedPacket(msg, hdr.frag_index, hdr.frag_count)
 
-    def accept(self, packet: bytes) -> RefPtsMessage | None:
-        """Decode and check one packet; None (and a counted reason) when it is rejected."""
-        dec = self.accept_packet(packet)
+    def accept(self, packet: bytes, now: float | None = None) -> RefPtsMessage | None:
+        """Decode and check one packet; None (and a counted reason) when it is rejected.
+
+        Args:
+            packet: the received bytes.
+            now: the receiver's clock, seconds (None: no freshness check).
+        """
+        dec = self.accept_packet(packet, now)
         return None if dec is None else dec.message
 
-    def accept_many(self, packets: Sequence[bytes]) -> list[RefPtsMessage]:
+    def accept_many(self, packets: Sequence[bytes], now: float | None = None) -> list[RefPtsMessage]:
         """Accept a batch of packets (any senders, any order): one merged message per (sender, seq).
 
         Same checks and counts as calling :meth:`accept` on each packet, but the object values of all
         good packets of one message are decoded in one numpy pass. Messages come out in order of their
-        first packet; objects in packet order.
+        first packet; objects in packet order. A batch that is not a sequence of packets (bytes-like
+        itself, or not iterable) counts once as ``bad_type``.
         """
+        if isinstance(packets, (bytes, bytearray, memoryview, str)) or not isinstance(packets, Iterable):
+            self._reject(
+                MessageError("bad_type", f"accept_many needs a sequence of packets, got {type(packets).__name__}")
+            )
+            return []
         groups: dict[bytes, list[PacketHeader]] = {}
         for p in packets:
-            hdr = self._check(p)
+            hdr = self._check(p, now)
             if hdr is not None:
                 groups.setdefault(hdr.message_key, []).append(hdr)
         out: list[RefPtsMessage] = []

@@ -106,8 +106,12 @@ class PlausibilityConfig:
         los_override_support: a point corroborated by at least this many distinct senders is kept anyway.
         check_trust: (d) per-sender trust learned online (:mod:`refpts_env.fusion.trust`): a sender's points
             the ego confirms (an own detection near) or contradicts (clear view, nothing near), and its claimed
-            pose checked against the ego's detection of it; a sender whose trust falls below
-            ``trust_threshold`` is quarantined (all its points dropped, counted as check (c) rejections).
+            pose checked against the ego's detection of it. A sender not yet established is on probation: the
+            points the ego contradicts are dropped one by one (counted as check (c) rejections).
+        trust_quarantine: also quarantine a sender whose trust falls below ``trust_threshold``: all its points
+            are dropped, also where the ego cannot see. Off by default: a liar may also be the only witness
+            of a real hazard (``experiments/adversarial.py``: at the intersection the quarantined attacker was
+            the one sender that saw the crossing car, and the ego hit it).
         trust_gate_m: an own detection within this distance (plus ``range_tol_frac`` times the point's range
             from its sender) confirms a point; none there contradicts it where the ego has a clear view.
         trust_decay: per-frame decay of each sender's evidence (0.9: about the last 10 frames count).
@@ -138,6 +142,7 @@ class PlausibilityConfig:
     certain_range_m: float = 30.0
     los_override_support: int = 2
     check_trust: bool = True
+    trust_quarantine: bool = False
     trust_gate_m: float = 2.5
     trust_decay: float = 0.9
     trust_contradiction_weight: float = 5.0

@@ -77,6 +77,43 @@ def concat_points(sets: Sequence[ObjectSet]) -> ObjectSet:
     return ObjectSet.from_canonical(kw)
 
 
+def join_query_messages(received: Sequence[ReceivedRefPts]) -> Sequence[ReceivedRefPts]:
+    """Each sender's query message and main message of one frame joined into one entry.
+
+    With top-K queries a sender sends its K rows with ``fields | QUERY`` and the rest with ``fields``,
+    at the same time and pose: one message in two parts, which :func:`latest_messages` would otherwise
+    take for disagreeing packets (and drop the second as invalid). The joined entry carries ``QUERY``;
+    the rows that came without a query get zeros (:func:`~refpts_env.fusion.query.present_queries`: no
+    query). Entries that differ in anything else, or whose queries differ in width, stay as they are.
+    """
+    if not any(r.fields & Fields.QUERY for r in received):
+        return received
+    groups: dict[tuple, list[ReceivedRefPts]] = {}
+    for r in received:
+        p = r.sender_pose
+        key = (int(r.sender), r.measured_at, p.x, p.y, p.yaw, p.z, int(r.fields & ~Fields.QUERY))
+        groups.setdefault(key, []).append(r)
+    out: list[ReceivedRefPts] = []
+    for parts in groups.values():
+        with_q = [r for r in parts if r.fields & Fields.QUERY and r.objects.query is not None]
+        widths = {r.objects.query.shape[1] for r in with_q}  # type: ignore[union-attr]
+        if not with_q or len(with_q) == len(parts) or len(widths) != 1:
+            out.extend(parts)
+            continue
+        d = widths.pop()
+        objs = [
+            r.objects if r in with_q else r.objects.updated(query=np.zeros((len(r.objects), d), np.float32))
+            for r in parts
+        ]
+        first = parts[0]
+        out.append(
+            ReceivedRefPts(
+                first.sender, first.sender_pose, first.measured_at, first.fields | Fields.QUERY, ObjectSet.concat(objs)
+            )
+        )
+    return out
+
+
 def prepare_senders(
     received: Sequence[ReceivedRefPts],
     ego_pose: Pose,
@@ -97,7 +134,7 @@ def prepare_senders(
         ego_vel: the ego's world-frame velocity estimate (for the self filter).
         st: this frame's counts, updated.
     """
-    msgs = latest_messages(received, ego_index, now, cfg.max_age_s, st)
+    msgs = latest_messages(join_query_messages(received), ego_index, now, cfg.max_age_s, st)
     if not msgs:
         return None
     n_per = [len(m.objects) for m in msgs]

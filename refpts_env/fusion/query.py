@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Largest finite float32: fused queries saturate here instead of overflowing to inf.
+_F32_MAX = float(np.finfo(np.float32).max)
+
 
 def split_query(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split (N, 2d) queries into positional and semantic halves (Eq. 6)."""
@@ -31,7 +34,9 @@ def fuse_queries(
     Eq. 7: ``q*_E,sem = q_E,sem + lam * q_S,sem``; Eq. 8: ``q*_E = [q_E,pos; q*_E,sem]``. An ego query
     matched by several senders receives the sum of their terms (the additive aggregation, applied per
     sender). Also returns the cosine agreement of each pair's semantic halves against the ego's
-    *original* semantic half (0 for zero vectors), usable as a confidence cue.
+    *original* semantic half (0 for zero vectors), usable as a confidence cue. The sums are taken in
+    float64 and saturate at the float32 range: legal float32 queries near the float32 maximum would
+    otherwise overflow to inf.
 
     Args:
         ego_q: (N, 2d) ego queries (not modified).
@@ -55,4 +60,5 @@ def fuse_queries(
     nb = np.linalg.norm(b, axis=1)
     den = na * nb
     cos = np.divide(np.sum(a * b, axis=1), den, out=np.zeros(len(ego_rows)), where=den > 0)
+    np.clip(fused, -_F32_MAX, _F32_MAX, out=fused)
     return fused.astype(np.float32), cos

@@ -16,7 +16,18 @@ senders, and returns one fused point set in the ego frame:
    (:mod:`~refpts_env.fusion.candidates`);
 5. candidates are added only inside the ego's visible region, and, if check (c) is on, not where
    the ego has a clear view and saw nothing (unless enough senders corroborate);
-6. selective top-K query fusion (Eqs. 6-8) for matched pairs carrying queries.
+6. selective top-K query fusion (Eqs. 6-8) for matched pairs carrying queries: the sender's semantic
+   half is added to the ego's (:func:`~refpts_env.fusion.query.fuse_queries`); unmatched sender
+   queries ride with their reference point into the candidates.
+
+With a ``scorer`` (the ego's trained scoring head, :meth:`~refpts_env.perception.query_detector.
+QueryDetector.score`), the head decides the confidence wherever a query is involved: a matched ego
+row that fused queries takes the head's confidence on its fused query (merged per ``score_merge``
+only with the senders that sent no query: the others' evidence is in the query), and a received
+point carrying a query takes the head's confidence on that query instead of the transmitted score.
+Without a scorer, fused queries only bump matched scores by ``query_score_gain``. With
+``min_score`` (query perception: the head's detection threshold), own rows below it are not fused
+and fused rows left below it are dropped.
 
 The ``late`` method replaces steps 3-6 by BEV NMS (:mod:`~refpts_env.fusion.late`). Fusion never
 reads ``gt_id``; it only carries it through (ego row's for matched, the representative sender
@@ -25,6 +36,7 @@ row's for added) so that metrics can attribute rows.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -47,13 +59,27 @@ from refpts_env.fusion.prepare import Senders, prepare_senders, valid_rows
 from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
 from refpts_env.fusion.result import FusionResult, FusionStats
+from refpts_env.fusion.trust import EgoView, MisbehaviourScreen, take_senders
 from refpts_env.types import ObjectSet, Pose
 
-__all__ = ["ClearView", "FusionResult", "FusionStats", "ReceivedRefPts", "RefPtsFusion"]
+__all__ = ["ClearView", "FusionResult", "FusionStats", "ReceivedRefPts", "RefPtsFusion", "Scorer"]
 
 ClearView = Callable[[np.ndarray], np.ndarray]
+#: A scoring head: ``(N, 2d) float32 queries -> (N,) confidences in [0, 1]``.
+Scorer = Callable[[np.ndarray], np.ndarray]
 
 _EMPTY = np.zeros(0, np.int64)
+
+
+def _above(res: FusionResult, min_score: float) -> FusionResult:
+    """``res`` without the rows scoring below ``min_score``."""
+    keep = res.objects.score >= min_score
+    if keep.all():
+        return res
+    k = keep.nonzero()[0]
+    return FusionResult(
+        res.objects.take(k), res.has_vel[k], res.has_size[k], res.from_v2v[k], res.support[k], res.stats
+    )
 
 
 class RefPtsFusion:
@@ -62,22 +88,27 @@ class RefPtsFusion:
     Args:
         cfg: fusion configuration.
         ego_index: the ego's agent index (written to ``source`` of rows its own sensor saw).
+        scorer: the ego's scoring head on queries (see the module docstring); None = no head. The
+            attribute of the same name may be set later (before the next ``fuse``).
     """
 
-    def __init__(self, cfg: FusionConfig, ego_index: int) -> None:
+    def __init__(self, cfg: FusionConfig, ego_index: int, scorer: Scorer | None = None) -> None:
         if not isinstance(cfg, FusionConfig):
             raise TypeError(f"cfg must be a FusionConfig, got {type(cfg).__name__}")
         if isinstance(ego_index, bool) or not isinstance(ego_index, (int, np.integer)) or ego_index < 0:
             raise ValueError(f"ego_index must be a non-negative integer, got {ego_index!r}")
         self.cfg = cfg
         self.ego_index = int(ego_index)
+        self.scorer = scorer
         self._history = SenderHistory()
+        self._screen = MisbehaviourScreen(cfg.plausibility)  # checks (d) trust and (e) sender
         self._last_pose: tuple[float, Pose] | None = None
         self._ego_vel = np.zeros(2)
 
     def reset(self) -> None:
         """Forget all per-sender history and the ego's previous pose (call at episode reset)."""
         self._history.clear()
+        self._screen.reset()
         self._last_pose = None
         self._ego_vel = np.zeros(2)
 
@@ -148,6 +179,10 @@ class RefPtsFusion:
             own_vel = np.full(n_own, bool(own_has_vel))
         else:
             own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
+        if self.cfg.min_score > 0.0 and n_own:  # rows below it are no detections (a query pool's background)
+            det = np.flatnonzero(own.score >= self.cfg.min_score)
+            if det.size < n_own:
+                own, own_vel, n_own = own.take(det), own_vel[det], int(det.size)
         if self.cfg.compensate_delay and own_vel.any() and (own.age[own_vel] > 0.0).any():
             # Own detections lag by the sensor latency: bring those with a velocity to the present.
             lag = np.where(own_vel, np.maximum(own.age, 0.0), 0.0)
@@ -158,15 +193,23 @@ class RefPtsFusion:
         senders = prepare_senders(
             received, ego_pose, float(now), self.cfg, self.ego_index, self._history, self._ego_vel, stats
         )
+        pc = self.cfg.plausibility
+        if senders is not None and (pc.check_trust or pc.check_sender or pc.check_line_of_sight):
+            if clear_view is None:  # the ego's own view (without the map's buildings: the pipeline adds them)
+                clear_view = EgoView(visible, own, ego_pose, (), pc)
+            if pc.check_trust or pc.check_sender:
+                senders = self._screened(senders, received, own, ego_pose, clear_view, stats, float(now))
         own = own.updated(source=np.full(n_own, self.ego_index, np.int16))
         algorithm = self.cfg.spec.algorithm  # what the method runs (the fusion-method table)
         if algorithm == "none" or senders is None:
-            return FusionResult(
+            res = FusionResult(
                 own, own_vel, np.ones(n_own, bool), np.zeros(n_own, bool), np.ones(n_own, np.int64), stats
             )
-        if algorithm == "late":
-            return late_fusion(own, own_vel, senders, self.cfg, self.ego_index, stats)
-        return self._refpts(own, own_vel, senders, visible, clear_view, stats)
+        elif algorithm == "late":
+            res = late_fusion(own, own_vel, senders, self.cfg, self.ego_index, stats)
+        else:
+            res = self._refpts(own, own_vel, senders, visible, clear_view, stats)
+        return res if self.cfg.min_score <= 0.0 else _above(res, self.cfg.min_score)
 
     # ------------------------------------------------------------- internals
     def _refpts(
@@ -182,6 +225,7 @@ class RefPtsFusion:
         n_own = len(own)
         snd = senders.obj
         m = len(snd)
+        claims = snd.score >= self.cfg.min_score  # by the sender's own score, before any rescoring
         gidx = senders.group
         s_vel = senders.has_vel[gidx]
         s_size = senders.has_size[gidx]
@@ -194,6 +238,8 @@ class RefPtsFusion:
                     s_query[off : off + k] = q
                 off += k
         s_hasq = present_queries(s_query, m) if q_width else np.zeros(m, bool)
+        if self.scorer is not None and self.cfg.use_queries and s_hasq.any():
+            snd = self._rescored(snd, s_query, s_hasq)
         s_logsize = log_size(snd.size) if s_size.any() else None
 
         # --- 3. association to ego points.
@@ -205,7 +251,7 @@ class RefPtsFusion:
         ego_part, has_vel, support = self._merge_matched(own, own_vel, snd, mi, matched_ego, s_vel, s_query, s_hasq, st)
 
         # --- 4. cluster leftovers across senders.
-        left = (matched_ego < 0).nonzero()[0]
+        left = ((matched_ego < 0) & claims).nonzero()[0]  # points below min_score never become candidates
         if left.size == 0:
             return FusionResult(ego_part, has_vel, np.ones(n_own, bool), np.zeros(n_own, bool), support, st)
         labels, n_c = cluster_leftovers(snd, left, gidx, s_size, s_logsize, self.cfg)
@@ -296,7 +342,23 @@ class RefPtsFusion:
         query = None if own.query is None else own.query.copy()
         np.add.at(support, me, 1)
         if mi.size:
-            score = merge_scores(score, me, snd.score[mi], cfg.score_merge)
+            qi = mi[s_hasq[mi]] if query is not None and cfg.use_queries else mi[:0]
+            head = self.scorer is not None and qi.size > 0
+            base, plain = score, mi
+            if qi.size:
+                e_q: np.ndarray = own.query  # type: ignore[assignment]
+                query, cos = fuse_queries(e_q, matched_ego[qi], s_query.take(qi, axis=0), cfg.query_lambda)
+                st.n_queries_fused = int(qi.size)
+                if head:  # the head on the fused queries; the other senders' scores merge with it
+                    rows = np.unique(matched_ego[qi])
+                    base = score.copy()
+                    base[rows] = self.scorer(query[rows])  # type: ignore[misc]
+                    plain = mi[~s_hasq[mi]]
+            score = merge_scores(base, matched_ego[plain], snd.score[plain], cfg.score_merge)
+            if qi.size and not head and cfg.query_score_gain > 0:
+                miss = np.ones(n_own)
+                np.multiply.at(miss, matched_ego[qi], 1.0 - cfg.query_score_gain * np.maximum(cos, 0.0))
+                score = 1.0 - (1.0 - score) * miss
             if cfg.fill_missing_velocity and not has_vel.all() and s_vel[mi].any():
                 sel = mi[s_vel[mi]]
                 tgt = matched_ego[sel]
@@ -305,21 +367,48 @@ class RefPtsFusion:
                 fill = (cnt > 0) & ~has_vel
                 vel[fill] = vsum[fill] / cnt[fill, None]
                 has_vel |= fill
-            if query is not None and cfg.use_queries:
-                qi = mi[s_hasq[mi]]
-                if qi.size:
-                    query, cos = fuse_queries(
-                        own.query,  # type: ignore[arg-type]
-                        matched_ego[qi],
-                        s_query.take(qi, axis=0),
-                        cfg.query_lambda,
-                    )
-                    st.n_queries_fused = int(qi.size)
-                    if cfg.query_score_gain > 0:
-                        miss = np.ones(n_own)
-                        np.multiply.at(miss, matched_ego[qi], 1.0 - cfg.query_score_gain * np.maximum(cos, 0.0))
-                        score = 1.0 - (1.0 - score) * miss
         return own.updated(score=score, vel=vel, query=query), has_vel, support
+
+    def _screened(
+        self,
+        senders: Senders,
+        received: Sequence[ReceivedRefPts],
+        own: ObjectSet,
+        ego_pose: Pose,
+        view: ClearView,
+        st: FusionStats,
+        now: float | None = None,
+    ) -> Senders | None:
+        """The misbehaviour screen (checks d and e) on the senders' claims.
+
+        With ``min_score``, a received point scoring below it claims nothing (a query pool's top-K beyond
+        the sender's detections: a background query's anchor is no phantom): it is not judged, it is
+        dropped with a quarantined sender, and it never becomes a candidate (``_refpts``), so it can only
+        act on a matched pair.
+        """
+        ms = self.cfg.min_score
+        claim = senders.obj.score >= ms
+        if ms <= 0.0 or claim.all():
+            return self._screen.screen(senders, received, own, ego_pose, view, st, now)
+        rows = np.arange(len(claim))
+        keep = ~claim
+        if claim.any():  # rows tagged through gt_id, which the screen never reads
+            tagged = dataclasses.replace(senders, obj=senders.obj.updated(gt_id=rows))
+            kept = self._screen.screen(take_senders(tagged, rows[claim]), received, own, ego_pose, view, st, now)  # type: ignore[arg-type]
+            if kept is not None:
+                keep[kept.obj.gt_id] = True
+        src = senders.obj.source
+        bad = [s for s in np.unique(src[~claim]).tolist() if self._screen.quarantined(s)]
+        if bad:
+            keep &= claim | ~np.isin(src, bad)
+        return take_senders(senders, rows[keep]) if keep.any() else None
+
+    def _rescored(self, snd: ObjectSet, s_query: np.ndarray, s_hasq: np.ndarray) -> ObjectSet:
+        """Sender points with the ego head's confidence on their queries in place of the transmitted score."""
+        rows = s_hasq.nonzero()[0]
+        score = snd.score.copy()
+        score[rows] = self.scorer(s_query.take(rows, axis=0))  # type: ignore[misc]
+        return snd.updated(score=score)
 
     def _add_candidates(
         self,
@@ -340,7 +429,7 @@ class RefPtsFusion:
             cv = clear_view or self.default_clear_view(region)
             blocked = np.asarray(cv(c_obj.pos[:, :2]), dtype=bool) & (c_support < cfg.plausibility.los_override_support)
             blocked &= keep_c
-            st.n_rejected_los = int(c_support[blocked].sum())
+            st.n_rejected_los += int(c_support[blocked].sum())
             keep_c &= ~blocked
         kept = keep_c.nonzero()[0]
         st.n_added = int(kept.size)

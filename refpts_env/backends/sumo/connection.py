@@ -85,7 +85,8 @@ def open_simulation(connection: str, current: Any, args: list[str], label: str) 
     Args:
         connection: ``"libsumo"`` or ``"traci"``.
         current: the simulation to reload; ``None`` starts a fresh one (a caller replacing a
-            traci connection closes the old one first).
+            traci connection closes the old one first). A traci connection whose SUMO has died is
+            closed and replaced by a fresh one.
         args: SUMO's command line without the binary.
         label: traci connection label (unused with libsumo).
 
@@ -105,8 +106,13 @@ def open_simulation(connection: str, current: Any, args: list[str], label: str) 
     import traci
 
     if current is not None:
-        current.load(args)
-        return current
+        try:
+            current.load(args)
+            return current
+        except (traci.FatalTraCIError, OSError):
+            # SUMO died since the last episode (crash, killed, closed its socket): the connection is dead,
+            # so this reset starts a fresh SUMO instead of failing once and leaving it to the next reset.
+            close_simulation(current)
     traci.start([sumo_binary(), *args], label=label)
     return traci.getConnection(label)
 

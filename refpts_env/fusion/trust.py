@@ -1,0 +1,423 @@
+"""Misbehaviour detection: what the ego can see itself, per-sender trust learned online, F2MD-style sender checks.
+
+Plausibility checks (a) range and (b) motion judge each sender on its own. A liar whose points are
+plausible on their own, such as a phantom stopped car placed ahead of the ego, passes both. What
+gives it away is the ego's own sensor: where the ego has a clear view, a real car is seen, and a
+phantom is not. Three pieces:
+
+* :class:`EgoView`: where the ego has a clear view. Inside its detector's region and closer than
+  ``certain_range_m``, and not hidden (line of sight, across a car's width) behind anything the ego
+  detected itself or behind a building of the static map. Called on ego-frame points, it says where
+  the ego has a clear view and *sees nothing* within ``trust_gate_m``: a contradiction. It also serves
+  check (c). For the trust evidence a sender's point counts as seen when an own detection lies in an
+  ellipse around it, ``trust_gate_m`` plus ``range_tol_frac`` (along the sender's line of sight) or
+  ``cross_tol_frac`` (across it) times the point's range from its sender.
+* Per-sender trust (:class:`MisbehaviourScreen`, ``check_trust``): every frame each sender's points are
+  confirmed (an ego detection near) or contradicted (clear view, nothing near); the sender's claimed
+  pose is checked the same way against the ego's detections of that sender. Evidence decays by
+  ``trust_decay`` per frame; trust = (confirmed + 1) / (confirmed + 1 + ``trust_contradiction_weight``
+  x contradicted). With ``trust_quarantine`` (off by default), a sender with trust below ``trust_threshold``
+  and at least ``trust_min_contradictions`` contradictions is quarantined: all its points are dropped
+  (counted as check (c) rejections), also where the ego cannot see, until its evidence decays; off, because
+  a liar may be the only witness of a real hazard. A sender that has not yet earned trust (at least
+  ``trust_min_confirmed`` confirmations and trust at least ``trust_established``) is on probation: the
+  points the ego contradicts are dropped one by one; an established sender's are kept (they are what
+  V2V is for: objects the ego missed). An ego whose sensor has not detected anything yet this
+  episode is no witness (a blind sensor would otherwise condemn every honest sender): it collects no
+  evidence, and its evidence does not decay, until it has.
+* Sender checks after F2MD (``check_sender``; VeReMi: range and speed checks catch different attacks):
+  a claimed sender position farther than ``max_plausible_range_m`` from the ego (counted as range
+  rejections), or one that moved faster than ``v_max`` or turned more than ``max_heading_change_deg``
+  since the sender's previous message (counted as motion rejections), drops the message's points and
+  counts as a contradiction.
+
+Cost: the ego's own missed detections in clear view are contradictions of honest senders; the study
+``experiments/adversarial.py`` reports honest points rejected per frame beside the attacks stopped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from refpts_env.fusion.align import VisibleRegion
+from refpts_env.fusion.config import PlausibilityConfig
+from refpts_env.fusion.received import ReceivedRefPts
+from refpts_env.fusion.result import FusionStats
+from refpts_env.geometry import box_corners, world_to_local_xy, wrap_angle
+from refpts_env.types import ObjectSet, Pose
+
+if TYPE_CHECKING:
+    from refpts_env.fusion.prepare import Senders
+
+#: Half the width of the object whose line of sight is tested (a car: three rays across 1.8 m).
+HALF_WIDTH_M = 0.9
+#: A sender's claimed pose is checked against the ego's detections only from messages at most this old
+#: (this frame's: older ones describe where the sender was, not where the ego sees it now).
+POSE_MAX_AGE_S = 0.15
+_EPS = 1e-9
+
+
+def _segments(own: ObjectSet, occluders_local: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Blocking segments (K, 2) starts and ends: each own detection's box edges, each polygon's edges."""
+    starts, ends = [], []
+    if len(own):
+        c = box_corners(own.pos[:, :2], own.yaw, own.size[:, 0], own.size[:, 1])  # (N, 4, 2)
+        starts.append(c.reshape(-1, 2))
+        ends.append(np.roll(c, -1, axis=1).reshape(-1, 2))
+    for poly in occluders_local:
+        starts.append(poly)
+        ends.append(np.roll(poly, -1, axis=0))
+    if not starts:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(starts), np.concatenate(ends)
+
+
+def _owner(own: ObjectSet) -> np.ndarray:
+    """(K,) which own detection each box edge belongs to (-1 for the static map)."""
+    return np.repeat(np.arange(len(own)), 4)
+
+
+def ray_hits(targets: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(M, K) bool: the segment from the origin to target i crosses segment ``a[k] -> b[k]`` strictly
+    before the target (vectorized 2-D segment intersection; parallel segments never cross)."""
+    d = b - a  # (K, 2)
+    den = targets[:, None, 0] * d[None, :, 1] - targets[:, None, 1] * d[None, :, 0]  # r x s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (a[None, :, 0] * d[None, :, 1] - a[None, :, 1] * d[None, :, 0]) / den  # along the ray
+        u = (a[None, :, 0] * targets[:, None, 1] - a[None, :, 1] * targets[:, None, 0]) / den  # along the edge
+    return (np.abs(den) > _EPS) & (t > _EPS) & (t < 1.0 - 1e-6) & (u >= 0.0) & (u <= 1.0)
+
+
+def near_matrix(xy: np.ndarray, own_xy: np.ndarray, gate: float | np.ndarray) -> np.ndarray:
+    """(M, N) bool: own detection j lies within ``gate`` (scalar or (M,)) of point i."""
+    if len(own_xy) == 0:
+        return np.zeros((len(xy), 0), bool)
+    d2 = (xy[:, None, 0] - own_xy[None, :, 0]) ** 2 + (xy[:, None, 1] - own_xy[None, :, 1]) ** 2
+    g = np.asarray(gate, float).reshape(-1, 1) if np.ndim(gate) else float(gate)
+    return d2 < g * g
+
+
+class EgoView:
+    """Where the ego has a clear view this frame, from its own detections and the static map.
+
+    Args:
+        region: the ego detector's visible region.
+        own: the ego's detections (ego frame).
+        ego_pose: the ego's believed pose (to bring the map's occluders into the ego frame).
+        occluders: static occluder polygons, world frame (buildings of the map); may be empty.
+        cfg: the plausibility settings (``certain_range_m``, ``trust_gate_m``).
+    """
+
+    def __init__(
+        self,
+        region: VisibleRegion,
+        own: ObjectSet,
+        ego_pose: Pose | None,
+        occluders: Sequence[np.ndarray],
+        cfg: PlausibilityConfig,
+    ) -> None:
+        self.region = region
+        self.own = own
+        self.cfg = cfg
+        local = [world_to_local_xy(np.asarray(p, float), ego_pose) for p in occluders] if ego_pose else []
+        self._a, self._b = _segments(own, local)
+        self._owner = np.concatenate([_owner(own), np.full(len(self._a) - 4 * len(own), -1)])
+        self._own_xy = own.pos[:, :2]
+
+    def visible(self, xy: np.ndarray) -> np.ndarray:
+        """(M,) bool: a car-sized object at each ego-frame point would be in clear view of the ego.
+
+        Inside the region, closer than ``certain_range_m``, and no ray (centre and both sides) blocked by
+        an own detection other than one near that point itself, or by the static map.
+        """
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        rng = np.hypot(xy[:, 0], xy[:, 1])
+        ok = self.region.contains(xy) & (rng < self.cfg.certain_range_m) & (rng > 0.5)
+        idx = ok.nonzero()[0]
+        if idx.size == 0 or len(self._a) == 0:
+            return ok
+        p = xy[idx]
+        m = idx.size
+        side = np.column_stack([-p[:, 1], p[:, 0]]) / np.maximum(rng[idx], _EPS)[:, None] * HALF_WIDTH_M
+        hit = ray_hits(np.concatenate([p, p + side, p - side]), self._a, self._b).reshape(3, m, -1)
+        own_edge = self._owner >= 0
+        if own_edge.any():  # edges of an own detection near the target do not hide it (it is the target)
+            near = near_matrix(p, self._own_xy, self.cfg.trust_gate_m)  # (m, N)
+            hit[:, :, own_edge] &= ~near[:, self._owner[own_edge]][None]
+        ok[idx[hit.any(axis=(0, 2))]] = False
+        return ok
+
+    def seen_near(self, xy: np.ndarray, gate: float | np.ndarray | None = None) -> np.ndarray:
+        """(M,) bool: an own detection lies within ``gate`` (default ``trust_gate_m``) of each point."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        near = near_matrix(xy, self._own_xy, self.cfg.trust_gate_m if gate is None else gate)
+        return near.any(axis=1) if near.shape[1] else np.zeros(len(xy), bool)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """(M,) bool: clear view and nothing seen within ``trust_gate_m``: the ego contradicts a point there."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        return self.visible(xy) & ~self.seen_near(xy)
+
+
+@dataclass
+class _Trust:
+    """One sender's decayed evidence and its last plausible claimed pose (and when it was claimed)."""
+
+    confirmed: float = 0.0
+    contradicted: float = 0.0
+    last_t: float = -np.inf
+    last_pose: tuple[float, float, float] | None = None
+
+    def score(self, weight: float) -> float:
+        return (self.confirmed + 1.0) / (self.confirmed + 1.0 + weight * self.contradicted)
+
+
+class MisbehaviourScreen:
+    """Per-ego state of the misbehaviour checks: each sender's trust and last claimed pose.
+
+    Args:
+        cfg: the plausibility settings.
+    """
+
+    def __init__(self, cfg: PlausibilityConfig) -> None:
+        self.cfg = cfg
+        self._senders: dict[int, _Trust] = {}
+        self._witness = False
+
+    def reset(self) -> None:
+        """Forget every sender (episode reset)."""
+        self._senders.clear()
+        self._witness = False
+
+    def trust(self, sender: int) -> float:
+        """A sender's current trust in [0, 1] (1 / (1 + 0) = 1 for a sender never judged)."""
+        s = self._senders.get(int(sender))
+        return 1.0 if s is None else s.score(self.cfg.trust_contradiction_weight)
+
+    def quarantined(self, sender: int) -> bool:
+        """Whether the sender's points are dropped now."""
+        s = self._senders.get(int(sender))
+        cfg = self.cfg
+        return (
+            cfg.trust_quarantine
+            and s is not None
+            and s.contradicted >= cfg.trust_min_contradictions
+            and s.score(cfg.trust_contradiction_weight) < cfg.trust_threshold
+        )
+
+    def established(self, sender: int) -> bool:
+        """Whether the sender has earned enough confirmed trust that the ego's misses do not count against
+        its points (else it is on probation: points the ego contradicts are dropped)."""
+        s = self._senders.get(int(sender))
+        cfg = self.cfg
+        return (
+            s is not None
+            and s.confirmed >= cfg.trust_min_confirmed
+            and s.score(cfg.trust_contradiction_weight) >= cfg.trust_established
+        )
+
+    def screen(
+        self,
+        senders: Senders,
+        received: Sequence[ReceivedRefPts],
+        own: ObjectSet,
+        ego_pose: Pose,
+        view: Callable[[np.ndarray], np.ndarray],
+        st: FusionStats,
+        now: float | None = None,
+    ) -> Senders | None:
+        """Judge this frame's senders and drop the points of implausible messages and quarantined senders.
+
+        Args:
+            senders: the prepared points (ego frame; ``obj.source`` is each point's sender).
+            received: this frame's received entries (for the senders' claimed poses).
+            own: the ego's detections (ego frame).
+            ego_pose: the ego's believed pose.
+            view: where the ego would contradict a point (an :class:`EgoView`, or any ``xy -> bool`` clear-view
+                callable; only an :class:`EgoView` also judges the senders' claimed poses).
+            st: this frame's counts (sender checks add to range/motion, quarantine to line of sight).
+            now: current time, seconds (None: the newest ``measured_at`` received).
+
+        Returns:
+            The points kept (None: none left).
+        """
+        cfg = self.cfg
+        src = senders.obj.source.astype(np.int64)
+        if now is None:
+            now = max((float(r.measured_at) for r in received), default=0.0)
+        poses = _claimed_poses(received, now, cfg.history_max_age_s)
+        drop = np.zeros(len(src), bool)
+        if cfg.check_sender:
+            drop |= self._sender_checks(poses, ego_pose, src, st)
+        if cfg.check_trust:
+            fresh = {k: v for k, v in poses.items() if now - v[0] <= POSE_MAX_AGE_S}
+            contra = self._collect(senders, src, poses, fresh, own, ego_pose, view)
+            ids = np.unique(src).tolist()
+            bad = [s for s in ids if self.quarantined(s)]
+            if bad:
+                q = np.isin(src, bad) & ~drop
+                st.n_rejected_los += int(np.count_nonzero(q))
+                drop |= q
+            # On probation (not established yet): the points the ego contradicts are dropped one by one.
+            probation = [s for s in ids if s not in bad and not self.established(s)]
+            if probation and contra.any():
+                q = contra & np.isin(src, probation) & ~drop
+                st.n_rejected_los += int(np.count_nonzero(q))
+                drop |= q
+        if not drop.any():
+            return senders
+        keep = (~drop).nonzero()[0]
+        return take_senders(senders, keep) if keep.size else None
+
+    def _sender_checks(
+        self, poses: dict[int, tuple[float, Pose]], ego_pose: Pose, src: np.ndarray, st: FusionStats
+    ) -> np.ndarray:
+        """F2MD-style checks of each sender's claimed pose; (M,) bool points of failing senders."""
+        cfg = self.cfg
+        drop = np.zeros(len(src), bool)
+        for sid, (t, p) in poses.items():
+            s = self._senders.setdefault(sid, _Trust())
+            far = np.hypot(p.x - ego_pose.x, p.y - ego_pose.y) > cfg.max_plausible_range_m
+            jump = False
+            if s.last_pose is not None and 0.0 < t - s.last_t <= cfg.history_max_age_s:
+                dt = t - s.last_t
+                x0, y0, yaw0 = s.last_pose
+                moved = np.hypot(p.x - x0, p.y - y0) > cfg.v_max * dt + cfg.pos_tol_m
+                turned = abs(float(wrap_angle(p.yaw - yaw0))) > np.deg2rad(cfg.max_heading_change_deg)
+                jump = bool(moved or turned)
+            if t > s.last_t and not (far or jump):  # an implausible pose never becomes the reference
+                s.last_pose, s.last_t = (p.x, p.y, p.yaw), t
+            if far or jump:
+                rows = src == sid
+                n = int(np.count_nonzero(rows & ~drop))
+                if far:
+                    st.n_rejected_range += n
+                else:
+                    st.n_rejected_motion += n
+                drop |= rows
+                s.contradicted += 1.0
+        return drop
+
+    def _collect(
+        self,
+        senders: Senders,
+        src: np.ndarray,
+        poses: dict[int, tuple[float, Pose]],
+        fresh: dict[int, tuple[float, Pose]],
+        own: ObjectSet,
+        ego_pose: Pose,
+        view: Callable[[np.ndarray], np.ndarray],
+    ) -> np.ndarray:
+        """Decay every sender's evidence, then add this frame's confirmations and contradictions (the
+        claimed poses of ``fresh`` messages are checked against the ego's detections).
+
+        Returns:
+            (M,) bool: the points the ego contradicts (all False while it is no witness).
+        """
+        cfg = self.cfg
+        self._witness |= len(own) > 0
+        if not self._witness:  # a sensor that never detected anything is no witness (a blind one condemns all)
+            return np.zeros(len(src), bool)
+        for s in self._senders.values():
+            s.confirmed *= cfg.trust_decay
+            s.contradicted *= cfg.trust_decay
+        own_xy = own.pos[:, :2]
+        xy = senders.obj.pos[:, :2]
+        ids = list(poses)
+        where = (
+            world_to_local_xy(np.array([[poses[k][1].x, poses[k][1].y] for k in ids]), ego_pose)
+            if ids
+            else np.zeros((0, 2))
+        )
+        origin = np.full((len(src), 2), np.nan)  # each point's sender, ego frame
+        for k, sid in enumerate(ids):
+            origin[src == sid] = where[k]
+        check_pose = np.array([k in fresh for k in ids], bool)
+        near = _near_along(xy, own_xy, origin, cfg).any(axis=1)
+        ego_view = isinstance(view, EgoView)
+        if ego_view:  # one visibility pass for the points and the senders themselves
+            vis = view.visible(np.concatenate([xy, where]))
+            contra = vis[: len(xy)] & ~view.seen_near(xy) & ~near
+        else:
+            contra = np.asarray(view(xy), bool) & ~near
+        n_g = int(max(src.max(initial=0), max(ids, default=0))) + 1
+        conf_n = np.bincount(src[near], minlength=n_g).astype(float)
+        contra_n = np.bincount(src[contra], minlength=n_g).astype(float)
+        if ego_view and ids:  # the sender itself: where the ego should see it, does it?
+            seen = view.seen_near(where)
+            for k, sid in enumerate(ids):
+                if vis[len(xy) + k] and check_pose[k]:
+                    conf_n[sid] += float(seen[k])
+                    contra_n[sid] += float(not seen[k])
+        for sid in set(np.unique(src).tolist()) | set(ids):
+            s = self._senders.setdefault(sid, _Trust())
+            s.confirmed += conf_n[sid]
+            s.contradicted += contra_n[sid]
+        return contra
+
+
+def _claimed_poses(received: Sequence[ReceivedRefPts], now: float, max_age_s: float) -> dict[int, tuple[float, Pose]]:
+    """Each sender's newest (measured_at, claimed pose) of this frame, from entries neither from the future nor
+    older than ``max_age_s``."""
+    out: dict[int, tuple[float, Pose]] = {}
+    for r in received:
+        t = float(r.measured_at)
+        if not (now - max_age_s <= t <= now + 1e-9):
+            continue
+        sid = int(r.sender)
+        if sid not in out or t > out[sid][0]:
+            out[sid] = (t, r.sender_pose)
+    return out
+
+
+def _near_along(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg: PlausibilityConfig) -> np.ndarray:
+    """(M, N) bool: own detection j within point i's gate: an ellipse around the point with semi-axes
+    ``trust_gate_m + range_tol_frac * r`` along its sender's line of sight and ``trust_gate_m +
+    cross_tol_frac * r`` across it (r: the point's range from its sender; depth errors grow with range)."""
+    if len(own_xy) == 0:
+        return np.zeros((len(xy), 0), bool)
+    los = xy - origin
+    r = np.hypot(los[:, 0], los[:, 1])
+    r = np.where(np.isfinite(r), r, 0.0)
+    den = np.maximum(r, 1e-9)
+    ux, uy = np.where(r > 0, los[:, 0] / den, 1.0), np.where(r > 0, los[:, 1] / den, 0.0)
+    ex = own_xy[None, :, 0] - xy[:, None, 0]
+    ey = own_xy[None, :, 1] - xy[:, None, 1]
+    along = ex * ux[:, None] + ey * uy[:, None]
+    across = ex * uy[:, None] - ey * ux[:, None]
+    a = (cfg.trust_gate_m + cfg.range_tol_frac * r)[:, None]
+    c = (cfg.trust_gate_m + cfg.cross_tol_frac * r)[:, None]
+    return (along / a) ** 2 + (across / c) ** 2 < 1.0
+
+
+def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
+    """The prepared points at ``rows`` (ascending), senders left without points dropped."""
+    from refpts_env.fusion.prepare import Senders
+
+    if rows.size == 0:
+        return None
+    g = senders.group[rows]
+    n_g = len(senders.sizes)
+    counts = np.bincount(g, minlength=n_g)
+    present = counts.nonzero()[0]
+    starts = np.concatenate([[0], np.cumsum(senders.sizes)[:-1]]).astype(np.int64)
+    queries: list[np.ndarray | None] = []
+    for k in present.tolist():
+        q = senders.queries[k]
+        queries.append(None if q is None else q.take(rows[g == k] - starts[k], axis=0))
+    renum = np.cumsum(counts > 0) - 1
+    return Senders(
+        senders.obj.take(rows),
+        renum[g],
+        counts[present].tolist(),
+        senders.has_vel[present],
+        senders.has_size[present],
+        queries,
+    )
+
+
+__all__ = ["EgoView", "MisbehaviourScreen", "near_matrix", "ray_hits", "take_senders"]
