@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -328,4 +328,40 @@ def load_scenario(scenario: str | ScenarioConfig | Mapping[str, Any], **override
             except tomllib.TOMLDecodeError as e:
                 raise ConfigError(f"scenario {scenario!r} is not valid TOML: {e}") from e
         cfg = build(ScenarioConfig, data, "scenario")
-    return override(cfg, _expand_aliases(overrides), "scenario")
+    expanded = _expand_aliases(overrides)
+    per_agent = {
+        k.replace("__", "."): v
+        for k, v in expanded.items()
+        if k.replace("__", ".").partition(".")[0] in ("agents", "senders") and "." in k.replace("__", ".")
+    }
+    rest = {k: v for k, v in expanded.items() if k.replace("__", ".") not in per_agent}
+    cfg = override(cfg, rest, "scenario")
+    return _override_agents(cfg, per_agent) if per_agent else cfg
+
+
+def _override_agents(cfg: ScenarioConfig, overrides: Mapping[str, Any]) -> ScenarioConfig:
+    """Apply ``agents.<name>.<field>`` (one agent) and ``senders.<field>`` (every sender) overrides.
+
+    So a sweep can put a sender's detector on an axis (``senders.detector=gt,gt_fn20,gt_fn60``: the
+    paper's Table 2) or turn one agent into an attacker (``agents.sender1.detector=adversarial_shift``).
+
+    Raises:
+        ConfigError: an unknown agent name (the scenario's are listed) or field, or an invalid value.
+    """
+    names = [a.name for a in cfg.agents]
+    per: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        if head == "senders":
+            targets = [a.name for a in cfg.agents if a.role == "sender"]
+            if not targets:
+                raise ConfigError(f"{key}: this scenario has no senders")
+        else:
+            name, _, rest = rest.partition(".")
+            if name not in names or not rest:
+                raise ConfigError(f"{key}: unknown agent {name!r}; this scenario's agents: {', '.join(names)}")
+            targets = [name]
+        for t in targets:
+            per.setdefault(t, {})[rest] = value
+    agents = tuple(override(a, per[a.name], f"agents.{a.name}") if a.name in per else a for a in cfg.agents)
+    return replace(cfg, agents=agents)

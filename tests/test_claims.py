@@ -71,3 +71,63 @@ def test_reference_points_lift_amota_at_the_occluded_intersection(tracking) -> N
     assert ci.lo > 0.0, f"AMOTA, refpts - none: {ci}"
     recall = _by_fusion(tracking, "track_recall")
     assert paired_bootstrap(recall["none"], recall["refpts"]).lo > 0.0
+
+
+def _by(rows: list[dict], column: str, key: str) -> dict[str, np.ndarray]:
+    """``{value of column: values of key in seed order}``."""
+    out: dict[str, list[tuple[int, float]]] = {}
+    for r in rows:
+        out.setdefault(str(r[column]), []).append((r["seed"], float(r[key])))
+    return {v: np.array([x for _, x in sorted(vals)]) for v, vals in out.items()}
+
+
+@pytest.fixture(scope="module")
+def sender_quality() -> list[dict]:
+    """The heterogeneous-sender study (the paper's Table 2): ground-truth senders that miss 0 % or 60 %."""
+    spec = SweepSpec(
+        ("intersection",),
+        (Axis("senders.detector", ("gt", "gt_fn60")),),
+        {"fusion": "refpts"},
+        episodes=SEEDS,
+        policy="oracle",
+    )
+    ego_only = SweepSpec(("intersection",), (), {"fusion": "none"}, episodes=SEEDS, policy="oracle")
+    return [*run_sweep(spec, workers=2), *({**r, "senders.detector": "ego only"} for r in run_sweep(ego_only))]
+
+
+def test_sender_misses_cost_amota_but_even_poor_senders_beat_ego_only(sender_quality) -> None:
+    """Table 2's trend: AMOTA falls as the senders' false-negative rate grows, and stays above ego only."""
+    amota = _by(sender_quality, "senders.detector", "track_amota")
+    assert paired_bootstrap(amota["ego only"], amota["gt"]).lo > 0.0
+    assert paired_bootstrap(amota["gt"], amota["gt_fn60"]).hi < 0.0, "60 % misses must cost AMOTA"
+    assert paired_bootstrap(amota["ego only"], amota["gt_fn60"]).lo > 0.0, "FN 60 % senders still help"
+
+
+@pytest.fixture(scope="module")
+def phantom_attack() -> list[dict]:
+    """The adversarial study: sender1 places a phantom stopped car ahead of the ego; checks off vs defaults."""
+    off = {"check_range": False, "check_motion": False, "check_line_of_sight": False}
+    off |= {"check_trust": False, "check_sender": False}
+    recorders = ("safety", "tracking", "detection", "comm", "fusion", "planning", "ghosts")
+    rows = []
+    for attack in ("lidar_short", "adversarial_ghost_ahead"):  # sender1's own profile = honest
+        spec = SweepSpec(
+            ("intersection",),
+            (),
+            {"fusion": "refpts_v", "agents.sender1.detector": attack, "metrics.recorders": recorders},
+            episodes=SEEDS,
+            policy="planner",
+            variants={"off": {"fusion.plausibility": off}, "default": {}},
+        )
+        rows += [{**r, "attack": attack} for r in run_sweep(spec, workers=2)]
+    return rows
+
+
+def test_default_checks_remove_the_phantom_and_cost_honest_senders_little(phantom_attack) -> None:
+    attacked = [r for r in phantom_attack if r["attack"] == "adversarial_ghost_ahead"]
+    phantoms = _by(attacked, "variant", "phantom_tracks_per_frame")
+    assert phantoms["off"].mean() > 0.5, f"the attack must work without checks ({phantoms['off']})"
+    assert paired_bootstrap(phantoms["off"], phantoms["default"]).hi < 0.0
+    assert phantoms["default"].mean() <= 0.1 * phantoms["off"].mean(), phantoms
+    honest = _by([r for r in phantom_attack if r["attack"] == "lidar_short"], "variant", "track_amota")
+    assert paired_bootstrap(honest["off"], honest["default"]).lo > -0.02, "checks may cost honest AMOTA <= 0.02"

@@ -361,6 +361,27 @@ def test_bad_config_raises_config_error_naming_the_field(overrides: dict, field:
         RefPtsParallelEnv("highway", **overrides)
 
 
+def test_agent_overrides_replace_one_agent_or_every_sender() -> None:
+    """``senders.<field>`` changes every sender (a sweep axis over sender quality), ``agents.<name>.<field>`` one."""
+    from refpts_env.scenario import load_scenario
+
+    cfg = load_scenario("intersection", senders__detector="gt_fn60")
+    assert [(a.role, a.detector) for a in cfg.agents] == [
+        ("ego", "lidar_long"),
+        ("sender", "gt_fn60"),
+        ("sender", "gt_fn60"),
+    ]
+    cfg = load_scenario("intersection", **{"agents.sender2.detector": "adversarial_shift", "fusion": "late"})
+    assert [a.detector for a in cfg.agents] == ["lidar_long", "lidar_short", "adversarial_shift"]
+    assert cfg.fusion.method == "late"
+    with pytest.raises(ConfigError, match="unknown agent 'bob'; this scenario's agents: ego, sender1, sender2"):
+        load_scenario("intersection", **{"agents.bob.detector": "gt"})
+    with pytest.raises(ConfigError, match=r"unknown key agents\.sender1\.colour; allowed keys: name, role, detector"):
+        load_scenario("intersection", **{"senders.colour": "red"})
+    with pytest.raises(ConfigError, match="unknown detector profile 'nope'"):
+        load_scenario("intersection", senders__detector="nope")
+
+
 def test_unknown_scenario_and_render_mode_raise_config_error() -> None:
     with pytest.raises(ConfigError, match="unknown scenario 'atlantis'"):
         RefPtsParallelEnv("atlantis")
