@@ -4,7 +4,8 @@ Run: ``python benchmarks/schemes.py [--frames 60] [--repeats 3]``. SUMO ``highwa
 vehicles), idle actions. Per configuration: milliseconds per frame spent in the channel (every public
 channel call the pipeline makes: ``set_scene``, ``send``, ``send_payload``, ``deliver``,
 ``payload_deliveries``, ``frame_report``, ``recent_delivery_ratio``), the rest of ``env.step``, and their
-ratio (the target: channel under a tenth of the rest). Best of ``--repeats`` per configuration.
+ratio (the target: channel under a tenth of the rest; each row says whether it is met). Best of
+``--repeats`` per configuration; the ratio is the median of the runs' ratios.
 
 Configurations: reference points (``refpts_vs``) on the default channel; the same with every background
 vehicle a V2X station (penetration 1.0: ~100 stations sending CAMs) and the full radio (3GPP propagation,
@@ -38,6 +39,7 @@ RADIO = {
     "propagation": {"model": "3gpp"},
     "contention": {"model": "sepulcre"},
 }
+TARGET_RATIO = 0.1  # the channel's cost must stay under a tenth of the rest of the frame (issue 10)
 CASES: dict[str, dict[str, Any]] = {
     "refpts_vs, default channel": {"fusion": "refpts_vs"},
     "refpts_vs, 100 stations + radio": {"fusion": "refpts_vs", "channel": RADIO},
@@ -85,13 +87,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     print(f"SUMO highway, {a.frames} frames, best of {a.repeats}")
-    print(f"{'':34s}{'channel ms':>11s}{'rest ms':>9s}{'ratio':>8s}{'stations':>10s}")
+    print(f"{'':34s}{'channel ms':>11s}{'rest ms':>9s}{'ratio':>8s}{'stations':>10s}  target (< {TARGET_RATIO})")
     for name, kw in CASES.items():
         runs = [measure(kw, a.frames) for _ in range(a.repeats)]
         ch_ms = min(r[0] for r in runs)
         rest = min(r[1] for r in runs)
         ratio = float(np.median([r[0] / r[1] for r in runs]))
-        print(f"{name:34s}{ch_ms:11.2f}{rest:9.2f}{ratio:8.3f}{runs[0][2]:10d}")
+        verdict = "target met" if ratio < TARGET_RATIO else "target not met"
+        print(f"{name:34s}{ch_ms:11.2f}{rest:9.2f}{ratio:8.3f}{runs[0][2]:10d}  {verdict}")
 
 
 if __name__ == "__main__":

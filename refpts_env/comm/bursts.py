@@ -102,8 +102,8 @@ class Burst:
 
     @property
     def done(self) -> bool:
-        """Nothing left to send, decide or hand over."""
-        return self.cursor >= self.end and self.resolved >= self.cursor and self.n_open == 0
+        """Nothing left to send, decide or hand over (fragments discarded at the tail count as sent)."""
+        return not self.has_waiting and self.resolved >= self.cursor and self.n_open == 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,6 +142,7 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
     idx = np.arange(ch.n_agents)
     lossy_model = cfg.loss.model != "none"
     radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
+    far = np.full(ch.n_agents, np.inf)
     for b in ch._bursts:
         lo, hi = b.resolved, b.cursor
         if hi <= lo:
@@ -157,8 +158,7 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
         if n == 0:
             continue
         rx = present & (idx != b.src)
-        src_pos = ch._last_pos[b.src]
-        dist = np.hypot(*(ch._last_pos - src_pos).T) if np.isfinite(src_pos).all() else np.full(ch.n_agents, np.inf)
+        dist = ch._dist[b.src] if ch._pos_known[b.src] else far
         in_range = rx & (dist <= cfg.comm_range_m)
         ch._c_oor[b.src, rx & ~in_range] += n  # their state stays UNDECIDED: never handed over
         dst = idx[in_range]
@@ -166,16 +166,16 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
             continue
         lost = ch._loss.lost_burst(b.src, dst, dist[dst], n, ch._rng) if lossy_model else None
         if radio is not None:
-            air = np.array([cfg.airtime(float(b.payload.sizes[frag].mean()))])
+            # The mean fragment size, as ``sizes[frag].mean()`` gives it (integer sums are exact in float64).
+            tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[frag].sum()
+            air = np.array([cfg.airtime(float(tot) / n)])
             sen, p = radio.loss_probability(b.src, dst, air)
             extra = sen[None, :] | (ch._rng.random((n, dst.size)) < p[:, 0][None, :])
             lost = extra if lost is None else lost | extra
-        _arrive(ch, b, frag, dst, dist[dst], lost, now)
+        _arrive(ch, b, frag, dst, lost, now)
 
 
-def _arrive(
-    ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, dist: np.ndarray, lost: np.ndarray | None, now: float
-) -> None:
+def _arrive(ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, lost: np.ndarray | None, now: float) -> None:
     """Arrival, lateness and the state of fragments ``frag`` at receivers ``dst``; counters."""
     cfg = ch.cfg
     n, R = frag.size, dst.size
@@ -187,7 +187,7 @@ def _arrive(
         if lost is None and frag[-1] - frag[0] + 1 == n:
             b.state[frag[0] : frag[-1] + 1, dst] = ARRIVED
             b.n_open += n * R
-            ch._count_bins(b.src, dist, n, np.full(R, n))
+            ch._count_bins(b.src, dst, n, np.full(R, n))
             return
         state = np.full((n, R), ARRIVED, np.int8)
         arrive = None
@@ -205,7 +205,7 @@ def _arrive(
         state[lost] = DROPPED
         ch._c_loss[b.src, dst] += lost.sum(axis=0)
     ok = state != DROPPED
-    ch._count_bins(b.src, dist, n, ok.sum(axis=0))
+    ch._count_bins(b.src, dst, n, ok.sum(axis=0))
     contiguous = frag[-1] - frag[0] + 1 == n
     if contiguous:
         b.state[frag[0] : frag[-1] + 1, dst] = state
@@ -236,6 +236,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             continue
         sizes = b.payload.sizes[:hi]
         arrived = b.state[:hi] == ARRIVED
+        n_frag = b.payload.n_fragments
         for dst in np.flatnonzero(arrived.any(axis=0)).tolist():
             col = b.state[:hi, dst]  # contiguous (column-major state)
             got = arrived[:, dst]
@@ -246,15 +247,26 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
                 continue
             col += got.view(np.int8)  # ARRIVED -> RETURNED
             b.n_open -= k
-            nb = int(sizes.sum()) if k == hi else int(sizes[got].sum())
+            nb = int(b.cum[hi]) if k == hi else int(sizes[got].sum())
             ch._c_deliv_p[b.src, dst] += k
             ch._c_deliv_b[b.src, dst] += nb
             if b.measured_at > ch._newest_measured[b.src, dst]:
                 ch._newest_measured[b.src, dst] = b.measured_at
-            mask = np.zeros(b.payload.n_fragments, bool)
-            mask[:hi] = col == RETURNED  # fragments beyond n_keep never made it
+            if hi == n_frag:
+                mask = col == RETURNED
+            else:
+                mask = np.zeros(n_frag, bool)
+                mask[:hi] = col == RETURNED  # fragments beyond n_keep never made it
             out.append(PayloadDelivery(b.src, dst, b.pid, b.payload, b.measured_at, mask, nb))
-    ch._bursts = [b for b in ch._bursts if not b.done]
+    keep = []
+    for b in ch._bursts:
+        if not b.done:
+            keep.append(b)
+        elif b.cursor < b.end:
+            # Its tail was discarded unsent. Such a burst used to stay listed for the rest of the episode and
+            # kept the channel on its vectorized scheduler; the flag keeps that choice (same results, bit for bit).
+            ch._vector_sticky = True
+    ch._bursts = keep
     return out
 
 

@@ -152,7 +152,11 @@ class Channel:
         self._newest_measured = np.full((A, A), -math.inf)
         self._fb = np.zeros((4, A))  # decayed [offered, sent, delivered, tried] per sender
         self._bins = np.asarray(cfg.pdr_bin_edges_m, dtype=np.float64)
+        self._dist = np.full((A, A), np.nan)  # this delivery's sender-receiver distances (row: sender)
+        self._dist_bin = np.full((A, A), -1)  # their PDR bins (-1 or nb: outside the bins)
+        self._pos_known = np.zeros(A, bool)
         self._bursts: list[Burst] = []
+        self._vector_sticky = False  # see collect_bursts
         self._pid = 0
         self._payload_out: list[PayloadDelivery] = []
         self._last_end = np.full(A, -math.inf)
@@ -282,6 +286,7 @@ class Channel:
         if not np.isfinite(pos[pres, :2]).all():
             raise ChannelError("positions of present agents must be finite")
         self._last_pos[pres] = pos[pres, :2]
+        self._link_geometry()
         self._advance(now)
         if self._radio is not None:
             self._radio.prepare(self._last_pos, pres)
@@ -418,7 +423,7 @@ class Channel:
         if radio is not None and radio.dcc is not None:
             advance_loop(self, t)
             return
-        if any(b.cursor < b.end for b in self._bursts):
+        if self._vector_sticky or any(b.cursor < b.end for b in self._bursts):
             advance_vector(self, t)
             return
         # Background stations stretch each station's airtime (CSMA deferral); without them the
@@ -493,12 +498,11 @@ class Channel:
         idx = np.arange(self.n_agents)
         for p in done:
             rx = present & (idx != p.src)
-            src_pos = self._last_pos[p.src]
-            if not np.isfinite(src_pos).all():
+            if not self._pos_known[p.src]:
                 # Sender position never seen: nobody can be placed in range of it.
                 self._c_oor[p.src, rx] += 1
                 continue
-            dist = np.hypot(*(self._last_pos - src_pos).T)
+            dist = self._dist[p.src]
             in_range = rx & (dist <= cfg.comm_range_m)
             self._c_oor[p.src, rx & ~in_range] += 1
             dst = idx[in_range]
@@ -515,18 +519,28 @@ class Channel:
             self._c_expired[p.src, kept[late]] += 1
             ok = ~lost
             ok[ok] = ~late
-            self._count_bins(p.src, dist[in_range], 1, ok.astype(np.int64))
+            self._count_bins(p.src, dst, 1, ok.astype(np.int64))
             self._arrivals.extend(
                 _Arrival(float(t), p, int(d)) for t, d in zip(arrive[~late], kept[~late], strict=True)
             )
 
-    def _count_bins(self, src: int, dist: np.ndarray, n: int, ok: np.ndarray) -> None:
-        """Receptions by distance bin: ``n`` attempted per receiver at ``dist``, ``ok`` (R,) succeeded."""
+    def _link_geometry(self) -> None:
+        """Distances and PDR bins of every sender-receiver pair at the positions of this delivery."""
+        pos = self._last_pos
+        # Row i is exactly ``hypot(*(pos - pos[i]).T)``, what a per-sender computation gives.
+        self._dist = np.hypot(pos[None, :, 0] - pos[:, None, 0], pos[None, :, 1] - pos[:, None, 1])
+        self._dist_bin = np.searchsorted(self._bins, self._dist, side="right") - 1
+        self._pos_known = np.isfinite(pos).all(axis=1)
+
+    def _count_bins(self, src: int, dst: np.ndarray, n: int, ok: np.ndarray) -> None:
+        """Receptions by distance bin: ``n`` attempted per receiver ``dst`` (R,), ``ok`` (R,) succeeded."""
         nb = self._bins.size - 1
-        b = np.searchsorted(self._bins, dist, side="right") - 1
-        use = (b >= 0) & (b < nb)
-        self._c_tried[src] += np.bincount(b[use], minlength=nb) * n
-        self._c_ok[src] += np.bincount(b[use], weights=ok[use], minlength=nb).astype(np.int64)
+        tried, good = self._c_tried[src], self._c_ok[src]
+        # A handful of receivers: plain integer updates beat bincount's fixed cost (same integers).
+        for b, o in zip(self._dist_bin[src, dst].tolist(), np.asarray(ok).tolist(), strict=True):
+            if 0 <= b < nb:
+                tried[b] += n
+                good[b] += int(o)
 
     def _stretch(self) -> np.ndarray:
         """(A,) factor on each agent's airtime for CSMA deferral to background traffic."""

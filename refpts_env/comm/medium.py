@@ -96,6 +96,8 @@ class Radio:
         self._p_pro = np.zeros((n_agents, n_agents))
         self._cont: LinkContention | None = None
         self._link_index = np.full((n_agents, n_agents), -1)
+        # loss_probability's answers in this delivery: a sender's fragments share receivers and airtime.
+        self._lp_cache: dict[tuple[int, bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
 
     @property
     def lossy(self) -> bool:
@@ -145,6 +147,7 @@ class Radio:
         Draws a fixed number of normals per call (two per pair), so the stream does not depend on
         which links exist.
         """
+        self._lp_cache = {}
         if not self.prop.enabled:
             return
         i, j = self._iu
@@ -243,14 +246,23 @@ class Radio:
 
         Returns:
             ``(sen, p)``: (R,) receivers that cannot sense the sender (every packet lost) and (R, U)
-            probability that a sensed packet of each duration is lost (PRO, RXB, COL together).
+            probability that a sensed packet of each duration is lost (PRO, RXB, COL together). Both are
+            shared between calls of one delivery: do not modify them.
         """
+        airtime = np.asarray(airtime, dtype=np.float64)
+        key = (int(src), np.asarray(dst).tobytes(), airtime.tobytes())
+        hit = self._lp_cache.get(key)
+        if hit is None:
+            hit = self._lp_cache[key] = self._loss_probability(src, dst, airtime)
+        return hit
+
+    def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         sen = ~self.sensed[src, dst]
         keep = 1.0 - self._p_pro[src, dst]
         if self._cont is not None:
             li = self._link_index[src, dst]
             keep = keep * (1.0 - self._cont.rxb[li])
-            col = self._cont.collision(np.asarray(airtime, dtype=np.float64), li)  # (R, U)
+            col = self._cont.collision(airtime, li)  # (R, U)
             return sen, 1.0 - keep[:, None] * (1.0 - col)
         return sen, np.broadcast_to(1.0 - keep[:, None], (dst.size, np.size(airtime))).copy()
 

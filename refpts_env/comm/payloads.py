@@ -64,11 +64,13 @@ class SizedPayload:
         """How many leading fragments fit in ``budget_bytes`` on air (``overhead_bytes`` each)."""
         if not math.isfinite(budget_bytes):
             return self.n_fragments
-        cache = self.__dict__.setdefault("_air_cum", {})  # the same payload is offered every frame
-        cum = cache.get(overhead_bytes)
-        if cum is None:
-            cum = cache[overhead_bytes] = np.cumsum(self.sizes + overhead_bytes)
-        return int(np.searchsorted(cum, budget_bytes, side="right"))
+        cache = self.__dict__.setdefault("_within", {})  # the same payload is offered every frame
+        key = (float(budget_bytes), int(overhead_bytes))
+        hit = cache.get(key)
+        if hit is None:
+            cum = np.cumsum(self.sizes + overhead_bytes)
+            hit = cache[key] = int(np.searchsorted(cum, budget_bytes, side="right"))
+        return hit
 
     def on_air_bytes(self, overhead_bytes: int) -> int:
         """Bytes on air with ``overhead_bytes`` added to every fragment."""

@@ -247,15 +247,19 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
 
 def _still_waiting(ch: Channel, r: _Rows, rows: np.ndarray) -> np.ndarray:
     """Which of the gathered ``rows`` are still in their queues (not discarded meanwhile)."""
-    out = np.ones(rows.size, bool)
-    queued = {id(x) for q in ch._queues for x in q}
     items = r.item[rows]
+    if items.size and items[0] == items[-1] and isinstance(it := r.items[int(items[0])], Burst):
+        return ~it.discarded[r.frag[rows]]  # the common case: rows of one burst
+    out = np.ones(rows.size, bool)
+    queued: set[int] | None = None
     for ii in np.unique(items):
         it = r.items[int(ii)]
         sel = items == ii
         if isinstance(it, Burst):
             out[sel] = ~it.discarded[r.frag[rows[sel]]]
         else:
+            if queued is None:
+                queued = {id(x) for q in ch._queues for x in q}
             out[sel] = id(it) in queued
     return out
 

@@ -1,0 +1,157 @@
+"""The channel's per-frame shortcuts give exactly what the computations they replace give.
+
+Each shortcut (cached link geometry, integer bin counts, the mean fragment size from the cumulative sum,
+the per-delivery cache of the radio's loss probabilities, the cached fragment budget, forgetting finished
+bursts) is checked against the original expression, bit for bit: none of them reorders a floating-point
+sum, so no tolerance is needed. The whole channel is checked end to end by the fingerprint of issue 10's
+report (seeded episodes, every counter, delivery and track identical to the previous code).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from refpts_env.comm.bursts import Burst
+from refpts_env.comm.channel import Channel, ChannelConfig
+from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
+from refpts_env.comm.propagation import PropagationConfig
+
+
+def _payload(n: int, rng: np.random.Generator) -> SizedPayload:
+    sizes = rng.integers(1, 1399, n).astype(np.int64)
+    return SizedPayload("bev_features", sizes, np.arange(n, dtype=np.int64), int(sizes.sum()), n)
+
+
+def test_link_geometry_rows_equal_per_sender_distances_and_bins() -> None:
+    rng = np.random.default_rng(3)
+    ch = Channel(ChannelConfig(), 5, np.random.default_rng(0))
+    pos = rng.normal(0.0, 150.0, (5, 2))
+    pos[3] = np.nan  # never seen
+    ch._last_pos[:] = pos
+    ch._link_geometry()
+    for s in range(5):
+        ref = np.hypot(*(pos - pos[s]).T)
+        np.testing.assert_array_equal(ch._dist[s], ref)  # exact, NaN where unknown
+        bins = np.searchsorted(ch._bins, ref, side="right") - 1
+        np.testing.assert_array_equal(ch._dist_bin[s], bins)
+    np.testing.assert_array_equal(ch._pos_known, [True, True, True, False, True])
+
+
+def test_count_bins_equals_bincount_formula() -> None:
+    rng = np.random.default_rng(4)
+    ch = Channel(ChannelConfig(pdr_bin_edges_m=(0.0, 50.0, 100.0, 300.0)), 6, np.random.default_rng(0))
+    nb = ch._bins.size - 1
+    tried_ref = np.zeros((6, nb), np.int64)
+    ok_ref = np.zeros((6, nb), np.int64)
+    for _ in range(50):
+        ch._last_pos[:] = rng.uniform(-400.0, 400.0, (6, 2))
+        ch._link_geometry()
+        src = int(rng.integers(6))
+        dst = np.flatnonzero(rng.random(6) < 0.7)
+        n = int(rng.integers(1, 80))
+        ok = rng.integers(0, n * 3 + 1, dst.size)
+        ch._count_bins(src, dst, n, ok)
+        b = np.searchsorted(ch._bins, ch._dist[src, dst], side="right") - 1  # the original expression
+        use = (b >= 0) & (b < nb)
+        tried_ref[src] += np.bincount(b[use], minlength=nb) * n
+        ok_ref[src] += np.bincount(b[use], weights=ok[use], minlength=nb).astype(np.int64)
+    np.testing.assert_array_equal(ch._c_tried, tried_ref)
+    np.testing.assert_array_equal(ch._c_ok, ok_ref)
+    assert ch._c_tried.sum() > 0 and ch._c_ok.sum() > 0
+
+
+def test_mean_fragment_size_from_cum_is_the_numpy_mean() -> None:
+    rng = np.random.default_rng(5)
+    for n in (1, 7, 70, 40_000):
+        p = _payload(n, rng)
+        b = Burst(0, 0, p, 0.0, 0.0, 0, 2, n)
+        for _ in range(20):
+            lo = int(rng.integers(0, n))
+            k = int(rng.integers(lo + 1, n + 1))
+            ref = float(p.sizes[np.arange(lo, k)].mean())
+            assert float(b.cum[k] - b.cum[lo]) / (k - lo) == ref
+
+
+def test_fragment_budget_cache_matches_searchsorted() -> None:
+    rng = np.random.default_rng(6)
+    p = _payload(3000, rng)
+    for budget in (0.0, 1441.0, 75_000.0, 75_000.5, 1e9, math.inf):
+        for o in (0, 44):
+            want = (
+                p.n_fragments if math.isinf(budget) else int(np.searchsorted(np.cumsum(p.sizes + o), budget, "right"))
+            )
+            assert p.fragments_within(budget, o) == want
+            assert p.fragments_within(budget, o) == want  # cached answer
+
+
+def test_loss_probability_cache_returns_the_uncached_values() -> None:
+    cfg = ChannelConfig(
+        penetration=1.0,
+        propagation=PropagationConfig(model="3gpp"),
+    )
+    ch = Channel(cfg, 4, np.random.default_rng(0))
+    radio = ch._radio
+    assert radio is not None
+    pos = np.array([[0.0, 0.0], [80.0, 3.0], [210.0, -4.0], [420.0, 0.0]])
+    radio.prepare(pos, np.ones(4, bool))
+    dst = np.array([1, 2, 3])
+    air = np.array([0.0019])
+    sen, p = radio.loss_probability(0, dst, air)
+    sen_ref, p_ref = radio._loss_probability(0, dst, air)
+    np.testing.assert_array_equal(sen, sen_ref)
+    np.testing.assert_array_equal(p, p_ref)
+    assert radio.loss_probability(0, dst, air)[1] is p  # the same delivery: served from the cache
+    assert p[2, 0] > p[0, 0]  # farther receivers lose more
+    radio.prepare(pos + 5.0, np.ones(4, bool))
+    assert radio.loss_probability(0, dst, air)[1] is not p  # a new delivery recomputes
+
+
+def test_finished_bursts_are_forgotten_and_results_unchanged() -> None:
+    """A map too big for the channel: its unsent tail expires; the burst is forgotten, not kept forever."""
+    tiling = GridTiling(200, 200, 0.512)
+    payload = dense_payload(tiling, 1024, 4)
+    ch = Channel(ChannelConfig(), 3, np.random.default_rng(1))
+    pos = np.array([[0.0, 0.0], [30.0, 0.0], [60.0, 0.0]])
+    present = np.ones(3, bool)
+    delivered = []
+    for f in range(40):
+        t = 0.2 * f
+        for s in range(3):
+            ch.send_payload(t, s, payload, measured_at=t)
+        ch.deliver(t + 0.1, pos, present)
+        delivered.append(sum(d.new_bytes for d in ch.payload_deliveries()))
+        rep = ch.frame_report()
+        assert len(ch._bursts) <= 6  # this frame's and the previous frame's bursts at most
+        assert rep.dropped_expired_tx.sum() >= 0
+    assert ch._vector_sticky  # tails were discarded: the vectorized scheduler stays in use
+    assert min(delivered[1:]) > 0
+    # A 40,000 KB map per sender at 6 Mbit/s: what arrives is bounded by the capacity of a frame.
+    assert max(delivered) <= 2 * 6e6 * 0.2 / 8
+
+
+@pytest.mark.parametrize("capacity", [6e6, math.inf])
+def test_sized_and_packet_traffic_same_seed_same_run(capacity: float) -> None:
+    """Mixed packets and payloads through the shortcuts: two identical runs agree exactly."""
+
+    def run() -> list[tuple]:
+        ch = Channel(ChannelConfig(capacity_bps=capacity), 3, np.random.default_rng(9))
+        rng = np.random.default_rng(2)
+        out = []
+        for f in range(15):
+            t = 0.2 * f
+            ch.send(t, 0, [bytes(int(rng.integers(1, 1398))) for _ in range(3)], measured_at=t)
+            ch.send_payload(t, 1, _payload(200, rng), measured_at=t)
+            pos = rng.uniform(-200.0, 200.0, (3, 2))
+            d = ch.deliver(t + 0.1, pos, np.ones(3, bool))
+            out.append(tuple((x.src, x.dst, x.arrived_at) for x in d))
+            out.append(tuple((x.src, x.dst, x.new_bytes, x.arrived.tobytes()) for x in ch.payload_deliveries()))
+            r = ch.frame_report()
+            out.append((r.link_tried.tobytes(), r.link_ok.tobytes(), r.packets_delivered.tobytes()))
+        return out
+
+    a, b = run(), run()
+    assert a == b
+    assert any(len(x) for x in a[1::3])  # payload fragments arrived
