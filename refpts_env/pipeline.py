@@ -28,7 +28,7 @@ from refpts_env.comm.codec import Codec
 from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.message import LEVELS, RefPtsMessage
 from refpts_env.comm.policy import PolicyConfig, SharingPolicy
-from refpts_env.comm.receiver import Receiver
+from refpts_env.comm.receiver import DecodeCache, Receiver
 from refpts_env.comm.schemes import SizedScheme
 from refpts_env.comm.security import build_credentials
 from refpts_env.frame import AgentFrame, Decision, FrameRecord
@@ -137,8 +137,11 @@ class FramePipeline:
         # Each agent signs with its own credentials and verifies with its own; a receiver knows its own id
         # and which sender ids exist.
         self.credentials = build_credentials(cfg.comm.codec, self.n, seed=streams.seed)
+        # One decode per broadcast message, shared by the receivers (each still checks and counts every packet).
+        cache = DecodeCache()
         self.receivers = [
-            Receiver(self.codec, c.verifier, own_id=i, senders=range(self.n)) for i, c in enumerate(self.credentials)
+            Receiver(self.codec, c.verifier, own_id=i, senders=range(self.n), decode_cache=cache)
+            for i, c in enumerate(self.credentials)
         ]
         self.fusions = [RefPtsFusion(self.fusion_cfg, i, scorer=self.scorers[i]) for i in range(self.n)]
         self.trackers = [Tracker(cfg.tracker) for _ in range(self.n)]

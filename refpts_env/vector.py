@@ -17,6 +17,10 @@ reproducible::
 libsumo runs one simulation per process: with the SUMO backend, more than one copy of the env
 (``num_vec_envs > 1``) needs one process each (``num_cpus = num_vec_envs``) or
 ``backend.sumo.connection = "traci"``.
+
+For Gymnasium's own vector API (``AsyncVectorEnv``: one worker process per env, per-env seeds
+``seed + k``, worker errors naming the env index), without SB3 or SuperSuit, see
+:func:`refpts_env.vector_env.make_vector_env`.
 """
 
 from __future__ import annotations

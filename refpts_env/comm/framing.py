@@ -40,7 +40,6 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from refpts_env.comm.message import MessageError, RefPtsMessage
-from refpts_env.geometry import wrap_angle
 from refpts_env.types import Pose
 
 if TYPE_CHECKING:
@@ -67,6 +66,7 @@ I32_MAX = 0x7FFFFFFF
 MAX_SENDER_ID = 0x7FFF
 #: Radians per unit of the header's pose yaw code.
 POSE_YAW_UNIT = 2.0 * math.pi / 65536.0
+_TWO_PI = 2.0 * math.pi
 
 
 class PacketHeader(NamedTuple):
@@ -103,7 +103,10 @@ class PacketHeader(NamedTuple):
 
     def sender_pose(self) -> Pose:
         """The sender's pose in SI units (yaw wrapped to (-pi, pi], z = 0)."""
-        return Pose(self.x_cm * 0.01, self.y_cm * 0.01, float(wrap_angle(self.yaw_code * POSE_YAW_UNIT)))
+        # wrap_angle of a scalar is pi - np.mod(pi - a, 2 pi); Python's float % is the same remainder
+        # (fmod, then the divisor's sign), bit for bit, without numpy's scalar overhead.
+        yaw = self.yaw_code * POSE_YAW_UNIT
+        return Pose(self.x_cm * 0.01, self.y_cm * 0.01, math.pi - ((math.pi - yaw) % _TWO_PI))
 
 
 def is_int(v: object) -> bool:

@@ -183,15 +183,20 @@ class RecordLayout(ABC):
                 query = _view(buf, base + fmt.q_off, n, fmt.qdim, fmt.q_dtype, fmt.bpo).astype(np.float32)
                 if not np.isfinite(query).all():
                     raise MessageError("non_finite", "NaN/inf in a query")
-            return ObjectSet(
-                pos=pos,
-                vel=np.zeros((n, 2)) if vel is None else vel,
-                size=np.zeros((n, 3)) if size is None else size,
-                yaw=yaw,
-                score=score,
-                cls=cls,
-                query=query,
-                source=np.full(n, sender, np.int16),
+            # _unpack returns ObjectSet's dtypes and shapes (float64 values, int16 classes): no re-validation.
+            return ObjectSet.from_canonical(
+                {
+                    "pos": pos,
+                    "vel": np.zeros((n, 2)) if vel is None else vel,
+                    "size": np.zeros((n, 3)) if size is None else size,
+                    "yaw": yaw,
+                    "score": score,
+                    "cls": cls,
+                    "query": query,
+                    "gt_id": np.full(n, -1, np.int64),
+                    "source": np.full(n, sender, np.int16),
+                    "age": np.zeros(n),
+                }
             )
 
     @abstractmethod
@@ -204,10 +209,24 @@ class RecordLayout(ABC):
 
     def encodable(self, objects: ObjectSet, fields: Fields, q_dtype: str) -> np.ndarray:
         """Boolean mask of rows this layout can encode (finite and within its ranges) for ``fields``."""
-        ok = np.ones(len(objects), dtype=bool)
-        for name, arr in self._field_arrays(objects, fields):
+        n = len(objects)
+        arrays = self._field_arrays(objects, fields)
+        if n and all(name != "query" and self._bounds_ok(name, float(a.min()), float(a.max())) for name, a in arrays):
+            # Every row passes (see _bounds_ok): the per-row masks would all be True.
+            return np.ones(n, dtype=bool)
+        ok = np.ones(n, dtype=bool)
+        for name, arr in arrays:
             ok &= self._row_ok(name, arr, q_dtype)
         return ok
+
+    def _bounds_ok(self, name: str, lo: float, hi: float) -> bool:
+        """True only if every value of field ``name`` in ``[lo, hi]`` (its min and max) passes :meth:`_row_ok`.
+
+        Each per-element test is a monotone map (scaling, rounding, float32 cast) followed by a
+        comparison, so testing the extremes decides all elements exactly; NaN extremes fail every
+        comparison (the caller then takes the per-row path). False means "not sure", never "bad".
+        """
+        return False
 
     def diagnose(self, objects: ObjectSet, fields: Fields, q_dtype: str) -> None:
         """Raise a MessageError naming the first field and row this layout cannot encode (if any)."""
@@ -322,6 +341,18 @@ class PaperLayout(RecordLayout):
                 raise bad("size")
         return vals[:, :3], vel, size, np.zeros(n), np.ones(n), np.zeros(n, np.int16)
 
+    def _bounds_ok(self, name: str, lo: float, hi: float) -> bool:
+        if not (math.isfinite(lo) and math.isfinite(hi)) or max(-lo, hi) > 1e30:  # (no float32 overflow below)
+            return False
+        flo, fhi = float(np.float32(lo)), float(np.float32(hi))  # the cast _values_ok makes (monotone)
+        if name == "pos":
+            return max(-flo, fhi) <= PAPER_POS_LIMIT
+        if name == "vel":
+            return max(-flo, fhi) <= PAPER_VEL_LIMIT
+        if name == "size":
+            return flo >= 0.0 and fhi <= PAPER_SIZE_LIMIT
+        return math.isfinite(flo) and math.isfinite(fhi)
+
     def _values_ok(self, name: str, a: np.ndarray) -> np.ndarray:
         f = a.astype(np.float32)
         ok = np.isfinite(f).all(axis=1)
@@ -419,6 +450,20 @@ class CompactLayout(RecordLayout):
     def _extra_arrays(self, objects: ObjectSet, fields: Fields) -> list[tuple[str, np.ndarray]]:
         out = [("yaw", objects.yaw[:, None])] if fields & Fields.SIZE else []
         return [*out, ("score", objects.score[:, None]), ("cls", objects.cls[:, None].astype(np.float64))]
+
+    def _bounds_ok(self, name: str, lo: float, hi: float) -> bool:
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return False
+        # round() is round-half-even like np.rint; x / step is the same IEEE division as in _values_ok.
+        if name == "pos" or name == "vel":
+            return max(-round(lo / POS_STEP), round(hi / POS_STEP)) <= _I16_MAX
+        if name == "size":
+            return round(lo / SIZE_STEP) >= 0 and round(hi / SIZE_STEP) <= 255
+        if name == "score":
+            return round(lo / SCORE_STEP) >= 0 and round(hi / SCORE_STEP) <= 100
+        if name == "cls":
+            return lo >= 0 and hi < _N_CLASSES
+        return True  # yaw: finite is all it needs
 
     def _values_ok(self, name: str, a: np.ndarray) -> np.ndarray:
         if name == "pos" or name == "vel":

@@ -22,7 +22,7 @@ from refpts_env.types import ObjectSet
 if TYPE_CHECKING:
     from refpts_env.comm.codec import Codec
 
-__all__ = ["REASONS", "DecodedPacket", "MessageError", "Receiver", "merge_fragments"]
+__all__ = ["REASONS", "DecodeCache", "DecodedPacket", "MessageError", "Receiver", "merge_fragments"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,6 +32,55 @@ class DecodedPacket:
     message: RefPtsMessage
     frag_index: int
     frag_count: int
+
+
+class DecodeCache:
+    """Decoded messages by their packets' bytes, shared by the receivers of one channel (one codec).
+
+    A broadcast reaches every receiver with the same bytes, and decoding the object values of checked
+    packets is a pure function of those bytes (for one codec): each message is then decoded once, not
+    once per receiver. Every receiver still checks every packet itself (structure, CRC, its own
+    verifier, sender, freshness, replay window) and counts every outcome; only the value decoding is
+    shared. Decode errors are not cached (each receiver meets and counts them). The decoded arrays are
+    shared by the receivers, so they are made read-only.
+
+    Args:
+        max_entries: messages kept (oldest dropped first); a frame needs one per sender and message.
+    """
+
+    def __init__(self, max_entries: int = 1024) -> None:
+        if max_entries < 1:
+            raise ValueError(f"max_entries must be >= 1, got {max_entries}")
+        self.max_entries = int(max_entries)
+        self._codec: Codec | None = None
+        self._messages: dict[bytes | tuple[bytes, ...], RefPtsMessage] = {}
+
+    def decode(self, codec: Codec, headers: Sequence[PacketHeader]) -> RefPtsMessage:
+        """``codec.decode_checked(headers)``, from the cache when these packets were decoded before.
+
+        Raises:
+            MessageError: as :meth:`Codec.decode_checked`.
+            ValueError: a cache used with two codecs.
+        """
+        if self._codec is None:
+            self._codec = codec
+        elif codec is not self._codec:
+            raise ValueError("a DecodeCache serves the receivers of one codec")
+        key = headers[0].packet if len(headers) == 1 else tuple(h.packet for h in headers)
+        msg = self._messages.get(key)
+        if msg is None:
+            msg = codec.decode_checked(headers)
+            for arr in vars(msg.objects).values():
+                if arr is not None:
+                    arr.flags.writeable = False
+            if len(self._messages) >= self.max_entries:
+                del self._messages[next(iter(self._messages))]
+            self._messages[key] = msg
+        return msg
+
+    def clear(self) -> None:
+        """Forget every decoded message."""
+        self._messages.clear()
 
 
 class Receiver:
@@ -51,6 +100,8 @@ class Receiver:
         verifier: this receiver's credentials when auth is on (None: the codec's HMAC keyring, if any).
         own_id: this receiver's own sender id (packets claiming it are ``own_id``), or None.
         senders: the sender ids that exist (others are ``unknown_sender``), or None for any id.
+        decode_cache: a :class:`DecodeCache` shared with the other receivers of the same codec (decode
+            each broadcast message once), or None (decode every message here).
     """
 
     def __init__(
@@ -60,8 +111,10 @@ class Receiver:
         *,
         own_id: int | None = None,
         senders: Iterable[int] | None = None,
+        decode_cache: DecodeCache | None = None,
     ) -> None:
         self.codec = codec
+        self.decode_cache = decode_cache
         self.verifier = verifier
         if own_id is not None and (not is_int(own_id) or not 0 <= own_id <= MAX_SENDER_ID):
             raise ConfigError(f"own_id must be a sender id in [0, {MAX_SENDER_ID}], got {own_id!r}")
@@ -153,7 +206,7 @@ class Receiver:
         out: list[RefPtsMessage] = []
         for hdrs in groups.values():
             try:
-                out.append(self.codec.decode_checked(hdrs))
+                out.append(self._decode(hdrs))
                 self.counts["accepted"] += len(hdrs)
                 continue
             except MessageError:
@@ -161,13 +214,18 @@ class Receiver:
             good = []  # some packet's values are bad: find which, keep the others
             for h in hdrs:
                 try:
-                    good.append(self.codec.decode_checked([h]))
+                    good.append(self._decode([h]))
                     self.counts["accepted"] += 1
                 except MessageError as e:
                     self._reject(e)
             if good:
                 out.append(merge_fragments(good))
         return out
+
+    def _decode(self, headers: list[PacketHeader]) -> RefPtsMessage:
+        if self.decode_cache is None:
+            return self.codec.decode_checked(headers)
+        return self.decode_cache.decode(self.codec, headers)
 
     @property
     def rejected(self) -> int:

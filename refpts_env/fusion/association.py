@@ -19,13 +19,20 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
 _EMPTY = np.zeros(0, dtype=np.int64)
 _DENSE_MAX = 40_000  # sub-problems up to this many cells go to the dense solver
 _TINY_MAX = 12  # up to this many pairs that are not lone, plain Python (~2.5 us a pair) beats numpy calls (~45 us)
+
+
+def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.optimize.linear_sum_assignment``, imported on first use (scipy.optimize is half of the
+    package's import time, and the dense solver serves only the rare hard components)."""
+    from scipy.optimize import linear_sum_assignment as dense_solver
+
+    return dense_solver(cost)
 
 
 def assign(

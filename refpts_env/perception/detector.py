@@ -449,17 +449,20 @@ class Detector:
                 object_embedding(gid[real], self._model, cfg.query_dim), cfg.query_noise_std, rng
             )
             query[~real] = random_queries(int((~real).sum()), cfg.query_dim, rng)
-        return ObjectSet(
-            pos=pos,
-            vel=vel,
-            size=size,
-            yaw=wrap_angle(yaw),
-            score=score,
-            cls=cls,
-            query=query,
-            gt_id=gid,
-            source=np.full(n, agent, np.int16),
-            age=np.full(n, cfg.latency_s),
+        # Every part is built here with ObjectSet's dtypes and shapes: skip the re-validation.
+        return ObjectSet.from_canonical(
+            {
+                "pos": pos,
+                "vel": vel,
+                "size": size,
+                "yaw": wrap_angle(yaw),
+                "score": score,
+                "cls": cls,
+                "query": query,
+                "gt_id": gid,
+                "source": np.full(n, agent, np.int16),
+                "age": np.full(n, cfg.latency_s),
+            }
         )
 
     # ----------------------------------------------------------------- helpers

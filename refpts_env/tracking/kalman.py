@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+_EYE4 = np.eye(4)
+_EYE4.flags.writeable = False
+
 
 def cv_model(dt: float, accel_std: float) -> tuple[np.ndarray, np.ndarray]:
     """Transition ``F`` (4, 4) and white-noise-acceleration process noise ``Q`` (4, 4) for step ``dt``."""
@@ -38,7 +41,9 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[
     gain = np.linalg.solve(s, np.swapaxes(pht, 1, 2)).swapaxes(1, 2)  # (N, 4, k) = P H^T S^-1 (S symmetric)
     innov = z - x[:, :k]
     x_new = x + np.einsum("nik,nk->ni", gain, innov)
-    ikh = np.broadcast_to(np.eye(4), p.shape).copy()
-    ikh[:, :, :k] -= gain
+    # I - K H, column blocks written directly (broadcast_to + copy costs twice as much at tracker sizes).
+    ikh = np.empty(p.shape)
+    np.subtract(_EYE4[:, :k], gain, out=ikh[:, :, :k])
+    ikh[:, :, k:] = _EYE4[:, k:]
     p_new = ikh @ p @ np.swapaxes(ikh, 1, 2) + gain @ r @ np.swapaxes(gain, 1, 2)
     return x_new, p_new

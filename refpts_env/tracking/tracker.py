@@ -21,6 +21,7 @@ The tracker never reads ``gt_id`` for decisions; it only carries the last associ
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,7 +150,7 @@ class Tracker:
         """Validate one frame's input (before anything changes); the three per-row flags."""
         if not isinstance(det, ObjectSet):
             raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
         if self._t is not None and t < self._t:
             raise ValueError(f"time went backwards: t={t} < previous {self._t}")
@@ -197,7 +198,9 @@ class Tracker:
         for mask, with_vel in groups:
             tt, dd, zz = (ti, di, zxy) if mask is None else (ti[mask], di[mask], zxy[mask])
             if with_vel:
-                s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], np.column_stack([zz, det.vel[dd]]), self._r4)
+                z4 = np.empty((zz.shape[0], 4))  # np.column_stack without its Python overhead
+                z4[:, :2], z4[:, 2:] = zz, det.vel[dd]
+                s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], z4, self._r4)
             else:
                 s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], zz, self._r2)
         s.z[ti] = det.pos[di, 2]
@@ -264,9 +267,11 @@ class Tracker:
         votes[np.arange(n), det.cls[idx]] = 1
         ids = self._next_id + np.arange(n, dtype=np.int64)
         self._next_id += n
+        x = np.empty((n, 4))
+        x[:, :2], x[:, 2:] = xy, vel
         return TrackState(
             ids=ids,
-            x=np.column_stack([xy, vel]),
+            x=x,
             p=p,
             z=det.pos[idx, 2],
             size=det.size[idx],
@@ -299,6 +304,8 @@ class Tracker:
             s = s.select(show)
         # Every array handed out is a fresh one: the state is updated in place next frame.
         vel = s.x[:, 2:4].copy()
+        pos = np.empty((len(s), 3))
+        pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
         speed = np.hypot(vel[:, 0], vel[:, 1])
         yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
         score = s.score_sum / np.maximum(s.hits, 1)
@@ -310,7 +317,7 @@ class Tracker:
             score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
         objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
             {
-                "pos": np.column_stack([s.x[:, :2], s.z]),
+                "pos": pos,
                 "vel": vel,
                 "size": s.size.copy(),
                 "yaw": wrap_angle(yaw),
