@@ -1,7 +1,8 @@
 """Selective top-K query fusion: the paper's Table 3 in simulation, with homogeneous and heterogeneous senders.
 
-Every sensor agent runs query perception (a simulated backbone per detector model and its trained
-scoring head, a pool of 100 queries per frame: :mod:`refpts_env.perception.query_detector`). Senders
+Every sensor agent runs query perception, enabled through the scenario (``perception__queries={}``,
+TOML ``[perception.queries]``: a simulated backbone per detector model and its trained scoring head, a
+pool of 100 queries per frame: :mod:`refpts_env.perception.query_detector`). Senders
 share their detections scoring >= 0.5 as reference points (the scenarios' ``comm.policy.min_score``)
 and attach the queries of the K most confident rows of their whole pool (``top_k_queries = K``,
 ``top_k_min_score = 0``: as the paper's senders rank all their queries); the ego adds the semantic
@@ -19,7 +20,9 @@ what query fusion does from what the bytes cost. The oracle drives every vehicle
 for every variant); "ego only" (``none``) bounds the table. Reports the ego's AMOTA and recall, the fused detections'
 precision/recall, bytes per frame received by the ego, queries fused per frame, sender points that
 arrived too late for their frame (stale) and points screened out by the misbehaviour checks, mean ±
-s.e. over the episodes; writes ``rows.csv``, ``table.md`` and ``query_fusion.png`` to ``--out``.
+s.e. over the episodes; writes ``rows.csv``, ``table.md``, ``query_fusion.png`` and ``command.txt`` (the
+command, its wall time and git commit) to ``--out``. ``--ideal-methods`` with no names leaves the ideal
+channel out.
 
 Usage::
 
@@ -32,15 +35,15 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import shlex
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from common import TRACK_COLUMNS, Job, aggregate, run_jobs, scenario_with_senders, table
-
-from refpts_env.env import RefPtsParallelEnv
-from refpts_env.rollout import rollout
+from common import TRACK_COLUMNS, Job, aggregate, run_episode, run_jobs, scenario_with_senders, table
 
 COLUMNS = (
     *TRACK_COLUMNS[:3],
@@ -52,26 +55,18 @@ COLUMNS = (
     ("fusion_n_rejected_los_per_frame", "screened pts/frame", ".2f"),
 )
 GROUP = ("scenario", "channel", "senders", "method", "K")
+#: Query perception on every sensor agent (``[perception.queries]`` with its defaults).
+QUERIES: dict[str, Any] = {"perception__queries": {}}
 #: Channel variants: name -> scenario overrides.
 CHANNELS: dict[str, dict[str, Any]] = {"6 Mb/s": {}, "ideal": {"channel__capacity_bps": math.inf}}
 
 
 def run_query_episode(job: Job) -> list[dict[str, Any]]:
-    """One episode with query perception on every sensor agent (``job.cfg`` carries K and the method)."""
+    """One episode of ``job.cfg`` (its ``[perception.queries]`` builds the query detectors), torch on one thread."""
     import torch
 
-    from refpts_env.perception.query_detector import attach_query_perception
-
     torch.set_num_threads(1)  # two worker processes share two cores
-    env = RefPtsParallelEnv(job.cfg)
-    try:
-        attach_query_perception(env)
-        rows = rollout(env, job.driver, 1, job.seed, evaluate_planning=False)
-    finally:
-        env.close()
-    for row in rows:
-        row["group"] = job.group
-    return rows
+    return run_episode(job)
 
 
 def _with_k(cfg: Any, k: int) -> Any:
@@ -86,27 +81,32 @@ def jobs_for(
     ideal: tuple[list[str], list[str]],
     episodes: int,
     seed: int,
+    k0_methods: tuple[str, ...] = (),
 ) -> list[Job]:
     """Every (scenario, channel, senders, method, K, episode), plus ego only per scenario.
 
-    ``ideal``: (methods, sender sets) also run on the ideal channel.
+    ``ideal``: (methods, sender sets) also run on the ideal channel. ``k0_methods``: methods run at
+    K = 0 only (a baseline row: reference points without queries), on the scenario's channel.
     """
     jobs = []
     seeds = range(seed, seed + episodes)
     for sc in scenarios:
         ego = next(a for a in scenario_with_senders(sc).agents if a.role == "ego")
         jobs += [
-            Job((sc, "-", "-", "none", "-"), scenario_with_senders(sc, fusion="none"), s, driver="oracle")
+            Job((sc, "-", "-", "none", "-"), scenario_with_senders(sc, fusion="none", **QUERIES), s, driver="oracle")
             for s in seeds
         ]
         for channel, over in CHANNELS.items():
             for senders, det in (("homogeneous", ego.detector), ("heterogeneous", None)):
                 if channel != "6 Mb/s" and senders not in ideal[1]:
                     continue
-                for method in methods if channel == "6 Mb/s" else ideal[0]:
-                    for k in ks:
-                        cfg = _with_k(scenario_with_senders(sc, det, fusion=method, **over), k)
-                        jobs += [Job((sc, channel, senders, method, str(k)), cfg, s, driver="oracle") for s in seeds]
+                if channel == "6 Mb/s":
+                    grid = [(m, k) for m in methods for k in ks] + [(m, 0) for m in k0_methods if m not in methods]
+                else:
+                    grid = [(m, k) for m in ideal[0] for k in ks]
+                for method, k in grid:
+                    cfg = _with_k(scenario_with_senders(sc, det, fusion=method, **QUERIES, **over), k)
+                    jobs += [Job((sc, channel, senders, method, str(k)), cfg, s, driver="oracle") for s in seeds]
     return jobs
 
 
@@ -135,6 +135,7 @@ def line_plot(rows: list[dict[str, Any]], path: Path) -> Path | None:
     fig, axes = plt.subplots(2, len(scen), figsize=(5.2 * len(scen), 7.0), squeeze=False)
     for col, sc in enumerate(scen):
         lines = list(dict.fromkeys(g[1:4] for g in agg if g[0] == sc))
+        all_ks = sorted({int(g[4]) for g in agg if g[0] == sc})
         for row, (key, title) in enumerate((("track_amota", "AMOTA"), ("track_recall", "Recall"))):
             ax = axes[row][col]
             for ch, senders, method in lines:
@@ -146,12 +147,13 @@ def line_plot(rows: list[dict[str, Any]], path: Path) -> Path | None:
                     [m for _, (m, _, _) in pts],
                     yerr=[0.0 if math.isnan(e) else e for _, (_, e, _) in pts],
                     marker="o" if senders == "homogeneous" else "s",
+                    markersize=8 if len(pts) == 1 else 5,
                     linestyle="-" if ch == "6 Mb/s" else "--",
                     capsize=2,
                     label=f"{method}, {senders}, {ch}",
                 )
             ax.set_xscale("log")
-            ax.set_xticks([k + 1 for k in ks], [str(k) for k in ks])
+            ax.set_xticks([k + 1 for k in all_ks], [str(k) for k in all_ks])
             ax.set_xlabel("K (queries per sender)")
             ax.set_title(f"{sc}: {title}")
             ax.grid(alpha=0.3)
@@ -164,25 +166,52 @@ def line_plot(rows: list[dict[str, Any]], path: Path) -> Path | None:
     return path
 
 
+def write_command(path: Path, wall_s: float) -> None:
+    """``command.txt``: the command line, its wall time, the git commit it ran on and the files that differed."""
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return "unknown"
+
+    dirty = git("diff", "--name-only", "HEAD")
+    lines = [
+        f"python {shlex.join(sys.argv)}",
+        f"wall time: {wall_s:.0f} s ({wall_s / 60:.1f} min)",
+        f"git commit: {git('rev-parse', 'HEAD')}",
+        "uncommitted changes to tracked files: " + (", ".join(dirty.split()) if dirty else "none"),
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenarios", nargs="+", default=["highway", "intersection"])
     ap.add_argument("--ks", type=int, nargs="+", default=[0, 5, 10, 50, 100])
-    ap.add_argument("--methods", nargs="+", default=["refpts", "refpts_v"])
-    ap.add_argument("--ideal-methods", nargs="*", default=["refpts"], help="methods also run on the ideal channel")
+    ap.add_argument("--methods", nargs="+", default=["refpts"], help="methods run at every K")
+    ap.add_argument(
+        "--k0-methods", nargs="*", default=["refpts_v"], help="methods run at K = 0 only (baseline rows; none: omit)"
+    )
+    ap.add_argument(
+        "--ideal-methods", nargs="*", default=[], help="methods also run on the ideal channel (default: none)"
+    )
     ap.add_argument("--ideal-senders", nargs="*", default=["homogeneous"], help="sender sets also run on it")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("out/query_fusion"))
     args = ap.parse_args()
 
     ideal = (args.ideal_methods, args.ideal_senders)
-    jobs = jobs_for(args.scenarios, args.ks, args.methods, ideal, args.episodes, args.seed)
+    jobs = jobs_for(args.scenarios, args.ks, args.methods, ideal, args.episodes, args.seed, tuple(args.k0_methods))
     t0 = time.perf_counter()
     print(f"query fusion study: {len(jobs)} episodes on {min(args.workers, 2)} workers")
     rows = run_jobs(jobs, args.workers, fn=run_query_episode)
-    print(f"done in {time.perf_counter() - t0:.0f} s\n")
+    wall = time.perf_counter() - t0
+    print(f"done in {wall:.0f} s\n")
     write_csv(rows, args.out / "rows.csv")
     head = (
         f"Selective top-K query fusion (Table 3 in simulation): ego tracking, oracle-driven, "
@@ -194,6 +223,7 @@ def main() -> None:
     (args.out / "table.md").write_text(head + "\n" + md + "\n")
     png = line_plot(rows, args.out / "query_fusion.png")
     print(f"\nplot: {png}" if png else "\n(matplotlib not installed: no plot)")
+    write_command(args.out / "command.txt", wall)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import importlib
 import subprocess
 import sys
 from dataclasses import replace
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -15,7 +17,9 @@ from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.config import ConfigError
 from refpts_env.fusion import FusionConfig, ReceivedRefPts, RefPtsFusion, VisibleRegion
 from refpts_env.fusion.query import fuse_queries, split_query
-from refpts_env.perception.queries import QueryPerceptionConfig
+from refpts_env.perception.queries import QueryPerceptionConfig, require_torch
+from refpts_env.pipeline import FramePipeline
+from refpts_env.scenario import load_scenario
 from refpts_env.types import ObjectSet, Pose
 
 F32_MAX = float(np.finfo(np.float32).max)
@@ -182,6 +186,29 @@ def test_query_perception_without_torch_names_the_extra() -> None:
     assert r.returncode == 1
     assert "ImportError: query perception (the simulated backbone and its scoring head) needs torch" in r.stderr
     assert 'pip install "refpts-env[learn]"' in r.stderr
+
+
+def test_a_scenario_asking_for_query_perception_without_torch_names_the_learn_extra(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """torch hidden from importlib: the config loads, building the pipeline says to install ``learn``."""
+    real = importlib.import_module
+
+    def no_torch(name: str, package: str | None = None) -> ModuleType:
+        if name.partition(".")[0] == "torch":
+            raise ModuleNotFoundError("No module named 'torch'", name="torch")
+        return real(name, package)
+
+    monkeypatch.setattr(importlib, "import_module", no_torch)
+    monkeypatch.delitem(sys.modules, "refpts_env.perception.query_detector", raising=False)  # imported afresh
+    with pytest.raises(ImportError, match=r'needs torch: pip install "refpts-env\[learn\]"') as e:
+        require_torch()
+    assert isinstance(e.value.__cause__, ModuleNotFoundError)
+    cfg = load_scenario("intersection", perception__queries={})  # the configuration itself needs no torch
+    with pytest.raises(ImportError, match=r"query perception .* needs torch: pip install \"refpts-env\[learn\]\""):
+        FramePipeline(cfg)
+    assert "refpts_env.perception.query_detector" not in sys.modules
+    FramePipeline(load_scenario("intersection"))  # without [perception.queries] nothing asks for torch
 
 
 def test_config_is_validated() -> None:

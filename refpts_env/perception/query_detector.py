@@ -12,6 +12,11 @@ senders rank all their queries. :meth:`QueryDetector.score` is the same head on 
 ego's fusion rescores fused (Eq. 7-8) and received queries with it, so the tracker's score follows
 the head.
 
+The scenario enables it: ``[perception.queries]`` (``load_scenario(name, perception__queries={})``)
+makes :class:`~refpts_env.pipeline.FramePipeline` build one :class:`QueryDetector` per sensor agent
+(:func:`query_detectors`) and give each agent's fusion its head; agents of other kinds keep their
+detectors.
+
 Torch is needed (the ``learn`` extra); importing this module without it raises an ImportError that
 says what to install.
 """
@@ -19,13 +24,9 @@ says what to install.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
-from refpts_env.config import ConfigError
-from refpts_env.fusion.refpts import RefPtsFusion
 from refpts_env.perception.config import DetectorConfig
 from refpts_env.perception.evidence import Candidates, EvidenceModel
 from refpts_env.perception.queries import QueryPerceptionConfig, require_torch
@@ -98,48 +99,3 @@ def query_detectors(
     """One :class:`QueryDetector` per sensor profile (None for ground-truth kinds), sharing one model bank."""
     models = QueryModels(qcfg or QueryPerceptionConfig())
     return [QueryDetector(c, models) if c.kind == "sensor" else None for c in profiles]
-
-
-def attach_query_perception(env: Any, qcfg: QueryPerceptionConfig | None = None) -> list[QueryDetector | None]:
-    """Give an env's pipeline query detectors, and its fusions their ego's head (before ``reset``).
-
-    A stopgap until the pipeline builds them from the scenario (``/work/notes/queries_integration.md``):
-    every agent whose profile is a sensor gets a :class:`QueryDetector` in ``env.pipeline.detectors``;
-    after each pipeline reset every agent's fusion is rebuilt with ``min_score = det_threshold`` (the
-    pool rows the fused scores leave below it are no detections) and, for query detectors,
-    :meth:`QueryDetector.score` as its ``scorer``. Agents of other kinds keep their detectors (no
-    queries).
-
-    Args:
-        env: a :class:`~refpts_env.env.RefPtsParallelEnv`, not yet reset.
-        qcfg: query-perception settings (default: :class:`QueryPerceptionConfig`).
-
-    Returns:
-        The query detector of each agent (None where the profile is not a sensor).
-
-    Raises:
-        ConfigError: the senders' ``comm.policy.min_score`` is below ``det_threshold`` (they would share
-            their whole pool as reference points), or a sensor model has no trained head.
-    """
-    qcfg = qcfg or QueryPerceptionConfig()
-    pipe, cfg = env.pipeline, env.cfg
-    low = sorted({p.cfg.min_score for p in pipe.policies if p.cfg.min_score < qcfg.det_threshold})
-    if low and pipe.comm_on:
-        raise ConfigError(
-            f"comm.policy.min_score ({low[0]:g}) is below perception.queries.det_threshold ({qcfg.det_threshold:g}): "
-            "senders would share their whole query pool as reference points; raise comm.policy.min_score"
-        )
-    dets = query_detectors([cfg.detector_config(a.detector) for a in cfg.agents], qcfg)
-    for i, d in enumerate(dets):
-        if d is not None:
-            pipe.detectors[i] = d
-    fusion_cfg = replace(cfg.fusion, min_score=max(cfg.fusion.min_score, qcfg.det_threshold))
-    reset = pipe.reset
-
-    def reset_with_heads(streams: Any) -> None:
-        reset(streams)
-        for i, d in enumerate(dets):
-            pipe.fusions[i] = RefPtsFusion(fusion_cfg, i, scorer=None if d is None else d.score)
-
-    pipe.reset = reset_with_heads
-    return dets
