@@ -346,6 +346,25 @@ def test_same_seed_same_output_bit_for_bit() -> None:
     assert not all(np.array_equal(x.pos, y.pos) for x, y in zip(a, c, strict=True))
 
 
+def test_queries_do_not_change_the_detections() -> None:
+    """Query noise comes from a side stream: with and without queries, frame after frame, the same detections.
+
+    (It used to come from the detector's stream, so a query scheme's ego saw other detections than
+    ``none``'s from the second frame on, even with nothing received.)
+    """
+    world = make_world([car(0, 0), truck(15, 0), car(40, 2), car(30, -3.5, vx=25), car(-30, 3.5, vx=30)])
+    base = override(PROFILES["camera_mono"], {"fov_deg": 360.0, "clutter_rate": 2.0})
+    plain = run_frames(base, world, 40, seed=5)
+    with_q = run_frames(override(base, {"query_dim": 16, "query_noise_std": 0.2}), world, 40, seed=5)
+    for x, y in zip(plain, with_q, strict=True):
+        for f in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id"):
+            assert np.array_equal(getattr(x, f), getattr(y, f)), f
+        assert x.query is None and y.query is not None and y.query.shape == (len(y), 16)
+    # ... and the queries still differ from frame to frame (fresh noise each frame).
+    g = [o.query[o.gt_id == 1002][0] for o in with_q[:2] if (o.gt_id == 1002).any()]
+    assert len(g) < 2 or not np.array_equal(g[0], g[1])
+
+
 def test_queries_shared_by_homogeneous_detectors() -> None:
     world = make_world([car(0, 0), car(20, 0), car(40, 4), car(25, -4)], n_agents=2)
     cfg = DetectorConfig(kind="gt_fnfp", query_dim=32, model_id="m1")

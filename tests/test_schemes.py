@@ -61,6 +61,18 @@ def test_bev_map_that_cannot_arrive_gives_the_ego_only_result(make_env: MakeEnv)
         assert comm["payload_bytes_due"] == 2 * 40_000 * 1028  # two senders' maps, tile headers included
 
 
+def test_queries_that_cannot_arrive_give_the_ego_only_result(make_env: MakeEnv) -> None:
+    """``queries`` gives every detector a query: its noise must not shift the detections (paired with none)."""
+    kw = {"duration_s": 3.0, "control.action": "continuous"}
+    alone = episode(make_env("occluded_stop", fusion="none", **kw), 2, 15)
+    starved = episode(make_env("occluded_stop", fusion="queries", channel={"capacity_bps": 1e2}, **kw), 2, 15)
+    assert len(alone) == len(starved) == 15
+    for a, b in zip(alone, starved, strict=True):
+        assert b["infos"]["ego"]["comm"]["bytes_received"] == 0
+        assert_identical(a["fused"], b["fused"])
+        assert_identical(a["tracks"], b["tracks"])
+
+
 def test_bev_map_at_unlimited_capacity_gives_the_joint_detection(make_env: MakeEnv) -> None:
     """Every tile arrives; what the ego fuses is the joint detection over its view and the senders' whole views."""
     env = make_env("intersection", fusion="bev_features", channel={"capacity_bps": math.inf}, duration_s=8.0)

@@ -443,12 +443,16 @@ class Detector:
         n = pos.shape[0]
         query = None
         if cfg.query_dim:
+            # Query noise comes from a copy of the stream jumped far ahead, which leaves ``rng`` where it
+            # was: a detector with queries draws the same detections as the same detector without them,
+            # so a query scheme and ``none`` see the same own detections (paired comparisons).
+            qrng = _side_stream(rng)
             query = np.empty((n, cfg.query_dim), np.float32)
             real = gid >= 0
             query[real] = noisy_queries(
-                object_embedding(gid[real], self._model, cfg.query_dim), cfg.query_noise_std, rng
+                object_embedding(gid[real], self._model, cfg.query_dim), cfg.query_noise_std, qrng
             )
-            query[~real] = random_queries(int((~real).sum()), cfg.query_dim, rng)
+            query[~real] = random_queries(int((~real).sum()), cfg.query_dim, qrng)
         # Every part is built here with ObjectSet's dtypes and shapes: skip the re-validation.
         return ObjectSet.from_canonical(
             {
@@ -570,3 +574,16 @@ class Detector:
         if cfg.ghost_stationary:
             vel = np.zeros((n, 2))
         return pos, vel, size, yaw, cls
+
+
+def _side_stream(rng: np.random.Generator) -> np.random.Generator:
+    """A generator derived from ``rng``'s current state without advancing ``rng``.
+
+    ``jumped()`` copies the bit generator 2**128 steps ahead (PCG64, Philox, MT19937): the side draws never
+    overlap the main stream's and differ every frame, since the main state does. Bit generators without
+    ``jumped`` (SFC64) spawn a child of their seed sequence instead, which does not advance ``rng`` either.
+    """
+    bg = rng.bit_generator
+    if hasattr(bg, "jumped"):
+        return np.random.Generator(bg.jumped())
+    return rng.spawn(1)[0]
