@@ -338,7 +338,7 @@ class FramePipeline:
             s, j = d.src, d.dst
             if d.pid != self._pid[s] or views[s] is None or believed[s] is None:
                 continue  # a late tile of an earlier frame: worth nothing now
-            in_time[j] += int(d.payload.sizes[d.arrived].sum())
+            in_time[j] += d.delivered_bytes()
             covered = self.scheme.covered(s, views[s], world, d.delivered_tiles())
             w = self.scheme.weight(s, j)
             shared[j].append(SharedView(s, self.detectors[s], views[s], covered, w, believed[s]))

@@ -156,6 +156,7 @@ class BackgroundStations:
         self.penetration = float(penetration)
         self.key = int(key)
         self._prev: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # time, ids, speed, yaw
+        self._eq: tuple[bytes, np.ndarray] | None = None  # the last ids and their equipped mask
 
     def flows(self, world: WorldState) -> Flows:
         """The flows of this frame (call once per frame, in time order: dynamics use the previous call)."""
@@ -166,7 +167,10 @@ class BackgroundStations:
         yaw = world.yaw[bg]
         acc, yrate = self._rates(float(world.time), ids, speed, yaw)
         self._prev = (float(world.time), ids.copy(), speed, yaw.copy())
-        eq = equipped_mask(ids, self.key, self.penetration)
+        key = ids.dtype.str.encode() + ids.tobytes()  # the same vehicles as last frame: the same draw
+        if self._eq is None or self._eq[0] != key:
+            self._eq = (key, equipped_mask(ids, self.key, self.penetration))
+        eq = self._eq[1]
         if not eq.any() or not cfg.enabled:
             return Flows.empty()
         rows = bg[eq]

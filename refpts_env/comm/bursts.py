@@ -25,6 +25,10 @@ if TYPE_CHECKING:
 #: Per (fragment, receiver) states of a burst.
 UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
 
+#: Up to this many tracked fragments, collect_bursts counts every receiver in one reduction (cheaper than
+#: one per receiver on small blocks, dearer on a payload kept whole).
+_SMALL_BLOCK = 4096
+
 
 @dataclass(eq=False)
 class Burst:
@@ -62,8 +66,9 @@ class Burst:
     def __post_init__(self) -> None:
         n = self.n_keep
         self.end = n
-        self.min_size = int(self.payload.sizes[:n].min()) if n else 0
-        self.cum = np.concatenate([[0], np.cumsum(self.payload.sizes[:n])])
+        # Both depend on the payload only: shared between the frames that offer the same payload.
+        self.min_size = self.payload.min_size(n) if n else 0
+        self.cum = self.payload.prefix_bytes()[: n + 1]
         self.tx_start = np.full(n, np.nan)
         self.tx_end = np.full(n, np.inf)
         self.discarded = np.zeros(n, bool)
@@ -73,7 +78,8 @@ class Burst:
     def has_waiting(self) -> bool:
         """Whether any fragment still waits (cheap: no array is built unless some were discarded)."""
         c, e = self.cursor, self.end
-        return c < e and not self.discarded[c:e].all()
+        # The last one still waiting settles it without a scan (discards are mostly at the tail).
+        return c < e and (not self.discarded[e - 1] or not self.discarded[c:e].all())
 
     def waiting(self, limit: int | None = None) -> np.ndarray:
         """Indices of the (first ``limit``) fragments still waiting in the queue."""
@@ -116,7 +122,8 @@ class PayloadDelivery:
         pid: the payload's id (``Channel.send_payload``'s return value).
         payload: the payload.
         measured_at: the measurement time the sender attached.
-        arrived: (F,) fragments handed to the receiver up to now (cumulative).
+        head: (n,) which of the first n fragments were handed to the receiver up to now (cumulative);
+            none beyond them was (yet). ``arrived`` is the same over all F fragments.
         new_bytes: payload bytes handed over in this ``deliver`` call.
     """
 
@@ -125,12 +132,28 @@ class PayloadDelivery:
     pid: int
     payload: SizedPayload
     measured_at: float
-    arrived: np.ndarray
+    head: np.ndarray
     new_bytes: int
+
+    @property
+    def arrived(self) -> np.ndarray:
+        """(F,) fragments handed to the receiver up to now (cumulative); built on first use."""
+        full = self.__dict__.get("_arrived")
+        if full is None:
+            full = np.zeros(self.payload.n_fragments, bool)
+            full[: self.head.size] = self.head
+            self.__dict__["_arrived"] = full
+        return full
 
     def delivered_tiles(self) -> np.ndarray:
         """(n_tiles,) tiles that arrived."""
-        return self.payload.delivered_tiles(self.arrived)
+        out = np.zeros(self.payload.n_tiles, bool)
+        out[self.payload.tiles[: self.head.size][self.head]] = True
+        return out
+
+    def delivered_bytes(self) -> int:
+        """Payload bytes of the fragments that arrived (cumulative)."""
+        return int(self.payload.sizes[: self.head.size][self.head].sum())
 
 
 # ---------------------------------------------------------------------------------------- reception
@@ -143,6 +166,8 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
     lossy_model = cfg.loss.model != "none"
     radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
     far = np.full(ch.n_agents, np.inf)
+    # A sender's receivers, their distances and its out-of-range ones are the same for all its bursts.
+    links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     for b in ch._bursts:
         lo, hi = b.resolved, b.cursor
         if hi <= lo:
@@ -152,23 +177,30 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
         if k == lo:
             continue
         b.resolved = k
-        keep = ~b.discarded[lo:k]
-        frag = lo + np.flatnonzero(keep) if not keep.all() else np.arange(lo, k)
+        gone = b.discarded[lo:k]
+        frag = lo + np.flatnonzero(~gone) if gone.any() else np.arange(lo, k)
         n = frag.size
         if n == 0:
             continue
-        rx = present & (idx != b.src)
-        dist = ch._dist[b.src] if ch._pos_known[b.src] else far
-        in_range = rx & (dist <= cfg.comm_range_m)
-        ch._c_oor[b.src, rx & ~in_range] += n  # their state stays UNDECIDED: never handed over
-        dst = idx[in_range]
+        link = links.get(b.src)
+        if link is None:
+            rx = present & (idx != b.src)
+            dist = ch._dist[b.src] if ch._pos_known[b.src] else far
+            in_range = rx & (dist <= cfg.comm_range_m)
+            oor = rx & ~in_range
+            dst_s = idx[in_range]
+            link = links[b.src] = (dst_s, dist[dst_s], oor if oor.any() else None)
+        dst, dist_dst, oor = link
+        if oor is not None:
+            ch._c_oor[b.src, oor] += n  # their state stays UNDECIDED: never handed over
         if dst.size == 0:
             continue
-        lost = ch._loss.lost_burst(b.src, dst, dist[dst], n, ch._rng) if lossy_model else None
+        lost = ch._loss.lost_burst(b.src, dst, dist_dst, n, ch._rng) if lossy_model else None
         if radio is not None:
-            # The mean fragment size, as ``sizes[frag].mean()`` gives it (integer sums are exact in float64).
+            # The mean fragment size, as ``sizes[frag].mean()`` gives it (integer sums are exact in float64);
+            # its airtime as ``cfg.airtime`` computes it, in plain floats (the same IEEE operations).
             tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[frag].sum()
-            air = np.array([cfg.airtime(float(tot) / n)])
+            air = np.array([(float(tot) / n + cfg.overhead_bytes) * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s])
             sen, p = radio.loss_probability(b.src, dst, air)
             extra = sen[None, :] | (ch._rng.random((n, dst.size)) < p[:, 0][None, :])
             lost = extra if lost is None else lost | extra
@@ -176,44 +208,61 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
 
 
 def _arrive(ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, lost: np.ndarray | None, now: float) -> None:
-    """Arrival, lateness and the state of fragments ``frag`` at receivers ``dst``; counters."""
+    """Arrival, lateness and the state of fragments ``frag`` at receivers ``dst``; counters.
+
+    Counts are sums of the masks (integers: the same whatever the order).
+    """
     cfg = ch.cfg
     n, R = frag.size, dst.size
-    te = b.tx_end[frag]
+    f0, f1 = int(frag[0]), int(frag[-1]) + 1
+    contiguous = f1 - f0 == n
+    te = b.tx_end[f0:f1] if contiguous else b.tx_end[frag]
     jmax = 0.0 if cfg.jitter == "none" else cfg.jitter_max()
     last = float(te[-1]) + cfg.latency_s + jmax
+    arrive = None
     if last <= now and last - b.measured_at <= cfg.max_age_s:
         # Every fragment is surely in, in time: no latency draw needed.
-        if lost is None and frag[-1] - frag[0] + 1 == n:
-            b.state[frag[0] : frag[-1] + 1, dst] = ARRIVED
-            b.n_open += n * R
-            ch._count_bins(b.src, dst, n, np.full(R, n))
-            return
-        state = np.full((n, R), ARRIVED, np.int8)
-        arrive = None
+        if lost is None:
+            if contiguous:
+                b.state[f0:f1, dst] = ARRIVED
+                b.n_open += n * R
+                ch._count_bins(b.src, dst, n, np.full(R, n))
+                return
+            state = np.full((n, R), ARRIVED, np.int8)
+            drop_cnt = np.zeros(R, np.int64)
+        else:
+            drop_cnt = lost.sum(axis=0)
+            ch._c_loss[b.src, dst] += drop_cnt
+            state = np.full((n, R), ARRIVED, np.int8)
+            state[lost] = DROPPED
+        pending = None
     else:
         if cfg.jitter == "none":
             arrive = np.repeat((te + cfg.latency_s)[:, None], R, axis=1)
         else:
             arrive = te[:, None] + ch._sample_latency(n * R).reshape(n, R)
-        late = arrive - b.measured_at > cfg.max_age_s
-        state = np.where(late, DROPPED, np.where(arrive <= now, ARRIVED, PENDING)).astype(np.int8)
+        drop = arrive - b.measured_at > cfg.max_age_s  # late
         if lost is not None:
-            late &= ~lost
-        ch._c_expired[b.src, dst] += late.sum(axis=0)
-    if lost is not None:
-        state[lost] = DROPPED
-        ch._c_loss[b.src, dst] += lost.sum(axis=0)
-    ok = state != DROPPED
-    ch._count_bins(b.src, dst, n, ok.sum(axis=0))
-    contiguous = frag[-1] - frag[0] + 1 == n
+            lost_cnt = lost.sum(axis=0)
+            drop |= lost
+        drop_cnt = drop.sum(axis=0)
+        # Late but not lost: lateness counts only for fragments the loss spared.
+        ch._c_expired[b.src, dst] += drop_cnt if lost is None else drop_cnt - lost_cnt
+        if lost is not None:
+            ch._c_loss[b.src, dst] += lost_cnt
+        pending = ~drop & (arrive > now)
+        state = np.full((n, R), ARRIVED, np.int8)
+        state[drop] = DROPPED
+        state[pending] = PENDING
+    ok_cnt = n - drop_cnt
+    ch._count_bins(b.src, dst, n, ok_cnt)
     if contiguous:
-        b.state[frag[0] : frag[-1] + 1, dst] = state
+        b.state[f0:f1, dst] = state
     else:
         b.state[frag[:, None], dst[None, :]] = state
-    b.n_open += int(np.count_nonzero(ok))
-    if arrive is not None:
-        pf, pd = np.nonzero(state == PENDING)
+    b.n_open += n * R - int(drop_cnt.sum())
+    if pending is not None:
+        pf, pd = np.nonzero(pending)
         if pf.size:
             b.pend = (
                 np.concatenate([b.pend[0], frag[pf]]),
@@ -229,35 +278,47 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
         pf, pd, pt = b.pend
         if pf.size:
             due = pt <= now
-            b.state[pf[due], pd[due]] = ARRIVED
-            b.pend = (pf[~due], pd[~due], pt[~due])
+            if due.all():
+                b.state[pf, pd] = ARRIVED
+                b.pend = (pf[:0], pd[:0], pt[:0])
+            elif due.any():
+                b.state[pf[due], pd[due]] = ARRIVED
+                b.pend = (pf[~due], pd[~due], pt[~due])
         hi = b.resolved
         if hi == 0 or b.n_open == 0:
             continue
-        sizes = b.payload.sizes[:hi]
-        arrived = b.state[:hi] == ARRIVED
-        n_frag = b.payload.n_fragments
-        for dst in np.flatnonzero(arrived.any(axis=0)).tolist():
-            col = b.state[:hi, dst]  # contiguous (column-major state)
-            got = arrived[:, dst]
-            k = int(np.count_nonzero(got))
-            if not present[dst]:  # its receiver left before the packets reached it
-                col[got] = DROPPED
-                b.n_open -= k
+        blk = b.state[:hi]  # a view: column-major, one column per receiver
+        arrived = blk == ARRIVED
+        if hi <= _SMALL_BLOCK:
+            # Every receiver's count and bytes in one reduction each (integer sums: exact in any order).
+            counts = arrived.sum(axis=0).tolist()
+            dsts = [d for d, k in enumerate(counts) if k]
+            if not dsts:
                 continue
-            col += got.view(np.int8)  # ARRIVED -> RETURNED
+            nbytes = (b.payload.sizes[:hi] @ arrived).tolist()
+        else:  # a big block (a payload kept whole): per receiver, most often every fragment at once
+            dsts = np.flatnonzero(arrived.any(axis=0)).tolist()
+            if not dsts:
+                continue
+            counts, nbytes = [0] * blk.shape[1], [0] * blk.shape[1]
+            for d in dsts:
+                got = arrived[:, d]
+                counts[d] = k = int(np.count_nonzero(got))
+                nbytes[d] = int(b.cum[hi]) if k == hi else int(b.payload.sizes[:hi][got].sum())
+        blk += arrived.view(np.int8)  # ARRIVED -> RETURNED, every receiver at once
+        ret = blk == RETURNED  # fresh each call: its columns are the deliveries' heads
+        for dst in dsts:
+            k = counts[dst]
             b.n_open -= k
-            nb = int(b.cum[hi]) if k == hi else int(sizes[got].sum())
+            if not present[dst]:  # its receiver left before the packets reached it
+                blk[:, dst][arrived[:, dst]] = DROPPED
+                continue
+            nb = nbytes[dst]
             ch._c_deliv_p[b.src, dst] += k
             ch._c_deliv_b[b.src, dst] += nb
             if b.measured_at > ch._newest_measured[b.src, dst]:
                 ch._newest_measured[b.src, dst] = b.measured_at
-            if hi == n_frag:
-                mask = col == RETURNED
-            else:
-                mask = np.zeros(n_frag, bool)
-                mask[:hi] = col == RETURNED  # fragments beyond n_keep never made it
-            out.append(PayloadDelivery(b.src, dst, b.pid, b.payload, b.measured_at, mask, nb))
+            out.append(PayloadDelivery(b.src, dst, b.pid, b.payload, b.measured_at, ret[:, dst], nb))
     keep = []
     for b in ch._bursts:
         if not b.done:

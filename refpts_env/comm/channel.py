@@ -77,6 +77,9 @@ from refpts_env.comm.report import ChannelReport
 from refpts_env.comm.scheduler import advance_loop, advance_vector, enforce_limit
 from refpts_env.types import WorldState
 
+#: ``ndtr(_TRUNC_SIGMAS) - 0.5``, the truncated half-normal's mass (a constant: computed once).
+_TRUNC_HALF = ndtr(_TRUNC_SIGMAS) - 0.5
+
 __all__ = [
     "DROP_CAUSES",
     "Channel",
@@ -161,6 +164,8 @@ class Channel:
         self._payload_out: list[PayloadDelivery] = []
         self._last_end = np.full(A, -math.inf)
         self._radio = Radio(cfg, A, rng.spawn(1)[0], contention) if cfg.radio_on else None
+        self._no_stretch = np.ones(A)  # _stretch without a radio (read-only: shared between calls)
+        self._no_stretch.flags.writeable = False
         self._reset_counters()
 
     # ------------------------------------------------------------------ public API
@@ -225,7 +230,8 @@ class Channel:
         if not isinstance(payload, SizedPayload):
             raise ChannelError(f"payload must be a SizedPayload, got {type(payload).__name__}")
         n = payload.n_fragments
-        if n and (payload.sizes.min() < 1 or payload.sizes.max() > self.cfg.max_payload_bytes):
+        lo, hi = payload.size_range()
+        if n and (lo < 1 or hi > self.cfg.max_payload_bytes):
             raise ChannelError(f"payload fragments must have 1..{self.cfg.max_payload_bytes} B")
         pid = self._pid
         self._pid += 1
@@ -484,7 +490,7 @@ class Channel:
         if cfg.jitter == "uniform":
             return cfg.latency_s + cfg.jitter_s * u
         # Inverse CDF of the half-normal truncated at _TRUNC_SIGMAS.
-        return cfg.latency_s + cfg.jitter_s * ndtri(0.5 + u * (ndtr(_TRUNC_SIGMAS) - 0.5))
+        return cfg.latency_s + cfg.jitter_s * ndtri(0.5 + u * _TRUNC_HALF)
 
     def _resolve(self, now: float, present: np.ndarray) -> None:
         """Decide range, loss and arrival of every packet whose airtime ended by ``now``."""
@@ -496,19 +502,27 @@ class Channel:
         cfg = self.cfg
         radio = self._radio
         idx = np.arange(self.n_agents)
+        # A sender's receivers in range, their distances and the out-of-range ones, once per sender.
+        links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         for p in done:
-            rx = present & (idx != p.src)
-            if not self._pos_known[p.src]:
-                # Sender position never seen: nobody can be placed in range of it.
-                self._c_oor[p.src, rx] += 1
-                continue
-            dist = self._dist[p.src]
-            in_range = rx & (dist <= cfg.comm_range_m)
-            self._c_oor[p.src, rx & ~in_range] += 1
-            dst = idx[in_range]
+            link = links.get(p.src)
+            if link is None:
+                rx = present & (idx != p.src)
+                if not self._pos_known[p.src]:
+                    # Sender position never seen: nobody can be placed in range of it.
+                    link = (idx[:0], idx[:0], rx)
+                else:
+                    dist = self._dist[p.src]
+                    in_range = rx & (dist <= cfg.comm_range_m)
+                    oor = rx & ~in_range
+                    link = (idx[in_range], dist[in_range], oor if oor.any() else None)
+                links[p.src] = link
+            dst, dist_dst, oor = link
+            if oor is not None:
+                self._c_oor[p.src, oor] += 1
             if dst.size == 0:
                 continue
-            lost = self._loss.lost(p.src, dst, dist[in_range], self._rng)
+            lost = self._loss.lost(p.src, dst, dist_dst, self._rng)
             if radio is not None and radio.lossy:
                 sen, pl = radio.loss_probability(p.src, dst, np.array([p.tx_end - p.tx_start]))
                 lost = lost | sen | (self._rng.random(dst.size) < pl[:, 0])
@@ -544,7 +558,7 @@ class Channel:
 
     def _stretch(self) -> np.ndarray:
         """(A,) factor on each agent's airtime for CSMA deferral to background traffic."""
-        return self._radio.stretch if self._radio is not None else np.ones(self.n_agents)
+        return self._radio.stretch if self._radio is not None else self._no_stretch
 
     def _gap(self, s: int) -> float:
         """DCC gap (seconds) station ``s`` leaves after a transmission (0 without DCC)."""
@@ -555,7 +569,7 @@ class Channel:
         """(A,) busy ratio of the window: sensed agents' airtime (and background load with the radio)."""
         pos = self._last_pos
         d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
-        in_range = np.nan_to_num(d, nan=np.inf) <= self.cfg.comm_range_m
+        in_range = d <= self.cfg.comm_range_m  # an unknown position (NaN) is in range of nobody
         if self._radio is not None:
             return self._radio.busy_ratio(self._c_airtime, window_s, in_range)
         if window_s <= 0.0:

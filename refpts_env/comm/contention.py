@@ -157,8 +157,12 @@ class ContentionModel:
         a0 = np.minimum(fa.astype(np.int64), self._mu.size - 2)
         b0 = np.minimum(fb.astype(np.int64), self._delta.size - 2)
         ta, tb = fa - a0, fb - b0
-        v00, v01 = tab[a0, b0], tab[a0, b0 + 1]
-        v10, v11 = tab[a0 + 1, b0], tab[a0 + 1, b0 + 1]
+        # The four corners by flat index into the C-ordered table (one 1-D take each: the same values).
+        flat = tab.reshape(-1)
+        nd = tab.shape[1]
+        base = a0 * nd + b0
+        v00, v01 = flat.take(base), flat.take(base + 1)
+        v10, v11 = flat.take(base + nd), flat.take(base + (nd + 1))
         return (1 - ta) * ((1 - tb) * v00 + tb * v01) + ta * ((1 - tb) * v10 + tb * v11)
 
     # ---------------------------------------------------------------- links
@@ -171,8 +175,8 @@ class ContentionModel:
         """
         dpro = self.error_without_interference(link.mu, link.sigma)
         # (L, K) arrays over links x interferers.
-        det_r = sensing_probability(self.prop, itf.mu_r, itf.sig_r)
-        det_s = sensing_probability(self.prop, itf.mu_s, itf.sig_s)
+        det_r = sensing_probability(self.prop, itf.mu_r, itf.sig_r) if itf.det_r is None else itf.det_r
+        det_s = sensing_probability(self.prop, itf.mu_s, itf.sig_s) if itf.det_s is None else itf.det_s
         denom = np.maximum(1.0 - link.cbr[:, None] * self.r_psr(itf.d_s), 0.05)
         lam = itf.rate[None, :]
         closer = itf.d_r < link.d[:, None]
@@ -217,6 +221,8 @@ class Interferers:
         sig_r, sig_s: (L, K) shadowing std of those paths, dB.
         sigma: shadowing std of the interferer-receiver paths used for the SINR table (one value), dB.
         near: (L, K) 1.0 where the interferer counts (within ``max_interferer_m`` of the receiver), else 0.0.
+        det_r, det_s: (L, K) sensing probabilities of ``mu_r``/``sig_r`` and ``mu_s``/``sig_s``, if already
+            known (computed from them when None).
     """
 
     rate: np.ndarray
@@ -229,6 +235,8 @@ class Interferers:
     sig_s: np.ndarray
     sigma: float
     near: np.ndarray
+    det_r: np.ndarray | None = None
+    det_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -250,8 +258,13 @@ class LinkContention:
         (U,) durations ``airtime`` (seconds)."""
         fixed = self.fixed if links is None else self.fixed[links]
         per_s = self.per_second if links is None else self.per_second[links]
-        p = fixed[:, :, None] + per_s[:, :, None] * np.asarray(airtime)[None, None, :]
-        return 1.0 - np.exp(np.log1p(-np.clip(p, 0.0, 0.999999)).sum(axis=1))
+        return collision_probability(fixed, per_s, airtime)
+
+
+def collision_probability(fixed: np.ndarray, per_second: np.ndarray, airtime: np.ndarray) -> np.ndarray:
+    """(L, U) ``deltaCOL_pre`` from the (L, K) coefficients of some links (rows of :class:`LinkContention`)."""
+    p = fixed[:, :, None] + per_second[:, :, None] * np.asarray(airtime)[None, None, :]
+    return 1.0 - np.exp(np.log1p(-np.clip(p, 0.0, 0.999999)).sum(axis=1))
 
 
 def unsaturated_load(rate: np.ndarray, airtime: np.ndarray, psr: np.ndarray) -> np.ndarray:
@@ -266,5 +279,6 @@ __all__ = [
     "LinkContention",
     "LinkGeometry",
     "cbr_from_load",
+    "collision_probability",
     "unsaturated_load",
 ]

@@ -29,6 +29,7 @@ from refpts_env.comm.contention import (
     LinkContention,
     LinkGeometry,
     cbr_from_load,
+    collision_probability,
     unsaturated_load,
 )
 from refpts_env.comm.dcc import DccState
@@ -95,9 +96,20 @@ class Radio:
         self.sensed = np.ones((n_agents, n_agents), bool)
         self._p_pro = np.zeros((n_agents, n_agents))
         self._cont: LinkContention | None = None
+        # Directed links (every pair both ways) and their index: fixed for the episode.
+        i, j = self._iu
+        self._link_src, self._link_dst = np.concatenate([i, j]), np.concatenate([j, i])
         self._link_index = np.full((n_agents, n_agents), -1)
+        self._link_index[self._link_src, self._link_dst] = np.arange(self._link_src.size)
+        self._sigma_los = float(self.prop.sigma(np.array(LOS)))
+        # The frame's agent-to-flow paths (positions, distances, conditions, mean power, sigma, sensing
+        # probability) from set_scene, reused by a delivery at the same positions (same inputs, same values).
+        self._paths: tuple[np.ndarray, ...] | None = None
+        self._airtime_of: tuple[Flows, np.ndarray] | None = None
         # loss_probability's answers in this delivery: a sender's fragments share receivers and airtime.
         self._lp_cache: dict[tuple[int, bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
+        # Per (sender, receivers) in this delivery: what does not depend on the airtime (packets differ in it).
+        self._link_cache: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
 
     @property
     def lossy(self) -> bool:
@@ -121,19 +133,31 @@ class Radio:
         self.stretch = 1.0 / (1.0 - np.minimum(self.cbr_bg, _MAX_DEFER_CBR))
 
     def _flow_airtime(self) -> np.ndarray:
-        return self.cfg.airtime(self.flows.payload)
+        hit = self._airtime_of
+        if hit is None or hit[0] is not self.flows:  # once per frame's flows
+            hit = self._airtime_of = (self.flows, self.cfg.airtime(self.flows.payload))
+        return hit[1]
 
     def _flow_psr(self, xy: np.ndarray) -> np.ndarray:
         """(A, K) probability that each agent senses each background flow's packets."""
         f = self.flows
+        self._paths = None
         if f.rate.size == 0:
             return np.zeros((xy.shape[0], 0))
         d = np.hypot(xy[:, None, 0] - f.xy[None, :, 0], xy[:, None, 1] - f.xy[None, :, 1])
         if not self.prop.enabled:
             return (d <= self.cfg.comm_range_m).astype(np.float64)
+        d, cond, mu, sg, psr = self._flow_paths(xy, d)
+        self._paths = (xy.copy(), d, cond, mu, sg, psr)
+        return psr
+
+    def _flow_paths(self, xy: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Paths from agents at ``xy`` to the flows at distances ``d`` (A, K): d, condition, mean power, sigma, PSR."""
+        f = self.flows
         cond = self._building_cond(np.repeat(xy, f.xy.shape[0], axis=0), np.tile(f.xy, (xy.shape[0], 1)))
         cond = cond.reshape(d.shape)
-        return sensing_probability(self.prop, mean_rx_dbm(self.prop, d, cond), self.prop.sigma(cond))
+        mu, sg = mean_rx_dbm(self.prop, d, cond), self.prop.sigma(cond)
+        return d, cond, mu, sg, sensing_probability(self.prop, mu, sg)
 
     def _building_cond(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if not (self.prop.buildings and self._seg.shape[0]) or self.prop.model == "winner_b1":
@@ -148,6 +172,7 @@ class Radio:
         which links exist.
         """
         self._lp_cache = {}
+        self._link_cache = {}
         if not self.prop.enabled:
             return
         i, j = self._iu
@@ -159,7 +184,8 @@ class Radio:
         d = np.hypot(rel[:, 0], rel[:, 1])
         cond, mu_a, sig_a, active = self._pair_conditions(pos, i, j, d)
         moved = np.hypot(*(rel - self._rel).T)
-        rho = np.where(np.isfinite(moved), np.exp(-np.nan_to_num(moved, nan=0.0) / self.prop.decorrelation(cond)), 0.0)
+        fin = np.isfinite(moved)  # never moved before (NaN): no correlation; the masked values are unused
+        rho = np.where(fin, np.exp(-np.where(fin, moved, 0.0) / self.prop.decorrelation(cond)), 0.0)
         rho = np.where(cond == self._cond_prev, rho, 0.0)
         self._z = rho * self._z + np.sqrt(1.0 - rho * rho) * z_new
         self._rel, self._cond_prev = rel, cond
@@ -205,18 +231,19 @@ class Radio:
         """Contention coefficients of every directed agent link against the background flows."""
         if self._contention is None:
             self._contention = ContentionModel(self.prop, self.cfg.capacity_bps, self.cfg.contention)
-        src = np.concatenate([i, j])
-        dst = np.concatenate([j, i])
+        # ``i, j`` are the pairs of ``_iu``: the directed links are the episode's.
+        src, dst = self._link_src, self._link_dst
         d = np.concatenate([d_pair, d_pair])
-        self._link_index = np.full((self.n, self.n), -1)
-        self._link_index[src, dst] = np.arange(src.size)
         f = self.flows
-        sig = float(self.prop.sigma(np.array(LOS)))
-        # Every agent's paths to every flow once; links index them by sender and receiver.
-        dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
-        a = np.repeat(pos, f.xy.shape[0], axis=0)
-        cond = self._building_cond(a, np.tile(f.xy, (self.n, 1))).reshape(dd.shape)
-        mu, sg = mean_rx_dbm(self.prop, dd, cond), self.prop.sigma(cond)
+        sig = self._sigma_los
+        # Every agent's paths to every flow once; links index them by sender and receiver. The frame's
+        # scene computed them already when the agents have not moved since (the same values).
+        paths = self._paths
+        if paths is not None and np.array_equal(paths[0], pos):
+            dd, _, mu, sg, psr = paths[1:]
+        else:
+            dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
+            dd, _, mu, sg, psr = self._flow_paths(pos, dd)
         d_r, mu_r, sig_r = dd[dst], mu[dst], sg[dst]
         d_s, mu_s, sig_s = dd[src], mu[src], sg[src]
         itf = Interferers(
@@ -230,6 +257,8 @@ class Radio:
             sig_s=sig_s,
             sigma=sig,
             near=(d_r <= self.cfg.contention.max_interferer_m).astype(np.float64),
+            det_r=psr[dst],  # sensing probabilities are elementwise: per agent, then per link
+            det_s=psr[src],
         )
         mu = np.where(np.isfinite(self.power[src, dst]), self.power[src, dst], -300.0)
         link = LinkGeometry(d=d, mu=mu, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
@@ -257,12 +286,21 @@ class Radio:
         return hit
 
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        sen = ~self.sensed[src, dst]
-        keep = 1.0 - self._p_pro[src, dst]
+        lk = (int(src), np.asarray(dst).tobytes())
+        link = self._link_cache.get(lk)
+        if link is None:
+            sen = ~self.sensed[src, dst]
+            keep = 1.0 - self._p_pro[src, dst]
+            if self._cont is not None:
+                li = self._link_index[src, dst]
+                keep = keep * (1.0 - self._cont.rxb[li])
+                link = (sen, keep, self._cont.fixed[li], self._cont.per_second[li])
+            else:
+                link = (sen, keep)
+            self._link_cache[lk] = link
+        sen, keep = link[0], link[1]
         if self._cont is not None:
-            li = self._link_index[src, dst]
-            keep = keep * (1.0 - self._cont.rxb[li])
-            col = self._cont.collision(airtime, li)  # (R, U)
+            col = collision_probability(link[2], link[3], airtime)  # (R, U), as LinkContention.collision
             return sen, 1.0 - keep[:, None] * (1.0 - col)
         return sen, np.broadcast_to(1.0 - keep[:, None], (dst.size, np.size(airtime))).copy()
 

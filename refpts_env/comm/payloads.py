@@ -49,6 +49,11 @@ class SizedPayload:
     def __post_init__(self) -> None:
         if self.sizes.shape != self.tiles.shape or self.sizes.ndim != 1:
             raise ValueError("sizes and tiles must be 1-D arrays of the same length")
+        # Own read-only copies: the sums cached below (the same payload is offered every frame) stay true.
+        for name in ("sizes", "tiles"):
+            a = np.array(getattr(self, name))
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
 
     @property
     def n_fragments(self) -> int:
@@ -58,7 +63,38 @@ class SizedPayload:
     @property
     def total_bytes(self) -> int:
         """Payload bytes of all fragments (tile headers included, per-packet overhead not)."""
-        return int(self.sizes.sum())
+        return self._stats()[2]
+
+    def size_range(self) -> tuple[int, int]:
+        """Smallest and largest fragment, bytes (0, 0 without fragments)."""
+        lo, hi, _ = self._stats()
+        return lo, hi
+
+    def prefix_bytes(self) -> np.ndarray:
+        """(F + 1,) cumulative fragment sizes from 0 (computed once; read-only)."""
+        hit = self.__dict__.get("_prefix")
+        if hit is None:
+            hit = np.concatenate([[0], np.cumsum(self.sizes)])
+            hit.flags.writeable = False
+            self.__dict__["_prefix"] = hit
+        return hit
+
+    def min_size(self, n: int) -> int:
+        """Smallest of the first ``n`` fragments (``n >= 1``), cached per ``n``."""
+        cache = self.__dict__.setdefault("_min_within", {})
+        hit = cache.get(n)
+        if hit is None:
+            hit = cache[n] = int(self.sizes[:n].min())
+        return hit
+
+    def _stats(self) -> tuple[int, int, int]:
+        """(min, max, sum) of ``sizes``, computed once: the same payload is offered every frame."""
+        hit = self.__dict__.get("_size_stats")
+        if hit is None:
+            s = self.sizes
+            hit = (int(s.min()), int(s.max()), int(s.sum())) if s.size else (0, 0, 0)
+            self.__dict__["_size_stats"] = hit
+        return hit
 
     def fragments_within(self, budget_bytes: float, overhead_bytes: int) -> int:
         """How many leading fragments fit in ``budget_bytes`` on air (``overhead_bytes`` each)."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -162,17 +163,21 @@ def _advance_instant(ch: Channel, t: float) -> None:
                 start = max(busy, it.offered_at)  # type: ignore[attr-defined]
                 hopeless = start + cfg.latency_s - it.measured_at > cfg.max_age_s  # type: ignore[attr-defined]
                 if isinstance(it, Burst):
-                    w = it.waiting()
+                    c, e = it.cursor, it.end
+                    # Without discarded fragments the waiting ones are the slice [c, e): no index arrays.
+                    w: np.ndarray | slice = it.waiting() if it.discarded[c:e].any() else slice(c, e)
+                    nw = int(w.size) if isinstance(w, np.ndarray) else max(e - c, 0)
                     if hopeless:
                         it.discarded[w] = True
                         it.tx_end[w] = -np.inf
-                        ch._c_expired_tx[s] += int(w.size)
+                        ch._c_expired_tx[s] += nw
                         continue
                     it.tx_start[w] = start
                     it.tx_end[w] = start
                     it.cursor = it.end
-                    ch._c_sent_p[s] += int(w.size)
-                    ch._c_sent_b[s] += int(it.payload.sizes[w].sum()) + cfg.overhead_bytes * int(w.size)
+                    ch._c_sent_p[s] += nw
+                    sent_b = int(it.payload.sizes[w].sum()) if isinstance(w, np.ndarray) else int(it.cum[e] - it.cum[c])
+                    ch._c_sent_b[s] += sent_b + cfg.overhead_bytes * nw
                 elif hopeless:
                     ch._queues[s].remove(it)
                     ch._c_expired_tx[s] += 1
@@ -208,19 +213,25 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
     alive = np.ones(r.st.size, bool)
     svc_all = r.air * (8.0 / cfg.capacity_bps) * stretch[r.st] + cfg.phy_preamble_s
     while alive.any():
-        start0 = max(float(ch._busy_until[k]), float(r.off[alive].min()))
+        off = r.off[alive]
+        start0 = max(float(ch._busy_until[k]), float(off.min()))
         if start0 > t:
             return False
         ready = alive & (r.off <= start0)
-        later = alive & ~ready
-        nxt = float(r.off[later].min()) if later.any() else math.inf
+        off_later = off[off > start0]
+        nxt = float(off_later.min()) if off_later.size else math.inf
         idx = np.flatnonzero(ready)
         st = r.st[idx]
         if st[0] == st[-1]:
             order = idx  # one station: its queue order
         else:  # round robin: round = rank within the station, then rotation after the last served
-            first = np.flatnonzero(np.concatenate(([True], st[1:] != st[:-1])))
-            rank = np.arange(idx.size) - np.repeat(first, np.diff(np.append(first, idx.size)))
+            if (st[1:] >= st[:-1]).all():
+                # Stations in ascending order (both media gather them so): a row's rank is its offset from
+                # its station's first row.
+                rank = np.arange(idx.size) - np.searchsorted(st, st)
+            else:  # grouped by station in another order
+                first = np.flatnonzero(np.concatenate(([True], st[1:] != st[:-1])))
+                rank = np.arange(idx.size) - np.repeat(first, np.diff(np.append(first, idx.size)))
             order = idx[np.lexsort(((st - int(ch._last_served[k]) - 1) % A, rank))]
         svc = svc_all[order]
         end = start0 + np.cumsum(svc)
@@ -281,6 +292,16 @@ def _discard(ch: Channel, r: _Rows, order: np.ndarray, first: int) -> None:
         if not after or it.measured_at != meas:  # type: ignore[attr-defined]
             continue
         if isinstance(it, Burst):
+            c, e = it.cursor, it.end
+            if it.payload.size_range()[0] + o >= air and not it.discarded[c:e].any():
+                # Every fragment is at least as long (bev: all equal) and none was discarded: the rows
+                # to discard are a slice.
+                a = max(c, f0) if it is it0 else c
+                if a < e:
+                    it.discarded[a:e] = True
+                    it.tx_end[a:e] = -np.inf
+                    n += e - a
+                continue
             w = it.waiting()
             sel = w[(it.payload.sizes[w] + o >= air) & ((w >= f0) if it is it0 else True)]
             it.discarded[sel] = True
@@ -296,25 +317,33 @@ def _discard(ch: Channel, r: _Rows, order: np.ndarray, first: int) -> None:
 def _commit(ch: Channel, r: _Rows, rows: np.ndarray, start: np.ndarray, end: np.ndarray) -> None:
     """Put ``rows`` (in schedule order) on air."""
     item_of = r.item[rows]
-    single = item_of.min() == item_of.max()
-    for ii in item_of[:1] if single else np.unique(item_of):
-        it = r.items[int(ii)]
-        sel = slice(None) if single else item_of == ii
-        fr = r.frag[rows[sel]]
-        s = int(r.st[rows[sel]][0])
+    if len(r.items) == 1 or item_of.min() == item_of.max():
+        groups = [(int(item_of[0]), rows, start, end)]
+    else:
+        # Group the rows by item, in item order, each in schedule order (a stable sort: what a mask per
+        # item selects, in one pass).
+        perm = np.argsort(item_of, kind="stable")
+        srt = item_of[perm]
+        cut = [0, *(np.flatnonzero(srt[1:] != srt[:-1]) + 1).tolist(), srt.size]
+        rows_p, start_p, end_p = rows[perm], start[perm], end[perm]
+        groups = [(int(srt[a]), rows_p[a:b], start_p[a:b], end_p[a:b]) for a, b in pairwise(cut)]
+    for ii, rs, ss, es in groups:
+        it = r.items[ii]
+        fr = r.frag[rs]
+        s = it.src  # type: ignore[attr-defined]  # an item sits in its sender's queue
         if isinstance(it, Burst):
-            it.tx_start[fr] = start[sel]
-            it.tx_end[fr] = end[sel]
+            it.tx_start[fr] = ss
+            it.tx_end[fr] = es
             it.cursor = int(fr[-1]) + 1
         else:
             p: _Pkt = it  # type: ignore[assignment]
-            p.tx_start, p.tx_end = float(start[sel][0]), float(end[sel][0])
+            p.tx_start, p.tx_end = float(ss[0]), float(es[0])
             ch._queues[s].remove(p)
             ch._on_air.append(p)
         ch._c_sent_p[s] += int(fr.size)
-        ch._c_sent_b[s] += int(r.air[rows[sel]].sum())
-        ch._c_airtime[s] += float((end[sel] - start[sel]).sum())
-        ch._last_end[s] = max(ch._last_end[s], float(end[sel][-1]))
+        ch._c_sent_b[s] += int(r.air[rs].sum())
+        ch._c_airtime[s] += float((es - ss).sum())
+        ch._last_end[s] = max(ch._last_end[s], float(es[-1]))
     _trim(ch)
 
 
