@@ -610,7 +610,7 @@ def test_the_env_runs_from_a_non_editable_install(tmp_path) -> None:
         repo,
         src,
         ignore=shutil.ignore_patterns(
-            ".git", "build", "dist", "*.egg-info", "__pycache__", ".venv", ".*_cache", "out", "experiments"
+            ".git", "build", "dist", "*.egg-info", "__pycache__", ".venv*", ".*_cache", "out", "experiments"
         ),
     )
     pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target"]  # builds with setuptools>=77
