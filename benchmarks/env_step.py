@@ -249,22 +249,31 @@ def _closing(env: RefPtsParallelEnv) -> Iterator[RefPtsParallelEnv]:
         env.close()
 
 
+def timed_steps(env: RefPtsParallelEnv, timer: StageTimer, frames: int) -> tuple[float, int]:
+    """Step ``env`` (reset, ``timer`` instrumented) with idle actions; seconds in ``step`` and frames run.
+
+    The timer's wrappers are restored afterwards, also when a step raises.
+    """
+    total, n = 0.0, 0
+    try:
+        while n < frames and env.agents:
+            act = dict.fromkeys(env.agents, 0)
+            t0 = time.perf_counter()
+            env.step(act)
+            total += time.perf_counter() - t0
+            n += 1
+    finally:
+        timer.restore()
+    return total, n
+
+
 def stage_breakdown(cfg: ScenarioConfig, frames: int, seed: int) -> tuple[dict[str, float], float, int]:
     """Per-stage milliseconds per frame, total ms per frame and frames of one timed run."""
     with _closing(parallel_env(cfg)) as env:
         env.reset(seed=seed)
         timer = StageTimer()
         timer.instrument(env)
-        total, n = 0.0, 0
-        try:
-            while n < frames and env.agents:
-                act = dict.fromkeys(env.agents, 0)
-                t0 = time.perf_counter()
-                env.step(act)
-                total += time.perf_counter() - t0
-                n += 1
-        finally:
-            timer.restore()
+        total, n = timed_steps(env, timer, frames)
     per = {k: 1e3 * v / n for k, v in timer.seconds.items()}
     return per, 1e3 * total / n, n
 

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from env_step import STAGES, StageTimer, compare, scenario
+from env_step import STAGES, StageTimer, compare, scenario, timed_steps
 from fusion import _moving, _scenes
 
 from refpts_env.comm.message import Fields, RefPtsMessage
@@ -67,16 +67,7 @@ def stage_run(cfg: Any, frames: int, seed: int) -> tuple[dict[str, float], float
                 timer.wrap(p.fusions[i], "fuse", SENDER_STAGES[0])
                 timer.wrap(p.trackers[i], "update", SENDER_STAGES[1])
         timer.instrument(env)
-        total, n = 0.0, 0
-        try:
-            while n < frames and env.agents:
-                act = dict.fromkeys(env.agents, 0)
-                t0 = time.perf_counter()
-                env.step(act)
-                total += time.perf_counter() - t0
-                n += 1
-        finally:
-            timer.restore()
+        total, n = timed_steps(env, timer, frames)
     finally:
         env.close()
     return {k: 1e3 * v / n for k, v in timer.seconds.items()}, 1e3 * total / n
