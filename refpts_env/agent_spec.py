@@ -5,7 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from refpts_env.config import ConfigError, check_range
+from refpts_env.config import ConfigError, check_choice, check_range
+
+#: Agent roles (``agents.role``): see :class:`AgentSpec`.
+ROLES: tuple[str, ...] = ("ego", "sender", "send_only")
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,14 @@ class AgentSpec:
     Attributes:
         name: PettingZoo agent name.
         role: ``"ego"`` agents are evaluated (tracking, planning metrics); ``"sender"``
-            agents drive and share but are not evaluated.
+            agents drive and share but are not evaluated; ``"send_only"`` agents drive,
+            perceive and share exactly as senders do, but receive, decode, fuse and track
+            nothing (the pipeline builds no receiver, fusion or tracker for them): their
+            messages reach the others bit for bit as a sender's would, at a sender's cost
+            less the receiving side. A send-only agent is still a PettingZoo agent (action,
+            reward, infos with complete comm counters); its observation is its own state
+            with an empty object table, so it is driven by a ground-truth policy such as
+            ``"oracle"`` (as the closed-loop studies drive their senders).
         detector: name of the detector profile (see ``refpts_env.perception``).
         vtype: vehicle type: ``"car"`` or ``"truck"``.
         spawn: start state.
@@ -48,7 +58,7 @@ class AgentSpec:
     """
 
     name: str
-    role: Literal["ego", "sender"] = "sender"
+    role: Literal["ego", "sender", "send_only"] = "sender"
     detector: str = "perfect"
     vtype: Literal["car", "truck"] = "car"
     spawn: SpawnSpec = SpawnSpec()
@@ -57,7 +67,15 @@ class AgentSpec:
     def __post_init__(self) -> None:
         if not self.name or not self.name.replace("_", "").isalnum():
             raise ConfigError(f"agents.name must be a non-empty identifier, got {self.name!r}")
+        # build() checks the Literal for TOML and overrides; direct construction is checked here.
+        check_choice(f"agents.{self.name}.role", self.role, ROLES)
+        check_choice(f"agents.{self.name}.vtype", self.vtype, ("car", "truck"))
         # backend names are checked against the registry by ScenarioConfig (cross-config)
+
+    @property
+    def receives(self) -> bool:
+        """Whether the agent receives, fuses and tracks (every role but ``"send_only"``)."""
+        return self.role != "send_only"
 
     def for_backend(self, kind: str) -> AgentSpec:
         """This agent with the spawn of backend ``kind`` in ``spawn``."""

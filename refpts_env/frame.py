@@ -58,9 +58,10 @@ class AgentFrame:
         believed_pose: its pose as it believes it (self-localization with noise); None if not alive.
         detections: its own detections, in its true sensor frame; None if not alive or without detectors.
         sent: the messages it broadcast this frame (before the channel).
-        received: the reference points it accepted this frame (after channel and receiver).
-        fused: its fusion output (own frame); None if not alive or without the full pipeline.
-        tracks: its tracks (world frame, believed); None if not alive or without the full pipeline.
+        received: the reference points it accepted this frame (after channel and receiver); empty for a
+            send-only agent, which decodes nothing.
+        fused: its fusion output (own frame); None if not alive, without the full pipeline or send-only.
+        tracks: its tracks (world frame, believed); None if not alive, without the full pipeline or send-only.
         comm: communication counters of this frame (the ``infos[agent]["comm"]`` dict).
         decision: the decision the last step carried out (None at reset).
     """

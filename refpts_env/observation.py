@@ -250,11 +250,16 @@ def ground_truth_observation(cfg: ObservationConfig, record: FrameRecord, i: int
 
 
 def observe(cfg: ObservationConfig, record: FrameRecord, i: int) -> dict[str, np.ndarray]:
-    """Agent ``i``'s observation in ``record``: its fused tracks, or ground truth in the perfect-perception pipeline."""
+    """Agent ``i``'s observation in ``record``: its fused tracks, or ground truth in the perfect-perception pipeline.
+
+    A send-only agent (``role = "send_only"``) has no tracks: its own state and an empty object table.
+    """
     if record.pipeline == "ground_truth":
         return ground_truth_observation(cfg, record, i)
     a = record.agents[i]
-    if record.world.agent_rows[i] < 0 or a.tracks is None:
+    if record.world.agent_rows[i] < 0 or not a.alive:
         return empty_observation(cfg)
+    if a.tracks is None:
+        return {**empty_observation(cfg), "ego": ego_vector(record, i)}
     table, mask = object_table(cfg, a.tracks.objects, a.believed_pose, a.tracks.age_s)
     return {"ego": ego_vector(record, i), "objects": table, "mask": mask}

@@ -12,6 +12,11 @@ points, boxes and queries are encoded by the codec and travel as real bytes; fea
 clouds travel as sized payloads (:mod:`refpts_env.comm.schemes`) through the same channel, and the
 receiver turns the delivered tiles into a joint detection (:mod:`refpts_env.perception.joint`) that
 replaces its own detections at the fusion input.
+
+Send-only agents (``role = "send_only"``, :attr:`~refpts_env.agent_spec.AgentSpec.receives` false)
+localize, detect and broadcast like every sender, and the channel treats them like every agent (the
+same draws, so the others receive the same bytes); they get no receiver, fusion or tracker, so the
+packets their radio got are counted but never decoded, and their record has no fused objects or tracks.
 """
 
 from __future__ import annotations
@@ -84,6 +89,8 @@ class FramePipeline:
     def __init__(self, cfg: ScenarioConfig) -> None:
         self.cfg = cfg
         self.n = len(cfg.agents)
+        #: (A,) which agents receive, decode, fuse and track (all but the send-only ones).
+        self.receives = np.array([a.receives for a in cfg.agents], bool)
         self.gt_only = cfg.perception.pipeline == "ground_truth"
         self.method = FUSION_METHODS[cfg.fusion.method]
         det_cfgs = [cfg.detector_config(a.detector) for a in cfg.agents]
@@ -139,12 +146,16 @@ class FramePipeline:
         self.credentials = build_credentials(cfg.comm.codec, self.n, seed=streams.seed)
         # One decode per broadcast message, shared by the receivers (each still checks and counts every packet).
         cache = DecodeCache()
-        self.receivers = [
-            Receiver(self.codec, c.verifier, own_id=i, senders=range(self.n), decode_cache=cache)
+        # Send-only agents get no receiving stages (None): the lists stay indexed by agent.
+        rx = self.receives
+        self.receivers: list[Receiver | None] = [
+            Receiver(self.codec, c.verifier, own_id=i, senders=range(self.n), decode_cache=cache) if rx[i] else None
             for i, c in enumerate(self.credentials)
         ]
-        self.fusions = [RefPtsFusion(self.fusion_cfg, i, scorer=self.scorers[i]) for i in range(self.n)]
-        self.trackers = [Tracker(cfg.tracker) for _ in range(self.n)]
+        self.fusions: list[RefPtsFusion | None] = [
+            RefPtsFusion(self.fusion_cfg, i, scorer=self.scorers[i]) if rx[i] else None for i in range(self.n)
+        ]
+        self.trackers: list[Tracker | None] = [Tracker(cfg.tracker) if rx[i] else None for i in range(self.n)]
         self.seq = np.zeros(self.n, np.int64)
         self.seed = streams.seed
         # This frame's offers, for the receivers' delivered fractions.
@@ -187,21 +198,34 @@ class FramePipeline:
                 frames.append(AgentFrame(False, sent=sent[i], comm=comm[i], decision=decisions[i]))
                 continue
             own = dets[i]
+            fusion, tracker = self.fusions[i], self.trackers[i]
+            if fusion is None or tracker is None:  # send-only: it perceived and sent, and that is all
+                frames.append(
+                    AgentFrame(True, believed[i], self._seen(i, own), sent[i], (), None, None, comm[i], decisions[i])
+                )
+                continue
             if self.scheme is not None:
                 own = self._joint(i, world, dets, views, believed, shared[i], comm[i])
-            # A query detector reports its whole pool (the fusion rescores it); its detections are the rows
-            # at or above the threshold: those are what the agent saw.
-            seen = own if self.scorers[i] is None else own.take(np.flatnonzero(own.score >= self.fusion_cfg.min_score))
+            seen = self._seen(i, own)
             # The ego's clear view, with the map's buildings, for the misbehaviour checks (fusion/trust.py).
             view = EgoView(self.regions[i], seen, believed[i], world.occluders, self.cfg.fusion.plausibility)
-            fr = self.fusions[i].fuse(own, believed[i], received[i], now=t, visible=self.regions[i], clear_view=view)
+            fr = fusion.fuse(own, believed[i], received[i], now=t, visible=self.regions[i], clear_view=view)
             objs_world = objects_to_world(fr.objects, believed[i])
-            tracks = self.trackers[i].update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
+            tracks = tracker.update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
             frames.append(
                 AgentFrame(True, believed[i], seen, sent[i], tuple(received[i]), fr, tracks, comm[i], decisions[i])
             )
         comm_range = self.cfg.comm.channel.comm_range_m if self.comm_on else None
         return FrameRecord(index, t, world, tuple(frames), "full", report, comm_range, self.seed)
+
+    def _seen(self, i: int, own: ObjectSet | None) -> ObjectSet:
+        """What agent ``i`` saw of its fusion input ``own``.
+
+        A query detector reports its whole pool (the fusion rescores it); its detections are the rows at
+        or above the threshold.
+        """
+        assert own is not None
+        return own if self.scorers[i] is None else own.take(np.flatnonzero(own.score >= self.fusion_cfg.min_score))
 
     def _joint(
         self,
@@ -314,10 +338,11 @@ class FramePipeline:
             if d.measured_at in self._frame_ts[d.src]:
                 in_time[d.dst] += len(d.packet)
         for j in range(n):
-            if not inbox[j]:
+            rx = self.receivers[j]
+            if not inbox[j] or rx is None:  # a send-only agent's radio got them; nobody decodes them
                 continue
             # The receiver knows only what the packets say: the sender id comes from the header.
-            for msg in self.receivers[j].accept_many(inbox[j], now=now):
+            for msg in rx.accept_many(inbox[j], now=now):
                 received[j].append(
                     ReceivedRefPts(msg.sender_id, msg.sender_pose, msg.timestamp, msg.fields, msg.objects)
                 )
@@ -339,6 +364,8 @@ class FramePipeline:
             if d.pid != self._pid[s] or views[s] is None or believed[s] is None:
                 continue  # a late tile of an earlier frame: worth nothing now
             in_time[j] += d.delivered_bytes()
+            if not self.receives[j]:
+                continue  # a send-only agent runs no joint detection
             covered = self.scheme.covered(s, views[s], world, d.delivered_tiles())
             w = self.scheme.weight(s, j)
             shared[j].append(SharedView(s, self.detectors[s], views[s], covered, w, believed[s]))
@@ -355,7 +382,8 @@ class FramePipeline:
         """
         names = [a.name for a in self.cfg.agents]
         c = dict(report.agent_summary(i))
-        c["rejected_total"] = int(self.receivers[i].rejected)
+        rx = self.receivers[i]
+        c["rejected_total"] = 0 if rx is None else int(rx.rejected)  # send-only: it checks nothing
         c["links"] = {
             names[j]: {
                 "packets_delivered": int(report.packets_delivered[i, j]),

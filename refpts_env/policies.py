@@ -11,6 +11,11 @@ A policy that wants ground truth instead of its own observation (an oracle) says
 attribute ``observation_source = "ground_truth"``; the runner then feeds it
 ``env.oracle_observation(agent)``.
 
+A send-only agent (``role = "send_only"``) fuses and tracks nothing: its observation is its own state
+with an empty object table. :func:`make_policy` refuses to build a named policy that acts on the
+agent's own observation for it (the rule planner would drive blind); drive it with a ground-truth
+policy such as ``"oracle"``, or pass a policy object, which is used as given.
+
 Named policies (``"planner"``, ``"oracle"``, and any a package adds) are plugins: entry points
 in the group ``refpts_env.policies``, each a factory ``factory(cfg: ScenarioConfig, agent: str)
 -> Policy``. The built-in rule planner registers itself there from the ``refpts_agents``
@@ -153,14 +158,23 @@ def make_policy(name: str, cfg: ScenarioConfig, agent: str) -> Policy:
     """Build the named policy ``name`` for ``agent`` of scenario ``cfg``.
 
     Raises:
-        ValueError: naming the installed policies, if ``name`` is not one of them.
+        ValueError: naming the installed policies, if ``name`` is not one of them; naming the agent, if
+            it is send-only and the policy acts on the agent's own observation (which has no objects).
     """
     eps = registered_policies()
     if name not in eps:
         known = ", ".join(sorted(eps)) or "none (is refpts-env installed? `pip install .`)"
         raise ValueError(f"unknown policy name {name!r}; installed policies: {known}; or pass a policy object")
     factory: PolicyFactory = eps[name].load()
-    return factory(cfg, agent)
+    policy = factory(cfg, agent)
+    spec = next((a for a in cfg.agents if a.name == agent), None)
+    if spec is not None and not spec.receives and not observes_ground_truth(policy):
+        raise ValueError(
+            f"policy {name!r} acts on the agent's own observation, but agent {agent!r} is send-only "
+            f"(role = 'send_only': no fusion, no tracks, an empty object table); drive it with a ground-truth "
+            f"policy such as 'oracle' (e.g. rollout(env, {{{agent!r}: 'oracle'}})) or pass a policy object"
+        )
+    return policy
 
 
 __all__ = [

@@ -340,10 +340,11 @@ def load_scenario(scenario: str | ScenarioConfig | Mapping[str, Any], **override
 
 
 def _override_agents(cfg: ScenarioConfig, overrides: Mapping[str, Any]) -> ScenarioConfig:
-    """Apply ``agents.<name>.<field>`` (one agent) and ``senders.<field>`` (every sender) overrides.
+    """Apply ``agents.<name>.<field>`` (one agent) and ``senders.<field>`` (every non-ego agent) overrides.
 
     So a sweep can put a sender's detector on an axis (``senders.detector=gt,gt_fn20,gt_fn60``: the
-    paper's Table 2) or turn one agent into an attacker (``agents.sender1.detector=adversarial_shift``).
+    paper's Table 2), turn one agent into an attacker (``agents.sender1.detector=adversarial_shift``)
+    or make every sender send-only (``senders.role=send_only``).
 
     Raises:
         ConfigError: an unknown agent name (the scenario's are listed) or field, or an invalid value.
@@ -353,7 +354,7 @@ def _override_agents(cfg: ScenarioConfig, overrides: Mapping[str, Any]) -> Scena
     for key, value in overrides.items():
         head, _, rest = key.partition(".")
         if head == "senders":
-            targets = [a.name for a in cfg.agents if a.role == "sender"]
+            targets = [a.name for a in cfg.agents if a.role != "ego"]  # send-only senders are senders too
             if not targets:
                 raise ConfigError(f"{key}: this scenario has no senders")
         else:
