@@ -379,6 +379,9 @@ class FramePipeline:
         per distance bin; bins without attempts omitted), and as a receiver ``payload_bytes_due`` (what
         the other live agents offered this frame), ``payload_bytes_in_time`` (what of it reached it by
         the fusion deadline) and ``payload_delivered_frac`` (their ratio; omitted when nothing was due).
+        A send-only agent has every one of them (its radio's counts; ``rejected_total`` 0: it checks
+        nothing); the receiver-side ``joint_*`` counts of the sized schemes are added by :meth:`_joint`
+        only for the agents that run a joint detection.
         """
         names = [a.name for a in self.cfg.agents]
         c = dict(report.agent_summary(i))
