@@ -8,7 +8,12 @@ Figures (issue 2 and 4):
    :func:`~refpts_env.backends.highway.bare_highway_loop`), both measured in this run.
    Targets: SUMO (~100 vehicles, 4 agents) >= 400 frames/s and <= 2x bare; highway-env <= 1.15x bare.
 2. Scaling with 2, 4, 8, 16 agents (``agents`` overridden with agents spaced along the lanes).
-3. The whole pipeline on (``pipeline="full"``, default fusion) against the same bare backend.
+3. The whole pipeline on (``pipeline="full"``, default fusion) against the same bare backend; beside
+   the 4-full-agent case, in the same run, the same scenario with its three senders send-only
+   (``senders.role = "send_only"``: they perceive and broadcast, and receive, fuse and track nothing;
+   issue 13: 1 ego + 3 send-only senders <= 1.5x the bare libsumo loop). With the same (idle) actions
+   both drive the same traffic and the bare loop is the same, so the difference is the senders'
+   receiving side.
 4. Per-stage time of the full pipeline (backend, localization, detect, policy+encode, channel,
    decode, fusion, tracker, metrics, observation), measured by wrapping the stage objects'
    methods with exclusive timers (a timed call inside another timed call is not counted twice).
@@ -17,7 +22,8 @@ Every env figure is the best of ``--repeats`` runs (the least disturbed on a sha
 env and its baseline are measured alternately in the same process. The SUMO baseline runs the same
 traffic seed the env derives from its reset seed, with the same agents at the same spawn points.
 
-Run: ``python benchmarks/env_step.py [--frames 150] [--repeats 3] [--actions idle|random] [--quick]``
+Run: ``python benchmarks/env_step.py [--frames 150] [--repeats 3] [--actions idle|random] [--quick] [--send-only]``
+(``--send-only``: only the 4-full-agent and send-only rows of section 3 and their stage breakdowns).
 """
 
 from __future__ import annotations
@@ -229,12 +235,16 @@ class StageTimer:
             "recent_delivery_ratio",
         ):
             self.wrap(p.channel, m, "channel")
+        # Send-only agents have no receiver, fusion or tracker (None).
         for rx in p.receivers:
-            self.wrap(rx, "accept_many", "decode")
+            if rx is not None:
+                self.wrap(rx, "accept_many", "decode")
         for fu in p.fusions:
-            self.wrap(fu, "fuse", "fusion")
+            if fu is not None:
+                self.wrap(fu, "fuse", "fusion")
         for tr in p.trackers:
-            self.wrap(tr, "update", "tracker")
+            if tr is not None:
+                self.wrap(tr, "update", "tracker")
         self.wrap(env.recorders, "observe", "metrics")
         # The env derives observations and infos from the record with these module functions.
         self.wrap(env_module, "observe", "observation")
@@ -289,6 +299,16 @@ def print_breakdown(title: str, per: dict[str, float], total_ms: float, n: int) 
     print(f"{'total':<14} {total_ms:9.3f} {'':>6}  ({1e3 / total_ms:.1f} frames/s incl. timer overhead)")
 
 
+def send_only_rows(frames: int, seed: int, repeats: int, actions: str) -> None:
+    """Section 3's SUMO pair: 4 full agents, then 1 ego + 3 send-only senders, each against the bare loop."""
+    full = scenario("sumo", "full")
+    run, bare, ratio = compare(full, frames, seed, repeats, actions)
+    print(_row(f"sumo full ({full.fusion.method}), 4 agents", run, bare, ratio))
+    only = scenario("sumo", "full", **{"senders.role": "send_only"})
+    run, bare, ratio = compare(only, frames, seed, repeats, actions)
+    print(_row("sumo full, 1 ego + 3 send-only", run, bare, ratio, "<= 1.50x"))
+
+
 def main() -> None:
     """Print the env-vs-bare tables, the agent scaling and the full-pipeline stage breakdown."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -299,6 +319,7 @@ def main() -> None:
     ap.add_argument("--actions", choices=("idle", "random"), default="idle")
     ap.add_argument("--quick", action="store_true", help="fewer frames and repeats, no 16-agent highway-env")
     ap.add_argument("--skip-highway-env", action="store_true")
+    ap.add_argument("--send-only", action="store_true", help="only the full vs send-only senders rows (section 3)")
     args = ap.parse_args()
     if args.quick:
         args.frames, args.hw_frames, args.repeats = 60, 10, 1
@@ -308,6 +329,11 @@ def main() -> None:
         "ratio = env time per frame / bare backend time for the same simulation steps (lower is better);\n"
         "f/s columns: best of the repeats; ratio: median over back-to-back (env, bare) pairs\n"
     )
+    if args.send_only:
+        print(HEADER)
+        send_only_rows(f, seed, rep, act)
+        _send_only_breakdowns(f, seed)
+        return
     print(HEADER)
 
     # 1. ground-truth pipeline, 4 agents (the scenario's own agents), both backends
@@ -335,18 +361,25 @@ def main() -> None:
     # 3. the whole pipeline on (default fusion), against the same bare backend
     print("\nfull pipeline (detectors, V2V, default fusion, tracker) against the bare backend")
     print(HEADER)
-    for n in (4, 8):
-        cfg = scenario("sumo", "full", n if n != 4 else None)
-        run, bare, ratio = compare(cfg, f, seed, rep, act)
-        print(_row(f"sumo full ({cfg.fusion.method}), {n} agents", run, bare, ratio))
+    send_only_rows(f, seed, rep, act)
+    cfg = scenario("sumo", "full", 8)
+    run, bare, ratio = compare(cfg, f, seed, rep, act)
+    print(_row(f"sumo full ({cfg.fusion.method}), 8 agents", run, bare, ratio))
     if not args.skip_highway_env:
         cfg = scenario("highway_env", "full")
         run, bare, ratio = compare(cfg, hf, seed, rep, act)
         print(_row(f"highway-env full ({cfg.fusion.method}), 4 ag.", run, bare, ratio))
 
     # 4. where the full pipeline's time goes
-    per, total, n = stage_breakdown(scenario("sumo", "full"), f, seed)
+    _send_only_breakdowns(f, seed)
+
+
+def _send_only_breakdowns(frames: int, seed: int) -> None:
+    """Per-stage tables of the 4-full-agent case and of 1 ego + 3 send-only senders."""
+    per, total, n = stage_breakdown(scenario("sumo", "full"), frames, seed)
     print_breakdown("per-stage time, sumo highway, full pipeline, 4 agents", per, total, n)
+    per, total, n = stage_breakdown(scenario("sumo", "full", **{"senders.role": "send_only"}), frames, seed)
+    print_breakdown("per-stage time, sumo highway, full pipeline, 1 ego + 3 send-only senders", per, total, n)
 
 
 if __name__ == "__main__":
