@@ -21,8 +21,11 @@ Figures (issue 2 and 4):
 Every env figure is the best of ``--repeats`` runs (the least disturbed on a shared machine); the
 env and its baseline are measured alternately in the same process. The SUMO baseline runs the same
 traffic seed the env derives from its reset seed, with the same agents at the same spawn points.
+``--clock cpu`` times env and baseline by this process's CPU time (``time.process_time``; libsumo and
+highway-env run in-process) instead of wall time: steadier on a machine other jobs load.
 
-Run: ``python benchmarks/env_step.py [--frames 150] [--repeats 3] [--actions idle|random] [--quick] [--send-only]``
+Run: ``python benchmarks/env_step.py [--frames 150] [--repeats 3] [--actions idle|random] [--clock wall|cpu]
+[--quick] [--send-only]``
 (``--send-only``: only the 4-full-agent and send-only rows of section 3 and their stage breakdowns).
 """
 
@@ -38,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+import refpts_env.backends.highway.baseline as highway_baseline
+import refpts_env.backends.sumo.baseline as sumo_baseline
 import refpts_env.env as env_module
 from refpts_env.agent_spec import AgentSpec, SpawnSpec
 from refpts_env.backends.highway import bare_highway_loop
@@ -105,8 +110,13 @@ def _actions(env: RefPtsParallelEnv, kind: str, rng: np.random.Generator) -> dic
     return {a: int(rng.choice(5, p=[0.6, 0.05, 0.05, 0.15, 0.15])) for a in env.agents}
 
 
-def time_env(env: RefPtsParallelEnv, frames: int, seed: int, actions: str = "idle") -> EnvRun:
-    """Step ``env`` for ``frames`` frames (reset outside the timing when every agent is done)."""
+Clock = Callable[[], float]
+
+
+def time_env(
+    env: RefPtsParallelEnv, frames: int, seed: int, actions: str = "idle", clock: Clock = time.perf_counter
+) -> EnvRun:
+    """Step ``env`` for ``frames`` frames (reset outside the timing when every agent is done), timed by ``clock``."""
     rng = np.random.default_rng(seed)
     run = EnvRun()
     env.reset(seed=seed)
@@ -115,35 +125,55 @@ def time_env(env: RefPtsParallelEnv, frames: int, seed: int, actions: str = "idl
             env.reset()
             run.resets += 1
         act = _actions(env, actions, rng)
-        t0 = time.perf_counter()
+        t0 = clock()
         env.step(act)
-        run.seconds += time.perf_counter() - t0
+        run.seconds += clock() - t0
         run.frames += 1
         run.vehicles.append(len(env.world))
         run.live_agents.append(len(env.agents))
     return run
 
 
-def env_fps(cfg: ScenarioConfig, frames: int, seed: int, actions: str = "idle") -> EnvRun:
+def env_fps(
+    cfg: ScenarioConfig, frames: int, seed: int, actions: str = "idle", clock: Clock = time.perf_counter
+) -> EnvRun:
     """A fresh env of ``cfg`` timed for ``frames`` frames, then closed."""
     env = parallel_env(cfg)
     try:
-        return time_env(env, frames, seed, actions)
+        return time_env(env, frames, seed, actions, clock)
     finally:
         env.close()
 
 
-def bare_fps(cfg: ScenarioConfig, frames: int, seed: int) -> float:
+@contextmanager
+def _baseline_clock(module: types.ModuleType, clock: Clock) -> Iterator[None]:
+    """Make the baseline ``module`` (which times itself with ``time.perf_counter``) use ``clock`` meanwhile."""
+    if clock is time.perf_counter:
+        yield
+        return
+    saved = module.time  # type: ignore[attr-defined]
+    module.time = types.SimpleNamespace(perf_counter=clock)  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        module.time = saved  # type: ignore[attr-defined]
+
+
+def bare_fps(cfg: ScenarioConfig, frames: int, seed: int, clock: Clock = time.perf_counter) -> float:
     """Frames/s of the bare backend on the same scene: simulation steps/s over steps per frame."""
     spf = cfg.steps_per_frame
     traffic_seed = SeedStreams(seed).int_seed("traffic")  # what the env's reset(seed) hands its backend
     if cfg.backend.kind == "sumo":
         agents = tuple(a.for_backend("sumo") for a in cfg.agents)
-        return bare_sumo_loop(cfg.backend.sumo, agents, frames * spf, traffic_seed, cfg.sim_dt) / spf
-    return bare_highway_loop(cfg.backend.highway_env, len(cfg.agents), frames, spf, traffic_seed)
+        with _baseline_clock(sumo_baseline, clock):
+            return bare_sumo_loop(cfg.backend.sumo, agents, frames * spf, traffic_seed, cfg.sim_dt) / spf
+    with _baseline_clock(highway_baseline, clock):
+        return bare_highway_loop(cfg.backend.highway_env, len(cfg.agents), frames, spf, traffic_seed)
 
 
-def compare(cfg: ScenarioConfig, frames: int, seed: int, repeats: int, actions: str) -> tuple[EnvRun, float, float]:
+def compare(
+    cfg: ScenarioConfig, frames: int, seed: int, repeats: int, actions: str, clock: Clock = time.perf_counter
+) -> tuple[EnvRun, float, float]:
     """Best env run, best bare frames/s, and the median ratio of ``repeats`` back-to-back (env, bare) pairs.
 
     The ratio is taken per pair (env and bare measured one right after the other) so that a load
@@ -153,8 +183,8 @@ def compare(cfg: ScenarioConfig, frames: int, seed: int, repeats: int, actions: 
     bare = 0.0
     ratios = []
     for _ in range(repeats):
-        r = env_fps(cfg, frames, seed, actions)
-        b = bare_fps(cfg, frames, seed)
+        r = env_fps(cfg, frames, seed, actions, clock)
+        b = bare_fps(cfg, frames, seed, clock)
         ratios.append(b / r.fps)
         if best is None or r.fps > best.fps:
             best = r
@@ -299,13 +329,13 @@ def print_breakdown(title: str, per: dict[str, float], total_ms: float, n: int) 
     print(f"{'total':<14} {total_ms:9.3f} {'':>6}  ({1e3 / total_ms:.1f} frames/s incl. timer overhead)")
 
 
-def send_only_rows(frames: int, seed: int, repeats: int, actions: str) -> None:
+def send_only_rows(frames: int, seed: int, repeats: int, actions: str, clock: Clock = time.perf_counter) -> None:
     """Section 3's SUMO pair: 4 full agents, then 1 ego + 3 send-only senders, each against the bare loop."""
     full = scenario("sumo", "full")
-    run, bare, ratio = compare(full, frames, seed, repeats, actions)
+    run, bare, ratio = compare(full, frames, seed, repeats, actions, clock)
     print(_row(f"sumo full ({full.fusion.method}), 4 agents", run, bare, ratio))
     only = scenario("sumo", "full", **{"senders.role": "send_only"})
-    run, bare, ratio = compare(only, frames, seed, repeats, actions)
+    run, bare, ratio = compare(only, frames, seed, repeats, actions, clock)
     print(_row("sumo full, 1 ego + 3 send-only", run, bare, ratio, "<= 1.50x"))
 
 
@@ -320,29 +350,34 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer frames and repeats, no 16-agent highway-env")
     ap.add_argument("--skip-highway-env", action="store_true")
     ap.add_argument("--send-only", action="store_true", help="only the full vs send-only senders rows (section 3)")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="wall time, or this process's CPU time")
     args = ap.parse_args()
+    clock: Clock = time.perf_counter if args.clock == "wall" else time.process_time
     if args.quick:
         args.frames, args.hw_frames, args.repeats = 60, 10, 1
     f, hf, rep, seed, act = args.frames, args.hw_frames, args.repeats, args.seed, args.actions
-    print(f"env_step benchmark: best of {rep}; {f} SUMO frames / {hf} highway-env frames per run; actions={act}")
+    print(
+        f"env_step benchmark: best of {rep}; {f} SUMO frames / {hf} highway-env frames per run; actions={act}; "
+        f"clock={args.clock}"
+    )
     print(
         "ratio = env time per frame / bare backend time for the same simulation steps (lower is better);\n"
         "f/s columns: best of the repeats; ratio: median over back-to-back (env, bare) pairs\n"
     )
     if args.send_only:
         print(HEADER)
-        send_only_rows(f, seed, rep, act)
+        send_only_rows(f, seed, rep, act, clock)
         _send_only_breakdowns(f, seed)
         return
     print(HEADER)
 
     # 1. ground-truth pipeline, 4 agents (the scenario's own agents), both backends
     cfg = scenario("sumo", "ground_truth")
-    run, bare, ratio = compare(cfg, f, seed, rep, act)
+    run, bare, ratio = compare(cfg, f, seed, rep, act, clock)
     print(_row("sumo highway GT, 4 agents", run, bare, ratio, ">= 400 f/s and <= 2.00x"))
     if not args.skip_highway_env:
         cfg = scenario("highway_env", "ground_truth")
-        run, bare, ratio = compare(cfg, hf, seed, rep, act)
+        run, bare, ratio = compare(cfg, hf, seed, rep, act, clock)
         print(_row("highway-env highway GT, 4 agents", run, bare, ratio, "<= 1.15x"))
 
     # 2. scaling with the number of agents
@@ -350,24 +385,24 @@ def main() -> None:
     print(HEADER)
     for n in (2, 4, 8, 16):
         cfg = scenario("sumo", "ground_truth", n)
-        run, bare, ratio = compare(cfg, f, seed, rep, act)
+        run, bare, ratio = compare(cfg, f, seed, rep, act, clock)
         print(_row(f"sumo GT, {n} agents", run, bare, ratio))
     if not args.skip_highway_env:
         for n in (2, 4, 8) if args.quick else (2, 4, 8, 16):
             cfg = scenario("highway_env", "ground_truth", n)
-            run, bare, ratio = compare(cfg, hf, seed, rep, act)
+            run, bare, ratio = compare(cfg, hf, seed, rep, act, clock)
             print(_row(f"highway-env GT, {n} agents", run, bare, ratio))
 
     # 3. the whole pipeline on (default fusion), against the same bare backend
     print("\nfull pipeline (detectors, V2V, default fusion, tracker) against the bare backend")
     print(HEADER)
-    send_only_rows(f, seed, rep, act)
+    send_only_rows(f, seed, rep, act, clock)
     cfg = scenario("sumo", "full", 8)
-    run, bare, ratio = compare(cfg, f, seed, rep, act)
+    run, bare, ratio = compare(cfg, f, seed, rep, act, clock)
     print(_row(f"sumo full ({cfg.fusion.method}), 8 agents", run, bare, ratio))
     if not args.skip_highway_env:
         cfg = scenario("highway_env", "full")
-        run, bare, ratio = compare(cfg, hf, seed, rep, act)
+        run, bare, ratio = compare(cfg, hf, seed, rep, act, clock)
         print(_row(f"highway-env full ({cfg.fusion.method}), 4 ag.", run, bare, ratio))
 
     # 4. where the full pipeline's time goes

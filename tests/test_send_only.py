@@ -223,9 +223,11 @@ def test_send_only_senders_give_the_ego_the_same_bytes_and_fusion_bit_for_bit(re
     assert any(f["ego_fused"]["from_v2v"].any() for f in only["frames"])
 
 
-@pytest.mark.parametrize("fusion", ["queries", "bev_sparse"])
-def test_send_only_senders_are_bit_identical_for_queries_and_sized_payloads(fusion: str) -> None:
-    _assert_same_for_the_ego(_episode("sender", fusion=fusion), _episode("send_only", fusion=fusion))
+@pytest.mark.parametrize(
+    "over", [{"fusion": "queries"}, {"fusion": "bev_sparse"}, {"backend": "highway_env"}], ids=lambda o: str(o)
+)
+def test_send_only_senders_are_bit_identical_for_queries_sized_payloads_and_highway_env(over: dict) -> None:
+    _assert_same_for_the_ego(_episode("sender", **over), _episode("send_only", **over))
 
 
 def test_send_only_senders_run_no_receiver_fusion_or_tracker(refpts_pair) -> None:
