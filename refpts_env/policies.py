@@ -11,10 +11,10 @@ A policy that wants ground truth instead of its own observation (an oracle) says
 attribute ``observation_source = "ground_truth"``; the runner then feeds it
 ``env.oracle_observation(agent)``.
 
-A send-only agent (``role = "send_only"``) fuses and tracks nothing: its observation is its own state
-with an empty object table. :func:`make_policy` refuses to build a named policy that acts on the
-agent's own observation for it (the rule planner would drive blind); drive it with a ground-truth
-policy such as ``"oracle"``, or pass a policy object, which is used as given.
+A send-only agent (``role = "send_only"``) fuses and tracks nothing: with the full pipeline its
+observation is its own state with an empty object table. :func:`make_policy` refuses to build a named
+policy that acts on the agent's own observation for it (the rule planner would drive blind); drive it
+with a ground-truth policy such as ``"oracle"``, or pass a policy object, which is used as given.
 
 Named policies (``"planner"``, ``"oracle"``, and any a package adds) are plugins: entry points
 in the group ``refpts_env.policies``, each a factory ``factory(cfg: ScenarioConfig, agent: str)
@@ -168,7 +168,8 @@ def make_policy(name: str, cfg: ScenarioConfig, agent: str) -> Policy:
     factory: PolicyFactory = eps[name].load()
     policy = factory(cfg, agent)
     spec = next((a for a in cfg.agents if a.name == agent), None)
-    if spec is not None and not spec.receives and not observes_ground_truth(policy):
+    blind = spec is not None and not spec.receives and cfg.perception.pipeline == "full"
+    if blind and not observes_ground_truth(policy):
         raise ValueError(
             f"policy {name!r} acts on the agent's own observation, but agent {agent!r} is send-only "
             f"(role = 'send_only': no fusion, no tracks, an empty object table); drive it with a ground-truth "

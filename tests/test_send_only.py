@@ -72,6 +72,8 @@ def test_own_observation_policy_is_refused_for_a_send_only_agent() -> None:
         make_policy("planner", cfg, "sender1")
     assert make_policy("oracle", cfg, "sender1") is not None
     assert make_policy("planner", cfg, "sender2") is not None  # a full sender may plan on its tracks
+    gt = load_scenario(cfg, pipeline="ground_truth")  # there every agent observes ground truth
+    assert make_policy("planner", gt, "sender1") is not None
 
 
 # ---------------------------------------------------------------------- episodes
