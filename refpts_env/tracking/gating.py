@@ -31,6 +31,8 @@ def associate(
     fwd: np.ndarray,
     dt: float,
     cfg: TrackerConfig,
+    *,
+    lagged: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Detections to predicted tracks, one-to-one: ``(track rows, detection rows)``, track rows ascending.
 
@@ -41,25 +43,34 @@ def associate(
             velocity (rows with ``hv``; the others are compensated per pair by the track's velocity).
         dt: time since the previous frame.
         cfg: gates, costs and assignment method.
+        lagged: whether any detection without a velocity has a nonzero ``age`` (computed when None).
     """
     nt, nd = len(s), len(det)
     if nt == 0 or nd == 0:
         return _EMPTY, _EMPTY
     # Per-track gate: wider for the second detection of a track born without a velocity.
-    gate = np.full(nt, cfg.gate_m)
+    gate: np.ndarray | float = cfg.gate_m
     if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
-        young = ~s.born_vel & (s.hits == 1) & (s.misses == 0)
-        gate[young] += cfg.unknown_vel_gate_mps * dt
+        once = s.hits == 1
+        if once.any():
+            young = once & ~s.born_vel & (s.misses == 0)
+            if young.any():  # the same sum as ``gate[young] += ...`` on a full array of gate_m
+                gate = np.where(young, cfg.gate_m + cfg.unknown_vel_gate_mps * dt, cfg.gate_m)
     # Detections without velocity are compensated by the track's velocity: before compensation a
     # pair may be up to the track's speed times the largest such age farther apart.
-    lagged = bool(age[~hv].any())
-    reach = gate + np.hypot(s.x[:, 2], s.x[:, 3]) * age[~hv].max() if lagged else gate
+    if lagged is None:
+        lagged = bool(age[~hv].any())
+    x = s.x
+    if nt * nd <= _ALL_PAIRS_MAX and cfg.gate == "euclidean":
+        return _associate_dense(s, det, hs, hv, age, fwd, gate, lagged, cfg)
+    gate = gate if isinstance(gate, np.ndarray) else np.full(nt, gate)
+    reach = gate + np.hypot(x[:, 2], x[:, 3]) * age[~hv].max() if lagged else gate
     # Candidate pairs from a sweep: costs are only computed where the gate may pass.
-    r, c = near_pairs(s.x[:, :2], fwd, reach)
+    r, c = near_pairs(x[:, :2], fwd, reach)
     if lagged:
-        diff = fwd[c] + np.where(hv[c, None], 0.0, s.x[r, 2:4] * age[c, None]) - s.x[r, :2]
+        diff = fwd[c] + np.where(hv[c, None], 0.0, x[r, 2:4] * age[c, None]) - x[r, :2]
     else:  # the compensation would add (signed) zeros only: no effect on distances or costs
-        diff = fwd[c] - s.x[r, :2]
+        diff = fwd[c] - x[r, :2]
     dist = np.hypot(diff[:, 0], diff[:, 1])
     ok = dist < gate[r]
     if cfg.class_gating:
@@ -78,6 +89,67 @@ def associate(
         cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
         ok = ~both | (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
         r, c, cost, wide = r[ok], c[ok], cost[ok], wide[ok]
+    return _assign_stages(r, c, cost, wide, nt, nd, cfg)
+
+
+def _associate_dense(
+    s: TrackState,
+    det: ObjectSet,
+    hs: np.ndarray,
+    hv: np.ndarray,
+    age: np.ndarray,
+    fwd: np.ndarray,
+    gate: np.ndarray | float,
+    lagged: bool,
+    cfg: TrackerConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`associate` (euclidean gate) on the full track x detection matrix, for small frames.
+
+    Every pair's distance, gates and cost are the same element-wise operations as on the pair
+    list (tracks x detections, row-major, is the pair list's order), only broadcast instead of
+    gathered; the size cost is computed only when the gated pairs are not already one-to-one
+    (the assignment then takes them all and never reads a cost).
+    """
+    x = s.x
+    if lagged:
+        comp = np.where(hv[None, :, None], 0.0, x[:, None, 2:4] * age[None, :, None])
+        diff = fwd[None, :, :] + comp - x[:, None, :2]
+    else:  # the compensation would add (signed) zeros only: no effect on distances or costs
+        diff = fwd[None, :, :] - x[:, None, :2]
+    dist = np.hypot(diff[:, :, 0], diff[:, :, 1])
+    ok = dist < (gate[:, None] if isinstance(gate, np.ndarray) else gate)
+    if cfg.class_gating:
+        ok &= s.cls[:, None] == det.cls[None, :]
+    r, c = np.nonzero(ok)
+    if r.size == 0:
+        return _EMPTY, _EMPTY
+    dist = dist[r, c]
+    both = s.has_size[r] & hs[c]
+    size_cost = None
+    if both.any():
+        # log of the clamped sizes per row, then gathered: log is element-wise, so these are the
+        # values the pair list's logs have (the arrays are contiguous, as they were there).
+        dl = np.abs(np.log(np.maximum(s.size[:, :2], 1e-3))[r] - np.log(np.maximum(det.size[:, :2], 1e-3))[c])
+        size_ok = (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
+        if not both.all():
+            size_ok |= ~both
+        if not size_ok.all():
+            r, c, dist, both, dl = r[size_ok], c[size_ok], dist[size_ok], both[size_ok], dl[size_ok]
+        size_cost = (both, dl)
+    wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
+    if not wide.any() and _one_to_one(r, c, nd=len(det)):
+        return r, c
+    cost = dist
+    if size_cost is not None:
+        both, dl = size_cost
+        cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
+    return _assign_stages(r, c, cost, wide, len(s), len(det), cfg)
+
+
+def _assign_stages(
+    r: np.ndarray, c: np.ndarray, cost: np.ndarray, wide: np.ndarray, nt: int, nd: int, cfg: TrackerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gated pairs assigned: those within the normal gate first, then the wide gates' pairs."""
     if not wide.any():
         return assign_pairs(r, c, cost, nt, nd, cfg.assignment)
     # Two stages: every track within the normal gate first, then young tracks' wide gates take
@@ -142,7 +214,14 @@ def assign_pairs(
     """
     if r.size == 0:
         return _EMPTY, _EMPTY
-    if (r[1:] > r[:-1]).all() and np.bincount(c, minlength=nd).max() <= 1:
+    if _one_to_one(r, c, nd):
         return r, c
     o = np.lexsort((c, r))  # row-major order, as the solver's tie-breaking between equal costs expects
     return assign(r[o], c[o], cost[o], nt, nd, method)
+
+
+def _one_to_one(r: np.ndarray, c: np.ndarray, nd: int) -> bool:
+    """No track (``r``, ascending) and no detection (``c``, in ``[0, nd)``) is in two pairs."""
+    if r.size == 1:
+        return True
+    return bool((r[1:] > r[:-1]).all()) and int(np.bincount(c, minlength=nd).max()) <= 1

@@ -116,24 +116,35 @@ class Tracker:
         cfg = self.cfg
         det = objects_world
         t = float(t)
-        hv, hs, fv = self._checked(det, t, has_vel, has_size, from_v2v)
+        hv, hs, fv, hv_any = self._checked(det, t, has_vel, has_size, from_v2v)
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
         s = self._s
-        if len(s) and dt > 0:
+        nt, nd = len(s), len(det)
+        if nt and dt > 0:
             s.x, s.p = predict(s.x, s.p, *self._model(dt))
-        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(len(det))
-        # Detections with their own velocity are brought to time t here; the others per pair.
-        fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
-        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg)
+        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
+        # Detections with their own velocity are brought to time t here; the others per pair. (With
+        # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
+        if not hv_any:
+            fwd = det.pos[:, :2] + 0.0
+            lagged = bool(age.any())
+        else:
+            fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
+            lagged = bool(age[~hv].any())
+        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged)
         if ti.size:
-            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t)
-        s.misses += 1
-        s.misses[ti] = 0
-        keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
-        if not keep.all():
-            s = s.select(keep)
-        s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
+            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, hv_any, lagged)
+        if ti.size == nt:  # every track updated: no misses, none deleted
+            s.misses[:] = 0
+        else:
+            s.misses += 1
+            s.misses[ti] = 0
+            keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
+            if not keep.all():
+                s = s.select(keep)
+        if di.size < nd:
+            s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
         s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
@@ -146,8 +157,8 @@ class Tracker:
         has_vel: np.ndarray | bool,
         has_size: np.ndarray | bool,
         from_v2v: np.ndarray | bool,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Validate one frame's input (before anything changes); the three per-row flags."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Validate one frame's input (before anything changes); the three per-row flags, any ``has_vel``."""
         if not isinstance(det, ObjectSet):
             raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
         if not math.isfinite(t):
@@ -158,13 +169,26 @@ class Tracker:
         hv = _flag(has_vel, n, "has_vel")
         hs = _flag(has_size, n, "has_size")
         fv = _flag(from_v2v, n, "from_v2v")
-        if not all(np.isfinite(a).all() for a in (det.pos, det.vel, det.size, det.score, det.yaw)):
+        hv_any = bool(has_vel) if isinstance(has_vel, bool) else bool(hv.any())
+        # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
+        # So a finite total proves every value finite; otherwise the exact per-row test decides.
+        total = 0.0
+        for a in (det.pos, det.vel, det.size, det.score, det.yaw):
+            total += float(_add_reduce(a, axis=None))
+        if not math.isfinite(total):
             finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
             finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
-            raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
-        if n and (det.cls.min() < 0 or det.cls.max() >= N_CLASSES):
-            raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
-        return hv, hs, fv
+            if not finite.all():
+                raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
+        if n:
+            cls = det.cls
+            if cls.dtype == np.int16:  # negative codes wrap to >= 32768 as uint16: one reduction
+                bad = int(_max_reduce(cls.view(np.uint16))) >= N_CLASSES
+            else:
+                bad = cls.min() < 0 or cls.max() >= N_CLASSES
+            if bad:
+                raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
+        return hv, hs, fv, hv_any
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``cv_model(dt)``, cached per step length."""
@@ -187,43 +211,70 @@ class Tracker:
         fv: np.ndarray,
         age: np.ndarray,
         t: float,
+        hv_any: bool,
+        lagged: bool,
     ) -> None:
         """Kalman update and bookkeeping of tracks ``ti`` with their detections ``di`` (in place)."""
         cfg = self.cfg
-        zxy = fwd[di] + np.where(hv[di, None], 0.0, s.x[ti, 2:4] * age[di, None])
+        # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers.
+        full = ti.size == len(s)
+        tsel = slice(None) if full else ti
+        if lagged:
+            comp = s.x[tsel, 2:4] * age[di, None]
+            zxy = fwd[di] + (np.where(hv[di, None], 0.0, comp) if hv_any else comp)
+        else:
+            # ``age`` is all zero where it is used: the compensation adds (signed) zeros to ``fwd``, which
+            # change no value; and ``fwd`` is never -0.0 there (it is ``pos + 0.0``) unless ``hv`` rows
+            # exist, which take the exact path.
+            zxy = fwd[di] if not hv_any else fwd[di] + np.where(hv[di, None], 0.0, s.x[tsel, 2:4] * age[di, None])
         # Rows with a supplied velocity update position and velocity, the others position only.
-        use_v = hv[di] & cfg.use_det_velocity
-        n_v = int(use_v.sum())
-        groups = [(~use_v, False), (use_v, True)] if 0 < n_v < ti.size else [(None, n_v > 0)]
-        for mask, with_vel in groups:
-            tt, dd, zz = (ti, di, zxy) if mask is None else (ti[mask], di[mask], zxy[mask])
-            if with_vel:
-                z4 = np.empty((zz.shape[0], 4))  # np.column_stack without its Python overhead
-                z4[:, :2], z4[:, 2:] = zz, det.vel[dd]
-                s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], z4, self._r4)
-            else:
-                s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], zz, self._r2)
-        s.z[ti] = det.pos[di, 2]
+        use_v = hv[di] & cfg.use_det_velocity if hv_any else None
+        n_v = 0 if use_v is None else int(use_v.sum())
+        if 0 < n_v < ti.size:
+            for mask, with_vel in ((~use_v, False), (use_v, True)):
+                self._kalman(s, ti[mask], di[mask], zxy[mask], det, with_vel)
+        else:
+            self._kalman(s, tsel, di, zxy, det, n_v > 0)
+        s.z[tsel] = det.pos[di, 2]
         real = hs[di]
-        had = s.has_size[ti]
-        size_t, size_d = s.size[ti], det.size[di]
-        a = np.where(had, cfg.size_alpha, 1.0)[:, None]
-        blend = a * size_d + (1 - a) * size_t
+        had = s.has_size if full else s.has_size[ti]
+        size_t, size_d = s.size[tsel], det.size.take(di, axis=0)
+        if had.all():  # the weight of every row is ``size_alpha``: the same products as an array of it
+            a = cfg.size_alpha
+            blend = a * size_d + (1 - a) * size_t
+        else:
+            a_col = np.where(had, cfg.size_alpha, 1.0)[:, None]
+            blend = a_col * size_d + (1 - a_col) * size_t
         if real.all():
-            s.size[ti] = blend
-            s.has_size[ti] = True
+            s.size[tsel] = blend
+            s.has_size[tsel] = True
         else:
             # A track without a real size follows the (default) size until a real one arrives.
-            s.size[ti] = np.where(real[:, None], blend, np.where(had[:, None], size_t, size_d))
-            s.has_size[ti] = had | real
-        s.yaw[ti] = det.yaw[di]
+            s.size[tsel] = np.where(real[:, None], blend, np.where(had[:, None], size_t, size_d))
+            s.has_size[tsel] = had | real
+        s.yaw[tsel] = det.yaw[di]
         s.votes[ti, det.cls[di]] += 1
-        s.score_sum[ti] += det.score[di]
-        s.hits[ti] += 1
-        s.own_hits[ti] += ~fv[di]
-        s.last_t[ti] = t
-        s.gt_id[ti] = det.gt_id[di]
-        s.source[ti] = det.source[di]
+        s.score_sum[tsel] += det.score[di]
+        s.hits[tsel] += 1
+        s.own_hits[tsel] += ~fv[di]
+        s.last_t[tsel] = t
+        s.gt_id[tsel] = det.gt_id[di]
+        s.source[tsel] = det.source[di]
+
+    def _kalman(
+        self, s: TrackState, tt: np.ndarray | slice, dd: np.ndarray, zz: np.ndarray, det: ObjectSet, with_vel: bool
+    ) -> None:
+        """Kalman update of tracks ``tt`` (rows or all) with positions ``zz`` (and velocities of ``dd``)."""
+        if with_vel:
+            z4 = np.empty((zz.shape[0], 4))  # np.column_stack without its Python overhead
+            z4[:, :2], z4[:, 2:] = zz, det.vel[dd]
+            x, p = update(s.x[tt], s.p[tt], z4, self._r4)
+        else:
+            x, p = update(s.x[tt], s.p[tt], zz, self._r2)
+        if isinstance(tt, slice):
+            s.x, s.p = x, p
+        else:
+            s.x[tt], s.p[tt] = x, p
 
     def _births(
         self,
@@ -308,9 +359,12 @@ class Tracker:
         pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
         speed = np.hypot(vel[:, 0], vel[:, 1])
         yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
-        score = s.score_sum / np.maximum(s.hits, 1)
-        score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
-        score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
+        # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
+        score = s.score_sum / s.hits
+        if s.misses.any():
+            score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
+        if not s.confirmed.all():
+            score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
         if cfg.v2v_tentative_score_scale != 1.0:
             # Few uncorroborated received points rank below the ego's own first sightings.
             weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
@@ -321,7 +375,7 @@ class Tracker:
                 "vel": vel,
                 "size": s.size.copy(),
                 "yaw": wrap_angle(yaw),
-                "score": np.clip(score, 0.0, 1.0),
+                "score": score.clip(0.0, 1.0),
                 "cls": s.cls,
                 "query": None,
                 "gt_id": s.gt_id.copy(),
@@ -339,7 +393,13 @@ class Tracker:
         )
 
 
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
+
+
 def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
+    if v is True or v is False:  # the usual scalar: no array conversion
+        return np.ones(n, bool) if v else np.zeros(n, bool)
     a = np.asarray(v, dtype=bool)
     if a.ndim == 0:
         return np.full(n, bool(a))
