@@ -16,7 +16,9 @@ import pytest
 from conftest import assert_identical
 from tracker_reference import ReferenceTracker
 
+from refpts_env.geometry import wrap_angle
 from refpts_env.tracking import Tracker, TrackerConfig, Tracks
+from refpts_env.tracking.tracker import _wrap_angle
 from refpts_env.types import ObjectSet
 
 CONFIGS: dict[str, TrackerConfig] = {
@@ -32,8 +34,14 @@ CONFIGS: dict[str, TrackerConfig] = {
 }
 
 
-def _frames(seed: int, n_obj: int, n_frames: int) -> list[tuple[ObjectSet, np.ndarray, float, np.ndarray, np.ndarray]]:
-    """Frames ``(detections, has_vel, t, has_size, from_v2v)`` of ``n_obj`` objects moving in a plane."""
+def _frames(
+    seed: int, n_obj: int, n_frames: int, stable: bool = False
+) -> list[tuple[ObjectSet, np.ndarray, float, np.ndarray, np.ndarray]]:
+    """Frames ``(detections, has_vel, t, has_size, from_v2v)`` of ``n_obj`` objects moving in a plane.
+
+    ``stable``: every object seen every frame, in the same order, without clutter (the steady state
+    where every track is updated by the detection in its own row).
+    """
     rng = np.random.default_rng(seed)
     side = 12.0 * np.sqrt(max(n_obj, 1))
     xy0 = rng.uniform(-side / 2, side / 2, (n_obj, 2))
@@ -44,16 +52,16 @@ def _frames(seed: int, n_obj: int, n_frames: int) -> list[tuple[ObjectSet, np.nd
     t = 0.0
     for _ in range(n_frames):
         t += float(rng.choice([0.2, 0.2, 0.2, 0.1, 0.0, 0.4]))
-        seen = rng.random(n_obj) < 0.85
+        seen = rng.random(n_obj) < (2.0 if stable else 0.85)
         idx = np.flatnonzero(seen)
-        n_clutter = int(rng.integers(0, 3))
+        n_clutter = 0 if stable else int(rng.integers(0, 3))
         m = idx.size + n_clutter
         moved = xy0[idx] + vel[idx] * t + rng.normal(0, 0.3, (idx.size, 2))
         xy = np.concatenate([moved, rng.uniform(-side, side, (n_clutter, 2))])
         v = np.concatenate([vel[idx] + rng.normal(0, 0.5, (idx.size, 2)), rng.normal(0, 3, (n_clutter, 2))])
         c = np.concatenate([cls[idx], rng.integers(0, 4, n_clutter).astype(np.int16)])
         sz = np.concatenate([size[idx], np.tile([4.5, 1.9, 1.6], (n_clutter, 1))]) * rng.uniform(0.95, 1.05, (m, 3))
-        order = rng.permutation(m)
+        order = np.arange(m) if stable else rng.permutation(m)
         age = np.where(rng.random(m) < 0.3, rng.uniform(0.0, 0.15, m), 0.0)
         if rng.random() < 0.1:
             age[: m // 2] = -0.01  # negative ages are clamped
@@ -92,6 +100,32 @@ def test_tracker_is_bit_identical_to_the_reference(name: str, n_obj: int, seed: 
     for det, hv, t, hs, fv in _frames(seed, n_obj, 40):
         _same(new.update(det, hv, t, hs, fv), ref.update(det, hv, t, hs, fv))
         assert new.num_tracks == ref.num_tracks
+
+
+@pytest.mark.parametrize("name", ["default", "mahalanobis", "no_age"])
+@pytest.mark.parametrize("n_obj", [4, 10])
+def test_stable_order_matches_the_reference(name: str, n_obj: int) -> None:
+    """Every track matched by the detection in its own row (the whole-array path), flags varying."""
+    cfg = CONFIGS[name]
+    new, ref = Tracker(cfg), ReferenceTracker(cfg)
+    for det, hv, t, hs, fv in _frames(11 + n_obj, n_obj, 40, stable=True):
+        _same(new.update(det, hv, t, hs, fv), ref.update(det, hv, t, hs, fv))
+    new, ref = Tracker(cfg), ReferenceTracker(cfg)
+    for det, _, t, _, _ in _frames(13 + n_obj, n_obj, 40, stable=True):
+        _same(new.update(det, False, t), ref.update(det, False, t))
+
+
+def test_wrap_angle_shortcut_equals_wrap_angle() -> None:
+    pi = np.pi
+    edges = [pi, -pi, 0.0, -0.0, 3 * pi, -3 * pi, 2 * pi, 7.0, -7.0, 1e3, np.nan, np.inf]
+    edges += [np.nextafter(pi, 0), np.nextafter(pi, 4), np.nextafter(-pi, 0), np.nextafter(-pi, -4)]
+    rng = np.random.default_rng(0)
+    for a in ([*edges], rng.uniform(-pi, pi, 1000), rng.uniform(-10, 10, 100), np.zeros(0)):
+        a = np.asarray(a, float)
+        with np.errstate(invalid="ignore"):  # np.mod of inf
+            assert_identical(_wrap_angle(a), wrap_angle(a))
+            for v in a[:20]:
+                assert_identical(_wrap_angle(np.array([v, 0.5])), wrap_angle(np.array([v, 0.5])))
 
 
 @pytest.mark.parametrize("n_obj", [10, 60])

@@ -19,6 +19,7 @@ from refpts_env.types import ObjectSet
 
 _EMPTY = np.zeros(0, np.int64)
 _ALL_PAIRS_MAX = 400  # up to this many track-detection pairs, test them all instead of sweeping
+_PY_CHECK_MAX = 64  # up to this many pairs, the one-to-one test runs on Python sets
 _SWEEP_PAD_M = 1e-6  # widens sweep windows past rounding (exact distances decide; windows must not miss)
 
 
@@ -222,6 +223,9 @@ def assign_pairs(
 
 def _one_to_one(r: np.ndarray, c: np.ndarray, nd: int) -> bool:
     """No track (``r``, ascending) and no detection (``c``, in ``[0, nd)``) is in two pairs."""
-    if r.size == 1:
+    n = r.size
+    if n <= 1:
         return True
+    if n <= _PY_CHECK_MAX:  # a few pairs: Python sets cost less than numpy calls
+        return len(set(r.tolist())) == n and len(set(c.tolist())) == n
     return bool((r[1:] > r[:-1]).all()) and int(np.bincount(c, minlength=nd).max()) <= 1

@@ -38,12 +38,12 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[
     k = z.shape[1]
     s = p[:, :k, :k] + r
     pht = p[:, :, :k]  # P H^T
-    gain = np.linalg.solve(s, np.swapaxes(pht, 1, 2)).swapaxes(1, 2)  # (N, 4, k) = P H^T S^-1 (S symmetric)
+    gain = np.linalg.solve(s, pht.swapaxes(1, 2)).swapaxes(1, 2)  # (N, 4, k) = P H^T S^-1 (S symmetric)
     innov = z - x[:, :k]
     x_new = x + np.einsum("nik,nk->ni", gain, innov)
     # I - K H, column blocks written directly (broadcast_to + copy costs twice as much at tracker sizes).
     ikh = np.empty(p.shape)
     np.subtract(_EYE4[:, :k], gain, out=ikh[:, :, :k])
     ikh[:, :, k:] = _EYE4[:, k:]
-    p_new = ikh @ p @ np.swapaxes(ikh, 1, 2) + gain @ r @ np.swapaxes(gain, 1, 2)
+    p_new = ikh @ p @ ikh.swapaxes(1, 2) + gain @ r @ gain.swapaxes(1, 2)
     return x_new, p_new

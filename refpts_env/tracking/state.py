@@ -68,7 +68,7 @@ class TrackState:
 
     @property
     def cls(self) -> np.ndarray:
-        return np.argmax(self.votes, axis=1).astype(np.int16)  # ties -> lowest class code
+        return self.votes.argmax(axis=1).astype(np.int16)  # ties -> lowest class code
 
 
 _FIELDS: tuple[str, ...] = tuple(f.name for f in fields(TrackState))

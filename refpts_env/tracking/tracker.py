@@ -116,7 +116,7 @@ class Tracker:
         cfg = self.cfg
         det = objects_world
         t = float(t)
-        hv, hs, fv, hv_any = self._checked(det, t, has_vel, has_size, from_v2v)
+        hv, hs, fv, hv_any, fv_any = self._checked(det, t, has_vel, has_size, from_v2v)
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
         s = self._s
@@ -134,7 +134,7 @@ class Tracker:
             lagged = bool(age[~hv].any())
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged)
         if ti.size:
-            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, hv_any, lagged)
+            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged))
         if ti.size == nt:  # every track updated: no misses, none deleted
             s.misses[:] = 0
         else:
@@ -157,8 +157,8 @@ class Tracker:
         has_vel: np.ndarray | bool,
         has_size: np.ndarray | bool,
         from_v2v: np.ndarray | bool,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Validate one frame's input (before anything changes); the three per-row flags, any ``has_vel``."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
+        """Validate one frame's input (before anything changes): per-row flags, any ``has_vel``, any ``from_v2v``."""
         if not isinstance(det, ObjectSet):
             raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
         if not math.isfinite(t):
@@ -170,6 +170,7 @@ class Tracker:
         hs = _flag(has_size, n, "has_size")
         fv = _flag(from_v2v, n, "from_v2v")
         hv_any = bool(has_vel) if isinstance(has_vel, bool) else bool(hv.any())
+        fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else bool(fv.any())
         # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
         # So a finite total proves every value finite; otherwise the exact per-row test decides.
         total = 0.0
@@ -188,7 +189,7 @@ class Tracker:
                 bad = cls.min() < 0 or cls.max() >= N_CLASSES
             if bad:
                 raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
-        return hv, hs, fv, hv_any
+        return hv, hs, fv, hv_any, fv_any
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``cv_model(dt)``, cached per step length."""
@@ -211,34 +212,42 @@ class Tracker:
         fv: np.ndarray,
         age: np.ndarray,
         t: float,
-        hv_any: bool,
-        lagged: bool,
+        any_flags: tuple[bool, bool, bool],
     ) -> None:
-        """Kalman update and bookkeeping of tracks ``ti`` with their detections ``di`` (in place)."""
+        """Kalman update and bookkeeping of tracks ``ti`` with their detections ``di`` (in place).
+
+        ``any_flags``: whether any row has ``hv``, any has ``fv``, and whether a detection without a
+        velocity lags (``age > 0``).
+        """
         cfg = self.cfg
-        # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers.
+        hv_any, fv_any, lagged = any_flags
+        # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers;
+        # and detections in their own order too (the steady state of a stable scene): no gathers either.
         full = ti.size == len(s)
         tsel = slice(None) if full else ti
+        ident = full and di.size == len(det) and di.tolist() == list(range(di.size))
+        dsel = slice(None) if ident else di
         if lagged:
-            comp = s.x[tsel, 2:4] * age[di, None]
-            zxy = fwd[di] + (np.where(hv[di, None], 0.0, comp) if hv_any else comp)
+            comp = s.x[tsel, 2:4] * age[dsel, None]
+            zxy = fwd[dsel] + (np.where(hv[dsel, None], 0.0, comp) if hv_any else comp)
+        elif hv_any:
+            zxy = fwd[dsel] + np.where(hv[dsel, None], 0.0, s.x[tsel, 2:4] * age[dsel, None])
         else:
-            # ``age`` is all zero where it is used: the compensation adds (signed) zeros to ``fwd``, which
-            # change no value; and ``fwd`` is never -0.0 there (it is ``pos + 0.0``) unless ``hv`` rows
-            # exist, which take the exact path.
-            zxy = fwd[di] if not hv_any else fwd[di] + np.where(hv[di, None], 0.0, s.x[tsel, 2:4] * age[di, None])
+            # ``age`` is all zero here: the compensation would add (signed) zeros to ``fwd``, which
+            # change no value, and ``fwd`` is ``pos + 0.0`` here, never -0.0 (a zero stays +0.0).
+            zxy = fwd[dsel]
         # Rows with a supplied velocity update position and velocity, the others position only.
-        use_v = hv[di] & cfg.use_det_velocity if hv_any else None
+        use_v = hv[dsel] & cfg.use_det_velocity if hv_any else None
         n_v = 0 if use_v is None else int(use_v.sum())
         if 0 < n_v < ti.size:
             for mask, with_vel in ((~use_v, False), (use_v, True)):
                 self._kalman(s, ti[mask], di[mask], zxy[mask], det, with_vel)
         else:
-            self._kalman(s, tsel, di, zxy, det, n_v > 0)
-        s.z[tsel] = det.pos[di, 2]
-        real = hs[di]
+            self._kalman(s, tsel, dsel, zxy, det, n_v > 0)
+        s.z[tsel] = det.pos[dsel, 2]
+        real = hs[dsel]
         had = s.has_size if full else s.has_size[ti]
-        size_t, size_d = s.size[tsel], det.size.take(di, axis=0)
+        size_t, size_d = s.size[tsel], (det.size if ident else det.size.take(di, axis=0))
         if had.all():  # the weight of every row is ``size_alpha``: the same products as an array of it
             a = cfg.size_alpha
             blend = a * size_d + (1 - a) * size_t
@@ -252,17 +261,23 @@ class Tracker:
             # A track without a real size follows the (default) size until a real one arrives.
             s.size[tsel] = np.where(real[:, None], blend, np.where(had[:, None], size_t, size_d))
             s.has_size[tsel] = had | real
-        s.yaw[tsel] = det.yaw[di]
-        s.votes[ti, det.cls[di]] += 1
-        s.score_sum[tsel] += det.score[di]
+        s.yaw[tsel] = det.yaw[dsel]
+        s.votes[ti, det.cls[dsel]] += 1
+        s.score_sum[tsel] += det.score[dsel]
         s.hits[tsel] += 1
-        s.own_hits[tsel] += ~fv[di]
+        s.own_hits[tsel] += ~fv[dsel] if fv_any else 1
         s.last_t[tsel] = t
-        s.gt_id[tsel] = det.gt_id[di]
-        s.source[tsel] = det.source[di]
+        s.gt_id[tsel] = det.gt_id[dsel]
+        s.source[tsel] = det.source[dsel]
 
     def _kalman(
-        self, s: TrackState, tt: np.ndarray | slice, dd: np.ndarray, zz: np.ndarray, det: ObjectSet, with_vel: bool
+        self,
+        s: TrackState,
+        tt: np.ndarray | slice,
+        dd: np.ndarray | slice,
+        zz: np.ndarray,
+        det: ObjectSet,
+        with_vel: bool,
     ) -> None:
         """Kalman update of tracks ``tt`` (rows or all) with positions ``zz`` (and velocities of ``dd``)."""
         if with_vel:
@@ -374,7 +389,7 @@ class Tracker:
                 "pos": pos,
                 "vel": vel,
                 "size": s.size.copy(),
-                "yaw": wrap_angle(yaw),
+                "yaw": _wrap_angle(yaw),
                 "score": score.clip(0.0, 1.0),
                 "cls": s.cls,
                 "query": None,
@@ -395,6 +410,20 @@ class Tracker:
 
 _add_reduce = np.add.reduce
 _max_reduce = np.maximum.reduce
+_min_reduce = np.minimum.reduce
+_TWO_PI = 2.0 * np.pi
+
+
+def _wrap_angle(a: np.ndarray) -> np.ndarray:
+    """:func:`~refpts_env.geometry.wrap_angle` of a float64 array, fewer calls for angles already in (-pi, pi].
+
+    There ``b = pi - a`` lies in ``[0, 2 pi)``, where ``wrap_angle`` takes ``b`` itself (neither of its
+    two corrections applies) and returns ``pi - b``; every other input goes to ``wrap_angle``.
+    """
+    b = np.pi - a
+    if b.size and _min_reduce(b) >= 0.0 and _max_reduce(b) < _TWO_PI:
+        return np.pi - b
+    return wrap_angle(a)
 
 
 def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
