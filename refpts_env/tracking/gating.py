@@ -34,6 +34,7 @@ def associate(
     cfg: TrackerConfig,
     *,
     lagged: bool | None = None,
+    hs_all: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Detections to predicted tracks, one-to-one: ``(track rows, detection rows)``, track rows ascending.
 
@@ -45,6 +46,7 @@ def associate(
         dt: time since the previous frame.
         cfg: gates, costs and assignment method.
         lagged: whether any detection without a velocity has a nonzero ``age`` (computed when None).
+        hs_all: ``hs`` is known to be all True (skips reading it).
     """
     nt, nd = len(s), len(det)
     if nt == 0 or nd == 0:
@@ -63,7 +65,7 @@ def associate(
         lagged = bool(age[~hv].any())
     x = s.x
     if nt * nd <= _ALL_PAIRS_MAX and cfg.gate == "euclidean":
-        return _associate_dense(s, det, hs, hv, age, fwd, gate, lagged, cfg)
+        return _associate_dense(s, det, hs, hv, age, fwd, gate, lagged, hs_all, cfg)
     gate = gate if isinstance(gate, np.ndarray) else np.full(nt, gate)
     reach = gate + np.hypot(x[:, 2], x[:, 3]) * age[~hv].max() if lagged else gate
     # Candidate pairs from a sweep: costs are only computed where the gate may pass.
@@ -102,6 +104,7 @@ def _associate_dense(
     fwd: np.ndarray,
     gate: np.ndarray | float,
     lagged: bool,
+    hs_all: bool,
     cfg: TrackerConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`associate` (euclidean gate) on the full track x detection matrix, for small frames.
@@ -125,7 +128,7 @@ def _associate_dense(
     if r.size == 0:
         return _EMPTY, _EMPTY
     dist = dist[r, c]
-    both = s.has_size[r] & hs[c]
+    both = s.has_size[r] if hs_all else s.has_size[r] & hs[c]
     size_cost = None
     if both.any():
         # log of the clamped sizes per row, then gathered: log is element-wise, so these are the

@@ -132,9 +132,10 @@ class Tracker:
         else:
             fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
             lagged = bool(age[~hv].any())
-        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged)
+        hs_all = has_size is True
+        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
-            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged))
+            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
         if ti.size == nt:  # every track updated: no misses, none deleted
             s.misses[:] = 0
         else:
@@ -212,15 +213,15 @@ class Tracker:
         fv: np.ndarray,
         age: np.ndarray,
         t: float,
-        any_flags: tuple[bool, bool, bool],
+        any_flags: tuple[bool, bool, bool, bool],
     ) -> None:
         """Kalman update and bookkeeping of tracks ``ti`` with their detections ``di`` (in place).
 
-        ``any_flags``: whether any row has ``hv``, any has ``fv``, and whether a detection without a
-        velocity lags (``age > 0``).
+        ``any_flags``: whether any row has ``hv``, any has ``fv``, whether a detection without a
+        velocity lags (``age > 0``), and whether every row has ``hs``.
         """
         cfg = self.cfg
-        hv_any, fv_any, lagged = any_flags
+        hv_any, fv_any, lagged, hs_all = any_flags
         # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers;
         # and detections in their own order too (the steady state of a stable scene): no gathers either.
         full = ti.size == len(s)
@@ -245,7 +246,7 @@ class Tracker:
         else:
             self._kalman(s, tsel, dsel, zxy, det, n_v > 0)
         s.z[tsel] = det.pos[dsel, 2]
-        real = hs[dsel]
+        real = None if hs_all else hs[dsel]
         had = s.has_size if full else s.has_size[ti]
         size_t, size_d = s.size[tsel], (det.size if ident else det.size.take(di, axis=0))
         if had.all():  # the weight of every row is ``size_alpha``: the same products as an array of it
@@ -254,7 +255,7 @@ class Tracker:
         else:
             a_col = np.where(had, cfg.size_alpha, 1.0)[:, None]
             blend = a_col * size_d + (1 - a_col) * size_t
-        if real.all():
+        if real is None or real.all():
             s.size[tsel] = blend
             s.has_size[tsel] = True
         else:
