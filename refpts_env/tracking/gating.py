@@ -55,14 +55,14 @@ def associate(
     gate: np.ndarray | float = cfg.gate_m
     if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
         once = s.hits == 1
-        if once.any():
+        if _any(once):
             young = once & ~s.born_vel & (s.misses == 0)
-            if young.any():  # the same sum as ``gate[young] += ...`` on a full array of gate_m
+            if _any(young):  # the same sum as ``gate[young] += ...`` on a full array of gate_m
                 gate = np.where(young, cfg.gate_m + cfg.unknown_vel_gate_mps * dt, cfg.gate_m)
     # Detections without velocity are compensated by the track's velocity: before compensation a
     # pair may be up to the track's speed times the largest such age farther apart.
     if lagged is None:
-        lagged = bool(age[~hv].any())
+        lagged = _any(age[~hv])
     x = s.x
     if nt * nd <= _ALL_PAIRS_MAX and cfg.gate == "euclidean":
         return _associate_dense(s, det, hs, hv, age, fwd, gate, lagged, hs_all, cfg)
@@ -87,7 +87,7 @@ def associate(
         ok = m2 < cfg.gate_chi2
         r, c, cost, wide = r[ok], c[ok], np.sqrt(m2[ok]), wide[ok]
     both = s.has_size[r] & hs[c]
-    if both.any():
+    if _any(both):
         dl = np.abs(np.log(np.maximum(s.size[r, :2], 1e-3)) - np.log(np.maximum(det.size[c, :2], 1e-3)))
         cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
         ok = ~both | (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
@@ -124,24 +124,24 @@ def _associate_dense(
     ok = dist < (gate[:, None] if isinstance(gate, np.ndarray) else gate)
     if cfg.class_gating:
         ok &= s.cls[:, None] == det.cls[None, :]
-    r, c = np.nonzero(ok)
+    r, c = ok.nonzero()
     if r.size == 0:
         return _EMPTY, _EMPTY
     dist = dist[r, c]
     both = s.has_size[r] if hs_all else s.has_size[r] & hs[c]
     size_cost = None
-    if both.any():
+    if _any(both):
         # log of the clamped sizes per row, then gathered: log is element-wise, so these are the
         # values the pair list's logs have (the arrays are contiguous, as they were there).
         dl = np.abs(np.log(np.maximum(s.size[:, :2], 1e-3))[r] - np.log(np.maximum(det.size[:, :2], 1e-3))[c])
         size_ok = (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
-        if not both.all():
+        if not _all(both):
             size_ok |= ~both
-        if not size_ok.all():
+        if not _all(size_ok):
             r, c, dist, both, dl = r[size_ok], c[size_ok], dist[size_ok], both[size_ok], dl[size_ok]
         size_cost = (both, dl)
     wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
-    if not wide.any() and _one_to_one(r, c, nd=len(det)):
+    if not _any(wide) and _one_to_one(r, c, nd=len(det)):
         return r, c
     cost = dist
     if size_cost is not None:
@@ -154,7 +154,7 @@ def _assign_stages(
     r: np.ndarray, c: np.ndarray, cost: np.ndarray, wide: np.ndarray, nt: int, nd: int, cfg: TrackerConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """The gated pairs assigned: those within the normal gate first, then the wide gates' pairs."""
-    if not wide.any():
+    if not _any(wide):
         return assign_pairs(r, c, cost, nt, nd, cfg.assignment)
     # Two stages: every track within the normal gate first, then young tracks' wide gates take
     # only what is left (a wide gate must never steal a detection that a nearby track explains).
@@ -231,4 +231,14 @@ def _one_to_one(r: np.ndarray, c: np.ndarray, nd: int) -> bool:
         return True
     if n <= _PY_CHECK_MAX:  # a few pairs: Python sets cost less than numpy calls
         return len(set(r.tolist())) == n and len(set(c.tolist())) == n
-    return bool((r[1:] > r[:-1]).all()) and int(np.bincount(c, minlength=nd).max()) <= 1
+    return _all(r[1:] > r[:-1]) and int(np.bincount(c, minlength=nd).max()) <= 1
+
+
+def _any(a: np.ndarray) -> bool:
+    """``a.any()``: count_nonzero skips the ufunc-reduction machinery (several times cheaper on small arrays)."""
+    return np.count_nonzero(a) > 0
+
+
+def _all(a: np.ndarray) -> bool:
+    """``a.all()``, the same way as :func:`_any`."""
+    return np.count_nonzero(a) == a.size

@@ -128,10 +128,10 @@ class Tracker:
         # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
         if not hv_any:
             fwd = det.pos[:, :2] + 0.0
-            lagged = bool(age.any())
+            lagged = _any(age)
         else:
             fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
-            lagged = bool(age[~hv].any())
+            lagged = _any(age[~hv])
         hs_all = has_size is True
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
@@ -142,7 +142,7 @@ class Tracker:
             s.misses += 1
             s.misses[ti] = 0
             keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
-            if not keep.all():
+            if not _all(keep):
                 s = s.select(keep)
         if di.size < nd:
             s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
@@ -170,8 +170,8 @@ class Tracker:
         hv = _flag(has_vel, n, "has_vel")
         hs = _flag(has_size, n, "has_size")
         fv = _flag(from_v2v, n, "from_v2v")
-        hv_any = bool(has_vel) if isinstance(has_vel, bool) else bool(hv.any())
-        fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else bool(fv.any())
+        hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
+        fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
         # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
         # So a finite total proves every value finite; otherwise the exact per-row test decides.
         total = 0.0
@@ -180,7 +180,7 @@ class Tracker:
         if not math.isfinite(total):
             finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
             finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
-            if not finite.all():
+            if not _all(finite):
                 raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
         if n:
             cls = det.cls
@@ -249,13 +249,13 @@ class Tracker:
         real = None if hs_all else hs[dsel]
         had = s.has_size if full else s.has_size[ti]
         size_t, size_d = s.size[tsel], (det.size if ident else det.size.take(di, axis=0))
-        if had.all():  # the weight of every row is ``size_alpha``: the same products as an array of it
+        if _all(had):  # the weight of every row is ``size_alpha``: the same products as an array of it
             a = cfg.size_alpha
             blend = a * size_d + (1 - a) * size_t
         else:
             a_col = np.where(had, cfg.size_alpha, 1.0)[:, None]
             blend = a_col * size_d + (1 - a_col) * size_t
-        if real is None or real.all():
+        if real is None or _all(real):
             s.size[tsel] = blend
             s.has_size[tsel] = True
         else:
@@ -309,15 +309,15 @@ class Tracker:
         new = np.ones(len(det), bool)
         new[di] = False
         new &= det.score >= cfg.birth_min_score
-        if cfg.birth_exclusion_m > 0.0 and ti.size and (new & fv).any():
+        if cfg.birth_exclusion_m > 0.0 and ti.size and _any(new & fv):
             # V2V-only leftovers next to a track updated this frame are duplicates of its object (the
             # ego's own detector reports each object once, so its own leftovers are always new).
             # (Tracks hit this frame are exactly those with no misses now.)
-            cand = np.flatnonzero(new & fv)
+            cand = _flatnonzero(new & fv)
             new[cand[within(s.x[s.misses == 0, :2], fwd[cand], cfg.birth_exclusion_m)]] = False
-        if not new.any():
+        if not _any(new):
             return s
-        idx = np.flatnonzero(new)
+        idx = _flatnonzero(new)
         return s.extend(self._birth(det, idx, fwd[idx], hv[idx], hs[idx], fv[idx], t))
 
     def _birth(
@@ -367,7 +367,7 @@ class Tracker:
             show = s.confirmed | (s.own_hits > 0)
         if not cfg.report_coasting:
             show = s.misses == 0 if show is None else show & (s.misses == 0)
-        if show is not None and not show.all():
+        if show is not None and not _all(show):
             s = s.select(show)
         # Every array handed out is a fresh one: the state is updated in place next frame.
         vel = s.x[:, 2:4].copy()
@@ -377,9 +377,9 @@ class Tracker:
         yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
         # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
         score = s.score_sum / s.hits
-        if s.misses.any():
+        if _any(s.misses):
             score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
-        if not s.confirmed.all():
+        if not _all(s.confirmed):
             score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
         if cfg.v2v_tentative_score_scale != 1.0:
             # Few uncorroborated received points rank below the ego's own first sightings.
@@ -436,3 +436,18 @@ def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
     if a.shape != (n,):
         raise ValueError(f"{name} must be a scalar or shape ({n},), got {a.shape}")
     return a
+
+
+def _any(a: np.ndarray) -> bool:
+    """``a.any()``: count_nonzero skips the ufunc-reduction machinery (several times cheaper on small arrays)."""
+    return np.count_nonzero(a) > 0
+
+
+def _all(a: np.ndarray) -> bool:
+    """``a.all()``, the same way as :func:`_any`."""
+    return np.count_nonzero(a) == a.size
+
+
+def _flatnonzero(a: np.ndarray) -> np.ndarray:
+    """``np.flatnonzero`` of a 1-D array, without its ravel and wrapper."""
+    return a.nonzero()[0]
