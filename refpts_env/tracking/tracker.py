@@ -234,8 +234,9 @@ class Tracker:
         elif hv_any:
             zxy = fwd[dsel] + np.where(hv[dsel, None], 0.0, s.x[tsel, 2:4] * age[dsel, None])
         else:
-            # ``age`` is all zero here: the compensation would add (signed) zeros to ``fwd``, which
-            # change no value, and ``fwd`` is ``pos + 0.0`` here, never -0.0 (a zero stays +0.0).
+            # ``age`` is all zero here: the compensation would add (signed) zeros to ``fwd`` (track
+            # velocities are finite), which change no value, and ``fwd`` is ``pos + 0.0`` here, never
+            # -0.0 (a zero stays +0.0).
             zxy = fwd[dsel]
         # Rows with a supplied velocity update position and velocity, the others position only.
         use_v = hv[dsel] & cfg.use_det_velocity if hv_any else None
