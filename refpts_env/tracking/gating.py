@@ -19,6 +19,7 @@ from refpts_env.types import ObjectSet
 
 _EMPTY = np.zeros(0, np.int64)
 _ALL_PAIRS_MAX = 400  # up to this many track-detection pairs, test them all instead of sweeping
+_PY_CHECK_MAX = 64  # up to this many pairs, the one-to-one test runs on Python sets
 _SWEEP_PAD_M = 1e-6  # widens sweep windows past rounding (exact distances decide; windows must not miss)
 
 
@@ -31,6 +32,9 @@ def associate(
     fwd: np.ndarray,
     dt: float,
     cfg: TrackerConfig,
+    *,
+    lagged: bool | None = None,
+    hs_all: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Detections to predicted tracks, one-to-one: ``(track rows, detection rows)``, track rows ascending.
 
@@ -41,25 +45,35 @@ def associate(
             velocity (rows with ``hv``; the others are compensated per pair by the track's velocity).
         dt: time since the previous frame.
         cfg: gates, costs and assignment method.
+        lagged: whether any detection without a velocity has a nonzero ``age`` (computed when None).
+        hs_all: ``hs`` is known to be all True (skips reading it).
     """
     nt, nd = len(s), len(det)
     if nt == 0 or nd == 0:
         return _EMPTY, _EMPTY
     # Per-track gate: wider for the second detection of a track born without a velocity.
-    gate = np.full(nt, cfg.gate_m)
+    gate: np.ndarray | float = cfg.gate_m
     if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
-        young = ~s.born_vel & (s.hits == 1) & (s.misses == 0)
-        gate[young] += cfg.unknown_vel_gate_mps * dt
+        once = s.hits == 1
+        if _any(once):
+            young = once & ~s.born_vel & (s.misses == 0)
+            if _any(young):  # the same sum as ``gate[young] += ...`` on a full array of gate_m
+                gate = np.where(young, cfg.gate_m + cfg.unknown_vel_gate_mps * dt, cfg.gate_m)
     # Detections without velocity are compensated by the track's velocity: before compensation a
     # pair may be up to the track's speed times the largest such age farther apart.
-    lagged = bool(age[~hv].any())
-    reach = gate + np.hypot(s.x[:, 2], s.x[:, 3]) * age[~hv].max() if lagged else gate
+    if lagged is None:
+        lagged = _any(age[~hv])
+    x = s.x
+    if nt * nd <= _ALL_PAIRS_MAX and cfg.gate == "euclidean":
+        return _associate_dense(s, det, hs, hv, age, fwd, gate, lagged, hs_all, cfg)
+    gate = gate if isinstance(gate, np.ndarray) else np.full(nt, gate)
+    reach = gate + np.hypot(x[:, 2], x[:, 3]) * age[~hv].max() if lagged else gate
     # Candidate pairs from a sweep: costs are only computed where the gate may pass.
-    r, c = near_pairs(s.x[:, :2], fwd, reach)
+    r, c = near_pairs(x[:, :2], fwd, reach)
     if lagged:
-        diff = fwd[c] + np.where(hv[c, None], 0.0, s.x[r, 2:4] * age[c, None]) - s.x[r, :2]
+        diff = fwd[c] + np.where(hv[c, None], 0.0, x[r, 2:4] * age[c, None]) - x[r, :2]
     else:  # the compensation would add (signed) zeros only: no effect on distances or costs
-        diff = fwd[c] - s.x[r, :2]
+        diff = fwd[c] - x[r, :2]
     dist = np.hypot(diff[:, 0], diff[:, 1])
     ok = dist < gate[r]
     if cfg.class_gating:
@@ -73,12 +87,74 @@ def associate(
         ok = m2 < cfg.gate_chi2
         r, c, cost, wide = r[ok], c[ok], np.sqrt(m2[ok]), wide[ok]
     both = s.has_size[r] & hs[c]
-    if both.any():
+    if _any(both):
         dl = np.abs(np.log(np.maximum(s.size[r, :2], 1e-3)) - np.log(np.maximum(det.size[c, :2], 1e-3)))
         cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
         ok = ~both | (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
         r, c, cost, wide = r[ok], c[ok], cost[ok], wide[ok]
-    if not wide.any():
+    return _assign_stages(r, c, cost, wide, nt, nd, cfg)
+
+
+def _associate_dense(
+    s: TrackState,
+    det: ObjectSet,
+    hs: np.ndarray,
+    hv: np.ndarray,
+    age: np.ndarray,
+    fwd: np.ndarray,
+    gate: np.ndarray | float,
+    lagged: bool,
+    hs_all: bool,
+    cfg: TrackerConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`associate` (euclidean gate) on the full track x detection matrix, for small frames.
+
+    Every pair's distance, gates and cost are the same element-wise operations as on the pair
+    list (tracks x detections, row-major, is the pair list's order), only broadcast instead of
+    gathered; the size cost is computed only when the gated pairs are not already one-to-one
+    (the assignment then takes them all and never reads a cost).
+    """
+    x = s.x
+    if lagged:
+        comp = np.where(hv[None, :, None], 0.0, x[:, None, 2:4] * age[None, :, None])
+        diff = fwd[None, :, :] + comp - x[:, None, :2]
+    else:  # the compensation would add (signed) zeros only: no effect on distances or costs
+        diff = fwd[None, :, :] - x[:, None, :2]
+    dist = np.hypot(diff[:, :, 0], diff[:, :, 1])
+    ok = dist < (gate[:, None] if isinstance(gate, np.ndarray) else gate)
+    if cfg.class_gating:
+        ok &= s.cls[:, None] == det.cls[None, :]
+    r, c = ok.nonzero()
+    if r.size == 0:
+        return _EMPTY, _EMPTY
+    dist = dist[r, c]
+    both = s.has_size[r] if hs_all else s.has_size[r] & hs[c]
+    size_cost = None
+    if _any(both):
+        # log of the clamped sizes per row, then gathered: log is element-wise, so these are the
+        # values the pair list's logs have (the arrays are contiguous, as they were there).
+        dl = np.abs(np.log(np.maximum(s.size[:, :2], 1e-3))[r] - np.log(np.maximum(det.size[:, :2], 1e-3))[c])
+        size_ok = (dl <= np.log(cfg.max_size_ratio)).all(axis=1)
+        if not _all(both):
+            size_ok |= ~both
+        if not _all(size_ok):
+            r, c, dist, both, dl = r[size_ok], c[size_ok], dist[size_ok], both[size_ok], dl[size_ok]
+        size_cost = (both, dl)
+    wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
+    if not _any(wide) and _one_to_one(r, c, nd=len(det)):
+        return r, c
+    cost = dist
+    if size_cost is not None:
+        both, dl = size_cost
+        cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
+    return _assign_stages(r, c, cost, wide, len(s), len(det), cfg)
+
+
+def _assign_stages(
+    r: np.ndarray, c: np.ndarray, cost: np.ndarray, wide: np.ndarray, nt: int, nd: int, cfg: TrackerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gated pairs assigned: those within the normal gate first, then the wide gates' pairs."""
+    if not _any(wide):
         return assign_pairs(r, c, cost, nt, nd, cfg.assignment)
     # Two stages: every track within the normal gate first, then young tracks' wide gates take
     # only what is left (a wide gate must never steal a detection that a nearby track explains).
@@ -142,7 +218,27 @@ def assign_pairs(
     """
     if r.size == 0:
         return _EMPTY, _EMPTY
-    if (r[1:] > r[:-1]).all() and np.bincount(c, minlength=nd).max() <= 1:
+    if _one_to_one(r, c, nd):
         return r, c
     o = np.lexsort((c, r))  # row-major order, as the solver's tie-breaking between equal costs expects
     return assign(r[o], c[o], cost[o], nt, nd, method)
+
+
+def _one_to_one(r: np.ndarray, c: np.ndarray, nd: int) -> bool:
+    """No track (``r``, ascending) and no detection (``c``, in ``[0, nd)``) is in two pairs."""
+    n = r.size
+    if n <= 1:
+        return True
+    if n <= _PY_CHECK_MAX:  # a few pairs: Python sets cost less than numpy calls
+        return len(set(r.tolist())) == n and len(set(c.tolist())) == n
+    return _all(r[1:] > r[:-1]) and int(np.bincount(c, minlength=nd).max()) <= 1
+
+
+def _any(a: np.ndarray) -> bool:
+    """``a.any()``: count_nonzero skips the ufunc-reduction machinery (several times cheaper on small arrays)."""
+    return np.count_nonzero(a) > 0
+
+
+def _all(a: np.ndarray) -> bool:
+    """``a.all()``, the same way as :func:`_any`."""
+    return np.count_nonzero(a) == a.size

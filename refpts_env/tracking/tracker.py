@@ -116,24 +116,36 @@ class Tracker:
         cfg = self.cfg
         det = objects_world
         t = float(t)
-        hv, hs, fv = self._checked(det, t, has_vel, has_size, from_v2v)
+        hv, hs, fv, hv_any, fv_any = self._checked(det, t, has_vel, has_size, from_v2v)
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
         s = self._s
-        if len(s) and dt > 0:
+        nt, nd = len(s), len(det)
+        if nt and dt > 0:
             s.x, s.p = predict(s.x, s.p, *self._model(dt))
-        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(len(det))
-        # Detections with their own velocity are brought to time t here; the others per pair.
-        fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
-        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg)
+        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
+        # Detections with their own velocity are brought to time t here; the others per pair. (With
+        # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
+        if not hv_any:
+            fwd = det.pos[:, :2] + 0.0
+            lagged = _any(age)
+        else:
+            fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
+            lagged = _any(age[~hv])
+        hs_all = has_size is True
+        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
-            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t)
-        s.misses += 1
-        s.misses[ti] = 0
-        keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
-        if not keep.all():
-            s = s.select(keep)
-        s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
+            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
+        if ti.size == nt:  # every track updated: no misses, none deleted
+            s.misses[:] = 0
+        else:
+            s.misses += 1
+            s.misses[ti] = 0
+            keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
+            if not _all(keep):
+                s = s.select(keep)
+        if di.size < nd:
+            s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
         s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
@@ -146,8 +158,8 @@ class Tracker:
         has_vel: np.ndarray | bool,
         has_size: np.ndarray | bool,
         from_v2v: np.ndarray | bool,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Validate one frame's input (before anything changes); the three per-row flags."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
+        """Validate one frame's input (before anything changes): per-row flags, any ``has_vel``, any ``from_v2v``."""
         if not isinstance(det, ObjectSet):
             raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
         if not math.isfinite(t):
@@ -158,13 +170,27 @@ class Tracker:
         hv = _flag(has_vel, n, "has_vel")
         hs = _flag(has_size, n, "has_size")
         fv = _flag(from_v2v, n, "from_v2v")
-        if not all(np.isfinite(a).all() for a in (det.pos, det.vel, det.size, det.score, det.yaw)):
+        hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
+        fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
+        # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
+        # So a finite total proves every value finite; otherwise the exact per-row test decides.
+        total = 0.0
+        for a in (det.pos, det.vel, det.size, det.score, det.yaw):
+            total += float(_add_reduce(a, axis=None))
+        if not math.isfinite(total):
             finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
             finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
-            raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
-        if n and (det.cls.min() < 0 or det.cls.max() >= N_CLASSES):
-            raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
-        return hv, hs, fv
+            if not _all(finite):
+                raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
+        if n:
+            cls = det.cls
+            if cls.dtype == np.int16:  # negative codes wrap to >= 32768 as uint16: one reduction
+                bad = int(_max_reduce(cls.view(np.uint16))) >= N_CLASSES
+            else:
+                bad = cls.min() < 0 or cls.max() >= N_CLASSES
+            if bad:
+                raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
+        return hv, hs, fv, hv_any, fv_any
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``cv_model(dt)``, cached per step length."""
@@ -187,43 +213,85 @@ class Tracker:
         fv: np.ndarray,
         age: np.ndarray,
         t: float,
+        any_flags: tuple[bool, bool, bool, bool],
     ) -> None:
-        """Kalman update and bookkeeping of tracks ``ti`` with their detections ``di`` (in place)."""
+        """Kalman update and bookkeeping of tracks ``ti`` with their detections ``di`` (in place).
+
+        ``any_flags``: whether any row has ``hv``, any has ``fv``, whether a detection without a
+        velocity lags (``age > 0``), and whether every row has ``hs``.
+        """
         cfg = self.cfg
-        zxy = fwd[di] + np.where(hv[di, None], 0.0, s.x[ti, 2:4] * age[di, None])
+        hv_any, fv_any, lagged, hs_all = any_flags
+        # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers;
+        # and detections in their own order too (the steady state of a stable scene): no gathers either.
+        full = ti.size == len(s)
+        tsel = slice(None) if full else ti
+        ident = full and di.size == len(det) and di.tolist() == list(range(di.size))
+        dsel = slice(None) if ident else di
+        if lagged:
+            comp = s.x[tsel, 2:4] * age[dsel, None]
+            zxy = fwd[dsel] + (np.where(hv[dsel, None], 0.0, comp) if hv_any else comp)
+        elif hv_any:
+            zxy = fwd[dsel] + np.where(hv[dsel, None], 0.0, s.x[tsel, 2:4] * age[dsel, None])
+        else:
+            # ``age`` is all zero here: the compensation would add (signed) zeros to ``fwd`` (track
+            # velocities are finite), which change no value, and ``fwd`` is ``pos + 0.0`` here, never
+            # -0.0 (a zero stays +0.0).
+            zxy = fwd[dsel]
         # Rows with a supplied velocity update position and velocity, the others position only.
-        use_v = hv[di] & cfg.use_det_velocity
-        n_v = int(use_v.sum())
-        groups = [(~use_v, False), (use_v, True)] if 0 < n_v < ti.size else [(None, n_v > 0)]
-        for mask, with_vel in groups:
-            tt, dd, zz = (ti, di, zxy) if mask is None else (ti[mask], di[mask], zxy[mask])
-            if with_vel:
-                z4 = np.empty((zz.shape[0], 4))  # np.column_stack without its Python overhead
-                z4[:, :2], z4[:, 2:] = zz, det.vel[dd]
-                s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], z4, self._r4)
-            else:
-                s.x[tt], s.p[tt] = update(s.x[tt], s.p[tt], zz, self._r2)
-        s.z[ti] = det.pos[di, 2]
-        real = hs[di]
-        had = s.has_size[ti]
-        size_t, size_d = s.size[ti], det.size[di]
-        a = np.where(had, cfg.size_alpha, 1.0)[:, None]
-        blend = a * size_d + (1 - a) * size_t
-        if real.all():
-            s.size[ti] = blend
-            s.has_size[ti] = True
+        use_v = hv[dsel] & cfg.use_det_velocity if hv_any else None
+        n_v = 0 if use_v is None else int(use_v.sum())
+        if 0 < n_v < ti.size:
+            for mask, with_vel in ((~use_v, False), (use_v, True)):
+                self._kalman(s, ti[mask], di[mask], zxy[mask], det, with_vel)
+        else:
+            self._kalman(s, tsel, dsel, zxy, det, n_v > 0)
+        s.z[tsel] = det.pos[dsel, 2]
+        real = None if hs_all else hs[dsel]
+        had = s.has_size if full else s.has_size[ti]
+        size_t, size_d = s.size[tsel], (det.size if ident else det.size.take(di, axis=0))
+        if _all(had):  # the weight of every row is ``size_alpha``: the same products as an array of it
+            a = cfg.size_alpha
+            blend = a * size_d + (1 - a) * size_t
+        else:
+            a_col = np.where(had, cfg.size_alpha, 1.0)[:, None]
+            blend = a_col * size_d + (1 - a_col) * size_t
+        if real is None or _all(real):
+            s.size[tsel] = blend
+            s.has_size[tsel] = True
         else:
             # A track without a real size follows the (default) size until a real one arrives.
-            s.size[ti] = np.where(real[:, None], blend, np.where(had[:, None], size_t, size_d))
-            s.has_size[ti] = had | real
-        s.yaw[ti] = det.yaw[di]
-        s.votes[ti, det.cls[di]] += 1
-        s.score_sum[ti] += det.score[di]
-        s.hits[ti] += 1
-        s.own_hits[ti] += ~fv[di]
-        s.last_t[ti] = t
-        s.gt_id[ti] = det.gt_id[di]
-        s.source[ti] = det.source[di]
+            s.size[tsel] = np.where(real[:, None], blend, np.where(had[:, None], size_t, size_d))
+            s.has_size[tsel] = had | real
+        s.yaw[tsel] = det.yaw[dsel]
+        s.votes[ti, det.cls[dsel]] += 1
+        s.score_sum[tsel] += det.score[dsel]
+        s.hits[tsel] += 1
+        s.own_hits[tsel] += ~fv[dsel] if fv_any else 1
+        s.last_t[tsel] = t
+        s.gt_id[tsel] = det.gt_id[dsel]
+        s.source[tsel] = det.source[dsel]
+
+    def _kalman(
+        self,
+        s: TrackState,
+        tt: np.ndarray | slice,
+        dd: np.ndarray | slice,
+        zz: np.ndarray,
+        det: ObjectSet,
+        with_vel: bool,
+    ) -> None:
+        """Kalman update of tracks ``tt`` (rows or all) with positions ``zz`` (and velocities of ``dd``)."""
+        if with_vel:
+            z4 = np.empty((zz.shape[0], 4))  # np.column_stack without its Python overhead
+            z4[:, :2], z4[:, 2:] = zz, det.vel[dd]
+            x, p = update(s.x[tt], s.p[tt], z4, self._r4)
+        else:
+            x, p = update(s.x[tt], s.p[tt], zz, self._r2)
+        if isinstance(tt, slice):
+            s.x, s.p = x, p
+        else:
+            s.x[tt], s.p[tt] = x, p
 
     def _births(
         self,
@@ -242,15 +310,15 @@ class Tracker:
         new = np.ones(len(det), bool)
         new[di] = False
         new &= det.score >= cfg.birth_min_score
-        if cfg.birth_exclusion_m > 0.0 and ti.size and (new & fv).any():
+        if cfg.birth_exclusion_m > 0.0 and ti.size and _any(new & fv):
             # V2V-only leftovers next to a track updated this frame are duplicates of its object (the
             # ego's own detector reports each object once, so its own leftovers are always new).
             # (Tracks hit this frame are exactly those with no misses now.)
-            cand = np.flatnonzero(new & fv)
+            cand = _flatnonzero(new & fv)
             new[cand[within(s.x[s.misses == 0, :2], fwd[cand], cfg.birth_exclusion_m)]] = False
-        if not new.any():
+        if not _any(new):
             return s
-        idx = np.flatnonzero(new)
+        idx = _flatnonzero(new)
         return s.extend(self._birth(det, idx, fwd[idx], hv[idx], hs[idx], fv[idx], t))
 
     def _birth(
@@ -300,7 +368,7 @@ class Tracker:
             show = s.confirmed | (s.own_hits > 0)
         if not cfg.report_coasting:
             show = s.misses == 0 if show is None else show & (s.misses == 0)
-        if show is not None and not show.all():
+        if show is not None and not _all(show):
             s = s.select(show)
         # Every array handed out is a fresh one: the state is updated in place next frame.
         vel = s.x[:, 2:4].copy()
@@ -308,9 +376,12 @@ class Tracker:
         pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
         speed = np.hypot(vel[:, 0], vel[:, 1])
         yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
-        score = s.score_sum / np.maximum(s.hits, 1)
-        score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
-        score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
+        # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
+        score = s.score_sum / s.hits
+        if _any(s.misses):
+            score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
+        if not _all(s.confirmed):
+            score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
         if cfg.v2v_tentative_score_scale != 1.0:
             # Few uncorroborated received points rank below the ego's own first sightings.
             weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
@@ -320,8 +391,8 @@ class Tracker:
                 "pos": pos,
                 "vel": vel,
                 "size": s.size.copy(),
-                "yaw": wrap_angle(yaw),
-                "score": np.clip(score, 0.0, 1.0),
+                "yaw": _wrap_angle(yaw),
+                "score": score.clip(0.0, 1.0),
                 "cls": s.cls,
                 "query": None,
                 "gt_id": s.gt_id.copy(),
@@ -339,10 +410,45 @@ class Tracker:
         )
 
 
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
+_min_reduce = np.minimum.reduce
+_TWO_PI = 2.0 * np.pi
+
+
+def _wrap_angle(a: np.ndarray) -> np.ndarray:
+    """:func:`~refpts_env.geometry.wrap_angle` of a float64 array, fewer calls for angles already in (-pi, pi].
+
+    There ``b = pi - a`` lies in ``[0, 2 pi)``, where ``wrap_angle`` takes ``b`` itself (neither of its
+    two corrections applies) and returns ``pi - b``; every other input goes to ``wrap_angle``.
+    """
+    b = np.pi - a
+    if b.size and _min_reduce(b) >= 0.0 and _max_reduce(b) < _TWO_PI:
+        return np.pi - b
+    return wrap_angle(a)
+
+
 def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
+    if v is True or v is False:  # the usual scalar: no array conversion
+        return np.ones(n, bool) if v else np.zeros(n, bool)
     a = np.asarray(v, dtype=bool)
     if a.ndim == 0:
         return np.full(n, bool(a))
     if a.shape != (n,):
         raise ValueError(f"{name} must be a scalar or shape ({n},), got {a.shape}")
     return a
+
+
+def _any(a: np.ndarray) -> bool:
+    """``a.any()``: count_nonzero skips the ufunc-reduction machinery (several times cheaper on small arrays)."""
+    return np.count_nonzero(a) > 0
+
+
+def _all(a: np.ndarray) -> bool:
+    """``a.all()``, the same way as :func:`_any`."""
+    return np.count_nonzero(a) == a.size
+
+
+def _flatnonzero(a: np.ndarray) -> np.ndarray:
+    """``np.flatnonzero`` of a 1-D array, without its ravel and wrapper."""
+    return a.nonzero()[0]
