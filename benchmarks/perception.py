@@ -1,5 +1,8 @@
 """Detector speed: time per agent-frame on a synthetic 4-lane highway with 100 vehicles.
 
+Also all agents of a frame at once: each agent's ``Detector.detect`` in turn against one
+``DetectorBatch.detect_all`` (bit-identical results), on the SUMO highway scenario's four sensors.
+
 Run: ``python benchmarks/perception.py``. Other benchmarks may import
 :func:`synthetic_highway` and :func:`detector_time_per_agent_frame`.
 """
@@ -7,10 +10,12 @@ Run: ``python benchmarks/perception.py``. Other benchmarks may import
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from refpts_env.perception import PROFILES, Detector, ground_truth_in_frame
+from refpts_env.perception.batch import DetectorBatch
 from refpts_env.types import AgentStates, ObjectClass, WorldState
 
 
@@ -79,6 +84,50 @@ def detector_time_per_agent_frame(profile: str, world: WorldState, frames: int =
     return float(np.min(reps))
 
 
+#: The detectors of the ``highway`` scenario's four agents (issue 13's "detect 4 agents").
+HIGHWAY_PROFILES = ("lidar_short", "camera_mono", "lidar_long", "radar")
+
+
+def detect_all_times(
+    world: WorldState, profiles: tuple[str, ...] = HIGHWAY_PROFILES, inner: int = 100
+) -> tuple[float, float]:
+    """Best-of-7 mean seconds per frame for all agents: (each ``detect`` in turn, one ``detect_all``).
+
+    Both run in this process on the same world, alternating repetitions (A/B on a shared machine).
+    """
+    dets = [Detector(PROFILES[p]) for p in profiles]
+    batch = DetectorBatch(dets)
+    agents = list(range(len(dets)))
+    rngs = [np.random.default_rng(a) for a in agents]
+
+    def seq() -> None:
+        for a in agents:
+            dets[a].detect(world, a, rngs[a])
+
+    def bat() -> None:
+        batch.detect_all(world, agents, rngs)
+
+    best = [np.inf, np.inf]
+    for _ in range(7):
+        for k, fn in enumerate((seq, bat)):
+            fn()
+            t0 = time.perf_counter()
+            for _ in range(inner):
+                fn()
+            best[k] = min(best[k], (time.perf_counter() - t0) / inner)
+    return float(best[0]), float(best[1])
+
+
+def with_buildings(world: WorldState) -> WorldState:
+    """``world`` with four 30 x 20 m buildings beside the road near the agents (static occluders)."""
+    x0 = float(world.pos[0, 0])
+    occ = tuple(
+        np.array([[x, y], [x + 30.0, y], [x + 30.0, y + 20.0], [x, y + 20.0]])
+        for x, y in ((x0 - 60.0, 16.0), (x0 + 20.0, 16.0), (x0 - 40.0, -26.0), (x0 + 40.0, -26.0))
+    )
+    return replace(world, occluders=occ)
+
+
 def numpy_call_overhead() -> float:
     """Seconds per small numpy ufunc call on this machine (the unit the detector's cost is made of)."""
     a = np.ones(30)
@@ -103,6 +152,12 @@ def main() -> None:
     for name in ("perfect", "gt", "gt_fp30", "adversarial_ghost", "lidar_long", "lidar_short", "camera_mono", "radar"):
         t = detector_time_per_agent_frame(name, world)
         print(f"{name:24s} {1e3 * t:.3f} ms per agent-frame (target < 0.2 ms)")
+    for label, w in (("highway", world), ("highway + buildings", with_buildings(world))):
+        seq, bat = detect_all_times(w)
+        print(
+            f"4 agents ({', '.join(HIGHWAY_PROFILES)}), {label}: each detect {1e6 * seq:.0f} us, "
+            f"detect_all {1e6 * bat:.0f} us ({seq / bat:.2f}x)"
+        )
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ from refpts_env.fusion.config import FUSION_METHODS, FusionConfig
 from refpts_env.fusion.trust import EgoView
 from refpts_env.geometry import objects_to_world
 from refpts_env.perception import Detector, Localizer
+from refpts_env.perception.batch import DetectorBatch
 from refpts_env.perception.config import DetectorConfig
 from refpts_env.perception.detector import View
 from refpts_env.perception.joint import JointStats, SharedView, joint_detect
@@ -92,6 +93,7 @@ class FramePipeline:
             q = cfg.fusion.queries.query_dim
             det_cfgs = [c if c.query_dim else replace(c, query_dim=q) for c in det_cfgs]
         self.detectors, self.scorers, self.fusion_cfg = self._detectors(cfg, det_cfgs)
+        self.detector_batch = DetectorBatch(self.detectors)
         self.regions = [VisibleRegion(c.range_m, c.fov_deg, c.mount_yaw_deg) for c in det_cfgs]
         self.codec = Codec(cfg.comm.codec, keys=None)
         policy_cfg, self.comm_on = sharing_policy(cfg)
@@ -173,12 +175,12 @@ class FramePipeline:
         true_poses: list[Pose | None] = [world.agent_pose(i) if alive[i] else None for i in range(n)]
         believed = [self.localizers[i].estimate(p) if p is not None else None for i, p in enumerate(true_poses)]
         views: list[View | None] = [None] * n
-        if self.scheme is not None:
-            dets: list[ObjectSet | None] = [None] * n
-            for i in np.flatnonzero(alive):
-                dets[i], views[i] = self.detectors[i].detect_view(world, int(i), self.det_rng[i])
-        else:
-            dets = [self.detectors[i].detect(world, i, self.det_rng[i]) if alive[i] else None for i in range(n)]
+        dets: list[ObjectSet | None] = [None] * n
+        # All live agents in one pass (the same draws and detections as each detector's own detect).
+        live = [int(i) for i in np.flatnonzero(alive)]
+        out, vws = self.detector_batch.detect_all(world, live, [self.det_rng[i] for i in live], self.scheme is not None)
+        for i, d, v in zip(live, out, vws, strict=True):
+            dets[i], views[i] = d, v
         self._views = views
         sent, received, comm, report, shared = self._exchange(world, alive, believed, dets, t)
         frames = []

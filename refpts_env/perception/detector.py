@@ -441,18 +441,7 @@ class Detector:
         else:
             pos, vel, size, yaw, score, cls, gid = (np.concatenate(a) for a in zip(*parts, strict=True))
         n = pos.shape[0]
-        query = None
-        if cfg.query_dim:
-            # Query noise comes from a copy of the stream jumped far ahead, which leaves ``rng`` where it
-            # was: a detector with queries draws the same detections as the same detector without them,
-            # so a query scheme and ``none`` see the same own detections (paired comparisons).
-            qrng = _side_stream(rng)
-            query = np.empty((n, cfg.query_dim), np.float32)
-            real = gid >= 0
-            query[real] = noisy_queries(
-                object_embedding(gid[real], self._model, cfg.query_dim), cfg.query_noise_std, qrng
-            )
-            query[~real] = random_queries(int((~real).sum()), cfg.query_dim, qrng)
+        query = self._queries(gid, rng) if cfg.query_dim else None
         # Every part is built here with ObjectSet's dtypes and shapes: skip the re-validation.
         return ObjectSet.from_canonical(
             {
@@ -468,6 +457,19 @@ class Detector:
                 "age": np.full(n, cfg.latency_s),
             }
         )
+
+    def _queries(self, gid: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """(n, query_dim) queries of detections ``gid`` (-1: false alarm), drawn from a side stream of ``rng``."""
+        cfg = self.cfg
+        # Query noise comes from a copy of the stream jumped far ahead, which leaves ``rng`` where it
+        # was: a detector with queries draws the same detections as the same detector without them,
+        # so a query scheme and ``none`` see the same own detections (paired comparisons).
+        qrng = _side_stream(rng)
+        query = np.empty((gid.shape[0], cfg.query_dim), np.float32)
+        real = gid >= 0
+        query[real] = noisy_queries(object_embedding(gid[real], self._model, cfg.query_dim), cfg.query_noise_std, qrng)
+        query[~real] = random_queries(int((~real).sum()), cfg.query_dim, qrng)
+        return query
 
     # ----------------------------------------------------------------- helpers
 

@@ -200,3 +200,74 @@ def visible_fraction(
             n_t, n_rays
         )
     return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
+
+
+def visible_fraction_grouped(
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    starts: np.ndarray,
+    targets: np.ndarray,
+    target_group: np.ndarray,
+    n_rays: int = 7,
+    segments: list[np.ndarray | None] | None = None,
+) -> np.ndarray:
+    """:func:`visible_fraction` of several independent scenes (one per sensor) in one pass.
+
+    Scene ``g`` is the boxes ``starts[g]:starts[g + 1]``, each in its own sensor's frame; a box
+    occludes only targets of its own scene. The result equals, bit for bit, one
+    :func:`visible_fraction` call per scene (the same pairs are tested with the same arithmetic).
+
+    Args:
+        xy, yaw, length, width: (B,) boxes of every scene, scene after scene.
+        starts: (G + 1,) first box of each scene, then B.
+        targets: (T,) indices into the boxes of the objects to evaluate, grouped by scene in scene order.
+        target_group: (T,) scene of each target (non-decreasing).
+        n_rays: rays per target, spread evenly over its angular extent.
+        segments: optional per scene (E, 4) static occluder segments in its sensor frame (or None).
+
+    Returns:
+        (T,) fraction of each target's rays that reach it unblocked (multiples of 1/n_rays).
+    """
+    targets = np.asarray(targets, dtype=np.intp)
+    n_t = targets.shape[0]
+    if n_t == 0:
+        return np.zeros(0)
+    x, y = xy[:, 0], xy[:, 1]
+    hl, hw = 0.5 * length, 0.5 * width
+    lo, hi, dist = _extent(x, y, yaw, hl, hw)
+    cen = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    rad = np.hypot(hl, hw)
+    # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
+    nb = (starts[1:] - starts[:-1])[target_group]
+    pair_t = np.repeat(np.arange(n_t), nb)
+    first = np.cumsum(nb) - nb
+    pair_b = np.arange(pair_t.shape[0]) - (first - starts[target_group])[pair_t]
+    ov = np.abs(_wrap(cen[targets][pair_t] - cen[pair_b])) < half[targets][pair_t] + half[pair_b]
+    ov &= (dist - rad)[pair_b] < (dist + rad)[targets][pair_t]
+    ov &= pair_b != targets[pair_t]
+    sel = np.flatnonzero(ov)
+    pt, pb = pair_t[sel], pair_b[sel]
+    lt = lo[targets]
+    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
+    rc, rs = np.cos(ang), np.sin(ang)
+    ray_t = np.concatenate([np.arange(n_t), pt])
+    box = np.concatenate([targets, pb])
+    bp = np.column_stack([x, y, np.cos(yaw), np.sin(yaw), hl, hw])[box]
+    ent = ray_box_entry(rc[ray_t], rs[ray_t], bp[:, 0:1], bp[:, 1:2], bp[:, 2:3], bp[:, 3:4], bp[:, 4:5], bp[:, 5:6])
+    own = ent[:n_t]
+    blocked = np.zeros(n_t * n_rays, bool)
+    if pt.shape[0]:
+        blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
+    blocked = blocked.reshape(n_t, n_rays)
+    if segments is not None:
+        bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
+        for g, seg in enumerate(segments):
+            a, b = int(bounds[g]), int(bounds[g + 1])
+            if seg is None or not seg.shape[0] or a == b:
+                continue
+            hit = ray_segment_hit(rc[a:b].reshape(-1), rs[a:b].reshape(-1), seg).min(axis=1)
+            blocked[a:b] |= (hit < own[a:b].reshape(-1)).reshape(b - a, n_rays)
+    return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)

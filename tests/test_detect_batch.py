@@ -1,0 +1,232 @@
+"""DetectorBatch.detect_all against each agent's own Detector.detect: the same draws, bit for bit."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from refpts_env.perception import PROFILES, Detector, DetectorConfig, visible_fraction
+from refpts_env.perception.batch import DetectorBatch, detect_all
+from refpts_env.perception.detector import View
+from refpts_env.perception.visibility import visible_fraction_grouped
+from refpts_env.types import AgentStates, ObjectClass, ObjectSet, WorldState
+
+_FIELDS = ("pos", "vel", "size", "yaw", "score", "cls", "query", "gt_id", "source", "age")
+_VIEW_FIELDS = ("rows", "dist", "vis", "range_factor", "p")
+
+
+def _world(rng: np.random.Generator, n: int, n_agents: int, occluders: bool) -> WorldState:
+    """A busy road patch: mixed headings, trucks, agents among the traffic, optional buildings."""
+    x = rng.uniform(-150.0, 150.0, n)
+    y = rng.choice([-7.0, -3.5, 0.0, 3.5, 7.0], n) + rng.normal(0.0, 0.3, n)
+    yaw = np.where(rng.random(n) < 0.2, rng.uniform(-np.pi, np.pi, n), rng.normal(0.0, 0.05, n))
+    truck = rng.random(n) < 0.2
+    size = np.where(truck[:, None], [12.0, 2.5, 3.6], [4.6, 1.85, 1.6])
+    speed = rng.uniform(0.0, 30.0, n)
+    agents = AgentStates(
+        present=np.ones(n_agents, bool),
+        lane_index=np.zeros(n_agents, np.int64),
+        num_lanes=np.full(n_agents, 3),
+        lane_width=np.full(n_agents, 3.5),
+        lateral_offset=np.zeros(n_agents),
+        heading_error=np.zeros(n_agents),
+        on_road=np.ones(n_agents, bool),
+        collided=np.zeros(n_agents, bool),
+        odometer=np.zeros(n_agents),
+        dist_to_junction=np.full(n_agents, np.inf),
+        route_done=np.zeros(n_agents, bool),
+        speed_limit=np.full(n_agents, 30.0),
+    )
+    occ = ()
+    if occluders:
+        occ = tuple(
+            np.array([[cx, cy], [cx + 20.0, cy], [cx + 20.0, cy + 15.0], [cx, cy + 15.0]])
+            for cx, cy in rng.uniform(-120.0, 120.0, (3, 2)) + np.array([0.0, 12.0])
+        )
+    # Agents are spread over the rows (not the first ones).
+    agent_rows = rng.permutation(n)[:n_agents]
+    is_agent = np.zeros(n, bool)
+    is_agent[agent_rows] = True
+    return WorldState(
+        time=0.0,
+        ids=rng.permutation(n).astype(np.int64) + 10,
+        cls=np.where(truck, ObjectClass.TRUCK, ObjectClass.CAR).astype(np.int16),
+        pos=np.stack([x, y, size[:, 2] / 2], axis=1),
+        yaw=yaw,
+        vel=np.stack([speed * np.cos(yaw), speed * np.sin(yaw)], axis=1),
+        size=size,
+        is_agent=is_agent,
+        agent_rows=agent_rows.astype(np.int64),
+        agents=agents,
+        occluders=occ,
+    )
+
+
+def _configs() -> list[DetectorConfig]:
+    """The sensor profiles and variations that exercise every branch of the batch."""
+    p = PROFILES
+    return [
+        p["lidar_short"],
+        p["camera_mono"],
+        p["lidar_long"],
+        p["radar"],
+        p["gt"],
+        p["gt_fn20"],
+        p["gt_fp30"],
+        replace(p["camera_mono"], mount_yaw_deg=180.0, fov_deg=120.0, latency_s=0.0),
+        replace(p["radar"], fp_placement="uniform", visibility_rays=5),
+        replace(p["lidar_short"], occlusion=False, visibility_exponent=0.0, latency_s=0.0),
+        replace(p["radar"], occlusion=False, fov_deg=60.0, mount_yaw_deg=-90.0),
+        replace(p["lidar_long"], p_range50_m=float("inf"), visibility_exponent=2.0, range_bias_frac=0.02),
+        replace(p["camera_mono"], query_dim=16, query_noise_std=0.1),
+        DetectorConfig(kind="gt_fnfp", range_m=90.0, fov_deg=200.0, fp_rate=0.5, fn_rate=0.1, occlusion=True),
+        DetectorConfig(kind="gt_fnfp", range_m=70.0, query_dim=8, cross_std_m=0.2),
+    ]
+
+
+def _assert_same_set(a: ObjectSet, b: ObjectSet) -> None:
+    for f in _FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        if x is None or y is None:
+            assert x is None and y is None, f
+            continue
+        assert x.dtype == y.dtype and x.shape == y.shape, f
+        assert x.tobytes() == y.tobytes(), f  # bit for bit (signed zeros and NaN payloads included)
+
+
+def _assert_same_view(a: View, b: View) -> None:
+    assert a.agent == b.agent
+    for f in _VIEW_FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), f
+
+
+def _compare(cfgs: list[DetectorConfig], world: WorldState, seed: int, frames: int, want_view: bool) -> int:
+    """Run sequential detect and detect_all on ``frames`` frames; assert equality; return detections seen."""
+    dets = [Detector(c) for c in cfgs]
+    batch = DetectorBatch(dets)
+    agents = list(range(len(cfgs)))
+    seq_rng = [np.random.default_rng([seed, a]) for a in agents]
+    bat_rng = [np.random.default_rng([seed, a]) for a in agents]
+    n = 0
+    for k in range(frames):
+        w = replace(world, time=0.2 * k, pos=world.pos + np.pad(world.vel * 0.2 * k, ((0, 0), (0, 1))))
+        if want_view:
+            ref = [dets[a].detect_view(w, a, seq_rng[a]) for a in agents]
+        else:
+            ref = [(dets[a].detect(w, a, seq_rng[a]), None) for a in agents]
+        out, views = batch.detect_all(w, agents, bat_rng, want_view)
+        for (o, v), o2, v2 in zip(ref, out, views, strict=True):
+            _assert_same_set(o, o2)
+            n += len(o)
+            if want_view:
+                _assert_same_view(v, v2)
+            else:
+                assert v2 is None
+    for a, b in zip(seq_rng, bat_rng, strict=True):
+        assert a.bit_generator.state == b.bit_generator.state  # same number of draws
+    return n
+
+
+@pytest.mark.parametrize("occluders", [False, True])
+@pytest.mark.parametrize("want_view", [False, True])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_detect_all_equals_sequential_detect(seed: int, want_view: bool, occluders: bool) -> None:
+    rng = np.random.default_rng(100 + seed)
+    cfgs = _configs()
+    world = _world(rng, 120, len(cfgs), occluders)
+    assert _compare(cfgs, world, seed, 6, want_view) > 100
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_detect_all_random_subsets_of_profiles(seed: int) -> None:
+    """Any mix of detectors and agent counts (1 agent, sparse and dense worlds)."""
+    rng = np.random.default_rng(200 + seed)
+    pool = _configs()
+    k = int(rng.integers(1, 6))
+    cfgs = [pool[i] for i in rng.integers(0, len(pool), k)]
+    world = _world(rng, int(rng.integers(k, 80)), k, bool(rng.random() < 0.5))
+    _compare(cfgs, world, seed, 4, bool(rng.random() < 0.5))
+
+
+def test_agents_subset_order_and_absent_rows() -> None:
+    rng = np.random.default_rng(7)
+    cfgs = _configs()[:4]
+    world = _world(rng, 60, 4, True)
+    dets = [Detector(c) for c in cfgs]
+    agents = [3, 1]
+    ref = [dets[a].detect(world, a, np.random.default_rng(a)) for a in agents]
+    out, views = DetectorBatch(dets).detect_all(world, agents, [np.random.default_rng(a) for a in agents])
+    for o, o2 in zip(ref, out, strict=True):
+        _assert_same_set(o, o2)
+    assert views == [None, None]
+    # The one-shot function is the same computation.
+    out2, _ = detect_all(dets, world, agents, [np.random.default_rng(a) for a in agents])
+    for o, o2 in zip(ref, out2, strict=True):
+        _assert_same_set(o, o2)
+    # No agents: nothing to do.
+    assert DetectorBatch(dets).detect_all(world, [], []) == ([], [])
+
+
+def test_unbatched_detectors_and_shared_streams_run_their_own_detect() -> None:
+    """Perfect and adversarial detectors, and agents sharing a bit generator, take the per-agent path."""
+    rng = np.random.default_rng(8)
+    cfgs = [PROFILES["perfect"], PROFILES["adversarial_ghost"], PROFILES["adversarial_shift"], PROFILES["radar"]]
+    world = _world(rng, 50, 4, False)
+    _compare(cfgs, world, 3, 3, True)
+    dets = [Detector(c) for c in _configs()[:3]]
+    ref_rng = np.random.default_rng(5)
+    ref = [d.detect(world, a, ref_rng) for a, d in enumerate(dets)]
+    shared = np.random.default_rng(5)
+    out, _ = DetectorBatch(dets).detect_all(world, [0, 1, 2], [shared] * 3)
+    for o, o2 in zip(ref, out, strict=True):
+        _assert_same_set(o, o2)
+
+
+def test_detect_all_rejects_bad_input() -> None:
+    rng = np.random.default_rng(9)
+    world = _world(rng, 20, 2, False)
+    batch = DetectorBatch([Detector(PROFILES["radar"]), Detector(PROFILES["gt"])])
+    g = [np.random.default_rng(0), np.random.default_rng(1)]
+    with pytest.raises(ValueError, match="2 agents and 1 random streams"):
+        batch.detect_all(world, [0, 1], g[:1])
+    with pytest.raises(ValueError, match="out of range"):
+        batch.detect_all(world, [0, 5], g)
+    with pytest.raises(TypeError, match="integer"):
+        batch.detect_all(world, [0, 1.0], g)  # type: ignore[list-item]
+    world3 = _world(rng, 20, 3, False)
+    with pytest.raises(ValueError, match="no detector"):
+        batch.detect_all(world3, [0, 2], g)
+
+
+def test_visible_fraction_grouped_equals_one_call_per_scene() -> None:
+    rng = np.random.default_rng(10)
+    scenes, segs = [], []
+    for g in range(4):
+        m = int(rng.integers(0, 25))
+        xy = rng.uniform(-40.0, 40.0, (m, 2))
+        xy = xy[np.hypot(xy[:, 0], xy[:, 1]) > 5.0]
+        m = xy.shape[0]
+        yaw = rng.uniform(-np.pi, np.pi, m)
+        length, width = rng.uniform(3.0, 12.0, m), rng.uniform(1.5, 2.6, m)
+        tg = np.sort(rng.choice(m, int(rng.integers(0, m + 1)), replace=False)) if m else np.zeros(0, np.intp)
+        seg = rng.uniform(-30.0, 30.0, (int(rng.integers(0, 4)), 4)) if g % 2 else None
+        scenes.append((xy, yaw, length, width, tg))
+        segs.append(seg)
+    ref = np.concatenate([visible_fraction(*s, 7, seg) for s, seg in zip(scenes, segs, strict=True)])
+    counts = [s[0].shape[0] for s in scenes]
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.intp)
+    got = visible_fraction_grouped(
+        np.concatenate([s[0] for s in scenes]),
+        np.concatenate([s[1] for s in scenes]),
+        np.concatenate([s[2] for s in scenes]),
+        np.concatenate([s[3] for s in scenes]),
+        starts,
+        np.concatenate([s[4] + starts[g] for g, s in enumerate(scenes)]).astype(np.intp),
+        np.concatenate([np.full(s[4].shape[0], g) for g, s in enumerate(scenes)]).astype(np.intp),
+        7,
+        segs,
+    )
+    assert got.tobytes() == ref.tobytes()
