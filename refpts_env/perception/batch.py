@@ -193,14 +193,13 @@ class DetectorBatch:
         ai = np.array(agents, dtype=np.intp)
         rows = world.agent_rows[ai].astype(np.intp)
         pa = self._par[ai]  # (A, P)
-        col = {name: pa[:, i] for name, i in _P.items()}
         yaw_r = world.yaw[rows]
         yl = yaw_r.tolist()
         c_a = np.array([math.cos(v) for v in yl])
         s_a = np.array([math.sin(v) for v in yl])
 
         # Every object in every agent's frame (as _local): positions back-propagated by each latency.
-        lat = col["lat"]
+        lat = pa[:, _P["lat"]]
         pos2 = world.pos[:, :2]
         xy = pos2[None] - world.vel[None] * lat[:, None, None]
         if not (lat > 0.0).all():
@@ -212,13 +211,13 @@ class DetectorBatch:
 
         # Candidates (as Detector._candidates), flattened agent after agent, rows ascending.
         d2 = lx * lx + ly * ly
-        near = d2 <= col["gather2"][:, None]
+        near = d2 <= pa[:, _P["gather2"]][:, None]
         near[np.arange(n_a), rows] = False
         ag, obj = np.nonzero(near)
         nd = np.sqrt(d2[ag, obj])
         pm = pa[ag]  # (M, P) each candidate's agent parameters
-        full = col["full"] > 0.0
-        occ = col["occ"] > 0.0
+        full = pa[:, _P["full"]] > 0.0
+        occ = pa[:, _P["occ"]] > 0.0
         off = None
         if not full.all():
             off = np.abs(wrap_angle(np.arctan2(ly[ag, obj], lx[ag, obj]) - pm[:, _P["mount"]]))
@@ -286,7 +285,7 @@ class DetectorBatch:
         h_starts = np.searchsorted(h_ag, np.arange(n_a + 1))
         n_hit = h.shape[0]
         nz = np.zeros((n_hit, 9))
-        any_cc = bool((col["cc"] > 0.0).any())
+        any_cc = bool((pa[:, _P["cc"]] > 0.0).any())
         cu = np.zeros((n_hit, 2)) if any_cc else None
         score_tp = np.ones(n_hit)
         n_fp = [0] * n_a
