@@ -3,12 +3,13 @@
 Also all agents of a frame at once: each agent's ``Detector.detect`` in turn against one
 ``DetectorBatch.detect_all`` (bit-identical results), on the SUMO highway scenario's four sensors.
 
-Run: ``python benchmarks/perception.py``. Other benchmarks may import
+Run: ``python benchmarks/perception.py [--sumo] [--only-all]``. Other benchmarks may import
 :func:`synthetic_highway` and :func:`detector_time_per_agent_frame`.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 from dataclasses import replace
 
@@ -88,14 +89,14 @@ def detector_time_per_agent_frame(profile: str, world: WorldState, frames: int =
 HIGHWAY_PROFILES = ("lidar_short", "camera_mono", "lidar_long", "radar")
 
 
-def detect_all_times(
-    world: WorldState, profiles: tuple[str, ...] = HIGHWAY_PROFILES, inner: int = 100
-) -> tuple[float, float]:
+def detect_all_times(world: WorldState, dets: list[Detector] | None = None, inner: int = 100) -> tuple[float, float]:
     """Best-of-7 mean seconds per frame for all agents: (each ``detect`` in turn, one ``detect_all``).
 
-    Both run in this process on the same world, alternating repetitions (A/B on a shared machine).
+    ``dets`` (detector ``a`` for possible agent ``a``) default to :data:`HIGHWAY_PROFILES`. Both run in
+    this process on the same world, alternating repetitions (A/B on a shared machine); each agent has its
+    own stream, as in the pipeline.
     """
-    dets = [Detector(PROFILES[p]) for p in profiles]
+    dets = dets if dets is not None else [Detector(PROFILES[p]) for p in HIGHWAY_PROFILES]
     batch = DetectorBatch(dets)
     agents = list(range(len(dets)))
     rngs = [np.random.default_rng(a) for a in agents]
@@ -128,6 +129,22 @@ def with_buildings(world: WorldState) -> WorldState:
     return replace(world, occluders=occ)
 
 
+def sumo_highway() -> tuple[WorldState, list[Detector]]:
+    """The world and detectors of ``benchmarks/scale.py::per_call``: SUMO ``highway``, full pipeline, 5 idle steps."""
+    from env_step import scenario
+
+    from refpts_env.env import parallel_env
+
+    env = parallel_env(scenario("sumo", "full"))
+    try:
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(dict.fromkeys(env.agents, 0))
+        return env.world, list(env.pipeline.detectors)
+    finally:
+        env.close()
+
+
 def numpy_call_overhead() -> float:
     """Seconds per small numpy ufunc call on this machine (the unit the detector's cost is made of)."""
     a = np.ones(30)
@@ -140,7 +157,30 @@ def numpy_call_overhead() -> float:
     return float(best)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Print the figures; ``--sumo`` adds the 4-agent A/B on scale.py's SUMO world (needs SUMO)."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sumo", action="store_true", help="also time detect_all on the SUMO highway world")
+    ap.add_argument("--only-all", action="store_true", help="only the 4-agent detect vs detect_all figures")
+    args = ap.parse_args(argv)
+    if not args.only_all:
+        per_profile()
+    world = synthetic_highway()
+    cases = [("synthetic highway", world, None), ("synthetic highway + buildings", with_buildings(world), None)]
+    if args.sumo:
+        sw, sd = sumo_highway()
+        cases.append((f"SUMO highway ({len(sw)} vehicles, scale.py per_call)", sw, sd))
+    for label, w, dets in cases:
+        seq, bat = detect_all_times(w, dets)
+        names = ", ".join(d.cfg.model_id for d in dets) if dets else ", ".join(HIGHWAY_PROFILES)
+        print(
+            f"4 agents ({names}), {label}: each detect {1e6 * seq:.0f} us, "
+            f"detect_all {1e6 * bat:.0f} us ({seq / bat:.2f}x)"
+        )
+
+
+def per_profile() -> None:
+    """Time per agent-frame of each profile on the synthetic highway."""
     print(f"numpy small-call overhead: {1e6 * numpy_call_overhead():.2f} us")
     world = synthetic_highway()
     in_range = [len(ground_truth_in_frame(world, a, 120.0)) for a in range(4)]
@@ -152,12 +192,6 @@ def main() -> None:
     for name in ("perfect", "gt", "gt_fp30", "adversarial_ghost", "lidar_long", "lidar_short", "camera_mono", "radar"):
         t = detector_time_per_agent_frame(name, world)
         print(f"{name:24s} {1e3 * t:.3f} ms per agent-frame (target < 0.2 ms)")
-    for label, w in (("highway", world), ("highway + buildings", with_buildings(world))):
-        seq, bat = detect_all_times(w)
-        print(
-            f"4 agents ({', '.join(HIGHWAY_PROFILES)}), {label}: each detect {1e6 * seq:.0f} us, "
-            f"detect_all {1e6 * bat:.0f} us ({seq / bat:.2f}x)"
-        )
 
 
 if __name__ == "__main__":

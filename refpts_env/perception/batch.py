@@ -157,7 +157,7 @@ class DetectorBatch:
             ValueError: ``agents`` and ``rngs`` differ in length, or an agent has no detector.
             TypeError / ValueError / KeyError: as :meth:`Detector.detect` for a bad agent.
         """
-        agents = [a for a in agents]
+        agents = list(agents)
         rngs = list(rngs)
         if len(agents) != len(rngs):
             raise ValueError(f"got {len(agents)} agents and {len(rngs)} random streams")
