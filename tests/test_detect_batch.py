@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import assert_identical
 
 from refpts_env.perception import PROFILES, Detector, DetectorConfig, visible_fraction
 from refpts_env.perception.batch import DetectorBatch, detect_all
@@ -230,3 +231,18 @@ def test_visible_fraction_grouped_equals_one_call_per_scene() -> None:
         segs,
     )
     assert got.tobytes() == ref.tobytes()
+
+
+def test_batched_sets_are_canonical() -> None:
+    """detect_all builds its sets unvalidated (from_canonical): they equal validated sets."""
+    rng = np.random.default_rng(11)
+    cfgs = _configs()
+    world = _world(rng, 90, len(cfgs), True)
+    out, _ = DetectorBatch([Detector(c) for c in cfgs]).detect_all(
+        world, list(range(len(cfgs))), [np.random.default_rng(a) for a in range(len(cfgs))]
+    )
+    assert sum(len(o) for o in out) > 50
+    for o in out:
+        assert_identical(vars(o), vars(ObjectSet(**{k: getattr(o, k) for k in vars(o)})))
+        # Each agent's arrays are contiguous, non-overlapping slices of the frame's arrays.
+        assert all(getattr(o, f).flags.c_contiguous for f in _FIELDS if getattr(o, f) is not None)
