@@ -246,3 +246,42 @@ def test_batched_sets_are_canonical() -> None:
         assert_identical(vars(o), vars(ObjectSet(**{k: getattr(o, k) for k in vars(o)})))
         # Each agent's arrays are contiguous, non-overlapping slices of the frame's arrays.
         assert all(getattr(o, f).flags.c_contiguous for f in _FIELDS if getattr(o, f) is not None)
+
+
+class _PerAgent:
+    """The pipeline's detection loop before DetectorBatch: each live agent's detect / detect_view in turn."""
+
+    def __init__(self, detectors: list) -> None:
+        self.detectors = detectors
+
+    def detect_all(self, world: WorldState, agents: list[int], rngs: list, want_view: bool = False) -> tuple:
+        if want_view:
+            pairs = [self.detectors[a].detect_view(world, a, r) for a, r in zip(agents, rngs, strict=True)]
+            return [p[0] for p in pairs], [p[1] for p in pairs]
+        return [self.detectors[a].detect(world, a, r) for a, r in zip(agents, rngs, strict=True)], [None] * len(agents)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "overrides"),
+    [
+        ("highway", {}),
+        ("intersection", {"fusion": "bev_features"}),  # buildings, and views for the joint detection
+        ("occluded_stop", {"fusion": "queries"}),  # detectors with queries
+    ],
+)
+def test_env_with_batched_detection_equals_per_agent_detection(make_env, scenario: str, overrides: dict) -> None:
+    """Two envs, one seed: the batched pipeline and the per-agent loop return the same steps bit for bit."""
+    # traci: both simulations live in this process (libsumo runs one per process).
+    a = make_env(scenario, duration_s=6.0, **{"backend.sumo.connection": "traci"}, **overrides)
+    b = make_env(scenario, duration_s=6.0, **{"backend.sumo.connection": "traci"}, **overrides)
+    b.pipeline.detector_batch = _PerAgent(b.pipeline.detectors)
+    out_a, out_b = [a.reset(seed=3)], [b.reset(seed=3)]
+    for _ in range(12):
+        if not (a.agents and b.agents):
+            break
+        out_a.append(a.step({n: np.zeros_like(a.action_space(n).sample()) for n in a.agents}))
+        out_b.append(b.step({n: np.zeros_like(b.action_space(n).sample()) for n in b.agents}))
+    out_a.append(a.episode_metrics())
+    out_b.append(b.episode_metrics())
+    assert len(out_a) > 5
+    assert_identical(out_a, out_b)
