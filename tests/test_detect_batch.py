@@ -197,6 +197,8 @@ def test_detect_all_rejects_bad_input() -> None:
         batch.detect_all(world, [0, 5], g)
     with pytest.raises(TypeError, match="integer"):
         batch.detect_all(world, [0, 1.0], g)  # type: ignore[list-item]
+    with pytest.raises(TypeError, match="Generators"):
+        batch.detect_all(world, [0, 1], [g[0], 7])  # type: ignore[list-item]
     world3 = _world(rng, 20, 3, False)
     with pytest.raises(ValueError, match="no detector"):
         batch.detect_all(world3, [0, 2], g)

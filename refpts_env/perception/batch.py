@@ -155,12 +155,16 @@ class DetectorBatch:
 
         Raises:
             ValueError: ``agents`` and ``rngs`` differ in length, or an agent has no detector.
+            TypeError: a stream is not a :class:`numpy.random.Generator`.
             TypeError / ValueError / KeyError: as :meth:`Detector.detect` for a bad agent.
         """
         agents = list(agents)
         rngs = list(rngs)
         if len(agents) != len(rngs):
             raise ValueError(f"got {len(agents)} agents and {len(rngs)} random streams")
+        for r in rngs:
+            if not isinstance(r, np.random.Generator):
+                raise TypeError(f"rngs must be numpy Generators, got {type(r).__name__}")
         n_det = len(self.detectors)
         for a in agents:
             _agent_row(world, a)  # the same checks, in the same order, as detect
