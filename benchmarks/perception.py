@@ -1,16 +1,22 @@
 """Detector speed: time per agent-frame on a synthetic 4-lane highway with 100 vehicles.
 
-Run: ``python benchmarks/perception.py``. Other benchmarks may import
+Also all agents of a frame at once: each agent's ``Detector.detect`` in turn against one
+``DetectorBatch.detect_all`` (bit-identical results), on the SUMO highway scenario's four sensors.
+
+Run: ``python benchmarks/perception.py [--sumo] [--only-all]``. Other benchmarks may import
 :func:`synthetic_highway` and :func:`detector_time_per_agent_frame`.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from refpts_env.perception import PROFILES, Detector, ground_truth_in_frame
+from refpts_env.perception.batch import DetectorBatch
 from refpts_env.types import AgentStates, ObjectClass, WorldState
 
 
@@ -79,6 +85,66 @@ def detector_time_per_agent_frame(profile: str, world: WorldState, frames: int =
     return float(np.min(reps))
 
 
+#: The detectors of the ``highway`` scenario's four agents (issue 13's "detect 4 agents").
+HIGHWAY_PROFILES = ("lidar_short", "camera_mono", "lidar_long", "radar")
+
+
+def detect_all_times(world: WorldState, dets: list[Detector] | None = None, inner: int = 100) -> tuple[float, float]:
+    """Best-of-7 mean seconds per frame for all agents: (each ``detect`` in turn, one ``detect_all``).
+
+    ``dets`` (detector ``a`` for possible agent ``a``) default to :data:`HIGHWAY_PROFILES`. Both run in
+    this process on the same world, alternating repetitions (A/B on a shared machine); each agent has its
+    own stream, as in the pipeline.
+    """
+    dets = dets if dets is not None else [Detector(PROFILES[p]) for p in HIGHWAY_PROFILES]
+    batch = DetectorBatch(dets)
+    agents = list(range(len(dets)))
+    rngs = [np.random.default_rng(a) for a in agents]
+
+    def seq() -> None:
+        for a in agents:
+            dets[a].detect(world, a, rngs[a])
+
+    def bat() -> None:
+        batch.detect_all(world, agents, rngs)
+
+    best = [np.inf, np.inf]
+    for _ in range(7):
+        for k, fn in enumerate((seq, bat)):
+            fn()
+            t0 = time.perf_counter()
+            for _ in range(inner):
+                fn()
+            best[k] = min(best[k], (time.perf_counter() - t0) / inner)
+    return float(best[0]), float(best[1])
+
+
+def with_buildings(world: WorldState) -> WorldState:
+    """``world`` with four 30 x 20 m buildings beside the road near the agents (static occluders)."""
+    x0 = float(world.pos[0, 0])
+    occ = tuple(
+        np.array([[x, y], [x + 30.0, y], [x + 30.0, y + 20.0], [x, y + 20.0]])
+        for x, y in ((x0 - 60.0, 16.0), (x0 + 20.0, 16.0), (x0 - 40.0, -26.0), (x0 + 40.0, -26.0))
+    )
+    return replace(world, occluders=occ)
+
+
+def sumo_highway() -> tuple[WorldState, list[Detector]]:
+    """The world and detectors of ``benchmarks/scale.py::per_call``: SUMO ``highway``, full pipeline, 5 idle steps."""
+    from env_step import scenario
+
+    from refpts_env.env import parallel_env
+
+    env = parallel_env(scenario("sumo", "full"))
+    try:
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(dict.fromkeys(env.agents, 0))
+        return env.world, list(env.pipeline.detectors)
+    finally:
+        env.close()
+
+
 def numpy_call_overhead() -> float:
     """Seconds per small numpy ufunc call on this machine (the unit the detector's cost is made of)."""
     a = np.ones(30)
@@ -91,7 +157,30 @@ def numpy_call_overhead() -> float:
     return float(best)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Print the figures; ``--sumo`` adds the 4-agent A/B on scale.py's SUMO world (needs SUMO)."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sumo", action="store_true", help="also time detect_all on the SUMO highway world")
+    ap.add_argument("--only-all", action="store_true", help="only the 4-agent detect vs detect_all figures")
+    args = ap.parse_args(argv)
+    if not args.only_all:
+        per_profile()
+    world = synthetic_highway()
+    cases = [("synthetic highway", world, None), ("synthetic highway + buildings", with_buildings(world), None)]
+    if args.sumo:
+        sw, sd = sumo_highway()
+        cases.append((f"SUMO highway ({len(sw)} vehicles, scale.py per_call)", sw, sd))
+    for label, w, dets in cases:
+        seq, bat = detect_all_times(w, dets)
+        names = ", ".join(d.cfg.model_id for d in dets) if dets else ", ".join(HIGHWAY_PROFILES)
+        print(
+            f"4 agents ({names}), {label}: each detect {1e6 * seq:.0f} us, "
+            f"detect_all {1e6 * bat:.0f} us ({seq / bat:.2f}x)"
+        )
+
+
+def per_profile() -> None:
+    """Time per agent-frame of each profile on the synthetic highway."""
     print(f"numpy small-call overhead: {1e6 * numpy_call_overhead():.2f} us")
     world = synthetic_highway()
     in_range = [len(ground_truth_in_frame(world, a, 120.0)) for a in range(4)]
