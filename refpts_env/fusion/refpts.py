@@ -433,15 +433,22 @@ class RefPtsFusion:
             keep_c &= ~blocked
         kept = keep_c.nonzero()[0]
         st.n_added = int(kept.size)
-        st.n_merged = int(c_support[kept].sum()) - st.n_added
-        add = c_obj.take(kept)
-        add = add.updated(query=None if ego_part.query is None else c_query.take(kept, axis=0))
+        if kept.size < len(c_obj):  # (all kept, the usual case: no row gathers)
+            c_obj, c_vel, c_size, c_support, c_query = (
+                c_obj.take(kept),
+                c_vel[kept],
+                c_size[kept],
+                c_support[kept],
+                c_query.take(kept, axis=0),
+            )
+        st.n_merged = int(c_support.sum()) - st.n_added
+        add = c_obj.updated(query=None if ego_part.query is None else c_query)
         n_own = len(ego_part)
         return FusionResult(
             ObjectSet.concat([ego_part, add]),
-            np.concatenate([has_vel, c_vel[kept]]),
-            np.concatenate([np.ones(n_own, bool), c_size[kept]]),
+            np.concatenate([has_vel, c_vel]),
+            np.concatenate([np.ones(n_own, bool), c_size]),
             np.concatenate([np.zeros(n_own, bool), np.ones(kept.size, bool)]),
-            np.concatenate([support, c_support[kept]]),
+            np.concatenate([support, c_support]),
             st,
         )

@@ -45,6 +45,7 @@ import numpy as np
 
 from refpts_env.fusion.align import VisibleRegion
 from refpts_env.fusion.config import PlausibilityConfig
+from refpts_env.fusion.neighbors import radius_pairs_xy
 from refpts_env.fusion.received import ReceivedRefPts
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import box_corners, world_to_local_xy, wrap_angle
@@ -59,6 +60,11 @@ HALF_WIDTH_M = 0.9
 #: (this frame's: older ones describe where the sender was, not where the ego sees it now).
 POSE_MAX_AGE_S = 0.15
 _EPS = 1e-9
+#: Up to this many (point, detection) pairs the dense tests are as fast as the sparse ones ...
+_DENSE_PAIRS = 8192
+#: ... and up to this many (ray, segment) pairs.
+_DENSE_RAYS = 16384
+_NEXT_CORNER = np.array([1, 2, 3, 0])
 
 
 def _segments(own: ObjectSet, occluders_local: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +73,9 @@ def _segments(own: ObjectSet, occluders_local: Sequence[np.ndarray]) -> tuple[np
     if len(own):
         c = box_corners(own.pos[:, :2], own.yaw, own.size[:, 0], own.size[:, 1])  # (N, 4, 2)
         starts.append(c.reshape(-1, 2))
-        ends.append(np.roll(c, -1, axis=1).reshape(-1, 2))
+        ends.append(c.take(_NEXT_CORNER, axis=1).reshape(-1, 2))  # np.roll(c, -1, axis=1)
+        if not occluders_local:
+            return starts[0], ends[0]
     for poly in occluders_local:
         starts.append(poly)
         ends.append(np.roll(poly, -1, axis=0))
@@ -92,6 +100,91 @@ def ray_hits(targets: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (np.abs(den) > _EPS) & (t > _EPS) & (t < 1.0 - 1e-6) & (u >= 0.0) & (u <= 1.0)
 
 
+def _edge_bounds(a: np.ndarray, b: np.ndarray, t_max: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per segment: a lower bound of its distance from the origin, and the error bound ``E`` of a crossing.
+
+    Where :func:`ray_hits` says a ray to ``T`` (``|T| <= t_max``) crosses segment ``a -> b``, the
+    computed ``t``, ``u`` put a point on the segment (``u`` in [0, 1]) within ``E`` of the point
+    ``t T`` (``0 < t < 1``) of the ray: exactly, ``a D + U d - N T = 0`` for the cross products
+    ``N = a x d``, ``D = T x d``, ``U = a x T``; each is computed within ``2 sqrt(2) eps`` times the
+    product of its operands' norms (eps = 2^-53), and ``|D| > 1e-9`` for a crossing, so
+    ``E <= 8.5 eps |a| |T| |d| / 1e-9 < 1e-6 |a| |T| |d|``. With a margin on every term, a
+    segment whose distance from the origin exceeds ``|T| + E``, or whose directions (as seen from the
+    origin, widened by ``asin(E / distance)``) miss ``T``'s, is never crossed: the ray tests can
+    skip it and still say exactly what :func:`ray_hits` says. None: some bound is not finite.
+    """
+    la = np.hypot(a[:, 0], a[:, 1])
+    lb = np.hypot(b[:, 0], b[:, 1])
+    ld = np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
+    err = 1e-6 * (np.maximum(la, lb) + 1.0) * (t_max + 1.0) * (ld + 1.0) + 1e-9
+    low = np.minimum(la, lb) - 0.5 * ld - 1e-9 * (la + lb + ld) - 1e-12  # every point of the segment is farther
+    if not (np.isfinite(err).all() and np.isfinite(low).all()):
+        return None
+    return low, err
+
+
+def hit_pairs(targets: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``ray_hits(targets, a, b).nonzero()`` without the dense (M, K) matrix (any order).
+
+    Only the pairs the bounds of :func:`_edge_bounds` cannot rule out are tested, each with
+    :func:`ray_hits`' arithmetic (element for element the same operations, so the same booleans).
+    Candidates come from each segment's window of directions over the rays sorted by direction;
+    segments near the origin (too wide a window) pair with every ray. Falls back to the dense
+    test where a bound is not finite.
+    """
+    n_r, n_k = len(targets), len(a)
+    if n_r == 0 or n_k == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tx, ty = targets[:, 0], targets[:, 1]
+    tn = np.hypot(tx, ty)
+    t_max = float(tn.max())
+    bounds = _edge_bounds(a, b, t_max) if np.isfinite(t_max) else None
+    if bounds is None:
+        r, k = ray_hits(targets, a, b).nonzero()
+        return r, k
+    low, err = bounds
+    reach = (low <= t_max * (1.0 + 1e-9) + err).nonzero()[0]  # segments some ray may reach
+    if reach.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    lo_k, err_k = low[reach], err[reach]
+    ax, ay, bx, by = a[reach, 0], a[reach, 1], b[reach, 0], b[reach, 1]
+    th_a = np.arctan2(ay, ax)
+    span = np.arctan2(by, bx) - th_a
+    span = np.where(span > np.pi, span - 2.0 * np.pi, np.where(span < -np.pi, span + 2.0 * np.pi, span))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        half = 0.5 * np.abs(span) + np.arcsin(np.minimum(err_k / lo_k, 1.0)) + 1e-9
+    narrow = (lo_k > 2.0 * err_k) & (half < 3.0)  # the window is a proper arc (< 2 pi)
+    th = np.arctan2(ty, tx)
+    order = th.argsort()
+    ths = th[order]
+    ext = np.concatenate([ths - 2.0 * np.pi, ths, ths + 2.0 * np.pi])  # windows may wrap around +-pi
+    nk = narrow.nonzero()[0]
+    mid = th_a[nk] + 0.5 * span[nk]
+    s0 = ext.searchsorted(mid - half[nk], "left")
+    cnt = ext.searchsorted(mid + half[nk], "right") - s0
+    ends = cnt.cumsum()
+    total = int(ends[-1]) if ends.size else 0
+    ri = (order[(np.arange(total) + (s0 - (ends - cnt)).repeat(cnt)) % n_r]) if total else np.zeros(0, np.int64)
+    ki = nk.repeat(cnt)
+    wide = (~narrow).nonzero()[0]
+    if wide.size:
+        ri = np.concatenate([ri, np.tile(np.arange(n_r), wide.size)])
+        ki = np.concatenate([ki, wide.repeat(n_r)])
+    keep = (lo_k[ki] <= tn[ri] * (1.0 + 1e-9) + err_k[ki]).nonzero()[0]  # within that ray's reach
+    ri, ki = ri[keep], reach[ki[keep]]
+    # ray_hits' arithmetic on the candidate pairs.
+    px, py = tx[ri], ty[ri]
+    a0, a1 = a[ki, 0], a[ki, 1]
+    d = b - a
+    d0, d1 = d[ki, 0], d[ki, 1]
+    den = px * d1 - py * d0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (a0 * d1 - a1 * d0) / den
+        u = (a0 * py - a1 * px) / den
+    hit = ((np.abs(den) > _EPS) & (t > _EPS) & (t < 1.0 - 1e-6) & (u >= 0.0) & (u <= 1.0)).nonzero()[0]
+    return ri[hit], ki[hit]
+
+
 def near_matrix(xy: np.ndarray, own_xy: np.ndarray, gate: float | np.ndarray) -> np.ndarray:
     """(M, N) bool: own detection j lies within ``gate`` (scalar or (M,)) of point i."""
     if len(own_xy) == 0:
@@ -99,6 +192,25 @@ def near_matrix(xy: np.ndarray, own_xy: np.ndarray, gate: float | np.ndarray) ->
     d2 = (xy[:, None, 0] - own_xy[None, :, 0]) ** 2 + (xy[:, None, 1] - own_xy[None, :, 1]) ** 2
     g = np.asarray(gate, float).reshape(-1, 1) if np.ndim(gate) else float(gate)
     return d2 < g * g
+
+
+def near_any(xy: np.ndarray, own_xy: np.ndarray, gate: float) -> np.ndarray:
+    """(M,) bool ``near_matrix(xy, own_xy, gate).any(axis=1)`` (scalar ``gate``), sparse when large.
+
+    Large inputs take the candidate pairs of a radius query (the gate widened by a margin far above
+    rounding) and test them with :func:`near_matrix`'s arithmetic, so the booleans are the same.
+    """
+    m, n = len(xy), len(own_xy)
+    if n == 0:
+        return np.zeros(m, bool)
+    if m * n <= _DENSE_PAIRS:
+        return near_matrix(xy, own_xy, gate).any(axis=1)
+    g = float(gate)
+    x, y, ox, oy = xy[:, 0], xy[:, 1], own_xy[:, 0], own_xy[:, 1]
+    i, j, _ = radius_pairs_xy(x, y, ox, oy, g * (1.0 + 1e-7) + 1e-9, sort=False)
+    out = np.zeros(m, bool)
+    out[i[((x[i] - ox[j]) ** 2 + (y[i] - oy[j]) ** 2 < g * g).nonzero()[0]]] = True
+    return out
 
 
 class EgoView:
@@ -123,10 +235,22 @@ class EgoView:
         self.region = region
         self.own = own
         self.cfg = cfg
-        local = [world_to_local_xy(np.asarray(p, float), ego_pose) for p in occluders] if ego_pose else []
-        self._a, self._b = _segments(own, local)
-        self._owner = np.concatenate([_owner(own), np.full(len(self._a) - 4 * len(own), -1)])
+        self._pose = ego_pose
+        self._occluders = occluders
+        self._edges: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # built on first use
         self._own_xy = own.pos[:, :2]
+
+    def _segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Blocking segments' starts, ends and owners (see :func:`_segments`, :func:`_owner`), built once."""
+        if self._edges is None:
+            own, pose = self.own, self._pose
+            local = [world_to_local_xy(np.asarray(p, float), pose) for p in self._occluders] if pose else []
+            a, b = _segments(own, local)
+            owner = _owner(own)
+            if len(a) > owner.size:
+                owner = np.concatenate([owner, np.full(len(a) - owner.size, -1)])
+            self._edges = (a, b, owner)
+        return self._edges
 
     def visible(self, xy: np.ndarray) -> np.ndarray:
         """(M,) bool: a car-sized object at each ego-frame point would be in clear view of the ego.
@@ -138,23 +262,48 @@ class EgoView:
         rng = np.hypot(xy[:, 0], xy[:, 1])
         ok = self.region.contains(xy) & (rng < self.cfg.certain_range_m) & (rng > 0.5)
         idx = ok.nonzero()[0]
-        if idx.size == 0 or len(self._a) == 0:
+        if idx.size == 0:
+            return ok
+        a, b, owner = self._segments()
+        if len(a) == 0:
             return ok
         p = xy[idx]
         m = idx.size
         side = np.column_stack([-p[:, 1], p[:, 0]]) / np.maximum(rng[idx], _EPS)[:, None] * HALF_WIDTH_M
-        hit = ray_hits(np.concatenate([p, p + side, p - side]), self._a, self._b).reshape(3, m, -1)
-        own_edge = self._owner >= 0
-        if own_edge.any():  # edges of an own detection near the target do not hide it (it is the target)
-            near = near_matrix(p, self._own_xy, self.cfg.trust_gate_m)  # (m, N)
-            hit[:, :, own_edge] &= ~near[:, self._owner[own_edge]][None]
-        ok[idx[hit.any(axis=(0, 2))]] = False
+        targets = np.concatenate([p, p + side, p - side])
+        if 3 * m * len(a) <= _DENSE_RAYS:
+            hit = ray_hits(targets, a, b).reshape(3, m, -1)
+            own_edge = owner >= 0
+            if own_edge.all():  # (no static map: no masked gather and write-back of the hits)
+                hit &= ~near_matrix(p, self._own_xy, self.cfg.trust_gate_m)[:, owner][None]
+            elif own_edge.any():  # edges of an own detection near the target do not hide it (it is the target)
+                near = near_matrix(p, self._own_xy, self.cfg.trust_gate_m)  # (m, N)
+                hit[:, :, own_edge] &= ~near[:, owner[own_edge]][None]
+            ok[idx[hit.any(axis=(0, 2))]] = False
+            return ok
+        # The same test on the crossings alone (hit_pairs), the own-edge exception pair by pair.
+        r, k = hit_pairs(targets, a, b)
+        pt = r % m
+        o = owner[k]
+        e = (o >= 0).nonzero()[0]
+        if e.size:
+            g = float(self.cfg.trust_gate_m)
+            pe, oe = pt[e], o[e]
+            near = (p[pe, 0] - self._own_xy[oe, 0]) ** 2 + (p[pe, 1] - self._own_xy[oe, 1]) ** 2 < g * g
+            if near.any():
+                blocks = np.ones(r.size, bool)
+                blocks[e[near]] = False
+                pt = pt[blocks]
+        ok[idx[pt]] = False
         return ok
 
     def seen_near(self, xy: np.ndarray, gate: float | np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: an own detection lies within ``gate`` (default ``trust_gate_m``) of each point."""
         xy = np.asarray(xy, float).reshape(-1, 2)
-        near = near_matrix(xy, self._own_xy, self.cfg.trust_gate_m if gate is None else gate)
+        g = self.cfg.trust_gate_m if gate is None else gate
+        if not np.ndim(g):
+            return near_any(xy, self._own_xy, float(g))
+        near = near_matrix(xy, self._own_xy, g)
         return near.any(axis=1) if near.shape[1] else np.zeros(len(xy), bool)
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
@@ -255,17 +404,18 @@ class MisbehaviourScreen:
             drop |= self._sender_checks(poses, ego_pose, src, st)
         if cfg.check_trust:
             fresh = {k: v for k, v in poses.items() if now - v[0] <= POSE_MAX_AGE_S}
-            contra = self._collect(senders, src, poses, fresh, own, ego_pose, view)
-            ids = np.unique(src).tolist()
+            g_src = _group_sources(senders, src)
+            contra = self._collect(senders, src, g_src, poses, fresh, own, ego_pose, view)
+            ids = sorted(set(g_src)) if g_src is not None else np.unique(src).tolist()
             bad = [s for s in ids if self.quarantined(s)]
             if bad:
-                q = np.isin(src, bad) & ~drop
+                q = _rows_of(src, bad, senders.group, g_src) & ~drop
                 st.n_rejected_los += int(np.count_nonzero(q))
                 drop |= q
             # On probation (not established yet): the points the ego contradicts are dropped one by one.
             probation = [s for s in ids if s not in bad and not self.established(s)]
             if probation and contra.any():
-                q = contra & np.isin(src, probation) & ~drop
+                q = contra & _rows_of(src, probation, senders.group, g_src) & ~drop
                 st.n_rejected_los += int(np.count_nonzero(q))
                 drop |= q
         if not drop.any():
@@ -280,7 +430,9 @@ class MisbehaviourScreen:
         cfg = self.cfg
         drop = np.zeros(len(src), bool)
         for sid, (t, p) in poses.items():
-            s = self._senders.setdefault(sid, _Trust())
+            s = self._senders.get(sid)
+            if s is None:
+                s = self._senders[sid] = _Trust()
             far = np.hypot(p.x - ego_pose.x, p.y - ego_pose.y) > cfg.max_plausible_range_m
             jump = False
             if s.last_pose is not None and 0.0 < t - s.last_t <= cfg.history_max_age_s:
@@ -306,6 +458,7 @@ class MisbehaviourScreen:
         self,
         senders: Senders,
         src: np.ndarray,
+        g_src: list[int] | None,
         poses: dict[int, tuple[float, Pose]],
         fresh: dict[int, tuple[float, Pose]],
         own: ObjectSet,
@@ -333,11 +486,9 @@ class MisbehaviourScreen:
             if ids
             else np.zeros((0, 2))
         )
-        origin = np.full((len(src), 2), np.nan)  # each point's sender, ego frame
-        for k, sid in enumerate(ids):
-            origin[src == sid] = where[k]
+        origin = _origins(senders, src, g_src, ids, where)  # each point's sender, ego frame
         check_pose = np.array([k in fresh for k in ids], bool)
-        near = _near_along(xy, own_xy, origin, cfg).any(axis=1)
+        near = _near_along_any(xy, own_xy, origin, cfg)
         ego_view = isinstance(view, EgoView)
         if ego_view:  # one visibility pass for the points and the senders themselves
             vis = view.visible(np.concatenate([xy, where]))
@@ -353,11 +504,49 @@ class MisbehaviourScreen:
                 if vis[len(xy) + k] and check_pose[k]:
                     conf_n[sid] += float(seen[k])
                     contra_n[sid] += float(not seen[k])
-        for sid in set(np.unique(src).tolist()) | set(ids):
+        for sid in set(np.unique(src).tolist() if g_src is None else g_src) | set(ids):
             s = self._senders.setdefault(sid, _Trust())
             s.confirmed += conf_n[sid]
             s.contradicted += contra_n[sid]
         return contra
+
+
+def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
+    """Each group's sender (``src`` of its rows), or None where a group's rows name several."""
+    sizes = senders.sizes
+    if not sizes:
+        return []
+    starts = np.cumsum([0, *sizes[:-1]])
+    g_src = src[starts]
+    if not np.array_equal(g_src[senders.group], src):
+        return None
+    return g_src.tolist()
+
+
+def _rows_of(src: np.ndarray, ids: list[int], group: np.ndarray, g_src: list[int] | None) -> np.ndarray:
+    """(M,) bool ``np.isin(src, ids)``, through the groups' senders when known (G values, not M)."""
+    if g_src is None:
+        return np.isin(src, ids)
+    chosen = set(ids)
+    return np.array([s in chosen for s in g_src], bool)[group]
+
+
+def _origins(
+    senders: Senders, src: np.ndarray, g_src: list[int] | None, ids: list[int], where: np.ndarray
+) -> np.ndarray:
+    """(M, 2) each point's sender's claimed position ``where[ids.index(src)]`` (NaN: no claim)."""
+    if g_src is None:
+        origin = np.full((len(src), 2), np.nan)
+        for k, sid in enumerate(ids):
+            origin[src == sid] = where[k]
+        return origin
+    at = {sid: k for k, sid in enumerate(ids)}
+    g_origin = np.full((len(g_src), 2), np.nan)
+    for g, sid in enumerate(g_src):
+        k = at.get(sid)
+        if k is not None:
+            g_origin[g] = where[k]
+    return g_origin[senders.group]
 
 
 def _claimed_poses(received: Sequence[ReceivedRefPts], now: float, max_age_s: float) -> dict[int, tuple[float, Pose]]:
@@ -392,6 +581,40 @@ def _near_along(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg: Pla
     a = (cfg.trust_gate_m + cfg.range_tol_frac * r)[:, None]
     c = (cfg.trust_gate_m + cfg.cross_tol_frac * r)[:, None]
     return (along / a) ** 2 + (across / c) ** 2 < 1.0
+
+
+def _near_along_any(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg: PlausibilityConfig) -> np.ndarray:
+    """(M,) bool ``_near_along(xy, own_xy, origin, cfg).any(axis=1)``, sparse when large.
+
+    Large inputs take the candidate pairs of one radius query (the largest semi-axis, widened by a
+    margin far above rounding: a point inside an ellipse is within its larger semi-axis) and test
+    them with :func:`_near_along`'s arithmetic, so the booleans are the same.
+    """
+    m, n = len(xy), len(own_xy)
+    if n == 0:
+        return np.zeros(m, bool)
+    if m * n <= _DENSE_PAIRS:
+        return _near_along(xy, own_xy, origin, cfg).any(axis=1)
+    los = xy - origin
+    r = np.hypot(los[:, 0], los[:, 1])
+    r = np.where(np.isfinite(r), r, 0.0)
+    den = np.maximum(r, 1e-9)
+    ux, uy = np.where(r > 0, los[:, 0] / den, 1.0), np.where(r > 0, los[:, 1] / den, 0.0)
+    a = cfg.trust_gate_m + cfg.range_tol_frac * r
+    c = cfg.trust_gate_m + cfg.cross_tol_frac * r
+    reach = float(max(a.max(), c.max()))
+    if not np.isfinite(reach):
+        return _near_along(xy, own_xy, origin, cfg).any(axis=1)
+    x, y, ox, oy = xy[:, 0], xy[:, 1], own_xy[:, 0], own_xy[:, 1]
+    i, j, _ = radius_pairs_xy(x, y, ox, oy, reach * (1.0 + 1e-7) + 1e-9, sort=False)
+    ex = ox[j] - x[i]
+    ey = oy[j] - y[i]
+    ui, vi = ux[i], uy[i]
+    along = ex * ui + ey * vi
+    across = ex * vi - ey * ui
+    out = np.zeros(m, bool)
+    out[i[((along / a[i]) ** 2 + (across / c[i]) ** 2 < 1.0).nonzero()[0]]] = True
+    return out
 
 
 def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:

@@ -1,0 +1,208 @@
+"""The sparse fast paths of the misbehaviour screen give exactly what the dense reference tests give.
+
+:func:`~refpts_env.fusion.trust.hit_pairs` (rays against segments), :func:`~refpts_env.fusion.trust.near_any`
+and the sparse ellipse gate of the trust evidence skip the pairs that floating-point bounds rule out and
+test the rest with the dense functions' arithmetic; the group-wise sender bookkeeping replaces per-row
+``np.isin`` and masks. Each is compared with its reference here, bit for bit, including near-degenerate
+geometry (segments through the origin, radial segments, rays ending on a segment, integer grids).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import refpts_env.fusion.trust as trust
+from refpts_env.comm.message import Fields
+from refpts_env.fusion import FusionConfig, ReceivedRefPts, RefPtsFusion, VisibleRegion
+from refpts_env.fusion.config import PlausibilityConfig
+from refpts_env.fusion.prepare import Senders
+from refpts_env.fusion.trust import EgoView, hit_pairs, near_any, near_matrix, ray_hits
+from refpts_env.geometry import world_to_local_xy
+from refpts_env.types import ObjectSet, Pose
+
+PC = PlausibilityConfig()
+
+
+def _geometry(rng: np.random.Generator, kind: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n_r, n_k = int(rng.integers(1, 60)), int(rng.integers(1, 80))
+    t = rng.uniform(-35, 35, (n_r, 2))
+    a = rng.uniform(-60, 60, (n_k, 2))
+    b = a + rng.normal(0, 3, (n_k, 2))
+    if kind == 1:  # through or next to the origin
+        a = rng.normal(0, 1, (n_k, 2)) * rng.choice([1e-12, 1e-6, 1.0, 10.0], (n_k, 1))
+        b = -a * rng.uniform(0.1, 3, (n_k, 1))
+    elif kind == 2:  # radial, along the rays
+        k = rng.integers(0, n_r, n_k)
+        s = rng.uniform(0.2, 1.5, (n_k, 1))
+        a, b = t[k] * s, t[k] * (s + rng.uniform(-0.5, 0.5, (n_k, 1)))
+    elif kind == 3:  # starting (almost) on a ray
+        k = rng.integers(0, n_r, n_k)
+        a = t[k] * rng.uniform(0.5, 1.0, (n_k, 1)) + rng.normal(0, 1e-9, (n_k, 2))
+        b = a + rng.normal(0, 2, (n_k, 2))
+    elif kind == 4:  # integer grid: exact collinearity and rays ending on segments
+        t = rng.integers(-10, 10, (n_r, 2)).astype(float)
+        a = rng.integers(-12, 12, (n_k, 2)).astype(float)
+        b = rng.integers(-12, 12, (n_k, 2)).astype(float)
+    elif kind == 5:  # far and long
+        a = rng.uniform(-1e4, 1e4, (n_k, 2))
+        b = a + rng.normal(0, 1e3, (n_k, 2))
+    return t, a, b
+
+
+@pytest.mark.parametrize("kind", range(6))
+def test_hit_pairs_are_the_dense_crossings(kind: int) -> None:
+    rng = np.random.default_rng(kind)
+    hits = 0
+    for _ in range(150):
+        t, a, b = _geometry(rng, kind)
+        ref = ray_hits(t, a, b)
+        r, k = hit_pairs(t, a, b)
+        got = np.zeros_like(ref)
+        got[r, k] = True
+        np.testing.assert_array_equal(got, ref)
+        hits += int(ref.sum())
+    assert hits > 0 or kind in (1, 2)  # (through the origin or along the rays: never a crossing)
+    # Non-finite bounds fall back to the dense test.
+    t, a, b = _geometry(rng, 0)
+    a[0] = [1e308, 1e308]
+    with np.errstate(over="ignore", invalid="ignore"):
+        r, k = hit_pairs(t, a, b)
+        got = np.zeros((len(t), len(a)), bool)
+        got[r, k] = True
+        np.testing.assert_array_equal(got, ray_hits(t, a, b))
+
+
+def _objs(rng: np.random.Generator, n: int, side: float) -> ObjectSet:
+    return ObjectSet(
+        pos=np.column_stack([rng.uniform(-side, side, (n, 2)), np.zeros(n)]),
+        vel=rng.normal(0, 5, (n, 2)),
+        size=np.tile([4.5, 1.9, 1.6], (n, 1)) * rng.uniform(0.5, 2.0, (n, 1)),
+        yaw=rng.uniform(-np.pi, np.pi, n),
+        score=rng.uniform(0.3, 1.0, n),
+        cls=np.zeros(n, np.int16),
+    )
+
+
+def test_visible_and_seen_near_sparse_equal_dense(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(7)
+    building = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
+    for trial in range(12):
+        own = _objs(rng, int(rng.integers(0, 120)), 40.0)
+        pose = Pose(*rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi))
+        region = VisibleRegion(range_m=50.0, fov_deg=[360.0, 120.0][trial % 2])
+        view = EgoView(region, own, pose, building if trial % 3 else (), PC)
+        # Points on own detections (their own box does not hide them), next to them, anywhere.
+        pts = np.concatenate([own.pos[:, :2] + rng.normal(0, 1.0, (len(own), 2)), rng.uniform(-35, 35, (80, 2))])
+        monkeypatch.setattr(trust, "_DENSE_RAYS", 10**12)
+        monkeypatch.setattr(trust, "_DENSE_PAIRS", 10**12)
+        vis, seen, con = view.visible(pts), view.seen_near(pts), view(pts)
+        monkeypatch.setattr(trust, "_DENSE_RAYS", 0)
+        monkeypatch.setattr(trust, "_DENSE_PAIRS", 0)
+        np.testing.assert_array_equal(view.visible(pts), vis)
+        np.testing.assert_array_equal(view.seen_near(pts), seen)
+        np.testing.assert_array_equal(view(pts), con)
+        assert 0 < vis.sum() < len(pts) or len(own) == 0
+
+
+def test_near_any_and_ellipse_gate_sparse_equal_dense(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(3)
+    monkeypatch.setattr(trust, "_DENSE_PAIRS", 0)
+    for _ in range(20):
+        xy = rng.uniform(-60, 60, (int(rng.integers(1, 200)), 2))
+        own = rng.uniform(-60, 60, (int(rng.integers(0, 200)), 2))
+        if len(own):
+            own[: len(own) // 3] = xy[rng.integers(0, len(xy), len(own) // 3)] + rng.normal(0, 2.5, (len(own) // 3, 2))
+        gate = float(rng.uniform(0.5, 5.0))
+        ref = near_matrix(xy, own, gate).any(axis=1) if len(own) else np.zeros(len(xy), bool)
+        np.testing.assert_array_equal(near_any(xy, own, gate), ref)
+        origin = rng.uniform(-100, 100, (len(xy), 2))
+        origin[rng.random(len(xy)) < 0.2] = np.nan  # a sender without a claimed pose
+        origin[0] = xy[0]  # range zero
+        ref = trust._near_along(xy, own, origin, PC).any(axis=1) if len(own) else np.zeros(len(xy), bool)
+        np.testing.assert_array_equal(trust._near_along_any(xy, own, origin, PC), ref)
+
+
+def test_group_bookkeeping_matches_row_masks() -> None:
+    obj = _objs(np.random.default_rng(0), 7, 10.0).updated(source=np.array([3, 3, 5, 5, 5, 9, 9], np.int16))
+    s = Senders(obj, np.array([0, 0, 1, 1, 1, 2, 2]), [2, 3, 2], np.ones(3, bool), np.ones(3, bool), [None] * 3)
+    src = obj.source.astype(np.int64)
+    g_src = trust._group_sources(s, src)
+    assert g_src == [3, 5, 9]
+    for ids in ([3], [5, 9], [], [4]):
+        np.testing.assert_array_equal(trust._rows_of(src, ids, s.group, g_src), np.isin(src, ids))
+    where = np.array([[1.0, 2.0], [3.0, 4.0]])
+    ref = np.full((7, 2), np.nan)
+    for k, sid in enumerate([9, 3]):
+        ref[src == sid] = where[k]
+    np.testing.assert_array_equal(trust._origins(s, src, g_src, [9, 3], where), ref)
+    # Rows of one group naming several senders: the per-row reference is used.
+    mixed = obj.updated(source=np.array([3, 4, 5, 5, 5, 9, 9], np.int16))
+    src2 = mixed.source.astype(np.int64)
+    assert trust._group_sources(Senders(mixed, s.group, s.sizes, s.has_vel, s.has_size, s.queries), src2) is None
+    np.testing.assert_array_equal(trust._rows_of(src2, [4], s.group, None), np.isin(src2, [4]))
+
+
+def _frames(seed: int, n: int) -> list[tuple[ObjectSet, Pose, list[ReceivedRefPts], float]]:
+    rng = np.random.default_rng(seed)
+    world = rng.uniform(-50, 50, (n, 2))
+    vel = rng.normal(0, 5, (n, 2))
+    poses = [Pose(*rng.uniform(-20, 20, 2), rng.uniform(-np.pi, np.pi)) for _ in range(4)]
+    out = []
+    for f in range(5):
+        t = 0.1 * f
+        ego = Pose(0.5 * t, 0.0, 0.2)
+        w = world + vel * t
+        seen = rng.random(n) < 0.8
+        own = ObjectSet(
+            pos=np.column_stack(
+                [world_to_local_xy(w[seen], ego) + rng.normal(0, 0.3, (seen.sum(), 2)), np.zeros(seen.sum())]
+            ),
+            vel=np.zeros((seen.sum(), 2)),
+            size=np.tile([4.5, 1.9, 1.6], (seen.sum(), 1)),
+            yaw=np.zeros(seen.sum()),
+            score=np.full(seen.sum(), 0.8),
+            cls=np.zeros(seen.sum(), np.int16),
+        )
+        rx = []
+        for k, p in enumerate(poses):
+            s = rng.random(n) < 0.85
+            xy = world_to_local_xy(w[s], p) + rng.normal(0, 0.3, (s.sum(), 2))
+            xy = np.concatenate([xy, rng.uniform(-30, 30, (3, 2))])  # phantoms the ego may contradict
+            m = len(xy)
+            o = ObjectSet(
+                pos=np.column_stack([xy, np.zeros(m)]),
+                vel=rng.normal(0, 1, (m, 2)),
+                size=np.tile([4.5, 1.9, 1.6], (m, 1)),
+                yaw=np.zeros(m),
+                score=np.full(m, 0.7),
+                cls=np.zeros(m, np.int16),
+            )
+            rx.append(ReceivedRefPts(k + 1, p, t, Fields.VEL | Fields.SIZE, o))
+        out.append((own, ego, rx, t))
+    return out
+
+
+@pytest.mark.parametrize("n", [30, 200])
+def test_fusion_with_sparse_paths_equals_dense(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
+    """End to end: a fusion forced onto every sparse path returns what the dense one returns."""
+    region = VisibleRegion(range_m=80.0)
+    building = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
+    cfg = FusionConfig(plausibility=PlausibilityConfig(check_line_of_sight=True))
+    results = []
+    for dense in (True, False):
+        monkeypatch.setattr(trust, "_DENSE_RAYS", 10**12 if dense else 0)
+        monkeypatch.setattr(trust, "_DENSE_PAIRS", 10**12 if dense else 0)
+        fus = RefPtsFusion(cfg, 0)
+        run = []
+        for own, ego, rx, t in _frames(n, n):
+            view = EgoView(region, own, ego, building, cfg.plausibility)
+            run.append(fus.fuse(own, ego, rx, t, region, clear_view=view))
+        results.append(run)
+    for a, b in zip(*results, strict=True):
+        assert a.stats.as_dict() == b.stats.as_dict()
+        for name in ("pos", "vel", "size", "yaw", "score", "cls", "source", "age"):
+            np.testing.assert_array_equal(getattr(a.objects, name), getattr(b.objects, name))
+        for name in ("has_vel", "has_size", "from_v2v", "support"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert sum(r.stats.n_rejected_los for r in results[0]) > 0  # the screen and check (c) did act
