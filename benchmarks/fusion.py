@@ -26,6 +26,7 @@ from refpts_env.tracking import Tracker
 from refpts_env.types import ObjectSet, Pose
 
 FUSION_TARGET_MS = 2.0  # 4 senders x 900 points into 900 ego points
+PER_CALL_TARGET_US = 100.0  # one fuse() of 1 sender x 50 points (issue 13; benchmarks/scale.py::per_call)
 TRACKER_TARGET_MS = 1.0  # 100 tracks x 100 detections
 
 
@@ -99,7 +100,26 @@ def bench_fusion(repeats: int, quick: bool = False) -> dict[tuple[str, int, int]
         lo = best[(method, 4, 900)]
         verdict = "met" if lo < FUSION_TARGET_MS else "NOT met"
         print(f"target: {method} 4 senders x 900 points under {FUSION_TARGET_MS:g} ms: {lo:.3f} ms min, {verdict}")
+    us = per_call_us(max(repeats, 5))
+    verdict = "met" if us <= PER_CALL_TARGET_US else "NOT met"
+    print(f"target: refpts_vs 1 sender x 50 points per call, at most {PER_CALL_TARGET_US:g} us: {us:.1f} us, {verdict}")
     return best
+
+
+def per_call_us(repeats: int, inner: int = 50) -> float:
+    """Microseconds per fuse() of 1 sender x 50 points (refpts_vs): the best of ``repeats`` means over
+    ``inner`` calls, as ``benchmarks/scale.py::per_call`` times it."""
+    own, ego_pose, received, region = _scenes(np.random.default_rng(0))[(1, 50)]
+    fus = RefPtsFusion(FusionConfig(method="refpts_vs"), 0)
+    fus.fuse(own, ego_pose, received, 0.0, region)  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fus.reset()
+            fus.fuse(own, ego_pose, received, 0.0, region)
+        best = min(best, (time.perf_counter() - t0) / inner)
+    return best * 1e6
 
 
 def bench_fusion_history(repeats: int) -> None:
