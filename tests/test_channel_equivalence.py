@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from channel_fingerprints import SCENARIOS, run_scenario
 
 from refpts_env.comm.bursts import Burst
 from refpts_env.comm.channel import Channel, ChannelConfig
@@ -155,3 +156,44 @@ def test_sized_and_packet_traffic_same_seed_same_run(capacity: float) -> None:
     a, b = run(), run()
     assert a == b
     assert any(len(x) for x in a[1::3])  # payload fragments arrived
+
+
+#: Digests of :mod:`channel_fingerprints`' scenarios, recorded with the channel of main at 190b7bc (before the
+#: scheduler rewrite): every delivery, payload head, report counter and random-stream state must stay identical.
+FINGERPRINTS = {
+    "default-packets": "8b3ca2b05801af5157094581",
+    "default-bev": "93814e31aa0f3e5834a19c24",
+    "default-mixed": "62c5b6e0ba25cb468b2f3daa",
+    "per_sender-mixed": "0beed81f521f0047fc838155",
+    "inf-mixed": "67dad9f4045f01a13bee12a5",
+    "inf-bev": "a6da08f139b0c2e34d63452a",
+    "inf-preamble-mixed": "f0a17c93c4ca840eb3b721ce",
+    "3M-preamble-bev": "351aec7c8f168ec7cc289c58",
+    "bernoulli-trunc-mixed": "13c5ad26c6bb2739ff944714",
+    "ge-nojitter-rand": "8bf78614b723beb4c562c5c5",
+    "distance-bursty-mixed": "4db8a4f446df90c8ac227202",
+    "qbytes-mixed": "5a8bfb25c70c4cc83736e538",
+    "age-latency-bev": "4ff93e4466903526dd585292",
+    "prop-packets": "5458cf75198e8b2754cf3f84",
+    "radio-packets": "88de4c3e44cc1ee69686d035",
+    "radio-bev": "154f1292a7e7f5b52b1619ab",
+    "radio-per_sender-mixed": "0bc93e304f595cae71014f62",
+    "winner-cpm-mixed": "ff56606e600a9a852f197585",
+    "dcc-bg-mixed": "591cdd369789808396cdc00d",
+    "dcc-prop-bev": "8c087be523b7e15d3abadfd7",
+    "bg-stretch-bev": "6c9b58170c5526f742836e43",
+    "bg-fixed-packets": "f440a02e646a14d5e73407e1",
+    "radio-inf-bev": "c83302f352632749bcabf964",
+    "range-points": "8168c0c943aa9ce65e118242",
+    "radio-rand": "7cf5235d4dfd80eff70193f6",
+    "short-queue-rand": "3663f1c420f2d54cb6e1b0d5",
+}
+
+
+def test_every_scenario_has_a_fingerprint() -> None:
+    assert set(FINGERPRINTS) == set(SCENARIOS)
+
+
+@pytest.mark.parametrize("name", sorted(FINGERPRINTS))
+def test_channel_fingerprint_unchanged(name: str) -> None:
+    assert run_scenario(name) == FINGERPRINTS[name]
