@@ -9,12 +9,14 @@ report (seeded episodes, every counter, delivery and track identical to the prev
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
 import pytest
 from channel_fingerprints import SCENARIOS, run_scenario
 
+from refpts_env.comm import scheduler
 from refpts_env.comm.bursts import Burst
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
@@ -197,3 +199,55 @@ def test_every_scenario_has_a_fingerprint() -> None:
 @pytest.mark.parametrize("name", sorted(FINGERPRINTS))
 def test_channel_fingerprint_unchanged(name: str) -> None:
     assert run_scenario(name) == FINGERPRINTS[name]
+
+
+def _random_traffic(seed: int) -> str:
+    """A random channel and random packets and payloads at random times (tight ages: many discards)."""
+    rng = np.random.default_rng(seed)
+    cfg = ChannelConfig(
+        capacity_bps=float(rng.choice([1e6, 3e6, 6e6])),
+        medium=str(rng.choice(["shared", "per_sender"], p=[0.8, 0.2])),  # type: ignore[arg-type]
+        max_age_s=float(rng.uniform(0.03, 0.3)),
+        latency_s=float(rng.uniform(0.0, 0.02)),
+        jitter=str(rng.choice(["none", "uniform", "truncnormal"])),  # type: ignore[arg-type]
+        phy_preamble_s=float(rng.choice([0.0, 4e-5])),
+        queue_limit_s=float(rng.uniform(0.02, 0.4)),
+    )
+    n = int(rng.integers(2, 6))
+    ch = Channel(cfg, n, np.random.default_rng(seed + 100))
+    h = hashlib.sha256()
+    t = 0.0
+    stale = 0.0
+    for _ in range(40):
+        t += float(rng.choice([0.0, 0.01, 0.05, 0.2]))
+        if rng.random() < 0.3:
+            stale = t  # later offers may share this measurement time
+        for s in rng.permutation(n).tolist():
+            meas = stale if rng.random() < 0.3 else max(0.0, t - float(rng.uniform(0.0, 0.2)))
+            if rng.random() < 0.5:
+                ch.send(t, s, [bytes(int(rng.integers(1, 1399))) for _ in range(int(rng.integers(1, 6)))], meas)
+            if rng.random() < 0.6:
+                k = int(rng.integers(1, 200))
+                sizes = (
+                    np.full(k, int(rng.integers(1, 1399))) if rng.random() < 0.5 else rng.integers(1, 1399, k)
+                ).astype(np.int64)
+                ch.send_payload(t, s, SizedPayload("bev_features", sizes, np.arange(k), int(sizes.sum()), k), meas)
+        if rng.random() < 0.7:
+            t += float(rng.uniform(0.0, 0.1))
+            pos = rng.uniform(0.0, 200.0, (n, 2))
+            d = ch.deliver(t, pos, rng.random(n) < 0.9)
+            h.update(repr([(x.src, x.dst, x.sent_at, x.arrived_at) for x in d]).encode())
+            for p in ch.payload_deliveries():
+                h.update(repr((p.src, p.dst, p.pid, p.new_bytes)).encode() + p.head.tobytes())
+            r = ch.frame_report()
+            for name in ("packets_sent", "bytes_sent", "dropped_queue", "dropped_expired_tx", "airtime_s"):
+                h.update(np.asarray(getattr(r, name)).tobytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_row_walk_equals_the_array_scheduler(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The row-by-row round robin gives what recomputing the whole rotation after each discard gives."""
+    walk = _random_traffic(seed)
+    monkeypatch.setattr(scheduler, "_MIN_SVC_REL", math.inf)  # every segment through _serve_arrays
+    assert _random_traffic(seed) == walk

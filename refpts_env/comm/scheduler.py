@@ -24,6 +24,9 @@ import numpy as np
 
 from refpts_env.comm.bursts import Burst
 
+#: Smallest service time, relative to the clock, for which the row-by-row walk of :func:`_serve` runs.
+_MIN_SVC_REL = 2.0**-30
+
 if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel, _Pkt
 
@@ -70,7 +73,7 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
     # Latest measurement time an item may carry and still arrive in time, for the shortest row.
     base = start0 + cfg.latency_s + cfg.phy_preamble_s - cfg.max_age_s
     per_byte = 8.0 / cfg.capacity_bps
-    dropped = False
+    dropped = touched = False
     for s in stations:
         k = per_byte * float(stretch[s])
         for it in list(ch._queues[s]):
@@ -83,6 +86,9 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
                 if e <= c:
                     continue
                 n = (e - c) - int(np.count_nonzero(it.discarded[c:e]))  # type: ignore[union-attr]
+                if n == 0:  # every waiting fragment discarded already: nothing changes but the trim below
+                    touched = True
+                    continue
                 it.discarded[c:e] = True  # type: ignore[union-attr]
                 it.tx_end[c:e] = -np.inf  # type: ignore[union-attr]
                 ch._c_expired_tx[s] += n
@@ -90,8 +96,12 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
                 ch._queues[s].remove(it)
                 ch._c_expired_tx[s] += 1
             dropped = True
-    if dropped:
+    if dropped or touched:
+        before = sum(len(q) for q in ch._queues)
         _trim(ch)
+        # A pass that changed nothing would repeat identically forever (such an emptied burst behind another
+        # item used to hang the scheduler): report a change only if there was one.
+        dropped = dropped or sum(len(q) for q in ch._queues) < before
     return dropped
 
 
@@ -206,12 +216,115 @@ def advance_vector(ch: Channel, t: float) -> None:
 
 
 def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
-    """Schedule the gathered rows of server ``k`` up to ``t``; True if they ran out before ``t`` (gather more)."""
+    """Schedule the gathered rows of server ``k`` up to ``t``; True if they ran out before ``t`` (gather more).
+
+    The round robin walked row by row: from the moment the medium frees up (``start0``), the ready rows
+    go in rounds (each station's next row, stations in rotation after the last one served), each
+    ending at ``start0`` plus the running sum of the service times so far (the cumulative sum of
+    :func:`_serve_arrays`, term by term: the same floats). A row that cannot arrive in time is
+    discarded with the rows of its station that surely cannot either (:func:`_discard`); its
+    station's next row takes its slot and the walk goes on from the same running sum: the rows
+    before it keep their times, the ones after move up, as a recomputation from ``start0`` gives.
+    The walk stops at the first row that would start after ``t`` or once rows offered later are
+    ready (they join the rotation from the end of the rows before them); the rows walked go on air.
+    """
+    cfg = ch.cfg
+    stretch = ch._stretch()
+    svc_all = r.air * (8.0 / cfg.capacity_bps) * stretch[r.st] + cfg.phy_preamble_s
+    # Starts are then increasing along the walk (each row's start exceeds the previous one's by about its
+    # service time, far above the rounding of a sum), so "starts by t" is a prefix of the rotation, as the
+    # array version assumes; below that, the array version itself.
+    if not float(svc_all.min()) > _MIN_SVC_REL * max(1.0, abs(t)):
+        return _serve_arrays(ch, k, r, t, svc_all)
+    A = ch.n_agents
+    lat, max_age = cfg.latency_s, cfg.max_age_s
+    svc, meas, st = svc_all.tolist(), r.meas.tolist(), r.st.tolist()
+    alive = np.ones(r.st.size, bool)
+    while True:
+        al = np.flatnonzero(alive)
+        if al.size == 0:
+            return True
+        off = r.off[al]
+        start0 = max(float(ch._busy_until[k]), float(off.min()))
+        if start0 > t:
+            return False
+        nxt = _next_offer(r.off[al], start0)
+        last = int(ch._last_served[k])
+        # Each ready station's rows in queue order, the stations in rotation order after the last one served.
+        ready = al[off <= start0]
+        rs = r.st[ready]
+        bounds = [0, *(np.flatnonzero(rs[1:] != rs[:-1]) + 1).tolist(), ready.size]
+        ready_l = ready.tolist()
+        lists: dict[int, list[int]] = {}
+        for a, b in pairwise(bounds):  # rows come station after station, each station's in queue order
+            lists.setdefault(st[ready_l[a]], []).extend(ready_l[a:b])
+        active = sorted(lists, key=lambda s: (s - last - 1) % A)
+        ptr = [0] * A
+        rows: list[int] = []
+        starts: list[float] = []
+        ends: list[float] = []
+        total = 0.0
+        stop_start: float | None = None  # start of the first row that may not go on air in this segment
+        restart = False
+        while active and stop_start is None and not restart:
+            still = []
+            for s in active:
+                lst = lists[s]
+                while ptr[s] < len(lst):
+                    j = lst[ptr[s]]
+                    sv = svc[j]
+                    run = total + sv
+                    e = start0 + run
+                    b = e - sv
+                    if not (b <= t and b < nxt):
+                        stop_start = b
+                        break
+                    if e + lat - meas[j] > max_age:
+                        _discard(ch, r, j)
+                        mine = np.flatnonzero(alive & (r.st == s))
+                        alive[mine] = _still_waiting(ch, r, mine)
+                        if not rows:  # nothing walked yet: start over (the medium's start may move)
+                            restart = True
+                            break
+                        nxt = _next_offer(r.off[alive], start0)
+                        lst = lists[s] = lst[: ptr[s]] + [x for x in lst[ptr[s] :] if alive[x]]
+                        continue
+                    total = run
+                    rows.append(j)
+                    starts.append(b)
+                    ends.append(e)
+                    ptr[s] += 1
+                    break
+                if stop_start is not None or restart:
+                    break
+                if ptr[s] < len(lists[s]):
+                    still.append(s)
+            active = still
+        if restart:
+            continue
+        m = len(rows)
+        if m == 0:
+            return False
+        order = np.array(rows, dtype=np.int64)
+        _commit(ch, r, order, np.array(starts), np.array(ends))
+        alive[order] = False
+        ch._busy_until[k] = ends[-1]
+        ch._last_served[k] = st[rows[-1]]
+        if stop_start is not None and stop_start > t:
+            return False
+
+
+def _next_offer(off: np.ndarray, start0: float) -> float:
+    """The earliest of the offer times ``off`` after ``start0`` (inf if none)."""
+    later = off[off > start0]
+    return float(later.min()) if later.size else math.inf
+
+
+def _serve_arrays(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray) -> bool:
+    """:func:`_serve` recomputing the whole rotation after each discard (the reference; used for tiny rows)."""
     cfg = ch.cfg
     A = ch.n_agents
-    stretch = ch._stretch()
     alive = np.ones(r.st.size, bool)
-    svc_all = r.air * (8.0 / cfg.capacity_bps) * stretch[r.st] + cfg.phy_preamble_s
     while alive.any():
         off = r.off[alive]
         start0 = max(float(ch._busy_until[k]), float(off.min()))
@@ -240,7 +353,7 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
         late = cut & (end + cfg.latency_s - r.meas[order] > cfg.max_age_s)
         if late.any():
             s = int(r.st[order[int(np.argmax(late))]])
-            _discard(ch, r, order, int(np.argmax(late)))
+            _discard(ch, r, int(order[int(np.argmax(late))]))
             mine = np.flatnonzero(alive & (r.st == s))
             alive[mine] = _still_waiting(ch, r, mine)
             continue
@@ -275,14 +388,13 @@ def _still_waiting(ch: Channel, r: _Rows, rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _discard(ch: Channel, r: _Rows, order: np.ndarray, first: int) -> None:
+def _discard(ch: Channel, r: _Rows, row: int) -> None:
     """Discard the first row that cannot arrive in time, and every row of its station that surely cannot either.
 
     A later row of the same station and measurement that is at least as long starts no earlier than
     the discarded one would have (rows only move up when it goes) and ends later: it expires as well.
     """
     o = ch.cfg.overhead_bytes
-    row = order[first]
     s, meas, air = int(r.st[row]), float(r.meas[row]), float(r.air[row])
     it0, f0 = r.items[int(r.item[row])], int(r.frag[row])
     after = False
