@@ -217,7 +217,7 @@ def _arrive(ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, lost: np.n
     f0, f1 = int(frag[0]), int(frag[-1]) + 1
     contiguous = f1 - f0 == n
     te = b.tx_end[f0:f1] if contiguous else b.tx_end[frag]
-    jmax = 0.0 if cfg.jitter == "none" else cfg.jitter_max()
+    jmax = ch._jitter_max
     last = float(te[-1]) + cfg.latency_s + jmax
     arrive = None
     if last <= now and last - b.measured_at <= cfg.max_age_s:

@@ -166,6 +166,7 @@ class Channel:
         self._radio = Radio(cfg, A, rng.spawn(1)[0], contention) if cfg.radio_on else None
         self._no_stretch = np.ones(A)  # _stretch without a radio (read-only: shared between calls)
         self._no_stretch.flags.writeable = False
+        self._jitter_max = 0.0 if cfg.jitter == "none" else cfg.jitter_max()  # per burst reception: computed once
         self._reset_counters()
 
     # ------------------------------------------------------------------ public API

@@ -248,7 +248,7 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
         start0 = max(float(ch._busy_until[k]), float(off.min()))
         if start0 > t:
             return False
-        nxt = _next_offer(r.off[al], start0)
+        nxt = _next_offer(off, start0)
         last = int(ch._last_served[k])
         # Each ready station's rows in queue order, the stations in rotation order after the last one served.
         ready = al[off <= start0]
