@@ -9,11 +9,14 @@ report (seeded episodes, every counter, delivery and track identical to the prev
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
 import pytest
+from channel_fingerprints import SCENARIOS, run_scenario
 
+from refpts_env.comm import scheduler
 from refpts_env.comm.bursts import Burst
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
@@ -155,3 +158,96 @@ def test_sized_and_packet_traffic_same_seed_same_run(capacity: float) -> None:
     a, b = run(), run()
     assert a == b
     assert any(len(x) for x in a[1::3])  # payload fragments arrived
+
+
+#: Digests of :mod:`channel_fingerprints`' scenarios, recorded with the channel of main at 190b7bc (before the
+#: scheduler rewrite): every delivery, payload head, report counter and random-stream state must stay identical.
+FINGERPRINTS = {
+    "default-packets": "8b3ca2b05801af5157094581",
+    "default-bev": "93814e31aa0f3e5834a19c24",
+    "default-mixed": "62c5b6e0ba25cb468b2f3daa",
+    "per_sender-mixed": "0beed81f521f0047fc838155",
+    "inf-mixed": "67dad9f4045f01a13bee12a5",
+    "inf-bev": "a6da08f139b0c2e34d63452a",
+    "inf-preamble-mixed": "f0a17c93c4ca840eb3b721ce",
+    "3M-preamble-bev": "351aec7c8f168ec7cc289c58",
+    "bernoulli-trunc-mixed": "13c5ad26c6bb2739ff944714",
+    "ge-nojitter-rand": "8bf78614b723beb4c562c5c5",
+    "distance-bursty-mixed": "4db8a4f446df90c8ac227202",
+    "qbytes-mixed": "5a8bfb25c70c4cc83736e538",
+    "age-latency-bev": "4ff93e4466903526dd585292",
+    "prop-packets": "5458cf75198e8b2754cf3f84",
+    "radio-packets": "88de4c3e44cc1ee69686d035",
+    "radio-bev": "154f1292a7e7f5b52b1619ab",
+    "radio-per_sender-mixed": "0bc93e304f595cae71014f62",
+    "winner-cpm-mixed": "ff56606e600a9a852f197585",
+    "dcc-bg-mixed": "591cdd369789808396cdc00d",
+    "dcc-prop-bev": "8c087be523b7e15d3abadfd7",
+    "bg-stretch-bev": "6c9b58170c5526f742836e43",
+    "bg-fixed-packets": "f440a02e646a14d5e73407e1",
+    "radio-inf-bev": "c83302f352632749bcabf964",
+    "range-points": "8168c0c943aa9ce65e118242",
+    "radio-rand": "7cf5235d4dfd80eff70193f6",
+    "short-queue-rand": "3663f1c420f2d54cb6e1b0d5",
+}
+
+
+def test_every_scenario_has_a_fingerprint() -> None:
+    assert set(FINGERPRINTS) == set(SCENARIOS)
+
+
+@pytest.mark.parametrize("name", sorted(FINGERPRINTS))
+def test_channel_fingerprint_unchanged(name: str) -> None:
+    assert run_scenario(name) == FINGERPRINTS[name]
+
+
+def _random_traffic(seed: int) -> str:
+    """A random channel and random packets and payloads at random times (tight ages: many discards)."""
+    rng = np.random.default_rng(seed)
+    cfg = ChannelConfig(
+        capacity_bps=float(rng.choice([1e6, 3e6, 6e6])),
+        medium=str(rng.choice(["shared", "per_sender"], p=[0.8, 0.2])),  # type: ignore[arg-type]
+        max_age_s=float(rng.uniform(0.03, 0.3)),
+        latency_s=float(rng.uniform(0.0, 0.02)),
+        jitter=str(rng.choice(["none", "uniform", "truncnormal"])),  # type: ignore[arg-type]
+        phy_preamble_s=float(rng.choice([0.0, 4e-5])),
+        queue_limit_s=float(rng.uniform(0.02, 0.4)),
+    )
+    n = int(rng.integers(2, 6))
+    ch = Channel(cfg, n, np.random.default_rng(seed + 100))
+    h = hashlib.sha256()
+    t = 0.0
+    stale = 0.0
+    for _ in range(40):
+        t += float(rng.choice([0.0, 0.01, 0.05, 0.2]))
+        if rng.random() < 0.3:
+            stale = t  # later offers may share this measurement time
+        for s in rng.permutation(n).tolist():
+            meas = stale if rng.random() < 0.3 else max(0.0, t - float(rng.uniform(0.0, 0.2)))
+            if rng.random() < 0.5:
+                ch.send(t, s, [bytes(int(rng.integers(1, 1399))) for _ in range(int(rng.integers(1, 6)))], meas)
+            if rng.random() < 0.6:
+                k = int(rng.integers(1, 200))
+                sizes = (
+                    np.full(k, int(rng.integers(1, 1399))) if rng.random() < 0.5 else rng.integers(1, 1399, k)
+                ).astype(np.int64)
+                ch.send_payload(t, s, SizedPayload("bev_features", sizes, np.arange(k), int(sizes.sum()), k), meas)
+        if rng.random() < 0.7:
+            t += float(rng.uniform(0.0, 0.1))
+            pos = rng.uniform(0.0, 200.0, (n, 2))
+            d = ch.deliver(t, pos, rng.random(n) < 0.9)
+            h.update(repr([(x.src, x.dst, x.sent_at, x.arrived_at) for x in d]).encode())
+            for p in ch.payload_deliveries():
+                h.update(repr((p.src, p.dst, p.pid, p.new_bytes)).encode() + p.head.tobytes())
+            r = ch.frame_report()
+            for name in ("packets_sent", "bytes_sent", "dropped_queue", "dropped_expired_tx", "airtime_s"):
+                h.update(np.asarray(getattr(r, name)).tobytes())
+    return h.hexdigest()
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_row_walk_equals_the_array_scheduler(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The row-by-row round robin gives what recomputing the whole rotation after each discard gives."""
+    walk = _random_traffic(seed)
+    monkeypatch.setattr(scheduler, "_MIN_SVC_REL", math.inf)  # every segment through _serve_arrays
+    assert _random_traffic(seed) == walk
