@@ -13,9 +13,9 @@ read both; observations read only what the agent itself has (its own state, its 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import numpy as np
 
@@ -26,6 +26,8 @@ if TYPE_CHECKING:
     from refpts_env.comm.message import RefPtsMessage
     from refpts_env.fusion import FusionResult, ReceivedRefPts
     from refpts_env.tracking import Tracks
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +106,22 @@ class FrameRecord:
     channel: ChannelReport | None = None
     comm_range_m: float | None = None
     episode_seed: int = 0
+    _derived: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def derived(self, key: Any, compute: Callable[[], _T]) -> _T:
+        """``compute()``, computed once per record and ``key``: a quantity several consumers derive from this frame.
+
+        The recorders share per-frame derived quantities through this (e.g. the ground truth within
+        the evaluation range of an ego, used by the tracking and the detection metrics), instead of
+        each recomputing them. ``key`` must name everything the value depends on besides the record;
+        the value must not be mutated by its users.
+        """
+        memo = self._derived
+        try:
+            return memo[key]
+        except KeyError:
+            value = memo[key] = compute()
+            return value
 
     def true_pose(self, i: int) -> Pose | None:
         """True pose of agent ``i`` (None when it is not in the simulation)."""

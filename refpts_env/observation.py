@@ -25,7 +25,7 @@ from gymnasium import spaces
 from refpts_env.config import check_range
 from refpts_env.control import ControlConfig
 from refpts_env.frame import FrameRecord
-from refpts_env.geometry import objects_to_local
+from refpts_env.geometry import wrap_angle
 from refpts_env.types import ObjectClass, ObjectSet, Pose
 
 EGO_FEATURES: tuple[str, ...] = (
@@ -57,6 +57,8 @@ OBJECT_FEATURES: tuple[str, ...] = (
 EGO = MappingProxyType({n: i for i, n in enumerate(EGO_FEATURES)})
 OBJ = MappingProxyType({n: i for i, n in enumerate(OBJECT_FEATURES)})
 JUNCTION_NONE = 1000.0
+_N_OBJ = len(OBJECT_FEATURES)
+_X, _Y, _VX, _VY, _LEN, _WID, _YAW, _SCORE, _CLS, _AGE = (OBJ[f] for f in OBJECT_FEATURES)
 #: Most lanes a road may have in the observation space's bounds (lane index < MAX_LANES).
 MAX_LANES = 32
 
@@ -212,29 +214,58 @@ def object_table(
     Returns:
         ``(table, mask)``: (max_objects, len(OBJECT_FEATURES)) float32 and (max_objects,) int8.
     """
+    o = objects
+    return _table(cfg, o.pos, o.vel, o.size, o.yaw, o.score, o.cls, pose, track_age, exclude_row)
+
+
+def _table(
+    cfg: ObservationConfig,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray | None,
+    cls: np.ndarray,
+    pose: Pose,
+    track_age: np.ndarray | None,
+    exclude_row: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`object_table` of float64 object arrays (``score`` None: every score 1, as ground truth's)."""
     m = cfg.max_objects
-    table = np.zeros((m, len(OBJECT_FEATURES)), np.float32)
+    table = np.zeros((m, _N_OBJ), np.float32)
     mask = np.zeros(m, np.int8)
-    if len(objects) == 0:
+    if pos.shape[0] == 0:
         return table, mask
-    local = objects_to_local(objects, pose)
-    d = np.hypot(local.pos[:, 0], local.pos[:, 1])
+    # objects_to_local, unrolled: the same float64 operations in the same order (bit-identical), but
+    # the velocity and yaw of the kept rows only, and no intermediate ObjectSet.
+    c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    dx = pos[:, 0] - pose.x
+    dy = pos[:, 1] - pose.y
+    x = c * dx + s * dy
+    y = -s * dx + c * dy
+    d = np.hypot(x, y)
     if exclude_row >= 0:
         d[exclude_row] = np.inf
     keep = np.flatnonzero(d <= cfg.range_m)
     keep = keep[np.argsort(d[keep], kind="stable")][:m]
     k = keep.size
-    table[:k, OBJ["x"]] = local.pos[keep, 0]
-    table[:k, OBJ["y"]] = local.pos[keep, 1]
-    table[:k, OBJ["vx"]] = local.vel[keep, 0]
-    table[:k, OBJ["vy"]] = local.vel[keep, 1]
-    table[:k, OBJ["length"]] = objects.size[keep, 0]
-    table[:k, OBJ["width"]] = objects.size[keep, 1]
-    table[:k, OBJ["yaw"]] = local.yaw[keep]
-    table[:k, OBJ["score"]] = objects.score[keep]
-    table[:k, OBJ["cls"]] = objects.cls[keep]
+    if k == 0:
+        return table, mask
+    cv, sv = np.cos(-pose.yaw), np.sin(-pose.yaw)  # rotate_xy(vel, -yaw)
+    vel = vel.take(keep, axis=0)
+    size = size.take(keep, axis=0)
+    rows = table[:k]
+    rows[:, _X] = x.take(keep)
+    rows[:, _Y] = y.take(keep)
+    rows[:, _VX] = cv * vel[:, 0] - sv * vel[:, 1]
+    rows[:, _VY] = sv * vel[:, 0] + cv * vel[:, 1]
+    rows[:, _LEN] = size[:, 0]
+    rows[:, _WID] = size[:, 1]
+    rows[:, _YAW] = wrap_angle(yaw.take(keep) - pose.yaw)
+    rows[:, _SCORE] = 1.0 if score is None else score.take(keep)
+    rows[:, _CLS] = cls.take(keep)
     if track_age is not None:
-        table[:k, OBJ["track_age"]] = track_age[keep]
+        rows[:, _AGE] = track_age[keep]
     mask[:k] = 1
     return table, mask
 
@@ -245,7 +276,20 @@ def ground_truth_observation(cfg: ObservationConfig, record: FrameRecord, i: int
     row = int(world.agent_rows[i])
     if row < 0:
         return empty_observation(cfg)
-    table, mask = object_table(cfg, world.as_objects(), world.agent_pose(i), None, exclude_row=row)
+    # The arrays of world.as_objects() (float64, score 1) without building the ObjectSet.
+    f64 = np.float64
+    table, mask = _table(
+        cfg,
+        np.asarray(world.pos, f64),
+        np.asarray(world.vel, f64),
+        np.asarray(world.size, f64),
+        np.asarray(world.yaw, f64).reshape(-1),
+        None,
+        world.cls,
+        world.agent_pose(i),
+        None,
+        row,
+    )
     return {"ego": ego_vector(record, i), "objects": table, "mask": mask}
 
 

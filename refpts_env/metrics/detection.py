@@ -98,13 +98,14 @@ def match_frame(
     else:
         # Descending score, ties broken by later index first (sorted((v, i))[::-1] in the devkit).
         order = np.lexsort((np.arange(n_p), pred_score))[::-1]
-        free = np.ones(n_g, bool)
-        for i in order:  # inherently sequential: each pick removes a candidate for the next
-            cand = np.where(ok[i] & free, d[i], np.inf)
-            j = int(np.argmin(cand))
-            if np.isfinite(cand[j]):
+        # Candidate distances, inf where a pair cannot match; a taken ground truth's column becomes inf.
+        cand = np.where(ok, d, np.inf)
+        for i in order.tolist():  # inherently sequential: each pick removes a candidate for the next
+            row = cand[i]
+            j = int(row.argmin())  # the nearest free one, the first on ties
+            if row[j] < np.inf:
                 gt_of_pred[i] = j
-                free[j] = False
+                cand[:, j] = np.inf
     hit = gt_of_pred >= 0
     dist[hit] = d[np.flatnonzero(hit), gt_of_pred[hit]]
     return gt_of_pred, dist

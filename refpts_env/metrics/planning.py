@@ -277,6 +277,23 @@ class Boxes:
         object.__setattr__(self, "lw", lw)
 
     @classmethod
+    def trusted(cls, ids: np.ndarray, xy: np.ndarray, yaw: np.ndarray, lw: np.ndarray) -> Boxes:
+        """Boxes from arrays the env itself produced (a backend's ground truth), without the checks.
+
+        For the per-frame recorders only: ``ids`` (N,) integers, ``xy`` and ``lw`` (N, 2), ``yaw``
+        (N,), all finite; the fields get the constructor's dtypes, so the result equals
+        ``Boxes(ids, xy, yaw, lw)`` (``tests/test_metrics_planning.py``).
+        """
+        obj = object.__new__(cls)
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        n = ids.shape[0]
+        object.__setattr__(obj, "ids", ids)
+        object.__setattr__(obj, "xy", np.asarray(xy, np.float64).reshape(n, 2) if n else np.zeros((0, 2)))
+        object.__setattr__(obj, "yaw", np.asarray(yaw, np.float64).reshape(-1))
+        object.__setattr__(obj, "lw", np.asarray(lw, np.float64).reshape(n, 2) if n else np.zeros((0, 2)))
+        return obj
+
+    @classmethod
     def from_world(cls, world: WorldState, exclude_ids: tuple[int, ...] | np.ndarray = ()) -> Boxes:
         """The boxes of a :class:`WorldState`, without ``exclude_ids`` (pass the ego's id)."""
         keep = ~np.isin(world.ids, np.asarray(exclude_ids, np.int64))

@@ -128,22 +128,31 @@ class SafetyMetrics(EgoRecorder):
 
 
 def _eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tuple[FrameBoxes, np.ndarray]:
-    """Ground truth within ``eval_range_m`` of ego ``i`` (itself excluded) and the row mask."""
+    """Ground truth within ``eval_range_m`` of ego ``i`` (itself excluded) and the row mask.
+
+    Computed once per record, ego and range (:meth:`FrameRecord.derived`): the tracking and the
+    detection metrics both evaluate against it. Treat the result as read-only.
+    """
+    return record.derived(("eval_boxes", i, eval_range_m), lambda: _compute_eval_boxes(record, i, eval_range_m))
+
+
+def _compute_eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tuple[FrameBoxes, np.ndarray]:
     world = record.world
-    pose = record.true_pose(i)
-    keep = np.ones(len(world), bool)
-    keep[int(world.agent_rows[i])] = False
-    off = world.pos[:, :2] - np.array([pose.x, pose.y])
-    keep &= np.hypot(off[:, 0], off[:, 1]) <= eval_range_m
-    gt = FrameBoxes(
-        ids=world.ids[keep],
-        cls=world.cls[keep],
-        xyz=world.pos[keep],
-        size=world.size[keep],
-        yaw=world.yaw[keep],
-        vel=world.vel[keep],
-        score=np.ones(int(keep.sum())),
-        ego_offset=off[keep],
+    row = int(world.agent_rows[i])
+    pos = world.pos
+    off = pos[:, :2] - np.array([float(pos[row, 0]), float(pos[row, 1])])  # the ego's true position
+    keep = np.hypot(off[:, 0], off[:, 1]) <= eval_range_m
+    keep[row] = False
+    idx = np.flatnonzero(keep)
+    gt = FrameBoxes.trusted(
+        ids=world.ids.take(idx),
+        cls_codes=world.cls.take(idx),
+        xyz=pos.take(idx, axis=0),
+        score=np.ones(idx.size),
+        ego_offset=off.take(idx, axis=0),
+        size=world.size.take(idx, axis=0),
+        yaw=world.yaw.take(idx),
+        vel=world.vel.take(idx, axis=0),
     )
     return gt, keep
 
@@ -169,15 +178,15 @@ class TrackingMetrics(EgoRecorder):
             gt, _ = _eval_boxes(record, i, self.cfg.metrics.eval_range_m)
             a = record.agents[i]
             o, bp = a.tracks.objects, a.believed_pose
-            pred = FrameBoxes(
+            pred = FrameBoxes.trusted(
                 ids=a.tracks.ids,
-                cls=o.cls,
+                cls_codes=o.cls,
                 xyz=o.pos,
+                score=o.score,
+                ego_offset=o.pos[:, :2] - np.array([bp.x, bp.y]),
                 size=o.size,
                 yaw=o.yaw,
                 vel=o.vel,
-                score=o.score,
-                ego_offset=o.pos[:, :2] - np.array([bp.x, bp.y]),
             )
             self._rec[i].add_frame(f"ep{self.seed}:{self.names[i]}", record.time, gt, pred)
 
@@ -274,7 +283,7 @@ class PlanningMetrics(EgoRecorder):
                 continue
             if d.plan is not None or d.reference_plan is not None:
                 self._planned.add(i)
-            boxes = Boxes.from_world(world, exclude_ids=(int(world.ids[row]),))
+            boxes = _others(prev, row)
             size = (float(world.size[row, 0]), float(world.size[row, 1]))
             self._rec[i].add_frame(world.time, d.plan, d.reference_plan, world.agent_pose(i), boxes, ego_size=size)
 
@@ -285,6 +294,17 @@ class PlanningMetrics(EgoRecorder):
             units = {k: "m" for k in m if k.startswith("l2_")}
             out[self.names[i]] = row_metrics("plan_", m, units, ("frames", "col_masked_steps"))
         return out
+
+
+def _others(record: FrameRecord, row: int) -> Boxes:
+    """``Boxes.from_world(record.world, exclude_ids=(id of row,))``: the boxes of every object but ``row``'s.
+
+    Ids are unique in a world, so leaving out the row is leaving out its id; the world is the
+    backend's (valid), so :meth:`Boxes.trusted` skips the checks.
+    """
+    world = record.world
+    idx = np.flatnonzero(world.ids != world.ids[row])
+    return Boxes.trusted(world.ids.take(idx), world.pos[idx, :2], world.yaw.take(idx), world.size[idx, :2])
 
 
 #: Recorder factories by name (``metrics.recorders`` picks from these).

@@ -48,6 +48,8 @@ def collisions_per_100km(collisions: float, distance_m: float) -> float:
 def collision_partners(pairs: np.ndarray, ego_id: int) -> np.ndarray:
     """Ids that collided with ``ego_id`` from ``WorldState.collisions`` (K, 2) pairs, sorted, unique."""
     p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if p.shape[0] == 0:  # the usual frame: no collision at all
+        return np.zeros(0, np.int64)
     other = np.concatenate([p[p[:, 0] == ego_id, 1], p[p[:, 1] == ego_id, 0]])
     return np.unique(other[other != ego_id])
 
@@ -116,21 +118,38 @@ def lead_ttc_from_world(world: WorldState, agent: int, corridor_margin: float = 
     r = int(world.agent_rows[agent])
     if r < 0:
         raise KeyError(f"agent {agent} is not present")
-    keep = np.arange(len(world)) != r
-    ttc, _ = time_to_collision(
-        world.pos[r, :2],
-        world.vel[r],
-        float(world.size[r, 0]),
-        float(world.size[r, 1]),
-        float(world.yaw[r]),
-        world.pos[keep, :2],
-        world.vel[keep],
-        world.size[keep, 0],
-        world.size[keep, 1],
-        world.yaw[keep],
-        corridor_margin,
-    )
-    return ttc
+    # time_to_collision(ego row, every other row), computed over all rows with the ego's row left out
+    # of the path instead of copying the other rows out: the same elementwise operations on the same
+    # values, so the same lead and the same TTC, bit for bit (tests/test_metrics_safety.py).
+    pos = np.asarray(world.pos, np.float64)
+    vel = np.asarray(world.vel, np.float64)
+    size = np.asarray(world.size, np.float64)
+    if pos.shape[0] <= 1:
+        return float("inf")
+    ego_yaw = float(world.yaw[r])
+    ego_len, ego_wid = float(size[r, 0]), float(size[r, 1])
+    c, s = np.cos(ego_yaw), np.sin(ego_yaw)
+    d = pos[:, :2] - pos[r, :2]
+    x = c * d[:, 0] + s * d[:, 1]
+    y = -s * d[:, 0] + c * d[:, 1]
+    rel_yaw = np.asarray(world.yaw, np.float64) - ego_yaw
+    cr, sr = np.abs(np.cos(rel_yaw)), np.abs(np.sin(rel_yaw))
+    olen, owid = size[:, 0], size[:, 1]
+    lx = olen * cr + owid * sr
+    wy = olen * sr + owid * cr
+    in_path = (x > 0.0) & (np.abs(y) < 0.5 * (ego_wid + wy) + corridor_margin)
+    in_path[r] = False
+    if not in_path.any():
+        return float("inf")
+    gap = np.where(in_path, x - 0.5 * (ego_len + lx), np.inf)
+    i = int(gap.argmin())
+    ev = vel[r]
+    closing = (c * ev[0] + s * ev[1]) - (c * vel[i, 0] + s * vel[i, 1])
+    if gap[i] <= 0.0:
+        return 0.0
+    if closing <= 0.0:
+        return float("inf")
+    return float(gap[i] / closing)
 
 
 @dataclass(frozen=True)

@@ -235,6 +235,40 @@ class FrameBoxes:
         return int(self.xyz.shape[0])
 
     @classmethod
+    def trusted(
+        cls,
+        ids: np.ndarray,
+        cls_codes: np.ndarray,
+        xyz: np.ndarray,
+        score: np.ndarray,
+        ego_offset: np.ndarray,
+        size: np.ndarray,
+        yaw: np.ndarray,
+        vel: np.ndarray,
+    ) -> FrameBoxes:
+        """Boxes from arrays the env itself produced (ground truth, tracks), without the checks.
+
+        For the per-frame recorders only: the arrays are a valid frame's (integer ``ids`` unique in
+        the frame, ``cls`` codes, finite values, matching lengths; ``ego_offset`` (N, 2)), so the
+        checks of the constructor are skipped; the fields get the constructor's dtypes and
+        ``num_pts`` its default, so the result equals ``FrameBoxes(...)`` of the same arrays
+        (``tests/test_metrics_tracking.py``).
+        """
+        obj = object.__new__(cls)
+        f64 = np.float64
+        put = object.__setattr__
+        put(obj, "ids", np.asarray(ids, np.int64))
+        put(obj, "cls", np.asarray(cls_codes, np.int64))
+        put(obj, "xyz", np.asarray(xyz, f64))
+        put(obj, "score", np.asarray(score, f64))
+        put(obj, "ego_offset", np.asarray(ego_offset, f64))
+        put(obj, "num_pts", np.ones(obj.xyz.shape[0], np.int64))
+        put(obj, "size", np.asarray(size, f64))
+        put(obj, "yaw", np.asarray(yaw, f64))
+        put(obj, "vel", np.asarray(vel, f64))
+        return obj
+
+    @classmethod
     def empty(cls) -> FrameBoxes:
         """No boxes."""
         return cls(ids=np.zeros(0, np.int64), cls=np.zeros(0, np.int64), xyz=np.zeros((0, 3)))

@@ -1,0 +1,260 @@
+"""The per-frame glue of issue 13 (observation, recorders) computes exactly what the code it replaced computed.
+
+Each rewritten function is checked bit for bit (no tolerance) against a copy of the code it replaced,
+kept here as a private reference, on random and edge inputs:
+
+* ``object_table`` / ``ground_truth_observation``: unrolled frame transform (kept rows only) vs
+  ``objects_to_local`` of every row;
+* ``lead_ttc_from_world``: all rows with the ego left out of the path vs ``time_to_collision`` of the
+  copied other rows;
+* ``match_frame`` (greedy): one candidate matrix with taken columns set to inf vs the per-row free mask;
+* ``FrameBoxes.trusted`` / ``Boxes.trusted`` (the recorders' unvalidated constructors) vs the validated
+  ones, and the recorders' evaluated ground truth and "other boxes" vs the code they replaced;
+* ``FrameRecord.derived`` computes a value once per record and key.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import assert_identical
+from test_perception import make_world
+
+from refpts_env.frame import AgentFrame, FrameRecord
+from refpts_env.geometry import objects_to_local
+from refpts_env.metrics.detection import match_frame
+from refpts_env.metrics.planning import Boxes
+from refpts_env.metrics.recorders import _eval_boxes, _others
+from refpts_env.metrics.safety import collision_partners, lead_ttc_from_world, time_to_collision
+from refpts_env.metrics.tracking import FrameBoxes
+from refpts_env.observation import OBJ, OBJECT_FEATURES, ObservationConfig, ground_truth_observation, object_table
+from refpts_env.types import ObjectSet, Pose, WorldState
+
+EDGES = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300, 119.99999999999999, 120.0, 120.00000000000001])
+
+
+def _ref_object_table(
+    cfg: ObservationConfig, objects: ObjectSet, pose: Pose, track_age: np.ndarray | None = None, exclude_row: int = -1
+) -> tuple[np.ndarray, np.ndarray]:
+    """``object_table`` as it was before issue 13 (objects_to_local of every row)."""
+    m = cfg.max_objects
+    table = np.zeros((m, len(OBJECT_FEATURES)), np.float32)
+    mask = np.zeros(m, np.int8)
+    if len(objects) == 0:
+        return table, mask
+    local = objects_to_local(objects, pose)
+    d = np.hypot(local.pos[:, 0], local.pos[:, 1])
+    if exclude_row >= 0:
+        d[exclude_row] = np.inf
+    keep = np.flatnonzero(d <= cfg.range_m)
+    keep = keep[np.argsort(d[keep], kind="stable")][:m]
+    k = keep.size
+    table[:k, OBJ["x"]] = local.pos[keep, 0]
+    table[:k, OBJ["y"]] = local.pos[keep, 1]
+    table[:k, OBJ["vx"]] = local.vel[keep, 0]
+    table[:k, OBJ["vy"]] = local.vel[keep, 1]
+    table[:k, OBJ["length"]] = objects.size[keep, 0]
+    table[:k, OBJ["width"]] = objects.size[keep, 1]
+    table[:k, OBJ["yaw"]] = local.yaw[keep]
+    table[:k, OBJ["score"]] = objects.score[keep]
+    table[:k, OBJ["cls"]] = objects.cls[keep]
+    if track_age is not None:
+        table[:k, OBJ["track_age"]] = track_age[keep]
+    mask[:k] = 1
+    return table, mask
+
+
+def _random_objects(rng: np.random.Generator, n: int, edgy: bool, spread: float = 100.0) -> ObjectSet:
+    def col(k: int, scale: float) -> np.ndarray:
+        a = rng.normal(0.0, scale, (n, k))
+        if edgy:
+            hit = rng.random((n, k)) < 0.15
+            a[hit] = rng.choice(EDGES, int(hit.sum()))
+        return a
+
+    return ObjectSet(
+        pos=col(3, spread),
+        vel=col(2, 20.0),
+        size=np.abs(col(3, 3.0)),
+        yaw=col(1, 4.0)[:, 0] * rng.choice([1.0, 10.0]),  # sometimes far outside (-pi, pi]: wrap_angle's np.mod path
+        score=rng.random(n),
+        cls=rng.integers(0, 7, n).astype(np.int16),
+    )
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf - inf in the edge rows, as in the reference
+@pytest.mark.parametrize("edgy", [False, True])
+def test_object_table_is_bit_identical_to_the_reference(edgy: bool) -> None:
+    rng = np.random.default_rng(3 + edgy)
+    for trial in range(400):
+        n = int(rng.choice([0, 1, 2, 5, 9, 31, 40, 120]))
+        cfg = ObservationConfig(max_objects=int(rng.choice([1, 8, 32])), range_m=float(rng.choice([30.0, 120.0])))
+        objs = _random_objects(rng, n, edgy)
+        pose = Pose(*rng.normal(0.0, 50.0, 2), float(rng.normal(0.0, 3.0)), float(rng.normal()))
+        age = rng.random(n) * 30.0 if trial % 2 else None
+        ex = int(rng.integers(-1, n)) if n else -1
+        assert_identical(object_table(cfg, objs, pose, age, ex), _ref_object_table(cfg, objs, pose, age, ex))
+
+
+def _random_world(rng: np.random.Generator, n: int, n_agents: int = 2) -> WorldState:
+    rows = np.column_stack(
+        [
+            rng.normal(0.0, 60.0, (n, 2)).round(int(rng.integers(0, 3))),  # rounded: ties in distance and gap
+            rng.normal(0.0, 1.0, n) * rng.choice([0.0, 1.0, 5.0]),
+            rng.uniform(3.5, 14.0, n),
+            rng.uniform(1.6, 2.6, n),
+            np.full(n, 1.5),
+            rng.normal(20.0, 8.0, (n, 2)) * rng.choice([0.0, 1.0]),
+        ]
+    )
+    return make_world([tuple(r) for r in rows], n_agents=n_agents)
+
+
+def test_ground_truth_observation_is_bit_identical_to_the_reference() -> None:
+    rng = np.random.default_rng(11)
+    cfg = ObservationConfig(max_objects=16, range_m=60.0)
+    for _ in range(100):
+        world = _random_world(rng, int(rng.integers(2, 60)))
+        rec = FrameRecord(0, 0.0, world, (AgentFrame(True), AgentFrame(True)), "ground_truth")
+        for i in range(2):
+            obs = ground_truth_observation(cfg, rec, i)
+            row = int(world.agent_rows[i])
+            ref = _ref_object_table(cfg, world.as_objects(), world.agent_pose(i), None, exclude_row=row)
+            assert_identical((obs["objects"], obs["mask"]), ref)
+
+
+def test_lead_ttc_from_world_equals_time_to_collision_of_the_other_rows() -> None:
+    rng = np.random.default_rng(5)
+    seen = {"inf": 0, "zero": 0, "finite": 0}
+    for _ in range(600):
+        world = _random_world(rng, int(rng.integers(1, 40)), n_agents=1)
+        margin = float(rng.choice([0.0, 0.5]))
+        r = int(world.agent_rows[0])
+        keep = np.arange(len(world)) != r
+        ref, _ = time_to_collision(
+            world.pos[r, :2],
+            world.vel[r],
+            float(world.size[r, 0]),
+            float(world.size[r, 1]),
+            float(world.yaw[r]),
+            world.pos[keep, :2],
+            world.vel[keep],
+            world.size[keep, 0],
+            world.size[keep, 1],
+            world.yaw[keep],
+            margin,
+        )
+        got = lead_ttc_from_world(world, 0, margin)
+        assert_identical(got, ref)
+        seen["inf" if got == np.inf else "zero" if got == 0.0 else "finite"] += 1
+    assert min(seen.values()) >= 10  # every outcome was exercised
+
+
+def test_collision_partners_without_collisions_is_an_empty_int64_array() -> None:
+    for pairs in (np.zeros((0, 2), np.int64), [], np.zeros(0)):
+        assert_identical(collision_partners(pairs, 3), np.unique(np.zeros(0, np.int64)))
+
+
+def _ref_match_greedy(pred_xy: np.ndarray, pred_score: np.ndarray, gt_xy: np.ndarray, dist_th: float) -> tuple:
+    """Greedy ``match_frame`` as it was before issue 13 (a free mask per row)."""
+    n_p, n_g = pred_xy.shape[0], gt_xy.shape[0]
+    gt_of_pred = np.full(n_p, -1, np.int64)
+    dist = np.full(n_p, np.nan)
+    if n_p == 0 or n_g == 0:
+        return gt_of_pred, dist
+    diff = pred_xy[:, None, :] - gt_xy[None, :, :]
+    d = np.hypot(diff[..., 0], diff[..., 1])
+    ok = d < dist_th
+    order = np.lexsort((np.arange(n_p), pred_score))[::-1]
+    free = np.ones(n_g, bool)
+    for i in order:
+        cand = np.where(ok[i] & free, d[i], np.inf)
+        j = int(np.argmin(cand))
+        if np.isfinite(cand[j]):
+            gt_of_pred[i] = j
+            free[j] = False
+    hit = gt_of_pred >= 0
+    dist[hit] = d[np.flatnonzero(hit), gt_of_pred[hit]]
+    return gt_of_pred, dist
+
+
+def test_greedy_match_is_bit_identical_to_the_reference() -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(500):
+        n_p, n_g = int(rng.integers(0, 25)), int(rng.integers(0, 25))
+        q = float(rng.choice([0.5, 1.0]))  # positions on a grid: equal distances (ties) are common
+        pred = (rng.normal(0.0, 6.0, (n_p, 2)) / q).round() * q
+        gt = (rng.normal(0.0, 6.0, (n_g, 2)) / q).round() * q
+        score = rng.choice([0.3, 0.5, 0.9], n_p)  # equal scores: the later prediction first
+        th = float(rng.choice([1.0, 2.0, 4.0]))
+        assert_identical(match_frame(pred, score, gt, th, "greedy"), _ref_match_greedy(pred, score, gt, th))
+
+
+def _fields(obj: object, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    return {k: getattr(obj, k) for k in names}
+
+
+_FB = ("ids", "cls", "xyz", "score", "ego_offset", "num_pts", "size", "yaw", "vel")
+
+
+def test_trusted_frame_boxes_equal_validated_ones() -> None:
+    rng = np.random.default_rng(2)
+    for n in (0, 1, 7):
+        objs = _random_objects(rng, n, False)
+        ids = rng.permutation(1000)[:n].astype(np.int64)
+        off = objs.pos[:, :2] - np.array([1.5, -2.0])
+        kw = dict(xyz=objs.pos, score=objs.score, ego_offset=off, size=objs.size, yaw=objs.yaw, vel=objs.vel)
+        fast = FrameBoxes.trusted(ids=ids, cls_codes=objs.cls, **kw)
+        assert_identical(_fields(fast, _FB), _fields(FrameBoxes(ids=ids, cls=objs.cls, **kw), _FB))
+
+
+def _ref_eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tuple[FrameBoxes, np.ndarray]:
+    """The recorders' evaluated ground truth as it was before issue 13 (validated boxes)."""
+    world = record.world
+    pose = record.true_pose(i)
+    keep = np.ones(len(world), bool)
+    keep[int(world.agent_rows[i])] = False
+    off = world.pos[:, :2] - np.array([pose.x, pose.y])
+    keep &= np.hypot(off[:, 0], off[:, 1]) <= eval_range_m
+    gt = FrameBoxes(
+        ids=world.ids[keep],
+        cls=world.cls[keep],
+        xyz=world.pos[keep],
+        size=world.size[keep],
+        yaw=world.yaw[keep],
+        vel=world.vel[keep],
+        score=np.ones(int(keep.sum())),
+        ego_offset=off[keep],
+    )
+    return gt, keep
+
+
+def test_recorder_ground_truth_equals_the_reference_and_is_shared() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        world = _random_world(rng, int(rng.integers(2, 50)))
+        rec = FrameRecord(3, 0.6, world, (AgentFrame(True), AgentFrame(True)))
+        for i in range(2):
+            gt, keep = _eval_boxes(rec, i, 50.0)
+            ref_gt, ref_keep = _ref_eval_boxes(rec, i, 50.0)
+            assert_identical((_fields(gt, _FB), keep), (_fields(ref_gt, _FB), ref_keep))
+            assert _eval_boxes(rec, i, 50.0)[0] is gt  # computed once per record, ego and range
+            row = int(world.agent_rows[i])
+            b = Boxes.from_world(world, exclude_ids=(int(world.ids[row]),))
+            names = ("ids", "xy", "yaw", "lw")
+            assert_identical(_fields(_others(rec, row), names), _fields(b, names))
+            assert_identical(_fields(Boxes.trusted(b.ids, b.xy, b.yaw, b.lw), names), _fields(b, names))
+
+
+def test_record_derived_computes_once_per_key() -> None:
+    rec = FrameRecord(0, 0.0, make_world([(0.0, 0.0, 0.0, 4.5, 1.8, 1.5, 0.0, 0.0)]), (AgentFrame(True),))
+    calls: list[int] = []
+
+    def compute(v: int) -> int:
+        calls.append(v)
+        return v * 10
+
+    assert rec.derived(("a", 1), lambda: compute(1)) == 10
+    assert rec.derived(("a", 1), lambda: compute(2)) == 10
+    assert rec.derived(("a", 2), lambda: compute(2)) == 20
+    assert calls == [1, 2]
