@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
 
 from refpts_env.frame import FrameRecord
+from refpts_env.fusion.result import FusionStats
+
+#: FusionStats' counters in ``FusionStats.as_dict`` order (looked up once, not per frame).
+_STATS_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(FusionStats))
+
+
+def fusion_counts(stats: FusionStats) -> dict[str, int]:
+    """``dict(stats)`` (``FusionStats.as_dict``: every counter, then ``n_rejected_plausibility``), cheaper.
+
+    ``as_dict`` asks ``dataclasses.fields`` on every call; this is called for every agent every frame.
+    """
+    d = {name: getattr(stats, name) for name in _STATS_FIELDS}
+    d["n_rejected_plausibility"] = stats.n_rejected_plausibility
+    return d
 
 
 def agent_info(record: FrameRecord, i: int, last_odometer: float) -> dict[str, Any]:
@@ -39,7 +54,7 @@ def agent_info(record: FrameRecord, i: int, last_odometer: float) -> dict[str, A
     a = record.agents[i]
     info["comm"] = dict(a.comm)
     if a.fused is not None:
-        info["fusion"] = dict(a.fused.stats)
+        info["fusion"] = fusion_counts(a.fused.stats)
     if a.tracks is not None:
         info["n_tracks"] = len(a.tracks.objects)
     return info
@@ -54,4 +69,4 @@ def without_nan(metrics: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in metrics.items() if not (isinstance(v, float) and math.isnan(v))}
 
 
-__all__ = ["agent_info", "without_nan"]
+__all__ = ["agent_info", "fusion_counts", "without_nan"]

@@ -246,8 +246,8 @@ def _table(
     d = np.hypot(x, y)
     if exclude_row >= 0:
         d[exclude_row] = np.inf
-    keep = np.flatnonzero(d <= cfg.range_m)
-    keep = keep[np.argsort(d[keep], kind="stable")][:m]
+    keep = (d <= cfg.range_m).nonzero()[0]
+    keep = keep[d[keep].argsort(kind="stable")][:m]
     k = keep.size
     if k == 0:
         return table, mask

@@ -10,10 +10,13 @@ kept here as a private reference, on random and edge inputs:
 * ``match_frame`` (greedy): one candidate matrix with taken columns set to inf vs the per-row free mask;
 * ``FrameBoxes.trusted`` / ``Boxes.trusted`` (the recorders' unvalidated constructors) vs the validated
   ones, and the recorders' evaluated ground truth and "other boxes" vs the code they replaced;
+* ``fusion_counts`` (infos and the fusion recorder) equals ``dict(FusionStats)``;
 * ``FrameRecord.derived`` computes a value once per record and key.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -21,7 +24,9 @@ from conftest import assert_identical
 from test_perception import make_world
 
 from refpts_env.frame import AgentFrame, FrameRecord
+from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import objects_to_local
+from refpts_env.infos import fusion_counts
 from refpts_env.metrics.detection import match_frame
 from refpts_env.metrics.planning import Boxes
 from refpts_env.metrics.recorders import _eval_boxes, _others
@@ -258,3 +263,9 @@ def test_record_derived_computes_once_per_key() -> None:
     assert rec.derived(("a", 1), lambda: compute(2)) == 10
     assert rec.derived(("a", 2), lambda: compute(2)) == 20
     assert calls == [1, 2]
+
+
+def test_fusion_counts_equal_dict_of_the_stats() -> None:
+    stats = FusionStats(**{f.name: k + 1 for k, f in enumerate(dataclasses.fields(FusionStats))})
+    assert_identical(fusion_counts(stats), dict(stats))
+    assert_identical(fusion_counts(FusionStats()), dict(FusionStats()))

@@ -32,6 +32,7 @@ import numpy as np
 
 from refpts_env.frame import FrameRecord
 from refpts_env.geometry import local_to_world_xy
+from refpts_env.infos import fusion_counts
 from refpts_env.metrics.adversarial import GhostMetrics
 from refpts_env.metrics.comm import COMM_TOTALS, CommMetrics
 from refpts_env.metrics.detection import DetectionCounter
@@ -240,7 +241,7 @@ class FusionMetrics(EgoRecorder):
         for i in self.egos:
             f = record.agents[i].fused
             if f is not None:
-                self._tot[i].update(dict(f.stats))
+                self._tot[i].update(fusion_counts(f.stats))
                 self._frames[i] += 1
 
     def summary(self) -> Summary:

@@ -223,7 +223,10 @@ class SafetyRecorder:
         if hard and not self._braking:
             self._hard += 1
         self._braking = bool(hard)
-        contacts = {int(i) for i in np.asarray(collided_with, np.int64).reshape(-1)}
+        if isinstance(collided_with, np.ndarray) and collided_with.size == 0:
+            contacts: set[int] = set()  # the usual frame
+        else:
+            contacts = {int(i) for i in np.asarray(collided_with, np.int64).reshape(-1)}
         if contacts - self._prev_contacts:
             own = {int(i) for i in np.asarray(list(seen_own), np.int64).reshape(-1)}
             v2v = {int(i) for i in np.asarray(list(seen_v2v), np.int64).reshape(-1)}
