@@ -40,6 +40,7 @@ from pettingzoo import ParallelEnv
 
 from refpts_env.backends import AgentControl, Backend, make_backend
 from refpts_env.config import ConfigError
+from refpts_env.control import DISCRETE_ACTIONS
 from refpts_env.frame import Decision, FrameRecord
 from refpts_env.infos import agent_info, without_nan
 from refpts_env.metrics.recorders import RecorderSet
@@ -93,6 +94,9 @@ class RefPtsParallelEnv(ParallelEnv):
         }
         self._state_space: spaces.Box | None = None
         self._act_spaces = {a: self.cfg.control.action_space() for a in self.possible_agents}
+        # decode() of each discrete action, for plain-int actions (decode is a pure function of it).
+        ctl = self.cfg.control
+        self._discrete = tuple(ctl.decode(k) for k in range(len(DISCRETE_ACTIONS))) if ctl.action == "discrete" else ()
         self._pipeline = FramePipeline(self.cfg)
         self._recorders = RecorderSet(self.cfg)
         self._backend: Backend | None = None
@@ -234,7 +238,10 @@ class RefPtsParallelEnv(ParallelEnv):
             i = self._index[name]
             if not self._alive[i]:
                 continue  # PettingZoo allows actions for agents that just finished; ignore them
-            accel[i], lane[i] = c.decode(act, name)
+            if (type(act) is int or isinstance(act, np.integer)) and 0 <= act < len(self._discrete):
+                accel[i], lane[i] = self._discrete[act]  # = c.decode(act, name), looked up
+            else:
+                accel[i], lane[i] = c.decode(act, name)
         t = self.record.time
         decisions: list[Decision | None] = [None] * n
         for i in np.flatnonzero(self._alive):

@@ -58,6 +58,9 @@ EGO = MappingProxyType({n: i for i, n in enumerate(EGO_FEATURES)})
 OBJ = MappingProxyType({n: i for i, n in enumerate(OBJECT_FEATURES)})
 JUNCTION_NONE = 1000.0
 _N_OBJ = len(OBJECT_FEATURES)
+_PI = float(np.pi)
+_TWO_PI = 2.0 * _PI
+_FOUR_PI = 2.0 * _TWO_PI
 _X, _Y, _VX, _VY, _LEN, _WID, _YAW, _SCORE, _CLS, _AGE = (OBJ[f] for f in OBJECT_FEATURES)
 #: Most lanes a road may have in the observation space's bounds (lane index < MAX_LANES).
 MAX_LANES = 32
@@ -261,13 +264,30 @@ def _table(
     rows[:, _VY] = sv * vel[:, 0] + cv * vel[:, 1]
     rows[:, _LEN] = size[:, 0]
     rows[:, _WID] = size[:, 1]
-    rows[:, _YAW] = wrap_angle(yaw.take(keep) - pose.yaw)
+    rows[:, _YAW] = _wrap_few(yaw.take(keep) - pose.yaw)
     rows[:, _SCORE] = 1.0 if score is None else score.take(keep)
     rows[:, _CLS] = cls.take(keep)
     if track_age is not None:
         rows[:, _AGE] = track_age[keep]
     mask[:k] = 1
     return table, mask
+
+
+def _wrap_few(a: np.ndarray) -> np.ndarray | list[float]:
+    """``wrap_angle(a)`` of the few kept rows, element by element in Python floats (bit-identical).
+
+    ``wrap_angle`` computes ``pi - (b + 2 pi, b or b - 2 pi)`` with ``b = pi - a`` when ``b`` lies in
+    ``[-2 pi, 4 pi)`` (else ``pi - mod(b, 2 pi)``, which equals it there); the same double operations
+    on Python floats cost less than its numpy calls for a table's worth of rows. An element outside
+    the range (a huge, infinite or NaN yaw) sends the whole array to ``wrap_angle``.
+    """
+    out = []
+    for v in a.tolist():
+        b = _PI - v
+        if not -_TWO_PI <= b < _FOUR_PI:
+            return wrap_angle(a)
+        out.append(_PI - (b + _TWO_PI if b < 0.0 else (b - _TWO_PI if b >= _TWO_PI else b)))
+    return out
 
 
 def ground_truth_observation(cfg: ObservationConfig, record: FrameRecord, i: int) -> dict[str, np.ndarray]:

@@ -3,13 +3,14 @@
 Each rewritten function is checked bit for bit (no tolerance) against a copy of the code it replaced,
 kept here as a private reference, on random and edge inputs:
 
-* ``object_table`` / ``ground_truth_observation``: unrolled frame transform (kept rows only) vs
-  ``objects_to_local`` of every row;
+* ``object_table`` / ``ground_truth_observation``: unrolled frame transform (kept rows only, their yaw
+  wrapped in Python floats) vs ``objects_to_local`` of every row;
 * ``lead_ttc_from_world``: all rows with the ego left out of the path vs ``time_to_collision`` of the
   copied other rows;
 * ``match_frame`` (greedy): one candidate matrix with taken columns set to inf vs the per-row free mask;
 * ``FrameBoxes.trusted`` / ``Boxes.trusted`` (the recorders' unvalidated constructors) vs the validated
   ones, and the recorders' evaluated ground truth and "other boxes" vs the code they replaced;
+* the env's table of decoded discrete actions equals ``ControlConfig.decode``;
 * ``fusion_counts`` (infos and the fusion recorder) equals ``dict(FusionStats)``;
 * ``FrameRecord.derived`` computes a value once per record and key.
 """
@@ -23,6 +24,8 @@ import pytest
 from conftest import assert_identical
 from test_perception import make_world
 
+from refpts_env.control import DISCRETE_ACTIONS
+from refpts_env.env import RefPtsParallelEnv
 from refpts_env.frame import AgentFrame, FrameRecord
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import objects_to_local
@@ -269,3 +272,12 @@ def test_fusion_counts_equal_dict_of_the_stats() -> None:
     stats = FusionStats(**{f.name: k + 1 for k, f in enumerate(dataclasses.fields(FusionStats))})
     assert_identical(fusion_counts(stats), dict(stats))
     assert_identical(fusion_counts(FusionStats()), dict(FusionStats()))
+
+
+def test_plain_int_actions_decode_as_the_control_does() -> None:
+    env = RefPtsParallelEnv("highway", backend="highway_env")  # no backend is started: nothing to close
+    ctl = env.cfg.control
+    assert len(env._discrete) == len(DISCRETE_ACTIONS)
+    for k in range(len(DISCRETE_ACTIONS)):
+        assert_identical(env._discrete[k], ctl.decode(k))
+        assert_identical(env._discrete[np.int64(k)], ctl.decode(np.int64(k)))
