@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -198,9 +199,12 @@ def main() -> None:
         return
     argv = [__file__, "--json", "--frames", str(args.frames), "--repeats", str(args.repeats), "--seed", str(args.seed)]
     best: dict[str, dict[str, float]] = {"baseline": {}, "this": {}}
+    # The baseline interpreter imports its own installed refpts_env: no PYTHONPATH pointing at this checkout.
+    base_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     for _ in range(args.rounds):
-        for side, py in (("baseline", args.compare), ("this", sys.executable)):
-            res = json.loads(subprocess.run([py, *argv], check=True, capture_output=True, text=True).stdout)
+        for side, py, env in (("baseline", args.compare, base_env), ("this", sys.executable, None)):
+            out = subprocess.run([py, *argv], check=True, capture_output=True, text=True, env=env).stdout
+            res = json.loads(out)
             for k, v in res.items():
                 best[side][k] = min(best[side].get(k, float("inf")), v)
     print(
