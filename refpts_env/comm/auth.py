@@ -181,8 +181,18 @@ class ReplayWindow:
         ahead = (seq - top) % _SEQ_MOD
         if ahead != 0 and ahead < _SEQ_HALF:  # newer than anything seen: slide the window forward
             self._top[sender] = seq
-            for s in [s for s in seen if (seq - s) % _SEQ_MOD >= self.size]:
-                del seen[s]
+            size = self.size
+            # Every entry lies ``b`` in [0, size) behind the old top (the window holds nothing else), so it
+            # is (a + b) behind the new one, no wrap: sliding forward drops exactly the entries with
+            # b >= size - ahead. Pop those few positions rather than scan the whole window.
+            if ahead >= size:
+                seen.clear()
+            elif ahead < len(seen):
+                for b in range(size - ahead, size):
+                    seen.pop((top - b) % _SEQ_MOD, None)
+            else:
+                for s in [s for s in seen if (seq - s) % _SEQ_MOD >= size]:
+                    del seen[s]
             seen[seq] = 1 << frag
             self._note_time(sender, t_ms)
             return True

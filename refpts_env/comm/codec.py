@@ -71,6 +71,12 @@ __all__ = ["AUTH_SCHEMES", "HEADER_BYTES", "REASONS", "Codec", "CodecConfig", "M
 AUTH_SCHEMES: tuple[str, ...] = ("hmac", "ecdsa")
 #: Most cached header formats (a flood of distinct headers must not grow memory).
 FORMAT_CACHE_SIZE = 64
+#: ``zlib.crc32`` of any bytes followed by their own little-endian CRC32 (the CRC-32 residue): appending 4
+#: bytes is a bijection of the CRC register, so this value occurs for the correct CRC and for no other.
+_CRC_RESIDUE = 0x2144DF1C
+#: The ``Fields`` value of each combination of field bits (an enum call per message costs more than the lookup).
+_FIELDS_OF_BITS: tuple[Fields, ...] = tuple(Fields(i) for i in range(FLAG_FIELDS + 1))
+_QUERY_BIT = int(Fields.QUERY)
 
 
 @dataclass(frozen=True)
@@ -194,6 +200,8 @@ class Codec:
         # bounded, so that a flood of distinct (even CRC-valid) headers cannot grow memory.
         self._formats = _BoundedCache(FORMAT_CACHE_SIZE)
         self._combos = _BoundedCache(FORMAT_CACHE_SIZE)
+        # (fields bits, query dim) -> (record format, objects per packet, header flags) of encode.
+        self._plans = _BoundedCache(FORMAT_CACHE_SIZE)
 
     @property
     def layout(self) -> RecordLayout:
@@ -317,19 +325,38 @@ class Codec:
         fields = msg.fields
         if not isinstance(fields, int) or int(fields) & ~FLAG_FIELDS:
             raise MessageError("bad_fields", f"msg.fields must combine Fields.VEL/SIZE/QUERY, got {fields!r}")
-        fields = Fields(int(fields))
+        bits = int(fields)
         objs = msg.objects
         if not isinstance(objs, ObjectSet):
             raise MessageError("bad_type", f"msg.objects must be an ObjectSet, got {type(objs).__name__}")
         n = len(objs)
         qdim = 0
-        if fields & Fields.QUERY:
+        if bits & _QUERY_BIT:
             if objs.query is None or objs.query.shape[1] < 1:
                 raise MessageError("bad_fields", "msg.fields has QUERY but msg.objects.query is missing or has D=0")
             qdim = int(objs.query.shape[1])
             if qdim > U16_MAX:
                 raise MessageError("oversized", f"query dim {qdim} exceeds 65535")
         head = header_values(msg)
+        plan = self._plans.get((bits, qdim))
+        if plan is None:
+            plan = self._encode_plan(bits, qdim)
+        fmt, k, flags = plan
+        n_packets = max(1, -(-n // k))
+        if n_packets > U16_MAX:
+            raise MessageError("oversized", f"{n} objects need {n_packets} packets; at most 65535")
+        signer = self._signer(signer, msg.sender_id)
+        records = self._layout.encode_records(objs, _FIELDS_OF_BITS[bits], fmt)
+        t_send = float(msg.timestamp) if now is None else float(now)
+        return self._packetize(records, fmt.bpo, n, k, n_packets, flags, qdim, head, signer, t_send)
+
+    def _encode_plan(self, bits: int, qdim: int) -> tuple[RecordFormat, int, int]:
+        """(record format, objects per packet, header flags) for messages of ``bits`` fields, cached.
+
+        Raises:
+            MessageError: ``oversized`` if one record does not fit in a packet (not cached).
+        """
+        fields = _FIELDS_OF_BITS[bits]
         fmt = self._own_format(fields, qdim)
         k = self.objects_per_packet(fields, qdim)
         if k < 1:
@@ -338,14 +365,9 @@ class Codec:
                 f"one object ({fmt.bpo} B) does not fit in max_payload_bytes={self.cfg.max_payload_bytes} "
                 f"with {HEADER_BYTES + self._trailer_max} B of header and trailer",
             )
-        n_packets = max(1, -(-n // k))
-        if n_packets > U16_MAX:
-            raise MessageError("oversized", f"{n} objects need {n_packets} packets; at most 65535")
-        signer = self._signer(signer, msg.sender_id)
-        records = self._layout.encode_records(objs, fields, fmt)
-        flags = int(fields) | (FLAG_QF32 if fmt.q_dtype == "<f4" else 0) | self._flag
-        t_send = float(msg.timestamp) if now is None else float(now)
-        return self._packetize(records, fmt.bpo, n, k, n_packets, flags, qdim, head, signer, t_send)
+        plan = (fmt, k, bits | (FLAG_QF32 if fmt.q_dtype == "<f4" else 0) | self._flag)
+        self._plans.put((bits, qdim), plan)
+        return plan
 
     def _signer(self, signer: PacketSigner | None, sender: int) -> PacketSigner | None:
         """The credentials that sign packets of ``sender`` (None without auth)."""
@@ -381,11 +403,12 @@ class Codec:
         packets: list[bytes] = []
         for i in range(n_packets):
             lo, hi = i * k, min(n, (i + 1) * k)
-            body = HEADER.pack(
+            head_b = HEADER.pack(
                 MAGIC, ver_layout, flags, sender, seq, i, n_packets, hi - lo, qdim, t_ms, x_cm, y_cm, yaw_code
             )
-            body += records[lo * bpo : hi * bpo]
-            body += zlib.crc32(body).to_bytes(4, "little")
+            recs = records if n_packets == 1 else records[lo * bpo : hi * bpo]
+            crc = zlib.crc32(recs, zlib.crc32(head_b))  # the CRC32 of header + records, without joining them first
+            body = b"".join((head_b, recs, crc.to_bytes(4, "little")))
             if signer is not None:
                 body += signer.seal(body, sender, now)
             packets.append(body)
@@ -409,13 +432,14 @@ class Codec:
         Raises:
             MessageError: see :data:`REASONS`.
         """
-        if isinstance(packet, (bytearray, memoryview)):
-            try:
-                packet = bytes(packet)
-            except (TypeError, ValueError, BufferError) as e:  # e.g. a non-contiguous memoryview
-                raise MessageError("bad_type", f"packet buffer unusable: {e}") from None
-        if not isinstance(packet, bytes):
-            raise MessageError("bad_type", f"packet must be bytes, got {type(packet).__name__}")
+        if type(packet) is not bytes:
+            if isinstance(packet, (bytearray, memoryview)):
+                try:
+                    packet = bytes(packet)
+                except (TypeError, ValueError, BufferError) as e:  # e.g. a non-contiguous memoryview
+                    raise MessageError("bad_type", f"packet buffer unusable: {e}") from None
+            if not isinstance(packet, bytes):
+                raise MessageError("bad_type", f"packet must be bytes, got {type(packet).__name__}")
         size = len(packet)
         if size < HEADER_BYTES + CRC_BYTES:
             raise MessageError("truncated", f"{size} B is shorter than header + CRC ({HEADER_BYTES + CRC_BYTES} B)")
@@ -434,12 +458,13 @@ class Codec:
         layout, fmt = combo
         body_end = HEADER_BYTES + n * fmt.bpo
         crc_end = body_end + CRC_BYTES
-        expected = crc_end + self._trailer_length(packet, crc_end)
+        expected = crc_end + self._trailer_length(packet, crc_end) if self.cfg.auth else crc_end
         if size < expected:
             raise MessageError("truncated", f"{size} B < {expected} B implied by {n} objects of {fmt.bpo} B")
         if size > expected:
             raise MessageError("bad_length", f"{size} B > {expected} B implied by {n} objects of {fmt.bpo} B")
-        if zlib.crc32(packet[:body_end]) != int.from_bytes(packet[body_end:crc_end], "little"):
+        # CRC of header + records + their CRC field: the residue iff the CRC field is right (no slicing).
+        if zlib.crc32(packet if size == crc_end else memoryview(packet)[:crc_end]) != _CRC_RESIDUE:
             raise MessageError("checksum", "CRC32 mismatch")
         if not cached:  # only packets that passed length and CRC enter the (bounded) cache
             self._combos.put(combo_key, combo)
@@ -505,33 +530,39 @@ class Codec:
             MessageError: a value is non-finite or out of range, or the packets are ``"inconsistent"``
                 (different sender/seq/layout/fields/pose/time, or a repeated fragment; or none at all).
         """
+        if type(headers) is list and len(headers) == 1 and type(headers[0]) is PacketHeader:  # the usual case
+            h0 = headers[0]
+            buf, base, n = h0.packet, HEADER_BYTES, h0.n_objects
+        else:
+            h0, buf, base, n = self._gather(headers)
+        objects = h0.layout.decode_records(buf, base, h0.record, n, h0.sender_id)
+        fields = _FIELDS_OF_BITS[h0.fields]
+        return RefPtsMessage(h0.sender_id, h0.seq, h0.t_ms / 1000.0, h0.sender_pose(), fields, objects)
+
+    @staticmethod
+    def _gather(headers: Sequence[PacketHeader]) -> tuple[PacketHeader, bytes, int, int]:
+        """(first header, records buffer, offset of the first record, object count) of checked packets.
+
+        Raises:
+            MessageError: see :meth:`decode_checked`.
+        """
         if not isinstance(headers, (list, tuple)) or not all(isinstance(h, PacketHeader) for h in headers):
             raise MessageError("bad_type", f"decode_checked needs a list of PacketHeader, got {type(headers).__name__}")
         if not headers:
             raise MessageError("inconsistent", "no packets to decode")
         h0 = headers[0]
         if len(headers) == 1:
-            buf, base, n = h0.packet, HEADER_BYTES, h0.n_objects
-        else:
-            key0 = h0.message_key
-            frags = set()
-            for h in headers:
-                if h.message_key != key0 or h.frag_index in frags:
-                    raise MessageError(
-                        "inconsistent",
-                        f"packet (sender {h.sender_id}, seq {h.seq}, fragment {h.frag_index}) does not belong with "
-                        f"(sender {h0.sender_id}, seq {h0.seq}) or repeats a fragment",
-                    )
-                frags.add(h.frag_index)
-            bpo = h0.record.bpo
-            buf = b"".join([h.packet[HEADER_BYTES : HEADER_BYTES + h.n_objects * bpo] for h in headers])
-            base, n = 0, sum(h.n_objects for h in headers)
-        objects = h0.layout.decode_records(buf, base, h0.record, n, h0.sender_id)
-        return RefPtsMessage(
-            sender_id=h0.sender_id,
-            seq=h0.seq,
-            timestamp=h0.t_ms / 1000.0,
-            sender_pose=h0.sender_pose(),
-            fields=Fields(h0.fields),
-            objects=objects,
-        )
+            return h0, h0.packet, HEADER_BYTES, h0.n_objects
+        key0 = h0.message_key
+        frags = set()
+        for h in headers:
+            if h.message_key != key0 or h.frag_index in frags:
+                raise MessageError(
+                    "inconsistent",
+                    f"packet (sender {h.sender_id}, seq {h.seq}, fragment {h.frag_index}) does not belong with "
+                    f"(sender {h0.sender_id}, seq {h0.seq}) or repeats a fragment",
+                )
+            frags.add(h.frag_index)
+        bpo = h0.record.bpo
+        buf = b"".join([h.packet[HEADER_BYTES : HEADER_BYTES + h.n_objects * bpo] for h in headers])
+        return h0, buf, 0, sum(h.n_objects for h in headers)

@@ -124,6 +124,32 @@ def header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int, int]:
     Raises:
         MessageError: ``out_of_range``, ``non_finite`` or ``bad_type`` naming the field.
     """
+    sender, seq, t, p = msg.sender_id, msg.seq, msg.timestamp, msg.sender_pose
+    # Fast path for the usual exact types (Python int ids, float time and pose) and in-range values: the same
+    # arithmetic as the checked path below, which handles (and names) everything else.
+    if type(sender) is int and type(seq) is int and type(t) is float and type(p) is Pose:
+        x, y, yaw = p.x, p.y, p.yaw
+        if (
+            type(x) is float
+            and type(y) is float
+            and type(yaw) is float
+            and 0 <= sender <= MAX_SENDER_ID
+            and seq >= 0
+            and math.isfinite(t)
+            and math.isfinite(x)
+            and math.isfinite(y)
+            and math.isfinite(yaw)
+        ):
+            t_ms = round(t * 1000.0)
+            x_cm, y_cm = round(x * 100.0), round(y * 100.0)
+            if 0 <= t_ms <= U32_MAX and abs(x_cm) <= I32_MAX and abs(y_cm) <= I32_MAX:
+                yaw_code = round((yaw % (2.0 * math.pi)) / POSE_YAW_UNIT) & U16_MAX
+                return sender, seq & U32_MAX, t_ms, x_cm, y_cm, yaw_code
+    return _checked_header_values(msg)
+
+
+def _checked_header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int, int]:
+    """:func:`header_values` for any input: every check, each with its own error."""
     if not is_int(msg.sender_id) or not 0 <= msg.sender_id <= MAX_SENDER_ID:
         raise MessageError("out_of_range", f"msg.sender_id must be an integer in [0, 32767], got {msg.sender_id!r}")
     if not is_int(msg.seq) or msg.seq < 0:

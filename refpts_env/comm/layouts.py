@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 from typing import ClassVar
 
@@ -68,6 +68,55 @@ def _yaw_table() -> np.ndarray:
 _YAW_OF_CODE = _yaw_table()
 
 
+def _meta_tables() -> tuple[np.ndarray, np.ndarray]:
+    # The same u16 -> float64 product as ``(meta & 0x7F) * SCORE_STEP``, once per code instead of per record.
+    # Words with a confidence > 100, a class >= 7 or reserved bits set decode to +inf: a valid score is
+    # at most 100 * SCORE_STEP == 1.0, so one max over the decoded scores checks every meta word.
+    meta = np.arange(1 << 16, dtype=np.uint16)
+    score = (meta & 0x7F) * SCORE_STEP
+    score[((meta & 0x7F) > 100) | (meta >= _N_CLASSES << 7)] = np.inf
+    cls = (meta >> 7).astype(np.int16)
+    score.flags.writeable = False
+    cls.flags.writeable = False
+    return score, cls
+
+
+#: Decoded score (+inf: invalid word) and class of each compact meta word (read-only constants).
+_SCORE_OF_META, _CLS_OF_META = _meta_tables()
+#: Largest float below 1e15: ``|ydeg| < 1e15`` as an inclusive bound.
+_YAW_DEG_MAX = float(np.nextafter(1e15, 0.0))
+_U8 = np.dtype("u1")
+_I16 = np.dtype("<i2")
+_U16 = np.dtype("<u2")
+_F32 = np.dtype("<f4")
+
+
+def _frozen(values: list[float]) -> np.ndarray:
+    a = np.array(values, dtype=np.float64)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class RecordPlan:
+    """Precompiled numpy view of one record format: what the vectorized pack/unpack paths need.
+
+    Attributes:
+        dtype: structured dtype of one record (``itemsize == bpo``), one field per group of wire values
+            (compact: ``"iv"`` int16 position [+ velocity], ``"meta"``, ``"size"``, ``"yaw"``, and ``"im"``,
+            the int16 block of position [+ velocity] and meta, overlapping them, for packing; paper:
+            ``"vals"`` float32; both: ``"query"``).
+        scale: compact: factor per packed column (see ``CompactLayout._pack``); paper: None.
+        lo, hi: inclusive bounds per packed column (compact, after scaling and rounding) or per float32
+            value (paper): a row is encodable / decodable iff every value lies within them.
+    """
+
+    dtype: np.dtype
+    scale: np.ndarray | None
+    lo: np.ndarray
+    hi: np.ndarray
+
+
 @dataclass(frozen=True)
 class RecordFormat:
     """Byte offsets of each field inside one object record (-1 when absent; views are strided over records).
@@ -77,6 +126,7 @@ class RecordFormat:
         vel_off, meta_off, size_off, yaw_off, q_off: field offsets (``meta``/``yaw``: compact only).
         q_dtype: wire dtype of the queries (``"<f2"`` / ``"<f4"``; ``""`` without queries).
         qdim: query dimension D (0 without queries).
+        plan: the layout's precompiled numpy view of this format (not part of equality).
     """
 
     bpo: int
@@ -87,11 +137,7 @@ class RecordFormat:
     q_off: int
     q_dtype: str
     qdim: int
-
-
-def _view(buf: object, off: int, n: int, width: int, dtype: str, stride: int) -> np.ndarray:
-    """A strided (n, width) view of one field across ``n`` records of ``stride`` bytes."""
-    return np.ndarray((n, width), dtype=dtype, buffer=buf, offset=off, strides=(stride, np.dtype(dtype).itemsize))  # type: ignore[call-overload]
+    plan: RecordPlan | None = field(default=None, compare=False, repr=False)
 
 
 class RecordLayout(ABC):
@@ -126,7 +172,20 @@ class RecordLayout(ABC):
         query = bool(fields & Fields.QUERY)
         q_off = off if query else -1
         off += qdim * np.dtype(q_dtype).itemsize if query else 0
-        return RecordFormat(off, vel_off, meta_off, size_off, yaw_off, q_off, q_dtype if query else "", qdim)
+        fmt = RecordFormat(off, vel_off, meta_off, size_off, yaw_off, q_off, q_dtype if query else "", qdim)
+        names, formats, offsets = self._plan_fields(fmt)
+        if query:
+            names, formats, offsets = [*names, "query"], [*formats, (np.dtype(q_dtype), (qdim,))], [*offsets, q_off]
+        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": off})
+        return replace(fmt, plan=RecordPlan(dtype, *self._plan_bounds(fmt)))
+
+    @abstractmethod
+    def _plan_fields(self, fmt: RecordFormat) -> tuple[list[str], list[object], list[int]]:
+        """(names, formats, offsets) of the structured record dtype's value fields (queries apart)."""
+
+    @abstractmethod
+    def _plan_bounds(self, fmt: RecordFormat) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        """(scale, lo, hi) of :class:`RecordPlan` for ``fmt``."""
 
     def query_dtype_text(self) -> str:
         """The query types allowed, in words (for error messages)."""
@@ -143,25 +202,24 @@ class RecordLayout(ABC):
         n = len(objs)
         if n == 0:
             return b""
-        # NaN fails every comparison, so one max/min per group covers finiteness and range.
+        # NaN fails every comparison, so one bounds check over all packed values covers finiteness and range.
         with np.errstate(invalid="ignore", over="ignore"):
             out, ok = self._pack(objs, fmt, n)
-            if fmt.q_off >= 0:
+            if ok and fmt.q_off >= 0:
                 q = objs.query.astype(fmt.q_dtype)  # type: ignore[union-attr]
-                if not np.isfinite(q).all():
-                    ok = False
-                _view(out, fmt.q_off, n, fmt.qdim, fmt.q_dtype, fmt.bpo)[:] = q
+                ok = bool(np.isfinite(q).all())
+                out["query"] = q  # type: ignore[index]
         if not ok:
             self.diagnose(objs, fields, fmt.q_dtype)
             raise MessageError("out_of_range", "objects outside the layout's range")  # unreachable in practice
-        return out.tobytes()
+        return out.tobytes()  # type: ignore[union-attr]
 
     @abstractmethod
-    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray, bool]:
+    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
         """Pack the values of ``n >= 1`` objects; return (records, all in range).
 
-        ``records.tobytes()`` is the packed records; when the format has queries, ``records`` must be the
-        uint8 buffer of ``n * bpo`` bytes (the queries are written into it afterwards).
+        ``records.tobytes()`` is the packed records (anything when not all in range); when the format has
+        queries, ``records`` must be an array of ``fmt.plan.dtype`` (the queries are written into it afterwards).
         """
 
     # ------------------------------------------------------------------ decode
@@ -174,36 +232,42 @@ class RecordLayout(ABC):
         Raises:
             MessageError: ``non_finite`` / ``out_of_range`` on a bad value.
         """
-        if n == 0:  # heartbeat; strided views at offsets past the buffer would be refused by numpy
+        if n == 0:  # heartbeat
             return ObjectSet.empty(query_dim=fmt.qdim if fmt.q_off >= 0 else None)
-        with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
-            pos, vel, size, yaw, score, cls = self._unpack(buf, base, fmt, n)
-            query = None
-            if fmt.q_off >= 0:
-                query = _view(buf, base + fmt.q_off, n, fmt.qdim, fmt.q_dtype, fmt.bpo).astype(np.float32)
+        rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
+        pos, vel, size, yaw, score, cls = self._unpack(rec, fmt, n)
+        query = None
+        if fmt.q_off >= 0:
+            with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
+                query = rec["query"].astype(np.float32)
                 if not np.isfinite(query).all():
                     raise MessageError("non_finite", "NaN/inf in a query")
-            # _unpack returns ObjectSet's dtypes and shapes (float64 values, int16 classes): no re-validation.
-            return ObjectSet.from_canonical(
-                {
-                    "pos": pos,
-                    "vel": np.zeros((n, 2)) if vel is None else vel,
-                    "size": np.zeros((n, 3)) if size is None else size,
-                    "yaw": yaw,
-                    "score": score,
-                    "cls": cls,
-                    "query": query,
-                    "gt_id": np.full(n, -1, np.int64),
-                    "source": np.full(n, sender, np.int16),
-                    "age": np.zeros(n),
-                }
-            )
+        gt_id = np.empty(n, np.int64)
+        gt_id.fill(-1)
+        source = np.empty(n, np.int16)
+        source.fill(sender)
+        # _unpack returns ObjectSet's dtypes and shapes (float64 values, int16 classes): no re-validation.
+        return ObjectSet.from_canonical(
+            {
+                "pos": pos,
+                "vel": np.zeros((n, 2)) if vel is None else vel,
+                "size": np.zeros((n, 3)) if size is None else size,
+                "yaw": yaw,
+                "score": score,
+                "cls": cls,
+                "query": query,
+                "gt_id": gt_id,
+                "source": source,
+                "age": np.zeros(n),
+            }
+        )
 
     @abstractmethod
     def _unpack(
-        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+        self, rec: np.ndarray, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-        """(pos, vel or None, size or None, yaw, score, cls) of ``n >= 1`` records, checked."""
+        """(pos, vel or None, size or None, yaw, score, cls) of ``n >= 1`` records ``rec`` (of ``fmt.plan.dtype``),
+        checked; no returned array may be a view of ``rec`` (the packet's bytes)."""
 
     # -------------------------------------------------------------- validation
 
@@ -303,43 +367,54 @@ class PaperLayout(RecordLayout):
         off += 12 if size else 0
         return off, vel_off, -1, size_off, -1
 
-    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray, bool]:
+    def _plan_fields(self, fmt: RecordFormat) -> tuple[list[str], list[object], list[int]]:
+        return ["vals"], [(_F32, (self._n_values(fmt),))], [0]
+
+    def _plan_bounds(self, fmt: RecordFormat) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        lim = [PAPER_POS_LIMIT] * 3 + ([PAPER_VEL_LIMIT] * 2 if fmt.vel_off >= 0 else [])
+        lo = [-v for v in lim] + ([0.0] * 3 if fmt.size_off >= 0 else [])
+        hi = lim + ([PAPER_SIZE_LIMIT] * 3 if fmt.size_off >= 0 else [])
+        return None, _frozen(lo), _frozen(hi)
+
+    @staticmethod
+    def _n_values(fmt: RecordFormat) -> int:
+        return (fmt.q_off if fmt.q_off >= 0 else fmt.bpo) // 4
+
+    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
         cols = [objs.pos] + ([objs.vel] if fmt.vel_off >= 0 else []) + ([objs.size] if fmt.size_off >= 0 else [])
         a32 = np.concatenate(cols, axis=1, dtype="<f4") if len(cols) > 1 else objs.pos.astype("<f4")
-        ok = bool(np.abs(a32[:, :3]).max() <= PAPER_POS_LIMIT)
-        if fmt.vel_off >= 0:
-            ok &= bool(np.abs(a32[:, 3:5]).max() <= PAPER_VEL_LIMIT)
-        if fmt.size_off >= 0:
-            sz = a32[:, fmt.size_off // 4 : fmt.size_off // 4 + 3]
-            ok &= bool(sz.min() >= 0.0) & bool(sz.max() <= PAPER_SIZE_LIMIT)
-        if fmt.q_off < 0:
+        plan = fmt.plan
+        # float32 values against bounds exact in float32: |pos| <= 1e4, |vel| <= 1e3, size in [0, 100]; NaN fails.
+        ok = bool(((a32 >= plan.lo) & (a32 <= plan.hi)).all())  # type: ignore[union-attr]
+        if fmt.q_off < 0 or not ok:
             return a32, ok  # the records are exactly the float32 values
-        buf = np.zeros(n * fmt.bpo, dtype=np.uint8)
-        _view(buf, 0, n, a32.shape[1], "<f4", fmt.bpo)[:] = a32
-        return buf, ok
+        rec = np.zeros(n, plan.dtype)  # type: ignore[union-attr]
+        rec["vals"] = a32
+        return rec, ok
 
     def _unpack(
-        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+        self, rec: np.ndarray, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-        n_f = (fmt.q_off if fmt.q_off >= 0 else fmt.bpo) // 4
-        vals = _view(buf, base, n, n_f, "<f4", fmt.bpo).astype(np.float64)
-        mag = np.abs(vals)  # NaN fails every comparison: one max per group covers finiteness and range
-
-        def bad(what: str) -> MessageError:
-            return MessageError("non_finite" if not np.isfinite(vals).all() else "out_of_range", f"bad {what}")
-
-        if not mag[:, :3].max() <= PAPER_POS_LIMIT:
-            raise bad("position")
-        vel = size = None
-        if fmt.vel_off >= 0:
-            if not mag[:, 3:5].max() <= PAPER_VEL_LIMIT:
-                raise bad("velocity")
-            vel = vals[:, 3:5]
-        if fmt.size_off >= 0:
-            size = vals[:, fmt.size_off // 4 : fmt.size_off // 4 + 3]
-            if not (size.min() >= 0.0 and size.max() <= PAPER_SIZE_LIMIT):
-                raise bad("size")
+        plan = fmt.plan
+        with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
+            vals = rec["vals"].astype(np.float64)
+            # NaN fails every comparison: one bounds check covers finiteness and every range.
+            if not ((vals >= plan.lo) & (vals <= plan.hi)).all():  # type: ignore[union-attr]
+                self._raise_bad(vals, fmt)
+        vel = vals[:, 3:5] if fmt.vel_off >= 0 else None
+        size = vals[:, fmt.size_off // 4 : fmt.size_off // 4 + 3] if fmt.size_off >= 0 else None
         return vals[:, :3], vel, size, np.zeros(n), np.ones(n), np.zeros(n, np.int16)
+
+    @staticmethod
+    def _raise_bad(vals: np.ndarray, fmt: RecordFormat) -> None:
+        """Raise the error for values that failed the bounds check, naming the first bad group."""
+        reason = "non_finite" if not np.isfinite(vals).all() else "out_of_range"
+        mag = np.abs(vals)
+        if not mag[:, :3].max() <= PAPER_POS_LIMIT:
+            raise MessageError(reason, "bad position")
+        if fmt.vel_off >= 0 and not mag[:, 3:5].max() <= PAPER_VEL_LIMIT:
+            raise MessageError(reason, "bad velocity")
+        raise MessageError(reason, "bad size")
 
     def _bounds_ok(self, name: str, lo: float, hi: float) -> bool:
         if not (math.isfinite(lo) and math.isfinite(hi)) or max(-lo, hi) > 1e30:  # (no float32 overflow below)
@@ -396,56 +471,81 @@ class CompactLayout(RecordLayout):
         off += 5 if size else 0
         return off, vel_off, meta_off, size_off, yaw_off
 
-    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray, bool]:
-        buf = np.zeros(n * fmt.bpo, dtype=np.uint8)
-        bpo = fmt.bpo
+    def _plan_fields(self, fmt: RecordFormat) -> tuple[list[str], list[object], list[int]]:
         m = 5 if fmt.vel_off >= 0 else 3
-        ints = np.empty((n, m))
-        ints[:, :3] = objs.pos
-        if m == 5:
-            ints[:, 3:] = objs.vel
-        np.rint(np.multiply(ints, 1.0 / POS_STEP, out=ints), out=ints)  # VEL_STEP == POS_STEP
-        conf = np.rint(objs.score * (1.0 / SCORE_STEP))
-        ok = bool(np.abs(ints).max() <= _I16_MAX)
-        ok &= bool(conf.min() >= 0) & bool(conf.max() <= 100)
-        ok &= bool(objs.cls.min() >= 0) & bool(objs.cls.max() < _N_CLASSES)
+        names = ["iv", "meta", "im"]
+        formats: list[object] = [(_I16, (m,)), _U16, (_I16, (m + 1,))]  # "im" overlaps "iv" and "meta"
+        offsets = [0, fmt.meta_off, 0]
         if fmt.size_off >= 0:
-            sz = np.rint(objs.size * (1.0 / SIZE_STEP))
-            ydeg = objs.yaw * (1800.0 / math.pi)
-            ok &= bool(sz.min() >= 0) & bool(sz.max() <= 255) & bool(np.abs(ydeg).max() < 1e15)
-        if ok:
-            _view(buf, 0, n, m, "<i2", bpo)[:] = ints
-            meta = conf.astype(np.uint16) | (objs.cls.astype(np.uint16) << 7)
-            _view(buf, fmt.meta_off, n, 1, "<u2", bpo)[:, 0] = meta
-            if fmt.size_off >= 0:
-                _view(buf, fmt.size_off, n, 3, "u1", bpo)[:] = sz
-                _view(buf, fmt.yaw_off, n, 1, "<u2", bpo)[:, 0] = np.rint(ydeg).astype(np.int64) % _YAW_CODES
-        return buf, ok
+            names += ["size", "yaw"]
+            formats += [(_U8, (3,)), _U16]
+            offsets += [fmt.size_off, fmt.yaw_off]
+        return names, formats, offsets
+
+    def _plan_bounds(self, fmt: RecordFormat) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        # Packed columns: position [+ velocity], confidence, [size l, w, h,] class * 128 [, yaw in degrees]; all
+        # but the yaw are rounded before the bounds check (the yaw's is |ydeg| < 1e15, before rounding).
+        m = 5 if fmt.vel_off >= 0 else 3
+        size = fmt.size_off >= 0
+        scale = [1.0 / POS_STEP] * m + [1.0 / SCORE_STEP] + ([1.0 / SIZE_STEP] * 3 if size else []) + [128.0]
+        lo = [-float(_I16_MAX)] * m + [0.0] + ([0.0] * 3 if size else []) + [0.0]
+        hi = [float(_I16_MAX)] * m + [100.0] + ([255.0] * 3 if size else []) + [float((_N_CLASSES - 1) << 7)]
+        if size:
+            scale.append(1800.0 / math.pi)
+            lo.append(-_YAW_DEG_MAX)
+            hi.append(_YAW_DEG_MAX)
+        return _frozen(scale), _frozen(lo), _frozen(hi)
+
+    def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
+        plan = fmt.plan
+        m = 5 if fmt.vel_off >= 0 else 3
+        size = fmt.size_off >= 0
+        cols = [objs.pos, objs.vel] if m == 5 else [objs.pos]
+        cols.append(objs.score[:, None])
+        if size:
+            cols.append(objs.size)
+        cols.append(objs.cls[:, None])
+        if size:
+            cols.append(objs.yaw[:, None])
+        # One float64 matrix of every packed value, scaled by the same factors as field by field, rounded
+        # half-even; then one bounds check (NaN fails it) instead of one min/max per field.
+        w = np.concatenate(cols, axis=1, dtype=np.float64)
+        np.multiply(w, plan.scale, out=w)  # type: ignore[union-attr]
+        r = w[:, :-1] if size else w
+        np.rint(r, out=r)
+        if not ((w >= plan.lo) & (w <= plan.hi)).all():  # type: ignore[union-attr]
+            return None, False
+        cls_col = m + 4 if size else m + 1
+        w[:, m] += w[:, cls_col]  # meta word = confidence | class << 7 (exact small integers)
+        rec = np.zeros(n, plan.dtype)  # type: ignore[union-attr]
+        rec["im"] = w[:, : m + 1]  # int16 codes and the meta word (< 2**15: the same bytes as uint16)
+        if size:
+            rec["size"] = w[:, m + 1 : m + 4]
+            # |code| < 1e15 < 2**53: the float remainder is the exact integer one, in [0, 3600).
+            rec["yaw"] = np.mod(np.rint(w[:, -1]), float(_YAW_CODES))
+        return rec, True
 
     def _unpack(
-        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+        self, rec: np.ndarray, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-        bpo = fmt.bpo
-        m = 5 if fmt.vel_off >= 0 else 3
-        ints = _view(buf, base, n, m, "<i2", bpo)
+        ints = rec["iv"]
         if ints.min() == -32768:
             raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
         scaled = ints * POS_STEP  # VEL_STEP == POS_STEP
-        meta = _view(buf, base + fmt.meta_off, n, 1, "<u2", bpo)[:, 0]
-        conf = meta & 0x7F
-        # class codes >= 7 or reserved bits (11-15) set <=> meta >= 7 << 7
-        if conf.max() > 100 or meta.max() >= _N_CLASSES << 7:
+        meta = rec["meta"]
+        score = _SCORE_OF_META.take(meta)
+        if not score.max() <= 1.0:  # +inf: confidence > 100, class code >= 7 or reserved bits set
             raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
         size = None
         yaw = np.zeros(n)
         if fmt.size_off >= 0:
-            size = _view(buf, base + fmt.size_off, n, 3, "u1", bpo) * SIZE_STEP
-            ycode = _view(buf, base + fmt.yaw_off, n, 1, "<u2", bpo)[:, 0]
+            size = rec["size"] * SIZE_STEP
+            ycode = rec["yaw"]
             if ycode.max() >= _YAW_CODES:
                 raise MessageError("out_of_range", "yaw code >= 3600")
             yaw = _YAW_OF_CODE.take(ycode)
-        vel = scaled[:, 3:] if m == 5 else None
-        return scaled[:, :3], vel, size, yaw, conf * SCORE_STEP, (meta >> 7).astype(np.int16)
+        vel = scaled[:, 3:] if fmt.vel_off >= 0 else None
+        return scaled[:, :3], vel, size, yaw, score, _CLS_OF_META.take(meta)
 
     def _extra_arrays(self, objects: ObjectSet, fields: Fields) -> list[tuple[str, np.ndarray]]:
         out = [("yaw", objects.yaw[:, None])] if fields & Fields.SIZE else []

@@ -198,19 +198,24 @@ class Receiver:
                 MessageError("bad_type", f"accept_many needs a sequence of packets, got {type(packets).__name__}")
             )
             return []
-        groups: dict[bytes, list[PacketHeader]] = {}
-        for p in packets:
-            hdr = self._check(p, now)
-            if hdr is not None:
-                groups.setdefault(hdr.message_key, []).append(hdr)
+        checked = [hdr for p in packets if (hdr := self._check(p, now)) is not None]
+        if len(checked) <= 1:  # the usual case (one message, one packet): nothing to group
+            groups: Iterable[list[PacketHeader]] = [checked] if checked else []
+        else:
+            by_key: dict[bytes, list[PacketHeader]] = {}
+            for hdr in checked:
+                by_key.setdefault(hdr.message_key, []).append(hdr)
+            groups = by_key.values()
         out: list[RefPtsMessage] = []
-        for hdrs in groups.values():
+        for hdrs in groups:
             try:
                 out.append(self._decode(hdrs))
                 self.counts["accepted"] += len(hdrs)
                 continue
-            except MessageError:
-                pass
+            except MessageError as e:
+                if len(hdrs) == 1:  # that packet's values are bad: decoding it again would fail alike
+                    self._reject(e)
+                    continue
             good = []  # some packet's values are bad: find which, keep the others
             for h in hdrs:
                 try:
