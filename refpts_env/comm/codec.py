@@ -61,7 +61,7 @@ from refpts_env.comm.framing import (
 )
 from refpts_env.comm.keys import KEY_SOURCES, SECRET_ENV
 from refpts_env.comm.layouts import LAYOUT_BY_CODE, LAYOUTS, QUERY_DTYPES, RecordFormat, RecordLayout
-from refpts_env.comm.message import REASONS, Fields, MessageError, RefPtsMessage
+from refpts_env.comm.message import REASONS, Fields, MessageError, RefPtsMessage, decoded_message
 from refpts_env.config import ConfigError, check_choice, check_range
 from refpts_env.types import ObjectSet
 
@@ -77,6 +77,7 @@ _CRC_RESIDUE = 0x2144DF1C
 #: The ``Fields`` value of each combination of field bits (an enum call per message costs more than the lookup).
 _FIELDS_OF_BITS: tuple[Fields, ...] = tuple(Fields(i) for i in range(FLAG_FIELDS + 1))
 _QUERY_BIT = int(Fields.QUERY)
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True)
@@ -329,7 +330,7 @@ class Codec:
         objs = msg.objects
         if not isinstance(objs, ObjectSet):
             raise MessageError("bad_type", f"msg.objects must be an ObjectSet, got {type(objs).__name__}")
-        n = len(objs)
+        n = objs.pos.shape[0]
         qdim = 0
         if bits & _QUERY_BIT:
             if objs.query is None or objs.query.shape[1] < 1:
@@ -477,8 +478,10 @@ class Codec:
             if verifier is None:
                 raise MessageError("unknown_sender", f"no credentials to verify sender {sender}")
             verifier.verify(packet, crc_end, sender, now)
-        return PacketHeader(
-            packet, layout, fmt, flags & FLAG_FIELDS, sender, seq, frag_i, frag_n, n, t_ms, x_cm, y_cm, yaw_code
+        # tuple.__new__ is what PacketHeader(...) calls, without the NamedTuple's Python-level __new__ frame.
+        return _new_tuple(
+            PacketHeader,
+            (packet, layout, fmt, flags & FLAG_FIELDS, sender, seq, frag_i, frag_n, n, t_ms, x_cm, y_cm, yaw_code),
         )
 
     def _trailer_length(self, packet: bytes, start: int) -> int:
@@ -537,7 +540,7 @@ class Codec:
             h0, buf, base, n = self._gather(headers)
         objects = h0.layout.decode_records(buf, base, h0.record, n, h0.sender_id)
         fields = _FIELDS_OF_BITS[h0.fields]
-        return RefPtsMessage(h0.sender_id, h0.seq, h0.t_ms / 1000.0, h0.sender_pose(), fields, objects)
+        return decoded_message(h0.sender_id, h0.seq, h0.t_ms / 1000.0, h0.sender_pose(), fields, objects)
 
     @staticmethod
     def _gather(headers: Sequence[PacketHeader]) -> tuple[PacketHeader, bytes, int, int]:

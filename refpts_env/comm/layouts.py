@@ -24,11 +24,12 @@ beyond +-65504 are refused).
 
 from __future__ import annotations
 
+import functools
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from types import MappingProxyType
+from types import MappingProxyType, ModuleType
 from typing import ClassVar
 
 import numpy as np
@@ -89,6 +90,24 @@ _U8 = np.dtype("u1")
 _I16 = np.dtype("<i2")
 _U16 = np.dtype("<u2")
 _F32 = np.dtype("<f4")
+
+
+@functools.cache
+def _kernels() -> ModuleType | None:
+    """The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path)."""
+    try:
+        from refpts_env.comm import _kernels
+    except ImportError:
+        return None
+    return _kernels
+
+
+def _canonical_set(arrays: dict[str, np.ndarray | None]) -> ObjectSet:
+    """``ObjectSet.from_canonical(arrays)`` for ``arrays`` holding every field in declaration order: the same
+    instance state, set in one dict update instead of one frozen-dataclass setattr per field."""
+    obj = object.__new__(ObjectSet)
+    obj.__dict__.update(arrays)
+    return obj
 
 
 def _frozen(values: list[float]) -> np.ndarray:
@@ -202,13 +221,12 @@ class RecordLayout(ABC):
         n = len(objs)
         if n == 0:
             return b""
-        # NaN fails every comparison, so one bounds check over all packed values covers finiteness and range.
-        with np.errstate(invalid="ignore", over="ignore"):
-            out, ok = self._pack(objs, fmt, n)
-            if ok and fmt.q_off >= 0:
+        out, ok = self._pack(objs, fmt, n)
+        if ok and fmt.q_off >= 0:
+            with np.errstate(invalid="ignore", over="ignore"):  # float16 overflow is reported, not warned
                 q = objs.query.astype(fmt.q_dtype)  # type: ignore[union-attr]
-                ok = bool(np.isfinite(q).all())
-                out["query"] = q  # type: ignore[index]
+            ok = bool(np.isfinite(q).all())
+            out["query"] = q  # type: ignore[index]
         if not ok:
             self.diagnose(objs, fields, fmt.q_dtype)
             raise MessageError("out_of_range", "objects outside the layout's range")  # unreachable in practice
@@ -216,7 +234,8 @@ class RecordLayout(ABC):
 
     @abstractmethod
     def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
-        """Pack the values of ``n >= 1`` objects; return (records, all in range).
+        """Pack the values of ``n >= 1`` objects; return (records, all in range). NaN, overflow and
+        out-of-range values are reported through the flag, never warned.
 
         ``records.tobytes()`` is the packed records (anything when not all in range); when the format has
         queries, ``records`` must be an array of ``fmt.plan.dtype`` (the queries are written into it afterwards).
@@ -234,10 +253,10 @@ class RecordLayout(ABC):
         """
         if n == 0:  # heartbeat
             return ObjectSet.empty(query_dim=fmt.qdim if fmt.q_off >= 0 else None)
-        rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
-        pos, vel, size, yaw, score, cls = self._unpack(rec, fmt, n)
+        pos, vel, size, yaw, score, cls = self._unpack(buf, base, fmt, n)
         query = None
         if fmt.q_off >= 0:
+            rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
             with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
                 query = rec["query"].astype(np.float32)
                 if not np.isfinite(query).all():
@@ -247,7 +266,7 @@ class RecordLayout(ABC):
         source = np.empty(n, np.int16)
         source.fill(sender)
         # _unpack returns ObjectSet's dtypes and shapes (float64 values, int16 classes): no re-validation.
-        return ObjectSet.from_canonical(
+        return _canonical_set(
             {
                 "pos": pos,
                 "vel": np.zeros((n, 2)) if vel is None else vel,
@@ -264,10 +283,10 @@ class RecordLayout(ABC):
 
     @abstractmethod
     def _unpack(
-        self, rec: np.ndarray, fmt: RecordFormat, n: int
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-        """(pos, vel or None, size or None, yaw, score, cls) of ``n >= 1`` records ``rec`` (of ``fmt.plan.dtype``),
-        checked; no returned array may be a view of ``rec`` (the packet's bytes)."""
+        """(pos, vel or None, size or None, yaw, score, cls) of ``n >= 1`` records at byte ``base`` of ``buf``,
+        checked; no returned array may be a view of ``buf``."""
 
     # -------------------------------------------------------------- validation
 
@@ -382,7 +401,8 @@ class PaperLayout(RecordLayout):
 
     def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
         cols = [objs.pos] + ([objs.vel] if fmt.vel_off >= 0 else []) + ([objs.size] if fmt.size_off >= 0 else [])
-        a32 = np.concatenate(cols, axis=1, dtype="<f4") if len(cols) > 1 else objs.pos.astype("<f4")
+        with np.errstate(invalid="ignore", over="ignore"):  # overflow to inf fails the bounds check below
+            a32 = np.concatenate(cols, axis=1, dtype="<f4") if len(cols) > 1 else objs.pos.astype("<f4")
         plan = fmt.plan
         # float32 values against bounds exact in float32: |pos| <= 1e4, |vel| <= 1e3, size in [0, 100]; NaN fails.
         ok = bool(((a32 >= plan.lo) & (a32 <= plan.hi)).all())  # type: ignore[union-attr]
@@ -393,9 +413,10 @@ class PaperLayout(RecordLayout):
         return rec, ok
 
     def _unpack(
-        self, rec: np.ndarray, fmt: RecordFormat, n: int
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
         plan = fmt.plan
+        rec = np.frombuffer(buf, plan.dtype, n, base)  # type: ignore[union-attr]
         with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
             vals = rec["vals"].astype(np.float64)
             # NaN fails every comparison: one bounds check covers finiteness and every range.
@@ -497,6 +518,19 @@ class CompactLayout(RecordLayout):
         return _frozen(scale), _frozen(lo), _frozen(hi)
 
     def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
+        kernels = _kernels()
+        if kernels is None:
+            return self._pack_numpy(objs, fmt, n)
+        plan = fmt.plan
+        out = np.zeros(n * fmt.bpo, dtype=np.uint8)
+        ok = kernels.pack_compact(
+            objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
+            plan.scale, plan.lo, plan.hi, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+        )  # fmt: skip
+        return (out.view(plan.dtype) if fmt.q_off >= 0 else out), ok  # type: ignore[union-attr]
+
+    def _pack_numpy(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
+        """:meth:`_pack` in numpy (no numba; the kernels' reference)."""
         plan = fmt.plan
         m = 5 if fmt.vel_off >= 0 else 3
         size = fmt.size_off >= 0
@@ -510,11 +544,12 @@ class CompactLayout(RecordLayout):
         # One float64 matrix of every packed value, scaled by the same factors as field by field, rounded
         # half-even; then one bounds check (NaN fails it) instead of one min/max per field.
         w = np.concatenate(cols, axis=1, dtype=np.float64)
-        np.multiply(w, plan.scale, out=w)  # type: ignore[union-attr]
-        r = w[:, :-1] if size else w
-        np.rint(r, out=r)
-        if not ((w >= plan.lo) & (w <= plan.hi)).all():  # type: ignore[union-attr]
-            return None, False
+        with np.errstate(invalid="ignore", over="ignore"):  # overflow to inf fails the bounds check below
+            np.multiply(w, plan.scale, out=w)  # type: ignore[union-attr]
+            r = w[:, :-1] if size else w
+            np.rint(r, out=r)
+            if not ((w >= plan.lo) & (w <= plan.hi)).all():  # type: ignore[union-attr]
+                return None, False
         cls_col = m + 4 if size else m + 1
         w[:, m] += w[:, cls_col]  # meta word = confidence | class << 7 (exact small integers)
         rec = np.zeros(n, plan.dtype)  # type: ignore[union-attr]
@@ -526,8 +561,35 @@ class CompactLayout(RecordLayout):
         return rec, True
 
     def _unpack(
-        self, rec: np.ndarray, fmt: RecordFormat, n: int
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        kernels = _kernels()
+        if kernels is None:
+            return self._unpack_numpy(buf, base, fmt, n)
+        has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
+        scaled = np.empty((n, 5 if has_vel else 3))
+        size = np.empty((n, 3)) if has_size else np.empty((0, 3))
+        yaw = np.empty(n) if has_size else np.zeros(n)
+        score = np.empty(n)
+        cls = np.empty(n, dtype=np.int16)
+        bad = kernels.unpack_compact(
+            np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
+            _SCORE_OF_META, _CLS_OF_META, _YAW_OF_CODE, scaled, size, yaw, score, cls,
+        )  # fmt: skip
+        if bad:  # the numpy path's checks, in its order
+            if bad & kernels.BAD_CODE:
+                raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
+            if bad & kernels.BAD_META:
+                raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
+            raise MessageError("out_of_range", "yaw code >= 3600")
+        vel = scaled[:, 3:] if has_vel else None
+        return scaled[:, :3], vel, size if has_size else None, yaw, score, cls
+
+    def _unpack_numpy(
+        self, buf: bytes, base: int, fmt: RecordFormat, n: int
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_unpack` in numpy (no numba; the kernels' reference)."""
+        rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
         ints = rec["iv"]
         if ints.min() == -32768:
             raise MessageError("out_of_range", "position/velocity code -32768 is reserved")

@@ -48,6 +48,18 @@ class RefPtsMessage:
     objects: ObjectSet
 
 
+def decoded_message(
+    sender_id: int, seq: int, timestamp: float, sender_pose: Pose, fields: Fields, objects: ObjectSet
+) -> RefPtsMessage:
+    """``RefPtsMessage(...)`` for the decoder's hot path: the same instance state, set in one dict update
+    instead of one frozen-dataclass setattr per field (the class has no ``__post_init__`` to skip)."""
+    msg = object.__new__(RefPtsMessage)
+    msg.__dict__.update(
+        sender_id=sender_id, seq=seq, timestamp=timestamp, sender_pose=sender_pose, fields=fields, objects=objects
+    )
+    return msg
+
+
 #: Reasons a packet can be rejected (``MessageError.reason``).
 REASONS: tuple[str, ...] = (
     "bad_type",  # not bytes-like

@@ -193,6 +193,17 @@ class Receiver:
         first packet; objects in packet order. A batch that is not a sequence of packets (bytes-like
         itself, or not iterable) counts once as ``bad_type``.
         """
+        if type(packets) is list and len(packets) == 1:  # the usual case: one message in one packet
+            hdr = self._check(packets[0], now)
+            if hdr is None:
+                return []
+            try:
+                msg = self._decode([hdr])
+            except MessageError as e:
+                self._reject(e)
+                return []
+            self.counts["accepted"] += 1
+            return [msg]
         if isinstance(packets, (bytes, bytearray, memoryview, str)) or not isinstance(packets, Iterable):
             self._reject(
                 MessageError("bad_type", f"accept_many needs a sequence of packets, got {type(packets).__name__}")

@@ -1,0 +1,133 @@
+"""Compiled (numba) record kernels of the compact layout: the per-message hot path of the codec.
+
+Imported lazily by :mod:`refpts_env.comm.layouts` (importing ``refpts_env`` does not load numba); when
+numba is missing the layouts fall back to their numpy implementation, which produces the same bytes,
+arrays and errors (``tests/test_codec_kernels.py`` checks that). Every constant (steps, bounds, lookup
+tables) comes in as an argument from the layout's :class:`~refpts_env.comm.layouts.RecordPlan`, so the
+on-disk cache can never hold stale values.
+
+Floating point is the numpy path's, operation by operation: one IEEE product per value, round half to
+even (``np.rint``), comparisons; no fused or reordered arithmetic (numba's default, no fastmath).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Bits of :func:`unpack_compact`'s result, in the order the checks are reported.
+BAD_CODE = 1  # a position/velocity code -32768 (reserved)
+BAD_META = 2  # confidence > 100, class >= 7 or reserved bits set
+BAD_YAW = 4  # yaw code >= 3600
+
+
+@njit(cache=True)
+def _put_u16(out: np.ndarray, o: int, v: int) -> None:
+    out[o] = v & 0xFF
+    out[o + 1] = (v >> 8) & 0xFF
+
+
+@njit(cache=True)
+def pack_compact(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+    scale: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    has_vel: bool,
+    has_size: bool,
+    bpo: int,
+    out: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """Pack compact records into ``out`` (uint8, ``n * bpo``, value bytes of each record); False if any
+    value is out of range or NaN (``out`` is then garbage).
+
+    Columns of ``scale``/``lo``/``hi``: position [+ velocity], confidence, [size l, w, h,] class, [yaw]
+    (see ``CompactLayout._plan_bounds``): each value is scaled, rounded (all but the yaw) and checked
+    against its inclusive bounds, as the numpy path does for the whole matrix at once.
+    """
+    n = pos.shape[0]
+    m = 5 if has_vel else 3
+    c_cls = m + 4 if has_size else m + 1
+    for i in range(n):
+        o = i * bpo
+        for j in range(m):
+            x = pos[i, j] if j < 3 else vel[i, j - 3]
+            v = np.rint(x * scale[j])
+            if not (lo[j] <= v <= hi[j]):
+                return False
+            _put_u16(out, o, np.int64(v))  # two's complement of the int16 code
+            o += 2
+        conf = np.rint(score[i] * scale[m])
+        k = np.rint(cls[i] * scale[c_cls])
+        if not (lo[m] <= conf <= hi[m]) or not (lo[c_cls] <= k <= hi[c_cls]):
+            return False
+        _put_u16(out, o, np.int64(conf) + np.int64(k))  # confidence | class << 7
+        o += 2
+        if has_size:
+            for j in range(3):
+                v = np.rint(size[i, j] * scale[m + 1 + j])
+                if not (lo[m + 1 + j] <= v <= hi[m + 1 + j]):
+                    return False
+                out[o + j] = np.int64(v)
+            ydeg = yaw[i] * scale[m + 5]
+            if not (lo[m + 5] <= ydeg <= hi[m + 5]):
+                return False
+            _put_u16(out, o + 3, np.int64(np.rint(ydeg)) % 3600)  # |code| < 1e15: exact; Python's modulo
+    return True
+
+
+@njit(cache=True)
+def unpack_compact(
+    buf: np.ndarray,
+    base: int,
+    bpo: int,
+    step: float,
+    size_step: float,
+    score_lut: np.ndarray,
+    cls_lut: np.ndarray,
+    yaw_lut: np.ndarray,
+    scaled: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """Decode the values of ``scaled.shape[0]`` compact records at byte ``base`` of ``buf`` (uint8) into
+    ``scaled`` (position [+ velocity] codes times ``step``), ``size`` (l, w, h codes times ``size_step``;
+    zero rows: no size), ``yaw`` (``yaw_lut[code]``), ``score`` (``score_lut[meta]``, +inf for an invalid
+    word) and ``cls`` (``cls_lut[meta]``); return the ``BAD_*`` bits of the checks that failed (0: all valid).
+    """
+    n, m = scaled.shape
+    has_size = size.shape[0] == n
+    bad = 0
+    for i in range(n):
+        o = base + i * bpo
+        for j in range(m):
+            c = np.int64(buf[o]) | (np.int64(buf[o + 1]) << 8)
+            if c >= 32768:
+                c -= 65536
+            if c == -32768:
+                bad |= BAD_CODE
+            scaled[i, j] = np.float64(c) * step
+            o += 2
+        meta = np.int64(buf[o]) | (np.int64(buf[o + 1]) << 8)
+        o += 2
+        s = score_lut[meta]
+        if not s <= 1.0:
+            bad |= BAD_META
+        score[i] = s
+        cls[i] = cls_lut[meta]
+        if has_size:
+            for j in range(3):
+                size[i, j] = np.float64(buf[o + j]) * size_step
+            code = np.int64(buf[o + 3]) | (np.int64(buf[o + 4]) << 8)
+            if code >= yaw_lut.shape[0]:
+                bad |= BAD_YAW
+                code = 0
+            yaw[i] = yaw_lut[code]
+    return bad
