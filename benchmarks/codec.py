@@ -6,12 +6,24 @@ and the median time per whole-message encode and decode (all packets, ``check_pa
 authentication, with an HMAC group key (``+hmac``) and with ECDSA P-256 signatures (``+ecdsa``, when the
 ``cryptography`` package is installed; every packet verified, certificates cached). ``--quick``: 20 repeats.
 The cost of security alone (per packet and per frame) is ``benchmarks/security.py``.
+
+``--round`` prints only issue 13's per-call figure, what ``scale.py``'s ``per_call`` times as
+``encode_decode_20_us``: encode a 20-object compact position + velocity + size message and take it in
+through a :class:`Receiver` (``accept_many``, clock and replay window on), best of ``--repeat`` means of 50
+calls, in microseconds. ``--baseline PYTHON`` runs that figure alternately in this interpreter and in
+``PYTHON`` (e.g. a venv with another commit installed: ``/work/venv/bin/python``), ``--rounds`` times each,
+and prints the best of each and their ratio (A/B on a loaded machine). ``--numpy`` switches the compiled
+record kernels off (the layouts' numpy path, as without numba: the same bytes, slower).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -79,6 +91,47 @@ def codec_and_credentials(layout: str, scheme: str) -> tuple[Codec, PacketSigner
     return Codec(cfg), creds[1].signer, creds[0].verifier
 
 
+def codec_round_us(repeat: int, inner: int = 50) -> float:
+    """Microseconds per encode + ``Receiver.accept_many`` of a 20-object message (``scale.py``'s per-call figure).
+
+    The objects are ``scale.py``'s (20 of ``fusion.py``'s synthetic detections, with velocity, size, yaw and
+    score), the codec the full pipeline's default (compact layout, no auth), the pose a SUMO highway agent's.
+    """
+    from fusion import _scenes  # benchmarks/fusion.py
+
+    own = _scenes(np.random.default_rng(0))[(1, 50)][0]
+    objs = own.take(np.arange(20))
+    codec = Codec(CodecConfig())
+    rx = Receiver(codec, own_id=0, senders=range(4))
+    pose = Pose(462.7, -5.25, 0.0, 0.8)
+    seq = iter(range(1, 10**9))
+
+    def codec_round() -> list[RefPtsMessage]:
+        msg = RefPtsMessage(1, next(seq), 0.0, pose, Fields.VEL | Fields.SIZE, objs)
+        return rx.accept_many(codec.encode(msg, now=0.0), now=0.0)
+
+    assert len(codec_round()[0].objects) == 20
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            codec_round()
+        best = min(best, (time.perf_counter() - t0) / inner)
+    return best * 1e6
+
+
+def ab_rounds(baseline: str, rounds: int, repeat: int) -> None:
+    """Print the per-call figure of this interpreter and of ``baseline``, measured alternately."""
+    cmd = [str(Path(__file__).resolve()), "--round", "--json", "--repeat", str(repeat)]
+    best: dict[str, float] = {"this": float("inf"), "baseline": float("inf")}
+    for _ in range(rounds):
+        for name, python in (("this", sys.executable), ("baseline", baseline)):
+            out = subprocess.run([python, *cmd], capture_output=True, text=True, check=True).stdout
+            best[name] = min(best[name], json.loads(out.strip().splitlines()[-1])["encode_decode_20_us"])
+    print(f"encode + decode of 20 objects: {best['this']:.1f} us ({sys.executable}), {best['baseline']:.1f} us "
+          f"({baseline}): {best['baseline'] / best['this']:.2f}x; best of {rounds} alternating runs")  # fmt: skip
+
+
 def main() -> None:
     """Print the size and speed table."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -86,9 +139,26 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=200)
     ap.add_argument("--qdim", type=int, default=256)
     ap.add_argument("--quick", action="store_true", help="20 repeats (overrides --repeat)")
+    ap.add_argument("--round", action="store_true", help="only the per-call encode + decode figure (scale.py's)")
+    ap.add_argument("--json", action="store_true", help="with --round: print it as JSON")
+    ap.add_argument("--baseline", metavar="PYTHON", help="with --round: A/B against this interpreter")
+    ap.add_argument("--rounds", type=int, default=5, help="with --baseline: alternating runs of each")
+    ap.add_argument("--numpy", action="store_true", help="without the compiled record kernels (numpy path)")
     args = ap.parse_args()
+    if args.numpy:
+        from refpts_env.comm import layouts
+
+        layouts._kernels = lambda: None  # type: ignore[assignment]
     if args.quick:
         args.repeat = 20
+    if args.round:
+        if args.baseline:
+            ab_rounds(args.baseline, args.rounds, args.repeat)
+        elif args.json:
+            print(json.dumps({"encode_decode_20_us": codec_round_us(args.repeat)}))
+        else:
+            print(f"encode + decode of 20 objects: {codec_round_us(args.repeat):.1f} us")
+        return
     rng = np.random.default_rng(0)
     objs = make_objects(rng, args.n, args.qdim)
     levels = {**LEVELS, "pos_vel_size_query": Fields.VEL | Fields.SIZE | Fields.QUERY}
