@@ -20,6 +20,12 @@ at 0.1 m (0-25.5 m) and yaw uint16 at 0.1 deg (0-359.9), + queries float16 (or f
 ``CodecConfig.query_dtype``). Bytes per object: 8 / 12 / 13 / 17 (CPM UPER: about 13 / 18.8 / 17.9 /
 23.6). Round trips are exact to half a quantization step; float16 queries to a relative 2**-11 (values
 beyond +-65504 are refused).
+
+Speed: each :class:`RecordFormat` carries a :class:`RecordPlan` (a structured dtype of the record and the
+per-column scale and bounds), so a message is packed and checked in one pass, with the detailed error
+computed only when that check fails. Compact records are packed and unpacked by the compiled kernels of
+:mod:`refpts_env.comm._kernels` when numba is installed, by numpy otherwise: the same bytes, arrays and
+errors either way (``tests/test_codec_kernels.py``).
 """
 
 from __future__ import annotations
