@@ -205,3 +205,32 @@ def test_joint_detection_adds_exactly_the_delivered_objects() -> None:
     none = SharedView(1, snd, snd_view, np.zeros(snd_view.rows.size, bool), 1.0, pose_s)
     res = joint_detect(ego, own, own_view, world, pose_e, [none], np.random.default_rng(4), scheme.extent(0))
     assert res.objects is own
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.5])
+def test_joint_detection_keeps_every_views_evidence(weight: float) -> None:
+    """Two views that each detect an object with p = 0.6: the joint head detects it with
+    1 - (1 - 0.6)(1 - w 0.6) (what late fusion of the two detectors reaches when w = 1), not with the
+    single-draw 0.6 of the combined visibility; the ego's own detections stay as they were."""
+    from test_payloads import make_world
+
+    from refpts_env.perception import Detector, DetectorConfig
+    from refpts_env.types import Pose
+
+    cfg = DetectorConfig(kind="gt_fnfp", range_m=200.0, fn_rate=0.4)
+    rng = np.random.default_rng(11)
+    n = 2000
+    xy = np.vstack([[0.0, 0.0], [-30.0, 0.0], np.column_stack([rng.uniform(-80, 80, n), rng.uniform(-80, 80, n)])])
+    world = make_world(xy)
+    ego, snd = Detector(cfg), Detector(cfg)
+    own, own_view = ego.detect_view(world, 0, np.random.default_rng(2))
+    _, snd_view = snd.detect_view(world, 1, np.random.default_rng(3))
+    assert np.allclose(own_view.p[own_view.rows >= 2], 0.6) and np.allclose(snd_view.p[snd_view.rows >= 2], 0.6)
+    sv = SharedView(1, snd, snd_view, np.ones(snd_view.rows.size, bool), weight, Pose(-30.0, 0.0, 0.0))
+    res = joint_detect(ego, own, own_view, world, Pose(0.0, 0.0, 0.0), [sv], np.random.default_rng(4))
+    objects = set(world.ids[2:].tolist())
+    hit = set(res.objects.gt_id.tolist()) & objects
+    assert set(own.gt_id.tolist()) & objects <= hit  # the ego's own detections are kept
+    p = 1.0 - 0.4 * (1.0 - weight * 0.6)
+    sd = np.sqrt(p * (1.0 - p) / n)
+    assert abs(len(hit) / n - p) < 4.0 * sd  # 0.84 (w = 1) or 0.72 (w = 0.5), not 0.6

@@ -10,10 +10,21 @@ models that from the detector model the env already has, without training anythi
   their own range and field of view, times a weight ``w_k``: 1 for the ego, for senders with the same
   model (``model_id``) and for raw data of the ego's own sensor modality; ``1 - domain_gap`` for features
   of an unlike model (a shared model is what feature fusion needs; raw data of another modality: 0).
-* **Combined before the detection draw.** ``V = 1 - prod_k (1 - w_k v_k)`` (the union of independent
-  visible parts) replaces the ego's visible fraction and the best viewpoint's range factor ``R`` the
-  ego's, in the ego's own detection model: ``p = (1 - fn) p_max R V^x``, zero below the ego's occlusion
-  threshold. With only the ego's view this is the ego's own detector: ``p`` equals its probability.
+* **Combined before the detection draw.** Two ways evidence adds up in one head, and the joint head
+  gets the better of the two for each object:
+
+  - *partial views complete each other*: ``V = 1 - prod_k (1 - w_k v_k)`` (the union of independent
+    visible parts) replaces the ego's visible fraction and the best viewpoint's range factor ``R`` the
+    ego's, in the ego's own detection model: ``p_V = (1 - fn) p_max R V^x``, zero below the ego's
+    occlusion threshold;
+  - *each view's evidence is kept*: a head over the fused map fires at least where a head over any one
+    view would, so ``p_U = 1 - prod_k (1 - w_k p_k)`` with ``p_k`` each viewpoint's own single-view
+    detection probability (its sensor's range, field of view, occlusion and detector model: what its
+    data holds about the object). With ``w = 1`` this is what box-level late fusion of independent
+    detectors reaches, so joint detection with a shared model is never below late fusion's recall.
+
+  ``p = max(p_V, p_U)``. With only the ego's view both are the ego's own detector: ``p`` equals its
+  probability.
 * **The ego's detections stay.** The ego's own draws are kept as they were (the same random stream, so
   nothing arriving gives exactly the ego-only result); an object the ego missed is detected with the
   conditional probability ``(p_joint - p_ego) / (1 - p_ego)``, from the ego's joint-detection stream.
@@ -128,15 +139,17 @@ def joint_detect(
     ev[0, at], rf[0, at] = own_view.vis, own_view.range_factor
     p_ego = np.zeros(n)
     p_ego[at] = own_view.p
+    miss = 1.0 - p_ego  # prod_k (1 - w_k p_k): no viewpoint's own evidence fires
     for k, s in enumerate(use, start=1):
         ok = s.covered & (s.view.vis > 0.0) & (s.view.rows != ego_row)
         a = np.searchsorted(rows, s.view.rows[ok])
         ev[k, a], rf[k, a] = s.weight * s.view.vis[ok], s.view.range_factor[ok]
+        miss[a] *= 1.0 - s.weight * s.view.p[ok]
     contrib = (ev[1:] > 0.0).any(axis=0)
     stats.n_shared_objects = int(contrib.sum())
     vis = 1.0 - np.prod(1.0 - ev, axis=0)
     rng_f = np.where(ev > 0.0, rf, 0.0).max(axis=0)
-    p_joint = _joint_probability(detector, vis, rng_f)
+    p_joint = np.maximum(_joint_probability(detector, vis, rng_f), 1.0 - miss)
     detected = np.isin(world.ids[rows], own.gt_id[own.gt_id >= 0])
     inside = np.ones(n, bool) if extent is None else _inside(world, ego, rows, detector.cfg.latency_s, extent)
     cand = np.flatnonzero(contrib & ~detected & inside)
