@@ -3,12 +3,14 @@
 Prints figures and the issue-13 targets with "met" / "not met" (nothing is asserted). Every ratio is
 taken against a baseline measured in the same run (the machine is shared). Sections:
 
-1. Agents 1, 2, 4, 8, 16, 32 (``spaced_agents``, full pipeline, ``highway`` at its normal traffic):
+1. The scenario's 4 agents, the same with its 3 senders send-only (``senders.role = "send_only"``),
+   then agents 1, 2, 4, 8, 16, 32 (``spaced_agents``, full pipeline, ``highway`` at its normal traffic):
    env frames/s, the bare libsumo loop on the same traffic seed (``env_step.compare``), and the
    exclusive per-stage time (``env_step.StageTimer``; the senders' fusion and tracker apart).
 2. Vehicles ~50 -> ~400 (``backend.sumo.traffic_scale`` 0.5, 1, 2, 4) with 4 agents, same columns.
 3. Per call at realistic sizes: fuse() of 1 sender x 50 points, tracker update 10 x 10, encode +
-   decode (receiver) of a 20-object message, detection of all 4 agents on a ~100-vehicle SUMO world.
+   decode (receiver) of a 20-object message, detection of all 4 agents on a ~100-vehicle SUMO world
+   (the pipeline's batched ``DetectorBatch.detect_all``, each agent from its own stream).
 4. highway-env: the env (ground-truth pipeline) against a plain highway-env step.
 5. Cold start: a fresh process, first episode against later ones.
 6. Vector env (:mod:`refpts_env.vector_env`): aggregate frames/s with 1 and 2 worker processes.
@@ -63,7 +65,8 @@ def stage_run(cfg: Any, frames: int, seed: int) -> tuple[dict[str, float], float
             timer.seconds[name] = 0.0
         p = env.pipeline
         for i, a in enumerate(cfg.agents):
-            if a.role != "ego":  # wrapped first: instrument's outer wrapper then keeps ~0 of it
+            # Wrapped first: instrument's outer wrapper then keeps ~0 of it. Send-only senders have neither.
+            if a.role != "ego" and p.fusions[i] is not None:
                 timer.wrap(p.fusions[i], "fuse", SENDER_STAGES[0])
                 timer.wrap(p.trackers[i], "update", SENDER_STAGES[1])
         timer.instrument(env)
@@ -166,10 +169,11 @@ def per_call(repeats: int, inner: int) -> dict[str, float]:
         for _ in range(5):
             env.step(dict.fromkeys(env.agents, 0))
         world, p = env.world, env.pipeline
-        det_rng = np.random.default_rng(2)
+        # As the pipeline detects: every agent in one batched pass, each from its own stream.
+        det_rngs = [np.random.default_rng([2, i]) for i in range(p.n)]
         out["vehicles"] = float(len(world))
         out["detect_4_agents_us"] = _best_us(
-            lambda: [d.detect(world, i, det_rng) for i, d in enumerate(p.detectors)], repeats, inner
+            lambda: p.detector_batch.detect_all(world, range(p.n), det_rngs), repeats, inner
         )
         objs = own.take(np.arange(20))  # 20 of the synthetic scene's detections (velocity, size, yaw, score)
         rx = Receiver(p.codec, p.credentials[0].verifier, own_id=0, senders=range(p.n))
@@ -239,12 +243,10 @@ def targets(res: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     """(target, limit, measured, met / not met) rows."""
     a = {r["agents"]: r for r in res["agents"]}
     base = res["scenario4"]
-    snd = base["ms_fusion (senders)"] + base["ms_tracker (senders)"]
-    send_only = base["ratio"] * (1.0 - snd / base["stage_total_ms"])
     pc = res["per_call"]
     rows = [
         ("full pipeline, 4 agents vs bare libsumo", 2.5, base["ratio"], "x"),
-        ("1 ego + 3 send-only senders vs bare (estimate*)", 1.5, send_only, "x"),
+        ("1 ego + 3 send-only senders vs bare libsumo", 1.5, res["send_only"]["ratio"], "x"),
         ("8 agents vs 4-agent time", 2.0, a[8]["env_ms"] / a[4]["env_ms"], "x"),
         ("fuse() 1 sender x 50 points", 100.0, pc["fuse_1x50_us"], " us"),
         ("tracker update 10 x 10", 50.0, pc["tracker_10x10_us"], " us"),
@@ -261,6 +263,7 @@ def write_outputs(out: Path, res: dict[str, Any], report: str, argv: list[str]) 
     out.mkdir(parents=True, exist_ok=True)
     rows = [{"section": "agents", **r} for r in res["agents"]] + [{"section": "vehicles", **r} for r in res["traffic"]]
     rows.append({"section": "scenario", **res["scenario4"]})
+    rows.append({"section": "send_only", **res["send_only"]})
     keys = list(dict.fromkeys(k for r in rows for k in r))
     with (out / "scale.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
@@ -333,10 +336,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     big = max(5, f // 3)  # fewer frames for 16 and 32 agents (each frame costs several times more)
     res: dict[str, Any] = {}
     res["scenario4"] = env_case("highway, its 4 agents", scenario("sumo", "full"), f, seed, rep)
+    only = scenario("sumo", "full", **{"senders.role": "send_only"})
+    res["send_only"] = env_case("1 ego + 3 send-only", only, f, seed, rep)
     res["agents"] = [
         env_case(f"{n} agents", scenario("sumo", "full", n), f if n <= 8 else big, seed, rep) for n in AGENTS
     ]
-    print_rows("1. agents (full pipeline, traffic_scale 1)", [res["scenario4"], *res["agents"]])
+    print_rows("1. agents (full pipeline, traffic_scale 1)", [res["scenario4"], res["send_only"], *res["agents"]])
     print("growth per doubling of agents (stages above 5 % of the frame, fastest first):")
     for line in growth_lines(res["agents"]):
         print("  " + line)
@@ -397,8 +402,6 @@ def main() -> None:
         for t, lim, val, ok in targets(res):
             print(f"{t:<50} {lim:>10} {val:>12}  {ok}")
         print(
-            "* no send-only role exists: the estimate takes the 4-agent ratio less the senders' fusion and tracker\n"
-            "  share of the frame (their exclusive stage time).\n"
             f"load average (1 min) at the start {load0:.2f}, at the end {os.getloadavg()[0]:.2f} (2 cores): absolute\n"
             "  figures (per call, cold start) are slower than on a quiet machine; the ratios are same-run."
         )

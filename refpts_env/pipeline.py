@@ -189,7 +189,11 @@ class FramePipeline:
         dets: list[ObjectSet | None] = [None] * n
         # All live agents in one pass (the same draws and detections as each detector's own detect).
         live = [int(i) for i in np.flatnonzero(alive)]
-        out, vws = self.detector_batch.detect_all(world, live, [self.det_rng[i] for i in live], self.scheme is not None)
+        batch = self.detector_batch
+        if any(a is not b for a, b in zip(batch.detectors, self.detectors, strict=True)):
+            # A detector was replaced after construction (e.g. wrapped to collect its evidence): batch the new ones.
+            batch = self.detector_batch = DetectorBatch(self.detectors)
+        out, vws = batch.detect_all(world, live, [self.det_rng[i] for i in live], self.scheme is not None)
         for i, d, v in zip(live, out, vws, strict=True):
             dets[i], views[i] = d, v
         self._views = views

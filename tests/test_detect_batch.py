@@ -287,3 +287,35 @@ def test_env_with_batched_detection_equals_per_agent_detection(make_env, scenari
     out_b.append(b.episode_metrics())
     assert len(out_a) > 5
     assert_identical(out_a, out_b)
+
+
+def test_a_detector_replaced_after_construction_is_the_one_that_detects() -> None:
+    """Studies wrap ``pipeline.detectors[i]`` after the env is built (query-head training collects evidence
+    that way): the batched frame must call the wrapper, not the detector it replaced."""
+    from refpts_env.env import RefPtsParallelEnv
+
+    class Counting:
+        def __init__(self, inner: object) -> None:
+            self.inner, self.calls = inner, 0
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self.inner, name)
+
+        def detect_view(self, *a: object, **k: object) -> object:
+            self.calls += 1
+            return self.inner.detect_view(*a, **k)  # type: ignore[attr-defined]
+
+        def detect(self, *a: object, **k: object) -> object:
+            self.calls += 1
+            return self.inner.detect(*a, **k)  # type: ignore[attr-defined]
+
+    env = RefPtsParallelEnv("highway", duration_s=2.0, fusion="refpts")
+    try:
+        env.reset(seed=0)
+        wrapped = Counting(env.pipeline.detectors[1])
+        env.pipeline.detectors[1] = wrapped
+        for _ in range(3):
+            env.step(dict.fromkeys(env.agents, 0))
+        assert wrapped.calls == 3
+    finally:
+        env.close()

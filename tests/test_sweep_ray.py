@@ -8,6 +8,8 @@ from conftest import assert_identical
 from refpts_env.sweep import TIMING_COLUMNS, Axis, SweepSpec, run_sweep
 
 ray = pytest.importorskip("ray")
+if not hasattr(ray, "init"):  # a Ray session folder (e.g. /tmp/ray) in the working directory, not Ray
+    pytest.skip("ray is not installed (only a folder named ray is importable)", allow_module_level=True)
 
 
 @pytest.fixture(scope="module")
