@@ -247,6 +247,9 @@ class StageTimer:
         self.wrap(env.backend, "step", "backend")
         for loc in p.localizers:
             self.wrap(loc, "estimate", "localize")
+        # The frame detects every live agent in one batched call; detectors it cannot batch run their own
+        # detect inside it (wrapped too: exclusive timing counts them once).
+        self.wrap(p.detector_batch, "detect_all", "detect")
         for det in p.detectors:
             self.wrap(det, "detect", "detect")
             if hasattr(det, "detect_view"):
