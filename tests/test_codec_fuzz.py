@@ -32,7 +32,7 @@ SPECIAL_F16 = np.array([np.nan, np.inf, -np.inf, 65504, 0.0], np.float16)
 KEYS = {i: insecure_key_from_seed(3, f"fuzz-{i}") for i in range(4)}
 
 
-def _objects(rng: np.random.Generator, n: int, qdim: int) -> ObjectSet:
+def _objects(rng: np.random.Generator, n: int, qdim: int = 0) -> ObjectSet:
     return ObjectSet(
         pos=rng.uniform(-327, 327, (n, 3)),
         vel=rng.uniform(-300, 300, (n, 2)),

@@ -20,6 +20,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from conftest import assert_identical
+from test_codec_fuzz import _objects
 
 from refpts_env.comm import layouts
 from refpts_env.comm.auth import _SEQ_MOD, ReplayWindow
@@ -39,18 +40,6 @@ EDGES = {
     "score": [1.0, 1.005, 1.0050000001, -0.005, -0.0050001, np.nan],
     "cls": [-1, 7, 6],
 }
-
-
-def _objects(rng: np.random.Generator, n: int, qdim: int = 0) -> ObjectSet:
-    return ObjectSet(
-        pos=rng.uniform(-327, 327, (n, 3)),
-        vel=rng.uniform(-300, 300, (n, 2)),
-        size=rng.uniform(0, 25.4, (n, 3)),
-        yaw=rng.uniform(-10, 10, n),
-        score=rng.uniform(0, 1, n),
-        cls=rng.integers(0, 7, n),
-        query=rng.normal(0, 100, (n, qdim)).astype(np.float32) if qdim else None,
-    )
 
 
 def _variants(rng: np.random.Generator, n: int, qdim: int) -> Iterator[ObjectSet]:

@@ -7,12 +7,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import assert_identical
+from test_perception import agent_states
 
 from refpts_env.perception import PROFILES, Detector, DetectorConfig, visible_fraction
 from refpts_env.perception.batch import DetectorBatch, detect_all
 from refpts_env.perception.detector import View
 from refpts_env.perception.visibility import visible_fraction_grouped
-from refpts_env.types import AgentStates, ObjectClass, ObjectSet, WorldState
+from refpts_env.types import ObjectClass, ObjectSet, WorldState
 
 _FIELDS = ("pos", "vel", "size", "yaw", "score", "cls", "query", "gt_id", "source", "age")
 _VIEW_FIELDS = ("rows", "dist", "vis", "range_factor", "p")
@@ -26,20 +27,7 @@ def _world(rng: np.random.Generator, n: int, n_agents: int, occluders: bool) -> 
     truck = rng.random(n) < 0.2
     size = np.where(truck[:, None], [12.0, 2.5, 3.6], [4.6, 1.85, 1.6])
     speed = rng.uniform(0.0, 30.0, n)
-    agents = AgentStates(
-        present=np.ones(n_agents, bool),
-        lane_index=np.zeros(n_agents, np.int64),
-        num_lanes=np.full(n_agents, 3),
-        lane_width=np.full(n_agents, 3.5),
-        lateral_offset=np.zeros(n_agents),
-        heading_error=np.zeros(n_agents),
-        on_road=np.ones(n_agents, bool),
-        collided=np.zeros(n_agents, bool),
-        odometer=np.zeros(n_agents),
-        dist_to_junction=np.full(n_agents, np.inf),
-        route_done=np.zeros(n_agents, bool),
-        speed_limit=np.full(n_agents, 30.0),
-    )
+    agents = agent_states(n_agents)
     occ = ()
     if occluders:
         occ = tuple(

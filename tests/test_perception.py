@@ -34,17 +34,9 @@ CAR = (4.6, 1.85, 1.6)
 TRUCK = (12.0, 2.5, 3.6)
 
 
-def make_world(
-    objs: list[tuple[float, ...]],
-    n_agents: int = 1,
-    occluders: tuple[np.ndarray, ...] = (),
-    cls: list[int] | None = None,
-) -> WorldState:
-    """A world from rows ``(x, y, yaw, l, w, h, vx, vy)``; the first ``n_agents`` rows are agents."""
-    a = np.asarray(objs, dtype=np.float64).reshape(-1, 8)
-    n = a.shape[0]
-    size = a[:, 3:6]
-    agents = AgentStates(
+def agent_states(n_agents: int) -> AgentStates:
+    """Agents on a straight 3-lane road: present, on the road, nothing collided."""
+    return AgentStates(
         present=np.ones(n_agents, bool),
         lane_index=np.zeros(n_agents, np.int64),
         num_lanes=np.full(n_agents, 3),
@@ -58,6 +50,19 @@ def make_world(
         route_done=np.zeros(n_agents, bool),
         speed_limit=np.full(n_agents, 30.0),
     )
+
+
+def make_world(
+    objs: list[tuple[float, ...]],
+    n_agents: int = 1,
+    occluders: tuple[np.ndarray, ...] = (),
+    cls: list[int] | None = None,
+) -> WorldState:
+    """A world from rows ``(x, y, yaw, l, w, h, vx, vy)``; the first ``n_agents`` rows are agents."""
+    a = np.asarray(objs, dtype=np.float64).reshape(-1, 8)
+    n = a.shape[0]
+    size = a[:, 3:6]
+    agents = agent_states(n_agents)
     if cls is None:
         cls = [ObjectClass.TRUCK if size[i, 0] > 8 else ObjectClass.CAR for i in range(n)]
     return WorldState(
