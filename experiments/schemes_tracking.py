@@ -8,6 +8,9 @@ reference-point fusion (0.671) with unlimited communication. This study runs eve
   model can do when everything arrives;
 * **unconstrained, shared model**: the same with ``fusion.joint.domain_gap = 0``: the feature-level
   schemes as if every agent ran the same network (M3CAD's setting); the other schemes do not change;
+* **unconstrained, shared model, 61 m map**: the same with a BEV map of 240 x 240 cells (+-61.4 m,
+  57,600 KB) instead of M3CAD's 200 x 200 (+-51.2 m): as large as the senders' sensor range
+  (``lidar_short``, 60 m), so the map holds everything the senders' boxes can report;
 * **loaded**: 6 Mbit/s shared with background V2X stations (penetration 0.3, CAMs by EN 302 637-2),
   3GPP TR 37.885 urban propagation (NLOS through the corner buildings, blocking vehicles, shadowing)
   and Sepulcre et al.'s contention: what arrives before the 50 ms fusion deadline.
@@ -29,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -46,11 +50,17 @@ _LOADED = {
     "propagation": {"model": "3gpp"},
     "contention": {"model": "sepulcre"},
 }
-#: Settings: (channel overrides, joint domain gap or None for the default).
-SETTINGS: dict[str, tuple[dict[str, object], float | None]] = {
-    "unconstrained": ({"capacity_bps": math.inf}, None),
-    "unconstrained, shared model": ({"capacity_bps": math.inf}, 0.0),
-    "loaded": (_LOADED, None),
+#: A BEV map (0.512 m cells) covering the senders' 60 m sensor range: 240 x 240 cells, +-61.44 m.
+WIDE_GRID = (240, 240)
+#: Settings: (channel overrides, other overrides).
+SETTINGS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
+    "unconstrained": ({"capacity_bps": math.inf}, {}),
+    "unconstrained, shared model": ({"capacity_bps": math.inf}, {"fusion.joint.domain_gap": 0.0}),
+    "unconstrained, shared model, 61 m map": (
+        {"capacity_bps": math.inf},
+        {"fusion.joint.domain_gap": 0.0, "fusion.bev.grid": WIDE_GRID},
+    ),
+    "loaded": (_LOADED, {}),
 }
 #: Paired AMOTA differences reported under the table: (better?, than), each per setting.
 PAIRS = (("late", "none"), ("bev_features", "late"), ("bev_features", "none"), ("raw_points", "late"))
@@ -66,8 +76,7 @@ COLUMNS = (
 
 def scenario(name: str, fusion: str, setting: str) -> ScenarioConfig:
     """The scenario with ``fusion`` under ``setting``'s channel (and, for joint schemes, its domain gap)."""
-    channel, gap = SETTINGS[setting]
-    extra = {} if gap is None else {"fusion.joint.domain_gap": gap}
+    channel, extra = SETTINGS[setting]
     return scenario_with_senders(name, fusion=fusion, channel=channel, **extra)
 
 
@@ -162,7 +171,9 @@ def main() -> None:
         f"# Tracking per sharing scheme on `{args.scenario}`\n\n"
         f"Mean ± s.e. over {args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}); the oracle "
         "drives every vehicle. `unconstrained`: infinite capacity, no loss, no background stations; `shared model`: "
-        "the same with `fusion.joint.domain_gap = 0` (default 0.5 between unlike detector models). `loaded`: 6 "
+        "the same with `fusion.joint.domain_gap = 0` (default 0.5 between unlike detector models); `61 m map`: the "
+        "same with a 240 x 240 map (+-61.4 m, covering the senders' 60 m sensor range) instead of M3CAD's "
+        "200 x 200 (+-51.2 m). `loaded`: 6 "
         "Mbit/s, penetration 0.3 (CAMs), 3GPP TR 37.885 propagation with the scenario's buildings, Sepulcre et al. "
         "contention. `in time`: share of the other agents' payload that reached the ego by the fusion deadline.\n\n"
         + md
@@ -171,7 +182,7 @@ def main() -> None:
         + "\n"
     )
     (args.out / "command.txt").write_text(
-        " ".join(["python", "experiments/schemes_tracking.py", *sys.argv[1:]]) + f"\n# wall time {wall:.0f} s\n"
+        shlex.join(["python", "experiments/schemes_tracking.py", *sys.argv[1:]]) + f"\n# wall time {wall:.0f} s\n"
     )
     print(f"\nwrote {args.out}/table.md, rows.csv ({wall:.0f} s)")
 

@@ -131,3 +131,34 @@ def test_default_checks_remove_the_phantom_and_cost_honest_senders_little(phanto
     assert phantoms["default"].mean() <= 0.1 * phantoms["off"].mean(), phantoms
     honest = _by([r for r in phantom_attack if r["attack"] == "lidar_short"], "variant", "track_amota")
     assert paired_bootstrap(honest["off"], honest["default"]).lo > -0.02, "checks may cost honest AMOTA <= 0.02"
+
+
+@pytest.fixture(scope="module")
+def schemes() -> dict[str, dict[str, np.ndarray]]:
+    """The sharing-schemes study's unconstrained settings (oracle drivers): AMOTA per scheme, in seed order.
+
+    ``one model``: every agent on one detector model (no domain gap) and a BEV map as large as the senders'
+    60 m sensor range (240 x 240 cells of 0.512 m); ``unlike models``: the scenario's default gap.
+    """
+    inf = {"comm.channel.capacity_bps": float("inf")}
+    one = {**inf, "fusion.joint.domain_gap": 0.0, "fusion.bev.grid": (240, 240)}
+    out = {}
+    for name, base, fusions in (
+        ("one model", one, ("none", "late", "bev_features")),
+        ("unlike models", inf, ("bev_features",)),
+    ):
+        spec = SweepSpec(("intersection",), (Axis("fusion", fusions),), base, episodes=SEEDS, policy="oracle")
+        out[name] = _by_fusion(run_sweep(spec, workers=2), "track_amota")
+    return out
+
+
+def test_feature_maps_of_one_model_rank_first_and_unlike_models_below_boxes(schemes) -> None:
+    """bev_features >= late >= none with one model and a map covering the senders' range; < late across a domain gap."""
+    one = schemes["one model"]
+    late_gain = paired_bootstrap(one["none"], one["late"])
+    assert late_gain.lo > 0.0, f"AMOTA, late - none: {late_gain}"
+    bev_gain = paired_bootstrap(one["late"], one["bev_features"])
+    assert bev_gain.mean >= 0.0 and bev_gain.lo > -0.005, f"AMOTA, bev_features - late (one model): {bev_gain}"
+    gap = paired_bootstrap(one["late"], schemes["unlike models"]["bev_features"])
+    print(f"late - none {late_gain}; bev - late, one model {bev_gain}; bev unlike models - late {gap}")
+    assert gap.hi < 0.0, f"AMOTA, bev_features (unlike models) - late: {gap}"
