@@ -162,6 +162,7 @@ def _rows(
 ) -> list[dict[str, Any]]:
     metrics = env.episode_metrics()
     egos = env.ego_agents
+    roles = {spec.name: spec.role for spec in env.cfg.agents}
     rows = []
     for a in env.possible_agents if all_agents else egos:
         row: dict[str, Any] = {
@@ -172,7 +173,7 @@ def _rows(
             "episode": episode,
             "seed": seed,
             "agent": a,
-            "role": "ego" if a in egos else "sender",
+            "role": "ego" if a in egos else roles[a],
             "frames": tally.frames[a],
             "return": tally.returns[a],
             "wall_s": wall,

@@ -25,7 +25,7 @@ from refpts_env.config import ConfigError
 from refpts_env.env import parallel_env
 from refpts_env.fusion import RefPtsFusion
 from refpts_env.policies import make_policy
-from refpts_env.rollout import act, make_drivers
+from refpts_env.rollout import act, make_drivers, rollout
 from refpts_env.scenario import load_scenario, scenario_path
 from refpts_env.tracking import Tracker
 
@@ -258,3 +258,14 @@ def test_send_only_episode_is_deterministic(refpts_pair) -> None:
         assert_identical({k: v for k, v in a.items() if k != "others"}, {k: v for k, v in b.items() if k != "others"})
     other = _episode("send_only", seed=4)
     assert not np.array_equal(other["frames"][-1]["world"], only["frames"][-1]["world"])
+
+
+def test_rollout_rows_name_each_agents_role() -> None:
+    """A send-only sender's row says ``send_only``, a sender's ``sender``, the ego's ``ego``."""
+    env = parallel_env("highway", **{"agents.sender1.role": "send_only"}, **SHORT)
+    try:
+        rows = rollout(env, "oracle", episodes=1, seed=0, evaluate_planning=False, all_agents=True)
+    finally:
+        env.close()
+    roles = {r["agent"]: r["role"] for r in rows}
+    assert roles == {"ego": "ego", "sender1": "send_only", "sender2": "sender", "sender3": "sender"}

@@ -643,4 +643,4 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
     )
 
 
-__all__ = ["EgoView", "MisbehaviourScreen", "near_matrix", "ray_hits", "take_senders"]
+__all__ = ["EgoView", "MisbehaviourScreen", "hit_pairs", "near_any", "near_matrix", "ray_hits", "take_senders"]

@@ -182,6 +182,40 @@ def visible_fraction(
     overlap &= dist - rad < (dist + rad)[targets, None]
     overlap[np.arange(n_t), targets] = False
     pt, pb = np.nonzero(overlap)
+    blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
+    if segments is not None and segments.shape[0]:
+        blocked |= (ray_segment_hit(rc.reshape(-1), rs.reshape(-1), segments).min(axis=1) < own.reshape(-1)).reshape(
+            n_t, n_rays
+        )
+    return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
+
+
+def _rays_blocked(
+    x: np.ndarray,
+    y: np.ndarray,
+    yaw: np.ndarray,
+    hl: np.ndarray,
+    hw: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    targets: np.ndarray,
+    pt: np.ndarray,
+    pb: np.ndarray,
+    n_rays: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Which of each target's rays a candidate occluder blocks, the rays' entry into the target, their directions.
+
+    Args:
+        x, y, yaw, hl, hw: (B,) boxes (centre, yaw, half length and width).
+        lo, hi: (B,) angular extent of each box.
+        targets: (T,) the evaluated boxes.
+        pt, pb: candidate (target index into ``targets``, occluding box) pairs.
+        n_rays: rays per target, spread evenly over its angular extent.
+
+    Returns:
+        ``(blocked (T, K) bool, own (T, K) entry distance into the target, cos (T, K), sin (T, K))``.
+    """
+    n_t = targets.shape[0]
     lt = lo[targets]
     ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
     rc, rs = np.cos(ang), np.sin(ang)
@@ -194,12 +228,7 @@ def visible_fraction(
     blocked = np.zeros(n_t * n_rays, bool)
     if pt.shape[0]:
         blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
-    blocked = blocked.reshape(n_t, n_rays)
-    if segments is not None and segments.shape[0]:
-        blocked |= (ray_segment_hit(rc.reshape(-1), rs.reshape(-1), segments).min(axis=1) < own.reshape(-1)).reshape(
-            n_t, n_rays
-        )
-    return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
+    return blocked.reshape(n_t, n_rays), own, rc, rs
 
 
 def visible_fraction_grouped(
@@ -250,18 +279,7 @@ def visible_fraction_grouped(
     ov &= pair_b != targets[pair_t]
     sel = np.flatnonzero(ov)
     pt, pb = pair_t[sel], pair_b[sel]
-    lt = lo[targets]
-    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
-    rc, rs = np.cos(ang), np.sin(ang)
-    ray_t = np.concatenate([np.arange(n_t), pt])
-    box = np.concatenate([targets, pb])
-    bp = np.column_stack([x, y, np.cos(yaw), np.sin(yaw), hl, hw])[box]
-    ent = ray_box_entry(rc[ray_t], rs[ray_t], bp[:, 0:1], bp[:, 1:2], bp[:, 2:3], bp[:, 3:4], bp[:, 4:5], bp[:, 5:6])
-    own = ent[:n_t]
-    blocked = np.zeros(n_t * n_rays, bool)
-    if pt.shape[0]:
-        blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
-    blocked = blocked.reshape(n_t, n_rays)
+    blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
     if segments is not None:
         bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
         for g, seg in enumerate(segments):
