@@ -36,13 +36,17 @@ class FusionStats:
 
     def as_dict(self) -> dict[str, int]:
         """All counts (including ``n_rejected_plausibility``) as a plain dict, e.g. for ``infos``."""
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d = {name: getattr(self, name) for name in _STAT_NAMES}
         d["n_rejected_plausibility"] = self.n_rejected_plausibility
         return d
 
     def __iter__(self) -> Iterator[tuple[str, int]]:
         """``dict(stats)`` works: iterates ``(name, count)`` pairs."""
         return iter(self.as_dict().items())
+
+
+#: FusionStats' field names in declaration order (``dataclasses.fields`` per call costs more than the dict).
+_STAT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(FusionStats))
 
 
 @dataclass(frozen=True, eq=False)
