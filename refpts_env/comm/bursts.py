@@ -178,8 +178,9 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
             continue
         b.resolved = k
         gone = b.discarded[lo:k]
-        frag = lo + np.flatnonzero(~gone) if gone.any() else np.arange(lo, k)
-        n = frag.size
+        # The fragments to decide: a slice when none was discarded (no index array of a whole map).
+        frag: np.ndarray | slice = lo + np.flatnonzero(~gone) if gone.any() else slice(lo, k)
+        n = frag.size if isinstance(frag, np.ndarray) else k - lo
         if n == 0:
             continue
         link = links.get(b.src)
@@ -207,14 +208,21 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
         _arrive(ch, b, frag, dst, lost, now)
 
 
-def _arrive(ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, lost: np.ndarray | None, now: float) -> None:
-    """Arrival, lateness and the state of fragments ``frag`` at receivers ``dst``; counters.
+def _arrive(
+    ch: Channel, b: Burst, frag: np.ndarray | slice, dst: np.ndarray, lost: np.ndarray | None, now: float
+) -> None:
+    """Arrival, lateness and the state of fragments ``frag`` (indices, or a slice of them) at receivers ``dst``.
 
     Counts are sums of the masks (integers: the same whatever the order).
     """
     cfg = ch.cfg
-    n, R = frag.size, dst.size
-    f0, f1 = int(frag[0]), int(frag[-1]) + 1
+    R = dst.size
+    if isinstance(frag, slice):
+        f0, f1 = int(frag.start), int(frag.stop)
+        n = f1 - f0
+    else:
+        n = frag.size
+        f0, f1 = int(frag[0]), int(frag[-1]) + 1
     contiguous = f1 - f0 == n
     te = b.tx_end[f0:f1] if contiguous else b.tx_end[frag]
     jmax = ch._jitter_max
@@ -259,13 +267,13 @@ def _arrive(ch: Channel, b: Burst, frag: np.ndarray, dst: np.ndarray, lost: np.n
     if contiguous:
         b.state[f0:f1, dst] = state
     else:
-        b.state[frag[:, None], dst[None, :]] = state
+        b.state[frag[:, None], dst[None, :]] = state  # type: ignore[index]  # not contiguous: an index array
     b.n_open += n * R - int(drop_cnt.sum())
     if pending is not None:
         pf, pd = np.nonzero(pending)
         if pf.size:
             b.pend = (
-                np.concatenate([b.pend[0], frag[pf]]),
+                np.concatenate([b.pend[0], f0 + pf if contiguous else frag[pf]]),  # type: ignore[index]
                 np.concatenate([b.pend[1], dst[pd]]),
                 np.concatenate([b.pend[2], arrive[pf, pd]]),
             )
