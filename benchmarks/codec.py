@@ -98,6 +98,7 @@ def codec_round_us(repeat: int, inner: int = 50) -> float:
     score), the codec the full pipeline's default (compact layout, no auth), the pose a SUMO highway agent's.
     """
     from fusion import _scenes  # benchmarks/fusion.py
+    from timing import best_mean_us
 
     own = _scenes(np.random.default_rng(0))[(1, 50)][0]
     objs = own.take(np.arange(20))
@@ -111,13 +112,7 @@ def codec_round_us(repeat: int, inner: int = 50) -> float:
         return rx.accept_many(codec.encode(msg, now=0.0), now=0.0)
 
     assert len(codec_round()[0].objects) == 20
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            codec_round()
-        best = min(best, (time.perf_counter() - t0) / inner)
-    return best * 1e6
+    return best_mean_us(codec_round, repeat, inner)
 
 
 def ab_rounds(baseline: str, rounds: int, repeat: int) -> None:

@@ -18,6 +18,7 @@ import argparse
 import time
 
 import numpy as np
+from timing import best_mean_us
 
 from refpts_env.comm.message import Fields
 from refpts_env.fusion import FusionConfig, ReceivedRefPts, RefPtsFusion, VisibleRegion
@@ -111,15 +112,12 @@ def per_call_us(repeats: int, inner: int = 50) -> float:
     ``inner`` calls, as ``benchmarks/scale.py::per_call`` times it."""
     own, ego_pose, received, region = _scenes(np.random.default_rng(0))[(1, 50)]
     fus = RefPtsFusion(FusionConfig(method="refpts_vs"), 0)
-    fus.fuse(own, ego_pose, received, 0.0, region)  # warm-up
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fus.reset()
-            fus.fuse(own, ego_pose, received, 0.0, region)
-        best = min(best, (time.perf_counter() - t0) / inner)
-    return best * 1e6
+
+    def fuse() -> object:
+        fus.reset()  # same work every call (no motion history)
+        return fus.fuse(own, ego_pose, received, 0.0, region)
+
+    return best_mean_us(fuse, repeats, inner)
 
 
 def bench_fusion_history(repeats: int) -> None:

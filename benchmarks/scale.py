@@ -33,18 +33,18 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from env_step import STAGES, StageTimer, compare, scenario, timed_steps
-from fusion import _moving, _scenes
+from fusion import _moving, _scenes, per_call_us
+from timing import best_mean_us
 
 from refpts_env.comm.message import Fields, RefPtsMessage
 from refpts_env.comm.receiver import Receiver
 from refpts_env.env import parallel_env
-from refpts_env.fusion import FusionConfig, RefPtsFusion
 from refpts_env.tracking import Tracker
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,27 +131,9 @@ def growth_lines(rows: list[dict[str, Any]]) -> list[str]:
 
 
 # ---------------------------------------------------------------------- per call
-def _best_us(fn: Callable[[], object], repeats: int, inner: int) -> float:
-    """Best of ``repeats`` means over ``inner`` calls, microseconds (after one warm-up call)."""
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / inner)
-    return best * 1e6
-
-
 def per_call(repeats: int, inner: int) -> dict[str, float]:
     """Microseconds per call: fuse 1 x 50, tracker 10 x 10, encode + decode 20 objects, detect 4 agents."""
-    own, ego_pose, received, region = _scenes(np.random.default_rng(0))[(1, 50)]
-    fus = RefPtsFusion(FusionConfig(method="refpts_vs"), 0)
-
-    def fuse() -> object:
-        fus.reset()
-        return fus.fuse(own, ego_pose, received, 0.0, region)
-
+    own = _scenes(np.random.default_rng(0))[(1, 50)][0]
     rng = np.random.default_rng(1)
     xy0, vel = rng.uniform(-15, 15, (10, 2)), rng.normal(0, 8, (10, 2))
     frames = [_moving(rng, xy0 + vel * 0.2 * k) for k in range(inner * (repeats + 1) + 10)]
@@ -162,7 +144,7 @@ def per_call(repeats: int, inner: int) -> dict[str, float]:
         k = next(step)
         return tr.update(frames[k], False, 0.2 * k)
 
-    out = {"fuse_1x50_us": _best_us(fuse, repeats, inner), "tracker_10x10_us": _best_us(track, repeats, inner)}
+    out = {"fuse_1x50_us": per_call_us(repeats, inner), "tracker_10x10_us": best_mean_us(track, repeats, inner)}
     env = parallel_env(scenario("sumo", "full"))
     try:
         env.reset(seed=0)
@@ -172,7 +154,7 @@ def per_call(repeats: int, inner: int) -> dict[str, float]:
         # As the pipeline detects: every agent in one batched pass, each from its own stream.
         det_rngs = [np.random.default_rng([2, i]) for i in range(p.n)]
         out["vehicles"] = float(len(world))
-        out["detect_4_agents_us"] = _best_us(
+        out["detect_4_agents_us"] = best_mean_us(
             lambda: p.detector_batch.detect_all(world, range(p.n), det_rngs), repeats, inner
         )
         objs = own.take(np.arange(20))  # 20 of the synthetic scene's detections (velocity, size, yaw, score)
@@ -184,7 +166,7 @@ def per_call(repeats: int, inner: int) -> dict[str, float]:
             return rx.accept_many(p.codec.encode(msg, p.credentials[1].signer, now=0.0), now=0.0)
 
         assert len(codec_round()[0].objects) == 20  # type: ignore[index]
-        out["encode_decode_20_us"] = _best_us(codec_round, repeats, inner)
+        out["encode_decode_20_us"] = best_mean_us(codec_round, repeats, inner)
     finally:
         env.close()
     return out

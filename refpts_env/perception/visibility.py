@@ -170,12 +170,7 @@ def visible_fraction(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
-    x, y = xy[:, 0], xy[:, 1]
-    hl, hw = 0.5 * length, 0.5 * width
-    lo, hi, dist = _extent(x, y, yaw, hl, hw)  # every box: occluders need it too
-    cen = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo)
-    rad = np.hypot(hl, hw)
+    x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
     # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
     ct, ht = cen[targets], half[targets]
     overlap = np.abs(_wrap(ct[:, None] - cen)) < ht[:, None] + half
@@ -188,6 +183,20 @@ def visible_fraction(
             n_t, n_rays
         )
     return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
+
+
+def _boxes(xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Every box's centre, half sizes and angular extent (occluders need it too, not only targets).
+
+    Returns:
+        ``(x, y, hl, hw, lo, hi, dist, cen, half, rad)``: centre, half length and width, angular extent
+        ``[lo, hi]`` and centre distance (:func:`_extent`), the extent's centre and half width, and the
+        box's circumradius.
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    hl, hw = 0.5 * length, 0.5 * width
+    lo, hi, dist = _extent(x, y, yaw, hl, hw)
+    return x, y, hl, hw, lo, hi, dist, 0.5 * (lo + hi), 0.5 * (hi - lo), np.hypot(hl, hw)
 
 
 def _rays_blocked(
@@ -263,12 +272,7 @@ def visible_fraction_grouped(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
-    x, y = xy[:, 0], xy[:, 1]
-    hl, hw = 0.5 * length, 0.5 * width
-    lo, hi, dist = _extent(x, y, yaw, hl, hw)
-    cen = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo)
-    rad = np.hypot(hl, hw)
+    x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
     # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
     nb = (starts[1:] - starts[:-1])[target_group]
     pair_t = np.repeat(np.arange(n_t), nb)
