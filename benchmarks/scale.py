@@ -12,7 +12,8 @@ taken against a baseline measured in the same run (the machine is shared). Secti
    decode (receiver) of a 20-object message, detection of all 4 agents on a ~100-vehicle SUMO world
    (the pipeline's batched ``DetectorBatch.detect_all``, each agent from its own stream).
 4. highway-env: the env (ground-truth pipeline) against a plain highway-env step.
-5. Cold start: a fresh process, first episode against later ones.
+5. Cold start: a fresh process (bytecode compiled, as installed), first episode against later ones; medians
+   of 3 processes.
 6. Vector env (:mod:`refpts_env.vector_env`): aggregate frames/s with 1 and 2 worker processes.
 
 Writes ``scale.csv``, ``scale.png`` (if matplotlib is installed), ``report.txt`` and ``command.txt``
@@ -32,6 +33,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -190,13 +192,29 @@ print(json.dumps(eps))
 """
 
 
-def cold_start(duration_s: float) -> tuple[float, float]:
-    """(first episode incl. imports and env creation, median of later episodes), seconds, fresh process."""
-    res = subprocess.run(
-        [sys.executable, "-c", _COLD.format(dur=duration_s)], capture_output=True, text=True, check=True, cwd=ROOT
-    )
-    eps = json.loads(res.stdout.strip().splitlines()[-1])
-    return eps[0], float(np.median(eps[1:]))
+def cold_start(duration_s: float, runs: int = 3) -> tuple[float, float]:
+    """(first episode incl. imports and env creation, later episodes), seconds: medians over ``runs`` fresh
+    processes.
+
+    Every process finds compiled bytecode, as a fresh process of an installed package does: a first
+    process writes it to a temporary ``PYTHONPYCACHEPREFIX`` (pip compiles site-packages at install;
+    this checkout's own modules would otherwise be compiled from source in every process wherever
+    ``PYTHONDONTWRITEBYTECODE`` is set, as on the benchmark machine).
+    """
+    with tempfile.TemporaryDirectory() as cache:
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        env["PYTHONPYCACHEPREFIX"] = cache
+        code = _COLD.format(dur=duration_s)
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT, env=env)
+        firsts, laters = [], []
+        for _ in range(runs):
+            res = subprocess.run(
+                [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT, env=env
+            )
+            eps = json.loads(res.stdout.strip().splitlines()[-1])
+            firsts.append(eps[0])
+            laters.append(float(np.median(eps[1:])))
+    return float(np.median(firsts)), float(np.median(laters))
 
 
 def vector_fps(workers: int, steps: int) -> tuple[float, float]:

@@ -1,7 +1,8 @@
 """Tracker update per call, before and after issue 13's speed work, in one process (nothing is asserted).
 
-"before" is ``tests/tracker_reference.py`` (a frozen copy of the tracker as it was), "after" the
-package's :class:`~refpts_env.tracking.Tracker`. Both run the same frames: ``scale.py``'s per-call
+"before" is ``tests/tracker_reference.py`` (a frozen copy of the tracker as it was, on the library's
+BLAS-free Kalman filter since that changed), "after" the package's :class:`~refpts_env.tracking.Tracker`.
+Both run the same frames: ``scale.py``'s per-call
 case (10 moving objects, scalar flags, 10 tracks x 10 detections) and ``fusion.py``'s T = D = 10,
 100, 300. Each figure is the best of ``--repeats`` means over ``--inner`` updates (microseconds),
 the two trackers alternating, so load on the machine hits both alike. Every reported array is

@@ -64,7 +64,10 @@ def relative_transform(sender: Pose, ego: Pose) -> tuple[np.ndarray, np.ndarray,
     """
     dyaw = sender.yaw - ego.yaw
     r = rot2(dyaw)
-    t = rot2(-ego.yaw) @ np.array([sender.x - ego.x, sender.y - ego.y])
+    # rot2(-ego.yaw) @ (dx, dy) written out (no BLAS: the same rounding on every CPU).
+    (a, b), (c, d) = rot2(-ego.yaw).tolist()
+    dx, dy = sender.x - ego.x, sender.y - ego.y
+    t = np.array([a * dx + b * dy, c * dx + d * dy])
     return r, t, float(dyaw)
 
 

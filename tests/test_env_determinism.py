@@ -9,11 +9,17 @@ both simulations live in one process and advance interleaved (shared state would
 
 from __future__ import annotations
 
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from conftest import assert_identical
+from numpy._core._multiarray_umath import __cpu_features__
 
 from refpts_env.control import DISCRETE_ACTIONS
 from refpts_env.env import RefPtsParallelEnv
@@ -147,3 +153,46 @@ def test_assert_identical_is_strict() -> None:
     ):
         with pytest.raises(AssertionError):
             assert_identical(base, other)
+
+
+# One lossy intersection episode with the radio (3GPP paths, CAM background, contention), noisy
+# detectors and localization, in a fresh process; everything it returned is pickled to argv[1].
+_CHILD = """
+import pickle, sys
+import numpy as np
+from numpy._core._multiarray_umath import __cpu_features__
+from refpts_env.env import parallel_env
+radio = {"penetration": 1.0, "background": {"model": "cam"}, "propagation": {"model": "3gpp"},
+         "contention": {"model": "sepulcre"}}
+env = parallel_env(
+    "intersection", fusion="refpts_vs", duration_s=6.0, channel=radio, loss={"model": "gilbert_elliott"},
+    control__action="discrete",
+)
+rng = np.random.default_rng(99)
+out = [env.reset(seed=5)]
+while env.agents:
+    out.append(env.step({a: int(rng.choice(5, p=[0.8, 0.05, 0.05, 0.05, 0.05])) for a in env.possible_agents}))
+out.append(env.episode_metrics())
+env.close()
+with open(sys.argv[1], "wb") as f:
+    pickle.dump({"x86_v3": bool(__cpu_features__.get("X86_V3", False)), "run": out}, f)
+"""
+
+
+def _child_run(path: Path, **env_vars: str) -> dict[str, Any]:
+    env = {k: v for k, v in os.environ.items() if k not in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")}
+    subprocess.run([sys.executable, "-c", _CHILD, str(path)], check=True, env={**env, **env_vars}, timeout=600)
+    with path.open("rb") as f:
+        return pickle.load(f)
+
+
+@pytest.mark.skipif(not __cpu_features__.get("X86_V3", False), reason="needs an x86-64-v3 (AVX2) CPU to step down from")
+def test_same_run_with_numpy_simd_dispatch_and_blas_kernels_stepped_down(tmp_path: Path) -> None:
+    """Same seed, same run across CPU generations (as far as this machine can show): numpy's SIMD
+    dispatch lowered from x86-64-v3 (AVX2, FMA) to its v2 baseline and OpenBLAS forced to its Nehalem
+    kernels give the same episode, bit for bit. (AVX-512, x86-64-v4, is not checked here.)"""
+    native = _child_run(tmp_path / "native.pkl")
+    low = _child_run(tmp_path / "low.pkl", NPY_DISABLE_CPU_FEATURES="X86_V3", OPENBLAS_CORETYPE="Nehalem")
+    assert native["x86_v3"] and not low["x86_v3"]  # the child really ran on the lower dispatch level
+    assert len(native["run"]) > 25
+    assert_identical(native["run"], low["run"])

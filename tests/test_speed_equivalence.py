@@ -27,7 +27,7 @@ from refpts_env.comm.receiver import DecodeCache, Receiver
 from refpts_env.geometry import wrap_angle
 from refpts_env.perception.detector import Detector
 from refpts_env.perception.profiles import PROFILES
-from refpts_env.tracking.kalman import update
+from refpts_env.tracking.kalman import matmul, solve_spd, update
 from refpts_env.types import ObjectSet, Pose
 
 FIELDS = (Fields.NONE, Fields.VEL, Fields.SIZE, Fields.VEL | Fields.SIZE)
@@ -89,15 +89,16 @@ class _Hdr:
 
 
 def _update_reference(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """kalman.update as it was before issue 13."""
+    """kalman.update as it was before issue 13 (``I - K H`` by a broadcast copy), on the library's BLAS-free
+    products and solve."""
     k = z.shape[1]
     s = p[:, :k, :k] + r
     pht = p[:, :, :k]
-    gain = np.linalg.solve(s, np.swapaxes(pht, 1, 2)).swapaxes(1, 2)
-    x_new = x + np.einsum("nik,nk->ni", gain, z - x[:, :k])
+    gain = solve_spd(s, np.swapaxes(pht, 1, 2)).swapaxes(1, 2)
+    x_new = x + matmul(gain, (z - x[:, :k])[:, :, None])[:, :, 0]
     ikh = np.broadcast_to(np.eye(4), p.shape).copy()
     ikh[:, :, :k] -= gain
-    return x_new, ikh @ p @ np.swapaxes(ikh, 1, 2) + gain @ r @ np.swapaxes(gain, 1, 2)
+    return x_new, matmul(matmul(ikh, p), np.swapaxes(ikh, 1, 2)) + matmul(matmul(gain, r), np.swapaxes(gain, 1, 2))
 
 
 @pytest.mark.parametrize("k", [2, 4])

@@ -8,6 +8,7 @@ import pytest
 from refpts_env.config import ConfigError, build
 from refpts_env.tracking import Tracker, TrackerConfig, cv_model, predict, update
 from refpts_env.tracking.gating import near_pairs, within
+from refpts_env.tracking.kalman import mahalanobis2, matmul, solve_spd
 from refpts_env.types import ObjectSet
 
 CAR = (4.5, 1.9, 1.6)
@@ -49,6 +50,31 @@ def test_kalman_update_exact_scalar_case():
     x3, p3 = predict(np.array([[1.0, 2.0, 4.0, -2.0]]), np.zeros((1, 4, 4)), f, q)
     np.testing.assert_allclose(x3[0], [3.0, 1.0, 4.0, -2.0])
     assert p3[0, 0, 0] == pytest.approx(0.5**4 / 4 * 4.0) and p3[0, 2, 2] == pytest.approx(0.25 * 4.0)
+
+
+def test_blas_free_products_and_solve_match_numpy_within_rounding():
+    """``matmul`` and ``solve_spd`` (fixed-order elementwise arithmetic) are numpy's ``@`` and
+    ``linalg.solve`` up to rounding, on covariance-like inputs of every tracker shape."""
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 5, 40):
+        a = rng.normal(size=(n, 4, 4))
+        p = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(4)
+        f, _ = cv_model(0.2, 3.0)
+        for x, y in ((f, p), (p, f.T), (p, p), (rng.normal(size=(n, 1, 4)), f.T), (p[:, :, :2], np.eye(2))):
+            np.testing.assert_allclose(matmul(x, y), x @ y, rtol=1e-13, atol=1e-13)
+        for k in (2, 4):
+            s = p[:, :k, :k] + np.eye(k)
+            b = rng.normal(size=(n, k, 4))
+            got = solve_spd(s, b)
+            np.testing.assert_allclose(got, np.linalg.solve(s, b), rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(matmul(s, got), b, rtol=1e-10, atol=1e-12)  # it solves the system
+    d = rng.normal(size=(7, 2))
+    a = rng.normal(size=(7, 2, 2))
+    s2 = a @ np.swapaxes(a, 1, 2) + np.eye(2)
+    np.testing.assert_allclose(mahalanobis2(d, s2), np.einsum("pi,pij,pj->p", d, np.linalg.inv(s2), d), rtol=1e-12)
+    # Index-order sums, each product and sum rounded once: exactly this expression, in floats.
+    x, y = rng.normal(size=(1, 3)), rng.normal(size=(3, 1))
+    assert matmul(x, y)[0, 0] == (x[0, 0] * y[0, 0] + x[0, 1] * y[1, 0]) + x[0, 2] * y[2, 0]
 
 
 def test_constant_velocity_stable_id_and_velocity_converges():

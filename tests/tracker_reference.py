@@ -2,6 +2,10 @@
 
 A frozen copy, for the bit-identity tests of the optimized tracker (``test_tracker_equivalence``)
 and the before/after figures of ``benchmarks/tracker.py``. Do not edit except to follow renames.
+One deliberate exception: the Kalman filter (``cv_model``, ``predict``, ``update``) and the
+Mahalanobis distance (``mahalanobis2``) are the library's, since their products stopped going through
+BLAS and LAPACK (the same bits on every CPU); they are checked against numpy's ``matmul``,
+``linalg.solve`` and ``linalg.inv`` in ``tests/test_tracker.py``.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 from refpts_env.fusion.association import assign
 from refpts_env.geometry import wrap_angle
 from refpts_env.tracking.config import TrackerConfig
+from refpts_env.tracking.kalman import cv_model, mahalanobis2, predict, update
 from refpts_env.tracking.tracker import Tracks
 from refpts_env.types import ObjectClass, ObjectSet
 
@@ -84,51 +89,6 @@ class TrackState:
 _FIELDS: tuple[str, ...] = tuple(f.name for f in fields(TrackState))
 
 
-_EYE4 = np.eye(4)
-_EYE4.flags.writeable = False
-
-
-def cv_model(dt: float, accel_std: float) -> tuple[np.ndarray, np.ndarray]:
-    """Transition ``F`` (4, 4) and white-noise-acceleration process noise ``Q`` (4, 4) for step ``dt``."""
-    f = np.eye(4)
-    f[0, 2] = f[1, 3] = dt
-    q2 = np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]]) * accel_std**2
-    q = np.zeros((4, 4))
-    q[np.ix_([0, 2], [0, 2])] = q2
-    q[np.ix_([1, 3], [1, 3])] = q2
-    return f, q
-
-
-def predict(x: np.ndarray, p: np.ndarray, f: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Predict (N, 4) states and (N, 4, 4) covariances one step."""
-    return x @ f.T, f @ p @ f.T + q
-
-
-def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Update with measurements of the first ``k`` state components (``H = [I_k 0]``).
-
-    Args:
-        x: (N, 4) states; p: (N, 4, 4) covariances.
-        z: (N, k) measurements, k = 2 (position) or 4 (position and velocity).
-        r: (k, k) measurement noise.
-
-    Returns:
-        Updated ``(x, p)``; Joseph form keeps the covariance symmetric positive definite.
-    """
-    k = z.shape[1]
-    s = p[:, :k, :k] + r
-    pht = p[:, :, :k]  # P H^T
-    gain = np.linalg.solve(s, np.swapaxes(pht, 1, 2)).swapaxes(1, 2)  # (N, 4, k) = P H^T S^-1 (S symmetric)
-    innov = z - x[:, :k]
-    x_new = x + np.einsum("nik,nk->ni", gain, innov)
-    # I - K H, column blocks written directly (broadcast_to + copy costs twice as much at tracker sizes).
-    ikh = np.empty(p.shape)
-    np.subtract(_EYE4[:, :k], gain, out=ikh[:, :, :k])
-    ikh[:, :, k:] = _EYE4[:, k:]
-    p_new = ikh @ p @ np.swapaxes(ikh, 1, 2) + gain @ r @ np.swapaxes(gain, 1, 2)
-    return x_new, p_new
-
-
 _EMPTY = np.zeros(0, np.int64)
 _ALL_PAIRS_MAX = 400  # up to this many track-detection pairs, test them all instead of sweeping
 _SWEEP_PAD_M = 1e-6  # widens sweep windows past rounding (exact distances decide; windows must not miss)
@@ -180,8 +140,7 @@ def associate(
     wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
     cost = dist
     if cfg.gate == "mahalanobis" and r.size:
-        sinv = np.linalg.inv(s.p[r, :2, :2] + np.eye(2) * cfg.meas_pos_std**2)
-        m2 = np.einsum("pi,pij,pj->p", diff, sinv, diff)
+        m2 = mahalanobis2(diff, s.p[r, :2, :2] + np.eye(2) * cfg.meas_pos_std**2)
         ok = m2 < cfg.gate_chi2
         r, c, cost, wide = r[ok], c[ok], np.sqrt(m2[ok]), wide[ok]
     both = s.has_size[r] & hs[c]

@@ -109,10 +109,16 @@ def align_points(
     for k in counts.nonzero()[0].tolist():
         a, b = int(ends[k] - counts[k]), int(ends[k])
         rot, t, dyaw[k] = relative_transform(msgs[k].pose, ego_pose)
-        np.matmul(pts.pos[a:b, :2], rot.T, out=xy[a:b])  # p_E = R p_S + t (Eq. 1)
-        xy[a:b] += t
+        # p_E = R p_S + t (Eq. 1), v_E = R v_S (Eq. 4), written out: through BLAS the rounding would
+        # depend on the CPU's kernel (fused multiply-adds or not); elementwise it is the same everywhere.
+        (r00, r01), (r10, r11) = rot.tolist()
+        px, py = pts.pos[a:b, 0], pts.pos[a:b, 1]
+        xy[a:b, 0] = px * r00 + py * r01 + t[0]
+        xy[a:b, 1] = px * r10 + py * r11 + t[1]
         if use_vel[k]:
-            np.matmul(pts.vel[a:b], rot.T, out=vel[a:b])  # v_E = R v_S (Eq. 4)
+            vx, vy = pts.vel[a:b, 0], pts.vel[a:b, 1]
+            vel[a:b, 0] = vx * r00 + vy * r01
+            vel[a:b, 1] = vx * r10 + vy * r11
     lag = np.array([now - m.measured_at for m in msgs])[sid]
     age = lag + np.maximum(pts.age, 0.0)
     if compensate_delay and use_vel.any():

@@ -14,6 +14,7 @@ import numpy as np
 
 from refpts_env.fusion.association import assign
 from refpts_env.tracking.config import TrackerConfig
+from refpts_env.tracking.kalman import mahalanobis2
 from refpts_env.tracking.state import TrackState
 from refpts_env.types import ObjectSet
 
@@ -82,8 +83,7 @@ def associate(
     wide = dist >= cfg.gate_m  # only young tracks' wide gates let these through
     cost = dist
     if cfg.gate == "mahalanobis" and r.size:
-        sinv = np.linalg.inv(s.p[r, :2, :2] + np.eye(2) * cfg.meas_pos_std**2)
-        m2 = np.einsum("pi,pij,pj->p", diff, sinv, diff)
+        m2 = mahalanobis2(diff, s.p[r, :2, :2] + np.eye(2) * cfg.meas_pos_std**2)
         ok = m2 < cfg.gate_chi2
         r, c, cost, wide = r[ok], c[ok], np.sqrt(m2[ok]), wide[ok]
     both = s.has_size[r] & hs[c]
