@@ -191,8 +191,10 @@ def test_same_run_with_numpy_simd_dispatch_and_blas_kernels_stepped_down(tmp_pat
     """Same seed, same run across CPU generations (as far as this machine can show): numpy's SIMD
     dispatch lowered from x86-64-v3 (AVX2, FMA) to its v2 baseline and OpenBLAS forced to its Nehalem
     kernels give the same episode, bit for bit. (AVX-512, x86-64-v4, is not checked here.)"""
-    native = _child_run(tmp_path / "native.pkl")
-    low = _child_run(tmp_path / "low.pkl", NPY_DISABLE_CPU_FEATURES="X86_V3", OPENBLAS_CORETYPE="Nehalem")
+    # Capped at x86-64-v3 on an AVX-512 machine too (whose own loops are outside this check).
+    v4 = "X86_V4 AVX512_ICL AVX512_SPR"
+    native = _child_run(tmp_path / "native.pkl", NPY_DISABLE_CPU_FEATURES=v4)
+    low = _child_run(tmp_path / "low.pkl", NPY_DISABLE_CPU_FEATURES=f"X86_V3 {v4}", OPENBLAS_CORETYPE="Nehalem")
     assert native["x86_v3"] and not low["x86_v3"]  # the child really ran on the lower dispatch level
     assert len(native["run"]) > 25
     assert_identical(native["run"], low["run"])
