@@ -39,6 +39,7 @@ from refpts_env.comm.security import build_credentials
 from refpts_env.frame import AgentFrame, Decision, FrameRecord
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
 from refpts_env.fusion.config import FUSION_METHODS, FusionConfig
+from refpts_env.fusion.plausibility import MotionCheckCache
 from refpts_env.fusion.trust import EgoView
 from refpts_env.geometry import objects_to_world
 from refpts_env.perception import Detector, Localizer
@@ -154,8 +155,11 @@ class FramePipeline:
             Receiver(self.codec, c.verifier, own_id=i, senders=range(self.n), decode_cache=cache) if rx[i] else None
             for i, c in enumerate(self.credentials)
         ]
+        # Check (b) once per pair of a sender's reports, shared by the receivers that hold the same pair.
+        motion = MotionCheckCache()
         self.fusions: list[RefPtsFusion | None] = [
-            RefPtsFusion(self.fusion_cfg, i, scorer=self.scorers[i]) if rx[i] else None for i in range(self.n)
+            RefPtsFusion(self.fusion_cfg, i, scorer=self.scorers[i], motion_cache=motion) if rx[i] else None
+            for i in range(self.n)
         ]
         self.trackers: list[Tracker | None] = [Tracker(cfg.tracker) if rx[i] else None for i in range(self.n)]
         self.seq = np.zeros(self.n, np.int64)

@@ -10,10 +10,12 @@ import pytest
 from scipy.signal import correlate
 from scipy.special import erf
 
+from refpts_env.comm import contention
 from refpts_env.comm.background import BackgroundConfig, BackgroundStations, equipped_mask
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
+from refpts_env.comm.kernels import radio_kernels
 from refpts_env.comm.medium import Radio
 from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm
 from refpts_env.config import ConfigError
@@ -321,3 +323,44 @@ def test_dcc_state_table_and_gaps() -> None:
     starts = np.array([d.sent_at for d in got])
     air = (100 + 44) * 8 / 6e6
     assert np.allclose(np.diff(starts), air + 0.1)
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("model_name", ["3gpp", "winner_b1"])
+def test_contention_kernel_gives_the_numpy_coefficients(model_name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled (link, interferer) arithmetic equals the numpy reference bit for bit: powers off both
+    ends of the SINR grid and on its nodes, interferers closer and farther than the sender (ties included),
+    ignored ones, links that always fail (``dpro = 1``) and an infinite interferer power."""
+    prop = PropagationConfig(model=model_name)
+    model = ContentionModel(prop, 6e6, ContentionConfig(model="sepulcre"))
+    rng = np.random.default_rng(23)
+    for sigma in (0.0, 3.0):
+        n_l, n_k = 9, 60
+        d = rng.choice([5.0, 60.0, 250.0, 900.0, 3000.0], n_l)
+        d_r = np.where(rng.random((n_l, n_k)) < 0.2, d[:, None], rng.uniform(1.0, 1500.0, (n_l, n_k)))
+        d_s = rng.uniform(1.0, 1500.0, (n_l, n_k))
+        mu_r = mean_rx_dbm(prop, d_r)
+        mu_r[0, :5] = [np.inf, -np.inf, 500.0, -500.0, float(model._mu[3] + model._delta[7])]
+        mu_l = mean_rx_dbm(prop, d)
+        mu_l[1], mu_l[2] = -300.0, float(model._mu[5])  # never sensed (dpro 1); on a grid node
+        itf = Interferers(
+            rate=rng.uniform(1.0, 20.0, n_k),
+            airtime=rng.uniform(1e-4, 1e-3, n_k),
+            d_r=d_r,
+            d_s=d_s,
+            mu_r=mu_r,
+            mu_s=mean_rx_dbm(prop, d_s),
+            sig_r=np.full(d_r.shape, 3.0),
+            sig_s=np.full(d_r.shape, 3.0),
+            sigma=3.0,
+            near=(rng.random((n_l, n_k)) < 0.8).astype(np.float64),
+        )
+        link = LinkGeometry(d=d, mu=mu_l, sigma=sigma, cbr=rng.uniform(0.0, 0.9, n_l))
+        got = model.link_losses(link, itf)
+        monkeypatch.setattr(contention, "radio_kernels", lambda: None)
+        want = model.link_losses(link, itf)
+        monkeypatch.undo()
+        for name in ("rxb", "fixed", "per_second"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.tobytes() == b.tobytes(), name
+        assert (want.fixed > 0).sum() > 50 and (want.rxb > 0).all()  # the coefficients are not trivially zero

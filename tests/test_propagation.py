@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from refpts_env.comm.channel import Channel, ChannelConfig
+from refpts_env.comm.kernels import radio_kernels
 from refpts_env.comm.propagation import (
     LOS,
     NLOS,
@@ -17,7 +18,9 @@ from refpts_env.comm.propagation import (
     path_loss_db,
     pdr_closed_form,
     segments_cross,
+    segments_cross_numpy,
     segments_hit_boxes,
+    segments_hit_boxes_numpy,
 )
 from refpts_env.config import ConfigError, build
 from refpts_env.types import AgentStates, WorldState
@@ -147,8 +150,10 @@ def test_shadowing_decorrelates_with_motion() -> None:
 def test_vehicle_blockage_geometry_and_loss() -> None:
     a0, a1 = np.array([[0.0, 0.0]]), np.array([[100.0, 0.0]])
     boxes = np.array([[50.0, 0.0], [50.0, 10.0]])
-    hit = segments_hit_boxes(a0, a1, boxes, np.zeros(2), np.array([[2.3, 0.9], [2.3, 0.9]]), np.zeros((1, 2), bool))
+    half = np.array([[2.3, 0.9], [2.3, 0.9]])
+    hit = segments_hit_boxes(a0, a1, boxes, np.zeros(2), half, np.full((1, 2), -1))
     assert hit.tolist() == [[True, False]]
+    assert segments_hit_boxes(a0, a1, boxes, np.zeros(2), half, np.array([[-1, 0]])).tolist() == [[False, False]]
     assert segments_cross(a0, a1, np.array([[50.0, -5.0, 50.0, 5.0], [50.0, 5.0, 50.0, 20.0]])).tolist() == [True]
     mu, sig, active = blockage_params(np.array([100.0]), np.array([1.5]), np.array([1.5]), np.array([1.6]))
     assert mu[0] == pytest.approx(9.0 + max(0.0, 15 * 2 - 41)) and sig[0] == 4.5 and active[0]
@@ -174,3 +179,45 @@ def test_bad_propagation_config_names_field() -> None:
 def test_los_is_default_condition() -> None:
     p = PropagationConfig(model="3gpp")
     assert path_loss_db(p, np.array([50.0]), LOS)[0] == path_loss_db(p, np.array([50.0]))[0]
+
+
+def _degenerate_geometry(rng: np.random.Generator, n_l: int, n_b: int) -> tuple[np.ndarray, ...]:
+    """Segments and boxes on a coarse grid (ends on edges, corners, axis-parallel and zero-length segments,
+    zero-size boxes), with some NaN and infinite coordinates."""
+    a0 = rng.integers(-4, 5, (n_l, 2)).astype(float) * 0.5
+    a1 = np.where(rng.random((n_l, 1)) < 0.15, a0, rng.integers(-4, 5, (n_l, 2)) * 0.5)
+    centre = rng.integers(-3, 4, (n_b, 2)) * 0.5
+    yaw = rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 4, 0.3], n_b)
+    half = rng.choice([0.0, 0.25, 0.5, 1.0], (n_b, 2))
+    for arr in (a0, a1, centre):
+        bad = rng.random(arr.shape) < 0.03
+        arr[bad] = rng.choice([np.nan, np.inf, -np.inf], int(bad.sum()))
+    return a0, a1, centre, yaw, half
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("grid", [False, True])
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # inf - inf in the numpy reference
+def test_geometry_kernels_give_the_numpy_booleans(grid: bool) -> None:
+    """The compiled slab and crossing tests equal the numpy ones on every pair, edge cases included."""
+    rng = np.random.default_rng(17 + grid)
+    n_hits = n_cross = 0
+    for _ in range(40):
+        n_l, n_b = int(rng.integers(1, 12)), int(rng.integers(1, 40))
+        if grid:
+            a0, a1, centre, yaw, half = _degenerate_geometry(rng, n_l, n_b)
+        else:
+            a0, a1 = rng.normal(0.0, 60.0, (n_l, 2)), rng.normal(0.0, 60.0, (n_l, 2))
+            centre, yaw = rng.normal(0.0, 40.0, (n_b, 2)), rng.uniform(-math.pi, math.pi, n_b)
+            half = rng.uniform(0.5, 6.0, (n_b, 2))
+        exclude = rng.integers(-1, n_b, (n_l, 2))
+        got = segments_hit_boxes(a0, a1, centre, yaw, half, exclude)
+        want = segments_hit_boxes_numpy(a0, a1, centre, yaw, half, exclude)
+        np.testing.assert_array_equal(got, want)
+        n_hits += int(want.sum())
+        step = rng.integers(-4, 5, (n_b, 2)) * 0.5 if grid else rng.normal(0.0, 40.0, (n_b, 2))
+        seg = np.concatenate([centre, centre + step], axis=1)
+        got_c, want_c = segments_cross(a0, a1, seg), segments_cross_numpy(a0, a1, seg)
+        np.testing.assert_array_equal(got_c, want_c)
+        n_cross += int(want_c.sum())
+    assert n_hits > 30 and n_cross > 30  # both outcomes occur

@@ -8,6 +8,8 @@ None of them reorders a floating-point sum, so every check here is bit for bit (
 * ``decode_records`` and ``Detector.detect`` build their sets unvalidated: they equal validated sets.
 * ``DecodeCache``: receivers sharing one decode return the same messages and counts as receivers
   decoding alone; shared arrays are read-only; decode errors are counted by every receiver.
+* ``MotionCheckCache``: fusions sharing check (b) return the same points and counts as fusions checking
+  alone, also when receivers miss messages (they then hold different previous reports).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from refpts_env.comm.framing import HEADER_BYTES, POSE_YAW_UNIT, PacketHeader
 from refpts_env.comm.layouts import LAYOUTS
 from refpts_env.comm.message import Fields, RefPtsMessage
 from refpts_env.comm.receiver import DecodeCache, Receiver
+from refpts_env.fusion import FusionConfig, ReceivedRefPts, RefPtsFusion, VisibleRegion
+from refpts_env.fusion.plausibility import MotionCheckCache
 from refpts_env.geometry import wrap_angle
 from refpts_env.perception.detector import Detector
 from refpts_env.perception.profiles import PROFILES
@@ -215,3 +219,73 @@ def test_decode_cache_serves_one_codec() -> None:
         Receiver(b, own_id=2, decode_cache=cache).accept_many([pkt])
     with pytest.raises(ValueError, match="max_entries"):
         DecodeCache(0)
+
+
+def _senders_frame(rng: np.random.Generator, k: int, xy0: np.ndarray, vel: np.ndarray) -> list[ReceivedRefPts]:
+    """Frame ``k`` of three senders reporting the same 30 objects (each from its own pose), some jumping."""
+    out = []
+    for s in (1, 2, 3):
+        pose = Pose(10.0 * s, -5.0 * s, 0.3 * s)
+        world = xy0 + vel * (0.2 * k) + rng.normal(0.0, 0.05, xy0.shape)
+        jump = rng.random(len(xy0)) < 0.1  # implausible displacements: check (b) rejects them
+        world[jump] += rng.normal(0.0, 6.0, (int(jump.sum()), 2))
+        c, sn = np.cos(pose.yaw), np.sin(pose.yaw)
+        dx, dy = world[:, 0] - pose.x, world[:, 1] - pose.y
+        local = np.column_stack([c * dx + sn * dy, -sn * dx + c * dy])
+        v_local = np.column_stack([c * vel[:, 0] + sn * vel[:, 1], -sn * vel[:, 0] + c * vel[:, 1]])
+        n = len(xy0)
+        objs = ObjectSet(
+            pos=np.column_stack([local, np.zeros(n)]),
+            vel=v_local,
+            size=np.tile([4.5, 1.9, 1.6], (n, 1)),
+            yaw=np.zeros(n),
+            score=np.full(n, 0.8),
+            cls=np.zeros(n, np.int16),
+        )
+        out.append(ReceivedRefPts(s, pose, 0.2 * k, Fields.VEL | Fields.SIZE, objs))
+    return out
+
+
+def test_shared_motion_check_gives_what_separate_fusions_give() -> None:
+    cfg = FusionConfig(method="refpts_vs")
+    cache = MotionCheckCache(max_entries=16)
+    shared = [RefPtsFusion(cfg, 0, motion_cache=cache) for _ in range(3)]
+    alone = [RefPtsFusion(cfg, 0) for _ in range(3)]
+    rng = np.random.default_rng(11)
+    xy0, vel = rng.uniform(-40.0, 40.0, (30, 2)), rng.normal(0.0, 8.0, (30, 2))
+    region = VisibleRegion(range_m=150.0)
+    own = ObjectSet.empty()
+    rejected = 0
+    for k in range(12):
+        frame = _senders_frame(rng, k, xy0, vel)
+        for j in range(3):
+            # Receiver 0 gets everything; the others miss messages, so their previous reports differ.
+            got = [m for m in frame if j == 0 or rng.random() > 0.3]
+            pose = Pose(0.0, 0.0, 0.0)
+            a = shared[j].fuse(own, pose, got, 0.2 * k, region)
+            b = alone[j].fuse(own, pose, got, 0.2 * k, region)
+            assert_identical(vars(a.objects), vars(b.objects))
+            assert a.stats.as_dict() == b.stats.as_dict()
+            rejected += a.stats.n_rejected_motion
+    assert rejected > 20  # the check ran and rejected points
+    assert cache.hits > 20 and cache.misses > 20  # shared pairs and receivers' own pairs both occurred
+    assert len(cache._results) <= 16
+    assert not any(v.flags.writeable for v in cache._results.values())
+
+
+def test_motion_check_cache_serves_one_configuration() -> None:
+    cache = MotionCheckCache()
+    rng = np.random.default_rng(3)
+    xy0, vel = rng.uniform(-40.0, 40.0, (5, 2)), rng.normal(0.0, 8.0, (5, 2))
+    first = RefPtsFusion(FusionConfig(method="refpts_v"), 0, motion_cache=cache)
+    other = RefPtsFusion(FusionConfig(method="refpts_v"), 0, motion_cache=cache)  # an equal but distinct config
+    for k in range(2):
+        first.fuse(ObjectSet.empty(), Pose(0.0, 0.0, 0.0), _senders_frame(rng, k, xy0, vel), 0.2 * k, WIDE_REGION)
+    other.fuse(ObjectSet.empty(), Pose(0.0, 0.0, 0.0), _senders_frame(rng, 0, xy0, vel), 0.0, WIDE_REGION)
+    with pytest.raises(ValueError, match="one plausibility configuration"):
+        other.fuse(ObjectSet.empty(), Pose(0.0, 0.0, 0.0), _senders_frame(rng, 1, xy0, vel), 0.2, WIDE_REGION)
+    with pytest.raises(ValueError, match="max_entries"):
+        MotionCheckCache(0)
+
+
+WIDE_REGION = VisibleRegion(range_m=150.0)

@@ -501,32 +501,41 @@ class Channel:
         self._on_air = [p for p in self._on_air if p.tx_end > now]
         done.sort(key=lambda p: (p.tx_end, p.seq))
         cfg = self.cfg
-        radio = self._radio
+        radio = self._radio if self._radio is not None and self._radio.lossy else None
         idx = np.arange(self.n_agents)
         # A sender's receivers in range, their distances and the out-of-range ones, once per sender.
         links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         for p in done:
-            link = links.get(p.src)
-            if link is None:
+            if p.src not in links:
                 rx = present & (idx != p.src)
                 if not self._pos_known[p.src]:
                     # Sender position never seen: nobody can be placed in range of it.
-                    link = (idx[:0], idx[:0], rx)
+                    links[p.src] = (idx[:0], idx[:0], rx)
                 else:
                     dist = self._dist[p.src]
                     in_range = rx & (dist <= cfg.comm_range_m)
                     oor = rx & ~in_range
-                    link = (idx[in_range], dist[in_range], oor if oor.any() else None)
-                links[p.src] = link
-            dst, dist_dst, oor = link
+                    links[p.src] = (idx[in_range], dist[in_range], oor if oor.any() else None)
+        if radio is not None:
+            # The radio's loss probability of every (packet, receiver) row, in one computation (no draws).
+            dsts = [links[p.src][0] for p in done]
+            counts = [d.size for d in dsts]
+            ends = np.cumsum(counts).tolist()
+            n_rows = ends[-1] if ends else 0
+            if n_rows:
+                srcs = np.repeat([p.src for p in done], counts)
+                airs = np.repeat([p.tx_end - p.tx_start for p in done], counts)
+                sen_all, pl_all = radio.packet_losses(srcs, np.concatenate(dsts), airs)
+        for k, p in enumerate(done):
+            dst, dist_dst, oor = links[p.src]
             if oor is not None:
                 self._c_oor[p.src, oor] += 1
             if dst.size == 0:
                 continue
             lost = self._loss.lost(p.src, dst, dist_dst, self._rng)
-            if radio is not None and radio.lossy:
-                sen, pl = radio.loss_probability(p.src, dst, np.array([p.tx_end - p.tx_start]))
-                lost = lost | sen | (self._rng.random(dst.size) < pl[:, 0])
+            if radio is not None:
+                a, b = ends[k] - counts[k], ends[k]
+                lost = lost | sen_all[a:b] | (self._rng.random(dst.size) < pl_all[a:b])
             self._c_loss[p.src, dst[lost]] += 1
             kept = dst[~lost]
             arrive = p.tx_end + self._sample_latency(kept.size)
@@ -534,7 +543,7 @@ class Channel:
             self._c_expired[p.src, kept[late]] += 1
             ok = ~lost
             ok[ok] = ~late
-            self._count_bins(p.src, dst, 1, ok.astype(np.int64))
+            self._count_bins(p.src, dst, 1, ok)  # (bools count as 0 / 1)
             self._arrivals.extend(
                 _Arrival(float(t), p, int(d)) for t, d in zip(arrive[~late], kept[~late], strict=True)
             )
@@ -548,7 +557,8 @@ class Channel:
         self._pos_known = np.isfinite(pos).all(axis=1)
 
     def _count_bins(self, src: int, dst: np.ndarray, n: int, ok: np.ndarray) -> None:
-        """Receptions by distance bin: ``n`` attempted per receiver ``dst`` (R,), ``ok`` (R,) succeeded."""
+        """Receptions by distance bin: ``n`` attempted per receiver ``dst`` (R,), ``ok`` (R,) succeeded (counts or
+        bools)."""
         nb = self._bins.size - 1
         tried, good = self._c_tried[src], self._c_ok[src]
         # A handful of receivers: plain integer updates beat bincount's fixed cost (same integers).
@@ -568,9 +578,9 @@ class Channel:
 
     def _busy_ratio(self, window_s: float) -> np.ndarray:
         """(A,) busy ratio of the window: sensed agents' airtime (and background load with the radio)."""
-        pos = self._last_pos
-        d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
-        in_range = d <= self.cfg.comm_range_m  # an unknown position (NaN) is in range of nobody
+        # The last delivery's distances: ``_dist[i, j]`` is ``hypot(pos_j - pos_i)``, the same bits as
+        # ``hypot(pos_i - pos_j)`` (negated differences, absolute values).
+        in_range = self._dist <= self.cfg.comm_range_m  # an unknown position (NaN) is in range of nobody
         if self._radio is not None:
             return self._radio.busy_ratio(self._c_airtime, window_s, in_range)
         if window_s <= 0.0:

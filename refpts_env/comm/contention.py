@@ -34,6 +34,7 @@ from typing import Literal
 
 import numpy as np
 
+from refpts_env.comm.kernels import f64, radio_kernels
 from refpts_env.comm.propagation import (
     LOS,
     PropagationConfig,
@@ -169,6 +170,9 @@ class ContentionModel:
     def link_losses(self, link: LinkGeometry, itf: Interferers) -> LinkContention:
         """Per-link RXB and COL coefficients against the interferers (see the module docstring).
 
+        The (L, K) arithmetic is compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`:
+        the same floats), else :meth:`_coefficients_numpy`.
+
         Args:
             link: the desired links (L of them).
             itf: the interferers, with their powers at each link's receiver and sender.
@@ -177,7 +181,33 @@ class ContentionModel:
         # (L, K) arrays over links x interferers.
         det_r = sensing_probability(self.prop, itf.mu_r, itf.sig_r) if itf.det_r is None else itf.det_r
         det_s = sensing_probability(self.prop, itf.mu_s, itf.sig_s) if itf.det_s is None else itf.det_s
-        denom = np.maximum(1.0 - link.cbr[:, None] * self.r_psr(itf.d_s), 0.05)
+        rp = self.r_psr(itf.d_s)
+        kernels = radio_kernels()
+        if kernels is None:
+            fixed, hidden, p_rxb = self._coefficients_numpy(link, itf, dpro, det_r, det_s, rp)
+        else:
+            _, tab = self._table(link.sigma, itf.sigma)
+            shape = np.shape(itf.d_r)
+            fixed, hidden, p_rxb = np.empty(shape), np.empty(shape), np.empty(shape)
+            kernels.contention_coefficients(
+                f64(link.d), f64(link.mu), f64(link.cbr), f64(dpro), f64(itf.d_r), f64(itf.mu_r),
+                f64(det_r), f64(det_s), f64(rp), f64(itf.near), f64(itf.rate), f64(itf.airtime),
+                float(self.cfg.slot_s), tab, float(self._mu[0]), float(self._delta[0]), fixed, hidden, p_rxb,
+            )  # fmt: skip
+        return LinkContention(rxb=1.0 - np.exp(np.log1p(-p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
+
+    def _coefficients_numpy(
+        self,
+        link: LinkGeometry,
+        itf: Interferers,
+        dpro: np.ndarray,
+        det_r: np.ndarray,
+        det_s: np.ndarray,
+        rp: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(L, K) collision coefficients ``fixed`` and ``per_second`` and the clipped RXB probabilities, in numpy
+        (no numba; the kernel's reference)."""
+        denom = np.maximum(1.0 - link.cbr[:, None] * rp, 0.05)
         lam = itf.rate[None, :]
         closer = itf.d_r < link.d[:, None]
         p_sim_ct = self.cfg.slot_s * lam * det_s / denom
@@ -188,8 +218,7 @@ class ContentionModel:
         p_int = np.clip(p_int, 0.0, 1.0) * itf.near
         hidden = p_int * lam * (1.0 - det_s) / denom
         fixed = np.where(closer, 0.0, p_int * p_sim_ct) + hidden * itf.airtime[None, :] * (1.0 - det_r)
-        p_rxb = np.clip(p_rxb * itf.near, 0.0, 0.999999)
-        return LinkContention(rxb=1.0 - np.exp(np.log1p(-p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
+        return fixed, hidden, np.clip(p_rxb * itf.near, 0.0, 0.999999)
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,9 +290,19 @@ class LinkContention:
         return collision_probability(fixed, per_s, airtime)
 
 
-def collision_probability(fixed: np.ndarray, per_second: np.ndarray, airtime: np.ndarray) -> np.ndarray:
-    """(L, U) ``deltaCOL_pre`` from the (L, K) coefficients of some links (rows of :class:`LinkContention`)."""
-    p = fixed[:, :, None] + per_second[:, :, None] * np.asarray(airtime)[None, None, :]
+def collision_probability(
+    fixed: np.ndarray, per_second: np.ndarray, airtime: np.ndarray, per_row: bool = False
+) -> np.ndarray:
+    """(L, U) ``deltaCOL_pre`` from the (L, K) coefficients of some links (rows of :class:`LinkContention`).
+
+    With ``per_row``, ``airtime`` is (L,), one duration per link: the (L,) result is each row's entry of
+    the (L, U) one, bit for bit (the same operations per element; each row's sum over the K
+    interferers in the same order).
+    """
+    if per_row:
+        p = fixed + per_second * np.asarray(airtime)[:, None]
+    else:
+        p = fixed[:, :, None] + per_second[:, :, None] * np.asarray(airtime)[None, None, :]
     return 1.0 - np.exp(np.log1p(-np.clip(p, 0.0, 0.999999)).sum(axis=1))
 
 

@@ -154,13 +154,20 @@ class Radio:
     def _flow_paths(self, xy: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Paths from agents at ``xy`` to the flows at distances ``d`` (A, K): d, condition, mean power, sigma, PSR."""
         f = self.flows
-        cond = self._building_cond(np.repeat(xy, f.xy.shape[0], axis=0), np.tile(f.xy, (xy.shape[0], 1)))
-        cond = cond.reshape(d.shape)
+        if self._buildings_block():
+            cond = self._building_cond(np.repeat(xy, f.xy.shape[0], axis=0), np.tile(f.xy, (xy.shape[0], 1)))
+            cond = cond.reshape(d.shape)
+        else:  # (no pair of paths to build)
+            cond = np.full(d.shape, LOS)
         mu, sg = mean_rx_dbm(self.prop, d, cond), self.prop.sigma(cond)
         return d, cond, mu, sg, sensing_probability(self.prop, mu, sg)
 
+    def _buildings_block(self) -> bool:
+        """Whether buildings can turn a path NLOS (a model with NLOS, buildings on, and some in the scene)."""
+        return bool(self.prop.buildings and self._seg.shape[0]) and self.prop.model != "winner_b1"
+
     def _building_cond(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        if not (self.prop.buildings and self._seg.shape[0]) or self.prop.model == "winner_b1":
+        if not self._buildings_block():
             return np.full(a.shape[0], LOS)
         return np.where(segments_cross(a, b, self._seg), NLOS, LOS)
 
@@ -211,11 +218,8 @@ class Radio:
         ok = rows >= 0
         h[ok] = np.maximum(w.size[rows[ok], 2], self.prop.min_antenna_height_m)
         if self.prop.vehicle_blockage and len(w):
-            skip = np.zeros((i.size, len(w)), bool)
-            for rr in (rows[i], rows[j]):  # a link's own end vehicles do not block it
-                has = rr >= 0
-                skip[np.flatnonzero(has), rr[has]] = True
-            hit = segments_hit_boxes(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], skip)
+            own = np.column_stack([rows[i], rows[j]])  # a link's own end vehicles do not block it
+            hit = segments_hit_boxes(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own)
             blocked = hit.any(axis=1) & (cond == LOS)
             h_blk = np.where(hit, w.size[None, :, 2], 0.0).max(axis=1)
             mu_a, sig_a, active = blockage_params(d, h[i], h[j], h_blk)
@@ -284,6 +288,31 @@ class Radio:
         if hit is None:
             hit = self._lp_cache[key] = self._loss_probability(src, dst, airtime)
         return hit
+
+    def packet_losses(self, src: np.ndarray, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Losses of M (sender, receiver, duration) rows at once: what :meth:`loss_probability` gives each row.
+
+        One computation for every packet of a delivery instead of one per packet. Element for element the
+        same operations as :meth:`_loss_probability` (the collision sum runs over the interferers of one
+        row, as there), so the same bits.
+
+        Args:
+            src, dst: (M,) sender and receiver of each row (``src != dst``).
+            airtime: (M,) the on-air duration of each row's packet, seconds.
+
+        Returns:
+            ``(sen, p)``: (M,) the receiver cannot sense the sender, and the probability that a sensed
+            packet is lost.
+        """
+        sen = ~self.sensed[src, dst]
+        keep = 1.0 - self._p_pro[src, dst]
+        cont = self._cont
+        if cont is None:
+            return sen, 1.0 - keep
+        li = self._link_index[src, dst]
+        keep = keep * (1.0 - cont.rxb[li])
+        col = collision_probability(cont.fixed[li], cont.per_second[li], airtime, per_row=True)
+        return sen, 1.0 - keep * (1.0 - col)
 
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lk = (int(src), np.asarray(dst).tobytes())

@@ -42,6 +42,7 @@ from typing import Literal
 import numpy as np
 from scipy.special import ndtr
 
+from refpts_env.comm.kernels import f64, radio_kernels
 from refpts_env.config import check_choice, check_range
 
 #: Link conditions.
@@ -207,7 +208,9 @@ def mean_rx_dbm(cfg: PropagationConfig, d: np.ndarray, cond: np.ndarray | int = 
 def sensing_probability(cfg: PropagationConfig, mean_dbm: np.ndarray, sigma_db: np.ndarray) -> np.ndarray:
     """P(received power >= sensing threshold) under log-normal shadowing (Sepulcre's PSR, Eq. 13)."""
     mean_dbm = np.asarray(mean_dbm, dtype=np.float64)
-    sigma_db = np.broadcast_to(np.asarray(sigma_db, dtype=np.float64), mean_dbm.shape)
+    sigma_db = np.asarray(sigma_db, dtype=np.float64)
+    if sigma_db.shape != mean_dbm.shape:
+        sigma_db = np.broadcast_to(sigma_db, mean_dbm.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = (mean_dbm - cfg.sensing_dbm) / sigma_db
     return np.where(sigma_db > 0, ndtr(z), (mean_dbm >= cfg.sensing_dbm).astype(np.float64))
@@ -244,7 +247,24 @@ def pdr_closed_form(
 
 
 def segments_cross(a0: np.ndarray, a1: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """(L,) whether each segment ``a0[l] -> a1[l]`` properly crosses any of the (E, 4) segments ``seg``."""
+    """(L,) whether each segment ``a0[l] -> a1[l]`` properly crosses any of the (E, 4) segments ``seg``.
+
+    Compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`: the same booleans, each
+    link stopping at its first crossing), else :func:`segments_cross_numpy`.
+    """
+    n = a0.shape[0]
+    if n == 0 or seg.shape[0] == 0:
+        return np.zeros(n, bool)
+    kernels = radio_kernels()
+    if kernels is None:
+        return segments_cross_numpy(a0, a1, seg)
+    out = np.empty(n, bool)
+    kernels.cross_any(f64(a0), f64(a1), f64(seg), out)
+    return out
+
+
+def segments_cross_numpy(a0: np.ndarray, a1: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """:func:`segments_cross` in numpy (no numba; the kernel's reference)."""
     n = a0.shape[0]
     if n == 0 or seg.shape[0] == 0:
         return np.zeros(n, bool)
@@ -260,15 +280,37 @@ def segments_cross(a0: np.ndarray, a1: np.ndarray, seg: np.ndarray) -> np.ndarra
 
 
 def segments_hit_boxes(
-    a0: np.ndarray, a1: np.ndarray, centre: np.ndarray, yaw: np.ndarray, half: np.ndarray, skip: np.ndarray
+    a0: np.ndarray, a1: np.ndarray, centre: np.ndarray, yaw: np.ndarray, half: np.ndarray, exclude: np.ndarray
 ) -> np.ndarray:
-    """(L, B) whether segment ``l`` passes through box ``b`` (slab test), except the pairs ``skip`` marks.
+    """(L, B) whether segment ``l`` passes through box ``b`` (slab test), except the boxes ``exclude`` names.
+
+    Compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`: the same booleans), else
+    :func:`segments_hit_boxes_numpy`.
 
     Args:
         a0, a1: (L, 2) segment ends.
         centre, yaw, half: (B, 2) box centres, (B,) headings, (B, 2) half length / width.
-        skip: (L, B) bool, pairs not to test (a link's own end vehicles).
+        exclude: (L, X) int, per segment the boxes not to test (a link's own end vehicles); -1: none.
     """
+    kernels = radio_kernels()
+    if kernels is None:
+        return segments_hit_boxes_numpy(a0, a1, centre, yaw, half, exclude)
+    out = np.empty((a0.shape[0], centre.shape[0]), bool)
+    yaw = np.asarray(yaw, dtype=np.float64)
+    ex = np.ascontiguousarray(exclude, dtype=np.int64)
+    kernels.hit_boxes(f64(a0), f64(a1), f64(centre), np.cos(yaw), np.sin(yaw), f64(half), ex, out)
+    return out
+
+
+def segments_hit_boxes_numpy(
+    a0: np.ndarray, a1: np.ndarray, centre: np.ndarray, yaw: np.ndarray, half: np.ndarray, exclude: np.ndarray
+) -> np.ndarray:
+    """:func:`segments_hit_boxes` in numpy (no numba; the kernel's reference)."""
+    n_l, n_b = a0.shape[0], centre.shape[0]
+    skip = np.zeros((n_l, n_b), bool)
+    for col in np.asarray(exclude).reshape(n_l, -1).T:
+        has = col >= 0
+        skip[has.nonzero()[0], col[has]] = True
     c, s = np.cos(yaw)[None, :], np.sin(yaw)[None, :]
     d0 = a0[:, None, :] - centre[None, :, :]
     d1 = a1[:, None, :] - centre[None, :, :]

@@ -113,15 +113,91 @@ def motion_violation(
     return bad
 
 
-class SenderHistory:
-    """Each sender's previous report (world frame, as the sender believed it), for check (b)."""
+#: A report's content as a dictionary key: measurement time, origin, position and velocity bytes.
+ReportKey = tuple[float, tuple[float, float], bytes, bytes | None]
 
-    def __init__(self) -> None:
+
+def report_key(report: SenderReport) -> ReportKey:
+    """Everything :func:`motion_violation` reads of ``report``, as exact bytes (equal keys: equal inputs)."""
+    vel = None if report.vel is None else report.vel.tobytes()
+    return (report.measured_at, report.origin, report.xy.tobytes(), vel)
+
+
+class MotionCheckCache:
+    """Results of :func:`motion_violation` by the content of its two reports, shared by the receivers of one
+    pipeline (one plausibility configuration and assignment).
+
+    A broadcast reaches every receiver with the same points, so receivers that hold the same previous
+    report of a sender check the same pair of reports: the check is a pure function of them, so it runs
+    once per pair, not once per receiver. Keys are the reports' exact bytes (:func:`report_key`): a
+    receiver that missed a message, or got only part of one, holds another report and gets its own
+    result. The cached results are read-only.
+
+    Args:
+        max_entries: results kept (oldest dropped first); a frame needs one per sender and distinct pair.
+    """
+
+    def __init__(self, max_entries: int = 256) -> None:
+        if max_entries < 1:
+            raise ValueError(f"max_entries must be >= 1, got {max_entries}")
+        self.max_entries = int(max_entries)
+        self._setting: tuple[PlausibilityConfig, str] | None = None
+        self._results: dict[tuple[ReportKey, ReportKey], np.ndarray] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def violation(
+        self,
+        current: SenderReport,
+        current_key: ReportKey,
+        previous: SenderReport,
+        previous_key: ReportKey,
+        cfg: PlausibilityConfig,
+        assignment: str,
+    ) -> np.ndarray:
+        """``motion_violation(current, previous, cfg, assignment)``, from the cache when this pair was checked.
+
+        Raises:
+            ValueError: a cache used with two configurations or assignments.
+        """
+        if self._setting is None:
+            self._setting = (cfg, assignment)
+        elif cfg is not self._setting[0] or assignment != self._setting[1]:
+            raise ValueError("a MotionCheckCache serves one plausibility configuration and assignment")
+        key = (current_key, previous_key)
+        bad = self._results.get(key)
+        if bad is None:
+            self.misses += 1
+            bad = motion_violation(current, previous, cfg, assignment)
+            bad.flags.writeable = False
+            if len(self._results) >= self.max_entries:
+                del self._results[next(iter(self._results))]
+            self._results[key] = bad
+        else:
+            self.hits += 1
+        return bad
+
+    def clear(self) -> None:
+        """Forget every result."""
+        self._results.clear()
+
+
+class SenderHistory:
+    """Each sender's previous report (world frame, as the sender believed it), for check (b).
+
+    Args:
+        cache: results shared with other receivers' histories (None: every check runs here).
+    """
+
+    def __init__(self, cache: MotionCheckCache | None = None) -> None:
         self._last: dict[int, SenderReport] = {}
+        self._keys: dict[int, ReportKey] = {}
+        self._cache = cache
 
     def clear(self) -> None:
         """Forget every sender's report (episode reset)."""
         self._last.clear()
+        self._keys.clear()
 
     def check(
         self,
@@ -158,8 +234,15 @@ class SenderHistory:
             )
             prev = self._last.get(m.sender)
             if prev is None or m.measured_at > prev.measured_at:
-                if prev is not None:
-                    bad[a:b] = motion_violation(report, prev, cfg, assignment)
+                cache = self._cache
+                if cache is None:
+                    if prev is not None:
+                        bad[a:b] = motion_violation(report, prev, cfg, assignment)
+                else:
+                    key = report_key(report)
+                    if prev is not None:
+                        bad[a:b] = cache.violation(report, key, prev, self._keys[m.sender], cfg, assignment)
+                    self._keys[m.sender] = key
                 self._last[m.sender] = report
             # else: a repeat of what was already checked; the speed test above is all that applies.
         return bad

@@ -54,7 +54,7 @@ from refpts_env.fusion.candidates import (
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.late import late_fusion
 from refpts_env.fusion.neighbors import radius_pairs_diff, radius_pairs_xy
-from refpts_env.fusion.plausibility import SenderHistory
+from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory
 from refpts_env.fusion.prepare import Senders, prepare_senders, valid_rows
 from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
@@ -90,9 +90,18 @@ class RefPtsFusion:
         ego_index: the ego's agent index (written to ``source`` of rows its own sensor saw).
         scorer: the ego's scoring head on queries (see the module docstring); None = no head. The
             attribute of the same name may be set later (before the next ``fuse``).
+        motion_cache: check (b)'s results shared with the other receivers of the same broadcasts
+            (:class:`~refpts_env.fusion.plausibility.MotionCheckCache`; the same results, computed once per
+            pair of reports); None: this fusion checks alone.
     """
 
-    def __init__(self, cfg: FusionConfig, ego_index: int, scorer: Scorer | None = None) -> None:
+    def __init__(
+        self,
+        cfg: FusionConfig,
+        ego_index: int,
+        scorer: Scorer | None = None,
+        motion_cache: MotionCheckCache | None = None,
+    ) -> None:
         if not isinstance(cfg, FusionConfig):
             raise TypeError(f"cfg must be a FusionConfig, got {type(cfg).__name__}")
         if isinstance(ego_index, bool) or not isinstance(ego_index, (int, np.integer)) or ego_index < 0:
@@ -100,7 +109,7 @@ class RefPtsFusion:
         self.cfg = cfg
         self.ego_index = int(ego_index)
         self.scorer = scorer
-        self._history = SenderHistory()
+        self._history = SenderHistory(motion_cache)
         self._screen = MisbehaviourScreen(cfg.plausibility)  # checks (d) trust and (e) sender
         self._last_pose: tuple[float, Pose] | None = None
         self._ego_vel = np.zeros(2)

@@ -1,0 +1,176 @@
+"""Compiled (numba) kernels of the radio: link geometry (segments against vehicle boxes and building
+edges) and the per-(link, interferer) coefficients of the contention model.
+
+Imported lazily by :mod:`refpts_env.comm.propagation` and :mod:`refpts_env.comm.contention` (importing
+``refpts_env`` does not load numba); without numba the numpy functions there run instead. Each kernel
+does, element by element, the operations the numpy version does on whole arrays (the same products,
+sums, quotients, comparisons and table reads, in the same order; numba's default, no fastmath, rounds
+each once and fuses no multiply-add), so both give the same booleans and the same floats, bit for bit
+(``tests/test_propagation.py`` and ``tests/test_contention.py`` compare them, degenerate inputs
+included). No kernel evaluates a transcendental function: those stay in numpy, whose loops may differ
+from the C library's on some CPUs. Divisions by zero give ``inf`` or NaN as in numpy
+(``error_model="numpy"``); ``np.fmin``/``np.fmax``, ``np.maximum`` and ``np.clip`` are written out with
+their NaN rules.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _fmin(a: float, b: float) -> float:  # pragma: no cover - compiled
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a < b else b
+
+
+@njit(cache=True, inline="always")
+def _fmax(a: float, b: float) -> float:  # pragma: no cover - compiled
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a > b else b
+
+
+@njit(cache=True, error_model="numpy")
+def hit_boxes(
+    a0: np.ndarray,
+    a1: np.ndarray,
+    centre: np.ndarray,
+    cos_yaw: np.ndarray,
+    sin_yaw: np.ndarray,
+    half: np.ndarray,
+    exclude: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """``out[l, b]``: segment ``a0[l] -> a1[l]`` passes through box ``b`` (slab test), unless ``b`` is in
+    ``exclude[l]`` (box indices, -1: none); see :func:`refpts_env.comm.propagation.segments_hit_boxes`."""
+    n_l, n_b = out.shape
+    n_x = exclude.shape[1]
+    for l in range(n_l):  # noqa: E741
+        for b in range(n_b):
+            skip = False
+            for k in range(n_x):
+                if exclude[l, k] == b:
+                    skip = True
+            if skip:
+                out[l, b] = False
+                continue
+            c, s = cos_yaw[b], sin_yaw[b]
+            d0x, d0y = a0[l, 0] - centre[b, 0], a0[l, 1] - centre[b, 1]
+            d1x, d1y = a1[l, 0] - centre[b, 0], a1[l, 1] - centre[b, 1]
+            x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
+            x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
+            dx, dy = x1 - x0, y1 - y0
+            hl, hw = half[b, 0], half[b, 1]
+            tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
+            ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
+            tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
+            tmax = _fmin(_fmin(_fmax(tx1, tx2), _fmax(ty1, ty2)), 1.0)
+            out[l, b] = tmin <= tmax
+
+
+@njit(cache=True, error_model="numpy")
+def cross_any(a0: np.ndarray, a1: np.ndarray, seg: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    """``out[l]``: segment ``a0[l] -> a1[l]`` properly crosses one of the (E, 4) segments ``seg``; see
+    :func:`refpts_env.comm.propagation.segments_cross`."""
+    n_l, n_e = a0.shape[0], seg.shape[0]
+    for l in range(n_l):  # noqa: E741
+        px, py = a0[l, 0], a0[l, 1]
+        rx, ry = a1[l, 0] - a0[l, 0], a1[l, 1] - a0[l, 1]
+        hit = False
+        for e in range(n_e):
+            sx, sy = seg[e, 2] - seg[e, 0], seg[e, 3] - seg[e, 1]
+            rxs = rx * sy - ry * sx
+            qx, qy = seg[e, 0] - px, seg[e, 1] - py
+            t = (qx * sy - qy * sx) / rxs
+            u = (qx * ry - qy * rx) / rxs
+            if abs(rxs) > 1e-12 and t > 0.0 and t < 1.0 and u >= 0.0 and u <= 1.0:
+                hit = True
+                break
+        out[l] = hit
+
+
+@njit(cache=True, inline="always")
+def _maximum(a: float, b: float) -> float:  # pragma: no cover - compiled
+    """``np.maximum``: NaN if either is NaN."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a >= b else b
+
+
+@njit(cache=True, inline="always")
+def _clip(x: float, lo: float, hi: float) -> float:  # pragma: no cover - compiled
+    """``np.clip`` of a float: NaN stays NaN."""
+    if x != x:
+        return x
+    t = x if x > lo else lo
+    return t if t < hi else hi
+
+
+@njit(cache=True, error_model="numpy")
+def contention_coefficients(
+    link_d: np.ndarray,
+    link_mu: np.ndarray,
+    cbr: np.ndarray,
+    dpro: np.ndarray,
+    d_r: np.ndarray,
+    mu_r: np.ndarray,
+    det_r: np.ndarray,
+    det_s: np.ndarray,
+    rp: np.ndarray,
+    near: np.ndarray,
+    rate: np.ndarray,
+    airtime: np.ndarray,
+    slot: float,
+    tab: np.ndarray,
+    mu0: float,
+    delta0: float,
+    fixed: np.ndarray,
+    hidden: np.ndarray,
+    p_rxb: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """The (L, K) ``fixed``, ``hidden`` (per second) and clipped ``p_rxb`` of
+    :meth:`refpts_env.comm.contention.ContentionModel.link_losses`, with its ``sinr_error`` read from the
+    (M, D) table ``tab`` (1 dB grids from ``mu0`` and ``delta0``).
+
+    Raises:
+        ValueError: a NaN grid coordinate (numpy's table read fails on it too).
+    """
+    n_l, n_k = d_r.shape
+    n_mu, n_d = tab.shape
+    for l in range(n_l):  # noqa: E741
+        mu_d, d1 = link_mu[l], dpro[l]
+        fa = _clip(mu_d - mu0, 0.0, n_mu - 1.0)
+        if fa != fa:
+            raise ValueError("NaN desired power in the SINR table")
+        a0 = min(np.int64(fa), n_mu - 2)
+        ta = fa - a0
+        for k in range(n_k):
+            lam = rate[k]
+            ds, dr = det_s[l, k], det_r[l, k]
+            denom = _maximum(1.0 - cbr[l] * rp[l, k], 0.05)
+            closer = d_r[l, k] < link_d[l]
+            p_sim_ct = slot * lam * ds / denom
+            rxb = (p_sim_ct * dr if closer else 0.0) + airtime[k] * lam * dr * (1.0 - ds) / denom
+            fb = _clip(mu_r[l, k] - mu_d - delta0, 0.0, n_d - 1.0)
+            if fb != fb:
+                raise ValueError("NaN interferer power in the SINR table")
+            b0 = min(np.int64(fb), n_d - 2)
+            tb = fb - b0
+            psinr = (1 - ta) * ((1 - tb) * tab[a0, b0] + tb * tab[a0, b0 + 1]) + ta * (
+                (1 - tb) * tab[a0 + 1, b0] + tb * tab[a0 + 1, b0 + 1]
+            )
+            p_int = (psinr - d1) / _maximum(1.0 - d1, 1e-12) if d1 < 1.0 else 0.0
+            p_int = _clip(p_int, 0.0, 1.0) * near[l, k]
+            hid = p_int * lam * (1.0 - ds) / denom
+            hidden[l, k] = hid
+            fixed[l, k] = (0.0 if closer else p_int * p_sim_ct) + hid * airtime[k] * (1.0 - dr)
+            p_rxb[l, k] = _clip(rxb * near[l, k], 0.0, 0.999999)
