@@ -38,7 +38,8 @@ class Burst:
     ``[cursor, end)`` wait (less the discarded), ``[end, F)`` were dropped from the full queue.
     ``state[f, r]`` is one of UNDECIDED, PENDING (arrives after the last delivery; its time is in the
     pending arrays), ARRIVED (arrived, not yet handed over), RETURNED or DROPPED (lost, late, out of range,
-    or its receiver absent when it arrived).
+    or its receiver absent when it arrived). ``tx_end[f]``: when fragment ``f``'s airtime ends (inf: not on
+    air yet, -inf: discarded); its start is not kept (nothing reads it: ``tx_end`` less its airtime).
     """
 
     src: int
@@ -55,7 +56,6 @@ class Burst:
     n_open: int = 0  # (fragment, receiver) pairs PENDING or ARRIVED
     min_size: int = 0  # smallest fragment kept (bounds its rows' airtime from below)
     cum: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))
-    tx_start: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tx_end: np.ndarray = field(default_factory=lambda: np.zeros(0))
     discarded: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     state: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int8))
@@ -69,7 +69,6 @@ class Burst:
         # Both depend on the payload only: shared between the frames that offer the same payload.
         self.min_size = self.payload.min_size(n) if n else 0
         self.cum = self.payload.prefix_bytes()[: n + 1]
-        self.tx_start = np.full(n, np.nan)
         self.tx_end = np.full(n, np.inf)
         self.discarded = np.zeros(n, bool)
         self.state = np.zeros((n, self.n_agents), np.int8, order="F")

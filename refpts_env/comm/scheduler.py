@@ -182,7 +182,6 @@ def _advance_instant(ch: Channel, t: float) -> None:
                         it.tx_end[w] = -np.inf
                         ch._c_expired_tx[s] += nw
                         continue
-                    it.tx_start[w] = start
                     it.tx_end[w] = start
                     it.cursor = it.end
                     ch._c_sent_p[s] += nw
@@ -444,7 +443,6 @@ def _commit(ch: Channel, r: _Rows, rows: np.ndarray, start: np.ndarray, end: np.
         fr = r.frag[rs]
         s = it.src  # type: ignore[attr-defined]  # an item sits in its sender's queue
         if isinstance(it, Burst):
-            it.tx_start[fr] = ss
             it.tx_end[fr] = es
             it.cursor = int(fr[-1]) + 1
         else:
@@ -521,7 +519,7 @@ def _pop_head(ch: Channel, s: int, it: object, fi: int, times: tuple[float, floa
             it.discarded[fi] = True
             it.tx_end[fi] = -np.inf
         else:
-            it.tx_start[fi], it.tx_end[fi] = times
+            it.tx_end[fi] = times[1]
         it.cursor = fi + 1
         _trim(ch)
         return
