@@ -15,10 +15,10 @@ from refpts_env.comm.background import BackgroundConfig, BackgroundStations, equ
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
-from refpts_env.comm.kernels import radio_kernels
 from refpts_env.comm.medium import Radio
 from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm
 from refpts_env.config import ConfigError
+from refpts_env.kernels import radio_kernels
 from refpts_env.types import AgentStates, WorldState
 
 # ------------------------------------------------------------------ a literal port of model80211p.m (the oracle)

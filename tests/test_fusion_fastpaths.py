@@ -4,7 +4,9 @@
 and the sparse ellipse gate of the trust evidence skip the pairs that floating-point bounds rule out and
 test the rest with the dense functions' arithmetic; the group-wise sender bookkeeping replaces per-row
 ``np.isin`` and masks. Each is compared with its reference here, bit for bit, including near-degenerate
-geometry (segments through the origin, radial segments, rays ending on a segment, integer grids).
+geometry (segments through the origin, radial segments, rays ending on a segment, integer grids). The
+compiled clear-view kernel (numba, :mod:`refpts_env.fusion._trust_kernels`) is compared with the numpy
+path the same way.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.prepare import Senders
 from refpts_env.fusion.trust import EgoView, hit_pairs, near_any, near_matrix, ray_hits
 from refpts_env.geometry import world_to_local_xy
+from refpts_env.kernels import trust_kernels
 from refpts_env.types import ObjectSet, Pose
 
 PC = PlausibilityConfig()
@@ -85,6 +88,8 @@ def _objs(rng: np.random.Generator, n: int, side: float) -> ObjectSet:
 
 
 def test_visible_and_seen_near_sparse_equal_dense(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Sparse equals dense (numpy paths), and the compiled kernel, where there is one, equals both."""
+    kernels = trust_kernels()
     rng = np.random.default_rng(7)
     building = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
     for trial in range(12):
@@ -94,6 +99,7 @@ def test_visible_and_seen_near_sparse_equal_dense(monkeypatch: pytest.MonkeyPatc
         view = EgoView(region, own, pose, building if trial % 3 else (), PC)
         # Points on own detections (their own box does not hide them), next to them, anywhere.
         pts = np.concatenate([own.pos[:, :2] + rng.normal(0, 1.0, (len(own), 2)), rng.uniform(-35, 35, (80, 2))])
+        monkeypatch.setattr(trust, "trust_kernels", lambda: None)
         monkeypatch.setattr(trust, "_DENSE_RAYS", 10**12)
         monkeypatch.setattr(trust, "_DENSE_PAIRS", 10**12)
         vis, seen, con = view.visible(pts), view.seen_near(pts), view(pts)
@@ -103,6 +109,30 @@ def test_visible_and_seen_near_sparse_equal_dense(monkeypatch: pytest.MonkeyPatc
         np.testing.assert_array_equal(view.seen_near(pts), seen)
         np.testing.assert_array_equal(view(pts), con)
         assert 0 < vis.sum() < len(pts) or len(own) == 0
+        if kernels is not None:
+            monkeypatch.setattr(trust, "trust_kernels", lambda: kernels)
+            np.testing.assert_array_equal(view.visible(pts), vis)
+
+
+@pytest.mark.skipif(trust_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("kind", range(6))
+def test_clear_view_kernel_crossings_are_ray_hits(kind: int) -> None:
+    """The kernel's crossing test on the degenerate geometries: with no side rays and no own edges it says
+    exactly whether ``ray_hits`` has a crossing on each ray."""
+    kernels = trust_kernels()
+    assert kernels is not None
+    rng = np.random.default_rng(40 + kind)
+    hits = 0
+    for _ in range(150):
+        t, a, b = _geometry(rng, kind)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            ref = ray_hits(t, a, b).any(axis=1)
+        out = np.empty(len(t), bool)
+        rng_t = np.hypot(t[:, 0], t[:, 1])
+        kernels.blocked(t, rng_t, 0.0, a, b, np.full(len(a), -1), np.zeros((0, 2)), 1.0, out)
+        np.testing.assert_array_equal(out, ref)
+        hits += int(ref.sum())
+    assert hits > 0 or kind in (1, 2)
 
 
 def test_near_any_and_ellipse_gate_sparse_equal_dense(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -190,7 +220,11 @@ def test_fusion_with_sparse_paths_equals_dense(monkeypatch: pytest.MonkeyPatch, 
     building = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
     cfg = FusionConfig(plausibility=PlausibilityConfig(check_line_of_sight=True))
     results = []
-    for dense in (True, False):
+    kernels = trust_kernels()
+    for dense, compiled in ((True, False), (False, False), (True, True)):
+        if compiled and kernels is None:
+            continue
+        monkeypatch.setattr(trust, "trust_kernels", lambda compiled=compiled: kernels if compiled else None)
         monkeypatch.setattr(trust, "_DENSE_RAYS", 10**12 if dense else 0)
         monkeypatch.setattr(trust, "_DENSE_PAIRS", 10**12 if dense else 0)
         fus = RefPtsFusion(cfg, 0)
@@ -199,10 +233,39 @@ def test_fusion_with_sparse_paths_equals_dense(monkeypatch: pytest.MonkeyPatch, 
             view = EgoView(region, own, ego, building, cfg.plausibility)
             run.append(fus.fuse(own, ego, rx, t, region, clear_view=view))
         results.append(run)
-    for a, b in zip(*results, strict=True):
+    for a, b in (pair for other in results[1:] for pair in zip(results[0], other, strict=True)):
         assert a.stats.as_dict() == b.stats.as_dict()
         for name in ("pos", "vel", "size", "yaw", "score", "cls", "source", "age"):
             np.testing.assert_array_equal(getattr(a.objects, name), getattr(b.objects, name))
         for name in ("has_vel", "has_size", "from_v2v", "support"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert sum(r.stats.n_rejected_los for r in results[0]) > 0  # the screen and check (c) did act
+
+
+@pytest.mark.skipif(trust_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_clear_view_kernel_at_the_thresholds() -> None:
+    """Where ``ray_hits`` and the gate draw their lines: a crossing just inside the ray's end margin
+    (``t < 1 - 1e-6``) blocks, one inside the margin does not; an own edge whose detection is exactly
+    ``gate`` away (``d^2 < gate^2`` fails) still blocks, a hair inside the gate it does not."""
+    kernels = trust_kernels()
+    assert kernels is not None
+
+    def blocked(p: tuple[float, float], a: list[float], b: list[float], owner: int, own: list[float], g: float) -> bool:
+        pt = np.array([p])
+        out = np.empty(1, bool)
+        own_xy = np.array([own]) if own else np.zeros((0, 2))
+        rng = np.hypot(pt[:, 0], pt[:, 1])
+        kernels.blocked(pt, rng, 0.0, np.array([a]), np.array([b]), np.array([owner]), own_xy, g, out)
+        want = bool(ray_hits(pt, np.array([a]), np.array([b]))[0, 0])
+        if owner >= 0 and want:
+            want = not bool(near_matrix(pt, own_xy, g)[0, owner])
+        assert bool(out[0]) == want
+        return bool(out[0])
+
+    for frac, expect in ((1 - 2e-6, True), (1 - 5e-7, False), (0.5, True)):
+        x = 10.0 * frac
+        assert blocked((10.0, 0.0), [x, -1.0], [x, 1.0], -1, [], 1.0) is expect
+    edge_a, edge_b = [27.0 - 0.8, 36.0 + 0.6], [27.0 + 0.8, 36.0 - 0.6]  # crosses the ray to (30, 40) at (27, 36)
+    assert blocked((30.0, 40.0), edge_a, edge_b, 0, [27.0, 36.0], 5.0) is True  # 3-4-5: exactly the gate
+    assert blocked((30.0, 40.0), edge_a, edge_b, 0, [27.0, 36.0], 5.000001) is False
+    assert blocked((30.0, 40.0), edge_a, edge_b, -1, [27.0, 36.0], 5.000001) is True  # a map edge always blocks

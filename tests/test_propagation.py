@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from refpts_env.comm.channel import Channel, ChannelConfig
-from refpts_env.comm.kernels import radio_kernels
 from refpts_env.comm.propagation import (
     LOS,
     NLOS,
@@ -23,6 +22,7 @@ from refpts_env.comm.propagation import (
     segments_hit_boxes_numpy,
 )
 from refpts_env.config import ConfigError, build
+from refpts_env.kernels import radio_kernels
 from refpts_env.types import AgentStates, WorldState
 
 Z = 4.5  # standard errors allowed

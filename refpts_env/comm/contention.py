@@ -34,7 +34,6 @@ from typing import Literal
 
 import numpy as np
 
-from refpts_env.comm.kernels import f64, radio_kernels
 from refpts_env.comm.propagation import (
     LOS,
     PropagationConfig,
@@ -44,6 +43,7 @@ from refpts_env.comm.propagation import (
     sensing_probability,
 )
 from refpts_env.config import check_choice, check_range
+from refpts_env.kernels import f64, radio_kernels
 
 _CBR_A, _CBR_B, _CBR_C = -0.2481, 0.913, 0.003844  # Sepulcre Eq. 35
 _U_MAX = _CBR_B / (-2.0 * _CBR_A)  # where the fit peaks (u = 1.84, CBR = 0.844)

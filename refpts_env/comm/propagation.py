@@ -42,8 +42,8 @@ from typing import Literal
 import numpy as np
 from scipy.special import ndtr
 
-from refpts_env.comm.kernels import f64, radio_kernels
 from refpts_env.config import check_choice, check_range
+from refpts_env.kernels import f64, radio_kernels
 
 #: Link conditions.
 LOS, NLOSV, NLOS = 0, 1, 2

@@ -49,6 +49,7 @@ from refpts_env.fusion.neighbors import radius_pairs_xy
 from refpts_env.fusion.received import ReceivedRefPts
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import box_corners, world_to_local_xy, wrap_angle
+from refpts_env.kernels import f64, trust_kernels
 from refpts_env.types import ObjectSet, Pose
 
 if TYPE_CHECKING:
@@ -268,6 +269,26 @@ class EgoView:
         if len(a) == 0:
             return ok
         p = xy[idx]
+        kernels = trust_kernels()
+        if kernels is not None:
+            out = np.empty(idx.size, bool)
+            g = float(self.cfg.trust_gate_m)
+            kernels.blocked(f64(p), f64(rng[idx]), HALF_WIDTH_M, f64(a), f64(b), owner, f64(self._own_xy), g, out)
+            ok[idx[out]] = False
+            return ok
+        return self._visible_numpy(ok, idx, p, rng, a, b, owner)
+
+    def _visible_numpy(
+        self,
+        ok: np.ndarray,
+        idx: np.ndarray,
+        p: np.ndarray,
+        rng: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        owner: np.ndarray,
+    ) -> np.ndarray:
+        """:meth:`visible`'s ray tests in numpy, dense or on the crossings alone (no numba; the kernel's reference)."""
         m = idx.size
         side = np.column_stack([-p[:, 1], p[:, 0]]) / np.maximum(rng[idx], _EPS)[:, None] * HALF_WIDTH_M
         targets = np.concatenate([p, p + side, p - side])
