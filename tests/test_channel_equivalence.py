@@ -15,6 +15,8 @@ import math
 import numpy as np
 import pytest
 from channel_fingerprints import SCENARIOS, run_scenario
+from test_contention import highway_world
+from test_contention import loaded as loaded_channel
 
 from refpts_env.comm import scheduler
 from refpts_env.comm.bursts import Burst
@@ -110,6 +112,31 @@ def test_loss_probability_cache_returns_the_uncached_values() -> None:
     assert p[2, 0] > p[0, 0]  # farther receivers lose more
     radio.prepare(pos + 5.0, np.ones(4, bool))
     assert radio.loss_probability(0, dst, air)[1] is not p  # a new delivery recomputes
+
+
+@pytest.mark.parametrize("loaded", [False, True])
+def test_packet_losses_rows_equal_the_per_packet_probabilities(loaded: bool) -> None:
+    """A delivery's packets computed together (``Radio.packet_losses``) give each packet's own answer."""
+    # Background CAMs around the agents and Sepulcre's contention: the collision terms are on.
+    cfg = (
+        loaded_channel(1.0, capacity_bps=6e6) if loaded else ChannelConfig(propagation=PropagationConfig(model="3gpp"))
+    )
+    ch = Channel(cfg, 4, np.random.default_rng(2))
+    radio = ch._radio
+    assert radio is not None
+    world = highway_world(120, spacing=6.0)
+    radio.set_scene(world)
+    pos = world.pos[:4, :2] * np.array([[1.0], [4.0], [10.0], [20.0]])  # 0, 80, 400, 1200 m along the road
+    radio.prepare(pos, np.ones(4, bool))
+    assert (radio._cont is not None) == loaded
+    src = np.array([0, 0, 0, 1, 1, 3, 2, 2])
+    dst = np.array([1, 2, 3, 0, 2, 1, 0, 3])
+    air = np.array([4e-4, 4e-4, 4e-4, 1.9e-3, 1.9e-3, 7e-5, 3e-4, 3e-4])
+    sen, p = radio.packet_losses(src, dst, air)
+    for m in range(src.size):
+        sen_1, p_1 = radio.loss_probability(int(src[m]), dst[m : m + 1], air[m : m + 1])
+        assert sen[m] == sen_1[0] and p[m].tobytes() == p_1[0, 0].tobytes()
+    assert (p > 0).all() and (p < 1).sum() >= 6  # (the 1200 m link is never sensed: p = 1)
 
 
 def test_finished_bursts_are_forgotten_and_results_unchanged() -> None:
