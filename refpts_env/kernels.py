@@ -1,5 +1,6 @@
-"""Lazy access to the compiled kernels (numba): the radio's (:mod:`refpts_env.comm._radio_kernels`) and the
-trust screen's (:mod:`refpts_env.fusion._trust_kernels`).
+"""Lazy access to the compiled kernels (numba): the radio's (:mod:`refpts_env.comm._radio_kernels`), the
+trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the Kalman filter's
+(:mod:`refpts_env.tracking._kernels`).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -31,6 +32,16 @@ def trust_kernels() -> ModuleType | None:
     except ImportError:
         return None
     return _trust_kernels
+
+
+@functools.cache
+def kalman_kernels() -> ModuleType | None:
+    """The compiled Kalman predict and update, or None without numba."""
+    try:
+        from refpts_env.tracking import _kernels
+    except ImportError:
+        return None
+    return _kernels
 
 
 def f64(a: np.ndarray) -> np.ndarray:

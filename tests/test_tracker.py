@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from refpts_env.config import ConfigError, build
+from refpts_env.kernels import kalman_kernels
 from refpts_env.tracking import Tracker, TrackerConfig, cv_model, predict, update
 from refpts_env.tracking.gating import near_pairs, within
-from refpts_env.tracking.kalman import mahalanobis2, matmul, solve_spd
+from refpts_env.tracking.kalman import mahalanobis2, matmul, predict_numpy, solve_spd, update_numpy
 from refpts_env.types import ObjectSet
 
 CAR = (4.5, 1.9, 1.6)
@@ -75,6 +76,34 @@ def test_blas_free_products_and_solve_match_numpy_within_rounding():
     # Index-order sums, each product and sum rounded once: exactly this expression, in floats.
     x, y = rng.normal(size=(1, 3)), rng.normal(size=(3, 1))
     assert matmul(x, y)[0, 0] == (x[0, 0] * y[0, 0] + x[0, 1] * y[1, 0]) + x[0, 2] * y[2, 0]
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_kalman_gives_the_numpy_bits():
+    """The compiled predict and update equal the numpy ones bit for bit: covariance-like and arbitrary
+    inputs, signed zeros, huge and tiny scales, every measurement size, no track at all."""
+    rng = np.random.default_rng(11)
+    f, q = cv_model(0.2, 3.0)
+    for n in (0, 1, 3, 64):
+        for scale in (1.0, 1e-150, 1e150):
+            a = rng.normal(size=(n, 4, 4))
+            p = (a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(4)) * scale
+            x = rng.normal(0.0, 30.0, (n, 4))
+            x[: n // 2, 2:] = -0.0  # tracks born at rest, as signed zeros
+            got, want = predict(x, p, f, q), predict_numpy(x, p, f, q)
+            assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
+            for k, r in ((2, np.eye(2) * 0.25), (4, np.diag([0.25, 0.25, 1.0, 1.0]))):
+                z = x[:, :k] + rng.normal(0.0, 1.0, (n, k))
+                if n:
+                    z[0] = x[0, :k]  # a zero innovation
+                got, want = update(x, p, z, r), update_numpy(x, p, z, r)
+                assert got[0].tobytes() == want[0].tobytes(), (n, scale, k)
+                assert got[1].tobytes() == want[1].tobytes(), (n, scale, k)
+    # Views and non-contiguous inputs (as the tracker passes them) give the same bits.
+    p = np.tile(np.eye(4), (6, 1, 1)) * 2.0
+    x = rng.normal(size=(12, 4))[::2]
+    z = rng.normal(size=(6, 4))[:, :2]
+    assert update(x, p, z, np.eye(2))[1].tobytes() == update_numpy(x, p, z, np.eye(2))[1].tobytes()
 
 
 def test_constant_velocity_stable_id_and_velocity_converges():

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from refpts_env.kernels import f64, kalman_kernels
+
 _EYE4 = np.eye(4)
 _EYE4.flags.writeable = False
 
@@ -70,12 +72,29 @@ def mahalanobis2(diff: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 def predict(x: np.ndarray, p: np.ndarray, f: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Predict (N, 4) states and (N, 4, 4) covariances one step: ``F x`` and ``F P F^T + Q``."""
+    """Predict (N, 4) states and (N, 4, 4) covariances one step: ``F x`` and ``F P F^T + Q``.
+
+    Compiled when numba is installed (:mod:`~refpts_env.tracking._kernels`: the same bits), else
+    :func:`predict_numpy`.
+    """
+    kernels = kalman_kernels()
+    if kernels is None:
+        return predict_numpy(x, p, f, q)
+    x_out, p_out = np.empty(x.shape), np.empty(p.shape)
+    kernels.predict(f64(x), f64(p), f64(f), f64(q), x_out, p_out)
+    return x_out, p_out
+
+
+def predict_numpy(x: np.ndarray, p: np.ndarray, f: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict` in numpy (no numba; the kernel's reference)."""
     return matmul(x[:, None, :], f.T)[:, 0, :], matmul(matmul(f, p), f.T) + q
 
 
 def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Update with measurements of the first ``k`` state components (``H = [I_k 0]``).
+
+    Compiled when numba is installed (:mod:`~refpts_env.tracking._kernels`: the same bits), else
+    :func:`update_numpy`.
 
     Args:
         x: (N, 4) states; p: (N, 4, 4) covariances.
@@ -85,6 +104,16 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[
     Returns:
         Updated ``(x, p)``; Joseph form keeps the covariance symmetric positive definite.
     """
+    kernels = kalman_kernels()
+    if kernels is None:
+        return update_numpy(x, p, z, r)
+    x_out, p_out = np.empty(x.shape), np.empty(p.shape)
+    kernels.update(f64(x), f64(p), f64(z), f64(r), x_out, p_out)
+    return x_out, p_out
+
+
+def update_numpy(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`update` in numpy (no numba; the kernel's reference)."""
     k = z.shape[1]
     s = p[:, :k, :k] + r
     pht = p[:, :, :k]  # P H^T
