@@ -272,7 +272,10 @@ def write_outputs(out: Path, res: dict[str, Any], report: str, argv: list[str]) 
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
     (out / "report.txt").write_text(report)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    # Changes to the code, not to this run's own outputs.
+    spec = [".", f":(exclude){out.resolve().relative_to(ROOT)}"] if out.resolve().is_relative_to(ROOT) else ["."]
+    status = ["git", "status", "--porcelain", "--", *spec]
+    dirty = subprocess.run(status, capture_output=True, text=True, cwd=ROOT).stdout.strip()
     cmd = ("python benchmarks/scale.py " + " ".join(argv)).strip()
     note = " (with uncommitted changes)" if dirty else ""
     (out / "command.txt").write_text(f"{cmd}\ncommit {commit}{note}\n")
