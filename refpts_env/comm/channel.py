@@ -344,7 +344,7 @@ class Channel:
             self._radio.dcc.update(rep.channel_busy_ratio)
         self._t_report = self._now
         tried = rep.packets_delivered.sum(1) + rep.dropped_loss.sum(1) + rep.dropped_expired.sum(1)
-        new = np.stack([rep.packets_offered, rep.packets_sent, rep.packets_delivered.sum(1), tried])
+        new = np.array([rep.packets_offered, rep.packets_sent, rep.packets_delivered.sum(1), tried])  # (4, A)
         self._fb = self.cfg.feedback_decay * self._fb + new
         self._reset_counters()
         return rep
@@ -501,6 +501,7 @@ class Channel:
         self._on_air = [p for p in self._on_air if p.tx_end > now]
         done.sort(key=lambda p: (p.tx_end, p.seq))
         cfg = self.cfg
+        max_age = cfg.max_age_s
         radio = self._radio if self._radio is not None and self._radio.lossy else None
         idx = np.arange(self.n_agents)
         # A sender's receivers in range, their distances and the out-of-range ones, once per sender.
@@ -536,17 +537,28 @@ class Channel:
             if radio is not None:
                 a, b = ends[k] - counts[k], ends[k]
                 lost = lost | sen_all[a:b] | (self._rng.random(dst.size) < pl_all[a:b])
-            self._c_loss[p.src, dst[lost]] += 1
-            kept = dst[~lost]
-            arrive = p.tx_end + self._sample_latency(kept.size)
-            late = arrive - p.measured_at > cfg.max_age_s
-            self._c_expired[p.src, kept[late]] += 1
-            ok = ~lost
-            ok[ok] = ~late
-            self._count_bins(p.src, dst, 1, ok)  # (bools count as 0 / 1)
-            self._arrivals.extend(
-                _Arrival(float(t), p, int(d)) for t, d in zip(arrive[~late], kept[~late], strict=True)
-            )
+            # A handful of receivers: the outcome per receiver in plain Python (float arithmetic is IEEE
+            # double, as numpy's elementwise one: the same arrival times and lateness).
+            src, dl, ll = p.src, dst.tolist(), lost.tolist()
+            kept = [d for d, x in zip(dl, ll, strict=True) if not x]
+            for d, x in zip(dl, ll, strict=True):
+                if x:
+                    self._c_loss[src, d] += 1
+            arrive = (p.tx_end + self._sample_latency(len(kept))).tolist()
+            ok, j = [], 0
+            for x in ll:
+                if x:
+                    ok.append(False)
+                    continue
+                t_a, d = arrive[j], kept[j]
+                j += 1
+                late = t_a - p.measured_at > max_age
+                if late:
+                    self._c_expired[src, d] += 1
+                else:
+                    self._arrivals.append(_Arrival(t_a, p, d))
+                ok.append(not late)
+            self._count_bins(src, dst, 1, ok)  # (bools count as 0 / 1)
 
     def _link_geometry(self) -> None:
         """Distances and PDR bins of every sender-receiver pair at the positions of this delivery."""
