@@ -9,39 +9,36 @@ its loader returns None and the numpy implementations (the kernels' references) 
 from __future__ import annotations
 
 import functools
+import importlib
 from types import ModuleType
 
 import numpy as np
 
 
+def _compiled(module: str) -> ModuleType | None:
+    """The kernels' module, or None where it cannot be imported (numba missing)."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        return None
+
+
 @functools.cache
 def radio_kernels() -> ModuleType | None:
     """The compiled radio kernels, or None without numba."""
-    try:
-        from refpts_env.comm import _radio_kernels
-    except ImportError:
-        return None
-    return _radio_kernels
+    return _compiled("refpts_env.comm._radio_kernels")
 
 
 @functools.cache
 def trust_kernels() -> ModuleType | None:
     """The compiled clear-view kernel, or None without numba."""
-    try:
-        from refpts_env.fusion import _trust_kernels
-    except ImportError:
-        return None
-    return _trust_kernels
+    return _compiled("refpts_env.fusion._trust_kernels")
 
 
 @functools.cache
 def kalman_kernels() -> ModuleType | None:
     """The compiled Kalman predict and update, or None without numba."""
-    try:
-        from refpts_env.tracking import _kernels
-    except ImportError:
-        return None
-    return _kernels
+    return _compiled("refpts_env.tracking._kernels")
 
 
 def f64(a: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ both simulations live in one process and advance interleaved (shared state would
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import pickle
 import subprocess
@@ -158,7 +159,9 @@ def test_assert_identical_is_strict() -> None:
 # One lossy intersection episode with the radio (3GPP paths, CAM background, contention), noisy
 # detectors and localization, in a fresh process; everything it returned is pickled to argv[1].
 _CHILD = """
-import pickle, sys
+import os, pickle, sys
+if os.environ.get("REFPTS_TEST_NO_NUMBA"):
+    sys.modules["numba"] = None  # import numba raises ImportError: every kernel falls back to numpy
 import numpy as np
 from numpy._core._multiarray_umath import __cpu_features__
 from refpts_env.env import parallel_env
@@ -174,13 +177,18 @@ while env.agents:
     out.append(env.step({a: int(rng.choice(5, p=[0.8, 0.05, 0.05, 0.05, 0.05])) for a in env.possible_agents}))
 out.append(env.episode_metrics())
 env.close()
+from refpts_env.comm import layouts
+from refpts_env.kernels import kalman_kernels, radio_kernels, trust_kernels
+loaders = (layouts._kernels, radio_kernels, trust_kernels, kalman_kernels)
+compiled = [f() is not None for f in loaders]
 with open(sys.argv[1], "wb") as f:
-    pickle.dump({"x86_v3": bool(__cpu_features__.get("X86_V3", False)), "run": out}, f)
+    pickle.dump({"x86_v3": bool(__cpu_features__.get("X86_V3", False)), "compiled": compiled, "run": out}, f)
 """
 
 
 def _child_run(path: Path, **env_vars: str) -> dict[str, Any]:
-    env = {k: v for k, v in os.environ.items() if k not in ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")}
+    drop = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "REFPTS_TEST_NO_NUMBA")
+    env = {k: v for k, v in os.environ.items() if k not in drop}
     subprocess.run([sys.executable, "-c", _CHILD, str(path)], check=True, env={**env, **env_vars}, timeout=600)
     with path.open("rb") as f:
         return pickle.load(f)
@@ -198,3 +206,15 @@ def test_same_run_with_numpy_simd_dispatch_and_blas_kernels_stepped_down(tmp_pat
     assert native["x86_v3"] and not low["x86_v3"]  # the child really ran on the lower dispatch level
     assert len(native["run"]) > 25
     assert_identical(native["run"], low["run"])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed: only the numpy path runs")
+def test_same_run_with_and_without_the_compiled_kernels(tmp_path: Path) -> None:
+    """The numba kernels (codec records, radio geometry and contention, the clear view, the Kalman filter)
+    change no bit of an episode that uses them all: the lossy intersection episode with the radio, run
+    once with numba and once with numba hidden (every kernel's numpy reference), is identical."""
+    compiled = _child_run(tmp_path / "compiled.pkl")
+    plain = _child_run(tmp_path / "plain.pkl", REFPTS_TEST_NO_NUMBA="1")
+    assert compiled["compiled"][1:] == [True, True, True] and not any(plain["compiled"])
+    assert len(compiled["run"]) > 25
+    assert_identical(compiled["run"], plain["run"])
