@@ -1,6 +1,6 @@
-"""Lazy access to the compiled kernels (numba): the radio's (:mod:`refpts_env.comm._radio_kernels`), the
-trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the Kalman filter's
-(:mod:`refpts_env.tracking._kernels`).
+"""Lazy access to the compiled kernels (numba): the codec's (:mod:`refpts_env.comm._kernels`), the radio's
+(:mod:`refpts_env.comm._radio_kernels`), the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and
+the Kalman filter's (:mod:`refpts_env.tracking._kernels`).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -21,6 +21,12 @@ def _compiled(module: str) -> ModuleType | None:
         return importlib.import_module(module)
     except ImportError:
         return None
+
+
+@functools.cache
+def codec_kernels() -> ModuleType | None:
+    """The compiled codec record kernels, or None without numba."""
+    return _compiled("refpts_env.comm._kernels")
 
 
 @functools.cache

@@ -30,7 +30,6 @@ errors either way (``tests/test_codec_kernels.py``).
 
 from __future__ import annotations
 
-import functools
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
@@ -41,6 +40,7 @@ from typing import ClassVar
 import numpy as np
 
 from refpts_env.comm.message import Fields, MessageError
+from refpts_env.kernels import codec_kernels
 from refpts_env.types import ObjectClass, ObjectSet
 
 # Compact layout resolutions.
@@ -98,14 +98,9 @@ _U16 = np.dtype("<u2")
 _F32 = np.dtype("<f4")
 
 
-@functools.cache
 def _kernels() -> ModuleType | None:
     """The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path)."""
-    try:
-        from refpts_env.comm import _kernels
-    except ImportError:
-        return None
-    return _kernels
+    return codec_kernels()
 
 
 def _canonical_set(arrays: dict[str, np.ndarray | None]) -> ObjectSet:
