@@ -1,6 +1,7 @@
 """Lazy access to the compiled kernels (numba): the codec's (:mod:`refpts_env.comm._kernels`), the radio's
-(:mod:`refpts_env.comm._radio_kernels`), the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and
-the Kalman filter's (:mod:`refpts_env.tracking._kernels`).
+(:mod:`refpts_env.comm._radio_kernels`), the channel scheduler's (:mod:`refpts_env.comm._scheduler_kernels`),
+the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the Kalman filter's
+(:mod:`refpts_env.tracking._kernels`).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -33,6 +34,12 @@ def codec_kernels() -> ModuleType | None:
 def radio_kernels() -> ModuleType | None:
     """The compiled radio kernels, or None without numba."""
     return _compiled("refpts_env.comm._radio_kernels")
+
+
+@functools.cache
+def scheduler_kernels() -> ModuleType | None:
+    """The compiled round-robin walk of the channel's scheduler, or None without numba."""
+    return _compiled("refpts_env.comm._scheduler_kernels")
 
 
 @functools.cache

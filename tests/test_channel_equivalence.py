@@ -228,16 +228,21 @@ def test_channel_fingerprint_unchanged(name: str) -> None:
     assert run_scenario(name) == FINGERPRINTS[name]
 
 
-def _random_traffic(seed: int) -> str:
-    """A random channel and random packets and payloads at random times (tight ages: many discards)."""
+def _random_traffic(seed: int, grid: bool = False) -> str:
+    """A random channel and random packets and payloads at random times (tight ages: many discards).
+
+    ``grid``: every time and service time on a dyadic grid (capacity 2**23 bit/s, times in 1/64 s), so that
+    sums are exact and rows start exactly at the next offer or end exactly at their deadline (the ties).
+    """
     rng = np.random.default_rng(seed)
+    step = 1.0 / 64
     cfg = ChannelConfig(
-        capacity_bps=float(rng.choice([1e6, 3e6, 6e6])),
+        capacity_bps=2.0**23 if grid else float(rng.choice([1e6, 3e6, 6e6])),
         medium=str(rng.choice(["shared", "per_sender"], p=[0.8, 0.2])),  # type: ignore[arg-type]
-        max_age_s=float(rng.uniform(0.03, 0.3)),
-        latency_s=float(rng.uniform(0.0, 0.02)),
+        max_age_s=step * int(rng.integers(2, 20)) if grid else float(rng.uniform(0.03, 0.3)),
+        latency_s=float(rng.choice([0.0, step / 2])) if grid else float(rng.uniform(0.0, 0.02)),
         jitter=str(rng.choice(["none", "uniform", "truncnormal"])),  # type: ignore[arg-type]
-        phy_preamble_s=float(rng.choice([0.0, 4e-5])),
+        phy_preamble_s=float(rng.choice([0.0, 2.0**-14 if grid else 4e-5])),
         queue_limit_s=float(rng.uniform(0.02, 0.4)),
     )
     n = int(rng.integers(2, 6))
@@ -246,11 +251,12 @@ def _random_traffic(seed: int) -> str:
     t = 0.0
     stale = 0.0
     for _ in range(40):
-        t += float(rng.choice([0.0, 0.01, 0.05, 0.2]))
+        t += step * int(rng.choice([0, 1, 3, 12])) if grid else float(rng.choice([0.0, 0.01, 0.05, 0.2]))
         if rng.random() < 0.3:
             stale = t  # later offers may share this measurement time
         for s in rng.permutation(n).tolist():
-            meas = stale if rng.random() < 0.3 else max(0.0, t - float(rng.uniform(0.0, 0.2)))
+            back = step * int(rng.integers(0, 13)) if grid else float(rng.uniform(0.0, 0.2))
+            meas = stale if rng.random() < 0.3 else max(0.0, t - back)
             if rng.random() < 0.5:
                 ch.send(t, s, [bytes(int(rng.integers(1, 1399))) for _ in range(int(rng.integers(1, 6)))], meas)
             if rng.random() < 0.6:
@@ -260,7 +266,7 @@ def _random_traffic(seed: int) -> str:
                 ).astype(np.int64)
                 ch.send_payload(t, s, SizedPayload("bev_features", sizes, np.arange(k), int(sizes.sum()), k), meas)
         if rng.random() < 0.7:
-            t += float(rng.uniform(0.0, 0.1))
+            t += step * int(rng.integers(0, 7)) if grid else float(rng.uniform(0.0, 0.1))
             pos = rng.uniform(0.0, 200.0, (n, 2))
             d = ch.deliver(t, pos, rng.random(n) < 0.9)
             h.update(repr([(x.src, x.dst, x.sent_at, x.arrived_at) for x in d]).encode())
@@ -278,3 +284,29 @@ def test_row_walk_equals_the_array_scheduler(seed: int, monkeypatch: pytest.Monk
     walk = _random_traffic(seed)
     monkeypatch.setattr(scheduler, "_MIN_SVC_REL", math.inf)  # every segment through _serve_arrays
     assert _random_traffic(seed) == walk
+
+
+@pytest.mark.parametrize("grid", [False, True])
+@pytest.mark.parametrize("seed", range(40))
+def test_compiled_walk_equals_the_python_walk(seed: int, grid: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled round robin (refpts_env.comm._scheduler_kernels.walk) gives what the Python walk gives,
+    ties at the next offer and at the deadline included (``grid``)."""
+    pytest.importorskip("numba")
+    monkeypatch.setattr(scheduler, "_COMPILED_MIN_ROWS", 0)  # every segment through the kernel
+    compiled = _random_traffic(seed, grid)
+    monkeypatch.setattr(scheduler, "scheduler_kernels", lambda: None)  # the Python walk of _serve
+    assert _random_traffic(seed, grid) == compiled
+
+
+def test_fast_payload_delivery_has_the_constructors_state() -> None:
+    """collect_bursts' PayloadDelivery (one dict update) holds what the dataclass constructor sets."""
+    from refpts_env.comm.bursts import PayloadDelivery, _delivery
+
+    pay = _payload(5, np.random.default_rng(0))
+    b = Burst(src=2, pid=9, payload=pay, measured_at=0.25, offered_at=0.3, seq=4, n_agents=3, n_keep=5)
+    head = np.array([True, False, True])
+    ref, fast = PayloadDelivery(2, 1, 9, pay, 0.25, head, 123), _delivery(b, 1, head, 123)
+    assert list(vars(fast)) == list(vars(ref))
+    assert all(vars(fast)[k] is vars(ref)[k] for k in ("payload", "head"))
+    assert (fast.src, fast.dst, fast.pid, fast.measured_at, fast.new_bytes) == (2, 1, 9, 0.25, 123)
+    assert fast.arrived.tolist() == ref.arrived.tolist() == [True, False, True, False, False]

@@ -155,6 +155,17 @@ class PayloadDelivery:
         return int(self.payload.sizes[: self.head.size][self.head].sum())
 
 
+def _delivery(b: Burst, dst: int, head: np.ndarray, new_bytes: int) -> PayloadDelivery:
+    """``PayloadDelivery(b.src, dst, b.pid, b.payload, b.measured_at, head, new_bytes)``: the same instance
+    state, set in one dict update instead of one frozen-dataclass setattr per field (it has no
+    ``__post_init__`` to skip)."""
+    d = object.__new__(PayloadDelivery)
+    d.__dict__.update(
+        src=b.src, dst=dst, pid=b.pid, payload=b.payload, measured_at=b.measured_at, head=head, new_bytes=new_bytes
+    )
+    return d
+
+
 # ---------------------------------------------------------------------------------------- reception
 
 
@@ -325,7 +336,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             ch._c_deliv_b[b.src, dst] += nb
             if b.measured_at > ch._newest_measured[b.src, dst]:
                 ch._newest_measured[b.src, dst] = b.measured_at
-            out.append(PayloadDelivery(b.src, dst, b.pid, b.payload, b.measured_at, ret[:, dst], nb))
+            out.append(_delivery(b, dst, ret[:, dst], nb))
     keep = []
     for b in ch._bursts:
         if not b.done:

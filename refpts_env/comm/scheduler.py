@@ -9,7 +9,9 @@ a cumulative sum of their service times (airtime, stretched by the background's 
 segment ends where a row offered later becomes ready. Rows that cannot arrive within ``max_age_s`` are
 discarded at the head without airtime, as the per-packet loop does; rows that surely cannot (a whole
 message that is already too old, or the rest of a message once one of its rows is) are discarded
-together. :func:`advance_loop` is the per-row loop, used with DCC gaps. :func:`enforce_limit` is the
+together. With numba the walk over a segment's rows is compiled (:mod:`refpts_env.comm._scheduler_kernels`,
+from ``_COMPILED_MIN_ROWS`` rows; the same rows and floats as the Python walk). :func:`advance_loop` is the
+per-row loop, used with DCC gaps. :func:`enforce_limit` is the
 stalest-first backlog limit with bursts losing their tail.
 """
 
@@ -18,14 +20,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from itertools import pairwise
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from refpts_env.comm.bursts import Burst
+from refpts_env.kernels import f64, scheduler_kernels
 
 #: Smallest service time, relative to the clock, for which the row-by-row walk of :func:`_serve` runs.
 _MIN_SVC_REL = 2.0**-30
+#: From this many gathered rows the compiled walk runs (below, its set-up costs more than the Python walk).
+_COMPILED_MIN_ROWS = 24
 
 if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel, _Pkt
@@ -235,6 +241,9 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
     # array version assumes; below that, the array version itself.
     if not float(svc_all.min()) > _MIN_SVC_REL * max(1.0, abs(t)):
         return _serve_arrays(ch, k, r, t, svc_all)
+    kernels = scheduler_kernels() if r.st.size >= _COMPILED_MIN_ROWS else None
+    if kernels is not None:
+        return _serve_compiled(ch, k, r, t, svc_all, kernels)
     A = ch.n_agents
     lat, max_age = cfg.latency_s, cfg.max_age_s
     svc, meas, st = svc_all.tolist(), r.meas.tolist(), r.st.tolist()
@@ -311,6 +320,53 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
         ch._last_served[k] = st[rows[-1]]
         if stop_start is not None and stop_start > t:
             return False
+
+
+def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray, kernels: ModuleType) -> bool:
+    """:func:`_serve` with each segment's walk compiled (:func:`refpts_env.comm._scheduler_kernels.walk`).
+
+    The kernel walks until the segment ends or a row must be discarded; discards (which change the
+    queues) and the commit run here, as in :func:`_serve`, and the walk resumes with the same running sum.
+    """
+    cfg = ch.cfg
+    n, n_st = r.st.size, ch.n_agents
+    st = np.ascontiguousarray(r.st, np.int64)
+    off, meas, svc = f64(r.off), f64(r.meas), f64(svc_all)
+    alive = np.ones(n, bool)
+    rows_of, out_r = np.empty(n, np.int64), np.empty(n, np.int64)
+    out_s, out_e = np.empty(n), np.empty(n)
+    lo, hi, ptr, act, still = (np.empty(n_st, np.int64) for _ in range(5))
+    ist, fst = np.zeros(5, np.int64), np.zeros(4)
+    lat, max_age = float(cfg.latency_s), float(cfg.max_age_s)
+    walk = kernels.walk
+    init = True
+    while True:
+        code = walk(
+            init, alive, off, st, float(ch._busy_until[k]), int(ch._last_served[k]), n_st, t, svc, meas, lat, max_age,
+            rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+        )  # fmt: skip
+        if code == kernels.NO_ROWS:
+            return True
+        if code == kernels.AFTER_T:
+            return False
+        m = int(ist[3])
+        if code == kernels.DISCARD:
+            j = int(ist[4])
+            _discard(ch, r, j)
+            mine = np.flatnonzero(alive & (st == st[j]))
+            alive[mine] = _still_waiting(ch, r, mine)
+            init = m == 0  # nothing walked yet: start over (the medium's start may move)
+            continue
+        if m == 0:
+            return False
+        order = out_r[:m].copy()
+        _commit(ch, r, order, out_s[:m].copy(), out_e[:m].copy())
+        alive[order] = False
+        ch._busy_until[k] = out_e[m - 1]
+        ch._last_served[k] = st[order[-1]]
+        if code == kernels.STOPPED and fst[1] > t:
+            return False
+        init = True
 
 
 def _next_offer(off: np.ndarray, start0: float) -> float:

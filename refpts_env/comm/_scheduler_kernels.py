@@ -1,0 +1,154 @@
+"""Compiled (numba) kernel of the channel's round robin: one segment of :func:`refpts_env.comm.scheduler._serve`.
+
+Imported lazily through :func:`refpts_env.kernels.scheduler_kernels` (importing ``refpts_env`` does not load
+numba); without numba the scheduler walks the rows in Python (the kernel's reference). :func:`walk` does
+what one pass of ``_serve``'s outer loop does, in the same order and with the same IEEE operations (the
+running sum of service times, each row's end ``start0 + run`` and start ``end - svc``, the lateness test
+``end + latency - measured > max_age``; numba's default rounds each operation once and fuses no
+multiply-add), so both give the same rows and the same floats, bit for bit
+(``tests/test_scheduler_kernels.py``). It only reads the queues' rows: discarding rows (which changes the
+queues) stays in Python, so the walk stops at a row that must be discarded and resumes where it stopped.
+
+State between the calls of one segment lives in the arrays the caller passes: ``ptr`` (each station's
+next row in ``rows_of``), ``act`` and ``still`` (this round's stations and the next round's), ``ist``
+(``[position in act, len(act), len(still), rows walked, row to discard]``) and ``fst`` (``[running sum,
+start of the row that stopped the walk, start0, next offer]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: :func:`walk`'s results.
+NO_ROWS, AFTER_T, DONE, STOPPED, DISCARD = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def _next_offer(alive, off, start0):  # pragma: no cover - compiled
+    """The earliest offer time after ``start0`` among the live rows (inf if none)."""
+    nxt = np.inf
+    for i in range(off.size):
+        if alive[i] and off[i] > start0 and off[i] < nxt:
+            nxt = off[i]
+    return nxt
+
+
+@njit(cache=True)
+def _setup(alive, off, st, busy, last, n_st, rows_of, lo, hi, ptr, act, ist, fst):  # pragma: no cover - compiled
+    """Start a segment: the medium's start, the next offer, each ready station's rows in queue order and the
+    stations in rotation order after ``last``; NO_ROWS, AFTER_T, or DONE (ready to walk)."""
+    omin = np.inf
+    any_alive = False
+    for i in range(off.size):
+        if alive[i]:
+            if not any_alive or off[i] < omin:
+                omin = off[i]
+            any_alive = True
+    if not any_alive:
+        return NO_ROWS
+    start0 = busy
+    if omin > start0:  # Python's max(busy, omin): the first of equals
+        start0 = omin
+    fst[2] = start0
+    fst[3] = _next_offer(alive, off, start0)
+    # Ready rows per station (a stable counting sort: each station's rows keep their order).
+    for s in range(n_st):
+        hi[s] = 0
+    for i in range(off.size):
+        if alive[i] and off[i] <= start0:
+            hi[st[i]] += 1
+    pos = 0
+    for s in range(n_st):
+        lo[s] = pos
+        pos += hi[s]
+        hi[s] = lo[s]
+    for i in range(off.size):
+        if alive[i] and off[i] <= start0:
+            s = st[i]
+            rows_of[hi[s]] = i
+            hi[s] += 1
+    n_act = 0
+    for d in range(n_st):  # rotation order after the last station served: (s - last - 1) mod n_st ascending
+        s = (last + 1 + d) % n_st
+        ptr[s] = lo[s]
+        if hi[s] > lo[s]:
+            act[n_act] = s
+            n_act += 1
+    ist[0] = 0
+    ist[1] = n_act
+    ist[2] = 0
+    ist[3] = 0
+    fst[0] = 0.0
+    return DONE
+
+
+@njit(cache=True)
+def _has_row(s, rows_of, hi, ptr, alive):  # pragma: no cover - compiled
+    """Skip station ``s``'s discarded rows; whether it has one left."""
+    p = ptr[s]
+    while p < hi[s] and not alive[rows_of[p]]:
+        p += 1
+    ptr[s] = p
+    return p < hi[s]
+
+
+@njit(cache=True)
+def walk(
+    init, alive, off, st, busy, last, n_st, t, svc, meas, lat, max_age,
+    rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+):  # fmt: skip  # pragma: no cover - compiled
+    """One segment of the round robin (``init``: from its start; else resuming after a discard).
+
+    Returns NO_ROWS (no live row), AFTER_T (the medium's start is after ``t``), DONE (every ready row
+    walked), STOPPED (a row would start after ``t`` or at or after the next offer: its start in ``fst[1]``)
+    or DISCARD (row ``ist[4]`` cannot arrive in time; the caller discards it, updates ``alive`` and resumes).
+    The rows walked: ``out_r[:ist[3]]`` with their starts and ends.
+    """
+    if init:
+        code = _setup(alive, off, st, busy, last, n_st, rows_of, lo, hi, ptr, act, ist, fst)
+        if code != DONE:
+            return code
+        if fst[2] > t:
+            return AFTER_T
+    else:
+        fst[3] = _next_offer(alive, off, fst[2])  # a discard may have removed the next offer
+    start0, nxt = fst[2], fst[3]
+    pos, n_act, n_still, m = ist[0], ist[1], ist[2], ist[3]
+    total = fst[0]
+    while n_act > 0:
+        while pos < n_act:
+            s = act[pos]
+            if _has_row(s, rows_of, hi, ptr, alive):
+                j = rows_of[ptr[s]]
+                sv = svc[j]
+                run = total + sv
+                e = start0 + run
+                b = e - sv
+                if not (b <= t and b < nxt):
+                    fst[1] = b
+                    ist[0], ist[1], ist[2], ist[3] = pos, n_act, n_still, m
+                    fst[0] = total
+                    return STOPPED
+                if e + lat - meas[j] > max_age:
+                    ist[0], ist[1], ist[2], ist[3], ist[4] = pos, n_act, n_still, m, j
+                    fst[0] = total
+                    return DISCARD
+                total = run
+                out_r[m] = j
+                out_s[m] = b
+                out_e[m] = e
+                m += 1
+                ptr[s] += 1
+            if _has_row(s, rows_of, hi, ptr, alive):
+                still[n_still] = s
+                n_still += 1
+            pos += 1
+        for i in range(n_still):
+            act[i] = still[i]
+        n_act = n_still
+        n_still = 0
+        pos = 0
+    ist[0], ist[1], ist[2], ist[3] = pos, n_act, n_still, m
+    fst[0] = total
+    return DONE
