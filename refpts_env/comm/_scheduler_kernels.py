@@ -6,7 +6,7 @@ what one pass of ``_serve``'s outer loop does, in the same order and with the sa
 running sum of service times, each row's end ``start0 + run`` and start ``end - svc``, the lateness test
 ``end + latency - measured > max_age``; numba's default rounds each operation once and fuses no
 multiply-add), so both give the same rows and the same floats, bit for bit
-(``tests/test_scheduler_kernels.py``). It only reads the queues' rows: discarding rows (which changes the
+(``tests/test_channel_equivalence.py``). It only reads the queues' rows: discarding rows (which changes the
 queues) stays in Python, so the walk stops at a row that must be discarded and resumes where it stopped.
 
 State between the calls of one segment lives in the arrays the caller passes: ``ptr`` (each station's
@@ -37,7 +37,10 @@ def _next_offer(alive, off, start0):  # pragma: no cover - compiled
 @njit(cache=True)
 def _setup(alive, off, st, busy, last, n_st, rows_of, lo, hi, ptr, act, ist, fst):  # pragma: no cover - compiled
     """Start a segment: the medium's start, the next offer, each ready station's rows in queue order and the
-    stations in rotation order after ``last``; NO_ROWS, AFTER_T, or DONE (ready to walk)."""
+    stations in rotation order after ``last``; NO_ROWS, AFTER_T, or DONE (ready to walk).
+
+    Offer times are finite (the channel checks its clock), so the smallest one found by ``<`` is the value
+    numpy's ``min`` returns."""
     omin = np.inf
     any_alive = False
     for i in range(off.size):
