@@ -18,7 +18,7 @@ from channel_fingerprints import SCENARIOS, run_scenario
 from test_contention import highway_world
 from test_contention import loaded as loaded_channel
 
-from refpts_env.comm import scheduler
+from refpts_env.comm import bursts, scheduler
 from refpts_env.comm.bursts import Burst
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
@@ -310,3 +310,21 @@ def test_fast_payload_delivery_has_the_constructors_state() -> None:
     assert all(vars(fast)[k] is vars(ref)[k] for k in ("payload", "head"))
     assert (fast.src, fast.dst, fast.pid, fast.measured_at, fast.new_bytes) == (2, 1, 9, 0.25, 123)
     assert fast.arrived.tolist() == ref.arrived.tolist() == [True, False, True, False, False]
+
+
+@pytest.mark.parametrize("grid", [False, True])
+@pytest.mark.parametrize("seed", range(20))
+def test_compiled_arrival_equals_the_numpy_arrival(seed: int, grid: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Payload fragments' arrival compiled (refpts_env.comm._scheduler_kernels.arrive) gives what numpy gives:
+    the same latency draws, states, counters, pending arrivals and deliveries."""
+    pytest.importorskip("numba")
+    compiled = _random_traffic(seed, grid)
+    monkeypatch.setattr(bursts, "scheduler_kernels", lambda: None)  # bursts._arrive's numpy branch
+    assert _random_traffic(seed, grid) == compiled
+
+
+@pytest.mark.parametrize("name", sorted(n for n in FINGERPRINTS if "bev" in n or "mixed" in n or "rand" in n))
+def test_fingerprints_without_the_compiled_arrival(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fingerprinted scenarios with sized payloads give the same digest on the numpy arrival."""
+    monkeypatch.setattr(bursts, "scheduler_kernels", lambda: None)
+    assert run_scenario(name) == FINGERPRINTS[name]

@@ -1,4 +1,6 @@
-"""Compiled (numba) kernel of the channel's round robin: one segment of :func:`refpts_env.comm.scheduler._serve`.
+"""Compiled (numba) kernels of the channel's bookkeeping: one segment of the round robin
+(:func:`refpts_env.comm.scheduler._serve`), and a burst's fragment arrival and hand-over
+(:func:`refpts_env.comm.bursts._arrive`, :func:`~refpts_env.comm.bursts.collect_bursts`).
 
 Imported lazily through :func:`refpts_env.kernels.scheduler_kernels` (importing ``refpts_env`` does not load
 numba); without numba the scheduler walks the rows in Python (the kernel's reference). :func:`walk` does
@@ -13,6 +15,10 @@ State between the calls of one segment lives in the arrays the caller passes: ``
 next row in ``rows_of``), ``act`` and ``still`` (this round's stations and the next round's), ``ist``
 (``[position in act, len(act), len(still), rows walked, row to discard]``) and ``fst`` (``[running sum,
 start of the row that stopped the walk, start0, next offer]``).
+
+:func:`arrive` and :func:`collect` do per (fragment, receiver) element what the numpy code does on the
+whole (fragment x receiver) block: the same additions and comparisons, integer counts and byte sums
+(exact in any order). The latency draws stay in numpy (the same random stream).
 """
 
 from __future__ import annotations
@@ -155,3 +161,74 @@ def walk(
     ist[0], ist[1], ist[2], ist[3] = pos, n_act, n_still, m
     fst[0] = total
     return DONE
+
+
+@njit(cache=True)
+def arrive(
+    te, lat, samples, lost, has_lost, measured_at, max_age, now, fidx, dst, bstate, drop_cnt, lost_cnt, pf, pd, pt,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The outcome of fragments ``fidx`` (airtime ends ``te``) at receivers ``dst``, as ``bursts._arrive`` computes
+    it when a latency is drawn: each arrival ``te + latency`` (``lat`` without jitter, else ``samples``, row-major
+    per fragment and receiver), late if ``arrival - measured_at > max_age``, dropped if late or ``lost``, pending
+    if it arrives after ``now``; the state written into ``bstate``, counts per receiver into ``drop_cnt`` (late
+    or lost) and ``lost_cnt``, the pending ones (fragment, receiver, arrival) into ``pf``, ``pd``, ``pt`` in
+    row-major order. Returns how many are pending."""
+    n, r_n = te.size, dst.size
+    jitter = samples.size > 0
+    m = 0
+    for r in range(r_n):
+        drop_cnt[r] = 0
+        lost_cnt[r] = 0
+    for f in range(n):
+        row = fidx[f]
+        for r in range(r_n):
+            a = te[f] + (samples[f * r_n + r] if jitter else lat)
+            drop = a - measured_at > max_age
+            if has_lost and lost[f, r]:
+                lost_cnt[r] += 1
+                drop = True
+            if drop:
+                drop_cnt[r] += 1
+                bstate[row, dst[r]] = 4  # DROPPED
+            elif a > now:
+                bstate[row, dst[r]] = 1  # PENDING
+                pf[m] = row
+                pd[m] = dst[r]
+                pt[m] = a
+                m += 1
+            else:
+                bstate[row, dst[r]] = 2  # ARRIVED
+    return m
+
+
+@njit(cache=True)
+def collect(state, hi, sizes, present, counts, nbytes, ret):  # pragma: no cover - compiled
+    """Hand over the ARRIVED fragments of ``state[:hi]`` (fragment x receiver), as ``bursts.collect_bursts`` does:
+    per receiver the count and the bytes (``sizes``) of those fragments into ``counts`` and ``nbytes``, the
+    fragments RETURNED (DROPPED at a receiver not ``present``), and ``ret`` (hi x receivers) whether each is
+    RETURNED now. Nothing changes (and ``ret`` is not written) when no fragment arrived; returns how many
+    receivers got one."""
+    n_rx = state.shape[1]
+    n_dst = 0
+    for d in range(n_rx):
+        c = 0
+        nb = 0
+        for f in range(hi):
+            if state[f, d] == 2:  # ARRIVED
+                c += 1
+                nb += sizes[f]
+        counts[d] = c
+        nbytes[d] = nb
+        if c:
+            n_dst += 1
+    if n_dst == 0:
+        return 0
+    for d in range(n_rx):
+        new = 3 if present[d] else 4  # RETURNED, or DROPPED: its receiver left before the packets reached it
+        for f in range(hi):
+            s = state[f, d]
+            if s == 2:
+                s = new
+                state[f, d] = s
+            ret[f, d] = s == 3
+    return n_dst

@@ -12,11 +12,13 @@ same whatever it would have been).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from refpts_env.comm.payloads import SizedPayload
+from refpts_env.kernels import f64, scheduler_kernels
 
 if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel
@@ -26,7 +28,8 @@ if TYPE_CHECKING:
 UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
 
 #: Up to this many tracked fragments, collect_bursts counts every receiver in one reduction (cheaper than
-#: one per receiver on small blocks, dearer on a payload kept whole).
+#: one per receiver on small blocks, dearer on a payload kept whole), or in the compiled kernel, which
+#: _arrive also uses up to this many fragments (beyond, numpy's vectorized passes are faster).
 _SMALL_BLOCK = 4096
 
 
@@ -254,6 +257,9 @@ def _arrive(
             state = np.full((n, R), ARRIVED, np.int8)
             state[lost] = DROPPED
         pending = None
+    elif n <= _SMALL_BLOCK and (kernels := scheduler_kernels()) is not None:
+        _arrive_compiled(ch, b, frag, f0, f1, contiguous, te, dst, lost, now, kernels)
+        return
     else:
         if cfg.jitter == "none":
             arrive = np.repeat((te + cfg.latency_s)[:, None], R, axis=1)
@@ -289,9 +295,66 @@ def _arrive(
             )
 
 
+def _arrive_compiled(
+    ch: Channel,
+    b: Burst,
+    frag: np.ndarray | slice,
+    f0: int,
+    f1: int,
+    contiguous: bool,
+    te: np.ndarray,
+    dst: np.ndarray,
+    lost: np.ndarray | None,
+    now: float,
+    kernels: ModuleType,
+) -> None:
+    """:func:`_arrive`'s drawn-latency branch with the per-(fragment, receiver) outcome compiled
+    (:func:`refpts_env.comm._scheduler_kernels.arrive`): the same draws, states, counts and pending list."""
+    cfg = ch.cfg
+    n, R = te.size, dst.size
+    # The same draw as the numpy branch (none without jitter: every arrival is ``te + latency_s``).
+    samples = _NO_SAMPLES if cfg.jitter == "none" else ch._sample_latency(n * R)
+    fidx = np.arange(f0, f1) if contiguous else frag
+    drop_cnt, lost_cnt = np.empty(R, np.int64), np.empty(R, np.int64)
+    pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
+    m = kernels.arrive(
+        f64(te), float(cfg.latency_s), samples, _NO_LOST if lost is None else lost, lost is not None,
+        float(b.measured_at), float(cfg.max_age_s), float(now), fidx, dst, b.state, drop_cnt, lost_cnt, pf, pd, pt,
+    )  # fmt: skip
+    # Late but not lost: lateness counts only for fragments the loss spared.
+    ch._c_expired[b.src, dst] += drop_cnt if lost is None else drop_cnt - lost_cnt
+    if lost is not None:
+        ch._c_loss[b.src, dst] += lost_cnt
+    ch._count_bins(b.src, dst, n, n - drop_cnt)
+    b.n_open += n * R - int(drop_cnt.sum())
+    if m:
+        b.pend = (
+            np.concatenate([b.pend[0], pf[:m]]),
+            np.concatenate([b.pend[1], pd[:m]]),
+            np.concatenate([b.pend[2], pt[:m]]),
+        )
+
+
+_NO_SAMPLES = np.zeros(0)
+_NO_LOST = np.zeros((0, 0), bool)
+
+
+def _hand_over(ch: Channel, b: Burst, dst: int, ret: np.ndarray, k: int, nb: int, out: list[PayloadDelivery]) -> None:
+    """Count ``k`` fragments (``nb`` bytes) of ``b`` handed to ``dst``; append its delivery (head ``ret[:, dst]``)."""
+    ch._c_deliv_p[b.src, dst] += k
+    ch._c_deliv_b[b.src, dst] += nb
+    if b.measured_at > ch._newest_measured[b.src, dst]:
+        ch._newest_measured[b.src, dst] = b.measured_at
+    out.append(_delivery(b, dst, ret[:, dst], nb))
+
+
 def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[PayloadDelivery]:
-    """Hand over every fragment that arrived by ``now`` at a receiver present now; forget finished bursts."""
+    """Hand over every fragment that arrived by ``now`` at a receiver present now; forget finished bursts.
+
+    With numba each burst's block is handed over by :func:`refpts_env.comm._scheduler_kernels.collect` (the
+    same counts, bytes, states and heads as the numpy code below it)."""
     out: list[PayloadDelivery] = []
+    kernels = scheduler_kernels()
     for b in ch._bursts:
         pf, pd, pt = b.pend
         if pf.size:
@@ -304,6 +367,17 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
                 b.pend = (pf[~due], pd[~due], pt[~due])
         hi = b.resolved
         if hi == 0 or b.n_open == 0:
+            continue
+        if kernels is not None and hi <= _SMALL_BLOCK:  # compiled: counts, bytes, states and heads in one pass
+            counts_a, nbytes_a = np.empty(b.n_agents, np.int64), np.empty(b.n_agents, np.int64)
+            ret = np.empty((hi, b.n_agents), bool, order="F")
+            if not kernels.collect(b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret):
+                continue
+            counts, nbytes = counts_a.tolist(), nbytes_a.tolist()
+            for dst in [d for d, k in enumerate(counts) if k]:
+                b.n_open -= counts[dst]
+                if present[dst]:  # (the kernel dropped what reached a receiver that left)
+                    _hand_over(ch, b, dst, ret, counts[dst], nbytes[dst], out)
             continue
         blk = b.state[:hi]  # a view: column-major, one column per receiver
         arrived = blk == ARRIVED
@@ -331,12 +405,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             if not present[dst]:  # its receiver left before the packets reached it
                 blk[:, dst][arrived[:, dst]] = DROPPED
                 continue
-            nb = nbytes[dst]
-            ch._c_deliv_p[b.src, dst] += k
-            ch._c_deliv_b[b.src, dst] += nb
-            if b.measured_at > ch._newest_measured[b.src, dst]:
-                ch._newest_measured[b.src, dst] = b.measured_at
-            out.append(_delivery(b, dst, ret[:, dst], nb))
+            _hand_over(ch, b, dst, ret, k, nbytes[dst], out)
     keep = []
     for b in ch._bursts:
         if not b.done:
