@@ -1,7 +1,7 @@
 """Lazy access to the compiled kernels (numba): the codec's (:mod:`refpts_env.comm._kernels`), the radio's
 (:mod:`refpts_env.comm._radio_kernels`), the channel scheduler's (:mod:`refpts_env.comm._scheduler_kernels`),
-the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the Kalman filter's
-(:mod:`refpts_env.tracking._kernels`).
+the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the tracker's
+(:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -50,7 +50,7 @@ def trust_kernels() -> ModuleType | None:
 
 @functools.cache
 def kalman_kernels() -> ModuleType | None:
-    """The compiled Kalman predict and update, or None without numba."""
+    """The tracker's compiled kernels (Kalman predict and update, dense gate, bookkeeping), or None without numba."""
     return _compiled("refpts_env.tracking._kernels")
 
 

@@ -346,3 +346,133 @@ def test_wide_gate_takes_only_what_nearby_tracks_leave():
             assert out.ids.tolist() == [0, 1] and out.hits.tolist() == [2, 2]
             assert out.objects.pos[1, 0] == pytest.approx(6.0, abs=1.0)
             assert out.objects.pos[0, 0] < -3.0
+
+
+def _clutter_run(seed: int, cfg: TrackerConfig) -> list[tuple]:
+    """Tracks of a random crowded scene (objects close together, misses, clutter, lag, sizes of mixed realness,
+    classes), every reported array, frame by frame; at most 400 track-detection pairs (the dense gate)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 14))
+    xy = rng.uniform(0.0, 25.0, (n, 2))
+    vel = rng.normal(0.0, 6.0, (n, 2))
+    size = np.column_stack([rng.uniform(1.0, 6.0, n), rng.uniform(0.5, 2.5, n), np.full(n, 1.6)])
+    cls = rng.integers(0, 3, n)
+    tr = Tracker(cfg)
+    out = []
+    for k in range(25):
+        xy = xy + vel * DT
+        seen = rng.random(n) < 0.85
+        m = int(seen.sum())
+        k_fp = int(rng.integers(0, 3))
+        pos = np.concatenate([xy[seen] + rng.normal(0.0, 0.4, (m, 2)), rng.uniform(0.0, 25.0, (k_fp, 2))])
+        if len(pos) * max(tr.num_tracks, 1) > 400:
+            pos = pos[: 400 // max(tr.num_tracks, 1)]
+        q = len(pos)
+        sz = np.concatenate([size[seen], np.tile(CAR, (k_fp, 1))])[:q] * rng.choice([1.0, 1.8], (q, 1))
+        d = dets(pos, vel=np.concatenate([vel[seen], np.zeros((k_fp, 2))])[:q], size=sz,
+                 cls=np.concatenate([cls[seen], np.zeros(k_fp, int)])[:q])  # fmt: skip
+        d = d.updated(age=rng.choice([0.0, 0.0, 0.1], q))
+        hv = rng.random(q) < 0.5 if seed % 2 else False
+        hs = rng.random(q) < 0.7 if seed % 3 else True
+        d = d.updated(gt_id=rng.integers(0, 99, q), source=rng.integers(0, 4, q).astype(np.int16))
+        fv = rng.random(q) < 0.4 if seed % 5 else False
+        t = tr.update(d, hv, k * DT, hs, fv)
+        o = t.objects
+        arrays = [getattr(o, f).tobytes() for f in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source")]
+        out.append(
+            (t.ids.tolist(), t.hits.tolist(), t.misses.tolist(), t.confirmed.tolist(), t.age_s.tobytes(), *arrays)
+        )
+    return out
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("part", ["gating", "tracker"])
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_tracker_parts_give_the_numpy_tracks(seed: int, part: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The dense gate (tracking._kernels.gate_dense: size costs and size gating, class gating, young tracks'
+    wide gates, conflicts left to the assignment) and the matched tracks' bookkeeping (bookkeep: real and
+    default sizes, V2V-only hits) compiled give the numpy tracks, every reported array bit for bit."""
+    from refpts_env.tracking import gating, tracker
+
+    cfg = TrackerConfig(
+        class_gating=bool(seed % 2),
+        unknown_vel_gate_mps=20.0 if seed % 4 < 2 else 0.0,
+        report_v2v_tentative=seed % 3 != 1,  # own hits decide what is reported, and how V2V-only tracks score
+        v2v_tentative_score_scale=0.5,
+        v2v_min_hits=4,
+        n_confirm=3,
+    )
+    compiled = _clutter_run(seed, cfg)
+    monkeypatch.setattr(gating if part == "gating" else tracker, "kalman_kernels", lambda: None)
+    assert _clutter_run(seed, cfg) == compiled
+
+
+def _conflict_run(seed: int) -> list[tuple]:
+    """Objects packed within a metre, sizes within the ratio limit: every frame's pairs conflict and the size
+    cost (length and width differing) decides the assignment; detections exactly at the gate and exactly at
+    ``gate_m`` from a young track's prediction (the boundaries)."""
+    rng = np.random.default_rng(seed)
+    n = 6
+    tr = Tracker(TrackerConfig(unknown_vel_gate_mps=10.0, size_weight=3.0))
+    out = []
+    base = np.column_stack([-0.5 * np.arange(n), 0.25 * np.arange(n)])  # on a dyadic grid, track 0 easternmost
+    for k in range(8):
+        sz = np.column_stack([rng.uniform(2.0, 3.9, n), rng.uniform(1.0, 1.9, n), np.full(n, 1.6)])
+        pos = base if k == 0 else base + rng.uniform(-0.3, 0.3, (n, 2))
+        if k == 1:
+            # Track 0 was born at rest: predicted where it was born. Exactly gate_m (2.5 m: a 3-4-5 triangle) from
+            # it, a detection inside its young wide gate (2.5 + 10 * 0.2 m), and one exactly at that gate (4.5 m).
+            pos = np.vstack([pos[1:], [[1.5, 2.0], [4.5, 0.0]]])
+            sz = np.vstack([sz[1:], [CAR, CAR]])
+        t = tr.update(dets(pos, size=sz), False, k * DT)
+        o = t.objects
+        out.append((t.ids.tolist(), o.pos[:, :2].tolist(), o.size.tobytes(), t.hits.tolist()))
+    return out
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_dense_gate_resolves_conflicts_by_size_as_numpy(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    from refpts_env.tracking import gating
+
+    compiled = _conflict_run(seed)
+    monkeypatch.setattr(gating, "kalman_kernels", lambda: None)
+    assert _conflict_run(seed) == compiled
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_detection_exactly_at_the_gate_is_outside_it(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``dist < gate``, strictly, on both paths: the normal gate (2.5 m) and a young track's wide one (4.5 m)."""
+    from refpts_env.tracking import gating
+
+    if not compiled:
+        monkeypatch.setattr(gating, "kalman_kernels", lambda: None)
+    elif kalman_kernels() is None:
+        pytest.skip("numba not installed")
+    for wide, at in ((0.0, 2.5), (10.0, 4.5)):
+        for dx in (at, np.nextafter(at, 0.0)):
+            tr = Tracker(TrackerConfig(unknown_vel_gate_mps=wide))
+            tr.update(dets([[0.0, 0.0]]), False, 0.0)  # born at rest: predicted where it was
+            assert len(tr.update(dets([[dx, 0.0]]), False, DT)) == (2 if dx == at else 1)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("field", ["pos", "vel", "size", "score", "yaw"])
+def test_non_finite_detections_are_refused_and_huge_finite_ones_kept(
+    field: str, compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Any NaN or inf is refused, naming the count of rows, on both paths; finite values whose sum overflows
+    are not (the numpy path's sum test then falls back to the per-row test)."""
+    from refpts_env.tracking import tracker
+
+    if not compiled:
+        monkeypatch.setattr(tracker, "kalman_kernels", lambda: None)
+    elif kalman_kernels() is None:
+        pytest.skip("numba not installed")
+    d = dets([[0.0, 0.0], [1.0, 1.0]])
+    for bad in (np.nan, np.inf, -np.inf):
+        a = getattr(d, field).copy()
+        a.flat[-1] = bad
+        with pytest.raises(ValueError, match="1 rows with non-finite values"):
+            Tracker().update(d.updated(**{field: a}), False, 0.0)
+    assert len(Tracker().update(dets([[1e308, 0.0], [1e308, 1.0]]), False, 0.0)) == 2

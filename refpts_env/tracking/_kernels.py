@@ -1,11 +1,15 @@
-"""Compiled (numba) Kalman predict and update of :mod:`refpts_env.tracking.kalman`, track by track.
+"""Compiled (numba) kernels of the tracker: the Kalman predict and update of :mod:`refpts_env.tracking.kalman`,
+track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate_dense`); the matched tracks'
+bookkeeping (:func:`bookkeep`) and the input check (:func:`all_finite`) of :class:`~refpts_env.tracking.Tracker`.
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
 sum of products (``((a0 b0 + a1 b1) + a2 b2) + ...``, each product and sum rounded once), the solve the
 same Gauss-Jordan elimination (the pivot row divided by its pivot, then every row, the pivot row included,
 less its factor times the pivot row as it was). numba's defaults (no fastmath) fuse no multiply-add, so
-both give the same bits (``tests/test_tracker.py`` compares them).
+both give the same bits (``tests/test_tracker.py`` compares them). The gate and the bookkeeping do per pair
+and per row the numpy code's comparisons, sums and products in its order; the distances and the logs of
+the sizes (transcendental) stay in numpy.
 """
 
 from __future__ import annotations
@@ -112,3 +116,109 @@ def update(
         for i in range(4):
             for c in range(4):
                 p_out[n, i, c] = a2[i, c] + c2[i, c]
+
+
+@njit(cache=True)
+def gate_dense(
+    dist, gate, gate_rows, cls_t, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
+    gate_m, size_weight, pairs, cost, wide,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The gated pairs of the (tracks x detections) distance matrix, as ``gating._associate_dense`` forms them.
+
+    A pair passes if ``dist < gate`` (``gate_rows``: the per-track gates ``gate``, else ``gate[0]``), the classes
+    agree (``class_gating``) and, where both have a real size (``size_t``; ``hs``, unless ``hs_all``), the
+    length and width log-ratios ``|log_t - log_d|`` are at most ``log_ratio``; its cost is the distance plus
+    ``size_weight`` times their mean where both have one; ``wide`` if ``dist >= gate_m``. Pairs come in
+    row-major order into ``pairs`` (2, P), ``cost`` and ``wide``. Returns (pairs, status): 0 no pair, 1
+    one-to-one and none wide (the assignment takes them all; costs unused), 2 needs the assignment.
+    """
+    nt, nd = dist.shape
+    m = 0
+    any_wide = False
+    one = True
+    used_d = np.zeros(nd, np.bool_)
+    for i in range(nt):
+        g = gate[i] if gate_rows else gate[0]
+        first = m
+        for j in range(nd):
+            d = dist[i, j]
+            if not d < g:
+                continue
+            if class_gating and cls_t[i] != cls_d[j]:
+                continue
+            c = d
+            if size_t[i] and (hs_all or hs[j]):
+                d0 = abs(log_t[i, 0] - log_d[j, 0])
+                d1 = abs(log_t[i, 1] - log_d[j, 1])
+                if not (d0 <= log_ratio and d1 <= log_ratio):
+                    continue
+                c = c + size_weight * ((d0 + d1) * 0.5)
+            pairs[0, m] = i
+            pairs[1, m] = j
+            cost[m] = c
+            w = d >= gate_m
+            wide[m] = w
+            any_wide = any_wide or w
+            if m > first or used_d[j]:
+                one = False
+            used_d[j] = True
+            m += 1
+    if m == 0:
+        return 0, 0
+    return m, (1 if one and not any_wide else 2)
+
+
+@njit(cache=True)
+def bookkeep(
+    ti, di, pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
+    s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+):  # fmt: skip  # pragma: no cover - compiled
+    """Everything ``Tracker._update_matched`` records of track ``ti[k]``'s detection ``di[k]`` besides the
+    Kalman update, in place: height, size (blended with weight ``alpha`` where the track had a real size,
+    else taken; kept where the detection's size is not real), yaw, class vote, score sum, hits, own hits,
+    last update time, ground-truth id and source."""
+    for k in range(ti.size):
+        i, j = ti[k], di[k]
+        s_z[i] = pos[j, 2]
+        had = s_has_size[i]
+        real = hs_all or hs[j]
+        a = alpha if had else 1.0
+        b = 1 - a
+        for q in range(3):
+            blend = a * size[j, q] + b * s_size[i, q]
+            if real:
+                s_size[i, q] = blend
+            elif not had:
+                s_size[i, q] = size[j, q]
+        s_has_size[i] = had or real
+        s_yaw[i] = yaw[j]
+        s_votes[i, cls[j]] += 1
+        s_score_sum[i] += score[j]
+        s_hits[i] += 1
+        s_own_hits[i] += 0 if (fv_any and fv[j]) else 1
+        s_last_t[i] = t
+        s_gt_id[i] = gt_id[j]
+        s_source[i] = source[j]
+
+
+@njit(cache=True)
+def _finite_2d(a):  # pragma: no cover - compiled
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not np.isfinite(a[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def _finite_1d(a):  # pragma: no cover - compiled
+    for i in range(a.size):  # noqa: SIM110  (a loop: no generator in compiled code)
+        if not np.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def all_finite(pos, vel, size, score, yaw):  # pragma: no cover - compiled
+    """Whether every value of the five arrays is finite (what ``Tracker._checked`` needs to know)."""
+    return _finite_2d(pos) and _finite_2d(vel) and _finite_2d(size) and _finite_1d(score) and _finite_1d(yaw)

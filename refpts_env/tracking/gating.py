@@ -8,11 +8,13 @@ Mahalanobis distance and size ratio), cost the distance (+ a size penalty) and a
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
 
 from refpts_env.fusion.association import assign
+from refpts_env.kernels import f64, kalman_kernels
 from refpts_env.tracking.config import TrackerConfig
 from refpts_env.tracking.kalman import mahalanobis2
 from refpts_env.tracking.state import TrackState
@@ -121,6 +123,9 @@ def _associate_dense(
     else:  # the compensation would add (signed) zeros only: no effect on distances or costs
         diff = fwd[None, :, :] - x[:, None, :2]
     dist = np.hypot(diff[:, :, 0], diff[:, :, 1])
+    kernels = kalman_kernels()
+    if kernels is not None:
+        return _gate_dense_compiled(s, det, hs, dist, gate, hs_all, cfg, kernels)
     ok = dist < (gate[:, None] if isinstance(gate, np.ndarray) else gate)
     if cfg.class_gating:
         ok &= s.cls[:, None] == det.cls[None, :]
@@ -148,6 +153,46 @@ def _associate_dense(
         both, dl = size_cost
         cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
     return _assign_stages(r, c, cost, wide, len(s), len(det), cfg)
+
+
+def _gate_dense_compiled(
+    s: TrackState,
+    det: ObjectSet,
+    hs: np.ndarray,
+    dist: np.ndarray,
+    gate: np.ndarray | float,
+    hs_all: bool,
+    cfg: TrackerConfig,
+    kernels: ModuleType,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_associate_dense` after the distances, with the gates, size costs and one-to-one test compiled
+    (:func:`refpts_env.tracking._kernels.gate_dense`): the same pairs, costs and wide flags in the same order.
+    The logs of the sizes stay in numpy."""
+    nt, nd = dist.shape
+    rows = isinstance(gate, np.ndarray)
+    if hs_all:
+        sized = _any(s.has_size)
+    else:
+        sized = _any(s.has_size) and _any(hs)
+    log_t = np.log(np.maximum(s.size[:, :2], 1e-3)) if sized else _NO_LOG
+    log_d = np.log(np.maximum(det.size[:, :2], 1e-3)) if sized else _NO_LOG
+    cls_t = s.cls if cfg.class_gating else _NO_CLS
+    pairs, cost, wide = np.empty((2, nt * nd), np.int64), np.empty(nt * nd), np.empty(nt * nd, bool)
+    m, status = kernels.gate_dense(
+        dist, f64(gate) if rows else np.array([float(gate)]), rows, cls_t, det.cls, cfg.class_gating, s.has_size, hs,
+        hs_all, log_t, log_d, float(np.log(cfg.max_size_ratio)), float(cfg.gate_m), float(cfg.size_weight),
+        pairs, cost, wide,
+    )  # fmt: skip
+    if status == 0:
+        return _EMPTY, _EMPTY
+    r, c = pairs[0, :m], pairs[1, :m]
+    if status == 1:  # one-to-one, none wide: every method takes them all
+        return r, c
+    return _assign_stages(r, c, cost[:m], wide[:m], nt, nd, cfg)
+
+
+_NO_LOG = np.zeros((0, 2))
+_NO_CLS = np.zeros(0, np.int16)
 
 
 def _assign_stages(

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from refpts_env.geometry import wrap_angle
+from refpts_env.kernels import kalman_kernels
 from refpts_env.tracking.config import TrackerConfig
 from refpts_env.tracking.gating import associate, within
 from refpts_env.tracking.kalman import cv_model, predict, update
@@ -172,12 +173,18 @@ class Tracker:
         fv = _flag(from_v2v, n, "from_v2v")
         hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
         fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
-        # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
-        # So a finite total proves every value finite; otherwise the exact per-row test decides.
-        total = 0.0
-        for a in (det.pos, det.vel, det.size, det.score, det.yaw):
-            total += float(_add_reduce(a, axis=None))
-        if not math.isfinite(total):
+        kernels = kalman_kernels()
+        if kernels is not None:  # one compiled pass
+            finite = kernels.all_finite(det.pos, det.vel, det.size, det.score, det.yaw)
+        else:
+            # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
+            # So a finite total proves every value finite; otherwise the exact per-row test decides.
+            total = 0.0
+            with np.errstate(over="ignore"):  # an overflow only sends a valid set to the exact test
+                for a in (det.pos, det.vel, det.size, det.score, det.yaw):
+                    total += float(_add_reduce(a, axis=None))
+            finite = math.isfinite(total)
+        if not finite:
             finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
             finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
             if not _all(finite):
@@ -246,6 +253,14 @@ class Tracker:
                 self._kalman(s, ti[mask], di[mask], zxy[mask], det, with_vel)
         else:
             self._kalman(s, tsel, dsel, zxy, det, n_v > 0)
+        kernels = kalman_kernels()
+        if kernels is not None:  # the rest compiled, row by row (tracking._kernels.bookkeep: the same values)
+            kernels.bookkeep(
+                ti, di, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv, fv_any,
+                float(cfg.size_alpha), float(t), s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum, s.hits,
+                s.own_hits, s.last_t, s.gt_id, s.source,
+            )  # fmt: skip
+            return
         s.z[tsel] = det.pos[dsel, 2]
         real = None if hs_all else hs[dsel]
         had = s.has_size if full else s.has_size[ti]
