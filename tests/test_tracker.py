@@ -476,3 +476,18 @@ def test_non_finite_detections_are_refused_and_huge_finite_ones_kept(
         with pytest.raises(ValueError, match="1 rows with non-finite values"):
             Tracker().update(d.updated(**{field: a}), False, 0.0)
     assert len(Tracker().update(dets([[1e308, 0.0], [1e308, 1.0]]), False, 0.0)) == 2
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_reported_scores_are_clipped_to_the_unit_interval(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A detector score above 1 (the tracker does not refuse it) reports as 1 on both paths; 0 stays 0."""
+    from refpts_env.tracking import tracker
+
+    if not compiled:
+        monkeypatch.setattr(tracker, "kalman_kernels", lambda: None)
+    elif kalman_kernels() is None:
+        pytest.skip("numba not installed")
+    tr = Tracker(TrackerConfig(tentative_score_scale=1.0))
+    out = tr.update(dets([[0.0, 0.0], [20.0, 0.0]], score=np.array([1.7, 0.0])), False, 0.0)
+    assert out.objects.score.tolist() == [1.0, 0.0]
+    assert np.signbit(out.objects.score).tolist() == [False, False]

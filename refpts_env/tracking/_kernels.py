@@ -1,6 +1,7 @@
 """Compiled (numba) kernels of the tracker: the Kalman predict and update of :mod:`refpts_env.tracking.kalman`,
 track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate_dense`); the matched tracks'
-bookkeeping (:func:`bookkeep`) and the input check (:func:`all_finite`) of :class:`~refpts_env.tracking.Tracker`.
+bookkeeping (:func:`bookkeep`), the input check (:func:`all_finite`) and the report's arithmetic (:func:`report`) of
+:class:`~refpts_env.tracking.Tracker`.
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
@@ -222,3 +223,38 @@ def _finite_1d(a):  # pragma: no cover - compiled
 def all_finite(pos, vel, size, score, yaw):  # pragma: no cover - compiled
     """Whether every value of the five arrays is finite (what ``Tracker._checked`` needs to know)."""
     return _finite_2d(pos) and _finite_2d(vel) and _finite_2d(size) and _finite_1d(score) and _finite_1d(yaw)
+
+
+@njit(cache=True)
+def report(
+    x, z, score_sum, hits, decay, confirmed, own_hits, tentative_scale, weak_scale, min_hits, votes,
+    pos, vel, score, cls,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The reported position, velocity, score and class of every track, as ``Tracker._report`` computes them:
+    the score ``score_sum / hits``, times ``decay`` (each track's coasting factor; empty: none coasts), times
+    ``tentative_scale`` unless confirmed, times ``weak_scale`` (when not 1) for tracks without own hits and
+    fewer than ``min_hits`` hits, clipped to [0, 1]; the class the first of the most votes."""
+    n = x.shape[0]
+    coast = decay.size > 0
+    for i in range(n):
+        pos[i, 0] = x[i, 0]
+        pos[i, 1] = x[i, 1]
+        pos[i, 2] = z[i]
+        vel[i, 0] = x[i, 2]
+        vel[i, 1] = x[i, 3]
+        v = score_sum[i] / hits[i]
+        if coast:
+            v = v * decay[i]
+        if not confirmed[i]:
+            v = v * tentative_scale
+        if weak_scale != 1.0 and own_hits[i] == 0 and hits[i] < min_hits:
+            v = v * weak_scale
+        if v == v:  # np.clip's rules: NaN stays, -0.0 becomes 0.0 (max(v, 0.0) takes 0.0 unless v > 0.0)
+            v = v if v > 0.0 else 0.0
+            v = v if v < 1.0 else 1.0
+        score[i] = v
+        best = 0
+        for k in range(1, votes.shape[1]):
+            if votes[i, k] > votes[i, best]:
+                best = k
+        cls[i] = best

@@ -386,29 +386,40 @@ class Tracker:
         if show is not None and not _all(show):
             s = s.select(show)
         # Every array handed out is a fresh one: the state is updated in place next frame.
-        vel = s.x[:, 2:4].copy()
-        pos = np.empty((len(s), 3))
-        pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
+        kernels = kalman_kernels()
+        if kernels is not None:  # position, velocity, score and class in one compiled pass (the same values)
+            n = len(s)
+            pos, vel, score, cls = np.empty((n, 3)), np.empty((n, 2)), np.empty(n), np.empty(n, np.int16)
+            decay = cfg.coast_score_decay ** s.misses.astype(np.float64) if _any(s.misses) else _NO_DECAY
+            kernels.report(
+                s.x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, float(cfg.tentative_score_scale),
+                float(cfg.v2v_tentative_score_scale), int(cfg.v2v_min_hits), s.votes, pos, vel, score, cls,
+            )  # fmt: skip
+        else:
+            vel = s.x[:, 2:4].copy()
+            pos = np.empty((len(s), 3))
+            pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
+            # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
+            score = s.score_sum / s.hits
+            if _any(s.misses):
+                score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
+            if not _all(s.confirmed):
+                score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
+            if cfg.v2v_tentative_score_scale != 1.0:
+                # Few uncorroborated received points rank below the ego's own first sightings.
+                weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
+                score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
+            score, cls = score.clip(0.0, 1.0), s.cls
         speed = np.hypot(vel[:, 0], vel[:, 1])
         yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
-        # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
-        score = s.score_sum / s.hits
-        if _any(s.misses):
-            score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
-        if not _all(s.confirmed):
-            score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
-        if cfg.v2v_tentative_score_scale != 1.0:
-            # Few uncorroborated received points rank below the ego's own first sightings.
-            weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
-            score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
         objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
             {
                 "pos": pos,
                 "vel": vel,
                 "size": s.size.copy(),
                 "yaw": _wrap_angle(yaw),
-                "score": score.clip(0.0, 1.0),
-                "cls": s.cls,
+                "score": score,
+                "cls": cls,
                 "query": None,
                 "gt_id": s.gt_id.copy(),
                 "source": s.source.copy(),
@@ -425,6 +436,7 @@ class Tracker:
         )
 
 
+_NO_DECAY = np.zeros(0)
 _add_reduce = np.add.reduce
 _max_reduce = np.maximum.reduce
 _min_reduce = np.minimum.reduce
