@@ -348,6 +348,16 @@ def test_wide_gate_takes_only_what_nearby_tracks_leave():
             assert out.objects.pos[0, 0] < -3.0
 
 
+def _path(module: str, compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Run ``refpts_env.tracking.<module>`` on its compiled kernels (skip without numba) or on numpy."""
+    from refpts_env.tracking import gating, tracker
+
+    if not compiled:
+        monkeypatch.setattr(gating if module == "gating" else tracker, "kalman_kernels", lambda: None)
+    elif kalman_kernels() is None:
+        pytest.skip("numba not installed")
+
+
 def _clutter_run(seed: int, cfg: TrackerConfig) -> list[tuple]:
     """Tracks of a random crowded scene (objects close together, misses, clutter, lag, sizes of mixed realness,
     classes), every reported array, frame by frame; at most 400 track-detection pairs (the dense gate)."""
@@ -443,12 +453,7 @@ def test_compiled_dense_gate_resolves_conflicts_by_size_as_numpy(seed: int, monk
 @pytest.mark.parametrize("compiled", [True, False])
 def test_a_detection_exactly_at_the_gate_is_outside_it(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     """``dist < gate``, strictly, on both paths: the normal gate (2.5 m) and a young track's wide one (4.5 m)."""
-    from refpts_env.tracking import gating
-
-    if not compiled:
-        monkeypatch.setattr(gating, "kalman_kernels", lambda: None)
-    elif kalman_kernels() is None:
-        pytest.skip("numba not installed")
+    _path("gating", compiled, monkeypatch)
     for wide, at in ((0.0, 2.5), (10.0, 4.5)):
         for dx in (at, np.nextafter(at, 0.0)):
             tr = Tracker(TrackerConfig(unknown_vel_gate_mps=wide))
@@ -463,12 +468,7 @@ def test_non_finite_detections_are_refused_and_huge_finite_ones_kept(
 ) -> None:
     """Any NaN or inf is refused, naming the count of rows, on both paths; finite values whose sum overflows
     are not (the numpy path's sum test then falls back to the per-row test)."""
-    from refpts_env.tracking import tracker
-
-    if not compiled:
-        monkeypatch.setattr(tracker, "kalman_kernels", lambda: None)
-    elif kalman_kernels() is None:
-        pytest.skip("numba not installed")
+    _path("tracker", compiled, monkeypatch)
     d = dets([[0.0, 0.0], [1.0, 1.0]])
     for bad in (np.nan, np.inf, -np.inf):
         a = getattr(d, field).copy()
@@ -481,12 +481,7 @@ def test_non_finite_detections_are_refused_and_huge_finite_ones_kept(
 @pytest.mark.parametrize("compiled", [True, False])
 def test_reported_scores_are_clipped_to_the_unit_interval(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     """A detector score above 1 (the tracker does not refuse it) reports as 1 on both paths; 0 stays 0."""
-    from refpts_env.tracking import tracker
-
-    if not compiled:
-        monkeypatch.setattr(tracker, "kalman_kernels", lambda: None)
-    elif kalman_kernels() is None:
-        pytest.skip("numba not installed")
+    _path("tracker", compiled, monkeypatch)
     tr = Tracker(TrackerConfig(tentative_score_scale=1.0))
     out = tr.update(dets([[0.0, 0.0], [20.0, 0.0]], score=np.array([1.7, 0.0])), False, 0.0)
     assert out.objects.score.tolist() == [1.0, 0.0]
