@@ -167,9 +167,10 @@ from numpy._core._multiarray_umath import __cpu_features__
 from refpts_env.env import parallel_env
 radio = {"penetration": 1.0, "background": {"model": "cam"}, "propagation": {"model": "3gpp"},
          "contention": {"model": "sepulcre"}}
+scheme = os.environ.get("REFPTS_TEST_SCHEME", "refpts_vs")
 env = parallel_env(
-    "intersection", fusion="refpts_vs", duration_s=6.0, channel=radio, loss={"model": "gilbert_elliott"},
-    control__action="discrete",
+    "intersection", fusion=scheme, duration_s=6.0 if scheme == "refpts_vs" else 3.0, channel=radio,
+    loss={"model": "gilbert_elliott"}, control__action="discrete",
 )
 rng = np.random.default_rng(99)
 out = [env.reset(seed=5)]
@@ -181,13 +182,16 @@ from refpts_env.comm import layouts
 from refpts_env.kernels import kalman_kernels, radio_kernels, trust_kernels
 loaders = (layouts._kernels, radio_kernels, trust_kernels, kalman_kernels)
 compiled = [f() is not None for f in loaders]
+used = sorted(m for m in sys.modules if m.startswith("refpts_env.") and m.endswith("_kernels"))  # imported on use
 with open(sys.argv[1], "wb") as f:
-    pickle.dump({"x86_v3": bool(__cpu_features__.get("X86_V3", False)), "compiled": compiled, "run": out}, f)
+    pickle.dump(
+        {"x86_v3": bool(__cpu_features__.get("X86_V3", False)), "compiled": compiled, "used": used, "run": out}, f
+    )
 """
 
 
 def _child_run(path: Path, **env_vars: str) -> dict[str, Any]:
-    drop = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "REFPTS_TEST_NO_NUMBA")
+    drop = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "REFPTS_TEST_NO_NUMBA", "REFPTS_TEST_SCHEME")
     env = {k: v for k, v in os.environ.items() if k not in drop}
     subprocess.run([sys.executable, "-c", _CHILD, str(path)], check=True, env={**env, **env_vars}, timeout=600)
     with path.open("rb") as f:
@@ -209,12 +213,15 @@ def test_same_run_with_numpy_simd_dispatch_and_blas_kernels_stepped_down(tmp_pat
 
 
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed: only the numpy path runs")
-def test_same_run_with_and_without_the_compiled_kernels(tmp_path: Path) -> None:
-    """The numba kernels (codec records, radio geometry and contention, the clear view, the Kalman filter)
-    change no bit of an episode that uses them all: the lossy intersection episode with the radio, run
-    once with numba and once with numba hidden (every kernel's numpy reference), is identical."""
-    compiled = _child_run(tmp_path / "compiled.pkl")
-    plain = _child_run(tmp_path / "plain.pkl", REFPTS_TEST_NO_NUMBA="1")
+@pytest.mark.parametrize("scheme", ["refpts_vs", "bev_features"])
+def test_same_run_with_and_without_the_compiled_kernels(tmp_path: Path, scheme: str) -> None:
+    """The numba kernels (codec records, radio geometry and contention, the channel scheduler's walk and
+    payload arrival, the clear view, the tracker) change no bit of an episode that uses them: the lossy
+    intersection episode with the radio, with reference points and with 40,000 KB feature maps at 6 Mbit/s,
+    run once with numba and once with numba hidden (every kernel's numpy reference), is identical."""
+    compiled = _child_run(tmp_path / "compiled.pkl", REFPTS_TEST_SCHEME=scheme)
+    plain = _child_run(tmp_path / "plain.pkl", REFPTS_TEST_NO_NUMBA="1", REFPTS_TEST_SCHEME=scheme)
     assert compiled["compiled"][1:] == [True, True, True] and not any(plain["compiled"])
-    assert len(compiled["run"]) > 25
+    assert ("refpts_env.comm._scheduler_kernels" in compiled["used"]) == (scheme == "bev_features")
+    assert len(compiled["run"]) > 14
     assert_identical(compiled["run"], plain["run"])
