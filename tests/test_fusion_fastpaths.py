@@ -269,3 +269,55 @@ def test_clear_view_kernel_at_the_thresholds() -> None:
     assert blocked((30.0, 40.0), edge_a, edge_b, 0, [27.0, 36.0], 5.0) is True  # 3-4-5: exactly the gate
     assert blocked((30.0, 40.0), edge_a, edge_b, 0, [27.0, 36.0], 5.000001) is False
     assert blocked((30.0, 40.0), edge_a, edge_b, -1, [27.0, 36.0], 5.000001) is True  # a map edge always blocks
+
+
+@pytest.mark.skipif(trust_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_dense_gates_and_box_edges_equal_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled dense "own detection near" tests (circle and line-of-sight ellipse) and the box edges
+    give numpy's booleans and coordinates, bit for bit, also exactly on the gates' boundaries."""
+    kernels = trust_kernels()
+    rng = np.random.default_rng(11)
+    on_gate = 0
+    for trial in range(60):
+        grid = trial % 3 == 0  # integer coordinates: distances exactly at the gate
+        m, n = int(rng.integers(1, 70)), int(rng.integers(1, 90))
+        if grid:
+            xy = rng.integers(-8, 8, (m, 2)).astype(float)
+            own = rng.integers(-8, 8, (n, 2)).astype(float)
+            gate = float(rng.choice([1.0, 2.0, 5.0]))
+        else:
+            xy = rng.uniform(-60, 60, (m, 2))
+            own = np.concatenate([xy[rng.integers(0, m, n // 2)] + rng.normal(0, 2, (n // 2, 2)),
+                                  rng.uniform(-60, 60, (n - n // 2, 2))])  # fmt: skip
+            gate = float(rng.uniform(0.5, 5.0))
+        assert m * n <= trust._DENSE_PAIRS  # the dense path is the one compiled
+        d2 = ((xy[:, None] - own[None]) ** 2).sum(axis=2)
+        on_gate += int((d2 == gate * gate).sum())
+        ref = near_matrix(xy, own, gate).any(axis=1)
+        np.testing.assert_array_equal(near_any(xy, own, gate), ref)
+        origin = rng.uniform(-100, 100, (m, 2))
+        if grid:
+            origin = rng.integers(-20, 20, (m, 2)).astype(float)
+        origin[rng.random(m) < 0.2] = np.nan  # a sender without a claimed pose
+        origin[0] = xy[0]  # range zero
+        cfg = PlausibilityConfig(trust_gate_m=gate, range_tol_frac=[0.05, 0.0][trial % 2])
+        ref = trust._near_along(xy, own, origin, cfg).any(axis=1)
+        np.testing.assert_array_equal(trust._near_along_any(xy, own, origin, cfg), ref)
+        monkeypatch.setattr(trust, "trust_kernels", lambda: None)
+        np.testing.assert_array_equal(near_any(xy, own, gate), near_matrix(xy, own, gate).any(axis=1))
+        np.testing.assert_array_equal(trust._near_along_any(xy, own, origin, cfg), ref)
+        monkeypatch.setattr(trust, "trust_kernels", lambda: kernels)
+    assert on_gate > 0
+    # Box edges: the own detections' boxes, corner k to corner k + 1, as box_corners and the roll give them.
+    for n in (0, 1, 7, 60):
+        o = _objs(rng, n, 50.0)
+        yaw = rng.choice([0.0, np.pi, -np.pi / 2, 1e3, rng.uniform(-4, 4)], n)
+        o = o.updated(yaw=yaw, size=rng.uniform(0.3, 12.0, (n, 3)))
+        a, b = kernels.box_edges(o.pos, np.cos(o.yaw), np.sin(o.yaw), o.size)
+        monkeypatch.setattr(trust, "trust_kernels", lambda: None)
+        ra, rb = trust._segments(o, [])
+        monkeypatch.setattr(trust, "trust_kernels", lambda: kernels)
+        ka, kb = trust._segments(o, [])
+        for got in ((a, b), (ka, kb)):
+            np.testing.assert_array_equal(got[0], ra)
+            np.testing.assert_array_equal(got[1], rb)

@@ -1,10 +1,17 @@
-"""Compiled (numba) kernel of the ego's clear-view test (:meth:`refpts_env.fusion.trust.EgoView.visible`).
+"""Compiled (numba) kernels of the trust screen (:mod:`refpts_env.fusion.trust`).
 
-Imported lazily through :func:`refpts_env.kernels.trust_kernels`; without numba the numpy path runs. Point
-by point it does the numpy path's operations (the side rays' offsets, :func:`~refpts_env.fusion.trust.
-ray_hits`' crossing test, :func:`~refpts_env.fusion.trust.near_matrix`'s gate for the edges of an own
-detection near the point), each rounded once (no fastmath, no fused multiply-add), stopping at the first
-blocking edge: the same booleans (``tests/test_fusion_fastpaths.py`` compares them).
+* :func:`blocked`: the ego's clear-view test (:meth:`~refpts_env.fusion.trust.EgoView.visible`). Point by
+  point it does the numpy path's operations (the side rays' offsets, :func:`~refpts_env.fusion.trust.
+  ray_hits`' crossing test, :func:`~refpts_env.fusion.trust.near_matrix`'s gate for the edges of an own
+  detection near the point), stopping at the first blocking edge.
+* :func:`near_any` and :func:`near_along_any`: the dense "an own detection near this point" tests (a circle,
+  and the sender's line-of-sight ellipse), stopping at the first detection inside.
+* :func:`box_edges`: the own detections' box edges that block the rays, from the yaw's cosine and sine
+  (computed in numpy: no kernel evaluates a transcendental function).
+
+Imported lazily through :func:`refpts_env.kernels.trust_kernels`; without numba the numpy path runs. Each
+operation is rounded once, as in numpy (no fastmath, no fused multiply-add): the same booleans and
+coordinates (``tests/test_fusion_fastpaths.py`` compares them).
 """
 
 from __future__ import annotations
@@ -65,3 +72,77 @@ def blocked(
             hit = True
             break
         out[i] = hit
+
+
+@njit(cache=True, error_model="numpy")
+def near_any(xy: np.ndarray, own_xy: np.ndarray, g2: float, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``out[i]``: some own detection lies strictly within ``sqrt(g2)`` of point ``xy[i]``
+    (:func:`~refpts_env.fusion.trust.near_matrix`'s ``dx ** 2 + dy ** 2 < g * g``, any over the detections)."""
+    n = own_xy.shape[0]
+    for i in range(xy.shape[0]):
+        x, y = xy[i, 0], xy[i, 1]
+        hit = False
+        for j in range(n):
+            dx = x - own_xy[j, 0]
+            dy = y - own_xy[j, 1]
+            if dx * dx + dy * dy < g2:
+                hit = True
+                break
+        out[i] = hit
+
+
+@njit(cache=True, error_model="numpy")
+def near_along_any(
+    xy: np.ndarray,
+    own_xy: np.ndarray,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    a: np.ndarray,
+    c: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """``out[i]``: some own detection lies inside point ``i``'s ellipse (semi-axes ``a[i]`` along the unit
+    direction ``(ux[i], uy[i])``, ``c[i]`` across it): :func:`~refpts_env.fusion.trust._near_along`'s
+    ``(along / a) ** 2 + (across / c) ** 2 < 1``, any over the detections."""
+    n = own_xy.shape[0]
+    for i in range(xy.shape[0]):
+        x, y = xy[i, 0], xy[i, 1]
+        u, v, ai, ci = ux[i], uy[i], a[i], c[i]
+        hit = False
+        for j in range(n):
+            ex = own_xy[j, 0] - x
+            ey = own_xy[j, 1] - y
+            q = (ex * u + ey * v) / ai
+            w = (ex * v - ey * u) / ci
+            if q * q + w * w < 1.0:
+                hit = True
+                break
+        out[i] = hit
+
+
+@njit(cache=True, error_model="numpy")
+def box_edges(
+    pos: np.ndarray, cos: np.ndarray, sin: np.ndarray, size: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """(4N, 2) starts and ends of the boxes' edges (centres ``pos[:, :2]``, length and width ``size[:, :2]``),
+    box by box, corner k to corner k + 1 (mod 4): :func:`~refpts_env.geometry.box_corners`' corners
+    (``x = (px + c lx) - s ly``, ``y = (py + s lx) + c ly`` for ``lx`` in ``(hl, -hl, -hl, hl)``, ``ly`` in
+    ``(hw, hw, -hw, -hw)``), given the yaw's cosine and sine."""
+    n = pos.shape[0]
+    corners = np.empty((n, 4, 2))
+    for i in range(n):
+        px, py, c, s = pos[i, 0], pos[i, 1], cos[i], sin[i]
+        hl, hw = 0.5 * size[i, 0], 0.5 * size[i, 1]
+        for k in range(4):
+            lx = hl if k == 0 or k == 3 else -hl
+            ly = hw if k < 2 else -hw
+            corners[i, k, 0] = (px + c * lx) - s * ly
+            corners[i, k, 1] = (py + s * lx) + c * ly
+    starts = corners.reshape(n * 4, 2)
+    ends = np.empty((n * 4, 2))
+    for i in range(n):
+        for k in range(4):
+            nxt = k + 1 if k < 3 else 0
+            ends[4 * i + k, 0] = corners[i, nxt, 0]
+            ends[4 * i + k, 1] = corners[i, nxt, 1]
+    return starts, ends

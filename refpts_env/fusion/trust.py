@@ -72,11 +72,16 @@ def _segments(own: ObjectSet, occluders_local: Sequence[np.ndarray]) -> tuple[np
     """Blocking segments (K, 2) starts and ends: each own detection's box edges, each polygon's edges."""
     starts, ends = [], []
     if len(own):
-        c = box_corners(own.pos[:, :2], own.yaw, own.size[:, 0], own.size[:, 1])  # (N, 4, 2)
-        starts.append(c.reshape(-1, 2))
-        ends.append(c.take(_NEXT_CORNER, axis=1).reshape(-1, 2))  # np.roll(c, -1, axis=1)
+        kernels = trust_kernels()
+        if kernels is not None:
+            a, b = kernels.box_edges(f64(own.pos), np.cos(own.yaw), np.sin(own.yaw), f64(own.size))
+        else:
+            c = box_corners(own.pos[:, :2], own.yaw, own.size[:, 0], own.size[:, 1])  # (N, 4, 2)
+            a, b = c.reshape(-1, 2), c.take(_NEXT_CORNER, axis=1).reshape(-1, 2)  # np.roll(c, -1, axis=1)
         if not occluders_local:
-            return starts[0], ends[0]
+            return a, b
+        starts.append(a)
+        ends.append(b)
     for poly in occluders_local:
         starts.append(poly)
         ends.append(np.roll(poly, -1, axis=0))
@@ -205,7 +210,13 @@ def near_any(xy: np.ndarray, own_xy: np.ndarray, gate: float) -> np.ndarray:
     if n == 0:
         return np.zeros(m, bool)
     if m * n <= _DENSE_PAIRS:
-        return near_matrix(xy, own_xy, gate).any(axis=1)
+        kernels = trust_kernels()
+        if kernels is None:
+            return near_matrix(xy, own_xy, gate).any(axis=1)
+        out = np.empty(m, bool)
+        g = float(gate)
+        kernels.near_any(f64(xy), f64(own_xy), g * g, out)
+        return out
     g = float(gate)
     x, y, ox, oy = xy[:, 0], xy[:, 1], own_xy[:, 0], own_xy[:, 1]
     i, j, _ = radius_pairs_xy(x, y, ox, oy, g * (1.0 + 1e-7) + 1e-9, sort=False)
@@ -614,7 +625,8 @@ def _near_along_any(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg:
     m, n = len(xy), len(own_xy)
     if n == 0:
         return np.zeros(m, bool)
-    if m * n <= _DENSE_PAIRS:
+    kernels = trust_kernels() if m * n <= _DENSE_PAIRS else None
+    if kernels is None and m * n <= _DENSE_PAIRS:
         return _near_along(xy, own_xy, origin, cfg).any(axis=1)
     los = xy - origin
     r = np.hypot(los[:, 0], los[:, 1])
@@ -623,6 +635,10 @@ def _near_along_any(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg:
     ux, uy = np.where(r > 0, los[:, 0] / den, 1.0), np.where(r > 0, los[:, 1] / den, 0.0)
     a = cfg.trust_gate_m + cfg.range_tol_frac * r
     c = cfg.trust_gate_m + cfg.cross_tol_frac * r
+    if kernels is not None:  # dense, compiled: _near_along's arithmetic pair by pair
+        out = np.empty(m, bool)
+        kernels.near_along_any(f64(xy), f64(own_xy), ux, uy, a, c, out)
+        return out
     reach = float(max(a.max(), c.max()))
     if not np.isfinite(reach):
         return _near_along(xy, own_xy, origin, cfg).any(axis=1)
