@@ -108,8 +108,11 @@ class ObjectSet:
         rows. Re-validating arrays that came out of a valid set costs more than the operation.
         """
         obj = object.__new__(ObjectSet)
+        # The instance state a frozen dataclass's __init__ leaves, written straight into the instance
+        # dict (one store per field instead of one object.__setattr__ call each); a missing field raises.
+        state = obj.__dict__
         for name in _FIELD_NAMES:
-            object.__setattr__(obj, name, arrays[name])
+            state[name] = arrays[name]
         return obj
 
     def updated(self, **changes: np.ndarray | None) -> ObjectSet:
@@ -118,9 +121,14 @@ class ObjectSet:
         The fast sibling of :meth:`with_` for hot paths; see :meth:`from_canonical` for what the
         caller guarantees.
         """
-        arrays = {name: getattr(self, name) for name in _FIELD_NAMES}
-        arrays.update(changes)
-        return ObjectSet.from_canonical(arrays)
+        for name in changes:
+            if name not in _FIELD_SET:
+                raise TypeError(f"ObjectSet has no field {name!r}; fields: {', '.join(_FIELD_NAMES)}")
+        obj = object.__new__(ObjectSet)
+        state = obj.__dict__
+        state.update(self.__dict__)
+        state.update(changes)
+        return obj
 
     def take(self, idx: np.ndarray) -> ObjectSet:
         """Rows ``idx`` (an integer index array) as a new set, without re-validation.
@@ -175,6 +183,7 @@ class ObjectSet:
 
 
 _FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet))
+_FIELD_SET: frozenset[str] = frozenset(_FIELD_NAMES)
 
 
 @dataclass(frozen=True, eq=False)

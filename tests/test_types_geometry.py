@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -81,3 +83,40 @@ def test_wrap_and_corners() -> None:
     np.testing.assert_allclose(wrap_angle(np.array([3 * np.pi, -np.pi, 0.5])), [np.pi, np.pi, 0.5])
     c = box_corners(np.array([[0.0, 0.0]]), np.array([0.0]), np.array([4.0]), np.array([2.0]))
     np.testing.assert_allclose(c[0], [[2, 1], [-2, 1], [-2, -1], [2, -1]])
+
+
+def test_fast_constructors_leave_the_constructors_state() -> None:
+    """``from_canonical``, ``updated`` and ``take`` (instance dicts written directly) give the state that
+    the validating constructor gives, and share no state with their source."""
+    rng = np.random.default_rng(0)
+    n = 6
+    kw = dict(
+        pos=rng.normal(size=(n, 3)),
+        vel=rng.normal(size=(n, 2)),
+        size=rng.uniform(1, 5, (n, 3)),
+        yaw=rng.normal(size=n),
+        score=rng.uniform(size=n),
+        cls=rng.integers(0, 7, n).astype(np.int16),
+        query=rng.normal(size=(n, 4)).astype(np.float32),
+        gt_id=np.arange(n, dtype=np.int64),
+        source=np.full(n, 2, np.int16),
+        age=rng.uniform(size=n),
+    )
+    ref = ObjectSet(**kw)
+    fast = ObjectSet.from_canonical(kw)
+    assert list(fast.__dict__) == list(ref.__dict__)  # every field, in declaration order, nothing else
+    for name, v in ref.__dict__.items():
+        np.testing.assert_array_equal(getattr(fast, name), v)
+    score = np.linspace(0, 1, n)
+    up = ref.updated(score=score)
+    assert list(up.__dict__) == list(ref.__dict__)
+    assert up.score is score and ref.score is not score and up.pos is ref.pos
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        up.score = score  # type: ignore[misc]
+    with pytest.raises(TypeError, match="no field 'scores'"):
+        ref.updated(scores=score)  # a misspelt field is an error, not ignored
+    with pytest.raises(KeyError):
+        ObjectSet.from_canonical({k: v for k, v in kw.items() if k != "age"})
+    sub = ref.take(np.array([4, 1]))
+    np.testing.assert_array_equal(sub.pos, ref.pos[[4, 1]])
+    assert list(sub.__dict__) == list(ref.__dict__)
