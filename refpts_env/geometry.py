@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from refpts_env.kernels import geometry_kernels
 from refpts_env.types import ObjectSet, Pose
 
 _TWO_PI = 2.0 * np.pi
@@ -21,10 +22,21 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     Computes ``pi - mod(pi - a, 2 pi)``. For arrays whose ``b = pi - a`` lies in
     ``[-2 pi, 4 pi)`` (a sum of two wrapped angles always does) numpy's float ``mod`` (``fmod``,
     exact, then ``+ 2 pi`` for negative results) equals ``b + 2 pi``, ``b`` or ``b - 2 pi``
-    (exact by Sterbenz), which is computed directly, bit for bit the same and several times
-    faster than ``np.mod``'s scalar loop; other inputs take ``np.mod``.
+    (exact by Sterbenz), which is computed directly (compiled, with numba), bit for bit the same
+    and several times faster than ``np.mod``'s scalar loop; other inputs take ``np.mod``. A Python or
+    numpy float takes Python's float ``%``, which is numpy's ``mod`` (``fmod``, then ``+ 2 pi`` for a
+    remainder of the other sign), and gives an ``np.float64`` as numpy does.
     """
+    if isinstance(a, float):  # (np.float64 too) Python's float % is numpy's mod (fmod, then + 2 pi if negative)
+        return np.float64(np.pi - (np.pi - a) % _TWO_PI)  # type: ignore[return-value]
     arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim and arr.size:
+        kernels = geometry_kernels()
+        if kernels is not None:
+            flat = arr.reshape(-1)
+            out = np.empty(flat.size)
+            if kernels.wrap(flat, out):
+                return out.reshape(arr.shape)
     b = np.pi - arr
     if arr.ndim == 0 or b.size == 0 or not (b.min() >= -_TWO_PI and b.max() < 2.0 * _TWO_PI):
         return np.pi - np.mod(b, _TWO_PI)

@@ -1,7 +1,7 @@
-"""Lazy access to the compiled kernels (numba): the codec's (:mod:`refpts_env.comm._kernels`), the radio's
-(:mod:`refpts_env.comm._radio_kernels`), the channel scheduler's (:mod:`refpts_env.comm._scheduler_kernels`),
-the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the tracker's
-(:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
+"""Lazy access to the compiled kernels (numba): angle wrapping (:mod:`refpts_env._geometry_kernels`), the
+codec's (:mod:`refpts_env.comm._kernels`), the radio's (:mod:`refpts_env.comm._radio_kernels`), the channel
+scheduler's (:mod:`refpts_env.comm._scheduler_kernels`), the trust screen's (:mod:`refpts_env.fusion._trust_kernels`)
+and the tracker's (:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -22,6 +22,12 @@ def _compiled(module: str) -> ModuleType | None:
         return importlib.import_module(module)
     except ImportError:
         return None
+
+
+@functools.cache
+def geometry_kernels() -> ModuleType | None:
+    """The compiled angle wrapping, or None without numba."""
+    return _compiled("refpts_env._geometry_kernels")
 
 
 @functools.cache

@@ -120,3 +120,44 @@ def test_fast_constructors_leave_the_constructors_state() -> None:
     sub = ref.take(np.array([4, 1]))
     np.testing.assert_array_equal(sub.pos, ref.pos[[4, 1]])
     assert list(sub.__dict__) == list(ref.__dict__)
+
+
+def _wrap_reference(a: object) -> np.ndarray:
+    """wrap_angle's numpy definition: ``pi - mod(pi - a, 2 pi)``."""
+    with np.errstate(invalid="ignore"):
+        return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
+
+
+def test_wrap_angle_fast_paths_equal_numpy_mod(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Scalars (Python's float %), the compiled kernel and the numpy shortcut all give ``np.mod``'s wrap,
+    bit for bit: random angles, the shortcut's range edges, multiples of pi, huge values, -0.0, inf, NaN."""
+    import refpts_env.geometry as geometry
+    from refpts_env.kernels import geometry_kernels
+
+    rng = np.random.default_rng(3)
+    two_pi = 2.0 * np.pi
+    edges = [0.0, -0.0, np.pi, -np.pi, two_pi, -two_pi, 3 * np.pi, -3 * np.pi, np.pi + 2 * two_pi, -np.pi - two_pi]
+    edges += [np.nextafter(e, d) for e in list(edges) for d in (-np.inf, np.inf)]
+    edges += [1e300, -1e300, 5e15, 1e-300, np.inf, -np.inf, np.nan]
+    samples = [np.array(edges), rng.uniform(-2 * np.pi, 2 * np.pi, 500), rng.uniform(-40, 40, 500)]
+    samples += [rng.uniform(-np.pi, np.pi, (7, 3)), rng.uniform(-3 * np.pi, np.pi, 64)]  # a 2-D array; all in range
+    samples += [np.array([e]) for e in edges]  # one by one: an array with one value out of range is all np.mod
+    paths = [geometry_kernels(), None] if geometry_kernels() is not None else [None]
+    for kernels in paths:
+        monkeypatch.setattr(geometry, "geometry_kernels", lambda k=kernels: k)
+        for a in samples:
+            with np.errstate(invalid="ignore"):
+                got = wrap_angle(a)
+            ref = _wrap_reference(a)
+            assert got.shape == a.shape and got.dtype == np.float64
+            np.testing.assert_array_equal(got, ref)
+            assert np.array_equal(np.signbit(got), np.signbit(ref))  # -0.0 stays -0.0
+            for x in a.reshape(-1)[:200].tolist():  # scalars, Python float and numpy float64
+                for s in (x, np.float64(x)):
+                    with np.errstate(invalid="ignore"):
+                        w = wrap_angle(s)
+                    r = _wrap_reference(x)
+                    assert type(w) is np.float64 and (w == r or (np.isnan(w) and np.isnan(r)))
+                    assert np.signbit(w) == np.signbit(r)
+        with np.errstate(invalid="ignore"):
+            assert wrap_angle(np.zeros(0)).shape == (0,) and wrap_angle([1.0, 7.0]).tolist() == [1.0, 7.0 - two_pi]
