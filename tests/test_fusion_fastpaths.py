@@ -321,3 +321,45 @@ def test_compiled_dense_gates_and_box_edges_equal_numpy(monkeypatch: pytest.Monk
         for got in ((a, b), (ka, kb)):
             np.testing.assert_array_equal(got[0], ra)
             np.testing.assert_array_equal(got[1], rb)
+
+
+@pytest.mark.parametrize("rule", ["ego", "max", "noisy_or"])
+def test_compiled_candidate_aggregation_equals_numpy(monkeypatch: pytest.MonkeyPatch, rule: str) -> None:
+    """aggregate_clusters with the compiled sums, means, merged score and representatives returns numpy's
+    candidates bit for bit: clusters of one to many members, velocities and sizes real for some members
+    only, tied scores (the first member represents), scores 0 and 1."""
+    import refpts_env.fusion.candidates as candidates
+    from refpts_env.kernels import candidate_kernels
+
+    kernels = candidate_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(21)
+    for trial in range(80):
+        m = int(rng.integers(1, 60))
+        snd = _objs(rng, m, 80.0)
+        snd = snd.updated(
+            score=rng.choice([0.0, 0.25, 0.5, 1.0, rng.uniform()], m),  # ties within clusters
+            cls=rng.integers(0, 7, m).astype(np.int16),
+            vel=rng.choice([0.0, 0.3, 4.0], (m, 1)) * rng.normal(size=(m, 2)),  # some below the moving speed
+        )
+        left = np.sort(rng.choice(m, int(rng.integers(1, m + 1)), replace=False))
+        n_c = int(rng.integers(1, left.size + 1))
+        labels = np.concatenate([np.arange(n_c), rng.integers(0, n_c, left.size - n_c)])  # every label used
+        rng.shuffle(labels)
+        s_vel = rng.random(m) < [1.0, 0.5, 0.0][trial % 3]
+        s_size = rng.random(m) < [1.0, 0.6, 0.0][(trial // 3) % 3]
+        s_query = rng.normal(size=(m, 4)).astype(np.float32)
+        s_hasq = rng.random(m) < 0.5
+        args = (snd, left, labels, n_c, s_vel, s_size, s_query, s_hasq, rule)
+        got = candidates.aggregate_clusters(*args)
+        monkeypatch.setattr(candidates, "candidate_kernels", lambda: None)
+        ref = candidates.aggregate_clusters(*args)
+        monkeypatch.setattr(candidates, "candidate_kernels", lambda: kernels)
+        for name in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source", "age"):
+            a, b = getattr(got[0], name), getattr(ref[0], name)
+            assert a.dtype == b.dtype and a.shape == b.shape, name
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        for a, b in zip(got[1:], ref[1:], strict=True):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)

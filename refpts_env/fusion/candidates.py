@@ -18,6 +18,7 @@ from refpts_env.fusion.association import assign
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
 from refpts_env.fusion.plausibility import norm_exceeds
+from refpts_env.kernels import candidate_kernels, f64
 from refpts_env.types import ObjectSet
 
 _MOVING = 0.5  # m/s; below this a velocity says nothing about heading
@@ -207,24 +208,20 @@ def aggregate_clusters(
     Returns:
         ``(candidates, has_vel, has_size, members, queries)``, one row per cluster.
     """
-    # The leftovers' rows that are summed or scored; representatives' other attributes come from snd.
-    p_pos, p_vel, p_size, p_score = (getattr(snd, n).take(left, axis=0) for n in ("pos", "vel", "size", "score"))
-    cnt_i = np.bincount(labels, minlength=n_c)
-    pos = row_sums(labels, p_pos, n_c) / cnt_i.astype(np.float64)[:, None]
-    vel, c_vel = masked_means(labels, p_vel, s_vel[left], n_c, cnt_i)
-    ls = s_size[left]
-    size, c_size = masked_means(labels, p_size, ls, n_c, cnt_i)
-    # Representative member: the highest score (ties: the first), gives class, ids and yaw.
-    best = np.full(n_c, -np.inf)
-    np.maximum.at(best, labels, p_score)
-    top = (p_score == best[labels]).nonzero()[0]
-    rep = np.full(n_c, left.size)
-    np.minimum.at(rep, labels[top], top)  # one per label, in label order
+    rule = "max" if score_merge == "ego" else score_merge
+    kernels = candidate_kernels()
+    if kernels is not None and rule in ("max", "noisy_or"):
+        pos, vel, c_vel, size, c_size, cnt_i, score, rep = kernels.aggregate(
+            labels, left, f64(snd.pos), f64(snd.vel), f64(snd.size), f64(snd.score), s_vel, s_size, n_c,
+            rule == "noisy_or",
+        )  # fmt: skip
+    else:
+        pos, vel, c_vel, size, c_size, cnt_i, score, rep = _aggregate_numpy(snd, left, labels, n_c, s_vel, s_size, rule)
     at = left[rep]
     cls = snd.cls[at]
     if not c_size.all():
         size[~c_size] = default_size(cls[~c_size])
-    score = merge_scores(np.zeros(n_c), labels, p_score, "max" if score_merge == "ego" else score_merge)
+    ls = s_size[left]
     moving = c_vel & norm_exceeds(vel[:, 0], vel[:, 1], _MOVING)
     yaw = np.where(ls[rep], snd.yaw[at], np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), 0.0))
     cand = ObjectSet.from_canonical(
@@ -244,3 +241,24 @@ def aggregate_clusters(
     q = s_query.take(at, axis=0)
     q[~s_hasq[at]] = 0.0
     return cand, c_vel, c_size, cnt_i, q
+
+
+def _aggregate_numpy(
+    snd: ObjectSet, left: np.ndarray, labels: np.ndarray, n_c: int, s_vel: np.ndarray, s_size: np.ndarray, rule: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`aggregate_clusters`' sums, means, merged score and representatives in numpy (without numba;
+    the kernel's reference): ``(pos, vel, has_vel, size, has_size, count, score, rep)``."""
+    # The leftovers' rows that are summed or scored; representatives' other attributes come from snd.
+    p_pos, p_vel, p_size, p_score = (getattr(snd, n).take(left, axis=0) for n in ("pos", "vel", "size", "score"))
+    cnt_i = np.bincount(labels, minlength=n_c)
+    pos = row_sums(labels, p_pos, n_c) / cnt_i.astype(np.float64)[:, None]
+    vel, c_vel = masked_means(labels, p_vel, s_vel[left], n_c, cnt_i)
+    size, c_size = masked_means(labels, p_size, s_size[left], n_c, cnt_i)
+    # Representative member: the highest score (ties: the first), gives class, ids and yaw.
+    best = np.full(n_c, -np.inf)
+    np.maximum.at(best, labels, p_score)
+    top = (p_score == best[labels]).nonzero()[0]
+    rep = np.full(n_c, left.size)
+    np.minimum.at(rep, labels[top], top)  # one per label, in label order
+    score = merge_scores(np.zeros(n_c), labels, p_score, rule)
+    return pos, vel, c_vel, size, c_size, cnt_i, score, rep
