@@ -500,3 +500,39 @@ def test_hypothesis_pairs_match_the_kdtree(seed, na, nb, radius, side, lattice):
     if lattice:  # coordinates on a 0.5 m lattice: many distances exactly at the radius
         a, b = np.round(a * 2) / 2, np.round(b * 2) / 2
     check_pairs(a, b, radius)
+
+
+def test_compiled_brute_pairs_equal_numpy(monkeypatch):
+    """The compiled small radius query returns numpy's pairs, distances and differences, bit for bit and in
+    its (row-major) order: exact ties at the radius, strided columns, NaN and infinite coordinates."""
+    import refpts_env.fusion.neighbors as neighbors
+    from refpts_env.kernels import neighbor_kernels
+
+    kernels = neighbor_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        na, nb = int(rng.integers(1, 60)), int(rng.integers(1, 60))
+        a, b = rng.uniform(0, 20, (na, 3)), rng.uniform(0, 20, (nb, 3))  # columns of (N, 3): strided views
+        if trial % 3 == 0:
+            a, b = np.round(a), np.round(b)  # distances exactly at the radius
+        if trial % 5 == 0:
+            a[rng.integers(0, na)] = rng.choice([np.nan, np.inf, -np.inf])
+        radius = float(rng.choice([1.0, 2.0, 2.5, 5.0]))
+        for diffs in (False, True):
+            got = neighbors._brute_pairs(a[:, 0], a[:, 1], b[:, 0], b[:, 1], radius, diffs)
+            monkeypatch.setattr(neighbors, "neighbor_kernels", lambda: None)
+            with np.errstate(invalid="ignore", over="ignore"):
+                ref = neighbors._brute_pairs(a[:, 0], a[:, 1], b[:, 0], b[:, 1], radius, diffs)
+            monkeypatch.setattr(neighbors, "neighbor_kernels", lambda: kernels)
+            for g, r in zip(got, ref, strict=True):
+                if r is None:
+                    assert g is None
+                    continue
+                assert g.dtype == r.dtype
+                np.testing.assert_array_equal(g, r)
+    # Not float64 (never on the fusion's paths): numpy's arithmetic, not the kernel's.
+    ints = np.arange(6).reshape(3, 2)
+    i, j, d, _, _ = neighbors._brute_pairs(ints[:, 0], ints[:, 1], ints[:, 0], ints[:, 1], 3.0, False)
+    assert i.tolist() == [0, 0, 1, 1, 1, 2, 2] and j.tolist() == [0, 1, 0, 1, 2, 1, 2] and d.dtype == np.float64

@@ -13,6 +13,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from refpts_env.kernels import neighbor_kernels
+
+_F64 = np.dtype(np.float64)
 _EMPTY = np.zeros(0, dtype=np.int64)
 #: Pairs found by an index: query rows, indexed rows, distances, coordinate differences (or None).
 _Found = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]
@@ -99,6 +102,10 @@ def _pairs(
 
 def _brute_pairs(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, radius: float, diffs: bool) -> _Found:
     """All ``na x nb`` distances (small inputs, where indexing costs more); pairs sorted by i, then j."""
+    kernels = neighbor_kernels()
+    if kernels is not None and ax.dtype == _F64 and ay.dtype == _F64 and bx.dtype == _F64 and by.dtype == _F64:
+        ij, dd = kernels.brute_pairs(ax, ay, bx, by, radius, radius * radius)
+        return (ij[0], ij[1], dd[0], dd[1], dd[2]) if diffs else (ij[0], ij[1], dd[0], None, None)
     nb = bx.size
     du = ax[:, None] - bx
     dv = ay[:, None] - by
