@@ -1,7 +1,8 @@
 """Lazy access to the compiled kernels (numba): angle wrapping (:mod:`refpts_env._geometry_kernels`), the
 codec's (:mod:`refpts_env.comm._kernels`), the radio's (:mod:`refpts_env.comm._radio_kernels`), the channel
 scheduler's (:mod:`refpts_env.comm._scheduler_kernels`), the trust screen's (:mod:`refpts_env.fusion._trust_kernels`),
-the fusion's radius queries (:mod:`refpts_env.fusion._neighbor_kernels`) and candidates
+the fusion's radius queries (:mod:`refpts_env.fusion._neighbor_kernels`), association
+(:mod:`refpts_env.fusion._association_kernels`) and candidates
 (:mod:`refpts_env.fusion._candidate_kernels`), and the tracker's
 (:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
 
@@ -60,6 +61,12 @@ def trust_kernels() -> ModuleType | None:
 def candidate_kernels() -> ModuleType | None:
     """The compiled aggregation of the fusion's candidates, or None without numba."""
     return _compiled("refpts_env.fusion._candidate_kernels")
+
+
+@functools.cache
+def association_kernels() -> ModuleType | None:
+    """The compiled lone-pairs case of the fusion's association, or None without numba."""
+    return _compiled("refpts_env.fusion._association_kernels")
 
 
 @functools.cache

@@ -536,3 +536,39 @@ def test_compiled_brute_pairs_equal_numpy(monkeypatch):
     ints = np.arange(6).reshape(3, 2)
     i, j, d, _, _ = neighbors._brute_pairs(ints[:, 0], ints[:, 1], ints[:, 0], ints[:, 1], 3.0, False)
     assert i.tolist() == [0, 0, 1, 1, 1, 2, 2] and j.tolist() == [0, 1, 0, 1, 2, 1, 2] and d.dtype == np.float64
+
+
+def test_compiled_lone_pairs_equal_the_numpy_path(monkeypatch):
+    """Problems whose pairs are all lone take the compiled shortcut and get the numpy path's matching (every
+    pair, sorted by row); problems with one shared row or column take the numpy path whole."""
+    from refpts_env.kernels import association_kernels
+
+    kernels = association_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(8)
+    shortcut = 0
+    for trial in range(200):
+        n_rows, n_cols = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+        p = int(rng.integers(1, min(n_rows, n_cols) + 1))
+        rows = rng.permutation(n_rows)[:p]
+        cols = rng.permutation(n_cols)[:p]
+        if trial % 2:  # one more pair on a used row or column: not all lone
+            rows = np.append(rows, rows[0] if trial % 4 == 1 else rng.integers(0, n_rows))
+            cols = np.append(cols, rng.integers(0, n_cols) if trial % 4 == 1 else cols[0])
+        cost = rng.random(rows.size)
+        for method in ("hungarian", "greedy"):
+            got = assign(rows, cols, cost, n_rows, n_cols, method, check=False, ties="index")
+            monkeypatch.setattr(A, "association_kernels", lambda: None)
+            ref = assign(rows, cols, cost, n_rows, n_cols, method, check=False, ties="index")
+            monkeypatch.setattr(A, "association_kernels", lambda: kernels)
+            for g, r in zip(got, ref, strict=True):
+                assert g.dtype == r.dtype == np.int64
+                np.testing.assert_array_equal(g, r)
+        ok, _, _ = kernels.lone_matching(rows.astype(np.int64), cols.astype(np.int64), n_rows, n_cols)
+        shortcut += ok
+        assert ok == (trial % 2 == 0 or len(set(rows.tolist())) == len(set(cols.tolist())) == rows.size)
+    assert 90 <= shortcut < 200
+    # Out-of-range indices (an unchecked caller's mistake) never reach the shortcut's arrays.
+    ok, _, _ = kernels.lone_matching(np.array([0, 5]), np.array([0, 1]), 2, 2)
+    assert not ok

@@ -22,6 +22,8 @@ import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
+from refpts_env.kernels import association_kernels
+
 _EMPTY = np.zeros(0, dtype=np.int64)
 _DENSE_MAX = 40_000  # sub-problems up to this many cells go to the dense solver
 _TINY_MAX = 12  # up to this many pairs that are not lone, plain Python (~2.5 us a pair) beats numpy calls (~45 us)
@@ -103,6 +105,11 @@ def _hungarian(
     # least two rows and two columns) needs a real assignment solver. Stars are recognised from degrees
     # alone, without labelling components: a row's edges form a whole component iff each of its columns
     # has no other row (likewise for a column).
+    kernels = association_kernels()
+    if kernels is not None:  # every pair lone (the usual case), recognised and gathered in one compiled pass
+        lone_only, r, c = kernels.lone_matching(rows, cols, n_rows, n_cols)
+        if lone_only:
+            return r, c
     deg_r = np.bincount(rows, minlength=n_rows)
     deg_c = np.bincount(cols, minlength=n_cols)
     dr, dc = deg_r[rows], deg_c[cols]
