@@ -572,3 +572,42 @@ def test_compiled_lone_pairs_equal_the_numpy_path(monkeypatch):
     # Out-of-range indices (an unchecked caller's mistake) never reach the shortcut's arrays.
     ok, _, _ = kernels.lone_matching(np.array([0, 5]), np.array([0, 1]), 2, 2)
     assert not ok
+
+
+@pytest.mark.parametrize("ties", ["order", "index"])
+def test_compiled_stars_equal_the_python_classification(monkeypatch, ties):
+    """A few pairs that are not lone: the compiled star classification gives the plain-Python path's
+    matching, with row and column stars, equal costs, 2 x 2 blocks and other hard parts, repeated pairs."""
+    from refpts_env.kernels import association_kernels
+
+    kernels = association_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(12 + (ties == "index"))
+    kinds = Counter()
+    for trial in range(400):
+        n_rows, n_cols = int(rng.integers(2, 9)), int(rng.integers(2, 9))
+        p = int(rng.integers(2, 12))
+        rows, cols = rng.integers(0, n_rows, p), rng.integers(0, n_cols, p)
+        unique = trial % 3 != 0
+        if unique:  # distinct pairs (the fusion's callers); else repeats allowed (checked callers)
+            keys_ = np.unique(rows * n_cols + cols)
+            rng.shuffle(keys_)
+            rows, cols = keys_ // n_cols, keys_ % n_cols
+        cost = rng.choice([0.5, 1.0, 1.5, rng.uniform()], rows.size)  # many equal costs
+        got = assign(rows, cols, cost, n_rows, n_cols, check=not unique, ties=ties)
+        monkeypatch.setattr(A, "association_kernels", lambda: None)
+        ref = assign(rows, cols, cost, n_rows, n_cols, check=not unique, ties=ties)
+        monkeypatch.setattr(A, "association_kernels", lambda: kernels)
+        for g, r in zip(got, ref, strict=True):
+            assert g.dtype == r.dtype
+            np.testing.assert_array_equal(g, r)
+        deg_r, deg_c = np.bincount(rows, minlength=n_rows), np.bincount(cols, minlength=n_cols)
+        rest = ~((deg_r[rows] == 1) & (deg_c[cols] == 1))
+        if 0 < rest.sum() <= A._TINY_MAX:
+            _, _, hard, dups = kernels.stars(
+                rows[rest], cols[rest], cost[rest], deg_r[rows][rest], deg_c[cols][rest], n_rows, ties == "index"
+            )
+            kinds["hard" if hard.size else "stars"] += 1
+            kinds["dups"] += dups
+    assert kinds["stars"] > 30 and kinds["hard"] > 30 and kinds["dups"] > 5

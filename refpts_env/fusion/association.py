@@ -172,6 +172,18 @@ def _hungarian_few(
     ``dr``, ``dc``: each pair's row and column degree. The same stars, tie rules and hard
     components as the vectorized classification, without its ~20 numpy calls.
     """
+    kernels = association_kernels()
+    if kernels is not None:  # the same classification, compiled; the hard pairs as below
+        sr, sc, hard_k, dups_k = kernels.stars(rows[rest], cols[rest], cost[rest], dr[rest], dc[rest], n_rows, by_index)
+        if hard_k.size == 0:
+            return _by_row([rows[lone], sr], [cols[lone], sc], n_rows)
+        h = rest[hard_k]
+        done = None if dups_k else _tiny_blocks(rows[h].tolist(), cols[h].tolist(), cost[h].tolist())
+        if done is None:
+            hr, hc = _solve_hard(rows[h], cols[h], cost[h], n_rows, n_cols, dups_k, tiny=False)
+        else:
+            hr, hc = np.array(done[0], np.int64), np.array(done[1], np.int64)
+        return _by_row([rows[lone], sr, hr], [cols[lone], sc, hc], n_rows)
     r_l, c_l, x_l = rows[rest].tolist(), cols[rest].tolist(), cost[rest].tolist()
     dr_l, dc_l = dr[rest].tolist(), dc[rest].tolist()
     # Distinct rows of each column / columns of each row (complete: the other pairs are lone).
