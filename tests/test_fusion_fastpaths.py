@@ -363,3 +363,39 @@ def test_compiled_candidate_aggregation_equals_numpy(monkeypatch: pytest.MonkeyP
         for a, b in zip(got[1:], ref[1:], strict=True):
             assert a.dtype == b.dtype
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif(trust_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_clear_view_kernel_prunes_only_edges_out_of_reach() -> None:
+    """The kernel skips edges farther from the origin than any ray reaches: edges just beyond and just
+    within a ray's end (radial, tangential, through the end point) give ray_hits' answer, with side rays."""
+    kernels = trust_kernels()
+    rng = np.random.default_rng(77)
+    hits = misses = 0
+    for trial in range(300):
+        n = int(rng.integers(1, 8))
+        ang = rng.uniform(-np.pi, np.pi, n)
+        r = rng.uniform(1.0, [3.0, 60.0][trial % 2], n)  # near points: side rays reach well beyond them
+        t = np.column_stack([r * np.cos(ang), r * np.sin(ang)])
+        k = rng.integers(0, n, 20)
+        # Edges across each ray near its end: centred at the end times (1 +- tiny), or through the end.
+        s = 1.0 + rng.choice([-1e-6, -1e-9, 0.0, 1e-9, 1e-6, 0.5, -0.5], 20)[:, None]
+        mid = t[k] * s
+        d = np.column_stack([-t[k, 1], t[k, 0]]) / r[k, None] * rng.uniform(0.1, 3.0, (20, 1))
+        a, b = mid - d, mid + d
+        hw = float(rng.choice([0.0, 0.9]))
+        rng_t = np.hypot(t[:, 0], t[:, 1])
+        # Short edges across a side ray near its end, farther from the origin than the point itself.
+        side_end = t + np.column_stack([-t[:, 1], t[:, 0]]) / rng_t[:, None] * 0.9 * rng.choice([1.0, -1.0])
+        q = side_end * rng.uniform(0.8, 1.0, (n, 1))
+        u = np.column_stack([-side_end[:, 1], side_end[:, 0]]) / np.hypot(*side_end.T)[:, None] * 0.05
+        a, b = np.concatenate([a, q - u]), np.concatenate([b, q + u])
+        out = np.empty(n, bool)
+        kernels.blocked(t, rng_t, hw, a, b, np.full(len(a), -1), np.zeros((0, 2)), 1.0, out)
+        side = np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(rng_t, 1e-9)[:, None] * hw
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            ref = ray_hits(np.concatenate([t, t + side, t - side]), a, b).reshape(3, n, -1).any(axis=(0, 2))
+        np.testing.assert_array_equal(out, ref)
+        hits += int(ref.sum())
+        misses += int((~ref).sum())
+    assert hits > 100 and misses > 100

@@ -39,12 +39,32 @@ def blocked(
     is not within ``gate`` of the point."""
     g2 = gate * gate
     n_k = a.shape[0]
+    # Edges no ray can cross, skipped (the bounds of trust._edge_bounds, which hit_pairs prunes by): an edge
+    # every point of which is farther from the origin than the ray's target plus the crossing test's error
+    # bound is never reported crossed. The three rays of point i end within rng[i] + half_width of the origin.
+    reach = np.empty(p.shape[0])
+    t_max = 0.0
+    for i in range(p.shape[0]):
+        reach[i] = (rng[i] + half_width) * (1.0 + 1e-9) + 1e-9
+        t_max = max(t_max, reach[i])
+    low = np.empty(n_k)
+    for k in range(n_k):
+        la = np.sqrt(a[k, 0] * a[k, 0] + a[k, 1] * a[k, 1])
+        lb = np.sqrt(b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1])
+        ex, ey = b[k, 0] - a[k, 0], b[k, 1] - a[k, 1]
+        ld = np.sqrt(ex * ex + ey * ey)
+        err = 1e-6 * (max(la, lb) + 1.0) * (t_max + 1.0) * (ld + 1.0) + 1e-9
+        lo = min(la, lb) - 0.5 * ld - 1e-9 * (la + lb + ld) - 1e-12 - err
+        low[k] = lo if np.isfinite(lo) else -np.inf  # (a bound that is not finite prunes nothing)
     for i in range(p.shape[0]):
         px, py = p[i, 0], p[i, 1]
         den_r = rng[i] if rng[i] >= _EPS else _EPS  # np.maximum(rng, eps) (rng is finite here)
         sx, sy = -py / den_r * half_width, px / den_r * half_width
         hit = False
+        r_i = reach[i]
         for k in range(n_k):
+            if low[k] > r_i:
+                continue
             ax, ay = a[k, 0], a[k, 1]
             dx, dy = b[k, 0] - ax, b[k, 1] - ay
             num_t = ax * dy - ay * dx
