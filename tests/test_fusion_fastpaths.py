@@ -399,3 +399,49 @@ def test_clear_view_kernel_prunes_only_edges_out_of_reach() -> None:
         hits += int(ref.sum())
         misses += int((~ref).sum())
     assert hits > 100 and misses > 100
+
+
+@pytest.mark.parametrize("assignment", ["hungarian", "greedy"])
+def test_compiled_clustering_equals_numpy(monkeypatch: pytest.MonkeyPatch, assignment: str) -> None:
+    """cluster_leftovers with the compiled running sums, labelling and radius queries labels every leftover
+    as the numpy path does: several senders seeing the same objects, sizes real for some senders only,
+    points exactly at the gate of a cluster's mean, a sender with more points than the all-pairs limit."""
+    import refpts_env.fusion.candidates as candidates
+    from refpts_env.fusion.candidates import cluster_leftovers, log_size
+    from refpts_env.kernels import candidate_kernels
+
+    kernels = candidate_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    cfg = FusionConfig(assignment=assignment)
+    rng = np.random.default_rng(31)
+    joined = 0
+    for trial in range(60):
+        n_obj = int(rng.integers(1, [12, 150][trial % 10 == 0]))  # (one in ten: thousands of pairs)
+        objs = rng.uniform(-40, 40, (n_obj, 2))
+        if trial % 4 == 0:
+            objs = np.round(objs)  # integer grid: distances exactly at tau_d = 2 between means and points
+        parts, groups = [], []
+        for g in range(int(rng.integers(1, 6))):
+            seen = rng.random(n_obj) < 0.7
+            xy = objs[seen] + rng.choice([0.0, 0.5, 1.0, 2.0], (int(seen.sum()), 2)) * rng.choice([0, 1], (1, 2))
+            parts.append(xy)
+            groups.append(np.full(len(xy), g))
+        xy = np.concatenate(parts)
+        m = len(xy)
+        if m == 0:
+            continue
+        snd = _objs(rng, m, 1.0).updated(pos=np.column_stack([xy, np.zeros(m)]))
+        gidx = np.concatenate(groups)
+        s_size = rng.random(m) < [1.0, 0.5, 0.0][trial % 3]
+        left = np.sort(rng.choice(m, int(rng.integers(1, m + 1)), replace=False))
+        s_logsize = log_size(snd.size) if s_size.any() else None
+        got = cluster_leftovers(snd, left, gidx, s_size, s_logsize, cfg)
+        monkeypatch.setattr(candidates, "candidate_kernels", lambda: None)
+        ref = cluster_leftovers(snd, left, gidx, s_size, s_logsize, cfg)
+        monkeypatch.setattr(candidates, "candidate_kernels", lambda: kernels)
+        assert got[1] == ref[1]
+        assert got[0].dtype == ref[0].dtype
+        np.testing.assert_array_equal(got[0], ref[0])
+        joined += left.size - ref[1]
+    assert joined > 100  # points did join clusters

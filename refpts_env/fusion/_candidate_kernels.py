@@ -83,3 +83,84 @@ def aggregate(
         if noisy_or:
             merged[c] = 1.0 - merged[c]
     return c_pos, c_vel, has_vel, c_size, has_size, cnt, merged, rep
+
+
+@njit(cache=True, error_model="numpy")
+def join_pairs(
+    rows: np.ndarray,
+    px_all: np.ndarray,
+    py_all: np.ndarray,
+    c_x: np.ndarray,
+    c_y: np.ndarray,
+    c_n: np.ndarray,
+    n_c: int,
+    radius: float,
+    r2: float,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """The pairs (sender point, cluster) within ``radius`` of the clusters' running means (``c_x / c_n``):
+    :func:`~refpts_env.fusion.neighbors.radius_pairs_xy` on the points ``rows`` and the first ``n_c``
+    clusters, the small (all-pairs) path's arithmetic in its row-major order. ``(ij (2, P), d (P,))``."""
+    na = rows.shape[0]
+    mx = np.empty(n_c)
+    my = np.empty(n_c)
+    for k in range(n_c):
+        mx[k] = c_x[k] / c_n[k]
+        my[k] = c_y[k] / c_n[k]
+    ij = np.empty((2, na * n_c), np.int64)
+    dd = np.empty(na * n_c)
+    m = 0
+    for i in range(na):
+        x, y = px_all[rows[i]], py_all[rows[i]]
+        for j in range(n_c):
+            du = x - mx[j]
+            dv = y - my[j]
+            d2 = du * du + dv * dv
+            if d2 <= r2:
+                d = np.sqrt(d2)
+                if d < radius:
+                    ij[0, m], ij[1, m], dd[m] = i, j, d
+                    m += 1
+    return ij[:, :m].copy(), dd[:m].copy()
+
+
+@njit(cache=True, error_model="numpy")
+def commit(
+    r: np.ndarray,
+    c: np.ndarray,
+    rows: np.ndarray,
+    lo: int,
+    n_c: int,
+    labels: np.ndarray,
+    sums: np.ndarray,
+    px_all: np.ndarray,
+    py_all: np.ndarray,
+    size: np.ndarray,
+    s_size: np.ndarray,
+    update: bool,
+) -> int:  # pragma: no cover - compiled
+    """One sender's points labelled: ``rows[r]`` join clusters ``c``, the others open new clusters from
+    ``n_c`` on, in row order (``labels[lo:lo + len(rows)]``); with ``update``, the running sums ``sums``
+    (x, y, count, length, width, count of real sizes; (6, M)) take the sender's points, as
+    :func:`~refpts_env.fusion.candidates.cluster_leftovers`' fancy-index additions do. Returns the new
+    cluster count."""
+    n = rows.shape[0]
+    lab = np.full(n, -1, np.int64)
+    for k in range(r.shape[0]):
+        lab[r[k]] = c[k]
+    for k in range(n):
+        if lab[k] < 0:
+            lab[k] = n_c
+            n_c += 1
+        labels[lo + k] = lab[k]
+    if update:
+        for k in range(n):
+            q = rows[k]
+            g = lab[k]
+            sums[0, g] += px_all[q]
+            sums[1, g] += py_all[q]
+            sums[2, g] += 1.0
+            if s_size[q]:
+                sums[3, g] += size[q, 0]
+                sums[4, g] += size[q, 1]
+                sums[5, g] += 1.0
+    return n_c

@@ -10,18 +10,21 @@ shared with the association step (size penalty, per-label sums, score merging).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
+from types import ModuleType
 
 import numpy as np
 
 from refpts_env.fusion.align import default_size
 from refpts_env.fusion.association import assign
 from refpts_env.fusion.config import FusionConfig
-from refpts_env.fusion.neighbors import radius_pairs_xy
+from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_xy
 from refpts_env.fusion.plausibility import norm_exceeds
 from refpts_env.kernels import candidate_kernels, f64
 from refpts_env.types import ObjectSet
 
 _MOVING = 0.5  # m/s; below this a velocity says nothing about heading
+_NO_ROWS = np.zeros(0, np.int64)
 
 
 def log_size(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -105,6 +108,9 @@ def cluster_leftovers(
     Returns:
         ``(labels, n_clusters)``; clusters are numbered in order of creation.
     """
+    kernels = candidate_kernels()
+    if kernels is not None:
+        return _cluster_compiled(kernels, snd, left, gidx, s_size, s_logsize, cfg)
     n_left = left.size
     labels = np.empty(n_left, np.int64)
     # Running sums per cluster (x, y, count; length, width, count of real sizes), preallocated for
@@ -115,15 +121,14 @@ def cluster_leftovers(
     px_all, py_all = snd.pos[:, 0], snd.pos[:, 1]
     all_sized = bool(s_size[left].all())  # then every cluster has a real mean size too
     n_c = 0
-    g_left = gidx[left]  # non-decreasing: senders are concatenated in order
-    cuts = (g_left[1:] != g_left[:-1]).nonzero()[0] + 1
-    for lo, hi in itertools.pairwise([0, *cuts.tolist(), n_left]):
+    for lo, hi in _sender_runs(gidx, left):
         rows = left[lo:hi]
         px, py = px_all[rows], py_all[rows]
         lab = np.full(rows.size, -1, np.int64)
         if n_c:
             sums = (c_x[:n_c], c_y[:n_c], c_n[:n_c], c_l[:n_c], c_w[:n_c], c_ns[:n_c])
-            r, c = _join_clusters(rows, px, py, sums, s_size, s_logsize, all_sized, cfg)
+            i, j, cost = radius_pairs_xy(px, py, c_x[:n_c] / c_n[:n_c], c_y[:n_c] / c_n[:n_c], cfg.tau_d, sort=False)
+            r, c = _join_clusters(rows, i, j, cost, sums, s_size, s_logsize, all_sized, cfg)
             lab[r] = c
         new = lab < 0
         n_new = int(np.count_nonzero(new))
@@ -144,22 +149,65 @@ def cluster_leftovers(
     return labels, n_c
 
 
+def _sender_runs(gidx: np.ndarray, left: np.ndarray) -> Iterator[tuple[int, int]]:
+    """``(lo, hi)`` of each sender's run of ``left`` (senders are concatenated in order: ``gidx`` non-decreasing)."""
+    g_left = gidx[left]
+    cuts = (g_left[1:] != g_left[:-1]).nonzero()[0] + 1
+    return itertools.pairwise([0, *cuts.tolist(), left.size])
+
+
+def _cluster_compiled(
+    kernels: ModuleType,
+    snd: ObjectSet,
+    left: np.ndarray,
+    gidx: np.ndarray,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, int]:
+    """:func:`cluster_leftovers` with the running sums, the labelling and the small radius queries compiled
+    (the numpy path's arithmetic); the size penalty and the assignment as in numpy."""
+    n_left = left.size
+    labels = np.empty(n_left, np.int64)
+    sums = np.zeros((6, n_left))  # x, y, count; length, width, count of real sizes (as c_x ... c_ns)
+    pos, size = f64(snd.pos), f64(snd.size)
+    px_all, py_all = pos[:, 0], pos[:, 1]
+    all_sized = bool(s_size[left].all())
+    tau = float(cfg.tau_d)
+    small = 0.0 < tau < np.inf  # (radius_pairs_xy's all-pairs path, up to _BRUTE_MAX pairs)
+    n_c = 0
+    for lo, hi in _sender_runs(gidx, left):
+        rows = left[lo:hi]
+        r = c = _NO_ROWS
+        if n_c:
+            if small and rows.size * n_c <= _BRUTE_MAX:
+                ij, cost = kernels.join_pairs(rows, px_all, py_all, sums[0], sums[1], sums[2], n_c, tau, tau * tau)
+                i, j = ij[0], ij[1]
+            else:
+                mx, my = sums[0, :n_c] / sums[2, :n_c], sums[1, :n_c] / sums[2, :n_c]
+                i, j, cost = radius_pairs_xy(px_all[rows], py_all[rows], mx, my, tau, sort=False)
+            r, c = _join_clusters(rows, i, j, cost, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
+        n_c = kernels.commit(r, c, rows, lo, n_c, labels, sums, px_all, py_all, size, s_size, hi != n_left)
+    return labels, n_c
+
+
 def _join_clusters(
     rows: np.ndarray,
-    px: np.ndarray,
-    py: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    cost: np.ndarray,
     sums: tuple[np.ndarray, ...],
     s_size: np.ndarray,
     s_logsize: tuple[np.ndarray, np.ndarray] | None,
     all_sized: bool,
     cfg: FusionConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One sender's points (``rows`` at ``px, py``) assigned one-to-one to the clusters so far.
+    """One sender's points (``rows``) assigned one-to-one to the clusters so far, from the pairs ``(i, j)``
+    within the gate of the clusters' running means and their distances ``cost``.
 
     ``sums``: the clusters' running x, y, count, length, width, count of real sizes.
     """
-    c_x, c_y, cnt, c_l, c_w, c_ns = sums
-    i, j, cost = radius_pairs_xy(px, py, c_x / cnt, c_y / cnt, cfg.tau_d, sort=False)
+    c_x, _, _, c_l, c_w, c_ns = sums
     if i.size == 0:
         return i, j
     # Size penalty where both the point and the cluster have real sizes (with every sender sending
