@@ -36,3 +36,42 @@ def wrap(a: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
         else:
             out[i] = _PI - b
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def to_local(xy: np.ndarray, x0: float, y0: float, c: float, s: float) -> np.ndarray:  # pragma: no cover - compiled
+    """(N, 2) ``(c dx + s dy, -s dx + c dy)`` of ``(dx, dy) = xy[:, :2] - (x0, y0)``: world_to_local_xy's operations."""
+    n = xy.shape[0]
+    out = np.empty((n, 2))
+    ms = -s
+    for i in range(n):
+        dx = xy[i, 0] - x0
+        dy = xy[i, 1] - y0
+        out[i, 0] = c * dx + s * dy
+        out[i, 1] = ms * dx + c * dy
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def to_world(xy: np.ndarray, x0: float, y0: float, c: float, s: float) -> np.ndarray:  # pragma: no cover - compiled
+    """(N, 2) ``((x0 + c x) - s y, (y0 + s x) + c y)``: local_to_world_xy's operations (``x0 = y0 = 0``
+    after the rotation alone would add zeros: rotate_xy has its own kernel)."""
+    n = xy.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        out[i, 0] = (x0 + c * x) - s * y
+        out[i, 1] = (y0 + s * x) + c * y
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def rotate(v: np.ndarray, c: float, s: float) -> np.ndarray:  # pragma: no cover - compiled
+    """(N, 2) ``(c x - s y, s x + c y)``: rotate_xy's operations."""
+    n = v.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        x, y = v[i, 0], v[i, 1]
+        out[i, 0] = c * x - s * y
+        out[i, 1] = s * x + c * y
+    return out

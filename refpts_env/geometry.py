@@ -8,12 +8,15 @@ The one set of frame transforms of the package: points (``world_to_local_xy``,
 
 from __future__ import annotations
 
+from types import ModuleType
+
 import numpy as np
 
 from refpts_env.kernels import geometry_kernels
 from refpts_env.types import ObjectSet, Pose
 
 _TWO_PI = 2.0 * np.pi
+_F64 = np.dtype(np.float64)
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -43,6 +46,13 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     return np.pi - np.where(b < 0.0, b + _TWO_PI, np.where(b >= _TWO_PI, b - _TWO_PI, b))
 
 
+def _kernels_for(xy: object) -> ModuleType | None:
+    """The compiled transforms where ``xy`` is a float64 (N, >= 2) array with rows (their one layout), else None."""
+    if type(xy) is not np.ndarray or xy.dtype != _F64 or xy.ndim != 2 or xy.shape[1] < 2 or xy.shape[0] == 0:
+        return None
+    return geometry_kernels()
+
+
 def rot2(yaw: float) -> np.ndarray:
     """2x2 rotation matrix for a CCW angle."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -52,6 +62,9 @@ def rot2(yaw: float) -> np.ndarray:
 def world_to_local_xy(xy: np.ndarray, pose: Pose) -> np.ndarray:
     """(N, 2) world points into the frame of ``pose`` (x forward, y left)."""
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    kernels = _kernels_for(xy)
+    if kernels is not None and np.ndim(c) == 0:
+        return kernels.to_local(xy, float(pose.x), float(pose.y), float(c), float(s))
     dx = xy[:, 0] - pose.x
     dy = xy[:, 1] - pose.y
     return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
@@ -60,12 +73,18 @@ def world_to_local_xy(xy: np.ndarray, pose: Pose) -> np.ndarray:
 def local_to_world_xy(xy: np.ndarray, pose: Pose) -> np.ndarray:
     """(N, 2) points in the frame of ``pose`` into the world frame."""
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    kernels = _kernels_for(xy)
+    if kernels is not None and np.ndim(c) == 0:
+        return kernels.to_world(xy, float(pose.x), float(pose.y), float(c), float(s))
     return np.stack([pose.x + c * xy[:, 0] - s * xy[:, 1], pose.y + s * xy[:, 0] + c * xy[:, 1]], axis=1)
 
 
 def rotate_xy(v: np.ndarray, yaw: float) -> np.ndarray:
     """Rotate (N, 2) vectors by a CCW angle."""
     c, s = np.cos(yaw), np.sin(yaw)
+    kernels = _kernels_for(v)
+    if kernels is not None and np.ndim(c) == 0:
+        return kernels.rotate(v, float(c), float(s))
     return np.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], axis=1)
 
 

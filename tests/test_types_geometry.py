@@ -161,3 +161,44 @@ def test_wrap_angle_fast_paths_equal_numpy_mod(monkeypatch: pytest.MonkeyPatch) 
                     assert np.signbit(w) == np.signbit(r)
         with np.errstate(invalid="ignore"):
             assert wrap_angle(np.zeros(0)).shape == (0,) and wrap_angle([1.0, 7.0]).tolist() == [1.0, 7.0 - two_pi]
+
+
+def test_compiled_frame_transforms_equal_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """world_to_local_xy, local_to_world_xy and rotate_xy through the compiled kernels give numpy's
+    coordinates bit for bit: (N, 2) and (N, 3) inputs, strided rows, huge and non-finite values, -0.0; the
+    inputs they do not take (float32, empty, 1-D) give numpy's result too."""
+    import refpts_env.geometry as geometry
+    from refpts_env.geometry import local_to_world_xy, rotate_xy, world_to_local_xy
+    from refpts_env.kernels import geometry_kernels
+
+    kernels = geometry_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(4)
+    specials = np.array([0.0, -0.0, 1e308, -1e308, np.inf, np.nan, 1e-310])
+    for trial in range(80):
+        n = int(rng.integers(1, 40))
+        xy = rng.normal(0, [1.0, 100.0, 1e5][trial % 3], (n, [2, 3][trial % 2]))
+        if trial % 5 == 0:
+            xy[rng.integers(0, n)] = rng.choice(specials, xy.shape[1])
+        if trial % 7 == 0:
+            xy = np.asfortranarray(xy)  # columns contiguous, rows strided
+        pose = Pose(*rng.normal(0, 300, 2), float(rng.choice([0.0, np.pi, -np.pi / 2, rng.uniform(-4, 4)])))
+        yaw = float(pose.yaw)
+        for fn, args in ((world_to_local_xy, (xy, pose)), (local_to_world_xy, (xy, pose)), (rotate_xy, (xy, yaw))):
+            with np.errstate(all="ignore"):
+                got = fn(*args)
+                monkeypatch.setattr(geometry, "geometry_kernels", lambda: None)
+                ref = fn(*args)
+                monkeypatch.setattr(geometry, "geometry_kernels", lambda: kernels)
+            assert got.shape == ref.shape == (n, 2) and got.dtype == ref.dtype == np.float64
+            np.testing.assert_array_equal(got, ref)
+            assert np.array_equal(np.signbit(got), np.signbit(ref))
+    pose = Pose(1.0, 2.0, 0.3)
+    for xy in (np.zeros((0, 2)), np.full((3, 2), 1.1, np.float32)):
+        got = world_to_local_xy(xy, pose)
+        monkeypatch.setattr(geometry, "geometry_kernels", lambda: None)
+        ref = world_to_local_xy(xy, pose)
+        monkeypatch.setattr(geometry, "geometry_kernels", lambda: kernels)
+        assert got.dtype == ref.dtype and got.shape == ref.shape
+        np.testing.assert_array_equal(got, ref)
