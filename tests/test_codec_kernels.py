@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import hashlib
 import math
 import zlib
@@ -25,7 +27,7 @@ from test_codec_fuzz import _objects
 from refpts_env.comm import layouts
 from refpts_env.comm.auth import _SEQ_MOD, ReplayWindow
 from refpts_env.comm.codec import _CRC_RESIDUE, HEADER_BYTES, Codec, CodecConfig, MessageError
-from refpts_env.comm.framing import _checked_header_values, header_values
+from refpts_env.comm.framing import POSE_YAW_UNIT, _checked_header_values, header_values, wire_pose
 from refpts_env.comm.keys import insecure_key_from_seed
 from refpts_env.comm.message import Fields, RefPtsMessage, decoded_message
 from refpts_env.comm.receiver import Receiver
@@ -255,9 +257,50 @@ def test_header_values_fast_path_equals_the_checked_path() -> None:
 def test_decoder_constructors_equal_the_dataclass_ones() -> None:
     objs = _objects(np.random.default_rng(6), 4)
     pose = Pose(1.0, 2.0, 0.5)
-    fast, ref = decoded_message(3, 9, 1.5, pose, Fields.SIZE, objs), RefPtsMessage(3, 9, 1.5, pose, Fields.SIZE, objs)
-    assert type(fast) is RefPtsMessage and vars(fast) == vars(ref)
+    # RefPtsMessage's own __init__ against the one dataclass would generate for the same fields.
+    generated = dataclasses.make_dataclass(
+        "RefPtsMessage", [(f.name, f.type) for f in dataclasses.fields(RefPtsMessage)], frozen=True, eq=False
+    )
+    args = (3, 9, 1.5, pose, Fields.SIZE, objs)
+    for fast, ref in (
+        (RefPtsMessage(*args), generated(*args)),
+        (RefPtsMessage(**dict(zip(generated.__match_args__, args, strict=True))), generated(*args)),
+        (decoded_message(*args), generated(*args)),
+    ):
+        assert type(fast) is RefPtsMessage and list(vars(fast).items()) == list(vars(ref).items())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        RefPtsMessage(*args).seq = 1  # type: ignore[misc]
+    assert vars(dataclasses.replace(RefPtsMessage(*args), seq=4)) == {**vars(generated(*args)), "seq": 4}
+    with pytest.raises(TypeError):
+        RefPtsMessage(*args[:5])  # type: ignore[call-arg]
     arrays = {k: getattr(objs, k) for k in vars(objs)}
     built, canonical = layouts._canonical_set(arrays), ObjectSet.from_canonical(arrays)
     assert type(built) is ObjectSet and list(vars(built)) == list(vars(canonical))
     assert all(vars(built)[k] is vars(canonical)[k] for k in arrays)
+    for x_cm, y_cm, yaw_code in ((0, 0, 0), (-123456, 98765, 32768), (2**31 - 1, -(2**31), 65535), (1, -1, 16384)):
+        fast_pose = wire_pose(x_cm, y_cm, yaw_code)
+        yaw = yaw_code * POSE_YAW_UNIT
+        ref_pose = Pose(x_cm * 0.01, y_cm * 0.01, math.pi - ((math.pi - yaw) % (2.0 * math.pi)))
+        assert type(fast_pose) is Pose and list(vars(fast_pose).items()) == list(vars(ref_pose).items())
+
+
+def test_fields_or_equals_the_enum_one() -> None:
+    """``Fields.__or__``'s lookup gives what ``enum.IntFlag.__or__`` gives: the same members, types, errors."""
+    ref = enum.IntFlag("Fields", {"NONE": 0, "VEL": 1, "SIZE": 2, "QUERY": 4})
+
+    def result(fn: object) -> object:
+        try:
+            r = fn()  # type: ignore[operator]
+        except TypeError as e:
+            return ("TypeError", str(e))
+        return type(r).__name__, int(r), repr(r), str(r)
+
+    others = [*range(-1, 12), 2**70, True, 2.0, "x", None]
+    for a in range(8):
+        fa, ra = Fields(a), ref(a)
+        for b in others + [f"member {v}" for v in range(8)]:
+            fb, rb = (Fields(int(b[7:])), ref(int(b[7:]))) if isinstance(b, str) and b.startswith("member") else (b, b)
+            assert result(lambda x=fa, y=fb: x | y) == result(lambda x=ra, y=rb: x | y), (a, b)
+            assert result(lambda x=fa, y=fb: y | x) == result(lambda x=ra, y=rb: y | x), (a, b)
+        for b in range(8):
+            assert (Fields(a) | Fields(b)) is Fields(a | b) and (Fields(a) | b) is Fields(a | b)

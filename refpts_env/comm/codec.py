@@ -58,10 +58,11 @@ from refpts_env.comm.framing import (
     PacketHeader,
     header_values,
     is_int,
+    wire_pose,
 )
 from refpts_env.comm.keys import KEY_SOURCES, SECRET_ENV
 from refpts_env.comm.layouts import LAYOUT_BY_CODE, LAYOUTS, QUERY_DTYPES, RecordFormat, RecordLayout
-from refpts_env.comm.message import REASONS, Fields, MessageError, RefPtsMessage, decoded_message
+from refpts_env.comm.message import REASONS, Fields, MessageError, RefPtsMessage
 from refpts_env.config import ConfigError, check_choice, check_range
 from refpts_env.types import ObjectSet
 
@@ -196,6 +197,9 @@ class Codec:
         self._flag = cfg.auth_flag
         self._trailer, self._trailer_max = (CRC_BYTES + t for t in cfg.trailer_bytes)
         self._layout = LAYOUTS[cfg.layout]
+        self._ver_layout = (VERSION << 4) | self._layout.code
+        self._auth = cfg.auth
+        self._max_bytes = cfg.max_payload_bytes
         self._q_dtype = self._layout.wire_query_dtype(cfg.query_dtype)
         # Record formats and valid (version/layout, flags, query dim) header combinations are few: cache them,
         # bounded, so that a flood of distinct (even CRC-valid) headers cannot grow memory.
@@ -343,11 +347,17 @@ class Codec:
         if plan is None:
             plan = self._encode_plan(bits, qdim)
         fmt, k, flags = plan
-        n_packets = max(1, -(-n // k))
+        n_packets = 1 if n <= k else -(-n // k)
         if n_packets > U16_MAX:
             raise MessageError("oversized", f"{n} objects need {n_packets} packets; at most 65535")
-        signer = self._signer(signer, msg.sender_id)
+        if signer is not None or self._auth:
+            signer = self._signer(signer, msg.sender_id)
         records = self._layout.encode_records(objs, _FIELDS_OF_BITS[bits], fmt)
+        if n_packets == 1 and signer is None:  # the usual unsigned single packet, without _packetize's loop
+            sender, seq, t_ms, x_cm, y_cm, yaw_code = head
+            head_b = HEADER.pack(MAGIC, self._ver_layout, flags, sender, seq, 0, 1, n, qdim, t_ms, x_cm, y_cm, yaw_code)
+            crc = zlib.crc32(records, zlib.crc32(head_b))
+            return [b"".join((head_b, records, crc.to_bytes(4, "little")))]
         t_send = float(msg.timestamp) if now is None else float(now)
         return self._packetize(records, fmt.bpo, n, k, n_packets, flags, qdim, head, signer, t_send)
 
@@ -399,7 +409,7 @@ class Codec:
         now: float,
     ) -> list[bytes]:
         """Split packed records into packets of at most ``k`` records: header + records + CRC [+ trailer]."""
-        ver_layout = (VERSION << 4) | self._layout.code
+        ver_layout = self._ver_layout
         sender, seq, t_ms, x_cm, y_cm, yaw_code = head
         packets: list[bytes] = []
         for i in range(n_packets):
@@ -444,7 +454,7 @@ class Codec:
         size = len(packet)
         if size < HEADER_BYTES + CRC_BYTES:
             raise MessageError("truncated", f"{size} B is shorter than header + CRC ({HEADER_BYTES + CRC_BYTES} B)")
-        if size > self.cfg.max_payload_bytes:
+        if size > self._max_bytes:
             raise MessageError("oversized", f"{size} B exceeds max_payload_bytes={self.cfg.max_payload_bytes}")
         (magic, ver_layout, flags, sender, seq, frag_i, frag_n, n, qdim, t_ms, x_cm, y_cm, yaw_code) = (
             HEADER.unpack_from(packet)
@@ -459,7 +469,7 @@ class Codec:
         layout, fmt = combo
         body_end = HEADER_BYTES + n * fmt.bpo
         crc_end = body_end + CRC_BYTES
-        expected = crc_end + self._trailer_length(packet, crc_end) if self.cfg.auth else crc_end
+        expected = crc_end + self._trailer_length(packet, crc_end) if self._auth else crc_end
         if size < expected:
             raise MessageError("truncated", f"{size} B < {expected} B implied by {n} objects of {fmt.bpo} B")
         if size > expected:
@@ -473,7 +483,7 @@ class Codec:
             raise MessageError("out_of_range", f"sender id {sender} > {MAX_SENDER_ID}")
         if frag_n < 1 or frag_i >= frag_n:
             raise MessageError("out_of_range", f"fragment index {frag_i} not in [0, count={frag_n})")
-        if self.cfg.auth:
+        if self._auth:
             verifier = self._keyring if verifier is None else verifier
             if verifier is None:
                 raise MessageError("unknown_sender", f"no credentials to verify sender {sender}")
@@ -534,13 +544,14 @@ class Codec:
                 (different sender/seq/layout/fields/pose/time, or a repeated fragment; or none at all).
         """
         if type(headers) is list and len(headers) == 1 and type(headers[0]) is PacketHeader:  # the usual case
-            h0 = headers[0]
-            buf, base, n = h0.packet, HEADER_BYTES, h0.n_objects
+            buf, layout, fmt, fields, sender, seq, _, _, n, t_ms, x_cm, y_cm, yaw_code = headers[0]
+            objects = layout.decode_records(buf, HEADER_BYTES, fmt, n, sender)
         else:
             h0, buf, base, n = self._gather(headers)
-        objects = h0.layout.decode_records(buf, base, h0.record, n, h0.sender_id)
-        fields = _FIELDS_OF_BITS[h0.fields]
-        return decoded_message(h0.sender_id, h0.seq, h0.t_ms / 1000.0, h0.sender_pose(), fields, objects)
+            _, layout, fmt, fields, sender, seq, _, _, _, t_ms, x_cm, y_cm, yaw_code = h0
+            objects = layout.decode_records(buf, base, fmt, n, sender)
+        pose = wire_pose(x_cm, y_cm, yaw_code)
+        return RefPtsMessage(sender, seq, t_ms / 1000.0, pose, _FIELDS_OF_BITS[fields], objects)
 
     @staticmethod
     def _gather(headers: Sequence[PacketHeader]) -> tuple[PacketHeader, bytes, int, int]:

@@ -67,6 +67,7 @@ MAX_SENDER_ID = 0x7FFF
 #: Radians per unit of the header's pose yaw code.
 POSE_YAW_UNIT = 2.0 * math.pi / 65536.0
 _TWO_PI = 2.0 * math.pi
+_new_object = object.__new__
 
 
 class PacketHeader(NamedTuple):
@@ -103,10 +104,22 @@ class PacketHeader(NamedTuple):
 
     def sender_pose(self) -> Pose:
         """The sender's pose in SI units (yaw wrapped to (-pi, pi], z = 0)."""
-        # wrap_angle of a scalar is pi - np.mod(pi - a, 2 pi); Python's float % is the same remainder
-        # (fmod, then the divisor's sign), bit for bit, without numpy's scalar overhead.
-        yaw = self.yaw_code * POSE_YAW_UNIT
-        return Pose(self.x_cm * 0.01, self.y_cm * 0.01, math.pi - ((math.pi - yaw) % _TWO_PI))
+        return wire_pose(self.x_cm, self.y_cm, self.yaw_code)
+
+
+def wire_pose(x_cm: int, y_cm: int, yaw_code: int) -> Pose:
+    """The pose of header values ``x_cm``, ``y_cm``, ``yaw_code`` in SI units (yaw wrapped to (-pi, pi], z = 0)."""
+    # wrap_angle of a scalar is pi - np.mod(pi - a, 2 pi); Python's float % is the same remainder
+    # (fmod, then the divisor's sign), bit for bit, without numpy's scalar overhead.
+    yaw = yaw_code * POSE_YAW_UNIT
+    # Pose(x, y, yaw)'s instance state (z = 0.0 by default) without the frozen dataclass's four setattr calls.
+    pose = _new_object(Pose)
+    d = pose.__dict__
+    d["x"] = x_cm * 0.01
+    d["y"] = y_cm * 0.01
+    d["yaw"] = math.pi - ((math.pi - yaw) % _TWO_PI)
+    d["z"] = 0.0
+    return pose
 
 
 def is_int(v: object) -> bool:

@@ -103,12 +103,26 @@ def _kernels() -> ModuleType | None:
     return codec_kernels()
 
 
+_new_object = object.__new__
+#: The ``size`` argument of ``unpack_compact`` for records without size (zero rows: none to write).
+_NO_SIZE = np.empty((0, 3))
+
+
 def _canonical_set(arrays: dict[str, np.ndarray | None]) -> ObjectSet:
     """``ObjectSet.from_canonical(arrays)`` for ``arrays`` holding every field in declaration order: the same
     instance state, set in one dict update instead of one frozen-dataclass setattr per field."""
-    obj = object.__new__(ObjectSet)
+    obj = _new_object(ObjectSet)
     obj.__dict__.update(arrays)
     return obj
+
+
+def _raise_bad_codes(bad: int, kernels: ModuleType) -> None:
+    """Raise the numpy path's error for ``unpack_compact``'s ``BAD_*`` bits ``bad`` (nonzero), in its order."""
+    if bad & kernels.BAD_CODE:
+        raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
+    if bad & kernels.BAD_META:
+        raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
+    raise MessageError("out_of_range", "yaw code >= 3600")
 
 
 def _frozen(values: list[float]) -> np.ndarray:
@@ -518,6 +532,20 @@ class CompactLayout(RecordLayout):
             hi.append(_YAW_DEG_MAX)
         return _frozen(scale), _frozen(lo), _frozen(hi)
 
+    def encode_records(self, objs: ObjectSet, fields: Fields, fmt: RecordFormat) -> bytes:
+        kernels = _kernels()
+        if kernels is not None and fmt.q_off < 0:
+            # The compiled path without queries, in one frame: every record byte is written when the kernel
+            # succeeds; on a failure, the general path below packs again and names the offending value.
+            plan = fmt.plan
+            out = np.empty(objs.pos.shape[0] * fmt.bpo, dtype=np.uint8)
+            if kernels.pack_compact(
+                objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
+                plan.scale, plan.lo, plan.hi, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+            ):  # fmt: skip
+                return out.tobytes()
+        return super().encode_records(objs, fields, fmt)
+
     def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
         kernels = _kernels()
         if kernels is None:
@@ -561,6 +589,44 @@ class CompactLayout(RecordLayout):
             rec["yaw"] = np.mod(np.rint(w[:, -1]), float(_YAW_CODES))
         return rec, True
 
+    def decode_records(self, buf: bytes, base: int, fmt: RecordFormat, n: int, sender: int) -> ObjectSet:
+        kernels = _kernels()
+        if kernels is None or n == 0 or fmt.q_off >= 0:
+            return super().decode_records(buf, base, fmt, n, sender)
+        # The compiled path without queries, in one frame: the same arrays as _unpack + the base class.
+        has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
+        scaled = np.empty((n, 5)) if has_vel else np.empty((n, 3))
+        size = np.empty((n, 3)) if has_size else _NO_SIZE
+        yaw = np.empty(n) if has_size else np.zeros(n)
+        score = np.empty(n)
+        cls = np.empty(n, dtype=np.int16)
+        bad = kernels.unpack_compact(
+            buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
+            _SCORE_OF_META, _CLS_OF_META, _YAW_OF_CODE, scaled, size, yaw, score, cls,
+        )  # fmt: skip
+        if bad:
+            _raise_bad_codes(bad, kernels)
+        gt_id = np.empty(n, np.int64)
+        gt_id.fill(-1)
+        source = np.empty(n, np.int16)
+        source.fill(sender)
+        obj = _new_object(ObjectSet)
+        obj.__dict__.update(
+            {
+                "pos": scaled[:, :3],
+                "vel": scaled[:, 3:] if has_vel else np.zeros((n, 2)),
+                "size": size if has_size else np.zeros((n, 3)),
+                "yaw": yaw,
+                "score": score,
+                "cls": cls,
+                "query": None,
+                "gt_id": gt_id,
+                "source": source,
+                "age": np.zeros(n),
+            }
+        )
+        return obj
+
     def _unpack(
         self, buf: bytes, base: int, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
@@ -569,20 +635,16 @@ class CompactLayout(RecordLayout):
             return self._unpack_numpy(buf, base, fmt, n)
         has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
         scaled = np.empty((n, 5 if has_vel else 3))
-        size = np.empty((n, 3)) if has_size else np.empty((0, 3))
+        size = np.empty((n, 3)) if has_size else _NO_SIZE
         yaw = np.empty(n) if has_size else np.zeros(n)
         score = np.empty(n)
         cls = np.empty(n, dtype=np.int16)
         bad = kernels.unpack_compact(
-            np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
+            buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
             _SCORE_OF_META, _CLS_OF_META, _YAW_OF_CODE, scaled, size, yaw, score, cls,
         )  # fmt: skip
-        if bad:  # the numpy path's checks, in its order
-            if bad & kernels.BAD_CODE:
-                raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
-            if bad & kernels.BAD_META:
-                raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
-            raise MessageError("out_of_range", "yaw code >= 3600")
+        if bad:
+            _raise_bad_codes(bad, kernels)
         vel = scaled[:, 3:] if has_vel else None
         return scaled[:, :3], vel, size if has_size else None, yaw, score, cls
 

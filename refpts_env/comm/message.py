@@ -16,6 +16,19 @@ class Fields(enum.IntFlag):
     SIZE = 2  # length, width, height and yaw
     QUERY = 4
 
+    def __or__(self, other: object) -> Fields:
+        # enum.Flag.__or__ builds the result through the enum's call machinery (about 1 us); the eight
+        # combinations of the three bits are looked up instead: the same (cached) members, anything else
+        # (other bits, other types) goes to Flag.__or__.
+        if type(other) is Fields or type(other) is int:
+            v = self._value_ | int(other)
+            if 0 <= v < 8:
+                return _FIELDS_BY_VALUE[v]
+        return enum.IntFlag.__or__(self, other)
+
+
+#: ``Fields(v)`` for each combination of the three bits (the members and the cached pseudo-members).
+_FIELDS_BY_VALUE: tuple[Fields, ...] = tuple(Fields(v) for v in range(8))
 
 #: The paper's sharing levels, by name.
 LEVELS: dict[str, Fields] = {
@@ -47,17 +60,26 @@ class RefPtsMessage:
     fields: Fields
     objects: ObjectSet
 
+    def __init__(
+        self, sender_id: int, seq: int, timestamp: float, sender_pose: Pose, fields: Fields, objects: ObjectSet
+    ) -> None:
+        # The generated frozen-dataclass __init__ sets each field through object.__setattr__ (one call per
+        # field; a message is built per sender and frame): the same instance state, written into the
+        # instance dict in field order (dataclass keeps an __init__ the class defines).
+        d = self.__dict__
+        d["sender_id"] = sender_id
+        d["seq"] = seq
+        d["timestamp"] = timestamp
+        d["sender_pose"] = sender_pose
+        d["fields"] = fields
+        d["objects"] = objects
+
 
 def decoded_message(
     sender_id: int, seq: int, timestamp: float, sender_pose: Pose, fields: Fields, objects: ObjectSet
 ) -> RefPtsMessage:
-    """``RefPtsMessage(...)`` for the decoder's hot path: the same instance state, set in one dict update
-    instead of one frozen-dataclass setattr per field (the class has no ``__post_init__`` to skip)."""
-    msg = object.__new__(RefPtsMessage)
-    msg.__dict__.update(
-        sender_id=sender_id, seq=seq, timestamp=timestamp, sender_pose=sender_pose, fields=fields, objects=objects
-    )
-    return msg
+    """``RefPtsMessage(...)`` for the decoder's hot path (kept for callers; the constructor is as cheap now)."""
+    return RefPtsMessage(sender_id, seq, timestamp, sender_pose, fields, objects)
 
 
 #: Reasons a packet can be rejected (``MessageError.reason``).

@@ -135,13 +135,18 @@ class Receiver:
     def _check(self, packet: bytes, now: float | None) -> PacketHeader | None:
         try:
             hdr = self.codec.check_packet(packet, self.verifier, now)
-            self._check_sender(hdr, now)
+            # _check_sender's tests inline; it runs (and raises the error of the first failed test) only on a failure.
+            sid = hdr.sender_id
+            bad = sid == self.own_id or (self.senders is not None and sid not in self.senders)
+            if not bad and now is not None:
+                age_ms = now * 1000.0 - hdr.t_ms
+                bad = (self._max_age_ms is not None and age_ms > self._max_age_ms) or -age_ms > self._max_ahead_ms
+            if bad:
+                self._check_sender(hdr, now)
         except MessageError as e:
             self._reject(e)
             return None
-        if self._window is not None and not self._window.check_and_update(
-            hdr.sender_id, hdr.seq, hdr.frag_index, hdr.t_ms
-        ):
+        if self._window is not None and not self._window.check_and_update(sid, hdr.seq, hdr.frag_index, hdr.t_ms):
             self._reject(
                 MessageError(
                     "replay", f"sender {hdr.sender_id} seq {hdr.seq} fragment {hdr.frag_index} already seen or too old"
@@ -198,7 +203,10 @@ class Receiver:
             if hdr is None:
                 return []
             try:
-                msg = self._decode([hdr])
+                if self.decode_cache is None:
+                    msg = self.codec.decode_checked([hdr])
+                else:
+                    msg = self.decode_cache.decode(self.codec, [hdr])
             except MessageError as e:
                 self._reject(e)
                 return []
