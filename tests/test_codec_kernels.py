@@ -126,6 +126,49 @@ def test_kernel_unpack_equals_numpy(bits: int) -> None:
                 }
 
 
+@needs_kernels
+@pytest.mark.parametrize("field", ["meta", "yaw"])
+def test_kernel_decodes_every_code_as_the_numpy_tables(field: str) -> None:
+    """Every 16-bit meta word and yaw code: the kernel's products (confidence * step, wrapped code * unit)
+    and class equal the numpy path's lookup tables bit for bit, and it flags exactly the invalid codes."""
+    fmt = COMPACT.record_format(int(Fields.SIZE), 0, "")  # x y z | meta | l w h | yaw
+    codes = np.arange(1 << 16, dtype=np.uint16)
+    rec = np.zeros(codes.size, fmt.plan.dtype)  # type: ignore[union-attr]
+    rec["meta" if field == "meta" else "yaw"] = codes
+    # All records in one buffer: one kernel call writes every row (it flags, and does not stop at, bad ones).
+    buf = bytes(HEADER_BYTES) + rec.tobytes()
+    n = codes.size
+    out = {"scaled": np.empty((n, 3)), "size": np.empty((n, 3)), "yaw": np.empty(n), "score": np.empty(n)}
+    cls = np.empty(n, np.int16)
+    kernels = layouts._kernels()
+
+    def run(b: bytes, k: int, o: dict) -> int:
+        return kernels.unpack_compact(  # type: ignore[union-attr]
+            b, HEADER_BYTES, fmt.bpo, layouts.POS_STEP, layouts.SIZE_STEP, layouts.SCORE_STEP, layouts._YAW_UNIT,
+            layouts._N_CLASSES << 7, layouts._YAW_CODES, o["scaled"][:k], o["size"][:k], o["yaw"][:k],
+            o["score"][:k], o["cls"][:k],
+        )  # fmt: skip
+
+    out["cls"] = cls
+    run(buf, n, out)
+    if field == "meta":
+        valid = np.isfinite(layouts._SCORE_OF_META)
+        assert valid.sum() == 101 * layouts._N_CLASSES
+        assert out["score"][valid].tobytes() == layouts._SCORE_OF_META[valid].tobytes()
+        assert out["cls"].tobytes() == layouts._CLS_OF_META.tobytes()
+    else:
+        valid = codes < layouts._YAW_CODES
+        assert out["yaw"][valid].tobytes() == layouts._YAW_OF_CODE.tobytes()
+    # Each code alone: flagged exactly when invalid.
+    bit = 2 if field == "meta" else 4
+    one = {k: np.empty((1, 3)) if k in ("scaled", "size") else np.empty(1, v.dtype) for k, v in out.items()}
+    for code in range(1 << 16):
+        single = bytes(HEADER_BYTES) + rec[code : code + 1].tobytes()
+        assert bool(run(single, 1, one) & bit) == (not valid[code]), code
+    zero = bytes(HEADER_BYTES) + np.zeros(1, fmt.plan.dtype).tobytes()  # type: ignore[union-attr]
+    assert run(zero, 1, one) == 0
+
+
 # ----------------------------------------------------------------- golden digest of the wire format
 
 #: :func:`corpus_digest` of the implementation before the fast paths (commit 190b7bc), with and without numba.

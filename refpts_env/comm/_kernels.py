@@ -2,12 +2,15 @@
 
 Imported lazily by :mod:`refpts_env.comm.layouts` (importing ``refpts_env`` does not load numba); when
 numba is missing the layouts fall back to their numpy implementation, which produces the same bytes,
-arrays and errors (``tests/test_codec_kernels.py`` checks that). Every constant (steps, bounds, lookup
-tables) comes in as an argument from the layout's :class:`~refpts_env.comm.layouts.RecordPlan`, so the
-on-disk cache can never hold stale values.
+arrays and errors (``tests/test_codec_kernels.py`` checks that). Every constant (steps, bounds, units)
+comes in as an argument from the layout (:class:`~refpts_env.comm.layouts.RecordPlan`), so the on-disk
+cache can never hold stale values. Few array arguments: each costs about 0.1 us of the dispatcher's
+unboxing per call, on a path called once per message and receiver.
 
 Floating point is the numpy path's, operation by operation: one IEEE product per value, round half to
-even (``np.rint``), comparisons; no fused or reordered arithmetic (numba's default, no fastmath).
+even (``np.rint``), comparisons; no fused or reordered arithmetic (numba's default, no fastmath). The
+decoder computes the products the numpy path reads from its lookup tables (score and yaw of each code),
+each the same single product of the same two float64 values as the table's entry.
 """
 
 from __future__ import annotations
@@ -21,13 +24,13 @@ BAD_META = 2  # confidence > 100, class >= 7 or reserved bits set
 BAD_YAW = 4  # yaw code >= 3600
 
 
-@njit(cache=True)
-def _put_u16(out: np.ndarray, o: int, v: int) -> None:
+@njit(cache=True, error_model="numpy")
+def _put_u16(out: np.ndarray, o: int, v: int) -> None:  # pragma: no cover - compiled
     out[o] = v & 0xFF
     out[o + 1] = (v >> 8) & 0xFF
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pack_compact(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -35,9 +38,7 @@ def pack_compact(
     yaw: np.ndarray,
     score: np.ndarray,
     cls: np.ndarray,
-    scale: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
+    bounds: np.ndarray,
     has_vel: bool,
     has_size: bool,
     bpo: int,
@@ -46,10 +47,11 @@ def pack_compact(
     """Pack compact records into ``out`` (uint8, ``n * bpo``, value bytes of each record); False if any
     value is out of range or NaN (``out`` is then garbage).
 
-    Columns of ``scale``/``lo``/``hi``: position [+ velocity], confidence, [size l, w, h,] class, [yaw]
-    (see ``CompactLayout._plan_bounds``): each value is scaled, rounded (all but the yaw) and checked
-    against its inclusive bounds, as the numpy path does for the whole matrix at once.
+    Columns of ``bounds`` (rows: scale, lo, hi): position [+ velocity], confidence, [size l, w, h,] class,
+    [yaw] (see ``CompactLayout._plan_bounds``): each value is scaled, rounded (all but the yaw) and
+    checked against its inclusive bounds, as the numpy path does for the whole matrix at once.
     """
+    scale, lo, hi = bounds[0], bounds[1], bounds[2]
     n = pos.shape[0]
     m = 5 if has_vel else 3
     c_cls = m + 4 if has_size else m + 1
@@ -81,29 +83,34 @@ def pack_compact(
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def unpack_compact(
-    buf: np.ndarray,
+    buf: bytes,
     base: int,
     bpo: int,
     step: float,
     size_step: float,
-    score_lut: np.ndarray,
-    cls_lut: np.ndarray,
-    yaw_lut: np.ndarray,
+    score_step: float,
+    yaw_unit: float,
+    max_meta: int,
+    yaw_codes: int,
     scaled: np.ndarray,
     size: np.ndarray,
     yaw: np.ndarray,
     score: np.ndarray,
     cls: np.ndarray,
 ) -> int:  # pragma: no cover - compiled
-    """Decode the values of ``scaled.shape[0]`` compact records at byte ``base`` of ``buf`` (uint8) into
-    ``scaled`` (position [+ velocity] codes times ``step``), ``size`` (l, w, h codes times ``size_step``;
-    zero rows: no size), ``yaw`` (``yaw_lut[code]``), ``score`` (``score_lut[meta]``, +inf for an invalid
-    word) and ``cls`` (``cls_lut[meta]``); return the ``BAD_*`` bits of the checks that failed (0: all valid).
+    """Decode the values of ``scaled.shape[0]`` compact records at byte ``base`` of ``buf`` (bytes or a
+    uint8 array) into ``scaled`` (position [+ velocity] codes times ``step``), ``size`` (l, w, h codes times
+    ``size_step``; zero rows: no size), ``yaw`` (the code wrapped to (-yaw_codes/2, yaw_codes/2], times
+    ``yaw_unit``), ``score`` (confidence times ``score_step``) and ``cls`` (meta word >> 7); return the
+    ``BAD_*`` bits of the checks that failed (0: all valid). A meta word is valid iff its confidence is
+    at most 100 and the word is below ``max_meta`` (a known class, no reserved bit); a yaw code iff it is
+    below ``yaw_codes``.
     """
     n, m = scaled.shape
     has_size = size.shape[0] == n
+    half = yaw_codes // 2
     bad = 0
     for i in range(n):
         o = base + i * bpo
@@ -117,17 +124,16 @@ def unpack_compact(
             o += 2
         meta = np.int64(buf[o]) | (np.int64(buf[o + 1]) << 8)
         o += 2
-        s = score_lut[meta]
-        if not s <= 1.0:
+        conf = meta & 0x7F
+        if conf > 100 or meta >= max_meta:
             bad |= BAD_META
-        score[i] = s
-        cls[i] = cls_lut[meta]
+        score[i] = np.float64(conf) * score_step
+        cls[i] = meta >> 7
         if has_size:
             for j in range(3):
                 size[i, j] = np.float64(buf[o + j]) * size_step
             code = np.int64(buf[o + 3]) | (np.int64(buf[o + 4]) << 8)
-            if code >= yaw_lut.shape[0]:
+            if code >= yaw_codes:
                 bad |= BAD_YAW
-                code = 0
-            yaw[i] = yaw_lut[code]
+            yaw[i] = np.float64(code - yaw_codes if code > half else code) * yaw_unit
     return bad

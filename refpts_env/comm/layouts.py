@@ -63,10 +63,14 @@ QUERY_DTYPES: Mapping[str, str] = MappingProxyType({"float16": "<f2", "float32":
 _QUERY_DTYPE_NAMES = {v: k for k, v in QUERY_DTYPES.items()}
 
 
+#: Radians per compact yaw code (0.1 degree).
+_YAW_UNIT = math.pi / 1800.0
+
+
 def _yaw_table() -> np.ndarray:
     # Exact integer wrap of the code, then one multiplication: not the same floats as wrap_angle(code * step).
     codes = np.arange(_YAW_CODES)
-    table = np.where(codes > _YAW_CODES // 2, codes - _YAW_CODES, codes) * (math.pi / 1800.0)  # (-pi, pi]
+    table = np.where(codes > _YAW_CODES // 2, codes - _YAW_CODES, codes) * _YAW_UNIT  # (-pi, pi]
     table.flags.writeable = False
     return table
 
@@ -98,9 +102,9 @@ _U16 = np.dtype("<u2")
 _F32 = np.dtype("<f4")
 
 
-def _kernels() -> ModuleType | None:
-    """The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path)."""
-    return codec_kernels()
+#: The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path): the
+#: cached loader itself (no wrapper frame), looked up by name at each call so tests can switch it off.
+_kernels = codec_kernels
 
 
 _new_object = object.__new__
@@ -143,12 +147,15 @@ class RecordPlan:
         scale: compact: factor per packed column (see ``CompactLayout._pack``); paper: None.
         lo, hi: inclusive bounds per packed column (compact, after scaling and rounding) or per float32
             value (paper): a row is encodable / decodable iff every value lies within them.
+        bounds: compact: the rows ``scale``, ``lo``, ``hi`` in one read-only (3, columns) array (one
+            argument of the pack kernel); paper: None.
     """
 
     dtype: np.dtype
     scale: np.ndarray | None
     lo: np.ndarray
     hi: np.ndarray
+    bounds: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -211,7 +218,12 @@ class RecordLayout(ABC):
         if query:
             names, formats, offsets = [*names, "query"], [*formats, (np.dtype(q_dtype), (qdim,))], [*offsets, q_off]
         dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": off})
-        return replace(fmt, plan=RecordPlan(dtype, *self._plan_bounds(fmt)))
+        scale, lo, hi = self._plan_bounds(fmt)
+        bounds = None
+        if scale is not None:
+            bounds = np.stack([scale, lo, hi])
+            bounds.flags.writeable = False
+        return replace(fmt, plan=RecordPlan(dtype, scale, lo, hi, bounds))
 
     @abstractmethod
     def _plan_fields(self, fmt: RecordFormat) -> tuple[list[str], list[object], list[int]]:
@@ -541,7 +553,7 @@ class CompactLayout(RecordLayout):
             out = np.empty(objs.pos.shape[0] * fmt.bpo, dtype=np.uint8)
             if kernels.pack_compact(
                 objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
-                plan.scale, plan.lo, plan.hi, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+                plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
             ):  # fmt: skip
                 return out.tobytes()
         return super().encode_records(objs, fields, fmt)
@@ -554,7 +566,7 @@ class CompactLayout(RecordLayout):
         out = np.zeros(n * fmt.bpo, dtype=np.uint8)
         ok = kernels.pack_compact(
             objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
-            plan.scale, plan.lo, plan.hi, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+            plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
         )  # fmt: skip
         return (out.view(plan.dtype) if fmt.q_off >= 0 else out), ok  # type: ignore[union-attr]
 
@@ -602,7 +614,7 @@ class CompactLayout(RecordLayout):
         cls = np.empty(n, dtype=np.int16)
         bad = kernels.unpack_compact(
             buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
-            _SCORE_OF_META, _CLS_OF_META, _YAW_OF_CODE, scaled, size, yaw, score, cls,
+            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, scaled, size, yaw, score, cls,
         )  # fmt: skip
         if bad:
             _raise_bad_codes(bad, kernels)
@@ -610,21 +622,20 @@ class CompactLayout(RecordLayout):
         gt_id.fill(-1)
         source = np.empty(n, np.int16)
         source.fill(sender)
+        # ObjectSet.from_canonical's instance state (every field, in declaration order), stored one by one into
+        # the instance dict (cheaper than building a dict and updating it, or than the frozen setattr).
         obj = _new_object(ObjectSet)
-        obj.__dict__.update(
-            {
-                "pos": scaled[:, :3],
-                "vel": scaled[:, 3:] if has_vel else np.zeros((n, 2)),
-                "size": size if has_size else np.zeros((n, 3)),
-                "yaw": yaw,
-                "score": score,
-                "cls": cls,
-                "query": None,
-                "gt_id": gt_id,
-                "source": source,
-                "age": np.zeros(n),
-            }
-        )
+        d = obj.__dict__
+        d["pos"] = scaled[:, :3]
+        d["vel"] = scaled[:, 3:] if has_vel else np.zeros((n, 2))
+        d["size"] = size if has_size else np.zeros((n, 3))
+        d["yaw"] = yaw
+        d["score"] = score
+        d["cls"] = cls
+        d["query"] = None
+        d["gt_id"] = gt_id
+        d["source"] = source
+        d["age"] = np.zeros(n)
         return obj
 
     def _unpack(
@@ -641,7 +652,7 @@ class CompactLayout(RecordLayout):
         cls = np.empty(n, dtype=np.int16)
         bad = kernels.unpack_compact(
             buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
-            _SCORE_OF_META, _CLS_OF_META, _YAW_OF_CODE, scaled, size, yaw, score, cls,
+            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, scaled, size, yaw, score, cls,
         )  # fmt: skip
         if bad:
             _raise_bad_codes(bad, kernels)
