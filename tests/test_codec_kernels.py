@@ -139,18 +139,18 @@ def test_kernel_decodes_every_code_as_the_numpy_tables(field: str) -> None:
     buf = bytes(HEADER_BYTES) + rec.tobytes()
     n = codes.size
     out = {"scaled": np.empty((n, 3)), "size": np.empty((n, 3)), "yaw": np.empty(n), "score": np.empty(n)}
-    cls = np.empty(n, np.int16)
+    out.update(cls=np.empty(n, np.int16), gt_id=np.empty(n, np.int64), source=np.empty(n, np.int16))
     kernels = layouts._kernels()
 
     def run(b: bytes, k: int, o: dict) -> int:
         return kernels.unpack_compact(  # type: ignore[union-attr]
             b, HEADER_BYTES, fmt.bpo, layouts.POS_STEP, layouts.SIZE_STEP, layouts.SCORE_STEP, layouts._YAW_UNIT,
-            layouts._N_CLASSES << 7, layouts._YAW_CODES, o["scaled"][:k], o["size"][:k], o["yaw"][:k],
-            o["score"][:k], o["cls"][:k],
+            layouts._N_CLASSES << 7, layouts._YAW_CODES, 7, o["scaled"][:k], o["size"][:k], o["yaw"][:k],
+            o["score"][:k], o["cls"][:k], o["gt_id"][:k], o["source"][:k],
         )  # fmt: skip
 
-    out["cls"] = cls
     run(buf, n, out)
+    assert (out["gt_id"] == -1).all() and (out["source"] == 7).all()
     if field == "meta":
         valid = np.isfinite(layouts._SCORE_OF_META)
         assert valid.sum() == 101 * layouts._N_CLASSES

@@ -94,17 +94,21 @@ def unpack_compact(
     yaw_unit: float,
     max_meta: int,
     yaw_codes: int,
+    sender: int,
     scaled: np.ndarray,
     size: np.ndarray,
     yaw: np.ndarray,
     score: np.ndarray,
     cls: np.ndarray,
+    gt_id: np.ndarray,
+    source: np.ndarray,
 ) -> int:  # pragma: no cover - compiled
     """Decode the values of ``scaled.shape[0]`` compact records at byte ``base`` of ``buf`` (bytes or a
     uint8 array) into ``scaled`` (position [+ velocity] codes times ``step``), ``size`` (l, w, h codes times
     ``size_step``; zero rows: no size), ``yaw`` (the code wrapped to (-yaw_codes/2, yaw_codes/2], times
-    ``yaw_unit``), ``score`` (confidence times ``score_step``) and ``cls`` (meta word >> 7); return the
-    ``BAD_*`` bits of the checks that failed (0: all valid). A meta word is valid iff its confidence is
+    ``yaw_unit``), ``score`` (confidence times ``score_step``) and ``cls`` (meta word >> 7), and fill
+    ``gt_id`` with -1 and ``source`` with ``sender``; return the ``BAD_*`` bits of the checks that failed
+    (0: all valid). A meta word is valid iff its confidence is
     at most 100 and the word is below ``max_meta`` (a known class, no reserved bit); a yaw code iff it is
     below ``yaw_codes``.
     """
@@ -136,4 +140,6 @@ def unpack_compact(
             if code >= yaw_codes:
                 bad |= BAD_YAW
             yaw[i] = np.float64(code - yaw_codes if code > half else code) * yaw_unit
+        gt_id[i] = -1
+        source[i] = sender
     return bad

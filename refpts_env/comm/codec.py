@@ -78,6 +78,8 @@ _CRC_RESIDUE = 0x2144DF1C
 #: The ``Fields`` value of each combination of field bits (an enum call per message costs more than the lookup).
 _FIELDS_OF_BITS: tuple[Fields, ...] = tuple(Fields(i) for i in range(FLAG_FIELDS + 1))
 _QUERY_BIT = int(Fields.QUERY)
+#: Shortest packet: header + CRC.
+_MIN_PACKET = HEADER_BYTES + CRC_BYTES
 _new_tuple = tuple.__new__
 
 
@@ -328,9 +330,9 @@ class Codec:
         if not isinstance(msg, RefPtsMessage):
             raise MessageError("bad_type", f"encode needs a RefPtsMessage, got {type(msg).__name__}")
         fields = msg.fields
-        if not isinstance(fields, int) or int(fields) & ~FLAG_FIELDS:
+        bits = int(fields) if isinstance(fields, int) else -1
+        if bits & ~FLAG_FIELDS:  # not an int (-1), or bits beyond the fields'
             raise MessageError("bad_fields", f"msg.fields must combine Fields.VEL/SIZE/QUERY, got {fields!r}")
-        bits = int(fields)
         objs = msg.objects
         if not isinstance(objs, ObjectSet):
             raise MessageError("bad_type", f"msg.objects must be an ObjectSet, got {type(objs).__name__}")
@@ -452,7 +454,7 @@ class Codec:
             if not isinstance(packet, bytes):
                 raise MessageError("bad_type", f"packet must be bytes, got {type(packet).__name__}")
         size = len(packet)
-        if size < HEADER_BYTES + CRC_BYTES:
+        if size < _MIN_PACKET:
             raise MessageError("truncated", f"{size} B is shorter than header + CRC ({HEADER_BYTES + CRC_BYTES} B)")
         if size > self._max_bytes:
             raise MessageError("oversized", f"{size} B exceeds max_payload_bytes={self.cfg.max_payload_bytes}")
@@ -470,9 +472,9 @@ class Codec:
         body_end = HEADER_BYTES + n * fmt.bpo
         crc_end = body_end + CRC_BYTES
         expected = crc_end + self._trailer_length(packet, crc_end) if self._auth else crc_end
-        if size < expected:
-            raise MessageError("truncated", f"{size} B < {expected} B implied by {n} objects of {fmt.bpo} B")
-        if size > expected:
+        if size != expected:
+            if size < expected:
+                raise MessageError("truncated", f"{size} B < {expected} B implied by {n} objects of {fmt.bpo} B")
             raise MessageError("bad_length", f"{size} B > {expected} B implied by {n} objects of {fmt.bpo} B")
         # CRC of header + records + their CRC field: the residue iff the CRC field is right (no slicing).
         if zlib.crc32(packet if size == crc_end else memoryview(packet)[:crc_end]) != _CRC_RESIDUE:

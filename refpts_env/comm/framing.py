@@ -68,6 +68,7 @@ MAX_SENDER_ID = 0x7FFF
 POSE_YAW_UNIT = 2.0 * math.pi / 65536.0
 _TWO_PI = 2.0 * math.pi
 _new_object = object.__new__
+_isfinite = math.isfinite
 
 
 class PacketHeader(NamedTuple):
@@ -148,15 +149,15 @@ def header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int, int]:
             and type(yaw) is float
             and 0 <= sender <= MAX_SENDER_ID
             and seq >= 0
-            and math.isfinite(t)
-            and math.isfinite(x)
-            and math.isfinite(y)
-            and math.isfinite(yaw)
+            and _isfinite(t)
+            and _isfinite(x)
+            and _isfinite(y)
+            and _isfinite(yaw)
         ):
             t_ms = round(t * 1000.0)
             x_cm, y_cm = round(x * 100.0), round(y * 100.0)
-            if 0 <= t_ms <= U32_MAX and abs(x_cm) <= I32_MAX and abs(y_cm) <= I32_MAX:
-                yaw_code = round((yaw % (2.0 * math.pi)) / POSE_YAW_UNIT) & U16_MAX
+            if 0 <= t_ms <= U32_MAX and -I32_MAX <= x_cm <= I32_MAX and -I32_MAX <= y_cm <= I32_MAX:
+                yaw_code = round((yaw % _TWO_PI) / POSE_YAW_UNIT) & U16_MAX  # _TWO_PI is 2.0 * math.pi
                 return sender, seq & U32_MAX, t_ms, x_cm, y_cm, yaw_code
     return _checked_header_values(msg)
 

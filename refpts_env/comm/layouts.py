@@ -100,6 +100,7 @@ _U8 = np.dtype("u1")
 _I16 = np.dtype("<i2")
 _U16 = np.dtype("<u2")
 _F32 = np.dtype("<f4")
+_I64 = np.dtype(np.int64)
 
 
 #: The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path): the
@@ -108,6 +109,10 @@ _kernels = codec_kernels
 
 
 _new_object = object.__new__
+_empty = np.empty
+#: Position and velocity columns of the decoder's (n, 5) value block (index tuples built once).
+_POS_COLS = (slice(None), slice(None, 3))
+_VEL_COLS = (slice(None), slice(3, None))
 #: The ``size`` argument of ``unpack_compact`` for records without size (zero rows: none to write).
 _NO_SIZE = np.empty((0, 3))
 
@@ -118,6 +123,20 @@ def _canonical_set(arrays: dict[str, np.ndarray | None]) -> ObjectSet:
     obj = _new_object(ObjectSet)
     obj.__dict__.update(arrays)
     return obj
+
+
+def _decode_queries(buf: bytes, base: int, fmt: RecordFormat, n: int) -> np.ndarray:
+    """The float32 queries of ``n`` records of ``fmt`` (which has queries) at byte ``base`` of ``buf``.
+
+    Raises:
+        MessageError: ``non_finite`` on a NaN/inf query value.
+    """
+    rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
+    with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
+        query = rec["query"].astype(np.float32)
+        if not np.isfinite(query).all():
+            raise MessageError("non_finite", "NaN/inf in a query")
+    return query
 
 
 def _raise_bad_codes(bad: int, kernels: ModuleType) -> None:
@@ -281,13 +300,7 @@ class RecordLayout(ABC):
         if n == 0:  # heartbeat
             return ObjectSet.empty(query_dim=fmt.qdim if fmt.q_off >= 0 else None)
         pos, vel, size, yaw, score, cls = self._unpack(buf, base, fmt, n)
-        query = None
-        if fmt.q_off >= 0:
-            rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
-            with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
-                query = rec["query"].astype(np.float32)
-                if not np.isfinite(query).all():
-                    raise MessageError("non_finite", "NaN/inf in a query")
+        query = None if fmt.q_off < 0 else _decode_queries(buf, base, fmt, n)
         gt_id = np.empty(n, np.int64)
         gt_id.fill(-1)
         source = np.empty(n, np.int16)
@@ -603,36 +616,35 @@ class CompactLayout(RecordLayout):
 
     def decode_records(self, buf: bytes, base: int, fmt: RecordFormat, n: int, sender: int) -> ObjectSet:
         kernels = _kernels()
-        if kernels is None or n == 0 or fmt.q_off >= 0:
+        if kernels is None or n == 0:
             return super().decode_records(buf, base, fmt, n, sender)
-        # The compiled path without queries, in one frame: the same arrays as _unpack + the base class.
+        # The compiled path, in one frame: the arrays of _unpack and the base class (the kernel fills gt_id
+        # and source too), the queries after the kernel's checks as there.
         has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
-        scaled = np.empty((n, 5)) if has_vel else np.empty((n, 3))
-        size = np.empty((n, 3)) if has_size else _NO_SIZE
-        yaw = np.empty(n) if has_size else np.zeros(n)
-        score = np.empty(n)
-        cls = np.empty(n, dtype=np.int16)
+        scaled = _empty((n, 5)) if has_vel else _empty((n, 3))
+        size = _empty((n, 3)) if has_size else _NO_SIZE
+        yaw = _empty(n) if has_size else np.zeros(n)
+        score = _empty(n)
+        cls = _empty(n, _I16)
+        gt_id = _empty(n, _I64)
+        source = _empty(n, _I16)
         bad = kernels.unpack_compact(
             buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
-            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, scaled, size, yaw, score, cls,
+            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, sender, scaled, size, yaw, score, cls, gt_id, source,
         )  # fmt: skip
         if bad:
             _raise_bad_codes(bad, kernels)
-        gt_id = np.empty(n, np.int64)
-        gt_id.fill(-1)
-        source = np.empty(n, np.int16)
-        source.fill(sender)
         # ObjectSet.from_canonical's instance state (every field, in declaration order), stored one by one into
         # the instance dict (cheaper than building a dict and updating it, or than the frozen setattr).
         obj = _new_object(ObjectSet)
         d = obj.__dict__
-        d["pos"] = scaled[:, :3]
-        d["vel"] = scaled[:, 3:] if has_vel else np.zeros((n, 2))
+        d["pos"] = scaled[_POS_COLS]
+        d["vel"] = scaled[_VEL_COLS] if has_vel else np.zeros((n, 2))
         d["size"] = size if has_size else np.zeros((n, 3))
         d["yaw"] = yaw
         d["score"] = score
         d["cls"] = cls
-        d["query"] = None
+        d["query"] = None if fmt.q_off < 0 else _decode_queries(buf, base, fmt, n)
         d["gt_id"] = gt_id
         d["source"] = source
         d["age"] = np.zeros(n)
@@ -641,23 +653,8 @@ class CompactLayout(RecordLayout):
     def _unpack(
         self, buf: bytes, base: int, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-        kernels = _kernels()
-        if kernels is None:
-            return self._unpack_numpy(buf, base, fmt, n)
-        has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
-        scaled = np.empty((n, 5 if has_vel else 3))
-        size = np.empty((n, 3)) if has_size else _NO_SIZE
-        yaw = np.empty(n) if has_size else np.zeros(n)
-        score = np.empty(n)
-        cls = np.empty(n, dtype=np.int16)
-        bad = kernels.unpack_compact(
-            buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
-            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, scaled, size, yaw, score, cls,
-        )  # fmt: skip
-        if bad:
-            _raise_bad_codes(bad, kernels)
-        vel = scaled[:, 3:] if has_vel else None
-        return scaled[:, :3], vel, size if has_size else None, yaw, score, cls
+        """The numpy path (without numba; the kernel's reference): with numba, :meth:`decode_records` decodes."""
+        return self._unpack_numpy(buf, base, fmt, n)
 
     def _unpack_numpy(
         self, buf: bytes, base: int, fmt: RecordFormat, n: int
