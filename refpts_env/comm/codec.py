@@ -349,17 +349,20 @@ class Codec:
         if plan is None:
             plan = self._encode_plan(bits, qdim)
         fmt, k, flags = plan
-        n_packets = 1 if n <= k else -(-n // k)
-        if n_packets > U16_MAX:
-            raise MessageError("oversized", f"{n} objects need {n_packets} packets; at most 65535")
+        if n <= k:
+            n_packets = 1
+        else:
+            n_packets = -(-n // k)
+            if n_packets > U16_MAX:
+                raise MessageError("oversized", f"{n} objects need {n_packets} packets; at most 65535")
         if signer is not None or self._auth:
             signer = self._signer(signer, msg.sender_id)
         records = self._layout.encode_records(objs, _FIELDS_OF_BITS[bits], fmt)
         if n_packets == 1 and signer is None:  # the usual unsigned single packet, without _packetize's loop
             sender, seq, t_ms, x_cm, y_cm, yaw_code = head
-            head_b = HEADER.pack(MAGIC, self._ver_layout, flags, sender, seq, 0, 1, n, qdim, t_ms, x_cm, y_cm, yaw_code)
-            crc = zlib.crc32(records, zlib.crc32(head_b))
-            return [b"".join((head_b, records, crc.to_bytes(4, "little")))]
+            body = HEADER.pack(MAGIC, self._ver_layout, flags, sender, seq, 0, 1, n, qdim, t_ms, x_cm, y_cm, yaw_code)
+            body += records
+            return [body + zlib.crc32(body).to_bytes(4, "little")]
         t_send = float(msg.timestamp) if now is None else float(now)
         return self._packetize(records, fmt.bpo, n, k, n_packets, flags, qdim, head, signer, t_send)
 
@@ -546,12 +549,18 @@ class Codec:
                 (different sender/seq/layout/fields/pose/time, or a repeated fragment; or none at all).
         """
         if type(headers) is list and len(headers) == 1 and type(headers[0]) is PacketHeader:  # the usual case
-            buf, layout, fmt, fields, sender, seq, _, _, n, t_ms, x_cm, y_cm, yaw_code = headers[0]
-            objects = layout.decode_records(buf, HEADER_BYTES, fmt, n, sender)
-        else:
-            h0, buf, base, n = self._gather(headers)
-            _, layout, fmt, fields, sender, seq, _, _, _, t_ms, x_cm, y_cm, yaw_code = h0
-            objects = layout.decode_records(buf, base, fmt, n, sender)
+            return self._decode_one(headers[0])
+        h0, buf, base, n = self._gather(headers)
+        _, layout, fmt, fields, sender, seq, _, _, _, t_ms, x_cm, y_cm, yaw_code = h0
+        objects = layout.decode_records(buf, base, fmt, n, sender)
+        pose = wire_pose(x_cm, y_cm, yaw_code)
+        return RefPtsMessage(sender, seq, t_ms / 1000.0, pose, _FIELDS_OF_BITS[fields], objects)
+
+    @staticmethod
+    def _decode_one(header: PacketHeader) -> RefPtsMessage:
+        """:meth:`decode_checked` of the one packet ``header`` (a :class:`PacketHeader` of :meth:`check_packet`)."""
+        buf, layout, fmt, fields, sender, seq, _, _, n, t_ms, x_cm, y_cm, yaw_code = header
+        objects = layout.decode_records(buf, HEADER_BYTES, fmt, n, sender)
         pose = wire_pose(x_cm, y_cm, yaw_code)
         return RefPtsMessage(sender, seq, t_ms / 1000.0, pose, _FIELDS_OF_BITS[fields], objects)
 

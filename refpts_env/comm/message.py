@@ -21,12 +21,13 @@ class Fields(enum.IntFlag):
         # combinations of the three bits are looked up instead: the same (cached) members, anything else
         # (other bits, other types) goes to Flag.__or__.
         if type(other) is Fields or type(other) is int:
-            v = self._value_ | int(other)
+            v = _int_or(self, other)
             if 0 <= v < 8:
                 return _FIELDS_BY_VALUE[v]
         return enum.IntFlag.__or__(self, other)
 
 
+_int_or = int.__or__  # the plain integer | of two ints (or Fields) without Flag's reflected __ror__
 #: ``Fields(v)`` for each combination of the three bits (the members and the cached pseudo-members).
 _FIELDS_BY_VALUE: tuple[Fields, ...] = tuple(Fields(v) for v in range(8))
 

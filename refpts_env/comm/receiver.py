@@ -204,7 +204,7 @@ class Receiver:
                 return []
             try:
                 if self.decode_cache is None:
-                    msg = self.codec.decode_checked([hdr])
+                    msg = self.codec._decode_one(hdr)  # decode_checked([hdr]) without its list checks
                 else:
                     msg = self.decode_cache.decode(self.codec, [hdr])
             except MessageError as e:
