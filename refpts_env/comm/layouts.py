@@ -563,7 +563,7 @@ class CompactLayout(RecordLayout):
             # The compiled path without queries, in one frame: every record byte is written when the kernel
             # succeeds; on a failure, the general path below packs again and names the offending value.
             plan = fmt.plan
-            out = np.empty(objs.pos.shape[0] * fmt.bpo, dtype=np.uint8)
+            out = _empty(objs.pos.shape[0] * fmt.bpo, _U8)
             if kernels.pack_compact(
                 objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
                 plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
