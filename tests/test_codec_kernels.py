@@ -295,6 +295,15 @@ def test_header_values_fast_path_equals_the_checked_path() -> None:
         t = float(rng.choice([0.0, 4294967.295, 4294967.2955, float(rng.uniform(0, 1e6))]))
         msg = RefPtsMessage(int(rng.integers(0, 32768)), int(rng.integers(0, 2**34)), t, pose, Fields.VEL, objs)
         assert _outcome(lambda m=msg: header_values(m)) == _outcome(lambda m=msg: _checked_header_values(m))
+    # Non-finite values, and finite ones whose sum overflows (the fast path's finiteness test is on the sum;
+    # |x|, |y| stay below 1.8e306, where x * 100 would overflow to inf in both paths' round()).
+    special = [0.0, 1.5, -2.5e6, 1e306, -1e306, np.inf, -np.inf, np.nan]
+    yaws = [*special, 1.79e308, -1.79e308]
+    for t, x, y, yaw in (
+        (t, x, y, yaw) for t in (0.0, 7.5, np.inf, np.nan) for x in special for y in special for yaw in yaws
+    ):
+        msg = RefPtsMessage(3, 9, t, Pose(x, y, yaw), Fields.VEL, objs)
+        assert _outcome(lambda m=msg: header_values(m)) == _outcome(lambda m=msg: _checked_header_values(m))
 
 
 def test_decoder_constructors_equal_the_dataclass_ones() -> None:

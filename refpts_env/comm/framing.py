@@ -149,10 +149,7 @@ def header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int, int]:
             and type(yaw) is float
             and 0 <= sender <= MAX_SENDER_ID
             and seq >= 0
-            and _isfinite(t)
-            and _isfinite(x)
-            and _isfinite(y)
-            and _isfinite(yaw)
+            and _isfinite(t + x + y + yaw)  # a NaN/inf makes the sum NaN/inf; an overflow takes the checked path
         ):
             t_ms = round(t * 1000.0)
             x_cm, y_cm = round(x * 100.0), round(y * 100.0)
