@@ -17,7 +17,7 @@ class Fields(enum.IntFlag):
     QUERY = 4
 
     def __or__(self, other: object) -> Fields:
-        # enum.Flag.__or__ builds the result through the enum's call machinery (about 1 us); the eight
+        # enum.Flag.__or__ builds the result through the enum's call machinery (about 0.7 us, 0.2 here); the eight
         # combinations of the three bits are looked up instead: the same (cached) members, anything else
         # (other bits, other types) goes to Flag.__or__.
         if type(other) is Fields or type(other) is int:
