@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import hashlib
 import math
 import zlib
@@ -25,7 +27,7 @@ from test_codec_fuzz import _objects
 from refpts_env.comm import layouts
 from refpts_env.comm.auth import _SEQ_MOD, ReplayWindow
 from refpts_env.comm.codec import _CRC_RESIDUE, HEADER_BYTES, Codec, CodecConfig, MessageError
-from refpts_env.comm.framing import _checked_header_values, header_values
+from refpts_env.comm.framing import POSE_YAW_UNIT, _checked_header_values, header_values, wire_pose
 from refpts_env.comm.keys import insecure_key_from_seed
 from refpts_env.comm.message import Fields, RefPtsMessage, decoded_message
 from refpts_env.comm.receiver import Receiver
@@ -122,6 +124,49 @@ def test_kernel_unpack_equals_numpy(bits: int) -> None:
                     k: None if v is None else v.strides
                     for k, v in ref.items()  # type: ignore[union-attr]
                 }
+
+
+@needs_kernels
+@pytest.mark.parametrize("field", ["meta", "yaw"])
+def test_kernel_decodes_every_code_as_the_numpy_tables(field: str) -> None:
+    """Every 16-bit meta word and yaw code: the kernel's products (confidence * step, wrapped code * unit)
+    and class equal the numpy path's lookup tables bit for bit, and it flags exactly the invalid codes."""
+    fmt = COMPACT.record_format(int(Fields.SIZE), 0, "")  # x y z | meta | l w h | yaw
+    codes = np.arange(1 << 16, dtype=np.uint16)
+    rec = np.zeros(codes.size, fmt.plan.dtype)  # type: ignore[union-attr]
+    rec["meta" if field == "meta" else "yaw"] = codes
+    # All records in one buffer: one kernel call writes every row (it flags, and does not stop at, bad ones).
+    buf = bytes(HEADER_BYTES) + rec.tobytes()
+    n = codes.size
+    out = {"scaled": np.empty((n, 3)), "size": np.empty((n, 3)), "yaw": np.empty(n), "score": np.empty(n)}
+    out.update(cls=np.empty(n, np.int16), gt_id=np.empty(n, np.int64), source=np.empty(n, np.int16))
+    kernels = layouts._kernels()
+
+    def run(b: bytes, k: int, o: dict) -> int:
+        return kernels.unpack_compact(  # type: ignore[union-attr]
+            b, HEADER_BYTES, fmt.bpo, layouts.POS_STEP, layouts.SIZE_STEP, layouts.SCORE_STEP, layouts._YAW_UNIT,
+            layouts._N_CLASSES << 7, layouts._YAW_CODES, 7, o["scaled"][:k], o["size"][:k], o["yaw"][:k],
+            o["score"][:k], o["cls"][:k], o["gt_id"][:k], o["source"][:k],
+        )  # fmt: skip
+
+    run(buf, n, out)
+    assert (out["gt_id"] == -1).all() and (out["source"] == 7).all()
+    if field == "meta":
+        valid = np.isfinite(layouts._SCORE_OF_META)
+        assert valid.sum() == 101 * layouts._N_CLASSES
+        assert out["score"][valid].tobytes() == layouts._SCORE_OF_META[valid].tobytes()
+        assert out["cls"].tobytes() == layouts._CLS_OF_META.tobytes()
+    else:
+        valid = codes < layouts._YAW_CODES
+        assert out["yaw"][valid].tobytes() == layouts._YAW_OF_CODE.tobytes()
+    # Each code alone: flagged exactly when invalid.
+    bit = 2 if field == "meta" else 4
+    one = {k: np.empty((1, 3)) if k in ("scaled", "size") else np.empty(1, v.dtype) for k, v in out.items()}
+    for code in range(1 << 16):
+        single = bytes(HEADER_BYTES) + rec[code : code + 1].tobytes()
+        assert bool(run(single, 1, one) & bit) == (not valid[code]), code
+    zero = bytes(HEADER_BYTES) + np.zeros(1, fmt.plan.dtype).tobytes()  # type: ignore[union-attr]
+    assert run(zero, 1, one) == 0
 
 
 # ----------------------------------------------------------------- golden digest of the wire format
@@ -250,14 +295,64 @@ def test_header_values_fast_path_equals_the_checked_path() -> None:
         t = float(rng.choice([0.0, 4294967.295, 4294967.2955, float(rng.uniform(0, 1e6))]))
         msg = RefPtsMessage(int(rng.integers(0, 32768)), int(rng.integers(0, 2**34)), t, pose, Fields.VEL, objs)
         assert _outcome(lambda m=msg: header_values(m)) == _outcome(lambda m=msg: _checked_header_values(m))
+    # Non-finite values, and finite ones whose sum overflows (the fast path's finiteness test is on the sum;
+    # |x|, |y| stay below 1.8e306, where x * 100 would overflow to inf in both paths' round()).
+    special = [0.0, 1.5, -2.5e6, 1e306, -1e306, np.inf, -np.inf, np.nan]
+    yaws = [*special, 1.79e308, -1.79e308]
+    for t, x, y, yaw in (
+        (t, x, y, yaw) for t in (0.0, 7.5, np.inf, np.nan) for x in special for y in special for yaw in yaws
+    ):
+        msg = RefPtsMessage(3, 9, t, Pose(x, y, yaw), Fields.VEL, objs)
+        assert _outcome(lambda m=msg: header_values(m)) == _outcome(lambda m=msg: _checked_header_values(m))
 
 
 def test_decoder_constructors_equal_the_dataclass_ones() -> None:
     objs = _objects(np.random.default_rng(6), 4)
     pose = Pose(1.0, 2.0, 0.5)
-    fast, ref = decoded_message(3, 9, 1.5, pose, Fields.SIZE, objs), RefPtsMessage(3, 9, 1.5, pose, Fields.SIZE, objs)
-    assert type(fast) is RefPtsMessage and vars(fast) == vars(ref)
+    # RefPtsMessage's own __init__ against the one dataclass would generate for the same fields.
+    generated = dataclasses.make_dataclass(
+        "RefPtsMessage", [(f.name, f.type) for f in dataclasses.fields(RefPtsMessage)], frozen=True, eq=False
+    )
+    args = (3, 9, 1.5, pose, Fields.SIZE, objs)
+    for fast, ref in (
+        (RefPtsMessage(*args), generated(*args)),
+        (RefPtsMessage(**dict(zip(generated.__match_args__, args, strict=True))), generated(*args)),
+        (decoded_message(*args), generated(*args)),
+    ):
+        assert type(fast) is RefPtsMessage and list(vars(fast).items()) == list(vars(ref).items())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        RefPtsMessage(*args).seq = 1  # type: ignore[misc]
+    assert vars(dataclasses.replace(RefPtsMessage(*args), seq=4)) == {**vars(generated(*args)), "seq": 4}
+    with pytest.raises(TypeError):
+        RefPtsMessage(*args[:5])  # type: ignore[call-arg]
     arrays = {k: getattr(objs, k) for k in vars(objs)}
     built, canonical = layouts._canonical_set(arrays), ObjectSet.from_canonical(arrays)
     assert type(built) is ObjectSet and list(vars(built)) == list(vars(canonical))
     assert all(vars(built)[k] is vars(canonical)[k] for k in arrays)
+    for x_cm, y_cm, yaw_code in ((0, 0, 0), (-123456, 98765, 32768), (2**31 - 1, -(2**31), 65535), (1, -1, 16384)):
+        fast_pose = wire_pose(x_cm, y_cm, yaw_code)
+        yaw = yaw_code * POSE_YAW_UNIT
+        ref_pose = Pose(x_cm * 0.01, y_cm * 0.01, math.pi - ((math.pi - yaw) % (2.0 * math.pi)))
+        assert type(fast_pose) is Pose and list(vars(fast_pose).items()) == list(vars(ref_pose).items())
+
+
+def test_fields_or_equals_the_enum_one() -> None:
+    """``Fields.__or__``'s lookup gives what ``enum.IntFlag.__or__`` gives: the same members, types, errors."""
+    ref = enum.IntFlag("Fields", {"NONE": 0, "VEL": 1, "SIZE": 2, "QUERY": 4})
+
+    def result(fn: object) -> object:
+        try:
+            r = fn()  # type: ignore[operator]
+        except TypeError as e:
+            return ("TypeError", str(e))
+        return type(r).__name__, int(r), repr(r), str(r)
+
+    others = [*range(-1, 12), 2**70, True, 2.0, "x", None]
+    for a in range(8):
+        fa, ra = Fields(a), ref(a)
+        for b in others + [f"member {v}" for v in range(8)]:
+            fb, rb = (Fields(int(b[7:])), ref(int(b[7:]))) if isinstance(b, str) and b.startswith("member") else (b, b)
+            assert result(lambda x=fa, y=fb: x | y) == result(lambda x=ra, y=rb: x | y), (a, b)
+            assert result(lambda x=fa, y=fb: y | x) == result(lambda x=ra, y=rb: y | x), (a, b)
+        for b in range(8):
+            assert (Fields(a) | Fields(b)) is Fields(a | b) and (Fields(a) | b) is Fields(a | b)

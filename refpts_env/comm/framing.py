@@ -67,6 +67,8 @@ MAX_SENDER_ID = 0x7FFF
 #: Radians per unit of the header's pose yaw code.
 POSE_YAW_UNIT = 2.0 * math.pi / 65536.0
 _TWO_PI = 2.0 * math.pi
+_new_object = object.__new__
+_isfinite = math.isfinite
 
 
 class PacketHeader(NamedTuple):
@@ -103,10 +105,22 @@ class PacketHeader(NamedTuple):
 
     def sender_pose(self) -> Pose:
         """The sender's pose in SI units (yaw wrapped to (-pi, pi], z = 0)."""
-        # wrap_angle of a scalar is pi - np.mod(pi - a, 2 pi); Python's float % is the same remainder
-        # (fmod, then the divisor's sign), bit for bit, without numpy's scalar overhead.
-        yaw = self.yaw_code * POSE_YAW_UNIT
-        return Pose(self.x_cm * 0.01, self.y_cm * 0.01, math.pi - ((math.pi - yaw) % _TWO_PI))
+        return wire_pose(self.x_cm, self.y_cm, self.yaw_code)
+
+
+def wire_pose(x_cm: int, y_cm: int, yaw_code: int) -> Pose:
+    """The pose of header values ``x_cm``, ``y_cm``, ``yaw_code`` in SI units (yaw wrapped to (-pi, pi], z = 0)."""
+    # wrap_angle of a scalar is pi - np.mod(pi - a, 2 pi); Python's float % is the same remainder
+    # (fmod, then the divisor's sign), bit for bit, without numpy's scalar overhead.
+    yaw = yaw_code * POSE_YAW_UNIT
+    # Pose(x, y, yaw)'s instance state (z = 0.0 by default) without the frozen dataclass's four setattr calls.
+    pose = _new_object(Pose)
+    d = pose.__dict__
+    d["x"] = x_cm * 0.01
+    d["y"] = y_cm * 0.01
+    d["yaw"] = math.pi - ((math.pi - yaw) % _TWO_PI)
+    d["z"] = 0.0
+    return pose
 
 
 def is_int(v: object) -> bool:
@@ -135,15 +149,12 @@ def header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int, int]:
             and type(yaw) is float
             and 0 <= sender <= MAX_SENDER_ID
             and seq >= 0
-            and math.isfinite(t)
-            and math.isfinite(x)
-            and math.isfinite(y)
-            and math.isfinite(yaw)
+            and _isfinite(t + x + y + yaw)  # a NaN/inf makes the sum NaN/inf; an overflow takes the checked path
         ):
             t_ms = round(t * 1000.0)
             x_cm, y_cm = round(x * 100.0), round(y * 100.0)
-            if 0 <= t_ms <= U32_MAX and abs(x_cm) <= I32_MAX and abs(y_cm) <= I32_MAX:
-                yaw_code = round((yaw % (2.0 * math.pi)) / POSE_YAW_UNIT) & U16_MAX
+            if 0 <= t_ms <= U32_MAX and -I32_MAX <= x_cm <= I32_MAX and -I32_MAX <= y_cm <= I32_MAX:
+                yaw_code = round((yaw % _TWO_PI) / POSE_YAW_UNIT) & U16_MAX  # _TWO_PI is 2.0 * math.pi
                 return sender, seq & U32_MAX, t_ms, x_cm, y_cm, yaw_code
     return _checked_header_values(msg)
 

@@ -63,10 +63,14 @@ QUERY_DTYPES: Mapping[str, str] = MappingProxyType({"float16": "<f2", "float32":
 _QUERY_DTYPE_NAMES = {v: k for k, v in QUERY_DTYPES.items()}
 
 
+#: Radians per compact yaw code (0.1 degree).
+_YAW_UNIT = math.pi / 1800.0
+
+
 def _yaw_table() -> np.ndarray:
     # Exact integer wrap of the code, then one multiplication: not the same floats as wrap_angle(code * step).
     codes = np.arange(_YAW_CODES)
-    table = np.where(codes > _YAW_CODES // 2, codes - _YAW_CODES, codes) * (math.pi / 1800.0)  # (-pi, pi]
+    table = np.where(codes > _YAW_CODES // 2, codes - _YAW_CODES, codes) * _YAW_UNIT  # (-pi, pi]
     table.flags.writeable = False
     return table
 
@@ -96,19 +100,52 @@ _U8 = np.dtype("u1")
 _I16 = np.dtype("<i2")
 _U16 = np.dtype("<u2")
 _F32 = np.dtype("<f4")
+_I64 = np.dtype(np.int64)
 
 
-def _kernels() -> ModuleType | None:
-    """The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path)."""
-    return codec_kernels()
+#: The compiled record kernels (:mod:`refpts_env.comm._kernels`), or None without numba (numpy path): the
+#: cached loader itself (no wrapper frame), looked up by name at each call so tests can switch it off.
+_kernels = codec_kernels
+
+
+_new_object = object.__new__
+_empty = np.empty
+#: Position and velocity columns of the decoder's (n, 5) value block (index tuples built once).
+_POS_COLS = (slice(None), slice(None, 3))
+_VEL_COLS = (slice(None), slice(3, None))
+#: The ``size`` argument of ``unpack_compact`` for records without size (zero rows: none to write).
+_NO_SIZE = np.empty((0, 3))
 
 
 def _canonical_set(arrays: dict[str, np.ndarray | None]) -> ObjectSet:
     """``ObjectSet.from_canonical(arrays)`` for ``arrays`` holding every field in declaration order: the same
     instance state, set in one dict update instead of one frozen-dataclass setattr per field."""
-    obj = object.__new__(ObjectSet)
+    obj = _new_object(ObjectSet)
     obj.__dict__.update(arrays)
     return obj
+
+
+def _decode_queries(buf: bytes, base: int, fmt: RecordFormat, n: int) -> np.ndarray:
+    """The float32 queries of ``n`` records of ``fmt`` (which has queries) at byte ``base`` of ``buf``.
+
+    Raises:
+        MessageError: ``non_finite`` on a NaN/inf query value.
+    """
+    rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
+    with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
+        query = rec["query"].astype(np.float32)
+        if not np.isfinite(query).all():
+            raise MessageError("non_finite", "NaN/inf in a query")
+    return query
+
+
+def _raise_bad_codes(bad: int, kernels: ModuleType) -> None:
+    """Raise the numpy path's error for ``unpack_compact``'s ``BAD_*`` bits ``bad`` (nonzero), in its order."""
+    if bad & kernels.BAD_CODE:
+        raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
+    if bad & kernels.BAD_META:
+        raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
+    raise MessageError("out_of_range", "yaw code >= 3600")
 
 
 def _frozen(values: list[float]) -> np.ndarray:
@@ -129,12 +166,15 @@ class RecordPlan:
         scale: compact: factor per packed column (see ``CompactLayout._pack``); paper: None.
         lo, hi: inclusive bounds per packed column (compact, after scaling and rounding) or per float32
             value (paper): a row is encodable / decodable iff every value lies within them.
+        bounds: compact: the rows ``scale``, ``lo``, ``hi`` in one read-only (3, columns) array (one
+            argument of the pack kernel); paper: None.
     """
 
     dtype: np.dtype
     scale: np.ndarray | None
     lo: np.ndarray
     hi: np.ndarray
+    bounds: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -197,7 +237,12 @@ class RecordLayout(ABC):
         if query:
             names, formats, offsets = [*names, "query"], [*formats, (np.dtype(q_dtype), (qdim,))], [*offsets, q_off]
         dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": off})
-        return replace(fmt, plan=RecordPlan(dtype, *self._plan_bounds(fmt)))
+        scale, lo, hi = self._plan_bounds(fmt)
+        bounds = None
+        if scale is not None:
+            bounds = np.stack([scale, lo, hi])
+            bounds.flags.writeable = False
+        return replace(fmt, plan=RecordPlan(dtype, scale, lo, hi, bounds))
 
     @abstractmethod
     def _plan_fields(self, fmt: RecordFormat) -> tuple[list[str], list[object], list[int]]:
@@ -255,13 +300,7 @@ class RecordLayout(ABC):
         if n == 0:  # heartbeat
             return ObjectSet.empty(query_dim=fmt.qdim if fmt.q_off >= 0 else None)
         pos, vel, size, yaw, score, cls = self._unpack(buf, base, fmt, n)
-        query = None
-        if fmt.q_off >= 0:
-            rec = np.frombuffer(buf, fmt.plan.dtype, n, base)  # type: ignore[union-attr]
-            with np.errstate(all="ignore"):  # NaN payloads (even signalling ones) are reported, not warned
-                query = rec["query"].astype(np.float32)
-                if not np.isfinite(query).all():
-                    raise MessageError("non_finite", "NaN/inf in a query")
+        query = None if fmt.q_off < 0 else _decode_queries(buf, base, fmt, n)
         gt_id = np.empty(n, np.int64)
         gt_id.fill(-1)
         source = np.empty(n, np.int16)
@@ -518,6 +557,20 @@ class CompactLayout(RecordLayout):
             hi.append(_YAW_DEG_MAX)
         return _frozen(scale), _frozen(lo), _frozen(hi)
 
+    def encode_records(self, objs: ObjectSet, fields: Fields, fmt: RecordFormat) -> bytes:
+        kernels = _kernels()
+        if kernels is not None and fmt.q_off < 0:
+            # The compiled path without queries, in one frame: every record byte is written when the kernel
+            # succeeds; on a failure, the general path below packs again and names the offending value.
+            plan = fmt.plan
+            out = _empty(objs.pos.shape[0] * fmt.bpo, _U8)
+            if kernels.pack_compact(
+                objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
+                plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+            ):  # fmt: skip
+                return out.tobytes()
+        return super().encode_records(objs, fields, fmt)
+
     def _pack(self, objs: ObjectSet, fmt: RecordFormat, n: int) -> tuple[np.ndarray | None, bool]:
         kernels = _kernels()
         if kernels is None:
@@ -526,7 +579,7 @@ class CompactLayout(RecordLayout):
         out = np.zeros(n * fmt.bpo, dtype=np.uint8)
         ok = kernels.pack_compact(
             objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
-            plan.scale, plan.lo, plan.hi, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+            plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
         )  # fmt: skip
         return (out.view(plan.dtype) if fmt.q_off >= 0 else out), ok  # type: ignore[union-attr]
 
@@ -561,30 +614,47 @@ class CompactLayout(RecordLayout):
             rec["yaw"] = np.mod(np.rint(w[:, -1]), float(_YAW_CODES))
         return rec, True
 
+    def decode_records(self, buf: bytes, base: int, fmt: RecordFormat, n: int, sender: int) -> ObjectSet:
+        kernels = _kernels()
+        if kernels is None or n == 0:
+            return super().decode_records(buf, base, fmt, n, sender)
+        # The compiled path, in one frame: the arrays of _unpack and the base class (the kernel fills gt_id
+        # and source too), the queries after the kernel's checks as there.
+        has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
+        scaled = _empty((n, 5)) if has_vel else _empty((n, 3))
+        size = _empty((n, 3)) if has_size else _NO_SIZE
+        yaw = _empty(n) if has_size else np.zeros(n)
+        score = _empty(n)
+        cls = _empty(n, _I16)
+        gt_id = _empty(n, _I64)
+        source = _empty(n, _I16)
+        bad = kernels.unpack_compact(
+            buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
+            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, sender, scaled, size, yaw, score, cls, gt_id, source,
+        )  # fmt: skip
+        if bad:
+            _raise_bad_codes(bad, kernels)
+        # ObjectSet.from_canonical's instance state (every field, in declaration order), stored one by one into
+        # the instance dict (cheaper than building a dict and updating it, or than the frozen setattr).
+        obj = _new_object(ObjectSet)
+        d = obj.__dict__
+        d["pos"] = scaled[_POS_COLS]
+        d["vel"] = scaled[_VEL_COLS] if has_vel else np.zeros((n, 2))
+        d["size"] = size if has_size else np.zeros((n, 3))
+        d["yaw"] = yaw
+        d["score"] = score
+        d["cls"] = cls
+        d["query"] = None if fmt.q_off < 0 else _decode_queries(buf, base, fmt, n)
+        d["gt_id"] = gt_id
+        d["source"] = source
+        d["age"] = np.zeros(n)
+        return obj
+
     def _unpack(
         self, buf: bytes, base: int, fmt: RecordFormat, n: int
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-        kernels = _kernels()
-        if kernels is None:
-            return self._unpack_numpy(buf, base, fmt, n)
-        has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
-        scaled = np.empty((n, 5 if has_vel else 3))
-        size = np.empty((n, 3)) if has_size else np.empty((0, 3))
-        yaw = np.empty(n) if has_size else np.zeros(n)
-        score = np.empty(n)
-        cls = np.empty(n, dtype=np.int16)
-        bad = kernels.unpack_compact(
-            np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
-            _SCORE_OF_META, _CLS_OF_META, _YAW_OF_CODE, scaled, size, yaw, score, cls,
-        )  # fmt: skip
-        if bad:  # the numpy path's checks, in its order
-            if bad & kernels.BAD_CODE:
-                raise MessageError("out_of_range", "position/velocity code -32768 is reserved")
-            if bad & kernels.BAD_META:
-                raise MessageError("out_of_range", "confidence > 100, unknown class code, or reserved bits set")
-            raise MessageError("out_of_range", "yaw code >= 3600")
-        vel = scaled[:, 3:] if has_vel else None
-        return scaled[:, :3], vel, size if has_size else None, yaw, score, cls
+        """The numpy path (without numba; the kernel's reference): with numba, :meth:`decode_records` decodes."""
+        return self._unpack_numpy(buf, base, fmt, n)
 
     def _unpack_numpy(
         self, buf: bytes, base: int, fmt: RecordFormat, n: int
