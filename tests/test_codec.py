@@ -332,6 +332,11 @@ def test_encode_refuses_bad_header_values() -> None:
         (RefPtsMessage(1, 0, math.nan, Pose(0, 0, 0), Fields.NONE, objs), "non_finite", "timestamp"),
         (RefPtsMessage(1, 0, 0.0, Pose(math.inf, 0, 0), Fields.NONE, objs), "non_finite", "sender_pose.x"),
         (RefPtsMessage(1, 0, 0.0, Pose(0, 3e7, 0), Fields.NONE, objs), "out_of_range", "sender_pose"),
+        # Finite values whose wire units overflow to inf (x 100, x 1000): out of range, not an OverflowError.
+        (RefPtsMessage(1, 0, 0.0, Pose(1e307, 0, 0), Fields.NONE, objs), "out_of_range", "sender_pose"),
+        (RefPtsMessage(1, 0, 0.0, Pose(0, -1e307, 0), Fields.NONE, objs), "out_of_range", "sender_pose"),
+        (RefPtsMessage(1, 0, 0.0, Pose(1.7e308, 1.7e308, 0), Fields.NONE, objs), "out_of_range", "sender_pose"),
+        (RefPtsMessage(1, 0, 1e306, Pose(0, 0, 0), Fields.NONE, objs), "out_of_range", "timestamp"),
         (RefPtsMessage(1, 0, 0.0, Pose(0, 0, 0), Fields.QUERY, objs), "bad_fields", "query"),
     ]
     for msg, reason, words in cases:

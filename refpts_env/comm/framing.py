@@ -143,19 +143,15 @@ def header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int, int]:
     # arithmetic as the checked path below, which handles (and names) everything else.
     if type(sender) is int and type(seq) is int and type(t) is float and type(p) is Pose:
         x, y, yaw = p.x, p.y, p.yaw
-        if (
-            type(x) is float
-            and type(y) is float
-            and type(yaw) is float
-            and 0 <= sender <= MAX_SENDER_ID
-            and seq >= 0
-            and _isfinite(t + x + y + yaw)  # a NaN/inf makes the sum NaN/inf; an overflow takes the checked path
-        ):
-            t_ms = round(t * 1000.0)
-            x_cm, y_cm = round(x * 100.0), round(y * 100.0)
-            if 0 <= t_ms <= U32_MAX and -I32_MAX <= x_cm <= I32_MAX and -I32_MAX <= y_cm <= I32_MAX:
-                yaw_code = round((yaw % _TWO_PI) / POSE_YAW_UNIT) & U16_MAX  # _TWO_PI is 2.0 * math.pi
-                return sender, seq & U32_MAX, t_ms, x_cm, y_cm, yaw_code
+        if type(x) is float and type(y) is float and type(yaw) is float and 0 <= sender <= MAX_SENDER_ID and seq >= 0:
+            tf, xf, yf = t * 1000.0, x * 100.0, y * 100.0
+            # NaN/inf (given, or from a product that overflowed) makes the sum NaN/inf; so may a sum of finite
+            # values: all take the checked path, which names the field.
+            if _isfinite(tf + xf + yf + yaw):
+                t_ms, x_cm, y_cm = round(tf), round(xf), round(yf)
+                if 0 <= t_ms <= U32_MAX and -I32_MAX <= x_cm <= I32_MAX and -I32_MAX <= y_cm <= I32_MAX:
+                    yaw_code = round((yaw % _TWO_PI) / POSE_YAW_UNIT) & U16_MAX  # _TWO_PI is 2.0 * math.pi
+                    return sender, seq & U32_MAX, t_ms, x_cm, y_cm, yaw_code
     return _checked_header_values(msg)
 
 
@@ -169,7 +165,8 @@ def _checked_header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int,
     t = msg.timestamp
     if not _is_number(t):
         raise MessageError("non_finite", f"msg.timestamp must be a finite number, got {t!r}")
-    t_ms = round(float(t) * 1000.0)
+    tf = float(t) * 1000.0  # (a huge time overflows to inf here: out of range, not an OverflowError below)
+    t_ms = round(tf) if math.isfinite(tf) else -1
     if not 0 <= t_ms <= U32_MAX:
         raise MessageError("out_of_range", f"msg.timestamp must be in [0, 4294967.295] s, got {t!r}")
     p = msg.sender_pose
@@ -181,7 +178,8 @@ def _checked_header_values(msg: RefPtsMessage) -> tuple[int, int, int, int, int,
         if not _is_number(v):
             raise MessageError("non_finite", f"msg.sender_pose.{name} must be a finite number, got {v!r}")
         vals.append(float(v))
-    x_cm, y_cm = round(vals[0] * 100.0), round(vals[1] * 100.0)
+    xf, yf = vals[0] * 100.0, vals[1] * 100.0
+    x_cm, y_cm = (round(xf), round(yf)) if math.isfinite(xf + yf) else (I32_MAX + 1, 0)  # (overflow: out of range)
     if abs(x_cm) > I32_MAX or abs(y_cm) > I32_MAX:
         raise MessageError("out_of_range", f"msg.sender_pose x/y must be within +-21474836.47 m, got {vals[:2]}")
     yaw_code = round((vals[2] % (2.0 * math.pi)) / POSE_YAW_UNIT) & U16_MAX
