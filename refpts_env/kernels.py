@@ -1,7 +1,8 @@
 """Lazy access to the compiled kernels (numba): the codec's (:mod:`refpts_env.comm._kernels`), the radio's
 (:mod:`refpts_env.comm._radio_kernels`), the channel scheduler's (:mod:`refpts_env.comm._scheduler_kernels`),
-the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the tracker's
-(:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
+the trust screen's (:mod:`refpts_env.fusion._trust_kernels`), the tracker's
+(:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping) and perception's
+(:mod:`refpts_env.perception._kernels`: occlusion rays, detection steps).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -52,6 +53,12 @@ def trust_kernels() -> ModuleType | None:
 def kalman_kernels() -> ModuleType | None:
     """The tracker's compiled kernels (Kalman predict and update, dense gate, bookkeeping), or None without numba."""
     return _compiled("refpts_env.tracking._kernels")
+
+
+@functools.cache
+def perception_kernels() -> ModuleType | None:
+    """The compiled occlusion ray test and detection steps of perception, or None without numba."""
+    return _compiled("refpts_env.perception._kernels")
 
 
 def f64(a: np.ndarray) -> np.ndarray:

@@ -10,9 +10,12 @@ should still cull by distance first.
 
 from __future__ import annotations
 
+from types import ModuleType
+
 import numpy as np
 
 from refpts_env.geometry import world_to_local_xy
+from refpts_env.kernels import perception_kernels
 from refpts_env.types import Pose
 
 _TINY = 1e-12
@@ -171,13 +174,20 @@ def visible_fraction(
     if n_t == 0:
         return np.zeros(0)
     x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
-    # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
-    ct, ht = cen[targets], half[targets]
-    overlap = np.abs(_wrap(ct[:, None] - cen)) < ht[:, None] + half
-    overlap &= dist - rad < (dist + rad)[targets, None]
-    overlap[np.arange(n_t), targets] = False
-    pt, pb = np.nonzero(overlap)
-    blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
+    kernels = perception_kernels()
+    if kernels is not None:
+        starts = np.array([0, x.shape[0]], dtype=np.intp)
+        blocked, own, rc, rs = _rays_blocked_compiled(
+            kernels, (x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad), starts, targets, np.zeros(n_t, np.intp), n_rays
+        )
+    else:
+        # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
+        ct, ht = cen[targets], half[targets]
+        overlap = np.abs(_wrap(ct[:, None] - cen)) < ht[:, None] + half
+        overlap &= dist - rad < (dist + rad)[targets, None]
+        overlap[np.arange(n_t), targets] = False
+        pt, pb = np.nonzero(overlap)
+        blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
     if segments is not None and segments.shape[0]:
         blocked |= (ray_segment_hit(rc.reshape(-1), rs.reshape(-1), segments).min(axis=1) < own.reshape(-1)).reshape(
             n_t, n_rays
@@ -225,9 +235,7 @@ def _rays_blocked(
         ``(blocked (T, K) bool, own (T, K) entry distance into the target, cos (T, K), sin (T, K))``.
     """
     n_t = targets.shape[0]
-    lt = lo[targets]
-    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
-    rc, rs = np.cos(ang), np.sin(ang)
+    rc, rs = _ray_directions(lo, hi, targets, n_rays)
     # One slab test for each target's rays against itself (first T rows) and against its candidate occluders.
     ray_t = np.concatenate([np.arange(n_t), pt])
     box = np.concatenate([targets, pb])
@@ -238,6 +246,41 @@ def _rays_blocked(
     if pt.shape[0]:
         blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
     return blocked.reshape(n_t, n_rays), own, rc, rs
+
+
+def _ray_directions(lo: np.ndarray, hi: np.ndarray, targets: np.ndarray, n_rays: int) -> tuple[np.ndarray, np.ndarray]:
+    """(T, K) cosines and sines of each target's rays, spread evenly over its angular extent."""
+    lt = lo[targets]
+    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
+    return np.cos(ang), np.sin(ang)
+
+
+def _rays_blocked_compiled(
+    kernels: ModuleType,
+    boxes: tuple[np.ndarray, ...],
+    starts: np.ndarray,
+    targets: np.ndarray,
+    target_group: np.ndarray,
+    n_rays: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_rays_blocked` with the candidate pairs of ``visible_fraction_grouped``, compiled (the same bits).
+
+    Args:
+        kernels: :mod:`refpts_env.perception._kernels`.
+        boxes: ``(x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad)`` of every box (:func:`_boxes`).
+        starts, targets, target_group: the scenes (as :func:`visible_fraction_grouped`).
+        n_rays: rays per target.
+    """
+    x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad = boxes
+    rc, rs = _ray_directions(lo, hi, targets, n_rays)
+    n_t = targets.shape[0]
+    blocked = np.zeros((n_t, n_rays), bool)
+    own = np.empty((n_t, n_rays))
+    kernels.rays_blocked(
+        x, y, np.cos(yaw), np.sin(yaw), hl, hw, cen, half, dist - rad, dist + rad, starts, targets, target_group,
+        rc, rs, blocked, own,
+    )  # fmt: skip
+    return blocked, own, rc, rs
 
 
 def visible_fraction_grouped(
@@ -273,17 +316,28 @@ def visible_fraction_grouped(
     if n_t == 0:
         return np.zeros(0)
     x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
-    # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
-    nb = (starts[1:] - starts[:-1])[target_group]
-    pair_t = np.repeat(np.arange(n_t), nb)
-    first = np.cumsum(nb) - nb
-    pair_b = np.arange(pair_t.shape[0]) - (first - starts[target_group])[pair_t]
-    ov = np.abs(_wrap(cen[targets][pair_t] - cen[pair_b])) < half[targets][pair_t] + half[pair_b]
-    ov &= (dist - rad)[pair_b] < (dist + rad)[targets][pair_t]
-    ov &= pair_b != targets[pair_t]
-    sel = np.flatnonzero(ov)
-    pt, pb = pair_t[sel], pair_b[sel]
-    blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
+    kernels = perception_kernels()
+    if kernels is not None:
+        blocked, own, rc, rs = _rays_blocked_compiled(
+            kernels,
+            (x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad),
+            np.asarray(starts, dtype=np.intp),
+            targets,
+            np.asarray(target_group, dtype=np.intp),
+            n_rays,
+        )
+    else:
+        # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
+        nb = (starts[1:] - starts[:-1])[target_group]
+        pair_t = np.repeat(np.arange(n_t), nb)
+        first = np.cumsum(nb) - nb
+        pair_b = np.arange(pair_t.shape[0]) - (first - starts[target_group])[pair_t]
+        ov = np.abs(_wrap(cen[targets][pair_t] - cen[pair_b])) < half[targets][pair_t] + half[pair_b]
+        ov &= (dist - rad)[pair_b] < (dist + rad)[targets][pair_t]
+        ov &= pair_b != targets[pair_t]
+        sel = np.flatnonzero(ov)
+        pt, pb = pair_t[sel], pair_b[sel]
+        blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
     if segments is not None:
         bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
         for g, seg in enumerate(segments):
