@@ -107,3 +107,273 @@ def rays_blocked(
             for k in range(n_k):
                 if not blocked[t, k] and _entry(rc[t, k], rs[t, k], ox, oy, oyc, oys, ohl, ohw) < own[t, k]:
                     blocked[t, k] = True
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _max(a: float, b: float) -> float:  # pragma: no cover - compiled
+    """``np.maximum``: the larger, NaN if either is NaN (``a`` where equal)."""
+    if a >= b or a != a:
+        return a
+    return b
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _min(a: float, b: float) -> float:  # pragma: no cover - compiled
+    """``np.minimum``: the smaller, NaN if either is NaN (``a`` where equal)."""
+    if a <= b or a != a:
+        return a
+    return b
+
+
+@njit(cache=True, error_model="numpy")
+def true_boxes(
+    h_ag: np.ndarray,
+    hr: np.ndarray,
+    dist: np.ndarray,
+    lx: np.ndarray,
+    ly: np.ndarray,
+    par: np.ndarray,
+    c_a: np.ndarray,
+    s_a: np.ndarray,
+    yaw_r: np.ndarray,
+    wpos: np.ndarray,
+    wvel: np.ndarray,
+    wsize: np.ndarray,
+    wyaw: np.ndarray,
+    wcls: np.ndarray,
+    wids: np.ndarray,
+    nz: np.ndarray,
+    cu: np.ndarray,
+    veh: np.ndarray,
+    score_in: np.ndarray,
+    f_starts: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    cls: np.ndarray,
+    gid: np.ndarray,
+    score: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """The detected boxes of ``DetectorBatch._true_boxes`` (``Detector._measure`` and ``_confuse``), each written
+    at its place in the agents' outputs (detection ``i`` of agent ``j`` at ``i + f_starts[j]``: after the
+    earlier agents' false alarms).
+
+    ``par`` (A, 12): each agent's ``rbf, noisy, rs0, rs1, rs2, cs0, cs1, vs0, vs1, ssf, yaw_std, cc``;
+    ``cu`` (K, 2) the class confusion draws, or a (0, 2) array when no agent confuses classes.
+    """
+    nv = veh.shape[0]
+    has_cu = cu.shape[0] > 0
+    for i in range(h_ag.shape[0]):
+        j = h_ag[i]
+        r = hr[i]
+        o = i + f_starts[j]
+        rbf = par[j, 0]
+        lxr = lx[j, r]
+        lyr = ly[j, r]
+        x = lxr * rbf
+        y = lyr * rbf
+        z = wpos[r, 2]
+        c = c_a[j]
+        s = s_a[j]
+        w0 = wvel[r, 0]
+        w1 = wvel[r, 1]
+        vx = c * w0 + s * w1
+        vy = (-s) * w0 + c * w1
+        s0 = wsize[r, 0]
+        s1 = wsize[r, 1]
+        s2 = wsize[r, 2]
+        ya = wyaw[r] - yaw_r[j]
+        if par[j, 1] > 0.0:
+            d = dist[i]
+            inv = 1.0 / _max(d, 1e-9)
+            ux = lxr * inv
+            uy = lyr * inv
+            sr = par[j, 2] + (par[j, 3] + par[j, 4] * d) * d
+            sc = par[j, 5] + par[j, 6] * d
+            er = sr * nz[i, 0]
+            ec = sc * nz[i, 1]
+            x = x + ux * er - uy * ec
+            y = y + uy * er + ux * ec
+            z = z + sc * nz[i, 2]
+            sv = par[j, 7] + par[j, 8] * d
+            vx = vx + sv * nz[i, 3]
+            vy = vy + sv * nz[i, 4]
+            ssf = par[j, 9]
+            s0 = _max(s0 * (1.0 + ssf * nz[i, 5]), 0.05)
+            s1 = _max(s1 * (1.0 + ssf * nz[i, 6]), 0.05)
+            s2 = _max(s2 * (1.0 + ssf * nz[i, 7]), 0.05)
+            ya = ya + par[j, 10] * nz[i, 8]
+        cl = wcls[r]
+        if has_cu and cu[i, 0] < par[j, 11]:
+            off = 1 + int(cu[i, 1] * (nv - 1))
+            at = 0  # np.argmax of no match: 0 (car)
+            for q in range(nv):
+                if veh[q] == cl:
+                    at = q
+                    break
+            cl = veh[(at + off) % nv]
+        pos[o, 0] = x
+        pos[o, 1] = y
+        pos[o, 2] = z
+        vel[o, 0] = vx
+        vel[o, 1] = vy
+        size[o, 0] = s0
+        size[o, 1] = s1
+        size[o, 2] = s2
+        yaw[o] = ya
+        cls[o] = cl
+        gid[o] = wids[r]
+        score[o] = score_in[i]
+
+
+@njit(cache=True, error_model="numpy")
+def fp_bases(
+    f_ag: np.ndarray,
+    u: np.ndarray,
+    par: np.ndarray,
+    ag_starts: np.ndarray,
+    obj: np.ndarray,
+    nd: np.ndarray,
+    rows: np.ndarray,
+    wyaw: np.ndarray,
+    yaw_r: np.ndarray,
+    th: np.ndarray,
+    base: np.ndarray,
+    byaw: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Each false alarm's bearing ``th`` and, for ``near_traffic`` agents, its base vehicle ``base`` (one of the
+    agent's candidates within range, ascending, then the agent itself) and the base's relative heading ``byaw``
+    (``DetectorBatch._plausible``). ``par`` (A, 8): ``mount, fp_half, r2lo, r2d, r2hi, range, near_traffic,
+    full`` (then ``mount_c, mount_s, cos_half``, unused here); ``base`` is -1 for other agents."""
+    for i in range(f_ag.shape[0]):
+        j = f_ag[i]
+        th[i] = par[j, 0] + par[j, 1] * (2.0 * u[i, 1] - 1.0)
+        base[i] = -1
+        byaw[i] = 0.0
+        if par[j, 6] > 0.0:
+            rng = par[j, 5]
+            a, b = ag_starts[j], ag_starts[j + 1]
+            nb = 1
+            for m in range(a, b):
+                if nd[m] <= rng:
+                    nb += 1
+            k = int(u[i, 3] * nb)
+            if k < 0 or k >= nb:
+                raise IndexError("false-alarm base index out of range")
+            bi = rows[j]
+            if k < nb - 1:
+                n = 0
+                for m in range(a, b):
+                    if nd[m] <= rng:
+                        if n == k:
+                            bi = obj[m]
+                            break
+                        n += 1
+            base[i] = bi
+            byaw[i] = wyaw[bi] - yaw_r[j]
+
+
+@njit(cache=True, error_model="numpy")
+def fp_boxes(
+    f_ag: np.ndarray,
+    u: np.ndarray,
+    g: np.ndarray,
+    par: np.ndarray,
+    cth: np.ndarray,
+    sth: np.ndarray,
+    base: np.ndarray,
+    byaw: np.ndarray,
+    cb: np.ndarray,
+    sb: np.ndarray,
+    lx: np.ndarray,
+    ly: np.ndarray,
+    c_a: np.ndarray,
+    s_a: np.ndarray,
+    ground: np.ndarray,
+    wvel: np.ndarray,
+    size_mean: np.ndarray,
+    size_std: np.ndarray,
+    fp_cls: np.ndarray,
+    truck_prob: float,
+    along_m: float,
+    lane_m: float,
+    score_in: np.ndarray,
+    h_starts: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    cls: np.ndarray,
+    gid: np.ndarray,
+    score: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """The false-alarm boxes of ``DetectorBatch._plausible`` from their draws and the numpy cosines and sines
+    (``cth, sth`` of the bearings, ``cb, sb`` of the bases' headings), false alarm ``i`` of agent ``j`` written
+    at ``i + h_starts[j + 1]`` (after the agent's detections). ``par`` as :func:`fp_bases`."""
+    for i in range(f_ag.shape[0]):
+        j = f_ag[i]
+        o = i + h_starts[j + 1]
+        rad = np.sqrt(par[j, 2] + par[j, 3] * u[i, 0])
+        x = rad * cth[i]
+        y = rad * sth[i]
+        ya = np.pi * (2.0 * u[i, 2] - 1.0)
+        vx = 0.0
+        vy = 0.0
+        if par[j, 6] > 0.0:
+            b = base[i]
+            along = along_m * (2.0 * u[i, 4] - 1.0)
+            lat = lane_m * np.floor(3.0 * u[i, 5] - 1.0) + 0.3 * g[i, 2]
+            tx = lx[j, b] + cb[i] * along - sb[i] * lat
+            ty = ly[j, b] + sb[i] * along + cb[i] * lat
+            d2 = tx * tx + ty * ty
+            ok = d2 <= par[j, 4] and d2 >= par[j, 2]
+            if ok and not par[j, 7] > 0.0:
+                ok = tx * par[j, 8] + ty * par[j, 9] >= np.sqrt(d2) * par[j, 10]
+            if ok:
+                x = tx
+                y = ty
+                ya = byaw[i]
+                c = c_a[j]
+                s = s_a[j]
+                w0 = wvel[b, 0]
+                w1 = wvel[b, 1]
+                vx = c * w0 + s * w1
+                vy = (-s) * w0 + c * w1
+        ti = 1 if u[i, 6] < truck_prob else 0
+        s0 = _min(_max(size_mean[ti, 0] + size_std[ti, 0] * g[i, 0], 0.5), 18.0)
+        s1 = _max(size_mean[ti, 1] + size_std[ti, 1] * g[i, 1], 0.5)
+        s2 = _max(size_mean[ti, 2] + size_std[ti, 2] * g[i, 2], 0.5)
+        pos[o, 0] = x
+        pos[o, 1] = y
+        pos[o, 2] = ground[j] + 0.5 * s2
+        vel[o, 0] = vx
+        vel[o, 1] = vy
+        size[o, 0] = s0
+        size[o, 1] = s1
+        size[o, 2] = s2
+        yaw[o] = ya
+        cls[o] = fp_cls[ti]
+        gid[o] = -1
+        score[o] = score_in[i]
+
+
+@njit(cache=True, error_model="numpy")
+def wrap_in_place(a: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """:func:`refpts_env.geometry.wrap_angle`'s fast path in place, where it applies to every entry.
+
+    Returns False (``a`` untouched) where some ``pi - a`` lies outside ``[-2 pi, 4 pi)``: the caller then
+    takes ``wrap_angle`` (its ``np.mod`` path)."""
+    n = a.shape[0]
+    for i in range(n):
+        b = np.pi - a[i]
+        if not (b >= -_TWO_PI and b < 2.0 * _TWO_PI):
+            return False
+    for i in range(n):
+        b = np.pi - a[i]
+        if b < 0.0:
+            b = b + _TWO_PI
+        elif b >= _TWO_PI:
+            b = b - _TWO_PI
+        a[i] = np.pi - b
+    return True

@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 
 from refpts_env.geometry import wrap_angle
+from refpts_env.kernels import perception_kernels
 from refpts_env.perception.detector import (
     _FP_ALONG_M,
     _FP_CLS,
@@ -73,6 +75,25 @@ _PARAMS = (
     "near_traffic",
 )
 _P = {name: i for i, name in enumerate(_PARAMS)}
+# The columns the compiled true-positive and false-alarm kernels read (perception._kernels), in their order.
+_TP_COLS = [_P[n] for n in ("rbf", "noisy", "rs0", "rs1", "rs2", "cs0", "cs1", "vs0", "vs1", "ssf", "yaw_std", "cc")]
+_FP_COLS = [
+    _P[n]
+    for n in (
+        "mount",
+        "fp_half",
+        "r2lo",
+        "r2d",
+        "r2hi",
+        "range",
+        "near_traffic",
+        "full",
+        "mount_c",
+        "mount_s",
+        "cos_half",
+    )
+]
+_NO_CU = np.zeros((0, 2))
 
 
 def _batchable(det: Any) -> bool:
@@ -133,6 +154,8 @@ class DetectorBatch:
         self._batch = [_batchable(d) for d in self.detectors]
         rows = [_row(d) if ok else [0.0] * len(_PARAMS) for d, ok in zip(self.detectors, self._batch, strict=True)]
         self._par = np.array(rows, dtype=np.float64).reshape(len(self.detectors), len(_PARAMS))
+        self._tp_par = np.ascontiguousarray(self._par[:, _TP_COLS])
+        self._fp_par = np.ascontiguousarray(self._par[:, _FP_COLS])
 
     def detect_all(
         self,
@@ -321,22 +344,10 @@ class DetectorBatch:
                 if d.cfg.kind == "sensor":
                     score_fp[a:b] = r.beta(d.cfg.score_fp[0], d.cfg.score_fp[1], n_fp[j])
 
-        # True positives (as _true_positives / _measure / _confuse).
-        tpos, tvel, tsize, tyaw, tcls, tgid = self._true_boxes(
-            world, pa, c_a, s_a, yaw_r, ag, obj, nd, lx, ly, h, h_ag, nz, cu
-        )
-        # False alarms (as _plausible).
         f_ag = np.repeat(np.arange(n_a), n_fp)
-        fpos, fvel, fsize, fyaw, fcls = self._plausible(
-            world, pa, c_a, s_a, yaw_r, rows, ag, obj, nd, m_starts, lx, ly, f_ag, fu, fg
-        )
-
-        # Assemble: each agent's true positives, then its false alarms.
         counts = np.diff(h_starts) + np.diff(f_starts)
         o_starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.intp)
         n_o = int(o_starts[-1])
-        tp_at = np.arange(n_hit) + (o_starts[:-1] - h_starts[:-1])[h_ag]
-        fp_at = np.arange(n_f) + (o_starts[:-1] + np.diff(h_starts) - f_starts[:-1])[f_ag]
         pos = np.empty((n_o, 3))
         vel = np.empty((n_o, 2))
         size = np.empty((n_o, 3))
@@ -344,14 +355,36 @@ class DetectorBatch:
         score = np.empty(n_o)
         cls = np.empty(n_o, np.int16)
         gid = np.empty(n_o, np.int64)
-        pos[tp_at], pos[fp_at] = tpos, fpos
-        vel[tp_at], vel[fp_at] = tvel, fvel
-        size[tp_at], size[fp_at] = tsize, fsize
-        yaw[tp_at], yaw[fp_at] = tyaw, fyaw
-        score[tp_at], score[fp_at] = score_tp, score_fp
-        cls[tp_at], cls[fp_at] = tcls, fcls
-        gid[tp_at], gid[fp_at] = tgid, -1
-        yaw = wrap_angle(yaw)
+        out = (pos, vel, size, yaw, cls, gid, score)
+        kernels = perception_kernels()
+        if kernels is not None:
+            # Each agent's true positives, then its false alarms, written in place (the same bits).
+            self._boxes_compiled(
+                kernels, world, ai, c_a, s_a, yaw_r, rows, obj, nd, m_starts, lx, ly, h, h_ag, nz, cu, score_tp,
+                h_starts, f_starts, f_ag, fu, fg, score_fp, out,
+            )  # fmt: skip
+            if not kernels.wrap_in_place(yaw):
+                yaw = wrap_angle(yaw)
+        else:
+            # True positives (as _true_positives / _measure / _confuse).
+            tpos, tvel, tsize, tyaw, tcls, tgid = self._true_boxes(
+                world, pa, c_a, s_a, yaw_r, ag, obj, nd, lx, ly, h, h_ag, nz, cu
+            )
+            # False alarms (as _plausible).
+            fpos, fvel, fsize, fyaw, fcls = self._plausible(
+                world, pa, c_a, s_a, yaw_r, rows, ag, obj, nd, m_starts, lx, ly, f_ag, fu, fg
+            )
+            # Assemble: each agent's true positives, then its false alarms.
+            tp_at = np.arange(n_hit) + (o_starts[:-1] - h_starts[:-1])[h_ag]
+            fp_at = np.arange(n_f) + (o_starts[:-1] + np.diff(h_starts) - f_starts[:-1])[f_ag]
+            pos[tp_at], pos[fp_at] = tpos, fpos
+            vel[tp_at], vel[fp_at] = tvel, fvel
+            size[tp_at], size[fp_at] = tsize, fsize
+            yaw[tp_at], yaw[fp_at] = tyaw, fyaw
+            score[tp_at], score[fp_at] = score_tp, score_fp
+            cls[tp_at], cls[fp_at] = tcls, fcls
+            gid[tp_at], gid[fp_at] = tgid, -1
+            yaw = wrap_angle(yaw)
         source = np.repeat(np.array(agents, np.int16), counts)
         age = np.repeat(lat, counts)
         res = []
@@ -435,6 +468,56 @@ class DetectorBatch:
                 vis[:] = v
             else:
                 vis[t_sel] = v
+
+    def _boxes_compiled(
+        self,
+        kernels: ModuleType,
+        world: WorldState,
+        ai: np.ndarray,
+        c_a: np.ndarray,
+        s_a: np.ndarray,
+        yaw_r: np.ndarray,
+        rows: np.ndarray,
+        obj: np.ndarray,
+        nd: np.ndarray,
+        m_starts: np.ndarray,
+        lx: np.ndarray,
+        ly: np.ndarray,
+        h: np.ndarray,
+        h_ag: np.ndarray,
+        nz: np.ndarray,
+        cu: np.ndarray | None,
+        score_tp: np.ndarray,
+        h_starts: np.ndarray,
+        f_starts: np.ndarray,
+        f_ag: np.ndarray,
+        fu: np.ndarray,
+        fg: np.ndarray,
+        score_fp: np.ndarray,
+        out: tuple[np.ndarray, ...],
+    ) -> None:
+        """:meth:`_true_boxes`, :meth:`_plausible` and their assembly into ``out`` (pos, vel, size, raw yaw, cls,
+        gt_id, score; each agent's detections, then its false alarms), compiled; the cosines and sines of the
+        false alarms' bearings and bases' headings in numpy."""
+        wpos, wvel, wsize, wyaw = world.pos, world.vel, world.size, world.yaw
+        kernels.true_boxes(
+            h_ag, obj[h], nd[h], lx, ly, self._tp_par[ai], c_a, s_a, yaw_r, wpos, wvel, wsize, wyaw, world.cls,
+            world.ids, nz, _NO_CU if cu is None else cu, _VEHICLE_CLASSES, score_tp, f_starts, *out,
+        )  # fmt: skip
+        n_f = f_ag.shape[0]
+        if not n_f:
+            return
+        fpar = self._fp_par[ai]
+        th = np.empty(n_f)
+        base = np.empty(n_f, np.intp)
+        byaw = np.empty(n_f)
+        kernels.fp_bases(f_ag, fu, fpar, m_starts, obj, nd, rows, wyaw, yaw_r, th, base, byaw)
+        ground = wpos[rows, 2] - 0.5 * wsize[rows, 2]
+        kernels.fp_boxes(
+            f_ag, fu, fg, fpar, np.cos(th), np.sin(th), base, byaw, np.cos(byaw), np.sin(byaw), lx, ly, c_a, s_a,
+            ground, wvel, _FP_SIZE_MEAN, _FP_SIZE_STD, _FP_CLS, _FP_TRUCK_PROB, _FP_ALONG_M, _LANE_M, score_fp,
+            h_starts, *out,
+        )  # fmt: skip
 
     @staticmethod
     def _true_boxes(
