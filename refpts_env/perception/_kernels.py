@@ -377,3 +377,118 @@ def wrap_in_place(a: np.ndarray) -> bool:  # pragma: no cover - compiled
             b = b - _TWO_PI
         a[i] = np.pi - b
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def candidates(
+    wpos: np.ndarray,
+    wvel: np.ndarray,
+    rows: np.ndarray,
+    c_a: np.ndarray,
+    s_a: np.ndarray,
+    lat: np.ndarray,
+    gather2: np.ndarray,
+    rad: np.ndarray,
+    lx: np.ndarray,
+    ly: np.ndarray,
+    ag: np.ndarray,
+    obj: np.ndarray,
+    nd: np.ndarray,
+    lxc: np.ndarray,
+    lyc: np.ndarray,
+    q: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """Every object in every agent's frame and the agents' candidates (``DetectorBatch._run``, as
+    ``Detector._local`` and ``_candidates``): ``lx, ly`` (A, N); the candidates (within the gather radius, the
+    agent excluded), agent after agent, rows ascending, into ``ag, obj, nd`` (distance) and ``lxc, lyc`` (their
+    ``lx, ly``), and where ``rad`` (N,) (half box diagonals) is not empty ``q = min(rad / max(nd, 1e-9), 1)``,
+    the sine of the box's angular radius. Returns the number of candidates."""
+    n = wpos.shape[0]
+    m = 0
+    with_q = rad.shape[0] > 0
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        px = wpos[r, 0]
+        py = wpos[r, 1]
+        c = c_a[j]
+        s = s_a[j]
+        la = lat[j]
+        g2 = gather2[j]
+        for i in range(n):
+            if la <= 0.0:
+                x = wpos[i, 0]
+                y = wpos[i, 1]
+            else:
+                x = wpos[i, 0] - wvel[i, 0] * la
+                y = wpos[i, 1] - wvel[i, 1] * la
+            dx = x - px
+            dy = y - py
+            u = c * dx + s * dy
+            v = (-s) * dx + c * dy
+            lx[j, i] = u
+            ly[j, i] = v
+            d2 = u * u + v * v
+            if d2 <= g2 and i != r:
+                d = np.sqrt(d2)
+                ag[m] = j
+                obj[m] = i
+                nd[m] = d
+                lxc[m] = u
+                lyc[m] = v
+                if with_q:
+                    q[m] = _min(rad[i] / _max(d, 1e-9), 1.0)
+                m += 1
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def select(
+    ag: np.ndarray,
+    obj: np.ndarray,
+    nd: np.ndarray,
+    off: np.ndarray,
+    asn: np.ndarray,
+    par: np.ndarray,
+    n_a: int,
+    m_starts: np.ndarray,
+    tgt: np.ndarray,
+    t_starts: np.ndarray,
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """The field-of-view culling of occluders and the targets (in range and view) of ``DetectorBatch._run``.
+
+    Compacts the kept candidates ``ag, obj, nd`` in place (an occluding agent with a limited field of view
+    keeps those with ``off <= half_fov + asn``, the angular radius ``asn``), writes the targets' indices into
+    them to ``tgt`` and each agent's first kept candidate and target to ``m_starts``, ``t_starts`` (A + 1).
+    ``off`` and ``asn`` are empty where every agent sees all round, resp. none culls. ``par`` (A, 5):
+    ``full, occ, half_fov, range, min_range``. Returns the numbers of kept candidates and of targets.
+    """
+    has_off = off.shape[0] > 0
+    has_asn = asn.shape[0] > 0
+    k = 0
+    t = 0
+    j0 = 0
+    m_starts[0] = 0
+    t_starts[0] = 0
+    for m in range(ag.shape[0]):
+        j = ag[m]
+        while j0 < j:
+            j0 += 1
+            m_starts[j0] = k
+            t_starts[j0] = t
+        full = par[j, 0] > 0.0
+        o = off[m] if has_off else 0.0
+        if has_asn and not full and par[j, 1] > 0.0 and not o <= par[j, 2] + asn[m]:
+            continue
+        d = nd[m]
+        ag[k] = j
+        obj[k] = obj[m]
+        nd[k] = d
+        if d <= par[j, 3] and d >= par[j, 4] and (full or o <= par[j, 2]):
+            tgt[t] = k
+            t += 1
+        k += 1
+    while j0 < n_a:
+        j0 += 1
+        m_starts[j0] = k
+        t_starts[j0] = t
+    return k, t

@@ -93,7 +93,9 @@ _FP_COLS = [
         "cos_half",
     )
 ]
+_SEL_COLS = [_P[n] for n in ("full", "occ", "half_fov", "range", "min_range")]
 _NO_CU = np.zeros((0, 2))
+_EMPTY = np.zeros(0)
 
 
 def _batchable(det: Any) -> bool:
@@ -156,6 +158,7 @@ class DetectorBatch:
         self._par = np.array(rows, dtype=np.float64).reshape(len(self.detectors), len(_PARAMS))
         self._tp_par = np.ascontiguousarray(self._par[:, _TP_COLS])
         self._fp_par = np.ascontiguousarray(self._par[:, _FP_COLS])
+        self._sel_par = np.ascontiguousarray(self._par[:, _SEL_COLS])
 
     def detect_all(
         self,
@@ -225,50 +228,60 @@ class DetectorBatch:
         c_a = np.array([math.cos(v) for v in yl])
         s_a = np.array([math.sin(v) for v in yl])
 
-        # Every object in every agent's frame (as _local): positions back-propagated by each latency.
         lat = pa[:, _P["lat"]]
-        pos2 = world.pos[:, :2]
-        xy = pos2[None] - world.vel[None] * lat[:, None, None]
-        if not (lat > 0.0).all():
-            xy[lat <= 0.0] = pos2
-        dx = xy[:, :, 0] - world.pos[rows, 0][:, None]
-        dy = xy[:, :, 1] - world.pos[rows, 1][:, None]
-        lx = c_a[:, None] * dx + s_a[:, None] * dy
-        ly = (-s_a)[:, None] * dx + c_a[:, None] * dy
-
-        # Candidates (as Detector._candidates), flattened agent after agent, rows ascending.
-        d2 = lx * lx + ly * ly
-        near = d2 <= pa[:, _P["gather2"]][:, None]
-        near[np.arange(n_a), rows] = False
-        ag, obj = np.nonzero(near)
-        nd = np.sqrt(d2[ag, obj])
-        pm = pa[ag]  # (M, P) each candidate's agent parameters
         full = pa[:, _P["full"]] > 0.0
         occ = pa[:, _P["occ"]] > 0.0
-        off = None
-        if not full.all():
-            off = np.abs(wrap_angle(np.arctan2(ly[ag, obj], lx[ag, obj]) - pm[:, _P["mount"]]))
-            cull = ~full & occ
-            if cull.any():
-                # Occluders matter only where they reach into the FOV (angular radius of their box).
-                rad = 0.5 * np.hypot(world.size[obj, 0], world.size[obj, 1])
-                keep = off <= pm[:, _P["half_fov"]] + np.arcsin(np.minimum(rad / np.maximum(nd, 1e-9), 1.0))
-                keep |= ~cull[ag]
-                ag, obj, nd, off, pm = ag[keep], obj[keep], nd[keep], off[keep], pm[keep]
-        in_view = (nd <= pm[:, _P["range"]]) & (nd >= pm[:, _P["min_range"]])
-        if off is not None:
-            in_view &= (pm[:, _P["full"]] > 0.0) | (off <= pm[:, _P["half_fov"]])
-        tgt = np.flatnonzero(in_view)  # into the candidates
-        t_ag = ag[tgt]
-        t_nd = nd[tgt]
-        m_starts = np.searchsorted(ag, np.arange(n_a + 1))
-        t_starts = np.searchsorted(t_ag, np.arange(n_a + 1))
+        kernels = perception_kernels()
+        if kernels is not None:
+            # lx, ly, the candidates, the culling and the targets in two compiled passes (the trigonometry in numpy).
+            lx, ly, ag, obj, nd, tgt, m_starts, t_starts = self._candidates_compiled(
+                kernels, world, pa, ai, rows, c_a, s_a, lat, full, occ
+            )
+            t_ag = ag[tgt]
+            t_nd = nd[tgt]
+            tp = pa[t_ag]  # (T, P)
+        else:
+            # Every object in every agent's frame (as _local): positions back-propagated by each latency.
+            pos2 = world.pos[:, :2]
+            xy = pos2[None] - world.vel[None] * lat[:, None, None]
+            if not (lat > 0.0).all():
+                xy[lat <= 0.0] = pos2
+            dx = xy[:, :, 0] - world.pos[rows, 0][:, None]
+            dy = xy[:, :, 1] - world.pos[rows, 1][:, None]
+            lx = c_a[:, None] * dx + s_a[:, None] * dy
+            ly = (-s_a)[:, None] * dx + c_a[:, None] * dy
+
+            # Candidates (as Detector._candidates), flattened agent after agent, rows ascending.
+            d2 = lx * lx + ly * ly
+            near = d2 <= pa[:, _P["gather2"]][:, None]
+            near[np.arange(n_a), rows] = False
+            ag, obj = np.nonzero(near)
+            nd = np.sqrt(d2[ag, obj])
+            pm = pa[ag]  # (M, P) each candidate's agent parameters
+            off = None
+            if not full.all():
+                off = np.abs(wrap_angle(np.arctan2(ly[ag, obj], lx[ag, obj]) - pm[:, _P["mount"]]))
+                cull = ~full & occ
+                if cull.any():
+                    # Occluders matter only where they reach into the FOV (angular radius of their box).
+                    rad = 0.5 * np.hypot(world.size[obj, 0], world.size[obj, 1])
+                    keep = off <= pm[:, _P["half_fov"]] + np.arcsin(np.minimum(rad / np.maximum(nd, 1e-9), 1.0))
+                    keep |= ~cull[ag]
+                    ag, obj, nd, off, pm = ag[keep], obj[keep], nd[keep], off[keep], pm[keep]
+            in_view = (nd <= pm[:, _P["range"]]) & (nd >= pm[:, _P["min_range"]])
+            if off is not None:
+                in_view &= (pm[:, _P["full"]] > 0.0) | (off <= pm[:, _P["half_fov"]])
+            tgt = np.flatnonzero(in_view)  # into the candidates
+            t_ag = ag[tgt]
+            t_nd = nd[tgt]
+            m_starts = np.searchsorted(ag, np.arange(n_a + 1))
+            t_starts = np.searchsorted(t_ag, np.arange(n_a + 1))
+            tp = pm[tgt]  # (T, P)
 
         # Visible fractions (as Detector._visibility) of the occluding agents' targets.
         vis = np.ones(tgt.shape[0])
         if occ.any() and tgt.shape[0]:
             self._visibility(world, dets, rows, yaw_r, occ, ag, obj, lx, ly, tgt, t_ag, m_starts, t_starts, vis)
-        tp = pm[tgt]  # (T, P)
         # Detection probability (as _detect_prob and _range_factor); exp(-inf) = 0 gives p0 exactly without fall-off.
         e = np.exp((t_nd - tp[:, _P["p50"]]) / tp[:, _P["p_scale"]])
         p = tp[:, _P["p0"]] / (1.0 + e)
@@ -468,6 +481,53 @@ class DetectorBatch:
                 vis[:] = v
             else:
                 vis[t_sel] = v
+
+    def _candidates_compiled(
+        self,
+        kernels: ModuleType,
+        world: WorldState,
+        pa: np.ndarray,
+        ai: np.ndarray,
+        rows: np.ndarray,
+        c_a: np.ndarray,
+        s_a: np.ndarray,
+        lat: np.ndarray,
+        full: np.ndarray,
+        occ: np.ndarray,
+    ) -> tuple[np.ndarray, ...]:
+        """The local frames, candidates and targets of :meth:`_run`'s numpy path, compiled (the same bits).
+
+        Returns:
+            ``(lx, ly, ag, obj, nd, tgt, m_starts, t_starts)`` as the numpy path computes them.
+        """
+        n_a, n = rows.shape[0], world.pos.shape[0]
+        cap = n_a * n
+        lx = np.empty((n_a, n))
+        ly = np.empty((n_a, n))
+        ag = np.empty(cap, np.intp)
+        obj = np.empty(cap, np.intp)
+        nd = np.empty(cap)
+        lxc = np.empty(cap)
+        lyc = np.empty(cap)
+        fov = not full.all()
+        cull = fov and bool((~full & occ).any())
+        # The boxes' half diagonals (the angular radius of an occluder that may reach into a limited FOV).
+        rad = 0.5 * np.hypot(world.size[:, 0], world.size[:, 1]) if cull else _EMPTY
+        q = np.empty(cap) if cull else _EMPTY
+        m = kernels.candidates(
+            world.pos, world.vel, rows, c_a, s_a, lat, pa[:, _P["gather2"]], rad, lx, ly, ag, obj, nd, lxc, lyc, q
+        )
+        ag, obj, nd = ag[:m], obj[:m], nd[:m]
+        off = asn = _EMPTY
+        if fov:
+            off = np.abs(wrap_angle(np.arctan2(lyc[:m], lxc[:m]) - pa[ag, _P["mount"]]))
+            if cull:
+                asn = np.arcsin(q[:m])
+        tgt = np.empty(m, np.intp)
+        m_starts = np.empty(n_a + 1, np.intp)
+        t_starts = np.empty(n_a + 1, np.intp)
+        k, t = kernels.select(ag, obj, nd, off, asn, self._sel_par[ai], n_a, m_starts, tgt, t_starts)
+        return lx, ly, ag[:k], obj[:k], nd[:k], tgt[:t], m_starts, t_starts
 
     def _boxes_compiled(
         self,
