@@ -128,8 +128,9 @@ def _min(a: float, b: float) -> float:  # pragma: no cover - compiled
 @njit(cache=True, error_model="numpy")
 def true_boxes(
     h_ag: np.ndarray,
-    hr: np.ndarray,
-    dist: np.ndarray,
+    h: np.ndarray,
+    obj: np.ndarray,
+    nd: np.ndarray,
     lx: np.ndarray,
     ly: np.ndarray,
     par: np.ndarray,
@@ -155,9 +156,9 @@ def true_boxes(
     gid: np.ndarray,
     score: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """The detected boxes of ``DetectorBatch._true_boxes`` (``Detector._measure`` and ``_confuse``), each written
-    at its place in the agents' outputs (detection ``i`` of agent ``j`` at ``i + f_starts[j]``: after the
-    earlier agents' false alarms).
+    """The boxes of the detected candidates ``h`` (rows ``obj[h]`` at ``nd[h]``) of ``DetectorBatch._true_boxes``
+    (``Detector._measure`` and ``_confuse``), each written at its place in the agents' outputs (detection ``i`` of
+    agent ``j`` at ``i + f_starts[j]``: after the earlier agents' false alarms).
 
     ``par`` (A, 12): each agent's ``rbf, noisy, rs0, rs1, rs2, cs0, cs1, vs0, vs1, ssf, yaw_std, cc``;
     ``cu`` (K, 2) the class confusion draws, or a (0, 2) array when no agent confuses classes.
@@ -166,7 +167,7 @@ def true_boxes(
     has_cu = cu.shape[0] > 0
     for i in range(h_ag.shape[0]):
         j = h_ag[i]
-        r = hr[i]
+        r = obj[h[i]]
         o = i + f_starts[j]
         rbf = par[j, 0]
         lxr = lx[j, r]
@@ -185,7 +186,7 @@ def true_boxes(
         s2 = wsize[r, 2]
         ya = wyaw[r] - yaw_r[j]
         if par[j, 1] > 0.0:
-            d = dist[i]
+            d = nd[h[i]]
             inv = 1.0 / _max(d, 1e-9)
             ux = lxr * inv
             uy = lyr * inv
@@ -453,14 +454,19 @@ def select(
     m_starts: np.ndarray,
     tgt: np.ndarray,
     t_starts: np.ndarray,
+    t_ag: np.ndarray,
+    t_nd: np.ndarray,
+    t_arg: np.ndarray,
 ) -> tuple[int, int]:  # pragma: no cover - compiled
     """The field-of-view culling of occluders and the targets (in range and view) of ``DetectorBatch._run``.
 
     Compacts the kept candidates ``ag, obj, nd`` in place (an occluding agent with a limited field of view
     keeps those with ``off <= half_fov + asn``, the angular radius ``asn``), writes the targets' indices into
-    them to ``tgt`` and each agent's first kept candidate and target to ``m_starts``, ``t_starts`` (A + 1).
-    ``off`` and ``asn`` are empty where every agent sees all round, resp. none culls. ``par`` (A, 5):
-    ``full, occ, half_fov, range, min_range``. Returns the numbers of kept candidates and of targets.
+    them to ``tgt``, their agents, distances and range fall-off exponents ``(nd - p50) / p_scale`` to ``t_ag``,
+    ``t_nd``, ``t_arg``, and each agent's first kept candidate and target to ``m_starts``, ``t_starts`` (A + 1).
+    ``off`` and ``asn`` are empty where every agent sees all round, resp. none culls. ``par`` (A, 7):
+    ``full, occ, half_fov, range, min_range, p50, p_scale``. Returns the numbers of kept candidates and of
+    targets.
     """
     has_off = off.shape[0] > 0
     has_asn = asn.shape[0] > 0
@@ -485,6 +491,9 @@ def select(
         nd[k] = d
         if d <= par[j, 3] and d >= par[j, 4] and (full or o <= par[j, 2]):
             tgt[t] = k
+            t_ag[t] = j
+            t_nd[t] = d
+            t_arg[t] = (d - par[j, 5]) / par[j, 6]
             t += 1
         k += 1
     while j0 < n_a:
@@ -492,3 +501,72 @@ def select(
         m_starts[j0] = k
         t_starts[j0] = t
     return k, t
+
+
+@njit(cache=True, error_model="numpy")
+def visible(
+    t_ag: np.ndarray,
+    tgt: np.ndarray,
+    e: np.ndarray,
+    vis: np.ndarray,
+    w: np.ndarray,
+    par: np.ndarray,
+    p: np.ndarray,
+    ok: np.ndarray,
+    vt: np.ndarray,
+    p_vis: np.ndarray,
+    v_starts: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The targets' detection probabilities ``p = p0 / (1 + e)`` (times ``w = vis ** exponent`` where the agent
+    has one) and which are visible enough to be detected (``ok``), as ``DetectorBatch._run``; the visible ones
+    compacted into ``vt`` (their candidate indices) and ``p_vis``, each agent's first in ``v_starts`` (A + 1).
+    ``par`` (A, 4): ``p0, thr, occ, has_exponent``. Returns the number of visible targets."""
+    n_a = v_starts.shape[0] - 1
+    k = 0
+    j0 = 0
+    v_starts[0] = 0
+    for i in range(t_ag.shape[0]):
+        j = t_ag[i]
+        while j0 < j:
+            j0 += 1
+            v_starts[j0] = k
+        pi = par[j, 0] / (1.0 + e[i])
+        if par[j, 3] > 0.0:
+            pi = pi * w[i]
+        p[i] = pi
+        v = vis[i]
+        o = (v > 0.0 and v >= par[j, 1]) or par[j, 2] <= 0.0
+        ok[i] = o
+        if o:
+            vt[k] = tgt[i]
+            p_vis[k] = pi
+            k += 1
+    while j0 < n_a:
+        j0 += 1
+        v_starts[j0] = k
+    return k
+
+
+@njit(cache=True, error_model="numpy")
+def hits(
+    u: np.ndarray,
+    p_vis: np.ndarray,
+    vt: np.ndarray,
+    v_starts: np.ndarray,
+    h: np.ndarray,
+    h_ag: np.ndarray,
+    h_starts: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The detected targets (``u < p_vis``), agent after agent: their candidate indices ``h``, agents ``h_ag``
+    and each agent's first in ``h_starts`` (A + 1). Returns their number."""
+    n_a = v_starts.shape[0] - 1
+    k = 0
+    for j in range(n_a):
+        h_starts[j] = k
+        for i in range(v_starts[j], v_starts[j + 1]):
+            if u[i] < p_vis[i]:
+                h[k] = vt[i]
+                h_ag[k] = j
+                k += 1
+    h_starts[n_a] = k
+    return k

@@ -93,7 +93,8 @@ _FP_COLS = [
         "cos_half",
     )
 ]
-_SEL_COLS = [_P[n] for n in ("full", "occ", "half_fov", "range", "min_range")]
+_SEL_COLS = [_P[n] for n in ("full", "occ", "half_fov", "range", "min_range", "p50", "p_scale")]
+_VIS_COLS = [_P[n] for n in ("p0", "thr", "occ")]
 _NO_CU = np.zeros((0, 2))
 _EMPTY = np.zeros(0)
 
@@ -159,6 +160,12 @@ class DetectorBatch:
         self._tp_par = np.ascontiguousarray(self._par[:, _TP_COLS])
         self._fp_par = np.ascontiguousarray(self._par[:, _FP_COLS])
         self._sel_par = np.ascontiguousarray(self._par[:, _SEL_COLS])
+        has_ex = [
+            [float(ok and d.cfg.visibility_exponent > 0.0)] for d, ok in zip(self.detectors, self._batch, strict=True)
+        ]
+        self._vis_par = np.ascontiguousarray(
+            np.concatenate([self._par[:, _VIS_COLS], np.array(has_ex, np.float64).reshape(-1, 1)], axis=1)
+        )
 
     def detect_all(
         self,
@@ -234,12 +241,10 @@ class DetectorBatch:
         kernels = perception_kernels()
         if kernels is not None:
             # lx, ly, the candidates, the culling and the targets in two compiled passes (the trigonometry in numpy).
-            lx, ly, ag, obj, nd, tgt, m_starts, t_starts = self._candidates_compiled(
+            lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts = self._candidates_compiled(
                 kernels, world, pa, ai, rows, c_a, s_a, lat, full, occ
             )
-            t_ag = ag[tgt]
-            t_nd = nd[tgt]
-            tp = pa[t_ag]  # (T, P)
+            t_bounds = t_starts.tolist()
         else:
             # Every object in every agent's frame (as _local): positions back-propagated by each latency.
             pos2 = world.pos[:, :2]
@@ -283,15 +288,33 @@ class DetectorBatch:
         if occ.any() and tgt.shape[0]:
             self._visibility(world, dets, rows, yaw_r, occ, ag, obj, lx, ly, tgt, t_ag, m_starts, t_starts, vis)
         # Detection probability (as _detect_prob and _range_factor); exp(-inf) = 0 gives p0 exactly without fall-off.
-        e = np.exp((t_nd - tp[:, _P["p50"]]) / tp[:, _P["p_scale"]])
-        p = tp[:, _P["p0"]] / (1.0 + e)
-        for j, d in enumerate(dets):
-            ex = d.cfg.visibility_exponent
-            if ex > 0.0:
-                a, b = int(t_starts[j]), int(t_starts[j + 1])
-                p[a:b] = p[a:b] * vis[a:b] ** ex  # ``**`` with a scalar, as Detector (0.5 is a sqrt there)
-        ok = (vis > 0.0) & (vis >= tp[:, _P["thr"]])
-        ok |= tp[:, _P["occ"]] <= 0.0
+        if kernels is not None:
+            e = np.exp(t_arg)
+            w = np.empty(e.shape[0])
+            for j, d in enumerate(dets):
+                ex = d.cfg.visibility_exponent
+                if ex > 0.0:
+                    a, b = t_bounds[j], t_bounds[j + 1]
+                    w[a:b] = vis[a:b] ** ex  # ``**`` with a scalar, as Detector (0.5 is a sqrt there)
+            n_t = e.shape[0]
+            p, ok = np.empty(n_t), np.empty(n_t, bool)
+            vt, p_vis = np.empty(n_t, np.intp), np.empty(n_t)
+            v_starts = np.empty(n_a + 1, np.intp)
+            n_v = kernels.visible(t_ag, tgt, e, vis, w, self._vis_par[ai], p, ok, vt, p_vis, v_starts)
+            vt, p_vis = vt[:n_v], p_vis[:n_v]
+        else:
+            e = np.exp((t_nd - tp[:, _P["p50"]]) / tp[:, _P["p_scale"]])
+            p = tp[:, _P["p0"]] / (1.0 + e)
+            for j, d in enumerate(dets):
+                ex = d.cfg.visibility_exponent
+                if ex > 0.0:
+                    a, b = int(t_starts[j]), int(t_starts[j + 1])
+                    p[a:b] = p[a:b] * vis[a:b] ** ex  # ``**`` with a scalar, as Detector (0.5 is a sqrt there)
+            ok = (vis > 0.0) & (vis >= tp[:, _P["thr"]])
+            ok |= tp[:, _P["occ"]] <= 0.0
+            vt = tgt[ok]  # visible targets, into the candidates
+            p_vis = p[ok]
+            v_starts = np.searchsorted(ag[vt], np.arange(n_a + 1))
         view_list: list[View | None] = [None] * n_a
         if want_view:
             rf = 1.0 / (1.0 + e)
@@ -308,30 +331,36 @@ class DetectorBatch:
                     rf[s0:s1] if fin else np.ones(s1 - s0),
                     pv[s0:s1] if dets[j].cfg.occlusion else p[s0:s1].copy(),
                 )
-        vt = tgt[ok]  # visible targets, into the candidates
-        p_vis = p[ok]
-        v_ag = ag[vt]
-        v_starts = np.searchsorted(v_ag, np.arange(n_a + 1))
-        n_view = np.diff(v_starts)
+        v_bounds = v_starts.tolist()
 
         # Draws, per agent in Detector's order: hits | noise, class confusion, scores, false-alarm counts |
         # false alarms. Each pass depends only on the agent's own earlier draws.
         u_hit = np.empty(vt.shape[0])
         for j, r in enumerate(rngs):
-            r.random(out=u_hit[v_starts[j] : v_starts[j + 1]])
-        hit = u_hit < p_vis
-        h = vt[hit]  # detected candidates
-        h_ag = ag[h]
-        h_starts = np.searchsorted(h_ag, np.arange(n_a + 1))
-        n_hit = h.shape[0]
+            r.random(out=u_hit[v_bounds[j] : v_bounds[j + 1]])
+        if kernels is not None:
+            h, h_ag, h_starts = (
+                np.empty(vt.shape[0], np.intp),
+                np.empty(vt.shape[0], np.intp),
+                np.empty(n_a + 1, np.intp),
+            )
+            n_hit = kernels.hits(u_hit, p_vis, vt, v_starts, h, h_ag, h_starts)
+            h, h_ag = h[:n_hit], h_ag[:n_hit]
+        else:
+            h = vt[u_hit < p_vis]  # detected candidates
+            h_ag = ag[h]
+            h_starts = np.searchsorted(h_ag, np.arange(n_a + 1))
+            n_hit = h.shape[0]
+        h_bounds = h_starts.tolist()
         nz = np.zeros((n_hit, 9))
-        any_cc = bool((pa[:, _P["cc"]] > 0.0).any())
+        any_cc = any(d.cfg.class_confusion > 0.0 for d in dets)
         cu = np.zeros((n_hit, 2)) if any_cc else None
         score_tp = np.ones(n_hit)
         n_fp = [0] * n_a
+        f_bounds = [0] * (n_a + 1)
         for j, (d, r) in enumerate(zip(dets, rngs, strict=True)):
             cfg = d.cfg
-            a, b = int(h_starts[j]), int(h_starts[j + 1])
+            a, b = h_bounds[j], h_bounds[j + 1]
             k = b - a
             if d._noisy and k:
                 r.standard_normal(out=nz[a:b])
@@ -341,17 +370,18 @@ class DetectorBatch:
                 score_tp[a:b] = r.beta(cfg.score_tp[0], cfg.score_tp[1], k)
             nf = int(r.poisson(cfg.clutter_rate)) if cfg.clutter_rate > 0.0 else 0
             if cfg.fp_rate > 0.0:
-                m = cfg.fp_rate * int(n_view[j])
+                m = cfg.fp_rate * (v_bounds[j + 1] - v_bounds[j])
                 nf += math.floor(m) + int(r.random() < m - math.floor(m))
             n_fp[j] = nf
-        f_starts = np.concatenate([[0], np.cumsum(n_fp)]).astype(np.intp)
-        n_f = int(f_starts[-1])
+            f_bounds[j + 1] = f_bounds[j] + nf
+        f_starts = np.array(f_bounds, np.intp)
+        n_f = f_bounds[-1]
         fu = np.empty((n_f, 7))
         fg = np.empty((n_f, 3))
         score_fp = np.ones(n_f)
         for j, (d, r) in enumerate(zip(dets, rngs, strict=True)):
             if n_fp[j]:
-                a, b = int(f_starts[j]), int(f_starts[j + 1])
+                a, b = f_bounds[j], f_bounds[j + 1]
                 r.random(out=fu[a:b])
                 r.standard_normal(out=fg[a:b])
                 if d.cfg.kind == "sensor":
@@ -369,7 +399,6 @@ class DetectorBatch:
         cls = np.empty(n_o, np.int16)
         gid = np.empty(n_o, np.int64)
         out = (pos, vel, size, yaw, cls, gid, score)
-        kernels = perception_kernels()
         if kernels is not None:
             # Each agent's true positives, then its false alarms, written in place (the same bits).
             self._boxes_compiled(
@@ -498,7 +527,8 @@ class DetectorBatch:
         """The local frames, candidates and targets of :meth:`_run`'s numpy path, compiled (the same bits).
 
         Returns:
-            ``(lx, ly, ag, obj, nd, tgt, m_starts, t_starts)`` as the numpy path computes them.
+            ``(lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts)`` as the numpy path computes them,
+            ``t_arg`` the targets' ``(nd - p50) / p_scale``.
         """
         n_a, n = rows.shape[0], world.pos.shape[0]
         cap = n_a * n
@@ -523,11 +553,13 @@ class DetectorBatch:
             off = np.abs(wrap_angle(np.arctan2(lyc[:m], lxc[:m]) - pa[ag, _P["mount"]]))
             if cull:
                 asn = np.arcsin(q[:m])
-        tgt = np.empty(m, np.intp)
+        tgt, t_ag = np.empty(m, np.intp), np.empty(m, np.intp)
+        t_nd, t_arg = np.empty(m), np.empty(m)
         m_starts = np.empty(n_a + 1, np.intp)
         t_starts = np.empty(n_a + 1, np.intp)
-        k, t = kernels.select(ag, obj, nd, off, asn, self._sel_par[ai], n_a, m_starts, tgt, t_starts)
-        return lx, ly, ag[:k], obj[:k], nd[:k], tgt[:t], m_starts, t_starts
+        sel = self._sel_par[ai]
+        k, t = kernels.select(ag, obj, nd, off, asn, sel, n_a, m_starts, tgt, t_starts, t_ag, t_nd, t_arg)
+        return lx, ly, ag[:k], obj[:k], nd[:k], tgt[:t], t_ag[:t], t_nd[:t], t_arg[:t], m_starts, t_starts
 
     def _boxes_compiled(
         self,
@@ -561,7 +593,7 @@ class DetectorBatch:
         false alarms' bearings and bases' headings in numpy."""
         wpos, wvel, wsize, wyaw = world.pos, world.vel, world.size, world.yaw
         kernels.true_boxes(
-            h_ag, obj[h], nd[h], lx, ly, self._tp_par[ai], c_a, s_a, yaw_r, wpos, wvel, wsize, wyaw, world.cls,
+            h_ag, h, obj, nd, lx, ly, self._tp_par[ai], c_a, s_a, yaw_r, wpos, wvel, wsize, wyaw, world.cls,
             world.ids, nz, _NO_CU if cu is None else cu, _VEHICLE_CLASSES, score_tp, f_starts, *out,
         )  # fmt: skip
         n_f = f_ag.shape[0]
