@@ -9,7 +9,9 @@ import pytest
 from conftest import assert_identical
 from test_perception import agent_states
 
-from refpts_env.perception import PROFILES, Detector, DetectorConfig, visible_fraction
+from refpts_env.geometry import wrap_angle
+from refpts_env.kernels import perception_kernels
+from refpts_env.perception import PROFILES, Detector, DetectorConfig, batch, visibility, visible_fraction
 from refpts_env.perception.batch import DetectorBatch, detect_all
 from refpts_env.perception.detector import View
 from refpts_env.perception.visibility import visible_fraction_grouped
@@ -307,3 +309,262 @@ def test_a_detector_replaced_after_construction_is_the_one_that_detects() -> Non
         assert wrapped.calls == 3
     finally:
         env.close()
+
+
+# ----------------------------------------------------------------------------- compiled kernels against numpy
+
+_needs_numba = pytest.mark.skipif(perception_kernels() is None, reason="numba not installed: only the numpy path runs")
+
+
+def _numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Run the batch and the occlusion test on their numpy code (the compiled kernels' reference)."""
+    monkeypatch.setattr(batch, "perception_kernels", lambda: None)
+    monkeypatch.setattr(visibility, "perception_kernels", lambda: None)
+
+
+def _run_both(
+    cfgs: list[DetectorConfig], world: WorldState, seed: int, frames: int, want_view: bool, monkeypatch
+) -> int:
+    """detect_all on the compiled kernels and on numpy, ``frames`` frames: the same sets, views and draws."""
+    agents = list(range(len(cfgs)))
+    runs = []
+    for compiled in (True, False):
+        if not compiled:
+            _numpy_path(monkeypatch)
+        b = DetectorBatch([Detector(c) for c in cfgs])
+        rngs = [np.random.default_rng([seed, a]) for a in agents]
+        frames_out = []
+        for k in range(frames):
+            w = replace(world, time=0.2 * k, pos=world.pos + np.pad(world.vel * 0.2 * k, ((0, 0), (0, 1))))
+            frames_out.append(b.detect_all(w, agents, rngs, want_view))
+        runs.append((frames_out, [r.bit_generator.state for r in rngs]))
+        monkeypatch.undo()
+    (got, got_states), (ref, ref_states) = runs
+    n = 0
+    for (out, views), (out2, views2) in zip(got, ref, strict=True):
+        for o, o2 in zip(out, out2, strict=True):
+            _assert_same_set(o, o2)
+            n += len(o)
+        for v, v2 in zip(views, views2, strict=True):
+            assert (v is None) == (v2 is None)
+            if v is not None:
+                _assert_same_view(v, v2)
+    assert got_states == ref_states
+    return n
+
+
+@_needs_numba
+@pytest.mark.parametrize("occluders", [False, True])
+@pytest.mark.parametrize("want_view", [False, True])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_compiled_detect_all_equals_numpy(seed: int, want_view: bool, occluders: bool, monkeypatch) -> None:
+    rng = np.random.default_rng(300 + seed)
+    cfgs = _configs()
+    world = _world(rng, 150, len(cfgs), occluders)
+    assert _run_both(cfgs, world, seed, 5, want_view, monkeypatch) > 200
+
+
+@_needs_numba
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_detect_all_equals_numpy_on_random_mixes(seed: int, monkeypatch) -> None:
+    """Any mix of detectors (all round only, FOVs without occlusion, one agent, empty and crowded worlds)."""
+    rng = np.random.default_rng(400 + seed)
+    pool = _configs()
+    k = int(rng.integers(1, 6))
+    cfgs = [pool[i] for i in rng.integers(0, len(pool), k)]
+    world = _world(rng, int(rng.integers(k, 200)), k, bool(rng.random() < 0.5))
+    _run_both(cfgs, world, seed, 3, bool(rng.random() < 0.5), monkeypatch)
+
+
+@_needs_numba
+def test_compiled_detect_all_equals_numpy_at_the_thresholds(monkeypatch) -> None:
+    """Objects exactly at the range and the minimum range, and long occluders centred exactly on the gather radius
+    in front of a target at the range (standing objects straight ahead: positions and distances exact); each
+    agent far from the others, each test in its own direction."""
+    from test_perception import make_world
+
+    lidar = replace(PROFILES["lidar_short"], latency_s=0.0)
+    cam = replace(PROFILES["camera_mono"], latency_s=0.0, class_confusion=0.5)
+    car_, small, long_x, long_y = (4.6, 1.85, 1.6), (0.4, 0.4, 1.0), (30.0, 2.5, 3.6), (2.5, 30.0, 3.6)
+    cfgs = [lidar, cam, cam, lidar, cam]
+    objs = [(0.0, 1000.0 * a, 0.0, *car_, 0.0, 0.0) for a in range(len(cfgs))]
+    for a, cfg in enumerate(cfgs):
+        y0, r, g = 1000.0 * a, cfg.range_m, cfg.range_m + 10.0
+        if a in (0, 1):
+            objs += [(r, y0, 0.0, *car_, 0.0, 0.0), (g, y0, 0.0, *long_x, 0.0, 0.0)]  # hidden at the gather radius
+        elif a in (2, 3):
+            objs += [(r, y0, 0.0, *car_, 0.0, 0.0)]  # visible, exactly at the range
+        else:
+            objs += [(cfg.min_range_m, y0, 0.0, *small, 0.0, 0.0)]
+        if a == 0:
+            objs += [(0.0, y0 + cfg.min_range_m, 0.0, *small, 0.0, 0.0), (0.0, y0 - r, 0.0, *car_, 0.0, 0.0)]
+            objs += [(-g, y0, 0.0, *long_y, 0.0, 0.0), (-r, y0, 0.0, *car_, 0.0, 0.0)]
+    world = make_world(objs, n_agents=len(cfgs))
+    for k in range(len(cfgs)):
+        one = replace(world, agent_rows=world.agent_rows[[k]], agents=agent_states(1))
+        _run_both([cfgs[k]], one, 5 + k, 6, True, monkeypatch)
+    assert _run_both(cfgs, world, 9, 6, True, monkeypatch) > 10
+
+
+@_needs_numba
+def test_compiled_detect_all_equals_numpy_on_degenerate_boxes(monkeypatch) -> None:
+    """A ray along a box edge, coincident boxes, a box around the sensor."""
+    from test_perception import make_world
+
+    lidar = replace(PROFILES["lidar_short"], latency_s=0.0, clutter_rate=3.0)
+    cam = replace(PROFILES["camera_mono"], latency_s=0.0)
+    objs = [(0.0, 0.0, 0.0, 4.6, 1.85, 1.6, 0.0, 0.0), (0.0, 500.0, 0.0, 4.6, 1.85, 1.6, 0.0, 0.0)]
+    objs += [(20.0, 0.0, 0.0, 4.6, 2.0, 1.6, 0.0, 0.0), (10.0, 1.0, 0.0, 4.6, 2.0, 1.6, 0.0, 0.0)]  # a ray on an edge
+    objs += [(30.0, 3.0, 0.3, 12.0, 2.5, 3.6, 1.0, 0.0)] * 2 + [(0.0, 20.0, 0.0, 4.6, 1.85, 1.6, 0.0, 0.0)]
+    objs += [(0.5, 500.0, 0.0, 4.6, 1.85, 1.6, 0.0, 0.0), (20.0, 500.0, 0.0, 4.6, 1.85, 1.6, 0.0, 0.0)]
+    world = make_world(objs, n_agents=2)
+    assert _run_both([lidar, cam], world, 5, 6, True, monkeypatch) > 5
+
+
+@_needs_numba
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_visible_fraction_equals_numpy(seed: int, monkeypatch) -> None:
+    """Random crowded scenes, rays exactly along box edges (NaN slabs), coincident boxes, a box around the
+    sensor, non-finite boxes; one scene and grouped scenes, with and without segments."""
+    rng = np.random.default_rng(500 + seed)
+    scenes = []
+    for g in range(5):
+        m = int(rng.integers(0, 40))
+        xy = rng.uniform(-50.0, 50.0, (m, 2))
+        yaw = np.where(rng.random(m) < 0.5, 0.0, rng.uniform(-np.pi, np.pi, m))
+        length, width = rng.uniform(3.0, 12.0, m), rng.choice([2.0, 1.8, 2.5], m)
+        if g == 1:  # symmetric target straight ahead (middle ray at angle 0) behind a box whose edge is y = 0
+            xy = np.concatenate([xy, [[20.0, 0.0], [10.0, 1.0], [10.0, -1.0], [30.0, 0.0], [30.0, 0.0], [0.3, 0.1]]])
+            yaw = np.concatenate([yaw, [0.0, 0.0, 0.0, 0.0, 0.0, 0.2]])
+            length = np.concatenate([length, [4.0, 4.0, 4.0, 5.0, 5.0, 4.6]])
+            width = np.concatenate([width, [2.0, 2.0, 2.0, 2.0, 2.0, 1.8]])
+        if g == 2 and xy.shape[0] > 3:
+            xy[0] = np.nan
+            yaw[1] = np.inf
+        m = xy.shape[0]
+        tg = np.sort(rng.choice(m, int(rng.integers(0, m + 1)), replace=False)) if m else np.zeros(0, np.intp)
+        seg = rng.uniform(-30.0, 30.0, (int(rng.integers(0, 4)), 4)) if g % 2 else None
+        scenes.append((xy, yaw, length, width, tg.astype(np.intp), seg))
+
+    def grouped() -> np.ndarray:
+        starts = np.concatenate([[0], np.cumsum([s[0].shape[0] for s in scenes])]).astype(np.intp)
+        return visible_fraction_grouped(
+            np.concatenate([s[0] for s in scenes]),
+            np.concatenate([s[1] for s in scenes]),
+            np.concatenate([s[2] for s in scenes]),
+            np.concatenate([s[3] for s in scenes]),
+            starts,
+            np.concatenate([s[4] + starts[g] for g, s in enumerate(scenes)]).astype(np.intp),
+            np.concatenate([np.full(s[4].shape[0], g) for g, s in enumerate(scenes)]).astype(np.intp),
+            7,
+            [s[5] for s in scenes],
+        )
+
+    with np.errstate(invalid="ignore"):
+        got = [visible_fraction(*s[:5], k, s[5]) for s in scenes for k in (1, 7)] + [grouped()]
+        _numpy_path(monkeypatch)
+        ref = [visible_fraction(*s[:5], k, s[5]) for s in scenes for k in (1, 7)] + [grouped()]
+    assert sum(r.shape[0] for r in ref) > 20 and any((r < 1.0).any() for r in ref)
+    for a, b in zip(got, ref, strict=True):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+@_needs_numba
+def test_compiled_yaw_wrap_equals_wrap_angle() -> None:
+    """The in-place fast path where every angle allows it, else untouched (the caller takes wrap_angle)."""
+    k = perception_kernels()
+    two_pi = 2.0 * np.pi
+    edges = np.array([np.pi + two_pi, np.pi - 2.0 * two_pi, -np.pi, np.pi, 0.0, -0.0, 3.0 * np.pi, -3.0 * np.pi])
+    edges = np.concatenate([edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf)])
+    rng = np.random.default_rng(6)
+    for a in [edges, rng.uniform(-9.0, 9.0, 200), np.zeros(0), np.array([1.0, np.nan]), np.array([40.0, 0.1])]:
+        ok_fast = a.size > 0 and bool(((np.pi - a) >= -two_pi).all() and ((np.pi - a) < 2.0 * two_pi).all())
+        b = a.copy()
+        assert k.wrap_in_place(b) == (ok_fast or a.size == 0)
+        if ok_fast:
+            assert b.tobytes() == wrap_angle(a).tobytes()
+        elif a.size:
+            assert b.tobytes() == a.tobytes()
+
+
+@_needs_numba
+def test_compiled_ray_box_entry_equals_numpy() -> None:
+    """Every special ray against every box of a grid (all pairs forced to be candidates): the entries and the
+    blocking equal ray_box_entry's, for rays along the axes (signed zeros) and along box edges (0 * inf = NaN
+    slabs), degenerate and non-finite boxes."""
+    grid = np.array(
+        np.meshgrid(
+            [10.0, -10.0, 0.0, 3.0],  # x
+            [0.0, 1.0, -1.0, 0.5, -0.5],  # y
+            [0, 1, 2, 3, 4],  # heading: the four axis directions (exact cosines and sines), and 0.3
+            [2.0, 0.0],  # half length
+            [1.0, 0.5],  # half width
+            indexing="ij",
+        )
+    ).reshape(5, -1)
+    x, y, h, hl, hw = grid[0], grid[1], grid[2].astype(int), grid[3], grid[4]
+    yc = np.array([1.0, 0.0, -1.0, 0.0, np.cos(0.3)])[h]
+    ys = np.array([0.0, 1.0, 0.0, -1.0, np.sin(0.3)])[h]
+    x, y, yc, ys = (
+        np.concatenate([v, e])
+        for v, e in zip(
+            (x, y, yc, ys),
+            ([np.nan, np.inf, 1.0], [0.0, 0.0, np.nan], [1.0, 1.0, np.inf], [0.0, 0.0, 0.0]),
+            strict=True,
+        )
+    )
+    hl, hw = np.concatenate([hl, [1.0, 1.0, 1.0]]), np.concatenate([hw, [1.0, 1.0, 1.0]])
+    n_b = x.shape[0]
+    rc = np.tile([1.0, 1.0, 0.0, -0.0, -1.0, 0.0, np.cos(0.1), np.cos(2.0)], (n_b, 1))
+    rs = np.tile([0.0, -0.0, 1.0, 1.0, 0.0, -1.0, np.sin(0.1), np.sin(2.0)], (n_b, 1))
+    n_k = rc.shape[1]
+    targets = np.arange(n_b, dtype=np.intp)
+    blocked, own, vis = np.zeros((n_b, n_k), bool), np.empty((n_b, n_k)), np.empty(n_b)
+    z, one = np.zeros(n_b), np.ones(n_b)
+    perception_kernels().rays_blocked(
+        x, y, yc, ys, hl, hw, z, one, z, one, np.array([0, n_b], np.intp), targets, np.zeros(n_b, np.intp), rc, rs,
+        blocked, own, vis,
+    )  # fmt: skip
+    with np.errstate(invalid="ignore"):  # the non-finite boxes
+        ent = visibility.ray_box_entry(rc[:, :, None], rs[:, :, None], x, y, yc, ys, hl, hw)  # (T, K, B)
+    ref_own = ent[targets, :, targets]
+    ent[targets, :, targets] = np.inf  # a box never occludes itself
+    ref_blocked = (ent < ref_own[:, :, None]).any(axis=2)
+    assert np.isnan(ref_own).any() and ref_blocked.any() and not ref_blocked.all()
+    # The entries only meet comparisons: the same values as numbers (the signs of NaNs and zeros may differ, as
+    # between numpy's own SIMD and scalar fmin / fmax loops).
+    nan = np.isnan(ref_own)
+    assert (np.isnan(own) == nan).all() and (own[~nan] == ref_own[~nan]).all()
+    assert (blocked == ref_blocked).all()
+    assert vis.tobytes() == (1.0 - np.add.reduce(ref_blocked, axis=1) * (1.0 / n_k)).tobytes()
+
+
+@_needs_numba
+@pytest.mark.parametrize("n_rays", [1, 5, 7])
+def test_compiled_extents_equal_numpy(n_rays: int) -> None:
+    """The corners, angular extents and ray angles (kernels corners, extents) equal _extent's and _boxes' numpy
+    values bit for bit: random boxes, boxes across the -x axis, on the axes, at the origin, non-finite."""
+    k = perception_kernels()
+    rng = np.random.default_rng(13)
+    n = 400
+    xy = rng.uniform(-60.0, 60.0, (n, 2))
+    xy[:40, 1] = rng.choice([0.0, -0.0, 1e-12], 40)
+    xy[:20, 0] = -np.abs(xy[:20, 0])
+    xy[40:44] = [[0.0, 0.0], [np.nan, 1.0], [np.inf, 0.0], [1.0, 0.0]]
+    yaw = rng.uniform(-4.0, 4.0, n)
+    yaw[44:60] = rng.choice([0.0, np.pi, -np.pi / 2], 16)
+    length, width = rng.uniform(0.0, 20.0, n), rng.uniform(0.0, 3.0, n)
+    with np.errstate(invalid="ignore"):
+        x, y, hl, hw, lo, hi, dist, cen, half, _rad = visibility._boxes(xy, yaw, length, width)
+        targets = np.sort(rng.choice(n, 150, replace=False)).astype(np.intp)
+        lt = lo[targets]
+        ang_ref = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)
+        theta = np.arctan2(y, x)
+        alpha = yaw - theta
+        along, across = np.empty((n, 4)), np.empty((n, 4))
+        k.corners(dist, hl, hw, np.cos(alpha), np.sin(alpha), along, across)
+        rel = np.arctan2(across, along)
+    got = [np.empty(n) for _ in range(4)] + [np.empty((150, n_rays))]
+    k.extents(theta, rel, targets, *got)
+    for a, b in zip(got, [lo, hi, cen, half, ang_ref], strict=True):
+        assert a.tobytes() == b.tobytes()

@@ -15,6 +15,9 @@ from numba import njit
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
+# Corner signs (front-left, rear-left, rear-right, front-right) along length and width (visibility._SX, _SY).
+_SX = np.array([1.0, -1.0, -1.0, 1.0])
+_SY = np.array([1.0, 1.0, -1.0, -1.0])
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -62,6 +65,58 @@ def _entry(
 
 
 @njit(cache=True, error_model="numpy")
+def corners(
+    d: np.ndarray, hl: np.ndarray, hw: np.ndarray, ca: np.ndarray, sa: np.ndarray, along: np.ndarray, across: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """The boxes' corners in line-of-sight coordinates (``visibility._extent``): ``along, across`` (B, 4), corner
+    signs (front-left, rear-left, rear-right, front-right) along the length and the width."""
+    for b in range(d.shape[0]):
+        lc = hl[b] * ca[b]
+        ws = hw[b] * sa[b]
+        ls = hl[b] * sa[b]
+        wc = hw[b] * ca[b]
+        for k in range(4):
+            sx = _SX[k]
+            sy = _SY[k]
+            along[b, k] = d[b] + lc * sx - ws * sy
+            across[b, k] = ls * sx + wc * sy
+
+
+@njit(cache=True, error_model="numpy")
+def extents(
+    theta: np.ndarray,
+    rel: np.ndarray,
+    targets: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    cen: np.ndarray,
+    half: np.ndarray,
+    ang: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """The boxes' angular extents ``lo, hi`` (``theta`` plus the corners' smallest and largest bearing ``rel``,
+    (B, 4)), their centres and half widths, and the targets' ray angles ``ang`` (T, K), spread evenly over the
+    extent (``visibility._boxes`` and ``_rays_blocked``)."""
+    for b in range(theta.shape[0]):
+        mn = rel[b, 0]
+        mx = rel[b, 0]
+        for k in range(1, 4):
+            mn = _min(mn, rel[b, k])
+            mx = _max(mx, rel[b, k])
+        lb = theta[b] + mn
+        hb = theta[b] + mx
+        lo[b] = lb
+        hi[b] = hb
+        cen[b] = 0.5 * (lb + hb)
+        half[b] = 0.5 * (hb - lb)
+    n_k = ang.shape[1]
+    for t in range(targets.shape[0]):
+        lt = lo[targets[t]]
+        wt = hi[targets[t]] - lt
+        for k in range(n_k):
+            ang[t, k] = lt + wt * ((k + 0.5) / n_k)
+
+
+@njit(cache=True, error_model="numpy")
 def rays_blocked(
     x: np.ndarray,
     y: np.ndarray,
@@ -71,8 +126,8 @@ def rays_blocked(
     hw: np.ndarray,
     cen: np.ndarray,
     half: np.ndarray,
-    near: np.ndarray,
-    far: np.ndarray,
+    dist: np.ndarray,
+    rad: np.ndarray,
     starts: np.ndarray,
     targets: np.ndarray,
     target_group: np.ndarray,
@@ -80,33 +135,41 @@ def rays_blocked(
     rs: np.ndarray,
     blocked: np.ndarray,
     own: np.ndarray,
+    vis: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
     """The candidate pairs and ray tests of ``visible_fraction_grouped`` (``_rays_blocked``), target by target.
 
     Box ``b`` of target ``t``'s scene is a candidate occluder when it is not the target, their angular extents
-    overlap (``|wrap(cen[t] - cen[b])| < half[t] + half[b]``) and it can be nearer (``near[b] < far[t]``,
-    ``near = dist - rad``, ``far = dist + rad``). ``own[t, k]`` gets ray ``(t, k)``'s entry into the target,
-    ``blocked[t, k]`` whether a candidate's entry is nearer (both (T, K), ``blocked`` all False on entry).
+    overlap (``|wrap(cen[t] - cen[b])| < half[t] + half[b]``) and it can be nearer (``dist[b] - rad[b] <
+    dist[t] + rad[t]``). ``own[t, k]`` gets ray ``(t, k)``'s entry into the target, ``blocked[t, k]`` whether a
+    candidate's entry is nearer (both (T, K), ``blocked`` all False on entry), ``vis[t]`` the share of its rays
+    not blocked (``1 - n_blocked * (1 / K)``).
     """
     n_k = rc.shape[1]
+    inv_k = 1.0 / n_k
     for t in range(targets.shape[0]):
         tb = targets[t]
         g = target_group[t]
         bx, by, byc, bys, bhl, bhw = x[tb], y[tb], yc[tb], ys[tb], hl[tb], hw[tb]
         for k in range(n_k):
             own[t, k] = _entry(rc[t, k], rs[t, k], bx, by, byc, bys, bhl, bhw)
-        ct, ht, ft = cen[tb], half[tb], far[tb]
+        ct, ht, ft = cen[tb], half[tb], dist[tb] + rad[tb]
         for b in range(starts[g], starts[g + 1]):
             if b == tb:
                 continue
             d = ct - cen[b]
             w = d - _TWO_PI * np.rint(d * _INV_TWO_PI)
-            if not (abs(w) < ht + half[b] and near[b] < ft):
+            if not (abs(w) < ht + half[b] and dist[b] - rad[b] < ft):
                 continue
             ox, oy, oyc, oys, ohl, ohw = x[b], y[b], yc[b], ys[b], hl[b], hw[b]
             for k in range(n_k):
                 if not blocked[t, k] and _entry(rc[t, k], rs[t, k], ox, oy, oyc, oys, ohl, ohw) < own[t, k]:
                     blocked[t, k] = True
+        n = 0
+        for k in range(n_k):
+            if blocked[t, k]:
+                n += 1
+        vis[t] = 1.0 - n * inv_k
 
 
 @njit(cache=True, inline="always", error_model="numpy")

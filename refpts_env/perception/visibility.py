@@ -173,21 +173,21 @@ def visible_fraction(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
-    x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
     kernels = perception_kernels()
     if kernels is not None:
-        starts = np.array([0, x.shape[0]], dtype=np.intp)
-        blocked, own, rc, rs = _rays_blocked_compiled(
-            kernels, (x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad), starts, targets, np.zeros(n_t, np.intp), n_rays
+        starts = np.array([0, xy.shape[0]], dtype=np.intp)
+        seg = [segments] if segments is not None else None
+        return _visible_fraction_compiled(
+            kernels, xy, yaw, length, width, starts, targets, np.zeros(n_t, np.intp), n_rays, seg
         )
-    else:
-        # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
-        ct, ht = cen[targets], half[targets]
-        overlap = np.abs(_wrap(ct[:, None] - cen)) < ht[:, None] + half
-        overlap &= dist - rad < (dist + rad)[targets, None]
-        overlap[np.arange(n_t), targets] = False
-        pt, pb = np.nonzero(overlap)
-        blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
+    x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
+    # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
+    ct, ht = cen[targets], half[targets]
+    overlap = np.abs(_wrap(ct[:, None] - cen)) < ht[:, None] + half
+    overlap &= dist - rad < (dist + rad)[targets, None]
+    overlap[np.arange(n_t), targets] = False
+    pt, pb = np.nonzero(overlap)
+    blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
     if segments is not None and segments.shape[0]:
         blocked |= (ray_segment_hit(rc.reshape(-1), rs.reshape(-1), segments).min(axis=1) < own.reshape(-1)).reshape(
             n_t, n_rays
@@ -255,32 +255,64 @@ def _ray_directions(lo: np.ndarray, hi: np.ndarray, targets: np.ndarray, n_rays:
     return np.cos(ang), np.sin(ang)
 
 
-def _rays_blocked_compiled(
+def _visible_fraction_compiled(
     kernels: ModuleType,
-    boxes: tuple[np.ndarray, ...],
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
     starts: np.ndarray,
     targets: np.ndarray,
     target_group: np.ndarray,
     n_rays: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_rays_blocked` with the candidate pairs of ``visible_fraction_grouped``, compiled (the same bits).
-
-    Args:
-        kernels: :mod:`refpts_env.perception._kernels`.
-        boxes: ``(x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad)`` of every box (:func:`_boxes`).
-        starts, targets, target_group: the scenes (as :func:`visible_fraction_grouped`).
-        n_rays: rays per target.
-    """
-    x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad = boxes
-    rc, rs = _ray_directions(lo, hi, targets, n_rays)
-    n_t = targets.shape[0]
+    segments: list[np.ndarray | None] | None,
+) -> np.ndarray:
+    """:func:`visible_fraction_grouped` on the compiled kernels (the same bits): the corners, extents, candidate
+    pairs and ray tests compiled; arctan2, hypot, cos and sin in numpy, the static segments too."""
+    n_t, n_b = targets.shape[0], xy.shape[0]
+    x, y = xy[:, 0], xy[:, 1]
+    hl, hw = 0.5 * length, 0.5 * width
+    # As _extent: corners in line-of-sight coordinates, so angles need no wrapping.
+    theta = np.arctan2(y, x)
+    dist = np.hypot(x, y)
+    alpha = yaw - theta
+    along, across = np.empty((n_b, 4)), np.empty((n_b, 4))
+    kernels.corners(dist, hl, hw, np.cos(alpha), np.sin(alpha), along, across)
+    rel = np.arctan2(across, along)
+    lo, hi, cen, half = np.empty(n_b), np.empty(n_b), np.empty(n_b), np.empty(n_b)
+    ang = np.empty((n_t, n_rays))
+    kernels.extents(theta, rel, targets, lo, hi, cen, half, ang)
+    rc, rs = np.cos(ang), np.sin(ang)
     blocked = np.zeros((n_t, n_rays), bool)
     own = np.empty((n_t, n_rays))
+    vis = np.empty(n_t)
     kernels.rays_blocked(
-        x, y, np.cos(yaw), np.sin(yaw), hl, hw, cen, half, dist - rad, dist + rad, starts, targets, target_group,
-        rc, rs, blocked, own,
+        x, y, np.cos(yaw), np.sin(yaw), hl, hw, cen, half, dist, np.hypot(hl, hw), starts, targets, target_group,
+        rc, rs, blocked, own, vis,
     )  # fmt: skip
-    return blocked, own, rc, rs
+    if segments is None or all(s is None or not s.shape[0] for s in segments):
+        return vis
+    _segments_block(segments, target_group, rc, rs, own, blocked)
+    return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
+
+
+def _segments_block(
+    segments: list[np.ndarray | None],
+    target_group: np.ndarray,
+    rc: np.ndarray,
+    rs: np.ndarray,
+    own: np.ndarray,
+    blocked: np.ndarray,
+) -> None:
+    """Mark in ``blocked`` (T, K) the rays a static segment of their scene crosses before the target."""
+    n_rays = rc.shape[1]
+    bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
+    for g, seg in enumerate(segments):
+        a, b = int(bounds[g]), int(bounds[g + 1])
+        if seg is None or not seg.shape[0] or a == b:
+            continue
+        hit = ray_segment_hit(rc[a:b].reshape(-1), rs[a:b].reshape(-1), seg).min(axis=1)
+        blocked[a:b] |= (hit < own[a:b].reshape(-1)).reshape(b - a, n_rays)
 
 
 def visible_fraction_grouped(
@@ -315,35 +347,32 @@ def visible_fraction_grouped(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
-    x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
     kernels = perception_kernels()
     if kernels is not None:
-        blocked, own, rc, rs = _rays_blocked_compiled(
+        return _visible_fraction_compiled(
             kernels,
-            (x, y, yaw, hl, hw, lo, hi, dist, cen, half, rad),
+            xy,
+            yaw,
+            length,
+            width,
             np.asarray(starts, dtype=np.intp),
             targets,
             np.asarray(target_group, dtype=np.intp),
             n_rays,
+            segments,
         )
-    else:
-        # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
-        nb = (starts[1:] - starts[:-1])[target_group]
-        pair_t = np.repeat(np.arange(n_t), nb)
-        first = np.cumsum(nb) - nb
-        pair_b = np.arange(pair_t.shape[0]) - (first - starts[target_group])[pair_t]
-        ov = np.abs(_wrap(cen[targets][pair_t] - cen[pair_b])) < half[targets][pair_t] + half[pair_b]
-        ov &= (dist - rad)[pair_b] < (dist + rad)[targets][pair_t]
-        ov &= pair_b != targets[pair_t]
-        sel = np.flatnonzero(ov)
-        pt, pb = pair_t[sel], pair_b[sel]
-        blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
+    x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
+    # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
+    nb = (starts[1:] - starts[:-1])[target_group]
+    pair_t = np.repeat(np.arange(n_t), nb)
+    first = np.cumsum(nb) - nb
+    pair_b = np.arange(pair_t.shape[0]) - (first - starts[target_group])[pair_t]
+    ov = np.abs(_wrap(cen[targets][pair_t] - cen[pair_b])) < half[targets][pair_t] + half[pair_b]
+    ov &= (dist - rad)[pair_b] < (dist + rad)[targets][pair_t]
+    ov &= pair_b != targets[pair_t]
+    sel = np.flatnonzero(ov)
+    pt, pb = pair_t[sel], pair_b[sel]
+    blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
     if segments is not None:
-        bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
-        for g, seg in enumerate(segments):
-            a, b = int(bounds[g]), int(bounds[g + 1])
-            if seg is None or not seg.shape[0] or a == b:
-                continue
-            hit = ray_segment_hit(rc[a:b].reshape(-1), rs[a:b].reshape(-1), seg).min(axis=1)
-            blocked[a:b] |= (hit < own[a:b].reshape(-1)).reshape(b - a, n_rays)
+        _segments_block(segments, target_group, rc, rs, own, blocked)
     return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
