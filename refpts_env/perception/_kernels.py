@@ -354,7 +354,9 @@ def fp_boxes(
     ly: np.ndarray,
     c_a: np.ndarray,
     s_a: np.ndarray,
-    ground: np.ndarray,
+    rows: np.ndarray,
+    wpos: np.ndarray,
+    wsize: np.ndarray,
     wvel: np.ndarray,
     size_mean: np.ndarray,
     size_std: np.ndarray,
@@ -410,7 +412,7 @@ def fp_boxes(
         s2 = _max(size_mean[ti, 2] + size_std[ti, 2] * g[i, 2], 0.5)
         pos[o, 0] = x
         pos[o, 1] = y
-        pos[o, 2] = ground[j] + 0.5 * s2
+        pos[o, 2] = (wpos[rows[j], 2] - 0.5 * wsize[rows[j], 2]) + 0.5 * s2  # on the agent's ground
         vel[o, 0] = vx
         vel[o, 1] = vy
         size[o, 0] = s0
@@ -520,13 +522,25 @@ def select(
     t_ag: np.ndarray,
     t_nd: np.ndarray,
     t_arg: np.ndarray,
+    lxc: np.ndarray,
+    lyc: np.ndarray,
+    wyaw: np.ndarray,
+    yaw_r: np.ndarray,
+    wsize: np.ndarray,
+    bxy: np.ndarray,
+    byaw: np.ndarray,
+    blen: np.ndarray,
+    bwid: np.ndarray,
 ) -> tuple[int, int]:  # pragma: no cover - compiled
     """The field-of-view culling of occluders and the targets (in range and view) of ``DetectorBatch._run``.
 
     Compacts the kept candidates ``ag, obj, nd`` in place (an occluding agent with a limited field of view
     keeps those with ``off <= half_fov + asn``, the angular radius ``asn``), writes the targets' indices into
     them to ``tgt``, their agents, distances and range fall-off exponents ``(nd - p50) / p_scale`` to ``t_ag``,
-    ``t_nd``, ``t_arg``, and each agent's first kept candidate and target to ``m_starts``, ``t_starts`` (A + 1).
+    ``t_nd``, ``t_arg``, each agent's first kept candidate and target to ``m_starts``, ``t_starts`` (A + 1), and
+    the kept candidates' boxes in their agent's frame for the occlusion test (``bxy`` from ``lxc, lyc``, ``byaw``
+    the heading relative to the agent, ``blen, bwid``). ``off`` holds the wrapped bearings off the mount
+    direction (their absolute value is taken here).
     ``off`` and ``asn`` are empty where every agent sees all round, resp. none culls. ``par`` (A, 7):
     ``full, occ, half_fov, range, min_range, p50, p_scale``. Returns the numbers of kept candidates and of
     targets.
@@ -545,13 +559,19 @@ def select(
             m_starts[j0] = k
             t_starts[j0] = t
         full = par[j, 0] > 0.0
-        o = off[m] if has_off else 0.0
+        o = abs(off[m]) if has_off else 0.0
         if has_asn and not full and par[j, 1] > 0.0 and not o <= par[j, 2] + asn[m]:
             continue
         d = nd[m]
+        r = obj[m]
         ag[k] = j
-        obj[k] = obj[m]
+        obj[k] = r
         nd[k] = d
+        bxy[k, 0] = lxc[m]
+        bxy[k, 1] = lyc[m]
+        byaw[k] = wyaw[r] - yaw_r[j]
+        blen[k] = wsize[r, 0]
+        bwid[k] = wsize[r, 1]
         if d <= par[j, 3] and d >= par[j, 4] and (full or o <= par[j, 2]):
             tgt[t] = k
             t_ag[t] = j
@@ -633,3 +653,17 @@ def hits(
                 k += 1
     h_starts[n_a] = k
     return k
+
+
+@njit(cache=True, error_model="numpy")
+def wrap_off(a: np.ndarray, ag: np.ndarray, mount: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """``a - mount[ag]`` wrapped in place by :func:`wrap_in_place` (the candidates' bearings off their agent's
+    mount direction); False (``a`` untouched) where the wrap's fast path does not apply."""
+    n = a.shape[0]
+    for i in range(n):
+        b = np.pi - (a[i] - mount[ag[i]])
+        if not (b >= -_TWO_PI and b < 2.0 * _TWO_PI):
+            return False
+    for i in range(n):
+        a[i] = a[i] - mount[ag[i]]
+    return wrap_in_place(a)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from types import ModuleType
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -99,6 +99,23 @@ _NO_CU = np.zeros((0, 2))
 _EMPTY = np.zeros(0)
 
 
+class _Tables(NamedTuple):
+    """The parameter tables of one list of agents (rows in the agents' order), contiguous for the kernels."""
+
+    ai: np.ndarray  # (A,) the agents
+    pa: np.ndarray  # (A, P) every parameter
+    tp: np.ndarray  # (A, 12) the true-positive kernel's (_TP_COLS)
+    fp: np.ndarray  # (A, 11) the false-alarm kernels' (_FP_COLS)
+    sel: np.ndarray  # (A, 7) select's (_SEL_COLS)
+    vis: np.ndarray  # (A, 4) visible's (_VIS_COLS, then 1.0 where the agent has a visibility exponent)
+    gather2: np.ndarray
+    mount: np.ndarray
+    lat: np.ndarray
+
+
+_MAX_TABLES = 64  # agent lists remembered (an episode sees a few: agents leave, the list shrinks)
+
+
 def _batchable(det: Any) -> bool:
     """Whether ``det`` is a plain :class:`Detector` of a kind the batch reproduces."""
     return type(det) is Detector and det.cfg.kind in ("sensor", "gt_fnfp")
@@ -157,15 +174,37 @@ class DetectorBatch:
         self._batch = [_batchable(d) for d in self.detectors]
         rows = [_row(d) if ok else [0.0] * len(_PARAMS) for d, ok in zip(self.detectors, self._batch, strict=True)]
         self._par = np.array(rows, dtype=np.float64).reshape(len(self.detectors), len(_PARAMS))
-        self._tp_par = np.ascontiguousarray(self._par[:, _TP_COLS])
-        self._fp_par = np.ascontiguousarray(self._par[:, _FP_COLS])
-        self._sel_par = np.ascontiguousarray(self._par[:, _SEL_COLS])
         has_ex = [
-            [float(ok and d.cfg.visibility_exponent > 0.0)] for d, ok in zip(self.detectors, self._batch, strict=True)
+            float(ok and d.cfg.visibility_exponent > 0.0) for d, ok in zip(self.detectors, self._batch, strict=True)
         ]
-        self._vis_par = np.ascontiguousarray(
-            np.concatenate([self._par[:, _VIS_COLS], np.array(has_ex, np.float64).reshape(-1, 1)], axis=1)
-        )
+        self._has_ex = np.array(has_ex, np.float64).reshape(-1, 1)
+        self._tables: dict[tuple[int, ...], _Tables] = {}
+
+    def _table(self, agents: list[int]) -> _Tables:
+        """The parameter tables of ``agents`` (built once per list of agents)."""
+        key = tuple(agents)
+        tab = self._tables.get(key)
+        if tab is None:
+            ai = np.array(agents, dtype=np.intp)
+            pa = self._par[ai]
+
+            def cols(c: list[int] | int) -> np.ndarray:
+                return np.ascontiguousarray(pa[:, c])
+
+            vis = np.ascontiguousarray(np.concatenate([pa[:, _VIS_COLS], self._has_ex[ai]], axis=1))
+            tab = _Tables(
+                ai,
+                pa,
+                cols(_TP_COLS),
+                cols(_FP_COLS),
+                cols(_SEL_COLS),
+                vis,
+                *(cols(_P[n]) for n in ("gather2", "mount", "lat")),
+            )
+            if len(self._tables) >= _MAX_TABLES:
+                self._tables.clear()
+            self._tables[key] = tab
+        return tab
 
     def detect_all(
         self,
@@ -199,10 +238,11 @@ class DetectorBatch:
             if not isinstance(r, np.random.Generator):
                 raise TypeError(f"rngs must be numpy Generators, got {type(r).__name__}")
         n_det = len(self.detectors)
-        for a in agents:
-            _agent_row(world, a)  # the same checks, in the same order, as detect
-            if a >= n_det:
-                raise ValueError(f"agent {a} has no detector: the batch holds {n_det}")
+        if not self._agents_ok(world, agents):
+            for a in agents:
+                _agent_row(world, a)  # the same checks, in the same order, as detect
+                if a >= n_det:
+                    raise ValueError(f"agent {a} has no detector: the batch holds {n_det}")
         out: list[ObjectSet | None] = [None] * len(agents)
         views: list[View | None] = [None] * len(agents)
         shared = len({id(r.bit_generator) for r in rngs}) < len(rngs)
@@ -220,6 +260,15 @@ class DetectorBatch:
                 out[j], views[j] = res[k], vws[k]
         return out, views  # type: ignore[return-value]
 
+    def _agents_ok(self, world: WorldState, agents: list[int]) -> bool:
+        """Whether every agent passes ``_agent_row``'s checks and has a detector (checked at once; where some
+        agent fails, the caller's loop raises the first agent's error, as ``detect`` would)."""
+        n = min(world.agent_rows.shape[0], len(self.detectors))
+        if not all(type(a) is int and 0 <= a < n for a in agents):
+            return False
+        r = world.agent_rows[agents]
+        return bool((r >= 0).all() and np.isfinite(world.pos[r]).all() and np.isfinite(world.yaw[r]).all())
+
     # ------------------------------------------------------------------ the batched detect
 
     def _run(
@@ -227,22 +276,22 @@ class DetectorBatch:
     ) -> tuple[list[ObjectSet], list[View | None]]:
         n_a = len(agents)
         dets = [self.detectors[a] for a in agents]
-        ai = np.array(agents, dtype=np.intp)
+        tab = self._table(agents)
+        ai, pa = tab.ai, tab.pa  # pa (A, P)
         rows = world.agent_rows[ai].astype(np.intp)
-        pa = self._par[ai]  # (A, P)
         yaw_r = world.yaw[rows]
         yl = yaw_r.tolist()
         c_a = np.array([math.cos(v) for v in yl])
         s_a = np.array([math.sin(v) for v in yl])
 
-        lat = pa[:, _P["lat"]]
+        lat = tab.lat
         full = pa[:, _P["full"]] > 0.0
         occ = pa[:, _P["occ"]] > 0.0
         kernels = perception_kernels()
         if kernels is not None:
             # lx, ly, the candidates, the culling and the targets in two compiled passes (the trigonometry in numpy).
-            lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts = self._candidates_compiled(
-                kernels, world, pa, ai, rows, c_a, s_a, lat, full, occ
+            lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts, boxes = self._candidates_compiled(
+                kernels, world, tab, yaw_r, rows, c_a, s_a, lat, full, occ
             )
             t_bounds = t_starts.tolist()
         else:
@@ -286,7 +335,13 @@ class DetectorBatch:
         # Visible fractions (as Detector._visibility) of the occluding agents' targets.
         vis = np.ones(tgt.shape[0])
         if occ.any() and tgt.shape[0]:
-            self._visibility(world, dets, rows, yaw_r, occ, ag, obj, lx, ly, tgt, t_ag, m_starts, t_starts, vis)
+            if kernels is None:
+                xy = np.empty((obj.shape[0], 2))  # (B, 2) like Detector's column_stack (strided columns)
+                xy[:, 0] = lx[ag, obj]
+                xy[:, 1] = ly[ag, obj]
+                size = world.size[obj]
+                boxes = (xy, world.yaw[obj] - yaw_r[ag], size[:, 0], size[:, 1])
+            self._visibility(world, dets, rows, occ, ag, boxes, tgt, t_ag, m_starts, vis)
         # Detection probability (as _detect_prob and _range_factor); exp(-inf) = 0 gives p0 exactly without fall-off.
         if kernels is not None:
             e = np.exp(t_arg)
@@ -300,7 +355,7 @@ class DetectorBatch:
             p, ok = np.empty(n_t), np.empty(n_t, bool)
             vt, p_vis = np.empty(n_t, np.intp), np.empty(n_t)
             v_starts = np.empty(n_a + 1, np.intp)
-            n_v = kernels.visible(t_ag, tgt, e, vis, w, self._vis_par[ai], p, ok, vt, p_vis, v_starts)
+            n_v = kernels.visible(t_ag, tgt, e, vis, w, tab.vis, p, ok, vt, p_vis, v_starts)
             vt, p_vis = vt[:n_v], p_vis[:n_v]
         else:
             e = np.exp((t_nd - tp[:, _P["p50"]]) / tp[:, _P["p_scale"]])
@@ -388,9 +443,9 @@ class DetectorBatch:
                     score_fp[a:b] = r.beta(d.cfg.score_fp[0], d.cfg.score_fp[1], n_fp[j])
 
         f_ag = np.repeat(np.arange(n_a), n_fp)
-        counts = np.diff(h_starts) + np.diff(f_starts)
-        o_starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.intp)
-        n_o = int(o_starts[-1])
+        counts = [h_bounds[j + 1] - h_bounds[j] + n_fp[j] for j in range(n_a)]
+        o_bounds = [h + f for h, f in zip(h_bounds, f_bounds, strict=True)]
+        n_o = o_bounds[-1]
         pos = np.empty((n_o, 3))
         vel = np.empty((n_o, 2))
         size = np.empty((n_o, 3))
@@ -402,7 +457,7 @@ class DetectorBatch:
         if kernels is not None:
             # Each agent's true positives, then its false alarms, written in place (the same bits).
             self._boxes_compiled(
-                kernels, world, ai, c_a, s_a, yaw_r, rows, obj, nd, m_starts, lx, ly, h, h_ag, nz, cu, score_tp,
+                kernels, world, tab, c_a, s_a, yaw_r, rows, obj, nd, m_starts, lx, ly, h, h_ag, nz, cu, score_tp,
                 h_starts, f_starts, f_ag, fu, fg, score_fp, out,
             )  # fmt: skip
             if not kernels.wrap_in_place(yaw):
@@ -417,6 +472,7 @@ class DetectorBatch:
                 world, pa, c_a, s_a, yaw_r, rows, ag, obj, nd, m_starts, lx, ly, f_ag, fu, fg
             )
             # Assemble: each agent's true positives, then its false alarms.
+            o_starts = np.array(o_bounds, np.intp)
             tp_at = np.arange(n_hit) + (o_starts[:-1] - h_starts[:-1])[h_ag]
             fp_at = np.arange(n_f) + (o_starts[:-1] + np.diff(h_starts) - f_starts[:-1])[f_ag]
             pos[tp_at], pos[fp_at] = tpos, fpos
@@ -431,7 +487,7 @@ class DetectorBatch:
         age = np.repeat(lat, counts)
         res = []
         for j, d in enumerate(dets):
-            a, b = int(o_starts[j]), int(o_starts[j + 1])
+            a, b = o_bounds[j], o_bounds[j + 1]
             g = gid[a:b]
             res.append(
                 ObjectSet.from_canonical(
@@ -456,19 +512,18 @@ class DetectorBatch:
         world: WorldState,
         dets: list[Detector],
         rows: np.ndarray,
-        yaw_r: np.ndarray,
         occ: np.ndarray,
         ag: np.ndarray,
-        obj: np.ndarray,
-        lx: np.ndarray,
-        ly: np.ndarray,
+        boxes: tuple[np.ndarray, ...],
         tgt: np.ndarray,
         t_ag: np.ndarray,
         m_starts: np.ndarray,
-        t_starts: np.ndarray,
         vis: np.ndarray,
     ) -> None:
-        """Fill ``vis`` for the targets of occluding agents (one grouped pass per ray count)."""
+        """Fill ``vis`` for the targets of occluding agents (one grouped pass per ray count).
+
+        ``boxes``: the candidates' ``(xy (B, 2), yaw, length, width)`` in their agent's frame.
+        """
         rays = {d.cfg.visibility_rays for d, o in zip(dets, occ, strict=True) if o}
         for k in sorted(rays):
             grp = [j for j, d in enumerate(dets) if occ[j] and d.cfg.visibility_rays == k]
@@ -488,18 +543,13 @@ class DetectorBatch:
                 t_grp = np.searchsorted(np.array(grp), t_ag[t_sel])
                 cnt = np.array([m_starts[j + 1] - m_starts[j] for j in grp], dtype=np.intp)
                 starts = np.concatenate([[0], np.cumsum(cnt)]).astype(np.intp)
-            g_ag = ag if b_idx is None else ag[b_idx]
-            g_obj = obj if b_idx is None else obj[b_idx]
-            size = world.size[g_obj]
-            xy = np.empty((g_obj.shape[0], 2))  # (B, 2) like Detector's column_stack (strided columns)
-            xy[:, 0] = lx[g_ag, g_obj]
-            xy[:, 1] = ly[g_ag, g_obj]
+            xy, yaw, length, width = boxes if b_idx is None else (b[b_idx] for b in boxes)
             segs = [dets[j]._segments(world, int(rows[j])) for j in grp]
             v = visible_fraction_grouped(
                 xy,
-                world.yaw[g_obj] - yaw_r[g_ag],
-                size[:, 0],
-                size[:, 1],
+                yaw,
+                length,
+                width,
                 starts,
                 t_loc,
                 t_grp,
@@ -515,8 +565,8 @@ class DetectorBatch:
         self,
         kernels: ModuleType,
         world: WorldState,
-        pa: np.ndarray,
-        ai: np.ndarray,
+        tab: _Tables,
+        yaw_r: np.ndarray,
         rows: np.ndarray,
         c_a: np.ndarray,
         s_a: np.ndarray,
@@ -527,9 +577,11 @@ class DetectorBatch:
         """The local frames, candidates and targets of :meth:`_run`'s numpy path, compiled (the same bits).
 
         Returns:
-            ``(lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts)`` as the numpy path computes them,
-            ``t_arg`` the targets' ``(nd - p50) / p_scale``.
+            ``(lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts, boxes)`` as the numpy path computes
+            them, ``t_arg`` the targets' ``(nd - p50) / p_scale``, ``boxes`` the candidates' ``(xy, yaw, length,
+            width)`` in their agent's frame.
         """
+        pa = tab.pa
         n_a, n = rows.shape[0], world.pos.shape[0]
         cap = n_a * n
         lx = np.empty((n_a, n))
@@ -545,27 +597,34 @@ class DetectorBatch:
         rad = 0.5 * np.hypot(world.size[:, 0], world.size[:, 1]) if cull else _EMPTY
         q = np.empty(cap) if cull else _EMPTY
         m = kernels.candidates(
-            world.pos, world.vel, rows, c_a, s_a, lat, pa[:, _P["gather2"]], rad, lx, ly, ag, obj, nd, lxc, lyc, q
+            world.pos, world.vel, rows, c_a, s_a, lat, tab.gather2, rad, lx, ly, ag, obj, nd, lxc, lyc, q
         )
         ag, obj, nd = ag[:m], obj[:m], nd[:m]
         off = asn = _EMPTY
         if fov:
-            off = np.abs(wrap_angle(np.arctan2(lyc[:m], lxc[:m]) - pa[ag, _P["mount"]]))
+            # The bearings off the mount direction, wrapped (their absolute value is taken in select).
+            off = np.arctan2(lyc[:m], lxc[:m])
+            if not kernels.wrap_off(off, ag, tab.mount):
+                off = wrap_angle(off - pa[ag, _P["mount"]])
             if cull:
                 asn = np.arcsin(q[:m])
         tgt, t_ag = np.empty(m, np.intp), np.empty(m, np.intp)
         t_nd, t_arg = np.empty(m), np.empty(m)
         m_starts = np.empty(n_a + 1, np.intp)
         t_starts = np.empty(n_a + 1, np.intp)
-        sel = self._sel_par[ai]
-        k, t = kernels.select(ag, obj, nd, off, asn, sel, n_a, m_starts, tgt, t_starts, t_ag, t_nd, t_arg)
-        return lx, ly, ag[:k], obj[:k], nd[:k], tgt[:t], t_ag[:t], t_nd[:t], t_arg[:t], m_starts, t_starts
+        bxy, byaw, blen, bwid = np.empty((m, 2)), np.empty(m), np.empty(m), np.empty(m)
+        k, t = kernels.select(
+            ag, obj, nd, off, asn, tab.sel, n_a, m_starts, tgt, t_starts, t_ag, t_nd, t_arg, lxc, lyc, world.yaw,
+            yaw_r, world.size, bxy, byaw, blen, bwid,
+        )  # fmt: skip
+        boxes = (bxy[:k], byaw[:k], blen[:k], bwid[:k])
+        return lx, ly, ag[:k], obj[:k], nd[:k], tgt[:t], t_ag[:t], t_nd[:t], t_arg[:t], m_starts, t_starts, boxes
 
     def _boxes_compiled(
         self,
         kernels: ModuleType,
         world: WorldState,
-        ai: np.ndarray,
+        tab: _Tables,
         c_a: np.ndarray,
         s_a: np.ndarray,
         yaw_r: np.ndarray,
@@ -593,22 +652,21 @@ class DetectorBatch:
         false alarms' bearings and bases' headings in numpy."""
         wpos, wvel, wsize, wyaw = world.pos, world.vel, world.size, world.yaw
         kernels.true_boxes(
-            h_ag, h, obj, nd, lx, ly, self._tp_par[ai], c_a, s_a, yaw_r, wpos, wvel, wsize, wyaw, world.cls,
+            h_ag, h, obj, nd, lx, ly, tab.tp, c_a, s_a, yaw_r, wpos, wvel, wsize, wyaw, world.cls,
             world.ids, nz, _NO_CU if cu is None else cu, _VEHICLE_CLASSES, score_tp, f_starts, *out,
         )  # fmt: skip
         n_f = f_ag.shape[0]
         if not n_f:
             return
-        fpar = self._fp_par[ai]
+        fpar = tab.fp
         th = np.empty(n_f)
         base = np.empty(n_f, np.intp)
         byaw = np.empty(n_f)
         kernels.fp_bases(f_ag, fu, fpar, m_starts, obj, nd, rows, wyaw, yaw_r, th, base, byaw)
-        ground = wpos[rows, 2] - 0.5 * wsize[rows, 2]
         kernels.fp_boxes(
             f_ag, fu, fg, fpar, np.cos(th), np.sin(th), base, byaw, np.cos(byaw), np.sin(byaw), lx, ly, c_a, s_a,
-            ground, wvel, _FP_SIZE_MEAN, _FP_SIZE_STD, _FP_CLS, _FP_TRUCK_PROB, _FP_ALONG_M, _LANE_M, score_fp,
-            h_starts, *out,
+            rows, wpos, wsize, wvel, _FP_SIZE_MEAN, _FP_SIZE_STD, _FP_CLS, _FP_TRUCK_PROB, _FP_ALONG_M, _LANE_M,
+            score_fp, h_starts, *out,
         )  # fmt: skip
 
     @staticmethod
