@@ -194,6 +194,32 @@ def test_detect_all_rejects_bad_input() -> None:
         batch.detect_all(world3, [0, 2], g)
 
 
+def test_detect_all_checks_every_agent_as_detect() -> None:
+    """The agents are checked at once; where one fails, the first failing agent's error is the one detect raises."""
+    rng = np.random.default_rng(14)
+    world = _world(rng, 30, 3, False)
+    batch = DetectorBatch([Detector(PROFILES["radar"]) for _ in range(3)])
+    g = [np.random.default_rng(k) for k in range(3)]
+    ref, _ = batch.detect_all(world, [0, 1, 2], [np.random.default_rng(k) for k in range(3)])
+    got, _ = batch.detect_all(world, [np.int64(0), 1, np.int32(2)], g)  # numpy integers take the per-agent checks
+    for o, o2 in zip(ref, got, strict=True):
+        _assert_same_set(o, o2)
+    pos = world.pos.copy()
+    pos[world.agent_rows[1], 0] = np.nan
+    with pytest.raises(ValueError, match="agent 1 has a non-finite pose"):
+        batch.detect_all(replace(world, pos=pos), [0, 1, 2], g)
+    yaw = world.yaw.copy()
+    yaw[world.agent_rows[2]] = np.inf
+    with pytest.raises(ValueError, match="agent 2 has a non-finite pose"):
+        batch.detect_all(replace(world, yaw=yaw), [0, 1, 2], g)
+    rows = world.agent_rows.copy()
+    rows[0] = -1
+    with pytest.raises(KeyError, match="agent 0 is not present"):
+        batch.detect_all(replace(world, agent_rows=rows, pos=pos), [0, 1, 2], g)  # agent 0's error comes first
+    with pytest.raises(TypeError, match="integer"):
+        batch.detect_all(world, [0, True], g[:2])
+
+
 def test_visible_fraction_grouped_equals_one_call_per_scene() -> None:
     rng = np.random.default_rng(10)
     scenes, segs = [], []

@@ -1,11 +1,21 @@
-"""Compiled (numba) kernels of perception: the occlusion ray test of :mod:`refpts_env.perception.visibility`.
+"""Compiled (numba) kernels of perception: the occlusion test of :mod:`refpts_env.perception.visibility` and the
+detection steps of :class:`refpts_env.perception.batch.DetectorBatch`.
 
-Imported lazily through :func:`refpts_env.kernels.perception_kernels`; without numba the numpy path runs.
-Pair by pair and ray by ray the kernels do the numpy path's operations in its order, each rounded once (numba's
-defaults: no fastmath, no fused multiply-add), with numpy's NaN rules (``fmin``/``fmax`` skip a NaN,
-``maximum`` keeps it, a comparison with NaN is false). The transcendental inputs (the boxes' angular extents,
-the rays' and the boxes' cosines and sines) are computed by numpy and passed in, so both paths give the same
-bits (``tests/test_speed_equivalence.py`` compares them).
+Imported lazily through :func:`refpts_env.kernels.perception_kernels`; without numba the numpy code runs (the
+kernels' reference). Element by element the kernels do the numpy code's operations in its order, each rounded
+once (numba's defaults: no fastmath, no fused multiply-add), with numpy's NaN rules (``fmin``/``fmax`` skip a
+NaN, ``maximum``/``minimum`` keep it, a comparison with NaN is false). The transcendental values (arctan2,
+hypot, cos, sin, arcsin, exp, the visibility power) are computed by numpy and passed in, and every random draw
+stays with the caller, so both paths give the same bits (``tests/test_detect_batch.py`` compares them):
+
+* occlusion: :func:`corners`, :func:`extents` (angular extents, ray angles) and :func:`rays_blocked` (candidate
+  pairs, slab tests, visible fractions);
+* the batch: :func:`candidates` (local frames, gathering), :func:`wrap_off` (the bearings' wrap),
+  :func:`select` (FOV culling, targets), :func:`visible` (probabilities, thresholds), :func:`hits`,
+  :func:`true_boxes`, :func:`fp_bases` and :func:`fp_boxes` (the detected and the false-alarm boxes, written in
+  place), :func:`wrap_in_place` (``wrap_angle``'s fast path).
+
+The kernels index without bounds checks: their callers pass consistent shapes.
 """
 
 from __future__ import annotations
@@ -210,6 +220,8 @@ def true_boxes(
     cu: np.ndarray,
     veh: np.ndarray,
     score_in: np.ndarray,
+    src: np.ndarray,
+    latency: np.ndarray,
     f_starts: np.ndarray,
     pos: np.ndarray,
     vel: np.ndarray,
@@ -218,13 +230,16 @@ def true_boxes(
     cls: np.ndarray,
     gid: np.ndarray,
     score: np.ndarray,
+    source: np.ndarray,
+    age: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
     """The boxes of the detected candidates ``h`` (rows ``obj[h]`` at ``nd[h]``) of ``DetectorBatch._true_boxes``
     (``Detector._measure`` and ``_confuse``), each written at its place in the agents' outputs (detection ``i`` of
     agent ``j`` at ``i + f_starts[j]``: after the earlier agents' false alarms).
 
     ``par`` (A, 12): each agent's ``rbf, noisy, rs0, rs1, rs2, cs0, cs1, vs0, vs1, ssf, yaw_std, cc``;
-    ``cu`` (K, 2) the class confusion draws, or a (0, 2) array when no agent confuses classes.
+    ``cu`` (K, 2) the class confusion draws, or a (0, 2) array when no agent confuses classes; ``score_in`` the
+    scores, ``src`` and ``latency`` each agent's id and latency (the source and age of its detections).
     """
     nv = veh.shape[0]
     has_cu = cu.shape[0] > 0
@@ -289,6 +304,8 @@ def true_boxes(
         cls[o] = cl
         gid[o] = wids[r]
         score[o] = score_in[i]
+        source[o] = src[j]
+        age[o] = latency[j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -365,6 +382,8 @@ def fp_boxes(
     along_m: float,
     lane_m: float,
     score_in: np.ndarray,
+    src: np.ndarray,
+    latency: np.ndarray,
     h_starts: np.ndarray,
     pos: np.ndarray,
     vel: np.ndarray,
@@ -373,6 +392,8 @@ def fp_boxes(
     cls: np.ndarray,
     gid: np.ndarray,
     score: np.ndarray,
+    source: np.ndarray,
+    age: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
     """The false-alarm boxes of ``DetectorBatch._plausible`` from their draws and the numpy cosines and sines
     (``cth, sth`` of the bearings, ``cb, sb`` of the bases' headings), false alarm ``i`` of agent ``j`` written
@@ -422,6 +443,8 @@ def fp_boxes(
         cls[o] = fp_cls[ti]
         gid[o] = -1
         score[o] = score_in[i]
+        source[o] = src[j]
+        age[o] = latency[j]
 
 
 @njit(cache=True, error_model="numpy")

@@ -8,6 +8,12 @@ still draws from its own stream the same numbers, in the same order and count, a
 ``detect`` would. Per element the arithmetic is the single-agent code's, operation for
 operation, so every detection is bit-identical (``tests/test_detect_batch.py``).
 
+With numba the geometry, the culling, the occlusion test, the thresholds and the boxes run in compiled
+passes (:mod:`refpts_env.perception._kernels`, through :func:`refpts_env.kernels.perception_kernels`) that
+do the numpy path's operations in its order; the trigonometric and exponential functions and every random
+draw stay in numpy. Without numba the numpy path runs; the two give the same bits
+(``tests/test_detect_batch.py`` compares them).
+
 Detectors the batch does not cover (``perfect`` and ``adversarial`` kinds, other detector
 classes such as the query detector) run their own ``detect`` inside :meth:`DetectorBatch.detect_all`,
 as do all agents when two of them share a bit generator (their draws would interleave).
@@ -111,6 +117,7 @@ class _Tables(NamedTuple):
     gather2: np.ndarray
     mount: np.ndarray
     lat: np.ndarray
+    src: np.ndarray  # (A,) int16 the agents (the detections' source)
 
 
 _MAX_TABLES = 64  # agent lists remembered (an episode sees a few: agents leave, the list shrinks)
@@ -200,6 +207,7 @@ class DetectorBatch:
                 cols(_SEL_COLS),
                 vis,
                 *(cols(_P[n]) for n in ("gather2", "mount", "lat")),
+                ai.astype(np.int16),
             )
             if len(self._tables) >= _MAX_TABLES:
                 self._tables.clear()
@@ -266,8 +274,13 @@ class DetectorBatch:
         n = min(world.agent_rows.shape[0], len(self.detectors))
         if not all(type(a) is int and 0 <= a < n for a in agents):
             return False
+        if not agents:
+            return True
         r = world.agent_rows[agents]
-        return bool((r >= 0).all() and np.isfinite(world.pos[r]).all() and np.isfinite(world.yaw[r]).all())
+        if not r.min() >= 0:
+            return False
+        every = np.logical_and.reduce  # (ndarray.all's Python wrapper costs more than the test here)
+        return bool(every(np.isfinite(world.pos[r]), axis=None) and every(np.isfinite(world.yaw[r])))
 
     # ------------------------------------------------------------------ the batched detect
 
@@ -442,7 +455,7 @@ class DetectorBatch:
                 if d.cfg.kind == "sensor":
                     score_fp[a:b] = r.beta(d.cfg.score_fp[0], d.cfg.score_fp[1], n_fp[j])
 
-        f_ag = np.repeat(np.arange(n_a), n_fp)
+        f_ag = np.array([j for j in range(n_a) for _ in range(n_fp[j])], np.intp)
         counts = [h_bounds[j + 1] - h_bounds[j] + n_fp[j] for j in range(n_a)]
         o_bounds = [h + f for h, f in zip(h_bounds, f_bounds, strict=True)]
         n_o = o_bounds[-1]
@@ -455,6 +468,8 @@ class DetectorBatch:
         gid = np.empty(n_o, np.int64)
         out = (pos, vel, size, yaw, cls, gid, score)
         if kernels is not None:
+            source, age = np.empty(n_o, np.int16), np.empty(n_o)
+            out += (source, age)
             # Each agent's true positives, then its false alarms, written in place (the same bits).
             self._boxes_compiled(
                 kernels, world, tab, c_a, s_a, yaw_r, rows, obj, nd, m_starts, lx, ly, h, h_ag, nz, cu, score_tp,
@@ -483,8 +498,8 @@ class DetectorBatch:
             cls[tp_at], cls[fp_at] = tcls, fcls
             gid[tp_at], gid[fp_at] = tgid, -1
             yaw = wrap_angle(yaw)
-        source = np.repeat(np.array(agents, np.int16), counts)
-        age = np.repeat(lat, counts)
+            source = np.repeat(np.array(agents, np.int16), counts)
+            age = np.repeat(lat, counts)
         res = []
         for j, d in enumerate(dets):
             a, b = o_bounds[j], o_bounds[j + 1]
@@ -648,12 +663,12 @@ class DetectorBatch:
         out: tuple[np.ndarray, ...],
     ) -> None:
         """:meth:`_true_boxes`, :meth:`_plausible` and their assembly into ``out`` (pos, vel, size, raw yaw, cls,
-        gt_id, score; each agent's detections, then its false alarms), compiled; the cosines and sines of the
-        false alarms' bearings and bases' headings in numpy."""
+        gt_id, score, source, age; each agent's detections, then its false alarms), compiled; the cosines and
+        sines of the false alarms' bearings and bases' headings in numpy."""
         wpos, wvel, wsize, wyaw = world.pos, world.vel, world.size, world.yaw
         kernels.true_boxes(
             h_ag, h, obj, nd, lx, ly, tab.tp, c_a, s_a, yaw_r, wpos, wvel, wsize, wyaw, world.cls,
-            world.ids, nz, _NO_CU if cu is None else cu, _VEHICLE_CLASSES, score_tp, f_starts, *out,
+            world.ids, nz, _NO_CU if cu is None else cu, _VEHICLE_CLASSES, score_tp, tab.src, tab.lat, f_starts, *out,
         )  # fmt: skip
         n_f = f_ag.shape[0]
         if not n_f:
@@ -666,7 +681,7 @@ class DetectorBatch:
         kernels.fp_boxes(
             f_ag, fu, fg, fpar, np.cos(th), np.sin(th), base, byaw, np.cos(byaw), np.sin(byaw), lx, ly, c_a, s_a,
             rows, wpos, wsize, wvel, _FP_SIZE_MEAN, _FP_SIZE_STD, _FP_CLS, _FP_TRUCK_PROB, _FP_ALONG_M, _LANE_M,
-            score_fp, h_starts, *out,
+            score_fp, tab.src, tab.lat, h_starts, *out,
         )  # fmt: skip
 
     @staticmethod

@@ -6,6 +6,10 @@ extent; a ray is blocked when it enters another box, or crosses a static occlude
 segment, before it enters the target. The visible fraction is the share of unblocked
 rays. Only (target, box) pairs whose angular extents overlap are ray-tested; callers
 should still cull by distance first.
+
+With numba the corners, extents, candidate pairs and ray tests run compiled
+(:mod:`refpts_env.perception._kernels`), with the same results as the numpy code (the
+path without numba and the kernels' reference).
 """
 
 from __future__ import annotations
