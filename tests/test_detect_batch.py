@@ -403,6 +403,21 @@ def test_compiled_detect_all_equals_numpy_on_random_mixes(seed: int, monkeypatch
 
 
 @_needs_numba
+def test_float32_worlds_and_boxes_take_the_numpy_path(monkeypatch) -> None:
+    """The kernels are compiled for float64: other dtypes get numpy's promotions, on either path."""
+    rng = np.random.default_rng(15)
+    cfgs = _configs()[:4]
+    world = _world(rng, 80, 4, True)
+    world = replace(world, **{f: getattr(world, f).astype(np.float32) for f in ("pos", "vel", "size", "yaw")})
+    assert _run_both(cfgs, world, 1, 2, True, monkeypatch) > 20
+    xy = rng.uniform(-30.0, 30.0, (20, 2)).astype(np.float32)
+    args = (xy, np.zeros(20, np.float32), np.full(20, 4.6), np.full(20, 1.8), np.arange(20))
+    got = visible_fraction(*args)
+    _numpy_path(monkeypatch)
+    assert got.tobytes() == visible_fraction(*args).tobytes()
+
+
+@_needs_numba
 def test_compiled_detect_all_equals_numpy_at_the_thresholds(monkeypatch) -> None:
     """Objects exactly at the range and the minimum range, and long occluders centred exactly on the gather radius
     in front of a target at the range (standing objects straight ahead: positions and distances exact); each

@@ -301,6 +301,10 @@ class DetectorBatch:
         full = pa[:, _P["full"]] > 0.0
         occ = pa[:, _P["occ"]] > 0.0
         kernels = perception_kernels()
+        if kernels is not None and not all(
+            a.dtype == np.float64 for a in (world.pos, world.vel, world.size, world.yaw)
+        ):
+            kernels = None  # compiled for float64 worlds (numpy promotes other dtypes its own way)
         if kernels is not None:
             # lx, ly, the candidates, the culling and the targets in two compiled passes (the trigonometry in numpy).
             lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts, boxes = self._candidates_compiled(

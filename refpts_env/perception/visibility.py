@@ -177,7 +177,7 @@ def visible_fraction(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
-    kernels = perception_kernels()
+    kernels = _kernels_for(xy, yaw, length, width)
     if kernels is not None:
         starts = np.array([0, xy.shape[0]], dtype=np.intp)
         seg = [segments] if segments is not None else None
@@ -250,6 +250,14 @@ def _rays_blocked(
     if pt.shape[0]:
         blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
     return blocked.reshape(n_t, n_rays), own, rc, rs
+
+
+def _kernels_for(*arrays: np.ndarray) -> ModuleType | None:
+    """The compiled kernels where the boxes are float64 arrays (the dtype they are compiled for), else None."""
+    kernels = perception_kernels()
+    if kernels is None or not all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in arrays):
+        return None
+    return kernels
 
 
 def _ray_directions(lo: np.ndarray, hi: np.ndarray, targets: np.ndarray, n_rays: int) -> tuple[np.ndarray, np.ndarray]:
@@ -351,7 +359,7 @@ def visible_fraction_grouped(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
-    kernels = perception_kernels()
+    kernels = _kernels_for(xy, yaw, length, width)
     if kernels is not None:
         return _visible_fraction_compiled(
             kernels,
