@@ -118,6 +118,12 @@ class _Tables(NamedTuple):
     mount: np.ndarray
     lat: np.ndarray
     src: np.ndarray  # (A,) int16 the agents (the detections' source)
+    full: np.ndarray  # (A,) bool: 360 deg field of view
+    occ: np.ndarray  # (A,) bool: occlusion
+    fov: bool  # some agent's field of view is limited
+    cull: bool  # ... and it occludes (its occluders are culled to the FOV)
+    groups: list[tuple[int, list[int]]]  # (ray count, the occluding agents with it), ascending counts
+    any_cc: bool  # some agent confuses classes
 
 
 _MAX_TABLES = 64  # agent lists remembered (an episode sees a few: agents leave, the list shrinks)
@@ -199,6 +205,10 @@ class DetectorBatch:
                 return np.ascontiguousarray(pa[:, c])
 
             vis = np.ascontiguousarray(np.concatenate([pa[:, _VIS_COLS], self._has_ex[ai]], axis=1))
+            dets = [self.detectors[a] for a in agents]
+            full, occ = pa[:, _P["full"]] > 0.0, pa[:, _P["occ"]] > 0.0
+            rays = sorted({d.cfg.visibility_rays for d, o in zip(dets, occ, strict=True) if o})
+            groups = [(k, [j for j, d in enumerate(dets) if occ[j] and d.cfg.visibility_rays == k]) for k in rays]
             tab = _Tables(
                 ai,
                 pa,
@@ -208,6 +218,12 @@ class DetectorBatch:
                 vis,
                 *(cols(_P[n]) for n in ("gather2", "mount", "lat")),
                 ai.astype(np.int16),
+                full,
+                occ,
+                not full.all(),
+                bool((~full & occ).any()) and not full.all(),
+                groups,
+                any(d.cfg.class_confusion > 0.0 for d in dets),
             )
             if len(self._tables) >= _MAX_TABLES:
                 self._tables.clear()
@@ -298,8 +314,7 @@ class DetectorBatch:
         s_a = np.array([math.sin(v) for v in yl])
 
         lat = tab.lat
-        full = pa[:, _P["full"]] > 0.0
-        occ = pa[:, _P["occ"]] > 0.0
+        full, occ = tab.full, tab.occ
         kernels = perception_kernels()
         if kernels is not None and not all(
             a.dtype == np.float64 for a in (world.pos, world.vel, world.size, world.yaw)
@@ -308,7 +323,7 @@ class DetectorBatch:
         if kernels is not None:
             # lx, ly, the candidates, the culling and the targets in two compiled passes (the trigonometry in numpy).
             lx, ly, ag, obj, nd, tgt, t_ag, t_nd, t_arg, m_starts, t_starts, boxes = self._candidates_compiled(
-                kernels, world, tab, yaw_r, rows, c_a, s_a, lat, full, occ
+                kernels, world, tab, yaw_r, rows, c_a, s_a, lat
             )
             t_bounds = t_starts.tolist()
         else:
@@ -351,14 +366,14 @@ class DetectorBatch:
 
         # Visible fractions (as Detector._visibility) of the occluding agents' targets.
         vis = np.ones(tgt.shape[0])
-        if occ.any() and tgt.shape[0]:
+        if tab.groups and tgt.shape[0]:
             if kernels is None:
                 xy = np.empty((obj.shape[0], 2))  # (B, 2) like Detector's column_stack (strided columns)
                 xy[:, 0] = lx[ag, obj]
                 xy[:, 1] = ly[ag, obj]
                 size = world.size[obj]
                 boxes = (xy, world.yaw[obj] - yaw_r[ag], size[:, 0], size[:, 1])
-            self._visibility(world, dets, rows, occ, ag, boxes, tgt, t_ag, m_starts, vis)
+            self._visibility(world, dets, rows, tab.groups, ag, boxes, tgt, t_ag, m_starts, vis)
         # Detection probability (as _detect_prob and _range_factor); exp(-inf) = 0 gives p0 exactly without fall-off.
         if kernels is not None:
             e = np.exp(t_arg)
@@ -425,8 +440,7 @@ class DetectorBatch:
             n_hit = h.shape[0]
         h_bounds = h_starts.tolist()
         nz = np.zeros((n_hit, 9))
-        any_cc = any(d.cfg.class_confusion > 0.0 for d in dets)
-        cu = np.zeros((n_hit, 2)) if any_cc else None
+        cu = np.zeros((n_hit, 2)) if tab.any_cc else None
         score_tp = np.ones(n_hit)
         n_fp = [0] * n_a
         f_bounds = [0] * (n_a + 1)
@@ -531,7 +545,7 @@ class DetectorBatch:
         world: WorldState,
         dets: list[Detector],
         rows: np.ndarray,
-        occ: np.ndarray,
+        groups: list[tuple[int, list[int]]],
         ag: np.ndarray,
         boxes: tuple[np.ndarray, ...],
         tgt: np.ndarray,
@@ -541,11 +555,10 @@ class DetectorBatch:
     ) -> None:
         """Fill ``vis`` for the targets of occluding agents (one grouped pass per ray count).
 
-        ``boxes``: the candidates' ``(xy (B, 2), yaw, length, width)`` in their agent's frame.
+        ``groups``: (ray count, the occluding agents with it); ``boxes``: the candidates' ``(xy (B, 2), yaw,
+        length, width)`` in their agent's frame.
         """
-        rays = {d.cfg.visibility_rays for d, o in zip(dets, occ, strict=True) if o}
-        for k in sorted(rays):
-            grp = [j for j, d in enumerate(dets) if occ[j] and d.cfg.visibility_rays == k]
+        for k, grp in groups:
             if len(grp) == len(dets):
                 b_idx = None
                 starts = m_starts
@@ -590,8 +603,6 @@ class DetectorBatch:
         c_a: np.ndarray,
         s_a: np.ndarray,
         lat: np.ndarray,
-        full: np.ndarray,
-        occ: np.ndarray,
     ) -> tuple[np.ndarray, ...]:
         """The local frames, candidates and targets of :meth:`_run`'s numpy path, compiled (the same bits).
 
@@ -610,8 +621,7 @@ class DetectorBatch:
         nd = np.empty(cap)
         lxc = np.empty(cap)
         lyc = np.empty(cap)
-        fov = not full.all()
-        cull = fov and bool((~full & occ).any())
+        fov, cull = tab.fov, tab.cull
         # The boxes' half diagonals (the angular radius of an occluder that may reach into a limited FOV).
         rad = 0.5 * np.hypot(world.size[:, 0], world.size[:, 1]) if cull else _EMPTY
         q = np.empty(cap) if cull else _EMPTY
