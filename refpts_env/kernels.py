@@ -1,10 +1,15 @@
-"""Lazy access to the compiled kernels (numba): angle wrapping (:mod:`refpts_env._geometry_kernels`), the
-codec's (:mod:`refpts_env.comm._kernels`), the radio's (:mod:`refpts_env.comm._radio_kernels`), the channel
-scheduler's (:mod:`refpts_env.comm._scheduler_kernels`), the trust screen's (:mod:`refpts_env.fusion._trust_kernels`),
-the fusion's radius queries (:mod:`refpts_env.fusion._neighbor_kernels`), association
-(:mod:`refpts_env.fusion._association_kernels`) and candidates
-(:mod:`refpts_env.fusion._candidate_kernels`), and the tracker's
-(:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
+"""Lazy access to the compiled kernels (numba), one loader per module:
+
+* :mod:`refpts_env._geometry_kernels`: angle wrapping and the planar frame transforms;
+* :mod:`refpts_env.perception._kernels`: the batched detection's steps and the occlusion rays;
+* :mod:`refpts_env.comm._kernels`: the codec's records; :mod:`refpts_env.comm._radio_kernels`: the radio's
+  geometry and contention; :mod:`refpts_env.comm._scheduler_kernels`: the channel scheduler's walk and sized
+  payloads' fragments;
+* :mod:`refpts_env.fusion._trust_kernels`: the trust screen (clear view, near-detection tests, box edges);
+  :mod:`refpts_env.fusion._neighbor_kernels`: small radius queries; :mod:`refpts_env.fusion._association_kernels`:
+  the association's lone pairs and stars; :mod:`refpts_env.fusion._candidate_kernels`: the clustering and
+  the candidates;
+* :mod:`refpts_env.tracking._kernels`: the tracker's Kalman filter, dense gate, bookkeeping and report.
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
 its loader returns None and the numpy implementations (the kernels' references) run.
@@ -79,6 +84,12 @@ def neighbor_kernels() -> ModuleType | None:
 def kalman_kernels() -> ModuleType | None:
     """The tracker's compiled kernels (Kalman predict and update, dense gate, bookkeeping), or None without numba."""
     return _compiled("refpts_env.tracking._kernels")
+
+
+@functools.cache
+def perception_kernels() -> ModuleType | None:
+    """The compiled occlusion ray test and detection steps of perception, or None without numba."""
+    return _compiled("refpts_env.perception._kernels")
 
 
 def f64(a: np.ndarray) -> np.ndarray:

@@ -6,13 +6,20 @@ extent; a ray is blocked when it enters another box, or crosses a static occlude
 segment, before it enters the target. The visible fraction is the share of unblocked
 rays. Only (target, box) pairs whose angular extents overlap are ray-tested; callers
 should still cull by distance first.
+
+With numba the corners, extents, candidate pairs and ray tests run compiled
+(:mod:`refpts_env.perception._kernels`), with the same results as the numpy code (the
+path without numba and the kernels' reference).
 """
 
 from __future__ import annotations
 
+from types import ModuleType
+
 import numpy as np
 
 from refpts_env.geometry import world_to_local_xy
+from refpts_env.kernels import perception_kernels
 from refpts_env.types import Pose
 
 _TINY = 1e-12
@@ -170,6 +177,13 @@ def visible_fraction(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
+    kernels = _kernels_for(xy, yaw, length, width)
+    if kernels is not None:
+        starts = np.array([0, xy.shape[0]], dtype=np.intp)
+        seg = [segments] if segments is not None else None
+        return _visible_fraction_compiled(
+            kernels, xy, yaw, length, width, starts, targets, np.zeros(n_t, np.intp), n_rays, seg
+        )
     x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
     # Candidate occluders per target: angular overlap, and nearest point nearer than the target's farthest.
     ct, ht = cen[targets], half[targets]
@@ -225,9 +239,7 @@ def _rays_blocked(
         ``(blocked (T, K) bool, own (T, K) entry distance into the target, cos (T, K), sin (T, K))``.
     """
     n_t = targets.shape[0]
-    lt = lo[targets]
-    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
-    rc, rs = np.cos(ang), np.sin(ang)
+    rc, rs = _ray_directions(lo, hi, targets, n_rays)
     # One slab test for each target's rays against itself (first T rows) and against its candidate occluders.
     ray_t = np.concatenate([np.arange(n_t), pt])
     box = np.concatenate([targets, pb])
@@ -238,6 +250,81 @@ def _rays_blocked(
     if pt.shape[0]:
         blocked[(pt[:, None] * n_rays + np.arange(n_rays))[ent[n_t:] < own[pt]]] = True
     return blocked.reshape(n_t, n_rays), own, rc, rs
+
+
+def _kernels_for(*arrays: np.ndarray) -> ModuleType | None:
+    """The compiled kernels where the boxes are float64 arrays (the dtype they are compiled for), else None."""
+    kernels = perception_kernels()
+    if kernels is None or not all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in arrays):
+        return None
+    return kernels
+
+
+def _ray_directions(lo: np.ndarray, hi: np.ndarray, targets: np.ndarray, n_rays: int) -> tuple[np.ndarray, np.ndarray]:
+    """(T, K) cosines and sines of each target's rays, spread evenly over its angular extent."""
+    lt = lo[targets]
+    ang = lt[:, None] + (hi[targets] - lt)[:, None] * ((np.arange(n_rays) + 0.5) / n_rays)  # (T, K)
+    return np.cos(ang), np.sin(ang)
+
+
+def _visible_fraction_compiled(
+    kernels: ModuleType,
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    starts: np.ndarray,
+    targets: np.ndarray,
+    target_group: np.ndarray,
+    n_rays: int,
+    segments: list[np.ndarray | None] | None,
+) -> np.ndarray:
+    """:func:`visible_fraction_grouped` on the compiled kernels (the same bits): the corners, extents, candidate
+    pairs and ray tests compiled; arctan2, hypot, cos and sin in numpy, the static segments too."""
+    n_t, n_b = targets.shape[0], xy.shape[0]
+    x, y = xy[:, 0], xy[:, 1]
+    hl, hw = 0.5 * length, 0.5 * width
+    # As _extent: corners in line-of-sight coordinates, so angles need no wrapping.
+    theta = np.arctan2(y, x)
+    dist = np.hypot(x, y)
+    alpha = yaw - theta
+    along, across = np.empty((n_b, 4)), np.empty((n_b, 4))
+    kernels.corners(dist, hl, hw, np.cos(alpha), np.sin(alpha), along, across)
+    rel = np.arctan2(across, along)
+    lo, hi, cen, half = np.empty(n_b), np.empty(n_b), np.empty(n_b), np.empty(n_b)
+    ang = np.empty((n_t, n_rays))
+    kernels.extents(theta, rel, targets, lo, hi, cen, half, ang)
+    rc, rs = np.cos(ang), np.sin(ang)
+    blocked = np.zeros((n_t, n_rays), bool)
+    own = np.empty((n_t, n_rays))
+    vis = np.empty(n_t)
+    kernels.rays_blocked(
+        x, y, np.cos(yaw), np.sin(yaw), hl, hw, cen, half, dist, np.hypot(hl, hw), starts, targets, target_group,
+        rc, rs, blocked, own, vis,
+    )  # fmt: skip
+    if segments is None or all(s is None or not s.shape[0] for s in segments):
+        return vis
+    _segments_block(segments, target_group, rc, rs, own, blocked)
+    return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
+
+
+def _segments_block(
+    segments: list[np.ndarray | None],
+    target_group: np.ndarray,
+    rc: np.ndarray,
+    rs: np.ndarray,
+    own: np.ndarray,
+    blocked: np.ndarray,
+) -> None:
+    """Mark in ``blocked`` (T, K) the rays a static segment of their scene crosses before the target."""
+    n_rays = rc.shape[1]
+    bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
+    for g, seg in enumerate(segments):
+        a, b = int(bounds[g]), int(bounds[g + 1])
+        if seg is None or not seg.shape[0] or a == b:
+            continue
+        hit = ray_segment_hit(rc[a:b].reshape(-1), rs[a:b].reshape(-1), seg).min(axis=1)
+        blocked[a:b] |= (hit < own[a:b].reshape(-1)).reshape(b - a, n_rays)
 
 
 def visible_fraction_grouped(
@@ -272,6 +359,20 @@ def visible_fraction_grouped(
     n_t = targets.shape[0]
     if n_t == 0:
         return np.zeros(0)
+    kernels = _kernels_for(xy, yaw, length, width)
+    if kernels is not None:
+        return _visible_fraction_compiled(
+            kernels,
+            xy,
+            yaw,
+            length,
+            width,
+            np.asarray(starts, dtype=np.intp),
+            targets,
+            np.asarray(target_group, dtype=np.intp),
+            n_rays,
+            segments,
+        )
     x, y, hl, hw, lo, hi, dist, cen, half, rad = _boxes(xy, yaw, length, width)
     # Every (target, box of its scene) pair, target-major: the entries of visible_fraction's overlap matrices.
     nb = (starts[1:] - starts[:-1])[target_group]
@@ -285,11 +386,5 @@ def visible_fraction_grouped(
     pt, pb = pair_t[sel], pair_b[sel]
     blocked, own, rc, rs = _rays_blocked(x, y, yaw, hl, hw, lo, hi, targets, pt, pb, n_rays)
     if segments is not None:
-        bounds = np.searchsorted(target_group, np.arange(len(segments) + 1))
-        for g, seg in enumerate(segments):
-            a, b = int(bounds[g]), int(bounds[g + 1])
-            if seg is None or not seg.shape[0] or a == b:
-                continue
-            hit = ray_segment_hit(rc[a:b].reshape(-1), rs[a:b].reshape(-1), seg).min(axis=1)
-            blocked[a:b] |= (hit < own[a:b].reshape(-1)).reshape(b - a, n_rays)
+        _segments_block(segments, target_group, rc, rs, own, blocked)
     return 1.0 - np.add.reduce(blocked, axis=1) * (1.0 / n_rays)
