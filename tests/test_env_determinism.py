@@ -181,7 +181,7 @@ env.close()
 from refpts_env.comm import layouts
 from refpts_env import kernels as K
 loaders = (layouts._kernels, K.radio_kernels, K.trust_kernels, K.kalman_kernels, K.geometry_kernels,
-           K.candidate_kernels, K.neighbor_kernels, K.association_kernels)
+           K.candidate_kernels, K.neighbor_kernels, K.association_kernels, K.perception_kernels)
 compiled = [f() is not None for f in loaders]
 used = sorted(m for m in sys.modules if m.startswith("refpts_env.") and m.endswith("_kernels"))  # imported on use
 with open(sys.argv[1], "wb") as f:
@@ -217,15 +217,16 @@ def test_same_run_with_numpy_simd_dispatch_and_blas_kernels_stepped_down(tmp_pat
 @pytest.mark.parametrize("scheme", ["refpts_vs", "bev_features"])
 def test_same_run_with_and_without_the_compiled_kernels(tmp_path: Path, scheme: str) -> None:
     """The numba kernels (codec records, radio geometry and contention, the channel scheduler's walk and
-    payload arrival, the trust screen, the fusion's radius queries, association and candidates, the tracker,
-    angle wrapping) change no bit of an episode that uses them: the lossy intersection episode with the
-    radio, with reference points and with 40,000 KB feature maps at 6 Mbit/s, run once with numba and once
-    with numba hidden (every kernel's numpy reference), is identical."""
+    payload arrival, the batched detection, the trust screen, the fusion's radius queries, association and
+    candidates, the tracker, angle wrapping and frame transforms) change no bit of an episode that uses
+    them: the lossy intersection episode with the radio, with reference points and with 40,000 KB feature
+    maps at 6 Mbit/s, run once with numba and once with numba hidden (every kernel's numpy reference), is
+    identical."""
     compiled = _child_run(tmp_path / "compiled.pkl", REFPTS_TEST_SCHEME=scheme)
     plain = _child_run(tmp_path / "plain.pkl", REFPTS_TEST_NO_NUMBA="1", REFPTS_TEST_SCHEME=scheme)
-    assert compiled["compiled"][1:] == [True] * 7 and not any(plain["compiled"])
+    assert compiled["compiled"][1:] == [True] * 8 and not any(plain["compiled"])
     fusion = {f"refpts_env.fusion._{k}_kernels" for k in ("trust", "candidate", "neighbor", "association")}
-    assert {"refpts_env._geometry_kernels", *fusion} <= set(compiled["used"])
+    assert {"refpts_env._geometry_kernels", "refpts_env.perception._kernels", *fusion} <= set(compiled["used"])
     assert not plain["used"]
     assert ("refpts_env.comm._scheduler_kernels" in compiled["used"]) == (scheme == "bev_features")
     assert len(compiled["run"]) > 14
