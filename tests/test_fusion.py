@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import assert_identical
 
 from refpts_env.comm.message import Fields
 from refpts_env.config import ConfigError, build
@@ -16,11 +17,14 @@ from refpts_env.fusion import (
     VisibleRegion,
     fuse_queries,
     nms_bev,
+    prepare,
     rotated_iou,
 )
-from refpts_env.fusion.plausibility import world_rows
+from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory, world_rows
 from refpts_env.fusion.received import Message
+from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy, world_to_local_xy, wrap_angle
+from refpts_env.kernels import prepare_kernels
 from refpts_env.types import ObjectSet, Pose
 
 CAR = (4.5, 1.9, 1.6)
@@ -478,3 +482,170 @@ def test_row_wise_world_transform_is_bit_identical_to_geometry():
         rows = sid == k
         np.testing.assert_array_equal(wxy[rows], local_to_world_xy(xy[rows], p))
         np.testing.assert_array_equal(wv[rows], rotate_xy(vel[rows], p.yaw))
+
+
+# ------------------------------------------------- compiled steps 1-2 (fusion._prepare_kernels)
+_EDGY = np.array([np.nan, np.inf, -np.inf, 1e308, -1e308, 0.0, -0.0, 1e-300])
+
+
+class _CountingKernels:
+    """The compiled kernels, counting calls and the answers that send a frame to the numpy path."""
+
+    def __init__(self, kernels) -> None:
+        self.k = kernels
+        self.screens = self.aligns = self.near = self.wrap = 0
+
+    def screen(self, *args):
+        out = self.k.screen(*args)
+        self.screens += 1
+        self.near += bool(out[-1])
+        return out
+
+    def align(self, *args):
+        out = self.k.align(*args)
+        self.aligns += 1
+        self.wrap += bool(out[-1])
+        return out
+
+
+def _prep_frame(rng: np.random.Generator, t: float, world: np.ndarray, wvel: np.ndarray, ego: Pose) -> list:
+    """One frame of up to 5 senders seeing ``world`` (moving), with invalid, boundary and odd rows mixed in."""
+    out = []
+    r_max, v_max = 200.0, 60.0  # PlausibilityConfig's defaults
+    for s in range(1, 6):
+        if rng.random() < 0.2:
+            continue
+        pose = Pose(
+            float(10.0 * s + rng.normal()), float(-5.0 * s), float(0.7 * s - 2.0), float(rng.choice([0.0, 1.5]))
+        )
+        if rng.random() < 0.03:  # not floats: the numpy path decides
+            pose = Pose(10 * s, np.float32(-5.0 * s), pose.yaw, 0)
+        n = int(rng.integers(0, 14))
+        idx = rng.choice(len(world), n, replace=n > len(world))
+        xy = world[idx] + rng.normal(0.0, 0.05, (n, 2))
+        vel = wvel[idx].copy()
+        jump = rng.random(n) < 0.15
+        xy[jump] += rng.normal(0.0, 8.0, (int(jump.sum()), 2))
+        local, v_local = world_to_local_xy(xy, pose), rotate_xy(vel, -pose.yaw)
+        pos = np.column_stack([local, rng.normal(0.0, 0.5, n)])
+        size = np.tile(np.asarray(CAR), (n, 1))
+        yaw = rng.uniform(-np.pi, np.pi, n)
+        score = rng.uniform(0.0, 1.0, n)
+        cls = rng.integers(0, 7, n).astype(np.int16)
+        age = rng.choice([0.0, -0.0, 0.05, -0.1, 0.3], n)
+        for row in range(n):
+            u = rng.random()
+            if u < 0.04:  # a non-finite or huge value anywhere
+                arr = [pos, v_local, size][rng.integers(0, 3)]
+                arr[row, rng.integers(0, arr.shape[1])] = rng.choice(_EDGY)
+            elif u < 0.06:
+                [yaw, score][rng.integers(0, 2)][row] = rng.choice(_EDGY)
+            elif u < 0.08:
+                score[row] = rng.choice([-0.0, 1.0, 0.0, 1.0 + 1e-16, -1e-300, 1.5])
+            elif u < 0.10:
+                cls[row] = rng.choice([-1, 6, 7, 100])
+            elif u < 0.105:  # at the sensing range (hypot decides), just inside or just outside
+                a = rng.uniform(-np.pi, np.pi)
+                rr = r_max * rng.choice([1.0, 1.0 + 2e-9, 1.0 - 2e-9, 1.0 + 5e-10])
+                pos[row, :2] = rr * np.cos(a), rr * np.sin(a)
+            elif u < 0.11:  # at the speed limit
+                a = rng.uniform(-np.pi, np.pi)
+                vv = v_max * rng.choice([1.0, 1.0 + 2e-9, 1.0 - 2e-9])
+                v_local[row] = vv * np.cos(a), vv * np.sin(a)
+            elif u < 0.115:  # a heading beyond wrap_angle's direct formula, or at its edges
+                yaw[row] = rng.choice([50.0, -50.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi])
+            elif u < 0.14:
+                age[row] = rng.choice([np.nan, 1e-300, -1e-300])
+            elif u < 0.18:  # on the ego (the self filter), or near the edges of its box
+                exy = np.array([ego.x, ego.y]) + rng.uniform(-6.0, 6.0, 2)
+                pos[row, :2] = world_to_local_xy(exy[None], pose)[0]
+        fields = [Fields.NONE, Fields.VEL, Fields.SIZE, ALL, ALL | Fields.QUERY][
+            int(rng.choice(5, p=[0.1, 0.1, 0.1, 0.6, 0.1]))
+        ]
+        query = rng.normal(0.0, 1.0, (n, 4)).astype(np.float32) if fields & Fields.QUERY else None
+        o = ObjectSet(pos=pos, vel=v_local, size=size, yaw=yaw, score=score, cls=cls, age=age, query=query)
+        when = t if rng.random() < 0.85 else float(rng.choice([t - 0.1, t + 1.0, t - 5.0]))
+        if rng.random() < 0.15 and n > 1:  # in two packets
+            out += [
+                ReceivedRefPts(s, pose, when, fields, o.take(np.arange(n // 2))),
+                ReceivedRefPts(s, pose, when, fields, o.take(np.arange(n // 2, n))),
+            ]
+        else:
+            out.append(ReceivedRefPts(s, pose, when, fields, o))
+    return out
+
+
+def _senders_state(senders, st, history) -> tuple:
+    if senders is None:
+        return (None, st.as_dict())
+    reports = {k: (r.measured_at, r.origin, r.xy, r.vel) for k, r in history._last.items()}
+    return (
+        vars(senders.obj),
+        senders.group,
+        senders.sizes,
+        senders.has_vel,
+        senders.has_size,
+        senders.queries,
+        st.as_dict(),
+        reports,
+        dict(history._keys),
+    )
+
+
+_PREP_CONFIGS = [
+    dict(method="refpts_vs", self_filter=True),
+    dict(method="refpts_vs", compensate_delay=False),
+    dict(method="refpts_v", self_filter=True, self_box_m=(3, 2)),
+    dict(method="refpts_s"),
+    dict(method="refpts", assignment="greedy"),
+    dict(method="refpts_vs", plausibility=PlausibilityConfig(check_range=False)),
+    dict(method="refpts_vs", plausibility=PlausibilityConfig(check_motion=False), self_filter=True),
+]
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_compiled_prepare_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch, shared: bool) -> None:
+    """prepare_senders with the kernels of fusion._prepare_kernels returns the points, counts and sender
+    histories of the numpy path, bit for bit: invalid rows, boundaries of checks (a) and (b), headings for
+    np.mod, odd ages, the self filter, several packets, stale and future messages, queries."""
+    kernels = prepare_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    counting = _CountingKernels(kernels)
+    rng = np.random.default_rng(5 + shared)
+    n_some = 0
+    for kw in _PREP_CONFIGS:
+        cfg = FusionConfig(**kw)
+        caches = (MotionCheckCache(), MotionCheckCache()) if shared else (None, None)
+        hist_c, hist_n = SenderHistory(caches[0]), SenderHistory(caches[1])
+        world = rng.uniform(-60.0, 60.0, (25, 2))
+        wvel = rng.normal(0.0, 10.0, (25, 2))
+        for k in range(25):
+            t = 0.1 * k
+            ego = Pose(float(rng.normal(30.0, 3.0)), float(rng.normal(-10.0, 3.0)), float(rng.uniform(-4, 4)), 0.5)
+            ego_vel = rng.normal(0.0, 10.0, 2)
+            frame = _prep_frame(rng, t, world + wvel * t, wvel, ego)
+            got = []
+            for kern, hist in ((counting, hist_c), (None, hist_n)):
+                monkeypatch.setattr(prepare, "prepare_kernels", lambda kern=kern: kern)
+                st = FusionStats()
+                with np.errstate(all="ignore"):  # (the extreme values overflow on the numpy path)
+                    s = prepare.prepare_senders(frame, ego, t, cfg, 0, hist, ego_vel, st)
+                got.append(_senders_state(s, st, hist))
+            assert_identical(got[0], got[1])
+            n_some += got[0][0] is not None
+    assert counting.screens > 150 and counting.aligns > 100 and n_some > 150
+    assert counting.near >= 3 and counting.wrap >= 3  # both ways to the numpy path were taken
+    assert counting.screens - counting.near > 120 and counting.aligns - counting.wrap > 120  # the kernels' answers
+
+
+def test_compiled_prepare_raises_what_the_numpy_path_raises(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sender id beyond int16 fails on both paths with numpy's conversion error."""
+    frame = [ReceivedRefPts(40000, Pose(1.0, 2.0, 0.3), 0.0, ALL, objs([[5.0, 1.0]], vel=[[1.0, 0.0]]))]
+    errors = []
+    for kern in (prepare_kernels(), None):
+        monkeypatch.setattr(prepare, "prepare_kernels", lambda kern=kern: kern)
+        with pytest.raises(OverflowError) as e:
+            prepare.prepare_senders(frame, ORIGIN, 0.0, FusionConfig(), 0, SenderHistory(), np.zeros(2), FusionStats())
+        errors.append(str(e.value))
+    assert errors[0] == errors[1]

@@ -40,12 +40,19 @@ def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
     """
     with np.errstate(over="ignore"):  # huge values square to inf: "exceeds", as hypot says
         n2 = x * x + y * y
-    lim2 = limit * limit
-    out = n2 > lim2 * (1.0 + 1e-9)
-    near = ((n2 >= lim2 * (1.0 - 1e-9)) & ~out).nonzero()[0]
+    hi, lo = norm_bounds(limit)
+    out = n2 > hi
+    near = ((n2 >= lo) & ~out).nonzero()[0]
     if near.size:
         out[near] = np.hypot(x[near], y[near]) > limit
     return out
+
+
+def norm_bounds(limit: float) -> tuple[float, float]:
+    """:func:`norm_exceeds`' bounds of the squared norm: above the first it exceeds ``limit``; from the second
+    up to the first ``hypot`` decides."""
+    lim2 = limit * limit
+    return lim2 * (1.0 + 1e-9), lim2 * (1.0 - 1e-9)
 
 
 def range_violation(objects: ObjectSet, cfg: PlausibilityConfig) -> np.ndarray:
@@ -225,9 +232,31 @@ class SenderHistory:
         wxy, wv = world_rows(pts.pos[:, :2], pts.vel, msgs, sid)
         bad = has_vel[sid] & norm_exceeds(wv[:, 0], wv[:, 1], cfg.v_max)
         counts = np.bincount(sid, minlength=len(msgs))
-        ends = counts.cumsum()
+        return self.check_world(wxy, wv, bad, counts.tolist(), msgs, has_vel.tolist(), cfg, assignment)
+
+    def check_world(
+        self,
+        wxy: np.ndarray,
+        wv: np.ndarray,
+        bad: np.ndarray,
+        counts: list[int],
+        msgs: list[Message],
+        has_vel: list[bool],
+        cfg: PlausibilityConfig,
+        assignment: str,
+    ) -> np.ndarray:
+        """:meth:`check` from the world-frame rows (:func:`world_rows`) and their speed test.
+
+        Args:
+            wxy, wv: (N, 2) the points' world-frame positions and velocities, message by message.
+            bad: (N,) the speed test (rows with velocities); updated in place and returned.
+            counts: rows per message; has_vel: the message carries velocities.
+            msgs, cfg, assignment: as for :meth:`check`.
+        """
+        b = 0
         for k, m in enumerate(msgs):
-            a, b = int(ends[k] - counts[k]), int(ends[k])
+            a = b
+            b += counts[k]
             pose = m.pose
             report = SenderReport(
                 float(m.measured_at), wxy[a:b], wv[a:b] if has_vel[k] else None, (float(pose.x), float(pose.y))

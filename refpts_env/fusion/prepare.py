@@ -10,19 +10,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from types import ModuleType
 
 import numpy as np
 
 from refpts_env.comm.message import Fields
-from refpts_env.fusion.align import N_CLASSES, align_points
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, N_CLASSES, align_points
 from refpts_env.fusion.config import FusionConfig
-from refpts_env.fusion.plausibility import SenderHistory, range_violation
+from refpts_env.fusion.plausibility import SenderHistory, norm_bounds, range_violation
 from refpts_env.fusion.received import Message, ReceivedRefPts, latest_messages
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import rotate_xy
+from refpts_env.kernels import prepare_kernels
 from refpts_env.types import ObjectSet, Pose
 
 _NO_QUERY: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet) if f.name != "query")
+_VEL, _SIZE, _QUERY = int(Fields.VEL), int(Fields.SIZE), int(Fields.QUERY)
+_NUMPY = object()  # _compiled's answer where the numpy path must decide
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +81,11 @@ def concat_points(sets: Sequence[ObjectSet]) -> ObjectSet:
     return ObjectSet.from_canonical(kw)
 
 
+def _sent_query(f: Fields) -> bool:
+    """``bool(f & Fields.QUERY)``, without the enum's operator for the usual types."""
+    return bool(int(f) & _QUERY) if type(f) is Fields or type(f) is int else bool(f & Fields.QUERY)
+
+
 def join_query_messages(received: Sequence[ReceivedRefPts]) -> Sequence[ReceivedRefPts]:
     """Each sender's query message and main message of one frame joined into one entry.
 
@@ -86,7 +95,7 @@ def join_query_messages(received: Sequence[ReceivedRefPts]) -> Sequence[Received
     the rows that came without a query get zeros (:func:`~refpts_env.fusion.query.present_queries`: no
     query). Entries that differ in anything else, or whose queries differ in width, stay as they are.
     """
-    if not any(r.fields & Fields.QUERY for r in received):
+    if not any(_sent_query(r.fields) for r in received):
         return received
     groups: dict[tuple, list[ReceivedRefPts]] = {}
     for r in received:
@@ -137,6 +146,11 @@ def prepare_senders(
     msgs = latest_messages(join_query_messages(received), ego_index, now, cfg.max_age_s, st)
     if not msgs:
         return None
+    kernels = prepare_kernels()
+    if kernels is not None:
+        done = _compiled(kernels, msgs, ego_pose, now, cfg, history, ego_vel, st)
+        if done is not _NUMPY:
+            return done  # type: ignore[return-value]
     n_per = [len(m.objects) for m in msgs]
     pts = concat_points([m.objects for m in msgs])
     sid = np.arange(len(msgs)).repeat(n_per)  # message (sender) of each row, non-decreasing
@@ -144,6 +158,23 @@ def prepare_senders(
     pts, sid, orig = _plausible(pts, sid, msgs, has_vel, cfg, history, st)
     if len(pts) == 0:
         return None
+    return _aligned(pts, sid, orig, msgs, n_per, has_vel, ego_pose, now, cfg, ego_vel, st)
+
+
+def _aligned(
+    pts: ObjectSet,
+    sid: np.ndarray,
+    orig: np.ndarray | None,
+    msgs: list[Message],
+    n_per: list[int],
+    has_vel: np.ndarray,
+    ego_pose: Pose,
+    now: float,
+    cfg: FusionConfig,
+    ego_vel: np.ndarray,
+    st: FusionStats,
+) -> Senders | None:
+    """The plausible points (:func:`_plausible`'s answer) aligned, self-filtered and grouped by sender."""
     use_vel = has_vel & cfg.uses_velocity
     use_size = np.array([bool(m.fields & Fields.SIZE) for m in msgs]) & cfg.uses_size
     counts = np.bincount(sid, minlength=len(msgs))
@@ -159,19 +190,166 @@ def prepare_senders(
             if len(aligned) == 0:
                 return None
             counts = np.bincount(sid, minlength=len(msgs))
-    ends = counts.cumsum()
-    # Senders left with no points drop out; the others are numbered 0..G-1 in sender order.
+    return _grouped(aligned, sid, counts, orig, msgs, n_per, use_vel, use_size)
+
+
+def _grouped(
+    aligned: ObjectSet,
+    sid: np.ndarray,
+    counts: np.ndarray,
+    orig: np.ndarray | None,
+    msgs: list[Message],
+    n_per: list[int],
+    use_vel: np.ndarray,
+    use_size: np.ndarray,
+) -> Senders:
+    """The senders with points left, numbered 0..G-1 in sender order, with their queries."""
     present = counts.nonzero()[0]
+    everyone = present.size == len(msgs)
     queries: list[np.ndarray | None] = []
-    for k in present.tolist():
-        q, sent = msgs[k].objects.query, bool(msgs[k].fields & Fields.QUERY)
-        if q is not None and sent:
-            a, b = int(ends[k] - counts[k]), int(ends[k])
-            rows = np.arange(a, b) if orig is None else orig[a:b]
-            q = q.take(rows - sum(n_per[:k]), axis=0)  # the sender's own row numbers
-        queries.append(q if sent else None)
-    group = sid if present.size == len(msgs) else ((counts > 0).cumsum() - 1)[sid]
+    if any(int(m.fields) & _QUERY for m in msgs):
+        ends = counts.cumsum()
+        for k in present.tolist():
+            q, sent = msgs[k].objects.query, bool(int(msgs[k].fields) & _QUERY)
+            if q is not None and sent:
+                a, b = int(ends[k] - counts[k]), int(ends[k])
+                rows = np.arange(a, b) if orig is None else orig[a:b]
+                q = q.take(rows - sum(n_per[:k]), axis=0)  # the sender's own row numbers
+            queries.append(q if sent else None)
+    else:
+        queries = [None] * present.size
+    if everyone:  # (the usual case: no indexing)
+        return Senders(aligned, sid, counts.tolist(), use_vel, use_size, queries)
+    group = ((counts > 0).cumsum() - 1)[sid]
     return Senders(aligned, group, counts[present].tolist(), use_vel[present], use_size[present], queries)
+
+
+def _compiled(
+    kernels: ModuleType,
+    msgs: list[Message],
+    ego_pose: Pose,
+    now: float,
+    cfg: FusionConfig,
+    history: SenderHistory,
+    ego_vel: np.ndarray,
+    st: FusionStats,
+) -> Senders | object | None:
+    """:func:`prepare_senders` after the messages, with the row-wise steps compiled.
+
+    The same points, counts and history as the numpy path: ``kernels.screen`` does the invalid rows,
+    check (a) and check (b)'s world-frame rows and speed test, the history (:meth:`SenderHistory.
+    check_world`) the rest of check (b), ``kernels.align`` the alignment and the self filter. Returns
+    ``_NUMPY`` (before anything changed) where the numpy path must decide: a norm at its limit, or a
+    pose or time that is not a float (the kernels take them as float64: only for floats the same
+    arithmetic).
+    """
+    e = ego_pose
+    ey = e.yaw
+    head = [e.x, e.y, ey, e.z, now]
+    rows: list[float] = []
+    yaws: list[float] = []
+    fl: list[int] = []
+    n_per: list[int] = []
+    senders: list[int] = []
+    for m in msgs:
+        p = m.pose
+        rows += (p.x, p.y, p.yaw, p.z, m.measured_at)
+        yaws.append(p.yaw)
+        fl.append(int(m.fields))
+        n_per.append(len(m.objects))
+        senders.append(m.sender)
+    if not all(isinstance(v, float) for v in head) or not all(isinstance(v, float) for v in rows):
+        return _NUMPY
+    if not all(type(k) is int and -32768 <= k <= 32767 for k in senders):
+        return _NUMPY  # (the numpy path's int16 conversion raises)
+    objs = [m.objects for m in msgs]
+    if len(objs) == 1:
+        o = objs[0]
+        pos, vel, size, yaw, score, cls, gt_id, age = o.pos, o.vel, o.size, o.yaw, o.score, o.cls, o.gt_id, o.age
+    else:
+        pos = np.concatenate([o.pos for o in objs])
+        vel = np.concatenate([o.vel for o in objs])
+        size = np.concatenate([o.size for o in objs])
+        yaw = np.concatenate([o.yaw for o in objs])
+        score = np.concatenate([o.score for o in objs])
+        cls = np.concatenate([o.cls for o in objs])
+        gt_id = np.concatenate([o.gt_id for o in objs])
+        age = np.concatenate([o.age for o in objs])
+    pc = cfg.plausibility
+    vx, vy = ego_vel[0], ego_vel[1]
+    # The kernels' parameters (see _prepare_kernels.PAR), the messages' poses and times, then the
+    # angles whose cos and sin they need: the senders' yaws (world rows), the heading offsets
+    # (relative_transform's sender.yaw - ego.yaw) and minus the ego's yaw.
+    fin = np.array(
+        [
+            N_CLASSES,
+            pc.check_range,
+            pc.check_motion,
+            *norm_bounds(pc.max_sensing_range_m),
+            *norm_bounds(pc.v_max),
+            *head,
+            vx,
+            vy,
+            cfg.uses_velocity,
+            cfg.uses_size,
+            cfg.compensate_delay,
+            cfg.self_filter,
+            *cfg.self_box_m,
+            *rows,
+            *yaws,
+            *[y - ey for y in yaws],
+            -ey,
+        ],
+        float,
+    )
+    g = len(msgs)
+    ang = fin[fin.size - 2 * g - 1 :]
+    cs, sn = np.cos(ang), np.sin(ang)
+    ints = np.array(fl + n_per + senders, np.int64)
+    keep, sid, wxy, wv, bad, counts, n_invalid, n_range, near = kernels.screen(
+        pos, vel, size, yaw, score, cls, fin, cs, sn, ints
+    )
+    if near:
+        return _NUMPY
+    st.n_rejected_invalid += n_invalid
+    st.n_rejected_range += n_range
+    has_vel = [bool(f & _VEL) for f in fl]
+    n_left = keep.size
+    if pc.check_motion:
+        bad = history.check_world(wxy, wv, bad, counts.tolist(), msgs, has_vel, pc, cfg.assignment)
+        n_bad = int(np.count_nonzero(bad))
+        st.n_rejected_motion += n_bad
+        n_left -= n_bad
+    if n_left == 0:
+        return None
+    out = kernels.align(
+        pos, vel, size, yaw, score, cls, gt_id, age, keep, sid, bad, fin, cs, sn, ints, CLASS_DEFAULT_SIZE
+    )
+    orig, sid_m, pos, vel, size, yaw, age, source, score, cls, gt_id, counts, n_self, wrap = out
+    if wrap:  # a heading for np.mod: the numpy alignment, on the same plausible rows
+        kept = keep[~bad]
+        pts = concat_points(objs).take(kept)
+        return _aligned(pts, sid[~bad], kept, msgs, n_per, np.array(has_vel), ego_pose, now, cfg, ego_vel, st)
+    st.n_rejected_self += n_self
+    if orig.size == 0:
+        return None
+    aligned = ObjectSet.from_canonical(
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": size,
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": None,
+            "gt_id": gt_id,
+            "source": source,
+            "age": age,
+        }
+    )
+    uv, us = bool(cfg.uses_velocity), bool(cfg.uses_size)
+    use = np.array([[h and uv for h in has_vel], [bool(f & _SIZE) and us for f in fl]])
+    return _grouped(aligned, sid_m, counts, orig, msgs, n_per, use[0], use[1])
 
 
 def _plausible(

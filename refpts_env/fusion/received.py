@@ -86,7 +86,8 @@ def _join(sender: int, entries: list[ReceivedRefPts], st: FusionStats) -> Messag
     """One sender's entries as one message (see :func:`latest_messages`)."""
     if len(entries) == 1:  # the usual case: one message, one packet
         e = entries[0]
-        return Message(sender, e.measured_at, Fields(e.fields), e.sender_pose, e.objects)
+        f = e.fields
+        return Message(sender, e.measured_at, f if type(f) is Fields else Fields(f), e.sender_pose, e.objects)
     newest = max(e.measured_at for e in entries)
     parts = [e for e in entries if e.measured_at == newest]
     st.n_rejected_stale += sum(len(e.objects) for e in entries if e.measured_at != newest)
