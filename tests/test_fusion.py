@@ -17,10 +17,11 @@ from refpts_env.fusion import (
     VisibleRegion,
     fuse_queries,
     nms_bev,
+    plausibility,
     prepare,
     rotated_iou,
 )
-from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory, world_rows
+from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory, SenderReport, motion_violation, world_rows
 from refpts_env.fusion.received import Message
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy, world_to_local_xy, wrap_angle
@@ -493,7 +494,7 @@ class _CountingKernels:
 
     def __init__(self, kernels) -> None:
         self.k = kernels
-        self.screens = self.aligns = self.near = self.wrap = 0
+        self.screens = self.aligns = self.near = self.wrap = self.pairs = self.lone = self.finish = 0
 
     def screen(self, *args):
         out = self.k.screen(*args)
@@ -506,6 +507,17 @@ class _CountingKernels:
         self.aligns += 1
         self.wrap += bool(out[-1])
         return out
+
+    def motion_pairs(self, *args):
+        out = self.k.motion_pairs(*args)
+        self.pairs += 1
+        self.near += bool(out[1])
+        self.lone += bool(out[-1]) and out[2].size > 0
+        return out
+
+    def motion_finish(self, *args):
+        self.finish += 1
+        return self.k.motion_finish(*args)
 
 
 def _prep_frame(rng: np.random.Generator, t: float, world: np.ndarray, wvel: np.ndarray, ego: Pose) -> list:
@@ -575,6 +587,16 @@ def _prep_frame(rng: np.random.Generator, t: float, world: np.ndarray, wvel: np.
     return out
 
 
+def _self_box_edges(t: float, box: tuple[float, float]) -> ReceivedRefPts:
+    """Points on and just inside the edges of the self box, from a sender at the origin (aligned exactly)."""
+    hl, hw = float(box[0]), float(box[1])
+    xs = [hl, -hl, np.nextafter(hl, 0.0), np.nextafter(-hl, 0.0), 0.0, 1.0]
+    ys = [hw, -hw, np.nextafter(hw, 0.0), np.nextafter(-hw, 0.0), 0.0, -1.0]
+    xy = np.array([(x, y) for x in xs for y in ys])
+    o = objs(xy, vel=np.zeros_like(xy)).updated(age=np.zeros(len(xy)))
+    return ReceivedRefPts(9, Pose(0.0, 0.0, 0.0, 0.0), t, ALL, o)
+
+
 def _senders_state(senders, st, history) -> tuple:
     if senders is None:
         return (None, st.as_dict())
@@ -625,9 +647,13 @@ def test_compiled_prepare_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch,
             ego = Pose(float(rng.normal(30.0, 3.0)), float(rng.normal(-10.0, 3.0)), float(rng.uniform(-4, 4)), 0.5)
             ego_vel = rng.normal(0.0, 10.0, 2)
             frame = _prep_frame(rng, t, world + wvel * t, wvel, ego)
+            if k % 5 == 0:  # a sender at the ego's pose (exact alignment): points on the self box's edges
+                ego = Pose(0.0, 0.0, 0.0, 0.0)
+                frame.append(_self_box_edges(t, cfg.self_box_m))
             got = []
             for kern, hist in ((counting, hist_c), (None, hist_n)):
                 monkeypatch.setattr(prepare, "prepare_kernels", lambda kern=kern: kern)
+                monkeypatch.setattr(plausibility, "prepare_kernels", lambda kern=kern: kern)
                 st = FusionStats()
                 with np.errstate(all="ignore"):  # (the extreme values overflow on the numpy path)
                     s = prepare.prepare_senders(frame, ego, t, cfg, 0, hist, ego_vel, st)
@@ -649,3 +675,58 @@ def test_compiled_prepare_raises_what_the_numpy_path_raises(monkeypatch: pytest.
             prepare.prepare_senders(frame, ORIGIN, 0.0, FusionConfig(), 0, SenderHistory(), np.zeros(2), FusionStats())
         errors.append(str(e.value))
     assert errors[0] == errors[1]
+
+
+def _report(rng: np.random.Generator, t: float, xy: np.ndarray, vel: np.ndarray | None) -> SenderReport:
+    return SenderReport(t, xy, vel, (float(rng.normal(0.0, 30.0)), float(rng.normal(0.0, 30.0))))
+
+
+def test_compiled_motion_check_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """motion_violation with fusion._prepare_kernels' motion_pairs / motion_finish equals its numpy path bit for
+    bit: crowded and sparse reports (lone pairs, stars, hard components), pairs at the gate, speeds at the
+    limit, non-finite values, missing velocities, intervals at their bounds, both assignments."""
+    kernels = prepare_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    counting = _CountingKernels(kernels)
+    cfg = PlausibilityConfig()
+    rng = np.random.default_rng(17)
+    n_bad = 0
+    for trial in range(1500):
+        m = int(rng.integers(0, 25)) if trial % 50 else 100
+        n = int(rng.integers(0, 25)) if trial % 50 else 100
+        spread = float(rng.choice([3.0, 15.0, 60.0, 300.0, 1000.0]))  # crowded: hard components; wide: lone pairs
+        pxy = rng.uniform(-spread, spread, (m, 2))
+        pv = rng.normal(0.0, 12.0, (m, 2))
+        dt = float(rng.choice([0.1, 0.2, 0.0, -0.1, cfg.history_max_age_s, cfg.history_max_age_s + 1e-12, 0.5]))
+        src = (rng.permutation(m)[:n] if n <= m else rng.integers(0, m, n)) if m else np.zeros(n, np.int64)
+        cxy = (pxy[src] + pv[src] * dt if m else np.zeros((n, 2))) + rng.normal(0.0, 0.4, (n, 2))
+        cv = (pv[src] if m else np.zeros((n, 2))) + rng.normal(0.0, 1.0, (n, 2))
+        radius = cfg.v_max * dt + cfg.pos_tol_m
+        for a in range(n):
+            u = rng.random()
+            if u < 0.05:
+                cxy[a] += rng.normal(0.0, 10.0, 2)  # a jump
+            elif u < 0.08 and m:  # at the gate of a predicted point
+                b = src[a]
+                q = pxy[b] + pv[b] * dt
+                cxy[a] = q[0] + radius * rng.choice([1.0, 1.0 - 1e-16, 1.0 + 1e-15]), q[1]
+            elif u < 0.085:  # at the speed limit
+                ang = rng.uniform(-np.pi, np.pi)
+                cv[a] = cfg.v_max * np.cos(ang), cfg.v_max * np.sin(ang)
+            elif u < 0.095 and n < 100:  # (the KD-tree of larger searches refuses them)
+                [cxy, cv][rng.integers(0, 2)][a, rng.integers(0, 2)] = rng.choice(_EDGY)
+            elif u < 0.12:
+                cv[a] = pv[src[a]] + rng.normal(0.0, 20.0, 2) if m else cv[a]  # an impossible acceleration
+        prev = None if rng.random() < 0.05 else _report(rng, 1.0, pxy, None if rng.random() < 0.05 else pv)
+        cur = _report(rng, 1.0 + dt, cxy, None if rng.random() < 0.05 else cv)
+        assignment = "greedy" if trial % 3 == 0 else "hungarian"
+        got = []
+        for kern in (counting, None):
+            monkeypatch.setattr(plausibility, "prepare_kernels", lambda kern=kern: kern)
+            with np.errstate(all="ignore"):
+                got.append(motion_violation(cur, prev, cfg, assignment))
+        assert_identical(got[0], got[1])
+        n_bad += int(got[0].sum())
+    assert counting.pairs > 1000 and counting.lone > 100 and counting.finish > 400 and counting.near > 20
+    assert n_bad > 500

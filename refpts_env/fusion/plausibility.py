@@ -9,6 +9,7 @@ velocities it claimed (:class:`SenderHistory` keeps those reports); (c) line of 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -16,6 +17,7 @@ import numpy as np
 from refpts_env.fusion.association import assign
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
+from refpts_env.kernels import prepare_kernels
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:
@@ -76,6 +78,11 @@ def motion_violation(
     that left and a new one that appeared. Known false alarm: an honest object vanishing while a new
     one appears within the gate of its prediction in the same frame.
     """
+    kernels = prepare_kernels()
+    if kernels is not None:
+        done = _motion_compiled(kernels, current, previous, cfg, assignment)
+        if done is not None:
+            return done
     n = current.xy.shape[0]
     bad = np.zeros(n, bool)
     if current.vel is not None:
@@ -119,6 +126,61 @@ def motion_violation(
     bad[r] |= outside | (acc > vel_tol)
     return bad
 
+
+def _f64(*arrays: np.ndarray | None) -> bool:
+    """All given arrays are float64 (the kernels' arithmetic is numpy's only for float64)."""
+    return all(a is None or a.dtype == np.float64 for a in arrays)
+
+
+def _motion_compiled(
+    kernels: ModuleType, current: SenderReport, previous: SenderReport | None, cfg: PlausibilityConfig, assignment: str
+) -> np.ndarray | None:
+    """:func:`motion_violation` with the row-wise steps compiled (``kernels.motion_pairs`` and ``motion_finish``),
+    the association by :func:`assign`; None where the numpy path must decide (a speed at its limit, pairs
+    beyond the all-distances search, arrays that are not float64)."""
+    n = current.xy.shape[0]
+    cv = current.vel
+    full = False
+    dt = radius = tol = vel_tol = 0.0
+    if previous is not None and previous.xy.shape[0] and n and cv is not None and previous.vel is not None:
+        dt = current.measured_at - previous.measured_at
+        if 0.0 < dt <= cfg.history_max_age_s:
+            full = True
+    if cv is None:
+        return np.zeros(n, bool)  # (what every exit of the numpy path returns)
+    if not _f64(current.xy, cv) or (full and not _f64(previous.xy, previous.vel)):  # type: ignore[union-attr]
+        return None
+    ox = oy = 0.0
+    rng = _NO_ROWS
+    if full:
+        radius = cfg.v_max * dt + cfg.pos_tol_m
+        m = previous.xy.shape[0]  # type: ignore[union-attr]
+        if not 0.0 < radius < np.inf or n * m > _PAIRS_MAX or assignment not in ("hungarian", "greedy"):
+            return None
+        tol = cfg.pos_tol_m + 0.5 * cfg.a_max * dt * dt
+        vel_tol = cfg.a_max * dt + cfg.pos_tol_m / max(dt, 0.1)
+        ox, oy = float(current.origin[0]), float(current.origin[1])
+        rng = np.hypot(current.xy[:, 0] - ox, current.xy[:, 1] - oy)
+    v_hi, v_lo = norm_bounds(cfg.v_max)
+    par = np.array(
+        [dt, radius, v_hi, v_lo, tol, cfg.range_tol_frac, cfg.cross_tol_frac, vel_tol, full, True, ox, oy], float
+    )
+    pxy = previous.xy if full else _NO_XY  # type: ignore[union-attr]
+    pv = previous.vel if full else _NO_XY  # type: ignore[union-attr]
+    bad, near, i, j, d, done = kernels.motion_pairs(current.xy, cv, pxy, pv, rng, par)
+    if near:
+        return None
+    if not done:
+        r, c = assign(i, j, d, n, pxy.shape[0], assignment, check=False, ties="index")  # type: ignore[arg-type]
+        kernels.motion_finish(current.xy, cv, pxy, pv, rng, r, c, par, bad)
+    return bad
+
+
+_NO_ROWS = np.zeros(0)
+_NO_XY = np.zeros((0, 2))
+#: The compiled check compares all distances up to this many (as radius_pairs_xy does at these sizes); any
+#: search gives the same pairs, and the association with ``ties="index"`` does not depend on their order.
+_PAIRS_MAX = 8192
 
 #: A report's content as a dictionary key: measurement time, origin, position and velocity bytes.
 ReportKey = tuple[float, tuple[float, float], bytes, bytes | None]
