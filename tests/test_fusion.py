@@ -519,6 +519,9 @@ class _CountingKernels:
         self.finish += 1
         return self.k.motion_finish(*args)
 
+    def __getattr__(self, name: str):  # the other kernels, uncounted
+        return getattr(self.k, name)
+
 
 def _prep_frame(rng: np.random.Generator, t: float, world: np.ndarray, wvel: np.ndarray, ego: Pose) -> list:
     """One frame of up to 5 senders seeing ``world`` (moving), with invalid, boundary and odd rows mixed in."""
@@ -730,3 +733,45 @@ def test_compiled_motion_check_equals_the_numpy_path(monkeypatch: pytest.MonkeyP
         n_bad += int(got[0].sum())
     assert counting.pairs > 1000 and counting.lone > 100 and counting.finish > 400 and counting.near > 20
     assert n_bad > 500
+
+
+def test_compiled_valid_rows_and_norm_test_equal_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """prepare.valid_rows and plausibility.norm_exceeds with their kernels answer what numpy answers (None or
+    the mask; the norm test also at its limit and on strided columns), on random sets with non-finite,
+    huge (overflowing sums) and out-of-range values."""
+    kernels = prepare_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(23)
+    answers = {"none": 0, "mask": 0}
+    for trial in range(600):
+        n = int(rng.integers(0, 12))
+        xy = rng.normal(0.0, 50.0, (n, 2))
+        o = objs(xy, vel=rng.normal(0.0, 10.0, (n, 2)), yaw=rng.uniform(-3, 3, n), score=rng.uniform(0, 1, n))
+        arrays = {k: getattr(o, k).copy() for k in ("pos", "vel", "size", "yaw", "score", "cls")}
+        for _ in range(int(rng.integers(0, 3))) if n else ():
+            name = str(rng.choice(list(arrays)))
+            a = arrays[name]
+            row = int(rng.integers(0, n))
+            value = rng.choice([*_EDGY, 1e300, -1e300, 1e291, 1.0, 1.5, -0.5, 7.0, -1.0])
+            if name == "cls":
+                a[row] = int(rng.choice([-1, 0, 6, 7, 1000]))
+            elif a.ndim == 2:
+                a[row, rng.integers(0, a.shape[1])] = value
+            else:
+                a[row] = value
+        o = ObjectSet.from_canonical({**vars(o), **arrays})
+        limit = float(rng.choice([10.0, 50.0, 120.0]))
+        if n and trial % 4 == 0:  # at the limit
+            a = rng.uniform(-np.pi, np.pi)
+            xy[0] = limit * np.cos(a), limit * np.sin(a)
+        pairs = (o.vel[:, 0], o.vel[:, 1]), (xy[:, 0], xy[:, 1]), (xy[:, 0].copy(), xy[:, 1].copy())
+        got = []
+        for kern in (kernels, None):
+            monkeypatch.setattr(prepare, "prepare_kernels", lambda kern=kern: kern)
+            monkeypatch.setattr(plausibility, "prepare_kernels", lambda kern=kern: kern)
+            with np.errstate(all="ignore"):
+                got.append((prepare.valid_rows(o), [plausibility.norm_exceeds(x, y, limit) for x, y in pairs]))
+        assert_identical(got[0], got[1])
+        answers["none" if got[0][0] is None else "mask"] += 1
+    assert answers["none"] > 100 and answers["mask"] > 100

@@ -402,3 +402,70 @@ def motion_finish(
 ) -> None:  # pragma: no cover - compiled
     """:func:`motion_pairs`' last step for pairs ``(r, c)`` chosen by the association (``bad`` updated)."""
     _motion_finish(cxy, cv, pxy, pv, rng, r, c, r.shape[0], par, bad)
+
+
+@njit(cache=True, error_model="numpy")
+def valid_rows(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+    n_classes: int,
+) -> tuple:  # pragma: no cover - compiled
+    """:func:`~refpts_env.fusion.prepare.valid_rows`' row test in one pass: ``(status, ok)``.
+
+    ``status`` 1: some row fails, ``ok`` is the numpy path's mask; 0: every row passes and no value
+    exceeds 1e290 in magnitude, so the numpy path's sums cannot overflow and it answers None; 2: every
+    row passes but huge values (the numpy path decides).
+    """
+    n = pos.shape[0]
+    ok = np.ones(n, np.bool_)
+    all_ok = True
+    big = 0.0
+    for i in range(n):
+        good = True
+        for c in range(3):
+            v = pos[i, c]
+            w = size[i, c]
+            if not (np.isfinite(v) and np.isfinite(w)):
+                good = False
+            else:
+                big = max(big, abs(v), abs(w))
+        for c in range(2):
+            v = vel[i, c]
+            if not np.isfinite(v):
+                good = False
+            else:
+                big = max(big, abs(v))
+        v = yaw[i]
+        if not np.isfinite(v):
+            good = False
+        else:
+            big = max(big, abs(v))
+        s = score[i]
+        if not (np.isfinite(s) and s >= 0.0 and s <= 1.0 and cls[i] >= 0 and cls[i] < n_classes):
+            good = False
+        if not good:
+            ok[i] = False
+            all_ok = False
+    if not all_ok:
+        return 1, ok
+    return (0 if big <= 1e290 else 2), ok
+
+
+@njit(cache=True, error_model="numpy")
+def norm_exceeds(x: np.ndarray, y: np.ndarray, hi: float, lo: float) -> tuple:  # pragma: no cover - compiled
+    """:func:`~refpts_env.fusion.plausibility.norm_exceeds` by the squared norm: ``(out, near)``; ``near``: some
+    element lies between the bounds (``hypot`` decides: use numpy)."""
+    n = x.shape[0]
+    out = np.zeros(n, np.bool_)
+    near = False
+    for i in range(n):
+        n2 = x[i] * x[i] + y[i] * y[i]
+        if n2 > hi:
+            out[i] = True
+        elif n2 >= lo:
+            near = True
+    return out, near

@@ -40,14 +40,31 @@ def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
     ``hypot`` is a scalar libm call per element; the squared norm (vectorized) differs from it by a
     few ulps, so it settles every element except those within a relative 1e-9 of the limit.
     """
+    hi, lo = norm_bounds(limit)
+    kernels = prepare_kernels()
+    if kernels is not None and _columns(x, y) and isinstance(hi, float):
+        out, near = kernels.norm_exceeds(x, y, hi, lo)
+        if not near:
+            return out
     with np.errstate(over="ignore"):  # huge values square to inf: "exceeds", as hypot says
         n2 = x * x + y * y
-    hi, lo = norm_bounds(limit)
     out = n2 > hi
     near = ((n2 >= lo) & ~out).nonzero()[0]
     if near.size:
         out[near] = np.hypot(x[near], y[near]) > limit
     return out
+
+
+def _columns(x: object, y: object) -> bool:
+    """``x`` and ``y`` are float64 arrays of one dimension and the same length (what the kernel takes)."""
+    return (
+        type(x) is np.ndarray
+        and type(y) is np.ndarray
+        and x.dtype == np.float64
+        and y.dtype == np.float64
+        and x.ndim == 1
+        and x.shape == y.shape
+    )
 
 
 def norm_bounds(limit: float) -> tuple[float, float]:

@@ -59,6 +59,11 @@ def valid_rows(o: ObjectSet) -> np.ndarray | None:
     """
     if len(o) == 0:
         return None
+    kernels = prepare_kernels()
+    if kernels is not None:
+        status, ok = kernels.valid_rows(o.pos, o.vel, o.size, o.yaw, o.score, o.cls, N_CLASSES)
+        if status != 2:
+            return None if status == 0 else ok
     if (
         np.isfinite(o.pos.sum() + o.vel.sum() + o.size.sum() + o.yaw.sum())
         and o.score.min() >= 0.0
