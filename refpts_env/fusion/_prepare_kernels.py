@@ -39,6 +39,12 @@ def screen(
     cs: np.ndarray,
     sn: np.ndarray,
     ints: np.ndarray,
+    keep: np.ndarray,
+    sid: np.ndarray,
+    wxy: np.ndarray,
+    wv: np.ndarray,
+    bad: np.ndarray,
+    counts: np.ndarray,
 ) -> tuple:  # pragma: no cover - compiled
     """Rows that are valid and pass check (a); their world-frame positions and velocities and speed test.
 
@@ -46,25 +52,20 @@ def screen(
         pos, vel, size, yaw, score, cls: the messages' points, message by message (sender frames).
         fin, ints: parameters and messages (see :data:`PAR`); cs, sn: cos and sin of the senders' yaws
             (the first G entries).
+        keep, sid, wxy, wv, bad: (N,), (N,), (N, 2), (N, 2), (N,) set in their first ``k`` rows: the input
+            rows kept, their message, world-frame positions and velocities (with check b, else unset) and
+            speed test (rows with velocities); counts: (G,) kept rows per message. (Filled here: arrays
+            passed in cost less than arrays returned.)
 
     Returns:
-        ``(keep, sid, wxy, wv, bad, counts, n_invalid, n_range, near)``: the input rows kept, their
-        message, world-frame positions and velocities (with check b, else unset) and speed test (rows
-        with velocities); ``counts``: kept rows per message; ``near``: some norm needs ``hypot`` (use
-        numpy).
+        ``(k, n_invalid, n_range, near)``; ``near``: some norm needs ``hypot`` (use numpy).
     """
-    n = pos.shape[0]
     n_msg = ints.shape[0] // 3
     n_classes = fin[0]
     check_range = fin[1] != 0.0
     check_motion = fin[2] != 0.0
     r_hi, r_lo, v_hi, v_lo = fin[3], fin[4], fin[5], fin[6]
-    keep = np.empty(n, np.int64)
-    sid = np.empty(n, np.int64)
-    wxy = np.empty((n, 2))
-    wv = np.empty((n, 2))
-    bad = np.zeros(n, np.bool_)
-    counts = np.zeros(n_msg, np.int64)
+    counts[:] = 0
     n_invalid = 0
     n_range = 0
     near = False
@@ -105,6 +106,7 @@ def screen(
                     near = True
             keep[k] = i
             sid[k] = g
+            bad[k] = False
             if check_motion:
                 # world_rows: pose + R(yaw) p, R(yaw) v, with numpy's order of operations.
                 wxy[k, 0] = mx + c * x - s * y
@@ -123,7 +125,7 @@ def screen(
             counts[g] += 1
             k += 1
             i += 1
-    return keep[:k], sid[:k], wxy[:k], wv[:k], bad[:k], counts, n_invalid, n_range, near
+    return k, n_invalid, n_range, near
 
 
 @njit(cache=True, error_model="numpy")
@@ -144,6 +146,18 @@ def align(
     sn: np.ndarray,
     ints: np.ndarray,
     default_size: np.ndarray,
+    o_orig: np.ndarray,
+    o_sid: np.ndarray,
+    o_pos: np.ndarray,
+    o_vel: np.ndarray,
+    o_size: np.ndarray,
+    o_yaw: np.ndarray,
+    o_age: np.ndarray,
+    o_src: np.ndarray,
+    o_score: np.ndarray,
+    o_cls: np.ndarray,
+    o_gt: np.ndarray,
+    counts: np.ndarray,
 ) -> tuple:  # pragma: no cover - compiled
     """The kept rows in the ego frame (``align_points``), less those the self filter rejects.
 
@@ -154,11 +168,12 @@ def align(
         fin, ints: parameters and messages (see :data:`PAR`); cs, sn: (2 G + 1,) cos and sin of the
             senders' yaws, of the heading offsets ``yaw - ego yaw`` and of minus the ego's yaw.
         default_size: (C, 3) class-default sizes.
+        o_orig, ..., o_gt: (K, ...) set in their first ``m`` rows: the input row and message of each row
+            left and its ego-frame attributes (``source`` its sender); counts: (G,) rows per message.
 
     Returns:
-        ``(orig, sid, pos, vel, size, yaw, age, source, score, cls, gt_id, counts, n_self, wrap)``: the
-        input row and message of each row left, their ego-frame attributes; ``counts`` rows per message;
-        ``n_self`` rows the self filter rejected; ``wrap``: some heading needs ``np.mod`` (use numpy).
+        ``(m, n_self, wrap)``: ``n_self`` rows the self filter rejected; ``wrap``: some heading needs
+        ``np.mod`` (use numpy).
     """
     k_in = rows.shape[0]
     n_msg = ints.shape[0] // 3
@@ -173,18 +188,7 @@ def align(
     ra, rb, rc, rd = ca, -sa, sa, ca
     vlx = ca * fin[12] - sa * fin[13]
     vly = sa * fin[12] + ca * fin[13]
-    o_orig = np.empty(k_in, np.int64)
-    o_sid = np.empty(k_in, np.int64)
-    o_pos = np.empty((k_in, 3))
-    o_vel = np.zeros((k_in, 2))
-    o_size = np.empty((k_in, 3))
-    o_yaw = np.empty(k_in)
-    o_age = np.empty(k_in)
-    o_src = np.empty(k_in, np.int16)
-    o_score = np.empty(k_in)
-    o_cls = np.empty(k_in, np.int16)
-    o_gt = np.empty(k_in, np.int64)
-    counts = np.zeros(n_msg, np.int64)
+    counts[:] = 0
     n_self = 0
     wrap = False
     m = 0
@@ -257,22 +261,7 @@ def align(
         o_sid[m] = g
         counts[g] += 1
         m += 1
-    return (
-        o_orig[:m],
-        o_sid[:m],
-        o_pos[:m],
-        o_vel[:m],
-        o_size[:m],
-        o_yaw[:m],
-        o_age[:m],
-        o_src[:m],
-        o_score[:m],
-        o_cls[:m],
-        o_gt[:m],
-        counts,
-        n_self,
-        wrap,
-    )
+    return m, n_self, wrap
 
 
 @njit(cache=True, error_model="numpy")

@@ -311,11 +311,22 @@ def _compiled(
     ang = fin[fin.size - 2 * g - 1 :]
     cs, sn = np.cos(ang), np.sin(ang)
     ints = np.array(fl + n_per + senders, np.int64)
-    keep, sid, wxy, wv, bad, counts, n_invalid, n_range, near = kernels.screen(
-        pos, vel, size, yaw, score, cls, fin, cs, sn, ints
+    n = pos.shape[0]
+    keep, sid, wxy, wv, bad = (
+        np.empty(n, np.int64),
+        np.empty(n, np.int64),
+        np.empty((n, 2)),
+        np.empty((n, 2)),
+        np.empty(n, bool),
+    )
+    counts = np.empty(g, np.int64)
+    k, n_invalid, n_range, near = kernels.screen(
+        pos, vel, size, yaw, score, cls, fin, cs, sn, ints, keep, sid, wxy, wv, bad, counts
     )
     if near:
         return _NUMPY
+    if k < n:
+        keep, sid, wxy, wv, bad = keep[:k], sid[:k], wxy[:k], wv[:k], bad[:k]
     st.n_rejected_invalid += n_invalid
     st.n_rejected_range += n_range
     has_vel = [bool(f & _VEL) for f in fl]
@@ -327,10 +338,14 @@ def _compiled(
         n_left -= n_bad
     if n_left == 0:
         return None
-    out = kernels.align(
-        pos, vel, size, yaw, score, cls, gt_id, age, keep, sid, bad, fin, cs, sn, ints, CLASS_DEFAULT_SIZE
+    out = [np.empty(k, np.int64), np.empty(k, np.int64), np.empty((k, 3)), np.empty((k, 2)), np.empty((k, 3))]
+    out += [np.empty(k), np.empty(k), np.empty(k, np.int16), np.empty(k), np.empty(k, np.int16), np.empty(k, np.int64)]
+    m, n_self, wrap = kernels.align(
+        pos, vel, size, yaw, score, cls, gt_id, age, keep, sid, bad, fin, cs, sn, ints, CLASS_DEFAULT_SIZE, *out, counts
     )
-    orig, sid_m, pos, vel, size, yaw, age, source, score, cls, gt_id, counts, n_self, wrap = out
+    if m < k:
+        out = [a[:m] for a in out]
+    orig, sid_m, pos, vel, size, yaw, age, source, score, cls, gt_id = out
     if wrap:  # a heading for np.mod: the numpy alignment, on the same plausible rows
         kept = keep[~bad]
         pts = concat_points(objs).take(kept)
