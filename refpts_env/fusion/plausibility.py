@@ -4,6 +4,9 @@
 impossible speed, or a displacement from the same sender's previous report that contradicts the
 velocities it claimed (:class:`SenderHistory` keeps those reports); (c) line of sight: handled in
 :mod:`refpts_env.fusion.refpts`, because it needs the association with the ego's own detections.
+
+With numba, :func:`norm_exceeds` and the row-wise parts of :func:`motion_violation` run compiled
+(:mod:`refpts_env.fusion._prepare_kernels`); the numpy code is their reference and the path without it.
 """
 
 from __future__ import annotations

@@ -4,6 +4,10 @@ Messages are screened one by one (header, staleness, packets: :func:`latest_mess
 are then checked all together: invalid rows, check (a) range and check (b) motion (which also
 updates each sender's history), aligned (:func:`align_points`), and, with the self filter, cleared
 of points describing the ego itself.
+
+With numba the row-wise steps run compiled (:mod:`refpts_env.fusion._prepare_kernels`, two passes
+around the history's check b); the numpy code below is their reference and the path without numba,
+and takes over in the rare cases the kernels leave to it (see :func:`_compiled`).
 """
 
 from __future__ import annotations
@@ -244,9 +248,10 @@ def _compiled(
     The same points, counts and history as the numpy path: ``kernels.screen`` does the invalid rows,
     check (a) and check (b)'s world-frame rows and speed test, the history (:meth:`SenderHistory.
     check_world`) the rest of check (b), ``kernels.align`` the alignment and the self filter. Returns
-    ``_NUMPY`` (before anything changed) where the numpy path must decide: a norm at its limit, or a
-    pose or time that is not a float (the kernels take them as float64: only for floats the same
-    arithmetic).
+    ``_NUMPY`` (before anything changed) where the numpy path must decide: a norm at its limit, a pose
+    or time that is not a float (the kernels take them as float64: only for floats the same
+    arithmetic), a sender id beyond int16. A heading sum that needs ``np.mod`` sends the plausible rows
+    to the numpy alignment (:func:`_aligned`).
     """
     e = ego_pose
     ey = e.yaw
