@@ -1,7 +1,6 @@
 """Lazy access to the compiled kernels (numba): the codec's (:mod:`refpts_env.comm._kernels`), the radio's
 (:mod:`refpts_env.comm._radio_kernels`), the channel scheduler's (:mod:`refpts_env.comm._scheduler_kernels`),
-the trust screen's (:mod:`refpts_env.fusion._trust_kernels`), fusion's screening and alignment
-(:mod:`refpts_env.fusion._prepare_kernels`) and the tracker's
+the trust screen's (:mod:`refpts_env.fusion._trust_kernels`) and the tracker's
 (:mod:`refpts_env.tracking._kernels`: Kalman filter, dense gate, bookkeeping).
 
 Importing ``refpts_env`` never loads numba: a kernels' module is imported on first use, and without numba
@@ -51,7 +50,8 @@ def trust_kernels() -> ModuleType | None:
 
 @functools.cache
 def prepare_kernels() -> ModuleType | None:
-    """Fusion's compiled screening and alignment of received points, or None without numba."""
+    """Fusion's compiled screening, checks (a) and (b) and alignment of received points
+    (:mod:`refpts_env.fusion._prepare_kernels`), or None without numba."""
     return _compiled("refpts_env.fusion._prepare_kernels")
 
 
