@@ -5,7 +5,8 @@
 * :mod:`refpts_env.comm._kernels`: the codec's records; :mod:`refpts_env.comm._radio_kernels`: the radio's
   geometry and contention; :mod:`refpts_env.comm._scheduler_kernels`: the channel scheduler's walk and sized
   payloads' fragments;
-* :mod:`refpts_env.fusion._trust_kernels`: the trust screen (clear view, near-detection tests, box edges);
+* :mod:`refpts_env.fusion._prepare_kernels`: the received points' screening, checks (a) and (b) and alignment;
+  :mod:`refpts_env.fusion._trust_kernels`: the trust screen (clear view, near-detection tests, box edges);
   :mod:`refpts_env.fusion._neighbor_kernels`: small radius queries; :mod:`refpts_env.fusion._association_kernels`:
   the association's lone pairs and stars; :mod:`refpts_env.fusion._candidate_kernels`: the clustering and
   the candidates;
@@ -78,6 +79,13 @@ def association_kernels() -> ModuleType | None:
 def neighbor_kernels() -> ModuleType | None:
     """The compiled small radius queries of the fusion, or None without numba."""
     return _compiled("refpts_env.fusion._neighbor_kernels")
+
+
+@functools.cache
+def prepare_kernels() -> ModuleType | None:
+    """Fusion's compiled screening, checks (a) and (b) and alignment of received points
+    (:mod:`refpts_env.fusion._prepare_kernels`), or None without numba."""
+    return _compiled("refpts_env.fusion._prepare_kernels")
 
 
 @functools.cache

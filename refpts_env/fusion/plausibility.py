@@ -4,11 +4,15 @@
 impossible speed, or a displacement from the same sender's previous report that contradicts the
 velocities it claimed (:class:`SenderHistory` keeps those reports); (c) line of sight: handled in
 :mod:`refpts_env.fusion.refpts`, because it needs the association with the ego's own detections.
+
+With numba, :func:`norm_exceeds` and the row-wise parts of :func:`motion_violation` run compiled
+(:mod:`refpts_env.fusion._prepare_kernels`); the numpy code is their reference and the path without it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -16,6 +20,7 @@ import numpy as np
 from refpts_env.fusion.association import assign
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
+from refpts_env.kernels import prepare_kernels
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:
@@ -38,14 +43,38 @@ def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
     ``hypot`` is a scalar libm call per element; the squared norm (vectorized) differs from it by a
     few ulps, so it settles every element except those within a relative 1e-9 of the limit.
     """
+    hi, lo = norm_bounds(limit)
+    kernels = prepare_kernels()
+    if kernels is not None and _columns(x, y) and isinstance(hi, float):
+        out, near = kernels.norm_exceeds(x, y, hi, lo)
+        if not near:
+            return out
     with np.errstate(over="ignore"):  # huge values square to inf: "exceeds", as hypot says
         n2 = x * x + y * y
-    lim2 = limit * limit
-    out = n2 > lim2 * (1.0 + 1e-9)
-    near = ((n2 >= lim2 * (1.0 - 1e-9)) & ~out).nonzero()[0]
+    out = n2 > hi
+    near = ((n2 >= lo) & ~out).nonzero()[0]
     if near.size:
         out[near] = np.hypot(x[near], y[near]) > limit
     return out
+
+
+def _columns(x: object, y: object) -> bool:
+    """``x`` and ``y`` are float64 arrays of one dimension and the same length (what the kernel takes)."""
+    return (
+        type(x) is np.ndarray
+        and type(y) is np.ndarray
+        and x.dtype == np.float64
+        and y.dtype == np.float64
+        and x.ndim == 1
+        and x.shape == y.shape
+    )
+
+
+def norm_bounds(limit: float) -> tuple[float, float]:
+    """:func:`norm_exceeds`' bounds of the squared norm: above the first it exceeds ``limit``; from the second
+    up to the first ``hypot`` decides."""
+    lim2 = limit * limit
+    return lim2 * (1.0 + 1e-9), lim2 * (1.0 - 1e-9)
 
 
 def range_violation(objects: ObjectSet, cfg: PlausibilityConfig) -> np.ndarray:
@@ -69,6 +98,11 @@ def motion_violation(
     that left and a new one that appeared. Known false alarm: an honest object vanishing while a new
     one appears within the gate of its prediction in the same frame.
     """
+    kernels = prepare_kernels()
+    if kernels is not None:
+        done = _motion_compiled(kernels, current, previous, cfg, assignment)
+        if done is not None:
+            return done
     n = current.xy.shape[0]
     bad = np.zeros(n, bool)
     if current.vel is not None:
@@ -112,6 +146,61 @@ def motion_violation(
     bad[r] |= outside | (acc > vel_tol)
     return bad
 
+
+def _f64(*arrays: np.ndarray | None) -> bool:
+    """All given arrays are float64 (the kernels' arithmetic is numpy's only for float64)."""
+    return all(a is None or a.dtype == np.float64 for a in arrays)
+
+
+def _motion_compiled(
+    kernels: ModuleType, current: SenderReport, previous: SenderReport | None, cfg: PlausibilityConfig, assignment: str
+) -> np.ndarray | None:
+    """:func:`motion_violation` with the row-wise steps compiled (``kernels.motion_pairs`` and ``motion_finish``),
+    the association by :func:`assign`; None where the numpy path must decide (a speed at its limit, pairs
+    beyond the all-distances search, arrays that are not float64)."""
+    n = current.xy.shape[0]
+    cv = current.vel
+    full = False
+    dt = radius = tol = vel_tol = 0.0
+    if previous is not None and previous.xy.shape[0] and n and cv is not None and previous.vel is not None:
+        dt = current.measured_at - previous.measured_at
+        if 0.0 < dt <= cfg.history_max_age_s:
+            full = True
+    if cv is None:
+        return np.zeros(n, bool)  # (what every exit of the numpy path returns)
+    if not _f64(current.xy, cv) or (full and not _f64(previous.xy, previous.vel)):  # type: ignore[union-attr]
+        return None
+    ox = oy = 0.0
+    rng = _NO_ROWS
+    if full:
+        radius = cfg.v_max * dt + cfg.pos_tol_m
+        m = previous.xy.shape[0]  # type: ignore[union-attr]
+        if not 0.0 < radius < np.inf or n * m > _PAIRS_MAX or assignment not in ("hungarian", "greedy"):
+            return None
+        tol = cfg.pos_tol_m + 0.5 * cfg.a_max * dt * dt
+        vel_tol = cfg.a_max * dt + cfg.pos_tol_m / max(dt, 0.1)
+        ox, oy = float(current.origin[0]), float(current.origin[1])
+        rng = np.hypot(current.xy[:, 0] - ox, current.xy[:, 1] - oy)
+    v_hi, v_lo = norm_bounds(cfg.v_max)
+    par = np.array(
+        [dt, radius, v_hi, v_lo, tol, cfg.range_tol_frac, cfg.cross_tol_frac, vel_tol, full, True, ox, oy], float
+    )
+    pxy = previous.xy if full else _NO_XY  # type: ignore[union-attr]
+    pv = previous.vel if full else _NO_XY  # type: ignore[union-attr]
+    bad, near, i, j, d, done = kernels.motion_pairs(current.xy, cv, pxy, pv, rng, par)
+    if near:
+        return None
+    if not done:
+        r, c = assign(i, j, d, n, pxy.shape[0], assignment, check=False, ties="index")  # type: ignore[arg-type]
+        kernels.motion_finish(current.xy, cv, pxy, pv, rng, r, c, par, bad)
+    return bad
+
+
+_NO_ROWS = np.zeros(0)
+_NO_XY = np.zeros((0, 2))
+#: The compiled check compares all distances up to this many (as radius_pairs_xy does at these sizes); any
+#: search gives the same pairs, and the association with ``ties="index"`` does not depend on their order.
+_PAIRS_MAX = 8192
 
 #: A report's content as a dictionary key: measurement time, origin, position and velocity bytes.
 ReportKey = tuple[float, tuple[float, float], bytes, bytes | None]
@@ -225,9 +314,31 @@ class SenderHistory:
         wxy, wv = world_rows(pts.pos[:, :2], pts.vel, msgs, sid)
         bad = has_vel[sid] & norm_exceeds(wv[:, 0], wv[:, 1], cfg.v_max)
         counts = np.bincount(sid, minlength=len(msgs))
-        ends = counts.cumsum()
+        return self.check_world(wxy, wv, bad, counts.tolist(), msgs, has_vel.tolist(), cfg, assignment)
+
+    def check_world(
+        self,
+        wxy: np.ndarray,
+        wv: np.ndarray,
+        bad: np.ndarray,
+        counts: list[int],
+        msgs: list[Message],
+        has_vel: list[bool],
+        cfg: PlausibilityConfig,
+        assignment: str,
+    ) -> np.ndarray:
+        """:meth:`check` from the world-frame rows (:func:`world_rows`) and their speed test.
+
+        Args:
+            wxy, wv: (N, 2) the points' world-frame positions and velocities, message by message.
+            bad: (N,) the speed test (rows with velocities); updated in place and returned.
+            counts: rows per message; has_vel: the message carries velocities.
+            msgs, cfg, assignment: as for :meth:`check`.
+        """
+        b = 0
         for k, m in enumerate(msgs):
-            a, b = int(ends[k] - counts[k]), int(ends[k])
+            a = b
+            b += counts[k]
             pose = m.pose
             report = SenderReport(
                 float(m.measured_at), wxy[a:b], wv[a:b] if has_vel[k] else None, (float(pose.x), float(pose.y))
