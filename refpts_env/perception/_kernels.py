@@ -452,7 +452,9 @@ def wrap_in_place(a: np.ndarray) -> bool:  # pragma: no cover - compiled
     """:func:`refpts_env.geometry.wrap_angle`'s fast path in place, where it applies to every entry.
 
     Returns False (``a`` untouched) where some ``pi - a`` lies outside ``[-2 pi, 4 pi)``: the caller then
-    takes ``wrap_angle`` (its ``np.mod`` path)."""
+    takes ``wrap_angle`` (its ``np.mod`` path). The same arithmetic as :func:`refpts_env._geometry_kernels.wrap`
+    (into another array), kept here rather than called across modules: numba's cache of a kernel does not
+    follow a change to a kernel of another module that it calls."""
     n = a.shape[0]
     for i in range(n):
         b = np.pi - a[i]
