@@ -160,8 +160,12 @@ class ObjectSet:
         idx = np.asarray(idx)
         if idx.ndim != 1 or (idx.dtype == bool and idx.shape[0] != len(self)):
             raise ValueError(f"select needs a 1-D index or a boolean mask of {len(self)} rows, got {idx.shape}")
+        if idx.dtype == bool:
+            idx = idx.nonzero()[0]
+        if idx.dtype.kind in "iu":  # the same rows as fancy indexing (negative indices too), several times faster
+            return self.take(idx)
         kw = {n: (None if getattr(self, n) is None else getattr(self, n)[idx]) for n in _FIELD_NAMES}
-        return ObjectSet.from_canonical(kw)
+        return ObjectSet.from_canonical(kw)  # (other index types: numpy's indexing decides, and its errors)
 
     def with_(self, **changes: object) -> ObjectSet:
         """A copy with some attributes replaced."""

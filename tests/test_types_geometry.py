@@ -202,3 +202,27 @@ def test_compiled_frame_transforms_equal_numpy(monkeypatch: pytest.MonkeyPatch) 
         monkeypatch.setattr(geometry, "geometry_kernels", lambda: kernels)
         assert got.dtype == ref.dtype and got.shape == ref.shape
         np.testing.assert_array_equal(got, ref)
+
+
+def test_select_takes_the_rows_fancy_indexing_takes() -> None:
+    """select by an integer index (negative entries too) or a boolean mask gives the rows numpy's fancy
+    indexing gives, with queries; out-of-range indices and other index types raise as numpy does."""
+    rng = np.random.default_rng(2)
+    n = 7
+    o = ObjectSet(
+        pos=rng.normal(size=(n, 3)), vel=rng.normal(size=(n, 2)), size=rng.uniform(1, 5, (n, 3)),
+        yaw=rng.normal(size=n), score=rng.uniform(size=n), cls=rng.integers(0, 7, n).astype(np.int16),
+        query=rng.normal(size=(n, 3)).astype(np.float32), gt_id=np.arange(n) + 10, age=rng.uniform(size=n),
+    )  # fmt: skip
+    for idx in (np.array([3, 0, 3, -1]), np.array([], np.int64), rng.random(n) < 0.5, np.arange(n, dtype=np.uint8)):
+        got = o.select(idx)
+        for name in ("pos", "vel", "size", "yaw", "score", "cls", "query", "gt_id", "source", "age"):
+            ref = getattr(o, name)[idx]
+            assert getattr(got, name).dtype == ref.dtype
+            np.testing.assert_array_equal(getattr(got, name), ref)
+    with pytest.raises(IndexError):
+        o.select(np.array([n]))
+    with pytest.raises(IndexError):
+        o.select(np.array([0.0]))  # a float index: numpy's error
+    with pytest.raises(ValueError, match="boolean mask"):
+        o.select(np.ones(n + 1, bool))

@@ -246,7 +246,7 @@ class SharingPolicy:
         main = rows[~np.isin(rows, q_rows)]
         return Selection(
             fields=fields,
-            objects=dets.select(main).with_(query=None),
+            objects=dets.select(main).updated(query=None),  # (select made fresh arrays: no checks needed)
             query_objects=dets.select(q_rows),
             level=level,
         )
