@@ -37,6 +37,7 @@ Cost: the ego's own missed detections in clear view are contradictions of honest
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -548,9 +549,8 @@ def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
     sizes = senders.sizes
     if not sizes:
         return []
-    starts = np.cumsum([0, *sizes[:-1]])
-    g_src = src[starts]
-    if not np.array_equal(g_src[senders.group], src):
+    g_src = src[list(itertools.accumulate(sizes[:-1], initial=0))]  # each group's first row
+    if not (g_src[senders.group] == src).all():  # (group has one entry per row of src)
         return None
     return g_src.tolist()
 
@@ -664,7 +664,7 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
     n_g = len(senders.sizes)
     counts = np.bincount(g, minlength=n_g)
     present = counts.nonzero()[0]
-    starts = np.concatenate([[0], np.cumsum(senders.sizes)[:-1]]).astype(np.int64)
+    starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))  # each group's first row
     queries: list[np.ndarray | None] = []
     for k in present.tolist():
         q = senders.queries[k]
