@@ -115,19 +115,28 @@ def near_any(xy: np.ndarray, own_xy: np.ndarray, g2: float, out: np.ndarray) -> 
 def near_along_any(
     xy: np.ndarray,
     own_xy: np.ndarray,
-    ux: np.ndarray,
-    uy: np.ndarray,
-    a: np.ndarray,
-    c: np.ndarray,
+    los: np.ndarray,
+    r: np.ndarray,
+    gate: float,
+    range_tol: float,
+    cross_tol: float,
     out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """``out[i]``: some own detection lies inside point ``i``'s ellipse (semi-axes ``a[i]`` along the unit
-    direction ``(ux[i], uy[i])``, ``c[i]`` across it): :func:`~refpts_env.fusion.trust._near_along`'s
-    ``(along / a) ** 2 + (across / c) ** 2 < 1``, any over the detections."""
+    """``out[i]``: some own detection lies inside point ``i``'s ellipse: :func:`~refpts_env.fusion.trust._near_along`
+    with the line of sight ``los[i]`` (point minus its sender) and its length ``r[i]`` (``np.hypot``, given):
+    unit direction ``los / max(r, 1e-9)`` (``(1, 0)`` where ``r`` is 0 or not finite, then 0), semi-axes
+    ``gate + range_tol r`` along it and ``gate + cross_tol r`` across, ``(along / a) ** 2 + (across / c) ** 2 < 1``,
+    any over the detections."""
     n = own_xy.shape[0]
     for i in range(xy.shape[0]):
+        ri = r[i] if np.isfinite(r[i]) else 0.0
+        den = ri if ri >= 1e-9 else 1e-9  # np.maximum(r, 1e-9) (r is finite here)
+        if ri > 0:
+            u, v = los[i, 0] / den, los[i, 1] / den
+        else:
+            u, v = 1.0, 0.0
+        ai, ci = gate + range_tol * ri, gate + cross_tol * ri
         x, y = xy[i, 0], xy[i, 1]
-        u, v, ai, ci = ux[i], uy[i], a[i], c[i]
         hit = False
         for j in range(n):
             ex = own_xy[j, 0] - x

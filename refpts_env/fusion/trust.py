@@ -630,15 +630,16 @@ def _near_along_any(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg:
         return _near_along(xy, own_xy, origin, cfg).any(axis=1)
     los = xy - origin
     r = np.hypot(los[:, 0], los[:, 1])
+    if kernels is not None:  # dense, compiled: _near_along's arithmetic pair by pair
+        out = np.empty(m, bool)
+        g, rt, ct = float(cfg.trust_gate_m), float(cfg.range_tol_frac), float(cfg.cross_tol_frac)
+        kernels.near_along_any(f64(xy), f64(own_xy), los, r, g, rt, ct, out)
+        return out
     r = np.where(np.isfinite(r), r, 0.0)
     den = np.maximum(r, 1e-9)
     ux, uy = np.where(r > 0, los[:, 0] / den, 1.0), np.where(r > 0, los[:, 1] / den, 0.0)
     a = cfg.trust_gate_m + cfg.range_tol_frac * r
     c = cfg.trust_gate_m + cfg.cross_tol_frac * r
-    if kernels is not None:  # dense, compiled: _near_along's arithmetic pair by pair
-        out = np.empty(m, bool)
-        kernels.near_along_any(f64(xy), f64(own_xy), ux, uy, a, c, out)
-        return out
     reach = float(max(a.max(), c.max()))
     if not np.isfinite(reach):
         return _near_along(xy, own_xy, origin, cfg).any(axis=1)
