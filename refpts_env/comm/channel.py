@@ -79,6 +79,8 @@ from refpts_env.types import WorldState
 
 #: ``ndtr(_TRUNC_SIGMAS) - 0.5``, the truncated half-normal's mass (a constant: computed once).
 _TRUNC_HALF = ndtr(_TRUNC_SIGMAS) - 0.5
+_NO_DST = np.zeros(0, np.int64)  # no receiver in range (read-only: shared)
+_NO_DST.flags.writeable = False
 
 __all__ = [
     "DROP_CAUSES",
@@ -503,62 +505,91 @@ class Channel:
         cfg = self.cfg
         max_age = cfg.max_age_s
         radio = self._radio if self._radio is not None and self._radio.lossy else None
-        idx = np.arange(self.n_agents)
-        # A sender's receivers in range, their distances and the out-of-range ones, once per sender.
-        links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        A = self.n_agents
+        # A handful of agents: the links of each sender in plain Python (the same comparisons as numpy's
+        # elementwise ones, NaN distances out of range), once per sender: receivers in range (ascending),
+        # their distances and the out-of-range ones.
+        pres_l = present.tolist()
+        known = self._pos_known.tolist()
+        dist_rows = self._dist.tolist()
+        r_max = cfg.comm_range_m
+        links: dict[int, tuple[np.ndarray, list[int], list[int]]] = {}
         for p in done:
-            if p.src not in links:
-                rx = present & (idx != p.src)
-                if not self._pos_known[p.src]:
+            s = p.src
+            if s not in links:
+                rx = [d for d in range(A) if pres_l[d] and d != s]
+                if not known[s]:
                     # Sender position never seen: nobody can be placed in range of it.
-                    links[p.src] = (idx[:0], idx[:0], rx)
+                    links[s] = (_NO_DST, [], rx)
                 else:
-                    dist = self._dist[p.src]
-                    in_range = rx & (dist <= cfg.comm_range_m)
-                    oor = rx & ~in_range
-                    links[p.src] = (idx[in_range], dist[in_range], oor if oor.any() else None)
+                    row = dist_rows[s]
+                    dl = [d for d in rx if row[d] <= r_max]
+                    links[s] = (np.array(dl, dtype=np.int64), dl, [d for d in rx if not row[d] <= r_max])
         if radio is not None:
             # The radio's loss probability of every (packet, receiver) row, in one computation (no draws).
-            dsts = [links[p.src][0] for p in done]
-            counts = [d.size for d in dsts]
-            ends = np.cumsum(counts).tolist()
-            n_rows = ends[-1] if ends else 0
-            if n_rows:
-                srcs = np.repeat([p.src for p in done], counts)
-                airs = np.repeat([p.tx_end - p.tx_start for p in done], counts)
-                sen_all, pl_all = radio.packet_losses(srcs, np.concatenate(dsts), airs)
-        for k, p in enumerate(done):
-            dst, dist_dst, oor = links[p.src]
-            if oor is not None:
-                self._c_oor[p.src, oor] += 1
-            if dst.size == 0:
+            srcs: list[int] = []
+            dsts: list[int] = []
+            airs: list[float] = []
+            for p in done:
+                dl = links[p.src][1]
+                srcs += [p.src] * len(dl)
+                dsts += dl
+                airs += [p.tx_end - p.tx_start] * len(dl)
+            if dsts:
+                sen_a, pl_a = radio.packet_losses(np.array(srcs), np.array(dsts), np.array(airs))
+                sen_all, pl_all = sen_a.tolist(), pl_a.tolist()
+            a = 0
+        nb = self._bins.size - 1
+        bin_rows = self._dist_bin.tolist()
+        for p in done:
+            src = p.src
+            dst, dl, oor = links[src]
+            if oor:
+                self._c_oor[src, oor] += 1
+            n = len(dl)
+            if n == 0:
                 continue
-            lost = self._loss.lost(p.src, dst, dist_dst, self._rng)
+            ll = self._loss.lost(src, dst, self._dist[src, dst], self._rng).tolist()
             if radio is not None:
-                a, b = ends[k] - counts[k], ends[k]
-                lost = lost | sen_all[a:b] | (self._rng.random(dst.size) < pl_all[a:b])
+                u = self._rng.random(n).tolist()
+                b = a + n
+                ll = [x or s or v < q for x, s, v, q in zip(ll, sen_all[a:b], u, pl_all[a:b], strict=True)]
+                a = b
             # A handful of receivers: the outcome per receiver in plain Python (float arithmetic is IEEE
             # double, as numpy's elementwise one: the same arrival times and lateness).
-            src, dl, ll = p.src, dst.tolist(), lost.tolist()
             kept = [d for d, x in zip(dl, ll, strict=True) if not x]
             for d, x in zip(dl, ll, strict=True):
                 if x:
                     self._c_loss[src, d] += 1
-            arrive = (p.tx_end + self._sample_latency(len(kept))).tolist()
-            ok, j = [], 0
-            for x in ll:
-                if x:
-                    ok.append(False)
-                    continue
-                t_a, d = arrive[j], kept[j]
-                j += 1
-                late = t_a - p.measured_at > max_age
-                if late:
-                    self._c_expired[src, d] += 1
-                else:
-                    self._arrivals.append(_Arrival(t_a, p, d))
-                ok.append(not late)
-            self._count_bins(src, dst, 1, ok)  # (bools count as 0 / 1)
+            arrive = self._arrival_times(p.tx_end, len(kept))
+            tried, good = self._c_tried[src], self._c_ok[src]
+            brow = bin_rows[src]
+            j = 0
+            for d, x in zip(dl, ll, strict=True):
+                ok = False
+                if not x:
+                    t_a = arrive[j]
+                    j += 1
+                    if t_a - p.measured_at > max_age:
+                        self._c_expired[src, d] += 1
+                    else:
+                        self._arrivals.append(_Arrival(t_a, p, d))
+                        ok = True
+                bn = brow[d]
+                if 0 <= bn < nb:  # receptions by distance bin, as _count_bins
+                    tried[bn] += 1
+                    good[bn] += ok
+
+    def _arrival_times(self, tx_end: float, n: int) -> list[float]:
+        """``tx_end + _sample_latency(n)`` as a list; the uniform and fixed latencies in plain Python (the same
+        IEEE operations, the same draws)."""
+        cfg = self.cfg
+        if cfg.jitter == "uniform" and n:
+            lat, js = cfg.latency_s, cfg.jitter_s
+            return [tx_end + (lat + js * u) for u in self._rng.random(n).tolist()]
+        if cfg.jitter == "none":
+            return [tx_end + cfg.latency_s] * n
+        return (tx_end + self._sample_latency(n)).tolist()
 
     def _link_geometry(self) -> None:
         """Distances and PDR bins of every sender-receiver pair at the positions of this delivery."""

@@ -41,6 +41,7 @@ from refpts_env.comm.propagation import (
     ebno_offset_db,
     fer,
     lognormal_db,
+    los_path_loss_db,
     mean_rx_dbm,
     segments_cross,
     segments_hit_boxes,
@@ -157,8 +158,11 @@ class Radio:
         if self._buildings_block():
             cond = self._building_cond(np.repeat(xy, f.xy.shape[0], axis=0), np.tile(f.xy, (xy.shape[0], 1)))
             cond = cond.reshape(d.shape)
-        else:  # (no pair of paths to build)
-            cond = np.full(d.shape, LOS)
+        else:  # every path LOS (no pair of paths to build): mean_rx_dbm's and sigma's LOS values
+            prop = self.prop
+            mu = prop.tx_power_dbm + 2.0 * prop.antenna_gain_dbi - los_path_loss_db(prop, d)
+            sig = self._sigma_los
+            return d, np.full(d.shape, LOS), mu, np.full(d.shape, sig), sensing_probability(prop, mu, sig)
         mu, sg = mean_rx_dbm(self.prop, d, cond), self.prop.sigma(cond)
         return d, cond, mu, sg, sensing_probability(self.prop, mu, sg)
 

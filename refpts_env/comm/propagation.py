@@ -146,12 +146,24 @@ def path_loss_db(cfg: PropagationConfig, d: np.ndarray, cond: np.ndarray | int =
     fc = cfg.carrier_ghz
     if cfg.model == "winner_b1":
         return _winner_b1(lg, fc)
-    if cfg.environment == "highway":
-        los = 32.4 + 20.0 * lg + 20.0 * math.log10(fc)
-    else:
-        los = 38.77 + 16.7 * lg + 18.2 * math.log10(fc)
+    los = _los_db(cfg, lg)
     nlos = 36.85 + 30.0 * lg + 18.9 * math.log10(fc)
     return np.where(np.asarray(cond) == NLOS, nlos, los)
+
+
+def los_path_loss_db(cfg: PropagationConfig, d: np.ndarray) -> np.ndarray:
+    """``path_loss_db(cfg, d, LOS)`` (the same values) without the NLOS branch, for paths known to be LOS."""
+    lg = np.log10(np.maximum(np.asarray(d, dtype=np.float64), _MIN_D))
+    if cfg.model == "winner_b1":
+        return _winner_b1(lg, cfg.carrier_ghz)
+    return _los_db(cfg, lg)
+
+
+def _los_db(cfg: PropagationConfig, lg: np.ndarray) -> np.ndarray:
+    fc = cfg.carrier_ghz
+    if cfg.environment == "highway":
+        return 32.4 + 20.0 * lg + 20.0 * math.log10(fc)
+    return 38.77 + 16.7 * lg + 18.2 * math.log10(fc)
 
 
 def _winner_b1(lg: np.ndarray, fc: float) -> np.ndarray:
@@ -209,6 +221,11 @@ def sensing_probability(cfg: PropagationConfig, mean_dbm: np.ndarray, sigma_db: 
     """P(received power >= sensing threshold) under log-normal shadowing (Sepulcre's PSR, Eq. 13)."""
     mean_dbm = np.asarray(mean_dbm, dtype=np.float64)
     sigma_db = np.asarray(sigma_db, dtype=np.float64)
+    if sigma_db.ndim == 0 and mean_dbm.ndim:  # one std for all: the same quotients, without the broadcast
+        s = float(sigma_db)
+        if s > 0:
+            return ndtr((mean_dbm - cfg.sensing_dbm) / s)
+        return (mean_dbm >= cfg.sensing_dbm).astype(np.float64)
     if sigma_db.shape != mean_dbm.shape:
         sigma_db = np.broadcast_to(sigma_db, mean_dbm.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -335,6 +352,7 @@ __all__ = [
     "ebno_offset_db",
     "fer",
     "lognormal_db",
+    "los_path_loss_db",
     "mean_rx_dbm",
     "path_loss_db",
     "pdr_closed_form",
