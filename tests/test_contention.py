@@ -11,7 +11,13 @@ from scipy.signal import correlate
 from scipy.special import erf
 
 from refpts_env.comm import contention
-from refpts_env.comm.background import BackgroundConfig, BackgroundStations, equipped_mask
+from refpts_env.comm.background import (
+    BackgroundConfig,
+    BackgroundStations,
+    cam_flows,
+    cam_flows_numpy,
+    equipped_mask,
+)
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
@@ -364,3 +370,30 @@ def test_contention_kernel_gives_the_numpy_coefficients(model_name: str, monkeyp
             a, b = getattr(got, name), getattr(want, name)
             assert a.tobytes() == b.tobytes(), name
         assert (want.fixed > 0).sum() > 50 and (want.rxb > 0).all()  # the coefficients are not trivially zero
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN / inf inputs in the numpy reference
+def test_cam_kernel_gives_the_numpy_rates_and_sizes() -> None:
+    """The compiled CAM interval, rate and size equal the numpy ones bit for bit: standing, slow and fast
+    vehicles, thresholds met exactly (4 m, 0.5 m/s, 4 degrees in 0.1 s steps), zero, infinite and NaN
+    dynamics, and an empty set of stations."""
+    rng = np.random.default_rng(41)
+    heading = math.radians(4.0)
+    # Intervals a hair above a 0.1 s step (within the 1e-9 allowance: rounded down to the step).
+    hair = [4.0 / (0.1 * k + 1e-11) for k in range(1, 10)]
+    edges_v = [0.0, 4.0, 10.0, 13.333333333333334, 20.0, 40.0, 40.000000001, 1e9, np.inf, np.nan, *hair]
+    edges_a = [0.0, 0.5, 1.0, 5.0, 2.5, np.inf, np.nan]
+    edges_w = [0.0, heading, heading / 0.3, 10 * heading, np.inf, np.nan]
+    for cfg in (
+        BackgroundConfig(model="cam"),
+        BackgroundConfig(model="cam", lf_interval_s=0.3, certificate_interval_s=0.2),
+    ):
+        for n in (0, 1, 7, 300):
+            v = np.where(rng.random(n) < 0.4, rng.choice(edges_v, n), rng.uniform(0.0, 45.0, n))
+            a = np.where(rng.random(n) < 0.4, rng.choice(edges_a, n), rng.exponential(0.5, n))
+            w = np.where(rng.random(n) < 0.4, rng.choice(edges_w, n), rng.exponential(0.1, n))
+            got, want = cam_flows(cfg, v, a, w), cam_flows_numpy(cfg, v, a, w)
+            for g, x in zip(got, want, strict=True):
+                assert g.dtype == x.dtype and g.shape == (n,) and g.tobytes() == x.tobytes()
+    assert len(np.unique(want[0][np.isfinite(want[0])])) == 10  # every interval 0.1 .. 1.0 s occurs

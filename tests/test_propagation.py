@@ -16,6 +16,8 @@ from refpts_env.comm.propagation import (
     fer,
     path_loss_db,
     pdr_closed_form,
+    segments_blocking,
+    segments_blocking_numpy,
     segments_cross,
     segments_cross_numpy,
     segments_hit_boxes,
@@ -221,3 +223,34 @@ def test_geometry_kernels_give_the_numpy_booleans(grid: bool) -> None:
         np.testing.assert_array_equal(got_c, want_c)
         n_cross += int(want_c.sum())
     assert n_hits > 30 and n_cross > 30  # both outcomes occur
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("grid", [False, True])
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # inf - inf in the numpy reference
+def test_blocking_kernel_gives_the_numpy_hits_and_heights(grid: bool) -> None:
+    """The compiled "any box hit, tallest box hit" per segment equals the numpy reduction of the slab test:
+    degenerate geometry, every box excluded, one box, equal, zero, negative and NaN heights."""
+    rng = np.random.default_rng(31 + grid)
+    n_any = n_tall = 0
+    for trial in range(60):
+        n_l, n_b = int(rng.integers(1, 12)), int(rng.integers(1, 40)) if trial % 7 else 1
+        if grid:
+            a0, a1, centre, yaw, half = _degenerate_geometry(rng, n_l, n_b)
+        else:
+            a0, a1 = rng.normal(0.0, 60.0, (n_l, 2)), rng.normal(0.0, 60.0, (n_l, 2))
+            centre, yaw = rng.normal(0.0, 40.0, (n_b, 2)), rng.uniform(-math.pi, math.pi, n_b)
+            half = rng.uniform(0.5, 6.0, (n_b, 2))
+        exclude = rng.integers(-1, n_b, (n_l, 2))
+        if trial % 5 == 0 and n_b <= 2:
+            exclude[:, :n_b] = np.arange(n_b)  # every box excluded: nothing hit
+        height = rng.choice([0.0, 1.5, 1.5, 3.2, -1.0, np.nan], n_b, p=[0.1, 0.3, 0.2, 0.3, 0.05, 0.05])
+        got = segments_blocking(a0, a1, centre, yaw, half, exclude, height)
+        want = segments_blocking_numpy(a0, a1, centre, yaw, half, exclude, height)
+        for g, w in zip(got, want, strict=True):
+            assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+        n_any += int(want[0].sum())
+        n_tall += int((want[1] > 1.5).sum())
+    assert n_any > 30 and n_tall > 5  # hits and tall blockers occur
+    with pytest.raises(ValueError):  # no box at all: numpy's empty reduction, on both paths
+        segments_blocking(a0, a1, centre[:0], yaw[:0], half[:0], np.full((n_l, 2), -1), height[:0])

@@ -174,3 +174,84 @@ def contention_coefficients(
             hidden[l, k] = hid
             fixed[l, k] = (0.0 if closer else p_int * p_sim_ct) + hid * airtime[k] * (1.0 - dr)
             p_rxb[l, k] = _clip(rxb * near[l, k], 0.0, 0.999999)
+
+
+@njit(cache=True, error_model="numpy")
+def blocking(
+    a0: np.ndarray,
+    a1: np.ndarray,
+    centre: np.ndarray,
+    cos_yaw: np.ndarray,
+    sin_yaw: np.ndarray,
+    half: np.ndarray,
+    exclude: np.ndarray,
+    height: np.ndarray,
+    hit_any: np.ndarray,
+    h_blk: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per segment ``l``: whether it passes through any box (:func:`hit_boxes`'s test, ``exclude`` skipped) and
+    the tallest such box's ``height`` (0.0 if none; NaN propagates as in ``np.max``); see
+    :func:`refpts_env.comm.propagation.segments_blocking`. Needs at least one box."""
+    n_l, n_b = a0.shape[0], centre.shape[0]
+    n_x = exclude.shape[1]
+    for l in range(n_l):  # noqa: E741
+        any_hit = False
+        m = 0.0
+        for b in range(n_b):
+            hit = True
+            for k in range(n_x):
+                if exclude[l, k] == b:
+                    hit = False
+            if hit:
+                c, s = cos_yaw[b], sin_yaw[b]
+                d0x, d0y = a0[l, 0] - centre[b, 0], a0[l, 1] - centre[b, 1]
+                d1x, d1y = a1[l, 0] - centre[b, 0], a1[l, 1] - centre[b, 1]
+                x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
+                x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
+                dx, dy = x1 - x0, y1 - y0
+                hl, hw = half[b, 0], half[b, 1]
+                tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
+                ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
+                tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
+                tmax = _fmin(_fmin(_fmax(tx1, tx2), _fmax(ty1, ty2)), 1.0)
+                hit = tmin <= tmax
+            v = height[b] if hit else 0.0
+            any_hit = any_hit or hit
+            m = v if b == 0 else _maximum(m, v)
+        hit_any[l] = any_hit
+        h_blk[l] = m
+
+
+@njit(cache=True, inline="always")
+def _minimum(a: float, b: float) -> float:  # pragma: no cover - compiled
+    """``np.minimum``: NaN if either is NaN."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a <= b else b
+
+
+@njit(cache=True, error_model="numpy")
+def cam_flows(
+    v: np.ndarray,
+    a: np.ndarray,
+    w: np.ndarray,
+    consts: np.ndarray,
+    rate: np.ndarray,
+    cam: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per station: the EN 302 637-2 interval from speed ``v``, |acceleration| ``a`` and |yaw rate| ``w``, its
+    CAM rate ``1 / T`` and mean CAM size; see :func:`refpts_env.comm.background.cam_flows`. ``consts``:
+    position, speed and heading thresholds, T_GenCamMax, T_CheckCamGen, the LF and certificate intervals, HF
+    bytes, LF minus HF bytes, security bytes, certificate bytes."""
+    pos_m, speed_mps, heading, max_s, check_s = consts[0], consts[1], consts[2], consts[3], consts[4]
+    lf_s, cert_s, hf, lf_extra, sec, cert_b = consts[5], consts[6], consts[7], consts[8], consts[9], consts[10]
+    for k in range(v.shape[0]):
+        t = _minimum(_minimum(pos_m / v[k], speed_mps / a[k]), heading / w[k])
+        t = np.ceil(_minimum(t, max_s) / check_s - 1e-9) * check_s
+        t = _clip(t, check_s, max_s)
+        lf = _minimum(1.0, t / lf_s)
+        cert = _minimum(1.0, t / cert_s)
+        cam[k] = hf + lf_extra * lf + sec + cert_b * cert
+        rate[k] = 1.0 / t

@@ -38,6 +38,7 @@ from typing import Literal
 import numpy as np
 
 from refpts_env.config import check_choice, check_range
+from refpts_env.kernels import f64, radio_kernels
 from refpts_env.types import WorldState
 
 _CHECK_S = 0.1  # T_CheckCamGen = T_GenCpm = T_GenCamMin
@@ -142,6 +143,47 @@ def _interval(v: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.clip(t, _CHECK_S, _MAX_S)
 
 
+def _cam_sizes(cfg: BackgroundConfig, t_gen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CAM rate and mean size (bytes) of stations generating every ``t_gen`` seconds."""
+    lf = np.minimum(1.0, t_gen / cfg.lf_interval_s)
+    cert = np.minimum(1.0, t_gen / cfg.certificate_interval_s)
+    cam = cfg.cam_hf_bytes + (cfg.cam_lf_bytes - cfg.cam_hf_bytes) * lf + cfg.security_bytes
+    cam = cam + cfg.certificate_bytes * cert
+    return 1.0 / t_gen, cam
+
+
+def cam_flows(cfg: BackgroundConfig, v: np.ndarray, a: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CAM rate (1/s) and mean size (bytes) of ETSI-generation stations from speed, |acceleration|, |yaw rate|.
+
+    Compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`: the same floats), else
+    :func:`cam_flows_numpy`.
+
+    Args:
+        cfg: what the stations send.
+        v, a, w: (S,) speed (m/s), |acceleration| (m/s^2) and |yaw rate| (rad/s) of each station.
+    """
+    kernels = radio_kernels()
+    if kernels is None:
+        return cam_flows_numpy(cfg, v, a, w)
+    consts = np.array(
+        [
+            _POS_M, _SPEED_MPS, _HEADING_RAD, _MAX_S, _CHECK_S, cfg.lf_interval_s, cfg.certificate_interval_s,
+            cfg.cam_hf_bytes, cfg.cam_lf_bytes - cfg.cam_hf_bytes, cfg.security_bytes, cfg.certificate_bytes,
+        ],
+        dtype=np.float64,
+    )  # fmt: skip
+    rate, cam = np.empty(len(v)), np.empty(len(v))
+    kernels.cam_flows(f64(v), f64(a), f64(w), consts, rate, cam)
+    return rate, cam
+
+
+def cam_flows_numpy(
+    cfg: BackgroundConfig, v: np.ndarray, a: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cam_flows` in numpy (no numba; the kernel's reference)."""
+    return _cam_sizes(cfg, _interval(v, a, w))
+
+
 class BackgroundStations:
     """The equipped background vehicles of one episode and their per-frame flows.
 
@@ -177,14 +219,10 @@ class BackgroundStations:
         xy = world.pos[rows, :2]
         height = world.size[rows, 2]
         if cfg.generation == "fixed":
-            t_gen = np.full(rows.size, 1.0 / cfg.cam_rate_hz)
+            rate, cam = _cam_sizes(cfg, np.full(rows.size, 1.0 / cfg.cam_rate_hz))
         else:
-            t_gen = _interval(speed[eq], acc[eq], yrate[eq])
-        lf = np.minimum(1.0, t_gen / cfg.lf_interval_s)
-        cert = np.minimum(1.0, t_gen / cfg.certificate_interval_s)
-        cam = cfg.cam_hf_bytes + (cfg.cam_lf_bytes - cfg.cam_hf_bytes) * lf + cfg.security_bytes
-        cam = cam + cfg.certificate_bytes * cert
-        parts = [(xy, height, 1.0 / t_gen, cam)]
+            rate, cam = cam_flows(cfg, speed[eq], acc[eq], yrate[eq])
+        parts = [(xy, height, rate, cam)]
         if cfg.model == "cam_cpm":
             parts.append(self._cpm(world, rows, xy, height))
         return Flows(
@@ -238,4 +276,4 @@ class BackgroundStations:
         return xy, height, cpm_rate * packets, size / packets
 
 
-__all__ = ["BackgroundConfig", "BackgroundStations", "Flows", "equipped_mask"]
+__all__ = ["BackgroundConfig", "BackgroundStations", "Flows", "cam_flows", "cam_flows_numpy", "equipped_mask"]

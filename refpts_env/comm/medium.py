@@ -43,8 +43,8 @@ from refpts_env.comm.propagation import (
     lognormal_db,
     los_path_loss_db,
     mean_rx_dbm,
+    segments_blocking,
     segments_cross,
-    segments_hit_boxes,
     sensing_probability,
 )
 from refpts_env.perception.visibility import polygon_segments
@@ -223,9 +223,8 @@ class Radio:
         h[ok] = np.maximum(w.size[rows[ok], 2], self.prop.min_antenna_height_m)
         if self.prop.vehicle_blockage and len(w):
             own = np.column_stack([rows[i], rows[j]])  # a link's own end vehicles do not block it
-            hit = segments_hit_boxes(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own)
-            blocked = hit.any(axis=1) & (cond == LOS)
-            h_blk = np.where(hit, w.size[None, :, 2], 0.0).max(axis=1)
+            hit, h_blk = segments_blocking(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own, w.size[:, 2])
+            blocked = hit & (cond == LOS)
             mu_a, sig_a, active = blockage_params(d, h[i], h[j], h_blk)
             cond = np.where(blocked, NLOSV, cond)
         return cond, mu_a, sig_a, active

@@ -319,6 +319,53 @@ def segments_hit_boxes(
     return out
 
 
+def segments_blocking(
+    a0: np.ndarray,
+    a1: np.ndarray,
+    centre: np.ndarray,
+    yaw: np.ndarray,
+    half: np.ndarray,
+    exclude: np.ndarray,
+    height: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment: whether it passes through any box, and the tallest box it passes through.
+
+    Compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`: the same booleans and heights),
+    else :func:`segments_blocking_numpy`.
+
+    Args:
+        a0, a1, centre, yaw, half, exclude: as :func:`segments_hit_boxes` (at least one box).
+        height: (B,) box heights, m.
+
+    Returns:
+        ``(hit, h_blk)``: (L,) bool, ``segments_hit_boxes(...).any(axis=1)``, and (L,) the largest ``height``
+        of the boxes hit (0.0 where none is).
+    """
+    kernels = radio_kernels()
+    if kernels is None or centre.shape[0] == 0:
+        return segments_blocking_numpy(a0, a1, centre, yaw, half, exclude, height)
+    n = a0.shape[0]
+    hit, h_blk = np.empty(n, bool), np.empty(n)
+    yaw = np.asarray(yaw, dtype=np.float64)
+    ex = np.ascontiguousarray(exclude, dtype=np.int64)
+    kernels.blocking(f64(a0), f64(a1), f64(centre), np.cos(yaw), np.sin(yaw), f64(half), ex, f64(height), hit, h_blk)
+    return hit, h_blk
+
+
+def segments_blocking_numpy(
+    a0: np.ndarray,
+    a1: np.ndarray,
+    centre: np.ndarray,
+    yaw: np.ndarray,
+    half: np.ndarray,
+    exclude: np.ndarray,
+    height: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`segments_blocking` in numpy (no numba; the kernel's reference)."""
+    hit = segments_hit_boxes_numpy(a0, a1, centre, yaw, half, exclude)
+    return hit.any(axis=1), np.where(hit, np.asarray(height)[None, :], 0.0).max(axis=1)
+
+
 def segments_hit_boxes_numpy(
     a0: np.ndarray, a1: np.ndarray, centre: np.ndarray, yaw: np.ndarray, half: np.ndarray, exclude: np.ndarray
 ) -> np.ndarray:
@@ -356,6 +403,7 @@ __all__ = [
     "mean_rx_dbm",
     "path_loss_db",
     "pdr_closed_form",
+    "segments_blocking",
     "segments_cross",
     "segments_hit_boxes",
     "sensing_probability",
