@@ -243,13 +243,13 @@ class BackgroundStations:
         if dt <= 0.0 or pid.size == 0:
             return acc, yrate
         if pid.size == ids.size and np.array_equal(pid, ids):  # the same vehicles in the same rows (ids unique)
-            j = np.arange(ids.size)
-            seen = np.ones(ids.size, bool)
-        else:
-            order = np.argsort(pid, kind="stable")
-            at = np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)
-            j = order[at]
-            seen = pid[j] == ids
+            # Every vehicle seen, row for row: the same elementwise values without the masks.
+            dyaw = np.angle(np.exp(1j * (yaw - pyaw)))
+            return np.abs(speed - psp) / dt, np.abs(dyaw) / dt
+        order = np.argsort(pid, kind="stable")
+        at = np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)
+        j = order[at]
+        seen = pid[j] == ids
         acc[seen] = np.abs(speed[seen] - psp[j[seen]]) / dt
         dyaw = np.angle(np.exp(1j * (yaw[seen] - pyaw[j[seen]])))
         yrate[seen] = np.abs(dyaw) / dt

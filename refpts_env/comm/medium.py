@@ -200,8 +200,14 @@ class Radio:
         rho = np.where(cond == self._cond_prev, rho, 0.0)
         self._z = rho * self._z + np.sqrt(1.0 - rho * rho) * z_new
         self._rel, self._cond_prev = rel, cond
-        loss = mean_rx_dbm(self.prop, d, cond) - self.prop.sigma(cond) * self._z
-        blk = np.where((cond == NLOSV) & active, lognormal_db(mu_a, sig_a, z_blk), 0.0)
+        prop = self.prop
+        if self._buildings_block():
+            loss = mean_rx_dbm(prop, d, cond) - prop.sigma(cond) * self._z
+        else:  # no NLOS pair: mean_rx_dbm's and sigma's LOS values (NLOSv adds its loss below)
+            mu = prop.tx_power_dbm + 2.0 * prop.antenna_gain_dbi - los_path_loss_db(prop, d)
+            loss = mu - self._sigma_los * self._z
+        extra = (cond == NLOSV) & active
+        blk = np.where(extra, lognormal_db(mu_a, sig_a, z_blk), 0.0) if extra.any() else np.zeros(npair)
         p = np.full((self.n, self.n), -np.inf)
         p[i, j] = p[j, i] = loss - blk
         self.power = p
@@ -211,7 +217,8 @@ class Radio:
 
     def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condition of each pair, and the NLOSv extra-loss parameters."""
-        cond = self._building_cond(pos[i], pos[j])
+        a0, a1 = pos[i], pos[j]
+        cond = self._building_cond(a0, a1) if self._buildings_block() else np.full(i.size, LOS)
         h = np.full(self.n, self.prop.min_antenna_height_m)
         mu_a = sig_a = np.zeros(i.size)
         active = np.zeros(i.size, bool)
@@ -222,8 +229,9 @@ class Radio:
         ok = rows >= 0
         h[ok] = np.maximum(w.size[rows[ok], 2], self.prop.min_antenna_height_m)
         if self.prop.vehicle_blockage and len(w):
-            own = np.column_stack([rows[i], rows[j]])  # a link's own end vehicles do not block it
-            hit, h_blk = segments_blocking(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own, w.size[:, 2])
+            own = np.empty((i.size, 2), rows.dtype)  # a link's own end vehicles do not block it
+            own[:, 0], own[:, 1] = rows[i], rows[j]
+            hit, h_blk = segments_blocking(a0, a1, w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own, w.size[:, 2])
             blocked = hit & (cond == LOS)
             mu_a, sig_a, active = blockage_params(d, h[i], h[j], h_blk)
             cond = np.where(blocked, NLOSV, cond)
@@ -246,7 +254,7 @@ class Radio:
         # Every agent's paths to every flow once; links index them by sender and receiver. The frame's
         # scene computed them already when the agents have not moved since (the same values).
         paths = self._paths
-        if paths is not None and np.array_equal(paths[0], pos):
+        if paths is not None and paths[0].shape == pos.shape and (paths[0] == pos).all():
             dd, _, mu, sg, psr = paths[1:]
         else:
             dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
@@ -267,7 +275,8 @@ class Radio:
             det_r=psr[dst],  # sensing probabilities are elementwise: per agent, then per link
             det_s=psr[src],
         )
-        mu = np.where(np.isfinite(self.power[src, dst]), self.power[src, dst], -300.0)
+        pw = self.power[src, dst]
+        mu = np.where(np.isfinite(pw), pw, -300.0)
         link = LinkGeometry(d=d, mu=mu, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
         return self._contention.link_losses(link, itf)
 
