@@ -223,8 +223,9 @@ class BackgroundStations:
         else:
             rate, cam = cam_flows(cfg, speed[eq], acc[eq], yrate[eq])
         parts = [(xy, height, rate, cam)]
-        if cfg.model == "cam_cpm":
-            parts.append(self._cpm(world, rows, xy, height))
+        if cfg.model != "cam_cpm":  # one part: its arrays (fresh ones, not views of the world) as they are
+            return Flows(xy, height, rate, cam, int(rows.size))
+        parts.append(self._cpm(world, rows, xy, height))
         return Flows(
             np.concatenate([p[0] for p in parts]),
             np.concatenate([p[1] for p in parts]),

@@ -360,7 +360,7 @@ class Channel:
         senders would estimate this from the channel busy ratio or receiver feedback; here
         the simulator knows it.
         """
-        offered, sent, delivered, tried = self._fb[:, self._check_agent(src, "src")]
+        offered, sent, delivered, tried = self._fb[:, self._check_agent(src, "src")].tolist()
         on_air = min(1.0, sent / offered) if offered > 0 else 1.0  # backlog may be sent a window later
         rx = delivered / tried if tried > 0 else 1.0
         return float(on_air * rx)
@@ -432,35 +432,42 @@ class Channel:
         if radio is not None and radio.dcc is not None:
             advance_loop(self, t)
             return
-        if self._vector_sticky or any(b.cursor < b.end for b in self._bursts):
+        if self._vector_sticky or (self._bursts and any(b.cursor < b.end for b in self._bursts)):
             advance_vector(self, t)
             return
         # Background stations stretch each station's airtime (CSMA deferral); without them the
         # expression below is the channel's original one, bit for bit.
-        stretch = radio.stretch if radio is not None and self.cfg.background.enabled else None
+        stretch = radio.stretch.tolist() if radio is not None and self.cfg.background.enabled else None
         cfg = self.cfg
         A = self.n_agents
+        queues = self._queues
+        rate = cfg.capacity_bps
         for k, stations in enumerate(self._servers):
+            busy = float(self._busy_until[k])
             while True:
-                busy = float(self._busy_until[k])
-                ready_at = [(max(self._queues[s][0].offered_at, busy), s) for s in stations if self._queues[s]]
+                ready_at = [(max(queues[s][0].offered_at, busy), s) for s in stations if queues[s]]
                 if not ready_at:
                     break
-                start = min(r[0] for r in ready_at)
-                if start > t:
-                    break
-                last = int(self._last_served[k])
-                s = min((s for r, s in ready_at if r == start), key=lambda s: (s - last - 1) % A)
-                p = self._queues[s].popleft()
-                if stretch is None:
-                    end = start + p.air_bytes * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s
+                if len(ready_at) == 1:  # (one station waiting: it goes next)
+                    start, s = ready_at[0]
+                    if start > t:
+                        break
                 else:
-                    end = start + p.air_bytes * 8.0 / cfg.capacity_bps * float(stretch[s]) + cfg.phy_preamble_s
+                    start = min(r[0] for r in ready_at)
+                    if start > t:
+                        break
+                    last = int(self._last_served[k])
+                    s = min((s for r, s in ready_at if r == start), key=lambda s: (s - last - 1) % A)
+                p = queues[s].popleft()
+                if stretch is None:
+                    end = start + p.air_bytes * 8.0 / rate + cfg.phy_preamble_s
+                else:
+                    end = start + p.air_bytes * 8.0 / rate * stretch[s] + cfg.phy_preamble_s
                 if end + cfg.latency_s - p.measured_at > cfg.max_age_s:
                     self._c_expired_tx[p.src] += 1  # cannot arrive in time: do not waste airtime
                     continue
                 p.tx_start, p.tx_end = start, end
-                self._busy_until[k] = end
+                self._busy_until[k] = busy = end
                 self._last_served[k] = s
                 self._on_air.append(p)
                 self._c_sent_p[p.src] += 1
