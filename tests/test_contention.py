@@ -22,7 +22,7 @@ from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
 from refpts_env.comm.medium import Radio
-from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm
+from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm, sensing_probability
 from refpts_env.config import ConfigError
 from refpts_env.kernels import radio_kernels
 from refpts_env.types import AgentStates, WorldState
@@ -397,3 +397,43 @@ def test_cam_kernel_gives_the_numpy_rates_and_sizes() -> None:
             for g, x in zip(got, want, strict=True):
                 assert g.dtype == x.dtype and g.shape == (n,) and g.tobytes() == x.tobytes()
     assert len(np.unique(want[0][np.isfinite(want[0])])) == 10  # every interval 0.1 .. 1.0 s occurs
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("model_name", ["3gpp", "winner_b1"])
+def test_per_agent_contention_kernel_gives_the_per_link_coefficients(
+    model_name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The compiled per-agent reading of the interferers equals the per-link numpy reference bit for bit:
+    interferers exactly at the sender-receiver distance and at ``max_interferer_m``, beyond it, powers off
+    the SINR grid (infinite ones included), links that always fail, every directed link of A agents."""
+    prop = PropagationConfig(model=model_name)
+    model = ContentionModel(prop, 6e6, ContentionConfig(model="sepulcre"))
+    rng = np.random.default_rng(29)
+    max_m, n_pos = 1000.0, 0
+    for sigma, n_a, n_k in ((0.0, 4, 60), (3.0, 5, 101), (0.0, 2, 1)):
+        iu = np.triu_indices(n_a, 1)
+        src, dst = np.concatenate([iu[0], iu[1]]), np.concatenate([iu[1], iu[0]])
+        d = rng.choice([5.0, 60.0, 250.0, 900.0], src.size)
+        dd = rng.uniform(1.0, 1500.0, (n_a, n_k))
+        dd[:, : min(3, n_k)] = max_m  # at the threshold: still counted
+        dd[dst[0], -1] = d[0]  # as far as the sender: not closer
+        mu = mean_rx_dbm(prop, dd)
+        mu[0, 0] = np.inf
+        if n_k > 2:
+            mu[1, 1], mu[1, 2] = -np.inf, float(model._mu[3] + model._delta[7])
+        sg = np.full(dd.shape, 3.0)
+        psr = sensing_probability(prop, mu, 3.0)
+        mu_l = mean_rx_dbm(prop, d)
+        mu_l[0] = -300.0  # never sensed (dpro 1)
+        link = LinkGeometry(d=d, mu=mu_l, sigma=sigma, cbr=rng.uniform(0.0, 0.9, src.size))
+        rate, air = rng.uniform(1.0, 20.0, n_k), rng.uniform(1e-4, 1e-3, n_k)
+        got = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
+        monkeypatch.setattr(contention, "radio_kernels", lambda: None)
+        want = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
+        monkeypatch.undo()
+        for name in ("rxb", "fixed", "per_second"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
+        n_pos += int((want.fixed > 0).sum()) + int((want.rxb > 0).sum())
+    assert n_pos > 50  # the coefficients are not trivially zero

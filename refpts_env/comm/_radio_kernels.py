@@ -255,3 +255,69 @@ def cam_flows(
         cert = _minimum(1.0, t / cert_s)
         cam[k] = hf + lf_extra * lf + sec + cert_b * cert
         rate[k] = 1.0 / t
+
+
+@njit(cache=True, error_model="numpy")
+def contention_by_agent(
+    src: np.ndarray,
+    dst: np.ndarray,
+    link_d: np.ndarray,
+    link_mu: np.ndarray,
+    cbr: np.ndarray,
+    dpro: np.ndarray,
+    dd: np.ndarray,
+    mu_a: np.ndarray,
+    psr: np.ndarray,
+    rp_a: np.ndarray,
+    max_m: float,
+    rate: np.ndarray,
+    airtime: np.ndarray,
+    slot: float,
+    tab: np.ndarray,
+    mu0: float,
+    delta0: float,
+    fixed: np.ndarray,
+    hidden: np.ndarray,
+    p_rxb: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """:func:`contention_coefficients` of the links ``src[l] -> dst[l]`` with each interferer's values read from
+    per-agent (A, K) arrays (distance ``dd``, mean power ``mu_a``, sensing probability ``psr``, ``R_PSR`` of
+    the distance ``rp_a``) instead of per-link copies; ``near`` is ``dd <= max_m`` at the receiver. See
+    :meth:`refpts_env.comm.contention.ContentionModel.link_losses_by_agent`.
+
+    Raises:
+        ValueError: a NaN grid coordinate (numpy's table read fails on it too).
+    """
+    n_l, n_k = fixed.shape
+    n_mu, n_d = tab.shape
+    for l in range(n_l):  # noqa: E741
+        s, r = src[l], dst[l]
+        mu_d, d1 = link_mu[l], dpro[l]
+        fa = _clip(mu_d - mu0, 0.0, n_mu - 1.0)
+        if fa != fa:
+            raise ValueError("NaN desired power in the SINR table")
+        a0 = min(np.int64(fa), n_mu - 2)
+        ta = fa - a0
+        for k in range(n_k):
+            lam = rate[k]
+            ds, dr = psr[s, k], psr[r, k]
+            d_r = dd[r, k]
+            near = 1.0 if d_r <= max_m else 0.0
+            denom = _maximum(1.0 - cbr[l] * rp_a[s, k], 0.05)
+            closer = d_r < link_d[l]
+            p_sim_ct = slot * lam * ds / denom
+            rxb = (p_sim_ct * dr if closer else 0.0) + airtime[k] * lam * dr * (1.0 - ds) / denom
+            fb = _clip(mu_a[r, k] - mu_d - delta0, 0.0, n_d - 1.0)
+            if fb != fb:
+                raise ValueError("NaN interferer power in the SINR table")
+            b0 = min(np.int64(fb), n_d - 2)
+            tb = fb - b0
+            psinr = (1 - ta) * ((1 - tb) * tab[a0, b0] + tb * tab[a0, b0 + 1]) + ta * (
+                (1 - tb) * tab[a0 + 1, b0] + tb * tab[a0 + 1, b0 + 1]
+            )
+            p_int = (psinr - d1) / _maximum(1.0 - d1, 1e-12) if d1 < 1.0 else 0.0
+            p_int = _clip(p_int, 0.0, 1.0) * near
+            hid = p_int * lam * (1.0 - ds) / denom
+            hidden[l, k] = hid
+            fixed[l, k] = (0.0 if closer else p_int * p_sim_ct) + hid * airtime[k] * (1.0 - dr)
+            p_rxb[l, k] = _clip(rxb * near, 0.0, 0.999999)

@@ -196,6 +196,65 @@ class ContentionModel:
             )  # fmt: skip
         return LinkContention(rxb=1.0 - np.exp(np.log1p(-p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
 
+    def link_losses_by_agent(
+        self,
+        link: LinkGeometry,
+        src: np.ndarray,
+        dst: np.ndarray,
+        rate: np.ndarray,
+        airtime: np.ndarray,
+        sigma: float,
+        dd: np.ndarray,
+        mu: np.ndarray,
+        sg: np.ndarray,
+        psr: np.ndarray,
+        max_interferer_m: float,
+    ) -> LinkContention:
+        """:meth:`link_losses` of the links ``src[l] -> dst[l]`` against interferers given per agent (the same floats).
+
+        Without numba this builds the per-link :class:`Interferers` (rows of the per-agent arrays) and calls
+        :meth:`link_losses`; the compiled path reads the per-agent arrays directly.
+
+        Args:
+            link: the desired links (L of them).
+            src, dst: (L,) each link's sender and receiver (agent indices; every agent a sender of some link).
+            rate, airtime: (K,) the interferers' packet rates (1/s) and durations (s).
+            sigma: shadowing std of the interferer-receiver paths for the SINR table, dB.
+            dd, mu, sg, psr: (A, K) distance (m), mean power (dBm), shadowing std (dB) and sensing probability
+                of each interferer at each agent.
+            max_interferer_m: interferers farther than this from the receiver are ignored.
+        """
+        kernels = radio_kernels()
+        if kernels is None:
+            d_r = dd[dst]
+            itf = Interferers(
+                rate=rate,
+                airtime=airtime,
+                d_r=d_r,
+                d_s=dd[src],
+                mu_r=mu[dst],
+                mu_s=mu[src],
+                sig_r=sg[dst],
+                sig_s=sg[src],
+                sigma=sigma,
+                near=(d_r <= max_interferer_m).astype(np.float64),
+                det_r=psr[dst],  # sensing probabilities are elementwise: per agent, then per link
+                det_s=psr[src],
+            )
+            return self.link_losses(link, itf)
+        dpro = self.error_without_interference(link.mu, link.sigma)
+        rp = self.r_psr(dd)  # elementwise: per agent, then read per link's sender
+        _, tab = self._table(link.sigma, sigma)
+        shape = (np.shape(src)[0], np.shape(rate)[0])
+        fixed, hidden, p_rxb = np.empty(shape), np.empty(shape), np.empty(shape)
+        kernels.contention_by_agent(
+            np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64),
+            f64(link.d), f64(link.mu), f64(link.cbr), f64(dpro), f64(dd), f64(mu), f64(psr), f64(rp),
+            float(max_interferer_m), f64(rate), f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
+            float(self._delta[0]), fixed, hidden, p_rxb,
+        )  # fmt: skip
+        return LinkContention(rxb=1.0 - np.exp(np.log1p(-p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
+
     def _coefficients_numpy(
         self,
         link: LinkGeometry,

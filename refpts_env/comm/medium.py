@@ -25,7 +25,6 @@ import numpy as np
 from refpts_env.comm.background import BackgroundStations, Flows
 from refpts_env.comm.contention import (
     ContentionModel,
-    Interferers,
     LinkContention,
     LinkGeometry,
     cbr_from_load,
@@ -259,26 +258,12 @@ class Radio:
         else:
             dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
             dd, _, mu, sg, psr = self._flow_paths(pos, dd)
-        d_r, mu_r, sig_r = dd[dst], mu[dst], sg[dst]
-        d_s, mu_s, sig_s = dd[src], mu[src], sg[src]
-        itf = Interferers(
-            rate=f.rate,
-            airtime=self._flow_airtime(),
-            d_r=d_r,
-            d_s=d_s,
-            mu_r=mu_r,
-            mu_s=mu_s,
-            sig_r=sig_r,
-            sig_s=sig_s,
-            sigma=sig,
-            near=(d_r <= self.cfg.contention.max_interferer_m).astype(np.float64),
-            det_r=psr[dst],  # sensing probabilities are elementwise: per agent, then per link
-            det_s=psr[src],
-        )
         pw = self.power[src, dst]
-        mu = np.where(np.isfinite(pw), pw, -300.0)
-        link = LinkGeometry(d=d, mu=mu, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
-        return self._contention.link_losses(link, itf)
+        mu_d = np.where(np.isfinite(pw), pw, -300.0)
+        link = LinkGeometry(d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
+        return self._contention.link_losses_by_agent(
+            link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m
+        )
 
     # ---------------------------------------------------------------- losses
     def loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
