@@ -437,3 +437,24 @@ def test_per_agent_contention_kernel_gives_the_per_link_coefficients(
             assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
         n_pos += int((want.fixed > 0).sum()) + int((want.rxb > 0).sum())
     assert n_pos > 50  # the coefficients are not trivially zero
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_collision_rows_kernel_gives_the_numpy_probabilities() -> None:
+    """The compiled gather, sum and clip of the per-packet collision probability equal the numpy ones bit for
+    bit: loads below 0 and above the 0.999999 cap, exactly at them, NaN coefficients, repeated and empty rows."""
+    rng = np.random.default_rng(37)
+    seen_nan = seen_pos = 0
+    for n_l, n_k, n_m in ((12, 101, 12), (3, 1, 7), (5, 20, 0), (4, 40, 30)):
+        fixed = rng.choice([0.0, 1e-4, 0.3, 0.999999, 1.5, -0.2], (n_l, n_k), p=[0.3, 0.3, 0.2, 0.05, 0.1, 0.05])
+        per_s = rng.choice([0.0, 2.0, 50.0, 5e3], (n_l, n_k))
+        fixed[0, 0] = np.nan
+        rows = rng.integers(0, n_l, n_m)
+        rows[: min(2, n_m)] = 0  # the NaN row
+        air = rng.choice([0.0, 1e-4, 2e-3, 0.0003], n_m)
+        got = contention.collision_probability_rows(fixed, per_s, rows, air)
+        want = contention.collision_probability_rows_numpy(fixed, per_s, rows, air)
+        assert got.shape == want.shape == (n_m,) and got.tobytes() == want.tobytes()
+        seen_nan += int(np.isnan(want).sum())
+        seen_pos += int((want > 0).sum())
+    assert seen_nan > 0 and seen_pos > 10  # NaN rows and real collisions both occur

@@ -321,3 +321,16 @@ def contention_by_agent(
             hidden[l, k] = hid
             fixed[l, k] = (0.0 if closer else p_int * p_sim_ct) + hid * airtime[k] * (1.0 - dr)
             p_rxb[l, k] = _clip(rxb * near, 0.0, 0.999999)
+
+
+@njit(cache=True, error_model="numpy")
+def neg_clipped_collision(
+    fixed: np.ndarray, per_second: np.ndarray, rows: np.ndarray, airtime: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``out[m, k] = -clip(fixed[rows[m], k] + per_second[rows[m], k] * airtime[m], 0, 0.999999)``: the argument of
+    ``log1p`` in :func:`refpts_env.comm.contention.collision_probability_rows`."""
+    n_k = fixed.shape[1]
+    for m in range(rows.shape[0]):
+        r, a = rows[m], airtime[m]
+        for k in range(n_k):
+            out[m, k] = -_clip(fixed[r, k] + per_second[r, k] * a, 0.0, 0.999999)

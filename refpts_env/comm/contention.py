@@ -365,6 +365,32 @@ def collision_probability(
     return 1.0 - np.exp(np.log1p(-np.clip(p, 0.0, 0.999999)).sum(axis=1))
 
 
+def collision_probability_rows(
+    fixed: np.ndarray, per_second: np.ndarray, rows: np.ndarray, airtime: np.ndarray
+) -> np.ndarray:
+    """``collision_probability(fixed[rows], per_second[rows], airtime, per_row=True)``: (M,) the collision
+    probability of M packets, packet ``m`` on link ``rows[m]`` with duration ``airtime[m]`` (the same bits).
+
+    The gather, the sum and the clip are compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`;
+    ``log1p`` and ``exp`` stay in numpy), else :func:`collision_probability_rows_numpy`.
+    """
+    kernels = radio_kernels()
+    if kernels is None:
+        return collision_probability_rows_numpy(fixed, per_second, rows, airtime)
+    q = np.empty((np.shape(rows)[0], np.shape(fixed)[1]))
+    kernels.neg_clipped_collision(
+        f64(fixed), f64(per_second), np.ascontiguousarray(rows, dtype=np.int64), f64(airtime), q
+    )
+    return 1.0 - np.exp(np.log1p(q).sum(axis=1))
+
+
+def collision_probability_rows_numpy(
+    fixed: np.ndarray, per_second: np.ndarray, rows: np.ndarray, airtime: np.ndarray
+) -> np.ndarray:
+    """:func:`collision_probability_rows` in numpy (no numba; the kernel's reference)."""
+    return collision_probability(fixed[rows], per_second[rows], airtime, per_row=True)
+
+
 def unsaturated_load(rate: np.ndarray, airtime: np.ndarray, psr: np.ndarray) -> np.ndarray:
     """``u`` of Eq. 34 at each of R receivers: ``sum_k rate_k airtime_k psr[r, k]``."""
     return psr @ (np.asarray(rate) * np.asarray(airtime))
@@ -378,5 +404,7 @@ __all__ = [
     "LinkGeometry",
     "cbr_from_load",
     "collision_probability",
+    "collision_probability_rows",
+    "collision_probability_rows_numpy",
     "unsaturated_load",
 ]

@@ -29,6 +29,7 @@ from refpts_env.comm.contention import (
     LinkGeometry,
     cbr_from_load,
     collision_probability,
+    collision_probability_rows,
     unsaturated_load,
 )
 from refpts_env.comm.dcc import DccState
@@ -308,7 +309,7 @@ class Radio:
             return sen, 1.0 - keep
         li = self._link_index[src, dst]
         keep = keep * (1.0 - cont.rxb[li])
-        col = collision_probability(cont.fixed[li], cont.per_second[li], airtime, per_row=True)
+        col = collision_probability_rows(cont.fixed, cont.per_second, li, np.asarray(airtime, dtype=np.float64))
         return sen, 1.0 - keep * (1.0 - col)
 
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
