@@ -208,7 +208,7 @@ class BackgroundStations:
         speed = np.hypot(world.vel[bg, 0], world.vel[bg, 1])
         yaw = world.yaw[bg]
         acc, yrate = self._rates(float(world.time), ids, speed, yaw)
-        self._prev = (float(world.time), ids.copy(), speed, yaw.copy())
+        self._prev = (float(world.time), ids, speed, yaw)  # (fancy-indexed: copies, not views of the world)
         key = ids.dtype.str.encode() + ids.tobytes()  # the same vehicles as last frame: the same draw
         if self._eq is None or self._eq[0] != key:
             self._eq = (key, equipped_mask(ids, self.key, self.penetration))

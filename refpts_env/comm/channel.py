@@ -292,9 +292,10 @@ class Channel:
         pres = np.asarray(present)
         if pres.shape != (A,) or pres.dtype != np.bool_:
             raise ChannelError(f"present must be a ({A},) bool array, got {pres.dtype} {pres.shape}")
-        if not np.isfinite(pos[pres, :2]).all():
+        seen = pos[pres, :2]
+        if not np.isfinite(seen).all():
             raise ChannelError("positions of present agents must be finite")
-        self._last_pos[pres] = pos[pres, :2]
+        self._last_pos[pres] = seen
         self._link_geometry()
         self._advance(now)
         if self._radio is not None:
