@@ -11,12 +11,18 @@ from scipy.signal import correlate
 from scipy.special import erf
 
 from refpts_env.comm import contention
-from refpts_env.comm.background import BackgroundConfig, BackgroundStations, equipped_mask
+from refpts_env.comm.background import (
+    BackgroundConfig,
+    BackgroundStations,
+    cam_flows,
+    cam_flows_numpy,
+    equipped_mask,
+)
 from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
 from refpts_env.comm.medium import Radio
-from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm
+from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm, sensing_probability
 from refpts_env.config import ConfigError
 from refpts_env.kernels import radio_kernels
 from refpts_env.types import AgentStates, WorldState
@@ -364,3 +370,91 @@ def test_contention_kernel_gives_the_numpy_coefficients(model_name: str, monkeyp
             a, b = getattr(got, name), getattr(want, name)
             assert a.tobytes() == b.tobytes(), name
         assert (want.fixed > 0).sum() > 50 and (want.rxb > 0).all()  # the coefficients are not trivially zero
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN / inf inputs in the numpy reference
+def test_cam_kernel_gives_the_numpy_rates_and_sizes() -> None:
+    """The compiled CAM interval, rate and size equal the numpy ones bit for bit: standing, slow and fast
+    vehicles, thresholds met exactly (4 m, 0.5 m/s, 4 degrees in 0.1 s steps), zero, infinite and NaN
+    dynamics, and an empty set of stations."""
+    rng = np.random.default_rng(41)
+    heading = math.radians(4.0)
+    # Intervals a hair above a 0.1 s step (within the 1e-9 allowance: rounded down to the step).
+    hair = [4.0 / (0.1 * k + 1e-11) for k in range(1, 10)]
+    edges_v = [0.0, 4.0, 10.0, 13.333333333333334, 20.0, 40.0, 40.000000001, 1e9, np.inf, np.nan, *hair]
+    edges_a = [0.0, 0.5, 1.0, 5.0, 2.5, np.inf, np.nan]
+    edges_w = [0.0, heading, heading / 0.3, 10 * heading, np.inf, np.nan]
+    for cfg in (
+        BackgroundConfig(model="cam"),
+        BackgroundConfig(model="cam", lf_interval_s=0.3, certificate_interval_s=0.2),
+    ):
+        for n in (0, 1, 7, 300):
+            v = np.where(rng.random(n) < 0.4, rng.choice(edges_v, n), rng.uniform(0.0, 45.0, n))
+            a = np.where(rng.random(n) < 0.4, rng.choice(edges_a, n), rng.exponential(0.5, n))
+            w = np.where(rng.random(n) < 0.4, rng.choice(edges_w, n), rng.exponential(0.1, n))
+            got, want = cam_flows(cfg, v, a, w), cam_flows_numpy(cfg, v, a, w)
+            for g, x in zip(got, want, strict=True):
+                assert g.dtype == x.dtype and g.shape == (n,) and g.tobytes() == x.tobytes()
+    assert len(np.unique(want[0][np.isfinite(want[0])])) == 10  # every interval 0.1 .. 1.0 s occurs
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("model_name", ["3gpp", "winner_b1"])
+def test_per_agent_contention_kernel_gives_the_per_link_coefficients(
+    model_name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The compiled per-agent reading of the interferers equals the per-link numpy reference bit for bit:
+    interferers exactly at the sender-receiver distance and at ``max_interferer_m``, beyond it, powers off
+    the SINR grid (infinite ones included), links that always fail, every directed link of A agents."""
+    prop = PropagationConfig(model=model_name)
+    model = ContentionModel(prop, 6e6, ContentionConfig(model="sepulcre"))
+    rng = np.random.default_rng(29)
+    max_m, n_pos = 1000.0, 0
+    for sigma, n_a, n_k in ((0.0, 4, 60), (3.0, 5, 101), (0.0, 2, 1)):
+        iu = np.triu_indices(n_a, 1)
+        src, dst = np.concatenate([iu[0], iu[1]]), np.concatenate([iu[1], iu[0]])
+        d = rng.choice([5.0, 60.0, 250.0, 900.0], src.size)
+        dd = rng.uniform(1.0, 1500.0, (n_a, n_k))
+        dd[:, : min(3, n_k)] = max_m  # at the threshold: still counted
+        dd[dst[0], -1] = d[0]  # as far as the sender: not closer
+        mu = mean_rx_dbm(prop, dd)
+        mu[0, 0] = np.inf
+        if n_k > 2:
+            mu[1, 1], mu[1, 2] = -np.inf, float(model._mu[3] + model._delta[7])
+        sg = np.full(dd.shape, 3.0)
+        psr = sensing_probability(prop, mu, 3.0)
+        mu_l = mean_rx_dbm(prop, d)
+        mu_l[0] = -300.0  # never sensed (dpro 1)
+        link = LinkGeometry(d=d, mu=mu_l, sigma=sigma, cbr=rng.uniform(0.0, 0.9, src.size))
+        rate, air = rng.uniform(1.0, 20.0, n_k), rng.uniform(1e-4, 1e-3, n_k)
+        got = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
+        monkeypatch.setattr(contention, "radio_kernels", lambda: None)
+        want = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
+        monkeypatch.undo()
+        for name in ("rxb", "fixed", "per_second"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
+        n_pos += int((want.fixed > 0).sum()) + int((want.rxb > 0).sum())
+    assert n_pos > 50  # the coefficients are not trivially zero
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_collision_rows_kernel_gives_the_numpy_probabilities() -> None:
+    """The compiled gather, sum and clip of the per-packet collision probability equal the numpy ones bit for
+    bit: loads below 0 and above the 0.999999 cap, exactly at them, NaN coefficients, repeated and empty rows."""
+    rng = np.random.default_rng(37)
+    seen_nan = seen_pos = 0
+    for n_l, n_k, n_m in ((12, 101, 12), (3, 1, 7), (5, 20, 0), (4, 40, 30)):
+        fixed = rng.choice([0.0, 1e-4, 0.3, 0.999999, 1.5, -0.2], (n_l, n_k), p=[0.3, 0.3, 0.2, 0.05, 0.1, 0.05])
+        per_s = rng.choice([0.0, 2.0, 50.0, 5e3], (n_l, n_k))
+        fixed[0, 0] = np.nan
+        rows = rng.integers(0, n_l, n_m)
+        rows[: min(2, n_m)] = 0  # the NaN row
+        air = rng.choice([0.0, 1e-4, 2e-3, 0.0003], n_m)
+        got = contention.collision_probability_rows(fixed, per_s, rows, air)
+        want = contention.collision_probability_rows_numpy(fixed, per_s, rows, air)
+        assert got.shape == want.shape == (n_m,) and got.tobytes() == want.tobytes()
+        seen_nan += int(np.isnan(want).sum())
+        seen_pos += int((want > 0).sum())
+    assert seen_nan > 0 and seen_pos > 10  # NaN rows and real collisions both occur

@@ -25,11 +25,11 @@ import numpy as np
 from refpts_env.comm.background import BackgroundStations, Flows
 from refpts_env.comm.contention import (
     ContentionModel,
-    Interferers,
     LinkContention,
     LinkGeometry,
     cbr_from_load,
     collision_probability,
+    collision_probability_rows,
     unsaturated_load,
 )
 from refpts_env.comm.dcc import DccState
@@ -41,9 +41,10 @@ from refpts_env.comm.propagation import (
     ebno_offset_db,
     fer,
     lognormal_db,
+    los_path_loss_db,
     mean_rx_dbm,
+    segments_blocking,
     segments_cross,
-    segments_hit_boxes,
     sensing_probability,
 )
 from refpts_env.perception.visibility import polygon_segments
@@ -157,8 +158,11 @@ class Radio:
         if self._buildings_block():
             cond = self._building_cond(np.repeat(xy, f.xy.shape[0], axis=0), np.tile(f.xy, (xy.shape[0], 1)))
             cond = cond.reshape(d.shape)
-        else:  # (no pair of paths to build)
-            cond = np.full(d.shape, LOS)
+        else:  # every path LOS (no pair of paths to build): mean_rx_dbm's and sigma's LOS values
+            prop = self.prop
+            mu = prop.tx_power_dbm + 2.0 * prop.antenna_gain_dbi - los_path_loss_db(prop, d)
+            sig = self._sigma_los
+            return d, np.full(d.shape, LOS), mu, np.full(d.shape, sig), sensing_probability(prop, mu, sig)
         mu, sg = mean_rx_dbm(self.prop, d, cond), self.prop.sigma(cond)
         return d, cond, mu, sg, sensing_probability(self.prop, mu, sg)
 
@@ -196,8 +200,14 @@ class Radio:
         rho = np.where(cond == self._cond_prev, rho, 0.0)
         self._z = rho * self._z + np.sqrt(1.0 - rho * rho) * z_new
         self._rel, self._cond_prev = rel, cond
-        loss = mean_rx_dbm(self.prop, d, cond) - self.prop.sigma(cond) * self._z
-        blk = np.where((cond == NLOSV) & active, lognormal_db(mu_a, sig_a, z_blk), 0.0)
+        prop = self.prop
+        if self._buildings_block():
+            loss = mean_rx_dbm(prop, d, cond) - prop.sigma(cond) * self._z
+        else:  # no NLOS pair: mean_rx_dbm's and sigma's LOS values (NLOSv adds its loss below)
+            mu = prop.tx_power_dbm + 2.0 * prop.antenna_gain_dbi - los_path_loss_db(prop, d)
+            loss = mu - self._sigma_los * self._z
+        extra = (cond == NLOSV) & active
+        blk = np.where(extra, lognormal_db(mu_a, sig_a, z_blk), 0.0) if extra.any() else np.zeros(npair)
         p = np.full((self.n, self.n), -np.inf)
         p[i, j] = p[j, i] = loss - blk
         self.power = p
@@ -207,7 +217,8 @@ class Radio:
 
     def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condition of each pair, and the NLOSv extra-loss parameters."""
-        cond = self._building_cond(pos[i], pos[j])
+        a0, a1 = pos[i], pos[j]
+        cond = self._building_cond(a0, a1) if self._buildings_block() else np.full(i.size, LOS)
         h = np.full(self.n, self.prop.min_antenna_height_m)
         mu_a = sig_a = np.zeros(i.size)
         active = np.zeros(i.size, bool)
@@ -218,10 +229,10 @@ class Radio:
         ok = rows >= 0
         h[ok] = np.maximum(w.size[rows[ok], 2], self.prop.min_antenna_height_m)
         if self.prop.vehicle_blockage and len(w):
-            own = np.column_stack([rows[i], rows[j]])  # a link's own end vehicles do not block it
-            hit = segments_hit_boxes(pos[i], pos[j], w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own)
-            blocked = hit.any(axis=1) & (cond == LOS)
-            h_blk = np.where(hit, w.size[None, :, 2], 0.0).max(axis=1)
+            own = np.empty((i.size, 2), rows.dtype)  # a link's own end vehicles do not block it
+            own[:, 0], own[:, 1] = rows[i], rows[j]
+            hit, h_blk = segments_blocking(a0, a1, w.pos[:, :2], w.yaw, 0.5 * w.size[:, :2], own, w.size[:, 2])
+            blocked = hit & (cond == LOS)
             mu_a, sig_a, active = blockage_params(d, h[i], h[j], h_blk)
             cond = np.where(blocked, NLOSV, cond)
         return cond, mu_a, sig_a, active
@@ -243,30 +254,17 @@ class Radio:
         # Every agent's paths to every flow once; links index them by sender and receiver. The frame's
         # scene computed them already when the agents have not moved since (the same values).
         paths = self._paths
-        if paths is not None and np.array_equal(paths[0], pos):
+        if paths is not None and paths[0].shape == pos.shape and (paths[0] == pos).all():
             dd, _, mu, sg, psr = paths[1:]
         else:
             dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
             dd, _, mu, sg, psr = self._flow_paths(pos, dd)
-        d_r, mu_r, sig_r = dd[dst], mu[dst], sg[dst]
-        d_s, mu_s, sig_s = dd[src], mu[src], sg[src]
-        itf = Interferers(
-            rate=f.rate,
-            airtime=self._flow_airtime(),
-            d_r=d_r,
-            d_s=d_s,
-            mu_r=mu_r,
-            mu_s=mu_s,
-            sig_r=sig_r,
-            sig_s=sig_s,
-            sigma=sig,
-            near=(d_r <= self.cfg.contention.max_interferer_m).astype(np.float64),
-            det_r=psr[dst],  # sensing probabilities are elementwise: per agent, then per link
-            det_s=psr[src],
+        pw = self.power[src, dst]
+        mu_d = np.where(np.isfinite(pw), pw, -300.0)
+        link = LinkGeometry(d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
+        return self._contention.link_losses_by_agent(
+            link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m
         )
-        mu = np.where(np.isfinite(self.power[src, dst]), self.power[src, dst], -300.0)
-        link = LinkGeometry(d=d, mu=mu, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
-        return self._contention.link_losses(link, itf)
 
     # ---------------------------------------------------------------- losses
     def loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -311,7 +309,7 @@ class Radio:
             return sen, 1.0 - keep
         li = self._link_index[src, dst]
         keep = keep * (1.0 - cont.rxb[li])
-        col = collision_probability(cont.fixed[li], cont.per_second[li], airtime, per_row=True)
+        col = collision_probability_rows(cont.fixed, cont.per_second, li, np.asarray(airtime, dtype=np.float64))
         return sen, 1.0 - keep * (1.0 - col)
 
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
