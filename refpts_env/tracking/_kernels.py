@@ -258,3 +258,127 @@ def report(
             if votes[i, k] > votes[i, best]:
                 best = k
         cls[i] = best
+
+
+@njit(cache=True)
+def age_misses(ti, misses, confirmed, max_misses, max_misses_tentative, keep):  # pragma: no cover - compiled
+    """``Tracker.update``'s misses when not every track was matched, in place: every track's ``misses`` plus
+    one, the matched tracks ``ti`` back to 0; ``keep`` the tracks within their limit (``max_misses``
+    confirmed, else ``max_misses_tentative``). Returns how many are kept."""
+    n = misses.size
+    for i in range(n):
+        misses[i] += 1
+    for k in range(ti.size):
+        misses[ti[k]] = 0
+    kept = 0
+    for i in range(n):
+        ok = misses[i] <= (max_misses if confirmed[i] else max_misses_tentative)
+        keep[i] = ok
+        kept += ok
+    return kept
+
+
+@njit(cache=True)
+def birth_rows(nd, di, score, min_score, fv, exclude, radius, x, ti, fwd, out):  # pragma: no cover - compiled
+    """The detections ``Tracker._births`` starts tracks from, ascending, into ``out``; returns how many.
+
+    Every detection not matched (``di``) with ``score >= min_score``; with ``exclude``, none from V2V only
+    (``fv``) whose ``fwd`` lies closer than ``radius`` to a matched track ``ti`` (``x``): the distance the
+    root of the summed squares, as :func:`~refpts_env.tracking.gating.within` computes it."""
+    new = np.ones(nd, np.bool_)
+    for k in range(di.size):
+        new[di[k]] = False
+    m = 0
+    for j in range(nd):
+        if not (new[j] and score[j] >= min_score):
+            continue
+        if exclude and fv[j]:
+            near = False
+            for k in range(ti.size):
+                i = ti[k]
+                d0 = fwd[j, 0] - x[i, 0]
+                d1 = fwd[j, 1] - x[i, 1]
+                if np.sqrt(d0 * d0 + d1 * d1) < radius:
+                    near = True
+                    break
+            if near:
+                continue
+        out[m] = j
+        m += 1
+    return m
+
+
+@njit(cache=True)
+def rebuild(
+    keep, ids, x, p, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, born, born_vel, last_t,
+    gt_id, source, confirmed,
+    idx, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, pos_var, vel_var,
+    next_id, t,
+    n_ids, n_x, n_p, n_z, n_size, n_has_size, n_yaw, n_votes, n_score_sum, n_hits, n_own_hits, n_misses, n_born,
+    n_born_vel, n_last_t, n_gt_id, n_source, n_confirmed,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The tracks ``keep`` (in order) then a new track from each detection row ``idx`` into the ``n_`` arrays:
+    ``TrackState.select(keep).extend(Tracker._birth(...))``. A new track: ids from ``next_id`` on, position
+    ``fwd``, velocity the detection's where ``hv`` else 0, covariance diagonal ``pos_var`` and ``vel_var[hv]``,
+    one hit (an own hit unless ``fv``), one class vote, born and last updated at ``t``."""
+    m = 0
+    for i in range(ids.size):
+        if not keep[i]:
+            continue
+        n_ids[m] = ids[i]
+        for c in range(4):
+            n_x[m, c] = x[i, c]
+            for q in range(4):
+                n_p[m, c, q] = p[i, c, q]
+        n_z[m] = z[i]
+        for c in range(3):
+            n_size[m, c] = size[i, c]
+        n_has_size[m] = has_size[i]
+        n_yaw[m] = yaw[i]
+        for c in range(votes.shape[1]):
+            n_votes[m, c] = votes[i, c]
+        n_score_sum[m] = score_sum[i]
+        n_hits[m] = hits[i]
+        n_own_hits[m] = own_hits[i]
+        n_misses[m] = misses[i]
+        n_born[m] = born[i]
+        n_born_vel[m] = born_vel[i]
+        n_last_t[m] = last_t[i]
+        n_gt_id[m] = gt_id[i]
+        n_source[m] = source[i]
+        n_confirmed[m] = confirmed[i]
+        m += 1
+    for k in range(idx.size):
+        j = idx[k]
+        v = hv[j]
+        n_ids[m] = next_id + k
+        n_x[m, 0] = fwd[j, 0]
+        n_x[m, 1] = fwd[j, 1]
+        n_x[m, 2] = d_vel[j, 0] if v else 0.0
+        n_x[m, 3] = d_vel[j, 1] if v else 0.0
+        for c in range(4):
+            for q in range(4):
+                n_p[m, c, q] = 0.0
+        n_p[m, 0, 0] = pos_var
+        n_p[m, 1, 1] = pos_var
+        n_p[m, 2, 2] = vel_var[1] if v else vel_var[0]
+        n_p[m, 3, 3] = vel_var[1] if v else vel_var[0]
+        n_z[m] = d_pos[j, 2]
+        for c in range(3):
+            n_size[m, c] = d_size[j, c]
+        n_has_size[m] = hs[j]
+        n_yaw[m] = d_yaw[j]
+        for c in range(n_votes.shape[1]):
+            n_votes[m, c] = 0
+        n_votes[m, d_cls[j]] = 1
+        n_score_sum[m] = d_score[j]
+        n_hits[m] = 1
+        n_own_hits[m] = 0 if fv[j] else 1
+        n_misses[m] = 0
+        n_born[m] = t
+        n_born_vel[m] = v
+        n_last_t[m] = t
+        n_gt_id[m] = d_gt_id[j]
+        n_source[m] = d_source[j]
+        n_confirmed[m] = False
+        m += 1

@@ -57,8 +57,40 @@ class TrackState:
             confirmed=np.zeros(0, bool),
         )
 
+    @classmethod
+    def alloc(cls, n: int) -> TrackState:
+        """``n`` rows of uninitialized tracks (for a compiled kernel to fill)."""
+        return cls(
+            ids=np.empty(n, np.int64),
+            x=np.empty((n, 4)),
+            p=np.empty((n, 4, 4)),
+            z=np.empty(n),
+            size=np.empty((n, 3)),
+            has_size=np.empty(n, bool),
+            yaw=np.empty(n),
+            votes=np.empty((n, N_CLASSES), np.int64),
+            score_sum=np.empty(n),
+            hits=np.empty(n, np.int64),
+            own_hits=np.empty(n, np.int64),
+            misses=np.empty(n, np.int64),
+            born=np.empty(n),
+            born_vel=np.empty(n, bool),
+            last_t=np.empty(n),
+            gt_id=np.empty(n, np.int64),
+            source=np.empty(n, np.int16),
+            confirmed=np.empty(n, bool),
+        )
+
     def __len__(self) -> int:
         return int(self.ids.shape[0])
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """Every field, in field order."""
+        return (
+            self.ids, self.x, self.p, self.z, self.size, self.has_size, self.yaw, self.votes, self.score_sum,
+            self.hits, self.own_hits, self.misses, self.born, self.born_vel, self.last_t, self.gt_id, self.source,
+            self.confirmed,
+        )  # fmt: skip
 
     def select(self, idx: np.ndarray) -> TrackState:
         return TrackState(*[getattr(self, name)[idx] for name in _FIELDS])

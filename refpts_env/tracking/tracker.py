@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -75,6 +76,9 @@ class Tracker:
         self.cfg = cfg
         self._r2 = np.eye(2) * cfg.meas_pos_std**2
         self._r4 = np.diag([cfg.meas_pos_std**2] * 2 + [cfg.meas_vel_std**2] * 2)
+        # The new tracks' covariance diagonal, as ``_birth`` computes it (index: born with a velocity).
+        self._pos_var = float(cfg.meas_pos_std**2)
+        self._vel_var = np.array([cfg.init_vel_std, cfg.init_vel_std_known], dtype=np.float64) ** 2
         self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # cv_model per step length
         self.reset()
 
@@ -137,7 +141,10 @@ class Tracker:
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
             self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
-        if ti.size == nt:  # every track updated: no misses, none deleted
+        kernels = kalman_kernels()
+        if kernels is not None:  # misses, deletions and births compiled (the same tracks in the same order)
+            s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
+        elif ti.size == nt:  # every track updated: no misses, none deleted
             s.misses[:] = 0
         else:
             s.misses += 1
@@ -145,7 +152,7 @@ class Tracker:
             keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
             if not _all(keep):
                 s = s.select(keep)
-        if di.size < nd:
+        if kernels is None and di.size < nd:
             s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
         s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
@@ -308,6 +315,47 @@ class Tracker:
         else:
             s.x[tt], s.p[tt] = x, p
 
+    def _rebuild_compiled(
+        self,
+        s: TrackState,
+        det: ObjectSet,
+        ti: np.ndarray,
+        di: np.ndarray,
+        fwd: np.ndarray,
+        hv: np.ndarray,
+        hs: np.ndarray,
+        fv: np.ndarray,
+        t: float,
+        kernels: ModuleType,
+    ) -> TrackState:
+        """``update``'s misses, deletions (``select``) and :meth:`_births` in compiled passes: the same tracks,
+        values and ids, the survivors in their order then the new tracks in detection order."""
+        cfg = self.cfg
+        nt, nd = len(s), len(det)
+        if ti.size == nt:  # every track updated: no misses, none deleted
+            s.misses[:] = 0
+            keep, kept = None, nt
+        else:
+            keep = np.empty(nt, bool)
+            kept = kernels.age_misses(ti, s.misses, s.confirmed, cfg.max_misses, cfg.max_misses_tentative, keep)
+        n_new = 0
+        if di.size < nd:
+            idx = np.empty(nd, np.int64)
+            exclude = cfg.birth_exclusion_m > 0.0 and ti.size > 0
+            n_new = kernels.birth_rows(
+                nd, di, det.score, cfg.birth_min_score, fv, exclude, float(cfg.birth_exclusion_m), s.x, ti, fwd, idx
+            )
+        if kept == nt and n_new == 0:
+            return s
+        out = TrackState.alloc(kept + n_new)
+        kernels.rebuild(
+            np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx[:n_new] if n_new else _NO_ROWS, fwd, hv,
+            hs, fv, det.vel, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var,
+            self._vel_var, self._next_id, t, *out.arrays(),
+        )  # fmt: skip
+        self._next_id += n_new
+        return out
+
     def _births(
         self,
         s: TrackState,
@@ -437,6 +485,7 @@ class Tracker:
 
 
 _NO_DECAY = np.zeros(0)
+_NO_ROWS = np.zeros(0, np.int64)
 _add_reduce = np.add.reduce
 _max_reduce = np.maximum.reduce
 _min_reduce = np.minimum.reduce
