@@ -58,65 +58,107 @@ def predict(
 
 
 @njit(cache=True)
+def _update_row(xn, pn, zn, r, xo, po, work):  # pragma: no cover - compiled
+    """One track's update (state ``xn``, covariance ``pn``, measurement ``zn`` of the first ``k`` components)
+    into ``xo``, ``po`` (which may be ``xn``, ``pn``: each is written only after its last read); ``work``: the
+    work arrays of :func:`_work` for ``k``."""
+    aug, piv, gain, innov, upd, ikh, ikh_t, gain_t, a1, a2, c1, c2 = work
+    k = zn.shape[0]
+    # [S | P H^T transposed], S = P[:k, :k] + R.
+    for i in range(k):
+        for j in range(k):
+            aug[i, j] = pn[i, j] + r[i, j]
+        for c in range(4):
+            aug[i, k + c] = pn[c, i]
+    for j in range(k):
+        pv = aug[j, j]
+        for c in range(k + 4):
+            aug[j, c] = aug[j, c] / pv
+        for c in range(k + 4):
+            piv[c] = aug[j, c]
+        for i in range(k):
+            fi = 0.0 if i == j else aug[i, j]
+            for c in range(k + 4):
+                aug[i, c] = aug[i, c] - fi * piv[c]
+    for i in range(4):
+        for c in range(k):
+            gain[i, c] = aug[c, k + i]
+    for c in range(k):
+        innov[c, 0] = zn[c] - xn[c]
+    _mm(gain, innov, upd)
+    for i in range(4):
+        xo[i] = xn[i] + upd[i, 0]
+    for i in range(4):
+        for c in range(4):
+            eye = 1.0 if i == c else 0.0
+            ikh[i, c] = eye - gain[i, c] if c < k else eye
+    for i in range(4):
+        for c in range(4):
+            ikh_t[c, i] = ikh[i, c]
+        for c in range(k):
+            gain_t[c, i] = gain[i, c]
+    _mm(ikh, pn, a1)
+    _mm(a1, ikh_t, a2)
+    _mm(gain, r, c1)
+    _mm(c1, gain_t, c2)
+    for i in range(4):
+        for c in range(4):
+            po[i, c] = a2[i, c] + c2[i, c]
+
+
+@njit(cache=True)
+def _work(k):  # pragma: no cover - compiled
+    """The work arrays of :func:`_update_row` for ``k`` measured components."""
+    return (
+        np.empty((k, k + 4)), np.empty(k + 4), np.empty((4, k)), np.empty((k, 1)), np.empty((4, 1)),
+        np.empty((4, 4)), np.empty((4, 4)), np.empty((k, 4)), np.empty((4, 4)), np.empty((4, 4)),
+        np.empty((4, k)), np.empty((4, 4)),
+    )  # fmt: skip
+
+
+@njit(cache=True)
 def update(
     x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray, x_out: np.ndarray, p_out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
     """The update with measurements of the first ``k`` state components (:func:`kalman.update`), Joseph form."""
-    k = z.shape[1]
-    aug = np.empty((k, k + 4))
-    piv = np.empty(k + 4)
-    gain = np.empty((4, k))
-    innov = np.empty((k, 1))
-    upd = np.empty((4, 1))
-    ikh = np.empty((4, 4))
-    ikh_t = np.empty((4, 4))
-    gain_t = np.empty((k, 4))
-    a1 = np.empty((4, 4))
-    a2 = np.empty((4, 4))
-    c1 = np.empty((4, k))
-    c2 = np.empty((4, 4))
+    work = _work(z.shape[1])
     for n in range(x.shape[0]):
-        pn = p[n]
-        # [S | P H^T transposed], S = P[:k, :k] + R.
-        for i in range(k):
-            for j in range(k):
-                aug[i, j] = pn[i, j] + r[i, j]
-            for c in range(4):
-                aug[i, k + c] = pn[c, i]
-        for j in range(k):
-            pv = aug[j, j]
-            for c in range(k + 4):
-                aug[j, c] = aug[j, c] / pv
-            for c in range(k + 4):
-                piv[c] = aug[j, c]
-            for i in range(k):
-                fi = 0.0 if i == j else aug[i, j]
-                for c in range(k + 4):
-                    aug[i, c] = aug[i, c] - fi * piv[c]
-        for i in range(4):
-            for c in range(k):
-                gain[i, c] = aug[c, k + i]
-        for c in range(k):
-            innov[c, 0] = z[n, c] - x[n, c]
-        _mm(gain, innov, upd)
-        for i in range(4):
-            x_out[n, i] = x[n, i] + upd[i, 0]
-        for i in range(4):
-            for c in range(4):
-                eye = 1.0 if i == c else 0.0
-                ikh[i, c] = eye - gain[i, c] if c < k else eye
-        for i in range(4):
-            for c in range(4):
-                ikh_t[c, i] = ikh[i, c]
-            for c in range(k):
-                gain_t[c, i] = gain[i, c]
-        _mm(ikh, pn, a1)
-        _mm(a1, ikh_t, a2)
-        _mm(gain, r, c1)
-        _mm(c1, gain_t, c2)
-        for i in range(4):
-            for c in range(4):
-                p_out[n, i, c] = a2[i, c] + c2[i, c]
+        _update_row(x[n], p[n], z[n], r, x_out[n], p_out[n], work)
+
+
+@njit(cache=True)
+def update_matched(
+    ti, di, x, p, fwd, hv, age, compensate, vel_rows, d_vel, r2, r4,
+    pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
+    s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``Tracker._update_matched`` in place: track ``ti[k]`` updated with detection ``di[k]``, then
+    :func:`bookkeep`. The measured position is ``fwd`` plus, with ``compensate``, the track's velocity times
+    ``age`` for rows without ``hv`` (``0.0`` for those with); with ``vel_rows`` the rows with ``hv`` measure
+    the detection's velocity too (noise ``r4``, else ``r2``)."""
+    w2 = _work(2)
+    w4 = _work(4)
+    z2 = np.empty(2)
+    z4 = np.empty(4)
+    for k in range(ti.size):
+        i, j = ti[k], di[k]
+        xi, pi = x[i], p[i]
+        z = z4 if vel_rows and hv[j] else z2
+        for c in range(2):
+            if compensate:
+                z[c] = fwd[j, c] + (0.0 if hv[j] else xi[2 + c] * age[j])
+            else:
+                z[c] = fwd[j, c]
+        if vel_rows and hv[j]:
+            z4[2] = d_vel[j, 0]
+            z4[3] = d_vel[j, 1]
+            _update_row(xi, pi, z4, r4, xi, pi, w4)
+        else:
+            _update_row(xi, pi, z2, r2, xi, pi, w2)
+    bookkeep(
+        ti, di, pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
+        s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+    )  # fmt: skip
 
 
 @njit(cache=True)

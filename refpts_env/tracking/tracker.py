@@ -236,6 +236,15 @@ class Tracker:
         """
         cfg = self.cfg
         hv_any, fv_any, lagged, hs_all = any_flags
+        kernels = kalman_kernels()
+        if kernels is not None:  # all of it compiled, row by row (tracking._kernels.update_matched: the same values)
+            kernels.update_matched(
+                ti, di, s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and bool(cfg.use_det_velocity), det.vel,
+                self._r2, self._r4, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all,
+                fv, fv_any, float(cfg.size_alpha), float(t), s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum,
+                s.hits, s.own_hits, s.last_t, s.gt_id, s.source,
+            )  # fmt: skip
+            return
         # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers;
         # and detections in their own order too (the steady state of a stable scene): no gathers either.
         full = ti.size == len(s)
@@ -260,14 +269,6 @@ class Tracker:
                 self._kalman(s, ti[mask], di[mask], zxy[mask], det, with_vel)
         else:
             self._kalman(s, tsel, dsel, zxy, det, n_v > 0)
-        kernels = kalman_kernels()
-        if kernels is not None:  # the rest compiled, row by row (tracking._kernels.bookkeep: the same values)
-            kernels.bookkeep(
-                ti, di, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv, fv_any,
-                float(cfg.size_alpha), float(t), s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum, s.hits,
-                s.own_hits, s.last_t, s.gt_id, s.source,
-            )  # fmt: skip
-            return
         s.z[tsel] = det.pos[dsel, 2]
         real = None if hs_all else hs[dsel]
         had = s.has_size if full else s.has_size[ti]
