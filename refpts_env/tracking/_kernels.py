@@ -57,13 +57,14 @@ def predict(
                 p_out[n, i, j] = fpf[i, j] + q[i, j]
 
 
-@njit(cache=True)
-def _update_row(xn, pn, zn, r, xo, po, work):  # pragma: no cover - compiled
-    """One track's update (state ``xn``, covariance ``pn``, measurement ``zn`` of the first ``k`` components)
-    into ``xo``, ``po`` (which may be ``xn``, ``pn``: each is written only after its last read); ``work``: the
-    work arrays of :func:`_work` for ``k``."""
+@njit(cache=True, inline="always")
+def _update_row(x, p, n, z, zn, r, x_out, p_out, m, work):  # pragma: no cover - compiled
+    """Track ``n``'s update (state ``x[n]``, covariance ``p[n]``, measurement ``z[zn]`` of the first ``k``
+    components) into row ``m`` of ``x_out``, ``p_out`` (which may be row ``n`` of ``x``, ``p``: each value is
+    written only after its last read); ``work``: the work arrays of :func:`_work` for ``k``."""
     aug, piv, gain, innov, upd, ikh, ikh_t, gain_t, a1, a2, c1, c2 = work
-    k = zn.shape[0]
+    k = z.shape[1]
+    pn = p[n]
     # [S | P H^T transposed], S = P[:k, :k] + R.
     for i in range(k):
         for j in range(k):
@@ -84,10 +85,10 @@ def _update_row(xn, pn, zn, r, xo, po, work):  # pragma: no cover - compiled
         for c in range(k):
             gain[i, c] = aug[c, k + i]
     for c in range(k):
-        innov[c, 0] = zn[c] - xn[c]
+        innov[c, 0] = z[zn, c] - x[n, c]
     _mm(gain, innov, upd)
     for i in range(4):
-        xo[i] = xn[i] + upd[i, 0]
+        x_out[m, i] = x[n, i] + upd[i, 0]
     for i in range(4):
         for c in range(4):
             eye = 1.0 if i == c else 0.0
@@ -103,7 +104,7 @@ def _update_row(xn, pn, zn, r, xo, po, work):  # pragma: no cover - compiled
     _mm(c1, gain_t, c2)
     for i in range(4):
         for c in range(4):
-            po[i, c] = a2[i, c] + c2[i, c]
+            p_out[m, i, c] = a2[i, c] + c2[i, c]
 
 
 @njit(cache=True)
@@ -123,7 +124,7 @@ def update(
     """The update with measurements of the first ``k`` state components (:func:`kalman.update`), Joseph form."""
     work = _work(z.shape[1])
     for n in range(x.shape[0]):
-        _update_row(x[n], p[n], z[n], r, x_out[n], p_out[n], work)
+        _update_row(x, p, n, z, n, r, x_out, p_out, n, work)
 
 
 @njit(cache=True)
@@ -138,23 +139,23 @@ def update_matched(
     the detection's velocity too (noise ``r4``, else ``r2``)."""
     w2 = _work(2)
     w4 = _work(4)
-    z2 = np.empty(2)
-    z4 = np.empty(4)
+    z2 = np.empty((1, 2))
+    z4 = np.empty((1, 4))
     for k in range(ti.size):
         i, j = ti[k], di[k]
-        xi, pi = x[i], p[i]
-        z = z4 if vel_rows and hv[j] else z2
+        v = vel_rows and hv[j]
         for c in range(2):
-            if compensate:
-                z[c] = fwd[j, c] + (0.0 if hv[j] else xi[2 + c] * age[j])
+            zc = fwd[j, c] + (0.0 if hv[j] else x[i, 2 + c] * age[j]) if compensate else fwd[j, c]
+            if v:
+                z4[0, c] = zc
             else:
-                z[c] = fwd[j, c]
-        if vel_rows and hv[j]:
-            z4[2] = d_vel[j, 0]
-            z4[3] = d_vel[j, 1]
-            _update_row(xi, pi, z4, r4, xi, pi, w4)
+                z2[0, c] = zc
+        if v:
+            z4[0, 2] = d_vel[j, 0]
+            z4[0, 3] = d_vel[j, 1]
+            _update_row(x, p, i, z4, 0, r4, x, p, i, w4)
         else:
-            _update_row(xi, pi, z2, r2, xi, pi, w2)
+            _update_row(x, p, i, z2, 0, r2, x, p, i, w2)
     bookkeep(
         ti, di, pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
         s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
