@@ -425,3 +425,55 @@ def rebuild(
         n_source[m] = d_source[j]
         n_confirmed[m] = False
         m += 1
+
+
+@njit(cache=True)
+def forward(pos, vel, age_in, hv, hv_any, compensate_age, age, fwd):  # pragma: no cover - compiled
+    """``Tracker.update``'s ``age`` (``np.maximum(age_in, 0.0)``: NaN kept, -0.0 to 0.0; zeros unless
+    ``compensate_age``) and ``fwd`` (the position plus, where ``hv``, the velocity times ``age``; ``+ 0.0``
+    elsewhere), in place. Returns ``lagged``: whether a row without ``hv`` has a nonzero (or NaN) age."""
+    lagged = False
+    for j in range(pos.shape[0]):
+        a = age_in[j] if compensate_age else 0.0
+        a = a if (a > 0.0 or a != a) else 0.0
+        age[j] = a
+        v = hv_any and hv[j]
+        for c in range(2):
+            fwd[j, c] = pos[j, c] + (vel[j, c] * a if v else 0.0)
+        if not v and a != 0.0:
+            lagged = True
+    return lagged
+
+
+@njit(cache=True)
+def pair_diff(x, fwd, hv, age, lagged, dx, dy):  # pragma: no cover - compiled
+    """The (tracks x detections) offsets of ``gating._associate_dense`` into ``dx``, ``dy``: ``fwd`` plus (with
+    ``lagged``) the track's velocity times ``age`` where not ``hv`` (``0.0`` where ``hv``), less the track's
+    position."""
+    for i in range(x.shape[0]):
+        for j in range(fwd.shape[0]):
+            if lagged:
+                dx[i, j] = (fwd[j, 0] + (0.0 if hv[j] else x[i, 2] * age[j])) - x[i, 0]
+                dy[i, j] = (fwd[j, 1] + (0.0 if hv[j] else x[i, 3] * age[j])) - x[i, 1]
+            else:
+                dx[i, j] = fwd[j, 0] - x[i, 0]
+                dy[i, j] = fwd[j, 1] - x[i, 1]
+
+
+@njit(cache=True)
+def report_yaw(speed, heading, yaw, min_speed, out):  # pragma: no cover - compiled
+    """``Tracker._report``'s yaw, the heading where ``speed > min_speed`` else ``yaw``, into ``out`` as
+    ``_wrap_angle`` gives it for angles in (-pi, pi] (``pi - (pi - a)``). Returns False, ``out`` the unwrapped
+    yaw, if one lies outside (``_wrap_angle`` then takes the general path)."""
+    inside = True
+    for i in range(speed.size):
+        a = heading[i] if speed[i] > min_speed else yaw[i]
+        b = np.pi - a
+        if not (b >= 0.0 and b < 2.0 * np.pi):
+            inside = False
+        out[i] = a
+    if not inside:
+        return False
+    for i in range(speed.size):
+        out[i] = np.pi - (np.pi - out[i])
+    return True

@@ -117,15 +117,17 @@ def _associate_dense(
     (the assignment then takes them all and never reads a cost).
     """
     x = s.x
+    kernels = kalman_kernels()
+    if kernels is not None:  # the offsets compiled (the same sums), the distances in numpy
+        dx, dy = np.empty((len(s), len(det))), np.empty((len(s), len(det)))
+        kernels.pair_diff(x, fwd, hv, age, lagged, dx, dy)
+        return _gate_dense_compiled(s, det, hs, np.hypot(dx, dy), gate, hs_all, cfg, kernels)
     if lagged:
         comp = np.where(hv[None, :, None], 0.0, x[:, None, 2:4] * age[None, :, None])
         diff = fwd[None, :, :] + comp - x[:, None, :2]
     else:  # the compensation would add (signed) zeros only: no effect on distances or costs
         diff = fwd[None, :, :] - x[:, None, :2]
     dist = np.hypot(diff[:, :, 0], diff[:, :, 1])
-    kernels = kalman_kernels()
-    if kernels is not None:
-        return _gate_dense_compiled(s, det, hs, dist, gate, hs_all, cfg, kernels)
     ok = dist < (gate[:, None] if isinstance(gate, np.ndarray) else gate)
     if cfg.class_gating:
         ok &= s.cls[:, None] == det.cls[None, :]

@@ -126,22 +126,28 @@ class Tracker:
         self._t = t
         s = self._s
         nt, nd = len(s), len(det)
-        if nt and dt > 0:
-            s.x, s.p = predict(s.x, s.p, *self._model(dt))
-        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
-        # Detections with their own velocity are brought to time t here; the others per pair. (With
-        # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
-        if not hv_any:
-            fwd = det.pos[:, :2] + 0.0
-            lagged = _any(age)
+        kernels = kalman_kernels()
+        if kernels is not None:  # compiled: predicted in place (each row written after it is read), ``fwd`` as below
+            if nt and dt > 0:
+                kernels.predict(s.x, s.p, *self._model(dt), s.x, s.p)
+            age, fwd = np.empty(nd), np.empty((nd, 2))
+            lagged = kernels.forward(det.pos, det.vel, det.age, hv, hv_any, bool(cfg.compensate_age), age, fwd)
         else:
-            fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
-            lagged = _any(age[~hv])
+            if nt and dt > 0:
+                s.x, s.p = predict(s.x, s.p, *self._model(dt))
+            age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
+            # Detections with their own velocity are brought to time t here; the others per pair. (With
+            # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
+            if not hv_any:
+                fwd = det.pos[:, :2] + 0.0
+                lagged = _any(age)
+            else:
+                fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
+                lagged = _any(age[~hv])
         hs_all = has_size is True
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
             self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
-        kernels = kalman_kernels()
         if kernels is not None:  # misses, deletions and births compiled (the same tracks in the same order)
             s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
         elif ti.size == nt:  # every track updated: no misses, none deleted
@@ -460,13 +466,18 @@ class Tracker:
                 score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
             score, cls = score.clip(0.0, 1.0), s.cls
         speed = np.hypot(vel[:, 0], vel[:, 1])
-        yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
+        if kernels is not None:
+            yaw = np.empty(len(s))
+            if not kernels.report_yaw(speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw, float(cfg.yaw_min_speed), yaw):
+                yaw = wrap_angle(yaw)
+        else:
+            yaw = _wrap_angle(np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw))
         objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
             {
                 "pos": pos,
                 "vel": vel,
                 "size": s.size.copy(),
-                "yaw": _wrap_angle(yaw),
+                "yaw": yaw,
                 "score": score,
                 "cls": cls,
                 "query": None,
