@@ -164,12 +164,12 @@ def update_matched(
 
 @njit(cache=True)
 def gate_dense(
-    dist, gate, gate_rows, cls_t, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
+    dist, gate, gate_rows, gate0, cls_t, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
     gate_m, size_weight, pairs, cost, wide,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The gated pairs of the (tracks x detections) distance matrix, as ``gating._associate_dense`` forms them.
 
-    A pair passes if ``dist < gate`` (``gate_rows``: the per-track gates ``gate``, else ``gate[0]``), the classes
+    A pair passes if ``dist < gate`` (``gate_rows``: the per-track gates ``gate``, else ``gate0``), the classes
     agree (``class_gating``) and, where both have a real size (``size_t``; ``hs``, unless ``hs_all``), the
     length and width log-ratios ``|log_t - log_d|`` are at most ``log_ratio``; its cost is the distance plus
     ``size_weight`` times their mean where both have one; ``wide`` if ``dist >= gate_m``. Pairs come in
@@ -182,7 +182,7 @@ def gate_dense(
     one = True
     used_d = np.zeros(nd, np.bool_)
     for i in range(nt):
-        g = gate[i] if gate_rows else gate[0]
+        g = gate[i] if gate_rows else gate0
         first = m
         for j in range(nd):
             d = dist[i, j]
@@ -266,6 +266,18 @@ def _finite_1d(a):  # pragma: no cover - compiled
 def all_finite(pos, vel, size, score, yaw):  # pragma: no cover - compiled
     """Whether every value of the five arrays is finite (what ``Tracker._checked`` needs to know)."""
     return _finite_2d(pos) and _finite_2d(vel) and _finite_2d(size) and _finite_1d(score) and _finite_1d(yaw)
+
+
+@njit(cache=True)
+def check_rows(pos, vel, size, score, yaw, cls, n_classes):  # pragma: no cover - compiled
+    """``Tracker._checked``'s value tests in one pass: 1 if a value is not finite (:func:`all_finite`), else 2 if
+    a class code lies outside ``[0, n_classes)``, else 0."""
+    if not all_finite(pos, vel, size, score, yaw):
+        return 1
+    for i in range(cls.size):
+        if cls[i] < 0 or cls[i] >= n_classes:
+            return 2
+    return 0
 
 
 @njit(cache=True)

@@ -8,6 +8,7 @@ Mahalanobis distance and size ratio), cost the distance (+ a size penalty) and a
 
 from __future__ import annotations
 
+import functools
 from types import ModuleType
 from typing import Literal
 
@@ -181,9 +182,9 @@ def _gate_dense_compiled(
     cls_t = s.cls if cfg.class_gating else _NO_CLS
     pairs, cost, wide = np.empty((2, nt * nd), np.int64), np.empty(nt * nd), np.empty(nt * nd, bool)
     m, status = kernels.gate_dense(
-        dist, f64(gate) if rows else np.array([float(gate)]), rows, cls_t, det.cls, cfg.class_gating, s.has_size, hs,
-        hs_all, log_t, log_d, float(np.log(cfg.max_size_ratio)), float(cfg.gate_m), float(cfg.size_weight),
-        pairs, cost, wide,
+        dist, f64(gate) if rows else _NO_GATE, rows, 0.0 if rows else float(gate), cls_t, det.cls, cfg.class_gating,
+        s.has_size, hs, hs_all, log_t, log_d, _log_ratio(cfg.max_size_ratio), float(cfg.gate_m),
+        float(cfg.size_weight), pairs, cost, wide,
     )  # fmt: skip
     if status == 0:
         return _EMPTY, _EMPTY
@@ -194,6 +195,14 @@ def _gate_dense_compiled(
 
 
 _NO_LOG = np.zeros((0, 2))
+_NO_GATE = np.zeros(0)
+
+
+@functools.cache
+def _log_ratio(max_size_ratio: float) -> float:
+    """``float(np.log(max_size_ratio))``, once per value."""
+    return float(np.log(max_size_ratio))
+
 _NO_CLS = np.zeros(0, np.int16)
 
 

@@ -187,8 +187,11 @@ class Tracker:
         hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
         fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
         kernels = kalman_kernels()
-        if kernels is not None:  # one compiled pass
-            finite = kernels.all_finite(det.pos, det.vel, det.size, det.score, det.yaw)
+        if kernels is not None:  # one compiled pass: 1 a value not finite, 2 a class code out of range
+            code = kernels.check_rows(det.pos, det.vel, det.size, det.score, det.yaw, det.cls, N_CLASSES)
+            finite = code != 1
+            if code == 2:
+                raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
         else:
             # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
             # So a finite total proves every value finite; otherwise the exact per-row test decides.
@@ -202,7 +205,7 @@ class Tracker:
             finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
             if not _all(finite):
                 raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
-        if n:
+        if n and kernels is None:
             cls = det.cls
             if cls.dtype == np.int16:  # negative codes wrap to >= 32768 as uint16: one reduction
                 bad = int(_max_reduce(cls.view(np.uint16))) >= N_CLASSES
