@@ -132,9 +132,11 @@ def update_matched(
     ti, di, x, p, fwd, hv, age, compensate, vel_rows, d_vel, r2, r4,
     pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
     s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+    s_misses, s_confirmed, n_confirm,
 ):  # fmt: skip  # pragma: no cover - compiled
     """``Tracker._update_matched`` in place: track ``ti[k]`` updated with detection ``di[k]``, then
-    :func:`bookkeep`. The measured position is ``fwd`` plus, with ``compensate``, the track's velocity times
+    :func:`bookkeep`, then its misses back to 0 and confirmed from ``n_confirm`` hits on (``update``'s
+    ``confirmed |= hits >= n_confirm``: only these tracks' hits changed). The measured position is ``fwd`` plus, with ``compensate``, the track's velocity times
     ``age`` for rows without ``hv`` (``0.0`` for those with); with ``vel_rows`` the rows with ``hv`` measure
     the detection's velocity too (noise ``r4``, else ``r2``)."""
     w2 = _work(2)
@@ -160,6 +162,10 @@ def update_matched(
         ti, di, pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
         s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
     )  # fmt: skip
+    for k in range(ti.size):
+        i = ti[k]
+        s_misses[i] = 0
+        s_confirmed[i] = s_confirmed[i] or s_hits[i] >= n_confirm
 
 
 @njit(cache=True)
@@ -368,14 +374,15 @@ def rebuild(
     keep, ids, x, p, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, born, born_vel, last_t,
     gt_id, source, confirmed,
     idx, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, pos_var, vel_var,
-    next_id, t,
+    next_id, t, born_confirmed,
     n_ids, n_x, n_p, n_z, n_size, n_has_size, n_yaw, n_votes, n_score_sum, n_hits, n_own_hits, n_misses, n_born,
     n_born_vel, n_last_t, n_gt_id, n_source, n_confirmed,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The tracks ``keep`` (in order) then a new track from each detection row ``idx`` into the ``n_`` arrays:
     ``TrackState.select(keep).extend(Tracker._birth(...))``. A new track: ids from ``next_id`` on, position
     ``fwd``, velocity the detection's where ``hv`` else 0, covariance diagonal ``pos_var`` and ``vel_var[hv]``,
-    one hit (an own hit unless ``fv``), one class vote, born and last updated at ``t``."""
+    one hit (an own hit unless ``fv``), one class vote, born and last updated at ``t``, confirmed if
+    ``born_confirmed`` (one hit confirms)."""
     m = 0
     for i in range(ids.size):
         if not keep[i]:
@@ -435,7 +442,7 @@ def rebuild(
         n_last_t[m] = t
         n_gt_id[m] = d_gt_id[j]
         n_source[m] = d_source[j]
-        n_confirmed[m] = False
+        n_confirmed[m] = born_confirmed
         m += 1
 
 

@@ -148,8 +148,11 @@ class Tracker:
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
             self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
-        if kernels is not None:  # misses, deletions and births compiled (the same tracks in the same order)
-            s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
+        if kernels is not None:
+            # Misses, deletions and births compiled (the same tracks in the same order); the matched tracks'
+            # misses and confirmation are done (``update_matched``), the new ones' by ``rebuild``.
+            if ti.size < nt or di.size < nd:
+                s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
         elif ti.size == nt:  # every track updated: no misses, none deleted
             s.misses[:] = 0
         else:
@@ -160,7 +163,8 @@ class Tracker:
                 s = s.select(keep)
         if kernels is None and di.size < nd:
             s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
-        s.confirmed |= s.hits >= cfg.n_confirm
+        if kernels is None:
+            s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
 
@@ -251,7 +255,7 @@ class Tracker:
                 ti, di, s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and bool(cfg.use_det_velocity), det.vel,
                 self._r2, self._r4, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all,
                 fv, fv_any, float(cfg.size_alpha), float(t), s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum,
-                s.hits, s.own_hits, s.last_t, s.gt_id, s.source,
+                s.hits, s.own_hits, s.last_t, s.gt_id, s.source, s.misses, s.confirmed, int(cfg.n_confirm),
             )  # fmt: skip
             return
         # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers;
@@ -342,8 +346,7 @@ class Tracker:
         values and ids, the survivors in their order then the new tracks in detection order."""
         cfg = self.cfg
         nt, nd = len(s), len(det)
-        if ti.size == nt:  # every track updated: no misses, none deleted
-            s.misses[:] = 0
+        if ti.size == nt:  # every track updated (their misses are 0 already): none deleted
             keep, kept = None, nt
         else:
             keep = np.empty(nt, bool)
@@ -361,7 +364,7 @@ class Tracker:
         kernels.rebuild(
             np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx[:n_new] if n_new else _NO_ROWS, fwd, hv,
             hs, fv, det.vel, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var,
-            self._vel_var, self._next_id, t, *out.arrays(),
+            self._vel_var, self._next_id, t, 1 >= cfg.n_confirm, *out.arrays(),
         )  # fmt: skip
         self._next_id += n_new
         return out
