@@ -417,6 +417,130 @@ def test_compiled_tracker_parts_give_the_numpy_tracks(seed: int, part: str, monk
     assert _clutter_run(seed, cfg) == compiled
 
 
+def _life_cycle_run(seed: int, cfg: TrackerConfig) -> list[tuple]:
+    """Births, deaths and their boundaries, every reported array and the next id, frame by frame: scores exactly at
+    ``birth_min_score``, V2V-only leftovers exactly at and just inside ``birth_exclusion_m`` from a matched track
+    (dyadic coordinates: exact distances), tracks missing past their limits, empty frames, ages NaN, -0.0 and
+    negative, yaws outside (-pi, pi] and exactly pi for slow tracks, coordinates with -0.0."""
+    rng = np.random.default_rng(seed)
+    tr = Tracker(cfg)
+    out = []
+    anchors = np.array([[0.0, 0.0], [20.0, 0.0], [0.0, 20.0]])
+    r = cfg.birth_exclusion_m
+    for k in range(30):
+        if k % 9 == 8:
+            pos = np.zeros((0, 2))
+        else:
+            keep = rng.random(len(anchors)) < 0.8
+            pos = anchors[keep] + (0.0 if k < 2 else rng.choice([0.0, 0.25], (int(keep.sum()), 2)))
+            # Leftovers next to anchor 0 (matched or not): exactly at the exclusion radius, just inside, far away.
+            pos = np.vstack([pos, [[r, 0.0], [0.0, np.nextafter(r, 0.0)], [-0.0, -r], [50.0 + k, -0.0]]])
+            pos = pos[rng.random(len(pos)) < 0.85]
+        q = len(pos)
+        d = dets(pos, vel=rng.choice([0.0, 1.5, -0.0], (q, 2)), score=rng.choice([0.0, 0.25, 0.5, 0.9], q))
+        yaw = rng.choice([0.0, np.pi, -np.pi, 4.0, -3.5, 1.0], q)
+        age = rng.choice([0.0, -0.0, 0.1, -0.1, np.nan], q) if seed % 2 else np.zeros(q)
+        d = d.updated(yaw=yaw, age=age, gt_id=rng.integers(0, 99, q), source=rng.integers(0, 4, q).astype(np.int16))
+        hv = rng.random(q) < 0.5 if seed % 3 else bool(seed % 4)
+        fv = rng.random(q) < 0.6 if seed % 4 else True
+        t = tr.update(d, hv, k * DT, rng.random(q) < 0.7, fv)
+        o = t.objects
+        arrays = [getattr(o, f).tobytes() for f in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source")]
+        out.append((t.ids.tolist(), t.hits.tolist(), t.misses.tolist(), t.confirmed.tolist(), t.age_s.tobytes(),
+                    o.age.tobytes(), tr._next_id, *arrays))  # fmt: skip
+    return out
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("seed", range(16))
+def test_compiled_life_cycle_gives_the_numpy_tracks(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled prediction in place, ``fwd`` (forward), matched update (update_matched), misses and deletions
+    (age_misses), births (birth_rows, rebuild) and the report's yaw (report_yaw) give the numpy tracks bit for
+    bit, over configurations that move each boundary (one hit confirms; no age compensation; no detected
+    velocity in the filter; no exclusion; a birth score threshold; no coasting)."""
+    from refpts_env.tracking import gating, tracker
+
+    cfg = TrackerConfig(
+        n_confirm=1 if seed % 4 == 0 else 2,
+        max_misses=int(seed % 3),
+        max_misses_tentative=int(seed % 2),
+        compensate_age=seed % 5 != 1,
+        use_det_velocity=seed % 6 != 2,
+        birth_exclusion_m=0.0 if seed % 7 == 3 else 2.5,
+        birth_min_score=0.25 if seed % 2 else 0.0,
+        report_coasting=seed % 8 != 5,
+        yaw_min_speed=1.0,
+    )
+    compiled = _life_cycle_run(seed, cfg)
+    for module in (gating, tracker):
+        monkeypatch.setattr(module, "kalman_kernels", lambda: None)
+    assert _life_cycle_run(seed, cfg) == compiled
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_forward_and_report_yaw_match_numpy_on_edge_values() -> None:
+    """forward: ``np.maximum(age, 0.0)`` (NaN kept, -0.0 to +0.0), ``pos + where(hv, vel * age, 0.0)`` and
+    ``lagged``; report_yaw: ``_wrap_angle(where(speed > min, heading, yaw))``, its general path signalled."""
+    from refpts_env.tracking.tracker import _wrap_angle
+
+    k = kalman_kernels()
+    rng = np.random.default_rng(0)
+    edge = np.array([0.0, -0.0, np.nan, -0.1, 0.1, np.inf, 1e-300])
+    for n in (0, 1, 3, 17):
+        for hv_any in (False, True):
+            for comp in (False, True):
+                pos, vel = rng.choice([0.0, -0.0, 1.5, -2.25], (n, 3)), rng.choice([0.0, -0.0, 3.0], (n, 2))
+                age_in, hv = rng.choice(edge, n), (rng.random(n) < 0.5) & hv_any
+                age = np.maximum(age_in, 0.0) if comp else np.zeros(n)
+                with np.errstate(invalid="ignore"):  # inf * 0
+                    fwd = pos[:, :2] + (np.where(hv[:, None], vel * age[:, None], 0.0) if hv_any else 0.0)
+                lagged = bool(np.count_nonzero(age[~hv]))
+                got_age, got_fwd = np.empty(n), np.empty((n, 2))
+                assert k.forward(pos, vel, age_in, hv, hv_any, comp, got_age, got_fwd) == lagged
+                assert got_age.tobytes() == age.tobytes() and got_fwd.tobytes() == fwd.tobytes()
+        speed = rng.choice([0.0, 1.0, np.nextafter(1.0, 2.0), 5.0], n)
+        heading = rng.uniform(-np.pi, np.pi, n)
+        for yaw in (rng.choice([0.0, -0.0, np.pi, 1.0], n), rng.choice([np.pi, -np.pi, 4.0, np.nan, 2.0], n)):
+            pre = np.where(speed > 1.0, heading, yaw)
+            got = np.empty(n)
+            inside = k.report_yaw(speed, heading, yaw, 1.0, got)
+            b = np.pi - pre
+            assert inside == bool(n == 0 or (b.min() >= 0.0 and b.max() < 2.0 * np.pi))
+            assert got.tobytes() == (_wrap_angle(pre) if inside else pre).tobytes()
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_birth_rows_and_age_misses_match_numpy() -> None:
+    """birth_rows: the unmatched rows at or above the score threshold, less the V2V-only ones ``within`` the
+    exclusion radius of a matched track (ties at the radius kept); age_misses: misses, limits and kept count."""
+    k = kalman_kernels()
+    rng = np.random.default_rng(1)
+    for trial in range(300):
+        nt, nd = int(rng.integers(0, 8)), int(rng.integers(0, 9))
+        x = rng.choice([0.0, 0.5, 1.0, 2.0, -0.0], (nt, 4))
+        fwd = rng.choice([0.0, 0.5, 1.0, 2.0, 3.0], (nd, 2))
+        ti = np.sort(rng.choice(nt, min(nt, int(rng.integers(0, nd + 1))), replace=False)).astype(np.int64)
+        di = rng.choice(nd, ti.size, replace=False).astype(np.int64)
+        score, fv = rng.choice([0.0, 0.25, 0.5], nd), rng.random(nd) < 0.6
+        radius, exclude = float(rng.choice([0.5, 1.0, 2.0])), bool(trial % 3)
+        new = np.ones(nd, bool)
+        new[di] = False
+        new &= score >= 0.25
+        if exclude and ti.size and (new & fv).any():
+            cand = np.flatnonzero(new & fv)
+            new[cand[within(x[ti, :2], fwd[cand], radius)]] = False
+        got = np.empty(nd, np.int64)
+        m = k.birth_rows(nd, di, score, 0.25, fv, exclude and ti.size > 0, radius, x, ti, fwd, got)
+        assert got[:m].tolist() == np.flatnonzero(new).tolist()
+        misses, confirmed = rng.integers(0, 4, nt), rng.random(nt) < 0.5
+        want = misses + 1
+        want[ti] = 0
+        keep_want = want <= np.where(confirmed, 2, 1)
+        keep = np.empty(nt, bool)
+        assert k.age_misses(ti, misses, confirmed, 2, 1, keep) == int(keep_want.sum())
+        assert misses.tolist() == want.tolist() and keep.tolist() == keep_want.tolist()
+
+
 def _conflict_run(seed: int) -> list[tuple]:
     """Objects packed within a metre, sizes within the ratio limit: every frame's pairs conflict and the size
     cost (length and width differing) decides the assignment; detections exactly at the gate and exactly at
