@@ -512,7 +512,8 @@ def test_compiled_forward_and_report_yaw_match_numpy_on_edge_values() -> None:
 @pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
 def test_compiled_birth_rows_and_age_misses_match_numpy() -> None:
     """birth_rows: the unmatched rows at or above the score threshold, less the V2V-only ones ``within`` the
-    exclusion radius of a matched track (ties at the radius kept); age_misses: misses, limits and kept count."""
+    exclusion radius of a matched track (ties at the radius kept); age_misses: misses, limits and kept count;
+    young_gate: the young tracks' wide gates."""
     k = kalman_kernels()
     rng = np.random.default_rng(1)
     for trial in range(300):
@@ -539,6 +540,11 @@ def test_compiled_birth_rows_and_age_misses_match_numpy() -> None:
         keep = np.empty(nt, bool)
         assert k.age_misses(ti, misses, confirmed, 2, 1, keep) == int(keep_want.sum())
         assert misses.tolist() == want.tolist() and keep.tolist() == keep_want.tolist()
+        hits, born_vel = rng.integers(1, 3, nt), rng.random(nt) < 0.5
+        young = (hits == 1) & ~born_vel & (misses == 0)
+        gate = np.empty(nt)
+        assert k.young_gate(hits, born_vel, misses, 2.5, 2.5 + 40.0 * 0.1, gate) == bool(young.any())
+        assert gate.tobytes() == np.where(young, 2.5 + 40.0 * 0.1, 2.5).tobytes()
 
 
 def _conflict_run(seed: int) -> list[tuple]:

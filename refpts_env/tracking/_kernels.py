@@ -136,9 +136,10 @@ def update_matched(
 ):  # fmt: skip  # pragma: no cover - compiled
     """``Tracker._update_matched`` in place: track ``ti[k]`` updated with detection ``di[k]``, then
     :func:`bookkeep`, then its misses back to 0 and confirmed from ``n_confirm`` hits on (``update``'s
-    ``confirmed |= hits >= n_confirm``: only these tracks' hits changed). The measured position is ``fwd`` plus, with ``compensate``, the track's velocity times
-    ``age`` for rows without ``hv`` (``0.0`` for those with); with ``vel_rows`` the rows with ``hv`` measure
-    the detection's velocity too (noise ``r4``, else ``r2``)."""
+    ``confirmed |= hits >= n_confirm``: only these tracks' hits changed). The measured position is ``fwd``
+    plus, with ``compensate``, the track's velocity times ``age`` for rows without ``hv`` (``0.0`` for those
+    with); with ``vel_rows`` the rows with ``hv`` measure the detection's velocity too (noise ``r4``, else
+    ``r2``)."""
     w2 = _work(2)
     w4 = _work(4)
     z2 = np.empty((1, 2))
@@ -496,3 +497,15 @@ def report_yaw(speed, heading, yaw, min_speed, out):  # pragma: no cover - compi
     for i in range(speed.size):
         out[i] = np.pi - (np.pi - out[i])
     return True
+
+
+@njit(cache=True)
+def young_gate(hits, born_vel, misses, gate_m, wide, gate):  # pragma: no cover - compiled
+    """``gating.associate``'s per-track gates into ``gate``: ``wide`` for a track with one hit, born without a
+    velocity and seen last frame, else ``gate_m``. Returns whether any track is such a young one."""
+    young = False
+    for i in range(hits.size):
+        y = hits[i] == 1 and not born_vel[i] and misses[i] == 0
+        gate[i] = wide if y else gate_m
+        young = young or y
+    return young

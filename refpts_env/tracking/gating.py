@@ -57,7 +57,13 @@ def associate(
         return _EMPTY, _EMPTY
     # Per-track gate: wider for the second detection of a track born without a velocity.
     gate: np.ndarray | float = cfg.gate_m
-    if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
+    kernels = kalman_kernels()
+    if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0 and kernels is not None:  # compiled, the same gates
+        rows = np.empty(nt)
+        wide = cfg.gate_m + cfg.unknown_vel_gate_mps * dt
+        if kernels.young_gate(s.hits, s.born_vel, s.misses, float(cfg.gate_m), wide, rows):
+            gate = rows
+    elif cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
         once = s.hits == 1
         if _any(once):
             young = once & ~s.born_vel & (s.misses == 0)
@@ -202,6 +208,7 @@ _NO_GATE = np.zeros(0)
 def _log_ratio(max_size_ratio: float) -> float:
     """``float(np.log(max_size_ratio))``, once per value."""
     return float(np.log(max_size_ratio))
+
 
 _NO_CLS = np.zeros(0, np.int16)
 

@@ -364,7 +364,7 @@ class Tracker:
         kernels.rebuild(
             np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx[:n_new] if n_new else _NO_ROWS, fwd, hv,
             hs, fv, det.vel, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var,
-            self._vel_var, self._next_id, t, 1 >= cfg.n_confirm, *out.arrays(),
+            self._vel_var, self._next_id, t, cfg.n_confirm <= 1, *out.arrays(),
         )  # fmt: skip
         self._next_id += n_new
         return out
