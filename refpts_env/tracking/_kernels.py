@@ -171,17 +171,18 @@ def update_matched(
 
 @njit(cache=True)
 def gate_dense(
-    dist, gate, gate_rows, gate0, cls_t, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
+    dist, gate, gate_rows, gate0, votes, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
     gate_m, size_weight, pairs, cost, wide,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The gated pairs of the (tracks x detections) distance matrix, as ``gating._associate_dense`` forms them.
 
     A pair passes if ``dist < gate`` (``gate_rows``: the per-track gates ``gate``, else ``gate0``), the classes
-    agree (``class_gating``) and, where both have a real size (``size_t``; ``hs``, unless ``hs_all``), the
-    length and width log-ratios ``|log_t - log_d|`` are at most ``log_ratio``; its cost is the distance plus
-    ``size_weight`` times their mean where both have one; ``wide`` if ``dist >= gate_m``. Pairs come in
-    row-major order into ``pairs`` (2, P), ``cost`` and ``wide``. Returns (pairs, status): 0 no pair, 1
-    one-to-one and none wide (the assignment takes them all; costs unused), 2 needs the assignment.
+    agree (``class_gating``; the track's the first of its most ``votes``, as ``TrackState.cls``) and, where both
+    have a real size (``size_t``; ``hs``, unless ``hs_all``), the length and width log-ratios ``|log_t - log_d|``
+    are at most ``log_ratio``; its cost is the distance plus ``size_weight`` times their mean where both have one;
+    ``wide`` if ``dist >= gate_m``. Pairs come in row-major order into ``pairs`` (2, P), ``cost`` and ``wide``.
+    Returns (pairs, status): 0 no pair, 1 one-to-one and none wide (the assignment takes them all; costs unused),
+    2 needs the assignment.
     """
     nt, nd = dist.shape
     m = 0
@@ -190,12 +191,17 @@ def gate_dense(
     used_d = np.zeros(nd, np.bool_)
     for i in range(nt):
         g = gate[i] if gate_rows else gate0
+        ct = 0
+        if class_gating:
+            for k in range(1, votes.shape[1]):
+                if votes[i, k] > votes[i, ct]:
+                    ct = k
         first = m
         for j in range(nd):
             d = dist[i, j]
             if not d < g:
                 continue
-            if class_gating and cls_t[i] != cls_d[j]:
+            if class_gating and ct != cls_d[j]:
                 continue
             c = d
             if size_t[i] and (hs_all or hs[j]):

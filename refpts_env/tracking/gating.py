@@ -185,10 +185,9 @@ def _gate_dense_compiled(
         sized = _any(s.has_size) and _any(hs)
     log_t = np.log(np.maximum(s.size[:, :2], 1e-3)) if sized else _NO_LOG
     log_d = np.log(np.maximum(det.size[:, :2], 1e-3)) if sized else _NO_LOG
-    cls_t = s.cls if cfg.class_gating else _NO_CLS
     pairs, cost, wide = np.empty((2, nt * nd), np.int64), np.empty(nt * nd), np.empty(nt * nd, bool)
     m, status = kernels.gate_dense(
-        dist, f64(gate) if rows else _NO_GATE, rows, 0.0 if rows else float(gate), cls_t, det.cls, cfg.class_gating,
+        dist, f64(gate) if rows else _NO_GATE, rows, 0.0 if rows else float(gate), s.votes, det.cls, cfg.class_gating,
         s.has_size, hs, hs_all, log_t, log_d, _log_ratio(cfg.max_size_ratio), float(cfg.gate_m),
         float(cfg.size_weight), pairs, cost, wide,
     )  # fmt: skip
@@ -208,9 +207,6 @@ _NO_GATE = np.zeros(0)
 def _log_ratio(max_size_ratio: float) -> float:
     """``float(np.log(max_size_ratio))``, once per value."""
     return float(np.log(max_size_ratio))
-
-
-_NO_CLS = np.zeros(0, np.int16)
 
 
 def _assign_stages(

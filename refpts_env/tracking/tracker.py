@@ -524,7 +524,11 @@ def _wrap_angle(a: np.ndarray) -> np.ndarray:
 
 def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
     if v is True or v is False:  # the usual scalar: no array conversion
-        return np.ones(n, bool) if v else np.zeros(n, bool)
+        if not v:
+            return np.zeros(n, bool)
+        a = np.empty(n, bool)  # np.ones without its Python wrapper
+        a.fill(True)
+        return a
     a = np.asarray(v, dtype=bool)
     if a.ndim == 0:
         return np.full(n, bool(a))
