@@ -1,7 +1,9 @@
 """Compiled (numba) kernels of the tracker: the Kalman predict and update of :mod:`refpts_env.tracking.kalman`,
-track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate_dense`); the matched tracks'
-bookkeeping (:func:`bookkeep`), the input check (:func:`all_finite`) and the report's arithmetic (:func:`report`) of
-:class:`~refpts_env.tracking.Tracker`.
+track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate_dense`, its offsets
+:func:`pair_diff`, the young tracks' gates :func:`young_gate`); of :class:`~refpts_env.tracking.Tracker` the input
+check (:func:`check_rows`), the lag compensation (:func:`forward`), the matched tracks' update and bookkeeping
+(:func:`update_matched`, :func:`bookkeep`), misses and deletions (:func:`age_misses`), births (:func:`birth_rows`,
+:func:`rebuild`: into arrays the caller allocates) and the report's arithmetic (:func:`report`, :func:`report_yaw`).
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
@@ -141,7 +143,7 @@ def update_matched(
     with); with ``vel_rows`` the rows with ``hv`` measure the detection's velocity too (noise ``r4``, else
     ``r2``)."""
     w2 = _work(2)
-    w4 = _work(4)
+    w4 = _work(4) if vel_rows else w2  # (unused without velocity rows)
     z2 = np.empty((1, 2))
     z4 = np.empty((1, 4))
     for k in range(ti.size):
