@@ -1,7 +1,9 @@
 """Compiled (numba) kernels of the tracker: the Kalman predict and update of :mod:`refpts_env.tracking.kalman`,
-track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate_dense`); the matched tracks'
-bookkeeping (:func:`bookkeep`), the input check (:func:`all_finite`) and the report's arithmetic (:func:`report`) of
-:class:`~refpts_env.tracking.Tracker`.
+track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate_dense`, its offsets
+:func:`pair_diff`, the young tracks' gates :func:`young_gate`); of :class:`~refpts_env.tracking.Tracker` the input
+check (:func:`check_rows`), the lag compensation (:func:`forward`), the matched tracks' update and bookkeeping
+(:func:`update_matched`, :func:`bookkeep`), misses and deletions (:func:`age_misses`), births (:func:`birth_rows`,
+:func:`rebuild`: into arrays the caller allocates) and the report's arithmetic (:func:`report`, :func:`report_yaw`).
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
@@ -57,81 +59,132 @@ def predict(
                 p_out[n, i, j] = fpf[i, j] + q[i, j]
 
 
+@njit(cache=True, inline="always")
+def _update_row(x, p, n, z, zn, r, x_out, p_out, m, work):  # pragma: no cover - compiled
+    """Track ``n``'s update (state ``x[n]``, covariance ``p[n]``, measurement ``z[zn]`` of the first ``k``
+    components) into row ``m`` of ``x_out``, ``p_out`` (which may be row ``n`` of ``x``, ``p``: each value is
+    written only after its last read); ``work``: the work arrays of :func:`_work` for ``k``."""
+    aug, piv, gain, innov, upd, ikh, ikh_t, gain_t, a1, a2, c1, c2 = work
+    k = z.shape[1]
+    pn = p[n]
+    # [S | P H^T transposed], S = P[:k, :k] + R.
+    for i in range(k):
+        for j in range(k):
+            aug[i, j] = pn[i, j] + r[i, j]
+        for c in range(4):
+            aug[i, k + c] = pn[c, i]
+    for j in range(k):
+        pv = aug[j, j]
+        for c in range(k + 4):
+            aug[j, c] = aug[j, c] / pv
+        for c in range(k + 4):
+            piv[c] = aug[j, c]
+        for i in range(k):
+            fi = 0.0 if i == j else aug[i, j]
+            for c in range(k + 4):
+                aug[i, c] = aug[i, c] - fi * piv[c]
+    for i in range(4):
+        for c in range(k):
+            gain[i, c] = aug[c, k + i]
+    for c in range(k):
+        innov[c, 0] = z[zn, c] - x[n, c]
+    _mm(gain, innov, upd)
+    for i in range(4):
+        x_out[m, i] = x[n, i] + upd[i, 0]
+    for i in range(4):
+        for c in range(4):
+            eye = 1.0 if i == c else 0.0
+            ikh[i, c] = eye - gain[i, c] if c < k else eye
+    for i in range(4):
+        for c in range(4):
+            ikh_t[c, i] = ikh[i, c]
+        for c in range(k):
+            gain_t[c, i] = gain[i, c]
+    _mm(ikh, pn, a1)
+    _mm(a1, ikh_t, a2)
+    _mm(gain, r, c1)
+    _mm(c1, gain_t, c2)
+    for i in range(4):
+        for c in range(4):
+            p_out[m, i, c] = a2[i, c] + c2[i, c]
+
+
+@njit(cache=True)
+def _work(k):  # pragma: no cover - compiled
+    """The work arrays of :func:`_update_row` for ``k`` measured components."""
+    return (
+        np.empty((k, k + 4)), np.empty(k + 4), np.empty((4, k)), np.empty((k, 1)), np.empty((4, 1)),
+        np.empty((4, 4)), np.empty((4, 4)), np.empty((k, 4)), np.empty((4, 4)), np.empty((4, 4)),
+        np.empty((4, k)), np.empty((4, 4)),
+    )  # fmt: skip
+
+
 @njit(cache=True)
 def update(
     x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray, x_out: np.ndarray, p_out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
     """The update with measurements of the first ``k`` state components (:func:`kalman.update`), Joseph form."""
-    k = z.shape[1]
-    aug = np.empty((k, k + 4))
-    piv = np.empty(k + 4)
-    gain = np.empty((4, k))
-    innov = np.empty((k, 1))
-    upd = np.empty((4, 1))
-    ikh = np.empty((4, 4))
-    ikh_t = np.empty((4, 4))
-    gain_t = np.empty((k, 4))
-    a1 = np.empty((4, 4))
-    a2 = np.empty((4, 4))
-    c1 = np.empty((4, k))
-    c2 = np.empty((4, 4))
+    work = _work(z.shape[1])
     for n in range(x.shape[0]):
-        pn = p[n]
-        # [S | P H^T transposed], S = P[:k, :k] + R.
-        for i in range(k):
-            for j in range(k):
-                aug[i, j] = pn[i, j] + r[i, j]
-            for c in range(4):
-                aug[i, k + c] = pn[c, i]
-        for j in range(k):
-            pv = aug[j, j]
-            for c in range(k + 4):
-                aug[j, c] = aug[j, c] / pv
-            for c in range(k + 4):
-                piv[c] = aug[j, c]
-            for i in range(k):
-                fi = 0.0 if i == j else aug[i, j]
-                for c in range(k + 4):
-                    aug[i, c] = aug[i, c] - fi * piv[c]
-        for i in range(4):
-            for c in range(k):
-                gain[i, c] = aug[c, k + i]
-        for c in range(k):
-            innov[c, 0] = z[n, c] - x[n, c]
-        _mm(gain, innov, upd)
-        for i in range(4):
-            x_out[n, i] = x[n, i] + upd[i, 0]
-        for i in range(4):
-            for c in range(4):
-                eye = 1.0 if i == c else 0.0
-                ikh[i, c] = eye - gain[i, c] if c < k else eye
-        for i in range(4):
-            for c in range(4):
-                ikh_t[c, i] = ikh[i, c]
-            for c in range(k):
-                gain_t[c, i] = gain[i, c]
-        _mm(ikh, pn, a1)
-        _mm(a1, ikh_t, a2)
-        _mm(gain, r, c1)
-        _mm(c1, gain_t, c2)
-        for i in range(4):
-            for c in range(4):
-                p_out[n, i, c] = a2[i, c] + c2[i, c]
+        _update_row(x, p, n, z, n, r, x_out, p_out, n, work)
+
+
+@njit(cache=True)
+def update_matched(
+    ti, di, x, p, fwd, hv, age, compensate, vel_rows, d_vel, r2, r4,
+    pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
+    s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+    s_misses, s_confirmed, n_confirm,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``Tracker._update_matched`` in place: track ``ti[k]`` updated with detection ``di[k]``, then
+    :func:`bookkeep`, then its misses back to 0 and confirmed from ``n_confirm`` hits on (``update``'s
+    ``confirmed |= hits >= n_confirm``: only these tracks' hits changed). The measured position is ``fwd``
+    plus, with ``compensate``, the track's velocity times ``age`` for rows without ``hv`` (``0.0`` for those
+    with); with ``vel_rows`` the rows with ``hv`` measure the detection's velocity too (noise ``r4``, else
+    ``r2``)."""
+    w2 = _work(2)
+    w4 = _work(4) if vel_rows else w2  # (unused without velocity rows)
+    z2 = np.empty((1, 2))
+    z4 = np.empty((1, 4))
+    for k in range(ti.size):
+        i, j = ti[k], di[k]
+        v = vel_rows and hv[j]
+        for c in range(2):
+            zc = fwd[j, c] + (0.0 if hv[j] else x[i, 2 + c] * age[j]) if compensate else fwd[j, c]
+            if v:
+                z4[0, c] = zc
+            else:
+                z2[0, c] = zc
+        if v:
+            z4[0, 2] = d_vel[j, 0]
+            z4[0, 3] = d_vel[j, 1]
+            _update_row(x, p, i, z4, 0, r4, x, p, i, w4)
+        else:
+            _update_row(x, p, i, z2, 0, r2, x, p, i, w2)
+    bookkeep(
+        ti, di, pos, size, yaw, cls, score, gt_id, source, hs, hs_all, fv, fv_any, alpha, t,
+        s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+    )  # fmt: skip
+    for k in range(ti.size):
+        i = ti[k]
+        s_misses[i] = 0
+        s_confirmed[i] = s_confirmed[i] or s_hits[i] >= n_confirm
 
 
 @njit(cache=True)
 def gate_dense(
-    dist, gate, gate_rows, cls_t, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
+    dist, gate, gate_rows, gate0, votes, cls_d, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
     gate_m, size_weight, pairs, cost, wide,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The gated pairs of the (tracks x detections) distance matrix, as ``gating._associate_dense`` forms them.
 
-    A pair passes if ``dist < gate`` (``gate_rows``: the per-track gates ``gate``, else ``gate[0]``), the classes
-    agree (``class_gating``) and, where both have a real size (``size_t``; ``hs``, unless ``hs_all``), the
-    length and width log-ratios ``|log_t - log_d|`` are at most ``log_ratio``; its cost is the distance plus
-    ``size_weight`` times their mean where both have one; ``wide`` if ``dist >= gate_m``. Pairs come in
-    row-major order into ``pairs`` (2, P), ``cost`` and ``wide``. Returns (pairs, status): 0 no pair, 1
-    one-to-one and none wide (the assignment takes them all; costs unused), 2 needs the assignment.
+    A pair passes if ``dist < gate`` (``gate_rows``: the per-track gates ``gate``, else ``gate0``), the classes
+    agree (``class_gating``; the track's the first of its most ``votes``, as ``TrackState.cls``) and, where both
+    have a real size (``size_t``; ``hs``, unless ``hs_all``), the length and width log-ratios ``|log_t - log_d|``
+    are at most ``log_ratio``; its cost is the distance plus ``size_weight`` times their mean where both have one;
+    ``wide`` if ``dist >= gate_m``. Pairs come in row-major order into ``pairs`` (2, P), ``cost`` and ``wide``.
+    Returns (pairs, status): 0 no pair, 1 one-to-one and none wide (the assignment takes them all; costs unused),
+    2 needs the assignment.
     """
     nt, nd = dist.shape
     m = 0
@@ -139,13 +192,18 @@ def gate_dense(
     one = True
     used_d = np.zeros(nd, np.bool_)
     for i in range(nt):
-        g = gate[i] if gate_rows else gate[0]
+        g = gate[i] if gate_rows else gate0
+        ct = 0
+        if class_gating:
+            for k in range(1, votes.shape[1]):
+                if votes[i, k] > votes[i, ct]:
+                    ct = k
         first = m
         for j in range(nd):
             d = dist[i, j]
             if not d < g:
                 continue
-            if class_gating and cls_t[i] != cls_d[j]:
+            if class_gating and ct != cls_d[j]:
                 continue
             c = d
             if size_t[i] and (hs_all or hs[j]):
@@ -226,6 +284,18 @@ def all_finite(pos, vel, size, score, yaw):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def check_rows(pos, vel, size, score, yaw, cls, n_classes):  # pragma: no cover - compiled
+    """``Tracker._checked``'s value tests in one pass: 1 if a value is not finite (:func:`all_finite`), else 2 if
+    a class code lies outside ``[0, n_classes)``, else 0."""
+    if not all_finite(pos, vel, size, score, yaw):
+        return 1
+    for i in range(cls.size):
+        if cls[i] < 0 or cls[i] >= n_classes:
+            return 2
+    return 0
+
+
+@njit(cache=True)
 def report(
     x, z, score_sum, hits, decay, confirmed, own_hits, tentative_scale, weak_scale, min_hits, votes,
     pos, vel, score, cls,
@@ -258,3 +328,192 @@ def report(
             if votes[i, k] > votes[i, best]:
                 best = k
         cls[i] = best
+
+
+@njit(cache=True)
+def age_misses(ti, misses, confirmed, max_misses, max_misses_tentative, keep):  # pragma: no cover - compiled
+    """``Tracker.update``'s misses when not every track was matched, in place: every track's ``misses`` plus
+    one, the matched tracks ``ti`` back to 0; ``keep`` the tracks within their limit (``max_misses``
+    confirmed, else ``max_misses_tentative``). Returns how many are kept."""
+    n = misses.size
+    for i in range(n):
+        misses[i] += 1
+    for k in range(ti.size):
+        misses[ti[k]] = 0
+    kept = 0
+    for i in range(n):
+        ok = misses[i] <= (max_misses if confirmed[i] else max_misses_tentative)
+        keep[i] = ok
+        kept += ok
+    return kept
+
+
+@njit(cache=True)
+def birth_rows(nd, di, score, min_score, fv, exclude, radius, x, ti, fwd, out):  # pragma: no cover - compiled
+    """The detections ``Tracker._births`` starts tracks from, ascending, into ``out``; returns how many.
+
+    Every detection not matched (``di``) with ``score >= min_score``; with ``exclude``, none from V2V only
+    (``fv``) whose ``fwd`` lies closer than ``radius`` to a matched track ``ti`` (``x``): the distance the
+    root of the summed squares, as :func:`~refpts_env.tracking.gating.within` computes it."""
+    new = np.ones(nd, np.bool_)
+    for k in range(di.size):
+        new[di[k]] = False
+    m = 0
+    for j in range(nd):
+        if not (new[j] and score[j] >= min_score):
+            continue
+        if exclude and fv[j]:
+            near = False
+            for k in range(ti.size):
+                i = ti[k]
+                d0 = fwd[j, 0] - x[i, 0]
+                d1 = fwd[j, 1] - x[i, 1]
+                if np.sqrt(d0 * d0 + d1 * d1) < radius:
+                    near = True
+                    break
+            if near:
+                continue
+        out[m] = j
+        m += 1
+    return m
+
+
+@njit(cache=True)
+def rebuild(
+    keep, ids, x, p, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, born, born_vel, last_t,
+    gt_id, source, confirmed,
+    idx, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, pos_var, vel_var,
+    next_id, t, born_confirmed,
+    n_ids, n_x, n_p, n_z, n_size, n_has_size, n_yaw, n_votes, n_score_sum, n_hits, n_own_hits, n_misses, n_born,
+    n_born_vel, n_last_t, n_gt_id, n_source, n_confirmed,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The tracks ``keep`` (in order) then a new track from each detection row ``idx`` into the ``n_`` arrays:
+    ``TrackState.select(keep).extend(Tracker._birth(...))``. A new track: ids from ``next_id`` on, position
+    ``fwd``, velocity the detection's where ``hv`` else 0, covariance diagonal ``pos_var`` and ``vel_var[hv]``,
+    one hit (an own hit unless ``fv``), one class vote, born and last updated at ``t``, confirmed if
+    ``born_confirmed`` (one hit confirms)."""
+    m = 0
+    for i in range(ids.size):
+        if not keep[i]:
+            continue
+        n_ids[m] = ids[i]
+        for c in range(4):
+            n_x[m, c] = x[i, c]
+            for q in range(4):
+                n_p[m, c, q] = p[i, c, q]
+        n_z[m] = z[i]
+        for c in range(3):
+            n_size[m, c] = size[i, c]
+        n_has_size[m] = has_size[i]
+        n_yaw[m] = yaw[i]
+        for c in range(votes.shape[1]):
+            n_votes[m, c] = votes[i, c]
+        n_score_sum[m] = score_sum[i]
+        n_hits[m] = hits[i]
+        n_own_hits[m] = own_hits[i]
+        n_misses[m] = misses[i]
+        n_born[m] = born[i]
+        n_born_vel[m] = born_vel[i]
+        n_last_t[m] = last_t[i]
+        n_gt_id[m] = gt_id[i]
+        n_source[m] = source[i]
+        n_confirmed[m] = confirmed[i]
+        m += 1
+    for k in range(idx.size):
+        j = idx[k]
+        v = hv[j]
+        n_ids[m] = next_id + k
+        n_x[m, 0] = fwd[j, 0]
+        n_x[m, 1] = fwd[j, 1]
+        n_x[m, 2] = d_vel[j, 0] if v else 0.0
+        n_x[m, 3] = d_vel[j, 1] if v else 0.0
+        for c in range(4):
+            for q in range(4):
+                n_p[m, c, q] = 0.0
+        n_p[m, 0, 0] = pos_var
+        n_p[m, 1, 1] = pos_var
+        n_p[m, 2, 2] = vel_var[1] if v else vel_var[0]
+        n_p[m, 3, 3] = vel_var[1] if v else vel_var[0]
+        n_z[m] = d_pos[j, 2]
+        for c in range(3):
+            n_size[m, c] = d_size[j, c]
+        n_has_size[m] = hs[j]
+        n_yaw[m] = d_yaw[j]
+        for c in range(n_votes.shape[1]):
+            n_votes[m, c] = 0
+        n_votes[m, d_cls[j]] = 1
+        n_score_sum[m] = d_score[j]
+        n_hits[m] = 1
+        n_own_hits[m] = 0 if fv[j] else 1
+        n_misses[m] = 0
+        n_born[m] = t
+        n_born_vel[m] = v
+        n_last_t[m] = t
+        n_gt_id[m] = d_gt_id[j]
+        n_source[m] = d_source[j]
+        n_confirmed[m] = born_confirmed
+        m += 1
+
+
+@njit(cache=True)
+def forward(pos, vel, age_in, hv, hv_any, compensate_age, age, fwd):  # pragma: no cover - compiled
+    """``Tracker.update``'s ``age`` (``np.maximum(age_in, 0.0)``: NaN kept, -0.0 to 0.0; zeros unless
+    ``compensate_age``) and ``fwd`` (the position plus, where ``hv``, the velocity times ``age``; ``+ 0.0``
+    elsewhere), in place. Returns ``lagged``: whether a row without ``hv`` has a nonzero (or NaN) age."""
+    lagged = False
+    for j in range(pos.shape[0]):
+        a = age_in[j] if compensate_age else 0.0
+        a = a if (a > 0.0 or a != a) else 0.0
+        age[j] = a
+        v = hv_any and hv[j]
+        for c in range(2):
+            fwd[j, c] = pos[j, c] + (vel[j, c] * a if v else 0.0)
+        if not v and a != 0.0:
+            lagged = True
+    return lagged
+
+
+@njit(cache=True)
+def pair_diff(x, fwd, hv, age, lagged, dx, dy):  # pragma: no cover - compiled
+    """The (tracks x detections) offsets of ``gating._associate_dense`` into ``dx``, ``dy``: ``fwd`` plus (with
+    ``lagged``) the track's velocity times ``age`` where not ``hv`` (``0.0`` where ``hv``), less the track's
+    position."""
+    for i in range(x.shape[0]):
+        for j in range(fwd.shape[0]):
+            if lagged:
+                dx[i, j] = (fwd[j, 0] + (0.0 if hv[j] else x[i, 2] * age[j])) - x[i, 0]
+                dy[i, j] = (fwd[j, 1] + (0.0 if hv[j] else x[i, 3] * age[j])) - x[i, 1]
+            else:
+                dx[i, j] = fwd[j, 0] - x[i, 0]
+                dy[i, j] = fwd[j, 1] - x[i, 1]
+
+
+@njit(cache=True)
+def report_yaw(speed, heading, yaw, min_speed, out):  # pragma: no cover - compiled
+    """``Tracker._report``'s yaw, the heading where ``speed > min_speed`` else ``yaw``, into ``out`` as
+    ``_wrap_angle`` gives it for angles in (-pi, pi] (``pi - (pi - a)``). Returns False, ``out`` the unwrapped
+    yaw, if one lies outside (``_wrap_angle`` then takes the general path)."""
+    inside = True
+    for i in range(speed.size):
+        a = heading[i] if speed[i] > min_speed else yaw[i]
+        b = np.pi - a
+        if not (b >= 0.0 and b < 2.0 * np.pi):
+            inside = False
+        out[i] = a
+    if not inside:
+        return False
+    for i in range(speed.size):
+        out[i] = np.pi - (np.pi - out[i])
+    return True
+
+
+@njit(cache=True)
+def young_gate(hits, born_vel, misses, gate_m, wide, gate):  # pragma: no cover - compiled
+    """``gating.associate``'s per-track gates into ``gate``: ``wide`` for a track with one hit, born without a
+    velocity and seen last frame, else ``gate_m``. Returns whether any track is such a young one."""
+    young = False
+    for i in range(hits.size):
+        y = hits[i] == 1 and not born_vel[i] and misses[i] == 0
+        gate[i] = wide if y else gate_m
+        young = young or y
+    return young

@@ -8,6 +8,7 @@ Mahalanobis distance and size ratio), cost the distance (+ a size penalty) and a
 
 from __future__ import annotations
 
+import functools
 from types import ModuleType
 from typing import Literal
 
@@ -56,7 +57,13 @@ def associate(
         return _EMPTY, _EMPTY
     # Per-track gate: wider for the second detection of a track born without a velocity.
     gate: np.ndarray | float = cfg.gate_m
-    if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
+    kernels = kalman_kernels()
+    if cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0 and kernels is not None:  # compiled, the same gates
+        rows = np.empty(nt)
+        wide = cfg.gate_m + cfg.unknown_vel_gate_mps * dt
+        if kernels.young_gate(s.hits, s.born_vel, s.misses, float(cfg.gate_m), wide, rows):
+            gate = rows
+    elif cfg.unknown_vel_gate_mps > 0.0 and dt > 0.0:
         once = s.hits == 1
         if _any(once):
             young = once & ~s.born_vel & (s.misses == 0)
@@ -117,15 +124,17 @@ def _associate_dense(
     (the assignment then takes them all and never reads a cost).
     """
     x = s.x
+    kernels = kalman_kernels()
+    if kernels is not None:  # the offsets compiled (the same sums), the distances in numpy
+        dx, dy = np.empty((len(s), len(det))), np.empty((len(s), len(det)))
+        kernels.pair_diff(x, fwd, hv, age, lagged, dx, dy)
+        return _gate_dense_compiled(s, det, hs, np.hypot(dx, dy), gate, hs_all, cfg, kernels)
     if lagged:
         comp = np.where(hv[None, :, None], 0.0, x[:, None, 2:4] * age[None, :, None])
         diff = fwd[None, :, :] + comp - x[:, None, :2]
     else:  # the compensation would add (signed) zeros only: no effect on distances or costs
         diff = fwd[None, :, :] - x[:, None, :2]
     dist = np.hypot(diff[:, :, 0], diff[:, :, 1])
-    kernels = kalman_kernels()
-    if kernels is not None:
-        return _gate_dense_compiled(s, det, hs, dist, gate, hs_all, cfg, kernels)
     ok = dist < (gate[:, None] if isinstance(gate, np.ndarray) else gate)
     if cfg.class_gating:
         ok &= s.cls[:, None] == det.cls[None, :]
@@ -176,12 +185,11 @@ def _gate_dense_compiled(
         sized = _any(s.has_size) and _any(hs)
     log_t = np.log(np.maximum(s.size[:, :2], 1e-3)) if sized else _NO_LOG
     log_d = np.log(np.maximum(det.size[:, :2], 1e-3)) if sized else _NO_LOG
-    cls_t = s.cls if cfg.class_gating else _NO_CLS
     pairs, cost, wide = np.empty((2, nt * nd), np.int64), np.empty(nt * nd), np.empty(nt * nd, bool)
     m, status = kernels.gate_dense(
-        dist, f64(gate) if rows else np.array([float(gate)]), rows, cls_t, det.cls, cfg.class_gating, s.has_size, hs,
-        hs_all, log_t, log_d, float(np.log(cfg.max_size_ratio)), float(cfg.gate_m), float(cfg.size_weight),
-        pairs, cost, wide,
+        dist, f64(gate) if rows else _NO_GATE, rows, 0.0 if rows else float(gate), s.votes, det.cls, cfg.class_gating,
+        s.has_size, hs, hs_all, log_t, log_d, _log_ratio(cfg.max_size_ratio), float(cfg.gate_m),
+        float(cfg.size_weight), pairs, cost, wide,
     )  # fmt: skip
     if status == 0:
         return _EMPTY, _EMPTY
@@ -192,7 +200,13 @@ def _gate_dense_compiled(
 
 
 _NO_LOG = np.zeros((0, 2))
-_NO_CLS = np.zeros(0, np.int16)
+_NO_GATE = np.zeros(0)
+
+
+@functools.cache
+def _log_ratio(max_size_ratio: float) -> float:
+    """``float(np.log(max_size_ratio))``, once per value."""
+    return float(np.log(max_size_ratio))
 
 
 def _assign_stages(

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -75,6 +76,9 @@ class Tracker:
         self.cfg = cfg
         self._r2 = np.eye(2) * cfg.meas_pos_std**2
         self._r4 = np.diag([cfg.meas_pos_std**2] * 2 + [cfg.meas_vel_std**2] * 2)
+        # The new tracks' covariance diagonal, as ``_birth`` computes it (index: born with a velocity).
+        self._pos_var = float(cfg.meas_pos_std**2)
+        self._vel_var = np.array([cfg.init_vel_std, cfg.init_vel_std_known], dtype=np.float64) ** 2
         self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # cv_model per step length
         self.reset()
 
@@ -122,22 +126,34 @@ class Tracker:
         self._t = t
         s = self._s
         nt, nd = len(s), len(det)
-        if nt and dt > 0:
-            s.x, s.p = predict(s.x, s.p, *self._model(dt))
-        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
-        # Detections with their own velocity are brought to time t here; the others per pair. (With
-        # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
-        if not hv_any:
-            fwd = det.pos[:, :2] + 0.0
-            lagged = _any(age)
+        kernels = kalman_kernels()
+        if kernels is not None:  # compiled: predicted in place (each row written after it is read), ``fwd`` as below
+            if nt and dt > 0:
+                kernels.predict(s.x, s.p, *self._model(dt), s.x, s.p)
+            age, fwd = np.empty(nd), np.empty((nd, 2))
+            lagged = kernels.forward(det.pos, det.vel, det.age, hv, hv_any, bool(cfg.compensate_age), age, fwd)
         else:
-            fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
-            lagged = _any(age[~hv])
+            if nt and dt > 0:
+                s.x, s.p = predict(s.x, s.p, *self._model(dt))
+            age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
+            # Detections with their own velocity are brought to time t here; the others per pair. (With
+            # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
+            if not hv_any:
+                fwd = det.pos[:, :2] + 0.0
+                lagged = _any(age)
+            else:
+                fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
+                lagged = _any(age[~hv])
         hs_all = has_size is True
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
             self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
-        if ti.size == nt:  # every track updated: no misses, none deleted
+        if kernels is not None:
+            # Misses, deletions and births compiled (the same tracks in the same order); the matched tracks'
+            # misses and confirmation are done (``update_matched``), the new ones' by ``rebuild``.
+            if ti.size < nt or di.size < nd:
+                s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
+        elif ti.size == nt:  # every track updated: no misses, none deleted
             s.misses[:] = 0
         else:
             s.misses += 1
@@ -145,9 +161,10 @@ class Tracker:
             keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
             if not _all(keep):
                 s = s.select(keep)
-        if di.size < nd:
+        if kernels is None and di.size < nd:
             s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
-        s.confirmed |= s.hits >= cfg.n_confirm
+        if kernels is None:
+            s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
 
@@ -174,8 +191,11 @@ class Tracker:
         hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
         fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
         kernels = kalman_kernels()
-        if kernels is not None:  # one compiled pass
-            finite = kernels.all_finite(det.pos, det.vel, det.size, det.score, det.yaw)
+        if kernels is not None:  # one compiled pass: 1 a value not finite, 2 a class code out of range
+            code = kernels.check_rows(det.pos, det.vel, det.size, det.score, det.yaw, det.cls, N_CLASSES)
+            finite = code != 1
+            if code == 2:
+                raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
         else:
             # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
             # So a finite total proves every value finite; otherwise the exact per-row test decides.
@@ -189,7 +209,7 @@ class Tracker:
             finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
             if not _all(finite):
                 raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
-        if n:
+        if n and kernels is None:
             cls = det.cls
             if cls.dtype == np.int16:  # negative codes wrap to >= 32768 as uint16: one reduction
                 bad = int(_max_reduce(cls.view(np.uint16))) >= N_CLASSES
@@ -229,6 +249,15 @@ class Tracker:
         """
         cfg = self.cfg
         hv_any, fv_any, lagged, hs_all = any_flags
+        kernels = kalman_kernels()
+        if kernels is not None:  # all of it compiled, row by row (tracking._kernels.update_matched: the same values)
+            kernels.update_matched(
+                ti, di, s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and bool(cfg.use_det_velocity), det.vel,
+                self._r2, self._r4, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all,
+                fv, fv_any, float(cfg.size_alpha), float(t), s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum,
+                s.hits, s.own_hits, s.last_t, s.gt_id, s.source, s.misses, s.confirmed, int(cfg.n_confirm),
+            )  # fmt: skip
+            return
         # Every track matched (``ti`` ascending, so ``ti`` is ``0..nt-1``): whole arrays, no gathers;
         # and detections in their own order too (the steady state of a stable scene): no gathers either.
         full = ti.size == len(s)
@@ -253,14 +282,6 @@ class Tracker:
                 self._kalman(s, ti[mask], di[mask], zxy[mask], det, with_vel)
         else:
             self._kalman(s, tsel, dsel, zxy, det, n_v > 0)
-        kernels = kalman_kernels()
-        if kernels is not None:  # the rest compiled, row by row (tracking._kernels.bookkeep: the same values)
-            kernels.bookkeep(
-                ti, di, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv, fv_any,
-                float(cfg.size_alpha), float(t), s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum, s.hits,
-                s.own_hits, s.last_t, s.gt_id, s.source,
-            )  # fmt: skip
-            return
         s.z[tsel] = det.pos[dsel, 2]
         real = None if hs_all else hs[dsel]
         had = s.has_size if full else s.has_size[ti]
@@ -307,6 +328,46 @@ class Tracker:
             s.x, s.p = x, p
         else:
             s.x[tt], s.p[tt] = x, p
+
+    def _rebuild_compiled(
+        self,
+        s: TrackState,
+        det: ObjectSet,
+        ti: np.ndarray,
+        di: np.ndarray,
+        fwd: np.ndarray,
+        hv: np.ndarray,
+        hs: np.ndarray,
+        fv: np.ndarray,
+        t: float,
+        kernels: ModuleType,
+    ) -> TrackState:
+        """``update``'s misses, deletions (``select``) and :meth:`_births` in compiled passes: the same tracks,
+        values and ids, the survivors in their order then the new tracks in detection order."""
+        cfg = self.cfg
+        nt, nd = len(s), len(det)
+        if ti.size == nt:  # every track updated (their misses are 0 already): none deleted
+            keep, kept = None, nt
+        else:
+            keep = np.empty(nt, bool)
+            kept = kernels.age_misses(ti, s.misses, s.confirmed, cfg.max_misses, cfg.max_misses_tentative, keep)
+        n_new = 0
+        if di.size < nd:
+            idx = np.empty(nd, np.int64)
+            exclude = cfg.birth_exclusion_m > 0.0 and ti.size > 0
+            n_new = kernels.birth_rows(
+                nd, di, det.score, cfg.birth_min_score, fv, exclude, float(cfg.birth_exclusion_m), s.x, ti, fwd, idx
+            )
+        if kept == nt and n_new == 0:
+            return s
+        out = TrackState.alloc(kept + n_new)
+        kernels.rebuild(
+            np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx[:n_new] if n_new else _NO_ROWS, fwd, hv,
+            hs, fv, det.vel, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var,
+            self._vel_var, self._next_id, t, cfg.n_confirm <= 1, *out.arrays(),
+        )  # fmt: skip
+        self._next_id += n_new
+        return out
 
     def _births(
         self,
@@ -411,13 +472,18 @@ class Tracker:
                 score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
             score, cls = score.clip(0.0, 1.0), s.cls
         speed = np.hypot(vel[:, 0], vel[:, 1])
-        yaw = np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw)
+        if kernels is not None:
+            yaw = np.empty(len(s))
+            if not kernels.report_yaw(speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw, float(cfg.yaw_min_speed), yaw):
+                yaw = wrap_angle(yaw)
+        else:
+            yaw = _wrap_angle(np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw))
         objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
             {
                 "pos": pos,
                 "vel": vel,
                 "size": s.size.copy(),
-                "yaw": _wrap_angle(yaw),
+                "yaw": yaw,
                 "score": score,
                 "cls": cls,
                 "query": None,
@@ -437,6 +503,7 @@ class Tracker:
 
 
 _NO_DECAY = np.zeros(0)
+_NO_ROWS = np.zeros(0, np.int64)
 _add_reduce = np.add.reduce
 _max_reduce = np.maximum.reduce
 _min_reduce = np.minimum.reduce
@@ -457,7 +524,11 @@ def _wrap_angle(a: np.ndarray) -> np.ndarray:
 
 def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
     if v is True or v is False:  # the usual scalar: no array conversion
-        return np.ones(n, bool) if v else np.zeros(n, bool)
+        if not v:
+            return np.zeros(n, bool)
+        a = np.empty(n, bool)  # np.ones without its Python wrapper
+        a.fill(True)
+        return a
     a = np.asarray(v, dtype=bool)
     if a.ndim == 0:
         return np.full(n, bool(a))
