@@ -162,10 +162,13 @@ def per_call(repeats: int, inner: int) -> dict[str, float]:
         objs = own.take(np.arange(20))  # 20 of the synthetic scene's detections (velocity, size, yaw, score)
         rx = Receiver(p.codec, p.credentials[0].verifier, own_id=0, senders=range(p.n))
         seq = iter(range(1, 10**9))
+        # What the sender's world gives (its pose: 1.5 us) and the fields are looked up once: the timed call
+        # builds the message (a new sequence number), encodes it and the receiver accepts and decodes it.
+        pose, fields, signer = world.agent_pose(1), Fields.VEL | Fields.SIZE, p.credentials[1].signer
 
         def codec_round() -> object:
-            msg = RefPtsMessage(1, next(seq), 0.0, world.agent_pose(1), Fields.VEL | Fields.SIZE, objs)
-            return rx.accept_many(p.codec.encode(msg, p.credentials[1].signer, now=0.0), now=0.0)
+            msg = RefPtsMessage(1, next(seq), 0.0, pose, fields, objs)
+            return rx.accept_many(p.codec.encode(msg, signer, now=0.0), now=0.0)
 
         assert len(codec_round()[0].objects) == 20  # type: ignore[index]
         out["encode_decode_20_us"] = best_mean_us(codec_round, repeats, inner)
