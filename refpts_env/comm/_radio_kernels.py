@@ -116,6 +116,53 @@ def _clip(x: float, lo: float, hi: float) -> float:  # pragma: no cover - compil
 
 
 @njit(cache=True, error_model="numpy")
+def _grid_row(mu_d: float, mu0: float, n_mu: int) -> tuple[int, float]:  # pragma: no cover - compiled
+    """The SINR table's row ``a0`` and weight ``ta`` of a desired power ``mu_d`` (1 dB grid from ``mu0``)."""
+    fa = _clip(mu_d - mu0, 0.0, n_mu - 1.0)
+    if fa != fa:
+        raise ValueError("NaN desired power in the SINR table")
+    a0 = min(np.int64(fa), n_mu - 2)
+    return a0, fa - a0
+
+
+@njit(cache=True, error_model="numpy")
+def _cell(
+    lam: float,
+    ds: float,
+    dr: float,
+    closer: bool,
+    near: float,
+    denom: float,
+    slot: float,
+    air: float,
+    mu_i: float,
+    mu_d: float,
+    delta0: float,
+    d1: float,
+    tab: np.ndarray,
+    a0: int,
+    ta: float,
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """One (link, interferer) cell of :func:`contention_coefficients`: ``(fixed, hidden, p_rxb)``."""
+    n_d = tab.shape[1]
+    p_sim_ct = slot * lam * ds / denom
+    rxb = (p_sim_ct * dr if closer else 0.0) + air * lam * dr * (1.0 - ds) / denom
+    fb = _clip(mu_i - mu_d - delta0, 0.0, n_d - 1.0)
+    if fb != fb:
+        raise ValueError("NaN interferer power in the SINR table")
+    b0 = min(np.int64(fb), n_d - 2)
+    tb = fb - b0
+    psinr = (1 - ta) * ((1 - tb) * tab[a0, b0] + tb * tab[a0, b0 + 1]) + ta * (
+        (1 - tb) * tab[a0 + 1, b0] + tb * tab[a0 + 1, b0 + 1]
+    )
+    p_int = (psinr - d1) / _maximum(1.0 - d1, 1e-12) if d1 < 1.0 else 0.0
+    p_int = _clip(p_int, 0.0, 1.0) * near
+    hid = p_int * lam * (1.0 - ds) / denom
+    fixed = (0.0 if closer else p_int * p_sim_ct) + hid * air * (1.0 - dr)
+    return fixed, hid, _clip(rxb * near, 0.0, 0.999999)
+
+
+@njit(cache=True, error_model="numpy")
 def contention_coefficients(
     link_d: np.ndarray,
     link_mu: np.ndarray,
@@ -145,35 +192,17 @@ def contention_coefficients(
         ValueError: a NaN grid coordinate (numpy's table read fails on it too).
     """
     n_l, n_k = d_r.shape
-    n_mu, n_d = tab.shape
+    n_mu = tab.shape[0]
     for l in range(n_l):  # noqa: E741
         mu_d, d1 = link_mu[l], dpro[l]
-        fa = _clip(mu_d - mu0, 0.0, n_mu - 1.0)
-        if fa != fa:
-            raise ValueError("NaN desired power in the SINR table")
-        a0 = min(np.int64(fa), n_mu - 2)
-        ta = fa - a0
+        a0, ta = _grid_row(mu_d, mu0, n_mu)
         for k in range(n_k):
             lam = rate[k]
-            ds, dr = det_s[l, k], det_r[l, k]
             denom = _maximum(1.0 - cbr[l] * rp[l, k], 0.05)
-            closer = d_r[l, k] < link_d[l]
-            p_sim_ct = slot * lam * ds / denom
-            rxb = (p_sim_ct * dr if closer else 0.0) + airtime[k] * lam * dr * (1.0 - ds) / denom
-            fb = _clip(mu_r[l, k] - mu_d - delta0, 0.0, n_d - 1.0)
-            if fb != fb:
-                raise ValueError("NaN interferer power in the SINR table")
-            b0 = min(np.int64(fb), n_d - 2)
-            tb = fb - b0
-            psinr = (1 - ta) * ((1 - tb) * tab[a0, b0] + tb * tab[a0, b0 + 1]) + ta * (
-                (1 - tb) * tab[a0 + 1, b0] + tb * tab[a0 + 1, b0 + 1]
-            )
-            p_int = (psinr - d1) / _maximum(1.0 - d1, 1e-12) if d1 < 1.0 else 0.0
-            p_int = _clip(p_int, 0.0, 1.0) * near[l, k]
-            hid = p_int * lam * (1.0 - ds) / denom
-            hidden[l, k] = hid
-            fixed[l, k] = (0.0 if closer else p_int * p_sim_ct) + hid * airtime[k] * (1.0 - dr)
-            p_rxb[l, k] = _clip(rxb * near[l, k], 0.0, 0.999999)
+            fixed[l, k], hidden[l, k], p_rxb[l, k] = _cell(
+                lam, det_s[l, k], det_r[l, k], d_r[l, k] < link_d[l], near[l, k], denom, slot, airtime[k],
+                mu_r[l, k], mu_d, delta0, d1, tab, a0, ta,
+            )  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")
@@ -289,38 +318,19 @@ def contention_by_agent(
         ValueError: a NaN grid coordinate (numpy's table read fails on it too).
     """
     n_l, n_k = fixed.shape
-    n_mu, n_d = tab.shape
+    n_mu = tab.shape[0]
     for l in range(n_l):  # noqa: E741
         s, r = src[l], dst[l]
         mu_d, d1 = link_mu[l], dpro[l]
-        fa = _clip(mu_d - mu0, 0.0, n_mu - 1.0)
-        if fa != fa:
-            raise ValueError("NaN desired power in the SINR table")
-        a0 = min(np.int64(fa), n_mu - 2)
-        ta = fa - a0
+        a0, ta = _grid_row(mu_d, mu0, n_mu)
         for k in range(n_k):
             lam = rate[k]
-            ds, dr = psr[s, k], psr[r, k]
             d_r = dd[r, k]
-            near = 1.0 if d_r <= max_m else 0.0
             denom = _maximum(1.0 - cbr[l] * rp_a[s, k], 0.05)
-            closer = d_r < link_d[l]
-            p_sim_ct = slot * lam * ds / denom
-            rxb = (p_sim_ct * dr if closer else 0.0) + airtime[k] * lam * dr * (1.0 - ds) / denom
-            fb = _clip(mu_a[r, k] - mu_d - delta0, 0.0, n_d - 1.0)
-            if fb != fb:
-                raise ValueError("NaN interferer power in the SINR table")
-            b0 = min(np.int64(fb), n_d - 2)
-            tb = fb - b0
-            psinr = (1 - ta) * ((1 - tb) * tab[a0, b0] + tb * tab[a0, b0 + 1]) + ta * (
-                (1 - tb) * tab[a0 + 1, b0] + tb * tab[a0 + 1, b0 + 1]
-            )
-            p_int = (psinr - d1) / _maximum(1.0 - d1, 1e-12) if d1 < 1.0 else 0.0
-            p_int = _clip(p_int, 0.0, 1.0) * near
-            hid = p_int * lam * (1.0 - ds) / denom
-            hidden[l, k] = hid
-            fixed[l, k] = (0.0 if closer else p_int * p_sim_ct) + hid * airtime[k] * (1.0 - dr)
-            p_rxb[l, k] = _clip(rxb * near, 0.0, 0.999999)
+            fixed[l, k], hidden[l, k], p_rxb[l, k] = _cell(
+                lam, psr[s, k], psr[r, k], d_r < link_d[l], 1.0 if d_r <= max_m else 0.0, denom, slot,
+                airtime[k], mu_a[r, k], mu_d, delta0, d1, tab, a0, ta,
+            )  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy")
