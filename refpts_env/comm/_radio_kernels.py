@@ -38,6 +38,33 @@ def _fmax(a: float, b: float) -> float:  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def _slab(
+    a0: np.ndarray,
+    a1: np.ndarray,
+    l: int,  # noqa: E741
+    centre: np.ndarray,
+    cos_yaw: np.ndarray,
+    sin_yaw: np.ndarray,
+    half: np.ndarray,
+    b: int,
+) -> bool:  # pragma: no cover - compiled
+    """Segment ``a0[l] -> a1[l]`` passes through box ``b``: the slab test in the box's frame (shared by
+    :func:`hit_boxes` and :func:`blocking`)."""
+    c, s = cos_yaw[b], sin_yaw[b]
+    d0x, d0y = a0[l, 0] - centre[b, 0], a0[l, 1] - centre[b, 1]
+    d1x, d1y = a1[l, 0] - centre[b, 0], a1[l, 1] - centre[b, 1]
+    x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
+    x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
+    dx, dy = x1 - x0, y1 - y0
+    hl, hw = half[b, 0], half[b, 1]
+    tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
+    ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
+    tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
+    tmax = _fmin(_fmin(_fmax(tx1, tx2), _fmax(ty1, ty2)), 1.0)
+    return tmin <= tmax
+
+
+@njit(cache=True, error_model="numpy")
 def hit_boxes(
     a0: np.ndarray,
     a1: np.ndarray,
@@ -61,18 +88,7 @@ def hit_boxes(
             if skip:
                 out[l, b] = False
                 continue
-            c, s = cos_yaw[b], sin_yaw[b]
-            d0x, d0y = a0[l, 0] - centre[b, 0], a0[l, 1] - centre[b, 1]
-            d1x, d1y = a1[l, 0] - centre[b, 0], a1[l, 1] - centre[b, 1]
-            x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
-            x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
-            dx, dy = x1 - x0, y1 - y0
-            hl, hw = half[b, 0], half[b, 1]
-            tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
-            ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
-            tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
-            tmax = _fmin(_fmin(_fmax(tx1, tx2), _fmax(ty1, ty2)), 1.0)
-            out[l, b] = tmin <= tmax
+            out[l, b] = _slab(a0, a1, l, centre, cos_yaw, sin_yaw, half, b)
 
 
 @njit(cache=True, error_model="numpy")
@@ -232,18 +248,7 @@ def blocking(
                 if exclude[l, k] == b:
                     hit = False
             if hit:
-                c, s = cos_yaw[b], sin_yaw[b]
-                d0x, d0y = a0[l, 0] - centre[b, 0], a0[l, 1] - centre[b, 1]
-                d1x, d1y = a1[l, 0] - centre[b, 0], a1[l, 1] - centre[b, 1]
-                x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
-                x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
-                dx, dy = x1 - x0, y1 - y0
-                hl, hw = half[b, 0], half[b, 1]
-                tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
-                ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
-                tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
-                tmax = _fmin(_fmin(_fmax(tx1, tx2), _fmax(ty1, ty2)), 1.0)
-                hit = tmin <= tmax
+                hit = _slab(a0, a1, l, centre, cos_yaw, sin_yaw, half, b)
             v = height[b] if hit else 0.0
             any_hit = any_hit or hit
             m = v if b == 0 else _maximum(m, v)
