@@ -517,3 +517,97 @@ def young_gate(hits, born_vel, misses, gate_m, wide, gate):  # pragma: no cover 
         gate[i] = wide if y else gate_m
         young = young or y
     return young
+
+
+@njit(cache=True)
+def frame_start(
+    pos, vel, size, score, yaw, cls, n_classes, age_in, hv, hv_any, compensate_age,
+    x, p, f, q, do_predict, young_on, hits, born_vel, misses, gate_m, wide, gate, dense, diff, has_size, hs, hs_all,
+    age, fwd,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The compiled ``Tracker.update`` up to the distances, in one call: :func:`check_rows` (on a code, nothing
+    else runs), then with ``do_predict`` :func:`predict` in place, :func:`forward`, with ``young_on``
+    :func:`young_gate`, with ``dense`` :func:`pair_diff` into ``diff[0]``, ``diff[1]``. Returns the check's code
+    (bits 0-1), ``lagged`` (4), whether any track is young (8) and, with ``dense``, whether the dense gate needs
+    the logs of the sizes (16: a track has a real size and, unless ``hs_all``, so has a detection)."""
+    code = check_rows(pos, vel, size, score, yaw, cls, n_classes)
+    if code != 0:
+        return code
+    if do_predict:
+        predict(x, p, f, q, x, p)
+    out = 4 if forward(pos, vel, age_in, hv, hv_any, compensate_age, age, fwd) else 0
+    if young_on and young_gate(hits, born_vel, misses, gate_m, wide, gate):
+        out |= 8
+    if dense:
+        pair_diff(x, fwd, hv, age, out & 4 != 0, diff[0], diff[1])
+        sized = False
+        for i in range(has_size.size):
+            if has_size[i]:
+                sized = True
+                break
+        if sized and not hs_all:
+            sized = False
+            for j in range(hs.size):
+                if hs[j]:
+                    sized = True
+                    break
+        if sized:
+            out |= 16
+    return out
+
+
+@njit(cache=True)
+def frame_match(
+    dist, gate, gate_rows, gate0, votes, class_gating, size_t, log_t, log_d, log_ratio, gate_m, size_weight,
+    pairs, cost, wide,
+    x, p, fwd, hv, age, compensate, vel_rows, r2, r4,
+    d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+    s_z, s_size, s_yaw, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source, s_misses, s_confirmed,
+    n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The compiled ``Tracker.update`` from the distances to the births, in one call: :func:`gate_dense`; unless
+    the pairs need the assignment (status 2: nothing else runs), the pairs are the matches: :func:`update_matched`,
+    then (some track not matched) :func:`age_misses` into ``keep`` (else ``keep`` all True), then (some detection
+    not matched) :func:`birth_rows` into ``idx`` (the exclusion with ``exclusion_m > 0`` and some match).
+    Returns (pairs, status, tracks kept, new tracks)."""
+    nt, nd = dist.shape
+    m, status = gate_dense(
+        dist, gate, gate_rows, gate0, votes, d_cls, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
+        gate_m, size_weight, pairs, cost, wide,
+    )  # fmt: skip
+    if status == 2:
+        return m, status, 0, 0
+    ti, di = pairs[0, :m], pairs[1, :m]
+    if m:
+        update_matched(
+            ti, di, x, p, fwd, hv, age, compensate, vel_rows, d_vel, r2, r4,
+            d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+            s_z, s_size, size_t, s_yaw, votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+            s_misses, s_confirmed, n_confirm,
+        )  # fmt: skip
+    kept = nt
+    if m < nt:
+        kept = age_misses(ti, s_misses, s_confirmed, max_misses, max_misses_tentative, keep)
+    else:
+        for i in range(nt):
+            keep[i] = True
+    n_new = 0
+    if m < nd:
+        n_new = birth_rows(nd, di, d_score, min_score, fv, exclusion_m > 0.0 and m > 0, exclusion_m, x, ti, fwd, idx)
+    return m, status, kept, n_new
+
+
+@njit(cache=True)
+def report_all(
+    x, z, score_sum, hits, decay, confirmed, own_hits, tentative_scale, weak_scale, min_hits, votes,
+    speed, heading, s_yaw, min_speed, last_t, born, t,
+    pos, vel, score, cls, yaw, age, age_s,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``Tracker._report``'s arithmetic in one call: :func:`report`, :func:`report_yaw` (``speed``, ``heading``:
+    of the filter velocity) and the ages ``t - last_t``, ``t - born``. Returns :func:`report_yaw`'s flag."""
+    report(x, z, score_sum, hits, decay, confirmed, own_hits, tentative_scale, weak_scale, min_hits, votes,
+           pos, vel, score, cls)  # fmt: skip
+    for i in range(last_t.size):
+        age[i] = t - last_t[i]
+        age_s[i] = t - born[i]
+    return report_yaw(speed, heading, s_yaw, min_speed, yaw)

@@ -29,8 +29,9 @@ import numpy as np
 
 from refpts_env.geometry import wrap_angle
 from refpts_env.kernels import kalman_kernels
+from refpts_env.tracking import gating
 from refpts_env.tracking.config import TrackerConfig
-from refpts_env.tracking.gating import associate, within
+from refpts_env.tracking.gating import _ALL_PAIRS_MAX, _assign_stages, associate, within
 from refpts_env.tracking.kalman import cv_model, predict, update
 from refpts_env.tracking.state import N_CLASSES, TrackState
 from refpts_env.types import ObjectSet
@@ -80,6 +81,18 @@ class Tracker:
         self._pos_var = float(cfg.meas_pos_std**2)
         self._vel_var = np.array([cfg.init_vel_std, cfg.init_vel_std_known], dtype=np.float64) ** 2
         self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # cv_model per step length
+        # The configuration as the compiled path passes it (the kernels' argument types: float, int, bool).
+        self._euclidean = cfg.gate == "euclidean"
+        self._young = cfg.unknown_vel_gate_mps > 0.0
+        self._compensate = bool(cfg.compensate_age)
+        self._use_vel = bool(cfg.use_det_velocity)
+        self._gate_m, self._size_weight = float(cfg.gate_m), float(cfg.size_weight)
+        self._log_ratio = float(np.log(cfg.max_size_ratio))
+        self._alpha, self._min_score = float(cfg.size_alpha), float(cfg.birth_min_score)
+        self._exclusion_m = float(cfg.birth_exclusion_m)
+        self._n_confirm, self._max_misses = int(cfg.n_confirm), int(cfg.max_misses)
+        self._max_misses_tentative = int(cfg.max_misses_tentative)
+        self._filtered = cfg.report == "confirmed" or not cfg.report_v2v_tentative or not cfg.report_coasting
         self.reset()
 
     def reset(self) -> None:
@@ -118,42 +131,33 @@ class Tracker:
         Raises:
             ValueError: on time going backwards, mismatched flag shapes or non-finite detections.
         """
+        t = float(t)
+        kernels = kalman_kernels()
+        if kernels is not None:
+            return self._update_compiled(objects_world, has_vel, t, has_size, from_v2v, kernels)
         cfg = self.cfg
         det = objects_world
-        t = float(t)
         hv, hs, fv, hv_any, fv_any = self._checked(det, t, has_vel, has_size, from_v2v)
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
         s = self._s
         nt, nd = len(s), len(det)
-        kernels = kalman_kernels()
-        if kernels is not None:  # compiled: predicted in place (each row written after it is read), ``fwd`` as below
-            if nt and dt > 0:
-                kernels.predict(s.x, s.p, *self._model(dt), s.x, s.p)
-            age, fwd = np.empty(nd), np.empty((nd, 2))
-            lagged = kernels.forward(det.pos, det.vel, det.age, hv, hv_any, bool(cfg.compensate_age), age, fwd)
+        if nt and dt > 0:
+            s.x, s.p = predict(s.x, s.p, *self._model(dt))
+        age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
+        # Detections with their own velocity are brought to time t here; the others per pair. (With
+        # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
+        if not hv_any:
+            fwd = det.pos[:, :2] + 0.0
+            lagged = _any(age)
         else:
-            if nt and dt > 0:
-                s.x, s.p = predict(s.x, s.p, *self._model(dt))
-            age = np.maximum(det.age, 0.0) if cfg.compensate_age else np.zeros(nd)
-            # Detections with their own velocity are brought to time t here; the others per pair. (With
-            # no such row ``np.where`` would add zeros: ``+ 0.0`` is the same sum, -0.0 included.)
-            if not hv_any:
-                fwd = det.pos[:, :2] + 0.0
-                lagged = _any(age)
-            else:
-                fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
-                lagged = _any(age[~hv])
+            fwd = det.pos[:, :2] + np.where(hv[:, None], det.vel * age[:, None], 0.0)
+            lagged = _any(age[~hv])
         hs_all = has_size is True
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
             self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
-        if kernels is not None:
-            # Misses, deletions and births compiled (the same tracks in the same order); the matched tracks'
-            # misses and confirmation are done (``update_matched``), the new ones' by ``rebuild``.
-            if ti.size < nt or di.size < nd:
-                s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
-        elif ti.size == nt:  # every track updated: no misses, none deleted
+        if ti.size == nt:  # every track updated: no misses, none deleted
             s.misses[:] = 0
         else:
             s.misses += 1
@@ -161,15 +165,91 @@ class Tracker:
             keep = s.misses <= np.where(s.confirmed, cfg.max_misses, cfg.max_misses_tentative)
             if not _all(keep):
                 s = s.select(keep)
-        if kernels is None and di.size < nd:
+        if di.size < nd:
             s = self._births(s, det, ti, di, fwd, hv, hs, fv, t)
-        if kernels is None:
-            s.confirmed |= s.hits >= cfg.n_confirm
+        s.confirmed |= s.hits >= cfg.n_confirm
         self._s = s
         return self._report(t)
 
+    def _update_compiled(
+        self,
+        det: ObjectSet,
+        has_vel: np.ndarray | bool,
+        t: float,
+        has_size: np.ndarray | bool,
+        from_v2v: np.ndarray | bool,
+        kernels: ModuleType,
+    ) -> Tracks:
+        """:meth:`update` on the compiled kernels: the same tracks, ids and report.
+
+        A small frame under the euclidean gate (at most ``_ALL_PAIRS_MAX`` pairs) takes two calls around the
+        distances (numpy's ``hypot``): ``frame_start`` (checks, prediction, ``fwd``, gates, offsets) and, when
+        the gated pairs are one-to-one, ``frame_match`` (gate, matched update, misses, births' rows); the
+        assignment of conflicting pairs and larger frames go through :func:`associate`.
+        """
+        cfg = self.cfg
+        hv, hs, fv, hv_any, fv_any = self._flags(det, t, has_vel, has_size, from_v2v)
+        dt = 0.0 if self._t is None else t - self._t
+        s = self._s
+        nt, nd = s.ids.shape[0], hv.shape[0]
+        gate_kernels = gating.kalman_kernels()  # None where gating runs on numpy (tests)
+        dense = bool(nt and nd and nt * nd <= _ALL_PAIRS_MAX and self._euclidean and gate_kernels is not None)
+        moved = bool(nt and dt > 0)
+        f, q = self._model(dt) if moved else _NO_MODEL
+        age, fwd = np.empty(nd), np.empty((nd, 2))
+        if dense:
+            diff, gate = np.empty((2, nt, nd)), np.empty(nt)
+            young_on = self._young and dt > 0.0
+            wide = cfg.gate_m + cfg.unknown_vel_gate_mps * dt
+        else:
+            diff, gate, young_on, wide = _NO_DIFF, _NO_GATE, False, 0.0
+        hs_all = has_size is True
+        flags = kernels.frame_start(
+            det.pos, det.vel, det.size, det.score, det.yaw, det.cls, N_CLASSES, det.age, hv, hv_any,
+            self._compensate, s.x, s.p, f, q, moved, young_on, s.hits, s.born_vel, s.misses, self._gate_m, wide,
+            gate, dense, diff, s.has_size, hs, hs_all, age, fwd,
+        )  # fmt: skip
+        if flags & 3:  # nothing changed: the numpy path's errors (1: a value is not finite, 2: a class code)
+            if flags & 3 == 1:
+                _refuse_non_finite(det)
+            raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
+        self._t = t
+        lagged = flags & 4 != 0
+        if dense:
+            sized = flags & 16
+            log_t = np.log(np.maximum(s.size[:, :2], 1e-3)) if sized else _NO_LOG
+            log_d = np.log(np.maximum(det.size[:, :2], 1e-3)) if sized else _NO_LOG
+            n_pairs = nt * nd
+            pairs, cost, wide_p = np.empty((2, n_pairs), np.int64), np.empty(n_pairs), np.empty(n_pairs, bool)
+            keep, idx = np.empty(nt, bool), np.empty(nd, np.int64)
+            m, status, kept, n_new = kernels.frame_match(
+                np.hypot(diff[0], diff[1]), gate, flags & 8 != 0, self._gate_m, s.votes, cfg.class_gating,
+                s.has_size, log_t, log_d, self._log_ratio, self._gate_m, self._size_weight, pairs, cost, wide_p,
+                s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4,
+                det.pos, det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv,
+                fv_any, self._alpha, t, s.z, s.size, s.yaw, s.score_sum, s.hits, s.own_hits, s.last_t, s.gt_id,
+                s.source, s.misses, s.confirmed, self._n_confirm, self._max_misses, self._max_misses_tentative,
+                self._min_score, self._exclusion_m, keep, idx,
+            )  # fmt: skip
+            if status != 2:
+                if kept < nt or n_new:
+                    s = self._rebuilt(s, det, keep, kept, idx[:n_new], fwd, hv, hs, fv, t, kernels)
+                self._s = s
+                return self._report_compiled(t, kernels, kept > m)
+            ti, di = _assign_stages(pairs[0, :m], pairs[1, :m], cost[:m], wide_p[:m], nt, nd, cfg)
+        else:
+            ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
+        if ti.size:
+            self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
+        # Misses, deletions and births compiled (the same tracks in the same order); the matched tracks'
+        # misses and confirmation are done (``update_matched``), the new ones' by ``rebuild``.
+        if ti.size < nt or di.size < nd:
+            s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
+        self._s = s
+        return self._report_compiled(t, kernels, None)
+
     # ------------------------------------------------------------------ internals
-    def _checked(
+    def _flags(
         self,
         det: ObjectSet,
         t: float,
@@ -177,7 +257,8 @@ class Tracker:
         has_size: np.ndarray | bool,
         from_v2v: np.ndarray | bool,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
-        """Validate one frame's input (before anything changes): per-row flags, any ``has_vel``, any ``from_v2v``."""
+        """The input's type, time and per-row flags checked (before anything changes): the flags, any ``has_vel``,
+        any ``from_v2v``."""
         if not isinstance(det, ObjectSet):
             raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
         if not math.isfinite(t):
@@ -190,26 +271,27 @@ class Tracker:
         fv = _flag(from_v2v, n, "from_v2v")
         hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
         fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
-        kernels = kalman_kernels()
-        if kernels is not None:  # one compiled pass: 1 a value not finite, 2 a class code out of range
-            code = kernels.check_rows(det.pos, det.vel, det.size, det.score, det.yaw, det.cls, N_CLASSES)
-            finite = code != 1
-            if code == 2:
-                raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
-        else:
-            # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
-            # So a finite total proves every value finite; otherwise the exact per-row test decides.
-            total = 0.0
-            with np.errstate(over="ignore"):  # an overflow only sends a valid set to the exact test
-                for a in (det.pos, det.vel, det.size, det.score, det.yaw):
-                    total += float(_add_reduce(a, axis=None))
-            finite = math.isfinite(total)
-        if not finite:
-            finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
-            finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
-            if not _all(finite):
-                raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
-        if n and kernels is None:
+        return hv, hs, fv, hv_any, fv_any
+
+    def _checked(
+        self,
+        det: ObjectSet,
+        t: float,
+        has_vel: np.ndarray | bool,
+        has_size: np.ndarray | bool,
+        from_v2v: np.ndarray | bool,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
+        """:meth:`_flags`, then the values checked (finite, class codes in range), in numpy."""
+        flags = self._flags(det, t, has_vel, has_size, from_v2v)
+        # A sum of finite values is finite unless it overflows; any inf or NaN makes it non-finite.
+        # So a finite total proves every value finite; otherwise the exact per-row test decides.
+        total = 0.0
+        with np.errstate(over="ignore"):  # an overflow only sends a valid set to the exact test
+            for a in (det.pos, det.vel, det.size, det.score, det.yaw):
+                total += float(_add_reduce(a, axis=None))
+        if not math.isfinite(total):
+            _refuse_non_finite(det)
+        if len(det):
             cls = det.cls
             if cls.dtype == np.int16:  # negative codes wrap to >= 32768 as uint16: one reduction
                 bad = int(_max_reduce(cls.view(np.uint16))) >= N_CLASSES
@@ -217,7 +299,7 @@ class Tracker:
                 bad = cls.min() < 0 or cls.max() >= N_CLASSES
             if bad:
                 raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
-        return hv, hs, fv, hv_any, fv_any
+        return flags
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``cv_model(dt)``, cached per step length."""
@@ -358,13 +440,32 @@ class Tracker:
             n_new = kernels.birth_rows(
                 nd, di, det.score, cfg.birth_min_score, fv, exclude, float(cfg.birth_exclusion_m), s.x, ti, fwd, idx
             )
+        return self._rebuilt(s, det, keep, kept, idx[:n_new] if n_new else _NO_ROWS, fwd, hv, hs, fv, t, kernels)
+
+    def _rebuilt(
+        self,
+        s: TrackState,
+        det: ObjectSet,
+        keep: np.ndarray | None,
+        kept: int,
+        idx: np.ndarray,
+        fwd: np.ndarray,
+        hv: np.ndarray,
+        hs: np.ndarray,
+        fv: np.ndarray,
+        t: float,
+        kernels: ModuleType,
+    ) -> TrackState:
+        """The tracks ``keep`` (``kept`` of them; None: all) then new ones from detection rows ``idx``, compiled
+        (``rebuild``); ``s`` itself when that is every track and no new one."""
+        nt, n_new = len(s), idx.size
         if kept == nt and n_new == 0:
             return s
         out = TrackState.alloc(kept + n_new)
         kernels.rebuild(
-            np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx[:n_new] if n_new else _NO_ROWS, fwd, hv,
-            hs, fv, det.vel, det.pos, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var,
-            self._vel_var, self._next_id, t, cfg.n_confirm <= 1, *out.arrays(),
+            np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx, fwd, hv, hs, fv, det.vel, det.pos,
+            det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var, self._vel_var,
+            self._next_id, t, self._n_confirm <= 1, *out.arrays(),
         )  # fmt: skip
         self._next_id += n_new
         return out
@@ -434,7 +535,8 @@ class Tracker:
             confirmed=np.zeros(n, bool),
         )
 
-    def _report(self, t: float) -> Tracks:
+    def _shown(self) -> TrackState:
+        """The tracks the report shows (``report``, ``report_v2v_tentative``, ``report_coasting``)."""
         cfg = self.cfg
         s = self._s
         show = None  # all
@@ -446,62 +548,104 @@ class Tracker:
             show = s.misses == 0 if show is None else show & (s.misses == 0)
         if show is not None and not _all(show):
             s = s.select(show)
+        return s
+
+    def _report(self, t: float) -> Tracks:
+        cfg = self.cfg
+        s = self._shown()
         # Every array handed out is a fresh one: the state is updated in place next frame.
-        kernels = kalman_kernels()
-        if kernels is not None:  # position, velocity, score and class in one compiled pass (the same values)
-            n = len(s)
-            pos, vel, score, cls = np.empty((n, 3)), np.empty((n, 2)), np.empty(n), np.empty(n, np.int16)
-            decay = cfg.coast_score_decay ** s.misses.astype(np.float64) if _any(s.misses) else _NO_DECAY
-            kernels.report(
-                s.x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, float(cfg.tentative_score_scale),
-                float(cfg.v2v_tentative_score_scale), int(cfg.v2v_min_hits), s.votes, pos, vel, score, cls,
-            )  # fmt: skip
-        else:
-            vel = s.x[:, 2:4].copy()
-            pos = np.empty((len(s), 3))
-            pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
-            # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
-            score = s.score_sum / s.hits
-            if _any(s.misses):
-                score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
-            if not _all(s.confirmed):
-                score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
-            if cfg.v2v_tentative_score_scale != 1.0:
-                # Few uncorroborated received points rank below the ego's own first sightings.
-                weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
-                score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
-            score, cls = score.clip(0.0, 1.0), s.cls
+        vel = s.x[:, 2:4].copy()
+        pos = np.empty((len(s), 3))
+        pos[:, :2], pos[:, 2] = s.x[:, :2], s.z
+        # (hits >= 1 for every live track; factors that are 1.0 exactly are skipped: x * 1.0 == x.)
+        score = s.score_sum / s.hits
+        if _any(s.misses):
+            score = score * cfg.coast_score_decay ** s.misses.astype(np.float64)
+        if not _all(s.confirmed):
+            score = np.where(s.confirmed, score, score * cfg.tentative_score_scale)
+        if cfg.v2v_tentative_score_scale != 1.0:
+            # Few uncorroborated received points rank below the ego's own first sightings.
+            weak = (s.own_hits == 0) & (s.hits < cfg.v2v_min_hits)
+            score = np.where(weak, score * cfg.v2v_tentative_score_scale, score)
+        score = score.clip(0.0, 1.0)
         speed = np.hypot(vel[:, 0], vel[:, 1])
-        if kernels is not None:
-            yaw = np.empty(len(s))
-            if not kernels.report_yaw(speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw, float(cfg.yaw_min_speed), yaw):
-                yaw = wrap_angle(yaw)
-        else:
-            yaw = _wrap_angle(np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw))
-        objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
-            {
-                "pos": pos,
-                "vel": vel,
-                "size": s.size.copy(),
-                "yaw": yaw,
-                "score": score,
-                "cls": cls,
-                "query": None,
-                "gt_id": s.gt_id.copy(),
-                "source": s.source.copy(),
-                "age": t - s.last_t,
-            }
-        )
-        return Tracks(
-            ids=s.ids.copy(),
-            objects=objects,
-            confirmed=s.confirmed.copy(),
-            age_s=t - s.born,
-            hits=s.hits.copy(),
-            misses=s.misses.copy(),
-        )
+        yaw = _wrap_angle(np.where(speed > cfg.yaw_min_speed, np.arctan2(vel[:, 1], vel[:, 0]), s.yaw))
+        return _tracks(s, pos, vel, yaw, score, s.cls, t - s.last_t, t - s.born)
+
+    def _report_compiled(self, t: float, kernels: ModuleType, coasting: bool | None) -> Tracks:
+        """:meth:`_report` with its arithmetic in one compiled call (``report_all``: the same values);
+        ``coasting``: whether some live track missed this frame (None: not known)."""
+        cfg = self.cfg
+        s = self._shown() if self._filtered else self._s
+        n = s.ids.shape[0]
+        if self._filtered or coasting is None:
+            coasting = _any(s.misses)
+        decay = cfg.coast_score_decay ** s.misses.astype(np.float64) if coasting else _NO_DECAY
+        x = s.x
+        # The filter velocity's speed and heading in numpy (the values of the reported velocity's columns).
+        speed, heading = np.hypot(x[:, 2], x[:, 3]), np.arctan2(x[:, 3], x[:, 2])
+        pos, vel, score, cls = np.empty((n, 3)), np.empty((n, 2)), np.empty(n), np.empty(n, np.int16)
+        yaw, age, age_s = np.empty(n), np.empty(n), np.empty(n)
+        if not kernels.report_all(
+            x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, float(cfg.tentative_score_scale),
+            float(cfg.v2v_tentative_score_scale), int(cfg.v2v_min_hits), s.votes, speed, heading, s.yaw,
+            float(cfg.yaw_min_speed), s.last_t, s.born, t, pos, vel, score, cls, yaw, age, age_s,
+        ):  # fmt: skip
+            yaw = wrap_angle(yaw)
+        return _tracks(s, pos, vel, yaw, score, cls, age, age_s)
 
 
+def _tracks(
+    s: TrackState,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+    age: np.ndarray,
+    age_s: np.ndarray,
+) -> Tracks:
+    """The report of tracks ``s`` with the arrays computed for it; every array handed out is a fresh one (the
+    state is updated in place next frame): the others are copied."""
+    objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": s.size.copy(),
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": None,
+            "gt_id": s.gt_id.copy(),
+            "source": s.source.copy(),
+            "age": age,
+        }
+    )
+    out = object.__new__(Tracks)
+    # The instance state the frozen dataclass's __init__ leaves, stored at once (as ObjectSet.from_canonical).
+    out.__dict__.update(
+        ids=s.ids.copy(),
+        objects=objects,
+        confirmed=s.confirmed.copy(),
+        age_s=age_s,
+        hits=s.hits.copy(),
+        misses=s.misses.copy(),
+    )
+    return out
+
+
+def _refuse_non_finite(det: ObjectSet) -> None:
+    """Raise if a row of ``det`` holds a value that is not finite (the exact per-row test)."""
+    finite = np.all(np.isfinite(det.pos), axis=1) & np.all(np.isfinite(det.vel), axis=1)
+    finite &= np.all(np.isfinite(det.size), axis=1) & np.isfinite(det.score) & np.isfinite(det.yaw)
+    if not _all(finite):
+        raise ValueError(f"objects_world has {int((~finite).sum())} rows with non-finite values")
+
+
+_NO_MODEL = (np.zeros((4, 4)), np.zeros((4, 4)))
+_NO_DIFF = np.zeros((2, 0, 0))
+_NO_GATE = np.zeros(0)
+_NO_LOG = np.zeros((0, 2))
 _NO_DECAY = np.zeros(0)
 _NO_ROWS = np.zeros(0, np.int64)
 _add_reduce = np.add.reduce
