@@ -522,14 +522,16 @@ def young_gate(hits, born_vel, misses, gate_m, wide, gate):  # pragma: no cover 
 @njit(cache=True)
 def frame_start(
     pos, vel, size, score, yaw, cls, n_classes, age_in, hv, hv_any, compensate_age,
-    x, p, f, q, do_predict, young_on, hits, born_vel, misses, gate_m, wide, gate, dense, diff, has_size, hs, hs_all,
-    age, fwd,
+    x, p, f, q, do_predict, young_on, hits, born_vel, misses, gate_m, wide, gate, dense, diff, s_size, has_size, hs,
+    hs_all, clamp, age, fwd,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The compiled ``Tracker.update`` up to the distances, in one call: :func:`check_rows` (on a code, nothing
     else runs), then with ``do_predict`` :func:`predict` in place, :func:`forward`, with ``young_on``
     :func:`young_gate`, with ``dense`` :func:`pair_diff` into ``diff[0]``, ``diff[1]``. Returns the check's code
     (bits 0-1), ``lagged`` (4), whether any track is young (8) and, with ``dense``, whether the dense gate needs
-    the logs of the sizes (16: a track has a real size and, unless ``hs_all``, so has a detection)."""
+    the logs of the sizes (16: a track has a real size and, unless ``hs_all``, so has a detection; then ``clamp``
+    holds the tracks' lengths and widths (``s_size``) then the detections' (``size``), each at least 1e-3 as
+    ``np.maximum(., 1e-3)`` gives them, for numpy's ``log``)."""
     code = check_rows(pos, vel, size, score, yaw, cls, n_classes)
     if code != 0:
         return code
@@ -553,24 +555,31 @@ def frame_start(
                     break
         if sized:
             out |= 16
+            nt = x.shape[0]
+            for i in range(nt + pos.shape[0]):
+                for c in range(2):
+                    a = s_size[i, c] if i < nt else size[i - nt, c]
+                    clamp[i, c] = a if (a >= 1e-3 or a != a) else 1e-3  # np.maximum: NaN kept
     return out
 
 
 @njit(cache=True)
 def frame_match(
-    dist, gate, gate_rows, gate0, votes, class_gating, size_t, log_t, log_d, log_ratio, gate_m, size_weight,
+    dist, gate, gate_rows, gate0, votes, class_gating, size_t, logs, log_ratio, gate_m, size_weight,
     pairs, cost, wide,
     x, p, fwd, hv, age, compensate, vel_rows, r2, r4,
     d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
     s_z, s_size, s_yaw, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source, s_misses, s_confirmed,
     n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """The compiled ``Tracker.update`` from the distances to the births, in one call: :func:`gate_dense`; unless
+    """The compiled ``Tracker.update`` from the distances to the births, in one call: :func:`gate_dense` (``logs``:
+    the tracks' then the detections' log sizes, where :func:`frame_start` asked for them, else empty); unless
     the pairs need the assignment (status 2: nothing else runs), the pairs are the matches: :func:`update_matched`,
     then (some track not matched) :func:`age_misses` into ``keep`` (else ``keep`` all True), then (some detection
     not matched) :func:`birth_rows` into ``idx`` (the exclusion with ``exclusion_m > 0`` and some match).
     Returns (pairs, status, tracks kept, new tracks)."""
     nt, nd = dist.shape
+    log_t, log_d = logs[:nt], logs[nt:]
     m, status = gate_dense(
         dist, gate, gate_rows, gate0, votes, d_cls, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
         gate_m, size_weight, pairs, cost, wide,

@@ -100,6 +100,8 @@ class Tracker:
         self._s = TrackState.empty()
         self._next_id = 0
         self._t: float | None = None
+        self._works: dict[tuple[int, int, bool], tuple[np.ndarray, ...]] = {}  # see _work
+        self._flag_arrays: dict[tuple[bool, int], np.ndarray] = {}  # scalar flags' arrays (compiled path)
 
     @property
     def num_tracks(self) -> int:
@@ -188,7 +190,7 @@ class Tracker:
         assignment of conflicting pairs and larger frames go through :func:`associate`.
         """
         cfg = self.cfg
-        hv, hs, fv, hv_any, fv_any = self._flags(det, t, has_vel, has_size, from_v2v)
+        hv, hs, fv, hv_any, fv_any = self._flags(det, t, has_vel, has_size, from_v2v, self._flag_arrays)
         dt = 0.0 if self._t is None else t - self._t
         s = self._s
         nt, nd = s.ids.shape[0], hv.shape[0]
@@ -196,18 +198,18 @@ class Tracker:
         dense = bool(nt and nd and nt * nd <= _ALL_PAIRS_MAX and self._euclidean and gate_kernels is not None)
         moved = bool(nt and dt > 0)
         f, q = self._model(dt) if moved else _NO_MODEL
-        age, fwd = np.empty(nd), np.empty((nd, 2))
+        work = self._work(nt, nd, dense)
+        age, fwd, diff, gate, clamp = work[:5]
         if dense:
-            diff, gate = np.empty((2, nt, nd)), np.empty(nt)
             young_on = self._young and dt > 0.0
             wide = cfg.gate_m + cfg.unknown_vel_gate_mps * dt
         else:
-            diff, gate, young_on, wide = _NO_DIFF, _NO_GATE, False, 0.0
+            young_on, wide = False, 0.0
         hs_all = has_size is True
         flags = kernels.frame_start(
             det.pos, det.vel, det.size, det.score, det.yaw, det.cls, N_CLASSES, det.age, hv, hv_any,
             self._compensate, s.x, s.p, f, q, moved, young_on, s.hits, s.born_vel, s.misses, self._gate_m, wide,
-            gate, dense, diff, s.has_size, hs, hs_all, age, fwd,
+            gate, dense, diff, s.size, s.has_size, hs, hs_all, clamp, age, fwd,
         )  # fmt: skip
         if flags & 3:  # nothing changed: the numpy path's errors (1: a value is not finite, 2: a class code)
             if flags & 3 == 1:
@@ -216,15 +218,12 @@ class Tracker:
         self._t = t
         lagged = flags & 4 != 0
         if dense:
-            sized = flags & 16
-            log_t = np.log(np.maximum(s.size[:, :2], 1e-3)) if sized else _NO_LOG
-            log_d = np.log(np.maximum(det.size[:, :2], 1e-3)) if sized else _NO_LOG
-            n_pairs = nt * nd
-            pairs, cost, wide_p = np.empty((2, n_pairs), np.int64), np.empty(n_pairs), np.empty(n_pairs, bool)
-            keep, idx = np.empty(nt, bool), np.empty(nd, np.int64)
+            # The logs of the clamped sizes (np.log(np.maximum(size[:, :2], 1e-3)) of tracks and detections).
+            logs = np.log(clamp) if flags & 16 else _NO_LOG
+            pairs, cost, wide_p, keep, idx = work[5:]
             m, status, kept, n_new = kernels.frame_match(
                 np.hypot(diff[0], diff[1]), gate, flags & 8 != 0, self._gate_m, s.votes, cfg.class_gating,
-                s.has_size, log_t, log_d, self._log_ratio, self._gate_m, self._size_weight, pairs, cost, wide_p,
+                s.has_size, logs, self._log_ratio, self._gate_m, self._size_weight, pairs, cost, wide_p,
                 s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4,
                 det.pos, det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv,
                 fv_any, self._alpha, t, s.z, s.size, s.yaw, s.score_sum, s.hits, s.own_hits, s.last_t, s.gt_id,
@@ -256,9 +255,11 @@ class Tracker:
         has_vel: np.ndarray | bool,
         has_size: np.ndarray | bool,
         from_v2v: np.ndarray | bool,
+        cache: dict[tuple[bool, int], np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
         """The input's type, time and per-row flags checked (before anything changes): the flags, any ``has_vel``,
-        any ``from_v2v``."""
+        any ``from_v2v``. With ``cache``, a scalar flag's array comes from it (only for callers that never
+        write the flags nor hand them out: the compiled path)."""
         if not isinstance(det, ObjectSet):
             raise TypeError(f"objects_world must be an ObjectSet, got {type(det).__name__}")
         if not math.isfinite(t):
@@ -266,9 +267,14 @@ class Tracker:
         if self._t is not None and t < self._t:
             raise ValueError(f"time went backwards: t={t} < previous {self._t}")
         n = len(det)
-        hv = _flag(has_vel, n, "has_vel")
-        hs = _flag(has_size, n, "has_size")
-        fv = _flag(from_v2v, n, "from_v2v")
+        if cache is None:
+            hv = _flag(has_vel, n, "has_vel")
+            hs = _flag(has_size, n, "has_size")
+            fv = _flag(from_v2v, n, "from_v2v")
+        else:
+            hv = _flag_cached(has_vel, n, "has_vel", cache)
+            hs = _flag_cached(has_size, n, "has_size", cache)
+            fv = _flag_cached(from_v2v, n, "from_v2v", cache)
         hv_any = bool(has_vel) if isinstance(has_vel, bool) else _any(hv)
         fv_any = bool(from_v2v) if isinstance(from_v2v, bool) else _any(fv)
         return hv, hs, fv, hv_any, fv_any
@@ -300,6 +306,27 @@ class Tracker:
             if bad:
                 raise ValueError(f"objects_world.cls must be in [0, {N_CLASSES - 1}]")
         return flags
+
+    def _work(self, nt: int, nd: int, dense: bool) -> tuple[np.ndarray, ...]:
+        """The compiled path's work arrays for ``nt`` tracks and ``nd`` detections, kept per shape (every kernel
+        writes what it reads of them first; none is handed out): ``age``, ``fwd``, and for the dense gate the
+        offsets, gates, clamped sizes, pairs, costs, wide flags, kept tracks and birth rows (else empty)."""
+        key = (nt, nd, dense)
+        work = self._works.get(key)
+        if work is None:
+            if len(self._works) >= 16:  # frames come in a few shapes; bound the cache anyway
+                self._works.clear()
+            n = nt * nd
+            if dense:
+                work = (
+                    np.empty(nd), np.empty((nd, 2)), np.empty((2, nt, nd)), np.empty(nt), np.empty((nt + nd, 2)),
+                    np.empty((2, n), np.int64), np.empty(n), np.empty(n, bool), np.empty(nt, bool),
+                    np.empty(nd, np.int64),
+                )  # fmt: skip
+            else:
+                work = (np.empty(nd), np.empty((nd, 2)), _NO_DIFF, _NO_GATE, _NO_LOG)
+            self._works[key] = work
+        return work
 
     def _model(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``cv_model(dt)``, cached per step length."""
@@ -679,6 +706,18 @@ def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
     if a.shape != (n,):
         raise ValueError(f"{name} must be a scalar or shape ({n},), got {a.shape}")
     return a
+
+
+def _flag_cached(v: np.ndarray | bool, n: int, name: str, cache: dict[tuple[bool, int], np.ndarray]) -> np.ndarray:
+    """:func:`_flag`, a scalar's array taken from ``cache`` (filled on first use; the caller never writes it)."""
+    if v is True or v is False:
+        a = cache.get((v, n))
+        if a is None:
+            if len(cache) >= 32:
+                cache.clear()
+            a = cache[(v, n)] = _flag(v, n, name)
+        return a
+    return _flag(v, n, name)
 
 
 def _any(a: np.ndarray) -> bool:
