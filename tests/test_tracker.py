@@ -616,3 +616,108 @@ def test_reported_scores_are_clipped_to_the_unit_interval(compiled: bool, monkey
     out = tr.update(dets([[0.0, 0.0], [20.0, 0.0]], score=np.array([1.7, 0.0])), False, 0.0)
     assert out.objects.score.tolist() == [1.0, 0.0]
     assert np.signbit(out.objects.score).tolist() == [False, False]
+
+
+def _frame_kernels_run(seed: int, cfg: TrackerConfig) -> list[tuple]:
+    """Every branch of the compiled update's two frame kernels (frame_start, frame_match) and report_all, frame by
+    frame: no tracks, no detections, repeated frame times, the dense gate's last size (``nt * nd`` exactly 400) and
+    one past it (the sweep), pairs in conflict (the assignment), none gated, sizes at and below the 1e-3 clamp
+    (0.0, -0.0), frames without a real size, refused frames (a NaN, a class code out of range: the state is left
+    as it was), then every reported array and the next id."""
+    rng = np.random.default_rng(seed)
+    tr = Tracker(cfg)
+    out = []
+    t = 0.0
+    for k in range(40):
+        t += float(rng.choice([0.0, DT, DT, 0.1]))
+        n_tr = tr.num_tracks
+        mode = k % 8
+        if mode == 3:
+            n = 0
+        elif mode == 5 and n_tr:
+            n = 400 // n_tr + int(rng.integers(0, 2))  # exactly 400 pairs, or one row more (past the dense gate)
+        else:
+            n = int(rng.integers(1, 14))
+        xy = rng.choice([0.0, 0.5, 1.0, 2.5, 6.0, -3.0], (n, 2)) * float(rng.choice([1.0, 3.0])) + rng.normal(
+            0.0, 0.05 * (k % 2), (n, 2)
+        )
+        size = rng.choice([4.5, 1.9, 1e-3, np.nextafter(1e-3, 0.0), 0.0, -0.0, 9.0], (n, 3))
+        d = dets(xy, vel=rng.choice([0.0, -0.0, 2.0], (n, 2)), size=size, score=rng.choice([0.1, 0.5, 0.9], n),
+                 cls=rng.integers(0, 3, n))  # fmt: skip
+        d = d.updated(age=rng.choice([0.0, 0.0, 0.05, -0.0], n), gt_id=rng.integers(0, 99, n))
+        hv = rng.random(n) < 0.5 if seed % 2 else bool(k % 3)
+        hs = rng.random(n) < 0.6 if k % 4 == 1 else (k % 4 != 2)  # every third kind of frame: no real size
+        fv = rng.random(n) < 0.5 if seed % 3 else False
+        if n and k % 11 == 10:  # refused: nothing changes
+            bad = d.updated(cls=np.full(n, 99, np.int16)) if k % 2 else d.updated(score=np.full(n, np.nan))
+            with pytest.raises(ValueError):
+                tr.update(bad, hv, t, hs, fv)
+        r = tr.update(d, hv, t, hs, fv)
+        o = r.objects
+        arrays = [getattr(o, f).tobytes() for f in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "age")]
+        out.append((r.ids.tolist(), r.hits.tolist(), r.misses.tolist(), r.confirmed.tolist(), r.age_s.tobytes(),
+                    tr._next_id, *arrays))  # fmt: skip
+    return out
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_frame_kernels_give_the_numpy_tracks(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled update (frame_start, frame_match, report_all, their fallbacks to the assignment and the sweep)
+    gives the numpy tracker's tracks bit for bit, over configurations that move their boundaries."""
+    from refpts_env.tracking import gating, tracker
+
+    cfg = TrackerConfig(
+        class_gating=seed % 2 == 0,
+        unknown_vel_gate_mps=0.0 if seed % 5 == 4 else 20.0,
+        n_confirm=1 if seed % 4 == 3 else 2,
+        max_misses=int(seed % 3),
+        birth_exclusion_m=0.0 if seed % 3 == 2 else 2.5,
+        report_coasting=seed % 6 != 1,
+        report_v2v_tentative=seed % 7 != 2,
+        size_weight=0.0 if seed % 8 == 5 else 1.0,
+    )
+    compiled = _frame_kernels_run(seed, cfg)
+    for module in (gating, tracker):
+        monkeypatch.setattr(module, "kalman_kernels", lambda: None)
+    assert _frame_kernels_run(seed, cfg) == compiled
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_frame_start_clamps_sizes_as_numpy() -> None:
+    """frame_start's clamped sizes (for numpy's log) are ``np.maximum(size[:, :2], 1e-3)`` of the tracks then the
+    detections (at, just below and far below the clamp, -0.0), its flags the check codes, ``lagged``, young
+    tracks and whether sizes count; on a refused input nothing is predicted."""
+    k = kalman_kernels()
+    rng = np.random.default_rng(3)
+    edge = [1e-3, np.nextafter(1e-3, 0.0), np.nextafter(1e-3, 1.0), 0.0, -0.0, -2.0, 4.5]
+    f, q = cv_model(DT, 3.0)
+    for trial in range(200):
+        nt, nd = int(rng.integers(1, 6)), int(rng.integers(1, 6))
+        s_size, size = rng.choice(edge, (nt, 3)), rng.choice(edge, (nd, 3))
+        has_size, hs = rng.random(nt) < 0.5, rng.random(nd) < 0.5
+        hs_all = bool(trial % 3 == 0)
+        x, p = rng.normal(0.0, 2.0, (nt, 4)), np.tile(np.eye(4), (nt, 1, 1))
+        x0 = x.copy()
+        pos, vel = rng.normal(0.0, 2.0, (nd, 3)), rng.normal(0.0, 1.0, (nd, 2))
+        cls = rng.integers(0, 3 if trial % 7 else 9, nd).astype(np.int16)
+        score = np.where(rng.random(nd) < (0.1 if trial % 5 == 0 else 0.0), np.nan, 0.5)
+        age_in, hv = rng.choice([0.0, 0.1], nd), rng.random(nd) < 0.5
+        hits, born_vel, misses = rng.integers(1, 3, nt), rng.random(nt) < 0.5, rng.integers(0, 2, nt)
+        gate, diff, clamp = np.empty(nt), np.empty((2, nt, nd)), np.full((nt + nd, 2), 7.0)
+        age, fwd = np.empty(nd), np.empty((nd, 2))
+        flags = k.frame_start(
+            pos, vel, size, score, np.zeros(nd), cls, 4, age_in, hv, True, True, x, p, f, q, True, True, hits,
+            born_vel, misses, 2.5, 6.5, gate, True, diff, s_size, has_size, hs, hs_all, clamp, age, fwd,
+        )  # fmt: skip
+        code = 1 if np.isnan(score).any() else (2 if cls.max() >= 4 else 0)
+        assert flags & 3 == code
+        if code:
+            assert x.tobytes() == x0.tobytes()
+            continue
+        assert flags & 4 == (4 if (age_in[~hv] != 0).any() else 0)
+        assert flags & 8 == (8 if ((hits == 1) & ~born_vel & (misses == 0)).any() else 0)
+        sized = has_size.any() and (hs_all or hs.any())
+        assert flags & 16 == (16 if sized else 0)
+        want = np.maximum(np.vstack([s_size[:, :2], size[:, :2]]), 1e-3)
+        assert clamp.tobytes() == (want if sized else np.full((nt + nd, 2), 7.0)).tobytes()

@@ -3,7 +3,9 @@ track by track; the dense gate of :mod:`refpts_env.tracking.gating` (:func:`gate
 :func:`pair_diff`, the young tracks' gates :func:`young_gate`); of :class:`~refpts_env.tracking.Tracker` the input
 check (:func:`check_rows`), the lag compensation (:func:`forward`), the matched tracks' update and bookkeeping
 (:func:`update_matched`, :func:`bookkeep`), misses and deletions (:func:`age_misses`), births (:func:`birth_rows`,
-:func:`rebuild`: into arrays the caller allocates) and the report's arithmetic (:func:`report`, :func:`report_yaw`).
+:func:`rebuild`: into arrays the caller allocates) and the report's arithmetic (:func:`report`, :func:`report_yaw`);
+and those steps fused into the few calls of a small frame's update (:func:`frame_start`, :func:`frame_match`,
+:func:`report_all`: numba's dispatch costs per call and per argument).
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
