@@ -608,13 +608,14 @@ class Tracker:
         if self._filtered or coasting is None:
             coasting = _any(s.misses)
         decay = cfg.coast_score_decay ** s.misses.astype(np.float64) if coasting else _NO_DECAY
-        x = s.x
-        # The filter velocity's speed and heading in numpy (the values of the reported velocity's columns).
-        speed, heading = np.hypot(x[:, 2], x[:, 3]), np.arctan2(x[:, 3], x[:, 2])
-        pos, vel, score, cls = np.empty((n, 3)), np.empty((n, 2)), np.empty(n), np.empty(n, np.int16)
+        # The reported velocity first: its speed and heading in numpy, on the columns of the very array the numpy
+        # path passes (report_all writes the same values into it again).
+        vel = s.x[:, 2:4].copy()
+        speed, heading = np.hypot(vel[:, 0], vel[:, 1]), np.arctan2(vel[:, 1], vel[:, 0])
+        pos, score, cls = np.empty((n, 3)), np.empty(n), np.empty(n, np.int16)
         yaw, age, age_s = np.empty(n), np.empty(n), np.empty(n)
         if not kernels.report_all(
-            x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, float(cfg.tentative_score_scale),
+            s.x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, float(cfg.tentative_score_scale),
             float(cfg.v2v_tentative_score_scale), int(cfg.v2v_min_hits), s.votes, speed, heading, s.yaw,
             float(cfg.yaw_min_speed), s.last_t, s.born, t, pos, vel, score, cls, yaw, age, age_s,
         ):  # fmt: skip
