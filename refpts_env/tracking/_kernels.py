@@ -5,7 +5,7 @@ check (:func:`check_rows`), the lag compensation (:func:`forward`), the matched 
 (:func:`update_matched`, :func:`bookkeep`), misses and deletions (:func:`age_misses`), births (:func:`birth_rows`,
 :func:`rebuild`: into arrays the caller allocates) and the report's arithmetic (:func:`report`, :func:`report_yaw`);
 and those steps fused into the few calls of a small frame's update (:func:`frame_start`, :func:`frame_match`,
-:func:`report_all`: numba's dispatch costs per call and per argument).
+:func:`frame_finish`, :func:`report_all`: numba's dispatch costs per call and per argument).
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
@@ -576,11 +576,9 @@ def frame_match(
 ):  # fmt: skip  # pragma: no cover - compiled
     """The compiled ``Tracker.update`` from the distances to the births, in one call: :func:`gate_dense` (``logs``:
     the tracks' then the detections' log sizes, where :func:`frame_start` asked for them, else empty); unless
-    the pairs need the assignment (status 2: nothing else runs), the pairs are the matches: :func:`update_matched`,
-    then (some track not matched) :func:`age_misses` into ``keep`` (else ``keep`` all True), then (some detection
-    not matched) :func:`birth_rows` into ``idx`` (the exclusion with ``exclusion_m > 0`` and some match).
+    the pairs need the assignment (status 2: nothing else runs), the pairs are the matches: :func:`frame_finish`.
     Returns (pairs, status, tracks kept, new tracks)."""
-    nt, nd = dist.shape
+    nt = dist.shape[0]
     log_t, log_d = logs[:nt], logs[nt:]
     m, status = gate_dense(
         dist, gate, gate_rows, gate0, votes, d_cls, class_gating, size_t, hs, hs_all, log_t, log_d, log_ratio,
@@ -588,12 +586,32 @@ def frame_match(
     )  # fmt: skip
     if status == 2:
         return m, status, 0, 0
-    ti, di = pairs[0, :m], pairs[1, :m]
+    kept, n_new = frame_finish(
+        pairs[0, :m], pairs[1, :m], x, p, fwd, hv, age, compensate, vel_rows, r2, r4,
+        d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+        s_z, s_size, size_t, s_yaw, votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source, s_misses,
+        s_confirmed, n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+    )  # fmt: skip
+    return m, status, kept, n_new
+
+
+@njit(cache=True)
+def frame_finish(
+    ti, di, x, p, fwd, hv, age, compensate, vel_rows, r2, r4,
+    d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+    s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source, s_misses,
+    s_confirmed, n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The compiled ``Tracker.update`` from the matches (tracks ``ti``, ascending, with detections ``di``) to the
+    births, in one call: (some match) :func:`update_matched`, then (some track not matched) :func:`age_misses` into
+    ``keep`` (else ``keep`` all True), then (some detection not matched) :func:`birth_rows` into ``idx`` (the
+    exclusion with ``exclusion_m > 0`` and some match). Returns (tracks kept, new tracks)."""
+    nt, nd, m = s_misses.size, d_pos.shape[0], ti.size
     if m:
         update_matched(
             ti, di, x, p, fwd, hv, age, compensate, vel_rows, d_vel, r2, r4,
             d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
-            s_z, s_size, size_t, s_yaw, votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
+            s_z, s_size, s_has_size, s_yaw, s_votes, s_score_sum, s_hits, s_own_hits, s_last_t, s_gt_id, s_source,
             s_misses, s_confirmed, n_confirm,
         )  # fmt: skip
     kept = nt
@@ -605,7 +623,7 @@ def frame_match(
     n_new = 0
     if m < nd:
         n_new = birth_rows(nd, di, d_score, min_score, fv, exclusion_m > 0.0 and m > 0, exclusion_m, x, ti, fwd, idx)
-    return m, status, kept, n_new
+    return kept, n_new
 
 
 @njit(cache=True)

@@ -185,9 +185,10 @@ class Tracker:
         """:meth:`update` on the compiled kernels: the same tracks, ids and report.
 
         A small frame under the euclidean gate (at most ``_ALL_PAIRS_MAX`` pairs) takes two calls around the
-        distances (numpy's ``hypot``): ``frame_start`` (checks, prediction, ``fwd``, gates, offsets) and, when
-        the gated pairs are one-to-one, ``frame_match`` (gate, matched update, misses, births' rows); the
-        assignment of conflicting pairs and larger frames go through :func:`associate`.
+        distances (numpy's ``hypot``): ``frame_start`` (checks, prediction, ``fwd``, gates, offsets) and
+        ``frame_match`` (gate, then when the gated pairs are one-to-one the matched update, misses and births'
+        rows; pairs in conflict go to the assignment and then ``frame_finish`` does those); larger frames go
+        through :func:`associate`.
         """
         cfg = self.cfg
         hv, hs, fv, hv_any, fv_any = self._flags(det, t, has_vel, has_size, from_v2v, self._flag_arrays)
@@ -230,12 +231,23 @@ class Tracker:
                 s.source, s.misses, s.confirmed, self._n_confirm, self._max_misses, self._max_misses_tentative,
                 self._min_score, self._exclusion_m, keep, idx,
             )  # fmt: skip
-            if status != 2:
+            if status != 2:  # the gated pairs are the matches
                 if kept < nt or n_new:
                     s = self._rebuilt(s, det, keep, kept, idx[:n_new], fwd, hv, hs, fv, t, kernels)
                 self._s = s
                 return self._report_compiled(t, kernels, kept > m)
             ti, di = _assign_stages(pairs[0, :m], pairs[1, :m], cost[:m], wide_p[:m], nt, nd, cfg)
+            kept, n_new = kernels.frame_finish(
+                ti, di, s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4,
+                det.pos, det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv,
+                fv_any, self._alpha, t, s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum, s.hits, s.own_hits,
+                s.last_t, s.gt_id, s.source, s.misses, s.confirmed, self._n_confirm, self._max_misses,
+                self._max_misses_tentative, self._min_score, self._exclusion_m, keep, idx,
+            )  # fmt: skip
+            if kept < nt or n_new:
+                s = self._rebuilt(s, det, keep, kept, idx[:n_new], fwd, hv, hs, fv, t, kernels)
+            self._s = s
+            return self._report_compiled(t, kernels, kept > ti.size)
         else:
             ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
