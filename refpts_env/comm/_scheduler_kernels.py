@@ -166,13 +166,15 @@ def walk(
 @njit(cache=True)
 def arrive(
     te, lat, samples, lost, has_lost, measured_at, max_age, now, fidx, dst, bstate, drop_cnt, lost_cnt, pf, pd, pt,
+    expired, loss,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The outcome of fragments ``fidx`` (airtime ends ``te``) at receivers ``dst``, as ``bursts._arrive`` computes
     it when a latency is drawn: each arrival ``te + latency`` (``lat`` without jitter, else ``samples``, row-major
     per fragment and receiver), late if ``arrival - measured_at > max_age``, dropped if late or ``lost``, pending
     if it arrives after ``now``; the state written into ``bstate``, counts per receiver into ``drop_cnt`` (late
     or lost) and ``lost_cnt``, the pending ones (fragment, receiver, arrival) into ``pf``, ``pd``, ``pt`` in
-    row-major order. Returns how many are pending."""
+    row-major order. The sender's counter rows ``expired`` (late, not lost) and ``loss`` (lost) are added to per
+    receiver, as the numpy code's ``+=`` does. Returns (how many are pending, how many were dropped)."""
     n, r_n = te.size, dst.size
     jitter = samples.size > 0
     m = 0
@@ -198,18 +200,28 @@ def arrive(
                 m += 1
             else:
                 bstate[row, dst[r]] = 2  # ARRIVED
-    return m
+    dropped = 0
+    for r in range(r_n):
+        expired[dst[r]] += drop_cnt[r] - lost_cnt[r]  # late but not lost (lost_cnt is 0 without a loss mask)
+        if has_lost:
+            loss[dst[r]] += lost_cnt[r]
+        dropped += drop_cnt[r]
+    return m, dropped
 
 
 @njit(cache=True)
-def collect(state, hi, sizes, present, counts, nbytes, ret):  # pragma: no cover - compiled
+def collect(
+    state, hi, sizes, present, counts, nbytes, ret, sel, deliv_p, deliv_b, newest, measured_at
+):  # fmt: skip  # pragma: no cover - compiled
     """Hand over the ARRIVED fragments of ``state[:hi]`` (fragment x receiver), as ``bursts.collect_bursts`` does:
     per receiver the count and the bytes (``sizes``) of those fragments into ``counts`` and ``nbytes``, the
     fragments RETURNED (DROPPED at a receiver not ``present``), and ``ret`` (hi x receivers) whether each is
-    RETURNED now. Nothing changes (and ``ret`` is not written) when no fragment arrived; returns how many
-    receivers got one."""
+    RETURNED now; the receivers present that got one into ``sel`` (ascending), their counts and bytes added to
+    the sender's rows ``deliv_p`` and ``deliv_b`` and ``measured_at`` raising their ``newest`` (what
+    ``bursts._hand_over`` does per receiver). Nothing changes (and ``ret`` is not written) when no fragment
+    arrived. Returns (fragments handed over or dropped, receivers in ``sel``)."""
     n_rx = state.shape[1]
-    n_dst = 0
+    total = 0
     for d in range(n_rx):
         c = 0
         nb = 0
@@ -219,10 +231,10 @@ def collect(state, hi, sizes, present, counts, nbytes, ret):  # pragma: no cover
                 nb += sizes[f]
         counts[d] = c
         nbytes[d] = nb
-        if c:
-            n_dst += 1
-    if n_dst == 0:
-        return 0
+        total += c
+    if total == 0:
+        return 0, 0
+    n_sel = 0
     for d in range(n_rx):
         new = 3 if present[d] else 4  # RETURNED, or DROPPED: its receiver left before the packets reached it
         for f in range(hi):
@@ -231,4 +243,11 @@ def collect(state, hi, sizes, present, counts, nbytes, ret):  # pragma: no cover
                 s = new
                 state[f, d] = s
             ret[f, d] = s == 3
-    return n_dst
+        if counts[d] and present[d]:
+            sel[n_sel] = d
+            n_sel += 1
+            deliv_p[d] += counts[d]
+            deliv_b[d] += nbytes[d]
+            if measured_at > newest[d]:
+                newest[d] = measured_at
+    return total, n_sel

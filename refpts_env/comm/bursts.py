@@ -317,16 +317,14 @@ def _arrive_compiled(
     fidx = np.arange(f0, f1) if contiguous else frag
     drop_cnt, lost_cnt = np.empty(R, np.int64), np.empty(R, np.int64)
     pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
-    m = kernels.arrive(
+    c_exp, c_loss = ch._c_expired[b.src], ch._c_loss[b.src]  # the sender's rows (views): counted in the kernel
+    m, dropped = kernels.arrive(
         f64(te), float(cfg.latency_s), samples, _NO_LOST if lost is None else lost, lost is not None,
         float(b.measured_at), float(cfg.max_age_s), float(now), fidx, dst, b.state, drop_cnt, lost_cnt, pf, pd, pt,
+        c_exp, c_loss,
     )  # fmt: skip
-    # Late but not lost: lateness counts only for fragments the loss spared.
-    ch._c_expired[b.src, dst] += drop_cnt if lost is None else drop_cnt - lost_cnt
-    if lost is not None:
-        ch._c_loss[b.src, dst] += lost_cnt
     ch._count_bins(b.src, dst, n, n - drop_cnt)
-    b.n_open += n * R - int(drop_cnt.sum())
+    b.n_open += n * R - dropped
     if m:
         b.pend = (
             np.concatenate([b.pend[0], pf[:m]]),
@@ -369,15 +367,21 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
         if hi == 0 or b.n_open == 0:
             continue
         if kernels is not None and hi <= _SMALL_BLOCK:  # compiled: counts, bytes, states and heads in one pass
-            counts_a, nbytes_a = np.empty(b.n_agents, np.int64), np.empty(b.n_agents, np.int64)
-            ret = np.empty((hi, b.n_agents), bool, order="F")
-            if not kernels.collect(b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret):
+            A = b.n_agents
+            counts_a, nbytes_a, sel = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
+            ret = np.empty((hi, A), bool, order="F")
+            s = b.src
+            total, n_sel = kernels.collect(
+                b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret, sel,
+                ch._c_deliv_p[s], ch._c_deliv_b[s], ch._newest_measured[s], float(b.measured_at),
+            )  # fmt: skip
+            if not total:
                 continue
-            counts, nbytes = counts_a.tolist(), nbytes_a.tolist()
-            for dst in [d for d, k in enumerate(counts) if k]:
-                b.n_open -= counts[dst]
-                if present[dst]:  # (the kernel dropped what reached a receiver that left)
-                    _hand_over(ch, b, dst, ret, counts[dst], nbytes[dst], out)
+            b.n_open -= total  # (the kernel dropped what reached a receiver that left, and counted the rest)
+            if n_sel:
+                nbytes = nbytes_a.tolist()
+                for dst in sel[:n_sel].tolist():
+                    out.append(_delivery(b, dst, ret[:, dst], nbytes[dst]))
             continue
         blk = b.state[:hi]  # a view: column-major, one column per receiver
         arrived = blk == ARRIVED
