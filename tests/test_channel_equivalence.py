@@ -328,3 +328,86 @@ def test_fingerprints_without_the_compiled_arrival(name: str, monkeypatch: pytes
     """The fingerprinted scenarios with sized payloads give the same digest on the numpy arrival."""
     monkeypatch.setattr(bursts, "scheduler_kernels", lambda: None)
     assert run_scenario(name) == FINGERPRINTS[name]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_pairwise_sum_equals_numpy_sum(seed: int) -> None:
+    """_scheduler_kernels.pairwise_sum adds a slice in numpy's order: the float ``np.sum`` returns, at every
+    length around its block boundaries (8, 128 and their halvings), signed zeros and wide magnitudes included."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import _scheduler_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    lengths = [0, 1, 2, 7, 8, 9, 15, 16, 17, 127, 128, 129, 135, 136, 255, 256, 257, 1000, 1031, 4100]
+    for n in lengths + rng.integers(0, 3000, 60).tolist():
+        for kind in range(3):
+            if kind == 0:
+                a = rng.random(n + 5) * 10.0 ** rng.uniform(-12, 6, n + 5)
+            elif kind == 1:
+                a = rng.normal(0.0, 1.0, n + 5) * 10.0 ** rng.integers(-3, 4, n + 5)
+            else:
+                a = np.where(rng.random(n + 5) < 0.5, -0.0, 0.0)
+            lo = int(rng.integers(0, 5))
+            ref = float(0.0 + a[lo : lo + n].copy().sum())
+            got = kern.pairwise_sum(a, lo, n)
+            assert np.float64(got).tobytes() == np.float64(ref).tobytes(), (n, kind, lo)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_compiled_commit_equals_the_python_commit(seed: int) -> None:
+    """_scheduler_kernels.commit groups and counts the walked rows as scheduler._commit does: the same groups
+    (items in order, rows in schedule order), fragments, starts, ends, dead rows and counters, bit for bit."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import _scheduler_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    n_st, n_items = int(rng.integers(1, 6)), int(rng.integers(1, 7))
+    st_of = rng.integers(0, n_st, n_items)
+    n = int(rng.integers(1, 300))
+    item = np.sort(rng.integers(0, n_items, n))  # rows come item after item, as _rows gathers them
+    frag = np.zeros(n, np.int64)
+    for ii in range(n_items):
+        sel = item == ii
+        frag[sel] = np.sort(rng.choice(10 * n, sel.sum(), replace=False))
+    air = rng.integers(45, 1443, n).astype(np.float64)
+    m = int(rng.integers(1, n + 1))
+    # Schedule order: per item its rows in queue order, items interleaved at random (a round robin's order).
+    out_r = np.empty(n, np.int64)
+    nxt = {ii: iter(np.flatnonzero(item == ii).tolist()) for ii in range(n_items)}
+    keys = rng.permutation(np.repeat(np.arange(n_items), np.bincount(item, minlength=n_items)))
+    out_r[:] = [next(nxt[int(x)]) for x in keys]
+    out_e = np.cumsum(rng.uniform(1e-4, 3e-3, n)) + rng.uniform(0.0, 100.0)
+    out_s = out_e - rng.uniform(1e-4, 3e-3, n)
+    # Reference: _commit's grouping and counters.
+    rows, ss_all, es_all = out_r[:m], out_s[:m], out_e[:m]
+    perm = np.argsort(item[rows], kind="stable")
+    ref_sent_p, ref_sent_b = np.zeros(n_st, np.int64), np.zeros(n_st, np.int64)
+    ref_air, ref_last = np.zeros(n_st), np.full(n_st, -math.inf)
+    groups = []
+    for ii in np.unique(item[rows]).tolist():
+        g = perm[item[rows][perm] == ii]
+        rs, ss, es = rows[g], ss_all[g], es_all[g]
+        s = int(st_of[ii])
+        groups.append((ii, frag[rs].tolist(), ss.tolist(), es.tolist()))
+        ref_sent_p[s] += int(rs.size)
+        ref_sent_b[s] += int(air[rs].sum())
+        ref_air[s] += float((es - ss).sum())
+        ref_last[s] = max(ref_last[s], float(es[-1]))
+    alive = np.ones(n, bool)
+    gi, gb = np.empty(n_items, np.int64), np.empty(n_items + 1, np.int64)
+    frag_p, start_p, end_p = np.empty(n, np.int64), np.empty(n), np.empty(n)
+    sent_p, sent_b = np.zeros(n_st, np.int64), np.zeros(n_st, np.int64)
+    airtime, last = np.zeros(n_st), np.full(n_st, -math.inf)
+    ng = kern.commit(
+        m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, frag_p, start_p, end_p,
+        sent_p, sent_b, airtime, last,
+    )  # fmt: skip
+    got = [
+        (int(gi[g]), frag_p[gb[g] : gb[g + 1]].tolist(), start_p[gb[g] : gb[g + 1]].tolist(),
+         end_p[gb[g] : gb[g + 1]].tolist())
+        for g in range(ng)
+    ]  # fmt: skip
+    assert got == groups
+    assert alive.tolist() == [i not in set(rows.tolist()) for i in range(n)]
+    assert sent_p.tolist() == ref_sent_p.tolist() and sent_b.tolist() == ref_sent_b.tolist()
+    assert airtime.tobytes() == ref_air.tobytes() and last.tobytes() == ref_last.tobytes()

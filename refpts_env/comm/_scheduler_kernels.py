@@ -251,3 +251,85 @@ def collect(
             if measured_at > newest[d]:
                 newest[d] = measured_at
     return total, n_sel
+
+
+@njit(cache=True, error_model="numpy")
+def pairwise_sum(a, lo, n):  # pragma: no cover - compiled
+    """``a[lo:lo + n].sum()`` as numpy sums a contiguous float64 array: plainly below 8 terms, with 8 accumulators
+    up to 128, halves (at a multiple of 8) beyond; the same additions in the same order, so the same float."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+        i = 8
+        while i < n - (n % 8):
+            j = lo + i
+            r0 += a[j]
+            r1 += a[j + 1]
+            r2 += a[j + 2]
+            r3 += a[j + 3]
+            r4 += a[j + 4]
+            r5 += a[j + 5]
+            r6 += a[j + 6]
+            r7 += a[j + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return pairwise_sum(a, lo, n2) + pairwise_sum(a, lo + n2, n - n2)
+
+
+@njit(cache=True, error_model="numpy")
+def commit(
+    m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, frag_p, start_p, end_p,
+    sent_p, sent_b, airtime, last_end,
+):  # fmt: skip  # pragma: no cover - compiled
+    """The bookkeeping of ``scheduler._commit`` for the ``m`` rows :func:`walk` put on air (``out_r``, in schedule
+    order, with their starts and ends): the rows grouped by item in item order, each group in schedule order
+    (a stable counting sort; their fragments, starts and ends into ``frag_p``, ``start_p``, ``end_p``, group
+    ``g`` of item ``gi[g]`` at ``[gb[g], gb[g + 1])``), the rows no longer ``alive``, and per group its
+    station's (``st_of[item]``) counters: rows and on-air bytes sent (integers), airtime (``(ends -
+    starts).sum()`` in numpy's order) and the last end. Returns the number of groups; the items' own state
+    (``tx_end``, cursor, packets) is the caller's."""
+    n_items = gb.size - 1
+    cnt = np.zeros(n_items + 1, np.int64)
+    for i in range(m):
+        cnt[item[out_r[i]] + 1] += 1
+    for ii in range(n_items):
+        cnt[ii + 1] += cnt[ii]
+    pos = cnt[:n_items].copy()
+    air_p, dur = np.empty(m), np.empty(m)
+    for i in range(m):
+        j = out_r[i]
+        p = pos[item[j]]
+        pos[item[j]] += 1
+        frag_p[p] = frag[j]
+        start_p[p] = out_s[i]
+        end_p[p] = out_e[i]
+        air_p[p] = air[j]
+        dur[p] = out_e[i] - out_s[i]
+        alive[j] = False
+    ng = 0
+    gb[0] = 0
+    for ii in range(n_items):
+        a, b = cnt[ii], cnt[ii + 1]
+        if b == a:
+            continue
+        gi[ng] = ii
+        gb[ng + 1] = b
+        ng += 1
+        s = st_of[ii]
+        sent_p[s] += b - a
+        sent_b[s] += np.int64(0.0 + pairwise_sum(air_p, a, b - a))  # integral floats: exact
+        airtime[s] += 0.0 + pairwise_sum(dur, a, b - a)
+        if end_p[b - 1] > last_end[s]:
+            last_end[s] = end_p[b - 1]
+    return ng

@@ -339,6 +339,7 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
     ist, fst = np.zeros(5, np.int64), np.zeros(4)
     lat, max_age = float(cfg.latency_s), float(cfg.max_age_s)
     walk = kernels.walk
+    grp: tuple[np.ndarray, ...] | None = None  # the commit's work arrays, made on the first commit
     init = True
     while True:
         code = walk(
@@ -359,11 +360,18 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
             continue
         if m == 0:
             return False
-        order = out_r[:m].copy()
-        _commit(ch, r, order, out_s[:m].copy(), out_e[:m].copy())
-        alive[order] = False
+        if grp is None:
+            ni = len(r.items)
+            st_of = np.array([it.src for it in r.items], np.int64)  # type: ignore[attr-defined]
+            grp = np.empty(ni, np.int64), np.empty(ni + 1, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n)
+        gi, gb, frag_p, start_p, end_p = grp
+        ng = kernels.commit(
+            m, out_r, out_s, out_e, r.item, r.frag, r.air, st_of, alive, gi, gb, frag_p, start_p, end_p,
+            ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
+        )  # fmt: skip
+        _commit_items(ch, r, ng, gi, gb, frag_p, start_p, end_p)
         ch._busy_until[k] = out_e[m - 1]
-        ch._last_served[k] = st[order[-1]]
+        ch._last_served[k] = st[out_r[m - 1]]
         if code == kernels.STOPPED and fst[1] > t:
             return False
         init = True
@@ -510,6 +518,33 @@ def _commit(ch: Channel, r: _Rows, rows: np.ndarray, start: np.ndarray, end: np.
         ch._c_sent_b[s] += int(r.air[rs].sum())
         ch._c_airtime[s] += float((es - ss).sum())
         ch._last_end[s] = max(ch._last_end[s], float(es[-1]))
+    _trim(ch)
+
+
+def _commit_items(
+    ch: Channel,
+    r: _Rows,
+    ng: int,
+    gi: np.ndarray,
+    gb: np.ndarray,
+    frag_p: np.ndarray,
+    start_p: np.ndarray,
+    end_p: np.ndarray,
+) -> None:
+    """The items' part of :func:`_commit` after :func:`refpts_env.comm._scheduler_kernels.commit` grouped the rows
+    and counted them: each burst's ends and cursor, each packet on air."""
+    bounds = gb[: ng + 1].tolist()
+    for g, ii in enumerate(gi[:ng].tolist()):
+        a, b = bounds[g], bounds[g + 1]
+        it = r.items[ii]
+        if isinstance(it, Burst):
+            it.tx_end[frag_p[a:b]] = end_p[a:b]
+            it.cursor = int(frag_p[b - 1]) + 1
+        else:
+            p: _Pkt = it  # type: ignore[assignment]
+            p.tx_start, p.tx_end = float(start_p[a]), float(end_p[a])
+            ch._queues[p.src].remove(p)
+            ch._on_air.append(p)
     _trim(ch)
 
 
