@@ -333,3 +333,77 @@ def commit(
         if end_p[b - 1] > last_end[s]:
             last_end[s] = end_p[b - 1]
     return ng
+
+
+#: Kinds of the queue entries :func:`walk_discarding` reads.
+Q_OTHER, Q_CLEAN, Q_GONE = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy")
+def walk_discarding(
+    init, alive, off, st, busy, last, n_st, t, svc, meas, lat, max_age,
+    rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+    item, frag, air, q_item, q_meas, q_kind, q_min_air, q_c, q_e, q_lo, q_hi, log_q, log_a, expired_tx,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`walk`, doing the common discards itself instead of returning DISCARD for them.
+
+    The queues of the walked stations are the entries ``q_lo[s]:q_hi[s]`` of station ``s`` in queue order:
+    the gathered item ``q_item`` (-1 if none of its rows was gathered), its measurement time, its kind
+    (Q_CLEAN: a burst none of whose waiting fragments ``[q_c, q_e)`` was discarded, Q_GONE: a burst with
+    nothing waiting, Q_OTHER: anything else), and its smallest on-air size ``q_min_air``. ``scheduler._discard``
+    of row ``j`` turns, for the entries from ``j``'s item on with its measurement time, into slices
+    ``[max(c, f0) or c, e)`` when each of them is Q_GONE, or Q_CLEAN and at least as long as the row: then
+    the slice goes into the log (``log_q``, ``log_a``; the caller writes the bursts' arrays), its rows die
+    (what ``_still_waiting`` finds), ``expired_tx[s]`` counts them, and the walk resumes as ``_serve_compiled``
+    resumes it. Otherwise DISCARD is returned as by :func:`walk`. The log's length goes into ``ist[5]``."""
+    n_log = 0
+    while True:
+        code = walk(
+            init, alive, off, st, busy, last, n_st, t, svc, meas, lat, max_age,
+            rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+        )  # fmt: skip
+        if code != DISCARD:
+            break
+        j = ist[4]
+        s = st[j]
+        q0 = -1
+        for q in range(q_lo[s], q_hi[s]):
+            if q_item[q] == item[j]:
+                q0 = q
+                break
+        if q0 < 0:
+            break
+        ok = True
+        for q in range(q0, q_hi[s]):
+            if q_meas[q] != meas[j] or q_kind[q] == Q_GONE:
+                continue
+            if q_kind[q] != Q_CLEAN or not q_min_air[q] >= air[j]:
+                ok = False
+                break
+        if not ok:
+            break
+        f0 = frag[j]
+        n = 0
+        for q in range(q0, q_hi[s]):
+            if q_meas[q] != meas[j] or q_kind[q] == Q_GONE:
+                continue
+            c, e = q_c[q], q_e[q]
+            a = c
+            if q == q0 and f0 > c:
+                a = f0
+            if a >= e:
+                continue
+            log_q[n_log] = q
+            log_a[n_log] = a
+            n_log += 1
+            n += e - a
+            q_kind[q] = Q_GONE if a == c else Q_OTHER
+            ii = q_item[q]
+            if ii >= 0:
+                for i in range(alive.size):
+                    if alive[i] and item[i] == ii and frag[i] >= a:
+                        alive[i] = False
+        expired_tx[s] += n
+        init = ist[3] == 0  # nothing walked yet: start over (the medium's start may move)
+    ist[5] = n_log
+    return code

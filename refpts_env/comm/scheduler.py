@@ -336,16 +336,21 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
     rows_of, out_r = np.empty(n, np.int64), np.empty(n, np.int64)
     out_s, out_e = np.empty(n), np.empty(n)
     lo, hi, ptr, act, still = (np.empty(n_st, np.int64) for _ in range(5))
-    ist, fst = np.zeros(5, np.int64), np.zeros(4)
+    ist, fst = np.zeros(6, np.int64), np.zeros(4)
     lat, max_age = float(cfg.latency_s), float(cfg.max_age_s)
-    walk = kernels.walk
+    walk = kernels.walk_discarding
     grp: tuple[np.ndarray, ...] | None = None  # the commit's work arrays, made on the first commit
+    qt = _QueueTable(ch, ch._servers[k], r, kernels)
     init = True
     while True:
         code = walk(
             init, alive, off, st, float(ch._busy_until[k]), int(ch._last_served[k]), n_st, t, svc, meas, lat, max_age,
             rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+            r.item, r.frag, r.air, qt.item, qt.meas, qt.kind, qt.min_air, qt.c, qt.e, qt.lo, qt.hi, qt.log_q, qt.log_a,
+            ch._c_expired_tx,
         )  # fmt: skip
+        if ist[5]:
+            qt.apply(ch, int(ist[5]))
         if code == kernels.NO_ROWS:
             return True
         if code == kernels.AFTER_T:
@@ -356,6 +361,7 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
             _discard(ch, r, j)
             mine = np.flatnonzero(alive & (st == st[j]))
             alive[mine] = _still_waiting(ch, r, mine)
+            qt = _QueueTable(ch, ch._servers[k], r, kernels)  # the queues changed: read them again
             init = m == 0  # nothing walked yet: start over (the medium's start may move)
             continue
         if m == 0:
@@ -375,6 +381,50 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
         if code == kernels.STOPPED and fst[1] > t:
             return False
         init = True
+
+
+class _QueueTable:
+    """The queues of one server's stations as :func:`refpts_env.comm._scheduler_kernels.walk_discarding` reads
+    them (entries of station ``s`` at ``lo[s]:hi[s]``, in queue order), and the discards it logs."""
+
+    def __init__(self, ch: Channel, stations: tuple[int, ...], r: _Rows, kernels: ModuleType) -> None:
+        o = ch.cfg.overhead_bytes
+        gathered = {id(it): i for i, it in enumerate(r.items)}
+        n_q = sum(len(ch._queues[s]) for s in stations)
+        self.entries: list[Burst | None] = []
+        self.item = np.full(n_q, -1, np.int64)
+        self.meas, self.min_air = np.zeros(n_q), np.zeros(n_q)
+        self.kind = np.full(n_q, kernels.Q_OTHER, np.int64)
+        self.c, self.e = np.zeros(n_q, np.int64), np.zeros(n_q, np.int64)
+        self.lo, self.hi = np.zeros(ch.n_agents, np.int64), np.zeros(ch.n_agents, np.int64)
+        q = 0
+        for s in stations:
+            self.lo[s] = q
+            for it in ch._queues[s]:
+                self.item[q] = gathered.get(id(it), -1)
+                self.meas[q] = it.measured_at  # type: ignore[attr-defined]
+                if isinstance(it, Burst):
+                    self.entries.append(it)
+                    c, e = it.cursor, it.end
+                    self.c[q], self.e[q] = c, e
+                    self.min_air[q] = it.payload.size_range()[0] + o
+                    if not it.has_waiting:
+                        self.kind[q] = kernels.Q_GONE
+                    elif not it.discarded[c:e].any():
+                        self.kind[q] = kernels.Q_CLEAN
+                else:
+                    self.entries.append(None)
+                q += 1
+            self.hi[s] = q
+        self.log_q, self.log_a = np.empty(n_q, np.int64), np.empty(n_q, np.int64)
+
+    def apply(self, ch: Channel, n_log: int) -> None:
+        """Discard the logged slices of the bursts (as :func:`_discard` does), then drop emptied heads."""
+        for q, a in zip(self.log_q[:n_log].tolist(), self.log_a[:n_log].tolist(), strict=True):
+            b = self.entries[q]
+            b.discarded[a : b.end] = True  # type: ignore[union-attr]
+            b.tx_end[a : b.end] = -np.inf  # type: ignore[union-attr]
+        _trim(ch)
 
 
 def _next_offer(off: np.ndarray, start0: float) -> float:
