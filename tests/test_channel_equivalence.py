@@ -411,3 +411,43 @@ def test_compiled_commit_equals_the_python_commit(seed: int) -> None:
     assert alive.tolist() == [i not in set(rows.tolist()) for i in range(n)]
     assert sent_p.tolist() == ref_sent_p.tolist() and sent_b.tolist() == ref_sent_b.tolist()
     assert airtime.tobytes() == ref_air.tobytes() and last.tobytes() == ref_last.tobytes()
+
+
+def test_new_burst_has_the_constructors_state() -> None:
+    """bursts.new_burst (one dict update) holds what the dataclass constructor and __post_init__ set."""
+    from refpts_env.comm.bursts import new_burst
+
+    for n_keep in (0, 1, 5):
+        pay = _payload(5, np.random.default_rng(n_keep))
+        ref, fast = Burst(2, 9, pay, 0.25, 0.3, 4, 3, n_keep), new_burst(2, 9, pay, 0.25, 0.3, 4, 3, n_keep)
+        assert list(vars(fast)) == list(vars(ref))
+        for k, v in vars(ref).items():
+            w = vars(fast)[k]
+            if isinstance(v, tuple):
+                assert [(x.dtype, x.shape) for x in w] == [(x.dtype, x.shape) for x in v]
+            elif isinstance(v, np.ndarray):
+                assert (w.dtype, w.shape, w.flags.f_contiguous, w.tobytes()) == (
+                    v.dtype, v.shape, v.flags.f_contiguous, v.tobytes()
+                )  # fmt: skip
+            else:
+                assert w is v or w == v, k
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_bisection_equals_the_python_bisection(seed: int) -> None:
+    """_scheduler_kernels.largest_at_most finds what scheduler._largest_at_most finds, values at, between and
+    beyond the prefix sums included."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import _scheduler_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    p = _payload(int(rng.integers(1, 400)), rng)
+    cum = p.prefix_bytes()
+    for _ in range(200):
+        o = int(rng.choice([0, 44]))
+        lo = int(rng.integers(0, p.n_fragments))
+        hi = int(rng.integers(lo + 1, p.n_fragments + 1))
+        g = cum[lo:hi] + o * np.arange(lo, hi)
+        value = float(rng.choice([rng.choice(g), rng.choice(g) + 0.5, rng.choice(g) - 0.5, g[0] - 1.0, g[-1] + 9.0]))
+        want = scheduler._largest_at_most(cum, o, value, lo, hi)
+        assert kern.largest_at_most(cum, o, value, lo, hi) == want

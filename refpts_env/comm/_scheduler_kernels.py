@@ -407,3 +407,19 @@ def walk_discarding(
         init = ist[3] == 0  # nothing walked yet: start over (the medium's start may move)
     ist[5] = n_log
     return code
+
+
+@njit(cache=True, error_model="numpy")
+def largest_at_most(cum, o, value, lo, hi):  # pragma: no cover - compiled
+    """``scheduler._largest_at_most``: the largest ``x`` in ``[lo, hi - 1]`` with ``cum[x] + o x <= value`` (``lo``
+    if none), by the same bisection (integers compared with the float ``value`` as numpy compares them)."""
+    a, b = lo, hi - 1
+    if cum[a] + o * a > value:
+        return lo
+    while a < b:
+        m = (a + b + 1) // 2
+        if cum[m] + o * m <= value:
+            a = m
+        else:
+            b = m - 1
+    return a

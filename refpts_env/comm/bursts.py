@@ -114,6 +114,30 @@ class Burst:
         return not self.has_waiting and self.resolved >= self.cursor and self.n_open == 0
 
 
+def new_burst(
+    src: int,
+    pid: int,
+    payload: SizedPayload,
+    measured_at: float,
+    offered_at: float,
+    seq: int,
+    n_agents: int,
+    n_keep: int,
+) -> Burst:
+    """``Burst(src, pid, payload, measured_at, offered_at, seq, n_agents, n_keep)``: the same instance state in
+    one dict update, without the field defaults (seven arrays) that ``__post_init__`` replaces at once."""
+    b = object.__new__(Burst)
+    n = n_keep
+    b.__dict__.update(
+        src=src, pid=pid, payload=payload, measured_at=measured_at, offered_at=offered_at, seq=seq,
+        n_agents=n_agents, n_keep=n_keep, cursor=0, end=n, resolved=0, n_open=0,
+        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=np.full(n, np.inf),
+        discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
+        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)),
+    )  # fmt: skip
+    return b
+
+
 @dataclass(frozen=True, eq=False)
 class PayloadDelivery:
     """What of one sized payload has reached one receiver so far.
@@ -422,4 +446,4 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     return out
 
 
-__all__ = ["Burst", "PayloadDelivery", "collect_bursts", "resolve_bursts"]
+__all__ = ["Burst", "PayloadDelivery", "collect_bursts", "new_burst", "resolve_bursts"]

@@ -67,7 +67,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from refpts_env.comm.bursts import Burst, PayloadDelivery, collect_bursts, resolve_bursts
+from refpts_env.comm.bursts import Burst, PayloadDelivery, collect_bursts, new_burst, resolve_bursts
 from refpts_env.comm.channel_config import _TRUNC_SIGMAS, DROP_CAUSES, ChannelConfig, ChannelError, Delivery
 from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.loss import make_loss_model
@@ -244,7 +244,7 @@ class Channel:
             cfg = self.cfg
             limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
             keep = min(n, payload.fragments_within(limit_b, cfg.overhead_bytes) + 1)
-            b = Burst(src, pid, payload, float(measured_at), now, self._seq, self.n_agents, keep)
+            b = new_burst(src, pid, payload, float(measured_at), now, self._seq, self.n_agents, keep)
             self._seq += n
             self._queues[src].append(b)  # type: ignore[arg-type]
             self._bursts.append(b)

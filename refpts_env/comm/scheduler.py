@@ -709,7 +709,11 @@ def _tail_to_drop(b: Burst, excess: float, o: int) -> int:
     # On-air bytes of fragments [x, e) are g(e) - g(x), g(x) = cum[x] + o x increasing: the largest x
     # with g(x) <= g(e) - excess keeps the most.
     g_e = float(b.cum[e] + o * e)
-    x = _largest_at_most(b.cum, o, g_e - excess, c, e)
+    kernels = scheduler_kernels()
+    if kernels is not None:  # the same bisection, compiled
+        x = int(kernels.largest_at_most(b.cum, o, g_e - excess, c, e))
+    else:
+        x = _largest_at_most(b.cum, o, g_e - excess, c, e)
     b.end = x
     return e - x
 
