@@ -451,3 +451,27 @@ def test_compiled_bisection_equals_the_python_bisection(seed: int) -> None:
         value = float(rng.choice([rng.choice(g), rng.choice(g) + 0.5, rng.choice(g) - 0.5, g[0] - 1.0, g[-1] + 9.0]))
         want = scheduler._largest_at_most(cum, o, value, lo, hi)
         assert kern.largest_at_most(cum, o, value, lo, hi) == want
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_frontier_equals_the_numpy_frontier(seed: int) -> None:
+    """_scheduler_kernels.frontier finds resolve_bursts' numpy frontier and undiscarded fragments: airtimes
+    ending exactly at ``now``, none or all ended, discarded ones (-inf) anywhere."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import _scheduler_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    for _ in range(300):
+        f = int(rng.integers(1, 60))
+        tx_end = np.sort(rng.choice([0.5, 1.0, 1.5, 2.0], f) + rng.choice([0.0, 0.25], f))
+        gone = rng.random(f) < rng.choice([0.0, 0.3, 1.0])
+        tx_end[gone] = -np.inf
+        lo = int(rng.integers(0, f))
+        hi = int(rng.integers(lo + 1, f + 1))
+        now = float(rng.choice([0.4, 1.0, 1.25, 2.25, 3.0]))
+        done = tx_end[lo:hi] <= now
+        k = hi if done[-1] else lo + int(np.argmin(done))
+        want = (lo + np.flatnonzero(~gone[lo:k])).tolist()
+        fidx = np.empty(hi - lo, np.int64)
+        got_k, n = kern.frontier(tx_end, gone, lo, hi, now, fidx)
+        assert (got_k, fidx[:n].tolist()) == (k, want)

@@ -423,3 +423,22 @@ def largest_at_most(cum, o, value, lo, hi):  # pragma: no cover - compiled
         else:
             b = m - 1
     return a
+
+
+@njit(cache=True, error_model="numpy")
+def frontier(tx_end, discarded, lo, hi, now, fidx):  # pragma: no cover - compiled
+    """What ``bursts.resolve_bursts`` finds in ``[lo, hi)``: ``k``, ``hi`` if the last airtime ended by ``now``,
+    else the first fragment whose airtime did not (``argmin`` of ``tx_end <= now``), and the fragments of
+    ``[lo, k)`` not discarded, ascending, into ``fidx``. Returns (k, their number)."""
+    if tx_end[hi - 1] <= now:
+        k = hi
+    else:
+        k = lo
+        while tx_end[k] <= now:
+            k += 1
+    n = 0
+    for f in range(lo, k):
+        if not discarded[f]:
+            fidx[n] = f
+            n += 1
+    return k, n

@@ -199,35 +199,48 @@ def _delivery(b: Burst, dst: int, head: np.ndarray, new_bytes: int) -> PayloadDe
 def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
     """Decide range, loss and arrival of every fragment whose airtime ended by ``now``."""
     cfg = ch.cfg
-    idx = np.arange(ch.n_agents)
+    A = ch.n_agents
     lossy_model = cfg.loss.model != "none"
     radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
-    far = np.full(ch.n_agents, np.inf)
-    # A sender's receivers, their distances and its out-of-range ones are the same for all its bursts.
+    kernels = scheduler_kernels()
+    # A sender's receivers, their distances and its out-of-range ones are the same for all its bursts; every
+    # sender's at once, on first use (row s: what ``present & (idx != s)`` and ``dist <= range`` give for s).
     links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+    rows: tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]] | None = None
     for b in ch._bursts:
         lo, hi = b.resolved, b.cursor
         if hi <= lo:
             continue
-        done = b.tx_end[lo:hi] <= now
-        k = hi if done[-1] else lo + int(np.argmin(done))
-        if k == lo:
-            continue
-        b.resolved = k
-        gone = b.discarded[lo:k]
-        # The fragments to decide: a slice when none was discarded (no index array of a whole map).
-        frag: np.ndarray | slice = lo + np.flatnonzero(~gone) if gone.any() else slice(lo, k)
-        n = frag.size if isinstance(frag, np.ndarray) else k - lo
+        if kernels is not None and hi - lo <= _SMALL_BLOCK:  # the frontier and the fragments before it, one pass
+            fidx = np.empty(hi - lo, np.int64)
+            k, n = kernels.frontier(b.tx_end, b.discarded, lo, hi, now, fidx)
+            if k == lo:
+                continue
+            b.resolved = k
+            # The fragments to decide: a slice when none was discarded (no index array of a whole map).
+            frag: np.ndarray | slice = slice(lo, k) if n == k - lo else fidx[:n]
+        else:
+            done = b.tx_end[lo:hi] <= now
+            k = hi if done[-1] else lo + int(np.argmin(done))
+            if k == lo:
+                continue
+            b.resolved = k
+            gone = b.discarded[lo:k]
+            frag = lo + np.flatnonzero(~gone) if gone.any() else slice(lo, k)
+            n = frag.size if isinstance(frag, np.ndarray) else k - lo
         if n == 0:
             continue
         link = links.get(b.src)
         if link is None:
-            rx = present & (idx != b.src)
-            dist = ch._dist[b.src] if ch._pos_known[b.src] else far
-            in_range = rx & (dist <= cfg.comm_range_m)
-            oor = rx & ~in_range
-            dst_s = idx[in_range]
-            link = links[b.src] = (dst_s, dist[dst_s], oor if oor.any() else None)
+            if rows is None:
+                dist_all = np.where(ch._pos_known[:, None], ch._dist, np.inf)
+                rx_all = present[None, :] & ~np.eye(A, dtype=bool)
+                in_all = rx_all & (dist_all <= cfg.comm_range_m)
+                oor_all = rx_all & ~in_all
+                rows = dist_all, in_all, oor_all, oor_all.any(axis=1).tolist()
+            dist_all, in_all, oor_all, oor_any = rows
+            dst_s = np.flatnonzero(in_all[b.src])
+            link = links[b.src] = (dst_s, dist_all[b.src][dst_s], oor_all[b.src] if oor_any[b.src] else None)
         dst, dist_dst, oor = link
         if oor is not None:
             ch._c_oor[b.src, oor] += n  # their state stays UNDECIDED: never handed over
