@@ -273,7 +273,10 @@ def _random_traffic(seed: int, grid: bool = False) -> str:
             for p in ch.payload_deliveries():
                 h.update(repr((p.src, p.dst, p.pid, p.new_bytes)).encode() + p.head.tobytes())
             r = ch.frame_report()
-            for name in ("packets_sent", "bytes_sent", "dropped_queue", "dropped_expired_tx", "airtime_s"):
+            for name in (
+                "packets_sent", "bytes_sent", "dropped_queue", "dropped_expired_tx", "airtime_s", "packets_delivered",
+                "bytes_delivered", "dropped_loss", "dropped_expired", "dropped_out_of_range", "aoi",
+            ):  # fmt: skip
                 h.update(np.asarray(getattr(r, name)).tobytes())
     return h.hexdigest()
 
@@ -475,3 +478,13 @@ def test_compiled_frontier_equals_the_numpy_frontier(seed: int) -> None:
         fidx = np.empty(hi - lo, np.int64)
         got_k, n = kern.frontier(tx_end, gone, lo, hi, now, fidx)
         assert (got_k, fidx[:n].tolist()) == (k, want)
+
+
+@pytest.mark.parametrize("grid", [False, True])
+@pytest.mark.parametrize("seed", range(20))
+def test_big_block_hand_over_equals_the_small_block_one(seed: int, grid: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """collect_bursts' big-block passes (whole columns at once when every fragment arrived together) hand over
+    what the small-block reduction or kernel hands over: the same heads, bytes, states and counters."""
+    small = _random_traffic(seed, grid)
+    monkeypatch.setattr(bursts, "_SMALL_BLOCK", 0)  # every block big (and numpy's arrival and frontier)
+    assert _random_traffic(seed, grid) == small

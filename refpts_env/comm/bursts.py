@@ -220,8 +220,8 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
             # The fragments to decide: a slice when none was discarded (no index array of a whole map).
             frag: np.ndarray | slice = slice(lo, k) if n == k - lo else fidx[:n]
         else:
-            done = b.tx_end[lo:hi] <= now
-            k = hi if done[-1] else lo + int(np.argmin(done))
+            # ``done = tx_end[lo:hi] <= now`` is needed only when its last entry is False (then the first False).
+            k = hi if b.tx_end[hi - 1] <= now else lo + int(np.argmin(b.tx_end[lo:hi] <= now))
             if k == lo:
                 continue
             b.resolved = k
@@ -374,13 +374,13 @@ _NO_SAMPLES = np.zeros(0)
 _NO_LOST = np.zeros((0, 0), bool)
 
 
-def _hand_over(ch: Channel, b: Burst, dst: int, ret: np.ndarray, k: int, nb: int, out: list[PayloadDelivery]) -> None:
-    """Count ``k`` fragments (``nb`` bytes) of ``b`` handed to ``dst``; append its delivery (head ``ret[:, dst]``)."""
+def _hand_over(ch: Channel, b: Burst, dst: int, head: np.ndarray, k: int, nb: int, out: list[PayloadDelivery]) -> None:
+    """Count ``k`` fragments (``nb`` bytes) of ``b`` handed to ``dst``; append its delivery (head ``head``)."""
     ch._c_deliv_p[b.src, dst] += k
     ch._c_deliv_b[b.src, dst] += nb
     if b.measured_at > ch._newest_measured[b.src, dst]:
         ch._newest_measured[b.src, dst] = b.measured_at
-    out.append(_delivery(b, dst, ret[:, dst], nb))
+    out.append(_delivery(b, dst, head, nb))
 
 
 def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[PayloadDelivery]:
@@ -438,6 +438,18 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
                 got = arrived[:, d]
                 counts[d] = k = int(np.count_nonzero(got))
                 nbytes[d] = int(b.cum[hi]) if k == hi else int(b.payload.sizes[:hi][got].sum())
+            if all(counts[d] == hi for d in dsts):
+                # Every fragment arrived at once at each receiver that got one: their columns turn RETURNED
+                # (DROPPED: the receiver left) whole and their heads are all True, as the passes below give.
+                heads = np.ones((hi, len(dsts)), bool, order="F")
+                for i, dst in enumerate(dsts):
+                    b.n_open -= hi
+                    if not present[dst]:
+                        blk[:, dst] = DROPPED
+                        continue
+                    blk[:, dst] = RETURNED
+                    _hand_over(ch, b, dst, heads[:, i], hi, nbytes[dst], out)
+                continue
         blk += arrived.view(np.int8)  # ARRIVED -> RETURNED, every receiver at once
         ret = blk == RETURNED  # fresh each call: its columns are the deliveries' heads
         for dst in dsts:
@@ -446,7 +458,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             if not present[dst]:  # its receiver left before the packets reached it
                 blk[:, dst][arrived[:, dst]] = DROPPED
                 continue
-            _hand_over(ch, b, dst, ret, k, nbytes[dst], out)
+            _hand_over(ch, b, dst, ret[:, dst], k, nbytes[dst], out)
     keep = []
     for b in ch._bursts:
         if not b.done:
