@@ -390,32 +390,38 @@ class _QueueTable:
     def __init__(self, ch: Channel, stations: tuple[int, ...], r: _Rows, kernels: ModuleType) -> None:
         o = ch.cfg.overhead_bytes
         gathered = {id(it): i for i, it in enumerate(r.items)}
-        n_q = sum(len(ch._queues[s]) for s in stations)
         self.entries: list[Burst | None] = []
-        self.item = np.full(n_q, -1, np.int64)
-        self.meas, self.min_air = np.zeros(n_q), np.zeros(n_q)
-        self.kind = np.full(n_q, kernels.Q_OTHER, np.int64)
-        self.c, self.e = np.zeros(n_q, np.int64), np.zeros(n_q, np.int64)
-        self.lo, self.hi = np.zeros(ch.n_agents, np.int64), np.zeros(ch.n_agents, np.int64)
-        q = 0
+        item, meas, kind, min_air, c_l, e_l = [], [], [], [], [], []  # built as lists: one array each at the end
+        lo, hi = [0] * ch.n_agents, [0] * ch.n_agents
         for s in stations:
-            self.lo[s] = q
+            lo[s] = len(item)
             for it in ch._queues[s]:
-                self.item[q] = gathered.get(id(it), -1)
-                self.meas[q] = it.measured_at  # type: ignore[attr-defined]
+                item.append(gathered.get(id(it), -1))
+                meas.append(it.measured_at)  # type: ignore[attr-defined]
                 if isinstance(it, Burst):
                     self.entries.append(it)
                     c, e = it.cursor, it.end
-                    self.c[q], self.e[q] = c, e
-                    self.min_air[q] = it.payload.size_range()[0] + o
+                    c_l.append(c)
+                    e_l.append(e)
+                    min_air.append(it.payload.size_range()[0] + o)
                     if not it.has_waiting:
-                        self.kind[q] = kernels.Q_GONE
+                        kind.append(kernels.Q_GONE)
                     elif not it.discarded[c:e].any():
-                        self.kind[q] = kernels.Q_CLEAN
+                        kind.append(kernels.Q_CLEAN)
+                    else:
+                        kind.append(kernels.Q_OTHER)
                 else:
                     self.entries.append(None)
-                q += 1
-            self.hi[s] = q
+                    c_l.append(0)
+                    e_l.append(0)
+                    min_air.append(0)
+                    kind.append(kernels.Q_OTHER)
+            hi[s] = len(item)
+        n_q = len(item)
+        self.item, self.kind = np.array(item, np.int64), np.array(kind, np.int64)
+        self.meas, self.min_air = np.array(meas, np.float64), np.array(min_air, np.float64)
+        self.c, self.e = np.array(c_l, np.int64), np.array(e_l, np.int64)
+        self.lo, self.hi = np.array(lo, np.int64), np.array(hi, np.int64)
         self.log_q, self.log_a = np.empty(n_q, np.int64), np.empty(n_q, np.int64)
 
     def apply(self, ch: Channel, n_log: int) -> None:
