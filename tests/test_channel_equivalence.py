@@ -488,3 +488,48 @@ def test_big_block_hand_over_equals_the_small_block_one(seed: int, grid: bool, m
     small = _random_traffic(seed, grid)
     monkeypatch.setattr(bursts, "_SMALL_BLOCK", 0)  # every block big (and numpy's arrival and frontier)
     assert _random_traffic(seed, grid) == small
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_collect_takes_due_pending_arrivals_as_numpy(seed: int) -> None:
+    """_scheduler_kernels.collect turns the pending arrivals due by ``now`` (ties at ``now`` included) ARRIVED and
+    keeps the others in order, as collect_bursts' numpy code does, then hands over the same counts and heads."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import _scheduler_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        f, A = int(rng.integers(1, 40)), int(rng.integers(2, 6))
+        state = rng.choice(np.array([0, 1, 2, 3, 4], np.int8), (f, A)).astype(np.int8, order="F")
+        n_p = int(rng.integers(0, 12))
+        pf, pd = rng.integers(0, f, n_p), rng.integers(0, A, n_p)
+        pt = rng.choice([0.5, 1.0, 1.5], n_p)
+        now = 1.0
+        ref = state.copy(order="F")
+        due = pt <= now
+        ref[pf[due], pd[due]] = bursts.ARRIVED
+        present = rng.random(A) < 0.8
+        sizes = rng.integers(1, 1399, f)
+        hi = int(rng.integers(1, f + 1))
+        arrived = ref[:hi] == bursts.ARRIVED
+        want_counts = arrived.sum(axis=0)
+        got_pf, got_pd, got_pt = pf.copy(), pd.copy(), pt.copy()
+        counts, nbytes, sel = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
+        ret = np.empty((hi, A), bool, order="F")
+        dp, db, newest = np.zeros(A, np.int64), np.zeros(A, np.int64), np.full(A, -np.inf)
+        total, n_sel, n_pend = kern.collect(
+            state, hi, sizes, present, counts, nbytes, ret, sel, dp, db, newest, 0.5, got_pf, got_pd, got_pt, now
+        )
+        assert (got_pf[:n_pend].tolist(), got_pd[:n_pend].tolist(), got_pt[:n_pend].tolist()) == (
+            pf[~due].tolist(), pd[~due].tolist(), pt[~due].tolist()
+        )  # fmt: skip
+        assert total == int(want_counts.sum())
+        if total:
+            ref[:hi][arrived] = bursts.RETURNED
+            ref[:hi][:, ~present] = np.where(arrived[:, ~present], bursts.DROPPED, ref[:hi][:, ~present])
+            assert state.tobytes() == ref.tobytes()
+            assert sel[:n_sel].tolist() == np.flatnonzero((want_counts > 0) & present).tolist()
+            assert dp.tolist() == np.where(present, want_counts, 0).tolist()
+            assert db.tolist() == np.where(present, sizes[:hi] @ arrived, 0).tolist()
+        else:
+            assert state.tobytes() == ref.tobytes()

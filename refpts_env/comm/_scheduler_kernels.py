@@ -211,7 +211,7 @@ def arrive(
 
 @njit(cache=True)
 def collect(
-    state, hi, sizes, present, counts, nbytes, ret, sel, deliv_p, deliv_b, newest, measured_at
+    state, hi, sizes, present, counts, nbytes, ret, sel, deliv_p, deliv_b, newest, measured_at, pf, pd, pt, now,
 ):  # fmt: skip  # pragma: no cover - compiled
     """Hand over the ARRIVED fragments of ``state[:hi]`` (fragment x receiver), as ``bursts.collect_bursts`` does:
     per receiver the count and the bytes (``sizes``) of those fragments into ``counts`` and ``nbytes``, the
@@ -219,7 +219,18 @@ def collect(
     RETURNED now; the receivers present that got one into ``sel`` (ascending), their counts and bytes added to
     the sender's rows ``deliv_p`` and ``deliv_b`` and ``measured_at`` raising their ``newest`` (what
     ``bursts._hand_over`` does per receiver). Nothing changes (and ``ret`` is not written) when no fragment
-    arrived. Returns (fragments handed over or dropped, receivers in ``sel``)."""
+    arrived. First the pending arrivals (fragment ``pf``, receiver ``pd``, time ``pt``) due by ``now`` turn ARRIVED
+    and the others move, in order, to the front of the three arrays. Returns (fragments handed over or dropped,
+    receivers in ``sel``, pending arrivals left)."""
+    n_pend = 0
+    for i in range(pf.size):
+        if pt[i] <= now:
+            state[pf[i], pd[i]] = 2  # ARRIVED
+        else:
+            pf[n_pend] = pf[i]
+            pd[n_pend] = pd[i]
+            pt[n_pend] = pt[i]
+            n_pend += 1
     n_rx = state.shape[1]
     total = 0
     for d in range(n_rx):
@@ -233,7 +244,7 @@ def collect(
         nbytes[d] = nb
         total += c
     if total == 0:
-        return 0, 0
+        return 0, 0, n_pend
     n_sel = 0
     for d in range(n_rx):
         new = 3 if present[d] else 4  # RETURNED, or DROPPED: its receiver left before the packets reached it
@@ -250,7 +261,7 @@ def collect(
             deliv_b[d] += nbytes[d]
             if measured_at > newest[d]:
                 newest[d] = measured_at
-    return total, n_sel
+    return total, n_sel, n_pend
 
 
 @njit(cache=True, error_model="numpy")

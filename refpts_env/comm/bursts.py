@@ -391,6 +391,29 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     out: list[PayloadDelivery] = []
     kernels = scheduler_kernels()
     for b in ch._bursts:
+        hi = b.resolved
+        if kernels is not None and 0 < hi <= _SMALL_BLOCK and b.n_open:
+            # Compiled: the due pending arrivals, then counts, bytes, states and heads, in one pass. (Pending
+            # pairs are open and resolved: a burst outside this test has none.)
+            A = b.n_agents
+            counts_a, nbytes_a, sel = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
+            ret = np.empty((hi, A), bool, order="F")
+            s = b.src
+            pf, pd, pt = b.pend
+            total, n_sel, n_pend = kernels.collect(
+                b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret, sel,
+                ch._c_deliv_p[s], ch._c_deliv_b[s], ch._newest_measured[s], float(b.measured_at), pf, pd, pt, now,
+            )  # fmt: skip
+            if n_pend < pf.size:  # the ones not due yet, in order, moved to the front by the kernel
+                b.pend = (pf[:n_pend], pd[:n_pend], pt[:n_pend])
+            if not total:
+                continue
+            b.n_open -= total  # (the kernel dropped what reached a receiver that left, and counted the rest)
+            if n_sel:
+                nbytes = nbytes_a.tolist()
+                for dst in sel[:n_sel].tolist():
+                    out.append(_delivery(b, dst, ret[:, dst], nbytes[dst]))
+            continue
         pf, pd, pt = b.pend
         if pf.size:
             due = pt <= now
@@ -400,25 +423,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             elif due.any():
                 b.state[pf[due], pd[due]] = ARRIVED
                 b.pend = (pf[~due], pd[~due], pt[~due])
-        hi = b.resolved
         if hi == 0 or b.n_open == 0:
-            continue
-        if kernels is not None and hi <= _SMALL_BLOCK:  # compiled: counts, bytes, states and heads in one pass
-            A = b.n_agents
-            counts_a, nbytes_a, sel = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
-            ret = np.empty((hi, A), bool, order="F")
-            s = b.src
-            total, n_sel = kernels.collect(
-                b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret, sel,
-                ch._c_deliv_p[s], ch._c_deliv_b[s], ch._newest_measured[s], float(b.measured_at),
-            )  # fmt: skip
-            if not total:
-                continue
-            b.n_open -= total  # (the kernel dropped what reached a receiver that left, and counted the rest)
-            if n_sel:
-                nbytes = nbytes_a.tolist()
-                for dst in sel[:n_sel].tolist():
-                    out.append(_delivery(b, dst, ret[:, dst], nbytes[dst]))
             continue
         blk = b.state[:hi]  # a view: column-major, one column per receiver
         arrived = blk == ARRIVED
