@@ -16,9 +16,15 @@ next row in ``rows_of``), ``act`` and ``still`` (this round's stations and the n
 (``[position in act, len(act), len(still), rows walked, row to discard]``) and ``fst`` (``[running sum,
 start of the row that stopped the walk, start0, next offer]``).
 
+:func:`walk_discarding` is :func:`walk` doing the common discards (slices of clean bursts) itself, logging
+them for the caller; :func:`commit` does the bookkeeping of a walked segment (grouping by item, counters,
+airtime summed by :func:`pairwise_sum` in numpy's own order, so the same float as ``ndarray.sum``).
+
 :func:`arrive` and :func:`collect` do per (fragment, receiver) element what the numpy code does on the
 whole (fragment x receiver) block: the same additions and comparisons, integer counts and byte sums
-(exact in any order). The latency draws stay in numpy (the same random stream).
+(exact in any order), and the channel's counter rows of the sender. The latency draws stay in numpy (the
+same random stream). :func:`frontier` and :func:`largest_at_most` are ``resolve_bursts``' frontier scan and
+``enforce_limit``'s tail bisection.
 """
 
 from __future__ import annotations
