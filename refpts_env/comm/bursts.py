@@ -65,6 +65,9 @@ class Burst:
     pend: tuple[np.ndarray, np.ndarray, np.ndarray] = field(
         default_factory=lambda: (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     )
+    # Receivers at which every fragment of ``[0, resolved)`` arrived at once (one decision, nothing lost, late,
+    # pending or handed over since): collect_bursts then knows their counts without scanning a whole map.
+    whole: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = self.n_keep
@@ -133,7 +136,7 @@ def new_burst(
         n_agents=n_agents, n_keep=n_keep, cursor=0, end=n, resolved=0, n_open=0,
         min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=np.full(n, np.inf),
         discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
-        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)),
+        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), whole=None,
     )  # fmt: skip
     return b
 
@@ -217,6 +220,7 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
             if k == lo:
                 continue
             b.resolved = k
+            b.whole = None  # more fragments decided: only _arrive's first decision sets it again
             # The fragments to decide: a slice when none was discarded (no index array of a whole map).
             frag: np.ndarray | slice = slice(lo, k) if n == k - lo else fidx[:n]
         else:
@@ -225,6 +229,7 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
             if k == lo:
                 continue
             b.resolved = k
+            b.whole = None  # more fragments decided: only _arrive's first decision sets it again
             gone = b.discarded[lo:k]
             frag = lo + np.flatnonzero(~gone) if gone.any() else slice(lo, k)
             n = frag.size if isinstance(frag, np.ndarray) else k - lo
@@ -283,6 +288,8 @@ def _arrive(
         if lost is None:
             if contiguous:
                 b.state[f0:f1, dst] = ARRIVED
+                if f0 == 0 and f1 == b.resolved:  # the first decision, none discarded: every pair so far ARRIVED
+                    b.whole = dst
                 b.n_open += n * R
                 ch._count_bins(b.src, dst, n, np.full(R, n))
                 return
@@ -383,6 +390,24 @@ def _hand_over(ch: Channel, b: Burst, dst: int, head: np.ndarray, k: int, nb: in
     out.append(_delivery(b, dst, head, nb))
 
 
+def _hand_over_whole(
+    ch: Channel, b: Burst, dsts: list[int], hi: int, present: np.ndarray, out: list[PayloadDelivery]
+) -> None:
+    """Hand over fragments ``[0, hi)`` of ``b``, every one ARRIVED at each of ``dsts`` (ascending) and none
+    elsewhere: their columns turn RETURNED (DROPPED: the receiver left) whole and their heads are all True,
+    what the block passes of :func:`collect_bursts` give."""
+    heads = np.ones((hi, len(dsts)), bool, order="F")
+    blk = b.state
+    nb = int(b.cum[hi])
+    for i, dst in enumerate(dsts):
+        b.n_open -= hi
+        if not present[dst]:
+            blk[:hi, dst] = DROPPED
+            continue
+        blk[:hi, dst] = RETURNED
+        _hand_over(ch, b, dst, heads[:, i], hi, nb, out)
+
+
 def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[PayloadDelivery]:
     """Hand over every fragment that arrived by ``now`` at a receiver present now; forget finished bursts.
 
@@ -392,6 +417,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     kernels = scheduler_kernels()
     for b in ch._bursts:
         hi = b.resolved
+        whole, b.whole = b.whole, None  # (what arrived is handed over now)
         if kernels is not None and 0 < hi <= _SMALL_BLOCK and b.n_open:
             # Compiled: the due pending arrivals, then counts, bytes, states and heads, in one pass. (Pending
             # pairs are open and resolved: a burst outside this test has none.)
@@ -426,6 +452,11 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
         if hi == 0 or b.n_open == 0:
             continue
         blk = b.state[:hi]  # a view: column-major, one column per receiver
+        if whole is not None and hi > _SMALL_BLOCK:
+            # Every fragment arrived at once at these receivers and nothing else happened: the scans below
+            # would find counts of ``hi`` there and nothing elsewhere.
+            _hand_over_whole(ch, b, whole.tolist(), hi, present, out)
+            continue
         arrived = blk == ARRIVED
         if hi <= _SMALL_BLOCK:
             # Every receiver's count and bytes in one reduction each (integer sums: exact in any order).
@@ -444,16 +475,7 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
                 counts[d] = k = int(np.count_nonzero(got))
                 nbytes[d] = int(b.cum[hi]) if k == hi else int(b.payload.sizes[:hi][got].sum())
             if all(counts[d] == hi for d in dsts):
-                # Every fragment arrived at once at each receiver that got one: their columns turn RETURNED
-                # (DROPPED: the receiver left) whole and their heads are all True, as the passes below give.
-                heads = np.ones((hi, len(dsts)), bool, order="F")
-                for i, dst in enumerate(dsts):
-                    b.n_open -= hi
-                    if not present[dst]:
-                        blk[:, dst] = DROPPED
-                        continue
-                    blk[:, dst] = RETURNED
-                    _hand_over(ch, b, dst, heads[:, i], hi, nbytes[dst], out)
+                _hand_over_whole(ch, b, dsts, hi, present, out)
                 continue
         blk += arrived.view(np.int8)  # ARRIVED -> RETURNED, every receiver at once
         ret = blk == RETURNED  # fresh each call: its columns are the deliveries' heads
