@@ -12,6 +12,7 @@ same whatever it would have been).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cache
 from types import ModuleType
 from typing import TYPE_CHECKING
 
@@ -199,6 +200,14 @@ def _delivery(b: Burst, dst: int, head: np.ndarray, new_bytes: int) -> PayloadDe
 # ---------------------------------------------------------------------------------------- reception
 
 
+@cache
+def _others(n_agents: int) -> np.ndarray:
+    """(A, A) read-only: ``[s, r]`` is whether ``r`` is not ``s`` (a sender's possible receivers)."""
+    out = ~np.eye(n_agents, dtype=bool)
+    out.flags.writeable = False
+    return out
+
+
 def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
     """Decide range, loss and arrival of every fragment whose airtime ended by ``now``."""
     cfg = ch.cfg
@@ -239,7 +248,7 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
         if link is None:
             if rows is None:
                 dist_all = np.where(ch._pos_known[:, None], ch._dist, np.inf)
-                rx_all = present[None, :] & ~np.eye(A, dtype=bool)
+                rx_all = present[None, :] & _others(A)
                 in_all = rx_all & (dist_all <= cfg.comm_range_m)
                 oor_all = rx_all & ~in_all
                 rows = dist_all, in_all, oor_all, oor_all.any(axis=1).tolist()
