@@ -458,3 +458,147 @@ def test_collision_rows_kernel_gives_the_numpy_probabilities() -> None:
         seen_nan += int(np.isnan(want).sum())
         seen_pos += int((want > 0).sum())
     assert seen_nan > 0 and seen_pos > 10  # NaN rows and real collisions both occur
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_interp_kernel_gives_numpys_interp() -> None:
+    """The compiled ``np.interp`` of one value equals numpy's on the FER and SINR grids: on the nodes, between
+    them, at and beyond both ends, infinities and NaN."""
+    from refpts_env.comm import _radio_kernels as rk
+    from refpts_env.comm.propagation import FER_EBNO_DB, FER_TABLE
+
+    rng = np.random.default_rng(43)
+    model = ContentionModel(PropagationConfig(model="3gpp"), 6e6, ContentionConfig(model="sepulcre"))
+    dpro, _ = model._table(0.0, 0.0)
+    for xp, fp, left, right in ((FER_EBNO_DB, FER_TABLE, 1.0, 1e-3), (model._mu, dpro, 1.0, float(dpro[-1]))):
+        x = np.concatenate(
+            [
+                xp,
+                np.nextafter(xp, np.inf),
+                np.nextafter(xp, -np.inf),
+                rng.uniform(xp[0] - 10.0, xp[-1] + 10.0, 500),
+                [np.inf, -np.inf, np.nan, -0.0, 0.0, 1e300, -1e300],
+            ]
+        )
+        want = np.interp(x, xp, fp, left=left, right=right)
+        got = np.array([rk._interp(float(v), xp, fp, left, right) for v in x])
+        assert got.tobytes() == want.tobytes()
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("variant", ["highway", "urban-buildings", "no-shadowing", "no-contention"])
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN positions in the numpy reference
+def test_compiled_prepare_gives_the_numpy_link_state(variant: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``Radio.prepare`` with its per-pair arithmetic compiled leaves the state the numpy path leaves, bit for
+    bit, frame after frame (shadowing carried over): vehicles crossing the links (tall, low and equal to the
+    antennas), agents absent from the world and never placed, conditions changing, buildings (NLOS), NLOSv
+    extra loss, and the same draws."""
+    from refpts_env.comm import medium
+    from refpts_env.comm.propagation import LOS, NLOS, NLOSV
+
+    prop: dict[str, object] = {"model": "3gpp"}
+    kw: dict[str, object] = {}
+    if variant == "urban-buildings":
+        prop.update(environment="urban", antenna_gain_dbi=2.0)
+    if variant == "no-shadowing":
+        prop.update(shadowing=False, min_antenna_height_m=1.6)
+    if variant == "no-contention":
+        kw["contention"] = ContentionConfig(model="none")
+    cfg = loaded(1.0, propagation=PropagationConfig(**prop), **kw)  # type: ignore[arg-type]
+    n_a = 5
+    radios = [Radio(cfg, n_a, np.random.default_rng(3)) for _ in range(2)]
+    rng = np.random.default_rng(47)
+    block = (
+        (np.array([[-20.0, 30.0], [-10.0, -40.0], [30.0, 30.0], [30.0, -10.0]]),)
+        if variant == "urban-buildings"
+        else ()
+    )
+    seen = set()
+    for frame in range(25):
+        n_bg = int(rng.integers(1, 30))
+        n = n_a + n_bg
+        spread = 60.0 if frame % 3 else 900.0  # beyond 542 m the NLOSv extra loss grows with distance
+        ag = rng.uniform(-spread, spread, (n_a, 2)) if frame % 6 else rng.integers(-2, 3, (n_a, 2)) * 20.0
+        bg = np.concatenate([(ag[rng.integers(0, n_a, n_bg)] + ag[rng.integers(0, n_a, n_bg)]) / 2, ag[:0]])
+        bg[: n_bg // 2] = rng.uniform(-80.0, 80.0, (n_bg // 2, 2))
+        rows = np.arange(n_a)
+        if frame % 4 == 1:
+            rows[int(rng.integers(0, n_a))] = -1  # an agent absent from the world
+        h = rng.choice([1.0, 1.6, 1.6, 3.5, 0.5], n)
+        world = WorldState(
+            time=0.1 * frame,
+            ids=np.arange(n),
+            cls=np.zeros(n, np.int16),
+            pos=np.column_stack([np.concatenate([ag, bg]), np.full(n, 0.8)]),
+            yaw=rng.uniform(-math.pi, math.pi, n),
+            vel=rng.normal(0.0, 10.0, (n, 2)),
+            size=np.column_stack([rng.uniform(3.0, 12.0, n), rng.uniform(1.5, 3.0, n), h]),
+            is_agent=np.arange(n) < n_a,
+            agent_rows=rows,
+            agents=AgentStates(*[np.zeros(n_a)] * 12),
+            occluders=block,
+        )
+        pos = ag.copy()
+        if frame < 3 and variant == "no-contention":  # (with contention a NaN position fails in r_psr)
+            pos[n_a - 1] = np.nan  # never placed yet
+        present = rows >= 0
+        states = []
+        for k, r in enumerate(radios):
+            if k == 1:
+                monkeypatch.setattr(medium, "radio_kernels", lambda: None)
+            r.set_scene(world)
+            r.prepare(pos, present)
+            monkeypatch.undo()
+            cont = r._cont
+            states.append(
+                [r.power, r.sensed, r._p_pro, r._z, r._rel, r._cond_prev, r._rng.random(1)]
+                + ([] if cont is None else [cont.rxb, cont.fixed, cont.per_second])
+            )
+        for g, w in zip(*states, strict=True):
+            assert g.dtype == w.dtype and g.shape == w.shape and g.tobytes() == w.tobytes()
+        seen.update(int(c) for c in states[1][5])
+    assert {LOS, NLOSV} <= seen and (variant != "urban-buildings" or NLOS in seen)
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_pair_blockage_kernel_gives_the_numpy_parameters() -> None:
+    """The compiled per-pair blockage (vehicles hit, condition, correlation exponent, NLOSv extra-loss inputs)
+    equals the numpy reference on many pairs: near and far (the extra loss grows beyond 542 m), antennas
+    above, at and below the blockers, unplaced pairs (NaN moved), buildings' NLOS kept."""
+    from refpts_env.comm import _radio_kernels as rk
+    from refpts_env.comm.propagation import blockage_params, distance_log10, segments_blocking_numpy
+
+    rng = np.random.default_rng(53)
+    n_a, n_b = 40, 60
+    pos = rng.uniform(-1200.0, 1200.0, (n_a, 2))
+    ii, jj = np.triu_indices(n_a, 1)
+    centre = (pos[rng.integers(0, n_a, n_b)] + pos[rng.integers(0, n_a, n_b)]) / 2
+    yaw = rng.uniform(-math.pi, math.pi, n_b)
+    half = np.column_stack([rng.uniform(2.0, 40.0, n_b), rng.uniform(1.0, 20.0, n_b)])
+    height = rng.choice([1.0, 1.6, 3.5, 0.5], n_b)
+    rows = np.where(rng.random(n_a) < 0.2, -1, rng.permutation(n_b)[:n_a])
+    cond0 = np.where(rng.random(ii.size) < 0.2, 2, 0)
+    d = np.hypot(*(pos[jj] - pos[ii]).T)
+    lg = distance_log10(d)
+    moved = np.where(rng.random(ii.size) < 0.1, np.nan, rng.uniform(0.0, 30.0, ii.size))
+    consts = np.array([1.2, 10.0, 13.0])
+    out = np.empty(ii.size, np.int64), np.empty(ii.size), np.empty(ii.size), np.empty(ii.size), np.empty(ii.size, bool)
+    any_ext = rk.pair_blockage(
+        pos, ii, jj, rows, cond0, centre, np.cos(yaw), np.sin(yaw), half, height, lg, moved, consts, *out
+    )
+    own = np.column_stack([rows[ii], rows[jj]])
+    hit, h_blk = segments_blocking_numpy(pos[ii], pos[jj], centre, yaw, half, own, height)
+    h = np.where(rows >= 0, np.maximum(height[rows], 1.2), 1.2)
+    mu_a, sig_a, active = blockage_params(d, h[ii], h[jj], h_blk)
+    cond = np.where(hit & (cond0 == 0), 1, cond0)
+    m = np.maximum(mu_a, 1e-9)
+    want = (
+        cond,
+        -np.where(np.isfinite(moved), moved, 0.0) / np.where(cond == 0, 10.0, 13.0),
+        m,
+        sig_a * sig_a / (m * m) + 1.0,
+        (cond == 1) & active,
+    )
+    for g, w in zip(out, want, strict=True):
+        assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+    assert any_ext == bool(want[4].any()) and int(want[4].sum()) > 100 and (mu_a > 9.0).sum() > 100

@@ -1,5 +1,6 @@
 """Compiled (numba) kernels of the radio: link geometry (segments against vehicle boxes and building
-edges) and the per-(link, interferer) coefficients of the contention model.
+edges), the per-pair link budget of ``Radio.prepare`` (blockage, shadowing step, power, frame errors) and
+the per-(link, interferer) coefficients of the contention model.
 
 Imported lazily by :mod:`refpts_env.comm.propagation` and :mod:`refpts_env.comm.contention` (importing
 ``refpts_env`` does not load numba); without numba the numpy functions there run instead. Each kernel
@@ -50,9 +51,25 @@ def _slab(
 ) -> bool:  # pragma: no cover - compiled
     """Segment ``a0[l] -> a1[l]`` passes through box ``b``: the slab test in the box's frame (shared by
     :func:`hit_boxes` and :func:`blocking`)."""
+    return _slab_xy(a0[l, 0], a0[l, 1], a1[l, 0], a1[l, 1], centre, cos_yaw, sin_yaw, half, b)
+
+
+@njit(cache=True, error_model="numpy")
+def _slab_xy(
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+    centre: np.ndarray,
+    cos_yaw: np.ndarray,
+    sin_yaw: np.ndarray,
+    half: np.ndarray,
+    b: int,
+) -> bool:  # pragma: no cover - compiled
+    """Segment ``(ax, ay) -> (bx, by)`` passes through box ``b`` (:func:`_slab` of given ends)."""
     c, s = cos_yaw[b], sin_yaw[b]
-    d0x, d0y = a0[l, 0] - centre[b, 0], a0[l, 1] - centre[b, 1]
-    d1x, d1y = a1[l, 0] - centre[b, 0], a1[l, 1] - centre[b, 1]
+    d0x, d0y = ax - centre[b, 0], ay - centre[b, 1]
+    d1x, d1y = bx - centre[b, 0], by - centre[b, 1]
     x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
     x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
     dx, dy = x1 - x0, y1 - y0
@@ -298,7 +315,8 @@ def contention_by_agent(
     link_d: np.ndarray,
     link_mu: np.ndarray,
     cbr: np.ndarray,
-    dpro: np.ndarray,
+    mu_grid: np.ndarray,
+    dpro_grid: np.ndarray,
     dd: np.ndarray,
     mu_a: np.ndarray,
     psr: np.ndarray,
@@ -316,7 +334,8 @@ def contention_by_agent(
 ) -> None:  # pragma: no cover - compiled
     """:func:`contention_coefficients` of the links ``src[l] -> dst[l]`` with each interferer's values read from
     per-agent (A, K) arrays (distance ``dd``, mean power ``mu_a``, sensing probability ``psr``, ``R_PSR`` of
-    the distance ``rp_a``) instead of per-link copies; ``near`` is ``dd <= max_m`` at the receiver. See
+    the distance ``rp_a``) instead of per-link copies; ``near`` is ``dd <= max_m`` at the receiver; each link's
+    error without interference is ``np.interp(link_mu, mu_grid, dpro_grid, 1, dpro_grid[-1])``. See
     :meth:`refpts_env.comm.contention.ContentionModel.link_losses_by_agent`.
 
     Raises:
@@ -326,7 +345,8 @@ def contention_by_agent(
     n_mu = tab.shape[0]
     for l in range(n_l):  # noqa: E741
         s, r = src[l], dst[l]
-        mu_d, d1 = link_mu[l], dpro[l]
+        mu_d = link_mu[l]
+        d1 = _interp(mu_d, mu_grid, dpro_grid, 1.0, dpro_grid[dpro_grid.shape[0] - 1])
         a0, ta = _grid_row(mu_d, mu0, n_mu)
         for k in range(n_k):
             lam = rate[k]
@@ -349,3 +369,159 @@ def neg_clipped_collision(
         r, a = rows[m], airtime[m]
         for k in range(n_k):
             out[m, k] = -_clip(fixed[r, k] + per_second[r, k] * a, 0.0, 0.999999)
+
+
+@njit(cache=True, inline="always")
+def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float) -> float:  # pragma: no cover
+    """``np.interp`` of one value (numpy's C loop: the same search and the same slope) for finite tables, ``xp``
+    strictly increasing and of at least two points (numpy's retry of a NaN slope cannot occur then)."""
+    if x != x:
+        return x
+    n = xp.shape[0]
+    if x > xp[n - 1]:
+        return right
+    if x < xp[0]:
+        return left
+    lo, hi = 0, n  # the last j with xp[j] <= x (numpy's bisection finds the same one)
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if x >= xp[mid]:
+            lo = mid + 1
+        else:
+            hi = mid
+    j = lo - 1
+    if j == n - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@njit(cache=True, error_model="numpy")
+def pair_blockage(
+    pos: np.ndarray,
+    ii: np.ndarray,
+    jj: np.ndarray,
+    rows: np.ndarray,
+    cond0: np.ndarray,
+    centre: np.ndarray,
+    cos_yaw: np.ndarray,
+    sin_yaw: np.ndarray,
+    half: np.ndarray,
+    height: np.ndarray,
+    lg: np.ndarray,
+    moved: np.ndarray,
+    consts: np.ndarray,
+    cond: np.ndarray,
+    x: np.ndarray,
+    m: np.ndarray,
+    q: np.ndarray,
+    ext: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """Per agent pair ``ii[p] - jj[p]`` (positions ``pos``, vehicle rows ``rows``, -1: none): the vehicles
+    blocking it (:func:`blocking`'s test, the pair's own vehicles skipped), its condition (``cond0``, NLOSv
+    where LOS and blocked), the exponent ``-moved / d_corr`` of its shadowing correlation (0 moved where not
+    finite), the NLOSv extra loss's ``m = max(mu_a, 1e-9)`` and ``q = sigma_a^2 / m^2 + 1`` (TR 37.885 from
+    ``lg = log10(max(d, 3))`` and the antenna heights) and whether it applies (``ext``); the operations of
+    :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: minimum antenna height, LOS and
+    NLOS decorrelation distances. Returns whether any pair has the extra loss. Needs at least one box."""
+    min_h, dec_los, dec_nlos = consts[0], consts[1], consts[2]
+    n_b = centre.shape[0]
+    any_ext = False
+    for p in range(ii.shape[0]):
+        i, j = ii[p], jj[p]
+        ri, rj = rows[i], rows[j]
+        hit = False
+        m_blk = 0.0
+        for b in range(n_b):
+            h = (
+                b != ri
+                and b != rj
+                and _slab_xy(pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1], centre, cos_yaw, sin_yaw, half, b)
+            )
+            v = height[b] if h else 0.0
+            hit = hit or h
+            m_blk = v if b == 0 else _maximum(m_blk, v)
+        h_i = _maximum(height[ri], min_h) if ri >= 0 else min_h
+        h_j = _maximum(height[rj], min_h) if rj >= 0 else min_h
+        lo, hi = _minimum(h_i, h_j), _maximum(h_i, h_j)
+        extra = _maximum(0.0, 15.0 * lg[p] - 41.0)
+        below = hi < m_blk
+        mu_a = (9.0 if below else 5.0) + extra
+        sig_a = 4.5 if below else 4.0
+        active = not (lo > m_blk)
+        c = cond0[p]
+        if hit and c == 0:
+            c = 1
+        cond[p] = c
+        mv = moved[p] if np.isfinite(moved[p]) else 0.0
+        x[p] = -mv / (dec_los if c == 0 else dec_nlos)
+        mm = _maximum(mu_a, 1e-9)
+        m[p] = mm
+        q[p] = sig_a * sig_a / (mm * mm) + 1.0
+        e = c == 1 and active
+        ext[p] = e
+        any_ext = any_ext or e
+    return any_ext
+
+
+@njit(cache=True, error_model="numpy")
+def pair_power(
+    ii: np.ndarray,
+    jj: np.ndarray,
+    ex: np.ndarray,
+    moved: np.ndarray,
+    cond: np.ndarray,
+    cond_prev: np.ndarray,
+    z_prev: np.ndarray,
+    z_new: np.ndarray,
+    lg: np.ndarray,
+    ext: np.ndarray,
+    e_blk: np.ndarray,
+    consts: np.ndarray,
+    fer_x: np.ndarray,
+    fer_y: np.ndarray,
+    z: np.ndarray,
+    power: np.ndarray,
+    sensed: np.ndarray,
+    p_pro: np.ndarray,
+    mu_link: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per agent pair: the shadowing's Gauss-Markov step (``rho = exp(-moved / d_corr)`` as ``ex``, 0 where
+    not finite or the condition changed), the mean power (TR 37.885 LOS or NLOS from ``lg``) minus shadowing
+    and the NLOSv extra loss ``max(0, e_blk)`` where ``ext``; then the (A, A) received power (-inf off the
+    pairs), sensed links, their frame error rate (``np.interp`` of ``fer_x``, ``fer_y``; 1 where not sensed)
+    and each directed link's desired power (-300 where not finite; links ``ii -> jj`` then ``jj -> ii``); the
+    operations of :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: tx power plus antenna
+    gains, the LOS and NLOS path-loss intercept, slope and carrier terms, shadowing stds (LOS, NLOS), sensing
+    threshold, Eb/N0 offset."""
+    tx2g, los_a, los_b, los_c = consts[0], consts[1], consts[2], consts[3]
+    nlos_a, nlos_b, nlos_c, sig_los, sig_nlos = consts[4], consts[5], consts[6], consts[7], consts[8]
+    sens, off = consts[9], consts[10]
+    n_a = power.shape[0]
+    n_p = ii.shape[0]
+    for a in range(n_a):
+        for b in range(n_a):
+            power[a, b] = -np.inf
+    for p in range(n_p):
+        c = cond[p]
+        rho = ex[p] if np.isfinite(moved[p]) else 0.0
+        if c != cond_prev[p]:
+            rho = 0.0
+        zz = rho * z_prev[p] + np.sqrt(1.0 - rho * rho) * z_new[p]
+        z[p] = zz
+        if c == 2:
+            loss = (tx2g - ((nlos_a + nlos_b * lg[p]) + nlos_c)) - sig_nlos * zz
+        else:
+            loss = (tx2g - ((los_a + los_b * lg[p]) + los_c)) - sig_los * zz
+        blk = _maximum(0.0, e_blk[p]) if ext[p] else 0.0
+        pw = loss - blk
+        power[ii[p], jj[p]] = pw
+        power[jj[p], ii[p]] = pw
+        mu = pw if np.isfinite(pw) else -300.0
+        mu_link[p] = mu
+        mu_link[p + n_p] = mu
+    for a in range(n_a):
+        for b in range(n_a):
+            s = power[a, b] >= sens
+            sensed[a, b] = s
+            p_pro[a, b] = _interp(power[a, b] + off, fer_x, fer_y, 1.0, 1e-3) if s else 1.0

@@ -17,7 +17,9 @@ background stations are sensed within ``comm_range_m``.
 
 from __future__ import annotations
 
+import functools
 import math
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,10 +36,13 @@ from refpts_env.comm.contention import (
 )
 from refpts_env.comm.dcc import DccState
 from refpts_env.comm.propagation import (
+    FER_EBNO_DB,
+    FER_TABLE,
     LOS,
     NLOS,
     NLOSV,
     blockage_params,
+    distance_log10,
     ebno_offset_db,
     fer,
     lognormal_db,
@@ -47,6 +52,7 @@ from refpts_env.comm.propagation import (
     segments_cross,
     sensing_probability,
 )
+from refpts_env.kernels import f64, radio_kernels
 from refpts_env.perception.visibility import polygon_segments
 from refpts_env.types import WorldState
 
@@ -111,6 +117,26 @@ class Radio:
         self._lp_cache: dict[tuple[int, bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
         # Per (sender, receivers) in this delivery: what does not depend on the airtime (packets differ in it).
         self._link_cache: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
+
+    # The world whose vehicle boxes _scene_arrays holds (a class default: channels pickled before it existed).
+    _scene_of: tuple[WorldState, tuple[np.ndarray, ...]] | None = None
+
+    @functools.cached_property
+    def _consts(self) -> tuple[np.ndarray, np.ndarray]:
+        """The constants of the compiled prepare (see ``_radio_kernels.pair_blockage`` and ``pair_power``): what
+        the numpy path's expressions use, in their order."""
+        prop = self.prop
+        fc = prop.carrier_ghz
+        if prop.environment == "highway":  # _los_db's terms
+            los = (32.4, 20.0, 20.0 * math.log10(fc))
+        else:
+            los = (38.77, 16.7, 18.2 * math.log10(fc))
+        nlos = (36.85, 30.0, 18.9 * math.log10(fc))  # path_loss_db's NLOS terms
+        sig_los, sig_nlos = (prop.sigma_los_db, prop.sigma_nlos_db) if prop.shadowing else (0.0, 0.0)
+        blockage = np.array([prop.min_antenna_height_m, prop.decorrelation_los_m, prop.decorrelation_nlos_m])
+        tx = prop.tx_power_dbm + 2.0 * prop.antenna_gain_dbi
+        power = np.array([tx, *los, *nlos, sig_los, sig_nlos, prop.sensing_dbm, self._off])
+        return blockage, power
 
     @property
     def lossy(self) -> bool:
@@ -193,6 +219,13 @@ class Radio:
             return
         rel = pos[j] - pos[i]
         d = np.hypot(rel[:, 0], rel[:, 1])
+        kernels = radio_kernels()
+        w = self._world
+        # Compiled where vehicles can block (the scene's usual case); otherwise the numpy path below.
+        fused = w is not None and len(w) > 0 and self.prop.model != "winner_b1" and self.prop.vehicle_blockage
+        if kernels is not None and fused:
+            self._prepare_compiled(kernels, pos, present, rel, d, z_new, z_blk)
+            return
         cond, mu_a, sig_a, active = self._pair_conditions(pos, i, j, d)
         moved = np.hypot(*(rel - self._rel).T)
         fin = np.isfinite(moved)  # never moved before (NaN): no correlation; the masked values are unused
@@ -214,6 +247,66 @@ class Radio:
         self.sensed = p >= self.prop.sensing_dbm
         self._p_pro = np.where(self.sensed, fer(p + self._off), 1.0)
         self._cont = self._contention_links(pos, present, d, i, j) if self._use_contention() else None
+
+    def _prepare_compiled(
+        self,
+        kernels: ModuleType,
+        pos: np.ndarray,
+        present: np.ndarray,
+        rel: np.ndarray,
+        d: np.ndarray,
+        z_new: np.ndarray,
+        z_blk: np.ndarray,
+    ) -> None:
+        """:meth:`prepare` after the draws with blocking vehicles in the scene, its per-pair arithmetic compiled
+        (:mod:`~refpts_env.comm._radio_kernels`: the same floats); the transcendental functions stay in numpy."""
+        i, j = self._iu
+        w = self._world
+        assert w is not None
+        moved = np.hypot(*(rel - self._rel).T)
+        lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
+        cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.full(i.size, LOS)
+        scene = self._scene_arrays(w)
+        n = i.size
+        cond, x, m, q, ext = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool)
+        any_ext = kernels.pair_blockage(
+            pos, i, j, scene[0], cond0, scene[1], scene[2], scene[3], scene[4], scene[5], lg, moved,
+            self._consts[0], cond, x, m, q, ext,
+        )  # fmt: skip
+        ex = np.exp(x)
+        if any_ext:  # lognormal_db's exponent where some pair has the extra loss
+            s2 = np.log(q)
+            e_blk = np.exp(np.log(m) - 0.5 * s2 + np.sqrt(s2) * z_blk)
+        else:
+            e_blk = x  # read nowhere (no pair has the extra loss)
+        z = np.empty(n)
+        A = self.n
+        power, sensed, p_pro = np.empty((A, A)), np.empty((A, A), bool), np.empty((A, A))
+        mu_link = np.empty(2 * n)
+        kernels.pair_power(
+            i, j, ex, moved, cond, self._cond_prev, self._z, z_new, lg, ext, e_blk, self._consts[1], FER_EBNO_DB,
+            FER_TABLE, z, power, sensed, p_pro, mu_link,
+        )  # fmt: skip
+        self._z, self._rel, self._cond_prev = z, rel, cond
+        self.power, self.sensed, self._p_pro = power, sensed, p_pro
+        self._cont = self._contention_links(pos, present, d, i, j, mu_link) if self._use_contention() else None
+
+    def _scene_arrays(self, w: WorldState) -> tuple[np.ndarray, ...]:
+        """The world's vehicle boxes for the compiled blockage test (agent rows, centres, cos and sin of the
+        headings, half sizes, heights), once per world."""
+        hit = self._scene_of
+        if hit is None or hit[0] is not w:
+            yaw = np.asarray(w.yaw, dtype=np.float64)
+            arrays = (
+                np.ascontiguousarray(w.agent_rows, dtype=np.int64),
+                f64(w.pos[:, :2]),
+                np.cos(yaw),
+                np.sin(yaw),
+                f64(0.5 * w.size[:, :2]),
+                f64(w.size[:, 2]),
+            )
+            hit = self._scene_of = (w, arrays)
+        return hit[1]
 
     def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condition of each pair, and the NLOSv extra-loss parameters."""
@@ -241,9 +334,16 @@ class Radio:
         return self.cfg.contention.model != "none" and self.flows.rate.size > 0
 
     def _contention_links(
-        self, pos: np.ndarray, present: np.ndarray, d_pair: np.ndarray, i: np.ndarray, j: np.ndarray
+        self,
+        pos: np.ndarray,
+        present: np.ndarray,
+        d_pair: np.ndarray,
+        i: np.ndarray,
+        j: np.ndarray,
+        mu_link: np.ndarray | None = None,
     ) -> LinkContention:
-        """Contention coefficients of every directed agent link against the background flows."""
+        """Contention coefficients of every directed agent link against the background flows (``mu_link``: the
+        links' desired powers if known)."""
         if self._contention is None:
             self._contention = ContentionModel(self.prop, self.cfg.capacity_bps, self.cfg.contention)
         # ``i, j`` are the pairs of ``_iu``: the directed links are the episode's.
@@ -259,8 +359,11 @@ class Radio:
         else:
             dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
             dd, _, mu, sg, psr = self._flow_paths(pos, dd)
-        pw = self.power[src, dst]
-        mu_d = np.where(np.isfinite(pw), pw, -300.0)
+        if mu_link is None:
+            pw = self.power[src, dst]
+            mu_d = np.where(np.isfinite(pw), pw, -300.0)
+        else:
+            mu_d = mu_link
         link = LinkGeometry(d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
         return self._contention.link_losses_by_agent(
             link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m

@@ -159,6 +159,11 @@ def los_path_loss_db(cfg: PropagationConfig, d: np.ndarray) -> np.ndarray:
     return _los_db(cfg, lg)
 
 
+def distance_log10(d: np.ndarray) -> np.ndarray:
+    """``log10(max(d, 3 m))``: the logarithm the path-loss and blockage formulas take of a distance (m)."""
+    return np.log10(np.maximum(np.asarray(d, dtype=np.float64), _MIN_D))
+
+
 def _los_db(cfg: PropagationConfig, lg: np.ndarray) -> np.ndarray:
     fc = cfg.carrier_ghz
     if cfg.environment == "highway":
@@ -396,6 +401,7 @@ __all__ = [
     "NLOSV",
     "PropagationConfig",
     "blockage_params",
+    "distance_log10",
     "ebno_offset_db",
     "fer",
     "lognormal_db",
