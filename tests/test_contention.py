@@ -602,3 +602,41 @@ def test_pair_blockage_kernel_gives_the_numpy_parameters() -> None:
     for g, w in zip(out, want, strict=True):
         assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
     assert any_ext == bool(want[4].any()) and int(want[4].sum()) > 100 and (mu_a > 9.0).sum() > 100
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_busy_ratio_and_stretch_give_the_numpy_values(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled busy ratio (sensed agents' airtime over the window plus the background load, Eq. 35, capped
+    at 1) and CSMA stretch equal the numpy ones bit for bit: 1 to 12 agents, idle and saturated loads, loads
+    at and beyond the fit's peak, nothing sensed."""
+    from refpts_env.comm import medium
+    from refpts_env.comm.contention import _U_MAX
+
+    rng = np.random.default_rng(59)
+    for trial in range(60):
+        n = int(rng.integers(1, 13))
+        r = Radio(loaded(1.0), n, np.random.default_rng(0))
+        r.sensed = rng.random((n, n)) < (0.0 if trial % 9 == 0 else 0.7)
+        r._u_bg = rng.choice([0.0, 0.05, 0.4, 1.2, _U_MAX, 2.5], n) * rng.choice([1.0, rng.random()])
+        in_range = rng.random((n, n)) < 0.8
+        air = rng.choice([0.0, 1e-3, 0.02, 0.3], n) * rng.random(n)
+        window = float(rng.choice([0.1, 0.05, 1e-3]))
+        got = r.busy_ratio(air, window, in_range.copy())
+        monkeypatch.setattr(medium, "radio_kernels", lambda: None)
+        want = r.busy_ratio(air, window, in_range.copy())
+        monkeypatch.undo()
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+    n_pos = 0
+    for n_bg, spacing in ((0, 10.0), (10, 30.0), (60, 10.0), (200, 5.0), (400, 2.0)):
+        states = []
+        for k in range(2):
+            if k:
+                monkeypatch.setattr(medium, "radio_kernels", lambda: None)
+            r = Radio(loaded(1.0), 4, np.random.default_rng(0))
+            r.set_scene(highway_world(n_bg, spacing))
+            monkeypatch.undo()
+            states.append((r.cbr_bg, r.stretch))
+        for g, w in zip(*states, strict=True):
+            assert g.tobytes() == w.tobytes()
+        n_pos += int((states[1][0] > 0).sum())
+    assert n_pos >= 12

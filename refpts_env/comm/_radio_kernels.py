@@ -525,3 +525,45 @@ def pair_power(
             s = power[a, b] >= sens
             sensed[a, b] = s
             p_pro[a, b] = _interp(power[a, b] + off, fer_x, fer_y, 1.0, 1e-3) if s else 1.0
+
+
+@njit(cache=True, inline="always")
+def _cbr(u: float, consts: np.ndarray) -> float:  # pragma: no cover - compiled
+    """Sepulcre's Eq. 35 of one load (:func:`refpts_env.comm.contention.cbr_from_load`); ``consts``: the fit's
+    a, b, c and the load where it peaks."""
+    u = _minimum(u, consts[3])
+    return consts[0] * u * u + consts[1] * u + consts[2] if u > 0.0 else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def cbr_stretch(
+    u: np.ndarray, consts: np.ndarray, max_cbr: float, cbr: np.ndarray, stretch: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Per agent: the busy ratio of the background load ``u`` and the CSMA stretch ``1 / (1 - min(cbr, max_cbr))``
+    (:meth:`refpts_env.comm.medium.Radio.set_scene`)."""
+    for a in range(u.shape[0]):
+        c = _cbr(u[a], consts)
+        cbr[a] = c
+        stretch[a] = 1.0 / (1.0 - _minimum(c, max_cbr))
+
+
+@njit(cache=True, error_model="numpy")
+def busy_ratio(
+    sensed: np.ndarray,
+    in_range: np.ndarray,
+    airtime: np.ndarray,
+    window: float,
+    u_bg: np.ndarray,
+    consts: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per agent ``c``: ``min(cbr(u_bg[c] + sum_r sensed[r, c] in_range[r, c] airtime[r] / window), 1)`` over the
+    other agents ``r`` in row order (numpy's sum over the first axis), as
+    :meth:`refpts_env.comm.medium.Radio.busy_ratio`."""
+    n = sensed.shape[0]
+    for c in range(n):
+        s = 0.0
+        for r in range(n):
+            v = (1.0 if sensed[r, c] and in_range[r, c] and r != c else 0.0) * (airtime[r] / window)
+            s = v if r == 0 else s + v
+        out[c] = _minimum(_cbr(u_bg[c] + s, consts), 1.0)

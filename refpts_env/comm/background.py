@@ -31,6 +31,7 @@ object with yaw and size; messages above ``mtu_cpm_bytes`` (1,394 B, Artery's ca
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -165,6 +166,14 @@ def cam_flows(cfg: BackgroundConfig, v: np.ndarray, a: np.ndarray, w: np.ndarray
     kernels = radio_kernels()
     if kernels is None:
         return cam_flows_numpy(cfg, v, a, w)
+    rate, cam = np.empty(len(v)), np.empty(len(v))
+    kernels.cam_flows(f64(v), f64(a), f64(w), _cam_consts(cfg), rate, cam)
+    return rate, cam
+
+
+@functools.lru_cache(maxsize=16)
+def _cam_consts(cfg: BackgroundConfig) -> np.ndarray:
+    """The CAM kernel's constants of ``cfg`` (once per configuration; do not modify)."""
     consts = np.array(
         [
             _POS_M, _SPEED_MPS, _HEADING_RAD, _MAX_S, _CHECK_S, cfg.lf_interval_s, cfg.certificate_interval_s,
@@ -172,9 +181,7 @@ def cam_flows(cfg: BackgroundConfig, v: np.ndarray, a: np.ndarray, w: np.ndarray
         ],
         dtype=np.float64,
     )  # fmt: skip
-    rate, cam = np.empty(len(v)), np.empty(len(v))
-    kernels.cam_flows(f64(v), f64(a), f64(w), consts, rate, cam)
-    return rate, cam
+    return consts
 
 
 def cam_flows_numpy(
@@ -200,10 +207,19 @@ class BackgroundStations:
         self._prev: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # time, ids, speed, yaw
         self._eq: tuple[bytes, np.ndarray] | None = None  # the last ids and their equipped mask
 
+    # Per-frame lookups kept while they hold (class defaults: stations pickled before they existed): the last
+    # agent mask and its background rows; the equipped mask and background rows they were made for, whether
+    # any and all are equipped, and the equipped rows.
+    _bg: tuple[bytes, np.dtype, np.ndarray] | None = None
+    _eq_rows: tuple[np.ndarray, np.ndarray, bool, bool, np.ndarray] | None = None
+
     def flows(self, world: WorldState) -> Flows:
         """The flows of this frame (call once per frame, in time order: dynamics use the previous call)."""
         cfg = self.cfg
-        bg = np.flatnonzero(~world.is_agent.astype(bool))
+        agent = world.is_agent
+        if self._bg is None or self._bg[0] != agent.tobytes() or self._bg[1] != agent.dtype:
+            self._bg = (agent.tobytes(), agent.dtype, np.flatnonzero(~agent.astype(bool)))
+        bg = self._bg[2]  # the same agent rows as last frame: the same background rows
         ids = world.ids[bg]
         speed = np.hypot(world.vel[bg, 0], world.vel[bg, 1])
         yaw = world.yaw[bg]
@@ -213,13 +229,17 @@ class BackgroundStations:
         if self._eq is None or self._eq[0] != key:
             self._eq = (key, equipped_mask(ids, self.key, self.penetration))
         eq = self._eq[1]
-        if not eq.any() or not cfg.enabled:
+        if self._eq_rows is None or self._eq_rows[0] is not eq or self._eq_rows[1] is not bg:
+            self._eq_rows = (eq, bg, bool(eq.any()), bool(eq.all()), bg[eq])
+        _, _, any_eq, all_eq, rows = self._eq_rows
+        if not any_eq or not cfg.enabled:
             return Flows.empty()
-        rows = bg[eq]
         xy = world.pos[rows, :2]
         height = world.size[rows, 2]
         if cfg.generation == "fixed":
             rate, cam = _cam_sizes(cfg, np.full(rows.size, 1.0 / cfg.cam_rate_hz))
+        elif all_eq:  # every station equipped: the arrays as they are
+            rate, cam = cam_flows(cfg, speed, acc, yrate)
         else:
             rate, cam = cam_flows(cfg, speed[eq], acc[eq], yrate[eq])
         parts = [(xy, height, rate, cam)]
@@ -243,7 +263,7 @@ class BackgroundStations:
         dt = t - t0
         if dt <= 0.0 or pid.size == 0:
             return acc, yrate
-        if pid.size == ids.size and np.array_equal(pid, ids):  # the same vehicles in the same rows (ids unique)
+        if pid.size == ids.size and pid.dtype == ids.dtype and pid.tobytes() == ids.tobytes():  # the same rows
             # Every vehicle seen, row for row: the same elementwise values without the masks.
             dyaw = np.angle(np.exp(1j * (yaw - pyaw)))
             return np.abs(speed - psp) / dt, np.abs(dyaw) / dt

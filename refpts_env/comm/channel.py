@@ -70,7 +70,7 @@ from scipy.special import ndtr, ndtri
 from refpts_env.comm.bursts import Burst, PayloadDelivery, collect_bursts, new_burst, resolve_bursts
 from refpts_env.comm.channel_config import _TRUNC_SIGMAS, DROP_CAUSES, ChannelConfig, ChannelError, Delivery
 from refpts_env.comm.contention import ContentionModel
-from refpts_env.comm.loss import make_loss_model
+from refpts_env.comm.loss import NoLoss, make_loss_model
 from refpts_env.comm.medium import Radio
 from refpts_env.comm.payloads import SizedPayload
 from refpts_env.comm.report import ChannelReport
@@ -346,8 +346,9 @@ class Channel:
         if self._radio is not None and self._radio.dcc is not None:
             self._radio.dcc.update(rep.channel_busy_ratio)
         self._t_report = self._now
-        tried = rep.packets_delivered.sum(1) + rep.dropped_loss.sum(1) + rep.dropped_expired.sum(1)
-        new = np.array([rep.packets_offered, rep.packets_sent, rep.packets_delivered.sum(1), tried])  # (4, A)
+        delivered = rep.packets_delivered.sum(1)  # (integer sums: any grouping gives the same counts)
+        tried = delivered + (rep.dropped_loss + rep.dropped_expired).sum(1)
+        new = np.array([rep.packets_offered, rep.packets_sent, delivered, tried])  # (4, A)
         self._fb = self.cfg.feedback_decay * self._fb + new
         self._reset_counters()
         return rep
@@ -521,6 +522,7 @@ class Channel:
         known = self._pos_known.tolist()
         dist_rows = self._dist.tolist()
         r_max = cfg.comm_range_m
+        no_loss = isinstance(self._loss, NoLoss)  # its masks are all False and it draws nothing: skip the calls
         links: dict[int, tuple[np.ndarray, list[int], list[int]]] = {}
         for p in done:
             s = p.src
@@ -532,7 +534,8 @@ class Channel:
                 else:
                     row = dist_rows[s]
                     dl = [d for d in rx if row[d] <= r_max]
-                    links[s] = (np.array(dl, dtype=np.int64), dl, [d for d in rx if not row[d] <= r_max])
+                    dst = _NO_DST if no_loss else np.array(dl, dtype=np.int64)  # (read by the loss model only)
+                    links[s] = (dst, dl, [d for d in rx if not row[d] <= r_max])
         if radio is not None:
             # The radio's loss probability of every (packet, receiver) row, in one computation (no draws).
             srcs: list[int] = []
@@ -557,7 +560,7 @@ class Channel:
             n = len(dl)
             if n == 0:
                 continue
-            ll = self._loss.lost(src, dst, self._dist[src, dst], self._rng).tolist()
+            ll = [False] * n if no_loss else self._loss.lost(src, dst, self._dist[src, dst], self._rng).tolist()
             if radio is not None:
                 u = self._rng.random(n).tolist()
                 b = a + n

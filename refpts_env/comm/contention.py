@@ -47,6 +47,9 @@ from refpts_env.kernels import f64, radio_kernels
 
 _CBR_A, _CBR_B, _CBR_C = -0.2481, 0.913, 0.003844  # Sepulcre Eq. 35
 _U_MAX = _CBR_B / (-2.0 * _CBR_A)  # where the fit peaks (u = 1.84, CBR = 0.844)
+#: Eq. 35's coefficients and peak load, for the compiled busy ratio (:mod:`~refpts_env.comm._radio_kernels`).
+CBR_CONSTS = np.array([_CBR_A, _CBR_B, _CBR_C, _U_MAX])
+CBR_CONSTS.flags.writeable = False
 _GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(16)  # E[f(Z)], Z ~ N(0, 1): sum w f(x) / sqrt(2 pi)
 _GH_W = _GH_W / _GH_W.sum()
 _N_TRUNC = 40  # quadrature nodes over the truncated desired power
@@ -398,6 +401,7 @@ def unsaturated_load(rate: np.ndarray, airtime: np.ndarray, psr: np.ndarray) -> 
 
 
 __all__ = [
+    "CBR_CONSTS",
     "ContentionConfig",
     "ContentionModel",
     "Interferers",

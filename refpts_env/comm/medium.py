@@ -26,6 +26,7 @@ import numpy as np
 
 from refpts_env.comm.background import BackgroundStations, Flows
 from refpts_env.comm.contention import (
+    CBR_CONSTS,
     ContentionModel,
     LinkContention,
     LinkGeometry,
@@ -156,8 +157,13 @@ class Radio:
         ok = rows >= 0
         xy[ok] = world.pos[rows[ok], :2]
         self._u_bg = np.where(ok, unsaturated_load(self.flows.rate, self._flow_airtime(), self._flow_psr(xy)), 0.0)
-        self.cbr_bg = cbr_from_load(self._u_bg)
-        self.stretch = 1.0 / (1.0 - np.minimum(self.cbr_bg, _MAX_DEFER_CBR))
+        kernels = radio_kernels()
+        if kernels is None:
+            self.cbr_bg = cbr_from_load(self._u_bg)
+            self.stretch = 1.0 / (1.0 - np.minimum(self.cbr_bg, _MAX_DEFER_CBR))
+        else:  # the same two expressions per agent, compiled
+            self.cbr_bg, self.stretch = np.empty(self.n), np.empty(self.n)
+            kernels.cbr_stretch(self._u_bg, CBR_CONSTS, _MAX_DEFER_CBR, self.cbr_bg, self.stretch)
 
     def _flow_airtime(self) -> np.ndarray:
         hit = self._airtime_of
@@ -444,6 +450,11 @@ class Radio:
         """
         if window_s <= 0.0 or not math.isfinite(window_s):
             return self.cbr_bg.copy()
+        kernels = radio_kernels()
+        if kernels is not None and self.prop.enabled:  # the expressions below per agent, compiled
+            out = np.empty(self.n)
+            kernels.busy_ratio(self.sensed, in_range, f64(airtime), float(window_s), self._u_bg, CBR_CONSTS, out)
+            return out
         sensed = (self.sensed & in_range) if self.prop.enabled else in_range
         np.fill_diagonal(sensed, False)
         u_agents = (sensed * (np.asarray(airtime) / window_s)[:, None]).sum(axis=0)
