@@ -492,7 +492,7 @@ def test_compiled_prepare_gives_the_numpy_link_state(variant: str, monkeypatch: 
     """``Radio.prepare`` with its per-pair arithmetic compiled leaves the state the numpy path leaves, bit for
     bit, frame after frame (shadowing carried over): vehicles crossing the links (tall, low and equal to the
     antennas), agents absent from the world and never placed, conditions changing, buildings (NLOS), NLOSv
-    extra loss, and the same draws."""
+    extra loss, and the same draws; then the packets' losses (:meth:`Radio.packet_losses`) on both paths."""
     from refpts_env.comm import medium
     from refpts_env.comm.propagation import LOS, NLOS, NLOSV
 
@@ -542,16 +542,21 @@ def test_compiled_prepare_gives_the_numpy_link_state(variant: str, monkeypatch: 
         if frame < 3 and variant == "no-contention":  # (with contention a NaN position fails in r_psr)
             pos[n_a - 1] = np.nan  # never placed yet
         present = rows >= 0
+        m = int(rng.integers(0, 30))
+        p_src = rng.integers(0, n_a, m)
+        p_dst = (p_src + rng.integers(1, n_a, m)) % n_a
+        p_air = rng.choice([0.0, 1e-4, 3e-4, 2e-3, 0.05], m)
         states = []
         for k, r in enumerate(radios):
             if k == 1:
                 monkeypatch.setattr(medium, "radio_kernels", lambda: None)
             r.set_scene(world)
             r.prepare(pos, present)
+            losses = r.packet_losses(p_src, p_dst, p_air)  # every packet's loss probability at once
             monkeypatch.undo()
             cont = r._cont
             states.append(
-                [r.power, r.sensed, r._p_pro, r._z, r._rel, r._cond_prev, r._rng.random(1)]
+                [r.power, r.sensed, r._p_pro, r._z, r._rel, r._cond_prev, r._rng.random(1), *losses]
                 + ([] if cont is None else [cont.rxb, cont.fixed, cont.per_second])
             )
         for g, w in zip(*states, strict=True):
@@ -640,3 +645,28 @@ def test_compiled_busy_ratio_and_stretch_give_the_numpy_values(monkeypatch: pyte
             assert g.tobytes() == w.tobytes()
         n_pos += int((states[1][0] > 0).sum())
     assert n_pos >= 12
+
+
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN headings in the reference
+def test_station_rates_rotate_only_the_headings_that_changed() -> None:
+    """The yaw rate of vehicles whose heading did not change is the reference's ``|angle(exp(0j))| / dt``
+    (+0.0), and the others' are computed as before: the same bits for unchanged, turning, wrapping, signed-zero
+    and NaN headings, also with an infinite time step."""
+    rng = np.random.default_rng(61)
+    for trial in range(30):
+        n = int(rng.integers(1, 120))
+        ids = rng.permutation(1000)[:n]
+        yaw0 = rng.uniform(-math.pi, math.pi, n)
+        yaw1 = np.where(rng.random(n) < 0.8, yaw0, yaw0 + rng.normal(0.0, 0.5, n))
+        edge = rng.random(n) < 0.1
+        yaw1[edge] = rng.choice([np.pi, -np.pi, 3.2, -0.0, 0.0, np.nan], int(edge.sum()))
+        yaw0[edge & (rng.random(n) < 0.5)] = 0.0
+        sp0, sp1 = rng.uniform(0.0, 40.0, n), rng.uniform(0.0, 40.0, n)
+        dt = 0.1 if trial % 10 else np.inf
+        bs = BackgroundStations(BackgroundConfig(model="cam"), 1.0, key=7)
+        bs._prev = (1.0, ids, sp0, yaw0)
+        acc, yrate = bs._rates(1.0 + dt, ids.copy(), sp1, yaw1)
+        dt = (1.0 + dt) - 1.0  # the step _rates sees
+        want_acc = np.abs(sp1 - sp0) / dt
+        want_yrate = np.abs(np.angle(np.exp(1j * (yaw1 - yaw0)))) / dt
+        assert acc.tobytes() == want_acc.tobytes() and yrate.tobytes() == want_yrate.tobytes()

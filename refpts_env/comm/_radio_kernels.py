@@ -567,3 +567,32 @@ def busy_ratio(
             v = (1.0 if sensed[r, c] and in_range[r, c] and r != c else 0.0) * (airtime[r] / window)
             s = v if r == 0 else s + v
         out[c] = _minimum(_cbr(u_bg[c] + s, consts), 1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def packet_rows(
+    src: np.ndarray,
+    dst: np.ndarray,
+    airtime: np.ndarray,
+    sensed: np.ndarray,
+    p_pro: np.ndarray,
+    link_index: np.ndarray,
+    rxb: np.ndarray,
+    fixed: np.ndarray,
+    per_second: np.ndarray,
+    sen: np.ndarray,
+    keep: np.ndarray,
+    q: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per packet row ``m`` (sender ``src[m]``, receiver ``dst[m]``, duration ``airtime[m]``): not sensed, the
+    probability ``(1 - p_pro) (1 - rxb)`` that neither frame errors nor a busy receiver lose it, and the
+    :func:`neg_clipped_collision` row of its link; see :meth:`refpts_env.comm.medium.Radio.packet_losses`."""
+    n_k = fixed.shape[1]
+    for m in range(src.shape[0]):
+        s, d = src[m], dst[m]
+        sen[m] = not sensed[s, d]
+        li = link_index[s, d]
+        keep[m] = (1.0 - p_pro[s, d]) * (1.0 - rxb[li])
+        a = airtime[m]
+        for k in range(n_k):
+            q[m, k] = -_clip(fixed[li, k] + per_second[li, k] * a, 0.0, 0.999999)

@@ -256,17 +256,24 @@ class BackgroundStations:
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
-        acc, yrate = np.zeros(ids.size), np.zeros(ids.size)
         if self._prev is None:
-            return acc, yrate
+            return np.zeros(ids.size), np.zeros(ids.size)
         t0, pid, psp, pyaw = self._prev
         dt = t - t0
         if dt <= 0.0 or pid.size == 0:
-            return acc, yrate
+            return np.zeros(ids.size), np.zeros(ids.size)
         if pid.size == ids.size and pid.dtype == ids.dtype and pid.tobytes() == ids.tobytes():  # the same rows
-            # Every vehicle seen, row for row: the same elementwise values without the masks.
-            dyaw = np.angle(np.exp(1j * (yaw - pyaw)))
-            return np.abs(speed - psp) / dt, np.abs(dyaw) / dt
+            # Every vehicle seen, row for row: the same elementwise values without the masks. A heading that did
+            # not change (most, on a road) has |angle(exp(0j))| / dt = +0.0: the rotation only for the others.
+            d = yaw - pyaw
+            if math.isfinite(dt):  # (dt > 0 here)
+                turned = d != 0.0
+                yrate = np.zeros(ids.size)
+                yrate[turned] = np.abs(np.angle(np.exp(1j * d[turned]))) / dt
+            else:
+                yrate = np.abs(np.angle(np.exp(1j * d))) / dt
+            return np.abs(speed - psp) / dt, yrate
+        acc, yrate = np.zeros(ids.size), np.zeros(ids.size)
         order = np.argsort(pid, kind="stable")
         at = np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)
         j = order[at]

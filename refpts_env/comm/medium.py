@@ -411,9 +411,20 @@ class Radio:
             ``(sen, p)``: (M,) the receiver cannot sense the sender, and the probability that a sensed
             packet is lost.
         """
+        cont = self._cont
+        kernels = radio_kernels()
+        if cont is not None and kernels is not None:  # the gathers and products below per row, compiled
+            m = np.shape(src)[0]
+            sen, keep, q = np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
+            src, dst = np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64)
+            kernels.packet_rows(
+                src, dst, f64(airtime), self.sensed, self._p_pro, self._link_index, cont.rxb, cont.fixed,
+                cont.per_second, sen, keep, q,
+            )  # fmt: skip
+            col = 1.0 - np.exp(np.log1p(q).sum(axis=1))  # as collision_probability_rows
+            return sen, 1.0 - keep * (1.0 - col)
         sen = ~self.sensed[src, dst]
         keep = 1.0 - self._p_pro[src, dst]
-        cont = self._cont
         if cont is None:
             return sen, 1.0 - keep
         li = self._link_index[src, dst]
