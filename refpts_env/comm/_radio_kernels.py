@@ -330,9 +330,10 @@ def contention_by_agent(
     delta0: float,
     fixed: np.ndarray,
     hidden: np.ndarray,
-    p_rxb: np.ndarray,
+    neg_p_rxb: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """:func:`contention_coefficients` of the links ``src[l] -> dst[l]`` with each interferer's values read from
+    """:func:`contention_coefficients` (``-p_rxb``: the argument of ``log1p``) of the links ``src[l] -> dst[l]``
+    with each interferer's values read from
     per-agent (A, K) arrays (distance ``dd``, mean power ``mu_a``, sensing probability ``psr``, ``R_PSR`` of
     the distance ``rp_a``) instead of per-link copies; ``near`` is ``dd <= max_m`` at the receiver; each link's
     error without interference is ``np.interp(link_mu, mu_grid, dpro_grid, 1, dpro_grid[-1])``. See
@@ -352,10 +353,11 @@ def contention_by_agent(
             lam = rate[k]
             d_r = dd[r, k]
             denom = _maximum(1.0 - cbr[l] * rp_a[s, k], 0.05)
-            fixed[l, k], hidden[l, k], p_rxb[l, k] = _cell(
+            fixed[l, k], hidden[l, k], p = _cell(
                 lam, psr[s, k], psr[r, k], d_r < link_d[l], 1.0 if d_r <= max_m else 0.0, denom, slot,
                 airtime[k], mu_a[r, k], mu_d, delta0, d1, tab, a0, ta,
             )  # fmt: skip
+            neg_p_rxb[l, k] = -p
 
 
 @njit(cache=True, error_model="numpy")
@@ -596,3 +598,28 @@ def packet_rows(
         a = airtime[m]
         for k in range(n_k):
             q[m, k] = -_clip(fixed[li, k] + per_second[li, k] * a, 0.0, 0.999999)
+
+
+@njit(cache=True, error_model="numpy")
+def offsets(xy: np.ndarray, other: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> None:  # pragma: no cover
+    """``dx[a, k], dy[a, k] = xy[a] - other[k]``: the arguments of ``np.hypot`` for the distances from the agents
+    to the flows (:meth:`refpts_env.comm.medium.Radio._flow_psr`)."""
+    for a in range(xy.shape[0]):
+        for k in range(other.shape[0]):
+            dx[a, k] = xy[a, 0] - other[k, 0]
+            dy[a, k] = xy[a, 1] - other[k, 1]
+
+
+@njit(cache=True, error_model="numpy")
+def los_sensing(
+    lg: np.ndarray, consts: np.ndarray, sigma: float, mu: np.ndarray, z: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """LOS mean power ``mu = tx - ((a + b lg) + c)`` (TR 37.885 from ``lg = log10(max(d, 3))``) and the sensing
+    probability's argument ``z = (mu - sensing) / sigma`` (``ndtr`` of it stays in numpy), elementwise over
+    (A, K); ``consts`` as :func:`pair_power`'s."""
+    tx2g, los_a, los_b, los_c, sens = consts[0], consts[1], consts[2], consts[3], consts[9]
+    for a in range(lg.shape[0]):
+        for k in range(lg.shape[1]):
+            m = tx2g - ((los_a + los_b * lg[a, k]) + los_c)
+            mu[a, k] = m
+            z[a, k] = (m - sens) / sigma

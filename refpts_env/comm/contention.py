@@ -250,14 +250,14 @@ class ContentionModel:
         rp = self.r_psr(dd)  # elementwise: per agent, then read per link's sender
         _, tab = self._table(link.sigma, sigma)
         shape = (np.shape(src)[0], np.shape(rate)[0])
-        fixed, hidden, p_rxb = np.empty(shape), np.empty(shape), np.empty(shape)
+        fixed, hidden, neg_p_rxb = np.empty(shape), np.empty(shape), np.empty(shape)
         kernels.contention_by_agent(
             np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64),
             f64(link.d), f64(link.mu), f64(link.cbr), self._mu, dpro_grid, f64(dd), f64(mu), f64(psr), f64(rp),
             float(max_interferer_m), f64(rate), f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
-            float(self._delta[0]), fixed, hidden, p_rxb,
+            float(self._delta[0]), fixed, hidden, neg_p_rxb,
         )  # fmt: skip
-        return LinkContention(rxb=1.0 - np.exp(np.log1p(-p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
+        return LinkContention(rxb=1.0 - np.exp(np.log1p(neg_p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
 
     def _coefficients_numpy(
         self,

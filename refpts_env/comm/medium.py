@@ -23,6 +23,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.special import ndtr
 
 from refpts_env.comm.background import BackgroundStations, Flows
 from refpts_env.comm.contention import (
@@ -177,12 +178,32 @@ class Radio:
         self._paths = None
         if f.rate.size == 0:
             return np.zeros((xy.shape[0], 0))
-        d = np.hypot(xy[:, None, 0] - f.xy[None, :, 0], xy[:, None, 1] - f.xy[None, :, 1])
         if not self.prop.enabled:
+            d = np.hypot(xy[:, None, 0] - f.xy[None, :, 0], xy[:, None, 1] - f.xy[None, :, 1])
             return (d <= self.cfg.comm_range_m).astype(np.float64)
-        d, cond, mu, sg, psr = self._flow_paths(xy, d)
+        d, cond, mu, sg, psr = self._paths_to_flows(xy)
         self._paths = (xy.copy(), d, cond, mu, sg, psr)
         return psr
+
+    def _paths_to_flows(self, xy: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`_flow_paths` of agents at ``xy`` (A, 2): distances, conditions, mean powers, sigmas, PSRs.
+
+        Every path LOS under a shadowed 3GPP model (the loaded highway's case): the offsets, the mean power and
+        the sensing argument compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats), ``hypot``,
+        ``log10`` and ``ndtr`` in numpy.
+        """
+        f = self.flows
+        kernels = radio_kernels()
+        sig = self._sigma_los
+        if kernels is None or self.prop.model != "3gpp" or not sig > 0.0 or self._buildings_block():
+            d = np.hypot(xy[:, None, 0] - f.xy[None, :, 0], xy[:, None, 1] - f.xy[None, :, 1])
+            return self._flow_paths(xy, d)
+        shape = (xy.shape[0], f.xy.shape[0])
+        dx, dy, mu, z = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
+        kernels.offsets(f64(xy), f64(f.xy), dx, dy)
+        d = np.hypot(dx, dy)
+        kernels.los_sensing(distance_log10(d), self._consts[1], sig, mu, z)
+        return d, np.full(shape, LOS), mu, np.full(shape, sig), ndtr(z)  # sensing_probability's ndtr
 
     def _flow_paths(self, xy: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Paths from agents at ``xy`` to the flows at distances ``d`` (A, K): d, condition, mean power, sigma, PSR."""
@@ -363,8 +384,7 @@ class Radio:
         if paths is not None and paths[0].shape == pos.shape and (paths[0] == pos).all():
             dd, _, mu, sg, psr = paths[1:]
         else:
-            dd = np.hypot(pos[:, None, 0] - f.xy[None, :, 0], pos[:, None, 1] - f.xy[None, :, 1])
-            dd, _, mu, sg, psr = self._flow_paths(pos, dd)
+            dd, _, mu, sg, psr = self._paths_to_flows(pos)
         if mu_link is None:
             pw = self.power[src, dst]
             mu_d = np.where(np.isfinite(pw), pw, -300.0)
