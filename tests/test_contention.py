@@ -406,7 +406,8 @@ def test_per_agent_contention_kernel_gives_the_per_link_coefficients(
 ) -> None:
     """The compiled per-agent reading of the interferers equals the per-link numpy reference bit for bit:
     interferers exactly at the sender-receiver distance and at ``max_interferer_m``, beyond it, powers off
-    the SINR grid (infinite ones included), links that always fail, every directed link of A agents."""
+    the SINR grid (infinite ones included), links that always fail, every directed link of A agents, with each
+    link's own CBR and with its sender's."""
     prop = PropagationConfig(model=model_name)
     model = ContentionModel(prop, 6e6, ContentionConfig(model="sepulcre"))
     rng = np.random.default_rng(29)
@@ -426,16 +427,19 @@ def test_per_agent_contention_kernel_gives_the_per_link_coefficients(
         psr = sensing_probability(prop, mu, 3.0)
         mu_l = mean_rx_dbm(prop, d)
         mu_l[0] = -300.0  # never sensed (dpro 1)
-        link = LinkGeometry(d=d, mu=mu_l, sigma=sigma, cbr=rng.uniform(0.0, 0.9, src.size))
         rate, air = rng.uniform(1.0, 20.0, n_k), rng.uniform(1e-4, 1e-3, n_k)
-        got = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
-        monkeypatch.setattr(contention, "radio_kernels", lambda: None)
-        want = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
-        monkeypatch.undo()
-        for name in ("rxb", "fixed", "per_second"):
-            a, b = getattr(got, name), getattr(want, name)
-            assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
-        n_pos += int((want.fixed > 0).sum()) + int((want.rxb > 0).sum())
+        cbr_agent = rng.choice([0.0, -0.0, 0.3, 0.9], n_a) * rng.choice([1.0, rng.random()])
+        # Each link its own CBR, or its sender's (the radio's case: the kernel reuses a sender's terms).
+        for cbr in (rng.uniform(0.0, 0.9, src.size), cbr_agent[src]):
+            link = LinkGeometry(d=d, mu=mu_l, sigma=sigma, cbr=cbr)
+            got = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
+            monkeypatch.setattr(contention, "radio_kernels", lambda: None)
+            want = model.link_losses_by_agent(link, src, dst, rate, air, 3.0, dd, mu, sg, psr, max_m)
+            monkeypatch.undo()
+            for name in ("rxb", "fixed", "per_second"):
+                a, b = getattr(got, name), getattr(want, name)
+                assert a.shape == b.shape and a.tobytes() == b.tobytes(), name
+            n_pos += int((want.fixed > 0).sum()) + int((want.rxb > 0).sum())
     assert n_pos > 50  # the coefficients are not trivially zero
 
 

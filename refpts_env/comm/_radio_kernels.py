@@ -177,9 +177,38 @@ def _cell(
     ta: float,
 ) -> tuple[float, float, float]:  # pragma: no cover - compiled
     """One (link, interferer) cell of :func:`contention_coefficients`: ``(fixed, hidden, p_rxb)``."""
-    n_d = tab.shape[1]
     p_sim_ct = slot * lam * ds / denom
-    rxb = (p_sim_ct * dr if closer else 0.0) + air * lam * dr * (1.0 - ds) / denom
+    return _cell_from(
+        lam, air * lam, 1.0 - ds, dr, closer, near, denom, p_sim_ct, air, mu_i, mu_d, delta0, d1,
+        _maximum(1.0 - d1, 1e-12), tab, a0, ta,
+    )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_from(
+    lam: float,
+    air_lam: float,
+    ds1: float,
+    dr: float,
+    closer: bool,
+    near: float,
+    denom: float,
+    p_sim_ct: float,
+    air: float,
+    mu_i: float,
+    mu_d: float,
+    delta0: float,
+    d1: float,
+    guard: float,
+    tab: np.ndarray,
+    a0: int,
+    ta: float,
+) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """:func:`_cell` given its parts that do not depend on both ends of the link: ``air * lam``, ``1 - ds``,
+    ``p_sim_ct = slot * lam * ds / denom`` and ``max(1 - d1, 1e-12)`` (the same operations, computed once where
+    they repeat)."""
+    n_d = tab.shape[1]
+    rxb = (p_sim_ct * dr if closer else 0.0) + air_lam * dr * ds1 / denom
     fb = _clip(mu_i - mu_d - delta0, 0.0, n_d - 1.0)
     if fb != fb:
         raise ValueError("NaN interferer power in the SINR table")
@@ -188,9 +217,9 @@ def _cell(
     psinr = (1 - ta) * ((1 - tb) * tab[a0, b0] + tb * tab[a0, b0 + 1]) + ta * (
         (1 - tb) * tab[a0 + 1, b0] + tb * tab[a0 + 1, b0 + 1]
     )
-    p_int = (psinr - d1) / _maximum(1.0 - d1, 1e-12) if d1 < 1.0 else 0.0
+    p_int = (psinr - d1) / guard if d1 < 1.0 else 0.0
     p_int = _clip(p_int, 0.0, 1.0) * near
-    hid = p_int * lam * (1.0 - ds) / denom
+    hid = p_int * lam * ds1 / denom
     fixed = (0.0 if closer else p_int * p_sim_ct) + hid * air * (1.0 - dr)
     return fixed, hid, _clip(rxb * near, 0.0, 0.999999)
 
@@ -344,18 +373,33 @@ def contention_by_agent(
     """
     n_l, n_k = fixed.shape
     n_mu = tab.shape[0]
+    n_a = psr.shape[0]
+    # The sender's terms (denominator, p_sim_ct, 1 - DET_ks) depend on the sender and its link's CBR only: one
+    # row per sender, recomputed when a link of it has another CBR.
+    den, psc, ds1 = np.empty((n_a, n_k)), np.empty((n_a, n_k)), np.empty((n_a, n_k))
+    row_cbr, have = np.empty(n_a), np.zeros(n_a, np.bool_)
+    air_lam = np.empty(n_k)
+    for k in range(n_k):
+        air_lam[k] = airtime[k] * rate[k]
     for l in range(n_l):  # noqa: E741
         s, r = src[l], dst[l]
+        c = cbr[l]
+        if not (have[s] and row_cbr[s] == c):  # (equal CBRs give equal terms: 1 - (+-0) is 1)
+            for k in range(n_k):
+                dn = _maximum(1.0 - c * rp_a[s, k], 0.05)
+                den[s, k] = dn
+                psc[s, k] = slot * rate[k] * psr[s, k] / dn
+                ds1[s, k] = 1.0 - psr[s, k]
+            have[s], row_cbr[s] = True, c
         mu_d = link_mu[l]
         d1 = _interp(mu_d, mu_grid, dpro_grid, 1.0, dpro_grid[dpro_grid.shape[0] - 1])
+        guard = _maximum(1.0 - d1, 1e-12)
         a0, ta = _grid_row(mu_d, mu0, n_mu)
         for k in range(n_k):
-            lam = rate[k]
             d_r = dd[r, k]
-            denom = _maximum(1.0 - cbr[l] * rp_a[s, k], 0.05)
-            fixed[l, k], hidden[l, k], p = _cell(
-                lam, psr[s, k], psr[r, k], d_r < link_d[l], 1.0 if d_r <= max_m else 0.0, denom, slot,
-                airtime[k], mu_a[r, k], mu_d, delta0, d1, tab, a0, ta,
+            fixed[l, k], hidden[l, k], p = _cell_from(
+                rate[k], air_lam[k], ds1[s, k], psr[r, k], d_r < link_d[l], 1.0 if d_r <= max_m else 0.0,
+                den[s, k], psc[s, k], airtime[k], mu_a[r, k], mu_d, delta0, d1, guard, tab, a0, ta,
             )  # fmt: skip
             neg_p_rxb[l, k] = -p
 
