@@ -10,6 +10,7 @@ import pytest
 from refpts_env.comm.channel import Channel, ChannelConfig, ChannelError, Delivery
 from refpts_env.comm.loss import LossConfig, expected_loss, ge_loss_rate, ge_stationary_bad, logistic_pdr
 from refpts_env.config import ConfigError, build
+from refpts_env.kernels import radio_kernels
 
 INF = math.inf
 
@@ -430,3 +431,31 @@ def test_absent_receiver_gets_nothing_decided_earlier() -> None:
     assert [(d.dst, int(d.arrived.sum())) for d in ch.payload_deliveries()] == [(2, 16)]
     assert ch.frame_report().packets_delivered[0].tolist() == [0, 0, 16]
     assert ch.pending == 0
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # inf - inf in the numpy reference
+def test_compiled_link_geometry_gives_the_numpy_distances_and_bins(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled agent offsets, PDR bins and known flags equal numpy's: distances exactly on the bin edges,
+    beyond the last, unknown (NaN) and infinite positions, bins ending at infinity."""
+    import refpts_env.comm.channel as channel_mod
+
+    rng = np.random.default_rng(67)
+    for trial in range(40):
+        n = int(rng.integers(1, 9))
+        edges = (0.0, 50.0, 100.0, 200.0, 300.0, 500.0, 1000.0) if trial % 3 else (0.0, 10.0, 25.0, np.inf)
+        cfg = ChannelConfig(pdr_bin_edges_m=edges)
+        pos = rng.choice([0.0, 30.0, 50.0, 100.0, 150.0, 1000.0], (n, 2)) * rng.choice([1.0, -1.0], (n, 2))
+        pos[rng.random((n, 2)) < 0.3] = rng.uniform(-2000.0, 2000.0)
+        pos[rng.random((n, 2)) < 0.08] = rng.choice([np.nan, np.inf, -np.inf])
+        got = []
+        for k in range(2):
+            if k:
+                monkeypatch.setattr(channel_mod, "radio_kernels", lambda: None)
+            ch = Channel(cfg, n, np.random.default_rng(0))
+            ch._last_pos = pos.copy()
+            ch._link_geometry()
+            monkeypatch.undo()
+            got.append((ch._dist, ch._dist_bin, ch._pos_known))
+        for a, b in zip(*got, strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()

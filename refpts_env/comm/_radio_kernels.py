@@ -1,6 +1,7 @@
 """Compiled (numba) kernels of the radio: link geometry (segments against vehicle boxes and building
-edges), the per-pair link budget of ``Radio.prepare`` (blockage, shadowing step, power, frame errors) and
-the per-(link, interferer) coefficients of the contention model.
+edges, the agents' offsets and PDR distance bins), the per-pair link budget of ``Radio.prepare``
+(blockage, shadowing step, power, frame errors), the agent-to-flow paths' mean power, the busy ratio and
+CSMA stretch, the per-(link, interferer) coefficients of the contention model and the packets' loss terms.
 
 Imported lazily by :mod:`refpts_env.comm.propagation` and :mod:`refpts_env.comm.contention` (importing
 ``refpts_env`` does not load numba); without numba the numpy functions there run instead. Each kernel
@@ -667,3 +668,34 @@ def los_sensing(
             m = tx2g - ((los_a + los_b * lg[a, k]) + los_c)
             mu[a, k] = m
             z[a, k] = (m - sens) / sigma
+
+
+@njit(cache=True, error_model="numpy")
+def agent_offsets(pos: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``dx[i, j], dy[i, j] = pos[j] - pos[i]``: the arguments of ``np.hypot`` for the agents' distances
+    (:meth:`refpts_env.comm.channel.Channel._link_geometry`)."""
+    n = pos.shape[0]
+    for i in range(n):
+        for j in range(n):
+            dx[i, j] = pos[j, 0] - pos[i, 0]
+            dy[i, j] = pos[j, 1] - pos[i, 1]
+
+
+@njit(cache=True, error_model="numpy")
+def distance_bins(
+    dist: np.ndarray, edges: np.ndarray, pos: np.ndarray, bins: np.ndarray, known: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``bins = np.searchsorted(edges, dist, side="right") - 1`` (strictly ascending, NaN-free edges; a NaN
+    distance sorts after every edge) and ``known = np.isfinite(pos).all(axis=1)``."""
+    n_e = edges.shape[0]
+    for i in range(dist.shape[0]):
+        for j in range(dist.shape[1]):
+            x = dist[i, j]
+            c = n_e
+            if x == x:
+                c = 0
+                while c < n_e and edges[c] <= x:
+                    c += 1
+            bins[i, j] = c - 1
+    for a in range(pos.shape[0]):
+        known[a] = np.isfinite(pos[a, 0]) and np.isfinite(pos[a, 1])

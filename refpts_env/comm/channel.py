@@ -75,6 +75,7 @@ from refpts_env.comm.medium import Radio
 from refpts_env.comm.payloads import SizedPayload
 from refpts_env.comm.report import ChannelReport
 from refpts_env.comm.scheduler import advance_loop, advance_vector, enforce_limit
+from refpts_env.kernels import radio_kernels
 from refpts_env.types import WorldState
 
 #: ``ndtr(_TRUNC_SIGMAS) - 0.5``, the truncated half-normal's mass (a constant: computed once).
@@ -605,6 +606,15 @@ class Channel:
     def _link_geometry(self) -> None:
         """Distances and PDR bins of every sender-receiver pair at the positions of this delivery."""
         pos = self._last_pos
+        kernels = radio_kernels()
+        if kernels is not None:  # the same differences, bins and flags compiled around numpy's hypot
+            A = pos.shape[0]
+            dx, dy = np.empty((A, A)), np.empty((A, A))
+            kernels.agent_offsets(pos, dx, dy)
+            self._dist = np.hypot(dx, dy)
+            self._dist_bin, self._pos_known = np.empty((A, A), np.int64), np.empty(A, bool)
+            kernels.distance_bins(self._dist, self._bins, pos, self._dist_bin, self._pos_known)
+            return
         # Row i is exactly ``hypot(*(pos - pos[i]).T)``, what a per-sender computation gives.
         self._dist = np.hypot(pos[None, :, 0] - pos[:, None, 0], pos[None, :, 1] - pos[:, None, 1])
         self._dist_bin = np.searchsorted(self._bins, self._dist, side="right") - 1
