@@ -674,3 +674,51 @@ def test_station_rates_rotate_only_the_headings_that_changed() -> None:
         want_acc = np.abs(sp1 - sp0) / dt
         want_yrate = np.abs(np.angle(np.exp(1j * (yaw1 - yaw0)))) / dt
         assert acc.tobytes() == want_acc.tobytes() and yrate.tobytes() == want_yrate.tobytes()
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("penetration", [1.0, 0.6])
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN dynamics in the numpy reference
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")
+def test_compiled_station_flows_give_the_numpy_flows(penetration: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Background stations' flows with the compiled gathers, rates and CAM sizes equal the numpy path's frame
+    after frame: vehicles keeping their heading or turning, standing, NaN velocities, vehicles entering and
+    leaving, a repeated time and a long gap."""
+    from refpts_env.comm import background
+
+    rng = np.random.default_rng(71)
+    stations = [BackgroundStations(BackgroundConfig(model="cam"), penetration, key=11) for _ in range(2)]
+    n, ids, t = 40, np.arange(40) + 100, 0.0
+    pos, yaw = rng.uniform(-300.0, 300.0, (n, 2)), rng.uniform(-math.pi, math.pi, n)
+    vel = rng.normal(0.0, 15.0, (n, 2))
+    for frame in range(30):
+        t += 0.1 if frame % 11 else (0.0 if frame % 2 else 5.0)
+        if frame % 9 == 4:  # a vehicle leaves, another enters
+            ids = np.concatenate([ids[1:], [ids.max() + 1]])
+        turn = rng.random(n) < 0.2
+        yaw = np.where(turn, yaw + rng.normal(0.0, 0.2, n), yaw)
+        vel = vel + rng.normal(0.0, 0.5, (n, 2)) * (rng.random((n, 1)) < 0.5)
+        vel[rng.random(n) < 0.05] = np.nan if frame % 5 == 0 else 0.0
+        pos = pos + 0.1 * np.nan_to_num(vel)
+        k = n + 2
+        world = WorldState(
+            time=t,
+            ids=np.concatenate([ids, [1, 2]]),
+            cls=np.zeros(k, np.int16),
+            pos=np.column_stack([np.concatenate([pos, [[0.0, 0.0], [5.0, 0.0]]]), np.full(k, 0.8)]),
+            yaw=np.concatenate([yaw, [0.0, 0.0]]),
+            vel=np.concatenate([vel, [[20.0, 0.0], [20.0, 0.0]]]),
+            size=np.tile([4.6, 1.9, 1.6], (k, 1)) * rng.uniform(0.8, 1.2, (k, 1)),
+            is_agent=np.arange(k) >= n,
+            agent_rows=np.array([n, n + 1]),
+            agents=AgentStates(*[np.zeros(2)] * 12),
+        )
+        got = []
+        for j, bs in enumerate(stations):
+            if j:
+                monkeypatch.setattr(background, "radio_kernels", lambda: None)
+            f = bs.flows(world)
+            monkeypatch.undo()
+            got.append([f.xy, f.height, f.rate, f.payload, np.array(f.n_stations), *bs._prev[1:]])
+        for a, b in zip(*got, strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()

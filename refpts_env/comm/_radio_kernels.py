@@ -326,16 +326,84 @@ def cam_flows(
     CAM rate ``1 / T`` and mean CAM size; see :func:`refpts_env.comm.background.cam_flows`. ``consts``:
     position, speed and heading thresholds, T_GenCamMax, T_CheckCamGen, the LF and certificate intervals, HF
     bytes, LF minus HF bytes, security bytes, certificate bytes."""
+    for k in range(v.shape[0]):
+        rate[k], cam[k] = _cam_one(v[k], a[k], w[k], consts)
+
+
+@njit(cache=True, inline="always")
+def _cam_one(v: float, a: float, w: float, consts: np.ndarray) -> tuple[float, float]:  # pragma: no cover
+    """One station's CAM rate and mean size (:func:`cam_flows`)."""
     pos_m, speed_mps, heading, max_s, check_s = consts[0], consts[1], consts[2], consts[3], consts[4]
     lf_s, cert_s, hf, lf_extra, sec, cert_b = consts[5], consts[6], consts[7], consts[8], consts[9], consts[10]
-    for k in range(v.shape[0]):
-        t = _minimum(_minimum(pos_m / v[k], speed_mps / a[k]), heading / w[k])
-        t = np.ceil(_minimum(t, max_s) / check_s - 1e-9) * check_s
-        t = _clip(t, check_s, max_s)
-        lf = _minimum(1.0, t / lf_s)
-        cert = _minimum(1.0, t / cert_s)
-        cam[k] = hf + lf_extra * lf + sec + cert_b * cert
-        rate[k] = 1.0 / t
+    t = _minimum(_minimum(pos_m / v, speed_mps / a), heading / w)
+    t = np.ceil(_minimum(t, max_s) / check_s - 1e-9) * check_s
+    t = _clip(t, check_s, max_s)
+    lf = _minimum(1.0, t / lf_s)
+    cert = _minimum(1.0, t / cert_s)
+    return 1.0 / t, hf + lf_extra * lf + sec + cert_b * cert
+
+
+@njit(cache=True, error_model="numpy")
+def station_motion(
+    vel: np.ndarray,
+    yaw_w: np.ndarray,
+    rows: np.ndarray,
+    prev_yaw: np.ndarray,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    yaw: np.ndarray,
+    d: np.ndarray,
+    turned: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The stations' (world ``rows``) velocity components and heading, the heading change ``d`` since the
+    previous frame and the indices of the changed ones (``d != 0``, in order; returns how many):
+    :meth:`refpts_env.comm.background.BackgroundStations.flows`' gathers."""
+    m = 0
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        vx[k], vy[k] = vel[r, 0], vel[r, 1]
+        y = yaw_w[r]
+        yaw[k] = y
+        dk = y - prev_yaw[k]
+        d[k] = dk
+        if dk != 0.0:
+            turned[m] = k
+            m += 1
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def station_cams(
+    speed: np.ndarray,
+    prev_speed: np.ndarray,
+    dt: float,
+    turned: np.ndarray,
+    rot: np.ndarray,
+    consts: np.ndarray,
+    pos: np.ndarray,
+    size: np.ndarray,
+    rows: np.ndarray,
+    acc: np.ndarray,
+    yrate: np.ndarray,
+    rate: np.ndarray,
+    cam: np.ndarray,
+    xy: np.ndarray,
+    height: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Every station equipped, the same ones as last frame: ``|acceleration| = |speed - prev_speed| / dt``, the
+    yaw rate ``|rot| / dt`` of the ``turned`` ones (``rot``: their ``angle(exp(1j d))``, from numpy) and +0.0
+    of the others, their CAM rate and size (:func:`cam_flows`) and their positions and heights (``pos[rows,
+    :2]``, ``size[rows, 2]``)."""
+    for k in range(speed.shape[0]):
+        acc[k] = abs(speed[k] - prev_speed[k]) / dt
+        yrate[k] = 0.0
+    for t in range(turned.shape[0]):
+        yrate[turned[t]] = abs(rot[t]) / dt
+    for k in range(speed.shape[0]):
+        rate[k], cam[k] = _cam_one(speed[k], acc[k], yrate[k], consts)
+        r = rows[k]
+        xy[k, 0], xy[k, 1] = pos[r, 0], pos[r, 1]
+        height[k] = size[r, 2]
 
 
 @njit(cache=True, error_model="numpy")

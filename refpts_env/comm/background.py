@@ -34,6 +34,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
@@ -221,6 +222,11 @@ class BackgroundStations:
             self._bg = (agent.tobytes(), agent.dtype, np.flatnonzero(~agent.astype(bool)))
         bg = self._bg[2]  # the same agent rows as last frame: the same background rows
         ids = world.ids[bg]
+        kernels = radio_kernels()
+        if kernels is not None and cfg.model == "cam" and cfg.generation == "etsi":
+            f = self._cam_flows_compiled(kernels, world, bg, ids)
+            if f is not None:
+                return f
         speed = np.hypot(world.vel[bg, 0], world.vel[bg, 1])
         yaw = world.yaw[bg]
         acc, yrate = self._rates(float(world.time), ids, speed, yaw)
@@ -253,6 +259,49 @@ class BackgroundStations:
             np.concatenate([p[3] for p in parts]),
             int(rows.size),
         )
+
+    def _cam_flows_compiled(
+        self, kernels: ModuleType, world: WorldState, bg: np.ndarray, ids: np.ndarray
+    ) -> Flows | None:
+        """:meth:`flows` of ETSI CAM stations, all equipped and the same as last frame (one step later), with its
+        gathers, rates and CAM sizes compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats; ``hypot``,
+        ``exp`` and ``angle`` stay in numpy); None (nothing done) in any other case."""
+        prev = self._prev
+        if prev is None:
+            return None
+        t = float(world.time)
+        t0, pid, psp, pyaw = prev
+        dt = t - t0
+        if not (dt > 0.0 and math.isfinite(dt)) or pid.size == 0 or pid.size != ids.size or pid.dtype != ids.dtype:
+            return None
+        if pid.tobytes() != ids.tobytes():
+            return None
+        key = ids.dtype.str.encode() + ids.tobytes()
+        eq_prev = self._eq
+        if eq_prev is None or eq_prev[0] != key:
+            return None  # (a new draw: the numpy path makes it)
+        rows_c = self._eq_rows
+        if rows_c is None or rows_c[0] is not eq_prev[1] or rows_c[1] is not bg or not rows_c[3]:
+            return None
+        arrays = (world.vel, world.yaw, world.pos, world.size)
+        if any(a.dtype != np.float64 for a in arrays):
+            return None
+        vel, yaw_w, pos, size = (np.ascontiguousarray(a) for a in arrays)
+        n = bg.size
+        vx, vy, yaw, d = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        turned = np.empty(n, np.int64)
+        m = kernels.station_motion(vel, yaw_w, bg, pyaw, vx, vy, yaw, d, turned)
+        speed = np.hypot(vx, vy)
+        turned = turned[:m]
+        rot = np.angle(np.exp(1j * d[turned]))  # _rates' rotation of the changed headings
+        self._prev = (t, ids, speed, yaw)
+        acc, yrate, rate, cam = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        xy, height = np.empty((n, 2)), np.empty(n)
+        kernels.station_cams(
+            speed, psp, dt, turned, rot, _cam_consts(self.cfg), pos, size, rows_c[4], acc, yrate, rate, cam, xy,
+            height,
+        )  # fmt: skip
+        return Flows(xy, height, rate, cam, n)
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
