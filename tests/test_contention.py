@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -616,8 +617,8 @@ def test_pair_blockage_kernel_gives_the_numpy_parameters() -> None:
 @pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
 def test_compiled_busy_ratio_and_stretch_give_the_numpy_values(monkeypatch: pytest.MonkeyPatch) -> None:
     """The compiled busy ratio (sensed agents' airtime over the window plus the background load, Eq. 35, capped
-    at 1) and CSMA stretch equal the numpy ones bit for bit: 1 to 12 agents, idle and saturated loads, loads
-    at and beyond the fit's peak, nothing sensed."""
+    at 1), background load, flow airtimes and CSMA stretch equal the numpy ones bit for bit: 1 to 12 agents,
+    idle and saturated loads, loads at and beyond the fit's peak, nothing sensed, an absent agent."""
     from refpts_env.comm import medium
     from refpts_env.comm.contention import _U_MAX
 
@@ -642,13 +643,24 @@ def test_compiled_busy_ratio_and_stretch_give_the_numpy_values(monkeypatch: pyte
             if k:
                 monkeypatch.setattr(medium, "radio_kernels", lambda: None)
             r = Radio(loaded(1.0), 4, np.random.default_rng(0))
-            r.set_scene(highway_world(n_bg, spacing))
+            world = highway_world(n_bg, spacing)
+            if n_bg == 60:
+                world = dataclasses.replace(world, agent_rows=np.array([0, -1, 2, 3]))  # an agent absent
+            r.set_scene(world)
             monkeypatch.undo()
-            states.append((r.cbr_bg, r.stretch))
+            states.append((r.cbr_bg, r.stretch, r._u_bg, r._flow_airtime()))
         for g, w in zip(*states, strict=True):
             assert g.tobytes() == w.tobytes()
         n_pos += int((states[1][0] > 0).sum())
     assert n_pos >= 12
+    from refpts_env.comm import _radio_kernels as rk
+
+    for cfg in (loaded(1.0), loaded(1.0, capacity_bps=27e6, phy_preamble_s=4e-5, overhead_bytes=61)):
+        payload, rate = rng.uniform(1.0, 1500.0, 300), rng.uniform(0.0, 20.0, 300)
+        air, load = np.empty(300), np.empty(300)
+        rk.flow_airtime(payload, rate, float(cfg.overhead_bytes), cfg.capacity_bps, cfg.phy_preamble_s, air, load)
+        want = cfg.airtime(payload)
+        assert air.tobytes() == want.tobytes() and load.tobytes() == (rate * want).tobytes()
 
 
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN headings in the reference

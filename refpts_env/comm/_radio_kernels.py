@@ -652,14 +652,52 @@ def _cbr(u: float, consts: np.ndarray) -> float:  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def cbr_stretch(
-    u: np.ndarray, consts: np.ndarray, max_cbr: float, cbr: np.ndarray, stretch: np.ndarray
+    u: np.ndarray,
+    ok: np.ndarray,
+    consts: np.ndarray,
+    max_cbr: float,
+    u_bg: np.ndarray,
+    cbr: np.ndarray,
+    stretch: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """Per agent: the busy ratio of the background load ``u`` and the CSMA stretch ``1 / (1 - min(cbr, max_cbr))``
-    (:meth:`refpts_env.comm.medium.Radio.set_scene`)."""
+    """Per agent: the background load ``u_bg`` (``u`` where ``ok``, else 0), its busy ratio and the CSMA stretch
+    ``1 / (1 - min(cbr, max_cbr))`` (:meth:`refpts_env.comm.medium.Radio.set_scene`)."""
     for a in range(u.shape[0]):
-        c = _cbr(u[a], consts)
+        ua = u[a] if ok[a] else 0.0
+        u_bg[a] = ua
+        c = _cbr(ua, consts)
         cbr[a] = c
         stretch[a] = 1.0 / (1.0 - _minimum(c, max_cbr))
+
+
+@njit(cache=True, error_model="numpy")
+def agent_xy(pos: np.ndarray, rows: np.ndarray, xy: np.ndarray, ok: np.ndarray) -> None:  # pragma: no cover
+    """Each agent's world position ``pos[rows[a], :2]`` (0, 0 and not ``ok`` where absent, ``rows[a] < 0``)."""
+    for a in range(rows.shape[0]):
+        r = rows[a]
+        ok[a] = r >= 0
+        if r >= 0:
+            xy[a, 0], xy[a, 1] = pos[r, 0], pos[r, 1]
+        else:
+            xy[a, 0], xy[a, 1] = 0.0, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def flow_airtime(
+    payload: np.ndarray,
+    rate: np.ndarray,
+    overhead: float,
+    capacity: float,
+    preamble: float,
+    air: np.ndarray,
+    load: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Each flow's packet airtime ``(payload + overhead) * 8 / capacity + preamble`` (``ChannelConfig.airtime``)
+    and its load term ``rate * airtime`` (:func:`refpts_env.comm.contention.unsaturated_load`)."""
+    for k in range(payload.shape[0]):
+        a = (payload[k] + overhead) * 8.0 / capacity + preamble
+        air[k] = a
+        load[k] = rate[k] * a
 
 
 @njit(cache=True, error_model="numpy")

@@ -154,17 +154,30 @@ class Radio:
             self._seg_src = world.occluders
         self.flows = self._bg.flows(world) if self._bg is not None else Flows.empty()
         rows = world.agent_rows
+        kernels = radio_kernels()
+        if kernels is not None:  # the expressions below compiled (the same floats), the product in numpy
+            n = self.n
+            xy, ok = np.empty((n, 2)), np.empty(n, bool)
+            kernels.agent_xy(f64(world.pos), np.ascontiguousarray(rows, dtype=np.int64), xy, ok)
+            f = self.flows
+            k = f.rate.size
+            air, load = np.empty(k), np.empty(k)
+            cfg = self.cfg
+            kernels.flow_airtime(
+                f64(f.payload), f64(f.rate), float(cfg.overhead_bytes), float(cfg.capacity_bps),
+                float(cfg.phy_preamble_s), air, load,
+            )  # fmt: skip
+            self._airtime_of = (f, air)
+            u = self._flow_psr(xy) @ load  # unsaturated_load's product
+            self._u_bg, self.cbr_bg, self.stretch = np.empty(n), np.empty(n), np.empty(n)
+            kernels.cbr_stretch(u, ok, CBR_CONSTS, _MAX_DEFER_CBR, self._u_bg, self.cbr_bg, self.stretch)
+            return
         xy = np.zeros((self.n, 2))
         ok = rows >= 0
         xy[ok] = world.pos[rows[ok], :2]
         self._u_bg = np.where(ok, unsaturated_load(self.flows.rate, self._flow_airtime(), self._flow_psr(xy)), 0.0)
-        kernels = radio_kernels()
-        if kernels is None:
-            self.cbr_bg = cbr_from_load(self._u_bg)
-            self.stretch = 1.0 / (1.0 - np.minimum(self.cbr_bg, _MAX_DEFER_CBR))
-        else:  # the same two expressions per agent, compiled
-            self.cbr_bg, self.stretch = np.empty(self.n), np.empty(self.n)
-            kernels.cbr_stretch(self._u_bg, CBR_CONSTS, _MAX_DEFER_CBR, self.cbr_bg, self.stretch)
+        self.cbr_bg = cbr_from_load(self._u_bg)
+        self.stretch = 1.0 / (1.0 - np.minimum(self.cbr_bg, _MAX_DEFER_CBR))
 
     def _flow_airtime(self) -> np.ndarray:
         hit = self._airtime_of
