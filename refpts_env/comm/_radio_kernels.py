@@ -595,17 +595,20 @@ def pair_power(
     consts: np.ndarray,
     fer_x: np.ndarray,
     fer_y: np.ndarray,
+    d: np.ndarray,
     z: np.ndarray,
     power: np.ndarray,
     sensed: np.ndarray,
     p_pro: np.ndarray,
     mu_link: np.ndarray,
+    link_d: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
     """Per agent pair: the shadowing's Gauss-Markov step (``rho = exp(-moved / d_corr)`` as ``ex``, 0 where
     not finite or the condition changed), the mean power (TR 37.885 LOS or NLOS from ``lg``) minus shadowing
     and the NLOSv extra loss ``max(0, e_blk)`` where ``ext``; then the (A, A) received power (-inf off the
     pairs), sensed links, their frame error rate (``np.interp`` of ``fer_x``, ``fer_y``; 1 where not sensed)
-    and each directed link's desired power (-300 where not finite; links ``ii -> jj`` then ``jj -> ii``); the
+    and each directed link's desired power (-300 where not finite; links ``ii -> jj`` then ``jj -> ii``) and
+    distance (the pair's ``d``); the
     operations of :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: tx power plus antenna
     gains, the LOS and NLOS path-loss intercept, slope and carrier terms, shadowing stds (LOS, NLOS), sensing
     threshold, Eb/N0 offset."""
@@ -635,6 +638,7 @@ def pair_power(
         mu = pw if np.isfinite(pw) else -300.0
         mu_link[p] = mu
         mu_link[p + n_p] = mu
+        link_d[p] = link_d[p + n_p] = d[p]
     for a in range(n_a):
         for b in range(n_a):
             s = power[a, b] >= sens
@@ -805,3 +809,25 @@ def distance_bins(
             bins[i, j] = c - 1
     for a in range(pos.shape[0]):
         known[a] = np.isfinite(pos[a, 0]) and np.isfinite(pos[a, 1])
+
+
+@njit(cache=True, error_model="numpy")
+def pair_offsets(
+    pos: np.ndarray,
+    ii: np.ndarray,
+    jj: np.ndarray,
+    rel_prev: np.ndarray,
+    rel: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    mx: np.ndarray,
+    my: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per agent pair: ``rel = pos[jj] - pos[ii]`` (and its components ``rx``, ``ry``) and its change since
+    ``rel_prev`` (``mx``, ``my``): the arguments of ``np.hypot`` in :meth:`refpts_env.comm.medium.Radio.prepare`."""
+    for p in range(ii.shape[0]):
+        i, j = ii[p], jj[p]
+        x, y = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+        rel[p, 0], rel[p, 1] = x, y
+        rx[p], ry[p] = x, y
+        mx[p], my[p] = x - rel_prev[p, 0], y - rel_prev[p, 1]

@@ -257,15 +257,15 @@ class Radio:
         z_new, z_blk = self._rng.standard_normal((2, npair))
         if npair == 0:
             return
-        rel = pos[j] - pos[i]
-        d = np.hypot(rel[:, 0], rel[:, 1])
         kernels = radio_kernels()
         w = self._world
         # Compiled where vehicles can block (the scene's usual case); otherwise the numpy path below.
         fused = w is not None and len(w) > 0 and self.prop.model != "winner_b1" and self.prop.vehicle_blockage
         if kernels is not None and fused:
-            self._prepare_compiled(kernels, pos, present, rel, d, z_new, z_blk)
+            self._prepare_compiled(kernels, f64(pos), present, z_new, z_blk)
             return
+        rel = pos[j] - pos[i]
+        d = np.hypot(rel[:, 0], rel[:, 1])
         cond, mu_a, sig_a, active = self._pair_conditions(pos, i, j, d)
         moved = np.hypot(*(rel - self._rel).T)
         fin = np.isfinite(moved)  # never moved before (NaN): no correlation; the masked values are unused
@@ -293,8 +293,6 @@ class Radio:
         kernels: ModuleType,
         pos: np.ndarray,
         present: np.ndarray,
-        rel: np.ndarray,
-        d: np.ndarray,
         z_new: np.ndarray,
         z_blk: np.ndarray,
     ) -> None:
@@ -303,11 +301,13 @@ class Radio:
         i, j = self._iu
         w = self._world
         assert w is not None
-        moved = np.hypot(*(rel - self._rel).T)
-        lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
-        cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.full(i.size, LOS)
-        scene = self._scene_arrays(w)
         n = i.size
+        rel, rx, ry, mx, my = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        kernels.pair_offsets(pos, i, j, self._rel, rel, rx, ry, mx, my)  # rel = pos[j] - pos[i], its change
+        d, moved = np.hypot(rx, ry), np.hypot(mx, my)
+        lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
+        cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.zeros(n, np.int64)  # LOS
+        scene = self._scene_arrays(w)
         cond, x, m, q, ext = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool)
         any_ext = kernels.pair_blockage(
             pos, i, j, scene[0], cond0, scene[1], scene[2], scene[3], scene[4], scene[5], lg, moved,
@@ -322,14 +322,15 @@ class Radio:
         z = np.empty(n)
         A = self.n
         power, sensed, p_pro = np.empty((A, A)), np.empty((A, A), bool), np.empty((A, A))
-        mu_link = np.empty(2 * n)
+        mu_link, link_d = np.empty(2 * n), np.empty(2 * n)
         kernels.pair_power(
             i, j, ex, moved, cond, self._cond_prev, self._z, z_new, lg, ext, e_blk, self._consts[1], FER_EBNO_DB,
-            FER_TABLE, z, power, sensed, p_pro, mu_link,
+            FER_TABLE, d, z, power, sensed, p_pro, mu_link, link_d,
         )  # fmt: skip
         self._z, self._rel, self._cond_prev = z, rel, cond
         self.power, self.sensed, self._p_pro = power, sensed, p_pro
-        self._cont = self._contention_links(pos, present, d, i, j, mu_link) if self._use_contention() else None
+        use = self._use_contention()
+        self._cont = self._contention_links(pos, present, d, i, j, mu_link, link_d) if use else None
 
     def _scene_arrays(self, w: WorldState) -> tuple[np.ndarray, ...]:
         """The world's vehicle boxes for the compiled blockage test (agent rows, centres, cos and sin of the
@@ -381,14 +382,15 @@ class Radio:
         i: np.ndarray,
         j: np.ndarray,
         mu_link: np.ndarray | None = None,
+        link_d: np.ndarray | None = None,
     ) -> LinkContention:
-        """Contention coefficients of every directed agent link against the background flows (``mu_link``: the
-        links' desired powers if known)."""
+        """Contention coefficients of every directed agent link against the background flows (``mu_link``,
+        ``link_d``: the links' desired powers and distances if known)."""
         if self._contention is None:
             self._contention = ContentionModel(self.prop, self.cfg.capacity_bps, self.cfg.contention)
         # ``i, j`` are the pairs of ``_iu``: the directed links are the episode's.
         src, dst = self._link_src, self._link_dst
-        d = np.concatenate([d_pair, d_pair])
+        d = np.concatenate([d_pair, d_pair]) if link_d is None else link_d
         f = self.flows
         sig = self._sigma_los
         # Every agent's paths to every flow once; links index them by sender and receiver. The frame's
