@@ -120,9 +120,6 @@ class Radio:
         # Per (sender, receivers) in this delivery: what does not depend on the airtime (packets differ in it).
         self._link_cache: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
 
-    # The world whose vehicle boxes _scene_arrays holds (a class default: channels pickled before it existed).
-    _scene_of: tuple[WorldState, tuple[np.ndarray, ...]] | None = None
-
     @functools.cached_property
     def _consts(self) -> tuple[np.ndarray, np.ndarray]:
         """The constants of the compiled prepare (see ``_radio_kernels.pair_blockage`` and ``pair_power``): what
@@ -332,22 +329,19 @@ class Radio:
         use = self._use_contention()
         self._cont = self._contention_links(pos, present, d, i, j, mu_link, link_d) if use else None
 
-    def _scene_arrays(self, w: WorldState) -> tuple[np.ndarray, ...]:
+    @staticmethod
+    def _scene_arrays(w: WorldState) -> tuple[np.ndarray, ...]:
         """The world's vehicle boxes for the compiled blockage test (agent rows, centres, cos and sin of the
-        headings, half sizes, heights), once per world."""
-        hit = self._scene_of
-        if hit is None or hit[0] is not w:
-            yaw = np.asarray(w.yaw, dtype=np.float64)
-            arrays = (
-                np.ascontiguousarray(w.agent_rows, dtype=np.int64),
-                f64(w.pos[:, :2]),
-                np.cos(yaw),
-                np.sin(yaw),
-                f64(0.5 * w.size[:, :2]),
-                f64(w.size[:, 2]),
-            )
-            hit = self._scene_of = (w, arrays)
-        return hit[1]
+        headings, half sizes, heights), read at each delivery as the numpy path reads them."""
+        yaw = np.asarray(w.yaw, dtype=np.float64)
+        return (
+            np.ascontiguousarray(w.agent_rows, dtype=np.int64),
+            f64(w.pos[:, :2]),
+            np.cos(yaw),
+            np.sin(yaw),
+            f64(0.5 * w.size[:, :2]),
+            f64(w.size[:, 2]),
+        )
 
     def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condition of each pair, and the NLOSv extra-loss parameters."""
