@@ -172,6 +172,10 @@ class Channel:
         self._jitter_max = 0.0 if cfg.jitter == "none" else cfg.jitter_max()  # per burst reception: computed once
         self._reset_counters()
 
+    # The feedback per sender as lists, from the last frame_report (a class default: none before the first one,
+    # and channels pickled before it existed).
+    _fb_rows: list[list[float]] | None = None
+
     # ------------------------------------------------------------------ public API
 
     def send(self, now: float, src: int, packets: list[bytes] | tuple[bytes, ...], measured_at: float) -> None:
@@ -351,6 +355,7 @@ class Channel:
         tried = delivered + (rep.dropped_loss + rep.dropped_expired).sum(1)
         new = np.array([rep.packets_offered, rep.packets_sent, delivered, tried])  # (4, A)
         self._fb = self.cfg.feedback_decay * self._fb + new
+        self._fb_rows = self._fb.T.tolist()  # per sender, for recent_delivery_ratio (the same floats)
         self._reset_counters()
         return rep
 
@@ -363,7 +368,9 @@ class Channel:
         senders would estimate this from the channel busy ratio or receiver feedback; here
         the simulator knows it.
         """
-        offered, sent, delivered, tried = self._fb[:, self._check_agent(src, "src")].tolist()
+        i = self._check_agent(src, "src")
+        rows = self._fb_rows
+        offered, sent, delivered, tried = rows[i] if rows is not None else self._fb[:, i].tolist()
         on_air = min(1.0, sent / offered) if offered > 0 else 1.0  # backlog may be sent a window later
         rx = delivered / tried if tried > 0 else 1.0
         return float(on_air * rx)
