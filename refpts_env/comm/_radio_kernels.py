@@ -399,6 +399,25 @@ def station_cams(
         yrate[k] = 0.0
     for t in range(turned.shape[0]):
         yrate[turned[t]] = abs(rot[t]) / dt
+    station_cams_of(speed, acc, yrate, consts, pos, size, rows, rate, cam, xy, height)
+
+
+@njit(cache=True, error_model="numpy")
+def station_cams_of(
+    speed: np.ndarray,
+    acc: np.ndarray,
+    yrate: np.ndarray,
+    consts: np.ndarray,
+    pos: np.ndarray,
+    size: np.ndarray,
+    rows: np.ndarray,
+    rate: np.ndarray,
+    cam: np.ndarray,
+    xy: np.ndarray,
+    height: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Every station equipped: its CAM rate and size from speed, |acceleration| and |yaw rate|
+    (:func:`cam_flows`) and its position and height (``pos[rows, :2]``, ``size[rows, 2]``)."""
     for k in range(speed.shape[0]):
         rate[k], cam[k] = _cam_one(speed[k], acc[k], yrate[k], consts)
         r = rows[k]

@@ -263,44 +263,48 @@ class BackgroundStations:
     def _cam_flows_compiled(
         self, kernels: ModuleType, world: WorldState, bg: np.ndarray, ids: np.ndarray
     ) -> Flows | None:
-        """:meth:`flows` of ETSI CAM stations, all equipped and the same as last frame (one step later), with its
-        gathers, rates and CAM sizes compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats; ``hypot``,
-        ``exp`` and ``angle`` stay in numpy); None (nothing done) in any other case."""
-        prev = self._prev
-        if prev is None:
-            return None
-        t = float(world.time)
-        t0, pid, psp, pyaw = prev
-        dt = t - t0
-        if not (dt > 0.0 and math.isfinite(dt)) or pid.size == 0 or pid.size != ids.size or pid.dtype != ids.dtype:
-            return None
-        if pid.tobytes() != ids.tobytes():
-            return None
-        key = ids.dtype.str.encode() + ids.tobytes()
-        eq_prev = self._eq
-        if eq_prev is None or eq_prev[0] != key:
-            return None  # (a new draw: the numpy path makes it)
-        rows_c = self._eq_rows
-        if rows_c is None or rows_c[0] is not eq_prev[1] or rows_c[1] is not bg or not rows_c[3]:
-            return None
+        """:meth:`flows` of ETSI CAM stations, all equipped, with its gathers, CAM sizes and (the same stations as
+        last frame, one step later) rates compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats;
+        ``hypot``, ``exp``, ``angle``, the equipped draw and the matching of changed rows stay in numpy); None
+        (nothing done) when some station is not equipped or the world's arrays are not float64."""
         arrays = (world.vel, world.yaw, world.pos, world.size)
         if any(a.dtype != np.float64 for a in arrays):
             return None
+        key = ids.dtype.str.encode() + ids.tobytes()  # as flows: the same vehicles as last frame, the same draw
+        if self._eq is None or self._eq[0] != key:
+            self._eq = (key, equipped_mask(ids, self.key, self.penetration))
+        eq = self._eq[1]
+        if self._eq_rows is None or self._eq_rows[0] is not eq or self._eq_rows[1] is not bg:
+            self._eq_rows = (eq, bg, bool(eq.any()), bool(eq.all()), bg[eq])
+        if not (self._eq_rows[2] and self._eq_rows[3]):  # (none equipped, or no station at all: numpy's Flows.empty)
+            return None
         vel, yaw_w, pos, size = (np.ascontiguousarray(a) for a in arrays)
+        t = float(world.time)
         n = bg.size
+        # The previous frame's time, speeds and headings where its stations are these, row for row.
+        t0, psp, pyaw = math.nan, None, None
+        if self._prev is not None:
+            t0, pid, psp, pyaw = self._prev
+            if not (n > 0 and pid.size == n and pid.dtype == ids.dtype and pid.tobytes() == ids.tobytes()):
+                psp = pyaw = None
         vx, vy, yaw, d = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         turned = np.empty(n, np.int64)
-        m = kernels.station_motion(vel, yaw_w, bg, pyaw, vx, vy, yaw, d, turned)
+        m = kernels.station_motion(vel, yaw_w, bg, np.zeros(n) if pyaw is None else pyaw, vx, vy, yaw, d, turned)
         speed = np.hypot(vx, vy)
-        turned = turned[:m]
-        rot = np.angle(np.exp(1j * d[turned]))  # _rates' rotation of the changed headings
-        self._prev = (t, ids, speed, yaw)
         acc, yrate, rate, cam = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         xy, height = np.empty((n, 2)), np.empty(n)
-        kernels.station_cams(
-            speed, psp, dt, turned, rot, _cam_consts(self.cfg), pos, size, rows_c[4], acc, yrate, rate, cam, xy,
-            height,
-        )  # fmt: skip
+        consts, rows = _cam_consts(self.cfg), self._eq_rows[4]
+        dt = t - t0
+        if psp is not None and dt > 0.0 and math.isfinite(dt):
+            turned = turned[:m]
+            rot = np.angle(np.exp(1j * d[turned]))  # _rates' rotation of the changed headings
+            kernels.station_cams(
+                speed, psp, dt, turned, rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
+            )  # fmt: skip
+        else:  # new, reordered or first stations, or no usable time step: _rates' numpy path
+            acc, yrate = self._rates(t, ids, speed, yaw)
+            kernels.station_cams_of(speed, f64(acc), f64(yrate), consts, pos, size, rows, rate, cam, xy, height)
+        self._prev = (t, ids, speed, yaw)
         return Flows(xy, height, rate, cam, n)
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
