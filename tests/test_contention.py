@@ -734,3 +734,44 @@ def test_compiled_station_flows_give_the_numpy_flows(penetration: float, monkeyp
             got.append([f.xy, f.height, f.rate, f.payload, np.array(f.n_stations), *bs._prev[1:]])
         for a, b in zip(*got, strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def _late_agent_run(hide_kernels: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[list[list[tuple]], object]:
+    """Agent 3 absent (position never seen) for three frames, then present; agents 0 and 3 send each frame."""
+    from refpts_env.comm import background, medium, propagation
+    from refpts_env.comm import channel as channel_mod
+
+    if hide_kernels:
+        for mod in (background, channel_mod, contention, medium, propagation):
+            monkeypatch.setattr(mod, "radio_kernels", lambda: None)
+    world = highway_world(300, spacing=6.0)
+    ch = Channel(loaded(1.0, capacity_bps=6e6), 4, np.random.default_rng(0))
+    pos = world.pos[:4, :2]
+    frames = []
+    for f in range(6):
+        t = 0.2 * f
+        ch.set_scene(world)
+        ch.send(t, 0, [b"x" * 300] * 3, measured_at=t)
+        ch.send(t, 3, [b"y" * 300] * 3, measured_at=t)
+        got = ch.deliver(t + 0.15, pos, np.array([True, True, True, f >= 3]))
+        frames.append([(d.src, d.dst, d.sent_at, d.arrived_at, d.packet) for d in got])
+    monkeypatch.undo()
+    return frames, ch.frame_report()
+
+
+def test_agent_never_seen_yet_on_the_loaded_radio(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An agent absent from the start (no position yet) neither crashes the radio's contention (it used to: an
+    IndexError from the NaN distances) nor receives or reaches anyone until it appears; then it does, and the
+    compiled and numpy paths agree bit for bit."""
+    frames, rep = _late_agent_run(False, monkeypatch)
+    for f, got in enumerate(frames):
+        pairs = {(s, d) for s, d, *_ in got}
+        if f < 3:
+            assert pairs <= {(0, 1), (0, 2)} and (0, 1) in pairs  # 3 is not reached and reaches nobody
+        else:
+            assert {(0, 3), (3, 0)} <= pairs  # once seen, it receives and is received
+    assert rep.dropped_out_of_range[3].sum() >= 3 * 3 * 2  # its unseen frames' packets: placed in range of no one
+    if radio_kernels() is not None:
+        frames_np, rep_np = _late_agent_run(True, monkeypatch)
+        assert frames_np == frames
+        assert rep_np.packets_delivered.tobytes() == rep.packets_delivered.tobytes()

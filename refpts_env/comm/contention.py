@@ -110,9 +110,18 @@ class ContentionModel:
         return np.clip(r / r[0], 0.0, 1.0)
 
     def r_psr(self, d: np.ndarray) -> np.ndarray:
-        """``R_PSR`` at distance(s) ``d`` (m)."""
-        i = np.minimum(np.rint(np.asarray(d)).astype(np.int64), self._r_psr.size - 1)
-        return self._r_psr[i]
+        """``R_PSR`` at distance(s) ``d`` (m); NaN where ``d`` is NaN (an agent whose position was never seen)."""
+        d = np.asarray(d, dtype=np.float64)
+        last = self._r_psr.size - 1
+        # Clamped before the cast: an infinite or huge distance reads the table's last entry, and NaN (which no
+        # integer holds) reads a placeholder that is then overwritten with NaN.
+        x = np.rint(np.minimum(d, float(last)))
+        nan = np.isnan(x)
+        if not nan.any():
+            return self._r_psr[x.astype(np.int64)]
+        out = self._r_psr[np.where(nan, 0.0, x).astype(np.int64)]
+        out[nan] = np.nan
+        return out
 
     def _desired_nodes(self, mu: float, sig: float) -> tuple[np.ndarray, np.ndarray]:
         """Nodes and weights of the desired power, normal truncated below the sensing threshold."""

@@ -399,10 +399,25 @@ class Radio:
             mu_d = np.where(np.isfinite(pw), pw, -300.0)
         else:
             mu_d = mu_link
+        unseen = np.isnan(pos[:, 0])
+        if unseen.any():
+            # An agent whose position was never seen has no paths (NaN rows): no packet of it or to it is ever
+            # decided, so its links' coefficients are never read. They are computed on a placeholder row (a
+            # seen agent's) and set to NaN; every other link reads only its own two agents' rows.
+            dd, mu, sg, psr, d, mu_d = (np.array(x, dtype=np.float64) for x in (dd, mu, sg, psr, d, mu_d))
+            seen = np.flatnonzero(~unseen)
+            fill = int(seen[0]) if seen.size else -1
+            for x in (dd, mu, sg, psr):
+                x[unseen] = x[fill] if fill >= 0 else 0.0
+            dead = unseen[src] | unseen[dst]
+            d[dead], mu_d[dead] = 0.0, -300.0
         link = LinkGeometry(d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
-        return self._contention.link_losses_by_agent(
+        out = self._contention.link_losses_by_agent(
             link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m
         )
+        if unseen.any():
+            out.rxb[dead], out.fixed[dead], out.per_second[dead] = np.nan, np.nan, np.nan
+        return out
 
     # ---------------------------------------------------------------- losses
     def loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
