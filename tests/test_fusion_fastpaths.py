@@ -445,3 +445,74 @@ def test_compiled_clustering_equals_numpy(monkeypatch: pytest.MonkeyPatch, assig
         np.testing.assert_array_equal(got[0], ref[0])
         joined += left.size - ref[1]
     assert joined > 100  # points did join clusters
+
+
+def test_compiled_join_pairs_and_size_gate_equal_numpy() -> None:
+    """The clustering's compiled pairs (``join_pairs``: radius_pairs_xy's all-pairs path and the mean sizes'
+    clamped ratios) and size gate (``size_gate``) equal _join_clusters' numpy arithmetic bit for bit:
+    distances exactly at the gate, clusters without real sizes or below the 1e-3 floor, size differences
+    exactly at the log ratio, points with and without real sizes, no pairs at all."""
+    from refpts_env.fusion.candidates import size_penalty
+    from refpts_env.fusion.neighbors import radius_pairs_xy
+    from refpts_env.kernels import candidate_kernels
+
+    kernels = candidate_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(47)
+    n_pairs = n_dropped = n_ties = 0
+    for trial in range(300):
+        m, n_c = int(rng.integers(1, 30)), int(rng.integers(1, 25))
+        px = rng.uniform(-10, 10, m) if trial % 3 else np.round(rng.uniform(-10, 10, m))
+        py = rng.uniform(-10, 10, m) if trial % 3 else np.round(rng.uniform(-10, 10, m))
+        rows = np.sort(rng.choice(m, int(rng.integers(0, m + 1)), replace=False))
+        sums = np.zeros((6, n_c + int(rng.integers(0, 3))))  # (running sums beyond n_c are unused)
+        cnt = rng.integers(1, 4, n_c).astype(float)
+        sums[2, :n_c] = cnt
+        sums[0, :n_c] = (np.round(rng.uniform(-10, 10, n_c)) if trial % 3 == 0 else rng.uniform(-10, 10, n_c)) * cnt
+        sums[1, :n_c] = (np.round(rng.uniform(-10, 10, n_c)) if trial % 3 == 0 else rng.uniform(-10, 10, n_c)) * cnt
+        sums[5, :n_c] = np.minimum(rng.integers(0, 4, n_c), cnt)  # some clusters without real sizes
+        sums[3, :n_c] = rng.choice([0.0, 1e-4, 4.5, 9.0], n_c) * sums[5, :n_c] + rng.uniform(0, 2, n_c) * (trial % 2)
+        sums[4, :n_c] = rng.choice([0.0, 2e-4, 1.9, 3.8], n_c) * sums[5, :n_c]
+        s_size = rng.random(m) < [1.0, 0.6, 0.0][trial % 3]
+        all_sized = bool(s_size[rows].all())
+        tau = [2.0, 1.5, 7.0][trial % 3]
+        cap = max(rows.size * n_c, 1)
+        ij, dd, ratio = np.empty((2, cap), np.int64), np.empty(cap), np.empty(2 * cap)
+        p, sized = kernels.join_pairs(rows, px, py, sums, n_c, tau, tau * tau, s_size, all_sized, ij, dd, ratio)
+        mx, my = sums[0, :n_c] / sums[2, :n_c], sums[1, :n_c] / sums[2, :n_c]
+        i, j, cost = radius_pairs_xy(px[rows], py[rows], mx, my, tau, sort=False)
+        assert p == i.size
+        np.testing.assert_array_equal(ij[0, :p], i)
+        np.testing.assert_array_equal(ij[1, :p], j)
+        np.testing.assert_array_equal(dd[:p], cost)
+        c_l, c_w, c_ns = sums[3, :n_c], sums[4, :n_c], sums[5, :n_c]
+        den = np.maximum(c_ns[j], 1)
+        ref_ratio = np.concatenate([np.maximum(c_l[j] / den, 1e-3), np.maximum(c_w[j] / den, 1e-3)])
+        np.testing.assert_array_equal(ratio[: 2 * p], ref_ratio)
+        both = None if all_sized else s_size[rows[i]] & (c_ns[j] > 0)
+        assert sized == (p > 0 and (both is None or bool(both.any())))
+        if p == 0:
+            continue
+        # The gate, on log sizes of a quarter-metre grid: differences exactly at log_ratio = 0.5.
+        lb = np.log(ratio[: 2 * p]) if trial % 2 else rng.integers(0, 8, 2 * p) * 0.25
+        la0, la1 = rng.integers(0, 8, m) * 0.25, rng.integers(0, 8, m) * 0.25
+        weight, log_ratio = [0.5, 1.0, 3.0][trial % 3], 0.5
+        out_i, out_j, out_d = np.empty(p, np.int64), np.empty(p, np.int64), np.empty(p)
+        k = kernels.size_gate(
+            rows, ij, dd, p, lb, la0, la1, weight, log_ratio, s_size, sums[5], all_sized, out_i, out_j, out_d
+        )
+        ri = rows[i]
+        pen, ok = size_penalty(la0[ri], la1[ri], lb[:p], lb[p:], weight, log_ratio)
+        if both is None:
+            ref_cost, keep = cost + pen, ok
+        else:
+            ref_cost, keep = np.where(both, cost + pen, cost), ~both | ok
+        assert k == int(np.count_nonzero(keep))
+        np.testing.assert_array_equal(out_i[:k], i[keep])
+        np.testing.assert_array_equal(out_j[:k], j[keep])
+        np.testing.assert_array_equal(out_d[:k], ref_cost[keep])
+        n_pairs += p
+        n_dropped += p - k
+        n_ties += int(np.count_nonzero(np.abs(la0[ri] - lb[:p]) == log_ratio))
+    assert n_pairs > 500 and n_dropped > 50 and n_ties > 20

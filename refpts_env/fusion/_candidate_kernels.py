@@ -90,24 +90,32 @@ def join_pairs(
     rows: np.ndarray,
     px_all: np.ndarray,
     py_all: np.ndarray,
-    c_x: np.ndarray,
-    c_y: np.ndarray,
-    c_n: np.ndarray,
+    sums: np.ndarray,
     n_c: int,
     radius: float,
     r2: float,
-) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    s_size: np.ndarray,
+    all_sized: bool,
+    ij: np.ndarray,
+    dd: np.ndarray,
+    ratio: np.ndarray,
+) -> tuple:  # pragma: no cover - compiled
     """The pairs (sender point, cluster) within ``radius`` of the clusters' running means (``c_x / c_n``):
     :func:`~refpts_env.fusion.neighbors.radius_pairs_xy` on the points ``rows`` and the first ``n_c``
-    clusters, the small (all-pairs) path's arithmetic in its row-major order. ``(ij (2, P), d (P,))``."""
+    clusters, the small (all-pairs) path's arithmetic in its row-major order, written to ``ij[:, :P]`` and
+    ``dd[:P]``; and for the size penalty of :func:`~refpts_env.fusion.candidates._join_clusters` the pairs'
+    clamped mean cluster lengths and widths, ``np.maximum(c_l[j] / np.maximum(c_ns[j], 1), 1e-3)``, to
+    ``ratio[:P]`` and ``ratio[P:2P]`` (one contiguous block for one ``np.log``).
+
+    ``sums``: the running sums (x, y, count, length, width, count of real sizes; (6, >= n_c)). Returns
+    ``(P, sized)``; ``sized``: some pair needs the penalty (``both.any()``, or ``all_sized`` and P > 0).
+    """
     na = rows.shape[0]
     mx = np.empty(n_c)
     my = np.empty(n_c)
     for k in range(n_c):
-        mx[k] = c_x[k] / c_n[k]
-        my[k] = c_y[k] / c_n[k]
-    ij = np.empty((2, na * n_c), np.int64)
-    dd = np.empty(na * n_c)
+        mx[k] = sums[0, k] / sums[2, k]
+        my[k] = sums[1, k] / sums[2, k]
     m = 0
     for i in range(na):
         x, y = px_all[rows[i]], py_all[rows[i]]
@@ -120,7 +128,60 @@ def join_pairs(
                 if d < radius:
                     ij[0, m], ij[1, m], dd[m] = i, j, d
                     m += 1
-    return ij[:, :m].copy(), dd[:m].copy()
+    sized = all_sized and m > 0
+    for k in range(m):
+        j = ij[1, k]
+        ns = sums[5, j]
+        if not all_sized and s_size[rows[ij[0, k]]] and ns > 0:
+            sized = True
+        den = ns if ns >= 1.0 or ns != ns else 1.0  # np.maximum(c_ns, 1) (NaN propagates)
+        a = sums[3, j] / den
+        b = sums[4, j] / den
+        ratio[k] = a if a >= 1e-3 or a != a else 1e-3
+        ratio[m + k] = b if b >= 1e-3 or b != b else 1e-3
+    return m, sized
+
+
+@njit(cache=True, error_model="numpy")
+def size_gate(
+    rows: np.ndarray,
+    ij: np.ndarray,
+    dd: np.ndarray,
+    m: int,
+    lb: np.ndarray,
+    la0: np.ndarray,
+    la1: np.ndarray,
+    weight: float,
+    log_ratio: float,
+    s_size: np.ndarray,
+    c_ns: np.ndarray,
+    all_sized: bool,
+    out_i: np.ndarray,
+    out_j: np.ndarray,
+    out_d: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The size penalty and gate of :func:`~refpts_env.fusion.candidates._join_clusters` on the first ``m``
+    pairs of :func:`join_pairs` (``lb``: ``np.log`` of its ratios; ``la0``, ``la1``: the points'
+    :func:`~refpts_env.fusion.candidates.log_size`): :func:`~refpts_env.fusion.candidates.size_penalty`'s
+    arithmetic, the penalty added where both sizes are real, the implausible pairs dropped. The pairs kept,
+    in order, go to ``out_i``, ``out_j``, ``out_d``; returns their count."""
+    k = 0
+    for e in range(m):
+        i = ij[0, e]
+        j = ij[1, e]
+        q = rows[i]
+        d = dd[e]
+        if all_sized or (s_size[q] and c_ns[j] > 0):
+            d0 = abs(la0[q] - lb[e])
+            d1 = abs(la1[q] - lb[m + e])
+            if not (d0 <= log_ratio and d1 <= log_ratio):
+                continue
+            d = d + weight * ((d0 + d1) / 2.0)
+        out_i[k] = i
+        out_j[k] = j
+        out_d[k] = d
+        k += 1
+    return k
 
 
 @njit(cache=True, error_model="numpy")

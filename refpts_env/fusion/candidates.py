@@ -9,6 +9,7 @@ shared with the association step (size penalty, per-label sums, score merging).
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Iterator
 from types import ModuleType
@@ -16,7 +17,7 @@ from types import ModuleType
 import numpy as np
 
 from refpts_env.fusion.align import default_size
-from refpts_env.fusion.association import assign
+from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_xy
 from refpts_env.fusion.plausibility import norm_exceeds
@@ -166,7 +167,9 @@ def _cluster_compiled(
     cfg: FusionConfig,
 ) -> tuple[np.ndarray, int]:
     """:func:`cluster_leftovers` with the running sums, the labelling and the small radius queries compiled
-    (the numpy path's arithmetic); the size penalty and the assignment as in numpy."""
+    (the numpy path's arithmetic); on the small path the size penalty and gate too (``join_pairs`` gives
+    the pairs and the mean sizes' ratios, numpy their logs, ``size_gate`` the rest of
+    :func:`_join_clusters`), the assignment as in numpy."""
     n_left = left.size
     labels = np.empty(n_left, np.int64)
     sums = np.zeros((6, n_left))  # x, y, count; length, width, count of real sizes (as c_x ... c_ns)
@@ -175,20 +178,49 @@ def _cluster_compiled(
     all_sized = bool(s_size[left].all())
     tau = float(cfg.tau_d)
     small = 0.0 < tau < np.inf  # (radius_pairs_xy's all-pairs path, up to _BRUTE_MAX pairs)
+    # The all-pairs queries' work arrays (at most _BRUTE_MAX pairs), filled by the kernels.
+    cap = min(_BRUTE_MAX, n_left * n_left) if small else 0
+    if cap:
+        ij, dd, ratio = np.empty((2, cap), np.int64), np.empty(cap), np.empty(2 * cap)
+        out_i, out_j, out_d = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
+        la = None if s_logsize is None else (f64(s_logsize[0]), f64(s_logsize[1]))
+        weight, log_ratio = float(cfg.size_weight), _log_ratio(cfg.max_size_ratio)
+        hungarian = cfg.assignment == "hungarian"
     n_c = 0
     for lo, hi in _sender_runs(gidx, left):
         rows = left[lo:hi]
         r = c = _NO_ROWS
         if n_c:
-            if small and rows.size * n_c <= _BRUTE_MAX:
-                ij, cost = kernels.join_pairs(rows, px_all, py_all, sums[0], sums[1], sums[2], n_c, tau, tau * tau)
-                i, j = ij[0], ij[1]
+            if cap and rows.size * n_c <= _BRUTE_MAX:
+                # Pairs, size penalty and gate compiled around the one np.log of the pairs' mean sizes.
+                p, sized = kernels.join_pairs(
+                    rows, px_all, py_all, sums, n_c, tau, tau * tau, s_size, all_sized, ij, dd, ratio
+                )
+                i, j, cost = ij[0, :p], ij[1, :p], dd[:p]
+                if sized and la is None:  # (no log sizes for real sizes: the numpy path's error)
+                    _join_clusters(rows, i, j, cost, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
+                if sized:
+                    lb = np.log(ratio[: 2 * p])
+                    k = kernels.size_gate(
+                        rows, ij, dd, p, lb, *la, weight, log_ratio, s_size, sums[5], all_sized, out_i, out_j, out_d
+                    )
+                    i, j, cost = out_i[:k], out_j[:k], out_d[:k]
+                if i.size and hungarian:  # (assign's checks are moot: distinct, valid pairs of our own)
+                    r, c = _hungarian(i, j, cost, rows.size, n_c, distinct=True, by_index=True)
+                elif i.size:
+                    r, c = assign(i, j, cost, rows.size, n_c, cfg.assignment, check=False, ties="index")
             else:
                 mx, my = sums[0, :n_c] / sums[2, :n_c], sums[1, :n_c] / sums[2, :n_c]
                 i, j, cost = radius_pairs_xy(px_all[rows], py_all[rows], mx, my, tau, sort=False)
-            r, c = _join_clusters(rows, i, j, cost, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
+                r, c = _join_clusters(rows, i, j, cost, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
         n_c = kernels.commit(r, c, rows, lo, n_c, labels, sums, px_all, py_all, size, s_size, hi != n_left)
     return labels, n_c
+
+
+@functools.cache
+def _log_ratio(max_size_ratio: float) -> float:
+    """``float(np.log(max_size_ratio))`` (a configuration constant: computed once per value)."""
+    return float(np.log(max_size_ratio))
 
 
 def _join_clusters(
