@@ -516,3 +516,74 @@ def test_compiled_join_pairs_and_size_gate_equal_numpy() -> None:
         n_dropped += p - k
         n_ties += int(np.count_nonzero(np.abs(la0[ri] - lb[:p]) == log_ratio))
     assert n_pairs > 500 and n_dropped > 50 and n_ties > 20
+
+
+def test_sender_checks_batched_norms_equal_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """_sender_checks with the batched norms (_pose_verdicts) drops the same points, counts the same rejections
+    and leaves every sender's trust and reference pose as the per-sender loop: frames of honest, far, jumping
+    and turning senders, distances exactly at the limits, headings across +-pi, new and returning senders,
+    stale and repeated times, numpy floats and (the loop's) integer coordinates."""
+    from refpts_env.fusion.result import FusionStats
+    from refpts_env.fusion.trust import MisbehaviourScreen
+
+    cfg = PlausibilityConfig()
+    rng = np.random.default_rng(53)
+    fast, loop = MisbehaviourScreen(cfg), MisbehaviourScreen(cfg)
+    base = {sid: (rng.uniform(-300, 300, 2), rng.uniform(-np.pi, np.pi)) for sid in range(1, 9)}
+    n_far = n_jump = n_batched = 0
+    calls = []
+    real = MisbehaviourScreen._pose_verdicts
+
+    def counting(self: MisbehaviourScreen, poses: dict, ego_pose: Pose) -> list | None:
+        out = real(self, poses, ego_pose)
+        calls.append(out is not None)
+        return out
+
+    for frame in range(300):
+        t = 0.1 * frame
+        ego = Pose(float(rng.uniform(-5, 5)), float(rng.uniform(-5, 5)), 0.0)
+        if frame % 7 == 0:
+            ego = Pose(0.0, 0.0, 0.0)
+        poses: dict[int, tuple[float, Pose]] = {}
+        for sid in rng.choice(np.arange(1, 9), int(rng.integers(0, 8)), replace=False).tolist():
+            (x, y), yaw = base[sid]
+            kind = int(rng.integers(0, 8))
+            if kind == 0:  # far away, or exactly at the range from an ego at the origin
+                x, y = (cfg.max_plausible_range_m, 0.0) if frame % 7 == 0 else (600.0, -20.0)
+            elif kind == 1:
+                x += 60.0  # a jump
+            elif kind == 2:
+                yaw = yaw + np.pi  # a turn (sums beyond pi: the wrap)
+            else:
+                x, y = x + rng.normal(0, 2), y + rng.normal(0, 2)
+                yaw = yaw + rng.normal(0, 0.3)
+                base[sid] = (np.array([x, y]), yaw)
+            ts = t - [0.0, 0.0, 0.0, 0.1, 0.5, 5.0][int(rng.integers(0, 6))]  # repeats, stale references
+            p = Pose(float(x), float(y), float(yaw))
+            if frame % 11 == 0:
+                p = Pose(np.float64(x), np.float64(y), np.float64(yaw))
+            elif frame % 13 == 0:
+                p = Pose(int(x), int(y), float(yaw))  # (not floats: the loop)
+            poses[int(sid)] = (float(ts), p)
+        src = np.repeat(np.array(list(poses) or [0], np.int64), 3)
+        monkeypatch.setattr(MisbehaviourScreen, "_pose_verdicts", counting)
+        st_f = FusionStats()
+        got = fast._sender_checks(poses, ego, src, st_f)
+        monkeypatch.setattr(MisbehaviourScreen, "_pose_verdicts", lambda self, poses, ego_pose: None)
+        st_l = FusionStats()
+        ref = loop._sender_checks(poses, ego, src, st_l)
+        np.testing.assert_array_equal(got, ref)
+        assert st_f.as_dict() == st_l.as_dict()
+        assert fast._senders.keys() == loop._senders.keys()
+        for sid, s in loop._senders.items():
+            f = fast._senders[sid]
+            assert (f.confirmed, f.contradicted, f.last_t, f.last_pose) == (
+                s.confirmed,
+                s.contradicted,
+                s.last_t,
+                s.last_pose,
+            )
+        n_far += st_l.n_rejected_range
+        n_jump += st_l.n_rejected_motion
+    n_batched = sum(calls)
+    assert n_far > 50 and n_jump > 50 and 100 < n_batched < len(calls)

@@ -37,6 +37,7 @@ Cost: the ego's own missed detections in clear view are contradictions of honest
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -67,6 +68,8 @@ _DENSE_PAIRS = 8192
 #: ... and up to this many (ray, segment) pairs.
 _DENSE_RAYS = 16384
 _NEXT_CORNER = np.array([1, 2, 3, 0])
+_TWO_PI = 2.0 * np.pi
+_FLOATS = (float, np.float64)  # coordinate types whose arithmetic here is numpy's float64 arithmetic
 
 
 def _segments(own: ObjectSet, occluders_local: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -462,18 +465,22 @@ class MisbehaviourScreen:
         """F2MD-style checks of each sender's claimed pose; (M,) bool points of failing senders."""
         cfg = self.cfg
         drop = np.zeros(len(src), bool)
-        for sid, (t, p) in poses.items():
+        verdicts = self._pose_verdicts(poses, ego_pose)
+        for k, (sid, (t, p)) in enumerate(poses.items()):
             s = self._senders.get(sid)
             if s is None:
                 s = self._senders[sid] = _Trust()
-            far = np.hypot(p.x - ego_pose.x, p.y - ego_pose.y) > cfg.max_plausible_range_m
-            jump = False
-            if s.last_pose is not None and 0.0 < t - s.last_t <= cfg.history_max_age_s:
-                dt = t - s.last_t
-                x0, y0, yaw0 = s.last_pose
-                moved = np.hypot(p.x - x0, p.y - y0) > cfg.v_max * dt + cfg.pos_tol_m
-                turned = abs(float(wrap_angle(p.yaw - yaw0))) > np.deg2rad(cfg.max_heading_change_deg)
-                jump = bool(moved or turned)
+            if verdicts is not None:
+                far, jump = verdicts[k]
+            else:
+                far = np.hypot(p.x - ego_pose.x, p.y - ego_pose.y) > cfg.max_plausible_range_m
+                jump = False
+                if s.last_pose is not None and 0.0 < t - s.last_t <= cfg.history_max_age_s:
+                    dt = t - s.last_t
+                    x0, y0, yaw0 = s.last_pose
+                    moved = np.hypot(p.x - x0, p.y - y0) > cfg.v_max * dt + cfg.pos_tol_m
+                    turned = abs(float(wrap_angle(p.yaw - yaw0))) > np.deg2rad(cfg.max_heading_change_deg)
+                    jump = bool(moved or turned)
             if t > s.last_t and not (far or jump):  # an implausible pose never becomes the reference
                 s.last_pose, s.last_t = (p.x, p.y, p.yaw), t
             if far or jump:
@@ -486,6 +493,49 @@ class MisbehaviourScreen:
                 drop |= rows
                 s.contradicted += 1.0
         return drop
+
+    def _pose_verdicts(self, poses: dict[int, tuple[float, Pose]], ego_pose: Pose) -> list[tuple[bool, bool]] | None:
+        """Per sender of ``poses`` (in order) :meth:`_sender_checks`' ``(far, jump)``, its norms in two
+        ``np.hypot`` calls for all senders instead of two per sender (the same element-wise values); None
+        where a coordinate or time is not a float (the per-sender loop then computes them).
+
+        Reads each sender's state as :meth:`_sender_checks` finds it: senders are distinct, and each
+        sender's own update comes after its verdict.
+        """
+        cfg = self.cfg
+        ex, ey = ego_pose.x, ego_pose.y
+        if type(ex) not in _FLOATS or type(ey) not in _FLOATS:
+            return None
+        fx: list[float] = []
+        fy: list[float] = []
+        mx: list[float] = []
+        my: list[float] = []
+        prior: list[tuple[int, float, float]] = []  # (sender's index, dt, |heading change|) of the jump test
+        trusts = self._senders
+        for k, (sid, (t, p)) in enumerate(poses.items()):
+            x, y, yaw = p.x, p.y, p.yaw
+            if type(x) not in _FLOATS or type(y) not in _FLOATS or type(yaw) not in _FLOATS or type(t) is not float:
+                return None
+            fx.append(x - ex)
+            fy.append(y - ey)
+            s = trusts.get(sid)
+            if s is not None and s.last_pose is not None and 0.0 < t - s.last_t <= cfg.history_max_age_s:
+                x0, y0, yaw0 = s.last_pose
+                if type(x0) not in _FLOATS or type(y0) not in _FLOATS or type(yaw0) not in _FLOATS:
+                    return None
+                mx.append(x - x0)
+                my.append(y - y0)
+                d = yaw - yaw0
+                # wrap_angle's float formula (Python's float %, numpy's mod), its abs
+                prior.append((k, t - s.last_t, abs(float(np.pi - (np.pi - d) % _TWO_PI))))
+        far = (np.hypot(np.array(fx), np.array(fy)) > cfg.max_plausible_range_m).tolist()
+        jump = [False] * len(far)
+        if prior:
+            moved = np.hypot(np.array(mx), np.array(my)).tolist()
+            limit = _deg2rad(cfg.max_heading_change_deg)
+            for (k, dt, turn), dist in zip(prior, moved, strict=True):
+                jump[k] = dist > cfg.v_max * dt + cfg.pos_tol_m or turn > limit
+        return list(zip(far, jump, strict=True))
 
     def _collect(
         self,
@@ -542,6 +592,12 @@ class MisbehaviourScreen:
             s.confirmed += conf_n[sid]
             s.contradicted += contra_n[sid]
         return contra
+
+
+@functools.cache
+def _deg2rad(deg: float) -> float:
+    """``np.deg2rad(deg)`` as a float (a configuration constant: computed once per value)."""
+    return float(np.deg2rad(deg))
 
 
 def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
