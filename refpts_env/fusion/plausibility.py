@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from refpts_env.fusion.association import assign
+from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
 from refpts_env.kernels import prepare_kernels
@@ -191,7 +191,10 @@ def _motion_compiled(
     if near:
         return None
     if not done:
-        r, c = assign(i, j, d, n, pxy.shape[0], assignment, check=False, ties="index")  # type: ignore[arg-type]
+        if assignment == "hungarian" and i.size:  # (assign's checks are moot: the kernel's distinct int64 pairs)
+            r, c = _hungarian(i, j, d, n, pxy.shape[0], distinct=True, by_index=True)
+        else:
+            r, c = assign(i, j, d, n, pxy.shape[0], assignment, check=False, ties="index")  # type: ignore[arg-type]
         kernels.motion_finish(current.xy, cv, pxy, pv, rng, r, c, par, bad)
     return bad
 

@@ -42,8 +42,9 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from refpts_env.fusion.align import VisibleRegion
-from refpts_env.fusion.association import assign
+from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.candidates import (
+    _log_ratio,
     aggregate_clusters,
     cluster_leftovers,
     log_size,
@@ -68,6 +69,7 @@ ClearView = Callable[[np.ndarray], np.ndarray]
 #: A scoring head: ``(N, 2d) float32 queries -> (N,) confidences in [0, 1]``.
 Scorer = Callable[[np.ndarray], np.ndarray]
 
+_I64, _F64 = np.dtype(np.int64), np.dtype(np.float64)
 _EMPTY = np.zeros(0, np.int64)
 
 
@@ -308,7 +310,7 @@ class RefPtsFusion:
         if i.size and s_logsize is not None:
             senders_size_all = bool(s_size.all())
             o0, o1 = log_size(own.size)
-            log_ratio = float(np.log(cfg.max_size_ratio))
+            log_ratio = _log_ratio(cfg.max_size_ratio)
             pen, ok = size_penalty(s_logsize[0][i], s_logsize[1][i], o0[j], o1[j], cfg.size_weight, log_ratio)
             use = None if senders_size_all else s_size[i]
             if use is None or use.all():
@@ -319,7 +321,12 @@ class RefPtsFusion:
             if not keep.all():
                 i, j, cost = i[keep], j[keep], cost[keep]
         # Pairs in any order: ties by index give what the (row, col)-sorted pairs gave.
-        r, c = assign(i, j + gidx[i] * n_own, cost, len(snd), n_own * n_g, cfg.assignment, check=False, ties="index")
+        cols = j + gidx[i] * n_own
+        if cfg.assignment == "hungarian" and i.size and i.dtype == cols.dtype == _I64 and cost.dtype == _F64:
+            # (assign's checks and conversions are moot: distinct pairs of a radius query)
+            r, c = _hungarian(i, cols, cost, len(snd), n_own * n_g, distinct=True, by_index=True)
+        else:
+            r, c = assign(i, cols, cost, len(snd), n_own * n_g, cfg.assignment, check=False, ties="index")
         return r, c % n_own
 
     def _merge_matched(
