@@ -570,23 +570,26 @@ class MisbehaviourScreen:
             else np.zeros((0, 2))
         )
         origin = _origins(senders, src, g_src, ids, where)  # each point's sender, ego frame
-        check_pose = np.array([k in fresh for k in ids], bool)
         near = _near_along_any(xy, own_xy, origin, cfg)
         ego_view = isinstance(view, EgoView)
-        if ego_view:  # one visibility pass for the points and the senders themselves
-            vis = view.visible(np.concatenate([xy, where]))
-            contra = vis[: len(xy)] & ~view.seen_near(xy) & ~near
+        m = len(xy)
+        if ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
+            both = np.concatenate([xy, where])
+            vis = view.visible(both)
+            seen = view.seen_near(both)  # (row by row: the same as for each part)
+            contra = vis[:m] & ~seen[:m] & ~near
         else:
             contra = np.asarray(view(xy), bool) & ~near
         n_g = int(max(src.max(initial=0), max(ids, default=0))) + 1
-        conf_n = np.bincount(src[near], minlength=n_g).astype(float)
-        contra_n = np.bincount(src[contra], minlength=n_g).astype(float)
+        # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
+        conf_n = np.bincount(src[near], minlength=n_g).astype(float).tolist()
+        contra_n = np.bincount(src[contra], minlength=n_g).astype(float).tolist()
         if ego_view and ids:  # the sender itself: where the ego should see it, does it?
-            seen = view.seen_near(where)
+            vis_s, seen_s = vis[m:].tolist(), seen[m:].tolist()
             for k, sid in enumerate(ids):
-                if vis[len(xy) + k] and check_pose[k]:
-                    conf_n[sid] += float(seen[k])
-                    contra_n[sid] += float(not seen[k])
+                if vis_s[k] and sid in fresh:
+                    conf_n[sid] += float(seen_s[k])
+                    contra_n[sid] += float(not seen_s[k])
         for sid in set(np.unique(src).tolist() if g_src is None else g_src) | set(ids):
             s = self._senders.setdefault(sid, _Trust())
             s.confirmed += conf_n[sid]
