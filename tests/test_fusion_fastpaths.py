@@ -587,3 +587,14 @@ def test_sender_checks_batched_norms_equal_loop(monkeypatch: pytest.MonkeyPatch)
         n_jump += st_l.n_rejected_motion
     n_batched = sum(calls)
     assert n_far > 50 and n_jump > 50 and 100 < n_batched < len(calls)
+
+
+def test_contains_ranged_equals_contains() -> None:
+    """VisibleRegion.contains_ranged (the ranges EgoView.visible has already) equals contains: sectors and
+    full circles, points exactly on the range and at the origin."""
+    rng = np.random.default_rng(59)
+    for region in (VisibleRegion(50.0), VisibleRegion(60.0, 120.0, 30.0), VisibleRegion(10.0, 359.0, -90.0)):
+        xy = np.concatenate([rng.uniform(-70, 70, (500, 2)), [[region.range_m, 0.0], [0.0, -region.range_m], [0, 0]]])
+        got = region.contains_ranged(xy, np.hypot(xy[:, 0], xy[:, 1]))
+        np.testing.assert_array_equal(got, region.contains(xy))
+        assert 0 < got.sum() < len(xy)

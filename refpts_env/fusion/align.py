@@ -61,7 +61,11 @@ class VisibleRegion:
     def contains(self, xy_local: np.ndarray) -> np.ndarray:
         """(N,) bool: which ego-frame points (N, 2) lie inside the region (boundary included)."""
         xy = np.asarray(xy_local, dtype=np.float64).reshape(-1, 2)
-        inside = np.hypot(xy[:, 0], xy[:, 1]) <= self.range_m
+        return self.contains_ranged(xy, np.hypot(xy[:, 0], xy[:, 1]))
+
+    def contains_ranged(self, xy: np.ndarray, rng: np.ndarray) -> np.ndarray:
+        """:meth:`contains` of float64 points (N, 2) whose ranges ``np.hypot(x, y)`` the caller has already."""
+        inside = rng <= self.range_m
         if self.fov_deg < 360.0:
             bearing = wrap_angle(np.arctan2(xy[:, 1], xy[:, 0]) - np.deg2rad(self.mount_yaw_deg))
             inside &= np.abs(bearing) <= 0.5 * np.deg2rad(self.fov_deg)

@@ -276,7 +276,9 @@ class EgoView:
         """
         xy = np.asarray(xy, float).reshape(-1, 2)
         rng = np.hypot(xy[:, 0], xy[:, 1])
-        ok = self.region.contains(xy) & (rng < self.cfg.certain_range_m) & (rng > 0.5)
+        region = self.region  # (a VisibleRegion reuses the ranges; any other region decides itself)
+        inside = region.contains_ranged(xy, rng) if type(region) is VisibleRegion else region.contains(xy)
+        ok = inside & (rng < self.cfg.certain_range_m) & (rng > 0.5)
         idx = ok.nonzero()[0]
         if idx.size == 0:
             return ok
