@@ -598,3 +598,37 @@ def test_contains_ranged_equals_contains() -> None:
         got = region.contains_ranged(xy, np.hypot(xy[:, 0], xy[:, 1]))
         np.testing.assert_array_equal(got, region.contains(xy))
         assert 0 < got.sum() < len(xy)
+
+
+def test_compiled_gate_pairs_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Step 3's pair gate compiled (``pair_gate``) equals its numpy code bit for bit: distances exactly at
+    tau_d (dropped) and NaN, size differences exactly at the log ratio, senders with and without real sizes,
+    no log sizes at all, no pairs."""
+    import refpts_env.fusion.refpts as refpts
+    from refpts_env.kernels import candidate_kernels
+
+    kernels = candidate_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(61)
+    n_kept = n_dropped = 0
+    for trial in range(300):
+        cfg = FusionConfig(tau_d=[2.0, 1.0, 3.5][trial % 3], size_weight=[0.5, 1.0, 2.0][trial % 3])
+        m, n, p = int(rng.integers(1, 40)), int(rng.integers(1, 30)), int(rng.integers(0, 60))
+        i, j = rng.integers(0, m, p), rng.integers(0, n, p)
+        d = rng.choice([0.0, 0.5, 1.0, 2.0, 3.5, np.nan], p) if trial % 2 else rng.uniform(0, 4, p)
+        # Sizes whose logs differ by exactly log(max_size_ratio) on some pairs.
+        own_size = np.exp(rng.integers(0, 4, (n, 3)) * 0.5) if trial % 4 else rng.uniform(0.5, 6, (n, 3))
+        snd_size = np.exp(rng.integers(0, 4, (m, 3)) * 0.5) if trial % 4 else rng.uniform(0.5, 6, (m, 3))
+        s_size = rng.random(m) < [1.0, 0.5, 0.0, 1.0][trial % 4]
+        s_logsize = None if trial % 5 == 0 else refpts.log_size(snd_size)
+        got = refpts.gate_pairs(i, j, d, own_size, s_size, s_logsize, cfg)
+        monkeypatch.setattr(refpts, "candidate_kernels", lambda: None)
+        ref = refpts.gate_pairs(i, j, d, own_size, s_size, s_logsize, cfg)
+        monkeypatch.setattr(refpts, "candidate_kernels", lambda: kernels)
+        for a, b in zip(got, ref, strict=True):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+        n_kept += ref[0].size
+        n_dropped += p - ref[0].size
+    assert n_kept > 1000 and n_dropped > 1000

@@ -61,6 +61,7 @@ from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
 from refpts_env.fusion.result import FusionResult, FusionStats
 from refpts_env.fusion.trust import EgoView, MisbehaviourScreen, take_senders
+from refpts_env.kernels import candidate_kernels, f64
 from refpts_env.types import ObjectSet, Pose
 
 __all__ = ["ClearView", "FusionResult", "FusionStats", "ReceivedRefPts", "RefPtsFusion", "Scorer"]
@@ -71,6 +72,60 @@ Scorer = Callable[[np.ndarray], np.ndarray]
 
 _I64, _F64 = np.dtype(np.int64), np.dtype(np.float64)
 _EMPTY = np.zeros(0, np.int64)
+_NO_F64 = np.zeros(0)
+
+
+def gate_pairs(
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    own_size: np.ndarray,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 3's candidate pairs (sender row ``i``, ego row ``j``, distance ``d``) gated: closer than ``tau_d``
+    (the query used a widened radius or its own rounding), then, where the sender point's size is real,
+    the size penalty added and implausible sizes dropped. Returns ``(i, j, cost)``.
+
+    With numba one compiled pass (``pair_gate``) after the two logs of the ego's sizes; the numpy code
+    below is its reference and the path without numba.
+    """
+    kernels = candidate_kernels()
+    penalize = bool(i.size) and s_logsize is not None
+    if kernels is not None and i.dtype == j.dtype == _I64 and d.dtype == _F64:
+        n = i.size
+        out_i, out_j, out_d = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+        if penalize:
+            o0, o1 = log_size(own_size)
+            la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])  # type: ignore[index]
+            use_all = bool(s_size.all())
+        else:
+            o0 = o1 = la0 = la1 = _NO_F64
+            use_all = True
+        k = kernels.pair_gate(
+            i, j, d, float(cfg.tau_d), penalize, la0, la1, o0, o1, float(cfg.size_weight),
+            _log_ratio(cfg.max_size_ratio), s_size, use_all, out_i, out_j, out_d,
+        )  # fmt: skip
+        return out_i[:k], out_j[:k], out_d[:k]
+    ok = d < cfg.tau_d
+    if not ok.all():
+        i, j, d = i[ok], j[ok], d[ok]
+    cost = d
+    if i.size and s_logsize is not None:
+        senders_size_all = bool(s_size.all())
+        o0, o1 = log_size(own_size)
+        log_ratio = _log_ratio(cfg.max_size_ratio)
+        pen, ok = size_penalty(s_logsize[0][i], s_logsize[1][i], o0[j], o1[j], cfg.size_weight, log_ratio)
+        use = None if senders_size_all else s_size[i]
+        if use is None or use.all():
+            cost, keep = cost + pen, ok
+        else:
+            cost = np.where(use, cost + pen, cost)
+            keep = ~use | ok
+        if not keep.all():
+            i, j, cost = i[keep], j[keep], cost[keep]
+    return i, j, cost
 
 
 def _above(res: FusionResult, min_score: float) -> FusionResult:
@@ -303,23 +358,7 @@ class RefPtsFusion:
         else:  # no lag anywhere: no shift, and the query's own coordinate differences serve
             i, j, _, u, v = radius_pairs_diff(sx, sy, ex, ey, cfg.tau_d)
             d = np.hypot(u, v)
-        ok = d < cfg.tau_d  # the exact distance (the query used a widened radius or its own rounding)
-        if not ok.all():
-            i, j, d = i[ok], j[ok], d[ok]
-        cost = d
-        if i.size and s_logsize is not None:
-            senders_size_all = bool(s_size.all())
-            o0, o1 = log_size(own.size)
-            log_ratio = _log_ratio(cfg.max_size_ratio)
-            pen, ok = size_penalty(s_logsize[0][i], s_logsize[1][i], o0[j], o1[j], cfg.size_weight, log_ratio)
-            use = None if senders_size_all else s_size[i]
-            if use is None or use.all():
-                cost, keep = cost + pen, ok
-            else:
-                cost = np.where(use, cost + pen, cost)
-                keep = ~use | ok
-            if not keep.all():
-                i, j, cost = i[keep], j[keep], cost[keep]
+        i, j, cost = gate_pairs(i, j, d, own.size, s_size, s_logsize, cfg)
         # Pairs in any order: ties by index give what the (row, col)-sorted pairs gave.
         cols = j + gidx[i] * n_own
         if cfg.assignment == "hungarian" and i.size and i.dtype == cols.dtype == _I64 and cost.dtype == _F64:
