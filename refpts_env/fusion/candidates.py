@@ -319,7 +319,8 @@ def aggregate_clusters(
         }
     )
     q = s_query.take(at, axis=0)
-    q[~s_hasq[at]] = 0.0
+    if q.shape[1]:  # (without queries there is nothing to clear)
+        q[~s_hasq[at]] = 0.0
     return cand, c_vel, c_size, cnt_i, q
 
 

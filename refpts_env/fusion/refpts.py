@@ -393,9 +393,8 @@ class RefPtsFusion:
         if not own_vel.all():
             vel[~own_vel] = 0.0
         has_vel = own_vel.copy()
-        support = np.ones(n_own, np.int64)
         query = None if own.query is None else own.query.copy()
-        np.add.at(support, me, 1)
+        support = np.bincount(me, minlength=n_own) + 1  # (np.add.at on ones: the same integer counts)
         if mi.size:
             qi = mi[s_hasq[mi]] if query is not None and cfg.use_queries else mi[:0]
             head = self.scorer is not None and qi.size > 0
@@ -494,7 +493,7 @@ class RefPtsFusion:
                 c_vel[kept],
                 c_size[kept],
                 c_support[kept],
-                c_query.take(kept, axis=0),
+                c_query if ego_part.query is None else c_query.take(kept, axis=0),  # (unused without ego queries)
             )
         st.n_merged = int(c_support.sum()) - st.n_added
         add = c_obj.updated(query=None if ego_part.query is None else c_query)
