@@ -545,7 +545,7 @@ def test_sender_checks_batched_norms_equal_loop(monkeypatch: pytest.MonkeyPatch)
         if frame % 7 == 0:
             ego = Pose(0.0, 0.0, 0.0)
         poses: dict[int, tuple[float, Pose]] = {}
-        for sid in rng.choice(np.arange(1, 9), int(rng.integers(0, 8)), replace=False).tolist():
+        for sid in rng.choice(np.arange(1, 9), int(rng.integers(0, 9)), replace=False).tolist():
             (x, y), yaw = base[sid]
             kind = int(rng.integers(0, 8))
             if kind == 0:  # far away, or exactly at the range from an ego at the origin

@@ -69,6 +69,7 @@ _DENSE_PAIRS = 8192
 _DENSE_RAYS = 16384
 _NEXT_CORNER = np.array([1, 2, 3, 0])
 _TWO_PI = 2.0 * np.pi
+_BATCH_SENDERS = 4  # from this many senders the batched norms of the sender checks cost less than the loop
 _FLOATS = (float, np.float64)  # coordinate types whose arithmetic here is numpy's float64 arithmetic
 
 
@@ -467,7 +468,7 @@ class MisbehaviourScreen:
         """F2MD-style checks of each sender's claimed pose; (M,) bool points of failing senders."""
         cfg = self.cfg
         drop = np.zeros(len(src), bool)
-        verdicts = self._pose_verdicts(poses, ego_pose)
+        verdicts = self._pose_verdicts(poses, ego_pose) if len(poses) >= _BATCH_SENDERS else None
         for k, (sid, (t, p)) in enumerate(poses.items()):
             s = self._senders.get(sid)
             if s is None:
