@@ -1,10 +1,12 @@
-"""Compiled (numba) kernel of the candidates' aggregation (:func:`refpts_env.fusion.candidates.aggregate_clusters`).
+"""Compiled (numba) kernels of the candidates (:func:`refpts_env.fusion.candidates.aggregate_clusters`, the clustering).
 
 Imported lazily through :func:`refpts_env.kernels.candidate_kernels`; without numba the numpy path runs. It
 does the numpy path's operations in its order, each rounded once (no fastmath): per-label sums in row
 order from zero (as ``np.bincount`` with weights adds), means by the float count, the merged score in row
 order (``np.maximum.at`` / ``np.multiply.at``), and the first highest-scoring member of each cluster
-(``tests/test_fusion_fastpaths.py`` compares them).
+(``tests/test_fusion_fastpaths.py`` compares them). The clustering's kernels (:func:`join_pairs`,
+:func:`size_gate`, :func:`commit`) and step 3's pair gate (:func:`pair_gate`) do the numpy code's element
+operations in its order too; the logs they need come in computed by numpy.
 """
 
 from __future__ import annotations
