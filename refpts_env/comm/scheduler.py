@@ -50,6 +50,10 @@ class _Rows:
     frag: np.ndarray
 
 
+#: The reductions of ``ndarray.any`` and ``ndarray.all`` without their Python-level wrappers (same results).
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
+
+
 def _heads(ch: Channel, stations: tuple[int, ...]) -> tuple[list[float], float]:
     """Offer times of the stations' first waiting items, and the smallest on-air size among those items."""
     o = ch.cfg.overhead_bytes
@@ -137,8 +141,15 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
             if left is not None and left <= 0:
                 break
             if isinstance(it, Burst):
-                frag = it.waiting(left)
-                air = it.payload.sizes[frag] + o
+                c, e = it.cursor, it.end
+                hi = e if left is None else min(e, c + left)
+                if c < hi and not _any(it.discarded[c:hi]):
+                    # None of the first ones discarded: they are what waiting(left) gives, and their sizes a slice.
+                    frag = np.arange(c, hi)
+                    air = it.payload.sizes[c:hi] + o
+                else:
+                    frag = it.waiting(left)
+                    air = it.payload.sizes[frag] + o
             else:
                 frag = np.zeros(1, np.int64)
                 air = np.array([it.air_bytes])
@@ -150,7 +161,10 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
             airs.append(air)
             got += frag.size
     counts = np.array([f.size for f in frags])
-    st, off, meas = (np.repeat(np.array(col), counts) for col in zip(*scal, strict=True))
+    # The three columns in one (3, items) array, repeated per row at once: each row of it is contiguous; the
+    # station numbers are small integers, exact as floats.
+    cols = np.repeat(np.array(scal, np.float64).T, counts, axis=1)
+    st, off, meas = cols[0].astype(np.int64), cols[1], cols[2]
     one = len(frags) == 1
     return (
         _Rows(
@@ -338,19 +352,31 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
     lo, hi, ptr, act, still = (np.empty(n_st, np.int64) for _ in range(5))
     ist, fst = np.zeros(6, np.int64), np.zeros(4)
     lat, max_age = float(cfg.latency_s), float(cfg.max_age_s)
-    walk = kernels.walk_discarding
     grp: tuple[np.ndarray, ...] | None = None  # the commit's work arrays, made on the first commit
-    qt = _QueueTable(ch, ch._servers[k], r, kernels)
+    # The queue table is read only by discards: the plain walk runs until one is due, then the table is made and
+    # the discarding walk resumes there (it walks to the same row again: same state, same floats).
+    qt: _QueueTable | None = None
     init = True
     while True:
-        code = walk(
-            init, alive, off, st, float(ch._busy_until[k]), int(ch._last_served[k]), n_st, t, svc, meas, lat, max_age,
-            rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
-            r.item, r.frag, r.air, qt.item, qt.meas, qt.kind, qt.min_air, qt.c, qt.e, qt.lo, qt.hi, qt.log_q, qt.log_a,
-            ch._c_expired_tx,
-        )  # fmt: skip
-        if ist[5]:
-            qt.apply(ch, int(ist[5]))
+        busy, last = float(ch._busy_until[k]), int(ch._last_served[k])
+        if qt is None:
+            code = kernels.walk(
+                init, alive, off, st, busy, last, n_st, t, svc, meas, lat, max_age,
+                rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+            )  # fmt: skip
+            if code == kernels.DISCARD:
+                qt = _QueueTable(ch, ch._servers[k], r, kernels)
+                init = False
+        if qt is not None:
+            code = kernels.walk_discarding(
+                init, alive, off, st, busy, last, n_st, t, svc, meas, lat, max_age,
+                rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+                r.item, r.frag, r.air, qt.item, qt.meas, qt.kind, qt.min_air, qt.c, qt.e, qt.lo, qt.hi, qt.log_q,
+                qt.log_a, ch._c_expired_tx,
+            )  # fmt: skip
+            if ist[5]:
+                qt.apply(ch, int(ist[5]))
+                qt = None  # the queues changed: read them again at the next discard
         if code == kernels.NO_ROWS:
             return True
         if code == kernels.AFTER_T:
@@ -361,7 +387,7 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
             _discard(ch, r, j)
             mine = np.flatnonzero(alive & (st == st[j]))
             alive[mine] = _still_waiting(ch, r, mine)
-            qt = _QueueTable(ch, ch._servers[k], r, kernels)  # the queues changed: read them again
+            qt = None  # the queues changed: read them again at the next discard
             init = m == 0  # nothing walked yet: start over (the medium's start may move)
             continue
         if m == 0:
@@ -393,6 +419,7 @@ class _QueueTable:
         self.entries: list[Burst | None] = []
         item, meas, kind, min_air, c_l, e_l = [], [], [], [], [], []  # built as lists: one array each at the end
         lo, hi = [0] * ch.n_agents, [0] * ch.n_agents
+        q_other, q_clean, q_gone = kernels.Q_OTHER, kernels.Q_CLEAN, kernels.Q_GONE
         for s in stations:
             lo[s] = len(item)
             for it in ch._queues[s]:
@@ -404,18 +431,18 @@ class _QueueTable:
                     c_l.append(c)
                     e_l.append(e)
                     min_air.append(it.payload.size_range()[0] + o)
-                    if not it.has_waiting:
-                        kind.append(kernels.Q_GONE)
-                    elif not it.discarded[c:e].any():
-                        kind.append(kernels.Q_CLEAN)
+                    # has_waiting and the discard scan in one: gone if nothing waits, or every waiting one is discarded.
+                    if c >= e:
+                        kind.append(q_gone)
                     else:
-                        kind.append(kernels.Q_OTHER)
+                        d = it.discarded[c:e]
+                        kind.append(q_clean if not _any(d) else q_gone if _all(d) else q_other)
                 else:
                     self.entries.append(None)
                     c_l.append(0)
                     e_l.append(0)
                     min_air.append(0)
-                    kind.append(kernels.Q_OTHER)
+                    kind.append(q_other)
             hi[s] = len(item)
         n_q = len(item)
         self.item, self.kind = np.array(item, np.int64), np.array(kind, np.int64)
