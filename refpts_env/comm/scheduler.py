@@ -339,8 +339,10 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
 def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray, kernels: ModuleType) -> bool:
     """:func:`_serve` with each segment's walk compiled (:func:`refpts_env.comm._scheduler_kernels.walk`).
 
-    The kernel walks until the segment ends or a row must be discarded; discards (which change the
-    queues) and the commit run here, as in :func:`_serve`, and the walk resumes with the same running sum.
+    The kernel walks until the segment ends or a row must be discarded. Then the queues are read into a
+    :class:`_QueueTable` and :func:`~refpts_env.comm._scheduler_kernels.walk_discarding` resumes at that row,
+    doing the common discards itself; the other discards and the commit run here, as in :func:`_serve`, and
+    the walk resumes with the same running sum. (A segment without discards never builds the table.)
     """
     cfg = ch.cfg
     n, n_st = r.st.size, ch.n_agents
