@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from refpts_env.comm.loss import GilbertElliottLoss, LossConfig
 from refpts_env.comm.payloads import (
     GridTiling,
     PolarTiling,
+    SizedPayload,
     dense_payload,
     points_payload,
     select_cells,
@@ -101,6 +103,30 @@ def test_fragment_counts_and_airtime_exact_through_the_channel() -> None:
     assert rep.bytes_offered[0] == 600 * 1004 and rep.bytes_sent[0] == 600 * 1048
     assert rep.airtime_s[0] == pytest.approx(600 * a, rel=1e-12)
     assert ch.pending == 0
+
+
+def test_a_40000_kb_map_is_never_materialized() -> None:
+    """A whole 40,000 KB map crosses an unlimited channel to 3 receivers while the traced memory stays under a
+    tenth of the map (about 1.9 MB here): the channel holds per-fragment sizes and states, never the map's bytes.
+    A first run outside the trace loads the modules and kernels, whose import allocations are not the map's."""
+
+    def cross() -> tuple[SizedPayload, list]:
+        p = dense_payload(GridTiling(200, 200, 0.512, 1, 1), 256 * 4, 4)
+        ch = Channel(ChannelConfig(capacity_bps=math.inf, jitter="none"), 4, np.random.default_rng(0))
+        ch.send_payload(0.0, 0, p, measured_at=0.0)
+        ch.deliver(0.5, pos2(4), np.ones(4, bool))
+        return p, ch.payload_deliveries()
+
+    cross()
+    tracemalloc.start()
+    try:
+        p, got = cross()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert p.content_bytes == 40_960_000
+    assert sorted(g.dst for g in got) == [1, 2, 3] and all(g.arrived.all() for g in got)
+    assert peak < p.content_bytes / 10, peak
 
 
 def test_burst_queue_keeps_the_head_and_counts_drops() -> None:
