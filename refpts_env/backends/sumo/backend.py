@@ -398,9 +398,7 @@ class SumoBackend:
             res = {k: v for k, v in res.items() if k not in self._gone}
         boxes = read_boxes(res, self._vehicles)
         is_agent = boxes.agent >= 0
-        agent_rows = np.full(len(self.agents), -1, np.int64)
-        rows = np.flatnonzero(is_agent)
-        agent_rows[boxes.agent[rows]] = rows
+        agent_rows = boxes.agent_rows
         self._agent_present &= agent_rows >= 0
         pending = self._pending_collisions
         agents = agent_states(

@@ -7,10 +7,11 @@ are the project's (x east, y north, metres).
 
 from __future__ import annotations
 
+import bisect
 import importlib.resources
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,9 @@ class LaneInfo:
         internal: an internal (junction) lane.
         shape: (K, 2) centre line.
         cum: (K,) cumulative length along ``shape``.
+        cum_list: ``cum`` as Python floats (for :func:`bisect.bisect_right`, which is ``np.searchsorted``'s
+            ``side="right"`` without the per-call numpy overhead).
+        seg_heading: (K - 1) ``math.atan2(dy, dx)`` of each segment of ``shape``, computed once.
     """
 
     num_lanes: int
@@ -69,6 +73,14 @@ class LaneInfo:
     internal: bool
     shape: np.ndarray
     cum: np.ndarray
+    cum_list: list[float] = field(init=False, repr=False)
+    seg_heading: tuple[float, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # lane_heading runs per agent and frame: its lookups are done in Python floats, prepared here.
+        d = self.shape[1:] - self.shape[:-1]
+        object.__setattr__(self, "cum_list", [float(c) for c in self.cum])
+        object.__setattr__(self, "seg_heading", tuple(math.atan2(dy, dx) for dx, dy in d.tolist()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,13 +133,14 @@ def load_network(name: str) -> Network:
 
 def lane_heading(info: LaneInfo, lane_pos: float) -> float:
     """Direction (CCW from +x) of a lane's centre line at ``lane_pos`` metres along it."""
-    total = float(info.cum[-1])
+    cum = info.cum_list
+    total = cum[-1]
     if total <= 0.0:
         return 0.0
     s = lane_pos * total / info.length if info.length > 0.0 else 0.0
-    k = int(np.clip(np.searchsorted(info.cum, s, side="right") - 1, 0, info.shape.shape[0] - 2))
-    d = info.shape[k + 1] - info.shape[k]
-    return math.atan2(d[1], d[0])
+    # The segment np.clip(np.searchsorted(cum, s, side="right") - 1, 0, K - 2) (a NaN ``s`` sorts last in both).
+    k = min(max(bisect.bisect_right(cum, s) - 1, 0), len(cum) - 2)
+    return info.seg_heading[k]
 
 
 def _read_routes(path: Path) -> dict[str, tuple[str, ...]]:

@@ -8,7 +8,11 @@ clockwise) and z at ground level; the project uses box centres, yaw counter-cloc
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from itertools import chain
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -91,6 +95,7 @@ class VehicleTable:
     Attributes:
         ids: SUMO id -> integer id.
         length, width, height: (capacity,) box size by integer id, metres.
+        size: (capacity, 3) the same three as rows (length, width, height).
         cls: (capacity,) int16 :class:`ObjectClass` by integer id.
         agent: (capacity,) agent index by integer id (-1: not an agent).
     """
@@ -101,8 +106,10 @@ class VehicleTable:
         self.length = np.zeros(capacity)
         self.width = np.zeros(capacity)
         self.height = np.zeros(capacity)
+        self.size = np.zeros((capacity, 3))
         self.cls = np.zeros(capacity, np.int16)
         self.agent = np.full(capacity, -1, np.int64)
+        self._layout: _Layout | None = None
 
     def add(self, sid: str, vt: VType) -> int:
         """Give vehicle ``sid`` (of vType ``vt``) its integer id and row; returns its agent index (-1: none)."""
@@ -112,18 +119,76 @@ class VehicleTable:
             self.ids[sid] = iid
         if iid >= self.length.shape[0]:
             cap = 2 * self.length.shape[0]
-            for name in ("length", "width", "height", "cls", "agent"):
+            for name in ("length", "width", "height", "size", "cls", "agent"):
                 old = getattr(self, name)
-                new = np.full(cap, -1 if name == "agent" else 0, old.dtype)
+                new = np.full((cap, *old.shape[1:]), -1 if name == "agent" else 0, old.dtype)
                 new[: old.shape[0]] = old
                 setattr(self, name, new)
         self.length[iid], self.width[iid], self.height[iid], self.cls[iid] = vt.length, vt.width, vt.height, vt.cls
+        self.size[iid] = (vt.length, vt.width, vt.height)
         try:
             a = self._agent_sids.index(sid)
         except ValueError:
             a = -1
         self.agent[iid] = a
+        self._layout = None  # a row changed: the next frame's layout is rebuilt
         return a
+
+    def layout(self, res: dict[str, dict[int, Any]]) -> _Layout:
+        """The row layout of subscription results ``res``: rebuilt only when its vehicle set has changed.
+
+        SUMO returns the results ordered by SUMO id, rows are ordered by integer id; the permutation
+        and the static rows depend only on the set of vehicles, which changes at departures and arrivals.
+        """
+        keys = tuple(res)
+        lay = self._layout
+        if lay is not None and lay.keys == keys:
+            return lay
+        n = len(keys)
+        iid = np.fromiter(map(self.ids.__getitem__, keys), np.int64, n)
+        order = np.argsort(iid, kind="stable")
+        ids = iid[order]
+        agent = self.agent[ids]
+        agent_rows = np.full(len(self._agent_sids), -1, np.int64)
+        rows = np.flatnonzero(agent >= 0)
+        agent_rows[agent[rows]] = rows
+        if n == 0:
+            pick: Callable[[list[Any]], Any] = _no_rows
+        elif n == 1:
+            pick = _one_row
+        else:
+            pick = itemgetter(*order.tolist())
+        lay = _Layout(keys, pick, ids, self.size[ids], self.cls[ids], agent, agent_rows)
+        self._layout = lay
+        return lay
+
+
+def _no_rows(vals: list[Any]) -> tuple[Any, ...]:
+    return ()
+
+
+def _one_row(vals: list[Any]) -> tuple[Any, ...]:
+    return (vals[0],)
+
+
+@dataclass(frozen=True, eq=False)
+class _Layout:
+    """Rows of one vehicle set (see :meth:`VehicleTable.layout`); its arrays are copied before they leave.
+
+    Attributes:
+        keys: the SUMO ids in SUMO's order.
+        pick: SUMO-ordered values -> the same values in row order.
+        ids, size, cls, agent: per row, as in :class:`Boxes`.
+        agent_rows: (A,) row of each agent (-1: absent).
+    """
+
+    keys: tuple[str, ...]
+    pick: Callable[[list[Any]], tuple[Any, ...]]
+    ids: np.ndarray
+    size: np.ndarray
+    cls: np.ndarray
+    agent: np.ndarray
+    agent_rows: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +203,7 @@ class Boxes:
         size: (N, 3) length, width, height.
         cls: (N,) int16 :class:`ObjectClass` values.
         agent: (N,) agent index of the row (-1: not an agent).
+        agent_rows: (A,) row of each agent (-1: absent).
     """
 
     ids: np.ndarray
@@ -147,30 +213,45 @@ class Boxes:
     size: np.ndarray
     cls: np.ndarray
     agent: np.ndarray
+    agent_rows: np.ndarray
 
 
 def read_boxes(res: dict[str, dict[int, Any]], table: VehicleTable) -> Boxes:
     """Convert subscription results (SUMO id -> variables) into :class:`Boxes`."""
-    vals = list(res.values())
+    lay = table.layout(res)
+    vals = lay.pick(list(res.values()))
     n = len(vals)
-    idmap = table.ids
-    ids = np.fromiter((idmap[k] for k in res), np.int64, n)
-    order = np.argsort(ids, kind="stable")
-    ids = ids[order]
-    xyz = np.array([v[POS3D] for v in vals], dtype=np.float64).reshape(n, 3)[order]
-    ang = np.fromiter((v[ANGLE] for v in vals), np.float64, n)[order]
-    spd = np.fromiter((v[SPEED] for v in vals), np.float64, n)[order]
-    length, width, height = table.length[ids], table.width[ids], table.height[ids]
+    # One C-level pass per variable (map + fromiter), already in row order.
+    xyz = np.fromiter(chain.from_iterable(map(_get_pos, vals)), np.float64, 3 * n).reshape(n, 3)
+    ang = np.fromiter(map(_get_angle, vals), np.float64, n)
+    spd = np.fromiter(map(_get_speed, vals), np.float64, n)
+    size = lay.size.copy()
     # SUMO: front-bumper centre, compass degrees (0 = north, clockwise), z at ground.
     yaw = wrap_angle(np.radians(90.0 - ang))
     c, s = np.cos(yaw), np.sin(yaw)
+    half_len = 0.5 * size[:, 0]
     pos = np.empty((n, 3))
-    pos[:, 0] = xyz[:, 0] - 0.5 * length * c
-    pos[:, 1] = xyz[:, 1] - 0.5 * length * s
-    pos[:, 2] = xyz[:, 2] + 0.5 * height
-    vel = np.stack([spd * c, spd * s], axis=1)
-    size = np.stack([length, width, height], axis=1)
-    return Boxes(ids=ids, pos=pos, yaw=yaw, vel=vel, size=size, cls=table.cls[ids], agent=table.agent[ids])
+    np.subtract(xyz[:, 0], half_len * c, out=pos[:, 0])
+    np.subtract(xyz[:, 1], half_len * s, out=pos[:, 1])
+    np.add(xyz[:, 2], 0.5 * size[:, 2], out=pos[:, 2])
+    vel = np.empty((n, 2))
+    np.multiply(spd, c, out=vel[:, 0])
+    np.multiply(spd, s, out=vel[:, 1])
+    return Boxes(
+        ids=lay.ids.copy(),
+        pos=pos,
+        yaw=yaw,
+        vel=vel,
+        size=size,
+        cls=lay.cls.copy(),
+        agent=lay.agent.copy(),
+        agent_rows=lay.agent_rows.copy(),
+    )
+
+
+_get_pos = itemgetter(POS3D)
+_get_angle = itemgetter(ANGLE)
+_get_speed = itemgetter(SPEED)
 
 
 def collision_pairs(pending: list[tuple[str, str]], idmap: dict[str, int]) -> np.ndarray:
@@ -204,20 +285,23 @@ def agent_states(
         route_done: (A,) agents that reached the end of their route (copied).
     """
     n = len(agent_sids)
-    lane_index = np.full(n, -1, np.int64)
-    num_lanes = np.zeros(n, np.int64)
-    lane_width = np.full(n, np.nan)
-    lat = np.full(n, np.nan)
-    head = np.full(n, np.nan)
-    on_road = np.zeros(n, bool)
-    djunc = np.full(n, np.inf)
-    vlim = np.full(n, np.nan)
+    # Python lists for the few agents, made arrays once (numpy's per-element overhead dominated here).
+    lane_index = [-1] * n
+    num_lanes = [0] * n
+    lane_width = [math.nan] * n
+    lat = [math.nan] * n
+    head = [math.nan] * n
+    on_road = [False] * n
+    djunc = [math.inf] * n
+    vlim = [math.nan] * n
     collided = np.zeros(n, bool)
     present = agent_rows >= 0
     if pending:
         hit = {x for pair in pending for x in pair}
         collided[:] = [sid in hit for sid in agent_sids]
-    for a in np.flatnonzero(present):
+    for a, row in enumerate(agent_rows.tolist()):
+        if row < 0:
+            continue
         r = res[agent_sids[a]]
         odometer[a] = r[DISTANCE]
         info = lanes.get(r[LANE_ID])
@@ -232,18 +316,18 @@ def agent_states(
         lane_pos = float(r[LANEPOS])
         if info.junction:
             djunc[a] = 0.0 if info.internal else max(info.length - lane_pos, 0.0)
-        head[a] = float(wrap_angle(yaw[agent_rows[a]] - lane_heading(info, lane_pos)))
+        head[a] = float(wrap_angle(yaw[row] - lane_heading(info, lane_pos)))
     return AgentStates(
         present=present,
-        lane_index=lane_index,
-        num_lanes=num_lanes,
-        lane_width=lane_width,
-        lateral_offset=lat,
-        heading_error=head,
-        on_road=on_road,
+        lane_index=np.array(lane_index, np.int64),
+        num_lanes=np.array(num_lanes, np.int64),
+        lane_width=np.array(lane_width, np.float64),
+        lateral_offset=np.array(lat, np.float64),
+        heading_error=np.array(head, np.float64),
+        on_road=np.array(on_road, bool),
         collided=collided,
         odometer=odometer.copy(),
-        dist_to_junction=djunc,
+        dist_to_junction=np.array(djunc, np.float64),
         route_done=route_done.copy(),
-        speed_limit=vlim,
+        speed_limit=np.array(vlim, np.float64),
     )
