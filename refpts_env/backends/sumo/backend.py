@@ -9,6 +9,7 @@ subscriptions and converted in :mod:`.readout`, and nowhere else.
 
 from __future__ import annotations
 
+import math
 import shutil
 import tempfile
 import uuid
@@ -138,7 +139,8 @@ class SumoBackend:
         self._agent_done = np.zeros(n_agents, bool)
         self._agent_removed = np.zeros(n_agents, bool)
         self._agent_odo = np.zeros(n_agents)
-        self._agent_limits = np.zeros((n_agents, 3))  # accel, emergency decel, max speed
+        # Per agent: command limits as Python floats (step's arithmetic): -decel, accel, max speed.
+        self._lim_lo, self._lim_hi, self._lim_vmax = [0.0] * n_agents, [0.0] * n_agents, [0.0] * n_agents
         self._lc_busy_until = np.full(n_agents, -np.inf)
         self._gone: set[str] = set()
         self._pending_collisions: list[tuple[str, str]] = []
@@ -222,7 +224,7 @@ class SumoBackend:
             sim.vehicle.setLaneChangeMode(sid, LC_MODE_AGENT)
             sim.vehicle.setSpeed(sid, self.agents[i].spawn.speed)
             vt = self._vtype_info(self.agents[i].vtype)
-            self._agent_limits[i] = (vt.accel, vt.decel, vt.vmax)
+            self._lim_lo[i], self._lim_hi[i], self._lim_vmax[i] = -vt.decel, vt.accel, vt.vmax
             self._agent_present[i] = True
         self._scripts.configure(sim.vehicle)
         if any(s.ignore_target for s in self.cfg.scripted):
@@ -268,21 +270,25 @@ class SumoBackend:
         if self._sim is None or self._broken:
             raise BackendError("SumoBackend.step called before a successful reset()")
         accel, lc = self._check_control(control, n_steps)
-        lim = self._agent_limits
-        acc = np.clip(accel, -lim[:, 1], lim[:, 0])
+        # Python floats from here on: the same IEEE operations as on numpy scalars, without their overhead.
+        acc = [_clip(a, lo, hi) for a, lo, hi in zip(accel.tolist(), self._lim_lo, self._lim_hi, strict=True)]
+        vmax = self._lim_vmax
+        dt = self.sim_dt
         try:
             self._pending_collisions.clear()
             veh = self._sim.vehicle
             self._apply_lane_changes(lc)
-            active = [(i, sid) for i, sid in enumerate(self._agent_sids) if self._agent_present[i]]
+            present = self._agent_present.tolist()
+            active = [(i, sid) for i, sid in enumerate(self._agent_sids) if present[i]]
             for _ in range(int(n_steps)):
                 for i, sid in active:
-                    if self._agent_present[i]:
+                    if present[i]:
                         v = veh.getSubscriptionResults(sid)[SPEED]
-                        veh.setSpeed(sid, min(max(v + acc[i] * self.sim_dt, 0.0), lim[i, 2]))
+                        veh.setSpeed(sid, min(max(v + acc[i] * dt, 0.0), vmax[i]))
                 self._sim.simulationStep()
                 self._k += 1
                 self._after_step()
+                present = self._agent_present.tolist()
                 if self.cfg.scripted:
                     self._run_scripts()
             return self._read_world()
@@ -299,13 +305,16 @@ class SumoBackend:
         lc = np.asarray(control.lane_change).reshape(-1)
         if accel.shape != (n_agents,) or lc.shape != (n_agents,):
             raise BackendError(f"AgentControl must have {n_agents} rows (accel {accel.shape}, lane_change {lc.shape})")
-        if not np.all(np.isfinite(accel)):
+        # (element by element in Python: a handful of agents, where numpy's per-call overhead dominated)
+        if not all(map(math.isfinite, accel.tolist())):
             raise BackendError(f"AgentControl.accel must be finite, got {accel}")
-        if np.any((lc != -1) & (lc != 0) & (lc != 1)):
+        if any(x != -1 and x != 0 and x != 1 for x in lc.tolist()):
             raise BackendError(f"AgentControl.lane_change must be -1, 0 or +1, got {lc}")
         return accel, lc
 
     def _apply_lane_changes(self, lc: np.ndarray) -> None:
+        if not lc.any():
+            return
         t = self._k * self.sim_dt
         veh = self._sim.vehicle
         hold = max(self.cfg.lanechange_duration_s, self.sim_dt) + self.sim_dt
@@ -425,6 +434,13 @@ class SumoBackend:
                 self.close()
         except Exception:
             pass
+
+
+def _clip(a: float, lo: float, hi: float) -> float:
+    """``np.clip(a, lo, hi)`` of floats, as numpy computes it (``max`` by ``>``, then ``min`` by ``<``; signed
+    zeros included): ``a`` is finite (checked), ``lo`` and ``hi`` are finite vType limits."""
+    m = a if a > lo else lo
+    return m if m < hi else hi
 
 
 def _cleanup(holder: list[Path]) -> None:
