@@ -570,3 +570,182 @@ def test_simulation_handle_and_bare_loop() -> None:
     assert b.simulation.vehicle.getIDList() == ("cav.a",)
     b.close()
     assert bare_sumo_loop(cfg, agents, 5, 0) > 0.0
+
+
+# ---------------------------------------------------------------------- speed changes (issue 13): same values
+# References: the readout and control arithmetic as they were before the speed work, bit for bit.
+
+
+def _ref_read_boxes(res, table):
+    from refpts_env.backends.sumo.connection import ANGLE, POS3D, SPEED
+    from refpts_env.geometry import wrap_angle
+
+    vals = list(res.values())
+    n = len(vals)
+    ids = np.fromiter((table.ids[k] for k in res), np.int64, n)
+    order = np.argsort(ids, kind="stable")
+    ids = ids[order]
+    xyz = np.array([v[POS3D] for v in vals], dtype=np.float64).reshape(n, 3)[order]
+    ang = np.fromiter((v[ANGLE] for v in vals), np.float64, n)[order]
+    spd = np.fromiter((v[SPEED] for v in vals), np.float64, n)[order]
+    length, width, height = table.length[ids], table.width[ids], table.height[ids]
+    yaw = wrap_angle(np.radians(90.0 - ang))
+    c, s = np.cos(yaw), np.sin(yaw)
+    pos = np.empty((n, 3))
+    pos[:, 0] = xyz[:, 0] - 0.5 * length * c
+    pos[:, 1] = xyz[:, 1] - 0.5 * length * s
+    pos[:, 2] = xyz[:, 2] + 0.5 * height
+    vel = np.stack([spd * c, spd * s], axis=1)
+    size = np.stack([length, width, height], axis=1)
+    agent = table.agent[ids]
+    agent_rows = np.full(len(table._agent_sids), -1, np.int64)
+    rows = np.flatnonzero(agent >= 0)
+    agent_rows[agent[rows]] = rows
+    return dict(ids=ids, pos=pos, yaw=yaw, vel=vel, size=size, cls=table.cls[ids], agent=agent, agent_rows=agent_rows)
+
+
+def _ref_lane_heading(info, lane_pos):
+    total = float(info.cum[-1])
+    if total <= 0.0:
+        return 0.0
+    s = lane_pos * total / info.length if info.length > 0.0 else 0.0
+    k = int(np.clip(np.searchsorted(info.cum, s, side="right") - 1, 0, info.shape.shape[0] - 2))
+    d = info.shape[k + 1] - info.shape[k]
+    return math.atan2(d[1], d[0])
+
+
+def _bits(a) -> bytes:
+    return np.asarray(a, np.float64).tobytes()
+
+
+def test_read_boxes_equals_reference_over_changing_vehicle_sets() -> None:
+    """The cached row layout (rebuilt on departures/arrivals, vType re-adds, growth) gives the reference's boxes."""
+    from conftest import assert_identical
+
+    from refpts_env.backends.sumo.connection import ANGLE, POS3D, SPEED
+    from refpts_env.backends.sumo.readout import VehicleTable, VType, read_boxes
+
+    rng = np.random.default_rng(5)
+    agents = ("cav.a", "cav.b", "cav.c")
+    table = VehicleTable(agents, capacity=4)  # grows several times
+    sids = [f"v{rng.integers(1000)}.{k}" for k in range(300)] + list(agents)
+    rng.shuffle(sids)
+    alive: list[str] = []
+    angles = np.array([0.0, 90.0, 180.0, 270.0, 360.0, -90.0, 450.0, 89.99999999, 1e-300, -0.0, 180.0 + 1e-13])
+    for frame in range(120):
+        if frame % 3 == 0 or not alive:  # departures (new rows) on some frames only: the layout is reused between
+            for sid in sids[len(table.ids) : len(table.ids) + int(rng.integers(0, 4))]:
+                vt = VType(*rng.uniform(0.5, 20.0, 3), int(rng.integers(0, 5)), 2.6, 9.0, 50.0)
+                table.add(sid, vt)
+                alive.append(sid)
+        if frame % 5 == 0 and alive:  # arrivals
+            for j in sorted(rng.choice(len(alive), int(rng.integers(0, 3)), replace=False), reverse=True):
+                alive.pop(j)
+        if frame == 61 and alive:  # re-added with another vType (same vehicle set): its static row changes
+            table.add(alive[0], VType(3.0, 2.0, 1.0, 2, 2.6, 9.0, 50.0))
+        keep = alive if frame % 17 else alive[:1] if frame % 34 else []  # one vehicle; none
+        res = {}
+        for sid in sorted(keep):  # SUMO returns its results ordered by id
+            a = angles[rng.integers(angles.size)] if rng.random() < 0.2 else rng.uniform(-720.0, 720.0)
+            res[sid] = {POS3D: tuple(rng.uniform(-1e3, 1e3, 3)), ANGLE: float(a), SPEED: float(rng.uniform(0, 40))}
+        for _ in range(2):  # the second read hits the cached layout
+            got = read_boxes(res, table)
+            assert_identical({k: getattr(got, k) for k in _ref_read_boxes(res, table)}, _ref_read_boxes(res, table))
+    assert table.length.shape[0] > 4
+
+
+def test_lane_heading_equals_reference() -> None:
+    """bisect over precomputed segment headings = searchsorted + clip + atan2 (boundaries, NaN, degenerate lanes)."""
+    from refpts_env.backends.sumo.network import LaneInfo, lane_heading
+
+    rng = np.random.default_rng(8)
+    for k in (0, 1, 2, 3, 7, 40):
+        for trial in range(20):
+            shape = np.cumsum(rng.normal(0.0, 5.0, (k, 2)), axis=0) if k else np.zeros((0, 2))
+            if trial == 1 and k >= 3:
+                shape[2] = shape[1]  # a zero-length segment
+            seg = np.hypot(*np.diff(shape, axis=0).T) if k else np.zeros(0)
+            cum = np.concatenate([[0.0], np.cumsum(seg)])
+            length = [0.0, float(cum[-1]), float(rng.uniform(1.0, 300.0))][trial % 3]
+            info = LaneInfo(3, 3.2, 30.0, length, False, False, shape, cum)
+            scale = length / cum[-1] if cum[-1] > 0 and length > 0 else 1.0
+            pos = [*(cum * scale), *rng.uniform(-10.0, length + 10.0, 20), -0.0, np.nan, np.inf, -np.inf]
+            for p in pos:
+                assert _bits(lane_heading(info, float(p))) == _bits(_ref_lane_heading(info, float(p))), (k, trial, p)
+
+
+def test_agent_states_equal_reference_path() -> None:
+    """agent_states (Python lists, arrays once) gives the numpy reference's values on lanes of every kind."""
+    from conftest import assert_identical
+
+    from refpts_env.backends.sumo.connection import DISTANCE, LANE_ID, LANE_INDEX, LANEPOS, LANEPOS_LAT
+    from refpts_env.backends.sumo.network import LaneInfo
+    from refpts_env.backends.sumo.readout import agent_states
+    from refpts_env.geometry import wrap_angle
+
+    shape = np.array([[0.0, 0.0], [50.0, 10.0], [100.0, 0.0]])
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(shape, axis=0).T))])
+    lanes = {
+        "e_0": LaneInfo(2, 3.2, 30.0, 100.0, False, False, shape, cum),
+        "e_1": LaneInfo(2, 3.5, 25.0, 100.0, True, False, shape, cum),
+        ":j_0": LaneInfo(1, 3.0, 10.0, 8.0, True, True, shape[:2].copy(), cum[:2].copy()),
+    }
+    rng = np.random.default_rng(3)
+    sids = ("cav.a", "cav.b", "cav.c", "cav.d", "cav.e")
+    for trial in range(200):
+        rows = np.where(rng.random(5) < 0.7, rng.permutation(5), -1).astype(np.int64)
+        yaw = rng.uniform(-np.pi, np.pi, 5)
+        res = {
+            sid: {
+                DISTANCE: float(rng.uniform(0, 1e3)),
+                LANE_ID: ["e_0", "e_1", ":j_0", "nowhere"][rng.integers(4)],
+                LANE_INDEX: int(rng.integers(2)),
+                LANEPOS: float(rng.choice([0.0, 100.0, 120.0, rng.uniform(0, 100)])),
+                LANEPOS_LAT: float(rng.normal()),
+            }
+            for sid in sids
+        }
+        pending = [("cav.b", "x")] if trial % 4 == 0 else []
+        odo, odo_ref = np.arange(5.0), np.arange(5.0)
+        done = rng.random(5) < 0.2
+        got = agent_states(res, sids, rows, yaw, lanes, pending, odo, done)
+        # reference: the numpy path as it was
+        present = rows >= 0
+        ref = dict(
+            lane_index=np.full(5, -1, np.int64), num_lanes=np.zeros(5, np.int64), lane_width=np.full(5, np.nan),
+            lateral_offset=np.full(5, np.nan), heading_error=np.full(5, np.nan), on_road=np.zeros(5, bool),
+            dist_to_junction=np.full(5, np.inf), speed_limit=np.full(5, np.nan),
+            collided=np.array([s == "cav.b" for s in sids]) if pending else np.zeros(5, bool),
+        )  # fmt: skip
+        for a in np.flatnonzero(present):
+            r = res[sids[a]]
+            odo_ref[a] = r[DISTANCE]
+            info = lanes.get(r[LANE_ID])
+            if info is None:
+                continue
+            ref["on_road"][a] = True
+            ref["lane_index"][a] = r[LANE_INDEX]
+            ref["num_lanes"][a] = info.num_lanes
+            ref["lane_width"][a] = info.width
+            ref["lateral_offset"][a] = r[LANEPOS_LAT]
+            ref["speed_limit"][a] = info.speed
+            lp = float(r[LANEPOS])
+            if info.junction:
+                ref["dist_to_junction"][a] = 0.0 if info.internal else max(info.length - lp, 0.0)
+            ref["heading_error"][a] = float(wrap_angle(yaw[rows[a]] - _ref_lane_heading(info, lp)))
+        ref.update(present=present, odometer=odo_ref.copy(), route_done=done.copy())
+        assert_identical({k: getattr(got, k) for k in ref}, ref)
+        assert_identical(odo, odo_ref)
+
+
+def test_step_clip_equals_np_clip() -> None:
+    """The per-agent clip on Python floats is np.clip's value bit for bit (signed zeros at the bounds too)."""
+    from refpts_env.backends.sumo.backend import _clip
+
+    rng = np.random.default_rng(1)
+    edges = [0.0, -0.0, 2.6, -9.0, 2.6000000000000005, -9.000000000000002, 1e-300, -1e-300, 1e300, -1e300]
+    bounds = [(-9.0, 2.6), (-0.0, 0.0), (0.0, 0.0), (-0.0, 2.6), (-9.0, -0.0), (-4.5, 4.5), (0.0, -0.0)]
+    for lo, hi in bounds:
+        for a in [*edges, lo, hi, *rng.uniform(-20, 20, 50)]:
+            got = _clip(float(a), lo, hi)
+            assert _bits(got) == _bits(np.clip(np.array([a]), np.array([lo]), np.array([hi]))[0]), (a, lo, hi)
