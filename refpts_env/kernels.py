@@ -100,6 +100,12 @@ def perception_kernels() -> ModuleType | None:
     return _compiled("refpts_env.perception._kernels")
 
 
+@functools.cache
+def sumo_kernels() -> ModuleType | None:
+    """The SUMO readout's compiled arithmetic (compass to yaw, box centres, velocities), or None without numba."""
+    return _compiled("refpts_env.backends.sumo._kernels")
+
+
 def f64(a: np.ndarray) -> np.ndarray:
     """``a`` as a C-contiguous float64 array (the one layout the kernels are compiled for; no copy if it is)."""
     return np.ascontiguousarray(a, dtype=np.float64)

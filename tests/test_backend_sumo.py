@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import importlib.util
 import math
 import subprocess
 import sys
@@ -749,3 +750,80 @@ def test_step_clip_equals_np_clip() -> None:
         for a in [*edges, lo, hi, *rng.uniform(-20, 20, 50)]:
             got = _clip(float(a), lo, hi)
             assert _bits(got) == _bits(np.clip(np.array([a]), np.array([lo]), np.array([hi]))[0]), (a, lo, hi)
+
+
+def _compass_edges() -> np.ndarray:
+    """Compass angles at and beside the kernel's branch and range thresholds, specials and random ones."""
+    rng = np.random.default_rng(11)
+    at = np.array([-450.0, 630.0, -90.0, 270.0, 90.0, 0.0, 360.0, 180.0, -270.0, 450.0, -0.0])
+    near = np.concatenate([np.nextafter(at, np.inf), np.nextafter(at, -np.inf), at])
+    special = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 5e-324, 1e4, -1e4])
+    return np.concatenate([near, special, rng.uniform(-720.0, 720.0, 2000), rng.uniform(0.0, 360.0, 2000)])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
+def test_sumo_kernels_equal_numpy_path() -> None:
+    """compass_to_yaw = wrap_angle(radians(90 - ang)) where it accepts (and it accepts every angle from SUMO);
+    centre_and_velocity = the numpy path's centres and velocities, on random rows, thresholds and empty input."""
+    from refpts_env.geometry import wrap_angle
+    from refpts_env.kernels import sumo_kernels
+
+    k = sumo_kernels()
+    assert k is not None
+    edges = _compass_edges()
+    with np.errstate(invalid="ignore"):  # (inf)
+        ref = wrap_angle(np.radians(90.0 - edges))
+    accepted = 0
+    for a, r in zip(edges, ref, strict=True):
+        out = np.empty(1)
+        if k.compass_to_yaw(np.array([a]), out):
+            accepted += 1
+            assert _bits(out) == _bits([r]), a
+        else:
+            assert not (-450.0 <= a < 630.0), a  # only NaN, infinities and far angles fall back
+    assert accepted >= int(((edges > -450.0) & (edges < 630.0)).sum())
+    assert k.compass_to_yaw(np.zeros(0), np.empty(0))
+    ok = np.isfinite(edges) & (np.abs(edges) < 450.0)
+    out = np.empty(int(ok.sum()))
+    assert k.compass_to_yaw(edges[ok], out) and _bits(out) == _bits(ref[ok])
+    rng = np.random.default_rng(2)
+    for n in (0, 1, 7, 300):
+        xyz, size, spd = rng.uniform(-1e3, 1e3, (n, 3)), rng.uniform(0.0, 20.0, (n, 3)), rng.uniform(0.0, 60.0, n)
+        yaw = rng.uniform(-np.pi, np.pi, n)
+        if n:
+            size[0], spd[0], yaw[0] = (-0.0, 0.0, -0.0), -0.0, np.pi
+        c, s = np.cos(yaw), np.sin(yaw)
+        pos, vel = np.empty((n, 3)), np.empty((n, 2))
+        k.centre_and_velocity(xyz, size, c, s, spd, pos, vel)
+        ref_pos = np.stack(
+            [xyz[:, 0] - 0.5 * size[:, 0] * c, xyz[:, 1] - 0.5 * size[:, 0] * s, xyz[:, 2] + 0.5 * size[:, 2]], 1
+        )
+        assert pos.tobytes() == ref_pos.reshape(n, 3).tobytes()
+        assert vel.tobytes() == np.stack([spd * c, spd * s], 1).reshape(n, 2).tobytes()
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_read_boxes_with_and_without_kernels(monkeypatch: pytest.MonkeyPatch, compiled: bool) -> None:
+    """read_boxes gives the reference's boxes on both paths, far compass angles (numpy fallback) included."""
+    from conftest import assert_identical
+
+    from refpts_env.backends.sumo import readout
+    from refpts_env.backends.sumo.connection import ANGLE, POS3D, SPEED
+
+    if compiled and importlib.util.find_spec("numba") is None:
+        pytest.skip("numba not installed")
+    if not compiled:
+        monkeypatch.setattr(readout, "sumo_kernels", lambda: None)
+    table = readout.VehicleTable(("cav.a",))
+    edges = _compass_edges()
+    rng = np.random.default_rng(4)
+    for k in range(edges.size):
+        table.add(f"v{k:05d}", readout.VType(*rng.uniform(0.5, 20.0, 3), 1, 2.6, 9.0, 50.0))
+    for chunk in (edges[:0], edges[:1], edges[:40], edges[30:], edges[np.isfinite(edges)]):
+        res = {
+            f"v{k:05d}": {POS3D: tuple(rng.uniform(-1e3, 1e3, 3)), ANGLE: float(a), SPEED: float(rng.uniform(0, 40))}
+            for k, a in zip(range(edges.size), chunk, strict=False)
+        }
+        with np.errstate(invalid="ignore"):  # (inf)
+            got, ref = readout.read_boxes(res, table), _ref_read_boxes(res, table)
+        assert_identical({k: getattr(got, k) for k in ref}, ref)

@@ -29,6 +29,7 @@ from refpts_env.backends.sumo.connection import (
 )
 from refpts_env.backends.sumo.network import LaneInfo, lane_heading
 from refpts_env.geometry import wrap_angle
+from refpts_env.kernels import sumo_kernels
 from refpts_env.types import AgentStates, ObjectClass
 
 _VCLASS_TO_CLS: dict[str, ObjectClass] = {
@@ -227,16 +228,22 @@ def read_boxes(res: dict[str, dict[int, Any]], table: VehicleTable) -> Boxes:
     spd = np.fromiter(map(_get_speed, vals), np.float64, n)
     size = lay.size.copy()
     # SUMO: front-bumper centre, compass degrees (0 = north, clockwise), z at ground.
-    yaw = wrap_angle(np.radians(90.0 - ang))
+    kernels = sumo_kernels()
+    yaw = np.empty(n)
+    if kernels is None or not kernels.compass_to_yaw(ang, yaw):
+        yaw = wrap_angle(np.radians(90.0 - ang))
     c, s = np.cos(yaw), np.sin(yaw)
-    half_len = 0.5 * size[:, 0]
     pos = np.empty((n, 3))
-    np.subtract(xyz[:, 0], half_len * c, out=pos[:, 0])
-    np.subtract(xyz[:, 1], half_len * s, out=pos[:, 1])
-    np.add(xyz[:, 2], 0.5 * size[:, 2], out=pos[:, 2])
     vel = np.empty((n, 2))
-    np.multiply(spd, c, out=vel[:, 0])
-    np.multiply(spd, s, out=vel[:, 1])
+    if kernels is not None:
+        kernels.centre_and_velocity(xyz, size, c, s, spd, pos, vel)
+    else:
+        half_len = 0.5 * size[:, 0]
+        np.subtract(xyz[:, 0], half_len * c, out=pos[:, 0])
+        np.subtract(xyz[:, 1], half_len * s, out=pos[:, 1])
+        np.add(xyz[:, 2], 0.5 * size[:, 2], out=pos[:, 2])
+        np.multiply(spd, c, out=vel[:, 0])
+        np.multiply(spd, s, out=vel[:, 1])
     return Boxes(
         ids=lay.ids.copy(),
         pos=pos,
