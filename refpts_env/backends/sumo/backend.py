@@ -144,6 +144,7 @@ class SumoBackend:
         self._lc_busy_until = np.full(n_agents, -np.inf)
         self._gone: set[str] = set()
         self._pending_collisions: list[tuple[str, str]] = []
+        self._last_res: dict[str, dict[int, Any]] = {}  # the last readout's subscription results
         self._scripts.new_episode()
         self._k = 0
         self._broken = False
@@ -280,10 +281,14 @@ class SumoBackend:
             self._apply_lane_changes(lc)
             present = self._agent_present.tolist()
             active = [(i, sid) for i, sid in enumerate(self._agent_sids) if present[i]]
-            for _ in range(int(n_steps)):
+            # The first step's speeds are those the last readout holds: libsumo and traci return the same stored
+            # subscription results until the next simulationStep (the backend's own: stepping SUMO through
+            # ``simulation`` bypasses its bookkeeping), so the per-agent call is needed from the second step on.
+            held = self._last_res
+            for k in range(int(n_steps)):
                 for i, sid in active:
                     if present[i]:
-                        v = veh.getSubscriptionResults(sid)[SPEED]
+                        v = (held[sid] if k == 0 else veh.getSubscriptionResults(sid))[SPEED]
                         veh.setSpeed(sid, min(max(v + acc[i] * dt, 0.0), vmax[i]))
                 self._sim.simulationStep()
                 self._k += 1
@@ -405,6 +410,7 @@ class SumoBackend:
         res = self._sim.vehicle.getAllSubscriptionResults()
         if self._gone:
             res = {k: v for k, v in res.items() if k not in self._gone}
+        self._last_res = res
         boxes = read_boxes(res, self._vehicles)
         is_agent = boxes.agent >= 0
         agent_rows = boxes.agent_rows

@@ -32,6 +32,8 @@ from refpts_env.geometry import wrap_angle
 from refpts_env.kernels import sumo_kernels
 from refpts_env.types import AgentStates, ObjectClass
 
+_TWO_PI = 2.0 * math.pi
+
 _VCLASS_TO_CLS: dict[str, ObjectClass] = {
     "passenger": ObjectClass.CAR,
     "private": ObjectClass.CAR,
@@ -323,7 +325,8 @@ def agent_states(
         lane_pos = float(r[LANEPOS])
         if info.junction:
             djunc[a] = 0.0 if info.internal else max(info.length - lane_pos, 0.0)
-        head[a] = float(wrap_angle(yaw[row] - lane_heading(info, lane_pos)))
+        # wrap_angle's float branch on a Python float: Python's float % is numpy's mod (fmod, then the sign fix)
+        head[a] = math.pi - (math.pi - (yaw.item(row) - lane_heading(info, lane_pos))) % _TWO_PI
     return AgentStates(
         present=present,
         lane_index=np.array(lane_index, np.int64),
