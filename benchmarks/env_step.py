@@ -25,8 +25,10 @@ traffic seed the env derives from its reset seed, with the same agents at the sa
 highway-env run in-process) instead of wall time: steadier on a machine other jobs load.
 
 Run: ``python benchmarks/env_step.py [--frames 150] [--repeats 3] [--actions idle|random] [--clock wall|cpu]
-[--quick] [--send-only]``
-(``--send-only``: only the 4-full-agent and send-only rows of section 3 and their stage breakdowns).
+[--quick] [--send-only] [--backend-only]``
+(``--send-only``: only the 4-full-agent and send-only rows of section 3 and their stage breakdowns;
+``--backend-only``: only ``SumoBackend.step`` on the ``highway`` scenario against the bare libsumo loop, see
+:func:`backend_only`).
 """
 
 from __future__ import annotations
@@ -45,8 +47,10 @@ import refpts_env.backends.highway.baseline as highway_baseline
 import refpts_env.backends.sumo.baseline as sumo_baseline
 import refpts_env.env as env_module
 from refpts_env.agent_spec import AgentSpec, SpawnSpec
+from refpts_env.backends.base import AgentControl
 from refpts_env.backends.highway import bare_highway_loop
-from refpts_env.backends.sumo import bare_sumo_loop
+from refpts_env.backends.sumo import SumoBackend, bare_sumo_loop
+from refpts_env.backends.sumo.baseline import bare_steps
 from refpts_env.env import RefPtsParallelEnv, parallel_env
 from refpts_env.rng import SeedStreams
 from refpts_env.scenario import ScenarioConfig, load_scenario
@@ -206,6 +210,78 @@ HEADER = (
 )
 
 
+# ---------------------------------------------------------------------- the SUMO backend alone
+def backend_only(
+    cfg: ScenarioConfig, frames: int, seed: int, actions: str = "idle", clock: Clock = time.perf_counter
+) -> tuple[float, float, float, float]:
+    """Seconds per frame of ``SumoBackend.step`` alone and of the bare loop, each also less its simulationStep time.
+
+    Both run ``frames`` frames of ``cfg``'s traffic (the seed the env derives) after the same reset, one after
+    the other in this process: first the backend's ``step`` (``actions="random"``: random accelerations within
+    +-1 m/s^2 and a lane change every 25 frames; idle: none), then :func:`~refpts_env.backends.sumo.baseline.
+    bare_steps` for the same simulation steps. The time inside ``simulationStep`` is split out, so the
+    difference of the own-work figures is the backend's cost over the bare loop, steadier than the totals.
+
+    Returns:
+        (backend s/frame, its own work s/frame, bare s/frame, its own work s/frame).
+    """
+    spf = cfg.steps_per_frame
+    traffic_seed = SeedStreams(seed).int_seed("traffic")
+    agents = tuple(a.for_backend("sumo") for a in cfg.agents)
+    n = len(agents)
+    rng = np.random.default_rng(seed)
+    controls = []
+    for k in range(frames):
+        lane = np.zeros(n, np.int64)
+        if actions == "random" and k % 25 == 0:
+            lane[k // 25 % n] = 1 if k // 25 % 2 else -1
+        accel = rng.uniform(-1.0, 1.0, n) if actions == "random" else np.zeros(n)
+        controls.append(AgentControl(accel, lane))
+    out: list[float] = []
+    for bare in (False, True):
+        backend = SumoBackend(cfg.backend.sumo, agents, cfg.sim_dt)
+        try:
+            backend.reset(traffic_seed)
+            sim = backend.simulation
+            real_step = sim.simulationStep
+            inside = [0.0]
+
+            def timed_step(real_step: Callable[[], Any] = real_step, inside: list[float] = inside) -> None:
+                t = clock()
+                real_step()
+                inside[0] += clock() - t
+
+            sim.simulationStep = timed_step
+            try:
+                t0 = clock()
+                if bare:
+                    bare_steps(sim, frames * spf)
+                else:
+                    for c in controls:
+                        backend.step(c, spf)
+                total = clock() - t0
+            finally:
+                sim.simulationStep = real_step
+        finally:
+            backend.close()
+        out += [total / frames, (total - inside[0]) / frames]
+    return out[0], out[1], out[2], out[3]
+
+
+def backend_only_rows(frames: int, seed: int, repeats: int, actions: str, clock: Clock) -> None:
+    """The ``highway`` scenario's SUMO backend with its 4 agents against the bare loop: best of ``repeats``."""
+    cfg = scenario("sumo", "ground_truth")
+    best = [np.inf] * 4
+    for _ in range(repeats):
+        best = [min(b, x) for b, x in zip(best, backend_only(cfg, frames, seed, actions, clock), strict=True)]
+    env_ms, env_own, bare_ms, bare_own = (1e3 * x for x in best)
+    print("SumoBackend.step alone vs the bare libsumo loop, highway, 4 agents (ms per frame, best of the repeats)")
+    print(f"{'':<10} {'frame':>8} {'own work':>9}  (own work: outside simulationStep)")
+    print(f"{'backend':<10} {env_ms:8.3f} {env_own:9.3f}")
+    print(f"{'bare':<10} {bare_ms:8.3f} {bare_own:9.3f}")
+    print(f"ratio {env_ms / bare_ms:.3f}x; the backend's own work over the bare loop's: {env_own - bare_own:.3f} ms")
+
+
 # ---------------------------------------------------------------------- per-stage breakdown
 class StageTimer:
     """Exclusive wall time per stage: a timed call nested in another is subtracted from its parent."""
@@ -353,6 +429,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer frames and repeats, no 16-agent highway-env")
     ap.add_argument("--skip-highway-env", action="store_true")
     ap.add_argument("--send-only", action="store_true", help="only the full vs send-only senders rows (section 3)")
+    ap.add_argument("--backend-only", action="store_true", help="only SumoBackend.step against the bare libsumo loop")
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall", help="wall time, or this process's CPU time")
     args = ap.parse_args()
     clock: Clock = time.perf_counter if args.clock == "wall" else time.process_time
@@ -367,6 +444,9 @@ def main() -> None:
         "ratio = env time per frame / bare backend time for the same simulation steps (lower is better);\n"
         "f/s columns: best of the repeats; ratio: median over back-to-back (env, bare) pairs\n"
     )
+    if args.backend_only:
+        backend_only_rows(f, seed, rep, act, clock)
+        return
     if args.send_only:
         print(HEADER)
         send_only_rows(f, seed, rep, act, clock)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from refpts_env.backends.sumo.backend import SumoBackend
 from refpts_env.backends.sumo.config import SumoConfig
@@ -29,15 +29,23 @@ def bare_sumo_loop(
     backend = SumoBackend(cfg, agents, sim_dt)
     try:
         backend.reset(seed)
-        sim = backend.simulation
-        veh, simulation = sim.vehicle, sim.simulation
         t0 = time.perf_counter()
-        for _ in range(n_steps):
-            sim.simulationStep()
-            for sid in simulation.getDepartedIDList():
-                veh.subscribe(sid, BG_VARS)
-            res = veh.getAllSubscriptionResults()
-            _ = [(v[POS3D], v[ANGLE], v[SPEED]) for v in res.values()]
+        bare_steps(backend.simulation, n_steps)
         return n_steps / (time.perf_counter() - t0)
     finally:
         backend.close()
+
+
+def bare_steps(sim: Any, n_steps: int) -> None:
+    """The bare loop's ``n_steps`` steps on the running simulation ``sim`` (libsumo or a traci connection).
+
+    Per step: ``simulationStep``, subscription of the departed vehicles to position, angle and speed, and
+    one ``getAllSubscriptionResults`` read into tuples.
+    """
+    veh, simulation = sim.vehicle, sim.simulation
+    for _ in range(n_steps):
+        sim.simulationStep()
+        for sid in simulation.getDepartedIDList():
+            veh.subscribe(sid, BG_VARS)
+        res = veh.getAllSubscriptionResults()
+        _ = [(v[POS3D], v[ANGLE], v[SPEED]) for v in res.values()]
