@@ -4,7 +4,8 @@ Modules, one job each: :mod:`.config` (frozen configs, no file system, no SUMO i
 :mod:`.network` (shipped networks and their lane table), :mod:`.traffic` (spawns and the
 per-episode route file), :mod:`.connection` (starting SUMO, TraCI ids, the libsumo slot),
 :mod:`.scripted` (scripted-vehicle behaviour), :mod:`.readout` (SUMO conventions -> WorldState,
-the only conversion point) and :mod:`.backend` (:class:`SumoBackend`, composing them).
+the only conversion point; its arithmetic compiled in :mod:`._kernels` where numba is installed) and
+:mod:`.backend` (:class:`SumoBackend`, composing them).
 Importing this package does not import libsumo, traci or sumolib.
 """
 
