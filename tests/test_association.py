@@ -191,14 +191,25 @@ def test_small_hard_components_use_the_dense_solver(spy):
     assert dense["calls"] > 10 and sparse["calls"] == 0
 
 
-def test_a_few_2x2_blocks_are_read_off_without_a_solver(spy):
-    """Up to _TINY_MAX hard pairs, all in 2x2 blocks or paths: decided in plain Python; else the solver decides."""
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_few_2x2_blocks_are_read_off_without_a_solver(spy, monkeypatch, compiled):
+    """Up to _TINY_MAX hard pairs, all in 2x2 blocks or paths: decided in plain Python (or, with numba, in the
+    compiled pass, the Python blocks then deciding nothing more); else the solver decides."""
+    from refpts_env.kernels import association_kernels
+
+    if compiled and association_kernels() is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    if not compiled:
+        monkeypatch.setattr(A, "association_kernels", lambda: None)
     rng = np.random.default_rng(15)
     tiny, dense = spy("_tiny_blocks"), spy("linear_sum_assignment")
     for n_blocks in range(1, 8):
         rows, cols, nr, nc = blocks(rng, [(2, 2)] * n_blocks + [(1, 3), (1, 1)], p_edge=0.75)
         check_optimal(rows, cols, rng.random(rows.size), nr, nc, unique=True)
-    assert tiny["calls"] == tiny["some"] > 0 and dense["calls"] < tiny["calls"]
+    if compiled:  # the same problems reach the solver as without the compiled pass (seed 15: 3)
+        assert dense["calls"] == 3
+    else:
+        assert tiny["calls"] == tiny["some"] > 0 and dense["calls"] == 3 < tiny["calls"]
     # A tie (1 + 3 = 2 + 2), a 3x3 block, too many pairs: the solver decides.
     tied = (np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1]), np.array([1.0, 2.0, 2.0, 3.0]))
     three = blocks(rng, [(3, 3)], p_edge=1.0)[:2]
@@ -611,3 +622,67 @@ def test_compiled_stars_equal_the_python_classification(monkeypatch, ties):
             kinds["hard" if hard.size else "stars"] += 1
             kinds["dups"] += dups
     assert kinds["stars"] > 30 and kinds["hard"] > 30 and kinds["dups"] > 5
+
+
+@pytest.mark.parametrize("by_index", [False, True])
+def test_compiled_few_matching_equals_the_numpy_path(monkeypatch, by_index):
+    """The one compiled pass of _hungarian (lone pairs, stars, 2 x 2 blocks and paths) gives the numpy/Python
+    path's matching bit for bit, and declines (-1) exactly where that path needs more than it does: repeated
+    hard pairs, tied or near-tied blocks (the margin), larger hard parts, more than _TINY_MAX pairs not lone,
+    NaN costs, out-of-range indices; empty problems too."""
+    from refpts_env.kernels import association_kernels
+
+    kernels = association_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(31 + by_index)
+    taken = Counter()
+    for trial in range(1500):
+        kind = trial % 6
+        if kind == 0:  # blocks of 2 x 2 (full or path) among lone pairs and stars
+            sizes = [(2, 2)] * int(rng.integers(1, 4)) + [(1, 3), (3, 1), (1, 1)]
+            rows, cols, n_rows, n_cols = blocks(rng, sizes, p_edge=float(rng.uniform(0.6, 1.0)))
+        elif kind == 1:  # one full block whose two matchings differ by about the margin or tie exactly
+            rows, cols = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])
+            n_rows = n_cols = 2
+        else:  # random small problems (larger hard parts, repeats when kind == 5)
+            n_rows, n_cols = int(rng.integers(1, 9)), int(rng.integers(1, 9))
+            p = int(rng.integers(0, 16))
+            rows, cols = rng.integers(0, n_rows, p), rng.integers(0, n_cols, p)
+            if kind != 5:
+                keys_ = np.unique(rows * n_cols + cols)
+                rng.shuffle(keys_)
+                rows, cols = keys_ // n_cols, keys_ % n_cols
+        rows, cols = rows.astype(np.int64), cols.astype(np.int64)
+        cost = rng.choice([0.5, 1.0, 1.5, 2.0, rng.uniform()], rows.size) if trial % 4 else rng.random(rows.size)
+        if kind == 1:
+            cost = np.array([1.0, 2.0, 2.0, 1.0 + float(rng.choice([1.0, 1e-12, 1e-8, 5e-9, 3e-8]))])
+        if trial % 97 == 0 and rows.size:
+            cost[int(rng.integers(0, rows.size))] = np.nan
+        if trial % 89 == 0 and rows.size:  # an unchecked caller's out-of-range index
+            rows = rows.copy()
+            rows[0] = n_rows
+        try:
+            monkeypatch.setattr(A, "association_kernels", lambda: None)
+            ref = A._hungarian(rows, cols, cost, n_rows, n_cols, distinct=kind != 5, by_index=by_index)
+        except (ValueError, IndexError):
+            ref = None
+        finally:
+            monkeypatch.setattr(A, "association_kernels", lambda: kernels)
+        out_r, out_c = np.empty(rows.size, np.int64), np.empty(rows.size, np.int64)
+        k = kernels.few_matching(rows, cols, cost, n_rows, n_cols, by_index, A._TINY_MAX, out_r, out_c)
+        if ref is None:
+            assert k == -1
+            continue
+        got = A._hungarian(rows, cols, cost, n_rows, n_cols, distinct=kind != 5, by_index=by_index)
+        for g, r in zip(got, ref, strict=True):
+            assert g.dtype == r.dtype == np.int64
+            np.testing.assert_array_equal(g, r)
+        if k >= 0:
+            np.testing.assert_array_equal(out_r[:k], ref[0])
+            np.testing.assert_array_equal(out_c[:k], ref[1])
+        deg_r, deg_c = np.bincount(rows, minlength=n_rows), np.bincount(cols, minlength=n_cols)
+        lone = (deg_r[rows] == 1) & (deg_c[cols] == 1)
+        taken["lone" if lone.all() else "few" if k >= 0 else "declined"] += 1
+        taken["block"] += k >= 0 and kind == 1
+    assert taken["lone"] > 50 and taken["few"] > 300 and taken["declined"] > 100 and taken["block"] > 50

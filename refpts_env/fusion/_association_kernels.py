@@ -3,7 +3,9 @@
 Imported lazily through :func:`refpts_env.kernels.association_kernels`; without numba the numpy path runs.
 When every gated pair is a lone pair (its row and its column have no other pair), the optimum, Hungarian
 or greedy, is every pair: this kernel recognises that case from the degrees, as the numpy path does, and
-returns the pairs sorted by row (``tests/test_association.py`` compares them).
+returns the pairs sorted by row (``tests/test_association.py`` compares them). :func:`few_matching` does that
+and, for a few pairs that are not lone, ``_hungarian_few``'s stars and 2 x 2 blocks in the same call (the
+Hungarian path's common cases in one kernel call instead of three and ~25 numpy calls).
 """
 
 from __future__ import annotations
@@ -131,3 +133,183 @@ def stars(
                 if dr[f] > 1 and dc[f] > 1 and r[f] == r[e] and c[f] == c[e]:
                     dups = True
     return sr, sc, hard[:n_hard].copy(), dups and n_both > 1
+
+
+@njit(cache=True, error_model="numpy")
+def _tiny_blocks(r: np.ndarray, c: np.ndarray, x: np.ndarray, match: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """``association._tiny_blocks`` on a few hard pairs (no repeated pairs), the matched pairs written into
+    ``match`` (row -> column); False (``match`` partly written) where it returns None."""
+    p = r.shape[0]
+    for e in range(p):
+        if x[e] != x[e]:
+            return False  # (NaN: Python's max and min depend on the order; the Python path decides)
+    n_r = 0
+    n_c = 0
+    for e in range(p):
+        new_r = True
+        new_c = True
+        for f in range(e):
+            if r[f] == r[e]:
+                new_r = False
+            if c[f] == c[e]:
+                new_c = False
+        n_r += new_r
+        n_c += new_c
+    if n_r != n_c or n_r % 2:
+        return False
+    lo = x[0]
+    hi = x[0]
+    s = 0.0
+    for e in range(p):
+        lo = min(lo, x[e])
+        hi = max(hi, x[e])
+        s += abs(x[e])  # (Python's sum: left to right)
+    span = hi - lo
+    tol = 1e-9 * (1.0 + span + max(2.0 + span * (n_r + 1), 2.0 + 2.0 * s))
+    seen = np.zeros(p, np.bool_)  # per pair: its row's component is done
+    in_rs = np.zeros(p, np.bool_)
+    for e0 in range(p):  # rows in order of their first pair
+        if seen[e0]:
+            continue
+        row = r[e0]
+        # rs: the rows of the row's columns; cs: the columns of those rows.
+        rs0 = -1
+        rs1 = -1
+        n_rs = 0
+        for f in range(p):
+            on = False
+            for e in range(p):
+                if r[e] == row and c[e] == c[f]:
+                    on = True
+                    break
+            if on and r[f] != rs0 and r[f] != rs1:
+                if n_rs == 0:
+                    rs0 = r[f]
+                elif n_rs == 1:
+                    rs1 = r[f]
+                n_rs += 1
+        if n_rs != 2:
+            return False
+        cs0 = -1
+        cs1 = -1
+        n_cs = 0
+        for f in range(p):
+            in_rs[f] = r[f] == rs0 or r[f] == rs1
+            if in_rs[f] and c[f] != cs0 and c[f] != cs1:
+                if n_cs == 0:
+                    cs0 = c[f]
+                elif n_cs == 1:
+                    cs1 = c[f]
+                n_cs += 1
+        if n_cs != 2:
+            return False
+        for f in range(p):
+            if (c[f] == cs0 or c[f] == cs1) and not in_rs[f]:
+                return False
+        for f in range(p):
+            if in_rs[f]:
+                seen[f] = True
+        r1, r2 = min(rs0, rs1), max(rs0, rs1)
+        c1, c2 = min(cs0, cs1), max(cs0, cs1)
+        n_in = 0
+        x11 = x12 = x21 = x22 = 0.0
+        for f in range(p):
+            if in_rs[f]:
+                n_in += 1
+                if r[f] == r1:
+                    if c[f] == c1:
+                        x11 = x[f]
+                    else:
+                        x12 = x[f]
+                elif c[f] == c1:
+                    x21 = x[f]
+                else:
+                    x22 = x[f]
+        if n_in == 4:
+            diag = x11 + x22
+            anti = x12 + x21
+            if abs(diag - anti) <= tol:
+                return False
+            if diag < anti:
+                match[r1] = c1
+                match[r2] = c2
+            else:
+                match[r1] = c2
+                match[r2] = c1
+        else:  # a path of three pairs: its one matching of two pairs leaves out the middle pair
+            for f in range(p):
+                if not in_rs[f]:
+                    continue
+                d_r = 0
+                d_c = 0
+                for e in range(p):
+                    d_r += r[e] == r[f]
+                    d_c += c[e] == c[f]
+                if not (d_r == 2 and d_c == 2):
+                    match[r[f]] = c[f]
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def few_matching(
+    rows: np.ndarray,
+    cols: np.ndarray,
+    cost: np.ndarray,
+    n_rows: int,
+    n_cols: int,
+    by_index: bool,
+    tiny_max: int,
+    out_r: np.ndarray,
+    out_c: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """``association._hungarian`` where every pair is lone or at most ``tiny_max`` are not and their hard part
+    (if any) is unambiguous 2 x 2 blocks: :func:`lone_matching`, then ``_hungarian_few``'s compiled path
+    (:func:`stars`, then ``_tiny_blocks``) in one call. The matched pairs, sorted by row, are written into
+    ``out_r``, ``out_c`` (at least ``rows.size`` long); returns their number, or -1 where the Python path must
+    decide (indices out of range, more pairs not lone, repeated hard pairs, other hard components).
+    """
+    p = rows.shape[0]
+    deg_r = np.zeros(n_rows, np.int64)
+    deg_c = np.zeros(n_cols, np.int64)
+    for e in range(p):
+        if rows[e] < 0 or rows[e] >= n_rows or cols[e] < 0 or cols[e] >= n_cols:
+            return -1
+        deg_r[rows[e]] += 1
+        deg_c[cols[e]] += 1
+    n_rest = 0
+    for e in range(p):
+        if deg_r[rows[e]] != 1 or deg_c[cols[e]] != 1:
+            n_rest += 1
+    if n_rest > tiny_max:
+        return -1
+    match = np.full(n_rows, -1, np.int64)
+    for e in range(p):  # the lone pairs (_by_row's first part)
+        if deg_r[rows[e]] == 1 and deg_c[cols[e]] == 1:
+            match[rows[e]] = cols[e]
+    if n_rest:
+        rr = np.empty(n_rest, np.int64)
+        cc = np.empty(n_rest, np.int64)
+        xx = np.empty(n_rest)
+        dr = np.empty(n_rest, np.int64)
+        dc = np.empty(n_rest, np.int64)
+        k = 0
+        for e in range(p):
+            if deg_r[rows[e]] != 1 or deg_c[cols[e]] != 1:
+                rr[k], cc[k], xx[k] = rows[e], cols[e], cost[e]
+                dr[k], dc[k] = deg_r[rows[e]], deg_c[cols[e]]
+                k += 1
+        sr, sc, hard, dups = stars(rr, cc, xx, dr, dc, n_rows, by_index)
+        for q in range(sr.shape[0]):
+            match[sr[q]] = sc[q]
+        if hard.shape[0]:
+            if dups:
+                return -1
+            if not _tiny_blocks(rr[hard], cc[hard], xx[hard], match):
+                return -1
+    k = 0
+    for i in range(n_rows):
+        if match[i] >= 0:
+            out_r[k] = i
+            out_c[k] = match[i]
+            k += 1
+    return k

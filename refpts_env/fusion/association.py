@@ -25,6 +25,7 @@ from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 from refpts_env.kernels import association_kernels
 
 _EMPTY = np.zeros(0, dtype=np.int64)
+_I64, _F64 = np.dtype(np.int64), np.dtype(np.float64)
 _DENSE_MAX = 40_000  # sub-problems up to this many cells go to the dense solver
 _TINY_MAX = 12  # up to this many pairs that are not lone, plain Python (~2.5 us a pair) beats numpy calls (~45 us)
 
@@ -106,7 +107,14 @@ def _hungarian(
     # alone, without labelling components: a row's edges form a whole component iff each of its columns
     # has no other row (likewise for a column).
     kernels = association_kernels()
-    if kernels is not None:  # every pair lone (the usual case), recognised and gathered in one compiled pass
+    if kernels is not None and rows.dtype == cols.dtype == _I64 and cost.dtype == _F64:
+        # Every pair lone (the usual case), or a few not lone (stars, unambiguous 2 x 2 blocks): the numpy
+        # path's matching in one compiled pass (lone_matching, then _hungarian_few's stars and tiny blocks).
+        out_r, out_c = np.empty(rows.size, np.int64), np.empty(rows.size, np.int64)
+        k = kernels.few_matching(rows, cols, cost, n_rows, n_cols, by_index, _TINY_MAX, out_r, out_c)
+        if k >= 0:
+            return out_r[:k], out_c[:k]
+    elif kernels is not None:  # every pair lone, recognised and gathered in one compiled pass
         lone_only, r, c = kernels.lone_matching(rows, cols, n_rows, n_cols)
         if lone_only:
             return r, c
