@@ -626,10 +626,10 @@ def test_compiled_stars_equal_the_python_classification(monkeypatch, ties):
 
 @pytest.mark.parametrize("by_index", [False, True])
 def test_compiled_few_matching_equals_the_numpy_path(monkeypatch, by_index):
-    """The one compiled pass of _hungarian (lone pairs, stars, 2 x 2 blocks and paths) gives the numpy/Python
-    path's matching bit for bit, and declines (-1) exactly where that path needs more than it does: repeated
-    hard pairs, tied or near-tied blocks (the margin), larger hard parts, more than _TINY_MAX pairs not lone,
-    NaN costs, out-of-range indices; empty problems too."""
+    """The compiled front of _hungarian (lone pairs, stars, 2 x 2 blocks and paths; the hard rest's dense matrix
+    for the dense solver) gives the numpy/Python path's matching bit for bit, and declines (-1) where that path
+    needs more: repeated hard pairs, more than _STARS_MAX pairs not lone, NaN costs, out-of-range indices.
+    Tied and near-tied blocks (the margin) and larger hard parts go to the dense solver; empty problems too."""
     from refpts_env.kernels import association_kernels
 
     kernels = association_kernels()
@@ -637,14 +637,19 @@ def test_compiled_few_matching_equals_the_numpy_path(monkeypatch, by_index):
         pytest.skip("numba not installed: only the numpy path runs")
     rng = np.random.default_rng(31 + by_index)
     taken = Counter()
-    for trial in range(1500):
-        kind = trial % 6
+    for trial in range(1800):
+        kind = trial % 8
         if kind == 0:  # blocks of 2 x 2 (full or path) among lone pairs and stars
             sizes = [(2, 2)] * int(rng.integers(1, 4)) + [(1, 3), (3, 1), (1, 1)]
             rows, cols, n_rows, n_cols = blocks(rng, sizes, p_edge=float(rng.uniform(0.6, 1.0)))
         elif kind == 1:  # one full block whose two matchings differ by about the margin or tie exactly
             rows, cols = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])
             n_rows = n_cols = 2
+        elif kind in (6, 7):  # more pairs not lone than the few path takes (up to beyond _STARS_MAX)
+            sizes = [tuple(int(x) for x in rng.integers(1, 5, 2)) for _ in range(int(rng.integers(4, 30)))]
+            rows, cols, n_rows, n_cols = blocks(rng, sizes, p_edge=float(rng.uniform(0.4, 1.0)))
+            order = rng.permutation(rows.size)
+            rows, cols = rows[order], cols[order]
         else:  # random small problems (larger hard parts, repeats when kind == 5)
             n_rows, n_cols = int(rng.integers(1, 9)), int(rng.integers(1, 9))
             p = int(rng.integers(0, 16))
@@ -669,8 +674,12 @@ def test_compiled_few_matching_equals_the_numpy_path(monkeypatch, by_index):
             ref = None
         finally:
             monkeypatch.setattr(A, "association_kernels", lambda: kernels)
-        out_r, out_c = np.empty(rows.size, np.int64), np.empty(rows.size, np.int64)
-        k = kernels.few_matching(rows, cols, cost, n_rows, n_cols, by_index, A._TINY_MAX, out_r, out_c)
+        p = rows.size
+        out_r, out_c, hard = np.empty(p, np.int64), np.empty(p, np.int64), np.empty(p, np.int64)
+        k = kernels.few_matching(
+            rows, cols, cost, n_rows, n_cols, by_index, A._TINY_MAX, A._STARS_MAX, A._DENSE_MAX,
+            np.empty(n_rows, np.int64), hard, out_r, out_c,
+        )  # fmt: skip
         if ref is None:
             assert k == -1
             continue
@@ -683,6 +692,9 @@ def test_compiled_few_matching_equals_the_numpy_path(monkeypatch, by_index):
             np.testing.assert_array_equal(out_c[:k], ref[1])
         deg_r, deg_c = np.bincount(rows, minlength=n_rows), np.bincount(cols, minlength=n_cols)
         lone = (deg_r[rows] == 1) & (deg_c[cols] == 1)
-        taken["lone" if lone.all() else "few" if k >= 0 else "declined"] += 1
+        n_rest = int((~lone).sum())
+        taken["lone" if lone.all() else "few" if k >= 0 else "dense" if k < -1 else "declined"] += 1
         taken["block"] += k >= 0 and kind == 1
-    assert taken["lone"] > 50 and taken["few"] > 300 and taken["declined"] > 100 and taken["block"] > 50
+        taken["many"] += k != -1 and n_rest > A._TINY_MAX
+    assert taken["lone"] > 50 and taken["few"] > 300 and taken["dense"] > 300 and taken["declined"] > 30
+    assert taken["block"] > 50 and taken["many"] > 100

@@ -259,14 +259,23 @@ def few_matching(
     n_cols: int,
     by_index: bool,
     tiny_max: int,
+    stars_max: int,
+    dense_max: int,
+    match: np.ndarray,
+    hard_out: np.ndarray,
     out_r: np.ndarray,
     out_c: np.ndarray,
 ) -> int:  # pragma: no cover - compiled
-    """``association._hungarian`` where every pair is lone or at most ``tiny_max`` are not and their hard part
-    (if any) is unambiguous 2 x 2 blocks: :func:`lone_matching`, then ``_hungarian_few``'s compiled path
-    (:func:`stars`, then ``_tiny_blocks``) in one call. The matched pairs, sorted by row, are written into
-    ``out_r``, ``out_c`` (at least ``rows.size`` long); returns their number, or -1 where the Python path must
-    decide (indices out of range, more pairs not lone, repeated hard pairs, other hard components).
+    """``association._hungarian`` up to its dense solver: :func:`lone_matching`, the stars (:func:`stars`, the
+    classification of ``_hungarian_few`` and of the vectorized path alike) and the hard part's unambiguous
+    2 x 2 blocks (``_tiny_blocks``) in one call.
+
+    Returns the number of matched pairs written into ``out_r``, ``out_c`` (at least ``rows.size`` long, sorted
+    by row); or ``-2 - h`` where the hard part needs the dense solver: its ``h`` pairs' positions are in
+    ``hard_out[:h]`` and the other parts' matching in ``match`` (``n_rows``: row -> column or -1), for
+    :func:`dense_cost` and :func:`dense_finish`; or -1 where the Python path must decide (indices out of
+    range, more than ``stars_max`` pairs not lone, NaN costs beyond a few pairs or in the hard part, repeated
+    hard pairs, a hard part beyond ``dense_max`` cells).
     """
     p = rows.shape[0]
     deg_r = np.zeros(n_rows, np.int64)
@@ -277,16 +286,19 @@ def few_matching(
         deg_r[rows[e]] += 1
         deg_c[cols[e]] += 1
     n_rest = 0
+    nan = False
     for e in range(p):
         if deg_r[rows[e]] != 1 or deg_c[cols[e]] != 1:
             n_rest += 1
-    if n_rest > tiny_max:
+            nan |= cost[e] != cost[e]
+    if n_rest > stars_max or (n_rest > tiny_max and nan):  # (the vectorized path's lexsort orders NaN its way)
         return -1
-    match = np.full(n_rows, -1, np.int64)
+    match[:] = -1
     for e in range(p):  # the lone pairs (_by_row's first part)
         if deg_r[rows[e]] == 1 and deg_c[cols[e]] == 1:
             match[rows[e]] = cols[e]
     if n_rest:
+        at = np.empty(n_rest, np.int64)
         rr = np.empty(n_rest, np.int64)
         cc = np.empty(n_rest, np.int64)
         xx = np.empty(n_rest)
@@ -295,19 +307,102 @@ def few_matching(
         k = 0
         for e in range(p):
             if deg_r[rows[e]] != 1 or deg_c[cols[e]] != 1:
-                rr[k], cc[k], xx[k] = rows[e], cols[e], cost[e]
+                at[k], rr[k], cc[k], xx[k] = e, rows[e], cols[e], cost[e]
                 dr[k], dc[k] = deg_r[rows[e]], deg_c[cols[e]]
                 k += 1
         sr, sc, hard, dups = stars(rr, cc, xx, dr, dc, n_rows, by_index)
         for q in range(sr.shape[0]):
             match[sr[q]] = sc[q]
-        if hard.shape[0]:
+        h = hard.shape[0]
+        if h:
             if dups:
                 return -1
-            if not _tiny_blocks(rr[hard], cc[hard], xx[hard], match):
-                return -1
+            if h <= tiny_max:  # (a 2 x 2 block or path has degrees <= 2: _solve_hard's other conditions hold)
+                tried = match.copy()
+                if _tiny_blocks(rr[hard], cc[hard], xx[hard], tried):
+                    match[:] = tried
+                    h = 0
+            if h:
+                seen_r = np.zeros(n_rows, np.bool_)
+                seen_c = np.zeros(n_cols, np.bool_)
+                n_r = 0
+                n_c = 0
+                for q in range(h):
+                    e = hard[q]
+                    if xx[e] != xx[e]:
+                        return -1  # (the dense solver rejects the matrix: the Python path raises its error)
+                    hard_out[q] = at[e]
+                    n_r += not seen_r[rr[e]]
+                    n_c += not seen_c[cc[e]]
+                    seen_r[rr[e]] = True
+                    seen_c[cc[e]] = True
+                if n_r * n_c > dense_max:
+                    return -1
+                return -2 - h
     k = 0
     for i in range(n_rows):
+        if match[i] >= 0:
+            out_r[k] = i
+            out_c[k] = match[i]
+            k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy")
+def dense_cost(
+    rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, hard: np.ndarray, n_rows: int, n_cols: int, big: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """``_solve_hard``'s dense matrix of the hard pairs ``hard`` (distinct pairs): ``(mat, ur, uc)``, the rows'
+    and columns' sorted distinct indices and the (len(ur), len(uc)) costs, ``big`` where no pair is."""
+    r_at = np.full(n_rows, -1, np.int64)
+    c_at = np.full(n_cols, -1, np.int64)
+    for q in range(hard.shape[0]):
+        r_at[rows[hard[q]]] = 0
+        c_at[cols[hard[q]]] = 0
+    k = 0
+    for i in range(n_rows):
+        if r_at[i] == 0:
+            r_at[i] = k
+            k += 1
+    u = 0
+    for j in range(n_cols):
+        if c_at[j] == 0:
+            c_at[j] = u
+            u += 1
+    ur = np.empty(k, np.int64)
+    uc = np.empty(u, np.int64)
+    for i in range(n_rows):
+        if r_at[i] >= 0:
+            ur[r_at[i]] = i
+    for j in range(n_cols):
+        if c_at[j] >= 0:
+            uc[c_at[j]] = j
+    mat = np.full((k, u), big)
+    for q in range(hard.shape[0]):
+        e = hard[q]
+        mat[r_at[rows[e]], c_at[cols[e]]] = cost[e]
+    return mat, ur, uc
+
+
+@njit(cache=True, error_model="numpy")
+def dense_finish(
+    mat: np.ndarray,
+    mr: np.ndarray,
+    mc: np.ndarray,
+    ur: np.ndarray,
+    uc: np.ndarray,
+    big: float,
+    match: np.ndarray,
+    out_r: np.ndarray,
+    out_c: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The dense solver's real pairs (cost below ``big``) added to ``match``, then all matched pairs sorted by row
+    into ``out_r``, ``out_c``; returns their number."""
+    for q in range(mr.shape[0]):
+        if mat[mr[q], mc[q]] < big:
+            match[ur[mr[q]]] = uc[mc[q]]
+    k = 0
+    for i in range(match.shape[0]):
         if match[i] >= 0:
             out_r[k] = i
             out_c[k] = match[i]

@@ -28,6 +28,7 @@ _EMPTY = np.zeros(0, dtype=np.int64)
 _I64, _F64 = np.dtype(np.int64), np.dtype(np.float64)
 _DENSE_MAX = 40_000  # sub-problems up to this many cells go to the dense solver
 _TINY_MAX = 12  # up to this many pairs that are not lone, plain Python (~2.5 us a pair) beats numpy calls (~45 us)
+_STARS_MAX = 64  # up to this many pairs not lone, the compiled classification (quadratic in them) beats numpy's
 
 
 def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,8 +111,18 @@ def _hungarian(
     if kernels is not None and rows.dtype == cols.dtype == _I64 and cost.dtype == _F64:
         # Every pair lone (the usual case), or a few not lone (stars, unambiguous 2 x 2 blocks): the numpy
         # path's matching in one compiled pass (lone_matching, then _hungarian_few's stars and tiny blocks).
-        out_r, out_c = np.empty(rows.size, np.int64), np.empty(rows.size, np.int64)
-        k = kernels.few_matching(rows, cols, cost, n_rows, n_cols, by_index, _TINY_MAX, out_r, out_c)
+        p = rows.size
+        out_r, out_c, hard = np.empty(p, np.int64), np.empty(p, np.int64), np.empty(p, np.int64)
+        match = np.empty(n_rows, np.int64)
+        k = kernels.few_matching(
+            rows, cols, cost, n_rows, n_cols, by_index, _TINY_MAX, _STARS_MAX, _DENSE_MAX, match, hard, out_r, out_c
+        )
+        if k < -1:  # the hard part to the dense solver, as _solve_hard gives it (big: numpy's sum)
+            h = hard[: -2 - k]
+            big = 2.0 + float(np.abs(cost[h]).sum()) * 2.0
+            mat, ur, uc = kernels.dense_cost(rows, cols, cost, h, n_rows, n_cols, big)
+            mr, mc = linear_sum_assignment(mat)
+            k = kernels.dense_finish(mat, mr, mc, ur, uc, big, match, out_r, out_c)
         if k >= 0:
             return out_r[:k], out_c[:k]
     elif kernels is not None:  # every pair lone, recognised and gathered in one compiled pass
