@@ -101,6 +101,38 @@ def test_take_senders_keeps_groups_and_queries() -> None:
     assert take_senders(s, np.zeros(0, np.int64)) is None
 
 
+def test_take_senders_matches_the_regrouping_on_random_rows() -> None:
+    """Rows kept from every sender (the groups keep their numbers) or from some: the same points, groups,
+    sizes, flags and queries as renumbering the groups that keep points (dtypes included)."""
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        sizes = [int(k) for k in rng.integers(1, 6, int(rng.integers(1, 5)))]
+        m = sum(sizes)
+        group = np.repeat(np.arange(len(sizes)), sizes)
+        obj = objs(rng.normal(0.0, 10.0, (m, 2)).tolist())
+        queries = [rng.normal(size=(k, 3)).astype(np.float32) if rng.random() < 0.4 else None for k in sizes]
+        s = Senders(obj, group, sizes, rng.random(len(sizes)) < 0.5, rng.random(len(sizes)) < 0.5, queries)
+        rows = np.flatnonzero(rng.random(m) < (0.9 if trial % 2 else 0.5))
+        got = take_senders(s, rows)
+        if rows.size == 0:
+            assert got is None
+            continue
+        present = np.unique(group[rows])
+        starts = np.cumsum([0, *sizes[:-1]])
+        assert got is not None and got.sizes == [int(np.count_nonzero(group[rows] == k)) for k in present]
+        np.testing.assert_array_equal(got.group, np.searchsorted(present, group[rows]))
+        assert got.group.dtype == np.int64 and got.has_vel.dtype == got.has_size.dtype == bool
+        np.testing.assert_array_equal(got.has_vel, s.has_vel[present])
+        np.testing.assert_array_equal(got.has_size, s.has_size[present])
+        np.testing.assert_array_equal(got.obj.pos, obj.pos[rows])
+        assert len(got.queries) == present.size
+        for q, k in zip(got.queries, present.tolist(), strict=True):
+            if queries[k] is None:
+                assert q is None
+            else:
+                np.testing.assert_array_equal(q, queries[k][rows[group[rows] == k] - starts[k]])
+
+
 # ------------------------------------------------------------------- trust
 
 

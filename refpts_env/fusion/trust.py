@@ -70,7 +70,8 @@ _DENSE_RAYS = 16384
 _NEXT_CORNER = np.array([1, 2, 3, 0])
 _TWO_PI = 2.0 * np.pi
 _BATCH_SENDERS = 4  # from this many senders the batched norms of the sender checks cost less than the loop
-_FLOATS = (float, np.float64)  # coordinate types whose arithmetic here is numpy's float64 arithmetic
+_FLOATS = (float, np.float64)
+_I64 = np.dtype(np.int64)  # coordinate types whose arithmetic here is numpy's float64 arithmetic
 
 
 def _segments(own: ObjectSet, occluders_local: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -583,7 +584,9 @@ class MisbehaviourScreen:
             contra = vis[:m] & ~seen[:m] & ~near
         else:
             contra = np.asarray(view(xy), bool) & ~near
-        n_g = int(max(src.max(initial=0), max(ids, default=0))) + 1
+        # (the groups' senders are the rows' senders: every group has rows)
+        top = src.max(initial=0) if g_src is None else max(0, *g_src)
+        n_g = int(max(top, max(ids, default=0))) + 1
         # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
         conf_n = np.bincount(src[near], minlength=n_g).astype(float).tolist()
         contra_n = np.bincount(src[contra], minlength=n_g).astype(float).tolist()
@@ -593,8 +596,11 @@ class MisbehaviourScreen:
                 if vis_s[k] and sid in fresh:
                     conf_n[sid] += float(seen_s[k])
                     contra_n[sid] += float(not seen_s[k])
+        trusts = self._senders
         for sid in set(np.unique(src).tolist() if g_src is None else g_src) | set(ids):
-            s = self._senders.setdefault(sid, _Trust())
+            s = trusts.get(sid)
+            if s is None:
+                s = trusts[sid] = _Trust()
             s.confirmed += conf_n[sid]
             s.contradicted += contra_n[sid]
         return contra
@@ -726,6 +732,18 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
     g = senders.group[rows]
     n_g = len(senders.sizes)
     counts = np.bincount(g, minlength=n_g)
+    if g.dtype == _I64 and counts.all():  # every sender keeps points: the groups keep their numbers
+        queries_all = senders.queries
+        if any(q is not None for q in queries_all):
+            starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))
+            queries_all = [
+                None if q is None else q.take(rows[g == k] - starts[k], axis=0) for k, q in enumerate(queries_all)
+            ]
+        else:
+            queries_all = [None] * n_g
+        return Senders(
+            senders.obj.take(rows), g, counts.tolist(), senders.has_vel.copy(), senders.has_size.copy(), queries_all
+        )
     present = counts.nonzero()[0]
     starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))  # each group's first row
     queries: list[np.ndarray | None] = []
