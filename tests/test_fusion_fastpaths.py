@@ -632,3 +632,65 @@ def test_compiled_gate_pairs_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> No
         n_kept += ref[0].size
         n_dropped += p - ref[0].size
     assert n_kept > 1000 and n_dropped > 1000
+
+
+@pytest.mark.skipif(trust_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The trust evidence's one compiled call (``evidence``) gives the booleans of the clear view
+    (``EgoView.visible``), ``seen_near`` and the line-of-sight ellipses (``_near_along_any``) on their numpy
+    paths: integer grids (distances exactly at the gate, ranges exactly at 0.5 m and the certain range), the
+    map's buildings, senders without a claimed pose (NaN) or at the point, no point in range, no edges."""
+    kernels = trust_kernels()
+    rng = np.random.default_rng(21)
+    building = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
+    kinds = {"blocked": 0, "seen": 0, "near": 0, "none_in_range": 0}
+    for trial in range(150):
+        grid = trial % 3 == 0
+        n, m, s = int(rng.integers(1, 40)), int(rng.integers(0, 60)), int(rng.integers(0, 6))
+        own = _objs(rng, n, 30.0)
+        if grid:
+            own = own.updated(pos=np.column_stack([rng.integers(-10, 10, (n, 2)).astype(float), np.zeros(n)]))
+            xy = rng.integers(-12, 12, (m, 2)).astype(float)
+            where = rng.integers(-12, 12, (s, 2)).astype(float)
+            if m:
+                xy[0] = [0.5, 0.0]
+            if m > 1:
+                xy[1] = [0.0, PC.certain_range_m]
+        else:
+            xy = np.concatenate([own.pos[: m // 2, :2] + rng.normal(0, 1.5, (min(n, m // 2), 2)),
+                                 rng.uniform(-40, 40, (m - min(n, m // 2), 2))])  # fmt: skip
+            where = rng.uniform(-30, 30, (s, 2))
+        if trial % 7 == 0:
+            xy = xy + 200.0  # nothing in range: no segments built, no rays
+        region = VisibleRegion(range_m=[50.0, 12.0][trial % 2], fov_deg=[360.0, 120.0][trial % 4 // 2])
+        view = EgoView(region, own, Pose(*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi)),
+                       building if trial % 3 else (), PC)  # fmt: skip
+        near_own = own if trial % 5 else _objs(rng, int(rng.integers(1, 30)), 30.0)  # (the screen's own vs the view's)
+        origin = rng.uniform(-50, 50, (m, 2))
+        origin[rng.random(m) < 0.2] = np.nan
+        if m:
+            origin[-1] = xy[-1]
+        both = np.concatenate([xy, where])
+        monkeypatch.setattr(trust, "trust_kernels", lambda: None)
+        ref_vis, ref_seen = view.visible(both), view.seen_near(both)
+        ref_near = trust._near_along_any(xy, near_own.pos[:, :2], origin, PC)
+        monkeypatch.setattr(trust, "trust_kernels", lambda: kernels)
+        assert trust._dense_evidence(len(both), m, view, near_own.pos[:, :2])
+        pts, rr, ok = view._in_range(both)
+        a, b, owner = view._segments() if ok.any() else trust._NO_EDGES
+        los = xy - origin
+        vis, seen, near = np.empty(len(both), bool), np.empty(len(both), bool), np.empty(m, bool)
+        g = float(PC.trust_gate_m)
+        kernels.evidence(
+            pts, rr, ok, trust.HALF_WIDTH_M, a, b, owner, np.ascontiguousarray(view._own_xy), g, g * g, m,
+            np.ascontiguousarray(near_own.pos[:, :2]), los, np.hypot(los[:, 0], los[:, 1]), float(PC.range_tol_frac),
+            float(PC.cross_tol_frac), vis, seen, near,
+        )  # fmt: skip
+        np.testing.assert_array_equal(vis, ref_vis)
+        np.testing.assert_array_equal(seen, ref_seen)
+        np.testing.assert_array_equal(near, ref_near)
+        kinds["blocked"] += int((ok & ~vis).sum())
+        kinds["seen"] += int(seen.sum())
+        kinds["near"] += int(near.sum())
+        kinds["none_in_range"] += not ok.any()
+    assert all(v > 5 for v in kinds.values()), kinds

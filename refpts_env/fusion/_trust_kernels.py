@@ -175,3 +175,53 @@ def box_edges(
             ends[4 * i + k, 0] = corners[i, nxt, 0]
             ends[4 * i + k, 1] = corners[i, nxt, 1]
     return starts, ends
+
+
+@njit(cache=True, error_model="numpy")
+def evidence(
+    pts: np.ndarray,
+    rng: np.ndarray,
+    ok: np.ndarray,
+    half_width: float,
+    a: np.ndarray,
+    b: np.ndarray,
+    owner: np.ndarray,
+    view_xy: np.ndarray,
+    gate: float,
+    g2: float,
+    m: int,
+    own_xy: np.ndarray,
+    los: np.ndarray,
+    r: np.ndarray,
+    range_tol: float,
+    cross_tol: float,
+    vis: np.ndarray,
+    seen: np.ndarray,
+    near: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """The trust evidence's three dense tests in one call, each by its own kernel: ``vis``, the clear view
+    (``ok`` without the points :func:`blocked` reports; no edges: ``a`` empty), ``seen``, :func:`near_any` of
+    every point, and ``near``, :func:`near_along_any` of the first ``m`` points (the senders' points; the rest
+    are the senders' claimed positions)."""
+    vis[:] = ok
+    n_ok = 0
+    for i in range(ok.shape[0]):
+        n_ok += ok[i]
+    if n_ok and a.shape[0]:
+        idx = np.empty(n_ok, np.int64)
+        k = 0
+        for i in range(ok.shape[0]):
+            if ok[i]:
+                idx[k] = i
+                k += 1
+        p = np.empty((n_ok, 2))
+        rr = np.empty(n_ok)
+        for q in range(n_ok):
+            p[q, 0], p[q, 1], rr[q] = pts[idx[q], 0], pts[idx[q], 1], rng[idx[q]]
+        out = np.empty(n_ok, np.bool_)
+        blocked(p, rr, half_width, a, b, owner, view_xy, gate, out)
+        for q in range(n_ok):
+            if out[q]:
+                vis[idx[q]] = False
+    near_any(pts, view_xy, g2, seen)
+    near_along_any(pts[:m], own_xy, los, r, gate, range_tol, cross_tol, near)

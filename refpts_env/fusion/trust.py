@@ -276,11 +276,7 @@ class EgoView:
         Inside the region, closer than ``certain_range_m``, and no ray (centre and both sides) blocked by
         an own detection other than one near that point itself, or by the static map.
         """
-        xy = np.asarray(xy, float).reshape(-1, 2)
-        rng = np.hypot(xy[:, 0], xy[:, 1])
-        region = self.region  # (a VisibleRegion reuses the ranges; any other region decides itself)
-        inside = region.contains_ranged(xy, rng) if type(region) is VisibleRegion else region.contains(xy)
-        ok = inside & (rng < self.cfg.certain_range_m) & (rng > 0.5)
+        xy, rng, ok = self._in_range(xy)
         idx = ok.nonzero()[0]
         if idx.size == 0:
             return ok
@@ -296,6 +292,15 @@ class EgoView:
             ok[idx[out]] = False
             return ok
         return self._visible_numpy(ok, idx, p, rng, a, b, owner)
+
+    def _in_range(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`visible`'s points as (M, 2) floats, their ranges, and whether each is inside the region and
+        the certain range (before the ray tests)."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        rng = np.hypot(xy[:, 0], xy[:, 1])
+        region = self.region  # (a VisibleRegion reuses the ranges; any other region decides itself)
+        inside = region.contains_ranged(xy, rng) if type(region) is VisibleRegion else region.contains(xy)
+        return xy, rng, inside & (rng < self.cfg.certain_range_m) & (rng > 0.5)
 
     def _visible_numpy(
         self,
@@ -574,15 +579,31 @@ class MisbehaviourScreen:
             else np.zeros((0, 2))
         )
         origin = _origins(senders, src, g_src, ids, where)  # each point's sender, ego frame
-        near = _near_along_any(xy, own_xy, origin, cfg)
         ego_view = isinstance(view, EgoView)
         m = len(xy)
-        if ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
+        kernels = trust_kernels()
+        if ego_view and kernels is not None and _dense_evidence(m + len(where), m, view, own_xy):  # type: ignore[arg-type]
+            # The three dense tests in one compiled call (the kernels that visible, seen_near and
+            # _near_along_any call, on their inputs).
+            both, rng, ok = view._in_range(np.concatenate([xy, where]))  # type: ignore[union-attr]
+            a, b, owner = view._segments() if ok.any() else _NO_EDGES  # type: ignore[union-attr]
+            los = xy - origin
+            vis, seen, near = np.empty(both.shape[0], bool), np.empty(both.shape[0], bool), np.empty(m, bool)
+            g = float(cfg.trust_gate_m)
+            kernels.evidence(
+                both, f64(rng), ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(view._own_xy), g, g * g, m,  # type: ignore[union-attr]
+                f64(own_xy), los, np.hypot(los[:, 0], los[:, 1]), float(cfg.range_tol_frac),
+                float(cfg.cross_tol_frac), vis, seen, near,
+            )  # fmt: skip
+            contra = vis[:m] & ~seen[:m] & ~near
+        elif ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
+            near = _near_along_any(xy, own_xy, origin, cfg)
             both = np.concatenate([xy, where])
             vis = view.visible(both)
             seen = view.seen_near(both)  # (row by row: the same as for each part)
             contra = vis[:m] & ~seen[:m] & ~near
         else:
+            near = _near_along_any(xy, own_xy, origin, cfg)
             contra = np.asarray(view(xy), bool) & ~near
         # (the groups' senders are the rows' senders: every group has rows)
         top = src.max(initial=0) if g_src is None else max(0, *g_src)
@@ -604,6 +625,17 @@ class MisbehaviourScreen:
             s.confirmed += conf_n[sid]
             s.contradicted += contra_n[sid]
         return contra
+
+
+_NO_EDGES = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
+
+
+def _dense_evidence(t: int, m: int, view: EgoView, own_xy: np.ndarray) -> bool:
+    """Whether :meth:`EgoView.seen_near` of ``t`` points and :func:`_near_along_any` of ``m`` take their dense
+    compiled tests (own detections on both sides, few pairs), so that one call can make them and the
+    clear-view test."""
+    n_view, n_own = len(view._own_xy), len(own_xy)
+    return n_view > 0 and t * n_view <= _DENSE_PAIRS and n_own > 0 and m * n_own <= _DENSE_PAIRS
 
 
 @functools.cache
