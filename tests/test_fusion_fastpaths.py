@@ -672,7 +672,7 @@ def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatc
             origin[-1] = xy[-1]
         both = np.concatenate([xy, where])
         monkeypatch.setattr(trust, "trust_kernels", lambda: None)
-        ref_vis, ref_seen = view.visible(both), view.seen_near(both)
+        ref_vis, ref_seen, ref_view = view.visible(both), view.seen_near(both), view(both)
         ref_near = trust._near_along_any(xy, near_own.pos[:, :2], origin, PC)
         monkeypatch.setattr(trust, "trust_kernels", lambda: kernels)
         assert trust._dense_evidence(len(both), m, view, near_own.pos[:, :2])
@@ -689,6 +689,7 @@ def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatc
         np.testing.assert_array_equal(vis, ref_vis)
         np.testing.assert_array_equal(seen, ref_seen)
         np.testing.assert_array_equal(near, ref_near)
+        np.testing.assert_array_equal(view(both), ref_view)  # (__call__: both tests in one call)
         kinds["blocked"] += int((ok & ~vis).sum())
         kinds["seen"] += int(seen.sum())
         kinds["near"] += int(near.sum())

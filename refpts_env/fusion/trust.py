@@ -354,6 +354,19 @@ class EgoView:
     def __call__(self, xy: np.ndarray) -> np.ndarray:
         """(M,) bool: clear view and nothing seen within ``trust_gate_m``: the ego contradicts a point there."""
         xy = np.asarray(xy, float).reshape(-1, 2)
+        kernels = trust_kernels()
+        n = len(self._own_xy)
+        if kernels is not None and n > 0 and len(xy) * n <= _DENSE_PAIRS:  # (seen_near's dense compiled test)
+            # Both tests in one compiled call (no sender points: evidence's ellipses test none).
+            pts, rng, ok = self._in_range(xy)
+            a, b, owner = self._segments() if ok.any() else _NO_EDGES
+            vis, seen = np.empty(len(pts), bool), np.empty(len(pts), bool)
+            g = float(self.cfg.trust_gate_m)
+            kernels.evidence(
+                pts, f64(rng), ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(self._own_xy), g, g * g, 0,
+                _NO_EDGES[0], _NO_EDGES[0], _NO_R, 0.0, 0.0, vis, seen, _NO_NEAR,
+            )  # fmt: skip
+            return vis & ~seen
         return self.visible(xy) & ~self.seen_near(xy)
 
 
@@ -628,6 +641,7 @@ class MisbehaviourScreen:
 
 
 _NO_EDGES = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
+_NO_R, _NO_NEAR = np.zeros(0), np.zeros(0, bool)
 
 
 def _dense_evidence(t: int, m: int, view: EgoView, own_xy: np.ndarray) -> bool:
