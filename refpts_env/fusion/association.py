@@ -109,8 +109,8 @@ def _hungarian(
     # has no other row (likewise for a column).
     kernels = association_kernels()
     if kernels is not None and rows.dtype == cols.dtype == _I64 and cost.dtype == _F64:
-        # Every pair lone (the usual case), or a few not lone (stars, unambiguous 2 x 2 blocks): the numpy
-        # path's matching in one compiled pass (lone_matching, then _hungarian_few's stars and tiny blocks).
+        # Every pair lone (the usual case), or up to _STARS_MAX not lone: the numpy path's lone pairs, stars
+        # and unambiguous 2 x 2 blocks in one compiled pass; a hard rest goes to the same dense solver call.
         p = rows.size
         out_r, out_c, hard = np.empty(p, np.int64), np.empty(p, np.int64), np.empty(p, np.int64)
         match = np.empty(n_rows, np.int64)
