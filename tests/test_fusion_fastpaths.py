@@ -643,7 +643,7 @@ def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatc
     kernels = trust_kernels()
     rng = np.random.default_rng(21)
     building = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
-    kinds = {"blocked": 0, "seen": 0, "near": 0, "none_in_range": 0}
+    kinds = {"blocked": 0, "seen": 0, "near": 0, "none_in_range": 0, "screens": 0}
     for trial in range(150):
         grid = trial % 3 == 0
         n, m, s = int(rng.integers(1, 40)), int(rng.integers(0, 60)), int(rng.integers(0, 6))
@@ -663,8 +663,9 @@ def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatc
         if trial % 7 == 0:
             xy = xy + 200.0  # nothing in range: no segments built, no rays
         region = VisibleRegion(range_m=[50.0, 12.0][trial % 2], fov_deg=[360.0, 120.0][trial % 4 // 2])
-        view = EgoView(region, own, Pose(*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi)),
-                       building if trial % 3 else (), PC)  # fmt: skip
+        vcfg = PC if trial % 4 else PlausibilityConfig(trust_gate_m=float(rng.choice([1.0, 3.0])))  # the view's gate
+        pose = Pose(*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi))
+        view = EgoView(region, own, pose, building if trial % 3 else (), vcfg)
         near_own = own if trial % 5 else _objs(rng, int(rng.integers(1, 30)), 30.0)  # (the screen's own vs the view's)
         origin = rng.uniform(-50, 50, (m, 2))
         origin[rng.random(m) < 0.2] = np.nan
@@ -680,16 +681,42 @@ def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatc
         a, b, owner = view._segments() if ok.any() else trust._NO_EDGES
         los = xy - origin
         vis, seen, near = np.empty(len(both), bool), np.empty(len(both), bool), np.empty(m, bool)
-        g = float(PC.trust_gate_m)
+        g = float(vcfg.trust_gate_m)
         kernels.evidence(
             pts, rr, ok, trust.HALF_WIDTH_M, a, b, owner, np.ascontiguousarray(view._own_xy), g, g * g, m,
-            np.ascontiguousarray(near_own.pos[:, :2]), los, np.hypot(los[:, 0], los[:, 1]), float(PC.range_tol_frac),
-            float(PC.cross_tol_frac), vis, seen, near,
+            np.ascontiguousarray(near_own.pos[:, :2]), los, np.hypot(los[:, 0], los[:, 1]), float(PC.trust_gate_m),
+            float(PC.range_tol_frac), float(PC.cross_tol_frac), vis, seen, near,
         )  # fmt: skip
         np.testing.assert_array_equal(vis, ref_vis)
         np.testing.assert_array_equal(seen, ref_seen)
         np.testing.assert_array_equal(near, ref_near)
         np.testing.assert_array_equal(view(both), ref_view)  # (__call__: both tests in one call)
+        # Wired into the screen (its own gate for the ellipses, the view's for the rest): the same
+        # contradictions and trust as without the kernels.
+        if m and s:
+            sids = rng.integers(1, 1 + s, m)
+            sids.sort()
+            sizes = np.bincount(sids, minlength=1 + s)[1:]
+            present = sizes > 0
+            obj = _objs(rng, m, 1.0).updated(pos=np.column_stack([xy, np.zeros(m)]), source=sids.astype(np.int16))
+            senders = Senders(obj, np.cumsum(present)[sids - 1] - 1, sizes[present].tolist(),
+                              np.ones(int(present.sum()), bool), np.ones(int(present.sum()), bool),
+                              [None] * int(present.sum()))  # fmt: skip
+            world = [pose.x + np.cos(pose.yaw) * w[0] - np.sin(pose.yaw) * w[1] for w in where]
+            world_y = [pose.y + np.sin(pose.yaw) * w[0] + np.cos(pose.yaw) * w[1] for w in where]
+            poses = {k + 1: (0.0, Pose(float(world[k]), float(world_y[k]), 0.0)) for k in range(s)}
+            out = []
+            for compiled in (False, True):
+                monkeypatch.setattr(trust, "trust_kernels", lambda c=compiled: kernels if c else None)
+                screen = trust.MisbehaviourScreen(PC)
+                src = sids.astype(np.int64)
+                contra = screen._collect(
+                    senders, src, trust._group_sources(senders, src), poses, poses, near_own, pose, view
+                )
+                out.append((contra, {k: (v.confirmed, v.contradicted) for k, v in screen._senders.items()}))
+            np.testing.assert_array_equal(out[0][0], out[1][0])
+            assert out[0][1] == out[1][1]
+            kinds["screens"] += 1
         kinds["blocked"] += int((ok & ~vis).sum())
         kinds["seen"] += int(seen.sum())
         kinds["near"] += int(near.sum())

@@ -193,6 +193,7 @@ def evidence(
     own_xy: np.ndarray,
     los: np.ndarray,
     r: np.ndarray,
+    along_gate: float,
     range_tol: float,
     cross_tol: float,
     vis: np.ndarray,
@@ -200,9 +201,10 @@ def evidence(
     near: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
     """The trust evidence's three dense tests in one call, each by its own kernel: ``vis``, the clear view
-    (``ok`` without the points :func:`blocked` reports; no edges: ``a`` empty), ``seen``, :func:`near_any` of
-    every point, and ``near``, :func:`near_along_any` of the first ``m`` points (the senders' points; the rest
-    are the senders' claimed positions)."""
+    (``ok`` without the points :func:`blocked` reports, the view's ``gate``; no edges: ``a`` empty), ``seen``,
+    :func:`near_any` of every point (``g2``: the view's gate squared), and ``near``, :func:`near_along_any` of the
+    first ``m`` points (the senders' points; the rest are the senders' claimed positions) with the screen's
+    ``along_gate``."""
     vis[:] = ok
     n_ok = 0
     for i in range(ok.shape[0]):
@@ -224,4 +226,4 @@ def evidence(
             if out[q]:
                 vis[idx[q]] = False
     near_any(pts, view_xy, g2, seen)
-    near_along_any(pts[:m], own_xy, los, r, gate, range_tol, cross_tol, near)
+    near_along_any(pts[:m], own_xy, los, r, along_gate, range_tol, cross_tol, near)

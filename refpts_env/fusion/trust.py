@@ -364,7 +364,7 @@ class EgoView:
             g = float(self.cfg.trust_gate_m)
             kernels.evidence(
                 pts, f64(rng), ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(self._own_xy), g, g * g, 0,
-                _NO_EDGES[0], _NO_EDGES[0], _NO_R, 0.0, 0.0, vis, seen, _NO_NEAR,
+                _NO_EDGES[0], _NO_EDGES[0], _NO_R, 0.0, 0.0, 0.0, vis, seen, _NO_NEAR,
             )  # fmt: skip
             return vis & ~seen
         return self.visible(xy) & ~self.seen_near(xy)
@@ -602,10 +602,10 @@ class MisbehaviourScreen:
             a, b, owner = view._segments() if ok.any() else _NO_EDGES  # type: ignore[union-attr]
             los = xy - origin
             vis, seen, near = np.empty(both.shape[0], bool), np.empty(both.shape[0], bool), np.empty(m, bool)
-            g = float(cfg.trust_gate_m)
+            g = float(view.cfg.trust_gate_m)  # type: ignore[union-attr]  # (the view's gate; the ellipses: the screen's)
             kernels.evidence(
                 both, f64(rng), ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(view._own_xy), g, g * g, m,  # type: ignore[union-attr]
-                f64(own_xy), los, np.hypot(los[:, 0], los[:, 1]), float(cfg.range_tol_frac),
+                f64(own_xy), los, np.hypot(los[:, 0], los[:, 1]), float(cfg.trust_gate_m), float(cfg.range_tol_frac),
                 float(cfg.cross_tol_frac), vis, seen, near,
             )  # fmt: skip
             contra = vis[:m] & ~seen[:m] & ~near
