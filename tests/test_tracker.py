@@ -721,3 +721,104 @@ def test_compiled_frame_start_clamps_sizes_as_numpy() -> None:
         assert flags & 16 == (16 if sized else 0)
         want = np.maximum(np.vstack([s_size[:, :2], size[:, :2]]), 1e-3)
         assert clamp.tobytes() == (want if sized else np.full((nt + nd, 2), 7.0)).tobytes()
+
+
+def _random_state(rng: np.random.Generator, n: int):
+    """``n`` tracks with random values in every field (the numpy TrackState)."""
+    from refpts_env.tracking.state import N_CLASSES, TrackState
+
+    return TrackState(
+        ids=rng.integers(0, 1000, n), x=rng.normal(0.0, 5.0, (n, 4)), p=rng.normal(0.0, 1.0, (n, 4, 4)),
+        z=rng.normal(0.0, 1.0, n), size=rng.uniform(0.5, 5.0, (n, 3)), has_size=rng.random(n) < 0.5,
+        yaw=rng.uniform(-4.0, 4.0, n), votes=rng.integers(0, 5, (n, N_CLASSES)), score_sum=rng.uniform(0.0, 9.0, n),
+        hits=rng.integers(1, 9, n), own_hits=rng.integers(0, 9, n), misses=rng.integers(0, 4, n),
+        born=rng.uniform(0.0, 9.0, n), born_vel=rng.random(n) < 0.5, last_t=rng.uniform(0.0, 9.0, n),
+        gt_id=rng.integers(-1, 99, n), source=rng.integers(0, 4, n).astype(np.int16), confirmed=rng.random(n) < 0.5,
+    )  # fmt: skip
+
+
+def _same_state(a, b) -> bool:
+    return all(
+        x.shape == y.shape and x.dtype == y.dtype and x.tobytes() == y.tobytes()
+        for x, y in zip(a.arrays(), b.arrays(), strict=True)
+    )
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_packed_tracks_layout_is_the_kernels_layout() -> None:
+    """PackedTracks.state() and the kernels' views name the same columns of the blocks, field by field; a state
+    packed (from_state), grown (reserve) and copied back is the state."""
+    from refpts_env.tracking.state import PackedTracks
+
+    k = kalman_kernels()
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 5, 40):
+        s = _random_state(rng, n)
+        pk = PackedTracks.from_state(s)
+        assert pk.cap >= max(n, 16) and _same_state(pk.state().copy(), s)
+        got = k.views(pk.f, pk.p, pk.i, pk.b, pk.src, n)
+        for a, b in zip(got, pk.state().arrays(), strict=True):
+            assert a.shape == b.shape and a.dtype == b.dtype and a.strides == b.strides
+            assert a.__array_interface__["data"][0] == b.__array_interface__["data"][0] or a.size == 0
+        cap = pk.cap
+        pk.reserve(cap + 1)
+        assert pk.cap >= 2 * cap and _same_state(pk.state().copy(), s)
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("born_confirmed", [False, True])
+def test_compiled_compact_is_select_then_births(born_confirmed: bool) -> None:
+    """compact (in place in the blocks): ``TrackState.select(keep).extend(Tracker._birth(...))`` bit for bit, over
+    empty states and frames, none kept, all kept, no births, and blocks filled to their last row."""
+    from refpts_env.tracking.state import PackedTracks
+
+    k = kalman_kernels()
+    rng = np.random.default_rng(4)
+    cfg = TrackerConfig()
+    for trial in range(200):
+        nt, nd = int(rng.integers(0, 12)), int(rng.integers(0, 10))
+        s = _random_state(rng, nt)
+        keep = rng.random(nt) < [0.0, 1.0, 0.6][trial % 3]
+        idx = np.sort(rng.choice(nd, int(rng.integers(0, nd + 1)), replace=False)).astype(np.int64)
+        d = dets(rng.normal(0.0, 9.0, (nd, 2)), vel=rng.choice([0.0, -0.0, 2.5], (nd, 2)), score=rng.random(nd))
+        d = d.updated(yaw=rng.uniform(-4, 4, nd), gt_id=rng.integers(0, 99, nd), cls=rng.integers(0, 3, nd),
+                      source=rng.integers(0, 4, nd).astype(np.int16))  # fmt: skip
+        fwd = rng.normal(0.0, 9.0, (nd, 2))
+        hv, hs, fv = rng.random(nd) < 0.5, rng.random(nd) < 0.5, rng.random(nd) < 0.5
+        tr = Tracker(cfg)
+        tr._next_id = next_id = int(rng.integers(0, 50))
+        want = s.select(keep).extend(tr._birth(d, idx, fwd[idx], hv[idx], hs[idx], fv[idx], 1.5))
+        if born_confirmed:
+            want.confirmed[int(keep.sum()) :] = True
+        pk = PackedTracks.from_state(s)
+        if trial % 4 == 0:  # no spare row
+            pk.f, pk.p, pk.i, pk.b, pk.src = (getattr(pk, a)[: max(nt, int(keep.sum()) + idx.size)].copy()
+                                              for a in ("f", "p", "i", "b", "src"))  # fmt: skip
+        else:
+            pk.reserve(nt + nd)
+        pk.n = k.compact(
+            keep, int(keep.sum()), idx, pk.f, pk.p, pk.i, pk.b, pk.src, nt, fwd, hv, hs, fv, d.vel, d.pos, d.size,
+            d.yaw, d.cls, d.score, d.gt_id, d.source, tr._pos_var, tr._vel_var, next_id, 1.5, born_confirmed,
+        )  # fmt: skip
+        assert _same_state(pk.state().copy(), want)
+
+
+@pytest.mark.skipif(kalman_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("seed", range(4))
+def test_tracks_survive_switching_between_compiled_and_numpy(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A tracker that goes from the compiled path (packed tracks) to numpy and back mid-run reports what a tracker
+    on numpy throughout reports, every array bit for bit (the tracks are packed and unpacked on the way)."""
+    from refpts_env.tracking import gating, tracker
+
+    cfg = TrackerConfig(n_confirm=3, report_v2v_tentative=seed % 2 == 0)
+    real = tracker.kalman_kernels
+    frames = iter(range(100))
+
+    def switching():  # compiled for 5 frames, numpy for 3, ...
+        return real() if next(frames) % 8 < 5 else None
+
+    monkeypatch.setattr(tracker, "kalman_kernels", switching)
+    mixed = _clutter_run(seed, cfg)
+    for module in (gating, tracker):
+        monkeypatch.setattr(module, "kalman_kernels", lambda: None)
+    assert _clutter_run(seed, cfg) == mixed

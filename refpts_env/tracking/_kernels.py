@@ -640,3 +640,132 @@ def report_all(
         age[i] = t - last_t[i]
         age_s[i] = t - born[i]
     return report_yaw(speed, heading, s_yaw, min_speed, yaw)
+
+
+# ---------------------------------------------------------------- the packed state (state.PackedTracks)
+@njit(cache=True)
+def views(f, p, i, b, src, n):  # pragma: no cover - compiled
+    """The first ``n`` tracks of the blocks of ``state.PackedTracks`` as ``TrackState``'s fields, in its field
+    order (views: writes go to the blocks). The one place the kernels name the blocks' columns."""
+    return (
+        i[:n, 0], f[:n, 0:4], p[:n], f[:n, 4], f[:n, 5:8], b[:n, 0], f[:n, 8], i[:n, 5:], f[:n, 9], i[:n, 1],
+        i[:n, 2], i[:n, 3], f[:n, 10], b[:n, 1], f[:n, 11], i[:n, 4], src[:n], b[:n, 2],
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def compact(
+    keep, kept, idx, f, p, i, b, src, n, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id,
+    d_source, pos_var, vel_var, next_id, t, born_confirmed,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`rebuild` in place in the blocks: the ``kept`` tracks ``keep`` of the first ``n`` rows moved up (in
+    order; a row moves only to a row at or before it, after its own row was read), then the new tracks from the
+    detection rows ``idx``. The blocks must hold ``kept + idx.size`` rows. Returns that count."""
+    m = kept + idx.size
+    if kept == n and idx.size == 0:
+        return n
+    ids, x, pp, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, born, born_vel, last_t, gt_id, \
+        source, confirmed = views(f, p, i, b, src, n)  # fmt: skip
+    n_ids, n_x, n_p, n_z, n_size, n_has_size, n_yaw, n_votes, n_score_sum, n_hits, n_own_hits, n_misses, n_born, \
+        n_born_vel, n_last_t, n_gt_id, n_source, n_confirmed = views(f, p, i, b, src, m)  # fmt: skip
+    rebuild(
+        keep, ids, x, pp, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, born, born_vel, last_t,
+        gt_id, source, confirmed,
+        idx, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, pos_var, vel_var,
+        next_id, t, born_confirmed,
+        n_ids, n_x, n_p, n_z, n_size, n_has_size, n_yaw, n_votes, n_score_sum, n_hits, n_own_hits, n_misses, n_born,
+        n_born_vel, n_last_t, n_gt_id, n_source, n_confirmed,
+    )  # fmt: skip
+    return m
+
+
+@njit(cache=True)
+def frame_start_packed(
+    pos, vel, size, score, yaw, cls, n_classes, age_in, hv, hv_any, compensate_age,
+    f, p, i, b, src, n, fm, q, do_predict, young_on, gate_m, wide, gate, dense, diff, hs, hs_all, clamp, age, fwd,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`frame_start` on the first ``n`` tracks of the blocks (``fm``, ``q``: the motion model)."""
+    _, x, pp, _, s_size, has_size, _, _, _, hits, _, misses, _, born_vel, _, _, _, _ = views(f, p, i, b, src, n)
+    return frame_start(
+        pos, vel, size, score, yaw, cls, n_classes, age_in, hv, hv_any, compensate_age, x, pp, fm, q, do_predict,
+        young_on, hits, born_vel, misses, gate_m, wide, gate, dense, diff, s_size, has_size, hs, hs_all, clamp, age,
+        fwd,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def frame_match_packed(
+    dist, gate, gate_rows, gate0, class_gating, logs, log_ratio, gate_m, size_weight, pairs, cost, wide,
+    fwd, hv, age, compensate, vel_rows, r2, r4,
+    d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+    f, p, i, b, src, n, n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+    pos_var, vel_var, next_id,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`frame_match` on the first ``n`` tracks of the blocks, then (unless the pairs need the assignment,
+    status 2) :func:`compact` (a new track confirmed when ``n_confirm <= 1``). Returns (pairs, status, tracks
+    kept, new tracks)."""
+    _, x, pp, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, _, _, last_t, gt_id, source, \
+        confirmed = views(f, p, i, b, src, n)  # fmt: skip
+    m, status, kept, n_new = frame_match(
+        dist, gate, gate_rows, gate0, votes, class_gating, has_size, logs, log_ratio, gate_m, size_weight,
+        pairs, cost, wide, x, pp, fwd, hv, age, compensate, vel_rows, r2, r4,
+        d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+        z, size, yaw, score_sum, hits, own_hits, last_t, gt_id, source, misses, confirmed,
+        n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+    )  # fmt: skip
+    if status != 2:
+        compact(
+            keep, kept, idx[:n_new], f, p, i, b, src, n, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls,
+            d_score, d_gt_id, d_source, pos_var, vel_var, next_id, t, n_confirm <= 1,
+        )  # fmt: skip
+    return m, status, kept, n_new
+
+
+@njit(cache=True)
+def frame_finish_packed(
+    ti, di, fwd, hv, age, compensate, vel_rows, r2, r4,
+    d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+    f, p, i, b, src, n, n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+    pos_var, vel_var, next_id,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`frame_finish` on the first ``n`` tracks of the blocks, then :func:`compact`. Returns (tracks kept,
+    new tracks)."""
+    _, x, pp, z, size, has_size, yaw, votes, score_sum, hits, own_hits, misses, _, _, last_t, gt_id, source, \
+        confirmed = views(f, p, i, b, src, n)  # fmt: skip
+    kept, n_new = frame_finish(
+        ti, di, x, pp, fwd, hv, age, compensate, vel_rows, r2, r4,
+        d_pos, d_vel, d_size, d_yaw, d_cls, d_score, d_gt_id, d_source, hs, hs_all, fv, fv_any, alpha, t,
+        z, size, has_size, yaw, votes, score_sum, hits, own_hits, last_t, gt_id, source, misses,
+        confirmed, n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
+    )  # fmt: skip
+    compact(
+        keep, kept, idx[:n_new], f, p, i, b, src, n, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls,
+        d_score, d_gt_id, d_source, pos_var, vel_var, next_id, t, n_confirm <= 1,
+    )  # fmt: skip
+    return kept, n_new
+
+
+@njit(cache=True)
+def report_packed(
+    f, i, b, n, decay, tentative_scale, weak_scale, min_hits, speed, heading, min_speed, t,
+    pos, vel, score, cls, yaw, age, age_s, size, gt_id, source, src, ids, confirmed, hits, misses,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`report_all` on the first ``n`` tracks of the blocks, and the copies of their sizes, ground-truth
+    ids, sources (of ``src``), ids, confirmations, hits and misses the report hands out. Returns
+    :func:`report_all`'s flag."""
+    p0 = np.empty((0, 4, 4))
+    s_ids, x, _, z, s_size, _, s_yaw, votes, score_sum, s_hits, own_hits, s_misses, born, _, last_t, s_gt_id, \
+        s_source, s_confirmed = views(f, p0, i, b, src, n)  # fmt: skip
+    for k in range(n):
+        for c in range(3):
+            size[k, c] = s_size[k, c]
+        gt_id[k] = s_gt_id[k]
+        source[k] = s_source[k]
+        ids[k] = s_ids[k]
+        confirmed[k] = s_confirmed[k]
+        hits[k] = s_hits[k]
+        misses[k] = s_misses[k]
+    return report_all(
+        x, z, score_sum, s_hits, decay, s_confirmed, own_hits, tentative_scale, weak_scale, min_hits, votes,
+        speed, heading, s_yaw, min_speed, last_t, born, t, pos, vel, score, cls, yaw, age, age_s,
+    )  # fmt: skip

@@ -1,4 +1,5 @@
-"""The tracker's live tracks as structure-of-arrays (one row per track)."""
+"""The tracker's live tracks as structure-of-arrays (one row per track), and the same tracks packed into a few
+row blocks with spare capacity (:class:`PackedTracks`, the compiled path's state)."""
 
 from __future__ import annotations
 
@@ -57,30 +58,6 @@ class TrackState:
             confirmed=np.zeros(0, bool),
         )
 
-    @classmethod
-    def alloc(cls, n: int) -> TrackState:
-        """``n`` rows of uninitialized tracks (for a compiled kernel to fill)."""
-        return cls(
-            ids=np.empty(n, np.int64),
-            x=np.empty((n, 4)),
-            p=np.empty((n, 4, 4)),
-            z=np.empty(n),
-            size=np.empty((n, 3)),
-            has_size=np.empty(n, bool),
-            yaw=np.empty(n),
-            votes=np.empty((n, N_CLASSES), np.int64),
-            score_sum=np.empty(n),
-            hits=np.empty(n, np.int64),
-            own_hits=np.empty(n, np.int64),
-            misses=np.empty(n, np.int64),
-            born=np.empty(n),
-            born_vel=np.empty(n, bool),
-            last_t=np.empty(n),
-            gt_id=np.empty(n, np.int64),
-            source=np.empty(n, np.int16),
-            confirmed=np.empty(n, bool),
-        )
-
     def __len__(self) -> int:
         return int(self.ids.shape[0])
 
@@ -95,6 +72,10 @@ class TrackState:
     def select(self, idx: np.ndarray) -> TrackState:
         return TrackState(*[getattr(self, name)[idx] for name in _FIELDS])
 
+    def copy(self) -> TrackState:
+        """The tracks in arrays of their own (C-contiguous)."""
+        return TrackState(*[a.copy() for a in self.arrays()])
+
     def extend(self, other: TrackState) -> TrackState:
         return TrackState(*[np.concatenate([getattr(self, name), getattr(other, name)]) for name in _FIELDS])
 
@@ -104,3 +85,74 @@ class TrackState:
 
 
 _FIELDS: tuple[str, ...] = tuple(f.name for f in fields(TrackState))
+
+
+class PackedTracks:
+    """The live tracks packed into five row blocks with spare rows, so that births and deaths rewrite rows in
+    place (compiled, :func:`refpts_env.tracking._kernels.compact`) instead of allocating every field anew.
+
+    Row ``k`` of each block is track ``k`` (the first ``n`` rows are live): ``f`` (float64) ``x`` in columns
+    0-3, ``z`` 4, ``size`` 5-7, ``yaw`` 8, ``score_sum`` 9, ``born`` 10, ``last_t`` 11; ``p`` (float64, (cap, 4,
+    4)) the covariances; ``i`` (int64) ``ids`` 0, ``hits`` 1, ``own_hits`` 2, ``misses`` 3, ``gt_id`` 4, ``votes``
+    5 on; ``b`` (bool) ``has_size`` 0, ``born_vel`` 1, ``confirmed`` 2; ``src`` (int16) ``source``. The compiled
+    kernels read the same layout (``_kernels.views``; ``tests/test_tracker.py`` checks they agree).
+    """
+
+    __slots__ = ("b", "f", "i", "n", "p", "src")
+
+    def __init__(self, cap: int) -> None:
+        self.f = np.zeros((cap, 12))
+        self.p = np.zeros((cap, 4, 4))
+        self.i = np.zeros((cap, 5 + N_CLASSES), np.int64)
+        self.b = np.zeros((cap, 3), bool)
+        self.src = np.zeros(cap, np.int16)
+        self.n = 0
+
+    @property
+    def cap(self) -> int:
+        """Rows allocated."""
+        return int(self.src.shape[0])
+
+    @classmethod
+    def from_state(cls, s: TrackState) -> PackedTracks:
+        """The tracks ``s``, copied into blocks with spare capacity."""
+        out = cls(max(2 * len(s), 16))
+        out.n = len(s)
+        v = out.state()
+        for name in _FIELDS:
+            getattr(v, name)[...] = getattr(s, name)
+        return out
+
+    def reserve(self, rows: int) -> None:
+        """Room for at least ``rows`` tracks (the capacity at least doubles; live rows are kept)."""
+        if rows <= self.cap:
+            return
+        grown = PackedTracks(max(2 * self.cap, rows))
+        n = grown.n = self.n
+        for name in ("f", "p", "i", "b", "src"):
+            getattr(grown, name)[:n] = getattr(self, name)[:n]
+        self.f, self.p, self.i, self.b, self.src = grown.f, grown.p, grown.i, grown.b, grown.src
+
+    def state(self) -> TrackState:
+        """The live tracks as a :class:`TrackState` of views into the blocks (writes go to the blocks)."""
+        n, f, i, b = self.n, self.f, self.i, self.b
+        return TrackState(
+            ids=i[:n, 0],
+            x=f[:n, 0:4],
+            p=self.p[:n],
+            z=f[:n, 4],
+            size=f[:n, 5:8],
+            has_size=b[:n, 0],
+            yaw=f[:n, 8],
+            votes=i[:n, 5:],
+            score_sum=f[:n, 9],
+            hits=i[:n, 1],
+            own_hits=i[:n, 2],
+            misses=i[:n, 3],
+            born=f[:n, 10],
+            born_vel=b[:n, 1],
+            last_t=f[:n, 11],
+            gt_id=i[:n, 4],
+            source=self.src[:n],
+            confirmed=b[:n, 2],
+        )

@@ -33,7 +33,7 @@ from refpts_env.tracking import gating
 from refpts_env.tracking.config import TrackerConfig
 from refpts_env.tracking.gating import _ALL_PAIRS_MAX, _assign_stages, associate, within
 from refpts_env.tracking.kalman import cv_model, predict, update
-from refpts_env.tracking.state import N_CLASSES, TrackState
+from refpts_env.tracking.state import N_CLASSES, PackedTracks, TrackState
 from refpts_env.types import ObjectSet
 
 
@@ -93,11 +93,15 @@ class Tracker:
         self._n_confirm, self._max_misses = int(cfg.n_confirm), int(cfg.max_misses)
         self._max_misses_tentative = int(cfg.max_misses_tentative)
         self._filtered = cfg.report == "confirmed" or not cfg.report_v2v_tentative or not cfg.report_coasting
+        self._tentative_scale, self._weak_scale = float(cfg.tentative_score_scale), float(cfg.v2v_tentative_score_scale)
+        self._weak_hits, self._yaw_min_speed = int(cfg.v2v_min_hits), float(cfg.yaw_min_speed)
         self.reset()
 
     def reset(self) -> None:
         """Drop all tracks and restart ids at 0."""
-        self._s = TrackState.empty()
+        # The tracks: a TrackState on the numpy path, None while the compiled path keeps them packed (``_pk``).
+        self._s: TrackState | None = TrackState.empty()
+        self._pk: PackedTracks | None = None
         self._next_id = 0
         self._t: float | None = None
         self._works: dict[tuple[int, int, bool], tuple[np.ndarray, ...]] = {}  # see _work
@@ -106,7 +110,7 @@ class Tracker:
     @property
     def num_tracks(self) -> int:
         """Live tracks (tentative and confirmed)."""
-        return len(self._s)
+        return self._pk.n if self._s is None else len(self._s)
 
     def update(
         self,
@@ -136,7 +140,11 @@ class Tracker:
         t = float(t)
         kernels = kalman_kernels()
         if kernels is not None:
+            if self._pk is None:
+                self._pk, self._s = PackedTracks.from_state(self._s), None
             return self._update_compiled(objects_world, has_vel, t, has_size, from_v2v, kernels)
+        if self._s is None:  # the tracks the compiled path left, as arrays of their own
+            self._s, self._pk = self._pk.state().copy(), None
         cfg = self.cfg
         det = objects_world
         hv, hs, fv, hv_any, fv_any = self._checked(det, t, has_vel, has_size, from_v2v)
@@ -193,8 +201,10 @@ class Tracker:
         cfg = self.cfg
         hv, hs, fv, hv_any, fv_any = self._flags(det, t, has_vel, has_size, from_v2v, self._flag_arrays)
         dt = 0.0 if self._t is None else t - self._t
-        s = self._s
-        nt, nd = s.ids.shape[0], hv.shape[0]
+        pk = self._pk
+        nt, nd = pk.n, hv.shape[0]
+        if nt + nd > pk.cap:  # room for every detection to start a track: births and deaths then stay in place
+            pk.reserve(nt + nd)
         gate_kernels = gating.kalman_kernels()  # None where gating runs on numpy (tests)
         dense = bool(nt and nd and nt * nd <= _ALL_PAIRS_MAX and self._euclidean and gate_kernels is not None)
         moved = bool(nt and dt > 0)
@@ -207,10 +217,11 @@ class Tracker:
         else:
             young_on, wide = False, 0.0
         hs_all = has_size is True
-        flags = kernels.frame_start(
+        fb, pb, ib, bb, sb = pk.f, pk.p, pk.i, pk.b, pk.src
+        flags = kernels.frame_start_packed(
             det.pos, det.vel, det.size, det.score, det.yaw, det.cls, N_CLASSES, det.age, hv, hv_any,
-            self._compensate, s.x, s.p, f, q, moved, young_on, s.hits, s.born_vel, s.misses, self._gate_m, wide,
-            gate, dense, diff, s.size, s.has_size, hs, hs_all, clamp, age, fwd,
+            self._compensate, fb, pb, ib, bb, sb, nt, f, q, moved, young_on, self._gate_m, wide, gate, dense, diff,
+            hs, hs_all, clamp, age, fwd,
         )  # fmt: skip
         if flags & 3:  # nothing changed: the numpy path's errors (1: a value is not finite, 2: a class code)
             if flags & 3 == 1:
@@ -222,41 +233,37 @@ class Tracker:
             # The logs of the clamped sizes (np.log(np.maximum(size[:, :2], 1e-3)) of tracks and detections).
             logs = np.log(clamp) if flags & 16 else _NO_LOG
             pairs, cost, wide_p, keep, idx = work[5:]
-            m, status, kept, n_new = kernels.frame_match(
-                np.hypot(diff[0], diff[1]), gate, flags & 8 != 0, self._gate_m, s.votes, cfg.class_gating,
-                s.has_size, logs, self._log_ratio, self._gate_m, self._size_weight, pairs, cost, wide_p,
-                s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4,
-                det.pos, det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv,
-                fv_any, self._alpha, t, s.z, s.size, s.yaw, s.score_sum, s.hits, s.own_hits, s.last_t, s.gt_id,
-                s.source, s.misses, s.confirmed, self._n_confirm, self._max_misses, self._max_misses_tentative,
-                self._min_score, self._exclusion_m, keep, idx,
+            m, status, kept, n_new = kernels.frame_match_packed(
+                np.hypot(diff[0], diff[1]), gate, flags & 8 != 0, self._gate_m, cfg.class_gating, logs,
+                self._log_ratio, self._gate_m, self._size_weight, pairs, cost, wide_p, fwd, hv, age, lagged or hv_any,
+                hv_any and self._use_vel, self._r2, self._r4, det.pos, det.vel, det.size, det.yaw, det.cls, det.score,
+                det.gt_id, det.source, hs, hs_all, fv, fv_any, self._alpha, t, fb, pb, ib, bb, sb, nt,
+                self._n_confirm, self._max_misses, self._max_misses_tentative, self._min_score, self._exclusion_m,
+                keep, idx, self._pos_var, self._vel_var, self._next_id,
             )  # fmt: skip
-            if status != 2:  # the gated pairs are the matches
-                if kept < nt or n_new:
-                    s = self._rebuilt(s, det, keep, kept, idx[:n_new], fwd, hv, hs, fv, t, kernels)
-                self._s = s
+            if status != 2:  # the gated pairs were the matches: the tracks are updated, compacted, born
+                pk.n = kept + n_new
+                self._next_id += n_new
                 return self._report_compiled(t, kernels, kept > m)
             ti, di = _assign_stages(pairs[0, :m], pairs[1, :m], cost[:m], wide_p[:m], nt, nd, cfg)
-            kept, n_new = kernels.frame_finish(
-                ti, di, s.x, s.p, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4,
-                det.pos, det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv,
-                fv_any, self._alpha, t, s.z, s.size, s.has_size, s.yaw, s.votes, s.score_sum, s.hits, s.own_hits,
-                s.last_t, s.gt_id, s.source, s.misses, s.confirmed, self._n_confirm, self._max_misses,
-                self._max_misses_tentative, self._min_score, self._exclusion_m, keep, idx,
+            kept, n_new = kernels.frame_finish_packed(
+                ti, di, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4, det.pos,
+                det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv, fv_any,
+                self._alpha, t, fb, pb, ib, bb, sb, nt, self._n_confirm, self._max_misses,
+                self._max_misses_tentative, self._min_score, self._exclusion_m, keep, idx, self._pos_var,
+                self._vel_var, self._next_id,
             )  # fmt: skip
-            if kept < nt or n_new:
-                s = self._rebuilt(s, det, keep, kept, idx[:n_new], fwd, hv, hs, fv, t, kernels)
-            self._s = s
+            pk.n = kept + n_new
+            self._next_id += n_new
             return self._report_compiled(t, kernels, kept > ti.size)
-        else:
-            ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
+        s = pk.state()  # views: the updates below write the blocks
+        ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
             self._update_matched(s, det, ti, di, fwd, hv, hs, fv, age, t, (hv_any, fv_any, lagged, hs_all))
         # Misses, deletions and births compiled (the same tracks in the same order); the matched tracks'
-        # misses and confirmation are done (``update_matched``), the new ones' by ``rebuild``.
+        # misses and confirmation are done (``update_matched``), the new ones' by ``compact``.
         if ti.size < nt or di.size < nd:
-            s = self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
-        self._s = s
+            self._rebuild_compiled(s, det, ti, di, fwd, hv, hs, fv, t, kernels)
         return self._report_compiled(t, kernels, None)
 
     # ------------------------------------------------------------------ internals
@@ -462,52 +469,32 @@ class Tracker:
         fv: np.ndarray,
         t: float,
         kernels: ModuleType,
-    ) -> TrackState:
-        """``update``'s misses, deletions (``select``) and :meth:`_births` in compiled passes: the same tracks,
-        values and ids, the survivors in their order then the new tracks in detection order."""
+    ) -> None:
+        """``update``'s misses, deletions (``select``) and :meth:`_births` in compiled passes on the packed tracks
+        (``s``: their views), in place: the same tracks, values and ids, the survivors in their order then the new
+        tracks in detection order."""
         cfg = self.cfg
+        pk = self._pk
         nt, nd = len(s), len(det)
         if ti.size == nt:  # every track updated (their misses are 0 already): none deleted
-            keep, kept = None, nt
+            keep, kept = np.ones(nt, bool), nt
         else:
             keep = np.empty(nt, bool)
             kept = kernels.age_misses(ti, s.misses, s.confirmed, cfg.max_misses, cfg.max_misses_tentative, keep)
         n_new = 0
+        idx = _NO_ROWS
         if di.size < nd:
             idx = np.empty(nd, np.int64)
             exclude = cfg.birth_exclusion_m > 0.0 and ti.size > 0
             n_new = kernels.birth_rows(
                 nd, di, det.score, cfg.birth_min_score, fv, exclude, float(cfg.birth_exclusion_m), s.x, ti, fwd, idx
             )
-        return self._rebuilt(s, det, keep, kept, idx[:n_new] if n_new else _NO_ROWS, fwd, hv, hs, fv, t, kernels)
-
-    def _rebuilt(
-        self,
-        s: TrackState,
-        det: ObjectSet,
-        keep: np.ndarray | None,
-        kept: int,
-        idx: np.ndarray,
-        fwd: np.ndarray,
-        hv: np.ndarray,
-        hs: np.ndarray,
-        fv: np.ndarray,
-        t: float,
-        kernels: ModuleType,
-    ) -> TrackState:
-        """The tracks ``keep`` (``kept`` of them; None: all) then new ones from detection rows ``idx``, compiled
-        (``rebuild``); ``s`` itself when that is every track and no new one."""
-        nt, n_new = len(s), idx.size
-        if kept == nt and n_new == 0:
-            return s
-        out = TrackState.alloc(kept + n_new)
-        kernels.rebuild(
-            np.ones(nt, bool) if keep is None else keep, *s.arrays(), idx, fwd, hv, hs, fv, det.vel, det.pos,
-            det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var, self._vel_var,
-            self._next_id, t, self._n_confirm <= 1, *out.arrays(),
+        pk.n = kernels.compact(
+            keep, kept, idx[:n_new], pk.f, pk.p, pk.i, pk.b, pk.src, nt, fwd, hv, hs, fv, det.vel, det.pos, det.size,
+            det.yaw, det.cls, det.score, det.gt_id, det.source, self._pos_var, self._vel_var, self._next_id, t,
+            self._n_confirm <= 1,
         )  # fmt: skip
         self._next_id += n_new
-        return out
 
     def _births(
         self,
@@ -574,10 +561,9 @@ class Tracker:
             confirmed=np.zeros(n, bool),
         )
 
-    def _shown(self) -> TrackState:
-        """The tracks the report shows (``report``, ``report_v2v_tentative``, ``report_coasting``)."""
+    def _shown(self, s: TrackState) -> TrackState:
+        """The tracks of ``s`` the report shows (``report``, ``report_v2v_tentative``, ``report_coasting``)."""
         cfg = self.cfg
-        s = self._s
         show = None  # all
         if cfg.report == "confirmed":
             show = s.confirmed
@@ -591,7 +577,7 @@ class Tracker:
 
     def _report(self, t: float) -> Tracks:
         cfg = self.cfg
-        s = self._shown()
+        s = self._shown(self._s)
         # Every array handed out is a fresh one: the state is updated in place next frame.
         vel = s.x[:, 2:4].copy()
         pos = np.empty((len(s), 3))
@@ -612,24 +598,48 @@ class Tracker:
         return _tracks(s, pos, vel, yaw, score, s.cls, t - s.last_t, t - s.born)
 
     def _report_compiled(self, t: float, kernels: ModuleType, coasting: bool | None) -> Tracks:
-        """:meth:`_report` with its arithmetic in one compiled call (``report_all``: the same values);
-        ``coasting``: whether some live track missed this frame (None: not known)."""
+        """:meth:`_report` of the packed tracks with its arithmetic in one compiled call (``report_packed``, or
+        ``report_all`` on the shown tracks where the report leaves some out: the same values); ``coasting``:
+        whether some live track missed this frame (None: not known)."""
         cfg = self.cfg
-        s = self._shown() if self._filtered else self._s
+        pk = self._pk
+        if self._filtered:
+            return self._report_shown(t, kernels, self._shown(pk.state()))
+        n = pk.n
+        misses = pk.i[:n, 3]
+        if coasting is None:
+            coasting = _any(misses)
+        decay = cfg.coast_score_decay ** misses.astype(np.float64) if coasting else _NO_DECAY
+        # The reported velocity first: its speed and heading in numpy, on the columns of a contiguous copy as the
+        # numpy path passes them (report_all writes the same values into it again).
+        vel = pk.f[:n, 2:4].copy()
+        speed, heading = np.hypot(vel[:, 0], vel[:, 1]), np.arctan2(vel[:, 1], vel[:, 0])
+        pos, score, cls = np.empty((n, 3)), np.empty(n), np.empty(n, np.int16)
+        yaw, age, age_s = np.empty(n), np.empty(n), np.empty(n)
+        size, gt_id, source = np.empty((n, 3)), np.empty(n, np.int64), np.empty(n, np.int16)
+        ids, confirmed, hits = np.empty(n, np.int64), np.empty(n, bool), np.empty(n, np.int64)
+        misses = np.empty(n, np.int64)
+        if not kernels.report_packed(
+            pk.f, pk.i, pk.b, n, decay, self._tentative_scale, self._weak_scale, self._weak_hits, speed, heading,
+            self._yaw_min_speed, t, pos, vel, score, cls, yaw, age, age_s, size, gt_id, source, pk.src, ids,
+            confirmed, hits, misses,
+        ):  # fmt: skip
+            yaw = wrap_angle(yaw)
+        return _tracks_of(ids, pos, vel, size, yaw, score, cls, gt_id, source, age, confirmed, age_s, hits, misses)
+
+    def _report_shown(self, t: float, kernels: ModuleType, s: TrackState) -> Tracks:
+        """:meth:`_report` of the shown tracks ``s``, its arithmetic compiled (``report_all``: the same values)."""
+        cfg = self.cfg
         n = s.ids.shape[0]
-        if self._filtered or coasting is None:
-            coasting = _any(s.misses)
-        decay = cfg.coast_score_decay ** s.misses.astype(np.float64) if coasting else _NO_DECAY
-        # The reported velocity first: its speed and heading in numpy, on the columns of the very array the numpy
-        # path passes (report_all writes the same values into it again).
+        decay = cfg.coast_score_decay ** s.misses.astype(np.float64) if _any(s.misses) else _NO_DECAY
         vel = s.x[:, 2:4].copy()
         speed, heading = np.hypot(vel[:, 0], vel[:, 1]), np.arctan2(vel[:, 1], vel[:, 0])
         pos, score, cls = np.empty((n, 3)), np.empty(n), np.empty(n, np.int16)
         yaw, age, age_s = np.empty(n), np.empty(n), np.empty(n)
         if not kernels.report_all(
-            s.x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, float(cfg.tentative_score_scale),
-            float(cfg.v2v_tentative_score_scale), int(cfg.v2v_min_hits), s.votes, speed, heading, s.yaw,
-            float(cfg.yaw_min_speed), s.last_t, s.born, t, pos, vel, score, cls, yaw, age, age_s,
+            s.x, s.z, s.score_sum, s.hits, decay, s.confirmed, s.own_hits, self._tentative_scale, self._weak_scale,
+            self._weak_hits, s.votes, speed, heading, s.yaw, self._yaw_min_speed, s.last_t, s.born, t, pos, vel,
+            score, cls, yaw, age, age_s,
         ):  # fmt: skip
             yaw = wrap_angle(yaw)
         return _tracks(s, pos, vel, yaw, score, cls, age, age_s)
@@ -647,30 +657,46 @@ def _tracks(
 ) -> Tracks:
     """The report of tracks ``s`` with the arrays computed for it; every array handed out is a fresh one (the
     state is updated in place next frame): the others are copied."""
-    objects = ObjectSet.from_canonical(  # all arrays built here with ObjectSet's shapes and dtypes
+    return _tracks_of(
+        s.ids.copy(), pos, vel, s.size.copy(), yaw, score, cls, s.gt_id.copy(), s.source.copy(), age,
+        s.confirmed.copy(), age_s, s.hits.copy(), s.misses.copy(),
+    )  # fmt: skip
+
+
+def _tracks_of(
+    ids: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+    gt_id: np.ndarray,
+    source: np.ndarray,
+    age: np.ndarray,
+    confirmed: np.ndarray,
+    age_s: np.ndarray,
+    hits: np.ndarray,
+    misses: np.ndarray,
+) -> Tracks:
+    """The report of these arrays (each a fresh one, with ObjectSet's and Tracks' shapes and dtypes)."""
+    objects = ObjectSet.from_canonical(
         {
             "pos": pos,
             "vel": vel,
-            "size": s.size.copy(),
+            "size": size,
             "yaw": yaw,
             "score": score,
             "cls": cls,
             "query": None,
-            "gt_id": s.gt_id.copy(),
-            "source": s.source.copy(),
+            "gt_id": gt_id,
+            "source": source,
             "age": age,
         }
     )
     out = object.__new__(Tracks)
     # The instance state the frozen dataclass's __init__ leaves, stored at once (as ObjectSet.from_canonical).
-    out.__dict__.update(
-        ids=s.ids.copy(),
-        objects=objects,
-        confirmed=s.confirmed.copy(),
-        age_s=age_s,
-        hits=s.hits.copy(),
-        misses=s.misses.copy(),
-    )
+    out.__dict__.update(ids=ids, objects=objects, confirmed=confirmed, age_s=age_s, hits=hits, misses=misses)
     return out
 
 
