@@ -643,10 +643,12 @@ def report_all(
 
 
 # ---------------------------------------------------------------- the packed state (state.PackedTracks)
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def views(f, p, i, b, src, n):  # pragma: no cover - compiled
     """The first ``n`` tracks of the blocks of ``state.PackedTracks`` as ``TrackState``'s fields, in its field
-    order (views: writes go to the blocks). The one place the kernels name the blocks' columns."""
+    order (views: writes go to the blocks). :func:`frame_start_packed` and :func:`report_packed` slice the columns
+    they use themselves, the same ones (each view costs a reference count up and down; the tracker's tests compare
+    every reported array with the numpy path's)."""
     return (
         i[:n, 0], f[:n, 0:4], p[:n], f[:n, 4], f[:n, 5:8], b[:n, 0], f[:n, 8], i[:n, 5:], f[:n, 9], i[:n, 1],
         i[:n, 2], i[:n, 3], f[:n, 10], b[:n, 1], f[:n, 11], i[:n, 4], src[:n], b[:n, 2],
@@ -685,7 +687,9 @@ def frame_start_packed(
     f, p, i, b, src, n, fm, q, do_predict, young_on, gate_m, wide, gate, dense, diff, hs, hs_all, clamp, age, fwd,
 ):  # fmt: skip  # pragma: no cover - compiled
     """:func:`frame_start` on the first ``n`` tracks of the blocks (``fm``, ``q``: the motion model)."""
-    _, x, pp, _, s_size, has_size, _, _, _, hits, _, misses, _, born_vel, _, _, _, _ = views(f, p, i, b, src, n)
+    # (only the views used: each view costs a reference count up and down)
+    x, pp, s_size, has_size = f[:n, 0:4], p[:n], f[:n, 5:8], b[:n, 0]
+    hits, misses, born_vel = i[:n, 1], i[:n, 3], b[:n, 1]
     return frame_start(
         pos, vel, size, score, yaw, cls, n_classes, age_in, hv, hv_any, compensate_age, x, pp, fm, q, do_predict,
         young_on, hits, born_vel, misses, gate_m, wide, gate, dense, diff, s_size, has_size, hs, hs_all, clamp, age,
@@ -713,7 +717,7 @@ def frame_match_packed(
         z, size, yaw, score_sum, hits, own_hits, last_t, gt_id, source, misses, confirmed,
         n_confirm, max_misses, max_misses_tentative, min_score, exclusion_m, keep, idx,
     )  # fmt: skip
-    if status != 2:
+    if status != 2 and (kept < n or n_new > 0):
         compact(
             keep, kept, idx[:n_new], f, p, i, b, src, n, fwd, hv, hs, fv, d_vel, d_pos, d_size, d_yaw, d_cls,
             d_score, d_gt_id, d_source, pos_var, vel_var, next_id, t, n_confirm <= 1,
@@ -753,9 +757,10 @@ def report_packed(
     """:func:`report_all` on the first ``n`` tracks of the blocks, and the copies of their sizes, ground-truth
     ids, sources (of ``src``), ids, confirmations, hits and misses the report hands out. Returns
     :func:`report_all`'s flag."""
-    p0 = np.empty((0, 4, 4))
-    s_ids, x, _, z, s_size, _, s_yaw, votes, score_sum, s_hits, own_hits, s_misses, born, _, last_t, s_gt_id, \
-        s_source, s_confirmed = views(f, p0, i, b, src, n)  # fmt: skip
+    s_ids, x, z, s_size, s_yaw, votes, score_sum, s_hits = i[:n, 0], f[:n, 0:4], f[:n, 4], f[:n, 5:8], f[:n, 8], \
+        i[:n, 5:], f[:n, 9], i[:n, 1]  # fmt: skip
+    own_hits, s_misses, born, last_t, s_gt_id, s_source, s_confirmed = i[:n, 2], i[:n, 3], f[:n, 10], f[:n, 11], \
+        i[:n, 4], src[:n], b[:n, 2]  # fmt: skip
     for k in range(n):
         for c in range(3):
             size[k, c] = s_size[k, c]

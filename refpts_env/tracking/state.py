@@ -98,7 +98,7 @@ class PackedTracks:
     kernels read the same layout (``_kernels.views``; ``tests/test_tracker.py`` checks they agree).
     """
 
-    __slots__ = ("b", "f", "i", "n", "p", "src")
+    __slots__ = ("b", "cap", "f", "i", "n", "p", "src")
 
     def __init__(self, cap: int) -> None:
         self.f = np.zeros((cap, 12))
@@ -107,11 +107,7 @@ class PackedTracks:
         self.b = np.zeros((cap, 3), bool)
         self.src = np.zeros(cap, np.int16)
         self.n = 0
-
-    @property
-    def cap(self) -> int:
-        """Rows allocated."""
-        return int(self.src.shape[0])
+        self.cap = cap  # rows allocated
 
     @classmethod
     def from_state(cls, s: TrackState) -> PackedTracks:
@@ -132,6 +128,7 @@ class PackedTracks:
         for name in ("f", "p", "i", "b", "src"):
             getattr(grown, name)[:n] = getattr(self, name)[:n]
         self.f, self.p, self.i, self.b, self.src = grown.f, grown.p, grown.i, grown.b, grown.src
+        self.cap = grown.cap
 
     def state(self) -> TrackState:
         """The live tracks as a :class:`TrackState` of views into the blocks (writes go to the blocks)."""

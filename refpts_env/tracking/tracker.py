@@ -606,19 +606,17 @@ class Tracker:
         if self._filtered:
             return self._report_shown(t, kernels, self._shown(pk.state()))
         n = pk.n
-        misses = pk.i[:n, 3]
         if coasting is None:
-            coasting = _any(misses)
-        decay = cfg.coast_score_decay ** misses.astype(np.float64) if coasting else _NO_DECAY
+            coasting = _any(pk.i[:n, 3])
+        decay = cfg.coast_score_decay ** pk.i[:n, 3].astype(np.float64) if coasting else _NO_DECAY
         # The reported velocity first: its speed and heading in numpy, on the columns of a contiguous copy as the
         # numpy path passes them (report_all writes the same values into it again).
         vel = pk.f[:n, 2:4].copy()
         speed, heading = np.hypot(vel[:, 0], vel[:, 1]), np.arctan2(vel[:, 1], vel[:, 0])
-        pos, score, cls = np.empty((n, 3)), np.empty(n), np.empty(n, np.int16)
-        yaw, age, age_s = np.empty(n), np.empty(n), np.empty(n)
-        size, gt_id, source = np.empty((n, 3)), np.empty(n, np.int64), np.empty(n, np.int16)
-        ids, confirmed, hits = np.empty(n, np.int64), np.empty(n, bool), np.empty(n, np.int64)
-        misses = np.empty(n, np.int64)
+        empty, n3 = np.empty, (n, 3)  # (dtype objects: np.empty converts a type on every call)
+        pos, score, cls, yaw, age, age_s = empty(n3), empty(n), empty(n, _I16), empty(n), empty(n), empty(n)
+        size, gt_id, source, ids = empty(n3), empty(n, _I64), empty(n, _I16), empty(n, _I64)
+        confirmed, hits, misses = empty(n, _BOOL), empty(n, _I64), empty(n, _I64)
         if not kernels.report_packed(
             pk.f, pk.i, pk.b, n, decay, self._tentative_scale, self._weak_scale, self._weak_hits, speed, heading,
             self._yaw_min_speed, t, pos, vel, score, cls, yaw, age, age_s, size, gt_id, source, pk.src, ids,
@@ -714,6 +712,7 @@ _NO_GATE = np.zeros(0)
 _NO_LOG = np.zeros((0, 2))
 _NO_DECAY = np.zeros(0)
 _NO_ROWS = np.zeros(0, np.int64)
+_I64, _I16, _BOOL = np.dtype(np.int64), np.dtype(np.int16), np.dtype(bool)
 _add_reduce = np.add.reduce
 _max_reduce = np.maximum.reduce
 _min_reduce = np.minimum.reduce
