@@ -5,7 +5,9 @@ check (:func:`check_rows`), the lag compensation (:func:`forward`), the matched 
 (:func:`update_matched`, :func:`bookkeep`), misses and deletions (:func:`age_misses`), births (:func:`birth_rows`,
 :func:`rebuild`: into arrays the caller allocates) and the report's arithmetic (:func:`report`, :func:`report_yaw`);
 and those steps fused into the few calls of a small frame's update (:func:`frame_start`, :func:`frame_match`,
-:func:`frame_finish`, :func:`report_all`: numba's dispatch costs per call and per argument).
+:func:`frame_finish`, :func:`report_all`: numba's dispatch costs per call and per argument); the same on the tracks
+packed in row blocks (``state.PackedTracks``: :func:`views`, :func:`frame_start_packed`, :func:`frame_match_packed`,
+:func:`frame_finish_packed`, :func:`report_packed`), births and deaths compacted in place (:func:`compact`).
 
 Imported lazily through :func:`refpts_env.kernels.kalman_kernels`; without numba the numpy functions run.
 Each entry is computed with the numpy path's operations in its order: every matrix product an index-order
