@@ -1,7 +1,8 @@
 """The codec's fast paths equal their references, bit for bit.
 
 * The numba record kernels (``comm/_kernels.py``) pack the same bytes and flag the same rows as the
-  layouts' numpy path, and decode the same arrays (dtype, shape, strides, bytes) or raise the same error.
+  layouts' numpy path (``encodable`` too), and decode the same arrays (dtype, shape, strides, bytes) or
+  raise the same error.
 * A golden digest of encoded bytes, decoded arrays and rejection reasons over a fixed corpus equals the
   one of the implementation before the fast paths (recorded from it): the wire format is unchanged.
 * The CRC residue check accepts exactly the packets whose CRC field is right.
@@ -96,6 +97,25 @@ def test_kernel_pack_equals_numpy(bits: int) -> None:
                     return COMPACT.encode_records(o, Fields(bits), f)
 
                 assert_identical(_outcome(encode), _outcome(lambda e=encode: _numpy_only(e)))
+
+
+@needs_kernels
+@pytest.mark.parametrize("bits", range(8))
+def test_kernel_encodable_equals_numpy(bits: int) -> None:
+    """The compiled ``encodable`` flags the rows the numpy masks flag (edge values of every field, empty sets)."""
+    rng = np.random.default_rng(100 + bits)
+    flagged = 0
+    for qdim in (0, 3):
+        for n in (0, 1, 2, 9):
+            sets = [_objects(rng, 0, qdim)] if n == 0 else list(_variants(rng, n, qdim))
+            # A strided position block (decoded sets hold views like this one).
+            sets.append(ObjectSet.from_canonical({**vars(sets[-1]), "pos": np.hstack([sets[-1].pos] * 2)[:, 1:4]}))
+            for objs in sets:
+                got = COMPACT.encodable(objs, Fields(bits), "<f2")
+                ref = _numpy_only(lambda o=objs: COMPACT.encodable(o, Fields(bits), "<f2"))
+                assert got.dtype == bool and got.shape == (n,) and np.array_equal(got, ref)
+                flagged += int((~got).sum())
+    assert flagged > 20  # the edge values were refused somewhere
 
 
 @needs_kernels

@@ -84,6 +84,58 @@ def pack_compact(
 
 
 @njit(cache=True, error_model="numpy")
+def encodable_compact(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+    has_vel: bool,
+    has_size: bool,
+    step: float,
+    size_step: float,
+    score_step: float,
+    code_max: float,
+    n_classes: int,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """``CompactLayout.encodable`` without queries: ``out[i]`` (bool) whether row ``i`` is encodable.
+
+    The numpy path's per-row test, value by value: finite, and ``rint(x / step)`` within the field's
+    bounds (the same IEEE division and round half to even); the yaw only finite; the class code in
+    ``[0, n_classes)``. ``step`` is the position step (the velocity's is the same).
+    """
+    for i in range(pos.shape[0]):
+        ok = True
+        for j in range(3):
+            x = pos[i, j]
+            if not np.isfinite(x) or not abs(np.rint(x / step)) <= code_max:
+                ok = False
+        if has_vel:
+            for j in range(2):
+                x = vel[i, j]
+                if not np.isfinite(x) or not abs(np.rint(x / step)) <= code_max:
+                    ok = False
+        if has_size:
+            for j in range(3):
+                x = size[i, j]
+                c = np.rint(x / size_step)
+                if not np.isfinite(x) or not (c >= 0.0 and c <= 255.0):
+                    ok = False
+            if not np.isfinite(yaw[i]):
+                ok = False
+        x = score[i]
+        c = np.rint(x / score_step)
+        if not np.isfinite(x) or not (c >= 0.0 and c <= 100.0):
+            ok = False
+        k = cls[i]
+        if not (k >= 0 and k < n_classes):
+            ok = False
+        out[i] = ok
+
+
+@njit(cache=True, error_model="numpy")
 def unpack_compact(
     buf: bytes,
     base: int,

@@ -680,12 +680,26 @@ class CompactLayout(RecordLayout):
         vel = scaled[:, 3:] if fmt.vel_off >= 0 else None
         return scaled[:, :3], vel, size, yaw, score, _CLS_OF_META.take(meta)
 
+    def encodable(self, objects: ObjectSet, fields: Fields, q_dtype: str) -> np.ndarray:
+        kernels = _kernels()
+        if kernels is None or (fields & Fields.QUERY and objects.query is not None):
+            return super().encodable(objects, fields, q_dtype)
+        # The per-row masks of the numpy path in one compiled pass (a sharing policy asks once per frame).
+        out = _empty(objects.pos.shape[0], np.bool_)
+        kernels.encodable_compact(
+            objects.pos, objects.vel, objects.size, objects.yaw, objects.score, objects.cls,
+            bool(fields & Fields.VEL), bool(fields & Fields.SIZE), POS_STEP, SIZE_STEP, SCORE_STEP,
+            float(_I16_MAX), _N_CLASSES, out,
+        )  # fmt: skip
+        return out
+
     def _extra_arrays(self, objects: ObjectSet, fields: Fields) -> list[tuple[str, np.ndarray]]:
         out = [("yaw", objects.yaw[:, None])] if fields & Fields.SIZE else []
         return [*out, ("score", objects.score[:, None]), ("cls", objects.cls[:, None].astype(np.float64))]
 
     def _bounds_ok(self, name: str, lo: float, hi: float) -> bool:
-        if not (math.isfinite(lo) and math.isfinite(hi)):
+        # NaN, infinities, and huge finite values whose code overflows to inf (round() would raise): not sure.
+        if not (lo >= -1e300 and hi <= 1e300):
             return False
         # round() is round-half-even like np.rint; x / step is the same IEEE division as in _values_ok.
         if name == "pos" or name == "vel":

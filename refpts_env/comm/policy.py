@@ -243,11 +243,13 @@ class SharingPolicy:
             pool = ranked[dets.score[ranked] >= cfg.top_k_min_score]
             pool = pool[self.codec.encodable(dets, fields)[pool]]
         q_rows = self._query_rows(dets, pool, fields, k)
-        main = rows[~np.isin(rows, q_rows)]
+        main = rows[~np.isin(rows, q_rows)] if q_rows.size else rows
+        # rows and q_rows are integer index arrays: take() copies the rows select() would (no checks needed).
+        objects = dets.take(main)
         return Selection(
             fields=fields,
-            objects=dets.select(main).updated(query=None),  # (select made fresh arrays: no checks needed)
-            query_objects=dets.select(q_rows),
+            objects=objects if objects.query is None else objects.updated(query=None),
+            query_objects=dets.take(q_rows),
             level=level,
         )
 
