@@ -1,6 +1,7 @@
 """Lazy access to the compiled kernels (numba), one loader per module:
 
 * :mod:`refpts_env._geometry_kernels`: angle wrapping and the planar frame transforms;
+* :mod:`refpts_env._observation_kernels`: the observation's object table;
 * :mod:`refpts_env.perception._kernels`: the batched detection's steps and the occlusion rays;
 * :mod:`refpts_env.comm._kernels`: the codec's records; :mod:`refpts_env.comm._radio_kernels`: the radio's
   geometry and contention; :mod:`refpts_env.comm._scheduler_kernels`: the channel scheduler's walk and sized
@@ -37,6 +38,12 @@ def _compiled(module: str) -> ModuleType | None:
 def geometry_kernels() -> ModuleType | None:
     """The compiled angle wrapping, or None without numba."""
     return _compiled("refpts_env._geometry_kernels")
+
+
+@functools.cache
+def observation_kernels() -> ModuleType | None:
+    """The compiled object table of the observation, or None without numba."""
+    return _compiled("refpts_env._observation_kernels")
 
 
 @functools.cache

@@ -26,6 +26,7 @@ from refpts_env.config import check_range
 from refpts_env.control import ControlConfig
 from refpts_env.frame import FrameRecord
 from refpts_env.geometry import wrap_angle
+from refpts_env.kernels import observation_kernels
 from refpts_env.types import ObjectClass, ObjectSet, Pose
 
 EGO_FEATURES: tuple[str, ...] = (
@@ -58,6 +59,8 @@ EGO = MappingProxyType({n: i for i, n in enumerate(EGO_FEATURES)})
 OBJ = MappingProxyType({n: i for i, n in enumerate(OBJECT_FEATURES)})
 JUNCTION_NONE = 1000.0
 _N_OBJ = len(OBJECT_FEATURES)
+_F64 = np.dtype(np.float64)
+_empty = np.empty
 _PI = float(np.pi)
 _TWO_PI = 2.0 * _PI
 _FOUR_PI = 2.0 * _TWO_PI
@@ -242,6 +245,23 @@ def _table(
     # objects_to_local, unrolled: the same float64 operations in the same order (bit-identical), but
     # the velocity and yaw of the kept rows only, and no intermediate ObjectSet.
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    kernels = observation_kernels()
+    if kernels is not None and (track_age is None or (type(track_age) is np.ndarray and track_age.dtype == _F64)):
+        # The same steps compiled (the transcendental functions stay numpy's); -1: a yaw needs np.mod.
+        n = pos.shape[0]
+        x, y = _empty(n), _empty(n)
+        kernels.to_local(pos, float(pose.x), float(pose.y), float(c), float(s), x, y)
+        d = np.hypot(x, y)
+        if exclude_row >= 0:
+            d[exclude_row] = np.inf
+        cv, sv = np.cos(-pose.yaw), np.sin(-pose.yaw)
+        has_score, has_age = score is not None, track_age is not None
+        k = kernels.fill_table(
+            x, y, d, vel, size, yaw, score if has_score else d, cls, track_age if has_age else d,
+            has_score, has_age, float(cfg.range_m), float(cv), float(sv), float(pose.yaw), table, mask,
+        )  # fmt: skip
+        if k >= 0:
+            return table, mask
     dx = pos[:, 0] - pose.x
     dy = pos[:, 1] - pose.y
     x = c * dx + s * dy

@@ -24,6 +24,7 @@ import pytest
 from conftest import assert_identical
 from test_perception import make_world
 
+from refpts_env import observation
 from refpts_env.control import DISCRETE_ACTIONS
 from refpts_env.env import RefPtsParallelEnv
 from refpts_env.frame import AgentFrame, FrameRecord
@@ -102,6 +103,33 @@ def test_object_table_is_bit_identical_to_the_reference(edgy: bool) -> None:
         age = rng.random(n) * 30.0 if trial % 2 else None
         ex = int(rng.integers(-1, n)) if n else -1
         assert_identical(object_table(cfg, objs, pose, age, ex), _ref_object_table(cfg, objs, pose, age, ex))
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.skipif(observation.observation_kernels() is None, reason="numba not installed: only the numpy path runs")
+@pytest.mark.parametrize("edgy", [False, True])
+def test_object_table_kernel_equals_the_numpy_path(edgy: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled table (and its fallback when a yaw needs np.mod) equals the numpy path bit for bit."""
+    rng = np.random.default_rng(30 + edgy)
+    cases = []
+    for trial in range(300):
+        n = int(rng.choice([0, 1, 2, 5, 9, 40, 120]))
+        cfg = ObservationConfig(max_objects=int(rng.choice([1, 8, 32])), range_m=float(rng.choice([30.0, 120.0])))
+        objs = _random_objects(rng, n, edgy)
+        if trial % 3 == 0 and n:  # ties in distance and rows exactly at the range
+            pos = objs.pos.copy()
+            pos[:, :2] = rng.choice([0.0, 30.0, -30.0, 120.0, 5.0], (n, 2))
+            objs = objs.with_(pos=pos)
+        pose = Pose(*rng.normal(0.0, 50.0, 2), float(rng.normal(0.0, 3.0)), float(rng.normal()))
+        if trial % 3 == 0:
+            pose = Pose(0.0, 0.0, 0.0)
+        age = rng.random(n) * 30.0 if trial % 2 else None
+        ex = int(rng.integers(-1, n)) if n else -1
+        cases.append((cfg, objs, pose, age, ex))
+    fast = [object_table(*c) for c in cases]
+    monkeypatch.setattr(observation, "observation_kernels", lambda: None)
+    for c, got in zip(cases, fast, strict=True):
+        assert_identical(got, object_table(*c))
 
 
 def _random_world(rng: np.random.Generator, n: int, n_agents: int = 2) -> WorldState:
