@@ -1,4 +1,4 @@
-"""Compiled (numba) kernel of :func:`refpts_env.geometry.wrap_angle`'s common case.
+"""Compiled (numba) kernels of :func:`refpts_env.geometry.wrap_angle`'s common case and the frame transforms.
 
 Imported lazily through :func:`refpts_env.kernels.geometry_kernels`; without numba the numpy path runs.
 Element by element it does the numpy path's operations, each rounded once (no fastmath): ``b = pi - a``,
@@ -75,3 +75,43 @@ def rotate(v: np.ndarray, c: float, s: float) -> np.ndarray:  # pragma: no cover
         out[i, 0] = c * x - s * y
         out[i, 1] = s * x + c * y
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def objects_to_world(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    yaw: np.ndarray,
+    x0: float,
+    y0: float,
+    z0: float,
+    c: float,
+    s: float,
+    yaw0: float,
+    out_pos: np.ndarray,
+    out_vel: np.ndarray,
+    out_yaw: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """objects_to_world's three transforms in one pass: :func:`to_world` of the positions (the height plus
+    ``z0``), :func:`rotate` of the velocities and :func:`wrap` of ``yaw + yaw0``; False (outputs unspecified)
+    where a wrapped yaw needs ``np.mod`` (see :func:`wrap`): the caller then takes the separate transforms."""
+    n = pos.shape[0]
+    for i in range(n):
+        b = _PI - (yaw[i] + yaw0)
+        if not (b >= -_TWO_PI and b < _FOUR_PI):
+            return False
+        if b < 0.0:
+            out_yaw[i] = _PI - (b + _TWO_PI)
+        elif b >= _TWO_PI:
+            out_yaw[i] = _PI - (b - _TWO_PI)
+        else:
+            out_yaw[i] = _PI - b
+    for i in range(n):
+        x, y = pos[i, 0], pos[i, 1]
+        out_pos[i, 0] = (x0 + c * x) - s * y
+        out_pos[i, 1] = (y0 + s * x) + c * y
+        out_pos[i, 2] = pos[i, 2] + z0
+        vx, vy = vel[i, 0], vel[i, 1]
+        out_vel[i, 0] = c * vx - s * vy
+        out_vel[i, 1] = s * vx + c * vy
+    return True

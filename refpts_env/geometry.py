@@ -117,6 +117,18 @@ def objects_to_world(objects: ObjectSet, pose: Pose) -> ObjectSet:
     """Objects in the frame of ``pose`` into the world frame: position (height added), velocity, wrapped yaw."""
     if len(objects) == 0:
         return objects
+    pos, vel, yaw = objects.pos, objects.vel, objects.yaw
+    kernels = _kernels_for(pos)
+    if kernels is not None and vel.dtype == _F64 and yaw.dtype == _F64:
+        # The three transforms below in one compiled pass (the same operations; cos and sin from numpy).
+        c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+        n = pos.shape[0]
+        out_pos, out_vel, out_yaw = np.empty((n, 3)), np.empty((n, 2)), np.empty(n)
+        if np.ndim(c) == 0 and kernels.objects_to_world(
+            pos, vel, yaw, float(pose.x), float(pose.y), float(pose.z), float(c), float(s), float(pose.yaw),
+            out_pos, out_vel, out_yaw,
+        ):  # fmt: skip
+            return objects.updated(pos=out_pos, vel=out_vel, yaw=out_yaw)
     xy = local_to_world_xy(objects.pos[:, :2], pose)
     return objects.updated(
         pos=np.column_stack([xy, objects.pos[:, 2] + pose.z]),

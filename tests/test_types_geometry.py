@@ -204,6 +204,47 @@ def test_compiled_frame_transforms_equal_numpy(monkeypatch: pytest.MonkeyPatch) 
         np.testing.assert_array_equal(got, ref)
 
 
+def test_compiled_objects_to_world_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """objects_to_world's one-pass kernel gives the separate numpy transforms' sets bit for bit (positions
+    with height, velocities, wrapped yaw; strided rows, huge and non-finite values, -0.0, yaws that need
+    np.mod), and the same arrays' dtypes, shapes and strides; other fields are the input's."""
+    import refpts_env.geometry as geometry
+    from refpts_env.geometry import objects_to_world
+    from refpts_env.kernels import geometry_kernels
+
+    kernels = geometry_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(5)
+    specials = np.array([0.0, -0.0, 1e308, -1e308, np.inf, np.nan, 1e-310])
+    yaws = [0.0, np.pi, -np.pi, 3 * np.pi, -np.pi / 2]
+    for trial in range(120):
+        n = int(rng.integers(0, 30))
+        pos = rng.normal(0, [1.0, 100.0, 1e5][trial % 3], (n, 3))
+        vel = rng.normal(0, 20.0, (n, 2))
+        yaw = rng.uniform(-np.pi, np.pi, n) * (10.0 if trial % 4 == 0 else 1.0)
+        if trial % 5 == 0 and n:
+            pos[rng.integers(0, n)] = rng.choice(specials, 3)
+            vel[rng.integers(0, n)] = rng.choice(specials, 2)
+            yaw[rng.integers(0, n)] = rng.choice(specials)
+        if trial % 7 == 0:
+            pos = np.hstack([pos, pos])[:, 2:5]  # rows strided
+        objs = ObjectSet(pos=pos, vel=vel, size=np.ones((n, 3)), yaw=yaw, score=np.ones(n), cls=np.zeros(n))
+        pose = Pose(*rng.normal(0, 300, 2), float(rng.choice([*yaws, rng.uniform(-4, 4)])), float(rng.normal()))
+        with np.errstate(all="ignore"):
+            got = objects_to_world(objs, pose)
+            monkeypatch.setattr(geometry, "geometry_kernels", lambda: None)
+            ref = objects_to_world(objs, pose)
+            monkeypatch.setattr(geometry, "geometry_kernels", lambda: kernels)
+        for name in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source", "age", "query"):
+            a, b = getattr(got, name), getattr(ref, name)
+            if b is None:
+                assert a is None
+                continue
+            assert a.dtype == b.dtype and a.shape == b.shape and a.strides == b.strides, name
+            assert a.tobytes() == b.tobytes(), name  # bit for bit: -0.0 and NaN payloads too
+
+
 def test_select_takes_the_rows_fancy_indexing_takes() -> None:
     """select by an integer index (negative entries too) or a boolean mask gives the rows numpy's fancy
     indexing gives, with queries; out-of-range indices and other index types raise as numpy does."""
