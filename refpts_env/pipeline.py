@@ -91,6 +91,7 @@ class FramePipeline:
     def __init__(self, cfg: ScenarioConfig) -> None:
         self.cfg = cfg
         self.n = len(cfg.agents)
+        self._names = [a.name for a in cfg.agents]
         #: (A,) which agents receive, decode, fuse and track (all but the send-only ones).
         self.receives = np.array([a.receives for a in cfg.agents], bool)
         self.gt_only = cfg.perception.pipeline == "ground_truth"
@@ -335,7 +336,8 @@ class FramePipeline:
         if self.scheme is not None:
             in_time = self._shared_views(world, believed, self.channel.payload_deliveries(), shared)
         report = self.channel.frame_report()
-        comm = [self._comm_counters(report, i, alive, in_time) for i in range(n)]
+        links = self._link_rows(report)
+        comm = [self._comm_counters(report, i, alive, in_time, links) for i in range(n)]
         return sent, received, comm, report, shared
 
     def _accept(self, deliveries: list[Delivery], received: list[list[ReceivedRefPts]], now: float) -> np.ndarray:
@@ -381,7 +383,26 @@ class FramePipeline:
             shared[j].append(SharedView(s, self.detectors[s], views[s], covered, w, believed[s]))
         return in_time
 
-    def _comm_counters(self, report: ChannelReport, i: int, alive: np.ndarray, in_time: np.ndarray) -> dict[str, Any]:
+    @staticmethod
+    def _link_rows(report: ChannelReport) -> tuple[list[list[Any]], ...]:
+        """The report's per-link matrices as nested lists (one conversion per frame, not one per value)."""
+        return (
+            report.packets_delivered.tolist(),
+            report.bytes_delivered.tolist(),
+            report.dropped_loss.tolist(),
+            report.dropped_expired.tolist(),
+            report.dropped_out_of_range.tolist(),
+            report.aoi.tolist(),
+        )
+
+    def _comm_counters(
+        self,
+        report: ChannelReport,
+        i: int,
+        alive: np.ndarray,
+        in_time: np.ndarray,
+        links: tuple[list[list[Any]], ...] | None = None,
+    ) -> dict[str, Any]:
         """Agent ``i``'s ``infos["comm"]``: its channel summary, rejections, and per link as the sender.
 
         Besides the channel summary: ``channel_busy_ratio`` (share of the frame it sensed the medium
@@ -393,18 +414,20 @@ class FramePipeline:
         nothing); the receiver-side ``joint_*`` counts of the sized schemes are added by :meth:`_joint`
         only for the agents that run a joint detection.
         """
-        names = [a.name for a in self.cfg.agents]
+        names = self._names
         c = dict(report.agent_summary(i))
         rx = self.receivers[i]
         c["rejected_total"] = 0 if rx is None else int(rx.rejected)  # send-only: it checks nothing
+        pd, bd, lo, ex, oor, aoi = (m[i] for m in (links or self._link_rows(report)))
+        # (int() and float() of the list items: the values int() and float() of the array items were)
         c["links"] = {
             names[j]: {
-                "packets_delivered": int(report.packets_delivered[i, j]),
-                "bytes_delivered": int(report.bytes_delivered[i, j]),
-                "lost": int(report.dropped_loss[i, j]),
-                "expired": int(report.dropped_expired[i, j]),
-                "out_of_range": int(report.dropped_out_of_range[i, j]),
-                "aoi_s": float(report.aoi[i, j]),
+                "packets_delivered": int(pd[j]),
+                "bytes_delivered": int(bd[j]),
+                "lost": int(lo[j]),
+                "expired": int(ex[j]),
+                "out_of_range": int(oor[j]),
+                "aoi_s": float(aoi[j]),
             }
             for j in range(self.n)
             if j != i
