@@ -2,6 +2,7 @@
 
 * :mod:`refpts_env._geometry_kernels`: angle wrapping and the planar frame transforms;
 * :mod:`refpts_env._observation_kernels`: the observation's object table;
+  :mod:`refpts_env.metrics._kernels`: the lead's time to collision and the detection metrics' greedy match;
 * :mod:`refpts_env.perception._kernels`: the batched detection's steps and the occlusion rays;
 * :mod:`refpts_env.comm._kernels`: the codec's records; :mod:`refpts_env.comm._radio_kernels`: the radio's
   geometry and contention; :mod:`refpts_env.comm._scheduler_kernels`: the channel scheduler's walk and sized
@@ -44,6 +45,12 @@ def geometry_kernels() -> ModuleType | None:
 def observation_kernels() -> ModuleType | None:
     """The compiled object table of the observation, or None without numba."""
     return _compiled("refpts_env._observation_kernels")
+
+
+@functools.cache
+def metrics_kernels() -> ModuleType | None:
+    """The compiled time to collision and greedy match of the metrics, or None without numba."""
+    return _compiled("refpts_env.metrics._kernels")
 
 
 @functools.cache

@@ -31,6 +31,8 @@ from refpts_env.frame import AgentFrame, FrameRecord
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import objects_to_local
 from refpts_env.infos import fusion_counts
+from refpts_env.kernels import metrics_kernels
+from refpts_env.metrics import detection, safety
 from refpts_env.metrics.detection import match_frame
 from refpts_env.metrics.planning import Boxes
 from refpts_env.metrics.recorders import _eval_boxes, _others
@@ -224,6 +226,60 @@ def test_greedy_match_is_bit_identical_to_the_reference() -> None:
         score = rng.choice([0.3, 0.5, 0.9], n_p)  # equal scores: the later prediction first
         th = float(rng.choice([1.0, 2.0, 4.0]))
         assert_identical(match_frame(pred, score, gt, th, "greedy"), _ref_match_greedy(pred, score, gt, th))
+
+
+needs_metrics_kernels = pytest.mark.skipif(
+    metrics_kernels() is None, reason="numba not installed: only the numpy path runs"
+)
+
+
+@needs_metrics_kernels
+def test_greedy_match_kernel_equals_the_numpy_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled greedy loop picks what the numpy loop picks: ties, distances exactly at the threshold."""
+    rng = np.random.default_rng(18)
+    cases = []
+    for _ in range(400):
+        n_p, n_g = int(rng.integers(0, 25)), int(rng.integers(0, 25))
+        q = float(rng.choice([0.5, 1.0]))
+        pred = (rng.normal(0.0, 6.0, (n_p, 2)) / q).round() * q
+        gt = (rng.normal(0.0, 6.0, (n_g, 2)) / q).round() * q
+        score = rng.choice([0.3, 0.5, 0.9], n_p)
+        cases.append((pred, score, gt, float(rng.choice([0.5, 1.0, 2.0, 4.0]))))
+    fast = [match_frame(*c, "greedy") for c in cases]
+    monkeypatch.setattr(detection, "metrics_kernels", lambda: None)
+    assert sum(int((g >= 0).sum()) for g, _ in fast) > 500
+    for c, got in zip(cases, fast, strict=True):
+        assert_identical(got, match_frame(*c, "greedy"))
+
+
+@needs_metrics_kernels
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf - inf in the edge rows, as in the numpy path
+def test_lead_ttc_kernel_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled TTC equals the numpy path: ties in the gap, closed gaps, no lead, NaN and inf sizes."""
+    rng = np.random.default_rng(15)
+    cases = []
+    for trial in range(600):
+        world = _random_world(rng, int(rng.integers(1, 40)), n_agents=1)
+        if trial % 4 == 0 and len(world) > 1:  # non-finite sizes and positions: NaN gaps (argmin's first NaN)
+            size, pos = world.size.copy(), world.pos.copy()
+            rows = rng.integers(0, len(world), 2)
+            size[rows[0], int(rng.integers(0, 2))] = rng.choice([np.nan, np.inf])
+            pos[rows[1], int(rng.integers(0, 2))] = rng.choice([np.nan, np.inf, -np.inf])
+            world = dataclasses.replace(world, size=size, pos=pos)
+        elif trial % 4 == 1 and len(world) > 2:  # equal gaps: copies of a row's box, at other speeds
+            pos, size, yaw, vel = (a.copy() for a in (world.pos, world.size, world.yaw, world.vel))
+            src, r = 1, int(world.agent_rows[0])
+            pos[src, :2] = pos[r, :2] + 6.0 * np.array([np.cos(yaw[r]), np.sin(yaw[r])])  # the lead, likely
+            for dst in rng.integers(2, len(world), 3):
+                pos[dst], size[dst], yaw[dst] = pos[src], size[src], yaw[src]
+                vel[dst] = rng.normal(20.0, 8.0, 2)
+            world = dataclasses.replace(world, pos=pos, size=size, yaw=yaw, vel=vel)
+        cases.append((world, float(rng.choice([0.0, 0.5]))))
+    fast = [lead_ttc_from_world(w, 0, m) for w, m in cases]
+    monkeypatch.setattr(safety, "metrics_kernels", lambda: None)
+    for (w, m), got in zip(cases, fast, strict=True):
+        assert_identical(got, lead_ttc_from_world(w, 0, m))
+    assert len({"nan" if v != v else v for v in fast}) > 20  # many outcomes, NaN among them
 
 
 def _fields(obj: object, names: tuple[str, ...]) -> dict[str, np.ndarray]:

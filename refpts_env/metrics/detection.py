@@ -24,6 +24,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from refpts_env.config import ConfigError, check_choice, check_range
+from refpts_env.kernels import metrics_kernels
 
 
 class DetectionMetricError(ValueError):
@@ -98,6 +99,12 @@ def match_frame(
     else:
         # Descending score, ties broken by later index first (sorted((v, i))[::-1] in the devkit).
         order = np.lexsort((np.arange(n_p), pred_score))[::-1]
+        kernels = metrics_kernels()
+        if kernels is not None and d.dtype == np.float64:
+            kernels.greedy_match(d, float(dist_th), order, gt_of_pred)  # the loop below, compiled
+            hit = gt_of_pred >= 0
+            dist[hit] = d[np.flatnonzero(hit), gt_of_pred[hit]]
+            return gt_of_pred, dist
         # Candidate distances, inf where a pair cannot match; a taken ground truth's column becomes inf.
         cand = np.where(ok, d, np.inf)
         for i in order.tolist():  # inherently sequential: each pick removes a candidate for the next

@@ -63,6 +63,9 @@ def v2v_ground_truth(record: FrameRecord, i: int, radius_m: float = 2.5) -> np.n
     return world.ids[(d < radius_m).any(axis=0)]
 
 
+#: No ids (read-only: shared by every frame without a collision).
+_NO_IDS = np.zeros(0, np.int64)
+_NO_IDS.flags.writeable = False
 _SAFETY_UNITS = {"min_ttc": "s", "first_collision_time": "s"}
 _SAFETY_COUNTS = (
     "collisions",
@@ -97,7 +100,10 @@ class SafetyMetrics(EgoRecorder):
             speed = _speed(record, i)
             accel = (speed - self._last_speed[i]) / dt if world.time > 0 else 0.0
             self._last_speed[i] = speed
-            if record.pipeline == "ground_truth":  # perfect perception: the ego sees everything in range
+            partners = collision_partners(world.collisions, int(world.ids[row]))
+            if partners.size == 0:  # no contact: add_frame reads what the ego saw only at a new one
+                own = v2v = _NO_IDS
+            elif record.pipeline == "ground_truth":  # perfect perception: the ego sees everything in range
                 near = np.hypot(*(world.pos[:, :2] - world.pos[row, :2]).T) <= self.cfg.observation.range_m
                 own, v2v = world.ids[near], np.zeros(0, np.int64)
             else:
@@ -107,7 +113,7 @@ class SafetyMetrics(EgoRecorder):
                 float(world.time),
                 float(world.agents.odometer[i]),
                 float(accel),
-                collided_with=collision_partners(world.collisions, int(world.ids[row])),
+                collided_with=partners,
                 seen_own=own,
                 seen_v2v=v2v,
                 ttc=lead_ttc_from_world(world, i),

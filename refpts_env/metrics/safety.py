@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from refpts_env.config import check_range
+from refpts_env.kernels import metrics_kernels
 from refpts_env.types import WorldState
 
 VISIBILITY: tuple[str, ...] = ("own_sensor", "v2v_only", "unseen")
@@ -129,6 +130,12 @@ def lead_ttc_from_world(world: WorldState, agent: int, corridor_margin: float = 
     ego_yaw = float(world.yaw[r])
     ego_len, ego_wid = float(size[r, 0]), float(size[r, 1])
     c, s = np.cos(ego_yaw), np.sin(ego_yaw)
+    kernels = metrics_kernels()
+    if kernels is not None and pos.ndim == vel.ndim == size.ndim == 2:
+        # The steps below in one compiled pass over the rows (the cosines and sines from numpy).
+        rel_yaw = np.asarray(world.yaw, np.float64) - ego_yaw
+        cr, sr = np.abs(np.cos(rel_yaw)), np.abs(np.sin(rel_yaw))
+        return float(kernels.lead_ttc(pos, vel, size, cr, sr, r, float(c), float(s), float(corridor_margin)))
     d = pos[:, :2] - pos[r, :2]
     x = c * d[:, 0] + s * d[:, 1]
     y = -s * d[:, 0] + c * d[:, 1]
