@@ -244,9 +244,10 @@ class RefPtsParallelEnv(ParallelEnv):
                 accel[i], lane[i] = c.decode(act, name)
         t = self.record.time
         decisions: list[Decision | None] = [None] * n
-        for i in np.flatnonzero(self._alive):
-            plan, ref = self._plans.get(int(i), (None, None))
-            decisions[i] = Decision(t, float(accel[i]), int(lane[i]), plan, ref)
+        plans, accels, lanes = self._plans, accel.tolist(), lane.tolist()  # (the values float() and int() give)
+        for i in np.flatnonzero(self._alive).tolist():
+            plan, ref = plans.get(i, (None, None))
+            decisions[i] = Decision(t, accels[i], lanes[i], plan, ref)
         self._plans = {}
         return AgentControl(accel, lane), decisions
 

@@ -336,8 +336,8 @@ class FramePipeline:
         if self.scheme is not None:
             in_time = self._shared_views(world, believed, self.channel.payload_deliveries(), shared)
         report = self.channel.frame_report()
-        links = self._link_rows(report)
-        comm = [self._comm_counters(report, i, alive, in_time, links) for i in range(n)]
+        rows = self._report_rows(report, alive)
+        comm = [self._comm_counters(report, i, alive, in_time, rows) for i in range(n)]
         return sent, received, comm, report, shared
 
     def _accept(self, deliveries: list[Delivery], received: list[list[ReceivedRefPts]], now: float) -> np.ndarray:
@@ -383,9 +383,10 @@ class FramePipeline:
             shared[j].append(SharedView(s, self.detectors[s], views[s], covered, w, believed[s]))
         return in_time
 
-    @staticmethod
-    def _link_rows(report: ChannelReport) -> tuple[list[list[Any]], ...]:
-        """The report's per-link matrices as nested lists (one conversion per frame, not one per value)."""
+    def _report_rows(self, report: ChannelReport, alive: np.ndarray) -> tuple[Any, ...]:
+        """What :meth:`_comm_counters` reads of the frame, once per frame: the report's per-link matrices and
+        per-agent vectors as (nested) lists, and the payload bytes the live agents offered."""
+        offered = self._offered
         return (
             report.packets_delivered.tolist(),
             report.bytes_delivered.tolist(),
@@ -393,6 +394,10 @@ class FramePipeline:
             report.dropped_expired.tolist(),
             report.dropped_out_of_range.tolist(),
             report.aoi.tolist(),
+            report.channel_busy_ratio.tolist(),
+            report.airtime_s.tolist(),
+            offered.tolist(),
+            int(offered[alive].sum()),
         )
 
     def _comm_counters(
@@ -401,7 +406,7 @@ class FramePipeline:
         i: int,
         alive: np.ndarray,
         in_time: np.ndarray,
-        links: tuple[list[list[Any]], ...] | None = None,
+        rows: tuple[Any, ...] | None = None,
     ) -> dict[str, Any]:
         """Agent ``i``'s ``infos["comm"]``: its channel summary, rejections, and per link as the sender.
 
@@ -418,7 +423,8 @@ class FramePipeline:
         c = dict(report.agent_summary(i))
         rx = self.receivers[i]
         c["rejected_total"] = 0 if rx is None else int(rx.rejected)  # send-only: it checks nothing
-        pd, bd, lo, ex, oor, aoi = (m[i] for m in (links or self._link_rows(report)))
+        pd, bd, lo, ex, oor, aoi, busy, airtime, offered, offered_alive = rows or self._report_rows(report, alive)
+        pd, bd, lo, ex, oor, aoi = pd[i], bd[i], lo[i], ex[i], oor[i], aoi[i]
         # (int() and float() of the list items: the values int() and float() of the array items were)
         c["links"] = {
             names[j]: {
@@ -432,11 +438,10 @@ class FramePipeline:
             for j in range(self.n)
             if j != i
         }
-        c["channel_busy_ratio"] = float(report.channel_busy_ratio[i])
-        c["airtime_s"] = float(report.airtime_s[i])
+        c["channel_busy_ratio"] = float(busy[i])
+        c["airtime_s"] = float(airtime[i])
         c["pdr_by_distance"] = report.pdr_by_distance(i)
-        offered = self._offered
-        due = int(offered[alive].sum() - (offered[i] if alive[i] else 0))
+        due = int(offered_alive - (offered[i] if alive[i] else 0))
         c["payload_bytes_due"] = due
         c["payload_bytes_in_time"] = int(in_time[i])
         if due > 0:
