@@ -18,6 +18,7 @@ kept here as a private reference, on random and edge inputs:
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -29,7 +30,7 @@ from refpts_env.control import DISCRETE_ACTIONS
 from refpts_env.env import RefPtsParallelEnv
 from refpts_env.frame import AgentFrame, FrameRecord
 from refpts_env.fusion.result import FusionStats
-from refpts_env.geometry import objects_to_local
+from refpts_env.geometry import objects_to_local, wrap_angle
 from refpts_env.infos import fusion_counts
 from refpts_env.kernels import metrics_kernels
 from refpts_env.metrics import detection, safety
@@ -39,6 +40,8 @@ from refpts_env.metrics.recorders import _eval_boxes, _others
 from refpts_env.metrics.safety import collision_partners, lead_ttc_from_world, time_to_collision
 from refpts_env.metrics.tracking import FrameBoxes
 from refpts_env.observation import OBJ, OBJECT_FEATURES, ObservationConfig, ground_truth_observation, object_table
+from refpts_env.perception.config import LocalizationConfig
+from refpts_env.perception.localization import Localizer
 from refpts_env.types import ObjectSet, Pose, WorldState
 
 EDGES = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300, 119.99999999999999, 120.0, 120.00000000000001])
@@ -226,6 +229,35 @@ def test_greedy_match_is_bit_identical_to_the_reference() -> None:
         score = rng.choice([0.3, 0.5, 0.9], n_p)  # equal scores: the later prediction first
         th = float(rng.choice([1.0, 2.0, 4.0]))
         assert_identical(match_frame(pred, score, gt, th, "greedy"), _ref_match_greedy(pred, score, gt, th))
+
+
+def _ref_estimate(loc: Localizer, true_pose: Pose) -> Pose:
+    """``Localizer.estimate`` as it was before issue 13 (numpy arrays of three)."""
+    n = loc.rng.standard_normal(6)
+    loc.bias = loc.phi * loc.bias + math.sqrt(1.0 - loc.phi**2) * loc._bias_std * n[:3]
+    e = loc.bias + loc._white_std * n[3:]
+    return Pose(
+        true_pose.x + float(e[0]), true_pose.y + float(e[1]), float(wrap_angle(true_pose.yaw + e[2])), true_pose.z
+    )
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.2, 1.0])
+def test_localizer_estimate_equals_the_numpy_reference(dt: float) -> None:
+    """The estimate in Python floats draws the same numbers and gives the same poses and bias bit for bit
+    (large noise: yaws far outside (-pi, pi], wrapped)."""
+    cfgs = [
+        LocalizationConfig(),
+        LocalizationConfig(pos_std_m=3.0, yaw_std_deg=180.0, bias_pos_std_m=2.0, bias_yaw_std_deg=90.0),
+    ]
+    for k, cfg in enumerate(cfgs):
+        fast = Localizer(cfg, np.random.default_rng(k), dt)
+        ref = Localizer(cfg, np.random.default_rng(k), dt)
+        rng = np.random.default_rng(10 + k)
+        for _ in range(300):
+            pose = Pose(*rng.normal(0.0, 500.0, 2), float(rng.normal(0.0, 4.0)), float(rng.normal()))
+            got, want = fast.estimate(pose), _ref_estimate(ref, pose)
+            assert_identical(vars(got), vars(want))
+            assert_identical(fast.bias, ref.bias)
 
 
 needs_metrics_kernels = pytest.mark.skipif(

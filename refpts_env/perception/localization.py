@@ -47,13 +47,23 @@ class Localizer:
         self._bias_std = np.array([cfg.bias_pos_std_m, cfg.bias_pos_std_m, math.radians(cfg.bias_yaw_std_deg)])
         self._white_std = np.array([cfg.pos_std_m, cfg.pos_std_m, math.radians(cfg.yaw_std_deg)])
         self.bias = self._bias_std * rng.standard_normal(3)
+        # The innovation's per-component scale ``sqrt(1 - phi^2) * bias_std`` (the product the numpy
+        # expression formed first) and the white noise's std, as Python floats for estimate.
+        self._innov = (math.sqrt(1.0 - self.phi**2) * self._bias_std).tolist()
+        self._white = self._white_std.tolist()
 
     def estimate(self, true_pose: Pose) -> Pose:
         """Advance the bias one frame and return the pose the agent believes it has."""
-        n = self.rng.standard_normal(6)
-        # Innovation scaled so the bias keeps its stationary std.
-        self.bias = self.phi * self.bias + math.sqrt(1.0 - self.phi**2) * self._bias_std * n[:3]
-        e = self.bias + self._white_std * n[3:]
+        n = self.rng.standard_normal(6).tolist()
+        # Innovation scaled so the bias keeps its stationary std: per component, the float64 operations of
+        # ``phi * bias + (sqrt(1 - phi^2) * bias_std) * n[:3]`` and ``bias + white_std * n[3:]``, in Python floats.
+        phi, (s0, s1, s2), (w0, w1, w2) = self.phi, self._innov, self._white
+        b0, b1, b2 = self.bias.tolist()
+        b0, b1, b2 = phi * b0 + s0 * n[0], phi * b1 + s1 * n[1], phi * b2 + s2 * n[2]
+        self.bias = np.array([b0, b1, b2])
         return Pose(
-            true_pose.x + float(e[0]), true_pose.y + float(e[1]), float(wrap_angle(true_pose.yaw + e[2])), true_pose.z
+            true_pose.x + (b0 + w0 * n[3]),
+            true_pose.y + (b1 + w1 * n[4]),
+            float(wrap_angle(true_pose.yaw + (b2 + w2 * n[5]))),
+            true_pose.z,
         )
