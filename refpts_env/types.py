@@ -136,11 +136,14 @@ class ObjectSet:
         ``take`` along axis 0 copies the same rows as fancy indexing, several times faster for
         2-D attributes.
         """
-        arrays = {}
+        # from_canonical's instance state, written straight from this set's (no intermediate dict, no getattr).
+        src = self.__dict__
+        obj = object.__new__(ObjectSet)
+        state = obj.__dict__
         for name in _FIELD_NAMES:
-            v = getattr(self, name)
-            arrays[name] = None if v is None else v.take(idx, axis=0)
-        return ObjectSet.from_canonical(arrays)
+            v = src[name]
+            state[name] = None if v is None else v.take(idx, axis=0)
+        return obj
 
     @classmethod
     def empty(cls, query_dim: int | None = None) -> ObjectSet:
