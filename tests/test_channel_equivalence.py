@@ -275,7 +275,8 @@ def _random_traffic(seed: int, grid: bool = False) -> str:
             r = ch.frame_report()
             for name in (
                 "packets_sent", "bytes_sent", "dropped_queue", "dropped_expired_tx", "airtime_s", "packets_delivered",
-                "bytes_delivered", "dropped_loss", "dropped_expired", "dropped_out_of_range", "aoi",
+                "bytes_delivered", "dropped_loss", "dropped_expired", "dropped_out_of_range", "aoi", "link_tried",
+                "link_ok",
             ):  # fmt: skip
                 h.update(np.asarray(getattr(r, name)).tobytes())
     return h.hexdigest()
@@ -533,3 +534,67 @@ def test_compiled_collect_takes_due_pending_arrivals_as_numpy(seed: int) -> None
             assert db.tolist() == np.where(present, sizes[:hi] @ arrived, 0).tolist()
         else:
             assert state.tobytes() == ref.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_compiled_counted_arrival_equals_numpys_arrival_and_bins(seed: int) -> None:
+    """_scheduler_kernels.arrive gives numpy's drawn-latency arrival (``te + (latency_s + jitter_s * u)``,
+    ``te + latency_s`` or ``te + samples``), states, late/lost counters, pending list and ``_count_bins``' distance
+    bins: arrivals exactly at ``now`` and at the age limit, lost masks, receivers outside the bins, gaps."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import _scheduler_kernels as kern
+
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        F, A = int(rng.integers(1, 40)), int(rng.integers(2, 7))
+        R = int(rng.integers(1, A + 1))
+        dst = np.sort(rng.choice(A, R, replace=False)).astype(np.int64)
+        tx_end = rng.choice([0.25, 0.5, 0.75, 1.0], F) + rng.choice([0.0, 2.0**-6, float(rng.random())], F)
+        contiguous = rng.random() < 0.5
+        f0 = int(rng.integers(0, F))
+        fidx = np.arange(f0, F) if contiguous else np.sort(rng.choice(F, int(rng.integers(1, F + 1)), replace=False))
+        n = fidx.size
+        lat, js = float(rng.choice([0.0, 2.0**-5, 0.013])), float(rng.choice([0.0, 2.0**-4, 0.003]))
+        mode = int(rng.integers(0, 3))
+        u = rng.choice([0.0, 0.5, 1.0 - 2.0**-53], n * R) if rng.random() < 0.3 else rng.random(n * R)
+        samples = lat + js * u if mode != kern.LAT_SAMPLES else rng.random(n * R) * 0.1
+        lat_all = np.full(n * R, lat) if mode == kern.LAT_FIXED else samples
+        lost = rng.random((n, R)) < rng.choice([0.0, 0.3, 1.0]) if rng.random() < 0.5 else None
+        meas, max_age, now = float(rng.choice([0.0, 0.5])), float(rng.choice([0.5, 0.75, 2.0])), 1.0
+        bins = rng.integers(-1, 4, A)  # 3 bins: -1 and 3 outside
+        # numpy's branch of bursts._arrive and Channel._count_bins
+        arrive = tx_end[fidx][:, None] + lat_all.reshape(n, R)
+        drop = arrive - meas > max_age
+        lost_cnt = lost.sum(axis=0) if lost is not None else np.zeros(R, np.int64)
+        if lost is not None:
+            drop |= lost
+        drop_cnt = drop.sum(axis=0)
+        pending = ~drop & (arrive > now)
+        ref = np.zeros((F, A), np.int8, order="F")
+        st = np.full((n, R), bursts.ARRIVED, np.int8)
+        st[drop] = bursts.DROPPED
+        st[pending] = bursts.PENDING
+        ref[fidx[:, None], dst[None, :]] = st
+        pf_, pd_ = np.nonzero(pending)
+        exp_ref, loss_ref = np.zeros(A, np.int64), np.zeros(A, np.int64)
+        exp_ref[dst] += drop_cnt - lost_cnt
+        loss_ref[dst] += lost_cnt
+        tried_ref, good_ref = np.zeros(3, np.int64), np.zeros(3, np.int64)
+        for b, o in zip(bins[dst].tolist(), (n - drop_cnt).tolist(), strict=True):
+            if 0 <= b < 3:
+                tried_ref[b] += n
+                good_ref[b] += o
+        state = np.zeros((F, A), np.int8, order="F")
+        pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
+        expired, loss, tried, good = (np.zeros(k, np.int64) for k in (A, A, 3, 3))
+        m, dropped = kern.arrive(
+            tx_end, f0, np.zeros(0, np.int64) if contiguous else fidx, n, lat, js,
+            u if mode == kern.LAT_UNIFORM else samples, mode, np.zeros((0, 0), bool) if lost is None else lost,
+            lost is not None, meas, max_age, now, dst, state, pf, pd, pt, expired, loss, bins, tried, good,
+        )  # fmt: skip
+        assert state.tobytes() == ref.tobytes()
+        assert (pf[:m].tolist(), pd[:m].tolist()) == (fidx[pf_].tolist(), dst[pd_].tolist())
+        assert pt[:m].tobytes() == arrive[pf_, pd_].tobytes()
+        assert dropped == int(drop_cnt.sum())
+        assert (expired.tolist(), loss.tolist()) == (exp_ref.tolist(), loss_ref.tolist())
+        assert (tried.tolist(), good.tolist()) == (tried_ref.tolist(), good_ref.tolist())

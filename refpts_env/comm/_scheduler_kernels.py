@@ -22,9 +22,10 @@ airtime summed by :func:`pairwise_sum` in numpy's own order, so the same float a
 
 :func:`arrive` and :func:`collect` do per (fragment, receiver) element what the numpy code does on the
 whole (fragment x receiver) block: the same additions and comparisons, integer counts and byte sums
-(exact in any order), and the channel's counter rows of the sender. The latency draws stay in numpy (the
-same random stream). :func:`frontier` and :func:`largest_at_most` are ``resolve_bursts``' frontier scan and
-``enforce_limit``'s tail bisection.
+(exact in any order), and the channel's counter rows of the sender (:func:`arrive` also its distance-bin
+counts). The latency draws stay in numpy (the same random stream), and so does any transcendental function
+of them: :func:`arrive` computes only the uniform latency's ``latency_s + jitter_s * u``. :func:`frontier`
+and :func:`largest_at_most` are ``resolve_bursts``' frontier scan and ``enforce_limit``'s tail bisection.
 """
 
 from __future__ import annotations
@@ -169,28 +170,42 @@ def walk(
     return DONE
 
 
-@njit(cache=True)
+#: :func:`arrive`'s latency modes: fixed ``lat``, ``lat + js * u`` from uniform draws ``u``, or samples.
+LAT_FIXED, LAT_UNIFORM, LAT_SAMPLES = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy")
 def arrive(
-    te, lat, samples, lost, has_lost, measured_at, max_age, now, fidx, dst, bstate, drop_cnt, lost_cnt, pf, pd, pt,
-    expired, loss,
+    tx_end, f0, fidx, n, lat, js, draws, mode, lost, has_lost, measured_at, max_age, now, dst, bstate, pf, pd, pt,
+    expired, loss, bins_row, tried, good,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """The outcome of fragments ``fidx`` (airtime ends ``te``) at receivers ``dst``, as ``bursts._arrive`` computes
-    it when a latency is drawn: each arrival ``te + latency`` (``lat`` without jitter, else ``samples``, row-major
-    per fragment and receiver), late if ``arrival - measured_at > max_age``, dropped if late or ``lost``, pending
-    if it arrives after ``now``; the state written into ``bstate``, counts per receiver into ``drop_cnt`` (late
-    or lost) and ``lost_cnt``, the pending ones (fragment, receiver, arrival) into ``pf``, ``pd``, ``pt`` in
-    row-major order. The sender's counter rows ``expired`` (late, not lost) and ``loss`` (lost) are added to per
-    receiver, as the numpy code's ``+=`` does. Returns (how many are pending, how many were dropped)."""
-    n, r_n = te.size, dst.size
-    jitter = samples.size > 0
+    """The outcome of ``n`` fragments at receivers ``dst``, as ``bursts._arrive`` computes it when a latency is
+    drawn, and its ``Channel._count_bins`` (one call): each arrival ``te + latency``, late if ``arrival -
+    measured_at > max_age``, dropped if late or ``lost``, pending if it arrives after ``now``; the state written
+    into ``bstate``, the pending ones (fragment, receiver, arrival) into ``pf``, ``pd``, ``pt`` in row-major order,
+    the sender's counter rows ``expired`` (late, not lost) and ``loss`` (lost) added to per receiver.
+
+    The ``n`` fragments are ``f0 + i`` (``fidx`` empty) or ``fidx[i]``, their airtime ends read from ``tx_end``.
+    Each latency is ``lat`` (``mode`` LAT_FIXED), ``lat + js * draws[i]`` (LAT_UNIFORM: ``Channel._sample_latency``'s
+    uniform arithmetic on its draws ``u``, the same two IEEE operations) or ``draws[i]`` (LAT_SAMPLES), row-major per
+    fragment and receiver. Per receiver ``dst[r]`` in a distance bin ``0 <= bins_row[dst[r]] < tried.size``, ``n``
+    attempts go to ``tried`` and the fragments neither late nor lost to ``good`` (integers, as ``_count_bins``).
+    Returns (how many are pending, how many were dropped)."""
+    r_n = dst.size
+    drop_cnt = np.zeros(r_n, np.int64)
+    lost_cnt = np.zeros(r_n, np.int64)
+    contiguous = fidx.size == 0
     m = 0
-    for r in range(r_n):
-        drop_cnt[r] = 0
-        lost_cnt[r] = 0
     for f in range(n):
-        row = fidx[f]
+        row = f0 + f if contiguous else fidx[f]
+        t_e = tx_end[row]
         for r in range(r_n):
-            a = te[f] + (samples[f * r_n + r] if jitter else lat)
+            if mode == LAT_FIXED:
+                a = t_e + lat
+            elif mode == LAT_UNIFORM:
+                a = t_e + (lat + js * draws[f * r_n + r])
+            else:
+                a = t_e + draws[f * r_n + r]
             drop = a - measured_at > max_age
             if has_lost and lost[f, r]:
                 lost_cnt[r] += 1
@@ -207,11 +222,17 @@ def arrive(
             else:
                 bstate[row, dst[r]] = 2  # ARRIVED
     dropped = 0
+    nb = tried.size
     for r in range(r_n):
-        expired[dst[r]] += drop_cnt[r] - lost_cnt[r]  # late but not lost (lost_cnt is 0 without a loss mask)
+        d = dst[r]
+        expired[d] += drop_cnt[r] - lost_cnt[r]  # late but not lost (lost_cnt is 0 without a loss mask)
         if has_lost:
-            loss[dst[r]] += lost_cnt[r]
+            loss[d] += lost_cnt[r]
         dropped += drop_cnt[r]
+        b = bins_row[d]
+        if 0 <= b < nb:
+            tried[b] += n
+            good[b] += n - drop_cnt[r]
     return m, dropped
 
 

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from refpts_env.comm.payloads import SizedPayload
-from refpts_env.kernels import f64, scheduler_kernels
+from refpts_env.kernels import scheduler_kernels
 
 if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel
@@ -362,31 +362,37 @@ def _arrive_compiled(
     kernels: ModuleType,
 ) -> None:
     """:func:`_arrive`'s drawn-latency branch with the per-(fragment, receiver) outcome compiled
-    (:func:`refpts_env.comm._scheduler_kernels.arrive`): the same draws, states, counts and pending list."""
+    (:func:`refpts_env.comm._scheduler_kernels.arrive`): the same draws, states, counts, distance-bin
+    counts and pending list."""
     cfg = ch.cfg
     n, R = te.size, dst.size
-    # The same draw as the numpy branch (none without jitter: every arrival is ``te + latency_s``).
-    samples = _NO_SAMPLES if cfg.jitter == "none" else ch._sample_latency(n * R)
-    fidx = np.arange(f0, f1) if contiguous else frag
-    drop_cnt, lost_cnt = np.empty(R, np.int64), np.empty(R, np.int64)
+    # The same draws as the numpy branch (none without jitter: every arrival is ``te + latency_s``); the uniform
+    # latency's two operations are the kernel's, the truncated normal's inverse CDF stays numpy's.
+    jitter = cfg.jitter
+    if jitter == "none" or n * R == 0:
+        mode, draws = kernels.LAT_FIXED, _NO_SAMPLES
+    elif jitter == "uniform":
+        mode, draws = kernels.LAT_UNIFORM, ch._rng.random(n * R)
+    else:
+        mode, draws = kernels.LAT_SAMPLES, ch._sample_latency(n * R)
     pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
-    c_exp, c_loss = ch._c_expired[b.src], ch._c_loss[b.src]  # the sender's rows (views): counted in the kernel
+    s = b.src
     m, dropped = kernels.arrive(
-        f64(te), float(cfg.latency_s), samples, _NO_LOST if lost is None else lost, lost is not None,
-        float(b.measured_at), float(cfg.max_age_s), float(now), fidx, dst, b.state, drop_cnt, lost_cnt, pf, pd, pt,
-        c_exp, c_loss,
+        b.tx_end, f0, _NO_FRAG if contiguous else frag, n, float(cfg.latency_s), float(cfg.jitter_s), draws, mode,
+        _NO_LOST if lost is None else lost, lost is not None, float(b.measured_at), float(cfg.max_age_s), float(now),
+        dst, b.state, pf, pd, pt, ch._c_expired[s], ch._c_loss[s], ch._dist_bin[s], ch._c_tried[s], ch._c_ok[s],
     )  # fmt: skip
-    ch._count_bins(b.src, dst, n, n - drop_cnt)
     b.n_open += n * R - dropped
     if m:
-        b.pend = (
-            np.concatenate([b.pend[0], pf[:m]]),
-            np.concatenate([b.pend[1], pd[:m]]),
-            np.concatenate([b.pend[2], pt[:m]]),
-        )
+        p0, p1, p2 = b.pend
+        if p0.size:
+            b.pend = (np.concatenate([p0, pf[:m]]), np.concatenate([p1, pd[:m]]), np.concatenate([p2, pt[:m]]))
+        else:  # nothing pending yet: this call's buffers are the burst's own
+            b.pend = (pf[:m], pd[:m], pt[:m])
 
 
 _NO_SAMPLES = np.zeros(0)
+_NO_FRAG = np.zeros(0, np.int64)
 _NO_LOST = np.zeros((0, 0), bool)
 
 
