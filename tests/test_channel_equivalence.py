@@ -538,14 +538,15 @@ def test_compiled_collect_takes_due_pending_arrivals_as_numpy(seed: int) -> None
 
 @pytest.mark.parametrize("seed", range(10))
 def test_compiled_counted_arrival_equals_numpys_arrival_and_bins(seed: int) -> None:
-    """_scheduler_kernels.arrive gives numpy's drawn-latency arrival (``te + (latency_s + jitter_s * u)``,
-    ``te + latency_s`` or ``te + samples``), states, late/lost counters, pending list and ``_count_bins``' distance
-    bins: arrivals exactly at ``now`` and at the age limit, lost masks, receivers outside the bins, gaps."""
+    """_scheduler_kernels.arrive gives numpy's arrival (``te + (latency_s + jitter_s * u)``, ``te + latency_s``,
+    ``te + samples``, or none when every fragment is surely in), the loss model's and the radio's losses
+    (``sen | (u < p)``), states, late/lost counters, pending list and ``_count_bins``' distance bins: arrivals
+    exactly at ``now`` and at the age limit, draws equal to ``p``, receivers outside the bins, gaps."""
     pytest.importorskip("numba")
     from refpts_env.comm import _scheduler_kernels as kern
 
     rng = np.random.default_rng(seed)
-    for _ in range(200):
+    for _ in range(300):
         F, A = int(rng.integers(1, 40)), int(rng.integers(2, 7))
         R = int(rng.integers(1, A + 1))
         dst = np.sort(rng.choice(A, R, replace=False)).astype(np.int64)
@@ -555,21 +556,36 @@ def test_compiled_counted_arrival_equals_numpys_arrival_and_bins(seed: int) -> N
         fidx = np.arange(f0, F) if contiguous else np.sort(rng.choice(F, int(rng.integers(1, F + 1)), replace=False))
         n = fidx.size
         lat, js = float(rng.choice([0.0, 2.0**-5, 0.013])), float(rng.choice([0.0, 2.0**-4, 0.003]))
-        mode = int(rng.integers(0, 3))
+        mode = int(rng.integers(0, 4))
         u = rng.choice([0.0, 0.5, 1.0 - 2.0**-53], n * R) if rng.random() < 0.3 else rng.random(n * R)
         samples = lat + js * u if mode != kern.LAT_SAMPLES else rng.random(n * R) * 0.1
         lat_all = np.full(n * R, lat) if mode == kern.LAT_FIXED else samples
         lost = rng.random((n, R)) < rng.choice([0.0, 0.3, 1.0]) if rng.random() < 0.5 else None
+        radio = None
+        if rng.random() < 0.5:
+            p = rng.choice([0.0, 0.25, 1.0, float(rng.random())], (R, 1))
+            radio = (rng.random(R) < 0.2, p, np.where(rng.random((n, R)) < 0.3, p[:, 0][None, :], rng.random((n, R))))
         meas, max_age, now = float(rng.choice([0.0, 0.5])), float(rng.choice([0.5, 0.75, 2.0])), 1.0
         bins = rng.integers(-1, 4, A)  # 3 bins: -1 and 3 outside
-        # numpy's branch of bursts._arrive and Channel._count_bins
-        arrive = tx_end[fidx][:, None] + lat_all.reshape(n, R)
-        drop = arrive - meas > max_age
-        lost_cnt = lost.sum(axis=0) if lost is not None else np.zeros(R, np.int64)
-        if lost is not None:
-            drop |= lost
+        # numpy's branches of bursts._arrive (radio losses as resolve_bursts ORs them) and Channel._count_bins
+        if radio is not None:
+            extra = radio[0][None, :] | (radio[2] < radio[1][:, 0][None, :])
+            lost_all = extra if lost is None else lost | extra
+        else:
+            lost_all = lost
+        if mode == kern.LAT_IN_TIME:
+            arrive = np.zeros((n, R))
+            drop = np.zeros((n, R), bool)
+            pending = np.zeros((n, R), bool)
+        else:
+            arrive = tx_end[fidx][:, None] + lat_all.reshape(n, R)
+            drop = arrive - meas > max_age
+        lost_cnt = lost_all.sum(axis=0) if lost_all is not None else np.zeros(R, np.int64)
+        if lost_all is not None:
+            drop |= lost_all
         drop_cnt = drop.sum(axis=0)
-        pending = ~drop & (arrive > now)
+        if mode != kern.LAT_IN_TIME:
+            pending = ~drop & (arrive > now)
         ref = np.zeros((F, A), np.int8, order="F")
         st = np.full((n, R), bursts.ARRIVED, np.int8)
         st[drop] = bursts.DROPPED
@@ -587,10 +603,12 @@ def test_compiled_counted_arrival_equals_numpys_arrival_and_bins(seed: int) -> N
         state = np.zeros((F, A), np.int8, order="F")
         pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
         expired, loss, tried, good = (np.zeros(k, np.int64) for k in (A, A, 3, 3))
+        sen, p, ur = bursts._NO_RADIO if radio is None else radio
         m, dropped = kern.arrive(
             tx_end, f0, np.zeros(0, np.int64) if contiguous else fidx, n, lat, js,
             u if mode == kern.LAT_UNIFORM else samples, mode, np.zeros((0, 0), bool) if lost is None else lost,
-            lost is not None, meas, max_age, now, dst, state, pf, pd, pt, expired, loss, bins, tried, good,
+            lost is not None, sen, p, ur, radio is not None, meas, max_age, now, dst, state, pf, pd, pt, expired,
+            loss, bins, tried, good,
         )  # fmt: skip
         assert state.tobytes() == ref.tobytes()
         assert (pf[:m].tolist(), pd[:m].tolist()) == (fidx[pf_].tolist(), dst[pd_].tolist())

@@ -170,50 +170,58 @@ def walk(
     return DONE
 
 
-#: :func:`arrive`'s latency modes: fixed ``lat``, ``lat + js * u`` from uniform draws ``u``, or samples.
-LAT_FIXED, LAT_UNIFORM, LAT_SAMPLES = 0, 1, 2
+#: :func:`arrive`'s latency modes: fixed ``lat``, ``lat + js * u`` from uniform draws ``u``, samples, or none (every
+#: fragment surely in, in time: ``bursts._arrive``'s branch without draws).
+LAT_FIXED, LAT_UNIFORM, LAT_SAMPLES, LAT_IN_TIME = 0, 1, 2, 3
 
 
 @njit(cache=True, error_model="numpy")
 def arrive(
-    tx_end, f0, fidx, n, lat, js, draws, mode, lost, has_lost, measured_at, max_age, now, dst, bstate, pf, pd, pt,
-    expired, loss, bins_row, tried, good,
+    tx_end, f0, fidx, n, lat, js, draws, mode, lost, has_lost, sen, p_rad, u_rad, has_radio, measured_at, max_age,
+    now, dst, bstate, pf, pd, pt, expired, loss, bins_row, tried, good,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """The outcome of ``n`` fragments at receivers ``dst``, as ``bursts._arrive`` computes it when a latency is
-    drawn, and its ``Channel._count_bins`` (one call): each arrival ``te + latency``, late if ``arrival -
-    measured_at > max_age``, dropped if late or ``lost``, pending if it arrives after ``now``; the state written
-    into ``bstate``, the pending ones (fragment, receiver, arrival) into ``pf``, ``pd``, ``pt`` in row-major order,
-    the sender's counter rows ``expired`` (late, not lost) and ``loss`` (lost) added to per receiver.
+    """The outcome of ``n`` fragments at receivers ``dst``, as ``bursts._arrive`` computes it, and its
+    ``Channel._count_bins`` (one call): each arrival ``te + latency``, late if ``arrival - measured_at >
+    max_age``, dropped if late or lost, pending if it arrives after ``now``; the state written into ``bstate``,
+    the pending ones (fragment, receiver, arrival) into ``pf``, ``pd``, ``pt`` in row-major order, the sender's
+    counter rows ``expired`` (late, not lost) and ``loss`` (lost) added to per receiver.
 
     The ``n`` fragments are ``f0 + i`` (``fidx`` empty) or ``fidx[i]``, their airtime ends read from ``tx_end``.
     Each latency is ``lat`` (``mode`` LAT_FIXED), ``lat + js * draws[i]`` (LAT_UNIFORM: ``Channel._sample_latency``'s
     uniform arithmetic on its draws ``u``, the same two IEEE operations) or ``draws[i]`` (LAT_SAMPLES), row-major per
-    fragment and receiver. Per receiver ``dst[r]`` in a distance bin ``0 <= bins_row[dst[r]] < tried.size``, ``n``
-    attempts go to ``tried`` and the fragments neither late nor lost to ``good`` (integers, as ``_count_bins``).
-    Returns (how many are pending, how many were dropped)."""
+    fragment and receiver; with LAT_IN_TIME none is computed and every fragment not lost arrives. Fragment ``i``
+    is lost at receiver ``r`` if the loss model's mask ``lost[i, r]`` says so (``has_lost``) or, with the radio
+    (``has_radio``), if ``r`` cannot sense the sender (``sen[r]``) or its draw ``u_rad[i, r] < p_rad[r, 0]``: what
+    ``resolve_bursts`` ORs into the mask. Per receiver ``dst[r]`` in a distance bin ``0 <= bins_row[dst[r]] <
+    tried.size``, ``n`` attempts go to ``tried`` and the fragments neither late nor lost to ``good`` (integers,
+    as ``_count_bins``). Returns (how many are pending, how many were dropped)."""
     r_n = dst.size
     drop_cnt = np.zeros(r_n, np.int64)
     lost_cnt = np.zeros(r_n, np.int64)
     contiguous = fidx.size == 0
+    any_lost = has_lost or has_radio
     m = 0
     for f in range(n):
         row = f0 + f if contiguous else fidx[f]
         t_e = tx_end[row]
         for r in range(r_n):
+            a = 0.0
+            drop = False
             if mode == LAT_FIXED:
                 a = t_e + lat
             elif mode == LAT_UNIFORM:
                 a = t_e + (lat + js * draws[f * r_n + r])
-            else:
+            elif mode == LAT_SAMPLES:
                 a = t_e + draws[f * r_n + r]
-            drop = a - measured_at > max_age
-            if has_lost and lost[f, r]:
+            if mode != LAT_IN_TIME:
+                drop = a - measured_at > max_age
+            if any_lost and ((has_lost and lost[f, r]) or (has_radio and (sen[r] or u_rad[f, r] < p_rad[r, 0]))):
                 lost_cnt[r] += 1
                 drop = True
             if drop:
                 drop_cnt[r] += 1
                 bstate[row, dst[r]] = 4  # DROPPED
-            elif a > now:
+            elif mode != LAT_IN_TIME and a > now:
                 bstate[row, dst[r]] = 1  # PENDING
                 pf[m] = row
                 pd[m] = dst[r]
@@ -226,7 +234,7 @@ def arrive(
     for r in range(r_n):
         d = dst[r]
         expired[d] += drop_cnt[r] - lost_cnt[r]  # late but not lost (lost_cnt is 0 without a loss mask)
-        if has_lost:
+        if any_lost:
             loss[d] += lost_cnt[r]
         dropped += drop_cnt[r]
         b = bins_row[d]

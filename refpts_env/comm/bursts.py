@@ -267,16 +267,24 @@ def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
             tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[frag].sum()
             air = np.array([(float(tot) / n + cfg.overhead_bytes) * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s])
             sen, p = radio.loss_probability(b.src, dst, air)
-            extra = sen[None, :] | (ch._rng.random((n, dst.size)) < p[:, 0][None, :])
-            lost = extra if lost is None else lost | extra
+            _arrive(ch, b, frag, dst, lost, now, (sen, p, ch._rng.random((n, dst.size))))
+            continue
         _arrive(ch, b, frag, dst, lost, now)
 
 
 def _arrive(
-    ch: Channel, b: Burst, frag: np.ndarray | slice, dst: np.ndarray, lost: np.ndarray | None, now: float
+    ch: Channel,
+    b: Burst,
+    frag: np.ndarray | slice,
+    dst: np.ndarray,
+    lost: np.ndarray | None,
+    now: float,
+    radio: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> None:
     """Arrival, lateness and the state of fragments ``frag`` (indices, or a slice of them) at receivers ``dst``.
 
+    ``lost``: the loss model's (n, R) mask; ``radio``: the radio's ``(sen, p, u)``, receivers that cannot sense
+    the sender, loss probabilities (R, 1) and the (n, R) draws: a fragment is also lost where ``sen | (u < p)``.
     Counts are sums of the masks (integers: the same whatever the order).
     """
     cfg = ch.cfg
@@ -288,11 +296,20 @@ def _arrive(
         n = frag.size
         f0, f1 = int(frag[0]), int(frag[-1]) + 1
     contiguous = f1 - f0 == n
-    te = b.tx_end[f0:f1] if contiguous else b.tx_end[frag]
     jmax = ch._jitter_max
-    last = float(te[-1]) + cfg.latency_s + jmax
+    last = float(b.tx_end[f1 - 1]) + cfg.latency_s + jmax  # (tx_end[frag][-1]: the fragments ascend)
+    in_time = last <= now and last - b.measured_at <= cfg.max_age_s  # every fragment surely in, in time
+    plain = in_time and lost is None and radio is None and contiguous  # one block ARRIVED: numpy's slice below
+    if not plain and n <= _SMALL_BLOCK and (kernels := scheduler_kernels()) is not None:
+        _arrive_compiled(ch, b, frag, f0, n, contiguous, dst, lost, radio, in_time, now, kernels)
+        return
+    if radio is not None:
+        sen, p, u = radio
+        extra = sen[None, :] | (u < p[:, 0][None, :])
+        lost = extra if lost is None else lost | extra
+    te = b.tx_end[f0:f1] if contiguous else b.tx_end[frag]
     arrive = None
-    if last <= now and last - b.measured_at <= cfg.max_age_s:
+    if in_time:
         # Every fragment is surely in, in time: no latency draw needed.
         if lost is None:
             if contiguous:
@@ -310,9 +327,6 @@ def _arrive(
             state = np.full((n, R), ARRIVED, np.int8)
             state[lost] = DROPPED
         pending = None
-    elif n <= _SMALL_BLOCK and (kernels := scheduler_kernels()) is not None:
-        _arrive_compiled(ch, b, frag, f0, f1, contiguous, te, dst, lost, now, kernels)
-        return
     else:
         if cfg.jitter == "none":
             arrive = np.repeat((te + cfg.latency_s)[:, None], R, axis=1)
@@ -353,34 +367,41 @@ def _arrive_compiled(
     b: Burst,
     frag: np.ndarray | slice,
     f0: int,
-    f1: int,
+    n: int,
     contiguous: bool,
-    te: np.ndarray,
     dst: np.ndarray,
     lost: np.ndarray | None,
+    radio: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    in_time: bool,
     now: float,
     kernels: ModuleType,
 ) -> None:
-    """:func:`_arrive`'s drawn-latency branch with the per-(fragment, receiver) outcome compiled
-    (:func:`refpts_env.comm._scheduler_kernels.arrive`): the same draws, states, counts, distance-bin
-    counts and pending list."""
+    """:func:`_arrive` compiled (:func:`refpts_env.comm._scheduler_kernels.arrive`): the same draws, losses, states,
+    counts, distance-bin counts and pending list (``in_time``: every fragment surely in, in time, no draw)."""
     cfg = ch.cfg
-    n, R = te.size, dst.size
+    R = dst.size
     # The same draws as the numpy branch (none without jitter: every arrival is ``te + latency_s``); the uniform
     # latency's two operations are the kernel's, the truncated normal's inverse CDF stays numpy's.
     jitter = cfg.jitter
-    if jitter == "none" or n * R == 0:
+    if in_time:
+        mode, draws = kernels.LAT_IN_TIME, _NO_SAMPLES
+    elif jitter == "none":
         mode, draws = kernels.LAT_FIXED, _NO_SAMPLES
     elif jitter == "uniform":
         mode, draws = kernels.LAT_UNIFORM, ch._rng.random(n * R)
     else:
         mode, draws = kernels.LAT_SAMPLES, ch._sample_latency(n * R)
-    pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
+    if in_time:  # nothing can be pending
+        pf, pd, pt = _NO_FRAG, _NO_FRAG, _NO_SAMPLES
+    else:
+        pf, pd, pt = np.empty(n * R, np.int64), np.empty(n * R, np.int64), np.empty(n * R)
+    sen, p, u = _NO_RADIO if radio is None else radio
     s = b.src
     m, dropped = kernels.arrive(
-        b.tx_end, f0, _NO_FRAG if contiguous else frag, n, float(cfg.latency_s), float(cfg.jitter_s), draws, mode,
-        _NO_LOST if lost is None else lost, lost is not None, float(b.measured_at), float(cfg.max_age_s), float(now),
-        dst, b.state, pf, pd, pt, ch._c_expired[s], ch._c_loss[s], ch._dist_bin[s], ch._c_tried[s], ch._c_ok[s],
+        b.tx_end, f0, _NO_FRAG if contiguous else frag, n, float(cfg.latency_s),
+        float(cfg.jitter_s), draws, mode, _NO_LOST if lost is None else lost, lost is not None, sen, p, u,
+        radio is not None, float(b.measured_at), float(cfg.max_age_s), float(now), dst, b.state, pf, pd, pt,
+        ch._c_expired[s], ch._c_loss[s], ch._dist_bin[s], ch._c_tried[s], ch._c_ok[s],
     )  # fmt: skip
     b.n_open += n * R - dropped
     if m:
@@ -394,6 +415,7 @@ def _arrive_compiled(
 _NO_SAMPLES = np.zeros(0)
 _NO_FRAG = np.zeros(0, np.int64)
 _NO_LOST = np.zeros((0, 0), bool)
+_NO_RADIO = (np.zeros(0, bool), np.zeros((0, 1)), np.zeros((0, 0)))
 
 
 def _hand_over(ch: Channel, b: Burst, dst: int, head: np.ndarray, k: int, nb: int, out: list[PayloadDelivery]) -> None:
