@@ -244,3 +244,16 @@ def test_bad_payload_configs_name_the_field() -> None:
         BevConfig(preset="huge")
     with pytest.raises(ConfigError, match="query_dim"):
         build(FusionConfig, {"queries": {"query_dim": 259}})
+
+
+def test_air_bytes_and_fragment_index_are_the_cached_arrays_of_the_formula() -> None:
+    """SizedPayload.air_bytes(o) is ``(sizes + o)`` as float64 and fragment_index() ``arange(F)``: read-only, one
+    array per overhead (the scheduler slices them instead of computing a row's sizes)."""
+    sizes = np.array([1, 1398, 700, 5], np.int64)
+    p = SizedPayload("bev_features", sizes, np.arange(4, dtype=np.int64), int(sizes.sum()), 4)
+    for o in (0, 44):
+        a = p.air_bytes(o)
+        assert a.dtype == np.float64 and a.tobytes() == (sizes + o).astype(np.float64).tobytes()
+        assert p.air_bytes(o) is a and not a.flags.writeable
+    idx = p.fragment_index()
+    assert idx.dtype == np.int64 and idx.tolist() == [0, 1, 2, 3] and not idx.flags.writeable

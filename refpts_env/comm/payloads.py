@@ -79,6 +79,24 @@ class SizedPayload:
             self.__dict__["_prefix"] = hit
         return hit
 
+    def air_bytes(self, overhead_bytes: int) -> np.ndarray:
+        """(F,) on-air bytes ``sizes + overhead_bytes`` of each fragment as float64 (exact: integers below 2**53),
+        computed once per overhead; read-only."""
+        cache = self.__dict__.setdefault("_air", {})
+        hit = cache.get(overhead_bytes)
+        if hit is None:
+            hit = cache[overhead_bytes] = (self.sizes + overhead_bytes).astype(np.float64)
+            hit.flags.writeable = False
+        return hit
+
+    def fragment_index(self) -> np.ndarray:
+        """(F,) ``arange(F)`` as int64, computed once; read-only (slices of it are a burst's fragment rows)."""
+        hit = self.__dict__.get("_index")
+        if hit is None:
+            hit = self.__dict__["_index"] = np.arange(self.n_fragments, dtype=np.int64)
+            hit.flags.writeable = False
+        return hit
+
     def min_size(self, n: int) -> int:
         """Smallest of the first ``n`` fragments (``n >= 1``), cached per ``n``."""
         cache = self.__dict__.setdefault("_min_within", {})

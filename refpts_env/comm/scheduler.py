@@ -144,15 +144,16 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
                 c, e = it.cursor, it.end
                 hi = e if left is None else min(e, c + left)
                 if c < hi and not _any(it.discarded[c:hi]):
-                    # None of the first ones discarded: they are what waiting(left) gives, and their sizes a slice.
-                    frag = np.arange(c, hi)
-                    air = it.payload.sizes[c:hi] + o
+                    # None of the first ones discarded: they are what waiting(left) gives, their rows and on-air
+                    # sizes slices of the payload's (read-only) arrays.
+                    frag = it.payload.fragment_index()[c:hi]
+                    air = it.payload.air_bytes(o)[c:hi]
                 else:
                     frag = it.waiting(left)
-                    air = it.payload.sizes[frag] + o
+                    air = it.payload.air_bytes(o)[frag]
             else:
                 frag = np.zeros(1, np.int64)
-                air = np.array([it.air_bytes])
+                air = np.array([float(it.air_bytes)])
             if frag.size == 0:
                 continue
             items.append(it)
@@ -170,7 +171,7 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
         _Rows(
             items,
             st,
-            (airs[0] if one else np.concatenate(airs)).astype(np.float64),
+            airs[0] if one else np.concatenate(airs),  # float64 already (integers: exact)
             off,
             meas,
             np.repeat(np.arange(len(items)), counts),
