@@ -25,6 +25,9 @@ if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel
 
 
+#: ``ndarray.any`` without its Python-level wrapper (the same result).
+_any = np.logical_or.reduce
+
 #: Per (fragment, receiver) states of a burst.
 UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
 
@@ -107,7 +110,7 @@ class Burst:
         n = e - c
         b = int(self.cum[e] - self.cum[c])
         d = self.discarded[c:e]
-        if d.any():
+        if _any(d):
             n -= int(d.sum())
             b -= int(self.payload.sizes[c:e][d].sum())
         return b + overhead * n

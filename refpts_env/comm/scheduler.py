@@ -716,11 +716,24 @@ def enforce_limit(ch: Channel, q: int) -> None:
     queue = ch._queues[q]
     limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
     o = cfg.overhead_bytes
-    backlog = sum(it.waiting_air(o) if isinstance(it, Burst) else it.air_bytes for it in queue)
+    backlog = 0
+    for it in queue:
+        backlog += it.waiting_air(o) if isinstance(it, Burst) else it.air_bytes
     while queue and backlog > limit_b:
         # Stalest measurement first; among equals the latest offered (tail drop within a message).
-        it = min(queue, key=lambda x: (x.measured_at, -_last_seq(x)))
+        it = queue[0] if len(queue) == 1 else min(queue, key=lambda x: (x.measured_at, -_last_seq(x)))
         if isinstance(it, Burst):
+            c, e = it.cursor, it.end
+            if c < e and not _any(it.discarded[c:e]):
+                # None of the waiting ones discarded: the tail [x, e) frees cum[e] - cum[x] plus k overheads, what
+                # waiting_air gives before less after (integers).
+                k = _tail_to_drop_clean(it, backlog - limit_b, o)
+                x = e - k
+                ch._c_queue[q] += k
+                backlog -= int(it.cum[e] - it.cum[x]) + o * k
+                if x <= c:  # nothing waits any more
+                    queue.remove(it)
+                continue
             before = it.waiting_air(o)
             k = _tail_to_drop(it, backlog - limit_b, o)
             ch._c_queue[q] += k
@@ -736,12 +749,18 @@ def enforce_limit(ch: Channel, q: int) -> None:
 def _tail_to_drop(b: Burst, excess: float, o: int) -> int:
     """Drop the fewest waiting fragments from the tail of ``b`` that free ``excess`` on-air bytes; how many."""
     c, e = b.cursor, b.end
-    if b.discarded[c:e].any():  # rare: exact count over the waiting ones
+    if _any(b.discarded[c:e]):  # rare: exact count over the waiting ones
         w = b.waiting()
         tail = np.cumsum((b.payload.sizes[w] + o)[::-1])
         k = min(int(np.searchsorted(tail, excess)) + 1, w.size)
         b.end = int(w[w.size - k]) if k < w.size else c
         return k
+    return _tail_to_drop_clean(b, excess, o)
+
+
+def _tail_to_drop_clean(b: Burst, excess: float, o: int) -> int:
+    """:func:`_tail_to_drop` of a burst none of whose waiting fragments was discarded."""
+    c, e = b.cursor, b.end
     # On-air bytes of fragments [x, e) are g(e) - g(x), g(x) = cum[x] + o x increasing: the largest x
     # with g(x) <= g(e) - excess keeps the most.
     g_e = float(b.cum[e] + o * e)
