@@ -616,3 +616,38 @@ def test_compiled_counted_arrival_equals_numpys_arrival_and_bins(seed: int) -> N
         assert dropped == int(drop_cnt.sum())
         assert (expired.tolist(), loss.tolist()) == (exp_ref.tolist(), loss_ref.tolist())
         assert (tried.tolist(), good.tolist()) == (tried_ref.tolist(), good_ref.tolist())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_one_duration_loss_probability_equals_the_numpy_broadcast(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Radio._loss_probability of one duration through packet_losses' compiled rows gives the numpy broadcast's
+    (R, 1) probabilities and sensing flags bit for bit, for every sender and receiver set of a loaded radio."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import medium
+
+    rng = np.random.default_rng(seed)
+    cfg = loaded_channel(1.0, capacity_bps=6e6)
+    A = 4  # highway_world's agents
+    ch = Channel(cfg, A, np.random.default_rng(seed))
+    radio = ch._radio
+    assert radio is not None
+    world = highway_world(int(rng.integers(40, 160)), spacing=float(rng.uniform(4.0, 12.0)))
+    radio.set_scene(world)
+    pos = world.pos[:A, :2] * np.array([[1.0], [1.0 + 3 * rng.random()], [1.0 + 9 * rng.random()], [20.0]])
+    radio.prepare(pos, np.ones(A, bool))
+    assert radio._cont is not None
+    cases = []
+    for _ in range(30):
+        src = int(rng.integers(0, A))
+        others = np.array([d for d in range(A) if d != src])
+        dst = np.sort(rng.choice(others, int(rng.integers(1, A)), replace=False))
+        air = np.array([float(rng.choice([7e-5, 1.92e-3, float(rng.uniform(1e-5, 5e-3))]))])
+        cases.append((src, dst, air))
+    got = [radio._loss_probability(s, d, a) for s, d, a in cases]
+    monkeypatch.setattr(medium, "radio_kernels", lambda: None)  # the numpy broadcast (the reference)
+    radio._link_cache = {}
+    for (s, d, a), (sen, p) in zip(cases, got, strict=True):
+        sen_ref, p_ref = radio._loss_probability(s, d, a)
+        assert sen.tolist() == sen_ref.tolist() and p.shape == p_ref.shape == (d.size, 1)
+        assert p.tobytes() == p_ref.tobytes()
+    assert any(((p > 0) & (p < 1)).any() for _, p in got)  # collision terms on some sensed links

@@ -477,6 +477,12 @@ class Radio:
         return sen, 1.0 - keep * (1.0 - col)
 
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._cont is not None and airtime.size == 1 and radio_kernels() is not None:
+            # One duration (a burst's mean fragment): each receiver's row as packet_losses computes it (the same
+            # operations per element and the same sum over a row's interferers: the same bits), compiled gathers.
+            r_n = np.shape(dst)[0]
+            sen, p = self.packet_losses(np.full(r_n, int(src)), dst, np.full(r_n, float(airtime[0])))
+            return sen, p[:, None]
         lk = (int(src), np.asarray(dst).tobytes())
         link = self._link_cache.get(lk)
         if link is None:
