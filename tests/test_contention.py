@@ -19,7 +19,7 @@ from refpts_env.comm.background import (
     cam_flows_numpy,
     equipped_mask,
 )
-from refpts_env.comm.channel import Channel, ChannelConfig
+from refpts_env.comm.channel import Channel, ChannelConfig, ChannelError
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
 from refpts_env.comm.medium import Radio
@@ -775,3 +775,24 @@ def test_agent_never_seen_yet_on_the_loaded_radio(monkeypatch: pytest.MonkeyPatc
         frames_np, rep_np = _late_agent_run(True, monkeypatch)
         assert frames_np == frames
         assert rep_np.packets_delivered.tobytes() == rep.packets_delivered.tobytes()
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_world_of_other_agents_is_refused_by_the_radio(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A world whose agent rows are not the channel's agents raises a typed error naming both counts.
+
+    The compiled scene kernels read the agent rows unchecked: a 4-agent world given to a 5-agent radio
+    used to read and write out of bounds (a segmentation fault) instead of raising.
+    """
+    if not compiled:
+        monkeypatch.setattr("refpts_env.comm.medium.radio_kernels", lambda: None)
+    world = highway_world(30)  # 4 agents
+    ch = Channel(loaded(1.0), 5, np.random.default_rng(0))
+    with pytest.raises(ChannelError, match="the world has 4 agent rows, the radio 5 agents"):
+        ch.set_scene(world)
+    r = Radio(loaded(1.0), 3, np.random.default_rng(0))
+    with pytest.raises(ChannelError, match="the world has 4 agent rows, the radio 3 agents"):
+        r.set_scene(world)
+    ok = Channel(loaded(1.0), 4, np.random.default_rng(0))
+    ok.set_scene(world)  # the matching world is taken
+    assert ok._radio is not None and ok._radio.cbr_bg.shape == (4,)

@@ -265,6 +265,9 @@ class Channel:
 
         Without a radio model (``ChannelConfig.radio_on`` false) this does nothing. Call it once per
         frame, before the frame's ``send``.
+
+        Raises:
+            ChannelError: when the world's agents are not the channel's (``agent_rows`` of another length).
         """
         if self._radio is not None:
             self._radio.set_scene(world)

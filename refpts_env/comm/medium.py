@@ -26,6 +26,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from refpts_env.comm.background import BackgroundStations, Flows
+from refpts_env.comm.channel_config import ChannelError
 from refpts_env.comm.contention import (
     CBR_CONSTS,
     ContentionModel,
@@ -144,13 +145,19 @@ class Radio:
 
     # ---------------------------------------------------------------- per frame
     def set_scene(self, world: WorldState) -> None:
-        """The frame's world: buildings, blocking vehicles, background stations and their load."""
+        """The frame's world: buildings, blocking vehicles, background stations and their load.
+
+        Raises:
+            ChannelError: when the world's agents are not this radio's (``agent_rows`` of another length).
+        """
+        rows = world.agent_rows
+        if rows.shape != (self.n,):
+            raise ChannelError(f"the world has {rows.shape[0]} agent rows, the radio {self.n} agents")
         self._world = world
         if world.occluders is not self._seg_src:
             self._seg = polygon_segments(world.occluders) if world.occluders else np.zeros((0, 4))
             self._seg_src = world.occluders
         self.flows = self._bg.flows(world) if self._bg is not None else Flows.empty()
-        rows = world.agent_rows
         kernels = radio_kernels()
         if kernels is not None:  # the expressions below compiled (the same floats), the product in numpy
             n = self.n
