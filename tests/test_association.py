@@ -698,3 +698,51 @@ def test_compiled_few_matching_equals_the_numpy_path(monkeypatch, by_index):
         taken["many"] += k != -1 and n_rest > A._TINY_MAX
     assert taken["lone"] > 50 and taken["few"] > 300 and taken["dense"] > 300 and taken["declined"] > 30
     assert taken["block"] > 50 and taken["many"] > 100
+
+
+def test_compiled_pair_check_equals_the_numpy_checks(monkeypatch):
+    """assign's compiled input check (non-finite costs first, then indices out of range) raises what the numpy
+    checks raise, with the same message, and passes what they pass, on random problems with NaN, +-inf,
+    indices at -1 and exactly at n_rows / n_cols, empty sides, numpy-integer and huge sizes (numpy checks)."""
+    from refpts_env.kernels import association_kernels
+
+    kernels = association_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+
+    def outcome(*args):
+        try:
+            r, c = assign(*args)
+        except ValueError as err:
+            return str(err)
+        except OverflowError:  # a huge size past the checks (numpy's or numba's conversion, in the solver)
+            return "overflow"
+        return r.tolist(), c.tolist()
+
+    rng = np.random.default_rng(77)
+    seen = Counter()
+    for trial in range(1500):
+        n_rows, n_cols = int(rng.integers(0, 8)), int(rng.integers(0, 8))
+        p = int(rng.integers(1, 12))
+        rows = rng.integers(-1, n_rows + 2, p) if trial % 3 == 0 else rng.integers(0, max(n_rows, 1), p)
+        cols = rng.integers(-1, n_cols + 2, p) if trial % 5 == 0 else rng.integers(0, max(n_cols, 1), p)
+        cost = rng.random(p)
+        if trial % 7 == 0:
+            cost[int(rng.integers(0, p))] = rng.choice([np.nan, np.inf, -np.inf])
+        if trial % 11 == 0:  # exactly at the bounds
+            rows[0], cols[-1] = n_rows, n_cols
+        sizes = (
+            (np.int64(n_rows), n_cols) if trial % 13 == 0 else (n_rows, 2**63 + n_cols if trial % 17 == 0 else n_cols)
+        )
+        args = (rows, cols, cost, *sizes)
+        monkeypatch.setattr(A, "association_kernels", lambda: None)
+        ref = outcome(*args)
+        monkeypatch.setattr(A, "association_kernels", lambda: kernels)
+        assert outcome(*args) == ref
+        code = 0 if not isinstance(ref, str) else 1 if "finite" in ref else 2 if "range" in ref else 3
+        if type(sizes[0]) is int and sizes[1] < 2**62 and code < 3:
+            assert kernels.pair_check(rows, cols, cost, *sizes) == code
+        seen[code] += 1
+    e = np.zeros(0, np.int64)
+    assert kernels.pair_check(e, e, np.zeros(0), 0, 0) == 0
+    assert seen[0] > 300 and seen[1] > 100 and seen[2] > 300 and seen[3] > 20

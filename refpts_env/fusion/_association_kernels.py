@@ -408,3 +408,18 @@ def dense_finish(
             out_c[k] = match[i]
             k += 1
     return k
+
+
+@njit(cache=True, error_model="numpy")
+def pair_check(
+    rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, n_rows: int, n_cols: int
+) -> int:  # pragma: no cover - compiled
+    """``assign``'s input checks in one pass: 1 where a cost is not finite (checked first, as ``assign`` does),
+    2 where an index is out of range, else 0."""
+    for e in range(cost.shape[0]):
+        if not np.isfinite(cost[e]):
+            return 1
+    for e in range(rows.shape[0]):
+        if rows[e] < 0 or rows[e] >= n_rows or cols[e] < 0 or cols[e] >= n_cols:
+            return 2
+    return 0

@@ -28,6 +28,7 @@ _EMPTY = np.zeros(0, dtype=np.int64)
 _I64, _F64 = np.dtype(np.int64), np.dtype(np.float64)
 _DENSE_MAX = 40_000  # sub-problems up to this many cells go to the dense solver
 _TINY_MAX = 12  # up to this many pairs that are not lone, plain Python (~2.5 us a pair) beats numpy calls (~45 us)
+_N_MAX = 2**62  # sizes the compiled check takes as int64 (larger ones: the numpy checks)
 _STARS_MAX = 64  # up to this many pairs not lone, the compiled classification (quadratic in them) beats numpy's
 
 
@@ -81,9 +82,16 @@ def assign(
     if rows.size == 0:
         return _EMPTY, _EMPTY
     if check:
-        if not np.all(np.isfinite(cost)):
+        kernels = association_kernels()
+        if kernels is not None and type(n_rows) is type(n_cols) is int and max(abs(n_rows), abs(n_cols)) < _N_MAX:
+            bad = kernels.pair_check(rows, cols, cost, n_rows, n_cols)  # (one pass, not five reductions)
+        else:
+            bad = 0 if np.all(np.isfinite(cost)) else 1
+            if not bad and (rows.min() < 0 or rows.max() >= n_rows or cols.min() < 0 or cols.max() >= n_cols):
+                bad = 2
+        if bad == 1:
             raise ValueError("association costs must be finite")
-        if rows.min() < 0 or rows.max() >= n_rows or cols.min() < 0 or cols.max() >= n_cols:
+        if bad == 2:
             raise ValueError("association pair index out of range")
     if method == "greedy":
         return _greedy(rows, cols, cost)
