@@ -11,6 +11,8 @@ path the same way.
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 
@@ -405,7 +407,8 @@ def test_clear_view_kernel_prunes_only_edges_out_of_reach() -> None:
 def test_compiled_clustering_equals_numpy(monkeypatch: pytest.MonkeyPatch, assignment: str) -> None:
     """cluster_leftovers with the compiled running sums, labelling and radius queries labels every leftover
     as the numpy path does: several senders seeing the same objects, sizes real for some senders only,
-    points exactly at the gate of a cluster's mean, a sender with more points than the all-pairs limit."""
+    points exactly at the gate of a cluster's mean, a sender with more points than the all-pairs limit, crowded
+    scenes whose hard parts the compiled loop's call of the association's compiled front leaves to _hungarian."""
     import refpts_env.fusion.candidates as candidates
     from refpts_env.fusion.candidates import cluster_leftovers, log_size
     from refpts_env.kernels import candidate_kernels
@@ -416,15 +419,27 @@ def test_compiled_clustering_equals_numpy(monkeypatch: pytest.MonkeyPatch, assig
     cfg = FusionConfig(assignment=assignment)
     rng = np.random.default_rng(31)
     joined = 0
+    fallbacks = Counter()  # the compiled loop's calls of _hungarian (where the compiled front declines)
+    hungarian = candidates._hungarian
+
+    def counted(*args, **kw):
+        fallbacks[kernels is not None and candidates.candidate_kernels() is kernels] += 1
+        return hungarian(*args, **kw)
+
+    monkeypatch.setattr(candidates, "_hungarian", counted)
     for trial in range(60):
         n_obj = int(rng.integers(1, [12, 150][trial % 10 == 0]))  # (one in ten: thousands of pairs)
-        objs = rng.uniform(-40, 40, (n_obj, 2))
+        spread = 2.0 if trial % 4 == 1 else 40.0  # (one in four: crowded, hard parts for the dense solver)
+        objs = rng.uniform(-spread, spread, (n_obj, 2))
         if trial % 4 == 0:
             objs = np.round(objs)  # integer grid: distances exactly at tau_d = 2 between means and points
         parts, groups = [], []
         for g in range(int(rng.integers(1, 6))):
             seen = rng.random(n_obj) < 0.7
-            xy = objs[seen] + rng.choice([0.0, 0.5, 1.0, 2.0], (int(seen.sum()), 2)) * rng.choice([0, 1], (1, 2))
+            if spread < 40.0:  # (continuous noise: near-tied blocks and larger hard parts)
+                xy = objs[seen] + rng.normal(0.0, 0.5, (int(seen.sum()), 2))
+            else:
+                xy = objs[seen] + rng.choice([0.0, 0.5, 1.0, 2.0], (int(seen.sum()), 2)) * rng.choice([0, 1], (1, 2))
             parts.append(xy)
             groups.append(np.full(len(xy), g))
         xy = np.concatenate(parts)
@@ -445,6 +460,8 @@ def test_compiled_clustering_equals_numpy(monkeypatch: pytest.MonkeyPatch, assig
         np.testing.assert_array_equal(got[0], ref[0])
         joined += left.size - ref[1]
     assert joined > 100  # points did join clusters
+    if assignment == "hungarian":  # the dense solver's problems reached the compiled loop's fallback
+        assert fallbacks[True] > 5
 
 
 def test_compiled_join_pairs_and_size_gate_equal_numpy() -> None:

@@ -17,11 +17,11 @@ from types import ModuleType
 import numpy as np
 
 from refpts_env.fusion.align import default_size
-from refpts_env.fusion.association import _hungarian, assign
+from refpts_env.fusion.association import _DENSE_MAX, _STARS_MAX, _TINY_MAX, _hungarian, assign
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_xy
 from refpts_env.fusion.plausibility import norm_exceeds
-from refpts_env.kernels import candidate_kernels, f64
+from refpts_env.kernels import association_kernels, candidate_kernels, f64
 from refpts_env.types import ObjectSet
 
 _MOVING = 0.5  # m/s; below this a velocity says nothing about heading
@@ -186,6 +186,11 @@ def _cluster_compiled(
         la = None if s_logsize is None else (f64(s_logsize[0]), f64(s_logsize[1]))
         weight, log_ratio = float(cfg.size_weight), _log_ratio(cfg.max_size_ratio)
         hungarian = cfg.assignment == "hungarian"
+        # _hungarian's compiled front called here with work arrays for all senders (not four per call).
+        front = association_kernels() if hungarian else None
+        if front is not None:
+            m_r, m_c, m_hard = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+            m_match = np.empty(n_left, np.int64)
     n_c = 0
     for lo, hi in _sender_runs(gidx, left):
         rows = left[lo:hi]
@@ -196,16 +201,27 @@ def _cluster_compiled(
                 p, sized = kernels.join_pairs(
                     rows, px_all, py_all, sums, n_c, tau, tau * tau, s_size, all_sized, ij, dd, ratio
                 )
-                i, j, cost = ij[0, :p], ij[1, :p], dd[:p]
-                if sized and la is None:  # (no log sizes for real sizes: the numpy path's error)
-                    _join_clusters(rows, i, j, cost, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
-                if sized:
+                if not sized:
+                    i, j, cost = ij[0, :p], ij[1, :p], dd[:p]
+                else:
+                    if la is None:  # (no log sizes for real sizes: the numpy path's error)
+                        pairs = ij[0, :p], ij[1, :p], dd[:p]
+                        _join_clusters(rows, *pairs, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
                     lb = np.log(ratio[: 2 * p])
                     k = kernels.size_gate(
                         rows, ij, dd, p, lb, *la, weight, log_ratio, s_size, sums[5], all_sized, out_i, out_j, out_d
                     )
                     i, j, cost = out_i[:k], out_j[:k], out_d[:k]
-                if i.size and hungarian:  # (assign's checks are moot: distinct, valid pairs of our own)
+                if i.size and front is not None:  # _hungarian's first step; where it needs more, _hungarian
+                    n_r = rows.size
+                    k = front.few_matching(
+                        i, j, cost, n_r, n_c, True, _TINY_MAX, _STARS_MAX, _DENSE_MAX, m_match[:n_r], m_hard, m_r, m_c
+                    )
+                    if k >= 0:
+                        r, c = m_r[:k], m_c[:k]
+                    else:
+                        r, c = _hungarian(i, j, cost, n_r, n_c, distinct=True, by_index=True)
+                elif i.size and hungarian:  # (assign's checks are moot: distinct, valid pairs of our own)
                     r, c = _hungarian(i, j, cost, rows.size, n_c, distinct=True, by_index=True)
                 elif i.size:
                     r, c = assign(i, j, cost, rows.size, n_c, cfg.assignment, check=False, ties="index")
