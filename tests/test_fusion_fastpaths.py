@@ -739,3 +739,71 @@ def test_compiled_evidence_equals_the_three_tests(monkeypatch: pytest.MonkeyPatc
         kinds["near"] += int(near.sum())
         kinds["none_in_range"] += not ok.any()
     assert all(v > 5 for v in kinds.values()), kinds
+
+
+def test_compiled_append_kept_equals_take_and_concat(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Step 5's compiled gather and append (``append_kept``) gives the numpy path's result bit for bit: every
+    field (gt_id and source included), flag, support and stats counter; nothing kept, everything kept, no ego
+    rows, points exactly on the region's boundary, line-of-sight on and off, ego queries of the candidates'
+    width or another (dropped, as ObjectSet.concat does), NaN velocities carried as they are."""
+    import refpts_env.fusion.refpts as refpts
+    from refpts_env.fusion.result import FusionStats
+    from refpts_env.kernels import candidate_kernels
+
+    kernels = candidate_kernels()
+    if kernels is None:
+        pytest.skip("numba not installed: only the numpy path runs")
+    rng = np.random.default_rng(53)
+    kinds = Counter()
+    for trial in range(300):
+        n_own, k = int(rng.integers(0, 8)), int(rng.integers(1, 12))
+        los = trial % 3 != 0
+        cfg = FusionConfig(plausibility=PlausibilityConfig(check_line_of_sight=los))
+        fus = RefPtsFusion(cfg, 2)
+        ego = _objs(rng, n_own, 30.0).updated(
+            source=np.full(n_own, 2, np.int16), gt_id=rng.integers(-1, 50, n_own), age=rng.uniform(0, 0.2, n_own)
+        )
+        side = [5.0, 30.0, 200.0][trial % 3]  # all kept, some, none
+        c_obj = _objs(rng, k, side).updated(
+            source=rng.integers(0, 9, k).astype(np.int16), gt_id=rng.integers(-1, 50, k)
+        )
+        if trial % 7 == 0:  # exactly on the region's boundary
+            c_obj.pos[0, :2] = (50.0, 0.0)
+        if trial % 11 == 0:
+            c_obj.vel[0, 0] = np.nan
+        q_width = [None, 4, 6][trial % 3 if trial % 5 == 0 else 0]
+        if q_width is not None:
+            ego = ego.updated(query=rng.normal(size=(n_own, q_width)).astype(np.float32))
+        cand = (
+            c_obj,
+            rng.random(k) < 0.5,
+            rng.random(k) < 0.5,
+            rng.integers(1, 4, k),
+            rng.normal(size=(k, 4)).astype(np.float32),
+        )
+        has_vel, support = rng.random(n_own) < 0.5, rng.integers(1, 4, n_own)
+        region = VisibleRegion(range_m=50.0)
+        view = EgoView(region, ego, Pose(0.0, 0.0, 0.0), (), cfg.plausibility) if los else None
+        out = []
+        for compiled in (True, False):
+            monkeypatch.setattr(refpts, "candidate_kernels", (lambda: kernels) if compiled else (lambda: None))
+            st = FusionStats(n_own=n_own)
+            out.append(fus._add_candidates(ego, has_vel.copy(), support.copy(), cand, region, view, st))
+        got, ref = out
+        for name in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source", "age"):
+            a, b = getattr(got.objects, name), getattr(ref.objects, name)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+        assert (got.objects.query is None) == (ref.objects.query is None)
+        if ref.objects.query is not None:
+            np.testing.assert_array_equal(got.objects.query, ref.objects.query)
+        for a, b in ((got.has_vel, ref.has_vel), (got.has_size, ref.has_size), (got.from_v2v, ref.from_v2v)):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+        assert got.support.dtype == ref.support.dtype
+        np.testing.assert_array_equal(got.support, ref.support)
+        assert got.stats.as_dict() == ref.stats.as_dict()
+        n_add = len(ref.objects) - n_own
+        kinds["none" if n_add == 0 else "all" if n_add == k else "some"] += 1
+        kinds["query"] += ref.objects.query is not None
+    assert min(kinds["none"], kinds["all"], kinds["some"]) > 30 and kinds["query"] > 5

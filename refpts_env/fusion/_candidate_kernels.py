@@ -271,3 +271,87 @@ def pair_gate(
         out_d[k] = c
         k += 1
     return k
+
+
+@njit(cache=True, error_model="numpy")
+def _rows_2d(e: np.ndarray, c: np.ndarray, kept: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``np.concatenate([e, c[kept]])`` for 2-D arrays of one dtype and width (copies, no arithmetic)."""
+    n, w = e.shape
+    out = np.empty((n + kept.shape[0], w), e.dtype)
+    for r in range(n):
+        for q in range(w):
+            out[r, q] = e[r, q]
+    for t in range(kept.shape[0]):
+        for q in range(w):
+            out[n + t, q] = c[kept[t], q]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _rows_1d(e: np.ndarray, c: np.ndarray, kept: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``np.concatenate([e, c[kept]])`` for 1-D arrays of one dtype."""
+    n = e.shape[0]
+    out = np.empty(n + kept.shape[0], e.dtype)
+    for r in range(n):
+        out[r] = e[r]
+    for t in range(kept.shape[0]):
+        out[n + t] = c[kept[t]]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def append_kept(
+    e_pos: np.ndarray,
+    e_vel: np.ndarray,
+    e_size: np.ndarray,
+    e_yaw: np.ndarray,
+    e_score: np.ndarray,
+    e_cls: np.ndarray,
+    e_gt: np.ndarray,
+    e_src: np.ndarray,
+    e_age: np.ndarray,
+    e_hv: np.ndarray,
+    e_sup: np.ndarray,
+    c_pos: np.ndarray,
+    c_vel: np.ndarray,
+    c_size: np.ndarray,
+    c_yaw: np.ndarray,
+    c_score: np.ndarray,
+    c_cls: np.ndarray,
+    c_gt: np.ndarray,
+    c_src: np.ndarray,
+    c_age: np.ndarray,
+    c_hv: np.ndarray,
+    c_hs: np.ndarray,
+    c_sup: np.ndarray,
+    kept: np.ndarray,
+) -> tuple[np.ndarray, ...]:  # pragma: no cover - compiled
+    """Step 5's result rows: the ego part's rows, then the kept candidates' (``RefPtsFusion._add_candidates``'
+    ``take`` and ``ObjectSet.concat`` / ``np.concatenate`` of every field and flag, in one pass).
+
+    Returns ``(pos, vel, size, yaw, score, cls, gt_id, source, age, has_vel, has_size, from_v2v, support)``.
+    """
+    n = e_pos.shape[0]
+    m = n + kept.shape[0]
+    has_size = np.empty(m, np.bool_)
+    from_v2v = np.empty(m, np.bool_)
+    has_size[:n] = True
+    from_v2v[:n] = False
+    for t in range(kept.shape[0]):
+        has_size[n + t] = c_hs[kept[t]]
+        from_v2v[n + t] = True
+    return (
+        _rows_2d(e_pos, c_pos, kept),
+        _rows_2d(e_vel, c_vel, kept),
+        _rows_2d(e_size, c_size, kept),
+        _rows_1d(e_yaw, c_yaw, kept),
+        _rows_1d(e_score, c_score, kept),
+        _rows_1d(e_cls, c_cls, kept),
+        _rows_1d(e_gt, c_gt, kept),
+        _rows_1d(e_src, c_src, kept),
+        _rows_1d(e_age, c_age, kept),
+        _rows_1d(e_hv, c_hv, kept),
+        has_size,
+        from_v2v,
+        _rows_1d(e_sup, c_sup, kept),
+    )

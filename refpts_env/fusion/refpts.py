@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
+from types import ModuleType
 
 import numpy as np
 
@@ -126,6 +127,48 @@ def gate_pairs(
         if not keep.all():
             i, j, cost = i[keep], j[keep], cost[keep]
     return i, j, cost
+
+
+def _appended(
+    kernels: ModuleType,
+    ego_part: ObjectSet,
+    has_vel: np.ndarray,
+    support: np.ndarray,
+    cand: tuple[ObjectSet, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    kept: np.ndarray,
+    st: FusionStats,
+) -> FusionResult:
+    """The end of ``RefPtsFusion._add_candidates``: the kept candidates' rows gathered and appended to the ego
+    part's, every field and flag in one compiled pass (``append_kept``) instead of a ``take`` and
+    ``ObjectSet.concat``; queries as ``ObjectSet.concat`` keeps them (numpy)."""
+    c_obj, c_vel, c_size, c_support, c_query = cand
+    e, c = ego_part, c_obj
+    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = kernels.append_kept(
+        e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age, has_vel, support,
+        c.pos, c.vel, c.size, c.yaw, c.score, c.cls, c.gt_id, c.source, c.age, c_vel, c_size, c_support, kept,
+    )  # fmt: skip
+    n_own = len(e)
+    st.n_merged = int(sup[n_own:].sum()) - st.n_added
+    query = None
+    if e.query is not None:
+        add_q = c_query.take(kept, axis=0)
+        if e.query.shape[1] == add_q.shape[1]:  # (ObjectSet.concat's rule)
+            query = np.concatenate([e.query, add_q])
+    objects = ObjectSet.from_canonical(
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": size,
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": query,
+            "gt_id": gt_id,
+            "source": source,
+            "age": age,
+        }
+    )
+    return FusionResult(objects, hv, hs, v2v, sup, st)
 
 
 def _above(res: FusionResult, min_score: float) -> FusionResult:
@@ -487,6 +530,15 @@ class RefPtsFusion:
             keep_c &= ~blocked
         kept = keep_c.nonzero()[0]
         st.n_added = int(kept.size)
+        kernels = candidate_kernels()
+        if (
+            kernels is not None
+            and has_vel.dtype == c_vel.dtype
+            and support.dtype == c_support.dtype
+            and c_size.dtype == bool
+        ):
+            # (both sets canonical, as this package builds them: every field's dtype and width agree)
+            return _appended(kernels, ego_part, has_vel, support, cand, kept, st)
         if kept.size < len(c_obj):  # (all kept, the usual case: no row gathers)
             c_obj, c_vel, c_size, c_support, c_query = (
                 c_obj.take(kept),
