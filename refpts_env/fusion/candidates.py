@@ -16,8 +16,9 @@ from types import ModuleType
 
 import numpy as np
 
+from refpts_env.fusion import association
 from refpts_env.fusion.align import default_size
-from refpts_env.fusion.association import _DENSE_MAX, _STARS_MAX, _TINY_MAX, _hungarian, assign
+from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_xy
 from refpts_env.fusion.plausibility import norm_exceeds
@@ -191,6 +192,7 @@ def _cluster_compiled(
         if front is not None:
             m_r, m_c, m_hard = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
             m_match = np.empty(n_left, np.int64)
+            limits = association._TINY_MAX, association._STARS_MAX, association._DENSE_MAX  # (as _hungarian reads them)
     n_c = 0
     for lo, hi in _sender_runs(gidx, left):
         rows = left[lo:hi]
@@ -214,9 +216,7 @@ def _cluster_compiled(
                     i, j, cost = out_i[:k], out_j[:k], out_d[:k]
                 if i.size and front is not None:  # _hungarian's first step; where it needs more, _hungarian
                     n_r = rows.size
-                    k = front.few_matching(
-                        i, j, cost, n_r, n_c, True, _TINY_MAX, _STARS_MAX, _DENSE_MAX, m_match[:n_r], m_hard, m_r, m_c
-                    )
+                    k = front.few_matching(i, j, cost, n_r, n_c, True, *limits, m_match[:n_r], m_hard, m_r, m_c)
                     if k >= 0:
                         r, c = m_r[:k], m_c[:k]
                     else:
