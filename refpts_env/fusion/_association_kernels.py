@@ -5,7 +5,8 @@ When every gated pair is a lone pair (its row and its column have no other pair)
 or greedy, is every pair: this kernel recognises that case from the degrees, as the numpy path does, and
 returns the pairs sorted by row (``tests/test_association.py`` compares them). :func:`few_matching` does that
 and, for a few pairs that are not lone, ``_hungarian_few``'s stars and 2 x 2 blocks in the same call (the
-Hungarian path's common cases in one kernel call instead of three and ~25 numpy calls).
+Hungarian path's common cases in one kernel call instead of three and ~25 numpy calls). :func:`pair_check` is
+``assign``'s input check (finite costs, indices in range) in one pass.
 """
 
 from __future__ import annotations

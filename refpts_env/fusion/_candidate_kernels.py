@@ -6,7 +6,8 @@ order from zero (as ``np.bincount`` with weights adds), means by the float count
 order (``np.maximum.at`` / ``np.multiply.at``), and the first highest-scoring member of each cluster
 (``tests/test_fusion_fastpaths.py`` compares them). The clustering's kernels (:func:`join_pairs`,
 :func:`size_gate`, :func:`commit`) and step 3's pair gate (:func:`pair_gate`) do the numpy code's element
-operations in its order too; the logs they need come in computed by numpy.
+operations in its order too; the logs they need come in computed by numpy. :func:`append_kept` (step 5's
+gather and append of the kept candidates) only copies.
 """
 
 from __future__ import annotations
