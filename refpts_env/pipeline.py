@@ -385,7 +385,8 @@ class FramePipeline:
 
     def _report_rows(self, report: ChannelReport, alive: np.ndarray) -> tuple[Any, ...]:
         """What :meth:`_comm_counters` reads of the frame, once per frame: the report's per-link matrices and
-        per-agent vectors as (nested) lists, and the payload bytes the live agents offered."""
+        per-agent vectors as (nested) lists, the payload bytes the live agents offered, and every agent's
+        channel summary and delivery ratios by distance."""
         offered = self._offered
         return (
             report.packets_delivered.tolist(),
@@ -398,6 +399,8 @@ class FramePipeline:
             report.airtime_s.tolist(),
             offered.tolist(),
             int(offered[alive].sum()),
+            report.agent_summaries(),
+            report.pdrs_by_distance(),
         )
 
     def _comm_counters(
@@ -420,10 +423,12 @@ class FramePipeline:
         only for the agents that run a joint detection.
         """
         names = self._names
-        c = dict(report.agent_summary(i))
+        pd, bd, lo, ex, oor, aoi, busy, airtime, offered, offered_alive, summaries, pdrs = rows or self._report_rows(
+            report, alive
+        )
+        c = summaries[i]  # (a fresh dict per agent and frame: agent_summary(i)'s entries)
         rx = self.receivers[i]
         c["rejected_total"] = 0 if rx is None else int(rx.rejected)  # send-only: it checks nothing
-        pd, bd, lo, ex, oor, aoi, busy, airtime, offered, offered_alive = rows or self._report_rows(report, alive)
         pd, bd, lo, ex, oor, aoi = pd[i], bd[i], lo[i], ex[i], oor[i], aoi[i]
         # (int() and float() of the list items: the values int() and float() of the array items were)
         c["links"] = {
@@ -440,7 +445,7 @@ class FramePipeline:
         }
         c["channel_busy_ratio"] = float(busy[i])
         c["airtime_s"] = float(airtime[i])
-        c["pdr_by_distance"] = report.pdr_by_distance(i)
+        c["pdr_by_distance"] = pdrs[i]
         due = int(offered_alive - (offered[i] if alive[i] else 0))
         c["payload_bytes_due"] = due
         c["payload_bytes_in_time"] = int(in_time[i])

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -26,6 +27,9 @@ from conftest import assert_identical
 from test_perception import make_world
 
 from refpts_env import observation
+from refpts_env.comm.codec import Codec, CodecConfig
+from refpts_env.comm.receiver import Receiver
+from refpts_env.comm.report import ChannelReport
 from refpts_env.control import DISCRETE_ACTIONS
 from refpts_env.env import RefPtsParallelEnv
 from refpts_env.frame import AgentFrame, FrameRecord
@@ -397,3 +401,82 @@ def test_plain_int_actions_decode_as_the_control_does() -> None:
     for k in range(len(DISCRETE_ACTIONS)):
         assert_identical(env._discrete[k], ctl.decode(k))
         assert_identical(env._discrete[np.int64(k)], ctl.decode(np.int64(k)))
+
+
+def _random_report(rng: np.random.Generator, a: int, n_bins: int, p_finite: float) -> ChannelReport:
+    """A channel report of ``a`` agents with random counts; AoI finite with probability ``p_finite``."""
+
+    def counts(*shape: int) -> np.ndarray:
+        return rng.integers(0, 4, shape) * (rng.random(shape) < 0.6)  # many zeros: nothing tried, nothing lost
+
+    aoi = rng.random((a, a)) * 10.0 ** rng.integers(-3, 3, (a, a)).astype(float)
+    aoi[rng.random((a, a)) >= p_finite] = np.inf
+    aoi[rng.random((a, a)) < 0.05] = np.nan  # (not a channel's AoI, but left out like inf)
+    aoi[rng.random((a, a)) < 0.05] = 0.0
+    edges = tuple(float(x) for x in np.cumsum(rng.choice([12.5, 50.0, 100.0], n_bins + 1)) - 12.5)
+    tried = counts(a, n_bins)
+    return ChannelReport(
+        t_start=0.0,
+        t_end=0.2,
+        packets_offered=counts(a),
+        bytes_offered=counts(a) * 700,
+        packets_sent=counts(a),
+        bytes_sent=counts(a) * 745,
+        dropped_queue=counts(a),
+        dropped_expired_tx=counts(a),
+        packets_delivered=counts(a, a),
+        bytes_delivered=counts(a, a) * 700,
+        dropped_loss=counts(a, a),
+        dropped_expired=counts(a, a),
+        dropped_out_of_range=counts(a, a),
+        aoi=aoi,
+        pdr_bin_edges_m=edges,
+        link_tried=tried,
+        link_ok=np.minimum(tried, counts(a, n_bins)),
+    )
+
+
+@pytest.mark.parametrize("a", [0, 1, 2, 4, 7, 8, 9, 13])
+def test_report_summaries_of_every_agent_equal_the_per_agent_ones(a: int) -> None:
+    """``agent_summaries`` / ``pdrs_by_distance`` vs ``agent_summary(i)`` / ``pdr_by_distance(i)``: the same
+    values bit for bit and the same pickled bytes (the digest pickles the infos), AoI columns with 0 to ``a``
+    finite entries (numpy's mean switches to pairwise sums at 8)."""
+    rng = np.random.default_rng(a)
+    for trial in range(60):
+        rep = _random_report(rng, a, int(rng.integers(0, 5)), float(rng.choice([0.0, 0.5, 0.9, 1.0])))
+        want = [rep.agent_summary(i) for i in range(a)]
+        got = rep.agent_summaries()
+        assert_identical(got, want, f"trial {trial}")
+        assert pickle.dumps(got) == pickle.dumps(want)
+        pdr_want = [rep.pdr_by_distance(i) for i in range(a)]
+        pdr_got = rep.pdrs_by_distance()
+        assert_identical(pdr_got, pdr_want, f"trial {trial}")
+        assert pickle.dumps(pdr_got) == pickle.dumps(pdr_want)
+
+
+def test_report_summaries_of_other_shapes_and_dtypes_are_the_per_agent_ones() -> None:
+    """Float counts, a float32 AoI or a bin table of another width: each agent summarized on its own."""
+    rng = np.random.default_rng(11)
+    rep = _random_report(rng, 3, 2, 0.8)
+    for other in (
+        dataclasses.replace(rep, packets_delivered=rep.packets_delivered + 0.25, bytes_sent=rep.bytes_sent * 1.5),
+        dataclasses.replace(rep, aoi=rep.aoi.astype(np.float32)),
+        dataclasses.replace(rep, link_tried=rep.link_tried.astype(float) + 0.5),
+    ):
+        assert_identical(other.agent_summaries(), [other.agent_summary(i) for i in range(3)])
+        assert_identical(other.pdrs_by_distance(), [other.pdr_by_distance(i) for i in range(3)])
+    narrow = dataclasses.replace(rep, link_tried=rep.link_tried[:, :1], link_ok=rep.link_ok[:, :1])
+    with pytest.raises(IndexError):
+        narrow.pdr_by_distance(0)
+    with pytest.raises(IndexError):
+        narrow.pdrs_by_distance()
+    empty = dataclasses.replace(rep, link_tried=np.zeros((0, 0), np.int64), link_ok=np.zeros((0, 0), np.int64))
+    assert empty.pdrs_by_distance() == [{}, {}, {}] == [empty.pdr_by_distance(i) for i in range(3)]
+
+
+def test_receiver_rejected_totals_every_reason_but_accepted() -> None:
+    rx = Receiver(Codec(CodecConfig()))
+    assert rx.rejected == 0
+    rx.counts.update(accepted=5, checksum=2, replay=3)
+    rx.counts["a_reason_added_later"] = 4
+    assert rx.rejected == 9

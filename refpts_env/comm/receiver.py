@@ -254,7 +254,8 @@ class Receiver:
     @property
     def rejected(self) -> int:
         """Total rejected packets, all reasons."""
-        return sum(v for k, v in self.counts.items() if k != "accepted")
+        c = self.counts
+        return sum(c.values()) - c.get("accepted", 0)  # (integer counts: the same total)
 
 
 def merge_fragments(messages: Sequence[RefPtsMessage]) -> RefPtsMessage:

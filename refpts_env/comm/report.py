@@ -109,6 +109,79 @@ class ChannelReport:
             out["delivery_ratio"] = d / tried
         return out
 
+    def agent_summaries(self) -> list[dict[str, float | int]]:
+        """:meth:`agent_summary` of every agent (index ``i`` is agent ``i``'s), in one pass over the report.
+
+        The counts are the same integer sums; ``aoi_mean_s`` is the mean of the finite entries of the agent's
+        column summed in row order, which is numpy's own order of :meth:`agent_summary`'s ``mean`` for up to 7
+        values (its pairwise summation starts at 8): a column with more finite entries takes that ``mean``.
+        A report of other shapes or non-integer counts is summarized per agent.
+        """
+        a = len(self.packets_offered)
+        mats = (
+            self.packets_delivered,
+            self.bytes_delivered,
+            self.dropped_loss,
+            self.dropped_expired,
+            self.dropped_out_of_range,
+        )
+        vecs = (
+            self.packets_offered,
+            self.bytes_offered,
+            self.packets_sent,
+            self.bytes_sent,
+            self.dropped_queue,
+            self.dropped_expired_tx,
+        )
+        if (
+            self.aoi.shape != (a, a)
+            or self.aoi.dtype != np.float64
+            or any(m.shape != (a, a) or m.dtype.kind not in "iu" for m in mats)
+            or any(v.shape != (a,) or v.dtype.kind not in "iu" for v in vecs)
+        ):
+            return [self.agent_summary(i) for i in range(a)]
+        # On lists: a handful of agents' rows cost less as Python int sums than as numpy reductions (integer
+        # sums: any grouping gives the same counts, the ints int() gave).
+        d, bdel, lost, exp, out_r = ([sum(r) for r in m.tolist()] for m in mats)
+        rx_p, rx_b = ([sum(c) for c in zip(*m.tolist(), strict=True)] for m in mats[:2])
+        off_p, off_b, sent_p, sent_b, queue, exp_tx = (v.tolist() for v in vecs)
+        aoi_cols = list(zip(*self.aoi.tolist(), strict=True))
+        out: list[dict[str, float | int]] = []
+        for i in range(a):
+            fin = [x for x in aoi_cols[i] if math.isfinite(x)]
+            n = len(fin)
+            if n == 0:
+                aoi_mean = math.inf
+            elif n <= 7:
+                acc = 0.0
+                for x in fin:  # numpy's order for up to 7 values (not sum(): Python 3.12 compensates)
+                    acc += x
+                aoi_mean = acc / n  # (the float64 division numpy's mean does)
+            else:
+                col = self.aoi[:, i]
+                aoi_mean = float(col[np.isfinite(col)].mean())
+            di = d[i]
+            tried = di + lost[i] + exp[i]
+            s: dict[str, float | int] = {
+                "packets_offered": off_p[i],
+                "bytes_offered": off_b[i],
+                "packets_sent": sent_p[i],
+                "bytes_sent": sent_b[i],
+                "packets_delivered": di,
+                "bytes_delivered": bdel[i],
+                "packets_lost": lost[i],
+                "dropped_queue": queue[i],
+                "dropped_expired": exp[i] + exp_tx[i],
+                "dropped_out_of_range": out_r[i],
+                "packets_received": rx_p[i],
+                "bytes_received": rx_b[i],
+                "aoi_mean_s": aoi_mean,
+            }
+            if tried:
+                s["delivery_ratio"] = di / tried
+            out.append(s)
+        return out
+
     def as_dict(self) -> dict[str, float | int]:
         """Scalar totals for the env's ``infos`` (bytes, packets, drops by cause, delivery ratio, AoI)."""
         finite = self.aoi[np.isfinite(self.aoi)]
@@ -136,6 +209,29 @@ class ChannelReport:
             n = int(self.link_tried[i, b]) if self.link_tried.size else 0
             if n:
                 out[f"{e[b]:g}-{e[b + 1]:g}"] = int(self.link_ok[i, b]) / n
+        return out
+
+    def pdrs_by_distance(self) -> list[dict[str, float]]:
+        """:meth:`pdr_by_distance` of every agent (index ``i`` is agent ``i``'s), the bin labels formed once."""
+        a = len(self.packets_offered)
+        e = self.pdr_bin_edges_m
+        nb = len(e) - 1
+        if nb <= 0 or not self.link_tried.size:
+            return [{} for _ in range(a)]
+        if self.link_tried.shape != (a, nb) or self.link_ok.shape != (a, nb):
+            return [self.pdr_by_distance(i) for i in range(a)]
+        # Each label a new string per agent, as pdr_by_distance makes them: a pickle of the infos stores a
+        # string object met twice as a reference to the first, so shared labels would change its bytes.
+        edges = [(f"{e[b]:g}", f"{e[b + 1]:g}") for b in range(nb)]
+        tried, ok = self.link_tried.tolist(), self.link_ok.tolist()
+        out: list[dict[str, float]] = []
+        for ti, oi in zip(tried, ok, strict=True):
+            row: dict[str, float] = {}
+            for (lo, hi), t, k in zip(edges, ti, oi, strict=True):
+                n = int(t)
+                if n:
+                    row[f"{lo}-{hi}"] = int(k) / n
+            out.append(row)
         return out
 
 
