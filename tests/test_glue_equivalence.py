@@ -480,3 +480,27 @@ def test_receiver_rejected_totals_every_reason_but_accepted() -> None:
     rx.counts.update(accepted=5, checksum=2, replay=3)
     rx.counts["a_reason_added_later"] = 4
     assert rx.rejected == 9
+
+
+def test_detection_counter_with_the_kernel_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``DetectionCounter`` over many frames (some with no match, no prediction or no ground truth), the greedy
+    kernel filling the matched distances vs the numpy path: the same counts, error sum and summary."""
+    from refpts_env.metrics.detection import DetectionCounter
+
+    rng = np.random.default_rng(23)
+    frames = []
+    for _ in range(300):
+        n_p, n_g = int(rng.integers(0, 12)), int(rng.integers(0, 12))
+        pred = (rng.normal(0.0, 5.0, (n_p, 2)) * 2).round() / 2
+        frames.append((pred, rng.choice([0.3, 0.6, 0.9], n_p), rng.normal(0.0, 5.0, (n_g, 2)) + 30.0 * (n_g % 3 == 0)))
+
+    def run() -> tuple[dict[str, float], float]:
+        c = DetectionCounter()
+        for f in frames:
+            c.add(*f)
+        return c.summary(), c._err_sum
+
+    fast = run()
+    monkeypatch.setattr(detection, "metrics_kernels", lambda: None)
+    assert fast[0]["tp"] > 200 and fast[0]["fn"] > 200
+    assert_identical(fast, run())

@@ -65,10 +65,11 @@ def lead_ttc(
 
 @njit(cache=True, error_model="numpy")
 def greedy_match(
-    d: np.ndarray, dist_th: float, order: np.ndarray, gt_of_pred: np.ndarray
+    d: np.ndarray, dist_th: float, order: np.ndarray, gt_of_pred: np.ndarray, dist: np.ndarray
 ) -> None:  # pragma: no cover - compiled
     """``match_frame``'s greedy loop: in ``order``, each prediction takes the nearest free ground truth
-    closer than ``dist_th`` (the first on ties) into ``gt_of_pred`` (-1 stays where none is left)."""
+    closer than ``dist_th`` (the first on ties) into ``gt_of_pred`` and its distance into ``dist`` (-1 and
+    the NaN stay where none is left)."""
     n_g = d.shape[1]
     taken = np.zeros(n_g, np.bool_)
     for i in order:
@@ -80,4 +81,5 @@ def greedy_match(
                 j_best, d_best = j, v
         if j_best >= 0:
             gt_of_pred[i] = j_best
+            dist[i] = d_best  # d[i, j_best], copied
             taken[j_best] = True

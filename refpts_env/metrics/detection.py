@@ -101,9 +101,8 @@ def match_frame(
         order = np.lexsort((np.arange(n_p), pred_score))[::-1]
         kernels = metrics_kernels()
         if kernels is not None and d.dtype == np.float64:
-            kernels.greedy_match(d, float(dist_th), order, gt_of_pred)  # the loop below, compiled
-            hit = gt_of_pred >= 0
-            dist[hit] = d[np.flatnonzero(hit), gt_of_pred[hit]]
+            # The loop below, compiled; it also copies the matched distances into dist.
+            kernels.greedy_match(d, float(dist_th), order, gt_of_pred, dist)
             return gt_of_pred, dist
         # Candidate distances, inf where a pair cannot match; a taken ground truth's column becomes inf.
         cand = np.where(ok, d, np.inf)
@@ -167,11 +166,11 @@ class DetectionCounter:
             raise DetectionMetricError(f"pred_score must be {p.shape[0]} finite values, got shape {s.shape}")
         if (pred_cls is None) != (gt_cls is None):
             raise DetectionMetricError("give both pred_cls and gt_cls, or neither")
-        gt_of_pred = np.full(p.shape[0], -1, np.int64)
-        dist = np.full(p.shape[0], np.nan)
         if pred_cls is None:
             gt_of_pred, dist = match_frame(p, s, g, self.cfg.dist_th, self.cfg.method)
         else:
+            gt_of_pred = np.full(p.shape[0], -1, np.int64)
+            dist = np.full(p.shape[0], np.nan)
             pc = np.asarray(pred_cls).reshape(-1)
             gc = np.asarray(gt_cls).reshape(-1)
             if pc.shape[0] != p.shape[0] or gc.shape[0] != g.shape[0]:
@@ -189,7 +188,8 @@ class DetectionCounter:
         self.fp += p.shape[0] - n_tp
         self.fn += g.shape[0] - n_tp
         self.frames += 1
-        self._err_sum += float(np.sum(dist[hit]))
+        if n_tp:  # (no match adds a sum of nothing, 0.0: a no-op, the sum of distances is never -0.0)
+            self._err_sum += float(dist[hit].sum())
         self._scores.append(s)
         self._is_tp.append(hit)
 
