@@ -185,20 +185,26 @@ def ego_vector(record: FrameRecord, i: int) -> np.ndarray:
     world = record.world
     ag = world.agents
     row = int(world.agent_rows[i])
-    ego = np.zeros(len(EGO_FEATURES), np.float32)
-    ego[EGO["speed"]] = float(np.hypot(*world.vel[row]))
-    ego[EGO["accel"]] = record.agents[i].accel
-    ego[EGO["lane_index"]] = ag.lane_index[i]
-    ego[EGO["num_lanes"]] = ag.num_lanes[i]
-    ego[EGO["lane_width"]] = ag.lane_width[i]
-    ego[EGO["lateral_offset"]] = ag.lateral_offset[i]
-    ego[EGO["heading_error"]] = ag.heading_error[i]
-    ego[EGO["dist_to_junction"]] = min(float(ag.dist_to_junction[i]), JUNCTION_NONE)
-    ego[EGO["speed_limit"]] = ag.speed_limit[i]
-    ego[EGO["on_road"]] = float(bool(ag.on_road[i]))
-    ego[EGO["length"]] = world.size[row, 0]
-    ego[EGO["width"]] = world.size[row, 1]
-    return ego
+    vel, size = world.vel[row], world.size[row]
+    # In EGO_FEATURES order, one float32 array made from the list: each item converted to float32 as an item
+    # assignment converts it (numpy packs both ways alike), without a dozen item assignments.
+    return np.array(
+        [
+            float(np.hypot(vel[0], vel[1])),
+            record.agents[i].accel,
+            ag.lane_index[i],
+            ag.num_lanes[i],
+            ag.lane_width[i],
+            ag.lateral_offset[i],
+            ag.heading_error[i],
+            min(float(ag.dist_to_junction[i]), JUNCTION_NONE),
+            ag.speed_limit[i],
+            float(bool(ag.on_road[i])),
+            size[0],
+            size[1],
+        ],
+        np.float32,
+    )
 
 
 def object_table(

@@ -262,34 +262,32 @@ class FramePipeline:
     ) -> list[tuple[RefPtsMessage, ...]]:
         """Every alive agent selects what to share and puts its packets on the channel."""
         ch = self.channel
-        senders = int(alive.sum())
+        live = alive.tolist()
+        senders = max(sum(live), 1)
         sent: list[tuple[RefPtsMessage, ...]] = []
-        self._offered = np.zeros(self.n, np.int64)
+        offered = [0] * self.n  # (Python ints, one array at the end: no numpy scalar updates per message)
         self._frame_ts: list[set[float]] = [set() for _ in range(self.n)]
+        ch_cfg, frame_dt = self.cfg.comm.channel, self.cfg.frame_dt
         for i in range(self.n):
-            if not alive[i]:
+            if not live[i]:
                 sent.append(())
                 continue
-            budget = self.policies[i].estimate_budget(
-                self.cfg.comm.channel, max(senders, 1), self.cfg.frame_dt, ch.recent_delivery_ratio(i)
-            )
+            budget = self.policies[i].estimate_budget(ch_cfg, senders, frame_dt, ch.recent_delivery_ratio(i))
             msgs = []
+            seq = int(self.seq[i])
             for fields, objs in self.policies[i].select(dets[i], budget):
                 msg = RefPtsMessage(
-                    i,
-                    int(self.seq[i]) & 0xFFFFFFFF,
-                    max(0.0, t - float(objs.age.max(initial=0.0))),
-                    believed[i],
-                    fields,
-                    objs,
+                    i, seq & 0xFFFFFFFF, max(0.0, t - float(objs.age.max(initial=0.0))), believed[i], fields, objs
                 )
-                self.seq[i] += 1
+                seq += 1
+                self.seq[i] = seq
                 packets = self.codec.encode(msg, self.credentials[i].signer, now=t)
                 ch.send(t, i, packets, measured_at=msg.timestamp)
-                self._offered[i] += sum(len(p) for p in packets)
+                offered[i] += sum(len(p) for p in packets)
                 self._frame_ts[i].add(msg.timestamp)
                 msgs.append(msg)
             sent.append(tuple(msgs))
+        self._offered = np.array(offered, np.int64)
         return sent
 
     def _send_payloads(self, alive: np.ndarray, dets: list[ObjectSet | None], t: float) -> None:
@@ -344,11 +342,13 @@ class FramePipeline:
         """Receivers accept their packets at time ``now``; (A,) bytes of this frame's messages each got in time."""
         n = self.n
         inbox: list[list[bytes]] = [[] for _ in range(n)]
-        in_time = np.zeros(n, np.int64)
+        got = [0] * n  # (Python ints, one array at the end)
+        frame_ts = self._frame_ts
         for d in deliveries:
             inbox[d.dst].append(d.packet)
-            if d.measured_at in self._frame_ts[d.src]:
-                in_time[d.dst] += len(d.packet)
+            if d.measured_at in frame_ts[d.src]:
+                got[d.dst] += len(d.packet)
+        in_time = np.array(got, np.int64)
         for j in range(n):
             rx = self.receivers[j]
             if not inbox[j] or rx is None:  # a send-only agent's radio got them; nobody decodes them

@@ -504,3 +504,64 @@ def test_detection_counter_with_the_kernel_equals_the_numpy_path(monkeypatch: py
     monkeypatch.setattr(detection, "metrics_kernels", lambda: None)
     assert fast[0]["tp"] > 200 and fast[0]["fn"] > 200
     assert_identical(fast, run())
+
+
+def _ref_ego_vector(record: FrameRecord, i: int) -> np.ndarray:
+    """``ego_vector`` as it was before issue 13's second round (one item assignment per feature)."""
+    world = record.world
+    ag = world.agents
+    row = int(world.agent_rows[i])
+    ego = np.zeros(len(observation.EGO_FEATURES), np.float32)
+    e = observation.EGO
+    ego[e["speed"]] = float(np.hypot(*world.vel[row]))
+    ego[e["accel"]] = record.agents[i].accel
+    ego[e["lane_index"]] = ag.lane_index[i]
+    ego[e["num_lanes"]] = ag.num_lanes[i]
+    ego[e["lane_width"]] = ag.lane_width[i]
+    ego[e["lateral_offset"]] = ag.lateral_offset[i]
+    ego[e["heading_error"]] = ag.heading_error[i]
+    ego[e["dist_to_junction"]] = min(float(ag.dist_to_junction[i]), observation.JUNCTION_NONE)
+    ego[e["speed_limit"]] = ag.speed_limit[i]
+    ego[e["on_road"]] = float(bool(ag.on_road[i]))
+    ego[e["length"]] = world.size[row, 0]
+    ego[e["width"]] = world.size[row, 1]
+    return ego
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # float32 overflow of the huge edge values, as in the reference
+def test_ego_vector_is_bit_identical_to_the_reference() -> None:
+    """The ego vector from one list vs the item assignments: random and edge values (NaN, inf, float32 rounding
+    ties, huge lane counts, float32 and integer state arrays)."""
+    from refpts_env.frame import Decision
+
+    rng = np.random.default_rng(31)
+    edges = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0 + 2.0**-24, 1.0 + 2.0**-23 + 2.0**-24, 3.5e38, 1e-46])
+    for trial in range(200):
+        n = int(rng.integers(1, 5))
+        world = make_world([tuple(rng.normal(0.0, 10.0, 8)) for _ in range(n)], n_agents=n)
+
+        def col(dtype: type, scale: float, n: int = n, edgy: bool = trial % 2 == 1) -> np.ndarray:
+            a = rng.normal(0.0, scale, n)
+            if edgy:
+                hit = rng.random(n) < 0.3
+                a[hit] = rng.choice(edges, int(hit.sum()))
+            return a.astype(dtype)
+
+        big = np.array([3, 2**24 + 1, 2**53 + 3])
+        ag = dataclasses.replace(
+            world.agents,
+            lane_index=rng.choice(big, n).astype(rng.choice([np.int64, np.int8])) if trial % 3 else col(float, 2.0),
+            num_lanes=rng.choice(big, n),
+            lane_width=col(rng.choice([np.float64, np.float32]), 3.0),
+            lateral_offset=col(float, 1.0),
+            heading_error=col(float, 0.3),
+            on_road=rng.random(n) < 0.5,
+            dist_to_junction=col(float, 1500.0),
+            speed_limit=col(float, 30.0),
+        )
+        world = dataclasses.replace(world, agents=ag, vel=world.vel * rng.choice([1.0, 1e300]))
+        accel = float(rng.choice([0.5, -3.0 + 2.0**-30, np.nan]))
+        agents = tuple(AgentFrame(True, decision=Decision(0.0, accel, 0) if k % 2 else None) for k in range(n))
+        record = FrameRecord(1, 0.0, world, agents)
+        for i in range(n):
+            assert_identical(observation.ego_vector(record, i), _ref_ego_vector(record, i))

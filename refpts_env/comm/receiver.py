@@ -212,7 +212,9 @@ class Receiver:
                 return []
             self.counts["accepted"] += 1
             return [msg]
-        if isinstance(packets, (bytes, bytearray, memoryview, str)) or not isinstance(packets, Iterable):
+        if type(packets) is not list and (
+            isinstance(packets, (bytes, bytearray, memoryview, str)) or not isinstance(packets, Iterable)
+        ):  # (a list is a batch: the ABC check costs more than the rest of a small batch's bookkeeping)
             self._reject(
                 MessageError("bad_type", f"accept_many needs a sequence of packets, got {type(packets).__name__}")
             )
