@@ -565,3 +565,25 @@ def test_ego_vector_is_bit_identical_to_the_reference() -> None:
         record = FrameRecord(1, 0.0, world, agents)
         for i in range(n):
             assert_identical(observation.ego_vector(record, i), _ref_ego_vector(record, i))
+
+
+@pytest.mark.parametrize("kind", [float, np.float64, np.float32])
+def test_safety_recorder_checks_floats_and_numpy_scalars_alike(kind: type) -> None:
+    """The finiteness checks of ``SafetyRecorder.add_frame`` (math's for Python floats): the same errors."""
+    from refpts_env.metrics.safety import SafetyRecorder
+
+    r = SafetyRecorder()
+    r.add_frame(kind(0.5), kind(1.0), kind(-1.0), ttc=kind(np.inf))
+    for bad in (np.nan, np.inf, -np.inf):
+        with pytest.raises(ValueError, match="frame time must be finite and increasing"):
+            r.add_frame(kind(bad), 2.0, 0.0)
+        with pytest.raises(ValueError, match="odometer and accel must be finite"):
+            r.add_frame(1.0, kind(bad), 0.0)
+        with pytest.raises(ValueError, match="odometer and accel must be finite"):
+            r.add_frame(1.0, 2.0, kind(bad))
+    with pytest.raises(ValueError, match="ttc must be >= 0"):
+        r.add_frame(1.0, 2.0, 0.0, ttc=kind(np.nan))
+    with pytest.raises(ValueError, match="ttc must be >= 0"):
+        r.add_frame(1.0, 2.0, 0.0, ttc=kind(-1.0))
+    r.add_frame(1.0, 2.0, 0.0, ttc=kind(3.0))
+    assert r.summary()["min_ttc"] == 3.0 and r.summary()["frames"] == 2.0

@@ -22,6 +22,7 @@ the count does not depend on the frame rate).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,6 +160,11 @@ def lead_ttc_from_world(world: WorldState, agent: int, corridor_margin: float = 
     return float(gap[i] / closing)
 
 
+def _isfinite(x: object) -> bool:
+    """``np.isfinite(x)``; for a Python float (the env's inputs) math's test, the same answer for less."""
+    return math.isfinite(x) if type(x) is float else np.isfinite(x)  # type: ignore[call-overload,return-value]
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     """Safety-metric settings.
@@ -216,11 +222,11 @@ class SafetyRecorder:
         Raises:
             ValueError: on a non-increasing time, a non-finite odometer or accel, or a negative TTC.
         """
-        if not np.isfinite(t) or t <= self._t_last:
+        if not _isfinite(t) or t <= self._t_last:
             raise ValueError(f"frame time must be finite and increasing, got {t} after {self._t_last}")
-        if not np.isfinite(odometer) or not np.isfinite(accel):
+        if not _isfinite(odometer) or not _isfinite(accel):
             raise ValueError(f"odometer and accel must be finite, got {odometer}, {accel}")
-        if np.isnan(ttc) or ttc < 0:
+        if (math.isnan(ttc) if type(ttc) is float else np.isnan(ttc)) or ttc < 0:
             raise ValueError(f"ttc must be >= 0 (inf when none), got {ttc}")
         self._t_last = float(t)
         self._frames += 1
