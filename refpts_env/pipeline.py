@@ -385,16 +385,21 @@ class FramePipeline:
 
     def _report_rows(self, report: ChannelReport, alive: np.ndarray) -> tuple[Any, ...]:
         """What :meth:`_comm_counters` reads of the frame, once per frame: the report's per-link matrices and
-        per-agent vectors as (nested) lists, the payload bytes the live agents offered, and every agent's
-        channel summary and delivery ratios by distance."""
+        per-agent vectors as (nested) lists (the link counts as ints, the AoI as floats), the payload bytes the
+        live agents offered, and every agent's channel summary and delivery ratios by distance."""
         offered = self._offered
         return (
-            report.packets_delivered.tolist(),
-            report.bytes_delivered.tolist(),
-            report.dropped_loss.tolist(),
-            report.dropped_expired.tolist(),
-            report.dropped_out_of_range.tolist(),
-            report.aoi.tolist(),
+            *(
+                _int_rows(m)
+                for m in (
+                    report.packets_delivered,
+                    report.bytes_delivered,
+                    report.dropped_loss,
+                    report.dropped_expired,
+                    report.dropped_out_of_range,
+                )
+            ),
+            report.aoi.tolist() if report.aoi.dtype == np.float64 else [[float(v) for v in r] for r in report.aoi],
             report.channel_busy_ratio.tolist(),
             report.airtime_s.tolist(),
             offered.tolist(),
@@ -430,17 +435,17 @@ class FramePipeline:
         rx = self.receivers[i]
         c["rejected_total"] = 0 if rx is None else int(rx.rejected)  # send-only: it checks nothing
         pd, bd, lo, ex, oor, aoi = pd[i], bd[i], lo[i], ex[i], oor[i], aoi[i]
-        # (int() and float() of the list items: the values int() and float() of the array items were)
+        # (the rows hold the ints and floats int() and float() of the array items were: see _report_rows)
         c["links"] = {
-            names[j]: {
-                "packets_delivered": int(pd[j]),
-                "bytes_delivered": int(bd[j]),
-                "lost": int(lo[j]),
-                "expired": int(ex[j]),
-                "out_of_range": int(oor[j]),
-                "aoi_s": float(aoi[j]),
+            name: {
+                "packets_delivered": p,
+                "bytes_delivered": b,
+                "lost": lost,
+                "expired": exp,
+                "out_of_range": out,
+                "aoi_s": age,
             }
-            for j in range(self.n)
+            for j, (name, p, b, lost, exp, out, age) in enumerate(zip(names, pd, bd, lo, ex, oor, aoi, strict=True))
             if j != i
         }
         c["channel_busy_ratio"] = float(busy[i])
@@ -452,6 +457,11 @@ class FramePipeline:
         if due > 0:
             c["payload_delivered_frac"] = int(in_time[i]) / due
         return c
+
+
+def _int_rows(m: np.ndarray) -> list[list[int]]:
+    """``[[int(v) for v in row] for row in m]``: for an integer matrix its ``tolist`` (the same ints, cheaper)."""
+    return m.tolist() if m.dtype.kind in "iu" else [[int(v) for v in r] for r in m]
 
 
 __all__ = ["FramePipeline", "sharing_policy"]

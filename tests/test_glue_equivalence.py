@@ -587,3 +587,62 @@ def test_safety_recorder_checks_floats_and_numpy_scalars_alike(kind: type) -> No
         r.add_frame(1.0, 2.0, 0.0, ttc=kind(-1.0))
     r.add_frame(1.0, 2.0, 0.0, ttc=kind(3.0))
     assert r.summary()["min_ttc"] == 3.0 and r.summary()["frames"] == 2.0
+
+
+def _ref_comm_counters(pl: object, report: ChannelReport, i: int, alive: np.ndarray, in_time: np.ndarray) -> dict:
+    """``FramePipeline._comm_counters`` as it was before issue 13 (per-agent summary, int()/float() of items)."""
+    c = dict(report.agent_summary(i))
+    rx = pl.receivers[i]  # type: ignore[attr-defined]
+    c["rejected_total"] = 0 if rx is None else int(rx.rejected)
+    c["links"] = {
+        pl._names[j]: {  # type: ignore[attr-defined]
+            "packets_delivered": int(report.packets_delivered[i, j]),
+            "bytes_delivered": int(report.bytes_delivered[i, j]),
+            "lost": int(report.dropped_loss[i, j]),
+            "expired": int(report.dropped_expired[i, j]),
+            "out_of_range": int(report.dropped_out_of_range[i, j]),
+            "aoi_s": float(report.aoi[i, j]),
+        }
+        for j in range(pl.n)  # type: ignore[attr-defined]
+        if j != i
+    }
+    c["channel_busy_ratio"] = float(report.channel_busy_ratio[i])
+    c["airtime_s"] = float(report.airtime_s[i])
+    c["pdr_by_distance"] = report.pdr_by_distance(i)
+    offered = pl._offered  # type: ignore[attr-defined]
+    due = int(offered[alive].sum() - (offered[i] if alive[i] else 0))
+    c["payload_bytes_due"] = due
+    c["payload_bytes_in_time"] = int(in_time[i])
+    if due > 0:
+        c["payload_delivered_frac"] = int(in_time[i]) / due
+    return c
+
+
+def test_comm_counters_equal_the_per_agent_reference() -> None:
+    """The frame's comm counters (summaries in one pass, link counts from the matrices' lists) vs the per-agent
+    code they replaced: the same values and pickled bytes, integer and float count matrices, float32 AoI."""
+    from refpts_env.pipeline import FramePipeline
+    from refpts_env.rng import SeedStreams
+    from refpts_env.scenario import load_scenario
+
+    pl = FramePipeline(load_scenario("intersection"))
+    pl.reset(SeedStreams(0))
+    n = pl.n
+    rng = np.random.default_rng(41)
+    for trial in range(40):
+        rep = _random_report(rng, n, int(rng.integers(0, 4)), float(rng.choice([0.0, 0.6, 1.0])))
+        rep = dataclasses.replace(rep, channel_busy_ratio=rng.random(n), airtime_s=rng.random(n) * 1e-3)
+        if trial % 4 == 1:
+            rep = dataclasses.replace(
+                rep, dropped_loss=rep.dropped_loss.astype(float) + 0.5, aoi=rep.aoi.astype(np.float32)
+            )
+        if trial % 4 == 2:
+            rep = dataclasses.replace(rep, packets_delivered=rep.packets_delivered.astype(np.int32))
+        pl._offered = rng.integers(0, 3000, n)
+        alive = rng.random(n) < 0.8
+        in_time = rng.integers(0, 2000, n)
+        rows = pl._report_rows(rep, alive)
+        got = [pl._comm_counters(rep, i, alive, in_time, rows) for i in range(n)]
+        want = [_ref_comm_counters(pl, rep, i, alive, in_time) for i in range(n)]
+        assert_identical(got, want, f"trial {trial}")
+        assert pickle.dumps(got) == pickle.dumps(want)
