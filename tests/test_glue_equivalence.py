@@ -12,7 +12,10 @@ kept here as a private reference, on random and edge inputs:
   ones, and the recorders' evaluated ground truth and "other boxes" vs the code they replaced;
 * the env's table of decoded discrete actions equals ``ControlConfig.decode``;
 * ``fusion_counts`` (infos and the fusion recorder) equals ``dict(FusionStats)``;
-* ``FrameRecord.derived`` computes a value once per record and key.
+* ``FrameRecord.derived`` computes a value once per record and key;
+* ``ChannelReport.agent_summaries`` / ``pdrs_by_distance`` and the pipeline's comm counters vs the per-agent
+  code (values and pickled bytes), ``ego_vector`` vs its item assignments, ``DetectionCounter`` and
+  ``SafetyRecorder.add_frame`` with the faster paths vs the numpy ones.
 """
 
 from __future__ import annotations
