@@ -16,6 +16,20 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
+def _sorted_pairs(match: np.ndarray, n: int, out_r: np.ndarray, out_c: np.ndarray) -> int:  # pragma: no cover
+    """The matched pairs of ``match[:n]`` (row -> column or -1), sorted by row, into ``out_r``, ``out_c``.
+
+    Returns their number."""
+    k = 0
+    for i in range(n):
+        if match[i] >= 0:
+            out_r[k] = i
+            out_c[k] = match[i]
+            k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy")
 def lone_matching(
     rows: np.ndarray, cols: np.ndarray, n_rows: int, n_cols: int
 ) -> tuple[bool, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
@@ -36,12 +50,7 @@ def lone_matching(
         match[rows[e]] = cols[e]
     r = np.empty(p, np.int64)
     c = np.empty(p, np.int64)
-    k = 0
-    for i in range(n_rows):
-        if match[i] >= 0:
-            r[k] = i
-            c[k] = match[i]
-            k += 1
+    _sorted_pairs(match, n_rows, r, c)
     return True, r, c
 
 
@@ -340,13 +349,7 @@ def few_matching(
                 if n_r * n_c > dense_max:
                     return -1
                 return -2 - h
-    k = 0
-    for i in range(n_rows):
-        if match[i] >= 0:
-            out_r[k] = i
-            out_c[k] = match[i]
-            k += 1
-    return k
+    return _sorted_pairs(match, n_rows, out_r, out_c)
 
 
 @njit(cache=True, error_model="numpy")
@@ -402,13 +405,7 @@ def dense_finish(
     for q in range(mr.shape[0]):
         if mat[mr[q], mc[q]] < big:
             match[ur[mr[q]]] = uc[mc[q]]
-    k = 0
-    for i in range(match.shape[0]):
-        if match[i] >= 0:
-            out_r[k] = i
-            out_c[k] = match[i]
-            k += 1
-    return k
+    return _sorted_pairs(match, match.shape[0], out_r, out_c)
 
 
 @njit(cache=True, error_model="numpy")

@@ -15,9 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
-_FOUR_PI = 2.0 * _TWO_PI
+from refpts_env._geometry_kernels import wrap
+
 _DEG2RAD = math.pi / 180.0
 
 
@@ -26,21 +25,9 @@ def compass_to_yaw(ang: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cove
     """``out = wrap_angle(radians(90 - ang))`` where every ``b = pi - radians(90 - ang)`` lies in
     ``[-2 pi, 4 pi)`` (any finite compass angle within +-630 degrees); False (``out`` unspecified) where some
     does not (or is NaN): the caller then takes the numpy path."""
-    n = ang.shape[0]
-    for i in range(n):
-        b = _PI - (90.0 - ang[i]) * _DEG2RAD
-        if not (b >= -_TWO_PI and b < _FOUR_PI):
-            return False
-        out[i] = b
-    for i in range(n):
-        b = out[i]
-        if b < 0.0:
-            out[i] = _PI - (b + _TWO_PI)
-        elif b >= _TWO_PI:
-            out[i] = _PI - (b - _TWO_PI)
-        else:
-            out[i] = _PI - b
-    return True
+    for i in range(ang.shape[0]):
+        out[i] = (90.0 - ang[i]) * _DEG2RAD
+    return wrap(out, out)  # reads each element before it writes it
 
 
 @njit(cache=True, error_model="numpy")
