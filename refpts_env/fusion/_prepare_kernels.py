@@ -458,3 +458,37 @@ def norm_exceeds(x: np.ndarray, y: np.ndarray, hi: float, lo: float) -> tuple:  
         elif n2 >= lo:
             near = True
     return out, near
+
+
+@njit(cache=True, error_model="numpy")
+def own_lag(pos: np.ndarray, vel: np.ndarray, age: np.ndarray, has_vel: np.ndarray) -> tuple:  # pragma: no cover
+    """The ego's own detections brought to the present (``RefPtsFusion.fuse``'s delay step) in one pass:
+    ``(status, pos, age)``.
+
+    ``status`` 0: no row with a velocity lags (``age > 0``), nothing changes; 1: ``pos`` and ``age`` are the
+    numpy path's ``pos[:, :2] + vel * lag``, ``pos[:, 2]`` and ``age - lag`` with ``lag = where(has_vel,
+    maximum(age, 0), 0)``; 2: a row with a velocity has an age of -0.0 (``np.maximum``'s sign of zero: the
+    numpy path decides).
+    """
+    n = pos.shape[0]
+    todo = False
+    for i in range(n):
+        if has_vel[i] and age[i] > 0.0:
+            todo = True
+    out_pos = np.empty((n, 3))
+    out_age = np.empty(n)
+    if not todo:
+        return 0, out_pos, out_age
+    for i in range(n):
+        a = age[i]
+        lag = 0.0
+        if has_vel[i]:
+            if a > 0.0:
+                lag = a
+            elif a == 0.0 and np.signbit(a):
+                return 2, out_pos, out_age
+        out_pos[i, 0] = pos[i, 0] + vel[i, 0] * lag
+        out_pos[i, 1] = pos[i, 1] + vel[i, 1] * lag
+        out_pos[i, 2] = pos[i, 2]
+        out_age[i] = a - lag
+    return 1, out_pos, out_age

@@ -31,6 +31,8 @@ from refpts_env.types import ObjectSet, Pose
 _NO_QUERY: tuple[str, ...] = tuple(f.name for f in fields(ObjectSet) if f.name != "query")
 _VEL, _SIZE, _QUERY = int(Fields.VEL), int(Fields.SIZE), int(Fields.QUERY)
 _NUMPY = object()  # _compiled's answer where the numpy path must decide
+_IS_FLOAT = float.__instancecheck__  # isinstance(v, float)
+_INT = frozenset((int,))
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,9 +270,10 @@ def _compiled(
         fl.append(int(m.fields))
         n_per.append(len(m.objects))
         senders.append(m.sender)
-    if not all(isinstance(v, float) for v in head) or not all(isinstance(v, float) for v in rows):
+    # (map over the bound checks: no generator frame per value)
+    if not all(map(_IS_FLOAT, head)) or not all(map(_IS_FLOAT, rows)):
         return _NUMPY
-    if not all(type(k) is int and -32768 <= k <= 32767 for k in senders):
+    if not set(map(type, senders)) <= _INT or not -32768 <= min(senders) <= max(senders) <= 32767:
         return _NUMPY  # (the numpy path's int16 conversion raises)
     objs = [m.objects for m in msgs]
     if len(objs) == 1:
@@ -372,8 +375,8 @@ def _compiled(
             "age": age,
         }
     )
-    uv, us = bool(cfg.uses_velocity), bool(cfg.uses_size)
-    use = np.array([[h and uv for h in has_vel], [bool(f & _SIZE) and us for f in fl]])
+    # (2, G) bool: the messages' VEL and SIZE flags where the configuration uses them (ints starts with the flags)
+    use = (ints[:g] & np.array([[_VEL if cfg.uses_velocity else 0], [_SIZE if cfg.uses_size else 0]])) != 0
     return _grouped(aligned, sid_m, counts, orig, msgs, n_per, use[0], use[1])
 
 

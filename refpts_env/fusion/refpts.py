@@ -62,7 +62,7 @@ from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
 from refpts_env.fusion.result import FusionResult, FusionStats
 from refpts_env.fusion.trust import EgoView, MisbehaviourScreen, take_senders
-from refpts_env.kernels import candidate_kernels, f64
+from refpts_env.kernels import candidate_kernels, f64, prepare_kernels
 from refpts_env.types import ObjectSet, Pose
 
 __all__ = ["ClearView", "FusionResult", "FusionStats", "ReceivedRefPts", "RefPtsFusion", "Scorer"]
@@ -127,6 +127,25 @@ def gate_pairs(
         if not keep.all():
             i, j, cost = i[keep], j[keep], cost[keep]
     return i, j, cost
+
+
+def own_to_present(own: ObjectSet, has_vel: np.ndarray) -> ObjectSet:
+    """The ego's detections with those that have a velocity (``has_vel``, (N,) bool) brought to the present:
+    they lag by the sensor latency (``age``), so ``pos`` moves by ``vel * age`` and the age drops to zero.
+
+    With numba one compiled pass (``own_lag``); the numpy code below is its reference and the path without
+    numba (and where the kernel leaves the sign of a zero age to it).
+    """
+    kernels = prepare_kernels()
+    if kernels is not None and own.pos.dtype == own.vel.dtype == own.age.dtype == _F64 and has_vel.dtype == bool:
+        status, pos, age = kernels.own_lag(own.pos, own.vel, own.age, has_vel)
+        if status != 2:
+            return own if status == 0 else own.updated(pos=pos, age=age)
+    if not (has_vel.any() and (own.age[has_vel] > 0.0).any()):
+        return own
+    lag = np.where(has_vel, np.maximum(own.age, 0.0), 0.0)
+    xy = own.pos[:, :2] + own.vel * lag[:, None]
+    return own.updated(pos=np.column_stack([xy, own.pos[:, 2]]), age=own.age - lag)
 
 
 def _appended(
@@ -292,11 +311,8 @@ class RefPtsFusion:
             det = np.flatnonzero(own.score >= self.cfg.min_score)
             if det.size < n_own:
                 own, own_vel, n_own = own.take(det), own_vel[det], int(det.size)
-        if self.cfg.compensate_delay and own_vel.any() and (own.age[own_vel] > 0.0).any():
-            # Own detections lag by the sensor latency: bring those with a velocity to the present.
-            lag = np.where(own_vel, np.maximum(own.age, 0.0), 0.0)
-            xy = own.pos[:, :2] + own.vel * lag[:, None]
-            own = own.updated(pos=np.column_stack([xy, own.pos[:, 2]]), age=own.age - lag)
+        if self.cfg.compensate_delay:
+            own = own_to_present(own, own_vel)
         stats = FusionStats(n_own=n_own)
         self._track_ego(ego_pose, float(now))
         senders = prepare_senders(
@@ -521,7 +537,8 @@ class RefPtsFusion:
         cfg = self.cfg
         c_obj, c_vel, c_size, c_support, c_query = cand
         keep_c = region.contains(c_obj.pos[:, :2])
-        st.n_rejected_outside = int(c_support.sum() - c_support[keep_c].sum())
+        # (integer counts: nothing outside when every candidate is inside, the usual case)
+        st.n_rejected_outside = 0 if keep_c.all() else int(c_support.sum() - c_support[keep_c].sum())
         if cfg.plausibility.check_line_of_sight:
             cv = clear_view or self.default_clear_view(region)
             blocked = np.asarray(cv(c_obj.pos[:, :2]), dtype=bool) & (c_support < cfg.plausibility.los_override_support)

@@ -383,6 +383,20 @@ class _Trust:
         return (self.confirmed + 1.0) / (self.confirmed + 1.0 + weight * self.contradicted)
 
 
+def _quarantined(s: _Trust, cfg: PlausibilityConfig) -> bool:
+    """:meth:`MisbehaviourScreen.quarantined` of a sender with state ``s``."""
+    return (
+        cfg.trust_quarantine
+        and s.contradicted >= cfg.trust_min_contradictions
+        and s.score(cfg.trust_contradiction_weight) < cfg.trust_threshold
+    )
+
+
+def _established(s: _Trust, cfg: PlausibilityConfig) -> bool:
+    """:meth:`MisbehaviourScreen.established` of a sender with state ``s``."""
+    return s.confirmed >= cfg.trust_min_confirmed and s.score(cfg.trust_contradiction_weight) >= cfg.trust_established
+
+
 class MisbehaviourScreen:
     """Per-ego state of the misbehaviour checks: each sender's trust and last claimed pose.
 
@@ -408,24 +422,28 @@ class MisbehaviourScreen:
     def quarantined(self, sender: int) -> bool:
         """Whether the sender's points are dropped now."""
         s = self._senders.get(int(sender))
-        cfg = self.cfg
-        return (
-            cfg.trust_quarantine
-            and s is not None
-            and s.contradicted >= cfg.trust_min_contradictions
-            and s.score(cfg.trust_contradiction_weight) < cfg.trust_threshold
-        )
+        return s is not None and _quarantined(s, self.cfg)
 
     def established(self, sender: int) -> bool:
         """Whether the sender has earned enough confirmed trust that the ego's misses do not count against
         its points (else it is on probation: points the ego contradicts are dropped)."""
         s = self._senders.get(int(sender))
+        return s is not None and _established(s, self.cfg)
+
+    def _standing(self, ids: list[int]) -> tuple[list[int], list[int]]:
+        """The senders of ``ids`` (Python ints) that are :meth:`quarantined`, and those of the others that are
+        not :meth:`established` (on probation), in one pass over the senders' state."""
         cfg = self.cfg
-        return (
-            s is not None
-            and s.confirmed >= cfg.trust_min_confirmed
-            and s.score(cfg.trust_contradiction_weight) >= cfg.trust_established
-        )
+        trusts = self._senders
+        bad: list[int] = []
+        probation: list[int] = []
+        for sid in ids:
+            s = trusts.get(sid)
+            if s is not None and _quarantined(s, cfg):
+                bad.append(sid)
+            elif s is None or not _established(s, cfg):
+                probation.append(sid)
+        return bad, probation
 
     def screen(
         self,
@@ -465,13 +483,12 @@ class MisbehaviourScreen:
             g_src = _group_sources(senders, src)
             contra = self._collect(senders, src, g_src, poses, fresh, own, ego_pose, view)
             ids = sorted(set(g_src)) if g_src is not None else np.unique(src).tolist()
-            bad = [s for s in ids if self.quarantined(s)]
+            bad, probation = self._standing(ids)
             if bad:
                 q = _rows_of(src, bad, senders.group, g_src) & ~drop
                 st.n_rejected_los += int(np.count_nonzero(q))
                 drop |= q
             # On probation (not established yet): the points the ego contradicts are dropped one by one.
-            probation = [s for s in ids if s not in bad and not self.established(s)]
             if probation and contra.any():
                 q = contra & _rows_of(src, probation, senders.group, g_src) & ~drop
                 st.n_rejected_los += int(np.count_nonzero(q))
@@ -642,6 +659,7 @@ class MisbehaviourScreen:
 
 _NO_EDGES = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
 _NO_R, _NO_NEAR = np.zeros(0), np.zeros(0, bool)
+_NO_CLAIM = np.full((1, 2), np.nan)  # _origins' row for a sender without a claimed pose
 
 
 def _dense_evidence(t: int, m: int, view: EgoView, own_xy: np.ndarray) -> bool:
@@ -686,13 +704,11 @@ def _origins(
         for k, sid in enumerate(ids):
             origin[src == sid] = where[k]
         return origin
+    # One gather of whole rows (values copied, not computed): where's rows, then a NaN row for no claim.
     at = {sid: k for k, sid in enumerate(ids)}
-    g_origin = np.full((len(g_src), 2), np.nan)
-    for g, sid in enumerate(g_src):
-        k = at.get(sid)
-        if k is not None:
-            g_origin[g] = where[k]
-    return g_origin[senders.group]
+    n = len(ids)
+    rows = np.array([at.get(sid, n) for sid in g_src], np.int64)[senders.group]
+    return np.concatenate([where, _NO_CLAIM]).take(rows, axis=0)
 
 
 def _claimed_poses(received: Sequence[ReceivedRefPts], now: float, max_age_s: float) -> dict[int, tuple[float, Pose]]:

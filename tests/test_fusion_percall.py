@@ -1,0 +1,170 @@
+"""The per-call trims of RefPtsFusion give what the code they replace gave, bit for bit.
+
+The compiled delay step of the ego's own detections (``own_lag`` behind
+:func:`~refpts_env.fusion.refpts.own_to_present`) is compared with its numpy path on random and edge-case
+rows (no velocity, ages at and around zero, -0.0 ages and positions, empty sets); the misbehaviour screen's
+one-pass standing and gathered origins with the per-sender tests and loop they replace; the prepared
+senders' cheaper type checks with the numpy path they guard.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import refpts_env.fusion.prepare as prepare
+import refpts_env.fusion.refpts as refpts
+import refpts_env.fusion.trust as trust
+from refpts_env.comm.message import Fields
+from refpts_env.fusion import FusionConfig, ReceivedRefPts
+from refpts_env.fusion.config import PlausibilityConfig
+from refpts_env.fusion.plausibility import SenderHistory
+from refpts_env.fusion.result import FusionStats
+from refpts_env.kernels import prepare_kernels
+from refpts_env.types import ObjectSet, Pose
+
+
+def _objects(rng: np.random.Generator, n: int) -> ObjectSet:
+    return ObjectSet(
+        pos=np.column_stack([rng.uniform(-40, 40, (n, 2)), rng.uniform(-1, 1, n)]),
+        vel=rng.normal(0, 8, (n, 2)),
+        size=rng.uniform(1, 5, (n, 3)),
+        yaw=rng.uniform(-3, 3, n),
+        score=rng.uniform(0, 1, n),
+        cls=rng.integers(0, 3, n).astype(np.int16),
+        gt_id=rng.integers(0, 100, n),
+        age=rng.uniform(0, 0.2, n),
+    )
+
+
+def _same(a: ObjectSet, b: ObjectSet) -> None:
+    for name in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source", "age"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), name
+
+
+@pytest.mark.skipif(prepare_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_own_lag_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``own_to_present`` compiled equals its numpy path bit for bit (and returns the set itself where nothing
+    lags): random ages, ages of exactly 0, -0.0 and negative, -0.0 positions and velocities, rows without a
+    velocity, all or none with one, empty sets."""
+    kernels = prepare_kernels()
+    rng = np.random.default_rng(13)
+    counts = {0: 0, 1: 0, 2: 0}
+    for trial in range(400):
+        n = int(rng.integers(0, 30)) if trial % 10 else 0
+        o = _objects(rng, n)
+        kind = trial % 5
+        age = o.age.copy()
+        if kind == 1:  # ages at and around zero, signed zeros
+            age = rng.choice([0.0, -0.0, -0.05, 0.1, 1e-300], n)
+        elif kind == 2:  # nothing lags
+            age = rng.choice([0.0, -0.1], n)
+        pos, vel = o.pos.copy(), o.vel.copy()
+        if kind == 3:  # signed zeros where the lag adds nothing
+            pos[:, :2] = rng.choice([0.0, -0.0, 1.5], (n, 2))
+            vel = rng.choice([0.0, -0.0, 2.0, -3.0], (n, 2))
+        o = o.updated(pos=pos, vel=vel, age=age)
+        has_vel = rng.random(n) < [0.5, 1.0, 0.0, 0.7, 1.0][trial % 5] if trial % 3 else np.ones(n, bool)
+        status = int(kernels.own_lag(o.pos, o.vel, o.age, has_vel)[0])
+        counts[status] += 1
+        got = refpts.own_to_present(o, has_vel)
+        monkeypatch.setattr(refpts, "prepare_kernels", lambda: None)
+        ref = refpts.own_to_present(o, has_vel)
+        monkeypatch.setattr(refpts, "prepare_kernels", lambda: kernels)
+        assert (got is o) == (ref is o)
+        _same(got, ref)
+    assert min(counts.values()) > 10  # every answer of the kernel was exercised
+
+
+def test_own_to_present_moves_lagging_rows_only() -> None:
+    """The delay step's meaning: rows with a velocity and a positive age move by ``vel * age`` and get age 0."""
+    o = _objects(np.random.default_rng(2), 4).updated(age=np.array([0.1, 0.1, -0.2, 0.0]))
+    has_vel = np.array([True, False, True, True])
+    out = refpts.own_to_present(o, has_vel)
+    np.testing.assert_array_equal(out.pos[0, :2], o.pos[0, :2] + o.vel[0] * 0.1)
+    np.testing.assert_array_equal(out.pos[1:], o.pos[1:])
+    np.testing.assert_array_equal(out.age, [0.0, 0.1, -0.2, 0.0])
+    assert refpts.own_to_present(o, np.zeros(4, bool)) is o
+
+
+def _reference_standing(screen: trust.MisbehaviourScreen, ids: list[int]) -> tuple[list[int], list[int]]:
+    bad = [s for s in ids if screen.quarantined(s)]
+    return bad, [s for s in ids if s not in bad and not screen.established(s)]
+
+
+def test_standing_equals_quarantined_and_established() -> None:
+    """The screen's one-pass standing gives the quarantined and probation lists of the per-sender tests: at
+    the thresholds (scores and counts exactly at them), for unknown senders and with quarantine off."""
+    rng = np.random.default_rng(5)
+    for quarantine in (True, False):
+        pc = PlausibilityConfig(trust_quarantine=quarantine)
+        screen = trust.MisbehaviourScreen(pc)
+        for sid in range(40):
+            s = screen._senders[sid] = trust._Trust()
+            s.confirmed = float(rng.choice([0.0, 1.0, 2.0, pc.trust_min_confirmed, 5.0, 20.0]))
+            s.contradicted = float(rng.choice([0.0, 1.0, pc.trust_min_contradictions, 3.0, 10.0]))
+        ids = sorted({*range(0, 50, 1)})  # 40..49 never judged
+        assert screen._standing(ids) == _reference_standing(screen, ids)
+        bad, probation = screen._standing(ids)
+        assert set(range(40, 50)) <= set(probation)
+        assert not quarantine or bad
+
+
+def test_origins_gather_equals_the_group_loop() -> None:
+    """Each point's sender origin, gathered in one call, equals the loop over groups it replaces (NaN rows
+    where a group's sender made no claim; senders claimed but without points; no claims at all)."""
+    rng = np.random.default_rng(8)
+    for trial in range(200):
+        n_g = int(rng.integers(1, 8))
+        sizes = rng.integers(1, 6, n_g).tolist()
+        group = np.repeat(np.arange(n_g), sizes)
+        g_src = rng.choice(np.arange(1, 20), n_g, replace=False).tolist()
+        pool = [*g_src, *rng.integers(20, 30, 3).tolist()]
+        ids = [] if trial % 7 == 0 else rng.choice(pool, int(rng.integers(1, len(pool))), replace=False).tolist()
+        where = rng.normal(0, 30, (len(ids), 2)) if ids else np.zeros((0, 2))
+        senders = prepare.Senders(ObjectSet.empty(), group, sizes, np.ones(n_g, bool), np.ones(n_g, bool), [None] * n_g)
+        got = trust._origins(senders, np.array(g_src)[group], g_src, ids, where)
+        at = {sid: k for k, sid in enumerate(ids)}
+        ref = np.full((n_g, 2), np.nan)
+        for g, sid in enumerate(g_src):
+            if sid in at:
+                ref[g] = where[at[sid]]
+        ref = ref[group]
+        assert got.dtype == ref.dtype and got.shape == ref.shape and got.tobytes() == ref.tobytes()
+
+
+def _message(sender: object, pose: Pose, t: object, rng: np.random.Generator) -> ReceivedRefPts:
+    return ReceivedRefPts(sender, pose, t, Fields.VEL | Fields.SIZE, _objects(rng, 6))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("pose", "t", "sender"),
+    [
+        (Pose(1.0, 2.0, 0.3), 0.0, 1),
+        (Pose(np.float64(1.0), 2.0, np.float64(0.3)), np.float64(0.0), 1),  # float subclasses: compiled
+        (Pose(1, 2, 0), 0.0, 1),  # integer coordinates: the numpy path
+        (Pose(1.0, 2.0, 0.3), 0.0, np.int64(2)),  # a numpy integer sender: the numpy path
+        (Pose(1.0, 2.0, 0.3), 0.0, 40000),  # beyond int16: the numpy path's error
+    ],
+)
+def test_prepared_senders_type_checks(monkeypatch: pytest.MonkeyPatch, pose: Pose, t: object, sender: object) -> None:
+    """Poses, times and sender ids of any type give the numpy path's senders and counts (or its error)."""
+
+    def run() -> object:
+        st = FusionStats()
+        rng = np.random.default_rng(3)
+        received = [_message(sender, pose, t, rng), _message(3, Pose(4.0, -1.0, 1.0), 0.0, rng)]
+        try:
+            out = prepare.prepare_senders(
+                received, Pose(0.0, 0.0, 0.1), 0.0, FusionConfig(), 0, SenderHistory(), np.zeros(2), st
+            )
+        except (OverflowError, ValueError) as e:
+            return type(e)
+        assert out is not None
+        o = out.obj
+        return [getattr(o, n).tobytes() for n in ("pos", "vel", "size", "yaw", "age", "source")], st.as_dict()
+
+    got = run()
+    monkeypatch.setattr(prepare, "prepare_kernels", lambda: None)
+    assert got == run()
