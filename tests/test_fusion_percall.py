@@ -20,7 +20,7 @@ from refpts_env.fusion import FusionConfig, ReceivedRefPts
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.plausibility import SenderHistory
 from refpts_env.fusion.result import FusionStats
-from refpts_env.kernels import prepare_kernels
+from refpts_env.kernels import prepare_kernels, trust_kernels
 from refpts_env.types import ObjectSet, Pose
 
 
@@ -168,3 +168,47 @@ def test_prepared_senders_type_checks(monkeypatch: pytest.MonkeyPatch, pose: Pos
     got = run()
     monkeypatch.setattr(prepare, "prepare_kernels", lambda: None)
     assert got == run()
+
+
+@pytest.mark.skipif(trust_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_evidence_counts_equal_numpy() -> None:
+    """``evidence_counts`` gives ``evidence``'s booleans, the contradictions ``vis & ~seen & ~near`` and the
+    senders' counts of ``np.bincount`` (as floats, zeros for senders without points), and leaves a negative
+    sender to the numpy path; no points, no edges, a sender with every point."""
+    kernels = trust_kernels()
+    rng = np.random.default_rng(17)
+    seen_kinds = {"near": 0, "contra": 0, "refused": 0}
+    for trial in range(300):
+        m, s = int(rng.integers(0, 40)), int(rng.integers(0, 5))
+        pts = rng.integers(-15, 15, (m + s, 2)).astype(float)  # integer grid: distances exactly at the gates
+        rr = np.hypot(pts[:, 0], pts[:, 1])
+        ok = rng.random(m + s) < 0.7
+        n_e = int(rng.integers(0, 6)) if trial % 3 else 0
+        a, b = rng.uniform(-15, 15, (n_e, 2)), rng.uniform(-15, 15, (n_e, 2))
+        owner = rng.integers(-1, 3, n_e)
+        view_xy = rng.integers(-15, 15, (int(rng.integers(1, 10)), 2)).astype(float)
+        own_xy = rng.integers(-15, 15, (int(rng.integers(1, 10)), 2)).astype(float)
+        los = rng.integers(-20, 20, (m, 2)).astype(float)
+        n_g = int(rng.integers(1, 6))
+        src = rng.integers(0, n_g, m) if trial % 10 else rng.integers(-1, n_g, m)
+        args = (pts, rr, ok, 0.9, a, b, owner, view_xy, 2.0, 4.0, m, own_xy, los, np.hypot(los[:, 0], los[:, 1]),
+                2.0, 0.05, 0.02)  # fmt: skip
+        vis, seen, near = np.empty(m + s, bool), np.empty(m + s, bool), np.empty(m, bool)
+        kernels.evidence(*args, vis, seen, near)
+        vis2, seen2, near2 = np.empty(m + s, bool), np.empty(m + s, bool), np.empty(m, bool)
+        contra, counts = np.empty(m, bool), np.zeros((2, n_g))
+        done = kernels.evidence_counts(*args, vis2, seen2, near2, src.astype(np.int64), contra, counts)
+        for x, y in ((vis, vis2), (seen, seen2), (near, near2)):
+            np.testing.assert_array_equal(x, y)
+        ref_contra = vis[:m] & ~seen[:m] & ~near
+        if (src < 0).any():  # (the numpy path then counts, or raises where a negative sender is counted)
+            assert not done
+            seen_kinds["refused"] += 1
+            continue
+        assert done
+        np.testing.assert_array_equal(contra, ref_contra)
+        ref = trust._evidence_counts(src, near, ref_contra, n_g)
+        assert counts.tolist() == ref and np.array(ref).tobytes() == counts.tobytes()
+        seen_kinds["near"] += int(near.sum())
+        seen_kinds["contra"] += int(contra.sum())
+    assert all(v > 5 for v in seen_kinds.values()), seen_kinds

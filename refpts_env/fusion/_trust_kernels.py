@@ -227,3 +227,48 @@ def evidence(
                 vis[idx[q]] = False
     near_any(pts, view_xy, g2, seen)
     near_along_any(pts[:m], own_xy, los, r, along_gate, range_tol, cross_tol, near)
+
+
+@njit(cache=True, error_model="numpy")
+def evidence_counts(
+    pts: np.ndarray,
+    rng: np.ndarray,
+    ok: np.ndarray,
+    half_width: float,
+    a: np.ndarray,
+    b: np.ndarray,
+    owner: np.ndarray,
+    view_xy: np.ndarray,
+    gate: float,
+    g2: float,
+    m: int,
+    own_xy: np.ndarray,
+    los: np.ndarray,
+    r: np.ndarray,
+    along_gate: float,
+    range_tol: float,
+    cross_tol: float,
+    vis: np.ndarray,
+    seen: np.ndarray,
+    near: np.ndarray,
+    src: np.ndarray,
+    contra: np.ndarray,
+    counts: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """:func:`evidence`, then what the screen makes of the senders' points: ``contra``, the points the ego
+    contradicts (``vis & ~seen & ~near`` of the first ``m``), and ``counts`` (2, G), zeros on entry, per sender
+    ``src`` the points confirmed (``near``) and contradicted, as ``np.bincount`` counts them (in floats).
+    False (``contra`` and ``counts`` unwritten): a negative sender (the numpy path counts, or raises)."""
+    evidence(pts, rng, ok, half_width, a, b, owner, view_xy, gate, g2, m, own_xy, los, r, along_gate, range_tol,
+             cross_tol, vis, seen, near)  # fmt: skip
+    for i in range(m):
+        if src[i] < 0:
+            return False
+    for i in range(m):
+        c = vis[i] and not seen[i] and not near[i]
+        contra[i] = c
+        if near[i]:
+            counts[0, src[i]] += 1.0
+        if c:
+            counts[1, src[i]] += 1.0
+    return True

@@ -404,10 +404,10 @@ class RefPtsFusion:
         ex, ey = own.pos[:, 0], own.pos[:, 1]
         # A sender point still lagging (no velocity) is compared with the ego's points moved back by
         # the ego's own velocity estimate over the lag difference.
-        s_lag = np.maximum(snd.age, 0.0)
-        e_lag = np.maximum(own.age, 0.0)
-        lagged = s_lag.max() > 0.0 or e_lag.max() > 0.0
-        if lagged:
+        # (max(age, 0) has a positive maximum where age has: the lags only where some row lags)
+        if snd.age.max() > 0.0 or own.age.max() > 0.0:
+            s_lag = np.maximum(snd.age, 0.0)
+            e_lag = np.maximum(own.age, 0.0)
             shx = np.where(own_vel, own.vel[:, 0], 0.0)
             shy = np.where(own_vel, own.vel[:, 1], 0.0)
             reach = float(np.max(np.hypot(shx, shy)) * s_lag.max())

@@ -611,21 +611,28 @@ class MisbehaviourScreen:
         origin = _origins(senders, src, g_src, ids, where)  # each point's sender, ego frame
         ego_view = isinstance(view, EgoView)
         m = len(xy)
+        # (the groups' senders are the rows' senders: every group has rows)
+        top = src.max(initial=0) if g_src is None else max(0, *g_src)
+        n_g = int(max(top, max(ids, default=0))) + 1
+        counted = None
         kernels = trust_kernels()
         if ego_view and kernels is not None and _dense_evidence(m + len(where), m, view, own_xy):  # type: ignore[arg-type]
-            # The three dense tests in one compiled call (the kernels that visible, seen_near and
-            # _near_along_any call, on their inputs).
+            # The three dense tests and the senders' counts in one compiled call (the kernels that visible,
+            # seen_near and _near_along_any call, on their inputs).
             both, rng, ok = view._in_range(np.concatenate([xy, where]))  # type: ignore[union-attr]
             a, b, owner = view._segments() if ok.any() else _NO_EDGES  # type: ignore[union-attr]
             los = xy - origin
             vis, seen, near = np.empty(both.shape[0], bool), np.empty(both.shape[0], bool), np.empty(m, bool)
+            contra, counts = np.empty(m, bool), np.zeros((2, n_g))
             g = float(view.cfg.trust_gate_m)  # type: ignore[union-attr]  # (the view's gate; the ellipses: the screen's)
-            kernels.evidence(
+            if kernels.evidence_counts(
                 both, f64(rng), ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(view._own_xy), g, g * g, m,  # type: ignore[union-attr]
                 f64(own_xy), los, np.hypot(los[:, 0], los[:, 1]), float(cfg.trust_gate_m), float(cfg.range_tol_frac),
-                float(cfg.cross_tol_frac), vis, seen, near,
-            )  # fmt: skip
-            contra = vis[:m] & ~seen[:m] & ~near
+                float(cfg.cross_tol_frac), vis, seen, near, src, contra, counts,
+            ):  # fmt: skip
+                counted = counts.tolist()
+            else:
+                contra = vis[:m] & ~seen[:m] & ~near
         elif ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
             near = _near_along_any(xy, own_xy, origin, cfg)
             both = np.concatenate([xy, where])
@@ -635,12 +642,8 @@ class MisbehaviourScreen:
         else:
             near = _near_along_any(xy, own_xy, origin, cfg)
             contra = np.asarray(view(xy), bool) & ~near
-        # (the groups' senders are the rows' senders: every group has rows)
-        top = src.max(initial=0) if g_src is None else max(0, *g_src)
-        n_g = int(max(top, max(ids, default=0))) + 1
         # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
-        conf_n = np.bincount(src[near], minlength=n_g).astype(float).tolist()
-        contra_n = np.bincount(src[contra], minlength=n_g).astype(float).tolist()
+        conf_n, contra_n = counted or _evidence_counts(src, near, contra, n_g)
         if ego_view and ids:  # the sender itself: where the ego should see it, does it?
             vis_s, seen_s = vis[m:].tolist(), seen[m:].tolist()
             for k, sid in enumerate(ids):
@@ -660,6 +663,12 @@ class MisbehaviourScreen:
 _NO_EDGES = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
 _NO_R, _NO_NEAR = np.zeros(0), np.zeros(0, bool)
 _NO_CLAIM = np.full((1, 2), np.nan)  # _origins' row for a sender without a claimed pose
+
+
+def _evidence_counts(src: np.ndarray, near: np.ndarray, contra: np.ndarray, n_g: int) -> list[list[float]]:
+    """Per sender (``src``, ``n_g`` of them) the points confirmed (``near``) and contradicted, as float lists
+    (the reference of ``evidence_counts``' counts)."""
+    return [np.bincount(src[x], minlength=n_g).astype(float).tolist() for x in (near, contra)]
 
 
 def _dense_evidence(t: int, m: int, view: EgoView, own_xy: np.ndarray) -> bool:
