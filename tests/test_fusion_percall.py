@@ -2,9 +2,10 @@
 
 The compiled delay step of the ego's own detections (``own_lag`` behind
 :func:`~refpts_env.fusion.refpts.own_to_present`) is compared with its numpy path on random and edge-case
-rows (no velocity, ages at and around zero, -0.0 ages and positions, empty sets); the misbehaviour screen's
-one-pass standing and gathered origins with the per-sender tests and loop they replace; the prepared
-senders' cheaper type checks with the numpy path they guard.
+rows (no velocity, ages at and around zero, -0.0 ages and positions, empty sets); so are the trust
+evidence's counts (``evidence_counts``) and the candidates' yaw (``candidate_yaw``); the misbehaviour
+screen's one-pass standing and gathered origins with the per-sender tests and loop they replace; the
+prepared senders' cheaper type checks with the numpy path they guard.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import refpts_env.fusion.candidates as candidates
 import refpts_env.fusion.prepare as prepare
 import refpts_env.fusion.refpts as refpts
 import refpts_env.fusion.trust as trust
@@ -20,7 +22,7 @@ from refpts_env.fusion import FusionConfig, ReceivedRefPts
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.plausibility import SenderHistory
 from refpts_env.fusion.result import FusionStats
-from refpts_env.kernels import prepare_kernels, trust_kernels
+from refpts_env.kernels import candidate_kernels, prepare_kernels, trust_kernels
 from refpts_env.types import ObjectSet, Pose
 
 
@@ -212,3 +214,31 @@ def test_compiled_evidence_counts_equal_numpy() -> None:
         seen_kinds["near"] += int(near.sum())
         seen_kinds["contra"] += int(contra.sum())
     assert all(v > 5 for v in seen_kinds.values()), seen_kinds
+
+
+@pytest.mark.skipif(candidate_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_candidate_yaw_equals_numpy() -> None:
+    """The candidates' yaw with ``candidate_yaw`` equals the numpy path bit for bit: representatives with and
+    without real sizes, no or tiny mean velocities, norms exactly at the moving speed (the numpy path's
+    ``hypot`` decides), -0.0 components, no candidates."""
+    kernels = candidate_kernels()
+    rng = np.random.default_rng(23)
+    states = {0: 0, 1: 0, 2: 0}
+    for trial in range(400):
+        m, n_c = int(rng.integers(1, 30)), int(rng.integers(0, 20)) if trial % 9 else 0
+        at = rng.integers(0, m, n_c)
+        s_yaw = rng.uniform(-np.pi, np.pi, m)
+        s_size = rng.random(m) < [0.0, 0.5, 1.0, 0.3][trial % 4]
+        if trial % 3 == 0:  # at and around the moving speed (0.5 m/s), signed zeros
+            vel = rng.choice([0.0, -0.0, 0.3, -0.4, 0.4, 0.5, -0.5, 0.35355339059327373], (n_c, 2))
+        else:
+            vel = rng.normal(0, 1.0, (n_c, 2)) * rng.choice([1e-3, 0.5, 5.0], (n_c, 1))
+        has_vel = rng.random(n_c) < 0.8
+        got = candidates._candidate_yaw(kernels, at, s_yaw, s_size, vel, has_vel)
+        ref = candidates._candidate_yaw(None, at, s_yaw, s_size, vel, has_vel)
+        assert got.dtype == ref.dtype and got.shape == ref.shape and got.tobytes() == ref.tobytes()
+        states[int(kernels.candidate_yaw(at, s_yaw, s_size, vel, has_vel, *candidates._MOVING_BOUNDS)[0])] += 1
+    assert min(states.values()) > 10, states
+    # The bounds themselves: a squared norm of exactly lo is near (hypot decides), exactly hi is not above.
+    one = (np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool), np.array([[0.5, 0.0]]), np.ones(1, bool))
+    assert [int(kernels.candidate_yaw(*one, hi, 0.25)[0]) for hi in (0.3, 0.25, 0.2499)] == [2, 2, 1]

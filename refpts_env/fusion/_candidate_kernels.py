@@ -356,3 +356,35 @@ def append_kept(
         from_v2v,
         _rows_1d(e_sup, c_sup, kept),
     )
+
+
+@njit(cache=True, error_model="numpy")
+def candidate_yaw(
+    at: np.ndarray, yaw: np.ndarray, s_size: np.ndarray, vel: np.ndarray, has_vel: np.ndarray, hi: float, lo: float
+) -> tuple:  # pragma: no cover - compiled
+    """The candidates' yaw but for its ``arctan2``: ``(state, yaw, need)``.
+
+    Per candidate (representative row ``at`` of the sender rows): the representative's ``yaw`` where its size
+    is real (``s_size``), else 0, with ``need`` True where instead the heading of its mean velocity ``vel`` is
+    needed: it has one (``has_vel``) and its norm exceeds the moving speed (the squared norm above ``hi``,
+    :func:`~refpts_env.fusion.plausibility.norm_bounds`). ``state`` 0: no candidate needs it; 1: some do; 2: a
+    needed norm lies between the bounds (``hypot`` decides: the numpy path).
+    """
+    n = at.shape[0]
+    out = np.empty(n)
+    need = np.zeros(n, np.bool_)
+    state = 0
+    for c in range(n):
+        r = at[c]
+        if s_size[r]:
+            out[c] = yaw[r]
+            continue
+        out[c] = 0.0
+        if has_vel[c]:
+            n2 = vel[c, 0] * vel[c, 0] + vel[c, 1] * vel[c, 1]
+            if n2 > hi:
+                need[c] = True
+                state = max(state, 1)
+            elif n2 >= lo:
+                state = 2
+    return state, out, need

@@ -21,12 +21,13 @@ from refpts_env.fusion.align import default_size
 from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_xy
-from refpts_env.fusion.plausibility import norm_exceeds
+from refpts_env.fusion.plausibility import norm_bounds, norm_exceeds
 from refpts_env.kernels import association_kernels, candidate_kernels, f64
 from refpts_env.types import ObjectSet
 
 _MOVING = 0.5  # m/s; below this a velocity says nothing about heading
 _NO_ROWS = np.zeros(0, np.int64)
+_MOVING_BOUNDS = norm_bounds(_MOVING)  # (the squared norm's bounds: a constant)
 
 
 def log_size(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -317,9 +318,7 @@ def aggregate_clusters(
     cls = snd.cls[at]
     if not c_size.all():
         size[~c_size] = default_size(cls[~c_size])
-    ls = s_size[left]
-    moving = c_vel & norm_exceeds(vel[:, 0], vel[:, 1], _MOVING)
-    yaw = np.where(ls[rep], snd.yaw[at], np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), 0.0))
+    yaw = _candidate_yaw(kernels, at, snd.yaw, s_size, vel, c_vel)
     cand = ObjectSet.from_canonical(
         {
             "pos": pos,
@@ -338,6 +337,30 @@ def aggregate_clusters(
     if q.shape[1]:  # (without queries there is nothing to clear)
         q[~s_hasq[at]] = 0.0
     return cand, c_vel, c_size, cnt_i, q
+
+
+def _candidate_yaw(
+    kernels: ModuleType | None,
+    at: np.ndarray,
+    s_yaw: np.ndarray,
+    s_size: np.ndarray,
+    vel: np.ndarray,
+    has_vel: np.ndarray,
+) -> np.ndarray:
+    """Each candidate's yaw: its representative sender row's (``at``) where that row's size is real, else the
+    heading of a real mean velocity ``vel`` above the moving speed, else 0.
+
+    With numba everything but the ``arctan2`` compiled (``candidate_yaw``); the numpy code below is its
+    reference and the path without numba (and where a norm at the moving speed needs ``hypot``).
+    """
+    if kernels is not None and s_yaw.dtype == vel.dtype == np.float64:
+        state, yaw, need = kernels.candidate_yaw(at, s_yaw, s_size, vel, has_vel, *_MOVING_BOUNDS)
+        if state == 0:
+            return yaw
+        if state == 1:
+            return np.where(need, np.arctan2(vel[:, 1], vel[:, 0]), yaw)
+    moving = has_vel & norm_exceeds(vel[:, 0], vel[:, 1], _MOVING)
+    return np.where(s_size[at], s_yaw[at], np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), 0.0))
 
 
 def _aggregate_numpy(
