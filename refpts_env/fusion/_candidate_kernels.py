@@ -7,7 +7,9 @@ order (``np.maximum.at`` / ``np.multiply.at``), and the first highest-scoring me
 (``tests/test_fusion_fastpaths.py`` compares them). The clustering's kernels (:func:`join_pairs`,
 :func:`size_gate`, :func:`commit`) and step 3's pair gate (:func:`pair_gate`) do the numpy code's element
 operations in its order too; the logs they need come in computed by numpy. :func:`append_kept` (step 5's
-gather and append of the kept candidates) only copies.
+gather and append of the kept candidates) only copies; :func:`candidate_yaw` does the candidates' yaw
+but for its ``arctan2`` (numpy's), deciding the moving test on the squared norm as
+:func:`~refpts_env.fusion.plausibility.norm_exceeds` does.
 """
 
 from __future__ import annotations

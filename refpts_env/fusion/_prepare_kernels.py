@@ -6,9 +6,11 @@ fused multiply-add): :func:`screen` the invalid rows (:func:`~refpts_env.fusion.
 (a) (:func:`~refpts_env.fusion.plausibility.range_violation`), the world-frame rows and the speed test of
 check (b) (:meth:`~refpts_env.fusion.plausibility.SenderHistory.check`); :func:`align` the ego-frame
 transform (:func:`~refpts_env.fusion.align.align_points`) and the self filter. The trigonometry comes in
-computed by numpy. Where the numpy path would call ``hypot`` (a norm within a relative 1e-9 of its limit) or
-``np.mod`` (a heading sum outside the range of ``wrap_angle``'s direct formula) the kernels say so and the
-caller runs the numpy path instead. ``tests/test_speed_equivalence.py`` compares both paths bit for bit.
+computed by numpy. :func:`own_lag` brings the ego's own detections to the present
+(:func:`~refpts_env.fusion.refpts.own_to_present`). Where the numpy path would call ``hypot`` (a norm
+within a relative 1e-9 of its limit) or ``np.mod`` (a heading sum outside the range of ``wrap_angle``'s
+direct formula) the kernels say so and the caller runs the numpy path instead.
+``tests/test_speed_equivalence.py`` compares both paths bit for bit.
 """
 
 from __future__ import annotations
@@ -461,7 +463,9 @@ def norm_exceeds(x: np.ndarray, y: np.ndarray, hi: float, lo: float) -> tuple:  
 
 
 @njit(cache=True, error_model="numpy")
-def own_lag(pos: np.ndarray, vel: np.ndarray, age: np.ndarray, has_vel: np.ndarray) -> tuple:  # pragma: no cover
+def own_lag(
+    pos: np.ndarray, vel: np.ndarray, age: np.ndarray, has_vel: np.ndarray
+) -> tuple:  # pragma: no cover - compiled
     """The ego's own detections brought to the present (``RefPtsFusion.fuse``'s delay step) in one pass:
     ``(status, pos, age)``.
 

@@ -6,6 +6,8 @@
   detection near the point), stopping at the first blocking edge.
 * :func:`near_any` and :func:`near_along_any`: the dense "an own detection near this point" tests (a circle,
   and the sender's line-of-sight ellipse), stopping at the first detection inside.
+* :func:`evidence` and :func:`evidence_counts`: the three dense tests of the trust evidence in one call, and
+  with them the contradicted points and each sender's counts (as ``np.bincount`` counts them).
 * :func:`box_edges`: the own detections' box edges that block the rays, from the yaw's cosine and sine
   (computed in numpy: no kernel evaluates a transcendental function).
 
