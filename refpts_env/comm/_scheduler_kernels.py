@@ -1,6 +1,6 @@
 """Compiled (numba) kernels of the channel's bookkeeping: one segment of the round robin
 (:func:`refpts_env.comm.scheduler._serve`), and a burst's fragment arrival and hand-over
-(:func:`refpts_env.comm.bursts._arrive`, :func:`~refpts_env.comm.bursts.collect_bursts`).
+(:func:`refpts_env.comm.bursts._arrive`, :func:`~refpts_env.comm.bursts._collect`; both in one call: :func:`settle`).
 
 Imported lazily through :func:`refpts_env.kernels.scheduler_kernels` (importing ``refpts_env`` does not load
 numba); without numba the scheduler walks the rows in Python (the kernel's reference). :func:`walk` does
@@ -25,7 +25,7 @@ whole (fragment x receiver) block: the same additions and comparisons, integer c
 (exact in any order), and the channel's counter rows of the sender (:func:`arrive` also its distance-bin
 counts). The latency draws stay in numpy (the same random stream), and so does any transcendental function
 of them: :func:`arrive` computes only the uniform latency's ``latency_s + jitter_s * u``. :func:`frontier`
-and :func:`largest_at_most` are ``resolve_bursts``' frontier scan and ``enforce_limit``'s tail bisection.
+and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce_limit``'s tail bisection.
 """
 
 from __future__ import annotations
@@ -192,9 +192,9 @@ def arrive(
     fragment and receiver; with LAT_IN_TIME none is computed and every fragment not lost arrives. Fragment ``i``
     is lost at receiver ``r`` if the loss model's mask ``lost[i, r]`` says so (``has_lost``) or, with the radio
     (``has_radio``), if ``r`` cannot sense the sender (``sen[r]``) or its draw ``u_rad[i, r] < p_rad[r, 0]``: what
-    ``resolve_bursts`` ORs into the mask. Per receiver ``dst[r]`` in a distance bin ``0 <= bins_row[dst[r]] <
-    tried.size``, ``n`` attempts go to ``tried`` and the fragments neither late nor lost to ``good`` (integers,
-    as ``_count_bins``). Returns (how many are pending, how many were dropped)."""
+    ``bursts._arrive``'s numpy branch ORs into the mask. Per receiver ``dst[r]`` in a distance bin
+    ``0 <= bins_row[dst[r]] < tried.size``, ``n`` attempts go to ``tried`` and the fragments neither late nor lost
+    to ``good`` (integers, as ``_count_bins``). Returns (how many are pending, how many were dropped)."""
     r_n = dst.size
     drop_cnt = np.zeros(r_n, np.int64)
     lost_cnt = np.zeros(r_n, np.int64)
@@ -248,7 +248,7 @@ def arrive(
 def collect(
     state, hi, sizes, present, counts, nbytes, ret, sel, deliv_p, deliv_b, newest, measured_at, pf, pd, pt, now,
 ):  # fmt: skip  # pragma: no cover - compiled
-    """Hand over the ARRIVED fragments of ``state[:hi]`` (fragment x receiver), as ``bursts.collect_bursts`` does:
+    """Hand over the ARRIVED fragments of ``state[:hi]`` (fragment x receiver), as ``bursts._collect`` does:
     per receiver the count and the bytes (``sizes``) of those fragments into ``counts`` and ``nbytes``, the
     fragments RETURNED (DROPPED at a receiver not ``present``), and ``ret`` (hi x receivers) whether each is
     RETURNED now; the receivers present that got one into ``sel`` (ascending), their counts and bytes added to
@@ -297,6 +297,36 @@ def collect(
             if measured_at > newest[d]:
                 newest[d] = measured_at
     return total, n_sel, n_pend
+
+
+@njit(cache=True, error_model="numpy")
+def settle(
+    tx_end, f0, fidx, n, lat, js, draws, mode, lost, has_lost, sen, p_rad, u_rad, has_radio, measured_at, max_age,
+    now, dst, bstate, pf, pd, pt, n_pend, s, expired, loss, dist_bin, tried, good, n_open, hi, sizes, present,
+    ret, work, deliv_p, deliv_b, newest,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`arrive` of ``n`` fragments (none if 0) of sender ``s``, then :func:`collect` of the burst, in one
+    call: what ``bursts._arrive_compiled`` then ``bursts._collect`` do. The counter matrices are whole (row ``s``
+    is the sender's); the burst's ``n_pend`` pending arrivals come first in ``pf``, ``pd``, ``pt``, the new ones
+    follow them (their concatenation), and :func:`collect` runs when some pair is open (``n_open`` after the
+    arrival) and ``hi > 0``, its counts, bytes and receivers in ``work`` (``[:A]``, ``[A:2A]``, ``[2A:]``).
+    Returns (open pairs left, pending arrivals left, receivers handed to)."""
+    if n:
+        m, dropped = arrive(
+            tx_end, f0, fidx, n, lat, js, draws, mode, lost, has_lost, sen, p_rad, u_rad, has_radio, measured_at,
+            max_age, now, dst, bstate, pf[n_pend:], pd[n_pend:], pt[n_pend:], expired[s], loss[s], dist_bin[s],
+            tried[s], good[s],
+        )  # fmt: skip
+        n_open += n * dst.size - dropped
+        n_pend += m
+    if hi == 0 or n_open == 0:
+        return n_open, n_pend, 0
+    a = bstate.shape[1]
+    total, n_sel, n_pend = collect(
+        bstate, hi, sizes, present, work[:a], work[a : 2 * a], ret, work[2 * a :], deliv_p[s], deliv_b[s],
+        newest[s], measured_at, pf[:n_pend], pd[:n_pend], pt[:n_pend], now,
+    )  # fmt: skip
+    return n_open - total, n_pend, n_sel
 
 
 @njit(cache=True, error_model="numpy")
@@ -473,7 +503,7 @@ def largest_at_most(cum, o, value, lo, hi):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def frontier(tx_end, discarded, lo, hi, now, fidx):  # pragma: no cover - compiled
-    """What ``bursts.resolve_bursts`` finds in ``[lo, hi)``: ``k``, ``hi`` if the last airtime ended by ``now``,
+    """What ``bursts._decide`` finds in ``[lo, hi)``: ``k``, ``hi`` if the last airtime ended by ``now``,
     else the first fragment whose airtime did not (``argmin`` of ``tx_end <= now``), and the fragments of
     ``[lo, k)`` not discarded, ascending, into ``fidx``. Returns (k, their number)."""
     if tx_end[hi - 1] <= now:

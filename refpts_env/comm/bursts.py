@@ -2,9 +2,10 @@
 
 A :class:`Burst` is one :class:`~refpts_env.comm.payloads.SizedPayload` in a station's transmit queue: its
 fragments are scheduled (:mod:`refpts_env.comm.scheduler`), dropped, lost and delivered as arrays, never one
-Python object per fragment. :func:`resolve_bursts` decides, when their airtime has ended, which receivers
-get which fragments and when (with the channel's loss model and radio); :func:`collect_bursts` hands over
-what arrived by a delivery time to receivers present then, as :class:`PayloadDelivery` records.
+Python object per fragment. :func:`deliver_bursts` decides, when their airtime has ended, which receivers
+get which fragments and when (with the channel's loss model and radio: :func:`_decide`, :func:`_arrive`), and
+hands over what arrived by a delivery time to receivers present then (:func:`_collect`), as
+:class:`PayloadDelivery` records; with numba one kernel call per burst does both (:func:`_settle`).
 Fragments certain to arrive in time before the delivery time skip the latency draw (the outcome is the
 same whatever it would have been).
 """
@@ -31,7 +32,7 @@ _any = np.logical_or.reduce
 #: Per (fragment, receiver) states of a burst.
 UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
 
-#: Up to this many tracked fragments, collect_bursts counts every receiver in one reduction (cheaper than
+#: Up to this many tracked fragments, _collect counts every receiver in one reduction (cheaper than
 #: one per receiver on small blocks, dearer on a payload kept whole), or in the compiled kernel, which
 #: _arrive also uses up to this many fragments (beyond, numpy's vectorized passes are faster).
 _SMALL_BLOCK = 4096
@@ -70,8 +71,10 @@ class Burst:
         default_factory=lambda: (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     )
     # Receivers at which every fragment of ``[0, resolved)`` arrived at once (one decision, nothing lost, late,
-    # pending or handed over since): collect_bursts then knows their counts without scanning a whole map.
+    # pending or handed over since): _collect then knows their counts without scanning a whole map.
     whole: np.ndarray | None = None
+    # Buffers of the compiled path's pending arrivals (``pend`` views their first entries); made on first use.
+    pbuf: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         n = self.n_keep
@@ -140,7 +143,7 @@ def new_burst(
         n_agents=n_agents, n_keep=n_keep, cursor=0, end=n, resolved=0, n_open=0,
         min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=np.full(n, np.inf),
         discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
-        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), whole=None,
+        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), whole=None, pbuf=None,
     )  # fmt: skip
     return b
 
@@ -211,68 +214,111 @@ def _others(n_agents: int) -> np.ndarray:
     return out
 
 
-def resolve_bursts(ch: Channel, now: float, present: np.ndarray) -> None:
-    """Decide range, loss and arrival of every fragment whose airtime ended by ``now``."""
+class _Links:
+    """A sender's receivers in range, their distances and its out-of-range receivers at this delivery: the same for
+    all its bursts, every sender's at once on first use (row s: what ``present & (idx != s)`` and ``dist <= range``
+    give for s)."""
+
+    def __init__(self, ch: Channel, present: np.ndarray) -> None:
+        self.ch, self.present = ch, present
+        self.lossy_model = ch.cfg.loss.model != "none"
+        self.radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
+        self.links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]] | None = None
+
+    def of(self, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(receivers in range ascending, their distances, the out-of-range mask or None if there is none)."""
+        link = self.links.get(s)
+        if link is not None:
+            return link
+        if self.rows is None:
+            ch = self.ch
+            dist_all = np.where(ch._pos_known[:, None], ch._dist, np.inf)
+            rx_all = self.present[None, :] & _others(ch.n_agents)
+            in_all = rx_all & (dist_all <= ch.cfg.comm_range_m)
+            oor_all = rx_all & ~in_all
+            self.rows = dist_all, in_all, oor_all, oor_all.any(axis=1).tolist()
+        dist_all, in_all, oor_all, oor_any = self.rows
+        dst_s = np.flatnonzero(in_all[s])
+        link = self.links[s] = (dst_s, dist_all[s][dst_s], oor_all[s] if oor_any[s] else None)
+        return link
+
+
+#: What :func:`_decide` hands to the arrival: fragments, receivers, the loss model's mask, the radio's draws.
+_Spec = tuple["np.ndarray | slice", np.ndarray, "np.ndarray | None", "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]
+
+
+def _decide(ch: Channel, b: Burst, now: float, links: _Links, kernels: ModuleType | None) -> _Spec | None:
+    """Advance ``b``'s decided frontier to the fragments whose airtime ended by ``now``; count the out-of-range
+    receivers and draw the losses of those fragments. Returns what :func:`_arrive` needs (None: nothing arrives)."""
+    lo, hi = b.resolved, b.cursor
+    if hi <= lo:
+        return None
+    if kernels is not None and hi - lo <= _SMALL_BLOCK:  # the frontier and the fragments before it, one pass
+        fidx = np.empty(hi - lo, np.int64)
+        k, n = kernels.frontier(b.tx_end, b.discarded, lo, hi, now, fidx)
+        if k == lo:
+            return None
+        b.resolved = k
+        b.whole = None  # more fragments decided: only _arrive's first decision sets it again
+        # The fragments to decide: a slice when none was discarded (no index array of a whole map).
+        frag: np.ndarray | slice = slice(lo, k) if n == k - lo else fidx[:n]
+    else:
+        # ``done = tx_end[lo:hi] <= now`` is needed only when its last entry is False (then the first False).
+        k = hi if b.tx_end[hi - 1] <= now else lo + int(np.argmin(b.tx_end[lo:hi] <= now))
+        if k == lo:
+            return None
+        b.resolved = k
+        b.whole = None  # more fragments decided: only _arrive's first decision sets it again
+        gone = b.discarded[lo:k]
+        frag = lo + np.flatnonzero(~gone) if gone.any() else slice(lo, k)
+        n = frag.size if isinstance(frag, np.ndarray) else k - lo
+    if n == 0:
+        return None
+    dst, dist_dst, oor = links.of(b.src)
+    if oor is not None:
+        ch._c_oor[b.src, oor] += n  # their state stays UNDECIDED: never handed over
+    if dst.size == 0:
+        return None
+    lost = ch._loss.lost_burst(b.src, dst, dist_dst, n, ch._rng) if links.lossy_model else None
+    radio = links.radio
+    if radio is None:
+        return frag, dst, lost, None
     cfg = ch.cfg
-    A = ch.n_agents
-    lossy_model = cfg.loss.model != "none"
-    radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
-    kernels = scheduler_kernels()
-    # A sender's receivers, their distances and its out-of-range ones are the same for all its bursts; every
-    # sender's at once, on first use (row s: what ``present & (idx != s)`` and ``dist <= range`` give for s).
-    links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
-    rows: tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]] | None = None
-    for b in ch._bursts:
-        lo, hi = b.resolved, b.cursor
-        if hi <= lo:
-            continue
-        if kernels is not None and hi - lo <= _SMALL_BLOCK:  # the frontier and the fragments before it, one pass
-            fidx = np.empty(hi - lo, np.int64)
-            k, n = kernels.frontier(b.tx_end, b.discarded, lo, hi, now, fidx)
-            if k == lo:
-                continue
-            b.resolved = k
-            b.whole = None  # more fragments decided: only _arrive's first decision sets it again
-            # The fragments to decide: a slice when none was discarded (no index array of a whole map).
-            frag: np.ndarray | slice = slice(lo, k) if n == k - lo else fidx[:n]
-        else:
-            # ``done = tx_end[lo:hi] <= now`` is needed only when its last entry is False (then the first False).
-            k = hi if b.tx_end[hi - 1] <= now else lo + int(np.argmin(b.tx_end[lo:hi] <= now))
-            if k == lo:
-                continue
-            b.resolved = k
-            b.whole = None  # more fragments decided: only _arrive's first decision sets it again
-            gone = b.discarded[lo:k]
-            frag = lo + np.flatnonzero(~gone) if gone.any() else slice(lo, k)
-            n = frag.size if isinstance(frag, np.ndarray) else k - lo
-        if n == 0:
-            continue
-        link = links.get(b.src)
-        if link is None:
-            if rows is None:
-                dist_all = np.where(ch._pos_known[:, None], ch._dist, np.inf)
-                rx_all = present[None, :] & _others(A)
-                in_all = rx_all & (dist_all <= cfg.comm_range_m)
-                oor_all = rx_all & ~in_all
-                rows = dist_all, in_all, oor_all, oor_all.any(axis=1).tolist()
-            dist_all, in_all, oor_all, oor_any = rows
-            dst_s = np.flatnonzero(in_all[b.src])
-            link = links[b.src] = (dst_s, dist_all[b.src][dst_s], oor_all[b.src] if oor_any[b.src] else None)
-        dst, dist_dst, oor = link
-        if oor is not None:
-            ch._c_oor[b.src, oor] += n  # their state stays UNDECIDED: never handed over
-        if dst.size == 0:
-            continue
-        lost = ch._loss.lost_burst(b.src, dst, dist_dst, n, ch._rng) if lossy_model else None
-        if radio is not None:
-            # The mean fragment size, as ``sizes[frag].mean()`` gives it (integer sums are exact in float64);
-            # its airtime as ``cfg.airtime`` computes it, in plain floats (the same IEEE operations).
-            tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[frag].sum()
-            air = np.array([(float(tot) / n + cfg.overhead_bytes) * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s])
-            sen, p = radio.loss_probability(b.src, dst, air)
-            _arrive(ch, b, frag, dst, lost, now, (sen, p, ch._rng.random((n, dst.size))))
-            continue
-        _arrive(ch, b, frag, dst, lost, now)
+    # The mean fragment size, as ``sizes[frag].mean()`` gives it (integer sums are exact in float64); its airtime
+    # as ``cfg.airtime`` computes it, in plain floats (the same IEEE operations).
+    tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[frag].sum()
+    air = np.array([(float(tot) / n + cfg.overhead_bytes) * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s])
+    sen, p = radio.loss_probability(b.src, dst, air)
+    return frag, dst, lost, (sen, p, ch._rng.random((n, dst.size)))
+
+
+def _span(ch: Channel, b: Burst, frag: np.ndarray | slice, now: float) -> tuple[int, int, int, bool, bool]:
+    """``(f0, f1, n, contiguous, in_time)`` of fragments ``frag``: they lie in ``[f0, f1)``, ``n`` of them
+    (``contiguous``: all of that range), and ``in_time``: every one surely arrives by ``now``, in time."""
+    if isinstance(frag, slice):
+        f0, f1 = int(frag.start), int(frag.stop)
+        n = f1 - f0
+    else:
+        n = frag.size
+        f0, f1 = int(frag[0]), int(frag[-1]) + 1
+    cfg = ch.cfg
+    last = float(b.tx_end[f1 - 1]) + cfg.latency_s + ch._jitter_max  # (tx_end[frag][-1]: the fragments ascend)
+    return f0, f1, n, f1 - f0 == n, last <= now and last - b.measured_at <= cfg.max_age_s
+
+
+def _latency_draws(ch: Channel, size: int, in_time: bool, kernels: ModuleType) -> tuple[int, np.ndarray]:
+    """The compiled arrival's latency mode and its ``size`` draws: the same draws as the numpy branch of
+    :func:`_arrive` (none without jitter: every arrival is ``te + latency_s``); the uniform latency's two
+    operations are the kernel's, the truncated normal's inverse CDF stays numpy's."""
+    jitter = ch.cfg.jitter
+    if in_time:
+        return kernels.LAT_IN_TIME, _NO_SAMPLES
+    if jitter == "none":
+        return kernels.LAT_FIXED, _NO_SAMPLES
+    if jitter == "uniform":
+        return kernels.LAT_UNIFORM, ch._rng.random(size)
+    return kernels.LAT_SAMPLES, ch._sample_latency(size)
 
 
 def _arrive(
@@ -292,16 +338,7 @@ def _arrive(
     """
     cfg = ch.cfg
     R = dst.size
-    if isinstance(frag, slice):
-        f0, f1 = int(frag.start), int(frag.stop)
-        n = f1 - f0
-    else:
-        n = frag.size
-        f0, f1 = int(frag[0]), int(frag[-1]) + 1
-    contiguous = f1 - f0 == n
-    jmax = ch._jitter_max
-    last = float(b.tx_end[f1 - 1]) + cfg.latency_s + jmax  # (tx_end[frag][-1]: the fragments ascend)
-    in_time = last <= now and last - b.measured_at <= cfg.max_age_s  # every fragment surely in, in time
+    f0, f1, n, contiguous, in_time = _span(ch, b, frag, now)
     plain = in_time and lost is None and radio is None and contiguous  # one block ARRIVED: numpy's slice below
     if not plain and n <= _SMALL_BLOCK and (kernels := scheduler_kernels()) is not None:
         _arrive_compiled(ch, b, frag, f0, n, contiguous, dst, lost, radio, in_time, now, kernels)
@@ -383,17 +420,7 @@ def _arrive_compiled(
     counts, distance-bin counts and pending list (``in_time``: every fragment surely in, in time, no draw)."""
     cfg = ch.cfg
     R = dst.size
-    # The same draws as the numpy branch (none without jitter: every arrival is ``te + latency_s``); the uniform
-    # latency's two operations are the kernel's, the truncated normal's inverse CDF stays numpy's.
-    jitter = cfg.jitter
-    if in_time:
-        mode, draws = kernels.LAT_IN_TIME, _NO_SAMPLES
-    elif jitter == "none":
-        mode, draws = kernels.LAT_FIXED, _NO_SAMPLES
-    elif jitter == "uniform":
-        mode, draws = kernels.LAT_UNIFORM, ch._rng.random(n * R)
-    else:
-        mode, draws = kernels.LAT_SAMPLES, ch._sample_latency(n * R)
+    mode, draws = _latency_draws(ch, n * R, in_time, kernels)
     if in_time:  # nothing can be pending
         pf, pd, pt = _NO_FRAG, _NO_FRAG, _NO_SAMPLES
     else:
@@ -435,7 +462,7 @@ def _hand_over_whole(
 ) -> None:
     """Hand over fragments ``[0, hi)`` of ``b``, every one ARRIVED at each of ``dsts`` (ascending) and none
     elsewhere: their columns turn RETURNED (DROPPED: the receiver left) whole and their heads are all True,
-    what the block passes of :func:`collect_bursts` give."""
+    what the block passes of :func:`_collect` give."""
     heads = np.ones((hi, len(dsts)), bool, order="F")
     blk = b.state
     nb = int(b.cum[hi])
@@ -448,84 +475,27 @@ def _hand_over_whole(
         _hand_over(ch, b, dst, heads[:, i], hi, nb, out)
 
 
-def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[PayloadDelivery]:
-    """Hand over every fragment that arrived by ``now`` at a receiver present now; forget finished bursts.
+def deliver_bursts(ch: Channel, now: float, present: np.ndarray) -> list[PayloadDelivery]:
+    """Decide range, loss and arrival of every fragment whose airtime ended by ``now``, then hand over every
+    fragment that arrived by ``now`` at a receiver present now; forget finished bursts.
 
-    With numba each burst's block is handed over by :func:`refpts_env.comm._scheduler_kernels.collect` (the
-    same counts, bytes, states and heads as the numpy code below it)."""
+    Burst after burst: a burst's reception and hand-over touch only its own arrays and counters that no other
+    step here reads (the draws keep their order), so deciding every burst before handing any over gives the same.
+    With numba a small burst's arrival and hand-over are one call (:func:`_settle`); otherwise
+    :func:`_arrive` and :func:`_collect`."""
     out: list[PayloadDelivery] = []
+    links = _Links(ch, present)
     kernels = scheduler_kernels()
+    work = None if kernels is None else np.empty(3 * ch.n_agents, np.int64)
     for b in ch._bursts:
-        hi = b.resolved
-        whole, b.whole = b.whole, None  # (what arrived is handed over now)
-        if kernels is not None and 0 < hi <= _SMALL_BLOCK and b.n_open:
-            # Compiled: the due pending arrivals, then counts, bytes, states and heads, in one pass. (Pending
-            # pairs are open and resolved: a burst outside this test has none.)
-            A = b.n_agents
-            counts_a, nbytes_a, sel = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
-            ret = np.empty((hi, A), bool, order="F")
-            s = b.src
-            pf, pd, pt = b.pend
-            total, n_sel, n_pend = kernels.collect(
-                b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret, sel,
-                ch._c_deliv_p[s], ch._c_deliv_b[s], ch._newest_measured[s], float(b.measured_at), pf, pd, pt, now,
-            )  # fmt: skip
-            if n_pend < pf.size:  # the ones not due yet, in order, moved to the front by the kernel
-                b.pend = (pf[:n_pend], pd[:n_pend], pt[:n_pend])
-            if not total:
-                continue
-            b.n_open -= total  # (the kernel dropped what reached a receiver that left, and counted the rest)
-            if n_sel:
-                nbytes = nbytes_a.tolist()
-                for dst in sel[:n_sel].tolist():
-                    out.append(_delivery(b, dst, ret[:, dst], nbytes[dst]))
+        spec = _decide(ch, b, now, links, kernels)
+        if work is not None and b.cursor <= _SMALL_BLOCK:
+            _settle(ch, b, spec, now, present, out, kernels, work)  # type: ignore[arg-type]
             continue
-        pf, pd, pt = b.pend
-        if pf.size:
-            due = pt <= now
-            if due.all():
-                b.state[pf, pd] = ARRIVED
-                b.pend = (pf[:0], pd[:0], pt[:0])
-            elif due.any():
-                b.state[pf[due], pd[due]] = ARRIVED
-                b.pend = (pf[~due], pd[~due], pt[~due])
-        if hi == 0 or b.n_open == 0:
-            continue
-        blk = b.state[:hi]  # a view: column-major, one column per receiver
-        if whole is not None and hi > _SMALL_BLOCK:
-            # Every fragment arrived at once at these receivers and nothing else happened: the scans below
-            # would find counts of ``hi`` there and nothing elsewhere.
-            _hand_over_whole(ch, b, whole.tolist(), hi, present, out)
-            continue
-        arrived = blk == ARRIVED
-        if hi <= _SMALL_BLOCK:
-            # Every receiver's count and bytes in one reduction each (integer sums: exact in any order).
-            counts = arrived.sum(axis=0).tolist()
-            dsts = [d for d, k in enumerate(counts) if k]
-            if not dsts:
-                continue
-            nbytes = (b.payload.sizes[:hi] @ arrived).tolist()
-        else:  # a big block (a payload kept whole): per receiver, most often every fragment at once
-            dsts = np.flatnonzero(arrived.any(axis=0)).tolist()
-            if not dsts:
-                continue
-            counts, nbytes = [0] * blk.shape[1], [0] * blk.shape[1]
-            for d in dsts:
-                got = arrived[:, d]
-                counts[d] = k = int(np.count_nonzero(got))
-                nbytes[d] = int(b.cum[hi]) if k == hi else int(b.payload.sizes[:hi][got].sum())
-            if all(counts[d] == hi for d in dsts):
-                _hand_over_whole(ch, b, dsts, hi, present, out)
-                continue
-        blk += arrived.view(np.int8)  # ARRIVED -> RETURNED, every receiver at once
-        ret = blk == RETURNED  # fresh each call: its columns are the deliveries' heads
-        for dst in dsts:
-            k = counts[dst]
-            b.n_open -= k
-            if not present[dst]:  # its receiver left before the packets reached it
-                blk[:, dst][arrived[:, dst]] = DROPPED
-                continue
-            _hand_over(ch, b, dst, ret[:, dst], k, nbytes[dst], out)
+        if spec is not None:
+            frag, dst, lost, radio = spec
+            _arrive(ch, b, frag, dst, lost, now, radio)
+        _collect(ch, b, now, present, out, kernels)
     keep = []
     for b in ch._bursts:
         if not b.done:
@@ -538,4 +508,140 @@ def collect_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     return out
 
 
-__all__ = ["Burst", "PayloadDelivery", "collect_bursts", "new_burst", "resolve_bursts"]
+def _settle(
+    ch: Channel,
+    b: Burst,
+    spec: _Spec | None,
+    now: float,
+    present: np.ndarray,
+    out: list[PayloadDelivery],
+    kernels: ModuleType,
+    work: np.ndarray,
+) -> None:
+    """:func:`_arrive` (compiled) then :func:`_collect` of ``b`` in one call
+    (:func:`refpts_env.comm._scheduler_kernels.settle`): the same draws, states, counters, pending arrivals and
+    deliveries. The pending arrivals live in buffers of the burst (``pbuf``) that ``pend`` views.
+
+    ``work``: (3 A,) scratch for the kernel's per-receiver counts, bytes and receivers handed to."""
+    if spec is None and not (b.n_open and b.resolved):  # nothing arrives, nothing to hand over
+        return
+    cfg = ch.cfg
+    s, A = b.src, b.n_agents
+    if spec is None:
+        n, f0, fidx, dst, lost, radio, in_time = 0, 0, _NO_FRAG, _NO_FRAG, None, None, True
+    else:
+        frag, dst, lost, radio = spec
+        f0, _, n, contiguous, in_time = _span(ch, b, frag, now)
+        fidx = _NO_FRAG if contiguous else frag
+    mode, draws = _latency_draws(ch, n * dst.size, in_time, kernels)
+    pf, pd, pt = b.pend
+    n_pend = pf.size
+    buf = b.pbuf
+    moved = False
+    if not in_time or n_pend:  # pending arrivals possible: the burst's buffers, holding the pending ones first
+        if buf is None:
+            cap = b.n_keep * A  # a (fragment, receiver) pair is pending once at most
+            buf = b.pbuf = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap))
+        if n_pend and pf.base is not buf[0]:  # (left by the other code paths: copied in)
+            buf[0][:n_pend], buf[1][:n_pend], buf[2][:n_pend] = pf, pd, pt
+            moved = True
+        pf, pd, pt = buf
+    hi = b.resolved
+    ret = np.empty((hi, A), bool, order="F")
+    sen, p, u = _NO_RADIO if radio is None else radio
+    n_open, n_pend2, n_sel = kernels.settle(
+        b.tx_end, f0, fidx, n, float(cfg.latency_s), float(cfg.jitter_s), draws, mode,
+        _NO_LOST if lost is None else lost, lost is not None, sen, p, u, radio is not None, float(b.measured_at),
+        float(cfg.max_age_s), float(now), dst, b.state, pf, pd, pt, n_pend, s, ch._c_expired, ch._c_loss,
+        ch._dist_bin, ch._c_tried, ch._c_ok, b.n_open, hi, b.payload.sizes, present, ret, work, ch._c_deliv_p,
+        ch._c_deliv_b, ch._newest_measured,
+    )  # fmt: skip
+    b.n_open = n_open
+    if n_pend2 != n_pend or moved:
+        b.pend = (pf[:n_pend2], pd[:n_pend2], pt[:n_pend2])
+    if n_sel:
+        w = work.tolist()
+        for dst_i in w[2 * A : 2 * A + n_sel]:
+            out.append(_delivery(b, dst_i, ret[:, dst_i], w[A + dst_i]))
+
+
+def _collect(
+    ch: Channel, b: Burst, now: float, present: np.ndarray, out: list[PayloadDelivery], kernels: ModuleType | None
+) -> None:
+    """Hand over every fragment of ``b`` that arrived by ``now`` at a receiver present now.
+
+    With numba a small block is handed over by :func:`refpts_env.comm._scheduler_kernels.collect` (the same
+    counts, bytes, states and heads as the numpy code below it)."""
+    hi = b.resolved
+    whole, b.whole = b.whole, None  # (what arrived is handed over now)
+    if kernels is not None and 0 < hi <= _SMALL_BLOCK and b.n_open:
+        # Compiled: the due pending arrivals, then counts, bytes, states and heads, in one pass. (Pending
+        # pairs are open and resolved: a burst outside this test has none.)
+        A = b.n_agents
+        counts_a, nbytes_a, sel = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
+        ret = np.empty((hi, A), bool, order="F")
+        s = b.src
+        pf, pd, pt = b.pend
+        total, n_sel, n_pend = kernels.collect(
+            b.state, hi, b.payload.sizes, present, counts_a, nbytes_a, ret, sel,
+            ch._c_deliv_p[s], ch._c_deliv_b[s], ch._newest_measured[s], float(b.measured_at), pf, pd, pt, now,
+        )  # fmt: skip
+        if n_pend < pf.size:  # the ones not due yet, in order, moved to the front by the kernel
+            b.pend = (pf[:n_pend], pd[:n_pend], pt[:n_pend])
+        if not total:
+            return
+        b.n_open -= total  # (the kernel dropped what reached a receiver that left, and counted the rest)
+        if n_sel:
+            nbytes = nbytes_a.tolist()
+            for dst in sel[:n_sel].tolist():
+                out.append(_delivery(b, dst, ret[:, dst], nbytes[dst]))
+        return
+    pf, pd, pt = b.pend
+    if pf.size:
+        due = pt <= now
+        if due.all():
+            b.state[pf, pd] = ARRIVED
+            b.pend = (pf[:0], pd[:0], pt[:0])
+        elif due.any():
+            b.state[pf[due], pd[due]] = ARRIVED
+            b.pend = (pf[~due], pd[~due], pt[~due])
+    if hi == 0 or b.n_open == 0:
+        return
+    blk = b.state[:hi]  # a view: column-major, one column per receiver
+    if whole is not None and hi > _SMALL_BLOCK:
+        # Every fragment arrived at once at these receivers and nothing else happened: the scans below
+        # would find counts of ``hi`` there and nothing elsewhere.
+        _hand_over_whole(ch, b, whole.tolist(), hi, present, out)
+        return
+    arrived = blk == ARRIVED
+    if hi <= _SMALL_BLOCK:
+        # Every receiver's count and bytes in one reduction each (integer sums: exact in any order).
+        counts = arrived.sum(axis=0).tolist()
+        dsts = [d for d, k in enumerate(counts) if k]
+        if not dsts:
+            return
+        nbytes = (b.payload.sizes[:hi] @ arrived).tolist()
+    else:  # a big block (a payload kept whole): per receiver, most often every fragment at once
+        dsts = np.flatnonzero(arrived.any(axis=0)).tolist()
+        if not dsts:
+            return
+        counts, nbytes = [0] * blk.shape[1], [0] * blk.shape[1]
+        for d in dsts:
+            got = arrived[:, d]
+            counts[d] = k = int(np.count_nonzero(got))
+            nbytes[d] = int(b.cum[hi]) if k == hi else int(b.payload.sizes[:hi][got].sum())
+        if all(counts[d] == hi for d in dsts):
+            _hand_over_whole(ch, b, dsts, hi, present, out)
+            return
+    blk += arrived.view(np.int8)  # ARRIVED -> RETURNED, every receiver at once
+    ret = blk == RETURNED  # fresh each call: its columns are the deliveries' heads
+    for dst in dsts:
+        k = counts[dst]
+        b.n_open -= k
+        if not present[dst]:  # its receiver left before the packets reached it
+            blk[:, dst][arrived[:, dst]] = DROPPED
+            continue
+        _hand_over(ch, b, dst, ret[:, dst], k, nbytes[dst], out)
+
+
+__all__ = ["Burst", "PayloadDelivery", "deliver_bursts", "new_burst"]

@@ -67,7 +67,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from refpts_env.comm.bursts import Burst, PayloadDelivery, collect_bursts, new_burst, resolve_bursts
+from refpts_env.comm.bursts import Burst, PayloadDelivery, deliver_bursts, new_burst
 from refpts_env.comm.channel_config import _TRUNC_SIGMAS, DROP_CAUSES, ChannelConfig, ChannelError, Delivery
 from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.loss import NoLoss, make_loss_model
@@ -310,8 +310,7 @@ class Channel:
             self._radio.prepare(self._last_pos, pres)
         self._resolve(now, pres)
         if self._bursts:
-            resolve_bursts(self, now, pres)
-            self._payload_out = collect_bursts(self, now, pres)
+            self._payload_out = deliver_bursts(self, now, pres)
         else:
             self._payload_out = []
         # A receiver that is absent now gets nothing, even if the packet's fate was decided earlier.

@@ -349,13 +349,12 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
     n, n_st = r.st.size, ch.n_agents
     st = np.ascontiguousarray(r.st, np.int64)
     off, meas, svc = f64(r.off), f64(r.meas), f64(svc_all)
-    alive = np.ones(n, bool)
-    rows_of, out_r = np.empty(n, np.int64), np.empty(n, np.int64)
-    out_s, out_e = np.empty(n), np.empty(n)
-    lo, hi, ptr, act, still = (np.empty(n_st, np.int64) for _ in range(5))
-    ist, fst = np.zeros(6, np.int64), np.zeros(4)
+    w = _walk_work(ch, n, len(r.items))
+    alive, rows_of, out_r, out_s, out_e = w.alive[:n], w.rows_of[:n], w.out_r[:n], w.out_s[:n], w.out_e[:n]
+    alive.fill(True)
+    lo, hi, ptr, act, still, ist, fst = w.lo, w.hi, w.ptr, w.act, w.still, w.ist, w.fst
     lat, max_age = float(cfg.latency_s), float(cfg.max_age_s)
-    grp: tuple[np.ndarray, ...] | None = None  # the commit's work arrays, made on the first commit
+    st_of: np.ndarray | None = None  # the items' stations, read on the first commit
     # The queue table is read only by discards: the plain walk runs until one is due, then the table is made and
     # the discarding walk resumes there (it walks to the same row again: same state, same floats).
     qt: _QueueTable | None = None
@@ -395,11 +394,10 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
             continue
         if m == 0:
             return False
-        if grp is None:
-            ni = len(r.items)
+        if st_of is None:
             st_of = np.array([it.src for it in r.items], np.int64)  # type: ignore[attr-defined]
-            grp = np.empty(ni, np.int64), np.empty(ni + 1, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n)
-        gi, gb, frag_p, start_p, end_p = grp
+        ni = len(r.items)
+        gi, gb, frag_p, start_p, end_p = w.gi[:ni], w.gb[: ni + 1], w.frag_p[:n], w.start_p[:n], w.end_p[:n]
         ng = kernels.commit(
             m, out_r, out_s, out_e, r.item, r.frag, r.air, st_of, alive, gi, gb, frag_p, start_p, end_p,
             ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
@@ -410,6 +408,30 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
         if code == kernels.STOPPED and fst[1] > t:
             return False
         init = True
+
+
+class _WalkWork:
+    """Work arrays of :func:`_serve_compiled` for up to ``n`` rows and ``n_items`` items, kept by the channel between
+    calls (each call uses views of them instead of allocating its own; their contents do not carry over)."""
+
+    def __init__(self, n: int, n_items: int, n_st: int) -> None:
+        self.n, self.n_items = n, n_items
+        self.alive = np.empty(n, bool)
+        self.rows_of, self.out_r, self.frag_p = (np.empty(n, np.int64) for _ in range(3))
+        self.out_s, self.out_e, self.start_p, self.end_p = (np.empty(n) for _ in range(4))
+        self.gi, self.gb = np.empty(n_items, np.int64), np.empty(n_items + 1, np.int64)
+        self.lo, self.hi, self.ptr, self.act, self.still = (np.empty(n_st, np.int64) for _ in range(5))
+        self.ist, self.fst = np.zeros(6, np.int64), np.zeros(4)
+
+
+def _walk_work(ch: Channel, n: int, n_items: int) -> _WalkWork:
+    """The channel's :class:`_WalkWork`, made (or grown, to at least twice its size) when it holds fewer rows or
+    items than asked for."""
+    w: _WalkWork | None = ch.__dict__.get("_walk_work")
+    if w is None or w.n < n or w.n_items < n_items or w.lo.size != ch.n_agents:
+        w0 = (0, 0) if w is None else (w.n, w.n_items)
+        w = ch._walk_work = _WalkWork(max(n, 2 * w0[0], 64), max(n_items, 2 * w0[1], 8), ch.n_agents)  # type: ignore[attr-defined]
+    return w
 
 
 class _QueueTable:
