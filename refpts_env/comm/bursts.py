@@ -26,8 +26,8 @@ if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel
 
 
-#: ``ndarray.any`` without its Python-level wrapper (the same result).
-_any = np.logical_or.reduce
+#: ``ndarray.any`` and ``ndarray.all`` without their Python-level wrappers (the same results).
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
 
 #: Per (fragment, receiver) states of a burst.
 UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
@@ -90,8 +90,11 @@ class Burst:
     def has_waiting(self) -> bool:
         """Whether any fragment still waits (cheap: no array is built unless some were discarded)."""
         c, e = self.cursor, self.end
-        # The last one still waiting settles it without a scan (discards are mostly at the tail).
-        return c < e and (not self.discarded[e - 1] or not self.discarded[c:e].all())
+        if c >= e:
+            return False
+        d = self.discarded
+        # The last or the first one still waiting settles it without a scan (discards are mostly at the tail).
+        return not d[e - 1] or not d[c] or not _all(d[c:e])
 
     def waiting(self, limit: int | None = None) -> np.ndarray:
         """Indices of the (first ``limit``) fragments still waiting in the queue."""
@@ -121,7 +124,14 @@ class Burst:
     @property
     def done(self) -> bool:
         """Nothing left to send, decide or hand over (fragments discarded at the tail count as sent)."""
-        return not self.has_waiting and self.resolved >= self.cursor and self.n_open == 0
+        return self.n_open == 0 and self.resolved >= self.cursor and not self.has_waiting  # (cheapest test first)
+
+
+def _unsent(n: int) -> np.ndarray:
+    """``np.full(n, np.inf)`` without its Python-level wrapper."""
+    out = np.empty(n)
+    out.fill(np.inf)
+    return out
 
 
 def new_burst(
@@ -141,7 +151,7 @@ def new_burst(
     b.__dict__.update(
         src=src, pid=pid, payload=payload, measured_at=measured_at, offered_at=offered_at, seq=seq,
         n_agents=n_agents, n_keep=n_keep, cursor=0, end=n, resolved=0, n_open=0,
-        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=np.full(n, np.inf),
+        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=_unsent(n),
         discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
         pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), whole=None, pbuf=None,
     )  # fmt: skip

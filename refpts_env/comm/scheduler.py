@@ -50,8 +50,9 @@ class _Rows:
     frag: np.ndarray
 
 
-#: The reductions of ``ndarray.any`` and ``ndarray.all`` without their Python-level wrappers (same results).
-_any, _all = np.logical_or.reduce, np.logical_and.reduce
+#: The reductions of ``ndarray.any``, ``ndarray.all`` and ``ndarray.min`` without their Python-level wrappers (same
+#: results).
+_any, _all, _min = np.logical_or.reduce, np.logical_and.reduce, np.minimum.reduce
 
 
 def _heads(ch: Channel, stations: tuple[int, ...]) -> tuple[list[float], float]:
@@ -128,7 +129,7 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
             return None, start0
         if not _drop_hopeless(ch, stations, start0):
             break
-    svc_min = min_air * 8.0 / cfg.capacity_bps * float(ch._stretch().min()) + cfg.phy_preamble_s
+    svc_min = min_air * 8.0 / cfg.capacity_bps * float(_min(ch._stretch())) + cfg.phy_preamble_s
     cap = None if svc_min <= 0.0 else int((t - start0) / svc_min) + 2
     items: list[object] = []
     scal: list[tuple[int, float, float]] = []
@@ -254,7 +255,7 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
     # Starts are then increasing along the walk (each row's start exceeds the previous one's by about its
     # service time, far above the rounding of a sum), so "starts by t" is a prefix of the rotation, as the
     # array version assumes; below that, the array version itself.
-    if not float(svc_all.min()) > _MIN_SVC_REL * max(1.0, abs(t)):
+    if not float(_min(svc_all)) > _MIN_SVC_REL * max(1.0, abs(t)):
         return _serve_arrays(ch, k, r, t, svc_all)
     kernels = scheduler_kernels() if r.st.size >= _COMPILED_MIN_ROWS else None
     if kernels is not None:
@@ -646,8 +647,12 @@ def _commit_items(
         a, b = bounds[g], bounds[g + 1]
         it = r.items[ii]
         if isinstance(it, Burst):
-            it.tx_end[frag_p[a:b]] = end_p[a:b]
-            it.cursor = int(frag_p[b - 1]) + 1
+            f_a, f_z = int(frag_p[a]), int(frag_p[b - 1])
+            if f_z - f_a == b - a - 1:  # a burst's rows ascend: without discards between them, a slice
+                it.tx_end[f_a : f_z + 1] = end_p[a:b]
+            else:
+                it.tx_end[frag_p[a:b]] = end_p[a:b]
+            it.cursor = f_z + 1
         else:
             p: _Pkt = it  # type: ignore[assignment]
             p.tx_start, p.tx_end = float(start_p[a]), float(end_p[a])
