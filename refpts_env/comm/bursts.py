@@ -225,14 +225,18 @@ def _others(n_agents: int) -> np.ndarray:
 
 
 class _Links:
-    """A sender's receivers in range, their distances and its out-of-range receivers at this delivery: the same for
-    all its bursts, every sender's at once on first use (row s: what ``present & (idx != s)`` and ``dist <= range``
-    give for s)."""
+    """What one delivery's bursts share: the receivers present, the lossy models in use, the compiled arrival's
+    constants and, per sender, its receivers in range, their distances and its out-of-range receivers (the same
+    for all its bursts; every sender's at once on first use, row s: what ``present & (idx != s)`` and
+    ``dist <= range`` give for s)."""
 
     def __init__(self, ch: Channel, present: np.ndarray) -> None:
         self.ch, self.present = ch, present
-        self.lossy_model = ch.cfg.loss.model != "none"
+        cfg = ch.cfg
+        self.lossy_model = cfg.loss.model != "none"
         self.radio = ch._radio if ch._radio is not None and ch._radio.lossy else None
+        # The compiled arrival's constants, as floats (read once per delivery, not once per burst).
+        self.lat, self.js, self.max_age = float(cfg.latency_s), float(cfg.jitter_s), float(cfg.max_age_s)
         self.links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]] | None = None
 
@@ -500,7 +504,7 @@ def deliver_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     for b in ch._bursts:
         spec = _decide(ch, b, now, links, kernels)
         if work is not None and b.cursor <= _SMALL_BLOCK:
-            _settle(ch, b, spec, now, present, out, kernels, work)  # type: ignore[arg-type]
+            _settle(ch, b, spec, now, links, out, kernels, work)  # type: ignore[arg-type]
             continue
         if spec is not None:
             frag, dst, lost, radio = spec
@@ -523,7 +527,7 @@ def _settle(
     b: Burst,
     spec: _Spec | None,
     now: float,
-    present: np.ndarray,
+    links: _Links,
     out: list[PayloadDelivery],
     kernels: ModuleType,
     work: np.ndarray,
@@ -532,10 +536,10 @@ def _settle(
     (:func:`refpts_env.comm._scheduler_kernels.settle`): the same draws, states, counters, pending arrivals and
     deliveries. The pending arrivals live in buffers of the burst (``pbuf``) that ``pend`` views.
 
-    ``work``: (3 A,) scratch for the kernel's per-receiver counts, bytes and receivers handed to."""
+    ``links``: this delivery's links, receivers present and constants; ``work``: (3 A,) scratch for the kernel's
+    per-receiver counts, bytes and receivers handed to."""
     if spec is None and not (b.n_open and b.resolved):  # nothing arrives, nothing to hand over
         return
-    cfg = ch.cfg
     s, A = b.src, b.n_agents
     if spec is None:
         n, f0, fidx, dst, lost, radio, in_time = 0, 0, _NO_FRAG, _NO_FRAG, None, None, True
@@ -560,10 +564,10 @@ def _settle(
     ret = np.empty((hi, A), bool, order="F")
     sen, p, u = _NO_RADIO if radio is None else radio
     n_open, n_pend2, n_sel = kernels.settle(
-        b.tx_end, f0, fidx, n, float(cfg.latency_s), float(cfg.jitter_s), draws, mode,
+        b.tx_end, f0, fidx, n, links.lat, links.js, draws, mode,
         _NO_LOST if lost is None else lost, lost is not None, sen, p, u, radio is not None, float(b.measured_at),
-        float(cfg.max_age_s), float(now), dst, b.state, pf, pd, pt, n_pend, s, ch._c_expired, ch._c_loss,
-        ch._dist_bin, ch._c_tried, ch._c_ok, b.n_open, hi, b.payload.sizes, present, ret, work, ch._c_deliv_p,
+        links.max_age, now, dst, b.state, pf, pd, pt, n_pend, s, ch._c_expired, ch._c_loss,
+        ch._dist_bin, ch._c_tried, ch._c_ok, b.n_open, hi, b.payload.sizes, links.present, ret, work, ch._c_deliv_p,
         ch._c_deliv_b, ch._newest_measured,
     )  # fmt: skip
     b.n_open = n_open
