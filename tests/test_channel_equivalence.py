@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from test_contention import loaded as loaded_channel
 from refpts_env.comm import bursts, scheduler
 from refpts_env.comm.bursts import Burst
 from refpts_env.comm.channel import Channel, ChannelConfig
+from refpts_env.comm.channel_config import Delivery, new_delivery
 from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
 from refpts_env.comm.propagation import PropagationConfig
 
@@ -651,3 +653,13 @@ def test_one_duration_loss_probability_equals_the_numpy_broadcast(seed: int, mon
         assert sen.tolist() == sen_ref.tolist() and p.shape == p_ref.shape == (d.size, 1)
         assert p.tobytes() == p_ref.tobytes()
     assert any(((p > 0) & (p < 1)).any() for _, p in got)  # collision terms on some sensed links
+
+
+def test_new_delivery_is_the_dataclass_constructor() -> None:
+    args = (2, 0, b"\x01\x02", 0.125, 0.25 + 1e-9, -0.0)
+    fast, ref = new_delivery(*args), Delivery(*args)
+    assert type(fast) is Delivery and vars(fast) == vars(ref) and list(vars(fast)) == list(vars(ref))
+    assert pickle.dumps(fast) == pickle.dumps(ref)
+    assert fast.age == ref.age
+    with pytest.raises(AttributeError):  # still frozen
+        fast.src = 1  # type: ignore[misc]

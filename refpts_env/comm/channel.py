@@ -68,7 +68,14 @@ import numpy as np
 from scipy.special import ndtr, ndtri
 
 from refpts_env.comm.bursts import Burst, PayloadDelivery, deliver_bursts, new_burst
-from refpts_env.comm.channel_config import _TRUNC_SIGMAS, DROP_CAUSES, ChannelConfig, ChannelError, Delivery
+from refpts_env.comm.channel_config import (
+    _TRUNC_SIGMAS,
+    DROP_CAUSES,
+    ChannelConfig,
+    ChannelError,
+    Delivery,
+    new_delivery,
+)
 from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.loss import NoLoss, make_loss_model
 from refpts_env.comm.medium import Radio
@@ -313,18 +320,31 @@ class Channel:
             self._payload_out = deliver_bursts(self, now, pres)
         else:
             self._payload_out = []
+        return self._hand_over(now, pres)
+
+    def _hand_over(self, now: float, pres: np.ndarray) -> list[Delivery]:
+        """The packet arrivals due at ``now`` as deliveries (and their counts), ordered by arrival."""
         # A receiver that is absent now gets nothing, even if the packet's fate was decided earlier.
-        due = [a for a in self._arrivals if a.arrived_at <= now and pres[a.dst]]
+        pres_l = pres.tolist()
+        due = [a for a in self._arrivals if a.arrived_at <= now and pres_l[a.dst]]
         self._arrivals = [a for a in self._arrivals if a.arrived_at > now]
+        if not due:
+            return []
         due.sort(key=lambda a: (a.arrived_at, a.pkt.seq, a.dst))
+        # The link counters as Python lists, written back once (the same integers and floats).
+        n_p, n_b, newest = self._c_deliv_p.tolist(), self._c_deliv_b.tolist(), self._newest_measured.tolist()
         out = []
         for a in due:
             p = a.pkt
-            out.append(Delivery(p.src, a.dst, p.data, p.tx_start, a.arrived_at, p.measured_at))
-            self._c_deliv_p[p.src, a.dst] += 1
-            self._c_deliv_b[p.src, a.dst] += len(p.data)
-            if p.measured_at > self._newest_measured[p.src, a.dst]:
-                self._newest_measured[p.src, a.dst] = p.measured_at
+            s, d = p.src, a.dst
+            out.append(new_delivery(s, d, p.data, p.tx_start, a.arrived_at, p.measured_at))
+            n_p[s][d] += 1
+            n_b[s][d] += len(p.data)
+            if p.measured_at > newest[s][d]:
+                newest[s][d] = p.measured_at
+        self._c_deliv_p[:] = n_p
+        self._c_deliv_b[:] = n_b
+        self._newest_measured[:] = newest
         return out
 
     def frame_report(self) -> ChannelReport:
@@ -562,11 +582,19 @@ class Channel:
             a = 0
         nb = self._bins.size - 1
         bin_rows = self._dist_bin.tolist()
+        # The counters as Python lists, written back once (a numpy element update costs about a microsecond;
+        # the same integers): bins per sender, and per sender the packets whose out-of-range receivers are
+        # that sender's (the same ones for each of its packets here).
+        tried_l, ok_l = self._c_tried.tolist(), self._c_ok.tolist()
+        oor_n = dict.fromkeys(links, 0)
+        lost: list[tuple[int, int]] = []
+        expired: list[tuple[int, int]] = []
+        arrivals = self._arrivals
         for p in done:
             src = p.src
             dst, dl, oor = links[src]
             if oor:
-                self._c_oor[src, oor] += 1
+                oor_n[src] += 1
             n = len(dl)
             if n == 0:
                 continue
@@ -578,28 +606,33 @@ class Channel:
                 a = b
             # A handful of receivers: the outcome per receiver in plain Python (float arithmetic is IEEE
             # double, as numpy's elementwise one: the same arrival times and lateness).
-            kept = [d for d, x in zip(dl, ll, strict=True) if not x]
-            for d, x in zip(dl, ll, strict=True):
-                if x:
-                    self._c_loss[src, d] += 1
-            arrive = self._arrival_times(p.tx_end, len(kept))
-            tried, good = self._c_tried[src], self._c_ok[src]
-            brow = bin_rows[src]
-            j = 0
+            arrive = iter(self._arrival_times(p.tx_end, n - sum(ll)))
+            tried, good, brow = tried_l[src], ok_l[src], bin_rows[src]
+            measured_at = p.measured_at
             for d, x in zip(dl, ll, strict=True):
                 ok = False
-                if not x:
-                    t_a = arrive[j]
-                    j += 1
-                    if t_a - p.measured_at > max_age:
-                        self._c_expired[src, d] += 1
+                if x:
+                    lost.append((src, d))
+                else:
+                    t_a = next(arrive)
+                    if t_a - measured_at > max_age:
+                        expired.append((src, d))
                     else:
-                        self._arrivals.append(_Arrival(t_a, p, d))
+                        arrivals.append(_Arrival(t_a, p, d))
                         ok = True
                 bn = brow[d]
                 if 0 <= bn < nb:  # receptions by distance bin, as _count_bins
                     tried[bn] += 1
                     good[bn] += ok
+        self._c_tried[:] = tried_l
+        self._c_ok[:] = ok_l
+        for s, k in oor_n.items():
+            if k:
+                self._c_oor[s, links[s][2]] += k
+        for s, d in lost:
+            self._c_loss[s, d] += 1
+        for s, d in expired:
+            self._c_expired[s, d] += 1
 
     def _arrival_times(self, tx_end: float, n: int) -> list[float]:
         """``tx_end + _sample_latency(n)`` as a list; the uniform and fixed latencies in plain Python (the same

@@ -169,4 +169,12 @@ class Delivery:
         return self.arrived_at - self.measured_at
 
 
-__all__ = ["DROP_CAUSES", "ChannelConfig", "ChannelError", "Delivery"]
+def new_delivery(src: int, dst: int, packet: bytes, sent_at: float, arrived_at: float, measured_at: float) -> Delivery:
+    """``Delivery(src, dst, packet, sent_at, arrived_at, measured_at)`` without the frozen ``__init__``'s six
+    ``object.__setattr__`` calls (half its cost): the same attributes in the same order (the same pickle)."""
+    d = object.__new__(Delivery)
+    d.__dict__.update(src=src, dst=dst, packet=packet, sent_at=sent_at, arrived_at=arrived_at, measured_at=measured_at)
+    return d
+
+
+__all__ = ["DROP_CAUSES", "ChannelConfig", "ChannelError", "Delivery", "new_delivery"]
