@@ -445,6 +445,31 @@ def test_per_agent_contention_kernel_gives_the_per_link_coefficients(
 
 
 @pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_per_agent_contention_kernel_reads_r_psr_as_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel's own reading of the R_PSR table (sender-interferer distances) equals ``r_psr``'s: halves
+    (rounded to even), the table's last metre and beyond it, infinity, zeros of both signs."""
+    prop = PropagationConfig(model="3gpp")
+    model = ContentionModel(prop, 6e6, ContentionConfig(model="sepulcre"))
+    last = model._r_psr.size - 1
+    edges = [0.0, -0.0, 0.5, 1.5, 2.5, 7.49999, 7.5, 60.5, last - 0.5, last, last + 0.4, last + 3.0, 1e9, np.inf]
+    rng = np.random.default_rng(31)
+    src, dst = np.array([0, 1, 0, 2, 1, 2]), np.array([1, 0, 2, 0, 2, 1])
+    dd = np.array([rng.permutation(edges) for _ in range(3)])
+    mu = mean_rx_dbm(prop, np.maximum(dd, 1.0))
+    psr = sensing_probability(prop, mu, 3.0)
+    d = np.array([5.0, 5.0, 80.0, 80.0, 300.0, 300.0])
+    link = LinkGeometry(d=d, mu=mean_rx_dbm(prop, d), sigma=0.0, cbr=np.array([0.2, 0.9, 0.5, 0.5, 0.0, 0.7]))
+    rate, air = rng.uniform(1.0, 20.0, len(edges)), rng.uniform(1e-4, 1e-3, len(edges))
+    args = (link, src, dst, rate, air, 3.0, dd, mu, np.full(dd.shape, 3.0), psr, 1e12)
+    got = model.link_losses_by_agent(*args)
+    monkeypatch.setattr(contention, "radio_kernels", lambda: None)
+    want = model.link_losses_by_agent(*args)
+    for name in ("rxb", "fixed", "per_second"):
+        assert getattr(got, name).tobytes() == getattr(want, name).tobytes(), name
+    assert (want.fixed > 0).sum() > 10
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
 def test_collision_rows_kernel_gives_the_numpy_probabilities() -> None:
     """The compiled gather, sum and clip of the per-packet collision probability equal the numpy ones bit for
     bit: loads below 0 and above the 0.999999 cap, exactly at them, NaN coefficients, repeated and empty rows."""

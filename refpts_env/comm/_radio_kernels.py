@@ -425,6 +425,15 @@ def station_cams_of(
         height[k] = size[r, 2]
 
 
+@njit(cache=True, inline="always")
+def _r_psr_at(d: float, table: np.ndarray) -> float:  # pragma: no cover - compiled
+    """``ContentionModel.r_psr`` of one distance: the table at ``rint(min(d, last))``, NaN at NaN."""
+    if d != d:
+        return np.nan
+    last = table.shape[0] - 1
+    return table[int(np.rint(d if d < last else float(last)))]
+
+
 @njit(cache=True, error_model="numpy")
 def contention_by_agent(
     src: np.ndarray,
@@ -437,7 +446,7 @@ def contention_by_agent(
     dd: np.ndarray,
     mu_a: np.ndarray,
     psr: np.ndarray,
-    rp_a: np.ndarray,
+    r_table: np.ndarray,
     max_m: float,
     rate: np.ndarray,
     airtime: np.ndarray,
@@ -451,8 +460,9 @@ def contention_by_agent(
 ) -> None:  # pragma: no cover - compiled
     """:func:`contention_coefficients` (``-p_rxb``: the argument of ``log1p``) of the links ``src[l] -> dst[l]``
     with each interferer's values read from
-    per-agent (A, K) arrays (distance ``dd``, mean power ``mu_a``, sensing probability ``psr``, ``R_PSR`` of
-    the distance ``rp_a``) instead of per-link copies; ``near`` is ``dd <= max_m`` at the receiver; each link's
+    per-agent (A, K) arrays (distance ``dd``, mean power ``mu_a``, sensing probability ``psr``; ``R_PSR`` of
+    the distance read from its table ``r_table`` as :meth:`~refpts_env.comm.contention.ContentionModel.r_psr`
+    reads it) instead of per-link copies; ``near`` is ``dd <= max_m`` at the receiver; each link's
     error without interference is ``np.interp(link_mu, mu_grid, dpro_grid, 1, dpro_grid[-1])``. See
     :meth:`refpts_env.comm.contention.ContentionModel.link_losses_by_agent`.
 
@@ -474,7 +484,7 @@ def contention_by_agent(
         c = cbr[l]
         if not (have[s] and row_cbr[s] == c):  # (equal CBRs give equal terms: 1 - (+-0) is 1)
             for k in range(n_k):
-                dn = _maximum(1.0 - c * rp_a[s, k], 0.05)
+                dn = _maximum(1.0 - c * _r_psr_at(dd[s, k], r_table), 0.05)
                 den[s, k] = dn
                 psc[s, k] = slot * rate[k] * psr[s, k] / dn
                 ds1[s, k] = 1.0 - psr[s, k]

@@ -214,6 +214,11 @@ class BackgroundStations:
     _bg: tuple[bytes, np.dtype, np.ndarray] | None = None
     _eq_rows: tuple[np.ndarray, np.ndarray, bool, bool, np.ndarray] | None = None
 
+    @functools.cached_property
+    def _consts(self) -> np.ndarray:
+        """:func:`_cam_consts` of the stations' configuration, kept (its lookup hashes the configuration)."""
+        return _cam_consts(self.cfg)
+
     def flows(self, world: WorldState) -> Flows:
         """The flows of this frame (call once per frame, in time order: dynamics use the previous call)."""
         cfg = self.cfg
@@ -293,7 +298,7 @@ class BackgroundStations:
         speed = np.hypot(vx, vy)
         acc, yrate, rate, cam = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         xy, height = np.empty((n, 2)), np.empty(n)
-        consts, rows = _cam_consts(self.cfg), self._eq_rows[4]
+        consts, rows = self._consts, self._eq_rows[4]
         dt = t - t0
         if psp is not None and dt > 0.0 and math.isfinite(dt):
             turned = turned[:m]

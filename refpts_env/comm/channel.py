@@ -307,10 +307,14 @@ class Channel:
         pres = np.asarray(present)
         if pres.shape != (A,) or pres.dtype != np.bool_:
             raise ChannelError(f"present must be a ({A},) bool array, got {pres.dtype} {pres.shape}")
-        seen = pos[pres, :2]
+        everyone = pres.all()  # (the usual case: the same values without the masks)
+        seen = pos[:, :2] if everyone else pos[pres, :2]
         if not np.isfinite(seen).all():
             raise ChannelError("positions of present agents must be finite")
-        self._last_pos[pres] = seen
+        if everyone:
+            self._last_pos[:] = seen
+        else:
+            self._last_pos[pres] = seen
         self._link_geometry()
         self._advance(now)
         if self._radio is not None:

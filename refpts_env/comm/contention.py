@@ -254,15 +254,15 @@ class ContentionModel:
                 det_s=psr[src],
             )
             return self.link_losses(link, itf)
-        # The kernel interpolates error_without_interference's table itself (np.interp's arithmetic).
+        # The kernel interpolates error_without_interference's table itself (np.interp's arithmetic) and reads
+        # r_psr's (per agent, then per link's sender).
         dpro_grid, _ = self._table(link.sigma, link.sigma)
-        rp = self.r_psr(dd)  # elementwise: per agent, then read per link's sender
         _, tab = self._table(link.sigma, sigma)
         shape = (np.shape(src)[0], np.shape(rate)[0])
         fixed, hidden, neg_p_rxb = np.empty(shape), np.empty(shape), np.empty(shape)
         kernels.contention_by_agent(
             np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64),
-            f64(link.d), f64(link.mu), f64(link.cbr), self._mu, dpro_grid, f64(dd), f64(mu), f64(psr), f64(rp),
+            f64(link.d), f64(link.mu), f64(link.cbr), self._mu, dpro_grid, f64(dd), f64(mu), f64(psr), self._r_psr,
             float(max_interferer_m), f64(rate), f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
             float(self._delta[0]), fixed, hidden, neg_p_rxb,
         )  # fmt: skip

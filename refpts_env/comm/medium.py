@@ -407,7 +407,8 @@ class Radio:
         else:
             mu_d = mu_link
         unseen = np.isnan(pos[:, 0])
-        if unseen.any():
+        any_unseen = bool(unseen.any())
+        if any_unseen:
             # An agent whose position was never seen has no paths (NaN rows): no packet of it or to it is ever
             # decided, so its links' coefficients are never read. They are computed on a placeholder row (a
             # seen agent's) and set to NaN; every other link reads only its own two agents' rows.
@@ -422,7 +423,7 @@ class Radio:
         out = self._contention.link_losses_by_agent(
             link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m
         )
-        if unseen.any():
+        if any_unseen:
             out.rxb[dead], out.fixed[dead], out.per_second[dead] = np.nan, np.nan, np.nan
         return out
 
