@@ -69,6 +69,8 @@ SCENARIOS: dict[str, tuple[dict[str, Any], str]] = {
     "range-points": ({"comm_range_m": 45.0, "loss": LossConfig(model="distance")}, "points"),
     "radio-rand": (_RADIO, "rand"),
     "short-queue-rand": ({"queue_limit_s": 0.02, "jitter": "truncnormal"}, "rand"),
+    "radio-bernoulli-packets": ({**_RADIO, "loss": LossConfig(model="bernoulli", p_loss=0.2)}, "packets"),
+    "radio-distance-trunc-rand": ({**_RADIO, "loss": LossConfig(model="distance"), "jitter": "truncnormal"}, "rand"),
 }
 
 

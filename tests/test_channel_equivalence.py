@@ -218,6 +218,9 @@ FINGERPRINTS = {
     "range-points": "8168c0c943aa9ce65e118242",
     "radio-rand": "7cf5235d4dfd80eff70193f6",
     "short-queue-rand": "3663f1c420f2d54cb6e1b0d5",
+    # A loss model under the radio (recorded at 70d2902): the loss model's draws, then the radio's.
+    "radio-bernoulli-packets": "0b6267dc865913e58b3ea679",
+    "radio-distance-trunc-rand": "855b0c211ab422bbb6e72397",
 }
 
 

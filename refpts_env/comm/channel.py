@@ -545,44 +545,12 @@ class Channel:
             return
         self._on_air = [p for p in self._on_air if p.tx_end > now]
         done.sort(key=lambda p: (p.tx_end, p.seq))
-        cfg = self.cfg
-        max_age = cfg.max_age_s
+        max_age = self.cfg.max_age_s
         radio = self._radio if self._radio is not None and self._radio.lossy else None
-        A = self.n_agents
-        # A handful of agents: the links of each sender in plain Python (the same comparisons as numpy's
-        # elementwise ones, NaN distances out of range), once per sender: receivers in range (ascending),
-        # their distances and the out-of-range ones.
-        pres_l = present.tolist()
-        known = self._pos_known.tolist()
-        dist_rows = self._dist.tolist()
-        r_max = cfg.comm_range_m
         no_loss = isinstance(self._loss, NoLoss)  # its masks are all False and it draws nothing: skip the calls
-        links: dict[int, tuple[np.ndarray, list[int], list[int]]] = {}
-        for p in done:
-            s = p.src
-            if s not in links:
-                rx = [d for d in range(A) if pres_l[d] and d != s]
-                if not known[s]:
-                    # Sender position never seen: nobody can be placed in range of it.
-                    links[s] = (_NO_DST, [], rx)
-                else:
-                    row = dist_rows[s]
-                    dl = [d for d in rx if row[d] <= r_max]
-                    dst = _NO_DST if no_loss else np.array(dl, dtype=np.int64)  # (read by the loss model only)
-                    links[s] = (dst, dl, [d for d in rx if not row[d] <= r_max])
+        links = self._links(done, present, no_loss)
         if radio is not None:
-            # The radio's loss probability of every (packet, receiver) row, in one computation (no draws).
-            srcs: list[int] = []
-            dsts: list[int] = []
-            airs: list[float] = []
-            for p in done:
-                dl = links[p.src][1]
-                srcs += [p.src] * len(dl)
-                dsts += dl
-                airs += [p.tx_end - p.tx_start] * len(dl)
-            if dsts:
-                sen_a, pl_a = radio.packet_losses(np.array(srcs), np.array(dsts), np.array(airs))
-                sen_all, pl_all = sen_a.tolist(), pl_a.tolist()
+            sen_all, pl_all = self._radio_losses(radio, done, links)
             a = 0
         nb = self._bins.size - 1
         bin_rows = self._dist_bin.tolist()
@@ -602,11 +570,17 @@ class Channel:
             n = len(dl)
             if n == 0:
                 continue
-            ll = [False] * n if no_loss else self._loss.lost(src, dst, self._dist[src, dst], self._rng).tolist()
-            if radio is not None:
-                u = self._rng.random(n).tolist()
+            if radio is None:
+                ll = [False] * n if no_loss else self._loss.lost(src, dst, self._dist[src, dst], self._rng).tolist()
+            else:
                 b = a + n
-                ll = [x or s or v < q for x, s, v, q in zip(ll, sen_all[a:b], u, pl_all[a:b], strict=True)]
+                if no_loss:
+                    u = self._rng.random(n).tolist()
+                    ll = [s or v < q for s, v, q in zip(sen_all[a:b], u, pl_all[a:b], strict=True)]
+                else:  # the loss model draws first, then the radio
+                    ll = self._loss.lost(src, dst, self._dist[src, dst], self._rng).tolist()
+                    u = self._rng.random(n).tolist()
+                    ll = [x or s or v < q for x, s, v, q in zip(ll, sen_all[a:b], u, pl_all[a:b], strict=True)]
                 a = b
             # A handful of receivers: the outcome per receiver in plain Python (float arithmetic is IEEE
             # double, as numpy's elementwise one: the same arrival times and lateness).
@@ -637,6 +611,56 @@ class Channel:
             self._c_loss[s, d] += 1
         for s, d in expired:
             self._c_expired[s, d] += 1
+
+    def _links(
+        self, done: list[_Pkt], present: np.ndarray, no_loss: bool
+    ) -> dict[int, tuple[np.ndarray, list[int], list[int]]]:
+        """Per sender of ``done``: its receivers in range (as the loss model's array and as a list, ascending)
+        and its present receivers out of range."""
+        # A handful of agents: plain Python (the same comparisons as numpy's elementwise ones, NaN distances
+        # out of range), once per sender.
+        A = self.n_agents
+        pres_l = present.tolist()
+        known = self._pos_known.tolist()
+        dist_rows = self._dist.tolist()
+        r_max = self.cfg.comm_range_m
+        links: dict[int, tuple[np.ndarray, list[int], list[int]]] = {}
+        for p in done:
+            s = p.src
+            if s in links:
+                continue
+            rx = [d for d in range(A) if pres_l[d] and d != s]
+            if not known[s]:
+                # Sender position never seen: nobody can be placed in range of it.
+                links[s] = (_NO_DST, [], rx)
+                continue
+            row = dist_rows[s]
+            dl: list[int] = []
+            oor: list[int] = []
+            for d in rx:
+                (dl if row[d] <= r_max else oor).append(d)
+            links[s] = (_NO_DST if no_loss else np.array(dl, dtype=np.int64), dl, oor)  # (array: the loss model's)
+        return links
+
+    @staticmethod
+    def _radio_losses(
+        radio: Radio, done: list[_Pkt], links: dict[int, tuple[np.ndarray, list[int], list[int]]]
+    ) -> tuple[list[bool], list[float]]:
+        """The radio's loss terms of every (packet, receiver in range) row, in one computation (no draws)."""
+        srcs: list[int] = []
+        dsts: list[int] = []
+        airs: list[float] = []
+        for p in done:
+            dl = links[p.src][1]
+            srcs += [p.src] * len(dl)
+            dsts += dl
+            airs += [p.tx_end - p.tx_start] * len(dl)
+        if not dsts:
+            return [], []
+        sen, pl = radio.packet_losses(
+            np.array(srcs, dtype=np.int64), np.array(dsts, dtype=np.int64), np.array(airs, dtype=np.float64)
+        )
+        return sen.tolist(), pl.tolist()
 
     def _arrival_times(self, tx_end: float, n: int) -> list[float]:
         """``tx_end + _sample_latency(n)`` as a list; the uniform and fixed latencies in plain Python (the same
