@@ -688,6 +688,27 @@ def test_compiled_busy_ratio_and_stretch_give_the_numpy_values(monkeypatch: pyte
         assert air.tobytes() == want.tobytes() and load.tobytes() == (rate * want).tobytes()
 
 
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_equipped_mask_gives_the_numpy_mask() -> None:
+    """The compiled station draw equals the numpy hash bit for bit: ids at the 64-bit edges, negative ones, keys
+    up to 2**63 - 1, penetrations 0, 1 and between, an empty and a 2-D set of ids."""
+    from refpts_env.comm.background import equipped_mask_numpy
+
+    rng = np.random.default_rng(67)
+    edge = np.array([0, 1, -1, 2**63 - 1, -(2**63), 2**31, -(2**31) - 7], np.int64)
+    for trial in range(40):
+        ids = np.concatenate([edge, rng.integers(-(2**62), 2**62, int(rng.integers(0, 300)))])
+        key = int(rng.choice([0, 2**63 - 1, int(rng.integers(0, 2**63))]))
+        pen = float(rng.choice([0.0, 1.0, 0.5, rng.random()]))
+        want = equipped_mask_numpy(ids, key, pen)
+        got = equipped_mask(ids, key, pen)
+        assert got.dtype == want.dtype and got.shape == want.shape and got.tobytes() == want.tobytes()
+    assert equipped_mask(np.zeros(0, np.int64), 5, 0.5).shape == (0,)
+    grid = rng.integers(0, 10**9, (7, 9))
+    assert equipped_mask(grid, 9, 0.4).tobytes() == equipped_mask_numpy(grid, 9, 0.4).tobytes()
+    assert 0.3 < equipped_mask(np.arange(20000), 3, 0.4).mean() < 0.5
+
+
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN headings in the reference
 def test_station_rates_rotate_only_the_headings_that_changed() -> None:
     """The yaw rate of vehicles whose heading did not change is the reference's ``|angle(exp(0j))| / dt``
@@ -714,26 +735,34 @@ def test_station_rates_rotate_only_the_headings_that_changed() -> None:
 
 
 @pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
-@pytest.mark.parametrize("penetration", [1.0, 0.6])
+@pytest.mark.parametrize(("penetration", "churn"), [(1.0, False), (0.6, False), (1.0, True)])
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN dynamics in the numpy reference
 @pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")
-def test_compiled_station_flows_give_the_numpy_flows(penetration: float, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_compiled_station_flows_give_the_numpy_flows(
+    penetration: float, churn: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Background stations' flows with the compiled gathers, rates and CAM sizes equal the numpy path's frame
     after frame: vehicles keeping their heading or turning, standing, NaN velocities, vehicles entering and
-    leaving, a repeated time and a long gap."""
+    leaving, a repeated time and a long gap; with ``churn`` other stations than last frame's most frames
+    (entering, leaving, coming back, reordered; NaN and signed-zero headings: the compiled matching by id)."""
     from refpts_env.comm import background
 
-    rng = np.random.default_rng(71)
+    rng = np.random.default_rng(73 if churn else 71)
     stations = [BackgroundStations(BackgroundConfig(model="cam"), penetration, key=11) for _ in range(2)]
     n, ids, t = 40, np.arange(40) + 100, 0.0
     pos, yaw = rng.uniform(-300.0, 300.0, (n, 2)), rng.uniform(-math.pi, math.pi, n)
     vel = rng.normal(0.0, 15.0, (n, 2))
     for frame in range(30):
         t += 0.1 if frame % 11 else (0.0 if frame % 2 else 5.0)
-        if frame % 9 == 4:  # a vehicle leaves, another enters
+        if frame % 9 == 4 or (churn and frame % 3 == 1):  # a vehicle leaves, another enters
             ids = np.concatenate([ids[1:], [ids.max() + 1]])
+        if churn and frame % 4 == 2:  # reordered, one coming back (last seen two frames ago) or a new one
+            ids = rng.permutation(ids)
+            ids[0] = ids.min() - 1 if frame % 8 == 2 else ids.max() + 1
         turn = rng.random(n) < 0.2
         yaw = np.where(turn, yaw + rng.normal(0.0, 0.2, n), yaw)
+        if churn and frame % 5 == 3:
+            yaw[:3] = [np.nan, -0.0, 0.0]
         vel = vel + rng.normal(0.0, 0.5, (n, 2)) * (rng.random((n, 1)) < 0.5)
         vel[rng.random(n) < 0.05] = np.nan if frame % 5 == 0 else 0.0
         pos = pos + 0.1 * np.nan_to_num(vel)

@@ -390,16 +390,86 @@ def station_cams(
     xy: np.ndarray,
     height: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """Every station equipped, the same ones as last frame: ``|acceleration| = |speed - prev_speed| / dt``, the
-    yaw rate ``|rot| / dt`` of the ``turned`` ones (``rot``: their ``angle(exp(1j d))``, from numpy) and +0.0
-    of the others, their CAM rate and size (:func:`cam_flows`) and their positions and heights (``pos[rows,
-    :2]``, ``size[rows, 2]``)."""
+    """Every station equipped, the same ones as last frame: ``|acceleration| = |speed - prev_speed| / dt``, then
+    :func:`station_turned_cams`."""
     for k in range(speed.shape[0]):
         acc[k] = abs(speed[k] - prev_speed[k]) / dt
+    station_turned_cams(speed, dt, turned, rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height)
+
+
+@njit(cache=True, error_model="numpy")
+def station_turned_cams(
+    speed: np.ndarray,
+    dt: float,
+    turned: np.ndarray,
+    rot: np.ndarray,
+    consts: np.ndarray,
+    pos: np.ndarray,
+    size: np.ndarray,
+    rows: np.ndarray,
+    acc: np.ndarray,
+    yrate: np.ndarray,
+    rate: np.ndarray,
+    cam: np.ndarray,
+    xy: np.ndarray,
+    height: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Every station equipped, its |acceleration| ``acc`` known: the yaw rate ``|rot| / dt`` of the ``turned``
+    ones (``rot``: their ``angle(exp(1j d))``, from numpy) and +0.0 of the others, their CAM rate and size
+    (:func:`cam_flows`) and their positions and heights (``pos[rows, :2]``, ``size[rows, 2]``)."""
+    for k in range(speed.shape[0]):
         yrate[k] = 0.0
     for t in range(turned.shape[0]):
         yrate[turned[t]] = abs(rot[t]) / dt
     station_cams_of(speed, acc, yrate, consts, pos, size, rows, rate, cam, xy, height)
+
+
+@njit(cache=True, error_model="numpy")
+def station_match(
+    ids: np.ndarray,
+    prev_ids: np.ndarray,
+    j: np.ndarray,
+    speed: np.ndarray,
+    prev_speed: np.ndarray,
+    yaw: np.ndarray,
+    prev_yaw: np.ndarray,
+    dt: float,
+    acc: np.ndarray,
+    d: np.ndarray,
+    turned: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """Stations matched to last frame's by id (``j[k]``: the candidate row of station ``k``, a match where
+    ``prev_ids[j[k]] == ids[k]``): ``|acceleration| = |speed - prev_speed| / dt`` of the matched ones, 0 of new
+    ones; the matched ones whose heading changed (``d != 0``), in order, into ``turned`` and their changes into
+    ``d`` (returns how many): ``BackgroundStations._rates``' arithmetic for other stations than last frame's."""
+    m = 0
+    for k in range(ids.shape[0]):
+        jk = j[k]
+        if prev_ids[jk] == ids[k]:
+            acc[k] = abs(speed[k] - prev_speed[jk]) / dt
+            dk = yaw[k] - prev_yaw[jk]
+            if dk != 0.0:
+                d[m] = dk
+                turned[m] = k
+                m += 1
+        else:
+            acc[k] = 0.0
+    return m
+
+
+_MIX = (np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB))
+
+
+@njit(cache=True, error_model="numpy")
+def equipped(ids: np.ndarray, key: np.uint64, penetration: float, out: np.ndarray) -> None:  # pragma: no cover
+    """:func:`refpts_env.comm.background.equipped_mask_numpy` per id (the same 64-bit integer steps, wrapping)."""
+    m1, m2, m3 = _MIX
+    for k in range(ids.shape[0]):
+        z = (np.uint64(ids[k]) * m1) ^ key
+        z = (z ^ (z >> np.uint64(30))) * m2
+        z = (z ^ (z >> np.uint64(27))) * m3
+        z ^= z >> np.uint64(31)
+        out[k] = np.float64(z >> np.uint64(11)) * (1.0 / 2.0**53) < penetration
 
 
 @njit(cache=True, error_model="numpy")

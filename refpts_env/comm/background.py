@@ -128,7 +128,22 @@ class Flows:
 
 
 def equipped_mask(ids: np.ndarray, key: int, penetration: float) -> np.ndarray:
-    """Which vehicle ids carry a V2X station: a hash of (id, episode key) below ``penetration``."""
+    """Which vehicle ids carry a V2X station: a hash of (id, episode key) below ``penetration``.
+
+    Compiled when numba is installed (:mod:`~refpts_env.comm._radio_kernels`: the same integers), else
+    :func:`equipped_mask_numpy`.
+    """
+    kernels = radio_kernels()
+    if kernels is None:
+        return equipped_mask_numpy(ids, key, penetration)
+    ids = np.ascontiguousarray(ids, dtype=np.int64)
+    out = np.empty(ids.shape, bool)
+    kernels.equipped(ids.reshape(-1), np.uint64(key), float(penetration), out.reshape(-1))
+    return out
+
+
+def equipped_mask_numpy(ids: np.ndarray, key: int, penetration: float) -> np.ndarray:
+    """:func:`equipped_mask` in numpy (no numba; the kernel's reference)."""
     with np.errstate(over="ignore"):
         z = np.asarray(ids, dtype=np.int64).astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15) ^ np.uint64(key)
         z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
@@ -270,8 +285,8 @@ class BackgroundStations:
     ) -> Flows | None:
         """:meth:`flows` of ETSI CAM stations, all equipped, with its gathers, CAM sizes and (the same stations as
         last frame, one step later) rates compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats;
-        ``hypot``, ``exp``, ``angle``, the equipped draw and the matching of changed rows stay in numpy); None
-        (nothing done) when some station is not equipped or the world's arrays are not float64."""
+        ``hypot``, ``exp``, ``angle`` and the sort of last frame's ids for matching changed rows stay in numpy);
+        None (nothing done) when some station is not equipped or the world's arrays are not float64."""
         arrays = (world.vel, world.yaw, world.pos, world.size)
         if any(a.dtype != np.float64 for a in arrays):
             return None
@@ -306,11 +321,38 @@ class BackgroundStations:
             kernels.station_cams(
                 speed, psp, dt, turned, rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
             )  # fmt: skip
-        else:  # new, reordered or first stations, or no usable time step: _rates' numpy path
+        elif self._prev is not None and self._prev[1].size > 0 and dt > 0.0 and math.isfinite(dt) and n > 0:
+            # Other stations than last frame's (some came or left): matched by id as _rates matches them.
+            self._matched_cams(kernels, ids, speed, yaw, dt, consts, pos, size, rows, acc, yrate, rate, cam, xy, height)
+        else:  # first stations, or no usable time step: _rates' numpy path
             acc, yrate = self._rates(t, ids, speed, yaw)
             kernels.station_cams_of(speed, f64(acc), f64(yrate), consts, pos, size, rows, rate, cam, xy, height)
         self._prev = (t, ids, speed, yaw)
         return Flows(xy, height, rate, cam, n)
+
+    def _matched_cams(
+        self,
+        kernels: ModuleType,
+        ids: np.ndarray,
+        speed: np.ndarray,
+        yaw: np.ndarray,
+        dt: float,
+        *arrays: np.ndarray,
+    ) -> None:
+        """The CAM flows of stations other than last frame's (``arrays``: the constants, the world's positions and
+        sizes, the stations' rows, then the outputs as :func:`~refpts_env.comm._radio_kernels.station_turned_cams`
+        takes them): :meth:`_rates`' matching by id and arithmetic compiled, the rotation in numpy."""
+        assert self._prev is not None
+        _, pid, psp, pyaw = self._prev
+        consts, pos, size, rows, acc, yrate, rate, cam, xy, height = arrays
+        order = np.argsort(pid, kind="stable")
+        j = order[np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)]
+        d, turned = np.empty(ids.size), np.empty(ids.size, np.int64)
+        m = kernels.station_match(ids, pid, j, speed, psp, yaw, pyaw, dt, acc, d, turned)
+        rot = np.angle(np.exp(1j * d[:m]))  # _rates' rotation of the matched, changed headings
+        kernels.station_turned_cams(
+            speed, dt, turned[:m], rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
+        )  # fmt: skip
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
@@ -362,4 +404,12 @@ class BackgroundStations:
         return xy, height, cpm_rate * packets, size / packets
 
 
-__all__ = ["BackgroundConfig", "BackgroundStations", "Flows", "cam_flows", "cam_flows_numpy", "equipped_mask"]
+__all__ = [
+    "BackgroundConfig",
+    "BackgroundStations",
+    "Flows",
+    "cam_flows",
+    "cam_flows_numpy",
+    "equipped_mask",
+    "equipped_mask_numpy",
+]

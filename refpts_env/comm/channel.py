@@ -377,13 +377,29 @@ class Channel:
         if self._radio is not None and self._radio.dcc is not None:
             self._radio.dcc.update(rep.channel_busy_ratio)
         self._t_report = self._now
-        delivered = rep.packets_delivered.sum(1)  # (integer sums: any grouping gives the same counts)
-        tried = delivered + (rep.dropped_loss + rep.dropped_expired).sum(1)
-        new = np.array([rep.packets_offered, rep.packets_sent, delivered, tried])  # (4, A)
-        self._fb = self.cfg.feedback_decay * self._fb + new
-        self._fb_rows = self._fb.T.tolist()  # per sender, for recent_delivery_ratio (the same floats)
+        self._update_feedback(rep)
         self._reset_counters()
         return rep
+
+    def _update_feedback(self, rep: ChannelReport) -> None:
+        """Decay the per-sender feedback and add the window's [offered, sent, delivered, tried] counts."""
+        # A handful of senders: Python ints and floats (integer sums: any grouping gives the same counts; the
+        # IEEE products and sums of numpy's elementwise ``decay * fb + new``, each count cast to float as there).
+        delivered = [sum(r) for r in rep.packets_delivered.tolist()]
+        lost = [sum(a) + sum(b) for a, b in zip(rep.dropped_loss.tolist(), rep.dropped_expired.tolist(), strict=True)]
+        new = (
+            rep.packets_offered.tolist(),
+            rep.packets_sent.tolist(),
+            delivered,
+            [d + x for d, x in zip(delivered, lost, strict=True)],
+        )
+        decay = self.cfg.feedback_decay
+        fb = [
+            [decay * f + n for f, n in zip(row, counts, strict=True)]
+            for row, counts in zip(self._fb.tolist(), new, strict=True)
+        ]
+        self._fb = np.array(fb, dtype=np.float64)  # (4, A)
+        self._fb_rows = [list(col) for col in zip(*fb, strict=True)]  # per sender, for recent_delivery_ratio
 
     def recent_delivery_ratio(self, src: int) -> float:
         """Recent end-to-end success of ``src``'s packets, for adaptive sharing.
