@@ -696,7 +696,7 @@ def test_compiled_equipped_mask_gives_the_numpy_mask() -> None:
 
     rng = np.random.default_rng(67)
     edge = np.array([0, 1, -1, 2**63 - 1, -(2**63), 2**31, -(2**31) - 7], np.int64)
-    for trial in range(40):
+    for _ in range(40):
         ids = np.concatenate([edge, rng.integers(-(2**62), 2**62, int(rng.integers(0, 300)))])
         key = int(rng.choice([0, 2**63 - 1, int(rng.integers(0, 2**63))]))
         pen = float(rng.choice([0.0, 1.0, 0.5, rng.random()]))

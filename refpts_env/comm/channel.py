@@ -113,11 +113,9 @@ class _Pkt:
     tx_end: float = math.nan
 
 
-@dataclass(slots=True)
-class _Arrival:
-    arrived_at: float
-    pkt: _Pkt
-    dst: int
+#: A packet's arrival at one receiver: ``(arrived_at, seq, dst, packet)``; tuples sort by arrival, offer order
+#: and receiver (each packet's (seq, dst) is unique: the packet itself is never compared).
+_Arrival = tuple[float, int, int, _Pkt]
 
 
 class Channel:
@@ -330,18 +328,17 @@ class Channel:
         """The packet arrivals due at ``now`` as deliveries (and their counts), ordered by arrival."""
         # A receiver that is absent now gets nothing, even if the packet's fate was decided earlier.
         pres_l = pres.tolist()
-        due = [a for a in self._arrivals if a.arrived_at <= now and pres_l[a.dst]]
-        self._arrivals = [a for a in self._arrivals if a.arrived_at > now]
+        due = [a for a in self._arrivals if a[0] <= now and pres_l[a[2]]]
+        self._arrivals = [a for a in self._arrivals if a[0] > now]
         if not due:
             return []
-        due.sort(key=lambda a: (a.arrived_at, a.pkt.seq, a.dst))
+        due.sort()  # by (arrived_at, offer order, dst)
         # The link counters as Python lists, written back once (the same integers and floats).
         n_p, n_b, newest = self._c_deliv_p.tolist(), self._c_deliv_b.tolist(), self._newest_measured.tolist()
         out = []
-        for a in due:
-            p = a.pkt
-            s, d = p.src, a.dst
-            out.append(new_delivery(s, d, p.data, p.tx_start, a.arrived_at, p.measured_at))
+        for t_a, _, d, p in due:
+            s = p.src
+            out.append(new_delivery(s, d, p.data, p.tx_start, t_a, p.measured_at))
             n_p[s][d] += 1
             n_b[s][d] += len(p.data)
             if p.measured_at > newest[s][d]:
@@ -612,7 +609,7 @@ class Channel:
                     if t_a - measured_at > max_age:
                         expired.append((src, d))
                     else:
-                        arrivals.append(_Arrival(t_a, p, d))
+                        arrivals.append((t_a, p.seq, d, p))
                         ok = True
                 bn = brow[d]
                 if 0 <= bn < nb:  # receptions by distance bin, as _count_bins

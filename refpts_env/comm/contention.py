@@ -258,12 +258,13 @@ class ContentionModel:
         # r_psr's (per agent, then per link's sender).
         dpro_grid, _ = self._table(link.sigma, link.sigma)
         _, tab = self._table(link.sigma, sigma)
-        shape = (np.shape(src)[0], np.shape(rate)[0])
+        src, dst, rate = np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64), f64(rate)
+        shape = (src.shape[0], rate.shape[0])
         fixed, hidden, neg_p_rxb = np.empty(shape), np.empty(shape), np.empty(shape)
         kernels.contention_by_agent(
-            np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64),
+            src, dst,
             f64(link.d), f64(link.mu), f64(link.cbr), self._mu, dpro_grid, f64(dd), f64(mu), f64(psr), self._r_psr,
-            float(max_interferer_m), f64(rate), f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
+            float(max_interferer_m), rate, f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
             float(self._delta[0]), fixed, hidden, neg_p_rxb,
         )  # fmt: skip
         return LinkContention(rxb=1.0 - np.exp(np.log1p(neg_p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)

@@ -466,9 +466,9 @@ class Radio:
         cont = self._cont
         kernels = radio_kernels()
         if cont is not None and kernels is not None:  # the gathers and products below per row, compiled
-            m = np.shape(src)[0]
-            sen, keep, q = np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
             src, dst = np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64)
+            m = src.shape[0]
+            sen, keep, q = np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
             kernels.packet_rows(
                 src, dst, f64(airtime), self.sensed, self._p_pro, self._link_index, cont.rxb, cont.fixed,
                 cont.per_second, sen, keep, q,
