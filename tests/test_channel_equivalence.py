@@ -9,6 +9,7 @@ report (seeded episodes, every counter, delivery and track identical to the prev
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import pickle
@@ -25,6 +26,7 @@ from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.channel_config import Delivery, new_delivery
 from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
 from refpts_env.comm.propagation import PropagationConfig
+from refpts_env.comm.report import ChannelReport, frozen_record
 
 
 def _payload(n: int, rng: np.random.Generator) -> SizedPayload:
@@ -666,3 +668,17 @@ def test_new_delivery_is_the_dataclass_constructor() -> None:
     assert fast.age == ref.age
     with pytest.raises(AttributeError):  # still frozen
         fast.src = 1  # type: ignore[misc]
+
+
+def test_frame_report_is_the_dataclass_constructor() -> None:
+    """``frame_report`` builds its report as a :func:`frozen_record`: every field, in declaration order (the same
+    attributes and pickle as ``ChannelReport(...)``)."""
+    ch = Channel(ChannelConfig(), 3, np.random.default_rng(0))
+    ch.send(0.0, 1, [b"abc"], measured_at=0.0)
+    ch.deliver(0.05, np.zeros((3, 2)), np.ones(3, bool))
+    rep = ch.frame_report()
+    names = [f.name for f in dataclasses.fields(ChannelReport)]
+    assert type(rep) is ChannelReport and list(vars(rep)) == names
+    ref = ChannelReport(**vars(rep))
+    assert pickle.dumps(rep) == pickle.dumps(ref)
+    assert frozen_record(ChannelReport, **vars(rep)).delivery_ratio().tobytes() == ref.delivery_ratio().tobytes()

@@ -80,7 +80,7 @@ from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.loss import NoLoss, make_loss_model
 from refpts_env.comm.medium import Radio
 from refpts_env.comm.payloads import SizedPayload
-from refpts_env.comm.report import ChannelReport
+from refpts_env.comm.report import ChannelReport, frozen_record
 from refpts_env.comm.scheduler import advance_loop, advance_vector, enforce_limit
 from refpts_env.kernels import radio_kernels
 from refpts_env.types import WorldState
@@ -350,7 +350,8 @@ class Channel:
 
     def frame_report(self) -> ChannelReport:
         """Statistics since the previous call (then the per-window counters reset)."""
-        rep = ChannelReport(
+        rep = frozen_record(  # (ChannelReport(...) of every field, in their order)
+            ChannelReport,
             t_start=self._t_report,
             t_end=self._now,
             packets_offered=self._c_offered_p,
@@ -374,29 +375,13 @@ class Channel:
         if self._radio is not None and self._radio.dcc is not None:
             self._radio.dcc.update(rep.channel_busy_ratio)
         self._t_report = self._now
-        self._update_feedback(rep)
+        delivered = rep.packets_delivered.sum(1)  # (integer sums: any grouping gives the same counts)
+        tried = delivered + (rep.dropped_loss + rep.dropped_expired).sum(1)
+        new = np.array([rep.packets_offered, rep.packets_sent, delivered, tried])  # (4, A)
+        self._fb = self.cfg.feedback_decay * self._fb + new
+        self._fb_rows = self._fb.T.tolist()  # per sender, for recent_delivery_ratio (the same floats)
         self._reset_counters()
         return rep
-
-    def _update_feedback(self, rep: ChannelReport) -> None:
-        """Decay the per-sender feedback and add the window's [offered, sent, delivered, tried] counts."""
-        # A handful of senders: Python ints and floats (integer sums: any grouping gives the same counts; the
-        # IEEE products and sums of numpy's elementwise ``decay * fb + new``, each count cast to float as there).
-        delivered = [sum(r) for r in rep.packets_delivered.tolist()]
-        lost = [sum(a) + sum(b) for a, b in zip(rep.dropped_loss.tolist(), rep.dropped_expired.tolist(), strict=True)]
-        new = (
-            rep.packets_offered.tolist(),
-            rep.packets_sent.tolist(),
-            delivered,
-            [d + x for d, x in zip(delivered, lost, strict=True)],
-        )
-        decay = self.cfg.feedback_decay
-        fb = [
-            [decay * f + n for f, n in zip(row, counts, strict=True)]
-            for row, counts in zip(self._fb.tolist(), new, strict=True)
-        ]
-        self._fb = np.array(fb, dtype=np.float64)  # (4, A)
-        self._fb_rows = [list(col) for col in zip(*fb, strict=True)]  # per sender, for recent_delivery_ratio
 
     def recent_delivery_ratio(self, src: int) -> float:
         """Recent end-to-end success of ``src``'s packets, for adaptive sharing.
@@ -452,11 +437,11 @@ class Channel:
         self._c_ok = np.zeros((A, self._bins.size - 1), np.int64)
 
     def _check_time(self, now: float) -> float:
-        if (
-            isinstance(now, bool)
-            or not isinstance(now, (int, float, np.floating, np.integer))
-            or not math.isfinite(now)
+        if type(now) is not float and (  # (a Python float, the usual case, needs only the finiteness test)
+            isinstance(now, bool) or not isinstance(now, (int, float, np.floating, np.integer))
         ):
+            raise ChannelError(f"now must be a finite number of seconds, got {now!r}")
+        if not math.isfinite(now):
             raise ChannelError(f"now must be a finite number of seconds, got {now!r}")
         if now < self._now:
             raise ChannelError(f"time went backwards: now={now} < last time seen {self._now}")
@@ -464,6 +449,8 @@ class Channel:
         return self._now
 
     def _check_agent(self, i: int, name: str) -> int:
+        if type(i) is int and 0 <= i < self.n_agents:  # (the usual case: a Python int in range, as it is)
+            return i
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < self.n_agents:
             raise ChannelError(f"{name} must be an agent index in [0, {self.n_agents}), got {i!r}")
         return int(i)

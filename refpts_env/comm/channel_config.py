@@ -15,6 +15,7 @@ from refpts_env.comm.contention import ContentionConfig
 from refpts_env.comm.dcc import DccConfig
 from refpts_env.comm.loss import LossConfig
 from refpts_env.comm.propagation import PropagationConfig
+from refpts_env.comm.report import frozen_record
 from refpts_env.config import ConfigError, check_choice, check_range
 
 #: Drop causes reported by :class:`ChannelReport`.
@@ -170,11 +171,11 @@ class Delivery:
 
 
 def new_delivery(src: int, dst: int, packet: bytes, sent_at: float, arrived_at: float, measured_at: float) -> Delivery:
-    """``Delivery(src, dst, packet, sent_at, arrived_at, measured_at)`` without the frozen ``__init__``'s six
-    ``object.__setattr__`` calls (half its cost): the same attributes in the same order (the same pickle)."""
-    d = object.__new__(Delivery)
-    d.__dict__.update(src=src, dst=dst, packet=packet, sent_at=sent_at, arrived_at=arrived_at, measured_at=measured_at)
-    return d
+    """``Delivery(src, dst, packet, sent_at, arrived_at, measured_at)`` built as a :func:`frozen_record` (half the
+    frozen ``__init__``'s cost; the same instance)."""
+    return frozen_record(
+        Delivery, src=src, dst=dst, packet=packet, sent_at=sent_at, arrived_at=arrived_at, measured_at=measured_at
+    )
 
 
 __all__ = ["DROP_CAUSES", "ChannelConfig", "ChannelError", "Delivery", "new_delivery"]
