@@ -471,12 +471,14 @@ class Channel:
         if self._vector_sticky or (self._bursts and any(b.cursor < b.end for b in self._bursts)):
             advance_vector(self, t)
             return
+        queues = self._queues
+        if not any(queues):  # (nothing waiting: nothing to put on air)
+            return
         # Background stations stretch each station's airtime (CSMA deferral); without them the
         # expression below is the channel's original one, bit for bit.
         stretch = radio.stretch.tolist() if radio is not None and self.cfg.background.enabled else None
         cfg = self.cfg
         A = self.n_agents
-        queues = self._queues
         rate = cfg.capacity_bps
         for k, stations in enumerate(self._servers):
             busy = float(self._busy_until[k])
@@ -514,6 +516,8 @@ class Channel:
     def _enforce_limit(self, q: int) -> None:
         """Drop the stalest waiting packets until the backlog of station ``q``'s queue fits both limits."""
         queue = self._queues[q]
+        if not queue:  # (everything went on air: no backlog)
+            return
         if any(isinstance(p, Burst) for p in queue):
             enforce_limit(self, q)
             return
