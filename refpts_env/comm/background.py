@@ -323,36 +323,29 @@ class BackgroundStations:
             )  # fmt: skip
         elif self._prev is not None and self._prev[1].size > 0 and dt > 0.0 and math.isfinite(dt) and n > 0:
             # Other stations than last frame's (some came or left): matched by id as _rates matches them.
-            self._matched_cams(kernels, ids, speed, yaw, dt, consts, pos, size, rows, acc, yrate, rate, cam, xy, height)
+            turned, rot = self._matched_rates(kernels, ids, speed, yaw, dt, acc)
+            kernels.station_turned_cams(
+                speed, dt, turned, rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
+            )  # fmt: skip
         else:  # first stations, or no usable time step: _rates' numpy path
             acc, yrate = self._rates(t, ids, speed, yaw)
             kernels.station_cams_of(speed, f64(acc), f64(yrate), consts, pos, size, rows, rate, cam, xy, height)
         self._prev = (t, ids, speed, yaw)
         return Flows(xy, height, rate, cam, n)
 
-    def _matched_cams(
-        self,
-        kernels: ModuleType,
-        ids: np.ndarray,
-        speed: np.ndarray,
-        yaw: np.ndarray,
-        dt: float,
-        *arrays: np.ndarray,
-    ) -> None:
-        """The CAM flows of stations other than last frame's (``arrays``: the constants, the world's positions and
-        sizes, the stations' rows, then the outputs as :func:`~refpts_env.comm._radio_kernels.station_turned_cams`
-        takes them): :meth:`_rates`' matching by id and arithmetic compiled, the rotation in numpy."""
+    def _matched_rates(
+        self, kernels: ModuleType, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray, dt: float, acc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_rates` of stations other than last frame's, matched by id, compiled: fills ``acc`` (|acceleration|)
+        and returns the matched stations whose heading changed and their rotations (numpy's ``angle(exp(1j d))``;
+        the others' yaw rate is +0.0, new stations' both are 0)."""
         assert self._prev is not None
         _, pid, psp, pyaw = self._prev
-        consts, pos, size, rows, acc, yrate, rate, cam, xy, height = arrays
         order = np.argsort(pid, kind="stable")
         j = order[np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)]
         d, turned = np.empty(ids.size), np.empty(ids.size, np.int64)
         m = kernels.station_match(ids, pid, j, speed, psp, yaw, pyaw, dt, acc, d, turned)
-        rot = np.angle(np.exp(1j * d[:m]))  # _rates' rotation of the matched, changed headings
-        kernels.station_turned_cams(
-            speed, dt, turned[:m], rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
-        )  # fmt: skip
+        return turned[:m], np.angle(np.exp(1j * d[:m]))
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
