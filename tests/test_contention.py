@@ -23,7 +23,7 @@ from refpts_env.comm.channel import Channel, ChannelConfig, ChannelError
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
 from refpts_env.comm.dcc import DccConfig, DccState
 from refpts_env.comm.medium import Radio
-from refpts_env.comm.propagation import PropagationConfig, mean_rx_dbm, sensing_probability
+from refpts_env.comm.propagation import LOS, PropagationConfig, mean_rx_dbm, sensing_probability
 from refpts_env.config import ConfigError
 from refpts_env.kernels import radio_kernels
 from refpts_env.types import AgentStates, WorldState
@@ -707,6 +707,23 @@ def test_compiled_equipped_mask_gives_the_numpy_mask() -> None:
     grid = rng.integers(0, 10**9, (7, 9))
     assert equipped_mask(grid, 9, 0.4).tobytes() == equipped_mask_numpy(grid, 9, 0.4).tobytes()
     assert 0.3 < equipped_mask(np.arange(20000), 3, 0.4).mean() < 0.5
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_all_los_paths_share_read_only_conditions_while_the_shape_holds() -> None:
+    """The compiled paths to the flows reuse their (all LOS) conditions and sigmas between frames with as many
+    stations (read-only, the values numpy's path gives) and build new ones when the count changes."""
+    r = Radio(loaded(1.0), 4, np.random.default_rng(0))
+    r.set_scene(highway_world(30, 10.0))
+    first = r._paths
+    r.set_scene(highway_world(30, 10.0, t=0.2))
+    again = r._paths
+    assert again[2] is first[2] and again[4] is first[4]
+    assert not again[2].flags.writeable and not again[4].flags.writeable
+    assert again[2].tobytes() == np.full((4, 30), LOS).tobytes()
+    assert again[4].tobytes() == np.full((4, 30), r.prop.sigma(np.array(LOS))).tobytes()
+    r.set_scene(highway_world(31, 10.0))
+    assert r._paths[2].shape == (4, 31) and r._paths[4].shape == (4, 31)
 
 
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # NaN headings in the reference

@@ -121,6 +121,10 @@ class Radio:
         # Per (sender, receivers) in this delivery: what does not depend on the airtime (packets differ in it).
         self._link_cache: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
 
+    # All-LOS paths' conditions and sigmas (:meth:`_los_paths`; a class default: none yet, and radios pickled
+    # before it existed).
+    _los_of: tuple[np.ndarray, np.ndarray] | None = None
+
     @functools.cached_property
     def _consts(self) -> tuple[np.ndarray, np.ndarray]:
         """The constants of the compiled prepare (see ``_radio_kernels.pair_blockage`` and ``pair_power``): what
@@ -220,7 +224,18 @@ class Radio:
         kernels.offsets(f64(xy), f64(f.xy), dx, dy)
         d = np.hypot(dx, dy)
         kernels.los_sensing(distance_log10(d), self._consts[1], sig, mu, z)
-        return d, np.full(shape, LOS), mu, np.full(shape, sig), ndtr(z)  # sensing_probability's ndtr
+        cond, sg = self._los_paths(shape)
+        return d, cond, mu, sg, ndtr(z)  # sensing_probability's ndtr
+
+    def _los_paths(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """(A, K) conditions (LOS) and shadowing sigmas of agent-to-flow paths that are all LOS, kept while the
+        shape holds (read-only: shared between frames)."""
+        hit = self._los_of
+        if hit is None or hit[0].shape != shape:
+            cond, sg = np.full(shape, LOS), np.full(shape, self._sigma_los)
+            cond.flags.writeable = sg.flags.writeable = False
+            hit = self._los_of = (cond, sg)
+        return hit
 
     def _flow_paths(self, xy: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Paths from agents at ``xy`` to the flows at distances ``d`` (A, K): d, condition, mean power, sigma, PSR."""
