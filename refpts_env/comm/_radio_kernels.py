@@ -1,7 +1,8 @@
 """Compiled (numba) kernels of the radio: link geometry (segments against vehicle boxes and building
 edges, the agents' offsets and PDR distance bins), the per-pair link budget of ``Radio.prepare``
 (blockage, shadowing step, power, frame errors), the agent-to-flow paths' mean power, the busy ratio and
-CSMA stretch, the per-(link, interferer) coefficients of the contention model and the packets' loss terms.
+CSMA stretch, the per-(link, interferer) coefficients of the contention model and the packets' loss terms,
+and the background stations' CAM flows (their equipped draw, dynamics and matching by id between frames).
 
 Imported lazily by :mod:`refpts_env.comm.propagation` and :mod:`refpts_env.comm.contention` (importing
 ``refpts_env`` does not load numba); without numba the numpy functions there run instead. Each kernel
