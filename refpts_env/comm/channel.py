@@ -167,7 +167,7 @@ class Channel:
         self._dist_bin = np.full((A, A), -1)  # their PDR bins (-1 or nb: outside the bins)
         self._pos_known = np.zeros(A, bool)
         self._bursts: list[Burst] = []
-        self._vector_sticky = False  # see collect_bursts
+        self._vector_sticky = False  # see deliver_bursts
         self._pid = 0
         self._payload_out: list[PayloadDelivery] = []
         self._last_end = np.full(A, -math.inf)
