@@ -158,30 +158,33 @@ def test_kernel_decodes_every_code_as_the_numpy_tables(field: str) -> None:
     # All records in one buffer: one kernel call writes every row (it flags, and does not stop at, bad ones).
     buf = bytes(HEADER_BYTES) + rec.tobytes()
     n = codes.size
-    out = {"scaled": np.empty((n, 3)), "size": np.empty((n, 3)), "yaw": np.empty(n), "score": np.empty(n)}
-    out.update(cls=np.empty(n, np.int16), gt_id=np.empty(n, np.int64), source=np.empty(n, np.int16))
+    out = {"scaled": np.empty((n, 3)), "size": np.empty((n, 3)), "vals": np.empty((3, n))}
+    out.update(ints=np.empty((2, n), np.int16), gt_id=np.empty(n, np.int64))
     kernels = layouts._kernels()
 
     def run(b: bytes, k: int, o: dict) -> int:
         return kernels.unpack_compact(  # type: ignore[union-attr]
             b, HEADER_BYTES, fmt.bpo, layouts.POS_STEP, layouts.SIZE_STEP, layouts.SCORE_STEP, layouts._YAW_UNIT,
-            layouts._N_CLASSES << 7, layouts._YAW_CODES, 7, o["scaled"][:k], o["size"][:k], o["yaw"][:k],
-            o["score"][:k], o["cls"][:k], o["gt_id"][:k], o["source"][:k],
+            layouts._MAX_META, layouts._YAW_CODES, 7, o["scaled"][:k], o["size"][:k], o["vals"][:, :k],
+            o["ints"][:, :k], o["gt_id"][:k],
         )  # fmt: skip
 
     run(buf, n, out)
-    assert (out["gt_id"] == -1).all() and (out["source"] == 7).all()
+    yaw, score, age = out["vals"]
+    cls, source = out["ints"]
+    assert (out["gt_id"] == -1).all() and (source == 7).all() and (age == 0.0).all()
     if field == "meta":
         valid = np.isfinite(layouts._SCORE_OF_META)
         assert valid.sum() == 101 * layouts._N_CLASSES
-        assert out["score"][valid].tobytes() == layouts._SCORE_OF_META[valid].tobytes()
-        assert out["cls"].tobytes() == layouts._CLS_OF_META.tobytes()
+        assert score[valid].tobytes() == layouts._SCORE_OF_META[valid].tobytes()
+        assert cls.tobytes() == layouts._CLS_OF_META.tobytes()
     else:
         valid = codes < layouts._YAW_CODES
-        assert out["yaw"][valid].tobytes() == layouts._YAW_OF_CODE.tobytes()
+        assert yaw[valid].tobytes() == layouts._YAW_OF_CODE.tobytes()
     # Each code alone: flagged exactly when invalid.
     bit = 2 if field == "meta" else 4
-    one = {k: np.empty((1, 3)) if k in ("scaled", "size") else np.empty(1, v.dtype) for k, v in out.items()}
+    # (vals and ints: one column per record; the rest: one row)
+    one = {k: np.empty((len(v), 1) if k in ("vals", "ints") else (1, *v.shape[1:]), v.dtype) for k, v in out.items()}
     for code in range(1 << 16):
         single = bytes(HEADER_BYTES) + rec[code : code + 1].tobytes()
         assert bool(run(single, 1, one) & bit) == (not valid[code]), code

@@ -149,20 +149,19 @@ def unpack_compact(
     sender: int,
     scaled: np.ndarray,
     size: np.ndarray,
-    yaw: np.ndarray,
-    score: np.ndarray,
-    cls: np.ndarray,
+    vals: np.ndarray,
+    ints: np.ndarray,
     gt_id: np.ndarray,
-    source: np.ndarray,
 ) -> int:  # pragma: no cover - compiled
     """Decode the values of ``scaled.shape[0]`` compact records at byte ``base`` of ``buf`` (bytes or a
-    uint8 array) into ``scaled`` (position [+ velocity] codes times ``step``), ``size`` (l, w, h codes times
-    ``size_step``; zero rows: no size), ``yaw`` (the code wrapped to (-yaw_codes/2, yaw_codes/2], times
-    ``yaw_unit``), ``score`` (confidence times ``score_step``) and ``cls`` (meta word >> 7), and fill
-    ``gt_id`` with -1 and ``source`` with ``sender``; return the ``BAD_*`` bits of the checks that failed
-    (0: all valid). A meta word is valid iff its confidence is
-    at most 100 and the word is below ``max_meta`` (a known class, no reserved bit); a yaw code iff it is
-    below ``yaw_codes``.
+    uint8 array); return the ``BAD_*`` bits of the checks that failed (0: all valid).
+
+    Outputs: ``scaled`` (position [+ velocity] codes times ``step``), ``size`` (l, w, h codes times
+    ``size_step``; zero rows: no size), the rows of ``vals`` (3, n): yaw (the code wrapped to
+    (-yaw_codes/2, yaw_codes/2], times ``yaw_unit``; 0.0 without size), score (confidence times
+    ``score_step``) and age (0.0), the rows of ``ints`` (2, n): class (meta word >> 7) and source
+    (``sender``), and ``gt_id`` (-1). A meta word is valid iff its confidence is at most 100 and the word is
+    below ``max_meta`` (a known class, no reserved bit); a yaw code iff it is below ``yaw_codes``.
     """
     n, m = scaled.shape
     has_size = size.shape[0] == n
@@ -183,15 +182,18 @@ def unpack_compact(
         conf = meta & 0x7F
         if conf > 100 or meta >= max_meta:
             bad |= BAD_META
-        score[i] = np.float64(conf) * score_step
-        cls[i] = meta >> 7
+        vals[1, i] = np.float64(conf) * score_step
+        ints[0, i] = meta >> 7
         if has_size:
             for j in range(3):
                 size[i, j] = np.float64(buf[o + j]) * size_step
             code = np.int64(buf[o + 3]) | (np.int64(buf[o + 4]) << 8)
             if code >= yaw_codes:
                 bad |= BAD_YAW
-            yaw[i] = np.float64(code - yaw_codes if code > half else code) * yaw_unit
+            vals[0, i] = np.float64(code - yaw_codes if code > half else code) * yaw_unit
+        else:
+            vals[0, i] = 0.0
+        vals[2, i] = 0.0
+        ints[1, i] = sender
         gt_id[i] = -1
-        source[i] = sender
     return bad

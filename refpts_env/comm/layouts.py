@@ -154,6 +154,10 @@ def _frozen(values: list[float]) -> np.ndarray:
     return a
 
 
+#: Meta words from this one on are invalid (class code >= 7, or a reserved bit set).
+_MAX_META = _N_CLASSES << 7
+
+
 @dataclass(frozen=True, eq=False)
 class RecordPlan:
     """Precompiled numpy view of one record format: what the vectorized pack/unpack paths need.
@@ -618,36 +622,38 @@ class CompactLayout(RecordLayout):
         kernels = _kernels()
         if kernels is None or n == 0:
             return super().decode_records(buf, base, fmt, n, sender)
-        # The compiled path, in one frame: the arrays of _unpack and the base class (the kernel fills gt_id
-        # and source too), the queries after the kernel's checks as there.
-        has_vel, has_size = fmt.vel_off >= 0, fmt.size_off >= 0
+        # The compiled path, in one frame: the arrays of _unpack and the base class (the kernel fills gt_id,
+        # source and age too), the queries after the kernel's checks as there. Yaw, score and age are the rows
+        # of one float block, class and source of one int16 block: contiguous 1-D arrays like separate ones
+        # (same strides), for fewer allocations and kernel arguments on this once-per-packet path.
+        has_vel = fmt.vel_off >= 0
         scaled = _empty((n, 5)) if has_vel else _empty((n, 3))
-        size = _empty((n, 3)) if has_size else _NO_SIZE
-        yaw = _empty(n) if has_size else np.zeros(n)
-        score = _empty(n)
-        cls = _empty(n, _I16)
+        size = _empty((n, 3)) if fmt.size_off >= 0 else _NO_SIZE
+        vals = _empty((3, n))
+        ints = _empty((2, n), _I16)
         gt_id = _empty(n, _I64)
-        source = _empty(n, _I16)
         bad = kernels.unpack_compact(
             buf if type(buf) is bytes else np.frombuffer(buf, dtype=np.uint8), base, fmt.bpo, POS_STEP, SIZE_STEP,
-            SCORE_STEP, _YAW_UNIT, _N_CLASSES << 7, _YAW_CODES, sender, scaled, size, yaw, score, cls, gt_id, source,
+            SCORE_STEP, _YAW_UNIT, _MAX_META, _YAW_CODES, sender, scaled, size, vals, ints, gt_id,
         )  # fmt: skip
         if bad:
             _raise_bad_codes(bad, kernels)
+        yaw, score, age = vals[0], vals[1], vals[2]  # (indexing: cheaper than unpacking the array)
+        cls, source = ints[0], ints[1]
         # ObjectSet.from_canonical's instance state (every field, in declaration order), stored one by one into
         # the instance dict (cheaper than building a dict and updating it, or than the frozen setattr).
         obj = _new_object(ObjectSet)
         d = obj.__dict__
         d["pos"] = scaled[_POS_COLS]
         d["vel"] = scaled[_VEL_COLS] if has_vel else np.zeros((n, 2))
-        d["size"] = size if has_size else np.zeros((n, 3))
+        d["size"] = size if size is not _NO_SIZE else np.zeros((n, 3))
         d["yaw"] = yaw
         d["score"] = score
         d["cls"] = cls
         d["query"] = None if fmt.q_off < 0 else _decode_queries(buf, base, fmt, n)
         d["gt_id"] = gt_id
         d["source"] = source
-        d["age"] = np.zeros(n)
+        d["age"] = age
         return obj
 
     def _unpack(
