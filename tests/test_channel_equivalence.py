@@ -405,12 +405,12 @@ def test_compiled_commit_equals_the_python_commit(seed: int) -> None:
         ref_air[s] += float((es - ss).sum())
         ref_last[s] = max(ref_last[s], float(es[-1]))
     alive = np.ones(n, bool)
-    gi, gb = np.empty(n_items, np.int64), np.empty(n_items + 1, np.int64)
+    gi, gb, gf = np.empty(n_items, np.int64), np.empty(n_items + 1, np.int64), np.empty(2 * n_items, np.int64)
     frag_p, start_p, end_p = np.empty(n, np.int64), np.empty(n), np.empty(n)
     sent_p, sent_b = np.zeros(n_st, np.int64), np.zeros(n_st, np.int64)
     airtime, last = np.zeros(n_st), np.full(n_st, -math.inf)
     ng = kern.commit(
-        m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, frag_p, start_p, end_p,
+        m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, gf, frag_p, start_p, end_p,
         sent_p, sent_b, airtime, last,
     )  # fmt: skip
     got = [
@@ -419,6 +419,7 @@ def test_compiled_commit_equals_the_python_commit(seed: int) -> None:
         for g in range(ng)
     ]  # fmt: skip
     assert got == groups
+    assert gf[: 2 * ng].tolist() == [f for _, fr, _, _ in groups for f in (fr[0], fr[-1])]
     assert alive.tolist() == [i not in set(rows.tolist()) for i in range(n)]
     assert sent_p.tolist() == ref_sent_p.tolist() and sent_b.tolist() == ref_sent_b.tolist()
     assert airtime.tobytes() == ref_air.tobytes() and last.tobytes() == ref_last.tobytes()

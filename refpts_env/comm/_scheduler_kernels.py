@@ -365,13 +365,14 @@ def pairwise_sum(a, lo, n):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def commit(
-    m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, frag_p, start_p, end_p,
+    m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, gf, frag_p, start_p, end_p,
     sent_p, sent_b, airtime, last_end,
 ):  # fmt: skip  # pragma: no cover - compiled
     """The bookkeeping of ``scheduler._commit`` for the ``m`` rows :func:`walk` put on air (``out_r``, in schedule
     order, with their starts and ends): the rows grouped by item in item order, each group in schedule order
     (a stable counting sort; their fragments, starts and ends into ``frag_p``, ``start_p``, ``end_p``, group
-    ``g`` of item ``gi[g]`` at ``[gb[g], gb[g + 1])``), the rows no longer ``alive``, and per group its
+    ``g`` of item ``gi[g]`` at ``[gb[g], gb[g + 1])``, its first and last fragment at ``gf[2 g]``, ``gf[2 g + 1]``),
+    the rows no longer ``alive``, and per group its
     station's (``st_of[item]``) counters: rows and on-air bytes sent (integers), airtime (``(ends -
     starts).sum()`` in numpy's order) and the last end. Returns the number of groups; the items' own state
     (``tx_end``, cursor, packets) is the caller's."""
@@ -401,6 +402,8 @@ def commit(
             continue
         gi[ng] = ii
         gb[ng + 1] = b
+        gf[2 * ng] = frag_p[a]
+        gf[2 * ng + 1] = frag_p[b - 1]
         ng += 1
         s = st_of[ii]
         sent_p[s] += b - a

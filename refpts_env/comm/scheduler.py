@@ -18,6 +18,7 @@ stalest-first backlog limit with bursts losing their tail.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from itertools import pairwise
 from types import ModuleType
@@ -26,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from refpts_env.comm.bursts import Burst
-from refpts_env.kernels import f64, scheduler_kernels
+from refpts_env.kernels import scheduler_kernels
 
 #: Smallest service time, relative to the clock, for which the row-by-row walk of :func:`_serve` runs.
 _MIN_SVC_REL = 2.0**-30
@@ -84,9 +85,10 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
     # Latest measurement time an item may carry and still arrive in time, for the shortest row.
     base = start0 + cfg.latency_s + cfg.phy_preamble_s - cfg.max_age_s
     per_byte = 8.0 / cfg.capacity_bps
+    stretch_l = stretch.tolist()  # the same floats, without a numpy scalar per station
     dropped = touched = False
     for s in stations:
-        k = per_byte * float(stretch[s])
+        k = per_byte * stretch_l[s]
         for it in list(ch._queues[s]):
             burst = isinstance(it, Burst)
             air = float(it.min_size + o) if burst else float(it.air_bytes)  # type: ignore[union-attr]
@@ -132,9 +134,11 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
     svc_min = min_air * 8.0 / cfg.capacity_bps * float(_min(ch._stretch())) + cfg.phy_preamble_s
     cap = None if svc_min <= 0.0 else int((t - start0) / svc_min) + 2
     items: list[object] = []
-    scal: list[tuple[int, float, float]] = []
+    scal: list[tuple[int, float, float, int]] = []
+    counts: list[int] = []
     frags: list[np.ndarray] = []
     airs: list[np.ndarray] = []
+    pay0 = index0 = air0 = None  # the last payload seen and its (read-only) arrays
     for s in stations:
         got = 0
         for it in ch._queues[s]:
@@ -144,38 +148,42 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
             if isinstance(it, Burst):
                 c, e = it.cursor, it.end
                 hi = e if left is None else min(e, c + left)
+                if it.payload is not pay0:  # the queued bursts mostly share one payload: its arrays looked up once
+                    pay0 = it.payload
+                    index0, air0 = pay0.fragment_index(), pay0.air_bytes(o)
                 if c < hi and not _any(it.discarded[c:hi]):
                     # None of the first ones discarded: they are what waiting(left) gives, their rows and on-air
-                    # sizes slices of the payload's (read-only) arrays.
-                    frag = it.payload.fragment_index()[c:hi]
-                    air = it.payload.air_bytes(o)[c:hi]
+                    # sizes slices of the payload's arrays.
+                    frag = index0[c:hi]
+                    air = air0[c:hi]
                 else:
                     frag = it.waiting(left)
-                    air = it.payload.air_bytes(o)[frag]
+                    air = air0[frag]
             else:
                 frag = np.zeros(1, np.int64)
                 air = np.array([float(it.air_bytes)])
             if frag.size == 0:
                 continue
+            nf = frag.size
+            scal.append((s, it.offered_at, it.measured_at, len(items)))  # type: ignore[attr-defined]
             items.append(it)
-            scal.append((s, it.offered_at, it.measured_at))  # type: ignore[attr-defined]
+            counts.append(nf)
             frags.append(frag)
             airs.append(air)
-            got += frag.size
-    counts = np.array([f.size for f in frags])
-    # The three columns in one (3, items) array, repeated per row at once: each row of it is contiguous; the
-    # station numbers are small integers, exact as floats.
+            got += nf
+    # The four columns (station, offer, measurement, item) in one (4, items) array, repeated per row at once: each
+    # row of it is contiguous; stations and item numbers are small integers, exact as floats.
     cols = np.repeat(np.array(scal, np.float64).T, counts, axis=1)
-    st, off, meas = cols[0].astype(np.int64), cols[1], cols[2]
+    ints = cols[::3].astype(np.int64)  # the station and item rows
     one = len(frags) == 1
     return (
         _Rows(
             items,
-            st,
+            ints[0],
             airs[0] if one else np.concatenate(airs),  # float64 already (integers: exact)
-            off,
-            meas,
-            np.repeat(np.arange(len(items)), counts),
+            cols[1],
+            cols[2],
+            ints[1],
             frags[0] if one else np.concatenate(frags),
         ),
         start0,
@@ -348,8 +356,8 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
     """
     cfg = ch.cfg
     n, n_st = r.st.size, ch.n_agents
-    st = np.ascontiguousarray(r.st, np.int64)
-    off, meas, svc = f64(r.off), f64(r.meas), f64(svc_all)
+    # _rows builds its columns contiguous (rows of 2-d arrays, concatenations) and svc_all is new: no f64 copies.
+    st, off, meas, svc = r.st, r.off, r.meas, svc_all
     w = _walk_work(ch, n, len(r.items))
     alive, rows_of, out_r, out_s, out_e = w.alive[:n], w.rows_of[:n], w.out_r[:n], w.out_s[:n], w.out_e[:n]
     alive.fill(True)
@@ -398,12 +406,13 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
         if st_of is None:
             st_of = np.array([it.src for it in r.items], np.int64)  # type: ignore[attr-defined]
         ni = len(r.items)
-        gi, gb, frag_p, start_p, end_p = w.gi[:ni], w.gb[: ni + 1], w.frag_p[:n], w.start_p[:n], w.end_p[:n]
+        gi, gb, gf = w.gi[:ni], w.gb[: ni + 1], w.gf[: 2 * ni]
+        frag_p, start_p, end_p = w.frag_p[:n], w.start_p[:n], w.end_p[:n]
         ng = kernels.commit(
-            m, out_r, out_s, out_e, r.item, r.frag, r.air, st_of, alive, gi, gb, frag_p, start_p, end_p,
+            m, out_r, out_s, out_e, r.item, r.frag, r.air, st_of, alive, gi, gb, gf, frag_p, start_p, end_p,
             ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
         )  # fmt: skip
-        _commit_items(ch, r, ng, gi, gb, frag_p, start_p, end_p)
+        _commit_items(ch, r, ng, gi, gb, gf, frag_p, start_p, end_p)
         ch._busy_until[k] = out_e[m - 1]
         ch._last_served[k] = st[out_r[m - 1]]
         if code == kernels.STOPPED and fst[1] > t:
@@ -421,6 +430,7 @@ class _WalkWork:
         self.rows_of, self.out_r, self.frag_p = (np.empty(n, np.int64) for _ in range(3))
         self.out_s, self.out_e, self.start_p, self.end_p = (np.empty(n) for _ in range(4))
         self.gi, self.gb = np.empty(n_items, np.int64), np.empty(n_items + 1, np.int64)
+        self.gf = np.empty(2 * n_items, np.int64)  # each group's first and last fragment
         self.lo, self.hi, self.ptr, self.act, self.still = (np.empty(n_st, np.int64) for _ in range(5))
         self.ist, self.fst = np.zeros(6, np.int64), np.zeros(4)
 
@@ -636,18 +646,19 @@ def _commit_items(
     ng: int,
     gi: np.ndarray,
     gb: np.ndarray,
+    gf: np.ndarray,
     frag_p: np.ndarray,
     start_p: np.ndarray,
     end_p: np.ndarray,
 ) -> None:
     """The items' part of :func:`_commit` after :func:`refpts_env.comm._scheduler_kernels.commit` grouped the rows
     and counted them: each burst's ends and cursor, each packet on air."""
-    bounds = gb[: ng + 1].tolist()
+    bounds, ends = gb[: ng + 1].tolist(), gf[: 2 * ng].tolist()  # Python ints at once, not two scalars per group
     for g, ii in enumerate(gi[:ng].tolist()):
         a, b = bounds[g], bounds[g + 1]
         it = r.items[ii]
         if isinstance(it, Burst):
-            f_a, f_z = int(frag_p[a]), int(frag_p[b - 1])
+            f_a, f_z = ends[2 * g], ends[2 * g + 1]
             if f_z - f_a == b - a - 1:  # a burst's rows ascend: without discards between them, a slice
                 it.tx_end[f_a : f_z + 1] = end_p[a:b]
             else:
@@ -743,15 +754,14 @@ def enforce_limit(ch: Channel, q: int) -> None:
     queue = ch._queues[q]
     limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
     o = cfg.overhead_bytes
-    backlog = 0
-    for it in queue:
-        backlog += it.waiting_air(o) if isinstance(it, Burst) else it.air_bytes
+    backlog, clean = _backlog(queue, o)
     while queue and backlog > limit_b:
         # Stalest measurement first; among equals the latest offered (tail drop within a message).
         it = queue[0] if len(queue) == 1 else min(queue, key=lambda x: (x.measured_at, -_last_seq(x)))
         if isinstance(it, Burst):
             c, e = it.cursor, it.end
-            if c < e and not _any(it.discarded[c:e]):
+            # A clean burst stays clean when its tail goes: the scan of _backlog holds for it.
+            if c < e and (id(it) in clean or not _any(it.discarded[c:e])):
                 # None of the waiting ones discarded: the tail [x, e) frees cum[e] - cum[x] plus k overheads, what
                 # waiting_air gives before less after (integers).
                 k = _tail_to_drop_clean(it, backlog - limit_b, o)
@@ -771,6 +781,24 @@ def enforce_limit(ch: Channel, q: int) -> None:
             queue.remove(it)
             backlog -= it.air_bytes
             ch._c_queue[q] += 1
+
+
+def _backlog(queue: Iterable[object], o: int) -> tuple[int, set[int]]:
+    """On-air bytes waiting in ``queue`` (``waiting_air`` of its bursts, its packets' sizes), and the ids of its
+    bursts with fragments waiting, none of them discarded (what ``enforce_limit`` would scan for again)."""
+    backlog = 0
+    clean: set[int] = set()
+    for it in queue:
+        if not isinstance(it, Burst):
+            backlog += it.air_bytes  # type: ignore[attr-defined]
+            continue
+        c, e = it.cursor, it.end
+        if c < e and not _any(it.discarded[c:e]):
+            backlog += int(it.cum[e] - it.cum[c]) + o * (e - c)  # waiting_air without discards (integers)
+            clean.add(id(it))
+        else:
+            backlog += it.waiting_air(o)
+    return backlog, clean
 
 
 def _tail_to_drop(b: Burst, excess: float, o: int) -> int:
