@@ -456,6 +456,7 @@ class _QueueTable:
         item, meas, kind, min_air, c_l, e_l = [], [], [], [], [], []  # built as lists: one array each at the end
         lo, hi = [0] * ch.n_agents, [0] * ch.n_agents
         q_other, q_clean, q_gone = kernels.Q_OTHER, kernels.Q_CLEAN, kernels.Q_GONE
+        pay0, min_air0 = None, 0  # the last payload seen and its smallest on-air size (bursts mostly share one)
         for s in stations:
             lo[s] = len(item)
             for it in ch._queues[s]:
@@ -466,7 +467,10 @@ class _QueueTable:
                     c, e = it.cursor, it.end
                     c_l.append(c)
                     e_l.append(e)
-                    min_air.append(it.payload.size_range()[0] + o)
+                    if it.payload is not pay0:
+                        pay0 = it.payload
+                        min_air0 = pay0.size_range()[0] + o
+                    min_air.append(min_air0)
                     # has_waiting and the discard scan in one: gone if nothing waits, or every waiting one is discarded.
                     if c >= e:
                         kind.append(q_gone)
