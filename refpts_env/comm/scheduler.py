@@ -679,7 +679,14 @@ def _commit_items(
 def _trim(ch: Channel) -> None:
     """Drop bursts with nothing left to send from the heads of the queues."""
     for q in ch._queues:
-        while q and isinstance(q[0], Burst) and not q[0].has_waiting:
+        while q:
+            h = q[0]
+            if not isinstance(h, Burst):
+                break
+            c, e = h.cursor, h.end
+            # The common head, its last waiting fragment not discarded: has_waiting's first test, without its call.
+            if (c < e and not h.discarded[e - 1]) or h.has_waiting:
+                break
             q.popleft()
 
 
