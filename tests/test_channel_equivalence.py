@@ -310,7 +310,7 @@ def test_compiled_walk_equals_the_python_walk(seed: int, grid: bool, monkeypatch
 
 
 def test_fast_payload_delivery_has_the_constructors_state() -> None:
-    """collect_bursts' PayloadDelivery (one dict update) holds what the dataclass constructor sets."""
+    """bursts._collect's PayloadDelivery (one dict update) holds what the dataclass constructor sets."""
     from refpts_env.comm.bursts import PayloadDelivery, _delivery
 
     pay = _payload(5, np.random.default_rng(0))
@@ -467,7 +467,7 @@ def test_compiled_bisection_equals_the_python_bisection(seed: int) -> None:
 
 @pytest.mark.parametrize("seed", range(10))
 def test_compiled_frontier_equals_the_numpy_frontier(seed: int) -> None:
-    """_scheduler_kernels.frontier finds resolve_bursts' numpy frontier and undiscarded fragments: airtimes
+    """_scheduler_kernels.frontier finds bursts._decide's numpy frontier and undiscarded fragments: airtimes
     ending exactly at ``now``, none or all ended, discarded ones (-inf) anywhere."""
     pytest.importorskip("numba")
     from refpts_env.comm import _scheduler_kernels as kern
@@ -492,7 +492,7 @@ def test_compiled_frontier_equals_the_numpy_frontier(seed: int) -> None:
 @pytest.mark.parametrize("grid", [False, True])
 @pytest.mark.parametrize("seed", range(20))
 def test_big_block_hand_over_equals_the_small_block_one(seed: int, grid: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    """collect_bursts' big-block passes (whole columns at once when every fragment arrived together) hand over
+    """bursts._collect's big-block passes (whole columns at once when every fragment arrived together) hand over
     what the small-block reduction or kernel hands over: the same heads, bytes, states and counters."""
     small = _random_traffic(seed, grid)
     monkeypatch.setattr(bursts, "_SMALL_BLOCK", 0)  # every block big (and numpy's arrival and frontier)
@@ -502,7 +502,7 @@ def test_big_block_hand_over_equals_the_small_block_one(seed: int, grid: bool, m
 @pytest.mark.parametrize("seed", range(10))
 def test_compiled_collect_takes_due_pending_arrivals_as_numpy(seed: int) -> None:
     """_scheduler_kernels.collect turns the pending arrivals due by ``now`` (ties at ``now`` included) ARRIVED and
-    keeps the others in order, as collect_bursts' numpy code does, then hands over the same counts and heads."""
+    keeps the others in order, as bursts._collect's numpy code does, then hands over the same counts and heads."""
     pytest.importorskip("numba")
     from refpts_env.comm import _scheduler_kernels as kern
 
@@ -575,7 +575,7 @@ def test_compiled_counted_arrival_equals_numpys_arrival_and_bins(seed: int) -> N
             radio = (rng.random(R) < 0.2, p, np.where(rng.random((n, R)) < 0.3, p[:, 0][None, :], rng.random((n, R))))
         meas, max_age, now = float(rng.choice([0.0, 0.5])), float(rng.choice([0.5, 0.75, 2.0])), 1.0
         bins = rng.integers(-1, 4, A)  # 3 bins: -1 and 3 outside
-        # numpy's branches of bursts._arrive (radio losses as resolve_bursts ORs them) and Channel._count_bins
+        # numpy's branches of bursts._arrive (radio losses as bursts._decide ORs them) and Channel._count_bins
         if radio is not None:
             extra = radio[0][None, :] | (radio[2] < radio[1][:, 0][None, :])
             lost_all = extra if lost is None else lost | extra
