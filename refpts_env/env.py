@@ -247,7 +247,7 @@ class RefPtsParallelEnv(ParallelEnv):
         plans, accels, lanes = self._plans, accel.tolist(), lane.tolist()  # (the values float() and int() give)
         for i in np.flatnonzero(self._alive).tolist():
             plan, ref = plans.get(i, (None, None))
-            decisions[i] = Decision(t, accels[i], lanes[i], plan, ref)
+            decisions[i] = Decision.new(t, accels[i], lanes[i], plan, ref)
         self._plans = {}
         return AgentControl(accel, lane), decisions
 
@@ -274,7 +274,7 @@ class RefPtsParallelEnv(ParallelEnv):
             term[name] = out.terminated
             trunc[name] = truncate_all and not term[name]
             obs[name] = self._observe(i)
-            infos[name] = agent_info(rec, i, float(prev.world.agents.odometer[i]))
+            infos[name] = agent_info(rec, i, float(prev.columns().odometer[i]))
         for name in live:
             if term[name] or trunc[name]:
                 i = self._index[name]
@@ -303,7 +303,7 @@ class RefPtsParallelEnv(ParallelEnv):
                 continue
             obs[name] = empty_observation(self.cfg.observation)  # the agent is gone (or never came)
             rew[name] = 0.0
-            infos[name] = agent_info(rec, i, float(prev.world.agents.odometer[i]))
+            infos[name] = agent_info(rec, i, float(prev.columns().odometer[i]))
             infos[name].update(active=False, terminated=False, truncated=False)
         done = not self._alive.any()
         names = self.possible_agents

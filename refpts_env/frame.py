@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -28,6 +28,21 @@ if TYPE_CHECKING:
     from refpts_env.tracking import Tracks
 
 _T = TypeVar("_T")
+
+
+_D = TypeVar("_D")
+
+
+def _frozen(cls: type[_D], **state: Any) -> _D:
+    """The instance of frozen dataclass ``cls`` that its ``__init__`` makes from ``state`` (every field, in
+    field order, no ``__post_init__``), its instance dict written in one store.
+
+    A frozen dataclass's generated ``__init__`` stores each field with ``object.__setattr__``, which costs
+    more than the rest of building the small records the pipeline makes per agent and frame.
+    """
+    obj = object.__new__(cls)
+    obj.__dict__.update(state)
+    return obj
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +64,15 @@ class Decision:
     lane_change: int = 0
     plan: np.ndarray | None = None
     reference_plan: np.ndarray | None = None
+
+    @classmethod
+    def new(
+        cls, made_at: float, accel: float, lane_change: int, plan: np.ndarray | None, reference_plan: np.ndarray | None
+    ) -> Decision:
+        """``Decision(...)`` of every field, built as :func:`_frozen` does (one per agent and step)."""
+        return _frozen(
+            cls, made_at=made_at, accel=accel, lane_change=lane_change, plan=plan, reference_plan=reference_plan
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +101,33 @@ class AgentFrame:
     tracks: Tracks | None = None
     comm: Mapping[str, Any] = field(default_factory=dict)
     decision: Decision | None = None
+
+    @classmethod
+    def new(
+        cls,
+        alive: bool,
+        believed_pose: Pose | None,
+        detections: ObjectSet | None,
+        sent: tuple[RefPtsMessage, ...],
+        received: tuple[ReceivedRefPts, ...],
+        fused: FusionResult | None,
+        tracks: Tracks | None,
+        comm: Mapping[str, Any],
+        decision: Decision | None,
+    ) -> AgentFrame:
+        """``AgentFrame(...)`` of every field, built as :func:`_frozen` does (one per agent and frame)."""
+        return _frozen(
+            cls,
+            alive=alive,
+            believed_pose=believed_pose,
+            detections=detections,
+            sent=sent,
+            received=received,
+            fused=fused,
+            tracks=tracks,
+            comm=comm,
+            decision=decision,
+        )
 
     @property
     def accel(self) -> float:
@@ -109,6 +160,32 @@ class FrameRecord:
     episode_seed: int = 0
     _derived: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
+    @classmethod
+    def new(
+        cls,
+        index: int,
+        time: float,
+        world: WorldState,
+        agents: tuple[AgentFrame, ...],
+        pipeline: Literal["full", "ground_truth"],
+        channel: ChannelReport | None,
+        comm_range_m: float | None,
+        episode_seed: int,
+    ) -> FrameRecord:
+        """``FrameRecord(...)`` of every field, built as :func:`_frozen` does (one per frame)."""
+        return _frozen(
+            cls,
+            index=index,
+            time=time,
+            world=world,
+            agents=agents,
+            pipeline=pipeline,
+            channel=channel,
+            comm_range_m=comm_range_m,
+            episode_seed=episode_seed,
+            _derived={},
+        )
+
     def derived(self, key: Any, compute: Callable[[], _T]) -> _T:
         """``compute()``, computed once per record and ``key``: a quantity several consumers derive from this frame.
 
@@ -128,5 +205,71 @@ class FrameRecord:
         """True pose of agent ``i`` (None when it is not in the simulation)."""
         return self.world.agent_pose(i) if self.world.agent_rows[i] >= 0 else None
 
+    def columns(self) -> AgentColumns:
+        """The world's per-agent state as Python lists (:class:`AgentColumns`), read once per record."""
+        return self.derived(AgentColumns, lambda: AgentColumns.of(self.world))
 
-__all__ = ["AgentFrame", "Decision", "FrameRecord"]
+
+def _bools(a: np.ndarray) -> list[bool]:
+    """``[bool(v) for v in a]``: for a bool array its ``tolist`` (the same values, cheaper)."""
+    return a.tolist() if a.dtype == np.bool_ else [bool(v) for v in a]
+
+
+def _items(a: np.ndarray) -> list[Any]:
+    """The items of ``a``: Python ints / floats for int64 / float64 (the same values and arithmetic), else the
+    numpy scalars themselves (so ``int()``, ``float()`` and arithmetic on them stay numpy's, errors included)."""
+    return a.tolist() if a.dtype == np.float64 or a.dtype == np.int64 else list(a)
+
+
+class AgentColumns(NamedTuple):
+    """Per possible agent, what the infos, rewards, observations and metrics read of a world, as lists.
+
+    Every consumer of a frame reads the same few items of every agent; reading them once per record
+    as lists spares a numpy scalar (and a ``np.hypot`` call) per item and consumer. Each entry is
+    what ``bool()`` of the array item gives, or the item itself (``rows``, ``lane_index``, ``odometer``,
+    ``speed_limit``: see :func:`_items`), so every use computes exactly what it did on the arrays. (A named
+    tuple: built once per record, cheaper than a frozen dataclass.)
+
+    Attributes:
+        rows: ``world.agent_rows`` (-1: absent).
+        present, collided, on_road, route_done: the agents' flags.
+        lane_index: the agents' lane indices.
+        odometer, speed_limit: the agents' odometers and lane speed limits.
+        speed: ``float(np.hypot(*world.vel[rows[i]]))`` for every agent (meaningless where
+            ``rows[i] < 0``: read it only for an agent in the world; all 0.0 for an empty world).
+    """
+
+    rows: list[Any]
+    present: list[bool]
+    collided: list[bool]
+    on_road: list[bool]
+    route_done: list[bool]
+    lane_index: list[Any]
+    odometer: list[Any]
+    speed_limit: list[Any]
+    speed: list[float]
+
+    @staticmethod
+    def of(world: WorldState) -> AgentColumns:
+        """The columns of ``world``."""
+        ag, rows = world.agents, world.agent_rows
+        if world.vel.shape[0]:
+            # One hypot over the agents' rows: the same elementwise values as one call per agent.
+            v = world.vel.take(rows, axis=0)
+            speed = np.hypot(v[:, 0], v[:, 1]).tolist()
+        else:
+            speed = [0.0] * rows.shape[0]
+        return AgentColumns(
+            _items(rows),
+            _bools(ag.present),
+            _bools(ag.collided),
+            _bools(ag.on_road),
+            _bools(ag.route_done),
+            _items(ag.lane_index),
+            _items(ag.odometer),
+            _items(ag.speed_limit),
+            speed,
+        )
+
+
+__all__ = ["AgentColumns", "AgentFrame", "Decision", "FrameRecord"]

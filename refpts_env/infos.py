@@ -6,8 +6,6 @@ import math
 from dataclasses import fields
 from typing import Any
 
-import numpy as np
-
 from refpts_env.frame import FrameRecord
 from refpts_env.fusion.result import FusionStats
 
@@ -38,18 +36,16 @@ def agent_info(record: FrameRecord, i: int, last_odometer: float) -> dict[str, A
         ``odometer``, ``comm`` (communication counters; empty without V2V); ``fusion`` (fusion
         counters) and ``n_tracks`` when the full pipeline ran for the agent.
     """
-    world = record.world
-    ag = world.agents
-    present = bool(ag.present[i])
-    row = int(world.agent_rows[i])
+    col = record.columns()
+    present = col.present[i]
     info: dict[str, Any] = {
-        "time": float(world.time),
+        "time": float(record.world.time),
         "frame": record.index,
-        "speed": float(np.hypot(*world.vel[row])) if present else 0.0,
-        "lane": int(ag.lane_index[i]) if present else -1,
-        "collision": bool(ag.collided[i]),
-        "on_road": bool(ag.on_road[i]) if present else False,
-        "odometer": float(ag.odometer[i]) if present else float(last_odometer),
+        "speed": col.speed[i] if present else 0.0,
+        "lane": int(col.lane_index[i]) if present else -1,
+        "collision": col.collided[i],
+        "on_road": col.on_road[i] if present else False,
+        "odometer": float(col.odometer[i]) if present else float(last_odometer),
     }
     a = record.agents[i]
     info["comm"] = dict(a.comm)

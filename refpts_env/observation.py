@@ -185,12 +185,12 @@ def ego_vector(record: FrameRecord, i: int) -> np.ndarray:
     world = record.world
     ag = world.agents
     row = int(world.agent_rows[i])
-    vel, size = world.vel[row], world.size[row]
+    size = world.size[row]
     # In EGO_FEATURES order, one float32 array made from the list: each item converted to float32 as an item
     # assignment converts it (numpy packs both ways alike), without a dozen item assignments.
     return np.array(
         [
-            float(np.hypot(vel[0], vel[1])),
+            record.columns().speed[i],  # float(np.hypot(*world.vel[row]))
             record.agents[i].accel,
             ag.lane_index[i],
             ag.num_lanes[i],

@@ -206,14 +206,13 @@ class FramePipeline:
         frames = []
         for i in range(n):
             if not alive[i]:
-                frames.append(AgentFrame(False, sent=sent[i], comm=comm[i], decision=decisions[i]))
+                frames.append(AgentFrame.new(False, None, None, sent[i], (), None, None, comm[i], decisions[i]))
                 continue
             own = dets[i]
             fusion, tracker = self.fusions[i], self.trackers[i]
             if fusion is None or tracker is None:  # send-only: it perceived and sent, and that is all
-                frames.append(
-                    AgentFrame(True, believed[i], self._seen(i, own), sent[i], (), None, None, comm[i], decisions[i])
-                )
+                seen = self._seen(i, own)
+                frames.append(AgentFrame.new(True, believed[i], seen, sent[i], (), None, None, comm[i], decisions[i]))
                 continue
             if self.scheme is not None:
                 own = self._joint(i, world, dets, views, believed, shared[i], comm[i])
@@ -224,10 +223,10 @@ class FramePipeline:
             objs_world = objects_to_world(fr.objects, believed[i])
             tracks = tracker.update(objs_world, fr.has_vel, t, fr.has_size, fr.from_v2v)
             frames.append(
-                AgentFrame(True, believed[i], seen, sent[i], tuple(received[i]), fr, tracks, comm[i], decisions[i])
+                AgentFrame.new(True, believed[i], seen, sent[i], tuple(received[i]), fr, tracks, comm[i], decisions[i])
             )
         comm_range = self.cfg.comm.channel.comm_range_m if self.comm_on else None
-        return FrameRecord(index, t, world, tuple(frames), "full", report, comm_range, self.seed)
+        return FrameRecord.new(index, t, world, tuple(frames), "full", report, comm_range, self.seed)
 
     def _seen(self, i: int, own: ObjectSet | None) -> ObjectSet:
         """What agent ``i`` saw of its fusion input ``own``.

@@ -74,20 +74,19 @@ class Outcome:
 
 def outcome(prev: FrameRecord, cur: FrameRecord, i: int) -> Outcome:
     """Agent ``i``'s outcome of the step from ``prev`` to ``cur``."""
-    ag = cur.world.agents
-    present = bool(ag.present[i])
+    col = cur.columns()
+    present = col.present[i]
     # SUMO removes a vehicle at the end of its route: gone *and* arrived is not a crash.
-    done_route = bool(ag.route_done[i])
-    collided = bool(ag.collided[i]) or not (present or done_route)
-    offroad = present and not bool(ag.on_road[i])
-    progress = float(ag.odometer[i] - float(prev.world.agents.odometer[i])) if present else 0.0
+    done_route = col.route_done[i]
+    collided = col.collided[i] or not (present or done_route)
+    offroad = present and not col.on_road[i]
+    progress = float(col.odometer[i] - float(prev.columns().odometer[i])) if present else 0.0
     return Outcome(present, collided, offroad, done_route, progress)
 
 
 def reward(cfg: RewardConfig, frame_dt: float, prev: FrameRecord, cur: FrameRecord, i: int, out: Outcome) -> float:
     """Agent ``i``'s reward for the step from ``prev`` to ``cur`` (``out`` = :func:`outcome` of it)."""
-    ag = cur.world.agents
-    vref = max(float(ag.speed_limit[i]) if out.present else 1.0, 1.0) * frame_dt
+    vref = max(float(cur.columns().speed_limit[i]) if out.present else 1.0, 1.0) * frame_dt
     accel = cur.agents[i].accel
     jerk = (accel - prev.agents[i].accel) / frame_dt
     return float(

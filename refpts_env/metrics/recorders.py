@@ -43,8 +43,8 @@ from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_t
 
 
 def _speed(record: FrameRecord, i: int) -> float:
-    row = int(record.world.agent_rows[i])
-    return float(np.hypot(*record.world.vel[row])) if row >= 0 else 0.0
+    col = record.columns()
+    return col.speed[i] if col.rows[i] >= 0 else 0.0
 
 
 def v2v_ground_truth(record: FrameRecord, i: int, radius_m: float = 2.5) -> np.ndarray:
