@@ -287,10 +287,13 @@ class Boxes:
         obj = object.__new__(cls)
         ids = np.asarray(ids, np.int64).reshape(-1)
         n = ids.shape[0]
-        object.__setattr__(obj, "ids", ids)
-        object.__setattr__(obj, "xy", np.asarray(xy, np.float64).reshape(n, 2) if n else np.zeros((0, 2)))
-        object.__setattr__(obj, "yaw", np.asarray(yaw, np.float64).reshape(-1))
-        object.__setattr__(obj, "lw", np.asarray(lw, np.float64).reshape(n, 2) if n else np.zeros((0, 2)))
+        # The instance dict in one store (not object.__setattr__ per field: built per ego and frame).
+        obj.__dict__.update(
+            ids=ids,
+            xy=np.asarray(xy, np.float64).reshape(n, 2) if n else np.zeros((0, 2)),
+            yaw=np.asarray(yaw, np.float64).reshape(-1),
+            lw=np.asarray(lw, np.float64).reshape(n, 2) if n else np.zeros((0, 2)),
+        )
         return obj
 
     @classmethod

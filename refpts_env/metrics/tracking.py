@@ -256,16 +256,19 @@ class FrameBoxes:
         """
         obj = object.__new__(cls)
         f64 = np.float64
-        put = object.__setattr__
-        put(obj, "ids", np.asarray(ids, np.int64))
-        put(obj, "cls", np.asarray(cls_codes, np.int64))
-        put(obj, "xyz", np.asarray(xyz, f64))
-        put(obj, "score", np.asarray(score, f64))
-        put(obj, "ego_offset", np.asarray(ego_offset, f64))
-        put(obj, "num_pts", np.ones(obj.xyz.shape[0], np.int64))
-        put(obj, "size", np.asarray(size, f64))
-        put(obj, "yaw", np.asarray(yaw, f64))
-        put(obj, "vel", np.asarray(vel, f64))
+        xyz = np.asarray(xyz, f64)
+        # The instance dict in one store (not object.__setattr__ per field: built twice per ego and frame).
+        obj.__dict__.update(
+            ids=np.asarray(ids, np.int64),
+            cls=np.asarray(cls_codes, np.int64),
+            xyz=xyz,
+            score=np.asarray(score, f64),
+            ego_offset=np.asarray(ego_offset, f64),
+            num_pts=np.ones(xyz.shape[0], np.int64),
+            size=np.asarray(size, f64),
+            yaw=np.asarray(yaw, f64),
+            vel=np.asarray(vel, f64),
+        )
         return obj
 
     @classmethod
