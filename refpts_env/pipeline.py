@@ -188,12 +188,13 @@ class FramePipeline:
             agents = tuple(AgentFrame(bool(alive[i]), decision=decisions[i]) for i in range(n))
             return FrameRecord(index, float(world.time), world, agents, "ground_truth", episode_seed=self.seed)
         t = float(world.time)
-        true_poses: list[Pose | None] = [world.agent_pose(i) if alive[i] else None for i in range(n)]
+        on = alive.tolist()  # (Python bools: no numpy scalar per agent and test)
+        true_poses: list[Pose | None] = [world.agent_pose(i) if on[i] else None for i in range(n)]
         believed = [self.localizers[i].estimate(p) if p is not None else None for i, p in enumerate(true_poses)]
         views: list[View | None] = [None] * n
         dets: list[ObjectSet | None] = [None] * n
         # All live agents in one pass (the same draws and detections as each detector's own detect).
-        live = [int(i) for i in np.flatnonzero(alive)]
+        live = np.flatnonzero(alive).tolist()
         batch = self.detector_batch
         if any(a is not b for a, b in zip(batch.detectors, self.detectors, strict=True)):
             # A detector was replaced after construction (e.g. wrapped to collect its evidence): batch the new ones.
@@ -205,7 +206,7 @@ class FramePipeline:
         sent, received, comm, report, shared = self._exchange(world, alive, believed, dets, t)
         frames = []
         for i in range(n):
-            if not alive[i]:
+            if not on[i]:
                 frames.append(AgentFrame.new(False, None, None, sent[i], (), None, None, comm[i], decisions[i]))
                 continue
             own = dets[i]
