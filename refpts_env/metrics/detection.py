@@ -90,8 +90,8 @@ def match_frame(
         return gt_of_pred, dist
     diff = pred_xy[:, None, :] - gt_xy[None, :, :]
     d = np.hypot(diff[..., 0], diff[..., 1])
-    ok = d < dist_th
     if method == "hungarian":
+        ok = d < dist_th
         big = 2.0 * min(n_p, n_g) * (dist_th + 1.0) + 1.0  # any pair under the threshold beats any invalid one
         rows, cols = linear_sum_assignment(np.where(ok, d, big))
         keep = ok[rows, cols]
@@ -105,7 +105,7 @@ def match_frame(
             kernels.greedy_match(d, float(dist_th), order, gt_of_pred, dist)
             return gt_of_pred, dist
         # Candidate distances, inf where a pair cannot match; a taken ground truth's column becomes inf.
-        cand = np.where(ok, d, np.inf)
+        cand = np.where(d < dist_th, d, np.inf)  # (the mask only here: the kernel tests the threshold itself)
         for i in order.tolist():  # inherently sequential: each pick removes a candidate for the next
             row = cand[i]
             j = int(row.argmin())  # the nearest free one, the first on ties
