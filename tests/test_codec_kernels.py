@@ -308,6 +308,7 @@ def test_replay_window_pruning_equals_the_full_scan(size: int) -> None:
         args = (sender, seq[sender], int(rng.integers(0, 4)), None if rng.random() < 0.1 else max(t, 0))
         assert fast.check_and_update(*args) == ref.check_and_update(*args)
         assert fast._seen == ref._seen and fast._top == ref._top
+        assert fast._newest_t == ref._newest_t and fast._floor_t == ref._floor_t
 
 
 def test_header_values_fast_path_equals_the_checked_path() -> None:

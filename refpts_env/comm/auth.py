@@ -185,7 +185,9 @@ class ReplayWindow:
             # Every entry lies ``b`` in [0, size) behind the old top (the window holds nothing else), so it
             # is (a + b) behind the new one, no wrap: sliding forward drops exactly the entries with
             # b >= size - ahead. Pop those few positions rather than scan the whole window.
-            if ahead >= size:
+            if ahead == 1:  # the usual next message: the one position b = size - 1 drops out
+                seen.pop((top - size + 1) % _SEQ_MOD, None)
+            elif ahead >= size:
                 seen.clear()
             elif ahead < len(seen):
                 for b in range(size - ahead, size):
@@ -194,7 +196,9 @@ class ReplayWindow:
                 for s in [s for s in seen if (seq - s) % _SEQ_MOD >= size]:
                     del seen[s]
             seen[seq] = 1 << frag
-            self._note_time(sender, t_ms)
+            # _note_time, inline on this once-per-packet path
+            if t_ms is not None and t_ms > self._newest_t.get(sender, -1):
+                self._newest_t[sender] = t_ms
             return True
         behind = (top - seq) % _SEQ_MOD
         if behind >= self.size:
