@@ -39,8 +39,6 @@ def pack_compact(
     score: np.ndarray,
     cls: np.ndarray,
     bounds: np.ndarray,
-    has_vel: bool,
-    has_size: bool,
     bpo: int,
     out: np.ndarray,
 ) -> bool:  # pragma: no cover - compiled
@@ -49,11 +47,14 @@ def pack_compact(
 
     Columns of ``bounds`` (rows: scale, lo, hi): position [+ velocity], confidence, [size l, w, h,] class,
     [yaw] (see ``CompactLayout._plan_bounds``): each value is scaled, rounded (all but the yaw) and
-    checked against its inclusive bounds, as the numpy path does for the whole matrix at once.
+    checked against its inclusive bounds, as the numpy path does for the whole matrix at once. Their count
+    says which fields the records carry (no flag arguments: each costs the dispatcher a boxed bool): 5 / 7
+    without size (position / + velocity), 9 / 11 with size.
     """
     scale, lo, hi = bounds[0], bounds[1], bounds[2]
     n = pos.shape[0]
-    m = 5 if has_vel else 3
+    has_size = bounds.shape[1] >= 9
+    m = bounds.shape[1] - 6 if has_size else bounds.shape[1] - 2
     c_cls = m + 4 if has_size else m + 1
     for i in range(n):
         o = i * bpo

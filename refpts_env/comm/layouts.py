@@ -570,7 +570,7 @@ class CompactLayout(RecordLayout):
             out = _empty(objs.pos.shape[0] * fmt.bpo, _U8)
             if kernels.pack_compact(
                 objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
-                plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+                plan.bounds, fmt.bpo, out,
             ):  # fmt: skip
                 return out.tobytes()
         return super().encode_records(objs, fields, fmt)
@@ -583,7 +583,7 @@ class CompactLayout(RecordLayout):
         out = np.zeros(n * fmt.bpo, dtype=np.uint8)
         ok = kernels.pack_compact(
             objs.pos, objs.vel, objs.size, objs.yaw, objs.score, objs.cls,
-            plan.bounds, fmt.vel_off >= 0, fmt.size_off >= 0, fmt.bpo, out,
+            plan.bounds, fmt.bpo, out,
         )  # fmt: skip
         return (out.view(plan.dtype) if fmt.q_off >= 0 else out), ok  # type: ignore[union-attr]
 
