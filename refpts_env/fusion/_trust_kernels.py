@@ -274,3 +274,36 @@ def evidence_counts(
         if c:
             counts[1, src[i]] += 1.0
     return True
+
+
+@njit(cache=True, error_model="numpy")
+def evidence_rows(pos: np.ndarray, where: np.ndarray, src: np.ndarray, ids: np.ndarray, buf: np.ndarray) -> bool:
+    """The rows the trust evidence measures, in one (2M + S, 2) buffer ``buf`` for one ``np.hypot``: the
+    senders' points ``pos[:, :2]`` (M), their claimed positions ``where`` (S, sender ``ids[k]``), then each
+    point's line of sight, the point minus its sender's claimed position (:func:`~refpts_env.fusion.trust.
+    _origins`' gather, then ``xy - origin``; NaN where the sender claimed none). False (``buf`` partly
+    written): a sender id that is negative or repeated (the numpy path decides)."""
+    m, s = pos.shape[0], where.shape[0]
+    top = -1
+    for i in range(m):
+        if src[i] < 0:
+            return False
+        top = max(top, src[i])
+    for k in range(s):
+        if ids[k] < 0:
+            return False
+        top = max(top, ids[k])
+    at = np.full(top + 1, -1, np.int64)  # sender id -> its row of where
+    for k in range(s):
+        if at[ids[k]] >= 0:
+            return False
+        at[ids[k]] = k
+    for k in range(s):
+        buf[m + k, 0], buf[m + k, 1] = where[k, 0], where[k, 1]
+    for i in range(m):
+        x, y = pos[i, 0], pos[i, 1]
+        buf[i, 0], buf[i, 1] = x, y
+        k = at[src[i]]
+        ox, oy = (where[k, 0], where[k, 1]) if k >= 0 else (np.nan, np.nan)
+        buf[m + s + i, 0], buf[m + s + i, 1] = x - ox, y - oy
+    return True

@@ -41,6 +41,7 @@ import functools
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -298,9 +299,13 @@ class EgoView:
         the certain range (before the ray tests)."""
         xy = np.asarray(xy, float).reshape(-1, 2)
         rng = np.hypot(xy[:, 0], xy[:, 1])
+        return xy, rng, self._ranged(xy, rng)
+
+    def _ranged(self, xy: np.ndarray, rng: np.ndarray) -> np.ndarray:
+        """:meth:`_in_range`'s test of float64 points (M, 2) whose ranges ``np.hypot(x, y)`` the caller has."""
         region = self.region  # (a VisibleRegion reuses the ranges; any other region decides itself)
         inside = region.contains_ranged(xy, rng) if type(region) is VisibleRegion else region.contains(xy)
-        return xy, rng, inside & (rng < self.cfg.certain_range_m) & (rng > 0.5)
+        return inside & (rng < self.cfg.certain_range_m) & (rng > 0.5)
 
     def _visible_numpy(
         self,
@@ -576,6 +581,46 @@ class MisbehaviourScreen:
                 jump[k] = dist > cfg.v_max * dt + cfg.pos_tol_m or turn > limit
         return list(zip(far, jump, strict=True))
 
+    def _dense_tests(
+        self,
+        kernels: ModuleType,
+        view: EgoView,
+        pos: np.ndarray,
+        src: np.ndarray,
+        ids: list[int],
+        where: np.ndarray,
+        own_xy: np.ndarray,
+        n_g: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[float]] | None] | None:
+        """:meth:`_collect`'s three dense tests and the senders' counts, compiled: the points (``pos``, ego frame)
+        and the senders' claimed positions (``where``, senders ``ids``), their lines of sight in one buffer
+        (``evidence_rows``) for one ``np.hypot``, then one ``evidence_counts`` call (the kernels that
+        :meth:`EgoView.visible`, :meth:`EgoView.seen_near` and :func:`_near_along_any` call, on their inputs).
+
+        Returns:
+            ``(vis, seen, near, contra, counts)`` (counts None: the numpy path counts), or None where a sender id
+            is negative (the numpy path decides).
+        """
+        cfg = self.cfg
+        m, ms = pos.shape[0], pos.shape[0] + where.shape[0]
+        buf = np.empty((ms + m, 2))
+        if not kernels.evidence_rows(f64(pos), f64(where), src, np.array(ids, np.int64), buf):
+            return None
+        h = np.hypot(buf[:, 0], buf[:, 1])  # the ranges of the points and claimed positions, the lines of sight
+        both, rng = buf[:ms], h[:ms]
+        ok = view._ranged(both, rng)
+        a, b, owner = view._segments() if ok.any() else _NO_EDGES
+        vis, seen, near = np.empty(ms, bool), np.empty(ms, bool), np.empty(m, bool)
+        contra, counts = np.empty(m, bool), np.zeros((2, n_g))
+        g = float(view.cfg.trust_gate_m)  # (the view's gate; the ellipses: the screen's)
+        if kernels.evidence_counts(
+            both, rng, ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(view._own_xy), g, g * g, m, f64(own_xy),
+            buf[ms:], h[ms:], float(cfg.trust_gate_m), float(cfg.range_tol_frac), float(cfg.cross_tol_frac),
+            vis, seen, near, src, contra, counts,
+        ):  # fmt: skip
+            return vis, seen, near, contra, counts.tolist()
+        return vis, seen, near, vis[:m] & ~seen[:m] & ~near, None
+
     def _collect(
         self,
         senders: Senders,
@@ -608,7 +653,6 @@ class MisbehaviourScreen:
             if ids
             else np.zeros((0, 2))
         )
-        origin = _origins(senders, src, g_src, ids, where)  # each point's sender, ego frame
         ego_view = isinstance(view, EgoView)
         m = len(xy)
         # (the groups' senders are the rows' senders: every group has rows)
@@ -616,31 +660,19 @@ class MisbehaviourScreen:
         n_g = int(max(top, max(ids, default=0))) + 1
         counted = None
         kernels = trust_kernels()
+        dense = None
         if ego_view and kernels is not None and _dense_evidence(m + len(where), m, view, own_xy):  # type: ignore[arg-type]
-            # The three dense tests and the senders' counts in one compiled call (the kernels that visible,
-            # seen_near and _near_along_any call, on their inputs).
-            both, rng, ok = view._in_range(np.concatenate([xy, where]))  # type: ignore[union-attr]
-            a, b, owner = view._segments() if ok.any() else _NO_EDGES  # type: ignore[union-attr]
-            los = xy - origin
-            vis, seen, near = np.empty(both.shape[0], bool), np.empty(both.shape[0], bool), np.empty(m, bool)
-            contra, counts = np.empty(m, bool), np.zeros((2, n_g))
-            g = float(view.cfg.trust_gate_m)  # type: ignore[union-attr]  # (the view's gate; the ellipses: the screen's)
-            if kernels.evidence_counts(
-                both, f64(rng), ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(view._own_xy), g, g * g, m,  # type: ignore[union-attr]
-                f64(own_xy), los, np.hypot(los[:, 0], los[:, 1]), float(cfg.trust_gate_m), float(cfg.range_tol_frac),
-                float(cfg.cross_tol_frac), vis, seen, near, src, contra, counts,
-            ):  # fmt: skip
-                counted = counts.tolist()
-            else:
-                contra = vis[:m] & ~seen[:m] & ~near
+            dense = self._dense_tests(kernels, view, senders.obj.pos, src, ids, where, own_xy, n_g)  # type: ignore[arg-type]
+        if dense is not None:
+            vis, seen, near, contra, counted = dense
         elif ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
-            near = _near_along_any(xy, own_xy, origin, cfg)
+            near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)
             both = np.concatenate([xy, where])
-            vis = view.visible(both)
-            seen = view.seen_near(both)  # (row by row: the same as for each part)
+            vis = view.visible(both)  # type: ignore[union-attr]
+            seen = view.seen_near(both)  # type: ignore[union-attr]  # (row by row: the same as for each part)
             contra = vis[:m] & ~seen[:m] & ~near
         else:
-            near = _near_along_any(xy, own_xy, origin, cfg)
+            near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)
             contra = np.asarray(view(xy), bool) & ~near
         # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
         conf_n, contra_n = counted or _evidence_counts(src, near, contra, n_g)
