@@ -1,5 +1,8 @@
 """The compiled stages of RefPtsFusion's common path give what the numpy code they join gave, bit for bit.
 
+The merge of the matched pairs and the leftover rows (``merge_matched``) is compared with
+``RefPtsFusion._merge_matched`` and the leftover mask over random and edge-case pairs.
+
 The trust evidence's rows (``evidence_rows``: the points, the senders' claimed positions and each point's line
 of sight in one buffer) are compared with the concatenation and :func:`~refpts_env.fusion.trust._origins`'
 gather they replace, over random and edge-case senders (no claims, claims without points, NaN and -0.0
@@ -13,7 +16,9 @@ import pytest
 
 import refpts_env.fusion.prepare as prepare
 import refpts_env.fusion.trust as trust
-from refpts_env.kernels import trust_kernels
+from refpts_env.fusion import FusionConfig, RefPtsFusion
+from refpts_env.fusion.result import FusionStats
+from refpts_env.kernels import candidate_kernels, trust_kernels
 from refpts_env.types import ObjectSet
 
 
@@ -64,4 +69,71 @@ def test_compiled_evidence_rows_equal_concat_and_origins() -> None:
         kinds["done"] += 1
         kinds["no_claim"] += int(np.isnan(origin).any())
         kinds["empty"] += m == 0
+    assert all(v > 5 for v in kinds.values()), kinds
+
+
+def _objects(rng: np.random.Generator, n: int) -> ObjectSet:
+    return ObjectSet(
+        pos=np.column_stack([rng.uniform(-40, 40, (n, 2)), rng.uniform(-1, 1, n)]),
+        vel=rng.normal(0, 8, (n, 2)),
+        size=rng.uniform(1, 5, (n, 3)),
+        yaw=rng.uniform(-3, 3, n),
+        score=rng.uniform(0, 1, n),
+        cls=rng.integers(0, 3, n).astype(np.int16),
+        gt_id=rng.integers(0, 100, n),
+        age=rng.uniform(0, 0.2, n),
+    )
+
+
+def _bits(*arrays: np.ndarray) -> list[tuple[str, tuple[int, ...], bytes]]:
+    return [(str(a.dtype), a.shape, a.tobytes()) for a in arrays]
+
+
+@pytest.mark.skipif(candidate_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_merge_matched_equals_numpy() -> None:
+    """``_merged_compiled`` (``merge_matched``) gives ``_merge_matched``'s ego rows, flags and support and the
+    leftovers of ``_refpts`` bit for bit: noisy-or and ego merges, velocity filling on and off, ego rows with
+    and without velocities (NaN velocities where they have none), -0.0 velocities, scores of 0 and 1, several
+    senders on one ego row, no pairs, no ego rows, rows below the minimum score; queries and ``max`` refused."""
+    rng = np.random.default_rng(41)
+    kinds = {"filled": 0, "no_pairs": 0, "left": 0, "refused": 0, "multi": 0}
+    for trial in range(400):
+        rule = ["noisy_or", "ego", "max"][trial % 3] if trial % 10 else "noisy_or"
+        cfg = FusionConfig(method="refpts_vs", score_merge=rule, fill_missing_velocity=bool(trial % 4))
+        fus = RefPtsFusion(cfg, 0)
+        n, m = int(rng.integers(0, 12)) if trial % 13 else 0, int(rng.integers(0, 20))
+        own, snd = _objects(rng, n), _objects(rng, m)
+        own_vel = rng.random(n) < [0.0, 0.5, 1.0][trial % 3]
+        own.vel[~own_vel & (rng.random(n) < 0.5)] = np.nan
+        snd.vel[rng.random(m) < 0.2] = -0.0
+        snd.score[rng.random(m) < 0.1] = rng.choice([0.0, 1.0])
+        s_vel = rng.random(m) < 0.7
+        p = min(m, int(rng.integers(0, 15))) if n else 0
+        mi = np.sort(rng.choice(m, p, replace=False)).astype(np.int64)
+        me = rng.integers(0, max(n, 1), p).astype(np.int64)  # (several senders may land on one ego row)
+        claims = rng.random(m) < 0.8
+        s_hasq = np.zeros(m, bool)
+        got = fus._merged_compiled(own, own_vel, snd, mi, me, s_vel, s_hasq, claims)
+        if rule == "max":
+            assert got is None
+            kinds["refused"] += 1
+            continue
+        matched_ego = np.full(m, -1, np.int64)
+        matched_ego[mi] = me
+        st = FusionStats(n_own=n)
+        ego, has_vel, support = fus._merge_matched(own, own_vel, snd, mi, matched_ego, s_vel, np.zeros((m, 0)),
+                                                   s_hasq, st)  # fmt: skip
+        left = ((matched_ego < 0) & claims).nonzero()[0]
+        g_ego, g_has_vel, g_support, g_left = got  # type: ignore[misc]
+        assert _bits(g_ego.score, g_ego.vel, g_has_vel, g_support, g_left) == _bits(
+            ego.score, ego.vel, has_vel, support, left
+        )
+        for name in ("pos", "size", "yaw", "cls", "gt_id", "source", "age"):
+            assert getattr(g_ego, name) is getattr(ego, name) or _bits(getattr(g_ego, name)) == _bits(
+                getattr(ego, name)
+            )
+        kinds["filled"] += int((has_vel & ~own_vel).sum())
+        kinds["no_pairs"] += p == 0
+        kinds["left"] += int(left.size)
+        kinds["multi"] += int(p > len(set(me.tolist())))
     assert all(v > 5 for v in kinds.values()), kinds

@@ -390,3 +390,74 @@ def candidate_yaw(
             elif n2 >= lo:
                 state = 2
     return state, out, need
+
+
+@njit(cache=True, error_model="numpy")
+def merge_matched(
+    own_score: np.ndarray,
+    own_vel: np.ndarray,
+    own_has_vel: np.ndarray,
+    mi: np.ndarray,
+    me: np.ndarray,
+    s_score: np.ndarray,
+    s_vel: np.ndarray,
+    s_has_vel: np.ndarray,
+    claims: np.ndarray,
+    noisy_or: bool,
+    fill: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Step 3's merge of the matched pairs without fused queries (``RefPtsFusion._merge_matched``'s numpy path)
+    and the leftovers of step 4: sender rows ``mi`` matched to ego rows ``me``.
+
+    The ego rows keep their velocity where they have one (else 0); the score merges with the senders' in pair
+    order (noisy-or: ``1 - (1 - score) * prod(1 - s)``, as ``np.multiply.at`` multiplies; else the ego's);
+    with ``fill``, an ego row without a velocity takes the mean of its matched senders' velocities (summed in
+    pair order from zero, as ``np.bincount`` adds). ``support``: 1 + the senders matched. ``left``: the sender
+    rows neither matched nor below the minimum score (``claims`` False), ascending.
+
+    Returns:
+        ``(score, vel, has_vel, support, left)``.
+    """
+    n, m, p = own_score.shape[0], s_score.shape[0], mi.shape[0]
+    vel = np.zeros((n, 2))
+    has_vel = own_has_vel.copy()
+    support = np.ones(n, np.int64)
+    for r in range(n):
+        if own_has_vel[r]:
+            vel[r, 0], vel[r, 1] = own_vel[r, 0], own_vel[r, 1]
+    for e in range(p):
+        support[me[e]] += 1
+    if noisy_or and p:
+        miss = 1.0 - own_score
+        for e in range(p):
+            miss[me[e]] *= 1.0 - s_score[mi[e]]
+        score = 1.0 - miss
+    else:
+        score = own_score.copy()
+    if fill and p:
+        vsum = np.zeros((n, 2))
+        cnt = np.zeros(n, np.int64)
+        for e in range(p):
+            if s_has_vel[mi[e]]:
+                t = me[e]
+                cnt[t] += 1
+                vsum[t, 0] += s_vel[mi[e], 0]
+                vsum[t, 1] += s_vel[mi[e], 1]
+        for r in range(n):
+            if cnt[r] > 0 and not has_vel[r]:
+                fc = float(cnt[r])
+                vel[r, 0], vel[r, 1] = vsum[r, 0] / fc, vsum[r, 1] / fc
+                has_vel[r] = True
+    matched = np.zeros(m, np.bool_)
+    for e in range(p):
+        matched[mi[e]] = True
+    k = 0
+    for i in range(m):
+        k += claims[i] and not matched[i]
+    left = np.empty(k, np.int64)
+    k = 0
+    for i in range(m):
+        if claims[i] and not matched[i]:
+            left[k] = i
+            k += 1
+    return score, vel, has_vel, support, left

@@ -368,15 +368,21 @@ class RefPtsFusion:
         s_logsize = log_size(snd.size) if s_size.any() else None
 
         # --- 3. association to ego points.
-        matched_ego = np.full(m, -1, np.int64)
         n_g = len(senders.sizes)
         mi, me = self._associate(own, own_vel, snd, gidx, n_g, s_size, s_logsize) if n_own else (_EMPTY, _EMPTY)
-        matched_ego[mi] = me
         st.n_matched = int(mi.size)
-        ego_part, has_vel, support = self._merge_matched(own, own_vel, snd, mi, matched_ego, s_vel, s_query, s_hasq, st)
+        merged = self._merged_compiled(own, own_vel, snd, mi, me, s_vel, s_hasq, claims)
+        if merged is None:
+            matched_ego = np.full(m, -1, np.int64)
+            matched_ego[mi] = me
+            ego_part, has_vel, support = self._merge_matched(
+                own, own_vel, snd, mi, matched_ego, s_vel, s_query, s_hasq, st
+            )
+            left = ((matched_ego < 0) & claims).nonzero()[0]  # points below min_score never become candidates
+        else:
+            ego_part, has_vel, support, left = merged
 
         # --- 4. cluster leftovers across senders.
-        left = ((matched_ego < 0) & claims).nonzero()[0]  # points below min_score never become candidates
         if left.size == 0:
             return FusionResult(ego_part, has_vel, np.ones(n_own, bool), np.zeros(n_own, bool), support, st)
         labels, n_c = cluster_leftovers(snd, left, gidx, s_size, s_logsize, self.cfg)
@@ -426,6 +432,38 @@ class RefPtsFusion:
         else:
             r, c = assign(i, cols, cost, len(snd), n_own * n_g, cfg.assignment, check=False, ties="index")
         return r, c % n_own
+
+    def _merged_compiled(
+        self,
+        own: ObjectSet,
+        own_vel: np.ndarray,
+        snd: ObjectSet,
+        mi: np.ndarray,
+        me: np.ndarray,
+        s_vel: np.ndarray,
+        s_hasq: np.ndarray,
+        claims: np.ndarray,
+    ) -> tuple[ObjectSet, np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`_merge_matched` where no query is fused, and step 4's leftover rows, in one compiled pass
+        (``merge_matched``): ``(ego rows, has_vel, support, left)``; None where the numpy path decides (no numba,
+        fused queries, the ``max`` merge, arrays of other types)."""
+        cfg = self.cfg
+        kernels = candidate_kernels()
+        if (
+            kernels is None
+            or cfg.score_merge == "max"
+            or (own.query is not None and cfg.use_queries and s_hasq[mi].any())
+            or not own.score.dtype == own.vel.dtype == snd.score.dtype == snd.vel.dtype == _F64
+            or not mi.dtype == me.dtype == _I64
+            or not own_vel.dtype == s_vel.dtype == claims.dtype == bool
+        ):
+            return None
+        score, vel, has_vel, support, left = kernels.merge_matched(
+            own.score, own.vel, own_vel, mi, me, snd.score, snd.vel, s_vel, claims,
+            cfg.score_merge == "noisy_or", bool(cfg.fill_missing_velocity),
+        )  # fmt: skip
+        query = None if own.query is None else own.query.copy()
+        return own.updated(score=score, vel=vel, query=query), has_vel, support, left
 
     def _merge_matched(
         self,
