@@ -622,9 +622,9 @@ def test_compiled_gate_pairs_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> No
     tau_d (dropped) and NaN, size differences exactly at the log ratio, senders with and without real sizes,
     no log sizes at all, no pairs."""
     import refpts_env.fusion.refpts as refpts
-    from refpts_env.kernels import candidate_kernels
+    from refpts_env.kernels import association_kernels
 
-    kernels = candidate_kernels()
+    kernels = association_kernels()
     if kernels is None:
         pytest.skip("numba not installed: only the numpy path runs")
     rng = np.random.default_rng(61)
@@ -640,9 +640,9 @@ def test_compiled_gate_pairs_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> No
         s_size = rng.random(m) < [1.0, 0.5, 0.0, 1.0][trial % 4]
         s_logsize = None if trial % 5 == 0 else refpts.log_size(snd_size)
         got = refpts.gate_pairs(i, j, d, own_size, s_size, s_logsize, cfg)
-        monkeypatch.setattr(refpts, "candidate_kernels", lambda: None)
+        monkeypatch.setattr(refpts, "association_kernels", lambda: None)
         ref = refpts.gate_pairs(i, j, d, own_size, s_size, s_logsize, cfg)
-        monkeypatch.setattr(refpts, "candidate_kernels", lambda: kernels)
+        monkeypatch.setattr(refpts, "association_kernels", lambda: kernels)
         for a, b in zip(got, ref, strict=True):
             assert a.dtype == b.dtype
             np.testing.assert_array_equal(a, b)

@@ -3,6 +3,10 @@
 The merge of the matched pairs and the leftover rows (``merge_matched``) is compared with
 ``RefPtsFusion._merge_matched`` and the leftover mask over random and edge-case pairs.
 
+Step 3's gate and matching (``gate_matching``: the pair gate, the senders' blocks of ego columns and the
+Hungarian path's common cases) are compared with the gate, column blocks and ``_hungarian`` calls they join,
+dense solver included.
+
 The trust evidence's rows (``evidence_rows``: the points, the senders' claimed positions and each point's line
 of sight in one buffer) are compared with the concatenation and :func:`~refpts_env.fusion.trust._origins`'
 gather they replace, over random and edge-case senders (no claims, claims without points, NaN and -0.0
@@ -15,10 +19,12 @@ import numpy as np
 import pytest
 
 import refpts_env.fusion.prepare as prepare
+import refpts_env.fusion.refpts as refpts
 import refpts_env.fusion.trust as trust
 from refpts_env.fusion import FusionConfig, RefPtsFusion
+from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.result import FusionStats
-from refpts_env.kernels import candidate_kernels, trust_kernels
+from refpts_env.kernels import association_kernels, candidate_kernels, trust_kernels
 from refpts_env.types import ObjectSet
 
 
@@ -136,4 +142,66 @@ def test_compiled_merge_matched_equals_numpy() -> None:
         kinds["no_pairs"] += p == 0
         kinds["left"] += int(left.size)
         kinds["multi"] += int(p > len(set(me.tolist())))
+    assert all(v > 5 for v in kinds.values()), kinds
+
+
+def _reference_association(
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    own_size: np.ndarray,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    gidx: np.ndarray,
+    n_rows: int,
+    n_own: int,
+    n_g: int,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``_associate``'s steps after the distances, as they were before ``gate_matching``."""
+    i, j, cost = refpts.gate_pairs(i, j, d, own_size, s_size, s_logsize, cfg)
+    cols = j + gidx[i] * n_own
+    if i.size:
+        r, c = _hungarian(i, cols, cost, n_rows, n_own * n_g, distinct=True, by_index=True)
+    else:
+        r, c = assign(i, cols, cost, n_rows, n_own * n_g, "hungarian", check=False, ties="index")
+    return r, c % n_own
+
+
+@pytest.mark.skipif(association_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_compiled_gate_matching_equals_gate_then_hungarian() -> None:
+    """``_gate_matched`` (``gate_matching``) gives the gate, the senders' column blocks and ``_hungarian`` of
+    before bit for bit: lone pairs, stars, tied costs (integer distances), hard blocks for the dense solver,
+    distances at tau_d and NaN, size penalties on and off, every pair gated away."""
+    kernels = association_kernels()
+    rng = np.random.default_rng(43)
+    kinds = {"matched": 0, "hard": 0, "empty_gate": 0, "ties": 0}
+    for trial in range(500):
+        cfg = FusionConfig(method="refpts_vs", tau_d=[2.0, 1.0, 3.5][trial % 3])
+        n_g, n_own = int(rng.integers(1, 5)), int(rng.integers(1, 12))
+        sizes = rng.integers(1, 8, n_g)
+        gidx = np.repeat(np.arange(n_g), sizes).astype(np.int64)
+        m = int(gidx.size)
+        dense = trial % 4 == 0  # many pairs per row and column: hard blocks
+        p = int(rng.integers(0, m * n_own + 1)) if dense else int(rng.integers(0, 2 * m))
+        flat = rng.choice(m * n_own, min(p, m * n_own), replace=False)
+        i, j = (flat // n_own).astype(np.int64), (flat % n_own).astype(np.int64)
+        rng.shuffle(order := np.arange(i.size))
+        i, j = i[order], j[order]
+        d = rng.choice([0.0, 0.5, 1.0, 1.5, 2.0, 3.5, np.nan], i.size) if trial % 2 else rng.uniform(0, 4, i.size)
+        if trial % 9 == 0:
+            d = np.full(i.size, 9.0)  # every pair beyond the gate
+        own_size = np.exp(rng.integers(0, 4, (n_own, 3)) * 0.5)
+        s_size = rng.random(m) < [1.0, 0.5, 0.0][trial % 3]
+        s_logsize = None if trial % 5 == 0 else refpts.log_size(np.exp(rng.integers(0, 4, (m, 3)) * 0.5))
+        args = (i, j, d, own_size, s_size, s_logsize, gidx, m, n_own, n_g, cfg)
+        ref = _reference_association(*args)
+        if not i.size:
+            continue
+        got = refpts._gate_matched(kernels, *args)
+        assert _bits(*got) == _bits(*ref)
+        kinds["matched"] += int(ref[0].size)
+        kinds["hard"] += dense and ref[0].size > 1
+        kinds["empty_gate"] += ref[0].size == 0
+        kinds["ties"] += trial % 2 == 1 and i.size > len(set(d.tolist()))
     assert all(v > 5 for v in kinds.values()), kinds

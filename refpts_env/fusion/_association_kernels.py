@@ -6,7 +6,10 @@ or greedy, is every pair: this kernel recognises that case from the degrees, as 
 returns the pairs sorted by row (``tests/test_association.py`` compares them). :func:`few_matching` does that
 and, for a few pairs that are not lone, ``_hungarian_few``'s stars and 2 x 2 blocks in the same call (the
 Hungarian path's common cases in one kernel call instead of three and ~25 numpy calls). :func:`pair_check` is
-``assign``'s input check (finite costs, indices in range) in one pass.
+``assign``'s input check (finite costs, indices in range) in one pass. :func:`pair_gate` is step 3's gate of
+the candidate pairs (:func:`~refpts_env.fusion.refpts.gate_pairs`, the numpy code's element operations in its
+order); :func:`gate_matching` gates and matches step 3's pairs in one call (:func:`pair_gate`, the senders'
+blocks of ego columns, :func:`few_matching`).
 """
 
 from __future__ import annotations
@@ -421,3 +424,89 @@ def pair_check(
         if rows[e] < 0 or rows[e] >= n_rows or cols[e] < 0 or cols[e] >= n_cols:
             return 2
     return 0
+
+
+@njit(cache=True, error_model="numpy")
+def pair_gate(
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    tau: float,
+    penalize: bool,
+    la0: np.ndarray,
+    la1: np.ndarray,
+    lb0: np.ndarray,
+    lb1: np.ndarray,
+    weight: float,
+    log_ratio: float,
+    use: np.ndarray,
+    use_all: bool,
+    out_i: np.ndarray,
+    out_j: np.ndarray,
+    out_d: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """Step 3's gate of the pairs ``(i, j)`` at distance ``d``
+    (:func:`~refpts_env.fusion.refpts.gate_pairs`): pairs closer than ``tau``; with ``penalize``, the size
+    penalty of :func:`~refpts_env.fusion.candidates.size_penalty` (``la*[i]`` against ``lb*[j]``) added to
+    the distance where the sender point's size is real (``use_all`` or ``use[i]``), implausible sizes
+    dropped. The pairs kept, in order, go to ``out_i``, ``out_j``, ``out_d``; returns their count."""
+    k = 0
+    for e in range(i.shape[0]):
+        c = d[e]
+        if not c < tau:
+            continue
+        a = i[e]
+        b = j[e]
+        if penalize and (use_all or use[a]):
+            d0 = abs(la0[a] - lb0[b])
+            d1 = abs(la1[a] - lb1[b])
+            if not (d0 <= log_ratio and d1 <= log_ratio):
+                continue
+            c = c + weight * ((d0 + d1) / 2.0)
+        out_i[k] = a
+        out_j[k] = b
+        out_d[k] = c
+        k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy")
+def gate_matching(
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    gate: tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray, bool],
+    gidx: np.ndarray,
+    n_own: int,
+    n_g: int,
+    limits: tuple[int, int, int],
+    out_i: np.ndarray,
+    out_j: np.ndarray,
+    out_d: np.ndarray,
+    match: np.ndarray,
+    hard_out: np.ndarray,
+    out_r: np.ndarray,
+    out_c: np.ndarray,
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """Step 3's association (``RefPtsFusion._associate`` after the distances) in one call: :func:`pair_gate`
+    (``gate``: its parameters from ``tau`` to ``use_all``) into ``out_i``, ``out_j``, ``out_d``; each sender's own
+    copy of the ego columns (``out_j`` becomes ``j + gidx[i] * n_own``); then :func:`few_matching` of the gated
+    pairs, ties by index (``limits``: its ``tiny_max``, ``stars_max``, ``dense_max``), its matched columns back
+    to ego rows (``% n_own``).
+
+    Returns:
+        ``(p, k)``: the pairs kept and :func:`few_matching`'s answer (``k`` >= 0: ``out_c`` holds ego rows;
+        ``-2 - h``: the hard part for the dense solver, columns still the senders' blocks; -1: Python decides).
+    """
+    tau, penalize, la0, la1, lb0, lb1, weight, log_ratio, use, use_all = gate
+    p = pair_gate(i, j, d, tau, penalize, la0, la1, lb0, lb1, weight, log_ratio, use, use_all, out_i, out_j, out_d)
+    for e in range(p):
+        out_j[e] += gidx[out_i[e]] * n_own
+    tiny_max, stars_max, dense_max = limits
+    k = few_matching(
+        out_i[:p], out_j[:p], out_d[:p], match.shape[0], n_own * n_g, True, tiny_max, stars_max, dense_max,
+        match, hard_out, out_r, out_c,
+    )  # fmt: skip
+    for e in range(max(k, 0)):
+        out_c[e] = out_c[e] % n_own
+    return p, k

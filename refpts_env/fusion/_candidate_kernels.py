@@ -5,11 +5,12 @@ does the numpy path's operations in its order, each rounded once (no fastmath): 
 order from zero (as ``np.bincount`` with weights adds), means by the float count, the merged score in row
 order (``np.maximum.at`` / ``np.multiply.at``), and the first highest-scoring member of each cluster
 (``tests/test_fusion_fastpaths.py`` compares them). The clustering's kernels (:func:`join_pairs`,
-:func:`size_gate`, :func:`commit`) and step 3's pair gate (:func:`pair_gate`) do the numpy code's element
-operations in its order too; the logs they need come in computed by numpy. :func:`append_kept` (step 5's
-gather and append of the kept candidates) only copies; :func:`candidate_yaw` does the candidates' yaw
-but for its ``arctan2`` (numpy's), deciding the moving test on the squared norm as
-:func:`~refpts_env.fusion.plausibility.norm_exceeds` does.
+:func:`size_gate`, :func:`commit`) do the numpy code's element operations in its order too; the logs they
+need come in computed by numpy. :func:`append_kept` (step 5's gather and append of the kept candidates) only
+copies; :func:`candidate_yaw` does the candidates' yaw but for its ``arctan2`` (numpy's), deciding the moving
+test on the squared norm as :func:`~refpts_env.fusion.plausibility.norm_exceeds` does. :func:`merge_matched`
+is step 3's merge of the matched pairs without fused queries and step 4's leftover rows
+(``tests/test_fusion_stages.py`` compares it).
 """
 
 from __future__ import annotations
@@ -230,50 +231,6 @@ def commit(
                 sums[4, g] += size[q, 1]
                 sums[5, g] += 1.0
     return n_c
-
-
-@njit(cache=True, error_model="numpy")
-def pair_gate(
-    i: np.ndarray,
-    j: np.ndarray,
-    d: np.ndarray,
-    tau: float,
-    penalize: bool,
-    la0: np.ndarray,
-    la1: np.ndarray,
-    lb0: np.ndarray,
-    lb1: np.ndarray,
-    weight: float,
-    log_ratio: float,
-    use: np.ndarray,
-    use_all: bool,
-    out_i: np.ndarray,
-    out_j: np.ndarray,
-    out_d: np.ndarray,
-) -> int:  # pragma: no cover - compiled
-    """Step 3's gate of the pairs ``(i, j)`` at distance ``d``
-    (:func:`~refpts_env.fusion.refpts.gate_pairs`): pairs closer than ``tau``; with ``penalize``, the size
-    penalty of :func:`~refpts_env.fusion.candidates.size_penalty` (``la*[i]`` against ``lb*[j]``) added to
-    the distance where the sender point's size is real (``use_all`` or ``use[i]``), implausible sizes
-    dropped. The pairs kept, in order, go to ``out_i``, ``out_j``, ``out_d``; returns their count."""
-    k = 0
-    for e in range(i.shape[0]):
-        c = d[e]
-        if not c < tau:
-            continue
-        a = i[e]
-        b = j[e]
-        if penalize and (use_all or use[a]):
-            d0 = abs(la0[a] - lb0[b])
-            d1 = abs(la1[a] - lb1[b])
-            if not (d0 <= log_ratio and d1 <= log_ratio):
-                continue
-            c = c + weight * ((d0 + d1) / 2.0)
-        out_i[k] = a
-        out_j[k] = b
-        out_d[k] = c
-        k += 1
-    return k
 
 
 @njit(cache=True, error_model="numpy")

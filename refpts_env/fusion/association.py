@@ -16,6 +16,7 @@ path against scipy; ``benchmarks/association.py`` times each fast path against t
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Literal
 
 import numpy as np
@@ -100,6 +101,35 @@ def assign(
     return _hungarian(rows, cols, cost, n_rows, n_cols, distinct=not check, by_index=ties == "index")
 
 
+#: ``few_matching``'s limits: tiny, stars and dense sizes.
+FEW_LIMITS = (_TINY_MAX, _STARS_MAX, _DENSE_MAX)
+
+
+def dense_rest(
+    kernels: ModuleType,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    cost: np.ndarray,
+    n_rows: int,
+    n_cols: int,
+    k: int,
+    hard: np.ndarray,
+    match: np.ndarray,
+    out_r: np.ndarray,
+    out_c: np.ndarray,
+) -> int:
+    """After ``few_matching`` answered ``k``: where it is ``-2 - h``, the hard part (``hard[:h]``) to the dense
+    solver, as ``_solve_hard`` gives it (``big``: numpy's sum), and the whole matching into ``out_r``,
+    ``out_c``; returns the pairs matched (``k`` itself otherwise)."""
+    if k >= -1:
+        return k
+    h = hard[: -2 - k]
+    big = 2.0 + float(np.abs(cost[h]).sum()) * 2.0
+    mat, ur, uc = kernels.dense_cost(rows, cols, cost, h, n_rows, n_cols, big)
+    mr, mc = linear_sum_assignment(mat)
+    return kernels.dense_finish(mat, mr, mc, ur, uc, big, match, out_r, out_c)
+
+
 def _hungarian(
     rows: np.ndarray,
     cols: np.ndarray,
@@ -122,15 +152,8 @@ def _hungarian(
         p = rows.size
         out_r, out_c, hard = np.empty(p, np.int64), np.empty(p, np.int64), np.empty(p, np.int64)
         match = np.empty(n_rows, np.int64)
-        k = kernels.few_matching(
-            rows, cols, cost, n_rows, n_cols, by_index, _TINY_MAX, _STARS_MAX, _DENSE_MAX, match, hard, out_r, out_c
-        )
-        if k < -1:  # the hard part to the dense solver, as _solve_hard gives it (big: numpy's sum)
-            h = hard[: -2 - k]
-            big = 2.0 + float(np.abs(cost[h]).sum()) * 2.0
-            mat, ur, uc = kernels.dense_cost(rows, cols, cost, h, n_rows, n_cols, big)
-            mr, mc = linear_sum_assignment(mat)
-            k = kernels.dense_finish(mat, mr, mc, ur, uc, big, match, out_r, out_c)
+        k = kernels.few_matching(rows, cols, cost, n_rows, n_cols, by_index, *FEW_LIMITS, match, hard, out_r, out_c)
+        k = dense_rest(kernels, rows, cols, cost, n_rows, n_cols, k, hard, match, out_r, out_c)
         if k >= 0:
             return out_r[:k], out_c[:k]
     elif kernels is not None:  # every pair lone, recognised and gathered in one compiled pass

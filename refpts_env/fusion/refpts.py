@@ -43,7 +43,7 @@ from types import ModuleType
 import numpy as np
 
 from refpts_env.fusion.align import VisibleRegion
-from refpts_env.fusion.association import _hungarian, assign
+from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign, dense_rest
 from refpts_env.fusion.candidates import (
     _log_ratio,
     aggregate_clusters,
@@ -62,7 +62,7 @@ from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
 from refpts_env.fusion.result import FusionResult, FusionStats
 from refpts_env.fusion.trust import EgoView, MisbehaviourScreen, take_senders
-from refpts_env.kernels import candidate_kernels, f64, prepare_kernels
+from refpts_env.kernels import association_kernels, candidate_kernels, f64, prepare_kernels
 from refpts_env.types import ObjectSet, Pose
 
 __all__ = ["ClearView", "FusionResult", "FusionStats", "ReceivedRefPts", "RefPtsFusion", "Scorer"]
@@ -74,6 +74,26 @@ Scorer = Callable[[np.ndarray], np.ndarray]
 _I64, _F64 = np.dtype(np.int64), np.dtype(np.float64)
 _EMPTY = np.zeros(0, np.int64)
 _NO_F64 = np.zeros(0)
+
+
+def _gate_args(
+    i: np.ndarray,
+    own_size: np.ndarray,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    cfg: FusionConfig,
+) -> tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray, bool]:
+    """``pair_gate``'s parameters from ``tau`` to ``use_all`` (see :func:`gate_pairs`): the size penalty's logs
+    (the ego's computed here) where some pair has a sender size."""
+    if bool(i.size) and s_logsize is not None:
+        o0, o1 = log_size(own_size)
+        la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])
+        return (
+            float(cfg.tau_d), True, la0, la1, o0, o1, float(cfg.size_weight),
+            _log_ratio(cfg.max_size_ratio), s_size, bool(s_size.all()),
+        )  # fmt: skip
+    no = _NO_F64
+    return float(cfg.tau_d), False, no, no, no, no, float(cfg.size_weight), _log_ratio(cfg.max_size_ratio), s_size, True
 
 
 def gate_pairs(
@@ -92,22 +112,11 @@ def gate_pairs(
     With numba one compiled pass (``pair_gate``) after the two logs of the ego's sizes; the numpy code
     below is its reference and the path without numba.
     """
-    kernels = candidate_kernels()
-    penalize = bool(i.size) and s_logsize is not None
+    kernels = association_kernels()
     if kernels is not None and i.dtype == j.dtype == _I64 and d.dtype == _F64:
         n = i.size
         out_i, out_j, out_d = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
-        if penalize:
-            o0, o1 = log_size(own_size)
-            la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])  # type: ignore[index]
-            use_all = bool(s_size.all())
-        else:
-            o0 = o1 = la0 = la1 = _NO_F64
-            use_all = True
-        k = kernels.pair_gate(
-            i, j, d, float(cfg.tau_d), penalize, la0, la1, o0, o1, float(cfg.size_weight),
-            _log_ratio(cfg.max_size_ratio), s_size, use_all, out_i, out_j, out_d,
-        )  # fmt: skip
+        k = kernels.pair_gate(i, j, d, *_gate_args(i, own_size, s_size, s_logsize, cfg), out_i, out_j, out_d)
         return out_i[:k], out_j[:k], out_d[:k]
     ok = d < cfg.tau_d
     if not ok.all():
@@ -127,6 +136,49 @@ def gate_pairs(
         if not keep.all():
             i, j, cost = i[keep], j[keep], cost[keep]
     return i, j, cost
+
+
+def _int64(*arrays: np.ndarray) -> bool:
+    """All given arrays are int64."""
+    return all(a.dtype == _I64 for a in arrays)
+
+
+def _gate_matched(
+    kernels: ModuleType,
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    own_size: np.ndarray,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    gidx: np.ndarray,
+    n_rows: int,
+    n_own: int,
+    n_g: int,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``RefPtsFusion._associate``'s Hungarian association after the distances: :func:`gate_pairs`, the senders'
+    blocks of ego columns and ``_hungarian``'s common cases in one compiled call (``gate_matching``); the dense
+    solver, an empty gate and the cases ``few_matching`` leaves to Python as ``_associate`` does them.
+    ``(sender rows, ego rows)`` matched."""
+    n = i.size
+    out_i, out_j, out_d, hard = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64)
+    match, out_r, out_c = np.empty(n_rows, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    gate = _gate_args(i, own_size, s_size, s_logsize, cfg)
+    p, k = kernels.gate_matching(
+        i, j, d, gate, gidx, n_own, n_g, FEW_LIMITS, out_i, out_j, out_d, match, hard, out_r, out_c
+    )
+    if k >= 0:  # (the ego rows already)
+        return out_r[:k], out_c[:k]
+    rows, cols, cost, n_cols = out_i[:p], out_j[:p], out_d[:p], n_own * n_g
+    if p == 0:
+        r, c = assign(rows, cols, cost, n_rows, n_cols, cfg.assignment, check=False, ties="index")
+        return r, c % n_own
+    k = dense_rest(kernels, rows, cols, cost, n_rows, n_cols, k, hard, match, out_r, out_c)
+    if k >= 0:
+        return out_r[:k], out_c[:k] % n_own
+    r, c = _hungarian(rows, cols, cost, n_rows, n_cols, distinct=True, by_index=True)
+    return r, c % n_own
 
 
 def own_to_present(own: ObjectSet, has_vel: np.ndarray) -> ObjectSet:
@@ -423,6 +475,10 @@ class RefPtsFusion:
         else:  # no lag anywhere: no shift, and the query's own coordinate differences serve
             i, j, _, u, v = radius_pairs_diff(sx, sy, ex, ey, cfg.tau_d)
             d = np.hypot(u, v)
+        kernels = association_kernels()
+        if kernels is not None and cfg.assignment == "hungarian" and i.size and _int64(i, j, gidx) and d.dtype == _F64:
+            # (assign's checks and conversions are moot: distinct pairs of a radius query)
+            return _gate_matched(kernels, i, j, d, own.size, s_size, s_logsize, gidx, len(snd), n_own, n_g, cfg)
         i, j, cost = gate_pairs(i, j, d, own.size, s_size, s_logsize, cfg)
         # Pairs in any order: ties by index give what the (row, col)-sorted pairs gave.
         cols = j + gidx[i] * n_own
