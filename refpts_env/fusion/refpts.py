@@ -113,7 +113,7 @@ def gate_pairs(
     below is its reference and the path without numba.
     """
     kernels = association_kernels()
-    if kernels is not None and i.dtype == j.dtype == _I64 and d.dtype == _F64:
+    if kernels is not None and i.size and i.dtype == j.dtype == _I64 and d.dtype == _F64:  # (no pairs: numpy)
         n = i.size
         out_i, out_j, out_d = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
         k = kernels.pair_gate(i, j, d, *_gate_args(i, own_size, s_size, s_logsize, cfg), out_i, out_j, out_d)
