@@ -599,7 +599,7 @@ class MisbehaviourScreen:
 
         Returns:
             ``(vis, seen, near, contra, counts)`` (counts None: the numpy path counts), or None where a sender id
-            is negative (the numpy path decides).
+            is negative or claimed twice (the numpy path decides).
         """
         cfg = self.cfg
         m, ms = pos.shape[0], pos.shape[0] + where.shape[0]
@@ -665,15 +665,15 @@ class MisbehaviourScreen:
             dense = self._dense_tests(kernels, view, senders.obj.pos, src, ids, where, own_xy, n_g)  # type: ignore[arg-type]
         if dense is not None:
             vis, seen, near, contra, counted = dense
-        elif ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
-            near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)
-            both = np.concatenate([xy, where])
-            vis = view.visible(both)  # type: ignore[union-attr]
-            seen = view.seen_near(both)  # type: ignore[union-attr]  # (row by row: the same as for each part)
-            contra = vis[:m] & ~seen[:m] & ~near
         else:
-            near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)
-            contra = np.asarray(view(xy), bool) & ~near
+            near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)  # (origins: ego frame)
+            if ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
+                both = np.concatenate([xy, where])
+                vis = view.visible(both)
+                seen = view.seen_near(both)  # (row by row: the same as for each part)
+                contra = vis[:m] & ~seen[:m] & ~near
+            else:
+                contra = np.asarray(view(xy), bool) & ~near
         # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
         conf_n, contra_n = counted or _evidence_counts(src, near, contra, n_g)
         if ego_view and ids:  # the sender itself: where the ego should see it, does it?
