@@ -5,11 +5,12 @@ does the numpy path's operations in its order, each rounded once (no fastmath): 
 order from zero (as ``np.bincount`` with weights adds), means by the float count, the merged score in row
 order (``np.maximum.at`` / ``np.multiply.at``), and the first highest-scoring member of each cluster
 (``tests/test_fusion_fastpaths.py`` compares them). The clustering's kernels (:func:`join_pairs`,
-:func:`size_gate`, :func:`commit`) and step 3's pair gate (:func:`pair_gate`) do the numpy code's element
-operations in its order too; the logs they need come in computed by numpy. :func:`append_kept` (step 5's
-gather and append of the kept candidates) only copies; :func:`candidate_yaw` does the candidates' yaw
-but for its ``arctan2`` (numpy's), deciding the moving test on the squared norm as
-:func:`~refpts_env.fusion.plausibility.norm_exceeds` does.
+:func:`size_gate`, :func:`commit`) do the numpy code's element operations in its order too; the logs they
+need come in computed by numpy. :func:`append_kept` (step 5's gather and append of the kept candidates) only
+copies; :func:`candidate_yaw` does the candidates' yaw but for its ``arctan2`` (numpy's), deciding the moving
+test on the squared norm as :func:`~refpts_env.fusion.plausibility.norm_exceeds` does. :func:`merge_matched`
+is step 3's merge of the matched pairs without fused queries and step 4's leftover rows
+(``tests/test_fusion_stages.py`` compares it).
 """
 
 from __future__ import annotations
@@ -233,50 +234,6 @@ def commit(
 
 
 @njit(cache=True, error_model="numpy")
-def pair_gate(
-    i: np.ndarray,
-    j: np.ndarray,
-    d: np.ndarray,
-    tau: float,
-    penalize: bool,
-    la0: np.ndarray,
-    la1: np.ndarray,
-    lb0: np.ndarray,
-    lb1: np.ndarray,
-    weight: float,
-    log_ratio: float,
-    use: np.ndarray,
-    use_all: bool,
-    out_i: np.ndarray,
-    out_j: np.ndarray,
-    out_d: np.ndarray,
-) -> int:  # pragma: no cover - compiled
-    """Step 3's gate of the pairs ``(i, j)`` at distance ``d``
-    (:func:`~refpts_env.fusion.refpts.gate_pairs`): pairs closer than ``tau``; with ``penalize``, the size
-    penalty of :func:`~refpts_env.fusion.candidates.size_penalty` (``la*[i]`` against ``lb*[j]``) added to
-    the distance where the sender point's size is real (``use_all`` or ``use[i]``), implausible sizes
-    dropped. The pairs kept, in order, go to ``out_i``, ``out_j``, ``out_d``; returns their count."""
-    k = 0
-    for e in range(i.shape[0]):
-        c = d[e]
-        if not c < tau:
-            continue
-        a = i[e]
-        b = j[e]
-        if penalize and (use_all or use[a]):
-            d0 = abs(la0[a] - lb0[b])
-            d1 = abs(la1[a] - lb1[b])
-            if not (d0 <= log_ratio and d1 <= log_ratio):
-                continue
-            c = c + weight * ((d0 + d1) / 2.0)
-        out_i[k] = a
-        out_j[k] = b
-        out_d[k] = c
-        k += 1
-    return k
-
-
-@njit(cache=True, error_model="numpy")
 def _rows_2d(e: np.ndarray, c: np.ndarray, kept: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """``np.concatenate([e, c[kept]])`` for 2-D arrays of one dtype and width (copies, no arithmetic)."""
     n, w = e.shape
@@ -390,3 +347,74 @@ def candidate_yaw(
             elif n2 >= lo:
                 state = 2
     return state, out, need
+
+
+@njit(cache=True, error_model="numpy")
+def merge_matched(
+    own_score: np.ndarray,
+    own_vel: np.ndarray,
+    own_has_vel: np.ndarray,
+    mi: np.ndarray,
+    me: np.ndarray,
+    s_score: np.ndarray,
+    s_vel: np.ndarray,
+    s_has_vel: np.ndarray,
+    claims: np.ndarray,
+    noisy_or: bool,
+    fill: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """Step 3's merge of the matched pairs without fused queries (``RefPtsFusion._merge_matched``'s numpy path)
+    and the leftovers of step 4: sender rows ``mi`` matched to ego rows ``me``.
+
+    The ego rows keep their velocity where they have one (else 0); the score merges with the senders' in pair
+    order (noisy-or: ``1 - (1 - score) * prod(1 - s)``, as ``np.multiply.at`` multiplies; else the ego's);
+    with ``fill``, an ego row without a velocity takes the mean of its matched senders' velocities (summed in
+    pair order from zero, as ``np.bincount`` adds). ``support``: 1 + the senders matched. ``left``: the sender
+    rows neither matched nor below the minimum score (``claims`` False), ascending.
+
+    Returns:
+        ``(score, vel, has_vel, support, left)``.
+    """
+    n, m, p = own_score.shape[0], s_score.shape[0], mi.shape[0]
+    vel = np.zeros((n, 2))
+    has_vel = own_has_vel.copy()
+    support = np.ones(n, np.int64)
+    for r in range(n):
+        if own_has_vel[r]:
+            vel[r, 0], vel[r, 1] = own_vel[r, 0], own_vel[r, 1]
+    for e in range(p):
+        support[me[e]] += 1
+    if noisy_or and p:
+        miss = 1.0 - own_score
+        for e in range(p):
+            miss[me[e]] *= 1.0 - s_score[mi[e]]
+        score = 1.0 - miss
+    else:
+        score = own_score.copy()
+    if fill and p:
+        vsum = np.zeros((n, 2))
+        cnt = np.zeros(n, np.int64)
+        for e in range(p):
+            if s_has_vel[mi[e]]:
+                t = me[e]
+                cnt[t] += 1
+                vsum[t, 0] += s_vel[mi[e], 0]
+                vsum[t, 1] += s_vel[mi[e], 1]
+        for r in range(n):
+            if cnt[r] > 0 and not has_vel[r]:
+                fc = float(cnt[r])
+                vel[r, 0], vel[r, 1] = vsum[r, 0] / fc, vsum[r, 1] / fc
+                has_vel[r] = True
+    matched = np.zeros(m, np.bool_)
+    for e in range(p):
+        matched[mi[e]] = True
+    k = 0
+    for i in range(m):
+        k += claims[i] and not matched[i]
+    left = np.empty(k, np.int64)
+    k = 0
+    for i in range(m):
+        if claims[i] and not matched[i]:
+            left[k] = i
+            k += 1
+    return score, vel, has_vel, support, left
