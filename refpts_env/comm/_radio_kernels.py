@@ -826,6 +826,30 @@ def busy_ratio(
         out[c] = _minimum(_cbr(u_bg[c] + s, consts), 1.0)
 
 
+@njit(cache=True, inline="always")
+def _packet_row(
+    m: int,
+    s: int,
+    d: int,
+    a: float,
+    sensed: np.ndarray,
+    p_pro: np.ndarray,
+    link_index: np.ndarray,
+    rxb: np.ndarray,
+    fixed: np.ndarray,
+    per_second: np.ndarray,
+    sen: np.ndarray,
+    keep: np.ndarray,
+    q: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Row ``m`` of :func:`packet_rows`: sender ``s``, receiver ``d``, duration ``a``."""
+    sen[m] = not sensed[s, d]
+    li = link_index[s, d]
+    keep[m] = (1.0 - p_pro[s, d]) * (1.0 - rxb[li])
+    for k in range(fixed.shape[1]):
+        q[m, k] = -_clip(fixed[li, k] + per_second[li, k] * a, 0.0, 0.999999)
+
+
 @njit(cache=True, error_model="numpy")
 def packet_rows(
     src: np.ndarray,
@@ -844,15 +868,40 @@ def packet_rows(
     """Per packet row ``m`` (sender ``src[m]``, receiver ``dst[m]``, duration ``airtime[m]``): not sensed, the
     probability ``(1 - p_pro) (1 - rxb)`` that neither frame errors nor a busy receiver lose it, and the
     :func:`neg_clipped_collision` row of its link; see :meth:`refpts_env.comm.medium.Radio.packet_losses`."""
-    n_k = fixed.shape[1]
     for m in range(src.shape[0]):
-        s, d = src[m], dst[m]
-        sen[m] = not sensed[s, d]
-        li = link_index[s, d]
-        keep[m] = (1.0 - p_pro[s, d]) * (1.0 - rxb[li])
-        a = airtime[m]
-        for k in range(n_k):
-            q[m, k] = -_clip(fixed[li, k] + per_second[li, k] * a, 0.0, 0.999999)
+        _packet_row(m, src[m], dst[m], airtime[m], sensed, p_pro, link_index, rxb, fixed, per_second, sen, keep, q)
+
+
+@njit(cache=True, error_model="numpy")
+def sender_rows(
+    src: int,
+    dst: np.ndarray,
+    airtime: float,
+    sensed: np.ndarray,
+    p_pro: np.ndarray,
+    link_index: np.ndarray,
+    rxb: np.ndarray,
+    fixed: np.ndarray,
+    per_second: np.ndarray,
+    sen: np.ndarray,
+    keep: np.ndarray,
+    q: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """:func:`packet_rows` of one sender's packets of one duration to the receivers ``dst`` (row ``m``: ``dst[m]``)."""
+    for m in range(dst.shape[0]):
+        _packet_row(m, src, dst[m], airtime, sensed, p_pro, link_index, rxb, fixed, per_second, sen, keep, q)
+
+
+@njit(cache=True, error_model="numpy")
+def loss_rows(keep: np.ndarray, e: np.ndarray) -> None:  # pragma: no cover - compiled
+    """In place, ``e[m] = 1 - keep[m] (1 - col)`` with ``col = 1 - e[m]`` (``e``: ``exp`` of the row's log1p sum):
+    the loss probability of :meth:`refpts_env.comm.medium.Radio.packet_losses`, numpy's operations in order."""
+    for m in range(e.shape[0]):
+        col = 1.0 - e[m]
+        k = keep[m]
+        # Both factors NaN: numpy's product is its first operand's NaN (x86 keeps the first source); the compiled
+        # product may swap them (it commutes), so that case is spelled out: the same NaN bits.
+        e[m] = 1.0 - (k if k != k else k * (1.0 - col))
 
 
 @njit(cache=True, error_model="numpy")

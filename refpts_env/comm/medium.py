@@ -482,14 +482,12 @@ class Radio:
         kernels = radio_kernels()
         if cont is not None and kernels is not None:  # the gathers and products below per row, compiled
             src, dst = np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64)
-            m = src.shape[0]
-            sen, keep, q = np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
+            sen, keep, q = self._row_buffers(cont, src.shape[0])
             kernels.packet_rows(
                 src, dst, f64(airtime), self.sensed, self._p_pro, self._link_index, cont.rxb, cont.fixed,
                 cont.per_second, sen, keep, q,
             )  # fmt: skip
-            col = 1.0 - np.exp(np.log1p(q).sum(axis=1))  # as collision_probability_rows
-            return sen, 1.0 - keep * (1.0 - col)
+            return sen, self._row_loss(kernels, keep, q)
         sen = ~self.sensed[src, dst]
         keep = 1.0 - self._p_pro[src, dst]
         if cont is None:
@@ -499,13 +497,33 @@ class Radio:
         col = collision_probability_rows(cont.fixed, cont.per_second, li, np.asarray(airtime, dtype=np.float64))
         return sen, 1.0 - keep * (1.0 - col)
 
+    @staticmethod
+    def _row_buffers(cont: LinkContention, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled rows' outputs for ``m`` packet rows: not sensed, kept, and the log1p arguments (M, K)."""
+        return np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
+
+    @staticmethod
+    def _row_loss(kernels: ModuleType, keep: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(M,) ``1 - keep (1 - col)`` with ``col = 1 - exp(sum(log1p(q), axis=1))`` (collision_probability_rows'
+        ufuncs, in place: the same values; the last four operations compiled, in numpy's order). Overwrites ``q``."""
+        e = np.exp(np.add.reduce(np.log1p(q, out=q), axis=1))  # (ndarray.sum is this reduce)
+        kernels.loss_rows(keep, e)
+        return e
+
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._cont is not None and airtime.size == 1 and radio_kernels() is not None:
+        cont = self._cont
+        kernels = radio_kernels() if cont is not None and airtime.size == 1 else None
+        if kernels is not None:
             # One duration (a burst's mean fragment): each receiver's row as packet_losses computes it (the same
             # operations per element and the same sum over a row's interferers: the same bits), compiled gathers.
-            r_n = np.shape(dst)[0]
-            sen, p = self.packet_losses(np.full(r_n, int(src)), dst, np.full(r_n, float(airtime[0])))
-            return sen, p[:, None]
+            assert cont is not None
+            dst = np.ascontiguousarray(dst, dtype=np.int64)
+            sen, keep, q = self._row_buffers(cont, dst.shape[0])
+            kernels.sender_rows(
+                int(src), dst, float(airtime[0]), self.sensed, self._p_pro, self._link_index, cont.rxb, cont.fixed,
+                cont.per_second, sen, keep, q,
+            )  # fmt: skip
+            return sen, self._row_loss(kernels, keep, q)[:, None]
         lk = (int(src), np.asarray(dst).tobytes())
         link = self._link_cache.get(lk)
         if link is None:
