@@ -618,8 +618,12 @@ def test_pair_blockage_kernel_gives_the_numpy_parameters() -> None:
     moved = np.where(rng.random(ii.size) < 0.1, np.nan, rng.uniform(0.0, 30.0, ii.size))
     consts = np.array([1.2, 10.0, 13.0])
     out = np.empty(ii.size, np.int64), np.empty(ii.size), np.empty(ii.size), np.empty(ii.size), np.empty(ii.size, bool)
+    # The boxes as a world holds them: (N, 3) centres (z unused) and sizes (length, width, height).
+    box_pos = np.column_stack([centre, rng.uniform(0.0, 2.0, n_b)])
+    box_size = np.column_stack([2.0 * half, height])
+    half = 0.5 * box_size[:, :2]
     any_ext = rk.pair_blockage(
-        pos, ii, jj, rows, cond0, centre, np.cos(yaw), np.sin(yaw), half, height, lg, moved, consts, *out
+        pos, ii, jj, rows, cond0, box_pos, np.cos(yaw), np.sin(yaw), box_size, lg, moved, consts, *out
     )
     own = np.column_stack([rows[ii], rows[jj]])
     hit, h_blk = segments_blocking_numpy(pos[ii], pos[jj], centre, yaw, half, own, height)

@@ -69,13 +69,30 @@ def _slab_xy(
     b: int,
 ) -> bool:  # pragma: no cover - compiled
     """Segment ``(ax, ay) -> (bx, by)`` passes through box ``b`` (:func:`_slab` of given ends)."""
-    c, s = cos_yaw[b], sin_yaw[b]
-    d0x, d0y = ax - centre[b, 0], ay - centre[b, 1]
-    d1x, d1y = bx - centre[b, 0], by - centre[b, 1]
+    return _slab_box(
+        ax, ay, bx, by, centre[b, 0], centre[b, 1], cos_yaw[b], sin_yaw[b], half[b, 0], half[b, 1]
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _slab_box(
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+    cx: float,
+    cy: float,
+    c: float,
+    s: float,
+    hl: float,
+    hw: float,
+) -> bool:  # pragma: no cover - compiled
+    """:func:`_slab_xy` of a box given by its centre, the cos and sin of its heading and its half sizes."""
+    d0x, d0y = ax - cx, ay - cy
+    d1x, d1y = bx - cx, by - cy
     x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
     x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
     dx, dy = x1 - x0, y1 - y0
-    hl, hw = half[b, 0], half[b, 1]
     tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
     ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
     tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
@@ -618,11 +635,10 @@ def pair_blockage(
     jj: np.ndarray,
     rows: np.ndarray,
     cond0: np.ndarray,
-    centre: np.ndarray,
+    box_pos: np.ndarray,
     cos_yaw: np.ndarray,
     sin_yaw: np.ndarray,
-    half: np.ndarray,
-    height: np.ndarray,
+    box_size: np.ndarray,
     lg: np.ndarray,
     moved: np.ndarray,
     consts: np.ndarray,
@@ -633,14 +649,16 @@ def pair_blockage(
     ext: np.ndarray,
 ) -> bool:  # pragma: no cover - compiled
     """Per agent pair ``ii[p] - jj[p]`` (positions ``pos``, vehicle rows ``rows``, -1: none): the vehicles
-    blocking it (:func:`blocking`'s test, the pair's own vehicles skipped), its condition (``cond0``, NLOSv
-    where LOS and blocked), the exponent ``-moved / d_corr`` of its shadowing correlation (0 moved where not
-    finite), the NLOSv extra loss's ``m = max(mu_a, 1e-9)`` and ``q = sigma_a^2 / m^2 + 1`` (TR 37.885 from
-    ``lg = log10(max(d, 3))`` and the antenna heights) and whether it applies (``ext``); the operations of
-    :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: minimum antenna height, LOS and
+    blocking it (:func:`blocking`'s test on the boxes centred at ``box_pos[:, :2]``, half sizes
+    ``0.5 * box_size[:, :2]``, heights ``box_size[:, 2]``; the pair's own vehicles skipped), its condition
+    (``cond0``, NLOSv where LOS and blocked), the exponent ``-moved / d_corr`` of its shadowing correlation
+    (0 moved where not finite), the NLOSv extra loss's ``m = max(mu_a, 1e-9)`` and ``q = sigma_a^2 / m^2 + 1``
+    (TR 37.885 from ``lg = log10(max(d, 3))`` and the antenna heights) and whether it applies (``ext``); the
+    operations of :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: minimum antenna height, LOS and
     NLOS decorrelation distances. Returns whether any pair has the extra loss. Needs at least one box."""
     min_h, dec_los, dec_nlos = consts[0], consts[1], consts[2]
-    n_b = centre.shape[0]
+    n_b = box_pos.shape[0]
+    height = box_size[:, 2]
     any_ext = False
     for p in range(ii.shape[0]):
         i, j = ii[p], jj[p]
@@ -648,10 +666,12 @@ def pair_blockage(
         hit = False
         m_blk = 0.0
         for b in range(n_b):
+            hl, hw = 0.5 * box_size[b, 0], 0.5 * box_size[b, 1]  # (numpy's 0.5 * size[:, :2])
+            cx, cy = box_pos[b, 0], box_pos[b, 1]
             h = (
                 b != ri
                 and b != rj
-                and _slab_xy(pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1], centre, cos_yaw, sin_yaw, half, b)
+                and _slab_box(pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1], cx, cy, cos_yaw[b], sin_yaw[b], hl, hw)
             )
             v = height[b] if h else 0.0
             hit = hit or h

@@ -267,7 +267,7 @@ class ContentionModel:
             float(max_interferer_m), rate, f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
             float(self._delta[0]), fixed, hidden, neg_p_rxb,
         )  # fmt: skip
-        return LinkContention(rxb=1.0 - np.exp(np.log1p(neg_p_rxb).sum(axis=1)), fixed=fixed, per_second=hidden)
+        return LinkContention(rxb=1.0 - exp_log1p_sum(neg_p_rxb), fixed=fixed, per_second=hidden)
 
     def _coefficients_numpy(
         self,
@@ -395,7 +395,7 @@ def collision_probability_rows(
     kernels.neg_clipped_collision(
         f64(fixed), f64(per_second), np.ascontiguousarray(rows, dtype=np.int64), f64(airtime), q
     )
-    return 1.0 - np.exp(np.log1p(q).sum(axis=1))
+    return 1.0 - exp_log1p_sum(q)
 
 
 def collision_probability_rows_numpy(
@@ -403,6 +403,13 @@ def collision_probability_rows_numpy(
 ) -> np.ndarray:
     """:func:`collision_probability_rows` in numpy (no numba; the kernel's reference)."""
     return collision_probability(fixed[rows], per_second[rows], airtime, per_row=True)
+
+
+def exp_log1p_sum(x: np.ndarray) -> np.ndarray:
+    """``np.exp(np.log1p(x).sum(axis=1))`` of an (M, K) array, in place (overwrites ``x``; the same ufuncs and
+    reduce, so the same bits): the product over a row's interferers of ``1 + x``."""
+    s = np.add.reduce(np.log1p(x, out=x), axis=1)  # (ndarray.sum is this reduce)
+    return np.exp(s, out=s)
 
 
 def unsaturated_load(rate: np.ndarray, airtime: np.ndarray, psr: np.ndarray) -> np.ndarray:
@@ -421,5 +428,6 @@ __all__ = [
     "collision_probability",
     "collision_probability_rows",
     "collision_probability_rows_numpy",
+    "exp_log1p_sum",
     "unsaturated_load",
 ]

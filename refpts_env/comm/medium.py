@@ -35,6 +35,7 @@ from refpts_env.comm.contention import (
     cbr_from_load,
     collision_probability,
     collision_probability_rows,
+    exp_log1p_sum,
     unsaturated_load,
 )
 from refpts_env.comm.dcc import DccState
@@ -321,16 +322,17 @@ class Radio:
         w = self._world
         assert w is not None
         n = i.size
-        rel, rx, ry, mx, my = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-        kernels.pair_offsets(pos, i, j, self._rel, rel, rx, ry, mx, my)  # rel = pos[j] - pos[i], its change
-        d, moved = np.hypot(rx, ry), np.hypot(mx, my)
+        rel, h_x, h_y = np.empty((n, 2)), np.empty((2, n)), np.empty((2, n))
+        # rel = pos[j] - pos[i] and its change, as the rows of one hypot's arguments (elementwise: the same values).
+        kernels.pair_offsets(pos, i, j, self._rel, rel, h_x[0], h_y[0], h_x[1], h_y[1])
+        d, moved = np.hypot(h_x, h_y)
         lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
         cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.zeros(n, np.int64)  # LOS
-        scene = self._scene_arrays(w)
+        rows, cos_yaw, sin_yaw = self._scene_arrays(w)
         cond, x, m, q, ext = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool)
         any_ext = kernels.pair_blockage(
-            pos, i, j, scene[0], cond0, scene[1], scene[2], scene[3], scene[4], scene[5], lg, moved,
-            self._consts[0], cond, x, m, q, ext,
+            pos, i, j, rows, cond0, f64(w.pos), cos_yaw, sin_yaw, f64(w.size), lg, moved, self._consts[0], cond, x,
+            m, q, ext,
         )  # fmt: skip
         ex = np.exp(x)
         if any_ext:  # lognormal_db's exponent where some pair has the extra loss
@@ -353,17 +355,10 @@ class Radio:
 
     @staticmethod
     def _scene_arrays(w: WorldState) -> tuple[np.ndarray, ...]:
-        """The world's vehicle boxes for the compiled blockage test (agent rows, centres, cos and sin of the
-        headings, half sizes, heights), read at each delivery as the numpy path reads them."""
+        """The world's agent rows and the cos and sin of its vehicles' headings for the compiled blockage test
+        (which reads the boxes' centres, half sizes and heights from ``pos`` and ``size`` as the numpy path does)."""
         yaw = np.asarray(w.yaw, dtype=np.float64)
-        return (
-            np.ascontiguousarray(w.agent_rows, dtype=np.int64),
-            f64(w.pos[:, :2]),
-            np.cos(yaw),
-            np.sin(yaw),
-            f64(0.5 * w.size[:, :2]),
-            f64(w.size[:, 2]),
-        )
+        return np.ascontiguousarray(w.agent_rows, dtype=np.int64), np.cos(yaw), np.sin(yaw)
 
     def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condition of each pair, and the NLOSv extra-loss parameters."""
@@ -506,7 +501,7 @@ class Radio:
     def _row_loss(kernels: ModuleType, keep: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(M,) ``1 - keep (1 - col)`` with ``col = 1 - exp(sum(log1p(q), axis=1))`` (collision_probability_rows'
         ufuncs, in place: the same values; the last four operations compiled, in numpy's order). Overwrites ``q``."""
-        e = np.exp(np.add.reduce(np.log1p(q, out=q), axis=1))  # (ndarray.sum is this reduce)
+        e = exp_log1p_sum(q)
         kernels.loss_rows(keep, e)
         return e
 
