@@ -160,6 +160,13 @@ def _interval(v: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.clip(t, _CHECK_S, _MAX_S)
 
 
+def _rotation(d: np.ndarray) -> np.ndarray:
+    """``np.angle(np.exp(1j * d))``: heading changes ``d`` wrapped to (-pi, pi] (np.angle's own arctan2 of the
+    parts, without its Python checks: the same values)."""
+    z = np.exp(1j * d)
+    return np.arctan2(z.imag, z.real)
+
+
 def _cam_sizes(cfg: BackgroundConfig, t_gen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """CAM rate and mean size (bytes) of stations generating every ``t_gen`` seconds."""
     lf = np.minimum(1.0, t_gen / cfg.lf_interval_s)
@@ -285,10 +292,11 @@ class BackgroundStations:
     ) -> Flows | None:
         """:meth:`flows` of ETSI CAM stations, all equipped, with its gathers, CAM sizes and (the same stations as
         last frame, one step later) rates compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats;
-        ``hypot``, ``exp``, ``angle`` and the sort of last frame's ids for matching changed rows stay in numpy);
+        ``hypot``, :func:`_rotation` and the sort of last frame's ids for matching changed rows stay in numpy);
         None (nothing done) when some station is not equipped or the world's arrays are not float64."""
-        arrays = (world.vel, world.yaw, world.pos, world.size)
-        if any(a.dtype != np.float64 for a in arrays):
+        vel, yaw_w, pos, size = world.vel, world.yaw, world.pos, world.size
+        f8 = np.float64
+        if vel.dtype != f8 or yaw_w.dtype != f8 or pos.dtype != f8 or size.dtype != f8:
             return None
         key = ids.dtype.str.encode() + ids.tobytes()  # as flows: the same vehicles as last frame, the same draw
         if self._eq is None or self._eq[0] != key:
@@ -298,7 +306,8 @@ class BackgroundStations:
             self._eq_rows = (eq, bg, bool(eq.any()), bool(eq.all()), bg[eq])
         if not (self._eq_rows[2] and self._eq_rows[3]):  # (none equipped, or no station at all: numpy's Flows.empty)
             return None
-        vel, yaw_w, pos, size = (np.ascontiguousarray(a) for a in arrays)
+        vel, yaw_w = np.ascontiguousarray(vel), np.ascontiguousarray(yaw_w)
+        pos, size = np.ascontiguousarray(pos), np.ascontiguousarray(size)
         t = float(world.time)
         n = bg.size
         # The previous frame's time, speeds and headings where its stations are these, row for row.
@@ -317,7 +326,7 @@ class BackgroundStations:
         dt = t - t0
         if psp is not None and dt > 0.0 and math.isfinite(dt):
             turned = turned[:m]
-            rot = np.angle(np.exp(1j * d[turned]))  # _rates' rotation of the changed headings
+            rot = _rotation(d[turned])  # _rates' rotation of the changed headings
             kernels.station_cams(
                 speed, psp, dt, turned, rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
             )  # fmt: skip
@@ -345,7 +354,7 @@ class BackgroundStations:
         j = order[np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)]
         d, turned = np.empty(ids.size), np.empty(ids.size, np.int64)
         m = kernels.station_match(ids, pid, j, speed, psp, yaw, pyaw, dt, acc, d, turned)
-        return turned[:m], np.angle(np.exp(1j * d[:m]))
+        return turned[:m], _rotation(d[:m])
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
@@ -362,9 +371,9 @@ class BackgroundStations:
             if math.isfinite(dt):  # (dt > 0 here)
                 turned = d != 0.0
                 yrate = np.zeros(ids.size)
-                yrate[turned] = np.abs(np.angle(np.exp(1j * d[turned]))) / dt
+                yrate[turned] = np.abs(_rotation(d[turned])) / dt
             else:
-                yrate = np.abs(np.angle(np.exp(1j * d))) / dt
+                yrate = np.abs(_rotation(d)) / dt
             return np.abs(speed - psp) / dt, yrate
         acc, yrate = np.zeros(ids.size), np.zeros(ids.size)
         order = np.argsort(pid, kind="stable")
@@ -372,7 +381,7 @@ class BackgroundStations:
         j = order[at]
         seen = pid[j] == ids
         acc[seen] = np.abs(speed[seen] - psp[j[seen]]) / dt
-        dyaw = np.angle(np.exp(1j * (yaw[seen] - pyaw[j[seen]])))
+        dyaw = _rotation(yaw[seen] - pyaw[j[seen]])
         yrate[seen] = np.abs(dyaw) / dt
         return acc, yrate
 
