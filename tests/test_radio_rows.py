@@ -76,3 +76,20 @@ def test_compiled_loss_rows_give_the_numpy_rows(seed: int, nan_heavy: bool, monk
         _same(g, r._loss_probability(*c))
     flat = np.concatenate([g[1].ravel() for g in got_rows + got_sends])
     assert np.isnan(flat).any() and (nan_heavy or ((flat > 0) & (flat < 1)).any())  # NaN and real losses both occur
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 300])
+def test_blockage_exponents_kernel_gives_the_numpy_exponents(n: int) -> None:
+    """The compiled exponents of ``Radio.prepare`` (the correlation's, copied, and lognormal_db's
+    ``log(m) - 0.5 s2 + sqrt(s2) z``) equal numpy's expressions bit for bit: zero, huge, infinite and NaN logs."""
+    from refpts_env.comm import _radio_kernels as rk
+
+    rng = np.random.default_rng(n)
+    x = rng.choice([0.0, -0.0, -1e-3, -30.0, -np.inf, np.nan], n)
+    lm = rng.choice([-20.7, 0.0, 1.6, 2.3, 700.0, np.inf, np.nan], n)
+    s2 = rng.choice([0.0, 1e-12, 0.05, 0.69, 3.0, np.inf, np.nan], n)
+    z = rng.normal(0.0, 1.0, n)
+    out = np.empty((2, n))
+    rk.blockage_exponents(x, lm, s2, z, out)
+    want = lm - 0.5 * s2 + np.sqrt(s2) * z
+    assert out[0].tobytes() == x.tobytes() and out[1].tobytes() == want.tobytes()

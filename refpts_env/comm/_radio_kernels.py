@@ -700,6 +700,19 @@ def pair_blockage(
 
 
 @njit(cache=True, error_model="numpy")
+def blockage_exponents(
+    x: np.ndarray, lm: np.ndarray, s2: np.ndarray, z: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """The two exponents of :meth:`refpts_env.comm.medium.Radio.prepare` per pair: ``out[0] = x`` (the shadowing
+    correlation's) and ``out[1] = lm - 0.5 s2 + sqrt(s2) z`` (:func:`refpts_env.comm.propagation.lognormal_db`'s,
+    ``lm = log(m)``, ``s2 = log(q)`` from :func:`pair_blockage`; numpy's operations in order, ``sqrt`` correctly
+    rounded in both)."""
+    for p in range(x.shape[0]):
+        out[0, p] = x[p]
+        out[1, p] = (lm[p] - 0.5 * s2[p]) + np.sqrt(s2[p]) * z[p]
+
+
+@njit(cache=True, error_model="numpy")
 def pair_power(
     ii: np.ndarray,
     jj: np.ndarray,

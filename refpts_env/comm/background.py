@@ -39,6 +39,7 @@ from typing import Literal
 
 import numpy as np
 
+from refpts_env.comm.report import frozen_record
 from refpts_env.config import check_choice, check_range
 from refpts_env.kernels import f64, radio_kernels
 from refpts_env.types import WorldState
@@ -340,7 +341,7 @@ class BackgroundStations:
             acc, yrate = self._rates(t, ids, speed, yaw)
             kernels.station_cams_of(speed, f64(acc), f64(yrate), consts, pos, size, rows, rate, cam, xy, height)
         self._prev = (t, ids, speed, yaw)
-        return Flows(xy, height, rate, cam, n)
+        return frozen_record(Flows, xy=xy, height=height, rate=rate, payload=cam, n_stations=n)  # (Flows(...))
 
     def _matched_rates(
         self, kernels: ModuleType, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray, dt: float, acc: np.ndarray

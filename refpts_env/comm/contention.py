@@ -42,6 +42,7 @@ from refpts_env.comm.propagation import (
     mean_rx_dbm,
     sensing_probability,
 )
+from refpts_env.comm.report import frozen_record
 from refpts_env.config import check_choice, check_range
 from refpts_env.kernels import f64, radio_kernels
 
@@ -267,7 +268,8 @@ class ContentionModel:
             float(max_interferer_m), rate, f64(airtime), float(self.cfg.slot_s), tab, float(self._mu[0]),
             float(self._delta[0]), fixed, hidden, neg_p_rxb,
         )  # fmt: skip
-        return LinkContention(rxb=1.0 - exp_log1p_sum(neg_p_rxb), fixed=fixed, per_second=hidden)
+        rxb = 1.0 - exp_log1p_sum(neg_p_rxb)
+        return frozen_record(LinkContention, rxb=rxb, fixed=fixed, per_second=hidden)  # (LinkContention(...))
 
     def _coefficients_numpy(
         self,

@@ -56,6 +56,7 @@ from refpts_env.comm.propagation import (
     segments_cross,
     sensing_probability,
 )
+from refpts_env.comm.report import frozen_record
 from refpts_env.kernels import f64, radio_kernels
 from refpts_env.perception.visibility import polygon_segments
 from refpts_env.types import WorldState
@@ -329,16 +330,20 @@ class Radio:
         lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
         cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.zeros(n, np.int64)  # LOS
         rows, cos_yaw, sin_yaw = self._scene_arrays(w)
-        cond, x, m, q, ext = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool)
+        cond, x, mq, ext = np.empty(n, np.int64), np.empty(n), np.empty((2, n)), np.empty(n, bool)
         any_ext = kernels.pair_blockage(
             pos, i, j, rows, cond0, f64(w.pos), cos_yaw, sin_yaw, f64(w.size), lg, moved, self._consts[0], cond, x,
-            m, q, ext,
+            mq[0], mq[1], ext,
         )  # fmt: skip
-        ex = np.exp(x)
         if any_ext:  # lognormal_db's exponent where some pair has the extra loss
-            s2 = np.log(q)
-            e_blk = np.exp(np.log(m) - 0.5 * s2 + np.sqrt(s2) * z_blk)
+            # log(m) and s2 = log(q) in one call, then exp of the correlation exponent and of lognormal_db's
+            # exponent in one (elementwise ufuncs over the rows of one array: the same values).
+            lm_s2 = np.log(mq)
+            arg = np.empty((2, n))
+            kernels.blockage_exponents(x, lm_s2[0], lm_s2[1], z_blk, arg)
+            ex, e_blk = np.exp(arg, out=arg)
         else:
+            ex = np.exp(x)
             e_blk = x  # read nowhere (no pair has the extra loss)
         z = np.empty(n)
         A = self.n
@@ -429,7 +434,8 @@ class Radio:
                 x[unseen] = x[fill] if fill >= 0 else 0.0
             dead = unseen[src] | unseen[dst]
             d[dead], mu_d[dead] = 0.0, -300.0
-        link = LinkGeometry(d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
+        # The desired power is known: sigma 0 (LinkGeometry(...) of every field).
+        link = frozen_record(LinkGeometry, d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])
         out = self._contention.link_losses_by_agent(
             link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m
         )
