@@ -69,13 +69,30 @@ def _slab_xy(
     b: int,
 ) -> bool:  # pragma: no cover - compiled
     """Segment ``(ax, ay) -> (bx, by)`` passes through box ``b`` (:func:`_slab` of given ends)."""
-    c, s = cos_yaw[b], sin_yaw[b]
-    d0x, d0y = ax - centre[b, 0], ay - centre[b, 1]
-    d1x, d1y = bx - centre[b, 0], by - centre[b, 1]
+    return _slab_box(
+        ax, ay, bx, by, centre[b, 0], centre[b, 1], cos_yaw[b], sin_yaw[b], half[b, 0], half[b, 1]
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _slab_box(
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+    cx: float,
+    cy: float,
+    c: float,
+    s: float,
+    hl: float,
+    hw: float,
+) -> bool:  # pragma: no cover - compiled
+    """:func:`_slab_xy` of a box given by its centre, the cos and sin of its heading and its half sizes."""
+    d0x, d0y = ax - cx, ay - cy
+    d1x, d1y = bx - cx, by - cy
     x0, y0 = c * d0x + s * d0y, -s * d0x + c * d0y
     x1, y1 = c * d1x + s * d1y, -s * d1x + c * d1y
     dx, dy = x1 - x0, y1 - y0
-    hl, hw = half[b, 0], half[b, 1]
     tx1, tx2 = (-hl - x0) / dx, (hl - x0) / dx
     ty1, ty2 = (-hw - y0) / dy, (hw - y0) / dy
     tmin = _fmax(_fmax(_fmin(tx1, tx2), _fmin(ty1, ty2)), 0.0)
@@ -618,11 +635,10 @@ def pair_blockage(
     jj: np.ndarray,
     rows: np.ndarray,
     cond0: np.ndarray,
-    centre: np.ndarray,
+    box_pos: np.ndarray,
     cos_yaw: np.ndarray,
     sin_yaw: np.ndarray,
-    half: np.ndarray,
-    height: np.ndarray,
+    box_size: np.ndarray,
     lg: np.ndarray,
     moved: np.ndarray,
     consts: np.ndarray,
@@ -633,14 +649,16 @@ def pair_blockage(
     ext: np.ndarray,
 ) -> bool:  # pragma: no cover - compiled
     """Per agent pair ``ii[p] - jj[p]`` (positions ``pos``, vehicle rows ``rows``, -1: none): the vehicles
-    blocking it (:func:`blocking`'s test, the pair's own vehicles skipped), its condition (``cond0``, NLOSv
-    where LOS and blocked), the exponent ``-moved / d_corr`` of its shadowing correlation (0 moved where not
-    finite), the NLOSv extra loss's ``m = max(mu_a, 1e-9)`` and ``q = sigma_a^2 / m^2 + 1`` (TR 37.885 from
-    ``lg = log10(max(d, 3))`` and the antenna heights) and whether it applies (``ext``); the operations of
-    :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: minimum antenna height, LOS and
+    blocking it (:func:`blocking`'s test on the boxes centred at ``box_pos[:, :2]``, half sizes
+    ``0.5 * box_size[:, :2]``, heights ``box_size[:, 2]``; the pair's own vehicles skipped), its condition
+    (``cond0``, NLOSv where LOS and blocked), the exponent ``-moved / d_corr`` of its shadowing correlation
+    (0 moved where not finite), the NLOSv extra loss's ``m = max(mu_a, 1e-9)`` and ``q = sigma_a^2 / m^2 + 1``
+    (TR 37.885 from ``lg = log10(max(d, 3))`` and the antenna heights) and whether it applies (``ext``); the
+    operations of :meth:`refpts_env.comm.medium.Radio.prepare`'s numpy path. ``consts``: minimum antenna height, LOS and
     NLOS decorrelation distances. Returns whether any pair has the extra loss. Needs at least one box."""
     min_h, dec_los, dec_nlos = consts[0], consts[1], consts[2]
-    n_b = centre.shape[0]
+    n_b = box_pos.shape[0]
+    height = box_size[:, 2]
     any_ext = False
     for p in range(ii.shape[0]):
         i, j = ii[p], jj[p]
@@ -648,10 +666,12 @@ def pair_blockage(
         hit = False
         m_blk = 0.0
         for b in range(n_b):
+            hl, hw = 0.5 * box_size[b, 0], 0.5 * box_size[b, 1]  # (numpy's 0.5 * size[:, :2])
+            cx, cy = box_pos[b, 0], box_pos[b, 1]
             h = (
                 b != ri
                 and b != rj
-                and _slab_xy(pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1], centre, cos_yaw, sin_yaw, half, b)
+                and _slab_box(pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1], cx, cy, cos_yaw[b], sin_yaw[b], hl, hw)
             )
             v = height[b] if h else 0.0
             hit = hit or h
@@ -677,6 +697,19 @@ def pair_blockage(
         ext[p] = e
         any_ext = any_ext or e
     return any_ext
+
+
+@njit(cache=True, error_model="numpy")
+def blockage_exponents(
+    x: np.ndarray, lm: np.ndarray, s2: np.ndarray, z: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """The two exponents of :meth:`refpts_env.comm.medium.Radio.prepare` per pair: ``out[0] = x`` (the shadowing
+    correlation's) and ``out[1] = lm - 0.5 s2 + sqrt(s2) z`` (:func:`refpts_env.comm.propagation.lognormal_db`'s,
+    ``lm = log(m)``, ``s2 = log(q)`` from :func:`pair_blockage`; numpy's operations in order, ``sqrt`` correctly
+    rounded in both)."""
+    for p in range(x.shape[0]):
+        out[0, p] = x[p]
+        out[1, p] = (lm[p] - 0.5 * s2[p]) + np.sqrt(s2[p]) * z[p]
 
 
 @njit(cache=True, error_model="numpy")
@@ -826,6 +859,30 @@ def busy_ratio(
         out[c] = _minimum(_cbr(u_bg[c] + s, consts), 1.0)
 
 
+@njit(cache=True, inline="always")
+def _packet_row(
+    m: int,
+    s: int,
+    d: int,
+    a: float,
+    sensed: np.ndarray,
+    p_pro: np.ndarray,
+    link_index: np.ndarray,
+    rxb: np.ndarray,
+    fixed: np.ndarray,
+    per_second: np.ndarray,
+    sen: np.ndarray,
+    keep: np.ndarray,
+    q: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Row ``m`` of :func:`packet_rows`: sender ``s``, receiver ``d``, duration ``a``."""
+    sen[m] = not sensed[s, d]
+    li = link_index[s, d]
+    keep[m] = (1.0 - p_pro[s, d]) * (1.0 - rxb[li])
+    for k in range(fixed.shape[1]):
+        q[m, k] = -_clip(fixed[li, k] + per_second[li, k] * a, 0.0, 0.999999)
+
+
 @njit(cache=True, error_model="numpy")
 def packet_rows(
     src: np.ndarray,
@@ -844,15 +901,40 @@ def packet_rows(
     """Per packet row ``m`` (sender ``src[m]``, receiver ``dst[m]``, duration ``airtime[m]``): not sensed, the
     probability ``(1 - p_pro) (1 - rxb)`` that neither frame errors nor a busy receiver lose it, and the
     :func:`neg_clipped_collision` row of its link; see :meth:`refpts_env.comm.medium.Radio.packet_losses`."""
-    n_k = fixed.shape[1]
     for m in range(src.shape[0]):
-        s, d = src[m], dst[m]
-        sen[m] = not sensed[s, d]
-        li = link_index[s, d]
-        keep[m] = (1.0 - p_pro[s, d]) * (1.0 - rxb[li])
-        a = airtime[m]
-        for k in range(n_k):
-            q[m, k] = -_clip(fixed[li, k] + per_second[li, k] * a, 0.0, 0.999999)
+        _packet_row(m, src[m], dst[m], airtime[m], sensed, p_pro, link_index, rxb, fixed, per_second, sen, keep, q)
+
+
+@njit(cache=True, error_model="numpy")
+def sender_rows(
+    src: int,
+    dst: np.ndarray,
+    airtime: float,
+    sensed: np.ndarray,
+    p_pro: np.ndarray,
+    link_index: np.ndarray,
+    rxb: np.ndarray,
+    fixed: np.ndarray,
+    per_second: np.ndarray,
+    sen: np.ndarray,
+    keep: np.ndarray,
+    q: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """:func:`packet_rows` of one sender's packets of one duration to the receivers ``dst`` (row ``m``: ``dst[m]``)."""
+    for m in range(dst.shape[0]):
+        _packet_row(m, src, dst[m], airtime, sensed, p_pro, link_index, rxb, fixed, per_second, sen, keep, q)
+
+
+@njit(cache=True, error_model="numpy")
+def loss_rows(keep: np.ndarray, e: np.ndarray) -> None:  # pragma: no cover - compiled
+    """In place, ``e[m] = 1 - keep[m] (1 - col)`` with ``col = 1 - e[m]`` (``e``: ``exp`` of the row's log1p sum):
+    the loss probability of :meth:`refpts_env.comm.medium.Radio.packet_losses`, numpy's operations in order."""
+    for m in range(e.shape[0]):
+        col = 1.0 - e[m]
+        k = keep[m]
+        # Both factors NaN: numpy's product is its first operand's NaN (x86 keeps the first source); the compiled
+        # product may swap them (it commutes), so that case is spelled out: the same NaN bits.
+        e[m] = 1.0 - (k if k != k else k * (1.0 - col))
 
 
 @njit(cache=True, error_model="numpy")

@@ -39,6 +39,7 @@ from typing import Literal
 
 import numpy as np
 
+from refpts_env.comm.report import frozen_record
 from refpts_env.config import check_choice, check_range
 from refpts_env.kernels import f64, radio_kernels
 from refpts_env.types import WorldState
@@ -158,6 +159,13 @@ def _interval(v: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
         t = np.minimum(np.minimum(_POS_M / v, _SPEED_MPS / a), _HEADING_RAD / w)
     t = np.ceil(np.minimum(t, _MAX_S) / _CHECK_S - 1e-9) * _CHECK_S
     return np.clip(t, _CHECK_S, _MAX_S)
+
+
+def _rotation(d: np.ndarray) -> np.ndarray:
+    """``np.angle(np.exp(1j * d))``: heading changes ``d`` wrapped to (-pi, pi] (np.angle's own arctan2 of the
+    parts, without its Python checks: the same values)."""
+    z = np.exp(1j * d)
+    return np.arctan2(z.imag, z.real)
 
 
 def _cam_sizes(cfg: BackgroundConfig, t_gen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -285,10 +293,11 @@ class BackgroundStations:
     ) -> Flows | None:
         """:meth:`flows` of ETSI CAM stations, all equipped, with its gathers, CAM sizes and (the same stations as
         last frame, one step later) rates compiled (:mod:`~refpts_env.comm._radio_kernels`: the same floats;
-        ``hypot``, ``exp``, ``angle`` and the sort of last frame's ids for matching changed rows stay in numpy);
+        ``hypot``, :func:`_rotation` and the sort of last frame's ids for matching changed rows stay in numpy);
         None (nothing done) when some station is not equipped or the world's arrays are not float64."""
-        arrays = (world.vel, world.yaw, world.pos, world.size)
-        if any(a.dtype != np.float64 for a in arrays):
+        vel, yaw_w, pos, size = world.vel, world.yaw, world.pos, world.size
+        f8 = np.float64
+        if vel.dtype != f8 or yaw_w.dtype != f8 or pos.dtype != f8 or size.dtype != f8:
             return None
         key = ids.dtype.str.encode() + ids.tobytes()  # as flows: the same vehicles as last frame, the same draw
         if self._eq is None or self._eq[0] != key:
@@ -298,7 +307,8 @@ class BackgroundStations:
             self._eq_rows = (eq, bg, bool(eq.any()), bool(eq.all()), bg[eq])
         if not (self._eq_rows[2] and self._eq_rows[3]):  # (none equipped, or no station at all: numpy's Flows.empty)
             return None
-        vel, yaw_w, pos, size = (np.ascontiguousarray(a) for a in arrays)
+        vel, yaw_w = np.ascontiguousarray(vel), np.ascontiguousarray(yaw_w)
+        pos, size = np.ascontiguousarray(pos), np.ascontiguousarray(size)
         t = float(world.time)
         n = bg.size
         # The previous frame's time, speeds and headings where its stations are these, row for row.
@@ -317,7 +327,7 @@ class BackgroundStations:
         dt = t - t0
         if psp is not None and dt > 0.0 and math.isfinite(dt):
             turned = turned[:m]
-            rot = np.angle(np.exp(1j * d[turned]))  # _rates' rotation of the changed headings
+            rot = _rotation(d[turned])  # _rates' rotation of the changed headings
             kernels.station_cams(
                 speed, psp, dt, turned, rot, consts, pos, size, rows, acc, yrate, rate, cam, xy, height
             )  # fmt: skip
@@ -331,7 +341,7 @@ class BackgroundStations:
             acc, yrate = self._rates(t, ids, speed, yaw)
             kernels.station_cams_of(speed, f64(acc), f64(yrate), consts, pos, size, rows, rate, cam, xy, height)
         self._prev = (t, ids, speed, yaw)
-        return Flows(xy, height, rate, cam, n)
+        return frozen_record(Flows, xy=xy, height=height, rate=rate, payload=cam, n_stations=n)  # (Flows(...))
 
     def _matched_rates(
         self, kernels: ModuleType, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray, dt: float, acc: np.ndarray
@@ -345,7 +355,7 @@ class BackgroundStations:
         j = order[np.minimum(np.searchsorted(pid, ids, sorter=order), pid.size - 1)]
         d, turned = np.empty(ids.size), np.empty(ids.size, np.int64)
         m = kernels.station_match(ids, pid, j, speed, psp, yaw, pyaw, dt, acc, d, turned)
-        return turned[:m], np.angle(np.exp(1j * d[:m]))
+        return turned[:m], _rotation(d[:m])
 
     def _rates(self, t: float, ids: np.ndarray, speed: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """|acceleration| and |yaw rate| of each vehicle since the previous frame (0 for new vehicles)."""
@@ -362,9 +372,9 @@ class BackgroundStations:
             if math.isfinite(dt):  # (dt > 0 here)
                 turned = d != 0.0
                 yrate = np.zeros(ids.size)
-                yrate[turned] = np.abs(np.angle(np.exp(1j * d[turned]))) / dt
+                yrate[turned] = np.abs(_rotation(d[turned])) / dt
             else:
-                yrate = np.abs(np.angle(np.exp(1j * d))) / dt
+                yrate = np.abs(_rotation(d)) / dt
             return np.abs(speed - psp) / dt, yrate
         acc, yrate = np.zeros(ids.size), np.zeros(ids.size)
         order = np.argsort(pid, kind="stable")
@@ -372,7 +382,7 @@ class BackgroundStations:
         j = order[at]
         seen = pid[j] == ids
         acc[seen] = np.abs(speed[seen] - psp[j[seen]]) / dt
-        dyaw = np.angle(np.exp(1j * (yaw[seen] - pyaw[j[seen]])))
+        dyaw = _rotation(yaw[seen] - pyaw[j[seen]])
         yrate[seen] = np.abs(dyaw) / dt
         return acc, yrate
 

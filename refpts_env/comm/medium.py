@@ -35,6 +35,7 @@ from refpts_env.comm.contention import (
     cbr_from_load,
     collision_probability,
     collision_probability_rows,
+    exp_log1p_sum,
     unsaturated_load,
 )
 from refpts_env.comm.dcc import DccState
@@ -55,6 +56,7 @@ from refpts_env.comm.propagation import (
     segments_cross,
     sensing_probability,
 )
+from refpts_env.comm.report import frozen_record
 from refpts_env.kernels import f64, radio_kernels
 from refpts_env.perception.visibility import polygon_segments
 from refpts_env.types import WorldState
@@ -321,22 +323,27 @@ class Radio:
         w = self._world
         assert w is not None
         n = i.size
-        rel, rx, ry, mx, my = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-        kernels.pair_offsets(pos, i, j, self._rel, rel, rx, ry, mx, my)  # rel = pos[j] - pos[i], its change
-        d, moved = np.hypot(rx, ry), np.hypot(mx, my)
+        rel, h_x, h_y = np.empty((n, 2)), np.empty((2, n)), np.empty((2, n))
+        # rel = pos[j] - pos[i] and its change, as the rows of one hypot's arguments (elementwise: the same values).
+        kernels.pair_offsets(pos, i, j, self._rel, rel, h_x[0], h_y[0], h_x[1], h_y[1])
+        d, moved = np.hypot(h_x, h_y)
         lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
         cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.zeros(n, np.int64)  # LOS
-        scene = self._scene_arrays(w)
-        cond, x, m, q, ext = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool)
+        rows, cos_yaw, sin_yaw = self._scene_arrays(w)
+        cond, x, mq, ext = np.empty(n, np.int64), np.empty(n), np.empty((2, n)), np.empty(n, bool)
         any_ext = kernels.pair_blockage(
-            pos, i, j, scene[0], cond0, scene[1], scene[2], scene[3], scene[4], scene[5], lg, moved,
-            self._consts[0], cond, x, m, q, ext,
+            pos, i, j, rows, cond0, f64(w.pos), cos_yaw, sin_yaw, f64(w.size), lg, moved, self._consts[0], cond, x,
+            mq[0], mq[1], ext,
         )  # fmt: skip
-        ex = np.exp(x)
         if any_ext:  # lognormal_db's exponent where some pair has the extra loss
-            s2 = np.log(q)
-            e_blk = np.exp(np.log(m) - 0.5 * s2 + np.sqrt(s2) * z_blk)
+            # log(m) and s2 = log(q) in one call, then exp of the correlation exponent and of lognormal_db's
+            # exponent in one (elementwise ufuncs over the rows of one array: the same values).
+            lm_s2 = np.log(mq)
+            arg = np.empty((2, n))
+            kernels.blockage_exponents(x, lm_s2[0], lm_s2[1], z_blk, arg)
+            ex, e_blk = np.exp(arg, out=arg)
         else:
+            ex = np.exp(x)
             e_blk = x  # read nowhere (no pair has the extra loss)
         z = np.empty(n)
         A = self.n
@@ -353,17 +360,10 @@ class Radio:
 
     @staticmethod
     def _scene_arrays(w: WorldState) -> tuple[np.ndarray, ...]:
-        """The world's vehicle boxes for the compiled blockage test (agent rows, centres, cos and sin of the
-        headings, half sizes, heights), read at each delivery as the numpy path reads them."""
+        """The world's agent rows and the cos and sin of its vehicles' headings for the compiled blockage test
+        (which reads the boxes' centres, half sizes and heights from ``pos`` and ``size`` as the numpy path does)."""
         yaw = np.asarray(w.yaw, dtype=np.float64)
-        return (
-            np.ascontiguousarray(w.agent_rows, dtype=np.int64),
-            f64(w.pos[:, :2]),
-            np.cos(yaw),
-            np.sin(yaw),
-            f64(0.5 * w.size[:, :2]),
-            f64(w.size[:, 2]),
-        )
+        return np.ascontiguousarray(w.agent_rows, dtype=np.int64), np.cos(yaw), np.sin(yaw)
 
     def _pair_conditions(self, pos: np.ndarray, i: np.ndarray, j: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, ...]:
         """Condition of each pair, and the NLOSv extra-loss parameters."""
@@ -434,7 +434,8 @@ class Radio:
                 x[unseen] = x[fill] if fill >= 0 else 0.0
             dead = unseen[src] | unseen[dst]
             d[dead], mu_d[dead] = 0.0, -300.0
-        link = LinkGeometry(d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])  # the desired power is known: sigma 0
+        # The desired power is known: sigma 0 (LinkGeometry(...) of every field).
+        link = frozen_record(LinkGeometry, d=d, mu=mu_d, sigma=0.0, cbr=self.cbr_bg[src])
         out = self._contention.link_losses_by_agent(
             link, src, dst, f.rate, self._flow_airtime(), sig, dd, mu, sg, psr, self.cfg.contention.max_interferer_m
         )
@@ -482,14 +483,12 @@ class Radio:
         kernels = radio_kernels()
         if cont is not None and kernels is not None:  # the gathers and products below per row, compiled
             src, dst = np.ascontiguousarray(src, dtype=np.int64), np.ascontiguousarray(dst, dtype=np.int64)
-            m = src.shape[0]
-            sen, keep, q = np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
+            sen, keep, q = self._row_buffers(cont, src.shape[0])
             kernels.packet_rows(
                 src, dst, f64(airtime), self.sensed, self._p_pro, self._link_index, cont.rxb, cont.fixed,
                 cont.per_second, sen, keep, q,
             )  # fmt: skip
-            col = 1.0 - np.exp(np.log1p(q).sum(axis=1))  # as collision_probability_rows
-            return sen, 1.0 - keep * (1.0 - col)
+            return sen, self._row_loss(kernels, keep, q)
         sen = ~self.sensed[src, dst]
         keep = 1.0 - self._p_pro[src, dst]
         if cont is None:
@@ -499,13 +498,33 @@ class Radio:
         col = collision_probability_rows(cont.fixed, cont.per_second, li, np.asarray(airtime, dtype=np.float64))
         return sen, 1.0 - keep * (1.0 - col)
 
+    @staticmethod
+    def _row_buffers(cont: LinkContention, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled rows' outputs for ``m`` packet rows: not sensed, kept, and the log1p arguments (M, K)."""
+        return np.empty(m, bool), np.empty(m), np.empty((m, cont.fixed.shape[1]))
+
+    @staticmethod
+    def _row_loss(kernels: ModuleType, keep: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(M,) ``1 - keep (1 - col)`` with ``col = 1 - exp(sum(log1p(q), axis=1))`` (collision_probability_rows'
+        ufuncs, in place: the same values; the last four operations compiled, in numpy's order). Overwrites ``q``."""
+        e = exp_log1p_sum(q)
+        kernels.loss_rows(keep, e)
+        return e
+
     def _loss_probability(self, src: int, dst: np.ndarray, airtime: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self._cont is not None and airtime.size == 1 and radio_kernels() is not None:
+        cont = self._cont
+        kernels = radio_kernels() if cont is not None and airtime.size == 1 else None
+        if kernels is not None:
             # One duration (a burst's mean fragment): each receiver's row as packet_losses computes it (the same
             # operations per element and the same sum over a row's interferers: the same bits), compiled gathers.
-            r_n = np.shape(dst)[0]
-            sen, p = self.packet_losses(np.full(r_n, int(src)), dst, np.full(r_n, float(airtime[0])))
-            return sen, p[:, None]
+            assert cont is not None
+            dst = np.ascontiguousarray(dst, dtype=np.int64)
+            sen, keep, q = self._row_buffers(cont, dst.shape[0])
+            kernels.sender_rows(
+                int(src), dst, float(airtime[0]), self.sensed, self._p_pro, self._link_index, cont.rxb, cont.fixed,
+                cont.per_second, sen, keep, q,
+            )  # fmt: skip
+            return sen, self._row_loss(kernels, keep, q)[:, None]
         lk = (int(src), np.asarray(dst).tobytes())
         link = self._link_cache.get(lk)
         if link is None:
