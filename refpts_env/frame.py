@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple, TypeVar
 
 import numpy as np
 
+from refpts_env.frozen import frozen_record
 from refpts_env.types import ObjectSet, Pose, WorldState
 
 if TYPE_CHECKING:
@@ -28,21 +29,6 @@ if TYPE_CHECKING:
     from refpts_env.tracking import Tracks
 
 _T = TypeVar("_T")
-
-
-_D = TypeVar("_D")
-
-
-def _frozen(cls: type[_D], **state: Any) -> _D:
-    """The instance of frozen dataclass ``cls`` that its ``__init__`` makes from ``state`` (every field, in
-    field order, no ``__post_init__``), its instance dict written in one store.
-
-    A frozen dataclass's generated ``__init__`` stores each field with ``object.__setattr__``, which costs
-    more than the rest of building the small records the pipeline makes per agent and frame.
-    """
-    obj = object.__new__(cls)
-    obj.__dict__.update(state)
-    return obj
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,8 +55,8 @@ class Decision:
     def new(
         cls, made_at: float, accel: float, lane_change: int, plan: np.ndarray | None, reference_plan: np.ndarray | None
     ) -> Decision:
-        """``Decision(...)`` of every field, built as :func:`_frozen` does (one per agent and step)."""
-        return _frozen(
+        """``Decision(...)`` of every field, built by :func:`frozen_record` (one per agent and step)."""
+        return frozen_record(
             cls, made_at=made_at, accel=accel, lane_change=lane_change, plan=plan, reference_plan=reference_plan
         )
 
@@ -115,8 +101,8 @@ class AgentFrame:
         comm: Mapping[str, Any],
         decision: Decision | None,
     ) -> AgentFrame:
-        """``AgentFrame(...)`` of every field, built as :func:`_frozen` does (one per agent and frame)."""
-        return _frozen(
+        """``AgentFrame(...)`` of every field, built by :func:`frozen_record` (one per agent and frame)."""
+        return frozen_record(
             cls,
             alive=alive,
             believed_pose=believed_pose,
@@ -172,8 +158,8 @@ class FrameRecord:
         comm_range_m: float | None,
         episode_seed: int,
     ) -> FrameRecord:
-        """``FrameRecord(...)`` of every field, built as :func:`_frozen` does (one per frame)."""
-        return _frozen(
+        """``FrameRecord(...)`` of every field, built by :func:`frozen_record` (one per frame)."""
+        return frozen_record(
             cls,
             index=index,
             time=time,

@@ -26,7 +26,8 @@ from refpts_env.comm.channel import Channel, ChannelConfig
 from refpts_env.comm.channel_config import Delivery, new_delivery
 from refpts_env.comm.payloads import GridTiling, SizedPayload, dense_payload
 from refpts_env.comm.propagation import PropagationConfig
-from refpts_env.comm.report import ChannelReport, frozen_record
+from refpts_env.comm.report import ChannelReport
+from refpts_env.frozen import frozen_record
 
 
 def _payload(n: int, rng: np.random.Generator) -> SizedPayload:

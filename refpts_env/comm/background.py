@@ -39,8 +39,8 @@ from typing import Literal
 
 import numpy as np
 
-from refpts_env.comm.report import frozen_record
 from refpts_env.config import check_choice, check_range
+from refpts_env.frozen import frozen_record
 from refpts_env.kernels import f64, radio_kernels
 from refpts_env.types import WorldState
 

@@ -80,8 +80,9 @@ from refpts_env.comm.contention import ContentionModel
 from refpts_env.comm.loss import NoLoss, make_loss_model
 from refpts_env.comm.medium import Radio
 from refpts_env.comm.payloads import SizedPayload
-from refpts_env.comm.report import ChannelReport, frozen_record
+from refpts_env.comm.report import ChannelReport
 from refpts_env.comm.scheduler import advance_loop, advance_vector, enforce_limit
+from refpts_env.frozen import frozen_record
 from refpts_env.kernels import radio_kernels
 from refpts_env.types import WorldState
 

@@ -15,8 +15,8 @@ from refpts_env.comm.contention import ContentionConfig
 from refpts_env.comm.dcc import DccConfig
 from refpts_env.comm.loss import LossConfig
 from refpts_env.comm.propagation import PropagationConfig
-from refpts_env.comm.report import frozen_record
 from refpts_env.config import ConfigError, check_choice, check_range
+from refpts_env.frozen import frozen_record
 
 #: Drop causes reported by :class:`ChannelReport`.
 DROP_CAUSES: tuple[str, ...] = ("loss", "queue", "expired", "out_of_range")

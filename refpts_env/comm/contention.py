@@ -42,8 +42,8 @@ from refpts_env.comm.propagation import (
     mean_rx_dbm,
     sensing_probability,
 )
-from refpts_env.comm.report import frozen_record
 from refpts_env.config import check_choice, check_range
+from refpts_env.frozen import frozen_record
 from refpts_env.kernels import f64, radio_kernels
 
 _CBR_A, _CBR_B, _CBR_C = -0.2481, 0.913, 0.003844  # Sepulcre Eq. 35

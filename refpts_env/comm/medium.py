@@ -56,7 +56,7 @@ from refpts_env.comm.propagation import (
     segments_cross,
     sensing_probability,
 )
-from refpts_env.comm.report import frozen_record
+from refpts_env.frozen import frozen_record
 from refpts_env.kernels import f64, radio_kernels
 from refpts_env.perception.visibility import polygon_segments
 from refpts_env.types import WorldState

@@ -4,20 +4,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
 
 import numpy as np
-
-_T = TypeVar("_T")
-
-
-def frozen_record(cls: type[_T], **fields: Any) -> _T:
-    """``cls(**fields)`` for a frozen dataclass without ``__post_init__``, given every field in declaration order:
-    the same instance (attributes in that order: the same pickle) without the frozen ``__init__``'s
-    ``object.__setattr__`` per field (most of its cost)."""
-    obj = object.__new__(cls)
-    obj.__dict__.update(fields)
-    return obj
 
 
 def _zeros() -> np.ndarray:
@@ -247,4 +235,4 @@ class ChannelReport:
         return out
 
 
-__all__ = ["ChannelReport", "frozen_record"]
+__all__ = ["ChannelReport"]
