@@ -147,9 +147,10 @@ def motion_violation(
     return bad
 
 
-def _f64(*arrays: np.ndarray | None) -> bool:
-    """All given arrays are float64 (the kernels' arithmetic is numpy's only for float64)."""
-    return all(a is None or a.dtype == np.float64 for a in arrays)
+def _f64(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Both arrays (None: absent) are float64 (the kernels' arithmetic is numpy's only for float64)."""
+    # (the identity test first: this runs on every motion check, and float64's dtype is nearly always that one)
+    return (a is None or a.dtype is _F64 or a.dtype == _F64) and (b is None or b.dtype is _F64 or b.dtype == _F64)
 
 
 def _motion_compiled(
@@ -200,6 +201,7 @@ def _motion_compiled(
 
 
 _NO_ROWS = np.zeros(0)
+_F64 = np.dtype(np.float64)
 _NO_XY = np.zeros((0, 2))
 #: The compiled check compares all distances up to this many (as radius_pairs_xy does at these sizes); any
 #: search gives the same pairs, and the association with ``ties="index"`` does not depend on their order.

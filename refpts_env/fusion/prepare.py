@@ -231,7 +231,8 @@ def _grouped(
         queries = [None] * present.size
     if everyone:  # (the usual case: no indexing)
         return Senders(aligned, sid, counts.tolist(), use_vel, use_size, queries)
-    group = ((counts > 0).cumsum() - 1)[sid]
+    # sid is non-decreasing and counts its bincount: each present sender's number, repeated over its rows
+    group = np.arange(present.size).repeat(counts[present])
     return Senders(aligned, group, counts[present].tolist(), use_vel[present], use_size[present], queries)
 
 
@@ -280,14 +281,9 @@ def _compiled(
         o = objs[0]
         pos, vel, size, yaw, score, cls, gt_id, age = o.pos, o.vel, o.size, o.yaw, o.score, o.cls, o.gt_id, o.age
     else:
-        pos = np.concatenate([o.pos for o in objs])
-        vel = np.concatenate([o.vel for o in objs])
-        size = np.concatenate([o.size for o in objs])
-        yaw = np.concatenate([o.yaw for o in objs])
-        score = np.concatenate([o.score for o in objs])
-        cls = np.concatenate([o.cls for o in objs])
-        gt_id = np.concatenate([o.gt_id for o in objs])
-        age = np.concatenate([o.age for o in objs])
+        # (one pass over the sets for all eight columns, not one list per column)
+        cols = zip(*[(o.pos, o.vel, o.size, o.yaw, o.score, o.cls, o.gt_id, o.age) for o in objs], strict=True)
+        pos, vel, size, yaw, score, cls, gt_id, age = map(np.concatenate, cols)
     pc = cfg.plausibility
     vx, vy = ego_vel[0], ego_vel[1]
     # The kernels' parameters (see _prepare_kernels.PAR), the messages' poses and times, then the
@@ -376,8 +372,10 @@ def _compiled(
         }
     )
     # (2, G) bool: the messages' VEL and SIZE flags where the configuration uses them (ints starts with the flags)
-    use = (ints[:g] & np.array([[_VEL if cfg.uses_velocity else 0], [_SIZE if cfg.uses_size else 0]])) != 0
-    return _grouped(aligned, sid_m, counts, orig, msgs, n_per, use[0], use[1])
+    # (the messages' flags as the ints they already are: no array of masks)
+    use_vel = np.array(has_vel if cfg.uses_velocity else [False] * g, bool)
+    use_size = np.array([bool(f & _SIZE) for f in fl] if cfg.uses_size else [False] * g, bool)
+    return _grouped(aligned, sid_m, counts, orig, msgs, n_per, use_vel, use_size)
 
 
 def _plausible(
