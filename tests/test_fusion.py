@@ -25,7 +25,7 @@ from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory, Send
 from refpts_env.fusion.received import Message
 from refpts_env.fusion.result import FusionStats
 from refpts_env.geometry import box_corners, local_to_world_xy, rotate_xy, world_to_local_xy, wrap_angle
-from refpts_env.kernels import prepare_kernels
+from refpts_env.kernels import association_kernels, prepare_kernels
 from refpts_env.types import ObjectSet, Pose
 
 CAR = (4.5, 1.9, 1.6)
@@ -494,7 +494,8 @@ class _CountingKernels:
 
     def __init__(self, kernels) -> None:
         self.k = kernels
-        self.screens = self.aligns = self.near = self.wrap = self.pairs = self.lone = self.finish = 0
+        self.screens = self.aligns = self.near = self.wrap = self.pairs = self.lone = self.matched = self.finish = 0
+        self.unsettled = 0
 
     def screen(self, *args):
         out = self.k.screen(*args)
@@ -512,7 +513,11 @@ class _CountingKernels:
         out = self.k.motion_pairs(*args)
         self.pairs += 1
         self.near += bool(out[1])
-        self.lone += bool(out[-1]) and out[2].size > 0
+        if out[-1] and out[2].size:  # done here: every pair lone, or the Hungarian matching in the kernel
+            lone = np.unique(out[2]).size == out[2].size and np.unique(out[3]).size == out[3].size
+            self.lone += lone
+            self.matched += not lone
+        self.unsettled += not out[-1] and args[5][12] != 0.0  # Hungarian, left to association._hungarian
         return out
 
     def motion_finish(self, *args):
@@ -637,6 +642,7 @@ def test_compiled_prepare_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch,
     if kernels is None:
         pytest.skip("numba not installed: only the numpy path runs")
     counting = _CountingKernels(kernels)
+    motion_kernels = association_kernels()
     rng = np.random.default_rng(5 + shared)
     n_some = 0
     for kw in _PREP_CONFIGS:
@@ -657,6 +663,8 @@ def test_compiled_prepare_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch,
             for kern, hist in ((counting, hist_c), (None, hist_n)):
                 monkeypatch.setattr(prepare, "prepare_kernels", lambda kern=kern: kern)
                 monkeypatch.setattr(plausibility, "prepare_kernels", lambda kern=kern: kern)
+                # (check (b)'s kernels: with the association's, compiled or not with the others)
+                monkeypatch.setattr(plausibility, "association_kernels", lambda kern=kern: kern and motion_kernels)
                 st = FusionStats()
                 with np.errstate(all="ignore"):  # (the extreme values overflow on the numpy path)
                     s = prepare.prepare_senders(frame, ego, t, cfg, 0, hist, ego_vel, st)
@@ -685,13 +693,15 @@ def _report(rng: np.random.Generator, t: float, xy: np.ndarray, vel: np.ndarray 
 
 
 def test_compiled_motion_check_equals_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    """motion_violation with fusion._prepare_kernels' motion_pairs / motion_finish equals its numpy path bit for
-    bit: crowded and sparse reports (lone pairs, stars, hard components), pairs at the gate, speeds at the
-    limit, non-finite values, missing velocities, intervals at their bounds, both assignments."""
-    kernels = prepare_kernels()
+    """motion_violation with fusion._association_kernels' motion_pairs / motion_finish equals its numpy path bit for
+    bit: crowded and sparse reports (lone pairs, stars, hard components: matched in the kernel or by
+    association._hungarian), pairs at the gate, speeds at the limit, non-finite values, missing velocities,
+    intervals at their bounds, both assignments."""
+    kernels = association_kernels()
     if kernels is None:
         pytest.skip("numba not installed: only the numpy path runs")
     counting = _CountingKernels(kernels)
+    norm_kernels = prepare_kernels()  # (the speed test's norm, on the numpy path too)
     cfg = PlausibilityConfig()
     rng = np.random.default_rng(17)
     n_bad = 0
@@ -726,12 +736,15 @@ def test_compiled_motion_check_equals_the_numpy_path(monkeypatch: pytest.MonkeyP
         assignment = "greedy" if trial % 3 == 0 else "hungarian"
         got = []
         for kern in (counting, None):
-            monkeypatch.setattr(plausibility, "prepare_kernels", lambda kern=kern: kern)
+            monkeypatch.setattr(plausibility, "association_kernels", lambda kern=kern: kern)
+            monkeypatch.setattr(plausibility, "prepare_kernels", lambda kern=kern: kern and norm_kernels)
             with np.errstate(all="ignore"):
                 got.append(motion_violation(cur, prev, cfg, assignment))
         assert_identical(got[0], got[1])
         n_bad += int(got[0].sum())
-    assert counting.pairs > 1000 and counting.lone > 100 and counting.finish > 400 and counting.near > 20
+    assert counting.pairs > 1000 and counting.lone > 100 and counting.finish > 300 and counting.near > 20
+    # the Hungarian matching both settled in the kernel and left to association._hungarian
+    assert counting.matched > 100 and counting.unsettled > 100
     assert n_bad > 500
 
 

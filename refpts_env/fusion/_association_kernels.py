@@ -9,7 +9,10 @@ Hungarian path's common cases in one kernel call instead of three and ~25 numpy 
 ``assign``'s input check (finite costs, indices in range) in one pass. :func:`pair_gate` is step 3's gate of
 the candidate pairs (:func:`~refpts_env.fusion.refpts.gate_pairs`, the numpy code's element operations in its
 order); :func:`gate_matching` gates and matches step 3's pairs in one call (:func:`pair_gate`, the senders'
-blocks of ego columns, :func:`few_matching`).
+blocks of ego columns, :func:`few_matching`). :func:`motion_pairs` and :func:`motion_finish` are check (b) of
+:func:`~refpts_env.fusion.plausibility.motion_violation` around its association (here, with
+:func:`few_matching`, so that one call does the common cases: numba's cache does not see changes in a kernel
+of another module that a kernel calls).
 """
 
 from __future__ import annotations
@@ -510,3 +513,172 @@ def gate_matching(
     for e in range(max(k, 0)):
         out_c[e] = out_c[e] % n_own
     return p, k
+
+
+@njit(cache=True, error_model="numpy")
+def _motion_finish(
+    cxy: np.ndarray,
+    cv: np.ndarray,
+    pxy: np.ndarray,
+    pv: np.ndarray,
+    rng: np.ndarray,
+    r: np.ndarray,
+    c: np.ndarray,
+    n_pairs: int,
+    par: np.ndarray,
+    bad: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """``bad[r] |= outside | (acc > vel_tol)``: :func:`~refpts_env.fusion.plausibility.motion_violation`'s
+    tests of the associated pairs ``(r, c)``, element by element in its order of operations."""
+    dt, tol, range_frac, cross_frac, vel_tol, ox, oy = par[0], par[4], par[5], par[6], par[7], par[10], par[11]
+    for q in range(n_pairs):
+        a = r[q]
+        b = c[q]
+        vnx, vny = cv[a, 0], cv[a, 1]
+        vpx, vpy = pv[b, 0], pv[b, 1]
+        xr, yr = cxy[a, 0], cxy[a, 1]
+        ex = xr - (pxy[b, 0] + 0.5 * (vpx + vnx) * dt)
+        ey = yr - (pxy[b, 1] + 0.5 * (vpy + vny) * dt)
+        lx, ly = xr - ox, yr - oy
+        rg = rng[a]
+        den = rg if (rg > 1e-9 or rg != rg) else 1e-9  # np.maximum(rng, 1e-9)
+        ux, uy = lx / den, ly / den
+        along = ex * ux + ey * uy
+        across = ex * uy - ey * ux
+        qa = along / (tol + range_frac * rg)
+        qc = across / (tol + cross_frac * rg)
+        outside = qa * qa + qc * qc > 1.0
+        dvx, dvy = vnx - vpx, vny - vpy
+        acc = np.sqrt(dvx * dvx + dvy * dvy)
+        if outside or acc > vel_tol:
+            bad[a] = True
+
+
+@njit(cache=True, error_model="numpy")
+def motion_pairs(
+    cxy: np.ndarray,
+    cv: np.ndarray,
+    pxy: np.ndarray,
+    pv: np.ndarray,
+    rng: np.ndarray,
+    par: np.ndarray,
+    limits: tuple[int, int, int],
+) -> tuple:  # pragma: no cover - compiled
+    """Check (b) of one sender's report against its previous one, up to the association.
+
+    The speed test of the current velocities (``cv``, if ``par[9]``), then (if ``par[8]``) the gated pairs
+    of :func:`~refpts_env.fusion.neighbors.radius_pairs_xy` between the current positions and the previous
+    ones predicted by ``dt``, as its all-distances path computes them (sorted by row, then column). When
+    every pair is alone in its row and column, the association takes them all, and the pairs' tests
+    (:func:`_motion_finish`) are done here too; so they are with the Hungarian association (``par[12]``)
+    where :func:`few_matching` settles it (``association._hungarian``'s first step: the same matching).
+
+    Args:
+        cxy, cv: (N, 2) the current report's positions and velocities; pxy, pv: the previous report's.
+        rng: (N,) ``hypot`` of the current positions from the sender's origin (with the full check).
+        par: dt, radius, the speed limit's two bounds, tol, range_tol_frac, cross_tol_frac, vel_tol, full
+            check (0/1), current velocities (0/1), the origin's x and y, Hungarian association (0/1).
+        limits: :func:`few_matching`'s ``tiny_max``, ``stars_max``, ``dense_max``.
+
+    Returns:
+        ``(bad, near, i, j, d, done)``: the speed test (and with ``done`` the whole check); ``near``: a speed
+        needs ``hypot`` (use numpy); the pairs and their distances.
+    """
+    n = cxy.shape[0]
+    m = pxy.shape[0]
+    dt, radius, v_hi, v_lo = par[0], par[1], par[2], par[3]
+    bad = np.zeros(n, np.bool_)
+    near = False
+    if par[9] != 0.0:
+        for a in range(n):
+            v2 = cv[a, 0] * cv[a, 0] + cv[a, 1] * cv[a, 1]
+            if v2 > v_hi:
+                bad[a] = True
+            elif v2 >= v_lo:
+                near = True
+    if par[8] == 0.0 or near:
+        e = np.zeros(0, np.int64)
+        return bad, near, e, e, np.zeros(0), True
+    qx = np.empty(m)
+    qy = np.empty(m)
+    for b in range(m):
+        qx[b] = pxy[b, 0] + pv[b, 0] * dt
+        qy[b] = pxy[b, 1] + pv[b, 1] * dt
+    r2 = radius * radius
+    i = np.empty(n * m, np.int64)
+    j = np.empty(n * m, np.int64)
+    d = np.empty(n * m)
+    deg_r = np.zeros(n, np.int64)
+    deg_c = np.zeros(m, np.int64)
+    k = 0
+    for a in range(n):
+        x, y = cxy[a, 0], cxy[a, 1]
+        for b in range(m):
+            du = x - qx[b]
+            dv = y - qy[b]
+            d2 = du * du + dv * dv
+            if d2 <= r2:
+                dist = np.sqrt(d2)
+                if dist < radius:
+                    i[k] = a
+                    j[k] = b
+                    d[k] = dist
+                    deg_r[a] += 1
+                    deg_c[b] += 1
+                    k += 1
+    lone = k > 0
+    for q in range(k):
+        if deg_r[i[q]] != 1 or deg_c[j[q]] != 1:
+            lone = False
+            break
+    if lone:
+        _motion_finish(cxy, cv, pxy, pv, rng, i, j, k, par, bad)
+    elif k > 0 and par[12] != 0.0:
+        # (not done: the caller's _hungarian runs few_matching again, then the dense solver or numpy)
+        lone = _matched_finish(cxy, cv, pxy, pv, rng, i[:k], j[:k], d[:k], par, limits, bad)
+    return bad, False, i[:k], j[:k], d[:k], lone or k == 0
+
+
+@njit(cache=True, error_model="numpy")
+def _matched_finish(
+    cxy: np.ndarray,
+    cv: np.ndarray,
+    pxy: np.ndarray,
+    pv: np.ndarray,
+    rng: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    par: np.ndarray,
+    limits: tuple[int, int, int],
+    bad: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """:func:`few_matching` of the pairs ``(i, j)`` (ties by index) and, where it settles them, the matched
+    pairs' tests (:func:`_motion_finish`); False (``bad`` untouched) where it leaves them to the caller."""
+    k = i.shape[0]
+    out_r, out_c, hard = np.empty(k, np.int64), np.empty(k, np.int64), np.empty(k, np.int64)
+    match = np.empty(cxy.shape[0], np.int64)
+    tiny_max, stars_max, dense_max = limits
+    km = few_matching(
+        i, j, d, cxy.shape[0], pxy.shape[0], True, tiny_max, stars_max, dense_max, match, hard, out_r, out_c
+    )
+    if km < 0:
+        return False
+    _motion_finish(cxy, cv, pxy, pv, rng, out_r, out_c, km, par, bad)
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def motion_finish(
+    cxy: np.ndarray,
+    cv: np.ndarray,
+    pxy: np.ndarray,
+    pv: np.ndarray,
+    rng: np.ndarray,
+    r: np.ndarray,
+    c: np.ndarray,
+    par: np.ndarray,
+    bad: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """:func:`motion_pairs`' last step for pairs ``(r, c)`` chosen by the association (``bad`` updated)."""
+    _motion_finish(cxy, cv, pxy, pv, rng, r, c, r.shape[0], par, bad)

@@ -5,8 +5,9 @@ impossible speed, or a displacement from the same sender's previous report that 
 velocities it claimed (:class:`SenderHistory` keeps those reports); (c) line of sight: handled in
 :mod:`refpts_env.fusion.refpts`, because it needs the association with the ego's own detections.
 
-With numba, :func:`norm_exceeds` and the row-wise parts of :func:`motion_violation` run compiled
-(:mod:`refpts_env.fusion._prepare_kernels`); the numpy code is their reference and the path without it.
+With numba, :func:`norm_exceeds` (:mod:`refpts_env.fusion._prepare_kernels`) and the row-wise parts of
+:func:`motion_violation` with its common Hungarian cases (:mod:`refpts_env.fusion._association_kernels`) run
+compiled; the numpy code is their reference and the path without it.
 """
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from refpts_env.fusion.association import _hungarian, assign
+from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
-from refpts_env.kernels import prepare_kernels
+from refpts_env.kernels import association_kernels, prepare_kernels
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:
@@ -98,7 +99,7 @@ def motion_violation(
     that left and a new one that appeared. Known false alarm: an honest object vanishing while a new
     one appears within the gate of its prediction in the same frame.
     """
-    kernels = prepare_kernels()
+    kernels = association_kernels()  # (check (b)'s kernels live with the matching they call)
     if kernels is not None:
         done = _motion_compiled(kernels, current, previous, cfg, assignment)
         if done is not None:
@@ -157,8 +158,9 @@ def _motion_compiled(
     kernels: ModuleType, current: SenderReport, previous: SenderReport | None, cfg: PlausibilityConfig, assignment: str
 ) -> np.ndarray | None:
     """:func:`motion_violation` with the row-wise steps compiled (``kernels.motion_pairs`` and ``motion_finish``),
-    the association by :func:`assign`; None where the numpy path must decide (a speed at its limit, pairs
-    beyond the all-distances search, arrays that are not float64)."""
+    the association by :func:`assign` (the Hungarian one's common cases inside ``motion_pairs``); None where
+    the numpy path must decide (a speed at its limit, pairs beyond the all-distances search, arrays that are
+    not float64)."""
     n = current.xy.shape[0]
     cv = current.vel
     full = False
@@ -183,16 +185,18 @@ def _motion_compiled(
         ox, oy = float(current.origin[0]), float(current.origin[1])
         rng = np.hypot(current.xy[:, 0] - ox, current.xy[:, 1] - oy)
     v_hi, v_lo = norm_bounds(cfg.v_max)
+    hung = assignment == "hungarian"
     par = np.array(
-        [dt, radius, v_hi, v_lo, tol, cfg.range_tol_frac, cfg.cross_tol_frac, vel_tol, full, True, ox, oy], float
+        [dt, radius, v_hi, v_lo, tol, cfg.range_tol_frac, cfg.cross_tol_frac, vel_tol, full, True, ox, oy, hung],
+        float,
     )
     pxy = previous.xy if full else _NO_XY  # type: ignore[union-attr]
     pv = previous.vel if full else _NO_XY  # type: ignore[union-attr]
-    bad, near, i, j, d, done = kernels.motion_pairs(current.xy, cv, pxy, pv, rng, par)
+    bad, near, i, j, d, done = kernels.motion_pairs(current.xy, cv, pxy, pv, rng, par, FEW_LIMITS)
     if near:
         return None
     if not done:
-        if assignment == "hungarian" and i.size:  # (assign's checks are moot: the kernel's distinct int64 pairs)
+        if hung and i.size:  # (assign's checks are moot: the kernel's distinct int64 pairs)
             r, c = _hungarian(i, j, d, n, pxy.shape[0], distinct=True, by_index=True)
         else:
             r, c = assign(i, j, d, n, pxy.shape[0], assignment, check=False, ties="index")  # type: ignore[arg-type]
