@@ -7,11 +7,13 @@
 * :mod:`refpts_env.comm._kernels`: the codec's records; :mod:`refpts_env.comm._radio_kernels`: the radio's
   geometry and contention; :mod:`refpts_env.comm._scheduler_kernels`: the channel scheduler's walk and sized
   payloads' fragments;
-* :mod:`refpts_env.fusion._prepare_kernels`: the received points' screening, checks (a) and (b) and alignment;
+* :mod:`refpts_env.fusion._prepare_kernels`: the received points' screening, check (a), check (b)'s speed test and
+  alignment;
   :mod:`refpts_env.fusion._trust_kernels`: the trust screen (clear view, near-detection tests, box edges);
   :mod:`refpts_env.fusion._neighbor_kernels`: small radius queries; :mod:`refpts_env.fusion._association_kernels`:
-  the association's common cases (the pair gate with its matching, lone pairs, stars, tiny blocks, the hard
-  rest's dense matrix); :mod:`refpts_env.fusion._candidate_kernels`: the clustering and the candidates;
+  the association's common cases (the pair gate with its matching, check (b)'s motion pairs, lone pairs, stars,
+  tiny blocks, the hard rest's dense matrix); :mod:`refpts_env.fusion._candidate_kernels`: the clustering, the
+  merge of matched pairs and the candidates;
 * :mod:`refpts_env.tracking._kernels`: the tracker's Kalman filter, dense gate, packed state and report;
 * :mod:`refpts_env.backends.sumo._kernels`: the SUMO readout's heading conversion and box centres.
 
