@@ -2,7 +2,8 @@
 edges, the agents' offsets and PDR distance bins), the per-pair link budget of ``Radio.prepare``
 (blockage, shadowing step, power, frame errors), the agent-to-flow paths' mean power, the busy ratio and
 CSMA stretch, the per-(link, interferer) coefficients of the contention model and the packets' loss terms,
-and the background stations' CAM flows (their equipped draw, dynamics and matching by id between frames).
+the background stations' CAM flows (their equipped draw, dynamics and matching by id between frames),
+and the channel report's per-agent sums (:meth:`refpts_env.comm.report.ChannelReport.agent_summaries`).
 
 Imported lazily by :mod:`refpts_env.comm.propagation` and :mod:`refpts_env.comm.contention` (importing
 ``refpts_env`` does not load numba); without numba the numpy functions there run instead. Each kernel
@@ -1013,3 +1014,54 @@ def pair_offsets(
         rel[p, 0], rel[p, 1] = x, y
         rx[p], ry[p] = x, y
         mx[p], my[p] = x - rel_prev[p, 0], y - rel_prev[p, 1]
+
+
+@njit(cache=True)
+def report_sums(
+    packets_offered: np.ndarray,
+    bytes_offered: np.ndarray,
+    packets_sent: np.ndarray,
+    bytes_sent: np.ndarray,
+    dropped_queue: np.ndarray,
+    dropped_expired_tx: np.ndarray,
+    packets_delivered: np.ndarray,
+    bytes_delivered: np.ndarray,
+    dropped_loss: np.ndarray,
+    dropped_expired: np.ndarray,
+    dropped_out_of_range: np.ndarray,
+    aoi: np.ndarray,
+    counts: np.ndarray,
+    aoi_mean: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """Per agent ``i`` of a channel report (int64 counts): ``counts[i]`` the 13 integers of
+    :func:`refpts_env.comm.report.summary_columns`'s row (``SUMMARY_COLUMNS`` order) and ``aoi_mean[i]`` the
+    mean of the finite entries of AoI column ``i`` summed in row order (inf if none; NaN, for numpy's pairwise
+    mean to fill in, past 7 of them); returns how many columns have more than 7."""
+    n = packets_offered.shape[0]
+    n_long = 0
+    for i in range(n):
+        d = lost = exp = 0
+        bd = oor = rxp = rxb = 0
+        for j in range(n):
+            d += packets_delivered[i, j]
+            bd += bytes_delivered[i, j]
+            lost += dropped_loss[i, j]
+            exp += dropped_expired[i, j]
+            oor += dropped_out_of_range[i, j]
+            rxp += packets_delivered[j, i]
+            rxb += bytes_delivered[j, i]
+        c = counts[i]
+        c[0], c[1], c[2], c[3] = packets_offered[i], bytes_offered[i], packets_sent[i], bytes_sent[i]
+        c[4], c[5], c[6], c[7] = d, bd, lost, dropped_queue[i]
+        c[8], c[9], c[10], c[11] = exp + dropped_expired_tx[i], oor, rxp, rxb
+        c[12] = d + lost + exp
+        acc = 0.0
+        k = 0
+        for j in range(n):
+            x = aoi[j, i]
+            if np.isfinite(x):
+                acc += x  # (from 0.0, as the list path adds)
+                k += 1
+        aoi_mean[i] = np.inf if k == 0 else (acc / k if k <= 7 else np.nan)
+        n_long += k > 7
+    return n_long

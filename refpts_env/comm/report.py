@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
+
+from refpts_env.kernels import radio_kernels
 
 
 def _zeros() -> np.ndarray:
@@ -86,8 +90,6 @@ class ChannelReport:
         tried: ``infos`` hold no NaN). As a receiver: ``packets_received``/``bytes_received`` and
         ``aoi_mean_s`` over senders it has heard from (inf before it has heard from any).
         """
-        aoi = self.aoi[:, i]
-        aoi = aoi[np.isfinite(aoi)]
         d = int(self.packets_delivered[i].sum())
         tried = d + int(self.dropped_loss[i].sum()) + int(self.dropped_expired[i].sum())
         out: dict[str, float | int] = {
@@ -103,7 +105,7 @@ class ChannelReport:
             "dropped_out_of_range": int(self.dropped_out_of_range[i].sum()),
             "packets_received": int(self.packets_delivered[:, i].sum()),
             "bytes_received": int(self.bytes_delivered[:, i].sum()),
-            "aoi_mean_s": float(aoi.mean()) if aoi.size else math.inf,
+            "aoi_mean_s": _aoi_mean_of(self.aoi[:, i]),
         }
         if tried:
             out["delivery_ratio"] = d / tried
@@ -115,72 +117,58 @@ class ChannelReport:
         The counts are the same integer sums; ``aoi_mean_s`` is the mean of the finite entries of the agent's
         column summed in row order, which is numpy's own order of :meth:`agent_summary`'s ``mean`` for up to 7
         values (its pairwise summation starts at 8): a column with more finite entries takes that ``mean``.
-        A report of other shapes or non-integer counts is summarized per agent.
+        The sums run compiled for int64 counts (:func:`summary_columns`). A report of other shapes or
+        non-integer counts is summarized per agent.
         """
         a = len(self.packets_offered)
-        mats = (
-            self.packets_delivered,
-            self.bytes_delivered,
-            self.dropped_loss,
-            self.dropped_expired,
-            self.dropped_out_of_range,
-        )
-        vecs = (
+        arrays = self.count_arrays()
+        dtypes = {m.dtype for m in arrays}
+        if (
+            self.aoi.shape != (a, a)
+            or self.aoi.dtype != np.float64
+            or any(m.shape != (a, a) for m in arrays[6:])
+            or any(v.shape != (a,) for v in arrays[:6])
+            or any(t.kind not in "iu" for t in dtypes)
+        ):
+            return [self.agent_summary(i) for i in range(a)]
+        rows, aoi_mean = summary_columns(arrays, self.aoi, radio_kernels() if dtypes == _INT64 else None)
+        out: list[dict[str, float | int]] = []
+        for r, m in zip(rows, aoi_mean, strict=True):
+            s: dict[str, float | int] = {
+                "packets_offered": r[0],
+                "bytes_offered": r[1],
+                "packets_sent": r[2],
+                "bytes_sent": r[3],
+                "packets_delivered": r[4],
+                "bytes_delivered": r[5],
+                "packets_lost": r[6],
+                "dropped_queue": r[7],
+                "dropped_expired": r[8],
+                "dropped_out_of_range": r[9],
+                "packets_received": r[10],
+                "bytes_received": r[11],
+                "aoi_mean_s": m,
+            }
+            if r[12]:
+                s["delivery_ratio"] = r[4] / r[12]
+            out.append(s)
+        return out
+
+    def count_arrays(self) -> tuple[np.ndarray, ...]:
+        """The per-agent count vectors then the per-link count matrices, in :func:`summary_columns`' order."""
+        return (
             self.packets_offered,
             self.bytes_offered,
             self.packets_sent,
             self.bytes_sent,
             self.dropped_queue,
             self.dropped_expired_tx,
+            self.packets_delivered,
+            self.bytes_delivered,
+            self.dropped_loss,
+            self.dropped_expired,
+            self.dropped_out_of_range,
         )
-        if (
-            self.aoi.shape != (a, a)
-            or self.aoi.dtype != np.float64
-            or any(m.shape != (a, a) or m.dtype.kind not in "iu" for m in mats)
-            or any(v.shape != (a,) or v.dtype.kind not in "iu" for v in vecs)
-        ):
-            return [self.agent_summary(i) for i in range(a)]
-        # On lists: a handful of agents' rows cost less as Python int sums than as numpy reductions (integer
-        # sums: any grouping gives the same counts, the ints int() gave).
-        d, bdel, lost, exp, out_r = ([sum(r) for r in m.tolist()] for m in mats)
-        rx_p, rx_b = ([sum(c) for c in zip(*m.tolist(), strict=True)] for m in mats[:2])
-        off_p, off_b, sent_p, sent_b, queue, exp_tx = (v.tolist() for v in vecs)
-        aoi_cols = list(zip(*self.aoi.tolist(), strict=True))
-        out: list[dict[str, float | int]] = []
-        for i in range(a):
-            fin = [x for x in aoi_cols[i] if math.isfinite(x)]
-            n = len(fin)
-            if n == 0:
-                aoi_mean = math.inf
-            elif n <= 7:
-                acc = 0.0
-                for x in fin:  # numpy's order for up to 7 values (not sum(): Python 3.12 compensates)
-                    acc += x
-                aoi_mean = acc / n  # (the float64 division numpy's mean does)
-            else:
-                col = self.aoi[:, i]
-                aoi_mean = float(col[np.isfinite(col)].mean())
-            di = d[i]
-            tried = di + lost[i] + exp[i]
-            s: dict[str, float | int] = {
-                "packets_offered": off_p[i],
-                "bytes_offered": off_b[i],
-                "packets_sent": sent_p[i],
-                "bytes_sent": sent_b[i],
-                "packets_delivered": di,
-                "bytes_delivered": bdel[i],
-                "packets_lost": lost[i],
-                "dropped_queue": queue[i],
-                "dropped_expired": exp[i] + exp_tx[i],
-                "dropped_out_of_range": out_r[i],
-                "packets_received": rx_p[i],
-                "bytes_received": rx_b[i],
-                "aoi_mean_s": aoi_mean,
-            }
-            if tried:
-                s["delivery_ratio"] = di / tried
-            out.append(s)
-        return out
 
     def as_dict(self) -> dict[str, float | int]:
         """Scalar totals for the env's ``infos`` (bytes, packets, drops by cause, delivery ratio, AoI)."""
@@ -218,21 +206,101 @@ class ChannelReport:
         nb = len(e) - 1
         if nb <= 0 or not self.link_tried.size:
             return [{} for _ in range(a)]
-        if self.link_tried.shape != (a, nb) or self.link_ok.shape != (a, nb):
+        if (
+            self.link_tried.shape != (a, nb)
+            or self.link_ok.shape != (a, nb)
+            or self.link_tried.dtype.kind not in "iu"
+            or self.link_ok.dtype.kind not in "iu"
+        ):
             return [self.pdr_by_distance(i) for i in range(a)]
-        # Each label a new string per agent, as pdr_by_distance makes them: a pickle of the infos stores a
-        # string object met twice as a reference to the first, so shared labels would change its bytes.
-        edges = [(f"{e[b]:g}", f"{e[b + 1]:g}") for b in range(nb)]
-        tried, ok = self.link_tried.tolist(), self.link_ok.tolist()
+        # Integer tables: their tolist holds the ints int() gave. Each label a new string per agent, as
+        # pdr_by_distance makes them: a pickle of the infos stores a string object met twice as a reference to
+        # the first, so shared labels would change its bytes.
+        labels = [f"{x:g}" for x in e]
+        edges = list(itertools.pairwise(labels))
         out: list[dict[str, float]] = []
-        for ti, oi in zip(tried, ok, strict=True):
+        for ti, oi in zip(self.link_tried.tolist(), self.link_ok.tolist(), strict=True):
             row: dict[str, float] = {}
-            for (lo, hi), t, k in zip(edges, ti, oi, strict=True):
-                n = int(t)
-                if n:
-                    row[f"{lo}-{hi}"] = int(k) / n
+            for b, n in enumerate(ti):
+                if n:  # (most bins of most agents are empty)
+                    lo, hi = edges[b]
+                    row[f"{lo}-{hi}"] = oi[b] / n
             out.append(row)
         return out
 
 
-__all__ = ["ChannelReport"]
+_INT64 = {np.dtype(np.int64)}  # (the counts' dtypes the kernel takes)
+
+#: What each row of :func:`summary_columns` holds, in order.
+SUMMARY_COLUMNS: tuple[str, ...] = (
+    "packets_offered",
+    "bytes_offered",
+    "packets_sent",
+    "bytes_sent",
+    "packets_delivered",
+    "bytes_delivered",
+    "packets_lost",
+    "dropped_queue",
+    "dropped_expired",  # on air and at the sender
+    "dropped_out_of_range",
+    "packets_received",
+    "bytes_received",
+    "tried",  # delivered + lost + expired on air: the delivery ratio's denominator
+)
+
+
+def summary_columns(
+    counts: tuple[np.ndarray, ...], aoi: np.ndarray, kernels: ModuleType | None
+) -> tuple[list[list[int]], list[float]]:
+    """Every agent's integer summary (a row of ``SUMMARY_COLUMNS`` as Python ints) and ``aoi_mean_s``.
+
+    Args:
+        counts: a report's integer counts, :meth:`ChannelReport.count_arrays` (of shapes (A,) then (A, A)).
+        aoi: its (A, A) float64 AoI matrix.
+        kernels: :mod:`refpts_env.comm._radio_kernels` to run compiled (every count int64), or None: on lists.
+
+    Both ways give the same ints (integer sums: any grouping gives the same counts) and the same AoI means
+    (see :meth:`ChannelReport.agent_summaries`).
+    """
+    a = len(counts[0])
+    if kernels is not None:
+        table, aoi_mean = np.empty((a, len(SUMMARY_COLUMNS)), np.int64), np.empty(a)
+        n_long = kernels.report_sums(*counts, aoi, table, aoi_mean)
+        means = aoi_mean.tolist()
+        if n_long:  # columns past 7 finite entries (NaN in aoi_mean): numpy's pairwise mean
+            for i in np.flatnonzero(np.isnan(aoi_mean)).tolist():
+                means[i] = _aoi_mean_of(aoi[:, i])
+        return table.tolist(), means
+    # On lists: a handful of agents' rows cost less as Python int sums than as numpy reductions.
+    off_p, off_b, sent_p, sent_b, queue, exp_tx = (v.tolist() for v in counts[:6])
+    d, bdel, lost, exp, out_r = ([sum(r) for r in m.tolist()] for m in counts[6:])
+    rx_p, rx_b = ([sum(c) for c in zip(*m.tolist(), strict=True)] for m in counts[6:8])
+    rows = [
+        [op, ob, sp, sb, di, bd, li, q, ei + et, oo, rp, rb, di + li + ei]
+        for op, ob, sp, sb, di, bd, li, q, ei, et, oo, rp, rb in zip(
+            off_p, off_b, sent_p, sent_b, d, bdel, lost, queue, exp, exp_tx, out_r, rx_p, rx_b, strict=True
+        )
+    ]
+    means = []
+    for i, col in enumerate(aoi.T.tolist()):
+        fin = [x for x in col if math.isfinite(x)]
+        n = len(fin)
+        if n == 0:
+            means.append(math.inf)
+        elif n <= 7:
+            acc = 0.0
+            for x in fin:  # numpy's order for up to 7 values (not sum(): Python 3.12 compensates)
+                acc += x
+            means.append(acc / n)  # (the float64 division numpy's mean does)
+        else:
+            means.append(_aoi_mean_of(aoi[:, i]))
+    return rows, means
+
+
+def _aoi_mean_of(col: np.ndarray) -> float:
+    """``aoi_mean_s`` of :meth:`ChannelReport.agent_summary` from AoI column ``col``: its finite entries' mean."""
+    fin = col[np.isfinite(col)]
+    return float(fin.mean()) if fin.size else math.inf
+
+
+__all__ = ["SUMMARY_COLUMNS", "ChannelReport", "summary_columns"]

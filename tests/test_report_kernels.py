@@ -1,0 +1,86 @@
+"""The channel report's compiled per-agent sums and feedback update against their list/numpy paths, bit for bit."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+from refpts_env.comm import report
+from refpts_env.comm.report import ChannelReport, summary_columns
+from refpts_env.kernels import radio_kernels
+
+needs_numba = pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the list path runs")
+
+
+def _report(rng: np.random.Generator, a: int, p_finite: float, big: bool = False) -> ChannelReport:
+    """A report of ``a`` agents with random int64 counts (``big``: near 2**52) and an AoI with inf, NaN, 0."""
+
+    def counts(*shape: int) -> np.ndarray:
+        hi = 2**52 if big else 5
+        return (rng.integers(0, hi, shape) * (rng.random(shape) < 0.6)).astype(np.int64)
+
+    aoi = rng.random((a, a)) * 10.0 ** rng.integers(-3, 3, (a, a)).astype(float)
+    aoi[rng.random((a, a)) >= p_finite] = np.inf
+    aoi[rng.random((a, a)) < 0.05] = np.nan
+    aoi[rng.random((a, a)) < 0.05] = 0.0
+    aoi[rng.random((a, a)) < 0.03] = -np.inf
+    return ChannelReport(
+        t_start=0.0,
+        t_end=0.2,
+        packets_offered=counts(a),
+        bytes_offered=counts(a),
+        packets_sent=counts(a),
+        bytes_sent=counts(a),
+        dropped_queue=counts(a),
+        dropped_expired_tx=counts(a),
+        packets_delivered=counts(a, a),
+        bytes_delivered=counts(a, a),
+        dropped_loss=counts(a, a),
+        dropped_expired=counts(a, a),
+        dropped_out_of_range=counts(a, a),
+        aoi=aoi,
+    )
+
+
+def _same(got: object, want: object) -> None:
+    assert pickle.dumps(got) == pickle.dumps(want)  # the same types, ints and float bits (NaN, -0.0 included)
+
+
+@needs_numba
+@pytest.mark.parametrize("a", [0, 1, 2, 4, 7, 8, 9, 13])
+def test_report_sums_kernel_equals_the_list_path(a: int) -> None:
+    rng = np.random.default_rng(100 + a)
+    kernels = radio_kernels()
+    for trial in range(40):
+        rep = _report(rng, a, float(rng.choice([0.0, 0.5, 0.9, 1.0])), big=trial % 5 == 0)
+        got = summary_columns(rep.count_arrays(), rep.aoi, kernels)
+        want = summary_columns(rep.count_arrays(), rep.aoi, None)
+        _same(got, want)
+        assert all(type(v) is int for row in got[0] for v in row)
+        assert [len(row) for row in got[0]] == [len(report.SUMMARY_COLUMNS)] * a
+
+
+@needs_numba
+def test_report_sums_edge_cases() -> None:
+    """All-inf and all-NaN AoI, a column of exactly 7 and 8 finite entries, ties of equal values."""
+    rng = np.random.default_rng(7)
+    kernels = radio_kernels()
+    for aoi in (np.full((9, 9), np.inf), np.full((9, 9), np.nan), np.full((9, 9), 0.1)):
+        rep = _report(rng, 9, 1.0)
+        aoi = aoi.copy()
+        aoi[:1, 3] = np.inf  # column 3: 8 finite
+        aoi[:2, 4] = np.nan  # column 4: 7 finite (when the rest are finite)
+        args = (rep.count_arrays(), aoi)
+        _same(summary_columns(*args, kernels), summary_columns(*args, None))
+
+
+@needs_numba
+def test_agent_summaries_equal_with_and_without_the_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(3)
+    reps = [_report(rng, a, 0.8) for a in (0, 1, 4, 9)]
+    got = [r.agent_summaries() for r in reps]
+    monkeypatch.setattr(report, "radio_kernels", lambda: None)
+    _same(got, [r.agent_summaries() for r in reps])
+    _same(got, [[r.agent_summary(i) for i in range(len(r.packets_offered))] for r in reps])
