@@ -1,4 +1,4 @@
-"""The channel report's compiled per-agent sums and feedback update against their list/numpy paths, bit for bit."""
+"""The channel report's kernels (per-agent sums, busy ratio without a radio, feedback) vs their list/numpy paths."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from refpts_env.comm import report
+from refpts_env.comm.channel import decayed_feedback, sensed_busy_ratio
 from refpts_env.comm.report import ChannelReport, summary_columns
 from refpts_env.kernels import radio_kernels
 
@@ -84,3 +85,39 @@ def test_agent_summaries_equal_with_and_without_the_kernel(monkeypatch: pytest.M
     monkeypatch.setattr(report, "radio_kernels", lambda: None)
     _same(got, [r.agent_summaries() for r in reps])
     _same(got, [[r.agent_summary(i) for i in range(len(r.packets_offered))] for r in reps])
+
+
+@needs_numba
+@pytest.mark.parametrize("a", [0, 1, 2, 4, 9])
+def test_sensed_busy_ratio_kernel_equals_numpy(a: int) -> None:
+    """Random distances with NaN (unknown positions), ties at the range, zero/inf airtime, odd windows.
+
+    No NaN airtime (the channel's is a sum of finite durations): with it and an inf elsewhere two NaNs of
+    other signs meet in one sum, whose result the compiler's free choice of operand order decides.
+    """
+    rng = np.random.default_rng(200 + a)
+    kernels = radio_kernels()
+    for trial in range(40):
+        dist = rng.choice([0.0, 100.0, 299.0, 300.0, 301.0, np.nan], (a, a)) + (trial % 2) * rng.random((a, a))
+        airtime = rng.choice([0.0, 1e-3, 0.02, 0.5, np.inf], a) * rng.random(a)
+        for window in (0.1, 1e-9, 0.0, -1.0, np.inf, np.nan):
+            got = sensed_busy_ratio(dist, 300.0, airtime, window, kernels)
+            with np.errstate(invalid="ignore"):  # (0 * inf, inf / inf)
+                want = sensed_busy_ratio(dist, 300.0, airtime, window, None)
+            assert got.dtype == want.dtype and got.shape == want.shape == (a,)
+            assert got.tobytes() == want.tobytes(), (trial, window)
+
+
+@needs_numba
+@pytest.mark.parametrize("a", [0, 1, 3, 8])
+def test_decayed_feedback_kernel_equals_numpy(a: int) -> None:
+    rng = np.random.default_rng(300 + a)
+    kernels = radio_kernels()
+    for trial in range(40):
+        rep = _report(rng, a, 1.0, big=trial % 4 == 0)
+        fb = rng.random((4, a)) * 10.0 ** rng.integers(-2, 17, (4, a)).astype(float)
+        for decay in (0.5, 0.0, 0.9, 0, 1e-300):
+            got = decayed_feedback(decay, fb, rep, kernels)
+            want = decayed_feedback(decay, fb, rep, None)
+            assert got.dtype == want.dtype and got.shape == want.shape == (4, a)
+            assert got.tobytes() == want.tobytes(), (trial, decay)

@@ -1065,3 +1065,45 @@ def report_sums(
         aoi_mean[i] = np.inf if k == 0 else (acc / k if k <= 7 else np.nan)
         n_long += k > 7
     return n_long
+
+
+@njit(cache=True, error_model="numpy")
+def sensed_busy_ratio(
+    dist: np.ndarray, range_m: float, airtime: np.ndarray, window: float, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """Per agent ``c`` without a radio: ``min(sum_r [dist[r, c] <= range_m, r != c] airtime[r] / window, 1)``
+    over the agents ``r`` in row order (numpy's sum over the first axis), as ``Channel._busy_ratio``."""
+    n = dist.shape[0]
+    for c in range(n):
+        s = 0.0
+        for r in range(n):
+            v = (1.0 if dist[r, c] <= range_m and r != c else 0.0) * (airtime[r] / window)
+            s = v if r == 0 else s + v
+        out[c] = _minimum(s, 1.0)
+
+
+@njit(cache=True)
+def decayed_feedback(
+    decay: float,
+    fb: np.ndarray,
+    packets_offered: np.ndarray,
+    packets_sent: np.ndarray,
+    packets_delivered: np.ndarray,
+    dropped_loss: np.ndarray,
+    dropped_expired: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """``out = decay * fb + [offered, sent, delivered, tried]`` per sender (``Channel.frame_report``'s feedback):
+    delivered and tried the int64 row sums (any grouping: the same integers), each converted to float64 as
+    numpy converts them, one product and one sum per element."""
+    n = packets_offered.shape[0]
+    for i in range(n):
+        d = 0
+        t = 0
+        for j in range(n):
+            d += packets_delivered[i, j]
+            t += dropped_loss[i, j] + dropped_expired[i, j]
+        out[0, i] = decay * fb[0, i] + np.float64(packets_offered[i])
+        out[1, i] = decay * fb[1, i] + np.float64(packets_sent[i])
+        out[2, i] = decay * fb[2, i] + np.float64(d)
+        out[3, i] = decay * fb[3, i] + np.float64(d + t)

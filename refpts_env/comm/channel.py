@@ -63,6 +63,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 from scipy.special import ndtr, ndtri
@@ -376,10 +377,7 @@ class Channel:
         if self._radio is not None and self._radio.dcc is not None:
             self._radio.dcc.update(rep.channel_busy_ratio)
         self._t_report = self._now
-        delivered = rep.packets_delivered.sum(1)  # (integer sums: any grouping gives the same counts)
-        tried = delivered + (rep.dropped_loss + rep.dropped_expired).sum(1)
-        new = np.array([rep.packets_offered, rep.packets_sent, delivered, tried])  # (4, A)
-        self._fb = self.cfg.feedback_decay * self._fb + new
+        self._fb = decayed_feedback(self.cfg.feedback_decay, self._fb, rep, radio_kernels())
         self._fb_rows = self._fb.T.tolist()  # per sender, for recent_delivery_ratio (the same floats)
         self._reset_counters()
         return rep
@@ -719,10 +717,58 @@ class Channel:
         """(A,) busy ratio of the window: sensed agents' airtime (and background load with the radio)."""
         # The last delivery's distances: ``_dist[i, j]`` is ``hypot(pos_j - pos_i)``, the same bits as
         # ``hypot(pos_i - pos_j)`` (negated differences, absolute values).
-        in_range = self._dist <= self.cfg.comm_range_m  # an unknown position (NaN) is in range of nobody
         if self._radio is not None:
+            in_range = self._dist <= self.cfg.comm_range_m  # an unknown position (NaN) is in range of nobody
             return self._radio.busy_ratio(self._c_airtime, window_s, in_range)
-        if window_s <= 0.0:
-            return np.zeros(self.n_agents)
-        np.fill_diagonal(in_range, False)
-        return np.minimum((in_range * (self._c_airtime / window_s)[:, None]).sum(axis=0), 1.0)
+        return sensed_busy_ratio(self._dist, self.cfg.comm_range_m, self._c_airtime, window_s, radio_kernels())
+
+
+def sensed_busy_ratio(
+    dist: np.ndarray, range_m: float, airtime: np.ndarray, window_s: float, kernels: ModuleType | None
+) -> np.ndarray:
+    """(A,) busy ratio of a window without a radio: the airtime share of the other agents within ``range_m``.
+
+    Args:
+        dist: (A, A) float64 sender-receiver distances (NaN: an unknown position, in range of nobody).
+        range_m: the communication range, metres.
+        airtime: (A,) float64 seconds each agent transmitted in the window.
+        window_s: the window length, seconds.
+        kernels: :mod:`refpts_env.comm._radio_kernels` to run compiled, or None: in numpy (the same floats).
+    """
+    if window_s <= 0.0:
+        return np.zeros(len(airtime))
+    if kernels is not None:  # the expression below per agent, compiled
+        out = np.empty(len(airtime))
+        kernels.sensed_busy_ratio(dist, float(range_m), airtime, float(window_s), out)
+        return out
+    in_range = dist <= range_m
+    np.fill_diagonal(in_range, False)
+    return np.minimum((in_range * (airtime / window_s)[:, None]).sum(axis=0), 1.0)
+
+
+def decayed_feedback(decay: float, fb: np.ndarray, rep: ChannelReport, kernels: ModuleType | None) -> np.ndarray:
+    """``decay * fb + [offered, sent, delivered, tried]``: the (4, A) feedback after window ``rep``.
+
+    Args:
+        decay: the weight of the past (``feedback_decay``).
+        fb: (4, A) float64 feedback before the window.
+        rep: the window's report (int64 counts, the channel's own).
+        kernels: :mod:`refpts_env.comm._radio_kernels` to run compiled, or None: in numpy (the same floats).
+    """
+    if kernels is not None:
+        out = np.empty(fb.shape)
+        kernels.decayed_feedback(
+            float(decay),
+            fb,
+            rep.packets_offered,
+            rep.packets_sent,
+            rep.packets_delivered,
+            rep.dropped_loss,
+            rep.dropped_expired,
+            out,
+        )
+        return out
+    delivered = rep.packets_delivered.sum(1)  # (integer sums: any grouping gives the same counts)
+    tried = delivered + (rep.dropped_loss + rep.dropped_expired).sum(1)
+    new = np.array([rep.packets_offered, rep.packets_sent, delivered, tried])  # (4, A)
+    return decay * fb + new
