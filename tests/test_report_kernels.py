@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+import types
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from refpts_env.comm import report
 from refpts_env.comm.channel import decayed_feedback, sensed_busy_ratio
 from refpts_env.comm.report import ChannelReport, summary_columns
 from refpts_env.kernels import radio_kernels
+from refpts_env.metrics.comm import COMM_TOTALS, CommMetrics
 
 needs_numba = pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the list path runs")
 
@@ -121,3 +123,39 @@ def test_decayed_feedback_kernel_equals_numpy(a: int) -> None:
             want = decayed_feedback(decay, fb, rep, None)
             assert got.dtype == want.dtype and got.shape == want.shape == (4, a)
             assert got.tobytes() == want.tobytes(), (trial, decay)
+
+
+def test_comm_metrics_pdr_sums_equal_each_egos_own() -> None:
+    """CommMetrics sums the link tables once per frame for every ego: the same PDR entries as each ego's rows."""
+    rng = np.random.default_rng(9)
+    a, nb = 4, 3
+    m = object.__new__(CommMetrics)
+    m.egos, m.names = [0, 2, 3], ["e0", "e1", "e2", "e3"]
+    m._tot = {i: dict.fromkeys((*COMM_TOTALS, "frames"), 0) for i in m.egos}
+    m._cbr, m._pdr, m._edges, m._full = dict.fromkeys(m.egos, 0.0), None, (), False
+    tried = {i: np.zeros(nb, np.int64) for i in m.egos}
+    ok = {i: np.zeros(nb, np.int64) for i in m.egos}
+    edges = (0.0, 50.0, 100.0, 200.0)
+    for frame in range(30):
+        t = rng.integers(0, 3, (a, nb)) * (rng.random((a, nb)) < 0.5)
+        rep = types.SimpleNamespace(link_tried=t, link_ok=np.minimum(t, rng.integers(0, 3, (a, nb))))
+        rep.pdr_bin_edges_m = edges
+        if frame % 7 == 3:  # a frame without a report
+            rep = None
+        comm = [{"packets_delivered": 1, "packets_lost": frame % 2, "channel_busy_ratio": 0.25} for _ in range(a)]
+        m.observe(
+            types.SimpleNamespace(pipeline="full", channel=rep, agents=[types.SimpleNamespace(comm=c) for c in comm])
+        )
+        if rep is not None:
+            for i in m.egos:
+                tried[i] = rep.link_tried[i] + tried[i]
+                ok[i] = rep.link_ok[i] + ok[i]
+    out = m.summary()
+    for i in m.egos:
+        name = m.names[i]
+        want = {
+            f"comm_pdr_{edges[b]:g}_{edges[b + 1]:g}": float(ok[i][b] / tried[i][b]) for b in np.flatnonzero(tried[i])
+        }
+        got = {k: v for k, v in out[name].items() if k.startswith("comm_pdr_")}
+        assert pickle.dumps(got) == pickle.dumps(want)
+        assert got

@@ -41,23 +41,26 @@ class CommMetrics(EgoRecorder):
         super().reset(seed)
         self._tot = {i: dict.fromkeys((*COMM_TOTALS, "frames"), 0) for i in self.egos}
         self._cbr = dict.fromkeys(self.egos, 0.0)
-        self._pdr: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # Every ego's link counts by distance bin summed over the frames (the report's (A, B) tables: one sum
+        # per frame for all egos, the same integers as each ego's row summed on its own); None before any.
+        self._pdr: tuple[np.ndarray, np.ndarray] | None = None
         self._edges: tuple[float, ...] = ()
         self._full = False
 
     def observe(self, record: FrameRecord) -> None:
         self._full |= record.pipeline == "full"
         rep = record.channel
+        agents = record.agents
         for i, tot in self._tot.items():
-            c = record.agents[i].comm
+            get = agents[i].comm.get
             for k in COMM_TOTALS:
-                tot[k] += int(c.get(k, 0))
+                tot[k] += int(get(k, 0))
             tot["frames"] += 1
-            self._cbr[i] += float(c.get("channel_busy_ratio", 0.0))
-            if rep is not None and rep.link_tried.size:
-                tried, ok = self._pdr.get(i, (0, 0))
-                self._pdr[i] = (rep.link_tried[i] + tried, rep.link_ok[i] + ok)
-                self._edges = rep.pdr_bin_edges_m
+            self._cbr[i] += float(get("channel_busy_ratio", 0.0))
+        if rep is not None and rep.link_tried.size and self._tot:
+            tried, ok = self._pdr or (0, 0)
+            self._pdr = (rep.link_tried + tried, rep.link_ok + ok)
+            self._edges = rep.pdr_bin_edges_m
 
     def summary(self) -> Summary:
         if not self._full:
@@ -79,8 +82,8 @@ class CommMetrics(EgoRecorder):
             }
             if tot["payload_bytes_due"] > 0:
                 row["comm_payload_delivered_frac"] = tot["payload_bytes_in_time"] / tot["payload_bytes_due"]
-            if i in self._pdr:
-                t, ok = self._pdr[i]
+            if self._pdr is not None:
+                t, ok = self._pdr[0][i], self._pdr[1][i]
                 e = self._edges
                 for b in np.flatnonzero(t):
                     row[f"comm_pdr_{e[b]:g}_{e[b + 1]:g}"] = float(ok[b] / t[b])
