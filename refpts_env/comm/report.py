@@ -126,9 +126,8 @@ class ChannelReport:
         if (
             self.aoi.shape != (a, a)
             or self.aoi.dtype != np.float64
-            or any(m.shape != (a, a) for m in arrays[6:])
-            or any(v.shape != (a,) for v in arrays[:6])
-            or any(t.kind not in "iu" for t in dtypes)
+            or [m.shape for m in arrays] != [(a,)] * 6 + [(a, a)] * 5  # (6 vectors, then 5 matrices)
+            or (dtypes != _INT64 and any(t.kind not in "iu" for t in dtypes))
         ):
             return [self.agent_summary(i) for i in range(a)]
         rows, aoi_mean = summary_columns(arrays, self.aoi, radio_kernels() if dtypes == _INT64 else None)
