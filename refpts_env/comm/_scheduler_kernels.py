@@ -26,6 +26,8 @@ whole (fragment x receiver) block: the same additions and comparisons, integer c
 counts). The latency draws stay in numpy (the same random stream), and so does any transcendental function
 of them: :func:`arrive` computes only the uniform latency's ``latency_s + jitter_s * u``. :func:`frontier`
 and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce_limit``'s tail bisection.
+:func:`frontiers` and :func:`settle_pool` do ``_decide`` and :func:`settle` for every burst of a
+``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order.
 """
 
 from __future__ import annotations
@@ -521,3 +523,113 @@ def frontier(tx_end, discarded, lo, hi, now, fidx):  # pragma: no cover - compil
             fidx[n] = f
             n += 1
     return k, n
+
+
+#: Columns of :func:`frontiers`' and :func:`settle_pool`'s per-burst tables: in ``bi`` (inputs), ``fr`` (the
+#: frontiers) and ``bo`` (results).
+BI_OFF, BI_RESOLVED, BI_CURSOR, BI_KEEP, BI_SRC, BI_OPEN, BI_PEND = range(7)
+FR_K, FR_N, FR_SPEC, FR_IN_TIME = range(4)
+BO_OPEN, BO_PEND, BO_SEL, BO_RET = range(4)
+
+
+@njit(cache=True, error_model="numpy")
+def frontiers(
+    bi, meas, tx_end, discarded, now, in_all, oor_all, c_oor, lat, jit_max, max_age, fidx, fr,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``bursts._decide`` of every burst of a :class:`~refpts_env.comm.bursts.BurstPool` (without a loss model or
+    radio: it draws nothing), and ``_span``'s in-time test: per burst ``i`` (row ``bi[i]``: its segment, decided
+    frontier, cursor, ...; ``meas[i]``: its measurement time) the new frontier ``k`` (:func:`frontier`), how many of
+    its new fragments were not discarded, whether they reach a receiver (``in_all[src]``; the out-of-range ones,
+    ``oor_all[src]``, count in ``c_oor``) and whether every one surely arrives by ``now``, in time, into ``fr[i]``.
+    ``fidx``: scratch for one burst's fragments. Returns (the fragments decided in all: their rows to hand over, the
+    latency draws the not-in-time ones need: ``n R`` each)."""
+    total = n_draws = 0
+    n_rx = in_all.shape[1]
+    for i in range(bi.shape[0]):
+        o, lo, hi, nk, s = bi[i, BI_OFF], bi[i, BI_RESOLVED], bi[i, BI_CURSOR], bi[i, BI_KEEP], bi[i, BI_SRC]
+        k, n, spec, in_time = lo, 0, 0, 0
+        if hi > lo:
+            k, n = frontier(tx_end[o : o + nk], discarded[o : o + nk], lo, hi, now, fidx)
+        if k > lo and n > 0:
+            n_dst = 0
+            for r in range(n_rx):
+                if oor_all[s, r]:
+                    c_oor[s, r] += n  # their state stays UNDECIDED: never handed over
+                if in_all[s, r]:
+                    n_dst += 1
+            if n_dst:
+                spec = 1
+                f1 = k if n == k - lo else fidx[n - 1] + 1
+                last = tx_end[o + f1 - 1] + lat + jit_max
+                in_time = 1 if last <= now and last - meas[i] <= max_age else 0
+                if not in_time:
+                    n_draws += n * n_dst
+        fr[i, FR_K], fr[i, FR_N], fr[i, FR_SPEC], fr[i, FR_IN_TIME] = k, n, spec, in_time
+        total += k
+    return total, n_draws
+
+
+@njit(cache=True, error_model="numpy")
+def settle_pool(
+    bi, meas, fr, tx_end, discarded, state, pf, pd, pt, sizes, now, in_all, lat, js, draws, mode, max_age,
+    expired, loss, dist_bin, tried, good, present, ret, deliv_p, deliv_b, newest, bo, out_d, out_nb,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``bursts._settle`` of every burst of a pool after :func:`frontiers` (``fr``), in burst order: :func:`settle`
+    on the views of each burst's segment, its receivers ``in_all[src]`` ascending, its latency draws the next
+    ``n R`` of ``draws`` (``mode`` when not in time, none with LAT_FIXED), its hand-over heads a column-major
+    (k, A) block of ``ret`` from ``bo[i, BO_RET]`` on; bursts with nothing new and nothing open are skipped.
+    Per burst ``bo[i]``: open pairs and pending arrivals left, receivers handed to (their receivers and bytes
+    appended to ``out_d``, ``out_nb``). Returns the number of hand-overs."""
+    n_b = bi.shape[0]
+    a = in_all.shape[1]
+    dst = np.empty(a, np.int64)
+    work = np.empty(3 * a, np.int64)
+    fidx = np.empty(0, np.int64)
+    no_lost = np.zeros((0, 0), np.bool_)
+    no_sen, no_p, no_u = np.zeros(0, np.bool_), np.zeros((0, 1)), np.zeros((0, 0))
+    dp, rp, n_out = 0, 0, 0
+    for i in range(n_b):
+        o, lo, nk, s = bi[i, BI_OFF], bi[i, BI_RESOLVED], bi[i, BI_KEEP], bi[i, BI_SRC]
+        n_open, n_pend = bi[i, BI_OPEN], bi[i, BI_PEND]
+        k, n, spec, in_time = fr[i, FR_K], fr[i, FR_N], fr[i, FR_SPEC], fr[i, FR_IN_TIME]
+        bo[i, BO_OPEN], bo[i, BO_PEND], bo[i, BO_SEL], bo[i, BO_RET] = n_open, n_pend, 0, rp
+        if spec == 0 and not (n_open and k):  # nothing arrives, nothing to hand over
+            continue
+        r_n, f0, n_f, m = 0, 0, 0, LAT_IN_TIME
+        if spec:
+            n_f = n
+            for r in range(a):
+                if in_all[s, r]:
+                    dst[r_n] = r
+                    r_n += 1
+            if n == k - lo:  # none discarded: a slice
+                f0, fidx = lo, np.empty(0, np.int64)
+            else:
+                fidx = np.empty(n, np.int64)
+                j = 0
+                for f in range(lo, k):
+                    if not discarded[o + f]:
+                        fidx[j] = f
+                        j += 1
+                f0 = fidx[0]
+                if fidx[n - 1] + 1 - f0 == n:  # contiguous after all
+                    fidx = np.empty(0, np.int64)
+            if not in_time:
+                m = mode
+        nd = r_n * n_f if m in (LAT_UNIFORM, LAT_SAMPLES) else 0
+        sa, sz = o * a, (o + nk) * a
+        n_open2, n_pend2, n_sel = settle(
+            tx_end[o : o + nk], f0, fidx, n_f, lat, js, draws[dp : dp + nd], m, no_lost, False, no_sen, no_p,
+            no_u, False, meas[i], max_age, now, dst[:r_n], state[sa:sz].reshape((a, nk)).T, pf[sa:sz],
+            pd[sa:sz], pt[sa:sz], n_pend, s, expired, loss, dist_bin, tried, good, n_open, k, sizes[o : o + nk],
+            present, ret[rp : rp + k * a].reshape((a, k)).T, work, deliv_p, deliv_b, newest,
+        )  # fmt: skip
+        dp += nd
+        rp += k * a
+        bo[i, BO_OPEN], bo[i, BO_PEND], bo[i, BO_SEL] = n_open2, n_pend2, n_sel
+        for j in range(n_sel):
+            d = work[2 * a + j]
+            out_d[n_out] = d
+            out_nb[n_out] = work[a + d]
+            n_out += 1
+    return n_out

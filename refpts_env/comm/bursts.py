@@ -5,15 +5,19 @@ fragments are scheduled (:mod:`refpts_env.comm.scheduler`), dropped, lost and de
 Python object per fragment. :func:`deliver_bursts` decides, when their airtime has ended, which receivers
 get which fragments and when (with the channel's loss model and radio: :func:`_decide`, :func:`_arrive`), and
 hands over what arrived by a delivery time to receivers present then (:func:`_collect`), as
-:class:`PayloadDelivery` records; with numba one kernel call per burst does both (:func:`_settle`).
+:class:`PayloadDelivery` records; with numba one kernel call per burst does both (:func:`_settle`). A channel's
+small bursts keep their arrays in its :class:`BurstPool` (views of flat arrays): when nothing draws between the
+bursts (no loss model or radio), two compiled calls settle all of them (:func:`_settle_pool`), with the same
+results.
 Fragments certain to arrive in time before the delivery time skip the latency draw (the outcome is the
 same whatever it would have been).
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, partial
 from types import ModuleType
 from typing import TYPE_CHECKING
 
@@ -75,6 +79,8 @@ class Burst:
     whole: np.ndarray | None = None
     # Buffers of the compiled path's pending arrivals (``pend`` views their first entries); made on first use.
     pbuf: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    # Where its arrays start in the channel's :class:`BurstPool` (fragments; -1: arrays of its own).
+    off: int = -1
 
     def __post_init__(self) -> None:
         n = self.n_keep
@@ -127,6 +133,11 @@ class Burst:
         return self.n_open == 0 and self.resolved >= self.cursor and not self.has_waiting  # (cheapest test first)
 
 
+def _owner(a: np.ndarray) -> np.ndarray:
+    """The array owning ``a``'s memory (``a`` itself, or the one its ``base`` names)."""
+    return a if a.base is None else a.base
+
+
 def _unsent(n: int) -> np.ndarray:
     """``np.full(n, np.inf)`` without its Python-level wrapper."""
     out = np.empty(n)
@@ -143,19 +154,138 @@ def new_burst(
     seq: int,
     n_agents: int,
     n_keep: int,
+    pool: BurstPool | None = None,
 ) -> Burst:
     """``Burst(src, pid, payload, measured_at, offered_at, seq, n_agents, n_keep)``: the same instance state in
-    one dict update, without the field defaults (seven arrays) that ``__post_init__`` replaces at once."""
+    one dict update, without the field defaults (seven arrays) that ``__post_init__`` replaces at once.
+
+    With a ``pool`` (of ``n_agents`` receivers) a small burst's arrays are views of it instead, with the same
+    contents."""
     b = object.__new__(Burst)
     n = n_keep
     b.__dict__.update(
         src=src, pid=pid, payload=payload, measured_at=measured_at, offered_at=offered_at, seq=seq,
         n_agents=n_agents, n_keep=n_keep, cursor=0, end=n, resolved=0, n_open=0,
-        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=_unsent(n),
-        discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
-        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)), whole=None, pbuf=None,
+        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=None,
+        discarded=None, state=None, pend=None, whole=None, pbuf=None, off=-1,
     )  # fmt: skip
+    if pool is not None and 0 < n <= _SMALL_BLOCK:
+        pool.place(b)
+    else:
+        b.__dict__.update(
+            tx_end=_unsent(n), discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
+            pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)),
+        )  # fmt: skip
     return b
+
+
+class BurstPool:
+    """Flat arrays holding the per-fragment state of a channel's small bursts, one slot per burst.
+
+    Slot ``i`` holds up to ``S`` fragments (``slot``): a burst in it, at fragment offset ``o = i S`` with ``n <= S``
+    kept fragments, owns ``[o, o + n)`` of ``tx_end``, ``discarded`` and ``sizes`` (its payload's first ``n`` sizes)
+    and ``[o A, (o + n) A)`` of ``state`` (its column-major (n, A) map) and of the pending buffers ``pf``, ``pd``,
+    ``pt``. The burst's arrays are views of them, so the Python code reads and writes the pool and one compiled call
+    can walk every burst (:func:`deliver_bursts`). A slot is reused only once its burst is gone (a weak reference
+    tells: nothing can read the slot through it any more). When the pool is full, or a burst needs a larger slot,
+    new arrays are made and every live burst's segment is copied there, its views re-pointed.
+
+    A pickled pool comes back empty: the unpickled bursts hold copies, not views (:meth:`holds` tells), and are
+    settled one by one.
+    """
+
+    def __init__(self, n_agents: int) -> None:
+        self.n_agents = n_agents
+        self.slot, self.n_slots = 0, 0
+        self.free: list[int] = []
+        self.owners: dict[int, weakref.ref[Burst]] = {}
+        self._alloc(0, 0)
+
+    def __reduce__(self) -> tuple[type, tuple[int]]:
+        return BurstPool, (self.n_agents,)
+
+    def _alloc(self, slot: int, n_slots: int) -> None:
+        """Fresh (uninitialized) arrays for ``n_slots`` slots of ``slot`` fragments; every slot free."""
+        cap = slot * n_slots
+        na = cap * self.n_agents
+        self.slot, self.n_slots = slot, n_slots
+        self.tx_end, self.discarded, self.sizes = np.empty(cap), np.empty(cap, bool), np.empty(cap, np.int64)
+        self.state = np.empty(na, np.int8)
+        self.pf, self.pd, self.pt = np.empty(na, np.int64), np.empty(na, np.int64), np.empty(na)
+        self.free = list(range(n_slots - 1, -1, -1))  # (popped from the end: the lowest slot first)
+        # Views of a fresh slot (i, length), nothing pending: what _point gives, kept for the slot's next bursts.
+        self.views: dict[tuple[int, int], tuple] = {}
+
+    def holds(self, b: Burst) -> bool:
+        """Whether ``b``'s arrays are views of this pool (not copies of them)."""
+        return b.off >= 0 and b.tx_end.base is self.tx_end
+
+    def place(self, b: Burst) -> None:
+        """Give ``b`` (nothing sent yet) a free slot: the arrays ``new_burst`` would make, as views."""
+        n = b.n_keep
+        if n > self.slot or not self.free:
+            self._grow(n)
+        i = self.free.pop()
+        self.owners[i] = weakref.ref(b, partial(self._release, i))
+        o = b.off = i * self.slot
+        views = self.views.get((i, n))
+        if views is None:  # (a slot mostly holds bursts of one length: its views are made once)
+            self._point(b, o, 0)
+            views = self.views[i, n] = (b.tx_end, b.discarded, b.state, b.pbuf, b.pend)
+        else:
+            b.tx_end, b.discarded, b.state, b.pbuf, b.pend = views
+        b.tx_end.fill(np.inf)
+        b.discarded.fill(False)
+        b.state.fill(0)
+        self.sizes[o : o + n] = b.payload.sizes[:n]
+
+    def _release(self, i: int, _ref: object) -> None:
+        """The burst of slot ``i`` is gone: the slot is free."""
+        if self.owners.get(i) is _ref:
+            del self.owners[i]
+            self.free.append(i)
+
+    def _point(self, b: Burst, o: int, n_pend: int) -> None:
+        """Make ``b``'s arrays the views of its segment at ``o`` (its first ``n_pend`` pending arrivals)."""
+        n, A = b.n_keep, self.n_agents
+        b.tx_end, b.discarded = self.tx_end[o : o + n], self.discarded[o : o + n]
+        b.state = self.state[o * A : (o + n) * A].reshape(A, n).T  # column-major (n, A)
+        buf = b.pbuf = (self.pf[o * A : (o + n) * A], self.pd[o * A : (o + n) * A], self.pt[o * A : (o + n) * A])
+        b.pend = (buf[0][:n_pend], buf[1][:n_pend], buf[2][:n_pend])
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return self.tx_end, self.discarded, self.sizes, self.state, self.pf, self.pd, self.pt
+
+    def _grow(self, n: int) -> None:
+        """New arrays with slots of at least ``n`` fragments and at least one free slot; the live bursts moved."""
+        live = [(i, b) for i, r in sorted(self.owners.items()) if (b := r()) is not None]
+        old = self._arrays()
+        old_slot = self.slot
+        slot = max(self.slot, 1 << max(n - 1, 0).bit_length())
+        self._alloc(slot, max(2 * self.n_slots, 2 * len(live) + 2, 8))
+        A = self.n_agents
+        taken = set()
+        for i, b in live:
+            o0, o, k = i * old_slot, i * slot, b.n_keep
+            for a_old, a_new, w in zip(old, self._arrays(), (1, 1, 1, A, A, A, A), strict=True):
+                a_new[o * w : (o + k) * w] = a_old[o0 * w : (o0 + k) * w]
+            pend = b.pend
+            # Pending arrivals held elsewhere (left by the numpy path) stay where they are.
+            mine = not pend[0].size or pend[0].base is old[4]
+            b.off = o
+            self._point(b, o, pend[0].size if mine else 0)
+            if not mine:
+                b.pend = pend
+            taken.add(i)
+        self.free = [i for i in self.free if i not in taken]
+
+
+def burst_pool(ch: Channel) -> BurstPool:
+    """The channel's :class:`BurstPool` (made on first use)."""
+    pool: BurstPool | None = ch.__dict__.get("_burst_pool")
+    if pool is None or pool.n_agents != ch.n_agents:
+        pool = ch._burst_pool = BurstPool(ch.n_agents)  # type: ignore[attr-defined]
+    return pool
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,11 +370,9 @@ class _Links:
         self.links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self.rows: tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]] | None = None
 
-    def of(self, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(receivers in range ascending, their distances, the out-of-range mask or None if there is none)."""
-        link = self.links.get(s)
-        if link is not None:
-            return link
+    def all_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]]:
+        """(A, A) distances, receivers in range and out of range of every sender, and whether each has any of
+        the latter (computed on first use)."""
         if self.rows is None:
             ch = self.ch
             dist_all = np.where(ch._pos_known[:, None], ch._dist, np.inf)
@@ -252,7 +380,14 @@ class _Links:
             in_all = rx_all & (dist_all <= ch.cfg.comm_range_m)
             oor_all = rx_all & ~in_all
             self.rows = dist_all, in_all, oor_all, oor_all.any(axis=1).tolist()
-        dist_all, in_all, oor_all, oor_any = self.rows
+        return self.rows
+
+    def of(self, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(receivers in range ascending, their distances, the out-of-range mask or None if there is none)."""
+        link = self.links.get(s)
+        if link is not None:
+            return link
+        dist_all, in_all, oor_all, oor_any = self.all_rows()
         dst_s = np.flatnonzero(in_all[s])
         link = self.links[s] = (dst_s, dist_all[s][dst_s], oor_all[s] if oor_any[s] else None)
         return link
@@ -500,6 +635,11 @@ def deliver_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     out: list[PayloadDelivery] = []
     links = _Links(ch, present)
     kernels = scheduler_kernels()
+    pool = _pool_of(ch, links, kernels)
+    if pool is not None:
+        _settle_pool(ch, pool, now, links, out, kernels)  # type: ignore[arg-type]
+        _forget_done(ch)
+        return out
     work = None if kernels is None else np.empty(3 * ch.n_agents, np.int64)
     for b in ch._bursts:
         spec = _decide(ch, b, now, links, kernels)
@@ -510,6 +650,12 @@ def deliver_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             frag, dst, lost, radio = spec
             _arrive(ch, b, frag, dst, lost, now, radio)
         _collect(ch, b, now, present, out, kernels)
+    _forget_done(ch)
+    return out
+
+
+def _forget_done(ch: Channel) -> None:
+    """Drop the finished bursts from the channel's list."""
     keep = []
     for b in ch._bursts:
         if not b.done:
@@ -519,7 +665,64 @@ def deliver_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
             # kept the channel on its vectorized scheduler; the flag keeps that choice (same results, bit for bit).
             ch._vector_sticky = True
     ch._bursts = keep
-    return out
+
+
+def _pool_of(ch: Channel, links: _Links, kernels: ModuleType | None) -> BurstPool | None:
+    """The channel's pool when one compiled pass can settle every burst (:func:`_settle_pool`): numba, no loss
+    model or radio drawing between the bursts, every burst in the pool, its pending arrivals in the pool's
+    buffers. Else None (burst after burst)."""
+    pool: BurstPool | None = ch.__dict__.get("_burst_pool")
+    if kernels is None or pool is None or links.lossy_model or links.radio is not None:
+        return None
+    pf = pool.pf
+    for b in ch._bursts:
+        if not pool.holds(b) or (b.pend[0].size and b.pend[0].base is not pf):
+            return None
+    return pool
+
+
+def _settle_pool(
+    ch: Channel, pool: BurstPool, now: float, links: _Links, out: list[PayloadDelivery], kernels: ModuleType
+) -> None:
+    """What :func:`_decide` then :func:`_settle` do burst after burst, for every burst of ``pool`` in two compiled
+    calls (:func:`refpts_env.comm._scheduler_kernels.frontiers` and ``settle_pool``): the same frontiers,
+    out-of-range counts, draws (the latency draws of all bursts in one call: the same stream, in the same order;
+    nothing else draws here), states, counters, pending arrivals and deliveries."""
+    bs = ch._bursts
+    A, k_ = ch.n_agents, kernels
+    bi = np.array([(b.off, b.resolved, b.cursor, b.n_keep, b.src, b.n_open, b.pend[0].size) for b in bs], np.int64)
+    meas = np.array([b.measured_at for b in bs], np.float64)
+    _, in_all, oor_all, _ = links.all_rows()
+    fr = np.empty((len(bs), 4), np.int64)
+    total, n_draws = k_.frontiers(
+        bi, meas, pool.tx_end, pool.discarded, now, in_all, oor_all, ch._c_oor, links.lat, float(ch._jitter_max),
+        links.max_age, np.empty(_SMALL_BLOCK, np.int64), fr,
+    )  # fmt: skip
+    mode, draws = _latency_draws(ch, n_draws, False, kernels)  # (rng.random(0) draws nothing)
+    ret = np.empty(total * A, bool)
+    bo = np.empty((len(bs), 4), np.int64)
+    out_d, out_nb = np.empty(len(bs) * A, np.int64), np.empty(len(bs) * A, np.int64)
+    n_out = k_.settle_pool(
+        bi, meas, fr, pool.tx_end, pool.discarded, pool.state, pool.pf, pool.pd, pool.pt, pool.sizes, now, in_all,
+        links.lat, links.js, draws, mode, links.max_age, ch._c_expired, ch._c_loss, ch._dist_bin, ch._c_tried,
+        ch._c_ok, links.present, ret, ch._c_deliv_p, ch._c_deliv_b, ch._newest_measured, bo, out_d, out_nb,
+    )  # fmt: skip
+    j = 0
+    dsts, nbs = out_d[:n_out].tolist(), out_nb[:n_out].tolist()
+    for b, (lo, n_pend), (k, *_), (n_open, n_pend2, n_sel, rp) in zip(
+        bs, bi[:, [k_.BI_RESOLVED, k_.BI_PEND]].tolist(), fr.tolist(), bo.tolist(), strict=True
+    ):
+        if k > lo:
+            b.resolved = k
+            b.whole = None
+        b.n_open = n_open
+        if n_pend2 != n_pend:
+            p0, p1, p2 = b.pbuf  # type: ignore[misc]
+            b.pend = (p0[:n_pend2], p1[:n_pend2], p2[:n_pend2])
+        for _ in range(n_sel):
+            d = dsts[j]
+            out.append(_delivery(b, d, ret[rp + d * k : rp + (d + 1) * k], nbs[j]))
+            j += 1
 
 
 def _settle(
@@ -556,7 +759,7 @@ def _settle(
         if buf is None:
             cap = b.n_keep * A  # a (fragment, receiver) pair is pending once at most
             buf = b.pbuf = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap))
-        if n_pend and pf.base is not buf[0]:  # (left by the other code paths: copied in)
+        if n_pend and pf.base is not _owner(buf[0]):  # (left by the other code paths: copied in)
             buf[0][:n_pend], buf[1][:n_pend], buf[2][:n_pend] = pf, pd, pt
             moved = True
         pf, pd, pt = buf
@@ -658,4 +861,4 @@ def _collect(
         _hand_over(ch, b, dst, ret[:, dst], k, nbytes[dst], out)
 
 
-__all__ = ["Burst", "PayloadDelivery", "deliver_bursts", "new_burst"]
+__all__ = ["Burst", "BurstPool", "PayloadDelivery", "burst_pool", "deliver_bursts", "new_burst"]

@@ -67,7 +67,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from refpts_env.comm.bursts import Burst, PayloadDelivery, deliver_bursts, new_burst
+from refpts_env.comm.bursts import Burst, PayloadDelivery, burst_pool, deliver_bursts, new_burst
 from refpts_env.comm.channel_config import (
     _TRUNC_SIGMAS,
     DROP_CAUSES,
@@ -254,7 +254,7 @@ class Channel:
             cfg = self.cfg
             limit_b = min(cfg.queue_limit_bytes, cfg.queue_limit_s * cfg.capacity_bps / 8.0)
             keep = min(n, payload.fragments_within(limit_b, cfg.overhead_bytes) + 1)
-            b = new_burst(src, pid, payload, float(measured_at), now, self._seq, self.n_agents, keep)
+            b = new_burst(src, pid, payload, float(measured_at), now, self._seq, self.n_agents, keep, burst_pool(self))
             self._seq += n
             self._queues[src].append(b)  # type: ignore[arg-type]
             self._bursts.append(b)
