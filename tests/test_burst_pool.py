@@ -166,3 +166,38 @@ def test_compiled_frontiers_equal_decide_and_span(seed: int) -> None:
         want_draws += n * R if spec and not in_time else 0
     assert total == sum(int(fr[i, 0]) for i in range(len(bs))) and n_draws == want_draws
     assert c_oor.tolist() == want_oor.tolist()
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_gather_equals_the_python_rows(seed: int) -> None:
+    """``scheduler._rows`` over queues of pooled bursts (``_scheduler_kernels.gather``) gathers the rows, values and
+    items the Python loop gathers: random queues with discarded fragments (none, some, all), emptied bursts and
+    caps of 0 rows to all of them."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import scheduler
+
+    rng = np.random.default_rng(seed)
+    A = int(rng.integers(2, 5))
+    ch = Channel(ChannelConfig(capacity_bps=1e5, queue_limit_s=1e3), A, np.random.default_rng(seed))
+    for s in range(A):
+        for _ in range(int(rng.integers(0, 4))):
+            ch.send_payload(0.0, s, _payload(int(rng.integers(1, 60)), rng), measured_at=0.0)
+    for q in ch._queues:
+        for b in q:
+            gone = rng.random(b.n_keep) < rng.choice([0.0, 0.2, 1.0])
+            b.discarded[b.cursor : b.end] |= gone[b.cursor : b.end]
+            b.cursor = int(rng.integers(b.cursor, b.end + 1)) if rng.random() < 0.2 else b.cursor
+    stations = tuple(range(A))
+    for cap in (None, 0, 1, 3, 17, 10_000):
+        got = scheduler._rows_pooled(ch, stations, cap)
+        if not any(b.has_waiting for q in ch._queues for b in q) or cap == 0:
+            assert got is None  # no row: the Python gathering's own answer
+            continue
+        want = scheduler._gather(ch, stations, cap)
+        assert got is not None
+        assert [id(x) for x in got.items] == [id(x) for x in want.items]
+        for name in ("st", "air", "off", "meas", "item", "frag"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert (a.dtype, a.tobytes()) == (b.dtype, b.tobytes()), name
+    ch.send(0.0, 0, [b"x" * 10], 0.0)  # a packet queued: the Python gathering
+    assert scheduler._rows_pooled(ch, stations, None) is None

@@ -27,7 +27,8 @@ counts). The latency draws stay in numpy (the same random stream), and so does a
 of them: :func:`arrive` computes only the uniform latency's ``latency_s + jitter_s * u``. :func:`frontier`
 and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce_limit``'s tail bisection.
 :func:`frontiers` and :func:`settle_pool` do ``_decide`` and :func:`settle` for every burst of a
-``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order.
+``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order;
+:func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts.
 """
 
 from __future__ import annotations
@@ -633,3 +634,53 @@ def settle_pool(
             out_nb[n_out] = work[a + d]
             n_out += 1
     return n_out
+
+
+@njit(cache=True, error_model="numpy")
+def gather(q_st, q_c, q_e, q_off, q_offered, q_meas, cap, discarded, sizes, o):  # pragma: no cover - compiled
+    """``scheduler._rows``' gathering over queues of pooled bursts only: entry ``q`` (station ``q_st[q]``, in queue
+    order, stations one after the other) is a burst at pool offset ``q_off[q]`` waiting in ``[q_c[q], q_e[q])``
+    less its ``discarded`` fragments. Per station, entry after entry, the first ``cap - got`` waiting fragments
+    (all with ``cap < 0``) while ``got < cap`` (``got``: the station's rows so far); an entry with none is skipped.
+    Returns the rows' station, on-air size (``sizes + o`` as a float), offer and measurement times, item number and
+    fragment, and each entry's item number (-1: none of its rows)."""
+    n_q = q_st.size
+    total = 0
+    for q in range(n_q):
+        total += q_e[q] - q_c[q] if q_e[q] > q_c[q] else 0
+    st = np.empty(total, np.int64)
+    air = np.empty(total)
+    off = np.empty(total)
+    meas = np.empty(total)
+    item = np.empty(total, np.int64)
+    frag = np.empty(total, np.int64)
+    q_item = np.full(n_q, -1, np.int64)
+    m = 0
+    n_items = 0
+    got = 0
+    prev = -1
+    for q in range(n_q):
+        s = q_st[q]
+        if s != prev:
+            prev, got = s, 0
+        if cap >= 0 and cap - got <= 0:
+            continue
+        b = q_off[q]
+        m0 = m
+        for f in range(q_c[q], q_e[q]):
+            if cap >= 0 and m - m0 >= cap - got:
+                break
+            if discarded[b + f]:
+                continue
+            st[m] = s
+            air[m] = float(sizes[b + f] + o)
+            off[m] = q_offered[q]
+            meas[m] = q_meas[q]
+            item[m] = n_items
+            frag[m] = f
+            m += 1
+        if m > m0:
+            q_item[q] = n_items
+            n_items += 1
+            got += m - m0
+    return st[:m], air[:m], off[:m], meas[:m], item[:m], frag[:m], q_item

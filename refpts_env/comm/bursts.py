@@ -672,7 +672,7 @@ def _pool_of(ch: Channel, links: _Links, kernels: ModuleType | None) -> BurstPoo
     model or radio drawing between the bursts, every burst in the pool, its pending arrivals in the pool's
     buffers. Else None (burst after burst)."""
     pool: BurstPool | None = ch.__dict__.get("_burst_pool")
-    if kernels is None or pool is None or links.lossy_model or links.radio is not None:
+    if kernels is None or pool is None or not pool.owners or links.lossy_model or links.radio is not None:
         return None
     pf = pool.pf
     for b in ch._bursts:

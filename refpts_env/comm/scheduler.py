@@ -10,7 +10,8 @@ segment ends where a row offered later becomes ready. Rows that cannot arrive wi
 discarded at the head without airtime, as the per-packet loop does; rows that surely cannot (a whole
 message that is already too old, or the rest of a message once one of its rows is) are discarded
 together. With numba the walk over a segment's rows is compiled (:mod:`refpts_env.comm._scheduler_kernels`,
-from ``_COMPILED_MIN_ROWS`` rows; the same rows and floats as the Python walk). :func:`advance_loop` is the
+from ``_COMPILED_MIN_ROWS`` rows; the same rows and floats as the Python walk), and so is the gathering of the
+rows when every queued item is a burst of the channel's pool (:func:`_rows_pooled`). :func:`advance_loop` is the
 per-row loop, used with DCC gaps. :func:`enforce_limit` is the
 stalest-first backlog limit with bursts losing their tail.
 """
@@ -26,7 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from refpts_env.comm.bursts import Burst
+from refpts_env.comm.bursts import Burst, BurstPool
 from refpts_env.kernels import scheduler_kernels
 
 #: Smallest service time, relative to the clock, for which the row-by-row walk of :func:`_serve` runs.
@@ -121,7 +122,6 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
 def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tuple[_Rows | None, float]:
     """The rows that could start by ``t`` (at most as many per station as fit), and the start of the medium."""
     cfg = ch.cfg
-    o = cfg.overhead_bytes
     while True:
         heads, min_air = _heads(ch, stations)
         if not heads:
@@ -133,6 +133,12 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
             break
     svc_min = min_air * 8.0 / cfg.capacity_bps * float(_min(ch._stretch())) + cfg.phy_preamble_s
     cap = None if svc_min <= 0.0 else int((t - start0) / svc_min) + 2
+    return _rows_pooled(ch, stations, cap) or _gather(ch, stations, cap), start0
+
+
+def _gather(ch: Channel, stations: tuple[int, ...], cap: int | None) -> _Rows:
+    """The waiting rows of the stations' queues, at most ``cap`` per station (all: None), in :class:`_Rows`."""
+    o = ch.cfg.overhead_bytes
     items: list[object] = []
     scal: list[tuple[int, float, float, int]] = []
     counts: list[int] = []
@@ -176,18 +182,46 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
     cols = np.repeat(np.array(scal, np.float64).T, counts, axis=1)
     ints = cols[::3].astype(np.int64)  # the station and item rows
     one = len(frags) == 1
-    return (
-        _Rows(
-            items,
-            ints[0],
-            airs[0] if one else np.concatenate(airs),  # float64 already (integers: exact)
-            cols[1],
-            cols[2],
-            ints[1],
-            frags[0] if one else np.concatenate(frags),
-        ),
-        start0,
+    return _Rows(
+        items,
+        ints[0],
+        airs[0] if one else np.concatenate(airs),  # float64 already (integers: exact)
+        cols[1],
+        cols[2],
+        ints[1],
+        frags[0] if one else np.concatenate(frags),
     )
+
+
+def _rows_pooled(ch: Channel, stations: tuple[int, ...], cap: int | None) -> _Rows | None:
+    """:func:`_rows`' gathering in one compiled call (:func:`refpts_env.comm._scheduler_kernels.gather`) when every
+    queued item is a burst of the channel's pool: the same rows, in the same order, with the same values. None
+    otherwise (or without numba, or if no row is found), for the Python gathering."""
+    kernels = scheduler_kernels()
+    pool: BurstPool | None = ch.__dict__.get("_burst_pool")
+    if kernels is None or pool is None or not pool.owners:  # (no pooled burst alive)
+        return None
+    entries: list[Burst] = []
+    ints: list[tuple[int, int, int, int]] = []
+    floats: list[tuple[float, float]] = []
+    for s in stations:
+        for it in ch._queues[s]:
+            if not isinstance(it, Burst) or not pool.holds(it):
+                return None
+            entries.append(it)
+            ints.append((s, it.cursor, it.end, it.off))
+            floats.append((it.offered_at, it.measured_at))
+    if not entries:
+        return None
+    qi, qf = np.array(ints, np.int64).T, np.array(floats, np.float64).T
+    st, air, off, meas, item, frag, q_item = kernels.gather(
+        qi[0], qi[1], qi[2], qi[3], qf[0], qf[1], -1 if cap is None else cap, pool.discarded, pool.sizes,
+        ch.cfg.overhead_bytes,
+    )  # fmt: skip
+    if st.size == 0:
+        return None
+    items: list[object] = [entries[q] for q, i in enumerate(q_item.tolist()) if i >= 0]
+    return _Rows(items, st, air, off, meas, item, frag)
 
 
 def _advance_instant(ch: Channel, t: float) -> None:
