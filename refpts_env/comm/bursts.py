@@ -163,19 +163,18 @@ def new_burst(
     contents."""
     b = object.__new__(Burst)
     n = n_keep
+    own = pool is None or not 0 < n <= _SMALL_BLOCK  # arrays of its own (else the pool's, set by place)
     b.__dict__.update(
         src=src, pid=pid, payload=payload, measured_at=measured_at, offered_at=offered_at, seq=seq,
         n_agents=n_agents, n_keep=n_keep, cursor=0, end=n, resolved=0, n_open=0,
-        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1], tx_end=None,
-        discarded=None, state=None, pend=None, whole=None, pbuf=None, off=-1,
+        min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1],
+        tx_end=_unsent(n) if own else None, discarded=np.zeros(n, bool) if own else None,
+        state=np.zeros((n, n_agents), np.int8, order="F") if own else None,
+        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)) if own else None, whole=None, pbuf=None,
+        off=-1,
     )  # fmt: skip
-    if pool is not None and 0 < n <= _SMALL_BLOCK:
-        pool.place(b)
-    else:
-        b.__dict__.update(
-            tx_end=_unsent(n), discarded=np.zeros(n, bool), state=np.zeros((n, n_agents), np.int8, order="F"),
-            pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)),
-        )  # fmt: skip
+    if not own:
+        pool.place(b)  # type: ignore[union-attr]
     return b
 
 
