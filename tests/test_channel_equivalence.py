@@ -427,15 +427,18 @@ def test_compiled_commit_equals_the_python_commit(seed: int) -> None:
 
 
 def test_new_burst_has_the_constructors_state() -> None:
-    """bursts.new_burst (one dict update) holds what the dataclass constructor and __post_init__ set."""
+    """bursts.new_burst (one dict update) holds what the dataclass constructor and __post_init__ set (two of the
+    defaults through the class)."""
     from refpts_env.comm.bursts import new_burst
 
     for n_keep in (0, 1, 5):
         pay = _payload(5, np.random.default_rng(n_keep))
         ref, fast = Burst(2, 9, pay, 0.25, 0.3, 4, 3, n_keep), new_burst(2, 9, pay, 0.25, 0.3, 4, 3, n_keep)
-        assert list(vars(fast)) == list(vars(ref))
+        # pbuf and off stay class defaults (a smaller instance dict); read through the class, they are the same.
+        lean = ("pbuf", "off")
+        assert list(vars(fast)) == [k for k in vars(ref) if k not in lean]
         for k, v in vars(ref).items():
-            w = vars(fast)[k]
+            w = getattr(fast, k)
             if isinstance(v, tuple):
                 assert [(x.dtype, x.shape) for x in w] == [(x.dtype, x.shape) for x in v]
             elif isinstance(v, np.ndarray):

@@ -160,7 +160,10 @@ def new_burst(
     one dict update, without the field defaults (seven arrays) that ``__post_init__`` replaces at once.
 
     With a ``pool`` (of ``n_agents`` receivers) a small burst's arrays are views of it instead, with the same
-    contents."""
+    contents.
+
+    ``pbuf`` and ``off`` keep their class defaults (None, -1) until set: with them in the dict (21 keys) every
+    burst's attribute reads measurably slower (case4 replay ~+5 %)."""
     b = object.__new__(Burst)
     n = n_keep
     own = pool is None or not 0 < n <= _SMALL_BLOCK  # arrays of its own (else the pool's, set by place)
@@ -170,8 +173,7 @@ def new_burst(
         min_size=payload.min_size(n) if n else 0, cum=payload.prefix_bytes()[: n + 1],
         tx_end=_unsent(n) if own else None, discarded=np.zeros(n, bool) if own else None,
         state=np.zeros((n, n_agents), np.int8, order="F") if own else None,
-        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)) if own else None, whole=None, pbuf=None,
-        off=-1,
+        pend=(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)) if own else None, whole=None,
     )  # fmt: skip
     if not own:
         pool.place(b)  # type: ignore[union-attr]
