@@ -201,3 +201,39 @@ def test_compiled_gather_equals_the_python_rows(seed: int) -> None:
             assert (a.dtype, a.tobytes()) == (b.dtype, b.tobytes()), name
     ch.send(0.0, 0, [b"x" * 10], 0.0)  # a packet queued: the Python gathering
     assert scheduler._rows_pooled(ch, stations, None) is None
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_queue_kinds_equal_the_python_table(seed: int) -> None:
+    """``scheduler._QueueTable`` over pooled bursts (kinds by ``_scheduler_kernels.queue_kinds``) holds what the
+    Python scan gives: random queues with no, some and every waiting fragment discarded, emptied and untouched
+    bursts, empty queues; and the kinds depend on the waiting fragments only."""
+    pytest.importorskip("numba")
+    from refpts_env.comm import scheduler
+    from refpts_env.kernels import scheduler_kernels
+
+    rng = np.random.default_rng(seed)
+    A = int(rng.integers(2, 5))
+    ch = Channel(ChannelConfig(capacity_bps=1e5, queue_limit_s=1e3), A, np.random.default_rng(seed))
+    for s in range(A):
+        for _ in range(int(rng.integers(0, 4))):
+            ch.send_payload(0.0, s, _payload(int(rng.integers(1, 60)), rng), measured_at=0.0)
+    for q in ch._queues:
+        for b in q:
+            gone = rng.random(b.n_keep) < rng.choice([0.0, 0.2, 1.0])
+            b.discarded[gone] = True  # (before the cursor too: those must not count)
+            b.cursor = int(rng.integers(0, b.end + 1)) if rng.random() < 0.5 else b.cursor
+    stations = tuple(range(A))
+    bursts.burst_pool(ch)  # (what r.pooled implies, even when nothing was sent)
+    queued = [b for q in ch._queues for b in q]
+    some = [b for b in queued if rng.random() < 0.5]  # the gathered items (the others read as -1)
+    empty = np.zeros(0, np.int64)
+    kernels = scheduler_kernels()
+    got, want = (
+        scheduler._QueueTable(ch, stations, scheduler._Rows(some, *[empty] * 6, pooled), kernels)
+        for pooled in (True, False)
+    )
+    assert [id(x) for x in got.entries] == [id(x) for x in want.entries]
+    for name in ("item", "meas", "kind", "min_air", "c", "e", "lo", "hi"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert (a.dtype, a.tobytes()) == (b.dtype, b.tobytes()), name

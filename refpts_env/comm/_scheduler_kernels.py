@@ -28,7 +28,8 @@ of them: :func:`arrive` computes only the uniform latency's ``latency_s + jitter
 and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce_limit``'s tail bisection.
 :func:`frontiers` and :func:`settle_pool` do ``_decide`` and :func:`settle` for every burst of a
 ``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order;
-:func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts.
+:func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts, :func:`queue_kinds` the kinds of
+their entries for ``scheduler._QueueTable``.
 """
 
 from __future__ import annotations
@@ -419,6 +420,20 @@ def commit(
 
 #: Kinds of the queue entries :func:`walk_discarding` reads.
 Q_OTHER, Q_CLEAN, Q_GONE = 0, 1, 2
+
+
+@njit(cache=True)
+def queue_kinds(q_off, q_c, q_e, discarded, kind):  # pragma: no cover - compiled
+    """``scheduler._QueueTable``'s kinds of queue entries that are all pooled bursts (entry ``q`` at pool offset
+    ``q_off[q]``, waiting in ``[q_c[q], q_e[q])``): Q_GONE if nothing waits or every waiting fragment is
+    ``discarded``, Q_CLEAN if none is, else Q_OTHER."""
+    for q in range(q_off.size):
+        c, e, o = q_c[q], q_e[q], q_off[q]
+        n_d = 0
+        for f in range(c, e):
+            if discarded[o + f]:
+                n_d += 1
+        kind[q] = Q_GONE if n_d == e - c or c >= e else Q_CLEAN if n_d == 0 else Q_OTHER
 
 
 @njit(cache=True, error_model="numpy")

@@ -50,6 +50,9 @@ class _Rows:
     meas: np.ndarray
     item: np.ndarray
     frag: np.ndarray
+    #: Whether every queued item was a burst of the channel's pool when the rows were gathered (still so while
+    #: they are served: serving only removes items).
+    pooled: bool = False
 
 
 #: The reductions of ``ndarray.any``, ``ndarray.all`` and ``ndarray.min`` without their Python-level wrappers (same
@@ -221,7 +224,7 @@ def _rows_pooled(ch: Channel, stations: tuple[int, ...], cap: int | None) -> _Ro
     if st.size == 0:
         return None
     items: list[object] = [entries[q] for q, i in enumerate(q_item.tolist()) if i >= 0]
-    return _Rows(items, st, air, off, meas, item, frag)
+    return _Rows(items, st, air, off, meas, item, frag, True)
 
 
 def _advance_instant(ch: Channel, t: float) -> None:
@@ -481,7 +484,11 @@ def _walk_work(ch: Channel, n: int, n_items: int) -> _WalkWork:
 
 class _QueueTable:
     """The queues of one server's stations as :func:`refpts_env.comm._scheduler_kernels.walk_discarding` reads
-    them (entries of station ``s`` at ``lo[s]:hi[s]``, in queue order), and the discards it logs."""
+    them (entries of station ``s`` at ``lo[s]:hi[s]``, in queue order), and the discards it logs.
+
+    Over pooled bursts (``r.pooled``) the entries' kinds come from one compiled scan of the pool's ``discarded``
+    (:func:`refpts_env.comm._scheduler_kernels.queue_kinds`) instead of two reductions per burst: the same kinds.
+    """
 
     def __init__(self, ch: Channel, stations: tuple[int, ...], r: _Rows, kernels: ModuleType) -> None:
         o = ch.cfg.overhead_bytes
@@ -491,6 +498,8 @@ class _QueueTable:
         lo, hi = [0] * ch.n_agents, [0] * ch.n_agents
         q_other, q_clean, q_gone = kernels.Q_OTHER, kernels.Q_CLEAN, kernels.Q_GONE
         pay0, min_air0 = None, 0  # the last payload seen and its smallest on-air size (bursts mostly share one)
+        pool: BurstPool | None = ch._burst_pool if r.pooled else None  # type: ignore[attr-defined]
+        q_off: list[int] = []  # (pooled) each entry's offset in the pool
         for s in stations:
             lo[s] = len(item)
             for it in ch._queues[s]:
@@ -505,8 +514,10 @@ class _QueueTable:
                         pay0 = it.payload
                         min_air0 = pay0.size_range()[0] + o
                     min_air.append(min_air0)
+                    if pool is not None:
+                        q_off.append(it.off)
                     # has_waiting and the discard scan in one: gone if nothing waits, or every waiting one is discarded.
-                    if c >= e:
+                    elif c >= e:
                         kind.append(q_gone)
                     else:
                         d = it.discarded[c:e]
@@ -519,9 +530,14 @@ class _QueueTable:
                     kind.append(q_other)
             hi[s] = len(item)
         n_q = len(item)
-        self.item, self.kind = np.array(item, np.int64), np.array(kind, np.int64)
+        self.item = np.array(item, np.int64)
         self.meas, self.min_air = np.array(meas, np.float64), np.array(min_air, np.float64)
         self.c, self.e = np.array(c_l, np.int64), np.array(e_l, np.int64)
+        if pool is None:
+            self.kind = np.array(kind, np.int64)
+        else:
+            self.kind = np.empty(n_q, np.int64)
+            kernels.queue_kinds(np.array(q_off, np.int64), self.c, self.e, pool.discarded, self.kind)
         self.lo, self.hi = np.array(lo, np.int64), np.array(hi, np.int64)
         self.log_q, self.log_a = np.empty(n_q, np.int64), np.empty(n_q, np.int64)
 
