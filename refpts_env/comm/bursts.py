@@ -344,6 +344,20 @@ def _delivery(b: Burst, dst: int, head: np.ndarray, new_bytes: int) -> PayloadDe
     return d
 
 
+def _deliveries(
+    b: Burst, dsts: list[int], nbs: list[int], ret: np.ndarray, rp: int, k: int, out: list[PayloadDelivery]
+) -> None:
+    """:func:`_delivery` for each receiver ``dsts[i]`` of ``b`` (``nbs[i]`` new bytes, head ``ret[rp + d k : rp +
+    (d + 1) k]``), appended to ``out``: one field dict, the burst's fields read once, copied into each record."""
+    new = object.__new__
+    fields = {"src": b.src, "dst": 0, "pid": b.pid, "payload": b.payload, "measured_at": b.measured_at}
+    for d, nb in zip(dsts, nbs, strict=True):
+        fields["dst"], fields["head"], fields["new_bytes"] = d, ret[rp + d * k : rp + (d + 1) * k], nb
+        rec = new(PayloadDelivery)
+        rec.__dict__.update(fields)
+        out.append(rec)
+
+
 # ---------------------------------------------------------------------------------------- reception
 
 
@@ -691,7 +705,8 @@ def _settle_pool(
     nothing else draws here), states, counters, pending arrivals and deliveries."""
     bs = ch._bursts
     A, k_ = ch.n_agents, kernels
-    bi = np.array([(b.off, b.resolved, b.cursor, b.n_keep, b.src, b.n_open, b.pend[0].size) for b in bs], np.int64)
+    rows = [(b.off, b.resolved, b.cursor, b.n_keep, b.src, b.n_open, b.pend[0].size) for b in bs]
+    bi = np.array(rows, np.int64)
     meas = np.array([b.measured_at for b in bs], np.float64)
     _, in_all, oor_all, _ = links.all_rows()
     fr = np.empty((len(bs), 4), np.int64)
@@ -710,9 +725,9 @@ def _settle_pool(
     )  # fmt: skip
     j = 0
     dsts, nbs = out_d[:n_out].tolist(), out_nb[:n_out].tolist()
-    for b, (lo, n_pend), (k, *_), (n_open, n_pend2, n_sel, rp) in zip(
-        bs, bi[:, [k_.BI_RESOLVED, k_.BI_PEND]].tolist(), fr.tolist(), bo.tolist(), strict=True
-    ):
+    i_lo, i_pend = k_.BI_RESOLVED, k_.BI_PEND  # (read from the Python rows: no fancy index of bi)
+    for b, row, (k, *_), (n_open, n_pend2, n_sel, rp) in zip(bs, rows, fr.tolist(), bo.tolist(), strict=True):
+        lo, n_pend = row[i_lo], row[i_pend]
         if k > lo:
             b.resolved = k
             b.whole = None
@@ -720,10 +735,9 @@ def _settle_pool(
         if n_pend2 != n_pend:
             p0, p1, p2 = b.pbuf  # type: ignore[misc]
             b.pend = (p0[:n_pend2], p1[:n_pend2], p2[:n_pend2])
-        for _ in range(n_sel):
-            d = dsts[j]
-            out.append(_delivery(b, d, ret[rp + d * k : rp + (d + 1) * k], nbs[j]))
-            j += 1
+        if n_sel:
+            _deliveries(b, dsts[j : j + n_sel], nbs[j : j + n_sel], ret, rp, k, out)
+            j += n_sel
 
 
 def _settle(
