@@ -11,7 +11,7 @@ The cost of security alone (per packet and per frame) is ``benchmarks/security.p
 ``encode_decode_20_us``: encode a 20-object compact position + velocity + size message and take it in
 through a :class:`Receiver` (``accept_many``, clock and replay window on), best of ``--repeat`` means of 50
 calls, in microseconds. ``--baseline PYTHON`` runs that figure alternately in this interpreter and in
-``PYTHON`` (e.g. a venv with another commit installed: ``/work/venv/bin/python``), ``--rounds`` times each,
+``PYTHON`` (e.g. a venv with another commit installed: ``../other-venv/bin/python``), ``--rounds`` times each,
 and prints the best of each and their ratio (A/B on a loaded machine). ``--numpy`` switches the compiled
 record kernels off (the layouts' numpy path, as without numba: the same bytes, slower).
 """

@@ -22,7 +22,7 @@ checkout's venv, which imports the unchanged code) alternately with this one, ``
 and prints both columns and their ratio (best over the rounds of each side). Run it from outside
 the repository so that each interpreter imports its own installed ``refpts_env``::
 
-    cd /tmp && python /path/to/benchmarks/glue.py --compare /work/venv/bin/python
+    cd /tmp && python /path/to/benchmarks/glue.py --compare ../other-venv/bin/python
 
 Run: ``python benchmarks/glue.py [--frames 150] [--repeats 5] [--compare PYTHON] [--rounds 3] [--json]``
 """

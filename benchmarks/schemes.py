@@ -11,7 +11,7 @@ ratio (the target: channel under a tenth of the rest; each row says whether it i
 channel's construction) into ``DIR``; ``--replay DIR [--repeats N]`` replays those calls on a fresh channel
 and prints its CPU milliseconds per frame (best of N) and a digest of everything the channel returned. The
 replay imports whichever ``refpts_env`` the interpreter has, so the same traces time two versions of the
-channel, apart from the rest of the frame and its noise (``/work/venv/bin/python benchmarks/schemes.py
+channel, apart from the rest of the frame and its noise (``OTHER_VENV/bin/python benchmarks/schemes.py
 --replay DIR`` against this checkout's interpreter; record with the newer of the two, whose channel has
 every attribute the older one reads); equal digests say they computed the same.
 

@@ -335,19 +335,6 @@ def test_receiver_rejects_own_id_and_unknown_senders_without_raising() -> None:
 SCENARIOS = ("intersection", "highway", "merge", "occluded_stop")
 
 
-def _integrated() -> bool:
-    """Whether the pipeline builds each agent's credentials (/work/notes/security_pipeline.patch)."""
-    import refpts_env.pipeline
-
-    return hasattr(refpts_env.pipeline, "build_credentials")
-
-
-needs_integration = pytest.mark.skipif(
-    not _integrated(), reason="pipeline without build_credentials (apply /work/notes/security_pipeline.patch)"
-)
-
-
-@needs_integration
 @pytest.mark.parametrize("scheme", ["hmac", "ecdsa"])
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_auth_runs_on_every_scenario(make_env, scenario: str, scheme: str) -> None:
@@ -432,7 +419,6 @@ def _run(make_env, scheme: str, attack: bool, frames: int = 12) -> tuple[list, l
     return [fused, tracks], [counts["accepted"]]
 
 
-@needs_integration
 @pytest.mark.parametrize("scheme", ["none", "hmac", "ecdsa"])
 def test_injected_attacks_rejected_and_counted_honest_traffic_unaffected(make_env, scheme: str) -> None:
     clean, acc_clean = _run(make_env, scheme, attack=False)
@@ -444,7 +430,6 @@ def test_injected_attacks_rejected_and_counted_honest_traffic_unaffected(make_en
                 assert (x is None and y is None) or np.array_equal(x, y)
 
 
-@needs_integration
 def test_ecdsa_bytes_on_the_channel_include_the_trailer(make_env) -> None:
     sent: list[list[int]] = [[], []]
     for k, codec in enumerate(({}, {"auth": True, "auth_scheme": "ecdsa"})):
@@ -467,7 +452,6 @@ def test_ecdsa_bytes_on_the_channel_include_the_trailer(make_env) -> None:
     assert set(extra) == {82, 190} and extra.count(190) == 3
 
 
-@needs_integration
 def test_hmac_auth_changes_bytes_not_what_the_env_computes(make_env) -> None:
     """Authentication changes what is on the air (bytes), not what the env computes from honest traffic."""
     obs = []
