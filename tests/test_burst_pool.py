@@ -168,6 +168,17 @@ def test_compiled_frontiers_equal_decide_and_span(seed: int) -> None:
     assert c_oor.tolist() == want_oor.tolist()
 
 
+def _queued_channel(seed: int) -> tuple[np.random.Generator, int, Channel]:
+    """A channel of 2-4 agents, each with 0-3 pooled bursts of 1-59 fragments queued (nothing sent yet)."""
+    rng = np.random.default_rng(seed)
+    A = int(rng.integers(2, 5))
+    ch = Channel(ChannelConfig(capacity_bps=1e5, queue_limit_s=1e3), A, np.random.default_rng(seed))
+    for s in range(A):
+        for _ in range(int(rng.integers(0, 4))):
+            ch.send_payload(0.0, s, _payload(int(rng.integers(1, 60)), rng), measured_at=0.0)
+    return rng, A, ch
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_compiled_gather_equals_the_python_rows(seed: int) -> None:
     """``scheduler._rows`` over queues of pooled bursts (``_scheduler_kernels.gather``) gathers the rows, values and
@@ -176,12 +187,7 @@ def test_compiled_gather_equals_the_python_rows(seed: int) -> None:
     pytest.importorskip("numba")
     from refpts_env.comm import scheduler
 
-    rng = np.random.default_rng(seed)
-    A = int(rng.integers(2, 5))
-    ch = Channel(ChannelConfig(capacity_bps=1e5, queue_limit_s=1e3), A, np.random.default_rng(seed))
-    for s in range(A):
-        for _ in range(int(rng.integers(0, 4))):
-            ch.send_payload(0.0, s, _payload(int(rng.integers(1, 60)), rng), measured_at=0.0)
+    rng, A, ch = _queued_channel(seed)
     for q in ch._queues:
         for b in q:
             gone = rng.random(b.n_keep) < rng.choice([0.0, 0.2, 1.0])
@@ -212,12 +218,7 @@ def test_compiled_queue_kinds_equal_the_python_table(seed: int) -> None:
     from refpts_env.comm import scheduler
     from refpts_env.kernels import scheduler_kernels
 
-    rng = np.random.default_rng(seed)
-    A = int(rng.integers(2, 5))
-    ch = Channel(ChannelConfig(capacity_bps=1e5, queue_limit_s=1e3), A, np.random.default_rng(seed))
-    for s in range(A):
-        for _ in range(int(rng.integers(0, 4))):
-            ch.send_payload(0.0, s, _payload(int(rng.integers(1, 60)), rng), measured_at=0.0)
+    rng, A, ch = _queued_channel(seed)
     for q in ch._queues:
         for b in q:
             gone = rng.random(b.n_keep) < rng.choice([0.0, 0.2, 1.0])

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_fusion_percall import _objects
 
 import refpts_env.fusion.prepare as prepare
 import refpts_env.fusion.refpts as refpts
@@ -76,19 +77,6 @@ def test_compiled_evidence_rows_equal_concat_and_origins() -> None:
         kinds["no_claim"] += int(np.isnan(origin).any())
         kinds["empty"] += m == 0
     assert all(v > 5 for v in kinds.values()), kinds
-
-
-def _objects(rng: np.random.Generator, n: int) -> ObjectSet:
-    return ObjectSet(
-        pos=np.column_stack([rng.uniform(-40, 40, (n, 2)), rng.uniform(-1, 1, n)]),
-        vel=rng.normal(0, 8, (n, 2)),
-        size=rng.uniform(1, 5, (n, 3)),
-        yaw=rng.uniform(-3, 3, n),
-        score=rng.uniform(0, 1, n),
-        cls=rng.integers(0, 3, n).astype(np.int16),
-        gt_id=rng.integers(0, 100, n),
-        age=rng.uniform(0, 0.2, n),
-    )
 
 
 def _bits(*arrays: np.ndarray) -> list[tuple[str, tuple[int, ...], bytes]]:
