@@ -37,6 +37,7 @@ from refpts_env.comm.receiver import DecodeCache, Receiver
 from refpts_env.comm.schemes import SizedScheme
 from refpts_env.comm.security import build_credentials
 from refpts_env.frame import AgentFrame, Decision, FrameRecord
+from refpts_env.frozen import frozen_record
 from refpts_env.fusion import ReceivedRefPts, RefPtsFusion, VisibleRegion
 from refpts_env.fusion.config import FUSION_METHODS, FusionConfig
 from refpts_env.fusion.plausibility import MotionCheckCache
@@ -354,10 +355,7 @@ class FramePipeline:
             if not inbox[j] or rx is None:  # a send-only agent's radio got them; nobody decodes them
                 continue
             # The receiver knows only what the packets say: the sender id comes from the header.
-            for msg in rx.accept_many(inbox[j], now=now):
-                received[j].append(
-                    ReceivedRefPts(msg.sender_id, msg.sender_pose, msg.timestamp, msg.fields, msg.objects)
-                )
+            received[j].extend(_received(msg) for msg in rx.accept_many(inbox[j], now=now))
         return in_time
 
     def _shared_views(
@@ -457,6 +455,19 @@ class FramePipeline:
         if due > 0:
             c["payload_delivered_frac"] = int(in_time[i]) / due
         return c
+
+
+def _received(msg: RefPtsMessage) -> ReceivedRefPts:
+    """``ReceivedRefPts(msg.sender_id, msg.sender_pose, msg.timestamp, msg.fields, msg.objects)``, built as
+    :func:`~refpts_env.frozen.frozen_record` (a frozen dataclass without ``__post_init__``: the same instance)."""
+    return frozen_record(
+        ReceivedRefPts,
+        sender=msg.sender_id,
+        sender_pose=msg.sender_pose,
+        measured_at=msg.timestamp,
+        fields=msg.fields,
+        objects=msg.objects,
+    )
 
 
 def _int_rows(m: np.ndarray) -> list[list[int]]:

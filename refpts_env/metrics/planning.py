@@ -363,6 +363,35 @@ class PlanningMetricsConfig:
             raise ConfigError(f"planning.horizons: {e}") from e
 
 
+class BoxReach:
+    """Frame by frame, whether a :class:`PlanningRecorder`'s summary can read that frame's ``others`` boxes.
+
+    The summary reads boxes only at the waypoint times ``t_p + dt`` of the frames ``t_p`` with a plan: those of
+    the frames from ``t_p`` up to the first frame at or after ``t_p + max(times)`` (within the lookup
+    tolerance; interpolation reads that frame and the one before it). A caller may pass ``others=None`` for
+    every other frame (not building the boxes): every metric stays the same. The latest plan's reach covers
+    the rest of every earlier one's.
+
+    Args:
+        times: the recorder's waypoint times (``PlanningMetricsConfig.times``, increasing).
+    """
+
+    def __init__(self, times: tuple[float, ...]) -> None:
+        self._span = float(times[-1])
+        self._start: float | None = None  # the latest plan's time while its reach is open
+
+    def needs(self, t: float, planned: bool) -> bool:
+        """Whether the frame at ``t`` (after every earlier frame; ``planned``: it carries a plan) needs boxes."""
+        if planned:
+            self._start = t
+        start = self._start
+        if start is None:
+            return False
+        if t >= (start + self._span) - _TOL:  # the last frame its longest waypoint reads (as _boxes_at finds it)
+            self._start = None
+        return True
+
+
 class PlanningRecorder:
     """Per-episode planning metrics: L2 vs the oracle plan, L2 vs the realized future, plan collisions.
 

@@ -36,7 +36,7 @@ from refpts_env.infos import fusion_counts
 from refpts_env.metrics.adversarial import GhostMetrics
 from refpts_env.metrics.comm import COMM_TOTALS, CommMetrics
 from refpts_env.metrics.detection import DetectionCounter
-from refpts_env.metrics.planning import Boxes, PlanningRecorder
+from refpts_env.metrics.planning import Boxes, BoxReach, PlanningRecorder
 from refpts_env.metrics.recorder_base import EgoRecorder, EpisodeSpec, Recorder, Summary, row_metrics
 from refpts_env.metrics.safety import SafetyRecorder, collision_partners, lead_ttc_from_world
 from refpts_env.metrics.tracking import FrameBoxes, TrackingRecorder, evaluate_tracking
@@ -277,6 +277,8 @@ class PlanningMetrics(EgoRecorder):
         self._rec = {i: PlanningRecorder(self.cfg.metrics.planning) for i in self.egos}
         self._planned: set[int] = set()
         self._prev: FrameRecord | None = None
+        # Per ego, which frames' boxes its summary can read (the others are not built).
+        self._reach = {i: BoxReach(self.cfg.metrics.planning.times) for i in self.egos}
 
     def observe(self, record: FrameRecord) -> None:
         prev, self._prev = self._prev, record
@@ -290,7 +292,7 @@ class PlanningMetrics(EgoRecorder):
                 continue
             if d.plan is not None or d.reference_plan is not None:
                 self._planned.add(i)
-            boxes = _others(prev, row)
+            boxes = _others(prev, row) if self._reach[i].needs(float(world.time), d.plan is not None) else None
             size = (float(world.size[row, 0]), float(world.size[row, 1]))
             self._rec[i].add_frame(world.time, d.plan, d.reference_plan, world.agent_pose(i), boxes, ego_size=size)
 
