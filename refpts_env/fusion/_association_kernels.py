@@ -9,10 +9,11 @@ Hungarian path's common cases in one kernel call instead of three and ~25 numpy 
 ``assign``'s input check (finite costs, indices in range) in one pass. :func:`pair_gate` is step 3's gate of
 the candidate pairs (:func:`~refpts_env.fusion.refpts.gate_pairs`, the numpy code's element operations in its
 order); :func:`gate_matching` gates and matches step 3's pairs in one call (:func:`pair_gate`, the senders'
-blocks of ego columns, :func:`few_matching`). :func:`motion_pairs` and :func:`motion_finish` are check (b) of
-:func:`~refpts_env.fusion.plausibility.motion_violation` around its association (here, with
-:func:`few_matching`, so that one call does the common cases: numba's cache does not see changes in a kernel
-of another module that a kernel calls).
+blocks of ego columns, :func:`few_matching`); :func:`near_matching` does step 3 of small inputs from the
+positions (the radius query's distances, then :func:`gate_matching`). :func:`motion_pairs` and
+:func:`motion_finish` are check (b) of :func:`~refpts_env.fusion.plausibility.motion_violation` around its
+association (here, with :func:`few_matching`, so that one call does the common cases: numba's cache does not
+see changes in a kernel of another module that a kernel calls).
 """
 
 from __future__ import annotations
@@ -513,6 +514,72 @@ def gate_matching(
     for e in range(max(k, 0)):
         out_c[e] = out_c[e] % n_own
     return p, k
+
+
+@njit(cache=True, error_model="numpy")
+def _lags(age: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """``age.max() > 0.0`` of a non-empty array (numpy's maximum propagates NaN: False where one is NaN)."""
+    lag = False
+    for a in age:
+        if a != a:
+            return False
+        lag |= a > 0.0
+    return lag
+
+
+@njit(cache=True, error_model="numpy")
+def near_matching(
+    s_pos: np.ndarray,
+    e_pos: np.ndarray,
+    s_age: np.ndarray,
+    e_age: np.ndarray,
+    gate: tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray, bool],
+    gidx: np.ndarray,
+    n_g: int,
+    limits: tuple[int, int, int],
+    out_i: np.ndarray,
+    out_j: np.ndarray,
+    out_d: np.ndarray,
+    match: np.ndarray,
+    hard_out: np.ndarray,
+    out_r: np.ndarray,
+    out_c: np.ndarray,
+) -> tuple[bool, int, int, int]:  # pragma: no cover - compiled
+    """Step 3 (``RefPtsFusion._associate``) of small inputs without lag in one call: the pairs of
+    :func:`~refpts_env.fusion.neighbors.radius_pairs_diff`'s all-distances path at ``tau`` (``gate[0]``) in its
+    row-major order, each pair's ``np.hypot`` of its coordinate differences, then :func:`gate_matching`.
+
+    Args:
+        s_pos, e_pos: (M, >=2) sender and (N, >=2) ego positions (columns 0 and 1 are x and y), M, N > 0.
+        s_age, e_age: their ages: where some point lags (``age.max() > 0``) nothing else is done.
+
+    Returns:
+        ``(lag, q, p, k)``: ``lag``, then the pairs found (``q``) and :func:`gate_matching`'s ``(p, k)``.
+    """
+    if _lags(s_age) or _lags(e_age):
+        return True, 0, 0, -1
+    na, nb = s_pos.shape[0], e_pos.shape[0]
+    radius = gate[0]
+    r2 = radius * radius
+    i = np.empty(na * nb, np.int64)
+    j = np.empty(na * nb, np.int64)
+    d = np.empty(na * nb)
+    q = 0
+    for a in range(na):
+        x, y = s_pos[a, 0], s_pos[a, 1]
+        for b in range(nb):
+            du = x - e_pos[b, 0]
+            dv = y - e_pos[b, 1]
+            d2 = du * du + dv * dv
+            if d2 <= r2 and np.sqrt(d2) < radius:  # (the radius query's test, then the distance of Eq. 2)
+                i[q], j[q], d[q] = a, b, np.hypot(du, dv)
+                q += 1
+    if q == 0:
+        return False, 0, 0, -1
+    p, k = gate_matching(
+        i[:q], j[:q], d[:q], gate, gidx, nb, n_g, limits, out_i, out_j, out_d, match, hard_out, out_r, out_c
+    )
+    return False, q, p, k
 
 
 @njit(cache=True, error_model="numpy")

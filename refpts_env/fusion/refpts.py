@@ -55,7 +55,7 @@ from refpts_env.fusion.candidates import (
 )
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.late import late_fusion
-from refpts_env.fusion.neighbors import radius_pairs_diff, radius_pairs_xy
+from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_diff, radius_pairs_xy
 from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory
 from refpts_env.fusion.prepare import Senders, prepare_senders, valid_rows
 from refpts_env.fusion.query import fuse_queries, present_queries
@@ -77,15 +77,15 @@ _NO_F64 = np.zeros(0)
 
 
 def _gate_args(
-    i: np.ndarray,
+    pairs: bool,
     own_size: np.ndarray,
     s_size: np.ndarray,
     s_logsize: tuple[np.ndarray, np.ndarray] | None,
     cfg: FusionConfig,
 ) -> tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray, bool]:
     """``pair_gate``'s parameters from ``tau`` to ``use_all`` (see :func:`gate_pairs`): the size penalty's logs
-    (the ego's computed here) where some pair has a sender size."""
-    if bool(i.size) and s_logsize is not None:
+    (the ego's computed here) where there are pairs (``pairs``) and the senders' sizes are used."""
+    if pairs and s_logsize is not None:
         o0, o1 = log_size(own_size)
         la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])
         return (
@@ -116,7 +116,7 @@ def gate_pairs(
     if kernels is not None and i.size and i.dtype == j.dtype == _I64 and d.dtype == _F64:  # (no pairs: numpy)
         n = i.size
         out_i, out_j, out_d = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
-        k = kernels.pair_gate(i, j, d, *_gate_args(i, own_size, s_size, s_logsize, cfg), out_i, out_j, out_d)
+        k = kernels.pair_gate(i, j, d, *_gate_args(True, own_size, s_size, s_logsize, cfg), out_i, out_j, out_d)
         return out_i[:k], out_j[:k], out_d[:k]
     ok = d < cfg.tau_d
     if not ok.all():
@@ -143,6 +143,16 @@ def _int64(*arrays: np.ndarray) -> bool:
     return all(a.dtype == _I64 for a in arrays)
 
 
+def _buffers(n: int, n_rows: int) -> tuple[np.ndarray, ...]:
+    """``gate_matching``'s output buffers for ``n`` pairs of ``n_rows`` sender rows: ``out_i``, ``out_j``, ``out_d``,
+    ``match``, ``hard``, ``out_r``, ``out_c``."""
+    i64 = np.int64
+    return (
+        np.empty(n, i64), np.empty(n, i64), np.empty(n), np.empty(n_rows, i64),
+        np.empty(n, i64), np.empty(n, i64), np.empty(n, i64),
+    )  # fmt: skip
+
+
 def _gate_matched(
     kernels: ModuleType,
     i: np.ndarray,
@@ -161,13 +171,26 @@ def _gate_matched(
     blocks of ego columns and ``_hungarian``'s common cases in one compiled call (``gate_matching``); the dense
     solver, an empty gate and the cases ``few_matching`` leaves to Python as ``_associate`` does them.
     ``(sender rows, ego rows)`` matched."""
-    n = i.size
-    out_i, out_j, out_d, hard = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64)
-    match, out_r, out_c = np.empty(n_rows, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
-    gate = _gate_args(i, own_size, s_size, s_logsize, cfg)
-    p, k = kernels.gate_matching(
-        i, j, d, gate, gidx, n_own, n_g, FEW_LIMITS, out_i, out_j, out_d, match, hard, out_r, out_c
-    )
+    buf = _buffers(i.size, n_rows)
+    gate = _gate_args(True, own_size, s_size, s_logsize, cfg)
+    p, k = kernels.gate_matching(i, j, d, gate, gidx, n_own, n_g, FEW_LIMITS, *buf)
+    return _settled(kernels, p, k, buf, n_rows, n_own, n_g, cfg)
+
+
+def _settled(
+    kernels: ModuleType,
+    p: int,
+    k: int,
+    buf: tuple[np.ndarray, ...],
+    n_rows: int,
+    n_own: int,
+    n_g: int,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``gate_matching``'s answer ``(p, k)`` in its buffers (:func:`_buffers`) as ``(sender rows, ego rows)``:
+    the matched pairs where it settled them, else the dense solver or ``_hungarian`` on its ``p`` gated pairs
+    (an empty gate: ``assign``)."""
+    out_i, out_j, out_d, match, hard, out_r, out_c = buf
     if k >= 0:  # (the ego rows already)
         return out_r[:k], out_c[:k]
     rows, cols, cost, n_cols = out_i[:p], out_j[:p], out_d[:p], n_own * n_g
@@ -179,6 +202,39 @@ def _gate_matched(
         return out_r[:k], out_c[:k] % n_own
     r, c = _hungarian(rows, cols, cost, n_rows, n_cols, distinct=True, by_index=True)
     return r, c % n_own
+
+
+def _near_matched(
+    kernels: ModuleType,
+    own: ObjectSet,
+    snd: ObjectSet,
+    gidx: np.ndarray,
+    n_g: int,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``RefPtsFusion._associate``'s Hungarian association of small inputs where no point lags, from the
+    positions in one compiled call (``near_matching``: the radius query's all-distances path, ``np.hypot`` of
+    the differences, ``gate_matching``); None where ``_associate`` decides (lag, large inputs, other dtypes,
+    a radius that is not positive and finite)."""
+    n_rows, n_own = len(snd), len(own)
+    n = n_rows * n_own
+    radius = float(cfg.tau_d)
+    if not (
+        0 < n <= _BRUTE_MAX
+        and 0.0 < radius < np.inf
+        and snd.pos.dtype == own.pos.dtype == snd.age.dtype == own.age.dtype == _F64
+        and gidx.dtype == _I64
+    ):
+        return None
+    buf = _buffers(n, n_rows)
+    gate = _gate_args(True, own.size, s_size, s_logsize, cfg)
+    lag, q, p, k = kernels.near_matching(snd.pos, own.pos, snd.age, own.age, gate, gidx, n_g, FEW_LIMITS, *buf)
+    if lag:
+        return None
+    # (no pair in the radius: the empty gate's assign, as _associate's numpy gate gives it)
+    return _settled(kernels, p if q else 0, k, buf, n_rows, n_own, n_g, cfg)
 
 
 def own_to_present(own: ObjectSet, has_vel: np.ndarray) -> ObjectSet:
@@ -457,6 +513,11 @@ class RefPtsFusion:
         columns (block-diagonal sparse cost).
         """
         cfg = self.cfg
+        kernels = association_kernels()
+        if kernels is not None and cfg.assignment == "hungarian":
+            near = _near_matched(kernels, own, snd, gidx, n_g, s_size, s_logsize, cfg)
+            if near is not None:
+                return near
         n_own = len(own)
         sx, sy = snd.pos[:, 0], snd.pos[:, 1]
         ex, ey = own.pos[:, 0], own.pos[:, 1]
@@ -475,7 +536,6 @@ class RefPtsFusion:
         else:  # no lag anywhere: no shift, and the query's own coordinate differences serve
             i, j, _, u, v = radius_pairs_diff(sx, sy, ex, ey, cfg.tau_d)
             d = np.hypot(u, v)
-        kernels = association_kernels()
         if kernels is not None and cfg.assignment == "hungarian" and i.size and _int64(i, j, gidx) and d.dtype == _F64:
             # (assign's checks and conversions are moot: distinct pairs of a radius query)
             return _gate_matched(kernels, i, j, d, own.size, s_size, s_logsize, gidx, len(snd), n_own, n_g, cfg)
