@@ -5,6 +5,13 @@ or neighbour kernels: the radius query's numpy distances, ``np.hypot``, the nump
 random and edge-case inputs: tied distances (integer coordinates), NaN positions and ages, ages of -0.0, points
 that lag (the kernel hands those back), size penalties on and off, pairs exactly at ``tau_d``, no pairs at all
 and several senders sharing ego rows.
+
+Steps 4-5 after the clustering in one compiled call (``candidates_appended``) are compared with the numpy
+``aggregate_clusters`` and ``_add_candidates``: candidates outside the range (and NaN positions), ties of scores,
+default sizes, headings that need numpy (handed back), each score rule, no ego rows.
+
+The clustering of one sender's leftovers (every point its own cluster, without the sender loop) is compared
+with the compiled sender loop it skips.
 """
 
 from __future__ import annotations
@@ -13,10 +20,12 @@ import numpy as np
 import pytest
 
 import refpts_env.fusion.association as association
+import refpts_env.fusion.candidates as candidates
 import refpts_env.fusion.neighbors as neighbors
 import refpts_env.fusion.refpts as refpts
-from refpts_env.fusion import FusionConfig, RefPtsFusion
-from refpts_env.kernels import association_kernels
+from refpts_env.fusion import FusionConfig, RefPtsFusion, VisibleRegion
+from refpts_env.fusion.result import FusionResult, FusionStats
+from refpts_env.kernels import association_kernels, candidate_kernels
 from refpts_env.types import ObjectSet
 
 
@@ -124,3 +133,80 @@ def test_near_matching_pairs_equal_numpy_gate(monkeypatch: pytest.MonkeyPatch) -
             assert (a.dtype, a.tobytes()) == (b.dtype, b.tobytes())
         n_pairs += p
     assert n_pairs > 500
+
+
+@pytest.mark.skipif(candidate_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_one_sender_clusters_equal_sender_loop() -> None:
+    """``cluster_leftovers`` of leftovers from one sender (alone or among others; co-located points, NaN
+    positions, real sizes or none) gives the compiled sender loop's labels and count, dtypes included."""
+    kernels = candidate_kernels()
+    rng = np.random.default_rng(73)
+    for trial in range(200):
+        cfg = FusionConfig(method="refpts_vs", assignment=["hungarian", "greedy"][trial % 2])
+        n_g = int(rng.integers(1, 4))
+        gidx = np.repeat(np.arange(n_g), rng.integers(1, 9, n_g)).astype(np.int64)
+        snd = _points(rng, int(gidx.size), trial % 3 == 0)
+        _edges(rng, snd, trial)
+        one = (gidx == rng.integers(0, n_g)).nonzero()[0]
+        left = np.sort(rng.choice(one, int(rng.integers(1, one.size + 1)), replace=False))
+        s_size = rng.random(len(snd)) < [1.0, 0.5, 0.0][trial % 3]
+        s_logsize = refpts.log_size(snd.size) if s_size.any() else None
+        got = candidates.cluster_leftovers(snd, left, gidx, s_size, s_logsize, cfg)
+        ref = candidates._cluster_compiled(kernels, snd, left, gidx, s_size, s_logsize, cfg)
+        assert got[1] == ref[1] and (got[0].dtype, got[0].tobytes()) == (ref[0].dtype, ref[0].tobytes())
+    empty = candidates.cluster_leftovers(snd, left[:0], gidx, s_size, s_logsize, cfg)
+    ref = candidates._cluster_compiled(kernels, snd, left[:0], gidx, s_size, s_logsize, cfg)
+    assert empty[1] == ref[1] == 0 and empty[0].dtype == ref[0].dtype and empty[0].size == 0
+
+
+def _result_bits(res: FusionResult) -> list:
+    o = res.objects
+    fields = [getattr(o, n) for n in ("pos", "vel", "size", "yaw", "score", "cls", "gt_id", "source", "age")]
+    flags = [res.has_vel, res.has_size, res.from_v2v, res.support]
+    return [(a.dtype, a.shape, a.tobytes()) for a in fields + flags] + [o.query, res.stats.as_dict()]
+
+
+@pytest.mark.skipif(candidate_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_candidates_appended_equals_numpy_steps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``_candidates_compiled`` gives numpy's ``aggregate_clusters`` then ``_add_candidates`` bit for bit."""
+    rng = np.random.default_rng(74)
+    kinds = {"done": 0, "numpy": 0, "outside": 0, "defaults": 0}
+    for trial in range(300):
+        rule = ["noisy_or", "max", "ego"][trial % 3]
+        fus = RefPtsFusion(FusionConfig(method="refpts_vs", score_merge=rule), 0)
+        m, n_own = int(rng.integers(1, 20)), int(rng.integers(0, 6))
+        snd = _points(rng, m, False)
+        snd.pos[:, :2] *= rng.choice([1.0, 2.0])  # (some beyond the 10 m range)
+        if trial % 7 == 0:
+            snd.pos[rng.random(m) < 0.2, 0] = np.nan
+        if trial % 4 == 0:
+            snd.score[:] = rng.choice([0.25, 0.5], m)  # tied scores: the first member represents
+        snd = snd.updated(source=rng.integers(1, 4, m).astype(np.int16))
+        ego = _points(rng, n_own, False).updated(source=np.zeros(n_own, np.int16))
+        left = np.sort(rng.choice(m, int(rng.integers(1, m + 1)), replace=False)).astype(np.int64)
+        n_c = int(rng.integers(1, left.size + 1))
+        labels = np.concatenate([np.arange(n_c), rng.integers(0, n_c, left.size - n_c)]).astype(np.int64)
+        s_vel = rng.random(m) < [1.0, 0.5, 0.0][trial % 3]
+        s_size = rng.random(m) < [1.0, 0.7, 0.0][(trial // 3) % 3]
+        if trial % 5 == 0:
+            snd.vel[:] = 0.1  # slow: no heading needed, so default sizes and yaw 0 stay compiled
+        has_vel, support = rng.random(n_own) < 0.5, rng.integers(1, 4, n_own).astype(np.int64)
+        region = VisibleRegion(range_m=10.0)
+        st = FusionStats(n_own=n_own)
+        got = refpts._candidates_compiled(
+            fus.cfg, ego, has_vel, support, snd, left, labels, n_c, s_vel, s_size, region, st
+        )
+        with monkeypatch.context() as mp:
+            for module in (refpts, candidates):
+                mp.setattr(module, "candidate_kernels", lambda: None)
+            cand = candidates.aggregate_clusters(
+                snd, left, labels, n_c, s_vel, s_size, np.zeros((m, 0), np.float32), np.zeros(m, bool), rule
+            )
+            ref = fus._add_candidates(ego, has_vel, support, cand, region, None, FusionStats(n_own=n_own))
+        kinds["numpy"] += got is None
+        if got is not None:
+            assert _result_bits(got) == _result_bits(ref)
+            kinds["done"] += 1
+            kinds["outside"] += ref.stats.n_rejected_outside > 0
+            kinds["defaults"] += not ref.has_size.all()
+    assert all(v > 5 for v in kinds.values()), kinds

@@ -10,7 +10,9 @@ need come in computed by numpy. :func:`append_kept` (step 5's gather and append 
 copies; :func:`candidate_yaw` does the candidates' yaw but for its ``arctan2`` (numpy's), deciding the moving
 test on the squared norm as :func:`~refpts_env.fusion.plausibility.norm_exceeds` does. :func:`merge_matched`
 is step 3's merge of the matched pairs without fused queries and step 4's leftover rows
-(``tests/test_fusion_stages.py`` compares it).
+(``tests/test_fusion_stages.py`` compares it). :func:`candidates_appended` joins :func:`aggregate`, the default
+sizes, :func:`candidate_yaw`, an all-around region's range test and :func:`append_kept` in one call
+(``tests/test_fusion_near.py`` compares it with the numpy steps).
 """
 
 from __future__ import annotations
@@ -347,6 +349,111 @@ def candidate_yaw(
             elif n2 >= lo:
                 state = 2
     return state, out, need
+
+
+@njit(cache=True, error_model="numpy")
+def _cluster_rows(
+    labels: np.ndarray,
+    left: np.ndarray,
+    snd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    n_c: int,
+    noisy_or: bool,
+    default_size: np.ndarray,
+    moving: tuple[float, float],
+) -> tuple:  # pragma: no cover - compiled
+    """``aggregate_clusters``' candidates with ``_candidate_yaw`` (``snd``: the sender rows' pos, vel, size,
+    score, yaw, cls): ``(state, pos, vel, has_vel, size, has_size, count, score, yaw, at)``; ``state`` 0: done,
+    1-2: :func:`candidate_yaw`'s (a heading for numpy), 3: a class code without a default size (numpy raises)."""
+    pos, vel, size, score, yaw, cls = snd
+    c_pos, c_vel, c_hv, c_size, c_hs, cnt, c_score, rep = aggregate(
+        labels, left, pos, vel, size, score, s_vel, s_size, n_c, noisy_or
+    )
+    at = np.empty(n_c, np.int64)
+    state = 0
+    for c in range(n_c):
+        at[c] = left[rep[c]]
+        if not c_hs[c]:  # (default_size: the class's row)
+            k = cls[at[c]]
+            if k < 0 or k >= default_size.shape[0]:
+                state = 3
+                continue
+            for q in range(3):
+                c_size[c, q] = default_size[k, q]
+    y_state, c_yaw, _ = candidate_yaw(at, yaw, s_size, c_vel, c_hv, moving[0], moving[1])
+    return max(state, y_state), c_pos, c_vel, c_hv, c_size, c_hs, cnt, c_score, c_yaw, at
+
+
+@njit(cache=True, error_model="numpy")
+def candidates_appended(
+    labels: np.ndarray,
+    left: np.ndarray,
+    snd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    snd_ids: tuple[np.ndarray, np.ndarray, np.ndarray],
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    n_c: int,
+    noisy_or: bool,
+    default_size: np.ndarray,
+    moving: tuple[float, float],
+    range_m: float,
+    ego: tuple,
+    out: tuple,
+) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
+    """Steps 4-5 after the clustering in one call, for an all-around visible region without check (c):
+    :func:`_cluster_rows`, the candidates within ``range_m`` (``VisibleRegion.contains``: ``np.hypot`` of x and
+    y at most the range) and :func:`append_kept`'s rows into ``out``.
+
+    Args:
+        labels, left, n_c: the clustering; snd: the sender rows' pos, vel, size, score, yaw, cls; snd_ids: their
+            gt_id, source, age; s_vel, s_size: (M,) their velocity / size is real; noisy_or: the score rule
+            (else max); default_size: the classes' default sizes; moving: the moving speed's squared bounds.
+        ego: the ego part's pos, vel, size, yaw, score, cls, gt_id, source, age, has_vel, support (N rows).
+        out: the result's pos, vel, size, yaw, score, cls, gt_id, source, age, has_vel, has_size, from_v2v,
+            support, each with at least ``N + n_c`` rows (the first ``N + n_kept`` written).
+
+    Returns:
+        ``(state, n_kept, n_outside, kept_support)``: ``state`` as :func:`_cluster_rows` (nonzero: nothing
+        written, the numpy path decides), the kept candidates, the support of those outside and of those kept.
+    """
+    state, c_pos, c_vel, c_hv, c_size, c_hs, cnt, c_score, c_yaw, at = _cluster_rows(
+        labels, left, snd, s_vel, s_size, n_c, noisy_or, default_size, moving
+    )
+    if state != 0:
+        return state, 0, 0, 0
+    gt, src, age = snd_ids
+    e_pos, e_vel, e_size, e_yaw, e_score, e_cls, e_gt, e_src, e_age, e_hv, e_sup = ego
+    o_pos, o_vel, o_size, o_yaw, o_score, o_cls, o_gt, o_src, o_age, o_hv, o_hs, o_v2v, o_sup = out
+    n = e_pos.shape[0]
+    for r in range(n):
+        for q in range(3):
+            o_pos[r, q] = e_pos[r, q]
+            o_size[r, q] = e_size[r, q]
+        o_vel[r, 0], o_vel[r, 1] = e_vel[r, 0], e_vel[r, 1]
+        o_yaw[r], o_score[r], o_cls[r], o_gt[r], o_src[r], o_age[r] = (
+            e_yaw[r], e_score[r], e_cls[r], e_gt[r], e_src[r], e_age[r]
+        )  # fmt: skip
+        o_hv[r], o_hs[r], o_v2v[r], o_sup[r] = e_hv[r], True, False, e_sup[r]
+    t = n
+    n_out = 0
+    kept_sup = 0
+    for c in range(n_c):
+        if not np.hypot(c_pos[c, 0], c_pos[c, 1]) <= range_m:
+            n_out += cnt[c]
+            continue
+        a = at[c]
+        for q in range(3):
+            o_pos[t, q] = c_pos[c, q]
+            o_size[t, q] = c_size[c, q]
+        o_vel[t, 0], o_vel[t, 1] = c_vel[c, 0], c_vel[c, 1]
+        o_yaw[t], o_score[t], o_cls[t], o_gt[t], o_src[t], o_age[t] = (
+            c_yaw[c], c_score[c], snd[5][a], gt[a], src[a], age[a]
+        )  # fmt: skip
+        o_hv[t], o_hs[t], o_v2v[t], o_sup[t] = c_hv[c], c_hs[c], True, cnt[c]
+        kept_sup += cnt[c]
+        t += 1
+    return 0, t - n, n_out, kept_sup
 
 
 @njit(cache=True, error_model="numpy")

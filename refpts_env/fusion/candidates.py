@@ -111,10 +111,12 @@ def cluster_leftovers(
     Returns:
         ``(labels, n_clusters)``; clusters are numbered in order of creation.
     """
+    n_left = left.size
+    if n_left == 0 or gidx[left[0]] == gidx[left[-1]]:  # one sender (gidx non-decreasing): a cluster per point
+        return np.arange(n_left, dtype=np.int64), n_left
     kernels = candidate_kernels()
     if kernels is not None:
         return _cluster_compiled(kernels, snd, left, gidx, s_size, s_logsize, cfg)
-    n_left = left.size
     labels = np.empty(n_left, np.int64)
     # Running sums per cluster (x, y, count; length, width, count of real sizes), preallocated for
     # the worst case of one cluster per point. A sender adds at most one point to a cluster, so

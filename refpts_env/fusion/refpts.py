@@ -42,9 +42,10 @@ from types import ModuleType
 
 import numpy as np
 
-from refpts_env.fusion.align import VisibleRegion
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign, dense_rest
 from refpts_env.fusion.candidates import (
+    _MOVING_BOUNDS,
     _log_ratio,
     aggregate_clusters,
     cluster_leftovers,
@@ -298,6 +299,83 @@ def _appended(
     return FusionResult(objects, hv, hs, v2v, sup, st)
 
 
+def _result_buffers(e: ObjectSet, n: int) -> tuple[np.ndarray, ...]:
+    """``candidates_appended``'s output rows for ``n`` rows (the ego part ``e``'s dtypes): pos, vel, size, yaw,
+    score, cls, gt_id, source, age, has_vel, has_size, from_v2v, support."""
+    return (
+        np.empty((n, 3)), np.empty((n, 2)), np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(n, e.cls.dtype),
+        np.empty(n, e.gt_id.dtype), np.empty(n, e.source.dtype), np.empty(n), np.empty(n, bool), np.empty(n, bool),
+        np.empty(n, bool), np.empty(n, np.int64),
+    )  # fmt: skip
+
+
+def _candidates_compiled(
+    cfg: FusionConfig,
+    ego_part: ObjectSet,
+    has_vel: np.ndarray,
+    support: np.ndarray,
+    snd: ObjectSet,
+    left: np.ndarray,
+    labels: np.ndarray,
+    n_c: int,
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    region: VisibleRegion,
+    st: FusionStats,
+) -> FusionResult | None:
+    """``aggregate_clusters`` and ``RefPtsFusion._add_candidates`` in one compiled call
+    (``candidates_appended``) where the region is all around, check (c) is off and the ego has no queries;
+    None where those two decide (other regions, rules or dtypes, a heading or a class for numpy)."""
+    kernels = candidate_kernels()
+    rule = "max" if cfg.score_merge == "ego" else cfg.score_merge
+    e = ego_part
+    if (
+        kernels is None
+        or rule not in ("max", "noisy_or")
+        or e.query is not None
+        or cfg.plausibility.check_line_of_sight
+        or type(region) is not VisibleRegion
+        or region.fov_deg < 360.0
+        or not e.pos.dtype == e.vel.dtype == e.size.dtype == e.yaw.dtype == e.score.dtype == e.age.dtype == _F64
+        or not (
+            snd.cls.dtype == e.cls.dtype and snd.gt_id.dtype == e.gt_id.dtype and snd.source.dtype == e.source.dtype
+        )
+        or not has_vel.dtype == s_vel.dtype == s_size.dtype == bool
+        or support.dtype != _I64
+        or not labels.dtype == left.dtype == _I64
+    ):
+        return None
+    n = len(e) + n_c
+    out = _result_buffers(e, n)
+    rows = (f64(snd.pos), f64(snd.vel), f64(snd.size), f64(snd.score), f64(snd.yaw), snd.cls)
+    ego = (e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age, has_vel, support)
+    state, n_kept, n_out, kept_sup = kernels.candidates_appended(
+        labels, left, rows, (snd.gt_id, snd.source, f64(snd.age)), s_vel, s_size, n_c, rule == "noisy_or",
+        CLASS_DEFAULT_SIZE, _MOVING_BOUNDS, float(region.range_m), ego, out,
+    )  # fmt: skip
+    if state:
+        return None
+    st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
+    if n_kept < n_c:
+        out = tuple(a[: n - n_c + n_kept] for a in out)
+    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = out
+    objects = ObjectSet.from_canonical(
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": size,
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": None,
+            "gt_id": gt_id,
+            "source": source,
+            "age": age,
+        }
+    )
+    return FusionResult(objects, hv, hs, v2v, sup, st)
+
+
 def _above(res: FusionResult, min_score: float) -> FusionResult:
     """``res`` without the rows scoring below ``min_score``."""
     keep = res.objects.score >= min_score
@@ -494,6 +572,11 @@ class RefPtsFusion:
         if left.size == 0:
             return FusionResult(ego_part, has_vel, np.ones(n_own, bool), np.zeros(n_own, bool), support, st)
         labels, n_c = cluster_leftovers(snd, left, gidx, s_size, s_logsize, self.cfg)
+        done = _candidates_compiled(
+            self.cfg, ego_part, has_vel, support, snd, left, labels, n_c, s_vel, s_size, region, st
+        )
+        if done is not None:
+            return done
         cand = aggregate_clusters(snd, left, labels, n_c, s_vel, s_size, s_query, s_hasq, self.cfg.score_merge)
         return self._add_candidates(ego_part, has_vel, support, cand, region, clear_view, st)
 
