@@ -8,7 +8,8 @@ and several senders sharing ego rows.
 
 Steps 4-5 after the clustering in one compiled call (``candidates_appended``) are compared with the numpy
 ``aggregate_clusters`` and ``_add_candidates``: candidates outside the range (and NaN positions), ties of scores,
-default sizes, headings that need numpy (handed back), each score rule, no ego rows.
+default sizes, headings that need numpy (handed back), each score rule, no ego rows, all-around and sector
+regions.
 
 The clustering of one sender's leftovers (every point its own cluster, without the sender loop) is compared
 with the compiled sender loop it skips.
@@ -170,7 +171,7 @@ def _result_bits(res: FusionResult) -> list:
 def test_candidates_appended_equals_numpy_steps(monkeypatch: pytest.MonkeyPatch) -> None:
     """``_candidates_compiled`` gives numpy's ``aggregate_clusters`` then ``_add_candidates`` bit for bit."""
     rng = np.random.default_rng(74)
-    kinds = {"done": 0, "numpy": 0, "outside": 0, "defaults": 0}
+    kinds = {"done": 0, "numpy": 0, "outside": 0, "defaults": 0, "sector": 0}
     for trial in range(300):
         rule = ["noisy_or", "max", "ego"][trial % 3]
         fus = RefPtsFusion(FusionConfig(method="refpts_vs", score_merge=rule), 0)
@@ -191,7 +192,8 @@ def test_candidates_appended_equals_numpy_steps(monkeypatch: pytest.MonkeyPatch)
         if trial % 5 == 0:
             snd.vel[:] = 0.1  # slow: no heading needed, so default sizes and yaw 0 stay compiled
         has_vel, support = rng.random(n_own) < 0.5, rng.integers(1, 4, n_own).astype(np.int64)
-        region = VisibleRegion(range_m=10.0)
+        # All around (the range test in the kernel) or a sector (numpy's bearing between two kernel calls).
+        region = [VisibleRegion(range_m=10.0), VisibleRegion(range_m=10.0, fov_deg=90.0, mount_yaw_deg=30.0)][trial % 2]
         st = FusionStats(n_own=n_own)
         got = refpts._candidates_compiled(
             fus.cfg, ego, has_vel, support, snd, left, labels, n_c, s_vel, s_size, region, st
@@ -209,4 +211,5 @@ def test_candidates_appended_equals_numpy_steps(monkeypatch: pytest.MonkeyPatch)
             kinds["done"] += 1
             kinds["outside"] += ref.stats.n_rejected_outside > 0
             kinds["defaults"] += not ref.has_size.all()
+            kinds["sector"] += region.fov_deg < 360.0 and ref.stats.n_added > 0
     assert all(v > 5 for v in kinds.values()), kinds

@@ -10,9 +10,10 @@ need come in computed by numpy. :func:`append_kept` (step 5's gather and append 
 copies; :func:`candidate_yaw` does the candidates' yaw but for its ``arctan2`` (numpy's), deciding the moving
 test on the squared norm as :func:`~refpts_env.fusion.plausibility.norm_exceeds` does. :func:`merge_matched`
 is step 3's merge of the matched pairs without fused queries and step 4's leftover rows
-(``tests/test_fusion_stages.py`` compares it). :func:`candidates_appended` joins :func:`aggregate`, the default
-sizes, :func:`candidate_yaw`, an all-around region's range test and :func:`append_kept` in one call
-(``tests/test_fusion_near.py`` compares it with the numpy steps).
+(``tests/test_fusion_stages.py`` compares it). :func:`candidate_rows` joins :func:`aggregate`, the default sizes
+and :func:`candidate_yaw`, :func:`append_rows` writes step 5's rows, and :func:`candidates_appended` does both
+with an all-around region's range test between them in one call (``tests/test_fusion_near.py`` compares them
+with the numpy steps).
 """
 
 from __future__ import annotations
@@ -352,7 +353,7 @@ def candidate_yaw(
 
 
 @njit(cache=True, error_model="numpy")
-def _cluster_rows(
+def candidate_rows(
     labels: np.ndarray,
     left: np.ndarray,
     snd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
@@ -386,42 +387,28 @@ def _cluster_rows(
 
 
 @njit(cache=True, error_model="numpy")
-def candidates_appended(
-    labels: np.ndarray,
-    left: np.ndarray,
-    snd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+def append_rows(
+    cand: tuple,
+    inside: np.ndarray,
+    cls: np.ndarray,
     snd_ids: tuple[np.ndarray, np.ndarray, np.ndarray],
-    s_vel: np.ndarray,
-    s_size: np.ndarray,
-    n_c: int,
-    noisy_or: bool,
-    default_size: np.ndarray,
-    moving: tuple[float, float],
-    range_m: float,
     ego: tuple,
     out: tuple,
-) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
-    """Steps 4-5 after the clustering in one call, for an all-around visible region without check (c):
-    :func:`_cluster_rows`, the candidates within ``range_m`` (``VisibleRegion.contains``: ``np.hypot`` of x and
-    y at most the range) and :func:`append_kept`'s rows into ``out``.
+) -> tuple[int, int, int]:  # pragma: no cover - compiled
+    """Step 5's result rows into ``out``: the ego part's, then the candidates ``inside`` the region
+    (:func:`append_kept`'s copies).
 
     Args:
-        labels, left, n_c: the clustering; snd: the sender rows' pos, vel, size, score, yaw, cls; snd_ids: their
-            gt_id, source, age; s_vel, s_size: (M,) their velocity / size is real; noisy_or: the score rule
-            (else max); default_size: the classes' default sizes; moving: the moving speed's squared bounds.
+        cand: :func:`candidate_rows`' pos, vel, has_vel, size, has_size, count, score, yaw, at.
+        inside: (n_c,) bool; cls: the sender rows' classes; snd_ids: their gt_id, source, age.
         ego: the ego part's pos, vel, size, yaw, score, cls, gt_id, source, age, has_vel, support (N rows).
         out: the result's pos, vel, size, yaw, score, cls, gt_id, source, age, has_vel, has_size, from_v2v,
             support, each with at least ``N + n_c`` rows (the first ``N + n_kept`` written).
 
     Returns:
-        ``(state, n_kept, n_outside, kept_support)``: ``state`` as :func:`_cluster_rows` (nonzero: nothing
-        written, the numpy path decides), the kept candidates, the support of those outside and of those kept.
+        ``(n_kept, n_outside, kept_support)``: the kept candidates, the support of those outside and of those kept.
     """
-    state, c_pos, c_vel, c_hv, c_size, c_hs, cnt, c_score, c_yaw, at = _cluster_rows(
-        labels, left, snd, s_vel, s_size, n_c, noisy_or, default_size, moving
-    )
-    if state != 0:
-        return state, 0, 0, 0
+    c_pos, c_vel, c_hv, c_size, c_hs, cnt, c_score, c_yaw, at = cand
     gt, src, age = snd_ids
     e_pos, e_vel, e_size, e_yaw, e_score, e_cls, e_gt, e_src, e_age, e_hv, e_sup = ego
     o_pos, o_vel, o_size, o_yaw, o_score, o_cls, o_gt, o_src, o_age, o_hv, o_hs, o_v2v, o_sup = out
@@ -438,8 +425,8 @@ def candidates_appended(
     t = n
     n_out = 0
     kept_sup = 0
-    for c in range(n_c):
-        if not np.hypot(c_pos[c, 0], c_pos[c, 1]) <= range_m:
+    for c in range(inside.shape[0]):
+        if not inside[c]:
             n_out += cnt[c]
             continue
         a = at[c]
@@ -448,12 +435,47 @@ def candidates_appended(
             o_size[t, q] = c_size[c, q]
         o_vel[t, 0], o_vel[t, 1] = c_vel[c, 0], c_vel[c, 1]
         o_yaw[t], o_score[t], o_cls[t], o_gt[t], o_src[t], o_age[t] = (
-            c_yaw[c], c_score[c], snd[5][a], gt[a], src[a], age[a]
+            c_yaw[c], c_score[c], cls[a], gt[a], src[a], age[a]
         )  # fmt: skip
         o_hv[t], o_hs[t], o_v2v[t], o_sup[t] = c_hv[c], c_hs[c], True, cnt[c]
         kept_sup += cnt[c]
         t += 1
-    return 0, t - n, n_out, kept_sup
+    return t - n, n_out, kept_sup
+
+
+@njit(cache=True, error_model="numpy")
+def candidates_appended(
+    labels: np.ndarray,
+    left: np.ndarray,
+    snd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    snd_ids: tuple[np.ndarray, np.ndarray, np.ndarray],
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    n_c: int,
+    noisy_or: bool,
+    default_size: np.ndarray,
+    moving: tuple[float, float],
+    range_m: float,
+    ego: tuple,
+    out: tuple,
+) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
+    """Steps 4-5 after the clustering in one call, for an all-around visible region without check (c):
+    :func:`candidate_rows`, the candidates within ``range_m`` (``VisibleRegion.contains``: ``np.hypot`` of x and
+    y at most the range) and :func:`append_rows` (arguments as those two take them).
+
+    Returns:
+        ``(state, n_kept, n_outside, kept_support)``: ``state`` as :func:`candidate_rows` (nonzero: nothing
+        written, the numpy path decides), then :func:`append_rows`' answer.
+    """
+    cand = candidate_rows(labels, left, snd, s_vel, s_size, n_c, noisy_or, default_size, moving)
+    if cand[0] != 0:
+        return cand[0], 0, 0, 0
+    c_pos = cand[1]
+    inside = np.empty(n_c, np.bool_)
+    for c in range(n_c):
+        inside[c] = np.hypot(c_pos[c, 0], c_pos[c, 1]) <= range_m
+    n_kept, n_out, kept_sup = append_rows(cand[1:], inside, snd[5], snd_ids, ego, out)
+    return 0, n_kept, n_out, kept_sup
 
 
 @njit(cache=True, error_model="numpy")

@@ -323,9 +323,10 @@ def _candidates_compiled(
     region: VisibleRegion,
     st: FusionStats,
 ) -> FusionResult | None:
-    """``aggregate_clusters`` and ``RefPtsFusion._add_candidates`` in one compiled call
-    (``candidates_appended``) where the region is all around, check (c) is off and the ego has no queries;
-    None where those two decide (other regions, rules or dtypes, a heading or a class for numpy)."""
+    """``aggregate_clusters`` and ``RefPtsFusion._add_candidates`` compiled where check (c) is off and the ego has
+    no queries: one call (``candidates_appended``) for an all-around region, else two (``candidate_rows``, the
+    region's test, ``append_rows``); None where those two decide (other rules or dtypes, a heading or a class
+    for numpy)."""
     kernels = candidate_kernels()
     rule = "max" if cfg.score_merge == "ego" else cfg.score_merge
     e = ego_part
@@ -334,8 +335,6 @@ def _candidates_compiled(
         or rule not in ("max", "noisy_or")
         or e.query is not None
         or cfg.plausibility.check_line_of_sight
-        or type(region) is not VisibleRegion
-        or region.fov_deg < 360.0
         or not e.pos.dtype == e.vel.dtype == e.size.dtype == e.yaw.dtype == e.score.dtype == e.age.dtype == _F64
         or not (
             snd.cls.dtype == e.cls.dtype and snd.gt_id.dtype == e.gt_id.dtype and snd.source.dtype == e.source.dtype
@@ -348,11 +347,21 @@ def _candidates_compiled(
     n = len(e) + n_c
     out = _result_buffers(e, n)
     rows = (f64(snd.pos), f64(snd.vel), f64(snd.size), f64(snd.score), f64(snd.yaw), snd.cls)
+    ids = (snd.gt_id, snd.source, f64(snd.age))
     ego = (e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age, has_vel, support)
-    state, n_kept, n_out, kept_sup = kernels.candidates_appended(
-        labels, left, rows, (snd.gt_id, snd.source, f64(snd.age)), s_vel, s_size, n_c, rule == "noisy_or",
-        CLASS_DEFAULT_SIZE, _MOVING_BOUNDS, float(region.range_m), ego, out,
-    )  # fmt: skip
+    noisy_or = rule == "noisy_or"
+    if type(region) is VisibleRegion and region.fov_deg >= 360.0:  # (the range test alone: in the kernel)
+        state, n_kept, n_out, kept_sup = kernels.candidates_appended(
+            labels, left, rows, ids, s_vel, s_size, n_c, noisy_or, CLASS_DEFAULT_SIZE, _MOVING_BOUNDS,
+            float(region.range_m), ego, out,
+        )  # fmt: skip
+    else:  # the bearing's arctan2 stays numpy's: the region tests the candidates between two calls
+        state, *cand = kernels.candidate_rows(
+            labels, left, rows, s_vel, s_size, n_c, noisy_or, CLASS_DEFAULT_SIZE, _MOVING_BOUNDS
+        )
+        if not state:
+            inside = np.asarray(region.contains(cand[0][:, :2]), dtype=bool)
+            n_kept, n_out, kept_sup = kernels.append_rows(tuple(cand), inside, snd.cls, ids, ego, out)
     if state:
         return None
     st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
