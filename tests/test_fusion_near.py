@@ -11,6 +11,10 @@ Steps 4-5 after the clustering in one compiled call (``candidates_appended``) ar
 default sizes, headings that need numpy (handed back), each score rule, no ego rows, all-around and sector
 regions.
 
+One sender's merge, candidates and result in one compiled call (``merged_appended``) are compared with
+``_refpts`` on the numpy path: every sender point matched or none, points below ``min_score``, each score
+rule, velocities filled or not, rows without velocities or sizes, NaN velocities of rows without one, no ego rows.
+
 The clustering of one sender's leftovers (every point its own cluster, without the sender loop) is compared
 with the compiled sender loop it skips.
 """
@@ -23,6 +27,7 @@ import pytest
 import refpts_env.fusion.association as association
 import refpts_env.fusion.candidates as candidates
 import refpts_env.fusion.neighbors as neighbors
+import refpts_env.fusion.prepare as prepare
 import refpts_env.fusion.refpts as refpts
 from refpts_env.fusion import FusionConfig, RefPtsFusion, VisibleRegion
 from refpts_env.fusion.result import FusionResult, FusionStats
@@ -212,4 +217,53 @@ def test_candidates_appended_equals_numpy_steps(monkeypatch: pytest.MonkeyPatch)
             kinds["outside"] += ref.stats.n_rejected_outside > 0
             kinds["defaults"] += not ref.has_size.all()
             kinds["sector"] += region.fov_deg < 360.0 and ref.stats.n_added > 0
+    assert all(v > 5 for v in kinds.values()), kinds
+
+
+@pytest.mark.skipif(candidate_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_one_sender_merged_appended_equals_numpy_refpts(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``_refpts`` of one sender through ``_one_sender_compiled`` equals its numpy path bit for bit."""
+    rng = np.random.default_rng(75)
+    kinds = {"done": 0, "all_matched": 0, "added": 0, "outside": 0, "below": 0, "filled": 0}
+    compiled = refpts._one_sender_compiled
+    calls: list = []  # the compiled call's answers (None: _refpts went on)
+
+    def spy(*args: object) -> object:
+        calls.append(compiled(*args))
+        return calls[-1]
+
+    monkeypatch.setattr(refpts, "_one_sender_compiled", spy)
+    for trial in range(300):
+        cfg = FusionConfig(
+            method="refpts_vs",
+            score_merge=["noisy_or", "ego"][trial % 2],
+            fill_missing_velocity=trial % 3 != 0,
+            min_score=0.3 if trial % 5 == 0 else 0.0,
+        )
+        fus = RefPtsFusion(cfg, 0)
+        n_own, m = (0 if trial % 10 == 7 else int(rng.integers(1, 10))), int(rng.integers(1, 12))  # (no ego rows)
+        own = _points(rng, n_own, trial % 2 == 0).updated(source=np.zeros(n_own, np.int16))
+        snd = _points(rng, m, trial % 2 == 0).updated(source=np.ones(m, np.int16))
+        if trial % 6 == 0:  # every sender point on an ego point
+            snd.pos[:] = own.pos[rng.integers(0, n_own, m)]
+        own_vel = rng.random(n_own) < [1.0, 0.5, 0.0][trial % 3]
+        own.vel[~own_vel & (rng.random(n_own) < 0.5)] = np.nan
+        senders = prepare.Senders(
+            snd, np.zeros(m, np.int64), [m], np.array([trial % 4 != 1]), np.array([trial % 4 != 2]), [None]
+        )
+        region = VisibleRegion(range_m=[10.0, 6.0][trial % 2])
+        calls.clear()
+        got = fus._refpts(own, own_vel, senders, region, None, FusionStats(n_own=n_own))
+        with monkeypatch.context() as mp:
+            for module in (refpts, candidates):
+                mp.setattr(module, "candidate_kernels", lambda: None)
+            ref = fus._refpts(own, own_vel, senders, region, None, FusionStats(n_own=n_own))
+        assert _result_bits(got) == _result_bits(ref)
+        if calls and calls[0] is not None:
+            kinds["done"] += 1
+            kinds["all_matched"] += ref.stats.n_matched == m
+            kinds["added"] += ref.stats.n_added > 0
+            kinds["outside"] += ref.stats.n_rejected_outside > 0
+            kinds["below"] += cfg.min_score > 0 and bool((snd.score < cfg.min_score).any())
+            kinds["filled"] += bool((ref.has_vel[:n_own] & ~own_vel).any())
     assert all(v > 5 for v in kinds.values()), kinds

@@ -12,8 +12,8 @@ test on the squared norm as :func:`~refpts_env.fusion.plausibility.norm_exceeds`
 is step 3's merge of the matched pairs without fused queries and step 4's leftover rows
 (``tests/test_fusion_stages.py`` compares it). :func:`candidate_rows` joins :func:`aggregate`, the default sizes
 and :func:`candidate_yaw`, :func:`append_rows` writes step 5's rows, and :func:`candidates_appended` does both
-with an all-around region's range test between them in one call (``tests/test_fusion_near.py`` compares them
-with the numpy steps).
+with an all-around region's range test between them in one call; :func:`merged_appended` does one sender's
+:func:`merge_matched` and those in one call (``tests/test_fusion_near.py`` compares them with the numpy steps).
 """
 
 from __future__ import annotations
@@ -470,12 +470,59 @@ def candidates_appended(
     cand = candidate_rows(labels, left, snd, s_vel, s_size, n_c, noisy_or, default_size, moving)
     if cand[0] != 0:
         return cand[0], 0, 0, 0
-    c_pos = cand[1]
-    inside = np.empty(n_c, np.bool_)
-    for c in range(n_c):
-        inside[c] = np.hypot(c_pos[c, 0], c_pos[c, 1]) <= range_m
-    n_kept, n_out, kept_sup = append_rows(cand[1:], inside, snd[5], snd_ids, ego, out)
+    n_kept, n_out, kept_sup = append_rows(cand[1:], _in_range(cand[1], range_m), snd[5], snd_ids, ego, out)
     return 0, n_kept, n_out, kept_sup
+
+
+@njit(cache=True, error_model="numpy")
+def _in_range(pos: np.ndarray, range_m: float) -> np.ndarray:  # pragma: no cover - compiled
+    """``VisibleRegion.contains`` of an all-around region: ``np.hypot(x, y) <= range_m`` (NaN: outside)."""
+    inside = np.empty(pos.shape[0], np.bool_)
+    for c in range(pos.shape[0]):
+        inside[c] = np.hypot(pos[c, 0], pos[c, 1]) <= range_m
+    return inside
+
+
+@njit(cache=True, error_model="numpy")
+def merged_appended(
+    own: tuple,
+    own_has_vel: np.ndarray,
+    mi: np.ndarray,
+    me: np.ndarray,
+    snd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    snd_ids: tuple[np.ndarray, np.ndarray, np.ndarray],
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    claims: np.ndarray,
+    rules: tuple[bool, bool, bool],
+    default_size: np.ndarray,
+    moving: tuple[float, float],
+    range_m: float,
+    out: tuple,
+) -> tuple[int, int, int, int]:  # pragma: no cover - compiled
+    """Steps 3 (the merge) to 5 of one sender's points in one call, for an all-around region without check (c):
+    :func:`merge_matched`, every leftover its own cluster (one sender: nothing to join), then
+    :func:`candidates_appended`'s steps into ``out``.
+
+    Args:
+        own: the ego rows' pos, vel, size, yaw, score, cls, gt_id, source, age; own_has_vel: (N,) bool.
+        mi, me: the matched sender and ego rows; claims: (M,) the sender rows that may become candidates.
+        snd, snd_ids, s_vel, s_size, default_size, moving, range_m, out: as :func:`candidates_appended`.
+        rules: the matched pairs' noisy-or, the fill of missing velocities, the candidates' noisy-or.
+
+    Returns:
+        ``(state, n_kept, n_outside, kept_support)`` as :func:`candidates_appended` (nonzero ``state``: the
+        numpy path decides, nothing is done).
+    """
+    e_pos, e_vel, e_size, e_yaw, e_score, e_cls, e_gt, e_src, e_age = own
+    score, vel, has_vel, support, left = merge_matched(
+        e_score, e_vel, own_has_vel, mi, me, snd[3], snd[1], s_vel, claims, rules[0], rules[1]
+    )
+    ego = (e_pos, vel, e_size, e_yaw, score, e_cls, e_gt, e_src, e_age, has_vel, support)
+    labels = np.arange(left.shape[0])
+    return candidates_appended(
+        labels, left, snd, snd_ids, s_vel, s_size, left.shape[0], rules[2], default_size, moving, range_m, ego, out
+    )
 
 
 @njit(cache=True, error_model="numpy")

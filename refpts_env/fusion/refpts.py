@@ -309,6 +309,57 @@ def _result_buffers(e: ObjectSet, n: int) -> tuple[np.ndarray, ...]:
     )  # fmt: skip
 
 
+def _canonical(e: ObjectSet, snd: ObjectSet, *flags: np.ndarray) -> bool:
+    """The ego rows' floats are float64, the senders' integer fields have the ego's dtypes and ``flags`` are
+    bool: the arrays the compiled steps 4-5 take (the sets as this package builds them)."""
+    return (
+        e.pos.dtype == e.vel.dtype == e.size.dtype == e.yaw.dtype == e.score.dtype == e.age.dtype == _F64
+        and snd.cls.dtype == e.cls.dtype
+        and snd.gt_id.dtype == e.gt_id.dtype
+        and snd.source.dtype == e.source.dtype
+        and all(f.dtype == bool for f in flags)
+    )
+
+
+def _sender_rows(snd: ObjectSet) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """The sender rows as the compiled steps 4-5 take them: (pos, vel, size, score, yaw, cls), (gt_id, source, age)."""
+    return (f64(snd.pos), f64(snd.vel), f64(snd.size), f64(snd.score), f64(snd.yaw), snd.cls), (
+        snd.gt_id,
+        snd.source,
+        f64(snd.age),
+    )
+
+
+def _all_around(region: VisibleRegion) -> bool:
+    """``region`` tests the range alone (what the kernels do in place of ``contains``)."""
+    return type(region) is VisibleRegion and region.fov_deg >= 360.0
+
+
+def _written(out: tuple[np.ndarray, ...], n_rows: int, st: FusionStats, counts: tuple[int, int, int]) -> FusionResult:
+    """The result in the compiled steps' buffers ``out`` (their first ``n_rows`` rows), ``st`` taking the
+    candidates' counts ``(n_kept, n_outside, kept_support)``."""
+    n_kept, n_out, kept_sup = counts
+    st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
+    if n_rows < out[0].shape[0]:
+        out = tuple(a[:n_rows] for a in out)
+    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = out
+    objects = ObjectSet.from_canonical(
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": size,
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": None,
+            "gt_id": gt_id,
+            "source": source,
+            "age": age,
+        }
+    )
+    return FusionResult(objects, hv, hs, v2v, sup, st)
+
+
 def _candidates_compiled(
     cfg: FusionConfig,
     ego_part: ObjectSet,
@@ -335,23 +386,18 @@ def _candidates_compiled(
         or rule not in ("max", "noisy_or")
         or e.query is not None
         or cfg.plausibility.check_line_of_sight
-        or not e.pos.dtype == e.vel.dtype == e.size.dtype == e.yaw.dtype == e.score.dtype == e.age.dtype == _F64
-        or not (
-            snd.cls.dtype == e.cls.dtype and snd.gt_id.dtype == e.gt_id.dtype and snd.source.dtype == e.source.dtype
-        )
-        or not has_vel.dtype == s_vel.dtype == s_size.dtype == bool
+        or not _canonical(e, snd, has_vel, s_vel, s_size)
         or support.dtype != _I64
         or not labels.dtype == left.dtype == _I64
     ):
         return None
     n = len(e) + n_c
     out = _result_buffers(e, n)
-    rows = (f64(snd.pos), f64(snd.vel), f64(snd.size), f64(snd.score), f64(snd.yaw), snd.cls)
-    ids = (snd.gt_id, snd.source, f64(snd.age))
+    rows, ids = _sender_rows(snd)
     ego = (e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age, has_vel, support)
     noisy_or = rule == "noisy_or"
-    if type(region) is VisibleRegion and region.fov_deg >= 360.0:  # (the range test alone: in the kernel)
-        state, n_kept, n_out, kept_sup = kernels.candidates_appended(
+    if _all_around(region):  # (the range test alone: in the kernel)
+        state, *counts = kernels.candidates_appended(
             labels, left, rows, ids, s_vel, s_size, n_c, noisy_or, CLASS_DEFAULT_SIZE, _MOVING_BOUNDS,
             float(region.range_m), ego, out,
         )  # fmt: skip
@@ -361,28 +407,54 @@ def _candidates_compiled(
         )
         if not state:
             inside = np.asarray(region.contains(cand[0][:, :2]), dtype=bool)
-            n_kept, n_out, kept_sup = kernels.append_rows(tuple(cand), inside, snd.cls, ids, ego, out)
+            counts = kernels.append_rows(tuple(cand), inside, snd.cls, ids, ego, out)
     if state:
         return None
-    st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
-    if n_kept < n_c:
-        out = tuple(a[: n - n_c + n_kept] for a in out)
-    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = out
-    objects = ObjectSet.from_canonical(
-        {
-            "pos": pos,
-            "vel": vel,
-            "size": size,
-            "yaw": yaw,
-            "score": score,
-            "cls": cls,
-            "query": None,
-            "gt_id": gt_id,
-            "source": source,
-            "age": age,
-        }
-    )
-    return FusionResult(objects, hv, hs, v2v, sup, st)
+    return _written(out, len(e) + counts[0], st, tuple(counts))
+
+
+def _one_sender_compiled(
+    cfg: FusionConfig,
+    own: ObjectSet,
+    own_vel: np.ndarray,
+    snd: ObjectSet,
+    mi: np.ndarray,
+    me: np.ndarray,
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    claims: np.ndarray,
+    region: VisibleRegion,
+    st: FusionStats,
+) -> FusionResult | None:
+    """Steps 3 (the merge) to 5 of one sender's points (``RefPtsFusion._refpts`` after the association) in one
+    compiled call (``merged_appended``) where the region is all around, check (c) is off, the ego has no
+    queries and the rule is not ``max``; None where ``_refpts`` goes on (also where a heading or class needs
+    numpy: nothing has changed then)."""
+    kernels = candidate_kernels()
+    if (
+        kernels is None
+        or cfg.score_merge not in ("noisy_or", "ego")
+        or own.query is not None
+        or cfg.plausibility.check_line_of_sight
+        or not _all_around(region)
+        or not _canonical(own, snd, own_vel, s_vel, s_size, claims)
+        or not snd.score.dtype == snd.vel.dtype == _F64
+        or not mi.dtype == me.dtype == _I64
+    ):
+        return None
+    n_own = len(own)
+    out = _result_buffers(own, n_own + len(snd))
+    rows, ids = _sender_rows(snd)
+    e = own
+    noisy_or = cfg.score_merge == "noisy_or"
+    state, *counts = kernels.merged_appended(
+        (e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age), own_vel, mi, me, rows, ids,
+        s_vel, s_size, claims, (noisy_or, bool(cfg.fill_missing_velocity), noisy_or), CLASS_DEFAULT_SIZE,
+        _MOVING_BOUNDS, float(region.range_m), out,
+    )  # fmt: skip
+    if state:
+        return None
+    return _written(out, n_own + counts[0], st, tuple(counts))
 
 
 def _above(res: FusionResult, min_score: float) -> FusionResult:
@@ -566,6 +638,10 @@ class RefPtsFusion:
         n_g = len(senders.sizes)
         mi, me = self._associate(own, own_vel, snd, gidx, n_g, s_size, s_logsize) if n_own else (_EMPTY, _EMPTY)
         st.n_matched = int(mi.size)
+        if n_g == 1:  # (no clustering to do between the merge and the candidates: one compiled call)
+            done = _one_sender_compiled(self.cfg, own, own_vel, snd, mi, me, s_vel, s_size, claims, region, st)
+            if done is not None:
+                return done
         merged = self._merged_compiled(own, own_vel, snd, mi, me, s_vel, s_hasq, claims)
         if merged is None:
             matched_ego = np.full(m, -1, np.int64)
