@@ -405,6 +405,7 @@ def _candidates_compiled(
         state, *cand = kernels.candidate_rows(
             labels, left, rows, s_vel, s_size, n_c, noisy_or, CLASS_DEFAULT_SIZE, _MOVING_BOUNDS
         )
+        counts = [0, 0, 0]
         if not state:
             inside = np.asarray(region.contains(cand[0][:, :2]), dtype=bool)
             counts = kernels.append_rows(tuple(cand), inside, snd.cls, ids, ego, out)
