@@ -42,9 +42,10 @@ from types import ModuleType
 
 import numpy as np
 
-from refpts_env.fusion.align import VisibleRegion
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign, dense_rest
 from refpts_env.fusion.candidates import (
+    _MOVING_BOUNDS,
     _log_ratio,
     aggregate_clusters,
     cluster_leftovers,
@@ -55,7 +56,7 @@ from refpts_env.fusion.candidates import (
 )
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.late import late_fusion
-from refpts_env.fusion.neighbors import radius_pairs_diff, radius_pairs_xy
+from refpts_env.fusion.neighbors import _BRUTE_MAX, radius_pairs_diff, radius_pairs_xy
 from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory
 from refpts_env.fusion.prepare import Senders, prepare_senders, valid_rows
 from refpts_env.fusion.query import fuse_queries, present_queries
@@ -77,15 +78,15 @@ _NO_F64 = np.zeros(0)
 
 
 def _gate_args(
-    i: np.ndarray,
+    pairs: bool,
     own_size: np.ndarray,
     s_size: np.ndarray,
     s_logsize: tuple[np.ndarray, np.ndarray] | None,
     cfg: FusionConfig,
 ) -> tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, np.ndarray, bool]:
     """``pair_gate``'s parameters from ``tau`` to ``use_all`` (see :func:`gate_pairs`): the size penalty's logs
-    (the ego's computed here) where some pair has a sender size."""
-    if bool(i.size) and s_logsize is not None:
+    (the ego's computed here) where there are pairs (``pairs``) and the senders' sizes are used."""
+    if pairs and s_logsize is not None:
         o0, o1 = log_size(own_size)
         la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])
         return (
@@ -116,7 +117,7 @@ def gate_pairs(
     if kernels is not None and i.size and i.dtype == j.dtype == _I64 and d.dtype == _F64:  # (no pairs: numpy)
         n = i.size
         out_i, out_j, out_d = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
-        k = kernels.pair_gate(i, j, d, *_gate_args(i, own_size, s_size, s_logsize, cfg), out_i, out_j, out_d)
+        k = kernels.pair_gate(i, j, d, *_gate_args(True, own_size, s_size, s_logsize, cfg), out_i, out_j, out_d)
         return out_i[:k], out_j[:k], out_d[:k]
     ok = d < cfg.tau_d
     if not ok.all():
@@ -143,6 +144,16 @@ def _int64(*arrays: np.ndarray) -> bool:
     return all(a.dtype == _I64 for a in arrays)
 
 
+def _buffers(n: int, n_rows: int) -> tuple[np.ndarray, ...]:
+    """``gate_matching``'s output buffers for ``n`` pairs of ``n_rows`` sender rows: ``out_i``, ``out_j``, ``out_d``,
+    ``match``, ``hard``, ``out_r``, ``out_c``."""
+    i64 = np.int64
+    return (
+        np.empty(n, i64), np.empty(n, i64), np.empty(n), np.empty(n_rows, i64),
+        np.empty(n, i64), np.empty(n, i64), np.empty(n, i64),
+    )  # fmt: skip
+
+
 def _gate_matched(
     kernels: ModuleType,
     i: np.ndarray,
@@ -161,13 +172,26 @@ def _gate_matched(
     blocks of ego columns and ``_hungarian``'s common cases in one compiled call (``gate_matching``); the dense
     solver, an empty gate and the cases ``few_matching`` leaves to Python as ``_associate`` does them.
     ``(sender rows, ego rows)`` matched."""
-    n = i.size
-    out_i, out_j, out_d, hard = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n, np.int64)
-    match, out_r, out_c = np.empty(n_rows, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
-    gate = _gate_args(i, own_size, s_size, s_logsize, cfg)
-    p, k = kernels.gate_matching(
-        i, j, d, gate, gidx, n_own, n_g, FEW_LIMITS, out_i, out_j, out_d, match, hard, out_r, out_c
-    )
+    buf = _buffers(i.size, n_rows)
+    gate = _gate_args(True, own_size, s_size, s_logsize, cfg)
+    p, k = kernels.gate_matching(i, j, d, gate, gidx, n_own, n_g, FEW_LIMITS, *buf)
+    return _settled(kernels, p, k, buf, n_rows, n_own, n_g, cfg)
+
+
+def _settled(
+    kernels: ModuleType,
+    p: int,
+    k: int,
+    buf: tuple[np.ndarray, ...],
+    n_rows: int,
+    n_own: int,
+    n_g: int,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``gate_matching``'s answer ``(p, k)`` in its buffers (:func:`_buffers`) as ``(sender rows, ego rows)``:
+    the matched pairs where it settled them, else the dense solver or ``_hungarian`` on its ``p`` gated pairs
+    (an empty gate: ``assign``)."""
+    out_i, out_j, out_d, match, hard, out_r, out_c = buf
     if k >= 0:  # (the ego rows already)
         return out_r[:k], out_c[:k]
     rows, cols, cost, n_cols = out_i[:p], out_j[:p], out_d[:p], n_own * n_g
@@ -179,6 +203,39 @@ def _gate_matched(
         return out_r[:k], out_c[:k] % n_own
     r, c = _hungarian(rows, cols, cost, n_rows, n_cols, distinct=True, by_index=True)
     return r, c % n_own
+
+
+def _near_matched(
+    kernels: ModuleType,
+    own: ObjectSet,
+    snd: ObjectSet,
+    gidx: np.ndarray,
+    n_g: int,
+    s_size: np.ndarray,
+    s_logsize: tuple[np.ndarray, np.ndarray] | None,
+    cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``RefPtsFusion._associate``'s Hungarian association of small inputs where no point lags, from the
+    positions in one compiled call (``near_matching``: the radius query's all-distances path, ``np.hypot`` of
+    the differences, ``gate_matching``); None where ``_associate`` decides (lag, large inputs, other dtypes,
+    a radius that is not positive and finite)."""
+    n_rows, n_own = len(snd), len(own)
+    n = n_rows * n_own
+    radius = float(cfg.tau_d)
+    if not (
+        0 < n <= _BRUTE_MAX
+        and 0.0 < radius < np.inf
+        and snd.pos.dtype == own.pos.dtype == snd.age.dtype == own.age.dtype == _F64
+        and gidx.dtype == _I64
+    ):
+        return None
+    buf = _buffers(n, n_rows)
+    gate = _gate_args(True, own.size, s_size, s_logsize, cfg)
+    lag, q, p, k = kernels.near_matching(snd.pos, own.pos, snd.age, own.age, gate, gidx, n_g, FEW_LIMITS, *buf)
+    if lag:
+        return None
+    # (no pair in the radius: the empty gate's assign, as _associate's numpy gate gives it)
+    return _settled(kernels, p if q else 0, k, buf, n_rows, n_own, n_g, cfg)
 
 
 def own_to_present(own: ObjectSet, has_vel: np.ndarray) -> ObjectSet:
@@ -240,6 +297,165 @@ def _appended(
         }
     )
     return FusionResult(objects, hv, hs, v2v, sup, st)
+
+
+def _result_buffers(e: ObjectSet, n: int) -> tuple[np.ndarray, ...]:
+    """``candidates_appended``'s output rows for ``n`` rows (the ego part ``e``'s dtypes): pos, vel, size, yaw,
+    score, cls, gt_id, source, age, has_vel, has_size, from_v2v, support."""
+    return (
+        np.empty((n, 3)), np.empty((n, 2)), np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(n, e.cls.dtype),
+        np.empty(n, e.gt_id.dtype), np.empty(n, e.source.dtype), np.empty(n), np.empty(n, bool), np.empty(n, bool),
+        np.empty(n, bool), np.empty(n, np.int64),
+    )  # fmt: skip
+
+
+def _canonical(e: ObjectSet, snd: ObjectSet, *flags: np.ndarray) -> bool:
+    """The ego rows' floats are float64, the senders' integer fields have the ego's dtypes and ``flags`` are
+    bool: the arrays the compiled steps 4-5 take (the sets as this package builds them)."""
+    return (
+        e.pos.dtype == e.vel.dtype == e.size.dtype == e.yaw.dtype == e.score.dtype == e.age.dtype == _F64
+        and snd.cls.dtype == e.cls.dtype
+        and snd.gt_id.dtype == e.gt_id.dtype
+        and snd.source.dtype == e.source.dtype
+        and all(f.dtype == bool for f in flags)
+    )
+
+
+def _sender_rows(snd: ObjectSet) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """The sender rows as the compiled steps 4-5 take them: (pos, vel, size, score, yaw, cls), (gt_id, source, age)."""
+    return (f64(snd.pos), f64(snd.vel), f64(snd.size), f64(snd.score), f64(snd.yaw), snd.cls), (
+        snd.gt_id,
+        snd.source,
+        f64(snd.age),
+    )
+
+
+def _all_around(region: VisibleRegion) -> bool:
+    """``region`` tests the range alone (what the kernels do in place of ``contains``)."""
+    return type(region) is VisibleRegion and region.fov_deg >= 360.0
+
+
+def _written(out: tuple[np.ndarray, ...], n_rows: int, st: FusionStats, counts: tuple[int, int, int]) -> FusionResult:
+    """The result in the compiled steps' buffers ``out`` (their first ``n_rows`` rows), ``st`` taking the
+    candidates' counts ``(n_kept, n_outside, kept_support)``."""
+    n_kept, n_out, kept_sup = counts
+    st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
+    if n_rows < out[0].shape[0]:
+        out = tuple(a[:n_rows] for a in out)
+    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = out
+    objects = ObjectSet.from_canonical(
+        {
+            "pos": pos,
+            "vel": vel,
+            "size": size,
+            "yaw": yaw,
+            "score": score,
+            "cls": cls,
+            "query": None,
+            "gt_id": gt_id,
+            "source": source,
+            "age": age,
+        }
+    )
+    return FusionResult(objects, hv, hs, v2v, sup, st)
+
+
+def _candidates_compiled(
+    cfg: FusionConfig,
+    ego_part: ObjectSet,
+    has_vel: np.ndarray,
+    support: np.ndarray,
+    snd: ObjectSet,
+    left: np.ndarray,
+    labels: np.ndarray,
+    n_c: int,
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    region: VisibleRegion,
+    st: FusionStats,
+) -> FusionResult | None:
+    """``aggregate_clusters`` and ``RefPtsFusion._add_candidates`` compiled where check (c) is off and the ego has
+    no queries: one call (``candidates_appended``) for an all-around region, else two (``candidate_rows``, the
+    region's test, ``append_rows``); None where those two decide (other rules or dtypes, a heading or a class
+    for numpy)."""
+    kernels = candidate_kernels()
+    rule = "max" if cfg.score_merge == "ego" else cfg.score_merge
+    e = ego_part
+    if (
+        kernels is None
+        or rule not in ("max", "noisy_or")
+        or e.query is not None
+        or cfg.plausibility.check_line_of_sight
+        or not _canonical(e, snd, has_vel, s_vel, s_size)
+        or support.dtype != _I64
+        or not labels.dtype == left.dtype == _I64
+    ):
+        return None
+    n = len(e) + n_c
+    out = _result_buffers(e, n)
+    rows, ids = _sender_rows(snd)
+    ego = (e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age, has_vel, support)
+    noisy_or = rule == "noisy_or"
+    if _all_around(region):  # (the range test alone: in the kernel)
+        state, *counts = kernels.candidates_appended(
+            labels, left, rows, ids, s_vel, s_size, n_c, noisy_or, CLASS_DEFAULT_SIZE, _MOVING_BOUNDS,
+            float(region.range_m), ego, out,
+        )  # fmt: skip
+    else:  # the bearing's arctan2 stays numpy's: the region tests the candidates between two calls
+        state, *cand = kernels.candidate_rows(
+            labels, left, rows, s_vel, s_size, n_c, noisy_or, CLASS_DEFAULT_SIZE, _MOVING_BOUNDS
+        )
+        counts = [0, 0, 0]
+        if not state:
+            inside = np.asarray(region.contains(cand[0][:, :2]), dtype=bool)
+            counts = kernels.append_rows(tuple(cand), inside, snd.cls, ids, ego, out)
+    if state:
+        return None
+    return _written(out, len(e) + counts[0], st, tuple(counts))
+
+
+def _one_sender_compiled(
+    cfg: FusionConfig,
+    own: ObjectSet,
+    own_vel: np.ndarray,
+    snd: ObjectSet,
+    mi: np.ndarray,
+    me: np.ndarray,
+    s_vel: np.ndarray,
+    s_size: np.ndarray,
+    claims: np.ndarray,
+    region: VisibleRegion,
+    st: FusionStats,
+) -> FusionResult | None:
+    """Steps 3 (the merge) to 5 of one sender's points (``RefPtsFusion._refpts`` after the association) in one
+    compiled call (``merged_appended``) where the region is all around, check (c) is off, the ego has no
+    queries and the rule is not ``max``; None where ``_refpts`` goes on (also where a heading or class needs
+    numpy: nothing has changed then)."""
+    kernels = candidate_kernels()
+    if (
+        kernels is None
+        or cfg.score_merge not in ("noisy_or", "ego")
+        or own.query is not None
+        or cfg.plausibility.check_line_of_sight
+        or not _all_around(region)
+        or not _canonical(own, snd, own_vel, s_vel, s_size, claims)
+        or not snd.score.dtype == snd.vel.dtype == _F64
+        or not mi.dtype == me.dtype == _I64
+    ):
+        return None
+    n_own = len(own)
+    out = _result_buffers(own, n_own + len(snd))
+    rows, ids = _sender_rows(snd)
+    e = own
+    noisy_or = cfg.score_merge == "noisy_or"
+    state, *counts = kernels.merged_appended(
+        (e.pos, e.vel, e.size, e.yaw, e.score, e.cls, e.gt_id, e.source, e.age), own_vel, mi, me, rows, ids,
+        s_vel, s_size, claims, (noisy_or, bool(cfg.fill_missing_velocity), noisy_or), CLASS_DEFAULT_SIZE,
+        _MOVING_BOUNDS, float(region.range_m), out,
+    )  # fmt: skip
+    if state:
+        return None
+    return _written(out, n_own + counts[0], st, tuple(counts))
 
 
 def _above(res: FusionResult, min_score: float) -> FusionResult:
@@ -423,6 +639,10 @@ class RefPtsFusion:
         n_g = len(senders.sizes)
         mi, me = self._associate(own, own_vel, snd, gidx, n_g, s_size, s_logsize) if n_own else (_EMPTY, _EMPTY)
         st.n_matched = int(mi.size)
+        if n_g == 1:  # (no clustering to do between the merge and the candidates: one compiled call)
+            done = _one_sender_compiled(self.cfg, own, own_vel, snd, mi, me, s_vel, s_size, claims, region, st)
+            if done is not None:
+                return done
         merged = self._merged_compiled(own, own_vel, snd, mi, me, s_vel, s_hasq, claims)
         if merged is None:
             matched_ego = np.full(m, -1, np.int64)
@@ -438,6 +658,11 @@ class RefPtsFusion:
         if left.size == 0:
             return FusionResult(ego_part, has_vel, np.ones(n_own, bool), np.zeros(n_own, bool), support, st)
         labels, n_c = cluster_leftovers(snd, left, gidx, s_size, s_logsize, self.cfg)
+        done = _candidates_compiled(
+            self.cfg, ego_part, has_vel, support, snd, left, labels, n_c, s_vel, s_size, region, st
+        )
+        if done is not None:
+            return done
         cand = aggregate_clusters(snd, left, labels, n_c, s_vel, s_size, s_query, s_hasq, self.cfg.score_merge)
         return self._add_candidates(ego_part, has_vel, support, cand, region, clear_view, st)
 
@@ -457,6 +682,11 @@ class RefPtsFusion:
         columns (block-diagonal sparse cost).
         """
         cfg = self.cfg
+        kernels = association_kernels()
+        if kernels is not None and cfg.assignment == "hungarian":
+            near = _near_matched(kernels, own, snd, gidx, n_g, s_size, s_logsize, cfg)
+            if near is not None:
+                return near
         n_own = len(own)
         sx, sy = snd.pos[:, 0], snd.pos[:, 1]
         ex, ey = own.pos[:, 0], own.pos[:, 1]
@@ -475,7 +705,6 @@ class RefPtsFusion:
         else:  # no lag anywhere: no shift, and the query's own coordinate differences serve
             i, j, _, u, v = radius_pairs_diff(sx, sy, ex, ey, cfg.tau_d)
             d = np.hypot(u, v)
-        kernels = association_kernels()
         if kernels is not None and cfg.assignment == "hungarian" and i.size and _int64(i, j, gidx) and d.dtype == _F64:
             # (assign's checks and conversions are moot: distinct pairs of a radius query)
             return _gate_matched(kernels, i, j, d, own.size, s_size, s_logsize, gidx, len(snd), n_own, n_g, cfg)
