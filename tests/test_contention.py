@@ -11,7 +11,7 @@ import pytest
 from scipy.signal import correlate
 from scipy.special import erf
 
-from refpts_env.comm import contention
+from refpts_env.comm import contention, medium
 from refpts_env.comm.background import (
     BackgroundConfig,
     BackgroundStations,
@@ -523,7 +523,6 @@ def test_compiled_prepare_gives_the_numpy_link_state(variant: str, monkeypatch: 
     bit, frame after frame (shadowing carried over): vehicles crossing the links (tall, low and equal to the
     antennas), agents absent from the world and never placed, conditions changing, buildings (NLOS), NLOSv
     extra loss, and the same draws; then the packets' losses (:meth:`Radio.packet_losses`) on both paths."""
-    from refpts_env.comm import medium
     from refpts_env.comm.propagation import LOS, NLOS, NLOSV
 
     prop: dict[str, object] = {"model": "3gpp"}
@@ -871,3 +870,39 @@ def test_a_world_of_other_agents_is_refused_by_the_radio(compiled: bool, monkeyp
     ok = Channel(loaded(1.0), 4, np.random.default_rng(0))
     ok.set_scene(world)  # the matching world is taken
     assert ok._radio is not None and ok._radio.cbr_bg.shape == (4,)
+
+
+def test_same_positions_is_the_elementwise_test_or_equal_bytes() -> None:
+    """The scene's paths are reused at the delivery's positions when they compare equal (numpy's ``==``, so
+    -0.0 equals 0.0) or have the same bytes (NaN rows of never-seen agents: the same values either way), and
+    never across shapes or other positions."""
+    same = medium._same_positions
+    a = np.array([[1.0, 2.0], [3.0, -4.0]])
+    assert same(a, a.copy())
+    assert same(np.array([[0.0, 1.0]]), np.array([[-0.0, 1.0]]))  # equal, other bytes
+    nan = np.array([[np.nan, np.nan], [3.0, 4.0]])
+    assert same(nan, nan.copy())  # equal bytes (numpy's == is False on NaN)
+    assert not same(nan, np.array([[np.nan, np.nan], [3.0, 4.5]]))
+    assert not same(a, a[:1]) and not same(a, a.reshape(1, 4))
+    assert not same(a, a + np.array([[0.0, 0.0], [0.0, 1e-12]]))
+    assert same(a[:0], a[:0])
+
+
+@pytest.mark.parametrize("moved", [False, True])
+def test_contention_links_reuse_the_scene_paths_bit_for_bit(moved: bool) -> None:
+    """The delivery's contention coefficients are the same bits whether the scene's paths are reused (agents at
+    the scene's positions) or recomputed (paths dropped), with the agents where the scene put them or moved."""
+    states = []
+    for reuse in (True, False):
+        r = Radio(loaded(1.0), 4, np.random.default_rng(5))
+        world = highway_world(40, 9.0)
+        r.set_scene(world)
+        pos = world.pos[:4, :2].copy() + (1.5 if moved else 0.0)
+        if not reuse:
+            r._paths = None
+        r.prepare(pos, np.ones(4, bool))
+        c = r._cont
+        assert c is not None
+        states.append([c.rxb, c.fixed, c.per_second, r.power, r._p_pro])
+    for g, w in zip(*states, strict=True):
+        assert g.dtype == w.dtype and g.shape == w.shape and g.tobytes() == w.tobytes()

@@ -67,6 +67,18 @@ if TYPE_CHECKING:
 _MAX_DEFER_CBR = 0.95  # CSMA stretch is capped: the medium is never entirely taken
 
 
+def _same_positions(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a.shape == b.shape and (a == b).all()``: whether paths computed at positions ``a`` hold at ``b``.
+
+    Equal bytes (the usual case: the frame's scene at the delivery's positions) answer without numpy's
+    comparison; paths of equal bytes are the same values anyway (NaN rows included)."""
+    if a.shape != b.shape:
+        return False
+    if a.dtype == b.dtype and a.tobytes() == b.tobytes():
+        return True
+    return bool((a == b).all())
+
+
 class Radio:
     """Physical layer of one channel (one episode).
 
@@ -412,7 +424,7 @@ class Radio:
         # Every agent's paths to every flow once; links index them by sender and receiver. The frame's
         # scene computed them already when the agents have not moved since (the same values).
         paths = self._paths
-        if paths is not None and paths[0].shape == pos.shape and (paths[0] == pos).all():
+        if paths is not None and _same_positions(paths[0], pos):
             dd, _, mu, sg, psr = paths[1:]
         else:
             dd, _, mu, sg, psr = self._paths_to_flows(pos)
@@ -421,9 +433,10 @@ class Radio:
             mu_d = np.where(np.isfinite(pw), pw, -300.0)
         else:
             mu_d = mu_link
-        unseen = np.isnan(pos[:, 0])
-        any_unseen = bool(unseen.any())
+        # (A handful of agents: the NaN test on the Python floats of the column, numpy's mask only when needed.)
+        any_unseen = any(x != x for x in pos[:, 0].tolist())
         if any_unseen:
+            unseen = np.isnan(pos[:, 0])
             # An agent whose position was never seen has no paths (NaN rows): no packet of it or to it is ever
             # decided, so its links' coefficients are never read. They are computed on a placeholder row (a
             # seen agent's) and set to NaN; every other link reads only its own two agents' rows.
