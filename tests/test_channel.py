@@ -459,3 +459,26 @@ def test_compiled_link_geometry_gives_the_numpy_distances_and_bins(monkeypatch: 
             got.append((ch._dist, ch._dist_bin, ch._pos_known))
         for a, b in zip(*got, strict=True):
             assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_deliver_rejects_non_finite_positions_of_present_agents_only(bad: float) -> None:
+    """A non-finite x or y of a present agent is rejected (with everyone present and with some absent); the same
+    value in an absent agent's row or in the height column is accepted."""
+    for cols in (2, 3):
+        for xy in (0, 1):
+            pos = np.zeros((4, cols))
+            pos[:, 0] = [0.0, 10.0, 20.0, 30.0]
+            pos[2, xy] = bad
+            for present in (np.ones(4, bool), np.array([True, False, True, True])):
+                with pytest.raises(ChannelError, match="positions of present agents must be finite"):
+                    Channel(ideal(), 4, np.random.default_rng(0)).deliver(0.0, pos, present)
+            ok = Channel(ideal(), 4, np.random.default_rng(0))
+            assert ok.deliver(0.0, pos, np.array([True, True, False, True])) == []
+        if cols == 3:
+            pos = np.zeros((4, 3))
+            pos[1, 2] = bad
+            assert Channel(ideal(), 4, np.random.default_rng(0)).deliver(0.0, pos, np.ones(4, bool)) == []
+    with pytest.raises(ChannelError, match="positions of present agents must be finite"):
+        Channel(ideal(), 1, np.random.default_rng(0)).deliver(0.0, np.full((1, 2), bad), np.ones(1, bool))
+    assert Channel(ideal(), 1, np.random.default_rng(0)).deliver(0.0, np.full((1, 2), bad), np.zeros(1, bool)) == []

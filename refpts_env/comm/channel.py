@@ -63,6 +63,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from itertools import chain
 from types import ModuleType
 
 import numpy as np
@@ -307,9 +308,10 @@ class Channel:
         pres = np.asarray(present)
         if pres.shape != (A,) or pres.dtype != np.bool_:
             raise ChannelError(f"present must be a ({A},) bool array, got {pres.dtype} {pres.shape}")
-        everyone = pres.all()  # (the usual case: the same values without the masks)
+        # A handful of agents: the tests on Python values (numpy's all() costs more than the whole test here).
+        everyone = all(pres.tolist())  # (the usual case: the same values without the masks)
         seen = pos[:, :2] if everyone else pos[pres, :2]
-        if not np.isfinite(seen).all():
+        if not all(map(math.isfinite, chain.from_iterable(seen.tolist()))):
             raise ChannelError("positions of present agents must be finite")
         if everyone:
             self._last_pos[:] = seen

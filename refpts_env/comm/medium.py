@@ -287,7 +287,9 @@ class Radio:
             return
         i, j = self._iu
         npair = i.size
-        z_new, z_blk = self._rng.standard_normal((2, npair))
+        # (Rows by index: unpacking iterates the array, several times slower for the same two views.)
+        zz = self._rng.standard_normal((2, npair))
+        z_new, z_blk = zz[0], zz[1]
         if npair == 0:
             return
         kernels = radio_kernels()
@@ -338,7 +340,8 @@ class Radio:
         rel, h_x, h_y = np.empty((n, 2)), np.empty((2, n)), np.empty((2, n))
         # rel = pos[j] - pos[i] and its change, as the rows of one hypot's arguments (elementwise: the same values).
         kernels.pair_offsets(pos, i, j, self._rel, rel, h_x[0], h_y[0], h_x[1], h_y[1])
-        d, moved = np.hypot(h_x, h_y)
+        dm = np.hypot(h_x, h_y)
+        d, moved = dm[0], dm[1]  # (by index, as the draws' rows)
         lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
         cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.zeros(n, np.int64)  # LOS
         rows, cos_yaw, sin_yaw = self._scene_arrays(w)
@@ -353,7 +356,8 @@ class Radio:
             lm_s2 = np.log(mq)
             arg = np.empty((2, n))
             kernels.blockage_exponents(x, lm_s2[0], lm_s2[1], z_blk, arg)
-            ex, e_blk = np.exp(arg, out=arg)
+            np.exp(arg, out=arg)
+            ex, e_blk = arg[0], arg[1]
         else:
             ex = np.exp(x)
             e_blk = x  # read nowhere (no pair has the extra loss)
