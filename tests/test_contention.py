@@ -18,6 +18,7 @@ from refpts_env.comm.background import (
     cam_flows,
     cam_flows_numpy,
     equipped_mask,
+    equipped_mask_numpy,
 )
 from refpts_env.comm.channel import Channel, ChannelConfig, ChannelError
 from refpts_env.comm.contention import ContentionConfig, ContentionModel, Interferers, LinkGeometry, cbr_from_load
@@ -906,3 +907,20 @@ def test_contention_links_reuse_the_scene_paths_bit_for_bit(moved: bool) -> None
         states.append([c.rxb, c.fixed, c.per_second, r.power, r._p_pro])
     for g, w in zip(*states, strict=True):
         assert g.dtype == w.dtype and g.shape == w.shape and g.tobytes() == w.tobytes()
+
+
+@pytest.mark.parametrize("penetration", [0.0, 0.6, 1.0])
+def test_equipped_rows_answer_any_and_all_as_the_mask(penetration: float) -> None:
+    """The equipped rows' any/all flags are the mask's ``any()`` and ``all()`` (also with no background vehicle),
+    kept while the vehicles and rows hold and rebuilt when they change; no equipped station gives no flow."""
+    bs = BackgroundStations(BackgroundConfig(model="cam"), penetration, key=5)
+    for n in (0, 1, 7, 60):
+        ids, bg = np.arange(n, dtype=np.int64) * 3 + 1, np.arange(n) + 2
+        eq, rows_of, any_eq, all_eq, rows = bs._equipped_rows(ids, bg)
+        assert rows_of is bg and eq.tobytes() == equipped_mask_numpy(ids, 5, penetration).tobytes()
+        assert any_eq is bool(eq.any()) and all_eq is bool(eq.all())
+        assert rows.tobytes() == bg[eq].tobytes()
+        assert bs._equipped_rows(ids.copy(), bg) is bs._eq_rows  # the same vehicles: kept
+    bs = BackgroundStations(BackgroundConfig(model="cam"), penetration, key=5)
+    f = bs.flows(highway_world(12))
+    assert (f.rate.size == 0) is (penetration == 0.0)

@@ -242,6 +242,18 @@ class BackgroundStations:
         """:func:`_cam_consts` of the stations' configuration, kept (its lookup hashes the configuration)."""
         return _cam_consts(self.cfg)
 
+    def _equipped_rows(self, ids: np.ndarray, bg: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, bool, np.ndarray]:
+        """``(equipped mask, bg, any equipped, all equipped, equipped rows)`` of the background rows ``bg`` (vehicle
+        ids ``ids``), kept while they hold: the same vehicles as last frame, the same draw."""
+        key = ids.dtype.str.encode() + ids.tobytes()
+        if self._eq is None or self._eq[0] != key:
+            self._eq = (key, equipped_mask(ids, self.key, self.penetration))
+        eq = self._eq[1]
+        if self._eq_rows is None or self._eq_rows[0] is not eq or self._eq_rows[1] is not bg:
+            k = int(np.count_nonzero(eq))  # (one count answers both any() and all())
+            self._eq_rows = (eq, bg, k > 0, k == eq.size, bg[eq])
+        return self._eq_rows
+
     def flows(self, world: WorldState) -> Flows:
         """The flows of this frame (call once per frame, in time order: dynamics use the previous call)."""
         cfg = self.cfg
@@ -259,13 +271,7 @@ class BackgroundStations:
         yaw = world.yaw[bg]
         acc, yrate = self._rates(float(world.time), ids, speed, yaw)
         self._prev = (float(world.time), ids, speed, yaw)  # (fancy-indexed: copies, not views of the world)
-        key = ids.dtype.str.encode() + ids.tobytes()  # the same vehicles as last frame: the same draw
-        if self._eq is None or self._eq[0] != key:
-            self._eq = (key, equipped_mask(ids, self.key, self.penetration))
-        eq = self._eq[1]
-        if self._eq_rows is None or self._eq_rows[0] is not eq or self._eq_rows[1] is not bg:
-            self._eq_rows = (eq, bg, bool(eq.any()), bool(eq.all()), bg[eq])
-        _, _, any_eq, all_eq, rows = self._eq_rows
+        eq, _, any_eq, all_eq, rows = self._equipped_rows(ids, bg)
         if not any_eq or not cfg.enabled:
             return Flows.empty()
         xy = world.pos[rows, :2]
@@ -299,13 +305,8 @@ class BackgroundStations:
         f8 = np.float64
         if vel.dtype != f8 or yaw_w.dtype != f8 or pos.dtype != f8 or size.dtype != f8:
             return None
-        key = ids.dtype.str.encode() + ids.tobytes()  # as flows: the same vehicles as last frame, the same draw
-        if self._eq is None or self._eq[0] != key:
-            self._eq = (key, equipped_mask(ids, self.key, self.penetration))
-        eq = self._eq[1]
-        if self._eq_rows is None or self._eq_rows[0] is not eq or self._eq_rows[1] is not bg:
-            self._eq_rows = (eq, bg, bool(eq.any()), bool(eq.all()), bg[eq])
-        if not (self._eq_rows[2] and self._eq_rows[3]):  # (none equipped, or no station at all: numpy's Flows.empty)
+        _, _, any_eq, all_eq, rows = self._equipped_rows(ids, bg)
+        if not (any_eq and all_eq):  # (none equipped, or no station at all: numpy's Flows.empty)
             return None
         vel, yaw_w = np.ascontiguousarray(vel), np.ascontiguousarray(yaw_w)
         pos, size = np.ascontiguousarray(pos), np.ascontiguousarray(size)
@@ -323,7 +324,7 @@ class BackgroundStations:
         speed = np.hypot(vx, vy)
         acc, yrate, rate, cam = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         xy, height = np.empty((n, 2)), np.empty(n)
-        consts, rows = self._consts, self._eq_rows[4]
+        consts = self._consts
         dt = t - t0
         if psp is not None and dt > 0.0 and math.isfinite(dt):
             turned = turned[:m]

@@ -438,7 +438,7 @@ class Radio:
         else:
             mu_d = mu_link
         # (A handful of agents: the NaN test on the Python floats of the column, numpy's mask only when needed.)
-        any_unseen = any(x != x for x in pos[:, 0].tolist())
+        any_unseen = any(map(math.isnan, pos[:, 0].tolist()))
         if any_unseen:
             unseen = np.isnan(pos[:, 0])
             # An agent whose position was never seen has no paths (NaN rows): no packet of it or to it is ever
