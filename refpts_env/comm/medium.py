@@ -67,6 +67,18 @@ if TYPE_CHECKING:
 _MAX_DEFER_CBR = 0.95  # CSMA stretch is capped: the medium is never entirely taken
 
 
+def _same_positions(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a.shape == b.shape and (a == b).all()``: whether paths computed at positions ``a`` hold at ``b``.
+
+    Equal bytes (the usual case: the frame's scene at the delivery's positions) answer without numpy's
+    comparison; paths of equal bytes are the same values anyway (NaN rows included)."""
+    if a.shape != b.shape:
+        return False
+    if a.dtype == b.dtype and a.tobytes() == b.tobytes():
+        return True
+    return bool((a == b).all())
+
+
 class Radio:
     """Physical layer of one channel (one episode).
 
@@ -275,7 +287,9 @@ class Radio:
             return
         i, j = self._iu
         npair = i.size
-        z_new, z_blk = self._rng.standard_normal((2, npair))
+        # (Rows by index: unpacking iterates the array, several times slower for the same two views.)
+        zz = self._rng.standard_normal((2, npair))
+        z_new, z_blk = zz[0], zz[1]
         if npair == 0:
             return
         kernels = radio_kernels()
@@ -326,7 +340,8 @@ class Radio:
         rel, h_x, h_y = np.empty((n, 2)), np.empty((2, n)), np.empty((2, n))
         # rel = pos[j] - pos[i] and its change, as the rows of one hypot's arguments (elementwise: the same values).
         kernels.pair_offsets(pos, i, j, self._rel, rel, h_x[0], h_y[0], h_x[1], h_y[1])
-        d, moved = np.hypot(h_x, h_y)
+        dm = np.hypot(h_x, h_y)
+        d, moved = dm[0], dm[1]  # (by index, as the draws' rows)
         lg = distance_log10(d)  # what los_path_loss_db and blockage_params take the logarithm of
         cond0 = self._building_cond(pos[i], pos[j]) if self._buildings_block() else np.zeros(n, np.int64)  # LOS
         rows, cos_yaw, sin_yaw = self._scene_arrays(w)
@@ -341,7 +356,8 @@ class Radio:
             lm_s2 = np.log(mq)
             arg = np.empty((2, n))
             kernels.blockage_exponents(x, lm_s2[0], lm_s2[1], z_blk, arg)
-            ex, e_blk = np.exp(arg, out=arg)
+            np.exp(arg, out=arg)
+            ex, e_blk = arg[0], arg[1]
         else:
             ex = np.exp(x)
             e_blk = x  # read nowhere (no pair has the extra loss)
@@ -412,7 +428,7 @@ class Radio:
         # Every agent's paths to every flow once; links index them by sender and receiver. The frame's
         # scene computed them already when the agents have not moved since (the same values).
         paths = self._paths
-        if paths is not None and paths[0].shape == pos.shape and (paths[0] == pos).all():
+        if paths is not None and _same_positions(paths[0], pos):
             dd, _, mu, sg, psr = paths[1:]
         else:
             dd, _, mu, sg, psr = self._paths_to_flows(pos)
@@ -421,9 +437,10 @@ class Radio:
             mu_d = np.where(np.isfinite(pw), pw, -300.0)
         else:
             mu_d = mu_link
-        unseen = np.isnan(pos[:, 0])
-        any_unseen = bool(unseen.any())
+        # (A handful of agents: the NaN test on the Python floats of the column, numpy's mask only when needed.)
+        any_unseen = any(map(math.isnan, pos[:, 0].tolist()))
         if any_unseen:
+            unseen = np.isnan(pos[:, 0])
             # An agent whose position was never seen has no paths (NaN rows): no packet of it or to it is ever
             # decided, so its links' coefficients are never read. They are computed on a placeholder row (a
             # seen agent's) and set to NaN; every other link reads only its own two agents' rows.
