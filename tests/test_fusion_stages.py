@@ -63,12 +63,13 @@ def test_compiled_evidence_rows_equal_concat_and_origins() -> None:
         if trial % 4 == 0 and len(ids):
             where[0] = [-0.0, np.nan]
         buf = np.empty((2 * m + len(ids), 2))
-        done = kernels.evidence_rows(xyz, where, src, np.array(ids, np.int64), buf)
+        top = kernels.evidence_rows(xyz, where, False, *trust._NO_FRAME, src, np.array(ids, np.int64), buf)
+        done = top >= -1  # (claims already in the ego frame; -2: refused)
         if (src < 0).any() or len(set(ids)) < len(ids):
             assert not done
             kinds["refused"] += 1
             continue
-        assert done
+        assert done and top == max([-1, *src.tolist(), *ids])
         senders = _senders(group, sizes, xyz)
         origin = trust._origins(senders, src, None, ids, where)  # (the loop over senders: any group layout)
         ref = np.concatenate([xyz[:, :2], where, xyz[:, :2] - origin])

@@ -160,23 +160,27 @@ def box_edges(
     (``x = (px + c lx) - s ly``, ``y = (py + s lx) + c ly`` for ``lx`` in ``(hl, -hl, -hl, hl)``, ``ly`` in
     ``(hw, hw, -hw, -hw)``), given the yaw's cosine and sine."""
     n = pos.shape[0]
-    corners = np.empty((n, 4, 2))
-    for i in range(n):
+    starts, ends = np.empty((n * 4, 2)), np.empty((n * 4, 2))
+    fill_box_edges(pos, cos, sin, size, starts, ends)
+    return starts, ends
+
+
+@njit(cache=True, error_model="numpy")
+def fill_box_edges(
+    pos: np.ndarray, cos: np.ndarray, sin: np.ndarray, size: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """:func:`box_edges` written into the first 4N rows of ``starts`` and ``ends``."""
+    for i in range(pos.shape[0]):
         px, py, c, s = pos[i, 0], pos[i, 1], cos[i], sin[i]
         hl, hw = 0.5 * size[i, 0], 0.5 * size[i, 1]
         for k in range(4):
             lx = hl if k == 0 or k == 3 else -hl
             ly = hw if k < 2 else -hw
-            corners[i, k, 0] = (px + c * lx) - s * ly
-            corners[i, k, 1] = (py + s * lx) + c * ly
-    starts = corners.reshape(n * 4, 2)
-    ends = np.empty((n * 4, 2))
-    for i in range(n):
-        for k in range(4):
-            nxt = k + 1 if k < 3 else 0
-            ends[4 * i + k, 0] = corners[i, nxt, 0]
-            ends[4 * i + k, 1] = corners[i, nxt, 1]
-    return starts, ends
+            starts[4 * i + k, 0] = (px + c * lx) - s * ly
+            starts[4 * i + k, 1] = (py + s * lx) + c * ly
+        for k in range(4):  # corner k + 1 (mod 4) of the box: the start of its next edge
+            nxt = 4 * i + (k + 1 if k < 3 else 0)
+            ends[4 * i + k, 0], ends[4 * i + k, 1] = starts[nxt, 0], starts[nxt, 1]
 
 
 @njit(cache=True, error_model="numpy")
@@ -277,33 +281,127 @@ def evidence_counts(
 
 
 @njit(cache=True, error_model="numpy")
-def evidence_rows(pos: np.ndarray, where: np.ndarray, src: np.ndarray, ids: np.ndarray, buf: np.ndarray) -> bool:
+def evidence_rows(
+    pos: np.ndarray,
+    claimed: np.ndarray,
+    to_local: bool,
+    x0: float,
+    y0: float,
+    c: float,
+    s: float,
+    src: np.ndarray,
+    ids: np.ndarray,
+    buf: np.ndarray,
+) -> int:  # pragma: no cover - compiled
     """The rows the trust evidence measures, in one (2M + S, 2) buffer ``buf`` for one ``np.hypot``: the
-    senders' points ``pos[:, :2]`` (M), their claimed positions ``where`` (S, sender ``ids[k]``), then each
+    senders' points ``pos[:, :2]`` (M), their claimed positions (S, sender ``ids[k]``; ``claimed`` in the ego
+    frame, or with ``to_local`` in the world frame, brought into the ego frame, pose ``(x0, y0)``, yaw's
+    cosine ``c`` and sine ``s``, by :func:`~refpts_env.geometry.world_to_local_xy`'s operations), then each
     point's line of sight, the point minus its sender's claimed position (:func:`~refpts_env.fusion.trust.
-    _origins`' gather, then ``xy - origin``; NaN where the sender claimed none). False (``buf`` partly
-    written): a sender id that is negative or repeated (the numpy path decides)."""
-    m, s = pos.shape[0], where.shape[0]
+    _origins`' gather, then ``xy - origin``; NaN where the sender claimed none).
+
+    Returns:
+        The largest sender id of the points and claims (-1: none), or -2 (``buf`` partly written) where a
+        sender id is negative or repeated (the numpy path decides).
+    """
+    m, n_s = pos.shape[0], claimed.shape[0]
     top = -1
     for i in range(m):
         if src[i] < 0:
-            return False
+            return -2
         top = max(top, src[i])
-    for k in range(s):
+    for k in range(n_s):
         if ids[k] < 0:
-            return False
+            return -2
         top = max(top, ids[k])
-    at = np.full(top + 1, -1, np.int64)  # sender id -> its row of where
-    for k in range(s):
+    at = np.full(top + 1, -1, np.int64)  # sender id -> its row of the claims
+    for k in range(n_s):
         if at[ids[k]] >= 0:
-            return False
+            return -2
         at[ids[k]] = k
-    for k in range(s):
-        buf[m + k, 0], buf[m + k, 1] = where[k, 0], where[k, 1]
+    ms = -s
+    for k in range(n_s):
+        if to_local:
+            dx, dy = claimed[k, 0] - x0, claimed[k, 1] - y0
+            buf[m + k, 0], buf[m + k, 1] = c * dx + s * dy, ms * dx + c * dy
+        else:
+            buf[m + k, 0], buf[m + k, 1] = claimed[k, 0], claimed[k, 1]
     for i in range(m):
         x, y = pos[i, 0], pos[i, 1]
         buf[i, 0], buf[i, 1] = x, y
         k = at[src[i]]
-        ox, oy = (where[k, 0], where[k, 1]) if k >= 0 else (np.nan, np.nan)
-        buf[m + s + i, 0], buf[m + s + i, 1] = x - ox, y - oy
-    return True
+        ox, oy = (buf[m + k, 0], buf[m + k, 1]) if k >= 0 else (np.nan, np.nan)
+        buf[m + n_s + i, 0], buf[m + n_s + i, 1] = x - ox, y - oy
+    return top
+
+
+@njit(cache=True, error_model="numpy")
+def screen_evidence(
+    buf: np.ndarray,
+    h: np.ndarray,
+    m: int,
+    ok: np.ndarray,
+    ranged: bool,
+    range_m: float,
+    certain_m: float,
+    half_width: float,
+    a: np.ndarray,
+    b: np.ndarray,
+    owner: np.ndarray,
+    build: bool,
+    box_pos: np.ndarray,
+    box_cos: np.ndarray,
+    box_sin: np.ndarray,
+    box_size: np.ndarray,
+    view_xy: np.ndarray,
+    gate: float,
+    own_xy: np.ndarray,
+    along_gate: float,
+    range_tol: float,
+    cross_tol: float,
+    src: np.ndarray,
+    ids: np.ndarray,
+    fresh: np.ndarray,
+    contra: np.ndarray,
+    counts: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """The trust evidence of one frame from :func:`evidence_rows`' buffer ``buf`` and its ``np.hypot`` ``h``:
+    the clear view (``ok``, or with ``ranged`` computed here as a full-circle region's ``rng <= range_m``, then
+    ``rng < certain_m`` and ``rng > 0.5``), :func:`evidence_counts` of the M points and S claims, then each
+    sender's claimed position where the ego has a clear view and its claim is ``fresh``: confirmed if seen,
+    else contradicted (``counts[0 | 1, ids[k]]``).
+
+    ``a``, ``b``, ``owner`` (starts, ends, owners) are the blocking segments; with ``build`` they are buffers
+    (4N rows) that are filled here from the own boxes (``box_*``: centres, yaw's cosine and sine, sizes) where a
+    ray test needs them. ``gate``: the view's gate; ``along_gate``, ``range_tol``, ``cross_tol``: the ellipses'.
+    (Flat arguments: the dispatcher types a tuple far slower than an array.)
+
+    Returns:
+        Whether the edges were built (then they are the view's segments).
+    """
+    ms = buf.shape[0] - m
+    pts, rng = buf[:ms], h[:ms]
+    if ranged:
+        for i in range(ms):
+            ok[i] = rng[i] <= range_m and rng[i] < certain_m and rng[i] > 0.5
+    built = False
+    if build:
+        n_ok = 0
+        for i in range(ms):
+            n_ok += ok[i]
+        if n_ok:
+            fill_box_edges(box_pos, box_cos, box_sin, box_size, a, b)
+            for k in range(owner.shape[0]):
+                owner[k] = k // 4
+            built = True
+        else:  # no ray to test: no edges (the view builds them when asked)
+            a, b, owner = a[:0], b[:0], owner[:0]
+    vis, seen, near = np.empty(ms, np.bool_), np.empty(ms, np.bool_), np.empty(m, np.bool_)
+    evidence_counts(
+        pts, rng, ok, half_width, a, b, owner, view_xy, gate, gate * gate, m, own_xy, buf[ms:], h[ms:], along_gate,
+        range_tol, cross_tol, vis, seen, near, src, contra, counts,
+    )  # fmt: skip
+    for k in range(ids.shape[0]):  # the sender itself: where the ego should see it, does it?
+        if vis[m + k] and fresh[k]:
+            counts[0 if seen[m + k] else 1, ids[k]] += 1.0
+    return built

@@ -72,6 +72,8 @@ _NEXT_CORNER = np.array([1, 2, 3, 0])
 _TWO_PI = 2.0 * np.pi
 _BATCH_SENDERS = 4  # from this many senders the batched norms of the sender checks cost less than the loop
 _FLOATS = (float, np.float64)
+_F64 = np.dtype(np.float64)
+_NO_FRAME = (0.0, 0.0, 1.0, 0.0)  # evidence_rows' frame of claims already in the ego frame
 _I64 = np.dtype(np.int64)  # coordinate types whose arithmetic here is numpy's float64 arithmetic
 
 
@@ -270,6 +272,20 @@ class EgoView:
                 owner = np.concatenate([owner, np.full(len(a) - owner.size, -1)])
             self._edges = (a, b, owner)
         return self._edges
+
+    def _edge_buffers(
+        self,
+    ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], bool, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """The blocking segments for ``screen_evidence``: ``(edges, build, boxes)``. Where they are not built yet
+        and there is no static map, ``edges`` are empty buffers (4N rows) for the kernel to fill from ``boxes``
+        (the own boxes' centres, yaw's cosine and sine, sizes) only if a ray test needs them (``build``);
+        else :meth:`_segments` (built once)."""
+        if self._edges is None and not (self._occluders and self._pose):
+            own, n4 = self.own, 4 * len(self.own)
+            boxes = (f64(own.pos), np.cos(own.yaw), np.sin(own.yaw), f64(own.size))
+            return (np.empty((n4, 2)), np.empty((n4, 2)), np.empty(n4, np.int64)), True, boxes
+        a, b, owner = self._segments()
+        return (f64(a), f64(b), owner), False, _NO_BOXES
 
     def visible(self, xy: np.ndarray) -> np.ndarray:
         """(M,) bool: a car-sized object at each ego-frame point would be in clear view of the ego.
@@ -587,39 +603,85 @@ class MisbehaviourScreen:
         view: EgoView,
         pos: np.ndarray,
         src: np.ndarray,
-        ids: list[int],
-        where: np.ndarray,
-        own_xy: np.ndarray,
-        n_g: int,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[float]] | None] | None:
-        """:meth:`_collect`'s three dense tests and the senders' counts, compiled: the points (``pos``, ego frame)
-        and the senders' claimed positions (``where``, senders ``ids``), their lines of sight in one buffer
-        (``evidence_rows``) for one ``np.hypot``, then one ``evidence_counts`` call (the kernels that
-        :meth:`EgoView.visible`, :meth:`EgoView.seen_near` and :func:`_near_along_any` call, on their inputs).
+        poses: dict[int, tuple[float, Pose]],
+        fresh: dict[int, tuple[float, Pose]],
+        own: ObjectSet,
+        ego_pose: Pose,
+    ) -> tuple[list[list[float]], np.ndarray] | None:
+        """:meth:`_collect`'s evidence, compiled: the points (``pos``, ego frame) and the senders' claimed positions
+        (``poses``, brought into the ego frame in the same call), their lines of sight in one buffer
+        (``evidence_rows``) for one ``np.hypot``, then one ``screen_evidence`` call for the clear view, the three
+        dense tests (the kernels that :meth:`EgoView.visible`, :meth:`EgoView.seen_near` and
+        :func:`_near_along_any` call, on their inputs) and the counts, the ``fresh`` claims' included.
 
         Returns:
-            ``(vis, seen, near, contra, counts)`` (counts None: the numpy path counts), or None where a sender id
-            is negative or claimed twice (the numpy path decides).
+            ``(counts, contra)``: per sender id the confirmed and contradicted counts, and the contradicted
+            points; None where a sender id is negative (the numpy path decides).
         """
-        cfg = self.cfg
-        m, ms = pos.shape[0], pos.shape[0] + where.shape[0]
+        ids = list(poses)
+        claimed, to_local, frame = _claims(ids, poses, ego_pose)
+        m = pos.shape[0]
+        ms = m + claimed.shape[0]
         buf = np.empty((ms + m, 2))
-        if not kernels.evidence_rows(f64(pos), f64(where), src, np.array(ids, np.int64), buf):
+        id_arr = np.array(ids, np.int64)
+        top = kernels.evidence_rows(f64(pos), claimed, to_local, *frame, src, id_arr, buf)
+        if top < -1:
             return None
         h = np.hypot(buf[:, 0], buf[:, 1])  # the ranges of the points and claimed positions, the lines of sight
-        both, rng = buf[:ms], h[:ms]
-        ok = view._ranged(both, rng)
-        a, b, owner = view._segments() if ok.any() else _NO_EDGES
-        vis, seen, near = np.empty(ms, bool), np.empty(ms, bool), np.empty(m, bool)
-        contra, counts = np.empty(m, bool), np.zeros((2, n_g))
-        g = float(view.cfg.trust_gate_m)  # (the view's gate; the ellipses: the screen's)
-        if kernels.evidence_counts(
-            both, rng, ok, HALF_WIDTH_M, f64(a), f64(b), owner, f64(view._own_xy), g, g * g, m, f64(own_xy),
-            buf[ms:], h[ms:], float(cfg.trust_gate_m), float(cfg.range_tol_frac), float(cfg.cross_tol_frac),
-            vis, seen, near, src, contra, counts,
+        region = view.region
+        ranged = type(region) is VisibleRegion and not region.fov_deg < 360.0  # (no bearings: compiled)
+        ok = np.empty(ms, bool) if ranged else view._ranged(buf[:ms], h[:ms])
+        edges, build, boxes = view._edge_buffers()
+        cfg, vcfg = self.cfg, view.cfg  # (the view's gate; the ellipses: the screen's)
+        contra, counts = np.empty(m, bool), np.zeros((2, max(top, 0) + 1))
+        if kernels.screen_evidence(
+            buf, h, m, ok, ranged, float(region.range_m) if ranged else 0.0, float(vcfg.certain_range_m), HALF_WIDTH_M,
+            *edges, build, *boxes, f64(view.own.pos), float(vcfg.trust_gate_m), f64(own.pos), float(cfg.trust_gate_m),
+            float(cfg.range_tol_frac), float(cfg.cross_tol_frac), src, id_arr,
+            np.array([sid in fresh for sid in ids], bool), contra, counts,
         ):  # fmt: skip
-            return vis, seen, near, contra, counts.tolist()
-        return vis, seen, near, vis[:m] & ~seen[:m] & ~near, None
+            view._edges = edges  # (built for the rays: the view's segments from now on)
+        return counts.tolist(), contra
+
+    def _numpy_evidence(
+        self,
+        senders: Senders,
+        src: np.ndarray,
+        g_src: list[int] | None,
+        poses: dict[int, tuple[float, Pose]],
+        fresh: dict[int, tuple[float, Pose]],
+        own_xy: np.ndarray,
+        ego_pose: Pose,
+        view: Callable[[np.ndarray], np.ndarray],
+    ) -> tuple[list[float], list[float], np.ndarray]:
+        """:meth:`_collect`'s evidence without the compiled call: per sender id the confirmed and contradicted
+        counts, and the contradicted points (the reference of :meth:`_dense_tests`)."""
+        cfg = self.cfg
+        xy = senders.obj.pos[:, :2]
+        ids = list(poses)
+        where = _claims_local(ids, poses, ego_pose)
+        ego_view = isinstance(view, EgoView)
+        m = len(xy)
+        # (the groups' senders are the rows' senders: every group has rows)
+        top = src.max(initial=0) if g_src is None else max(0, *g_src)
+        n_g = int(max(top, max(ids, default=0))) + 1
+        near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)  # (origins: ego frame)
+        if ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
+            both = np.concatenate([xy, where])
+            vis = view.visible(both)  # type: ignore[attr-defined]
+            seen = view.seen_near(both)  # type: ignore[attr-defined]  # (row by row: the same as for each part)
+            contra = vis[:m] & ~seen[:m] & ~near
+        else:
+            contra = np.asarray(view(xy), bool) & ~near
+        # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
+        conf_n, contra_n = _evidence_counts(src, near, contra, n_g)
+        if ego_view and ids:  # the sender itself: where the ego should see it, does it?
+            vis_s, seen_s = vis[m:].tolist(), seen[m:].tolist()
+            for k, sid in enumerate(ids):
+                if vis_s[k] and sid in fresh:
+                    conf_n[sid] += float(seen_s[k])
+                    contra_n[sid] += float(not seen_s[k])
+        return conf_n, contra_n, contra
 
     def _collect(
         self,
@@ -648,40 +710,16 @@ class MisbehaviourScreen:
         own_xy = own.pos[:, :2]
         xy = senders.obj.pos[:, :2]
         ids = list(poses)
-        where = (
-            world_to_local_xy(np.array([[poses[k][1].x, poses[k][1].y] for k in ids]), ego_pose)
-            if ids
-            else np.zeros((0, 2))
-        )
         ego_view = isinstance(view, EgoView)
         m = len(xy)
-        # (the groups' senders are the rows' senders: every group has rows)
-        top = src.max(initial=0) if g_src is None else max(0, *g_src)
-        n_g = int(max(top, max(ids, default=0))) + 1
-        counted = None
         kernels = trust_kernels()
         dense = None
-        if ego_view and kernels is not None and _dense_evidence(m + len(where), m, view, own_xy):  # type: ignore[arg-type]
-            dense = self._dense_tests(kernels, view, senders.obj.pos, src, ids, where, own_xy, n_g)  # type: ignore[arg-type]
+        if ego_view and kernels is not None and _dense_evidence(m + len(ids), m, view, own_xy):  # type: ignore[arg-type]
+            dense = self._dense_tests(kernels, view, senders.obj.pos, src, poses, fresh, own, ego_pose)  # type: ignore[arg-type]
         if dense is not None:
-            vis, seen, near, contra, counted = dense
+            (conf_n, contra_n), contra = dense
         else:
-            near = _near_along_any(xy, own_xy, _origins(senders, src, g_src, ids, where), cfg)  # (origins: ego frame)
-            if ego_view:  # one visibility pass and one seen-near pass for the points and the senders themselves
-                both = np.concatenate([xy, where])
-                vis = view.visible(both)
-                seen = view.seen_near(both)  # (row by row: the same as for each part)
-                contra = vis[:m] & ~seen[:m] & ~near
-            else:
-                contra = np.asarray(view(xy), bool) & ~near
-        # Python floats: the same sums as float64 arrays, without numpy scalars in the senders' state.
-        conf_n, contra_n = counted or _evidence_counts(src, near, contra, n_g)
-        if ego_view and ids:  # the sender itself: where the ego should see it, does it?
-            vis_s, seen_s = vis[m:].tolist(), seen[m:].tolist()
-            for k, sid in enumerate(ids):
-                if vis_s[k] and sid in fresh:
-                    conf_n[sid] += float(seen_s[k])
-                    contra_n[sid] += float(not seen_s[k])
+            conf_n, contra_n, contra = self._numpy_evidence(senders, src, g_src, poses, fresh, own_xy, ego_pose, view)
         trusts = self._senders
         for sid in set(np.unique(src).tolist() if g_src is None else g_src) | set(ids):
             s = trusts.get(sid)
@@ -693,6 +731,7 @@ class MisbehaviourScreen:
 
 
 _NO_EDGES = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
+_NO_BOXES = (np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)))  # screen_evidence's boxes: none to build
 _NO_R, _NO_NEAR = np.zeros(0), np.zeros(0, bool)
 _NO_CLAIM = np.full((1, 2), np.nan)  # _origins' row for a sender without a claimed pose
 
@@ -750,6 +789,30 @@ def _origins(
     n = len(ids)
     rows = np.array([at.get(sid, n) for sid in g_src], np.int64)[senders.group]
     return np.concatenate([where, _NO_CLAIM]).take(rows, axis=0)
+
+
+def _claimed_xy(ids: list[int], poses: dict[int, tuple[float, Pose]]) -> np.ndarray:
+    """(S, 2) the claimed positions of senders ``ids`` (world frame, as ``np.array`` types them)."""
+    return np.array([[poses[k][1].x, poses[k][1].y] for k in ids])
+
+
+def _claims_local(ids: list[int], poses: dict[int, tuple[float, Pose]], ego_pose: Pose) -> np.ndarray:
+    """(S, 2) the claimed positions of senders ``ids`` in the ego frame."""
+    return world_to_local_xy(_claimed_xy(ids, poses), ego_pose) if ids else np.zeros((0, 2))
+
+
+def _claims(
+    ids: list[int], poses: dict[int, tuple[float, Pose]], ego_pose: Pose
+) -> tuple[np.ndarray, bool, tuple[float, float, float, float]]:
+    """``evidence_rows``' claims: the world-frame positions and the ego frame ``(x, y, cos, sin)`` that
+    :func:`world_to_local_xy`'s compiled path would take them to, or (where it would not take that path) the
+    positions already in the ego frame, and whether they are still to be transformed."""
+    if ids:
+        xy = _claimed_xy(ids, poses)
+        c, s = np.cos(ego_pose.yaw), np.sin(ego_pose.yaw)
+        if xy.dtype == _F64 and xy.ndim == 2 and np.ndim(c) == 0:  # (world_to_local_xy's float arguments)
+            return xy, True, (float(ego_pose.x), float(ego_pose.y), float(c), float(s))
+    return f64(_claims_local(ids, poses, ego_pose)), False, _NO_FRAME
 
 
 def _claimed_poses(received: Sequence[ReceivedRefPts], now: float, max_age_s: float) -> dict[int, tuple[float, Pose]]:

@@ -1,0 +1,205 @@
+"""The misbehaviour screen's compiled evidence (``evidence_rows`` and ``screen_evidence`` of
+:mod:`refpts_env.fusion._trust_kernels`) gives the numpy path's results bit for bit.
+
+Whole screens over several frames are run twice, with and without the kernels, and compared: the points kept,
+every counter, each sender's evidence and last pose, and the view's segments. The scenes mix the cases the
+compiled call must get right: claims in and out of the view (stale, future, NaN, at the ego), points with NaN
+coordinates, a full-circle region (ranged in the kernel) and a sector (ranged in numpy), the map's buildings,
+segments built by the kernel or cached before, no point in range, integer grids (distances exactly at the gates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import astuple
+
+import numpy as np
+import pytest
+
+import refpts_env.fusion.trust as trust
+from refpts_env.comm.message import Fields
+from refpts_env.fusion import ReceivedRefPts, VisibleRegion
+from refpts_env.fusion.config import PlausibilityConfig
+from refpts_env.fusion.prepare import Senders
+from refpts_env.fusion.result import FusionStats
+from refpts_env.geometry import world_to_local_xy
+from refpts_env.kernels import trust_kernels
+from refpts_env.types import ObjectSet, Pose
+
+KERNELS = trust_kernels()
+pytestmark = pytest.mark.skipif(KERNELS is None, reason="numba not installed: only the numpy path runs")
+BUILDING = (np.array([[10.0, 5.0], [20.0, 5.0], [20.0, 15.0], [10.0, 15.0]]),)
+
+
+def _objs(rng: np.random.Generator, xy: np.ndarray, source: np.ndarray | None = None) -> ObjectSet:
+    n = len(xy)
+    return ObjectSet(
+        pos=np.column_stack([xy, np.zeros(n)]),
+        vel=rng.normal(0, 5, (n, 2)),
+        size=np.tile([4.5, 1.9, 1.6], (n, 1)) * rng.uniform(0.5, 2.0, (n, 1)),
+        yaw=rng.uniform(-np.pi, np.pi, n),
+        score=rng.uniform(0.3, 1.0, n),
+        cls=np.zeros(n, np.int16),
+        source=None if source is None else source.astype(np.int16),
+    )
+
+
+def _frame(
+    rng: np.random.Generator, trial: int, t: float, ego: Pose
+) -> tuple[Senders, list[ReceivedRefPts], ObjectSet, list[bool]]:
+    """One frame's senders' points (ego frame), received entries (claimed poses), own detections."""
+    grid = trial % 3 == 0
+    n, n_s = int(rng.integers(1, 30)), int(rng.integers(1, 5))
+    own_xy = rng.integers(-12, 12, (n, 2)).astype(float) if grid else rng.uniform(-30, 30, (n, 2))
+    sids = np.sort(rng.choice(np.arange(1, 9), n_s, replace=False))
+    sizes = rng.integers(1, 15, n_s)
+    m = int(sizes.sum())
+    xy = rng.integers(-12, 12, (m, 2)).astype(float) if grid else rng.uniform(-35, 35, (m, 2))
+    k = min(n, m // 2)
+    xy[:k] = own_xy[:k] + rng.normal(0, 1.5, (k, 2))  # some points seen by the ego
+    if grid:  # exactly at 0.5 m, the certain range and each region's range
+        edge = np.array([[0.5, 0.0], [0.0, -30.0], [-12.0, 0.0], [0.0, 50.0], [30.0, 0.0]])
+        xy[-len(edge) :] = edge[-m:]
+    if trial % 5 == 1:
+        xy[rng.random(m) < 0.1] = np.nan
+    if trial % 11 == 2:
+        xy += 300.0  # no point (but perhaps a claim) in range
+    src = np.repeat(sids, sizes)
+    senders = Senders(_objs(rng, xy, src), np.repeat(np.arange(n_s), sizes), sizes.tolist(),
+                      np.ones(n_s, bool), np.ones(n_s, bool), [None] * n_s)  # fmt: skip
+    received = []
+    c, s = np.cos(ego.yaw), np.sin(ego.yaw)
+    for sid in sids.tolist():
+        if rng.random() < 0.15:
+            continue  # no claim this frame
+        lx, ly = rng.integers(-12, 12, 2).astype(float) if grid else rng.uniform(-35, 35, 2)
+        if rng.random() < 0.3:
+            lx, ly = own_xy[int(rng.integers(n))]  # where the ego sees something
+        pose = Pose(float(ego.x + c * lx - s * ly), float(ego.y + s * lx + c * ly), float(rng.uniform(-3, 3)))
+        if rng.random() < 0.05:
+            pose = Pose(float("nan"), pose.y, pose.yaw)
+        age = float(rng.choice([0.0, 0.05, 0.3, 1.5, -0.5]))  # fresh, fresh, stale, too old, from the future
+        received.append(ReceivedRefPts(sid, pose, t - age, Fields.VEL, _objs(rng, np.zeros((1, 2)))))
+    return senders, received, _objs(rng, own_xy), [bool(v) for v in rng.random(3) < 0.5]
+
+
+def _outcome(kept: Senders | None, st: FusionStats, screen: trust.MisbehaviourScreen, view: trust.EgoView) -> list:
+    out: list = [st.as_dict()]
+    if kept is not None:
+        out += [astuple(kept.obj), kept.group, kept.sizes, kept.has_vel, kept.has_size]
+    out += [(k, s.confirmed, s.contradicted, s.last_t, s.last_pose) for k, s in sorted(screen._senders.items())]
+    return out + list(view._segments())  # (the segments the kernel built, if it did, are the view's)
+
+
+def _same(x: object, y: object) -> None:
+    if isinstance(x, np.ndarray):
+        assert isinstance(y, np.ndarray) and x.dtype == y.dtype and x.shape == y.shape
+        assert x.tobytes() == y.tobytes()
+    elif isinstance(x, (list, tuple)):
+        assert type(x) is type(y) and len(x) == len(y)
+        for a, b in zip(x, y, strict=True):
+            _same(a, b)
+    else:
+        assert (x != x and y != y) or x == y, (x, y)  # (NaN equals NaN here)
+
+
+def test_compiled_screen_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Five frames per scene, each screened with and without the kernels: the same bits throughout."""
+    kinds = {"dense": 0, "dropped": 0, "built": 0, "sector": 0, "map": 0}
+    calls = []
+    orig = KERNELS.screen_evidence
+
+    def spy(*args: object) -> bool:
+        built = orig(*args)
+        calls.append(built)
+        return built
+
+    monkeypatch.setattr(KERNELS, "screen_evidence", spy)
+    for trial in range(120):
+        cfg = PlausibilityConfig(
+            trust_gate_m=[2.5, 1.0, 3.0][trial % 3], check_sender=trial % 4 != 3, range_tol_frac=[0.1, 0.0][trial % 2]
+        )
+        region = VisibleRegion(range_m=[50.0, 12.0, 30.0][trial % 3], fov_deg=[360.0, 120.0][trial % 4 // 3])
+        outs = []
+        for compiled in (True, False):
+            monkeypatch.setattr(trust, "trust_kernels", lambda c=compiled: KERNELS if c else None)
+            rng = np.random.default_rng(trial)
+            screen = trust.MisbehaviourScreen(cfg)
+            ego = Pose(*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi))
+            frames = []
+            for f in range(5):
+                t = 0.1 * f
+                senders, received, own, (use_map, cached, _) = _frame(rng, trial, t, ego)
+                view = trust.EgoView(region, own, ego, BUILDING if use_map else (), cfg)
+                if cached:
+                    view._segments()
+                st = FusionStats()
+                n_calls = len(calls)
+                kept = screen.screen(senders, received, own, ego, view, st, t)
+                frames.append(_outcome(kept, st, screen, view))
+                if compiled:
+                    kinds["dense"] += len(calls) > n_calls
+                    kinds["built"] += len(calls) > n_calls and calls[-1]
+                    kinds["dropped"] += kept is None or len(kept.obj) < len(senders.obj)
+                    kinds["sector"] += region.fov_deg < 360.0
+                    kinds["map"] += use_map
+            outs.append(frames)
+        _same(outs[0], outs[1])
+    assert all(v > 20 for v in kinds.values()), kinds
+
+
+def test_evidence_rows_equal_the_gather() -> None:
+    """``evidence_rows`` writes the points, their claims in the ego frame (``world_to_local_xy``'s compiled
+    operations, or claims already local) and the lines of sight (``_origins``' gather, NaN for no claim), and
+    returns the largest sender id; a negative or repeated id is refused (-2)."""
+    rng = np.random.default_rng(3)
+    refused = 0
+    for trial in range(300):
+        m, s = int(rng.integers(0, 30)), int(rng.integers(0, 5))
+        pos = np.column_stack([rng.uniform(-40, 40, (m, 2)), np.zeros(m)])
+        if trial % 4 == 0 and m:
+            pos[rng.random(m) < 0.2, 0] = np.nan
+        ids = rng.choice(np.arange(0, 8), s, replace=False).astype(np.int64)
+        src = rng.integers(0, 8, m).astype(np.int64)
+        if trial % 10 == 0 and m:
+            src[0] = -1
+        if trial % 10 == 5 and s > 1:
+            ids[1] = ids[0]
+        world = rng.uniform(-50, 50, (s, 2))
+        pose = Pose(*rng.uniform(-5, 5, 2), rng.uniform(-np.pi, np.pi))
+        c, sn = np.cos(pose.yaw), np.sin(pose.yaw)
+        where = world_to_local_xy(world, pose) if s else np.zeros((0, 2))
+        bufs = []
+        for to_local in (True, False):
+            buf = np.full((2 * m + s, 2), -7.0)
+            claims = world if to_local else np.ascontiguousarray(where)
+            frame = (float(pose.x), float(pose.y), float(c), float(sn))
+            bufs.append((KERNELS.evidence_rows(pos, claims, to_local, *frame, src, ids, buf), buf))
+        (top, buf), (top2, buf2) = bufs
+        assert top == top2
+        if (src < 0).any() or len(set(ids.tolist())) < s:
+            assert top == -2
+            refused += 1
+            continue
+        assert top == max([-1, *src.tolist(), *ids.tolist()])
+        origin = np.full((m, 2), np.nan)
+        for k, sid in enumerate(ids.tolist()):
+            origin[src == sid] = where[k]
+        ref = np.concatenate([pos[:, :2], where, pos[:, :2] - origin])
+        assert ref.tobytes() == buf.tobytes() == buf2.tobytes()
+    assert refused > 20
+
+
+def test_negative_sender_raises_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A negative sender id is refused by the kernel and meets the numpy path's error."""
+    rng = np.random.default_rng(5)
+    ego = Pose(0.0, 0.0, 0.0)
+    senders, received, own, _ = _frame(rng, 1, 0.0, ego)
+    senders.obj.source[:] = -1
+    view = trust.EgoView(VisibleRegion(), own, ego, (), PlausibilityConfig())
+    errors = []
+    for compiled in (True, False):
+        monkeypatch.setattr(trust, "trust_kernels", lambda c=compiled: KERNELS if c else None)
+        with pytest.raises(ValueError) as err:
+            trust.MisbehaviourScreen(PlausibilityConfig()).screen(senders, received, own, ego, view, FusionStats(), 0.0)
+        errors.append(str(err.value))
+    assert errors[0] == errors[1]
