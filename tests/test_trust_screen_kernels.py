@@ -104,7 +104,7 @@ def _same(x: object, y: object) -> None:
 
 def test_compiled_screen_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
     """Five frames per scene, each screened with and without the kernels: the same bits throughout."""
-    kinds = {"dense": 0, "dropped": 0, "built": 0, "sector": 0, "map": 0}
+    kinds = {"dense": 0, "dropped": 0, "built": 0, "sector": 0, "map": 0, "quarantined": 0, "kept_all": 0}
     calls = []
     orig = KERNELS.screen_evidence
 
@@ -116,7 +116,12 @@ def test_compiled_screen_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(KERNELS, "screen_evidence", spy)
     for trial in range(120):
         cfg = PlausibilityConfig(
-            trust_gate_m=[2.5, 1.0, 3.0][trial % 3], check_sender=trial % 4 != 3, range_tol_frac=[0.1, 0.0][trial % 2]
+            trust_gate_m=[2.5, 1.0, 3.0][trial % 3],
+            check_sender=trial % 4 != 3,
+            range_tol_frac=[0.1, 0.0][trial % 2],
+            trust_quarantine=trial % 5 < 2,  # (quarantined senders: every point dropped)
+            trust_min_contradictions=1.0,
+            trust_min_confirmed=[5.0, 1.0][trial % 2],  # (established senders: their points kept)
         )
         region = VisibleRegion(range_m=[50.0, 12.0, 30.0][trial % 3], fov_deg=[360.0, 120.0][trial % 4 // 3])
         outs = []
@@ -142,6 +147,8 @@ def test_compiled_screen_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
                     kinds["dropped"] += kept is None or len(kept.obj) < len(senders.obj)
                     kinds["sector"] += region.fov_deg < 360.0
                     kinds["map"] += use_map
+                    kinds["quarantined"] += any(screen.quarantined(k) for k in screen._senders)
+                    kinds["kept_all"] += kept is senders
             outs.append(frames)
         _same(outs[0], outs[1])
     assert all(v > 20 for v in kinds.values()), kinds
@@ -203,3 +210,31 @@ def test_negative_sender_raises_the_same(monkeypatch: pytest.MonkeyPatch) -> Non
             trust.MisbehaviourScreen(PlausibilityConfig()).screen(senders, received, own, ego, view, FusionStats(), 0.0)
         errors.append(str(err.value))
     assert errors[0] == errors[1]
+
+
+def test_screen_keep_equals_the_masks() -> None:
+    """``screen_keep`` keeps the rows the numpy path's masks keep (sender checks, then quarantine, then
+    probation's contradicted rows), counts them per group as ``np.bincount`` does and the rows the standing
+    dropped; a group outside the standing's range is refused."""
+    rng = np.random.default_rng(11)
+    refused = 0
+    for trial in range(400):
+        n_g, m = int(rng.integers(1, 6)), int(rng.integers(0, 40))
+        group = np.sort(rng.integers(0, n_g, m))
+        if trial % 13 == 0 and m:
+            group[-1] = [n_g, -1][trial % 2]
+        drop, contra = rng.random(m) < [0.0, 0.2, 1.0][trial % 3], rng.random(m) < 0.4
+        standing = rng.integers(0, 3, n_g).astype(np.int8)
+        keep, counts = np.full(m, -5, np.int64), np.full(n_g, -5, np.int64)
+        n, n_los = KERNELS.screen_keep(drop, contra, group, standing, keep, counts)
+        if ((group < 0) | (group >= n_g)).any():
+            assert (n, n_los) == (-1, 0)
+            refused += 1
+            continue
+        g = np.clip(group, 0, n_g - 1)
+        los = ~drop & ((standing[g] == 1) | ((standing[g] == 2) & contra))
+        ref = (~drop & ~los).nonzero()[0]
+        assert n == ref.size and n_los == int(np.count_nonzero(los))
+        assert keep[:n].tolist() == ref.tolist()
+        assert counts.tolist() == np.bincount(group[ref], minlength=n_g).tolist()
+    assert refused > 10

@@ -405,3 +405,36 @@ def screen_evidence(
         if vis[m + k] and fresh[k]:
             counts[0 if seen[m + k] else 1, ids[k]] += 1.0
     return built
+
+
+@njit(cache=True, error_model="numpy")
+def screen_keep(
+    drop: np.ndarray, contra: np.ndarray, group: np.ndarray, standing: np.ndarray, keep: np.ndarray, counts: np.ndarray
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """The rows the screen keeps: not dropped by the sender checks (``drop``), nor by their sender's standing
+    (``standing[group[i]]``: 1 quarantined, every row dropped; 2 on probation, the rows the ego contradicts,
+    ``contra``, dropped; 0 neither). Writes the kept rows, ascending, into ``keep`` and each group's count of
+    them into ``counts`` (``np.bincount``'s).
+
+    Returns:
+        ``(n, n_los)``: how many rows are kept and how many the standing dropped (of those the sender checks
+        kept), or ``(-1, 0)`` where a group is not an index of ``standing`` (the numpy path decides).
+    """
+    n_g = standing.shape[0]
+    for i in range(group.shape[0]):
+        if group[i] < 0 or group[i] >= n_g:
+            return -1, 0
+    counts[:] = 0
+    n = 0
+    n_los = 0
+    for i in range(drop.shape[0]):
+        if drop[i]:
+            continue
+        g = group[i]
+        if standing[g] == 1 or (standing[g] == 2 and contra[i]):
+            n_los += 1
+            continue
+        keep[n] = i
+        counts[g] += 1
+        n += 1
+    return n, n_los

@@ -496,15 +496,18 @@ class MisbehaviourScreen:
         if now is None:
             now = max((float(r.measured_at) for r in received), default=0.0)
         poses = _claimed_poses(received, now, cfg.history_max_age_s)
-        drop = np.zeros(len(src), bool)
-        if cfg.check_sender:
-            drop |= self._sender_checks(poses, ego_pose, src, st)
+        drop = self._sender_checks(poses, ego_pose, src, st) if cfg.check_sender else np.zeros(len(src), bool)
         if cfg.check_trust:
             fresh = {k: v for k, v in poses.items() if now - v[0] <= POSE_MAX_AGE_S}
             g_src = _group_sources(senders, src)
             contra = self._collect(senders, src, g_src, poses, fresh, own, ego_pose, view)
             ids = sorted(set(g_src)) if g_src is not None else np.unique(src).tolist()
             bad, probation = self._standing(ids)
+            kernels = trust_kernels()
+            if kernels is not None and g_src is not None and (bad or probation):
+                kept = _kept_compiled(kernels, senders, drop, contra, g_src, bad, probation, st)
+                if kept is not _UNDECIDED:
+                    return kept  # type: ignore[return-value]
             if bad:
                 q = _rows_of(src, bad, senders.group, g_src) & ~drop
                 st.n_rejected_los += int(np.count_nonzero(q))
@@ -733,6 +736,7 @@ class MisbehaviourScreen:
 _NO_EDGES = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
 _NO_BOXES = (np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)))  # screen_evidence's boxes: none to build
 _NO_R, _NO_NEAR = np.zeros(0), np.zeros(0, bool)
+_UNDECIDED = object()  # _kept_compiled: the numpy path decides
 _NO_CLAIM = np.full((1, 2), np.nan)  # _origins' row for a sender without a claimed pose
 
 
@@ -765,6 +769,34 @@ def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
     if not (g_src[senders.group] == src).all():  # (group has one entry per row of src)
         return None
     return g_src.tolist()
+
+
+def _kept_compiled(
+    kernels: ModuleType,
+    senders: Senders,
+    drop: np.ndarray,
+    contra: np.ndarray,
+    g_src: list[int],
+    bad: list[int],
+    probation: list[int],
+    st: FusionStats,
+) -> Senders | object | None:
+    """:meth:`MisbehaviourScreen.screen`'s drops by standing (``bad``: quarantined senders, every point;
+    ``probation``: the points the ego contradicts) after the sender checks' (``drop``), and the points kept,
+    in one ``screen_keep`` call over the groups (senders ``g_src``); ``_UNDECIDED`` where a group is not one
+    of ``g_src``'s (the numpy path decides)."""
+    bad_s, prob_s = set(bad), set(probation)
+    standing = np.array([1 if s in bad_s else 2 if s in prob_s else 0 for s in g_src], np.int8)
+    m = drop.shape[0]
+    keep, counts = np.empty(m, np.int64), np.empty(len(g_src), np.int64)
+    n, n_los = kernels.screen_keep(drop, contra, senders.group, standing, keep, counts)
+    if n < 0:
+        return _UNDECIDED
+    st.n_rejected_los += n_los
+    if n == m:
+        return senders
+    rows = keep[:n]
+    return _taken(senders, rows, senders.group[rows], counts) if n else None
 
 
 def _rows_of(src: np.ndarray, ids: list[int], group: np.ndarray, g_src: list[int] | None) -> np.ndarray:
@@ -891,14 +923,18 @@ def _near_along_any(xy: np.ndarray, own_xy: np.ndarray, origin: np.ndarray, cfg:
 
 def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
     """The prepared points at ``rows`` (ascending), senders left without points dropped."""
-    from refpts_env.fusion.prepare import Senders
-
     if rows.size == 0:
         return None
     g = senders.group[rows]
+    return _taken(senders, rows, g, np.bincount(g, minlength=len(senders.sizes)))
+
+
+def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray) -> Senders:
+    """:func:`take_senders` of (non-empty) ``rows`` whose groups ``g`` and per-group counts are known."""
     n_g = len(senders.sizes)
-    counts = np.bincount(g, minlength=n_g)
-    if g.dtype == _I64 and counts.all():  # every sender keeps points: the groups keep their numbers
+    cls = type(senders)  # (the prepared points' class: no import of prepare here)
+    sizes = counts.tolist()
+    if g.dtype == _I64 and all(sizes):  # every sender keeps points: the groups keep their numbers
         queries_all = senders.queries
         if any(q is not None for q in queries_all):
             starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))
@@ -907,9 +943,7 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
             ]
         else:
             queries_all = [None] * n_g
-        return Senders(
-            senders.obj.take(rows), g, counts.tolist(), senders.has_vel.copy(), senders.has_size.copy(), queries_all
-        )
+        return cls(senders.obj.take(rows), g, sizes, senders.has_vel.copy(), senders.has_size.copy(), queries_all)
     present = counts.nonzero()[0]
     starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))  # each group's first row
     queries: list[np.ndarray | None] = []
@@ -917,7 +951,7 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
         q = senders.queries[k]
         queries.append(None if q is None else q.take(rows[g == k] - starts[k], axis=0))
     renum = np.cumsum(counts > 0) - 1
-    return Senders(
+    return cls(
         senders.obj.take(rows),
         renum[g],
         counts[present].tolist(),
