@@ -238,3 +238,74 @@ def test_screen_keep_equals_the_masks() -> None:
         assert keep[:n].tolist() == ref.tolist()
         assert counts.tolist() == np.bincount(group[ref], minlength=n_g).tolist()
     assert refused > 10
+
+
+def test_clear_view_box_prune_keeps_every_crossing() -> None:
+    """The clear-view kernel's box prune (edges whose widened box misses the box of a point's rays) skips no
+    edge that ``ray_hits`` reports crossed: rays along the axes (boxes of zero width), edges touching a ray's
+    box from outside by 0, 1e-12 and 1e-6, edges through a ray's end or the origin, huge, NaN and infinite
+    edges, with and without side rays."""
+    from refpts_env.fusion.trust import ray_hits
+
+    rng = np.random.default_rng(19)
+    hits = 0
+    for trial in range(400):
+        n = int(rng.integers(1, 6))
+        if trial % 2:  # along the axes
+            t = rng.choice([-1.0, 1.0], (n, 1)) * rng.uniform(1.0, 40.0, (n, 1)) * np.eye(2)[rng.integers(0, 2, n)]
+        else:
+            t = rng.integers(-20, 20, (n, 2)).astype(float)
+            t[(t == 0).all(axis=1)] = [3.0, 0.0]
+        k = rng.integers(0, n, 30)
+        off = rng.choice([0.0, 1e-12, -1e-12, 1e-6, -1e-6, 0.5], (30, 2))
+        frac = rng.choice([0.0, 1e-9, 0.5, 1.0 - 1e-9, 1.0, 1.0 + 1e-9], (30, 1))
+        mid = t[k] * frac + off
+        d = rng.normal(0, 1, (30, 2)) * rng.choice([1e-9, 0.1, 2.0, 50.0], (30, 1))
+        a, b = mid - d * rng.choice([0.0, 1.0], (30, 1)), mid + d
+        if trial % 7 == 0:
+            a[0], b[1], a[2] = [np.nan, 1.0], [np.inf, 0.0], [1e300, -1e300]
+        hw = float(rng.choice([0.0, 0.9]))
+        rng_t = np.hypot(t[:, 0], t[:, 1])
+        out = np.empty(n, bool)
+        KERNELS.blocked(t, rng_t, hw, a, b, np.full(len(a), -1), np.zeros((0, 2)), 1.0, out)
+        side = np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(rng_t, 1e-9)[:, None] * hw
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            ref = ray_hits(np.concatenate([t, t + side, t - side]), a, b).reshape(3, n, -1).any(axis=(0, 2))
+        np.testing.assert_array_equal(out, ref)
+        hits += int(ref.sum())
+    assert hits > 100
+
+
+def test_ellipse_gate_prefilter_keeps_every_detection_inside() -> None:
+    """``near_along_any``'s distance prefilter (detections beyond the larger semi-axis skipped) gives
+    ``_near_along``'s answer: detections exactly on the ellipse's axes and just inside or outside it, lines of
+    sight of length 0, below 1e-9 (a shorter direction vector: no prefilter), NaN and infinite, huge
+    coordinates, tolerances of 0."""
+    rng = np.random.default_rng(23)
+    inside = 0
+    for trial in range(400):
+        m, n = int(rng.integers(1, 20)), int(rng.integers(1, 20))
+        xy = rng.integers(-6, 6, (m, 2)).astype(float)
+        own = xy[rng.integers(0, m, n)] + rng.choice([0.0, 1.0, 2.0, 2.0 + 1e-12, 2.5, 3.0], (n, 1)) * np.eye(2)[
+            rng.integers(0, 2, n)
+        ] * rng.choice([-1.0, 1.0], (n, 1))
+        los = rng.integers(-30, 30, (m, 2)).astype(float) * rng.choice([1.0, 1e-10, 0.0, 1e-300], (m, 1))
+        if trial % 5 == 0:
+            los[0], own[0] = [np.nan, 1.0], [np.inf, 0.0]
+        if trial % 9 == 0:
+            xy[-1], own[-1] = [1e200, -1e200], [-1e200, 1e200]
+        cfg = PlausibilityConfig(
+            trust_gate_m=float(rng.choice([1.0, 2.0])),
+            range_tol_frac=float(rng.choice([0.0, 0.1])),
+            cross_tol_frac=float(rng.choice([0.0, 0.05])),
+        )
+        with np.errstate(over="ignore", invalid="ignore"):
+            origin = xy - los
+            los = xy - origin  # (the line of sight as _near_along computes it)
+            ref = trust._near_along(xy, own, origin, cfg).any(axis=1)
+        r = np.hypot(los[:, 0], los[:, 1])
+        out = np.empty(m, bool)
+        KERNELS.near_along_any(xy, own, los, r, cfg.trust_gate_m, cfg.range_tol_frac, cfg.cross_tol_frac, out)
+        np.testing.assert_array_equal(out, ref)
+        inside += int(ref.sum())
+    assert inside > 200

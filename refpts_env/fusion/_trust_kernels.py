@@ -49,7 +49,12 @@ def blocked(
     for i in range(p.shape[0]):
         reach[i] = (rng[i] + half_width) * (1.0 + 1e-9) + 1e-9
         t_max = max(t_max, reach[i])
+    # And edges outside the box of point i's rays: a reported crossing puts a point of the edge within the
+    # error bound of a point of a ray (trust._edge_bounds), so an edge whose box, widened by twice that bound,
+    # misses the box of the origin and the rays' three targets is never reported crossed. (NaN or infinite
+    # bounds compare False: such an edge is never skipped.)
     low = np.empty(n_k)
+    box = np.empty((n_k, 4))  # the edges' widened boxes: x low, x high, y low, y high
     for k in range(n_k):
         la = np.sqrt(a[k, 0] * a[k, 0] + a[k, 1] * a[k, 1])
         lb = np.sqrt(b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1])
@@ -58,14 +63,22 @@ def blocked(
         err = 1e-6 * (max(la, lb) + 1.0) * (t_max + 1.0) * (ld + 1.0) + 1e-9
         lo = min(la, lb) - 0.5 * ld - 1e-9 * (la + lb + ld) - 1e-12 - err
         low[k] = lo if np.isfinite(lo) else -np.inf  # (a bound that is not finite prunes nothing)
+        w = 2.0 * err + 1e-9
+        box[k, 0], box[k, 1] = min(a[k, 0], b[k, 0]) - w, max(a[k, 0], b[k, 0]) + w
+        box[k, 2], box[k, 3] = min(a[k, 1], b[k, 1]) - w, max(a[k, 1], b[k, 1]) + w
     for i in range(p.shape[0]):
         px, py = p[i, 0], p[i, 1]
         den_r = rng[i] if rng[i] >= _EPS else _EPS  # np.maximum(rng, eps) (rng is finite here)
         sx, sy = -py / den_r * half_width, px / den_r * half_width
+        x1, y1, x2, y2 = px + sx, py + sy, px - sx, py - sy  # (the side rays' targets, as computed below)
+        x_lo, x_hi = min(0.0, px, x1, x2), max(0.0, px, x1, x2)
+        y_lo, y_hi = min(0.0, py, y1, y2), max(0.0, py, y1, y2)
         hit = False
         r_i = reach[i]
         for k in range(n_k):
             if low[k] > r_i:
+                continue
+            if box[k, 0] > x_hi or box[k, 1] < x_lo or box[k, 2] > y_hi or box[k, 3] < y_lo:
                 continue
             ax, ay = a[k, 0], a[k, 1]
             dx, dy = b[k, 0] - ax, b[k, 1] - ay
@@ -138,11 +151,18 @@ def near_along_any(
         else:
             u, v = 1.0, 0.0
         ai, ci = gate + range_tol * ri, gate + cross_tol * ri
+        # A detection farther than the larger semi-axis (by a margin far above rounding) is outside the ellipse,
+        # skipped before the divisions: with (u, v) a unit vector, or (1, 0), along^2 + across^2 is the squared
+        # distance within a few ulps. (Not for 0 < r < 1e-9, where (u, v) is shorter; NaN compares False.)
+        semi = max(abs(ai), abs(ci))
+        lim = 1.01 * semi * semi if ri == 0.0 or ri >= 1e-9 else np.inf
         x, y = xy[i, 0], xy[i, 1]
         hit = False
         for j in range(n):
             ex = own_xy[j, 0] - x
             ey = own_xy[j, 1] - y
+            if ex * ex + ey * ey > lim:
+                continue
             q = (ex * u + ey * v) / ai
             w = (ex * v - ey * u) / ci
             if q * q + w * w < 1.0:
