@@ -10,6 +10,7 @@ segments built by the kernel or cached before, no point in range, integer grids 
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import astuple
 
 import numpy as np
@@ -309,3 +310,35 @@ def test_ellipse_gate_prefilter_keeps_every_detection_inside() -> None:
         np.testing.assert_array_equal(out, ref)
         inside += int(ref.sum())
     assert inside > 200
+
+
+def test_group_sources_compiled_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``_group_sources`` through ``group_sources`` gives the numpy path's senders, None where a group's rows
+    name several, and the same error where a group or a first row is not an index (negative groups, a group
+    past the last, sizes past the rows, empty groups at the end)."""
+    rng = np.random.default_rng(29)
+    kinds = Counter()
+    for trial in range(500):
+        n_g = int(rng.integers(1, 6))
+        sizes = rng.integers(0 if trial % 4 == 0 else 1, 6, n_g)
+        group = np.repeat(np.arange(n_g), sizes)
+        m = int(group.size)
+        src = rng.choice(np.arange(0, 20), n_g, replace=False)[group].astype(np.int64)
+        if trial % 3 == 0 and m:
+            src[int(rng.integers(m))] = 99  # another sender in some group
+        if trial % 7 == 0 and m:
+            group[int(rng.integers(m))] = int(rng.choice([-1, -n_g, n_g, -n_g - 1]))
+        if trial % 11 == 0:
+            sizes[-1] += 2  # (sizes past the rows: the last group's first row may not exist)
+        senders = Senders(_objs(rng, np.zeros((m, 2)), src), group, sizes.tolist(), np.ones(n_g, bool),
+                          np.ones(n_g, bool), [None] * n_g)  # fmt: skip
+        got = []
+        for compiled in (True, False):
+            monkeypatch.setattr(trust, "trust_kernels", lambda c=compiled: KERNELS if c else None)
+            try:
+                got.append(trust._group_sources(senders, src))
+            except IndexError as err:
+                got.append(("IndexError", str(err)))
+        assert got[0] == got[1]
+        kinds["error" if isinstance(got[1], tuple) else "none" if got[1] is None else "senders"] += 1
+    assert all(kinds[k] > 20 for k in ("error", "none", "senders")), kinds

@@ -3,17 +3,22 @@
 * :func:`blocked`: the ego's clear-view test (:meth:`~refpts_env.fusion.trust.EgoView.visible`). Point by
   point it does the numpy path's operations (the side rays' offsets, :func:`~refpts_env.fusion.trust.
   ray_hits`' crossing test, :func:`~refpts_env.fusion.trust.near_matrix`'s gate for the edges of an own
-  detection near the point), stopping at the first blocking edge.
+  detection near the point), stopping at the first blocking edge; edges out of reach of a point's rays (by
+  distance or by box, with the crossing test's error bound) are skipped.
 * :func:`near_any` and :func:`near_along_any`: the dense "an own detection near this point" tests (a circle,
   and the sender's line-of-sight ellipse), stopping at the first detection inside.
 * :func:`evidence` and :func:`evidence_counts`: the three dense tests of the trust evidence in one call, and
   with them the contradicted points and each sender's counts (as ``np.bincount`` counts them).
-* :func:`box_edges`: the own detections' box edges that block the rays, from the yaw's cosine and sine
-  (computed in numpy: no kernel evaluates a transcendental function).
+* :func:`box_edges` (:func:`fill_box_edges` into given buffers): the own detections' box edges that block the
+  rays, from the yaw's cosine and sine (computed in numpy: no kernel evaluates a transcendental function).
+* The screen's stages, one call each: :func:`group_sources` (each group's sender), :func:`evidence_rows` (the
+  points, the claims in the ego frame and the lines of sight, for one ``np.hypot``), :func:`screen_evidence`
+  (the clear view's range test, the edges, :func:`evidence_counts` and the claims' own counts) and
+  :func:`screen_keep` (the drops by standing and the rows kept).
 
 Imported lazily through :func:`refpts_env.kernels.trust_kernels`; without numba the numpy path runs. Each
 operation is rounded once, as in numpy (no fastmath, no fused multiply-add): the same booleans and
-coordinates (``tests/test_fusion_fastpaths.py`` compares them).
+coordinates (``tests/test_fusion_fastpaths.py`` and ``tests/test_trust_screen_kernels.py`` compare them).
 """
 
 from __future__ import annotations
@@ -458,3 +463,31 @@ def screen_keep(
         counts[g] += 1
         n += 1
     return n, n_los
+
+
+@njit(cache=True, error_model="numpy")
+def group_sources(src: np.ndarray, group: np.ndarray, sizes: np.ndarray, out: np.ndarray) -> int:
+    """:func:`~refpts_env.fusion.trust._group_sources`: ``out[k]``, the sender ``src`` of group k's first row
+    (the rows come group by group, ``sizes`` of them), then whether every row's sender is its group's.
+
+    Returns:
+        0: they are (``out`` holds the groups' senders); 1: some row names another sender; 2: a first row or
+        a group is not an index of the rows or groups (the numpy path decides, or raises).
+    """
+    m, n_g = src.shape[0], sizes.shape[0]
+    if group.shape[0] != m:
+        return 2
+    start = 0
+    for k in range(n_g):
+        if start < 0 or start >= m:
+            return 2
+        out[k] = src[start]
+        start += sizes[k]
+    for i in range(m):
+        g = group[i]
+        if g < 0 or g >= n_g:
+            return 2
+    for i in range(m):
+        if out[group[i]] != src[i]:
+            return 1
+    return 0

@@ -765,6 +765,13 @@ def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
     sizes = senders.sizes
     if not sizes:
         return []
+    kernels = trust_kernels()
+    group = senders.group
+    if kernels is not None and src.dtype == _I64 and group.dtype == _I64 and all(type(n) is int for n in sizes):
+        out = np.empty(len(sizes), np.int64)
+        status = kernels.group_sources(src, group, np.array(sizes, np.int64), out)
+        if status < 2:
+            return out.tolist() if status == 0 else None
     g_src = src[list(itertools.accumulate(sizes[:-1], initial=0))]  # each group's first row
     if not (g_src[senders.group] == src).all():  # (group has one entry per row of src)
         return None
@@ -842,7 +849,7 @@ def _claims(
     if ids:
         xy = _claimed_xy(ids, poses)
         c, s = np.cos(ego_pose.yaw), np.sin(ego_pose.yaw)
-        if xy.dtype == _F64 and xy.ndim == 2 and np.ndim(c) == 0:  # (world_to_local_xy's float arguments)
+        if xy.dtype == _F64 and xy.ndim == 2 and (type(c) is np.float64 or np.ndim(c) == 0):  # (its float args)
             return xy, True, (float(ego_pose.x), float(ego_pose.y), float(c), float(s))
     return f64(_claims_local(ids, poses, ego_pose)), False, _NO_FRAME
 
