@@ -9,7 +9,8 @@
   payloads' fragments;
 * :mod:`refpts_env.fusion._prepare_kernels`: the received points' screening, check (a), check (b)'s speed test and
   alignment;
-  :mod:`refpts_env.fusion._trust_kernels`: the trust screen (clear view, near-detection tests, box edges);
+  :mod:`refpts_env.fusion._trust_kernels`: the trust screen (the claims' transform, clear view, near-detection
+  tests, box edges, the evidence counts, the kept rows and the groups' senders);
   :mod:`refpts_env.fusion._neighbor_kernels`: small radius queries; :mod:`refpts_env.fusion._association_kernels`:
   the association's common cases (the pair gate with its matching, check (b)'s motion pairs, lone pairs, stars,
   tiny blocks, the hard rest's dense matrix); :mod:`refpts_env.fusion._candidate_kernels`: the clustering, the
@@ -76,7 +77,7 @@ def scheduler_kernels() -> ModuleType | None:
 
 @functools.cache
 def trust_kernels() -> ModuleType | None:
-    """The compiled clear-view kernel, or None without numba."""
+    """The compiled kernels of the trust screen, or None without numba."""
     return _compiled("refpts_env.fusion._trust_kernels")
 
 
