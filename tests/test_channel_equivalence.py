@@ -236,11 +236,12 @@ def test_channel_fingerprint_unchanged(name: str) -> None:
     assert run_scenario(name) == FINGERPRINTS[name]
 
 
-def _random_traffic(seed: int, grid: bool = False) -> str:
+def _random_traffic(seed: int, grid: bool = False, packets: bool = True) -> str:
     """A random channel and random packets and payloads at random times (tight ages: many discards).
 
     ``grid``: every time and service time on a dyadic grid (capacity 2**23 bit/s, times in 1/64 s), so that
     sums are exact and rows start exactly at the next offer or end exactly at their deadline (the ties).
+    ``packets``: whether packets are sent too (without, every queue holds pooled bursts only).
     """
     rng = np.random.default_rng(seed)
     step = 1.0 / 64
@@ -265,7 +266,7 @@ def _random_traffic(seed: int, grid: bool = False) -> str:
         for s in rng.permutation(n).tolist():
             back = step * int(rng.integers(0, 13)) if grid else float(rng.uniform(0.0, 0.2))
             meas = stale if rng.random() < 0.3 else max(0.0, t - back)
-            if rng.random() < 0.5:
+            if rng.random() < 0.5 and packets:
                 ch.send(t, s, [bytes(int(rng.integers(1, 1399))) for _ in range(int(rng.integers(1, 6)))], meas)
             if rng.random() < 0.6:
                 k = int(rng.integers(1, 200))

@@ -29,7 +29,8 @@ and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce
 :func:`frontiers` and :func:`settle_pool` do ``_decide`` and :func:`settle` for every burst of a
 ``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order;
 :func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts, :func:`queue_kinds` the kinds of
-their entries for ``scheduler._QueueTable``.
+their entries for ``scheduler._QueueTable``, and :func:`serve_pooled` the whole serve of such rows in one call
+(:func:`walk`, the discards of ``scheduler._discard`` and :func:`commit`, writing into the pool).
 """
 
 from __future__ import annotations
@@ -416,6 +417,102 @@ def commit(
         if end_p[b - 1] > last_end[s]:
             last_end[s] = end_p[b - 1]
     return ng
+
+
+#: Flags of :func:`serve_pooled`'s result.
+SERVE_RAN_OUT, SERVE_TOUCHED = 1, 2
+
+
+@njit(cache=True, error_model="numpy")
+def _discard_pooled(
+    j, alive, st, meas, air, item, frag, item_q, q_st, q_off, q_c, q_e, q_meas, discarded, tx_end, sizes, o, expired_tx,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``scheduler._discard`` of row ``j`` and its ``_still_waiting`` over queues of pooled bursts (entry ``q``: station
+    ``q_st[q]``, pool offset ``q_off[q]``, waiting in ``[q_c[q], q_e[q])``): from ``j``'s entry on, in its station's
+    queue, every waiting fragment of an entry with ``j``'s measurement time at least as long as ``j`` (of ``j``'s own
+    entry, from ``j``'s fragment on) is discarded, counted in ``expired_tx``, and the station's rows on them die."""
+    s, mj, aj, f0 = st[j], meas[j], air[j], frag[j]
+    q0 = item_q[item[j]]
+    n = 0
+    q = q0
+    while q < q_st.size and q_st[q] == s:  # a station's entries are contiguous, in queue order
+        if q_meas[q] == mj:
+            b, c = q_off[q], q_c[q]
+            if q == q0 and f0 > c:
+                c = f0
+            for f in range(c, q_e[q]):
+                if not discarded[b + f] and sizes[b + f] + o >= aj:
+                    discarded[b + f] = True
+                    tx_end[b + f] = -np.inf
+                    n += 1
+        q += 1
+    expired_tx[s] += n
+    for i in range(alive.size):
+        if alive[i] and st[i] == s and discarded[q_off[item_q[item[i]]] + frag[i]]:
+            alive[i] = False
+
+
+@njit(cache=True, error_model="numpy")
+def serve_pooled(
+    t, svc, meas, lat, max_age, st, off, air, item, frag, q_st, q_off, q_c, q_e, q_meas, q_item,
+    discarded, tx_end, sizes, o, k, busy_until, last_served, n_st,
+    alive, rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst, gi, gb, gf, frag_p, start_p, end_p,
+    sent_p, sent_b, airtime, last_end, expired_tx,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``scheduler._serve_compiled`` of server ``k`` in one call when every queued item is a burst of the pool (the
+    rows and queue entries of ``_scheduler_kernels.gather``): segments walked by :func:`walk`, each due discard done
+    by :func:`_discard_pooled`, each walked segment committed by :func:`commit`, its ends written into the pool's
+    ``tx_end`` and each burst's new cursor into ``q_c`` (the caller sets the bursts' cursors and trims the queues),
+    the medium's ``busy_until[k]`` and ``last_served[k]`` moved on; the same order of operations as the Python
+    loop. Returns SERVE_RAN_OUT if the rows ran out before ``t`` (the caller gathers more), plus SERVE_TOUCHED if
+    a row was committed or discarded (the queues need the trim the Python loop does after each)."""
+    n_items = gb.size - 1
+    item_q = np.empty(n_items, np.int64)  # each gathered item's queue entry
+    for q in range(q_item.size):
+        if q_item[q] >= 0:
+            item_q[q_item[q]] = q
+    st_of = np.empty(n_items, np.int64)
+    for ii in range(n_items):
+        st_of[ii] = q_st[item_q[ii]]
+    alive[:] = True
+    init = True
+    touched = 0
+    while True:
+        code = walk(
+            init, alive, off, st, busy_until[k], last_served[k], n_st, t, svc, meas, lat, max_age,
+            rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst,
+        )  # fmt: skip
+        if code == NO_ROWS:
+            return SERVE_RAN_OUT | touched
+        if code == AFTER_T:
+            return touched
+        m = ist[3]
+        if code == DISCARD:
+            touched = SERVE_TOUCHED
+            _discard_pooled(
+                ist[4], alive, st, meas, air, item, frag, item_q, q_st, q_off, q_c, q_e, q_meas, discarded, tx_end,
+                sizes, o, expired_tx,
+            )  # fmt: skip
+            init = m == 0  # nothing walked yet: start over (the medium's start may move)
+            continue
+        if m == 0:
+            return touched
+        touched = SERVE_TOUCHED
+        ng = commit(
+            m, out_r, out_s, out_e, item, frag, air, st_of, alive, gi, gb, gf, frag_p, start_p, end_p,
+            sent_p, sent_b, airtime, last_end,
+        )  # fmt: skip
+        for g in range(ng):  # scheduler._commit_items: each burst's ends and cursor
+            q = item_q[gi[g]]
+            b = q_off[q]
+            for p in range(gb[g], gb[g + 1]):
+                tx_end[b + frag_p[p]] = end_p[p]
+            q_c[q] = gf[2 * g + 1] + 1
+        busy_until[k] = out_e[m - 1]
+        last_served[k] = st[out_r[m - 1]]
+        if code == STOPPED and fst[1] > t:
+            return touched
+        init = True
 
 
 #: Kinds of the queue entries :func:`walk_discarding` reads.

@@ -11,9 +11,10 @@ discarded at the head without airtime, as the per-packet loop does; rows that su
 message that is already too old, or the rest of a message once one of its rows is) are discarded
 together. With numba the walk over a segment's rows is compiled (:mod:`refpts_env.comm._scheduler_kernels`,
 from ``_COMPILED_MIN_ROWS`` rows; the same rows and floats as the Python walk), and so is the gathering of the
-rows when every queued item is a burst of the channel's pool (:func:`_rows_pooled`). :func:`advance_loop` is the
-per-row loop, used with DCC gaps. :func:`enforce_limit` is the
-stalest-first backlog limit with bursts losing their tail.
+rows when every queued item is a burst of the channel's pool (:func:`_rows_pooled`); such rows are then walked,
+discarded and committed in one compiled call per serve (:func:`_serve_pooled`, writing into the pool).
+:func:`advance_loop` is the per-row loop, used with DCC gaps. :func:`enforce_limit` is the stalest-first backlog
+limit with bursts losing their tail.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ from refpts_env.kernels import scheduler_kernels
 _MIN_SVC_REL = 2.0**-30
 #: From this many gathered rows the compiled walk runs (below, its set-up costs more than the Python walk).
 _COMPILED_MIN_ROWS = 24
+#: Whether rows of pooled bursts are served in one compiled call (:func:`_serve_pooled`; off: segment by segment,
+#: the same results).
+_SERVE_POOLED = True
 
 if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel, _Pkt
@@ -53,6 +57,23 @@ class _Rows:
     #: Whether every queued item was a burst of the channel's pool when the rows were gathered (still so while
     #: they are served: serving only removes items).
     pooled: bool = False
+    #: (pooled, gathered by the kernel) the queues' entries the rows came from, for :func:`_serve_pooled`.
+    queue: _PooledQueue | None = None
+
+
+@dataclass(eq=False)
+class _PooledQueue:
+    """The entries of the served stations' queues, all bursts of the channel's pool, as
+    :func:`refpts_env.comm._scheduler_kernels.gather` read them: station, cursor, end, pool offset, measurement time
+    and item number (-1: none of its rows gathered) per entry, in queue order, station after station."""
+
+    entries: list[Burst]
+    st: np.ndarray
+    c: np.ndarray
+    e: np.ndarray
+    off: np.ndarray
+    meas: np.ndarray
+    item: np.ndarray
 
 
 #: The reductions of ``ndarray.any``, ``ndarray.all`` and ``ndarray.min`` without their Python-level wrappers (same
@@ -224,7 +245,8 @@ def _rows_pooled(ch: Channel, stations: tuple[int, ...], cap: int | None) -> _Ro
     if st.size == 0:
         return None
     items: list[object] = [entries[q] for q, i in enumerate(q_item.tolist()) if i >= 0]
-    return _Rows(items, st, air, off, meas, item, frag, True)
+    queue = _PooledQueue(entries, qi[0], qi[1].copy(), qi[2], qi[3], qf[1], q_item) if _SERVE_POOLED else None
+    return _Rows(items, st, air, off, meas, item, frag, True, queue)
 
 
 def _advance_instant(ch: Channel, t: float) -> None:
@@ -391,6 +413,8 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
     doing the common discards itself; the other discards and the commit run here, as in :func:`_serve`, and
     the walk resumes with the same running sum. (A segment without discards never builds the table.)
     """
+    if r.queue is not None:
+        return _serve_pooled(ch, k, r, r.queue, t, svc_all, kernels)
     cfg = ch.cfg
     n, n_st = r.st.size, ch.n_agents
     # _rows builds its columns contiguous (rows of 2-d arrays, concatenations) and svc_all is new: no f64 copies.
@@ -455,6 +479,31 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
         if code == kernels.STOPPED and fst[1] > t:
             return False
         init = True
+
+
+def _serve_pooled(
+    ch: Channel, k: int, r: _Rows, q: _PooledQueue, t: float, svc_all: np.ndarray, kernels: ModuleType
+) -> bool:
+    """:func:`_serve_compiled` of rows of pooled bursts in one compiled call
+    (:func:`refpts_env.comm._scheduler_kernels.serve_pooled`: walk, discards and commits writing into the pool); then
+    the bursts' new cursors and the queues' trim, which the Python loop does after each commit and discard."""
+    cfg = ch.cfg
+    pool: BurstPool = ch._burst_pool  # type: ignore[attr-defined]
+    n, ni = r.st.size, len(r.items)
+    w = _walk_work(ch, n, ni)
+    res = kernels.serve_pooled(
+        float(t), svc_all, r.meas, float(cfg.latency_s), float(cfg.max_age_s), r.st, r.off, r.air, r.item, r.frag,
+        q.st, q.off, q.c, q.e, q.meas, q.item, pool.discarded, pool.tx_end, pool.sizes, cfg.overhead_bytes, k,
+        ch._busy_until, ch._last_served, ch.n_agents, w.alive[:n], w.rows_of[:n], w.lo, w.hi, w.ptr, w.act,
+        w.still, w.out_r[:n], w.out_s[:n], w.out_e[:n], w.ist, w.fst, w.gi[:ni], w.gb[: ni + 1], w.gf[: 2 * ni],
+        w.frag_p[:n], w.start_p[:n], w.end_p[:n], ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
+        ch._c_expired_tx,
+    )  # fmt: skip
+    if res & kernels.SERVE_TOUCHED:
+        for b, c in zip(q.entries, q.c.tolist(), strict=True):
+            b.cursor = c
+        _trim(ch)  # (emptied heads stay empty: one trim at the end drops what the loop's trims would)
+    return bool(res & kernels.SERVE_RAN_OUT)
 
 
 class _WalkWork:

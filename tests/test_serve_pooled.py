@@ -1,0 +1,65 @@
+"""The channel's queue service in one compiled call (``scheduler._serve_pooled``, ``_scheduler_kernels.serve_pooled``).
+
+When every queued item is a burst of the channel's pool, a server's rows are walked, discarded and committed in one
+kernel call writing into the pool. Checked here: whole channels of payload traffic (tight ages: many discards, equal
+and mixed fragment sizes, ties on the dyadic grid) against the segment-by-segment compiled walk and the Python walk,
+bit for bit, and the kernel's own results on random queues (discards of one fragment to whole queues, no rows).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import pytest
+from test_burst_pool import _queued_channel
+from test_channel_equivalence import _random_traffic
+
+from refpts_env.comm import scheduler
+
+
+@pytest.mark.parametrize(("seed", "grid"), [(s, g) for s in range(24) for g in (False, True)])
+def test_pooled_serve_equals_the_segment_walk_and_the_python_walk(
+    seed: int, grid: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Payload-only traffic served by the one-call kernel gives the channel the segment walk and the Python walk
+    give (every segment through the kernels: ``_COMPILED_MIN_ROWS`` 0)."""
+    pytest.importorskip("numba")
+    calls = []
+    real = scheduler._serve_pooled
+    monkeypatch.setattr(scheduler, "_serve_pooled", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(scheduler, "_COMPILED_MIN_ROWS", 0)
+    fused = _random_traffic(seed, grid, packets=False)
+    assert calls  # the one-call path ran
+    with monkeypatch.context() as m:
+        m.setattr(scheduler, "_SERVE_POOLED", False)  # segment by segment: walk, walk_discarding, commit
+        assert _random_traffic(seed, grid, packets=False) == fused
+    monkeypatch.setattr(scheduler, "scheduler_kernels", lambda: None)  # the Python walk
+    assert _random_traffic(seed, grid, packets=False) == fused
+
+
+def _state(ch: object) -> tuple:
+    """Everything serving may change: queues, the bursts' cursors and arrays, the medium, the counters."""
+    qs = tuple(tuple((b.cursor, b.end, b.tx_end.tobytes(), b.discarded.tobytes()) for b in q) for q in ch._queues)
+    names = ("_busy_until", "_last_served", "_last_end", "_c_sent_p", "_c_sent_b", "_c_airtime", "_c_expired_tx")
+    return qs, tuple(getattr(ch, n).tobytes() for n in names)
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_pooled_serve_equals_the_segment_walk_on_random_queues(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One ``advance_vector`` over random queues of pooled bursts (random sizes, measurement times shared or not, ages
+    from none to all too old, discarded fragments) leaves the state the Python gathering and segment walk leave (a
+    deep copy's bursts hold copies, not pool views)."""
+    pytest.importorskip("numba")
+    rng, _, ch = _queued_channel(seed)
+    for q in ch._queues:
+        for b in q:
+            b.measured_at = float(rng.choice([0.0, -0.5]))
+            b.discarded[b.cursor : b.end] |= rng.random(b.end - b.cursor) < rng.choice([0.0, 0.1])
+    ch.cfg = dataclasses.replace(ch.cfg, max_age_s=float(rng.choice([0.05, 0.5, 2.0, 100.0])))
+    t = float(rng.choice([0.0, 0.01, 0.3, 5.0]))
+    twin = copy.deepcopy(ch)
+    scheduler.advance_vector(ch, t)
+    monkeypatch.setattr(scheduler, "_SERVE_POOLED", False)
+    scheduler.advance_vector(twin, t)
+    assert _state(ch) == _state(twin)
