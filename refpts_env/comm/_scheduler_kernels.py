@@ -748,6 +748,89 @@ def settle_pool(
     return n_out
 
 
+@njit(cache=True)
+def _waits(q, q_c, q_e, q_off, discarded):  # pragma: no cover - compiled
+    """``Burst.has_waiting`` of queue entry ``q`` (a pooled burst)."""
+    b = q_off[q]
+    for f in range(q_c[q], q_e[q]):  # noqa: SIM110  (a loop numba compiles, stopping at the first)
+        if not discarded[b + f]:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def prepare_pooled(
+    q_st, q_c, q_e, q_off, q_offered, q_meas, q_air, discarded, tx_end, busy, t, stretch, per_byte, capacity, lat,
+    pre, max_age, expired_tx, head,
+):  # fmt: skip  # pragma: no cover - compiled
+    """``scheduler._rows``' loop of ``_heads`` and ``_drop_hopeless`` over queues of pooled bursts (entries as for
+    :func:`gather`, ``q_air`` their smallest on-air size), then its cap: the hopeless bursts' waiting fragments
+    discarded in the pool and counted in ``expired_tx``, each station's queue head (``head[s]``: its first entry the
+    Python trims would keep) moved on, until a pass drops nothing. Returns (rows: whether some row can start by ``t``,
+    the cap per station, -1 for all, whether the queues need a trim)."""
+    n_q = q_st.size
+    for q in range(n_q - 1, -1, -1):
+        head[q_st[q]] = q
+    trim = False
+    while True:
+        hmin = min_air = np.inf
+        have = False
+        prev = -1
+        for q in range(n_q):  # _heads: each station's first entry with a fragment waiting
+            s = q_st[q]
+            if s == prev or q < head[s] or not _waits(q, q_c, q_e, q_off, discarded):
+                continue
+            prev = s
+            if q_air[q] < min_air:
+                min_air = q_air[q]
+            if not have or q_offered[q] < hmin:
+                hmin = q_offered[q]
+            have = True
+        if not have:
+            return False, 0, trim
+        start0 = busy
+        if hmin > start0:
+            start0 = hmin
+        if start0 > t:
+            return False, 0, trim
+        base = start0 + lat + pre - max_age
+        dropped = touched = False
+        for q in range(n_q):  # _drop_hopeless
+            s = q_st[q]
+            if q < head[s] or q_meas[q] >= base + q_air[q] * (per_byte * stretch[s]):
+                continue
+            c, e, b = q_c[q], q_e[q], q_off[q]
+            if e <= c:
+                continue
+            n = e - c
+            for f in range(c, e):
+                if discarded[b + f]:
+                    n -= 1
+            if n == 0:
+                touched = True
+                continue
+            for f in range(c, e):
+                discarded[b + f] = True
+                tx_end[b + f] = -np.inf
+            expired_tx[s] += n
+            dropped = True
+        if not (dropped or touched):
+            break
+        trim = True
+        for q in range(n_q):  # the trim: heads with nothing waiting go (a pass that changed nothing ends the loop)
+            s = q_st[q]
+            if q == head[s] and not _waits(q, q_c, q_e, q_off, discarded):
+                head[s] = q + 1 if q + 1 < n_q and q_st[q + 1] == s else n_q
+                dropped = True
+        if not dropped:
+            break
+    svc_min = min_air * 8.0 / capacity * np.min(stretch) + pre
+    if svc_min <= 0.0:
+        return True, -1, trim
+    x = (t - start0) / svc_min
+    return True, (int(x) + 2 if x < 2.0**62 else -1), trim
+
+
 @njit(cache=True, error_model="numpy")
 def gather(q_st, q_c, q_e, q_off, q_offered, q_meas, cap, discarded, sizes, o):  # pragma: no cover - compiled
     """``scheduler._rows``' gathering over queues of pooled bursts only: entry ``q`` (station ``q_st[q]``, in queue

@@ -144,8 +144,13 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
 
 
 def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tuple[_Rows | None, float]:
-    """The rows that could start by ``t`` (at most as many per station as fit), and the start of the medium."""
+    """The rows that could start by ``t`` (at most as many per station as fit), and the start of the medium (nan
+    when computed by :func:`_rows_prepared`)."""
     cfg = ch.cfg
+    kernels = scheduler_kernels() if _SERVE_POOLED else None
+    ent = None if kernels is None else _pooled_entries(ch, stations)
+    if ent is not None:
+        return _rows_prepared(ch, stations, ent, busy, t, kernels), math.nan  # type: ignore[arg-type]
     while True:
         heads, min_air = _heads(ch, stations)
         if not heads:
@@ -222,22 +227,40 @@ def _rows_pooled(ch: Channel, stations: tuple[int, ...], cap: int | None) -> _Ro
     queued item is a burst of the channel's pool: the same rows, in the same order, with the same values. None
     otherwise (or without numba, or if no row is found), for the Python gathering."""
     kernels = scheduler_kernels()
+    ent = None if kernels is None else _pooled_entries(ch, stations)
+    return None if ent is None else _gather_pooled(ch, ent, cap, kernels)  # type: ignore[arg-type]
+
+
+#: The entries of the served stations' queues as :func:`_pooled_entries` reads them: the bursts, and per entry
+#: (station, cursor, end, pool offset) and (offer, measurement, smallest on-air size) as the rows of two arrays.
+_Entries = tuple[list[Burst], np.ndarray, np.ndarray]
+
+
+def _pooled_entries(ch: Channel, stations: tuple[int, ...]) -> _Entries | None:
+    """The stations' queue entries when every one is a burst of the channel's pool (None otherwise, or if none)."""
     pool: BurstPool | None = ch.__dict__.get("_burst_pool")
-    if kernels is None or pool is None or not pool.owners:  # (no pooled burst alive)
+    if pool is None or not pool.owners:  # (no pooled burst alive)
         return None
+    o = ch.cfg.overhead_bytes
     entries: list[Burst] = []
     ints: list[tuple[int, int, int, int]] = []
-    floats: list[tuple[float, float]] = []
+    floats: list[tuple[float, float, float]] = []
     for s in stations:
         for it in ch._queues[s]:
             if not isinstance(it, Burst) or not pool.holds(it):
                 return None
             entries.append(it)
             ints.append((s, it.cursor, it.end, it.off))
-            floats.append((it.offered_at, it.measured_at))
+            floats.append((it.offered_at, it.measured_at, float(it.min_size + o)))
     if not entries:
         return None
-    qi, qf = np.array(ints, np.int64).T, np.array(floats, np.float64).T
+    return entries, np.array(ints, np.int64).T, np.array(floats, np.float64).T
+
+
+def _gather_pooled(ch: Channel, ent: _Entries, cap: int | None, kernels: ModuleType) -> _Rows | None:
+    """The rows of the pooled entries ``ent`` (:func:`refpts_env.comm._scheduler_kernels.gather`; None if none)."""
+    entries, qi, qf = ent
+    pool: BurstPool = ch._burst_pool  # type: ignore[attr-defined]
     st, air, off, meas, item, frag, q_item = kernels.gather(
         qi[0], qi[1], qi[2], qi[3], qf[0], qf[1], -1 if cap is None else cap, pool.discarded, pool.sizes,
         ch.cfg.overhead_bytes,
@@ -247,6 +270,29 @@ def _rows_pooled(ch: Channel, stations: tuple[int, ...], cap: int | None) -> _Ro
     items: list[object] = [entries[q] for q, i in enumerate(q_item.tolist()) if i >= 0]
     queue = _PooledQueue(entries, qi[0], qi[1].copy(), qi[2], qi[3], qf[1], q_item) if _SERVE_POOLED else None
     return _Rows(items, st, air, off, meas, item, frag, True, queue)
+
+
+def _rows_prepared(
+    ch: Channel, stations: tuple[int, ...], ent: _Entries, busy: float, t: float, kernels: ModuleType
+) -> _Rows | None:
+    """:func:`_rows` over pooled entries: its loop of :func:`_heads` and :func:`_drop_hopeless` and its cap in one
+    compiled call (:func:`refpts_env.comm._scheduler_kernels.prepare_pooled`, discarding into the pool), the trim
+    its passes do, then the gathering."""
+    cfg = ch.cfg
+    _, qi, qf = ent
+    pool: BurstPool = ch._burst_pool  # type: ignore[attr-defined]
+    w = _walk_work(ch, 0, 0)
+    rows, cap, trim = kernels.prepare_pooled(
+        qi[0], qi[1], qi[2], qi[3], qf[0], qf[1], qf[2], pool.discarded, pool.tx_end, float(busy), float(t),
+        ch._stretch(), 8.0 / cfg.capacity_bps, float(cfg.capacity_bps), float(cfg.latency_s),
+        float(cfg.phy_preamble_s), float(cfg.max_age_s), ch._c_expired_tx, w.hi,
+    )  # fmt: skip
+    if trim:
+        _trim(ch)
+    if not rows:
+        return None
+    cap_r = None if cap < 0 else int(cap)
+    return _gather_pooled(ch, ent, cap_r, kernels) or _gather(ch, stations, cap_r)
 
 
 def _advance_instant(ch: Channel, t: float) -> None:
