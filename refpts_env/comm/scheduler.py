@@ -147,10 +147,12 @@ def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tupl
     """The rows that could start by ``t`` (at most as many per station as fit), and the start of the medium (nan
     when computed by :func:`_rows_prepared`)."""
     cfg = ch.cfg
-    kernels = scheduler_kernels() if _SERVE_POOLED else None
-    ent = None if kernels is None else _pooled_entries(ch, stations)
-    if ent is not None:
-        return _rows_prepared(ch, stations, ent, busy, t, kernels), math.nan  # type: ignore[arg-type]
+    pool: BurstPool | None = ch.__dict__.get("_burst_pool")
+    if _SERVE_POOLED and pool is not None and pool.owners:  # (else no entry is pooled: the loop below, at no cost)
+        kernels = scheduler_kernels()
+        ent = None if kernels is None else _pooled_entries(ch, stations)
+        if ent is not None:
+            return _rows_prepared(ch, stations, ent, busy, t, kernels), math.nan  # type: ignore[arg-type]
     while True:
         heads, min_air = _heads(ch, stations)
         if not heads:
