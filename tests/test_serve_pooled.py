@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 
+import numpy as np
 import pytest
 from test_burst_pool import _queued_channel
 from test_channel_equivalence import _random_traffic
@@ -63,3 +64,42 @@ def test_pooled_serve_equals_the_segment_walk_on_random_queues(seed: int, monkey
     monkeypatch.setattr(scheduler, "_SERVE_POOLED", False)
     scheduler.advance_vector(twin, t)
     assert _state(ch) == _state(twin)
+
+
+def _aged_channel(seed: int) -> tuple[int, object]:
+    """:func:`_queued_channel`'s channel with ``max_age_s`` 100 s (nothing ages out but what a test sets)."""
+    _, A, ch = _queued_channel(seed)
+    ch.cfg = dataclasses.replace(ch.cfg, max_age_s=100.0)
+    return A, ch
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_burst_exactly_on_the_hopeless_threshold_is_kept(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``scheduler._rows``' drop of hopeless bursts, compiled (``prepare_pooled``) and in Python: a burst measured
+    exactly at the latest time that still arrives in time (``measured_at == base + air * k`` of
+    ``scheduler._drop_hopeless``) is kept by both; one measured a step earlier is dropped by both."""
+    pytest.importorskip("numba")
+    A, ch = _aged_channel(seed)
+    if not any(ch._queues):
+        pytest.skip("this seed queues no burst")
+    stations, t = tuple(range(A)), 0.3
+    start0 = scheduler._rows(copy.deepcopy(ch), stations, 0.0, t)[1]  # (a copy's bursts are not pooled: Python)
+    b = next(x for q in ch._queues for x in q)
+    cfg = ch.cfg
+    k = 8.0 / cfg.capacity_bps * ch._stretch().tolist()[b.src]
+    base = start0 + cfg.latency_s + cfg.phy_preamble_s - cfg.max_age_s
+    threshold = base + float(b.min_size + cfg.overhead_bytes) * k
+    calls = []
+    real = scheduler._rows_prepared
+    monkeypatch.setattr(scheduler, "_rows_prepared", lambda *a: calls.append(1) or real(*a))
+    for measured, kept in ((threshold, True), (float(np.nextafter(threshold, -np.inf)), False)):
+        _, pooled = _aged_channel(seed)
+        next(x for q in pooled._queues for x in q).measured_at = measured
+        twin = copy.deepcopy(pooled)
+        n = len(calls)
+        scheduler._rows(pooled, stations, 0.0, t)
+        assert len(calls) == n + 1  # the compiled pass ran on the pooled channel
+        scheduler._rows(twin, stations, 0.0, t)
+        assert len(calls) == n + 1  # and the Python pass on its copy
+        assert _state(pooled) == _state(twin)
+        assert int(pooled._c_expired_tx.sum()) == (0 if kept else b.end - b.cursor)
