@@ -38,6 +38,24 @@ class SenderReport:
     origin: tuple[float, float] = (0.0, 0.0)  # the sender's believed position (line-of-sight origin)
 
 
+_NEW = object.__new__
+
+
+def _report(measured_at: float, xy: np.ndarray, vel: np.ndarray | None, origin: tuple[float, float]) -> SenderReport:
+    """``SenderReport(measured_at, xy, vel, origin)``, its fields written straight into the instance's dict.
+
+    (The frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``: twice the cost,
+    once per message and receiver.)
+    """
+    r = _NEW(SenderReport)
+    d = r.__dict__
+    d["measured_at"] = measured_at
+    d["xy"] = xy
+    d["vel"] = vel
+    d["origin"] = origin
+    return r
+
+
 def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
     """(N,) bool ``np.hypot(x, y) > limit``, exactly, with ``hypot`` only where it could matter.
 
@@ -344,26 +362,26 @@ class SenderHistory:
             counts: rows per message; has_vel: the message carries velocities.
             msgs, cfg, assignment: as for :meth:`check`.
         """
+        last, keys, cache = self._last, self._keys, self._cache  # (looked up once, not per message)
         b = 0
         for k, m in enumerate(msgs):
             a = b
             b += counts[k]
             pose = m.pose
-            report = SenderReport(
+            report = _report(
                 float(m.measured_at), wxy[a:b], wv[a:b] if has_vel[k] else None, (float(pose.x), float(pose.y))
             )
-            prev = self._last.get(m.sender)
+            prev = last.get(m.sender)
             if prev is None or m.measured_at > prev.measured_at:
-                cache = self._cache
                 if cache is None:
                     if prev is not None:
                         bad[a:b] = motion_violation(report, prev, cfg, assignment)
                 else:
                     key = report_key(report)
                     if prev is not None:
-                        bad[a:b] = cache.violation(report, key, prev, self._keys[m.sender], cfg, assignment)
-                    self._keys[m.sender] = key
-                self._last[m.sender] = report
+                        bad[a:b] = cache.violation(report, key, prev, keys[m.sender], cfg, assignment)
+                    keys[m.sender] = key
+                last[m.sender] = report
             # else: a repeat of what was already checked; the speed test above is all that applies.
         return bad
 
