@@ -13,7 +13,9 @@ blocks of ego columns, :func:`few_matching`); :func:`near_matching` does step 3 
 positions (the radius query's distances, then :func:`gate_matching`). :func:`motion_pairs` and
 :func:`motion_finish` are check (b) of :func:`~refpts_env.fusion.plausibility.motion_violation` around its
 association (here, with :func:`few_matching`, so that one call does the common cases: numba's cache does not
-see changes in a kernel of another module that a kernel calls).
+see changes in a kernel of another module that a kernel calls). For the same reason the clustering's
+:func:`size_gate` and :func:`commit` are here: :func:`join_commit` does one sender's size gate, matching and
+commit in one call.
 """
 
 from __future__ import annotations
@@ -749,3 +751,144 @@ def motion_finish(
 ) -> None:  # pragma: no cover - compiled
     """:func:`motion_pairs`' last step for pairs ``(r, c)`` chosen by the association (``bad`` updated)."""
     _motion_finish(cxy, cv, pxy, pv, rng, r, c, r.shape[0], par, bad)
+
+
+@njit(cache=True, error_model="numpy")
+def size_gate(
+    rows: np.ndarray,
+    ij: np.ndarray,
+    dd: np.ndarray,
+    m: int,
+    lb: np.ndarray,
+    la0: np.ndarray,
+    la1: np.ndarray,
+    weight: float,
+    log_ratio: float,
+    s_size: np.ndarray,
+    c_ns: np.ndarray,
+    all_sized: bool,
+    out_i: np.ndarray,
+    out_j: np.ndarray,
+    out_d: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The size penalty and gate of :func:`~refpts_env.fusion.candidates._join_clusters` on the first ``m``
+    pairs of :func:`join_pairs` (``lb``: ``np.log`` of its ratios; ``la0``, ``la1``: the points'
+    :func:`~refpts_env.fusion.candidates.log_size`): :func:`~refpts_env.fusion.candidates.size_penalty`'s
+    arithmetic, the penalty added where both sizes are real, the implausible pairs dropped. The pairs kept,
+    in order, go to ``out_i``, ``out_j``, ``out_d``; returns their count."""
+    k = 0
+    for e in range(m):
+        i = ij[0, e]
+        j = ij[1, e]
+        q = rows[i]
+        d = dd[e]
+        if all_sized or (s_size[q] and c_ns[j] > 0):
+            d0 = abs(la0[q] - lb[e])
+            d1 = abs(la1[q] - lb[m + e])
+            if not (d0 <= log_ratio and d1 <= log_ratio):
+                continue
+            d = d + weight * ((d0 + d1) / 2.0)
+        out_i[k] = i
+        out_j[k] = j
+        out_d[k] = d
+        k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy")
+def commit(
+    r: np.ndarray,
+    c: np.ndarray,
+    rows: np.ndarray,
+    lo: int,
+    n_c: int,
+    labels: np.ndarray,
+    sums: np.ndarray,
+    px_all: np.ndarray,
+    py_all: np.ndarray,
+    size: np.ndarray,
+    s_size: np.ndarray,
+    update: bool,
+) -> int:  # pragma: no cover - compiled
+    """One sender's points labelled: ``rows[r]`` join clusters ``c``, the others open new clusters from
+    ``n_c`` on, in row order (``labels[lo:lo + len(rows)]``); with ``update``, the running sums ``sums``
+    (x, y, count, length, width, count of real sizes; (6, M)) take the sender's points, as
+    :func:`~refpts_env.fusion.candidates.cluster_leftovers`' fancy-index additions do. Returns the new
+    cluster count."""
+    n = rows.shape[0]
+    lab = np.full(n, -1, np.int64)
+    for k in range(r.shape[0]):
+        lab[r[k]] = c[k]
+    for k in range(n):
+        if lab[k] < 0:
+            lab[k] = n_c
+            n_c += 1
+        labels[lo + k] = lab[k]
+    if update:
+        for k in range(n):
+            q = rows[k]
+            g = lab[k]
+            sums[0, g] += px_all[q]
+            sums[1, g] += py_all[q]
+            sums[2, g] += 1.0
+            if s_size[q]:
+                sums[3, g] += size[q, 0]
+                sums[4, g] += size[q, 1]
+                sums[5, g] += 1.0
+    return n_c
+
+
+@njit(cache=True, error_model="numpy")
+def join_commit(
+    rows: np.ndarray,
+    ij: np.ndarray,
+    dd: np.ndarray,
+    p: int,
+    sized: bool,
+    lb: np.ndarray,
+    la0: np.ndarray,
+    la1: np.ndarray,
+    gate: tuple[float, float],
+    s_size: np.ndarray,
+    all_sized: bool,
+    work: np.ndarray,
+    out_d: np.ndarray,
+    match: np.ndarray,
+    limits: tuple[int, int, int],
+    lo: int,
+    n_c: int,
+    labels: np.ndarray,
+    sums: np.ndarray,
+    px_all: np.ndarray,
+    py_all: np.ndarray,
+    size: np.ndarray,
+    update: bool,
+) -> tuple:  # pragma: no cover - compiled
+    """One sender's step of the Hungarian clustering after ``join_pairs``, in one call: the size gate
+    (:func:`size_gate`, where ``sized``; ``gate``: weight and log ratio), the matching's first step
+    (:func:`few_matching`, ties by index, as ``association._hungarian`` runs it) and, where that settles it,
+    :func:`commit`.
+
+    ``work``: (5, >= p) int64: the gated pairs' rows and columns, then ``few_matching``'s pairs and hard
+    part; ``out_d``: the gated pairs' costs; ``match``: (>= len(rows)) ``few_matching``'s. Returns
+    ``(n_c, k)``: the new cluster count, or -1 where the caller must match the ``k`` pairs (the first ``k``
+    of ``work[0]``, ``work[1]``, ``out_d`` when ``sized``, else of ``ij`` and ``dd``) and commit.
+    """
+    if sized:
+        k = size_gate(
+            rows, ij, dd, p, lb, la0, la1, gate[0], gate[1], s_size, sums[5], all_sized, work[0], work[1], out_d
+        )
+        i, j, cost = work[0, :k], work[1, :k], out_d[:k]
+    else:
+        k = p
+        i, j, cost = ij[0, :p], ij[1, :p], dd[:p]
+    n_r = rows.shape[0]
+    km = 0
+    if k:
+        tiny_max, stars_max, dense_max = limits
+        km = few_matching(
+            i, j, cost, n_r, n_c, True, tiny_max, stars_max, dense_max, match[:n_r], work[4], work[2], work[3]
+        )
+        if km < 0:
+            return -1, k
+    return commit(work[2, :km], work[3, :km], rows, lo, n_c, labels, sums, px_all, py_all, size, s_size, update), k

@@ -1,25 +1,29 @@
 """Compiled (numba) kernels of the candidates (:func:`refpts_env.fusion.candidates.aggregate_clusters`, the clustering).
 
-Imported lazily through :func:`refpts_env.kernels.candidate_kernels`; without numba the numpy path runs. It
-does the numpy path's operations in its order, each rounded once (no fastmath): per-label sums in row
-order from zero (as ``np.bincount`` with weights adds), means by the float count, the merged score in row
-order (``np.maximum.at`` / ``np.multiply.at``), and the first highest-scoring member of each cluster
-(``tests/test_fusion_fastpaths.py`` compares them). The clustering's kernels (:func:`join_pairs`,
-:func:`size_gate`, :func:`commit`) do the numpy code's element operations in its order too; the logs they
-need come in computed by numpy. :func:`append_kept` (step 5's gather and append of the kept candidates) only
-copies; :func:`candidate_yaw` does the candidates' yaw but for its ``arctan2`` (numpy's), deciding the moving
-test on the squared norm as :func:`~refpts_env.fusion.plausibility.norm_exceeds` does. :func:`merge_matched`
-is step 3's merge of the matched pairs without fused queries and step 4's leftover rows
-(``tests/test_fusion_stages.py`` compares it). :func:`candidate_rows` joins :func:`aggregate`, the default sizes
-and :func:`candidate_yaw`, :func:`append_rows` writes step 5's rows, and :func:`candidates_appended` does both
-with an all-around region's range test between them in one call; :func:`merged_appended` does one sender's
-:func:`merge_matched` and those in one call (``tests/test_fusion_near.py`` compares them with the numpy steps).
+Imported lazily through :func:`refpts_env.kernels.candidate_kernels`; without numba the numpy path runs. It does the
+numpy path's operations in its order, each rounded once (no fastmath): per-label sums in row order from zero (as
+``np.bincount`` with weights adds), means by the float count, the merged score in row order (``np.maximum.at`` /
+``np.multiply.at``), and the first highest-scoring member of each cluster (``tests/test_fusion_fastpaths.py`` compares
+them). The clustering's kernels (:func:`join_pairs`, :func:`size_gate`, :func:`commit`; the last two live in
+:mod:`~refpts_env.fusion._association_kernels`, next to the matching that ``join_commit`` runs between them, and are
+re-exported here) do the numpy code's element operations in its order too; the logs they need come in computed by numpy.
+:func:`append_kept` (step 5's gather and append of the kept candidates) only copies; :func:`candidate_yaw` does the
+candidates' yaw but for its ``arctan2`` (numpy's), deciding the moving test on the squared norm as
+:func:`~refpts_env.fusion.plausibility.norm_exceeds` does. :func:`merge_matched` is step 3's merge of the matched pairs
+without fused queries and step 4's leftover rows (``tests/test_fusion_stages.py`` compares it). :func:`candidate_rows`
+joins :func:`aggregate`, the default sizes and :func:`candidate_yaw`, :func:`append_rows` writes step 5's rows, and
+:func:`candidates_appended` does both with an all-around region's range test between them in one call;
+:func:`merged_appended` does one sender's :func:`merge_matched` and those in one call (``tests/test_fusion_near.py``
+compares them with the numpy steps).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+# (moved next to few_matching, which join_commit calls with them: one module for numba's cache)
+from refpts_env.fusion._association_kernels import commit, size_gate  # noqa: F401
 
 
 @njit(cache=True, error_model="numpy")
@@ -149,91 +153,6 @@ def join_pairs(
         ratio[k] = a if a >= 1e-3 or a != a else 1e-3
         ratio[m + k] = b if b >= 1e-3 or b != b else 1e-3
     return m, sized
-
-
-@njit(cache=True, error_model="numpy")
-def size_gate(
-    rows: np.ndarray,
-    ij: np.ndarray,
-    dd: np.ndarray,
-    m: int,
-    lb: np.ndarray,
-    la0: np.ndarray,
-    la1: np.ndarray,
-    weight: float,
-    log_ratio: float,
-    s_size: np.ndarray,
-    c_ns: np.ndarray,
-    all_sized: bool,
-    out_i: np.ndarray,
-    out_j: np.ndarray,
-    out_d: np.ndarray,
-) -> int:  # pragma: no cover - compiled
-    """The size penalty and gate of :func:`~refpts_env.fusion.candidates._join_clusters` on the first ``m``
-    pairs of :func:`join_pairs` (``lb``: ``np.log`` of its ratios; ``la0``, ``la1``: the points'
-    :func:`~refpts_env.fusion.candidates.log_size`): :func:`~refpts_env.fusion.candidates.size_penalty`'s
-    arithmetic, the penalty added where both sizes are real, the implausible pairs dropped. The pairs kept,
-    in order, go to ``out_i``, ``out_j``, ``out_d``; returns their count."""
-    k = 0
-    for e in range(m):
-        i = ij[0, e]
-        j = ij[1, e]
-        q = rows[i]
-        d = dd[e]
-        if all_sized or (s_size[q] and c_ns[j] > 0):
-            d0 = abs(la0[q] - lb[e])
-            d1 = abs(la1[q] - lb[m + e])
-            if not (d0 <= log_ratio and d1 <= log_ratio):
-                continue
-            d = d + weight * ((d0 + d1) / 2.0)
-        out_i[k] = i
-        out_j[k] = j
-        out_d[k] = d
-        k += 1
-    return k
-
-
-@njit(cache=True, error_model="numpy")
-def commit(
-    r: np.ndarray,
-    c: np.ndarray,
-    rows: np.ndarray,
-    lo: int,
-    n_c: int,
-    labels: np.ndarray,
-    sums: np.ndarray,
-    px_all: np.ndarray,
-    py_all: np.ndarray,
-    size: np.ndarray,
-    s_size: np.ndarray,
-    update: bool,
-) -> int:  # pragma: no cover - compiled
-    """One sender's points labelled: ``rows[r]`` join clusters ``c``, the others open new clusters from
-    ``n_c`` on, in row order (``labels[lo:lo + len(rows)]``); with ``update``, the running sums ``sums``
-    (x, y, count, length, width, count of real sizes; (6, M)) take the sender's points, as
-    :func:`~refpts_env.fusion.candidates.cluster_leftovers`' fancy-index additions do. Returns the new
-    cluster count."""
-    n = rows.shape[0]
-    lab = np.full(n, -1, np.int64)
-    for k in range(r.shape[0]):
-        lab[r[k]] = c[k]
-    for k in range(n):
-        if lab[k] < 0:
-            lab[k] = n_c
-            n_c += 1
-        labels[lo + k] = lab[k]
-    if update:
-        for k in range(n):
-            q = rows[k]
-            g = lab[k]
-            sums[0, g] += px_all[q]
-            sums[1, g] += py_all[q]
-            sums[2, g] += 1.0
-            if s_size[q]:
-                sums[3, g] += size[q, 0]
-                sums[4, g] += size[q, 1]
-                sums[5, g] += 1.0
-    return n_c
 
 
 @njit(cache=True, error_model="numpy")

@@ -27,6 +27,7 @@ from refpts_env.types import ObjectSet
 
 _MOVING = 0.5  # m/s; below this a velocity says nothing about heading
 _NO_ROWS = np.zeros(0, np.int64)
+_NO_F = np.zeros(0)
 _MOVING_BOUNDS = norm_bounds(_MOVING)  # (the squared norm's bounds: a constant)
 
 
@@ -186,53 +187,76 @@ def _cluster_compiled(
     cap = min(_BRUTE_MAX, n_left * n_left) if small else 0
     if cap:
         ij, dd, ratio = np.empty((2, cap), np.int64), np.empty(cap), np.empty(2 * cap)
-        out_i, out_j, out_d = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
-        la = None if s_logsize is None else (f64(s_logsize[0]), f64(s_logsize[1]))
-        weight, log_ratio = float(cfg.size_weight), _log_ratio(cfg.max_size_ratio)
+        # The gated pairs' rows and columns, then few_matching's pairs and hard part (join_commit's work).
+        work, out_d = np.empty((5, cap), np.int64), np.empty(cap)
+        la = (_NO_F, _NO_F) if s_logsize is None else (f64(s_logsize[0]), f64(s_logsize[1]))
+        gate = float(cfg.size_weight), _log_ratio(cfg.max_size_ratio)
         hungarian = cfg.assignment == "hungarian"
         # _hungarian's compiled front called here with work arrays for all senders (not four per call).
         front = association_kernels() if hungarian else None
         if front is not None:
-            m_r, m_c, m_hard = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
             m_match = np.empty(n_left, np.int64)
             limits = association._TINY_MAX, association._STARS_MAX, association._DENSE_MAX  # (as _hungarian reads them)
     n_c = 0
     for lo, hi in _sender_runs(gidx, left):
         rows = left[lo:hi]
         r = c = _NO_ROWS
+        update = hi != n_left  # (the last sender: no one queries the running sums any more)
         if n_c:
             if cap and rows.size * n_c <= _BRUTE_MAX:
                 # Pairs, size penalty and gate compiled around the one np.log of the pairs' mean sizes.
                 p, sized = kernels.join_pairs(
                     rows, px_all, py_all, sums, n_c, tau, tau * tau, s_size, all_sized, ij, dd, ratio
                 )
-                if not sized:
-                    i, j, cost = ij[0, :p], ij[1, :p], dd[:p]
-                else:
-                    if la is None:  # (no log sizes for real sizes: the numpy path's error)
-                        pairs = ij[0, :p], ij[1, :p], dd[:p]
-                        _join_clusters(rows, *pairs, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
-                    lb = np.log(ratio[: 2 * p])
-                    k = kernels.size_gate(
-                        rows, ij, dd, p, lb, *la, weight, log_ratio, s_size, sums[5], all_sized, out_i, out_j, out_d
+                if sized and s_logsize is None:  # (no log sizes for real sizes: the numpy path's error)
+                    pairs = ij[0, :p], ij[1, :p], dd[:p]
+                    _join_clusters(rows, *pairs, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
+                lb = np.log(ratio[: 2 * p]) if sized else _NO_F
+                if front is not None:  # size gate, _hungarian's first step and commit in one call
+                    n_new, k = front.join_commit(
+                        rows,
+                        ij,
+                        dd,
+                        p,
+                        sized,
+                        lb,
+                        *la,
+                        gate,
+                        s_size,
+                        all_sized,
+                        work,
+                        out_d,
+                        m_match,
+                        limits,
+                        lo,
+                        n_c,
+                        labels,
+                        sums,
+                        px_all,
+                        py_all,
+                        size,
+                        update,
                     )
-                    i, j, cost = out_i[:k], out_j[:k], out_d[:k]
-                if i.size and front is not None:  # _hungarian's first step; where it needs more, _hungarian
-                    n_r = rows.size
-                    k = front.few_matching(i, j, cost, n_r, n_c, True, *limits, m_match[:n_r], m_hard, m_r, m_c)
-                    if k >= 0:
-                        r, c = m_r[:k], m_c[:k]
-                    else:
-                        r, c = _hungarian(i, j, cost, n_r, n_c, distinct=True, by_index=True)
-                elif i.size and hungarian:  # (assign's checks are moot: distinct, valid pairs of our own)
+                    if n_new >= 0:
+                        n_c = n_new
+                        continue
+                    # where few_matching does not settle it: _hungarian on the same pairs
+                    i, j, cost = (work[0, :k], work[1, :k], out_d[:k]) if sized else (ij[0, :k], ij[1, :k], dd[:k])
                     r, c = _hungarian(i, j, cost, rows.size, n_c, distinct=True, by_index=True)
-                elif i.size:
-                    r, c = assign(i, j, cost, rows.size, n_c, cfg.assignment, check=False, ties="index")
+                else:
+                    i, j, cost = ij[0, :p], ij[1, :p], dd[:p]
+                    if sized:
+                        k = kernels.size_gate(
+                            rows, ij, dd, p, lb, *la, *gate, s_size, sums[5], all_sized, work[0], work[1], out_d
+                        )
+                        i, j, cost = work[0, :k], work[1, :k], out_d[:k]
+                    if i.size:
+                        r, c = assign(i, j, cost, rows.size, n_c, cfg.assignment, check=False, ties="index")
             else:
                 mx, my = sums[0, :n_c] / sums[2, :n_c], sums[1, :n_c] / sums[2, :n_c]
                 i, j, cost = radius_pairs_xy(px_all[rows], py_all[rows], mx, my, tau, sort=False)
                 r, c = _join_clusters(rows, i, j, cost, tuple(sums[:, :n_c]), s_size, s_logsize, all_sized, cfg)
-        n_c = kernels.commit(r, c, rows, lo, n_c, labels, sums, px_all, py_all, size, s_size, hi != n_left)
+        n_c = kernels.commit(r, c, rows, lo, n_c, labels, sums, px_all, py_all, size, s_size, update)
     return labels, n_c
 
 
