@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from refpts_env.frozen import frozen_record
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
@@ -36,24 +37,6 @@ class SenderReport:
     xy: np.ndarray  # (N, 2)
     vel: np.ndarray | None  # (N, 2) or None if velocity was not sent
     origin: tuple[float, float] = (0.0, 0.0)  # the sender's believed position (line-of-sight origin)
-
-
-_NEW = object.__new__
-
-
-def _report(measured_at: float, xy: np.ndarray, vel: np.ndarray | None, origin: tuple[float, float]) -> SenderReport:
-    """``SenderReport(measured_at, xy, vel, origin)``, its fields written straight into the instance's dict.
-
-    (The frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``: twice the cost,
-    once per message and receiver.)
-    """
-    r = _NEW(SenderReport)
-    d = r.__dict__
-    d["measured_at"] = measured_at
-    d["xy"] = xy
-    d["vel"] = vel
-    d["origin"] = origin
-    return r
 
 
 def norm_exceeds(x: np.ndarray, y: np.ndarray, limit: float) -> np.ndarray:
@@ -368,8 +351,12 @@ class SenderHistory:
             a = b
             b += counts[k]
             pose = m.pose
-            report = _report(
-                float(m.measured_at), wxy[a:b], wv[a:b] if has_vel[k] else None, (float(pose.x), float(pose.y))
+            report = frozen_record(  # (SenderReport(...) without the frozen __init__: one per message and receiver)
+                SenderReport,
+                measured_at=float(m.measured_at),
+                xy=wxy[a:b],
+                vel=wv[a:b] if has_vel[k] else None,
+                origin=(float(pose.x), float(pose.y)),
             )
             prev = last.get(m.sender)
             if prev is None or m.measured_at > prev.measured_at:

@@ -19,6 +19,7 @@ from types import ModuleType
 import numpy as np
 
 from refpts_env.comm.message import Fields
+from refpts_env.frozen import frozen_record
 from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, N_CLASSES, align_points
 from refpts_env.fusion.config import FusionConfig
 from refpts_env.fusion.plausibility import SenderHistory, norm_bounds, range_violation
@@ -230,10 +231,24 @@ def _grouped(
     else:
         queries = [None] * present.size
     if everyone:  # (the usual case: no indexing)
-        return Senders(aligned, sid, counts.tolist(), use_vel, use_size, queries)
+        return _senders(aligned, sid, counts.tolist(), use_vel, use_size, queries)
     # sid is non-decreasing and counts its bincount: each present sender's number, repeated over its rows
     group = np.arange(present.size).repeat(counts[present])
-    return Senders(aligned, group, counts[present].tolist(), use_vel[present], use_size[present], queries)
+    return _senders(aligned, group, counts[present].tolist(), use_vel[present], use_size[present], queries)
+
+
+def _senders(
+    obj: ObjectSet,
+    group: np.ndarray,
+    sizes: list[int],
+    has_vel: np.ndarray,
+    has_size: np.ndarray,
+    queries: list[np.ndarray | None],
+) -> Senders:
+    """``Senders(...)`` without the frozen ``__init__`` (once per fusion call)."""
+    return frozen_record(
+        Senders, obj=obj, group=group, sizes=sizes, has_vel=has_vel, has_size=has_size, queries=queries
+    )
 
 
 def _compiled(
