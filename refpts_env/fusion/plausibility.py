@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from refpts_env.frozen import frozen_record
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
@@ -344,26 +345,30 @@ class SenderHistory:
             counts: rows per message; has_vel: the message carries velocities.
             msgs, cfg, assignment: as for :meth:`check`.
         """
+        last, keys, cache = self._last, self._keys, self._cache  # (looked up once, not per message)
         b = 0
         for k, m in enumerate(msgs):
             a = b
             b += counts[k]
             pose = m.pose
-            report = SenderReport(
-                float(m.measured_at), wxy[a:b], wv[a:b] if has_vel[k] else None, (float(pose.x), float(pose.y))
+            report = frozen_record(  # (SenderReport(...) without the frozen __init__: one per message and receiver)
+                SenderReport,
+                measured_at=float(m.measured_at),
+                xy=wxy[a:b],
+                vel=wv[a:b] if has_vel[k] else None,
+                origin=(float(pose.x), float(pose.y)),
             )
-            prev = self._last.get(m.sender)
+            prev = last.get(m.sender)
             if prev is None or m.measured_at > prev.measured_at:
-                cache = self._cache
                 if cache is None:
                     if prev is not None:
                         bad[a:b] = motion_violation(report, prev, cfg, assignment)
                 else:
                     key = report_key(report)
                     if prev is not None:
-                        bad[a:b] = cache.violation(report, key, prev, self._keys[m.sender], cfg, assignment)
-                    self._keys[m.sender] = key
-                self._last[m.sender] = report
+                        bad[a:b] = cache.violation(report, key, prev, keys[m.sender], cfg, assignment)
+                    keys[m.sender] = key
+                last[m.sender] = report
             # else: a repeat of what was already checked; the speed test above is all that applies.
         return bad
 
