@@ -753,16 +753,24 @@ def frame_finish_packed(
 
 @njit(cache=True)
 def report_packed(
-    f, i, b, n, decay, tentative_scale, weak_scale, min_hits, speed, heading, min_speed, t,
+    f, i, b, n, decay_of, coasting, tentative_scale, weak_scale, min_hits, speed, heading, min_speed, t,
     pos, vel, score, cls, yaw, age, age_s, size, gt_id, source, src, ids, confirmed, hits, misses,
 ):  # fmt: skip  # pragma: no cover - compiled
     """:func:`report_all` on the first ``n`` tracks of the blocks, and the copies of their sizes, ground-truth
-    ids, sources (of ``src``), ids, confirmations, hits and misses the report hands out. Returns
-    :func:`report_all`'s flag."""
+    ids, sources (of ``src``), ids, confirmations, hits and misses the report hands out. With ``coasting`` a
+    track's coasting factor is ``decay_of[its misses]`` (the table of numpy's powers ``decay ** k``: the same
+    values, without a power per frame). Returns :func:`report_all`'s flag, or -1 (nothing written) where a
+    track's misses lie outside the table."""
     s_ids, x, z, s_size, s_yaw, votes, score_sum, s_hits = i[:n, 0], f[:n, 0:4], f[:n, 4], f[:n, 5:8], f[:n, 8], \
         i[:n, 5:], f[:n, 9], i[:n, 1]  # fmt: skip
     own_hits, s_misses, born, last_t, s_gt_id, s_source, s_confirmed = i[:n, 2], i[:n, 3], f[:n, 10], f[:n, 11], \
         i[:n, 4], src[:n], b[:n, 2]  # fmt: skip
+    decay = np.empty(n if coasting else 0)
+    for k in range(decay.size):
+        m = s_misses[k]
+        if m < 0 or m >= decay_of.size:
+            return -1
+        decay[k] = decay_of[m]
     for k in range(n):
         for c in range(3):
             size[k, c] = s_size[k, c]
@@ -772,7 +780,7 @@ def report_packed(
         confirmed[k] = s_confirmed[k]
         hits[k] = s_hits[k]
         misses[k] = s_misses[k]
-    return report_all(
+    return 1 if report_all(
         x, z, score_sum, s_hits, decay, s_confirmed, own_hits, tentative_scale, weak_scale, min_hits, votes,
         speed, heading, s_yaw, min_speed, last_t, born, t, pos, vel, score, cls, yaw, age, age_s,
-    )  # fmt: skip
+    ) else 0  # fmt: skip

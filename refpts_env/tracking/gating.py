@@ -161,7 +161,7 @@ def _associate_dense(
     if size_cost is not None:
         both, dl = size_cost
         cost = np.where(both, cost + cfg.size_weight * ((dl[:, 0] + dl[:, 1]) * 0.5), cost)
-    return _assign_stages(r, c, cost, wide, len(s), len(det), cfg)
+    return _assign_stages(r, c, cost, wide, len(s), len(det), cfg, row_major=True)  # (nonzero: row-major)
 
 
 def _gate_dense_compiled(
@@ -196,7 +196,7 @@ def _gate_dense_compiled(
     r, c = pairs[0, :m], pairs[1, :m]
     if status == 1:  # one-to-one, none wide: every method takes them all
         return r, c
-    return _assign_stages(r, c, cost[:m], wide[:m], nt, nd, cfg)
+    return _assign_stages(r, c, cost[:m], wide[:m], nt, nd, cfg, row_major=True)
 
 
 _NO_LOG = np.zeros((0, 2))
@@ -210,21 +210,29 @@ def _log_ratio(max_size_ratio: float) -> float:
 
 
 def _assign_stages(
-    r: np.ndarray, c: np.ndarray, cost: np.ndarray, wide: np.ndarray, nt: int, nd: int, cfg: TrackerConfig
+    r: np.ndarray,
+    c: np.ndarray,
+    cost: np.ndarray,
+    wide: np.ndarray,
+    nt: int,
+    nd: int,
+    cfg: TrackerConfig,
+    row_major: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The gated pairs assigned: those within the normal gate first, then the wide gates' pairs."""
+    """The gated pairs assigned: those within the normal gate first, then the wide gates' pairs (``row_major``:
+    the pairs are sorted by track, then detection, as the dense gate forms them; so is every subset of them)."""
     if not _any(wide):
-        return assign_pairs(r, c, cost, nt, nd, cfg.assignment)
+        return assign_pairs(r, c, cost, nt, nd, cfg.assignment, row_major)
     # Two stages: every track within the normal gate first, then young tracks' wide gates take
     # only what is left (a wide gate must never steal a detection that a nearby track explains).
     first = ~wide
-    ti, di = assign_pairs(r[first], c[first], cost[first], nt, nd, cfg.assignment)
+    ti, di = assign_pairs(r[first], c[first], cost[first], nt, nd, cfg.assignment, row_major)
     free_t = np.ones(nt, bool)
     free_t[ti] = False
     free_d = np.ones(nd, bool)
     free_d[di] = False
     w = wide & free_t[r] & free_d[c]
-    t2, d2 = assign_pairs(r[w], c[w], cost[w], nt, nd, cfg.assignment)
+    t2, d2 = assign_pairs(r[w], c[w], cost[w], nt, nd, cfg.assignment, row_major)
     if t2.size:
         ti, di = np.concatenate([ti, t2]), np.concatenate([di, d2])
         o = np.argsort(ti, kind="stable")
@@ -268,17 +276,26 @@ def within(a_xy: np.ndarray, b_xy: np.ndarray, radius: float) -> np.ndarray:
 
 
 def assign_pairs(
-    r: np.ndarray, c: np.ndarray, cost: np.ndarray, nt: int, nd: int, method: Literal["hungarian", "greedy"]
+    r: np.ndarray,
+    c: np.ndarray,
+    cost: np.ndarray,
+    nt: int,
+    nd: int,
+    method: Literal["hungarian", "greedy"],
+    row_major: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`~refpts_env.fusion.association.assign` on gated pairs ``(r, c)`` with ``r`` ascending.
 
     When no track and no detection is in two pairs (the usual frame: objects farther apart than
-    the gates), every method takes all pairs and the solver is skipped.
+    the gates), every method takes all pairs and the solver is skipped. ``row_major``: the distinct pairs
+    are sorted by ``r``, then ``c`` already (their lexsort is the identity, so it is skipped).
     """
     if r.size == 0:
         return _EMPTY, _EMPTY
     if _one_to_one(r, c, nd):
         return r, c
+    if row_major:
+        return assign(r, c, cost, nt, nd, method)
     o = np.lexsort((c, r))  # row-major order, as the solver's tie-breaking between equal costs expects
     return assign(r[o], c[o], cost[o], nt, nd, method)
 

@@ -22,10 +22,14 @@ def cv_model(dt: float, accel_std: float) -> tuple[np.ndarray, np.ndarray]:
     """Transition ``F`` (4, 4) and white-noise-acceleration process noise ``Q`` (4, 4) for step ``dt``."""
     f = np.eye(4)
     f[0, 2] = f[1, 3] = dt
-    q2 = np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]]) * accel_std**2
+    # The entries of [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] * accel_std^2, each one product (the same as the
+    # elementwise product of that array), written into the (x, vx) and (y, vy) blocks by scalar stores
+    # (``np.ix_`` assignments cost several microseconds, once per new step length).
+    a2 = accel_std**2
+    q_pp, q_pv, q_vv = dt**4 / 4.0 * a2, dt**3 / 2.0 * a2, dt**2 * a2
     q = np.zeros((4, 4))
-    q[np.ix_([0, 2], [0, 2])] = q2
-    q[np.ix_([1, 3], [1, 3])] = q2
+    for p_, v_ in ((0, 2), (1, 3)):
+        q[p_, p_], q[p_, v_], q[v_, p_], q[v_, v_] = q_pp, q_pv, q_pv, q_vv
     return f, q
 
 

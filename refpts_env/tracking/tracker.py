@@ -95,6 +95,10 @@ class Tracker:
         self._filtered = cfg.report == "confirmed" or not cfg.report_v2v_tentative or not cfg.report_coasting
         self._tentative_scale, self._weak_scale = float(cfg.tentative_score_scale), float(cfg.v2v_tentative_score_scale)
         self._weak_hits, self._yaw_min_speed = int(cfg.v2v_min_hits), float(cfg.yaw_min_speed)
+        # The coasting factors ``coast_score_decay ** misses`` of every miss count a live track can have, by the
+        # report's own numpy power (element by element: the same values as on the tracks' misses).
+        n_misses = max(cfg.max_misses, cfg.max_misses_tentative) + 1
+        self._decay_of = cfg.coast_score_decay ** np.arange(n_misses, dtype=np.int64).astype(np.float64)
         self.reset()
 
     def reset(self) -> None:
@@ -245,17 +249,14 @@ class Tracker:
                 pk.n = kept + n_new
                 self._next_id += n_new
                 return self._report_compiled(t, kernels, kept > m)
-            ti, di = _assign_stages(pairs[0, :m], pairs[1, :m], cost[:m], wide_p[:m], nt, nd, cfg)
-            kept, n_new = kernels.frame_finish_packed(
-                ti, di, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4, det.pos,
-                det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv, fv_any,
-                self._alpha, t, fb, pb, ib, bb, sb, nt, self._n_confirm, self._max_misses,
-                self._max_misses_tentative, self._min_score, self._exclusion_m, keep, idx, self._pos_var,
-                self._vel_var, self._next_id,
+            ti, di = _assign_stages(pairs[0, :m], pairs[1, :m], cost[:m], wide_p[:m], nt, nd, cfg, row_major=True)
+            any_flags = (hv_any, fv_any, lagged)
+            return self._finish_compiled(kernels, det, ti, di, fwd, hv, age, hs, hs_all, fv, any_flags, t, keep, idx)
+        if nt == 0 or nd == 0:  # nothing to associate: straight to the misses, deaths and births
+            return self._finish_compiled(
+                kernels, det, _NO_ROWS, _NO_ROWS, fwd, hv, age, hs, hs_all, fv, (hv_any, fv_any, lagged), t,
+                np.empty(nt, _BOOL), np.empty(nd, _I64),
             )  # fmt: skip
-            pk.n = kept + n_new
-            self._next_id += n_new
-            return self._report_compiled(t, kernels, kept > ti.size)
         s = pk.state()  # views: the updates below write the blocks
         ti, di = associate(s, det, hs, hv, age, fwd, dt, cfg, lagged=lagged, hs_all=hs_all)
         if ti.size:
@@ -267,6 +268,39 @@ class Tracker:
         return self._report_compiled(t, kernels, None)
 
     # ------------------------------------------------------------------ internals
+    def _finish_compiled(
+        self,
+        kernels: ModuleType,
+        det: ObjectSet,
+        ti: np.ndarray,
+        di: np.ndarray,
+        fwd: np.ndarray,
+        hv: np.ndarray,
+        age: np.ndarray,
+        hs: np.ndarray,
+        hs_all: bool,
+        fv: np.ndarray,
+        any_flags: tuple[bool, bool, bool],
+        t: float,
+        keep: np.ndarray,
+        idx: np.ndarray,
+    ) -> Tracks:
+        """The compiled update from the matches (tracks ``ti`` ascending, detections ``di``) on: one
+        ``frame_finish_packed`` call (matched update, misses, deaths, births, compaction; ``keep`` (nt,) and ``idx``
+        (nd,) its work arrays), then the report. ``any_flags``: any ``hv``, any ``fv``, ``lagged``."""
+        hv_any, fv_any, lagged = any_flags
+        pk = self._pk
+        kept, n_new = kernels.frame_finish_packed(
+            ti, di, fwd, hv, age, lagged or hv_any, hv_any and self._use_vel, self._r2, self._r4, det.pos,
+            det.vel, det.size, det.yaw, det.cls, det.score, det.gt_id, det.source, hs, hs_all, fv, fv_any,
+            self._alpha, t, pk.f, pk.p, pk.i, pk.b, pk.src, pk.n, self._n_confirm, self._max_misses,
+            self._max_misses_tentative, self._min_score, self._exclusion_m, keep, idx, self._pos_var,
+            self._vel_var, self._next_id,
+        )  # fmt: skip
+        pk.n = kept + n_new
+        self._next_id += n_new
+        return self._report_compiled(t, kernels, kept > ti.size)
+
     def _flags(
         self,
         det: ObjectSet,
@@ -601,27 +635,29 @@ class Tracker:
         """:meth:`_report` of the packed tracks with its arithmetic in one compiled call (``report_packed``, or
         ``report_all`` on the shown tracks where the report leaves some out: the same values); ``coasting``:
         whether some live track missed this frame (None: not known)."""
-        cfg = self.cfg
         pk = self._pk
         if self._filtered:
             return self._report_shown(t, kernels, self._shown(pk.state()))
         n = pk.n
         if coasting is None:
             coasting = _any(pk.i[:n, 3])
-        decay = cfg.coast_score_decay ** pk.i[:n, 3].astype(np.float64) if coasting else _NO_DECAY
         # The reported velocity first: its speed and heading in numpy, on the columns of a contiguous copy as the
         # numpy path passes them (report_all writes the same values into it again).
         vel = pk.f[:n, 2:4].copy()
-        speed, heading = np.hypot(vel[:, 0], vel[:, 1]), np.arctan2(vel[:, 1], vel[:, 0])
+        vx, vy = vel[:, 0], vel[:, 1]
+        speed, heading = np.hypot(vx, vy), np.arctan2(vy, vx)
         empty, n3 = np.empty, (n, 3)  # (dtype objects: np.empty converts a type on every call)
         pos, score, cls, yaw, age, age_s = empty(n3), empty(n), empty(n, _I16), empty(n), empty(n), empty(n)
         size, gt_id, source, ids = empty(n3), empty(n, _I64), empty(n, _I16), empty(n, _I64)
         confirmed, hits, misses = empty(n, _BOOL), empty(n, _I64), empty(n, _I64)
-        if not kernels.report_packed(
-            pk.f, pk.i, pk.b, n, decay, self._tentative_scale, self._weak_scale, self._weak_hits, speed, heading,
-            self._yaw_min_speed, t, pos, vel, score, cls, yaw, age, age_s, size, gt_id, source, pk.src, ids,
-            confirmed, hits, misses,
-        ):  # fmt: skip
+        inside = kernels.report_packed(
+            pk.f, pk.i, pk.b, n, self._decay_of, coasting, self._tentative_scale, self._weak_scale, self._weak_hits,
+            speed, heading, self._yaw_min_speed, t, pos, vel, score, cls, yaw, age, age_s, size, gt_id, source, pk.src,
+            ids, confirmed, hits, misses,
+        )  # fmt: skip
+        if inside < 0:  # misses beyond every limit (never left by update): the powers per track, as _report_shown
+            return self._report_shown(t, kernels, pk.state())
+        if not inside:
             yaw = wrap_angle(yaw)
         return _tracks_of(ids, pos, vel, size, yaw, score, cls, gt_id, source, age, confirmed, age_s, hits, misses)
 
@@ -738,6 +774,8 @@ def _flag(v: np.ndarray | bool, n: int, name: str) -> np.ndarray:
         a = np.empty(n, bool)  # np.ones without its Python wrapper
         a.fill(True)
         return a
+    if type(v) is np.ndarray and v.dtype is _BOOL and v.shape == (n,):  # the usual array: asarray would return it
+        return v
     a = np.asarray(v, dtype=bool)
     if a.ndim == 0:
         return np.full(n, bool(a))
