@@ -279,26 +279,25 @@ def _compiled(
     fl: list[int] = []
     n_per: list[int] = []
     senders: list[int] = []
+    cols: list[tuple[np.ndarray, ...]] = []
     for m in msgs:
-        p = m.pose
+        p, o = m.pose, m.objects
         rows += (p.x, p.y, p.yaw, p.z, m.measured_at)
         yaws.append(p.yaw)
         fl.append(int(m.fields))
-        n_per.append(len(m.objects))
+        n_per.append(o.pos.shape[0])  # (len(o), without ObjectSet.__len__'s call)
         senders.append(m.sender)
+        cols.append((o.pos, o.vel, o.size, o.yaw, o.score, o.cls, o.gt_id, o.age))
     # (map over the bound checks: no generator frame per value)
     if not all(map(_IS_FLOAT, head)) or not all(map(_IS_FLOAT, rows)):
         return _NUMPY
     if not set(map(type, senders)) <= _INT or not -32768 <= min(senders) <= max(senders) <= 32767:
         return _NUMPY  # (the numpy path's int16 conversion raises)
-    objs = [m.objects for m in msgs]
-    if len(objs) == 1:
-        o = objs[0]
-        pos, vel, size, yaw, score, cls, gt_id, age = o.pos, o.vel, o.size, o.yaw, o.score, o.cls, o.gt_id, o.age
+    if len(cols) == 1:
+        pos, vel, size, yaw, score, cls, gt_id, age = cols[0]
     else:
-        # (one pass over the sets for all eight columns, not one list per column)
-        cols = zip(*[(o.pos, o.vel, o.size, o.yaw, o.score, o.cls, o.gt_id, o.age) for o in objs], strict=True)
-        pos, vel, size, yaw, score, cls, gt_id, age = map(np.concatenate, cols)
+        # (the columns gathered in the loop above: no second pass over the sets)
+        pos, vel, size, yaw, score, cls, gt_id, age = map(np.concatenate, zip(*cols, strict=True))
     pc = cfg.plausibility
     vx, vy = ego_vel[0], ego_vel[1]
     # The kernels' parameters (see _prepare_kernels.PAR), the messages' poses and times, then the
@@ -367,7 +366,7 @@ def _compiled(
     orig, sid_m, pos, vel, size, yaw, age, source, score, cls, gt_id = out
     if wrap:  # a heading for np.mod: the numpy alignment, on the same plausible rows
         kept = keep[~bad]
-        pts = concat_points(objs).take(kept)
+        pts = concat_points([m.objects for m in msgs]).take(kept)
         return _aligned(pts, sid[~bad], kept, msgs, n_per, np.array(has_vel), ego_pose, now, cfg, ego_vel, st)
     st.n_rejected_self += n_self
     if orig.size == 0:

@@ -67,18 +67,20 @@ def latest_messages(
     for r in received:
         if not isinstance(r, ReceivedRefPts) or not isinstance(r.objects, ObjectSet):
             raise TypeError(f"received entries must be ReceivedRefPts, got {type(r).__name__}")
-        if int(r.sender) == ego_index:
+        sender = int(r.sender)
+        if sender == ego_index:
             raise ValueError(f"received points from sender {r.sender}, which is the ego itself")
-        st.n_received += len(r.objects)
+        n, t = len(r.objects), r.measured_at  # (each read once: this runs per entry and receiver)
+        st.n_received += n
         p = r.sender_pose
         pose_ok = isfinite(p.x) and isfinite(p.y) and isfinite(p.yaw) and isfinite(p.z)
-        if not (pose_ok and isfinite(r.measured_at) and r.measured_at <= now + 1e-9):
-            st.n_rejected_invalid += len(r.objects)
+        if not (pose_ok and isfinite(t) and t <= now + 1e-9):
+            st.n_rejected_invalid += n
             continue
-        if now - r.measured_at > max_age_s:
-            st.n_rejected_stale += len(r.objects)
+        if now - t > max_age_s:
+            st.n_rejected_stale += n
             continue
-        by_sender.setdefault(int(r.sender), []).append(r)
+        by_sender.setdefault(sender, []).append(r)
     return [_join(sender, by_sender[sender], st) for sender in sorted(by_sender)]
 
 
