@@ -368,3 +368,31 @@ def own_lag(
         out_pos[i, 2] = pos[i, 2]
         out_age[i] = a - lag
     return 1, out_pos, out_age
+
+
+@njit(cache=True, error_model="numpy")
+def in_region(
+    theta: np.ndarray, rng: np.ndarray, range_m: float, mount: float, half_fov: float, out: np.ndarray
+) -> bool:  # pragma: no cover - compiled
+    """:meth:`~refpts_env.fusion.align.VisibleRegion.contains_ranged`'s test after numpy's bearings ``theta``
+    (``arctan2(y, x)``): ``out = (rng <= range_m) & (|wrap_angle(theta - mount)| <= half_fov)``.
+
+    ``wrap_angle``'s direct formula (``pi - b`` shifted by ``2 pi``, ``b = pi - (theta - mount)``), exact where
+    every ``b`` lies in ``[-2 pi, 4 pi)``; False (``out`` unspecified) where some does not or is NaN: the
+    caller then takes the numpy path (``np.mod``).
+    """
+    n = theta.shape[0]
+    for i in range(n):
+        b = np.pi - (theta[i] - mount)
+        if not (b >= -_TWO_PI and b < 2.0 * _TWO_PI):
+            return False
+    for i in range(n):
+        b = np.pi - (theta[i] - mount)
+        if b < 0.0:
+            w = np.pi - (b + _TWO_PI)
+        elif b >= _TWO_PI:
+            w = np.pi - (b - _TWO_PI)
+        else:
+            w = np.pi - b
+        out[i] = rng[i] <= range_m and abs(w) <= half_fov
+    return True

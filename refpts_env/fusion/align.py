@@ -13,10 +13,13 @@ import numpy as np
 
 from refpts_env.config import check_range
 from refpts_env.geometry import relative_transform, wrap_angle
+from refpts_env.kernels import prepare_kernels
 from refpts_env.types import ObjectClass, ObjectSet, Pose
 
 if TYPE_CHECKING:
     from refpts_env.fusion.received import Message
+
+_F64 = np.dtype(np.float64)
 
 #: Typical length, width, height per :class:`ObjectClass` (nuScenes-like means), metres.
 CLASS_DEFAULT_SIZE: np.ndarray = np.array(
@@ -65,11 +68,31 @@ class VisibleRegion:
 
     def contains_ranged(self, xy: np.ndarray, rng: np.ndarray) -> np.ndarray:
         """:meth:`contains` of float64 points (N, 2) whose ranges ``np.hypot(x, y)`` the caller has already."""
+        if self.fov_deg >= 360.0:
+            return rng <= self.range_m
+        theta = np.arctan2(xy[:, 1], xy[:, 0])
+        inside = self._inside_compiled(theta, rng)
+        if inside is not None:
+            return inside
         inside = rng <= self.range_m
-        if self.fov_deg < 360.0:
-            bearing = wrap_angle(np.arctan2(xy[:, 1], xy[:, 0]) - np.deg2rad(self.mount_yaw_deg))
-            inside &= np.abs(bearing) <= 0.5 * np.deg2rad(self.fov_deg)
+        bearing = wrap_angle(theta - np.deg2rad(self.mount_yaw_deg))
+        inside &= np.abs(bearing) <= 0.5 * np.deg2rad(self.fov_deg)
         return inside
+
+    def _inside_compiled(self, theta: np.ndarray, rng: np.ndarray) -> np.ndarray | None:
+        """:meth:`contains_ranged`'s mask from the bearings ``theta`` in one compiled pass (range, wrap and both
+        comparisons: ``_prepare_kernels.in_region``); None where the numpy path decides (no numba, ranges that
+        are not a float64 array of the bearings' shape, a wrap for ``np.mod``)."""
+        kernels = prepare_kernels()
+        if kernels is None or type(rng) is not np.ndarray or rng.dtype != _F64 or rng.shape != theta.shape:
+            return None
+        if theta.dtype != _F64:
+            return None
+        inside = np.empty(theta.shape[0], bool)
+        mount, half = np.deg2rad(self.mount_yaw_deg), 0.5 * np.deg2rad(self.fov_deg)  # (the numpy path's)
+        if kernels.in_region(theta, rng, float(self.range_m), float(mount), float(half), inside):
+            return inside
+        return None
 
 
 def align_points(
