@@ -238,3 +238,27 @@ def test_compiled_queue_kinds_equal_the_python_table(seed: int) -> None:
     for name in ("item", "meas", "kind", "min_air", "c", "e", "lo", "hi"):
         a, b = getattr(got, name), getattr(want, name)
         assert (a.dtype, a.tobytes()) == (b.dtype, b.tobytes()), name
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_link_masks_equal_all_rows(seed: int) -> None:
+    """``_Links.masks`` (``_scheduler_kernels.link_masks``) gives ``all_rows``' numpy masks of receivers in and out
+    of range: absent receivers, unknown sender positions, NaN and infinite distances, ties at the range (also an
+    infinite one) and a single agent."""
+    pytest.importorskip("numba")
+    from refpts_env import kernels
+
+    rng = np.random.default_rng(seed)
+    A = int(rng.integers(1, 7))
+    rng_m = [10.0, np.inf][seed % 2]
+    ch = Channel(ChannelConfig(comm_range_m=rng_m), A, np.random.default_rng(seed))
+    ch._dist = rng.choice([0.0, 5.0, 10.0, 12.0, np.inf, np.nan], (A, A))
+    ch._pos_known = rng.random(A) < 0.7
+    present = rng.random(A) < 0.8
+    links = bursts._Links(ch, present)
+    got = links.masks(kernels.scheduler_kernels())
+    want = bursts._Links(ch, present).all_rows()[1:3]
+    assert [g.tobytes() for g in got] == [w.tobytes() for w in want]
+    assert all(g.dtype == w.dtype and g.shape == w.shape for g, w in zip(got, want, strict=True))
+    links.all_rows()
+    assert all(g is w for g, w in zip(links.masks(kernels.scheduler_kernels()), links.rows[1:3], strict=True))

@@ -27,7 +27,8 @@ counts). The latency draws stay in numpy (the same random stream), and so does a
 of them: :func:`arrive` computes only the uniform latency's ``latency_s + jitter_s * u``. :func:`frontier`
 and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce_limit``'s tail bisection.
 :func:`frontiers` and :func:`settle_pool` do ``_decide`` and :func:`settle` for every burst of a
-``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order;
+``bursts.BurstPool`` (per-burst tables in, per-burst results out), burst after burst in the same order, with the
+links of :func:`link_masks`;
 :func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts, :func:`queue_kinds` the kinds of
 their entries for ``scheduler._QueueTable``, and :func:`serve_pooled` the whole serve of such rows in one call
 (:func:`walk`, the discards of ``scheduler._discard`` and :func:`commit`, writing into the pool).
@@ -636,6 +637,21 @@ def frontier(tx_end, discarded, lo, hi, now, fidx):  # pragma: no cover - compil
             fidx[n] = f
             n += 1
     return k, n
+
+
+@njit(cache=True)
+def link_masks(pos_known, dist, present, comm_range, in_all, oor_all):  # pragma: no cover - compiled
+    """``bursts._Links.all_rows``' receivers in range and out of range of every sender, into ``in_all`` and
+    ``oor_all`` (A, A): ``r`` present and not ``s``, in range where ``dist[s, r] <= comm_range`` (an unknown
+    sender position counts as an infinite distance, a NaN one as out of range: numpy's comparisons)."""
+    a = dist.shape[0]
+    for s in range(a):
+        for r in range(a):
+            rx = present[r] and r != s
+            d = dist[s, r] if pos_known[s] else np.inf
+            inr = rx and d <= comm_range
+            in_all[s, r] = inr
+            oor_all[s, r] = rx and not inr
 
 
 #: Columns of :func:`frontiers`' and :func:`settle_pool`'s per-burst tables: in ``bi`` (inputs), ``fr`` (the

@@ -344,20 +344,6 @@ def _delivery(b: Burst, dst: int, head: np.ndarray, new_bytes: int) -> PayloadDe
     return d
 
 
-def _deliveries(
-    b: Burst, dsts: list[int], nbs: list[int], ret: np.ndarray, rp: int, k: int, out: list[PayloadDelivery]
-) -> None:
-    """:func:`_delivery` for each receiver ``dsts[i]`` of ``b`` (``nbs[i]`` new bytes, head ``ret[rp + d k : rp +
-    (d + 1) k]``), appended to ``out``: one field dict, the burst's fields read once, copied into each record."""
-    new = object.__new__
-    fields = {"src": b.src, "dst": 0, "pid": b.pid, "payload": b.payload, "measured_at": b.measured_at}
-    for d, nb in zip(dsts, nbs, strict=True):
-        fields["dst"], fields["head"], fields["new_bytes"] = d, ret[rp + d * k : rp + (d + 1) * k], nb
-        rec = new(PayloadDelivery)
-        rec.__dict__.update(fields)
-        out.append(rec)
-
-
 # ---------------------------------------------------------------------------------------- reception
 
 
@@ -396,6 +382,17 @@ class _Links:
             oor_all = rx_all & ~in_all
             self.rows = dist_all, in_all, oor_all, oor_all.any(axis=1).tolist()
         return self.rows
+
+    def masks(self, kernels: ModuleType) -> tuple[np.ndarray, np.ndarray]:
+        """(A, A) receivers in range and out of range of every sender, as :meth:`all_rows` gives them: its rows
+        when made, else one compiled pass (:func:`refpts_env.comm._scheduler_kernels.link_masks`)."""
+        if self.rows is not None:
+            return self.rows[1], self.rows[2]
+        ch = self.ch
+        A = ch.n_agents
+        in_all, oor_all = np.empty((A, A), bool), np.empty((A, A), bool)
+        kernels.link_masks(ch._pos_known, ch._dist, self.present, float(ch.cfg.comm_range_m), in_all, oor_all)
+        return in_all, oor_all
 
     def of(self, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(receivers in range ascending, their distances, the out-of-range mask or None if there is none)."""
@@ -652,8 +649,7 @@ def deliver_bursts(ch: Channel, now: float, present: np.ndarray) -> list[Payload
     kernels = scheduler_kernels()
     pool = _pool_of(ch, links, kernels)
     if pool is not None:
-        _settle_pool(ch, pool, now, links, out, kernels)  # type: ignore[arg-type]
-        _forget_done(ch)
+        _settle_pool(ch, pool, now, links, out, kernels)  # type: ignore[arg-type]  # (finished ones forgotten)
         return out
     work = None if kernels is None else np.empty(3 * ch.n_agents, np.int64)
     for b in ch._bursts:
@@ -675,11 +671,17 @@ def _forget_done(ch: Channel) -> None:
     for b in ch._bursts:
         if not b.done:
             keep.append(b)
-        elif b.cursor < b.end:
-            # Its tail was discarded unsent. Such a burst used to stay listed for the rest of the episode and
-            # kept the channel on its vectorized scheduler; the flag keeps that choice (same results, bit for bit).
-            ch._vector_sticky = True
+        else:
+            _forget(ch, b)
     ch._bursts = keep
+
+
+def _forget(ch: Channel, b: Burst) -> None:
+    """``b`` is done and leaves the channel's list: if its tail was discarded unsent, the channel stays on its
+    vectorized scheduler. (Such a burst used to stay listed for the rest of the episode and kept the channel there;
+    the flag keeps that choice: the same results, bit for bit.)"""
+    if b.cursor < b.end:
+        ch._vector_sticky = True
 
 
 def _pool_of(ch: Channel, links: _Links, kernels: ModuleType | None) -> BurstPool | None:
@@ -702,13 +704,14 @@ def _settle_pool(
     """What :func:`_decide` then :func:`_settle` do burst after burst, for every burst of ``pool`` in two compiled
     calls (:func:`refpts_env.comm._scheduler_kernels.frontiers` and ``settle_pool``): the same frontiers,
     out-of-range counts, draws (the latency draws of all bursts in one call: the same stream, in the same order;
-    nothing else draws here), states, counters, pending arrivals and deliveries."""
+    nothing else draws here), states, counters, pending arrivals and deliveries; then what :func:`_forget_done`
+    does (the finished bursts leave the channel's list), in the same pass over the bursts."""
     bs = ch._bursts
     A, k_ = ch.n_agents, kernels
     rows = [(b.off, b.resolved, b.cursor, b.n_keep, b.src, b.n_open, b.pend[0].size) for b in bs]
     bi = np.array(rows, np.int64)
     meas = np.array([b.measured_at for b in bs], np.float64)
-    _, in_all, oor_all, _ = links.all_rows()
+    in_all, oor_all = links.masks(kernels)
     fr = np.empty((len(bs), 4), np.int64)
     total, n_draws = k_.frontiers(
         bi, meas, pool.tx_end, pool.discarded, now, in_all, oor_all, ch._c_oor, links.lat, float(ch._jitter_max),
@@ -723,9 +726,10 @@ def _settle_pool(
         links.lat, links.js, draws, mode, links.max_age, ch._c_expired, ch._c_loss, ch._dist_bin, ch._c_tried,
         ch._c_ok, links.present, ret, ch._c_deliv_p, ch._c_deliv_b, ch._newest_measured, bo, out_d, out_nb,
     )  # fmt: skip
-    j = 0
-    dsts, nbs = out_d[:n_out].tolist(), out_nb[:n_out].tolist()
-    i_lo, i_pend = k_.BI_RESOLVED, k_.BI_PEND  # (read from the Python rows: no fancy index of bi)
+    hand = zip(out_d[:n_out].tolist(), out_nb[:n_out].tolist(), strict=True)  # (in burst order)
+    i_lo, i_cur, i_pend = k_.BI_RESOLVED, k_.BI_CURSOR, k_.BI_PEND  # (from the Python rows: no fancy index of bi)
+    new = object.__new__
+    keep = []
     for b, row, (k, *_), (n_open, n_pend2, n_sel, rp) in zip(bs, rows, fr.tolist(), bo.tolist(), strict=True):
         lo, n_pend = row[i_lo], row[i_pend]
         if k > lo:
@@ -735,9 +739,22 @@ def _settle_pool(
         if n_pend2 != n_pend:
             p0, p1, p2 = b.pbuf  # type: ignore[misc]
             b.pend = (p0[:n_pend2], p1[:n_pend2], p2[:n_pend2])
-        if n_sel:
-            _deliveries(b, dsts[j : j + n_sel], nbs[j : j + n_sel], ret, rp, k, out)
-            j += n_sel
+        if n_open or k < row[i_cur] or b.has_waiting:  # not done (Burst.done): kept
+            keep.append(b)
+        else:
+            _forget(ch, b)
+        if not n_sel:
+            continue
+        # _delivery of each of its receivers (head: its column of the burst's (k, A) block of ret): one field
+        # dict, the burst's fields read once, copied into each record.
+        fields = {"src": b.src, "dst": 0, "pid": b.pid, "payload": b.payload, "measured_at": b.measured_at}
+        for _, (d, nb) in zip(range(n_sel), hand, strict=False):  # (its n_sel next ones)
+            c = rp + d * k
+            fields["dst"], fields["head"], fields["new_bytes"] = d, ret[c : c + k], nb
+            rec = new(PayloadDelivery)
+            rec.__dict__.update(fields)
+            out.append(rec)
+    ch._bursts = keep
 
 
 def _settle(
