@@ -262,3 +262,17 @@ def test_compiled_link_masks_equal_all_rows(seed: int) -> None:
     assert all(g.dtype == w.dtype and g.shape == w.shape for g, w in zip(got, want, strict=True))
     links.all_rows()
     assert all(g is w for g, w in zip(links.masks(kernels.scheduler_kernels()), links.rows[1:3], strict=True))
+
+
+def test_reused_slot_holds_the_new_payloads_sizes() -> None:
+    """A slot reused by a burst of another payload of the same length gets that payload's sizes (a slot's sizes are
+    written again only when its payload or length changes), and the same payload again keeps them."""
+    rng = np.random.default_rng(3)
+    pool = BurstPool(3)
+    p1, p2 = _payload(20, rng), _payload(20, rng)
+    assert p1.sizes.tolist() != p2.sizes.tolist()
+    for pay in (p1, p1, p2, p1, p2, p2):
+        b = new_burst(0, 0, pay, 0.0, 0.0, 0, 3, 20, pool)
+        assert pool.sizes[b.off : b.off + 20].tolist() == pay.sizes.tolist()
+        del b
+        gc.collect()

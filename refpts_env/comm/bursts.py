@@ -214,6 +214,10 @@ class BurstPool:
         self.state = np.empty(na, np.int8)
         self.pf, self.pd, self.pt = np.empty(na, np.int64), np.empty(na, np.int64), np.empty(na)
         self.free = list(range(n_slots - 1, -1, -1))  # (popped from the end: the lowest slot first)
+        # Each slot's weak-reference callback, made once (not one partial per burst).
+        self.release = [partial(self._release, i) for i in range(n_slots)]
+        # Per slot, the payload and count whose first sizes it holds (the same payload is mostly offered again).
+        self.filled: dict[int, tuple[SizedPayload, int]] = {}
         # Views of a fresh slot (i, length), nothing pending: what _point gives, kept for the slot's next bursts.
         self.views: dict[tuple[int, int], tuple] = {}
 
@@ -227,7 +231,7 @@ class BurstPool:
         if n > self.slot or not self.free:
             self._grow(n)
         i = self.free.pop()
-        self.owners[i] = weakref.ref(b, partial(self._release, i))
+        self.owners[i] = weakref.ref(b, self.release[i])
         o = b.off = i * self.slot
         views = self.views.get((i, n))
         if views is None:  # (a slot mostly holds bursts of one length: its views are made once)
@@ -238,7 +242,10 @@ class BurstPool:
         b.tx_end.fill(np.inf)
         b.discarded.fill(False)
         b.state.fill(0)
-        self.sizes[o : o + n] = b.payload.sizes[:n]
+        fill = (b.payload, n)
+        if self.filled.get(i) != fill:  # (payloads compare by identity; their sizes are read-only)
+            self.sizes[o : o + n] = b.payload.sizes[:n]
+            self.filled[i] = fill
 
     def _release(self, i: int, _ref: object) -> None:
         """The burst of slot ``i`` is gone: the slot is free."""
