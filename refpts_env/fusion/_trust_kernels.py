@@ -366,7 +366,7 @@ def screen_evidence(
     h: np.ndarray,
     m: int,
     ok: np.ndarray,
-    ranged: bool,
+    range_mode: int,
     range_m: float,
     certain_m: float,
     half_width: float,
@@ -391,8 +391,9 @@ def screen_evidence(
     counts: np.ndarray,
 ) -> bool:  # pragma: no cover - compiled
     """The trust evidence of one frame from :func:`evidence_rows`' buffer ``buf`` and its ``np.hypot`` ``h``:
-    the clear view (``ok``, or with ``ranged`` computed here as a full-circle region's ``rng <= range_m``, then
-    ``rng < certain_m`` and ``rng > 0.5``), :func:`evidence_counts` of the M points and S claims, then each
+    the clear view (``range_mode`` 0: ``ok`` as given; 1: computed here as a full-circle region's
+    ``rng <= range_m``, then ``rng < certain_m`` and ``rng > 0.5``; 2: ``ok``, the region's test, then those two
+    range tests), :func:`evidence_counts` of the M points and S claims, then each
     sender's claimed position where the ego has a clear view and its claim is ``fresh``: confirmed if seen,
     else contradicted (``counts[0 | 1, ids[k]]``).
 
@@ -406,9 +407,12 @@ def screen_evidence(
     """
     ms = buf.shape[0] - m
     pts, rng = buf[:ms], h[:ms]
-    if ranged:
+    if range_mode == 1:
         for i in range(ms):
             ok[i] = rng[i] <= range_m and rng[i] < certain_m and rng[i] > 0.5
+    elif range_mode == 2:  # (EgoView._ranged's "inside & (rng < certain) & (rng > 0.5)")
+        for i in range(ms):
+            ok[i] = ok[i] and rng[i] < certain_m and rng[i] > 0.5
     built = False
     if build:
         n_ok = 0
@@ -491,3 +495,27 @@ def group_sources(src: np.ndarray, group: np.ndarray, sizes: np.ndarray, out: np
         if out[group[i]] != src[i]:
             return 1
     return 0
+
+
+@njit(cache=True, error_model="numpy")
+def sender_verdicts(flat: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The F2MD sender checks of :meth:`~refpts_env.fusion.trust.MisbehaviourScreen._sender_checks` for all
+    senders at once. ``flat``: the limits (``max_range``, ``max_age``, ``v_max``, ``pos_tol``, the heading change
+    ``limit`` in radians), the ego's position ``(ex, ey)``, then per sender ``(x, y, yaw, t, x0, y0, yaw0, t0)``:
+    the claimed pose and time, the reference pose and time (NaN where none). ``out[k, 0]``: farther than
+    ``max_range`` from the ego; ``out[k, 1]``: with a reference at most ``max_age`` old (``0 < t - t0 <= max_age``),
+    moved more than ``v_max dt + pos_tol`` or turned (``wrap_angle``'s ``pi - (pi - d) % 2 pi``, Python's float
+    ``%``) more than ``limit``."""
+    max_range, max_age, v_max, pos_tol, limit, ex, ey = flat[0], flat[1], flat[2], flat[3], flat[4], flat[5], flat[6]
+    two_pi = 2.0 * np.pi
+    for k in range(out.shape[0]):
+        r = 7 + 8 * k
+        x, y, yaw, t = flat[r], flat[r + 1], flat[r + 2], flat[r + 3]
+        out[k, 0] = np.hypot(x - ex, y - ey) > max_range
+        dt = t - flat[r + 7]
+        jump = False
+        if dt > 0.0 and dt <= max_age:
+            moved = np.hypot(x - flat[r + 4], y - flat[r + 5]) > v_max * dt + pos_tol
+            turn = abs(np.pi - (np.pi - (yaw - flat[r + 6])) % two_pi)
+            jump = moved or turn > limit
+        out[k, 1] = jump

@@ -74,6 +74,8 @@ _BATCH_SENDERS = 4  # from this many senders the batched norms of the sender che
 _FLOATS = (float, np.float64)
 _F64 = np.dtype(np.float64)
 _NO_FRAME = (0.0, 0.0, 1.0, 0.0)  # evidence_rows' frame of claims already in the ego frame
+_NAN = float("nan")
+_FLOAT_TYPES = frozenset(_FLOATS)  # the types of the sender checks' inputs that sender_verdicts takes
 _I64 = np.dtype(np.int64)  # coordinate types whose arithmetic here is numpy's float64 arithmetic
 
 
@@ -528,7 +530,7 @@ class MisbehaviourScreen:
         """F2MD-style checks of each sender's claimed pose; (M,) bool points of failing senders."""
         cfg = self.cfg
         drop = np.zeros(len(src), bool)
-        verdicts = self._pose_verdicts(poses, ego_pose) if len(poses) >= _BATCH_SENDERS else None
+        verdicts = self._pose_verdicts(poses, ego_pose)
         for k, (sid, (t, p)) in enumerate(poses.items()):
             s = self._senders.get(sid)
             if s is None:
@@ -558,47 +560,46 @@ class MisbehaviourScreen:
         return drop
 
     def _pose_verdicts(self, poses: dict[int, tuple[float, Pose]], ego_pose: Pose) -> list[tuple[bool, bool]] | None:
-        """Per sender of ``poses`` (in order) :meth:`_sender_checks`' ``(far, jump)``, its norms in two
-        ``np.hypot`` calls for all senders instead of two per sender (the same element-wise values); None
-        where a coordinate or time is not a float (the per-sender loop then computes them).
+        """Per sender of ``poses`` (in order) :meth:`_sender_checks`' ``(far, jump)`` for all senders at once: one
+        ``sender_verdicts`` call, or without numba (from ``_BATCH_SENDERS`` senders) its norms in two ``np.hypot``
+        calls instead of two per sender (the same element-wise values); None where a coordinate, time or limit
+        is not a float (the per-sender loop then computes them).
 
         Reads each sender's state as :meth:`_sender_checks` finds it: senders are distinct, and each
         sender's own update comes after its verdict.
         """
-        cfg = self.cfg
-        ex, ey = ego_pose.x, ego_pose.y
-        if type(ex) not in _FLOATS or type(ey) not in _FLOATS:
+        kernels = trust_kernels()
+        if kernels is None and len(poses) < _BATCH_SENDERS:
             return None
-        fx: list[float] = []
-        fy: list[float] = []
-        mx: list[float] = []
-        my: list[float] = []
-        prior: list[tuple[int, float, float]] = []  # (sender's index, dt, |heading change|) of the jump test
+        flat = self._verdict_inputs(poses, ego_pose)
+        if flat is None:
+            return None
+        if kernels is None:
+            return _numpy_verdicts(flat)
+        out = np.empty((len(poses), 2), bool)
+        kernels.sender_verdicts(np.array(flat), out)
+        return list(map(tuple, out.tolist()))
+
+    def _verdict_inputs(self, poses: dict[int, tuple[float, Pose]], ego_pose: Pose) -> list[float] | None:
+        """``sender_verdicts``' inputs as one list: the limits (range, reference age, speed, position tolerance,
+        heading change in radians), the ego's position, then per sender of ``poses`` ``(x, y, yaw, t, x0, y0,
+        yaw0, t0)``: its claimed pose and time, its state's reference pose and time (NaN where it has none: no
+        motion test). None where one is not a float (then the per-sender loop's arithmetic decides)."""
+        cfg = self.cfg
+        heading = cfg.max_heading_change_deg
+        if type(heading) not in _FLOATS:
+            return None
+        flat = [cfg.max_plausible_range_m, cfg.history_max_age_s, cfg.v_max, cfg.pos_tol_m, _deg2rad(heading)]
+        flat += (ego_pose.x, ego_pose.y)
         trusts = self._senders
-        for k, (sid, (t, p)) in enumerate(poses.items()):
-            x, y, yaw = p.x, p.y, p.yaw
-            if type(x) not in _FLOATS or type(y) not in _FLOATS or type(yaw) not in _FLOATS or type(t) is not float:
-                return None
-            fx.append(x - ex)
-            fy.append(y - ey)
+        for sid, (t, p) in poses.items():
             s = trusts.get(sid)
-            if s is not None and s.last_pose is not None and 0.0 < t - s.last_t <= cfg.history_max_age_s:
-                x0, y0, yaw0 = s.last_pose
-                if type(x0) not in _FLOATS or type(y0) not in _FLOATS or type(yaw0) not in _FLOATS:
-                    return None
-                mx.append(x - x0)
-                my.append(y - y0)
-                d = yaw - yaw0
-                # wrap_angle's float formula (Python's float %, numpy's mod), its abs
-                prior.append((k, t - s.last_t, abs(float(np.pi - (np.pi - d) % _TWO_PI))))
-        far = (np.hypot(np.array(fx), np.array(fy)) > cfg.max_plausible_range_m).tolist()
-        jump = [False] * len(far)
-        if prior:
-            moved = np.hypot(np.array(mx), np.array(my)).tolist()
-            limit = _deg2rad(cfg.max_heading_change_deg)
-            for (k, dt, turn), dist in zip(prior, moved, strict=True):
-                jump[k] = dist > cfg.v_max * dt + cfg.pos_tol_m or turn > limit
-        return list(zip(far, jump, strict=True))
+            ref = None if s is None else s.last_pose
+            if ref is None:
+                flat += (p.x, p.y, p.yaw, t, _NAN, _NAN, _NAN, _NAN)
+            else:
+                flat += (p.x, p.y, p.yaw, t, *ref, s.last_t)
+        return flat if set(map(type, flat)) <= _FLOAT_TYPES else None
 
     def _dense_tests(
         self,
@@ -632,13 +633,12 @@ class MisbehaviourScreen:
             return None
         h = np.hypot(buf[:, 0], buf[:, 1])  # the ranges of the points and claimed positions, the lines of sight
         region = view.region
-        ranged = type(region) is VisibleRegion and not region.fov_deg < 360.0  # (no bearings: compiled)
-        ok = np.empty(ms, bool) if ranged else view._ranged(buf[:ms], h[:ms])
+        mode, ok = _range_mode(view, buf[:ms], h[:ms])
         edges, build, boxes = view._edge_buffers()
         cfg, vcfg = self.cfg, view.cfg  # (the view's gate; the ellipses: the screen's)
         contra, counts = np.empty(m, bool), np.zeros((2, max(top, 0) + 1))
         if kernels.screen_evidence(
-            buf, h, m, ok, ranged, float(region.range_m) if ranged else 0.0, float(vcfg.certain_range_m), HALF_WIDTH_M,
+            buf, h, m, ok, mode, float(region.range_m) if mode == 1 else 0.0, float(vcfg.certain_range_m), HALF_WIDTH_M,
             *edges, build, *boxes, f64(view.own.pos), float(vcfg.trust_gate_m), f64(own.pos), float(cfg.trust_gate_m),
             float(cfg.range_tol_frac), float(cfg.cross_tol_frac), src, id_arr,
             np.array([sid in fresh for sid in ids], bool), contra, counts,
@@ -740,6 +740,35 @@ _UNDECIDED = object()  # _kept_compiled: the numpy path decides
 _NO_CLAIM = np.full((1, 2), np.nan)  # _origins' row for a sender without a claimed pose
 
 
+def _numpy_verdicts(flat: list[float]) -> list[tuple[bool, bool]]:
+    """``sender_verdicts`` without numba (its reference) on :meth:`MisbehaviourScreen._verdict_inputs`' list:
+    per sender ``(far, jump)``, the norms in two ``np.hypot`` calls, the heading change by wrap_angle's float
+    formula (Python's float ``%``)."""
+    max_range, max_age, v_max, pos_tol, limit, ex, ey = flat[:7]
+    rows = [flat[i : i + 8] for i in range(7, len(flat), 8)]
+    far = (np.hypot(np.array([r[0] - ex for r in rows]), np.array([r[1] - ey for r in rows])) > max_range).tolist()
+    jump = [False] * len(rows)
+    prior = [(k, r) for k, r in enumerate(rows) if 0.0 < r[3] - r[7] <= max_age]  # (NaN: no reference)
+    if prior:
+        moved = np.hypot(np.array([r[0] - r[4] for _, r in prior]), np.array([r[1] - r[5] for _, r in prior]))
+        for (k, r), dist in zip(prior, moved.tolist(), strict=True):
+            turn = abs(float(np.pi - (np.pi - (r[2] - r[6])) % _TWO_PI))
+            jump[k] = dist > v_max * (r[3] - r[7]) + pos_tol or turn > limit
+    return list(zip(far, jump, strict=True))
+
+
+def _range_mode(view: EgoView, xy: np.ndarray, rng: np.ndarray) -> tuple[int, np.ndarray]:
+    """``screen_evidence``'s ``range_mode`` and ``ok`` for :meth:`EgoView._ranged` of points ``xy`` (ranges
+    ``rng``): a full-circle region's test is made there (1, a buffer), a sector's bearings here and its range
+    tests there (2, the region's test), any other region's here (0, :meth:`EgoView._ranged`)."""
+    region = view.region
+    if type(region) is not VisibleRegion:
+        return 0, view._ranged(xy, rng)
+    if not region.fov_deg < 360.0:  # (no bearings: compiled)
+        return 1, np.empty(len(rng), bool)
+    return 2, region.contains_ranged(xy, rng)  # (a fresh array: the kernel writes into it)
+
+
 def _evidence_counts(src: np.ndarray, near: np.ndarray, contra: np.ndarray, n_g: int) -> list[list[float]]:
     """Per sender (``src``, ``n_g`` of them) the points confirmed (``near``) and contradicted, as float lists
     (the reference of ``evidence_counts``' counts)."""
@@ -767,11 +796,13 @@ def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
         return []
     kernels = trust_kernels()
     group = senders.group
-    if kernels is not None and src.dtype == _I64 and group.dtype == _I64 and all(type(n) is int for n in sizes):
-        out = np.empty(len(sizes), np.int64)
-        status = kernels.group_sources(src, group, np.array(sizes, np.int64), out)
-        if status < 2:
-            return out.tolist() if status == 0 else None
+    if kernels is not None and src.dtype == _I64 and group.dtype == _I64:
+        sz = np.array(sizes)  # (int64 only where every size is an integer: no float or bool cast)
+        if sz.dtype == _I64:
+            out = np.empty(len(sizes), np.int64)
+            status = kernels.group_sources(src, group, sz, out)
+            if status < 2:
+                return out.tolist() if status == 0 else None
     g_src = src[list(itertools.accumulate(sizes[:-1], initial=0))]  # each group's first row
     if not (g_src[senders.group] == src).all():  # (group has one entry per row of src)
         return None
