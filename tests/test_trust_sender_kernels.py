@@ -104,3 +104,26 @@ def test_sender_checks_compiled_equals_loop(monkeypatch: pytest.MonkeyPatch) -> 
             assert f.last_pose == s.last_pose or (np.isnan(f.last_pose[0]) and np.isnan(s.last_pose[0]))
         n_rej += st_l.n_rejected_range + st_l.n_rejected_motion
     assert n_rej > 50
+
+
+def test_standing_at_score_ties() -> None:
+    """``_standing``'s inline tests equal ``quarantined`` and ``established`` where scores equal the thresholds."""
+    rng = np.random.default_rng(7)
+    n_tie = 0
+    for trial in range(60):
+        conf, contra = float(rng.integers(0, 4)), float(rng.integers(0, 4))
+        w = 2.0
+        tie = (conf + 1.0) / (conf + 1.0 + w * contra)
+        cfg = PlausibilityConfig(
+            trust_quarantine=trial % 4 != 0, trust_contradiction_weight=w, trust_threshold=tie, trust_established=tie,
+            trust_min_confirmed=float(rng.integers(0, 3)), trust_min_contradictions=float(rng.integers(0, 3)),
+        )  # fmt: skip
+        screen = trust.MisbehaviourScreen(cfg)
+        for sid in range(12):
+            s = screen._senders[sid] = trust._Trust()
+            s.confirmed, s.contradicted = (conf, contra) if sid % 2 else (float(rng.integers(0, 4)), contra)
+        ids = list(range(14))  # 12, 13 never judged
+        bad = [s for s in ids if screen.quarantined(s)]
+        assert screen._standing(ids) == (bad, [s for s in ids if s not in bad and not screen.established(s)])
+        n_tie += len(bad) > 0
+    assert n_tie > 5

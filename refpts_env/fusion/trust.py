@@ -460,11 +460,18 @@ class MisbehaviourScreen:
         trusts = self._senders
         bad: list[int] = []
         probation: list[int] = []
+        # _quarantined's and _established's tests inline (the same operations, the score only where they take it)
+        quarantine, min_contra, threshold = cfg.trust_quarantine, cfg.trust_min_contradictions, cfg.trust_threshold
+        min_conf, established, weight = cfg.trust_min_confirmed, cfg.trust_established, cfg.trust_contradiction_weight
         for sid in ids:
             s = trusts.get(sid)
-            if s is not None and _quarantined(s, cfg):
+            if s is None:
+                probation.append(sid)
+                continue
+            conf, contra = s.confirmed, s.contradicted
+            if quarantine and contra >= min_contra and (conf + 1.0) / (conf + 1.0 + weight * contra) < threshold:
                 bad.append(sid)
-            elif s is None or not _established(s, cfg):
+            elif not (conf >= min_conf and (conf + 1.0) / (conf + 1.0 + weight * contra) >= established):
                 probation.append(sid)
         return bad, probation
 
