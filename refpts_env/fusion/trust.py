@@ -71,6 +71,7 @@ _DENSE_RAYS = 16384
 _NEXT_CORNER = np.array([1, 2, 3, 0])
 _TWO_PI = 2.0 * np.pi
 _BATCH_SENDERS = 4  # from this many senders the batched norms of the sender checks cost less than the loop
+_COMPILED_SENDERS = 2  # ... and from this many senders their compiled verdicts (one sender: the loop is as fast)
 _FLOATS = (float, np.float64)
 _F64 = np.dtype(np.float64)
 _NO_FRAME = (0.0, 0.0, 1.0, 0.0)  # evidence_rows' frame of claims already in the ego frame
@@ -568,15 +569,15 @@ class MisbehaviourScreen:
 
     def _pose_verdicts(self, poses: dict[int, tuple[float, Pose]], ego_pose: Pose) -> list[tuple[bool, bool]] | None:
         """Per sender of ``poses`` (in order) :meth:`_sender_checks`' ``(far, jump)`` for all senders at once: one
-        ``sender_verdicts`` call, or without numba (from ``_BATCH_SENDERS`` senders) its norms in two ``np.hypot``
-        calls instead of two per sender (the same element-wise values); None where a coordinate, time or limit
-        is not a float (the per-sender loop then computes them).
+        ``sender_verdicts`` call (from ``_COMPILED_SENDERS`` senders), or without numba (from ``_BATCH_SENDERS``)
+        its norms in two ``np.hypot`` calls instead of two per sender (the same element-wise values); None where
+        there are fewer senders, or a coordinate, time or limit is not a float (the per-sender loop then decides).
 
         Reads each sender's state as :meth:`_sender_checks` finds it: senders are distinct, and each
         sender's own update comes after its verdict.
         """
         kernels = trust_kernels()
-        if kernels is None and len(poses) < _BATCH_SENDERS:
+        if len(poses) < (_BATCH_SENDERS if kernels is None else _COMPILED_SENDERS):
             return None
         flat = self._verdict_inputs(poses, ego_pose)
         if flat is None:
