@@ -204,21 +204,35 @@ class Channel:
             raise ChannelError(f"measured_at must be finite and <= now={now}, got {measured_at!r}")
         if isinstance(packets, (bytes, bytearray, memoryview)):
             raise ChannelError("packets must be a sequence of bytes objects, got a single bytes object")
+        max_b = self.cfg.max_payload_bytes
         datas = []
         for i, p in enumerate(packets):
             if not isinstance(p, (bytes, bytearray, memoryview)):
                 raise ChannelError(f"packets[{i}] must be bytes, got {type(p).__name__}")
             b = bytes(p)
-            if not 1 <= len(b) <= self.cfg.max_payload_bytes:
-                raise ChannelError(f"packets[{i}] has {len(b)} B; allowed 1..{self.cfg.max_payload_bytes}")
+            if not 1 <= len(b) <= max_b:
+                raise ChannelError(f"packets[{i}] has {len(b)} B; allowed 1..{max_b}")
             datas.append(b)
-        for b in datas:
-            self._queues[src].append(_Pkt(src, b, len(b) + self.cfg.overhead_bytes, float(measured_at), now, self._seq))
-            self._seq += 1
-            self._c_offered_p[src] += 1
-            self._c_offered_b[src] += len(b)
+        if datas:  # (every packet checked first: a bad one queues nothing)
+            self._queue_packets(now, src, datas, float(measured_at))
         self._advance(now)
         self._enforce_limit(src)
+
+    def _queue_packets(self, now: float, src: int, datas: list[bytes], measured_at: float) -> None:
+        """Append checked payloads to ``src``'s queue in offer order, and count them offered."""
+        over = self.cfg.overhead_bytes
+        queue = self._queues[src]
+        seq = self._seq
+        nbytes = 0
+        for b in datas:
+            n = len(b)
+            queue.append(_Pkt(src, b, n + over, measured_at, now, seq))
+            seq += 1
+            nbytes += n
+        self._seq = seq
+        # One update per counter for the whole call (numpy element updates cost; the same integer sums).
+        self._c_offered_p[src] += len(datas)
+        self._c_offered_b[src] += nbytes
 
     def send_payload(self, now: float, src: int, payload: SizedPayload, measured_at: float) -> int:
         """Offer a sized payload (a feature map, a point cloud) from ``src`` at time ``now``.
@@ -476,14 +490,16 @@ class Channel:
         if not any(queues):  # (nothing waiting: nothing to put on air)
             return
         # Background stations stretch each station's airtime (CSMA deferral); without them the
-        # expression below is the channel's original one, bit for bit.
-        stretch = radio.stretch.tolist() if radio is not None and self.cfg.background.enabled else None
+        # expression below is the channel's original one, bit for bit. (Read once a packet goes on air.)
+        stretch: list[float] | None = None
+        stretched = radio is not None and self.cfg.background.enabled
         cfg = self.cfg
         A = self.n_agents
         rate = cfg.capacity_bps
         for k, stations in enumerate(self._servers):
             busy = float(self._busy_until[k])
-            while True:
+            # A medium taken past t: every start is at least ``busy``, nothing can start by then.
+            while busy <= t:
                 ready_at = [(max(queues[s][0].offered_at, busy), s) for s in stations if queues[s]]
                 if not ready_at:
                     break
@@ -492,15 +508,17 @@ class Channel:
                     if start > t:
                         break
                 else:
-                    start = min(r[0] for r in ready_at)
+                    start = min(ready_at)[0]  # (the earliest start; ties broken by station below)
                     if start > t:
                         break
                     last = int(self._last_served[k])
                     s = min((s for r, s in ready_at if r == start), key=lambda s: (s - last - 1) % A)
                 p = queues[s].popleft()
-                if stretch is None:
+                if not stretched:
                     end = start + p.air_bytes * 8.0 / rate + cfg.phy_preamble_s
                 else:
+                    if stretch is None:
+                        stretch = radio.stretch.tolist()  # type: ignore[union-attr]
                     end = start + p.air_bytes * 8.0 / rate * stretch[s] + cfg.phy_preamble_s
                 if end + cfg.latency_s - p.measured_at > cfg.max_age_s:
                     self._c_expired_tx[p.src] += 1  # cannot arrive in time: do not waste airtime
