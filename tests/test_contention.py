@@ -595,52 +595,131 @@ def test_compiled_prepare_gives_the_numpy_link_state(variant: str, monkeypatch: 
     assert {LOS, NLOSV} <= seen and (variant != "urban-buildings" or NLOS in seen)
 
 
+def _blockage_both(
+    pos: np.ndarray,
+    rows: np.ndarray,
+    cond0: np.ndarray,
+    centre: np.ndarray,
+    yaw: np.ndarray,
+    half: np.ndarray,
+    height: np.ndarray,
+    moved: np.ndarray,
+) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], bool, np.ndarray]:
+    """The compiled per-pair blockage of every agent pair of ``pos`` (boxes ``centre``, ``yaw``, ``half`` sizes,
+    ``height``) and the numpy reference's: ``(got, want, kernel's any_ext, reference's mu_a)``."""
+    from refpts_env.comm import _radio_kernels as rk
+    from refpts_env.comm.propagation import blockage_params, distance_log10, segments_blocking_numpy
+
+    n = cond0.size
+    ii, jj = np.triu_indices(pos.shape[0], 1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = np.hypot(*(pos[jj] - pos[ii]).T)
+        lg = distance_log10(d)
+    consts = np.array([1.2, 10.0, 13.0])
+    out = np.empty(n, np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool)
+    # The boxes as a world holds them: (N, 3) centres (z unused) and sizes (length, width, height).
+    box_pos = np.column_stack([centre, np.full(centre.shape[0], 0.5)])
+    box_size = np.column_stack([2.0 * half, height])
+    half = 0.5 * box_size[:, :2]
+    with np.errstate(invalid="ignore"):
+        cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
+    any_ext = rk.pair_blockage(pos, ii, jj, rows, cond0, box_pos, cos_yaw, sin_yaw, box_size, lg, moved, consts, *out)
+    own = np.column_stack([rows[ii], rows[jj]])
+    with np.errstate(invalid="ignore", over="ignore"):
+        hit, h_blk = segments_blocking_numpy(pos[ii], pos[jj], centre, yaw, half, own, height)
+        h = np.where(rows >= 0, np.maximum(height[rows], 1.2), 1.2)
+        mu_a, sig_a, active = blockage_params(d, h[ii], h[jj], h_blk)
+        cond = np.where(hit & (cond0 == 0), 1, cond0)
+        m = np.maximum(mu_a, 1e-9)
+        want = (
+            cond,
+            -np.where(np.isfinite(moved), moved, 0.0) / np.where(cond == 0, 10.0, 13.0),
+            m,
+            sig_a * sig_a / (m * m) + 1.0,
+            (cond == 1) & active,
+        )
+    return out, want, bool(any_ext), mu_a
+
+
+def _assert_same(got: tuple[np.ndarray, ...], want: tuple[np.ndarray, ...]) -> None:
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+
+
 @pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
 def test_pair_blockage_kernel_gives_the_numpy_parameters() -> None:
     """The compiled per-pair blockage (vehicles hit, condition, correlation exponent, NLOSv extra-loss inputs)
     equals the numpy reference on many pairs: near and far (the extra loss grows beyond 542 m), antennas
     above, at and below the blockers, unplaced pairs (NaN moved), buildings' NLOS kept."""
-    from refpts_env.comm import _radio_kernels as rk
-    from refpts_env.comm.propagation import blockage_params, distance_log10, segments_blocking_numpy
-
     rng = np.random.default_rng(53)
     n_a, n_b = 40, 60
     pos = rng.uniform(-1200.0, 1200.0, (n_a, 2))
-    ii, jj = np.triu_indices(n_a, 1)
+    n_p = n_a * (n_a - 1) // 2
     centre = (pos[rng.integers(0, n_a, n_b)] + pos[rng.integers(0, n_a, n_b)]) / 2
     yaw = rng.uniform(-math.pi, math.pi, n_b)
     half = np.column_stack([rng.uniform(2.0, 40.0, n_b), rng.uniform(1.0, 20.0, n_b)])
     height = rng.choice([1.0, 1.6, 3.5, 0.5], n_b)
     rows = np.where(rng.random(n_a) < 0.2, -1, rng.permutation(n_b)[:n_a])
-    cond0 = np.where(rng.random(ii.size) < 0.2, 2, 0)
-    d = np.hypot(*(pos[jj] - pos[ii]).T)
-    lg = distance_log10(d)
-    moved = np.where(rng.random(ii.size) < 0.1, np.nan, rng.uniform(0.0, 30.0, ii.size))
-    consts = np.array([1.2, 10.0, 13.0])
-    out = np.empty(ii.size, np.int64), np.empty(ii.size), np.empty(ii.size), np.empty(ii.size), np.empty(ii.size, bool)
-    # The boxes as a world holds them: (N, 3) centres (z unused) and sizes (length, width, height).
-    box_pos = np.column_stack([centre, rng.uniform(0.0, 2.0, n_b)])
-    box_size = np.column_stack([2.0 * half, height])
-    half = 0.5 * box_size[:, :2]
-    any_ext = rk.pair_blockage(
-        pos, ii, jj, rows, cond0, box_pos, np.cos(yaw), np.sin(yaw), box_size, lg, moved, consts, *out
-    )
-    own = np.column_stack([rows[ii], rows[jj]])
-    hit, h_blk = segments_blocking_numpy(pos[ii], pos[jj], centre, yaw, half, own, height)
-    h = np.where(rows >= 0, np.maximum(height[rows], 1.2), 1.2)
-    mu_a, sig_a, active = blockage_params(d, h[ii], h[jj], h_blk)
-    cond = np.where(hit & (cond0 == 0), 1, cond0)
-    m = np.maximum(mu_a, 1e-9)
-    want = (
-        cond,
-        -np.where(np.isfinite(moved), moved, 0.0) / np.where(cond == 0, 10.0, 13.0),
-        m,
-        sig_a * sig_a / (m * m) + 1.0,
-        (cond == 1) & active,
-    )
-    for g, w in zip(out, want, strict=True):
-        assert g.dtype == w.dtype and g.tobytes() == w.tobytes()
+    cond0 = np.where(rng.random(n_p) < 0.2, 2, 0)
+    moved = np.where(rng.random(n_p) < 0.1, np.nan, rng.uniform(0.0, 30.0, n_p))
+    got, want, any_ext, mu_a = _blockage_both(pos, rows, cond0, centre, yaw, half, height, moved)
+    _assert_same(got, want)
     assert any_ext == bool(want[4].any()) and int(want[4].sum()) > 100 and (mu_a > 9.0).sum() > 100
+
+
+def _boxes_around(rng: np.random.Generator, pos: np.ndarray, n_b: int) -> tuple[np.ndarray, ...]:
+    """``n_b`` boxes (centres, headings, half sizes) around the segments between agents at ``pos``: centres pushed
+    off a segment's point by about the box's reach (|l/2| + |w/2|), hits and misses on both sides of the skip's
+    bound, and a third with an agent just inside a corner (the centre up to |l/2| |cos| + |w/2| |sin| away along
+    an axis, the most a rotated box reaches: hit however far the centre)."""
+    n_a = pos.shape[0]
+    half = np.column_stack([rng.uniform(0.5, 12.0, n_b), rng.uniform(0.2, 4.0, n_b)])
+    yaw = rng.choice([0.0, math.pi / 2, math.pi / 4, -math.pi], n_b)
+    yaw = np.where(rng.random(n_b) < 0.6, rng.uniform(-math.pi, math.pi, n_b), yaw)
+    a, b = rng.integers(0, n_a, n_b), rng.integers(0, n_a, n_b)
+    t = np.where(rng.random(n_b) < 0.5, rng.integers(0, 2, n_b), rng.uniform(-0.3, 1.3, n_b))
+    ang = rng.uniform(-math.pi, math.pi, n_b)
+    off = (half[:, 0] + half[:, 1]) * rng.uniform(0.3, 1.6, n_b) + rng.uniform(-1.5, 1.5, n_b)
+    centre = pos[a] + t[:, None] * (pos[b] - pos[a]) + off[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    tip = rng.permutation(n_b)[: n_b // 3]
+    sx, sy = rng.choice([-1.0, 1.0], (2, tip.size))
+    lx, ly = sx * (half[tip, 0] - 0.01), sy * (half[tip, 1] - 0.01)  # the agent in the box's frame
+    c, s = np.cos(yaw[tip]), np.sin(yaw[tip])
+    centre[tip] = pos[a[tip]] - np.column_stack([c * lx - s * ly, s * lx + c * ly])
+    return centre, yaw, half
+
+
+@pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_pair_blockage_skips_only_boxes_the_slab_test_misses() -> None:
+    """Boxes the kernel skips without the slab test (beyond their reach of a pair's bounding box) are ones the
+    test misses: the kernel equals the numpy reference (which tests every box) with few boxes per pair (each hit
+    decides a condition), boxes around that reach (:func:`_boxes_around`), zero-length and axis-parallel
+    segments, and degenerate inputs where nothing is skipped: NaN, infinite or huge (beyond 1e9 m) positions and
+    centres, NaN and infinite headings, NaN, infinite, zero and negative sizes."""
+    rng = np.random.default_rng(701)
+    n_a, n_b = 8, 12
+    n_p = n_a * (n_a - 1) // 2
+    n_hit = 0
+    for trial in range(300):
+        pos = rng.uniform(-60.0, 60.0, (n_a, 2))
+        pos[1] = pos[0]  # a zero-length pair
+        pos[3, 1] = pos[2, 1]  # an axis-parallel one
+        centre, yaw, half = _boxes_around(rng, pos, n_b)
+        if trial % 3 == 2:  # degenerate boxes and agents (the skip's bounds keep the test for them)
+            k = rng.permutation(n_b)
+            centre[k[0]], yaw[k[1]], half[k[2]] = rng.choice([np.nan, np.inf, -np.inf, 2e9]), np.nan, [np.nan, 1.0]
+            yaw[k[3]] = rng.choice([np.inf, 1e300])
+            half[k[4]] = rng.choice([np.inf, 0.0, -3.0, 2e9])
+            pos[rng.integers(4, n_a)] = rng.choice([np.nan, np.inf, 3e9, -3e9], 2)
+        rows = np.where(rng.random(n_a) < 0.3, -1, rng.permutation(n_b)[:n_a])
+        cond0 = np.where(rng.random(n_p) < 0.1, 2, 0)
+        moved = rng.uniform(0.0, 30.0, n_p)
+        height = rng.choice([1.0, 1.6, 3.5], n_b)
+        got, want, any_ext, _ = _blockage_both(pos, rows, cond0, centre, yaw, half, height, moved)
+        _assert_same(got, want)
+        assert any_ext == bool(want[4].any())
+        n_hit += int((got[0] == 1).sum())
+    assert 0.1 < n_hit / (300 * n_p) < 0.9  # both outcomes common
 
 
 @pytest.mark.skipif(radio_kernels() is None, reason="numba not installed: only the numpy path runs")

@@ -629,6 +629,38 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float)
     return slope * (x - xp[j]) + fp[j]
 
 
+_FAR_M = 1e9  # coordinates and sizes below this (m): the slab test's rounding stays far below a metre
+_MIN_K2 = 0.81  # cos^2 + sin^2 of a heading at least this: the box's rotation does not shrink it below 0.9
+
+
+@njit(cache=True, inline="always")
+def _small(x: float) -> bool:  # pragma: no cover - compiled
+    """``|x| < _FAR_M`` (False for NaN and infinities)."""
+    return abs(x) < _FAR_M
+
+
+@njit(cache=True, error_model="numpy")
+def _box_reach(
+    box_pos: np.ndarray, cos_yaw: np.ndarray, sin_yaw: np.ndarray, box_size: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Per box, a distance along x and along y from its centre beyond which no segment passes the slab test
+    (:func:`_slab_box`): ``(|l/2| + |w/2|) / 0.9 + 1 m``. The test maps an offset ``d`` to ``k R d`` with ``k^2 =
+    cos^2 + sin^2`` (1 for a heading's) and ``R`` a rotation, so a point it places in the box is within
+    ``(|l/2| + |w/2|) / k`` of the centre along each axis; the metre dwarfs the test's rounding at coordinates
+    below ``_FAR_M``. NaN (never skipped: the test decides) for a box with a centre, size or heading outside
+    those bounds (not finite included)."""
+    n_b = box_pos.shape[0]
+    out = np.empty(n_b)
+    for b in range(n_b):
+        c, s = cos_yaw[b], sin_yaw[b]
+        k2 = c * c + s * s
+        hl, hw = 0.5 * box_size[b, 0], 0.5 * box_size[b, 1]
+        ok = _small(box_pos[b, 0]) and _small(box_pos[b, 1]) and _small(hl) and _small(hw)
+        ok = ok and k2 >= _MIN_K2 and k2 <= 4.0
+        out[b] = (abs(hl) + abs(hw)) / 0.9 + 1.0 if ok else np.nan
+    return out
+
+
 @njit(cache=True, error_model="numpy")
 def pair_blockage(
     pos: np.ndarray,
@@ -660,20 +692,25 @@ def pair_blockage(
     min_h, dec_los, dec_nlos = consts[0], consts[1], consts[2]
     n_b = box_pos.shape[0]
     height = box_size[:, 2]
+    reach = _box_reach(box_pos, cos_yaw, sin_yaw, box_size)
     any_ext = False
     for p in range(ii.shape[0]):
         i, j = ii[p], jj[p]
         ri, rj = rows[i], rows[j]
+        ax, ay, bx, by = pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1]
+        # The segment's bounding box; NaN (no box skipped) where an end is beyond _FAR_M or not finite.
+        ok = _small(ax) and _small(ay) and _small(bx) and _small(by)
+        lo_x, hi_x = (_minimum(ax, bx), _maximum(ax, bx)) if ok else (np.nan, np.nan)
+        lo_y, hi_y = (_minimum(ay, by), _maximum(ay, by)) if ok else (np.nan, np.nan)
         hit = False
         m_blk = 0.0
         for b in range(n_b):
             hl, hw = 0.5 * box_size[b, 0], 0.5 * box_size[b, 1]  # (numpy's 0.5 * size[:, :2])
             cx, cy = box_pos[b, 0], box_pos[b, 1]
-            h = (
-                b != ri
-                and b != rj
-                and _slab_box(pos[i, 0], pos[i, 1], pos[j, 0], pos[j, 1], cx, cy, cos_yaw[b], sin_yaw[b], hl, hw)
-            )
+            r = reach[b]
+            # A box farther than its reach from the segment's bounding box cannot pass the slab test: skipped.
+            away = cx + r < lo_x or cx - r > hi_x or cy + r < lo_y or cy - r > hi_y
+            h = b != ri and b != rj and not away and _slab_box(ax, ay, bx, by, cx, cy, cos_yaw[b], sin_yaw[b], hl, hw)
             v = height[b] if h else 0.0
             hit = hit or h
             m_blk = v if b == 0 else _maximum(m_blk, v)
