@@ -511,8 +511,7 @@ class Channel:
                     start = min(ready_at)[0]  # (the earliest start; ties broken by station below)
                     if start > t:
                         break
-                    last = int(self._last_served[k])
-                    s = min((s for r, s in ready_at if r == start), key=lambda s: (s - last - 1) % A)
+                    s = _next_in_turn(ready_at, start, int(self._last_served[k]), A)
                 p = queues[s].popleft()
                 if not stretched:
                     end = start + p.air_bytes * 8.0 / rate + cfg.phy_preamble_s
@@ -741,6 +740,19 @@ class Channel:
             in_range = self._dist <= self.cfg.comm_range_m  # an unknown position (NaN) is in range of nobody
             return self._radio.busy_ratio(self._c_airtime, window_s, in_range)
         return sensed_busy_ratio(self._dist, self.cfg.comm_range_m, self._c_airtime, window_s, radio_kernels())
+
+
+def _next_in_turn(ready_at: list[tuple[float, int]], start: float, last: int, n_agents: int) -> int:
+    """The station that goes next among those ready at ``start`` (``ready_at``: (ready time, station) in station
+    order): the first after ``last`` in round-robin order, as ``min(..., key=lambda s: (s - last - 1) % A)`` picks
+    it (the first of equal keys), without its generator and key calls."""
+    best, best_key = -1, n_agents
+    for r, s in ready_at:
+        if r == start:
+            key = (s - last - 1) % n_agents
+            if key < best_key:
+                best, best_key = s, key
+    return best
 
 
 def sensed_busy_ratio(
