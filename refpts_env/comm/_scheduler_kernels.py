@@ -701,12 +701,17 @@ def frontiers(
 @njit(cache=True, error_model="numpy")
 def settle_pool(
     bi, meas, fr, tx_end, discarded, state, pf, pd, pt, sizes, now, in_all, lat, js, draws, mode, max_age,
-    expired, loss, dist_bin, tried, good, present, ret, deliv_p, deliv_b, newest, bo, out_d, out_nb,
+    expired, loss, dist_bin, tried, good, present, ret, deliv_p, deliv_b, newest, bo, out_d, out_nb, has_radio,
+    rad_sen, rad_p,
 ):  # fmt: skip  # pragma: no cover - compiled
     """``bursts._settle`` of every burst of a pool after :func:`frontiers` (``fr``), in burst order: :func:`settle`
     on the views of each burst's segment, its receivers ``in_all[src]`` ascending, its latency draws the next
     ``n R`` of ``draws`` (``mode`` when not in time, none with LAT_FIXED), its hand-over heads a column-major
     (k, A) block of ``ret`` from ``bo[i, BO_RET]`` on; bursts with nothing new and nothing open are skipped.
+    With the radio (``has_radio``) a burst with fragments to decide (``fr[i, FR_SPEC]``) first takes its radio
+    draws, the next ``n R`` of ``draws`` (row-major (n, R): its ``rng.random((n, R))`` of ``bursts._decide``,
+    before its latency draws: the stream's order), and its receivers' sensing misses and loss probabilities, the
+    next ``R`` of ``rad_sen`` and ``rad_p``.
     Per burst ``bo[i]``: open pairs and pending arrivals left, receivers handed to (their receivers and bytes
     appended to ``out_d``, ``out_nb``). Returns the number of hand-overs."""
     n_b = bi.shape[0]
@@ -716,7 +721,7 @@ def settle_pool(
     fidx = np.empty(0, np.int64)
     no_lost = np.zeros((0, 0), np.bool_)
     no_sen, no_p, no_u = np.zeros(0, np.bool_), np.zeros((0, 1)), np.zeros((0, 0))
-    dp, rp, n_out = 0, 0, 0
+    dp, rp, n_out, rq = 0, 0, 0, 0
     for i in range(n_b):
         o, lo, nk, s = bi[i, BI_OFF], bi[i, BI_RESOLVED], bi[i, BI_KEEP], bi[i, BI_SRC]
         n_open, n_pend = bi[i, BI_OPEN], bi[i, BI_PEND]
@@ -745,11 +750,18 @@ def settle_pool(
                     fidx = np.empty(0, np.int64)
             if not in_time:
                 m = mode
+        sen, p_r, u_r, radio = no_sen, no_p, no_u, False
+        if has_radio and spec:
+            sen, p_r = rad_sen[rq : rq + r_n], rad_p[rq : rq + r_n].reshape((r_n, 1))
+            u_r = draws[dp : dp + n_f * r_n].reshape((n_f, r_n))
+            rq += r_n
+            dp += n_f * r_n
+            radio = True
         nd = r_n * n_f if m in (LAT_UNIFORM, LAT_SAMPLES) else 0
         sa, sz = o * a, (o + nk) * a
         n_open2, n_pend2, n_sel = settle(
-            tx_end[o : o + nk], f0, fidx, n_f, lat, js, draws[dp : dp + nd], m, no_lost, False, no_sen, no_p,
-            no_u, False, meas[i], max_age, now, dst[:r_n], state[sa:sz].reshape((a, nk)).T, pf[sa:sz],
+            tx_end[o : o + nk], f0, fidx, n_f, lat, js, draws[dp : dp + nd], m, no_lost, False, sen, p_r,
+            u_r, radio, meas[i], max_age, now, dst[:r_n], state[sa:sz].reshape((a, nk)).T, pf[sa:sz],
             pd[sa:sz], pt[sa:sz], n_pend, s, expired, loss, dist_bin, tried, good, n_open, k, sizes[o : o + nk],
             present, ret[rp : rp + k * a].reshape((a, k)).T, work, deliv_p, deliv_b, newest,
         )  # fmt: skip

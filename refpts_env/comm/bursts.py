@@ -28,6 +28,7 @@ from refpts_env.kernels import scheduler_kernels
 
 if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel
+    from refpts_env.comm.medium import Radio
 
 
 #: ``ndarray.any`` and ``ndarray.all`` without their Python-level wrappers (the same results).
@@ -40,6 +41,10 @@ UNDECIDED, PENDING, ARRIVED, RETURNED, DROPPED = 0, 1, 2, 3, 4
 #: one per receiver on small blocks, dearer on a payload kept whole), or in the compiled kernel, which
 #: _arrive also uses up to this many fragments (beyond, numpy's vectorized passes are faster).
 _SMALL_BLOCK = 4096
+
+#: Whether the pooled delivery pass (:func:`_settle_pool`) also runs with the radio on (its draws taken ahead,
+#: :func:`_pool_radio`); off: such deliveries go burst by burst (:func:`_decide`, :func:`_settle`), the reference.
+_POOL_RADIO = True
 
 
 @dataclass(eq=False)
@@ -452,13 +457,17 @@ def _decide(ch: Channel, b: Burst, now: float, links: _Links, kernels: ModuleTyp
     radio = links.radio
     if radio is None:
         return frag, dst, lost, None
-    cfg = ch.cfg
-    # The mean fragment size, as ``sizes[frag].mean()`` gives it (integer sums are exact in float64); its airtime
-    # as ``cfg.airtime`` computes it, in plain floats (the same IEEE operations).
     tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[frag].sum()
-    air = np.array([(float(tot) / n + cfg.overhead_bytes) * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s])
-    sen, p = radio.loss_probability(b.src, dst, air)
+    sen, p = radio.loss_probability(b.src, dst, np.array([_mean_airtime(ch, tot, n)]))
     return frag, dst, lost, (sen, p, ch._rng.random((n, dst.size)))
+
+
+def _mean_airtime(ch: Channel, tot: int | np.integer, n: int) -> float:
+    """The airtime of a fragment of ``n`` fragments' mean size (``tot`` bytes in all), what the radio's loss
+    probability takes: the mean as ``sizes[frag].mean()`` gives it (integer sums are exact in float64), the
+    airtime as ``cfg.airtime`` computes it, in plain floats (the same IEEE operations)."""
+    cfg = ch.cfg
+    return (float(tot) / n + cfg.overhead_bytes) * 8.0 / cfg.capacity_bps + cfg.phy_preamble_s
 
 
 def _span(ch: Channel, b: Burst, frag: np.ndarray | slice, now: float) -> tuple[int, int, int, bool, bool]:
@@ -479,14 +488,22 @@ def _latency_draws(ch: Channel, size: int, in_time: bool, kernels: ModuleType) -
     """The compiled arrival's latency mode and its ``size`` draws: the same draws as the numpy branch of
     :func:`_arrive` (none without jitter: every arrival is ``te + latency_s``); the uniform latency's two
     operations are the kernel's, the truncated normal's inverse CDF stays numpy's."""
-    jitter = ch.cfg.jitter
     if in_time:
         return kernels.LAT_IN_TIME, _NO_SAMPLES
+    mode = _latency_mode(ch, kernels)
+    if mode == kernels.LAT_FIXED:
+        return mode, _NO_SAMPLES
+    if mode == kernels.LAT_UNIFORM:
+        return mode, ch._rng.random(size)
+    return mode, ch._sample_latency(size)
+
+
+def _latency_mode(ch: Channel, kernels: ModuleType) -> int:
+    """The compiled arrival's latency mode of fragments not surely in time (LAT_FIXED, LAT_UNIFORM, LAT_SAMPLES)."""
+    jitter = ch.cfg.jitter
     if jitter == "none":
-        return kernels.LAT_FIXED, _NO_SAMPLES
-    if jitter == "uniform":
-        return kernels.LAT_UNIFORM, ch._rng.random(size)
-    return kernels.LAT_SAMPLES, ch._sample_latency(size)
+        return kernels.LAT_FIXED
+    return kernels.LAT_UNIFORM if jitter == "uniform" else kernels.LAT_SAMPLES
 
 
 def _arrive(
@@ -693,10 +710,13 @@ def _forget(ch: Channel, b: Burst) -> None:
 
 def _pool_of(ch: Channel, links: _Links, kernels: ModuleType | None) -> BurstPool | None:
     """The channel's pool when one compiled pass can settle every burst (:func:`_settle_pool`): numba, no loss
-    model or radio drawing between the bursts, every burst in the pool, its pending arrivals in the pool's
-    buffers. Else None (burst after burst)."""
+    model drawing between the bursts (the radio's draws are taken ahead, in order: :func:`_pool_radio`; not with
+    ``_POOL_RADIO`` off), every burst in the pool, its pending arrivals in the pool's buffers. Else None (burst
+    after burst)."""
     pool: BurstPool | None = ch.__dict__.get("_burst_pool")
-    if kernels is None or pool is None or not pool.owners or links.lossy_model or links.radio is not None:
+    if kernels is None or pool is None or not pool.owners or links.lossy_model:
+        return None
+    if links.radio is not None and not _POOL_RADIO:
         return None
     pf = pool.pf
     for b in ch._bursts:
@@ -724,7 +744,12 @@ def _settle_pool(
         bi, meas, pool.tx_end, pool.discarded, now, in_all, oor_all, ch._c_oor, links.lat, float(ch._jitter_max),
         links.max_age, np.empty(_SMALL_BLOCK, np.int64), fr,
     )  # fmt: skip
-    mode, draws = _latency_draws(ch, n_draws, False, kernels)  # (rng.random(0) draws nothing)
+    frl = fr.tolist()
+    if links.radio is None:
+        mode, draws = _latency_draws(ch, n_draws, False, kernels)  # (rng.random(0) draws nothing)
+        rad_sen, rad_p = _NO_RADIO[0], _NO_SAMPLES
+    else:
+        mode, draws, rad_sen, rad_p = _pool_radio(ch, links.radio, bs, rows, frl, in_all, n_draws, kernels)
     ret = np.empty(total * A, bool)
     bo = np.empty((len(bs), 4), np.int64)
     out_d, out_nb = np.empty(len(bs) * A, np.int64), np.empty(len(bs) * A, np.int64)
@@ -732,12 +757,13 @@ def _settle_pool(
         bi, meas, fr, pool.tx_end, pool.discarded, pool.state, pool.pf, pool.pd, pool.pt, pool.sizes, now, in_all,
         links.lat, links.js, draws, mode, links.max_age, ch._c_expired, ch._c_loss, ch._dist_bin, ch._c_tried,
         ch._c_ok, links.present, ret, ch._c_deliv_p, ch._c_deliv_b, ch._newest_measured, bo, out_d, out_nb,
+        links.radio is not None, rad_sen, rad_p,
     )  # fmt: skip
     hand = zip(out_d[:n_out].tolist(), out_nb[:n_out].tolist(), strict=True)  # (in burst order)
     i_lo, i_cur, i_pend = k_.BI_RESOLVED, k_.BI_CURSOR, k_.BI_PEND  # (from the Python rows: no fancy index of bi)
     new = object.__new__
     keep = []
-    for b, row, (k, *_), (n_open, n_pend2, n_sel, rp) in zip(bs, rows, fr.tolist(), bo.tolist(), strict=True):
+    for b, row, (k, *_), (n_open, n_pend2, n_sel, rp) in zip(bs, rows, frl, bo.tolist(), strict=True):
         lo, n_pend = row[i_lo], row[i_pend]
         if k > lo:
             b.resolved = k
@@ -762,6 +788,64 @@ def _settle_pool(
             rec.__dict__.update(fields)
             out.append(rec)
     ch._bursts = keep
+
+
+def _pool_radio(
+    ch: Channel,
+    radio: Radio,
+    bs: list[Burst],
+    rows: list[tuple[int, ...]],
+    frl: list[list[int]],
+    in_all: np.ndarray,
+    n_lat: int,
+    kernels: ModuleType,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`_decide` asks of the radio and :func:`_settle` draws for every burst of the pool, for
+    ``settle_pool``: its latency mode, the draws (per burst with fragments to decide, in burst order: its radio
+    draws ``(n, R)`` row-major, then its ``n_lat`` share of latency draws if any; the stream's order), and the
+    receivers' sensing misses and loss probabilities (the next ``R`` per such burst, flat).
+
+    The radio's terms of all bursts come from one ``Radio.packet_losses`` call (per row what ``loss_probability``
+    gives a burst's receiver at its mean fragment's airtime: the same bits), and the radio draws nothing from the
+    channel's generator, so asking it first changes no draw. Uniform or no jitter need one ``rng.random`` for every
+    burst (a Generator's ``random(a)`` then ``random(b)`` give the values of ``random(a + b)``), the truncated
+    normal one pair of calls per burst."""
+    # One row per (burst, receiver): sender, receiver (in_all's row ascending: _Links.of's receivers), airtime.
+    srcs: list[int] = []
+    dsts: list[int] = []
+    airs: list[float] = []
+    n_rows: list[tuple[int, bool]] = []  # per burst deciding fragments: its n R, whether it draws latencies
+    rx = in_all.tolist()
+    i_lo = kernels.BI_RESOLVED
+    for b, row, (k, n, spec, in_time) in zip(bs, rows, frl, strict=True):
+        if not spec:
+            continue
+        lo, s = row[i_lo], b.src
+        dst = [r for r, inr in enumerate(rx[s]) if inr]
+        # (_decide's sum: of its fragments not discarded; integer sums, the same in any order)
+        tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[lo:k][~b.discarded[lo:k]].sum()
+        n_r = len(dst)
+        srcs += [s] * n_r
+        dsts += dst
+        airs += [_mean_airtime(ch, tot, n)] * n_r
+        n_rows.append((n * n_r, not in_time))
+    if not n_rows:
+        mode, draws = _latency_draws(ch, n_lat, False, kernels)
+        return mode, draws, _NO_RADIO[0], _NO_SAMPLES
+    sen, p = radio.packet_losses(np.array(srcs, np.int64), np.array(dsts, np.int64), np.array(airs))
+    mode = _latency_mode(ch, kernels)
+    rng = ch._rng
+    if mode == kernels.LAT_SAMPLES:
+        parts = []
+        for nr, late in n_rows:
+            parts.append(rng.random(nr))
+            if late:
+                parts.append(ch._sample_latency(nr))
+        draws = np.concatenate(parts)
+    else:
+        n_u = sum(nr for nr, _ in n_rows)
+        draws = rng.random(n_u + (n_lat if mode == kernels.LAT_UNIFORM else 0))
+    return mode, draws, sen, p
 
 
 def _settle(
