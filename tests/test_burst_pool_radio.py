@@ -3,8 +3,9 @@
 Random radio worlds (3GPP propagation, with and without background CAMs and contention, far receivers: sensing
 misses and losses; tight ages: deadlines; the dyadic grid: ties; every jitter) run with the pooled pass, burst by
 burst (``bursts._POOL_RADIO`` off: the reference) and without numba, giving the same channel bit for bit, random
-streams included. Also checked: a Generator's successive ``random`` calls are one batched call's values (what the
-pass relies on), and the compiled ``settle_pool`` with radio terms equals the per-burst compiled ``settle``.
+streams included (the burst-by-burst run goes through the per-burst compiled ``settle``, the numpy one through
+``_arrive`` and ``_collect``). Also checked: a Generator's successive ``random`` calls are one batched call's values
+(what the pass relies on).
 """
 
 from __future__ import annotations

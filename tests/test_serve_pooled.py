@@ -27,11 +27,11 @@ def test_pooled_serve_equals_the_segment_walk_and_the_python_walk(
     give (every segment through the kernels: ``_COMPILED_MIN_ROWS`` 0)."""
     pytest.importorskip("numba")
     calls = []
-    real = scheduler._serve_pooled
-    monkeypatch.setattr(scheduler, "_serve_pooled", lambda *a: calls.append(1) or real(*a))
+    real = scheduler._step_prepared
+    monkeypatch.setattr(scheduler, "_step_prepared", lambda *a: calls.append(1) or real(*a))
     monkeypatch.setattr(scheduler, "_COMPILED_MIN_ROWS", 0)
     fused = _random_traffic(seed, grid, packets=False)
-    assert calls  # the one-call path ran
+    assert calls  # the one-call path (prepare_serve) ran
     with monkeypatch.context() as m:
         m.setattr(scheduler, "_SERVE_POOLED", False)  # segment by segment: walk, walk_discarding, commit
         assert _random_traffic(seed, grid, packets=False) == fused
@@ -59,6 +59,26 @@ def test_pooled_serve_equals_the_segment_walk_on_random_queues(seed: int, monkey
             b.discarded[b.cursor : b.end] |= rng.random(b.end - b.cursor) < rng.choice([0.0, 0.1])
     ch.cfg = dataclasses.replace(ch.cfg, max_age_s=float(rng.choice([0.05, 0.5, 2.0, 100.0])))
     t = float(rng.choice([0.0, 0.01, 0.3, 5.0]))
+    twin = copy.deepcopy(ch)
+    scheduler.advance_vector(ch, t)
+    monkeypatch.setattr(scheduler, "_SERVE_POOLED", False)
+    scheduler.advance_vector(twin, t)
+    assert _state(ch) == _state(twin)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_pooled_serve_with_airtime_stretch_equals_the_segment_walk(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """As above with a random CSMA stretch per station (``Channel._stretch``): the one-call kernel's service times
+    ``air * per_byte * stretch + pre`` round as ``_serve``'s numpy ones do (every serve in it: ``_COMPILED_MIN_ROWS``
+    0)."""
+    pytest.importorskip("numba")
+    monkeypatch.setattr(scheduler, "_COMPILED_MIN_ROWS", 0)
+    rng, A, ch = _queued_channel(seed)
+    stretch = 1.0 + rng.random(A) * rng.choice([1.0, 1e-9])
+    ch._stretch = lambda: stretch
+    cap = float(rng.choice([3e6, 6e6]))  # (many rows served by t)
+    ch.cfg = dataclasses.replace(ch.cfg, max_age_s=float(rng.choice([0.05, 0.5, 100.0])), capacity_bps=cap)
+    t = float(rng.choice([0.01, 0.3, 5.0]))
     twin = copy.deepcopy(ch)
     scheduler.advance_vector(ch, t)
     monkeypatch.setattr(scheduler, "_SERVE_POOLED", False)

@@ -907,3 +907,54 @@ def gather(q_st, q_c, q_e, q_off, q_offered, q_meas, cap, discarded, sizes, o): 
             n_items += 1
             got += m - m0
     return st[:m], air[:m], off[:m], meas[:m], item[:m], frag[:m], q_item
+
+
+#: :func:`prepare_serve`'s outcomes: no row can start by ``t``; the rows were served (SERVE_RAN_OUT and SERVE_TOUCHED
+#: as :func:`serve_pooled` gives them, in the result's bits); rows gathered for the caller's walk; no row gathered.
+PS_NO_ROWS, PS_SERVED, PS_ROWS, PS_NOT_GATHERED = 0, 1, 2, 3
+
+
+@njit(cache=True, error_model="numpy")
+def prepare_serve(
+    q_st, q_c, q_e, q_off, q_offered, q_meas, q_air, q_item_n, discarded, tx_end, sizes, o, k, busy_until,
+    last_served, t, stretch, per_byte, capacity, lat, pre, max_age, min_svc, min_rows, expired_tx, n_st,
+    alive, rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst, gi, gb, gf, frag_p, start_p, end_p,
+    sent_p, sent_b, airtime, last_end,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`prepare_pooled`, :func:`gather` and :func:`serve_pooled` of server ``k`` in one call: what
+    ``scheduler._rows_prepared`` then ``scheduler._serve`` do with rows of pooled bursts. The rows' service times
+    are ``_serve``'s ``air * per_byte * stretch[st] + pre`` (the same operations, element by element); when fewer
+    than ``min_rows`` were gathered or the smallest is not above ``min_svc`` the rows go back to the caller's walk
+    (PS_ROWS), as ``_serve`` decides. The work arrays hold at least every waiting fragment's row and ``q_item_n``
+    items; ``hi`` is also :func:`prepare_pooled`'s ``head``. Returns (outcome, :func:`serve_pooled`'s result, whether
+    the queues need a trim, the cap, and :func:`gather`'s rows and items, empty unless PS_ROWS)."""
+    e_i, e_f = np.empty(0, np.int64), np.empty(0)
+    rows, cap, trim = prepare_pooled(
+        q_st, q_c, q_e, q_off, q_offered, q_meas, q_air, discarded, tx_end, busy_until[k], t, stretch, per_byte,
+        capacity, lat, pre, max_age, expired_tx, hi,
+    )  # fmt: skip
+    if not rows:
+        return PS_NO_ROWS, 0, trim, cap, e_i, e_f, e_f, e_f, e_i, e_i, e_i, e_f
+    st, air, off, meas, item, frag, q_item = gather(q_st, q_c, q_e, q_off, q_offered, q_meas, cap, discarded, sizes, o)
+    n = st.size
+    if n == 0:
+        return PS_NOT_GATHERED, 0, trim, cap, e_i, e_f, e_f, e_f, e_i, e_i, e_i, e_f
+    svc = np.empty(n)
+    fast = n >= min_rows
+    for i in range(n):
+        svc[i] = air[i] * per_byte * stretch[st[i]] + pre
+        if not svc[i] > min_svc:  # (a NaN too: numpy's min would be NaN)
+            fast = False
+    if not fast:
+        return PS_ROWS, 0, trim, cap, st, air, off, meas, item, frag, q_item, svc
+    ni = 0
+    for q in range(q_item.size):
+        if q_item[q] >= 0:
+            ni += 1
+    res = serve_pooled(
+        t, svc, meas, lat, max_age, st, off, air, item, frag, q_st, q_off, q_c, q_e, q_meas, q_item, discarded,
+        tx_end, sizes, o, k, busy_until, last_served, n_st, alive[:n], rows_of[:n], lo, hi, ptr, act, still,
+        out_r[:n], out_s[:n], out_e[:n], ist, fst, gi[:ni], gb[: ni + 1], gf[: 2 * ni], frag_p[:n], start_p[:n],
+        end_p[:n], sent_p, sent_b, airtime, last_end, expired_tx,
+    )  # fmt: skip
+    return PS_SERVED, res, trim, cap, e_i, e_f, e_f, e_f, e_i, e_i, e_i, e_f

@@ -816,12 +816,15 @@ def _pool_radio(
     airs: list[float] = []
     n_rows: list[tuple[int, bool]] = []  # per burst deciding fragments: its n R, whether it draws latencies
     rx = in_all.tolist()
+    of: dict[int, list[int]] = {}  # (a sender's receivers, the same for all its bursts)
     i_lo = kernels.BI_RESOLVED
     for b, row, (k, n, spec, in_time) in zip(bs, rows, frl, strict=True):
         if not spec:
             continue
         lo, s = row[i_lo], b.src
-        dst = [r for r, inr in enumerate(rx[s]) if inr]
+        dst = of.get(s)
+        if dst is None:
+            dst = of[s] = [r for r, inr in enumerate(rx[s]) if inr]
         # (_decide's sum: of its fragments not discarded; integer sums, the same in any order)
         tot = b.cum[k] - b.cum[lo] if n == k - lo else b.payload.sizes[lo:k][~b.discarded[lo:k]].sum()
         n_r = len(dst)

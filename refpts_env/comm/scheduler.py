@@ -146,13 +146,25 @@ def _drop_hopeless(ch: Channel, stations: tuple[int, ...], start0: float) -> boo
 def _rows(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tuple[_Rows | None, float]:
     """The rows that could start by ``t`` (at most as many per station as fit), and the start of the medium (nan
     when computed by :func:`_rows_prepared`)."""
-    cfg = ch.cfg
+    ent, kernels = _prepared_entries(ch, stations)
+    if ent is not None:
+        return _rows_prepared(ch, stations, ent, busy, t, kernels), math.nan  # type: ignore[arg-type]
+    return _rows_unprepared(ch, stations, busy, t)
+
+
+def _prepared_entries(ch: Channel, stations: tuple[int, ...]) -> tuple[_Entries | None, ModuleType | None]:
+    """The stations' queue entries (:func:`_pooled_entries`) and the kernels, when every entry is a pooled burst and
+    ``_SERVE_POOLED`` is on (else None: the Python preparation)."""
     pool: BurstPool | None = ch.__dict__.get("_burst_pool")
-    if _SERVE_POOLED and pool is not None and pool.owners:  # (else no entry is pooled: the loop below, at no cost)
-        kernels = scheduler_kernels()
-        ent = None if kernels is None else _pooled_entries(ch, stations)
-        if ent is not None:
-            return _rows_prepared(ch, stations, ent, busy, t, kernels), math.nan  # type: ignore[arg-type]
+    if not (_SERVE_POOLED and pool is not None and pool.owners):  # (else no entry is pooled: at no cost)
+        return None, None
+    kernels = scheduler_kernels()
+    return (None if kernels is None else _pooled_entries(ch, stations)), kernels
+
+
+def _rows_unprepared(ch: Channel, stations: tuple[int, ...], busy: float, t: float) -> tuple[_Rows | None, float]:
+    """:func:`_rows` in Python: its loop of :func:`_heads` and :func:`_drop_hopeless`, its cap, the gathering."""
+    cfg = ch.cfg
     while True:
         heads, min_air = _heads(ch, stations)
         if not heads:
@@ -261,7 +273,7 @@ def _pooled_entries(ch: Channel, stations: tuple[int, ...]) -> _Entries | None:
 
 def _gather_pooled(ch: Channel, ent: _Entries, cap: int | None, kernels: ModuleType) -> _Rows | None:
     """The rows of the pooled entries ``ent`` (:func:`refpts_env.comm._scheduler_kernels.gather`; None if none)."""
-    entries, qi, qf = ent
+    _, qi, qf = ent
     pool: BurstPool = ch._burst_pool  # type: ignore[attr-defined]
     st, air, off, meas, item, frag, q_item = kernels.gather(
         qi[0], qi[1], qi[2], qi[3], qf[0], qf[1], -1 if cap is None else cap, pool.discarded, pool.sizes,
@@ -269,9 +281,56 @@ def _gather_pooled(ch: Channel, ent: _Entries, cap: int | None, kernels: ModuleT
     )  # fmt: skip
     if st.size == 0:
         return None
+    return _pooled_rows(ent, st, air, off, meas, item, frag, q_item)
+
+
+def _pooled_rows(ent: _Entries, *rows: np.ndarray) -> _Rows:
+    """The :class:`_Rows` of :func:`refpts_env.comm._scheduler_kernels.gather`'s ``rows`` (station, on-air size,
+    offer, measurement, item, fragment, each entry's item) over the pooled entries ``ent``."""
+    entries, qi, qf = ent
+    st, air, off, meas, item, frag, q_item = rows
     items: list[object] = [entries[q] for q, i in enumerate(q_item.tolist()) if i >= 0]
     queue = _PooledQueue(entries, qi[0], qi[1].copy(), qi[2], qi[3], qf[1], q_item) if _SERVE_POOLED else None
     return _Rows(items, st, air, off, meas, item, frag, True, queue)
+
+
+def _step_prepared(
+    ch: Channel, k: int, stations: tuple[int, ...], ent: _Entries, t: float, kernels: ModuleType
+) -> bool:
+    """:func:`_rows_prepared` then :func:`_serve` of server ``k`` over pooled entries ``ent``, mostly in one compiled
+    call (:func:`refpts_env.comm._scheduler_kernels.prepare_serve`: the preparation, the gathering and, when ``_serve``
+    would take the one-call kernel, :func:`_serve_pooled`'s serve); then the bursts' cursors and one trim of the
+    queues (what the preparation's trim and the serve's would leave: each drops the heads with nothing waiting, and
+    serving only lessens what waits). Returns what ``_serve`` returns (False: no row)."""
+    cfg = ch.cfg
+    entries, qi, qf = ent
+    pool: BurstPool = ch._burst_pool  # type: ignore[attr-defined]
+    # Work for every waiting fragment's row at most (what the gathering can find) and every entry.
+    w = _walk_work(ch, int(np.maximum(qi[2] - qi[1], 0).sum()), len(entries))
+    code, res, trim, cap, *rows = kernels.prepare_serve(
+        qi[0], qi[1], qi[2], qi[3], qf[0], qf[1], qf[2], len(entries), pool.discarded, pool.tx_end, pool.sizes,
+        cfg.overhead_bytes, k, ch._busy_until, ch._last_served, float(t), ch._stretch(), 8.0 / cfg.capacity_bps,
+        float(cfg.capacity_bps), float(cfg.latency_s), float(cfg.phy_preamble_s), float(cfg.max_age_s),
+        _MIN_SVC_REL * max(1.0, abs(t)), _COMPILED_MIN_ROWS, ch._c_expired_tx, ch.n_agents, w.alive, w.rows_of,
+        w.lo, w.hi, w.ptr, w.act, w.still, w.out_r, w.out_s, w.out_e, w.ist, w.fst, w.gi, w.gb, w.gf, w.frag_p,
+        w.start_p, w.end_p, ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
+    )  # fmt: skip
+    if code == kernels.PS_SERVED:
+        if res & kernels.SERVE_TOUCHED:
+            for b, c in zip(entries, qi[1].tolist(), strict=True):
+                b.cursor = c
+        if trim or res & kernels.SERVE_TOUCHED:
+            _trim(ch)
+        return bool(res & kernels.SERVE_RAN_OUT)
+    if trim:
+        _trim(ch)
+    if code == kernels.PS_NO_ROWS:
+        return False
+    if code == kernels.PS_ROWS:  # (for _serve's other walks)
+        r = _pooled_rows(ent, *rows[:-1])
+    else:
+        r = _gather(ch, stations, None if cap < 0 else int(cap))
+    return _serve(ch, k, r, t)
 
 
 def _rows_prepared(
@@ -346,8 +405,13 @@ def advance_vector(ch: Channel, t: float) -> None:
         return
     for k, stations in enumerate(ch._servers):
         while ch._busy_until[k] <= t:  # else the medium is taken past t: nothing can start by then
-            r, _ = _rows(ch, stations, float(ch._busy_until[k]), t)
-            if r is None or not _serve(ch, k, r, t):
+            ent, kernels = _prepared_entries(ch, stations)
+            if ent is not None:
+                more = _step_prepared(ch, k, stations, ent, t, kernels)  # type: ignore[arg-type]
+            else:
+                r, _ = _rows_unprepared(ch, stations, float(ch._busy_until[k]), t)
+                more = r is not None and _serve(ch, k, r, t)
+            if not more:
                 break
 
 
