@@ -31,7 +31,10 @@ and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce
 links of :func:`link_masks`;
 :func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts, :func:`queue_kinds` the kinds of
 their entries for ``scheduler._QueueTable``, and :func:`serve_pooled` the whole serve of such rows in one call
-(:func:`walk`, the discards of ``scheduler._discard`` and :func:`commit`, writing into the pool).
+(:func:`walk`, the discards of ``scheduler._discard`` and :func:`commit`, writing into the pool);
+:func:`prepare_serve` is :func:`prepare_pooled`, :func:`gather` and :func:`serve_pooled` in one call
+(``scheduler._step_prepared``). With the radio on, :func:`settle_pool` also takes each burst's radio terms and draws
+(``bursts._pool_radio``).
 """
 
 from __future__ import annotations

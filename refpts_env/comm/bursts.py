@@ -6,9 +6,10 @@ Python object per fragment. :func:`deliver_bursts` decides, when their airtime h
 get which fragments and when (with the channel's loss model and radio: :func:`_decide`, :func:`_arrive`), and
 hands over what arrived by a delivery time to receivers present then (:func:`_collect`), as
 :class:`PayloadDelivery` records; with numba one kernel call per burst does both (:func:`_settle`). A channel's
-small bursts keep their arrays in its :class:`BurstPool` (views of flat arrays): when nothing draws between the
-bursts (no loss model or radio), two compiled calls settle all of them (:func:`_settle_pool`), with the same
-results.
+small bursts keep their arrays in its :class:`BurstPool` (views of flat arrays): without a loss model drawing between
+the bursts, two compiled calls settle all of them (:func:`_settle_pool`), with the same results; with the radio on,
+its loss terms for every burst and the draws of all bursts (the radio's, then the latency's, burst after burst: the
+same stream) are taken first (:func:`_pool_radio`).
 Fragments certain to arrive in time before the delivery time skip the latency draw (the outcome is the
 same whatever it would have been).
 """
@@ -731,7 +732,8 @@ def _settle_pool(
     """What :func:`_decide` then :func:`_settle` do burst after burst, for every burst of ``pool`` in two compiled
     calls (:func:`refpts_env.comm._scheduler_kernels.frontiers` and ``settle_pool``): the same frontiers,
     out-of-range counts, draws (the latency draws of all bursts in one call: the same stream, in the same order;
-    nothing else draws here), states, counters, pending arrivals and deliveries; then what :func:`_forget_done`
+    with the radio, each burst's radio draws before its latency draws: :func:`_pool_radio`; nothing else draws
+    here), states, counters, pending arrivals and deliveries; then what :func:`_forget_done`
     does (the finished bursts leave the channel's list), in the same pass over the bursts."""
     bs = ch._bursts
     A, k_ = ch.n_agents, kernels

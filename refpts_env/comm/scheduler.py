@@ -12,7 +12,8 @@ message that is already too old, or the rest of a message once one of its rows i
 together. With numba the walk over a segment's rows is compiled (:mod:`refpts_env.comm._scheduler_kernels`,
 from ``_COMPILED_MIN_ROWS`` rows; the same rows and floats as the Python walk), and so is the gathering of the
 rows when every queued item is a burst of the channel's pool (:func:`_rows_pooled`); such rows are then walked,
-discarded and committed in one compiled call per serve (:func:`_serve_pooled`, writing into the pool).
+discarded and committed in one compiled call per serve (:func:`_serve_pooled`, writing into the pool), and in
+:func:`advance_vector` the preparation, the gathering and that serve are one call (:func:`_step_prepared`).
 :func:`advance_loop` is the per-row loop, used with DCC gaps. :func:`enforce_limit` is the stalest-first backlog
 limit with bursts losing their tail.
 """
