@@ -31,7 +31,10 @@ and :func:`largest_at_most` are ``bursts._decide``'s frontier scan and ``enforce
 links of :func:`link_masks`;
 :func:`gather` is ``scheduler._rows``' gathering over queues of pooled bursts, :func:`queue_kinds` the kinds of
 their entries for ``scheduler._QueueTable``, and :func:`serve_pooled` the whole serve of such rows in one call
-(:func:`walk`, the discards of ``scheduler._discard`` and :func:`commit`, writing into the pool).
+(:func:`walk`, the discards of ``scheduler._discard`` and :func:`commit`, writing into the pool);
+:func:`prepare_serve` is :func:`prepare_pooled`, :func:`gather` and :func:`serve_pooled` in one call
+(``scheduler._step_prepared``). With the radio on, :func:`settle_pool` also takes each burst's radio terms and draws
+(``bursts._pool_radio``).
 """
 
 from __future__ import annotations
@@ -701,12 +704,17 @@ def frontiers(
 @njit(cache=True, error_model="numpy")
 def settle_pool(
     bi, meas, fr, tx_end, discarded, state, pf, pd, pt, sizes, now, in_all, lat, js, draws, mode, max_age,
-    expired, loss, dist_bin, tried, good, present, ret, deliv_p, deliv_b, newest, bo, out_d, out_nb,
+    expired, loss, dist_bin, tried, good, present, ret, deliv_p, deliv_b, newest, bo, out_d, out_nb, has_radio,
+    rad_sen, rad_p,
 ):  # fmt: skip  # pragma: no cover - compiled
     """``bursts._settle`` of every burst of a pool after :func:`frontiers` (``fr``), in burst order: :func:`settle`
     on the views of each burst's segment, its receivers ``in_all[src]`` ascending, its latency draws the next
     ``n R`` of ``draws`` (``mode`` when not in time, none with LAT_FIXED), its hand-over heads a column-major
     (k, A) block of ``ret`` from ``bo[i, BO_RET]`` on; bursts with nothing new and nothing open are skipped.
+    With the radio (``has_radio``) a burst with fragments to decide (``fr[i, FR_SPEC]``) first takes its radio
+    draws, the next ``n R`` of ``draws`` (row-major (n, R): its ``rng.random((n, R))`` of ``bursts._decide``,
+    before its latency draws: the stream's order), and its receivers' sensing misses and loss probabilities, the
+    next ``R`` of ``rad_sen`` and ``rad_p``.
     Per burst ``bo[i]``: open pairs and pending arrivals left, receivers handed to (their receivers and bytes
     appended to ``out_d``, ``out_nb``). Returns the number of hand-overs."""
     n_b = bi.shape[0]
@@ -716,7 +724,7 @@ def settle_pool(
     fidx = np.empty(0, np.int64)
     no_lost = np.zeros((0, 0), np.bool_)
     no_sen, no_p, no_u = np.zeros(0, np.bool_), np.zeros((0, 1)), np.zeros((0, 0))
-    dp, rp, n_out = 0, 0, 0
+    dp, rp, n_out, rq = 0, 0, 0, 0
     for i in range(n_b):
         o, lo, nk, s = bi[i, BI_OFF], bi[i, BI_RESOLVED], bi[i, BI_KEEP], bi[i, BI_SRC]
         n_open, n_pend = bi[i, BI_OPEN], bi[i, BI_PEND]
@@ -745,11 +753,18 @@ def settle_pool(
                     fidx = np.empty(0, np.int64)
             if not in_time:
                 m = mode
+        sen, p_r, u_r, radio = no_sen, no_p, no_u, False
+        if has_radio and spec:
+            sen, p_r = rad_sen[rq : rq + r_n], rad_p[rq : rq + r_n].reshape((r_n, 1))
+            u_r = draws[dp : dp + n_f * r_n].reshape((n_f, r_n))
+            rq += r_n
+            dp += n_f * r_n
+            radio = True
         nd = r_n * n_f if m in (LAT_UNIFORM, LAT_SAMPLES) else 0
         sa, sz = o * a, (o + nk) * a
         n_open2, n_pend2, n_sel = settle(
-            tx_end[o : o + nk], f0, fidx, n_f, lat, js, draws[dp : dp + nd], m, no_lost, False, no_sen, no_p,
-            no_u, False, meas[i], max_age, now, dst[:r_n], state[sa:sz].reshape((a, nk)).T, pf[sa:sz],
+            tx_end[o : o + nk], f0, fidx, n_f, lat, js, draws[dp : dp + nd], m, no_lost, False, sen, p_r,
+            u_r, radio, meas[i], max_age, now, dst[:r_n], state[sa:sz].reshape((a, nk)).T, pf[sa:sz],
             pd[sa:sz], pt[sa:sz], n_pend, s, expired, loss, dist_bin, tried, good, n_open, k, sizes[o : o + nk],
             present, ret[rp : rp + k * a].reshape((a, k)).T, work, deliv_p, deliv_b, newest,
         )  # fmt: skip
@@ -895,3 +910,54 @@ def gather(q_st, q_c, q_e, q_off, q_offered, q_meas, cap, discarded, sizes, o): 
             n_items += 1
             got += m - m0
     return st[:m], air[:m], off[:m], meas[:m], item[:m], frag[:m], q_item
+
+
+#: :func:`prepare_serve`'s outcomes: no row can start by ``t``; the rows were served (SERVE_RAN_OUT and SERVE_TOUCHED
+#: as :func:`serve_pooled` gives them, in the result's bits); rows gathered for the caller's walk; no row gathered.
+PS_NO_ROWS, PS_SERVED, PS_ROWS, PS_NOT_GATHERED = 0, 1, 2, 3
+
+
+@njit(cache=True, error_model="numpy")
+def prepare_serve(
+    q_st, q_c, q_e, q_off, q_offered, q_meas, q_air, q_item_n, discarded, tx_end, sizes, o, k, busy_until,
+    last_served, t, stretch, per_byte, capacity, lat, pre, max_age, min_svc, min_rows, expired_tx, n_st,
+    alive, rows_of, lo, hi, ptr, act, still, out_r, out_s, out_e, ist, fst, gi, gb, gf, frag_p, start_p, end_p,
+    sent_p, sent_b, airtime, last_end,
+):  # fmt: skip  # pragma: no cover - compiled
+    """:func:`prepare_pooled`, :func:`gather` and :func:`serve_pooled` of server ``k`` in one call: what
+    ``scheduler._rows_prepared`` then ``scheduler._serve`` do with rows of pooled bursts. The rows' service times
+    are ``_serve``'s ``air * per_byte * stretch[st] + pre`` (the same operations, element by element); when fewer
+    than ``min_rows`` were gathered or the smallest is not above ``min_svc`` the rows go back to the caller's walk
+    (PS_ROWS), as ``_serve`` decides. The work arrays hold at least every waiting fragment's row and ``q_item_n``
+    items; ``hi`` is also :func:`prepare_pooled`'s ``head``. Returns (outcome, :func:`serve_pooled`'s result, whether
+    the queues need a trim, the cap, and :func:`gather`'s rows and items, empty unless PS_ROWS)."""
+    e_i, e_f = np.empty(0, np.int64), np.empty(0)
+    rows, cap, trim = prepare_pooled(
+        q_st, q_c, q_e, q_off, q_offered, q_meas, q_air, discarded, tx_end, busy_until[k], t, stretch, per_byte,
+        capacity, lat, pre, max_age, expired_tx, hi,
+    )  # fmt: skip
+    if not rows:
+        return PS_NO_ROWS, 0, trim, cap, e_i, e_f, e_f, e_f, e_i, e_i, e_i, e_f
+    st, air, off, meas, item, frag, q_item = gather(q_st, q_c, q_e, q_off, q_offered, q_meas, cap, discarded, sizes, o)
+    n = st.size
+    if n == 0:
+        return PS_NOT_GATHERED, 0, trim, cap, e_i, e_f, e_f, e_f, e_i, e_i, e_i, e_f
+    svc = np.empty(n)
+    fast = n >= min_rows
+    for i in range(n):
+        svc[i] = air[i] * per_byte * stretch[st[i]] + pre
+        if not svc[i] > min_svc:  # (a NaN too: numpy's min would be NaN)
+            fast = False
+    if not fast:
+        return PS_ROWS, 0, trim, cap, st, air, off, meas, item, frag, q_item, svc
+    ni = 0
+    for q in range(q_item.size):
+        if q_item[q] >= 0:
+            ni += 1
+    res = serve_pooled(
+        t, svc, meas, lat, max_age, st, off, air, item, frag, q_st, q_off, q_c, q_e, q_meas, q_item, discarded,
+        tx_end, sizes, o, k, busy_until, last_served, n_st, alive[:n], rows_of[:n], lo, hi, ptr, act, still,
+        out_r[:n], out_s[:n], out_e[:n], ist, fst, gi[:ni], gb[: ni + 1], gf[: 2 * ni], frag_p[:n], start_p[:n],
+        end_p[:n], sent_p, sent_b, airtime, last_end, expired_tx,
+    )  # fmt: skip
+    return PS_SERVED, res, trim, cap, e_i, e_f, e_f, e_f, e_i, e_i, e_i, e_f
