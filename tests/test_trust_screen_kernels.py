@@ -107,14 +107,20 @@ def test_compiled_screen_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
     """Five frames per scene, each screened with and without the kernels: the same bits throughout."""
     kinds = {"dense": 0, "dropped": 0, "built": 0, "sector": 0, "map": 0, "quarantined": 0, "kept_all": 0}
     calls = []
-    orig = KERNELS.screen_evidence
+    orig, orig_all = KERNELS.screen_evidence, KERNELS.screen_all_around
 
     def spy(*args: object) -> bool:
         built = orig(*args)
         calls.append(built)
         return built
 
+    def spy_all(*args: object) -> tuple[int, bool, np.ndarray]:
+        out = orig_all(*args)
+        calls.append(out[1])
+        return out
+
     monkeypatch.setattr(KERNELS, "screen_evidence", spy)
+    monkeypatch.setattr(KERNELS, "screen_all_around", spy_all)
     for trial in range(120):
         cfg = PlausibilityConfig(
             trust_gate_m=[2.5, 1.0, 3.0][trial % 3],

@@ -14,7 +14,8 @@
 * The screen's stages, one call each: :func:`group_sources` (each group's sender), :func:`evidence_rows` (the
   points, the claims in the ego frame and the lines of sight, for one ``np.hypot``), :func:`screen_evidence`
   (the clear view's range test, the edges, :func:`evidence_counts` and the claims' own counts) and
-  :func:`screen_keep` (the drops by standing and the rows kept).
+  :func:`screen_keep` (the drops by standing and the rows kept); :func:`screen_all_around` runs the first two
+  and the ``np.hypot`` between them in one call where the region is a full circle.
 
 Imported lazily through :func:`refpts_env.kernels.trust_kernels`; without numba the numpy path runs. Each
 operation is rounded once, as in numpy (no fastmath, no fused multiply-add): the same booleans and
@@ -434,6 +435,57 @@ def screen_evidence(
         if vis[m + k] and fresh[k]:
             counts[0 if seen[m + k] else 1, ids[k]] += 1.0
     return built
+
+
+@njit(cache=True, error_model="numpy")
+def screen_all_around(
+    pos: np.ndarray,
+    claimed: np.ndarray,
+    to_local: bool,
+    x0: float,
+    y0: float,
+    c: float,
+    s: float,
+    range_m: float,
+    certain_m: float,
+    half_width: float,
+    a: np.ndarray,
+    b: np.ndarray,
+    owner: np.ndarray,
+    build: bool,
+    box_pos: np.ndarray,
+    box_cos: np.ndarray,
+    box_sin: np.ndarray,
+    box_size: np.ndarray,
+    view_xy: np.ndarray,
+    gate: float,
+    own_xy: np.ndarray,
+    along_gate: float,
+    range_tol: float,
+    cross_tol: float,
+    src: np.ndarray,
+    ids: np.ndarray,
+    fresh: np.ndarray,
+    contra: np.ndarray,
+) -> tuple[int, bool, np.ndarray]:  # pragma: no cover - compiled
+    """:func:`evidence_rows`, the ``np.hypot`` of its rows and :func:`screen_evidence` of a full-circle region
+    (``range_mode`` 1) in one call (the arguments are theirs): ``(top, built, counts)``, ``counts`` the
+    ``(2, max(top, 0) + 1)`` sums; ``top`` < -1 where :func:`evidence_rows` declines (nothing else done)."""
+    m = pos.shape[0]
+    ms = m + claimed.shape[0]
+    buf = np.empty((ms + m, 2))
+    top = evidence_rows(pos, claimed, to_local, x0, y0, c, s, src, ids, buf)
+    if top < -1:
+        return top, False, np.zeros((2, 0))
+    h = np.empty(ms + m)
+    for i in range(ms + m):  # (the ranges and lengths of sight: numpy's np.hypot of the two columns)
+        h[i] = np.hypot(buf[i, 0], buf[i, 1])
+    counts = np.zeros((2, max(top, 0) + 1))
+    built = screen_evidence(
+        buf, h, m, np.empty(ms, np.bool_), 1, range_m, certain_m, half_width, a, b, owner, build, box_pos, box_cos,
+        box_sin, box_size, view_xy, gate, own_xy, along_gate, range_tol, cross_tol, src, ids, fresh, contra, counts,
+    )  # fmt: skip
+    return top, built, counts
 
 
 @njit(cache=True, error_model="numpy")

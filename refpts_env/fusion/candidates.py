@@ -17,6 +17,7 @@ from types import ModuleType
 import numpy as np
 
 from refpts_env.fusion import association
+from refpts_env.fusion._arrays import all_set
 from refpts_env.fusion.align import default_size
 from refpts_env.fusion.association import _hungarian, assign
 from refpts_env.fusion.config import FusionConfig
@@ -125,7 +126,7 @@ def cluster_leftovers(
     c_x, c_y, c_n = np.zeros(n_left), np.zeros(n_left), np.zeros(n_left)
     c_l, c_w, c_ns = np.zeros(n_left), np.zeros(n_left), np.zeros(n_left)
     px_all, py_all = snd.pos[:, 0], snd.pos[:, 1]
-    all_sized = bool(s_size[left].all())  # then every cluster has a real mean size too
+    all_sized = all_set(s_size[left])  # then every cluster has a real mean size too
     n_c = 0
     for lo, hi in _sender_runs(gidx, left):
         rows = left[lo:hi]
@@ -180,7 +181,7 @@ def _cluster_compiled(
     sums = np.zeros((6, n_left))  # x, y, count; length, width, count of real sizes (as c_x ... c_ns)
     pos, size = f64(snd.pos), f64(snd.size)
     px_all, py_all = pos[:, 0], pos[:, 1]
-    all_sized = bool(s_size[left].all())
+    all_sized = all_set(s_size[left])
     tau = float(cfg.tau_d)
     small = 0.0 < tau < np.inf  # (radius_pairs_xy's all-pairs path, up to _BRUTE_MAX pairs)
     # The all-pairs queries' work arrays (at most _BRUTE_MAX pairs), filled by the kernels.

@@ -42,6 +42,7 @@ from types import ModuleType
 
 import numpy as np
 
+from refpts_env.fusion._arrays import all_set, any_set, filled
 from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign, dense_rest
 from refpts_env.fusion.candidates import (
@@ -61,7 +62,7 @@ from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory
 from refpts_env.fusion.prepare import Senders, prepare_senders, valid_rows
 from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
-from refpts_env.fusion.result import FusionResult, FusionStats
+from refpts_env.fusion.result import FusionResult, FusionStats, fusion_result
 from refpts_env.fusion.trust import EgoView, MisbehaviourScreen, take_senders
 from refpts_env.kernels import association_kernels, candidate_kernels, f64, prepare_kernels
 from refpts_env.types import ObjectSet, Pose
@@ -91,7 +92,7 @@ def _gate_args(
         la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])
         return (
             float(cfg.tau_d), True, la0, la1, o0, o1, float(cfg.size_weight),
-            _log_ratio(cfg.max_size_ratio), s_size, bool(s_size.all()),
+            _log_ratio(cfg.max_size_ratio), s_size, all_set(s_size),
         )  # fmt: skip
     no = _NO_F64
     return float(cfg.tau_d), False, no, no, no, no, float(cfg.size_weight), _log_ratio(cfg.max_size_ratio), s_size, True
@@ -296,7 +297,7 @@ def _appended(
             "age": age,
         }
     )
-    return FusionResult(objects, hv, hs, v2v, sup, st)
+    return fusion_result(objects, hv, hs, v2v, sup, st)
 
 
 def _result_buffers(e: ObjectSet, n: int) -> tuple[np.ndarray, ...]:
@@ -357,7 +358,7 @@ def _written(out: tuple[np.ndarray, ...], n_rows: int, st: FusionStats, counts: 
             "age": age,
         }
     )
-    return FusionResult(objects, hv, hs, v2v, sup, st)
+    return fusion_result(objects, hv, hs, v2v, sup, st)
 
 
 def _candidates_compiled(
@@ -456,6 +457,20 @@ def _one_sender_compiled(
     if state:
         return None
     return _written(out, n_own + counts[0], st, tuple(counts))
+
+
+def _sender_queries(senders: Senders, q_width: int | None, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The senders' ``m`` rows of queries of the ego's width ``q_width`` (zero rows where a sender sent none or
+    of another width; no columns without ego queries) and which rows carry one."""
+    s_query = np.zeros((m, q_width or 0), np.float32)
+    if q_width is None:
+        return s_query, np.zeros(m, bool)
+    off = 0
+    for q, k in zip(senders.queries, senders.sizes, strict=True):
+        if q is not None and q.shape[1] == q_width:
+            s_query[off : off + k] = q
+        off += k
+    return s_query, (present_queries(s_query, m) if q_width else np.zeros(m, bool))
 
 
 def _above(res: FusionResult, min_score: float) -> FusionResult:
@@ -572,7 +587,7 @@ class RefPtsFusion:
         if own_has_vel is None:
             own_has_vel = self.cfg.ego_velocity
         if isinstance(own_has_vel, (bool, np.bool_)):
-            own_vel = np.full(n_own, bool(own_has_vel))
+            own_vel = filled(n_own, bool(own_has_vel), bool)
         else:
             own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
         if self.cfg.min_score > 0.0 and n_own:  # rows below it are no detections (a query pool's background)
@@ -592,11 +607,11 @@ class RefPtsFusion:
                 clear_view = EgoView(visible, own, ego_pose, (), pc)
             if pc.check_trust or pc.check_sender:
                 senders = self._screened(senders, received, own, ego_pose, clear_view, stats, float(now))
-        own = own.updated(source=np.full(n_own, self.ego_index, np.int16))
+        own = own.updated(source=filled(n_own, self.ego_index, np.int16))
         algorithm = self.cfg.spec.algorithm  # what the method runs (the fusion-method table)
         if algorithm == "none" or senders is None:
-            res = FusionResult(
-                own, own_vel, np.ones(n_own, bool), np.zeros(n_own, bool), np.ones(n_own, np.int64), stats
+            res = fusion_result(
+                own, own_vel, filled(n_own, True, bool), np.zeros(n_own, bool), filled(n_own, 1, np.int64), stats
             )
         elif algorithm == "late":
             res = late_fusion(own, own_vel, senders, self.cfg, self.ego_index, stats)
@@ -623,17 +638,12 @@ class RefPtsFusion:
         s_vel = senders.has_vel[gidx]
         s_size = senders.has_size[gidx]
         q_width = None if own.query is None else own.query.shape[1]
-        s_query = np.zeros((m, q_width or 0), np.float32)
-        if q_width is not None:  # senders' queries of the ego's width, row by row (else zero)
-            off = 0
-            for q, k in zip(senders.queries, senders.sizes, strict=True):
-                if q is not None and q.shape[1] == q_width:
-                    s_query[off : off + k] = q
-                off += k
-        s_hasq = present_queries(s_query, m) if q_width else np.zeros(m, bool)
-        if self.scorer is not None and self.cfg.use_queries and s_hasq.any():
-            snd = self._rescored(snd, s_query, s_hasq)
-        s_logsize = log_size(snd.size) if s_size.any() else None
+        s_query, s_hasq = None, None  # (without ego queries: built only where a later step reads them)
+        if q_width is not None:
+            s_query, s_hasq = _sender_queries(senders, q_width, m)
+            if self.scorer is not None and self.cfg.use_queries and s_hasq.any():
+                snd = self._rescored(snd, s_query, s_hasq)
+        s_logsize = log_size(snd.size) if any_set(s_size) else None
 
         # --- 3. association to ego points.
         n_g = len(senders.sizes)
@@ -643,6 +653,8 @@ class RefPtsFusion:
             done = _one_sender_compiled(self.cfg, own, own_vel, snd, mi, me, s_vel, s_size, claims, region, st)
             if done is not None:
                 return done
+        if s_query is None or s_hasq is None:
+            s_query, s_hasq = _sender_queries(senders, q_width, m)
         merged = self._merged_compiled(own, own_vel, snd, mi, me, s_vel, s_hasq, claims)
         if merged is None:
             matched_ego = np.full(m, -1, np.int64)
@@ -656,7 +668,7 @@ class RefPtsFusion:
 
         # --- 4. cluster leftovers across senders.
         if left.size == 0:
-            return FusionResult(ego_part, has_vel, np.ones(n_own, bool), np.zeros(n_own, bool), support, st)
+            return fusion_result(ego_part, has_vel, filled(n_own, True, bool), np.zeros(n_own, bool), support, st)
         labels, n_c = cluster_leftovers(snd, left, gidx, s_size, s_logsize, self.cfg)
         done = _candidates_compiled(
             self.cfg, ego_part, has_vel, support, snd, left, labels, n_c, s_vel, s_size, region, st
@@ -823,8 +835,8 @@ class RefPtsFusion:
         act on a matched pair.
         """
         ms = self.cfg.min_score
-        claim = senders.obj.score >= ms
-        if ms <= 0.0 or claim.all():
+        claim = None if ms <= 0.0 else senders.obj.score >= ms  # (None: every point claims)
+        if claim is None or all_set(claim):
             return self._screen.screen(senders, received, own, ego_pose, view, st, now)
         rows = np.arange(len(claim))
         keep = ~claim

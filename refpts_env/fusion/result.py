@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from refpts_env.frozen import frozen_record
 from refpts_env.types import ObjectSet
 
 
@@ -69,3 +70,18 @@ class FusionResult:
     from_v2v: np.ndarray
     support: np.ndarray
     stats: FusionStats = field(default_factory=FusionStats)
+
+
+def fusion_result(
+    objects: ObjectSet,
+    has_vel: np.ndarray,
+    has_size: np.ndarray,
+    from_v2v: np.ndarray,
+    support: np.ndarray,
+    stats: FusionStats,
+) -> FusionResult:
+    """``FusionResult(...)`` without the frozen ``__init__`` (the same instance; once per fusion call)."""
+    return frozen_record(
+        FusionResult, objects=objects, has_vel=has_vel, has_size=has_size, from_v2v=from_v2v, support=support,
+        stats=stats,
+    )  # fmt: skip

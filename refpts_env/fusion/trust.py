@@ -46,6 +46,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from refpts_env.frozen import frozen_record
+from refpts_env.fusion._arrays import any_set
 from refpts_env.fusion.align import VisibleRegion
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
@@ -523,11 +525,11 @@ class MisbehaviourScreen:
                 st.n_rejected_los += int(np.count_nonzero(q))
                 drop |= q
             # On probation (not established yet): the points the ego contradicts are dropped one by one.
-            if probation and contra.any():
+            if probation and any_set(contra):
                 q = contra & _rows_of(src, probation, senders.group, g_src) & ~drop
                 st.n_rejected_los += int(np.count_nonzero(q))
                 drop |= q
-        if not drop.any():
+        if not any_set(drop):
             return senders
         keep = (~drop).nonzero()[0]
         return take_senders(senders, keep) if keep.size else None
@@ -632,6 +634,8 @@ class MisbehaviourScreen:
         """
         ids = list(poses)
         claimed, to_local, frame = _claims(ids, poses, ego_pose)
+        if _all_around(view):
+            return self._all_around_tests(kernels, view, pos, src, ids, fresh, own, claimed, to_local, frame)
         m = pos.shape[0]
         ms = m + claimed.shape[0]
         buf = np.empty((ms + m, 2))
@@ -651,6 +655,37 @@ class MisbehaviourScreen:
             float(cfg.range_tol_frac), float(cfg.cross_tol_frac), src, id_arr,
             np.array([sid in fresh for sid in ids], bool), contra, counts,
         ):  # fmt: skip
+            view._edges = edges  # (built for the rays: the view's segments from now on)
+        return counts.tolist(), contra
+
+    def _all_around_tests(
+        self,
+        kernels: ModuleType,
+        view: EgoView,
+        pos: np.ndarray,
+        src: np.ndarray,
+        ids: list[int],
+        fresh: dict[int, tuple[float, Pose]],
+        own: ObjectSet,
+        claimed: np.ndarray,
+        to_local: bool,
+        frame: tuple[float, float, float, float],
+    ) -> tuple[list[list[float]], np.ndarray] | None:
+        """:meth:`_dense_tests` of a full-circle region whose segments need no map (see :func:`_all_around`):
+        ``evidence_rows``, the ``np.hypot`` and ``screen_evidence`` in one ``screen_all_around`` call."""
+        edges, build, boxes = view._edge_buffers()
+        cfg, vcfg = self.cfg, view.cfg  # (the view's gate; the ellipses: the screen's)
+        id_arr = np.array(ids, np.int64)
+        contra = np.empty(pos.shape[0], bool)
+        top, built, counts = kernels.screen_all_around(
+            f64(pos), claimed, to_local, *frame, float(view.region.range_m), float(vcfg.certain_range_m),
+            HALF_WIDTH_M, *edges, build, *boxes, f64(view.own.pos), float(vcfg.trust_gate_m), f64(own.pos),
+            float(cfg.trust_gate_m), float(cfg.range_tol_frac), float(cfg.cross_tol_frac), src, id_arr,
+            np.array([sid in fresh for sid in ids], bool), contra,
+        )  # fmt: skip
+        if top < -1:
+            return None
+        if built:
             view._edges = edges  # (built for the rays: the view's segments from now on)
         return counts.tolist(), contra
 
@@ -763,6 +798,17 @@ def _numpy_verdicts(flat: list[float]) -> list[tuple[bool, bool]]:
             turn = abs(float(np.pi - (np.pi - (r[2] - r[6])) % _TWO_PI))
             jump[k] = dist > v_max * (r[3] - r[7]) + pos_tol or turn > limit
     return list(zip(far, jump, strict=True))
+
+
+def _all_around(view: EgoView) -> bool:
+    """``view``'s region is a full circle (ranged in the kernel) and its segments are built or need no map:
+    :meth:`EgoView._edge_buffers` has no side effect, so it may come before ``evidence_rows``' verdict."""
+    region = view.region
+    return (
+        type(region) is VisibleRegion
+        and not region.fov_deg < 360.0
+        and (view._edges is not None or not (view._occluders and view._pose))
+    )
 
 
 def _range_mode(view: EgoView, xy: np.ndarray, rng: np.ndarray) -> tuple[int, np.ndarray]:
@@ -975,6 +1021,19 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
     return _taken(senders, rows, g, np.bincount(g, minlength=len(senders.sizes)))
 
 
+def _record(
+    cls: type[Senders],
+    obj: ObjectSet,
+    group: np.ndarray,
+    sizes: list[int],
+    has_vel: np.ndarray,
+    has_size: np.ndarray,
+    queries: list[np.ndarray | None],
+) -> Senders:
+    """``cls(...)`` (the prepared points' frozen class) without the frozen ``__init__``: the same instance."""
+    return frozen_record(cls, obj=obj, group=group, sizes=sizes, has_vel=has_vel, has_size=has_size, queries=queries)
+
+
 def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray) -> Senders:
     """:func:`take_senders` of (non-empty) ``rows`` whose groups ``g`` and per-group counts are known."""
     n_g = len(senders.sizes)
@@ -989,7 +1048,9 @@ def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray
             ]
         else:
             queries_all = [None] * n_g
-        return cls(senders.obj.take(rows), g, sizes, senders.has_vel.copy(), senders.has_size.copy(), queries_all)
+        return _record(
+            cls, senders.obj.take(rows), g, sizes, senders.has_vel.copy(), senders.has_size.copy(), queries_all
+        )
     present = counts.nonzero()[0]
     starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))  # each group's first row
     queries: list[np.ndarray | None] = []
@@ -997,7 +1058,8 @@ def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray
         q = senders.queries[k]
         queries.append(None if q is None else q.take(rows[g == k] - starts[k], axis=0))
     renum = np.cumsum(counts > 0) - 1
-    return cls(
+    return _record(
+        cls,
         senders.obj.take(rows),
         renum[g],
         counts[present].tolist(),
