@@ -68,8 +68,11 @@ def test_compiled_own_lag_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
             vel = rng.choice([0.0, -0.0, 2.0, -3.0], (n, 2))
         o = o.updated(pos=pos, vel=vel, age=age)
         has_vel = rng.random(n) < [0.5, 1.0, 0.0, 0.7, 1.0][trial % 5] if trial % 3 else np.ones(n, bool)
-        status = int(kernels.own_lag(o.pos, o.vel, o.age, has_vel)[0])
+        lagged = kernels.own_lag(o.pos, o.vel, o.age, has_vel)
+        status = int(lagged[0])
         counts[status] += 1
+        if status == 0:  # nothing lags: the inputs come back (nothing allocated)
+            assert lagged[1] is o.pos and lagged[2] is o.age
         got = refpts.own_to_present(o, has_vel)
         monkeypatch.setattr(refpts, "prepare_kernels", lambda: None)
         ref = refpts.own_to_present(o, has_vel)

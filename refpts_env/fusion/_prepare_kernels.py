@@ -341,20 +341,20 @@ def own_lag(
     """The ego's own detections brought to the present (``RefPtsFusion.fuse``'s delay step) in one pass:
     ``(status, pos, age)``.
 
-    ``status`` 0: no row with a velocity lags (``age > 0``), nothing changes; 1: ``pos`` and ``age`` are the
-    numpy path's ``pos[:, :2] + vel * lag``, ``pos[:, 2]`` and ``age - lag`` with ``lag = where(has_vel,
-    maximum(age, 0), 0)``; 2: a row with a velocity has an age of -0.0 (``np.maximum``'s sign of zero: the
-    numpy path decides).
+    ``status`` 0: no row with a velocity lags (``age > 0``), nothing changes (``pos`` and ``age`` are the inputs:
+    nothing allocated); 1: ``pos`` and ``age`` are the numpy path's ``pos[:, :2] + vel * lag``, ``pos[:, 2]`` and
+    ``age - lag`` with ``lag = where(has_vel, maximum(age, 0), 0)``; 2: a row with a velocity has an age of -0.0
+    (``np.maximum``'s sign of zero: the numpy path decides).
     """
     n = pos.shape[0]
     todo = False
     for i in range(n):
         if has_vel[i] and age[i] > 0.0:
             todo = True
+    if not todo:
+        return 0, pos, age
     out_pos = np.empty((n, 3))
     out_age = np.empty(n)
-    if not todo:
-        return 0, out_pos, out_age
     for i in range(n):
         a = age[i]
         lag = 0.0

@@ -341,9 +341,9 @@ def _written(out: tuple[np.ndarray, ...], n_rows: int, st: FusionStats, counts: 
     candidates' counts ``(n_kept, n_outside, kept_support)``."""
     n_kept, n_out, kept_sup = counts
     st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
-    if n_rows < out[0].shape[0]:
-        out = tuple(a[:n_rows] for a in out)
-    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = out
+    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = (
+        out if n_rows == out[0].shape[0] else [a[:n_rows] for a in out]
+    )
     objects = ObjectSet.from_canonical(
         {
             "pos": pos,
