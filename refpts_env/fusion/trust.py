@@ -644,19 +644,33 @@ class MisbehaviourScreen:
         if top < -1:
             return None
         h = np.hypot(buf[:, 0], buf[:, 1])  # the ranges of the points and claimed positions, the lines of sight
-        region = view.region
         mode, ok = _range_mode(view, buf[:ms], h[:ms])
-        edges, build, boxes = view._edge_buffers()
-        cfg, vcfg = self.cfg, view.cfg  # (the view's gate; the ellipses: the screen's)
+        tail, edges = self._evidence_tail(view, own, src, id_arr, ids, fresh)
         contra, counts = np.empty(m, bool), np.zeros((2, max(top, 0) + 1))
-        if kernels.screen_evidence(
-            buf, h, m, ok, mode, float(region.range_m) if mode == 1 else 0.0, float(vcfg.certain_range_m), HALF_WIDTH_M,
-            *edges, build, *boxes, f64(view.own.pos), float(vcfg.trust_gate_m), f64(own.pos), float(cfg.trust_gate_m),
-            float(cfg.range_tol_frac), float(cfg.cross_tol_frac), src, id_arr,
-            np.array([sid in fresh for sid in ids], bool), contra, counts,
-        ):  # fmt: skip
+        range_m = float(view.region.range_m) if mode == 1 else 0.0
+        if kernels.screen_evidence(buf, h, m, ok, mode, range_m, *tail, contra, counts):
             view._edges = edges  # (built for the rays: the view's segments from now on)
         return counts.tolist(), contra
+
+    def _evidence_tail(
+        self,
+        view: EgoView,
+        own: ObjectSet,
+        src: np.ndarray,
+        id_arr: np.ndarray,
+        ids: list[int],
+        fresh: dict[int, tuple[float, Pose]],
+    ) -> tuple[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """``screen_evidence``'s (and ``screen_all_around``'s) arguments from ``certain_m`` to ``fresh``, and the
+        blocking segments among them (the view's once the kernel has built them)."""
+        edges, build, boxes = view._edge_buffers()
+        cfg, vcfg = self.cfg, view.cfg  # (the view's gate; the ellipses: the screen's)
+        tail = (
+            float(vcfg.certain_range_m), HALF_WIDTH_M, *edges, build, *boxes, f64(view.own.pos),
+            float(vcfg.trust_gate_m), f64(own.pos), float(cfg.trust_gate_m), float(cfg.range_tol_frac),
+            float(cfg.cross_tol_frac), src, id_arr, np.array([sid in fresh for sid in ids], bool),
+        )  # fmt: skip
+        return tail, edges
 
     def _all_around_tests(
         self,
@@ -673,16 +687,11 @@ class MisbehaviourScreen:
     ) -> tuple[list[list[float]], np.ndarray] | None:
         """:meth:`_dense_tests` of a full-circle region whose segments need no map (see :func:`_all_around`):
         ``evidence_rows``, the ``np.hypot`` and ``screen_evidence`` in one ``screen_all_around`` call."""
-        edges, build, boxes = view._edge_buffers()
-        cfg, vcfg = self.cfg, view.cfg  # (the view's gate; the ellipses: the screen's)
-        id_arr = np.array(ids, np.int64)
+        tail, edges = self._evidence_tail(view, own, src, np.array(ids, np.int64), ids, fresh)
         contra = np.empty(pos.shape[0], bool)
         top, built, counts = kernels.screen_all_around(
-            f64(pos), claimed, to_local, *frame, float(view.region.range_m), float(vcfg.certain_range_m),
-            HALF_WIDTH_M, *edges, build, *boxes, f64(view.own.pos), float(vcfg.trust_gate_m), f64(own.pos),
-            float(cfg.trust_gate_m), float(cfg.range_tol_frac), float(cfg.cross_tol_frac), src, id_arr,
-            np.array([sid in fresh for sid in ids], bool), contra,
-        )  # fmt: skip
+            f64(pos), claimed, to_local, *frame, float(view.region.range_m), *tail, contra
+        )
         if top < -1:
             return None
         if built:
