@@ -6,6 +6,7 @@ class-default box sizes used when a method does not use sender sizes.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -35,6 +36,12 @@ CLASS_DEFAULT_SIZE: np.ndarray = np.array(
 )
 CLASS_DEFAULT_SIZE.setflags(write=False)
 N_CLASSES = len(ObjectClass)
+
+
+@functools.cache
+def deg2rad(deg: float) -> float:
+    """``np.deg2rad(deg)`` as a float (a configuration constant: computed once per value)."""
+    return float(np.deg2rad(deg))
 
 
 def default_size(cls: np.ndarray) -> np.ndarray:
@@ -89,8 +96,8 @@ class VisibleRegion:
         if theta.dtype != _F64:
             return None
         inside = np.empty(theta.shape[0], bool)
-        mount, half = np.deg2rad(self.mount_yaw_deg), 0.5 * np.deg2rad(self.fov_deg)  # (the numpy path's)
-        if kernels.in_region(theta, rng, float(self.range_m), float(mount), float(half), inside):
+        mount, half = deg2rad(self.mount_yaw_deg), 0.5 * deg2rad(self.fov_deg)  # (the numpy path's values)
+        if kernels.in_region(theta, rng, float(self.range_m), mount, half, inside):
             return inside
         return None
 

@@ -37,7 +37,6 @@ Cost: the ego's own missed detections in clear view are contradictions of honest
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -48,7 +47,7 @@ import numpy as np
 
 from refpts_env.frozen import frozen_record
 from refpts_env.fusion._arrays import any_set
-from refpts_env.fusion.align import VisibleRegion
+from refpts_env.fusion.align import VisibleRegion, deg2rad
 from refpts_env.fusion.config import PlausibilityConfig
 from refpts_env.fusion.neighbors import radius_pairs_xy
 from refpts_env.fusion.received import ReceivedRefPts
@@ -599,7 +598,7 @@ class MisbehaviourScreen:
         heading = cfg.max_heading_change_deg
         if type(heading) not in _FLOATS:
             return None
-        flat = [cfg.max_plausible_range_m, cfg.history_max_age_s, cfg.v_max, cfg.pos_tol_m, _deg2rad(heading)]
+        flat = [cfg.max_plausible_range_m, cfg.history_max_age_s, cfg.v_max, cfg.pos_tol_m, deg2rad(heading)]
         flat += (ego_pose.x, ego_pose.y)
         trusts = self._senders
         for sid, (t, p) in poses.items():
@@ -844,12 +843,6 @@ def _dense_evidence(t: int, m: int, view: EgoView, own_xy: np.ndarray) -> bool:
     clear-view test."""
     n_view, n_own = len(view._own_xy), len(own_xy)
     return n_view > 0 and t * n_view <= _DENSE_PAIRS and n_own > 0 and m * n_own <= _DENSE_PAIRS
-
-
-@functools.cache
-def _deg2rad(deg: float) -> float:
-    """``np.deg2rad(deg)`` as a float (a configuration constant: computed once per value)."""
-    return float(np.deg2rad(deg))
 
 
 def _group_sources(senders: Senders, src: np.ndarray) -> list[int] | None:
