@@ -245,3 +245,66 @@ def test_compiled_candidate_yaw_equals_numpy() -> None:
     # The bounds themselves: a squared norm of exactly lo is near (hypot decides), exactly hi is not above.
     one = (np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool), np.array([[0.5, 0.0]]), np.ones(1, bool))
     assert [int(kernels.candidate_yaw(*one, hi, 0.25)[0]) for hi in (0.3, 0.25, 0.2499)] == [2, 2, 1]
+
+
+@pytest.mark.skipif(prepare_kernels() is None, reason="numba not installed: only the numpy path runs")
+def test_own_rows_equal_the_steps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``RefPtsFusion._own_rows`` through ``own_rows`` (one call) equals the steps one by one without numba, bit
+    for bit, and raises the same error: invalid rows (NaN, score above 1, unknown class), huge values, ages of
+    -0.0 and zero, rows with and without velocities, empty sets, ``min_score`` and no delay compensation."""
+    kernels = prepare_kernels()
+    rng = np.random.default_rng(21)
+    seen = {"fast": 0, "invalid": 0, "lag": 0, "declined": 0}
+    calls = []
+    orig = kernels.own_rows
+
+    def spy(*args: object) -> tuple:
+        out = orig(*args)
+        calls.append(out)
+        return out
+
+    monkeypatch.setattr(kernels, "own_rows", spy)
+    for trial in range(300):
+        n = int(rng.integers(0, 12)) if trial % 15 else 0
+        o = _objects(rng, n)
+        kind = trial % 6
+        if kind == 1 and n:  # an invalid row
+            field = ["pos", "score", "cls"][trial % 3]
+            arr = getattr(o, field).copy()
+            arr.flat[0] = {"pos": np.nan, "score": 1.5, "cls": 99}[field]
+            o = o.updated(**{field: arr})
+        elif kind == 2 and n:  # huge values: the numpy path decides
+            pos = o.pos.copy()
+            pos[0, 0] = 1e300
+            o = o.updated(pos=pos)
+        elif kind == 3:
+            o = o.updated(age=rng.choice([0.0, -0.0, 0.1], n))
+        elif kind == 4:
+            o = o.updated(age=np.zeros(n))
+        cfg = FusionConfig(min_score=0.3 if trial % 7 == 6 else 0.0, compensate_delay=trial % 11 != 10)
+        has_vel = [True, False, np.bool_(True), np.ones(n, bool)][trial % 4]
+        outs = []
+        for compiled in (True, False):
+            k = kernels if compiled else None
+            monkeypatch.setattr(refpts, "prepare_kernels", lambda k=k: k)
+            monkeypatch.setattr(prepare, "prepare_kernels", lambda k=k: k)
+            n_calls = len(calls)
+            try:
+                own, own_vel = refpts.RefPtsFusion(cfg, 0)._own_rows(o, has_vel)
+                outs.append(("ok", own, own_vel))
+            except ValueError as e:
+                outs.append(("error", str(e)))
+            if compiled:
+                used = len(calls) > n_calls
+                seen["fast"] += used and calls[-1][0] == 0 and calls[-1][2] != 2
+                seen["invalid"] += used and calls[-1][0] == 1
+                seen["lag"] += used and calls[-1][0] == 0 and calls[-1][2] == 1
+                seen["declined"] += not used
+        a, b = outs
+        assert a[0] == b[0]
+        if a[0] == "error":
+            assert a[1] == b[1]
+        else:
+            _same(a[1], b[1])
+            assert a[2].dtype == b[2].dtype and a[2].tobytes() == b[2].tobytes()
+    assert min(seen.values()) > 10, seen

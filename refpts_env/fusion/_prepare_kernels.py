@@ -8,9 +8,9 @@ check (b) (:meth:`~refpts_env.fusion.plausibility.SenderHistory.check`; the rest
 :mod:`~refpts_env.fusion._association_kernels`, with the matching it calls); :func:`align` the ego-frame
 transform (:func:`~refpts_env.fusion.align.align_points`) and the self filter. The trigonometry comes in
 computed by numpy. :func:`own_lag` brings the ego's own detections to the present
-(:func:`~refpts_env.fusion.refpts.own_to_present`). Where the numpy path would call ``hypot`` (a norm
-within a relative 1e-9 of its limit) or ``np.mod`` (a heading sum outside the range of ``wrap_angle``'s
-direct formula) the kernels say so and the caller runs the numpy path instead.
+(:func:`~refpts_env.fusion.refpts.own_to_present`); :func:`own_rows` checks them and does that in one call.
+Where the numpy path would call ``hypot`` (a norm within a relative 1e-9 of its limit) or ``np.mod`` (a heading
+sum outside the range of ``wrap_angle``'s direct formula) the kernels say so and the caller runs the numpy path instead.
 ``tests/test_speed_equivalence.py`` compares both paths bit for bit.
 """
 
@@ -368,6 +368,28 @@ def own_lag(
         out_pos[i, 2] = pos[i, 2]
         out_age[i] = a - lag
     return 1, out_pos, out_age
+
+
+@njit(cache=True, error_model="numpy")
+def own_rows(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    score: np.ndarray,
+    cls: np.ndarray,
+    age: np.ndarray,
+    has_vel: np.ndarray,
+    n_classes: int,
+) -> tuple:  # pragma: no cover - compiled
+    """:func:`valid_rows` of the ego's detections, then where it answers 0 (every row valid) :func:`own_lag`, in
+    one call: ``(status, ok, lag, pos, age)``; ``status`` and ``ok`` are :func:`valid_rows`' answer, ``lag``,
+    ``pos`` and ``age`` :func:`own_lag`'s (``lag`` 2 and the inputs where ``status`` is not 0)."""
+    status, ok = valid_rows(pos, vel, size, yaw, score, cls, n_classes)
+    if status != 0:
+        return status, ok, 2, pos, age
+    lag, out_pos, out_age = own_lag(pos, vel, age, has_vel)
+    return status, ok, lag, out_pos, out_age
 
 
 @njit(cache=True, error_model="numpy")

@@ -43,7 +43,7 @@ from types import ModuleType
 import numpy as np
 
 from refpts_env.fusion._arrays import all_set, any_set, filled
-from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, N_CLASSES, VisibleRegion
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign, dense_rest
 from refpts_env.fusion.candidates import (
     _MOVING_BOUNDS,
@@ -237,6 +237,30 @@ def _near_matched(
         return None
     # (no pair in the radius: the empty gate's assign, as _associate's numpy gate gives it)
     return _settled(kernels, p if q else 0, k, buf, n_rows, n_own, n_g, cfg)
+
+
+def _own_compiled(own: ObjectSet, has_vel: bool, cfg: FusionConfig) -> tuple[ObjectSet, np.ndarray] | None:
+    """``RefPtsFusion._own_rows`` in one compiled call (``own_rows``: :func:`valid_rows`' test and
+    :func:`own_to_present`'s lag) where every row has velocities or none has, ``min_score`` is off and the delay
+    is compensated; None where the steps go one by one (invalid or huge rows, a -0.0 age, no numba, an empty
+    set or other dtypes: nothing has changed then)."""
+    kernels = prepare_kernels()
+    n = own.pos.shape[0]
+    if (
+        kernels is None
+        or n == 0
+        or cfg.min_score > 0.0
+        or not cfg.compensate_delay
+        or not own.pos.dtype == own.vel.dtype == own.age.dtype == _F64
+    ):
+        return None
+    own_vel = filled(n, has_vel, bool)
+    status, _, lag, pos, age = kernels.own_rows(
+        own.pos, own.vel, own.size, own.yaw, own.score, own.cls, own.age, own_vel, N_CLASSES
+    )
+    if status != 0 or lag == 2:
+        return None
+    return (own if lag == 0 else own.updated(pos=pos, age=age)), own_vel
 
 
 def own_to_present(own: ObjectSet, has_vel: np.ndarray) -> ObjectSet:
@@ -579,23 +603,8 @@ class RefPtsFusion:
         """
         if not isinstance(own, ObjectSet):
             raise TypeError(f"own must be an ObjectSet, got {type(own).__name__}")
+        own, own_vel = self._own_rows(own, self.cfg.ego_velocity if own_has_vel is None else own_has_vel)
         n_own = len(own)
-        ok_own = valid_rows(own)
-        if ok_own is not None and not ok_own.all():
-            n_bad = n_own - int(np.count_nonzero(ok_own))
-            raise ValueError(f"own detections have {n_bad} invalid rows (non-finite, score or class)")
-        if own_has_vel is None:
-            own_has_vel = self.cfg.ego_velocity
-        if isinstance(own_has_vel, (bool, np.bool_)):
-            own_vel = filled(n_own, bool(own_has_vel), bool)
-        else:
-            own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
-        if self.cfg.min_score > 0.0 and n_own:  # rows below it are no detections (a query pool's background)
-            det = np.flatnonzero(own.score >= self.cfg.min_score)
-            if det.size < n_own:
-                own, own_vel, n_own = own.take(det), own_vel[det], int(det.size)
-        if self.cfg.compensate_delay:
-            own = own_to_present(own, own_vel)
         stats = FusionStats(n_own=n_own)
         self._track_ego(ego_pose, float(now))
         senders = prepare_senders(
@@ -620,6 +629,31 @@ class RefPtsFusion:
         return res if self.cfg.min_score <= 0.0 else _above(res, self.cfg.min_score)
 
     # ------------------------------------------------------------- internals
+    def _own_rows(self, own: ObjectSet, own_has_vel: bool | np.ndarray) -> tuple[ObjectSet, np.ndarray]:
+        """The ego's detections checked (ValueError: invalid rows), above ``min_score``, and brought to the present
+        where the delay is compensated, with their velocity flags: :meth:`fuse`'s first steps (one compiled call,
+        :func:`_own_compiled`, where it applies)."""
+        if isinstance(own_has_vel, (bool, np.bool_)):
+            done = _own_compiled(own, bool(own_has_vel), self.cfg)
+            if done is not None:
+                return done
+        n_own = len(own)
+        ok_own = valid_rows(own)
+        if ok_own is not None and not ok_own.all():
+            n_bad = n_own - int(np.count_nonzero(ok_own))
+            raise ValueError(f"own detections have {n_bad} invalid rows (non-finite, score or class)")
+        if isinstance(own_has_vel, (bool, np.bool_)):
+            own_vel = filled(n_own, bool(own_has_vel), bool)
+        else:
+            own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
+        if self.cfg.min_score > 0.0 and n_own:  # rows below it are no detections (a query pool's background)
+            det = np.flatnonzero(own.score >= self.cfg.min_score)
+            if det.size < n_own:
+                own, own_vel, n_own = own.take(det), own_vel[det], int(det.size)
+        if self.cfg.compensate_delay:
+            own = own_to_present(own, own_vel)
+        return own, own_vel
+
     def _refpts(
         self,
         own: ObjectSet,
