@@ -42,7 +42,8 @@ from types import ModuleType
 
 import numpy as np
 
-from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, VisibleRegion
+from refpts_env.fusion._arrays import all_set, any_set, filled
+from refpts_env.fusion.align import CLASS_DEFAULT_SIZE, N_CLASSES, VisibleRegion
 from refpts_env.fusion.association import FEW_LIMITS, _hungarian, assign, dense_rest
 from refpts_env.fusion.candidates import (
     _MOVING_BOUNDS,
@@ -61,7 +62,7 @@ from refpts_env.fusion.plausibility import MotionCheckCache, SenderHistory
 from refpts_env.fusion.prepare import Senders, prepare_senders, valid_rows
 from refpts_env.fusion.query import fuse_queries, present_queries
 from refpts_env.fusion.received import ReceivedRefPts
-from refpts_env.fusion.result import FusionResult, FusionStats
+from refpts_env.fusion.result import FusionResult, FusionStats, fusion_result
 from refpts_env.fusion.trust import EgoView, MisbehaviourScreen, take_senders
 from refpts_env.kernels import association_kernels, candidate_kernels, f64, prepare_kernels
 from refpts_env.types import ObjectSet, Pose
@@ -91,7 +92,7 @@ def _gate_args(
         la0, la1 = f64(s_logsize[0]), f64(s_logsize[1])
         return (
             float(cfg.tau_d), True, la0, la1, o0, o1, float(cfg.size_weight),
-            _log_ratio(cfg.max_size_ratio), s_size, bool(s_size.all()),
+            _log_ratio(cfg.max_size_ratio), s_size, all_set(s_size),
         )  # fmt: skip
     no = _NO_F64
     return float(cfg.tau_d), False, no, no, no, no, float(cfg.size_weight), _log_ratio(cfg.max_size_ratio), s_size, True
@@ -238,6 +239,30 @@ def _near_matched(
     return _settled(kernels, p if q else 0, k, buf, n_rows, n_own, n_g, cfg)
 
 
+def _own_compiled(own: ObjectSet, has_vel: bool, cfg: FusionConfig) -> tuple[ObjectSet, np.ndarray] | None:
+    """``RefPtsFusion._own_rows`` in one compiled call (``own_rows``: :func:`valid_rows`' test and
+    :func:`own_to_present`'s lag) where every row has velocities or none has, ``min_score`` is off and the delay
+    is compensated; None where the steps go one by one (invalid or huge rows, a -0.0 age, no numba, an empty
+    set or other dtypes: nothing has changed then)."""
+    kernels = prepare_kernels()
+    n = own.pos.shape[0]
+    if (
+        kernels is None
+        or n == 0
+        or cfg.min_score > 0.0
+        or not cfg.compensate_delay
+        or not own.pos.dtype == own.vel.dtype == own.age.dtype == _F64
+    ):
+        return None
+    own_vel = filled(n, has_vel, bool)
+    status, _, lag, pos, age = kernels.own_rows(
+        own.pos, own.vel, own.size, own.yaw, own.score, own.cls, own.age, own_vel, N_CLASSES
+    )
+    if status != 0 or lag == 2:
+        return None
+    return (own if lag == 0 else own.updated(pos=pos, age=age)), own_vel
+
+
 def own_to_present(own: ObjectSet, has_vel: np.ndarray) -> ObjectSet:
     """The ego's detections with those that have a velocity (``has_vel``, (N,) bool) brought to the present:
     they lag by the sensor latency (``age``), so ``pos`` moves by ``vel * age`` and the age drops to zero.
@@ -296,7 +321,7 @@ def _appended(
             "age": age,
         }
     )
-    return FusionResult(objects, hv, hs, v2v, sup, st)
+    return fusion_result(objects, hv, hs, v2v, sup, st)
 
 
 def _result_buffers(e: ObjectSet, n: int) -> tuple[np.ndarray, ...]:
@@ -340,9 +365,9 @@ def _written(out: tuple[np.ndarray, ...], n_rows: int, st: FusionStats, counts: 
     candidates' counts ``(n_kept, n_outside, kept_support)``."""
     n_kept, n_out, kept_sup = counts
     st.n_rejected_outside, st.n_added, st.n_merged = n_out, n_kept, kept_sup - n_kept
-    if n_rows < out[0].shape[0]:
-        out = tuple(a[:n_rows] for a in out)
-    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = out
+    pos, vel, size, yaw, score, cls, gt_id, source, age, hv, hs, v2v, sup = (
+        out if n_rows == out[0].shape[0] else [a[:n_rows] for a in out]
+    )
     objects = ObjectSet.from_canonical(
         {
             "pos": pos,
@@ -357,7 +382,7 @@ def _written(out: tuple[np.ndarray, ...], n_rows: int, st: FusionStats, counts: 
             "age": age,
         }
     )
-    return FusionResult(objects, hv, hs, v2v, sup, st)
+    return fusion_result(objects, hv, hs, v2v, sup, st)
 
 
 def _candidates_compiled(
@@ -456,6 +481,20 @@ def _one_sender_compiled(
     if state:
         return None
     return _written(out, n_own + counts[0], st, tuple(counts))
+
+
+def _sender_queries(senders: Senders, q_width: int | None, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The senders' ``m`` rows of queries of the ego's width ``q_width`` (zero rows where a sender sent none or
+    of another width; no columns without ego queries) and which rows carry one."""
+    s_query = np.zeros((m, q_width or 0), np.float32)
+    if q_width is None:
+        return s_query, np.zeros(m, bool)
+    off = 0
+    for q, k in zip(senders.queries, senders.sizes, strict=True):
+        if q is not None and q.shape[1] == q_width:
+            s_query[off : off + k] = q
+        off += k
+    return s_query, (present_queries(s_query, m) if q_width else np.zeros(m, bool))
 
 
 def _above(res: FusionResult, min_score: float) -> FusionResult:
@@ -564,23 +603,8 @@ class RefPtsFusion:
         """
         if not isinstance(own, ObjectSet):
             raise TypeError(f"own must be an ObjectSet, got {type(own).__name__}")
+        own, own_vel = self._own_rows(own, self.cfg.ego_velocity if own_has_vel is None else own_has_vel)
         n_own = len(own)
-        ok_own = valid_rows(own)
-        if ok_own is not None and not ok_own.all():
-            n_bad = n_own - int(np.count_nonzero(ok_own))
-            raise ValueError(f"own detections have {n_bad} invalid rows (non-finite, score or class)")
-        if own_has_vel is None:
-            own_has_vel = self.cfg.ego_velocity
-        if isinstance(own_has_vel, (bool, np.bool_)):
-            own_vel = np.full(n_own, bool(own_has_vel))
-        else:
-            own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
-        if self.cfg.min_score > 0.0 and n_own:  # rows below it are no detections (a query pool's background)
-            det = np.flatnonzero(own.score >= self.cfg.min_score)
-            if det.size < n_own:
-                own, own_vel, n_own = own.take(det), own_vel[det], int(det.size)
-        if self.cfg.compensate_delay:
-            own = own_to_present(own, own_vel)
         stats = FusionStats(n_own=n_own)
         self._track_ego(ego_pose, float(now))
         senders = prepare_senders(
@@ -592,11 +616,11 @@ class RefPtsFusion:
                 clear_view = EgoView(visible, own, ego_pose, (), pc)
             if pc.check_trust or pc.check_sender:
                 senders = self._screened(senders, received, own, ego_pose, clear_view, stats, float(now))
-        own = own.updated(source=np.full(n_own, self.ego_index, np.int16))
+        own = own.updated(source=filled(n_own, self.ego_index, np.int16))
         algorithm = self.cfg.spec.algorithm  # what the method runs (the fusion-method table)
         if algorithm == "none" or senders is None:
-            res = FusionResult(
-                own, own_vel, np.ones(n_own, bool), np.zeros(n_own, bool), np.ones(n_own, np.int64), stats
+            res = fusion_result(
+                own, own_vel, filled(n_own, True, bool), np.zeros(n_own, bool), filled(n_own, 1, np.int64), stats
             )
         elif algorithm == "late":
             res = late_fusion(own, own_vel, senders, self.cfg, self.ego_index, stats)
@@ -605,6 +629,31 @@ class RefPtsFusion:
         return res if self.cfg.min_score <= 0.0 else _above(res, self.cfg.min_score)
 
     # ------------------------------------------------------------- internals
+    def _own_rows(self, own: ObjectSet, own_has_vel: bool | np.ndarray) -> tuple[ObjectSet, np.ndarray]:
+        """The ego's detections checked (ValueError: invalid rows), above ``min_score``, and brought to the present
+        where the delay is compensated, with their velocity flags: :meth:`fuse`'s first steps (one compiled call,
+        :func:`_own_compiled`, where it applies)."""
+        if isinstance(own_has_vel, (bool, np.bool_)):
+            done = _own_compiled(own, bool(own_has_vel), self.cfg)
+            if done is not None:
+                return done
+        n_own = len(own)
+        ok_own = valid_rows(own)
+        if ok_own is not None and not ok_own.all():
+            n_bad = n_own - int(np.count_nonzero(ok_own))
+            raise ValueError(f"own detections have {n_bad} invalid rows (non-finite, score or class)")
+        if isinstance(own_has_vel, (bool, np.bool_)):
+            own_vel = filled(n_own, bool(own_has_vel), bool)
+        else:
+            own_vel = np.broadcast_to(np.asarray(own_has_vel, dtype=bool), (n_own,)).copy()
+        if self.cfg.min_score > 0.0 and n_own:  # rows below it are no detections (a query pool's background)
+            det = np.flatnonzero(own.score >= self.cfg.min_score)
+            if det.size < n_own:
+                own, own_vel, n_own = own.take(det), own_vel[det], int(det.size)
+        if self.cfg.compensate_delay:
+            own = own_to_present(own, own_vel)
+        return own, own_vel
+
     def _refpts(
         self,
         own: ObjectSet,
@@ -623,17 +672,12 @@ class RefPtsFusion:
         s_vel = senders.has_vel[gidx]
         s_size = senders.has_size[gidx]
         q_width = None if own.query is None else own.query.shape[1]
-        s_query = np.zeros((m, q_width or 0), np.float32)
-        if q_width is not None:  # senders' queries of the ego's width, row by row (else zero)
-            off = 0
-            for q, k in zip(senders.queries, senders.sizes, strict=True):
-                if q is not None and q.shape[1] == q_width:
-                    s_query[off : off + k] = q
-                off += k
-        s_hasq = present_queries(s_query, m) if q_width else np.zeros(m, bool)
-        if self.scorer is not None and self.cfg.use_queries and s_hasq.any():
-            snd = self._rescored(snd, s_query, s_hasq)
-        s_logsize = log_size(snd.size) if s_size.any() else None
+        s_query, s_hasq = None, None  # (without ego queries: built only where a later step reads them)
+        if q_width is not None:
+            s_query, s_hasq = _sender_queries(senders, q_width, m)
+            if self.scorer is not None and self.cfg.use_queries and s_hasq.any():
+                snd = self._rescored(snd, s_query, s_hasq)
+        s_logsize = log_size(snd.size) if any_set(s_size) else None
 
         # --- 3. association to ego points.
         n_g = len(senders.sizes)
@@ -643,6 +687,8 @@ class RefPtsFusion:
             done = _one_sender_compiled(self.cfg, own, own_vel, snd, mi, me, s_vel, s_size, claims, region, st)
             if done is not None:
                 return done
+        if s_query is None or s_hasq is None:
+            s_query, s_hasq = _sender_queries(senders, q_width, m)
         merged = self._merged_compiled(own, own_vel, snd, mi, me, s_vel, s_hasq, claims)
         if merged is None:
             matched_ego = np.full(m, -1, np.int64)
@@ -656,7 +702,7 @@ class RefPtsFusion:
 
         # --- 4. cluster leftovers across senders.
         if left.size == 0:
-            return FusionResult(ego_part, has_vel, np.ones(n_own, bool), np.zeros(n_own, bool), support, st)
+            return fusion_result(ego_part, has_vel, filled(n_own, True, bool), np.zeros(n_own, bool), support, st)
         labels, n_c = cluster_leftovers(snd, left, gidx, s_size, s_logsize, self.cfg)
         done = _candidates_compiled(
             self.cfg, ego_part, has_vel, support, snd, left, labels, n_c, s_vel, s_size, region, st
@@ -823,8 +869,8 @@ class RefPtsFusion:
         act on a matched pair.
         """
         ms = self.cfg.min_score
-        claim = senders.obj.score >= ms
-        if ms <= 0.0 or claim.all():
+        claim = None if ms <= 0.0 else senders.obj.score >= ms  # (None: every point claims)
+        if claim is None or all_set(claim):
             return self._screen.screen(senders, received, own, ego_pose, view, st, now)
         rows = np.arange(len(claim))
         keep = ~claim
