@@ -39,6 +39,7 @@ import numpy as np
 
 from refpts_env.comm.message import LEVELS, Fields
 from refpts_env.config import ConfigError, check_choice, check_range
+from refpts_env.frozen import frozen_record
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:
@@ -149,6 +150,12 @@ class Selection:
         )
 
 
+def _no_rows(dets: ObjectSet) -> ObjectSet:
+    """``dets.take(<no rows>)``: every attribute's first zero rows (the same dtypes and shapes), sliced rather
+    than gathered (nothing to copy; built once per sender and frame when no queries are shared)."""
+    return ObjectSet.from_canonical({name: None if v is None else v[:0] for name, v in vars(dets).items()})
+
+
 class SharingPolicy:
     """Chooses a sender's fields and objects each frame.
 
@@ -246,10 +253,12 @@ class SharingPolicy:
         main = rows[~np.isin(rows, q_rows)] if q_rows.size else rows
         # rows and q_rows are integer index arrays: take() copies the rows select() would (no checks needed).
         objects = dets.take(main)
-        return Selection(
+        # (Selection(...) of every field, in their order: a frozen dataclass without __post_init__)
+        return frozen_record(
+            Selection,
             fields=fields,
             objects=objects if objects.query is None else objects.updated(query=None),
-            query_objects=dets.take(q_rows),
+            query_objects=dets.take(q_rows) if q_rows.size else _no_rows(dets),
             level=level,
         )
 

@@ -220,12 +220,13 @@ class DetectionMetrics(EgoRecorder):
         for i in self.egos:
             if not _evaluated(record, i):
                 continue
-            _, keep = _eval_boxes(record, i, rng)
+            gt, _ = _eval_boxes(record, i, rng)
             a = record.agents[i]
             fused = a.fused.objects
             near = np.hypot(fused.pos[:, 0], fused.pos[:, 1]) <= rng
             fxy = local_to_world_xy(fused.pos[near, :2], a.believed_pose) if near.any() else np.zeros((0, 2))
-            self._rec[i].add(fxy, fused.score[near], record.world.pos[keep, :2])
+            # gt.xyz holds world.pos[keep] (as float64, as the counter reads it): no second boolean gather.
+            self._rec[i].add(fxy, fused.score[near], gt.xyz[:, :2])
 
     def summary(self) -> Summary:
         if not self._full:
