@@ -234,13 +234,13 @@ class SharingPolicy:
         cfg = self.cfg
         # Most confident first; stable so equal scores keep detector order (deterministic).
         ranked = np.argsort(-dets.score, kind="stable")
-        order = ranked[dets.score[ranked] >= cfg.min_score]
         qdim = 0 if dets.query is None else int(dets.query.shape[1])
         if cfg.kind == "adaptive":
-            level, rows, k = self._adaptive(dets, order, budget, qdim)
+            level, rows, k = self._adaptive(dets, ranked[dets.score[ranked] >= cfg.min_score], budget, qdim)
         else:
             level = cfg.level
-            rows = order[self.codec.encodable(dets, LEVELS[level])[order]]
+            # The confident rows in rank order, then the encodable ones: one mask over the rows, gathered once.
+            rows = ranked[((dets.score >= cfg.min_score) & self.codec.encodable(dets, LEVELS[level]))[ranked]]
             if cfg.kind == "top_n":
                 rows = rows[: cfg.max_objects]
             k = cfg.top_k_queries if qdim else 0

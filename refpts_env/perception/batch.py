@@ -287,16 +287,19 @@ class DetectorBatch:
     def _agents_ok(self, world: WorldState, agents: list[int]) -> bool:
         """Whether every agent passes ``_agent_row``'s checks and has a detector (checked at once; where some
         agent fails, the caller's loop raises the first agent's error, as ``detect`` would)."""
-        n = min(world.agent_rows.shape[0], len(self.detectors))
+        agent_rows = world.agent_rows
+        n = min(agent_rows.shape[0], len(self.detectors))
         if not all(type(a) is int and 0 <= a < n for a in agents):
             return False
         if not agents:
             return True
-        r = world.agent_rows[agents]
-        if not r.min() >= 0:
+        # The few rows and values as Python numbers (math.isfinite of a float64 item is np.isfinite of it).
+        listed = agent_rows.tolist()
+        r = [listed[a] for a in agents]
+        if not min(r) >= 0:
             return False
-        every = np.logical_and.reduce  # (ndarray.all's Python wrapper costs more than the test here)
-        return bool(every(np.isfinite(world.pos[r]), axis=None) and every(np.isfinite(world.yaw[r])))
+        finite = math.isfinite
+        return all(map(finite, world.pos[r].ravel().tolist())) and all(map(finite, world.yaw[r].ravel().tolist()))
 
     # ------------------------------------------------------------------ the batched detect
 
