@@ -84,8 +84,11 @@ def match_frame(
         match distance (NaN when unmatched).
     """
     n_p, n_g = pred_xy.shape[0], gt_xy.shape[0]
-    gt_of_pred = np.full(n_p, -1, np.int64)
-    dist = np.full(n_p, np.nan)
+    # np.full without its Python wrapper (the same arrays).
+    gt_of_pred = np.empty(n_p, np.int64)
+    gt_of_pred.fill(-1)
+    dist = np.empty(n_p)
+    dist.fill(np.nan)
     if n_p == 0 or n_g == 0:
         return gt_of_pred, dist
     diff = pred_xy[:, None, :] - gt_xy[None, :, :]
@@ -98,7 +101,8 @@ def match_frame(
         gt_of_pred[rows[keep]] = cols[keep]
     else:
         # Descending score, ties broken by later index first (sorted((v, i))[::-1] in the devkit).
-        order = np.lexsort((np.arange(n_p), pred_score))[::-1]
+        # (A stable ascending argsort orders equal scores by index, as the lexsort on (index, score) does.)
+        order = np.argsort(pred_score, kind="stable")[::-1]
         kernels = metrics_kernels()
         if kernels is not None and d.dtype == np.float64:
             # The loop below, compiled; it also copies the matched distances into dist.
