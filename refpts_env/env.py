@@ -232,22 +232,25 @@ class RefPtsParallelEnv(ParallelEnv):
         n = len(self.possible_agents)
         accel = np.zeros(n)
         lane = np.zeros(n, np.int8)
+        index, discrete = self._index, self._discrete
+        alive = self._alive.tolist()  # (Python bools: no numpy scalar per agent and test)
         for name, act in actions.items():
-            if name not in self._index:
+            i = index.get(name)
+            if i is None:
                 raise KeyError(f"action for unknown agent {name!r}; agents: {self.possible_agents}")
-            i = self._index[name]
-            if not self._alive[i]:
+            if not alive[i]:
                 continue  # PettingZoo allows actions for agents that just finished; ignore them
-            if (type(act) is int or isinstance(act, np.integer)) and 0 <= act < len(self._discrete):
-                accel[i], lane[i] = self._discrete[act]  # = c.decode(act, name), looked up
+            if (type(act) is int or isinstance(act, np.integer)) and 0 <= act < len(discrete):
+                accel[i], lane[i] = discrete[act]  # = c.decode(act, name), looked up
             else:
                 accel[i], lane[i] = c.decode(act, name)
         t = self.record.time
         decisions: list[Decision | None] = [None] * n
         plans, accels, lanes = self._plans, accel.tolist(), lane.tolist()  # (the values float() and int() give)
-        for i in np.flatnonzero(self._alive).tolist():
-            plan, ref = plans.get(i, (None, None))
-            decisions[i] = Decision.new(t, accels[i], lanes[i], plan, ref)
+        for i in range(n):
+            if alive[i]:
+                plan, ref = plans.get(i, (None, None))
+                decisions[i] = Decision.new(t, accels[i], lanes[i], plan, ref)
         self._plans = {}
         return AgentControl(accel, lane), decisions
 
