@@ -277,14 +277,14 @@ class FramePipeline:
             msgs = []
             seq = int(self.seq[i])
             for fields, objs in self.policies[i].select(dets[i], budget):
-                msg = RefPtsMessage(
-                    i, seq & 0xFFFFFFFF, max(0.0, t - float(objs.age.max(initial=0.0))), believed[i], fields, objs
-                )
+                # (ndarray.max is this reduction behind a Python wrapper: the same value, NaN included)
+                age = float(_max_reduce(objs.age, initial=0.0))
+                msg = RefPtsMessage(i, seq & 0xFFFFFFFF, max(0.0, t - age), believed[i], fields, objs)
                 seq += 1
                 self.seq[i] = seq
                 packets = self.codec.encode(msg, self.credentials[i].signer, now=t)
                 ch.send(t, i, packets, measured_at=msg.timestamp)
-                offered[i] += sum(len(p) for p in packets)
+                offered[i] += sum(map(len, packets))
                 self._frame_ts[i].add(msg.timestamp)
                 msgs.append(msg)
             sent.append(tuple(msgs))
@@ -455,6 +455,10 @@ class FramePipeline:
         if due > 0:
             c["payload_delivered_frac"] = int(in_time[i]) / due
         return c
+
+
+#: ``ndarray.max``'s reduction, without its Python-level wrapper (a ufunc method: no state).
+_max_reduce = np.maximum.reduce
 
 
 def _received(msg: RefPtsMessage) -> ReceivedRefPts:

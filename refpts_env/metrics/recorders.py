@@ -150,7 +150,7 @@ def _compute_eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tup
     off = pos[:, :2] - np.array([float(pos[row, 0]), float(pos[row, 1])])  # the ego's true position
     keep = np.hypot(off[:, 0], off[:, 1]) <= eval_range_m
     keep[row] = False
-    idx = np.flatnonzero(keep)
+    idx = keep.nonzero()[0]  # (np.flatnonzero of the 1-D mask, without its ravel and wrapper)
     gt = FrameBoxes.trusted(
         ids=world.ids.take(idx),
         cls_codes=world.cls.take(idx),

@@ -257,6 +257,8 @@ class FrameBoxes:
         obj = object.__new__(cls)
         f64 = np.float64
         xyz = np.asarray(xyz, f64)
+        num_pts = np.empty(xyz.shape[0], np.int64)  # np.ones without its Python wrapper
+        num_pts.fill(1)
         # The instance dict in one store (not object.__setattr__ per field: built twice per ego and frame).
         obj.__dict__.update(
             ids=np.asarray(ids, np.int64),
@@ -264,7 +266,7 @@ class FrameBoxes:
             xyz=xyz,
             score=np.asarray(score, f64),
             ego_offset=np.asarray(ego_offset, f64),
-            num_pts=np.ones(xyz.shape[0], np.int64),
+            num_pts=num_pts,
             size=np.asarray(size, f64),
             yaw=np.asarray(yaw, f64),
             vel=np.asarray(vel, f64),
