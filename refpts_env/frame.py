@@ -193,7 +193,12 @@ class FrameRecord:
 
     def columns(self) -> AgentColumns:
         """The world's per-agent state as Python lists (:class:`AgentColumns`), read once per record."""
-        return self.derived(AgentColumns, lambda: AgentColumns.of(self.world))
+        # (derived(AgentColumns, ...) inline: read some 25 times per frame, without a closure per read)
+        memo = self._derived
+        cols = memo.get(AgentColumns)
+        if cols is None:
+            cols = memo[AgentColumns] = AgentColumns.of(self.world)
+        return cols
 
 
 def _bools(a: np.ndarray) -> list[bool]:
