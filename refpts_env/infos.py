@@ -18,7 +18,12 @@ def fusion_counts(stats: FusionStats) -> dict[str, int]:
 
     ``as_dict`` asks ``dataclasses.fields`` on every call; this is called for every agent every frame.
     """
-    d = {name: getattr(stats, name) for name in _STATS_FIELDS}
+    state = stats.__dict__
+    if type(stats) is FusionStats and tuple(state) == _STATS_FIELDS:
+        # The instance holds exactly the counters, in order (a plain dataclass: what getattr reads): copy them.
+        d = state.copy()
+    else:
+        d = {name: getattr(stats, name) for name in _STATS_FIELDS}
     d["n_rejected_plausibility"] = stats.n_rejected_plausibility
     return d
 
