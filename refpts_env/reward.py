@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from refpts_env.config import check_range
 from refpts_env.frame import FrameRecord
+from refpts_env.frozen import frozen_record
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,10 @@ def outcome(prev: FrameRecord, cur: FrameRecord, i: int) -> Outcome:
     collided = col.collided[i] or not (present or done_route)
     offroad = present and not col.on_road[i]
     progress = float(col.odometer[i] - float(prev.columns().odometer[i])) if present else 0.0
-    return Outcome(present, collided, offroad, done_route, progress)
+    # (Outcome(...) of every field, in their order: a frozen dataclass without __post_init__, one per agent and step)
+    return frozen_record(
+        Outcome, present=present, collided=collided, offroad=offroad, route_done=done_route, progress_m=progress
+    )
 
 
 def reward(cfg: RewardConfig, frame_dt: float, prev: FrameRecord, cur: FrameRecord, i: int, out: Outcome) -> float:
