@@ -78,3 +78,14 @@ def test_select_with_queries_keeps_the_query_message(seed: int) -> None:
     q = rows[codec.encodable(d, LEVELS["pos_vel_size"] | Fields.QUERY)[rows]][:3]
     _assert_same_set(sel.query_objects, d.take(q))
     _assert_same_set(sel.objects, d.take(rows[~np.isin(rows, q)]).updated(query=None))
+
+
+def test_empty_query_sets_follow_the_query_width() -> None:
+    """The reused zero-row sets: one per query width, each equal to the zero-row take of its detections."""
+    rng = np.random.default_rng(7)
+    pol = SharingPolicy(PolicyConfig(kind="fixed", level="pos_vel", min_score=0.5), Codec(CodecConfig()))
+    for qdim in (None, 8, None, 4, 8):
+        d = _dets(rng, 12, qdim)
+        sel = pol.select(d)
+        _assert_same_set(sel.query_objects, d.take(np.zeros(0, np.intp)))
+        assert (sel.query_objects.query is None) == (qdim is None)

@@ -47,6 +47,8 @@ if TYPE_CHECKING:
     from refpts_env.comm.codec import Codec
 
 _LEVEL_ORDER = ("pos_vel_size", "pos_vel", "pos_size", "pos")
+_NO_ROWS = np.zeros(0, np.intp)
+_NO_ROWS.flags.writeable = False  # (a shared constant)
 
 
 @dataclass(frozen=True)
@@ -150,12 +152,6 @@ class Selection:
         )
 
 
-def _no_rows(dets: ObjectSet) -> ObjectSet:
-    """``dets.take(<no rows>)``: every attribute's first zero rows (the same dtypes and shapes), sliced rather
-    than gathered (nothing to copy; built once per sender and frame when no queries are shared)."""
-    return ObjectSet.from_canonical({name: None if v is None else v[:0] for name, v in vars(dets).items()})
-
-
 class SharingPolicy:
     """Chooses a sender's fields and objects each frame.
 
@@ -169,6 +165,8 @@ class SharingPolicy:
             raise ConfigError(f"cfg must be a PolicyConfig, got {type(cfg).__name__}")
         self.cfg = cfg
         self.codec = codec
+        # The empty query sets handed out, per query width (-1: none); see _no_rows.
+        self._empty: dict[int, ObjectSet] = {}
 
     # ------------------------------------------------------------------ budget
 
@@ -258,9 +256,21 @@ class SharingPolicy:
             Selection,
             fields=fields,
             objects=objects if objects.query is None else objects.updated(query=None),
-            query_objects=dets.take(q_rows) if q_rows.size else _no_rows(dets),
+            query_objects=dets.take(q_rows) if q_rows.size else self._no_rows(dets),
             level=level,
         )
+
+    def _no_rows(self, dets: ObjectSet) -> ObjectSet:
+        """``dets.take(<no rows>)``, built once per query width and reused (the usual frame shares no queries).
+
+        An ObjectSet's dtypes and trailing shapes are canonical (its constructor makes them so), so a zero-row
+        set depends on its query width only; with no rows there is nothing a holder could write.
+        """
+        key = -1 if dets.query is None else int(dets.query.shape[1])
+        empty = self._empty.get(key)
+        if empty is None:
+            empty = self._empty[key] = dets.take(_NO_ROWS)
+        return empty
 
     def _query_rows(self, dets: ObjectSet, rows: np.ndarray, fields: Fields, k: int) -> np.ndarray:
         """The first ``k`` of ``rows`` whose queries are encodable (rows are most confident first)."""

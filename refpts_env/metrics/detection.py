@@ -54,11 +54,15 @@ class DetectionMatchConfig:
         check_range("DetectionMatchConfig.min_precision", self.min_precision, 0.0, 1.0, hi_open=True)
 
 
+#: ``ndarray.all``'s reduction without its Python-level wrapper (True for no elements, as ``all``).
+_all_true = np.logical_and.reduce
+
+
 def _xy(name: str, a: object) -> np.ndarray:
     arr = np.asarray(a, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] not in (2, 3):
         raise DetectionMetricError(f"{name} must have shape (N, 2) or (N, 3), got {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not _all_true(np.isfinite(arr), axis=None):
         raise DetectionMetricError(f"{name} must be finite")
     return arr[:, :2]
 
@@ -166,7 +170,7 @@ class DetectionCounter:
         p = _xy("pred_xy", pred_xy)
         g = _xy("gt_xy", gt_xy)
         s = np.asarray(pred_score, dtype=np.float64).reshape(-1)
-        if s.shape[0] != p.shape[0] or not np.isfinite(s).all():
+        if s.shape[0] != p.shape[0] or not _all_true(np.isfinite(s), axis=None):
             raise DetectionMetricError(f"pred_score must be {p.shape[0]} finite values, got shape {s.shape}")
         if (pred_cls is None) != (gt_cls is None):
             raise DetectionMetricError("give both pred_cls and gt_cls, or neither")

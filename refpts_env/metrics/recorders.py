@@ -175,6 +175,7 @@ class TrackingMetrics(EgoRecorder):
     def reset(self, seed: int) -> None:
         super().reset(seed)
         self._rec = {i: TrackingRecorder() for i in self.egos}
+        self._scenes = {i: f"ep{self.seed}:{self.names[i]}" for i in self.egos}  # (formatted once per episode)
         # TID/LGD count frames times a period; ours is the frame period, not nuScenes' 0.5 s.
         self._eval = replace(self.cfg.metrics.tracking, period=self.cfg.frame_dt)
 
@@ -195,7 +196,7 @@ class TrackingMetrics(EgoRecorder):
                 yaw=o.yaw,
                 vel=o.vel,
             )
-            self._rec[i].add_frame(f"ep{self.seed}:{self.names[i]}", record.time, gt, pred)
+            self._rec[i].add_frame(self._scenes[i], record.time, gt, pred)
 
     def summary(self) -> Summary:
         out: Summary = {}
