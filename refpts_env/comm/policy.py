@@ -39,6 +39,7 @@ import numpy as np
 
 from refpts_env.comm.message import LEVELS, Fields
 from refpts_env.config import ConfigError, check_choice, check_range
+from refpts_env.frozen import frozen_record
 from refpts_env.types import ObjectSet
 
 if TYPE_CHECKING:
@@ -46,6 +47,8 @@ if TYPE_CHECKING:
     from refpts_env.comm.codec import Codec
 
 _LEVEL_ORDER = ("pos_vel_size", "pos_vel", "pos_size", "pos")
+_NO_ROWS = np.zeros(0, np.intp)
+_NO_ROWS.flags.writeable = False  # (a shared constant)
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,8 @@ class SharingPolicy:
             raise ConfigError(f"cfg must be a PolicyConfig, got {type(cfg).__name__}")
         self.cfg = cfg
         self.codec = codec
+        # The empty query sets handed out, per query width (-1: none); see _no_rows.
+        self._empty: dict[int, ObjectSet] = {}
 
     # ------------------------------------------------------------------ budget
 
@@ -227,13 +232,13 @@ class SharingPolicy:
         cfg = self.cfg
         # Most confident first; stable so equal scores keep detector order (deterministic).
         ranked = np.argsort(-dets.score, kind="stable")
-        order = ranked[dets.score[ranked] >= cfg.min_score]
         qdim = 0 if dets.query is None else int(dets.query.shape[1])
         if cfg.kind == "adaptive":
-            level, rows, k = self._adaptive(dets, order, budget, qdim)
+            level, rows, k = self._adaptive(dets, ranked[dets.score[ranked] >= cfg.min_score], budget, qdim)
         else:
             level = cfg.level
-            rows = order[self.codec.encodable(dets, LEVELS[level])[order]]
+            # The confident rows in rank order, then the encodable ones: one mask over the rows, gathered once.
+            rows = ranked[((dets.score >= cfg.min_score) & self.codec.encodable(dets, LEVELS[level]))[ranked]]
             if cfg.kind == "top_n":
                 rows = rows[: cfg.max_objects]
             k = cfg.top_k_queries if qdim else 0
@@ -246,12 +251,26 @@ class SharingPolicy:
         main = rows[~np.isin(rows, q_rows)] if q_rows.size else rows
         # rows and q_rows are integer index arrays: take() copies the rows select() would (no checks needed).
         objects = dets.take(main)
-        return Selection(
+        # (Selection(...) of every field, in their order: a frozen dataclass without __post_init__)
+        return frozen_record(
+            Selection,
             fields=fields,
             objects=objects if objects.query is None else objects.updated(query=None),
-            query_objects=dets.take(q_rows),
+            query_objects=dets.take(q_rows) if q_rows.size else self._no_rows(dets),
             level=level,
         )
+
+    def _no_rows(self, dets: ObjectSet) -> ObjectSet:
+        """``dets.take(<no rows>)``, built once per query width and reused (the usual frame shares no queries).
+
+        An ObjectSet's dtypes and trailing shapes are canonical (its constructor makes them so), so a zero-row
+        set depends on its query width only; with no rows there is nothing a holder could write.
+        """
+        key = -1 if dets.query is None else int(dets.query.shape[1])
+        empty = self._empty.get(key)
+        if empty is None:
+            empty = self._empty[key] = dets.take(_NO_ROWS)
+        return empty
 
     def _query_rows(self, dets: ObjectSet, rows: np.ndarray, fields: Fields, k: int) -> np.ndarray:
         """The first ``k`` of ``rows`` whose queries are encodable (rows are most confident first)."""

@@ -150,7 +150,7 @@ def _compute_eval_boxes(record: FrameRecord, i: int, eval_range_m: float) -> tup
     off = pos[:, :2] - np.array([float(pos[row, 0]), float(pos[row, 1])])  # the ego's true position
     keep = np.hypot(off[:, 0], off[:, 1]) <= eval_range_m
     keep[row] = False
-    idx = np.flatnonzero(keep)
+    idx = keep.nonzero()[0]  # (np.flatnonzero of the 1-D mask, without its ravel and wrapper)
     gt = FrameBoxes.trusted(
         ids=world.ids.take(idx),
         cls_codes=world.cls.take(idx),
@@ -175,6 +175,7 @@ class TrackingMetrics(EgoRecorder):
     def reset(self, seed: int) -> None:
         super().reset(seed)
         self._rec = {i: TrackingRecorder() for i in self.egos}
+        self._scenes = {i: f"ep{self.seed}:{self.names[i]}" for i in self.egos}  # (formatted once per episode)
         # TID/LGD count frames times a period; ours is the frame period, not nuScenes' 0.5 s.
         self._eval = replace(self.cfg.metrics.tracking, period=self.cfg.frame_dt)
 
@@ -195,7 +196,7 @@ class TrackingMetrics(EgoRecorder):
                 yaw=o.yaw,
                 vel=o.vel,
             )
-            self._rec[i].add_frame(f"ep{self.seed}:{self.names[i]}", record.time, gt, pred)
+            self._rec[i].add_frame(self._scenes[i], record.time, gt, pred)
 
     def summary(self) -> Summary:
         out: Summary = {}
@@ -220,12 +221,13 @@ class DetectionMetrics(EgoRecorder):
         for i in self.egos:
             if not _evaluated(record, i):
                 continue
-            _, keep = _eval_boxes(record, i, rng)
+            gt, _ = _eval_boxes(record, i, rng)
             a = record.agents[i]
             fused = a.fused.objects
             near = np.hypot(fused.pos[:, 0], fused.pos[:, 1]) <= rng
             fxy = local_to_world_xy(fused.pos[near, :2], a.believed_pose) if near.any() else np.zeros((0, 2))
-            self._rec[i].add(fxy, fused.score[near], record.world.pos[keep, :2])
+            # gt.xyz holds world.pos[keep] (as float64, as the counter reads it): no second boolean gather.
+            self._rec[i].add(fxy, fused.score[near], gt.xyz[:, :2])
 
     def summary(self) -> Summary:
         if not self._full:
