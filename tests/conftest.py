@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from refpts_env.env import RefPtsParallelEnv, parallel_env
+from refpts_env.types import ObjectSet
 
 #: (scenario, backend) pairs the env supports: every SUMO scenario, and the two highway-env can express.
 SCENARIO_BACKENDS: tuple[tuple[str, str], ...] = (
@@ -71,6 +72,17 @@ def assert_identical(a: Any, b: Any, path: str = "") -> None:
         assert same, f"{where}: {a!r} vs {b!r}"
     else:
         assert a == b, f"{where}: {a!r} vs {b!r}"
+
+
+#: The arrays of an :class:`~refpts_env.types.ObjectSet` (``query`` and ``age`` may be None).
+OBJECT_FIELDS: tuple[str, ...] = ("pos", "vel", "size", "yaw", "score", "cls", "query", "gt_id", "source", "age")
+
+
+def assert_same_objects(a: ObjectSet, b: ObjectSet) -> None:
+    """Assert two object sets are equal bit for bit, field by field (signed zeros and NaN payloads included;
+    a field None in one must be None in the other)."""
+    for f in OBJECT_FIELDS:
+        assert_identical(getattr(a, f), getattr(b, f), f)
 
 
 def keep_all(env: RefPtsParallelEnv) -> dict[str, object]:

@@ -15,6 +15,7 @@ import hashlib
 import numpy as np
 import pytest
 from channel_fingerprints import _world
+from random_channels import GRID_STEP, random_timing
 
 from refpts_env.comm import bursts
 from refpts_env.comm.background import BackgroundConfig
@@ -28,7 +29,6 @@ _A = 4
 
 def _config(rng: np.random.Generator, grid: bool) -> ChannelConfig:
     """A random radio channel (``grid``: capacity and times on a dyadic grid, so that ties are exact)."""
-    step = 1.0 / 64
     loaded = rng.random() < 0.5
     return ChannelConfig(
         penetration=float(rng.choice([0.3, 1.0])),
@@ -36,20 +36,14 @@ def _config(rng: np.random.Generator, grid: bool) -> ChannelConfig:
         background=BackgroundConfig(model="cam" if loaded else "none"),
         contention=ContentionConfig(model="sepulcre" if loaded else "none"),
         comm_range_m=float(rng.choice([150.0, 400.0, 2000.0])),
-        capacity_bps=2.0**23 if grid else float(rng.choice([1e6, 3e6, 6e6])),
-        medium=str(rng.choice(["shared", "per_sender"], p=[0.8, 0.2])),  # type: ignore[arg-type]
-        max_age_s=step * int(rng.integers(2, 20)) if grid else float(rng.uniform(0.03, 0.3)),
-        latency_s=float(rng.choice([0.0, step / 2])) if grid else float(rng.uniform(0.0, 0.02)),
-        jitter=str(rng.choice(["none", "uniform", "truncnormal"])),  # type: ignore[arg-type]
-        phy_preamble_s=float(rng.choice([0.0, 2.0**-14 if grid else 4e-5])),
-        queue_limit_s=float(rng.uniform(0.02, 0.4)),
+        **random_timing(rng, grid),
     )
 
 
 def _radio_traffic(seed: int, grid: bool) -> str:
     """Digest of a random radio channel fed random payloads (and some packets) at random times."""
     rng = np.random.default_rng(seed)
-    step = 1.0 / 64
+    step = GRID_STEP
     ch = Channel(_config(rng, grid), _A, np.random.default_rng(seed + 100))
     h = hashlib.sha256()
     t = 0.0

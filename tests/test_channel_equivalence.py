@@ -17,6 +17,7 @@ import pickle
 import numpy as np
 import pytest
 from channel_fingerprints import SCENARIOS, run_scenario
+from random_channels import GRID_STEP, random_timing
 from test_contention import highway_world
 from test_contention import loaded as loaded_channel
 
@@ -244,16 +245,8 @@ def _random_traffic(seed: int, grid: bool = False, packets: bool = True) -> str:
     ``packets``: whether packets are sent too (without, every queue holds pooled bursts only).
     """
     rng = np.random.default_rng(seed)
-    step = 1.0 / 64
-    cfg = ChannelConfig(
-        capacity_bps=2.0**23 if grid else float(rng.choice([1e6, 3e6, 6e6])),
-        medium=str(rng.choice(["shared", "per_sender"], p=[0.8, 0.2])),  # type: ignore[arg-type]
-        max_age_s=step * int(rng.integers(2, 20)) if grid else float(rng.uniform(0.03, 0.3)),
-        latency_s=float(rng.choice([0.0, step / 2])) if grid else float(rng.uniform(0.0, 0.02)),
-        jitter=str(rng.choice(["none", "uniform", "truncnormal"])),  # type: ignore[arg-type]
-        phy_preamble_s=float(rng.choice([0.0, 2.0**-14 if grid else 4e-5])),
-        queue_limit_s=float(rng.uniform(0.02, 0.4)),
-    )
+    step = GRID_STEP
+    cfg = ChannelConfig(**random_timing(rng, grid))
     n = int(rng.integers(2, 6))
     ch = Channel(cfg, n, np.random.default_rng(seed + 100))
     h = hashlib.sha256()

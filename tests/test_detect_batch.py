@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import assert_identical
+from conftest import OBJECT_FIELDS, assert_identical, assert_same_objects
 from test_perception import agent_states
 
 from refpts_env.geometry import wrap_angle
@@ -17,7 +17,6 @@ from refpts_env.perception.detector import View
 from refpts_env.perception.visibility import visible_fraction_grouped
 from refpts_env.types import ObjectClass, ObjectSet, WorldState
 
-_FIELDS = ("pos", "vel", "size", "yaw", "score", "cls", "query", "gt_id", "source", "age")
 _VIEW_FIELDS = ("rows", "dist", "vis", "range_factor", "p")
 
 
@@ -77,16 +76,6 @@ def _configs() -> list[DetectorConfig]:
     ]
 
 
-def _assert_same_set(a: ObjectSet, b: ObjectSet) -> None:
-    for f in _FIELDS:
-        x, y = getattr(a, f), getattr(b, f)
-        if x is None or y is None:
-            assert x is None and y is None, f
-            continue
-        assert x.dtype == y.dtype and x.shape == y.shape, f
-        assert x.tobytes() == y.tobytes(), f  # bit for bit (signed zeros and NaN payloads included)
-
-
 def _assert_same_view(a: View, b: View) -> None:
     assert a.agent == b.agent
     for f in _VIEW_FIELDS:
@@ -110,7 +99,7 @@ def _compare(cfgs: list[DetectorConfig], world: WorldState, seed: int, frames: i
             ref = [(dets[a].detect(w, a, seq_rng[a]), None) for a in agents]
         out, views = batch.detect_all(w, agents, bat_rng, want_view)
         for (o, v), o2, v2 in zip(ref, out, views, strict=True):
-            _assert_same_set(o, o2)
+            assert_same_objects(o, o2)
             n += len(o)
             if want_view:
                 _assert_same_view(v, v2)
@@ -151,12 +140,12 @@ def test_agents_subset_order_and_absent_rows() -> None:
     ref = [dets[a].detect(world, a, np.random.default_rng(a)) for a in agents]
     out, views = DetectorBatch(dets).detect_all(world, agents, [np.random.default_rng(a) for a in agents])
     for o, o2 in zip(ref, out, strict=True):
-        _assert_same_set(o, o2)
+        assert_same_objects(o, o2)
     assert views == [None, None]
     # The one-shot function is the same computation.
     out2, _ = detect_all(dets, world, agents, [np.random.default_rng(a) for a in agents])
     for o, o2 in zip(ref, out2, strict=True):
-        _assert_same_set(o, o2)
+        assert_same_objects(o, o2)
     # No agents: nothing to do.
     assert DetectorBatch(dets).detect_all(world, [], []) == ([], [])
 
@@ -173,7 +162,7 @@ def test_unbatched_detectors_and_shared_streams_run_their_own_detect() -> None:
     shared = np.random.default_rng(5)
     out, _ = DetectorBatch(dets).detect_all(world, [0, 1, 2], [shared] * 3)
     for o, o2 in zip(ref, out, strict=True):
-        _assert_same_set(o, o2)
+        assert_same_objects(o, o2)
 
 
 def test_detect_all_rejects_bad_input() -> None:
@@ -203,7 +192,7 @@ def test_detect_all_checks_every_agent_as_detect() -> None:
     ref, _ = batch.detect_all(world, [0, 1, 2], [np.random.default_rng(k) for k in range(3)])
     got, _ = batch.detect_all(world, [np.int64(0), 1, np.int32(2)], g)  # numpy integers take the per-agent checks
     for o, o2 in zip(ref, got, strict=True):
-        _assert_same_set(o, o2)
+        assert_same_objects(o, o2)
     pos = world.pos.copy()
     pos[world.agent_rows[1], 0] = np.nan
     with pytest.raises(ValueError, match="agent 1 has a non-finite pose"):
@@ -263,7 +252,7 @@ def test_batched_sets_are_canonical() -> None:
     for o in out:
         assert_identical(vars(o), vars(ObjectSet(**{k: getattr(o, k) for k in vars(o)})))
         # Each agent's arrays are contiguous, non-overlapping slices of the frame's arrays.
-        assert all(getattr(o, f).flags.c_contiguous for f in _FIELDS if getattr(o, f) is not None)
+        assert all(getattr(o, f).flags.c_contiguous for f in OBJECT_FIELDS if getattr(o, f) is not None)
 
 
 class _PerAgent:
@@ -369,7 +358,7 @@ def _run_both(
     n = 0
     for (out, views), (out2, views2) in zip(got, ref, strict=True):
         for o, o2 in zip(out, out2, strict=True):
-            _assert_same_set(o, o2)
+            assert_same_objects(o, o2)
             n += len(o)
         for v, v2 in zip(views, views2, strict=True):
             assert (v is None) == (v2 is None)

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import assert_same_objects
 
 from refpts_env.comm.codec import Codec, CodecConfig
 from refpts_env.comm.message import LEVELS, Fields
 from refpts_env.comm.policy import PolicyConfig, SharingPolicy
 from refpts_env.types import ObjectSet
-
-_FIELDS = ("pos", "vel", "size", "yaw", "score", "cls", "query", "gt_id", "source", "age")
 
 
 def _dets(rng: np.random.Generator, n: int, qdim: int | None) -> ObjectSet:
@@ -40,16 +39,6 @@ def _reference_rows(codec: Codec, cfg: PolicyConfig, d: ObjectSet) -> np.ndarray
     return rows[: cfg.max_objects] if cfg.kind == "top_n" else rows
 
 
-def _assert_same_set(a: ObjectSet, b: ObjectSet) -> None:
-    for f in _FIELDS:
-        x, y = getattr(a, f), getattr(b, f)
-        if x is None or y is None:
-            assert x is None and y is None, f
-            continue
-        assert x.dtype == y.dtype and x.shape == y.shape, f
-        assert x.tobytes() == y.tobytes(), f
-
-
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("kind", ["fixed", "top_n"])
 @pytest.mark.parametrize("level", list(LEVELS))
@@ -60,9 +49,9 @@ def test_select_rows_equal_the_reference(seed: int, kind: str, level: str) -> No
     for n in (0, 1, 7, 40):
         d = _dets(rng, n, None)
         sel = SharingPolicy(cfg, codec).select(d)
-        _assert_same_set(sel.objects, d.take(_reference_rows(codec, cfg, d)))
+        assert_same_objects(sel.objects, d.take(_reference_rows(codec, cfg, d)))
         # No queries shared: the empty query set is the zero-row take of the detections.
-        _assert_same_set(sel.query_objects, d.take(np.zeros(0, np.intp)))
+        assert_same_objects(sel.query_objects, d.take(np.zeros(0, np.intp)))
         assert len(sel.query_objects) == 0 and sel.fields == LEVELS[level] and sel.level == level
 
 
@@ -76,8 +65,8 @@ def test_select_with_queries_keeps_the_query_message(seed: int) -> None:
     sel = SharingPolicy(cfg, codec).select(d)
     rows = _reference_rows(codec, cfg, d)
     q = rows[codec.encodable(d, LEVELS["pos_vel_size"] | Fields.QUERY)[rows]][:3]
-    _assert_same_set(sel.query_objects, d.take(q))
-    _assert_same_set(sel.objects, d.take(rows[~np.isin(rows, q)]).updated(query=None))
+    assert_same_objects(sel.query_objects, d.take(q))
+    assert_same_objects(sel.objects, d.take(rows[~np.isin(rows, q)]).updated(query=None))
 
 
 def test_empty_query_sets_follow_the_query_width() -> None:
@@ -87,5 +76,5 @@ def test_empty_query_sets_follow_the_query_width() -> None:
     for qdim in (None, 8, None, 4, 8):
         d = _dets(rng, 12, qdim)
         sel = pol.select(d)
-        _assert_same_set(sel.query_objects, d.take(np.zeros(0, np.intp)))
+        assert_same_objects(sel.query_objects, d.take(np.zeros(0, np.intp)))
         assert (sel.query_objects.query is None) == (qdim is None)

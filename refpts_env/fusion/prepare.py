@@ -56,6 +56,24 @@ class Senders:
     has_size: np.ndarray
     queries: list[np.ndarray | None]
 
+    @classmethod
+    def record(
+        cls,
+        obj: ObjectSet,
+        group: np.ndarray,
+        sizes: list[int],
+        has_vel: np.ndarray,
+        has_size: np.ndarray,
+        queries: list[np.ndarray | None],
+    ) -> Senders:
+        """``cls(...)`` without the frozen ``__init__`` (once per fusion call): the same instance, built cheaper.
+
+        A classmethod so that modules holding a ``Senders`` build another without importing this one.
+        """
+        return frozen_record(
+            cls, obj=obj, group=group, sizes=sizes, has_vel=has_vel, has_size=has_size, queries=queries
+        )
+
 
 def valid_rows(o: ObjectSet) -> np.ndarray | None:
     """(N,) bool: rows with finite values, a score in [0, 1] and a known class; None when all are.
@@ -231,24 +249,10 @@ def _grouped(
     else:
         queries = [None] * present.size
     if everyone:  # (the usual case: no indexing)
-        return _senders(aligned, sid, counts.tolist(), use_vel, use_size, queries)
+        return Senders.record(aligned, sid, counts.tolist(), use_vel, use_size, queries)
     # sid is non-decreasing and counts its bincount: each present sender's number, repeated over its rows
     group = np.arange(present.size).repeat(counts[present])
-    return _senders(aligned, group, counts[present].tolist(), use_vel[present], use_size[present], queries)
-
-
-def _senders(
-    obj: ObjectSet,
-    group: np.ndarray,
-    sizes: list[int],
-    has_vel: np.ndarray,
-    has_size: np.ndarray,
-    queries: list[np.ndarray | None],
-) -> Senders:
-    """``Senders(...)`` without the frozen ``__init__`` (once per fusion call)."""
-    return frozen_record(
-        Senders, obj=obj, group=group, sizes=sizes, has_vel=has_vel, has_size=has_size, queries=queries
-    )
+    return Senders.record(aligned, group, counts[present].tolist(), use_vel[present], use_size[present], queries)
 
 
 def _compiled(

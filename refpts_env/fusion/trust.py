@@ -45,7 +45,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from refpts_env.frozen import frozen_record
 from refpts_env.fusion._arrays import any_set
 from refpts_env.fusion.align import VisibleRegion, deg2rad
 from refpts_env.fusion.config import PlausibilityConfig
@@ -1023,19 +1022,6 @@ def take_senders(senders: Senders, rows: np.ndarray) -> Senders | None:
     return _taken(senders, rows, g, np.bincount(g, minlength=len(senders.sizes)))
 
 
-def _record(
-    cls: type[Senders],
-    obj: ObjectSet,
-    group: np.ndarray,
-    sizes: list[int],
-    has_vel: np.ndarray,
-    has_size: np.ndarray,
-    queries: list[np.ndarray | None],
-) -> Senders:
-    """``cls(...)`` (the prepared points' frozen class) without the frozen ``__init__``: the same instance."""
-    return frozen_record(cls, obj=obj, group=group, sizes=sizes, has_vel=has_vel, has_size=has_size, queries=queries)
-
-
 def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray) -> Senders:
     """:func:`take_senders` of (non-empty) ``rows`` whose groups ``g`` and per-group counts are known."""
     n_g = len(senders.sizes)
@@ -1050,8 +1036,8 @@ def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray
             ]
         else:
             queries_all = [None] * n_g
-        return _record(
-            cls, senders.obj.take(rows), g, sizes, senders.has_vel.copy(), senders.has_size.copy(), queries_all
+        return cls.record(
+            senders.obj.take(rows), g, sizes, senders.has_vel.copy(), senders.has_size.copy(), queries_all
         )
     present = counts.nonzero()[0]
     starts = list(itertools.accumulate(senders.sizes[:-1], initial=0))  # each group's first row
@@ -1060,8 +1046,7 @@ def _taken(senders: Senders, rows: np.ndarray, g: np.ndarray, counts: np.ndarray
         q = senders.queries[k]
         queries.append(None if q is None else q.take(rows[g == k] - starts[k], axis=0))
     renum = np.cumsum(counts > 0) - 1
-    return _record(
-        cls,
+    return cls.record(
         senders.obj.take(rows),
         renum[g],
         counts[present].tolist(),
