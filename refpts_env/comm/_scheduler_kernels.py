@@ -423,8 +423,9 @@ def commit(
     return ng
 
 
-#: Flags of :func:`serve_pooled`'s result.
-SERVE_RAN_OUT, SERVE_TOUCHED = 1, 2
+#: Flags of :func:`serve_pooled`'s result (SERVE_STUCK: a discard left its own row ``ist[4]`` waiting; the serve
+#: stopped there instead of walking to that row again forever).
+SERVE_RAN_OUT, SERVE_TOUCHED, SERVE_STUCK = 1, 2, 4
 
 
 @njit(cache=True, error_model="numpy")
@@ -469,7 +470,8 @@ def serve_pooled(
     ``tx_end`` and each burst's new cursor into ``q_c`` (the caller sets the bursts' cursors and trims the queues),
     the medium's ``busy_until[k]`` and ``last_served[k]`` moved on; the same order of operations as the Python
     loop. Returns SERVE_RAN_OUT if the rows ran out before ``t`` (the caller gathers more), plus SERVE_TOUCHED if
-    a row was committed or discarded (the queues need the trim the Python loop does after each)."""
+    a row was committed or discarded (the queues need the trim the Python loop does after each); SERVE_STUCK (with
+    SERVE_TOUCHED) if a discard left its own row ``ist[4]`` (of station ``ist[5]``) waiting: the caller raises."""
     n_items = gb.size - 1
     item_q = np.empty(n_items, np.int64)  # each gathered item's queue entry
     for q in range(q_item.size):
@@ -497,6 +499,9 @@ def serve_pooled(
                 ist[4], alive, st, meas, air, item, frag, item_q, q_st, q_off, q_c, q_e, q_meas, discarded, tx_end,
                 sizes, o, expired_tx,
             )  # fmt: skip
+            if alive[ist[4]]:  # the walk would come back to this row forever
+                ist[5] = st[ist[4]]  # (its station, for the caller's error)
+                return SERVE_STUCK | touched
             init = m == 0  # nothing walked yet: start over (the medium's start may move)
             continue
         if m == 0:
@@ -553,7 +558,8 @@ def walk_discarding(
     ``[max(c, f0) or c, e)`` when each of them is Q_GONE, or Q_CLEAN and at least as long as the row: then
     the slice goes into the log (``log_q``, ``log_a``; the caller writes the bursts' arrays), its rows die
     (what ``_still_waiting`` finds), ``expired_tx[s]`` counts them, and the walk resumes as ``_serve_compiled``
-    resumes it. Otherwise DISCARD is returned as by :func:`walk`. The log's length goes into ``ist[5]``."""
+    resumes it. Otherwise DISCARD is returned as by :func:`walk` (so too if such a discard left ``j`` waiting, which
+    consistent queues never do: the caller's discard then). The log's length goes into ``ist[5]``."""
     n_log = 0
     while True:
         code = walk(
@@ -602,6 +608,8 @@ def walk_discarding(
                     if alive[i] and item[i] == ii and frag[i] >= a:
                         alive[i] = False
         expired_tx[s] += n
+        if alive[j]:  # (not on consistent queues) the caller's discard of ``j`` then, not this walk's again
+            break
         init = ist[3] == 0  # nothing walked yet: start over (the medium's start may move)
     ist[5] = n_log
     return code

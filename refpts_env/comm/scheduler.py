@@ -44,6 +44,21 @@ if TYPE_CHECKING:
     from refpts_env.comm.channel import Channel, _Pkt
 
 
+class SchedulerError(RuntimeError):
+    """The queue service broke one of its own invariants (a bug, not bad input); raised instead of looping forever."""
+
+
+def _stuck(station: int, row: int) -> SchedulerError:
+    """The error of a discard that left its own ``row`` of ``station`` waiting (every walk would reach it again)."""
+    return SchedulerError(f"station {station}'s queue: discarding row {row} left it waiting (the walk would not end)")
+
+
+def _check_discarded(r: _Rows, alive: np.ndarray, row: int) -> None:
+    """Raise :func:`_stuck`'s error if the discard of ``row`` left it ``alive``."""
+    if alive[row]:
+        raise _stuck(int(r.st[row]), row)
+
+
 @dataclass(eq=False)
 class _Rows:
     """Waiting rows of one server's stations, station after station, in queue order per station."""
@@ -317,6 +332,8 @@ def _step_prepared(
         w.start_p, w.end_p, ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
     )  # fmt: skip
     if code == kernels.PS_SERVED:
+        if res & kernels.SERVE_STUCK:
+            raise _stuck(int(w.ist[5]), int(w.ist[4]))
         if res & kernels.SERVE_TOUCHED:
             for b, c in zip(entries, qi[1].tolist(), strict=True):
                 b.cursor = c
@@ -487,6 +504,7 @@ def _serve(ch: Channel, k: int, r: _Rows, t: float) -> bool:
                         _discard(ch, r, j)
                         mine = np.flatnonzero(alive & (r.st == s))
                         alive[mine] = _still_waiting(ch, r, mine)
+                        _check_discarded(r, alive, j)
                         if not rows:  # nothing walked yet: start over (the medium's start may move)
                             restart = True
                             break
@@ -572,6 +590,7 @@ def _serve_compiled(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray
             _discard(ch, r, j)
             mine = np.flatnonzero(alive & (st == st[j]))
             alive[mine] = _still_waiting(ch, r, mine)
+            _check_discarded(r, alive, j)
             qt = None  # the queues changed: read them again at the next discard
             init = m == 0  # nothing walked yet: start over (the medium's start may move)
             continue
@@ -612,6 +631,8 @@ def _serve_pooled(
         w.frag_p[:n], w.start_p[:n], w.end_p[:n], ch._c_sent_p, ch._c_sent_b, ch._c_airtime, ch._last_end,
         ch._c_expired_tx,
     )  # fmt: skip
+    if res & kernels.SERVE_STUCK:
+        raise _stuck(int(w.ist[5]), int(w.ist[4]))
     if res & kernels.SERVE_TOUCHED:
         for b, c in zip(q.entries, q.c.tolist(), strict=True):
             b.cursor = c
@@ -750,10 +771,12 @@ def _serve_arrays(ch: Channel, k: int, r: _Rows, t: float, svc_all: np.ndarray) 
         cut = (start <= t) & (start < nxt)
         late = cut & (end + cfg.latency_s - r.meas[order] > cfg.max_age_s)
         if late.any():
-            s = int(r.st[order[int(np.argmax(late))]])
-            _discard(ch, r, int(order[int(np.argmax(late))]))
+            j = int(order[int(np.argmax(late))])
+            s = int(r.st[j])
+            _discard(ch, r, j)
             mine = np.flatnonzero(alive & (r.st == s))
             alive[mine] = _still_waiting(ch, r, mine)
+            _check_discarded(r, alive, j)
             continue
         m = int(np.count_nonzero(cut))  # cut is a prefix of the order
         if m == 0:
