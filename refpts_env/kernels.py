@@ -7,8 +7,8 @@
 * :mod:`refpts_env.comm._kernels`: the codec's records; :mod:`refpts_env.comm._radio_kernels`: the radio's
   geometry and contention; :mod:`refpts_env.comm._scheduler_kernels`: the channel scheduler's walk and sized
   payloads' fragments;
-* :mod:`refpts_env.fusion._prepare_kernels`: the received points' screening, check (a), check (b)'s speed test and
-  alignment;
+* :mod:`refpts_env.fusion._prepare_kernels`: the received points' screening, check (a), check (b)'s speed test,
+  alignment and the ego's own detections' checks and delay compensation;
   :mod:`refpts_env.fusion._trust_kernels`: the trust screen (the claims' transform, clear view, near-detection
   tests, box edges, the evidence counts, the kept rows and the groups' senders);
   :mod:`refpts_env.fusion._neighbor_kernels`: small radius queries; :mod:`refpts_env.fusion._association_kernels`:
