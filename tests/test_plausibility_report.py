@@ -37,5 +37,5 @@ def test_history_reports_equal_constructor() -> None:
 def test_senders_equal_constructor() -> None:
     o = ObjectSet.empty()
     group, has = np.zeros(0, np.int64), np.zeros(1, bool)
-    fast = prepare._senders(o, group, [0], has, has, [None])
+    fast = prepare.Senders.record(o, group, [0], has, has, [None])
     _same(fast, prepare.Senders(o, group, [0], has, has, [None]))
